@@ -13,9 +13,11 @@
 //! Main types: [`VoxelType`] and the [`Voxel`] trait, [`Dims`], [`Region`], [`Spacing`],
 //! [`Volume`] / [`AnyVolume`], [`RunningStats`] and [`Histogram`].
 
+pub mod camera;
 mod dims;
 mod error;
 mod stats;
+pub mod tf;
 mod voxel;
 mod volume;
 

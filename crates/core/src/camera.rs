@@ -1,0 +1,1 @@
+//! Cameras and frusta (being written by the renderer work).

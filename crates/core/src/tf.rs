@@ -1,0 +1,1 @@
+//! Transfer-function model (being written by the renderer work).

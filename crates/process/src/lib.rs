@@ -1,0 +1,1 @@
+//! Compute kernels (see the processing issue). Placeholder module until the kernels land.

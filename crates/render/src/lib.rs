@@ -1,0 +1,1 @@
+//! CPU volume ray caster (see the renderer issue).

@@ -1,0 +1,1 @@
+//! The catalog of named datasets (see the foundation issue).
