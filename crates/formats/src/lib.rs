@@ -60,6 +60,7 @@ pub trait VolumeWriter: Send {
     fn finish(self: Box<Self>) -> Result<(), FormatError>;
 }
 
+pub mod image;
 pub mod memory;
 pub mod mesh;
 pub mod nifti;
