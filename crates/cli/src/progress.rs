@@ -1,0 +1,41 @@
+//! Progress display for long operations: an indicatif bar with throughput and ETA on a terminal,
+//! nothing when stderr is not a terminal or `-q` was given.
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+
+/// Implements the store's progress trait on top of an indicatif bar.
+pub struct Bar {
+    bar: ProgressBar,
+}
+
+impl Bar {
+    pub fn new(quiet: bool) -> Bar {
+        let bar = ProgressBar::hidden();
+        if !quiet && std::io::stderr().is_terminal() {
+            bar.set_draw_target(ProgressDrawTarget::stderr());
+        }
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{msg:>12} [{bar:32}] {bytes}/{total_bytes} {binary_bytes_per_sec} eta {eta}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        Bar { bar }
+    }
+}
+
+impl voltile_store::Progress for Bar {
+    fn start(&self, total_bytes: u64, what: &str) {
+        self.bar.set_length(total_bytes);
+        self.bar.set_position(0);
+        self.bar.set_message(what.to_string());
+    }
+    fn advance(&self, bytes: u64) {
+        self.bar.inc(bytes);
+    }
+    fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
