@@ -16,6 +16,7 @@
 pub mod camera;
 mod dims;
 mod error;
+pub mod mesh;
 mod stats;
 pub mod tf;
 mod voxel;
@@ -23,6 +24,7 @@ mod volume;
 
 pub use dims::{Dims, Region, Spacing};
 pub use error::CoreError;
+pub use mesh::{EdgeReport, Mesh, PointCloud};
 pub use stats::{Histogram, RunningStats, Stats};
 pub use voxel::{Endian, Voxel, VoxelType};
 pub use volume::{AnyVolume, Volume};
