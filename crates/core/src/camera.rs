@@ -1,1 +1,646 @@
-//! Cameras and frusta (being written by the renderer work).
+//! Cameras and view frusta: perspective (vertical field of view, default 45°) and orthographic
+//! projections, look-at and orbit construction, trackball helpers for viewers (rotate, pan, zoom
+//! from pointer deltas), off-axis sub-frusta for the tiles of a larger display (seed §3.4.2) and
+//! parallel-axis asymmetric frusta for passive stereo (seed §3.4.1).
+//!
+//! A [`Frustum`] is the window `[left, right] × [bottom, top]` on the near plane in view space
+//! (x right, y up, looking along −z), as OpenGL's `glFrustum` / `glOrtho` take it. A tile's frustum
+//! is the full display's frustum scaled by the tile's extent ([`Frustum::sub_tile`]); a stereo eye
+//! is the mono camera moved by half the eye separation along its right vector with the window
+//! shifted so that both eyes agree on the focal plane ([`Camera::eye_view`]). Renderers that need a
+//! tiled image to match the full image bit for bit should generate rays from the *full* frustum
+//! and the tile's pixel offset ([`Camera::ray`]) rather than from the sub-frustum.
+//!
+//! Everything is f64 and has no dependencies beyond serde.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Errors from an unusable camera.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CameraError {
+    #[error("camera is invalid: {0}")]
+    Invalid(String),
+}
+
+pub type Vec3 = [f64; 3];
+
+#[inline]
+pub fn add(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline]
+pub fn sub(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline]
+pub fn scale(a: Vec3, s: f64) -> Vec3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline]
+pub fn dot(a: Vec3, b: Vec3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+#[inline]
+pub fn length(a: Vec3) -> f64 {
+    dot(a, a).sqrt()
+}
+/// `a / |a|`, or `None` for a zero or non-finite vector.
+pub fn normalize(a: Vec3) -> Option<Vec3> {
+    let l = length(a);
+    (l.is_finite() && l > 0.0).then(|| scale(a, 1.0 / l))
+}
+
+/// Rotates `v` about the unit `axis` by `angle` radians (Rodrigues).
+pub fn rotate_about(v: Vec3, axis: Vec3, angle: f64) -> Vec3 {
+    let (s, c) = angle.sin_cos();
+    let k = axis;
+    add(
+        add(scale(v, c), scale(cross(k, v), s)),
+        scale(k, dot(k, v) * (1.0 - c)),
+    )
+}
+
+/// The projection of a camera.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum Projection {
+    /// Perspective with a vertical field of view.
+    Perspective { fovy_degrees: f64 },
+    /// Parallel projection showing `height` world units vertically.
+    Orthographic { height: f64 },
+}
+
+impl Default for Projection {
+    fn default() -> Self {
+        Projection::Perspective { fovy_degrees: 45.0 }
+    }
+}
+
+/// Which eye of a stereo pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Eye {
+    Left,
+    Right,
+}
+
+/// Passive-stereo parameters (seed §3.4.1): parallel view directions, asymmetric frusta.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Stereo {
+    /// Distance between the eyes, in world units.
+    pub eye_separation: f64,
+    /// Distance of the zero-parallax (screen) plane from the eyes, in world units.
+    pub focal_distance: f64,
+}
+
+/// A viewing window on the near plane, in view space (x right, y up, looking along −z).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Frustum {
+    pub left: f64,
+    pub right: f64,
+    pub bottom: f64,
+    pub top: f64,
+    pub near: f64,
+    pub far: f64,
+    pub orthographic: bool,
+}
+
+/// A rectangle of pixels, `x`, `y` from the top-left corner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct PixelRect {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl PixelRect {
+    pub fn new(x: u32, y: u32, width: u32, height: u32) -> PixelRect {
+        PixelRect {
+            x,
+            y,
+            width,
+            height,
+        }
+    }
+    /// The whole image.
+    pub fn full(width: u32, height: u32) -> PixelRect {
+        PixelRect {
+            x: 0,
+            y: 0,
+            width,
+            height,
+        }
+    }
+    pub fn pixels(&self) -> u64 {
+        self.width as u64 * self.height as u64
+    }
+}
+
+#[inline]
+fn lerp(a: f64, b: f64, t: f64) -> f64 {
+    // Exact at t = 0 and t = 1, and the same expression for a shared edge of two tiles.
+    a * (1.0 - t) + b * t
+}
+
+impl Frustum {
+    pub fn width(&self) -> f64 {
+        self.right - self.left
+    }
+    pub fn height(&self) -> f64 {
+        self.top - self.bottom
+    }
+
+    /// The off-axis sub-frustum of a tile (seed §3.4.2): the part of this frustum covered by
+    /// `tile` within a display of `full_width` × `full_height` pixels (tile y from the top).
+    /// Shared edges of neighbouring tiles are bitwise equal, and the outer edges equal this
+    /// frustum's, so tiles partition the frustum exactly.
+    pub fn sub_tile(&self, tile: PixelRect, full_width: u32, full_height: u32) -> Frustum {
+        let (w, h) = (full_width.max(1) as f64, full_height.max(1) as f64);
+        let tx0 = tile.x as f64 / w;
+        let tx1 = (tile.x as f64 + tile.width as f64) / w;
+        let ty0 = tile.y as f64 / h;
+        let ty1 = (tile.y as f64 + tile.height as f64) / h;
+        Frustum {
+            left: lerp(self.left, self.right, tx0),
+            right: lerp(self.left, self.right, tx1),
+            top: lerp(self.top, self.bottom, ty0),
+            bottom: lerp(self.top, self.bottom, ty1),
+            ..*self
+        }
+    }
+
+    /// The point on the near-plane window at fractions (`fx` from left, `fy` from top).
+    pub fn window_point(&self, fx: f64, fy: f64) -> (f64, f64) {
+        (
+            lerp(self.left, self.right, fx),
+            lerp(self.top, self.bottom, fy),
+        )
+    }
+}
+
+/// An orthonormal camera frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Basis {
+    pub right: Vec3,
+    pub up: Vec3,
+    /// Viewing direction (towards the target).
+    pub forward: Vec3,
+}
+
+/// A camera: position, target, up hint, projection and clip distances (world units).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Camera {
+    pub eye: Vec3,
+    pub target: Vec3,
+    pub up: Vec3,
+    #[serde(default)]
+    pub projection: Projection,
+    #[serde(default = "default_near")]
+    pub near: f64,
+    #[serde(default = "default_far")]
+    pub far: f64,
+}
+
+fn default_near() -> f64 {
+    0.01
+}
+fn default_far() -> f64 {
+    1e6
+}
+
+impl Camera {
+    /// A 45° perspective camera at `eye` looking at `target`.
+    pub fn look_at(eye: Vec3, target: Vec3, up: Vec3) -> Camera {
+        Camera {
+            eye,
+            target,
+            up,
+            projection: Projection::default(),
+            near: default_near(),
+            far: default_far(),
+        }
+    }
+
+    /// A camera on a sphere around `target`: azimuth about +z from +x... measured in the x-y
+    /// plane from −y (so az = 0, el = 0 looks along +y), elevation towards +z, at `distance`.
+    /// z is up.
+    pub fn orbit(
+        target: Vec3,
+        distance: f64,
+        azimuth_degrees: f64,
+        elevation_degrees: f64,
+    ) -> Camera {
+        let (az, el) = (azimuth_degrees.to_radians(), elevation_degrees.to_radians());
+        let dir = [az.sin() * el.cos(), -az.cos() * el.cos(), el.sin()];
+        let eye = add(target, scale(dir, distance));
+        // Up hint: +z, unless looking straight down/up, then +y.
+        let up = if el.cos().abs() < 1e-9 {
+            [0.0, 1.0, 0.0]
+        } else {
+            [0.0, 0.0, 1.0]
+        };
+        Camera::look_at(eye, target, up)
+    }
+
+    /// A copy with an orthographic projection of the given height.
+    pub fn orthographic(mut self, height: f64) -> Camera {
+        self.projection = Projection::Orthographic { height };
+        self
+    }
+
+    /// Checks for finite values, a positive near < far, a sensible field of view and an up hint
+    /// that is not parallel to the viewing direction.
+    pub fn validate(&self) -> Result<Basis, CameraError> {
+        let bad = |s: String| Err(CameraError::Invalid(s));
+        let finite = |v: Vec3| v.iter().all(|c| c.is_finite());
+        if !finite(self.eye) || !finite(self.target) || !finite(self.up) {
+            return bad(format!(
+                "non-finite position {:?} → {:?}",
+                self.eye, self.target
+            ));
+        }
+        if !(self.near > 0.0 && self.far > self.near && self.far.is_finite()) {
+            return bad(format!(
+                "clip distances near {} far {} need 0 < near < far",
+                self.near, self.far
+            ));
+        }
+        match self.projection {
+            Projection::Perspective { fovy_degrees: f } if !(f > 0.0 && f < 180.0) => {
+                return bad(format!("field of view {f}° must lie in (0, 180)"));
+            }
+            Projection::Orthographic { height: h } if !(h > 0.0 && h.is_finite()) => {
+                return bad(format!("orthographic height {h} must be positive"));
+            }
+            _ => {}
+        }
+        self.basis().ok_or_else(|| {
+            CameraError::Invalid(
+                "eye equals target, or up is parallel to the view direction".into(),
+            )
+        })
+    }
+
+    /// The orthonormal frame, `None` when eye = target or up ∥ forward.
+    pub fn basis(&self) -> Option<Basis> {
+        let forward = normalize(sub(self.target, self.eye))?;
+        let right = normalize(cross(forward, self.up))?;
+        let up = cross(right, forward);
+        Some(Basis { right, up, forward })
+    }
+
+    /// Distance from eye to target.
+    pub fn distance(&self) -> f64 {
+        length(sub(self.target, self.eye))
+    }
+
+    /// The symmetric frustum for an image of the given aspect ratio (width / height), with the
+    /// seed's formulas: half_y = near · tan(fovy / 2), half_x = aspect · half_y.
+    pub fn frustum(&self, aspect: f64) -> Frustum {
+        let (half_y, ortho) = match self.projection {
+            Projection::Perspective { fovy_degrees } => {
+                (self.near * (fovy_degrees.to_radians() * 0.5).tan(), false)
+            }
+            Projection::Orthographic { height } => (height * 0.5, true),
+        };
+        let half_x = aspect * half_y;
+        Frustum {
+            left: -half_x,
+            right: half_x,
+            bottom: -half_y,
+            top: half_y,
+            near: self.near,
+            far: self.far,
+            orthographic: ortho,
+        }
+    }
+
+    /// One eye of a parallel-axis asymmetric stereo pair: the camera moved by ±separation/2 along
+    /// its right vector (view direction unchanged) and the frustum window shifted so that the
+    /// plane at `focal_distance` projects to the same place for both eyes. With zero separation
+    /// this is exactly the mono camera and frustum.
+    pub fn eye_view(&self, aspect: f64, eye: Eye, stereo: Stereo) -> (Camera, Frustum) {
+        let mono = self.frustum(aspect);
+        let half = 0.5 * stereo.eye_separation;
+        if half == 0.0 {
+            return (*self, mono);
+        }
+        let Some(b) = self.basis() else {
+            return (*self, mono);
+        };
+        let sign = match eye {
+            Eye::Left => -1.0,
+            Eye::Right => 1.0,
+        };
+        let offset = scale(b.right, sign * half);
+        let cam = Camera {
+            eye: add(self.eye, offset),
+            target: add(self.target, offset),
+            ..*self
+        };
+        let shift = if mono.orthographic {
+            half
+        } else {
+            half * mono.near / stereo.focal_distance.max(f64::MIN_POSITIVE)
+        };
+        // The left eye sits at −half, so the shared focal window is at +half in its frame.
+        let s = -sign * shift;
+        let f = Frustum {
+            left: mono.left + s,
+            right: mono.right + s,
+            ..mono
+        };
+        (cam, f)
+    }
+
+    /// The ray through the near-plane window point at fractions (`fx` from the left, `fy` from the
+    /// top) of `frustum`: `(origin, unit direction)`. Perspective rays start at the eye;
+    /// orthographic rays start on the plane through the eye.
+    pub fn ray(&self, basis: &Basis, frustum: &Frustum, fx: f64, fy: f64) -> (Vec3, Vec3) {
+        let (wx, wy) = frustum.window_point(fx, fy);
+        let lateral = add(scale(basis.right, wx), scale(basis.up, wy));
+        if frustum.orthographic {
+            (add(self.eye, lateral), basis.forward)
+        } else {
+            let d = add(lateral, scale(basis.forward, frustum.near));
+            (self.eye, normalize(d).unwrap_or(basis.forward))
+        }
+    }
+
+    /// Projects a world point to window fractions `(fx, fy)` of `frustum` and its view depth
+    /// (distance along the view direction). `None` when the point is behind the near plane.
+    pub fn project(&self, basis: &Basis, frustum: &Frustum, p: Vec3) -> Option<(f64, f64, f64)> {
+        let d = sub(p, self.eye);
+        let depth = dot(d, basis.forward);
+        if depth < frustum.near {
+            return None;
+        }
+        let (x, y) = (dot(d, basis.right), dot(d, basis.up));
+        let (wx, wy) = if frustum.orthographic {
+            (x, y)
+        } else {
+            (x * frustum.near / depth, y * frustum.near / depth)
+        };
+        let fx = (wx - frustum.left) / frustum.width();
+        let fy = (frustum.top - wy) / frustum.height();
+        Some((fx, fy, depth))
+    }
+
+    /// Virtual-trackball rotation about the target from a pointer drag between two points in
+    /// normalized window coordinates (x right, y up, both in [−1, 1], centre 0). The eye orbits the
+    /// target; the up vector turns with it.
+    pub fn trackball_rotate(&mut self, from: [f64; 2], to: [f64; 2]) {
+        let Some(b) = self.basis() else { return };
+        let on_sphere = |p: [f64; 2]| -> Vec3 {
+            let r2 = p[0] * p[0] + p[1] * p[1];
+            // Sphere of radius 1 blended into a hyperbolic sheet outside (Bell's trackball).
+            let z = if r2 <= 0.5 {
+                (1.0 - r2).sqrt()
+            } else {
+                0.5 / r2.sqrt()
+            };
+            [p[0], p[1], z]
+        };
+        let (a, c) = (on_sphere(from), on_sphere(to));
+        let axis_view = cross(a, c);
+        let Some(axis_view) = normalize(axis_view) else {
+            return;
+        };
+        let cos = (dot(a, c) / (length(a) * length(c))).clamp(-1.0, 1.0);
+        let angle = cos.acos();
+        // View-space axis (x right, y up, z towards the viewer) to world space. Dragging the
+        // scene to the right turns it, so the camera turns the opposite way.
+        let back = scale(b.forward, -1.0);
+        let axis = add(
+            add(scale(b.right, axis_view[0]), scale(b.up, axis_view[1])),
+            scale(back, axis_view[2]),
+        );
+        let Some(axis) = normalize(axis) else { return };
+        let rel = sub(self.eye, self.target);
+        self.eye = add(self.target, rotate_about(rel, axis, -angle));
+        self.up = rotate_about(b.up, axis, -angle);
+    }
+
+    /// Simple rotation: `dx` turns about the up vector, `dy` about the right vector (radians).
+    pub fn orbit_by(&mut self, dx: f64, dy: f64) {
+        let Some(b) = self.basis() else { return };
+        let rel = sub(self.eye, self.target);
+        let rel = rotate_about(rel, b.up, -dx);
+        let right = rotate_about(b.right, b.up, -dx);
+        let rel = rotate_about(rel, right, -dy);
+        let up = rotate_about(b.up, right, -dy);
+        self.eye = add(self.target, rel);
+        self.up = up;
+    }
+
+    /// Pans eye and target together by a pointer delta given as fractions of the window
+    /// (x right, y up): the scene under the pointer follows it at the target's depth.
+    pub fn pan(&mut self, dx: f64, dy: f64, aspect: f64) {
+        let Some(b) = self.basis() else { return };
+        let f = self.frustum(aspect);
+        let depth_scale = if f.orthographic {
+            1.0
+        } else {
+            self.distance() / f.near
+        };
+        let mv = add(
+            scale(b.right, -dx * f.width() * depth_scale),
+            scale(b.up, -dy * f.height() * depth_scale),
+        );
+        self.eye = add(self.eye, mv);
+        self.target = add(self.target, mv);
+    }
+
+    /// Zooms by `factor` (> 1 brings the scene closer): perspective cameras dolly towards the
+    /// target, orthographic ones shrink their view height.
+    pub fn zoom(&mut self, factor: f64) {
+        if !(factor > 0.0 && factor.is_finite()) {
+            return;
+        }
+        match &mut self.projection {
+            Projection::Orthographic { height } => *height /= factor,
+            Projection::Perspective { .. } => {
+                let rel = sub(self.eye, self.target);
+                self.eye = add(self.target, scale(rel, 1.0 / factor));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam() -> Camera {
+        Camera::look_at([0.0, -5.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    }
+
+    #[test]
+    fn seed_frustum_formula() {
+        let c = cam();
+        let f = c.frustum(4.0 / 3.0);
+        let hy = c.near * (22.5f64).to_radians().tan();
+        assert!((f.top - hy).abs() < 1e-15 && (f.bottom + hy).abs() < 1e-15);
+        assert!((f.right - 4.0 / 3.0 * hy).abs() < 1e-15);
+        let o = c.orthographic(10.0).frustum(2.0);
+        assert!(o.orthographic && o.top == 5.0 && o.right == 10.0);
+    }
+
+    #[test]
+    fn quadrant_tiles_partition_the_frustum_exactly() {
+        let c = cam();
+        let full = c.frustum(1024.0 / 768.0);
+        let (w, h) = (1024u32, 768u32);
+        let q = [
+            PixelRect::new(0, 0, 512, 384),
+            PixelRect::new(512, 0, 512, 384),
+            PixelRect::new(0, 384, 512, 384),
+            PixelRect::new(512, 384, 512, 384),
+        ];
+        let t: Vec<Frustum> = q.iter().map(|r| full.sub_tile(*r, w, h)).collect();
+        // Outer edges equal the full frustum's; shared edges are bitwise equal.
+        assert_eq!(t[0].left, full.left);
+        assert_eq!(t[1].right, full.right);
+        assert_eq!(t[0].top, full.top);
+        assert_eq!(t[2].bottom, full.bottom);
+        assert_eq!(t[0].right, t[1].left);
+        assert_eq!(t[2].right, t[3].left);
+        assert_eq!(t[0].bottom, t[2].top);
+        assert_eq!(t[1].bottom, t[3].top);
+        // Areas add up.
+        let area: f64 = t.iter().map(|f| f.width() * f.height()).sum();
+        assert!((area - full.width() * full.height()).abs() < 1e-18);
+        // Uneven tiles (a 3 × 1 wall with odd widths) too.
+        let cols = [
+            PixelRect::new(0, 0, 333, 768),
+            PixelRect::new(333, 0, 345, 768),
+            PixelRect::new(678, 0, 346, 768),
+        ];
+        let s: Vec<Frustum> = cols.iter().map(|r| full.sub_tile(*r, w, h)).collect();
+        assert_eq!(s[0].left, full.left);
+        assert_eq!(s[0].right, s[1].left);
+        assert_eq!(s[1].right, s[2].left);
+        assert_eq!(s[2].right, full.right);
+        // Scaled by the tile's extent, as seed §3.4.2 says.
+        assert!((t[0].width() - full.width() * 0.5).abs() < 1e-15);
+        // The same window point seen from the tile and from the full frustum agree.
+        let (x1, y1) = t[3].window_point(0.25, 0.75);
+        let (x2, y2) = full.window_point(0.5 + 0.125, 0.5 + 0.375);
+        assert!((x1 - x2).abs() < 1e-15 && (y1 - y2).abs() < 1e-15);
+    }
+
+    #[test]
+    fn zero_separation_stereo_is_mono() {
+        let c = cam();
+        let s = Stereo {
+            eye_separation: 0.0,
+            focal_distance: 5.0,
+        };
+        for eye in [Eye::Left, Eye::Right] {
+            let (ce, fe) = c.eye_view(1.5, eye, s);
+            assert_eq!(ce, c);
+            assert_eq!(fe, c.frustum(1.5));
+        }
+    }
+
+    #[test]
+    fn stereo_eyes_agree_on_the_focal_plane() {
+        let c = cam();
+        let s = Stereo {
+            eye_separation: 0.2,
+            focal_distance: c.distance(),
+        };
+        let (cl, fl) = c.eye_view(1.0, Eye::Left, s);
+        let (cr, fr) = c.eye_view(1.0, Eye::Right, s);
+        let (bl, br) = (cl.basis().unwrap(), cr.basis().unwrap());
+        // Parallel viewing directions.
+        assert!(length(sub(bl.forward, br.forward)) < 1e-12);
+        assert!((length(sub(cl.eye, cr.eye)) - 0.2).abs() < 1e-12);
+        // The target (on the focal plane) projects to the same window point for both eyes.
+        let pl = cl.project(&bl, &fl, c.target).unwrap();
+        let pr = cr.project(&br, &fr, c.target).unwrap();
+        assert!((pl.0 - pr.0).abs() < 1e-12 && (pl.1 - pr.1).abs() < 1e-12);
+        assert!((pl.0 - 0.5).abs() < 1e-12);
+        // A nearer point has crossed (negative) parallax: left eye sees it further right.
+        let near = add(c.target, scale(bl.forward, -1.0));
+        assert!(cl.project(&bl, &fl, near).unwrap().0 > cr.project(&br, &fr, near).unwrap().0);
+    }
+
+    #[test]
+    fn ray_and_project_are_inverse() {
+        let c = cam();
+        let b = c.validate().unwrap();
+        let f = c.frustum(1.3);
+        let (o, d) = c.ray(&b, &f, 0.3, 0.8);
+        let p = add(o, scale(d, 4.0));
+        let (fx, fy, _) = c.project(&b, &f, p).unwrap();
+        assert!((fx - 0.3).abs() < 1e-12 && (fy - 0.8).abs() < 1e-12);
+        let oc = c.orthographic(3.0);
+        let fo = oc.frustum(1.3);
+        let (o, d) = oc.ray(&b, &fo, 0.1, 0.6);
+        assert_eq!(d, b.forward);
+        let (fx, fy, _) = oc.project(&b, &fo, add(o, scale(d, 2.0))).unwrap();
+        assert!((fx - 0.1).abs() < 1e-12 && (fy - 0.6).abs() < 1e-12);
+        // Centre ray hits the target.
+        let (o, d) = c.ray(&b, &f, 0.5, 0.5);
+        assert!(length(cross(d, sub(c.target, o))) < 1e-12);
+    }
+
+    #[test]
+    fn trackball_pan_zoom() {
+        let mut c = cam();
+        let d0 = c.distance();
+        c.trackball_rotate([0.0, 0.0], [0.3, 0.1]);
+        assert!(
+            (c.distance() - d0).abs() < 1e-9,
+            "rotation keeps the distance"
+        );
+        assert!(c.validate().is_ok());
+        // Dragging right moves the eye to the left (scene turns right).
+        let b0 = cam().basis().unwrap();
+        assert!(dot(sub(c.eye, cam().eye), b0.right) < 0.0);
+        let mut p = cam();
+        p.pan(0.1, 0.0, 1.0);
+        assert_eq!(sub(p.eye, cam().eye), sub(p.target, cam().target));
+        let mut z = cam();
+        z.zoom(2.0);
+        assert!((z.distance() - d0 / 2.0).abs() < 1e-12);
+        let mut o = cam().orthographic(4.0);
+        o.zoom(2.0);
+        assert_eq!(o.projection, Projection::Orthographic { height: 2.0 });
+        let mut q = cam();
+        q.orbit_by(0.5, 0.2);
+        assert!((q.distance() - d0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_cameras_are_refused() {
+        let mut c = cam();
+        c.target = c.eye;
+        assert!(c.validate().is_err());
+        let mut c = cam();
+        c.up = [0.0, 5.0, -1.0];
+        assert!(c.validate().is_err());
+        let mut c = cam();
+        c.projection = Projection::Perspective {
+            fovy_degrees: 180.0,
+        };
+        assert!(c.validate().is_err());
+        let mut c = cam();
+        c.eye[0] = f64::NAN;
+        assert!(c.validate().is_err());
+        let o = Camera::orbit([0.0; 3], 2.0, 30.0, 20.0);
+        assert!((o.distance() - 2.0).abs() < 1e-12 && o.validate().is_ok());
+        assert!(Camera::orbit([0.0; 3], 2.0, 0.0, 90.0).validate().is_ok());
+    }
+}
