@@ -28,6 +28,8 @@ pub use mesh::{EdgeReport, Mesh, PointCloud};
 pub use stats::{Histogram, RunningStats, Stats};
 pub use voxel::{Endian, Voxel, VoxelType};
 pub use volume::{AnyVolume, Volume};
+pub use camera::{Camera, Frustum, PixelRect, Projection};
+pub use tf::TransferFunction;
 
 /// Applies `$body` with `$t` bound to the Rust type of a [`VoxelType`] value.
 ///
