@@ -54,7 +54,11 @@ fn open_stream(path: &Path) -> Result<Box<dyn Read + Send>, FormatError> {
     let gz = is_gzip(path)?;
     let f = File::open(path).map_err(|e| FormatError::io(path, e))?;
     let r = BufReader::with_capacity(1 << 20, f);
-    Ok(if gz { Box::new(MultiGzDecoder::new(r)) } else { Box::new(r) })
+    Ok(if gz {
+        Box::new(MultiGzDecoder::new(r))
+    } else {
+        Box::new(r)
+    })
 }
 
 /// Reads until `buf` is full or the stream ends; returns the bytes read.
@@ -101,7 +105,9 @@ pub fn parse_header(path: &Path, h: &[u8]) -> Result<NiftiInfo, FormatError> {
         (348, _) => false,
         (_, 348) => true,
         (540, _) | (_, 540) => {
-            return Err(bad("this is a NIfTI-2 file (sizeof_hdr 540); only NIfTI-1 is read".into()));
+            return Err(bad(
+                "this is a NIfTI-2 file (sizeof_hdr 540); only NIfTI-1 is read".into(),
+            ));
         }
         _ => {
             return Err(bad(format!(
@@ -111,11 +117,19 @@ pub fn parse_header(path: &Path, h: &[u8]) -> Result<NiftiInfo, FormatError> {
     };
     let i16_at = |o: usize| {
         let b = [h[o], h[o + 1]];
-        if big { i16::from_be_bytes(b) } else { i16::from_le_bytes(b) }
+        if big {
+            i16::from_be_bytes(b)
+        } else {
+            i16::from_le_bytes(b)
+        }
     };
     let f32_at = |o: usize| {
         let b = [h[o], h[o + 1], h[o + 2], h[o + 3]];
-        if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) }
+        if big {
+            f32::from_be_bytes(b)
+        } else {
+            f32::from_le_bytes(b)
+        }
     };
     let magic = &h[344..348];
     let single_file = match magic {
@@ -203,7 +217,9 @@ pub fn parse_header(path: &Path, h: &[u8]) -> Result<NiftiInfo, FormatError> {
 
     let vox_offset = f32_at(108);
     if !vox_offset.is_finite() || vox_offset < 0.0 || vox_offset.fract() != 0.0 {
-        return Err(bad(format!("vox_offset is {vox_offset}, expected a whole number of bytes ≥ 0")));
+        return Err(bad(format!(
+            "vox_offset is {vox_offset}, expected a whole number of bytes ≥ 0"
+        )));
     }
     let vox_offset = vox_offset as u64;
     if single_file && vox_offset < HEADER_BYTES as u64 {
@@ -217,8 +233,14 @@ pub fn parse_header(path: &Path, h: &[u8]) -> Result<NiftiInfo, FormatError> {
     let scaling = (slope != 0.0 && slope.is_finite() && (slope, inter) != (1.0, 0.0))
         .then_some((slope, inter));
 
-    if dims.checked_voxels().and_then(|v| v.checked_mul(time_steps)).is_none_or(|v| v > 1 << 48) {
-        return Err(bad(format!("dims {dims} × {time_steps} steps exceed 2^48 voxels")));
+    if dims
+        .checked_voxels()
+        .and_then(|v| v.checked_mul(time_steps))
+        .is_none_or(|v| v > 1 << 48)
+    {
+        return Err(bad(format!(
+            "dims {dims} × {time_steps} steps exceed 2^48 voxels"
+        )));
     }
     Ok(NiftiInfo {
         big_endian: big,
@@ -245,10 +267,21 @@ fn sibling(path: &Path, from: &str, to: &str) -> Option<PathBuf> {
             // Match the case of the extension; prefer the same compression, then the other.
             let start = name.len() - suffix.len();
             let upper = name[start + 1..].starts_with(|c: char| c.is_ascii_uppercase());
-            let ext = if upper { to.to_ascii_uppercase() } else { to.to_string() };
+            let ext = if upper {
+                to.to_ascii_uppercase()
+            } else {
+                to.to_string()
+            };
             let first = path.with_file_name(format!("{stem}.{ext}{gz}"));
-            let other = path.with_file_name(format!("{stem}.{ext}{}", if gz.is_empty() { ".gz" } else { "" }));
-            return Some(if first.exists() || !other.exists() { first } else { other });
+            let other = path.with_file_name(format!(
+                "{stem}.{ext}{}",
+                if gz.is_empty() { ".gz" } else { "" }
+            ));
+            return Some(if first.exists() || !other.exists() {
+                first
+            } else {
+                other
+            });
         }
     }
     None
@@ -273,7 +306,8 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
             )
         })?
     };
-    NiftiReader::new(info, &header_path, data_path, opts).map(|r| Box::new(r) as Box<dyn VolumeReader>)
+    NiftiReader::new(info, &header_path, data_path, opts)
+        .map(|r| Box::new(r) as Box<dyn VolumeReader>)
 }
 
 struct NiftiReader {
@@ -295,21 +329,29 @@ impl NiftiReader {
         opts: &OpenOptions,
     ) -> Result<NiftiReader, FormatError> {
         let gz = is_gzip(&data_path)?;
-        let data_bytes = info.dims.voxels() * info.time_steps * info.stored_type.size_bytes() as u64;
+        let data_bytes =
+            info.dims.voxels() * info.time_steps * info.stored_type.size_bytes() as u64;
         let src: Box<dyn Read + Send> = if gz {
             let mut s = open_stream(&data_path)?;
-            let skipped = std::io::copy(&mut s.as_mut().take(info.vox_offset), &mut std::io::sink())
-                .map_err(|e| FormatError::io(&data_path, e))?;
+            let skipped =
+                std::io::copy(&mut s.as_mut().take(info.vox_offset), &mut std::io::sink())
+                    .map_err(|e| FormatError::io(&data_path, e))?;
             if skipped < info.vox_offset {
                 return Err(FormatError::invalid(
                     &data_path,
-                    format!("decompressed data ends at {skipped} bytes, before vox_offset {}", info.vox_offset),
+                    format!(
+                        "decompressed data ends at {skipped} bytes, before vox_offset {}",
+                        info.vox_offset
+                    ),
                 ));
             }
             s
         } else {
             let mut f = File::open(&data_path).map_err(|e| FormatError::io(&data_path, e))?;
-            let len = f.metadata().map_err(|e| FormatError::io(&data_path, e))?.len();
+            let len = f
+                .metadata()
+                .map_err(|e| FormatError::io(&data_path, e))?
+                .len();
             let need = info.vox_offset + data_bytes;
             if len < need {
                 return Err(FormatError::invalid(
@@ -320,10 +362,15 @@ impl NiftiReader {
                     ),
                 ));
             }
-            f.seek(SeekFrom::Start(info.vox_offset)).map_err(|e| FormatError::io(&data_path, e))?;
+            f.seek(SeekFrom::Start(info.vox_offset))
+                .map_err(|e| FormatError::io(&data_path, e))?;
             Box::new(BufReader::with_capacity(1 << 20, f))
         };
-        let voxel_type = if info.scaling.is_some() { VoxelType::F32 } else { info.stored_type };
+        let voxel_type = if info.scaling.is_some() {
+            VoxelType::F32
+        } else {
+            info.stored_type
+        };
         let mut source = format!(
             "{} (NIfTI-1{}, {}-endian {}",
             header_path.display(),
@@ -346,7 +393,8 @@ impl NiftiReader {
             time_step_seconds: info.time_step_seconds.or(opts.time_step_seconds),
             source,
         };
-        let swap = info.big_endian != cfg!(target_endian = "big") && info.stored_type.size_bytes() > 1;
+        let swap =
+            info.big_endian != cfg!(target_endian = "big") && info.stored_type.size_bytes() > 1;
         Ok(NiftiReader {
             total_slices: info.dims.z * info.time_steps,
             header,
@@ -362,7 +410,8 @@ impl NiftiReader {
     fn read_raw(&mut self, buf: &mut [u8], first_slice: u64) -> Result<(), FormatError> {
         let got = read_full(self.src.as_mut(), buf).map_err(|e| FormatError::io(&self.path, e))?;
         if got < buf.len() {
-            let slice_raw = self.info.dims.slice_voxels() * self.info.stored_type.size_bytes() as u64;
+            let slice_raw =
+                self.info.dims.slice_voxels() * self.info.stored_type.size_bytes() as u64;
             let at = self.info.vox_offset + first_slice * slice_raw + got as u64;
             let need = self.info.vox_offset + self.total_slices * slice_raw;
             return Err(FormatError::invalid(
@@ -383,7 +432,10 @@ impl NiftiReader {
 }
 
 fn scale_into<T: Voxel>(raw: &[u8], out: &mut [u8], slope: f64, inter: f64) {
-    for (c, o) in raw.chunks_exact(std::mem::size_of::<T>()).zip(out.chunks_exact_mut(4)) {
+    for (c, o) in raw
+        .chunks_exact(std::mem::size_of::<T>())
+        .zip(out.chunks_exact_mut(4))
+    {
         let v = bytemuck::pod_read_unaligned::<T>(c).to_f64() * slope + inter;
         o.copy_from_slice(&(v as f32).to_ne_bytes());
     }
@@ -417,7 +469,8 @@ impl VolumeReader for NiftiReader {
                 self.read_raw(out, self.next_slice)?;
             }
             Some((slope, inter)) => {
-                let raw_slice = self.info.dims.slice_voxels() as usize * self.info.stored_type.size_bytes();
+                let raw_slice =
+                    self.info.dims.slice_voxels() as usize * self.info.stored_type.size_bytes();
                 let mut scratch = std::mem::take(&mut self.scratch);
                 scratch.resize(raw_slice, 0);
                 for (i, o) in out.chunks_exact_mut(sb).enumerate() {
