@@ -1,1 +1,851 @@
-//! (being written)
+//! NRRD ("nearly raw raster data", teem): a text header followed by raw or gzip-compressed samples,
+//! either in the same file (`.nrrd`, attached) or in a data file named by the header (`.nhdr`,
+//! detached).
+//!
+//! Read: dimension 3 (x, y, z), and dimension 4 where the first or the last axis is time (or a
+//! list / vector axis), taken as time steps. The non-spatial axis is found from `kinds`, else
+//! from a `none` entry of `space directions`, else it is the last axis. A first-axis time is
+//! interleaved per voxel, so each time step re-reads (raw: re-seeks, gzip: re-decompresses) the
+//! data, one slab at a time. Fields used: `type` (every NRRD spelling of our 8 types), `sizes`,
+//! `endian`, `encoding` (raw, gzip), `spacings` or `space directions` (spacing = norm of each
+//! direction vector), `space origin` (parsed, ignored), `kinds`, `byte skip` (-1 for raw: the data
+//! ends the file), `line skip`, `data file`. For gzip, `line skip` counts lines of the file before
+//! the compressed stream and `byte skip` counts decompressed bytes. Key/value pairs (`key:=value`),
+//! comments and other fields are skipped.
+//!
+//! Write: an attached `.nrrd` (header, blank line, samples) or a detached pair (`x.nhdr` naming
+//! `x.raw` / `x.raw.gz`), raw or gzip, little or big endian; several time steps are written as
+//! dimension 4 with time the slowest axis.
+
+use crate::raw::{
+    Encoding, READ_BUFFER_BYTES, SampleStream, StreamKind, StreamReader, StreamWriter,
+    check_gzip_magic, check_plain_size, check_whole_slices, describe_data, endian_name,
+    gzip_source,
+};
+use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader, VolumeWriter};
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use voltile_core::{Dims, Endian, Spacing, VoxelType};
+
+/// Largest header we read before deciding the file is not NRRD.
+const MAX_HEADER_BYTES: u64 = 1 << 20;
+
+/// How the samples are encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NrrdEncoding {
+    Raw,
+    Gzip,
+}
+
+/// The parsed header fields Voltile uses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NrrdHeader {
+    pub dimension: usize,
+    pub sizes: Vec<u64>,
+    pub voxel_type: VoxelType,
+    pub encoding: NrrdEncoding,
+    pub endian: Option<Endian>,
+    pub spacings: Option<Vec<f64>>,
+    /// One entry per axis; `None` for a `none` (non-spatial) axis.
+    pub space_directions: Option<Vec<Option<Vec<f64>>>>,
+    pub space_origin: Option<Vec<f64>>,
+    pub kinds: Option<Vec<String>>,
+    pub byte_skip: i64,
+    pub line_skip: u64,
+    pub data_file: Option<String>,
+    /// Bytes of the header up to and including the blank line (where attached data starts).
+    pub header_bytes: u64,
+}
+
+/// Maps an NRRD `type` spelling to our voxel types.
+pub fn parse_type(s: &str) -> Option<VoxelType> {
+    let t = match s.trim().to_ascii_lowercase().as_str() {
+        "signed char" | "int8" | "int8_t" => VoxelType::I8,
+        "uchar" | "unsigned char" | "uint8" | "uint8_t" => VoxelType::U8,
+        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => {
+            VoxelType::I16
+        }
+        "ushort" | "unsigned short" | "unsigned short int" | "uint16" | "uint16_t" => {
+            VoxelType::U16
+        }
+        "int" | "signed int" | "int32" | "int32_t" => VoxelType::I32,
+        "uint" | "unsigned int" | "uint32" | "uint32_t" => VoxelType::U32,
+        "float" => VoxelType::F32,
+        "double" => VoxelType::F64,
+        _ => return None,
+    };
+    Some(t)
+}
+
+/// The NRRD spelling we write for a voxel type.
+pub fn type_name(t: VoxelType) -> &'static str {
+    match t {
+        VoxelType::U8 => "uint8",
+        VoxelType::I8 => "int8",
+        VoxelType::U16 => "uint16",
+        VoxelType::I16 => "int16",
+        VoxelType::U32 => "uint32",
+        VoxelType::I32 => "int32",
+        VoxelType::F32 => "float",
+        VoxelType::F64 => "double",
+    }
+}
+
+fn field_err(path: &Path, field: &str, msg: impl std::fmt::Display) -> FormatError {
+    FormatError::invalid(path, format!("NRRD field \"{field}\": {msg}"))
+}
+
+fn parse_num<T: std::str::FromStr>(path: &Path, field: &str, s: &str) -> Result<T, FormatError> {
+    s.trim()
+        .parse::<T>()
+        .map_err(|_| field_err(path, field, format!("{:?} is not a valid number", s.trim())))
+}
+
+fn parse_list<T: std::str::FromStr>(
+    path: &Path,
+    field: &str,
+    s: &str,
+    n: usize,
+) -> Result<Vec<T>, FormatError> {
+    let v: Vec<&str> = s.split_whitespace().collect();
+    if v.len() != n {
+        return Err(field_err(
+            path,
+            field,
+            format!(
+                "expected {n} values (one per axis), found {}: {s:?}",
+                v.len()
+            ),
+        ));
+    }
+    v.iter().map(|t| parse_num(path, field, t)).collect()
+}
+
+/// Parses `(1,0,0)` vectors and `none` entries.
+fn parse_vectors(path: &Path, field: &str, s: &str) -> Result<Vec<Option<Vec<f64>>>, FormatError> {
+    let mut out = Vec::new();
+    let mut rest = s.trim();
+    while !rest.is_empty() {
+        if let Some(r) = rest.strip_prefix('(') {
+            let end = r
+                .find(')')
+                .ok_or_else(|| field_err(path, field, format!("unclosed '(' in {s:?}")))?;
+            let comps: Result<Vec<f64>, _> = r[..end]
+                .split(',')
+                .map(|c| parse_num::<f64>(path, field, c))
+                .collect();
+            let comps = comps?;
+            if comps.iter().any(|c| !c.is_finite()) {
+                return Err(field_err(
+                    path,
+                    field,
+                    format!("non-finite component in {s:?}"),
+                ));
+            }
+            out.push(Some(comps));
+            rest = r[end + 1..].trim_start();
+        } else if rest.len() >= 4 && rest[..4].eq_ignore_ascii_case("none") {
+            out.push(None);
+            rest = rest[4..].trim_start();
+        } else {
+            return Err(field_err(
+                path,
+                field,
+                format!("expected vectors like (1,0,0) or none, found {rest:?}"),
+            ));
+        }
+    }
+    Ok(out)
+}
+
+/// Reads and parses the header of an NRRD file.
+pub fn read_header(path: &Path) -> Result<NrrdHeader, FormatError> {
+    let f = File::open(path).map_err(|e| FormatError::io(path, e))?;
+    let mut r = BufReader::new(f);
+    parse_header(path, &mut r)
+}
+
+/// Parses an NRRD header from `r` (positioned at the magic), stopping after the blank line that
+/// ends an attached header, or at the end of a detached one.
+pub fn parse_header<R: BufRead>(path: &Path, r: &mut R) -> Result<NrrdHeader, FormatError> {
+    let mut consumed: u64 = 0;
+    let mut line = Vec::new();
+    let mut read_line = |line: &mut Vec<u8>, consumed: &mut u64| -> Result<bool, FormatError> {
+        line.clear();
+        let n = (&mut *r)
+            .take(MAX_HEADER_BYTES.saturating_sub(*consumed) + 1)
+            .read_until(b'\n', line)
+            .map_err(|e| FormatError::io(path, e))?;
+        *consumed += n as u64;
+        if *consumed > MAX_HEADER_BYTES {
+            return Err(FormatError::invalid(
+                path,
+                format!("NRRD header is longer than {MAX_HEADER_BYTES} bytes"),
+            ));
+        }
+        Ok(n > 0)
+    };
+    if !read_line(&mut line, &mut consumed)? {
+        return Err(FormatError::invalid(
+            path,
+            "empty file, expected an NRRD header (NRRD0001..NRRD0005)",
+        ));
+    }
+    let magic = String::from_utf8_lossy(&line).trim_end().to_string();
+    if !magic.starts_with("NRRD") {
+        return Err(FormatError::invalid(
+            path,
+            format!("not an NRRD file: expected magic NRRD000x, found {magic:?}"),
+        ));
+    }
+    let mut dimension: Option<usize> = None;
+    let mut sizes_s: Option<String> = None;
+    let mut type_s: Option<String> = None;
+    let mut encoding_s: Option<String> = None;
+    let mut endian_s: Option<String> = None;
+    let mut spacings_s: Option<String> = None;
+    let mut dirs_s: Option<String> = None;
+    let mut origin_s: Option<String> = None;
+    let mut kinds_s: Option<String> = None;
+    let mut byte_skip: i64 = 0;
+    let mut line_skip: u64 = 0;
+    let mut data_file: Option<String> = None;
+    loop {
+        if !read_line(&mut line, &mut consumed)? {
+            break; // end of a detached header
+        }
+        let text = std::str::from_utf8(&line).map_err(|_| {
+            FormatError::invalid(path, "NRRD header line is not valid text (UTF-8)")
+        })?;
+        let text = text.trim_end_matches(['\n', '\r']);
+        if text.is_empty() {
+            break; // attached data follows
+        }
+        if text.starts_with('#') || text.contains(":=") && !text.contains(": ") {
+            continue;
+        }
+        let Some((field, value)) = text.split_once(": ").or_else(|| text.split_once(':')) else {
+            return Err(FormatError::invalid(
+                path,
+                format!("NRRD header line {text:?} is not \"field: value\""),
+            ));
+        };
+        let field = field.trim().to_ascii_lowercase();
+        let value = value.trim().to_string();
+        match field.as_str() {
+            "dimension" => {
+                let d: usize = parse_num(path, "dimension", &value)?;
+                dimension = Some(d);
+            }
+            "sizes" => sizes_s = Some(value),
+            "type" => type_s = Some(value),
+            "encoding" => encoding_s = Some(value),
+            "endian" => endian_s = Some(value),
+            "spacings" => spacings_s = Some(value),
+            "space directions" => dirs_s = Some(value),
+            "space origin" => origin_s = Some(value),
+            "kinds" => kinds_s = Some(value),
+            "byte skip" | "byteskip" => byte_skip = parse_num(path, "byte skip", &value)?,
+            "line skip" | "lineskip" => line_skip = parse_num(path, "line skip", &value)?,
+            "data file" | "datafile" => data_file = Some(value),
+            _ => {}
+        }
+    }
+    let dimension = dimension.ok_or_else(|| field_err(path, "dimension", "missing (required)"))?;
+    if dimension != 3 && dimension != 4 {
+        return Err(field_err(
+            path,
+            "dimension",
+            format!("dimension {dimension} is not supported (need 3, or 4 with a time/list axis)"),
+        ));
+    }
+    let sizes_s = sizes_s.ok_or_else(|| field_err(path, "sizes", "missing (required)"))?;
+    let sizes: Vec<u64> = parse_list(path, "sizes", &sizes_s, dimension)?;
+    if sizes.contains(&0) {
+        return Err(field_err(
+            path,
+            "sizes",
+            format!("every size must be at least 1, found {sizes_s:?}"),
+        ));
+    }
+    let type_s = type_s.ok_or_else(|| field_err(path, "type", "missing (required)"))?;
+    let voxel_type = parse_type(&type_s).ok_or_else(|| {
+        field_err(
+            path,
+            "type",
+            format!("unknown or unsupported type {type_s:?} (supported: 8-, 16-, 32-bit integers, float, double)"),
+        )
+    })?;
+    let encoding_s = encoding_s.ok_or_else(|| field_err(path, "encoding", "missing (required)"))?;
+    let encoding = match encoding_s.to_ascii_lowercase().as_str() {
+        "raw" => NrrdEncoding::Raw,
+        "gzip" | "gz" => NrrdEncoding::Gzip,
+        other => {
+            return Err(field_err(
+                path,
+                "encoding",
+                format!("encoding {other:?} is not supported (supported: raw, gzip)"),
+            ));
+        }
+    };
+    let endian = match &endian_s {
+        Some(s) => Some(match s.to_ascii_lowercase().as_str() {
+            "little" => Endian::Little,
+            "big" => Endian::Big,
+            _ => {
+                return Err(field_err(
+                    path,
+                    "endian",
+                    format!("expected little or big, found {s:?}"),
+                ));
+            }
+        }),
+        None if voxel_type.size_bytes() > 1 => {
+            return Err(field_err(
+                path,
+                "endian",
+                format!("missing (required for type {type_s})"),
+            ));
+        }
+        None => None,
+    };
+    let spacings = match &spacings_s {
+        Some(s) => Some(parse_list::<f64>(path, "spacings", s, dimension)?),
+        None => None,
+    };
+    let space_directions = match &dirs_s {
+        Some(s) => {
+            let v = parse_vectors(path, "space directions", s)?;
+            if v.len() != dimension {
+                return Err(field_err(
+                    path,
+                    "space directions",
+                    format!(
+                        "expected {dimension} entries (one per axis), found {}",
+                        v.len()
+                    ),
+                ));
+            }
+            Some(v)
+        }
+        None => None,
+    };
+    let space_origin = match &origin_s {
+        Some(s) => match parse_vectors(path, "space origin", s)?.as_slice() {
+            [Some(v)] => Some(v.clone()),
+            _ => {
+                return Err(field_err(
+                    path,
+                    "space origin",
+                    format!("expected one vector like (0,0,0), found {s:?}"),
+                ));
+            }
+        },
+        None => None,
+    };
+    let kinds = match &kinds_s {
+        Some(s) => {
+            let v: Vec<String> = s
+                .split_whitespace()
+                .map(|k| k.to_ascii_lowercase())
+                .collect();
+            if v.len() != dimension {
+                return Err(field_err(
+                    path,
+                    "kinds",
+                    format!("expected {dimension} entries, found {}", v.len()),
+                ));
+            }
+            Some(v)
+        }
+        None => None,
+    };
+    if byte_skip < -1 {
+        return Err(field_err(
+            path,
+            "byte skip",
+            format!("must be -1 or more, found {byte_skip}"),
+        ));
+    }
+    if byte_skip == -1 && encoding != NrrdEncoding::Raw {
+        return Err(field_err(
+            path,
+            "byte skip",
+            "-1 is only valid with raw encoding",
+        ));
+    }
+    if let Some(df) = &data_file
+        && (df.starts_with("LIST") || df.contains('%'))
+    {
+        return Err(field_err(
+            path,
+            "data file",
+            format!("multi-file data ({df:?}) is not supported"),
+        ));
+    }
+    Ok(NrrdHeader {
+        dimension,
+        sizes,
+        voxel_type,
+        encoding,
+        endian,
+        spacings,
+        space_directions,
+        space_origin,
+        kinds,
+        byte_skip,
+        line_skip,
+        data_file,
+        header_bytes: consumed,
+    })
+}
+
+/// Where the time / list axis of a 4D file is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TimeAxis {
+    None,
+    First,
+    Last,
+}
+
+fn kind_is_spatial(k: &str) -> Option<bool> {
+    match k {
+        "domain" | "space" => Some(true),
+        "???" | "none" | "" => None,
+        _ => Some(false),
+    }
+}
+
+fn time_axis(path: &Path, h: &NrrdHeader) -> Result<TimeAxis, FormatError> {
+    if h.dimension == 3 {
+        return Ok(TimeAxis::None);
+    }
+    if let Some(k) = &h.kinds {
+        let ns: Vec<bool> = k
+            .iter()
+            .map(|k| kind_is_spatial(k) == Some(false))
+            .collect();
+        if ns[1] || ns[2] {
+            return Err(field_err(
+                path,
+                "kinds",
+                format!("the time/list axis must be the first or last, found {k:?}"),
+            ));
+        }
+        match (ns[0], ns[3]) {
+            (true, true) => {
+                return Err(field_err(
+                    path,
+                    "kinds",
+                    format!("only one non-spatial axis is supported, found {k:?}"),
+                ));
+            }
+            (true, false) => return Ok(TimeAxis::First),
+            (false, true) => return Ok(TimeAxis::Last),
+            (false, false) => {}
+        }
+    }
+    if let Some(d) = &h.space_directions {
+        match (d[0].is_none(), d[3].is_none()) {
+            (true, false) => return Ok(TimeAxis::First),
+            (false, true) => return Ok(TimeAxis::Last),
+            _ => {}
+        }
+    }
+    Ok(TimeAxis::Last)
+}
+
+/// Where and how the samples of a file are read; can be opened again (for interleaved time).
+#[derive(Debug, Clone)]
+struct DataPlan {
+    data_path: PathBuf,
+    /// Byte offset in the data file where the raw samples / the gzip stream start.
+    offset: u64,
+    encoding: NrrdEncoding,
+    /// Decompressed bytes to skip (gzip only).
+    skip_decoded: u64,
+    total: u64,
+    voxel_type: VoxelType,
+    endian: Endian,
+    need: String,
+}
+
+impl DataPlan {
+    fn open_stream(&self) -> Result<SampleStream, FormatError> {
+        let p = &self.data_path;
+        let mut f = File::open(p).map_err(|e| FormatError::io(p, e))?;
+        f.seek(SeekFrom::Start(self.offset))
+            .map_err(|e| FormatError::io(p, e))?;
+        match self.encoding {
+            NrrdEncoding::Raw => Ok(SampleStream::new(
+                p,
+                Box::new(f),
+                StreamKind::Plain,
+                self.voxel_type,
+                self.endian,
+                self.total,
+                self.need.clone(),
+            )),
+            NrrdEncoding::Gzip => {
+                let mut r = BufReader::with_capacity(READ_BUFFER_BYTES, f);
+                check_gzip_magic(p, &mut r)?;
+                let mut s = SampleStream::new(
+                    p,
+                    gzip_source(r),
+                    StreamKind::Gzip,
+                    self.voxel_type,
+                    self.endian,
+                    self.total,
+                    self.need.clone(),
+                );
+                s.skip(self.skip_decoded)?;
+                Ok(s)
+            }
+        }
+    }
+}
+
+/// Counts the bytes of `lines` newline-terminated lines starting at `offset`.
+fn skip_lines(path: &Path, offset: u64, lines: u64) -> Result<u64, FormatError> {
+    if lines == 0 {
+        return Ok(offset);
+    }
+    let mut f = File::open(path).map_err(|e| FormatError::io(path, e))?;
+    f.seek(SeekFrom::Start(offset))
+        .map_err(|e| FormatError::io(path, e))?;
+    let mut r = BufReader::new(f);
+    let mut pos = offset;
+    let mut buf = Vec::new();
+    for i in 0..lines {
+        buf.clear();
+        let n = r
+            .read_until(b'\n', &mut buf)
+            .map_err(|e| FormatError::io(path, e))?;
+        if n == 0 || buf.last() != Some(&b'\n') {
+            return Err(field_err(
+                path,
+                "line skip",
+                format!("file ends after {i} of the {lines} lines to skip"),
+            ));
+        }
+        pos += n as u64;
+    }
+    Ok(pos)
+}
+
+/// Opens an NRRD file (`.nrrd` attached or `.nhdr` detached).
+pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, FormatError> {
+    let h = read_header(path)?;
+    let taxis = time_axis(path, &h)?;
+    let (spatial, t_idx): ([usize; 3], Option<usize>) = match taxis {
+        TimeAxis::None => ([0, 1, 2], None),
+        TimeAxis::First => ([1, 2, 3], Some(0)),
+        TimeAxis::Last => ([0, 1, 2], Some(3)),
+    };
+    let dims = Dims::new(
+        h.sizes[spatial[0]],
+        h.sizes[spatial[1]],
+        h.sizes[spatial[2]],
+    );
+    let steps = t_idx.map_or(1, |i| h.sizes[i]);
+    let vt = h.voxel_type;
+    let total = crate::raw::checked_data_bytes(dims, vt, steps)
+        .ok_or_else(|| field_err(path, "sizes", format!("{:?} is too large", h.sizes)))?;
+    if dims.checked_voxels().is_none_or(|v| v > 1 << 48) {
+        return Err(field_err(
+            path,
+            "sizes",
+            format!("{:?} is too large", h.sizes),
+        ));
+    }
+
+    // Spacing: direction norms, else spacings, else the caller's, else 1.
+    let mut sp = opts.spacing.unwrap_or_default().to_array();
+    for (out, &ax) in sp.iter_mut().zip(spatial.iter()) {
+        let from_dirs = h
+            .space_directions
+            .as_ref()
+            .and_then(|d| d[ax].as_ref())
+            .map(|v| v.iter().map(|c| c * c).sum::<f64>().sqrt());
+        let from_spacings = h.spacings.as_ref().map(|s| s[ax].abs());
+        if let Some(v) = from_dirs
+            .or(from_spacings)
+            .filter(|v| v.is_finite() && *v > 0.0)
+        {
+            *out = v;
+        }
+    }
+    let spacing = Spacing::from_array(sp);
+    if !spacing.is_valid() {
+        return Err(field_err(
+            path,
+            "spacings",
+            format!("spacing {spacing} is not positive and finite"),
+        ));
+    }
+    let time_step_seconds = opts.time_step_seconds.or_else(|| {
+        let i = t_idx?;
+        h.spacings
+            .as_ref()
+            .map(|s| s[i])
+            .filter(|v| v.is_finite() && *v > 0.0)
+    });
+
+    // The data file and where the samples start.
+    let (data_path, start) = match &h.data_file {
+        Some(df) => {
+            let p = Path::new(df);
+            let p = if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                path.parent().map_or_else(|| p.to_path_buf(), |d| d.join(p))
+            };
+            (p, 0)
+        }
+        None => (path.to_path_buf(), h.header_bytes),
+    };
+    let after_lines = skip_lines(&data_path, start, h.line_skip)?;
+    let data_len = std::fs::metadata(&data_path)
+        .map_err(|e| FormatError::io(&data_path, e))?
+        .len();
+    let need = describe_data(dims, vt, steps);
+    let endian = h.endian.unwrap_or(Endian::Little);
+    let (offset, skip_decoded) = match h.encoding {
+        NrrdEncoding::Raw => {
+            let off = if h.byte_skip == -1 {
+                if data_len < after_lines.saturating_add(total) {
+                    return Err(FormatError::invalid(
+                        &data_path,
+                        format!(
+                            "file has {data_len} bytes, {need} need {total} after the {after_lines}-byte header"
+                        ),
+                    ));
+                }
+                data_len - total
+            } else {
+                after_lines + h.byte_skip as u64
+            };
+            check_plain_size(&data_path, data_len, off, total, &need)?;
+            (off, 0)
+        }
+        NrrdEncoding::Gzip => (after_lines, h.byte_skip.max(0) as u64),
+    };
+    let plan = DataPlan {
+        data_path: data_path.clone(),
+        offset,
+        encoding: h.encoding,
+        skip_decoded,
+        total,
+        voxel_type: vt,
+        endian,
+        need,
+    };
+    let enc = match h.encoding {
+        NrrdEncoding::Raw => "raw",
+        NrrdEncoding::Gzip => "gzip",
+    };
+    let header = VolumeHeader {
+        dims,
+        voxel_type: vt,
+        spacing,
+        time_steps: steps,
+        time_step_seconds,
+        source: format!(
+            "{} (NRRD {enc} {vt}{})",
+            path.display(),
+            if h.data_file.is_some() {
+                ", detached"
+            } else {
+                ""
+            }
+        ),
+    };
+    let stream = plan.open_stream()?;
+    if taxis == TimeAxis::First && steps > 1 {
+        Ok(Box::new(InterleavedReader {
+            header,
+            plan,
+            stream,
+            steps,
+            step: 0,
+            z: 0,
+            scratch: Vec::new(),
+        }))
+    } else {
+        Ok(Box::new(StreamReader::new(header, stream)))
+    }
+}
+
+/// Reads a 4D file whose first (fastest) axis is time: each z-slice of the file holds all time
+/// steps of each voxel, so time step `t` is gathered from every `steps`-th sample, and the data
+/// is streamed once per time step.
+struct InterleavedReader {
+    header: VolumeHeader,
+    plan: DataPlan,
+    stream: SampleStream,
+    steps: u64,
+    step: u64,
+    z: u64,
+    scratch: Vec<u8>,
+}
+
+impl VolumeReader for InterleavedReader {
+    fn header(&self) -> &VolumeHeader {
+        &self.header
+    }
+
+    fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        check_whole_slices(&self.header, out.len())?;
+        let sb = self.header.slice_bytes();
+        let es = self.header.voxel_type.size_bytes();
+        let t = self.steps as usize;
+        for slice in out.chunks_exact_mut(sb) {
+            if self.step >= self.steps {
+                return Err(FormatError::Usage(format!(
+                    "{}: read past the last time step",
+                    self.header.source
+                )));
+            }
+            if self.z == self.header.dims.z {
+                self.z = 0;
+                self.step += 1;
+                if self.step >= self.steps {
+                    return Err(FormatError::Usage(format!(
+                        "{}: read past the last time step",
+                        self.header.source
+                    )));
+                }
+                self.stream = self.plan.open_stream()?;
+            }
+            self.scratch.resize(sb * t, 0);
+            self.stream.read(&mut self.scratch)?;
+            let k = self.step as usize * es;
+            for (dst, src) in slice
+                .chunks_exact_mut(es)
+                .zip(self.scratch.chunks_exact(es * t))
+            {
+                dst.copy_from_slice(&src[k..k + es]);
+            }
+            self.z += 1;
+        }
+        Ok(())
+    }
+}
+
+/// The header text Voltile writes for `header` (ends with the line before the blank line).
+pub fn header_text(
+    header: &VolumeHeader,
+    endian: Endian,
+    encoding: NrrdEncoding,
+    data_file: Option<&str>,
+) -> String {
+    let d = header.dims;
+    let s = header.spacing;
+    let mut t = String::from("NRRD0004\n# written by Voltile\n");
+    t += &format!("type: {}\n", type_name(header.voxel_type));
+    if header.time_steps > 1 {
+        let ts = header
+            .time_step_seconds
+            .map_or("nan".to_string(), |v| v.to_string());
+        t += "dimension: 4\n";
+        t += &format!("sizes: {} {} {} {}\n", d.x, d.y, d.z, header.time_steps);
+        t += &format!("spacings: {} {} {} {ts}\n", s.x, s.y, s.z);
+        t += "kinds: domain domain domain time\n";
+    } else {
+        t += "dimension: 3\n";
+        t += &format!("sizes: {} {} {}\n", d.x, d.y, d.z);
+        t += &format!("spacings: {} {} {}\n", s.x, s.y, s.z);
+        t += "kinds: domain domain domain\n";
+    }
+    if header.voxel_type.size_bytes() > 1 {
+        t += &format!("endian: {}\n", endian_name(endian));
+    }
+    t += match encoding {
+        NrrdEncoding::Raw => "encoding: raw\n",
+        NrrdEncoding::Gzip => "encoding: gzip\n",
+    };
+    if let Some(df) = data_file {
+        t += &format!("data file: {df}\n");
+    }
+    t
+}
+
+/// Creates an NRRD writer: attached (`x.nrrd`: header, blank line, data) or detached (`x.nhdr`
+/// plus `x.raw` / `x.raw.gz`, both published on finish).
+pub fn create(
+    path: &Path,
+    header: &VolumeHeader,
+    endian: Endian,
+    encoding: NrrdEncoding,
+    detached: bool,
+) -> Result<Box<dyn VolumeWriter>, FormatError> {
+    let enc = match encoding {
+        NrrdEncoding::Raw => Encoding::Plain,
+        NrrdEncoding::Gzip => Encoding::Gzip,
+    };
+    if detached {
+        let stem = path
+            .file_stem()
+            .ok_or_else(|| FormatError::Usage(format!("{}: not a file path", path.display())))?
+            .to_string_lossy()
+            .to_string();
+        let data_name = match encoding {
+            NrrdEncoding::Raw => format!("{stem}.raw"),
+            NrrdEncoding::Gzip => format!("{stem}.raw.gz"),
+        };
+        let data_path = path.with_file_name(&data_name);
+        let text = header_text(header, endian, encoding, Some(&data_name));
+        let w = StreamWriter::create(
+            &data_path,
+            header,
+            endian,
+            enc,
+            &[],
+            vec![(path.to_path_buf(), text.into_bytes())],
+        )?;
+        Ok(Box::new(w))
+    } else {
+        let mut text = header_text(header, endian, encoding, None);
+        text.push('\n');
+        let w = StreamWriter::create(path, header, endian, enc, text.as_bytes(), Vec::new())?;
+        Ok(Box::new(w))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_spellings() {
+        for (s, t) in [
+            ("unsigned char", VoxelType::U8),
+            ("signed char", VoxelType::I8),
+            ("short int", VoxelType::I16),
+            ("unsigned short int", VoxelType::U16),
+            ("uint", VoxelType::U32),
+            ("int32_t", VoxelType::I32),
+            ("float", VoxelType::F32),
+            ("double", VoxelType::F64),
+        ] {
+            assert_eq!(parse_type(s), Some(t), "{s}");
+        }
+        assert_eq!(parse_type("int64"), None);
+        assert_eq!(parse_type("block"), None);
+        for t in VoxelType::ALL {
+            assert_eq!(parse_type(type_name(t)), Some(t));
+        }
+    }
+
+    #[test]
+    fn vectors() {
+        let p = Path::new("x.nrrd");
+        let v = parse_vectors(p, "space directions", "none (1, 0,0) (0,2,0)  (0,0,3.5)").unwrap();
+        assert_eq!(v.len(), 4);
+        assert!(v[0].is_none());
+        assert_eq!(v[3], Some(vec![0.0, 0.0, 3.5]));
+        assert!(parse_vectors(p, "space directions", "(1,0,0").is_err());
+        assert!(parse_vectors(p, "space directions", "(1,a,0)").is_err());
+    }
+}
