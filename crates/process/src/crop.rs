@@ -1,0 +1,49 @@
+//! Crop: copy an axis-aligned box out of a volume, one contiguous row copy (`memcpy`) per row,
+//! z-slices in parallel.
+
+use crate::{ProcessError, Result};
+use rayon::prelude::*;
+use voltile_core::{Region, Volume, Voxel};
+
+/// Copies `region` out of `vol` into a new volume. The region must be non-empty and inside.
+pub fn crop<T: Voxel>(vol: &Volume<T>, region: &Region) -> Result<Volume<T>> {
+    region.check_within(vol.dims())?;
+    let rd = region.dims();
+    let mut out = vec![T::default(); rd.voxels() as usize];
+    crop_into(vol, region, &mut out)?;
+    Ok(Volume::from_vec(rd, out)?)
+}
+
+/// Copies `region` out of `vol` into `out`, which must hold exactly `region.voxels()` samples
+/// (z, y, x order). Lets a caller reuse one buffer for many crops.
+pub fn crop_into<T: Voxel>(vol: &Volume<T>, region: &Region, out: &mut [T]) -> Result<()> {
+    region.check_within(vol.dims())?;
+    let rd = region.dims();
+    if out.len() as u64 != rd.voxels() {
+        return Err(ProcessError::BadParameter(format!(
+            "crop into a buffer of {} samples, region {region} needs {}",
+            out.len(),
+            rd.voxels()
+        )));
+    }
+    let d = vol.dims();
+    let src = vol.data();
+    let row = rd.x as usize;
+    let slice = row * rd.y as usize;
+    let copy_slice = |(k, dst): (usize, &mut [T])| {
+        let z = region.min[2] + k as u64;
+        for (j, dst_row) in dst.chunks_exact_mut(row).enumerate() {
+            let start = d.index(region.min[0], region.min[1] + j as u64, z);
+            dst_row.copy_from_slice(&src[start..start + row]);
+        }
+    };
+    // Small crops are not worth waking the thread pool for.
+    if out.len() * size_of::<T>() < (1 << 20) {
+        out.chunks_exact_mut(slice).enumerate().for_each(copy_slice);
+    } else {
+        out.par_chunks_exact_mut(slice)
+            .enumerate()
+            .for_each(copy_slice);
+    }
+    Ok(())
+}

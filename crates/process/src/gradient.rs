@@ -1,0 +1,257 @@
+//! Gradients by central differences, one-sided at the borders, in physical units (the voxel
+//! spacing divides each difference), computed on the fly.
+//!
+//! A [`GradientField`] never stores a 3-component gradient volume: it produces the gradient of
+//! one row (into caller scratch) or of one voxel on demand, so the fused 2D histogram, the
+//! isosurface normals and [`gradient_magnitude`] all share the same arithmetic. A field can view a
+//! whole volume or a z-window (slab) of a taller one, so the same code serves slab-by-slab work.
+//!
+//! For voxel `x` on an axis of `n` voxels and spacing `s`: `(v[x+1] − v[x−1]) / 2s` inside,
+//! `(v[1] − v[0]) / s` and `(v[n−1] − v[n−2]) / s` at the ends, and `0` when `n = 1`.
+
+use crate::{ProcessError, Result};
+use rayon::prelude::*;
+use voltile_core::{Dims, Spacing, Volume, Voxel, VoxelType};
+
+/// Difference of two samples as f32 (computed in f64 for types f32 cannot hold exactly).
+#[inline(always)]
+fn diff<T: Voxel>(a: T, b: T) -> f32 {
+    if matches!(T::TYPE, VoxelType::F64 | VoxelType::I32 | VoxelType::U32) {
+        (a.to_f64() - b.to_f64()) as f32
+    } else {
+        a.to_f64() as f32 - b.to_f64() as f32
+    }
+}
+
+/// Neighbour indices and factor along one axis at index `i` of `n`.
+#[inline(always)]
+fn neighbours(i: u64, n: u64, spacing: f64) -> (u64, u64, f32) {
+    if n < 2 {
+        return (i, i, 0.0);
+    }
+    let lo = i.saturating_sub(1);
+    let hi = (i + 1).min(n - 1);
+    (lo, hi, (1.0 / ((hi - lo) as f64 * spacing)) as f32)
+}
+
+/// Scratch for one row of gradient components.
+#[derive(Debug, Clone, Default)]
+pub struct GradRow {
+    pub gx: Vec<f32>,
+    pub gy: Vec<f32>,
+    pub gz: Vec<f32>,
+}
+
+impl GradRow {
+    pub fn new(nx: usize) -> Self {
+        GradRow {
+            gx: vec![0.0; nx],
+            gy: vec![0.0; nx],
+            gz: vec![0.0; nx],
+        }
+    }
+}
+
+/// A view of samples (a whole volume, or slices `z0..z0 + n` of a volume `total_z` tall) that
+/// yields gradients on demand.
+#[derive(Debug, Clone, Copy)]
+pub struct GradientField<'a, T: Voxel> {
+    data: &'a [T],
+    nx: usize,
+    ny: usize,
+    /// Global z of the first slice in `data`.
+    z0: u64,
+    /// Slices present in `data`.
+    nz_local: u64,
+    /// Slices in the whole volume (sets the borders).
+    total_z: u64,
+    spacing: Spacing,
+}
+
+impl<'a, T: Voxel> GradientField<'a, T> {
+    /// A field over a whole volume.
+    pub fn new(vol: &'a Volume<T>, spacing: Spacing) -> Result<Self> {
+        let d = vol.dims();
+        Self::window(vol.data(), d, 0, d.z, spacing)
+    }
+
+    /// A field over slices `z0 .. z0 + n` of a volume `total_z` slices tall; `data` holds those
+    /// `n` slices of `dims.x × dims.y` (the `dims.z` given is ignored except through `data.len()`).
+    /// Gradients may be asked only where the neighbours in z are inside the window.
+    pub fn window(
+        data: &'a [T],
+        dims: Dims,
+        z0: u64,
+        total_z: u64,
+        spacing: Spacing,
+    ) -> Result<Self> {
+        if !spacing.is_valid() {
+            return Err(ProcessError::BadParameter(format!(
+                "spacing {spacing} must be positive and finite"
+            )));
+        }
+        let slice = dims.slice_voxels() as usize;
+        if slice == 0 || data.len() % slice != 0 {
+            return Err(ProcessError::BadSlab(format!(
+                "{} samples are not whole {}×{} slices",
+                data.len(),
+                dims.x,
+                dims.y
+            )));
+        }
+        let nz_local = (data.len() / slice) as u64;
+        if z0 + nz_local > total_z {
+            return Err(ProcessError::BadSlab(format!(
+                "slices {z0}..{} run past the volume's {total_z} slices",
+                z0 + nz_local
+            )));
+        }
+        Ok(GradientField {
+            data,
+            nx: dims.x as usize,
+            ny: dims.y as usize,
+            z0,
+            nz_local,
+            total_z,
+            spacing,
+        })
+    }
+
+    pub fn nx(&self) -> usize {
+        self.nx
+    }
+    pub fn ny(&self) -> usize {
+        self.ny
+    }
+    /// Global z range of the slices held.
+    pub fn z_range(&self) -> std::ops::Range<u64> {
+        self.z0..self.z0 + self.nz_local
+    }
+    pub fn total_z(&self) -> u64 {
+        self.total_z
+    }
+
+    /// One row of samples (global z).
+    #[inline(always)]
+    pub fn row(&self, y: usize, z: u64) -> &'a [T] {
+        let start = ((z - self.z0) as usize * self.ny + y) * self.nx;
+        &self.data[start..start + self.nx]
+    }
+
+    /// The sample at (x, y, global z).
+    #[inline(always)]
+    pub fn value(&self, x: usize, y: usize, z: u64) -> T {
+        self.data[((z - self.z0) as usize * self.ny + y) * self.nx + x]
+    }
+
+    /// The gradient of row `y` of slice `z` (global), into `out` (each vector `nx` long).
+    pub fn grad_row(&self, y: usize, z: u64, out: &mut GradRow) {
+        let nx = self.nx;
+        let (gx, gy, gz) = (&mut out.gx[..nx], &mut out.gy[..nx], &mut out.gz[..nx]);
+        let c = self.row(y, z);
+        // x
+        if nx >= 2 {
+            let fi = (0.5 / self.spacing.x) as f32;
+            let fb = (1.0 / self.spacing.x) as f32;
+            for ((g, &a), &b) in gx[1..nx - 1].iter_mut().zip(&c[2..]).zip(&c[..nx - 2]) {
+                *g = diff(a, b) * fi;
+            }
+            gx[0] = diff(c[1], c[0]) * fb;
+            gx[nx - 1] = diff(c[nx - 1], c[nx - 2]) * fb;
+        } else {
+            gx[0] = 0.0;
+        }
+        // y
+        let (ylo, yhi, fy) = neighbours(y as u64, self.ny as u64, self.spacing.y);
+        let (a, b) = (self.row(yhi as usize, z), self.row(ylo as usize, z));
+        for ((g, &p), &m) in gy.iter_mut().zip(a).zip(b) {
+            *g = diff(p, m) * fy;
+        }
+        // z
+        let (zlo, zhi, fz) = neighbours(z, self.total_z, self.spacing.z);
+        let (a, b) = (self.row(y, zhi), self.row(y, zlo));
+        for ((g, &p), &m) in gz.iter_mut().zip(a).zip(b) {
+            *g = diff(p, m) * fz;
+        }
+    }
+
+    /// The gradient at one voxel (global z).
+    #[inline]
+    pub fn grad_at(&self, x: usize, y: usize, z: u64) -> [f32; 3] {
+        let (xlo, xhi, fx) = neighbours(x as u64, self.nx as u64, self.spacing.x);
+        let (ylo, yhi, fy) = neighbours(y as u64, self.ny as u64, self.spacing.y);
+        let (zlo, zhi, fz) = neighbours(z, self.total_z, self.spacing.z);
+        [
+            diff(
+                self.value(xhi as usize, y, z),
+                self.value(xlo as usize, y, z),
+            ) * fx,
+            diff(
+                self.value(x, yhi as usize, z),
+                self.value(x, ylo as usize, z),
+            ) * fy,
+            diff(self.value(x, y, zhi), self.value(x, y, zlo)) * fz,
+        ]
+    }
+}
+
+/// |∇v| of one row, from a gradient row.
+#[inline(always)]
+pub(crate) fn magnitude_row(g: &GradRow, out: &mut [f32]) {
+    for (((o, &a), &b), &c) in out.iter_mut().zip(&g.gx).zip(&g.gy).zip(&g.gz) {
+        *o = (a * a + b * b + c * c).sqrt();
+    }
+}
+
+/// The gradient magnitude volume (f32, physical units), z-slices in parallel. Refuses a result
+/// larger than `limit_bytes` before allocating.
+pub fn gradient_magnitude<T: Voxel>(
+    vol: &Volume<T>,
+    spacing: Spacing,
+    limit_bytes: u64,
+) -> Result<Volume<f32>> {
+    let d = vol.dims();
+    crate::resample::check_result_size("gradient magnitude", d, VoxelType::F32, limit_bytes)?;
+    let field = GradientField::new(vol, spacing)?;
+    let nx = d.x as usize;
+    let mut out = vec![0f32; d.voxels() as usize];
+    out.par_chunks_mut(nx * d.y as usize)
+        .enumerate()
+        .for_each_init(
+            || GradRow::new(nx),
+            |g, (z, slice)| {
+                for (y, row) in slice.chunks_exact_mut(nx).enumerate() {
+                    field.grad_row(y, z as u64, g);
+                    magnitude_row(g, row);
+                }
+            },
+        );
+    Ok(Volume::from_vec(d, out)?)
+}
+
+/// The largest gradient magnitude (one parallel pass, nothing stored). Non-finite gradients
+/// (next to NaN / Inf samples) are ignored.
+pub fn max_gradient_magnitude<T: Voxel>(vol: &Volume<T>, spacing: Spacing) -> Result<f64> {
+    let d = vol.dims();
+    let field = GradientField::new(vol, spacing)?;
+    let nx = d.x as usize;
+    let m = (0..d.z)
+        .into_par_iter()
+        .map_init(
+            || (GradRow::new(nx), vec![0f32; nx]),
+            |(g, mag), z| {
+                let mut m = 0f32;
+                for y in 0..d.y as usize {
+                    field.grad_row(y, z, g);
+                    magnitude_row(g, mag);
+                    // `max` ignores NaN.
+                    m = mag
+                        .iter()
+                        .fold(m, |a, &b| if b.is_finite() { a.max(b) } else { a });
+                }
+                m
+            },
+        )
+        .reduce(|| 0f32, f32::max);
+    Ok(m as f64)
+}
