@@ -45,7 +45,11 @@ pub fn check_result_size(what: &str, dims: Dims, ty: VoxelType, limit_bytes: u64
             "{what}: target dims {dims} have a zero axis"
         )));
     }
-    let needed = dims.x as u128 * dims.y as u128 * dims.z as u128 * ty.size_bytes() as u128;
+    let needed = (dims.x as u128)
+        .checked_mul(dims.y as u128)
+        .and_then(|v| v.checked_mul(dims.z as u128))
+        .and_then(|v| v.checked_mul(ty.size_bytes() as u128))
+        .unwrap_or(u128::MAX);
     if needed > limit_bytes as u128 || needed > usize::MAX as u128 {
         return Err(ProcessError::TooLarge {
             what: what.to_string(),
