@@ -605,6 +605,17 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
         }
         None => (path.to_path_buf(), h.header_bytes),
     };
+    if h.data_file.is_some()
+        && let Err(e) = std::fs::metadata(&data_path)
+    {
+        return Err(FormatError::invalid(
+            path,
+            format!(
+                "cannot open the data file {} that the header names: {e}",
+                data_path.display()
+            ),
+        ));
+    }
     let after_lines = skip_lines(&data_path, start, h.line_skip)?;
     let data_len = std::fs::metadata(&data_path)
         .map_err(|e| FormatError::io(&data_path, e))?

@@ -343,7 +343,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
     if got < 8 || head[..8] != MAGIC {
         return Err(FormatError::invalid(
             path,
-            format!("not a Voltile RLE file: expected magic {MAGIC:?} in the first 8 bytes"),
+            "not a Voltile RLE file: expected the magic bytes \"VOLTRLE\\0\" at the start",
         ));
     }
     if got < HEADER_BYTES {
