@@ -299,7 +299,7 @@ const RICKER_F: f64 = 0.5;
 
 impl Field {
     fn new(spec: &SynthSpec) -> Field {
-        let mut rng = Rng(splitmix64(spec.seed ^ 0x5EED_0F_B10B5));
+        let mut rng = Rng(splitmix64(spec.seed ^ 0x05EE_D0FB_10B5));
         let mut blobs = Vec::new();
         let mut sines = Vec::new();
         let mut faults = Vec::new();
@@ -695,7 +695,7 @@ impl VolumeReader for SynthReader {
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
         let sb = self.header.slice_bytes();
-        if sb == 0 || out.len() % sb != 0 {
+        if sb == 0 || !out.len().is_multiple_of(sb) {
             return Err(FormatError::Usage(format!(
                 "{}: read of {} bytes is not a whole number of {sb}-byte slices",
                 self.header.source,
@@ -724,6 +724,7 @@ impl VolumeReader for SynthReader {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

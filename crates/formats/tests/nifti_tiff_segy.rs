@@ -1,5 +1,6 @@
 //! NIfTI-1, TIFF stack and SEG-Y readers, against files built byte by byte (or with the tiff
 //! crate's encoder) in the test.
+#![allow(clippy::unwrap_used)]
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -347,4 +348,324 @@ fn nifti_bad_files_are_clear_errors() {
     let mut buf = vec![0u8; 64];
     r.read_slices(&mut buf).unwrap();
     assert!(r.read_slices(&mut buf[..16]).is_err());
+}
+
+// -----------------------------------------------------------------------------------------------
+// SEG-Y
+
+/// IBM float bits for `v`, by repeated division (an implementation independent of the reader's).
+fn to_ibm(v: f64) -> u32 {
+    if v == 0.0 {
+        return 0;
+    }
+    let sign = if v < 0.0 { 1u32 << 31 } else { 0 };
+    let mut a = v.abs();
+    let mut e = 64i32;
+    while a >= 1.0 {
+        a /= 16.0;
+        e += 1;
+    }
+    while a < 1.0 / 16.0 {
+        a *= 16.0;
+        e -= 1;
+    }
+    let mut frac = (a * (1u64 << 24) as f64).round() as u32;
+    if frac == 1 << 24 {
+        frac >>= 4;
+        e += 1;
+    }
+    sign | ((e as u32) << 24) | frac
+}
+
+/// Text to EBCDIC (letters, digits, brackets, colon; anything else becomes a space).
+fn to_ebcdic(s: &str) -> Vec<u8> {
+    s.bytes()
+        .map(|c| match c {
+            b'A'..=b'I' => 0xC1 + (c - b'A'),
+            b'J'..=b'R' => 0xD1 + (c - b'J'),
+            b'S'..=b'Z' => 0xE2 + (c - b'S'),
+            b'a'..=b'i' => 0x81 + (c - b'a'),
+            b'j'..=b'r' => 0x91 + (c - b'j'),
+            b's'..=b'z' => 0xA2 + (c - b's'),
+            b'0'..=b'9' => 0xF0 + (c - b'0'),
+            b'(' => 0x4D,
+            b')' => 0x5D,
+            b':' => 0x7A,
+            _ => 0x40,
+        })
+        .collect()
+}
+
+struct Trace {
+    il: i32,
+    xl: i32,
+    samples: Vec<f64>,
+    header_ns: u16,
+}
+
+struct SegyFile {
+    ebcdic: bool,
+    format: i16,
+    ns: u16,
+    interval_us: u16,
+    traces_per_ensemble: i16,
+    revision: u16,
+    ext: Vec<String>,
+    ext_count: i16,
+    traces: Vec<Trace>,
+}
+
+impl SegyFile {
+    fn new(format: i16, ns: u16) -> SegyFile {
+        SegyFile {
+            ebcdic: true,
+            format,
+            ns,
+            interval_us: 4000,
+            traces_per_ensemble: 0,
+            revision: 0x0100,
+            ext: Vec::new(),
+            ext_count: 0,
+            traces: Vec::new(),
+        }
+    }
+
+    fn text_block(&self, s: &str) -> Vec<u8> {
+        let mut t = format!("{s:<3200}");
+        t.truncate(3200);
+        if self.ebcdic {
+            to_ebcdic(&t)
+        } else {
+            t.into_bytes()
+        }
+    }
+
+    fn bytes(&self) -> Vec<u8> {
+        let mut f = self.text_block("C 1 CLIENT VOLTILE TEST SURVEY");
+        let mut bin = vec![0u8; 400];
+        bin[12..14].copy_from_slice(&self.traces_per_ensemble.to_be_bytes());
+        bin[16..18].copy_from_slice(&self.interval_us.to_be_bytes());
+        bin[20..22].copy_from_slice(&self.ns.to_be_bytes());
+        bin[24..26].copy_from_slice(&self.format.to_be_bytes());
+        bin[300..302].copy_from_slice(&self.revision.to_be_bytes());
+        bin[302..304].copy_from_slice(&1i16.to_be_bytes());
+        bin[304..306].copy_from_slice(&self.ext_count.to_be_bytes());
+        f.extend(bin);
+        for e in &self.ext {
+            f.extend(self.text_block(e));
+        }
+        for t in &self.traces {
+            let mut th = vec![0u8; 240];
+            th[114..116].copy_from_slice(&t.header_ns.to_be_bytes());
+            th[116..118].copy_from_slice(&self.interval_us.to_be_bytes());
+            th[188..192].copy_from_slice(&t.il.to_be_bytes());
+            th[192..196].copy_from_slice(&t.xl.to_be_bytes());
+            f.extend(th);
+            for &v in &t.samples {
+                match self.format {
+                    1 => f.extend(to_ibm(v).to_be_bytes()),
+                    2 => f.extend((v as i32).to_be_bytes()),
+                    3 => f.extend((v as i16).to_be_bytes()),
+                    5 => f.extend((v as f32).to_be_bytes()),
+                    8 => f.extend((v as i8).to_be_bytes()),
+                    _ => unreachable!(),
+                }
+            }
+        }
+        f
+    }
+
+    fn add(&mut self, il: i32, xl: i32, samples: Vec<f64>) {
+        let header_ns = self.ns;
+        self.traces.push(Trace {
+            il,
+            xl,
+            samples,
+            header_ns,
+        });
+    }
+}
+
+fn value(il: i32, xl: i32, s: usize) -> f64 {
+    il as f64 * 10.0 + xl as f64 - s as f64 * 0.5
+}
+
+/// A regular survey: inlines 100, 102, 104; crosslines 10..=13; inline-sorted.
+fn survey(format: i16, ns: u16) -> SegyFile {
+    let mut f = SegyFile::new(format, ns);
+    for il in [100, 102, 104] {
+        for xl in 10..=13 {
+            f.add(il, xl, (0..ns as usize).map(|s| value(il, xl, s)).collect());
+        }
+    }
+    f
+}
+
+#[test]
+fn ibm_float_exact_values() {
+    use voltile_formats::segy::ibm_to_f32;
+    assert_eq!(ibm_to_f32(0xC276_A000), -118.625);
+    assert_eq!(ibm_to_f32(0x4264_0000), 100.0);
+    for v in [1.0, -1.0, 0.5, 3.25, 1e-3, 123456.0, -0.15625, 1e20] {
+        let got = ibm_to_f32(to_ibm(v));
+        assert!((got as f64 - v).abs() <= v.abs() * 1e-6, "{v}: {got}");
+    }
+}
+
+#[test]
+fn segy_ibm_with_inline_crossline_headers() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = survey(1, 6);
+    let p = write(dir.path(), "ibm.sgy", &s.bytes());
+    let info = voltile_formats::segy::inspect(&p, &OpenOptions::default()).unwrap();
+    assert!(
+        info.text.starts_with("C 1 CLIENT VOLTILE"),
+        "{:?}",
+        &info.text[..40]
+    );
+    assert_eq!(info.inlines, Some((100, 104, 2)));
+    assert_eq!(info.crosslines, Some((10, 13, 1)));
+    let mut r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
+    let h = r.header().clone();
+    assert_eq!(h.dims, Dims::new(6, 4, 3));
+    assert_eq!(h.voxel_type, VoxelType::F32);
+    let v = as_f64(&read_all(r.as_mut(), 2), VoxelType::F32);
+    for (zi, il) in [100, 102, 104].into_iter().enumerate() {
+        for (yi, xl) in (10..=13).enumerate() {
+            for x in 0..6 {
+                assert_eq!(
+                    v[h.dims.index(x, yi as u64, zi as u64)],
+                    value(il, xl, x as usize)
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn segy_ieee_and_ints_in_trace_order() {
+    let dir = tempfile::tempdir().unwrap();
+    for format in [5, 2, 3, 8] {
+        let mut s = SegyFile::new(format, 4);
+        s.ebcdic = false;
+        s.traces_per_ensemble = 3;
+        for t in 0..6 {
+            s.add(0, 0, (0..4).map(|k| (t * 4 + k) as f64 - 7.0).collect());
+        }
+        let p = write(dir.path(), &format!("f{format}.segy"), &s.bytes());
+        let mut r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
+        assert_eq!(r.header().dims, Dims::new(4, 3, 2), "format {format}");
+        let v = as_f64(&read_all(r.as_mut(), 1), VoxelType::F32);
+        assert_eq!(
+            v,
+            (0..24).map(|i| i as f64 - 7.0).collect::<Vec<_>>(),
+            "format {format}"
+        );
+        // Dims from the options override: 6 traces as 1 × 6.
+        let o = OpenOptions {
+            dims: Some(Dims::new(4, 1, 6)),
+            ..Default::default()
+        };
+        let r = voltile_formats::segy::open(&p, &o).unwrap();
+        assert_eq!(r.header().dims, Dims::new(4, 1, 6));
+        let o = OpenOptions {
+            dims: Some(Dims::new(4, 4, 2)),
+            ..Default::default()
+        };
+        assert!(err_text(voltile_formats::segy::open(&p, &o)).contains("6 traces"));
+    }
+    // No traces-per-ensemble: one inline of all traces.
+    let mut s = SegyFile::new(5, 2);
+    for t in 0..5 {
+        s.add(0, 0, vec![t as f64, -(t as f64)]);
+    }
+    let p = write(dir.path(), "line.sgy", &s.bytes());
+    let r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(r.header().dims, Dims::new(2, 5, 1));
+}
+
+#[test]
+fn segy_irregular_survey_fills_missing_traces_with_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    // Crossline-sorted, with (102, 12) missing.
+    let mut s = SegyFile::new(5, 3);
+    for xl in 10..=13 {
+        for il in [100, 102, 104] {
+            if (il, xl) != (102, 12) {
+                s.add(il, xl, (0..3).map(|k| value(il, xl, k)).collect());
+            }
+        }
+    }
+    let p = write(dir.path(), "irr.sgy", &s.bytes());
+    let mut r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
+    let d = r.header().dims;
+    assert_eq!(d, Dims::new(3, 4, 3));
+    assert!(r.header().source.contains("1 missing"));
+    let v = as_f64(&read_all(r.as_mut(), 3), VoxelType::F32);
+    for (zi, il) in [100, 102, 104].into_iter().enumerate() {
+        for (yi, xl) in (10..=13).enumerate() {
+            for x in 0..3 {
+                let want = if (il, xl) == (102, 12) {
+                    0.0
+                } else {
+                    value(il, xl, x as usize)
+                };
+                assert_eq!(v[d.index(x, yi as u64, zi as u64)], want);
+            }
+        }
+    }
+}
+
+#[test]
+fn segy_extended_textual_headers() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = survey(5, 3);
+    s.ext = vec!["EXTRA ONE".into(), "EXTRA TWO".into()];
+    s.ext_count = 2;
+    let p = write(dir.path(), "ext.sgy", &s.bytes());
+    let info = voltile_formats::segy::inspect(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(info.data_start, 3600 + 6400);
+    assert_eq!(info.dims, Dims::new(3, 4, 3));
+    s.ext = vec!["EXTRA".into(), "((SEG: EndText))".into()];
+    s.ext_count = -1;
+    let p = write(dir.path(), "ext2.sgy", &s.bytes());
+    let mut r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
+    let v = as_f64(&read_all(r.as_mut(), 3), VoxelType::F32);
+    assert_eq!(v[0], value(100, 10, 0));
+    assert_eq!(*v.last().unwrap(), value(104, 13, 2));
+}
+
+#[test]
+fn segy_inconsistent_files_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = OpenOptions::default();
+    // File size not a whole number of traces.
+    let mut b = survey(1, 5).bytes();
+    b.truncate(b.len() - 3);
+    let p = write(dir.path(), "short.sgy", &b);
+    let e = err_text(voltile_formats::segy::open(&p, &o));
+    assert!(
+        e.contains("short.sgy") && e.contains("whole number of traces"),
+        "{e}"
+    );
+    // A trace header disagreeing with the binary header's sample count.
+    let mut s = survey(1, 5);
+    s.traces[1].header_ns = 7;
+    let p = write(dir.path(), "ns.sgy", &s.bytes());
+    let e = err_text(voltile_formats::segy::open(&p, &o));
+    assert!(e.contains("trace 2") && e.contains("7 samples"), "{e}");
+    // Unknown sample format.
+    let mut b = survey(1, 5).bytes();
+    b[3224..3226].copy_from_slice(&4i16.to_be_bytes());
+    let p = write(dir.path(), "fmt.sgy", &b);
+    assert!(err_text(voltile_formats::segy::open(&p, &o)).contains("format code"));
+    // Too short for the headers.
+    let p = write(dir.path(), "tiny.sgy", &[0u8; 1000]);
+    assert!(err_text(voltile_formats::segy::open(&p, &o)).contains("3600"));
+    // Duplicate positions: headers are not trusted, trace order is used.
+    let mut s = survey(5, 2);
+    s.traces[3].xl = 10;
+    let p = write(dir.path(), "dup.sgy", &s.bytes());
+    let r = voltile_formats::segy::open(&p, &o).unwrap();
+    assert_eq!(r.header().dims, Dims::new(2, 12, 1));
 }

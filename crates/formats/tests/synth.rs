@@ -1,4 +1,5 @@
 //! Synthetic generators: determinism, analytic values, slab independence, every type.
+#![allow(clippy::unwrap_used)]
 
 use std::f64::consts::PI;
 use voltile_core::{Dims, Voxel, VoxelType, with_voxel_type};
