@@ -1,1 +1,38 @@
-//! The catalog of named datasets (see the foundation issue).
+//! `voltile-store` owns Voltile's data at rest: the catalog of named datasets and the chunked
+//! multi-resolution store behind it.
+//!
+//! A [`Store`] maps symbolic names to datasets under a root directory, one OME-Zarr (NGFF 0.5,
+//! Zarr v3, written with `zarrs`) multiscale image per dataset: `<root>/<name>.ome.zarr`, axes
+//! `t, z, y, x` (`t` only for time series), cubic chunks (64³ by default), zstd by default, optional
+//! sharding, and a 2×2×2-mean pyramid down to ≤ 64 voxels on the longest axis. Besides the
+//! standard `ome` attribute the group carries a `voltile` attribute: the [`DatasetInfo`]
+//! (statistics per level, a 256-bin histogram of level 0, provenance, chunking).
+//!
+//! - **Import** ([`Store::import`]) streams any [`voltile_formats::VolumeReader`] slab by slab in
+//!   one pass — chunks encoded in parallel, statistics, histogram and every pyramid level built on
+//!   the fly — into a hidden temporary directory that is published by rename. A failed or
+//!   interrupted import leaves nothing visible. Derived datasets (results of operations) are
+//!   stored through the same path from a `MemoryReader` or a [`Dataset::region_reader`].
+//! - **Read** ([`Dataset::read_region`]) decodes only the chunks a region touches, through one
+//!   bounded LRU chunk cache shared by all datasets of a store ([`Store::cache_stats`]).
+//! - **Foreign data** ([`open_foreign`]) reads level 0 of Zarr v3 arrays and OME-Zarr 0.5 / 0.4
+//!   images written by other tools.
+//!
+//! This crate depends on `voltile-core` and `voltile-formats` only; the renderer never sees it.
+
+mod cache;
+mod catalog;
+mod dataset;
+mod error;
+mod foreign;
+mod import;
+mod meta;
+mod options;
+
+pub use cache::CacheStats;
+pub use catalog::{DATASET_SUFFIX, DEFAULT_CACHE_BUDGET, Store};
+pub use dataset::Dataset;
+pub use error::StoreError;
+pub use foreign::open_foreign;
+pub use meta::{DatasetInfo, LevelInfo};
+pub use options::{Compression, ImportOptions, NoProgress, Progress, validate_name};

@@ -1,0 +1,208 @@
+//! The bounded, thread-safe chunk cache shared by every dataset of a [`crate::Store`].
+//!
+//! Entries are decoded chunks (native-endian bytes) in an `Arc`, keyed by dataset (its path plus
+//! the import's unique id, so a re-imported name never sees stale chunks), level, time step and
+//! chunk index. When the byte budget is exceeded the least-recently-used entries go. One mutex
+//! guards the map; it is taken once per chunk, never per voxel, and decoding happens outside it.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+/// Counters of a [`ChunkCache`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CacheStats {
+    pub hits: u64,
+    pub misses: u64,
+    /// Decoded bytes held now.
+    pub bytes: u64,
+    /// Chunks held now.
+    pub entries: u64,
+}
+
+/// Identifies one decoded chunk.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub(crate) struct ChunkKey {
+    pub dataset: Arc<str>,
+    pub level: u32,
+    pub t: u64,
+    /// Chunk index `[z, y, x]` (inner chunks when sharded).
+    pub chunk: [u64; 3],
+}
+
+/// A decoded chunk; `None` data means the chunk is absent on disk (all fill value).
+pub(crate) type ChunkData = Arc<Option<Vec<u8>>>;
+
+struct Entry {
+    data: ChunkData,
+    tick: u64,
+    bytes: u64,
+}
+
+struct Inner {
+    map: HashMap<ChunkKey, Entry>,
+    order: BTreeMap<u64, ChunkKey>,
+    tick: u64,
+    bytes: u64,
+    budget: u64,
+    hits: u64,
+    misses: u64,
+}
+
+/// Byte-budgeted LRU cache of decoded chunks.
+pub(crate) struct ChunkCache {
+    inner: Mutex<Inner>,
+}
+
+impl ChunkCache {
+    pub fn new(budget: u64) -> Self {
+        ChunkCache {
+            inner: Mutex::new(Inner {
+                map: HashMap::new(),
+                order: BTreeMap::new(),
+                tick: 0,
+                bytes: 0,
+                budget,
+                hits: 0,
+                misses: 0,
+            }),
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        // A panic while holding the lock leaves consistent data (every update is complete
+        // before anything can panic), so a poisoned lock is still usable.
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn set_budget(&self, budget: u64) {
+        let mut g = self.lock();
+        g.budget = budget;
+        g.evict();
+    }
+
+    pub fn get(&self, key: &ChunkKey) -> Option<ChunkData> {
+        let mut g = self.lock();
+        g.tick += 1;
+        let tick = g.tick;
+        let Some(e) = g.map.get_mut(key) else {
+            g.misses += 1;
+            return None;
+        };
+        let old = std::mem::replace(&mut e.tick, tick);
+        let data = e.data.clone();
+        g.order.remove(&old);
+        g.order.insert(tick, key.clone());
+        g.hits += 1;
+        Some(data)
+    }
+
+    /// Inserts a chunk (bytes counted as its decoded size; an absent chunk costs a little).
+    pub fn insert(&self, key: ChunkKey, data: ChunkData) {
+        let bytes = data.as_ref().as_ref().map_or(64, |v| v.len() as u64);
+        let mut g = self.lock();
+        if bytes > g.budget {
+            return;
+        }
+        g.tick += 1;
+        let tick = g.tick;
+        if let Some(old) = g.map.insert(key.clone(), Entry { data, tick, bytes }) {
+            g.order.remove(&old.tick);
+            g.bytes -= old.bytes;
+        }
+        g.order.insert(tick, key);
+        g.bytes += bytes;
+        g.evict();
+    }
+
+    pub fn stats(&self) -> CacheStats {
+        let g = self.lock();
+        CacheStats {
+            hits: g.hits,
+            misses: g.misses,
+            bytes: g.bytes,
+            entries: g.map.len() as u64,
+        }
+    }
+
+    /// Drops every entry and resets the counters.
+    pub fn clear(&self) {
+        let mut g = self.lock();
+        g.map.clear();
+        g.order.clear();
+        g.bytes = 0;
+        g.hits = 0;
+        g.misses = 0;
+    }
+
+    /// Drops the entries of the dataset at a path (after remove or overwrite).
+    pub fn evict_prefix(&self, path: &str) {
+        let mut g = self.lock();
+        let keys: Vec<(u64, ChunkKey)> = g
+            .map
+            .iter()
+            .filter(|(k, _)| {
+                k.dataset
+                    .strip_prefix(path)
+                    .is_some_and(|r| r.starts_with('#'))
+            })
+            .map(|(k, e)| (e.tick, k.clone()))
+            .collect();
+        for (tick, k) in keys {
+            if let Some(e) = g.map.remove(&k) {
+                g.bytes -= e.bytes;
+            }
+            g.order.remove(&tick);
+        }
+    }
+}
+
+impl Inner {
+    fn evict(&mut self) {
+        while self.bytes > self.budget {
+            let Some((_, key)) = self.order.pop_first() else {
+                break;
+            };
+            if let Some(e) = self.map.remove(&key) {
+                self.bytes -= e.bytes;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn key(i: u64) -> ChunkKey {
+        ChunkKey {
+            dataset: Arc::from("d#1"),
+            level: 0,
+            t: 0,
+            chunk: [0, 0, i],
+        }
+    }
+
+    #[test]
+    fn lru_eviction_by_bytes() {
+        let c = ChunkCache::new(300);
+        for i in 0..3 {
+            c.insert(key(i), Arc::new(Some(vec![0u8; 100])));
+        }
+        assert_eq!(c.stats().entries, 3);
+        // Touch 0 so that 1 is the least recently used.
+        assert!(c.get(&key(0)).is_some());
+        c.insert(key(3), Arc::new(Some(vec![0u8; 100])));
+        assert!(c.get(&key(1)).is_none());
+        assert!(c.get(&key(0)).is_some());
+        assert!(c.get(&key(2)).is_some());
+        assert!(c.get(&key(3)).is_some());
+        let s = c.stats();
+        assert_eq!((s.bytes, s.entries, s.hits, s.misses), (300, 3, 4, 1));
+        // Larger than the budget: not cached at all.
+        c.insert(key(9), Arc::new(Some(vec![0u8; 301])));
+        assert!(c.get(&key(9)).is_none());
+        c.evict_prefix("d");
+        assert_eq!(c.stats().entries, 0);
+        assert_eq!(c.stats().bytes, 0);
+    }
+}

@@ -1,0 +1,247 @@
+//! The catalog: symbolic names mapped to datasets under a root directory
+//! (`<root>/<name>.ome.zarr`), with atomic import (temporary hidden directory + rename),
+//! removal, listing, and the shared chunk cache.
+
+use crate::StoreError;
+use crate::cache::{CacheStats, ChunkCache};
+use crate::dataset::Dataset;
+use crate::import::write_dataset;
+use crate::meta::{DatasetInfo, read_attrs};
+use crate::options::{ImportOptions, Progress, validate_name};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use voltile_formats::VolumeReader;
+
+/// Suffix of a dataset directory.
+pub const DATASET_SUFFIX: &str = ".ome.zarr";
+const TMP_PREFIX: &str = ".tmp-";
+/// Default chunk-cache budget: 1 GiB.
+pub const DEFAULT_CACHE_BUDGET: u64 = 1 << 30;
+
+static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// A catalog of named datasets under one root directory.
+#[derive(Clone)]
+pub struct Store {
+    root: PathBuf,
+    cache: Arc<ChunkCache>,
+}
+
+impl std::fmt::Debug for Store {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Store").field("root", &self.root).finish()
+    }
+}
+
+/// Removes a temporary directory on drop unless disarmed (also on panic).
+struct TempGuard(Option<PathBuf>);
+
+impl Drop for TempGuard {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take()
+            && let Err(e) = std::fs::remove_dir_all(&p)
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            tracing::warn!(path = %p.display(), error = %e, "could not remove temporary directory");
+        }
+    }
+}
+
+impl Store {
+    /// Opens (creating if missing) a store root, removing temporary directories left by
+    /// imports whose process is gone.
+    pub fn open(root: &Path) -> Result<Store, StoreError> {
+        std::fs::create_dir_all(root).map_err(|e| StoreError::io(root, e))?;
+        let store = Store {
+            root: root.to_path_buf(),
+            cache: Arc::new(ChunkCache::new(DEFAULT_CACHE_BUDGET)),
+        };
+        store.remove_stale_temps()?;
+        Ok(store)
+    }
+
+    /// Sets the chunk-cache budget in bytes (shared by every dataset of this store).
+    pub fn with_cache_budget(self, bytes: u64) -> Store {
+        self.cache.set_budget(bytes);
+        self
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// Counters of the shared chunk cache.
+    pub fn cache_stats(&self) -> CacheStats {
+        self.cache.stats()
+    }
+
+    /// Empties the chunk cache and resets its counters.
+    pub fn clear_cache(&self) {
+        self.cache.clear();
+    }
+
+    /// Directory of a (validated) dataset name.
+    pub fn dataset_path(&self, name: &str) -> Result<PathBuf, StoreError> {
+        validate_name(name)?;
+        Ok(self.root.join(format!("{name}{DATASET_SUFFIX}")))
+    }
+
+    fn remove_stale_temps(&self) -> Result<(), StoreError> {
+        let rd = std::fs::read_dir(&self.root).map_err(|e| StoreError::io(&self.root, e))?;
+        for e in rd.flatten() {
+            let fname = e.file_name();
+            let Some(n) = fname.to_str() else { continue };
+            let Some(rest) = n.strip_prefix(TMP_PREFIX) else {
+                continue;
+            };
+            let mut parts = rest.rsplitn(3, '-');
+            let (_counter, pid) = (
+                parts.next(),
+                parts.next().and_then(|p| p.parse::<u32>().ok()),
+            );
+            let Some(pid) = pid else { continue };
+            if pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists() {
+                continue;
+            }
+            tracing::info!(path = %e.path().display(), "removing a stale temporary import directory");
+            std::fs::remove_dir_all(e.path()).map_err(|err| StoreError::io(e.path(), err))?;
+        }
+        Ok(())
+    }
+
+    fn temp_path(&self, name: &str) -> PathBuf {
+        let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+        self.root
+            .join(format!("{TMP_PREFIX}{name}-{}-{n}", std::process::id()))
+    }
+
+    /// Every dataset, sorted by name. Entries that are hidden, badly named or not readable
+    /// Voltile datasets are skipped (with a warning for the unreadable ones).
+    pub fn list(&self) -> Result<Vec<DatasetInfo>, StoreError> {
+        let rd = std::fs::read_dir(&self.root).map_err(|e| StoreError::io(&self.root, e))?;
+        let mut out = Vec::new();
+        for e in rd {
+            let e = e.map_err(|err| StoreError::io(&self.root, err))?;
+            let fname = e.file_name();
+            let Some(n) = fname.to_str() else { continue };
+            let Some(name) = n.strip_suffix(DATASET_SUFFIX) else {
+                continue;
+            };
+            if validate_name(name).is_err() {
+                continue;
+            }
+            match self.info(name) {
+                Ok(i) => out.push(i),
+                Err(err) => {
+                    tracing::warn!(dataset = name, error = %err, "skipping unreadable dataset")
+                }
+            }
+        }
+        out.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(out)
+    }
+
+    /// Metadata of one dataset.
+    pub fn info(&self, name: &str) -> Result<DatasetInfo, StoreError> {
+        Ok(self.load(name)?.0)
+    }
+
+    fn load(&self, name: &str) -> Result<(DatasetInfo, String, PathBuf), StoreError> {
+        let path = self.dataset_path(name)?;
+        if !path.join("zarr.json").is_file() {
+            return Err(StoreError::NotFound {
+                name: name.to_string(),
+            });
+        }
+        let a = read_attrs(&path)?;
+        let mut info = a.info;
+        info.name = name.to_string();
+        Ok((info, a.uid, path))
+    }
+
+    /// Opens a dataset for reading (cheap; shares the store's chunk cache).
+    pub fn dataset(&self, name: &str) -> Result<Dataset, StoreError> {
+        let (info, uid, path) = self.load(name)?;
+        Dataset::open(&path, info, &uid, self.cache.clone())
+    }
+
+    /// Imports a volume under `name`: streams it into a temporary hidden directory and publishes
+    /// it by rename. On any error nothing is left behind and the error names the dataset.
+    pub fn import(
+        &self,
+        name: &str,
+        reader: &mut dyn VolumeReader,
+        opts: &ImportOptions,
+        progress: &dyn Progress,
+    ) -> Result<DatasetInfo, StoreError> {
+        let path = self.dataset_path(name)?;
+        opts.validate()?;
+        if path.exists() && !opts.overwrite {
+            return Err(StoreError::Exists {
+                name: name.to_string(),
+            });
+        }
+        let tmp = self.temp_path(name);
+        let mut guard = TempGuard(Some(tmp.clone()));
+        let wrap = |e: StoreError| StoreError::Import {
+            name: name.to_string(),
+            source: Box::new(e),
+        };
+        let t0 = std::time::Instant::now();
+        let attrs = write_dataset(&tmp, name, reader, opts, progress).map_err(wrap)?;
+        // Publish.
+        let mut old_guard = TempGuard(None);
+        if path.exists() {
+            if !opts.overwrite {
+                return Err(StoreError::Exists {
+                    name: name.to_string(),
+                });
+            }
+            let old = self.temp_path(name);
+            std::fs::rename(&path, &old).map_err(|e| wrap(StoreError::io(&path, e)))?;
+            old_guard.0 = Some(old);
+        }
+        if let Err(e) = std::fs::rename(&tmp, &path) {
+            // Put the old dataset back if we moved it away.
+            if let Some(old) = old_guard.0.take() {
+                let _ = std::fs::rename(&old, &path);
+            }
+            if e.kind() == std::io::ErrorKind::DirectoryNotEmpty || path.exists() {
+                return Err(StoreError::Exists {
+                    name: name.to_string(),
+                });
+            }
+            return Err(wrap(StoreError::io(&path, e)));
+        }
+        guard.0 = None;
+        drop(old_guard);
+        if opts.overwrite {
+            self.cache.evict_prefix(&path.display().to_string());
+        }
+        let mut info = attrs.info;
+        info.name = name.to_string();
+        tracing::info!(
+            dataset = name,
+            bytes = info.size_on_disk_bytes,
+            seconds = t0.elapsed().as_secs_f64(),
+            "imported"
+        );
+        Ok(info)
+    }
+
+    /// Removes a dataset (renamed away first, so it disappears from `list` at once).
+    pub fn remove(&self, name: &str) -> Result<(), StoreError> {
+        let path = self.dataset_path(name)?;
+        if !path.exists() {
+            return Err(StoreError::NotFound {
+                name: name.to_string(),
+            });
+        }
+        let tmp = self.temp_path(name);
+        std::fs::rename(&path, &tmp).map_err(|e| StoreError::io(&path, e))?;
+        std::fs::remove_dir_all(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
+        self.cache.evict_prefix(&path.display().to_string());
+        Ok(())
+    }
+}

@@ -1,0 +1,449 @@
+//! Reading a stored dataset: [`Dataset`] hands out regions of any level and time step, decoded
+//! through the store's shared chunk cache, and streams regions as a [`VolumeReader`] (the source
+//! of exports and derived datasets).
+//!
+//! A region read works one chunk-row of z at a time: the chunks of the row are fetched (cache
+//! hit, or read + decoded) in parallel, then the output rows are copied straight out of the
+//! decoded chunks in parallel. Only chunks that intersect the region are touched.
+
+use crate::StoreError;
+use crate::cache::{CacheStats, ChunkCache, ChunkData, ChunkKey};
+use crate::import::FsArray;
+use crate::meta::{DatasetInfo, LevelLayout};
+use rayon::prelude::*;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use voltile_core::{AnyVolume, Region, Voxel, with_voxel_type};
+use voltile_formats::{FormatError, VolumeHeader, VolumeReader};
+use zarrs::array::{
+    Array, ArrayBytes, ArrayShardedExt, ArrayShardedReadableExt, ArrayShardedReadableExtCache,
+};
+use zarrs::filesystem::FilesystemStore;
+
+struct LevelReader {
+    layout: LevelLayout,
+    array: FsArray,
+    shard_cache: Option<ArrayShardedReadableExtCache>,
+}
+
+struct Inner {
+    info: DatasetInfo,
+    path: PathBuf,
+    key: Arc<str>,
+    levels: Vec<LevelReader>,
+    cache: Arc<ChunkCache>,
+}
+
+/// A handle on one stored dataset. Cheap to clone; shares the store's chunk cache.
+#[derive(Clone)]
+pub struct Dataset {
+    inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for Dataset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Dataset")
+            .field("name", &self.inner.info.name)
+            .field("path", &self.inner.path)
+            .finish()
+    }
+}
+
+impl Dataset {
+    pub(crate) fn open(
+        path: &Path,
+        info: DatasetInfo,
+        uid: &str,
+        cache: Arc<ChunkCache>,
+    ) -> Result<Dataset, StoreError> {
+        let storage = Arc::new(FilesystemStore::new(path).map_err(|e| StoreError::zarr(path, e))?);
+        let mut levels = Vec::with_capacity(info.levels.len());
+        for (i, li) in info.levels.iter().enumerate() {
+            let apath = path.join(i.to_string());
+            let array = Array::open(storage.clone(), &format!("/{i}"))
+                .map_err(|e| StoreError::zarr(&apath, e))?;
+            let sharded = ArrayShardedReadableExtCache::new(&array);
+            let is_sharded = sharded.array_is_sharded();
+            // The inner chunk shape and (if sharded) shard shape come from the array itself.
+            let nd = array.dimensionality();
+            let shape = array.shape().to_vec();
+            let expect = crate::import::storage_shape(
+                li.dims.to_array(),
+                info.has_time().then_some(info.time_steps),
+            );
+            if shape != expect || !(nd == 3 || nd == 4) {
+                return Err(StoreError::meta(
+                    &apath,
+                    format!("array shape {shape:?} does not match the dataset metadata {expect:?}"),
+                ));
+            }
+            let zero = vec![0u64; nd];
+            let write_shape: Vec<u64> = array
+                .chunk_shape(&zero)
+                .map_err(|e| StoreError::zarr(&apath, e))?
+                .iter()
+                .map(|v| v.get())
+                .collect();
+            let w = [
+                write_shape[nd - 1],
+                write_shape[nd - 2],
+                write_shape[nd - 3],
+            ];
+            let chunk = if is_sharded {
+                let inner = array.subchunk_shape().ok_or_else(|| {
+                    StoreError::meta(&apath, "sharded array without an inner chunk shape")
+                })?;
+                let v: Vec<u64> = inner.iter().map(|v| v.get()).collect();
+                [v[nd - 1], v[nd - 2], v[nd - 3]]
+            } else {
+                w
+            };
+            levels.push(LevelReader {
+                layout: LevelLayout {
+                    dims: li.dims,
+                    chunk,
+                    shard: is_sharded.then_some(w),
+                },
+                array,
+                shard_cache: is_sharded.then_some(sharded),
+            });
+        }
+        let key: Arc<str> = Arc::from(format!("{}#{uid}", path.display()));
+        Ok(Dataset {
+            inner: Arc::new(Inner {
+                info,
+                path: path.to_path_buf(),
+                key,
+                levels,
+                cache,
+            }),
+        })
+    }
+
+    pub fn info(&self) -> &DatasetInfo {
+        &self.inner.info
+    }
+
+    pub fn name(&self) -> &str {
+        &self.inner.info.name
+    }
+
+    /// The dataset's directory (`<root>/<name>.ome.zarr`).
+    pub fn path(&self) -> &Path {
+        &self.inner.path
+    }
+
+    /// Counters of the (store-wide) chunk cache.
+    pub fn cache_stats(&self) -> CacheStats {
+        self.inner.cache.stats()
+    }
+
+    /// Inner chunk shape (x, y, z) of a level.
+    pub fn chunk_shape(&self, level: usize) -> Option<[u64; 3]> {
+        self.inner.levels.get(level).map(|l| l.layout.chunk)
+    }
+
+    /// Reads a region of one level and time step.
+    pub fn read_region(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+    ) -> Result<AnyVolume, StoreError> {
+        let ty = self.inner.info.voxel_type;
+        with_voxel_type!(ty, T => {
+            let mut v = vec![T::default(); region.voxels() as usize];
+            self.read_region_into::<T>(level, t, region, &mut v)?;
+            let vol = voltile_core::Volume::from_vec(region.dims(), v)
+                .map_err(|e| self.region_err(region, e.to_string()))?;
+            Ok(AnyVolume::from(vol))
+        })
+    }
+
+    /// Reads a region into `out` (z,y,x order, `region.voxels()` samples of the dataset's type).
+    pub fn read_region_into<T: Voxel>(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        out: &mut [T],
+    ) -> Result<(), StoreError> {
+        if T::TYPE != self.inner.info.voxel_type {
+            return Err(self.region_err(
+                region,
+                format!(
+                    "asked for {} samples but the dataset holds {}",
+                    T::TYPE,
+                    self.inner.info.voxel_type
+                ),
+            ));
+        }
+        self.read_region_bytes(level, t, region, bytemuck::cast_slice_mut(out))
+    }
+
+    fn region_err(&self, region: &Region, why: String) -> StoreError {
+        StoreError::Region {
+            name: self.inner.info.name.clone(),
+            region: region.to_string(),
+            why,
+        }
+    }
+
+    /// Reads a region as native-endian bytes.
+    pub fn read_region_bytes(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        out: &mut [u8],
+    ) -> Result<(), StoreError> {
+        let info = &self.inner.info;
+        let Some(lr) = self.inner.levels.get(level) else {
+            return Err(self.region_err(
+                region,
+                format!(
+                    "level {level} does not exist (the dataset has {} levels)",
+                    info.levels.len()
+                ),
+            ));
+        };
+        if t >= info.time_steps {
+            return Err(self.region_err(
+                region,
+                format!(
+                    "time step {t} does not exist (the dataset has {})",
+                    info.time_steps
+                ),
+            ));
+        }
+        let dims = lr.layout.dims;
+        region
+            .check_within(dims)
+            .map_err(|e| self.region_err(region, format!("at level {level}: {e}")))?;
+        let bps = info.bytes_per_sample;
+        let rd = region.dims();
+        let need = rd.voxels() as usize * bps;
+        if out.len() != need {
+            return Err(self.region_err(
+                region,
+                format!(
+                    "output buffer has {} bytes, the region needs {need}",
+                    out.len()
+                ),
+            ));
+        }
+        let ch = lr.layout.chunk;
+        let c0 = [0, 1, 2].map(|i| region.min[i] / ch[i]);
+        let c1 = [0, 1, 2].map(|i| (region.max[i] - 1) / ch[i]);
+        let ncx = (c1[0] - c0[0] + 1) as usize;
+        let row_bytes = rd.x as usize * bps;
+        let slice_bytes = row_bytes * rd.y as usize;
+        let (chx, chy) = (ch[0] as usize, ch[1] as usize);
+        let chunk_slice = chx * chy;
+        for cz in c0[2]..=c1[2] {
+            let tiles: Vec<[u64; 3]> = (c0[1]..=c1[1])
+                .flat_map(|cy| (c0[0]..=c1[0]).map(move |cx| [cz, cy, cx]))
+                .collect();
+            let chunks: Vec<ChunkData> = tiles
+                .par_iter()
+                .map(|c| self.fetch_chunk(level, lr, t, *c))
+                .collect::<Result<_, _>>()?;
+            let z_lo = region.min[2].max(cz * ch[2]);
+            let z_hi = region.max[2].min((cz + 1) * ch[2]);
+            let o0 = (z_lo - region.min[2]) as usize * slice_bytes;
+            let o1 = (z_hi - region.min[2]) as usize * slice_bytes;
+            out[o0..o1]
+                .par_chunks_mut(row_bytes)
+                .with_min_len(16)
+                .enumerate()
+                .for_each(|(i, orow)| {
+                    let z = z_lo + (i / rd.y as usize) as u64;
+                    let y = region.min[1] + (i % rd.y as usize) as u64;
+                    let cy = y / ch[1];
+                    let lz = (z - cz * ch[2]) as usize;
+                    let ly = (y - cy * ch[1]) as usize;
+                    for (k, chunk) in chunks[(cy - c0[1]) as usize * ncx..][..ncx]
+                        .iter()
+                        .enumerate()
+                    {
+                        let cx = c0[0] + k as u64;
+                        let x_lo = region.min[0].max(cx * ch[0]);
+                        let x_hi = region.max[0].min((cx + 1) * ch[0]);
+                        let dst = &mut orow[(x_lo - region.min[0]) as usize * bps
+                            ..(x_hi - region.min[0]) as usize * bps];
+                        match chunk.as_ref() {
+                            Some(data) => {
+                                let s =
+                                    (lz * chunk_slice + ly * chx + (x_lo - cx * ch[0]) as usize)
+                                        * bps;
+                                dst.copy_from_slice(&data[s..s + dst.len()]);
+                            }
+                            None => dst.fill(0),
+                        }
+                    }
+                });
+        }
+        Ok(())
+    }
+
+    fn fetch_chunk(
+        &self,
+        level: usize,
+        lr: &LevelReader,
+        t: u64,
+        c: [u64; 3],
+    ) -> Result<ChunkData, StoreError> {
+        let key = ChunkKey {
+            dataset: self.inner.key.clone(),
+            level: level as u32,
+            t,
+            chunk: c,
+        };
+        if let Some(d) = self.inner.cache.get(&key) {
+            return Ok(d);
+        }
+        let apath = || self.inner.path.join(level.to_string());
+        let mut idx = Vec::with_capacity(4);
+        if self.inner.info.has_time() {
+            idx.push(t);
+        }
+        idx.extend(c);
+        let bytes: Option<ArrayBytes<'static>> = match &lr.shard_cache {
+            Some(sc) => Some(
+                lr.array
+                    .retrieve_subchunk_opt(sc, &idx, &zarrs::array::CodecOptions::default())
+                    .map_err(|e| StoreError::zarr(apath(), e))?,
+            ),
+            None => lr
+                .array
+                .retrieve_chunk_if_exists(&idx)
+                .map_err(|e| StoreError::zarr(apath(), e))?,
+        };
+        let data = match bytes {
+            Some(b) => {
+                let v = b
+                    .into_fixed()
+                    .map_err(|e| StoreError::zarr(apath(), e))?
+                    .into_owned();
+                let expect = (lr.layout.chunk.iter().product::<u64>()) as usize
+                    * self.inner.info.bytes_per_sample;
+                if v.len() != expect {
+                    return Err(StoreError::zarr(
+                        apath(),
+                        format!(
+                            "chunk {c:?} decoded to {} bytes, expected {expect}",
+                            v.len()
+                        ),
+                    ));
+                }
+                Some(v)
+            }
+            None => None,
+        };
+        let d: ChunkData = Arc::new(data);
+        self.inner.cache.insert(key, d.clone());
+        Ok(d)
+    }
+
+    /// Streams the z-slices of a region over a range of time steps (for export and for derived
+    /// datasets: pass the reader to [`crate::Store::import`]).
+    pub fn region_reader(
+        &self,
+        level: usize,
+        times: Range<u64>,
+        region: Region,
+    ) -> Result<Box<dyn VolumeReader>, StoreError> {
+        let info = &self.inner.info;
+        let Some(li) = info.levels.get(level) else {
+            return Err(self.region_err(
+                &region,
+                format!(
+                    "level {level} does not exist (the dataset has {} levels)",
+                    info.levels.len()
+                ),
+            ));
+        };
+        region
+            .check_within(li.dims)
+            .map_err(|e| self.region_err(&region, format!("at level {level}: {e}")))?;
+        if times.is_empty() || times.end > info.time_steps {
+            return Err(self.region_err(
+                &region,
+                format!("time steps {times:?} are not within 0..{}", info.time_steps),
+            ));
+        }
+        let header = VolumeHeader {
+            dims: region.dims(),
+            voxel_type: info.voxel_type,
+            spacing: li.spacing,
+            time_steps: times.end - times.start,
+            time_step_seconds: info.time_step_seconds,
+            source: format!(
+                "voltile dataset {} level {level} region {region} t {}..{}",
+                info.name, times.start, times.end
+            ),
+        };
+        Ok(Box::new(RegionReader {
+            ds: self.clone(),
+            level,
+            region,
+            header,
+            t: times.start,
+            end: times.end,
+            z: 0,
+        }))
+    }
+}
+
+struct RegionReader {
+    ds: Dataset,
+    level: usize,
+    region: Region,
+    header: VolumeHeader,
+    t: u64,
+    end: u64,
+    z: u64,
+}
+
+impl VolumeReader for RegionReader {
+    fn header(&self) -> &VolumeHeader {
+        &self.header
+    }
+
+    fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        let sb = self.header.slice_bytes();
+        if sb == 0 || out.len() % sb != 0 {
+            return Err(FormatError::Usage(format!(
+                "read of {} bytes is not a whole number of {sb}-byte slices",
+                out.len()
+            )));
+        }
+        let dz = self.region.dims().z;
+        let mut off = 0;
+        while off < out.len() {
+            if self.t >= self.end {
+                return Err(FormatError::Usage(format!(
+                    "{}: read past the last slice",
+                    self.header.source
+                )));
+            }
+            let want = ((out.len() - off) / sb) as u64;
+            let k = want.min(dz - self.z);
+            let mut r = self.region;
+            r.min[2] = self.region.min[2] + self.z;
+            r.max[2] = r.min[2] + k;
+            let n = k as usize * sb;
+            self.ds
+                .read_region_bytes(self.level, self.t, &r, &mut out[off..off + n])
+                .map_err(|e| FormatError::Usage(e.to_string()))?;
+            off += n;
+            self.z += k;
+            if self.z == dz {
+                self.z = 0;
+                self.t += 1;
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,259 @@
+//! Reading Zarr data written by other tools: a Zarr v3 array, an OME-Zarr 0.5 (Zarr v3) image or
+//! an OME-Zarr 0.4 (Zarr v2, e.g. Blosc-compressed) image. Only level 0 is read; the result is a
+//! [`VolumeReader`], so it can be imported like any file.
+//!
+//! The last three axes are z, y, x (a 2D array is one slice); every leading axis (t, c) is
+//! flattened, in order, into time steps.
+
+use crate::StoreError;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use voltile_core::{Dims, Spacing, VoxelType};
+use voltile_formats::{FormatError, VolumeHeader, VolumeReader};
+use zarrs::array::{Array, ArrayBytes, ArraySubset, data_type};
+use zarrs::filesystem::FilesystemStore;
+
+fn read_json(p: &Path) -> Result<Option<serde_json::Value>, StoreError> {
+    match std::fs::read(p) {
+        Ok(b) => serde_json::from_slice(&b)
+            .map(Some)
+            .map_err(|e| StoreError::meta(p, e.to_string())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(StoreError::io(p, e)),
+    }
+}
+
+/// Finds level 0 in a multiscales attribute: (array path, scale of the last three axes z,y,x).
+fn multiscale_level0(
+    ms: &serde_json::Value,
+    p: &Path,
+) -> Result<(String, Option<[f64; 3]>), StoreError> {
+    let d0 = ms
+        .get(0)
+        .and_then(|m| m.get("datasets"))
+        .and_then(|d| d.get(0))
+        .ok_or_else(|| StoreError::meta(p, "multiscales has no datasets"))?;
+    let path = d0
+        .get("path")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| StoreError::meta(p, "multiscales dataset 0 has no path"))?;
+    if path.split('/').any(|c| c == "..") {
+        return Err(StoreError::meta(
+            p,
+            format!("dataset path {path:?} leaves the image"),
+        ));
+    }
+    let scale = d0
+        .get("coordinateTransformations")
+        .and_then(|c| c.as_array())
+        .and_then(|a| {
+            a.iter()
+                .find(|t| t.get("type").and_then(|v| v.as_str()) == Some("scale"))
+        })
+        .and_then(|t| t.get("scale"))
+        .and_then(|s| s.as_array())
+        .and_then(|s| {
+            let v: Vec<f64> = s.iter().filter_map(|x| x.as_f64()).collect();
+            (v.len() >= 3 && v.len() == s.len())
+                .then(|| [v[v.len() - 3], v[v.len() - 2], v[v.len() - 1]])
+        });
+    Ok((path.to_string(), scale))
+}
+
+/// Opens level 0 of a foreign Zarr array or OME-Zarr image as a reader.
+pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
+    if !path.is_dir() {
+        return Err(StoreError::meta(
+            path,
+            "not a directory (expected a Zarr array or OME-Zarr image)",
+        ));
+    }
+    let (array_path, scale, kind) = if let Some(v) = read_json(&path.join("zarr.json"))? {
+        match v.get("node_type").and_then(|n| n.as_str()) {
+            Some("array") => ("/".to_string(), None, "zarr v3 array"),
+            Some("group") => {
+                let attrs = v.get("attributes");
+                let ms = attrs
+                    .and_then(|a| a.get("ome"))
+                    .and_then(|o| o.get("multiscales"))
+                    .or_else(|| attrs.and_then(|a| a.get("multiscales")))
+                    .ok_or_else(|| {
+                        StoreError::meta(
+                            path.join("zarr.json"),
+                            "group has no OME multiscales attribute",
+                        )
+                    })?;
+                let (p, s) = multiscale_level0(ms, &path.join("zarr.json"))?;
+                (format!("/{}", p.trim_matches('/')), s, "OME-Zarr 0.5 image")
+            }
+            _ => {
+                return Err(StoreError::meta(
+                    path.join("zarr.json"),
+                    "node_type is neither array nor group",
+                ));
+            }
+        }
+    } else if path.join(".zarray").is_file() {
+        ("/".to_string(), None, "zarr v2 array")
+    } else if let Some(a) = read_json(&path.join(".zattrs"))? {
+        let ms = a
+            .get("multiscales")
+            .ok_or_else(|| StoreError::meta(path.join(".zattrs"), "no multiscales attribute"))?;
+        let (p, s) = multiscale_level0(ms, &path.join(".zattrs"))?;
+        (format!("/{}", p.trim_matches('/')), s, "OME-Zarr 0.4 image")
+    } else {
+        return Err(StoreError::meta(
+            path,
+            "no zarr.json, .zarray or .zattrs: not a Zarr array or OME-Zarr image",
+        ));
+    };
+    let storage = Arc::new(FilesystemStore::new(path).map_err(|e| StoreError::zarr(path, e))?);
+    let apath: PathBuf = path.join(array_path.trim_start_matches('/'));
+    let array = Array::open(storage, &array_path).map_err(|e| StoreError::zarr(&apath, e))?;
+    let dt = array.data_type();
+    let voxel_type = [
+        (data_type::uint8(), VoxelType::U8),
+        (data_type::int8(), VoxelType::I8),
+        (data_type::uint16(), VoxelType::U16),
+        (data_type::int16(), VoxelType::I16),
+        (data_type::uint32(), VoxelType::U32),
+        (data_type::int32(), VoxelType::I32),
+        (data_type::float32(), VoxelType::F32),
+        (data_type::float64(), VoxelType::F64),
+    ]
+    .into_iter()
+    .find(|(d, _)| d == dt)
+    .map(|(_, v)| v)
+    .ok_or_else(|| {
+        StoreError::meta(
+            &apath,
+            format!(
+                "data type {dt} is not supported (expected an 8/16/32-bit integer or float32/64)"
+            ),
+        )
+    })?;
+    let shape = array.shape().to_vec();
+    let nd = shape.len();
+    if !(2..=6).contains(&nd) {
+        return Err(StoreError::meta(
+            &apath,
+            format!("array has {nd} dimensions (expected 2 to 6)"),
+        ));
+    }
+    let dims = if nd == 2 {
+        Dims::new(shape[1], shape[0], 1)
+    } else {
+        Dims::new(shape[nd - 1], shape[nd - 2], shape[nd - 3])
+    };
+    let lead: Vec<u64> = if nd > 3 {
+        shape[..nd - 3].to_vec()
+    } else {
+        vec![]
+    };
+    let time_steps: u64 = lead.iter().product();
+    if dims.is_empty() || time_steps == 0 {
+        return Err(StoreError::meta(
+            &apath,
+            format!("array shape {shape:?} is empty"),
+        ));
+    }
+    let spacing = scale
+        .map(|s| Spacing {
+            x: s[2],
+            y: s[1],
+            z: s[0],
+        })
+        .filter(|s| s.is_valid())
+        .unwrap_or_default();
+    let header = VolumeHeader {
+        dims,
+        voxel_type,
+        spacing,
+        time_steps,
+        time_step_seconds: None,
+        source: format!("{} ({kind})", path.display()),
+    };
+    Ok(Box::new(ForeignReader {
+        array,
+        apath,
+        header,
+        lead,
+        nd,
+        step: 0,
+        z: 0,
+    }))
+}
+
+struct ForeignReader {
+    array: Array<FilesystemStore>,
+    apath: PathBuf,
+    header: VolumeHeader,
+    lead: Vec<u64>,
+    nd: usize,
+    step: u64,
+    z: u64,
+}
+
+impl VolumeReader for ForeignReader {
+    fn header(&self) -> &VolumeHeader {
+        &self.header
+    }
+
+    fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        let sb = self.header.slice_bytes();
+        if sb == 0 || out.len() % sb != 0 {
+            return Err(FormatError::Usage(format!(
+                "read of {} bytes is not a whole number of {sb}-byte slices",
+                out.len()
+            )));
+        }
+        let d = self.header.dims;
+        let mut off = 0;
+        while off < out.len() {
+            if self.step >= self.header.time_steps {
+                return Err(FormatError::invalid(
+                    &self.apath,
+                    "read past the last slice",
+                ));
+            }
+            let k = (((out.len() - off) / sb) as u64).min(d.z - self.z);
+            // Unravel the step index over the leading axes (C order).
+            let mut ranges = Vec::with_capacity(self.nd);
+            let mut rem = self.step;
+            let mut idx = vec![0u64; self.lead.len()];
+            for (i, n) in self.lead.iter().enumerate().rev() {
+                idx[i] = rem % n;
+                rem /= n;
+            }
+            ranges.extend(idx.iter().map(|&i| i..i + 1));
+            if self.nd >= 3 {
+                ranges.push(self.z..self.z + k);
+            }
+            ranges.push(0..d.y);
+            ranges.push(0..d.x);
+            let subset = ArraySubset::new_with_ranges(&ranges);
+            let bytes: ArrayBytes<'static> = self
+                .array
+                .retrieve_array_subset(&subset)
+                .map_err(|e| FormatError::invalid(&self.apath, e.to_string()))?;
+            let raw = bytes
+                .into_fixed()
+                .map_err(|e| FormatError::invalid(&self.apath, e.to_string()))?;
+            let n = k as usize * sb;
+            if raw.len() != n {
+                return Err(FormatError::invalid(
+                    &self.apath,
+                    format!("decoded {} bytes, expected {n}", raw.len()),
+                ));
+            }
+            out[off..off + n].copy_from_slice(&raw);
+            off += n;
+            self.z += k;
+            if self.z == d.z {
+                self.z = 0;
+                self.step += 1;
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,182 @@
+//! Dataset metadata: [`DatasetInfo`] (what the catalog says about a dataset), the per-level chunk
+//! layout, and the group attributes that carry both: the OME-NGFF 0.5 `ome` object (so other tools
+//! read the pyramid) and the `voltile` object (statistics, histogram, provenance).
+
+use crate::StoreError;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use voltile_core::{Dims, Histogram, Spacing, Stats, VoxelType};
+
+/// One resolution level of a dataset (level 0 is full resolution).
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct LevelInfo {
+    pub dims: Dims,
+    pub spacing: Spacing,
+    pub stats: Stats,
+}
+
+/// What the catalog knows about a dataset.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+pub struct DatasetInfo {
+    pub name: String,
+    pub dims: Dims,
+    pub spacing: Spacing,
+    pub voxel_type: VoxelType,
+    pub bytes_per_sample: usize,
+    pub time_steps: u64,
+    pub time_step_seconds: Option<f64>,
+    pub levels: Vec<LevelInfo>,
+    /// Statistics of level 0 (all time steps).
+    pub stats: Stats,
+    /// 256-bin histogram of level 0 over `[stats.min, stats.max]` (all time steps).
+    pub histogram: Histogram,
+    /// (min, max) of the data.
+    pub value_range: (f64, f64),
+    /// Chunk shape of level 0, x, y, z (the configured edge, clipped to small axes).
+    pub chunk: [u64; 3],
+    /// `zstd:1`, `gzip:6` or `none`.
+    pub compression: String,
+    /// Chunks per shard along each axis, when sharded.
+    pub shard_chunks: Option<u64>,
+    pub size_on_disk_bytes: u64,
+    pub source: String,
+    /// RFC 3339, UTC.
+    pub created: String,
+}
+
+impl DatasetInfo {
+    pub fn level(&self, level: usize) -> Option<&LevelInfo> {
+        self.levels.get(level)
+    }
+    pub fn has_time(&self) -> bool {
+        self.time_steps > 1
+    }
+}
+
+/// The `voltile` group attribute: the info plus what only the store needs.
+#[derive(Serialize, Deserialize, Clone, Debug)]
+pub(crate) struct VoltileAttrs {
+    pub format_version: u32,
+    /// Unique per import: keys the chunk cache so a re-imported name never hits stale chunks.
+    pub uid: String,
+    #[serde(flatten)]
+    pub info: DatasetInfo,
+}
+
+/// Chunk layout of one level, all shapes x, y, z.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LevelLayout {
+    pub dims: Dims,
+    /// Inner chunk (the unit of caching and reading).
+    pub chunk: [u64; 3],
+    /// Shard shape (the unit of writing) when sharded.
+    pub shard: Option<[u64; 3]>,
+}
+
+impl LevelLayout {
+    /// The shape written at once: the shard, or the chunk.
+    pub fn write_chunk(&self) -> [u64; 3] {
+        self.shard.unwrap_or(self.chunk)
+    }
+}
+
+/// Pyramid dims: level 0, then halved until the longest axis is ≤ 64 voxels.
+pub(crate) fn pyramid_dims(dims: Dims) -> Vec<Dims> {
+    let mut v = vec![dims];
+    let mut d = dims;
+    while d.max_axis() > 64 {
+        d = d.halved();
+        v.push(d);
+    }
+    v
+}
+
+pub(crate) fn layouts(dims: Dims, chunk: u64, shard_chunks: Option<u64>) -> Vec<LevelLayout> {
+    pyramid_dims(dims)
+        .into_iter()
+        .map(|d| {
+            let da = d.to_array();
+            let c = [0, 1, 2].map(|i| chunk.min(da[i]).max(1));
+            let shard =
+                shard_chunks.map(|s| [0, 1, 2].map(|i| c[i] * s.min(da[i].div_ceil(c[i])).max(1)));
+            LevelLayout {
+                dims: d,
+                chunk: c,
+                shard,
+            }
+        })
+        .collect()
+}
+
+/// The OME-NGFF 0.5 `ome` attribute for a pyramid.
+pub(crate) fn ome_attrs(name: &str, info: &DatasetInfo) -> serde_json::Value {
+    use serde_json::json;
+    let has_t = info.has_time();
+    let mut axes = Vec::new();
+    if has_t {
+        axes.push(json!({"name": "t", "type": "time", "unit": "second"}));
+    }
+    for a in ["z", "y", "x"] {
+        axes.push(json!({"name": a, "type": "space"}));
+    }
+    let datasets: Vec<serde_json::Value> = info
+        .levels
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let mut scale = Vec::new();
+            if has_t {
+                scale.push(info.time_step_seconds.unwrap_or(1.0));
+            }
+            scale.extend([l.spacing.z, l.spacing.y, l.spacing.x]);
+            json!({"path": i.to_string(),
+                   "coordinateTransformations": [{"type": "scale", "scale": scale}]})
+        })
+        .collect();
+    json!({"version": "0.5", "multiscales": [{"name": name, "axes": axes, "datasets": datasets}]})
+}
+
+/// Reads `<dir>/zarr.json` and returns the voltile attributes.
+pub(crate) fn read_attrs(dir: &Path) -> Result<VoltileAttrs, StoreError> {
+    let p = dir.join("zarr.json");
+    let text = std::fs::read(&p).map_err(|e| StoreError::io(&p, e))?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&text).map_err(|e| StoreError::meta(&p, e.to_string()))?;
+    let attrs = v
+        .get("attributes")
+        .and_then(|a| a.get("voltile"))
+        .ok_or_else(|| StoreError::meta(&p, "no \"voltile\" attribute: not a Voltile dataset"))?;
+    let a: VoltileAttrs = serde_json::from_value(attrs.clone())
+        .map_err(|e| StoreError::meta(&p, format!("\"voltile\" attribute: {e}")))?;
+    if a.info.levels.is_empty() {
+        return Err(StoreError::meta(
+            &p,
+            "\"voltile\" attribute lists no levels",
+        ));
+    }
+    Ok(a)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pyramid_stops_at_64() {
+        let p = pyramid_dims(Dims::new(513, 200, 10));
+        assert_eq!(
+            p,
+            vec![
+                Dims::new(513, 200, 10),
+                Dims::new(257, 100, 5),
+                Dims::new(129, 50, 3),
+                Dims::new(65, 25, 2),
+                Dims::new(33, 13, 1)
+            ]
+        );
+        assert_eq!(pyramid_dims(Dims::new(64, 64, 64)).len(), 1);
+        let l = layouts(Dims::new(67, 33, 5), 64, Some(2));
+        assert_eq!(l[0].chunk, [64, 33, 5]);
+        assert_eq!(l[0].shard, Some([128, 33, 5]));
+    }
+}
