@@ -669,3 +669,188 @@ fn segy_inconsistent_files_are_errors() {
     let r = voltile_formats::segy::open(&p, &o).unwrap();
     assert_eq!(r.header().dims, Dims::new(2, 12, 1));
 }
+
+// -----------------------------------------------------------------------------------------------
+// TIFF stacks
+
+use tiff::encoder::{Compression, TiffEncoder, colortype};
+
+fn page_u8(w: u32, h: u32, z: u32) -> Vec<u8> {
+    (0..w * h).map(|i| (i * 7 + z * 31) as u8).collect()
+}
+fn page_u16(w: u32, h: u32, z: u32) -> Vec<u16> {
+    (0..w * h).map(|i| (i * 1001 + z * 7919) as u16).collect()
+}
+fn page_f32(w: u32, h: u32, z: u32) -> Vec<f32> {
+    (0..w * h)
+        .map(|i| i as f32 * 0.25 - z as f32 * 3.5)
+        .collect()
+}
+
+fn native<T: bytemuck::Pod>(pages: &[Vec<T>]) -> Vec<u8> {
+    pages
+        .iter()
+        .flat_map(|p| bytemuck::cast_slice::<T, u8>(p).to_vec())
+        .collect()
+}
+
+#[test]
+fn tiff_multipage_u8_u16_f32() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h, n) = (13u32, 7u32, 5u32);
+    // u8, LZW-compressed.
+    let p = dir.path().join("s8.tif");
+    let mut e = TiffEncoder::new(std::fs::File::create(&p).unwrap())
+        .unwrap()
+        .with_compression(Compression::Lzw);
+    let pages: Vec<Vec<u8>> = (0..n).map(|z| page_u8(w, h, z)).collect();
+    for pg in &pages {
+        e.write_image::<colortype::Gray8>(w, h, pg).unwrap();
+    }
+    drop(e);
+    let mut r = voltile_formats::tiff_stack::open(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(r.header().dims, Dims::new(13, 7, 5));
+    assert_eq!(r.header().voxel_type, VoxelType::U8);
+    assert_eq!(read_all(r.as_mut(), 2), native(&pages));
+
+    // u16 and f32, uncompressed, read one slice at a time and all at once.
+    let p16 = dir.path().join("s16.tiff");
+    let mut e = TiffEncoder::new(std::fs::File::create(&p16).unwrap()).unwrap();
+    let pages16: Vec<Vec<u16>> = (0..n).map(|z| page_u16(w, h, z)).collect();
+    for pg in &pages16 {
+        e.write_image::<colortype::Gray16>(w, h, pg).unwrap();
+    }
+    drop(e);
+    let pf = dir.path().join("sf.tif");
+    let mut e = TiffEncoder::new(std::fs::File::create(&pf).unwrap()).unwrap();
+    let pagesf: Vec<Vec<f32>> = (0..n).map(|z| page_f32(w, h, z)).collect();
+    for pg in &pagesf {
+        e.write_image::<colortype::Gray32Float>(w, h, pg).unwrap();
+    }
+    drop(e);
+    for per in [1, 5] {
+        let mut r = voltile_formats::tiff_stack::open(&p16, &OpenOptions::default()).unwrap();
+        assert_eq!(r.header().voxel_type, VoxelType::U16);
+        assert_eq!(read_all(r.as_mut(), per), native(&pages16));
+        let o = OpenOptions {
+            spacing: Some(Spacing {
+                x: 0.5,
+                y: 0.5,
+                z: 2.0,
+            }),
+            ..Default::default()
+        };
+        let mut r = voltile_formats::tiff_stack::open(&pf, &o).unwrap();
+        assert_eq!(r.header().voxel_type, VoxelType::F32);
+        assert_eq!(
+            r.header().spacing,
+            Spacing {
+                x: 0.5,
+                y: 0.5,
+                z: 2.0
+            }
+        );
+        assert_eq!(read_all(r.as_mut(), per), native(&pagesf));
+    }
+}
+
+#[test]
+fn tiff_directory_in_natural_order_and_file_list() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (9u32, 4u32);
+    // Names that sort differently by bytes and naturally: slice_2 < slice_10.
+    let order = [1u32, 2, 3, 10, 11, 20];
+    for &k in &order {
+        let p = dir.path().join(format!("slice_{k}.TIF"));
+        let mut e = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+        e.write_image::<colortype::Gray16>(w, h, &page_u16(w, h, k))
+            .unwrap();
+    }
+    std::fs::write(dir.path().join("notes.txt"), b"not a slice").unwrap();
+    let mut r = voltile_formats::tiff_stack::open(dir.path(), &OpenOptions::default()).unwrap();
+    assert_eq!(r.header().dims, Dims::new(9, 4, 6));
+    let want: Vec<Vec<u16>> = order.iter().map(|&k| page_u16(w, h, k)).collect();
+    assert_eq!(read_all(r.as_mut(), 4), native(&want));
+
+    // An explicit list keeps the order given.
+    let list: Vec<PathBuf> = [20u32, 1, 3]
+        .iter()
+        .map(|k| dir.path().join(format!("slice_{k}.TIF")))
+        .collect();
+    let mut r = voltile_formats::tiff_stack::open_files(&list, &OpenOptions::default()).unwrap();
+    let want: Vec<Vec<u16>> = [20u32, 1, 3].iter().map(|&k| page_u16(w, h, k)).collect();
+    assert_eq!(read_all(r.as_mut(), 1), native(&want));
+}
+
+#[test]
+fn tiff_mismatched_pages_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    // A page of another size inside one file.
+    let p = dir.path().join("mixed.tif");
+    let mut e = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+    e.write_image::<colortype::Gray8>(8, 8, &page_u8(8, 8, 0))
+        .unwrap();
+    e.write_image::<colortype::Gray8>(8, 8, &page_u8(8, 8, 1))
+        .unwrap();
+    e.write_image::<colortype::Gray8>(8, 6, &page_u8(8, 6, 2))
+        .unwrap();
+    drop(e);
+    let e = err_text(voltile_formats::tiff_stack::open(
+        &p,
+        &OpenOptions::default(),
+    ));
+    assert!(
+        e.contains("mixed.tif") && e.contains("page 3") && e.contains("8×6"),
+        "{e}"
+    );
+
+    // Files of different types in a directory.
+    let d2 = dir.path().join("stack");
+    std::fs::create_dir(&d2).unwrap();
+    let mut e = TiffEncoder::new(std::fs::File::create(d2.join("a1.tif")).unwrap()).unwrap();
+    e.write_image::<colortype::Gray8>(4, 4, &page_u8(4, 4, 0))
+        .unwrap();
+    drop(e);
+    let mut e = TiffEncoder::new(std::fs::File::create(d2.join("a2.tif")).unwrap()).unwrap();
+    e.write_image::<colortype::Gray16>(4, 4, &page_u16(4, 4, 0))
+        .unwrap();
+    drop(e);
+    let e = err_text(voltile_formats::tiff_stack::open(
+        &d2,
+        &OpenOptions::default(),
+    ));
+    assert!(
+        e.contains("a2.tif") && e.contains("u16") && e.contains("u8"),
+        "{e}"
+    );
+
+    // RGB is refused; an empty directory and a non-TIFF file are errors.
+    let p = dir.path().join("rgb.tif");
+    let mut e = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+    e.write_image::<colortype::RGB8>(2, 2, &[0u8; 12]).unwrap();
+    drop(e);
+    assert!(
+        err_text(voltile_formats::tiff_stack::open(
+            &p,
+            &OpenOptions::default()
+        ))
+        .contains("grayscale")
+    );
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    assert!(
+        err_text(voltile_formats::tiff_stack::open(
+            &empty,
+            &OpenOptions::default()
+        ))
+        .contains("no .tif")
+    );
+    let junk = write(dir.path(), "junk.tif", b"hello, not a tiff");
+    assert!(
+        err_text(voltile_formats::tiff_stack::open(
+            &junk,
+            &OpenOptions::default()
+        ))
+        .contains("junk.tif")
+    );
+}
