@@ -33,8 +33,10 @@ use voltile_core::{Dims, Endian, Spacing, VoxelType};
 pub(crate) const READ_BUFFER_BYTES: usize = 1 << 20;
 /// Buffer size for writing files.
 pub(crate) const WRITE_BUFFER_BYTES: usize = 1 << 20;
-/// Gzip level used for `.gz` and gzip-encoded NRRD output.
-pub const GZIP_LEVEL: u32 = 6;
+/// Gzip level used for `.gz` and gzip-encoded NRRD output. Measured here on 512×512×128 u8
+/// fields: level 3 compresses smooth data 2.5× faster than level 6 for a ratio 0.16 vs 0.14, and
+/// noisy data equally fast and small; level 1 loses too much ratio on noisy data (0.91).
+pub const GZIP_LEVEL: u32 = 3;
 /// Most slices a writer byte-swaps at a time (bounds its scratch buffer).
 const SWAP_CHUNK_BYTES: usize = 1 << 20;
 
@@ -442,7 +444,7 @@ impl StreamReader {
 
 pub(crate) fn check_whole_slices(header: &VolumeHeader, len: usize) -> Result<(), FormatError> {
     let sb = header.slice_bytes();
-    if sb == 0 || len % sb != 0 {
+    if sb == 0 || !len.is_multiple_of(sb) {
         return Err(FormatError::Usage(format!(
             "{}: a read or write of {len} bytes is not a whole number of {sb}-byte slices",
             header.source
@@ -663,7 +665,7 @@ pub(crate) enum Encoding {
 
 enum Sink {
     Plain(BufWriter<File>),
-    Gzip(GzEncoder<BufWriter<File>>),
+    Gzip(Box<GzEncoder<BufWriter<File>>>),
     Rle(crate::rle::PackBitsWriter<BufWriter<File>>),
 }
 
@@ -727,7 +729,9 @@ impl StreamWriter {
         bw.write_all(prefix).map_err(|e| FormatError::io(path, e))?;
         let sink = match encoding {
             Encoding::Plain => Sink::Plain(bw),
-            Encoding::Gzip => Sink::Gzip(GzEncoder::new(bw, Compression::new(GZIP_LEVEL))),
+            Encoding::Gzip => {
+                Sink::Gzip(Box::new(GzEncoder::new(bw, Compression::new(GZIP_LEVEL))))
+            }
             Encoding::Rle => Sink::Rle(crate::rle::PackBitsWriter::new(bw)),
         };
         let mut comps = Vec::new();
@@ -770,11 +774,9 @@ impl VolumeWriter for StreamWriter {
         let sink = self.sink.as_mut().ok_or_else(|| {
             FormatError::Usage(format!("{}: writer already failed", self.path.display()))
         })?;
-        let res = if self.swap_size == 0 {
-            sink.write_all(data)
-        } else {
+        let res = if let Some(per) = SWAP_CHUNK_BYTES.checked_div(self.swap_size) {
             let mut r = Ok(());
-            let chunk = SWAP_CHUNK_BYTES / self.swap_size * self.swap_size;
+            let chunk = per * self.swap_size;
             for c in data.chunks(chunk) {
                 self.scratch.clear();
                 self.scratch.extend_from_slice(c);
@@ -785,6 +787,8 @@ impl VolumeWriter for StreamWriter {
                 }
             }
             r
+        } else {
+            sink.write_all(data)
         };
         if let Err(e) = res {
             self.sink = None;
@@ -871,6 +875,7 @@ pub fn create_gzip(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -46,24 +46,33 @@ pub fn container_header(uncompressed_len: u64) -> [u8; HEADER_BYTES] {
 /// repeat packets (at most 128 bytes each), everything else literal packets of at most 128 bytes.
 pub fn packbits_encode(input: &[u8], out: &mut Vec<u8>) {
     let n = input.len();
-    let mut i = 0;
     let mut lit_start = 0;
-    while i < n {
-        let b = input[i];
-        let max = (n - i).min(128);
-        let mut r = 1;
-        while r < max && input[i + r] == b {
+    let mut i = 0;
+    loop {
+        // Find the next run of at least three equal bytes.
+        let mut j = i;
+        while j + 2 < n && !(input[j] == input[j + 1] && input[j] == input[j + 2]) {
+            j += 1;
+        }
+        if j + 2 >= n {
+            break;
+        }
+        let b = input[j];
+        let mut r = 3;
+        while j + r < n && input[j + r] == b {
             r += 1;
         }
-        if r >= 3 {
-            flush_literal(&input[lit_start..i], out);
-            out.push((1 - r as i32) as i8 as u8);
+        flush_literal(&input[lit_start..j], out);
+        // Repeat packets of up to 128; a remainder of 1 or 2 starts the next literal.
+        let mut left = r;
+        while left >= 3 {
+            let c = left.min(128);
+            out.push((1 - c as i32) as i8 as u8);
             out.push(b);
-            i += r;
-            lit_start = i;
-        } else {
-            i += r;
+            left -= c;
         }
+        i = j + r - left;
+        lit_start = i;
     }
     flush_literal(&input[lit_start..n], out);
 }
@@ -408,6 +417,7 @@ pub fn create(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -1,5 +1,7 @@
 //! The dispatchers: format detection, time sequences, glob expansion and natural order.
 
+#![allow(clippy::unwrap_used)]
+
 use std::cmp::Ordering;
 use std::path::Path;
 use voltile_core::{Dims, Spacing, VoxelType};

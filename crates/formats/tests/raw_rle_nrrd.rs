@@ -1,5 +1,7 @@
 //! Round trips and bad-input handling for the raw, gzip, RLE (PackBits) and NRRD formats.
 
+#![allow(clippy::unwrap_used)]
+
 use flate2::Compression;
 use flate2::write::GzEncoder;
 use std::io::Write;
@@ -365,7 +367,7 @@ fn rle_bad_inputs() {
     expect_err(&p, &o, "badmagic.rle", "magic");
 
     let p = dir.path().join("short_header.rle");
-    std::fs::write(&p, &voltile_formats::rle::MAGIC).unwrap();
+    std::fs::write(&p, voltile_formats::rle::MAGIC).unwrap();
     expect_err(&p, &o, "short_header.rle", "truncated");
 
     let p = dir.path().join("version.rle");
@@ -716,73 +718,93 @@ fn read_past_end_is_an_error() {
 }
 
 /// Throughput report (not an assertion): `cargo test --release -p voltile-formats --test
-/// raw_rle_nrrd -- --ignored --nocapture throughput`.
+/// raw_rle_nrrd -- --ignored --nocapture throughput`. Prints, for a noisy and a smooth
+/// 512×512×128 u8 field, write and read speed per format next to baselines measured in the same
+/// run (plain `File::read` of the raw file; a bare flate2 decoder over the `.gz` bytes in memory).
 #[test]
 #[ignore]
 fn throughput() {
+    use std::io::Read;
     use std::time::Instant;
     let dir = tempfile::tempdir().unwrap();
     let dims = Dims::new(512, 512, 128); // 32 MiB u8
     let h = header(VoxelType::U8, dims, 1);
-    // Smooth-plus-noise field.
-    let mut state = 0x1234_5678_u64;
-    let data: Vec<u8> = (0..dims.voxels())
-        .map(|i| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let (x, y, z) = (i % 512, (i / 512) % 512, i / (512 * 512));
-            (((x as f64 / 40.0).sin() + (y as f64 / 30.0).cos() + (z as f64 / 20.0).sin()) * 40.0
-                + 128.0) as u8
-                ^ (state as u8 & 7)
-        })
-        .collect();
-    let mb = data.len() as f64 / 1e6;
-    let slab = h.slice_bytes() * 16;
-    for (name, opts) in [
-        ("t.raw", WriteOptions::default()),
-        ("t.raw.gz", WriteOptions::default()),
-        ("t.rle", WriteOptions::default()),
-        ("t.nrrd", WriteOptions::default()),
-    ] {
-        let p = dir.path().join(name);
-        let t = Instant::now();
-        let mut w = create_writer(&p, &h, &opts).unwrap();
-        for c in data.chunks(slab) {
-            w.write_slices(c).unwrap();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    for noisy in [true, false] {
+        let mut state = 0x1234_5678_u64;
+        let data: Vec<u8> = (0..dims.voxels())
+            .map(|i| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let (x, y, z) = (i % 512, (i / 512) % 512, i / (512 * 512));
+                let v =
+                    ((x as f64 / 40.0).sin() + (y as f64 / 30.0).cos() + (z as f64 / 20.0).sin())
+                        * 40.0
+                        + 128.0;
+                (v as u8) ^ if noisy { state as u8 & 7 } else { 0 }
+            })
+            .collect();
+        let mb = data.len() as f64 / 1e6;
+        let slab = h.slice_bytes() * 16;
+        println!(
+            "{} field, {mb:.1} MB:",
+            if noisy { "noisy" } else { "smooth" }
+        );
+        for name in ["t.raw", "t.raw.gz", "t.rle", "t.nrrd"] {
+            let p = dir.path().join(name);
+            let t = Instant::now();
+            let mut w = create_writer(&p, &h, &WriteOptions::default()).unwrap();
+            for c in data.chunks(slab) {
+                w.write_slices(c).unwrap();
+            }
+            w.finish().unwrap();
+            let wt = t.elapsed().as_secs_f64();
+            let size = std::fs::metadata(&p).unwrap().len();
+            let mut buf = vec![0u8; slab];
+            let mut reads = Vec::new();
+            for _ in 0..5 {
+                let t = Instant::now();
+                let mut r = open_reader(&p, &OpenOptions::default()).unwrap();
+                for _ in 0..dims.z / 16 {
+                    r.read_slices(&mut buf).unwrap();
+                }
+                reads.push(t.elapsed().as_secs_f64());
+            }
+            println!(
+                "  {name:9} ratio {:.2}  write {:5.0} MB/s  read median {:6.0} MB/s",
+                size as f64 / mb / 1e6,
+                mb / wt,
+                mb / median(reads)
+            );
         }
-        w.finish().unwrap();
-        let wt = t.elapsed().as_secs_f64();
-        let size = std::fs::metadata(&p).unwrap().len();
-        let mut reads = Vec::new();
+        let raw = dir.path().join("t.raw");
         let mut buf = vec![0u8; slab];
+        let mut times = Vec::new();
         for _ in 0..5 {
             let t = Instant::now();
-            let mut r = open_reader(&p, &OpenOptions::default()).unwrap();
-            for _ in 0..dims.z / 16 {
-                r.read_slices(&mut buf).unwrap();
-            }
-            reads.push(t.elapsed().as_secs_f64());
+            let mut f = std::fs::File::open(&raw).unwrap();
+            while f.read(&mut buf).unwrap() > 0 {}
+            times.push(t.elapsed().as_secs_f64());
         }
-        reads.sort_by(f64::total_cmp);
         println!(
-            "{name}: {mb:.1} MB, file {:.1} MB, write {:.0} MB/s, read median {:.0} MB/s",
-            size as f64 / 1e6,
-            mb / wt,
-            mb / reads[2]
+            "  baseline File::read of t.raw: median {:.0} MB/s",
+            mb / median(times)
+        );
+        let gz = std::fs::read(dir.path().join("t.raw.gz")).unwrap();
+        let mut times = Vec::new();
+        for _ in 0..5 {
+            let t = Instant::now();
+            let mut d = flate2::bufread::MultiGzDecoder::new(&gz[..]);
+            while d.read(&mut buf).unwrap() > 0 {}
+            times.push(t.elapsed().as_secs_f64());
+        }
+        println!(
+            "  baseline flate2 decode of t.raw.gz in memory: median {:.0} MB/s",
+            mb / median(times)
         );
     }
-    // Page-cache baseline: plain read of the raw file into the same slab.
-    let p = dir.path().join("t.raw");
-    let mut times = Vec::new();
-    let mut buf = vec![0u8; slab];
-    for _ in 0..5 {
-        use std::io::Read;
-        let t = Instant::now();
-        let mut f = std::fs::File::open(&p).unwrap();
-        while f.read(&mut buf).unwrap() > 0 {}
-        times.push(t.elapsed().as_secs_f64());
-    }
-    times.sort_by(f64::total_cmp);
-    println!("page-cache read baseline: median {:.0} MB/s", mb / times[2]);
 }
