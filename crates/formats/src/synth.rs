@@ -40,6 +40,7 @@ use rayon::prelude::*;
 use std::f64::consts::PI;
 use std::fmt;
 use std::str::FromStr;
+use std::sync::OnceLock;
 use voltile_core::{Dims, Spacing, Voxel, VoxelType};
 
 /// Which synthetic field to generate.
@@ -290,7 +291,16 @@ struct Field {
     sines: Vec<SineTerm>,
     faults: Vec<Fault>,
     fold_phase: [f64; 3],
+    /// Seismic: interface parameters for k in LAYER_TABLE_FIRST.. (others computed on demand).
+    layers: Vec<(f64, f64)>,
+    noise_key: u64,
+    /// Seismic: the fold over the whole (x, y) plane, computed on first use when it is small.
+    fold_plane: OnceLock<Option<Vec<f64>>>,
 }
+
+const LAYER_TABLE_FIRST: i64 = -64;
+const LAYER_TABLE_LEN: usize = 192;
+const FOLD_PLANE_MAX: u64 = 1 << 22;
 
 const ML_FM: f64 = 6.0;
 const ML_ALPHA: f64 = 0.25;
@@ -375,6 +385,15 @@ impl Field {
             sines,
             faults,
             fold_phase,
+            layers: if spec.kind == SynthKind::Seismic {
+                (0..LAYER_TABLE_LEN as i64)
+                    .map(|i| Self::layer_params(spec.seed, LAYER_TABLE_FIRST + i))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            noise_key: splitmix64(spec.seed ^ 0x0005_E15A_1C00),
+            fold_plane: OnceLock::new(),
         }
     }
 
@@ -509,11 +528,12 @@ impl Field {
     // Seismic.
     #[inline(always)]
     fn voxel_hash(&self, x: f64, y: f64, z: f64, t: f64) -> u64 {
-        let h = splitmix64(self.seed ^ 0x0005_E15A_1C00);
-        let h = splitmix64(h ^ x as u64);
-        let h = splitmix64(h ^ y as u64);
-        let h = splitmix64(h ^ z as u64);
-        splitmix64(h ^ t as u64)
+        let d = self.dims;
+        let linear =
+            (x as u64).wrapping_add(d.x.wrapping_mul((y as u64).wrapping_add(
+                d.y.wrapping_mul((z as u64).wrapping_add(d.z.wrapping_mul(t as u64))),
+            )));
+        splitmix64(self.noise_key ^ linear)
     }
     #[inline(always)]
     fn seis_fold(&self, ux: f64, uy: f64) -> f64 {
@@ -522,8 +542,21 @@ impl Field {
             + 0.02 * (2.0 * PI * (1.7 * ux + 1.3 * uy) + p[2]).sin()
     }
     #[inline(always)]
-    fn layer_hash(&self, k: i64, salt: u64) -> u64 {
-        splitmix64(splitmix64(self.seed ^ salt) ^ k as u64)
+    fn layer_hash(seed: u64, k: i64, salt: u64) -> u64 {
+        splitmix64(splitmix64(seed ^ salt) ^ k as u64)
+    }
+    /// Position (in layer spacings) and reflectivity of interface `k`.
+    fn layer_params(seed: u64, k: i64) -> (f64, f64) {
+        let pos = k as f64 + 0.3 * signed_unit(Self::layer_hash(seed, k, 0x1A7E));
+        let refl = signed_unit(Self::layer_hash(seed, k, 0x2EF1));
+        (pos, refl)
+    }
+    #[inline(always)]
+    fn layer(&self, k: i64) -> (f64, f64) {
+        match self.layers.get((k - LAYER_TABLE_FIRST) as usize) {
+            Some(&p) if k >= LAYER_TABLE_FIRST => p,
+            _ => Self::layer_params(self.seed, k),
+        }
     }
     #[inline(always)]
     fn ricker(tau: f64) -> f64 {
@@ -547,8 +580,7 @@ impl Field {
         let k0 = l.floor() as i64;
         let mut acc = 0.0;
         for k in (k0 - 2)..=(k0 + 2) {
-            let pos = k as f64 + 0.3 * signed_unit(self.layer_hash(k, 0x1A7E));
-            let refl = signed_unit(self.layer_hash(k, 0x2EF1));
+            let (pos, refl) = self.layer(k);
             acc += refl * Self::ricker(l - pos);
         }
         (0.7 * acc + 0.05 * noise).clamp(-1.0, 1.0)
@@ -614,6 +646,26 @@ impl Field {
             Vec::new()
         };
 
+        let fold_plane = if self.kind == SynthKind::Seismic {
+            self.fold_plane
+                .get_or_init(|| {
+                    (self.dims.slice_voxels() <= FOLD_PLANE_MAX).then(|| {
+                        let ny = self.dims.y as usize;
+                        (0..nx * ny)
+                            .into_par_iter()
+                            .map(|i| {
+                                self.seis_fold(
+                                    self.norm((i % nx) as f64, 0),
+                                    self.norm((i / nx) as f64, 1),
+                                )
+                            })
+                            .collect()
+                    })
+                })
+                .as_deref()
+        } else {
+            None
+        };
         out.par_chunks_mut(nx * size).enumerate().for_each_init(
             || vec![0.0f64; nx],
             |row, (y, bytes)| {
@@ -664,9 +716,13 @@ impl Field {
                     SynthKind::Seismic => {
                         let uy = self.norm(yf, 1);
                         let uz = self.norm(zf, 2);
+                        let folds = fold_plane.map(|p| &p[y * nx..(y + 1) * nx]);
                         for (x, r) in row.iter_mut().enumerate() {
                             let ux = self.norm(x as f64, 0);
-                            let fold = self.seis_fold(ux, uy);
+                            let fold = match folds {
+                                Some(f) => f[x],
+                                None => self.seis_fold(ux, uy),
+                            };
                             let noise = signed_unit(self.voxel_hash(x as f64, yf, zf, tf));
                             *r = self.seis([ux, uy, uz], fold, noise);
                         }
