@@ -1,1 +1,216 @@
-//! CPU volume ray caster (see the renderer issue).
+//! CPU volume ray caster for Voltile (seed §3.2–3.5): direct volume rendering (front-to-back
+//! compositing, trilinear sampling, post-classification through the transfer function, early ray
+//! termination, empty-space skipping over 8³ macro cells checked against the current transfer
+//! function), maximum intensity projection, shaded isosurfaces (first hit + bisection), Blinn-Phong
+//! shading with gradient normals, a context volume plus a finer lens volume in one image, up to six
+//! clip planes and a crop box with optional cut faces, axis-aligned and oblique slice images,
+//! probing, overlays, tiles and stereo (through [`View`]), and quality control (image scale ×
+//! samples per voxel, a progressive sequence and an adaptive controller).
+//!
+//! The renderer works on in-memory typed volumes ([`RenderVolume`]: u8, u16, i16 and f32 are
+//! sampled in their own type, never converted to f32 as a whole). It never sees the store: the
+//! [`BrickSource`] trait is how a context level and a lens region are loaded, by the store adapter
+//! in the CLI, by a network client, or by [`MemorySource`] in tests. Output is plain RGBA8 pixels
+//! ([`Frame`]); encoding is someone else's job. Depends only on `voltile-core` (camera and
+//! transfer-function model live there), `rayon`, `serde` and `tracing`.
+//!
+//! Main entry points: [`render`], [`probe`], [`slice_image`], [`AdaptiveQuality`],
+//! [`progressive_sequence`].
+
+mod overlay;
+mod quality;
+mod raycast;
+mod scene;
+mod slice;
+mod volume;
+
+pub use quality::{AdaptiveQuality, progressive_sequence};
+pub use scene::{
+    Axis, ClipPlane, Frame, FrameStats, Light, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, Overlays, Quality,
+    RenderMode, RenderSettings, Scene, Shading, View,
+};
+pub use slice::{SliceColor, SlicePlane, slice_image};
+pub use volume::{
+    BrickSource, MACRO_CELL, MacroCells, MemorySource, Placement, RenderVolume, SampleValue,
+    VolumeData, choose_level, load_context, load_lens,
+};
+
+use thiserror::Error;
+use voltile_core::camera::{CameraError, PixelRect};
+use voltile_core::tf::TfError;
+
+/// Errors from the renderer. Bad input (sizes, cameras, transfer functions) is refused here with
+/// a message; nothing in this crate panics on it.
+#[derive(Debug, Error)]
+pub enum RenderError {
+    #[error("image size {width}×{height} refused: {why}")]
+    ImageSize {
+        width: u32,
+        height: u32,
+        why: String,
+    },
+    #[error(transparent)]
+    Camera(#[from] CameraError),
+    #[error(transparent)]
+    TransferFunction(#[from] TfError),
+    #[error("render volume: {0}")]
+    Volume(String),
+    #[error("brick source: {0}")]
+    Source(String),
+    #[error("render settings: {0}")]
+    Invalid(String),
+}
+
+/// Renders a view of a scene: ray casting at the settings' quality (rendering smaller and
+/// upscaling when `image_scale` < 1), then overlays. The frame has the view window's size.
+pub fn render(scene: &Scene<'_>, view: &View) -> Result<Frame, RenderError> {
+    view.validate()?;
+    let start = std::time::Instant::now();
+    let scale = scene.settings.quality.image_scale;
+    let mut frame = if scale < 1.0 {
+        let inner = scaled_view(view, scale);
+        let prep = raycast::FramePrep::new(scene, &inner)?;
+        let small = raycast::render_window(&prep);
+        let mut f = upscale(&small, &inner, view);
+        f.stats = small.stats;
+        f
+    } else {
+        let prep = raycast::FramePrep::new(scene, view)?;
+        raycast::render_window(&prep)
+    };
+    overlay::draw(scene, view, &mut frame);
+    frame.stats.seconds = start.elapsed().as_secs_f64();
+    tracing::debug!(
+        width = frame.width,
+        height = frame.height,
+        samples = frame.stats.samples,
+        ms = frame.stats.seconds * 1e3,
+        "rendered frame"
+    );
+    Ok(frame)
+}
+
+/// The same view at a lower resolution (full size and window scaled, at least 1 pixel).
+fn scaled_view(view: &View, s: f32) -> View {
+    let s = s as f64;
+    let fw = ((view.full_width as f64 * s).round() as u32).max(1);
+    let fh = ((view.full_height as f64 * s).round() as u32).max(1);
+    let (sx, sy) = (
+        fw as f64 / view.full_width as f64,
+        fh as f64 / view.full_height as f64,
+    );
+    let w = view.window;
+    let x0 = ((w.x as f64 * sx).floor() as u32).min(fw - 1);
+    let y0 = ((w.y as f64 * sy).floor() as u32).min(fh - 1);
+    let x1 = (((w.x + w.width) as f64 * sx).ceil() as u32).clamp(x0 + 1, fw);
+    let y1 = (((w.y + w.height) as f64 * sy).ceil() as u32).clamp(y0 + 1, fh);
+    View {
+        full_width: fw,
+        full_height: fh,
+        window: PixelRect::new(x0, y0, x1 - x0, y1 - y0),
+        ..*view
+    }
+}
+
+/// Bilinear upscale of a frame rendered for `inner` to `outer`'s window.
+fn upscale(small: &Frame, inner: &View, outer: &View) -> Frame {
+    let ow = outer.window;
+    let mut out = Frame::new(ow.width, ow.height);
+    let sx = inner.full_width as f64 / outer.full_width as f64;
+    let sy = inner.full_height as f64 / outer.full_height as f64;
+    let (iw, ih) = (small.width as i64, small.height as i64);
+    for y in 0..ow.height {
+        let fy = ((ow.y + y) as f64 + 0.5) * sy - 0.5 - inner.window.y as f64;
+        let y0 = fy.floor();
+        let ty = (fy - y0) as f32;
+        let ya = (y0 as i64).clamp(0, ih - 1) as u32;
+        let yb = (y0 as i64 + 1).clamp(0, ih - 1) as u32;
+        for x in 0..ow.width {
+            let fx = ((ow.x + x) as f64 + 0.5) * sx - 0.5 - inner.window.x as f64;
+            let x0 = fx.floor();
+            let tx = (fx - x0) as f32;
+            let xa = (x0 as i64).clamp(0, iw - 1) as u32;
+            let xb = (x0 as i64 + 1).clamp(0, iw - 1) as u32;
+            let (p00, p10, p01, p11) = (
+                small.pixel(xa, ya),
+                small.pixel(xb, ya),
+                small.pixel(xa, yb),
+                small.pixel(xb, yb),
+            );
+            let i = (y as usize * ow.width as usize + x as usize) * 4;
+            for k in 0..4 {
+                let top = p00[k] as f32 + (p10[k] as f32 - p00[k] as f32) * tx;
+                let bot = p01[k] as f32 + (p11[k] as f32 - p01[k] as f32) * tx;
+                out.pixels[i + k] = (top + (bot - top) * ty + 0.5) as u8;
+            }
+        }
+    }
+    out
+}
+
+/// Which volume a probe hit came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProbeSource {
+    Context,
+    Lens,
+}
+
+/// The result of [`probe`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProbeHit {
+    /// World (physical) position of the hit.
+    pub world: [f64; 3],
+    /// Continuous voxel coordinates in the volume that was hit (voxel centres at integers).
+    pub voxel: [f64; 3],
+    /// The nearest voxel's index.
+    pub voxel_index: [u64; 3],
+    /// The original data value at that voxel.
+    pub value: f64,
+    pub source: ProbeSource,
+    /// Distance along the ray from its origin.
+    pub t: f64,
+}
+
+/// Probes full-image pixel (`x`, `y`) (pixel centres at +0.5): the first point along its ray
+/// where the accumulated opacity reaches `opacity_threshold` (composite mode), the isosurface hit
+/// (isosurface mode), or the maximum (MIP). `Ok(None)` when the ray finds nothing.
+pub fn probe(
+    scene: &Scene<'_>,
+    view: &View,
+    x: f64,
+    y: f64,
+    opacity_threshold: f32,
+) -> Result<Option<ProbeHit>, RenderError> {
+    view.validate()?;
+    if !(x >= 0.0 && y >= 0.0 && x <= view.full_width as f64 && y <= view.full_height as f64) {
+        return Err(RenderError::Invalid(format!(
+            "probe position ({x}, {y}) lies outside the {}×{} image",
+            view.full_width, view.full_height
+        )));
+    }
+    let prep = raycast::FramePrep::new(scene, view)?;
+    let (o, d) = prep.ray(x, y);
+    let th = opacity_threshold.clamp(1e-6, 1.0);
+    let res = prep.cast(o, d, Some(th));
+    Ok(res.hit.map(|(vi, t)| {
+        let vol = if vi == 0 {
+            scene.context
+        } else {
+            scene.lens.unwrap_or(scene.context)
+        };
+        let world = voltile_core::camera::add(o, voltile_core::camera::scale(d, t));
+        let (value, voxel_index) = vol.value_at_world(world);
+        ProbeHit {
+            world,
+            voxel: vol.world_to_voxel(world),
+            voxel_index,
+            value,
+            source: if vi == 0 {
+                ProbeSource::Context
+            } else {
+                ProbeSource::Lens
+            },
+            t,
+        }
+    }))
+}

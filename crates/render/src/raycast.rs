@@ -1,0 +1,954 @@
+//! The ray caster: per-frame preparation (opacity-corrected lookup tables, empty-cell flags for
+//! the current transfer function), ray setup (volume boxes, clip planes, crop box, lens segments)
+//! and the three marching loops (composite, MIP, isosurface), parallel over bands of pixels.
+//!
+//! Samples along a ray sit at `t = k · dt` from the ray origin (k integer), each volume with its own
+//! `dt` (its smallest voxel edge / samples per voxel); a segment `[a, b)` takes the samples with
+//! `a ≤ t < b`, so context and lens segments that meet at the lens box neither overlap nor leave a
+//! gap. Every pixel is computed independently from its full-image position: the output is
+//! deterministic and independent of tiling and thread count.
+
+// NaN-aware comparisons (`!(a < b)`) are intended throughout.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use crate::RenderError;
+use crate::scene::{Frame, FrameStats, Light, RenderMode, Scene, View};
+use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData};
+use rayon::prelude::*;
+use voltile_core::camera::{Basis, Vec3, dot};
+use voltile_core::tf::opacity_correct;
+
+/// Entries of the renderer's 1D lookup table (finer than the 256 of the model so that nearest
+/// lookup after trilinear interpolation shows no banding).
+const LUT_N: usize = 1024;
+/// Values × gradient magnitudes of the 2D table.
+const LUT2_N: usize = 256;
+/// Rows per parallel band.
+const BAND: usize = 8;
+
+/// Lookup table in the form the hot loop wants: premultiplied RGBA, opacity already corrected
+/// for the volume's step.
+pub(crate) struct Lut {
+    pub d0: f32,
+    pub scale: f32,
+    pub n: usize,
+    /// Premultiplied, corrected (1D: n entries; 2D: n × n, row = gradient magnitude).
+    pub rgba: Vec<[f32; 4]>,
+    /// Straight colour, uncorrected alpha (1D), for cut faces, slices, MIP and isosurfaces.
+    pub straight: Vec<[f32; 4]>,
+    /// 2D: gradient magnitude → row scale.
+    pub gscale: Option<f32>,
+    /// Sparse table of max alpha over index ranges (for empty-space tests), level-major.
+    max_alpha: Vec<Vec<f32>>,
+}
+
+impl Lut {
+    fn new(tf: &voltile_core::TransferFunction, exponent: f64) -> Lut {
+        let two_d = tf.is_2d();
+        let n = if two_d { LUT2_N } else { LUT_N };
+        let d0 = tf.domain[0] as f32;
+        let scale = ((n - 1) as f64 / (tf.domain[1] - tf.domain[0])) as f32;
+        let correct = |c: [f32; 4]| {
+            let a = opacity_correct(c[3], 1.0, 1.0 / exponent);
+            [c[0] * a, c[1] * a, c[2] * a, a]
+        };
+        let straight = tf.rasterize_1d(n).rgba;
+        let (rgba, gscale, alpha_max) = if two_d {
+            let l2 = tf.rasterize_2d(n, n);
+            let m = tf.rasterize_1d_max(n, n);
+            let g = ((n - 1) as f64 / tf.gradient_max) as f32;
+            (
+                l2.rgba.into_iter().map(correct).collect(),
+                Some(g),
+                m.rgba.iter().map(|c| c[3]).collect::<Vec<_>>(),
+            )
+        } else {
+            let rgba: Vec<[f32; 4]> = straight.iter().copied().map(correct).collect();
+            let am = rgba.iter().map(|c| c[3]).collect();
+            (rgba, None, am)
+        };
+        // Sparse table: level j holds max over [i, i + 2^j).
+        let mut max_alpha = vec![alpha_max];
+        let mut w = 1;
+        while 2 * w <= n {
+            let prev = &max_alpha[max_alpha.len() - 1];
+            let next: Vec<f32> = (0..=n - 2 * w).map(|i| prev[i].max(prev[i + w])).collect();
+            max_alpha.push(next);
+            w *= 2;
+        }
+        Lut {
+            d0,
+            scale,
+            n,
+            rgba,
+            straight,
+            gscale,
+            max_alpha,
+        }
+    }
+
+    /// LUT index of a value (nearest; below the domain → 0, above → n − 1, NaN → 0).
+    #[inline(always)]
+    pub fn index(&self, v: f32) -> usize {
+        (((v - self.d0) * self.scale + 0.5) as usize).min(self.n - 1)
+    }
+
+    /// Max (corrected) alpha over values in `[lo, hi]`.
+    fn max_alpha(&self, lo: f32, hi: f32) -> f32 {
+        if lo > hi {
+            return 0.0;
+        }
+        let (a, b) = (self.index(lo), self.index(hi));
+        let len = b - a + 1;
+        let j = (usize::BITS - 1 - len.leading_zeros()) as usize;
+        let t = &self.max_alpha[j];
+        t[a].max(t[b + 1 - (1 << j)])
+    }
+}
+
+/// Per-volume state of one frame.
+pub(crate) struct Prep<'a> {
+    pub vol: &'a RenderVolume,
+    pub dt: f32,
+    pub lut: Lut,
+    /// Per macro cell: nothing visible there for the current mode.
+    pub empty: Vec<bool>,
+    pub cells_n: [usize; 3],
+    pub cell_max: Vec<f32>,
+    /// World-space spacing, for gradients → normals.
+    pub inv_spacing: [f32; 3],
+}
+
+fn prepare<'a>(vol: &'a RenderVolume, scene: &Scene, unit: f64) -> Prep<'a> {
+    let s = &scene.settings;
+    let spv = s.quality.samples_per_voxel.clamp(0.05, 64.0) as f64;
+    let dt = vol.min_spacing() / spv;
+    let lut = Lut::new(&s.tf, dt / unit);
+    let cells = vol.cells();
+    let empty: Vec<bool> = match s.mode {
+        RenderMode::Composite => cells
+            .minmax
+            .par_iter()
+            .map(|c| lut.max_alpha(c[0], c[1]) <= 0.0)
+            .collect(),
+        RenderMode::Mip => cells.minmax.iter().map(|c| c[0] > c[1]).collect(),
+        RenderMode::Isosurface { value } => {
+            let v = value as f32;
+            cells
+                .minmax
+                .iter()
+                .map(|c| !(c[0] <= v && v <= c[1]))
+                .collect()
+        }
+    };
+    let sp = vol.placement().spacing.to_array();
+    Prep {
+        vol,
+        dt: dt as f32,
+        lut,
+        empty,
+        cells_n: cells.n,
+        cell_max: cells.minmax.iter().map(|c| c[1]).collect(),
+        inv_spacing: sp.map(|v| (1.0 / v) as f32),
+    }
+}
+
+/// A ray in one volume's continuous voxel coordinates, per unit of world distance.
+#[derive(Clone, Copy)]
+pub(crate) struct VoxRay {
+    pub o: [f32; 3],
+    pub d: [f32; 3],
+    pub inv_d: [f32; 3],
+}
+
+impl VoxRay {
+    fn new(vol: &RenderVolume, o: Vec3, d: Vec3) -> VoxRay {
+        let c = vol.world_to_voxel(o);
+        let s = vol.placement().spacing.to_array();
+        let dv: [f64; 3] = std::array::from_fn(|a| d[a] / s[a]);
+        VoxRay {
+            o: c.map(|v| v as f32),
+            d: dv.map(|v| v as f32),
+            inv_d: dv.map(|v| {
+                if v != 0.0 {
+                    (1.0 / v) as f32
+                } else {
+                    f32::INFINITY
+                }
+            }),
+        }
+    }
+    #[inline(always)]
+    fn at(&self, t: f32) -> [f32; 3] {
+        [
+            self.o[0] + self.d[0] * t,
+            self.o[1] + self.d[1] * t,
+            self.o[2] + self.d[2] * t,
+        ]
+    }
+}
+
+/// What a marching loop does at each sample.
+trait Marcher {
+    /// True when the cell cannot contribute (its samples are skipped).
+    fn skip(&self, cell: usize) -> bool;
+    /// Processes the sample at `t` (coordinates already clamped). False stops the ray.
+    fn visit(&mut self, t: f32, c: [f32; 3]) -> bool;
+}
+
+/// Walks the samples `t = k·dt` in `[t0, t1)`, jumping over skipped macro cells.
+#[inline(always)]
+fn traverse<M: Marcher>(
+    p: &Prep,
+    cmax: [f32; 3],
+    ray: &VoxRay,
+    t0: f32,
+    t1: f32,
+    m: &mut M,
+) -> bool {
+    let dt = p.dt;
+    let g = p.cells_n;
+    let inv_cell = 1.0 / MACRO_CELL as f32;
+    let cs = MACRO_CELL as f32;
+    let mut k = (t0 / dt).ceil();
+    loop {
+        let t = k * dt;
+        if !(t < t1) {
+            return true;
+        }
+        let c = clamp3(ray.at(t), cmax);
+        let cx = ((c[0] * inv_cell) as usize).min(g[0] - 1);
+        let cy = ((c[1] * inv_cell) as usize).min(g[1] - 1);
+        let cz = ((c[2] * inv_cell) as usize).min(g[2] - 1);
+        let cell = cx + g[0] * (cy + g[1] * cz);
+        // Where the ray leaves this cell.
+        let cc = [cx as f32, cy as f32, cz as f32];
+        let mut exit = f32::INFINITY;
+        for (a, &ca) in cc.iter().enumerate() {
+            let d = ray.d[a];
+            if d > 0.0 {
+                exit = exit.min(((ca + 1.0) * cs - ray.o[a]) * ray.inv_d[a]);
+            } else if d < 0.0 {
+                exit = exit.min((ca * cs - ray.o[a]) * ray.inv_d[a]);
+            }
+        }
+        if m.skip(cell) {
+            k = (k + 1.0).max((exit / dt).ceil());
+            continue;
+        }
+        let tend = exit.min(t1);
+        let mut tt = t;
+        let mut cs_ = c;
+        loop {
+            if !m.visit(tt, cs_) {
+                return false;
+            }
+            k += 1.0;
+            tt = k * dt;
+            if !(tt < tend) {
+                break;
+            }
+            cs_ = clamp3(ray.at(tt), cmax);
+        }
+    }
+}
+
+#[inline(always)]
+fn clamp3(c: [f32; 3], cmax: [f32; 3]) -> [f32; 3] {
+    [
+        c[0].clamp(0.0, cmax[0]),
+        c[1].clamp(0.0, cmax[1]),
+        c[2].clamp(0.0, cmax[2]),
+    ]
+}
+
+/// Lighting constants of one ray.
+#[derive(Clone, Copy)]
+pub(crate) struct ShadeRay {
+    pub ka: f32,
+    pub kd: f32,
+    pub ks: f32,
+    pub shininess: f32,
+    /// Towards the light.
+    pub l: [f32; 3],
+    /// Half vector.
+    pub h: [f32; 3],
+}
+
+impl ShadeRay {
+    /// (diffuse factor incl. ambient, specular) for a world-space gradient; two-sided.
+    #[inline(always)]
+    fn light(&self, g: [f32; 3]) -> Option<(f32, f32)> {
+        let len2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+        if !(len2 > 1e-12) {
+            return None;
+        }
+        let inv = 1.0 / len2.sqrt();
+        let ndl = ((g[0] * self.l[0] + g[1] * self.l[1] + g[2] * self.l[2]) * inv).abs();
+        let ndh = ((g[0] * self.h[0] + g[1] * self.h[1] + g[2] * self.h[2]) * inv).abs();
+        Some((self.ka + self.kd * ndl, self.ks * ndh.powf(self.shininess)))
+    }
+}
+
+struct Composite<'g, 'p, T, const TWO_D: bool, const SHADE: bool> {
+    g: &'g Grid<'g, T>,
+    p: &'p Prep<'p>,
+    shade: ShadeRay,
+    acc: [f32; 4],
+    stop: f32,
+    samples: u64,
+    /// Probe: accumulated-opacity threshold and the t where it was passed.
+    probe: f32,
+    hit: Option<f32>,
+}
+
+impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
+    for Composite<'_, '_, T, TWO_D, SHADE>
+{
+    #[inline(always)]
+    fn skip(&self, cell: usize) -> bool {
+        self.p.empty[cell]
+    }
+    #[inline(always)]
+    fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {
+        let v = self.g.sample_clamped(c[0], c[1], c[2]);
+        self.samples += 1;
+        if T::IS_FLOAT && v.is_nan() {
+            return true;
+        }
+        let lut = &self.p.lut;
+        let vi = lut.index(v);
+        let mut grad = [0.0f32; 3];
+        let have_grad = TWO_D || SHADE;
+        let s = if TWO_D {
+            grad = self.g.gradient(c);
+            self.samples += 6;
+            let gm = (grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2]).sqrt();
+            let gi = ((gm * lut.gscale.unwrap_or(0.0) + 0.5) as usize).min(lut.n - 1);
+            lut.rgba[gi * lut.n + vi]
+        } else {
+            lut.rgba[vi]
+        };
+        if s[3] <= 0.0 {
+            return true;
+        }
+        let mut rgb = [s[0], s[1], s[2]];
+        if SHADE {
+            if !TWO_D {
+                grad = self.g.gradient(c);
+                self.samples += 6;
+            }
+            let is = self.p.inv_spacing;
+            let gw = [grad[0] * is[0], grad[1] * is[1], grad[2] * is[2]];
+            if let Some((diff, spec)) = self.shade.light(gw) {
+                let sp = spec * s[3];
+                rgb = [rgb[0] * diff + sp, rgb[1] * diff + sp, rgb[2] * diff + sp];
+            }
+        }
+        let _ = have_grad;
+        let w = 1.0 - self.acc[3];
+        self.acc[0] += w * rgb[0];
+        self.acc[1] += w * rgb[1];
+        self.acc[2] += w * rgb[2];
+        self.acc[3] += w * s[3];
+        if self.hit.is_none() && self.acc[3] >= self.probe {
+            self.hit = Some(t);
+            return false;
+        }
+        self.acc[3] < self.stop
+    }
+}
+
+struct Mip<'g, 'p, T> {
+    g: &'g Grid<'g, T>,
+    p: &'p Prep<'p>,
+    max: f32,
+    t_max: f32,
+    samples: u64,
+}
+
+impl<T: SampleValue> Marcher for Mip<'_, '_, T> {
+    #[inline(always)]
+    fn skip(&self, cell: usize) -> bool {
+        self.p.empty[cell] || self.p.cell_max[cell] <= self.max
+    }
+    #[inline(always)]
+    fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {
+        let v = self.g.sample_clamped(c[0], c[1], c[2]);
+        self.samples += 1;
+        if v > self.max {
+            self.max = v;
+            self.t_max = t;
+        }
+        true
+    }
+}
+
+struct Iso<'g, 'p, T> {
+    g: &'g Grid<'g, T>,
+    p: &'p Prep<'p>,
+    ray: VoxRay,
+    iso: f32,
+    prev: Option<(f32, f32)>,
+    hit: Option<f32>,
+    samples: u64,
+}
+
+impl<T: SampleValue> Marcher for Iso<'_, '_, T> {
+    #[inline(always)]
+    fn skip(&self, cell: usize) -> bool {
+        // A skipped stretch breaks the chain of samples.
+        self.p.empty[cell]
+    }
+    #[inline(always)]
+    fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {
+        let v = self.g.sample_clamped(c[0], c[1], c[2]);
+        self.samples += 1;
+        if v.is_nan() {
+            self.prev = None;
+            return true;
+        }
+        if let Some((pt, pv)) = self.prev
+            && (pv < self.iso) != (v < self.iso)
+            && t - pt <= 1.5 * self.p.dt
+        {
+            // Bisection on [pt, t].
+            let (mut a, mut b) = (pt, t);
+            let below_a = pv < self.iso;
+            for _ in 0..8 {
+                let m = 0.5 * (a + b);
+                let vm = self.g.sample(self.ray.at(m));
+                self.samples += 1;
+                if (vm < self.iso) == below_a {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            self.hit = Some(0.5 * (a + b));
+            return false;
+        }
+        self.prev = Some((t, v));
+        true
+    }
+}
+
+/// A per-ray segment: which volume, `[t0, t1)`.
+#[derive(Clone, Copy)]
+struct Segment {
+    vol: usize,
+    t0: f64,
+    t1: f64,
+}
+
+/// Ray–box slab test: `(t_enter, t_exit)` or `None`.
+fn ray_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for a in 0..3 {
+        if d[a] == 0.0 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return None;
+            }
+        } else {
+            let inv = 1.0 / d[a];
+            let (mut ta, mut tb) = ((lo[a] - o[a]) * inv, (hi[a] - o[a]) * inv);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            t0 = t0.max(ta);
+            t1 = t1.min(tb);
+        }
+    }
+    (t0 < t1).then_some((t0, t1))
+}
+
+/// Everything prepared for one frame.
+pub(crate) struct FramePrep<'a> {
+    pub preps: Vec<Prep<'a>>,
+    pub scene: &'a Scene<'a>,
+    pub view: View,
+    pub basis: Basis,
+}
+
+/// Result of casting one ray.
+pub(crate) struct RayResult {
+    /// Premultiplied RGBA, before the background.
+    pub rgba: [f32; 4],
+    pub samples: u64,
+    /// (volume index, world t) of the probe / isosurface hit / MIP maximum.
+    pub hit: Option<(usize, f64)>,
+}
+
+macro_rules! with_grid {
+    ($prep:expr, $g:ident => $body:expr) => {
+        match $prep.vol.data() {
+            VolumeData::U8(d) => {
+                let $g = $prep.vol.grid(d);
+                $body
+            }
+            VolumeData::U16(d) => {
+                let $g = $prep.vol.grid(d);
+                $body
+            }
+            VolumeData::I16(d) => {
+                let $g = $prep.vol.grid(d);
+                $body
+            }
+            VolumeData::F32(d) => {
+                let $g = $prep.vol.grid(d);
+                $body
+            }
+        }
+    };
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_composite<T: SampleValue, const TWO_D: bool, const SHADE: bool>(
+    g: &Grid<'_, T>,
+    p: &Prep<'_>,
+    ray: &VoxRay,
+    t0: f32,
+    t1: f32,
+    acc: &mut [f32; 4],
+    shade: ShadeRay,
+    stop: f32,
+    probe: f32,
+) -> (bool, u64, Option<f32>) {
+    let mut m = Composite::<T, TWO_D, SHADE> {
+        g,
+        p,
+        shade,
+        acc: *acc,
+        stop,
+        samples: 0,
+        probe,
+        hit: None,
+    };
+    let alive = traverse(p, g.cmax, ray, t0, t1, &mut m);
+    *acc = m.acc;
+    (alive && m.hit.is_none(), m.samples, m.hit)
+}
+
+impl<'a> FramePrep<'a> {
+    pub fn new(scene: &'a Scene<'a>, view: &View) -> Result<FramePrep<'a>, RenderError> {
+        let s = &scene.settings;
+        if s.clip_planes.len() > 6 {
+            return Err(RenderError::Invalid(format!(
+                "{} clip planes given, at most 6",
+                s.clip_planes.len()
+            )));
+        }
+        for (i, c) in s.clip_planes.iter().enumerate() {
+            if voltile_core::camera::normalize(c.normal).is_none()
+                || c.point.iter().any(|v| !v.is_finite())
+            {
+                return Err(RenderError::Invalid(format!(
+                    "clip plane {i} needs a finite point and a non-zero normal"
+                )));
+            }
+        }
+        let q = s.quality;
+        if !(q.image_scale > 0.0
+            && q.image_scale <= 1.0
+            && q.samples_per_voxel > 0.0
+            && q.samples_per_voxel <= 64.0)
+        {
+            return Err(RenderError::Invalid(format!(
+                "quality: image scale {} must lie in (0, 1], samples per voxel {} in (0, 64]",
+                q.image_scale, q.samples_per_voxel
+            )));
+        }
+        if let RenderMode::Isosurface { value } = s.mode
+            && !value.is_finite()
+        {
+            return Err(RenderError::Invalid(format!(
+                "isovalue {value} is not finite"
+            )));
+        }
+        let mut tf = s.tf.clone();
+        tf.validate()?;
+        let basis = view.camera.validate()?;
+        let unit = s
+            .opacity_unit_length
+            .filter(|u| *u > 0.0 && u.is_finite())
+            .unwrap_or(scene.context.min_spacing());
+        let mut preps = vec![prepare(scene.context, scene, unit)];
+        if let Some(l) = scene.lens {
+            preps.push(prepare(l, scene, unit));
+        }
+        Ok(FramePrep {
+            preps,
+            scene,
+            view: *view,
+            basis,
+        })
+    }
+
+    /// The world ray of full-image pixel centre (`x`, `y`) (may be fractional).
+    pub fn ray(&self, x: f64, y: f64) -> (Vec3, Vec3) {
+        let fx = x / self.view.full_width as f64;
+        let fy = y / self.view.full_height as f64;
+        self.view
+            .camera
+            .ray(&self.basis, &self.view.frustum, fx, fy)
+    }
+
+    /// The clipped interval of a ray against a box, clip planes and crop box: `(t0, t1,
+    /// entered_through_a_cut)`.
+    fn interval(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        lo: Vec3,
+        hi: Vec3,
+        tmin: f64,
+    ) -> Option<(f64, f64, bool)> {
+        let s = &self.scene.settings;
+        let (b0, b1) = ray_box(o, d, lo, hi)?;
+        let entry = b0.max(tmin);
+        let (mut t0, mut t1) = (entry, b1);
+        if let Some((clo, chi)) = s.crop {
+            let (c0, c1) = ray_box(o, d, clo, chi)?;
+            t0 = t0.max(c0);
+            t1 = t1.min(c1);
+        }
+        for c in &s.clip_planes {
+            // Keep dot(o + t d − p, n) ≥ 0.
+            let n = c.normal;
+            let a = dot(voltile_core::camera::sub(o, c.point), n);
+            let b = dot(d, n);
+            if b == 0.0 {
+                if a < 0.0 {
+                    return None;
+                }
+            } else {
+                let tc = -a / b;
+                if b > 0.0 {
+                    t0 = t0.max(tc);
+                } else {
+                    t1 = t1.min(tc);
+                }
+            }
+        }
+        (t0 < t1).then_some((t0, t1, t0 > entry))
+    }
+
+    fn shade_ray(&self, d: Vec3) -> ShadeRay {
+        let sh = &self.scene.settings.shading;
+        let v = [-d[0], -d[1], -d[2]];
+        let l = match sh.light {
+            Light::Headlight => v,
+            Light::Direction(dir) => voltile_core::camera::normalize(dir).unwrap_or(v),
+        };
+        let h = voltile_core::camera::normalize(voltile_core::camera::add(l, v)).unwrap_or(l);
+        ShadeRay {
+            ka: sh.ambient,
+            kd: sh.diffuse,
+            ks: sh.specular,
+            shininess: sh.shininess,
+            l: l.map(|x| x as f32),
+            h: h.map(|x| x as f32),
+        }
+    }
+
+    /// Which volume holds world point `p` (the lens wins inside its box).
+    fn volume_at(&self, p: Vec3) -> usize {
+        if let Some(l) = self.preps.get(1) {
+            let (lo, hi) = l.vol.bounds();
+            if (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]) {
+                return 1;
+            }
+        }
+        0
+    }
+
+    /// Straight TF colour of the data at world point `p`.
+    fn straight_at(&self, p: Vec3) -> Option<[f32; 4]> {
+        let pr = &self.preps[self.volume_at(p)];
+        let v = pr.vol.sample_world(p);
+        if v.is_nan() {
+            return None;
+        }
+        Some(pr.lut.straight[pr.lut.index(v)])
+    }
+
+    /// Casts one world ray. `probe`: an accumulated-opacity threshold (composite) at which to
+    /// stop and report the hit.
+    pub fn cast(&self, o: Vec3, d: Vec3, probe: Option<f32>) -> RayResult {
+        let s = &self.scene.settings;
+        let tmin = if self.view.frustum.orthographic {
+            0.0
+        } else {
+            self.view.frustum.near / dot(d, self.basis.forward).max(1e-12)
+        };
+        let ctx = &self.preps[0];
+        let (clo, chi) = ctx.vol.bounds();
+        let ci = self.interval(o, d, clo, chi, tmin);
+        let li = self.preps.get(1).and_then(|l| {
+            let (lo, hi) = l.vol.bounds();
+            self.interval(o, d, lo, hi, tmin)
+        });
+        let mut segs: Vec<Segment> = Vec::with_capacity(3);
+        match (ci, li) {
+            (Some((c0, c1, _)), Some((l0, l1, _))) => {
+                if c0 < l0.min(c1) {
+                    segs.push(Segment {
+                        vol: 0,
+                        t0: c0,
+                        t1: l0.min(c1),
+                    });
+                }
+                segs.push(Segment {
+                    vol: 1,
+                    t0: l0,
+                    t1: l1,
+                });
+                if l1.max(c0) < c1 {
+                    segs.push(Segment {
+                        vol: 0,
+                        t0: l1.max(c0),
+                        t1: c1,
+                    });
+                }
+            }
+            (Some((c0, c1, _)), None) => segs.push(Segment {
+                vol: 0,
+                t0: c0,
+                t1: c1,
+            }),
+            (None, Some((l0, l1, _))) => segs.push(Segment {
+                vol: 1,
+                t0: l0,
+                t1: l1,
+            }),
+            (None, None) => {}
+        }
+        if segs.is_empty() {
+            return RayResult {
+                rgba: [0.0; 4],
+                samples: 0,
+                hit: None,
+            };
+        }
+        let first = segs[0].t0;
+        let cut = match (ci, li) {
+            (Some(c), Some(l)) => {
+                if l.0 <= c.0 {
+                    l.2
+                } else {
+                    c.2
+                }
+            }
+            (Some(c), None) => c.2,
+            (None, Some(l)) => l.2,
+            (None, None) => false,
+        };
+        // Slice planes shown in the view: the first one hit ends the ray.
+        let hull1 = segs[segs.len() - 1].t1;
+        let mut slice_t: Option<f64> = None;
+        for &(axis, pos) in &s.slices_in_view {
+            let a = axis.index();
+            if d[a] != 0.0 {
+                let t = (pos - o[a]) / d[a];
+                if t >= first && t < hull1 && slice_t.is_none_or(|x| t < x) {
+                    slice_t = Some(t);
+                }
+            }
+        }
+        if let Some(ts) = slice_t {
+            segs.retain(|g| g.t0 < ts);
+            for g in &mut segs {
+                g.t1 = g.t1.min(ts);
+            }
+        }
+        let at = |t: f64| voltile_core::camera::add(o, voltile_core::camera::scale(d, t));
+        let shade = self.shade_ray(d);
+        let mut samples = 0u64;
+        match s.mode {
+            RenderMode::Composite => {
+                let mut acc = [0.0f32; 4];
+                if let (true, Some(op)) = (cut, s.cut_face_opacity)
+                    && let Some(c) = self.straight_at(at(first))
+                {
+                    let a = op.clamp(0.0, 1.0);
+                    acc = [c[0] * a, c[1] * a, c[2] * a, a];
+                }
+                let probe_t = probe.unwrap_or(f32::INFINITY);
+                if probe.is_some_and(|p| acc[3] >= p) {
+                    return RayResult {
+                        rgba: acc,
+                        samples,
+                        hit: Some((self.volume_at(at(first)), first)),
+                    };
+                }
+                let mut alive = acc[3] < s.early_termination;
+                let shading = s.shading.enabled;
+                let two_d = s.tf.is_2d();
+                for seg in &segs {
+                    if !alive {
+                        break;
+                    }
+                    let p = &self.preps[seg.vol];
+                    let ray = VoxRay::new(p.vol, o, d);
+                    let (t0, t1) = (seg.t0 as f32, seg.t1 as f32);
+                    let stop = s.early_termination;
+                    let (a, n, hit) = with_grid!(p, g => match (two_d, shading) {
+                        (false, false) => run_composite::<_, false, false>(&g, p, &ray, t0, t1, &mut acc, shade, stop, probe_t),
+                        (false, true) => run_composite::<_, false, true>(&g, p, &ray, t0, t1, &mut acc, shade, stop, probe_t),
+                        (true, false) => run_composite::<_, true, false>(&g, p, &ray, t0, t1, &mut acc, shade, stop, probe_t),
+                        (true, true) => run_composite::<_, true, true>(&g, p, &ray, t0, t1, &mut acc, shade, stop, probe_t),
+                    });
+                    samples += n;
+                    alive = a;
+                    if let Some(t) = hit {
+                        return RayResult {
+                            rgba: acc,
+                            samples,
+                            hit: Some((seg.vol, t as f64)),
+                        };
+                    }
+                }
+                if let (true, Some(ts)) = (alive, slice_t)
+                    && let Some(c) = self.straight_at(at(ts))
+                {
+                    let w = 1.0 - acc[3];
+                    acc = [acc[0] + w * c[0], acc[1] + w * c[1], acc[2] + w * c[2], 1.0];
+                }
+                RayResult {
+                    rgba: acc,
+                    samples,
+                    hit: None,
+                }
+            }
+            RenderMode::Mip => {
+                let mut max = f32::NEG_INFINITY;
+                let mut best: Option<(usize, f64)> = None;
+                for seg in &segs {
+                    let p = &self.preps[seg.vol];
+                    let ray = VoxRay::new(p.vol, o, d);
+                    let (m, tm, n) = with_grid!(p, g => {
+                        let mut m = Mip { g: &g, p, max, t_max: f32::NAN, samples: 0 };
+                        traverse(p, g.cmax, &ray, seg.t0 as f32, seg.t1 as f32, &mut m);
+                        (m.max, m.t_max, m.samples)
+                    });
+                    samples += n;
+                    if m > max {
+                        max = m;
+                        best = Some((seg.vol, tm as f64));
+                    }
+                }
+                let rgba = match best {
+                    Some((v, _)) => {
+                        let lut = &self.preps[v].lut;
+                        let c = lut.straight[lut.index(max)];
+                        [c[0] * c[3], c[1] * c[3], c[2] * c[3], c[3]]
+                    }
+                    None => [0.0; 4],
+                };
+                RayResult {
+                    rgba,
+                    samples,
+                    hit: best,
+                }
+            }
+            RenderMode::Isosurface { value } => {
+                let iso = value as f32;
+                for seg in &segs {
+                    let p = &self.preps[seg.vol];
+                    let ray = VoxRay::new(p.vol, o, d);
+                    let (hit, n, grad) = with_grid!(p, g => {
+                        let mut m = Iso { g: &g, p, ray, iso, prev: None, hit: None, samples: 0 };
+                        traverse(p, g.cmax, &ray, seg.t0 as f32, seg.t1 as f32, &mut m);
+                        let grad = m.hit.map(|t| g.gradient(g_clamp(&g, ray.at(t))));
+                        (m.hit, m.samples + 6, grad)
+                    });
+                    samples += n;
+                    if let (Some(t), Some(gr)) = (hit, grad) {
+                        let c = p.lut.straight[p.lut.index(iso)];
+                        let is = p.inv_spacing;
+                        let gw = [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]];
+                        let mut rgb = [c[0], c[1], c[2]];
+                        if s.shading.enabled
+                            && let Some((diff, spec)) = shade.light(gw)
+                        {
+                            rgb = rgb.map(|x| x * diff + spec);
+                        }
+                        return RayResult {
+                            rgba: [rgb[0], rgb[1], rgb[2], 1.0],
+                            samples,
+                            hit: Some((seg.vol, t as f64)),
+                        };
+                    }
+                }
+                if let Some(ts) = slice_t
+                    && let Some(c) = self.straight_at(at(ts))
+                {
+                    return RayResult {
+                        rgba: [c[0], c[1], c[2], 1.0],
+                        samples,
+                        hit: None,
+                    };
+                }
+                RayResult {
+                    rgba: [0.0; 4],
+                    samples,
+                    hit: None,
+                }
+            }
+        }
+    }
+}
+
+fn g_clamp<T: SampleValue>(g: &Grid<'_, T>, c: [f32; 3]) -> [f32; 3] {
+    clamp3(c, g.cmax)
+}
+
+/// Converts premultiplied RGBA over a straight background to straight RGBA8.
+#[inline]
+pub(crate) fn finish_pixel(c: [f32; 4], bg: [f32; 4]) -> [u8; 4] {
+    let w = 1.0 - c[3].min(1.0);
+    let a = c[3] + w * bg[3];
+    let rgb = [
+        c[0] + w * bg[0] * bg[3],
+        c[1] + w * bg[1] * bg[3],
+        c[2] + w * bg[2] * bg[3],
+    ];
+    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+    if a <= 0.0 {
+        return [0, 0, 0, 0];
+    }
+    let inv = 1.0 / a;
+    [q(rgb[0] * inv), q(rgb[1] * inv), q(rgb[2] * inv), q(a)]
+}
+
+/// Ray casts the view's window at full resolution (no image scaling, no overlays).
+pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
+    let win = prep.view.window;
+    let (w, h) = (win.width as usize, win.height as usize);
+    let bg = prep.scene.settings.background;
+    let mut frame = Frame::new(win.width, win.height);
+    let samples: u64 = frame
+        .pixels
+        .par_chunks_mut(BAND * w * 4)
+        .enumerate()
+        .map(|(band, chunk)| {
+            let mut n = 0u64;
+            for (r, row) in chunk.chunks_exact_mut(w * 4).enumerate() {
+                let y = (win.y as usize + band * BAND + r) as f64 + 0.5;
+                for (x, px) in row.chunks_exact_mut(4).enumerate() {
+                    let (o, d) = prep.ray((win.x as usize + x) as f64 + 0.5, y);
+                    let res = prep.cast(o, d, None);
+                    n += res.samples;
+                    px.copy_from_slice(&finish_pixel(res.rgba, bg));
+                }
+            }
+            n
+        })
+        .sum();
+    frame.stats = FrameStats {
+        rays: (w * h) as u64,
+        samples,
+        seconds: 0.0,
+    };
+    frame
+}

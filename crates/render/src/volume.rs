@@ -1,0 +1,674 @@
+//! Volumes as the renderer sees them: a typed dense grid, its physical placement, and a macro-cell
+//! grid of min/max values used for empty-space skipping. Also the [`BrickSource`] trait through
+//! which a context level and a lens region are loaded, and an in-memory source for tests.
+//!
+//! Voxels are cells: voxel (i, j, k) covers the physical box `origin + [i, i+1) × spacing` (and so
+//! on per axis) and its sample sits at the cell centre. A volume's physical box is therefore
+//! `origin .. origin + dims × spacing`, and a coarser pyramid level (2×2×2 averaging) with doubled
+//! spacing covers the same box — which is what lets a context and a lens line up without seams.
+
+use crate::RenderError;
+use rayon::prelude::*;
+use voltile_core::{AnyVolume, Dims, Region, Spacing, Volume, VoxelType};
+
+/// Edge length, in voxels, of one macro cell of the empty-space-skipping grid.
+pub const MACRO_CELL: usize = 8;
+
+/// Where a volume sits in physical (world) space.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    /// Physical position of the outer corner of voxel (0, 0, 0).
+    pub origin: [f64; 3],
+    pub spacing: Spacing,
+}
+
+impl Default for Placement {
+    fn default() -> Self {
+        Placement {
+            origin: [0.0; 3],
+            spacing: Spacing::default(),
+        }
+    }
+}
+
+/// A scalar type the ray caster samples directly, in its own type.
+pub trait SampleValue: Copy + Send + Sync + 'static {
+    const IS_FLOAT: bool;
+    fn to_f32(self) -> f32;
+}
+impl SampleValue for u8 {
+    const IS_FLOAT: bool = false;
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+impl SampleValue for u16 {
+    const IS_FLOAT: bool = false;
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+impl SampleValue for i16 {
+    const IS_FLOAT: bool = false;
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+impl SampleValue for f32 {
+    const IS_FLOAT: bool = true;
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+/// The samples of a render volume. u8, u16, i16 and f32 are kept as they are; i8 is widened to
+/// i16 and u32 / i32 / f64 are narrowed to f32 when the volume is built (those types are rare in
+/// practice; the four common ones are never converted).
+#[derive(Debug, Clone)]
+pub enum VolumeData {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+    I16(Vec<i16>),
+    F32(Vec<f32>),
+}
+
+/// A typed view used by the hot loops.
+pub(crate) struct Grid<'a, T> {
+    pub data: &'a [T],
+    pub n: [usize; 3],
+    /// Largest valid base index per axis for trilinear interpolation (n − 2, or 0 when n = 1).
+    pub base_max: [usize; 3],
+    /// Strides (1, nx, nx·ny), each zeroed on an axis of size 1 so that the +1 neighbour stays
+    /// inside the grid.
+    pub step: [usize; 3],
+    pub stride: [usize; 3],
+    /// Upper clamp of continuous coordinates (n − 1).
+    pub cmax: [f32; 3],
+}
+
+impl<T: SampleValue> Grid<'_, T> {
+    /// Trilinear sample at continuous voxel coordinates (voxel centres at integers), clamped to
+    /// the grid.
+    #[inline(always)]
+    pub fn sample(&self, c: [f32; 3]) -> f32 {
+        let x = c[0].clamp(0.0, self.cmax[0]);
+        let y = c[1].clamp(0.0, self.cmax[1]);
+        let z = c[2].clamp(0.0, self.cmax[2]);
+        self.sample_clamped(x, y, z)
+    }
+
+    /// Trilinear sample; coordinates must already lie in [0, n − 1].
+    #[inline(always)]
+    pub fn sample_clamped(&self, x: f32, y: f32, z: f32) -> f32 {
+        let xi = (x as usize).min(self.base_max[0]);
+        let yi = (y as usize).min(self.base_max[1]);
+        let zi = (z as usize).min(self.base_max[2]);
+        let fx = x - xi as f32;
+        let fy = y - yi as f32;
+        let fz = z - zi as f32;
+        let i = xi + yi * self.stride[1] + zi * self.stride[2];
+        let (sx, sy, sz) = (self.step[0], self.step[1], self.step[2]);
+        let d = self.data;
+        let c000 = d[i].to_f32();
+        let c100 = d[i + sx].to_f32();
+        let c010 = d[i + sy].to_f32();
+        let c110 = d[i + sx + sy].to_f32();
+        let c001 = d[i + sz].to_f32();
+        let c101 = d[i + sx + sz].to_f32();
+        let c011 = d[i + sy + sz].to_f32();
+        let c111 = d[i + sx + sy + sz].to_f32();
+        let c00 = c000 + (c100 - c000) * fx;
+        let c10 = c010 + (c110 - c010) * fx;
+        let c01 = c001 + (c101 - c001) * fx;
+        let c11 = c011 + (c111 - c011) * fx;
+        let c0 = c00 + (c10 - c00) * fy;
+        let c1 = c01 + (c11 - c01) * fy;
+        c0 + (c1 - c0) * fz
+    }
+
+    /// Central-difference gradient of the trilinear field, in data units per voxel.
+    #[inline(always)]
+    pub fn gradient(&self, c: [f32; 3]) -> [f32; 3] {
+        let s = |dx: f32, dy: f32, dz: f32| self.sample([c[0] + dx, c[1] + dy, c[2] + dz]);
+        [
+            0.5 * (s(1.0, 0.0, 0.0) - s(-1.0, 0.0, 0.0)),
+            0.5 * (s(0.0, 1.0, 0.0) - s(0.0, -1.0, 0.0)),
+            0.5 * (s(0.0, 0.0, 1.0) - s(0.0, 0.0, -1.0)),
+        ]
+    }
+
+    /// The voxel value nearest to continuous coordinates `c`.
+    pub fn nearest(&self, c: [f32; 3]) -> (f32, [usize; 3]) {
+        let idx: [usize; 3] = std::array::from_fn(|a| {
+            (c[a].clamp(0.0, self.cmax[a]).round() as usize).min(self.n[a] - 1)
+        });
+        let i = idx[0] + idx[1] * self.stride[1] + idx[2] * self.stride[2];
+        (self.data[i].to_f32(), idx)
+    }
+}
+
+/// The macro-cell grid: min and max of the samples each cell's trilinear footprint can reach.
+#[derive(Debug, Clone)]
+pub struct MacroCells {
+    /// Cells per axis.
+    pub n: [usize; 3],
+    /// `(min, max)` per cell, x fastest. NaN samples are ignored; an all-NaN cell has
+    /// min = +∞, max = −∞.
+    pub minmax: Vec<[f32; 2]>,
+}
+
+/// A volume ready to render: samples, placement, macro cells and value range.
+#[derive(Debug, Clone)]
+pub struct RenderVolume {
+    dims: Dims,
+    data: VolumeData,
+    placement: Placement,
+    cells: MacroCells,
+    /// Finite value range `[min, max]` (or `[0, 0]` when there is no finite sample).
+    range: [f64; 2],
+    original_type: VoxelType,
+}
+
+fn cells_per_axis(n: usize) -> usize {
+    (n.saturating_sub(1)).div_ceil(MACRO_CELL).max(1)
+}
+
+fn build_cells<T: SampleValue>(data: &[T], n: [usize; 3]) -> MacroCells {
+    let g = [
+        cells_per_axis(n[0]),
+        cells_per_axis(n[1]),
+        cells_per_axis(n[2]),
+    ];
+    let (nx, ny) = (n[0], n[1]);
+    // One rayon task per z-layer of cells. Border voxels belong to both neighbouring cells.
+    let rows: Vec<Vec<[f32; 2]>> = (0..g[2])
+        .into_par_iter()
+        .map(|cz| {
+            let mut out = vec![[f32::INFINITY, f32::NEG_INFINITY]; g[0] * g[1]];
+            let z0 = cz * MACRO_CELL;
+            let z1 = (z0 + MACRO_CELL).min(n[2] - 1);
+            for cy in 0..g[1] {
+                let y0 = cy * MACRO_CELL;
+                let y1 = (y0 + MACRO_CELL).min(ny - 1);
+                for z in z0..=z1 {
+                    for y in y0..=y1 {
+                        let row = &data[(z * ny + y) * nx..(z * ny + y + 1) * nx];
+                        for cx in 0..g[0] {
+                            let x0 = cx * MACRO_CELL;
+                            let x1 = (x0 + MACRO_CELL).min(nx - 1);
+                            let cell = &mut out[cy * g[0] + cx];
+                            let (mut lo, mut hi) = (cell[0], cell[1]);
+                            for &v in &row[x0..=x1] {
+                                let f = v.to_f32();
+                                // NaN compares false both ways and is skipped.
+                                if f < lo {
+                                    lo = f;
+                                }
+                                if f > hi {
+                                    hi = f;
+                                }
+                            }
+                            *cell = [lo, hi];
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    MacroCells {
+        n: g,
+        minmax: rows.into_iter().flatten().collect(),
+    }
+}
+
+impl RenderVolume {
+    /// Builds a render volume (computes the macro cells; a 512³ u8 volume takes a few tens of ms).
+    pub fn new(volume: AnyVolume, placement: Placement) -> Result<RenderVolume, RenderError> {
+        let dims = volume.dims();
+        if dims.is_empty() {
+            return Err(RenderError::Volume(format!("volume {dims} is empty")));
+        }
+        if !placement.spacing.is_valid() || placement.origin.iter().any(|v| !v.is_finite()) {
+            return Err(RenderError::Volume(format!(
+                "placement origin {:?} spacing {} must be finite with positive spacing",
+                placement.origin, placement.spacing
+            )));
+        }
+        if dims.max_axis() > (1 << 24) {
+            return Err(RenderError::Volume(format!(
+                "volume {dims} is too large to render directly"
+            )));
+        }
+        let original_type = volume.voxel_type();
+        let to_f32 = |v: Vec<f32>| VolumeData::F32(v);
+        let data = match volume {
+            AnyVolume::U8(v) => VolumeData::U8(v.into_vec()),
+            AnyVolume::U16(v) => VolumeData::U16(v.into_vec()),
+            AnyVolume::I16(v) => VolumeData::I16(v.into_vec()),
+            AnyVolume::F32(v) => VolumeData::F32(v.into_vec()),
+            AnyVolume::I8(v) => VolumeData::I16(v.into_vec().into_iter().map(i16::from).collect()),
+            AnyVolume::U32(v) => to_f32(v.into_vec().into_iter().map(|x| x as f32).collect()),
+            AnyVolume::I32(v) => to_f32(v.into_vec().into_iter().map(|x| x as f32).collect()),
+            AnyVolume::F64(v) => to_f32(v.into_vec().into_iter().map(|x| x as f32).collect()),
+        };
+        let n = [dims.x as usize, dims.y as usize, dims.z as usize];
+        let cells = match &data {
+            VolumeData::U8(d) => build_cells(d, n),
+            VolumeData::U16(d) => build_cells(d, n),
+            VolumeData::I16(d) => build_cells(d, n),
+            VolumeData::F32(d) => build_cells(d, n),
+        };
+        let (lo, hi) = cells
+            .minmax
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), c| {
+                (l.min(c[0]), h.max(c[1]))
+            });
+        let range = if lo <= hi {
+            [lo as f64, hi as f64]
+        } else {
+            [0.0, 0.0]
+        };
+        Ok(RenderVolume {
+            dims,
+            data,
+            placement,
+            cells,
+            range,
+            original_type,
+        })
+    }
+
+    /// A render volume from a typed volume at unit spacing, origin 0.
+    pub fn from_volume<T: voltile_core::Voxel>(v: Volume<T>) -> Result<RenderVolume, RenderError>
+    where
+        AnyVolume: From<Volume<T>>,
+    {
+        RenderVolume::new(AnyVolume::from(v), Placement::default())
+    }
+
+    pub fn dims(&self) -> Dims {
+        self.dims
+    }
+    pub fn placement(&self) -> Placement {
+        self.placement
+    }
+    pub fn data(&self) -> &VolumeData {
+        &self.data
+    }
+    pub fn cells(&self) -> &MacroCells {
+        &self.cells
+    }
+    /// The type the volume was given in.
+    pub fn original_type(&self) -> VoxelType {
+        self.original_type
+    }
+    /// Finite `[min, max]` of the samples.
+    pub fn value_range(&self) -> [f64; 2] {
+        self.range
+    }
+    /// Bytes held: samples plus macro cells.
+    pub fn bytes(&self) -> usize {
+        let s = match &self.data {
+            VolumeData::U8(d) => d.len(),
+            VolumeData::U16(d) => d.len() * 2,
+            VolumeData::I16(d) => d.len() * 2,
+            VolumeData::F32(d) => d.len() * 4,
+        };
+        s + self.cells.minmax.len() * 8
+    }
+
+    /// Physical box `[min, max]`.
+    pub fn bounds(&self) -> ([f64; 3], [f64; 3]) {
+        let o = self.placement.origin;
+        let s = self.placement.spacing.to_array();
+        let d = self.dims.to_array();
+        (o, std::array::from_fn(|a| o[a] + d[a] as f64 * s[a]))
+    }
+
+    /// Smallest voxel edge, in world units.
+    pub fn min_spacing(&self) -> f64 {
+        let s = self.placement.spacing;
+        s.x.min(s.y).min(s.z)
+    }
+
+    /// Continuous voxel coordinates (centres at integers) of a world point.
+    pub fn world_to_voxel(&self, p: [f64; 3]) -> [f64; 3] {
+        let o = self.placement.origin;
+        let s = self.placement.spacing.to_array();
+        std::array::from_fn(|a| (p[a] - o[a]) / s[a] - 0.5)
+    }
+
+    /// World position of continuous voxel coordinates.
+    pub fn voxel_to_world(&self, c: [f64; 3]) -> [f64; 3] {
+        let o = self.placement.origin;
+        let s = self.placement.spacing.to_array();
+        std::array::from_fn(|a| o[a] + (c[a] + 0.5) * s[a])
+    }
+
+    pub(crate) fn grid<'a, T>(&self, data: &'a [T]) -> Grid<'a, T> {
+        let n = [
+            self.dims.x as usize,
+            self.dims.y as usize,
+            self.dims.z as usize,
+        ];
+        let stride = [1, n[0], n[0] * n[1]];
+        Grid {
+            data,
+            n,
+            base_max: n.map(|v| v.saturating_sub(2)),
+            step: std::array::from_fn(|a| if n[a] > 1 { stride[a] } else { 0 }),
+            stride,
+            cmax: n.map(|v| (v - 1) as f32),
+        }
+    }
+
+    /// The original value at the voxel nearest to world point `p` and that voxel's index.
+    pub fn value_at_world(&self, p: [f64; 3]) -> (f64, [u64; 3]) {
+        let c = self.world_to_voxel(p).map(|v| v as f32);
+        let (v, idx) = match &self.data {
+            VolumeData::U8(d) => self.grid(d).nearest(c),
+            VolumeData::U16(d) => self.grid(d).nearest(c),
+            VolumeData::I16(d) => self.grid(d).nearest(c),
+            VolumeData::F32(d) => self.grid(d).nearest(c),
+        };
+        (v as f64, idx.map(|i| i as u64))
+    }
+
+    /// Trilinear sample at a world point (clamped to the volume).
+    pub fn sample_world(&self, p: [f64; 3]) -> f32 {
+        let c = self.world_to_voxel(p).map(|v| v as f32);
+        match &self.data {
+            VolumeData::U8(d) => self.grid(d).sample(c),
+            VolumeData::U16(d) => self.grid(d).sample(c),
+            VolumeData::I16(d) => self.grid(d).sample(c),
+            VolumeData::F32(d) => self.grid(d).sample(c),
+        }
+    }
+}
+
+/// Where the renderer gets its bricks: a multi-resolution volume by level, read by region.
+/// Level 0 is the finest; level `l + 1` halves every axis (rounding up) and doubles the spacing.
+/// Implemented by the store adapter (CLI), a network client, or [`MemorySource`] in tests.
+pub trait BrickSource: Send + Sync {
+    /// Number of resolution levels (at least 1).
+    fn levels(&self) -> usize;
+    /// Dims of a level.
+    fn dims(&self, level: usize) -> Dims;
+    /// Voxel size of a level, in world units.
+    fn spacing(&self, level: usize) -> Spacing;
+    /// Physical position of the outer corner of voxel (0, 0, 0) (the same for every level).
+    fn origin(&self) -> [f64; 3] {
+        [0.0; 3]
+    }
+    fn voxel_type(&self) -> VoxelType;
+    /// Reads a region of a level as a dense volume of `voxel_type()`.
+    fn read(&self, level: usize, region: &Region) -> Result<AnyVolume, RenderError>;
+}
+
+/// A [`BrickSource`] over in-memory levels.
+#[derive(Debug, Clone)]
+pub struct MemorySource {
+    levels: Vec<AnyVolume>,
+    spacing0: Spacing,
+    origin: [f64; 3],
+}
+
+impl MemorySource {
+    /// Levels finest first; all of one voxel type, each the halved dims of the previous.
+    pub fn new(levels: Vec<AnyVolume>, spacing0: Spacing) -> Result<MemorySource, RenderError> {
+        let Some(first) = levels.first() else {
+            return Err(RenderError::Source(
+                "a memory source needs at least one level".into(),
+            ));
+        };
+        let ty = first.voxel_type();
+        for (l, v) in levels.iter().enumerate() {
+            if v.voxel_type() != ty {
+                return Err(RenderError::Source(format!(
+                    "level {l} is {} but level 0 is {ty}",
+                    v.voxel_type()
+                )));
+            }
+            if l > 0 && v.dims() != levels[l - 1].dims().halved() {
+                return Err(RenderError::Source(format!(
+                    "level {l} has dims {}, expected {}",
+                    v.dims(),
+                    levels[l - 1].dims().halved()
+                )));
+            }
+        }
+        Ok(MemorySource {
+            levels,
+            spacing0,
+            origin: [0.0; 3],
+        })
+    }
+
+    /// Builds a pyramid by 2×2×2 averaging down to `levels` levels.
+    pub fn pyramid_u8(v: Volume<u8>, levels: usize, spacing0: Spacing) -> MemorySource {
+        let mut out = vec![AnyVolume::from(v.clone())];
+        let mut cur = v;
+        for _ in 1..levels.max(1) {
+            let d = cur.dims();
+            let h = d.halved();
+            let next = Volume::from_fn(h, |x, y, z| {
+                let mut sum = 0u32;
+                let mut cnt = 0u32;
+                for dz in 0..2 {
+                    for dy in 0..2 {
+                        for dx in 0..2 {
+                            let (a, b, c) = (2 * x + dx, 2 * y + dy, 2 * z + dz);
+                            if a < d.x && b < d.y && c < d.z {
+                                sum += cur.get(a, b, c) as u32;
+                                cnt += 1;
+                            }
+                        }
+                    }
+                }
+                ((sum + cnt / 2) / cnt) as u8
+            });
+            out.push(AnyVolume::from(next.clone()));
+            cur = next;
+        }
+        MemorySource {
+            levels: out,
+            spacing0,
+            origin: [0.0; 3],
+        }
+    }
+}
+
+impl BrickSource for MemorySource {
+    fn levels(&self) -> usize {
+        self.levels.len()
+    }
+    fn dims(&self, level: usize) -> Dims {
+        self.levels
+            .get(level)
+            .map(|v| v.dims())
+            .unwrap_or(Dims::new(0, 0, 0))
+    }
+    fn spacing(&self, level: usize) -> Spacing {
+        let f = (1u64 << level.min(62)) as f64;
+        let s = self.spacing0;
+        Spacing {
+            x: s.x * f,
+            y: s.y * f,
+            z: s.z * f,
+        }
+    }
+    fn origin(&self) -> [f64; 3] {
+        self.origin
+    }
+    fn voxel_type(&self) -> VoxelType {
+        self.levels[0].voxel_type()
+    }
+    fn read(&self, level: usize, region: &Region) -> Result<AnyVolume, RenderError> {
+        let v = self.levels.get(level).ok_or_else(|| {
+            RenderError::Source(format!(
+                "level {level} does not exist ({} levels)",
+                self.levels.len()
+            ))
+        })?;
+        v.crop(region)
+            .map_err(|e| RenderError::Source(e.to_string()))
+    }
+}
+
+/// Loads the whole extent of `level` as the context volume.
+pub fn load_context(src: &dyn BrickSource, level: usize) -> Result<RenderVolume, RenderError> {
+    check_level(src, level)?;
+    let d = src.dims(level);
+    let v = src.read(level, &d.full_region())?;
+    RenderVolume::new(
+        v,
+        Placement {
+            origin: src.origin(),
+            spacing: src.spacing(level),
+        },
+    )
+}
+
+/// Loads the lens: `region_level0` (in level-0 voxels) read at `level`, placed where it belongs.
+pub fn load_lens(
+    src: &dyn BrickSource,
+    level: usize,
+    region_level0: &Region,
+) -> Result<RenderVolume, RenderError> {
+    check_level(src, level)?;
+    region_level0
+        .check_within(src.dims(0))
+        .map_err(|e| RenderError::Source(e.to_string()))?;
+    let r = region_level0
+        .at_coarser_level(level as u32)
+        .intersect(&src.dims(level).full_region());
+    let v = src.read(level, &r)?;
+    let sp = src.spacing(level);
+    let o = src.origin();
+    let s = sp.to_array();
+    let origin = std::array::from_fn(|a| o[a] + r.min[a] as f64 * s[a]);
+    RenderVolume::new(
+        v,
+        Placement {
+            origin,
+            spacing: sp,
+        },
+    )
+}
+
+fn check_level(src: &dyn BrickSource, level: usize) -> Result<(), RenderError> {
+    if level >= src.levels() {
+        return Err(RenderError::Source(format!(
+            "level {level} requested, the source has {}",
+            src.levels()
+        )));
+    }
+    Ok(())
+}
+
+/// `--level auto`: the finest level whose region (in level-0 voxels) fits `budget_bytes`.
+pub fn choose_level(src: &dyn BrickSource, region_level0: &Region, budget_bytes: u64) -> usize {
+    let ty = src.voxel_type().size_bytes() as u64;
+    for l in 0..src.levels() {
+        let r = region_level0.at_coarser_level(l as u32);
+        if r.voxels().saturating_mul(ty) <= budget_bytes {
+            return l;
+        }
+    }
+    src.levels().saturating_sub(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn macro_cells_bound_every_sample() {
+        let d = Dims::new(19, 9, 17);
+        let v = Volume::<u8>::from_fn(d, |x, y, z| ((x * 7 + y * 13 + z * 29) % 251) as u8);
+        let rv = RenderVolume::from_volume(v.clone()).unwrap();
+        let c = rv.cells();
+        assert_eq!(c.n, [3, 1, 2]);
+        // Brute force: each cell's min/max equals that of voxels [8b, min(8b+8, n-1)].
+        for cz in 0..c.n[2] {
+            for cy in 0..c.n[1] {
+                for cx in 0..c.n[0] {
+                    let (mut lo, mut hi) = (255u8, 0u8);
+                    for z in cz * 8..=(cz * 8 + 8).min(16) {
+                        for y in cy * 8..=(cy * 8 + 8).min(8) {
+                            for x in cx * 8..=(cx * 8 + 8).min(18) {
+                                let s = v.get(x as u64, y as u64, z as u64);
+                                lo = lo.min(s);
+                                hi = hi.max(s);
+                            }
+                        }
+                    }
+                    assert_eq!(
+                        c.minmax[(cz * c.n[1] + cy) * c.n[0] + cx],
+                        [lo as f32, hi as f32]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn trilinear_is_exact_on_linear_fields_and_thin_volumes() {
+        let d = Dims::new(6, 5, 4);
+        let v = Volume::<f32>::from_fn(d, |x, y, z| 2.0 * x as f32 - y as f32 + 0.5 * z as f32);
+        let rv = RenderVolume::from_volume(v).unwrap();
+        for c in [
+            [0.0, 0.0, 0.0],
+            [2.3, 1.7, 2.9],
+            [5.0, 4.0, 3.0],
+            [4.99, 0.01, 1.5],
+        ] {
+            let w = rv.voxel_to_world(c);
+            let expect = 2.0 * c[0] - c[1] + 0.5 * c[2];
+            assert!((rv.sample_world(w) as f64 - expect).abs() < 1e-4);
+        }
+        // One voxel thick along z.
+        let thin =
+            RenderVolume::from_volume(Volume::<u8>::from_fn(Dims::new(3, 3, 1), |x, _, _| {
+                x as u8 * 10
+            }))
+            .unwrap();
+        assert!((thin.sample_world([1.5, 1.5, 0.9]) - 10.0).abs() < 1e-5);
+        let one = RenderVolume::from_volume(Volume::<u8>::from_fn(Dims::new(1, 1, 1), |_, _, _| 7))
+            .unwrap();
+        assert_eq!(one.sample_world([0.2, 0.7, 0.5]), 7.0);
+    }
+
+    #[test]
+    fn nan_is_ignored_by_macro_cells() {
+        let d = Dims::new(4, 4, 4);
+        let v = Volume::<f32>::from_fn(d, |x, _, _| if x == 1 { f32::NAN } else { x as f32 });
+        let rv = RenderVolume::from_volume(v).unwrap();
+        assert_eq!(rv.value_range(), [0.0, 3.0]);
+    }
+
+    #[test]
+    fn lens_placement_lines_up_with_context() {
+        let v = Volume::<u8>::from_fn(Dims::new(32, 32, 32), |x, y, z| (x + y + z) as u8);
+        let src = MemorySource::pyramid_u8(v, 3, Spacing::default());
+        let ctx = load_context(&src, 2).unwrap();
+        assert_eq!(ctx.dims(), Dims::new(8, 8, 8));
+        assert_eq!(ctx.bounds(), ([0.0; 3], [32.0; 3]));
+        let lens = load_lens(&src, 0, &Region::new([8, 8, 8], [24, 20, 16])).unwrap();
+        assert_eq!(lens.bounds(), ([8.0; 3], [24.0, 20.0, 16.0]));
+        let lens1 = load_lens(&src, 1, &Region::new([8, 8, 8], [24, 20, 16])).unwrap();
+        assert_eq!(lens1.bounds(), ([8.0; 3], [24.0, 20.0, 16.0]));
+        assert!(load_context(&src, 3).is_err());
+        assert_eq!(
+            choose_level(&src, &Region::new([0; 3], [32; 3]), 32 * 32 * 32),
+            0
+        );
+        assert_eq!(choose_level(&src, &Region::new([0; 3], [32; 3]), 5000), 1);
+    }
+}
