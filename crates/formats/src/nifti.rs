@@ -352,7 +352,7 @@ impl NiftiReader {
                 .metadata()
                 .map_err(|e| FormatError::io(&data_path, e))?
                 .len();
-            let need = info.vox_offset + data_bytes;
+            let need = info.vox_offset.saturating_add(data_bytes);
             if len < need {
                 return Err(FormatError::invalid(
                     &data_path,
@@ -412,8 +412,14 @@ impl NiftiReader {
         if got < buf.len() {
             let slice_raw =
                 self.info.dims.slice_voxels() * self.info.stored_type.size_bytes() as u64;
-            let at = self.info.vox_offset + first_slice * slice_raw + got as u64;
-            let need = self.info.vox_offset + self.total_slices * slice_raw;
+            let at = self
+                .info
+                .vox_offset
+                .saturating_add(first_slice * slice_raw + got as u64);
+            let need = self
+                .info
+                .vox_offset
+                .saturating_add(self.total_slices * slice_raw);
             return Err(FormatError::invalid(
                 &self.path,
                 format!(

@@ -318,8 +318,8 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
                 data_start + i * trace_bytes
             )));
         }
-        il.push(th_i32(&th, 188) as i64);
-        xl.push(th_i32(&th, 192) as i64);
+        il.push(th_i32(&th, 188));
+        xl.push(th_i32(&th, 192));
     }
 
     let mut info = SegyInfo {
@@ -362,20 +362,24 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
     Ok(Layout { info, map: None })
 }
 
-fn grid_from_headers(il: &[i64], xl: &[i64], info: &mut SegyInfo) -> Option<Layout> {
+fn grid_from_headers(il: &[i32], xl: &[i32], info: &mut SegyInfo) -> Option<Layout> {
     let count = il.len() as u64;
     if il.iter().chain(xl).all(|&v| v == 0) {
         return None;
     }
-    let (i0, i1, istep, ni) = axis(&mut il.to_vec())?;
-    let (x0, x1, xstep, nx) = axis(&mut xl.to_vec())?;
+    let mut sorted: Vec<i64> = il.iter().map(|&v| v as i64).collect();
+    let (i0, i1, istep, ni) = axis(&mut sorted)?;
+    sorted.clear();
+    sorted.extend(xl.iter().map(|&v| v as i64));
+    let (x0, x1, xstep, nx) = axis(&mut sorted)?;
+    drop(sorted);
     let cells = ni.checked_mul(nx)?;
     if cells > count.saturating_mul(4).max(count + 1024) {
         return None;
     }
     let mut map = vec![NO_TRACE; cells as usize];
     for (t, (&a, &b)) in il.iter().zip(xl).enumerate() {
-        let cell = ((a - i0) / istep) as u64 * nx + ((b - x0) / xstep) as u64;
+        let cell = ((a as i64 - i0) / istep) as u64 * nx + ((b as i64 - x0) / xstep) as u64;
         let slot = map.get_mut(cell as usize)?;
         if *slot != NO_TRACE {
             return None; // two traces at one position

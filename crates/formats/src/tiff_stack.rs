@@ -30,11 +30,11 @@ fn tiff_err(path: &Path, page: u64, e: TiffError) -> FormatError {
 
 fn open_decoder(path: &Path) -> Result<Dec, FormatError> {
     let f = File::open(path).map_err(|e| FormatError::io(path, e))?;
+    // The default `decoding_buffer_size` bounds what a corrupt tag can make the decoder
+    // allocate; pixels are decoded straight into the caller's slice buffer, which it does not
+    // cap. One strip or tile may hold up to 1 GiB of compressed data (a whole large slice).
     let mut limits = Limits::default();
-    // One page is one slice; let big slices through (the reader holds only the caller's buffer).
-    limits.decoding_buffer_size = usize::MAX;
-    limits.intermediate_buffer_size = usize::MAX;
-    limits.ifd_value_size = 64 << 20;
+    limits.intermediate_buffer_size = 1 << 30;
     Decoder::new(BufReader::with_capacity(1 << 20, f))
         .map(|d| d.with_limits(limits))
         .map_err(|e| match e {

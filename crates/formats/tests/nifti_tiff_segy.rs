@@ -854,3 +854,102 @@ fn tiff_mismatched_pages_are_errors() {
         .contains("junk.tif")
     );
 }
+
+// -----------------------------------------------------------------------------------------------
+// Corrupted files: errors, never panics.
+
+type OpenFn =
+    fn(&Path, &OpenOptions) -> Result<Box<dyn VolumeReader>, voltile_formats::FormatError>;
+
+/// Opens and reads `bytes` as a file; any error is fine, a panic fails the test.
+fn open_and_drain(dir: &Path, name: &str, bytes: &[u8], open: OpenFn) {
+    let p = write(dir, name, bytes);
+    if let Ok(mut r) = open(&p, &OpenOptions::default()) {
+        let h = r.header().clone();
+        let sb = h.slice_bytes();
+        if sb == 0 || sb > 1 << 24 {
+            return;
+        }
+        let mut buf = vec![0u8; sb];
+        for _ in 0..(h.dims.z * h.time_steps).min(64) {
+            if r.read_slices(&mut buf).is_err() {
+                break;
+            }
+        }
+    }
+}
+
+#[test]
+fn corrupted_headers_never_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut seed = 0x1234_5678_9abc_def0u64;
+    let mut next = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    let nii = Nii::new(&[4, 3, 2, 2], 4, 16).file(&[1u8; 4 * 3 * 2 * 2 * 2]);
+    let sgy = survey(1, 4).bytes();
+    let tif = {
+        let p = dir.path().join("base.tif");
+        let mut e = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+        e.write_image::<colortype::Gray16>(5, 3, &page_u16(5, 3, 0))
+            .unwrap();
+        e.write_image::<colortype::Gray16>(5, 3, &page_u16(5, 3, 1))
+            .unwrap();
+        drop(e);
+        std::fs::read(&p).unwrap()
+    };
+    let interesting = [0u8, 1, 0x7f, 0x80, 0xff];
+    for round in 0..300 {
+        for (base, name, limit, open) in [
+            (
+                &nii,
+                "c.nii",
+                352usize,
+                voltile_formats::nifti::open as OpenFn,
+            ),
+            (
+                &sgy,
+                "c.sgy",
+                3600 + 240,
+                voltile_formats::segy::open as OpenFn,
+            ),
+            (
+                &tif,
+                "c.tif",
+                tif.len(),
+                voltile_formats::tiff_stack::open as OpenFn,
+            ),
+        ] {
+            let mut b = base.clone();
+            for _ in 0..1 + round % 4 {
+                let pos = (next() as usize) % limit.min(b.len());
+                let v = next();
+                b[pos] = if v & 1 == 0 {
+                    interesting[(v >> 1) as usize % 5]
+                } else {
+                    (v >> 8) as u8
+                };
+            }
+            if round % 7 == 0 {
+                b.truncate((next() as usize) % b.len());
+            }
+            open_and_drain(dir.path(), name, &b, open);
+        }
+    }
+}
+
+#[test]
+fn nifti_huge_vox_offset_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut nii = Nii::new(&[2, 2, 2], 2, 8);
+    nii.vox_offset = 3.0e38;
+    let mut f = nii.header();
+    f.extend_from_slice(&[0u8; 12]);
+    let p = write(dir.path(), "big.nii", &f);
+    assert!(
+        err_text(voltile_formats::nifti::open(&p, &OpenOptions::default())).contains("big.nii")
+    );
+}
