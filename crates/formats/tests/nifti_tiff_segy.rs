@@ -953,3 +953,32 @@ fn nifti_huge_vox_offset_is_an_error() {
         err_text(voltile_formats::nifti::open(&p, &OpenOptions::default())).contains("big.nii")
     );
 }
+
+#[test]
+fn open_reader_dispatches_to_these_readers() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = OpenOptions::default();
+    let data: Vec<u8> = (0..4 * 3 * 2).map(|i| i as u8).collect();
+    let nii = Nii::new(&[4, 3, 2], 2, 8).file(&data);
+    write(dir.path(), "a.nii", &nii);
+    write(dir.path(), "b.nii.gz", &gzip(&nii));
+    write(dir.path(), "noext", &nii);
+    for name in ["a.nii", "b.nii.gz", "noext"] {
+        let mut r = voltile_formats::open_reader(&dir.path().join(name), &o).unwrap();
+        assert_eq!(read_all(r.as_mut(), 2), data, "{name}");
+    }
+    write(dir.path(), "s.segy", &survey(5, 3).bytes());
+    let r = voltile_formats::open_reader(&dir.path().join("s.segy"), &o).unwrap();
+    assert_eq!(r.header().dims, Dims::new(3, 4, 3));
+    let stack = dir.path().join("stack");
+    std::fs::create_dir(&stack).unwrap();
+    for k in 0..3 {
+        let mut e =
+            TiffEncoder::new(std::fs::File::create(stack.join(format!("z{k}.tif"))).unwrap())
+                .unwrap();
+        e.write_image::<colortype::Gray8>(6, 5, &page_u8(6, 5, k))
+            .unwrap();
+    }
+    let r = voltile_formats::open_reader(&stack, &o).unwrap();
+    assert_eq!(r.header().dims, Dims::new(6, 5, 3));
+}
