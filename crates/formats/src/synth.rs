@@ -25,7 +25,8 @@
 //!   integer types hold `1 - d/d_max` mapped onto the type's range (u8: `255 - 255·d/d_max`,
 //!   rounded), so the centre is brightest and an isosurface at level `L` is a sphere of radius
 //!   `d_max·(1 - L/255)` for u8.
-//! - `wave`: an expanding spherical wave front: with `s = d/d_max` and front radius
+//! - `wave`: an expanding spherical wave front: with `s = d/h`, `h = max((n-1)/2)` over the axes
+//!   (half the largest extent; in a cube the front ends at 0.9 of the half-width), front radius
 //!   `r(t) = 0.1 + 0.8·t/(steps-1)` (0.5 for one step), the value is
 //!   `cos(6π(s - r))·exp(-((s - r)/0.12)²)`, in [-1, 1].
 //!
@@ -247,6 +248,12 @@ impl Rng {
 
 // ---------------------------------------------------------------------------------------------
 // Field definitions.
+
+/// The wave's length unit: half the largest extent, `max((n - 1) / 2)` (1 for a single voxel).
+fn wave_half_width(dims: Dims) -> f64 {
+    let h = (dims.max_axis() as f64 - 1.0) / 2.0;
+    if h > 0.0 { h } else { 1.0 }
+}
 
 fn sphere_dmax(dims: Dims) -> f64 {
     let c = [dims.x, dims.y, dims.z].map(|n| (n as f64 - 1.0) / 2.0);
@@ -521,7 +528,7 @@ impl Field {
     }
     #[inline(always)]
     fn wave(&self, d: f64, t: f64) -> f64 {
-        let s = d / sphere_dmax(self.dims) - self.wave_radius(t);
+        let s = d / wave_half_width(self.dims) - self.wave_radius(t);
         (6.0 * PI * s).cos() * (-(s / 0.12) * (s / 0.12)).exp()
     }
 

@@ -207,16 +207,13 @@ fn wave_moves_outward_over_time() {
         assert_ne!(steps[t], steps[t - 1], "step {t} equals step {}", t - 1);
     }
     // The front (value 1) sits at s = d / d_max = r(t) = 0.1 + 0.8 t / 4.
-    let dmax = (3.0f64 * 16.0 * 16.0).sqrt();
+    let dmax = 16.0; // half the largest extent, (33 - 1) / 2
     for t in 0..5u64 {
         let rt = 0.1 + 0.8 * t as f64 / 4.0;
         let d = rt * dmax;
         assert!((sample(&s, 16.0 + d, 16.0, 16.0, t as f64) - 1.0).abs() < 1e-12);
         // Along the x axis, the largest value on the grid is at the voxel nearest the front
         // (while the front is still inside the volume along that axis).
-        if d > 15.0 {
-            continue;
-        }
         let row: Vec<f64> = (16..33)
             .map(|x| steps[t as usize][dims.index(x, 16, 16)])
             .collect();
@@ -312,5 +309,34 @@ fn speed_blobs_512() {
             r.read_slices(&mut buf).unwrap();
         }
         println!("{kind} 512³ u8: {:.2} s", t0.elapsed().as_secs_f64());
+    }
+}
+
+/// Writes a z-slice and a y-slice of every kind as PNG into `$VOLTILE_PREVIEW_DIR` (run with
+/// `-- --ignored`), to look at the fields.
+#[test]
+#[ignore]
+fn preview_pngs() {
+    let Ok(dir) = std::env::var("VOLTILE_PREVIEW_DIR") else {
+        return;
+    };
+    let n = 192u64;
+    for kind in SynthKind::ALL {
+        let mut s = spec(kind, Dims::new(n, n, n), VoxelType::U8);
+        s.steps = 3;
+        let v = read_all(generator(&s).unwrap().as_mut(), 16);
+        let vol = (n * n * n) as usize;
+        let z = &v[(n * n * (n / 2)) as usize..][..(n * n) as usize];
+        let y: Vec<u8> = (0..n)
+            .flat_map(|zz| (0..n).map(move |x| (x, zz)))
+            .map(|(x, zz)| v[(x + n * (n / 2 + n * zz)) as usize])
+            .collect();
+        let t2 = &v[2 * vol + (n * n * (n / 2)) as usize..][..(n * n) as usize];
+        for (name, img) in [("z", z), ("y", &y[..]), ("z_t2", t2)] {
+            let f = std::fs::File::create(format!("{dir}/{kind}_{name}.png")).unwrap();
+            let mut e = png::Encoder::new(f, n as u32, n as u32);
+            e.set_color(png::ColorType::Grayscale);
+            e.write_header().unwrap().write_image_data(img).unwrap();
+        }
     }
 }
