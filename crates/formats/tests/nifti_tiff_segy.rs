@@ -982,3 +982,87 @@ fn open_reader_dispatches_to_these_readers() {
     let r = voltile_formats::open_reader(&stack, &o).unwrap();
     assert_eq!(r.header().dims, Dims::new(6, 5, 3));
 }
+
+/// Speed probe (run with `--release -- --ignored --nocapture`): 256³ reads in 16-slice slabs.
+#[test]
+#[ignore]
+fn speed_readers_256() {
+    let dir = tempfile::tempdir().unwrap();
+    let n = 256usize;
+    let o = OpenOptions::default();
+    let time = |label: &str, p: &Path, open: OpenFn| {
+        let mut best = f64::MAX;
+        let mut out_bytes = 0u64;
+        for _ in 0..3 {
+            let t0 = std::time::Instant::now();
+            let mut r = open(p, &o).unwrap();
+            let sb = r.header().slice_bytes();
+            out_bytes = r.header().step_bytes();
+            let mut buf = vec![0u8; sb * 16];
+            for _ in 0..r.header().dims.z / 16 {
+                r.read_slices(&mut buf).unwrap();
+            }
+            best = best.min(t0.elapsed().as_secs_f64());
+        }
+        let mb = std::fs::metadata(p).unwrap().len() as f64 / 1e6;
+        println!(
+            "{label}: {mb:.0} MB file, best of 3 {:.3} s ({:.0} MB/s)",
+            best,
+            mb / best
+        );
+    };
+    let vals: Vec<u16> = (0..n * n * n).map(|i| (i % 4093) as u16).collect();
+    let nii = Nii::new(&[n as i16, n as i16, n as i16], 512, 16);
+    let p = write(dir.path(), "v.nii", &nii.file(&encode(&vals, false)));
+    time(
+        "NIfTI 256³ u16 little-endian",
+        &p,
+        voltile_formats::nifti::open,
+    );
+    let mut nb = Nii::new(&[n as i16, n as i16, n as i16], 512, 16);
+    nb.big = true;
+    let p = write(dir.path(), "vb.nii", &nb.file(&encode(&vals, true)));
+    time(
+        "NIfTI 256³ u16 big-endian",
+        &p,
+        voltile_formats::nifti::open,
+    );
+    // gzip of a noisy seismic field (the periodic ramp would inflate unrealistically fast).
+    let spec = voltile_formats::synth::SynthSpec::new(
+        voltile_formats::synth::SynthKind::Seismic,
+        Dims::new(n as u64, n as u64, n as u64),
+        VoxelType::U16,
+    );
+    let mut g = voltile_formats::synth::generator(&spec).unwrap();
+    let seismic = read_all(g.as_mut(), 32);
+    let p = write(dir.path(), "v.nii.gz", &gzip(&nii.file(&seismic)));
+    time("NIfTI 256³ u16 gzip", &p, voltile_formats::nifti::open);
+    let mut s = SegyFile::new(1, n as u16);
+    for il in 0..n as i32 {
+        for xl in 0..n as i32 {
+            s.add(
+                il + 1,
+                xl + 1,
+                (0..n).map(|k| (k as f64 - 100.0) * 0.5).collect(),
+            );
+        }
+    }
+    let p = write(dir.path(), "v.sgy", &s.bytes());
+    time(
+        "SEG-Y 256×256 traces × 256 IBM samples",
+        &p,
+        voltile_formats::segy::open,
+    );
+    let p = dir.path().join("v.tif");
+    let mut e = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+    for z in 0..n {
+        e.write_image::<colortype::Gray16>(n as u32, n as u32, &vals[z * n * n..(z + 1) * n * n])
+            .unwrap();
+    }
+    drop(e);
+    time(
+        "TIFF 256 pages 256×256 u16",
+        &p,
+        voltile_formats::tiff_stack::open,
+    );
+}
