@@ -1004,11 +1004,11 @@ fn speed_readers_256() {
             }
             best = best.min(t0.elapsed().as_secs_f64());
         }
-        let mb = std::fs::metadata(p).unwrap().len() as f64 / 1e6;
+        let file_mb = std::fs::metadata(p).unwrap().len() as f64 / 1e6;
+        let out_mb = out_bytes as f64 / 1e6;
         println!(
-            "{label}: {mb:.0} MB file, best of 3 {:.3} s ({:.0} MB/s)",
-            best,
-            mb / best
+            "{label}: {file_mb:.0} MB file, best of 3 {best:.3} s ({:.0} MB/s of output)",
+            out_mb / best
         );
     };
     let vals: Vec<u16> = (0..n * n * n).map(|i| (i % 4093) as u16).collect();
