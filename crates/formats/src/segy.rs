@@ -224,7 +224,9 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
     let sample_interval_us = get16(16) as u16 as u32;
     let mut ns = get16(20) as u16 as u64;
     let revision = get16(300) as u16;
-    let n_ext = if revision >= 0x0100 { get16(304) } else { 0 };
+    // Rev 1 writes 0x0100 (some writers write 1 or 2); rev 0 leaves the count unassigned.
+    let rev1 = revision >= 0x0100 || revision == 1 || revision == 2;
+    let n_ext = if rev1 { get16(304) } else { 0 };
 
     let mut data_start = TEXT_BYTES + BINARY_BYTES;
     if n_ext > 0 {
