@@ -28,6 +28,10 @@ use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use voltile_core::{Dims, Endian, Spacing, VoxelType};
 
+/// Scratch bytes used to de-interleave a first-axis time (more steps than fit are skipped
+/// sample by sample instead).
+const INTERLEAVED_CHUNK_BYTES: usize = 1 << 20;
+
 /// Largest header we read before deciding the file is not NRRD.
 const MAX_HEADER_BYTES: u64 = 1 << 20;
 
@@ -145,7 +149,10 @@ fn parse_vectors(path: &Path, field: &str, s: &str) -> Result<Vec<Option<Vec<f64
             }
             out.push(Some(comps));
             rest = r[end + 1..].trim_start();
-        } else if rest.len() >= 4 && rest[..4].eq_ignore_ascii_case("none") {
+        } else if rest
+            .get(..4)
+            .is_some_and(|w| w.eq_ignore_ascii_case("none"))
+        {
             out.push(None);
             rest = rest[4..].trim_start();
         } else {
@@ -635,7 +642,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
                 }
                 data_len - total
             } else {
-                after_lines + h.byte_skip as u64
+                after_lines.saturating_add(h.byte_skip as u64)
             };
             check_plain_size(&data_path, data_len, off, total, &need)?;
             (off, 0)
@@ -729,14 +736,29 @@ impl VolumeReader for InterleavedReader {
                 }
                 self.stream = self.plan.open_stream()?;
             }
-            self.scratch.resize(sb * t, 0);
-            self.stream.read(&mut self.scratch)?;
-            let k = self.step as usize * es;
-            for (dst, src) in slice
-                .chunks_exact_mut(es)
-                .zip(self.scratch.chunks_exact(es * t))
-            {
-                dst.copy_from_slice(&src[k..k + es]);
+            let step = self.step as usize;
+            let group = es * t; // bytes of one voxel, all steps
+            if group <= INTERLEAVED_CHUNK_BYTES {
+                // Read whole voxel groups in chunks and pick this step's sample.
+                let per = INTERLEAVED_CHUNK_BYTES / group;
+                for dst in slice.chunks_mut(per * es) {
+                    let n = dst.len() / es;
+                    self.scratch.resize(n * group, 0);
+                    self.stream.read(&mut self.scratch)?;
+                    for (d, src) in dst
+                        .chunks_exact_mut(es)
+                        .zip(self.scratch.chunks_exact(group))
+                    {
+                        d.copy_from_slice(&src[step * es..(step + 1) * es]);
+                    }
+                }
+            } else {
+                // Very many steps: skip to this step's sample in each voxel group.
+                for d in slice.chunks_exact_mut(es) {
+                    self.stream.discard((step * es) as u64)?;
+                    self.stream.read(d)?;
+                    self.stream.discard(((t - step - 1) * es) as u64)?;
+                }
             }
             self.z += 1;
         }

@@ -384,6 +384,18 @@ impl SampleStream {
         Ok(())
     }
 
+    /// Reads and drops the next `n` sample bytes (they count towards the declared total).
+    pub(crate) fn discard(&mut self, n: u64) -> Result<(), FormatError> {
+        let mut buf = [0u8; 4096];
+        let mut left = n;
+        while left > 0 {
+            let k = left.min(buf.len() as u64) as usize;
+            self.read(&mut buf[..k])?;
+            left -= k as u64;
+        }
+        Ok(())
+    }
+
     /// Reads the next `out.len()` sample bytes in native byte order.
     pub(crate) fn read(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
         let n = out.len() as u64;

@@ -521,4 +521,30 @@ mod tests {
         assert_eq!(out, data);
         assert_eq!(r.read(&mut [0u8; 4]).unwrap(), 0);
     }
+
+    proptest::proptest! {
+        #[test]
+        fn round_trip_any_bytes(runs in proptest::collection::vec((0u8..4, 1usize..300), 0..40), chunk in 1usize..500) {
+            // Runs of small alphabets make both long repeats and short literals.
+            let data: Vec<u8> = runs.iter().flat_map(|&(b, n)| std::iter::repeat_n(b.wrapping_mul(77), n)).collect();
+            let mut enc = Vec::new();
+            packbits_encode(&data, &mut enc);
+            let mut out = vec![0u8; data.len()];
+            packbits_decode(&enc, &mut out).unwrap();
+            proptest::prop_assert_eq!(&out, &data);
+            // Streaming with arbitrary read sizes gives the same bytes.
+            let mut r = PackBitsReader::new(&enc[..], data.len() as u64);
+            let mut out2 = vec![0u8; data.len()];
+            for c in out2.chunks_mut(chunk) {
+                r.read_exact(c).unwrap();
+            }
+            proptest::prop_assert_eq!(&out2, &data);
+        }
+
+        #[test]
+        fn garbage_never_panics(input in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..200), len in 0usize..400) {
+            let mut out = vec![0u8; len];
+            let _ = packbits_decode(&input, &mut out);
+        }
+    }
 }

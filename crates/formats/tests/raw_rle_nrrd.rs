@@ -808,3 +808,54 @@ fn throughput() {
         );
     }
 }
+
+#[test]
+fn nrrd_list_first_with_very_many_steps() {
+    // 1.1 M steps of u8 per voxel: more than the de-interleave buffer, so samples are skipped.
+    let dir = tempfile::tempdir().unwrap();
+    let steps = 1_100_000usize;
+    let mut data = Vec::with_capacity(steps * 2);
+    for v in 0..2usize {
+        for t in 0..steps {
+            data.push((t * 7 + v * 3) as u8);
+        }
+    }
+    let hdr = format!(
+        "NRRD0004\ntype: uint8\ndimension: 4\nsizes: {steps} 1 1 2\nkinds: list domain domain domain\nencoding: raw\n\n"
+    );
+    let p = nrrd_file(dir.path(), "many.nrrd", &hdr, &data);
+    let mut r = open_reader(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(r.header().time_steps, steps as u64);
+    let mut out = [0u8; 6];
+    r.read_slices(&mut out).unwrap(); // steps 0, 1, 2 of both voxels
+    assert_eq!(out, [0, 3, 7, 10, 14, 17]);
+}
+
+#[test]
+fn damaged_nrrd_headers_never_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let hdr = "NRRD0004\ntype: short\ndimension: 4\nsizes: 2 2 2 2\nspace directions: (1,0,0) (0,1,0) (0,0,1) none\n\
+               space origin: (0,0,0)\nkinds: domain domain domain list\nendian: big\nencoding: raw\nbyte skip: 0\n\n";
+    let data = [1u8; 32];
+    let o = OpenOptions::default();
+    let p = nrrd_file(dir.path(), "ok.nrrd", hdr, &data);
+    assert!(open_all(&p, &o).is_ok());
+    let bytes = hdr.as_bytes();
+    for cut in 0..bytes.len() {
+        // Truncated header (with and without data after it).
+        let mut b = bytes[..cut].to_vec();
+        std::fs::write(&p, &b).unwrap();
+        let _ = open_all(&p, &o);
+        b.extend_from_slice(&data);
+        std::fs::write(&p, &b).unwrap();
+        let _ = open_all(&p, &o);
+        // One byte replaced by something odd.
+        for odd in [0xFFu8, b'(', b'-', b'9', b' ', b'\n'] {
+            let mut b = bytes.to_vec();
+            b[cut] = odd;
+            b.extend_from_slice(&data);
+            std::fs::write(&p, &b).unwrap();
+            let _ = open_all(&p, &o);
+        }
+    }
+}
