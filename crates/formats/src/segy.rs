@@ -411,8 +411,16 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
     let mut source = format!(
         "{} (SEG-Y rev {}.{}, {}, {} traces × {} samples at {} µs",
         path.display(),
-        info.revision >> 8,
-        info.revision & 0xff,
+        if info.revision < 0x0100 {
+            info.revision
+        } else {
+            info.revision >> 8
+        },
+        if info.revision < 0x0100 {
+            0
+        } else {
+            info.revision & 0xff
+        },
         format_name,
         info.trace_count,
         info.samples_per_trace,
