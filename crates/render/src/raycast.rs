@@ -15,6 +15,7 @@ use crate::RenderError;
 use crate::scene::{Frame, FrameStats, Light, RenderMode, Scene, View};
 use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData};
 use rayon::prelude::*;
+use std::hash::{Hash, Hasher};
 use voltile_core::camera::{Basis, Vec3, dot};
 use voltile_core::tf::opacity_correct;
 
@@ -87,6 +88,10 @@ impl Lut {
         }
     }
 
+    fn domain_bits(&self) -> (u32, u32) {
+        (self.d0.to_bits(), self.scale.to_bits())
+    }
+
     /// LUT index of a value (nearest; below the domain → 0, above → n − 1, NaN → 0).
     #[inline(always)]
     pub fn index(&self, v: f32) -> usize {
@@ -111,10 +116,10 @@ pub(crate) struct Prep<'a> {
     pub vol: &'a RenderVolume,
     pub dt: f32,
     pub lut: Lut,
-    /// Per macro cell: nothing visible there for the current mode.
-    pub empty: Vec<bool>,
+    /// Per macro cell: Chebyshev distance (in cells) to the nearest cell that can contribute for
+    /// the current transfer function / mode; 0 = sample it.
+    pub class: std::sync::Arc<crate::volume::Classification>,
     pub cells_n: [usize; 3],
-    pub cell_max: Vec<f32>,
     /// World-space spacing, for gradients → normals.
     pub inv_spacing: [f32; 3],
 }
@@ -125,32 +130,37 @@ fn prepare<'a>(vol: &'a RenderVolume, scene: &Scene, unit: f64) -> Prep<'a> {
     let dt = vol.min_spacing() / spv;
     let lut = Lut::new(&s.tf, dt / unit);
     let cells = vol.cells();
-    let empty: Vec<bool> = match s.mode {
-        RenderMode::Composite => cells
-            .minmax
-            .par_iter()
-            .map(|c| lut.max_alpha(c[0], c[1]) <= 0.0)
-            .collect(),
-        RenderMode::Mip => cells.minmax.iter().map(|c| c[0] > c[1]).collect(),
-        RenderMode::Isosurface { value } => {
-            let v = value as f32;
-            cells
-                .minmax
-                .iter()
-                .map(|c| !(c[0] <= v && v <= c[1]))
-                .collect()
+    // Which cells can contribute depends only on where the table's alpha is non-zero (not on the
+    // opacity correction), or on the isovalue: that is the cache key.
+    let mut h = std::hash::DefaultHasher::new();
+    match s.mode {
+        RenderMode::Composite => {
+            0u8.hash(&mut h);
+            lut.domain_bits().hash(&mut h);
+            for a in &lut.max_alpha[0] {
+                (*a > 0.0).hash(&mut h);
+            }
         }
-    };
-    let sp = vol.placement().spacing.to_array();
-    Prep {
-        vol,
-        dt: dt as f32,
-        lut,
-        empty,
-        cells_n: cells.n,
-        cell_max: cells.minmax.iter().map(|c| c[1]).collect(),
-        inv_spacing: sp.map(|v| (1.0 / v) as f32),
+        RenderMode::Mip => 1u8.hash(&mut h),
+        RenderMode::Isosurface { value } => {
+            2u8.hash(&mut h);
+            value.to_bits().hash(&mut h);
+        }
     }
+    let key = h.finish();
+    let class = vol.classification(key, || {
+        let busy: Vec<bool> = match s.mode {
+            RenderMode::Composite => cells.minmax.par_iter().map(|c| lut.max_alpha(c[0], c[1]) > 0.0).collect(),
+            RenderMode::Mip => cells.minmax.iter().map(|c| c[0] <= c[1]).collect(),
+            RenderMode::Isosurface { value } => {
+                let v = value as f32;
+                cells.minmax.iter().map(|c| c[0] <= v && v <= c[1]).collect()
+            }
+        };
+        crate::volume::chebyshev_distance(&busy, cells.n)
+    });
+    let sp = vol.placement().spacing.to_array();
+    Prep { vol, dt: dt as f32, lut, class, cells_n: cells.n, inv_spacing: sp.map(|v| (1.0 / v) as f32) }
 }
 
 /// A ray in one volume's continuous voxel coordinates, per unit of world distance.
@@ -190,27 +200,23 @@ impl VoxRay {
 
 /// What a marching loop does at each sample.
 trait Marcher {
-    /// True when the cell cannot contribute (its samples are skipped).
-    fn skip(&self, cell: usize) -> bool;
+    /// 0 when the cell must be sampled; otherwise the Chebyshev radius (in cells) of an empty
+    /// cube around it that the ray may jump across.
+    fn skip(&self, cell: usize) -> u8;
     /// Processes the sample at `t` (coordinates already clamped). False stops the ray.
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool;
 }
 
-/// Walks the samples `t = k·dt` in `[t0, t1)`, jumping over skipped macro cells.
+/// Walks the samples `t = k·dt` in `[t0, t1)`, jumping over empty macro cells (whole empty
+/// cubes of them at once, by the distance field).
 #[inline(always)]
-fn traverse<M: Marcher>(
-    p: &Prep,
-    cmax: [f32; 3],
-    ray: &VoxRay,
-    t0: f32,
-    t1: f32,
-    m: &mut M,
-) -> bool {
+fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32, m: &mut M) -> bool {
     let dt = p.dt;
+    let inv_dt = 1.0 / dt;
     let g = p.cells_n;
     let inv_cell = 1.0 / MACRO_CELL as f32;
     let cs = MACRO_CELL as f32;
-    let mut k = (t0 / dt).ceil();
+    let mut k = (t0 * inv_dt).ceil();
     loop {
         let t = k * dt;
         if !(t < t1) {
@@ -221,19 +227,22 @@ fn traverse<M: Marcher>(
         let cy = ((c[1] * inv_cell) as usize).min(g[1] - 1);
         let cz = ((c[2] * inv_cell) as usize).min(g[2] - 1);
         let cell = cx + g[0] * (cy + g[1] * cz);
-        // Where the ray leaves this cell.
+        let r = m.skip(cell) as f32;
+        // Where the ray leaves the cube of cells [c − r + 1, c + r] (just this cell for r ≤ 1).
+        let lo_off = 1.0 - r.max(1.0);
+        let hi_off = r.max(1.0);
         let cc = [cx as f32, cy as f32, cz as f32];
         let mut exit = f32::INFINITY;
         for (a, &ca) in cc.iter().enumerate() {
             let d = ray.d[a];
             if d > 0.0 {
-                exit = exit.min(((ca + 1.0) * cs - ray.o[a]) * ray.inv_d[a]);
+                exit = exit.min(((ca + hi_off) * cs - ray.o[a]) * ray.inv_d[a]);
             } else if d < 0.0 {
-                exit = exit.min((ca * cs - ray.o[a]) * ray.inv_d[a]);
+                exit = exit.min(((ca + lo_off) * cs - ray.o[a]) * ray.inv_d[a]);
             }
         }
-        if m.skip(cell) {
-            k = (k + 1.0).max((exit / dt).ceil());
+        if r > 0.0 {
+            k = (k + 1.0).max((exit * inv_dt).ceil());
             continue;
         }
         let tend = exit.min(t1);
@@ -306,8 +315,8 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
     for Composite<'_, '_, T, TWO_D, SHADE>
 {
     #[inline(always)]
-    fn skip(&self, cell: usize) -> bool {
-        self.p.empty[cell]
+    fn skip(&self, cell: usize) -> u8 {
+        self.p.class.dist[cell]
     }
     #[inline(always)]
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {
@@ -369,8 +378,9 @@ struct Mip<'g, 'p, T> {
 
 impl<T: SampleValue> Marcher for Mip<'_, '_, T> {
     #[inline(always)]
-    fn skip(&self, cell: usize) -> bool {
-        self.p.empty[cell] || self.p.cell_max[cell] <= self.max
+    fn skip(&self, cell: usize) -> u8 {
+        let d = self.p.class.dist[cell];
+        if d == 0 && self.p.vol.cells().minmax[cell][1] <= self.max { 1 } else { d }
     }
     #[inline(always)]
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {
@@ -396,9 +406,8 @@ struct Iso<'g, 'p, T> {
 
 impl<T: SampleValue> Marcher for Iso<'_, '_, T> {
     #[inline(always)]
-    fn skip(&self, cell: usize) -> bool {
-        // A skipped stretch breaks the chain of samples.
-        self.p.empty[cell]
+    fn skip(&self, cell: usize) -> u8 {
+        self.p.class.dist[cell]
     }
     #[inline(always)]
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {
@@ -440,6 +449,52 @@ struct Segment {
     t0: f64,
     t1: f64,
 }
+
+/// Up to three segments, without allocating.
+#[derive(Default)]
+struct Segs {
+    s: [Option<Segment>; 3],
+    n: usize,
+}
+
+impl Segs {
+    fn push(&mut self, g: Segment) {
+        if self.n < 3 {
+            self.s[self.n] = Some(g);
+            self.n += 1;
+        }
+    }
+    fn len(&self) -> usize {
+        self.n
+    }
+    fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+    fn iter(&self) -> impl Iterator<Item = &Segment> {
+        self.s[..self.n].iter().flatten()
+    }
+    fn iter_mut(&mut self) -> impl Iterator<Item = &mut Segment> {
+        self.s[..self.n].iter_mut().flatten()
+    }
+    fn retain(&mut self, f: impl Fn(&Segment) -> bool) {
+        let mut out = Segs::default();
+        for g in self.iter() {
+            if f(g) {
+                out.push(*g);
+            }
+        }
+        *self = out;
+    }
+}
+
+impl std::ops::Index<usize> for Segs {
+    type Output = Segment;
+    fn index(&self, i: usize) -> &Segment {
+        self.s[i].as_ref().unwrap_or(&EMPTY_SEGMENT)
+    }
+}
+
+const EMPTY_SEGMENT: Segment = Segment { vol: 0, t0: 0.0, t1: 0.0 };
 
 /// Ray–box slab test: `(t_enter, t_exit)` or `None`.
 fn ray_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
@@ -688,7 +743,7 @@ impl<'a> FramePrep<'a> {
             let (lo, hi) = l.vol.bounds();
             self.interval(o, d, lo, hi, tmin)
         });
-        let mut segs: Vec<Segment> = Vec::with_capacity(3);
+        let mut segs = Segs::default();
         match (ci, li) {
             (Some((c0, c1, _)), Some((l0, l1, _))) => {
                 if c0 < l0.min(c1) {
@@ -757,7 +812,7 @@ impl<'a> FramePrep<'a> {
         }
         if let Some(ts) = slice_t {
             segs.retain(|g| g.t0 < ts);
-            for g in &mut segs {
+            for g in segs.iter_mut() {
                 g.t1 = g.t1.min(ts);
             }
         }
@@ -784,7 +839,7 @@ impl<'a> FramePrep<'a> {
                 let mut alive = acc[3] < s.early_termination;
                 let shading = s.shading.enabled;
                 let two_d = s.tf.is_2d();
-                for seg in &segs {
+                for seg in segs.iter() {
                     if !alive {
                         break;
                     }
@@ -823,7 +878,7 @@ impl<'a> FramePrep<'a> {
             RenderMode::Mip => {
                 let mut max = f32::NEG_INFINITY;
                 let mut best: Option<(usize, f64)> = None;
-                for seg in &segs {
+                for seg in segs.iter() {
                     let p = &self.preps[seg.vol];
                     let ray = VoxRay::new(p.vol, o, d);
                     let (m, tm, n) = with_grid!(p, g => {
@@ -853,7 +908,7 @@ impl<'a> FramePrep<'a> {
             }
             RenderMode::Isosurface { value } => {
                 let iso = value as f32;
-                for seg in &segs {
+                for seg in segs.iter() {
                     let p = &self.preps[seg.vol];
                     let ray = VoxRay::new(p.vol, o, d);
                     let (hit, n, grad) = with_grid!(p, g => {

@@ -171,6 +171,74 @@ pub struct RenderVolume {
     /// Finite value range `[min, max]` (or `[0, 0]` when there is no finite sample).
     range: [f64; 2],
     original_type: VoxelType,
+    /// The last empty-space classification (per transfer function / mode), reused across frames.
+    cache: ClassCache,
+}
+
+/// Chebyshev distance, in macro cells, from each cell to the nearest cell that must be sampled
+/// (0 = sample this cell), capped at 255. Keyed by what it was computed for.
+#[derive(Debug)]
+pub(crate) struct Classification {
+    pub key: u64,
+    pub dist: Vec<u8>,
+}
+
+#[derive(Default)]
+struct ClassCache(std::sync::Mutex<Option<std::sync::Arc<Classification>>>);
+
+impl Clone for ClassCache {
+    fn clone(&self) -> Self {
+        ClassCache::default()
+    }
+}
+
+impl std::fmt::Debug for ClassCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ClassCache")
+    }
+}
+
+/// Exact Chebyshev (chessboard) distance transform of `busy` cells over a grid, by the two-pass
+/// 26-neighbour chamfer with unit weights.
+pub(crate) fn chebyshev_distance(busy: &[bool], n: [usize; 3]) -> Vec<u8> {
+    let mut d: Vec<u8> = busy.iter().map(|&b| if b { 0 } else { 255 }).collect();
+    let idx = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
+    let (nx, ny, nz) = (n[0] as isize, n[1] as isize, n[2] as isize);
+    for pass in 0..2 {
+        let sign: isize = if pass == 0 { -1 } else { 1 };
+        for zz in 0..nz {
+            let z = if pass == 0 { zz } else { nz - 1 - zz };
+            for yy in 0..ny {
+                let y = if pass == 0 { yy } else { ny - 1 - yy };
+                for xx in 0..nx {
+                    let x = if pass == 0 { xx } else { nx - 1 - xx };
+                    let here = idx(x as usize, y as usize, z as usize);
+                    if d[here] == 0 {
+                        continue;
+                    }
+                    let mut best = d[here];
+                    // The 13 neighbours already visited in this scan order.
+                    for dz in [0, sign] {
+                        for dy in [-1isize, 0, 1] {
+                            for dx in [-1isize, 0, 1] {
+                                let before = if dz != 0 { true } else if dy != 0 { dy == sign } else { dx == sign };
+                                if !before {
+                                    continue;
+                                }
+                                let (a, b, c) = (x + dx, y + dy, z + dz);
+                                if a < 0 || b < 0 || c < 0 || a >= nx || b >= ny || c >= nz {
+                                    continue;
+                                }
+                                best = best.min(d[idx(a as usize, b as usize, c as usize)].saturating_add(1));
+                            }
+                        }
+                    }
+                    d[here] = best;
+                }
+            }
+        }
+    }
+    d
 }
 
 fn cells_per_axis(n: usize) -> usize {
@@ -281,6 +349,7 @@ impl RenderVolume {
             cells,
             range,
             original_type,
+            cache: ClassCache::default(),
         })
     }
 
@@ -295,6 +364,20 @@ impl RenderVolume {
     pub fn dims(&self) -> Dims {
         self.dims
     }
+
+    /// The classification for `key`, from the cache or computed by `f` (and cached).
+    pub(crate) fn classification(&self, key: u64, f: impl FnOnce() -> Vec<u8>) -> std::sync::Arc<Classification> {
+        let mut guard = self.cache.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(c) = guard.as_ref()
+            && c.key == key
+        {
+            return c.clone();
+        }
+        let c = std::sync::Arc::new(Classification { key, dist: f() });
+        *guard = Some(c.clone());
+        c
+    }
+
     pub fn placement(&self) -> Placement {
         self.placement
     }
@@ -643,6 +726,27 @@ mod tests {
         let one = RenderVolume::from_volume(Volume::<u8>::from_fn(Dims::new(1, 1, 1), |_, _, _| 7))
             .unwrap();
         assert_eq!(one.sample_world([0.2, 0.7, 0.5]), 7.0);
+    }
+
+    #[test]
+    fn chebyshev_distance_matches_brute_force() {
+        let n = [7usize, 5, 6];
+        let busy: Vec<bool> = (0..n[0] * n[1] * n[2]).map(|i| i % 37 == 3 || i == 100).collect();
+        let d = chebyshev_distance(&busy, n);
+        for z in 0..n[2] {
+            for y in 0..n[1] {
+                for x in 0..n[0] {
+                    let mut best = 255usize;
+                    for (i, &b) in busy.iter().enumerate() {
+                        if b {
+                            let (bx, by, bz) = (i % n[0], (i / n[0]) % n[1], i / (n[0] * n[1]));
+                            best = best.min(x.abs_diff(bx).max(y.abs_diff(by)).max(z.abs_diff(bz)));
+                        }
+                    }
+                    assert_eq!(d[x + n[0] * (y + n[1] * z)] as usize, best, "({x},{y},{z})");
+                }
+            }
+        }
     }
 
     #[test]
