@@ -859,3 +859,140 @@ fn damaged_nrrd_headers_never_panic() {
         }
     }
 }
+
+/// A Python with `pynrrd` and numpy: `$VOLTILE_PYTHON`, else the repository's `.venv`.
+fn python_with_pynrrd() -> Option<PathBuf> {
+    let mut candidates: Vec<PathBuf> = std::env::var_os("VOLTILE_PYTHON")
+        .map(PathBuf::from)
+        .into_iter()
+        .collect();
+    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"));
+    candidates.into_iter().find(|py| {
+        std::process::Command::new(py)
+            .args(["-c", "import nrrd, numpy"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    })
+}
+
+fn run_python(py: &Path, script: &str, args: &[&Path]) {
+    let out = std::process::Command::new(py)
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// v(x, y, z, t) = x + 3y + 7z + 11t, exact in every voxel type.
+fn formula(vt: VoxelType, dims: Dims, steps: u64) -> Vec<u8> {
+    let mut vals = Vec::new();
+    for t in 0..steps {
+        for z in 0..dims.z {
+            for y in 0..dims.y {
+                for x in 0..dims.x {
+                    vals.push((x + 3 * y + 7 * z + 11 * t) as f64);
+                }
+            }
+        }
+    }
+    with_voxel_type!(vt, T => {
+        let v: Vec<T> = vals.iter().map(|&f| T::from_f64(f)).collect();
+        bytemuck::cast_slice::<T, u8>(&v).to_vec()
+    })
+}
+
+/// Independent check against pynrrd (skipped, with a message, when no Python has it; set
+/// `VOLTILE_PYTHON` to a python with `pip install pynrrd numpy`): pynrrd reads what we write,
+/// and we read what pynrrd writes (gzip, big endian, detached, space directions).
+#[test]
+fn pynrrd_interop() {
+    let Some(py) = python_with_pynrrd() else {
+        eprintln!("pynrrd_interop skipped: no python with pynrrd (set VOLTILE_PYTHON)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let dims = Dims::new(5, 4, 3);
+    // 1. pynrrd reads ours and checks values and spacing against the formula.
+    let check = r#"
+import sys, nrrd, numpy as np
+path, steps = sys.argv[1], int(sys.argv[2])
+data, h = nrrd.read(path, index_order='C')
+t, z, y, x = np.meshgrid(np.arange(steps), np.arange(3), np.arange(4), np.arange(5), indexing='ij')
+want = (x + 3*y + 7*z + 11*t).astype(np.float64)
+if steps == 1: want = want[0]
+assert data.shape == want.shape, (data.shape, want.shape)
+assert np.array_equal(data.astype(np.float64), want), path
+assert list(h['spacings'][:3]) == [0.5, 1.0, 2.25], h
+"#;
+    let mut n = 0;
+    for vt in VoxelType::ALL {
+        for (i, (ext, format, endian, steps)) in [
+            ("nrrd", None, Endian::Little, 1),
+            ("nrrd", Some(FileFormat::RawGzip), Endian::Big, 2),
+            ("nhdr", None, Endian::Big, 1),
+            ("nhdr", Some(FileFormat::RawGzip), Endian::Little, 2),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let p = dir.path().join(format!("ours_{vt}_{i}.{ext}"));
+            let h = header(vt, dims, steps);
+            write(
+                &p,
+                &h,
+                &formula(vt, dims, steps),
+                &WriteOptions {
+                    format,
+                    endian: Some(endian),
+                },
+            );
+            run_python(&py, check, &[&p, Path::new(&steps.to_string())]);
+            n += 1;
+        }
+    }
+    assert_eq!(n, 32);
+
+    // 2. We read what pynrrd writes.
+    let make = r#"
+import sys, nrrd, numpy as np
+out = sys.argv[1]
+z, y, x = np.meshgrid(np.arange(3), np.arange(4), np.arange(5), indexing='ij')
+v = (x + 3*y + 7*z).astype(np.float64)
+for name, dt, enc, endian, detached in [('a', 'int16', 'gzip', 'big', False), ('b', 'float32', 'raw', 'little', True),
+                                        ('c', 'uint8', 'raw', 'little', False), ('d', 'float64', 'gzip', 'little', True),
+                                        ('e', 'uint32', 'raw', 'big', False)]:
+    hdr = {'encoding': enc, 'endian': endian, 'space': 'left-posterior-superior',
+           'space directions': np.array([[0, 0, 2.0], [0, 1.5, 0], [0.5, 0, 0]]), 'space origin': np.array([1.0, 2.0, 3.0])}
+    ext = '.nhdr' if detached else '.nrrd'
+    nrrd.write(out + '/' + name + ext, v.astype(dt), hdr, detached_header=detached, index_order='C')
+"#;
+    run_python(&py, make, &[dir.path()]);
+    for (name, vt) in [
+        ("a.nrrd", VoxelType::I16),
+        ("b.nhdr", VoxelType::F32),
+        ("c.nrrd", VoxelType::U8),
+        ("d.nhdr", VoxelType::F64),
+        ("e.nrrd", VoxelType::U32),
+    ] {
+        let (h, back) = open_all(&dir.path().join(name), &OpenOptions::default()).unwrap();
+        assert_eq!((h.dims, h.voxel_type), (dims, vt), "{name}");
+        // pynrrd writes the direction rows in header (axis) order: axis 0 = x is (0,0,2).
+        assert_eq!(
+            h.spacing,
+            Spacing {
+                x: 2.0,
+                y: 1.5,
+                z: 0.5
+            },
+            "{name}"
+        );
+        assert_eq!(back, formula(vt, dims, 1), "{name}");
+    }
+}
