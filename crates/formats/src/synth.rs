@@ -301,13 +301,13 @@ struct Field {
     /// Seismic: interface parameters for k in LAYER_TABLE_FIRST.. (others computed on demand).
     layers: Vec<(f64, f64)>,
     noise_key: u64,
-    /// Seismic: the fold over the whole (x, y) plane, computed on first use when it is small.
-    fold_plane: OnceLock<Option<Vec<f64>>>,
+    /// [`Field::xy_term`] over the whole (x, y) plane, computed on first use when it is small.
+    xy_plane: OnceLock<Option<Vec<f64>>>,
 }
 
 const LAYER_TABLE_FIRST: i64 = -64;
 const LAYER_TABLE_LEN: usize = 192;
-const FOLD_PLANE_MAX: u64 = 1 << 22;
+const XY_PLANE_MAX: u64 = 1 << 22;
 
 const ML_FM: f64 = 6.0;
 const ML_ALPHA: f64 = 0.25;
@@ -400,7 +400,7 @@ impl Field {
                 Vec::new()
             },
             noise_key: splitmix64(spec.seed ^ 0x0005_E15A_1C00),
-            fold_plane: OnceLock::new(),
+            xy_plane: OnceLock::new(),
         }
     }
 
@@ -506,9 +506,18 @@ impl Field {
     }
     #[inline(always)]
     fn ml(&self, xc: f64, yc: f64, zterm: f64) -> f64 {
+        Self::ml_combine(zterm, Self::ml_radial(xc, yc))
+    }
+    /// `α(1 + ρr(√(x² + y²)))`, which depends on x and y only.
+    #[inline(always)]
+    fn ml_radial(xc: f64, yc: f64) -> f64 {
         let r = (xc * xc + yc * yc).sqrt();
         let rho_r = (2.0 * PI * ML_FM * (PI * r / 2.0).cos()).cos();
-        (zterm + ML_ALPHA * (1.0 + rho_r)) / (2.0 * (1.0 + ML_ALPHA))
+        ML_ALPHA * (1.0 + rho_r)
+    }
+    #[inline(always)]
+    fn ml_combine(zterm: f64, radial: f64) -> f64 {
+        (zterm + radial) / (2.0 * (1.0 + ML_ALPHA))
     }
 
     // Sphere and wave.
@@ -593,6 +602,16 @@ impl Field {
         (0.7 * acc + 0.05 * noise).clamp(-1.0, 1.0)
     }
 
+    /// The part of the field that depends on (x, y) only: the seismic fold, the Marschner–Lobb
+    /// radial term.
+    fn xy_term(&self, x: f64, y: f64) -> f64 {
+        match self.kind {
+            SynthKind::Seismic => self.seis_fold(self.norm(x, 0), self.norm(y, 1)),
+            SynthKind::MarschnerLobb => Self::ml_radial(self.ml_coord(x, 0), self.ml_coord(y, 1)),
+            _ => 0.0,
+        }
+    }
+
     /// Computes one z-slice of step `t` as natural values into `out` (dims.x × dims.y), rows in
     /// parallel. Bit-identical to [`Field::point`] at integer coordinates.
     fn fill_slice_typed<T: Voxel>(&self, t: u64, z: u64, out: &mut [u8]) {
@@ -647,32 +666,24 @@ impl Field {
             }
         }
         let ml_zterm = self.ml_z(self.ml_coord(zf, 2));
-        let ml_x: Vec<f64> = if self.kind == SynthKind::MarschnerLobb {
-            (0..nx).map(|x| self.ml_coord(x as f64, 0)).collect()
-        } else {
-            Vec::new()
-        };
 
-        let fold_plane = if self.kind == SynthKind::Seismic {
-            self.fold_plane
+        // Terms that depend on (x, y) only, computed once for the whole plane when it is small.
+        let plane = match self.kind {
+            SynthKind::Seismic | SynthKind::MarschnerLobb => self
+                .xy_plane
                 .get_or_init(|| {
-                    (self.dims.slice_voxels() <= FOLD_PLANE_MAX).then(|| {
+                    (self.dims.slice_voxels() <= XY_PLANE_MAX).then(|| {
                         let ny = self.dims.y as usize;
                         (0..nx * ny)
                             .into_par_iter()
-                            .map(|i| {
-                                self.seis_fold(
-                                    self.norm((i % nx) as f64, 0),
-                                    self.norm((i / nx) as f64, 1),
-                                )
-                            })
+                            .map(|i| self.xy_term((i % nx) as f64, (i / nx) as f64))
                             .collect()
                     })
                 })
-                .as_deref()
-        } else {
-            None
+                .as_deref(),
+            _ => None,
         };
+
         out.par_chunks_mut(nx * size).enumerate().for_each_init(
             || vec![0.0f64; nx],
             |row, (y, bytes)| {
@@ -704,12 +715,19 @@ impl Field {
                             *r = r.clamp(0.0, 1.0);
                         }
                     }
-                    SynthKind::MarschnerLobb => {
-                        let yc = self.ml_coord(yf, 1);
-                        for (r, xc) in row.iter_mut().zip(&ml_x) {
-                            *r = self.ml(*xc, yc, ml_zterm);
+                    SynthKind::MarschnerLobb => match plane {
+                        Some(p) => {
+                            for (r, a) in row.iter_mut().zip(&p[y * nx..(y + 1) * nx]) {
+                                *r = Self::ml_combine(ml_zterm, *a);
+                            }
                         }
-                    }
+                        None => {
+                            let yc = self.ml_coord(yf, 1);
+                            for (x, r) in row.iter_mut().enumerate() {
+                                *r = self.ml(self.ml_coord(x as f64, 0), yc, ml_zterm);
+                            }
+                        }
+                    },
                     SynthKind::Sphere => {
                         for (x, r) in row.iter_mut().enumerate() {
                             *r = self.sphere_d(x as f64, yf, zf);
@@ -723,7 +741,7 @@ impl Field {
                     SynthKind::Seismic => {
                         let uy = self.norm(yf, 1);
                         let uz = self.norm(zf, 2);
-                        let folds = fold_plane.map(|p| &p[y * nx..(y + 1) * nx]);
+                        let folds = plane.map(|p| &p[y * nx..(y + 1) * nx]);
                         for (x, r) in row.iter_mut().enumerate() {
                             let ux = self.norm(x as f64, 0);
                             let fold = match folds {

@@ -296,7 +296,27 @@ fn huge_volume_is_streamed() {
     assert_eq!(slice[5], voxel_value(&s, 5, 0, 0, 0) as u8);
 }
 
-/// Speed probe (run with `--release -- --ignored --nocapture`): 512³ u8 blobs.
+/// CPU seconds (user + system, all threads) of this process so far, from /proc (Linux only).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let fields: Vec<&str> = stat
+        .rsplit(')')
+        .next()
+        .unwrap_or("")
+        .split_whitespace()
+        .collect();
+    // After the command name: state is field 3, utime 14, stime 15 (1-based in proc(5)).
+    let tick = |i: usize| {
+        fields
+            .get(i - 3)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    (tick(14) + tick(15)) / 100.0
+}
+
+/// Speed probe (run with `--release -- --ignored --nocapture`): every kind at 512³ u8, wall and
+/// CPU time (CPU time is the steadier figure on a shared machine).
 #[test]
 #[ignore]
 fn speed_blobs_512() {
@@ -305,10 +325,15 @@ fn speed_blobs_512() {
         let mut r = generator(&s).unwrap();
         let mut buf = vec![0u8; 512 * 512 * 16];
         let t0 = std::time::Instant::now();
+        let c0 = cpu_seconds();
         for _ in 0..32 {
             r.read_slices(&mut buf).unwrap();
         }
-        println!("{kind} 512³ u8: {:.2} s", t0.elapsed().as_secs_f64());
+        println!(
+            "{kind} 512³ u8: {:.2} s wall, {:.2} s CPU",
+            t0.elapsed().as_secs_f64(),
+            cpu_seconds() - c0
+        );
     }
 }
 
