@@ -249,6 +249,39 @@ impl Rng {
 // ---------------------------------------------------------------------------------------------
 // Field definitions.
 
+/// The Ricker wavelet is tabulated over |τ| < RICKER_HALF_WIDTH layer spacings (beyond it
+/// |ricker| < 1e-5) and interpolated linearly (error < 1e-6), saving five exps per voxel.
+const RICKER_HALF_WIDTH: f64 = 2.5;
+const RICKER_STEPS: usize = 8192;
+
+fn ricker_table() -> &'static [f64] {
+    static TABLE: OnceLock<Vec<f64>> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=RICKER_STEPS + 1)
+            .map(|i| {
+                Field::ricker(
+                    -RICKER_HALF_WIDTH + 2.0 * RICKER_HALF_WIDTH * i as f64 / RICKER_STEPS as f64,
+                )
+            })
+            .collect()
+    })
+}
+
+#[inline(always)]
+fn ricker_lut(tau: f64) -> f64 {
+    if !(tau.abs() < RICKER_HALF_WIDTH) {
+        return 0.0;
+    }
+    let table = ricker_table();
+    let p = (tau + RICKER_HALF_WIDTH) * (RICKER_STEPS as f64 / (2.0 * RICKER_HALF_WIDTH));
+    let i = p as usize;
+    let f = p - i as f64;
+    match (table.get(i), table.get(i + 1)) {
+        (Some(a), Some(b)) => a + (b - a) * f,
+        _ => 0.0,
+    }
+}
+
 /// The wave's length unit: half the largest extent, `max((n - 1) / 2)` (1 for a single voxel).
 fn wave_half_width(dims: Dims) -> f64 {
     let h = (dims.max_axis() as f64 - 1.0) / 2.0;
@@ -597,7 +630,7 @@ impl Field {
         let mut acc = 0.0;
         for k in (k0 - 2)..=(k0 + 2) {
             let (pos, refl) = self.layer(k);
-            acc += refl * Self::ricker(l - pos);
+            acc += refl * ricker_lut(l - pos);
         }
         (0.7 * acc + 0.05 * noise).clamp(-1.0, 1.0)
     }
@@ -823,6 +856,16 @@ mod tests {
             assert_eq!(k.name().parse::<SynthKind>().unwrap(), k);
         }
         assert!("cube".parse::<SynthKind>().is_err());
+    }
+
+    #[test]
+    fn ricker_table_matches_formula() {
+        for i in -2000..=2000 {
+            let tau = i as f64 * 0.00123;
+            assert!((ricker_lut(tau) - Field::ricker(tau)).abs() < 1e-6, "{tau}");
+        }
+        assert_eq!(ricker_lut(2.6), 0.0);
+        assert!(Field::ricker(2.5).abs() < 1e-5);
     }
 
     #[test]
