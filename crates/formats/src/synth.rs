@@ -269,7 +269,8 @@ fn ricker_table() -> &'static [f64] {
 
 #[inline(always)]
 fn ricker_lut(tau: f64) -> f64 {
-    if !(tau.abs() < RICKER_HALF_WIDTH) {
+    // NaN and |τ| beyond the table are both 0.
+    if tau.is_nan() || tau.abs() >= RICKER_HALF_WIDTH {
         return 0.0;
     }
     let table = ricker_table();
