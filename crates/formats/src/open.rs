@@ -47,10 +47,12 @@ impl FileFormat {
         let f = match ext {
             "raw" | "bin" | "dat" | "vol" => FileFormat::Raw,
             "gz" if name.ends_with(".nii.gz") => FileFormat::Nifti,
+            "gz" if name.ends_with(".img.gz") && has_sibling_hdr(path) => FileFormat::Nifti,
             "gz" => FileFormat::RawGzip,
             "rle" => FileFormat::Rle,
             "nrrd" | "nhdr" => FileFormat::Nrrd,
-            "nii" => FileFormat::Nifti,
+            "nii" | "hdr" => FileFormat::Nifti,
+            "img" if has_sibling_hdr(path) => FileFormat::Nifti,
             "tif" | "tiff" => FileFormat::Tiff,
             "sgy" | "segy" => FileFormat::SegY,
             _ => return None,
@@ -115,6 +117,24 @@ impl std::str::FromStr for FileFormat {
     }
 }
 
+/// True when `x.img` / `x.img.gz` has an `x.hdr` beside it (an Analyze / NIfTI pair).
+fn has_sibling_hdr(path: &Path) -> bool {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let lower = name.to_ascii_lowercase();
+    let stem_len = if lower.ends_with(".img.gz") {
+        name.len() - 7
+    } else {
+        name.len() - 4
+    };
+    let stem = &name[..stem_len.min(name.len())];
+    ["hdr", "HDR"]
+        .iter()
+        .any(|e| path.with_file_name(format!("{stem}.{e}")).is_file())
+}
+
 fn read_head(path: &Path, n: usize) -> Result<Vec<u8>, FormatError> {
     use std::io::Read;
     let f = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
@@ -149,7 +169,8 @@ pub fn detect_format(path: &Path, opts: &OpenOptions) -> Result<FileFormat, Form
 }
 
 /// Opens one file (or a TIFF directory) as a reader, choosing the format by `opts.format`, else
-/// the extension (`.raw .bin .dat .vol`, `.gz`, `.rle`, `.nrrd .nhdr`, `.nii .nii.gz`,
+/// the extension (`.raw .bin .dat .vol`, `.gz`, `.rle`, `.nrrd .nhdr`, `.nii .nii.gz .hdr`, `.img`
+/// or `.img.gz` beside a `.hdr`,
 /// `.tif .tiff` or a directory, `.sgy .segy`), else magic bytes.
 pub fn open_reader(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, FormatError> {
     let format = detect_format(path, opts)?;

@@ -195,6 +195,22 @@ fn format_detection() {
         );
     }
     assert_eq!(detect_format(dir.path(), &o).unwrap(), FileFormat::Tiff);
+    // An .img is NIfTI / Analyze only beside a .hdr; otherwise it needs flags (raw).
+    std::fs::write(dir.path().join("pair.img"), [0u8; 8]).unwrap();
+    assert!(detect_format(&dir.path().join("pair.img"), &o).is_err());
+    std::fs::write(dir.path().join("pair.hdr"), [0u8; 348]).unwrap();
+    assert_eq!(
+        detect_format(&dir.path().join("pair.img"), &o).unwrap(),
+        FileFormat::Nifti
+    );
+    assert_eq!(
+        detect_format(&dir.path().join("pair.img.gz"), &o).unwrap(),
+        FileFormat::Nifti
+    );
+    assert_eq!(
+        detect_format(&dir.path().join("pair.hdr"), &o).unwrap(),
+        FileFormat::Nifti
+    );
     let forced = OpenOptions {
         format: Some(FileFormat::Raw),
         ..Default::default()
