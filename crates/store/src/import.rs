@@ -12,6 +12,7 @@
 //! histogram is a second parallel pass over the level-0 chunks after they are written.
 
 use crate::StoreError;
+use crate::fsstore::ImportStore;
 use crate::meta::{DatasetInfo, LevelInfo, LevelLayout, VoltileAttrs, layouts, ome_attrs};
 use crate::options::{Compression, ImportOptions, Progress};
 use rayon::prelude::*;
@@ -24,6 +25,7 @@ use zarrs::filesystem::FilesystemStore;
 use zarrs::group::GroupBuilder;
 
 pub(crate) type FsArray = Array<FilesystemStore>;
+type ImportArray = Array<ImportStore>;
 
 /// Voxel types with a count-by-value histogram table (8/16-bit integers).
 pub(crate) trait TableVoxel: Voxel {
@@ -32,8 +34,46 @@ pub(crate) trait TableVoxel: Voxel {
     /// Value of table index 0.
     const TABLE_OFFSET: i64;
     fn table_index(self) -> usize;
+    /// Accumulator for 2×2×2 means: exact integers for integer types, f64 for floats.
+    type Acc: Copy + Default + std::ops::AddAssign + std::ops::Add<Output = Self::Acc> + Send + Sync;
+    fn acc(self) -> Self::Acc;
+    /// Mean of `n` samples summing to `sum`, rounded to nearest (half away from zero) for integers.
+    fn mean_of(sum: Self::Acc, n: u32) -> Self;
 }
 
+macro_rules! int_acc {
+    ($t:ty) => {
+        type Acc = i64;
+        #[inline(always)]
+        fn acc(self) -> i64 {
+            self as i64
+        }
+        #[inline(always)]
+        fn mean_of(sum: i64, n: u32) -> Self {
+            let n = n as i64;
+            // Round half away from zero, like f64::round.
+            let q = if sum >= 0 {
+                (2 * sum + n) / (2 * n)
+            } else {
+                -((-2 * sum + n) / (2 * n))
+            };
+            q as $t
+        }
+    };
+}
+macro_rules! float_acc {
+    ($t:ty) => {
+        type Acc = f64;
+        #[inline(always)]
+        fn acc(self) -> f64 {
+            self as f64
+        }
+        #[inline(always)]
+        fn mean_of(sum: f64, n: u32) -> Self {
+            (sum / n as f64) as $t
+        }
+    };
+}
 macro_rules! table_voxel {
     ($t:ty, $len:expr, $off:expr) => {
         impl TableVoxel for $t {
@@ -43,6 +83,7 @@ macro_rules! table_voxel {
             fn table_index(self) -> usize {
                 (self as i64 - $off) as usize
             }
+            int_acc!($t);
         }
     };
 }
@@ -51,7 +92,7 @@ table_voxel!(i8, 256, -128);
 table_voxel!(u16, 65536, 0);
 table_voxel!(i16, 65536, -32768);
 macro_rules! no_table_voxel {
-    ($t:ty) => {
+    ($t:ty, $($acc:tt)*) => {
         impl TableVoxel for $t {
             const TABLE_LEN: usize = 0;
             const TABLE_OFFSET: i64 = 0;
@@ -59,13 +100,14 @@ macro_rules! no_table_voxel {
             fn table_index(self) -> usize {
                 0
             }
+            $($acc)*
         }
     };
 }
-no_table_voxel!(u32);
-no_table_voxel!(i32);
-no_table_voxel!(f32);
-no_table_voxel!(f64);
+no_table_voxel!(u32, int_acc!(u32););
+no_table_voxel!(i32, int_acc!(i32););
+no_table_voxel!(f32, float_acc!(f32););
+no_table_voxel!(f64, float_acc!(f64););
 
 pub(crate) fn zarr_data_type(t: voltile_core::VoxelType) -> zarrs::array::DataType {
     use voltile_core::VoxelType as V;
@@ -92,14 +134,14 @@ pub(crate) fn storage_shape(xyz: [u64; 3], t: Option<u64>) -> Vec<u64> {
 }
 
 fn create_array(
-    storage: &Arc<FilesystemStore>,
+    storage: &Arc<ImportStore>,
     dir: &Path,
     level: usize,
     layout: &LevelLayout,
     voxel_type: voltile_core::VoxelType,
     time_steps: Option<u64>,
     compression: Compression,
-) -> Result<FsArray, StoreError> {
+) -> Result<ImportArray, StoreError> {
     let zerr = |e: &dyn std::fmt::Display| StoreError::zarr(dir.join(level.to_string()), e);
     let t1 = time_steps.map(|_| 1);
     let mut b = ArrayBuilder::new(
@@ -138,7 +180,7 @@ fn create_array(
 struct LevelState<T> {
     level: usize,
     layout: LevelLayout,
-    array: FsArray,
+    array: ImportArray,
     /// `depth` slices of this level's dims.
     buf: Vec<T>,
     depth: u64,
@@ -199,7 +241,7 @@ pub(crate) fn write_dataset(
         )));
     }
     std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
-    let storage = Arc::new(FilesystemStore::new(dir).map_err(|e| StoreError::zarr(dir, e))?);
+    let storage = Arc::new(ImportStore::new(dir).map_err(|e| StoreError::zarr(dir, e))?);
     let lays = layouts(h.dims, opts.chunk, opts.shard_chunks);
     let time_axis = (h.time_steps > 1).then_some(h.time_steps);
     let arrays = lays
@@ -288,7 +330,7 @@ fn run_pipeline<T: TableVoxel>(
     dir: &Path,
     reader: &mut dyn VolumeReader,
     lays: &[LevelLayout],
-    arrays: Vec<FsArray>,
+    arrays: Vec<ImportArray>,
     time_steps: u64,
     progress: &dyn Progress,
 ) -> Result<PipelineOut, StoreError> {
@@ -476,8 +518,8 @@ fn write_slab<T: Voxel>(dir: &Path, s: &LevelState<T>, t: Option<u64>) -> Result
 }
 
 /// Mean of the existing voxels of each 2×2×2 block (`b` is the second slice, if any).
-/// Integer types round to nearest.
-pub(crate) fn downsample<T: Voxel>(
+/// Integer types round to nearest (half away from zero).
+pub(crate) fn downsample<T: TableVoxel>(
     a: &[T],
     b: Option<&[T]>,
     fine: Dims,
@@ -488,35 +530,37 @@ pub(crate) fn downsample<T: Voxel>(
     let fy = fine.y as usize;
     let cx = coarse.x as usize;
     let full = fx / 2;
-    out.par_chunks_mut(cx).enumerate().for_each_init(
-        || vec![0f64; cx],
-        |acc, (y, orow)| {
-            acc.iter_mut().for_each(|v| *v = 0.0);
-            let mut rows = 0usize;
-            for sl in [Some(a), b].into_iter().flatten() {
-                for yy in [2 * y, 2 * y + 1] {
-                    if yy >= fy {
-                        continue;
-                    }
-                    rows += 1;
-                    let r = &sl[yy * fx..yy * fx + fx];
-                    for (x, v) in acc[..full].iter_mut().enumerate() {
-                        *v += r[2 * x].to_f64() + r[2 * x + 1].to_f64();
-                    }
-                    if fx % 2 == 1 {
-                        acc[full] += r[fx - 1].to_f64();
+    out.par_chunks_mut(cx)
+        .with_min_len(4)
+        .enumerate()
+        .for_each_init(
+            || vec![T::Acc::default(); cx],
+            |acc, (y, orow)| {
+                acc.iter_mut().for_each(|v| *v = T::Acc::default());
+                let mut rows = 0u32;
+                for sl in [Some(a), b].into_iter().flatten() {
+                    for yy in [2 * y, 2 * y + 1] {
+                        if yy >= fy {
+                            continue;
+                        }
+                        rows += 1;
+                        let r = &sl[yy * fx..yy * fx + fx];
+                        for (v, p) in acc[..full].iter_mut().zip(r.chunks_exact(2)) {
+                            *v += p[0].acc() + p[1].acc();
+                        }
+                        if fx % 2 == 1 {
+                            acc[full] += r[fx - 1].acc();
+                        }
                     }
                 }
-            }
-            let n_full = (2 * rows) as f64;
-            for (o, v) in orow[..full].iter_mut().zip(&acc[..full]) {
-                *o = T::from_f64(*v / n_full);
-            }
-            if fx % 2 == 1 {
-                orow[full] = T::from_f64(acc[full] / rows as f64);
-            }
-        },
-    );
+                for (o, v) in orow[..full].iter_mut().zip(&acc[..full]) {
+                    *o = T::mean_of(*v, 2 * rows);
+                }
+                if fx % 2 == 1 {
+                    orow[full] = T::mean_of(acc[full], rows);
+                }
+            },
+        );
 }
 
 fn par_stats<T: Voxel>(s: &[T]) -> RunningStats {

@@ -25,6 +25,7 @@ mod catalog;
 mod dataset;
 mod error;
 mod foreign;
+mod fsstore;
 mod import;
 mod meta;
 mod options;
