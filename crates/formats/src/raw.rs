@@ -547,7 +547,115 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
 
 /// A streaming gzip decoder (all members) over a buffered reader positioned at the first member.
 pub(crate) fn gzip_source<R: BufRead + Send + 'static>(r: R) -> Box<dyn Read + Send> {
-    Box::new(MultiGzDecoder::new(r))
+    prefetch(Box::new(MultiGzDecoder::new(r)))
+}
+
+/// Bytes a decode-ahead thread produces per chunk.
+const PREFETCH_CHUNK_BYTES: usize = 4 << 20;
+/// Chunks a decode-ahead thread may hold ready (memory: this many + 2 chunks at most).
+const PREFETCH_DEPTH: usize = 2;
+
+/// Runs a decoder (gzip, PackBits) on its own thread, a few chunks ahead of the consumer, so that
+/// decompression overlaps whatever the caller does with each slab (statistics, chunk encoding).
+/// Bytes and errors arrive in stream order; dropping the returned reader stops the thread at its
+/// next chunk. Falls back to decoding inline if no thread can be started.
+pub(crate) fn prefetch(src: Box<dyn Read + Send>) -> Box<dyn Read + Send> {
+    use std::sync::mpsc;
+    let (tx, rx) = mpsc::sync_channel::<io::Result<Vec<u8>>>(PREFETCH_DEPTH);
+    let (recycle_tx, recycle_rx) = mpsc::channel::<Vec<u8>>();
+    let slot = std::sync::Arc::new(std::sync::Mutex::new(Some(src)));
+    let thread_slot = slot.clone();
+    let spawned = std::thread::Builder::new()
+        .name("voltile-decode".into())
+        .spawn(move || {
+            let Some(mut src) = thread_slot.lock().ok().and_then(|mut g| g.take()) else {
+                return;
+            };
+            loop {
+                let mut buf = recycle_rx.try_recv().unwrap_or_default();
+                buf.resize(PREFETCH_CHUNK_BYTES, 0);
+                let mut got = 0;
+                let mut failure = None;
+                while got < buf.len() {
+                    match src.read(&mut buf[got..]) {
+                        Ok(0) => break,
+                        Ok(n) => got += n,
+                        Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                        Err(e) => {
+                            failure = Some(e);
+                            break;
+                        }
+                    }
+                }
+                buf.truncate(got);
+                let end = got == 0 && failure.is_none();
+                if got > 0 && tx.send(Ok(buf)).is_err() {
+                    return;
+                }
+                if let Some(e) = failure {
+                    let _ = tx.send(Err(e));
+                    return;
+                }
+                if end {
+                    let _ = tx.send(Ok(Vec::new()));
+                    return;
+                }
+            }
+        });
+    if spawned.is_err() {
+        tracing::debug!("no decode-ahead thread; decoding inline");
+        if let Some(src) = slot.lock().ok().and_then(|mut g| g.take()) {
+            return src;
+        }
+    }
+    Box::new(Prefetched {
+        rx,
+        recycle: recycle_tx,
+        cur: Vec::new(),
+        pos: 0,
+        done: false,
+    })
+}
+
+struct Prefetched {
+    rx: std::sync::mpsc::Receiver<io::Result<Vec<u8>>>,
+    recycle: std::sync::mpsc::Sender<Vec<u8>>,
+    cur: Vec<u8>,
+    pos: usize,
+    done: bool,
+}
+
+impl Read for Prefetched {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        if out.is_empty() {
+            return Ok(0);
+        }
+        while self.pos == self.cur.len() {
+            if self.done {
+                return Ok(0);
+            }
+            match self.rx.recv() {
+                Ok(Ok(chunk)) if chunk.is_empty() => self.done = true,
+                Ok(Ok(chunk)) => {
+                    let old = std::mem::replace(&mut self.cur, chunk);
+                    let _ = self.recycle.send(old);
+                    self.pos = 0;
+                }
+                Ok(Err(e)) => {
+                    self.done = true;
+                    return Err(e);
+                }
+                Err(_) => {
+                    self.done = true;
+                    return Err(io::Error::other("the decoding thread stopped unexpectedly"));
+                }
+            }
+        }
+        let n = out.len().min(self.cur.len() - self.pos);
+        out[..n].copy_from_slice(&self.cur[self.pos..self.pos + n]);
+        self.pos += n;
+        Ok(n)
+    }
 }
 
 /// Checks the gzip magic at the reader's position without consuming it.
@@ -918,5 +1026,63 @@ mod tests {
             "{e}"
         );
         assert!(e.contains("16 bytes short"), "{e}");
+    }
+
+    /// Yields `n` bytes of a counter pattern in odd-sized reads, then an error (or the end).
+    struct Pattern {
+        n: usize,
+        at: usize,
+        fail: bool,
+    }
+
+    impl Read for Pattern {
+        fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+            if self.at == self.n {
+                return if self.fail {
+                    Err(io::Error::other("boom"))
+                } else {
+                    Ok(0)
+                };
+            }
+            let k = out.len().min(self.n - self.at).min(777_777);
+            for (i, b) in out[..k].iter_mut().enumerate() {
+                *b = ((self.at + i) % 251) as u8;
+            }
+            self.at += k;
+            Ok(k)
+        }
+    }
+
+    #[test]
+    fn prefetch_keeps_order_and_errors() {
+        for (n, fail) in [
+            (0, false),
+            (10, false),
+            (PREFETCH_CHUNK_BYTES * 3 + 5, false),
+            (PREFETCH_CHUNK_BYTES + 1, true),
+        ] {
+            let mut r = prefetch(Box::new(Pattern { n, at: 0, fail }));
+            let mut got = Vec::new();
+            let mut buf = vec![0u8; 1_000_003];
+            let res = loop {
+                match r.read(&mut buf) {
+                    Ok(0) => break Ok(()),
+                    Ok(k) => got.extend_from_slice(&buf[..k]),
+                    Err(e) => break Err(e),
+                }
+            };
+            assert_eq!(got.len(), n);
+            assert!(got.iter().enumerate().all(|(i, &b)| b == (i % 251) as u8));
+            assert_eq!(res.is_err(), fail);
+        }
+        // Dropping early stops the thread (no hang).
+        let mut r = prefetch(Box::new(Pattern {
+            n: usize::MAX,
+            at: 0,
+            fail: false,
+        }));
+        let mut b = [0u8; 10];
+        r.read_exact(&mut b).unwrap();
+        drop(r);
     }
 }

@@ -806,6 +806,40 @@ fn throughput() {
             "  baseline flate2 decode of t.raw.gz in memory: median {:.0} MB/s",
             mb / median(times)
         );
+        // With consumer work per slab (a histogram, as an import does): the reader decodes ahead
+        // on its own thread, the bare decoder does not.
+        let work = |b: &[u8], hist: &mut [u64; 256]| {
+            for _ in 0..4 {
+                for &v in b {
+                    hist[v as usize] += 1;
+                }
+            }
+        };
+        let mut hist = [0u64; 256];
+        let mut ours = Vec::new();
+        let mut bare = Vec::new();
+        for _ in 0..5 {
+            let t = Instant::now();
+            let mut r = open_reader(&dir.path().join("t.raw.gz"), &OpenOptions::default()).unwrap();
+            for _ in 0..dims.z / 16 {
+                r.read_slices(&mut buf).unwrap();
+                work(&buf, &mut hist);
+            }
+            ours.push(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            let mut d = flate2::bufread::MultiGzDecoder::new(&gz[..]);
+            for _ in 0..dims.z / 16 {
+                d.read_exact(&mut buf).unwrap();
+                work(&buf, &mut hist);
+            }
+            bare.push(t.elapsed().as_secs_f64());
+        }
+        println!(
+            "  gzip read + histogram per slab: ours {:.0} MB/s, bare flate2 {:.0} MB/s",
+            mb / median(ours),
+            mb / median(bare)
+        );
+        assert!(hist.iter().sum::<u64>() > 0);
     }
 }
 
