@@ -29,7 +29,7 @@ pub struct OpenOptions {
     pub voxel_type: Option<VoxelType>,
     pub endian: Option<Endian>,
     pub spacing: Option<Spacing>,
-    /// Bytes to skip at the start of a raw file.
+    /// Bytes to skip at the start of a raw file (of the decompressed stream for gzip and RLE).
     pub header_bytes: u64,
     /// Seconds between time steps (for sequences and 4D files).
     pub time_step_seconds: Option<f64>,
@@ -117,6 +117,18 @@ impl std::str::FromStr for FileFormat {
     }
 }
 
+/// The first `n` decompressed bytes of a gzip file (fewer if it is shorter), `None` if unreadable.
+fn gunzip_head(path: &Path, n: usize) -> Option<Vec<u8>> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).ok()?;
+    let mut head = Vec::with_capacity(n);
+    flate2::read::MultiGzDecoder::new(f)
+        .take(n as u64)
+        .read_to_end(&mut head)
+        .ok()?;
+    Some(head)
+}
+
 /// True when `x.img` / `x.img.gz` has an `x.hdr` beside it (an Analyze / NIfTI pair).
 fn has_sibling_hdr(path: &Path) -> bool {
     let name = path
@@ -156,6 +168,13 @@ pub fn detect_format(path: &Path, opts: &OpenOptions) -> Result<FileFormat, Form
     }
     let head = read_head(path, 352)?;
     if let Some(f) = FileFormat::from_magic(&head) {
+        // A gzipped NIfTI without its usual name: look inside the first member.
+        if f == FileFormat::RawGzip
+            && gunzip_head(path, 352)
+                .is_some_and(|h| FileFormat::from_magic(&h) == Some(FileFormat::Nifti))
+        {
+            return Ok(FileFormat::Nifti);
+        }
         return Ok(f);
     }
     if opts.dims.is_some() || crate::raw::sidecar_path(path).is_file() {

@@ -240,6 +240,16 @@ fn format_detection() {
             assert_eq!(out.to_vec(), data);
         }
     }
+    // A gzipped NIfTI header under an unhelpful name is NIfTI, not gzip raw.
+    let mut nii = vec![0u8; 352];
+    nii[..4].copy_from_slice(&348i32.to_le_bytes());
+    nii[344..348].copy_from_slice(b"n+1\0");
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    std::io::Write::write_all(&mut e, &nii).unwrap();
+    let q = dir.path().join("scan.data");
+    std::fs::write(&q, e.finish().unwrap()).unwrap();
+    assert_eq!(detect_format(&q, &o).unwrap(), FileFormat::Nifti);
+
     let unknown = dir.path().join("mystery.xyz");
     std::fs::write(&unknown, b"hello world").unwrap();
     let e = open_reader(&unknown, &o).err().unwrap().to_string();
