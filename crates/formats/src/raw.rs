@@ -9,11 +9,11 @@
 //!
 //! Reading streams: a plain raw file is read with `read_exact` straight into the caller's slab and
 //! byte-swapped in place only when the file's byte order is not the machine's. A gzip file is
-//! streamed through a [`MultiGzDecoder`] over a 1 MiB buffered reader,
-//! on a decode-ahead thread (bounded to a few 4 MiB chunks) so decompression overlaps the caller. Sizes are checked in both
-//! directions: a raw file whose length is not exactly `header_bytes + data` is refused at open
-//! time, and a compressed stream that ends early or continues past the declared data is an error
-//! when it is detected (at the end of the stream).
+//! streamed through a [`MultiGzDecoder`] over a 1 MiB buffered reader, on a decode-ahead thread
+//! (bounded to a few 4 MiB chunks) so that decompression overlaps the caller's work. Sizes are
+//! checked in both directions: a raw file whose length is not exactly `header_bytes + data` is
+//! refused at open time, and a compressed stream that ends early or continues past the declared
+//! data is an error when it is detected (at the end of the stream).
 //!
 //! Writing streams too (`StreamWriter`): slices go through an optional byte swap and an
 //! encoder (none, gzip or PackBits) into a temporary file in the destination directory, renamed
