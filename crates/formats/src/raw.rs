@@ -559,9 +559,12 @@ const PREFETCH_DEPTH: usize = 2;
 /// Runs a decoder (gzip, PackBits) on its own thread, a few chunks ahead of the consumer, so that
 /// decompression overlaps whatever the caller does with each slab (statistics, chunk encoding).
 /// Bytes and errors arrive in stream order; dropping the returned reader stops the thread at its
-/// next chunk. Falls back to decoding inline if no thread can be started.
+/// next chunk. Decodes inline on a single-core machine or if no thread can be started.
 pub(crate) fn prefetch(src: Box<dyn Read + Send>) -> Box<dyn Read + Send> {
     use std::sync::mpsc;
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) < 2 {
+        return src; // nothing to overlap with
+    }
     let (tx, rx) = mpsc::sync_channel::<io::Result<Vec<u8>>>(PREFETCH_DEPTH);
     let (recycle_tx, recycle_rx) = mpsc::channel::<Vec<u8>>();
     let slot = std::sync::Arc::new(std::sync::Mutex::new(Some(src)));
