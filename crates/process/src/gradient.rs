@@ -66,6 +66,9 @@ pub struct GradientField<'a, T: Voxel> {
     /// Slices in the whole volume (sets the borders).
     total_z: u64,
     spacing: Spacing,
+    /// `1 / 2s` (central) and `1 / s` (one-sided) per axis.
+    central: [f32; 3],
+    one_sided: [f32; 3],
 }
 
 impl<'a, T: Voxel> GradientField<'a, T> {
@@ -106,7 +109,10 @@ impl<'a, T: Voxel> GradientField<'a, T> {
                 z0 + nz_local
             )));
         }
+        let sp = spacing.to_array();
         Ok(GradientField {
+            central: sp.map(|s| (0.5 / s) as f32),
+            one_sided: sp.map(|s| (1.0 / s) as f32),
             data,
             nx: dims.x as usize,
             ny: dims.y as usize,
@@ -175,29 +181,67 @@ impl<'a, T: Voxel> GradientField<'a, T> {
         }
     }
 
+    /// |∇v| of row `y` of slice `z` (global) into `out` (`nx` long), in one fused loop.
+    pub fn magnitude_row(&self, y: usize, z: u64, out: &mut [f32]) {
+        let nx = self.nx;
+        let out = &mut out[..nx];
+        let c = self.row(y, z);
+        let (ylo, yhi, fy) = neighbours(y as u64, self.ny as u64, self.spacing.y);
+        let (zlo, zhi, fz) = neighbours(z, self.total_z, self.spacing.z);
+        let (yp, ym) = (self.row(yhi as usize, z), self.row(ylo as usize, z));
+        let (zp, zm) = (self.row(y, zhi), self.row(y, zlo));
+        if nx >= 3 {
+            let fx = (0.5 / self.spacing.x) as f32;
+            let inner = out[1..nx - 1]
+                .iter_mut()
+                .zip(c[2..].iter().zip(&c[..nx - 2]))
+                .zip(yp[1..].iter().zip(&ym[1..]))
+                .zip(zp[1..].iter().zip(&zm[1..]));
+            for (((o, (&xp, &xm)), (&a, &b)), (&p, &q)) in inner {
+                let gx = diff(xp, xm) * fx;
+                let gy = diff(a, b) * fy;
+                let gz = diff(p, q) * fz;
+                *o = (gx * gx + gy * gy + gz * gz).sqrt();
+            }
+        }
+        for x in [0, nx - 1] {
+            let g = self.grad_at(x, y, z);
+            out[x] = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        }
+    }
+
     /// The gradient at one voxel (global z).
     #[inline]
     pub fn grad_at(&self, x: usize, y: usize, z: u64) -> [f32; 3] {
-        let (xlo, xhi, fx) = neighbours(x as u64, self.nx as u64, self.spacing.x);
-        let (ylo, yhi, fy) = neighbours(y as u64, self.ny as u64, self.spacing.y);
-        let (zlo, zhi, fz) = neighbours(z, self.total_z, self.spacing.z);
+        let nb = |i: u64, n: u64, k: usize| -> (u64, u64, f32) {
+            if n < 2 {
+                (i, i, 0.0)
+            } else if i == 0 {
+                (0, 1, self.one_sided[k])
+            } else if i + 1 >= n {
+                (n - 2, n - 1, self.one_sided[k])
+            } else {
+                (i - 1, i + 1, self.central[k])
+            }
+        };
+        let (xlo, xhi, fx) = nb(x as u64, self.nx as u64, 0);
+        let (ylo, yhi, fy) = nb(y as u64, self.ny as u64, 1);
+        let (zlo, zhi, fz) = nb(z, self.total_z, 2);
+        let at = |x: u64, y: u64, z: u64| {
+            self.data[((z - self.z0) as usize * self.ny + y as usize) * self.nx + x as usize]
+        };
+        let (x64, y64) = (x as u64, y as u64);
         [
-            diff(
-                self.value(xhi as usize, y, z),
-                self.value(xlo as usize, y, z),
-            ) * fx,
-            diff(
-                self.value(x, yhi as usize, z),
-                self.value(x, ylo as usize, z),
-            ) * fy,
-            diff(self.value(x, y, zhi), self.value(x, y, zlo)) * fz,
+            diff(at(xhi, y64, z), at(xlo, y64, z)) * fx,
+            diff(at(x64, yhi, z), at(x64, ylo, z)) * fy,
+            diff(at(x64, y64, zhi), at(x64, y64, zlo)) * fz,
         ]
     }
 }
 
-/// |∇v| of one row, from a gradient row.
+/// |∇v| of one row, from a gradient row computed with [`GradientField::grad_row`].
 #[inline(always)]
-pub(crate) fn magnitude_row(g: &GradRow, out: &mut [f32]) {
+pub fn magnitude_row(g: &GradRow, out: &mut [f32]) {
     for (((o, &a), &b), &c) in out.iter_mut().zip(&g.gx).zip(&g.gy).zip(&g.gz) {
         *o = (a * a + b * b + c * c).sqrt();
     }
@@ -217,16 +261,35 @@ pub fn gradient_magnitude<T: Voxel>(
     let mut out = vec![0f32; d.voxels() as usize];
     out.par_chunks_mut(nx * d.y as usize)
         .enumerate()
-        .for_each_init(
-            || GradRow::new(nx),
-            |g, (z, slice)| {
-                for (y, row) in slice.chunks_exact_mut(nx).enumerate() {
-                    field.grad_row(y, z as u64, g);
-                    magnitude_row(g, row);
-                }
-            },
-        );
+        .for_each(|(z, slice)| {
+            for (y, row) in slice.chunks_exact_mut(nx).enumerate() {
+                field.magnitude_row(y, z as u64, row);
+            }
+        });
     Ok(Volume::from_vec(d, out)?)
+}
+
+/// Largest finite value of a slice, starting from `m` (eight independent lanes, so it vectorises).
+#[inline]
+pub(crate) fn finite_max(s: &[f32], m: f32) -> f32 {
+    let mut lanes = [m; 8];
+    let mut chunks = s.chunks_exact(8);
+    for c in &mut chunks {
+        for k in 0..8 {
+            let v = if c[k] < f32::INFINITY {
+                c[k]
+            } else {
+                f32::NEG_INFINITY
+            };
+            lanes[k] = if v > lanes[k] { v } else { lanes[k] };
+        }
+    }
+    for &v in chunks.remainder() {
+        if v < f32::INFINITY && v > lanes[0] {
+            lanes[0] = v;
+        }
+    }
+    lanes.iter().fold(m, |a, &b| if b > a { b } else { a })
 }
 
 /// The largest gradient magnitude (one parallel pass, nothing stored). Non-finite gradients
@@ -238,16 +301,12 @@ pub fn max_gradient_magnitude<T: Voxel>(vol: &Volume<T>, spacing: Spacing) -> Re
     let m = (0..d.z)
         .into_par_iter()
         .map_init(
-            || (GradRow::new(nx), vec![0f32; nx]),
-            |(g, mag), z| {
+            || vec![0f32; nx],
+            |mag, z| {
                 let mut m = 0f32;
                 for y in 0..d.y as usize {
-                    field.grad_row(y, z, g);
-                    magnitude_row(g, mag);
-                    // `max` ignores NaN.
-                    m = mag
-                        .iter()
-                        .fold(m, |a, &b| if b.is_finite() { a.max(b) } else { a });
+                    field.magnitude_row(y, z, mag);
+                    m = finite_max(mag, m);
                 }
                 m
             },

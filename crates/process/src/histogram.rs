@@ -10,7 +10,7 @@
 //! the last bin; a degenerate range (`min == max`) puts everything equal to `min` in bin 0. The 2D
 //! histogram computes this in f32 (f64 for 32-bit integer and f64 data).
 
-use crate::gradient::{GradRow, GradientField, magnitude_row, max_gradient_magnitude};
+use crate::gradient::{GradientField, max_gradient_magnitude};
 use crate::{ProcessError, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -158,12 +158,125 @@ impl Default for Hist2dOptions {
     }
 }
 
+/// `⌊t⌋` for `t` in `[0, 2²²]`, exactly, with plain float and integer arithmetic: adding 2²³
+/// leaves the rounded integer in the low mantissa bits, corrected by one where it rounded up.
+/// (A saturating `as` cast does not vectorise; this does.)
+#[inline(always)]
+fn floor_small(t: f32) -> u32 {
+    let big = t + 8_388_608.0;
+    let k = big.to_bits().wrapping_sub(0x4B00_0000);
+    k.wrapping_sub(((big - 8_388_608.0) > t) as u32)
+}
+
+/// Bin arithmetic of one axis in f32, in "bin units" `t = (v − min) · scale`: bins
+/// `⌊t⌋` for `0 ≤ t < n`, the maximum (`t = n`) in the last bin, and two border slots
+/// (0: below, n + 1: above) so that range checks need no branches.
+#[derive(Debug, Clone, Copy)]
+struct Axis {
+    scale: f32,
+    n: f32,
+    /// The largest f32 below `n`.
+    below_n: f32,
+}
+
+impl Axis {
+    fn new(bins: usize, width: f64) -> Axis {
+        let n = bins as f32;
+        let width32 = width as f32;
+        // A degenerate range keeps only `d = 0` (bin 0): any other offset scales out of range.
+        let mut scale = if width32 > 0.0 {
+            (bins as f64 / width) as f32
+        } else {
+            f32::MAX
+        };
+        // The range maximum must land inside: shrink the scale by ulps until width·scale ≤ n.
+        while width32 * scale > n {
+            scale = f32::from_bits(scale.to_bits() - 1);
+        }
+        Axis {
+            scale,
+            n,
+            below_n: f32::from_bits(n.to_bits() - 1),
+        }
+    }
+
+    /// Slot 0 (below), 1..=n (bins), n + 1 (above) of an offset `d = v − min`.
+    #[inline(always)]
+    fn slot(&self, d: f32) -> u32 {
+        let t = d * self.scale;
+        let t = if t > self.n {
+            self.n + 0.5
+        } else if t < self.below_n {
+            t
+        } else {
+            self.below_n
+        };
+        let below = (t < 0.0) as u32;
+        let t = if t > 0.0 { t } else { 0.0 };
+        (floor_small(t) + 1).wrapping_sub(below)
+    }
+}
+
+/// Everything [`bin_row`] needs, passed by value so that the compiler sees no aliasing with
+/// the output and keeps it in registers (the loop then vectorises).
+#[derive(Debug, Clone, Copy)]
+struct BinParams {
+    vaxis: Axis,
+    gaxis: Axis,
+    vmin: f64,
+    vmin32: f32,
+    gmin32: f32,
+    shift: u32,
+    slot_nf: u32,
+}
+
+/// Table slots of one row of samples and their gradient magnitudes.
+#[inline(always)]
+fn bin_row<T: Voxel>(row: &[T], mag: &[f32], idx: &mut [u32], p: BinParams) {
+    let BinParams {
+        vaxis,
+        gaxis,
+        vmin,
+        vmin32,
+        gmin32,
+        shift,
+        slot_nf,
+    } = p;
+    let wide = matches!(T::TYPE, VoxelType::F64 | VoxelType::I32 | VoxelType::U32);
+    let offset = |v: T| -> f32 {
+        if wide {
+            (v.to_f64() - vmin) as f32
+        } else {
+            v.to_f64() as f32 - vmin32
+        }
+    };
+    let clean = !T::TYPE.is_float()
+        || (row.iter().all(|v| !v.is_non_finite()) && mag.iter().all(|m| *m < f32::INFINITY));
+    if clean {
+        for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
+            *i = (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v));
+        }
+    } else {
+        for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
+            *i = if v.is_non_finite() || !(m < f32::INFINITY) {
+                slot_nf
+            } else {
+                (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v))
+            };
+        }
+    }
+}
+
 /// The 2D value × gradient-magnitude histogram of a volume in one fused parallel pass.
+///
+/// Each row: |∇v| (vectorised), then the slot of every voxel in a table with a border row and
+/// column for out-of-range samples (vectorised, no branches), then the scatter into two per-task
+/// u32 tables. Rows holding a NaN / Inf sample or gradient take a scalar path that counts them.
 pub fn histogram_2d<T: Voxel>(vol: &Volume<T>, opts: &Hist2dOptions) -> Result<Histogram2d> {
     let (nv, ng) = (opts.value_bins, opts.grad_bins);
-    if nv == 0 || ng == 0 || nv > 1 << 16 || ng > 1 << 16 {
+    if nv == 0 || ng == 0 || nv > 1 << 12 || ng > 1 << 12 {
         return Err(ProcessError::BadParameter(format!(
-            "2D histogram bins {nv}×{ng}: each axis needs 1..=65536 bins"
+            "2D histogram bins {nv}×{ng}: each axis needs 1..=4096 bins"
         )));
     }
     let field = GradientField::new(vol, opts.spacing)?;
@@ -181,71 +294,86 @@ pub fn histogram_2d<T: Voxel>(vol: &Volume<T>, opts: &Hist2dOptions) -> Result<H
         }
         None => (0.0, max_gradient_magnitude(vol, opts.spacing)?),
     };
-    let cells = nv * ng;
-    let (slot_out, slot_nf) = (cells, cells + 1);
-    let wide = matches!(T::TYPE, VoxelType::F64 | VoxelType::I32 | VoxelType::U32);
-    // Degenerate ranges: every in-range sample maps to t = 0.
-    let vscale = if vmax > vmin {
-        (nv as f64 / (vmax - vmin)) as f32
-    } else {
-        0.0
-    };
-    let gscale = if gmax > gmin {
-        (ng as f64 / (gmax - gmin)) as f32
-    } else {
-        0.0
-    };
-    let (vwidth, gwidth) = ((vmax - vmin) as f32, (gmax - gmin) as f32);
+    let vaxis = Axis::new(nv, vmax - vmin);
+    let gaxis = Axis::new(ng, gmax - gmin);
     let (vmin32, gmin32) = (vmin as f32, gmin as f32);
+    // Table: (ng + 2) rows of 2^shift ≥ nv + 2 slots, plus one slot for non-finite samples.
+    let shift = (nv + 2).next_power_of_two().trailing_zeros();
+    let slot_nf = (ng + 2) << shift;
+    let stride = slot_nf + 1;
     let d = vol.dims();
     let nx = d.x as usize;
     let ny = d.y as usize;
+    let slice_voxels = (nx * ny) as u64;
 
-    let counts = (0..d.z)
+    /// Per-task state: two u32 tables (even / odd x, so runs of equal slots do not serialise on
+    /// one counter), flushed into u64 totals before they could overflow.
+    struct Acc {
+        tables: Vec<u32>,
+        since_flush: u64,
+        totals: Vec<u64>,
+        mag: Vec<f32>,
+        idx: Vec<u32>,
+    }
+    impl Acc {
+        fn flush(&mut self, stride: usize) {
+            let (t0, t1) = self.tables.split_at_mut(stride);
+            for ((t, a), b) in self.totals.iter_mut().zip(t0.iter_mut()).zip(t1.iter_mut()) {
+                *t += *a as u64 + *b as u64;
+                *a = 0;
+                *b = 0;
+            }
+            self.since_flush = 0;
+        }
+    }
+    let params = BinParams {
+        vaxis,
+        gaxis,
+        vmin,
+        vmin32,
+        gmin32,
+        shift,
+        slot_nf: slot_nf as u32,
+    };
+
+    let totals = (0..d.z)
         .into_par_iter()
         .fold(
-            || {
-                (
-                    vec![0u64; cells + 2],
-                    GradRow::new(nx),
-                    vec![0f32; nx],
-                    vec![0u32; nx],
-                )
+            || Acc {
+                tables: vec![0u32; 2 * stride],
+                since_flush: 0,
+                totals: vec![0u64; stride],
+                mag: vec![0f32; nx],
+                idx: vec![0u32; nx],
             },
-            |(mut counts, mut g, mut mag, mut idx), z| {
+            |mut acc, z| {
+                if acc.since_flush + slice_voxels > u32::MAX as u64 {
+                    acc.flush(stride);
+                }
                 for y in 0..ny {
-                    field.grad_row(y, z, &mut g);
-                    magnitude_row(&g, &mut mag);
+                    field.magnitude_row(y, z, &mut acc.mag);
                     let row = field.row(y, z);
-                    for ((i, &v), &m) in idx.iter_mut().zip(row).zip(&mag) {
-                        let dv = if wide {
-                            (v.to_f64() - vmin) as f32
-                        } else {
-                            v.to_f64() as f32 - vmin32
-                        };
-                        let dg = m - gmin32;
-                        let inside = dv >= 0.0 && dv <= vwidth && dg >= 0.0 && dg <= gwidth;
-                        let vb = ((dv * vscale) as u32).min(nv as u32 - 1);
-                        let gb = ((dg * gscale) as u32).min(ng as u32 - 1);
-                        let finite = !v.is_non_finite() && m.is_finite();
-                        *i = if !finite {
-                            slot_nf as u32
-                        } else if inside {
-                            gb * nv as u32 + vb
-                        } else {
-                            slot_out as u32
-                        };
+                    bin_row(row, &acc.mag, &mut acc.idx, params);
+                    let (t0, t1) = acc.tables.split_at_mut(stride);
+                    let mut pairs = acc.idx.chunks_exact(2);
+                    for p in &mut pairs {
+                        t0[p[0] as usize] += 1;
+                        t1[p[1] as usize] += 1;
                     }
-                    for &i in idx.iter() {
-                        counts[i as usize] += 1;
+                    for &i in pairs.remainder() {
+                        t0[i as usize] += 1;
                     }
                 }
-                (counts, g, mag, idx)
+                acc.since_flush += slice_voxels;
+                acc
             },
         )
-        .map(|t| t.0)
+        .map(|mut acc| {
+            acc.flush(stride);
+            acc.totals
+        })
         .reduce(
-            || vec![0u64; cells + 2],
+            || vec![0u64; stride],
             |mut a, b| {
                 for (x, y) in a.iter_mut().zip(&b) {
                     *x += y;
@@ -253,10 +381,20 @@ pub fn histogram_2d<T: Voxel>(vol: &Volume<T>, opts: &Hist2dOptions) -> Result<H
                 a
             },
         );
-    let outside = counts[slot_out];
-    let non_finite = counts[slot_nf];
-    let mut counts = counts;
-    counts.truncate(cells);
+    let non_finite = totals[slot_nf];
+    let width = 1usize << shift;
+    let mut counts = vec![0u64; nv * ng];
+    let mut outside = 0u64;
+    for kg in 0..ng + 2 {
+        for kv in 0..width {
+            let c = totals[(kg << shift) | kv];
+            if (1..=ng).contains(&kg) && (1..=nv).contains(&kv) {
+                counts[(kg - 1) * nv + kv - 1] = c;
+            } else {
+                outside += c;
+            }
+        }
+    }
     Ok(Histogram2d {
         value_min: vmin,
         value_max: vmax,
@@ -268,4 +406,35 @@ pub fn histogram_2d<T: Voxel>(vol: &Volume<T>, opts: &Hist2dOptions) -> Result<H
         outside,
         non_finite,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floor_small_is_floor() {
+        for k in 0..3_000_000u32 {
+            let t = k as f32 * 0.0371;
+            assert_eq!(floor_small(t), t.floor() as u32, "{t}");
+        }
+        for t in [0.0f32, 0.5, 0.999_999_94, 1.0, 255.0, 255.999_98, 4097.5] {
+            assert_eq!(floor_small(t), t.floor() as u32, "{t}");
+        }
+    }
+
+    #[test]
+    fn axis_slots() {
+        let a = Axis::new(4, 8.0);
+        assert_eq!(a.slot(-0.1), 0);
+        assert_eq!(a.slot(0.0), 1);
+        assert_eq!(a.slot(1.99), 1);
+        assert_eq!(a.slot(2.0), 2);
+        assert_eq!(a.slot(8.0), 4, "the maximum is in the last bin");
+        assert_eq!(a.slot(8.01), 5);
+        let z = Axis::new(3, 0.0);
+        assert_eq!((z.slot(0.0), z.slot(1.0), z.slot(-1.0)), (1, 4, 0));
+        let odd = Axis::new(256, 0.1 + 0.2);
+        assert_eq!(odd.slot((0.1f64 + 0.2) as f32), 256);
+    }
 }

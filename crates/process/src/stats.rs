@@ -122,6 +122,27 @@ struct CountTable {
     counts: Vec<u64>,
 }
 
+/// Adds the keys (value − type minimum) of a chunk to four interleaved count tables (so runs of
+/// equal values do not serialise on one counter).
+#[inline(always)]
+fn count_keys(keys: impl ExactSizeIterator<Item = usize>, t: &mut [u64], size: usize) {
+    let (t0, rest) = t.split_at_mut(size);
+    let (t1, rest) = rest.split_at_mut(size);
+    let (t2, t3) = rest.split_at_mut(size);
+    let mask = size - 1;
+    let mut keys = keys;
+    while keys.len() >= 4 {
+        let (a, b, c, d) = (keys.next(), keys.next(), keys.next(), keys.next());
+        t0[a.unwrap_or(0) & mask] += 1;
+        t1[b.unwrap_or(0) & mask] += 1;
+        t2[c.unwrap_or(0) & mask] += 1;
+        t3[d.unwrap_or(0) & mask] += 1;
+    }
+    for k in keys {
+        t0[k & mask] += 1;
+    }
+}
+
 fn small_int_table<T: Voxel>(data: &[T]) -> Option<CountTable> {
     let size = match T::TYPE {
         VoxelType::U8 | VoxelType::I8 => 256,
@@ -129,26 +150,29 @@ fn small_int_table<T: Voxel>(data: &[T]) -> Option<CountTable> {
         _ => return None,
     };
     let min = T::MIN_F64;
-    let key = |v: T| (v.to_f64() - min) as usize;
     let counts = data
         .par_chunks(1 << 18)
         .fold(
             || vec![0u64; 4 * size],
             |mut t, c| {
-                // Four interleaved tables break the store-to-load dependency on runs of equal
-                // values (smooth data).
-                let (t0, rest) = t.split_at_mut(size);
-                let (t1, rest) = rest.split_at_mut(size);
-                let (t2, t3) = rest.split_at_mut(size);
-                let mut quads = c.chunks_exact(4);
-                for q in &mut quads {
-                    t0[key(q[0]) & (size - 1)] += 1;
-                    t1[key(q[1]) & (size - 1)] += 1;
-                    t2[key(q[2]) & (size - 1)] += 1;
-                    t3[key(q[3]) & (size - 1)] += 1;
-                }
-                for &v in quads.remainder() {
-                    t0[key(v) & (size - 1)] += 1;
+                // Keys straight from the bits: flipping the sign bit orders signed values.
+                match T::TYPE {
+                    VoxelType::U8 => {
+                        let b: &[u8] = bytemuck::cast_slice(c);
+                        count_keys(b.iter().map(|&v| v as usize), &mut t, size);
+                    }
+                    VoxelType::I8 => {
+                        let b: &[u8] = bytemuck::cast_slice(c);
+                        count_keys(b.iter().map(|&v| (v ^ 0x80) as usize), &mut t, size);
+                    }
+                    VoxelType::U16 => {
+                        let b: &[u16] = bytemuck::cast_slice(c);
+                        count_keys(b.iter().map(|&v| v as usize), &mut t, size);
+                    }
+                    _ => {
+                        let b: &[u16] = bytemuck::cast_slice(c);
+                        count_keys(b.iter().map(|&v| (v ^ 0x8000) as usize), &mut t, size);
+                    }
                 }
                 t
             },

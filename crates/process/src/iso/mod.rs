@@ -74,14 +74,42 @@ pub struct Isopoints {
 
 const NONE: u32 = u32::MAX;
 
-/// The output of one part (layers `a..b`).
-#[derive(Debug, Default)]
-struct Part {
-    positions: Vec<[f32; 3]>,
-    normals: Vec<[f32; 3]>,
-    indices: Vec<u32>,
-    /// Vertices this part owns (the rest are the next part's first vertices).
+/// Sizes of one part (layers `a..b`), from the counting pass.
+#[derive(Debug, Clone, Copy, Default)]
+struct Counts {
+    /// Vertices the part owns.
     own: usize,
+    triangles: usize,
+}
+
+/// Where the fill pass of one part writes: its own slices of the output mesh.
+struct Sink<'m> {
+    positions: &'m mut [[f32; 3]],
+    normals: &'m mut [[f32; 3]],
+    indices: &'m mut [u32],
+    /// Global id of the part's first vertex.
+    base: u32,
+    /// Vertices emitted so far (own, then ghosts, which are only numbered).
+    next: usize,
+    written_indices: usize,
+}
+
+impl Sink<'_> {
+    #[inline(always)]
+    fn push(&mut self, pos: [f32; 3], n: [f32; 3]) -> u32 {
+        let i = self.next;
+        self.positions[i] = pos;
+        self.normals[i] = n;
+        self.next += 1;
+        self.base + i as u32
+    }
+    /// Numbers a vertex that the next part owns (and writes).
+    #[inline(always)]
+    fn ghost(&mut self) -> u32 {
+        let i = self.next;
+        self.next += 1;
+        self.base + i as u32
+    }
 }
 
 struct Ctx<'f, 'a, T: Voxel> {
@@ -110,28 +138,63 @@ impl SliceIds {
     }
 }
 
-impl<T: Voxel> Ctx<'_, '_, T> {
-    #[inline(always)]
-    fn inside(&self, v: T) -> u8 {
-        (v.to_f64() > self.level) as u8
-    }
+/// (id array, dx, dy) of each cube edge relative to the cell's corner c0; arrays are
+/// 0: x-edges of the lower slice, 1: its y-edges, 2, 3: the same for the upper slice, 4: z-edges.
+const EDGE_SRC: [(usize, usize, usize); 12] = [
+    (0, 0, 0),
+    (1, 1, 0),
+    (0, 0, 1),
+    (1, 0, 0),
+    (2, 0, 0),
+    (3, 1, 0),
+    (2, 0, 1),
+    (3, 0, 0),
+    (4, 0, 0),
+    (4, 1, 0),
+    (4, 1, 1),
+    (4, 0, 1),
+];
 
+/// The marching-cubes case of each cell of a row, from the four corner rows' masks.
+#[inline(always)]
+fn row_cases(a0: &[u8], a1: &[u8], b0: &[u8], b1: &[u8], cases: &mut [u8]) {
+    let n = cases.len();
+    let (a0l, a0r, a1l, a1r) = (&a0[..n], &a0[1..=n], &a1[..n], &a1[1..=n]);
+    let (b0l, b0r, b1l, b1r) = (&b0[..n], &b0[1..=n], &b1[..n], &b1[1..=n]);
+    for x in 0..n {
+        cases[x] = a0l[x]
+            | a0r[x] << 1
+            | a1r[x] << 2
+            | a1l[x] << 3
+            | b0l[x] << 4
+            | b0r[x] << 5
+            | b1r[x] << 6
+            | b1l[x] << 7;
+    }
+}
+
+impl<T: Voxel> Ctx<'_, '_, T> {
     fn fill_mask(&self, z: u64, mask: &mut [u8]) {
+        let level = self.level;
         for y in 0..self.ny {
             let row = self.field.row(y, z);
             for (m, &v) in mask[y * self.nx..(y + 1) * self.nx].iter_mut().zip(row) {
-                *m = self.inside(v);
+                *m = (v.to_f64() > level) as u8;
             }
         }
     }
 
-    /// Adds the vertex on the edge from voxel `p` to `p + unit(axis)`.
+    /// Position and outward normal of the vertex on the edge from voxel `p` to `p + unit(axis)`.
     #[inline]
-    fn vertex(&self, part: &mut Part, p: [usize; 3], z: u64, axis: usize) -> u32 {
+    fn vertex(&self, p: [usize; 2], z: u64, axis: usize) -> ([f32; 3], [f32; 3]) {
         let f = self.field;
         let mut q = p;
-        q[axis] += 1;
-        let zq = if axis == 2 { z + 1 } else { z };
+        let mut zq = z;
+        match axis {
+            0 => q[0] += 1,
+            1 => q[1] += 1,
+            _ => zq += 1,
+        }
         let a = f.value(p[0], p[1], z).to_f64();
         let b = f.value(q[0], q[1], zq).to_f64();
         let mut t = (self.level - a) / (b - a);
@@ -155,13 +218,34 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         } else {
             [0.0; 3]
         };
-        part.positions.push(pos);
-        part.normals.push(n);
-        (part.positions.len() - 1) as u32
+        (pos, n)
     }
 
-    /// In-slice (x and y) edge vertices of slice `z`, in canonical order.
-    fn slice_vertices(&self, z: u64, s: &mut SliceIds, part: &mut Part) {
+    /// Number of in-slice (x and y) crossing edges of a slice mask.
+    fn count_slice(&self, mask: &[u8]) -> usize {
+        let (nx, ny) = (self.nx, self.ny);
+        let mut n = 0usize;
+        for y in 0..ny {
+            let row = &mask[y * nx..(y + 1) * nx];
+            n += row
+                .windows(2)
+                .map(|w| (w[0] != w[1]) as usize)
+                .sum::<usize>();
+            if y + 1 < ny {
+                let below = &mask[(y + 1) * nx..(y + 2) * nx];
+                n += row
+                    .iter()
+                    .zip(below)
+                    .map(|(a, b)| (a != b) as usize)
+                    .sum::<usize>();
+            }
+        }
+        n
+    }
+
+    /// In-slice edge vertices of slice `z`, in canonical order (row by row, x-edge before
+    /// y-edge at each voxel); ghosts are numbered only.
+    fn slice_vertices(&self, z: u64, s: &mut SliceIds, sink: &mut Sink, ghost: bool) {
         let (nx, ny) = (self.nx, self.ny);
         for y in 0..ny {
             let row = &s.mask[y * nx..(y + 1) * nx];
@@ -173,85 +257,118 @@ impl<T: Voxel> Ctx<'_, '_, T> {
             for x in 0..nx {
                 let m = row[x];
                 if x + 1 < nx && row[x + 1] != m {
-                    s.xid[y * nx + x] = self.vertex(part, [x, y, 0], z, 0);
+                    s.xid[y * nx + x] = if ghost {
+                        sink.ghost()
+                    } else {
+                        let (p, n) = self.vertex([x, y], z, 0);
+                        sink.push(p, n)
+                    };
                 }
                 if let Some(b) = below
                     && b[x] != m
                 {
-                    s.yid[y * nx + x] = self.vertex(part, [x, y, 0], z, 1);
+                    s.yid[y * nx + x] = if ghost {
+                        sink.ghost()
+                    } else {
+                        let (p, n) = self.vertex([x, y], z, 1);
+                        sink.push(p, n)
+                    };
                 }
             }
         }
     }
 
     /// Vertical edge vertices between slices `z` and `z + 1`.
-    fn z_vertices(&self, z: u64, m0: &[u8], m1: &[u8], zid: &mut [u32], part: &mut Part) {
+    fn z_vertices(&self, z: u64, m0: &[u8], m1: &[u8], zid: &mut [u32], sink: &mut Sink) {
         let nx = self.nx;
         for (i, (&a, &b)) in m0.iter().zip(m1).enumerate() {
             if a != b {
-                zid[i] = self.vertex(part, [i % nx, i / nx, 0], z, 2);
+                let (p, n) = self.vertex([i % nx, i / nx], z, 2);
+                zid[i] = sink.push(p, n);
             }
         }
     }
 
-    fn cells(&self, s0: &SliceIds, s1: &SliceIds, zid: &[u32], cases: &mut [u8], part: &mut Part) {
+    /// Triangles of the layer between two slices.
+    fn cells(&self, s0: &SliceIds, s1: &SliceIds, zid: &[u32], cases: &mut [u8], sink: &mut Sink) {
         let (nx, ny) = (self.nx, self.ny);
         let tab = table();
         let ids: [&[u32]; 5] = [&s0.xid, &s0.yid, &s1.xid, &s1.yid, zid];
-        // (id array, dx, dy) of each edge relative to the cell's corner c0.
-        const EDGE_SRC: [(usize, usize, usize); 12] = [
-            (0, 0, 0),
-            (1, 1, 0),
-            (0, 0, 1),
-            (1, 0, 0),
-            (2, 0, 0),
-            (3, 1, 0),
-            (2, 0, 1),
-            (3, 0, 0),
-            (4, 0, 0),
-            (4, 1, 0),
-            (4, 1, 1),
-            (4, 0, 1),
-        ];
         let edge_off: [(usize, usize); 12] = EDGE_SRC.map(|(a, dx, dy)| (a, dy * nx + dx));
+        let out = &mut *sink.indices;
+        let mut w = sink.written_indices;
         for y in 0..ny - 1 {
-            let (a0, a1) = (
+            let cases = &mut cases[..nx - 1];
+            row_cases(
                 &s0.mask[y * nx..(y + 1) * nx],
                 &s0.mask[(y + 1) * nx..(y + 2) * nx],
-            );
-            let (b0, b1) = (
                 &s1.mask[y * nx..(y + 1) * nx],
                 &s1.mask[(y + 1) * nx..(y + 2) * nx],
+                cases,
             );
-            let cases = &mut cases[..nx - 1];
-            for (x, c) in cases.iter_mut().enumerate() {
-                *c = a0[x]
-                    | a0[x + 1] << 1
-                    | a1[x + 1] << 2
-                    | a1[x] << 3
-                    | b0[x] << 4
-                    | b0[x + 1] << 5
-                    | b1[x + 1] << 6
-                    | b1[x] << 7;
-            }
             for (x, &c) in cases.iter().enumerate() {
                 if c == 0 || c == 255 {
                     continue;
                 }
                 let base = y * nx + x;
                 for tri in tab.triangles(c as usize) {
-                    for &e in tri {
+                    for (k, &e) in tri.iter().enumerate() {
                         let (arr, o) = edge_off[e as usize];
-                        part.indices.push(ids[arr][base + o]);
+                        out[w + k] = ids[arr][base + o];
                     }
+                    w += 3;
                 }
             }
         }
+        sink.written_indices = w;
     }
 
-    /// Extracts layers `layers` (layer `z` lies between slices `z` and `z + 1`).
-    fn part(&self, layers: Range<u64>) -> Part {
-        let mut part = Part::default();
+    /// Counting pass over layers `layers` (layer `z` lies between slices `z` and `z + 1`).
+    fn count(&self, layers: Range<u64>) -> Counts {
+        let n = self.nx * self.ny;
+        let total_z = self.field.total_z();
+        let tab = table();
+        let mut m0 = vec![0u8; n];
+        let mut m1 = vec![0u8; n];
+        let mut cases = vec![0u8; self.nx];
+        let mut c = Counts::default();
+        if layers.is_empty() {
+            return c;
+        }
+        self.fill_mask(layers.start, &mut m0);
+        c.own += self.count_slice(&m0);
+        for z in layers.clone() {
+            self.fill_mask(z + 1, &mut m1);
+            c.own += m0
+                .iter()
+                .zip(&m1)
+                .map(|(a, b)| (a != b) as usize)
+                .sum::<usize>();
+            if z + 1 < layers.end || z + 2 == total_z {
+                c.own += self.count_slice(&m1);
+            }
+            let nx = self.nx;
+            for y in 0..self.ny - 1 {
+                let cases = &mut cases[..nx - 1];
+                row_cases(
+                    &m0[y * nx..(y + 1) * nx],
+                    &m0[(y + 1) * nx..(y + 2) * nx],
+                    &m1[y * nx..(y + 1) * nx],
+                    &m1[(y + 1) * nx..(y + 2) * nx],
+                    cases,
+                );
+                c.triangles += cases
+                    .iter()
+                    .map(|&k| (tab.start[k as usize + 1] - tab.start[k as usize]) as usize)
+                    .sum::<usize>();
+            }
+            std::mem::swap(&mut m0, &mut m1);
+        }
+        c
+    }
+
+    /// Fill pass over `layers`, writing into `sink`.
+    fn fill(&self, layers: Range<u64>, sink: &mut Sink) {
         let n = self.nx * self.ny;
         let total_z = self.field.total_z();
         let mut cur = SliceIds::new(n);
@@ -259,47 +376,38 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         let mut zid = vec![NONE; n];
         let mut cases = vec![0u8; self.nx];
         if layers.is_empty() {
-            return part;
+            return;
         }
         self.fill_mask(layers.start, &mut cur.mask);
-        self.slice_vertices(layers.start, &mut cur, &mut part);
+        self.slice_vertices(layers.start, &mut cur, sink, false);
         for z in layers.clone() {
             self.fill_mask(z + 1, &mut nxt.mask);
-            self.z_vertices(z, &cur.mask, &nxt.mask, &mut zid, &mut part);
-            if z + 1 == layers.end {
-                part.own = if z + 2 == total_z {
-                    usize::MAX
-                } else {
-                    part.positions.len()
-                };
-            }
-            self.slice_vertices(z + 1, &mut nxt, &mut part);
-            self.cells(&cur, &nxt, &zid, &mut cases, &mut part);
+            self.z_vertices(z, &cur.mask, &nxt.mask, &mut zid, sink);
+            let ghost = z + 1 == layers.end && z + 2 != total_z;
+            self.slice_vertices(z + 1, &mut nxt, sink, ghost);
+            self.cells(&cur, &nxt, &zid, &mut cases, sink);
             std::mem::swap(&mut cur, &mut nxt);
         }
-        if part.own == usize::MAX {
-            part.own = part.positions.len();
-        }
-        part
+        debug_assert_eq!(
+            sink.written_indices,
+            sink.indices.len(),
+            "count and fill passes agree"
+        );
+        debug_assert!(sink.next >= sink.positions.len());
     }
 }
 
-/// Appends parts (consecutive, in order) to a mesh.
-fn append_parts(mesh: &mut Mesh, parts: Vec<Part>) {
-    let own: usize = parts.iter().map(|p| p.own).sum();
-    let idx: usize = parts.iter().map(|p| p.indices.len()).sum();
-    mesh.positions.reserve(own);
-    mesh.normals.reserve(own);
-    mesh.indices.reserve(idx);
-    for p in parts {
-        let base = mesh.positions.len() as u32;
-        mesh.positions.extend_from_slice(&p.positions[..p.own]);
-        mesh.normals.extend_from_slice(&p.normals[..p.own]);
-        mesh.indices.extend(p.indices.iter().map(|&i| i + base));
+/// Grows a vector by `n` zeroed elements (a fresh allocation stays lazily zeroed).
+fn grow<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
+    if v.is_empty() {
+        *v = vec![T::default(); n];
+    } else {
+        v.resize(v.len() + n, T::default());
     }
 }
 
-/// Extracts `layers` of `field`, split over threads, appending to `mesh`.
+/// Extracts `layers` of `field`, split over threads, appending to `mesh`: a counting pass sizes
+/// every part, then each part writes its vertices and triangles straight into its place.
 fn extract<T: Voxel>(
     field: &GradientField<T>,
     opts: &IsoOptions,
@@ -323,8 +431,40 @@ fn extract<T: Voxel>(
         .map(|i| layers.start + n * i / pieces..layers.start + n * (i + 1) / pieces)
         .filter(|r| !r.is_empty())
         .collect();
-    let parts: Vec<Part> = ranges.into_par_iter().map(|r| ctx.part(r)).collect();
-    append_parts(mesh, parts);
+    let counts: Vec<Counts> = ranges.par_iter().map(|r| ctx.count(r.clone())).collect();
+    let own: usize = counts.iter().map(|c| c.own).sum();
+    let tris: usize = counts.iter().map(|c| c.triangles).sum();
+    let (v0, i0) = (mesh.positions.len(), mesh.indices.len());
+    grow(&mut mesh.positions, own);
+    grow(&mut mesh.normals, own);
+    grow(&mut mesh.indices, 3 * tris);
+    let mut pos = &mut mesh.positions[v0..];
+    let mut nrm = &mut mesh.normals[v0..];
+    let mut idx = &mut mesh.indices[i0..];
+    let mut base = v0 as u32;
+    let mut jobs = Vec::with_capacity(ranges.len());
+    for (r, c) in ranges.into_iter().zip(&counts) {
+        let (p, rest_p) = std::mem::take(&mut pos).split_at_mut(c.own);
+        let (q, rest_n) = std::mem::take(&mut nrm).split_at_mut(c.own);
+        let (t, rest_i) = std::mem::take(&mut idx).split_at_mut(3 * c.triangles);
+        pos = rest_p;
+        nrm = rest_n;
+        idx = rest_i;
+        jobs.push((
+            r,
+            Sink {
+                positions: p,
+                normals: q,
+                indices: t,
+                base,
+                next: 0,
+                written_indices: 0,
+            },
+        ));
+        base += c.own as u32;
+    }
+    jobs.into_par_iter()
+        .for_each(|(r, mut sink)| ctx.fill(r, &mut sink));
 }
 
 fn check_level(level: f64) -> Result<()> {
@@ -574,7 +714,6 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         self.fill_mask(z, &mut m0);
         self.fill_mask(z + 1, &mut m1);
         let mut out = PointCloud::default();
-        let mut scratch = Part::default();
         for y in 0..ny - 1 {
             for x in 0..nx - 1 {
                 let mut case = 0usize;
@@ -585,8 +724,9 @@ impl<T: Voxel> Ctx<'_, '_, T> {
                 if case == 0 || case == 255 {
                     continue;
                 }
-                scratch.positions.clear();
-                scratch.normals.clear();
+                let mut pos = [0f32; 3];
+                let mut nrm = [0f32; 3];
+                let mut k = 0f32;
                 let mask = tab.edge_mask[case];
                 for (e, &(a, b)) in EDGES.iter().enumerate() {
                     if mask >> e & 1 == 0 {
@@ -595,17 +735,14 @@ impl<T: Voxel> Ctx<'_, '_, T> {
                     let (ca, cb) = (CORNERS[a as usize], CORNERS[b as usize]);
                     let axis = (0..3).find(|&k| ca[k] != cb[k]).unwrap_or(0);
                     let p = [x + ca[0] as usize, y + ca[1] as usize, 0];
-                    self.vertex(&mut scratch, p, z + ca[2] as u64, axis);
-                }
-                let k = scratch.positions.len() as f32;
-                let mut pos = [0f32; 3];
-                let mut nrm = [0f32; 3];
-                for (p, n) in scratch.positions.iter().zip(&scratch.normals) {
+                    let (vp, vn) = self.vertex([p[0], p[1]], z + ca[2] as u64, axis);
                     for i in 0..3 {
-                        pos[i] += p[i] / k;
-                        nrm[i] += n[i];
+                        pos[i] += vp[i];
+                        nrm[i] += vn[i];
                     }
+                    k += 1.0;
                 }
+                let pos = pos.map(|c| c / k);
                 let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
                 if len > 0.0 {
                     nrm = nrm.map(|c| c / len);
