@@ -948,6 +948,10 @@ fn formula(vt: VoxelType, dims: Dims, steps: u64) -> Vec<u8> {
 #[test]
 fn pynrrd_interop() {
     let Some(py) = python_with_pynrrd() else {
+        assert!(
+            std::env::var("VOLTILE_REQUIRE_PYTHON").as_deref() != Ok("1"),
+            "VOLTILE_REQUIRE_PYTHON=1 but no python with pynrrd and numpy was found (VOLTILE_PYTHON)"
+        );
         eprintln!("pynrrd_interop skipped: no python with pynrrd (set VOLTILE_PYTHON)");
         return;
     };
