@@ -176,7 +176,7 @@ pub fn resolve_layout(path: &Path, opts: &OpenOptions) -> Result<RawLayout, Form
                 path,
                 format!(
                     "headerless data needs dims and a voxel type: give them as options \
-                     (e.g. --dims 512x512x256 --type u16) or in a sidecar {}",
+                     (e.g. --dims 512x512x256 --dtype u16) or in a sidecar {}",
                     sidecar_path(path).display()
                 ),
             ));

@@ -13,7 +13,7 @@
 
 use crate::RenderError;
 use crate::scene::{Frame, FrameStats, Light, RenderMode, Scene, View};
-use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData};
+use crate::volume::{fclamp, Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData};
 use rayon::prelude::*;
 use std::hash::{Hash, Hasher};
 use voltile_core::camera::{Basis, Vec3, dot};
@@ -95,7 +95,8 @@ impl Lut {
     /// LUT index of a value (nearest; below the domain → 0, above → n − 1, NaN → 0).
     #[inline(always)]
     pub fn index(&self, v: f32) -> usize {
-        (((v - self.d0) * self.scale + 0.5) as usize).min(self.n - 1)
+        // NaN → 0 and negatives → 0 through the i32 conversion and max.
+        (((v - self.d0) * self.scale + 0.5) as i32).max(0).min(self.n as i32 - 1) as usize
     }
 
     /// Max (corrected) alpha over values in `[lo, hi]`.
@@ -207,57 +208,105 @@ trait Marcher {
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool;
 }
 
-/// Walks the samples `t = k·dt` in `[t0, t1)`, jumping over empty macro cells (whole empty
-/// cubes of them at once, by the distance field).
+/// `x.ceil()` without a libm call (baseline x86-64 has no rounding instruction); |x| < 2³¹.
+#[inline(always)]
+fn fast_ceil(x: f32) -> f32 {
+    let i = x as i32 as f32;
+    if i < x { i + 1.0 } else { i }
+}
+
+/// Walks the samples `t = k·dt` in `[t0, t1)`. Empty macro cells are jumped over a whole empty
+/// cube at a time (by the distance field); through non-empty cells the walk is an incremental
+/// 3D DDA, so crossing a cell costs a few compares.
 #[inline(always)]
 fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32, m: &mut M) -> bool {
     let dt = p.dt;
     let inv_dt = 1.0 / dt;
-    let g = p.cells_n;
+    let g = [p.cells_n[0] as i32, p.cells_n[1] as i32, p.cells_n[2] as i32];
+    let stride = [1usize, p.cells_n[0], p.cells_n[0] * p.cells_n[1]];
     let inv_cell = 1.0 / MACRO_CELL as f32;
     let cs = MACRO_CELL as f32;
-    let mut k = (t0 * inv_dt).ceil();
-    loop {
-        let t = k * dt;
+    // Per axis: +1 / −1 / 0 step, the boundary offset (in cells) of the exit face, tDelta.
+    let mut step = [0i32; 3];
+    let mut tdelta = [f32::INFINITY; 3];
+    for a in 0..3 {
+        if ray.d[a] > 0.0 {
+            step[a] = 1;
+            tdelta[a] = cs * ray.inv_d[a];
+        } else if ray.d[a] < 0.0 {
+            step[a] = -1;
+            tdelta[a] = -cs * ray.inv_d[a];
+        }
+    }
+    let mut k = fast_ceil(t0 * inv_dt);
+    'locate: loop {
+        let mut t = k * dt;
         if !(t < t1) {
             return true;
         }
         let c = clamp3(ray.at(t), cmax);
-        let cx = ((c[0] * inv_cell) as usize).min(g[0] - 1);
-        let cy = ((c[1] * inv_cell) as usize).min(g[1] - 1);
-        let cz = ((c[2] * inv_cell) as usize).min(g[2] - 1);
-        let cell = cx + g[0] * (cy + g[1] * cz);
-        let r = m.skip(cell) as f32;
-        // Where the ray leaves the cube of cells [c − r + 1, c + r] (just this cell for r ≤ 1).
-        let lo_off = 1.0 - r.max(1.0);
-        let hi_off = r.max(1.0);
-        let cc = [cx as f32, cy as f32, cz as f32];
-        let mut exit = f32::INFINITY;
-        for (a, &ca) in cc.iter().enumerate() {
-            let d = ray.d[a];
-            if d > 0.0 {
-                exit = exit.min(((ca + hi_off) * cs - ray.o[a]) * ray.inv_d[a]);
-            } else if d < 0.0 {
-                exit = exit.min(((ca + lo_off) * cs - ray.o[a]) * ray.inv_d[a]);
+        let mut ci = [
+            ((c[0] * inv_cell) as i32).min(g[0] - 1),
+            ((c[1] * inv_cell) as i32).min(g[1] - 1),
+            ((c[2] * inv_cell) as i32).min(g[2] - 1),
+        ];
+        let mut cell = ci[0] as usize + stride[1] * ci[1] as usize + stride[2] * ci[2] as usize;
+        let r = m.skip(cell);
+        if r > 0 {
+            // Leave the empty cube of cells [ci − r + 1, ci + r].
+            let rf = r as f32;
+            let mut exit = f32::INFINITY;
+            for a in 0..3 {
+                if step[a] > 0 {
+                    exit = exit.min(((ci[a] as f32 + rf) * cs - ray.o[a]) * ray.inv_d[a]);
+                } else if step[a] < 0 {
+                    exit = exit.min(((ci[a] as f32 + 1.0 - rf) * cs - ray.o[a]) * ray.inv_d[a]);
+                }
+            }
+            k = (k + 1.0).max(fast_ceil(exit * inv_dt));
+            continue 'locate;
+        }
+        // DDA from this cell.
+        let mut tmax = [f32::INFINITY; 3];
+        for a in 0..3 {
+            if step[a] != 0 {
+                let face = (ci[a] + (step[a] > 0) as i32) as f32 * cs;
+                tmax[a] = (face - ray.o[a]) * ray.inv_d[a];
             }
         }
-        if r > 0.0 {
-            k = (k + 1.0).max((exit * inv_dt).ceil());
-            continue;
-        }
-        let tend = exit.min(t1);
-        let mut tt = t;
-        let mut cs_ = c;
         loop {
-            if !m.visit(tt, cs_) {
-                return false;
+            let tcell = tmax[0].min(tmax[1]).min(tmax[2]);
+            let tend = tcell.min(t1);
+            while t < tend {
+                if !m.visit(t, clamp3(ray.at(t), cmax)) {
+                    return false;
+                }
+                k += 1.0;
+                t = k * dt;
             }
-            k += 1.0;
-            tt = k * dt;
-            if !(tt < tend) {
-                break;
+            if !(t < t1) {
+                return true;
             }
-            cs_ = clamp3(ray.at(tt), cmax);
+            // Step into the next cell along the axis whose face comes first.
+            let a = if tmax[0] <= tmax[1] && tmax[0] <= tmax[2] {
+                0
+            } else if tmax[1] <= tmax[2] {
+                1
+            } else {
+                2
+            };
+            let next = ci[a] + step[a];
+            if next < 0 || next >= g[a] {
+                // Past the last cell: the half-voxel border clamps into it; stay.
+                tmax[a] = f32::INFINITY;
+                continue;
+            }
+            ci[a] = next;
+            tmax[a] += tdelta[a];
+            cell = if step[a] > 0 { cell + stride[a] } else { cell - stride[a] };
+            if m.skip(cell) > 0 {
+                continue 'locate;
+            }
         }
     }
 }
@@ -265,9 +314,9 @@ fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32
 #[inline(always)]
 fn clamp3(c: [f32; 3], cmax: [f32; 3]) -> [f32; 3] {
     [
-        c[0].clamp(0.0, cmax[0]),
-        c[1].clamp(0.0, cmax[1]),
-        c[2].clamp(0.0, cmax[2]),
+        fclamp(c[0], cmax[0]),
+        fclamp(c[1], cmax[1]),
+        fclamp(c[2], cmax[2]),
     ]
 }
 
@@ -338,7 +387,9 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
         } else {
             lut.rgba[vi]
         };
-        if s[3] <= 0.0 {
+        // Unshaded 1D samples composite without a branch (a transparent sample adds nothing);
+        // the data-dependent branch mispredicts a lot in thin, partly transparent structures.
+        if (SHADE || TWO_D) && s[3] <= 0.0 {
             return true;
         }
         let mut rgb = [s[0], s[1], s[2]];

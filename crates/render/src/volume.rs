@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use voltile_core::{AnyVolume, Dims, Region, Spacing, Volume, VoxelType};
 
 /// Edge length, in voxels, of one macro cell of the empty-space-skipping grid.
-pub const MACRO_CELL: usize = 8;
+pub const MACRO_CELL: usize = 4;
 
 /// Where a volume sits in physical (world) space.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,6 +76,14 @@ pub enum VolumeData {
     F32(Vec<f32>),
 }
 
+/// `v` clamped to `[0, hi]`; NaN becomes 0. Compiles to maxss/minss (no NaN fix-ups, no
+/// assertion as in `f32::clamp`).
+#[inline(always)]
+pub(crate) fn fclamp(v: f32, hi: f32) -> f32 {
+    let v = if v > 0.0 { v } else { 0.0 };
+    if v < hi { v } else { hi }
+}
+
 /// A typed view used by the hot loops.
 pub(crate) struct Grid<'a, T> {
     pub data: &'a [T],
@@ -95,18 +103,19 @@ impl<T: SampleValue> Grid<'_, T> {
     /// the grid.
     #[inline(always)]
     pub fn sample(&self, c: [f32; 3]) -> f32 {
-        let x = c[0].clamp(0.0, self.cmax[0]);
-        let y = c[1].clamp(0.0, self.cmax[1]);
-        let z = c[2].clamp(0.0, self.cmax[2]);
+        let x = fclamp(c[0], self.cmax[0]);
+        let y = fclamp(c[1], self.cmax[1]);
+        let z = fclamp(c[2], self.cmax[2]);
         self.sample_clamped(x, y, z)
     }
 
     /// Trilinear sample; coordinates must already lie in [0, n − 1].
     #[inline(always)]
     pub fn sample_clamped(&self, x: f32, y: f32, z: f32) -> f32 {
-        let xi = (x as usize).min(self.base_max[0]);
-        let yi = (y as usize).min(self.base_max[1]);
-        let zi = (z as usize).min(self.base_max[2]);
+        // x, y, z ≥ 0: the i32 conversion is exact truncation.
+        let xi = (x as i32 as usize).min(self.base_max[0]);
+        let yi = (y as i32 as usize).min(self.base_max[1]);
+        let zi = (z as i32 as usize).min(self.base_max[2]);
         let fx = x - xi as f32;
         let fy = y - yi as f32;
         let fz = z - zi as f32;

@@ -22,7 +22,21 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// CPU time (user + system, all threads) of this process so far, in seconds.
+fn cpu_seconds() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 of stat are utime and stime; `after` starts at field 3.
+    let ticks: f64 = [11, 12].iter().filter_map(|&i| f.get(i)?.parse::<f64>().ok()).sum();
+    ticks / 100.0
+}
+
+static CPU_PER_RUN: std::sync::Mutex<f64> = std::sync::Mutex::new(0.0);
+
+/// Median wall time of `runs` runs; the mean CPU time per run is left in `CPU_PER_RUN`.
 fn time_runs(runs: usize, mut f: impl FnMut()) -> f64 {
+    let c0 = cpu_seconds();
     let v: Vec<f64> = (0..runs)
         .map(|_| {
             let t = Instant::now();
@@ -30,6 +44,9 @@ fn time_runs(runs: usize, mut f: impl FnMut()) -> f64 {
             t.elapsed().as_secs_f64()
         })
         .collect();
+    if let Ok(mut g) = CPU_PER_RUN.lock() {
+        *g = (cpu_seconds() - c0) / runs as f64;
+    }
     median(v)
 }
 
@@ -90,30 +107,19 @@ fn drain(mut r: Box<dyn VolumeReader>) -> u64 {
     sum
 }
 
-struct Row {
-    what: String,
-    data: String,
-    median_ms: f64,
-    mb_s: f64,
-    note: String,
-}
-
-fn row(rows: &mut Vec<Row>, what: &str, data: &str, secs: f64, bytes: u64, note: String) {
-    let r = Row {
-        what: what.into(),
-        data: data.into(),
-        median_ms: secs * 1e3,
-        mb_s: bytes as f64 / secs / 1e6,
-        note,
-    };
+/// Prints one table row: median wall time, and CPU time per run (all threads).
+fn row(what: &str, data: &str, secs: f64, bytes: u64, note: String) {
+    let cpu = CPU_PER_RUN.lock().map(|g| *g).unwrap_or(0.0);
+    let per_cpu = if cpu > 0.0 { format!("{:.0}", bytes as f64 / cpu / 1e6) } else { "—".into() };
     println!(
-        "| {} | {} | {:.1} | {:.0} | {} |",
-        r.what, r.data, r.median_ms, r.mb_s, r.note
+        "| {what} | {data} | {:.1} | {:.0} | {:.1} | {per_cpu} | {note} |",
+        secs * 1e3,
+        bytes as f64 / secs / 1e6,
+        cpu * 1e3,
     );
-    rows.push(r);
 }
 
-fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
+fn bench_case(tmp: &Path, d: Dims, ty: VoxelType) {
     let s = spec(d, ty);
     let label = format!("{}³ {}", d.x, ty);
     let bytes = d.voxels() * ty.size_bytes() as u64;
@@ -126,7 +132,6 @@ fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
         drain(open_reader(&raw, &open_opts(&s, FileFormat::Raw)).expect("open"));
     });
     row(
-        rows,
         "raw reader (plain read)",
         &label,
         t_read,
@@ -148,7 +153,6 @@ fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
         size = info.size_on_disk_bytes;
     });
     row(
-        rows,
         "import raw → store (zstd:1, pyramid, stats)",
         &label,
         t_imp,
@@ -183,7 +187,6 @@ fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
     });
     let rl = format!("{label}, region {e}³ @{off}");
     row(
-        rows,
         "read region, cache cleared (warm disk)",
         &rl,
         t_cold,
@@ -191,7 +194,6 @@ fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
         String::new(),
     );
     row(
-        rows,
         "read region, cached",
         &rl,
         t_hot,
@@ -199,7 +201,6 @@ fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
         format!("{:.0}% of memcpy", t_memcpy / t_hot * 100.0),
     );
     row(
-        rows,
         "memcpy of the same bytes",
         &rl,
         t_memcpy,
@@ -213,7 +214,6 @@ fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
             ds.read_region_bytes(0, 0, &un, &mut out).expect("read");
         });
         row(
-            rows,
             "read region unaligned, cache cleared",
             &format!("{label}, region 256³ @100,37,61"),
             t_un,
@@ -225,7 +225,7 @@ fn bench_case(rows: &mut Vec<Row>, tmp: &Path, d: Dims, ty: VoxelType) {
     let _ = std::fs::remove_file(&raw);
 }
 
-fn bench_readers(rows: &mut Vec<Row>, tmp: &Path, d: Dims) {
+fn bench_readers(tmp: &Path, d: Dims) {
     let s = spec(d, VoxelType::U8);
     let label = format!("{}³ u8", d.x);
     let bytes = d.voxels();
@@ -240,7 +240,6 @@ fn bench_readers(rows: &mut Vec<Row>, tmp: &Path, d: Dims) {
         std::hint::black_box(std::fs::read(&raw).expect("read"));
     });
     row(
-        rows,
         "std::fs::read (raw file into memory)",
         &label,
         t_fs,
@@ -257,7 +256,6 @@ fn bench_readers(rows: &mut Vec<Row>, tmp: &Path, d: Dims) {
             drain(open_reader(p, &open_opts(&s, f)).expect("open"));
         });
         row(
-            rows,
             &format!("{name} reader"),
             &label,
             t,
@@ -338,13 +336,25 @@ fn main() {
             overwrite: true,
             ..Default::default()
         };
-        for _ in 0..10 {
+        let read = args.iter().any(|a| a == "--read");
+        for _ in 0..if read { 1 } else { 10 } {
             let t = Instant::now();
             let mut r = voltile_formats::MemoryReader::new(vol.clone(), Default::default(), "mem");
-            store
-                .import("p", &mut r, &opts, &NoProgress)
-                .expect("import");
+            store.import("p", &mut r, &opts, &NoProgress).expect("import");
             println!("import {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+        }
+        if read {
+            let ds = store.dataset("p").expect("dataset");
+            let region = d.full_region();
+            let mut out = vec![0u8; bytes.len()];
+            let cached = args.iter().any(|a| a == "--cached");
+            for _ in 0..if cached { 200 } else { 20 } {
+                if !cached {
+                    store.clear_cache();
+                }
+                ds.read_region_bytes(0, 0, &region, &mut out).expect("read");
+            }
+            assert_eq!(out, bytes);
         }
         return;
     }
@@ -364,20 +374,19 @@ fn main() {
         if quick { " (quick)" } else { "" }
     );
     println!();
-    println!("| what | data | median ms | MB/s | note |");
-    println!("|---|---|---|---|---|");
-    let mut rows = Vec::new();
+    println!("| what | data | median wall ms | MB/s (wall) | CPU ms/run | MB per CPU-s | note |");
+    println!("|---|---|---|---|---|---|---|");
     let mut cases = vec![(Dims::new(256, 256, 256), VoxelType::U8)];
     if !quick {
         cases.push((Dims::new(512, 512, 512), VoxelType::U8));
         cases.push((Dims::new(512, 512, 512), VoxelType::F32));
     }
     for (d, ty) in cases {
-        bench_case(&mut rows, tmp.path(), d, ty);
+        bench_case(tmp.path(), d, ty);
     }
-    bench_readers(&mut rows, tmp.path(), Dims::new(256, 256, 256));
+    bench_readers(tmp.path(), Dims::new(256, 256, 256));
     if !quick {
-        bench_readers(&mut rows, tmp.path(), Dims::new(512, 512, 512));
+        bench_readers(tmp.path(), Dims::new(512, 512, 512));
     }
     // Peak memory in a child process.
     let budget: u64 = if quick { 32 << 20 } else { 128 << 20 };

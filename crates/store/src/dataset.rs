@@ -253,36 +253,41 @@ impl Dataset {
             let z_hi = region.max[2].min((cz + 1) * ch[2]);
             let o0 = (z_lo - region.min[2]) as usize * slice_bytes;
             let o1 = (z_hi - region.min[2]) as usize * slice_bytes;
-            out[o0..o1]
-                .par_chunks_mut(row_bytes)
-                .with_min_len(16)
-                .enumerate()
-                .for_each(|(i, orow)| {
-                    let z = z_lo + (i / rd.y as usize) as u64;
-                    let y = region.min[1] + (i % rd.y as usize) as u64;
-                    let cy = y / ch[1];
-                    let lz = (z - cz * ch[2]) as usize;
-                    let ly = (y - cy * ch[1]) as usize;
-                    for (k, chunk) in chunks[(cy - c0[1]) as usize * ncx..][..ncx]
-                        .iter()
-                        .enumerate()
-                    {
+            // One task per output z-slice; inside, whole chunk-row segments, row by row.
+            let (rx0, ry0) = (region.min[0], region.min[1]);
+            out[o0..o1].par_chunks_mut(slice_bytes).enumerate().for_each(|(i, oslice)| {
+                let lz = (z_lo + i as u64 - cz * ch[2]) as usize;
+                for (ty, cy) in (c0[1]..=c1[1]).enumerate() {
+                    let y_lo = ry0.max(cy * ch[1]);
+                    let y_hi = region.max[1].min((cy + 1) * ch[1]);
+                    for (k, chunk) in chunks[ty * ncx..][..ncx].iter().enumerate() {
                         let cx = c0[0] + k as u64;
-                        let x_lo = region.min[0].max(cx * ch[0]);
+                        let x_lo = rx0.max(cx * ch[0]);
                         let x_hi = region.max[0].min((cx + 1) * ch[0]);
-                        let dst = &mut orow[(x_lo - region.min[0]) as usize * bps
-                            ..(x_hi - region.min[0]) as usize * bps];
+                        let w = (x_hi - x_lo) as usize * bps;
+                        let mut d = (y_lo - ry0) as usize * row_bytes + (x_lo - rx0) as usize * bps;
                         match chunk.as_ref() {
                             Some(data) => {
-                                let s =
-                                    (lz * chunk_slice + ly * chx + (x_lo - cx * ch[0]) as usize)
-                                        * bps;
-                                dst.copy_from_slice(&data[s..s + dst.len()]);
+                                let mut s = (lz * chunk_slice
+                                    + (y_lo - cy * ch[1]) as usize * chx
+                                    + (x_lo - cx * ch[0]) as usize)
+                                    * bps;
+                                for _ in y_lo..y_hi {
+                                    oslice[d..d + w].copy_from_slice(&data[s..s + w]);
+                                    d += row_bytes;
+                                    s += chx * bps;
+                                }
                             }
-                            None => dst.fill(0),
+                            None => {
+                                for _ in y_lo..y_hi {
+                                    oslice[d..d + w].fill(0);
+                                    d += row_bytes;
+                                }
+                            }
                         }
                     }
-                });
+                }
+            });
         }
         Ok(())
     }
