@@ -28,7 +28,10 @@ fn cpu_seconds() -> f64 {
     let after = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
     let f: Vec<&str> = after.split_whitespace().collect();
     // Fields 14 and 15 of stat are utime and stime; `after` starts at field 3.
-    let ticks: f64 = [11, 12].iter().filter_map(|&i| f.get(i)?.parse::<f64>().ok()).sum();
+    let ticks: f64 = [11, 12]
+        .iter()
+        .filter_map(|&i| f.get(i)?.parse::<f64>().ok())
+        .sum();
     ticks / 100.0
 }
 
@@ -110,7 +113,11 @@ fn drain(mut r: Box<dyn VolumeReader>) -> u64 {
 /// Prints one table row: median wall time, and CPU time per run (all threads).
 fn row(what: &str, data: &str, secs: f64, bytes: u64, note: String) {
     let cpu = CPU_PER_RUN.lock().map(|g| *g).unwrap_or(0.0);
-    let per_cpu = if cpu > 0.0 { format!("{:.0}", bytes as f64 / cpu / 1e6) } else { "—".into() };
+    let per_cpu = if cpu > 0.0 {
+        format!("{:.0}", bytes as f64 / cpu / 1e6)
+    } else {
+        "—".into()
+    };
     println!(
         "| {what} | {data} | {:.1} | {:.0} | {:.1} | {per_cpu} | {note} |",
         secs * 1e3,
@@ -340,7 +347,9 @@ fn main() {
         for _ in 0..if read { 1 } else { 10 } {
             let t = Instant::now();
             let mut r = voltile_formats::MemoryReader::new(vol.clone(), Default::default(), "mem");
-            store.import("p", &mut r, &opts, &NoProgress).expect("import");
+            store
+                .import("p", &mut r, &opts, &NoProgress)
+                .expect("import");
             println!("import {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
         }
         if read {

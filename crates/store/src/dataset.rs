@@ -255,39 +255,43 @@ impl Dataset {
             let o1 = (z_hi - region.min[2]) as usize * slice_bytes;
             // One task per output z-slice; inside, whole chunk-row segments, row by row.
             let (rx0, ry0) = (region.min[0], region.min[1]);
-            out[o0..o1].par_chunks_mut(slice_bytes).enumerate().for_each(|(i, oslice)| {
-                let lz = (z_lo + i as u64 - cz * ch[2]) as usize;
-                for (ty, cy) in (c0[1]..=c1[1]).enumerate() {
-                    let y_lo = ry0.max(cy * ch[1]);
-                    let y_hi = region.max[1].min((cy + 1) * ch[1]);
-                    for (k, chunk) in chunks[ty * ncx..][..ncx].iter().enumerate() {
-                        let cx = c0[0] + k as u64;
-                        let x_lo = rx0.max(cx * ch[0]);
-                        let x_hi = region.max[0].min((cx + 1) * ch[0]);
-                        let w = (x_hi - x_lo) as usize * bps;
-                        let mut d = (y_lo - ry0) as usize * row_bytes + (x_lo - rx0) as usize * bps;
-                        match chunk.as_ref() {
-                            Some(data) => {
-                                let mut s = (lz * chunk_slice
-                                    + (y_lo - cy * ch[1]) as usize * chx
-                                    + (x_lo - cx * ch[0]) as usize)
-                                    * bps;
-                                for _ in y_lo..y_hi {
-                                    oslice[d..d + w].copy_from_slice(&data[s..s + w]);
-                                    d += row_bytes;
-                                    s += chx * bps;
+            out[o0..o1]
+                .par_chunks_mut(slice_bytes)
+                .enumerate()
+                .for_each(|(i, oslice)| {
+                    let lz = (z_lo + i as u64 - cz * ch[2]) as usize;
+                    for (ty, cy) in (c0[1]..=c1[1]).enumerate() {
+                        let y_lo = ry0.max(cy * ch[1]);
+                        let y_hi = region.max[1].min((cy + 1) * ch[1]);
+                        for (k, chunk) in chunks[ty * ncx..][..ncx].iter().enumerate() {
+                            let cx = c0[0] + k as u64;
+                            let x_lo = rx0.max(cx * ch[0]);
+                            let x_hi = region.max[0].min((cx + 1) * ch[0]);
+                            let w = (x_hi - x_lo) as usize * bps;
+                            let mut d =
+                                (y_lo - ry0) as usize * row_bytes + (x_lo - rx0) as usize * bps;
+                            match chunk.as_ref() {
+                                Some(data) => {
+                                    let mut s = (lz * chunk_slice
+                                        + (y_lo - cy * ch[1]) as usize * chx
+                                        + (x_lo - cx * ch[0]) as usize)
+                                        * bps;
+                                    for _ in y_lo..y_hi {
+                                        oslice[d..d + w].copy_from_slice(&data[s..s + w]);
+                                        d += row_bytes;
+                                        s += chx * bps;
+                                    }
                                 }
-                            }
-                            None => {
-                                for _ in y_lo..y_hi {
-                                    oslice[d..d + w].fill(0);
-                                    d += row_bytes;
+                                None => {
+                                    for _ in y_lo..y_hi {
+                                        oslice[d..d + w].fill(0);
+                                        d += row_bytes;
+                                    }
                                 }
                             }
                         }
                     }
-                }
-            });
+                });
         }
         Ok(())
     }
