@@ -35,10 +35,21 @@ fn cpu_seconds() -> f64 {
     ticks / 100.0
 }
 
-static CPU_PER_RUN: std::sync::Mutex<f64> = std::sync::Mutex::new(0.0);
+/// A measurement: median wall seconds, mean CPU seconds (all threads) per run.
+#[derive(Clone, Copy)]
+struct M {
+    wall: f64,
+    cpu: f64,
+}
 
-/// Median wall time of `runs` runs; the mean CPU time per run is left in `CPU_PER_RUN`.
-fn time_runs(runs: usize, mut f: impl FnMut()) -> f64 {
+impl std::ops::Div for M {
+    type Output = f64;
+    fn div(self, o: M) -> f64 {
+        self.wall / o.wall
+    }
+}
+
+fn time_runs(runs: usize, mut f: impl FnMut()) -> M {
     let c0 = cpu_seconds();
     let v: Vec<f64> = (0..runs)
         .map(|_| {
@@ -47,10 +58,10 @@ fn time_runs(runs: usize, mut f: impl FnMut()) -> f64 {
             t.elapsed().as_secs_f64()
         })
         .collect();
-    if let Ok(mut g) = CPU_PER_RUN.lock() {
-        *g = (cpu_seconds() - c0) / runs as f64;
+    M {
+        wall: median(v),
+        cpu: (cpu_seconds() - c0) / runs as f64,
     }
-    median(v)
 }
 
 fn spec(d: Dims, ty: VoxelType) -> SynthSpec {
@@ -111,18 +122,18 @@ fn drain(mut r: Box<dyn VolumeReader>) -> u64 {
 }
 
 /// Prints one table row: median wall time, and CPU time per run (all threads).
-fn row(what: &str, data: &str, secs: f64, bytes: u64, note: String) {
-    let cpu = CPU_PER_RUN.lock().map(|g| *g).unwrap_or(0.0);
-    let per_cpu = if cpu > 0.0 {
-        format!("{:.0}", bytes as f64 / cpu / 1e6)
+/// Prints one table row: median wall time, and CPU time per run (all threads).
+fn row(what: &str, data: &str, m: M, bytes: u64, note: String) {
+    let per_cpu = if m.cpu > 0.0 {
+        format!("{:.0}", bytes as f64 / m.cpu / 1e6)
     } else {
         "—".into()
     };
     println!(
         "| {what} | {data} | {:.1} | {:.0} | {:.1} | {per_cpu} | {note} |",
-        secs * 1e3,
-        bytes as f64 / secs / 1e6,
-        cpu * 1e3,
+        m.wall * 1e3,
+        bytes as f64 / m.wall / 1e6,
+        m.cpu * 1e3,
     );
 }
 
@@ -184,12 +195,12 @@ fn bench_case(tmp: &Path, d: Dims, ty: VoxelType) {
     });
     let src = vec![1u8; rbytes as usize];
     let mut dst = vec![0u8; rbytes as usize];
-    let t_memcpy = time_runs(RUNS * 2, || {
+    let t_memcpy = time_runs(RUNS * 8, || {
         dst.copy_from_slice(std::hint::black_box(&src));
         std::hint::black_box(&dst);
     });
     ds.read_region_bytes(0, 0, &region, &mut out).expect("read");
-    let t_hot = time_runs(RUNS * 2, || {
+    let t_hot = time_runs(RUNS * 8, || {
         ds.read_region_bytes(0, 0, &region, &mut out).expect("read");
     });
     let rl = format!("{label}, region {e}³ @{off}");
