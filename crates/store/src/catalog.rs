@@ -8,9 +8,10 @@ use crate::dataset::Dataset;
 use crate::import::write_dataset;
 use crate::meta::{DatasetInfo, read_attrs};
 use crate::options::{ImportOptions, Progress, validate_name};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use voltile_formats::VolumeReader;
 
 /// Suffix of a dataset directory.
@@ -26,6 +27,9 @@ static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 pub struct Store {
     root: PathBuf,
     cache: Arc<ChunkCache>,
+    /// Open dataset handles by name, reused while the dataset's import id is unchanged (keeps
+    /// `dataset()` cheap and shares zarrs' shard-index caches between callers).
+    handles: Arc<Mutex<HashMap<String, (String, Dataset)>>>,
 }
 
 impl std::fmt::Debug for Store {
@@ -56,6 +60,7 @@ impl Store {
         let store = Store {
             root: root.to_path_buf(),
             cache: Arc::new(ChunkCache::new(DEFAULT_CACHE_BUDGET)),
+            handles: Arc::new(Mutex::new(HashMap::new())),
         };
         store.remove_stale_temps()?;
         Ok(store)
@@ -163,7 +168,22 @@ impl Store {
     /// Opens a dataset for reading (cheap; shares the store's chunk cache).
     pub fn dataset(&self, name: &str) -> Result<Dataset, StoreError> {
         let (info, uid, path) = self.load(name)?;
-        Dataset::open(&path, info, &uid, self.cache.clone())
+        let mut handles = self.handles.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((u, ds)) = handles.get(name)
+            && *u == uid
+        {
+            return Ok(ds.clone());
+        }
+        let ds = Dataset::open(&path, info, &uid, self.cache.clone())?;
+        handles.insert(name.to_string(), (uid, ds.clone()));
+        Ok(ds)
+    }
+
+    fn forget_handle(&self, name: &str) {
+        self.handles
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(name);
     }
 
     /// Imports a volume under `name`: streams it into a temporary hidden directory and publishes
@@ -218,6 +238,7 @@ impl Store {
         drop(old_guard);
         if opts.overwrite {
             self.cache.evict_prefix(&path.display().to_string());
+            self.forget_handle(name);
         }
         let mut info = attrs.info;
         info.name = name.to_string();
@@ -240,6 +261,7 @@ impl Store {
         }
         let tmp = self.temp_path(name);
         std::fs::rename(&path, &tmp).map_err(|e| StoreError::io(&path, e))?;
+        self.forget_handle(name);
         std::fs::remove_dir_all(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
         self.cache.evict_prefix(&path.display().to_string());
         Ok(())

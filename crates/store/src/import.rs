@@ -24,6 +24,9 @@ use zarrs::array::{Array, ArrayBuilder, ArrayBytes, ArrayMetadataOptions, codec,
 use zarrs::filesystem::FilesystemStore;
 use zarrs::group::GroupBuilder;
 
+/// Largest level-0 slab the importer will hold in memory.
+const MAX_SLAB_BYTES: u64 = 8 << 30;
+
 pub(crate) type FsArray = Array<FilesystemStore>;
 type ImportArray = Array<ImportStore>;
 
@@ -238,6 +241,22 @@ pub(crate) fn write_dataset(
         return Err(invalid(format!(
             "{}: invalid voxel spacing {}",
             h.source, h.spacing
+        )));
+    }
+    let slab_bytes = h
+        .dims
+        .slice_voxels()
+        .saturating_mul(opts.chunk.min(h.dims.z) * opts.shard_chunks.unwrap_or(1))
+        .saturating_mul(h.voxel_type.size_bytes() as u64);
+    if slab_bytes > MAX_SLAB_BYTES {
+        return Err(invalid(format!(
+            "{}: one slab of {} slices of {} {} needs {:.1} GiB (limit {} GiB): use a smaller chunk or no sharding",
+            h.source,
+            opts.chunk * opts.shard_chunks.unwrap_or(1),
+            h.dims,
+            h.voxel_type,
+            slab_bytes as f64 / (1u64 << 30) as f64,
+            MAX_SLAB_BYTES >> 30
         )));
     }
     std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;

@@ -806,3 +806,67 @@ fn ome_metadata_is_written_without_zarrs_attributes() {
         + &std::fs::read_to_string(dir.join("0/zarr.json")).unwrap();
     assert!(!all.contains("_zarrs"), "{all}");
 }
+
+#[test]
+fn handles_are_thread_safe_and_bad_sources_are_refused() {
+    fn check<T: Send + Sync + Clone + 'static>() {}
+    check::<Store>();
+    check::<voltile_store::Dataset>();
+    let (_tmp, store) = temp_store();
+    // A slab of this volume would not fit in memory: refused before anything is written.
+    let header = VolumeHeader {
+        dims: Dims::new(200_000, 200_000, 64),
+        voxel_type: VoxelType::U8,
+        spacing: Spacing::default(),
+        time_steps: 1,
+        time_step_seconds: None,
+        source: "huge.raw".into(),
+    };
+    let mut r = StepsReader {
+        header: header.clone(),
+        data: vec![],
+        off: 0,
+        fail_after: None,
+    };
+    let e = store
+        .import("huge", &mut r, &ImportOptions::default(), &NoProgress)
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("huge.raw") && e.to_string().contains("slab"),
+        "{e}"
+    );
+    let mut r = StepsReader {
+        header: VolumeHeader {
+            spacing: Spacing {
+                x: 0.0,
+                y: 1.0,
+                z: 1.0,
+            },
+            dims: Dims::new(4, 4, 4),
+            ..header
+        },
+        data: vec![0; 64],
+        off: 0,
+        fail_after: None,
+    };
+    assert!(
+        store
+            .import(
+                "bad-spacing",
+                &mut r,
+                &ImportOptions::default(),
+                &NoProgress
+            )
+            .is_err()
+    );
+    let bad = ImportOptions {
+        chunk: 0,
+        ..Default::default()
+    };
+    let (mut r, _) = reader::<u8>(Dims::new(4, 4, 4), 1);
+    assert!(matches!(
+        store.import("c0", &mut r, &bad, &NoProgress),
+        Err(StoreError::Options(_))
+    ));
+    assert!(entries(store.root()).is_empty());
+}
