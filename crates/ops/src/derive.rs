@@ -1,0 +1,263 @@
+//! Derived datasets: results of operations stored under new names through the store's import.
+
+use crate::OpsError;
+use rayon::prelude::*;
+use std::ops::Range;
+use voltile_core::{Dims, Region, Spacing, Voxel, VoxelType, with_voxel_type};
+use voltile_formats::{FormatError, VolumeHeader, VolumeReader};
+use voltile_process::GradientField;
+use voltile_store::{Dataset, DatasetInfo, ImportOptions, Progress, Store};
+
+/// Slices computed at a time when a derived dataset streams.
+const SLAB_SLICES: u64 = 64;
+
+/// A [`VolumeReader`] whose slices are computed on demand, slab by slab: `produce(t, z0, z1)`
+/// returns the native-endian bytes of slices `z0..z1` of time step `t`.
+struct ComputedReader<F> {
+    header: VolumeHeader,
+    produce: F,
+    slab_slices: u64,
+    next_t: u64,
+    next_z: u64,
+    buf: Vec<u8>,
+    pos: usize,
+}
+
+impl<F> ComputedReader<F>
+where
+    F: FnMut(u64, u64, u64) -> Result<Vec<u8>, OpsError> + Send,
+{
+    fn new(header: VolumeHeader, slab_slices: u64, produce: F) -> Self {
+        ComputedReader {
+            header,
+            produce,
+            slab_slices: slab_slices.max(1),
+            next_t: 0,
+            next_z: 0,
+            buf: Vec::new(),
+            pos: 0,
+        }
+    }
+}
+
+impl<F> VolumeReader for ComputedReader<F>
+where
+    F: FnMut(u64, u64, u64) -> Result<Vec<u8>, OpsError> + Send,
+{
+    fn header(&self) -> &VolumeHeader {
+        &self.header
+    }
+
+    fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        let mut filled = 0;
+        while filled < out.len() {
+            if self.pos == self.buf.len() {
+                if self.next_t >= self.header.time_steps {
+                    return Err(FormatError::Usage(format!(
+                        "{}: read past the last slice",
+                        self.header.source
+                    )));
+                }
+                let (t, z0) = (self.next_t, self.next_z);
+                let z1 = (z0 + self.slab_slices).min(self.header.dims.z);
+                self.buf = (self.produce)(t, z0, z1)
+                    .map_err(|e| FormatError::Usage(format!("{}: {e}", self.header.source)))?;
+                self.pos = 0;
+                self.next_z = z1;
+                if z1 == self.header.dims.z {
+                    self.next_z = 0;
+                    self.next_t += 1;
+                }
+            }
+            let n = (out.len() - filled).min(self.buf.len() - self.pos);
+            out[filled..filled + n].copy_from_slice(&self.buf[self.pos..self.pos + n]);
+            filled += n;
+            self.pos += n;
+        }
+        Ok(())
+    }
+}
+
+fn check_times(info: &DatasetInfo, times: &Range<u64>) -> Result<(), OpsError> {
+    if times.is_empty() || times.end > info.time_steps {
+        return Err(OpsError::Invalid(format!(
+            "time steps {}..{} are not within 0..{} of {:?}",
+            times.start, times.end, info.time_steps, info.name
+        )));
+    }
+    Ok(())
+}
+
+fn check_level(info: &DatasetInfo, level: usize) -> Result<(), OpsError> {
+    if level >= info.levels.len() {
+        return Err(OpsError::Invalid(format!(
+            "{:?} has levels 0..{}, not {level}",
+            info.name,
+            info.levels.len().saturating_sub(1)
+        )));
+    }
+    Ok(())
+}
+
+/// Stores `region` of `level` (time steps `times`) of `ds` as a new dataset `name`, streamed.
+pub fn derive_crop(
+    store: &Store,
+    ds: &Dataset,
+    level: usize,
+    times: Range<u64>,
+    region: Region,
+    name: &str,
+    opts: &ImportOptions,
+    progress: &dyn Progress,
+) -> Result<DatasetInfo, OpsError> {
+    let mut reader = ds.region_reader(level, times.clone(), region)?;
+    let mut opts = opts.clone();
+    opts.source.get_or_insert_with(|| {
+        format!(
+            "crop of {} level {level} region {region} steps {}..{}",
+            ds.name(),
+            times.start,
+            times.end
+        )
+    });
+    Ok(store.import(name, reader.as_mut(), &opts, progress)?)
+}
+
+/// Resamples `ds` to `to` voxels (time steps `times`) and stores the result as `name`. The
+/// physical extent is kept, so the spacing changes by the ratio of sizes. The source is the
+/// coarsest pyramid level that is still at least `to` on every axis (so nothing is upsampled
+/// from a coarse level); it and the result must fit `limit_bytes` together.
+#[allow(clippy::too_many_arguments)]
+pub fn derive_resample(
+    store: &Store,
+    ds: &Dataset,
+    to: Dims,
+    times: Range<u64>,
+    name: &str,
+    opts: &ImportOptions,
+    progress: &dyn Progress,
+    limit_bytes: u64,
+) -> Result<DatasetInfo, OpsError> {
+    let info = ds.info().clone();
+    check_times(&info, &times)?;
+    if to.is_empty() {
+        return Err(OpsError::Invalid(format!("resample target {to} is empty")));
+    }
+    let level = (0..info.levels.len())
+        .rev()
+        .find(|&k| {
+            let d = info.levels[k].dims;
+            d.x >= to.x && d.y >= to.y && d.z >= to.z
+        })
+        .unwrap_or(0);
+    let src_dims = info.levels[level].dims;
+    let bytes = info.voxel_type.size_bytes() as u64;
+    let needed = src_dims.voxels().saturating_mul(bytes).saturating_add(
+        to.checked_voxels()
+            .unwrap_or(u64::MAX)
+            .saturating_mul(bytes),
+    );
+    if needed > limit_bytes {
+        return Err(OpsError::TooLarge {
+            what: format!(
+                "resampling {:?} level {level} ({src_dims}) to {to}",
+                info.name
+            ),
+            needed_bytes: needed,
+            limit_bytes,
+            hint: "choose smaller target dims, crop first, or raise the memory limit".into(),
+        });
+    }
+    let s0 = info.spacing;
+    let spacing = Spacing {
+        x: s0.x * info.dims.x as f64 / to.x as f64,
+        y: s0.y * info.dims.y as f64 / to.y as f64,
+        z: s0.z * info.dims.z as f64 / to.z as f64,
+    };
+    let header = VolumeHeader {
+        dims: to,
+        voxel_type: info.voxel_type,
+        spacing,
+        time_steps: times.end - times.start,
+        time_step_seconds: info.time_step_seconds,
+        source: format!("resample of {} level {level} to {to}", info.name),
+    };
+    let src = ds.clone();
+    let first = times.start;
+    let mut reader = ComputedReader::new(header, to.z, move |t, _z0, _z1| {
+        let vol = src.read_region(level, first + t, &src_dims.full_region())?;
+        let out = voltile_process::any::resample(&vol, to, limit_bytes)?;
+        Ok(out.as_bytes().to_vec())
+    });
+    let mut opts = opts.clone();
+    opts.source
+        .get_or_insert_with(|| reader.header.source.clone());
+    Ok(store.import(name, &mut reader, &opts, progress)?)
+}
+
+/// Stores the gradient magnitude |∇v| (f32, physical units: the level's spacing divides each
+/// central difference) of `level` of `ds` as `name`, computed slab by slab with a one-slice
+/// halo, so it works on datasets larger than memory and equals the whole-volume computation.
+pub fn derive_gradient_magnitude(
+    store: &Store,
+    ds: &Dataset,
+    level: usize,
+    times: Range<u64>,
+    name: &str,
+    opts: &ImportOptions,
+    progress: &dyn Progress,
+) -> Result<DatasetInfo, OpsError> {
+    let info = ds.info().clone();
+    check_level(&info, level)?;
+    check_times(&info, &times)?;
+    let dims = info.levels[level].dims;
+    let spacing = info.levels[level].spacing;
+    let header = VolumeHeader {
+        dims,
+        voxel_type: VoxelType::F32,
+        spacing,
+        time_steps: times.end - times.start,
+        time_step_seconds: info.time_step_seconds,
+        source: format!("gradient magnitude of {} level {level}", info.name),
+    };
+    let src = ds.clone();
+    let first = times.start;
+    let mut reader = ComputedReader::new(
+        header,
+        SLAB_SLICES,
+        move |t, z0, z1| with_voxel_type!(src.info().voxel_type, T => gradient_slab::<T>(&src, level, first + t, dims, spacing, z0, z1)),
+    );
+    let mut opts = opts.clone();
+    opts.source
+        .get_or_insert_with(|| reader.header.source.clone());
+    Ok(store.import(name, &mut reader, &opts, progress)?)
+}
+
+/// |∇v| of slices `z0..z1` of one level and time step, reading one halo slice on each side.
+fn gradient_slab<T: Voxel>(
+    ds: &Dataset,
+    level: usize,
+    t: u64,
+    dims: Dims,
+    spacing: Spacing,
+    z0: u64,
+    z1: u64,
+) -> Result<Vec<u8>, OpsError> {
+    let h0 = z0.saturating_sub(1);
+    let h1 = (z1 + 1).min(dims.z);
+    let halo = Region::new([0, 0, h0], [dims.x, dims.y, h1]);
+    let mut data = vec![T::default(); halo.voxels() as usize];
+    ds.read_region_into::<T>(level, t, &halo, &mut data)?;
+    let field = GradientField::window(&data, dims, h0, dims.z, spacing)?;
+    let (nx, ny) = (dims.x as usize, dims.y as usize);
+    let mut out = vec![0f32; nx * ny * (z1 - z0) as usize];
+    out.par_chunks_mut(nx * ny)
+        .enumerate()
+        .for_each(|(i, slice)| {
+            let z = z0 + i as u64;
+            for (y, row) in slice.chunks_mut(nx).enumerate() {
+                field.magnitude_row(y, z, row);
+            }
+        });
+    Ok(bytemuck::cast_slice(&out).to_vec())
+}

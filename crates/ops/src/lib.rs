@@ -1,0 +1,31 @@
+//! `voltile-ops`: operations on *stored* datasets, shared by the CLI and the server.
+//!
+//! The kernels in `voltile-process` work on in-memory volumes and the store in `voltile-store`
+//! reads and writes chunks; this crate is the bridge between them. It decides how much of a
+//! dataset an operation reads at once (a whole level when it fits a memory limit, z-slabs with a
+//! one-slice halo otherwise), runs the kernel, and stores results back as new named datasets
+//! through the store's one import path (Optistore's "storing": results of data operations get a
+//! symbolic name).
+//!
+//! - [`Selection`]: which level, time step and region of a dataset an operation reads, with
+//!   [`LevelChoice::Auto`] picking the finest level that fits the memory limit.
+//! - Derived datasets: [`derive_crop`], [`derive_resample`], [`derive_gradient_magnitude`].
+//!   Crop and gradient stream slab by slab, so they work on datasets larger than memory;
+//!   resample holds one source level and one result in memory, both checked against the limit.
+//! - Analyses: [`statistics`], [`histogram_1d`], [`histogram_2d`] (on a selection that fits in
+//!   memory), [`isosurface`] (slab-streamed, any size) and [`isopoints`].
+//!
+//! Physical coordinates: the centre of voxel (0, 0, 0) of level 0 is the origin; a voxel of level
+//! `k` covers 2^k level-0 voxels per axis, so its centre is offset by (2^k − 1)/2 level-0 voxels
+//! ([`physical_origin`]).
+
+mod derive;
+mod error;
+mod select;
+
+pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
+pub use error::OpsError;
+pub use select::{
+    DEFAULT_MEMORY_LIMIT, LevelChoice, Selection, histogram_1d, histogram_2d, isopoints,
+    isosurface, physical_origin, statistics,
+};
