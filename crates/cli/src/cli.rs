@@ -6,7 +6,11 @@ use std::path::PathBuf;
 use voltile_core::{Dims, Endian, Region, Spacing, VoxelType};
 
 #[derive(Debug, Parser)]
-#[command(name = "voltile", version, about = "Interactive browsing of volume data too big for one viewer")]
+#[command(
+    name = "voltile",
+    version,
+    about = "Interactive browsing of volume data too big for one viewer"
+)]
 pub struct Cli {
     /// More log output (-v info, -vv debug); RUST_LOG overrides.
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
@@ -157,12 +161,15 @@ pub struct RemoveArgs {
 /// Parses `10s`, `250ms`, `2min`, `1h`, `3us` or a bare number of seconds.
 pub fn parse_duration_seconds(s: &str) -> Result<f64, String> {
     let t = s.trim();
-    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.' || c == 'e' || c == '-' || c == '+'));
+    let split =
+        t.find(|c: char| !(c.is_ascii_digit() || c == '.' || c == 'e' || c == '-' || c == '+'));
     let (num, unit) = match split {
         Some(i) => t.split_at(i),
         None => (t, "s"),
     };
-    let v: f64 = num.parse().map_err(|_| format!("{s:?}: not a duration (e.g. 10s, 250ms)"))?;
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("{s:?}: not a duration (e.g. 10s, 250ms)"))?;
     let scale = match unit.trim() {
         "s" | "sec" => 1.0,
         "ms" => 1e-3,
@@ -171,7 +178,11 @@ pub fn parse_duration_seconds(s: &str) -> Result<f64, String> {
         "min" | "m" => 60.0,
         "h" => 3600.0,
         "d" => 86400.0,
-        other => return Err(format!("{s:?}: unknown time unit {other:?} (use s, ms, us, min, h)")),
+        other => {
+            return Err(format!(
+                "{s:?}: unknown time unit {other:?} (use s, ms, us, min, h)"
+            ));
+        }
     };
     let secs = v * scale;
     if !(secs.is_finite() && secs > 0.0) {

@@ -61,12 +61,26 @@ fn copy_slices(
 
 fn generate(a: GenerateArgs, quiet: bool) -> Result<()> {
     let kind: SynthKind = a.kind.parse().map_err(anyhow::Error::msg)?;
-    let spec = SynthSpec { kind, dims: a.dims, voxel_type: a.dtype, steps: a.steps, seed: a.seed };
+    let spec = SynthSpec {
+        kind,
+        dims: a.dims,
+        voxel_type: a.dtype,
+        steps: a.steps,
+        seed: a.seed,
+    };
     let mut reader = voltile_formats::synth::generator(&spec)?;
     let header = reader.header().clone();
-    let wopts = WriteOptions { format: None, endian: a.endian };
+    let wopts = WriteOptions {
+        format: None,
+        endian: a.endian,
+    };
     let mut writer = voltile_formats::create_writer(&a.output, &header, &wopts)?;
-    copy_slices(reader.as_mut(), writer.as_mut(), &Bar::new(quiet), "generate")?;
+    copy_slices(
+        reader.as_mut(),
+        writer.as_mut(),
+        &Bar::new(quiet),
+        "generate",
+    )?;
     writer.finish()?;
     if !quiet {
         eprintln!(
@@ -84,7 +98,10 @@ fn generate(a: GenerateArgs, quiet: bool) -> Result<()> {
 
 /// True for a directory holding a Zarr hierarchy (v3 `zarr.json` or v2 `.zgroup` / `.zarray`).
 fn is_zarr_dir(p: &Path) -> bool {
-    p.is_dir() && ["zarr.json", ".zgroup", ".zarray"].iter().any(|f| p.join(f).exists())
+    p.is_dir()
+        && ["zarr.json", ".zgroup", ".zarray"]
+            .iter()
+            .any(|f| p.join(f).exists())
 }
 
 fn is_tiff(p: &Path) -> bool {
@@ -162,7 +179,10 @@ fn list(a: ListArgs) -> Result<()> {
         println!("no datasets in {}", store.root().display());
         return Ok(());
     }
-    println!("{:<24} {:>16} {:>5} {:>6} {:>7} {:>10}", "NAME", "DIMS", "TYPE", "STEPS", "LEVELS", "ON DISK");
+    println!(
+        "{:<24} {:>16} {:>5} {:>6} {:>7} {:>10}",
+        "NAME", "DIMS", "TYPE", "STEPS", "LEVELS", "ON DISK"
+    );
     for d in &all {
         println!(
             "{:<24} {:>16} {:>5} {:>6} {:>7} {:>10}",
@@ -194,24 +214,53 @@ fn describe(d: &DatasetInfo) -> String {
     let mut s = String::new();
     let mut line = |k: &str, v: String| s.push_str(&format!("{k:<14}{v}\n"));
     line("name", d.name.clone());
-    line("dims", format!("{} (x×y×z), {} voxels", d.dims, d.dims.voxels()));
+    line(
+        "dims",
+        format!("{} (x×y×z), {} voxels", d.dims, d.dims.voxels()),
+    );
     line("spacing", format!("{} (x,y,z)", d.spacing));
-    line("dtype", format!("{} ({} byte{}/sample)", d.voxel_type, d.bytes_per_sample, if d.bytes_per_sample == 1 { "" } else { "s" }));
+    line(
+        "dtype",
+        format!(
+            "{} ({} byte{}/sample)",
+            d.voxel_type,
+            d.bytes_per_sample,
+            if d.bytes_per_sample == 1 { "" } else { "s" }
+        ),
+    );
     let steps = match d.time_step_seconds {
         Some(dt) if d.time_steps > 1 => format!("{} (every {dt} s)", d.time_steps),
         _ => d.time_steps.to_string(),
     };
     line("time steps", steps);
     let levels: Vec<String> = d.levels.iter().map(|l| l.dims.to_string()).collect();
-    line("levels", format!("{}: {}", d.levels.len(), levels.join(", ")));
-    let shard = d.shard_chunks.map(|n| format!(", sharded {n}³ chunks")).unwrap_or_default();
-    line("chunking", format!("{}×{}×{} voxels, {}{shard}", d.chunk[0], d.chunk[1], d.chunk[2], d.compression));
-    line("value range", format!("[{}, {}]", d.value_range.0, d.value_range.1));
+    line(
+        "levels",
+        format!("{}: {}", d.levels.len(), levels.join(", ")),
+    );
+    let shard = d
+        .shard_chunks
+        .map(|n| format!(", sharded {n}³ chunks"))
+        .unwrap_or_default();
+    line(
+        "chunking",
+        format!(
+            "{}×{}×{} voxels, {}{shard}",
+            d.chunk[0], d.chunk[1], d.chunk[2], d.compression
+        ),
+    );
+    line(
+        "value range",
+        format!("[{}, {}]", d.value_range.0, d.value_range.1),
+    );
     let st = &d.stats;
     line("min / max", format!("{} / {}", st.min, st.max));
     line("mean / std", format!("{:.6} / {:.6}", st.mean, st.std));
     if st.non_finite > 0 {
-        line("non-finite", format!("{} samples (NaN/Inf) skipped in statistics", st.non_finite));
+        line(
+            "non-finite",
+            format!("{} samples (NaN/Inf) skipped in statistics", st.non_finite),
+        );
     }
     line(
         "size on disk",
@@ -232,7 +281,12 @@ fn export(a: ExportArgs, quiet: bool) -> Result<()> {
     let ds = store.dataset(&a.name)?;
     let info = ds.info();
     let level = info.levels.get(a.level).with_context(|| {
-        format!("{:?} has levels 0..{}, not {}", a.name, info.levels.len().saturating_sub(1), a.level)
+        format!(
+            "{:?} has levels 0..{}, not {}",
+            a.name,
+            info.levels.len().saturating_sub(1),
+            a.level
+        )
     })?;
     let region = a.region.unwrap_or(level.dims.full_region());
     region
@@ -240,19 +294,35 @@ fn export(a: ExportArgs, quiet: bool) -> Result<()> {
         .with_context(|| format!("--region for level {} of {:?}", a.level, a.name))?;
     let times = match a.time {
         Some(t) if t >= info.time_steps => {
-            bail!("{:?} has time steps 0..{}, not {t}", a.name, info.time_steps.saturating_sub(1))
+            bail!(
+                "{:?} has time steps 0..{}, not {t}",
+                a.name,
+                info.time_steps.saturating_sub(1)
+            )
         }
         Some(t) => t..t + 1,
         None => 0..info.time_steps,
     };
     let mut reader = ds.region_reader(a.level, times, region)?;
     let header = reader.header().clone();
-    let mut writer =
-        voltile_formats::create_writer(&a.output, &header, &WriteOptions { format: None, endian: a.endian })?;
+    let mut writer = voltile_formats::create_writer(
+        &a.output,
+        &header,
+        &WriteOptions {
+            format: None,
+            endian: a.endian,
+        },
+    )?;
     copy_slices(reader.as_mut(), writer.as_mut(), &Bar::new(quiet), "export")?;
     writer.finish()?;
     if !quiet {
-        eprintln!("wrote {} ({} {}, level {}, region {region})", a.output.display(), header.dims, header.voxel_type, a.level);
+        eprintln!(
+            "wrote {} ({} {}, level {}, region {region})",
+            a.output.display(),
+            header.dims,
+            header.voxel_type,
+            a.level
+        );
     }
     Ok(())
 }
@@ -272,7 +342,11 @@ pub fn human_bytes(b: u64) -> String {
         v /= 1024.0;
         u += 1;
     }
-    if u == 0 { format!("{b} B") } else { format!("{v:.1} {}", UNITS[u]) }
+    if u == 0 {
+        format!("{b} B")
+    } else {
+        format!("{v:.1} {}", UNITS[u])
+    }
 }
 
 #[cfg(test)]

@@ -31,8 +31,16 @@ fn ok(args: &[&str]) -> String {
 fn fails(args: &[&str]) -> String {
     let out = run(args);
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "voltile {} should have failed; stderr: {stderr}", args.join(" "));
-    assert!(!stderr.contains("panicked"), "voltile {} panicked: {stderr}", args.join(" "));
+    assert!(
+        !out.status.success(),
+        "voltile {} should have failed; stderr: {stderr}",
+        args.join(" ")
+    );
+    assert!(
+        !stderr.contains("panicked"),
+        "voltile {} panicked: {stderr}",
+        args.join(" ")
+    );
     stderr
 }
 
@@ -50,7 +58,11 @@ fn env() -> Env {
     let dir = tempfile::tempdir().expect("tempdir");
     let root = dir.path().to_path_buf();
     let store = root.join("store");
-    Env { _dir: dir, root, store }
+    Env {
+        _dir: dir,
+        root,
+        store,
+    }
 }
 
 fn list_names(store: &Path) -> Vec<String> {
@@ -67,13 +79,33 @@ fn list_names(store: &Path) -> Vec<String> {
 fn generate_import_info_export_round_trip() {
     let e = env();
     let raw = e.root.join("blobs.raw");
-    ok(&["generate", "blobs", "--dims", "70x40x33", "--dtype", "u16", "-o", s(&raw)]);
+    ok(&[
+        "generate",
+        "blobs",
+        "--dims",
+        "70x40x33",
+        "--dtype",
+        "u16",
+        "-o",
+        s(&raw),
+    ]);
     let bytes = std::fs::read(&raw).unwrap();
     assert_eq!(bytes.len(), 70 * 40 * 33 * 2);
 
     ok(&[
-        "import", s(&raw), "--dims", "70x40x33", "--dtype", "u16", "--spacing", "1,1,2.5", "--name",
-        "blobs", "--store", s(&e.store), "-q",
+        "import",
+        s(&raw),
+        "--dims",
+        "70x40x33",
+        "--dtype",
+        "u16",
+        "--spacing",
+        "1,1,2.5",
+        "--name",
+        "blobs",
+        "--store",
+        s(&e.store),
+        "-q",
     ]);
     assert_eq!(list_names(&e.store), vec!["blobs"]);
 
@@ -84,25 +116,60 @@ fn generate_import_info_export_round_trip() {
     assert_eq!(info["spacing"]["z"], 2.5);
     // 70 → 35 on the longest axis: two levels.
     assert_eq!(info["levels"].as_array().unwrap().len(), 2);
-    let samples: Vec<u16> = bytes.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
+    let samples: Vec<u16> = bytes
+        .chunks_exact(2)
+        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+        .collect();
     let min = *samples.iter().min().unwrap() as f64;
     let max = *samples.iter().max().unwrap() as f64;
     assert_eq!(info["stats"]["min"].as_f64().unwrap(), min);
     assert_eq!(info["stats"]["max"].as_f64().unwrap(), max);
 
     let text = ok(&["info", "blobs", "--store", s(&e.store)]);
-    for key in ["dims", "spacing", "dtype", "time steps", "levels", "chunking", "min / max", "mean / std", "size on disk", "source", "created"] {
+    for key in [
+        "dims",
+        "spacing",
+        "dtype",
+        "time steps",
+        "levels",
+        "chunking",
+        "min / max",
+        "mean / std",
+        "size on disk",
+        "source",
+        "created",
+    ] {
         assert!(text.contains(key), "info lacks {key}:\n{text}");
     }
 
     // Full export at level 0 gives back the generator's bytes exactly.
     let back = e.root.join("back.raw");
-    ok(&["export", "blobs", "-o", s(&back), "--store", s(&e.store), "-q"]);
+    ok(&[
+        "export",
+        "blobs",
+        "-o",
+        s(&back),
+        "--store",
+        s(&e.store),
+        "-q",
+    ]);
     assert_eq!(std::fs::read(&back).unwrap(), bytes);
 
     // A region of level 1 as NRRD: the header states the region's size.
     let part = e.root.join("part.nrrd");
-    ok(&["export", "blobs", "--level", "1", "--region", "0,0,0:20,10,5", "-o", s(&part), "--store", s(&e.store), "-q"]);
+    ok(&[
+        "export",
+        "blobs",
+        "--level",
+        "1",
+        "--region",
+        "0,0,0:20,10,5",
+        "-o",
+        s(&part),
+        "--store",
+        s(&e.store),
+        "-q",
+    ]);
     let nrrd = std::fs::read(&part).unwrap();
     let head = String::from_utf8_lossy(&nrrd[..nrrd.len().min(400)]).into_owned();
     assert!(head.starts_with("NRRD"), "{head}");
@@ -120,11 +187,25 @@ fn store_defaults_to_voltile_store_env() {
     let raw = e.root.join("s.raw");
     ok(&["generate", "sphere", "--dims", "16x16x16", "-o", s(&raw)]);
     let out = voltile()
-        .args(["import", s(&raw), "--dims", "16x16x16", "--dtype", "u8", "--name", "s", "-q"])
+        .args([
+            "import",
+            s(&raw),
+            "--dims",
+            "16x16x16",
+            "--dtype",
+            "u8",
+            "--name",
+            "s",
+            "-q",
+        ])
         .env("VOLTILE_STORE", &e.store)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(list_names(&e.store), vec!["s"]);
 }
 
@@ -136,12 +217,34 @@ fn time_series_from_a_glob() {
     // Three static volumes with different seeds stand in for time steps; step_10 sorts last.
     for (i, name) in [(0, "step_1.raw"), (1, "step_2.raw"), (2, "step_10.raw")] {
         let seed = (i + 1).to_string();
-        ok(&["generate", "blobs", "--dims", "16x16x8", "--dtype", "f32", "--seed", &seed, "-o", s(&dir.join(name))]);
+        ok(&[
+            "generate",
+            "blobs",
+            "--dims",
+            "16x16x8",
+            "--dtype",
+            "f32",
+            "--seed",
+            &seed,
+            "-o",
+            s(&dir.join(name)),
+        ]);
     }
     let pattern = format!("{}/step_*.raw", dir.display());
     ok(&[
-        "import", &pattern, "--dims", "16x16x8", "--dtype", "f32", "--time-step", "10s", "--name", "series",
-        "--store", s(&e.store), "-q",
+        "import",
+        &pattern,
+        "--dims",
+        "16x16x8",
+        "--dtype",
+        "f32",
+        "--time-step",
+        "10s",
+        "--name",
+        "series",
+        "--store",
+        s(&e.store),
+        "-q",
     ]);
     let info: serde_json::Value =
         serde_json::from_str(&ok(&["info", "series", "--json", "--store", s(&e.store)])).unwrap();
@@ -149,9 +252,31 @@ fn time_series_from_a_glob() {
     assert_eq!(info["time_step_seconds"], 10.0);
     // Time step 2 is step_10.raw (natural order).
     let out = e.root.join("t2.raw");
-    ok(&["export", "series", "--time", "2", "-o", s(&out), "--store", s(&e.store), "-q"]);
-    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(dir.join("step_10.raw")).unwrap());
-    fails(&["export", "series", "--time", "3", "-o", s(&out), "--store", s(&e.store)]);
+    ok(&[
+        "export",
+        "series",
+        "--time",
+        "2",
+        "-o",
+        s(&out),
+        "--store",
+        s(&e.store),
+        "-q",
+    ]);
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        std::fs::read(dir.join("step_10.raw")).unwrap()
+    );
+    fails(&[
+        "export",
+        "series",
+        "--time",
+        "3",
+        "-o",
+        s(&out),
+        "--store",
+        s(&e.store),
+    ]);
 }
 
 #[test]
@@ -160,7 +285,18 @@ fn bad_names_are_refused() {
     let raw = e.root.join("v.raw");
     ok(&["generate", "sphere", "--dims", "8x8x8", "-o", s(&raw)]);
     for name in ["../evil", "a/b", ".hidden", ""] {
-        let msg = fails(&["import", s(&raw), "--dims", "8x8x8", "--dtype", "u8", "--name", name, "--store", s(&e.store)]);
+        let msg = fails(&[
+            "import",
+            s(&raw),
+            "--dims",
+            "8x8x8",
+            "--dtype",
+            "u8",
+            "--name",
+            name,
+            "--store",
+            s(&e.store),
+        ]);
         assert!(msg.contains("name"), "{name:?}: {msg}");
     }
     assert!(list_names(&e.store).is_empty());
@@ -172,9 +308,34 @@ fn truncated_and_mis_sized_raw_files_are_refused() {
     let e = env();
     let raw = e.root.join("t.raw");
     std::fs::write(&raw, vec![7u8; 16 * 16 * 16 - 16]).unwrap();
-    let msg = fails(&["import", s(&raw), "--dims", "16x16x16", "--dtype", "u8", "--name", "t", "--store", s(&e.store)]);
-    assert!(msg.contains("t.raw") && msg.contains("4080") && msg.contains("4096"), "{msg}");
-    let msg = fails(&["import", s(&raw), "--dims", "16x16x15", "--dtype", "u16", "--name", "t", "--store", s(&e.store)]);
+    let msg = fails(&[
+        "import",
+        s(&raw),
+        "--dims",
+        "16x16x16",
+        "--dtype",
+        "u8",
+        "--name",
+        "t",
+        "--store",
+        s(&e.store),
+    ]);
+    assert!(
+        msg.contains("t.raw") && msg.contains("4080") && msg.contains("4096"),
+        "{msg}"
+    );
+    let msg = fails(&[
+        "import",
+        s(&raw),
+        "--dims",
+        "16x16x15",
+        "--dtype",
+        "u16",
+        "--name",
+        "t",
+        "--store",
+        s(&e.store),
+    ]);
     assert!(msg.contains("t.raw"), "{msg}");
     let msg = fails(&["import", s(&raw), "--name", "t", "--store", s(&e.store)]);
     assert!(msg.contains("dims") || msg.contains("--dims"), "{msg}");
@@ -193,7 +354,18 @@ fn corrupt_gzip_is_refused_and_leaves_nothing() {
         *b ^= 0x5a;
     }
     std::fs::write(&gz, &bytes).unwrap();
-    let msg = fails(&["import", s(&gz), "--dims", "32x32x32", "--dtype", "u8", "--name", "c", "--store", s(&e.store)]);
+    let msg = fails(&[
+        "import",
+        s(&gz),
+        "--dims",
+        "32x32x32",
+        "--dtype",
+        "u8",
+        "--name",
+        "c",
+        "--store",
+        s(&e.store),
+    ]);
     assert!(msg.contains("c.raw.gz"), "{msg}");
     assert!(list_names(&e.store).is_empty());
     let leftovers: Vec<_> = std::fs::read_dir(&e.store).unwrap().collect();
@@ -204,7 +376,16 @@ fn corrupt_gzip_is_refused_and_leaves_nothing() {
 fn full_disk_during_import_leaves_nothing() {
     let e = env();
     let raw = e.root.join("big.raw");
-    ok(&["generate", "seismic", "--dims", "128x128x128", "--dtype", "f32", "-o", s(&raw)]);
+    ok(&[
+        "generate",
+        "seismic",
+        "--dims",
+        "128x128x128",
+        "--dtype",
+        "f32",
+        "-o",
+        s(&raw),
+    ]);
     std::fs::create_dir_all(&e.store).unwrap();
     // A file-size limit makes writes fail with EFBIG, as a full disk fails with ENOSPC; ignoring
     // SIGXFSZ turns the signal into an ordinary write error.
@@ -214,9 +395,16 @@ fn full_disk_during_import_leaves_nothing() {
         s(&raw),
         s(&e.store)
     );
-    let out = Command::new("bash").arg("-c").arg(&script).output().unwrap();
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg(&script)
+        .output()
+        .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "import under a 64 KiB file limit succeeded: {stderr}");
+    assert!(
+        !out.status.success(),
+        "import under a 64 KiB file limit succeeded: {stderr}"
+    );
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(stderr.contains("big"), "{stderr}");
     assert!(list_names(&e.store).is_empty());
@@ -228,27 +416,66 @@ fn full_disk_during_import_leaves_nothing() {
 fn killed_import_leaves_no_dataset() {
     let e = env();
     let raw = e.root.join("k.raw");
-    ok(&["generate", "blobs", "--dims", "256x256x256", "--dtype", "f32", "-o", s(&raw)]);
+    ok(&[
+        "generate",
+        "blobs",
+        "--dims",
+        "256x256x256",
+        "--dtype",
+        "f32",
+        "-o",
+        s(&raw),
+    ]);
     std::fs::create_dir_all(&e.store).unwrap();
     let mut child = voltile()
-        .args(["import", s(&raw), "--dims", "256x256x256", "--dtype", "f32", "--compression", "gzip:9", "--name", "k", "--store", s(&e.store), "-q"])
+        .args([
+            "import",
+            s(&raw),
+            "--dims",
+            "256x256x256",
+            "--dtype",
+            "f32",
+            "--compression",
+            "gzip:9",
+            "--name",
+            "k",
+            "--store",
+            s(&e.store),
+            "-q",
+        ])
         .spawn()
         .unwrap();
     // Wait until the import has started writing, then kill it.
     let started = std::time::Instant::now();
-    while std::fs::read_dir(&e.store).unwrap().next().is_none() && started.elapsed().as_secs() < 30 {
+    while std::fs::read_dir(&e.store).unwrap().next().is_none() && started.elapsed().as_secs() < 30
+    {
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
     std::thread::sleep(std::time::Duration::from_millis(100));
     child.kill().unwrap();
     let status = child.wait().unwrap();
-    assert!(!status.success(), "the import finished before it could be killed");
+    assert!(
+        !status.success(),
+        "the import finished before it could be killed"
+    );
     assert!(list_names(&e.store).is_empty());
     // Opening the store again removed the dead import's temporary directory.
     let leftovers: Vec<_> = std::fs::read_dir(&e.store).unwrap().collect();
     assert!(leftovers.is_empty(), "store has leftovers: {leftovers:?}");
     // And the name is free for a real import.
-    ok(&["import", s(&raw), "--dims", "256x256x256", "--dtype", "f32", "--name", "k", "--store", s(&e.store), "-q"]);
+    ok(&[
+        "import",
+        s(&raw),
+        "--dims",
+        "256x256x256",
+        "--dtype",
+        "f32",
+        "--name",
+        "k",
+        "--store",
+        s(&e.store),
+        "-q",
+    ]);
     assert_eq!(list_names(&e.store), vec!["k"]);
 }
 
@@ -257,7 +484,19 @@ fn importing_over_an_existing_name_needs_overwrite() {
     let e = env();
     let raw = e.root.join("o.raw");
     ok(&["generate", "sphere", "--dims", "8x8x8", "-o", s(&raw)]);
-    let args = ["import", s(&raw), "--dims", "8x8x8", "--dtype", "u8", "--name", "o", "--store", s(&e.store), "-q"];
+    let args = [
+        "import",
+        s(&raw),
+        "--dims",
+        "8x8x8",
+        "--dtype",
+        "u8",
+        "--name",
+        "o",
+        "--store",
+        s(&e.store),
+        "-q",
+    ];
     ok(&args);
     let msg = fails(&args);
     assert!(msg.contains("o") && msg.contains("exists"), "{msg}");
@@ -275,6 +514,13 @@ fn bad_arguments_are_usage_errors() {
     let out = run(&["generate", "nonsense", "-o", "/tmp/never.raw"]);
     assert!(!out.status.success());
     let e = env();
-    let msg = fails(&["export", "nothing", "-o", s(&e.root.join("x.raw")), "--store", s(&e.store)]);
+    let msg = fails(&[
+        "export",
+        "nothing",
+        "-o",
+        s(&e.root.join("x.raw")),
+        "--store",
+        s(&e.store),
+    ]);
     assert!(msg.contains("nothing"), "{msg}");
 }
