@@ -144,6 +144,14 @@ impl<'a, T: Voxel> GradientField<'a, T> {
         &self.data[start..start + self.nx]
     }
 
+    /// One whole slice of samples (global z).
+    #[inline(always)]
+    pub fn slice(&self, z: u64) -> &'a [T] {
+        let n = self.nx * self.ny;
+        let start = (z - self.z0) as usize * n;
+        &self.data[start..start + n]
+    }
+
     /// The sample at (x, y, global z).
     #[inline(always)]
     pub fn value(&self, x: usize, y: usize, z: u64) -> T {
@@ -208,6 +216,42 @@ impl<'a, T: Voxel> GradientField<'a, T> {
             let g = self.grad_at(x, y, z);
             out[x] = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
         }
+    }
+
+    /// The gradients at both ends of the grid edge from (x, y, z) along `axis` (0, 1, 2), as
+    /// [`GradientField::grad_at`] gives them, with a direct-offset path away from the borders.
+    #[inline]
+    pub fn edge_gradients(&self, x: usize, y: usize, z: u64, axis: usize) -> ([f32; 3], [f32; 3]) {
+        let (nx, ny) = (self.nx, self.ny);
+        let step = [
+            (axis == 0) as usize,
+            (axis == 1) as usize,
+            (axis == 2) as usize,
+        ];
+        let interior = x >= 1
+            && x + 1 + step[0] < nx
+            && y >= 1
+            && y + 1 + step[1] < ny
+            && z >= 1
+            && z + 1 + step[2] as u64 <= self.total_z - 1;
+        if !interior {
+            let a = self.grad_at(x, y, z);
+            let b = self.grad_at(x + step[0], y + step[1], z + step[2] as u64);
+            return (a, b);
+        }
+        let slice = nx * ny;
+        let i = ((z - self.z0) as usize * ny + y) * nx + x;
+        let j = i + [1, nx, slice][axis];
+        let d = self.data;
+        let c = self.central;
+        let g = |i: usize| {
+            [
+                diff(d[i + 1], d[i - 1]) * c[0],
+                diff(d[i + nx], d[i - nx]) * c[1],
+                diff(d[i + slice], d[i - slice]) * c[2],
+            ]
+        };
+        (g(i), g(j))
     }
 
     /// The gradient at one voxel (global z).

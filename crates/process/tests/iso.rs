@@ -174,3 +174,46 @@ fn isopoints_one_per_crossing_cell_on_the_sphere() {
         assert!(cos > 0.99);
     }
 }
+
+#[test]
+fn inside_test_matches_f64_comparison_for_every_type() {
+    // Levels at, between and beyond representable values: the mesh must equal the one from a
+    // volume converted to f64 (where the comparison is the plain f64 one).
+    fn check<T: voltile_core::Voxel>(vals: &[f64], levels: &[f64]) {
+        let d = Dims::new(4, 3, 3);
+        let n = d.voxels() as usize;
+        let data: Vec<T> = (0..n).map(|i| T::from_f64(vals[i % vals.len()])).collect();
+        let as64: Vec<f64> = data.iter().map(|v| v.to_f64()).collect();
+        let a = Volume::from_vec(d, data).unwrap();
+        let b = Volume::from_vec(d, as64).unwrap();
+        for &l in levels {
+            let ma = isosurface(&a, &IsoOptions::new(l)).unwrap().mesh;
+            let mb = isosurface(&b, &IsoOptions::new(l)).unwrap().mesh;
+            assert_eq!(ma.indices, mb.indices, "{:?} level {l}", T::TYPE);
+        }
+    }
+    let ints = [0.0, 1.0, 2.0, 3.0, 255.0, 7.0, 2.0];
+    let lv = [
+        -1e9, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 2.999, 254.5, 255.0, 1e9,
+    ];
+    check::<u8>(&ints, &lv);
+    check::<i8>(
+        &[-128.0, -1.0, 0.0, 1.0, 127.0, 5.0],
+        &[-129.0, -128.0, -127.5, -0.5, 0.0, 126.9, 127.0],
+    );
+    check::<u16>(&ints, &lv);
+    check::<i32>(&[-5.0, 0.0, 3.0, 1e9], &[-5.0, -4.5, 2.5, 3.0, 1e10]);
+    let fl = [0.1, 0.2, 0.30000001192092896, 1e-40, -0.0, 3.0];
+    let flv = [
+        0.1,
+        0.2,
+        0.3,
+        0.30000001192092896,
+        0.0,
+        -1e-45,
+        1e-40,
+        2.9999999999,
+    ];
+    check::<f32>(&fl, &flv);
+    check::<f64>(&fl, &flv);
+}

@@ -435,3 +435,41 @@ fn statistics_of_nothing_finite() {
     assert!(st.percentiles.is_none());
     assert!(statistics::<u8>(&[]).percentiles.is_none());
 }
+
+#[test]
+fn edge_gradients_equal_point_gradients() {
+    let mut rng = Rng(5);
+    let d = Dims::new(7, 6, 5);
+    let data: Vec<i16> = (0..d.voxels())
+        .map(|_| (rng.next() % 2000) as i16 - 1000)
+        .collect();
+    let vol = Volume::from_vec(d, data).unwrap();
+    let field = GradientField::new(
+        &vol,
+        Spacing {
+            x: 0.3,
+            y: 1.0,
+            z: 2.5,
+        },
+    )
+    .unwrap();
+    for z in 0..5u64 {
+        for y in 0..6 {
+            for x in 0..7 {
+                for axis in 0..3 {
+                    let q = [
+                        x + (axis == 0) as usize,
+                        y + (axis == 1) as usize,
+                        z as usize + (axis == 2) as usize,
+                    ];
+                    if q[0] >= 7 || q[1] >= 6 || q[2] >= 5 {
+                        continue;
+                    }
+                    let (a, b) = field.edge_gradients(x, y, z, axis);
+                    assert_eq!(a, field.grad_at(x, y, z));
+                    assert_eq!(b, field.grad_at(q[0], q[1], q[2] as u64));
+                }
+            }
+        }
+    }
+}

@@ -175,12 +175,17 @@ fn row_cases(a0: &[u8], a1: &[u8], b0: &[u8], b1: &[u8], cases: &mut [u8]) {
 
 impl<T: Voxel> Ctx<'_, '_, T> {
     fn fill_mask(&self, z: u64, mask: &mut [u8]) {
-        let level = self.level;
-        for y in 0..self.ny {
-            let row = self.field.row(y, z);
-            for (m, &v) in mask[y * self.nx..(y + 1) * self.nx].iter_mut().zip(row) {
-                *m = (v.to_f64() > level) as u8;
+        let n = self.nx * self.ny;
+        let slice = &self.field.slice(z)[..n];
+        let mask = &mut mask[..n];
+        match inside_threshold::<T>(self.level) {
+            Threshold::Above(thr) => {
+                for (m, &v) in mask.iter_mut().zip(slice) {
+                    *m = (v > thr) as u8;
+                }
             }
+            Threshold::All => mask.fill(1),
+            Threshold::None => mask.fill(0),
         }
     }
 
@@ -208,8 +213,7 @@ impl<T: Voxel> Ctx<'_, '_, T> {
             let c = pz[k] + if k == axis { t } else { 0.0 };
             pos[k] = (self.origin[k] + c * self.spacing[k]) as f32;
         }
-        let ga = f.grad_at(p[0], p[1], z);
-        let gb = f.grad_at(q[0], q[1], zq);
+        let (ga, gb) = f.edge_gradients(p[0], p[1], z, axis);
         let tf = t as f32;
         let g = [0, 1, 2].map(|k| ga[k] + tf * (gb[k] - ga[k]));
         let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
@@ -394,6 +398,55 @@ impl<T: Voxel> Ctx<'_, '_, T> {
             "count and fill passes agree"
         );
         debug_assert!(sink.next >= sink.positions.len());
+    }
+}
+
+/// How "inside" (`v > level`, compared in f64) reads in the voxel type itself, so that the
+/// mask loop compares native values and vectorises.
+enum Threshold<T> {
+    /// Inside exactly when `v > thr`.
+    Above(T),
+    All,
+    None,
+}
+
+fn inside_threshold<T: Voxel>(level: f64) -> Threshold<T> {
+    if T::TYPE.is_float() {
+        // The largest T not above the level: v > level ⇔ v > thr for every T value v.
+        let mut thr = T::from_f64(level);
+        if thr.to_f64() > level {
+            let below = if T::TYPE == voltile_core::VoxelType::F32 {
+                let f = thr.to_f64() as f32;
+                let b = if f > 0.0 {
+                    f32::from_bits(f.to_bits() - 1)
+                } else if f == 0.0 {
+                    -f32::from_bits(1)
+                } else {
+                    f32::from_bits(f.to_bits() + 1)
+                };
+                b as f64
+            } else {
+                let f = thr.to_f64();
+                if f > 0.0 {
+                    f64::from_bits(f.to_bits() - 1)
+                } else if f == 0.0 {
+                    -f64::from_bits(1)
+                } else {
+                    f64::from_bits(f.to_bits() + 1)
+                }
+            };
+            thr = T::from_f64(below);
+        }
+        return Threshold::Above(thr);
+    }
+    // Integers: v > level ⇔ v > ⌊level⌋.
+    let f = level.floor();
+    if f < T::MIN_F64 {
+        Threshold::All
+    } else if f >= T::MAX_F64 {
+        Threshold::None
+    } else {
+        Threshold::Above(T::from_f64(f))
     }
 }
 
