@@ -1,0 +1,747 @@
+//! The shared scene: [`SceneState`] (everything a view of a dataset depends on), the
+//! [`SceneEvent`]s that change it, and the JSON envelopes of a scene WebSocket
+//! ([`ClientMessage`], [`ServerMessage`]).
+
+use crate::{PROTOCOL_VERSION, ProtocolError};
+use serde::{Deserialize, Serialize};
+use voltile_core::camera::{Camera, dot, length};
+use voltile_core::tf::{Preset, TransferFunction};
+use voltile_core::{Dims, Region, Spacing};
+
+/// Most clip planes a scene can hold (the renderer's limit).
+pub const MAX_CLIP_PLANES: usize = 6;
+
+/// Which resolution level to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case", tag = "kind", content = "level")]
+pub enum LevelChoice {
+    /// The server picks the finest level that fits its memory/speed budget.
+    #[default]
+    Auto,
+    /// A fixed level (0 = full resolution); clamped to the coarsest level that exists.
+    Fixed(usize),
+}
+
+/// How samples along a ray combine (mirrors the renderer's modes).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case", tag = "mode")]
+pub enum RenderMode {
+    #[default]
+    Composite,
+    Mip,
+    Isosurface {
+        value: f64,
+    },
+}
+
+/// A clip plane in world units: keeps the points `p` with `dot(p − point, normal) ≥ 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ClipPlane {
+    pub point: [f64; 3],
+    pub normal: [f64; 3],
+}
+
+/// The shared point of the three slice panels, in level-0 voxels, and whether the slice planes
+/// are also drawn in the 3D view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct SlicePositions {
+    pub x: u64,
+    pub y: u64,
+    pub z: u64,
+    #[serde(default)]
+    pub show_in_3d: bool,
+}
+
+/// Rendering quality policy of a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct QualityChoice {
+    /// Let the server's adaptive controller choose the interactive quality.
+    pub adaptive: bool,
+    /// Target interactive frame time, milliseconds.
+    pub target_ms: f64,
+    /// Best image scale, in (0, 1] (the final refinement uses it; fixed when not adaptive).
+    pub image_scale: f32,
+    /// Samples per voxel of the final refinement (and of every frame when not adaptive).
+    pub samples_per_voxel: f32,
+}
+
+impl Default for QualityChoice {
+    fn default() -> Self {
+        QualityChoice {
+            adaptive: true,
+            target_ms: 60.0,
+            image_scale: 1.0,
+            samples_per_voxel: 1.0,
+        }
+    }
+}
+
+/// Everything a view of a dataset depends on. One state per scene, held by the server; every
+/// attached client receives it after each change.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneState {
+    /// [`PROTOCOL_VERSION`] of the writer.
+    pub version: u32,
+    /// Symbolic name of the dataset.
+    pub dataset: String,
+    /// Level-0 dims of the dataset (filled by the server; events are validated against it).
+    pub dims: Dims,
+    /// Level-0 voxel size (world units per voxel).
+    pub spacing: Spacing,
+    /// Number of time steps of the dataset.
+    pub time_steps: u64,
+    /// Current time step.
+    pub t: u64,
+    pub camera: Camera,
+    /// The lens box in level-0 voxels (shown at the finer level); `None`: no lens.
+    pub lens: Option<Region>,
+    pub context_level: LevelChoice,
+    pub lens_level: LevelChoice,
+    pub tf: TransferFunction,
+    pub mode: RenderMode,
+    pub shading: bool,
+    pub clip_planes: Vec<ClipPlane>,
+    pub slices: SlicePositions,
+    pub quality: QualityChoice,
+    /// The transfer-function editor's histogram follows the lens region.
+    #[serde(default)]
+    pub histogram_follows_lens: bool,
+}
+
+/// One change to a scene. JSON: `{"type": "<kebab-case name>", ...fields}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum SceneEvent {
+    /// Switch to another dataset: resolved by the server, which resets the state for it.
+    SetDataset {
+        dataset: String,
+    },
+    SetTime {
+        t: u64,
+    },
+    SetCamera {
+        camera: Camera,
+    },
+    /// Virtual trackball drag between two points in normalized window coordinates ([−1, 1]).
+    Rotate {
+        from: [f64; 2],
+        to: [f64; 2],
+    },
+    /// Rotation by angles in degrees about the camera's up and right vectors.
+    Orbit {
+        dx_degrees: f64,
+        dy_degrees: f64,
+    },
+    /// Pan by fractions of the window (x right, y up), for a window of aspect `aspect`.
+    Pan {
+        dx: f64,
+        dy: f64,
+        #[serde(default = "one")]
+        aspect: f64,
+    },
+    /// Zoom by `factor` (> 1 closer).
+    Zoom {
+        factor: f64,
+    },
+    /// Place the lens box (level-0 voxels), or remove it with `null`.
+    SetLens {
+        region: Option<Region>,
+    },
+    /// Move the lens by whole voxels; it is clamped to stay inside the volume.
+    MoveLens {
+        delta: [i64; 3],
+    },
+    /// Scale the lens about its centre by `factor` (clamped to the volume, at least 1 voxel).
+    ResizeLens {
+        factor: f64,
+    },
+    SetLevels {
+        context: LevelChoice,
+        lens: LevelChoice,
+    },
+    SetTf {
+        tf: TransferFunction,
+    },
+    /// A built-in transfer function over the dataset's value range.
+    SetPreset {
+        preset: Preset,
+    },
+    SetClipPlanes {
+        planes: Vec<ClipPlane>,
+    },
+    SetSlices {
+        slices: SlicePositions,
+    },
+    SetMode {
+        mode: RenderMode,
+    },
+    SetShading {
+        enabled: bool,
+    },
+    SetQuality {
+        quality: QualityChoice,
+    },
+    SetHistogramFollowsLens {
+        enabled: bool,
+    },
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl SceneEvent {
+    /// The event's wire name (`rotate`, `set-lens`, ...).
+    pub fn name(&self) -> &'static str {
+        match self {
+            SceneEvent::SetDataset { .. } => "set-dataset",
+            SceneEvent::SetTime { .. } => "set-time",
+            SceneEvent::SetCamera { .. } => "set-camera",
+            SceneEvent::Rotate { .. } => "rotate",
+            SceneEvent::Orbit { .. } => "orbit",
+            SceneEvent::Pan { .. } => "pan",
+            SceneEvent::Zoom { .. } => "zoom",
+            SceneEvent::SetLens { .. } => "set-lens",
+            SceneEvent::MoveLens { .. } => "move-lens",
+            SceneEvent::ResizeLens { .. } => "resize-lens",
+            SceneEvent::SetLevels { .. } => "set-levels",
+            SceneEvent::SetTf { .. } => "set-tf",
+            SceneEvent::SetPreset { .. } => "set-preset",
+            SceneEvent::SetClipPlanes { .. } => "set-clip-planes",
+            SceneEvent::SetSlices { .. } => "set-slices",
+            SceneEvent::SetMode { .. } => "set-mode",
+            SceneEvent::SetShading { .. } => "set-shading",
+            SceneEvent::SetQuality { .. } => "set-quality",
+            SceneEvent::SetHistogramFollowsLens { .. } => "set-histogram-follows-lens",
+        }
+    }
+
+    /// Whether the event changes only how the view looks from where it is (camera, quality),
+    /// not which data are loaded. Used by servers to tell interaction from data changes.
+    pub fn is_camera_only(&self) -> bool {
+        matches!(
+            self,
+            SceneEvent::SetCamera { .. }
+                | SceneEvent::Rotate { .. }
+                | SceneEvent::Orbit { .. }
+                | SceneEvent::Pan { .. }
+                | SceneEvent::Zoom { .. }
+        )
+    }
+}
+
+fn finite(v: &[f64]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+impl SceneState {
+    /// The default state for a dataset: a camera looking at the volume's centre from the front
+    /// and above, a centred lens of a quarter of each extent, grayscale over the value range.
+    pub fn for_dataset(
+        dataset: &str,
+        dims: Dims,
+        spacing: Spacing,
+        time_steps: u64,
+        value_range: (f64, f64),
+    ) -> SceneState {
+        let s = spacing.to_array();
+        let d = dims.to_array();
+        let size: [f64; 3] = std::array::from_fn(|a| d[a] as f64 * s[a]);
+        let centre: [f64; 3] = std::array::from_fn(|a| size[a] / 2.0);
+        let radius = 0.5 * length(size).max(1e-9);
+        let camera = Camera::orbit(centre, radius * 2.8, 30.0, 20.0);
+        let lens = {
+            let half: [u64; 3] = std::array::from_fn(|a| (d[a] / 8).max(1));
+            let mid: [u64; 3] = std::array::from_fn(|a| d[a] / 2);
+            Region::new(
+                std::array::from_fn(|a| mid[a].saturating_sub(half[a])),
+                std::array::from_fn(|a| (mid[a] + half[a]).min(d[a]).max(1)),
+            )
+        };
+        let (lo, hi) = value_range;
+        let domain = if lo.is_finite() && hi.is_finite() && hi > lo {
+            [lo, hi]
+        } else if lo.is_finite() {
+            [lo, lo + 1.0]
+        } else {
+            [0.0, 1.0]
+        };
+        SceneState {
+            version: PROTOCOL_VERSION,
+            dataset: dataset.to_string(),
+            dims,
+            spacing,
+            time_steps: time_steps.max(1),
+            t: 0,
+            camera,
+            lens: Some(lens),
+            context_level: LevelChoice::Auto,
+            lens_level: LevelChoice::Auto,
+            tf: TransferFunction::preset(Preset::Grayscale, domain),
+            mode: RenderMode::Composite,
+            shading: false,
+            clip_planes: Vec::new(),
+            slices: SlicePositions {
+                x: d[0] / 2,
+                y: d[1] / 2,
+                z: d[2] / 2,
+                show_in_3d: false,
+            },
+            quality: QualityChoice::default(),
+            histogram_follows_lens: false,
+        }
+    }
+
+    /// Applies one event. On error the state is unchanged. [`SceneEvent::SetDataset`] is refused
+    /// here: only the server knows the new dataset's dims (it builds a fresh state with
+    /// [`SceneState::for_dataset`]).
+    pub fn apply(&mut self, ev: &SceneEvent) -> Result<(), ProtocolError> {
+        let name = ev.name();
+        let bad = |why: String| Err(ProtocolError::Invalid { event: name, why });
+        let dims = self.dims.to_array();
+        match ev {
+            SceneEvent::SetDataset { dataset } => {
+                return bad(format!(
+                    "switching to dataset {dataset:?} must be resolved by the server"
+                ));
+            }
+            SceneEvent::SetTime { t } => {
+                if *t >= self.time_steps {
+                    return bad(format!(
+                        "time step {t} does not exist (the dataset has {})",
+                        self.time_steps
+                    ));
+                }
+                self.t = *t;
+            }
+            SceneEvent::SetCamera { camera } => {
+                if let Err(e) = camera.validate() {
+                    return bad(e.to_string());
+                }
+                self.camera = *camera;
+            }
+            SceneEvent::Rotate { from, to } => {
+                if !finite(from) || !finite(to) {
+                    return bad("from/to must be finite".into());
+                }
+                let mut c = self.camera;
+                c.trackball_rotate(*from, *to);
+                self.set_camera_checked(c, name)?;
+            }
+            SceneEvent::Orbit {
+                dx_degrees,
+                dy_degrees,
+            } => {
+                if !finite(&[*dx_degrees, *dy_degrees]) {
+                    return bad("angles must be finite".into());
+                }
+                let mut c = self.camera;
+                c.orbit_by(dx_degrees.to_radians(), dy_degrees.to_radians());
+                self.set_camera_checked(c, name)?;
+            }
+            SceneEvent::Pan { dx, dy, aspect } => {
+                if !finite(&[*dx, *dy, *aspect]) || *aspect <= 0.0 {
+                    return bad("dx, dy must be finite and aspect positive".into());
+                }
+                let mut c = self.camera;
+                c.pan(*dx, *dy, *aspect);
+                self.set_camera_checked(c, name)?;
+            }
+            SceneEvent::Zoom { factor } => {
+                if !(factor.is_finite() && *factor > 0.0) {
+                    return bad(format!("factor {factor} must be positive and finite"));
+                }
+                let mut c = self.camera;
+                c.zoom(*factor);
+                self.set_camera_checked(c, name)?;
+            }
+            SceneEvent::SetLens { region } => {
+                if let Some(r) = region {
+                    if r.is_empty() || (0..3).any(|a| r.max[a] > dims[a]) {
+                        return bad(format!(
+                            "lens {r} must be non-empty and inside the volume {}",
+                            self.dims
+                        ));
+                    }
+                }
+                self.lens = *region;
+            }
+            SceneEvent::MoveLens { delta } => {
+                let Some(r) = self.lens else {
+                    return bad("the scene has no lens to move".into());
+                };
+                let mut n = r;
+                for a in 0..3 {
+                    let size = r.max[a] - r.min[a];
+                    let lo = (r.min[a] as i128 + delta[a] as i128)
+                        .clamp(0, (dims[a] - size) as i128) as u64;
+                    n.min[a] = lo;
+                    n.max[a] = lo + size;
+                }
+                self.lens = Some(n);
+            }
+            SceneEvent::ResizeLens { factor } => {
+                let Some(r) = self.lens else {
+                    return bad("the scene has no lens to resize".into());
+                };
+                if !(factor.is_finite() && *factor > 0.0) {
+                    return bad(format!("factor {factor} must be positive and finite"));
+                }
+                let mut n = r;
+                for a in 0..3 {
+                    let size = (r.max[a] - r.min[a]) as f64;
+                    let new = (size * factor).round().clamp(1.0, dims[a] as f64) as u64;
+                    let centre2 = r.min[a] + r.max[a]; // twice the centre
+                    let lo = (centre2.saturating_sub(new) / 2).min(dims[a] - new);
+                    n.min[a] = lo;
+                    n.max[a] = lo + new;
+                }
+                self.lens = Some(n);
+            }
+            SceneEvent::SetLevels { context, lens } => {
+                self.context_level = *context;
+                self.lens_level = *lens;
+            }
+            SceneEvent::SetTf { tf } => {
+                let mut tf = tf.clone();
+                if let Err(e) = tf.validate() {
+                    return bad(e.to_string());
+                }
+                self.tf = tf;
+            }
+            SceneEvent::SetPreset { preset } => {
+                self.tf = TransferFunction::preset(*preset, self.tf.domain);
+            }
+            SceneEvent::SetClipPlanes { planes } => {
+                if planes.len() > MAX_CLIP_PLANES {
+                    return bad(format!(
+                        "{} clip planes given, at most {MAX_CLIP_PLANES} allowed",
+                        planes.len()
+                    ));
+                }
+                for (i, p) in planes.iter().enumerate() {
+                    if !finite(&p.point) || !finite(&p.normal) || length(p.normal) < 1e-12 {
+                        return bad(format!(
+                            "plane {i}: point and normal must be finite, normal non-zero"
+                        ));
+                    }
+                }
+                self.clip_planes = planes.clone();
+            }
+            SceneEvent::SetSlices { slices } => {
+                let p = [slices.x, slices.y, slices.z];
+                if (0..3).any(|a| p[a] >= dims[a]) {
+                    return bad(format!(
+                        "slice point ({}, {}, {}) must lie inside the volume {}",
+                        p[0], p[1], p[2], self.dims
+                    ));
+                }
+                self.slices = *slices;
+            }
+            SceneEvent::SetMode { mode } => {
+                if let RenderMode::Isosurface { value } = mode
+                    && !value.is_finite()
+                {
+                    return bad(format!("isosurface value {value} must be finite"));
+                }
+                self.mode = *mode;
+            }
+            SceneEvent::SetShading { enabled } => self.shading = *enabled,
+            SceneEvent::SetQuality { quality } => {
+                let q = quality;
+                if !(q.target_ms.is_finite() && q.target_ms > 0.0 && q.target_ms <= 10_000.0) {
+                    return bad(format!("target_ms {} must be in (0, 10000]", q.target_ms));
+                }
+                if !(q.image_scale > 0.0 && q.image_scale <= 1.0) {
+                    return bad(format!("image_scale {} must be in (0, 1]", q.image_scale));
+                }
+                if !(q.samples_per_voxel >= 0.05 && q.samples_per_voxel <= 16.0) {
+                    return bad(format!(
+                        "samples_per_voxel {} must be in [0.05, 16]",
+                        q.samples_per_voxel
+                    ));
+                }
+                self.quality = *q;
+            }
+            SceneEvent::SetHistogramFollowsLens { enabled } => {
+                self.histogram_follows_lens = *enabled
+            }
+        }
+        Ok(())
+    }
+
+    fn set_camera_checked(&mut self, c: Camera, event: &'static str) -> Result<(), ProtocolError> {
+        if let Err(e) = c.validate() {
+            return Err(ProtocolError::Invalid {
+                event,
+                why: format!("the camera would become invalid: {e}"),
+            });
+        }
+        // Refuse degenerate results (eye collapsing onto the target).
+        let rel = voltile_core::camera::sub(c.eye, c.target);
+        if dot(rel, rel) < 1e-18 {
+            return Err(ProtocolError::Invalid {
+                event,
+                why: "the eye would coincide with the target".into(),
+            });
+        }
+        self.camera = c;
+        Ok(())
+    }
+}
+
+/// What a client sends over a scene WebSocket (text messages, JSON).
+///
+/// `{"type": "view", "width": 800, "height": 600}` declares (or changes) the client's view size:
+/// from then on the server streams frames to it; `{"type": "view", "width": 0, "height": 0}`
+/// stops them. `{"type": "ping", "id": 1}` is answered by a pong. Any other `type` is a
+/// [`SceneEvent`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum ClientMessage {
+    View { width: u32, height: u32 },
+    Ping { id: u64 },
+    Event(SceneEvent),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ViewMsg {
+    #[allow(dead_code)]
+    r#type: String,
+    width: u32,
+    height: u32,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PingMsg {
+    #[allow(dead_code)]
+    r#type: String,
+    #[serde(default)]
+    id: u64,
+}
+
+impl ClientMessage {
+    /// Parses one text message; the error says what was wrong.
+    pub fn from_json(text: &str) -> Result<ClientMessage, ProtocolError> {
+        let malformed = |why: String| ProtocolError::Malformed {
+            what: "client message",
+            why,
+        };
+        let v: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| malformed(format!("not JSON: {e}")))?;
+        let ty = v
+            .get("type")
+            .and_then(|t| t.as_str())
+            .ok_or_else(|| malformed("expected an object with a string field \"type\"".into()))?
+            .to_string();
+        match ty.as_str() {
+            "view" => {
+                let m: ViewMsg =
+                    serde_json::from_value(v).map_err(|e| malformed(format!("view: {e}")))?;
+                Ok(ClientMessage::View {
+                    width: m.width,
+                    height: m.height,
+                })
+            }
+            "ping" => {
+                let m: PingMsg =
+                    serde_json::from_value(v).map_err(|e| malformed(format!("ping: {e}")))?;
+                Ok(ClientMessage::Ping { id: m.id })
+            }
+            _ => serde_json::from_value::<SceneEvent>(v)
+                .map(ClientMessage::Event)
+                .map_err(|e| malformed(format!("event {ty:?}: {e}"))),
+        }
+    }
+
+    /// The JSON text of this message.
+    pub fn to_json(&self) -> String {
+        match self {
+            ClientMessage::View { width, height } => {
+                serde_json::json!({"type": "view", "width": width, "height": height}).to_string()
+            }
+            ClientMessage::Ping { id } => serde_json::json!({"type": "ping", "id": id}).to_string(),
+            ClientMessage::Event(e) => serde_json::to_string(e).unwrap_or_default(),
+        }
+    }
+}
+
+/// What the server sends over a scene WebSocket as text (frames are binary, see
+/// [`crate::encode_frame`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "kebab-case")]
+pub enum ServerMessage {
+    /// First message after attaching: this client's id and the current state.
+    Welcome {
+        protocol: u32,
+        scene: String,
+        client: u64,
+        rev: u64,
+        state: SceneState,
+    },
+    /// The state after event number `rev`, caused by client `from` (None: the server).
+    State {
+        rev: u64,
+        from: Option<u64>,
+        cause: String,
+        state: SceneState,
+    },
+    /// A request from this client was refused; the connection stays open.
+    Error {
+        message: String,
+    },
+    Pong {
+        id: u64,
+    },
+    /// The 2D histogram (value × gradient magnitude, log-scaled counts) of the lens region, sent
+    /// when the scene's histogram follows the lens and the lens has moved.
+    LensHistogram {
+        rev: u64,
+        region: Region,
+        value_range: [f64; 2],
+        grad_range: [f64; 2],
+        value_bins: usize,
+        grad_bins: usize,
+        /// `ln(1 + count)`, row-major by gradient bin: `log_counts[g * value_bins + v]`.
+        log_counts: Vec<f32>,
+    },
+}
+
+impl ServerMessage {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+    pub fn from_json(text: &str) -> Result<ServerMessage, ProtocolError> {
+        serde_json::from_str(text).map_err(|e| ProtocolError::Malformed {
+            what: "server message",
+            why: e.to_string(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state() -> SceneState {
+        SceneState::for_dataset(
+            "d",
+            Dims::new(64, 32, 16),
+            Spacing::default(),
+            3,
+            (0.0, 255.0),
+        )
+    }
+
+    #[test]
+    fn events_round_trip_through_json() {
+        let evs = vec![
+            SceneEvent::Zoom { factor: 1.5 },
+            SceneEvent::MoveLens { delta: [1, -2, 3] },
+            SceneEvent::SetLevels {
+                context: LevelChoice::Fixed(2),
+                lens: LevelChoice::Auto,
+            },
+            SceneEvent::SetMode {
+                mode: RenderMode::Isosurface { value: 3.0 },
+            },
+            SceneEvent::SetPreset {
+                preset: Preset::Hot,
+            },
+            SceneEvent::SetLens { region: None },
+        ];
+        for e in evs {
+            let text = ClientMessage::Event(e.clone()).to_json();
+            assert_eq!(
+                ClientMessage::from_json(&text).unwrap(),
+                ClientMessage::Event(e)
+            );
+        }
+        let st = state();
+        let m = ServerMessage::State {
+            rev: 3,
+            from: Some(1),
+            cause: "zoom".into(),
+            state: st,
+        };
+        assert_eq!(ServerMessage::from_json(&m.to_json()).unwrap(), m);
+    }
+
+    #[test]
+    fn malformed_messages_are_errors_not_panics() {
+        for t in [
+            "",
+            "{",
+            "[]",
+            "{\"type\": 3}",
+            "{\"type\": \"nope\"}",
+            "{\"type\": \"zoom\"}",
+            "{\"type\": \"zoom\", \"factor\": \"x\"}",
+            "{\"type\": \"view\", \"width\": -1, \"height\": 3}",
+            "{\"type\": \"zoom\", \"factor\": 2, \"extra\": 1}",
+        ] {
+            assert!(ClientMessage::from_json(t).is_err(), "{t}");
+        }
+    }
+
+    #[test]
+    fn lens_moves_stay_inside_the_volume() {
+        let mut s = state();
+        s.apply(&SceneEvent::SetLens {
+            region: Some(Region::new([0, 0, 0], [16, 8, 4])),
+        })
+        .unwrap();
+        s.apply(&SceneEvent::MoveLens {
+            delta: [1000, -5, 7],
+        })
+        .unwrap();
+        assert_eq!(s.lens, Some(Region::new([48, 0, 7], [64, 8, 11])));
+        s.apply(&SceneEvent::ResizeLens { factor: 100.0 }).unwrap();
+        assert_eq!(s.lens, Some(Region::new([0, 0, 0], [64, 32, 16])));
+        s.apply(&SceneEvent::ResizeLens { factor: 0.25 }).unwrap();
+        assert_eq!(s.lens, Some(Region::new([24, 12, 6], [40, 20, 10])));
+    }
+
+    #[test]
+    fn invalid_events_leave_the_state_unchanged() {
+        let mut s = state();
+        let before = s.clone();
+        for e in [
+            SceneEvent::SetTime { t: 3 },
+            SceneEvent::Zoom { factor: -1.0 },
+            SceneEvent::Zoom { factor: f64::NAN },
+            SceneEvent::SetLens {
+                region: Some(Region::new([0, 0, 0], [65, 1, 1])),
+            },
+            SceneEvent::SetSlices {
+                slices: SlicePositions {
+                    x: 0,
+                    y: 32,
+                    z: 0,
+                    show_in_3d: false,
+                },
+            },
+            SceneEvent::SetClipPlanes {
+                planes: vec![
+                    ClipPlane {
+                        point: [0.0; 3],
+                        normal: [0.0; 3],
+                    };
+                    1
+                ],
+            },
+        ] {
+            assert!(s.apply(&e).is_err(), "{e:?}");
+            assert_eq!(s, before);
+        }
+    }
+
+    #[test]
+    fn zoom_brings_the_eye_closer_by_the_factor() {
+        let mut s = state();
+        let d0 = s.camera.distance();
+        s.apply(&SceneEvent::Zoom { factor: 2.0 }).unwrap();
+        assert!((s.camera.distance() - d0 / 2.0).abs() < 1e-9 * d0);
+    }
+}

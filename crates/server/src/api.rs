@@ -1,0 +1,374 @@
+//! The data half of the HTTP API: datasets (list, info, remove), region reads, histograms,
+//! statistics, isosurfaces and isopoints, and the server status.
+
+use crate::error::{ApiResult, ServerError};
+use crate::params::{Params, Selection, open_dataset, selection};
+use crate::state::{AppState, lock};
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path, State};
+use axum::http::{HeaderValue, Method, Uri, header};
+use axum::response::{IntoResponse, Response};
+use serde_json::json;
+use voltile_core::AnyVolume;
+use voltile_formats::image::{PixelFormat, encode_png};
+use voltile_process::{Hist2dOptions, IsoOptions, any};
+
+/// `GET /api/status`
+pub async fn status(State(app): State<AppState>) -> Json<serde_json::Value> {
+    let cache = app.store.cache_stats();
+    let scenes = lock(&app.scenes).len();
+    Json(json!({
+        "name": "voltile",
+        "version": env!("CARGO_PKG_VERSION"),
+        "protocol": voltile_protocol::PROTOCOL_VERSION,
+        "uptime_seconds": app.uptime_seconds(),
+        "demo": *lock(&app.demo),
+        "scenes": scenes,
+        "jobs_active": app.jobs.active(),
+        "free_render_slots": app.render.available(),
+        "free_compute_slots": app.compute.available(),
+        "chunk_cache": {"hits": cache.hits, "misses": cache.misses, "bytes": cache.bytes, "entries": cache.entries},
+        "limits": {
+            "max_region_voxels": app.limits.max_region_voxels,
+            "max_image_pixels": app.limits.max_image_pixels,
+            "max_concurrent_renders": app.limits.max_concurrent_renders,
+            "max_concurrent_compute": app.limits.max_concurrent_compute,
+            "max_upload_bytes": app.limits.max_upload_bytes,
+        },
+    }))
+}
+
+/// `GET /api/datasets`
+pub async fn list_datasets(State(app): State<AppState>) -> ApiResult<Response> {
+    let a = app.clone();
+    let list = app
+        .compute
+        .run("GET /api/datasets", move || a.store.list())
+        .await?
+        .map_err(|e| ServerError::from_store("GET /api/datasets", e))?;
+    Ok(Json(list).into_response())
+}
+
+/// `GET /api/datasets/{name}`
+pub async fn dataset_info(
+    State(app): State<AppState>,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let what = format!("GET /api/datasets/{name}");
+    let info = app
+        .store
+        .info(&name)
+        .map_err(|e| ServerError::from_store(&what, e))?;
+    Ok(Json(info).into_response())
+}
+
+/// `DELETE /api/datasets/{name}`
+pub async fn remove_dataset(
+    State(app): State<AppState>,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let what = format!("DELETE /api/datasets/{name}");
+    app.store
+        .remove(&name)
+        .map_err(|e| ServerError::from_store(&what, e))?;
+    app.volumes.forget(&name);
+    tracing::info!(dataset = %name, "removed");
+    Ok(Json(json!({"removed": name})).into_response())
+}
+
+fn header_str(s: &str) -> HeaderValue {
+    HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
+}
+
+fn selection_headers(resp: &mut Response, sel: &Selection) {
+    let h = resp.headers_mut();
+    let d = sel.region.dims();
+    h.insert(
+        "x-voltile-dims",
+        header_str(&format!("{},{},{}", d.x, d.y, d.z)),
+    );
+    h.insert(
+        "x-voltile-dtype",
+        header_str(sel.dataset.info().voxel_type.name()),
+    );
+    h.insert("x-voltile-region", header_str(&sel.region.to_string()));
+    h.insert("x-voltile-level", header_str(&sel.level.to_string()));
+    h.insert("x-voltile-t", header_str(&sel.t.to_string()));
+}
+
+/// Reads the selection on the compute pool.
+async fn read_selection(app: &AppState, what: &str, sel: &Selection) -> ApiResult<AnyVolume> {
+    let s = sel.clone();
+    let w = what.to_string();
+    app.compute
+        .run(what, move || s.dataset.read_region(s.level, s.t, &s.region))
+        .await?
+        .map_err(|e| ServerError::from_store(&w, e))
+}
+
+/// `GET /api/datasets/{name}/region?level=&t=&region=x0,y0,z0:x1,y1,z1`: the voxels as little
+/// endian binary, z,y,x order, shape and type in the `X-Voltile-*` headers.
+pub async fn region(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let sel = selection(&app, &p, &name, false)?;
+    let s = sel.clone();
+    let what = p.what.clone();
+    let bytes = app
+        .compute
+        .run(&p.what, move || -> ApiResult<Vec<u8>> {
+            let ty = s.dataset.info().voxel_type;
+            let n = (s.region.voxels() as usize)
+                .checked_mul(ty.size_bytes())
+                .ok_or_else(|| ServerError::TooLarge(format!("{what}: region too large")))?;
+            let mut out = vec![0u8; n];
+            s.dataset
+                .read_region_bytes(s.level, s.t, &s.region, &mut out)
+                .map_err(|e| ServerError::from_store(&what, e))?;
+            if cfg!(target_endian = "big") {
+                let w = ty.size_bytes();
+                if w > 1 {
+                    for c in out.chunks_exact_mut(w) {
+                        c.reverse();
+                    }
+                }
+            }
+            Ok(out)
+        })
+        .await??;
+    let mut resp = Response::new(Body::from(bytes));
+    resp.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
+    selection_headers(&mut resp, &sel);
+    Ok(resp)
+}
+
+/// Log-scaled grey picture of a 2D histogram: value along x, gradient magnitude up.
+fn hist2d_png(h: &voltile_process::Histogram2d) -> ApiResult<Vec<u8>> {
+    let (w, ht) = (h.value_bins, h.grad_bins);
+    let logs = h.log_counts();
+    let max = logs.iter().cloned().fold(0.0f32, f32::max).max(1e-12);
+    let mut px = vec![0u8; w * ht];
+    for g in 0..ht {
+        let row = ht - 1 - g;
+        for v in 0..w {
+            let c = logs.get(g * w + v).copied().unwrap_or(0.0);
+            px[row * w + v] = (255.0 * c / max).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    encode_png(w as u32, ht as u32, PixelFormat::Gray8, &px)
+        .map_err(|e| ServerError::Internal(format!("PNG: {e}")))
+}
+
+/// Bar chart of a 1D histogram, log-scaled counts, one column per bin.
+fn hist1d_png(counts: &[u64]) -> ApiResult<Vec<u8>> {
+    let (w, ht) = (counts.len().max(1), 128usize);
+    let max = counts.iter().copied().max().unwrap_or(0) as f64;
+    let lmax = (1.0 + max).ln().max(1e-12);
+    let mut px = vec![255u8; w * ht];
+    for (x, &c) in counts.iter().enumerate() {
+        let bar = ((1.0 + c as f64).ln() / lmax * ht as f64).round() as usize;
+        for y in ht - bar.min(ht)..ht {
+            px[y * w + x] = 40;
+        }
+    }
+    encode_png(w as u32, ht as u32, PixelFormat::Gray8, &px)
+        .map_err(|e| ServerError::Internal(format!("PNG: {e}")))
+}
+
+fn png_response(bytes: Vec<u8>) -> Response {
+    ([(header::CONTENT_TYPE, "image/png")], bytes).into_response()
+}
+
+/// `GET /api/datasets/{name}/histogram?kind=1d|2d&bins=&gbins=&vmin=&vmax=&format=json|png`
+/// plus the selection parameters (`level` defaults to the finest that fits the region limit).
+pub async fn histogram(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let kind = p.choice("kind", &["1d", "2d"])?;
+    let format = p.choice("format", &["json", "png"])?;
+    let bins = p.usize_in("bins", 256, 1..=4096)?;
+    let gbins = p.usize_in("gbins", 256, 1..=4096)?;
+    let range = match (p.f64("vmin")?, p.f64("vmax")?) {
+        (Some(a), Some(b)) if b > a => Some((a, b)),
+        (None, None) => None,
+        _ => return Err(p.bad("vmin and vmax must be given together with vmax > vmin".into())),
+    };
+    let sel = selection(&app, &p, &name, true)?;
+    let vol = read_selection(&app, &p.what, &sel).await?;
+    let what = p.what.clone();
+    let spacing = sel.spacing();
+    let sel_json =
+        json!({"dataset": name, "level": sel.level, "t": sel.t, "region": sel.region.to_string()});
+    if kind == "1d" {
+        let h = app
+            .compute
+            .run(&p.what, move || any::histogram_1d(&vol, bins, range))
+            .await?
+            .map_err(|e| ServerError::from_process(&what, e))?;
+        if format == "png" {
+            return Ok(png_response(hist1d_png(&h.counts)?));
+        }
+        let total = h.total();
+        return Ok(Json(json!({
+            "kind": "1d", "selection": sel_json, "min": h.min, "max": h.max, "bins": h.bins(),
+            "counts": h.counts, "outside": h.outside, "non_finite": h.non_finite, "total": total,
+        }))
+        .into_response());
+    }
+    let opts = Hist2dOptions {
+        value_bins: bins,
+        grad_bins: gbins,
+        value_range: range,
+        grad_range: None,
+        spacing,
+    };
+    let h = app
+        .compute
+        .run(&p.what, move || any::histogram_2d(&vol, &opts))
+        .await?
+        .map_err(|e| ServerError::from_process(&what, e))?;
+    if format == "png" {
+        return Ok(png_response(hist2d_png(&h)?));
+    }
+    let total = h.total();
+    let mut v = serde_json::to_value(&h).map_err(|e| ServerError::Internal(e.to_string()))?;
+    if let Some(o) = v.as_object_mut() {
+        o.insert("kind".into(), json!("2d"));
+        o.insert("selection".into(), sel_json);
+        o.insert("total".into(), json!(total));
+    }
+    Ok(Json(v).into_response())
+}
+
+/// `GET /api/datasets/{name}/stats` (selection parameters; `level` defaults as for histograms).
+pub async fn stats(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let sel = selection(&app, &p, &name, true)?;
+    let vol = read_selection(&app, &p.what, &sel).await?;
+    let s = app
+        .compute
+        .run(&p.what, move || any::statistics(&vol))
+        .await?;
+    Ok(Json(json!({
+        "selection": {"dataset": name, "level": sel.level, "t": sel.t, "region": sel.region.to_string()},
+        "stats": s.stats,
+        "percentiles": s.percentiles,
+    }))
+    .into_response())
+}
+
+fn iso_options(p: &Params, sel: &Selection) -> ApiResult<IsoOptions> {
+    let value = p
+        .f64("value")?
+        .ok_or_else(|| p.bad("parameter value (the iso level) is required".into()))?;
+    let spacing = sel.spacing();
+    let s = spacing.to_array();
+    Ok(IsoOptions {
+        level: value,
+        spacing,
+        origin: std::array::from_fn(|a| sel.region.min[a] as f64 * s[a]),
+    })
+}
+
+/// `GET /api/datasets/{name}/isosurface?value=&format=glb|ply` (selection parameters).
+pub async fn isosurface(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let format = p.choice("format", &["glb", "ply"])?;
+    let sel = selection(&app, &p, &name, true)?;
+    let opts = iso_options(&p, &sel)?;
+    let vol = read_selection(&app, &p.what, &sel).await?;
+    let what = p.what.clone();
+    let (bytes, verts, tris, empty) = app
+        .compute
+        .run(&p.what, move || -> ApiResult<_> {
+            let iso =
+                any::isosurface(&vol, &opts).map_err(|e| ServerError::from_process(&what, e))?;
+            let enc = if format == "glb" {
+                voltile_formats::mesh::encode_glb(&iso.mesh)
+            } else {
+                voltile_formats::mesh::encode_ply(&iso.mesh)
+            }
+            .map_err(|e| ServerError::Internal(format!("{what}: encoding the mesh: {e}")))?;
+            Ok((
+                enc,
+                iso.mesh.vertex_count(),
+                iso.mesh.triangle_count(),
+                iso.empty_reason.map(|r| format!("{r:?}")),
+            ))
+        })
+        .await??;
+    let ctype = if format == "glb" {
+        "model/gltf-binary"
+    } else {
+        "application/octet-stream"
+    };
+    let mut resp = ([(header::CONTENT_TYPE, ctype)], bytes).into_response();
+    selection_headers(&mut resp, &sel);
+    let h = resp.headers_mut();
+    h.insert("x-voltile-vertices", header_str(&verts.to_string()));
+    h.insert("x-voltile-triangles", header_str(&tris.to_string()));
+    if let Some(r) = empty {
+        h.insert("x-voltile-empty", header_str(&r));
+    }
+    Ok(resp)
+}
+
+/// `GET /api/datasets/{name}/isopoints?value=&format=ply|json` (selection parameters).
+pub async fn isopoints(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let format = p.choice("format", &["ply", "json"])?;
+    let sel = selection(&app, &p, &name, true)?;
+    let opts = iso_options(&p, &sel)?;
+    let vol = read_selection(&app, &p.what, &sel).await?;
+    let what = p.what.clone();
+    let pts = app
+        .compute
+        .run(&p.what, move || any::isopoints(&vol, &opts))
+        .await?
+        .map_err(|e| ServerError::from_process(&what, e))?;
+    if format == "json" {
+        return Ok(Json(json!({
+            "count": pts.points.positions.len(),
+            "positions": pts.points.positions,
+            "empty": pts.empty_reason.map(|r| format!("{r:?}")),
+        }))
+        .into_response());
+    }
+    let bytes = voltile_formats::mesh::encode_points_ply(&pts.points)
+        .map_err(|e| ServerError::Internal(format!("{}: encoding points: {e}", p.what)))?;
+    let mut resp = ([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response();
+    selection_headers(&mut resp, &sel);
+    Ok(resp)
+}
+
+/// Checks that a dataset exists (for handlers that only need its info).
+pub fn require_dataset(app: &AppState, what: &str, name: &str) -> ApiResult<()> {
+    open_dataset(app, what, name).map(|_| ())
+}

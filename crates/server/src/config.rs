@@ -1,0 +1,99 @@
+//! Server configuration: where to listen, which store to serve, the limits every request is held
+//! to, the access token and demo data.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+/// Limits on what one request may ask for. Every limit is answered with a clear 4xx
+/// (413 too large, 422 unprocessable, 429 busy) naming the limit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limits {
+    /// Most voxels one region read, histogram, statistics or isosurface may load.
+    pub max_region_voxels: u64,
+    /// Most pixels of one rendered view or picture.
+    pub max_image_pixels: u64,
+    /// Renders running at once over all scenes and clients.
+    pub max_concurrent_renders: usize,
+    /// Other CPU-heavy requests (region reads, histograms, isosurfaces, jobs) running at once.
+    pub max_concurrent_compute: usize,
+    /// How long a heavy request may wait for a free slot before it is answered 429.
+    pub queue_timeout_ms: u64,
+    /// Largest request body (transfer functions, events, job descriptions).
+    pub max_upload_bytes: usize,
+    /// Most scenes held at once.
+    pub max_scenes: usize,
+    /// Most clients attached to one scene.
+    pub max_clients_per_scene: usize,
+    /// Derived-dataset jobs queued or running at once.
+    pub max_jobs: usize,
+    /// Voxels the context volume of a scene view may hold when its level is `auto`.
+    pub context_voxels: u64,
+    /// Voxels the lens of a scene view may hold when its level is `auto`.
+    pub lens_voxels: u64,
+    /// A client that does not take a message within this time is disconnected.
+    pub send_timeout_ms: u64,
+    /// Idle time after the last change before the final refinement is rendered.
+    pub refine_after_ms: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_region_voxels: 1 << 27,
+            max_image_pixels: 4096 * 4096,
+            max_concurrent_renders: 2,
+            max_concurrent_compute: 2,
+            queue_timeout_ms: 10_000,
+            max_upload_bytes: 4 << 20,
+            max_scenes: 256,
+            max_clients_per_scene: 64,
+            max_jobs: 16,
+            context_voxels: 128 * 128 * 128,
+            lens_voxels: 256 * 256 * 256,
+            send_timeout_ms: 10_000,
+            refine_after_ms: 150,
+        }
+    }
+}
+
+/// Demo datasets generated on first start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Demo {
+    /// Never.
+    Off,
+    /// When the store holds no dataset.
+    IfEmpty,
+    /// Always (missing demo datasets are generated; existing ones kept).
+    On,
+}
+
+/// Everything [`crate::serve`] needs.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    pub bind: SocketAddr,
+    pub store_root: PathBuf,
+    pub limits: Limits,
+    /// Access token required on every request (header `Authorization: Bearer <token>` or query
+    /// `?token=`). When binding to a non-loopback address without one, a token is generated.
+    pub token: Option<String>,
+    pub demo: Demo,
+    /// Edge of the largest demo dataset (the blobs cube); the others are smaller.
+    pub demo_size: u64,
+    /// Static files served at `/` (the web viewer), when the folder exists.
+    pub web_root: Option<PathBuf>,
+}
+
+impl ServerConfig {
+    /// Loopback on `bind`, default limits, no token, demo data if the store is empty, `web/`.
+    pub fn new(bind: SocketAddr, store_root: impl Into<PathBuf>) -> ServerConfig {
+        ServerConfig {
+            bind,
+            store_root: store_root.into(),
+            limits: Limits::default(),
+            token: None,
+            demo: Demo::IfEmpty,
+            demo_size: 512,
+            web_root: Some(PathBuf::from("web")),
+        }
+    }
+}

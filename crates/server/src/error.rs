@@ -1,0 +1,96 @@
+//! The server's one error type. Every variant maps to an HTTP status and a JSON body
+//! `{"error": "..."}` that names the request and what was wrong.
+
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use thiserror::Error;
+
+/// Errors answered to a client (4xx) or reported by [`crate::serve`].
+#[derive(Debug, Error)]
+pub enum ServerError {
+    /// Malformed request: bad query, bad JSON, bad parameter (400).
+    #[error("{0}")]
+    BadRequest(String),
+    /// Missing or wrong access token (401).
+    #[error("{0}")]
+    Unauthorized(String),
+    /// Unknown dataset, scene, job or transfer function (404).
+    #[error("{0}")]
+    NotFound(String),
+    /// The target already exists (409).
+    #[error("{0}")]
+    Conflict(String),
+    /// The request asks for more than a configured limit (413).
+    #[error("{0}")]
+    TooLarge(String),
+    /// Well-formed but impossible: region outside the volume, level that does not exist (422).
+    #[error("{0}")]
+    Unprocessable(String),
+    /// All slots busy for longer than the queue timeout (429).
+    #[error("{0}")]
+    Busy(String),
+    /// Something failed on the server's side (500).
+    #[error("{0}")]
+    Internal(String),
+    /// Could not bind or serve.
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        source: std::io::Error,
+    },
+}
+
+impl ServerError {
+    pub fn status(&self) -> StatusCode {
+        match self {
+            ServerError::BadRequest(_) => StatusCode::BAD_REQUEST,
+            ServerError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
+            ServerError::NotFound(_) => StatusCode::NOT_FOUND,
+            ServerError::Conflict(_) => StatusCode::CONFLICT,
+            ServerError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            ServerError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ServerError::Busy(_) => StatusCode::TOO_MANY_REQUESTS,
+            ServerError::Internal(_) | ServerError::Io { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    /// Maps a store error for a request described by `what` (e.g. `GET /api/datasets/x`).
+    pub fn from_store(what: &str, e: voltile_store::StoreError) -> ServerError {
+        use voltile_store::StoreError as S;
+        let msg = format!("{what}: {e}");
+        match e {
+            S::NotFound { .. } => ServerError::NotFound(msg),
+            S::BadName { .. } | S::Options(_) => ServerError::BadRequest(msg),
+            S::Exists { .. } => ServerError::Conflict(msg),
+            S::Region { .. } => ServerError::Unprocessable(msg),
+            S::Import { source, .. } if matches!(*source, S::Exists { .. }) => {
+                ServerError::Conflict(msg)
+            }
+            _ => ServerError::Internal(msg),
+        }
+    }
+
+    /// Maps a processing-kernel error.
+    pub fn from_process(what: &str, e: voltile_process::ProcessError) -> ServerError {
+        use voltile_process::ProcessError as P;
+        let msg = format!("{what}: {e}");
+        match e {
+            P::TooLarge { .. } => ServerError::TooLarge(msg),
+            P::BadParameter(_) => ServerError::BadRequest(msg),
+            _ => ServerError::Unprocessable(msg),
+        }
+    }
+}
+
+impl IntoResponse for ServerError {
+    fn into_response(self) -> Response {
+        let status = self.status();
+        if status.is_server_error() {
+            tracing::warn!(error = %self, "request failed");
+        }
+        let body = serde_json::json!({ "error": self.to_string() });
+        (status, axum::Json(body)).into_response()
+    }
+}
+
+pub type ApiResult<T> = Result<T, ServerError>;

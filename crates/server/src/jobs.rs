@@ -1,0 +1,394 @@
+//! Derived datasets as jobs: `POST /api/jobs` (crop, resample or gradient magnitude of a
+//! dataset, stored under a new name) answers 202 with a job id at once; the work runs on the
+//! compute pool and `GET /api/jobs/{id}` reports its state and progress.
+
+use crate::error::{ApiResult, ServerError};
+use crate::params::open_dataset;
+use crate::state::{AppState, lock};
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::str::FromStr;
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use voltile_core::{AnyVolume, Dims, Region, Spacing};
+use voltile_formats::MemoryReader;
+use voltile_store::{ImportOptions, Progress, validate_name};
+
+/// Operation of a job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobOp {
+    /// Streams a region (all time steps unless `t` is given) into a new dataset.
+    Crop,
+    /// Resamples a region of one time step to `dims`.
+    Resample,
+    /// Gradient magnitude (f32) of a region of one time step.
+    Gradient,
+}
+
+/// Body of `POST /api/jobs`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobRequest {
+    pub op: JobOp,
+    pub source: String,
+    pub output: String,
+    #[serde(default)]
+    pub level: usize,
+    #[serde(default)]
+    pub t: Option<u64>,
+    /// `x0,y0,z0:x1,y1,z1` in voxels of `level`; default the whole level.
+    #[serde(default)]
+    pub region: Option<String>,
+    /// Target dims of a resample, `[x, y, z]`.
+    #[serde(default)]
+    pub dims: Option<[u64; 3]>,
+    #[serde(default)]
+    pub overwrite: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    Queued,
+    Running,
+    Done,
+    Failed,
+}
+
+#[derive(Debug, Default)]
+struct Counter {
+    total: AtomicU64,
+    done: AtomicU64,
+}
+
+impl Progress for Counter {
+    fn start(&self, total_bytes: u64, _what: &str) {
+        self.total.store(total_bytes, Ordering::Relaxed);
+        self.done.store(0, Ordering::Relaxed);
+    }
+    fn advance(&self, bytes: u64) {
+        self.done.fetch_add(bytes, Ordering::Relaxed);
+    }
+    fn finish(&self) {
+        let t = self.total.load(Ordering::Relaxed);
+        self.done.store(t, Ordering::Relaxed);
+    }
+}
+
+#[derive(Debug)]
+struct Job {
+    request: JobRequest,
+    state: JobState,
+    error: Option<String>,
+    counter: Arc<Counter>,
+    started: std::time::Instant,
+    seconds: Option<f64>,
+}
+
+/// The job table: bounded number of active jobs, finished ones kept (the newest 256).
+#[derive(Debug)]
+pub struct Jobs {
+    max_active: usize,
+    table: Mutex<BTreeMap<u64, Job>>,
+}
+
+impl Jobs {
+    pub fn new(max_active: usize) -> Jobs {
+        Jobs {
+            max_active: max_active.max(1),
+            table: Mutex::new(BTreeMap::new()),
+        }
+    }
+
+    pub fn active(&self) -> usize {
+        lock(&self.table)
+            .values()
+            .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
+            .count()
+    }
+
+    fn set(&self, id: u64, state: JobState, error: Option<String>) {
+        if let Some(j) = lock(&self.table).get_mut(&id) {
+            j.state = state;
+            j.error = error;
+            if matches!(state, JobState::Done | JobState::Failed) {
+                j.seconds = Some(j.started.elapsed().as_secs_f64());
+            }
+        }
+    }
+
+    fn view(id: u64, j: &Job) -> serde_json::Value {
+        let total = j.counter.total.load(Ordering::Relaxed);
+        let done = j.counter.done.load(Ordering::Relaxed);
+        let progress = match j.state {
+            JobState::Done => 1.0,
+            _ if total > 0 => (done as f64 / total as f64).min(1.0),
+            _ => 0.0,
+        };
+        json!({
+            "id": id,
+            "url": format!("/api/jobs/{id}"),
+            "op": j.request.op,
+            "source": j.request.source,
+            "output": j.request.output,
+            "state": j.state,
+            "progress": progress,
+            "error": j.error,
+            "seconds": j.seconds,
+        })
+    }
+}
+
+/// Reads and parses a JSON body with the upload limit; errors name the request.
+pub async fn read_json<T: serde::de::DeserializeOwned>(
+    body: Body,
+    limit: usize,
+    what: &str,
+) -> ApiResult<T> {
+    let bytes = axum::body::to_bytes(body, limit).await.map_err(|e| {
+        if std::error::Error::source(&e)
+            .is_some_and(|s| s.to_string().contains("length limit"))
+            || e.to_string().contains("length limit")
+        {
+            ServerError::TooLarge(format!(
+                "{what}: the request body is larger than the limit of {limit} bytes (max_upload_bytes)"
+            ))
+        } else {
+            ServerError::BadRequest(format!("{what}: could not read the request body: {e}"))
+        }
+    })?;
+    serde_json::from_slice(&bytes)
+        .map_err(|e| ServerError::BadRequest(format!("{what}: malformed JSON body: {e}")))
+}
+
+/// `POST /api/jobs`
+pub async fn create_job(State(app): State<AppState>, body: Body) -> ApiResult<Response> {
+    let what = "POST /api/jobs";
+    let req: JobRequest = read_json(body, app.limits.max_upload_bytes, what).await?;
+    let src = open_dataset(&app, what, &req.source)?;
+    validate_name(&req.output)
+        .map_err(|e| ServerError::BadRequest(format!("{what}: output: {e}")))?;
+    if !req.overwrite && app.store.info(&req.output).is_ok() {
+        return Err(ServerError::Conflict(format!(
+            "{what}: a dataset named {:?} already exists (set \"overwrite\": true to replace it)",
+            req.output
+        )));
+    }
+    if req.output == req.source {
+        return Err(ServerError::BadRequest(format!(
+            "{what}: output must differ from source"
+        )));
+    }
+    let info = src.info().clone();
+    let Some(li) = info.level(req.level).cloned() else {
+        return Err(ServerError::Unprocessable(format!(
+            "{what}: level {} does not exist (dataset {:?} has {} levels)",
+            req.level,
+            req.source,
+            info.levels.len()
+        )));
+    };
+    let region = match &req.region {
+        None => li.dims.full_region(),
+        Some(s) => Region::from_str(s).map_err(|e| {
+            ServerError::BadRequest(format!(
+                "{what}: region {s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
+            ))
+        })?,
+    };
+    let d = li.dims.to_array();
+    if region.is_empty() || (0..3).any(|a| region.max[a] > d[a]) {
+        return Err(ServerError::Unprocessable(format!(
+            "{what}: region {region} is outside {:?} at level {}, which is {}",
+            req.source, req.level, li.dims
+        )));
+    }
+    if let Some(t) = req.t
+        && t >= info.time_steps
+    {
+        return Err(ServerError::Unprocessable(format!(
+            "{what}: time step {t} does not exist ({:?} has {})",
+            req.source, info.time_steps
+        )));
+    }
+    let limit = app.limits.max_region_voxels;
+    match req.op {
+        JobOp::Crop => {}
+        JobOp::Resample | JobOp::Gradient => {
+            if region.voxels() > limit {
+                return Err(ServerError::TooLarge(format!(
+                    "{what}: region {region} has {} voxels, more than max_region_voxels {limit}",
+                    region.voxels()
+                )));
+            }
+        }
+    }
+    let to = if req.op == JobOp::Resample {
+        let Some(dims) = req.dims else {
+            return Err(ServerError::BadRequest(format!(
+                "{what}: resample needs \"dims\": [x, y, z]"
+            )));
+        };
+        let to = Dims::from_array(dims);
+        if to.is_empty() || to.checked_voxels().is_none_or(|v| v > limit) {
+            return Err(ServerError::TooLarge(format!(
+                "{what}: resample dims {to} must be non-empty with at most max_region_voxels {limit} voxels"
+            )));
+        }
+        Some(to)
+    } else {
+        None
+    };
+    let id = app.next_id();
+    let counter = Arc::new(Counter::default());
+    {
+        let mut t = lock(&app.jobs.table);
+        let active = t
+            .values()
+            .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
+            .count();
+        if active >= app.jobs.max_active {
+            return Err(ServerError::Busy(format!(
+                "{what}: {active} jobs are already queued or running (max_jobs {}); try again later",
+                app.jobs.max_active
+            )));
+        }
+        t.insert(
+            id,
+            Job {
+                request: req.clone(),
+                state: JobState::Queued,
+                error: None,
+                counter: counter.clone(),
+                started: std::time::Instant::now(),
+                seconds: None,
+            },
+        );
+        while t.len() > 256 {
+            let Some((&old, _)) = t
+                .iter()
+                .find(|(_, j)| matches!(j.state, JobState::Done | JobState::Failed))
+            else {
+                break;
+            };
+            t.remove(&old);
+        }
+    }
+    let a = app.clone();
+    tokio::spawn(async move {
+        let a2 = a.clone();
+        let r = a
+            .compute
+            .run("job", move || {
+                a2.jobs.set(id, JobState::Running, None);
+                run_job(&a2, &req, src, region, li.spacing, to, &*counter)
+            })
+            .await;
+        match r {
+            Ok(Ok(())) => a.jobs.set(id, JobState::Done, None),
+            Ok(Err(e)) | Err(e) => {
+                tracing::warn!(job = id, error = %e, "job failed");
+                a.jobs.set(id, JobState::Failed, Some(e.to_string()));
+            }
+        }
+    });
+    let view = Jobs::view(
+        id,
+        lock(&app.jobs.table)
+            .get(&id)
+            .ok_or_else(|| ServerError::Internal("job vanished".into()))?,
+    );
+    Ok((StatusCode::ACCEPTED, Json(view)).into_response())
+}
+
+fn run_job(
+    app: &AppState,
+    req: &JobRequest,
+    src: voltile_store::Dataset,
+    region: Region,
+    spacing: Spacing,
+    to: Option<Dims>,
+    counter: &Counter,
+) -> Result<(), ServerError> {
+    let what = format!("job {:?} → {:?}", req.source, req.output);
+    let opts = ImportOptions {
+        overwrite: req.overwrite,
+        source: Some(format!(
+            "{:?} of {:?} level {} region {region}",
+            req.op, req.source, req.level
+        )),
+        ..ImportOptions::default()
+    };
+    let store_err = |e| ServerError::from_store(&what, e);
+    let mut reader: Box<dyn voltile_formats::VolumeReader> = match req.op {
+        JobOp::Crop => {
+            let times = match req.t {
+                Some(t) => t..t + 1,
+                None => 0..src.info().time_steps,
+            };
+            src.region_reader(req.level, times, region)
+                .map_err(store_err)?
+        }
+        JobOp::Resample => {
+            let vol = src
+                .read_region(req.level, req.t.unwrap_or(0), &region)
+                .map_err(store_err)?;
+            let to = to.unwrap_or(region.dims());
+            let limit = app.limits.max_region_voxels.saturating_mul(8);
+            let out = voltile_process::any::resample(&vol, to, limit)
+                .map_err(|e| ServerError::from_process(&what, e))?;
+            let from = region.dims().to_array();
+            let t = to.to_array();
+            let s = spacing.to_array();
+            let sp =
+                Spacing::from_array(std::array::from_fn(|a| s[a] * from[a] as f64 / t[a] as f64));
+            Box::new(MemoryReader::new(out, sp, what.clone()))
+        }
+        JobOp::Gradient => {
+            let vol = src
+                .read_region(req.level, req.t.unwrap_or(0), &region)
+                .map_err(store_err)?;
+            let limit = app.limits.max_region_voxels.saturating_mul(4);
+            let g = voltile_process::any::gradient_magnitude(&vol, spacing, limit)
+                .map_err(|e| ServerError::from_process(&what, e))?;
+            Box::new(MemoryReader::new(AnyVolume::from(g), spacing, what.clone()))
+        }
+    };
+    app.store
+        .import(&req.output, reader.as_mut(), &opts, counter)
+        .map_err(store_err)?;
+    app.volumes.forget(&req.output);
+    tracing::info!(output = %req.output, "job done");
+    Ok(())
+}
+
+/// `GET /api/jobs`
+pub async fn list_jobs(State(app): State<AppState>) -> Json<serde_json::Value> {
+    let t = lock(&app.jobs.table);
+    Json(json!(
+        t.iter()
+            .map(|(id, j)| Jobs::view(*id, j))
+            .collect::<Vec<_>>()
+    ))
+}
+
+/// `GET /api/jobs/{id}`
+pub async fn get_job(State(app): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    let what = format!("GET /api/jobs/{id}");
+    let n: u64 = id
+        .parse()
+        .map_err(|_| ServerError::BadRequest(format!("{what}: job id {id:?} is not a number")))?;
+    let t = lock(&app.jobs.table);
+    let j = t
+        .get(&n)
+        .ok_or_else(|| ServerError::NotFound(format!("{what}: no job {n}")))?;
+    Ok(Json(Jobs::view(n, j)).into_response())
+}

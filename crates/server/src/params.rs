@@ -1,0 +1,194 @@
+//! Query-string parsing with errors that name the request, the parameter and what was expected,
+//! and the region selection shared by every data endpoint.
+
+use crate::error::{ApiResult, ServerError};
+use crate::state::AppState;
+use axum::extract::Query;
+use axum::http::{Method, Uri};
+use std::collections::HashMap;
+use std::str::FromStr;
+use voltile_core::Region;
+use voltile_store::Dataset;
+
+/// The query parameters of one request.
+#[derive(Debug)]
+pub struct Params {
+    pub what: String,
+    map: HashMap<String, String>,
+}
+
+impl Params {
+    pub fn parse(method: &Method, uri: &Uri) -> ApiResult<Params> {
+        let what = format!("{method} {}", uri.path());
+        let map = match Query::<HashMap<String, String>>::try_from_uri(uri) {
+            Ok(Query(m)) => m,
+            Err(e) => {
+                return Err(ServerError::BadRequest(format!(
+                    "{what}: malformed query string: {e}"
+                )));
+            }
+        };
+        Ok(Params { what, map })
+    }
+
+    pub fn str(&self, name: &str) -> Option<&str> {
+        self.map
+            .get(name)
+            .map(|s| s.as_str())
+            .filter(|s| !s.is_empty())
+    }
+
+    pub fn get<T: FromStr>(&self, name: &str, expected: &str) -> ApiResult<Option<T>> {
+        match self.str(name) {
+            None => Ok(None),
+            Some(s) => s.trim().parse::<T>().map(Some).map_err(|_| {
+                ServerError::BadRequest(format!(
+                    "{}: parameter {name}={s:?} is not {expected}",
+                    self.what
+                ))
+            }),
+        }
+    }
+
+    /// A finite number.
+    pub fn f64(&self, name: &str) -> ApiResult<Option<f64>> {
+        let v: Option<f64> = self.get(name, "a number")?;
+        if let Some(x) = v
+            && !x.is_finite()
+        {
+            return Err(self.bad(format!("parameter {name}={x} must be finite")));
+        }
+        Ok(v)
+    }
+
+    /// A whole number within `range`.
+    pub fn usize_in(
+        &self,
+        name: &str,
+        default: usize,
+        range: std::ops::RangeInclusive<usize>,
+    ) -> ApiResult<usize> {
+        let v: usize = self.get(name, "a whole number")?.unwrap_or(default);
+        if !range.contains(&v) {
+            return Err(self.bad(format!(
+                "parameter {name}={v} is outside {}..={}",
+                range.start(),
+                range.end()
+            )));
+        }
+        Ok(v)
+    }
+
+    /// One of `choices` (the first is the default).
+    pub fn choice<'a>(&self, name: &str, choices: &[&'a str]) -> ApiResult<&'a str> {
+        match self.str(name) {
+            None => Ok(choices[0]),
+            Some(s) => choices
+                .iter()
+                .find(|c| c.eq_ignore_ascii_case(s))
+                .copied()
+                .ok_or_else(|| {
+                    self.bad(format!(
+                        "parameter {name}={s:?} is not one of {}",
+                        choices.join(", ")
+                    ))
+                }),
+        }
+    }
+
+    pub fn bad(&self, why: String) -> ServerError {
+        ServerError::BadRequest(format!("{}: {why}", self.what))
+    }
+}
+
+/// A resolved selection: which voxels of which dataset, checked against the level's extent and
+/// the region limit.
+#[derive(Debug, Clone)]
+pub struct Selection {
+    pub dataset: Dataset,
+    pub level: usize,
+    pub t: u64,
+    pub region: Region,
+}
+
+impl Selection {
+    pub fn spacing(&self) -> voltile_core::Spacing {
+        self.dataset
+            .info()
+            .level(self.level)
+            .map(|l| l.spacing)
+            .unwrap_or_default()
+    }
+}
+
+/// Opens a dataset by name (404 when unknown, 400 when the name is invalid).
+pub fn open_dataset(app: &AppState, what: &str, name: &str) -> ApiResult<Dataset> {
+    app.store
+        .dataset(name)
+        .map_err(|e| ServerError::from_store(what, e))
+}
+
+/// Resolves `level`, `t` and `region` (default: the whole level). With `auto_level` and no
+/// `level` parameter, the finest level whose selection fits the region limit is used.
+pub fn selection(app: &AppState, p: &Params, name: &str, auto_level: bool) -> ApiResult<Selection> {
+    let ds = open_dataset(app, &p.what, name)?;
+    let info = ds.info();
+    let nlevels = info.levels.len();
+    let t: u64 = p.get("t", "a whole number")?.unwrap_or(0);
+    if t >= info.time_steps {
+        return Err(ServerError::Unprocessable(format!(
+            "{}: time step t={t} does not exist (dataset {name:?} has {} time steps, 0..{})",
+            p.what, info.time_steps, info.time_steps
+        )));
+    }
+    let level_param: Option<usize> = p.get("level", "a whole number")?;
+    let region_param: Option<Region> = match p.str("region") {
+        None => None,
+        Some(s) => Some(Region::from_str(s).map_err(|e| {
+            p.bad(format!(
+                "parameter region={s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
+            ))
+        })?),
+    };
+    let limit = app.limits.max_region_voxels;
+    let level = match level_param {
+        Some(l) => {
+            if l >= nlevels {
+                return Err(ServerError::Unprocessable(format!(
+                    "{}: level {l} does not exist (dataset {name:?} has {nlevels} levels, 0..{})",
+                    p.what,
+                    nlevels.saturating_sub(1)
+                )));
+            }
+            l
+        }
+        None if auto_level && region_param.is_none() => (0..nlevels)
+            .find(|&l| info.levels[l].dims.voxels() <= limit)
+            .unwrap_or(nlevels.saturating_sub(1)),
+        None => 0,
+    };
+    let dims = info.levels[level].dims;
+    let region = region_param.unwrap_or_else(|| dims.full_region());
+    let d = dims.to_array();
+    if region.is_empty() || (0..3).any(|a| region.max[a] > d[a]) {
+        return Err(ServerError::Unprocessable(format!(
+            "{}: region {region} is outside dataset {name:?} at level {level}, which is {dims} \
+             (valid regions lie within 0,0,0:{},{},{})",
+            p.what, d[0], d[1], d[2]
+        )));
+    }
+    if region.voxels() > limit {
+        return Err(ServerError::TooLarge(format!(
+            "{}: region {region} has {} voxels, more than the limit of {limit} \
+             (max_region_voxels); ask for a smaller region or a coarser level",
+            p.what,
+            region.voxels()
+        )));
+    }
+    Ok(Selection {
+        dataset: ds,
+        level,
+        t,
+        region,
+    })
+}

@@ -1,0 +1,657 @@
+//! Scenes: one [`SceneState`] shared by any number of clients. Each event is applied once,
+//! under the scene's lock, and the new state is broadcast (tokio broadcast, bounded) to every
+//! attached client — the seed's master broadcasting interaction to its slaves.
+//!
+//! A client that declares a view size gets frames: a per-client render worker watches the
+//! latest request (a `watch` channel, so stale requests are coalesced, never queued), renders on
+//! the bounded render pool with the adaptive controller choosing the interactive quality (JPEG),
+//! and after `refine_after_ms` without a change renders the final refinement (PNG). At most one
+//! frame per view is rendered or waiting to be sent at any time. A client that does not read is
+//! disconnected after `send_timeout_ms`; one that lags behind the broadcast gets the latest state.
+
+use crate::error::{ApiResult, ServerError};
+use crate::jobs::read_json;
+use crate::render::render_frame;
+use crate::state::{AppState, lock};
+use axum::Json;
+use axum::body::Body;
+use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use serde_json::json;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::{broadcast, mpsc, watch};
+use voltile_protocol::{
+    ClientMessage, FrameFormat, FrameHeader, PROTOCOL_VERSION, SceneEvent, SceneState,
+    ServerMessage, encode_frame,
+};
+use voltile_render::{AdaptiveQuality, Quality};
+
+/// One broadcast change.
+#[derive(Debug)]
+pub struct Change {
+    pub rev: u64,
+    pub state: Arc<SceneState>,
+    /// The `state` server message, serialised once for all clients.
+    pub json: Utf8Bytes,
+}
+
+#[derive(Debug)]
+struct Current {
+    rev: u64,
+    state: Arc<SceneState>,
+}
+
+/// A scene and its attached clients.
+#[derive(Debug)]
+pub struct SceneHub {
+    pub id: String,
+    current: Mutex<Current>,
+    tx: broadcast::Sender<Arc<Change>>,
+    clients: AtomicUsize,
+    next_client: AtomicU64,
+}
+
+impl SceneHub {
+    fn new(id: String, state: SceneState) -> SceneHub {
+        let (tx, _) = broadcast::channel(256);
+        SceneHub {
+            id,
+            current: Mutex::new(Current {
+                rev: 0,
+                state: Arc::new(state),
+            }),
+            tx,
+            clients: AtomicUsize::new(0),
+            next_client: AtomicU64::new(1),
+        }
+    }
+
+    /// The current revision and state.
+    pub fn snapshot(&self) -> (u64, Arc<SceneState>) {
+        let c = lock(&self.current);
+        (c.rev, c.state.clone())
+    }
+
+    /// Applies one event (resolving a dataset switch through the store) and broadcasts the new
+    /// state. Returns the new revision.
+    pub fn apply(&self, app: &AppState, ev: &SceneEvent, from: Option<u64>) -> ApiResult<u64> {
+        let fresh = if let SceneEvent::SetDataset { dataset } = ev {
+            let info = app.store.info(dataset).map_err(|e| {
+                ServerError::from_store(&format!("event set-dataset on scene {}", self.id), e)
+            })?;
+            Some(SceneState::for_dataset(
+                &info.name,
+                info.dims,
+                info.spacing,
+                info.time_steps,
+                info.value_range,
+            ))
+        } else {
+            None
+        };
+        let mut c = lock(&self.current);
+        let mut next = (*c.state).clone();
+        match fresh {
+            Some(s) => next = s,
+            None => next
+                .apply(ev)
+                .map_err(|e| ServerError::Unprocessable(format!("scene {}: {e}", self.id)))?,
+        }
+        c.rev += 1;
+        c.state = Arc::new(next);
+        let msg = ServerMessage::State {
+            rev: c.rev,
+            from,
+            cause: ev.name().to_string(),
+            state: (*c.state).clone(),
+        };
+        let change = Arc::new(Change {
+            rev: c.rev,
+            state: c.state.clone(),
+            json: msg.to_json().into(),
+        });
+        // Sent under the lock so that every client sees revisions in order.
+        let _ = self.tx.send(change);
+        Ok(c.rev)
+    }
+}
+
+fn get_hub(app: &AppState, what: &str, id: &str) -> ApiResult<Arc<SceneHub>> {
+    lock(&app.scenes)
+        .get(id)
+        .cloned()
+        .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))
+}
+
+#[derive(serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct NewScene {
+    #[serde(default)]
+    dataset: Option<String>,
+    /// Events applied to the default state before the scene is published.
+    #[serde(default)]
+    events: Vec<SceneEvent>,
+}
+
+/// `POST /api/scenes {"dataset": "...", "events": [...]}`: a new scene (dataset defaults to the
+/// first in the store).
+pub async fn create_scene(State(app): State<AppState>, body: Body) -> ApiResult<Response> {
+    let what = "POST /api/scenes";
+    let bytes = axum::body::to_bytes(body, app.limits.max_upload_bytes)
+        .await
+        .map_err(|_| {
+            ServerError::TooLarge(format!(
+                "{what}: body larger than max_upload_bytes {}",
+                app.limits.max_upload_bytes
+            ))
+        })?;
+    let req: NewScene = if bytes.iter().all(|b| b.is_ascii_whitespace()) {
+        NewScene::default()
+    } else {
+        serde_json::from_slice(&bytes)
+            .map_err(|e| ServerError::BadRequest(format!("{what}: malformed JSON body: {e}")))?
+    };
+    let name = match req.dataset {
+        Some(n) => n,
+        None => app
+            .store
+            .list()
+            .map_err(|e| ServerError::from_store(what, e))?
+            .first()
+            .map(|i| i.name.clone())
+            .ok_or_else(|| {
+                ServerError::Unprocessable(format!(
+                    "{what}: the store holds no dataset yet (demo data may still be generating)"
+                ))
+            })?,
+    };
+    let info = app
+        .store
+        .info(&name)
+        .map_err(|e| ServerError::from_store(what, e))?;
+    let mut state = SceneState::for_dataset(
+        &info.name,
+        info.dims,
+        info.spacing,
+        info.time_steps,
+        info.value_range,
+    );
+    for (i, ev) in req.events.iter().enumerate() {
+        if matches!(ev, SceneEvent::SetDataset { .. }) {
+            return Err(ServerError::BadRequest(format!(
+                "{what}: events[{i}]: give the dataset as \"dataset\", not as an event"
+            )));
+        }
+        state
+            .apply(ev)
+            .map_err(|e| ServerError::Unprocessable(format!("{what}: events[{i}]: {e}")))?;
+    }
+    let id = format!("s{}", app.next_id());
+    {
+        let mut scenes = lock(&app.scenes);
+        if scenes.len() >= app.limits.max_scenes {
+            // Drop the oldest scene nobody is attached to.
+            let idle = scenes
+                .iter()
+                .filter(|(_, h)| h.clients.load(Ordering::Relaxed) == 0)
+                .map(|(k, _)| k.clone())
+                .min_by_key(|k| k.trim_start_matches('s').parse::<u64>().unwrap_or(0));
+            match idle {
+                Some(k) => {
+                    scenes.remove(&k);
+                }
+                None => {
+                    return Err(ServerError::Busy(format!(
+                        "{what}: {} scenes exist, all with clients attached (max_scenes)",
+                        scenes.len()
+                    )));
+                }
+            }
+        }
+        scenes.insert(
+            id.clone(),
+            Arc::new(SceneHub::new(id.clone(), state.clone())),
+        );
+    }
+    Ok((
+        StatusCode::CREATED,
+        Json(json!({"id": id, "rev": 0, "ws": format!("/ws/scene/{id}"), "state": state})),
+    )
+        .into_response())
+}
+
+/// `GET /api/scenes`
+pub async fn list_scenes(State(app): State<AppState>) -> Json<serde_json::Value> {
+    let scenes = lock(&app.scenes);
+    let mut v: Vec<_> = scenes
+        .values()
+        .map(|h| {
+            let (rev, st) = h.snapshot();
+            json!({"id": h.id, "rev": rev, "dataset": st.dataset, "clients": h.clients.load(Ordering::Relaxed)})
+        })
+        .collect();
+    v.sort_by(|a, b| a["id"].as_str().cmp(&b["id"].as_str()));
+    Json(json!(v))
+}
+
+/// `GET /api/scenes/{id}`
+pub async fn get_scene(State(app): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    let hub = get_hub(&app, &format!("GET /api/scenes/{id}"), &id)?;
+    let (rev, st) = hub.snapshot();
+    Ok(Json(
+        json!({"id": id, "rev": rev, "clients": hub.clients.load(Ordering::Relaxed), "state": *st}),
+    )
+    .into_response())
+}
+
+/// `DELETE /api/scenes/{id}`
+pub async fn delete_scene(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let what = format!("DELETE /api/scenes/{id}");
+    lock(&app.scenes)
+        .remove(&id)
+        .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))?;
+    Ok(Json(json!({"removed": id})).into_response())
+}
+
+/// `POST /api/scenes/{id}/events`: one event or an array of events, applied in order (stops at
+/// the first invalid one).
+pub async fn post_events(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    body: Body,
+) -> ApiResult<Response> {
+    let what = format!("POST /api/scenes/{id}/events");
+    let hub = get_hub(&app, &what, &id)?;
+    let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what).await?;
+    let list = match v {
+        serde_json::Value::Array(a) => a,
+        other => vec![other],
+    };
+    let mut rev = hub.snapshot().0;
+    for (i, e) in list.into_iter().enumerate() {
+        let ev: SceneEvent = serde_json::from_value(e)
+            .map_err(|e| ServerError::BadRequest(format!("{what}: event {i}: {e}")))?;
+        rev = hub
+            .apply(&app, &ev, None)
+            .map_err(|e| ServerError::Unprocessable(format!("{what}: event {i}: {e}")))?;
+    }
+    Ok(Json(json!({"rev": rev})).into_response())
+}
+
+/// `GET /ws/scene/{id}`: attach to a scene.
+pub async fn ws_scene(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    ws: WebSocketUpgrade,
+) -> ApiResult<Response> {
+    let what = format!("GET /ws/scene/{id}");
+    let hub = get_hub(&app, &what, &id)?;
+    let max = app.limits.max_clients_per_scene;
+    if hub.clients.load(Ordering::Relaxed) >= max {
+        return Err(ServerError::Busy(format!(
+            "{what}: the scene already has {max} clients (max_clients_per_scene)"
+        )));
+    }
+    let limit = app.limits.max_upload_bytes;
+    Ok(ws
+        .max_message_size(limit)
+        .max_frame_size(limit)
+        .on_upgrade(move |socket| client(app, hub, socket)))
+}
+
+/// A request for a frame: the state to show and the view size.
+#[derive(Debug, Clone)]
+struct FrameRequest {
+    rev: u64,
+    state: Arc<SceneState>,
+    width: u32,
+    height: u32,
+}
+
+/// What the render worker hands to the socket task.
+enum Outgoing {
+    Binary(Vec<u8>),
+    Text(String),
+}
+
+struct Detach<'a>(&'a SceneHub);
+impl Drop for Detach<'_> {
+    fn drop(&mut self) {
+        self.0.clients.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+async fn send_timed(socket: &mut WebSocket, msg: Message, timeout: Duration) -> bool {
+    matches!(
+        tokio::time::timeout(timeout, socket.send(msg)).await,
+        Ok(Ok(()))
+    )
+}
+
+async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
+    hub.clients.fetch_add(1, Ordering::Relaxed);
+    let _detach = Detach(&hub);
+    let client_id = hub.next_client.fetch_add(1, Ordering::Relaxed);
+    let timeout = Duration::from_millis(app.limits.send_timeout_ms);
+    let mut rx = hub.tx.subscribe();
+    let (rev, state) = hub.snapshot();
+    let welcome = ServerMessage::Welcome {
+        protocol: PROTOCOL_VERSION,
+        scene: hub.id.clone(),
+        client: client_id,
+        rev,
+        state: (*state).clone(),
+    };
+    if !send_timed(
+        &mut socket,
+        Message::Text(welcome.to_json().into()),
+        timeout,
+    )
+    .await
+    {
+        return;
+    }
+    tracing::debug!(scene = %hub.id, client = client_id, "client attached");
+    let (req_tx, req_rx) = watch::channel::<Option<FrameRequest>>(None);
+    let (out_tx, mut out_rx) = mpsc::channel::<Outgoing>(1);
+    let worker = tokio::spawn(render_worker(app.clone(), req_rx, out_tx));
+    let mut view: Option<(u32, u32)> = None;
+    let mut latest = (rev, state);
+    let error = |m: String| Message::Text(ServerMessage::Error { message: m }.to_json().into());
+    loop {
+        let out: Option<Message> = tokio::select! {
+            m = socket.recv() => match m {
+                None | Some(Err(_)) => break,
+                Some(Ok(Message::Close(_))) => break,
+                Some(Ok(Message::Text(t))) => match ClientMessage::from_json(t.as_str()) {
+                    Err(e) => Some(error(e.to_string())),
+                    Ok(ClientMessage::Ping { id }) => Some(Message::Text(ServerMessage::Pong { id }.to_json().into())),
+                    Ok(ClientMessage::View { width, height }) => {
+                        if width == 0 || height == 0 {
+                            view = None;
+                            let _ = req_tx.send(None);
+                            None
+                        } else if (width as u64) * (height as u64) > app.limits.max_image_pixels
+                            || width > voltile_render::MAX_IMAGE_SIDE
+                            || height > voltile_render::MAX_IMAGE_SIDE
+                        {
+                            Some(error(format!(
+                                "view {width}×{height} refused: more than max_image_pixels {} (or a side over {})",
+                                app.limits.max_image_pixels, voltile_render::MAX_IMAGE_SIDE
+                            )))
+                        } else {
+                            view = Some((width, height));
+                            let _ = req_tx.send(Some(FrameRequest { rev: latest.0, state: latest.1.clone(), width, height }));
+                            None
+                        }
+                    }
+                    Ok(ClientMessage::Event(ev)) => match hub.apply(&app, &ev, Some(client_id)) {
+                        Ok(_) => None,
+                        Err(e) => Some(error(e.to_string())),
+                    },
+                },
+                Some(Ok(Message::Binary(_))) => Some(error("binary messages from clients are not understood; send JSON text".into())),
+                Some(Ok(_)) => None,
+            },
+            c = rx.recv() => match c {
+                Ok(change) => {
+                    latest = (change.rev, change.state.clone());
+                    if let Some((width, height)) = view {
+                        let _ = req_tx.send(Some(FrameRequest { rev: change.rev, state: change.state.clone(), width, height }));
+                    }
+                    Some(Message::Text(change.json.clone()))
+                }
+                Err(broadcast::error::RecvError::Lagged(_)) => {
+                    // Too slow for every change: send the newest state only.
+                    let (rev, st) = hub.snapshot();
+                    latest = (rev, st.clone());
+                    if let Some((width, height)) = view {
+                        let _ = req_tx.send(Some(FrameRequest { rev, state: st.clone(), width, height }));
+                    }
+                    let m = ServerMessage::State { rev, from: None, cause: "catch-up".into(), state: (*st).clone() };
+                    Some(Message::Text(m.to_json().into()))
+                }
+                Err(broadcast::error::RecvError::Closed) => break,
+            },
+            o = out_rx.recv() => match o {
+                Some(Outgoing::Binary(b)) => Some(Message::Binary(b.into())),
+                Some(Outgoing::Text(t)) => Some(Message::Text(t.into())),
+                None => None,
+            },
+        };
+        if let Some(m) = out
+            && !send_timed(&mut socket, m, timeout).await
+        {
+            tracing::debug!(scene = %hub.id, client = client_id, "client too slow or gone; disconnecting");
+            break;
+        }
+    }
+    drop(req_tx);
+    worker.abort();
+    tracing::debug!(scene = %hub.id, client = client_id, "client detached");
+}
+
+/// Renders frames for one client: interactive frames (adaptive quality, JPEG) for each new
+/// request, the final refinement (PNG) once requests stop for `refine_after_ms`.
+async fn render_worker(
+    app: AppState,
+    mut rx: watch::Receiver<Option<FrameRequest>>,
+    out: mpsc::Sender<Outgoing>,
+) {
+    let refine_after = Duration::from_millis(app.limits.refine_after_ms);
+    let mut adaptive: Option<AdaptiveQuality> = None;
+    let mut seq = 0u64;
+    let mut pending: Option<FrameRequest> = None;
+    let mut last_hist_lens = None;
+    loop {
+        let req = match pending.take() {
+            Some(r) => r,
+            None => {
+                if rx.changed().await.is_err() {
+                    return;
+                }
+                match rx.borrow_and_update().clone() {
+                    Some(r) => r,
+                    None => continue,
+                }
+            }
+        };
+        let q = req.state.quality;
+        let max = Quality {
+            image_scale: q.image_scale,
+            samples_per_voxel: q.samples_per_voxel,
+        };
+        let a = adaptive.get_or_insert_with(|| AdaptiveQuality::new(q.target_ms / 1e3, max));
+        a.target_seconds = q.target_ms / 1e3;
+        a.max = max;
+        let interactive = if q.adaptive { a.choose() } else { max };
+        // Interactive frame.
+        let Ok(permit) = out.reserve().await else {
+            return;
+        };
+        let app2 = app.clone();
+        let r2 = req.clone();
+        let res = app
+            .render
+            .run("render", move || {
+                render_frame(
+                    &app2,
+                    &r2.state,
+                    r2.width,
+                    r2.height,
+                    interactive,
+                    FrameFormat::Jpeg,
+                )
+            })
+            .await
+            .and_then(|r| r);
+        let rendered = match res {
+            Ok(r) => r,
+            Err(e) => {
+                permit.send(Outgoing::Text(
+                    ServerMessage::Error {
+                        message: format!("frame for rev {}: {e}", req.rev),
+                    }
+                    .to_json(),
+                ));
+                continue;
+            }
+        };
+        if let Some(a) = adaptive.as_mut() {
+            a.record(interactive, rendered.render_seconds);
+        }
+        let mut timings = rendered.timings;
+        // The lens histogram for the transfer-function editor, when asked for.
+        let mut hist_msg = None;
+        if req.state.histogram_follows_lens
+            && let Some(r) = req.state.lens
+            && last_hist_lens != Some((req.state.dataset.clone(), r))
+        {
+            let app3 = app.clone();
+            let st = req.state.clone();
+            let rev = req.rev;
+            let t0 = std::time::Instant::now();
+            if let Ok(Ok(m)) = app
+                .compute
+                .run("lens histogram", move || lens_histogram(&app3, &st, r, rev))
+                .await
+            {
+                hist_msg = Some(m);
+                last_hist_lens = Some((req.state.dataset.clone(), r));
+            }
+            timings.histogram_ms = t0.elapsed().as_secs_f64() * 1e3;
+        }
+        seq += 1;
+        let header = FrameHeader {
+            protocol: PROTOCOL_VERSION,
+            seq,
+            rev: req.rev,
+            width: req.width,
+            height: req.height,
+            format: rendered.format,
+            refined: false,
+            image_scale: interactive.image_scale,
+            samples_per_voxel: interactive.samples_per_voxel,
+            context_level: rendered.context_level,
+            lens_level: rendered.lens_level,
+            timings,
+        };
+        permit.send(Outgoing::Binary(encode_frame(&header, &rendered.image)));
+        if let Some(m) = hist_msg {
+            let Ok(p) = out.reserve().await else { return };
+            p.send(Outgoing::Text(m));
+        }
+        // Wait for quiet, then refine.
+        match tokio::time::timeout(refine_after, rx.changed()).await {
+            Ok(Ok(())) => {
+                pending = rx.borrow_and_update().clone();
+                continue;
+            }
+            Ok(Err(_)) => return,
+            Err(_) => {}
+        }
+        let Ok(permit) = out.reserve().await else {
+            return;
+        };
+        if rx.has_changed().unwrap_or(true) {
+            continue; // stale before it started
+        }
+        let app2 = app.clone();
+        let r2 = req.clone();
+        let reuse = (interactive == max).then_some(rendered.pixels);
+        let res = app
+            .render
+            .run("refine", move || match reuse.flatten() {
+                Some(frame) => {
+                    let t0 = std::time::Instant::now();
+                    let image = crate::render::encode(&frame, FrameFormat::Png)?;
+                    Ok((image, None, t0.elapsed().as_secs_f64() * 1e3))
+                }
+                None => render_frame(&app2, &r2.state, r2.width, r2.height, max, FrameFormat::Png)
+                    .map(|r| (r.image, Some(r.timings), r.timings.encode_ms)),
+            })
+            .await
+            .and_then(|r| r);
+        if rx.has_changed().unwrap_or(true) {
+            continue; // stale: drop it, the next request is waiting
+        }
+        match res {
+            Ok((image, t, encode_ms)) => {
+                seq += 1;
+                let mut timings = t.unwrap_or_default();
+                timings.encode_ms = encode_ms;
+                let header = FrameHeader {
+                    protocol: PROTOCOL_VERSION,
+                    seq,
+                    rev: req.rev,
+                    width: req.width,
+                    height: req.height,
+                    format: FrameFormat::Png,
+                    refined: true,
+                    image_scale: max.image_scale,
+                    samples_per_voxel: max.samples_per_voxel,
+                    context_level: rendered.context_level,
+                    lens_level: rendered.lens_level,
+                    timings,
+                };
+                permit.send(Outgoing::Binary(encode_frame(&header, &image)));
+            }
+            Err(e) => permit.send(Outgoing::Text(
+                ServerMessage::Error {
+                    message: format!("refined frame for rev {}: {e}", req.rev),
+                }
+                .to_json(),
+            )),
+        }
+    }
+}
+
+/// The 2D histogram of the lens region at the finest level that fits the lens budget.
+fn lens_histogram(
+    app: &AppState,
+    state: &SceneState,
+    lens: voltile_core::Region,
+    rev: u64,
+) -> Result<String, ServerError> {
+    let ds = app
+        .store
+        .dataset(&state.dataset)
+        .map_err(|e| ServerError::from_store("lens histogram", e))?;
+    let info = ds.info();
+    let nlev = info.levels.len();
+    let level = (0..nlev)
+        .find(|&l| lens.at_coarser_level(l as u32).voxels() <= app.limits.lens_voxels)
+        .unwrap_or(nlev - 1);
+    let r = lens
+        .at_coarser_level(level as u32)
+        .intersect(&info.levels[level].dims.full_region());
+    let vol = ds
+        .read_region(level, state.t, &r)
+        .map_err(|e| ServerError::from_store("lens histogram", e))?;
+    let opts = voltile_process::Hist2dOptions {
+        value_bins: 256,
+        grad_bins: 128,
+        value_range: Some((state.tf.domain[0], state.tf.domain[1])),
+        grad_range: None,
+        spacing: info.levels[level].spacing,
+    };
+    let h = voltile_process::any::histogram_2d(&vol, &opts)
+        .map_err(|e| ServerError::from_process("lens histogram", e))?;
+    Ok(ServerMessage::LensHistogram {
+        rev,
+        region: lens,
+        value_range: [h.value_min, h.value_max],
+        grad_range: [h.grad_min, h.grad_max],
+        value_bins: h.value_bins,
+        grad_bins: h.grad_bins,
+        log_counts: h.log_counts(),
+    }
+    .to_json())
+}

@@ -1,0 +1,200 @@
+//! Shared server state: the store, the limits, the bounded worker pools, the scenes, the jobs
+//! and the cache of render volumes.
+
+use crate::config::{Limits, ServerConfig};
+use crate::error::{ApiResult, ServerError};
+use crate::jobs::Jobs;
+use crate::scene::SceneHub;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+use tokio::sync::Semaphore;
+use voltile_render::RenderVolume;
+use voltile_store::Store;
+
+/// A bounded pool for CPU-heavy work: at most `slots` closures run at once on tokio's blocking
+/// threads; a request that cannot get a slot within the queue timeout is answered 429. The slot
+/// is held by the closure itself, so work whose client went away still counts until it ends.
+#[derive(Debug, Clone)]
+pub struct Pool {
+    name: &'static str,
+    slots: usize,
+    sem: Arc<Semaphore>,
+    timeout: Duration,
+}
+
+impl Pool {
+    pub fn new(name: &'static str, slots: usize, timeout: Duration) -> Pool {
+        let slots = slots.max(1);
+        Pool {
+            name,
+            slots,
+            sem: Arc::new(Semaphore::new(slots)),
+            timeout,
+        }
+    }
+
+    /// Runs `f` on a blocking thread once a slot is free.
+    pub async fn run<R: Send + 'static>(
+        &self,
+        what: &str,
+        f: impl FnOnce() -> R + Send + 'static,
+    ) -> ApiResult<R> {
+        let permit =
+            match tokio::time::timeout(self.timeout, self.sem.clone().acquire_owned()).await {
+                Ok(Ok(p)) => p,
+                Ok(Err(_)) => return Err(ServerError::Internal(format!("{what}: pool closed"))),
+                Err(_) => {
+                    return Err(ServerError::Busy(format!(
+                        "{what}: all {} {} slots stayed busy for {} ms; try again later",
+                        self.slots,
+                        self.name,
+                        self.timeout.as_millis()
+                    )));
+                }
+            };
+        tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            f()
+        })
+        .await
+        .map_err(|e| ServerError::Internal(format!("{what}: worker failed: {e}")))
+    }
+
+    /// Slots currently free.
+    pub fn available(&self) -> usize {
+        self.sem.available_permits()
+    }
+}
+
+/// Key of a cached render volume: one level (and time step) of one import of a dataset, and the
+/// region read (None: the whole level).
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct VolumeKey {
+    pub dataset: String,
+    /// Distinguishes re-imports under the same name.
+    pub generation: String,
+    pub level: usize,
+    pub t: u64,
+    pub region: Option<voltile_core::Region>,
+}
+
+/// A small LRU of render volumes, bounded in bytes.
+#[derive(Debug)]
+pub struct VolumeCache {
+    budget_bytes: usize,
+    entries: Mutex<Vec<(VolumeKey, Arc<RenderVolume>)>>,
+}
+
+impl VolumeCache {
+    pub fn new(budget_bytes: usize) -> Self {
+        VolumeCache {
+            budget_bytes,
+            entries: Mutex::new(Vec::new()),
+        }
+    }
+
+    pub fn get(&self, key: &VolumeKey) -> Option<Arc<RenderVolume>> {
+        let mut e = lock(&self.entries);
+        let i = e.iter().position(|(k, _)| k == key)?;
+        let item = e.remove(i);
+        let v = item.1.clone();
+        e.push(item);
+        Some(v)
+    }
+
+    pub fn insert(&self, key: VolumeKey, v: Arc<RenderVolume>) {
+        let mut e = lock(&self.entries);
+        e.retain(|(k, _)| k != &key);
+        e.push((key, v));
+        let mut total: usize = e.iter().map(|(_, v)| v.bytes()).sum();
+        while total > self.budget_bytes && e.len() > 1 {
+            let (_, old) = e.remove(0);
+            total -= old.bytes();
+        }
+    }
+
+    /// Drops every entry of a dataset (after it was removed or replaced).
+    pub fn forget(&self, dataset: &str) {
+        lock(&self.entries).retain(|(k, _)| k.dataset != dataset);
+    }
+}
+
+/// Locks a mutex, recovering the data if a holder panicked (the data are simple state).
+pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Progress of demo-data generation, for `GET /api/status`.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct DemoStatus {
+    pub pending: Vec<String>,
+    pub done: Vec<String>,
+    pub failed: Vec<String>,
+}
+
+/// Everything the handlers share.
+#[derive(Debug)]
+pub struct Inner {
+    pub store: Store,
+    pub limits: Limits,
+    pub token: Option<String>,
+    pub compute: Pool,
+    pub render: Pool,
+    pub jobs: Jobs,
+    pub scenes: Mutex<HashMap<String, Arc<SceneHub>>>,
+    pub volumes: VolumeCache,
+    pub demo: Mutex<DemoStatus>,
+    next_id: AtomicU64,
+    started: std::time::Instant,
+}
+
+/// Cheap-to-clone handle on the shared state; build it with [`AppState::new`] and pass it to
+/// [`crate::router`].
+#[derive(Debug, Clone)]
+pub struct AppState(pub Arc<Inner>);
+
+impl std::ops::Deref for AppState {
+    type Target = Inner;
+    fn deref(&self) -> &Inner {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// Opens the store and sets up the pools. `token` is the effective access token (see
+    /// [`crate::Server::bind`], which generates one off loopback).
+    pub fn new(cfg: &ServerConfig) -> Result<AppState, ServerError> {
+        let store = Store::open(&cfg.store_root).map_err(|e| {
+            ServerError::Internal(format!(
+                "cannot open the store at {}: {e}",
+                cfg.store_root.display()
+            ))
+        })?;
+        let l = &cfg.limits;
+        let timeout = Duration::from_millis(l.queue_timeout_ms);
+        Ok(AppState(Arc::new(Inner {
+            store,
+            limits: l.clone(),
+            token: cfg.token.clone(),
+            compute: Pool::new("compute", l.max_concurrent_compute, timeout),
+            render: Pool::new("render", l.max_concurrent_renders, timeout),
+            jobs: Jobs::new(l.max_jobs),
+            scenes: Mutex::new(HashMap::new()),
+            volumes: VolumeCache::new(512 << 20),
+            demo: Mutex::new(DemoStatus::default()),
+            next_id: AtomicU64::new(1),
+            started: std::time::Instant::now(),
+        })))
+    }
+
+    /// A fresh id, unique within this process.
+    pub fn next_id(&self) -> u64 {
+        self.next_id.fetch_add(1, Ordering::Relaxed)
+    }
+
+    pub fn uptime_seconds(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+}

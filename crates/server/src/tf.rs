@@ -1,0 +1,134 @@
+//! Transfer functions over HTTP: the built-in presets and saved functions, stored as JSON files
+//! `<store root>/tf/<name>.json` (names validated like dataset names, written atomically).
+
+use crate::error::{ApiResult, ServerError};
+use crate::jobs::read_json;
+use crate::params::Params;
+use crate::state::AppState;
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path, State};
+use axum::http::{Method, Uri};
+use axum::response::{IntoResponse, Response};
+use serde_json::json;
+use std::path::PathBuf;
+use voltile_core::tf::{Preset, TransferFunction};
+
+fn tf_dir(app: &AppState) -> PathBuf {
+    app.store.root().join("tf")
+}
+
+fn check_name(what: &str, name: &str) -> ApiResult<()> {
+    voltile_store::validate_name(name).map_err(|e| {
+        ServerError::BadRequest(format!(
+            "{what}: invalid transfer-function name: {}",
+            e.to_string().replace("dataset name", "name")
+        ))
+    })
+}
+
+fn saved_names(app: &AppState) -> Vec<String> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(tf_dir(app)) {
+        for e in rd.flatten() {
+            let n = e.file_name();
+            if let Some(s) = n.to_str().and_then(|s| s.strip_suffix(".json"))
+                && voltile_store::validate_name(s).is_ok()
+            {
+                out.push(s.to_string());
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// `GET /api/tf`: preset and saved names.
+pub async fn list_tf(State(app): State<AppState>) -> Json<serde_json::Value> {
+    let presets: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+    Json(json!({"presets": presets, "saved": saved_names(&app)}))
+}
+
+/// `GET /api/tf/{name}?dataset=&domain=lo,hi`: a saved function, else a preset over the
+/// dataset's value range (or `domain`, default 0,1).
+pub async fn get_tf(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    check_name(&p.what, &name)?;
+    let path = tf_dir(&app).join(format!("{name}.json"));
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        let tf = TransferFunction::from_json(&text).map_err(|e| {
+            ServerError::Internal(format!("{}: saved file {}: {e}", p.what, path.display()))
+        })?;
+        return Ok(Json(tf).into_response());
+    }
+    let preset: Preset = name.parse().map_err(|_| {
+        ServerError::NotFound(format!(
+            "{}: no saved transfer function {name:?} and no preset of that name (presets: {})",
+            p.what,
+            Preset::ALL.map(|p| p.name()).join(", ")
+        ))
+    })?;
+    let domain = if let Some(ds) = p.str("dataset") {
+        let info = app
+            .store
+            .info(ds)
+            .map_err(|e| ServerError::from_store(&p.what, e))?;
+        let (lo, hi) = info.value_range;
+        if hi > lo { [lo, hi] } else { [lo, lo + 1.0] }
+    } else if let Some(d) = p.str("domain") {
+        let v: Vec<f64> = d
+            .split(',')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| p.bad(format!("parameter domain={d:?} is not two numbers lo,hi")))?;
+        match v[..] {
+            [lo, hi] if lo.is_finite() && hi.is_finite() && hi > lo => [lo, hi],
+            _ => return Err(p.bad(format!("parameter domain={d:?} must be lo,hi with hi > lo"))),
+        }
+    } else {
+        [0.0, 1.0]
+    };
+    Ok(Json(TransferFunction::preset(preset, domain)).into_response())
+}
+
+/// `PUT /api/tf/{name}`: validates and saves a transfer function.
+pub async fn put_tf(
+    State(app): State<AppState>,
+    Path(name): Path<String>,
+    body: Body,
+) -> ApiResult<Response> {
+    let what = format!("PUT /api/tf/{name}");
+    check_name(&what, &name)?;
+    let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what).await?;
+    let tf = TransferFunction::from_json(&v.to_string())
+        .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
+    let dir = tf_dir(&app);
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| ServerError::Internal(format!("{what}: {}: {e}", dir.display())))?;
+    let path = dir.join(format!("{name}.json"));
+    voltile_formats::image::write_file_atomic(&path, tf.to_json().as_bytes())
+        .map_err(|e| ServerError::Internal(format!("{what}: {e}")))?;
+    Ok(Json(json!({"saved": name})).into_response())
+}
+
+/// `DELETE /api/tf/{name}`
+pub async fn delete_tf(
+    State(app): State<AppState>,
+    Path(name): Path<String>,
+) -> ApiResult<Response> {
+    let what = format!("DELETE /api/tf/{name}");
+    check_name(&what, &name)?;
+    let path = tf_dir(&app).join(format!("{name}.json"));
+    match std::fs::remove_file(&path) {
+        Ok(()) => Ok(Json(json!({"removed": name})).into_response()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(ServerError::NotFound(format!(
+            "{what}: no saved transfer function {name:?}"
+        ))),
+        Err(e) => Err(ServerError::Internal(format!("{what}: {e}"))),
+    }
+}
