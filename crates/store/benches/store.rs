@@ -6,6 +6,8 @@
 //! same bytes; raw / gzip / RLE reader speeds next to `std::fs::read`; and the peak memory of
 //! importing a volume 4× the cache budget (measured in a child process, VmHWM).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use voltile_core::{Dims, Region, VoxelType};

@@ -422,7 +422,7 @@ impl VolumeReader for RegionReader {
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
         let sb = self.header.slice_bytes();
-        if sb == 0 || out.len() % sb != 0 {
+        if sb == 0 || !out.len().is_multiple_of(sb) {
             return Err(FormatError::Usage(format!(
                 "read of {} bytes is not a whole number of {sb}-byte slices",
                 out.len()

@@ -395,7 +395,7 @@ fn run_pipeline<T: TableVoxel>(
             let sl = s0.slice_len();
             let dst = &mut s0.buf[..n as usize * sl];
             reader.read_slices(bytemuck::cast_slice_mut(dst))?;
-            progress.advance((dst.len() * size_of::<T>()) as u64);
+            progress.advance(std::mem::size_of_val(dst) as u64);
             s0.filled = n;
             z += n;
             flush(&mut states, &mut ctx, z == nz)?;

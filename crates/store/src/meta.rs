@@ -158,6 +158,7 @@ pub(crate) fn read_attrs(dir: &Path) -> Result<VoltileAttrs, StoreError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -6,6 +6,8 @@
 //! `scripts/python-venv.sh`). Without one the tests print a notice and pass, unless
 //! `VOLTILE_REQUIRE_PYTHON=1`, when they fail.
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use voltile_core::{Dims, Spacing, Voxel, VoxelType};
@@ -189,7 +191,7 @@ fn zarr_python_reads_what_voltile_writes() {
     }
     let exp = tmp.path().join("expected.json");
     std::fs::write(&exp, serde_json::to_vec(&cases).unwrap()).unwrap();
-    run_py(&py, CHECK_VOLTILE, &[&store.root().to_path_buf(), &exp]);
+    run_py(&py, CHECK_VOLTILE, &[store.root(), &exp]);
 }
 
 const WRITE_FOREIGN: &str = r#"

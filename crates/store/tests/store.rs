@@ -2,6 +2,8 @@
 //! against a brute-force 2×2×2 mean, statistics and histograms against a direct computation, the
 //! catalog's naming and atomicity rules, the chunk cache, and derived datasets.
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -30,7 +32,7 @@ impl VolumeReader for StepsReader {
             return Err(FormatError::Usage("simulated read failure half way".into()));
         }
         let end = self.off + out.len();
-        if out.len() % self.header.slice_bytes() != 0 || end > self.data.len() {
+        if !out.len().is_multiple_of(self.header.slice_bytes()) || end > self.data.len() {
             return Err(FormatError::Usage("bad read".into()));
         }
         out.copy_from_slice(&self.data[self.off..end]);
