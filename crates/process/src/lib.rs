@@ -30,6 +30,7 @@ pub use histogram::{Hist2dOptions, Histogram2d, finite_min_max, histogram_1d, hi
 pub use iso::{
     EmptyReason, IsoOptions, Isopoints, Isosurface, SlabIsosurfacer, isopoints, isosurface,
 };
+pub use plot::{PlotOptions, RgbImage, plot_histogram_2d};
 pub use resample::{DEFAULT_LIMIT_BYTES, ResampleMethod, resample, resample_method};
 pub use stats::{PERCENTILES, Percentiles, VolumeStats, statistics, summary};
 
