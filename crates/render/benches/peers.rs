@@ -33,23 +33,25 @@ fn blobs(n: u64) -> Volume<u8> {
     let inv = 1.0 / n as f32;
     let mut data = vec![0u8; (n * n * n) as usize];
     use rayon::prelude::*;
-    data.par_chunks_mut((n * n) as usize).enumerate().for_each(|(z, slab)| {
-        let w = (z as f32 + 0.5) * inv;
-        for y in 0..n as usize {
-            let v = (y as f32 + 0.5) * inv;
-            for x in 0..n as usize {
-                let u = (x as f32 + 0.5) * inv;
-                let mut f = 0.0f32;
-                for (c, r, a) in blobs {
-                    let d2 = (u - c[0]).powi(2) + (v - c[1]).powi(2) + (w - c[2]).powi(2);
-                    f += a * (-d2 / (r * r)).exp();
+    data.par_chunks_mut((n * n) as usize)
+        .enumerate()
+        .for_each(|(z, slab)| {
+            let w = (z as f32 + 0.5) * inv;
+            for y in 0..n as usize {
+                let v = (y as f32 + 0.5) * inv;
+                for x in 0..n as usize {
+                    let u = (x as f32 + 0.5) * inv;
+                    let mut f = 0.0f32;
+                    for (c, r, a) in blobs {
+                        let d2 = (u - c[0]).powi(2) + (v - c[1]).powi(2) + (w - c[2]).powi(2);
+                        f += a * (-d2 / (r * r)).exp();
+                    }
+                    let rr = ((u - 0.5).powi(2) + (v - 0.5).powi(2) + (w - 0.5).powi(2)).sqrt();
+                    f += 0.35 * (-((rr - 0.42) / 0.015).powi(2)).exp();
+                    slab[y * n as usize + x] = (f.min(1.0) * 255.0).round() as u8;
                 }
-                let rr = ((u - 0.5).powi(2) + (v - 0.5).powi(2) + (w - 0.5).powi(2)).sqrt();
-                f += 0.35 * (-((rr - 0.42) / 0.015).powi(2)).exp();
-                slab[y * n as usize + x] = (f.min(1.0) * 255.0).round() as u8;
             }
-        }
-    });
+        });
     Volume::from_vec(Dims::new(n, n, n), data).expect("sizes match")
 }
 
@@ -57,11 +59,26 @@ fn tf() -> TransferFunction {
     TransferFunction::from_points(
         [0.0, 255.0],
         vec![
-            ControlPoint { value: 0.0, rgba: [0.0, 0.0, 0.0, 0.0] },
-            ControlPoint { value: 60.0, rgba: [0.2, 0.3, 0.9, 0.0] },
-            ControlPoint { value: 90.0, rgba: [0.3, 0.6, 1.0, 0.03] },
-            ControlPoint { value: 150.0, rgba: [1.0, 0.5, 0.1, 0.15] },
-            ControlPoint { value: 255.0, rgba: [1.0, 1.0, 0.9, 0.5] },
+            ControlPoint {
+                value: 0.0,
+                rgba: [0.0, 0.0, 0.0, 0.0],
+            },
+            ControlPoint {
+                value: 60.0,
+                rgba: [0.2, 0.3, 0.9, 0.0],
+            },
+            ControlPoint {
+                value: 90.0,
+                rgba: [0.3, 0.6, 1.0, 0.03],
+            },
+            ControlPoint {
+                value: 150.0,
+                rgba: [1.0, 0.5, 0.1, 0.15],
+            },
+            ControlPoint {
+                value: 255.0,
+                rgba: [1.0, 1.0, 0.9, 0.5],
+            },
         ],
     )
 }
@@ -92,14 +109,26 @@ fn psnr(a: &Frame, b: &Frame) -> f64 {
         .pixels
         .chunks_exact(4)
         .zip(b.pixels.chunks_exact(4))
-        .map(|(p, q)| (0..3).map(|k| (p[k] as f64 - q[k] as f64).powi(2)).sum::<f64>())
+        .map(|(p, q)| {
+            (0..3)
+                .map(|k| (p[k] as f64 - q[k] as f64).powi(2))
+                .sum::<f64>()
+        })
         .sum::<f64>()
         / (a.pixels.len() as f64 / 4.0 * 3.0);
-    if mse == 0.0 { f64::INFINITY } else { 10.0 * (255.0f64 * 255.0 / mse).log10() }
+    if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (255.0f64 * 255.0 / mse).log10()
+    }
 }
 
 fn time_frames(vol: &RenderVolume, s: &RenderSettings, n: u64, frames: usize) -> (f64, Frame) {
-    let scene = Scene { context: vol, lens: None, settings: s.clone() };
+    let scene = Scene {
+        context: vol,
+        lens: None,
+        settings: s.clone(),
+    };
     let mut times = Vec::new();
     let mut first = None;
     // One warm-up frame, then `frames` timed ones at slowly turning azimuths.
@@ -118,14 +147,20 @@ fn time_frames(vol: &RenderVolume, s: &RenderSettings, n: u64, frames: usize) ->
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let arg = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
+    let arg = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let sizes: Vec<u64> = arg("--sizes")
         .unwrap_or_else(|| "256,512".into())
         .split(',')
         .filter_map(|s| s.trim().parse().ok())
         .collect();
     let frames: usize = arg("--frames").and_then(|s| s.parse().ok()).unwrap_or(5);
-    let out = std::path::PathBuf::from(arg("--out").unwrap_or_else(|| "target/bench-render".into()));
+    let out =
+        std::path::PathBuf::from(arg("--out").unwrap_or_else(|| "target/bench-render".into()));
     std::fs::create_dir_all(&out).expect("create output dir");
     let base_hwm = rss_kib("VmHWM:");
     for n in sizes {
@@ -149,17 +184,26 @@ fn main() {
             "sample_distance": 1.0,
             "tf": tf,
         });
-        std::fs::write(out.join(format!("scene{n}.json")), serde_json::to_string_pretty(&scene_json).expect("json"))
-            .expect("write scene");
+        std::fs::write(
+            out.join(format!("scene{n}.json")),
+            serde_json::to_string_pretty(&scene_json).expect("json"),
+        )
+        .expect("write scene");
 
         let mut full = RenderSettings::new(tf.clone());
-        full.quality = Quality { image_scale: 1.0, samples_per_voxel: 1.0 };
+        full.quality = Quality {
+            image_scale: 1.0,
+            samples_per_voxel: 1.0,
+        };
         let (t_full, f_full) = time_frames(&vol, &full, n, frames);
         let mut shaded = full.clone();
         shaded.shading = Shading::on();
         let (t_shaded, f_shaded) = time_frames(&vol, &shaded, n, frames);
         let mut inter = full.clone();
-        inter.quality = Quality { image_scale: 0.5, samples_per_voxel: 0.5 };
+        inter.quality = Quality {
+            image_scale: 0.5,
+            samples_per_voxel: 0.5,
+        };
         let (t_inter, f_inter) = time_frames(&vol, &inter, n, frames);
         let mut reference = full.clone();
         reference.quality.samples_per_voxel = 8.0;
@@ -167,7 +211,12 @@ fn main() {
         let mut shaded_ref = shaded.clone();
         shaded_ref.quality.samples_per_voxel = 8.0;
         let (_, f_sref) = time_frames(&vol, &shaded_ref, n, 1);
-        for (name, f) in [("full", &f_full), ("shaded", &f_shaded), ("interactive", &f_inter), ("reference8", &f_ref)] {
+        for (name, f) in [
+            ("full", &f_full),
+            ("shaded", &f_shaded),
+            ("interactive", &f_inter),
+            ("reference8", &f_ref),
+        ] {
             let _ = voltile_formats::image::write_png(
                 &out.join(format!("voltile_{name}_{n}.png")),
                 f.width,

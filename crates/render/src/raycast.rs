@@ -13,7 +13,7 @@
 
 use crate::RenderError;
 use crate::scene::{Frame, FrameStats, Light, RenderMode, Scene, View};
-use crate::volume::{fclamp, Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData};
+use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData, fclamp};
 use rayon::prelude::*;
 use std::hash::{Hash, Hasher};
 use voltile_core::camera::{Basis, Vec3, dot};
@@ -96,7 +96,9 @@ impl Lut {
     #[inline(always)]
     pub fn index(&self, v: f32) -> usize {
         // NaN → 0 and negatives → 0 through the i32 conversion and max.
-        (((v - self.d0) * self.scale + 0.5) as i32).max(0).min(self.n as i32 - 1) as usize
+        (((v - self.d0) * self.scale + 0.5) as i32)
+            .max(0)
+            .min(self.n as i32 - 1) as usize
     }
 
     /// Max (corrected) alpha over values in `[lo, hi]`.
@@ -123,6 +125,8 @@ pub(crate) struct Prep<'a> {
     pub cells_n: [usize; 3],
     /// World-space spacing, for gradients → normals.
     pub inv_spacing: [f32; 3],
+    /// x^shininess for x = i / SPEC_N.
+    pub spec: Box<[f32; SPEC_N + 1]>,
 }
 
 fn prepare<'a>(vol: &'a RenderVolume, scene: &Scene, unit: f64) -> Prep<'a> {
@@ -151,17 +155,37 @@ fn prepare<'a>(vol: &'a RenderVolume, scene: &Scene, unit: f64) -> Prep<'a> {
     let key = h.finish();
     let class = vol.classification(key, || {
         let busy: Vec<bool> = match s.mode {
-            RenderMode::Composite => cells.minmax.par_iter().map(|c| lut.max_alpha(c[0], c[1]) > 0.0).collect(),
+            RenderMode::Composite => cells
+                .minmax
+                .par_iter()
+                .map(|c| lut.max_alpha(c[0], c[1]) > 0.0)
+                .collect(),
             RenderMode::Mip => cells.minmax.iter().map(|c| c[0] <= c[1]).collect(),
             RenderMode::Isosurface { value } => {
                 let v = value as f32;
-                cells.minmax.iter().map(|c| c[0] <= v && v <= c[1]).collect()
+                cells
+                    .minmax
+                    .iter()
+                    .map(|c| c[0] <= v && v <= c[1])
+                    .collect()
             }
         };
         crate::volume::chebyshev_distance(&busy, cells.n)
     });
     let sp = vol.placement().spacing.to_array();
-    Prep { vol, dt: dt as f32, lut, class, cells_n: cells.n, inv_spacing: sp.map(|v| (1.0 / v) as f32) }
+    let shin = s.shading.shininess.max(0.0);
+    let spec = Box::new(std::array::from_fn(|i| {
+        (i as f32 / SPEC_N as f32).powf(shin)
+    }));
+    Prep {
+        vol,
+        dt: dt as f32,
+        lut,
+        class,
+        cells_n: cells.n,
+        inv_spacing: sp.map(|v| (1.0 / v) as f32),
+        spec,
+    }
 }
 
 /// A ray in one volume's continuous voxel coordinates, per unit of world distance.
@@ -208,6 +232,10 @@ trait Marcher {
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool;
 }
 
+/// Empty cells at least this far (Chebyshev, in cells) from data are jumped over by
+/// relocating past the whole empty cube; nearer ones are crossed by the DDA.
+const JUMP_RADIUS: u8 = 3;
+
 /// `x.ceil()` without a libm call (baseline x86-64 has no rounding instruction); |x| < 2³¹.
 #[inline(always)]
 fn fast_ceil(x: f32) -> f32 {
@@ -219,10 +247,21 @@ fn fast_ceil(x: f32) -> f32 {
 /// cube at a time (by the distance field); through non-empty cells the walk is an incremental
 /// 3D DDA, so crossing a cell costs a few compares.
 #[inline(always)]
-fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32, m: &mut M) -> bool {
+fn traverse<M: Marcher>(
+    p: &Prep,
+    cmax: [f32; 3],
+    ray: &VoxRay,
+    t0: f32,
+    t1: f32,
+    m: &mut M,
+) -> bool {
     let dt = p.dt;
     let inv_dt = 1.0 / dt;
-    let g = [p.cells_n[0] as i32, p.cells_n[1] as i32, p.cells_n[2] as i32];
+    let g = [
+        p.cells_n[0] as i32,
+        p.cells_n[1] as i32,
+        p.cells_n[2] as i32,
+    ];
     let stride = [1usize, p.cells_n[0], p.cells_n[0] * p.cells_n[1]];
     let inv_cell = 1.0 / MACRO_CELL as f32;
     let cs = MACRO_CELL as f32;
@@ -239,7 +278,14 @@ fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32
         }
     }
     let mut k = fast_ceil(t0 * inv_dt);
+    let mut last_locate = f32::NEG_INFINITY;
     'locate: loop {
+        // Progress guarantee: rounding can put a sample on the far side of a cell face, so the
+        // DDA may hand back the same sample it was located from; never locate twice at one k.
+        if k <= last_locate {
+            k = last_locate + 1.0;
+        }
+        last_locate = k;
         let mut t = k * dt;
         if !(t < t1) {
             return true;
@@ -251,8 +297,8 @@ fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32
             ((c[2] * inv_cell) as i32).min(g[2] - 1),
         ];
         let mut cell = ci[0] as usize + stride[1] * ci[1] as usize + stride[2] * ci[2] as usize;
-        let r = m.skip(cell);
-        if r > 0 {
+        let mut r = m.skip(cell);
+        if r >= JUMP_RADIUS {
             // Leave the empty cube of cells [ci − r + 1, ci + r].
             let rf = r as f32;
             let mut exit = f32::INFINITY;
@@ -277,11 +323,17 @@ fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32
         loop {
             let tcell = tmax[0].min(tmax[1]).min(tmax[2]);
             let tend = tcell.min(t1);
-            while t < tend {
-                if !m.visit(t, clamp3(ray.at(t), cmax)) {
-                    return false;
+            if r == 0 {
+                while t < tend {
+                    if !m.visit(t, clamp3(ray.at(t), cmax)) {
+                        return false;
+                    }
+                    k += 1.0;
+                    t = k * dt;
                 }
-                k += 1.0;
+            } else if t < tend {
+                // An empty cell near data: cross it in the DDA without sampling.
+                k = k.max(fast_ceil(tend * inv_dt));
                 t = k * dt;
             }
             if !(t < t1) {
@@ -303,8 +355,24 @@ fn traverse<M: Marcher>(p: &Prep, cmax: [f32; 3], ray: &VoxRay, t0: f32, t1: f32
             }
             ci[a] = next;
             tmax[a] += tdelta[a];
-            cell = if step[a] > 0 { cell + stride[a] } else { cell - stride[a] };
-            if m.skip(cell) > 0 {
+            cell = if step[a] > 0 {
+                cell + stride[a]
+            } else {
+                cell - stride[a]
+            };
+            r = m.skip(cell);
+            if r >= JUMP_RADIUS {
+                // Jump across the empty cube around the cell just entered.
+                let rf = r as f32;
+                let mut exit = f32::INFINITY;
+                for a in 0..3 {
+                    if step[a] > 0 {
+                        exit = exit.min(((ci[a] as f32 + rf) * cs - ray.o[a]) * ray.inv_d[a]);
+                    } else if step[a] < 0 {
+                        exit = exit.min(((ci[a] as f32 + 1.0 - rf) * cs - ray.o[a]) * ray.inv_d[a]);
+                    }
+                }
+                k = k.max(fast_ceil(exit * inv_dt));
                 continue 'locate;
             }
         }
@@ -320,13 +388,15 @@ fn clamp3(c: [f32; 3], cmax: [f32; 3]) -> [f32; 3] {
     ]
 }
 
+/// Entries of the specular table x^shininess, x in [0, 1].
+const SPEC_N: usize = 512;
+
 /// Lighting constants of one ray.
 #[derive(Clone, Copy)]
 pub(crate) struct ShadeRay {
     pub ka: f32,
     pub kd: f32,
     pub ks: f32,
-    pub shininess: f32,
     /// Towards the light.
     pub l: [f32; 3],
     /// Half vector.
@@ -336,7 +406,7 @@ pub(crate) struct ShadeRay {
 impl ShadeRay {
     /// (diffuse factor incl. ambient, specular) for a world-space gradient; two-sided.
     #[inline(always)]
-    fn light(&self, g: [f32; 3]) -> Option<(f32, f32)> {
+    fn light(&self, g: [f32; 3], spec: &[f32; SPEC_N + 1]) -> Option<(f32, f32)> {
         let len2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
         if !(len2 > 1e-12) {
             return None;
@@ -344,7 +414,8 @@ impl ShadeRay {
         let inv = 1.0 / len2.sqrt();
         let ndl = ((g[0] * self.l[0] + g[1] * self.l[1] + g[2] * self.l[2]) * inv).abs();
         let ndh = ((g[0] * self.h[0] + g[1] * self.h[1] + g[2] * self.h[2]) * inv).abs();
-        Some((self.ka + self.kd * ndl, self.ks * ndh.powf(self.shininess)))
+        let si = ((ndh * SPEC_N as f32 + 0.5) as i32).clamp(0, SPEC_N as i32) as usize;
+        Some((self.ka + self.kd * ndl, self.ks * spec[si]))
     }
 }
 
@@ -400,7 +471,7 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
             }
             let is = self.p.inv_spacing;
             let gw = [grad[0] * is[0], grad[1] * is[1], grad[2] * is[2]];
-            if let Some((diff, spec)) = self.shade.light(gw) {
+            if let Some((diff, spec)) = self.shade.light(gw, &self.p.spec) {
                 let sp = spec * s[3];
                 rgb = [rgb[0] * diff + sp, rgb[1] * diff + sp, rgb[2] * diff + sp];
             }
@@ -431,7 +502,11 @@ impl<T: SampleValue> Marcher for Mip<'_, '_, T> {
     #[inline(always)]
     fn skip(&self, cell: usize) -> u8 {
         let d = self.p.class.dist[cell];
-        if d == 0 && self.p.vol.cells().minmax[cell][1] <= self.max { 1 } else { d }
+        if d == 0 && self.p.vol.cells().minmax[cell][1] <= self.max {
+            1
+        } else {
+            d
+        }
     }
     #[inline(always)]
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {
@@ -545,7 +620,11 @@ impl std::ops::Index<usize> for Segs {
     }
 }
 
-const EMPTY_SEGMENT: Segment = Segment { vol: 0, t0: 0.0, t1: 0.0 };
+const EMPTY_SEGMENT: Segment = Segment {
+    vol: 0,
+    t0: 0.0,
+    t1: 0.0,
+};
 
 /// Ray–box slab test: `(t_enter, t_exit)` or `None`.
 fn ray_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
@@ -751,7 +830,6 @@ impl<'a> FramePrep<'a> {
             ka: sh.ambient,
             kd: sh.diffuse,
             ks: sh.specular,
-            shininess: sh.shininess,
             l: l.map(|x| x as f32),
             h: h.map(|x| x as f32),
         }
@@ -975,7 +1053,7 @@ impl<'a> FramePrep<'a> {
                         let gw = [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]];
                         let mut rgb = [c[0], c[1], c[2]];
                         if s.shading.enabled
-                            && let Some((diff, spec)) = shade.light(gw)
+                            && let Some((diff, spec)) = shade.light(gw, &p.spec)
                         {
                             rgb = rgb.map(|x| x * diff + spec);
                         }

@@ -142,11 +142,17 @@ impl<T: SampleValue> Grid<'_, T> {
     /// Central-difference gradient of the trilinear field, in data units per voxel.
     #[inline(always)]
     pub fn gradient(&self, c: [f32; 3]) -> [f32; 3] {
+        // Tetrahedral differences: four samples at alternate corners of the cube c ± 1 give
+        // the gradient with the footprint of central differences at two-thirds of the cost.
         let s = |dx: f32, dy: f32, dz: f32| self.sample([c[0] + dx, c[1] + dy, c[2] + dz]);
+        let a = s(1.0, 1.0, 1.0);
+        let b = s(1.0, -1.0, -1.0);
+        let e = s(-1.0, 1.0, -1.0);
+        let f = s(-1.0, -1.0, 1.0);
         [
-            0.5 * (s(1.0, 0.0, 0.0) - s(-1.0, 0.0, 0.0)),
-            0.5 * (s(0.0, 1.0, 0.0) - s(0.0, -1.0, 0.0)),
-            0.5 * (s(0.0, 0.0, 1.0) - s(0.0, 0.0, -1.0)),
+            0.25 * (a + b - e - f),
+            0.25 * (a - b + e - f),
+            0.25 * (a - b - e + f),
         ]
     }
 
@@ -230,7 +236,13 @@ pub(crate) fn chebyshev_distance(busy: &[bool], n: [usize; 3]) -> Vec<u8> {
                     for dz in [0, sign] {
                         for dy in [-1isize, 0, 1] {
                             for dx in [-1isize, 0, 1] {
-                                let before = if dz != 0 { true } else if dy != 0 { dy == sign } else { dx == sign };
+                                let before = if dz != 0 {
+                                    true
+                                } else if dy != 0 {
+                                    dy == sign
+                                } else {
+                                    dx == sign
+                                };
                                 if !before {
                                     continue;
                                 }
@@ -238,7 +250,9 @@ pub(crate) fn chebyshev_distance(busy: &[bool], n: [usize; 3]) -> Vec<u8> {
                                 if a < 0 || b < 0 || c < 0 || a >= nx || b >= ny || c >= nz {
                                     continue;
                                 }
-                                best = best.min(d[idx(a as usize, b as usize, c as usize)].saturating_add(1));
+                                best = best.min(
+                                    d[idx(a as usize, b as usize, c as usize)].saturating_add(1),
+                                );
                             }
                         }
                     }
@@ -375,7 +389,11 @@ impl RenderVolume {
     }
 
     /// The classification for `key`, from the cache or computed by `f` (and cached).
-    pub(crate) fn classification(&self, key: u64, f: impl FnOnce() -> Vec<u8>) -> std::sync::Arc<Classification> {
+    pub(crate) fn classification(
+        &self,
+        key: u64,
+        f: impl FnOnce() -> Vec<u8>,
+    ) -> std::sync::Arc<Classification> {
         let mut guard = self.cache.0.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(c) = guard.as_ref()
             && c.key == key
@@ -686,15 +704,16 @@ mod tests {
         let v = Volume::<u8>::from_fn(d, |x, y, z| ((x * 7 + y * 13 + z * 29) % 251) as u8);
         let rv = RenderVolume::from_volume(v.clone()).unwrap();
         let c = rv.cells();
-        assert_eq!(c.n, [3, 1, 2]);
-        // Brute force: each cell's min/max equals that of voxels [8b, min(8b+8, n-1)].
+        let m = MACRO_CELL;
+        assert_eq!(c.n, [18usize.div_ceil(m), 8usize.div_ceil(m), 16usize.div_ceil(m)]);
+        // Brute force: each cell's min/max equals that of voxels [m·b, min(m·b + m, n − 1)].
         for cz in 0..c.n[2] {
             for cy in 0..c.n[1] {
                 for cx in 0..c.n[0] {
                     let (mut lo, mut hi) = (255u8, 0u8);
-                    for z in cz * 8..=(cz * 8 + 8).min(16) {
-                        for y in cy * 8..=(cy * 8 + 8).min(8) {
-                            for x in cx * 8..=(cx * 8 + 8).min(18) {
+                    for z in cz * m..=(cz * m + m).min(16) {
+                        for y in cy * m..=(cy * m + m).min(8) {
+                            for x in cx * m..=(cx * m + m).min(18) {
                                 let s = v.get(x as u64, y as u64, z as u64);
                                 lo = lo.min(s);
                                 hi = hi.max(s);
@@ -740,7 +759,9 @@ mod tests {
     #[test]
     fn chebyshev_distance_matches_brute_force() {
         let n = [7usize, 5, 6];
-        let busy: Vec<bool> = (0..n[0] * n[1] * n[2]).map(|i| i % 37 == 3 || i == 100).collect();
+        let busy: Vec<bool> = (0..n[0] * n[1] * n[2])
+            .map(|i| i % 37 == 3 || i == 100)
+            .collect();
         let d = chebyshev_distance(&busy, n);
         for z in 0..n[2] {
             for y in 0..n[1] {

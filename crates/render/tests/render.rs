@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)]
 //! Integration tests of the ray caster against independent truths: brute-force MIP, analytic
 //! sphere radii, tiles vs full frame, stereo vs mono, opacity correction across sample rates, and
 //! golden images (regenerate with `VOLTILE_BLESS=1 cargo test -p voltile-render --test render`).

@@ -1,0 +1,103 @@
+//! Profiling helper: renders the bench scene repeatedly and prints CPU milliseconds per frame
+//! (process user + system time, so it is meaningful on a loaded machine).
+//! `cargo run --release -p voltile-render --example prof -- SIZE FRAMES [shaded] [spv] [scale]`
+
+use voltile_core::camera::Camera;
+use voltile_core::tf::{ControlPoint, TransferFunction};
+use voltile_core::{Dims, Volume};
+use voltile_render::*;
+
+fn cpu_seconds() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 (utime, stime, in ticks) are the 12th and 13th after the command name.
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
+}
+
+fn main() {
+    let a: Vec<String> = std::env::args().collect();
+    let n: u64 = a.get(1).and_then(|s| s.parse().ok()).unwrap_or(256);
+    let frames: usize = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(10);
+    let shaded = a.get(3).is_some_and(|s| s == "shaded");
+    let spv: f32 = a.get(4).and_then(|s| s.parse().ok()).unwrap_or(1.0);
+    let scale: f32 = a.get(5).and_then(|s| s.parse().ok()).unwrap_or(1.0);
+    let c = n as f32 / 2.0;
+    let v = Volume::<u8>::from_fn(Dims::new(n, n, n), |x, y, z| {
+        let (u, v, w) = (
+            x as f32 / n as f32,
+            y as f32 / n as f32,
+            z as f32 / n as f32,
+        );
+        let d2 = (u - 0.4).powi(2) + (v - 0.45).powi(2) + (w - 0.5).powi(2);
+        let e2 = (u - 0.65).powi(2) + (v - 0.55).powi(2) + (w - 0.4).powi(2);
+        let rr = ((x as f32 - c).powi(2) + (y as f32 - c).powi(2) + (z as f32 - c).powi(2)).sqrt()
+            / n as f32;
+        let f = (-d2 / 0.0256).exp()
+            + 0.9 * (-e2 / 0.0144).exp()
+            + 0.35 * (-((rr - 0.42) / 0.015).powi(2)).exp();
+        (f.min(1.0) * 255.0) as u8
+    });
+    let vol = RenderVolume::from_volume(v).expect("volume");
+    let tf = TransferFunction::from_points(
+        [0.0, 255.0],
+        vec![
+            ControlPoint {
+                value: 0.0,
+                rgba: [0.0, 0.0, 0.0, 0.0],
+            },
+            ControlPoint {
+                value: 60.0,
+                rgba: [0.2, 0.3, 0.9, 0.0],
+            },
+            ControlPoint {
+                value: 90.0,
+                rgba: [0.3, 0.6, 1.0, 0.03],
+            },
+            ControlPoint {
+                value: 150.0,
+                rgba: [1.0, 0.5, 0.1, 0.15],
+            },
+            ControlPoint {
+                value: 255.0,
+                rgba: [1.0, 1.0, 0.9, 0.5],
+            },
+        ],
+    );
+    let tf = if std::env::var("TF_EMPTY").is_ok() {
+        TransferFunction::new([0.0, 255.0])
+    } else {
+        tf
+    };
+    let mut s = RenderSettings::new(tf);
+    s.quality = Quality {
+        image_scale: scale,
+        samples_per_voxel: spv,
+    };
+    if shaded {
+        s.shading = Shading::on();
+    }
+    let scene = Scene {
+        context: &vol,
+        lens: None,
+        settings: s,
+    };
+    let cam = Camera::orbit([c as f64; 3], 2.2 * n as f64, 30.0, 20.0);
+    let view = View::new(cam, 1024, 768);
+    let _ = render(&scene, &view).expect("render");
+    let t0 = cpu_seconds();
+    let w0 = std::time::Instant::now();
+    let mut samples = 0;
+    for _ in 0..frames {
+        samples = render(&scene, &view).expect("render").stats.samples;
+    }
+    let cpu = (cpu_seconds() - t0) / frames as f64;
+    let wall = w0.elapsed().as_secs_f64() / frames as f64;
+    println!(
+        "{n}³ shaded={shaded} spv={spv} scale={scale}: cpu {:.1} ms/frame, wall {:.1} ms, {samples} samples, {:.1} ns cpu/sample",
+        cpu * 1e3,
+        wall * 1e3,
+        cpu * 1e9 / samples as f64
+    );
+}
