@@ -205,6 +205,17 @@ fn bench_case(tmp: &Path, d: Dims, ty: VoxelType) {
     let t_hot = time_runs(RUNS * 8, || {
         ds.read_region_bytes(0, 0, &region, &mut out).expect("read");
     });
+    // The same on one thread: compares with the (single-threaded) memcpy even when other
+    // processes compete for the cores.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    let t_hot1 = pool.install(|| {
+        time_runs(RUNS * 8, || {
+            ds.read_region_bytes(0, 0, &region, &mut out).expect("read");
+        })
+    });
     let rl = format!("{label}, region {e}³ @{off}");
     row(
         "read region, cache cleared (warm disk)",
@@ -219,6 +230,13 @@ fn bench_case(tmp: &Path, d: Dims, ty: VoxelType) {
         t_hot,
         rbytes,
         format!("{:.0}% of memcpy", t_memcpy / t_hot * 100.0),
+    );
+    row(
+        "read region, cached, 1 thread",
+        &rl,
+        t_hot1,
+        rbytes,
+        format!("{:.0}% of memcpy", t_memcpy / t_hot1 * 100.0),
     );
     row(
         "memcpy of the same bytes",
@@ -352,8 +370,15 @@ fn main() {
         let vol = voltile_core::AnyVolume::from_bytes(ty, d, &bytes).expect("volume");
         let tmp = tempfile::tempdir().expect("tempdir");
         let store = Store::open(tmp.path()).expect("store");
+        let compression = args
+            .iter()
+            .position(|a| a == "--compression")
+            .and_then(|k| args.get(k + 1))
+            .and_then(|c| c.parse().ok())
+            .unwrap_or_default();
         let opts = ImportOptions {
             overwrite: true,
+            compression,
             ..Default::default()
         };
         let read = args.iter().any(|a| a == "--read");

@@ -592,16 +592,35 @@ fn par_stats<T: Voxel>(s: &[T]) -> RunningStats {
 }
 
 fn count_table<T: TableVoxel>(s: &[T]) -> Vec<u64> {
+    let len = T::TABLE_LEN;
     s.par_chunks(1 << 18)
         .map(|c| {
-            let mut t = vec![0u64; T::TABLE_LEN];
-            for &v in c {
-                t[v.table_index()] += 1;
+            let mut t = vec![0u64; len];
+            if len <= 256 {
+                // Four interleaved u32 tables: repeated values do not serialise on one counter.
+                let mut q = vec![0u32; 4 * len];
+                let mut it = c.chunks_exact(4);
+                for v in &mut it {
+                    q[v[0].table_index()] += 1;
+                    q[len + v[1].table_index()] += 1;
+                    q[2 * len + v[2].table_index()] += 1;
+                    q[3 * len + v[3].table_index()] += 1;
+                }
+                for &v in it.remainder() {
+                    q[v.table_index()] += 1;
+                }
+                for (i, x) in t.iter_mut().enumerate() {
+                    *x = (q[i] + q[len + i] + q[2 * len + i] + q[3 * len + i]) as u64;
+                }
+            } else {
+                for &v in c {
+                    t[v.table_index()] += 1;
+                }
             }
             t
         })
         .reduce(
-            || vec![0u64; T::TABLE_LEN],
+            || vec![0u64; len],
             |mut a, b| {
                 for (x, y) in a.iter_mut().zip(&b) {
                     *x += y;
