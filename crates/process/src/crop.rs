@@ -32,9 +32,10 @@ pub fn crop_into<T: Voxel>(vol: &Volume<T>, region: &Region, out: &mut [T]) -> R
     let slice = row * rd.y as usize;
     let copy_slice = |(k, dst): (usize, &mut [T])| {
         let z = region.min[2] + k as u64;
-        for (j, dst_row) in dst.chunks_exact_mut(row).enumerate() {
-            let start = d.index(region.min[0], region.min[1] + j as u64, z);
-            dst_row.copy_from_slice(&src[start..start + row]);
+        let mut start = d.index(region.min[0], region.min[1], z);
+        for dst_row in dst.chunks_exact_mut(row) {
+            copy_row(dst_row, &src[start..start + row]);
+            start += d.x as usize;
         }
     };
     // Small crops are not worth waking the thread pool for.
@@ -46,4 +47,22 @@ pub fn crop_into<T: Voxel>(vol: &Volume<T>, region: &Region, out: &mut [T]) -> R
             .for_each(copy_slice);
     }
     Ok(())
+}
+
+/// Copies a row; short rows in fixed 64-byte blocks the compiler inlines (a `memcpy` call per
+/// short row costs more than the copy).
+#[inline(always)]
+fn copy_row<T: Copy>(dst: &mut [T], src: &[T]) {
+    const BLOCK_BYTES: usize = 64;
+    let b = (BLOCK_BYTES / size_of::<T>().max(1)).max(1);
+    if dst.len() > 16 * b {
+        dst.copy_from_slice(src);
+        return;
+    }
+    let mut d = dst.chunks_exact_mut(b);
+    let mut s = src.chunks_exact(b);
+    for (x, y) in (&mut d).zip(&mut s) {
+        x.copy_from_slice(y);
+    }
+    d.into_remainder().copy_from_slice(s.remainder());
 }
