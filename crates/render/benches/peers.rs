@@ -162,8 +162,8 @@ fn main() {
     let out =
         std::path::PathBuf::from(arg("--out").unwrap_or_else(|| "target/bench-render".into()));
     std::fs::create_dir_all(&out).expect("create output dir");
-    let base_hwm = rss_kib("VmHWM:");
     for n in sizes {
+        let base_rss = rss_kib("VmRSS:");
         let t0 = Instant::now();
         let v = blobs(n);
         let gen_s = t0.elapsed().as_secs_f64();
@@ -172,7 +172,6 @@ fn main() {
             std::fs::write(&raw, v.as_bytes()).expect("write raw");
         }
         let volume_bytes = (n * n * n) as f64;
-        let rss_before = rss_kib("VmRSS:");
         let vol = RenderVolume::from_volume(v).expect("volume");
         let tf = tf();
         let cam = camera(n, 0);
@@ -196,6 +195,8 @@ fn main() {
             samples_per_voxel: 1.0,
         };
         let (t_full, f_full) = time_frames(&vol, &full, n, frames);
+        // Working set of volume + renderer (macro cells, classification, tables, one frame).
+        let ws_bytes = (rss_kib("VmHWM:").saturating_sub(base_rss)) as f64 * 1024.0;
         let mut shaded = full.clone();
         shaded.shading = Shading::on();
         let (t_shaded, f_shaded) = time_frames(&vol, &shaded, n, frames);
@@ -225,8 +226,6 @@ fn main() {
                 &f.pixels,
             );
         }
-        let rss_after = rss_kib("VmRSS:");
-        let hwm = rss_kib("VmHWM:");
         let result = serde_json::json!({
             "size": n,
             "generate_s": gen_s,
@@ -240,9 +239,7 @@ fn main() {
             "renderer_bytes": vol.bytes(),
             "volume_bytes": volume_bytes,
             "working_set_ratio": vol.bytes() as f64 / volume_bytes,
-            "rss_growth_ratio": (rss_after.saturating_sub(rss_before) as f64 * 1024.0 + vol.bytes() as f64) / volume_bytes,
-            "peak_rss_mib": hwm as f64 / 1024.0,
-            "baseline_peak_rss_mib": base_hwm as f64 / 1024.0,
+            "peak_working_set_ratio": ws_bytes / volume_bytes,
             "samples_full": f_full.stats.samples,
         });
         println!("{}", serde_json::to_string(&result).expect("json"));
