@@ -289,10 +289,13 @@ pub async fn post_events(
 pub async fn ws_scene(
     State(app): State<AppState>,
     Path(id): Path<String>,
-    ws: WebSocketUpgrade,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> ApiResult<Response> {
     let what = format!("GET /ws/scene/{id}");
     let hub = get_hub(&app, &what, &id)?;
+    let ws = ws.map_err(|e| {
+        ServerError::BadRequest(format!("{what}: not a WebSocket upgrade request: {e}"))
+    })?;
     let max = app.limits.max_clients_per_scene;
     if hub.clients.load(Ordering::Relaxed) >= max {
         return Err(ServerError::Busy(format!(

@@ -1,0 +1,536 @@
+//! HTTP API over real sockets: catalog, region bytes against `Dataset::read_region`, compression,
+//! histograms and statistics against brute force, isosurfaces, jobs, transfer functions, the
+//! OpenAPI document, the access token and bad input.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::*;
+use std::io::Read;
+use voltile_core::Region;
+use voltile_server::Limits;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn list_and_info_match_the_store() {
+    let s = start().await;
+    let r = get(s.addr, "/api/datasets").await;
+    assert_eq!(r.status, 200);
+    let names: Vec<String> = r
+        .json()
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["name"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(names, ["blobs", "wave"]);
+    let info = get(s.addr, "/api/datasets/blobs").await.json();
+    let truth = s.store().info("blobs").unwrap();
+    assert_eq!(info, serde_json::to_value(&truth).unwrap());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn region_bytes_equal_read_region_and_compression_is_negotiated() {
+    let s = start().await;
+    let store = s.store();
+    for (name, level, t, region) in [
+        ("blobs", 0usize, 0u64, "3,5,7:37,30,29"),
+        ("blobs", 1, 0, "0,0,0:20,18,16"),
+        ("wave", 0, 2, "1,2,3:15,14,13"),
+    ] {
+        let path = format!("/api/datasets/{name}/region?level={level}&t={t}&region={region}");
+        let r = get(s.addr, &path).await;
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        let reg: Region = region.parse().unwrap();
+        let truth = store
+            .dataset(name)
+            .unwrap()
+            .read_region(level, t, &reg)
+            .unwrap();
+        assert_eq!(r.body, truth.as_bytes(), "{path}");
+        let d = reg.dims();
+        assert_eq!(
+            r.header("x-voltile-dims").unwrap(),
+            format!("{},{},{}", d.x, d.y, d.z)
+        );
+        assert_eq!(
+            r.header("x-voltile-dtype").unwrap(),
+            truth.voxel_type().name()
+        );
+        assert_eq!(r.header("x-voltile-region").unwrap(), region);
+        assert!(r.header("content-encoding").is_none());
+
+        let g = request(s.addr, "GET", &path, &[("accept-encoding", "gzip")], b"").await;
+        assert_eq!(g.header("content-encoding"), Some("gzip"));
+        let mut out = Vec::new();
+        flate2::read::GzDecoder::new(&g.body[..])
+            .read_to_end(&mut out)
+            .unwrap();
+        assert_eq!(out, truth.as_bytes());
+
+        let z = request(s.addr, "GET", &path, &[("accept-encoding", "zstd")], b"").await;
+        assert_eq!(z.header("content-encoding"), Some("zstd"));
+        assert_eq!(zstd::decode_all(&z.body[..]).unwrap(), truth.as_bytes());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn histograms_and_stats_agree_with_brute_force() {
+    let s = start().await;
+    let reg: Region = "2,3,4:30,31,28".parse().unwrap();
+    let vol = s
+        .store()
+        .dataset("blobs")
+        .unwrap()
+        .read_region(0, 0, &reg)
+        .unwrap();
+    let bytes = vol.as_bytes().to_vec();
+    // 1D, 256 bins over 0..256: bin i counts value i exactly.
+    let h = get(
+        s.addr,
+        "/api/datasets/blobs/histogram?level=0&region=2,3,4:30,31,28&bins=256&vmin=0&vmax=256",
+    )
+    .await;
+    assert_eq!(h.status, 200, "{}", String::from_utf8_lossy(&h.body));
+    let h = h.json();
+    let counts: Vec<u64> = h["counts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .collect();
+    let mut truth = vec![0u64; 256];
+    for &b in &bytes {
+        truth[b as usize] += 1;
+    }
+    assert_eq!(counts, truth);
+    assert_eq!(h["total"].as_u64().unwrap(), reg.voxels());
+    // 2D: every voxel counted once.
+    let h2 = get(
+        s.addr,
+        "/api/datasets/blobs/histogram?kind=2d&level=0&region=2,3,4:30,31,28&bins=32&gbins=16",
+    )
+    .await
+    .json();
+    let sum: u64 = h2["counts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        sum + h2["outside"].as_u64().unwrap() + h2["non_finite"].as_u64().unwrap(),
+        reg.voxels()
+    );
+    assert_eq!(h2["counts"].as_array().unwrap().len(), 32 * 16);
+    // PNG pictures.
+    for q in ["kind=2d&format=png", "format=png"] {
+        let p = get(s.addr, &format!("/api/datasets/blobs/histogram?{q}")).await;
+        assert_eq!(p.status, 200);
+        assert_eq!(p.header("content-type"), Some("image/png"));
+        assert_eq!(&p.body[..8], b"\x89PNG\r\n\x1a\n");
+    }
+    // Statistics.
+    let st = get(s.addr, "/api/datasets/blobs/stats?region=2,3,4:30,31,28").await;
+    assert_eq!(st.status, 200);
+    let st = st.json();
+    assert_eq!(st["stats"]["count"].as_u64().unwrap(), reg.voxels());
+    let min = *bytes.iter().min().unwrap() as f64;
+    let max = *bytes.iter().max().unwrap() as f64;
+    let mean = bytes.iter().map(|&b| b as f64).sum::<f64>() / bytes.len() as f64;
+    assert_eq!(st["stats"]["min"].as_f64().unwrap(), min);
+    assert_eq!(st["stats"]["max"].as_f64().unwrap(), max);
+    assert!((st["stats"]["mean"].as_f64().unwrap() - mean).abs() < 1e-9 * mean.max(1.0));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn isosurface_and_isopoints_formats() {
+    let s = start().await;
+    let g = get(
+        s.addr,
+        "/api/datasets/blobs/isosurface?value=100&format=glb",
+    )
+    .await;
+    assert_eq!(g.status, 200, "{}", String::from_utf8_lossy(&g.body));
+    assert_eq!(&g.body[..4], b"glTF");
+    let tris: u64 = g.header("x-voltile-triangles").unwrap().parse().unwrap();
+    assert!(tris > 0);
+    let p = get(
+        s.addr,
+        "/api/datasets/blobs/isosurface?value=100&format=ply",
+    )
+    .await;
+    assert!(p.body.starts_with(b"ply"));
+    let j = get(
+        s.addr,
+        "/api/datasets/blobs/isopoints?value=100&format=json",
+    )
+    .await;
+    assert_eq!(j.status, 200);
+    assert!(j.json()["count"].as_u64().unwrap() > 0);
+    let e = get(s.addr, "/api/datasets/blobs/isosurface").await;
+    assert_eq!(e.status, 400);
+    assert!(e.error().contains("value"), "{}", e.error());
+}
+
+async fn wait_job(addr: std::net::SocketAddr, id: u64) -> serde_json::Value {
+    for _ in 0..600 {
+        let j = get(addr, &format!("/api/jobs/{id}")).await.json();
+        if j["state"] == "done" || j["state"] == "failed" {
+            return j;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    panic!("job {id} did not finish");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn derived_datasets_run_as_jobs() {
+    let s = start().await;
+    let post = |body: serde_json::Value| {
+        let addr = s.addr;
+        async move {
+            request(
+                addr,
+                "POST",
+                "/api/jobs",
+                &[("content-type", "application/json")],
+                body.to_string().as_bytes(),
+            )
+            .await
+        }
+    };
+    let r = post(serde_json::json!({"op": "crop", "source": "wave", "output": "wave-crop", "region": "2,3,4:12,13,14"})).await;
+    assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));
+    let id = r.json()["id"].as_u64().unwrap();
+    let j = wait_job(s.addr, id).await;
+    assert_eq!(j["state"], "done", "{j}");
+    assert_eq!(j["progress"].as_f64().unwrap(), 1.0);
+    let store = s.store();
+    let crop = store.dataset("wave-crop").unwrap();
+    assert_eq!(crop.info().time_steps, 3);
+    let src = store.dataset("wave").unwrap();
+    let reg: Region = "2,3,4:12,13,14".parse().unwrap();
+    for t in 0..3 {
+        let a = crop
+            .read_region(0, t, &crop.info().dims.full_region())
+            .unwrap();
+        let b = src.read_region(0, t, &reg).unwrap();
+        assert_eq!(a.as_bytes(), b.as_bytes());
+    }
+    // Gradient and resample.
+    let r = post(serde_json::json!({"op": "gradient", "source": "blobs", "output": "blobs-grad"}))
+        .await;
+    assert_eq!(r.status, 202);
+    let j = wait_job(s.addr, r.json()["id"].as_u64().unwrap()).await;
+    assert_eq!(j["state"], "done", "{j}");
+    assert_eq!(store.info("blobs-grad").unwrap().voxel_type.name(), "f32");
+    let r = post(serde_json::json!({"op": "resample", "source": "blobs", "output": "blobs-small", "dims": [20, 18, 16]})).await;
+    assert_eq!(r.status, 202);
+    let j = wait_job(s.addr, r.json()["id"].as_u64().unwrap()).await;
+    assert_eq!(j["state"], "done", "{j}");
+    assert_eq!(
+        store.info("blobs-small").unwrap().dims,
+        voltile_core::Dims::new(20, 18, 16)
+    );
+    // Refusals.
+    let r = post(serde_json::json!({"op": "crop", "source": "blobs", "output": "wave"})).await;
+    assert_eq!(r.status, 409, "{}", r.error());
+    let r = post(serde_json::json!({"op": "crop", "source": "nope", "output": "x"})).await;
+    assert_eq!(r.status, 404);
+    let r = post(serde_json::json!({"op": "crop", "source": "blobs", "output": "x", "region": "0,0,0:99,1,1"})).await;
+    assert_eq!(r.status, 422);
+    let r = post(serde_json::json!({"op": "explode", "source": "blobs", "output": "x"})).await;
+    assert_eq!(r.status, 400);
+    let r = post(serde_json::json!({"op": "crop", "source": "blobs", "output": "../evil"})).await;
+    assert_eq!(r.status, 400);
+    assert_eq!(get(s.addr, "/api/jobs/999999").await.status, 404);
+    // Remove.
+    let d = request(s.addr, "DELETE", "/api/datasets/blobs-small", &[], b"").await;
+    assert_eq!(d.status, 200);
+    assert_eq!(get(s.addr, "/api/datasets/blobs-small").await.status, 404);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn transfer_functions_save_and_load() {
+    let s = start().await;
+    let l = get(s.addr, "/api/tf").await.json();
+    assert!(l["presets"].as_array().unwrap().iter().any(|p| p == "hot"));
+    let hot = get(s.addr, "/api/tf/hot?dataset=blobs").await;
+    assert_eq!(hot.status, 200);
+    let mut tf: voltile_core::TransferFunction = serde_json::from_slice(&hot.body).unwrap();
+    let vr = s.store().info("blobs").unwrap().value_range;
+    assert_eq!(tf.domain, [vr.0, vr.1]);
+    tf.name = "mine".into();
+    tf.widgets.push(voltile_core::tf::Widget {
+        value_range: [10.0, 50.0],
+        gradient_range: [0.0, 3.0],
+        color: [1.0, 0.5, 0.0],
+        opacity: 0.7,
+        profile: voltile_core::tf::OpacityProfile::RampUp,
+    });
+    let put = request(
+        s.addr,
+        "PUT",
+        "/api/tf/mine",
+        &[("content-type", "application/json")],
+        serde_json::to_string(&tf).unwrap().as_bytes(),
+    )
+    .await;
+    assert_eq!(put.status, 200, "{}", String::from_utf8_lossy(&put.body));
+    assert!(s.root.path().join("tf/mine.json").is_file());
+    let back: voltile_core::TransferFunction =
+        serde_json::from_slice(&get(s.addr, "/api/tf/mine").await.body).unwrap();
+    let mut expect = tf.clone();
+    expect.validate().unwrap();
+    assert_eq!(back, expect);
+    let l = get(s.addr, "/api/tf").await.json();
+    assert_eq!(l["saved"], serde_json::json!(["mine"]));
+    // Invalid names and contents.
+    for bad in ["..", ".hidden", "a%2Fb", "x%20y"] {
+        let r = request(s.addr, "PUT", &format!("/api/tf/{bad}"), &[], b"{}").await;
+        assert_eq!(r.status, 400, "{bad}: {}", String::from_utf8_lossy(&r.body));
+    }
+    let r = request(
+        s.addr,
+        "PUT",
+        "/api/tf/broken",
+        &[],
+        br#"{"domain": [1, 0]}"#,
+    )
+    .await;
+    assert_eq!(r.status, 422, "{}", r.error());
+    let r = request(s.addr, "PUT", "/api/tf/broken", &[], b"{not json").await;
+    assert_eq!(r.status, 400);
+    assert!(r.error().contains("PUT /api/tf/broken"), "{}", r.error());
+    assert_eq!(get(s.addr, "/api/tf/unknown-thing").await.status, 404);
+    let d = request(s.addr, "DELETE", "/api/tf/mine", &[], b"").await;
+    assert_eq!(d.status, 200);
+    assert_eq!(get(s.addr, "/api/tf/mine").await.status, 404);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_lists_every_route() {
+    let s = start().await;
+    let doc = get(s.addr, "/api/openapi.json").await.json();
+    assert_eq!(doc["openapi"], "3.1.0");
+    let expected = [
+        ("get", "/api/openapi.json"),
+        ("get", "/api/status"),
+        ("get", "/api/datasets"),
+        ("get", "/api/datasets/{name}"),
+        ("delete", "/api/datasets/{name}"),
+        ("get", "/api/datasets/{name}/region"),
+        ("get", "/api/datasets/{name}/histogram"),
+        ("get", "/api/datasets/{name}/stats"),
+        ("get", "/api/datasets/{name}/isosurface"),
+        ("get", "/api/datasets/{name}/isopoints"),
+        ("get", "/api/jobs"),
+        ("post", "/api/jobs"),
+        ("get", "/api/jobs/{id}"),
+        ("get", "/api/tf"),
+        ("get", "/api/tf/{name}"),
+        ("put", "/api/tf/{name}"),
+        ("delete", "/api/tf/{name}"),
+        ("get", "/api/scenes"),
+        ("post", "/api/scenes"),
+        ("get", "/api/scenes/{id}"),
+        ("delete", "/api/scenes/{id}"),
+        ("post", "/api/scenes/{id}/events"),
+        ("get", "/ws/scene/{id}"),
+    ];
+    let paths = doc["paths"].as_object().unwrap();
+    let mut count = 0;
+    for (m, p) in expected {
+        assert!(paths.get(p).and_then(|o| o.get(m)).is_some(), "{m} {p}");
+        // Each documented route answers (not the JSON 404 of unknown routes).
+        if m == "get" && !p.contains('{') {
+            assert_ne!(get(s.addr, p).await.status, 404, "{p}");
+        }
+    }
+    for (_, o) in paths {
+        count += o.as_object().unwrap().len();
+    }
+    assert_eq!(count, expected.len(), "documented routes");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_requests_are_answered_with_json_errors() {
+    let limits = Limits {
+        max_region_voxels: 50_000,
+        max_upload_bytes: 1000,
+        ..test_limits()
+    };
+    let s = start_with(limits, None, true).await;
+    let cases: Vec<(&str, &str, u16, &str)> = vec![
+        ("GET", "/api/datasets/nope", 404, "nope"),
+        ("GET", "/api/datasets/nope/region", 404, "nope"),
+        (
+            "GET",
+            "/api/datasets/blobs/region?region=0,0,0:81,1,1",
+            422,
+            "outside",
+        ),
+        (
+            "GET",
+            "/api/datasets/blobs/region?region=5,5,5:5,6,6",
+            400,
+            "region",
+        ),
+        (
+            "GET",
+            "/api/datasets/blobs/region?region=banana",
+            400,
+            "region",
+        ),
+        ("GET", "/api/datasets/blobs/region?level=9", 422, "level 9"),
+        ("GET", "/api/datasets/blobs/region?t=3", 422, "time step"),
+        ("GET", "/api/datasets/blobs/region?level=x", 400, "level"),
+        (
+            "GET",
+            "/api/datasets/blobs/region",
+            413,
+            "max_region_voxels",
+        ),
+        ("GET", "/api/datasets/blobs/histogram?bins=0", 400, "bins"),
+        ("GET", "/api/datasets/blobs/histogram?kind=3d", 400, "kind"),
+        ("GET", "/api/nothing-here", 404, "no such API route"),
+        ("DELETE", "/api/datasets/nope", 404, "nope"),
+        ("POST", "/api/datasets", 405, "POST /api/datasets"),
+        ("GET", "/api/scenes/zzz", 404, "zzz"),
+        ("GET", "/ws/scene/zzz", 404, "zzz"),
+    ];
+    for (m, p, status, needle) in cases {
+        let r = request(s.addr, m, p, &[], b"").await;
+        assert_eq!(
+            r.status,
+            status,
+            "{m} {p}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        let e = r.error();
+        assert!(e.contains(needle), "{m} {p}: {e}");
+    }
+    // Histograms of the whole dataset pick a level that fits the limit.
+    let h = get(s.addr, "/api/datasets/blobs/histogram").await;
+    assert_eq!(h.status, 200, "{}", String::from_utf8_lossy(&h.body));
+    assert!(h.json()["selection"]["level"].as_u64().unwrap() >= 1);
+    // Bodies: malformed, too large.
+    let r = request(s.addr, "POST", "/api/jobs", &[], b"{\"op\":").await;
+    assert_eq!(r.status, 400);
+    assert!(r.error().contains("malformed JSON"), "{}", r.error());
+    let big = vec![b' '; 5000];
+    let r = request(s.addr, "PUT", "/api/tf/x", &[], &big).await;
+    assert_eq!(r.status, 413, "{}", String::from_utf8_lossy(&r.body));
+    assert!(r.error().contains("max_upload_bytes"), "{}", r.error());
+    let r = request(s.addr, "POST", "/api/scenes", &[], b"{\"dataset\": 3}").await;
+    assert_eq!(r.status, 400);
+    let r = request(
+        s.addr,
+        "POST",
+        "/api/scenes",
+        &[],
+        b"{\"dataset\": \"nope\"}",
+    )
+    .await;
+    assert_eq!(r.status, 404);
+    // The server still answers.
+    assert_eq!(get(s.addr, "/api/datasets").await.status, 200);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn token_is_required_when_configured() {
+    let s = start_with(test_limits(), Some("sesame".into()), true).await;
+    let r = get(s.addr, "/api/datasets").await;
+    assert_eq!(r.status, 401);
+    assert!(r.error().contains("token"));
+    let r = request(
+        s.addr,
+        "GET",
+        "/api/datasets",
+        &[("authorization", "Bearer wrong")],
+        b"",
+    )
+    .await;
+    assert_eq!(r.status, 401);
+    let r = request(
+        s.addr,
+        "GET",
+        "/api/datasets",
+        &[("authorization", "Bearer sesame")],
+        b"",
+    )
+    .await;
+    assert_eq!(r.status, 200);
+    assert_eq!(get(s.addr, "/api/datasets?token=sesame").await.status, 200);
+    // WebSocket too.
+    let id = {
+        let r = request(
+            s.addr,
+            "POST",
+            "/api/scenes?token=sesame",
+            &[],
+            b"{\"dataset\": \"blobs\"}",
+        )
+        .await;
+        assert_eq!(r.status, 201);
+        r.json()["id"].as_str().unwrap().to_string()
+    };
+    let bad = tokio_tungstenite::connect_async(format!("ws://{}/ws/scene/{id}", s.addr)).await;
+    assert!(bad.is_err());
+    let ok =
+        tokio_tungstenite::connect_async(format!("ws://{}/ws/scene/{id}?token=sesame", s.addr))
+            .await;
+    assert!(ok.is_ok());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn non_loopback_bind_generates_a_token() {
+    let root = tempfile::tempdir().unwrap();
+    let mut cfg = voltile_server::ServerConfig::new("0.0.0.0:0".parse().unwrap(), root.path());
+    cfg.demo = voltile_server::Demo::Off;
+    let server = voltile_server::Server::bind(cfg).await.unwrap();
+    let token = server.token().expect("token generated").to_string();
+    assert_eq!(token.len(), 32);
+    assert!(server.url().contains(&format!("?token={token}")));
+    let port = server.local_addr().port();
+    tokio::spawn(server.run());
+    let addr: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    assert_eq!(get(addr, "/api/status").await.status, 401);
+    assert_eq!(
+        get(addr, &format!("/api/status?token={token}"))
+            .await
+            .status,
+        200
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demo_datasets_appear_in_the_background() {
+    let root = tempfile::tempdir().unwrap();
+    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), root.path());
+    cfg.demo = voltile_server::Demo::IfEmpty;
+    cfg.demo_size = 32;
+    cfg.web_root = None;
+    let server = voltile_server::Server::bind(cfg).await.unwrap();
+    let addr = server.local_addr();
+    tokio::spawn(server.run());
+    // Answering at once.
+    assert_eq!(get(addr, "/api/status").await.status, 200);
+    let mut names = Vec::new();
+    for _ in 0..600 {
+        let l = get(addr, "/api/datasets").await.json();
+        names = l
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d["name"].as_str().unwrap().to_string())
+            .collect();
+        if names.len() == 3 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    assert_eq!(names, ["blobs", "seismic", "wave"]);
+    let wave = get(addr, "/api/datasets/wave").await.json();
+    assert!(wave["time_steps"].as_u64().unwrap() > 1);
+}

@@ -1,0 +1,273 @@
+//! Scenes over real WebSockets: events applied once and broadcast to every client, frames
+//! (interactive JPEG, then a refined PNG) with stage timings, and misuse — malformed events,
+//! huge views, 1000 rapid events, clients that vanish mid-frame or never read — without
+//! disturbing the other clients.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::*;
+use futures_util::SinkExt;
+use serde_json::json;
+use std::time::Duration;
+use voltile_protocol::{FrameFormat, decode_frame};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn events_are_applied_once_and_broadcast_to_all() {
+    let s = start().await;
+    let id = new_scene(s.addr, "blobs").await;
+    let mut a = ws_connect(s.addr, &id).await;
+    let mut b = ws_connect(s.addr, &id).await;
+    let wa = ws_until(&mut a, "welcome").await;
+    let wb = ws_until(&mut b, "welcome").await;
+    assert_ne!(wa["client"], wb["client"]);
+    assert_eq!(wa["state"], wb["state"]);
+    let d0 = {
+        let c = &wa["state"]["camera"];
+        let e: Vec<f64> = (0..3).map(|i| c["eye"][i].as_f64().unwrap()).collect();
+        let t: Vec<f64> = (0..3).map(|i| c["target"][i].as_f64().unwrap()).collect();
+        ((e[0] - t[0]).powi(2) + (e[1] - t[1]).powi(2) + (e[2] - t[2]).powi(2)).sqrt()
+    };
+    ws_send(&mut a, json!({"type": "zoom", "factor": 2.0})).await;
+    ws_send(&mut a, json!({"type": "move-lens", "delta": [1, 0, 0]})).await;
+    for ws in [&mut a, &mut b] {
+        let s1 = ws_until(ws, "state").await;
+        assert_eq!(s1["rev"], 1);
+        assert_eq!(s1["cause"], "zoom");
+        assert_eq!(s1["from"], wa["client"]);
+        let c = &s1["state"]["camera"];
+        let e: Vec<f64> = (0..3).map(|i| c["eye"][i].as_f64().unwrap()).collect();
+        let t: Vec<f64> = (0..3).map(|i| c["target"][i].as_f64().unwrap()).collect();
+        let d = ((e[0] - t[0]).powi(2) + (e[1] - t[1]).powi(2) + (e[2] - t[2]).powi(2)).sqrt();
+        assert!((d - d0 / 2.0).abs() < 1e-9 * d0);
+        let s2 = ws_until(ws, "state").await;
+        assert_eq!(s2["rev"], 2);
+        assert_eq!(
+            s2["state"]["lens"]["min"][0].as_u64().unwrap(),
+            wa["state"]["lens"]["min"][0].as_u64().unwrap() + 1
+        );
+    }
+    // HTTP sees the same state; events posted over HTTP reach the sockets.
+    let g = get(s.addr, &format!("/api/scenes/{id}")).await.json();
+    assert_eq!(g["rev"], 2);
+    assert_eq!(g["clients"], 2);
+    let r = request(
+        s.addr,
+        "POST",
+        &format!("/api/scenes/{id}/events"),
+        &[],
+        json!([{"type": "set-shading", "enabled": true}, {"type": "set-time", "t": 0}])
+            .to_string()
+            .as_bytes(),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.json()["rev"], 4);
+    let s3 = ws_until(&mut b, "state").await;
+    assert_eq!(s3["rev"], 3);
+    assert_eq!(s3["state"]["shading"], true);
+    assert!(s3["from"].is_null());
+}
+
+async fn next_frame(ws: &mut Ws) -> (voltile_protocol::FrameHeader, Vec<u8>) {
+    loop {
+        match ws_next(ws).await {
+            Incoming::Binary(b) => {
+                let (h, img) = decode_frame(&b).unwrap();
+                return (h, img.to_vec());
+            }
+            Incoming::Text(v) => assert_ne!(v["type"], "error", "{v}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_view_gets_an_interactive_frame_then_a_refined_one() {
+    let s = start().await;
+    let id = new_scene(s.addr, "blobs").await;
+    let mut a = ws_connect(s.addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    ws_send(&mut a, json!({"type": "view", "width": 96, "height": 64})).await;
+    let (h1, img1) = next_frame(&mut a).await;
+    assert_eq!((h1.width, h1.height), (96, 64));
+    assert_eq!(h1.format, FrameFormat::Jpeg);
+    assert!(!h1.refined);
+    assert_eq!(&img1[..2], &[0xFF, 0xD8]);
+    assert!(h1.timings.render_ms > 0.0);
+    assert!(h1.timings.read_ms > 0.0, "first frame reads the context");
+    let (h2, img2) = next_frame(&mut a).await;
+    assert!(h2.refined);
+    assert_eq!(h2.format, FrameFormat::Png);
+    assert_eq!(h2.rev, h1.rev);
+    assert_eq!(&img2[..4], b"\x89PNG");
+    assert!(h2.seq > h1.seq);
+    // A change gives a new frame of the new revision; the volumes now come from the cache.
+    ws_send(
+        &mut a,
+        json!({"type": "orbit", "dx_degrees": 10.0, "dy_degrees": 0.0}),
+    )
+    .await;
+    let (h3, _) = next_frame(&mut a).await;
+    assert_eq!(h3.rev, 1);
+    assert_eq!(h3.timings.read_ms, 0.0);
+    // The lens histogram follows the lens when asked.
+    ws_send(
+        &mut a,
+        json!({"type": "set-histogram-follows-lens", "enabled": true}),
+    )
+    .await;
+    let hist = ws_until(&mut a, "lens-histogram").await;
+    let n = hist["value_bins"].as_u64().unwrap() * hist["grad_bins"].as_u64().unwrap();
+    assert_eq!(hist["log_counts"].as_array().unwrap().len() as u64, n);
+    // Views off: no more frames, state still flows.
+    ws_send(&mut a, json!({"type": "view", "width": 0, "height": 0})).await;
+    ws_send(&mut a, json!({"type": "ping", "id": 42})).await;
+    let p = ws_until(&mut a, "pong").await;
+    assert_eq!(p["id"], 42);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_events_and_huge_views_get_error_messages() {
+    let s = start().await;
+    let id = new_scene(s.addr, "wave").await;
+    let mut a = ws_connect(s.addr, &id).await;
+    let mut b = ws_connect(s.addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    ws_until(&mut b, "welcome").await;
+    for bad in [
+        "not json",
+        "{\"type\": \"warp\"}",
+        "{\"type\": \"zoom\", \"factor\": -2}",
+        "{\"type\": \"set-time\", \"t\": 99}",
+        "{\"type\": \"set-lens\", \"region\": {\"min\": [0,0,0], \"max\": [17,1,1]}}",
+        "{\"type\": \"set-dataset\", \"dataset\": \"nope\"}",
+        "{\"type\": \"view\", \"width\": 100000, \"height\": 100000}",
+        "[1,2,3]",
+    ] {
+        a.send(tokio_tungstenite::tungstenite::Message::Text(bad.into()))
+            .await
+            .unwrap();
+        let e = ws_until(&mut a, "error").await;
+        assert!(!e["message"].as_str().unwrap().is_empty(), "{bad}");
+    }
+    a.send(tokio_tungstenite::tungstenite::Message::Binary(
+        vec![1u8, 2, 3].into(),
+    ))
+    .await
+    .unwrap();
+    ws_until(&mut a, "error").await;
+    // Nothing was applied; both connections work.
+    ws_send(&mut a, json!({"type": "set-time", "t": 2})).await;
+    for ws in [&mut a, &mut b] {
+        let st = ws_until(ws, "state").await;
+        assert_eq!(st["rev"], 1);
+        assert_eq!(st["state"]["t"], 2);
+    }
+    // Switching dataset resets the state for it.
+    ws_send(&mut b, json!({"type": "set-dataset", "dataset": "blobs"})).await;
+    let st = ws_until(&mut a, "state").await;
+    assert_eq!(st["state"]["dataset"], "blobs");
+    assert_eq!(st["state"]["dims"]["x"], 80);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_thousand_rapid_events_are_all_applied() {
+    let s = start().await;
+    let id = new_scene(s.addr, "blobs").await;
+    let mut a = ws_connect(s.addr, &id).await;
+    let mut b = ws_connect(s.addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    let w = ws_until(&mut b, "welcome").await;
+    ws_send(&mut b, json!({"type": "view", "width": 64, "height": 48})).await;
+    let lens0 = w["state"]["lens"]["min"][2].as_u64().unwrap();
+    let lens_size = w["state"]["lens"]["max"][2].as_u64().unwrap() - lens0;
+    // 1000 moves along z alternating +1, -1 except every 10th is +1 twice: net +100 clamped.
+    let mut expect = lens0 as i64;
+    for i in 0..1000 {
+        let d = if i % 2 == 0 { 1 } else { -1 };
+        ws_send(&mut a, json!({"type": "move-lens", "delta": [0, 0, d]})).await;
+        expect = (expect + d).clamp(0, 66 - lens_size as i64);
+    }
+    // `a` reads everything; `b` also renders and may lag, then catches up.
+    let mut last = json!(null);
+    while last["rev"] != 1000 {
+        last = ws_until(&mut a, "state").await;
+    }
+    assert_eq!(last["state"]["lens"]["min"][2].as_i64().unwrap(), expect);
+    let mut last_b = json!(null);
+    while last_b["rev"] != 1000 {
+        last_b = ws_until(&mut b, "state").await;
+    }
+    assert_eq!(last_b["state"], last["state"]);
+    // Frames for b are coalesced: b settles on a refined frame of the final revision.
+    loop {
+        let (h, _) = next_frame(&mut b).await;
+        if h.refined && h.rev == 1000 {
+            break;
+        }
+    }
+    let g = get(s.addr, &format!("/api/scenes/{id}")).await.json();
+    assert_eq!(g["rev"], 1000);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vanishing_and_silent_clients_do_not_disturb_others() {
+    let limits = voltile_server::Limits {
+        send_timeout_ms: 300,
+        ..test_limits()
+    };
+    let s = start_with(limits, None, true).await;
+    let id = new_scene(s.addr, "blobs").await;
+    // A client that asks for a big frame and disconnects at once (mid-render).
+    for _ in 0..3 {
+        let mut gone = ws_connect(s.addr, &id).await;
+        ws_send(
+            &mut gone,
+            json!({"type": "view", "width": 800, "height": 600}),
+        )
+        .await;
+        drop(gone);
+    }
+    // A client that asks for frames and never reads.
+    let mut silent = ws_connect(s.addr, &id).await;
+    ws_send(
+        &mut silent,
+        json!({"type": "view", "width": 1024, "height": 768}),
+    )
+    .await;
+    // A normal client keeps working while events flow.
+    let mut a = ws_connect(s.addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    ws_send(&mut a, json!({"type": "view", "width": 64, "height": 48})).await;
+    for i in 0..40 {
+        ws_send(
+            &mut a,
+            json!({"type": "orbit", "dx_degrees": 3.0, "dy_degrees": 0.0}),
+        )
+        .await;
+        if i % 10 == 0 {
+            assert_eq!(get(s.addr, "/api/status").await.status, 200);
+        }
+    }
+    loop {
+        let (h, _) = next_frame(&mut a).await;
+        if h.refined && h.rev == 40 {
+            break;
+        }
+    }
+    ws_send(&mut a, json!({"type": "ping", "id": 7})).await;
+    ws_until(&mut a, "pong").await;
+    // The vanished clients are detached (the silent one may still be attached or cut off).
+    let mut clients = u64::MAX;
+    for _ in 0..100 {
+        clients = get(s.addr, &format!("/api/scenes/{id}")).await.json()["clients"]
+            .as_u64()
+            .unwrap();
+        if clients <= 2 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(clients <= 2, "{clients} clients still attached");
+    drop(silent);
+}
