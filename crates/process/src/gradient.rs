@@ -13,13 +13,31 @@ use crate::{ProcessError, Result};
 use rayon::prelude::*;
 use voltile_core::{Dims, Spacing, Volume, Voxel, VoxelType};
 
-/// Difference of two samples as f32 (computed in f64 for types f32 cannot hold exactly).
+/// The sample as an `i32`, for the 8- and 16-bit types (exact), read straight from its bits.
 #[inline(always)]
-fn diff<T: Voxel>(a: T, b: T) -> f32 {
-    if matches!(T::TYPE, VoxelType::F64 | VoxelType::I32 | VoxelType::U32) {
-        (a.to_f64() - b.to_f64()) as f32
-    } else {
-        a.to_f64() as f32 - b.to_f64() as f32
+fn small_int<T: Voxel>(v: T) -> i32 {
+    match T::TYPE {
+        VoxelType::U8 => bytemuck::try_cast::<T, u8>(v).map_or(0, i32::from),
+        VoxelType::I8 => bytemuck::try_cast::<T, i8>(v).map_or(0, i32::from),
+        VoxelType::U16 => bytemuck::try_cast::<T, u16>(v).map_or(0, i32::from),
+        _ => bytemuck::try_cast::<T, i16>(v).map_or(0, i32::from),
+    }
+}
+
+/// Difference of two samples as f32: exact integer subtraction for 8/16-bit data, f32 for f32,
+/// f64 for the types f32 cannot hold exactly. (Every path is exact before the final rounding,
+/// and the integer one vectorises with a single conversion.)
+#[inline(always)]
+pub(crate) fn diff<T: Voxel>(a: T, b: T) -> f32 {
+    match T::TYPE {
+        VoxelType::U8 | VoxelType::I8 | VoxelType::U16 | VoxelType::I16 => {
+            (small_int(a) - small_int(b)) as f32
+        }
+        VoxelType::F32 => {
+            bytemuck::try_cast::<T, f32>(a).unwrap_or(0.0)
+                - bytemuck::try_cast::<T, f32>(b).unwrap_or(0.0)
+        }
+        _ => (a.to_f64() - b.to_f64()) as f32,
     }
 }
 
