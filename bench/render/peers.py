@@ -112,11 +112,15 @@ def render_fps(img, scene, mapper_kind, shaded, frames, png_path):
         cam.SetClippingRange(0.01 * dist, 4.0 * dist)
 
     times = []
+    cpu = 0.0
     for i in range(frames + 1):
         place(i)
         t = time.perf_counter()
+        c = time.process_time()
         win.Render()
         dt = time.perf_counter() - t
+        if i > 0:
+            cpu += time.process_time() - c
         if i == 0:
             grab = vtk.vtkWindowToImageFilter()
             grab.SetInput(win)
@@ -129,7 +133,7 @@ def render_fps(img, scene, mapper_kind, shaded, frames, png_path):
         else:
             times.append(dt)
     times.sort()
-    return 1.0 / times[len(times) // 2], win
+    return 1.0 / times[len(times) // 2], win, 1e3 * cpu / max(frames, 1)
 
 
 def main():
@@ -150,12 +154,13 @@ def main():
         scene = json.load(open(os.path.join(data_dir, f"scene{n}.json")))
         img = build_volume(os.path.join(data_dir, scene["raw"]), n)
         out = {"size": n, "vtk_version": vtk.vtkVersion.GetVTKVersion()}
-        out["vtk_fixed_fps"], _ = render_fps(img, scene, "fixed", False, frames, os.path.join(data_dir, f"vtk_fixed_{n}.png"))
-        out["vtk_fixed_shaded_fps"], _ = render_fps(img, scene, "fixed", True, frames, os.path.join(data_dir, f"vtk_fixed_shaded_{n}.png"))
+        out["vtk_fixed_fps"], _, out["vtk_fixed_cpu_ms"] = render_fps(img, scene, "fixed", False, frames, os.path.join(data_dir, f"vtk_fixed_{n}.png"))
+        out["vtk_fixed_shaded_fps"], _, out["vtk_fixed_shaded_cpu_ms"] = render_fps(img, scene, "fixed", True, frames, os.path.join(data_dir, f"vtk_fixed_shaded_{n}.png"))
         if gpu:
             try:
-                fps, win = render_fps(img, scene, "gpu", False, frames, os.path.join(data_dir, f"vtk_gpu_{n}.png"))
+                fps, win, cpu = render_fps(img, scene, "gpu", False, frames, os.path.join(data_dir, f"vtk_gpu_{n}.png"))
                 out["vtk_gpu_fps"] = fps
+                out["vtk_gpu_cpu_ms"] = cpu
                 out["vtk_gpu_renderer"] = (win.ReportCapabilities() or "").split("\n")[:4]
             except Exception as e:  # noqa: BLE001 - report and go on
                 out["vtk_gpu_fps"] = None

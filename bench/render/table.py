@@ -22,13 +22,33 @@ def main():
     vt = load(os.path.join(out, "vtk.jsonl"))
     f = lambda x: "—" if x is None else f"{x:.2f}"  # noqa: E731
     r = lambda a, b: "—" if (a is None or not b) else f"{a / b:.2f}×"  # noqa: E731
-    print("| volume | mode | Voltile fps | VTK fixed-point fps | ratio | VTK GPU (Mesa) fps | ratio |")
-    print("|---|---|---|---|---|---|---|")
+    c = lambda x: "—" if x is None else f"{x:.0f}"  # noqa: E731
+    print("| volume | mode | Voltile fps | VTK fixed-point fps | fps ratio | Voltile CPU ms/frame | VTK fixed CPU ms/frame | CPU ratio | VTK GPU (Mesa) fps | fps ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for n in sorted(vo):
         a, b = vo[n], vt.get(n, {})
-        print(f"| {n}³ u8 | full quality, unshaded | {f(a['fps_full'])} | {f(b.get('vtk_fixed_fps'))} | {r(a['fps_full'], b.get('vtk_fixed_fps'))} | {f(b.get('vtk_gpu_fps'))} | {r(a['fps_full'], b.get('vtk_gpu_fps'))} |")
-        print(f"| {n}³ u8 | full quality, shaded | {f(a['fps_shaded'])} | {f(b.get('vtk_fixed_shaded_fps'))} | {r(a['fps_shaded'], b.get('vtk_fixed_shaded_fps'))} | | |")
-        print(f"| {n}³ u8 | interactive (scale 0.5, 0.5 spv) | {f(a['fps_interactive'])} | | | | |")
+        cr = lambda x, y: "—" if (x is None or not y) else f"{y / x:.2f}×"  # noqa: E731
+        print(f"| {n}³ u8 | full quality, unshaded | {f(a['fps_full'])} | {f(b.get('vtk_fixed_fps'))} | {r(a['fps_full'], b.get('vtk_fixed_fps'))} | {c(a.get('cpu_ms_full'))} | {c(b.get('vtk_fixed_cpu_ms'))} | {cr(a.get('cpu_ms_full'), b.get('vtk_fixed_cpu_ms'))} | {f(b.get('vtk_gpu_fps'))} | {r(a['fps_full'], b.get('vtk_gpu_fps'))} |")
+        print(f"| {n}³ u8 | full quality, shaded | {f(a['fps_shaded'])} | {f(b.get('vtk_fixed_shaded_fps'))} | {r(a['fps_shaded'], b.get('vtk_fixed_shaded_fps'))} | {c(a.get('cpu_ms_shaded'))} | {c(b.get('vtk_fixed_shaded_cpu_ms'))} | {cr(a.get('cpu_ms_shaded'), b.get('vtk_fixed_shaded_cpu_ms'))} | | |")
+        q = a.get("interactive_quality", {})
+        print(f"| {n}³ u8 | interactive (scale {q.get('image_scale')}, {q.get('samples_per_voxel')} spv) | {f(a['fps_interactive'])} | | | {c(a.get('cpu_ms_interactive'))} | | | | |")
+    # Image agreement between Voltile and VTK (same data, TF, camera).
+    try:
+        import numpy as np
+        from skimage import io
+
+        print()
+        print("| volume | Voltile vs VTK fixed-point, mean abs diff (0-255) | PSNR |")
+        print("|---|---|---|")
+        for n in sorted(vo):
+            pa, pb = os.path.join(out, f"voltile_full_{n}.png"), os.path.join(out, f"vtk_fixed_{n}.png")
+            if os.path.exists(pa) and os.path.exists(pb):
+                x = io.imread(pa)[..., :3].astype(float)
+                y = io.imread(pb)[..., :3].astype(float)
+                mse = ((x - y) ** 2).mean()
+                print(f"| {n}³ u8 | {np.abs(x - y).mean():.2f} | {10 * np.log10(255**2 / mse):.1f} dB |")
+    except ImportError:
+        pass
     print()
     print("| volume | PSNR full vs 8 spv | PSNR shaded vs 8 spv | PSNR interactive vs 8 spv | renderer bytes / volume bytes | peak working set / volume bytes |")
     print("|---|---|---|---|---|---|")

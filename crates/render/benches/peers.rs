@@ -18,6 +18,11 @@ use voltile_render::*;
 
 const W: u32 = 1024;
 const H: u32 = 768;
+/// The quality used while the user interacts.
+const INTERACTIVE: Quality = Quality {
+    image_scale: 0.35,
+    samples_per_voxel: 0.5,
+};
 
 /// Six Gaussian blobs plus a faint shell, scaled to 0..255. The same formula is documented in
 /// peers.py, which reads the raw file rather than recomputing it.
@@ -99,6 +104,15 @@ fn rss_kib(field: &str) -> u64 {
         .unwrap_or(0)
 }
 
+/// Process CPU seconds (user + system, all threads), from /proc/self/stat.
+fn cpu_seconds() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -123,26 +137,24 @@ fn psnr(a: &Frame, b: &Frame) -> f64 {
     }
 }
 
-fn time_frames(vol: &RenderVolume, s: &RenderSettings, n: u64, frames: usize) -> (f64, Frame) {
+/// (median wall seconds, CPU seconds per frame, first frame).
+fn time_frames(vol: &RenderVolume, s: &RenderSettings, n: u64, frames: usize) -> (f64, f64, Frame) {
     let scene = Scene {
         context: vol,
         lens: None,
         settings: s.clone(),
     };
+    // One warm-up frame (also the image kept), then `frames` timed ones at turning azimuths.
+    let first = render(&scene, &View::new(camera(n, 0), W, H)).expect("render");
     let mut times = Vec::new();
-    let mut first = None;
-    // One warm-up frame, then `frames` timed ones at slowly turning azimuths.
-    for i in 0..=frames {
+    let c0 = cpu_seconds();
+    for i in 1..=frames {
         let t = Instant::now();
-        let f = render(&scene, &View::new(camera(n, i), W, H)).expect("render");
-        let dt = t.elapsed().as_secs_f64();
-        if i == 0 {
-            first = Some(f);
-        } else {
-            times.push(dt);
-        }
+        let _f = render(&scene, &View::new(camera(n, i), W, H)).expect("render");
+        times.push(t.elapsed().as_secs_f64());
     }
-    (median(times), first.expect("one frame"))
+    let cpu = (cpu_seconds() - c0) / frames.max(1) as f64;
+    (median(times), cpu, first)
 }
 
 fn main() {
@@ -194,24 +206,21 @@ fn main() {
             image_scale: 1.0,
             samples_per_voxel: 1.0,
         };
-        let (t_full, f_full) = time_frames(&vol, &full, n, frames);
+        let (t_full, c_full, f_full) = time_frames(&vol, &full, n, frames);
         // Working set of volume + renderer (macro cells, classification, tables, one frame).
         let ws_bytes = (rss_kib("VmHWM:").saturating_sub(base_rss)) as f64 * 1024.0;
         let mut shaded = full.clone();
         shaded.shading = Shading::on();
-        let (t_shaded, f_shaded) = time_frames(&vol, &shaded, n, frames);
+        let (t_shaded, c_shaded, f_shaded) = time_frames(&vol, &shaded, n, frames);
         let mut inter = full.clone();
-        inter.quality = Quality {
-            image_scale: 0.5,
-            samples_per_voxel: 0.5,
-        };
-        let (t_inter, f_inter) = time_frames(&vol, &inter, n, frames);
+        inter.quality = INTERACTIVE;
+        let (t_inter, c_inter, f_inter) = time_frames(&vol, &inter, n, frames);
         let mut reference = full.clone();
         reference.quality.samples_per_voxel = 8.0;
-        let (_, f_ref) = time_frames(&vol, &reference, n, 1);
+        let (_, _, f_ref) = time_frames(&vol, &reference, n, 1);
         let mut shaded_ref = shaded.clone();
         shaded_ref.quality.samples_per_voxel = 8.0;
-        let (_, f_sref) = time_frames(&vol, &shaded_ref, n, 1);
+        let (_, _, f_sref) = time_frames(&vol, &shaded_ref, n, 1);
         for (name, f) in [
             ("full", &f_full),
             ("shaded", &f_shaded),
@@ -232,7 +241,10 @@ fn main() {
             "fps_full": 1.0 / t_full,
             "fps_shaded": 1.0 / t_shaded,
             "fps_interactive": 1.0 / t_inter,
-            "interactive_quality": {"image_scale": 0.5, "samples_per_voxel": 0.5},
+            "cpu_ms_full": c_full * 1e3,
+            "cpu_ms_shaded": c_shaded * 1e3,
+            "cpu_ms_interactive": c_inter * 1e3,
+            "interactive_quality": {"image_scale": INTERACTIVE.image_scale, "samples_per_voxel": INTERACTIVE.samples_per_voxel},
             "psnr_full_vs_ref8": psnr(&f_full, &f_ref),
             "psnr_shaded_vs_ref8": psnr(&f_shaded, &f_sref),
             "psnr_interactive_vs_ref8": psnr(&f_inter, &f_ref),

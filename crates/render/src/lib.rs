@@ -114,37 +114,46 @@ fn scaled_view(view: &View, s: f32) -> View {
 
 /// Bilinear upscale of a frame rendered for `inner` to `outer`'s window.
 fn upscale(small: &Frame, inner: &View, outer: &View) -> Frame {
+    use rayon::prelude::*;
     let ow = outer.window;
     let mut out = Frame::new(ow.width, ow.height);
     let sx = inner.full_width as f64 / outer.full_width as f64;
     let sy = inner.full_height as f64 / outer.full_height as f64;
     let (iw, ih) = (small.width as i64, small.height as i64);
-    for y in 0..ow.height {
-        let fy = ((ow.y + y) as f64 + 0.5) * sy - 0.5 - inner.window.y as f64;
-        let y0 = fy.floor();
-        let ty = (fy - y0) as f32;
-        let ya = (y0 as i64).clamp(0, ih - 1) as u32;
-        let yb = (y0 as i64 + 1).clamp(0, ih - 1) as u32;
-        for x in 0..ow.width {
+    // Per output column: the two source columns (byte offsets) and the weight.
+    let cols: Vec<(usize, usize, u32)> = (0..ow.width)
+        .map(|x| {
             let fx = ((ow.x + x) as f64 + 0.5) * sx - 0.5 - inner.window.x as f64;
             let x0 = fx.floor();
-            let tx = (fx - x0) as f32;
-            let xa = (x0 as i64).clamp(0, iw - 1) as u32;
-            let xb = (x0 as i64 + 1).clamp(0, iw - 1) as u32;
-            let (p00, p10, p01, p11) = (
-                small.pixel(xa, ya),
-                small.pixel(xb, ya),
-                small.pixel(xa, yb),
-                small.pixel(xb, yb),
+            let tx = ((fx - x0) * 256.0).round() as u32;
+            let xa = (x0 as i64).clamp(0, iw - 1) as usize * 4;
+            let xb = (x0 as i64 + 1).clamp(0, iw - 1) as usize * 4;
+            (xa, xb, tx)
+        })
+        .collect();
+    let row_bytes = small.width as usize * 4;
+    out.pixels
+        .par_chunks_mut(ow.width as usize * 4)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let fy = ((ow.y + y as u32) as f64 + 0.5) * sy - 0.5 - inner.window.y as f64;
+            let y0 = fy.floor();
+            let ty = ((fy - y0) * 256.0).round() as u32;
+            let ya = (y0 as i64).clamp(0, ih - 1) as usize * row_bytes;
+            let yb = (y0 as i64 + 1).clamp(0, ih - 1) as usize * row_bytes;
+            let (ra, rb) = (
+                &small.pixels[ya..ya + row_bytes],
+                &small.pixels[yb..yb + row_bytes],
             );
-            let i = (y as usize * ow.width as usize + x as usize) * 4;
-            for k in 0..4 {
-                let top = p00[k] as f32 + (p10[k] as f32 - p00[k] as f32) * tx;
-                let bot = p01[k] as f32 + (p11[k] as f32 - p01[k] as f32) * tx;
-                out.pixels[i + k] = (top + (bot - top) * ty + 0.5) as u8;
+            for (px, &(xa, xb, tx)) in row.chunks_exact_mut(4).zip(&cols) {
+                for k in 0..4 {
+                    // 8-bit fixed-point bilinear weights.
+                    let top = ra[xa + k] as u32 * (256 - tx) + ra[xb + k] as u32 * tx;
+                    let bot = rb[xa + k] as u32 * (256 - tx) + rb[xb + k] as u32 * tx;
+                    px[k] = ((top * (256 - ty) + bot * ty + (1 << 15)) >> 16) as u8;
+                }
             }
-        }
-    }
+        });
     out
 }
 

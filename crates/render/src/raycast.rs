@@ -687,6 +687,8 @@ macro_rules! with_grid {
     };
 }
 
+// Kept out of line: inlined into the (large) `cast`, the loop's state spills to the stack.
+#[inline(never)]
 #[allow(clippy::too_many_arguments)]
 fn run_composite<T: SampleValue, const TWO_D: bool, const SHADE: bool>(
     g: &Grid<'_, T>,
@@ -767,6 +769,48 @@ impl<'a> FramePrep<'a> {
             view: *view,
             basis,
         })
+    }
+
+    /// Inclusive full-image pixel bounds `(x0, y0, x1, y1)` of the projection of every volume
+    /// box (one pixel of margin); the whole image when a box reaches behind the near plane.
+    pub fn screen_bounds(&self) -> (i64, i64, i64, i64) {
+        let (w, h) = (self.view.full_width as f64, self.view.full_height as f64);
+        let all = (i64::MIN, i64::MIN, i64::MAX, i64::MAX);
+        let (mut x0, mut y0, mut x1, mut y1) = (
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for p in &self.preps {
+            let (lo, hi) = p.vol.bounds();
+            for i in 0..8 {
+                let c = [
+                    if i & 1 != 0 { hi[0] } else { lo[0] },
+                    if i & 2 != 0 { hi[1] } else { lo[1] },
+                    if i & 4 != 0 { hi[2] } else { lo[2] },
+                ];
+                let Some((fx, fy, _)) =
+                    self.view.camera.project(&self.basis, &self.view.frustum, c)
+                else {
+                    return all;
+                };
+                x0 = x0.min(fx * w);
+                x1 = x1.max(fx * w);
+                y0 = y0.min(fy * h);
+                y1 = y1.max(fy * h);
+            }
+        }
+        if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) {
+            return all;
+        }
+        let clamp = |v: f64| v.clamp(-1e9, 1e9) as i64;
+        (
+            clamp(x0.floor()) - 1,
+            clamp(y0.floor()) - 1,
+            clamp(x1.ceil()) + 1,
+            clamp(y1.ceil()) + 1,
+        )
     }
 
     /// The world ray of full-image pixel centre (`x`, `y`) (may be fractional).
@@ -1111,6 +1155,9 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
     let (w, h) = (win.width as usize, win.height as usize);
     let bg = prep.scene.settings.background;
     let mut frame = Frame::new(win.width, win.height);
+    let empty_px = finish_pixel([0.0; 4], bg);
+    // Full-image pixel rectangle that can see any volume; rays outside it miss every box.
+    let (cx0, cy0, cx1, cy1) = prep.screen_bounds();
     let samples: u64 = frame
         .pixels
         .par_chunks_mut(BAND * w * 4)
@@ -1118,9 +1165,15 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
         .map(|(band, chunk)| {
             let mut n = 0u64;
             for (r, row) in chunk.chunks_exact_mut(w * 4).enumerate() {
-                let y = (win.y as usize + band * BAND + r) as f64 + 0.5;
+                let yi = win.y as i64 + (band * BAND + r) as i64;
+                let y = yi as f64 + 0.5;
                 for (x, px) in row.chunks_exact_mut(4).enumerate() {
-                    let (o, d) = prep.ray((win.x as usize + x) as f64 + 0.5, y);
+                    let xi = win.x as i64 + x as i64;
+                    if xi < cx0 || xi > cx1 || yi < cy0 || yi > cy1 {
+                        px.copy_from_slice(&empty_px);
+                        continue;
+                    }
+                    let (o, d) = prep.ray(xi as f64 + 0.5, y);
                     let res = prep.cast(o, d, None);
                     n += res.samples;
                     px.copy_from_slice(&finish_pixel(res.rgba, bg));

@@ -705,7 +705,10 @@ mod tests {
         let rv = RenderVolume::from_volume(v.clone()).unwrap();
         let c = rv.cells();
         let m = MACRO_CELL;
-        assert_eq!(c.n, [18usize.div_ceil(m), 8usize.div_ceil(m), 16usize.div_ceil(m)]);
+        assert_eq!(
+            c.n,
+            [18usize.div_ceil(m), 8usize.div_ceil(m), 16usize.div_ceil(m)]
+        );
         // Brute force: each cell's min/max equals that of voxels [m·b, min(m·b + m, n − 1)].
         for cz in 0..c.n[2] {
             for cy in 0..c.n[1] {
