@@ -178,8 +178,9 @@ def run(data_dir, n, tag, level, reps, results):
         f.ComputeScalarsOff()
         f.Update()
         tris["mc"] = f.GetOutput().GetNumberOfPolys()
-    t = median_time(max(2, reps // 2), mc)
-    emit("isosurface", size, "vtkMarchingCubes", t, triangles=tris["mc"])
+    if n <= 256:
+        t = median_time(max(2, reps // 2), mc)
+        emit("isosurface", size, "vtkMarchingCubes", t, triangles=tris["mc"])
     if n <= 256:
         from skimage import measure
 
