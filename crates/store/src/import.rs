@@ -376,29 +376,51 @@ fn run_pipeline<T: TableVoxel>(
     let mut level0_stats = RunningStats::new();
     let has_t = time_steps > 1;
     let nz = lays[0].dims.z;
-    for t in 0..time_steps {
+    // Every level-0 slab in stream order: (time step, first z, slices).
+    let depth0 = states[0].depth;
+    let slabs: Vec<(u64, u64, u64)> = (0..time_steps)
+        .flat_map(|t| (0..nz).step_by(depth0 as usize).map(move |z| (t, z, depth0.min(nz - z))))
+        .collect();
+    let sl0 = states[0].slice_len();
+    // The next slab is read (or decompressed, for gzip/RLE sources) while the current one is
+    // encoded: a second level-0 buffer.
+    let mut spare: Vec<T> = vec![T::default(); states[0].buf.len()];
+    let mut read = |buf: &mut [T], n: u64| -> Result<(), StoreError> {
+        let dst = &mut buf[..n as usize * sl0];
+        reader.read_slices(bytemuck::cast_slice_mut(dst))?;
+        progress.advance(std::mem::size_of_val(dst) as u64);
+        Ok(())
+    };
+    if let Some(&(_, _, n)) = slabs.first() {
+        read(&mut states[0].buf, n)?;
+    }
+    for (i, &(t, z, n)) in slabs.iter().enumerate() {
+        if z == 0 {
+            for s in states.iter_mut() {
+                s.filled = 0;
+                s.z0 = 0;
+                s.carry = None;
+            }
+        }
+        states[0].filled = n;
         let mut ctx = Ctx {
             dir,
             t: has_t.then_some(t),
             table: &mut table,
             level0_stats: &mut level0_stats,
         };
-        for s in states.iter_mut() {
-            s.filled = 0;
-            s.z0 = 0;
-            s.carry = None;
-        }
-        let mut z = 0;
-        while z < nz {
-            let s0 = &mut states[0];
-            let n = s0.depth.min(nz - z);
-            let sl = s0.slice_len();
-            let dst = &mut s0.buf[..n as usize * sl];
-            reader.read_slices(bytemuck::cast_slice_mut(dst))?;
-            progress.advance(std::mem::size_of_val(dst) as u64);
-            s0.filled = n;
-            z += n;
-            flush(&mut states, &mut ctx, z == nz)?;
+        let last = z + n == nz;
+        match slabs.get(i + 1) {
+            Some(&(_, _, next_n)) => {
+                let (r, f) = rayon::join(
+                    || read(&mut spare, next_n),
+                    || flush(&mut states, &mut ctx, last),
+                );
+                r?;
+                f?;
+                std::mem::swap(&mut states[0].buf, &mut spare);
+            }
+            None => flush(&mut states, &mut ctx, last)?,
         }
     }
     // Level statistics and the level-0 histogram.
