@@ -43,6 +43,18 @@ pub enum Command {
     Export(ExportArgs),
     /// Remove a dataset from the store.
     Remove(RemoveArgs),
+    /// Store a region of a dataset (any level, time steps) as a new dataset.
+    Crop(crate::cmd_process::CropArgs),
+    /// Store a dataset resampled to new dims (extent kept) as a new dataset.
+    Resample(crate::cmd_process::ResampleArgs),
+    /// Store the gradient magnitude (f32, physical units) of a dataset as a new dataset.
+    Gradient(crate::cmd_process::GradientArgs),
+    /// 1D or 2D (value × gradient magnitude) histogram as JSON or a labelled PNG.
+    Histogram(crate::cmd_process::HistogramArgs),
+    /// Min, max, mean, std and percentiles of a dataset or region.
+    Stats(crate::cmd_process::StatsArgs),
+    /// Extract an isosurface (glb, ply, obj, stl) or isopoints (ply).
+    Isosurface(crate::cmd_process::IsosurfaceArgs),
 }
 
 #[derive(Debug, Args)]

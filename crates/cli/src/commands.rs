@@ -3,6 +3,7 @@
 use crate::cli::{
     Cli, Command, ExportArgs, GenerateArgs, ImportArgs, InfoArgs, ListArgs, RemoveArgs, StoreArg,
 };
+use crate::cmd_process;
 use crate::progress::Bar;
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -19,11 +20,17 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Info(a) => info(a),
         Command::Export(a) => export(a, quiet),
         Command::Remove(a) => remove(a),
+        Command::Crop(a) => cmd_process::crop(a, quiet),
+        Command::Resample(a) => cmd_process::resample(a, quiet),
+        Command::Gradient(a) => cmd_process::gradient(a, quiet),
+        Command::Histogram(a) => cmd_process::histogram(a, quiet),
+        Command::Stats(a) => cmd_process::stats(a, quiet),
+        Command::Isosurface(a) => cmd_process::isosurface(a, quiet),
     }
 }
 
 /// The store named by `--store` / `VOLTILE_STORE`, else `<data dir>/voltile/store`.
-fn open_store(arg: &StoreArg) -> Result<Store> {
+pub fn open_store(arg: &StoreArg) -> Result<Store> {
     let root = match &arg.store {
         Some(p) => p.clone(),
         None => dirs::data_dir()

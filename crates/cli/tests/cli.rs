@@ -524,3 +524,52 @@ fn bad_arguments_are_usage_errors() {
     ]);
     assert!(msg.contains("nothing"), "{msg}");
 }
+
+#[test]
+fn malformed_header_files_are_refused_with_their_names() {
+    let e = env();
+    std::fs::create_dir_all(&e.root).unwrap();
+    // RLE whose packets expand past the declared 8×8×8 bytes (a decompression bomb).
+    let mut rle = b"VOLTRLE\0".to_vec();
+    rle.extend_from_slice(&1u32.to_le_bytes());
+    rle.extend_from_slice(&512u64.to_le_bytes());
+    for _ in 0..1000 {
+        rle.extend_from_slice(&[0x81u8, 0xAB]); // repeat 0xAB 128 times
+    }
+    let bomb = e.root.join("bomb.rle");
+    std::fs::write(&bomb, &rle).unwrap();
+    // NRRD with an unknown type; NIfTI with a wrong magic; SEG-Y not a whole number of traces.
+    let nrrd = e.root.join("bad.nrrd");
+    std::fs::write(
+        &nrrd,
+        b"NRRD0004\ntype: quaternion\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n\n12345678",
+    )
+    .unwrap();
+    let mut nii = vec![0u8; 352 + 8];
+    nii[..4].copy_from_slice(&348i32.to_le_bytes());
+    nii[344..348].copy_from_slice(b"xx1\0");
+    let nifti = e.root.join("bad.nii");
+    std::fs::write(&nifti, &nii).unwrap();
+    let mut sgy = vec![0x40u8; 3200];
+    let mut bin = vec![0u8; 400];
+    bin[16..18].copy_from_slice(&4000u16.to_be_bytes()); // sample interval
+    bin[20..22].copy_from_slice(&10u16.to_be_bytes()); // samples per trace
+    bin[24..26].copy_from_slice(&5u16.to_be_bytes()); // IEEE floats
+    sgy.extend_from_slice(&bin);
+    sgy.extend_from_slice(&vec![0u8; 240 + 40 + 17]);
+    let segy = e.root.join("bad.sgy");
+    std::fs::write(&segy, &sgy).unwrap();
+    for (file, extra) in [
+        (&bomb, vec!["--dims", "8x8x8", "--dtype", "u8"]),
+        (&nrrd, vec![]),
+        (&nifti, vec![]),
+        (&segy, vec![]),
+    ] {
+        let mut args = vec!["import", s(file), "--name", "bad", "--store", s(&e.store)];
+        args.extend(extra);
+        let msg = fails(&args);
+        let name = file.file_name().unwrap().to_str().unwrap();
+        assert!(msg.contains(name), "{name}: {msg}");
+    }
+    assert!(list_names(&e.store).is_empty());
+}

@@ -1,0 +1,133 @@
+//! `voltile serve`: runs the HTTP + WebSocket service of `voltile-server` over a store and prints
+//! the URL to open. Thin glue: parse the arguments into a `ServerConfig`, start a tokio runtime,
+//! serve until interrupted.
+
+use anyhow::{Context, Result};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use voltile_server::{Demo, Limits, Server, ServerConfig};
+
+/// Serve the store over HTTP and WebSocket (API, scenes, streamed frames, the web viewer).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// Address to listen on. Anything but loopback requires an access token (one is generated
+    /// and printed when --token is not given).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory).
+    #[arg(long, env = "VOLTILE_STORE")]
+    pub store: Option<PathBuf>,
+    /// Generate the demo datasets (blobs, wave, seismic) if missing, even in a non-empty store.
+    /// An empty store gets them anyway unless --no-demo.
+    #[arg(long, conflicts_with = "no_demo")]
+    pub demo: bool,
+    /// Never generate demo datasets.
+    #[arg(long)]
+    pub no_demo: bool,
+    /// Edge of the largest demo dataset, in voxels.
+    #[arg(long, default_value_t = 512)]
+    pub demo_size: u64,
+    /// Access token required on every request and WebSocket.
+    #[arg(long, env = "VOLTILE_TOKEN")]
+    pub token: Option<String>,
+    /// Folder of static files served at / (the web viewer).
+    #[arg(long, default_value = "web")]
+    pub web: PathBuf,
+    /// Most voxels one region read or analysis may load.
+    #[arg(long, default_value_t = Limits::default().max_region_voxels)]
+    pub max_region_voxels: u64,
+    /// Most pixels of one rendered view.
+    #[arg(long, default_value_t = Limits::default().max_image_pixels)]
+    pub max_image_pixels: u64,
+    /// Renders running at once (over all views).
+    #[arg(long, default_value_t = Limits::default().max_concurrent_renders)]
+    pub max_concurrent_renders: usize,
+    /// Other CPU-heavy requests running at once.
+    #[arg(long, default_value_t = Limits::default().max_concurrent_compute)]
+    pub max_concurrent_compute: usize,
+    /// Largest request body, in bytes.
+    #[arg(long, default_value_t = Limits::default().max_upload_bytes)]
+    pub max_upload_bytes: usize,
+    /// How long a heavy request may wait for a slot before it is answered 429, in ms.
+    #[arg(long, default_value_t = Limits::default().queue_timeout_ms)]
+    pub queue_timeout_ms: u64,
+    /// Idle time after the last change before the refined frame, in ms.
+    #[arg(long, default_value_t = Limits::default().refine_after_ms)]
+    pub refine_after_ms: u64,
+    /// Voxels of a view's context volume when its level is automatic.
+    #[arg(long, default_value_t = Limits::default().context_voxels)]
+    pub context_voxels: u64,
+    /// Voxels of a view's lens when its level is automatic.
+    #[arg(long, default_value_t = Limits::default().lens_voxels)]
+    pub lens_voxels: u64,
+}
+
+impl ServeArgs {
+    /// The server configuration these arguments describe.
+    pub fn config(&self) -> Result<ServerConfig> {
+        let root = match &self.store {
+            Some(p) => p.clone(),
+            None => dirs::data_dir()
+                .map(|d| d.join("voltile").join("store"))
+                .context("no --store given, VOLTILE_STORE unset, and no per-user data directory")?,
+        };
+        let mut cfg = ServerConfig::new(self.bind, root);
+        cfg.limits = Limits {
+            max_region_voxels: self.max_region_voxels,
+            max_image_pixels: self.max_image_pixels,
+            max_concurrent_renders: self.max_concurrent_renders,
+            max_concurrent_compute: self.max_concurrent_compute,
+            max_upload_bytes: self.max_upload_bytes,
+            queue_timeout_ms: self.queue_timeout_ms,
+            refine_after_ms: self.refine_after_ms,
+            context_voxels: self.context_voxels,
+            lens_voxels: self.lens_voxels,
+            ..Limits::default()
+        };
+        cfg.token = self.token.clone().filter(|t| !t.is_empty());
+        cfg.demo = match (self.demo, self.no_demo) {
+            (true, _) => Demo::On,
+            (_, true) => Demo::Off,
+            _ => Demo::IfEmpty,
+        };
+        cfg.demo_size = self.demo_size;
+        cfg.web_root = Some(self.web.clone());
+        Ok(cfg)
+    }
+}
+
+/// Runs the server until the process is interrupted.
+pub fn run(args: &ServeArgs) -> Result<()> {
+    let cfg = args.config()?;
+    let root = cfg.store_root.clone();
+    let web = cfg.web_root.clone();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(async move {
+        let server = Server::bind(cfg)
+            .await
+            .with_context(|| format!("starting the server on {}", args.bind))?;
+        println!("Voltile is serving the store {}", root.display());
+        println!("Open {}", server.url());
+        if args.token.is_none()
+            && let Some(t) = server.token()
+        {
+            println!("Access token (required off loopback): {t}");
+        }
+        if !web.as_deref().is_some_and(|w| w.is_dir()) {
+            println!(
+                "(no web viewer folder at {}; the API is at /api, see /api/openapi.json)",
+                web.as_deref()
+                    .map(|w| w.display().to_string())
+                    .unwrap_or_default()
+            );
+        }
+        tokio::select! {
+            r = server.run() => r.context("serving")?,
+            _ = tokio::signal::ctrl_c() => println!("stopped"),
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,320 @@
+//! End-to-end tests of the processing subcommands against values computed here from the
+//! generator's raw bytes.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn voltile(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_voltile"))
+        .args(args)
+        .env_remove("VOLTILE_STORE")
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("spawn voltile")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = voltile(args);
+    assert!(
+        out.status.success(),
+        "voltile {} failed: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = voltile(args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        !out.status.success(),
+        "voltile {} should fail",
+        args.join(" ")
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A store holding `blobs` (48×40×36 u8) and the raw bytes it was imported from.
+fn setup() -> (tempfile::TempDir, PathBuf, Vec<u8>) {
+    let dir = tempfile::tempdir().unwrap();
+    let raw = dir.path().join("b.raw");
+    let store = dir.path().join("store");
+    ok(&["generate", "blobs", "--dims", "48x40x36", "-o", s(&raw)]);
+    ok(&[
+        "import",
+        s(&raw),
+        "--name",
+        "blobs",
+        "--store",
+        s(&store),
+        "-q",
+    ]);
+    let bytes = std::fs::read(&raw).unwrap();
+    (dir, store, bytes)
+}
+
+fn at(bytes: &[u8], x: usize, y: usize, z: usize) -> u8 {
+    bytes[x + 48 * (y + 40 * z)]
+}
+
+#[test]
+fn crop_resample_gradient_store_new_datasets() {
+    let (dir, store, bytes) = setup();
+    ok(&[
+        "crop",
+        "blobs",
+        "--region",
+        "4,6,8:36,30,33",
+        "--name",
+        "roi",
+        "--store",
+        s(&store),
+        "-q",
+    ]);
+    let out = dir.path().join("roi.raw");
+    ok(&["export", "roi", "-o", s(&out), "--store", s(&store), "-q"]);
+    let roi = std::fs::read(&out).unwrap();
+    assert_eq!(roi.len(), 32 * 24 * 25);
+    for (i, &v) in roi.iter().enumerate() {
+        let (x, y, z) = (i % 32, (i / 32) % 24, i / (32 * 24));
+        assert_eq!(v, at(&bytes, x + 4, y + 6, z + 8));
+    }
+
+    ok(&[
+        "resample",
+        "blobs",
+        "--dims",
+        "24x20x18",
+        "--name",
+        "half",
+        "--store",
+        s(&store),
+        "-q",
+    ]);
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&["info", "half", "--json", "--store", s(&store)])).unwrap();
+    assert_eq!(info["dims"]["x"], 24);
+    assert_eq!(info["spacing"]["x"], 2.0);
+    // A 2× shrink is a box filter: voxel (0,0,0) is the rounded mean of the first 2×2×2 block.
+    let out = dir.path().join("half.raw");
+    ok(&["export", "half", "-o", s(&out), "--store", s(&store), "-q"]);
+    let half = std::fs::read(&out).unwrap();
+    let mut sum = 0u32;
+    for (x, y, z) in (0..8).map(|i| (i & 1, (i >> 1) & 1, i >> 2)) {
+        sum += at(&bytes, x, y, z) as u32;
+    }
+    assert!(
+        (half[0] as f64 - sum as f64 / 8.0).abs() <= 0.5 + 1e-9,
+        "{} vs {}",
+        half[0],
+        sum as f64 / 8.0
+    );
+
+    ok(&[
+        "gradient",
+        "blobs",
+        "--name",
+        "grad",
+        "--store",
+        s(&store),
+        "-q",
+    ]);
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&["info", "grad", "--json", "--store", s(&store)])).unwrap();
+    assert_eq!(info["voxel_type"], "f32");
+    let out = dir.path().join("grad.raw");
+    ok(&["export", "grad", "-o", s(&out), "--store", s(&store), "-q"]);
+    let g: Vec<f32> = std::fs::read(&out)
+        .unwrap()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    // Central differences at an interior voxel, computed here.
+    let (x, y, z) = (20, 17, 11);
+    let d = |a: u8, b: u8| (a as f64 - b as f64) / 2.0;
+    let gx = d(at(&bytes, x + 1, y, z), at(&bytes, x - 1, y, z));
+    let gy = d(at(&bytes, x, y + 1, z), at(&bytes, x, y - 1, z));
+    let gz = d(at(&bytes, x, y, z + 1), at(&bytes, x, y, z - 1));
+    let want = (gx * gx + gy * gy + gz * gz).sqrt();
+    assert!((g[x + 48 * (y + 40 * z)] as f64 - want).abs() < 1e-4);
+
+    let names: serde_json::Value =
+        serde_json::from_str(&ok(&["list", "--json", "--store", s(&store)])).unwrap();
+    assert_eq!(names.as_array().unwrap().len(), 4);
+}
+
+#[test]
+fn stats_and_histograms_match_the_bytes() {
+    let (dir, store, bytes) = setup();
+    let st: serde_json::Value =
+        serde_json::from_str(&ok(&["stats", "blobs", "--json", "--store", s(&store)])).unwrap();
+    let n = bytes.len() as f64;
+    let mean = bytes.iter().map(|&b| b as f64).sum::<f64>() / n;
+    assert_eq!(st["count"], bytes.len());
+    assert_eq!(
+        st["min"].as_f64().unwrap(),
+        *bytes.iter().min().unwrap() as f64
+    );
+    assert!((st["mean"].as_f64().unwrap() - mean).abs() < 1e-9);
+    let mut sorted = bytes.clone();
+    sorted.sort_unstable();
+    let p50 = st["percentiles"]["p50"].as_f64().unwrap();
+    let lo = sorted[(bytes.len() - 1) / 2] as f64;
+    let hi = sorted[bytes.len() / 2] as f64;
+    assert!(p50 >= lo && p50 <= hi, "p50 {p50} not in [{lo}, {hi}]");
+
+    let h: serde_json::Value = serde_json::from_str(&ok(&[
+        "histogram",
+        "blobs",
+        "--bins",
+        "64",
+        "--store",
+        s(&store),
+    ]))
+    .unwrap();
+    let total: u64 = h["counts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, bytes.len() as u64);
+
+    let png = dir.path().join("h2.png");
+    let out = ok(&[
+        "histogram",
+        "blobs",
+        "--2d",
+        "--bins",
+        "128x64",
+        "--log",
+        "-o",
+        s(&png),
+        "--json",
+        "--store",
+        s(&store),
+    ]);
+    let h2: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(h2["value_bins"], 128);
+    assert_eq!(h2["counts"].as_array().unwrap().len(), 128 * 64);
+    let head = std::fs::read(&png).unwrap();
+    assert_eq!(&head[..8], b"\x89PNG\r\n\x1a\n");
+
+    // Region statistics, and regions that are not inside the volume.
+    let st: serde_json::Value = serde_json::from_str(&ok(&[
+        "stats",
+        "blobs",
+        "--level",
+        "0",
+        "--region",
+        "0,0,0:2,2,2",
+        "--json",
+        "--store",
+        s(&store),
+    ]))
+    .unwrap();
+    assert_eq!(st["count"], 8);
+    let msg = fails(&[
+        "stats",
+        "blobs",
+        "--level",
+        "0",
+        "--region",
+        "0,0,0:49,2,2",
+        "--store",
+        s(&store),
+    ]);
+    assert!(msg.contains("outside"), "{msg}");
+    fails(&["histogram", "blobs", "--bins", "0", "--store", s(&store)]);
+}
+
+#[test]
+fn isosurface_and_points_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let raw = dir.path().join("s.raw");
+    ok(&[
+        "generate",
+        "sphere",
+        "--dims",
+        "40x40x40",
+        "--dtype",
+        "f32",
+        "-o",
+        s(&raw),
+    ]);
+    ok(&[
+        "import",
+        s(&raw),
+        "--name",
+        "sphere",
+        "--store",
+        s(&store),
+        "-q",
+    ]);
+    for ext in ["glb", "ply", "obj", "stl"] {
+        let out = dir.path().join(format!("s.{ext}"));
+        ok(&[
+            "isosurface",
+            "sphere",
+            "--level",
+            "12",
+            "-o",
+            s(&out),
+            "--store",
+            s(&store),
+            "-q",
+        ]);
+        assert!(
+            std::fs::metadata(&out).unwrap().len() > 1000,
+            "{ext} too small"
+        );
+    }
+    let glb = std::fs::read(dir.path().join("s.glb")).unwrap();
+    assert_eq!(&glb[..4], b"glTF");
+    let pts = dir.path().join("p.ply");
+    ok(&[
+        "isosurface",
+        "sphere",
+        "--level",
+        "12",
+        "--points",
+        "-o",
+        s(&pts),
+        "--store",
+        s(&store),
+        "-q",
+    ]);
+    assert!(std::fs::read(&pts).unwrap().starts_with(b"ply"));
+    // A value outside the data range: an empty mesh, said clearly, exit 0.
+    let out = voltile(&[
+        "isosurface",
+        "sphere",
+        "--level",
+        "1000",
+        "-o",
+        s(&dir.path().join("e.ply")),
+        "--store",
+        s(&store),
+    ]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("outside the data range"));
+    // Absurd resample targets are refused before allocating.
+    let msg = fails(&[
+        "resample",
+        "sphere",
+        "--dims",
+        "50000x50000x50000",
+        "--name",
+        "x",
+        "--store",
+        s(&store),
+    ]);
+    assert!(msg.contains("limit"), "{msg}");
+}
