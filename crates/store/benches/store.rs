@@ -305,6 +305,29 @@ fn bench_readers(tmp: &Path, d: Dims) {
             ),
         );
     }
+    // Import straight from the gzip file: decompression overlaps chunk encoding.
+    let store = Store::open(&tmp.join("gz-store")).expect("store");
+    let opts = ImportOptions {
+        overwrite: true,
+        ..Default::default()
+    };
+    let t_gz = time_runs(RUNS, || {
+        drain(open_reader(&gz, &open_opts(&s, FileFormat::RawGzip)).expect("open"));
+    });
+    let t_imp = time_runs(RUNS, || {
+        let mut r = open_reader(&gz, &open_opts(&s, FileFormat::RawGzip)).expect("open");
+        store
+            .import("gz", r.as_mut(), &opts, &NoProgress)
+            .expect("import");
+    });
+    row(
+        "import gzip file → store",
+        &label,
+        t_imp,
+        bytes,
+        format!("{:.2}× gzip reader time", t_imp / t_gz),
+    );
+    let _ = std::fs::remove_dir_all(tmp.join("gz-store"));
     for p in [raw, gz, rle] {
         let _ = std::fs::remove_file(p);
     }
