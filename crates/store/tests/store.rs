@@ -872,3 +872,38 @@ fn handles_are_thread_safe_and_bad_sources_are_refused() {
     ));
     assert!(entries(store.root()).is_empty());
 }
+
+#[test]
+fn all_zero_chunks_are_not_stored_and_read_as_fill() {
+    let (_tmp, store) = temp_store();
+    let d = Dims::new(32, 16, 16);
+    // The left half (x < 16) is zero: its chunk is never written.
+    let v =
+        voltile_core::Volume::<i16>::from_fn(
+            d,
+            |x, y, z| if x < 16 { 0 } else { (x + y + z) as i16 - 20 },
+        );
+    let a = AnyVolume::from(v);
+    let opts = ImportOptions {
+        chunk: 16,
+        ..Default::default()
+    };
+    store
+        .import(
+            "z",
+            &mut MemoryReader::new(a.clone(), Spacing::default(), "zeros"),
+            &opts,
+            &NoProgress,
+        )
+        .unwrap();
+    let dir = store.root().join("z.ome.zarr/0/c/0/0");
+    assert!(!dir.join("0").exists(), "an all-zero chunk was written");
+    assert!(dir.join("1").exists());
+    let ds = store.dataset("z").unwrap();
+    assert_eq!(ds.read_region(0, 0, &d.full_region()).unwrap(), a);
+    let r = Region::new([3, 2, 1], [20, 9, 15]);
+    assert_eq!(ds.read_region(0, 0, &r).unwrap(), a.crop(&r).unwrap());
+    let info = store.info("z").unwrap();
+    assert_eq!(info.stats.count, d.voxels());
+    assert_eq!(info.histogram.total(), d.voxels());
+}
