@@ -165,13 +165,24 @@ fn bench_case(tmp: &Path, d: Dims, ty: VoxelType) {
         ..Default::default()
     };
     let mut size = 0;
+    // Fresh names, so that removing the previous dataset is not timed.
+    let mut k = 0;
     let t_imp = time_runs(RUNS, || {
         let mut r = open_reader(&raw, &open_opts(&s, FileFormat::Raw)).expect("open");
+        k += 1;
         let info = store
-            .import("bench", r.as_mut(), &opts, &NoProgress)
+            .import(&format!("bench{k}"), r.as_mut(), &opts, &NoProgress)
             .expect("import");
         size = info.size_on_disk_bytes;
     });
+    for i in 1..k {
+        store.remove(&format!("bench{i}")).expect("remove");
+    }
+    let mut r = open_reader(&raw, &open_opts(&s, FileFormat::Raw)).expect("open");
+    store
+        .import("bench", r.as_mut(), &opts, &NoProgress)
+        .expect("import");
+    store.remove(&format!("bench{k}")).expect("remove");
     row(
         "import raw → store (zstd:1, pyramid, stats)",
         &label,
@@ -314,10 +325,12 @@ fn bench_readers(tmp: &Path, d: Dims) {
     let t_gz = time_runs(RUNS, || {
         drain(open_reader(&gz, &open_opts(&s, FileFormat::RawGzip)).expect("open"));
     });
+    let mut k = 0;
     let t_imp = time_runs(RUNS, || {
         let mut r = open_reader(&gz, &open_opts(&s, FileFormat::RawGzip)).expect("open");
+        k += 1;
         store
-            .import("gz", r.as_mut(), &opts, &NoProgress)
+            .import(&format!("gz{k}"), r.as_mut(), &opts, &NoProgress)
             .expect("import");
     });
     row(
@@ -412,6 +425,9 @@ fn main() {
                 .import("p", &mut r, &opts, &NoProgress)
                 .expect("import");
             println!("import {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+            if !read {
+                store.remove("p").expect("remove");
+            }
         }
         if read {
             let ds = store.dataset("p").expect("dataset");

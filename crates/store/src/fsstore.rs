@@ -48,12 +48,16 @@ impl ReadableStorageTraits for ImportStore {
 impl WritableStorageTraits for ImportStore {
     fn set(&self, key: &StoreKey, value: Bytes) -> Result<(), StorageError> {
         let path = self.inner.key_to_fspath(key);
-        if let Some(parent) = path.parent()
-            && !parent.is_dir()
-        {
-            std::fs::create_dir_all(parent)?;
+        // Write first; create the directory only when it is missing (saves a stat per chunk).
+        match std::fs::write(&path, &value) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                if let Some(parent) = path.parent() {
+                    std::fs::create_dir_all(parent)?;
+                }
+                std::fs::write(&path, &value)?;
+            }
+            r => r?,
         }
-        std::fs::write(&path, &value)?;
         Ok(())
     }
     fn set_partial_many(
