@@ -31,7 +31,7 @@ def main():
         print(f"| {n}³ u8 | full quality, unshaded | {f(a['fps_full'])} | {f(b.get('vtk_fixed_fps'))} | {r(a['fps_full'], b.get('vtk_fixed_fps'))} | {c(a.get('cpu_ms_full'))} | {c(b.get('vtk_fixed_cpu_ms'))} | {cr(a.get('cpu_ms_full'), b.get('vtk_fixed_cpu_ms'))} | {f(b.get('vtk_gpu_fps'))} | {r(a['fps_full'], b.get('vtk_gpu_fps'))} |")
         print(f"| {n}³ u8 | full quality, shaded | {f(a['fps_shaded'])} | {f(b.get('vtk_fixed_shaded_fps'))} | {r(a['fps_shaded'], b.get('vtk_fixed_shaded_fps'))} | {c(a.get('cpu_ms_shaded'))} | {c(b.get('vtk_fixed_shaded_cpu_ms'))} | {cr(a.get('cpu_ms_shaded'), b.get('vtk_fixed_shaded_cpu_ms'))} | | |")
         q = a.get("interactive_quality", {})
-        print(f"| {n}³ u8 | interactive (scale {q.get('image_scale')}, {q.get('samples_per_voxel')} spv) | {f(a['fps_interactive'])} | | | {c(a.get('cpu_ms_interactive'))} | | | | |")
+        print(f"| {n}³ u8 | interactive (scale {q.get('image_scale', 0):.2f}, {q.get('samples_per_voxel', 0):.2f} spv) | {f(a['fps_interactive'])} | | | {c(a.get('cpu_ms_interactive'))} | | | | |")
     # Image agreement between Voltile and VTK (same data, TF, camera).
     try:
         import numpy as np
@@ -50,11 +50,17 @@ def main():
     except ImportError:
         pass
     print()
-    print("| volume | PSNR full vs 8 spv | PSNR shaded vs 8 spv | PSNR interactive vs 8 spv | renderer bytes / volume bytes | peak working set / volume bytes |")
+    print("PSNR against a reference rendered at 8 samples per voxel (whole frame / volume footprint only):")
+    print()
+    print("| volume | full quality | shaded | interactive | renderer bytes / volume bytes | peak working set / volume bytes |")
     print("|---|---|---|---|---|---|")
     for n in sorted(vo):
         a = vo[n]
-        print(f"| {n}³ u8 | {a['psnr_full_vs_ref8']:.1f} dB | {a['psnr_shaded_vs_ref8']:.1f} dB | {a['psnr_interactive_vs_ref8']:.1f} dB | {a['working_set_ratio']:.3f} | {a['peak_working_set_ratio']:.3f} |")
+        g = lambda k: f"{a[k]:.1f}" if k in a else "—"  # noqa: E731
+        print(
+            f"| {n}³ u8 | {g('psnr_full_vs_ref8')} / {g('psnr_fg_full_vs_ref8')} dB | {g('psnr_shaded_vs_ref8')} / {g('psnr_fg_shaded_vs_ref8')} dB"
+            f" | {g('psnr_interactive_vs_ref8')} / {g('psnr_fg_interactive_vs_ref8')} dB | {a['working_set_ratio']:.3f} | {a['peak_working_set_ratio']:.3f} |"
+        )
 
 
 if __name__ == "__main__":

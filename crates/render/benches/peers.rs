@@ -118,18 +118,20 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn psnr(a: &Frame, b: &Frame) -> f64 {
-    let mse: f64 = a
-        .pixels
-        .chunks_exact(4)
-        .zip(b.pixels.chunks_exact(4))
-        .map(|(p, q)| {
-            (0..3)
-                .map(|k| (p[k] as f64 - q[k] as f64).powi(2))
-                .sum::<f64>()
-        })
-        .sum::<f64>()
-        / (a.pixels.len() as f64 / 4.0 * 3.0);
+/// PSNR over RGB; `foreground_only` restricts it to pixels where either image is not black
+/// background (the volume's footprint), which is the honest figure for a mostly empty frame.
+fn psnr(a: &Frame, b: &Frame, foreground_only: bool) -> f64 {
+    let (mut se, mut count) = (0.0f64, 0usize);
+    for (p, q) in a.pixels.chunks_exact(4).zip(b.pixels.chunks_exact(4)) {
+        if foreground_only && p[..3] == [0, 0, 0] && q[..3] == [0, 0, 0] {
+            continue;
+        }
+        se += (0..3)
+            .map(|k| (p[k] as f64 - q[k] as f64).powi(2))
+            .sum::<f64>();
+        count += 3;
+    }
+    let mse = se / count.max(1) as f64;
     if mse == 0.0 {
         f64::INFINITY
     } else {
@@ -245,9 +247,12 @@ fn main() {
             "cpu_ms_shaded": c_shaded * 1e3,
             "cpu_ms_interactive": c_inter * 1e3,
             "interactive_quality": {"image_scale": INTERACTIVE.image_scale, "samples_per_voxel": INTERACTIVE.samples_per_voxel},
-            "psnr_full_vs_ref8": psnr(&f_full, &f_ref),
-            "psnr_shaded_vs_ref8": psnr(&f_shaded, &f_sref),
-            "psnr_interactive_vs_ref8": psnr(&f_inter, &f_ref),
+            "psnr_full_vs_ref8": psnr(&f_full, &f_ref, false),
+            "psnr_shaded_vs_ref8": psnr(&f_shaded, &f_sref, false),
+            "psnr_interactive_vs_ref8": psnr(&f_inter, &f_ref, false),
+            "psnr_fg_full_vs_ref8": psnr(&f_full, &f_ref, true),
+            "psnr_fg_shaded_vs_ref8": psnr(&f_shaded, &f_sref, true),
+            "psnr_fg_interactive_vs_ref8": psnr(&f_inter, &f_ref, true),
             "renderer_bytes": vol.bytes(),
             "volume_bytes": volume_bytes,
             "working_set_ratio": vol.bytes() as f64 / volume_bytes,

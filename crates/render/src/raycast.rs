@@ -388,6 +388,9 @@ fn clamp3(c: [f32; 3], cmax: [f32; 3]) -> [f32; 3] {
     ]
 }
 
+/// Samples with a (corrected) opacity below this are composited unshaded.
+const SHADE_MIN_ALPHA: f32 = 1.0 / 512.0;
+
 /// Entries of the specular table x^shininess, x in [0, 1].
 const SPEC_N: usize = 512;
 
@@ -451,7 +454,7 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
         let have_grad = TWO_D || SHADE;
         let s = if TWO_D {
             grad = self.g.gradient(c);
-            self.samples += 6;
+            self.samples += 4;
             let gm = (grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2]).sqrt();
             let gi = ((gm * lut.gscale.unwrap_or(0.0) + 0.5) as usize).min(lut.n - 1);
             lut.rgba[gi * lut.n + vi]
@@ -464,10 +467,11 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
             return true;
         }
         let mut rgb = [s[0], s[1], s[2]];
-        if SHADE {
+        // Nearly transparent samples (each changes a pixel by < 0.2 %) are not worth a gradient.
+        if SHADE && s[3] >= SHADE_MIN_ALPHA {
             if !TWO_D {
                 grad = self.g.gradient(c);
-                self.samples += 6;
+                self.samples += 4;
             }
             let is = self.p.inv_spacing;
             let gw = [grad[0] * is[0], grad[1] * is[1], grad[2] * is[2]];
@@ -1088,7 +1092,7 @@ impl<'a> FramePrep<'a> {
                         let mut m = Iso { g: &g, p, ray, iso, prev: None, hit: None, samples: 0 };
                         traverse(p, g.cmax, &ray, seg.t0 as f32, seg.t1 as f32, &mut m);
                         let grad = m.hit.map(|t| g.gradient(g_clamp(&g, ray.at(t))));
-                        (m.hit, m.samples + 6, grad)
+                        (m.hit, m.samples + 4, grad)
                     });
                     samples += n;
                     if let (Some(t), Some(gr)) = (hit, grad) {
