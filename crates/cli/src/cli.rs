@@ -55,6 +55,10 @@ pub enum Command {
     Stats(crate::cmd_process::StatsArgs),
     /// Extract an isosurface (glb, ply, obj, stl) or isopoints (ply).
     Isosurface(crate::cmd_process::IsosurfaceArgs),
+    /// Render images of a dataset with the CPU ray caster (PNG, or a turntable of PNGs).
+    Render(crate::cmd_render::RenderArgs),
+    /// Serve the store over HTTP and WebSocket: API, scenes, streamed frames, the web viewer.
+    Serve(crate::cmd_serve::ServeArgs),
 }
 
 #[derive(Debug, Args)]

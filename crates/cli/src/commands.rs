@@ -26,6 +26,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Histogram(a) => cmd_process::histogram(a, quiet),
         Command::Stats(a) => cmd_process::stats(a, quiet),
         Command::Isosurface(a) => cmd_process::isosurface(a, quiet),
+        Command::Render(a) => crate::cmd_render::run(a, quiet),
+        Command::Serve(a) => crate::cmd_serve::run(&a),
     }
 }
 

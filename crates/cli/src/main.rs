@@ -3,6 +3,8 @@
 
 mod cli;
 mod cmd_process;
+mod cmd_render;
+mod cmd_serve;
 mod commands;
 mod progress;
 
