@@ -80,6 +80,10 @@ impl ChunkCache {
         g.evict();
     }
 
+    pub fn budget(&self) -> u64 {
+        self.lock().budget
+    }
+
     pub fn get(&self, key: &ChunkKey) -> Option<ChunkData> {
         let mut g = self.lock();
         g.tick += 1;

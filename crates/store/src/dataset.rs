@@ -21,6 +21,9 @@ use zarrs::array::{
 };
 use zarrs::filesystem::FilesystemStore;
 
+/// Decoded bytes fetched at once by one region read (bounds its extra memory).
+const READ_BATCH_BYTES: usize = 256 << 20;
+
 struct LevelReader {
     layout: LevelLayout,
     array: FsArray,
@@ -241,29 +244,43 @@ impl Dataset {
         let slice_bytes = row_bytes * rd.y as usize;
         let (chx, chy) = (ch[0] as usize, ch[1] as usize);
         let chunk_slice = chx * chy;
-        for cz in c0[2]..=c1[2] {
-            let tiles: Vec<[u64; 3]> = (c0[1]..=c1[1])
-                .flat_map(|cy| (c0[0]..=c1[0]).map(move |cx| [cz, cy, cx]))
+        // Chunk rows (in z) are handled in batches of at most READ_BATCH_BYTES (and at most the
+        // cache budget) of decoded chunks, but at least one row: one parallel fetch, then one
+        // parallel copy per batch.
+        let chunk_bytes = (chx * chy * ch[2] as usize * bps).max(1);
+        let row_chunks = ncx * (c1[1] - c0[1] + 1) as usize;
+        let batch_bytes = READ_BATCH_BYTES.min(self.inner.cache.budget() as usize);
+        let rows_per_batch = (batch_bytes / (chunk_bytes * row_chunks)).max(1) as u64;
+        let (rx0, ry0) = (region.min[0], region.min[1]);
+        let mut cz_a = c0[2];
+        while cz_a <= c1[2] {
+            let cz_b = (cz_a + rows_per_batch - 1).min(c1[2]);
+            let tiles: Vec<[u64; 3]> = (cz_a..=cz_b)
+                .flat_map(|cz| {
+                    (c0[1]..=c1[1]).flat_map(move |cy| (c0[0]..=c1[0]).map(move |cx| [cz, cy, cx]))
+                })
                 .collect();
             let chunks: Vec<ChunkData> = tiles
                 .par_iter()
                 .map(|c| self.fetch_chunk(level, lr, t, *c))
                 .collect::<Result<_, _>>()?;
-            let z_lo = region.min[2].max(cz * ch[2]);
-            let z_hi = region.max[2].min((cz + 1) * ch[2]);
+            let z_lo = region.min[2].max(cz_a * ch[2]);
+            let z_hi = region.max[2].min((cz_b + 1) * ch[2]);
             let o0 = (z_lo - region.min[2]) as usize * slice_bytes;
             let o1 = (z_hi - region.min[2]) as usize * slice_bytes;
-            // One task per output z-slice; inside, whole chunk-row segments, row by row.
-            let (rx0, ry0) = (region.min[0], region.min[1]);
+            // One task per output z-slice; inside, whole chunk segments, row by row.
             out[o0..o1]
                 .par_chunks_mut(slice_bytes)
                 .enumerate()
                 .for_each(|(i, oslice)| {
-                    let lz = (z_lo + i as u64 - cz * ch[2]) as usize;
+                    let z = z_lo + i as u64;
+                    let cz = z / ch[2];
+                    let lz = (z - cz * ch[2]) as usize;
+                    let zrow = &chunks[(cz - cz_a) as usize * row_chunks..][..row_chunks];
                     for (ty, cy) in (c0[1]..=c1[1]).enumerate() {
                         let y_lo = ry0.max(cy * ch[1]);
                         let y_hi = region.max[1].min((cy + 1) * ch[1]);
-                        for (k, chunk) in chunks[ty * ncx..][..ncx].iter().enumerate() {
+                        for (k, chunk) in zrow[ty * ncx..][..ncx].iter().enumerate() {
                             let cx = c0[0] + k as u64;
                             let x_lo = rx0.max(cx * ch[0]);
                             let x_hi = region.max[0].min((cx + 1) * ch[0]);
@@ -292,6 +309,7 @@ impl Dataset {
                         }
                     }
                 });
+            cz_a = cz_b + 1;
         }
         Ok(())
     }

@@ -379,7 +379,11 @@ fn run_pipeline<T: TableVoxel>(
     // Every level-0 slab in stream order: (time step, first z, slices).
     let depth0 = states[0].depth;
     let slabs: Vec<(u64, u64, u64)> = (0..time_steps)
-        .flat_map(|t| (0..nz).step_by(depth0 as usize).map(move |z| (t, z, depth0.min(nz - z))))
+        .flat_map(|t| {
+            (0..nz)
+                .step_by(depth0 as usize)
+                .map(move |z| (t, z, depth0.min(nz - z)))
+        })
         .collect();
     let sl0 = states[0].slice_len();
     // The next slab is read (or decompressed, for gzip/RLE sources) while the current one is

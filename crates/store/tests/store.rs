@@ -646,6 +646,29 @@ fn cache_budget_is_respected_with_lru_eviction() {
     assert!(store.cache_stats().bytes <= 3 * chunk_bytes);
     store.clear_cache();
     assert_eq!(store.cache_stats(), voltile_store::CacheStats::default());
+    // A region of many chunk rows through a cache of three chunks: read in several batches.
+    let d = Dims::new(40, 20, 70);
+    let (mut r, vols) = reader::<u16>(d, 1);
+    store
+        .import(
+            "rows",
+            &mut r,
+            &ImportOptions {
+                chunk: 16,
+                ..Default::default()
+            },
+            &NoProgress,
+        )
+        .unwrap();
+    let ds = store.dataset("rows").unwrap();
+    assert!(same(&read_all::<u16>(&ds, 0, 0), &vols[0]));
+    let region = Region::new([3, 1, 5], [39, 19, 66]);
+    let full = voltile_core::Volume::from_vec(d, vols[0].clone()).unwrap();
+    assert_eq!(
+        ds.read_region(0, 0, &region).unwrap(),
+        AnyVolume::from(full.crop(&region).unwrap())
+    );
+    assert!(store.cache_stats().bytes <= 3 * chunk_bytes);
 }
 
 #[test]
