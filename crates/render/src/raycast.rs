@@ -388,9 +388,6 @@ fn clamp3(c: [f32; 3], cmax: [f32; 3]) -> [f32; 3] {
     ]
 }
 
-/// Samples with a (corrected) opacity below this are composited unshaded.
-const SHADE_MIN_ALPHA: f32 = 1.0 / 512.0;
-
 /// Entries of the specular table x^shininess, x in [0, 1].
 const SPEC_N: usize = 512;
 
@@ -467,8 +464,7 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
             return true;
         }
         let mut rgb = [s[0], s[1], s[2]];
-        // Nearly transparent samples (each changes a pixel by < 0.2 %) are not worth a gradient.
-        if SHADE && s[3] >= SHADE_MIN_ALPHA {
+        if SHADE {
             if !TWO_D {
                 grad = self.g.gradient(c);
                 self.samples += 4;
