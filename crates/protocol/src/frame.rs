@@ -205,6 +205,7 @@ pub fn decode_region(bytes: &[u8]) -> Result<(RegionHeader, &[u8]), ProtocolErro
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -356,13 +356,13 @@ impl SceneState {
                 self.set_camera_checked(c, name)?;
             }
             SceneEvent::SetLens { region } => {
-                if let Some(r) = region {
-                    if r.is_empty() || (0..3).any(|a| r.max[a] > dims[a]) {
-                        return bad(format!(
-                            "lens {r} must be non-empty and inside the volume {}",
-                            self.dims
-                        ));
-                    }
+                if let Some(r) = region
+                    && (r.is_empty() || (0..3).any(|a| r.max[a] > dims[a]))
+                {
+                    return bad(format!(
+                        "lens {r} must be non-empty and inside the volume {}",
+                        self.dims
+                    ));
                 }
                 self.lens = *region;
             }
@@ -371,10 +371,9 @@ impl SceneState {
                     return bad("the scene has no lens to move".into());
                 };
                 let mut n = r;
-                for a in 0..3 {
+                for (a, (&d, &dl)) in dims.iter().zip(delta).enumerate() {
                     let size = r.max[a] - r.min[a];
-                    let lo = (r.min[a] as i128 + delta[a] as i128)
-                        .clamp(0, (dims[a] - size) as i128) as u64;
+                    let lo = (r.min[a] as i128 + dl as i128).clamp(0, (d - size) as i128) as u64;
                     n.min[a] = lo;
                     n.max[a] = lo + size;
                 }
@@ -388,11 +387,11 @@ impl SceneState {
                     return bad(format!("factor {factor} must be positive and finite"));
                 }
                 let mut n = r;
-                for a in 0..3 {
+                for (a, &d) in dims.iter().enumerate() {
                     let size = (r.max[a] - r.min[a]) as f64;
-                    let new = (size * factor).round().clamp(1.0, dims[a] as f64) as u64;
+                    let new = (size * factor).round().clamp(1.0, d as f64) as u64;
                     let centre2 = r.min[a] + r.max[a]; // twice the centre
-                    let lo = (centre2.saturating_sub(new) / 2).min(dims[a] - new);
+                    let lo = (centre2.saturating_sub(new) / 2).min(d - new);
                     n.min[a] = lo;
                     n.max[a] = lo + new;
                 }
@@ -621,6 +620,7 @@ impl ServerMessage {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

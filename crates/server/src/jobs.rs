@@ -289,7 +289,7 @@ pub async fn create_job(State(app): State<AppState>, body: Body) -> ApiResult<Re
             .compute
             .run("job", move || {
                 a2.jobs.set(id, JobState::Running, None);
-                run_job(&a2, &req, src, region, li.spacing, to, &*counter)
+                run_job(&a2, &req, src, region, li.spacing, to, &counter)
             })
             .await;
         match r {

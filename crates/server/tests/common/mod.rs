@@ -116,10 +116,7 @@ impl Resp {
 
 fn dechunk(mut b: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
-    loop {
-        let Some(p) = b.windows(2).position(|w| w == b"\r\n") else {
-            break;
-        };
+    while let Some(p) = b.windows(2).position(|w| w == b"\r\n") {
         let line = std::str::from_utf8(&b[..p]).unwrap();
         let n = usize::from_str_radix(line.split(';').next().unwrap().trim(), 16).unwrap();
         b = &b[p + 2..];
