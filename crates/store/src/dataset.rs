@@ -23,6 +23,8 @@ use zarrs::filesystem::FilesystemStore;
 
 /// Decoded bytes fetched at once by one region read (bounds its extra memory).
 const READ_BATCH_BYTES: usize = 256 << 20;
+/// Outputs at least this large are copied by the thread pool.
+const PARALLEL_COPY_BYTES: usize = 4 << 20;
 
 struct LevelReader {
     layout: LevelLayout,
@@ -260,76 +262,109 @@ impl Dataset {
                     (c0[1]..=c1[1]).flat_map(move |cy| (c0[0]..=c1[0]).map(move |cx| [cz, cy, cx]))
                 })
                 .collect();
-            let chunks: Vec<ChunkData> = tiles
-                .par_iter()
-                .map(|c| self.fetch_chunk(level, lr, t, *c))
-                .collect::<Result<_, _>>()?;
+            let chunks = self.fetch_chunks(level, lr, t, &tiles)?;
             let z_lo = region.min[2].max(cz_a * ch[2]);
             let z_hi = region.max[2].min((cz_b + 1) * ch[2]);
             let o0 = (z_lo - region.min[2]) as usize * slice_bytes;
             let o1 = (z_hi - region.min[2]) as usize * slice_bytes;
             // One task per output z-slice; inside, whole chunk segments, row by row.
-            out[o0..o1]
-                .par_chunks_mut(slice_bytes)
-                .enumerate()
-                .for_each(|(i, oslice)| {
-                    let z = z_lo + i as u64;
-                    let cz = z / ch[2];
-                    let lz = (z - cz * ch[2]) as usize;
-                    let zrow = &chunks[(cz - cz_a) as usize * row_chunks..][..row_chunks];
-                    for (ty, cy) in (c0[1]..=c1[1]).enumerate() {
-                        let y_lo = ry0.max(cy * ch[1]);
-                        let y_hi = region.max[1].min((cy + 1) * ch[1]);
-                        for (k, chunk) in zrow[ty * ncx..][..ncx].iter().enumerate() {
-                            let cx = c0[0] + k as u64;
-                            let x_lo = rx0.max(cx * ch[0]);
-                            let x_hi = region.max[0].min((cx + 1) * ch[0]);
-                            let w = (x_hi - x_lo) as usize * bps;
-                            let mut d =
-                                (y_lo - ry0) as usize * row_bytes + (x_lo - rx0) as usize * bps;
-                            match chunk.as_ref() {
-                                Some(data) => {
-                                    let mut s = (lz * chunk_slice
-                                        + (y_lo - cy * ch[1]) as usize * chx
-                                        + (x_lo - cx * ch[0]) as usize)
-                                        * bps;
-                                    for _ in y_lo..y_hi {
-                                        oslice[d..d + w].copy_from_slice(&data[s..s + w]);
-                                        d += row_bytes;
-                                        s += chx * bps;
-                                    }
+            let copy_slice = |(i, oslice): (usize, &mut [u8])| {
+                let z = z_lo + i as u64;
+                let cz = z / ch[2];
+                let lz = (z - cz * ch[2]) as usize;
+                let zrow = &chunks[(cz - cz_a) as usize * row_chunks..][..row_chunks];
+                for (ty, cy) in (c0[1]..=c1[1]).enumerate() {
+                    let y_lo = ry0.max(cy * ch[1]);
+                    let y_hi = region.max[1].min((cy + 1) * ch[1]);
+                    for (k, chunk) in zrow[ty * ncx..][..ncx].iter().enumerate() {
+                        let cx = c0[0] + k as u64;
+                        let x_lo = rx0.max(cx * ch[0]);
+                        let x_hi = region.max[0].min((cx + 1) * ch[0]);
+                        let w = (x_hi - x_lo) as usize * bps;
+                        let mut d = (y_lo - ry0) as usize * row_bytes + (x_lo - rx0) as usize * bps;
+                        match chunk.as_ref() {
+                            Some(data) => {
+                                let mut s = (lz * chunk_slice
+                                    + (y_lo - cy * ch[1]) as usize * chx
+                                    + (x_lo - cx * ch[0]) as usize)
+                                    * bps;
+                                for _ in y_lo..y_hi {
+                                    oslice[d..d + w].copy_from_slice(&data[s..s + w]);
+                                    d += row_bytes;
+                                    s += chx * bps;
                                 }
-                                None => {
-                                    for _ in y_lo..y_hi {
-                                        oslice[d..d + w].fill(0);
-                                        d += row_bytes;
-                                    }
+                            }
+                            None => {
+                                for _ in y_lo..y_hi {
+                                    oslice[d..d + w].fill(0);
+                                    d += row_bytes;
                                 }
                             }
                         }
                     }
-                });
+                }
+            };
+            // Small outputs are copied on the calling thread: waking the pool costs more.
+            if o1 - o0 >= PARALLEL_COPY_BYTES {
+                out[o0..o1]
+                    .par_chunks_mut(slice_bytes)
+                    .enumerate()
+                    .for_each(copy_slice);
+            } else {
+                out[o0..o1]
+                    .chunks_mut(slice_bytes)
+                    .enumerate()
+                    .for_each(copy_slice);
+            }
             cz_a = cz_b + 1;
         }
         Ok(())
     }
 
-    fn fetch_chunk(
+    /// The decoded chunks at `tiles`, in order: cache hits first (probed on this thread), then
+    /// the misses read and decoded in parallel and added to the cache.
+    fn fetch_chunks(
+        &self,
+        level: usize,
+        lr: &LevelReader,
+        t: u64,
+        tiles: &[[u64; 3]],
+    ) -> Result<Vec<ChunkData>, StoreError> {
+        let key = |c: [u64; 3]| ChunkKey {
+            dataset: self.inner.key.clone(),
+            level: level as u32,
+            t,
+            chunk: c,
+        };
+        let mut got: Vec<Option<ChunkData>> = tiles
+            .iter()
+            .map(|c| self.inner.cache.get(&key(*c)))
+            .collect();
+        let missing: Vec<usize> = (0..tiles.len()).filter(|&i| got[i].is_none()).collect();
+        let decode = |&i: &usize| -> Result<(usize, ChunkData), StoreError> {
+            let d = self.decode_chunk(level, lr, t, tiles[i])?;
+            self.inner.cache.insert(key(tiles[i]), d.clone());
+            Ok((i, d))
+        };
+        let decoded: Vec<(usize, ChunkData)> = if missing.len() > 1 {
+            missing.par_iter().map(decode).collect::<Result<_, _>>()?
+        } else {
+            missing.iter().map(decode).collect::<Result<_, _>>()?
+        };
+        for (i, d) in decoded {
+            got[i] = Some(d);
+        }
+        Ok(got.into_iter().flatten().collect())
+    }
+
+    /// Reads and decodes one chunk (no cache lookup).
+    fn decode_chunk(
         &self,
         level: usize,
         lr: &LevelReader,
         t: u64,
         c: [u64; 3],
     ) -> Result<ChunkData, StoreError> {
-        let key = ChunkKey {
-            dataset: self.inner.key.clone(),
-            level: level as u32,
-            t,
-            chunk: c,
-        };
-        if let Some(d) = self.inner.cache.get(&key) {
-            return Ok(d);
-        }
         let apath = || self.inner.path.join(level.to_string());
         let mut idx = Vec::with_capacity(4);
         if self.inner.info.has_time() {
@@ -368,9 +403,7 @@ impl Dataset {
             }
             None => None,
         };
-        let d: ChunkData = Arc::new(data);
-        self.inner.cache.insert(key, d.clone());
-        Ok(d)
+        Ok(Arc::new(data))
     }
 
     /// Streams the z-slices of a region over a range of time steps (for export and for derived

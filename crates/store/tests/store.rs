@@ -930,3 +930,30 @@ fn all_zero_chunks_are_not_stored_and_read_as_fill() {
     assert_eq!(info.stats.count, d.voxels());
     assert_eq!(info.histogram.total(), d.voxels());
 }
+
+#[test]
+fn large_region_reads_match_the_source() {
+    // ≥ 4 MiB of output: the copy runs on the thread pool.
+    let (_tmp, store) = temp_store();
+    let d = Dims::new(130, 128, 66);
+    let (mut r, vols) = reader::<f32>(d, 1);
+    store
+        .import(
+            "big",
+            &mut r,
+            &ImportOptions {
+                chunk: 32,
+                ..Default::default()
+            },
+            &NoProgress,
+        )
+        .unwrap();
+    let ds = store.dataset("big").unwrap();
+    assert!(same(&read_all::<f32>(&ds, 0, 0), &vols[0]));
+    let region = Region::new([1, 0, 2], [130, 127, 66]);
+    let full = voltile_core::Volume::from_vec(d, vols[0].clone()).unwrap();
+    assert_eq!(
+        ds.read_region(0, 0, &region).unwrap(),
+        AnyVolume::from(full.crop(&region).unwrap())
+    );
+}
