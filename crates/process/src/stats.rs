@@ -63,11 +63,66 @@ pub fn summary<T: Voxel>(data: &[T]) -> Stats {
 
 fn running<T: Voxel>(data: &[T]) -> RunningStats {
     data.par_chunks(BLOCK)
-        .map(RunningStats::from_slice)
+        .map(block_stats)
         .reduce(RunningStats::new, |mut a, b| {
             a.merge(&b);
             a
         })
+}
+
+/// One block's summary with the same two-pass arithmetic as [`RunningStats::from_slice`]
+/// (mean, then squared deviations with the compensation term) but in eight independent lanes
+/// without per-sample branches, so it vectorises. A block holding NaN / Inf (its sum is then not
+/// finite) goes through `from_slice`, which counts and skips them.
+fn block_stats<T: Voxel>(s: &[T]) -> RunningStats {
+    const L: usize = 8;
+    if s.is_empty() {
+        return RunningStats::new();
+    }
+    let mut sum = [0f64; L];
+    let mut lo = [f64::INFINITY; L];
+    let mut hi = [f64::NEG_INFINITY; L];
+    let mut quads = s.chunks_exact(L);
+    for q in &mut quads {
+        for l in 0..L {
+            let f = q[l].to_f64();
+            sum[l] += f;
+            lo[l] = if f < lo[l] { f } else { lo[l] };
+            hi[l] = if f > hi[l] { f } else { hi[l] };
+        }
+    }
+    for &v in quads.remainder() {
+        let f = v.to_f64();
+        sum[0] += f;
+        lo[0] = if f < lo[0] { f } else { lo[0] };
+        hi[0] = if f > hi[0] { f } else { hi[0] };
+    }
+    let total: f64 = sum.iter().sum();
+    if !total.is_finite() {
+        return RunningStats::from_slice(s);
+    }
+    let n = s.len() as f64;
+    let mean = total / n;
+    let mut m2 = [0f64; L];
+    let mut comp = [0f64; L];
+    let mut quads = s.chunks_exact(L);
+    for q in &mut quads {
+        for l in 0..L {
+            let d = q[l].to_f64() - mean;
+            m2[l] += d * d;
+            comp[l] += d;
+        }
+    }
+    for &v in quads.remainder() {
+        let d = v.to_f64() - mean;
+        m2[0] += d * d;
+        comp[0] += d;
+    }
+    let c: f64 = comp.iter().sum();
+    let m2 = m2.iter().sum::<f64>() - c * c / n;
+    let min = lo.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    let max = hi.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+    RunningStats::from_parts(s.len() as u64, 0, min, max, mean + c / n, m2)
 }
 
 /// All statistics and percentiles (one pass for 8/16-bit data, about three otherwise).
@@ -272,7 +327,8 @@ fn bin_of(v: f64, lo: f64, hi: f64) -> Option<usize> {
     if hi <= lo {
         return Some(0);
     }
-    Some((((v - lo) / (hi - lo) * REFINE_BINS as f64) as usize).min(REFINE_BINS - 1))
+    // The scale is loop-invariant, so the division is hoisted out of the callers' loops.
+    Some((((v - lo) * (REFINE_BINS as f64 / (hi - lo))) as usize).min(REFINE_BINS - 1))
 }
 
 #[inline(always)]

@@ -473,3 +473,29 @@ fn edge_gradients_equal_point_gradients() {
         }
     }
 }
+
+#[test]
+fn float_summary_equals_core_running_stats() {
+    // The vectorised block path must agree with RunningStats::from_slice on every block.
+    let mut rng = Rng(9);
+    let data: Vec<f64> = (0..200_003).map(|_| 1e9 + rng.unit() * 1e-3).collect();
+    let s = summary(&data);
+    let mut r = voltile_core::RunningStats::new();
+    for c in data.chunks(1 << 16) {
+        r.merge(&voltile_core::RunningStats::from_slice(c));
+    }
+    let want = r.finish();
+    assert_eq!((s.count, s.min, s.max), (want.count, want.min, want.max));
+    assert!((s.mean - want.mean).abs() <= 1e-12 * want.mean.abs());
+    assert!(
+        (s.std - want.std).abs() <= 1e-7 * want.std,
+        "{} vs {}",
+        s.std,
+        want.std
+    );
+    let ints: Vec<i32> = (0..70_000).map(|k| k * 7 - 100_000).collect();
+    let (mn, mx, mean, std, _) = reference(&ints.iter().map(|&v| v as f64).collect::<Vec<_>>());
+    let si = summary(&ints);
+    assert_eq!((si.min, si.max), (mn, mx));
+    assert!((si.mean - mean).abs() < 1e-9 && (si.std - std).abs() < 1e-6);
+}
