@@ -497,6 +497,7 @@ impl std::str::FromStr for Preset {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

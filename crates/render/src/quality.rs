@@ -115,6 +115,7 @@ impl AdaptiveQuality {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -53,7 +53,9 @@ impl Lut {
             let a = opacity_correct(c[3], 1.0, 1.0 / exponent);
             [c[0] * a, c[1] * a, c[2] * a, a]
         };
-        let straight = tf.rasterize_1d(n).rgba;
+        // Straight colours for cut faces, slices, MIP and isosurfaces: the strongest colour a
+        // value can take over all gradient magnitudes (the 1D layer alone for 1D functions).
+        let straight = tf.rasterize_1d_max(n, n).rgba;
         let (rgba, gscale, alpha_max) = if two_d {
             let l2 = tf.rasterize_2d(n, n);
             let m = tf.rasterize_1d_max(n, n);

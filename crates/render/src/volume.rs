@@ -695,6 +695,7 @@ pub fn choose_level(src: &dyn BrickSource, region_level0: &Region, budget_bytes:
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
