@@ -873,3 +873,49 @@ fn golden_images() {
         golden(name, &f);
     }
 }
+
+#[test]
+fn two_d_transfer_function_selects_by_gradient_magnitude() {
+    use voltile_core::tf::{OpacityProfile, Widget};
+    let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
+    let view = View::new(camera(N), 64, 48);
+    // The ramp inside the ball has |∇v| = 255 / (0.4 N) ≈ 13.3 per voxel.
+    let widget = |g0: f64, g1: f64| {
+        let mut tf = TransferFunction::new([0.0, 255.0]);
+        tf.gradient_max = 40.0;
+        tf.widgets.push(Widget {
+            value_range: [40.0, 250.0],
+            gradient_range: [g0, g1],
+            color: [0.2, 0.9, 0.3],
+            opacity: 0.3,
+            profile: OpacityProfile::Constant,
+        });
+        tf
+    };
+    let lit = |tf: TransferFunction| {
+        let f = render(
+            &Scene {
+                context: &vol,
+                lens: None,
+                settings: settings(tf),
+            },
+            &view,
+        )
+        .unwrap();
+        f.pixels.chunks(4).filter(|p| p[1] > 20).count()
+    };
+    let matching = lit(widget(10.0, 16.0));
+    let too_steep = lit(widget(25.0, 40.0));
+    assert!(
+        matching > 200,
+        "widget over the ramp's gradient shows the ball: {matching}"
+    );
+    assert!(
+        too_steep < matching / 4,
+        "a gradient range the ramp never reaches shows little: {too_steep}"
+    );
+    // JSON round trip of the settings (the form a scene event travels in).
+    let s = settings(widget(10.0, 16.0));
+    let back: RenderSettings = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+    assert_eq!(back.tf.widgets, s.tf.widgets);
+}
