@@ -919,3 +919,58 @@ fn two_d_transfer_function_selects_by_gradient_magnitude() {
     let back: RenderSettings = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
     assert_eq!(back.tf.widgets, s.tf.widgets);
 }
+
+#[test]
+fn lens_boundary_has_no_seam() {
+    // A linear field: its 2×2×2 box-filtered coarse level samples the same function, so a render
+    // with a fine lens inside a coarse context must match the coarse-only render — any crack,
+    // double-counted or missing stretch at the lens box would show as a band.
+    let n = 64u64;
+    let v = Volume::<u8>::from_fn(Dims::new(n, n, n), |x, y, z| (40 + x + y + z / 2) as u8);
+    let src = MemorySource::pyramid_u8(v, 2, Spacing::default());
+    let ctx = load_context(&src, 1).unwrap();
+    let lens = load_lens(
+        &src,
+        0,
+        &voltile_core::Region::new([16, 16, 16], [48, 48, 48]),
+    )
+    .unwrap();
+    let mut s = settings(TransferFunction::from_points(
+        [0.0, 255.0],
+        vec![
+            ControlPoint {
+                value: 0.0,
+                rgba: [0.2, 0.2, 0.2, 0.0],
+            },
+            ControlPoint {
+                value: 255.0,
+                rgba: [1.0, 0.8, 0.6, 0.05],
+            },
+        ],
+    ));
+    s.opacity_unit_length = Some(1.0);
+    let view = View::new(camera(n), 96, 72);
+    let with = render(
+        &Scene {
+            context: &ctx,
+            lens: Some(&lens),
+            settings: s.clone(),
+        },
+        &view,
+    )
+    .unwrap();
+    let without = render(
+        &Scene {
+            context: &ctx,
+            lens: None,
+            settings: s,
+        },
+        &view,
+    )
+    .unwrap();
+    let (mean, p99, max) = diff_p99(&with, &without);
+    assert!(
+        mean < 0.5 && p99 <= 2 && max <= 4,
+        "lens vs context: mean {mean} p99 {p99} max {max}"
+    );
+}
