@@ -164,6 +164,41 @@ fn quadrant_tiles_stitch_bit_identically() {
 }
 
 #[test]
+fn tiles_stitch_bit_identically_without_a_lens() {
+    // Single-volume composite frames take the four-ray packet path; odd tile widths regroup the
+    // packets, which must not change any pixel.
+    let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
+    for shading in [Shading::default(), Shading::on()] {
+        let mut s = settings(tf_ramp());
+        s.shading = shading;
+        s.clip_planes.push(ClipPlane {
+            point: [20.0, 20.0, 20.0],
+            normal: [0.2, 1.0, 0.1],
+        });
+        let scene = Scene {
+            context: &vol,
+            lens: None,
+            settings: s,
+        };
+        let (w, h) = (91u32, 67u32);
+        let view = View::new(camera(N), w, h);
+        let full = render(&scene, &view).unwrap();
+        let mut stitched = Frame::new(w, h);
+        for (x, y, tw, th) in [
+            (0, 0, 45, 30),
+            (45, 0, 46, 30),
+            (0, 30, 13, 37),
+            (13, 30, 78, 37),
+        ] {
+            let tile = render(&scene, &view.tile(PixelRect::new(x, y, tw, th))).unwrap();
+            stitched.blit(&tile, x, y);
+        }
+        assert_eq!(stitched.pixels, full.pixels);
+        assert!(full.pixels.chunks(4).any(|p| p[0] > 50));
+    }
+}
+
+#[test]
 fn zero_separation_stereo_equals_mono() {
     let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
     let mut s = settings(tf_ramp());
