@@ -58,7 +58,7 @@ fn check_mesh(mesh: &Mesh) -> Result<(), FormatError> {
             mesh.normals.len()
         )));
     }
-    if mesh.indices.len() % 3 != 0 {
+    if !mesh.indices.len().is_multiple_of(3) {
         return Err(FormatError::Usage(format!(
             "mesh has {} indices, not a whole number of triangles",
             mesh.indices.len()

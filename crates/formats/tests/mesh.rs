@@ -1,5 +1,6 @@
 //! Mesh writers: each format is parsed back by an independent minimal reader written here and
 //! compared with the mesh that was written.
+#![allow(clippy::unwrap_used)]
 
 use std::path::Path;
 use voltile_core::{Mesh, PointCloud};
@@ -207,8 +208,8 @@ fn glb_structure_and_buffers() {
     assert_eq!(pos["max"], serde_json::json!([1.0, 1.0, 1.5]));
     let p = read(pos);
     for (i, q) in m.positions.iter().enumerate() {
-        for k in 0..3 {
-            assert_eq!(le_f32(&p, 12 * i + 4 * k), q[k]);
+        for (k, &c) in q.iter().enumerate() {
+            assert_eq!(le_f32(&p, 12 * i + 4 * k), c);
         }
     }
     let nrm = read(acc(&prim["attributes"]["NORMAL"]));

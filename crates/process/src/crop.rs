@@ -39,7 +39,7 @@ pub fn crop_into<T: Voxel>(vol: &Volume<T>, region: &Region, out: &mut [T]) -> R
         }
     };
     // Small crops are not worth waking the thread pool for.
-    if out.len() * size_of::<T>() < (1 << 20) {
+    if std::mem::size_of_val(out) < (1 << 20) {
         out.chunks_exact_mut(slice).enumerate().for_each(copy_slice);
     } else {
         out.par_chunks_exact_mut(slice)

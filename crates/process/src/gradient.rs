@@ -112,7 +112,7 @@ impl<'a, T: Voxel> GradientField<'a, T> {
             )));
         }
         let slice = dims.slice_voxels() as usize;
-        if slice == 0 || data.len() % slice != 0 {
+        if slice == 0 || !data.len().is_multiple_of(slice) {
             return Err(ProcessError::BadSlab(format!(
                 "{} samples are not whole {}×{} slices",
                 data.len(),
@@ -251,7 +251,7 @@ impl<'a, T: Voxel> GradientField<'a, T> {
             && y >= 1
             && y + 1 + step[1] < ny
             && z >= 1
-            && z + 1 + step[2] as u64 <= self.total_z - 1;
+            && z + 1 + (step[2] as u64) < self.total_z;
         if !interior {
             let a = self.grad_at(x, y, z);
             let b = self.grad_at(x + step[0], y + step[1], z + step[2] as u64);

@@ -258,7 +258,7 @@ fn bin_row<T: Voxel>(row: &[T], mag: &[f32], idx: &mut [u32], p: BinParams) {
         }
     } else {
         for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
-            *i = if v.is_non_finite() || !(m < f32::INFINITY) {
+            *i = if v.is_non_finite() || !m.is_finite() {
                 slot_nf
             } else {
                 (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v))

@@ -31,7 +31,7 @@ pub enum ResampleMethod {
 pub fn resample_method(from: Dims, to: Dims) -> ResampleMethod {
     let f = from.to_array();
     let t = to.to_array();
-    if (0..3).all(|i| t[i] > 0 && t[i] <= f[i] && f[i] % t[i] == 0) {
+    if (0..3).all(|i| t[i] > 0 && t[i] <= f[i] && f[i].is_multiple_of(t[i])) {
         ResampleMethod::Box
     } else {
         ResampleMethod::Trilinear

@@ -1,5 +1,6 @@
 //! Isosurface and isopoint tests against analytic truths (sphere volume / area / normals),
 //! topology (closed, consistently oriented) and the one-piece == slab-by-slab identity.
+#![allow(clippy::unwrap_used)]
 
 use voltile_core::{Dims, Spacing, Volume};
 use voltile_process::{EmptyReason, IsoOptions, SlabIsosurfacer, isopoints, isosurface};
@@ -106,7 +107,7 @@ fn one_piece_equals_slab_by_slab() {
 #[test]
 fn slab_stream_rejects_bad_order() {
     let d = Dims::new(4, 4, 6);
-    let data = vec![0u8; 16 * 6];
+    let data = [0u8; 16 * 6];
     let mut s = SlabIsosurfacer::<u8>::new(d, IsoOptions::new(1.0)).unwrap();
     assert!(s.push(1, &data[..32]).is_err());
     s.push(0, &data[..32]).unwrap();

@@ -1,5 +1,6 @@
 //! Crop, resample, gradient, histogram and statistics tests against independent truths: direct
 //! indexing, analytic linear fields, brute-force references in f64, and bad input.
+#![allow(clippy::unwrap_used)]
 
 use voltile_core::{AnyVolume, CoreError, Dims, Region, Spacing, Volume};
 use voltile_process::{

@@ -613,7 +613,7 @@ impl<T: Voxel> SlabIsosurfacer<T> {
     /// Pushes slices `z0 .. z0 + slab.len() / (x·y)`.
     pub fn push(&mut self, z0: u64, slab: &[T]) -> Result<()> {
         let slice = self.dims.slice_voxels() as usize;
-        if slab.is_empty() || slab.len() % slice != 0 {
+        if slab.is_empty() || !slab.len().is_multiple_of(slice) {
             return Err(ProcessError::BadSlab(format!(
                 "a slab of {} samples is not a whole number of {}×{} slices",
                 slab.len(),
@@ -702,7 +702,7 @@ impl<T: Voxel> SlabIsosurfacer<T> {
             )));
         }
         let d = self.dims;
-        let empty_reason = self.mesh.is_empty().then(|| {
+        let empty_reason = self.mesh.is_empty().then_some({
             if d.x < 2 || d.y < 2 || d.z < 2 {
                 EmptyReason::NoCells
             } else {

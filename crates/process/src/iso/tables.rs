@@ -126,8 +126,7 @@ fn build() -> CaseTable {
             }
         }
         let mut seen = [false; 12];
-        for e in 0..12 {
-            let (a, b) = EDGES[e];
+        for (e, &(a, b)) in EDGES.iter().enumerate() {
             if inside(a as usize) != inside(b as usize) {
                 edge_mask[case] |= 1 << e;
             }
