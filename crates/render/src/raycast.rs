@@ -570,147 +570,6 @@ impl<T: SampleValue> Marcher for Iso<'_, '_, T> {
     }
 }
 
-/// Rays marched together by [`packet_composite`].
-pub(crate) const LANES: usize = 4;
-
-/// Front-to-back compositing of four rays in lock step: every lane samples at the same
-/// `t = k·dt`, so positions, weights, interpolation, lookup and compositing run lane-parallel
-/// (the voxel loads stay scalar). A lane processes its sample at `k` exactly when `t` lies in its
-/// own `[t0, t1)`, it is still alive, and the macro cell holding the (clamped) sample position is
-/// not empty — a rule that depends on the lane alone, so a pixel's value never depends on its
-/// packet neighbours (tiles stay bit-identical). Whole stretches where no lane has work are jumped
-/// over using each lane's empty cube from the distance field, stopping a small margin short of
-/// the cube face so that no sample the rule would process is skipped.
-#[inline(never)]
-#[allow(clippy::too_many_arguments)]
-fn packet_composite<T: SampleValue, const SHADE: bool>(
-    g: &Grid<'_, T>,
-    p: &Prep<'_>,
-    rays: &[VoxRay; LANES],
-    t0: [f32; LANES],
-    t1: [f32; LANES],
-    shade: &[ShadeRay; LANES],
-    stop: f32,
-) -> ([[f32; 4]; LANES], u64) {
-    let dt = p.dt;
-    let inv_dt = 1.0 / dt;
-    let cmax = g.cmax;
-    let gn = p.cells_n;
-    let inv_cell = 1.0 / MACRO_CELL as f32;
-    let cs = MACRO_CELL as f32;
-    let dist = &p.class.dist[..];
-    let lut = &p.lut;
-    let mut acc = [[0.0f32; 4]; LANES];
-    let mut alive = [false; LANES];
-    let mut k = f32::INFINITY;
-    for l in 0..LANES {
-        if t0[l] < t1[l] {
-            alive[l] = true;
-            k = k.min(fast_ceil(t0[l] * inv_dt));
-        }
-    }
-    let mut samples = 0u64;
-    if !k.is_finite() {
-        return (acc, 0);
-    }
-    loop {
-        let t = k * dt;
-        let mut any = false;
-        let mut busy = [false; LANES];
-        let mut c = [[0.0f32; 3]; LANES];
-        let mut r = [0u8; LANES];
-        let mut cells = [[0i32; 3]; LANES];
-        for l in 0..LANES {
-            if alive[l] && !(t < t1[l]) {
-                alive[l] = false;
-            }
-            any |= alive[l];
-            c[l] = clamp3(rays[l].at(t), cmax);
-            cells[l] = [
-                ((c[l][0] * inv_cell) as i32).min(gn[0] as i32 - 1),
-                ((c[l][1] * inv_cell) as i32).min(gn[1] as i32 - 1),
-                ((c[l][2] * inv_cell) as i32).min(gn[2] as i32 - 1),
-            ];
-            let ci = cells[l];
-            let cell = ci[0] as usize + gn[0] * (ci[1] as usize + gn[1] * ci[2] as usize);
-            r[l] = dist.get(cell).copied().unwrap_or(0);
-            busy[l] = alive[l] && t >= t0[l] && r[l] == 0;
-        }
-        if !any {
-            break;
-        }
-        if !busy.iter().any(|&b| b) {
-            // Nobody samples here: jump to the first k where some lane might.
-            let mut target = f32::INFINITY;
-            for l in 0..LANES {
-                if !alive[l] {
-                    continue;
-                }
-                if t < t0[l] {
-                    target = target.min(t0[l]);
-                    continue;
-                }
-                let rf = r[l] as f32;
-                let mut exit = f32::INFINITY;
-                for a in 0..3 {
-                    let d = rays[l].d[a];
-                    if d > 0.0 {
-                        exit = exit.min(
-                            ((cells[l][a] as f32 + rf) * cs - rays[l].o[a]) * rays[l].inv_d[a],
-                        );
-                    } else if d < 0.0 {
-                        exit = exit.min(
-                            ((cells[l][a] as f32 + 1.0 - rf) * cs - rays[l].o[a])
-                                * rays[l].inv_d[a],
-                        );
-                    }
-                }
-                // Stop short of the face (rounding near it may classify differently).
-                target = target.min(exit - JUMP_MARGIN * dt);
-            }
-            k = (k + 1.0).max(fast_ceil(target * inv_dt));
-            continue;
-        }
-        // Sample every lane (clamped positions are always valid), keep the busy ones.
-        let mut v = [0.0f32; LANES];
-        for l in 0..LANES {
-            v[l] = g.sample_clamped(c[l][0], c[l][1], c[l][2]);
-        }
-        for l in 0..LANES {
-            if !busy[l] || (T::IS_FLOAT && v[l].is_nan()) {
-                continue;
-            }
-            samples += 1;
-            let s = lut.rgba[lut.index(v[l])];
-            let mut rgb = [s[0], s[1], s[2]];
-            if SHADE && s[3] > 0.0 {
-                let grad = g.gradient(c[l]);
-                samples += 4;
-                let is = p.inv_spacing;
-                let gw = [grad[0] * is[0], grad[1] * is[1], grad[2] * is[2]];
-                if let Some((diff, spec)) = shade[l].light(gw, &p.spec) {
-                    let sp = spec * s[3];
-                    rgb = [rgb[0] * diff + sp, rgb[1] * diff + sp, rgb[2] * diff + sp];
-                }
-            }
-            let a = &mut acc[l];
-            let w = 1.0 - a[3];
-            a[0] += w * rgb[0];
-            a[1] += w * rgb[1];
-            a[2] += w * rgb[2];
-            a[3] += w * s[3];
-            if !(a[3] < stop) {
-                alive[l] = false;
-            }
-        }
-        k += 1.0;
-    }
-    (acc, samples)
-}
-
-/// How far (in samples) a packet jump stops short of an empty cube's face.
-const JUMP_MARGIN: f32 = 0.01;
-
 /// A per-ray segment: which volume, `[t0, t1)`.
 #[derive(Clone, Copy)]
 struct Segment {
@@ -1043,53 +902,6 @@ impl<'a> FramePrep<'a> {
         Some(pr.lut.straight[pr.lut.index(v)])
     }
 
-    /// Whether frames of this scene go through the four-ray packet path: composite mode with a
-    /// 1D transfer function, one volume, no cut faces and no slices in the view.
-    pub fn packets(&self) -> bool {
-        let s = &self.scene.settings;
-        matches!(s.mode, RenderMode::Composite)
-            && !s.tf.is_2d()
-            && self.preps.len() == 1
-            && s.cut_face_opacity.is_none()
-            && s.slices_in_view.is_empty()
-    }
-
-    /// Casts up to four world rays (`None`: a lane with nothing to do) through the packet path.
-    /// Premultiplied RGBA per lane and the number of samples taken.
-    pub fn cast_packet(&self, rays: &[Option<(Vec3, Vec3)>; LANES]) -> ([[f32; 4]; LANES], u64) {
-        let p = &self.preps[0];
-        let (lo, hi) = p.vol.bounds();
-        let mut vr = [VoxRay {
-            o: [0.0; 3],
-            d: [0.0; 3],
-            inv_d: [f32::INFINITY; 3],
-        }; LANES];
-        let mut t0 = [0.0f32; LANES];
-        let mut t1 = [0.0f32; LANES];
-        let mut sh = [self.shade_ray([0.0, 0.0, 1.0]); LANES];
-        for l in 0..LANES {
-            let Some((o, d)) = rays[l] else { continue };
-            let tmin = if self.view.frustum.orthographic {
-                0.0
-            } else {
-                self.view.frustum.near / dot(d, self.basis.forward).max(1e-12)
-            };
-            if let Some((a, b, _)) = self.interval(o, d, lo, hi, tmin) {
-                vr[l] = VoxRay::new(p.vol, o, d);
-                t0[l] = a as f32;
-                t1[l] = b as f32;
-                sh[l] = self.shade_ray(d);
-            }
-        }
-        let stop = self.scene.settings.early_termination;
-        let shading = self.scene.settings.shading.enabled;
-        with_grid!(p, g => if shading {
-            packet_composite::<_, true>(&g, p, &vr, t0, t1, &sh, stop)
-        } else {
-            packet_composite::<_, false>(&g, p, &vr, t0, t1, &sh, stop)
-        })
-    }
-
     /// Casts one world ray. `probe`: an accumulated-opacity threshold (composite) at which to
     /// stop and report the hit.
     pub fn cast(&self, o: Vec3, d: Vec3, probe: Option<f32>) -> RayResult {
@@ -1348,7 +1160,6 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
     let empty_px = finish_pixel([0.0; 4], bg);
     // Full-image pixel rectangle that can see any volume; rays outside it miss every box.
     let (cx0, cy0, cx1, cy1) = prep.screen_bounds();
-    let packets = prep.packets() && std::env::var_os("VOLTILE_NO_PACKETS").is_none();
     let samples: u64 = frame
         .pixels
         .par_chunks_mut(BAND * w * 4)
@@ -1358,29 +1169,6 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
             for (r, row) in chunk.chunks_exact_mut(w * 4).enumerate() {
                 let yi = win.y as i64 + (band * BAND + r) as i64;
                 let y = yi as f64 + 0.5;
-                if packets {
-                    for (q, quad) in row.chunks_mut(4 * LANES).enumerate() {
-                        let mut rays = [None; LANES];
-                        let mut any = false;
-                        for (l, ray) in rays.iter_mut().enumerate().take(quad.len() / 4) {
-                            let xi = win.x as i64 + (q * LANES + l) as i64;
-                            if xi >= cx0 && xi <= cx1 && yi >= cy0 && yi <= cy1 {
-                                *ray = Some(prep.ray(xi as f64 + 0.5, y));
-                                any = true;
-                            }
-                        }
-                        let (rgba, ns) = if any {
-                            prep.cast_packet(&rays)
-                        } else {
-                            ([[0.0; 4]; LANES], 0)
-                        };
-                        n += ns;
-                        for (l, px) in quad.chunks_exact_mut(4).enumerate() {
-                            px.copy_from_slice(&finish_pixel(rgba[l], bg));
-                        }
-                    }
-                    continue;
-                }
                 for (x, px) in row.chunks_exact_mut(4).enumerate() {
                     let xi = win.x as i64 + x as i64;
                     if xi < cx0 || xi > cx1 || yi < cy0 || yi > cy1 {

@@ -165,8 +165,8 @@ fn quadrant_tiles_stitch_bit_identically() {
 
 #[test]
 fn tiles_stitch_bit_identically_without_a_lens() {
-    // Single-volume composite frames take the four-ray packet path; odd tile widths regroup the
-    // packets, which must not change any pixel.
+    // Odd tile widths and a clip plane, shaded and unshaded: every pixel is computed from its
+    // full-image position only.
     let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
     for shading in [Shading::default(), Shading::on()] {
         let mut s = settings(tf_ramp());
