@@ -7,7 +7,7 @@ use crate::state::{AppState, lock};
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{Path, State};
-use axum::http::{HeaderValue, Method, Uri, header};
+use axum::http::{HeaderMap, HeaderValue, Method, Uri, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use voltile_core::AnyVolume;
@@ -77,6 +77,27 @@ pub async fn remove_dataset(
     Ok(Json(json!({"removed": name})).into_response())
 }
 
+/// The best encoding the client accepts for binary data: zstd, then gzip (q=0 means refused).
+fn pick_encoding(headers: &HeaderMap) -> Option<&'static str> {
+    let accepted = |name: &str| {
+        headers
+            .get_all(header::ACCEPT_ENCODING)
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .flat_map(|v| v.split(','))
+            .any(|item| {
+                let mut parts = item.split(';').map(str::trim);
+                let coding = parts.next().unwrap_or("");
+                let q = parts
+                    .find_map(|p| p.strip_prefix("q="))
+                    .and_then(|q| q.parse::<f32>().ok())
+                    .unwrap_or(1.0);
+                coding.eq_ignore_ascii_case(name) && q > 0.0
+            })
+    };
+    ["zstd", "gzip"].into_iter().find(|n| accepted(n))
+}
+
 fn header_str(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
@@ -113,41 +134,144 @@ pub async fn region(
     State(app): State<AppState>,
     method: Method,
     uri: Uri,
+    headers: HeaderMap,
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
     let p = Params::parse(&method, &uri)?;
     let sel = selection(&app, &p, &name, false)?;
     let s = sel.clone();
     let what = p.what.clone();
-    let bytes = app
+    let encoding = pick_encoding(&headers);
+    let total = sel.region.voxels() * sel.dataset.info().voxel_type.size_bytes() as u64;
+    if encoding.is_none() && total > app.limits.stream_above_bytes {
+        return Ok(stream_region(&app, &p.what, sel, total));
+    }
+    let (bytes, encoding) = app
         .compute
-        .run(&p.what, move || -> ApiResult<Vec<u8>> {
-            let ty = s.dataset.info().voxel_type;
-            let n = (s.region.voxels() as usize)
-                .checked_mul(ty.size_bytes())
-                .ok_or_else(|| ServerError::TooLarge(format!("{what}: region too large")))?;
-            let mut out = vec![0u8; n];
-            s.dataset
-                .read_region_bytes(s.level, s.t, &s.region, &mut out)
-                .map_err(|e| ServerError::from_store(&what, e))?;
-            if cfg!(target_endian = "big") {
-                let w = ty.size_bytes();
-                if w > 1 {
-                    for c in out.chunks_exact_mut(w) {
-                        c.reverse();
+        .run(
+            &p.what,
+            move || -> ApiResult<(Vec<u8>, Option<&'static str>)> {
+                let ty = s.dataset.info().voxel_type;
+                let n = (s.region.voxels() as usize)
+                    .checked_mul(ty.size_bytes())
+                    .ok_or_else(|| ServerError::TooLarge(format!("{what}: region too large")))?;
+                let mut out = vec![0u8; n];
+                s.dataset
+                    .read_region_bytes(s.level, s.t, &s.region, &mut out)
+                    .map_err(|e| ServerError::from_store(&what, e))?;
+                if cfg!(target_endian = "big") {
+                    let w = ty.size_bytes();
+                    if w > 1 {
+                        for c in out.chunks_exact_mut(w) {
+                            c.reverse();
+                        }
                     }
                 }
-            }
-            Ok(out)
-        })
+                // Compressed here, on the bounded pool, rather than by the compression layer on
+                // the async threads (which leaves responses that carry an encoding alone).
+                let enc =
+                    |e: std::io::Error| ServerError::Internal(format!("{what}: compressing: {e}"));
+                match encoding {
+                    Some("zstd") if out.len() > 1024 => {
+                        Ok((zstd::bulk::compress(&out, 1).map_err(enc)?, Some("zstd")))
+                    }
+                    Some("gzip") if out.len() > 1024 => {
+                        let mut e = flate2::write::GzEncoder::new(
+                            Vec::with_capacity(out.len() / 2),
+                            flate2::Compression::fast(),
+                        );
+                        std::io::Write::write_all(&mut e, &out).map_err(enc)?;
+                        Ok((e.finish().map_err(enc)?, Some("gzip")))
+                    }
+                    _ => Ok((out, None)),
+                }
+            },
+        )
         .await??;
     let mut resp = Response::new(Body::from(bytes));
     resp.headers_mut().insert(
         header::CONTENT_TYPE,
         HeaderValue::from_static("application/octet-stream"),
     );
+    if let Some(e) = encoding {
+        resp.headers_mut()
+            .insert(header::CONTENT_ENCODING, HeaderValue::from_static(e));
+    }
+    resp.headers_mut()
+        .insert(header::VARY, HeaderValue::from_static("accept-encoding"));
     selection_headers(&mut resp, &sel);
     Ok(resp)
+}
+
+/// Streams a region in z-slabs aligned to the chunk grid: each slab is read on the compute pool
+/// (the slot is held only while reading) and queued (at most two slabs ahead) for the socket,
+/// so reading the next slab overlaps sending the previous one and memory stays at a few slabs.
+fn stream_region(app: &AppState, what: &str, sel: Selection, total: u64) -> Response {
+    use axum::body::Bytes;
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Bytes, std::io::Error>>(2);
+    let app = app.clone();
+    let what = what.to_string();
+    let ch_z = sel
+        .dataset
+        .chunk_shape(sel.level)
+        .map(|c| c[2])
+        .unwrap_or(64)
+        .max(1);
+    let r = sel.region;
+    let s2 = sel.clone();
+    tokio::spawn(async move {
+        let mut z = r.min[2];
+        while z < r.max[2] {
+            let z1 = ((z / ch_z + 1) * ch_z).min(r.max[2]);
+            let mut slab = r;
+            slab.min[2] = z;
+            slab.max[2] = z1;
+            let ds = s2.dataset.clone();
+            let (level, t) = (s2.level, s2.t);
+            let w = what.clone();
+            let res = app
+                .compute
+                .run(&what, move || -> Result<Vec<u8>, String> {
+                    let ty = ds.info().voxel_type;
+                    let mut out = vec![0u8; slab.voxels() as usize * ty.size_bytes()];
+                    ds.read_region_bytes(level, t, &slab, &mut out)
+                        .map_err(|e| format!("{w}: {e}"))?;
+                    if cfg!(target_endian = "big") && ty.size_bytes() > 1 {
+                        for c in out.chunks_exact_mut(ty.size_bytes()) {
+                            c.reverse();
+                        }
+                    }
+                    Ok(out)
+                })
+                .await;
+            let item = match res {
+                Ok(Ok(v)) => Ok(Bytes::from(v)),
+                Ok(Err(e)) => Err(std::io::Error::other(e)),
+                Err(e) => Err(std::io::Error::other(e.to_string())),
+            };
+            let failed = item.is_err();
+            if let Err(e) = &item {
+                tracing::warn!(error = %e, "region stream aborted");
+            }
+            if tx.send(item).await.is_err() || failed {
+                return; // client gone, or the stream is cut short on error
+            }
+            z = z1;
+        }
+    });
+    let stream = futures_util::stream::unfold(rx, |mut rx| async move {
+        rx.recv().await.map(|item| (item, rx))
+    });
+    let mut resp = Response::new(Body::from_stream(stream));
+    let h = resp.headers_mut();
+    h.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
+    h.insert(header::CONTENT_LENGTH, header_str(&total.to_string()));
+    h.insert(header::VARY, HeaderValue::from_static("accept-encoding"));
+    selection_headers(&mut resp, &sel);
+    resp
 }
 
 /// Log-scaled grey picture of a 2D histogram: value along x, gradient magnitude up.

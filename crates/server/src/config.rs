@@ -34,6 +34,9 @@ pub struct Limits {
     pub send_timeout_ms: u64,
     /// Idle time after the last change before the final refinement is rendered.
     pub refine_after_ms: u64,
+    /// Uncompressed region responses larger than this are streamed in chunk-aligned z-slabs
+    /// (reading overlaps sending; memory stays at a few slabs).
+    pub stream_above_bytes: u64,
 }
 
 impl Default for Limits {
@@ -52,6 +55,7 @@ impl Default for Limits {
             lens_voxels: 256 * 256 * 256,
             send_timeout_ms: 10_000,
             refine_after_ms: 150,
+            stream_above_bytes: 2 << 20,
         }
     }
 }

@@ -74,6 +74,59 @@ async fn region_bytes_equal_read_region_and_compression_is_negotiated() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streamed_regions_equal_read_region() {
+    let limits = Limits {
+        stream_above_bytes: 1000,
+        ..test_limits()
+    };
+    let s = start_with(limits, None, true).await;
+    let store = s.store();
+    // Unaligned in z (chunks are 16 deep), several slabs, and a 2-byte type.
+    for (name, region) in [("blobs", "1,2,3:79,70,61"), ("wave", "0,0,5:16,16,16")] {
+        let path = format!("/api/datasets/{name}/region?region={region}&t=0");
+        let r = get(s.addr, &path).await;
+        assert_eq!(r.status, 200);
+        let reg: Region = region.parse().unwrap();
+        let truth = store
+            .dataset(name)
+            .unwrap()
+            .read_region(0, 0, &reg)
+            .unwrap();
+        assert_eq!(r.body.len(), truth.as_bytes().len());
+        assert_eq!(r.body, truth.as_bytes(), "{path}");
+        assert_eq!(
+            r.header("content-length").unwrap(),
+            truth.as_bytes().len().to_string()
+        );
+    }
+    // Encodings: q=0 refuses one; the other is used; still equal.
+    let path = "/api/datasets/blobs/region?region=1,2,3:79,70,61";
+    let r = request(
+        s.addr,
+        "GET",
+        path,
+        &[("accept-encoding", "zstd;q=0, gzip")],
+        b"",
+    )
+    .await;
+    assert_eq!(r.header("content-encoding"), Some("gzip"));
+    let mut out = Vec::new();
+    flate2::read::GzDecoder::new(&r.body[..])
+        .read_to_end(&mut out)
+        .unwrap();
+    let reg: Region = "1,2,3:79,70,61".parse().unwrap();
+    assert_eq!(
+        out,
+        store
+            .dataset("blobs")
+            .unwrap()
+            .read_region(0, 0, &reg)
+            .unwrap()
+            .as_bytes()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn histograms_and_stats_agree_with_brute_force() {
     let s = start().await;
     let reg: Region = "2,3,4:30,31,28".parse().unwrap();
