@@ -1,10 +1,23 @@
 #!/usr/bin/env bash
 # The one test command (README "Test", and what .ci/run calls). It installs what the tests need —
-# a Python venv with zarr-python for the interoperability tests — and then runs every test of the
+# Chromium + ChromeDriver for the browser tests, a Python venv with zarr-python and pynrrd for the
+# interoperability tests — and then runs every test of the
 # workspace. Safe to run twice: the venv is reused once built.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
+
+echo "== system packages: Chromium and ChromeDriver for the browser tests"
+if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null
+  else
+    echo "chromium / chromedriver missing and not root: install them (apt-get install chromium chromium-driver)" >&2
+    exit 1
+  fi
+fi
+export VOLTILE_REQUIRE_BROWSER=1
 
 echo "== setting up the Python venv for interoperability tests"
 VOLTILE_PYTHON=$(bash scripts/python-venv.sh | tail -n 1)
