@@ -127,6 +127,20 @@ async fn main() {
     }
     let region_rate = median(&mut rates);
     let raw_rate = raw_tcp_mb_s((e * e * e) as usize, 7).await;
+    let direct_rate = {
+        let store = Store::open(root.path()).unwrap();
+        let ds = store.dataset("blobs").unwrap();
+        let reg = voltile_core::Region::new([o; 3], [o + e; 3]);
+        let mut buf = vec![0u8; (e * e * e) as usize];
+        let mut v = Vec::new();
+        for _ in 0..7 {
+            let t = Instant::now();
+            ds.read_region_bytes(0, 0, &reg, &mut buf).unwrap();
+            v.push(buf.len() as f64 / 1e6 / t.elapsed().as_secs_f64());
+        }
+        median(&mut v)
+    };
+    println!("  (store read_region_bytes alone, warm: {direct_rate:.0} MB/s)");
     println!(
         "region {e}³ u8 over loopback (warm cache): {region_rate:.0} MB/s; raw TCP same bytes: {raw_rate:.0} MB/s; ratio {:.2}",
         region_rate / raw_rate
@@ -136,7 +150,11 @@ async fn main() {
     let id = new_scene(addr, "blobs").await;
     let mut a = ws_connect(addr, &id).await;
     ws_until(&mut a, "welcome").await;
-    ws_send(&mut a, json!({"type": "view", "width": 1024, "height": 768})).await;
+    ws_send(
+        &mut a,
+        json!({"type": "view", "width": 1024, "height": 768}),
+    )
+    .await;
     // Wait for the first refined frame (volumes loaded).
     loop {
         if frame_of(&mut a).await.refined {
@@ -150,7 +168,11 @@ async fn main() {
     let driver = tokio::spawn(async move {
         let t = Instant::now();
         while t.elapsed().as_secs_f64() < drag_secs {
-            ws_send(&mut b, json!({"type": "orbit", "dx_degrees": 1.0, "dy_degrees": 0.0})).await;
+            ws_send(
+                &mut b,
+                json!({"type": "orbit", "dx_degrees": 1.0, "dy_degrees": 0.0}),
+            )
+            .await;
             tokio::time::sleep(Duration::from_millis(16)).await;
         }
         drop(ev_tx);
@@ -194,12 +216,29 @@ async fn main() {
     };
     // Let the drag's frames drain.
     tokio::time::sleep(Duration::from_millis(1500)).await;
-    while let Ok(Some(_)) =
-        tokio::time::timeout(Duration::from_millis(300), futures_util::StreamExt::next(&mut a))
-            .await
+    while let Ok(Some(_)) = tokio::time::timeout(
+        Duration::from_millis(300),
+        futures_util::StreamExt::next(&mut a),
+    )
+    .await
     {}
-    for i in 0..6 {
-        let d = if i % 2 == 0 { 32 } else { -32 };
+    // A 256³ lens (level 0), moved by 16 voxels per key press to fresh positions.
+    let l0 = (n / 4).min(n.saturating_sub(256.min(n)));
+    let l1 = l0 + 256.min(n);
+    ws_send(
+        &mut a,
+        json!({"type": "set-lens", "region": {"min": [0, l0, l0], "max": [l1 - l0, l1, l1]}}),
+    )
+    .await;
+    rev += 1;
+    loop {
+        let h = frame_of(&mut a).await;
+        if h.rev == rev && h.refined {
+            break;
+        }
+    }
+    for _ in 0..6 {
+        let d = 16;
         let t = Instant::now();
         ws_send(&mut a, json!({"type": "move-lens", "delta": [d, 0, 0]})).await;
         rev += 1;
@@ -223,7 +262,7 @@ async fn main() {
         median(&mut v)
     };
     println!(
-        "roam (lens 256³ moved 32 voxels, 1024×768): key → refined frame median {:.0} ms (includes the {} ms idle wait before refining); interactive frame stages median: read {:.1}, transfer {:.1}, histogram {:.1}, render {:.1}, encode {:.1} ms",
+        "roam (lens 256³ at level 0 moved 16 voxels, 1024×768): key → refined frame median {:.0} ms (includes the {} ms idle wait before refining); interactive frame stages median: read {:.1}, transfer {:.1}, histogram {:.1}, render {:.1}, encode {:.1} ms",
         median(&mut lat),
         voltile_server::Limits::default().refine_after_ms,
         f(|s| s.read_ms),
@@ -264,7 +303,11 @@ async fn main() {
     let driver = tokio::spawn(async move {
         let t = Instant::now();
         while t.elapsed().as_secs_f64() < 5.0 {
-            ws_send(&mut d, json!({"type": "orbit", "dx_degrees": 2.0, "dy_degrees": 0.0})).await;
+            ws_send(
+                &mut d,
+                json!({"type": "orbit", "dx_degrees": 2.0, "dy_degrees": 0.0}),
+            )
+            .await;
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
     });

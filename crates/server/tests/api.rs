@@ -587,3 +587,29 @@ async fn demo_datasets_appear_in_the_background() {
     let wave = get(addr, "/api/datasets/wave").await.json();
     assert!(wave["time_steps"].as_u64().unwrap() > 1);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_web_folder_is_served_at_the_root() {
+    let root = tempfile::tempdir().unwrap();
+    let web = tempfile::tempdir().unwrap();
+    std::fs::write(
+        web.path().join("index.html"),
+        "<!doctype html><title>v</title>",
+    )
+    .unwrap();
+    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), root.path());
+    cfg.demo = voltile_server::Demo::Off;
+    cfg.web_root = Some(web.path().to_path_buf());
+    let server = voltile_server::Server::bind(cfg).await.unwrap();
+    let addr = server.local_addr();
+    tokio::spawn(server.run());
+    let r = get(addr, "/").await;
+    assert_eq!(r.status, 200);
+    assert!(r.body.starts_with(b"<!doctype html>"));
+    assert_eq!(get(addr, "/index.html").await.status, 200);
+    let missing = get(addr, "/nope.js").await;
+    assert_eq!(missing.status, 404);
+    assert!(missing.error().contains("/nope.js"));
+    // The API still wins over the folder.
+    assert_eq!(get(addr, "/api/datasets").await.status, 200);
+}
