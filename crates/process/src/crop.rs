@@ -55,7 +55,7 @@ pub fn crop_into<T: Voxel>(vol: &Volume<T>, region: &Region, out: &mut [T]) -> R
 fn copy_row<T: Copy>(dst: &mut [T], src: &[T]) {
     const BLOCK_BYTES: usize = 64;
     let b = (BLOCK_BYTES / size_of::<T>().max(1)).max(1);
-    if dst.len() > 16 * b {
+    if dst.len() > 4 * b {
         dst.copy_from_slice(src);
         return;
     }

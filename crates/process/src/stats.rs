@@ -63,11 +63,56 @@ pub fn summary<T: Voxel>(data: &[T]) -> Stats {
 
 fn running<T: Voxel>(data: &[T]) -> RunningStats {
     data.par_chunks(BLOCK)
-        .map(block_stats)
+        .map(shifted_block_stats)
         .reduce(RunningStats::new, |mut a, b| {
             a.merge(&b);
             a
         })
+}
+
+/// One block's summary in a single pass of shifted sums, `Σ(v − K)` and `Σ(v − K)²` with `K`
+/// the block's first sample (eight lanes, no branches). The shift keeps cancellation small
+/// unless the first sample lies very far from the block's mean relative to its spread; when
+/// more than three significant digits cancel (or a NaN / Inf shows up) the block is redone
+/// by the two-pass [`block_stats`].
+fn shifted_block_stats<T: Voxel>(s: &[T]) -> RunningStats {
+    const L: usize = 8;
+    let Some(first) = s.first() else {
+        return RunningStats::new();
+    };
+    let k = first.to_f64();
+    let mut s1 = [0f64; L];
+    let mut s2 = [0f64; L];
+    let mut lo = [f64::INFINITY; L];
+    let mut hi = [f64::NEG_INFINITY; L];
+    let mut chunks = s.chunks_exact(L);
+    for c in &mut chunks {
+        for l in 0..L {
+            let f = c[l].to_f64();
+            let d = f - k;
+            s1[l] += d;
+            s2[l] += d * d;
+            lo[l] = if f < lo[l] { f } else { lo[l] };
+            hi[l] = if f > hi[l] { f } else { hi[l] };
+        }
+    }
+    for &v in chunks.remainder() {
+        let f = v.to_f64();
+        let d = f - k;
+        s1[0] += d;
+        s2[0] += d * d;
+        lo[0] = if f < lo[0] { f } else { lo[0] };
+        hi[0] = if f > hi[0] { f } else { hi[0] };
+    }
+    let (t1, t2): (f64, f64) = (s1.iter().sum(), s2.iter().sum());
+    let n = s.len() as f64;
+    let m2 = t2 - t1 * t1 / n;
+    if !(t1.is_finite() && t2.is_finite()) || (t2 > 0.0 && m2 <= t2 * 1e-3) {
+        return block_stats(s);
+    }
+    let min = lo.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    let max = hi.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+    RunningStats::from_parts(s.len() as u64, 0, min, max, k + t1 / n, m2)
 }
 
 /// One block's summary with the same two-pass arithmetic as [`RunningStats::from_slice`]

@@ -500,3 +500,21 @@ fn float_summary_equals_core_running_stats() {
     assert_eq!((si.min, si.max), (mn, mx));
     assert!((si.mean - mean).abs() < 1e-9 && (si.std - std).abs() < 1e-6);
 }
+
+#[test]
+fn float_summary_survives_far_first_samples() {
+    // Each block starts with a fill value far from the rest: the shifted single pass must notice
+    // the cancellation and fall back to the two-pass block summary.
+    let mut rng = Rng(21);
+    let mut data: Vec<f32> = (0..300_000)
+        .map(|_| (1.0 + rng.unit() * 1e-3) as f32)
+        .collect();
+    for k in (0..data.len()).step_by(1 << 16) {
+        data[k] = -1.0e20;
+    }
+    let s = summary(&data);
+    let (mn, mx, mean, std, _) = reference(&data.iter().map(|&v| v as f64).collect::<Vec<_>>());
+    assert_eq!((s.min, s.max), (mn, mx));
+    assert!((s.mean - mean).abs() <= 1e-9 * mean.abs());
+    assert!((s.std - std).abs() <= 1e-9 * std, "{} vs {std}", s.std);
+}
