@@ -29,6 +29,9 @@ const E = (window.tfEditor = {
   get sent() {
     return sent;
   },
+  get histogram() {
+    return histo;
+  },
   get ready() {
     return !!tf && !!socket && socket.open;
   },
