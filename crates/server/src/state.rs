@@ -198,3 +198,57 @@ impl AppState {
         self.started.elapsed().as_secs_f64()
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_full_pool_answers_busy_then_recovers() {
+        let pool = Pool::new("compute", 1, Duration::from_millis(50));
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let p2 = pool.clone();
+        let held = tokio::spawn(async move { p2.run("holder", move || rx.recv().is_ok()).await });
+        // Wait until the holder has the slot.
+        while pool.available() > 0 {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        let e = pool.run("GET /x", || 1).await.unwrap_err();
+        assert_eq!(e.status(), axum::http::StatusCode::TOO_MANY_REQUESTS);
+        assert!(e.to_string().contains("GET /x"), "{e}");
+        tx.send(()).unwrap();
+        assert!(held.await.unwrap().unwrap());
+        assert_eq!(pool.run("GET /x", || 2).await.unwrap(), 2);
+    }
+
+    #[test]
+    fn volume_cache_stays_within_budget() {
+        let v = |n: u64| {
+            Arc::new(
+                RenderVolume::from_volume(voltile_core::Volume::<u8>::zeros(
+                    voltile_core::Dims::new(n, n, n),
+                ))
+                .unwrap(),
+            )
+        };
+        let one = v(32).bytes();
+        let cache = VolumeCache::new(one * 2 + one / 2);
+        let key = |i: usize| VolumeKey {
+            dataset: "d".into(),
+            generation: "g".into(),
+            level: i,
+            t: 0,
+            region: None,
+        };
+        for i in 0..5 {
+            cache.insert(key(i), v(32));
+        }
+        assert!(cache.get(&key(0)).is_none());
+        assert!(cache.get(&key(4)).is_some());
+        assert!(cache.get(&key(3)).is_some());
+        assert!(cache.get(&key(2)).is_none());
+        cache.forget("d");
+        assert!(cache.get(&key(4)).is_none());
+    }
+}
