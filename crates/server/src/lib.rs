@@ -53,7 +53,6 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
             "/api/datasets/{name}",
             get(api::dataset_info).delete(api::remove_dataset),
         )
-        .route("/api/datasets/{name}/region", get(api::region))
         .route("/api/datasets/{name}/histogram", get(api::histogram))
         .route("/api/datasets/{name}/stats", get(api::stats))
         .route("/api/datasets/{name}/isosurface", get(api::isosurface))
@@ -81,7 +80,10 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
             ServerError::NotFound("no such API route (see /api/openapi.json)".into())
         })
         .layer(CompressionLayer::new());
+    // The region endpoint compresses on the compute pool itself (see `api::region`), so it sits
+    // outside the compression layer.
     let mut app = Router::new()
+        .route("/api/datasets/{name}/region", get(api::region))
         .merge(api)
         .route("/ws/scene/{id}", get(scene::ws_scene));
     if let Some(w) = web_root
