@@ -168,6 +168,15 @@ export class SceneSocket {
 /** Opens the page's scene: `?scene=` when given, else a new one for `?dataset=` (or the first). */
 export async function openScene() {
   let id = param("scene");
+  if (id) {
+    // A link to a scene that no longer exists (e.g. the server restarted): start a new one.
+    try {
+      await apiJson("/api/scenes/" + encodeURIComponent(id));
+    } catch (e) {
+      console.warn(`scene ${id}: ${e.message}; opening a new scene`);
+      id = null;
+    }
+  }
   if (!id) {
     id = await createScene(param("dataset"));
     rememberScene(id);
