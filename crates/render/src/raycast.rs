@@ -13,7 +13,7 @@
 
 use crate::RenderError;
 use crate::scene::{Frame, FrameStats, Light, RenderMode, Scene, View};
-use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData, fclamp};
+use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData, fclamp, round_index};
 use rayon::prelude::*;
 use std::hash::{Hash, Hasher};
 use voltile_core::camera::{Basis, Vec3, dot};
@@ -33,6 +33,8 @@ pub(crate) struct Lut {
     pub d0: f32,
     pub scale: f32,
     pub n: usize,
+    /// `n − 1` as a float (upper clamp of scaled values).
+    top: f32,
     /// Premultiplied, corrected (1D: n entries; 2D: n × n, row = gradient magnitude).
     pub rgba: Vec<[f32; 4]>,
     /// Straight colour, uncorrected alpha (1D), for cut faces, slices, MIP and isosurfaces.
@@ -83,6 +85,7 @@ impl Lut {
             d0,
             scale,
             n,
+            top: (n - 1) as f32,
             rgba,
             straight,
             gscale,
@@ -97,10 +100,9 @@ impl Lut {
     /// LUT index of a value (nearest; below the domain → 0, above → n − 1, NaN → 0).
     #[inline(always)]
     pub fn index(&self, v: f32) -> usize {
-        // NaN → 0 and negatives → 0 through the i32 conversion and max.
-        (((v - self.d0) * self.scale + 0.5) as i32)
-            .max(0)
-            .min(self.n as i32 - 1) as usize
+        // NaN → 0 and negatives → 0 through the clamp; rounding by the magic constant (ties to
+        // even) instead of a saturating float → int conversion.
+        round_index(fclamp((v - self.d0) * self.scale, self.top)).min(self.n - 1)
     }
 
     /// Max (corrected) alpha over values in `[lo, hi]`.
@@ -230,13 +232,48 @@ trait Marcher {
     /// 0 when the cell must be sampled; otherwise the Chebyshev radius (in cells) of an empty
     /// cube around it that the ray may jump across.
     fn skip(&self, cell: usize) -> u8;
+    /// For a cell that must be sampled: the Chebyshev radius (in cells) of a cube around it
+    /// that must be sampled throughout (0 or 1: none).
+    #[inline(always)]
+    fn inside(&self, _cell: usize) -> u8 {
+        0
+    }
     /// Processes the sample at `t` (coordinates already clamped). False stops the ray.
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool;
+    /// Visits the samples `t = k·dt` from `k` while `t < tend`; returns the next `k` and false
+    /// when the ray stopped.
+    #[inline(always)]
+    fn run(&mut self, ray: &VoxRay, cmax: [f32; 3], dt: f32, k: f32, tend: f32) -> (f32, bool) {
+        run_visits(self, ray, cmax, dt, k, tend)
+    }
+}
+
+/// The sample run of [`Marcher::run`] through [`Marcher::visit`].
+#[inline(always)]
+fn run_visits<M: Marcher + ?Sized>(
+    m: &mut M,
+    ray: &VoxRay,
+    cmax: [f32; 3],
+    dt: f32,
+    mut k: f32,
+    tend: f32,
+) -> (f32, bool) {
+    let mut t = k * dt;
+    while t < tend {
+        if !m.visit(t, clamp3(ray.at(t), cmax)) {
+            return (k, false);
+        }
+        k += 1.0;
+        t = k * dt;
+    }
+    (k, true)
 }
 
 /// Empty cells at least this far (Chebyshev, in cells) from data are jumped over by
 /// relocating past the whole empty cube; nearer ones are crossed by the DDA.
 const JUMP_RADIUS: u8 = 3;
+/// Sampled cells at least this far from any skippable cell are crossed as a whole cube.
+const INSIDE_RADIUS: u8 = 2;
 
 /// `x.ceil()` without a libm call (baseline x86-64 has no rounding instruction); |x| < 2³¹.
 #[inline(always)]
@@ -300,6 +337,31 @@ fn traverse<M: Marcher>(
         ];
         let mut cell = ci[0] as usize + stride[1] * ci[1] as usize + stride[2] * ci[2] as usize;
         let mut r = m.skip(cell);
+        if r == 0 {
+            let big = m.inside(cell);
+            if big >= INSIDE_RADIUS {
+                // Sample straight through the cube of cells [ci − R + 1, ci + R − 1], all of
+                // which must be sampled, without stepping cell by cell.
+                let rf = big as f32;
+                let mut exit = f32::INFINITY;
+                for a in 0..3 {
+                    if step[a] > 0 {
+                        exit = exit.min(((ci[a] as f32 + rf) * cs - ray.o[a]) * ray.inv_d[a]);
+                    } else if step[a] < 0 {
+                        exit = exit.min(((ci[a] as f32 + 1.0 - rf) * cs - ray.o[a]) * ray.inv_d[a]);
+                    }
+                }
+                let (next_k, alive) = m.run(ray, cmax, dt, k, exit.min(t1));
+                if !alive {
+                    return false;
+                }
+                if next_k > k {
+                    k = next_k;
+                    continue 'locate;
+                }
+                // No sample before the cube's exit (rounding): step through by the DDA.
+            }
+        }
         if r >= JUMP_RADIUS {
             // Leave the empty cube of cells [ci − r + 1, ci + r].
             let rf = r as f32;
@@ -326,13 +388,12 @@ fn traverse<M: Marcher>(
             let tcell = tmax[0].min(tmax[1]).min(tmax[2]);
             let tend = tcell.min(t1);
             if r == 0 {
-                while t < tend {
-                    if !m.visit(t, clamp3(ray.at(t), cmax)) {
-                        return false;
-                    }
-                    k += 1.0;
-                    t = k * dt;
+                let (next_k, alive) = m.run(ray, cmax, dt, k, tend);
+                if !alive {
+                    return false;
                 }
+                k = next_k;
+                t = k * dt;
             } else if t < tend {
                 // An empty cell near data: cross it in the DDA without sampling.
                 k = k.max(fast_ceil(tend * inv_dt));
@@ -439,6 +500,57 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
     #[inline(always)]
     fn skip(&self, cell: usize) -> u8 {
         self.p.class.dist[cell]
+    }
+    #[inline(always)]
+    fn inside(&self, cell: usize) -> u8 {
+        self.p.class.inside[cell]
+    }
+    #[inline(always)]
+    fn run(&mut self, ray: &VoxRay, cmax: [f32; 3], dt: f32, k: f32, tend: f32) -> (f32, bool) {
+        if TWO_D || SHADE {
+            return run_visits(self, ray, cmax, dt, k, tend);
+        }
+        // Unshaded 1D: the whole run in locals, one exit test per sample (early termination
+        // and probe threshold folded into one limit; a NaN limit stops at once, as before).
+        let (g, lut) = (self.g, &self.p.lut);
+        let rgba = &lut.rgba[..];
+        let (stop, probe) = (self.stop, self.probe);
+        let lim = if stop.is_nan() {
+            f32::NEG_INFINITY
+        } else {
+            stop.min(probe)
+        };
+        let mut acc = self.acc;
+        let mut k = k;
+        let mut n = 0u32;
+        let mut t = k * dt;
+        let mut alive = true;
+        while t < tend {
+            let c = clamp3(ray.at(t), cmax);
+            let v = g.sample_clamped(c[0], c[1], c[2]);
+            n += 1;
+            if !(T::IS_FLOAT && v.is_nan()) {
+                let s = rgba[lut.index(v)];
+                let w = 1.0 - acc[3];
+                acc[0] += w * s[0];
+                acc[1] += w * s[1];
+                acc[2] += w * s[2];
+                acc[3] += w * s[3];
+                if !(acc[3] < lim) {
+                    if self.hit.is_none() && acc[3] >= probe {
+                        self.hit = Some(t);
+                    }
+                    alive = false;
+                    k += 1.0;
+                    break;
+                }
+            }
+            k += 1.0;
+            t = k * dt;
+        }
+        self.acc = acc;
+        self.samples += n as u64;
+        (k, alive)
     }
     #[inline(always)]
     fn visit(&mut self, t: f32, c: [f32; 3]) -> bool {

@@ -84,6 +84,26 @@ pub(crate) fn fclamp(v: f32, hi: f32) -> f32 {
     if v < hi { v } else { hi }
 }
 
+/// 1.5 · 2²³: adding it to |x| < 2²² rounds x to an integer held in the low mantissa bits.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// `round_half_even(x)` for `0 ≤ x < 2²²` (NaN and larger values give some index, which the
+/// callers bound); no saturating conversion.
+#[inline(always)]
+pub(crate) fn round_index(x: f32) -> usize {
+    ((x + ROUND_MAGIC)
+        .to_bits()
+        .wrapping_sub(ROUND_MAGIC.to_bits())
+        & 0x007f_ffff) as usize
+}
+
+/// Trilinear base index (≤ `max`) and fraction in `[0, 1]` for a coordinate `0 ≤ x ≤ max + 1`.
+#[inline(always)]
+fn base_and_fraction(x: f32, max: usize) -> (usize, f32) {
+    let i = round_index(x - 0.5).min(max);
+    (i, x - i as f32)
+}
+
 /// A typed view used by the hot loops.
 pub(crate) struct Grid<'a, T> {
     pub data: &'a [T],
@@ -112,13 +132,12 @@ impl<T: SampleValue> Grid<'_, T> {
     /// Trilinear sample; coordinates must already lie in [0, n − 1].
     #[inline(always)]
     pub fn sample_clamped(&self, x: f32, y: f32, z: f32) -> f32 {
-        // x, y, z ≥ 0: the i32 conversion is exact truncation.
-        let xi = (x as i32 as usize).min(self.base_max[0]);
-        let yi = (y as i32 as usize).min(self.base_max[1]);
-        let zi = (z as i32 as usize).min(self.base_max[2]);
-        let fx = x - xi as f32;
-        let fy = y - yi as f32;
-        let fz = z - zi as f32;
+        // Base cell by the round-to-nearest magic constant instead of saturating float → int
+        // conversions (each of those costs seven instructions): any base with a fraction in
+        // [0, 1] interpolates the same field, so round(x − 0.5) serves as well as floor(x).
+        let (xi, fx) = base_and_fraction(x, self.base_max[0]);
+        let (yi, fy) = base_and_fraction(y, self.base_max[1]);
+        let (zi, fz) = base_and_fraction(z, self.base_max[2]);
         let i = xi + yi * self.stride[1] + zi * self.stride[2];
         let (sx, sy, sz) = (self.step[0], self.step[1], self.step[2]);
         let d = self.data;
@@ -196,6 +215,10 @@ pub struct RenderVolume {
 pub(crate) struct Classification {
     pub key: u64,
     pub dist: Vec<u8>,
+    /// Per macro cell: Chebyshev distance (in cells) to the nearest cell that need not be
+    /// sampled (0 for those cells, 255 when there is none): a sampled cell with `inside = R`
+    /// sits in a cube of `2R − 1` cells, all sampled, which a ray can cross without the DDA.
+    pub inside: Vec<u8>,
 }
 
 #[derive(Default)]
@@ -400,7 +423,10 @@ impl RenderVolume {
         {
             return c.clone();
         }
-        let c = std::sync::Arc::new(Classification { key, dist: f() });
+        let dist = f();
+        let empty: Vec<bool> = dist.iter().map(|&d| d != 0).collect();
+        let inside = chebyshev_distance(&empty, self.cells.n);
+        let c = std::sync::Arc::new(Classification { key, dist, inside });
         *guard = Some(c.clone());
         c
     }
