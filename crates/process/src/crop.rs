@@ -49,20 +49,9 @@ pub fn crop_into<T: Voxel>(vol: &Volume<T>, region: &Region, out: &mut [T]) -> R
     Ok(())
 }
 
-/// Copies a row; short rows in fixed 64-byte blocks the compiler inlines (a `memcpy` call per
-/// short row costs more than the copy).
+/// Copies a row. (Inline fixed-size block copies for short rows were tried and measured no
+/// better than `memcpy`, and worse for 256-byte rows.)
 #[inline(always)]
 fn copy_row<T: Copy>(dst: &mut [T], src: &[T]) {
-    const BLOCK_BYTES: usize = 64;
-    let b = (BLOCK_BYTES / size_of::<T>().max(1)).max(1);
-    if dst.len() > 4 * b {
-        dst.copy_from_slice(src);
-        return;
-    }
-    let mut d = dst.chunks_exact_mut(b);
-    let mut s = src.chunks_exact(b);
-    for (x, y) in (&mut d).zip(&mut s) {
-        x.copy_from_slice(y);
-    }
-    d.into_remainder().copy_from_slice(s.remainder());
+    dst.copy_from_slice(src);
 }
