@@ -65,8 +65,11 @@ async fn raw_tcp_mb_s(bytes: usize, reps: usize) -> f64 {
         let t0 = Instant::now();
         let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
         s.write_all(b"g").await.unwrap();
-        let mut buf = Vec::with_capacity(bytes);
+        // Read like the HTTP client of the region measurement (growing buffer, one copy out),
+        // so the two differ only by the server side.
+        let mut buf = Vec::new();
         s.read_to_end(&mut buf).await.unwrap();
+        let buf = buf[..].to_vec();
         assert_eq!(buf.len(), bytes);
         rates.push(bytes as f64 / 1e6 / t0.elapsed().as_secs_f64());
     }
