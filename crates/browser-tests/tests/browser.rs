@@ -300,7 +300,44 @@ async fn viewer_and_editor_in_headless_chromium() {
     );
     let grey = pixels(&c).await;
 
-    // 4. The editor, in a second window on the same scene, adds an opaque red widget; the
+    // 4. A click in the axial panel moves the coronal and sagittal slices (and only those).
+    let loads = |v: &Value| v["loads"].as_u64().unwrap_or(0);
+    let probe = "const v = window.voltile; return {loads: v.sliceLoads, s: v.state.slices};";
+    let s0 = c.execute(probe, vec![]).await.unwrap();
+    let axial = c.find(Locator::Id("slice-z")).await.unwrap();
+    c.perform_actions(
+        MouseActions::new("mouse".into())
+            .then(PointerAction::MoveToElement {
+                element: axial,
+                duration: None,
+                x: 30.0,
+                y: -30.0,
+            })
+            .then(PointerAction::Down { button: 0 })
+            .then(PointerAction::Up { button: 0 }),
+    )
+    .await
+    .unwrap();
+    let s1 = wait_js(&c, "the other two slices to reload", probe, |v| {
+        loads(v) >= loads(&s0) + 2 && v["s"] != s0["s"]
+    })
+    .await;
+    let pos = |v: &Value, k: &str| v["s"][k].as_u64().unwrap();
+    assert!(
+        pos(&s1, "x") > pos(&s0, "x"),
+        "click right of the crosshair: x grows {s0} → {s1}"
+    );
+    assert!(
+        pos(&s1, "y") < pos(&s0, "y"),
+        "click above the crosshair: y shrinks (rows run down)"
+    );
+    assert_eq!(
+        pos(&s1, "z"),
+        pos(&s0, "z"),
+        "the axial panel's own slice stays"
+    );
+
+    // 5. The editor, in a second window on the same scene, adds an opaque red widget; the
     //    viewer's picture turns red.
     let viewer = c.window().await.unwrap();
     let w = c.new_window(false).await.unwrap();
