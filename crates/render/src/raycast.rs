@@ -271,7 +271,7 @@ fn run_visits<M: Marcher + ?Sized>(
 
 /// Empty cells at least this far (Chebyshev, in cells) from data are jumped over by
 /// relocating past the whole empty cube; nearer ones are crossed by the DDA.
-const JUMP_RADIUS: u8 = 3;
+const JUMP_RADIUS: u8 = 2;
 /// Sampled cells at least this far from any skippable cell are crossed as a whole cube.
 const INSIDE_RADIUS: u8 = 2;
 
@@ -507,11 +507,11 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
     }
     #[inline(always)]
     fn run(&mut self, ray: &VoxRay, cmax: [f32; 3], dt: f32, k: f32, tend: f32) -> (f32, bool) {
-        if TWO_D || SHADE {
+        if TWO_D {
             return run_visits(self, ray, cmax, dt, k, tend);
         }
-        // Unshaded 1D: the whole run in locals, one exit test per sample (early termination
-        // and probe threshold folded into one limit; a NaN limit stops at once, as before).
+        // 1D: the whole run in locals, one exit test per sample (early termination and probe
+        // threshold folded into one limit; a NaN limit stops at once, as before).
         let (g, lut) = (self.g, &self.p.lut);
         let rgba = &lut.rgba[..];
         let (stop, probe) = (self.stop, self.probe);
@@ -524,6 +524,7 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
         let mut k = k;
         let mut n = 0u32;
         let mut t = k * dt;
+        let (shade, spec, is) = (self.shade, &*self.p.spec, self.p.inv_spacing);
         let mut alive = true;
         while t < tend {
             let c = clamp3(ray.at(t), cmax);
@@ -531,10 +532,25 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
             n += 1;
             if !(T::IS_FLOAT && v.is_nan()) {
                 let s = rgba[lut.index(v)];
+                let mut rgb = [s[0], s[1], s[2]];
+                if SHADE {
+                    if s[3] <= 0.0 {
+                        k += 1.0;
+                        t = k * dt;
+                        continue;
+                    }
+                    let gr = g.gradient(c);
+                    n += 4;
+                    let gw = [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]];
+                    if let Some((diff, sp)) = shade.light(gw, spec) {
+                        let sp = sp * s[3];
+                        rgb = [rgb[0] * diff + sp, rgb[1] * diff + sp, rgb[2] * diff + sp];
+                    }
+                }
                 let w = 1.0 - acc[3];
-                acc[0] += w * s[0];
-                acc[1] += w * s[1];
-                acc[2] += w * s[2];
+                acc[0] += w * rgb[0];
+                acc[1] += w * rgb[1];
+                acc[2] += w * rgb[2];
                 acc[3] += w * s[3];
                 if !(acc[3] < lim) {
                     if self.hit.is_none() && acc[3] >= probe {

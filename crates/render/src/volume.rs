@@ -139,6 +139,12 @@ impl<T: SampleValue> Grid<'_, T> {
         let (yi, fy) = base_and_fraction(y, self.base_max[1]);
         let (zi, fz) = base_and_fraction(z, self.base_max[2]);
         let i = xi + yi * self.stride[1] + zi * self.stride[2];
+        self.trilinear(i, fx, fy, fz)
+    }
+
+    /// Trilinear interpolation in the cell with base sample `i` at fractions `fx, fy, fz`.
+    #[inline(always)]
+    fn trilinear(&self, i: usize, fx: f32, fy: f32, fz: f32) -> f32 {
         let (sx, sy, sz) = (self.step[0], self.step[1], self.step[2]);
         let d = self.data;
         let c000 = d[i].to_f32();
@@ -163,6 +169,25 @@ impl<T: SampleValue> Grid<'_, T> {
     pub fn gradient(&self, c: [f32; 3]) -> [f32; 3] {
         // Tetrahedral differences: four samples at alternate corners of the cube c ± 1 give
         // the gradient with the footprint of central differences at two-thirds of the cost.
+        // Away from the border the four samples share the fractions of `c` (their cells are
+        // the neighbours of its cell), so only the cell index moves.
+        let (xi, fx) = base_and_fraction(fclamp(c[0], self.cmax[0]), self.base_max[0]);
+        let (yi, fy) = base_and_fraction(fclamp(c[1], self.cmax[1]), self.base_max[1]);
+        let (zi, fz) = base_and_fraction(fclamp(c[2], self.cmax[2]), self.base_max[2]);
+        let m = self.base_max;
+        if xi >= 1 && yi >= 1 && zi >= 1 && xi < m[0] && yi < m[1] && zi < m[2] {
+            let (sy, sz) = (self.stride[1], self.stride[2]);
+            let i = xi + yi * sy + zi * sz;
+            let a = self.trilinear(i + 1 + sy + sz, fx, fy, fz);
+            let b = self.trilinear(i + 1 - sy - sz, fx, fy, fz);
+            let e = self.trilinear(i - 1 + sy - sz, fx, fy, fz);
+            let f = self.trilinear(i - 1 - sy + sz, fx, fy, fz);
+            return [
+                0.25 * (a + b - e - f),
+                0.25 * (a - b + e - f),
+                0.25 * (a - b - e + f),
+            ];
+        }
         let s = |dx: f32, dy: f32, dz: f32| self.sample([c[0] + dx, c[1] + dy, c[2] + dz]);
         let a = s(1.0, 1.0, 1.0);
         let b = s(1.0, -1.0, -1.0);
