@@ -35,6 +35,14 @@ const E = (window.tfEditor = {
   get ready() {
     return !!tf && !!socket && socket.open;
   },
+  /** Widget `i`'s rectangle on the histogram canvas, CSS pixels from its top-left corner. */
+  widgetBox(i) {
+    const w = tf && tf.widgets[i];
+    if (!w) return null;
+    const dpr = window.devicePixelRatio || 1;
+    const r = widgetRect(w, hist.width, hist.height);
+    return { x0: r.x0 / dpr, x1: r.x1 / dpr, y0: r.y0 / dpr, y1: r.y1 / dpr, w: hist.clientWidth, h: hist.clientHeight };
+  },
   /** Adds a widget (fields as in the wire format; missing ones defaulted) and sends the TF. */
   addWidget(w) {
     addWidget(w);

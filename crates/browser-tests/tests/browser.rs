@@ -360,11 +360,58 @@ async fn viewer_and_editor_in_headless_chromium() {
     )
     .await
     .unwrap();
+    // Drag the widget's top bar to the left: it moves to lower values, and the edit is sent.
+    let sent0 = c
+        .execute("return window.tfEditor.sent;", vec![])
+        .await
+        .unwrap();
+    let b = wait_js(
+        &c,
+        "the widget box",
+        "return window.tfEditor.widgetBox(0);",
+        |v| v.is_object(),
+    )
+    .await;
+    let f = |k: &str| b[k].as_f64().unwrap();
+    let hist = c.find(Locator::Id("hist")).await.unwrap();
+    let mut mv = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveToElement {
+            element: hist,
+            duration: None,
+            x: ((f("x0") + f("x1")) / 2.0 - f("w") / 2.0).round(),
+            y: (f("y0") + 3.0 - f("h") / 2.0).round(),
+        })
+        .then(PointerAction::Down { button: 0 });
+    for _ in 0..5 {
+        mv = mv.then(PointerAction::MoveBy {
+            duration: Some(Duration::from_millis(30)),
+            x: -10.0,
+            y: 0.0,
+        });
+    }
+    c.perform_actions(mv.then(PointerAction::Up { button: 0 }))
+        .await
+        .unwrap();
+    let moved = wait_js(
+        &c,
+        "the moved widget to be sent",
+        "return {sent: window.tfEditor.sent, w: window.tfEditor.tf.widgets[0], d: window.tfEditor.tf.domain};",
+        |v| v["sent"].as_u64() > sent0.as_u64(),
+    )
+    .await;
+    let d = moved["d"].as_array().unwrap();
+    let lo = moved["w"]["value_range"][0].as_f64().unwrap();
+    let d0 = d[0].as_f64().unwrap();
+    let d1 = d[1].as_f64().unwrap();
+    assert!(
+        lo < d0 + 0.14 * (d1 - d0) && lo > d0,
+        "dragging the top bar left moved the widget to lower values: {moved}"
+    );
     c.switch_to_window(viewer).await.unwrap();
     let st = wait_js(
         &c,
         "the widget in the viewer's scene state",
-        "return window.voltile.state.tf.widgets.length > 0 ? window.voltile.socket.rev : null;",
+        &format!("const w = window.voltile.state.tf.widgets; return w.length > 0 && w[0].value_range[0] < {lo} + 1e-9 ? window.voltile.socket.rev : null;"),
         |v| v.is_u64(),
     )
     .await;
