@@ -8,7 +8,8 @@
 //!
 //! Bin rule (both axes): `bin = ⌊(v − min) · bins / (max − min)⌋`, the maximum itself falling in
 //! the last bin; a degenerate range (`min == max`) puts everything equal to `min` in bin 0. The 2D
-//! histogram computes this in f32 (f64 for 32-bit integer and f64 data).
+//! histogram computes it in f32 "bin units" (the offset `v − min` in f64 for 32-bit integer and
+//! f64 data), with 1..=4096 bins per axis.
 
 use crate::gradient::{GradientField, max_gradient_magnitude};
 use crate::{ProcessError, Result};
@@ -137,7 +138,9 @@ impl Histogram2d {
 /// Options of [`histogram_2d`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hist2dOptions {
+    /// 1..=4096 (default 256).
     pub value_bins: usize,
+    /// 1..=4096 (default 256).
     pub grad_bins: usize,
     /// Default: the finite min..max of the data (its statistics).
     pub value_range: Option<(f64, f64)>,
