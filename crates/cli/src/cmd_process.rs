@@ -65,6 +65,9 @@ pub struct CropArgs {
 #[derive(Debug, Args)]
 pub struct ResampleArgs {
     pub dataset: String,
+    /// Region x0,y0,z0:x1,y1,z1 in level-0 voxels (default: the whole volume).
+    #[arg(long)]
+    pub region: Option<Region>,
     /// Target size, e.g. 128x128x128 (trilinear, cell-centred; whole-factor shrinking is a box filter).
     #[arg(long)]
     pub dims: Dims,
@@ -83,6 +86,9 @@ pub struct ResampleArgs {
 #[derive(Debug, Args)]
 pub struct GradientArgs {
     pub dataset: String,
+    /// Region x0,y0,z0:x1,y1,z1 in the level's voxels (default: the whole level).
+    #[arg(long)]
+    pub region: Option<Region>,
     /// Pyramid level to differentiate.
     #[arg(long, default_value_t = 0)]
     pub level: usize,
@@ -240,9 +246,11 @@ pub fn crop(a: CropArgs, quiet: bool) -> Result<()> {
 
 pub fn resample(a: ResampleArgs, quiet: bool) -> Result<()> {
     let (store, ds) = open(&a.store, &a.dataset)?;
+    let region = a.region.unwrap_or(ds.info().dims.full_region());
     let info = voltile_ops::derive_resample(
         &store,
         &ds,
+        region,
         a.dims,
         times_of(&ds, a.time),
         &a.out.new_name,
@@ -256,11 +264,20 @@ pub fn resample(a: ResampleArgs, quiet: bool) -> Result<()> {
 
 pub fn gradient(a: GradientArgs, quiet: bool) -> Result<()> {
     let (store, ds) = open(&a.store, &a.dataset)?;
+    let dims = ds.info().level(a.level).map(|l| l.dims).with_context(|| {
+        format!(
+            "{:?} has levels 0..{}, not {}",
+            a.dataset,
+            ds.info().levels.len().saturating_sub(1),
+            a.level
+        )
+    })?;
     let info = voltile_ops::derive_gradient_magnitude(
         &store,
         &ds,
         a.level,
         times_of(&ds, a.time),
+        a.region.unwrap_or(dims.full_region()),
         &a.out.new_name,
         &a.out.import_options()?,
         &Bar::new(quiet),

@@ -123,14 +123,15 @@ pub fn derive_crop(
     Ok(store.import(name, reader.as_mut(), &opts, progress)?)
 }
 
-/// Resamples `ds` to `to` voxels (time steps `times`) and stores the result as `name`. The
-/// physical extent is kept, so the spacing changes by the ratio of sizes. The source is the
-/// coarsest pyramid level that is still at least `to` on every axis (so nothing is upsampled
-/// from a coarse level); it and the result must fit `limit_bytes` together.
+/// Resamples `region` (level-0 voxels) of `ds` to `to` voxels (time steps `times`) and stores the
+/// result as `name`. The physical extent is kept, so the spacing changes by the ratio of sizes.
+/// The source is the coarsest pyramid level at which the region is still at least `to` on every
+/// axis (so nothing is upsampled from a coarse level); it and the result must fit `limit_bytes`.
 #[allow(clippy::too_many_arguments)]
 pub fn derive_resample(
     store: &Store,
     ds: &Dataset,
+    region: Region,
     to: Dims,
     times: Range<u64>,
     name: &str,
@@ -143,14 +144,16 @@ pub fn derive_resample(
     if to.is_empty() {
         return Err(OpsError::Invalid(format!("resample target {to} is empty")));
     }
+    region.check_within(info.dims)?;
     let level = (0..info.levels.len())
         .rev()
         .find(|&k| {
-            let d = info.levels[k].dims;
+            let d = region.at_coarser_level(k as u32).dims();
             d.x >= to.x && d.y >= to.y && d.z >= to.z
         })
         .unwrap_or(0);
-    let src_dims = info.levels[level].dims;
+    let src_region = region.at_coarser_level(level as u32);
+    let src_dims = src_region.dims();
     let bytes = info.voxel_type.size_bytes() as u64;
     let needed = src_dims.voxels().saturating_mul(bytes).saturating_add(
         to.checked_voxels()
@@ -169,10 +172,11 @@ pub fn derive_resample(
         });
     }
     let s0 = info.spacing;
+    let extent = region.dims();
     let spacing = Spacing {
-        x: s0.x * info.dims.x as f64 / to.x as f64,
-        y: s0.y * info.dims.y as f64 / to.y as f64,
-        z: s0.z * info.dims.z as f64 / to.z as f64,
+        x: s0.x * extent.x as f64 / to.x as f64,
+        y: s0.y * extent.y as f64 / to.y as f64,
+        z: s0.z * extent.z as f64 / to.z as f64,
     };
     let header = VolumeHeader {
         dims: to,
@@ -180,12 +184,15 @@ pub fn derive_resample(
         spacing,
         time_steps: times.end - times.start,
         time_step_seconds: info.time_step_seconds,
-        source: format!("resample of {} level {level} to {to}", info.name),
+        source: format!(
+            "resample of {} region {region} (level {level}) to {to}",
+            info.name
+        ),
     };
     let src = ds.clone();
     let first = times.start;
     let mut reader = ComputedReader::new(header, to.z, move |t, _z0, _z1| {
-        let vol = src.read_region(level, first + t, &src_dims.full_region())?;
+        let vol = src.read_region(level, first + t, &src_region)?;
         let out = voltile_process::any::resample(&vol, to, limit_bytes)?;
         Ok(out.as_bytes().to_vec())
     });
@@ -196,13 +203,16 @@ pub fn derive_resample(
 }
 
 /// Stores the gradient magnitude |∇v| (f32, physical units: the level's spacing divides each
-/// central difference) of `level` of `ds` as `name`, computed slab by slab with a one-slice
-/// halo, so it works on datasets larger than memory and equals the whole-volume computation.
+/// central difference) of `region` of `level` of `ds` as `name`, the region taken as a volume of
+/// its own (one-sided differences at its faces). Computed slab by slab with a one-slice halo, so
+/// it works on datasets larger than memory and equals the whole-region computation.
+#[allow(clippy::too_many_arguments)]
 pub fn derive_gradient_magnitude(
     store: &Store,
     ds: &Dataset,
     level: usize,
     times: Range<u64>,
+    region: Region,
     name: &str,
     opts: &ImportOptions,
     progress: &dyn Progress,
@@ -210,7 +220,8 @@ pub fn derive_gradient_magnitude(
     let info = ds.info().clone();
     check_level(&info, level)?;
     check_times(&info, &times)?;
-    let dims = info.levels[level].dims;
+    region.check_within(info.levels[level].dims)?;
+    let dims = region.dims();
     let spacing = info.levels[level].spacing;
     let header = VolumeHeader {
         dims,
@@ -218,14 +229,17 @@ pub fn derive_gradient_magnitude(
         spacing,
         time_steps: times.end - times.start,
         time_step_seconds: info.time_step_seconds,
-        source: format!("gradient magnitude of {} level {level}", info.name),
+        source: format!(
+            "gradient magnitude of {} level {level} region {region}",
+            info.name
+        ),
     };
     let src = ds.clone();
     let first = times.start;
     let mut reader = ComputedReader::new(
         header,
         SLAB_SLICES,
-        move |t, z0, z1| with_voxel_type!(src.info().voxel_type, T => gradient_slab::<T>(&src, level, first + t, dims, spacing, z0, z1)),
+        move |t, z0, z1| with_voxel_type!(src.info().voxel_type, T => gradient_slab::<T>(&src, level, first + t, &region, spacing, z0, z1)),
     );
     let mut opts = opts.clone();
     opts.source
@@ -233,19 +247,22 @@ pub fn derive_gradient_magnitude(
     Ok(store.import(name, &mut reader, &opts, progress)?)
 }
 
-/// |∇v| of slices `z0..z1` of one level and time step, reading one halo slice on each side.
+/// |∇v| of slices `z0..z1` (relative to the region) of one level and time step, reading one halo
+/// slice on each side within the region.
 fn gradient_slab<T: Voxel>(
     ds: &Dataset,
     level: usize,
     t: u64,
-    dims: Dims,
+    region: &Region,
     spacing: Spacing,
     z0: u64,
     z1: u64,
 ) -> Result<Vec<u8>, OpsError> {
+    let dims = region.dims();
     let h0 = z0.saturating_sub(1);
     let h1 = (z1 + 1).min(dims.z);
-    let halo = Region::new([0, 0, h0], [dims.x, dims.y, h1]);
+    let (lo, hi) = (region.min, region.max);
+    let halo = Region::new([lo[0], lo[1], lo[2] + h0], [hi[0], hi[1], lo[2] + h1]);
     let mut data = vec![T::default(); halo.voxels() as usize];
     ds.read_region_into::<T>(level, t, &halo, &mut data)?;
     let field = GradientField::window(&data, dims, h0, dims.z, spacing)?;

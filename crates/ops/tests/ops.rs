@@ -70,6 +70,7 @@ fn streamed_gradient_equals_whole_volume_gradient() {
         &ds,
         0,
         0..1,
+        dims.full_region(),
         "grad",
         &ImportOptions::default(),
         &NoProgress,
@@ -81,6 +82,31 @@ fn streamed_gradient_equals_whole_volume_gradient() {
     let got = g.read_region(0, 0, &dims.full_region()).unwrap();
     let whole = ds.read_region(0, 0, &dims.full_region()).unwrap();
     let want = voltile_process::any::gradient_magnitude(&whole, spacing, u64::MAX).unwrap();
+    assert_eq!(
+        got.as_bytes(),
+        voltile_core::AnyVolume::from(want).as_bytes()
+    );
+
+    // A region is differentiated as a volume of its own.
+    let region = Region::new([4, 2, 30], [29, 18, 140]);
+    voltile_ops::derive_gradient_magnitude(
+        &store,
+        &ds,
+        0,
+        0..1,
+        region,
+        "grad_roi",
+        &ImportOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    let got = store
+        .dataset("grad_roi")
+        .unwrap()
+        .read_region(0, 0, &region.dims().full_region())
+        .unwrap();
+    let part = ds.read_region(0, 0, &region).unwrap();
+    let want = voltile_process::any::gradient_magnitude(&part, spacing, u64::MAX).unwrap();
     assert_eq!(
         got.as_bytes(),
         voltile_core::AnyVolume::from(want).as_bytes()
@@ -104,6 +130,7 @@ fn resample_keeps_extent_and_matches_the_kernel() {
     voltile_ops::derive_resample(
         &store,
         &ds,
+        dims.full_region(),
         to,
         0..1,
         "small",
@@ -125,6 +152,7 @@ fn resample_keeps_extent_and_matches_the_kernel() {
     let err = voltile_ops::derive_resample(
         &store,
         &ds,
+        dims.full_region(),
         Dims::new(1_000_000, 1_000_000, 1_000_000),
         0..1,
         "huge",

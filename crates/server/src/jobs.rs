@@ -17,8 +17,7 @@ use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
-use voltile_core::{AnyVolume, Dims, Region, Spacing};
-use voltile_formats::MemoryReader;
+use voltile_core::{Dims, Region};
 use voltile_store::{ImportOptions, Progress, validate_name};
 
 /// Operation of a job.
@@ -289,7 +288,7 @@ pub async fn create_job(State(app): State<AppState>, body: Body) -> ApiResult<Re
             .compute
             .run("job", move || {
                 a2.jobs.set(id, JobState::Running, None);
-                run_job(&a2, &req, src, region, li.spacing, to, &counter)
+                run_job(&a2, &req, src, region, to, &counter)
             })
             .await;
         match r {
@@ -314,7 +313,6 @@ fn run_job(
     req: &JobRequest,
     src: voltile_store::Dataset,
     region: Region,
-    spacing: Spacing,
     to: Option<Dims>,
     counter: &Counter,
 ) -> Result<(), ServerError> {
@@ -327,44 +325,61 @@ fn run_job(
         )),
         ..ImportOptions::default()
     };
-    let store_err = |e| ServerError::from_store(&what, e);
-    let mut reader: Box<dyn voltile_formats::VolumeReader> = match req.op {
-        JobOp::Crop => {
-            let times = match req.t {
-                Some(t) => t..t + 1,
-                None => 0..src.info().time_steps,
-            };
-            src.region_reader(req.level, times, region)
-                .map_err(store_err)?
-        }
+    let times = match req.t {
+        Some(t) => t..t + 1,
+        None => 0..src.info().time_steps,
+    };
+    let ops_err = |e: voltile_ops::OpsError| match e {
+        voltile_ops::OpsError::Store(e) => ServerError::from_store(&what, e),
+        voltile_ops::OpsError::Process(e) => ServerError::from_process(&what, e),
+        other => ServerError::BadRequest(format!("{what}: {other}")),
+    };
+    match req.op {
+        JobOp::Crop => voltile_ops::derive_crop(
+            &app.store,
+            &src,
+            req.level,
+            times,
+            region,
+            &req.output,
+            &opts,
+            counter,
+        ),
         JobOp::Resample => {
-            let vol = src
-                .read_region(req.level, req.t.unwrap_or(0), &region)
-                .map_err(store_err)?;
+            // The request's region is in its level's voxels; resampling reads whichever level
+            // suits the target, so hand it the region in level-0 voxels.
+            let scale = 1u64 << req.level.min(62);
+            let d0 = src.info().dims.to_array();
+            let r0 = Region::new(
+                region.min.map(|v| v * scale),
+                std::array::from_fn(|a| (region.max[a] * scale).min(d0[a])),
+            );
             let to = to.unwrap_or(region.dims());
             let limit = app.limits.max_region_voxels.saturating_mul(8);
-            let out = voltile_process::any::resample(&vol, to, limit)
-                .map_err(|e| ServerError::from_process(&what, e))?;
-            let from = region.dims().to_array();
-            let t = to.to_array();
-            let s = spacing.to_array();
-            let sp =
-                Spacing::from_array(std::array::from_fn(|a| s[a] * from[a] as f64 / t[a] as f64));
-            Box::new(MemoryReader::new(out, sp, what.clone()))
+            voltile_ops::derive_resample(
+                &app.store,
+                &src,
+                r0,
+                to,
+                times,
+                &req.output,
+                &opts,
+                counter,
+                limit,
+            )
         }
-        JobOp::Gradient => {
-            let vol = src
-                .read_region(req.level, req.t.unwrap_or(0), &region)
-                .map_err(store_err)?;
-            let limit = app.limits.max_region_voxels.saturating_mul(4);
-            let g = voltile_process::any::gradient_magnitude(&vol, spacing, limit)
-                .map_err(|e| ServerError::from_process(&what, e))?;
-            Box::new(MemoryReader::new(AnyVolume::from(g), spacing, what.clone()))
-        }
-    };
-    app.store
-        .import(&req.output, reader.as_mut(), &opts, counter)
-        .map_err(store_err)?;
+        JobOp::Gradient => voltile_ops::derive_gradient_magnitude(
+            &app.store,
+            &src,
+            req.level,
+            times,
+            region,
+            &req.output,
+            &opts,
+            counter,
+        ),
+    }
+    .map_err(ops_err)?;
     app.volumes.forget(&req.output);
     tracing::info!(output = %req.output, "job done");
     Ok(())
