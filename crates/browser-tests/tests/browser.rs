@@ -429,11 +429,19 @@ async fn viewer_and_editor_in_headless_chromium() {
         ratio(&red)
     );
 
-    // A screenshot of the viewer for the README.
+    // A screenshot of the viewer: always under the target's tmp dir; docs/viewer.png (for the
+    // README) when it is missing or VOLTILE_UPDATE_SCREENSHOT=1, so a test run leaves the tree clean.
     let png = c.screenshot().await.unwrap();
-    let docs = workspace_root().join("docs");
-    std::fs::create_dir_all(&docs).unwrap();
-    std::fs::write(docs.join("viewer.png"), png).unwrap();
+    std::fs::write(
+        Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer.png"),
+        &png,
+    )
+    .unwrap();
+    let doc = workspace_root().join("docs").join("viewer.png");
+    if !doc.exists() || std::env::var("VOLTILE_UPDATE_SCREENSHOT").is_ok_and(|v| v == "1") {
+        std::fs::create_dir_all(doc.parent().unwrap()).unwrap();
+        std::fs::write(&doc, &png).unwrap();
+    }
 
     c.close().await.unwrap();
 }
