@@ -271,7 +271,7 @@ fn run_visits<M: Marcher + ?Sized>(
 
 /// Empty cells at least this far (Chebyshev, in cells) from data are jumped over by
 /// relocating past the whole empty cube; nearer ones are crossed by the DDA.
-const JUMP_RADIUS: u8 = 2;
+const JUMP_RADIUS: u8 = 3;
 /// Sampled cells at least this far from any skippable cell are crossed as a whole cube.
 const INSIDE_RADIUS: u8 = 2;
 
