@@ -526,6 +526,53 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
         let mut t = k * dt;
         let (shade, spec, is) = (self.shade, &*self.p.spec, self.p.inv_spacing);
         let mut alive = true;
+        if !SHADE {
+            // Two samples per iteration: both lookups are issued before the first composite,
+            // so the latency of one sample's loads overlaps the other's.
+            let comp = |acc: &mut [f32; 4], v: f32| {
+                if T::IS_FLOAT && v.is_nan() {
+                    return;
+                }
+                let s = rgba[lut.index(v)];
+                let w = 1.0 - acc[3];
+                acc[0] += w * s[0];
+                acc[1] += w * s[1];
+                acc[2] += w * s[2];
+                acc[3] += w * s[3];
+            };
+            loop {
+                let t2 = (k + 1.0) * dt;
+                if !(t2 < tend) {
+                    break;
+                }
+                let c1 = clamp3(ray.at(t), cmax);
+                let c2 = clamp3(ray.at(t2), cmax);
+                let v1 = g.sample_clamped(c1[0], c1[1], c1[2]);
+                let v2 = g.sample_clamped(c2[0], c2[1], c2[2]);
+                n += 1;
+                comp(&mut acc, v1);
+                if !(acc[3] < lim) {
+                    if self.hit.is_none() && acc[3] >= probe {
+                        self.hit = Some(t);
+                    }
+                    self.acc = acc;
+                    self.samples += n as u64;
+                    return (k + 1.0, false);
+                }
+                n += 1;
+                comp(&mut acc, v2);
+                if !(acc[3] < lim) {
+                    if self.hit.is_none() && acc[3] >= probe {
+                        self.hit = Some(t2);
+                    }
+                    self.acc = acc;
+                    self.samples += n as u64;
+                    return (k + 2.0, false);
+                }
+                k += 2.0;
+                t = k * dt;
+            }
+        }
         while t < tend {
             let c = clamp3(ray.at(t), cmax);
             let v = g.sample_clamped(c[0], c[1], c[2]);
