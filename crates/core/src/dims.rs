@@ -22,7 +22,11 @@ impl Dims {
     }
 
     pub fn from_array(a: [u64; 3]) -> Dims {
-        Dims { x: a[0], y: a[1], z: a[2] }
+        Dims {
+            x: a[0],
+            y: a[1],
+            z: a[2],
+        }
     }
 
     /// `[z, y, x]`: the array shape in storage order.
@@ -55,12 +59,19 @@ impl Dims {
 
     /// The whole grid as a region.
     pub fn full_region(self) -> Region {
-        Region { min: [0; 3], max: self.to_array() }
+        Region {
+            min: [0; 3],
+            max: self.to_array(),
+        }
     }
 
     /// Dims of the next-coarser pyramid level (2×2×2 averaging, odd sizes rounded up).
     pub fn halved(self) -> Dims {
-        Dims { x: self.x.div_ceil(2), y: self.y.div_ceil(2), z: self.z.div_ceil(2) }
+        Dims {
+            x: self.x.div_ceil(2),
+            y: self.y.div_ceil(2),
+            z: self.z.div_ceil(2),
+        }
     }
 
     /// Linear index of (x, y, z) in a dense z,y,x-ordered buffer.
@@ -80,14 +91,19 @@ impl FromStr for Dims {
     type Err = CoreError;
     /// Parses `512x512x256` (also `×`, `*` or `,` as separators).
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = |why: &str| CoreError::BadDims { text: s.to_string(), why: why.to_string() };
+        let bad = |why: &str| CoreError::BadDims {
+            text: s.to_string(),
+            why: why.to_string(),
+        };
         let parts: Vec<&str> = s.split(['x', 'X', '×', '*', ',']).map(str::trim).collect();
         if parts.len() != 3 {
             return Err(bad("need exactly three sizes"));
         }
         let mut a = [0u64; 3];
         for (i, p) in parts.iter().enumerate() {
-            a[i] = p.parse().map_err(|_| bad(&format!("{p:?} is not a whole number")))?;
+            a[i] = p
+                .parse()
+                .map_err(|_| bad(&format!("{p:?} is not a whole number")))?;
             if a[i] == 0 {
                 return Err(bad("sizes must be at least 1"));
             }
@@ -125,7 +141,11 @@ impl Region {
     }
 
     pub fn voxels(&self) -> u64 {
-        if self.is_empty() { 0 } else { self.dims().voxels() }
+        if self.is_empty() {
+            0
+        } else {
+            self.dims().voxels()
+        }
     }
 
     /// Checks that the region is non-empty and lies inside `dims`.
@@ -135,7 +155,10 @@ impl Region {
         }
         let d = dims.to_array();
         if (0..3).any(|i| self.max[i] > d[i]) {
-            return Err(CoreError::RegionOutside { region: self.to_string(), dims: dims.to_string() });
+            return Err(CoreError::RegionOutside {
+                region: self.to_string(),
+                dims: dims.to_string(),
+            });
         }
         Ok(())
     }
@@ -178,8 +201,13 @@ impl FromStr for Region {
     type Err = CoreError;
     /// Parses `x0,y0,z0:x1,y1,z1` (half-open).
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = |why: &str| CoreError::BadRegion { text: s.to_string(), why: why.to_string() };
-        let (a, b) = s.split_once(':').ok_or_else(|| bad("missing ':' between corners"))?;
+        let bad = |why: &str| CoreError::BadRegion {
+            text: s.to_string(),
+            why: why.to_string(),
+        };
+        let (a, b) = s
+            .split_once(':')
+            .ok_or_else(|| bad("missing ':' between corners"))?;
         let corner = |t: &str| -> Result<[u64; 3], CoreError> {
             let p: Vec<&str> = t.split(',').map(str::trim).collect();
             if p.len() != 3 {
@@ -187,11 +215,16 @@ impl FromStr for Region {
             }
             let mut c = [0u64; 3];
             for i in 0..3 {
-                c[i] = p[i].parse().map_err(|_| bad(&format!("{:?} is not a whole number", p[i])))?;
+                c[i] = p[i]
+                    .parse()
+                    .map_err(|_| bad(&format!("{:?} is not a whole number", p[i])))?;
             }
             Ok(c)
         };
-        let r = Region { min: corner(a)?, max: corner(b)? };
+        let r = Region {
+            min: corner(a)?,
+            max: corner(b)?,
+        };
         if r.is_empty() {
             return Err(bad("max must exceed min on every axis"));
         }
@@ -209,7 +242,11 @@ pub struct Spacing {
 
 impl Default for Spacing {
     fn default() -> Self {
-        Spacing { x: 1.0, y: 1.0, z: 1.0 }
+        Spacing {
+            x: 1.0,
+            y: 1.0,
+            z: 1.0,
+        }
     }
 }
 
@@ -218,14 +255,22 @@ impl Spacing {
         [self.x, self.y, self.z]
     }
     pub fn from_array(a: [f64; 3]) -> Spacing {
-        Spacing { x: a[0], y: a[1], z: a[2] }
+        Spacing {
+            x: a[0],
+            y: a[1],
+            z: a[2],
+        }
     }
     pub fn is_valid(self) -> bool {
         self.to_array().iter().all(|v| v.is_finite() && *v > 0.0)
     }
     /// Spacing at the next coarser level (each voxel covers twice the distance).
     pub fn doubled(self) -> Spacing {
-        Spacing { x: self.x * 2.0, y: self.y * 2.0, z: self.z * 2.0 }
+        Spacing {
+            x: self.x * 2.0,
+            y: self.y * 2.0,
+            z: self.z * 2.0,
+        }
     }
 }
 
@@ -239,12 +284,26 @@ impl FromStr for Spacing {
     type Err = CoreError;
     /// Parses `1,1,2.5` (a single number means isotropic).
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = |why: &str| CoreError::BadSpacing { text: s.to_string(), why: why.to_string() };
-        let p: Result<Vec<f64>, _> = s.split([',', 'x']).map(|t| t.trim().parse::<f64>()).collect();
+        let bad = |why: &str| CoreError::BadSpacing {
+            text: s.to_string(),
+            why: why.to_string(),
+        };
+        let p: Result<Vec<f64>, _> = s
+            .split([',', 'x'])
+            .map(|t| t.trim().parse::<f64>())
+            .collect();
         let p = p.map_err(|_| bad("not a number"))?;
         let sp = match p.as_slice() {
-            [v] => Spacing { x: *v, y: *v, z: *v },
-            [x, y, z] => Spacing { x: *x, y: *y, z: *z },
+            [v] => Spacing {
+                x: *v,
+                y: *v,
+                z: *v,
+            },
+            [x, y, z] => Spacing {
+                x: *x,
+                y: *y,
+                z: *z,
+            },
             _ => return Err(bad("need one or three values")),
         };
         if !sp.is_valid() {
@@ -283,7 +342,14 @@ mod tests {
 
     #[test]
     fn spacing_parse() {
-        assert_eq!("2".parse::<Spacing>().unwrap(), Spacing { x: 2.0, y: 2.0, z: 2.0 });
+        assert_eq!(
+            "2".parse::<Spacing>().unwrap(),
+            Spacing {
+                x: 2.0,
+                y: 2.0,
+                z: 2.0
+            }
+        );
         assert!("1,0,1".parse::<Spacing>().is_err());
         assert!("1,nan,1".parse::<Spacing>().is_err());
     }

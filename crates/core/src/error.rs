@@ -16,7 +16,11 @@ pub enum CoreError {
     #[error("region {0} is empty")]
     EmptyRegion(String),
     #[error("buffer of {got} voxels does not match dims {dims} ({expected} voxels)")]
-    BufferSize { dims: String, expected: u64, got: u64 },
+    BufferSize {
+        dims: String,
+        expected: u64,
+        got: u64,
+    },
     #[error("{0}")]
     TooLarge(String),
 }

@@ -19,17 +19,17 @@ mod error;
 pub mod mesh;
 mod stats;
 pub mod tf;
-mod voxel;
 mod volume;
+mod voxel;
 
+pub use camera::{Camera, Frustum, PixelRect, Projection};
 pub use dims::{Dims, Region, Spacing};
 pub use error::CoreError;
 pub use mesh::{EdgeReport, Mesh, PointCloud};
 pub use stats::{Histogram, RunningStats, Stats};
-pub use voxel::{Endian, Voxel, VoxelType};
-pub use volume::{AnyVolume, Volume};
-pub use camera::{Camera, Frustum, PixelRect, Projection};
 pub use tf::TransferFunction;
+pub use volume::{AnyVolume, Volume};
+pub use voxel::{Endian, Voxel, VoxelType};
 
 /// Applies `$body` with `$t` bound to the Rust type of a [`VoxelType`] value.
 ///

@@ -96,9 +96,19 @@ impl RunningStats {
     /// their own (vectorised) way and merge with [`RunningStats::merge`].
     pub fn from_parts(count: u64, non_finite: u64, min: f64, max: f64, mean: f64, m2: f64) -> Self {
         if count == 0 {
-            return RunningStats { non_finite, ..RunningStats::default() };
+            return RunningStats {
+                non_finite,
+                ..RunningStats::default()
+            };
         }
-        RunningStats { count, non_finite, min, max, mean, m2: m2.max(0.0) }
+        RunningStats {
+            count,
+            non_finite,
+            min,
+            max,
+            mean,
+            m2: m2.max(0.0),
+        }
     }
 
     /// Combines two summaries (Chan, Golub & LeVeque's parallel update).
@@ -135,7 +145,11 @@ impl RunningStats {
             min: if empty { 0.0 } else { self.min },
             max: if empty { 0.0 } else { self.max },
             mean: self.mean,
-            std: if empty { 0.0 } else { (self.m2 / self.count as f64).sqrt() },
+            std: if empty {
+                0.0
+            } else {
+                (self.m2 / self.count as f64).sqrt()
+            },
         }
     }
 }
@@ -157,7 +171,13 @@ impl Histogram {
     /// An empty histogram; `bins` must be ≥ 1. A degenerate range (`min == max`) puts every
     /// sample equal to `min` in bin 0.
     pub fn new(bins: usize, min: f64, max: f64) -> Self {
-        Histogram { min, max, counts: vec![0; bins.max(1)], outside: 0, non_finite: 0 }
+        Histogram {
+            min,
+            max,
+            counts: vec![0; bins.max(1)],
+            outside: 0,
+            non_finite: 0,
+        }
     }
 
     pub fn bins(&self) -> usize {
@@ -220,7 +240,9 @@ mod tests {
     #[test]
     fn stats_match_reference_with_large_offset() {
         // f32 data around 1e6 with unit variance: naive sum of squares loses everything.
-        let data: Vec<f32> = (0..100_000).map(|i| 1.0e6 + ((i % 7) as f32 - 3.0)).collect();
+        let data: Vec<f32> = (0..100_000)
+            .map(|i| 1.0e6 + ((i % 7) as f32 - 3.0))
+            .collect();
         let mut s = RunningStats::new();
         for chunk in data.chunks(999) {
             s.merge(&RunningStats::from_slice(chunk));
@@ -230,7 +252,12 @@ mod tests {
         let mean: f64 = data.iter().map(|&v| v as f64).sum::<f64>() / n;
         let var: f64 = data.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
         assert!((f.mean - mean).abs() < 1e-9);
-        assert!((f.std - var.sqrt()).abs() < 1e-9, "{} vs {}", f.std, var.sqrt());
+        assert!(
+            (f.std - var.sqrt()).abs() < 1e-9,
+            "{} vs {}",
+            f.std,
+            var.sqrt()
+        );
         assert_eq!(f.min, 1.0e6 - 3.0);
         assert_eq!(f.max, 1.0e6 + 3.0);
         assert_eq!(f.count, 100_000);

@@ -22,7 +22,10 @@ impl<T: Voxel> Volume<T> {
 
     /// A volume filled with `T::default()` (zero).
     pub fn zeros(dims: Dims) -> Self {
-        Volume { dims, data: vec![T::default(); dims.voxels() as usize] }
+        Volume {
+            dims,
+            data: vec![T::default(); dims.voxels() as usize],
+        }
     }
 
     /// Fills a volume from a function of (x, y, z).
@@ -72,7 +75,10 @@ impl<T: Voxel> Volume<T> {
                 out.extend_from_slice(&self.data[start..start + row]);
             }
         }
-        Ok(Volume { dims: rd, data: out })
+        Ok(Volume {
+            dims: rd,
+            data: out,
+        })
     }
 }
 

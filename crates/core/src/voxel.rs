@@ -113,7 +113,11 @@ pub enum Endian {
 
 impl Endian {
     pub fn native() -> Endian {
-        if cfg!(target_endian = "little") { Endian::Little } else { Endian::Big }
+        if cfg!(target_endian = "little") {
+            Endian::Little
+        } else {
+            Endian::Big
+        }
     }
 }
 

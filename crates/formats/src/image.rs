@@ -49,7 +49,8 @@ pub fn encode_png(
         let mut w = enc
             .write_header()
             .map_err(|e| FormatError::Usage(format!("PNG encoder: {e}")))?;
-        w.write_image_data(pixels).map_err(|e| FormatError::Usage(format!("PNG encoder: {e}")))?;
+        w.write_image_data(pixels)
+            .map_err(|e| FormatError::Usage(format!("PNG encoder: {e}")))?;
     }
     Ok(out)
 }
@@ -69,8 +70,14 @@ pub fn write_png(
 /// Writes bytes to `path` through a temporary sibling file and a rename, so readers never see a
 /// half-written file.
 pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;

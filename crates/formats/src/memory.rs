@@ -12,7 +12,11 @@ pub struct MemoryReader {
 }
 
 impl MemoryReader {
-    pub fn new(volume: AnyVolume, spacing: voltile_core::Spacing, source: impl Into<String>) -> Self {
+    pub fn new(
+        volume: AnyVolume,
+        spacing: voltile_core::Spacing,
+        source: impl Into<String>,
+    ) -> Self {
         let header = VolumeHeader {
             dims: volume.dims(),
             voxel_type: volume.voxel_type(),
@@ -21,7 +25,11 @@ impl MemoryReader {
             time_step_seconds: None,
             source: source.into(),
         };
-        MemoryReader { header, volume, offset: 0 }
+        MemoryReader {
+            header,
+            volume,
+            offset: 0,
+        }
     }
 }
 
