@@ -38,6 +38,33 @@ impl VolumeHeader {
     pub fn step_bytes(&self) -> u64 {
         self.dims.voxels() * self.voxel_type.size_bytes() as u64
     }
+
+    /// The number of z-slices in a [`VolumeReader::read_slices`] request of `bytes`, or an error
+    /// naming the source when it is not a whole number of slices.
+    pub fn whole_slices(&self, bytes: usize) -> Result<u64, FormatError> {
+        let sb = self.slice_bytes();
+        if sb == 0 || !bytes.is_multiple_of(sb) {
+            return Err(FormatError::Usage(format!(
+                "{}: read of {bytes} bytes is not a whole number of {sb}-byte slices",
+                self.source
+            )));
+        }
+        Ok((bytes / sb) as u64)
+    }
+
+    /// [`VolumeHeader::whole_slices`], and a check that the slices `next .. next + n` exist,
+    /// counting through all time steps.
+    pub fn slices_to_read(&self, bytes: usize, next: u64) -> Result<u64, FormatError> {
+        let n = self.whole_slices(bytes)?;
+        let total = self.dims.z.saturating_mul(self.time_steps);
+        if next.saturating_add(n) > total {
+            return Err(FormatError::Usage(format!(
+                "{}: read of {n} slices from slice {next} goes past the last of {total} slices",
+                self.source
+            )));
+        }
+        Ok(n)
+    }
 }
 
 /// A source of volume slices, read front to back.

@@ -40,13 +40,7 @@ impl VolumeReader for MemoryReader {
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
         let bytes = self.volume.as_bytes();
-        let sb = self.header.slice_bytes();
-        if sb == 0 || out.len() % sb != 0 {
-            return Err(FormatError::Usage(format!(
-                "read of {} bytes is not a whole number of {sb}-byte slices",
-                out.len()
-            )));
-        }
+        self.header.whole_slices(out.len())?;
         let end = self.offset + out.len();
         if end > bytes.len() {
             return Err(FormatError::Usage(format!(

@@ -453,23 +453,8 @@ impl VolumeReader for NiftiReader {
     }
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        let n = self.header.slices_to_read(out.len(), self.next_slice)?;
         let sb = self.header.slice_bytes();
-        if sb == 0 || !out.len().is_multiple_of(sb) {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {} bytes is not a whole number of {sb}-byte slices",
-                self.path.display(),
-                out.len()
-            )));
-        }
-        let n = (out.len() / sb) as u64;
-        if self.next_slice + n > self.total_slices {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {n} slices from slice {} goes past the last of {} slices",
-                self.path.display(),
-                self.next_slice,
-                self.total_slices
-            )));
-        }
         match self.info.scaling {
             None => {
                 self.read_raw(out, self.next_slice)?;

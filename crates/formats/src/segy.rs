@@ -540,24 +540,9 @@ impl VolumeReader for SegyReader {
     }
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        let n = self.header.slices_to_read(out.len(), self.next_slice)?;
         let sb = self.header.slice_bytes();
-        if sb == 0 || !out.len().is_multiple_of(sb) {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {} bytes is not a whole number of {sb}-byte slices",
-                self.path.display(),
-                out.len()
-            )));
-        }
-        let n = (out.len() / sb) as u64;
         let d = self.header.dims;
-        if self.next_slice + n > d.z {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {n} slices from slice {} goes past the last of {} slices",
-                self.path.display(),
-                self.next_slice,
-                d.z
-            )));
-        }
         let trace_out = d.x as usize * 4;
         for (i, slice) in out.chunks_exact_mut(sb).enumerate() {
             let z = self.next_slice + i as u64;

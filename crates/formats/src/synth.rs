@@ -179,12 +179,10 @@ pub fn generator(spec: &SynthSpec) -> Result<Box<dyn VolumeReader>, FormatError>
             }
         ),
     };
-    let total = spec.dims.z * spec.steps;
     Ok(Box::new(SynthReader {
         header,
         field,
         next: 0,
-        total,
     }))
 }
 
@@ -800,7 +798,6 @@ struct SynthReader {
     field: Field,
     /// Index of the next slice over all time steps.
     next: u64,
-    total: u64,
 }
 
 impl VolumeReader for SynthReader {
@@ -809,21 +806,8 @@ impl VolumeReader for SynthReader {
     }
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        let n = self.header.slices_to_read(out.len(), self.next)?;
         let sb = self.header.slice_bytes();
-        if sb == 0 || !out.len().is_multiple_of(sb) {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {} bytes is not a whole number of {sb}-byte slices",
-                self.header.source,
-                out.len()
-            )));
-        }
-        let n = (out.len() / sb) as u64;
-        if self.next + n > self.total {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {n} slices from slice {} goes past the last of {} slices",
-                self.header.source, self.next, self.total
-            )));
-        }
         let nz = self.header.dims.z;
         let start = self.next;
         let field = &self.field;

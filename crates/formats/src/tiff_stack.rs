@@ -286,21 +286,8 @@ impl VolumeReader for TiffStackReader {
     }
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        self.header.slices_to_read(out.len(), self.next_slice)?;
         let sb = self.header.slice_bytes();
-        if sb == 0 || !out.len().is_multiple_of(sb) {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {} bytes is not a whole number of {sb}-byte slices",
-                self.header.source,
-                out.len()
-            )));
-        }
-        let n = (out.len() / sb) as u64;
-        if self.next_slice + n > self.header.dims.z {
-            return Err(FormatError::Usage(format!(
-                "{}: read of {n} slices from slice {} goes past the last of {} slices",
-                self.header.source, self.next_slice, self.header.dims.z
-            )));
-        }
         for s in out.chunks_exact_mut(sb) {
             self.read_page(s)?;
             self.next_slice += 1;

@@ -200,13 +200,8 @@ impl VolumeReader for ForeignReader {
     }
 
     fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        self.header.whole_slices(out.len())?;
         let sb = self.header.slice_bytes();
-        if sb == 0 || !out.len().is_multiple_of(sb) {
-            return Err(FormatError::Usage(format!(
-                "read of {} bytes is not a whole number of {sb}-byte slices",
-                out.len()
-            )));
-        }
         let d = self.header.dims;
         let mut off = 0;
         while off < out.len() {
