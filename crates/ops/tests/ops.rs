@@ -194,6 +194,13 @@ fn auto_level_fits_the_memory_limit() {
     );
     let info = ds.info();
     assert_eq!(info.levels.len(), 2);
+    // Level-1 voxel 3 covers level-0 voxels 6 and 7: its centre sits at 6.5.
+    let o = voltile_ops::physical_origin(info, 1, &Region::new([3, 0, 1], [4, 1, 2]));
+    assert_eq!(o, [6.5, 0.5, 2.5]);
+    assert_eq!(
+        voltile_ops::physical_origin(info, 0, &Region::new([3, 0, 1], [4, 1, 2])),
+        [3.0, 0.0, 1.0]
+    );
     let s = Selection::resolve(info, LevelChoice::Auto, None, None, 300_000).unwrap();
     assert_eq!(s.level, 1);
     assert_eq!(s.region, Region::new([0; 3], [64, 64, 64]));

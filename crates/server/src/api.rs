@@ -402,12 +402,12 @@ fn iso_options(p: &Params, sel: &Selection) -> ApiResult<IsoOptions> {
     let value = p
         .f64("value")?
         .ok_or_else(|| p.bad("parameter value (the iso level) is required".into()))?;
-    let spacing = sel.spacing();
-    let s = spacing.to_array();
+    // The same physical frame as the CLI: level 0's voxel (0,0,0) centre at the origin, coarse
+    // voxels centred over the level-0 voxels they average.
     Ok(IsoOptions {
         level: value,
-        spacing,
-        origin: std::array::from_fn(|a| sel.region.min[a] as f64 * s[a]),
+        spacing: sel.spacing(),
+        origin: voltile_ops::physical_origin(sel.dataset.info(), sel.level, &sel.region),
     })
 }
 
