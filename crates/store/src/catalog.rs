@@ -210,6 +210,7 @@ impl Store {
         };
         let t0 = std::time::Instant::now();
         let attrs = write_dataset(&tmp, name, reader, opts, progress).map_err(wrap)?;
+        crate::fsstore::sync_tree(&tmp).map_err(|e| wrap(StoreError::io(&tmp, e)))?;
         // Publish.
         let mut old_guard = TempGuard(None);
         if path.exists() {
@@ -236,6 +237,10 @@ impl Store {
         }
         guard.0 = None;
         drop(old_guard);
+        if let Err(e) = crate::fsstore::sync_dir(&self.root) {
+            // Published already; only the durability of the rename is in doubt.
+            tracing::warn!(dataset = name, error = %e, "could not sync the store directory");
+        }
         if opts.overwrite {
             self.cache.evict_prefix(&path.display().to_string());
             self.forget_handle(name);

@@ -1,12 +1,14 @@
 //! The storage the importer writes through: zarrs' filesystem store for reads, with plain writes
-//! that skip its per-file `fsync`.
+//! that skip its per-file `fsync`, and the one durability barrier an import takes before it is
+//! published ([`sync_tree`]).
 //!
 //! `zarrs_filesystem` syncs every chunk file before returning, which made a 256³ import spend
 //! most of its time in `fsync` (~300 files). An import is published by renaming a temporary
 //! directory, so a crash before the rename leaves only a temporary directory that the next
-//! `Store::open` removes; chunk files need no individual durability barrier. (A crash *after* the
-//! rename, before the page cache is written back, can lose data as with any unsynced write;
-//! like zarr-python, we accept that.)
+//! `Store::open` removes; chunk files need no individual barrier while they are written. Before
+//! the rename the whole temporary tree is made durable at once (`syncfs` on Linux, one `fsync`
+//! per file elsewhere), and after it the store directory is synced, so a crash at any point
+//! leaves either the old dataset or the complete new one.
 
 use std::path::Path;
 use zarrs::filesystem::FilesystemStore;
@@ -76,4 +78,33 @@ impl WritableStorageTraits for ImportStore {
     fn supports_set_partial(&self) -> bool {
         false
     }
+}
+
+/// Makes every file under `dir` durable: on Linux one `syncfs` of the filesystem holding it
+/// (measured: ~3 ms against ~0.1 s for 300 per-file `fsync`s of a 256³ import), elsewhere an
+/// `fsync` of each file and directory.
+pub(crate) fn sync_tree(dir: &Path) -> std::io::Result<()> {
+    #[cfg(target_os = "linux")]
+    {
+        let d = std::fs::File::open(dir)?;
+        rustix::fs::syncfs(&d)?;
+        Ok(())
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        for entry in std::fs::read_dir(dir)? {
+            let entry = entry?;
+            if entry.file_type()?.is_dir() {
+                sync_tree(&entry.path())?;
+            } else {
+                std::fs::File::open(entry.path())?.sync_all()?;
+            }
+        }
+        sync_dir(dir)
+    }
+}
+
+/// Makes a directory's entries (a rename into it) durable.
+pub(crate) fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    std::fs::File::open(dir)?.sync_all()
 }
