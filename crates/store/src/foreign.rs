@@ -23,11 +23,37 @@ fn read_json(p: &Path) -> Result<Option<serde_json::Value>, StoreError> {
     }
 }
 
-/// Finds level 0 in a multiscales attribute: (array path, scale of the last three axes z,y,x).
-fn multiscale_level0(
-    ms: &serde_json::Value,
-    p: &Path,
-) -> Result<(String, Option<[f64; 3]>), StoreError> {
+/// Level 0 of an OME multiscales attribute.
+struct Level0 {
+    /// Array path inside the image.
+    path: String,
+    /// Scale of the last three axes (z, y, x).
+    scale: Option<[f64; 3]>,
+    /// Scale of the time axis converted to seconds, where the axes name one with a known unit.
+    time_step_seconds: Option<f64>,
+}
+
+/// Seconds per unit of an OME-NGFF time-axis unit (UDUNITS-2 names the spec allows).
+fn seconds_per_time_unit(unit: &str) -> Option<f64> {
+    Some(match unit {
+        "attosecond" => 1e-18,
+        "femtosecond" => 1e-15,
+        "picosecond" => 1e-12,
+        "nanosecond" => 1e-9,
+        "microsecond" => 1e-6,
+        "millisecond" => 1e-3,
+        "centisecond" => 1e-2,
+        "decisecond" => 1e-1,
+        "second" => 1.0,
+        "minute" => 60.0,
+        "hour" => 3600.0,
+        "day" => 86400.0,
+        _ => return None,
+    })
+}
+
+/// Finds level 0 in a multiscales attribute.
+fn multiscale_level0(ms: &serde_json::Value, p: &Path) -> Result<Level0, StoreError> {
     let d0 = ms
         .get(0)
         .and_then(|m| m.get("datasets"))
@@ -43,7 +69,7 @@ fn multiscale_level0(
             format!("dataset path {path:?} leaves the image"),
         ));
     }
-    let scale = d0
+    let full_scale: Option<Vec<f64>> = d0
         .get("coordinateTransformations")
         .and_then(|c| c.as_array())
         .and_then(|a| {
@@ -54,10 +80,28 @@ fn multiscale_level0(
         .and_then(|s| s.as_array())
         .and_then(|s| {
             let v: Vec<f64> = s.iter().filter_map(|x| x.as_f64()).collect();
-            (v.len() >= 3 && v.len() == s.len())
-                .then(|| [v[v.len() - 3], v[v.len() - 2], v[v.len() - 1]])
+            (v.len() == s.len()).then_some(v)
         });
-    Ok((path.to_string(), scale))
+    let scale = full_scale
+        .as_ref()
+        .and_then(|v| (v.len() >= 3).then(|| [v[v.len() - 3], v[v.len() - 2], v[v.len() - 1]]));
+    let axes = ms
+        .get(0)
+        .and_then(|m| m.get("axes"))
+        .and_then(|a| a.as_array());
+    let time_step_seconds = axes.zip(full_scale.as_ref()).and_then(|(axes, sc)| {
+        let i = axes
+            .iter()
+            .position(|a| a.get("type").and_then(|t| t.as_str()) == Some("time"))?;
+        let unit = axes[i].get("unit").and_then(|u| u.as_str())?;
+        let dt = sc.get(i)? * seconds_per_time_unit(unit)?;
+        (dt.is_finite() && dt > 0.0).then_some(dt)
+    });
+    Ok(Level0 {
+        path: path.to_string(),
+        scale,
+        time_step_seconds,
+    })
 }
 
 /// Opens level 0 of a foreign Zarr array or OME-Zarr image as a reader.
@@ -68,45 +112,56 @@ pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
             "not a directory (expected a Zarr array or OME-Zarr image)",
         ));
     }
-    let (array_path, scale, kind) = if let Some(v) = read_json(&path.join("zarr.json"))? {
-        match v.get("node_type").and_then(|n| n.as_str()) {
-            Some("array") => ("/".to_string(), None, "zarr v3 array"),
-            Some("group") => {
-                let attrs = v.get("attributes");
-                let ms = attrs
-                    .and_then(|a| a.get("ome"))
-                    .and_then(|o| o.get("multiscales"))
-                    .or_else(|| attrs.and_then(|a| a.get("multiscales")))
-                    .ok_or_else(|| {
-                        StoreError::meta(
-                            path.join("zarr.json"),
-                            "group has no OME multiscales attribute",
-                        )
-                    })?;
-                let (p, s) = multiscale_level0(ms, &path.join("zarr.json"))?;
-                (format!("/{}", p.trim_matches('/')), s, "OME-Zarr 0.5 image")
+    let (array_path, scale, time_step_seconds, kind) =
+        if let Some(v) = read_json(&path.join("zarr.json"))? {
+            match v.get("node_type").and_then(|n| n.as_str()) {
+                Some("array") => ("/".to_string(), None, None, "zarr v3 array"),
+                Some("group") => {
+                    let attrs = v.get("attributes");
+                    let ms = attrs
+                        .and_then(|a| a.get("ome"))
+                        .and_then(|o| o.get("multiscales"))
+                        .or_else(|| attrs.and_then(|a| a.get("multiscales")))
+                        .ok_or_else(|| {
+                            StoreError::meta(
+                                path.join("zarr.json"),
+                                "group has no OME multiscales attribute",
+                            )
+                        })?;
+                    let l0 = multiscale_level0(ms, &path.join("zarr.json"))?;
+                    (
+                        format!("/{}", l0.path.trim_matches('/')),
+                        l0.scale,
+                        l0.time_step_seconds,
+                        "OME-Zarr 0.5 image",
+                    )
+                }
+                _ => {
+                    return Err(StoreError::meta(
+                        path.join("zarr.json"),
+                        "node_type is neither array nor group",
+                    ));
+                }
             }
-            _ => {
-                return Err(StoreError::meta(
-                    path.join("zarr.json"),
-                    "node_type is neither array nor group",
-                ));
-            }
-        }
-    } else if path.join(".zarray").is_file() {
-        ("/".to_string(), None, "zarr v2 array")
-    } else if let Some(a) = read_json(&path.join(".zattrs"))? {
-        let ms = a
-            .get("multiscales")
-            .ok_or_else(|| StoreError::meta(path.join(".zattrs"), "no multiscales attribute"))?;
-        let (p, s) = multiscale_level0(ms, &path.join(".zattrs"))?;
-        (format!("/{}", p.trim_matches('/')), s, "OME-Zarr 0.4 image")
-    } else {
-        return Err(StoreError::meta(
-            path,
-            "no zarr.json, .zarray or .zattrs: not a Zarr array or OME-Zarr image",
-        ));
-    };
+        } else if path.join(".zarray").is_file() {
+            ("/".to_string(), None, None, "zarr v2 array")
+        } else if let Some(a) = read_json(&path.join(".zattrs"))? {
+            let ms = a.get("multiscales").ok_or_else(|| {
+                StoreError::meta(path.join(".zattrs"), "no multiscales attribute")
+            })?;
+            let l0 = multiscale_level0(ms, &path.join(".zattrs"))?;
+            (
+                format!("/{}", l0.path.trim_matches('/')),
+                l0.scale,
+                l0.time_step_seconds,
+                "OME-Zarr 0.4 image",
+            )
+        } else {
+            return Err(StoreError::meta(
+                path,
+                "no zarr.json, .zarray or .zattrs: not a Zarr array or OME-Zarr image",
+            ));
+        };
     let storage = Arc::new(FilesystemStore::new(path).map_err(|e| StoreError::zarr(path, e))?);
     let apath: PathBuf = path.join(array_path.trim_start_matches('/'));
     let array = Array::open(storage, &array_path).map_err(|e| StoreError::zarr(&apath, e))?;
@@ -170,7 +225,7 @@ pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
         voxel_type,
         spacing,
         time_steps,
-        time_step_seconds: None,
+        time_step_seconds,
         source: format!("{} ({kind})", path.display()),
     };
     Ok(Box::new(ForeignReader {

@@ -213,10 +213,10 @@ a1 = g.create_array("1", shape=(2, 1, 11, 17, 23), chunks=(1, 1, 8, 16, 16), dty
                     compressors=numcodecs.Blosc(cname="zstd", clevel=3))
 g.attrs["multiscales"] = [{
     "version": "0.4", "name": "foreign",
-    "axes": [{"name": "t", "type": "time"}, {"name": "c", "type": "channel"},
+    "axes": [{"name": "t", "type": "time", "unit": "millisecond"}, {"name": "c", "type": "channel"},
              {"name": "z", "type": "space"}, {"name": "y", "type": "space"}, {"name": "x", "type": "space"}],
     "datasets": [
-        {"path": "0", "coordinateTransformations": [{"type": "scale", "scale": [1.0, 1.0, 2.5, 0.5, 0.25]}]},
+        {"path": "0", "coordinateTransformations": [{"type": "scale", "scale": [40.0, 1.0, 2.5, 0.5, 0.25]}]},
         {"path": "1", "coordinateTransformations": [{"type": "scale", "scale": [1.0, 1.0, 5.0, 1.0, 0.5]}]}],
 }]
 print("ok")
@@ -258,6 +258,9 @@ fn voltile_reads_what_zarr_python_writes() {
             z: 2.5
         }
     );
+    // The time axis: 40 milliseconds between steps.
+    let dt = h.time_step_seconds.expect("time step read from the t axis");
+    assert!((dt - 0.04).abs() < 1e-12, "{dt}");
     let mut got = vec![0u8; h.step_bytes() as usize * 2];
     r.read_slices(&mut got).unwrap();
     let want: Vec<f32> =
@@ -276,6 +279,7 @@ fn voltile_reads_what_zarr_python_writes() {
         )
         .unwrap();
     assert_eq!(info.time_steps, 2);
+    assert_eq!(info.time_step_seconds, Some(dt));
     let ds = store.dataset("foreign").unwrap();
     let mut v = vec![0f32; (45 * 34 * 21) as usize];
     ds.read_region_into(0, 1, &info.dims.full_region(), &mut v)
