@@ -135,6 +135,24 @@ fn temp_store() -> (tempfile::TempDir, Store) {
     (dir, store)
 }
 
+/// Imports the generated volume `reader::<T>(d, steps)` under `name` with `chunk`-sized chunks;
+/// returns the dataset and the source time steps.
+fn import_chunked<T: Voxel>(
+    store: &Store,
+    name: &str,
+    d: Dims,
+    steps: u64,
+    chunk: u64,
+) -> (voltile_store::Dataset, Vec<Vec<T>>) {
+    let (mut r, vols) = reader::<T>(d, steps);
+    let opts = ImportOptions {
+        chunk,
+        ..Default::default()
+    };
+    store.import(name, &mut r, &opts, &NoProgress).unwrap();
+    (store.dataset(name).unwrap(), vols)
+}
+
 fn read_all<T: Voxel>(ds: &voltile_store::Dataset, level: usize, t: u64) -> Vec<T> {
     let d = ds.info().levels[level].dims;
     let mut out = vec![T::default(); d.voxels() as usize];
@@ -564,19 +582,7 @@ fn progress_counts_every_byte() {
 fn region_reads_touch_only_intersecting_chunks() {
     let (_tmp, store) = temp_store();
     let d = Dims::new(64, 64, 64);
-    let (mut r, vols) = reader::<u16>(d, 1);
-    store
-        .import(
-            "c",
-            &mut r,
-            &ImportOptions {
-                chunk: 16,
-                ..Default::default()
-            },
-            &NoProgress,
-        )
-        .unwrap();
-    let ds = store.dataset("c").unwrap();
+    let (ds, vols) = import_chunked::<u16>(&store, "c", d, 1, 16);
     assert_eq!(ds.chunk_shape(0), Some([16, 16, 16]));
     let region = Region::new([5, 0, 17], [40, 16, 33]);
     let before = store.cache_stats();
@@ -611,19 +617,7 @@ fn cache_budget_is_respected_with_lru_eviction() {
     let chunk_bytes = 16 * 16 * 16;
     let store = store.with_cache_budget(3 * chunk_bytes);
     let d = Dims::new(64, 16, 16);
-    let (mut r, vols) = reader::<u8>(d, 1);
-    store
-        .import(
-            "lru",
-            &mut r,
-            &ImportOptions {
-                chunk: 16,
-                ..Default::default()
-            },
-            &NoProgress,
-        )
-        .unwrap();
-    let ds = store.dataset("lru").unwrap();
+    let (ds, vols) = import_chunked::<u8>(&store, "lru", d, 1, 16);
     let chunk = |i: u64| Region::new([16 * i, 0, 0], [16 * i + 16, 16, 16]);
     for i in 0..4 {
         ds.read_region(0, 0, &chunk(i)).unwrap();
@@ -648,19 +642,7 @@ fn cache_budget_is_respected_with_lru_eviction() {
     assert_eq!(store.cache_stats(), voltile_store::CacheStats::default());
     // A region of many chunk rows through a cache of three chunks: read in several batches.
     let d = Dims::new(40, 20, 70);
-    let (mut r, vols) = reader::<u16>(d, 1);
-    store
-        .import(
-            "rows",
-            &mut r,
-            &ImportOptions {
-                chunk: 16,
-                ..Default::default()
-            },
-            &NoProgress,
-        )
-        .unwrap();
-    let ds = store.dataset("rows").unwrap();
+    let (ds, vols) = import_chunked::<u16>(&store, "rows", d, 1, 16);
     assert!(same(&read_all::<u16>(&ds, 0, 0), &vols[0]));
     let region = Region::new([3, 1, 5], [39, 19, 66]);
     let full = voltile_core::Volume::from_vec(d, vols[0].clone()).unwrap();
@@ -713,19 +695,7 @@ fn concurrent_reads_from_threads() {
 fn derived_dataset_from_region_reader() {
     let (_tmp, store) = temp_store();
     let d = Dims::new(70, 40, 30);
-    let (mut r, vols) = reader::<i16>(d, 2);
-    store
-        .import(
-            "src",
-            &mut r,
-            &ImportOptions {
-                chunk: 16,
-                ..Default::default()
-            },
-            &NoProgress,
-        )
-        .unwrap();
-    let ds = store.dataset("src").unwrap();
+    let (ds, vols) = import_chunked::<i16>(&store, "src", d, 2, 16);
     let region = Region::new([3, 5, 7], [68, 33, 29]);
     let mut rr = ds.region_reader(0, 1..2, region).unwrap();
     assert_eq!(rr.header().dims, region.dims());
@@ -936,19 +906,7 @@ fn large_region_reads_match_the_source() {
     // ≥ 4 MiB of output: the copy runs on the thread pool.
     let (_tmp, store) = temp_store();
     let d = Dims::new(130, 128, 66);
-    let (mut r, vols) = reader::<f32>(d, 1);
-    store
-        .import(
-            "big",
-            &mut r,
-            &ImportOptions {
-                chunk: 32,
-                ..Default::default()
-            },
-            &NoProgress,
-        )
-        .unwrap();
-    let ds = store.dataset("big").unwrap();
+    let (ds, vols) = import_chunked::<f32>(&store, "big", d, 1, 32);
     assert!(same(&read_all::<f32>(&ds, 0, 0), &vols[0]));
     let region = Region::new([1, 0, 2], [130, 127, 66]);
     let full = voltile_core::Volume::from_vec(d, vols[0].clone()).unwrap();
