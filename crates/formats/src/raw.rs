@@ -124,6 +124,35 @@ impl RawLayout {
         describe_data(self.dims, self.voxel_type, self.time_steps)
     }
 
+    /// A streamed reader of the samples of this layout from `src`: skips `skip` leading bytes of
+    /// the stream, and names the source `<path> (<encoding> <type> <endian>-endian)`.
+    pub(crate) fn stream_reader(
+        &self,
+        path: &Path,
+        src: Box<dyn Read + Send>,
+        kind: StreamKind,
+        skip: u64,
+        encoding: &str,
+    ) -> Result<Box<dyn VolumeReader>, FormatError> {
+        let mut stream = SampleStream::new(
+            path,
+            src,
+            kind,
+            self.voxel_type,
+            self.endian,
+            self.data_bytes(path)?,
+            self.describe(),
+        );
+        stream.skip(skip)?;
+        let source = format!(
+            "{} ({encoding} {} {}-endian)",
+            path.display(),
+            self.voxel_type,
+            endian_name(self.endian)
+        );
+        Ok(Box::new(StreamReader::new(self.header(source), stream)))
+    }
+
     pub(crate) fn header(&self, source: String) -> VolumeHeader {
         VolumeHeader {
             dims: self.dims,
@@ -527,23 +556,8 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
     check_plain_size(path, len, layout.header_bytes, data, &layout.describe())?;
     f.seek(SeekFrom::Start(layout.header_bytes))
         .map_err(|e| FormatError::io(path, e))?;
-    let stream = SampleStream::new(
-        path,
-        Box::new(f),
-        StreamKind::Plain,
-        layout.voxel_type,
-        layout.endian,
-        data,
-        layout.describe(),
-    );
-    let source = format!(
-        "{} (raw {} {}-endian)",
-        path.display(),
-        layout.voxel_type,
-        endian_name(layout.endian)
-    );
     tracing::debug!(path = %path.display(), dims = %layout.dims, "opened raw file");
-    Ok(Box::new(StreamReader::new(layout.header(source), stream)))
+    layout.stream_reader(path, Box::new(f), StreamKind::Plain, 0, "raw")
 }
 
 /// A streaming gzip decoder (all members) over a buffered reader positioned at the first member.
@@ -685,27 +699,17 @@ pub(crate) fn check_gzip_magic<R: BufRead>(path: &Path, r: &mut R) -> Result<(),
 /// Opens a gzip-compressed raw file (`.gz`), streamed.
 pub fn open_gzip(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, FormatError> {
     let layout = resolve_layout(path, opts)?;
-    let data = layout.data_bytes(path)?;
+    layout.data_bytes(path)?; // overflow checked before the file is opened
     let (f, _) = open_file(path)?;
     let mut r = BufReader::with_capacity(READ_BUFFER_BYTES, f);
     check_gzip_magic(path, &mut r)?;
-    let mut stream = SampleStream::new(
+    layout.stream_reader(
         path,
         gzip_source(r),
         StreamKind::Gzip,
-        layout.voxel_type,
-        layout.endian,
-        data,
-        layout.describe(),
-    );
-    stream.skip(layout.header_bytes)?;
-    let source = format!(
-        "{} (gzip raw {} {}-endian)",
-        path.display(),
-        layout.voxel_type,
-        endian_name(layout.endian)
-    );
-    Ok(Box::new(StreamReader::new(layout.header(source), stream)))
+        layout.header_bytes,
+        "gzip raw",
+    )
 }
 
 /// The sidecar that describes `header` written with `endian`.

@@ -19,7 +19,7 @@
 //! `copy_from_slice` and repeats with `fill`, and refuses — before writing anything — a packet that
 //! would expand past the declared length (a decompression bomb or corruption).
 
-use crate::raw::{SampleStream, StreamKind, StreamReader, endian_name, resolve_layout};
+use crate::raw::{StreamKind, resolve_layout};
 use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader, VolumeWriter};
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, Read, Write};
@@ -388,23 +388,13 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
             ),
         ));
     }
-    let mut stream = SampleStream::new(
+    layout.stream_reader(
         path,
         Box::new(PackBitsReader::new(r, declared)),
         StreamKind::Rle,
-        layout.voxel_type,
-        layout.endian,
-        data,
-        layout.describe(),
-    );
-    stream.skip(layout.header_bytes)?;
-    let source = format!(
-        "{} (PackBits RLE {} {}-endian)",
-        path.display(),
-        layout.voxel_type,
-        endian_name(layout.endian)
-    );
-    Ok(Box::new(StreamReader::new(layout.header(source), stream)))
+        layout.header_bytes,
+        "PackBits RLE",
+    )
 }
 
 /// Creates an RLE writer (container + PackBits packets, with a sidecar JSON).
