@@ -10,8 +10,8 @@
 //!
 //! - **Import** ([`Store::import`]) streams any [`voltile_formats::VolumeReader`] slab by slab in
 //!   one pass — chunks encoded in parallel, statistics, histogram and every pyramid level built on
-//!   the fly — into a hidden temporary directory that is published by rename. A failed or
-//!   interrupted import leaves nothing visible. Derived datasets (results of operations) are
+//!   the fly — into a hidden temporary directory that is made durable (one `syncfs`) and
+//!   published by rename. A failed or interrupted import leaves nothing visible. Derived datasets (results of operations) are
 //!   stored through the same path from a `MemoryReader` or a [`Dataset::region_reader`].
 //! - **Read** ([`Dataset::read_region`]) decodes only the chunks a region touches, through one
 //!   bounded LRU chunk cache shared by all datasets of a store ([`Store::cache_stats`]).
