@@ -16,6 +16,34 @@ fn cpu_seconds() -> f64 {
     (tick(11) + tick(12)) / 100.0
 }
 
+/// The "blobs" volume of benches/peers.rs (six Gaussian blobs plus a faint shell).
+fn blobs(n: u64) -> Volume<u8> {
+    let blobs: [([f32; 3], f32, f32); 6] = [
+        ([0.35, 0.4, 0.45], 0.16, 1.0),
+        ([0.65, 0.55, 0.4], 0.12, 0.9),
+        ([0.5, 0.7, 0.65], 0.1, 0.8),
+        ([0.3, 0.7, 0.3], 0.08, 0.85),
+        ([0.7, 0.3, 0.7], 0.09, 0.95),
+        ([0.55, 0.45, 0.75], 0.07, 0.7),
+    ];
+    let inv = 1.0 / n as f32;
+    Volume::from_fn(Dims::new(n, n, n), |x, y, z| {
+        let (u, v, w) = (
+            (x as f32 + 0.5) * inv,
+            (y as f32 + 0.5) * inv,
+            (z as f32 + 0.5) * inv,
+        );
+        let mut f = 0.0f32;
+        for (c, r, a) in blobs {
+            let d2 = (u - c[0]).powi(2) + (v - c[1]).powi(2) + (w - c[2]).powi(2);
+            f += a * (-d2 / (r * r)).exp();
+        }
+        let rr = ((u - 0.5).powi(2) + (v - 0.5).powi(2) + (w - 0.5).powi(2)).sqrt();
+        f += 0.35 * (-((rr - 0.42) / 0.015).powi(2)).exp();
+        (f.min(1.0) * 255.0).round() as u8
+    })
+}
+
 fn main() {
     let a: Vec<String> = std::env::args().collect();
     let n: u64 = a.get(1).and_then(|s| s.parse().ok()).unwrap_or(256);
@@ -24,21 +52,7 @@ fn main() {
     let spv: f32 = a.get(4).and_then(|s| s.parse().ok()).unwrap_or(1.0);
     let scale: f32 = a.get(5).and_then(|s| s.parse().ok()).unwrap_or(1.0);
     let c = n as f32 / 2.0;
-    let v = Volume::<u8>::from_fn(Dims::new(n, n, n), |x, y, z| {
-        let (u, v, w) = (
-            x as f32 / n as f32,
-            y as f32 / n as f32,
-            z as f32 / n as f32,
-        );
-        let d2 = (u - 0.4).powi(2) + (v - 0.45).powi(2) + (w - 0.5).powi(2);
-        let e2 = (u - 0.65).powi(2) + (v - 0.55).powi(2) + (w - 0.4).powi(2);
-        let rr = ((x as f32 - c).powi(2) + (y as f32 - c).powi(2) + (z as f32 - c).powi(2)).sqrt()
-            / n as f32;
-        let f = (-d2 / 0.0256).exp()
-            + 0.9 * (-e2 / 0.0144).exp()
-            + 0.35 * (-((rr - 0.42) / 0.015).powi(2)).exp();
-        (f.min(1.0) * 255.0) as u8
-    });
+    let v = blobs(n);
     let vol = RenderVolume::from_volume(v).expect("volume");
     let tf = TransferFunction::from_points(
         [0.0, 255.0],
@@ -67,6 +81,21 @@ fn main() {
     );
     let tf = if std::env::var("TF_EMPTY").is_ok() {
         TransferFunction::new([0.0, 255.0])
+    } else if std::env::var("TF_FOG").is_ok() {
+        // Every voxel visible and nearly transparent: measures the raw sample loop.
+        TransferFunction::from_points(
+            [0.0, 255.0],
+            vec![
+                ControlPoint {
+                    value: 0.0,
+                    rgba: [0.5, 0.5, 0.5, 0.0005],
+                },
+                ControlPoint {
+                    value: 255.0,
+                    rgba: [1.0, 1.0, 1.0, 0.001],
+                },
+            ],
+        )
     } else {
         tf
     };
