@@ -25,6 +25,7 @@ pub mod render;
 pub mod scene;
 pub mod state;
 pub mod tf;
+mod views;
 
 pub use config::{Demo, Limits, ServerConfig};
 pub use error::{ApiResult, ServerError};
@@ -76,6 +77,9 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
             "/api/scenes/{id}/events",
             axum::routing::post(scene::post_events),
         )
+        .route("/api/scenes/{id}/slice", get(views::slice))
+        .route("/api/scenes/{id}/probe", get(views::probe_scene))
+        .route("/api/scenes/{id}/histogram", get(views::histogram))
         .fallback(|| async {
             ServerError::NotFound("no such API route (see /api/openapi.json)".into())
         })

@@ -1,0 +1,655 @@
+//! Scene-based views for the web viewer and editor: HTTP handlers that read a scene's current
+//! state and answer with what a panel shows — a slice image rendered through the scene's
+//! transfer function (or a grayscale window/level) at the scene's level and time step, a probe
+//! of the 3D view (through the scene's camera and level/lens choice) or of a voxel, and the 2D
+//! histogram (value × gradient magnitude) of the dataset or of the scene's lens region with a
+//! chosen gradient range. They are plain GETs so that a panel can keep one request in flight
+//! and drop stale ones, and they never change the scene.
+//!
+//! Volumes come from the shared render-volume cache with the renderer's keys, so a probe or a
+//! slice right after a frame reads nothing from the store; what is not cached is read as thin
+//! slabs (slices) or single voxels (probe values). All work runs on the bounded compute pool.
+
+use crate::error::{ApiResult, ServerError};
+use crate::openapi::Route;
+use crate::params::Params;
+use crate::scene::SceneHub;
+use crate::state::{AppState, VolumeKey, lock};
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::{HeaderValue, Method, Uri, header};
+use axum::response::{IntoResponse, Response};
+use serde_json::{Value, json};
+use std::sync::Arc;
+use voltile_core::{AnyVolume, Region, Voxel, with_any_volume};
+use voltile_protocol::{FrameFormat, LevelChoice, SceneState};
+use voltile_render::{
+    ProbeSource, Quality, RenderVolume, Scene, SliceColor, SlicePlane, View, probe, slice_image,
+};
+use voltile_store::Dataset;
+
+/// The routes of this module, for the OpenAPI document.
+pub const ROUTES: &[Route] = &[
+    Route {
+        method: "get",
+        path: "/api/scenes/{id}/slice",
+        summary: "PNG slice image of the scene at its time step and context level (finer lens level where the plane crosses the lens), coloured by the scene's transfer function or a grayscale window/level; X-Voltile-Rev, X-Voltile-Index, X-Voltile-Level, X-Voltile-Lens-Level headers",
+        query: &[
+            ("axis", "z (axial), y (coronal) or x (sagittal); required"),
+            (
+                "index",
+                "level-0 voxel index of the plane along the axis (default: the scene's slice point)",
+            ),
+            ("color", "tf (default) or gray"),
+            (
+                "window",
+                "gray: window width in data values (default: the transfer function's domain)",
+            ),
+            (
+                "center",
+                "gray: window centre in data values (default: the domain's middle)",
+            ),
+            (
+                "width",
+                "image width in pixels (default: the level's voxels along the image's x)",
+            ),
+            (
+                "height",
+                "image height in pixels (default: the level's voxels along the image's y)",
+            ),
+        ],
+        body: None,
+        response: "image/png",
+    },
+    Route {
+        method: "get",
+        path: "/api/scenes/{id}/probe",
+        summary: "Probe the scene: the first point a 3D-view pixel's ray reaches (through the scene's camera, mode, transfer function, clip planes, context and lens levels), or a level-0 voxel; returns voxel and physical coordinates and the original (level-0) data value",
+        query: &[
+            (
+                "x",
+                "3D view pixel column (from the left; with y, width, height)",
+            ),
+            ("y", "3D view pixel row (from the top)"),
+            ("width", "3D view width in pixels"),
+            ("height", "3D view height in pixels"),
+            (
+                "opacity",
+                "accumulated opacity that counts as a hit in composite mode (default 0.5)",
+            ),
+            ("voxel", "x,y,z: probe this level-0 voxel instead of a ray"),
+        ],
+        body: None,
+        response: "application/json",
+    },
+    Route {
+        method: "get",
+        path: "/api/scenes/{id}/histogram",
+        summary: "2D histogram (value × gradient magnitude) of the scene's dataset or lens region at its time step, over the transfer function's domain and a chosen gradient range, as JSON",
+        query: &[
+            ("source", "dataset (default) or lens"),
+            ("bins", "value bins, 1..=4096 (default 256)"),
+            ("gbins", "gradient bins, 1..=4096 (default 128)"),
+            ("gmin", "low end of the gradient-magnitude axis (with gmax)"),
+            (
+                "gmax",
+                "high end of the gradient-magnitude axis (default: 0..the largest gradient)",
+            ),
+            (
+                "level",
+                "resolution level (default: the finest that fits the context / lens budget)",
+            ),
+        ],
+        body: None,
+        response: "application/json",
+    },
+];
+
+fn hub(app: &AppState, what: &str, id: &str) -> ApiResult<Arc<SceneHub>> {
+    lock(&app.scenes)
+        .get(id)
+        .cloned()
+        .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))
+}
+
+/// The cache generation of a dataset, as the renderer keys it (re-imports differ).
+fn generation(ds: &Dataset) -> String {
+    let i = ds.info();
+    format!("{}|{}|{}", i.created, i.size_on_disk_bytes, i.source)
+}
+
+fn key(ds: &Dataset, level: usize, t: u64, region: Option<Region>) -> VolumeKey {
+    VolumeKey {
+        dataset: ds.name().to_string(),
+        generation: generation(ds),
+        level,
+        t,
+        region,
+    }
+}
+
+/// A render volume of `region` (None: the whole level) placed in world space.
+fn read_volume(
+    ds: &Dataset,
+    what: &str,
+    level: usize,
+    t: u64,
+    region: &Region,
+) -> ApiResult<RenderVolume> {
+    let li = ds
+        .info()
+        .level(level)
+        .ok_or_else(|| ServerError::Unprocessable(format!("{what}: no level {level}")))?;
+    let vol = ds
+        .read_region(level, t, region)
+        .map_err(|e| ServerError::from_store(what, e))?;
+    let s = li.spacing.to_array();
+    let placement = voltile_render::Placement {
+        origin: std::array::from_fn(|a| region.min[a] as f64 * s[a]),
+        spacing: li.spacing,
+    };
+    RenderVolume::new(vol, placement)
+        .map_err(|e| ServerError::Unprocessable(format!("{what}: render volume: {e}")))
+}
+
+/// A whole level or a region of it: from the cache, else read (and cached, as the renderer does).
+fn cached_volume(
+    app: &AppState,
+    ds: &Dataset,
+    what: &str,
+    level: usize,
+    t: u64,
+    region: Option<Region>,
+) -> ApiResult<Arc<RenderVolume>> {
+    let k = key(ds, level, t, region);
+    if let Some(v) = app.volumes.get(&k) {
+        return Ok(v);
+    }
+    let full = ds
+        .info()
+        .level(level)
+        .ok_or_else(|| ServerError::Unprocessable(format!("{what}: no level {level}")))?
+        .dims
+        .full_region();
+    let v = Arc::new(read_volume(ds, what, level, t, &region.unwrap_or(full))?);
+    app.volumes.insert(k, v.clone());
+    Ok(v)
+}
+
+/// The levels the renderer shows for a state: the context level and, when the lens is shown at
+/// a finer level, that level and the lens region at it.
+struct Levels {
+    context: usize,
+    lens: Option<(usize, Region)>,
+}
+
+fn pick(choice: LevelChoice, auto: usize, levels: usize) -> usize {
+    match choice {
+        LevelChoice::Auto => auto,
+        LevelChoice::Fixed(l) => l.min(levels.saturating_sub(1)),
+    }
+}
+
+fn levels(app: &AppState, ds: &Dataset, st: &SceneState) -> Levels {
+    let lv = &ds.info().levels;
+    let n = lv.len().max(1);
+    let auto_ctx = (0..lv.len())
+        .find(|&l| lv[l].dims.voxels() <= app.limits.context_voxels)
+        .unwrap_or(n - 1);
+    let context = pick(st.context_level, auto_ctx, n);
+    let lens = st.lens.and_then(|r| {
+        let auto = (0..lv.len())
+            .find(|&l| r.at_coarser_level(l as u32).voxels() <= app.limits.lens_voxels)
+            .unwrap_or(n - 1);
+        let ll = pick(st.lens_level, auto, n);
+        if ll >= context {
+            return None;
+        }
+        let lr = r
+            .at_coarser_level(ll as u32)
+            .intersect(&lv[ll].dims.full_region());
+        (!lr.is_empty()).then_some((ll, lr))
+    });
+    Levels { context, lens }
+}
+
+fn time_step(ds: &Dataset, st: &SceneState) -> u64 {
+    st.t.min(ds.info().time_steps.saturating_sub(1))
+}
+
+/// The original value of one voxel of a level.
+fn voxel_value(ds: &Dataset, what: &str, level: usize, t: u64, v: [u64; 3]) -> ApiResult<f64> {
+    let r = Region::new(v, [v[0] + 1, v[1] + 1, v[2] + 1]);
+    let vol: AnyVolume = ds
+        .read_region(level, t, &r)
+        .map_err(|e| ServerError::from_store(what, e))?;
+    Ok(with_any_volume!(&vol, x => x.data().first().map(|s| s.to_f64()).unwrap_or(f64::NAN)))
+}
+
+fn header_value(s: &str) -> HeaderValue {
+    HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
+}
+
+// ---------------------------------------------------------------- slice
+
+/// `GET /api/scenes/{id}/slice?axis=z&index=&color=tf|gray&window=&center=&width=&height=`
+pub async fn slice(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let hub = hub(&app, &p.what, &id)?;
+    let (rev, st) = hub.snapshot();
+    let axis = match p.str("axis") {
+        Some(s) => match s.to_ascii_lowercase().as_str() {
+            "x" | "sagittal" => 0,
+            "y" | "coronal" => 1,
+            "z" | "axial" => 2,
+            _ => {
+                return Err(p.bad(format!(
+                    "parameter axis={s:?} is not x, y or z (sagittal, coronal, axial)"
+                )));
+            }
+        },
+        None => return Err(p.bad("parameter axis (x, y or z) is required".into())),
+    };
+    let d0 = st.dims.to_array();
+    let index: u64 = p
+        .get("index", "a whole number")?
+        .unwrap_or([st.slices.x, st.slices.y, st.slices.z][axis]);
+    if index >= d0[axis] {
+        return Err(ServerError::Unprocessable(format!(
+            "{}: index {index} lies outside the volume {} along {}",
+            p.what,
+            st.dims,
+            ["x", "y", "z"][axis]
+        )));
+    }
+    let [lo, hi] = st.tf.domain;
+    let color = match p.choice("color", &["tf", "gray"])? {
+        "gray" => {
+            let window = p.f64("window")?.unwrap_or(hi - lo);
+            let center = p.f64("center")?.unwrap_or((lo + hi) / 2.0);
+            if window.is_nan() || window <= 0.0 {
+                return Err(p.bad(format!("window {window} must be positive")));
+            }
+            SliceColor::WindowLevel {
+                window,
+                level: center,
+            }
+        }
+        _ => SliceColor::TransferFunction,
+    };
+    let width: Option<u32> = p.get("width", "a whole number of pixels")?;
+    let height: Option<u32> = p.get("height", "a whole number of pixels")?;
+    let what = p.what.clone();
+    let app2 = app.clone();
+    let (png, cl, ll) = app
+        .compute
+        .run(&p.what, move || {
+            render_slice(&app2, &what, &st, axis, index, color, width, height)
+        })
+        .await??;
+    let mut resp = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    h.insert("x-voltile-rev", header_value(&rev.to_string()));
+    h.insert("x-voltile-index", header_value(&index.to_string()));
+    h.insert("x-voltile-level", header_value(&cl.to_string()));
+    if let Some(l) = ll {
+        h.insert("x-voltile-lens-level", header_value(&l.to_string()));
+    }
+    Ok(resp)
+}
+
+/// The two in-plane axes of a slice across `axis` (image x, image y), as `slice_image` lays
+/// them out: axial x→, y↓; coronal x→, z↑; sagittal y→, z↑.
+fn in_plane(axis: usize) -> (usize, usize) {
+    match axis {
+        0 => (1, 2),
+        1 => (0, 2),
+        _ => (0, 1),
+    }
+}
+
+/// One voxel thick slab of `region` at `index` (voxels of the region's level) across `axis`.
+fn slab(region: Region, axis: usize, index: u64) -> Region {
+    let mut r = region;
+    r.min[axis] = index;
+    r.max[axis] = index + 1;
+    r
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render_slice(
+    app: &AppState,
+    what: &str,
+    st: &SceneState,
+    axis: usize,
+    index: u64,
+    color: SliceColor,
+    width: Option<u32>,
+    height: Option<u32>,
+) -> ApiResult<(Vec<u8>, usize, Option<usize>)> {
+    let ds = app
+        .store
+        .dataset(&st.dataset)
+        .map_err(|e| ServerError::from_store(what, e))?;
+    let t = time_step(&ds, st);
+    let lv = levels(app, &ds, st);
+    let info = ds.info();
+    let s0 = st.spacing.to_array();
+    // The plane through the level-0 voxel's centre.
+    let pos = (index as f64 + 0.5) * s0[axis];
+    // The context: the cached whole level if the renderer has it, else a slab.
+    let cdims = info.levels[lv.context].dims;
+    let context = match app.volumes.get(&key(&ds, lv.context, t, None)) {
+        Some(v) => v,
+        None => {
+            let il = (index >> lv.context).min(cdims.to_array()[axis].saturating_sub(1));
+            Arc::new(read_volume(
+                &ds,
+                what,
+                lv.context,
+                t,
+                &slab(cdims.full_region(), axis, il),
+            )?)
+        }
+    };
+    // The lens, where the plane crosses it.
+    let mut lens_level = None;
+    let lens = match (st.lens, lv.lens) {
+        (Some(r0), Some((ll, lr))) if index >= r0.min[axis] && index < r0.max[axis] => {
+            lens_level = Some(ll);
+            Some(match app.volumes.get(&key(&ds, ll, t, Some(lr))) {
+                Some(v) => v,
+                None => {
+                    let il = (index >> ll).clamp(lr.min[axis], lr.max[axis] - 1);
+                    Arc::new(read_volume(&ds, what, ll, t, &slab(lr, axis, il))?)
+                }
+            })
+        }
+        _ => None,
+    };
+    let (u, v) = in_plane(axis);
+    let cd = cdims.to_array();
+    let w = width.unwrap_or(cd[u] as u32).clamp(1, 4096);
+    let h = height.unwrap_or(cd[v] as u32).clamp(1, 4096);
+    if w as u64 * h as u64 > app.limits.max_image_pixels {
+        return Err(ServerError::TooLarge(format!(
+            "{what}: slice image {w}×{h} exceeds max_image_pixels {}",
+            app.limits.max_image_pixels
+        )));
+    }
+    let plane = match axis {
+        0 => SlicePlane::Sagittal { x: pos },
+        1 => SlicePlane::Coronal { y: pos },
+        _ => SlicePlane::Axial { z: pos },
+    };
+    let scene = Scene {
+        context: &context,
+        lens: lens.as_deref(),
+        settings: crate::render::settings(st, Quality::default(), lens.is_some()),
+    };
+    let frame = slice_image(&scene, &plane, color, w, h)
+        .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
+    let png = crate::render::encode(&frame, FrameFormat::Png)?;
+    Ok((png, lv.context, lens_level))
+}
+
+// ---------------------------------------------------------------- probe
+
+/// `GET /api/scenes/{id}/probe?x=&y=&width=&height=[&opacity=]` or `?voxel=x,y,z`
+pub async fn probe_scene(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let hub = hub(&app, &p.what, &id)?;
+    let (rev, st) = hub.snapshot();
+    let what = p.what.clone();
+    let d0 = st.dims.to_array();
+    let request = if let Some(s) = p.str("voxel") {
+        let parts: Vec<Option<u64>> = s.split(',').map(|x| x.trim().parse().ok()).collect();
+        let v = match parts.as_slice() {
+            [Some(a), Some(b), Some(c)] => [*a, *b, *c],
+            _ => {
+                return Err(p.bad(format!(
+                    "parameter voxel={s:?} is not x,y,z (three whole numbers)"
+                )));
+            }
+        };
+        if (0..3).any(|a| v[a] >= d0[a]) {
+            return Err(ServerError::Unprocessable(format!(
+                "{what}: voxel ({}, {}, {}) lies outside the volume {}",
+                v[0], v[1], v[2], st.dims
+            )));
+        }
+        ProbeRequest::Voxel(v)
+    } else {
+        let need = |n: &str| -> ApiResult<f64> {
+            p.f64(n)?.ok_or_else(|| {
+                p.bad(format!(
+                    "parameter {n} is required (give x, y, width, height, or voxel=x,y,z)"
+                ))
+            })
+        };
+        let (x, y) = (need("x")?, need("y")?);
+        let (w, h) = (need("width")?, need("height")?);
+        if !(w >= 1.0 && h >= 1.0 && w <= 16384.0 && h <= 16384.0) {
+            return Err(p.bad(format!("view {w}×{h} must be 1..=16384 pixels per side")));
+        }
+        if !(x >= 0.0 && y >= 0.0 && x <= w && y <= h) {
+            return Err(p.bad(format!("pixel ({x}, {y}) lies outside the {w}×{h} view")));
+        }
+        let opacity = p.f64("opacity")?.unwrap_or(0.5);
+        if !(opacity > 0.0 && opacity <= 1.0) {
+            return Err(p.bad(format!("opacity {opacity} must be in (0, 1]")));
+        }
+        ProbeRequest::Pixel {
+            x,
+            y,
+            width: w as u32,
+            height: h as u32,
+            opacity: opacity as f32,
+        }
+    };
+    let app2 = app.clone();
+    let mut out = app
+        .compute
+        .run(&p.what, move || run_probe(&app2, &what, &st, request))
+        .await??;
+    out["rev"] = json!(rev);
+    Ok(Json(out).into_response())
+}
+
+#[derive(Debug, Clone, Copy)]
+enum ProbeRequest {
+    Pixel {
+        x: f64,
+        y: f64,
+        width: u32,
+        height: u32,
+        opacity: f32,
+    },
+    Voxel([u64; 3]),
+}
+
+fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> ApiResult<Value> {
+    let ds = app
+        .store
+        .dataset(&st.dataset)
+        .map_err(|e| ServerError::from_store(what, e))?;
+    let t = time_step(&ds, st);
+    let s0 = st.spacing.to_array();
+    let d0 = st.dims.to_array();
+    let base = json!({"dataset": st.dataset, "t": t});
+    let (voxel, world, extra) = match req {
+        ProbeRequest::Voxel(v) => {
+            let world: [f64; 3] = std::array::from_fn(|a| (v[a] as f64 + 0.5) * s0[a]);
+            (v, world, json!({"source": "voxel", "level": 0}))
+        }
+        ProbeRequest::Pixel {
+            x,
+            y,
+            width,
+            height,
+            opacity,
+        } => {
+            let lv = levels(app, &ds, st);
+            let context = cached_volume(app, &ds, what, lv.context, t, None)?;
+            let lens = match lv.lens {
+                Some((ll, lr)) => Some(cached_volume(app, &ds, what, ll, t, Some(lr))?),
+                None => None,
+            };
+            let scene = Scene {
+                context: &context,
+                lens: lens.as_deref(),
+                settings: crate::render::settings(st, Quality::default(), lens.is_some()),
+            };
+            let view = View::new(st.camera, width, height);
+            let hit = probe(&scene, &view, x, y, opacity)
+                .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
+            let Some(hit) = hit else {
+                let mut b = base;
+                b["hit"] = json!(false);
+                return Ok(b);
+            };
+            let (level, vol) = match (hit.source, lv.lens) {
+                (ProbeSource::Lens, Some((ll, _))) => (ll, lens.as_deref().unwrap_or(&context)),
+                _ => (lv.context, &*context),
+            };
+            let (level_value, level_voxel) = vol.value_at_world(hit.world);
+            let r0 = vol.placement().origin;
+            let sl = vol.placement().spacing.to_array();
+            let level_index: [u64; 3] =
+                std::array::from_fn(|a| level_voxel[a] + (r0[a] / sl[a]).round() as u64);
+            let v: [u64; 3] = std::array::from_fn(|a| {
+                ((hit.world[a] / s0[a]).floor().max(0.0) as u64).min(d0[a].saturating_sub(1))
+            });
+            let source = match hit.source {
+                ProbeSource::Lens => "lens",
+                ProbeSource::Context => "context",
+            };
+            (
+                v,
+                hit.world,
+                json!({"source": source, "level": level, "level_voxel": level_index,
+                       "level_value": level_value, "distance": hit.t}),
+            )
+        }
+    };
+    let value = voxel_value(&ds, what, 0, t, voxel)?;
+    let mut b = base;
+    b["hit"] = json!(true);
+    b["voxel"] = json!(voxel);
+    b["world"] = json!(world);
+    b["value"] = json!(value);
+    if let (Value::Object(m), Value::Object(e)) = (&mut b, extra) {
+        m.extend(e);
+    }
+    Ok(b)
+}
+
+// ---------------------------------------------------------------- histogram
+
+/// `GET /api/scenes/{id}/histogram?source=dataset|lens&bins=&gbins=&gmin=&gmax=&level=`
+pub async fn histogram(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let hub = hub(&app, &p.what, &id)?;
+    let (rev, st) = hub.snapshot();
+    let source = p.choice("source", &["dataset", "lens"])?;
+    let bins = p.usize_in("bins", 256, 1..=4096)?;
+    let gbins = p.usize_in("gbins", 128, 1..=4096)?;
+    let grad_range = match (p.f64("gmin")?, p.f64("gmax")?) {
+        (None, None) => None,
+        (a, Some(b)) if b > a.unwrap_or(0.0) => Some((a.unwrap_or(0.0), b)),
+        _ => {
+            return Err(
+                p.bad("gmax must be given (with an optional gmin) and be larger than gmin".into())
+            );
+        }
+    };
+    let level: Option<usize> = p.get("level", "a whole number")?;
+    let ds = app
+        .store
+        .dataset(&st.dataset)
+        .map_err(|e| ServerError::from_store(&p.what, e))?;
+    let info = ds.info().clone();
+    let nlev = info.levels.len();
+    if let Some(l) = level
+        && l >= nlev
+    {
+        return Err(ServerError::Unprocessable(format!(
+            "{}: level {l} does not exist (dataset {:?} has {nlev} levels)",
+            p.what, st.dataset
+        )));
+    }
+    let region0 = if source == "lens" {
+        st.lens.ok_or_else(|| {
+            ServerError::Unprocessable(format!("{}: the scene has no lens", p.what))
+        })?
+    } else {
+        st.dims.full_region()
+    };
+    let budget = if source == "lens" {
+        app.limits.lens_voxels
+    } else {
+        app.limits.context_voxels
+    };
+    let level = level.unwrap_or_else(|| {
+        (0..nlev)
+            .find(|&l| region0.at_coarser_level(l as u32).voxels() <= budget)
+            .unwrap_or(nlev.saturating_sub(1))
+    });
+    let region = region0
+        .at_coarser_level(level as u32)
+        .intersect(&info.levels[level].dims.full_region());
+    if region.voxels() > app.limits.max_region_voxels {
+        return Err(ServerError::TooLarge(format!(
+            "{}: region {region} at level {level} has more than max_region_voxels {}",
+            p.what, app.limits.max_region_voxels
+        )));
+    }
+    let t = time_step(&ds, &st);
+    let [lo, hi] = st.tf.domain;
+    let opts = voltile_process::Hist2dOptions {
+        value_bins: bins,
+        grad_bins: gbins,
+        value_range: (hi > lo).then_some((lo, hi)),
+        grad_range,
+        spacing: info.levels[level].spacing,
+    };
+    let what = p.what.clone();
+    let h = app
+        .compute
+        .run(&p.what, move || -> ApiResult<_> {
+            let vol = ds
+                .read_region(level, t, &region)
+                .map_err(|e| ServerError::from_store(&what, e))?;
+            voltile_process::any::histogram_2d(&vol, &opts)
+                .map_err(|e| ServerError::from_process(&what, e))
+        })
+        .await??;
+    let mut v = serde_json::to_value(&h).map_err(|e| ServerError::Internal(e.to_string()))?;
+    if let Value::Object(o) = &mut v {
+        o.insert("kind".into(), json!("2d"));
+        o.insert("rev".into(), json!(rev));
+        o.insert(
+            "selection".into(),
+            json!({"dataset": st.dataset, "source": source, "level": level, "t": t,
+                   "region": region.to_string(), "lens": st.lens.map(|r| r.to_string())}),
+        );
+        o.insert("total".into(), json!(h.total()));
+    }
+    Ok(Json(v).into_response())
+}
