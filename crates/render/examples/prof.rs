@@ -118,8 +118,15 @@ fn main() {
     let t0 = cpu_seconds();
     let w0 = std::time::Instant::now();
     let mut samples = 0;
+    let mut last = None;
     for _ in 0..frames {
-        samples = render(&scene, &view).expect("render").stats.samples;
+        let f = render(&scene, &view).expect("render");
+        samples = f.stats.samples;
+        last = Some(f);
+    }
+    // PROF_SAVE=file: the last frame's RGBA8 pixels, raw, for image comparisons.
+    if let (Ok(path), Some(f)) = (std::env::var("PROF_SAVE"), last) {
+        std::fs::write(path, &f.pixels).expect("write frame");
     }
     let cpu = (cpu_seconds() - t0) / frames as f64;
     let wall = w0.elapsed().as_secs_f64() / frames as f64;

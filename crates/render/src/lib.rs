@@ -90,7 +90,9 @@ pub fn render(scene: &Scene<'_>, view: &View) -> Result<Frame, RenderError> {
     Ok(frame)
 }
 
-/// The same view at a lower resolution (full size and window scaled, at least 1 pixel).
+/// The same view at a lower resolution: the full image scaled (at least 1 pixel) and the window
+/// scaled outwards with one pixel of margin on every side (clamped to the small image), so that
+/// every bilinear tap the upscale of this window needs lies inside it.
 fn scaled_view(view: &View, s: f32) -> View {
     let s = s as f64;
     let fw = ((view.full_width as f64 * s).round() as u32).max(1);
@@ -100,10 +102,15 @@ fn scaled_view(view: &View, s: f32) -> View {
         fh as f64 / view.full_height as f64,
     );
     let w = view.window;
-    let x0 = ((w.x as f64 * sx).floor() as u32).min(fw - 1);
-    let y0 = ((w.y as f64 * sy).floor() as u32).min(fh - 1);
-    let x1 = (((w.x + w.width) as f64 * sx).ceil() as u32).clamp(x0 + 1, fw);
-    let y1 = (((w.y + w.height) as f64 * sy).ceil() as u32).clamp(y0 + 1, fh);
+    let lo =
+        |v: u32, sc: f64, n: u32| (((v as f64 * sc).floor() as i64 - 1).max(0) as u32).min(n - 1);
+    let hi = |v: u32, sc: f64, n: u32, l: u32| {
+        (((v as f64 * sc).ceil() as i64 + 1).min(n as i64) as u32).max(l + 1)
+    };
+    let x0 = lo(w.x, sx, fw);
+    let y0 = lo(w.y, sy, fh);
+    let x1 = hi(w.x + w.width, sx, fw, x0);
+    let y1 = hi(w.y + w.height, sy, fh, y0);
     View {
         full_width: fw,
         full_height: fh,
@@ -112,23 +119,31 @@ fn scaled_view(view: &View, s: f32) -> View {
     }
 }
 
-/// Bilinear upscale of a frame rendered for `inner` to `outer`'s window.
+/// Bilinear upscale of a frame rendered for `inner` (a window of the small image) to `outer`'s
+/// window. Each output pixel is computed from its position in the whole output image and the
+/// small image's pixels, clamped at the small image's edges only (never at the window's), so a
+/// tile of a scaled render equals the same pixels of the whole scaled render.
 fn upscale(small: &Frame, inner: &View, outer: &View) -> Frame {
     use rayon::prelude::*;
     let ow = outer.window;
     let mut out = Frame::new(ow.width, ow.height);
     let sx = inner.full_width as f64 / outer.full_width as f64;
     let sy = inner.full_height as f64 / outer.full_height as f64;
-    let (iw, ih) = (small.width as i64, small.height as i64);
+    // Whole-small-image coordinate → (index into the window, weight of the next pixel /256).
+    let taps = |o: u32, sc: f64, n: u32, w0: u32, wn: u32| {
+        let f = (o as f64 + 0.5) * sc - 0.5;
+        let f0 = f.floor();
+        let t = ((f - f0) * 256.0).round() as u32;
+        let last = n as i64 - 1;
+        let local = |i: i64| (i.clamp(0, last) - w0 as i64).clamp(0, wn as i64 - 1) as usize;
+        (local(f0 as i64), local(f0 as i64 + 1), t)
+    };
+    let (iw, ih) = (small.width, small.height);
     // Per output column: the two source columns (byte offsets) and the weight.
     let cols: Vec<(usize, usize, u32)> = (0..ow.width)
         .map(|x| {
-            let fx = ((ow.x + x) as f64 + 0.5) * sx - 0.5 - inner.window.x as f64;
-            let x0 = fx.floor();
-            let tx = ((fx - x0) * 256.0).round() as u32;
-            let xa = (x0 as i64).clamp(0, iw - 1) as usize * 4;
-            let xb = (x0 as i64 + 1).clamp(0, iw - 1) as usize * 4;
-            (xa, xb, tx)
+            let (a, b, t) = taps(ow.x + x, sx, inner.full_width, inner.window.x, iw);
+            (a * 4, b * 4, t)
         })
         .collect();
     let row_bytes = small.width as usize * 4;
@@ -136,11 +151,8 @@ fn upscale(small: &Frame, inner: &View, outer: &View) -> Frame {
         .par_chunks_mut(ow.width as usize * 4)
         .enumerate()
         .for_each(|(y, row)| {
-            let fy = ((ow.y + y as u32) as f64 + 0.5) * sy - 0.5 - inner.window.y as f64;
-            let y0 = fy.floor();
-            let ty = ((fy - y0) * 256.0).round() as u32;
-            let ya = (y0 as i64).clamp(0, ih - 1) as usize * row_bytes;
-            let yb = (y0 as i64 + 1).clamp(0, ih - 1) as usize * row_bytes;
+            let (ya, yb, ty) = taps(ow.y + y as u32, sy, inner.full_height, inner.window.y, ih);
+            let (ya, yb) = (ya * row_bytes, yb * row_bytes);
             let (ra, rb) = (
                 &small.pixels[ya..ya + row_bytes],
                 &small.pixels[yb..yb + row_bytes],

@@ -199,6 +199,56 @@ fn tiles_stitch_bit_identically_without_a_lens() {
 }
 
 #[test]
+fn tiles_stitch_bit_identically_at_image_scales_below_one() {
+    // A tiled render at image scale s is defined as the same pixels of the whole image rendered
+    // at scale s: the small image is the whole image scaled, each tile ray casts its part of it
+    // (plus a pixel of margin) and upscales from whole-image positions.
+    let src = MemorySource::pyramid_u8(ball_u8(N), 2, Spacing::default());
+    let ctx = load_context(&src, 1).unwrap();
+    let lens = load_lens(&src, 0, &voltile_core::Region::new([8, 8, 8], [30, 34, 28])).unwrap();
+    for (scale, shading) in [
+        (0.5f32, Shading::default()),
+        (0.35, Shading::on()),
+        (0.73, Shading::default()),
+    ] {
+        let mut s = settings(tf_ramp());
+        s.shading = shading;
+        s.quality = Quality {
+            image_scale: scale,
+            samples_per_voxel: 1.0,
+        };
+        s.overlays = Overlays {
+            bounding_box: true,
+            lens_box: true,
+            axes: false,
+        };
+        let scene = Scene {
+            context: &ctx,
+            lens: Some(&lens),
+            settings: s,
+        };
+        let (w, h) = (91u32, 67u32);
+        let view = View::new(camera(N), w, h);
+        let full = render(&scene, &view).unwrap();
+        let mut stitched = Frame::new(w, h);
+        for (x, y, tw, th) in [
+            (0, 0, 45, 30),
+            (45, 0, 46, 30),
+            (0, 30, 13, 37),
+            (13, 30, 1, 37),
+            (14, 30, 77, 1),
+            (14, 31, 77, 36),
+        ] {
+            let tile = render(&scene, &view.tile(PixelRect::new(x, y, tw, th))).unwrap();
+            assert_eq!((tile.width, tile.height), (tw, th));
+            stitched.blit(&tile, x, y);
+        }
+        assert_eq!(stitched.pixels, full.pixels, "scale {scale}");
+        assert!(full.pixels.chunks(4).any(|p| p[0] > 50), "scale {scale}");
+    }
+}
+
+#[test]
 fn zero_separation_stereo_equals_mono() {
     let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
     let mut s = settings(tf_ramp());
