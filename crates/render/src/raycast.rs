@@ -722,12 +722,20 @@ impl<T: SampleValue> Marcher for Iso<'_, '_, T> {
         }
         if let Some((pt, pv)) = self.prev
             && (pv < self.iso) != (v < self.iso)
-            && t - pt <= 1.5 * self.p.dt
         {
-            // Bisection on [pt, t].
+            // Bisection on [pt, t]. The two samples may lie far apart when the walk skipped
+            // cells between them; those cells hold no crossing (their value range misses the
+            // isovalue), so the crossing is still between the two samples: refine it to the
+            // same precision as for neighbouring samples (a missed crossing was a hole).
             let (mut a, mut b) = (pt, t);
             let below_a = pv < self.iso;
-            for _ in 0..8 {
+            let mut iters = 8;
+            let mut gap = t - pt;
+            while gap > 1.5 * self.p.dt && iters < 24 {
+                gap *= 0.5;
+                iters += 1;
+            }
+            for _ in 0..iters {
                 let m = 0.5 * (a + b);
                 let vm = self.g.sample(self.ray.at(m));
                 self.samples += 1;
@@ -805,7 +813,13 @@ const EMPTY_SEGMENT: Segment = Segment {
 
 /// Ray–box slab test: `(t_enter, t_exit)` or `None`.
 fn ray_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
+    ray_box_axis(o, d, lo, hi).map(|(t0, t1, _)| (t0, t1))
+}
+
+/// [`ray_box`] plus the axis of the entry face (3 when the ray starts inside every slab).
+fn ray_box_axis(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64, usize)> {
     let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    let mut axis = 3;
     for a in 0..3 {
         if d[a] == 0.0 {
             if o[a] < lo[a] || o[a] > hi[a] {
@@ -817,11 +831,14 @@ fn ray_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
             if ta > tb {
                 std::mem::swap(&mut ta, &mut tb);
             }
-            t0 = t0.max(ta);
+            if ta > t0 {
+                t0 = ta;
+                axis = a;
+            }
             t1 = t1.min(tb);
         }
     }
-    (t0 < t1).then_some((t0, t1))
+    (t0 < t1).then_some((t0, t1, axis))
 }
 
 /// Everything prepared for one frame.
@@ -1037,6 +1054,42 @@ impl<'a> FramePrep<'a> {
             }
         }
         (t0 < t1).then_some((t0, t1, t0 > entry))
+    }
+
+    /// The normal of the face through which a ray enters the clipped part of a box at `t0`
+    /// (as [`Self::interval`] computes it): the clip plane, crop-box face or box face that sets
+    /// `t0`, or the view direction when the ray starts inside (camera inside, near plane).
+    fn entry_normal(&self, o: Vec3, d: Vec3, lo: Vec3, hi: Vec3, tmin: f64) -> Vec3 {
+        let s = &self.scene.settings;
+        let axis_normal = |a: usize| {
+            let mut n = [0.0; 3];
+            if a < 3 {
+                n[a] = 1.0;
+                n
+            } else {
+                self.basis.forward
+            }
+        };
+        let (mut t0, mut n) = match ray_box_axis(o, d, lo, hi) {
+            Some((b0, _, a)) if b0 > tmin => (b0, axis_normal(a)),
+            _ => (tmin, self.basis.forward),
+        };
+        if let Some((clo, chi)) = s.crop
+            && let Some((c0, _, a)) = ray_box_axis(o, d, clo, chi)
+            && c0 > t0
+        {
+            (t0, n) = (c0, axis_normal(a));
+        }
+        for c in &s.clip_planes {
+            let b = dot(d, c.normal);
+            if b > 0.0 {
+                let tc = -dot(voltile_core::camera::sub(o, c.point), c.normal) / b;
+                if tc > t0 {
+                    (t0, n) = (tc, c.normal);
+                }
+            }
+        }
+        n
     }
 
     fn shade_ray(&self, d: Vec3) -> ShadeRay {
@@ -1258,12 +1311,41 @@ impl<'a> FramePrep<'a> {
             }
             RenderMode::Isosurface { value } => {
                 let iso = value as f32;
+                // A ray that starts inside the surface (value ≥ isovalue where it enters the
+                // volume: camera inside, or a clip plane / crop box / the volume's box cutting
+                // the surface) shows the cut face as a cap, shaded with the face's normal.
+                let v0 = {
+                    let p = &self.preps[segs[0].vol];
+                    let ray = VoxRay::new(p.vol, o, d);
+                    with_grid!(p, g => g.sample(ray.at(first as f32)))
+                };
+                if v0 >= iso {
+                    let p = &self.preps[segs[0].vol];
+                    let (lo, hi) = p.vol.bounds();
+                    let nrm = self.entry_normal(o, d, lo, hi, tmin);
+                    let c = p.lut.straight[p.lut.index(iso)];
+                    let mut rgb = [c[0], c[1], c[2]];
+                    if s.shading.enabled
+                        && let Some((diff, spec)) = shade.light(nrm.map(|x| x as f32), &p.spec)
+                    {
+                        rgb = rgb.map(|x| x * diff + spec);
+                    }
+                    return RayResult {
+                        rgba: [rgb[0], rgb[1], rgb[2], 1.0],
+                        samples: 1,
+                        hit: Some((segs[0].vol, first)),
+                    };
+                }
+                // The last sample of one segment pairs with the first of the next, so a
+                // crossing at a context / lens boundary is not lost.
+                let mut carry: Option<(f32, f32)> = None;
                 for seg in segs.iter() {
                     let p = &self.preps[seg.vol];
                     let ray = VoxRay::new(p.vol, o, d);
                     let (hit, n, grad) = with_grid!(p, g => {
-                        let mut m = Iso { g: &g, p, ray, iso, prev: None, hit: None, samples: 0 };
+                        let mut m = Iso { g: &g, p, ray, iso, prev: carry, hit: None, samples: 0 };
                         traverse(p, g.cmax, &ray, seg.t0 as f32, seg.t1 as f32, &mut m);
+                        carry = m.prev;
                         let grad = m.hit.map(|t| g.gradient(g_clamp(&g, ray.at(t))));
                         (m.hit, m.samples + 4, grad)
                     });

@@ -389,6 +389,83 @@ fn probe_hits_the_sphere_at_the_analytic_radius() {
 }
 
 #[test]
+fn isosurface_cut_by_a_clip_plane_or_the_camera_shows_a_cap() {
+    let n = 64u64;
+    let c = n as f64 / 2.0;
+    let r0 = 20.0;
+    // v = 100 + 5·(r0 − r): the 100-isosurface is the sphere of radius r0, values inside > 100.
+    let v = Volume::<f32>::from_fn(Dims::new(n, n, n), |x, y, z| {
+        let (dx, dy, dz) = (x as f64 + 0.5 - c, y as f64 + 0.5 - c, z as f64 + 0.5 - c);
+        (100.0 + 5.0 * (r0 - (dx * dx + dy * dy + dz * dz).sqrt())) as f32
+    });
+    let vol = RenderVolume::from_volume(v).unwrap();
+    let mut s = settings(TransferFunction::preset(Preset::Grayscale, [0.0, 300.0]));
+    s.mode = RenderMode::Isosurface { value: 100.0 };
+    s.shading = Shading::on();
+    // Looking down −z (orthographic, headlight); the plane z = c keeps z ≤ c and cuts the sphere.
+    s.clip_planes.push(ClipPlane {
+        point: [c, c, c],
+        normal: [0.0, 0.0, -1.0],
+    });
+    let cam = Camera::look_at([c, c, 200.0], [c, c, c], [0.0, 1.0, 0.0]).orthographic(n as f64);
+    let view = View::new(cam, 64, 64);
+    let scene = Scene {
+        context: &vol,
+        lens: None,
+        settings: s.clone(),
+    };
+    let f = render(&scene, &view).unwrap();
+    // The cap: the disc of radius r0 on the plane, grey 1/3 lit head-on: 1/3·(ka + kd) + ks.
+    let expect = ((1.0f64 / 3.0 * (0.3 + 0.7) + 0.3) * 255.0).round() as i32;
+    let mut inside = 0;
+    for y in 0..64u32 {
+        for x in 0..64u32 {
+            let (dx, dy) = (x as f64 + 0.5 - c, y as f64 + 0.5 - c);
+            if (dx * dx + dy * dy).sqrt() < 0.85 * r0 {
+                let p = f.pixel(x, y);
+                assert!(
+                    (p[0] as i32 - expect).abs() <= 2,
+                    "({x},{y}) {p:?} vs {expect}"
+                );
+                assert_eq!(p[3], 255);
+                inside += 1;
+            }
+        }
+    }
+    assert!(inside > 800);
+    // The probe reports the point on the cut face, with the data value there.
+    let hit = probe(&scene, &view, 32.0, 32.0, 0.5)
+        .unwrap()
+        .expect("cap hit");
+    assert!((hit.world[2] - c).abs() < 1e-6, "hit {:?}", hit.world);
+    assert!(hit.value > 190.0, "value {}", hit.value);
+    // Rays that miss the disc but cross the plane inside the box still see nothing.
+    assert_eq!(f.pixel(1, 1), [0, 0, 0, 255]);
+
+    // Camera inside the surface: every pixel shows the cap at the near plane.
+    let mut s2 = s.clone();
+    s2.clip_planes.clear();
+    let scene = Scene {
+        context: &vol,
+        lens: None,
+        settings: s2,
+    };
+    let inner = Camera::look_at([c, c, c + 2.0], [c, c, c], [0.0, 1.0, 0.0]);
+    let view = View::new(inner, 32, 24);
+    let f = render(&scene, &view).unwrap();
+    assert!(
+        f.pixels.chunks(4).all(|p| p[3] == 255 && p[0] > 40),
+        "camera inside: a hole in the cap"
+    );
+    let hit = probe(&scene, &view, 16.0, 12.0, 0.5)
+        .unwrap()
+        .expect("cap hit");
+    let r = ((hit.world[0] - c).powi(2) + (hit.world[1] - c).powi(2) + (hit.world[2] - c).powi(2))
+        .sqrt();
+    assert!(r < 3.0, "cap at the camera, found r = {r}");
+}
+
+#[test]
 fn clip_plane_removes_half() {
     let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
     let c = N as f64 / 2.0;
