@@ -54,6 +54,10 @@ pub struct ServeArgs {
     /// Idle time after the last change before the refined frame, in ms.
     #[arg(long, default_value_t = Limits::default().refine_after_ms)]
     pub refine_after_ms: u64,
+    /// Latency budget of a roam step (key press → settled frame), in ms: after a key press the
+    /// first frame gets the best quality predicted to fit it.
+    #[arg(long, default_value_t = Limits::default().roam_budget_ms)]
+    pub roam_budget_ms: u64,
     /// Voxels of a view's context volume when its level is automatic.
     #[arg(long, default_value_t = Limits::default().context_voxels)]
     pub context_voxels: u64,
@@ -80,6 +84,7 @@ impl ServeArgs {
             max_upload_bytes: self.max_upload_bytes,
             queue_timeout_ms: self.queue_timeout_ms,
             refine_after_ms: self.refine_after_ms,
+            roam_budget_ms: self.roam_budget_ms,
             context_voxels: self.context_voxels,
             lens_voxels: self.lens_voxels,
             ..Limits::default()

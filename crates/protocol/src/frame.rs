@@ -68,8 +68,14 @@ pub struct FrameHeader {
     pub width: u32,
     pub height: u32,
     pub format: FrameFormat,
-    /// The last refinement for this revision (lossless); no better frame follows.
+    /// The last refinement for this revision (lossless, full quality); no better frame follows.
     pub refined: bool,
+    /// Rendered right after a discrete event (a key press, a lens placed) with no further event
+    /// queued, at the best quality the adaptive controller predicted to fit the server's roam
+    /// budget (`Limits::roam_budget_ms`). Not the final refinement: a `refined` frame follows
+    /// unless another event arrives first. False on interactive frames during a drag.
+    #[serde(default)]
+    pub settled: bool,
     /// Quality it was rendered at.
     pub image_scale: f32,
     pub samples_per_voxel: f32,
@@ -219,6 +225,7 @@ mod tests {
             height: 2,
             format: FrameFormat::Png,
             refined: true,
+            settled: false,
             image_scale: 1.0,
             samples_per_voxel: 2.0,
             context_level: 1,

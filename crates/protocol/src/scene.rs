@@ -192,6 +192,25 @@ fn one() -> f64 {
 
 impl SceneEvent {
     /// The event's wire name (`rotate`, `set-lens`, ...).
+    /// Whether clients send this event in streams while something is being dragged (camera
+    /// moves, transfer-function edits, clip planes and slice positions, the time slider). The
+    /// server waits for such a stream to pause before refining; after any other event (a key
+    /// press moving the lens, a lens placed, a mode switch) it refines at once.
+    pub fn is_continuous(&self) -> bool {
+        matches!(
+            self,
+            SceneEvent::SetCamera { .. }
+                | SceneEvent::Rotate { .. }
+                | SceneEvent::Orbit { .. }
+                | SceneEvent::Pan { .. }
+                | SceneEvent::Zoom { .. }
+                | SceneEvent::SetTf { .. }
+                | SceneEvent::SetClipPlanes { .. }
+                | SceneEvent::SetSlices { .. }
+                | SceneEvent::SetTime { .. }
+        )
+    }
+
     pub fn name(&self) -> &'static str {
         match self {
             SceneEvent::SetDataset { .. } => "set-dataset",

@@ -1,11 +1,18 @@
 //! Server benchmarks over loopback, printed as a table (run with
-//! `cargo bench -p voltile-server --bench serve`; `VOLTILE_BENCH_SIZE` sets the dataset edge,
-//! default 512):
+//! `cargo bench -p voltile-server --bench serve`). The datasets are generated once into a store
+//! under Cargo's target tmp dir (`target/.../tmp/serve-bench-store`, or `$VOLTILE_BENCH_STORE`)
+//! and reused by later runs. `VOLTILE_BENCH_SIZE` sets the edge of the dataset of sections
+//! region/drag/viewers (default 512), `VOLTILE_BENCH_ROAM_SIZE` the roam dataset's (default 1024),
+//! `VOLTILE_BENCH_STEP` the lens step per key press (default 64, what the viewer's arrow keys send
+//! for a 256³ lens), `VOLTILE_BENCH_ONLY=roam,region,drag,viewers` a subset of sections.
 //! - region endpoint throughput for a 256³ u8 region vs a raw TCP socket sending the same bytes
 //!   in the same run;
 //! - interactive frame rate and frame times at 1024×768 while events stream in;
-//! - roam latency: `move-lens` sent → refined frame of that revision received, with the stage
-//!   timings the frames carry;
+//! - roam latency on the 1024³ dataset, a 256³ lens at level 0, view 1024×768: `move-lens` sent →
+//!   (a) the first frame of that revision (it shows the new lens data at level 0), (b) the
+//!   `settled` frame (best quality within the server's roam budget, if the server sends one) and
+//!   (c) the final full-quality `refined` frame; once with every press in the same direction
+//!   (the server's prefetch predicts it) and once changing direction on every press;
 //! - 20 viewers at 640×480 on one scene while one drives it: API latency p50 / p99 and the
 //!   process's resident memory.
 #![allow(clippy::unwrap_used)]
@@ -84,27 +91,148 @@ async fn frame_of(ws: &mut Ws) -> voltile_protocol::FrameHeader {
     }
 }
 
-#[tokio::main(flavor = "multi_thread")]
-async fn main() {
-    let n: u64 = std::env::var("VOLTILE_BENCH_SIZE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(512);
-    let root = tempfile::tempdir().unwrap();
-    let t0 = Instant::now();
-    {
-        let store = Store::open(root.path()).unwrap();
+/// The bench store (kept between runs) with `blobs{n}` for each edge in `sizes`.
+fn bench_store(sizes: &[u64]) -> std::path::PathBuf {
+    let root = std::env::var_os("VOLTILE_BENCH_STORE")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("serve-bench-store")
+        });
+    std::fs::create_dir_all(&root).unwrap();
+    // Scenes of earlier runs are not part of the measurement.
+    let _ = std::fs::remove_dir_all(root.join("scenes"));
+    let store = Store::open(&root).unwrap();
+    for &n in sizes {
+        let name = format!("blobs{n}");
+        if store.info(&name).is_ok() {
+            println!("dataset: {name} ({n}³ u8) reused from {}", root.display());
+            continue;
+        }
+        let t0 = Instant::now();
         let spec = SynthSpec::new(SynthKind::Blobs, Dims::new(n, n, n), VoxelType::U8);
         let mut r = generator(&spec).unwrap();
         store
-            .import("blobs", r.as_mut(), &ImportOptions::default(), &NoProgress)
+            .import(&name, r.as_mut(), &ImportOptions::default(), &NoProgress)
             .unwrap();
+        println!(
+            "dataset: {name} ({n}³ u8) imported into {} in {:.1} s",
+            root.display(),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    root
+}
+
+fn env_u64(name: &str, default: u64) -> u64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+/// One key press: times from sending it to the first frame of the revision, to the `settled`
+/// frame (if any) and to the final refined frame; the first frame's stage timings.
+struct Press {
+    first_ms: f64,
+    settled_ms: Option<f64>,
+    final_ms: f64,
+    first: voltile_protocol::FrameHeader,
+    settled: Option<voltile_protocol::FrameHeader>,
+    last: voltile_protocol::FrameHeader,
+}
+
+async fn press(ws: &mut Ws, rev: &mut u64, delta: [i64; 3]) -> Press {
+    let t = Instant::now();
+    ws_send(ws, json!({"type": "move-lens", "delta": delta})).await;
+    *rev += 1;
+    let mut first = None;
+    let mut settled = None;
+    loop {
+        let h = frame_of(ws).await;
+        if h.rev != *rev {
+            continue;
+        }
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        if first.is_none() {
+            first = Some((ms, h.clone()));
+        }
+        if h.settled && settled.is_none() {
+            settled = Some((ms, h.clone()));
+        }
+        if h.refined {
+            let (first_ms, first) = first.unwrap();
+            return Press {
+                first_ms,
+                settled_ms: settled.as_ref().map(|s| s.0),
+                final_ms: ms,
+                first,
+                settled: settled.map(|s| s.1),
+                last: h,
+            };
+        }
+    }
+}
+
+fn report_presses(label: &str, p: &[Press]) {
+    let med = |f: &dyn Fn(&Press) -> f64| {
+        let mut v: Vec<f64> = p.iter().map(f).collect();
+        median(&mut v)
+    };
+    let s = |g: fn(&voltile_protocol::StageTimings) -> f64| med(&|x: &Press| g(&x.first.timings));
+    println!("  {label} ({} presses):", p.len());
+    println!(
+        "    key → first frame of the new revision (lens level {:?}, image_scale {:.2}, {:.1} samples/voxel, {}): median {:.0} ms; its stages: read {:.1}, transfer {:.1}, histogram {:.1}, render {:.1}, encode {:.1} ms",
+        p[0].first.lens_level,
+        med(&|x: &Press| x.first.image_scale as f64),
+        med(&|x: &Press| x.first.samples_per_voxel as f64),
+        if p[0].first.settled {
+            "settled: the best quality within the roam budget"
+        } else {
+            "interactive"
+        },
+        med(&|x: &Press| x.first_ms),
+        s(|t| t.read_ms),
+        s(|t| t.transfer_ms),
+        s(|t| t.histogram_ms),
+        s(|t| t.render_ms),
+        s(|t| t.encode_ms),
+    );
+    if p.iter().all(|x| x.settled_ms.is_some()) {
+        let sq = |x: &Press| x.settled.as_ref().map_or(0.0, |h| h.image_scale as f64);
+        println!(
+            "    key → settled frame (called \"refined\" for the ≤ 150 ms goal: best quality the adaptive controller predicted within the roam budget, image_scale median {:.2}): median {:.0} ms",
+            med(&sq),
+            med(&|x: &Press| x.settled_ms.unwrap_or(0.0)),
+        );
+    } else {
+        println!("    (no settled frames: this server sends only interactive and final frames)");
     }
     println!(
-        "dataset: blobs {n}³ u8, imported in {:.1} s",
-        t0.elapsed().as_secs_f64()
+        "    key → final full-quality frame (PNG, image_scale {:.2}; render {:.1} ms, encode {:.1} ms): median {:.0} ms",
+        p[0].last.image_scale,
+        med(&|x: &Press| x.last.timings.render_ms),
+        med(&|x: &Press| x.last.timings.encode_ms),
+        med(&|x: &Press| x.final_ms),
     );
-    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), root.path());
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() {
+    let n = env_u64("VOLTILE_BENCH_SIZE", 512);
+    let roam_n = env_u64("VOLTILE_BENCH_ROAM_SIZE", 1024);
+    let step = env_u64("VOLTILE_BENCH_STEP", 64) as i64;
+    let only = std::env::var("VOLTILE_BENCH_ONLY").unwrap_or_default();
+    let want = |s: &str| only.is_empty() || only.split(',').any(|x| x.trim() == s);
+    let mut sizes = Vec::new();
+    if want("region") || want("drag") || want("viewers") {
+        sizes.push(n);
+    }
+    if want("roam") && !sizes.contains(&roam_n) {
+        sizes.push(roam_n);
+    }
+    let root = bench_store(&sizes);
+    let name = format!("blobs{n}");
+    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), &root);
     cfg.demo = voltile_server::Demo::Off;
     cfg.web_root = None;
     let server = voltile_server::Server::bind(cfg).await.unwrap();
@@ -112,228 +240,224 @@ async fn main() {
     tokio::spawn(server.run());
 
     // 1. Region throughput.
-    let e = 256.min(n);
-    let o = (n - e) / 2;
-    let path = format!(
-        "/api/datasets/blobs/region?region={o},{o},{o}:{},{},{}",
-        o + e,
-        o + e,
-        o + e
-    );
-    let _warm = get(addr, &path).await;
-    let mut rates = Vec::new();
-    for _ in 0..7 {
-        let t = Instant::now();
-        let r = get(addr, &path).await;
-        assert_eq!(r.status, 200);
-        rates.push(r.body.len() as f64 / 1e6 / t.elapsed().as_secs_f64());
-    }
-    let region_rate = median(&mut rates);
-    let raw_rate = raw_tcp_mb_s((e * e * e) as usize, 7).await;
-    let direct_rate = {
-        let store = Store::open(root.path()).unwrap();
-        let ds = store.dataset("blobs").unwrap();
-        let reg = voltile_core::Region::new([o; 3], [o + e; 3]);
-        let mut buf = vec![0u8; (e * e * e) as usize];
-        let mut v = Vec::new();
+    if want("region") {
+        let e = 256.min(n);
+        let o = (n - e) / 2;
+        let path = format!(
+            "/api/datasets/{name}/region?region={o},{o},{o}:{},{},{}",
+            o + e,
+            o + e,
+            o + e
+        );
+        let _warm = get(addr, &path).await;
+        let mut rates = Vec::new();
         for _ in 0..7 {
             let t = Instant::now();
-            ds.read_region_bytes(0, 0, &reg, &mut buf).unwrap();
-            v.push(buf.len() as f64 / 1e6 / t.elapsed().as_secs_f64());
+            let r = get(addr, &path).await;
+            assert_eq!(r.status, 200);
+            rates.push(r.body.len() as f64 / 1e6 / t.elapsed().as_secs_f64());
         }
-        median(&mut v)
-    };
-    println!("  (store read_region_bytes alone, warm: {direct_rate:.0} MB/s)");
-    println!(
-        "region {e}³ u8 over loopback (warm cache): {region_rate:.0} MB/s; raw TCP same bytes: {raw_rate:.0} MB/s; ratio {:.2}",
-        region_rate / raw_rate
-    );
+        let region_rate = median(&mut rates);
+        let raw_rate = raw_tcp_mb_s((e * e * e) as usize, 7).await;
+        let direct_rate = {
+            let store = Store::open(&root).unwrap();
+            let ds = store.dataset(&name).unwrap();
+            let reg = voltile_core::Region::new([o; 3], [o + e; 3]);
+            let mut buf = vec![0u8; (e * e * e) as usize];
+            let mut v = Vec::new();
+            for _ in 0..7 {
+                let t = Instant::now();
+                ds.read_region_bytes(0, 0, &reg, &mut buf).unwrap();
+                v.push(buf.len() as f64 / 1e6 / t.elapsed().as_secs_f64());
+            }
+            median(&mut v)
+        };
+        println!("  (store read_region_bytes alone, warm: {direct_rate:.0} MB/s)");
+        println!(
+            "region {e}³ u8 of {n}³ over loopback (warm cache): {region_rate:.0} MB/s; raw TCP same bytes: {raw_rate:.0} MB/s; ratio {:.2}",
+            region_rate / raw_rate
+        );
+    }
 
     // 2. Interactive frame rate at 1024×768 while dragging.
-    let id = new_scene(addr, "blobs").await;
-    let mut a = ws_connect(addr, &id).await;
-    ws_until(&mut a, "welcome").await;
-    ws_send(
-        &mut a,
-        json!({"type": "view", "width": 1024, "height": 768}),
-    )
-    .await;
-    // Wait for the first refined frame (volumes loaded).
-    loop {
-        if frame_of(&mut a).await.refined {
-            break;
-        }
-    }
-    let (ev_tx, mut ev_rx) = tokio::sync::mpsc::channel::<()>(1);
-    let drag_secs = 4.0;
-    let mut b = ws_connect(addr, &id).await;
-    ws_until(&mut b, "welcome").await;
-    let driver = tokio::spawn(async move {
-        let t = Instant::now();
-        while t.elapsed().as_secs_f64() < drag_secs {
-            ws_send(
-                &mut b,
-                json!({"type": "orbit", "dx_degrees": 1.0, "dy_degrees": 0.0}),
-            )
-            .await;
-            tokio::time::sleep(Duration::from_millis(16)).await;
-        }
-        drop(ev_tx);
-        b
-    });
-    let t = Instant::now();
-    let mut frames = 0u32;
-    let mut render_ms = Vec::new();
-    let mut total_ms = Vec::new();
-    let mut scales = Vec::new();
-    loop {
-        tokio::select! {
-            m = ws_next(&mut a) => if let Incoming::Binary(bytes) = m {
-                let h = decode_frame(&bytes).unwrap().0;
-                if !h.refined {
-                    frames += 1;
-                    render_ms.push(h.timings.render_ms);
-                    total_ms.push(h.timings.total_ms());
-                    scales.push(h.image_scale as f64);
-                }
-            },
-            _ = ev_rx.recv() => break,
-        }
-    }
-    let secs = t.elapsed().as_secs_f64();
-    let _b = driver.await.unwrap();
-    println!(
-        "dragging at 1024×768: {:.1} interactive frames/s over {secs:.1} s; render median {:.1} ms, frame total median {:.1} ms, image_scale median {:.2}",
-        frames as f64 / secs,
-        median(&mut render_ms),
-        median(&mut total_ms),
-        median(&mut scales)
-    );
-
-    // 3. Roam latency: move-lens → refined frame of that revision.
-    let mut lat = Vec::new();
-    let mut stages: Vec<voltile_protocol::StageTimings> = Vec::new();
-    let mut rev = {
-        let g = get(addr, &format!("/api/scenes/{id}")).await.json();
-        g["rev"].as_u64().unwrap()
-    };
-    // Let the drag's frames drain.
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    while let Ok(Some(_)) = tokio::time::timeout(
-        Duration::from_millis(300),
-        futures_util::StreamExt::next(&mut a),
-    )
-    .await
-    {}
-    // A 256³ lens (level 0), moved by 16 voxels per key press to fresh positions.
-    let l0 = (n / 4).min(n.saturating_sub(256.min(n)));
-    let l1 = l0 + 256.min(n);
-    ws_send(
-        &mut a,
-        json!({"type": "set-lens", "region": {"min": [0, l0, l0], "max": [l1 - l0, l1, l1]}}),
-    )
-    .await;
-    rev += 1;
-    loop {
-        let h = frame_of(&mut a).await;
-        if h.rev == rev && h.refined {
-            break;
-        }
-    }
-    for _ in 0..6 {
-        let d = 16;
-        let t = Instant::now();
-        ws_send(&mut a, json!({"type": "move-lens", "delta": [d, 0, 0]})).await;
-        rev += 1;
-        let mut inter = None;
+    if want("drag") {
+        let id = new_scene(addr, &name).await;
+        let mut a = ws_connect(addr, &id).await;
+        ws_until(&mut a, "welcome").await;
+        ws_send(
+            &mut a,
+            json!({"type": "view", "width": 1024, "height": 768}),
+        )
+        .await;
+        // Wait for the first refined frame (volumes loaded).
         loop {
-            let h = frame_of(&mut a).await;
-            if h.rev == rev && !h.refined {
-                inter = Some(h.timings);
-            }
-            if h.rev == rev && h.refined {
-                lat.push(t.elapsed().as_secs_f64() * 1e3);
-                if let Some(x) = inter {
-                    stages.push(x);
-                }
+            if frame_of(&mut a).await.refined {
                 break;
             }
         }
+        let (ev_tx, mut ev_rx) = tokio::sync::mpsc::channel::<()>(1);
+        let drag_secs = 4.0;
+        let mut b = ws_connect(addr, &id).await;
+        ws_until(&mut b, "welcome").await;
+        let driver = tokio::spawn(async move {
+            let t = Instant::now();
+            while t.elapsed().as_secs_f64() < drag_secs {
+                ws_send(
+                    &mut b,
+                    json!({"type": "orbit", "dx_degrees": 1.0, "dy_degrees": 0.0}),
+                )
+                .await;
+                tokio::time::sleep(Duration::from_millis(16)).await;
+            }
+            drop(ev_tx);
+            b
+        });
+        let t = Instant::now();
+        let mut frames = 0u32;
+        let mut render_ms = Vec::new();
+        let mut total_ms = Vec::new();
+        let mut scales = Vec::new();
+        loop {
+            tokio::select! {
+                m = ws_next(&mut a) => if let Incoming::Binary(bytes) = m {
+                    let h = decode_frame(&bytes).unwrap().0;
+                    if !h.refined {
+                        frames += 1;
+                        render_ms.push(h.timings.render_ms);
+                        total_ms.push(h.timings.total_ms());
+                        scales.push(h.image_scale as f64);
+                    }
+                },
+                _ = ev_rx.recv() => break,
+            }
+        }
+        let secs = t.elapsed().as_secs_f64();
+        let _b = driver.await.unwrap();
+        println!(
+            "dragging at 1024×768 on {n}³: {:.1} interactive frames/s over {secs:.1} s; render median {:.1} ms, frame total median {:.1} ms, image_scale median {:.2}",
+            frames as f64 / secs,
+            median(&mut render_ms),
+            median(&mut total_ms),
+            median(&mut scales)
+        );
     }
-    let f = |g: fn(&voltile_protocol::StageTimings) -> f64| {
-        let mut v: Vec<f64> = stages.iter().map(g).collect();
-        median(&mut v)
-    };
-    println!(
-        "roam (lens 256³ at level 0 moved 16 voxels, 1024×768): key → refined frame median {:.0} ms (includes the {} ms idle wait before refining); interactive frame stages median: read {:.1}, transfer {:.1}, histogram {:.1}, render {:.1}, encode {:.1} ms",
-        median(&mut lat),
-        voltile_server::Limits::default().refine_after_ms,
-        f(|s| s.read_ms),
-        f(|s| s.transfer_ms),
-        f(|s| s.histogram_ms),
-        f(|s| s.render_ms),
-        f(|s| s.encode_ms),
-    );
-    drop(a);
+
+    // 3. Roam latency on the large dataset.
+    if want("roam") {
+        let rname = format!("blobs{roam_n}");
+        let id = new_scene(addr, &rname).await;
+        let mut a = ws_connect(addr, &id).await;
+        ws_until(&mut a, "welcome").await;
+        ws_send(
+            &mut a,
+            json!({"type": "view", "width": 1024, "height": 768}),
+        )
+        .await;
+        let mut rev = 0u64;
+        loop {
+            if frame_of(&mut a).await.refined {
+                break;
+            }
+        }
+        // A 256³ lens (level 0) at a chunk corner, 1/4 into the volume.
+        let e = 256.min(roam_n);
+        let l0 = (roam_n / 4).min(roam_n - e);
+        ws_send(
+            &mut a,
+            json!({"type": "set-lens", "region": {"min": [l0, l0, l0], "max": [l0 + e, l0 + e, l0 + e]}}),
+        )
+        .await;
+        rev += 1;
+        loop {
+            let h = frame_of(&mut a).await;
+            if h.rev == rev && h.refined {
+                break;
+            }
+        }
+        println!(
+            "roam on {rname} ({roam_n}³ u8), lens {e}³ at level 0 moved {step} voxels per key press, view 1024×768, times measured by the client over loopback (browser decode not included):"
+        );
+        let mut same = Vec::new();
+        for _ in 0..6 {
+            same.push(press(&mut a, &mut rev, [step, 0, 0]).await);
+        }
+        report_presses("every press in the same direction (+x)", &same);
+        let turns = [
+            [0, step, 0],
+            [0, 0, step],
+            [-step, 0, 0],
+            [0, -step, 0],
+            [0, 0, -step],
+            [step, 0, 0],
+        ];
+        let mut turning = Vec::new();
+        for d in turns {
+            turning.push(press(&mut a, &mut rev, d).await);
+        }
+        report_presses("a new direction on every press", &turning);
+    }
 
     // 4. 20 viewers at 640×480, one driver, API latency and memory.
-    let rss0 = rss_mib();
-    let id = new_scene(addr, "blobs").await;
-    let mut viewers = Vec::new();
-    for _ in 0..20 {
-        let mut v = ws_connect(addr, &id).await;
-        ws_until(&mut v, "welcome").await;
-        ws_send(&mut v, json!({"type": "view", "width": 640, "height": 480})).await;
-        viewers.push(tokio::spawn(async move {
-            let mut n = 0u32;
-            let t = Instant::now();
-            while t.elapsed().as_secs_f64() < 6.0 {
-                if let Ok(Some(Ok(m))) = tokio::time::timeout(
-                    Duration::from_millis(500),
-                    futures_util::StreamExt::next(&mut v),
-                )
-                .await
-                    && m.is_binary()
-                {
-                    n += 1;
+    if want("viewers") {
+        let rss0 = rss_mib();
+        let id = new_scene(addr, &name).await;
+        let mut viewers = Vec::new();
+        for _ in 0..20 {
+            let mut v = ws_connect(addr, &id).await;
+            ws_until(&mut v, "welcome").await;
+            ws_send(&mut v, json!({"type": "view", "width": 640, "height": 480})).await;
+            viewers.push(tokio::spawn(async move {
+                let mut n = 0u32;
+                let t = Instant::now();
+                while t.elapsed().as_secs_f64() < 6.0 {
+                    if let Ok(Some(Ok(m))) = tokio::time::timeout(
+                        Duration::from_millis(500),
+                        futures_util::StreamExt::next(&mut v),
+                    )
+                    .await
+                        && m.is_binary()
+                    {
+                        n += 1;
+                    }
                 }
-            }
-            n
-        }));
-    }
-    let mut d = ws_connect(addr, &id).await;
-    ws_until(&mut d, "welcome").await;
-    let driver = tokio::spawn(async move {
-        let t = Instant::now();
-        while t.elapsed().as_secs_f64() < 5.0 {
-            ws_send(
-                &mut d,
-                json!({"type": "orbit", "dx_degrees": 2.0, "dy_degrees": 0.0}),
-            )
-            .await;
-            tokio::time::sleep(Duration::from_millis(50)).await;
+                n
+            }));
         }
-    });
-    let mut api = Vec::new();
-    let t = Instant::now();
-    let mut peak = rss0;
-    while t.elapsed().as_secs_f64() < 5.0 {
-        let t1 = Instant::now();
-        let r = get(addr, "/api/datasets/blobs").await;
-        assert_eq!(r.status, 200);
-        api.push(t1.elapsed().as_secs_f64() * 1e3);
-        peak = peak.max(rss_mib());
-        tokio::time::sleep(Duration::from_millis(20)).await;
+        let mut d = ws_connect(addr, &id).await;
+        ws_until(&mut d, "welcome").await;
+        let driver = tokio::spawn(async move {
+            let t = Instant::now();
+            while t.elapsed().as_secs_f64() < 5.0 {
+                ws_send(
+                    &mut d,
+                    json!({"type": "orbit", "dx_degrees": 2.0, "dy_degrees": 0.0}),
+                )
+                .await;
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        });
+        let mut api = Vec::new();
+        let t = Instant::now();
+        let mut peak = rss0;
+        let info_path = format!("/api/datasets/{name}");
+        while t.elapsed().as_secs_f64() < 5.0 {
+            let t1 = Instant::now();
+            let r = get(addr, &info_path).await;
+            assert_eq!(r.status, 200);
+            api.push(t1.elapsed().as_secs_f64() * 1e3);
+            peak = peak.max(rss_mib());
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        driver.await.unwrap();
+        let mut frames = 0;
+        for v in viewers {
+            frames += v.await.unwrap();
+        }
+        println!(
+            "20 viewers at 640×480 + driver on {n}³: API GET {info_path} p50 {:.1} ms, p99 {:.1} ms ({} requests); {frames} frames delivered; RSS {rss0:.0} → peak {peak:.0} MiB",
+            pct(&mut api, 0.5),
+            pct(&mut api, 0.99),
+            api.len()
+        );
     }
-    driver.await.unwrap();
-    let mut frames = 0;
-    for v in viewers {
-        frames += v.await.unwrap();
-    }
-    println!(
-        "20 viewers at 640×480 + driver: API GET /api/datasets/blobs p50 {:.1} ms, p99 {:.1} ms ({} requests); {frames} frames delivered; RSS {rss0:.0} → peak {peak:.0} MiB",
-        pct(&mut api, 0.5),
-        pct(&mut api, 0.99),
-        api.len()
-    );
 }

@@ -32,8 +32,13 @@ pub struct Limits {
     pub lens_voxels: u64,
     /// A client that does not take a message within this time is disconnected.
     pub send_timeout_ms: u64,
-    /// Idle time after the last change before the final refinement is rendered.
+    /// Idle time after the last change of a drag (a continuous event) before the final
+    /// refinement is rendered. After a discrete event (a key press) it is rendered at once.
     pub refine_after_ms: u64,
+    /// Latency budget of a roam step: after a discrete event, the first frame is rendered at
+    /// the best quality the adaptive controller predicts to fit this budget minus the time
+    /// loading the volumes took (at least the interactive quality).
+    pub roam_budget_ms: u64,
     /// Uncompressed region responses larger than this are streamed in chunk-aligned z-slabs
     /// (reading overlaps sending; memory stays at a few slabs).
     pub stream_above_bytes: u64,
@@ -55,6 +60,7 @@ impl Default for Limits {
             lens_voxels: 256 * 256 * 256,
             send_timeout_ms: 10_000,
             refine_after_ms: 150,
+            roam_budget_ms: 130,
             stream_above_bytes: 2 << 20,
         }
     }

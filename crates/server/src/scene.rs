@@ -35,6 +35,8 @@ use voltile_render::{AdaptiveQuality, Quality};
 pub struct Change {
     pub rev: u64,
     pub state: Arc<SceneState>,
+    /// The event is one of a stream sent while dragging ([`SceneEvent::is_continuous`]).
+    pub continuous: bool,
     /// The `state` server message, serialised once for all clients.
     pub json: Utf8Bytes,
 }
@@ -112,6 +114,7 @@ impl SceneHub {
         let change = Arc::new(Change {
             rev: c.rev,
             state: c.state.clone(),
+            continuous: ev.is_continuous(),
             json: msg.to_json().into(),
         });
         // Sent under the lock so that every client sees revisions in order.
@@ -316,6 +319,8 @@ struct FrameRequest {
     state: Arc<SceneState>,
     width: u32,
     height: u32,
+    /// Caused by an event of a drag stream (refine only once the stream pauses).
+    continuous: bool,
 }
 
 /// What the render worker hands to the socket task.
@@ -391,7 +396,7 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                             )))
                         } else {
                             view = Some((width, height));
-                            let _ = req_tx.send(Some(FrameRequest { rev: latest.0, state: latest.1.clone(), width, height }));
+                            let _ = req_tx.send(Some(FrameRequest { rev: latest.0, state: latest.1.clone(), width, height, continuous: false }));
                             None
                         }
                     }
@@ -407,7 +412,7 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                 Ok(change) => {
                     latest = (change.rev, change.state.clone());
                     if let Some((width, height)) = view {
-                        let _ = req_tx.send(Some(FrameRequest { rev: change.rev, state: change.state.clone(), width, height }));
+                        let _ = req_tx.send(Some(FrameRequest { rev: change.rev, state: change.state.clone(), width, height, continuous: change.continuous }));
                     }
                     Some(Message::Text(change.json.clone()))
                 }
@@ -416,7 +421,7 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                     let (rev, st) = hub.snapshot();
                     latest = (rev, st.clone());
                     if let Some((width, height)) = view {
-                        let _ = req_tx.send(Some(FrameRequest { rev, state: st.clone(), width, height }));
+                        let _ = req_tx.send(Some(FrameRequest { rev, state: st.clone(), width, height, continuous: true }));
                     }
                     let m = ServerMessage::State { rev, from: None, cause: "catch-up".into(), state: (*st).clone() };
                     Some(Message::Text(m.to_json().into()))
@@ -441,18 +446,36 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
     tracing::debug!(scene = %hub.id, client = client_id, "client detached");
 }
 
-/// Renders frames for one client: interactive frames (adaptive quality, JPEG) for each new
-/// request, the final refinement (PNG) once requests stop for `refine_after_ms`.
+/// The lens moved by whole voxels between two states (same size, same dataset and level choice).
+fn lens_delta(prev: &SceneState, next: &SceneState) -> Option<[i64; 3]> {
+    let (a, b) = (prev.lens?, next.lens?);
+    if prev.dataset != next.dataset || prev.t != next.t || a.dims() != b.dims() || a == b {
+        return None;
+    }
+    Some(std::array::from_fn(|i| b.min[i] as i64 - a.min[i] as i64))
+}
+
+/// Renders frames for one client. For each new request: one frame at the quality the adaptive
+/// controller chooses (JPEG). During a drag (a continuous event) that is the interactive frame,
+/// aimed at the scene's target frame time, and the final refinement (PNG, full quality) follows
+/// once requests stop for `refine_after_ms`. After a discrete event (a key press, a lens placed)
+/// with nothing else queued, it is the `settled` frame, aimed at what is left of
+/// `roam_budget_ms` after loading the volumes, and the final refinement follows at once. After
+/// the lens moved, the next position in the same direction is prefetched in the background.
 async fn render_worker(
     app: AppState,
     mut rx: watch::Receiver<Option<FrameRequest>>,
     out: mpsc::Sender<Outgoing>,
 ) {
     let refine_after = Duration::from_millis(app.limits.refine_after_ms);
+    let roam_budget_ms = app.limits.roam_budget_ms as f64;
     let mut adaptive: Option<AdaptiveQuality> = None;
     let mut seq = 0u64;
     let mut pending: Option<FrameRequest> = None;
     let mut last_hist_lens = None;
+    let mut prev_state: Option<Arc<SceneState>> = None;
+    // Recent JPEG encode time, reserved out of the roam budget.
+    let mut encode_ms = 10.0f64;
     loop {
         let req = match pending.take() {
             Some(r) => r,
@@ -466,6 +489,9 @@ async fn render_worker(
                 }
             }
         };
+        let delta = prev_state
+            .replace(req.state.clone())
+            .and_then(|p| lens_delta(&p, &req.state));
         let q = req.state.quality;
         let max = Quality {
             image_scale: q.image_scale,
@@ -474,8 +500,21 @@ async fn render_worker(
         let a = adaptive.get_or_insert_with(|| AdaptiveQuality::new(q.target_ms / 1e3, max));
         a.target_seconds = q.target_ms / 1e3;
         a.max = max;
-        let interactive = if q.adaptive { a.choose() } else { max };
-        // Interactive frame.
+        // Settle at once after a discrete event when nothing else is queued.
+        let settle = !req.continuous && !rx.has_changed().unwrap_or(true);
+        let controller = a.clone();
+        let choose = move |t: &voltile_protocol::StageTimings| {
+            if !q.adaptive {
+                return max;
+            }
+            if !settle {
+                return controller.choose();
+            }
+            let left = roam_budget_ms - t.read_ms - t.transfer_ms - encode_ms;
+            let mut c = controller.clone();
+            c.target_seconds = (left / 1e3).max(controller.target_seconds);
+            c.choose()
+        };
         let Ok(permit) = out.reserve().await else {
             return;
         };
@@ -489,7 +528,7 @@ async fn render_worker(
                     &r2.state,
                     r2.width,
                     r2.height,
-                    interactive,
+                    choose,
                     FrameFormat::Jpeg,
                 )
             })
@@ -507,9 +546,11 @@ async fn render_worker(
                 continue;
             }
         };
+        let interactive = rendered.quality;
         if let Some(a) = adaptive.as_mut() {
             a.record(interactive, rendered.render_seconds);
         }
+        encode_ms = rendered.timings.encode_ms;
         let mut timings = rendered.timings;
         // The lens histogram for the transfer-function editor, when asked for.
         let mut hist_msg = None;
@@ -540,6 +581,7 @@ async fn render_worker(
             height: req.height,
             format: rendered.format,
             refined: false,
+            settled: settle,
             image_scale: interactive.image_scale,
             samples_per_voxel: interactive.samples_per_voxel,
             context_level: rendered.context_level,
@@ -551,14 +593,39 @@ async fn render_worker(
             let Ok(p) = out.reserve().await else { return };
             p.send(Outgoing::Text(m));
         }
-        // Wait for quiet, then refine.
-        match tokio::time::timeout(refine_after, rx.changed()).await {
-            Ok(Ok(())) => {
+        // Predictive fetching of the next lens position, in the background.
+        if let Some(d) = delta {
+            let app3 = app.clone();
+            let st = req.state.clone();
+            tokio::spawn(async move {
+                let r = app3
+                    .compute
+                    .run("lens prefetch", {
+                        let app4 = app3.clone();
+                        move || crate::render::prefetch_lens(&app4, &st, d)
+                    })
+                    .await
+                    .and_then(|r| r);
+                if let Err(e) = r {
+                    tracing::debug!("lens prefetch: {e}");
+                }
+            });
+        }
+        if settle {
+            if rx.has_changed().unwrap_or(true) {
                 pending = rx.borrow_and_update().clone();
                 continue;
             }
-            Ok(Err(_)) => return,
-            Err(_) => {}
+        } else {
+            // Wait for quiet, then refine.
+            match tokio::time::timeout(refine_after, rx.changed()).await {
+                Ok(Ok(())) => {
+                    pending = rx.borrow_and_update().clone();
+                    continue;
+                }
+                Ok(Err(_)) => return,
+                Err(_) => {}
+            }
         }
         let Ok(permit) = out.reserve().await else {
             return;
@@ -577,8 +644,21 @@ async fn render_worker(
                     let image = crate::render::encode(&frame, FrameFormat::Png)?;
                     Ok((image, None, t0.elapsed().as_secs_f64() * 1e3))
                 }
-                None => render_frame(&app2, &r2.state, r2.width, r2.height, max, FrameFormat::Png)
-                    .map(|r| (r.image, Some(r.timings), r.timings.encode_ms)),
+                None => render_frame(
+                    &app2,
+                    &r2.state,
+                    r2.width,
+                    r2.height,
+                    |_| max,
+                    FrameFormat::Png,
+                )
+                .map(|r| {
+                    (
+                        r.image,
+                        Some((r.timings, r.render_seconds)),
+                        r.timings.encode_ms,
+                    )
+                }),
             })
             .await
             .and_then(|r| r);
@@ -588,7 +668,10 @@ async fn render_worker(
         match res {
             Ok((image, t, encode_ms)) => {
                 seq += 1;
-                let mut timings = t.unwrap_or_default();
+                let mut timings = t.map(|x| x.0).unwrap_or_default();
+                if let (Some((_, secs)), Some(a)) = (t, adaptive.as_mut()) {
+                    a.record(max, secs);
+                }
                 timings.encode_ms = encode_ms;
                 let header = FrameHeader {
                     protocol: PROTOCOL_VERSION,
@@ -598,6 +681,7 @@ async fn render_worker(
                     height: req.height,
                     format: FrameFormat::Png,
                     refined: true,
+                    settled: false,
                     image_scale: max.image_scale,
                     samples_per_voxel: max.samples_per_voxel,
                     context_level: rendered.context_level,

@@ -5,9 +5,9 @@ use crate::config::{Limits, ServerConfig};
 use crate::error::{ApiResult, ServerError};
 use crate::jobs::Jobs;
 use crate::scene::SceneHub;
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::Duration;
 use tokio::sync::Semaphore;
 use voltile_render::RenderVolume;
@@ -80,11 +80,24 @@ pub struct VolumeKey {
     pub region: Option<voltile_core::Region>,
 }
 
-/// A small LRU of render volumes, bounded in bytes.
+/// A small LRU of render volumes, bounded in bytes. A volume being loaded is loaded once:
+/// [`VolumeCache::get_or_load`] makes a second asker (a frame needing the lens a prefetch is
+/// building) wait for the first instead of reading it again.
 #[derive(Debug)]
 pub struct VolumeCache {
     budget_bytes: usize,
     entries: Mutex<Vec<(VolumeKey, Arc<RenderVolume>)>>,
+    loading: Mutex<HashSet<VolumeKey>>,
+    loaded: Condvar,
+}
+
+/// Removes a key from the in-flight set (also when the loader panics) and wakes the waiters.
+struct Loading<'a>(&'a VolumeCache, &'a VolumeKey);
+impl Drop for Loading<'_> {
+    fn drop(&mut self) {
+        lock(&self.0.loading).remove(self.1);
+        self.0.loaded.notify_all();
+    }
 }
 
 impl VolumeCache {
@@ -92,7 +105,60 @@ impl VolumeCache {
         VolumeCache {
             budget_bytes,
             entries: Mutex::new(Vec::new()),
+            loading: Mutex::new(HashSet::new()),
+            loaded: Condvar::new(),
         }
+    }
+
+    /// The cached volume for `key`, or the one `load` builds (cached when it succeeds); `true`
+    /// when it was loaded by this call. Waits while another thread loads the same key.
+    pub fn get_or_load<E>(
+        &self,
+        key: &VolumeKey,
+        load: impl FnOnce() -> Result<Arc<RenderVolume>, E>,
+    ) -> Result<(Arc<RenderVolume>, bool), E> {
+        {
+            let mut l = lock(&self.loading);
+            loop {
+                if !l.contains(key) {
+                    // Loaders insert before leaving the set, so a finished load is seen here.
+                    if let Some(v) = self.get(key) {
+                        return Ok((v, false));
+                    }
+                    l.insert(key.clone());
+                    break;
+                }
+                l = self.loaded.wait(l).unwrap_or_else(|p| p.into_inner());
+            }
+        }
+        let _guard = Loading(self, key);
+        let v = load()?;
+        self.insert(key.clone(), v.clone());
+        Ok((v, true))
+    }
+
+    /// The cached region volume of the same dataset, level and time step as `key` that shares
+    /// the most voxels with `key`'s region, with its region.
+    pub fn best_overlap(
+        &self,
+        key: &VolumeKey,
+    ) -> Option<(voltile_core::Region, Arc<RenderVolume>)> {
+        let want = key.region?;
+        let e = lock(&self.entries);
+        e.iter()
+            .filter(|(k, _)| {
+                k.dataset == key.dataset
+                    && k.generation == key.generation
+                    && k.level == key.level
+                    && k.t == key.t
+            })
+            .filter_map(|(k, v)| {
+                let r = k.region?;
+                let n = r.intersect(&want).voxels();
+                (n > 0).then(|| (n, r, v.clone()))
+            })
+            .max_by_key(|(n, _, _)| *n)
+            .map(|(_, r, v)| (r, v))
     }
 
     pub fn get(&self, key: &VolumeKey) -> Option<Arc<RenderVolume>> {
@@ -113,6 +179,19 @@ impl VolumeCache {
             let (_, old) = e.remove(0);
             total -= old.bytes();
         }
+    }
+
+    /// Whether a region volume of `dataset` at `level` and time step `t` is cached.
+    pub fn has_region(
+        &self,
+        dataset: &str,
+        level: usize,
+        t: u64,
+        region: voltile_core::Region,
+    ) -> bool {
+        lock(&self.entries).iter().any(|(k, _)| {
+            k.dataset == dataset && k.level == level && k.t == t && k.region == Some(region)
+        })
     }
 
     /// Drops every entry of a dataset (after it was removed or replaced).

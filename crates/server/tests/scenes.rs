@@ -271,3 +271,89 @@ async fn vanishing_and_silent_clients_do_not_disturb_others() {
     assert!(clients <= 2, "{clients} clients still attached");
     drop(silent);
 }
+
+/// Frames of revision `rev` until the refined one: (first, refined).
+async fn frames_of_rev(
+    ws: &mut Ws,
+    rev: u64,
+) -> (voltile_protocol::FrameHeader, voltile_protocol::FrameHeader) {
+    let mut first = None;
+    loop {
+        let (h, _) = next_frame(ws).await;
+        if h.rev != rev {
+            continue;
+        }
+        if h.refined {
+            return (first.unwrap_or(h.clone()), h);
+        }
+        first.get_or_insert(h);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_key_press_settles_and_refines_at_once_and_the_next_lens_is_prefetched() {
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path());
+    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), root.path());
+    cfg.demo = voltile_server::Demo::Off;
+    cfg.web_root = None;
+    cfg.limits = voltile_server::Limits {
+        // Longer than the test's timeout: a refinement that waited for quiet would never come.
+        refine_after_ms: 600_000,
+        // The context at level 1, so a lens is loaded at level 0.
+        context_voxels: 50_000,
+        ..test_limits()
+    };
+    let server = voltile_server::Server::bind(cfg).await.unwrap();
+    let app = server.state().clone();
+    let addr = server.local_addr();
+    tokio::spawn(server.run());
+    let id = new_scene(addr, "blobs").await;
+    let mut a = ws_connect(addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    ws_send(&mut a, json!({"type": "view", "width": 64, "height": 48})).await;
+    frames_of_rev(&mut a, 0).await;
+    ws_send(
+        &mut a,
+        json!({"type": "set-lens", "region": {"min": [8, 8, 8], "max": [40, 40, 40]}}),
+    )
+    .await;
+    let (f1, r1) = frames_of_rev(&mut a, 1).await;
+    assert!(f1.settled && !f1.refined);
+    assert_eq!(f1.lens_level, Some(0));
+    assert!(r1.refined && !r1.settled);
+    assert!(f1.timings.read_ms > 0.0, "a new lens is read");
+    ws_send(&mut a, json!({"type": "move-lens", "delta": [8, 0, 0]})).await;
+    let (f2, _) = frames_of_rev(&mut a, 2).await;
+    assert!(f2.settled);
+    // After the move the next position in the same direction is prefetched.
+    let next = voltile_core::Region::new([24, 8, 8], [56, 40, 40]);
+    let t0 = std::time::Instant::now();
+    while !app.volumes.has_region("blobs", 0, 0, next) {
+        assert!(
+            t0.elapsed() < TIMEOUT,
+            "the next lens position was not prefetched"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    ws_send(&mut a, json!({"type": "move-lens", "delta": [8, 0, 0]})).await;
+    let (f3, _) = frames_of_rev(&mut a, 3).await;
+    assert_eq!(
+        f3.timings.read_ms, 0.0,
+        "the prefetched lens is not read again"
+    );
+    assert_eq!(f3.timings.transfer_ms, 0.0);
+    // A drag event is not settled (it waits for quiet, here longer than the test).
+    ws_send(
+        &mut a,
+        json!({"type": "orbit", "dx_degrees": 5.0, "dy_degrees": 0.0}),
+    )
+    .await;
+    loop {
+        let (h, _) = next_frame(&mut a).await;
+        if h.rev == 4 {
+            assert!(!h.settled && !h.refined);
+            break;
+        }
+    }
+}
