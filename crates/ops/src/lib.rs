@@ -12,8 +12,9 @@
 //! - Derived datasets: [`derive_crop`], [`derive_resample`], [`derive_gradient_magnitude`].
 //!   Crop and gradient stream slab by slab, so they work on datasets larger than memory;
 //!   resample holds one source level and one result in memory, both checked against the limit.
-//! - Analyses: [`statistics`], [`histogram_1d`], [`histogram_2d`] (on a selection that fits in
-//!   memory), [`isosurface`] (slab-streamed, any size) and [`isopoints`].
+//! - Analyses: [`statistics`] (exact percentiles), [`histogram_1d`], [`histogram_2d`] (read
+//!   whole when the selection fits the memory limit, streamed in z-slabs otherwise, with the same
+//!   results), [`isosurface`] (slab-streamed, any size) and [`isopoints`] (in memory).
 //!
 //! Physical coordinates: the centre of voxel (0, 0, 0) of level 0 is the origin; a voxel of level
 //! `k` covers 2^k level-0 voxels per axis, so its centre is offset by (2^k − 1)/2 level-0 voxels
@@ -22,6 +23,7 @@
 mod derive;
 mod error;
 mod select;
+mod stream;
 
 pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
 pub use error::OpsError;

@@ -81,6 +81,21 @@ impl Selection {
         })
     }
 
+    /// Like [`Selection::resolve`] for analyses that stream (statistics, histograms, isosurfaces):
+    /// any size works, so [`LevelChoice::Auto`] means level 0, full resolution.
+    pub fn resolve_streamed(
+        info: &DatasetInfo,
+        level: LevelChoice,
+        t: Option<u64>,
+        region: Option<Region>,
+    ) -> Result<Selection, OpsError> {
+        let level = match level {
+            LevelChoice::Auto => LevelChoice::Level(0),
+            l => l,
+        };
+        Selection::resolve(info, level, t, region, u64::MAX)
+    }
+
     /// Bytes of the selection at its level.
     pub fn bytes(&self, info: &DatasetInfo) -> u64 {
         self.region.voxels() * info.voxel_type.size_bytes() as u64
@@ -123,17 +138,27 @@ pub fn physical_origin(info: &DatasetInfo, level: usize, region: &Region) -> [f6
     std::array::from_fn(|i| region.min[i] as f64 * sk[i] + f * s0[i])
 }
 
-/// Statistics and percentiles of a selection (read whole; checked against the limit).
+/// Whether a selection is read in one piece (it fits the limit) or streamed in z-slabs.
+fn fits(sel: &Selection, info: &DatasetInfo, limit_bytes: u64) -> bool {
+    sel.bytes(info) <= limit_bytes
+}
+
+/// Statistics and exact percentiles of a selection: read whole when it fits `limit_bytes`,
+/// streamed in z-slabs otherwise (same results; see [`crate::stream`]).
 pub fn statistics(
     ds: &Dataset,
     sel: &Selection,
     limit_bytes: u64,
 ) -> Result<VolumeStats, OpsError> {
-    sel.check_fits(ds.info(), 1.0, limit_bytes, "statistics")?;
-    Ok(voltile_process::any::statistics(&sel.read(ds)?))
+    let info = ds.info();
+    if fits(sel, info, limit_bytes) {
+        return Ok(voltile_process::any::statistics(&sel.read(ds)?));
+    }
+    with_voxel_type!(info.voxel_type, T => crate::stream::statistics::<T>(ds, sel, limit_bytes))
 }
 
-/// 1D histogram of a selection; the range defaults to the dataset's value range.
+/// 1D histogram of a selection; the range defaults to the dataset's value range. Streamed in
+/// z-slabs when the selection is larger than `limit_bytes`.
 pub fn histogram_1d(
     ds: &Dataset,
     sel: &Selection,
@@ -141,17 +166,23 @@ pub fn histogram_1d(
     range: Option<(f64, f64)>,
     limit_bytes: u64,
 ) -> Result<Histogram, OpsError> {
-    sel.check_fits(ds.info(), 1.0, limit_bytes, "histogram")?;
-    let range = range.or(Some((ds.info().stats.min, ds.info().stats.max)));
-    Ok(voltile_process::any::histogram_1d(
-        &sel.read(ds)?,
-        bins,
-        range,
-    )?)
+    let info = ds.info();
+    let range = range.unwrap_or((info.stats.min, info.stats.max));
+    if fits(sel, info, limit_bytes) {
+        return Ok(voltile_process::any::histogram_1d(
+            &sel.read(ds)?,
+            bins,
+            Some(range),
+        )?);
+    }
+    with_voxel_type!(info.voxel_type, T => {
+        crate::stream::histogram_1d::<T>(ds, sel, bins, range, limit_bytes)
+    })
 }
 
 /// The fused value × gradient-magnitude histogram of a selection, with the level's spacing and,
-/// unless given, the dataset's value range.
+/// unless given, the dataset's value range. Streamed in z-slabs with a one-slice halo when the
+/// selection is larger than `limit_bytes` (identical counts).
 pub fn histogram_2d(
     ds: &Dataset,
     sel: &Selection,
@@ -159,13 +190,17 @@ pub fn histogram_2d(
     limit_bytes: u64,
 ) -> Result<Histogram2d, OpsError> {
     let info = ds.info();
-    sel.check_fits(info, 1.0, limit_bytes, "2D histogram")?;
     let mut o = *opts;
     o.spacing = info.levels[sel.level].spacing;
     if o.value_range.is_none() {
         o.value_range = Some((info.stats.min, info.stats.max));
     }
-    Ok(voltile_process::any::histogram_2d(&sel.read(ds)?, &o)?)
+    if fits(sel, info, limit_bytes) {
+        return Ok(voltile_process::any::histogram_2d(&sel.read(ds)?, &o)?);
+    }
+    with_voxel_type!(info.voxel_type, T => {
+        crate::stream::histogram_2d::<T>(ds, sel, &o, limit_bytes)
+    })
 }
 
 /// The isosurface `value` of a selection, in physical coordinates, streamed slab by slab (64

@@ -237,12 +237,10 @@ fn auto_level_fits_the_memory_limit() {
         )
         .is_err()
     );
-    // Statistics refuse a selection over the limit with a message that says what to do.
+    // Statistics of a selection over the limit stream it in slabs (see tests/stream.rs).
     let big = Selection::resolve(info, LevelChoice::Level(0), None, None, 1).unwrap();
-    let err = voltile_ops::statistics(&ds, &big, 1000)
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("coarser level"), "{err}");
+    let st = voltile_ops::statistics(&ds, &big, 1000).unwrap();
+    assert_eq!(st.stats.count, 128 * 128 * 128);
 }
 
 #[test]

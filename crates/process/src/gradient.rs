@@ -357,16 +357,24 @@ pub(crate) fn finite_max(s: &[f32], m: f32) -> f32 {
 /// The largest gradient magnitude (one parallel pass, nothing stored). Non-finite gradients
 /// (next to NaN / Inf samples) are ignored.
 pub fn max_gradient_magnitude<T: Voxel>(vol: &Volume<T>, spacing: Spacing) -> Result<f64> {
-    let d = vol.dims();
     let field = GradientField::new(vol, spacing)?;
-    let nx = d.x as usize;
-    let m = (0..d.z)
+    Ok(max_gradient_magnitude_in(&field, 0..vol.dims().z))
+}
+
+/// The largest finite gradient magnitude of slices `zs` (global z) of a field, whose window
+/// must hold their z neighbours (for slab-by-slab work); 0 when there is none.
+pub fn max_gradient_magnitude_in<T: Voxel>(
+    field: &GradientField<'_, T>,
+    zs: std::ops::Range<u64>,
+) -> f64 {
+    let (nx, ny) = (field.nx(), field.ny());
+    let m = zs
         .into_par_iter()
         .map_init(
             || vec![0f32; nx],
             |mag, z| {
                 let mut m = 0f32;
-                for y in 0..d.y as usize {
+                for y in 0..ny {
                     field.magnitude_row(y, z, mag);
                     m = finite_max(mag, m);
                 }
@@ -374,5 +382,5 @@ pub fn max_gradient_magnitude<T: Voxel>(vol: &Volume<T>, spacing: Spacing) -> Re
             },
         )
         .reduce(|| 0f32, f32::max);
-    Ok(m as f64)
+    m as f64
 }

@@ -15,6 +15,7 @@ use crate::gradient::{GradientField, max_gradient_magnitude};
 use crate::{ProcessError, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::ops::Range;
 use voltile_core::{Histogram, Spacing, Volume, Voxel, VoxelType};
 
 /// Smallest and largest finite sample (one parallel pass), or `None` when there is none.
@@ -85,6 +86,15 @@ pub fn histogram_1d<T: Voxel>(
                 a
             },
         ))
+}
+
+fn check_bins(nv: usize, ng: usize) -> Result<()> {
+    if nv == 0 || ng == 0 || nv > 1 << 12 || ng > 1 << 12 {
+        return Err(ProcessError::BadParameter(format!(
+            "2D histogram bins {nv}×{ng}: each axis needs 1..=4096 bins"
+        )));
+    }
+    Ok(())
 }
 
 /// A 2D histogram of value (x axis) × gradient magnitude (y axis).
@@ -276,37 +286,128 @@ fn bin_row<T: Voxel>(row: &[T], mag: &[f32], idx: &mut [u32], p: BinParams) {
 /// column for out-of-range samples (vectorised, no branches), then the scatter into two per-task
 /// u32 tables. Rows holding a NaN / Inf sample or gradient take a scalar path that counts them.
 pub fn histogram_2d<T: Voxel>(vol: &Volume<T>, opts: &Hist2dOptions) -> Result<Histogram2d> {
-    let (nv, ng) = (opts.value_bins, opts.grad_bins);
-    if nv == 0 || ng == 0 || nv > 1 << 12 || ng > 1 << 12 {
-        return Err(ProcessError::BadParameter(format!(
-            "2D histogram bins {nv}×{ng}: each axis needs 1..=4096 bins"
-        )));
-    }
+    check_bins(opts.value_bins, opts.grad_bins)?;
     let field = GradientField::new(vol, opts.spacing)?;
-    let (vmin, vmax) = match opts.value_range {
-        Some(r) => {
-            check_range("value", r)?;
-            r
-        }
+    let value_range = match opts.value_range {
+        Some(r) => r,
         None => finite_min_max(vol.data()).unwrap_or((0.0, 0.0)),
     };
-    let (gmin, gmax) = match opts.grad_range {
-        Some(r) => {
-            check_range("gradient", r)?;
-            r
-        }
+    let grad_range = match opts.grad_range {
+        Some(r) => r,
         None => (0.0, max_gradient_magnitude(vol, opts.spacing)?),
     };
-    let vaxis = Axis::new(nv, vmax - vmin);
-    let gaxis = Axis::new(ng, gmax - gmin);
-    let (vmin32, gmin32) = (vmin as f32, gmin as f32);
-    // Table: (ng + 2) rows of 2^shift ≥ nv + 2 slots, plus one slot for non-finite samples.
-    let shift = (nv + 2).next_power_of_two().trailing_zeros();
-    let slot_nf = (ng + 2) << shift;
-    let stride = slot_nf + 1;
-    let d = vol.dims();
-    let nx = d.x as usize;
-    let ny = d.y as usize;
+    let mut b = Hist2dBuilder::new(opts.value_bins, opts.grad_bins, value_range, grad_range)?;
+    b.add(&field, 0..vol.dims().z)?;
+    Ok(b.finish())
+}
+
+/// A 2D histogram accumulated slab by slab (for datasets larger than memory): [`Hist2dBuilder::add`]
+/// bins the slices of a [`GradientField`] window (which must hold one slice of halo on each side
+/// that has a neighbour), and the sum over slabs equals [`histogram_2d`] of the whole volume.
+#[derive(Debug, Clone)]
+pub struct Hist2dBuilder {
+    params: BinParams,
+    nv: usize,
+    ng: usize,
+    value_range: (f64, f64),
+    grad_range: (f64, f64),
+    /// Counts per table slot (see [`Hist2dBuilder::new`]).
+    totals: Vec<u64>,
+}
+
+impl Hist2dBuilder {
+    /// `nv × ng` bins (1..=4096 each) over the given (finite) value and gradient ranges.
+    pub fn new(
+        nv: usize,
+        ng: usize,
+        value_range: (f64, f64),
+        grad_range: (f64, f64),
+    ) -> Result<Self> {
+        check_bins(nv, ng)?;
+        check_range("value", value_range)?;
+        check_range("gradient", grad_range)?;
+        let (vmin, vmax) = value_range;
+        let (gmin, gmax) = grad_range;
+        // Table: (ng + 2) rows of 2^shift ≥ nv + 2 slots, plus one slot for non-finite samples.
+        let shift = (nv + 2).next_power_of_two().trailing_zeros();
+        let slot_nf = (ng + 2) << shift;
+        Ok(Hist2dBuilder {
+            params: BinParams {
+                vaxis: Axis::new(nv, vmax - vmin),
+                gaxis: Axis::new(ng, gmax - gmin),
+                vmin,
+                vmin32: vmin as f32,
+                gmin32: gmin as f32,
+                shift,
+                slot_nf: slot_nf as u32,
+            },
+            nv,
+            ng,
+            value_range,
+            grad_range,
+            totals: vec![0; slot_nf + 1],
+        })
+    }
+
+    /// Bins slices `zs` (global z, inside `field`'s window with their z neighbours) in parallel.
+    pub fn add<T: Voxel>(&mut self, field: &GradientField<'_, T>, zs: Range<u64>) -> Result<()> {
+        let w = field.z_range();
+        let lo_ok = zs.start == 0 || zs.start > w.start;
+        let hi_ok = zs.end >= field.total_z() || zs.end < w.end;
+        if zs.start < w.start || zs.end > w.end || !lo_ok || !hi_ok {
+            return Err(ProcessError::BadSlab(format!(
+                "slices {}..{} and their neighbours are not all in the window {}..{}",
+                zs.start, zs.end, w.start, w.end
+            )));
+        }
+        let t = accumulate(field, zs, self.params, self.totals.len());
+        for (a, b) in self.totals.iter_mut().zip(&t) {
+            *a += b;
+        }
+        Ok(())
+    }
+
+    /// The histogram of everything added.
+    pub fn finish(self) -> Histogram2d {
+        let (nv, ng, shift) = (self.nv, self.ng, self.params.shift);
+        let totals = &self.totals;
+        let non_finite = totals[self.params.slot_nf as usize];
+        let width = 1usize << shift;
+        let mut counts = vec![0u64; nv * ng];
+        let mut outside = 0u64;
+        for kg in 0..ng + 2 {
+            for kv in 0..width {
+                let c = totals[(kg << shift) | kv];
+                if (1..=ng).contains(&kg) && (1..=nv).contains(&kv) {
+                    counts[(kg - 1) * nv + kv - 1] = c;
+                } else {
+                    outside += c;
+                }
+            }
+        }
+        Histogram2d {
+            value_min: self.value_range.0,
+            value_max: self.value_range.1,
+            grad_min: self.grad_range.0,
+            grad_max: self.grad_range.1,
+            value_bins: nv,
+            grad_bins: ng,
+            counts,
+            outside,
+            non_finite,
+        }
+    }
+}
+
+/// Counts per table slot of slices `zs` of `field`, z-slices in parallel.
+fn accumulate<T: Voxel>(
+    field: &GradientField<'_, T>,
+    zs: Range<u64>,
+    params: BinParams,
+    stride: usize,
+) -> Vec<u64> {
+    let nx = field.nx();
+    let ny = field.ny();
     let slice_voxels = (nx * ny) as u64;
 
     /// Per-task state: two u32 tables (even / odd x, so runs of equal slots do not serialise on
@@ -329,18 +430,8 @@ pub fn histogram_2d<T: Voxel>(vol: &Volume<T>, opts: &Hist2dOptions) -> Result<H
             self.since_flush = 0;
         }
     }
-    let params = BinParams {
-        vaxis,
-        gaxis,
-        vmin,
-        vmin32,
-        gmin32,
-        shift,
-        slot_nf: slot_nf as u32,
-    };
 
-    let totals = (0..d.z)
-        .into_par_iter()
+    zs.into_par_iter()
         .fold(
             || Acc {
                 tables: vec![0u32; 2 * stride],
@@ -383,32 +474,7 @@ pub fn histogram_2d<T: Voxel>(vol: &Volume<T>, opts: &Hist2dOptions) -> Result<H
                 }
                 a
             },
-        );
-    let non_finite = totals[slot_nf];
-    let width = 1usize << shift;
-    let mut counts = vec![0u64; nv * ng];
-    let mut outside = 0u64;
-    for kg in 0..ng + 2 {
-        for kv in 0..width {
-            let c = totals[(kg << shift) | kv];
-            if (1..=ng).contains(&kg) && (1..=nv).contains(&kv) {
-                counts[(kg - 1) * nv + kv - 1] = c;
-            } else {
-                outside += c;
-            }
-        }
-    }
-    Ok(Histogram2d {
-        value_min: vmin,
-        value_max: vmax,
-        grad_min: gmin,
-        grad_max: gmax,
-        value_bins: nv,
-        grad_bins: ng,
-        counts,
-        outside,
-        non_finite,
-    })
+        )
 }
 
 #[cfg(test)]

@@ -25,13 +25,17 @@ pub mod stats;
 
 pub use crop::{crop, crop_into};
 pub use error::{ProcessError, Result};
-pub use gradient::{GradRow, GradientField, gradient_magnitude, max_gradient_magnitude};
-pub use histogram::{Hist2dOptions, Histogram2d, finite_min_max, histogram_1d, histogram_2d};
+pub use gradient::{
+    GradRow, GradientField, gradient_magnitude, max_gradient_magnitude, max_gradient_magnitude_in,
+};
+pub use histogram::{
+    Hist2dBuilder, Hist2dOptions, Histogram2d, finite_min_max, histogram_1d, histogram_2d,
+};
 pub use iso::{
     EmptyReason, IsoOptions, Isopoints, Isosurface, SlabIsosurfacer, isopoints, isosurface,
 };
 pub use plot::{PlotOptions, RgbImage, plot_histogram_2d};
 pub use resample::{DEFAULT_LIMIT_BYTES, ResampleMethod, resample, resample_method};
-pub use stats::{PERCENTILES, Percentiles, VolumeStats, statistics, summary};
+pub use stats::{PERCENTILES, Percentiles, StatsStream, VolumeStats, statistics, summary};
 
 pub use voltile_core::AnyVolume;

@@ -170,31 +170,122 @@ fn block_stats<T: Voxel>(s: &[T]) -> RunningStats {
     RunningStats::from_parts(s.len() as u64, 0, min, max, mean + c / n, m2)
 }
 
-/// All statistics and percentiles (one pass for 8/16-bit data, about three otherwise).
+/// All statistics and percentiles (one pass for 8/16-bit data, about three otherwise): a
+/// [`StatsStream`] fed the whole slice in every pass it asks for.
 pub fn statistics<T: Voxel>(data: &[T]) -> VolumeStats {
-    if let Some(t) = small_int_table(data) {
-        let stats = t.stats();
-        let percentiles = (stats.count > 0).then(|| {
-            let ranks = wanted_ranks(stats.count);
-            let values =
-                t.order_statistics(&ranks.iter().flat_map(|r| [r.0, r.1]).collect::<Vec<_>>());
-            Percentiles::from_array(interpolate(&ranks, &values))
+    let mut s = StatsStream::<T>::new();
+    loop {
+        s.push(data);
+        if !s.end_pass() {
+            break;
+        }
+    }
+    s.finish()
+}
+
+/// Statistics and exact percentiles of data given in pieces (z-slabs of a dataset larger than
+/// memory), with the same results as [`statistics`] of all the pieces at once.
+///
+/// Feed every piece with [`StatsStream::push`], then call [`StatsStream::end_pass`]; while it
+/// returns `true`, feed all the pieces again (in any order). 8/16-bit data needs one pass (count
+/// tables); other types need one pass of running sums, then two or more for the histogram
+/// refinement of the percentiles. Memory stays bounded (count tables, 65 536-bin histograms, and
+/// at most 2²² collected samples per wanted rank).
+#[derive(Debug, Clone)]
+pub struct StatsStream<T: Voxel> {
+    table: Option<CountTable>,
+    running: RunningStats,
+    stats: Option<Stats>,
+    search: Option<RankSearch>,
+    _type: std::marker::PhantomData<T>,
+}
+
+impl<T: Voxel> Default for StatsStream<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn is_small_int(t: VoxelType) -> bool {
+    matches!(
+        t,
+        VoxelType::U8 | VoxelType::I8 | VoxelType::U16 | VoxelType::I16
+    )
+}
+
+impl<T: Voxel> StatsStream<T> {
+    pub fn new() -> Self {
+        StatsStream {
+            table: None,
+            running: RunningStats::new(),
+            stats: None,
+            search: None,
+            _type: std::marker::PhantomData,
+        }
+    }
+
+    /// Adds one piece of the data to the current pass.
+    pub fn push(&mut self, data: &[T]) {
+        if let Some(search) = &mut self.search {
+            search.push(data);
+        } else if self.stats.is_none() {
+            if let Some(t) = small_int_table(data) {
+                match &mut self.table {
+                    Some(a) => a.merge(&t),
+                    None => self.table = Some(t),
+                }
+            } else {
+                self.running.merge(&running(data));
+            }
+        }
+    }
+
+    /// Ends a pass over all the pieces; `true` when another pass is needed.
+    pub fn end_pass(&mut self) -> bool {
+        if let Some(search) = &mut self.search {
+            search.end_pass();
+            return !search.done();
+        }
+        if self.stats.is_some() {
+            return false;
+        }
+        if is_small_int(T::TYPE) {
+            let t = self.table.get_or_insert_with(CountTable::empty::<T>);
+            self.stats = Some(t.stats());
+            return false;
+        }
+        let st = self.running.finish();
+        self.stats = Some(st);
+        if st.count == 0 {
+            return false;
+        }
+        let ranks = wanted_ranks(st.count);
+        let flat: Vec<u64> = ranks.iter().flat_map(|r| [r.0, r.1]).collect();
+        self.search = Some(RankSearch::new(flat, st.min, st.max));
+        true
+    }
+
+    /// The statistics, after the last [`StatsStream::end_pass`]. (Percentiles are `None` if
+    /// the passes asked for were not all made.)
+    pub fn finish(self) -> VolumeStats {
+        let stats = self.stats.unwrap_or_else(|| match &self.table {
+            Some(t) => t.stats(),
+            None => self.running.finish(),
         });
-        return VolumeStats { stats, percentiles };
-    }
-    let stats = running(data).finish();
-    if stats.count == 0 {
-        return VolumeStats {
-            stats,
-            percentiles: None,
+        let ranks = (stats.count > 0).then(|| wanted_ranks(stats.count));
+        let values = match (&ranks, &self.table, &self.search) {
+            (Some(r), Some(t), _) => {
+                Some(t.order_statistics(&r.iter().flat_map(|r| [r.0, r.1]).collect::<Vec<_>>()))
+            }
+            (Some(_), None, Some(s)) if s.done() => Some(s.out.clone()),
+            _ => None,
         };
-    }
-    let ranks = wanted_ranks(stats.count);
-    let flat: Vec<u64> = ranks.iter().flat_map(|r| [r.0, r.1]).collect();
-    let values = select_ranks(data, &flat, stats.min, stats.max);
-    VolumeStats {
-        stats,
-        percentiles: Some(Percentiles::from_array(interpolate(&ranks, &values))),
+        VolumeStats {
+            stats,
+            percentiles: ranks
+                .zip(values)
+                .map(|(r, v)| Percentiles::from_array(interpolate(&r, &v))),
+        }
     }
 }
 
@@ -217,6 +308,7 @@ fn interpolate(ranks: &[(u64, u64, f64); 5], values: &[f64]) -> [f64; 5] {
 }
 
 /// A count table over every representable value of an 8- or 16-bit type.
+#[derive(Debug, Clone)]
 struct CountTable {
     min: f64,
     counts: Vec<u64>,
@@ -299,6 +391,24 @@ fn small_int_table<T: Voxel>(data: &[T]) -> Option<CountTable> {
 }
 
 impl CountTable {
+    fn empty<T: Voxel>() -> Self {
+        let size = if T::TYPE.size_bytes() == 1 {
+            256
+        } else {
+            65536
+        };
+        CountTable {
+            min: T::MIN_F64,
+            counts: vec![0; size],
+        }
+    }
+
+    fn merge(&mut self, o: &CountTable) {
+        for (a, b) in self.counts.iter_mut().zip(&o.counts) {
+            *a += b;
+        }
+    }
+
     fn stats(&self) -> Stats {
         let n: u64 = self.counts.iter().sum();
         if n == 0 {
@@ -355,186 +465,314 @@ impl CountTable {
 const REFINE_BINS: usize = 1 << 16;
 /// Most samples collected for one exact selection.
 const COLLECT_CAP: u64 = 1 << 22;
+/// Deepest refinement: a bin this deep is collected however full it is.
+const MAX_DEPTH: usize = 4;
+/// Samples per parallel task of a refinement pass.
+const TASK: usize = 1 << 18;
 
 /// One level of histogram refinement: samples belong when they fall in `bin` of `lo..=hi`.
 #[derive(Debug, Clone, Copy)]
 struct Level {
     lo: f64,
     hi: f64,
+    /// `REFINE_BINS / (hi − lo)`, or 0 for a degenerate range.
+    scale: f64,
     bin: usize,
 }
 
-#[inline(always)]
-fn bin_of(v: f64, lo: f64, hi: f64) -> Option<usize> {
-    if !(v >= lo && v <= hi) {
-        return None;
+/// A value range split into [`REFINE_BINS`] bins.
+#[derive(Debug, Clone, Copy)]
+struct Bins {
+    lo: f64,
+    hi: f64,
+    scale: f64,
+}
+
+impl Bins {
+    fn new(lo: f64, hi: f64) -> Self {
+        let scale = if hi > lo {
+            REFINE_BINS as f64 / (hi - lo)
+        } else {
+            0.0
+        };
+        Bins { lo, hi, scale }
     }
-    if hi <= lo {
-        return Some(0);
+
+    #[inline(always)]
+    fn bin_of(&self, v: f64) -> Option<usize> {
+        if !(v >= self.lo && v <= self.hi) {
+            return None;
+        }
+        Some((((v - self.lo) * self.scale) as usize).min(REFINE_BINS - 1))
     }
-    // The scale is loop-invariant, so the division is hoisted out of the callers' loops.
-    Some((((v - lo) * (REFINE_BINS as f64 / (hi - lo))) as usize).min(REFINE_BINS - 1))
+
+    fn level(&self, bin: usize) -> Level {
+        Level {
+            lo: self.lo,
+            hi: self.hi,
+            scale: self.scale,
+            bin,
+        }
+    }
 }
 
 #[inline(always)]
 fn in_path(v: f64, path: &[Level]) -> bool {
-    path.iter().all(|l| bin_of(v, l.lo, l.hi) == Some(l.bin))
+    path.iter().all(|l| {
+        Bins {
+            lo: l.lo,
+            hi: l.hi,
+            scale: l.scale,
+        }
+        .bin_of(v)
+            == Some(l.bin)
+    })
 }
 
-/// Exact order statistics (0-based ranks among finite samples) by histogram refinement.
-fn select_ranks<T: Voxel>(data: &[T], ranks: &[u64], lo: f64, hi: f64) -> Vec<f64> {
-    let mut out = vec![0.0; ranks.len()];
-    let idx: Vec<usize> = (0..ranks.len()).collect();
-    refine(data, ranks, &idx, &[], lo, hi, &mut out);
-    out
+/// A wanted rank: its index in the caller's list and its rank among the samples of a node.
+type Member = (usize, u64);
+
+/// What one bin of a [`Work::Split`] node gathers in a pass.
+#[derive(Debug, Clone)]
+enum BinAcc {
+    /// Every sample of the bin (few enough to sort).
+    Collect(Vec<f64>),
+    /// The smallest and largest sample of a bin too full to collect.
+    MinMax(f64, f64),
 }
 
-/// Resolves `ranks[i]` for `i` in `which` (ranks relative to the samples in `path`) among the
-/// samples in `path` that lie in `lo..=hi` (all of them do).
-fn refine<T: Voxel>(
-    data: &[T],
-    ranks: &[u64],
-    which: &[usize],
-    path: &[Level],
-    lo: f64,
-    hi: f64,
-    out: &mut [f64],
-) {
-    // Histogram of the samples on `path` over lo..=hi.
-    let hist = data
-        .par_chunks(1 << 18)
-        .fold(
-            || vec![0u64; REFINE_BINS],
-            |mut h, c| {
-                for &v in c {
-                    if v.is_non_finite() {
-                        continue;
-                    }
-                    let f = v.to_f64();
-                    if !in_path(f, path) {
-                        continue;
-                    }
-                    if let Some(b) = bin_of(f, lo, hi) {
-                        h[b] += 1;
-                    }
-                }
-                h
-            },
-        )
-        .reduce(
-            || vec![0u64; REFINE_BINS],
-            |mut a, b| {
-                for (x, y) in a.iter_mut().zip(&b) {
-                    *x += y;
-                }
-                a
-            },
-        );
-    let mut start = vec![0u64; REFINE_BINS + 1];
-    for b in 0..REFINE_BINS {
-        start[b + 1] = start[b] + hist[b];
-    }
-    // Group the wanted ranks by bin.
-    let mut groups: Vec<(usize, Vec<usize>)> = Vec::new();
-    for &i in which {
-        let r = ranks[i];
-        let b = start[1..].partition_point(|&s| s <= r).min(REFINE_BINS - 1);
-        match groups.iter_mut().find(|g| g.0 == b) {
-            Some(g) => g.1.push(i),
-            None => groups.push((b, vec![i])),
+#[derive(Debug, Clone)]
+struct BinTask {
+    members: Vec<Member>,
+    acc: BinAcc,
+}
+
+#[derive(Debug, Clone)]
+enum Work {
+    /// Count the node's samples per bin.
+    Hist {
+        members: Vec<Member>,
+        counts: Vec<u64>,
+    },
+    /// For the bins holding wanted ranks (`slot[bin]` indexes `tasks`), collect or bound them.
+    Split { slot: Vec<u8>, tasks: Vec<BinTask> },
+}
+
+/// The finite samples inside `path` (all of which lie in `bins`), and what to do with them.
+#[derive(Debug, Clone)]
+struct Node {
+    path: Vec<Level>,
+    bins: Bins,
+    work: Work,
+}
+
+/// Exact order statistics by histogram refinement, over data seen in passes: a histogram of the
+/// samples' range locates the bin of each wanted rank; the next pass collects those bins (or,
+/// for a bin too full to collect, finds its range to refine it again) and selects exactly.
+#[derive(Debug, Clone)]
+struct RankSearch {
+    out: Vec<f64>,
+    nodes: Vec<Node>,
+}
+
+impl RankSearch {
+    /// Ranks (0-based among the finite samples, which all lie in `lo..=hi`).
+    fn new(ranks: Vec<u64>, lo: f64, hi: f64) -> Self {
+        let members = ranks.iter().copied().enumerate().collect();
+        RankSearch {
+            out: vec![lo; ranks.len()],
+            nodes: vec![Node {
+                path: Vec::new(),
+                bins: Bins::new(lo, hi),
+                work: Work::Hist {
+                    members,
+                    counts: vec![0; REFINE_BINS],
+                },
+            }],
         }
     }
-    let mut collect: Vec<(usize, Vec<usize>)> = Vec::new();
-    for (b, members) in groups {
-        let mut sub = path.to_vec();
-        sub.push(Level { lo, hi, bin: b });
-        let heavy = hist[b] > COLLECT_CAP && path.len() < 4;
-        if heavy {
-            // All equal? Then every wanted rank in this bin has that value.
-            let (mn, mx) = path_min_max(data, &sub);
-            if mn == mx {
-                for &i in &members {
-                    out[i] = mn;
+
+    fn done(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    fn push<T: Voxel>(&mut self, data: &[T]) {
+        for node in &mut self.nodes {
+            let (path, bins) = (&node.path[..], node.bins);
+            match &mut node.work {
+                Work::Hist { counts, .. } => {
+                    let h = data
+                        .par_chunks(TASK)
+                        .fold(
+                            || vec![0u64; REFINE_BINS],
+                            |mut h, c| {
+                                for &v in c {
+                                    if v.is_non_finite() {
+                                        continue;
+                                    }
+                                    let f = v.to_f64();
+                                    if let Some(b) = bins.bin_of(f)
+                                        && in_path(f, path)
+                                    {
+                                        h[b] += 1;
+                                    }
+                                }
+                                h
+                            },
+                        )
+                        .reduce(|| vec![0u64; REFINE_BINS], add_counts);
+                    add_into(counts, &h);
                 }
-                continue;
+                Work::Split { slot, tasks } => {
+                    let empty: Vec<BinAcc> = tasks
+                        .iter()
+                        .map(|t| match t.acc {
+                            BinAcc::Collect(_) => BinAcc::Collect(Vec::new()),
+                            BinAcc::MinMax(..) => BinAcc::MinMax(f64::INFINITY, f64::NEG_INFINITY),
+                        })
+                        .collect();
+                    let slot = &slot[..];
+                    let accs = data
+                        .par_chunks(TASK)
+                        .fold(
+                            || empty.clone(),
+                            |mut acc, c| {
+                                for &v in c {
+                                    if v.is_non_finite() {
+                                        continue;
+                                    }
+                                    let f = v.to_f64();
+                                    let Some(b) = bins.bin_of(f) else { continue };
+                                    let s = slot[b];
+                                    if s == u8::MAX || !in_path(f, path) {
+                                        continue;
+                                    }
+                                    match &mut acc[s as usize] {
+                                        BinAcc::Collect(v) => v.push(f),
+                                        BinAcc::MinMax(lo, hi) => {
+                                            *lo = lo.min(f);
+                                            *hi = hi.max(f);
+                                        }
+                                    }
+                                }
+                                acc
+                            },
+                        )
+                        .reduce(|| empty.clone(), merge_accs);
+                    for (t, a) in tasks.iter_mut().zip(accs) {
+                        merge_acc(&mut t.acc, a);
+                    }
+                }
             }
-            let rel: Vec<u64> = ranks.iter().map(|&r| r.saturating_sub(start[b])).collect();
-            // Refine over the bin's actual sample range.
-            refine(data, &rel, &members, &sub, mn, mx, out);
-        } else {
-            collect.push((b, members));
         }
     }
-    if collect.is_empty() {
-        return;
-    }
-    // One pass collects every remaining bin's samples.
-    let mut slot = vec![u8::MAX; REFINE_BINS];
-    for (k, (b, _)) in collect.iter().enumerate() {
-        slot[*b] = k as u8;
-    }
-    let nslots = collect.len();
-    let mut vals = data
-        .par_chunks(1 << 18)
-        .fold(
-            || vec![Vec::<f64>::new(); nslots],
-            |mut acc, c| {
-                for &v in c {
-                    if v.is_non_finite() {
-                        continue;
+
+    /// Turns what the pass gathered into answers and the next pass's nodes.
+    fn end_pass(&mut self) {
+        let mut next = Vec::new();
+        for node in std::mem::take(&mut self.nodes) {
+            match node.work {
+                Work::Hist { members, counts } => {
+                    let mut start = vec![0u64; REFINE_BINS + 1];
+                    for b in 0..REFINE_BINS {
+                        start[b + 1] = start[b] + counts[b];
                     }
-                    let f = v.to_f64();
-                    if let Some(b) = bin_of(f, lo, hi) {
-                        let s = slot[b];
-                        if s != u8::MAX && in_path(f, path) {
-                            acc[s as usize].push(f);
+                    let mut slot = vec![u8::MAX; REFINE_BINS];
+                    let mut tasks: Vec<BinTask> = Vec::new();
+                    for (i, r) in members {
+                        let b = start[1..].partition_point(|&s| s <= r).min(REFINE_BINS - 1);
+                        let rel = r.saturating_sub(start[b]);
+                        if slot[b] == u8::MAX {
+                            slot[b] = tasks.len() as u8;
+                            let heavy = counts[b] > COLLECT_CAP && node.path.len() < MAX_DEPTH;
+                            tasks.push(BinTask {
+                                members: Vec::new(),
+                                acc: if heavy {
+                                    BinAcc::MinMax(f64::INFINITY, f64::NEG_INFINITY)
+                                } else {
+                                    BinAcc::Collect(Vec::new())
+                                },
+                            });
+                        }
+                        tasks[slot[b] as usize].members.push((i, rel));
+                    }
+                    next.push(Node {
+                        path: node.path,
+                        bins: node.bins,
+                        work: Work::Split { slot, tasks },
+                    });
+                }
+                Work::Split { slot, tasks } => {
+                    for (b, &s) in slot.iter().enumerate() {
+                        if s == u8::MAX {
+                            continue;
+                        }
+                        let task = &tasks[s as usize];
+                        match &task.acc {
+                            BinAcc::Collect(v) => {
+                                let mut v = v.clone();
+                                v.sort_unstable_by(f64::total_cmp);
+                                for &(i, r) in &task.members {
+                                    self.out[i] = v
+                                        .get((r as usize).min(v.len().saturating_sub(1)))
+                                        .copied()
+                                        .unwrap_or(node.bins.lo);
+                                }
+                            }
+                            &BinAcc::MinMax(lo, hi) => {
+                                if lo >= hi {
+                                    // All equal (or, impossibly, empty): that value.
+                                    let v = if lo == hi { lo } else { node.bins.lo };
+                                    for &(i, _) in &task.members {
+                                        self.out[i] = v;
+                                    }
+                                    continue;
+                                }
+                                let mut path = node.path.clone();
+                                path.push(node.bins.level(b));
+                                next.push(Node {
+                                    path,
+                                    bins: Bins::new(lo, hi),
+                                    work: Work::Hist {
+                                        members: task.members.clone(),
+                                        counts: vec![0; REFINE_BINS],
+                                    },
+                                });
+                            }
                         }
                     }
                 }
-                acc
-            },
-        )
-        .reduce(
-            || vec![Vec::new(); nslots],
-            |mut a, b| {
-                for (x, y) in a.iter_mut().zip(b) {
-                    x.extend(y);
-                }
-                a
-            },
-        );
-    for (k, (b, members)) in collect.iter().enumerate() {
-        let v = &mut vals[k];
-        v.sort_unstable_by(f64::total_cmp);
-        for &i in members {
-            let r = (ranks[i] - start[*b]) as usize;
-            out[i] = v
-                .get(r.min(v.len().saturating_sub(1)))
-                .copied()
-                .unwrap_or(lo);
+            }
         }
+        self.nodes = next;
     }
 }
 
-fn path_min_max<T: Voxel>(data: &[T], path: &[Level]) -> (f64, f64) {
-    data.par_chunks(1 << 18)
-        .map(|c| {
-            let mut lo = f64::INFINITY;
-            let mut hi = f64::NEG_INFINITY;
-            for &v in c {
-                if v.is_non_finite() {
-                    continue;
-                }
-                let f = v.to_f64();
-                if in_path(f, path) {
-                    lo = lo.min(f);
-                    hi = hi.max(f);
-                }
-            }
-            (lo, hi)
-        })
-        .reduce(
-            || (f64::INFINITY, f64::NEG_INFINITY),
-            |a, b| (a.0.min(b.0), a.1.max(b.1)),
-        )
+fn add_into(a: &mut [u64], b: &[u64]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += y;
+    }
+}
+
+fn add_counts(mut a: Vec<u64>, b: Vec<u64>) -> Vec<u64> {
+    add_into(&mut a, &b);
+    a
+}
+
+fn merge_acc(a: &mut BinAcc, b: BinAcc) {
+    match (a, b) {
+        (BinAcc::Collect(x), BinAcc::Collect(y)) => x.extend(y),
+        (BinAcc::MinMax(lo, hi), BinAcc::MinMax(l, h)) => {
+            *lo = lo.min(l);
+            *hi = hi.max(h);
+        }
+        _ => {}
+    }
+}
+
+fn merge_accs(mut a: Vec<BinAcc>, b: Vec<BinAcc>) -> Vec<BinAcc> {
+    for (x, y) in a.iter_mut().zip(b) {
+        merge_acc(x, y);
+    }
+    a
 }

@@ -518,3 +518,35 @@ fn float_summary_survives_far_first_samples() {
     assert!((s.mean - mean).abs() <= 1e-9 * mean.abs());
     assert!((s.std - std).abs() <= 1e-9 * std, "{} vs {std}", s.std);
 }
+
+#[test]
+fn percentiles_refine_a_crowded_bin_and_stream_in_pieces() {
+    // 4.5 M distinct values crowd the first of 65 536 bins over 0..1e6: the refinement must
+    // bound that bin and histogram it again, and feeding pieces must give the same answer.
+    let mut rng = Rng(11);
+    let mut v: Vec<f32> = (0..4_500_000).map(|_| (rng.unit() * 1e-3) as f32).collect();
+    for k in 0..1000 {
+        v[k * 4000] = 1.0e6 - k as f32;
+    }
+    let st = statistics(&v);
+    let (_, _, _, _, pct) = reference(&v.iter().map(|&x| x as f64).collect::<Vec<_>>());
+    assert_eq!(st.percentiles.unwrap().to_array().to_vec(), pct);
+    let mut s = voltile_process::StatsStream::<f32>::new();
+    let mut passes = 0;
+    loop {
+        for piece in v.chunks(1_000_003).rev() {
+            s.push(piece);
+        }
+        passes += 1;
+        if !s.end_pass() {
+            break;
+        }
+    }
+    assert!(
+        passes >= 4,
+        "stats, histogram, bound, histogram, collect: {passes}"
+    );
+    let streamed = s.finish();
+    assert_eq!(streamed.percentiles, st.percentiles);
+    assert_eq!(streamed.stats.count, st.stats.count);
+}
