@@ -284,7 +284,10 @@ fn fast_ceil(x: f32) -> f32 {
 
 /// Walks the samples `t = k·dt` in `[t0, t1)`. Empty macro cells are jumped over a whole empty
 /// cube at a time (by the distance field); through non-empty cells the walk is an incremental
-/// 3D DDA, so crossing a cell costs a few compares.
+/// 3D DDA, so crossing a cell costs a few compares. Consecutive cells of one kind (to be sampled,
+/// or empty near data) are merged into one stretch with a select for the axis choice, so one
+/// sample run covers a whole stretch of data and the loop's branches change direction only
+/// where the kind changes.
 #[inline(always)]
 fn traverse<M: Marcher>(
     p: &Prep,
@@ -316,6 +319,8 @@ fn traverse<M: Marcher>(
             tdelta[a] = -cs * ray.inv_d[a];
         }
     }
+    // Signed cell-index step per axis.
+    let dstride: [isize; 3] = std::array::from_fn(|a| step[a] as isize * stride[a] as isize);
     let mut k = fast_ceil(t0 * inv_dt);
     let mut last_locate = f32::NEG_INFINITY;
     'locate: loop {
@@ -386,18 +391,63 @@ fn traverse<M: Marcher>(
         }
         loop {
             let tcell = tmax[0].min(tmax[1]).min(tmax[2]);
-            let tend = tcell.min(t1);
             if r == 0 {
-                let (next_k, alive) = m.run(ray, cmax, dt, k, tend);
+                // Extend the run over the following cells that must be sampled too, so one
+                // run covers a whole stretch of data instead of one cell (the per-cell loop
+                // exits were the main source of mispredicted branches). The axis choice is
+                // a select, not a branch.
+                let mut end = tcell;
+                while end < t1 {
+                    let m01 = tmax[1] < tmax[0];
+                    let t01 = if m01 { tmax[1] } else { tmax[0] };
+                    let a = if tmax[2] < t01 { 2 } else { m01 as usize };
+                    let next = ci[a] + step[a];
+                    if next < 0 || next >= g[a] {
+                        break;
+                    }
+                    let ncell = cell.wrapping_add_signed(dstride[a]);
+                    if m.skip(ncell) != 0 {
+                        break;
+                    }
+                    ci[a] = next;
+                    tmax[a] += tdelta[a];
+                    cell = ncell;
+                    end = tmax[0].min(tmax[1]).min(tmax[2]);
+                }
+                let (next_k, alive) = m.run(ray, cmax, dt, k, end.min(t1));
                 if !alive {
                     return false;
                 }
                 k = next_k;
                 t = k * dt;
-            } else if t < tend {
-                // An empty cell near data: cross it in the DDA without sampling.
-                k = k.max(fast_ceil(tend * inv_dt));
-                t = k * dt;
+            } else {
+                // An empty cell near data: cross it, and the empty cells near data after it,
+                // without sampling (up to the next cell to sample or to jump from).
+                let mut end = tcell;
+                while end < t1 {
+                    let m01 = tmax[1] < tmax[0];
+                    let t01 = if m01 { tmax[1] } else { tmax[0] };
+                    let a = if tmax[2] < t01 { 2 } else { m01 as usize };
+                    let next = ci[a] + step[a];
+                    if next < 0 || next >= g[a] {
+                        break;
+                    }
+                    let ncell = cell.wrapping_add_signed(dstride[a]);
+                    let nr = m.skip(ncell);
+                    if nr == 0 || nr >= JUMP_RADIUS {
+                        break;
+                    }
+                    ci[a] = next;
+                    tmax[a] += tdelta[a];
+                    cell = ncell;
+                    r = nr;
+                    end = tmax[0].min(tmax[1]).min(tmax[2]);
+                }
+                let tend = end.min(t1);
+                if t < tend {
+                    k = k.max(fast_ceil(tend * inv_dt));
+                    t = k * dt;
+                }
             }
             if !(t < t1) {
                 return true;
