@@ -104,8 +104,8 @@ pub struct GradientArgs {
 /// Where an analysis reads: level, region, time step, memory limit.
 #[derive(Debug, Args)]
 pub struct SelectArgs {
-    /// Pyramid level, or `auto`: the finest level that fits the memory limit (regions are then
-    /// given in level-0 voxels).
+    /// Pyramid level, or `auto`: level 0, full resolution (selections larger than the memory
+    /// limit are streamed in z-slabs; regions are given in level-0 voxels).
     #[arg(long, default_value = "auto", value_parser = parse_level_choice)]
     pub level: LevelChoice,
     /// Region x0,y0,z0:x1,y1,z1 (default: the whole volume).
@@ -114,19 +114,19 @@ pub struct SelectArgs {
     /// Time step.
     #[arg(long)]
     pub time: Option<u64>,
-    /// Most bytes to hold in memory.
+    /// Most bytes to hold in memory; a larger selection is read in z-slabs (statistics of
+    /// 32-bit and float data then read it three or more times).
     #[arg(long, default_value_t = DEFAULT_MEMORY_LIMIT)]
     pub memory_limit: u64,
 }
 
 impl SelectArgs {
     fn resolve(&self, ds: &Dataset) -> Result<Selection> {
-        Ok(Selection::resolve(
+        Ok(Selection::resolve_streamed(
             ds.info(),
             self.level,
             self.time,
             self.region,
-            self.memory_limit,
         )?)
     }
 }
@@ -149,12 +149,14 @@ pub struct HistogramArgs {
     /// Bins: N (1D) or VxG (2D), e.g. 256x256.
     #[arg(long)]
     pub bins: Option<String>,
-    /// Log-scaled counts, ln(1 + count), in the JSON and the picture.
+    /// Log-scaled counts, ln(1 + count), in the JSON and the picture (bar heights of a 1D
+    /// picture, colours of a 2D one).
     #[arg(long)]
     pub log: bool,
     #[command(flatten)]
     pub select: SelectArgs,
-    /// Write a picture (.png) with labelled axes; without it, JSON goes to stdout.
+    /// Write a picture (.png) with labelled axes (bars for 1D, colours for --2d); without it,
+    /// JSON goes to stdout.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
     /// Print JSON (also when -o is given).
@@ -359,12 +361,16 @@ pub fn histogram(a: HistogramArgs, quiet: bool) -> Result<()> {
             "kind": "1d", "log": a.log, "value_range": [h.min, h.max], "bins": h.bins(),
             "counts": counts_json(&h.counts), "outside": h.outside, "non_finite": h.non_finite,
         });
-        if a.output.is_some() {
-            bail!(
-                "pictures are drawn of 2D histograms: add --2d, or use --json for a 1D histogram"
-            );
-        }
-        (json, None)
+        let plot = voltile_process::plot::PlotOptions {
+            log: a.log,
+            title: format!("{} level {} region {}", a.dataset, sel.level, sel.region),
+            ..Default::default()
+        };
+        let picture = a
+            .output
+            .as_ref()
+            .map(|_| voltile_process::plot::plot_histogram_1d(&h, &plot));
+        (json, picture)
     };
     if let (Some(path), Some(pic)) = (&a.output, picture) {
         voltile_formats::image::write_png(

@@ -318,3 +318,85 @@ fn isosurface_and_points_files() {
     ]);
     assert!(msg.contains("limit"), "{msg}");
 }
+
+#[test]
+fn stats_and_histograms_over_the_memory_limit_stream_level_0() {
+    let (_dir, store, bytes) = setup();
+    // 48×40×36 u8 is 69 120 bytes: a 10 000-byte limit holds five slices at a time.
+    let limit = ["--memory-limit", "10000"];
+    let st: serde_json::Value = serde_json::from_str(&ok(&[
+        "stats",
+        "blobs",
+        "--json",
+        limit[0],
+        limit[1],
+        "--store",
+        s(&store),
+    ]))
+    .unwrap();
+    assert_eq!(st["level"], 0);
+    assert_eq!(st["count"], bytes.len());
+    let mut sorted = bytes.clone();
+    sorted.sort_unstable();
+    for (key, p) in [("p1", 1.0), ("p50", 50.0), ("p99", 99.0)] {
+        let pos = p / 100.0 * (bytes.len() - 1) as f64;
+        let (lo, hi) = (
+            pos.floor() as usize,
+            (pos.floor() as usize + 1).min(bytes.len() - 1),
+        );
+        let want = sorted[lo] as f64 + (pos - lo as f64) * (sorted[hi] as f64 - sorted[lo] as f64);
+        assert_eq!(st["percentiles"][key].as_f64().unwrap(), want, "{key}");
+    }
+    let hist = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "histogram",
+            "blobs",
+            "--2d",
+            "--bins",
+            "64x32",
+            "--store",
+            s(&store),
+        ];
+        args.extend_from_slice(extra);
+        serde_json::from_str(&ok(&args)).unwrap()
+    };
+    let streamed = hist(&limit);
+    let whole = hist(&[]);
+    assert_eq!(streamed["level"], 0);
+    assert_eq!(streamed["counts"], whole["counts"]);
+    assert_eq!(streamed["gradient_range"], whole["gradient_range"]);
+    let one_d = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["histogram", "blobs", "--bins", "50", "--store", s(&store)];
+        args.extend_from_slice(extra);
+        serde_json::from_str(&ok(&args)).unwrap()
+    };
+    assert_eq!(one_d(&limit)["counts"], one_d(&[])["counts"]);
+}
+
+#[test]
+fn histogram_1d_picture() {
+    let (dir, store, _bytes) = setup();
+    for log in [false, true] {
+        let png = dir.path().join(format!("h1-{log}.png"));
+        let mut args = vec![
+            "histogram",
+            "blobs",
+            "--bins",
+            "64",
+            "-o",
+            s(&png),
+            "--store",
+            s(&store),
+        ];
+        if log {
+            args.push("--log");
+        }
+        let out = ok(&args);
+        assert!(out.is_empty(), "no JSON without --json: {out}");
+        let head = std::fs::read(&png).unwrap();
+        assert_eq!(&head[..8], b"\x89PNG\r\n\x1a\n");
+        // IHDR: 64 bins × 8 px plus margins.
+        let w = u32::from_be_bytes(head[16..20].try_into().unwrap());
+        assert_eq!(w, 86 + 512 + 24);
+    }
+}

@@ -10,8 +10,8 @@
 //! Modules: [`crop`], [`resample`] (cell-centred trilinear; box filter for whole-factor
 //! shrinking), [`gradient`] (central differences on the fly), [`histogram`] (1D, and the fused
 //! value × |∇v| 2D histogram), [`stats`] (exact percentiles), [`iso`] (marching cubes with shared
-//! vertices, slab streaming, isopoints) and [`plot`] (a labelled 2D-histogram picture as RGB
-//! pixels).
+//! vertices, slab streaming, isopoints) and [`plot`] (labelled 1D and 2D histogram pictures as
+//! RGB pixels).
 
 pub mod any;
 pub mod crop;
@@ -34,7 +34,7 @@ pub use histogram::{
 pub use iso::{
     EmptyReason, IsoOptions, Isopoints, Isosurface, SlabIsosurfacer, isopoints, isosurface,
 };
-pub use plot::{PlotOptions, RgbImage, plot_histogram_2d};
+pub use plot::{PlotOptions, RgbImage, plot_histogram_1d, plot_histogram_2d};
 pub use resample::{DEFAULT_LIMIT_BYTES, ResampleMethod, resample, resample_method};
 pub use stats::{PERCENTILES, Percentiles, StatsStream, VolumeStats, statistics, summary};
 

@@ -1,10 +1,12 @@
-//! A picture of a 2D histogram a person can read: value along x, gradient magnitude along y
-//! (growing upward), counts as colours (logarithmic by default), tick labels on both axes, axis
-//! titles and a colour bar. Returns RGB pixels; writing a PNG is the caller's business (this
+//! Pictures of histograms a person can read. [`plot_histogram_2d`]: value along x, gradient
+//! magnitude along y (growing upward), counts as colours (logarithmic by default) and a colour
+//! bar; [`plot_histogram_1d`]: bars of counts (linear or logarithmic) over value. Both share one
+//! axis drawing (frame, tick labels on both axes, axis titles, title). Returns RGB pixels; writing a PNG is the caller's business (this
 //! crate does no I/O). Text uses a small 5×7 bitmap font defined here (digits, capitals and a
 //! few signs; lowercase is drawn as capitals).
 
 use crate::Histogram2d;
+use voltile_core::Histogram;
 
 /// An 8-bit RGB image, rows top to bottom.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -148,56 +150,22 @@ pub fn plot_histogram_2d(h: &Histogram2d, opts: &PlotOptions) -> RgbImage {
             img.fill_rect(x as i64, y as i64, sxv as i64, sxg as i64, col);
         }
     }
-    // Frame.
-    let (l, t, r, b) = (
-        left as i64 - 1,
-        top as i64 - 1,
-        (left + pw) as i64,
-        (top + ph) as i64,
-    );
-    img.fill_rect(l, t, r - l + 1, 1, INK);
-    img.fill_rect(l, b, r - l + 1, 1, INK);
-    img.fill_rect(l, t, 1, b - t + 1, INK);
-    img.fill_rect(r, t, 1, b - t + 1, INK);
-
-    // Ticks and labels: five per axis.
-    for k in 0..=4 {
-        let f = k as f64 / 4.0;
-        let x = left as i64 + (f * pw as f64).round() as i64 - (k == 4) as i64;
-        img.fill_rect(x, b + 1, 1, 5, INK);
-        let label = format_number(h.value_min + f * (h.value_max - h.value_min));
-        let w = text_width(&label, 1) as i64;
-        draw_text(&mut img, x - w / 2, b + 9, &label, 1, INK);
-        let y = b - (f * ph as f64).round() as i64 + (k == 4) as i64 - 1;
-        img.fill_rect(l - 5, y, 5, 1, INK);
-        let label = format_number(h.grad_min + f * (h.grad_max - h.grad_min));
-        let w = text_width(&label, 1) as i64;
-        draw_text(&mut img, l - 8 - w, y - 3, &label, 1, INK);
-    }
-    // Axis titles.
-    let xt = "VALUE";
-    draw_text(
+    let frame = Frame {
+        left: left as i64,
+        top: top as i64,
+        width: pw as i64,
+        height: ph as i64,
+    };
+    let grad = |f: f64| h.grad_min + f * (h.grad_max - h.grad_min);
+    draw_axes(
         &mut img,
-        left as i64 + (pw as i64 - text_width(xt, 2) as i64) / 2,
-        b + 24,
-        xt,
-        2,
-        INK,
+        &frame,
+        (h.value_min, h.value_max),
+        &grad,
+        "GRADIENT MAGNITUDE",
+        &opts.title,
     );
-    let yt = "GRADIENT MAGNITUDE";
-    let yw = text_width(yt, 2) as i64;
-    draw_text_up(&mut img, 8, top as i64 + (ph as i64 + yw) / 2, yt, 2, INK);
-    if !opts.title.is_empty() {
-        let w = text_width(&opts.title, 2) as i64;
-        draw_text(
-            &mut img,
-            left as i64 + (pw as i64 - w) / 2,
-            12,
-            &opts.title,
-            2,
-            INK,
-        );
-    }
+    let (t, b) = (frame.top - 1, frame.top + frame.height);
     // Colour bar with its scale.
     let cb_x = (left + pw + 24) as i64;
     let cb_w = 16i64;
@@ -221,6 +189,140 @@ pub fn plot_histogram_2d(h: &Histogram2d, opts: &PlotOptions) -> RgbImage {
     let scale = if opts.log { "LOG" } else { "LINEAR" };
     draw_text(&mut img, cb_x - 4, b + 9, "COUNT", 1, INK);
     draw_text(&mut img, cb_x - 4, b + 19, scale, 1, INK);
+    img
+}
+
+/// Where the plot area lies in the image.
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    left: i64,
+    top: i64,
+    width: i64,
+    height: i64,
+}
+
+/// The parts every plot shares: a frame around the plot area, five ticks with labels on each
+/// axis (x: linear over `x_range`, titled VALUE; y: `y_at(fraction of the height)`), the axis
+/// titles and the plot title centred above.
+fn draw_axes(
+    img: &mut RgbImage,
+    f: &Frame,
+    x_range: (f64, f64),
+    y_at: &dyn Fn(f64) -> f64,
+    y_title: &str,
+    title: &str,
+) {
+    let (l, t, r, b) = (f.left - 1, f.top - 1, f.left + f.width, f.top + f.height);
+    img.fill_rect(l, t, r - l + 1, 1, INK);
+    img.fill_rect(l, b, r - l + 1, 1, INK);
+    img.fill_rect(l, t, 1, b - t + 1, INK);
+    img.fill_rect(r, t, 1, b - t + 1, INK);
+    for k in 0..=4 {
+        let q = k as f64 / 4.0;
+        let x = f.left + (q * f.width as f64).round() as i64 - (k == 4) as i64;
+        img.fill_rect(x, b + 1, 1, 5, INK);
+        let label = format_number(x_range.0 + q * (x_range.1 - x_range.0));
+        let w = text_width(&label, 1) as i64;
+        draw_text(img, x - w / 2, b + 9, &label, 1, INK);
+        let y = b - (q * f.height as f64).round() as i64 + (k == 4) as i64 - 1;
+        img.fill_rect(l - 5, y, 5, 1, INK);
+        let label = format_number(y_at(q));
+        let w = text_width(&label, 1) as i64;
+        draw_text(img, l - 8 - w, y - 3, &label, 1, INK);
+    }
+    let xt = "VALUE";
+    draw_text(
+        img,
+        f.left + (f.width - text_width(xt, 2) as i64) / 2,
+        b + 24,
+        xt,
+        2,
+        INK,
+    );
+    let yw = text_width(y_title, 2) as i64;
+    draw_text_up(img, 8, f.top + (f.height + yw) / 2, y_title, 2, INK);
+    if !title.is_empty() {
+        let w = text_width(title, 2) as i64;
+        draw_text(img, f.left + (f.width - w) / 2, 12, title, 2, INK);
+    }
+}
+
+const BAR: [u8; 3] = [60, 100, 170];
+
+/// Renders a 1D histogram as bars: value along x (each bin a whole number of pixels, or several
+/// bins summed per pixel when there are more bins than `plot_px`), count up the y axis, linear
+/// or `ln(1 + count)` (`opts.log`, the y labels then give counts at the ticks), with the same
+/// axes, labels and font as [`plot_histogram_2d`].
+pub fn plot_histogram_1d(h: &Histogram, opts: &PlotOptions) -> RgbImage {
+    let nb = h.counts.len().max(1);
+    let target = opts.plot_px.max(1);
+    let (sx, per) = if nb >= target {
+        (1, nb.div_ceil(target))
+    } else {
+        ((target / nb).max(1), 1)
+    };
+    let cols = nb.div_ceil(per);
+    let pw = cols * sx;
+    let ph = (target / 2).max(64);
+    let (left, right, top, bottom) = (
+        86usize,
+        24usize,
+        if opts.title.is_empty() { 16 } else { 40 },
+        56usize,
+    );
+    let mut img = RgbImage::new(left + pw + right, top + ph + bottom, BG);
+    let sums: Vec<u64> = (0..cols)
+        .map(|c| {
+            h.counts[c * per..((c + 1) * per).min(h.counts.len())]
+                .iter()
+                .sum()
+        })
+        .collect();
+    let max = sums.iter().copied().max().unwrap_or(0);
+    let scale = |c: u64| -> f64 {
+        if max == 0 {
+            0.0
+        } else if opts.log {
+            (c as f64).ln_1p() / (max as f64).ln_1p()
+        } else {
+            c as f64 / max as f64
+        }
+    };
+    for (c, &n) in sums.iter().enumerate() {
+        // A non-zero bin is at least one pixel tall, so it is never invisible.
+        let hpx = ((scale(n) * ph as f64).round() as usize).max((n > 0) as usize);
+        let x = left + c * sx;
+        img.fill_rect(
+            x as i64,
+            (top + ph - hpx) as i64,
+            sx as i64,
+            hpx as i64,
+            BAR,
+        );
+    }
+    let frame = Frame {
+        left: left as i64,
+        top: top as i64,
+        width: pw as i64,
+        height: ph as i64,
+    };
+    let m = max as f64;
+    let count_at = |q: f64| {
+        if opts.log {
+            (q * m.ln_1p()).exp_m1().round()
+        } else {
+            q * m
+        }
+    };
+    let y_title = if opts.log { "COUNT (LOG)" } else { "COUNT" };
+    draw_axes(
+        &mut img,
+        &frame,
+        (h.min, h.max),
+        &count_at,
+        y_title,
+        &opts.title,
+    );
     img
 }
 
@@ -422,6 +524,64 @@ mod tests {
         h.counts.iter_mut().for_each(|c| *c = 0);
         let img = plot_histogram_2d(&h, &PlotOptions::default());
         assert!(img.width > 0);
+    }
+
+    #[test]
+    fn bars_are_as_tall_as_their_counts() {
+        let mut h = Histogram::new(64, -10.0, 10.0);
+        h.counts[5] = 400;
+        h.counts[20] = 100;
+        h.counts[63] = 1;
+        for log in [false, true] {
+            let opts = PlotOptions {
+                log,
+                title: "blobs".into(),
+                ..Default::default()
+            };
+            let img = plot_histogram_1d(&h, &opts);
+            // 512 px target: 64 bins → 8 px each, 256 px tall; plot area at (86, 40).
+            let (left, top, ph) = (86u32, 40u32, 256u32);
+            assert_eq!(img.width, 86 + 512 + 24);
+            let height = |bin: u32| {
+                let x = left + bin * 8 + 4;
+                (0..ph).filter(|&y| img.get(x, top + y) == BAR).count() as f64
+            };
+            let want = |c: f64| {
+                if log {
+                    c.ln_1p() / 400f64.ln_1p() * 256.0
+                } else {
+                    c / 400.0 * 256.0
+                }
+            };
+            assert_eq!(height(5), 256.0, "the fullest bin fills the height");
+            assert!(
+                (height(20) - want(100.0)).abs() <= 1.0,
+                "log {log}: {}",
+                height(20)
+            );
+            assert_eq!(
+                height(63),
+                want(1.0).round().max(1.0),
+                "one sample is visible"
+            );
+            assert_eq!(height(30), 0.0);
+            let ink = |x0: u32, x1: u32, y0: u32, y1: u32| {
+                (y0..y1).any(|y| (x0..x1).any(|x| img.get(x, y) == INK))
+            };
+            assert!(
+                ink(left, left + 512, top + ph + 9, top + ph + 17),
+                "x tick labels"
+            );
+            assert!(ink(30, left - 8, top, top + ph), "count labels");
+            assert!(ink(0, 24, top, top + ph), "y axis title");
+            assert!(ink(left, left + 512, 0, top - 2), "title");
+        }
+        // More bins than pixels, and an empty histogram.
+        let mut many = Histogram::new(2000, 0.0, 1.0);
+        many.counts[1999] = 3;
+        assert!(plot_histogram_1d(&many, &PlotOptions::default()).width >= 500 + 86);
+        let empty = Histogram::new(10, 0.0, 0.0);
+        assert!(plot_histogram_1d(&empty, &PlotOptions::default()).height > 64);
     }
 
     #[test]
