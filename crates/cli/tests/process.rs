@@ -400,3 +400,127 @@ fn histogram_1d_picture() {
         assert_eq!(w, 86 + 512 + 24);
     }
 }
+
+#[test]
+fn bad_input_is_refused_or_reported() {
+    let (dir, store, _bytes) = setup();
+    // Absurd and zero resample targets are refused before anything is allocated.
+    let msg = fails(&[
+        "resample",
+        "blobs",
+        "--dims",
+        "1000000x1000000x1000000",
+        "--name",
+        "huge",
+        "--store",
+        s(&store),
+    ]);
+    assert!(msg.contains("voxels") || msg.contains("limit"), "{msg}");
+    let msg = fails(&[
+        "resample",
+        "blobs",
+        "--dims",
+        "100000x100000x1000",
+        "--name",
+        "big",
+        "--store",
+        s(&store),
+    ]);
+    assert!(msg.contains("limit"), "{msg}");
+    fails(&[
+        "resample",
+        "blobs",
+        "--dims",
+        "0x4x4",
+        "--name",
+        "z",
+        "--store",
+        s(&store),
+    ]);
+    // Empty and outside regions.
+    for region in ["4,4,4:4,8,8", "0,0,0:49,2,2", "10,10,10:5,20,20"] {
+        let msg = fails(&[
+            "crop",
+            "blobs",
+            "--region",
+            region,
+            "--name",
+            "r",
+            "--store",
+            s(&store),
+        ]);
+        assert!(!msg.is_empty(), "{region}");
+        fails(&[
+            "stats",
+            "blobs",
+            "--level",
+            "0",
+            "--region",
+            region,
+            "--store",
+            s(&store),
+        ]);
+    }
+
+    // Float data with NaN / Inf: statistics and histograms say how many were skipped.
+    let (nx, ny, nz) = (16usize, 12usize, 10usize);
+    let mut vals: Vec<f32> = (0..nx * ny * nz).map(|i| (i % 97) as f32 * 0.5).collect();
+    vals[3] = f32::NAN;
+    vals[500] = f32::INFINITY;
+    vals[1000] = f32::NEG_INFINITY;
+    let raw = dir.path().join("f.raw");
+    std::fs::write(
+        &raw,
+        vals.iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>(),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("f.raw.json"),
+        format!(
+            r#"{{"dims":[{nx},{ny},{nz}],"dtype":"f32","endian":"little","spacing":[1,1,1],"header_bytes":0,"time_steps":1}}"#
+        ),
+    )
+    .unwrap();
+    ok(&["import", s(&raw), "--name", "f", "--store", s(&store), "-q"]);
+    let st: serde_json::Value =
+        serde_json::from_str(&ok(&["stats", "f", "--json", "--store", s(&store)])).unwrap();
+    assert_eq!(st["non_finite"], 3);
+    assert_eq!(st["count"], nx * ny * nz - 3);
+    assert_eq!(st["max"].as_f64().unwrap(), 48.0);
+    let text = ok(&["stats", "f", "--store", s(&store)]);
+    assert!(text.contains("3 NaN/Inf samples skipped"), "{text}");
+    // The same over a memory limit that streams it.
+    let st: serde_json::Value = serde_json::from_str(&ok(&[
+        "stats",
+        "f",
+        "--json",
+        "--memory-limit",
+        "2000",
+        "--store",
+        s(&store),
+    ]))
+    .unwrap();
+    assert_eq!(st["non_finite"], 3);
+    let h: serde_json::Value =
+        serde_json::from_str(&ok(&["histogram", "f", "--store", s(&store)])).unwrap();
+    assert_eq!(h["non_finite"], 3);
+    let h2: serde_json::Value =
+        serde_json::from_str(&ok(&["histogram", "f", "--2d", "--store", s(&store)])).unwrap();
+    let nf = h2["non_finite"].as_u64().unwrap();
+    assert!(
+        nf >= 3,
+        "NaN/Inf and the voxels whose gradient they spoil: {nf}"
+    );
+    let total: u64 = h2["counts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        total + h2["outside"].as_u64().unwrap() + nf,
+        (nx * ny * nz) as u64
+    );
+}
