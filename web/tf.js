@@ -1,7 +1,10 @@
 // The tfUI transfer-function editor (seed §3.5.1): the scene's log 2D histogram (value ×
 // gradient magnitude) as background, rectangular widgets edited directly on it, a 1D control-
 // point editor, presets, and save/load through /api/tf. Every edit is sent as a `set-tf` scene
-// event while dragging, so every viewer attached to the scene updates.
+// event while dragging, so every viewer attached to the scene updates. The histogram comes from
+// the scene (/api/scenes/{id}/histogram): of the whole dataset, or of the scene's lens region
+// when "histogram follows lens" is on (refetched whenever the lens moves), with a chosen
+// gradient-magnitude range on the vertical axis.
 // `window.tfEditor` exposes the editor to scripts and the browser tests.
 
 import { api, apiJson, openScene, SceneSocket } from "./common.js";
@@ -15,8 +18,13 @@ const statusEl = $("tf-status");
 let socket = null;
 let state = null;
 let tf = null; // the edited transfer function (the scene's, plus local edits)
-let histo = null; // {vmin, vmax, gmin, gmax, vbins, gbins, log: Float32Array, max}
-let histoKey = "";
+let histo = null; // {vmin, vmax, gmin, gmax, vbins, gbins, log: Float32Array, source, region, level}
+let histoKey = ""; // what the shown (or loading) histogram is of
+let histoBusy = false;
+let histoWanted = null; // the newest histogram request waiting for the one in flight
+let gradFull = null; // the data's largest gradient magnitude (from an automatic-range histogram)
+let sceneId = null;
+let histLoads = 0;
 let selected = -1; // selected widget
 let selectedPoint = -1;
 let drag = null; // current drag on the histogram or the 1D editor
@@ -34,6 +42,13 @@ const E = (window.tfEditor = {
   },
   get ready() {
     return !!tf && !!socket && socket.open;
+  },
+  get histLoads() {
+    return histLoads;
+  },
+  /** The gradient range the vertical axis shows. */
+  get gradAxis() {
+    return [gradMin(), gradMax()];
   },
   /** Widget `i`'s rectangle on the histogram canvas, CSS pixels from its top-left corner. */
   widgetBox(i) {
@@ -94,7 +109,7 @@ function sendTf() {
     if (!sendScheduled) return;
     sendScheduled = false;
     if (!socket || !tf) return;
-    if (histo && tf.widgets.length) tf.gradient_max = Math.max(histo.gmax, 1e-9);
+    if (tf.widgets.length) tf.gradient_max = Math.max(gradLimit(), 1e-9);
     socket.send({ type: "set-tf", tf });
     sent += 1;
   };
@@ -110,6 +125,13 @@ function domain() {
 function gradMax() {
   return histo ? histo.gmax : tf ? tf.gradient_max : 1;
 }
+function gradMin() {
+  return histo ? histo.gmin : 0;
+}
+/** The largest gradient a widget may reach: the data's, or the axis's when that is larger. */
+function gradLimit() {
+  return Math.max(gradFull || 0, gradMax());
+}
 function fitCanvas(c) {
   const dpr = window.devicePixelRatio || 1;
   const W = Math.max(1, Math.round(c.clientWidth * dpr));
@@ -122,8 +144,9 @@ function fitCanvas(c) {
 }
 const vToX = (v, W) => ((v - domain()[0]) / (domain()[1] - domain()[0] || 1)) * W;
 const xToV = (x, W) => domain()[0] + (x / W) * (domain()[1] - domain()[0]);
-const gToY = (g, H) => H - (g / (gradMax() || 1)) * H;
-const yToG = (y, H) => ((H - y) / H) * (gradMax() || 1);
+const gSpan = () => gradMax() - gradMin() || 1;
+const gToY = (g, H) => H - ((g - gradMin()) / gSpan()) * H;
+const yToG = (y, H) => gradMin() + ((H - y) / H) * gSpan();
 
 function widgetRect(w, W, H) {
   const x0 = vToX(w.value_range[0], W);
@@ -305,10 +328,9 @@ function reflectSelection() {
 function addWidget(w = {}) {
   if (!tf) return;
   const [d0, d1] = domain();
-  const G = gradMax();
   const nw = {
     value_range: w.value_range || [d0 + (d1 - d0) * 0.4, d0 + (d1 - d0) * 0.6],
-    gradient_range: w.gradient_range || [0, G],
+    gradient_range: w.gradient_range || [gradMin(), gradMax()],
     color: w.color || [1, 0.3, 0.1],
     opacity: w.opacity ?? 0.5,
     profile: w.profile || "constant",
@@ -359,7 +381,7 @@ hist.addEventListener("pointermove", (e) => {
   const dg = yToG(y, H) - yToG(drag.y, H);
   const o = drag.w;
   const [d0, d1] = domain();
-  const G = gradMax();
+  const G = gradLimit();
   if (drag.kind === "move") {
     const wv = o.value_range[1] - o.value_range[0];
     const wg = o.gradient_range[1] - o.gradient_range[0];
@@ -408,8 +430,8 @@ hist.addEventListener("dblclick", (e) => {
   const v = xToV(x, W);
   const g = yToG(y, H);
   const hw = (d1 - d0) / 20;
-  const hg = gradMax() / 6;
-  addWidget({ value_range: [Math.max(d0, v - hw), Math.min(d1, v + hw)], gradient_range: [Math.max(0, g - hg), Math.min(gradMax(), g + hg)] });
+  const hg = gSpan() / 6;
+  addWidget({ value_range: [Math.max(d0, v - hw), Math.min(d1, v + hw)], gradient_range: [Math.max(0, g - hg), Math.min(gradLimit(), g + hg)] });
 });
 
 $("add-widget").addEventListener("click", () => addWidget());
@@ -580,30 +602,79 @@ $("follow-lens").addEventListener("change", () => {
 
 // ---------------------------------------------------------------- histogram
 
-async function loadHistogram() {
-  if (!state) return;
+/** The gradient range asked for in the axis controls, or null for the data's whole range. */
+function gradRange() {
+  const lo = parseFloat($("g-min").value);
+  const hi = parseFloat($("g-max").value);
+  if (!Number.isFinite(hi) || hi <= (Number.isFinite(lo) ? lo : 0)) return null;
+  return [Number.isFinite(lo) && lo > 0 ? lo : 0, hi];
+}
+
+/** Loads the histogram the editor should show now (one request in flight, the newest waiting). */
+function loadHistogram() {
+  if (!state || !sceneId) return;
+  const follow = state.histogram_follows_lens && !!state.lens;
+  const g = gradRange();
   const [d0, d1] = state.tf.domain;
-  const key = `${state.dataset}/${state.t}/${d0}/${d1}`;
+  const key = JSON.stringify([state.dataset, state.t, d0, d1, follow ? state.lens : null, g]);
   if (key === histoKey) return;
   histoKey = key;
+  let q = `bins=256&gbins=128&source=${follow ? "lens" : "dataset"}`;
+  if (g) q += `&gmin=${g[0]}&gmax=${g[1]}`;
+  histoWanted = { key, q, ranged: !!g };
+  if (!histoBusy) runHistograms();
+}
+
+async function runHistograms() {
+  histoBusy = true;
   try {
-    const q = `kind=2d&format=json&bins=256&gbins=128&t=${state.t}` + (d1 > d0 ? `&vmin=${d0}&vmax=${d1}` : "");
-    const h = await apiJson(`/api/datasets/${encodeURIComponent(state.dataset)}/histogram?${q}`);
-    const log = new Float32Array(h.counts.length);
-    for (let i = 0; i < log.length; i++) log[i] = Math.log1p(h.counts[i]);
-    histo = { vmin: h.value_min, vmax: h.value_max, gmin: h.grad_min, gmax: h.grad_max, vbins: h.value_bins, gbins: h.grad_bins, log };
-    buildHistImage();
-    redraw();
-  } catch (e) {
-    histoKey = "";
-    statusEl.textContent = e.message;
+    while (histoWanted) {
+      const w = histoWanted;
+      histoWanted = null;
+      try {
+        const h = await apiJson(`/api/scenes/${encodeURIComponent(sceneId)}/histogram?${w.q}`);
+        const log = new Float32Array(h.counts.length);
+        for (let i = 0; i < log.length; i++) log[i] = Math.log1p(h.counts[i]);
+        histo = {
+          vmin: h.value_min, vmax: h.value_max, gmin: h.grad_min, gmax: h.grad_max,
+          vbins: h.value_bins, gbins: h.grad_bins, log,
+          source: h.selection.source, region: h.selection.region, level: h.selection.level, lens: h.selection.lens,
+        };
+        if (!w.ranged) gradFull = h.grad_max;
+        histLoads += 1;
+        showHistSource();
+        buildHistImage();
+        redraw();
+      } catch (e) {
+        if (histoKey === w.key) histoKey = "";
+        statusEl.textContent = e.message;
+      }
+    }
+  } finally {
+    histoBusy = false;
   }
 }
 
+function showHistSource() {
+  if (!histo) return;
+  $("hist-source").textContent =
+    histo.source === "lens" ? `lens ${histo.region} · level ${histo.level}` : `dataset · level ${histo.level}`;
+}
+
+for (const id of ["g-min", "g-max"]) $(id).addEventListener("change", loadHistogram);
+$("g-auto").addEventListener("click", () => {
+  $("g-min").value = "";
+  $("g-max").value = "";
+  loadHistogram();
+});
+
 function onLensHistogram(m) {
+  // Pushed by the server to a viewer's socket; the editor fetches its own (with its axis range).
+  if (!state || !state.histogram_follows_lens || gradRange()) return;
   histo = {
     vmin: m.value_range[0], vmax: m.value_range[1], gmin: m.grad_range[0], gmax: m.grad_range[1],
     vbins: m.value_bins, gbins: m.grad_bins, log: Float32Array.from(m.log_counts),
+    source: "lens", region: `${m.region.min.join(",")}:${m.region.max.join(",")}`, level: histo ? histo.level : "?",
   };
   buildHistImage();
   redraw();
@@ -623,13 +694,14 @@ function onState(st, msg) {
     if (selected >= tf.widgets.length) selected = -1;
     if (selectedPoint >= tf.points.length) selectedPoint = -1;
   }
-  if (!st.histogram_follows_lens) loadHistogram();
+  loadHistogram();
   redraw();
 }
 
 async function main() {
   try {
     const id = await openScene();
+    sceneId = id;
     $("scene-id").textContent = "scene " + id;
     const v = new URL("index.html", location.href);
     v.search = location.search;

@@ -4,248 +4,48 @@
 //! prints a skip notice and passes, unless `VOLTILE_REQUIRE_BROWSER=1`, where it fails.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
+use common::{
+    assert_no_console_errors, browser, fill_store, grid_difference, pixels, settled_frame,
+    start_server, test_limits, wait_js, workspace_root,
+};
+use fantoccini::Locator;
 use fantoccini::actions::{InputSource, MouseActions, PointerAction};
 use fantoccini::key::Key;
-use fantoccini::{Client, ClientBuilder, Locator};
 use serde_json::{Value, json};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
-use voltile_core::{Dims, VoxelType};
-use voltile_formats::synth::{SynthKind, SynthSpec, generator};
-use voltile_server::{Demo, Limits, Server, ServerConfig};
-use voltile_store::{ImportOptions, NoProgress, Store};
-
-const TIMEOUT: Duration = Duration::from_secs(60);
-
-/// Kills (and reaps) a child process when dropped.
-struct Reaper(Child);
-
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn find_exe(candidates: &[&str]) -> Option<PathBuf> {
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    for c in candidates {
-        let p = Path::new(c);
-        if p.is_absolute() {
-            if p.is_file() {
-                return Some(p.to_path_buf());
-            }
-            continue;
-        }
-        for dir in std::env::split_paths(&path) {
-            let f = dir.join(c);
-            if f.is_file() {
-                return Some(f);
-            }
-        }
-    }
-    None
-}
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap().port()
-}
-
-fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .nth(2)
-        .unwrap()
-        .to_path_buf()
-}
-
-/// Polls `script` (a function body returning JSON) until `ok` accepts its value.
-async fn wait_js(c: &Client, what: &str, script: &str, ok: impl Fn(&Value) -> bool) -> Value {
-    let start = Instant::now();
-    let mut last = Value::Null;
-    while start.elapsed() < TIMEOUT {
-        match c.execute(script, vec![]).await {
-            Ok(v) => {
-                if ok(&v) {
-                    return v;
-                }
-                last = v;
-            }
-            Err(e) => last = json!(format!("script error: {e}")),
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    let status = c
-        .execute(
-            "const s = document.getElementById('status') || document.getElementById('tf-status'); return s ? s.textContent : null;",
-            vec![],
-        )
-        .await
-        .unwrap_or(Value::Null);
-    panic!("timed out waiting for {what}: last value {last}, page status {status}");
-}
-
-/// Waits until the viewer has drawn a refined frame of scene revision ≥ `rev`; returns it.
-async fn settled_frame(c: &Client, rev: u64) -> Value {
-    let script = "const v = window.voltile; return v && v.lastHeader && v.socket ? \
-                  {rev: v.lastHeader.rev, refined: v.lastHeader.refined, frames: v.frames, scene_rev: v.socket.rev} : null;";
-    wait_js(
-        c,
-        &format!("a refined frame of revision >= {rev}"),
-        script,
-        |v| {
-            v["refined"] == json!(true)
-                && v["rev"].as_u64().unwrap_or(0) >= rev
-                && v["rev"] == v["scene_rev"]
-        },
-    )
-    .await
-}
-
-/// The viewer canvas: colour sums over non-black pixels and a 16×16 grid of brightness.
-async fn pixels(c: &Client) -> Value {
-    c.execute(
-        r#"const c = document.getElementById('canvas');
-           const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-           let r = 0, g = 0, b = 0, n = 0; const grid = new Array(256).fill(0);
-           for (let y = 0; y < c.height; y += 2) for (let x = 0; x < c.width; x += 2) {
-             const o = (y * c.width + x) * 4; const s = d[o] + d[o + 1] + d[o + 2];
-             if (s > 30) { r += d[o]; g += d[o + 1]; b += d[o + 2]; n++; }
-             grid[Math.floor(y * 16 / c.height) * 16 + Math.floor(x * 16 / c.width)] += s;
-           }
-           return {r, g, b, n, grid, w: c.width, h: c.height};"#,
-        vec![],
-    )
-    .await
-    .unwrap()
-}
-
-fn grid_difference(a: &Value, b: &Value) -> f64 {
-    let ga = a["grid"].as_array().unwrap();
-    let gb = b["grid"].as_array().unwrap();
-    let total: f64 = ga.iter().map(|v| v.as_f64().unwrap()).sum::<f64>().max(1.0);
-    let diff: f64 = ga
-        .iter()
-        .zip(gb)
-        .map(|(x, y)| (x.as_f64().unwrap() - y.as_f64().unwrap()).abs())
-        .sum();
-    diff / total
-}
-
-fn fill_store(root: &Path) {
-    let store = Store::open(root).unwrap();
-    let opts = ImportOptions {
-        chunk: 16,
-        ..ImportOptions::default()
-    };
-    let spec = SynthSpec::new(SynthKind::Blobs, Dims::new(64, 64, 64), VoxelType::U8);
-    let mut r = generator(&spec).unwrap();
-    store
-        .import("blobs", r.as_mut(), &opts, &NoProgress)
-        .unwrap();
-}
+use std::path::Path;
+use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn viewer_and_editor_in_headless_chromium() {
-    let require = std::env::var("VOLTILE_REQUIRE_BROWSER").is_ok_and(|v| v == "1");
-    let chrome = find_exe(&[
-        "chromium",
-        "chromium-browser",
-        "google-chrome",
-        "/usr/lib/chromium/chromium",
-    ]);
-    let driver = find_exe(&["chromedriver", "/usr/lib/chromium/chromedriver"]);
-    let (Some(chrome), Some(driver)) = (chrome, driver) else {
-        assert!(
-            !require,
-            "VOLTILE_REQUIRE_BROWSER=1 but chromium or chromedriver is not installed \
-             (apt-get install chromium chromium-driver)"
-        );
-        eprintln!(
-            "SKIPPED: chromium and chromedriver not found (set VOLTILE_REQUIRE_BROWSER=1 to fail instead)"
-        );
+    let _serial = common::serial();
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1200, 800, false).await else {
         return;
     };
-
-    // The server, in-process, over a store with one generated dataset, serving web/.
-    let root = tempfile::tempdir().unwrap();
-    fill_store(root.path());
-    let mut cfg = ServerConfig::new("127.0.0.1:0".parse().unwrap(), root.path());
-    cfg.demo = Demo::Off;
-    cfg.web_root = Some(workspace_root().join("web"));
-    cfg.limits = Limits {
-        refine_after_ms: 100,
-        ..Limits::default()
-    };
-    let server = Server::bind(cfg).await.unwrap();
-    let base = format!("http://{}", server.local_addr());
-    tokio::spawn(server.run());
-
-    // chromedriver on a free loopback port.
-    let port = free_port();
-    let _driver = Reaper(
-        Command::new(&driver)
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}", driver.display())),
-    );
-    let start = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "chromedriver did not listen on {port}"
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    let profile = tempfile::tempdir().unwrap();
-    let args = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--disable-dev-shm-usage",
-        "--window-size=1200,800",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([format!("--user-data-dir={}", profile.path().display())])
-    .collect::<Vec<_>>();
-    let mut caps = serde_json::Map::new();
-    caps.insert(
-        "goog:chromeOptions".into(),
-        json!({"binary": chrome.to_string_lossy(), "args": args}),
-    );
-    let c = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
-        .capabilities(caps)
-        .connect(&format!("http://127.0.0.1:{port}"))
-        .await
-        .expect("a WebDriver session with headless chromium");
+    let c = &br.c;
 
     // 1. The viewer creates a scene for the dataset and shows a frame.
     c.goto(&format!("{base}/?dataset=blobs")).await.unwrap();
-    let first = settled_frame(&c, 0).await;
+    let first = settled_frame(c, 0).await;
     let url = c.current_url().await.unwrap();
     let scene = url
         .query_pairs()
         .find(|(k, _)| k == "scene")
         .map(|(_, v)| v.to_string())
         .expect("the viewer URL names its scene");
-    let before = pixels(&c).await;
+    let before = pixels(c).await;
     assert!(
         before["n"].as_u64().unwrap() > 100,
         "the first frame is not blank: {before}"
     );
     // The three slice panels loaded their slices.
     wait_js(
-        &c,
+        c,
         "three slices",
         "return window.voltile.sliceLoads;",
         |v| v.as_u64().unwrap_or(0) >= 3,
@@ -272,8 +72,8 @@ async fn viewer_and_editor_in_headless_chromium() {
     drag = drag.then(PointerAction::Up { button: 0 });
     c.perform_actions(drag).await.unwrap();
     let rev0 = first["rev"].as_u64().unwrap();
-    let rotated = settled_frame(&c, rev0 + 1).await;
-    let after = pixels(&c).await;
+    let rotated = settled_frame(c, rev0 + 1).await;
+    let after = pixels(c).await;
     let d = grid_difference(&before, &after);
     assert!(
         d > 0.05,
@@ -288,7 +88,7 @@ async fn viewer_and_editor_in_headless_chromium() {
         .unwrap();
     let frames_before = rotated["frames"].as_u64().unwrap();
     canvas.send_keys(&Key::Right.to_string()).await.unwrap();
-    let roamed = settled_frame(&c, rotated["rev"].as_u64().unwrap() + 1).await;
+    let roamed = settled_frame(c, rotated["rev"].as_u64().unwrap() + 1).await;
     assert!(roamed["frames"].as_u64().unwrap() > frames_before);
     let lens_after = c
         .execute("return window.voltile.state.lens;", vec![])
@@ -298,7 +98,7 @@ async fn viewer_and_editor_in_headless_chromium() {
         lens(&lens_after) > lens(&lens_before),
         "the arrow key moved the lens to +x: {lens_before} → {lens_after}"
     );
-    let grey = pixels(&c).await;
+    let grey = pixels(c).await;
 
     // 4. A click in the axial panel moves the coronal and sagittal slices (and only those).
     let loads = |v: &Value| v["loads"].as_u64().unwrap_or(0);
@@ -318,7 +118,7 @@ async fn viewer_and_editor_in_headless_chromium() {
     )
     .await
     .unwrap();
-    let s1 = wait_js(&c, "the other two slices to reload", probe, |v| {
+    let s1 = wait_js(c, "the other two slices to reload", probe, |v| {
         loads(v) >= loads(&s0) + 2 && v["s"] != s0["s"]
     })
     .await;
@@ -346,7 +146,7 @@ async fn viewer_and_editor_in_headless_chromium() {
         .await
         .unwrap();
     wait_js(
-        &c,
+        c,
         "the editor and its histogram",
         "return !!(window.tfEditor && window.tfEditor.ready && window.tfEditor.histogram);",
         |v| v == &json!(true),
@@ -366,7 +166,7 @@ async fn viewer_and_editor_in_headless_chromium() {
         .await
         .unwrap();
     let b = wait_js(
-        &c,
+        c,
         "the widget box",
         "return window.tfEditor.widgetBox(0);",
         |v| v.is_object(),
@@ -393,7 +193,7 @@ async fn viewer_and_editor_in_headless_chromium() {
         .await
         .unwrap();
     let moved = wait_js(
-        &c,
+        c,
         "the moved widget to be sent",
         "return {sent: window.tfEditor.sent, w: window.tfEditor.tf.widgets[0], d: window.tfEditor.tf.domain};",
         |v| v["sent"].as_u64() > sent0.as_u64(),
@@ -407,16 +207,17 @@ async fn viewer_and_editor_in_headless_chromium() {
         lo < d0 + 0.14 * (d1 - d0) && lo > d0,
         "dragging the top bar left moved the widget to lower values: {moved}"
     );
+    assert_no_console_errors(c, "editor").await;
     c.switch_to_window(viewer).await.unwrap();
     let st = wait_js(
-        &c,
+        c,
         "the widget in the viewer's scene state",
         &format!("const w = window.voltile.state.tf.widgets; return w.length > 0 && w[0].value_range[0] < {lo} + 1e-9 ? window.voltile.socket.rev : null;"),
         |v| v.is_u64(),
     )
     .await;
-    settled_frame(&c, st.as_u64().unwrap()).await;
-    let red = pixels(&c).await;
+    settled_frame(c, st.as_u64().unwrap()).await;
+    let red = pixels(c).await;
     let ratio = |p: &Value| p["r"].as_f64().unwrap() / p["g"].as_f64().unwrap().max(1.0);
     assert!(
         ratio(&grey) < 1.2,
@@ -443,5 +244,6 @@ async fn viewer_and_editor_in_headless_chromium() {
         std::fs::write(&doc, &png).unwrap();
     }
 
-    c.close().await.unwrap();
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
 }

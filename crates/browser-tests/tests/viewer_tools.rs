@@ -1,0 +1,175 @@
+//! End-to-end tests of the viewer's tools in headless Chromium: server-rendered slice panels
+//! (checked pixel by pixel against the raw voxels), the probe and "iso from probe", clip planes,
+//! time playback, the help overlay and layout at 1280×800, touch input, and the editor's
+//! gradient axis and "histogram follows lens". Every page must stay free of console errors.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use common::{
+    assert_no_console_errors, browser, fill_store, js, pixels, settle, settled_frame, start_server,
+    test_limits, wait_js,
+};
+use fantoccini::Locator;
+use fantoccini::actions::{InputSource, MouseActions, PointerAction, TouchActions};
+use fantoccini::key::Key;
+use serde_json::{Value, json};
+use std::time::Duration;
+
+/// Runs an async script (`done(value)` answers) and returns its value.
+async fn js_async(c: &fantoccini::Client, body: &str) -> Value {
+    let script = format!(
+        "const done = arguments[arguments.length - 1]; (async () => {{ {body} }})().then(done, (e) => done('error: ' + e));"
+    );
+    let v = c
+        .execute_async(&script, vec![])
+        .await
+        .unwrap_or_else(|e| panic!("async script failed: {e}"));
+    if let Some(s) = v.as_str() {
+        assert!(!s.starts_with("error: "), "{s}");
+    }
+    v
+}
+
+/// Colour sums of a slice panel's canvas.
+async fn panel_colour(c: &fantoccini::Client, id: &str) -> Value {
+    js(
+        c,
+        &format!(
+            r#"const c = document.getElementById('{id}');
+           const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+           let r = 0, g = 0, b = 0, n = 0;
+           for (let o = 0; o < d.length; o += 4) if (d[o] + d[o + 1] + d[o + 2] > 30) {{ r += d[o]; g += d[o + 1]; b += d[o + 2]; n++; }}
+           return {{r, g, b, n}};"#
+        ),
+    )
+    .await
+}
+
+async fn open_viewer(c: &fantoccini::Client, base: &str, dataset: &str) -> Value {
+    c.goto(&format!("{base}/?dataset={dataset}")).await.unwrap();
+    let f = settled_frame(c, 0).await;
+    wait_js(
+        c,
+        "three slices",
+        "return window.voltile.sliceLoads;",
+        |v| v.as_u64().unwrap_or(0) >= 3,
+    )
+    .await;
+    f
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level() {
+    let _serial = common::serial();
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "blobs").await;
+
+    // The server's gray window/level image equals the raw voxels mapped by hand.
+    let err = js_async(
+        c,
+        r#"const V = window.voltile; const z = V.state.slices.z;
+           const r = await fetch(`/api/scenes/${V.scene}/slice?axis=z&index=${z}&color=gray&window=100&center=120&width=64&height=64`);
+           const bmp = await createImageBitmap(await r.blob());
+           const cv = new OffscreenCanvas(64, 64); const g = cv.getContext('2d'); g.drawImage(bmp, 0, 0);
+           const px = g.getImageData(0, 0, 64, 64).data;
+           const raw = new Uint8Array(await (await fetch(`/api/datasets/blobs/region?level=0&region=0,0,${z}:64,64,${z + 1}`)).arrayBuffer());
+           let max = 0, lit = 0;
+           for (let y = 0; y < 64; y++) for (let x = 0; x < 64; x++) {
+             const v = raw[y * 64 + x];
+             const want = Math.round(Math.min(1, Math.max(0, (v - 70) / 100)) * 255);
+             const got = px[(y * 64 + x) * 4];
+             max = Math.max(max, Math.abs(got - want)); if (got > 0) lit++;
+           }
+           return {max, lit};"#,
+    )
+    .await;
+    assert!(
+        err["max"].as_f64().unwrap() <= 1.0,
+        "gray slice vs raw voxels: {err}"
+    );
+    assert!(
+        err["lit"].as_u64().unwrap() > 100,
+        "the slice is not empty: {err}"
+    );
+
+    // The panels show the scene's transfer function: grey first, red-hot after the "hot" preset.
+    let grey = panel_colour(c, "slice-z").await;
+    assert!(grey["n"].as_u64().unwrap() > 100, "{grey}");
+    let ratio = |p: &Value| p["r"].as_f64().unwrap() / p["b"].as_f64().unwrap().max(1.0);
+    assert!(ratio(&grey) < 1.1, "grayscale panel: {grey}");
+    let loads = js(c, "return window.voltile.sliceLoads;")
+        .await
+        .as_u64()
+        .unwrap();
+    js(c, "const s = document.getElementById('preset'); s.value = 'hot'; s.dispatchEvent(new Event('change')); return 1;").await;
+    wait_js(
+        c,
+        "the panels to reload for the new TF",
+        "return window.voltile.sliceLoads;",
+        |v| v.as_u64().unwrap_or(0) >= loads + 3,
+    )
+    .await;
+    let hot = panel_colour(c, "slice-z").await;
+    assert!(ratio(&hot) > 2.0, "hot panel is red-dominant: {hot}");
+
+    // The gray window/level alternative, from the panel's own controls.
+    let loads = js(c, "return window.voltile.sliceLoads;")
+        .await
+        .as_u64()
+        .unwrap();
+    js(c, "const s = document.getElementById('slice-color'); s.value = 'gray'; s.dispatchEvent(new Event('change')); return 1;").await;
+    wait_js(c, "gray panels", "return window.voltile.sliceLoads;", |v| {
+        v.as_u64().unwrap_or(0) >= loads + 3
+    })
+    .await;
+    let gray = panel_colour(c, "slice-z").await;
+    assert!(
+        ratio(&gray) < 1.1,
+        "window/level panel is grey again: {gray}"
+    );
+
+    // Fast wheel steps: one request in flight per panel, stale ones never sent, the last shown.
+    let before = js(
+        c,
+        "return {req: window.voltile.sliceRequests, z: window.voltile.state.slices.z};",
+    )
+    .await;
+    js(
+        c,
+        "const c = document.getElementById('slice-z'); const r = c.getBoundingClientRect();
+         for (let i = 0; i < 12; i++) c.dispatchEvent(new WheelEvent('wheel', {deltaY: -100, clientX: r.left + 10, clientY: r.top + 10, bubbles: true, cancelable: true}));
+         return 1;",
+    )
+    .await;
+    let z_want = before["z"].as_u64().unwrap() + 12;
+    let after = wait_js(
+        c,
+        "the axial panel at the last wheel position",
+        &format!("const V = window.voltile; return V.state.slices.z === {z_want} && document.getElementById('pos-z').textContent.startsWith('z = {z_want}') && V.sliceInFlight.z === 0 ? {{req: V.sliceRequests, max: V.sliceMaxInFlight}} : null;"),
+        |v| v.is_object(),
+    )
+    .await;
+    // Let any deferred reload happen, then check the last image is the one asked for last.
+    settle(c).await;
+    wait_js(c, "the final axial slice", &format!("const s = window.voltile; return s.sliceInFlight.z === 0 && s.state.slices.z === {z_want};"), |v| v == &json!(true)).await;
+    assert_eq!(
+        after["max"],
+        json!(1),
+        "at most one slice request in flight per panel"
+    );
+    let sent = after["req"].as_u64().unwrap() - before["req"].as_u64().unwrap();
+    assert!(
+        sent < 12 * 3,
+        "stale slice requests were dropped: {sent} requests for 12 wheel steps"
+    );
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
