@@ -173,3 +173,175 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
+
+/// The level-0 value of a voxel of `blobs`, read through the region endpoint.
+async fn raw_voxel(c: &fantoccini::Client, v: &Value) -> f64 {
+    let (x, y, z) = (
+        v[0].as_u64().unwrap(),
+        v[1].as_u64().unwrap(),
+        v[2].as_u64().unwrap(),
+    );
+    js_async(
+        c,
+        &format!(
+            "const r = await fetch('/api/datasets/blobs/region?level=0&region={x},{y},{z}:{},{},{}'); return new Uint8Array(await r.arrayBuffer())[0];",
+            x + 1,
+            y + 1,
+            z + 1
+        ),
+    )
+    .await
+    .as_f64()
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
+    let _serial = common::serial();
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "blobs").await;
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+
+    // Hovering the middle of the 3D view probes what the ray reaches there.
+    let n0 = js(c, "return window.voltile.probes;")
+        .await
+        .as_u64()
+        .unwrap();
+    c.perform_actions(
+        MouseActions::new("mouse".into()).then(PointerAction::MoveToElement {
+            element: canvas.clone(),
+            duration: None,
+            x: 3.0,
+            y: 2.0,
+        }),
+    )
+    .await
+    .unwrap();
+    let p = wait_js(
+        c,
+        "a hover probe",
+        &format!("const v = window.voltile; return v.probes > {n0} ? v.probe : null;"),
+        |v| v.is_object(),
+    )
+    .await;
+    assert_eq!(p["hit"], json!(true), "the centre ray hits the blobs: {p}");
+    assert_eq!(
+        p["value"].as_f64().unwrap(),
+        raw_voxel(c, &p["voxel"]).await,
+        "probe value = raw voxel: {p}"
+    );
+    for a in 0..3 {
+        let (v, w) = (
+            p["voxel"][a].as_f64().unwrap(),
+            p["world"][a].as_f64().unwrap(),
+        );
+        assert!(
+            (w - (v + 0.5)).abs() <= 0.5 + 1e-9,
+            "voxel and physical position agree (unit spacing): {p}"
+        );
+    }
+    let text = js(
+        c,
+        "return document.getElementById('probe-text').textContent;",
+    )
+    .await;
+    let t = text.as_str().unwrap();
+    let want_voxel = format!(
+        "voxel ({}, {}, {})",
+        p["voxel"][0], p["voxel"][1], p["voxel"][2]
+    );
+    assert!(
+        t.contains(&want_voxel) && t.contains("position (") && t.contains("value "),
+        "probe box: {t}"
+    );
+
+    // A click pins the probe; "iso from probe" makes an isosurface at its value.
+    c.perform_actions(
+        MouseActions::new("mouse".into())
+            .then(PointerAction::MoveToElement {
+                element: canvas.clone(),
+                duration: None,
+                x: 3.0,
+                y: 2.0,
+            })
+            .then(PointerAction::Down { button: 0 })
+            .then(PointerAction::Up { button: 0 }),
+    )
+    .await
+    .unwrap();
+    wait_js(
+        c,
+        "a pinned probe",
+        "return document.getElementById('probe-text').textContent.includes('📌');",
+        |v| v == &json!(true),
+    )
+    .await;
+    let pinned = js(c, "return window.voltile.probe;").await;
+    let before = pixels(c).await;
+    c.find(Locator::Id("iso-from-probe"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let rev = wait_js(
+        c,
+        "isosurface mode at the probed value",
+        "const s = window.voltile.state; return s.mode.mode === 'isosurface' ? {v: s.mode.value, rev: window.voltile.socket.rev} : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    assert_eq!(
+        rev["v"].as_f64(),
+        pinned["value"].as_f64(),
+        "iso value from the probe"
+    );
+    settled_frame(c, rev["rev"].as_u64().unwrap()).await;
+    let iso = pixels(c).await;
+    assert!(
+        common::grid_difference(&before, &iso) > 0.05,
+        "the isosurface looks different"
+    );
+
+    // Hovering a slice panel (after Esc unpins) probes the voxel under the pointer.
+    c.find(Locator::Css("body"))
+        .await
+        .unwrap()
+        .send_keys(&Key::Escape.to_string())
+        .await
+        .unwrap();
+    let axial = c.find(Locator::Id("slice-z")).await.unwrap();
+    let n1 = js(c, "return window.voltile.probes;")
+        .await
+        .as_u64()
+        .unwrap();
+    c.perform_actions(
+        MouseActions::new("mouse".into()).then(PointerAction::MoveToElement {
+            element: axial,
+            duration: None,
+            x: 12.0,
+            y: -9.0,
+        }),
+    )
+    .await
+    .unwrap();
+    let s = wait_js(c, "a slice probe", &format!("const v = window.voltile; return v.probes > {n1} && v.probe.source === 'voxel' ? v.probe : null;"), |v| v.is_object()).await;
+    let z = js(c, "return window.voltile.state.slices.z;").await;
+    assert_eq!(
+        s["voxel"][2], z,
+        "the axial panel's voxel lies on its slice: {s}"
+    );
+    assert_eq!(
+        s["value"].as_f64().unwrap(),
+        raw_voxel(c, &s["voxel"]).await
+    );
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
