@@ -345,3 +345,182 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
+
+/// Sets a range/number input's value and fires its `input` and `change` events.
+async fn set_input(c: &fantoccini::Client, id: &str, value: f64) {
+    js(
+        c,
+        &format!(
+            "const e = document.getElementById('{id}'); e.value = {value}; e.dispatchEvent(new Event('input')); e.dispatchEvent(new Event('change')); return 1;"
+        ),
+    )
+    .await;
+}
+
+async fn overlay_pixels(c: &fantoccini::Client) -> u64 {
+    js(
+        c,
+        "const c = document.getElementById('overlay'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+         let n = 0; for (let o = 3; o < d.length; o += 4) if (d[o] > 100) n++; return n;",
+    )
+    .await
+    .as_u64()
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clip_planes_are_placed_oriented_and_switched_interactively() {
+    let _serial = common::serial();
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "blobs").await;
+    let full = pixels(c).await;
+    // Without a lens the picture is one level throughout (simpler to compare).
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    canvas.click().await.unwrap();
+    // C opens the panel with one plane through the centre, facing the camera.
+    canvas.send_keys("c").await.unwrap();
+    let st = wait_js(
+        c,
+        "one clip plane in the scene",
+        "const s = window.voltile.state; return s.clip_planes.length === 1 ? s : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    let pl = &st["clip_planes"][0];
+    for a in 0..3 {
+        assert!(
+            (pl["point"][a].as_f64().unwrap() - 32.0).abs() < 1e-6,
+            "through the centre: {pl}"
+        );
+    }
+    let eye = &st["camera"]["eye"];
+    let towards: f64 = (0..3)
+        .map(|a| pl["normal"][a].as_f64().unwrap() * (eye[a].as_f64().unwrap() - 32.0))
+        .sum();
+    assert!(
+        towards > 0.0,
+        "the normal faces the camera (the near half is kept): {pl}"
+    );
+    settle(c).await;
+    assert!(
+        overlay_pixels(c).await > 50,
+        "the plane's outline is drawn over the 3D view"
+    );
+
+    // Normal along +x and offset 0.6 keep only a thin slab at high x: most of the picture goes.
+    c.find(Locator::Id("clip-x"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    set_input(c, "clip-offset", 0.6).await;
+    let st = wait_js(c, "the plane along +x, moved", "const p = window.voltile.state.clip_planes[0]; return p && p.normal[0] > 0.999 && p.point[0] > 50 ? window.voltile.socket.rev : null;", |v| v.is_u64()).await;
+    settled_frame(c, st.as_u64().unwrap()).await;
+    let cut = pixels(c).await;
+    let n = |p: &Value| p["n"].as_f64().unwrap();
+    assert!(
+        n(&cut) < 0.6 * n(&full),
+        "the clip plane removed most of the volume: {} of {} pixels left",
+        n(&cut),
+        n(&full)
+    );
+    // Azimuth 90° turns the normal to +y.
+    set_input(c, "clip-az", 90.0).await;
+    wait_js(
+        c,
+        "the normal along +y",
+        "const p = window.voltile.state.clip_planes[0]; return p && p.normal[1] > 0.999;",
+        |v| v == &json!(true),
+    )
+    .await;
+    set_input(c, "clip-el", 90.0).await;
+    wait_js(
+        c,
+        "the normal along +z",
+        "const p = window.voltile.state.clip_planes[0]; return p && p.normal[2] > 0.999;",
+        |v| v == &json!(true),
+    )
+    .await;
+
+    // Dragging on the orientation sphere towards its right edge points the normal along the
+    // camera's right vector.
+    let sphere = c.find(Locator::Id("clip-sphere")).await.unwrap();
+    c.perform_actions(
+        MouseActions::new("mouse".into())
+            .then(PointerAction::MoveToElement {
+                element: sphere.clone(),
+                duration: None,
+                x: 0.0,
+                y: 0.0,
+            })
+            .then(PointerAction::Down { button: 0 })
+            .then(PointerAction::MoveBy {
+                duration: Some(Duration::from_millis(50)),
+                x: 20.0,
+                y: 0.0,
+            })
+            .then(PointerAction::MoveBy {
+                duration: Some(Duration::from_millis(50)),
+                x: 19.0,
+                y: 0.0,
+            })
+            .then(PointerAction::Up { button: 0 }),
+    )
+    .await
+    .unwrap();
+    let right = wait_js(
+        c,
+        "the normal along the camera's right",
+        "const s = window.voltile.state; const c = s.camera; const f = [0,1,2].map(a => c.target[a] - c.eye[a]);
+         const r = [f[1]*c.up[2]-f[2]*c.up[1], f[2]*c.up[0]-f[0]*c.up[2], f[0]*c.up[1]-f[1]*c.up[0]];
+         const l = Math.hypot(...r); const n = s.clip_planes[0].normal;
+         return (n[0]*r[0] + n[1]*r[1] + n[2]*r[2]) / l;",
+        |v| v.as_f64().unwrap_or(0.0) > 0.9,
+    )
+    .await;
+    assert!(right.as_f64().unwrap() > 0.9);
+
+    // Off: the scene has no plane, the picture is whole again; a second plane can be added.
+    c.find(Locator::Id("clip-on"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let rev = wait_js(c, "no clip planes", "const s = window.voltile.state; return s.clip_planes.length === 0 ? window.voltile.socket.rev : null;", |v| v.is_u64()).await;
+    settled_frame(c, rev.as_u64().unwrap()).await;
+    let whole = pixels(c).await;
+    assert!(
+        (n(&whole) - n(&full)).abs() < 0.1 * n(&full),
+        "switched off, the volume is whole: {} vs {}",
+        n(&whole),
+        n(&full)
+    );
+    c.find(Locator::Id("clip-add"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_js(c, "the second plane on", "return window.voltile.state.clip_planes.length === 1 && window.voltile.clip.planes.length === 2;", |v| v == &json!(true)).await;
+    let cut_face = js(
+        c,
+        "return document.getElementById('clip-cutface').disabled;",
+    )
+    .await;
+    assert_eq!(
+        cut_face,
+        json!(true),
+        "no cut-face setting in the scene state yet: the box says so"
+    );
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
