@@ -320,7 +320,8 @@ pub fn gradient_magnitude<T: Voxel>(
     crate::resample::check_result_size("gradient magnitude", d, VoxelType::F32, limit_bytes)?;
     let field = GradientField::new(vol, spacing)?;
     let nx = d.x as usize;
-    let mut out = vec![0f32; d.voxels() as usize];
+    // Huge pages: the page faults of the fresh 4-byte-per-voxel result cost more than the kernel.
+    let mut out = crate::alloc::zeroed_vec::<f32>(d.voxels() as usize);
     out.par_chunks_mut(nx * d.y as usize)
         .enumerate()
         .for_each(|(z, slice)| {

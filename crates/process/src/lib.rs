@@ -13,6 +13,7 @@
 //! vertices, slab streaming, isopoints) and [`plot`] (labelled 1D and 2D histogram pictures as
 //! RGB pixels).
 
+mod alloc;
 pub mod any;
 pub mod crop;
 mod error;
