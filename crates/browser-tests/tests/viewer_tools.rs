@@ -524,3 +524,94 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn time_playback_steps_through_frames_one_at_a_time() {
+    let _serial = common::serial();
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), true);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "wave").await;
+    let shown = js(c, "return !document.getElementById('time-bar').hidden && document.getElementById('time-counter').textContent;").await;
+    assert_eq!(
+        shown,
+        json!("t 0 / 3"),
+        "the time bar shows for a 4-step dataset"
+    );
+    let t0 = pixels(c).await;
+    // ] steps forward; the picture of step 1 differs from step 0.
+    c.find(Locator::Id("canvas"))
+        .await
+        .unwrap()
+        .send_keys("]")
+        .await
+        .unwrap();
+    let rev = wait_js(
+        c,
+        "step 1",
+        "return window.voltile.state.t === 1 ? window.voltile.socket.rev : null;",
+        |v| v.is_u64(),
+    )
+    .await;
+    settled_frame(c, rev.as_u64().unwrap()).await;
+    let t1 = pixels(c).await;
+    let d = common::grid_difference(&t0, &t1);
+    assert!(d > 0.005, "time step 1 looks different from 0: {d} ({t0} vs {t1})");
+
+    // Play at 30 steps/s with loop: it wraps around, and every step waited for its frame.
+    js(
+        c,
+        "document.getElementById('speed').value = '30'; return 1;",
+    )
+    .await;
+    c.find(Locator::Id("play"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let log = wait_js(
+        c,
+        "six played steps",
+        "const p = window.voltile.play; return p.steps >= 6 ? p.log : null;",
+        |v| v.is_array(),
+    )
+    .await;
+    let mut ts = Vec::new();
+    for e in log.as_array().unwrap() {
+        assert!(
+            e["frame_rev"].as_u64() >= e["rev"].as_u64(),
+            "a step ended only with its frame: {e}"
+        );
+        ts.push(e["t"].as_u64().unwrap());
+    }
+    assert!(
+        ts.windows(2).all(|w| w[1] == (w[0] + 1) % 4),
+        "steps advance by one and loop: {ts:?}"
+    );
+    assert!(
+        ts.contains(&0) && ts.contains(&3),
+        "the loop wrapped: {ts:?}"
+    );
+    // Pause: the time step stays put.
+    c.find(Locator::Id("play"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let a = js(c, "return window.voltile.state.t;").await;
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let b = js(c, "return [window.voltile.state.t, document.getElementById('time-counter').textContent, window.voltile.play.on];").await;
+    assert_eq!(b[0], a, "paused");
+    assert_eq!(b[1], json!(format!("t {} / 3", a)));
+    assert_eq!(b[2], json!(false));
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
