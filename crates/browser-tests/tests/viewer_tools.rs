@@ -561,7 +561,10 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     settled_frame(c, rev.as_u64().unwrap()).await;
     let t1 = pixels(c).await;
     let d = common::grid_difference(&t0, &t1);
-    assert!(d > 0.005, "time step 1 looks different from 0: {d} ({t0} vs {t1})");
+    assert!(
+        d > 0.005,
+        "time step 1 looks different from 0: {d} ({t0} vs {t1})"
+    );
 
     // Play at 30 steps/s with loop: it wraps around, and every step waited for its frame.
     js(
@@ -612,6 +615,158 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     assert_eq!(b[0], a, "paused");
     assert_eq!(b[1], json!(format!("t {} / 3", a)));
     assert_eq!(b[2], json!(false));
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn editor_gradient_axis_and_histogram_following_the_lens() {
+    let _serial = common::serial();
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "blobs").await;
+    let scene = js(c, "return window.voltile.scene;").await;
+    let viewer = c.window().await.unwrap();
+    let w = c.new_window(false).await.unwrap();
+    c.switch_to_window(w.handle.clone()).await.unwrap();
+    c.goto(&format!("{base}/tf.html?scene={}", scene.as_str().unwrap()))
+        .await
+        .unwrap();
+    let h = wait_js(
+        c,
+        "the editor's histogram",
+        "const e = window.tfEditor; return e && e.ready && e.histogram ? e.histogram : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    assert_eq!(h["source"], json!("dataset"));
+    assert_eq!(
+        js(
+            c,
+            "return document.getElementById('hist-source').textContent;"
+        )
+        .await,
+        json!("dataset · level 0")
+    );
+    let gfull = h["gmax"].as_f64().unwrap();
+    assert!(gfull > 0.0);
+
+    // The gradient axis: max = half the data's largest gradient.
+    let loads = js(c, "return window.tfEditor.histLoads;")
+        .await
+        .as_u64()
+        .unwrap();
+    set_input(c, "g-max", gfull / 2.0).await;
+    let axis = wait_js(
+        c,
+        "the zoomed gradient axis",
+        &format!("const e = window.tfEditor; return e.histLoads > {loads} ? e.gradAxis : null;"),
+        |v| v.is_array(),
+    )
+    .await;
+    assert!(
+        (axis[0].as_f64().unwrap()).abs() < 1e-12
+            && (axis[1].as_f64().unwrap() - gfull / 2.0).abs() < 1e-9 * gfull,
+        "{axis}"
+    );
+    // A widget up to a quarter of the data's gradient range reaches half-way up the axis, and
+    // the transfer function still spans the data's whole gradient range.
+    js(c, &format!("window.tfEditor.addWidget({{value_range: [50, 200], gradient_range: [0, {}], color: [0, 1, 0], opacity: 0.8}}); return 1;", gfull / 4.0)).await;
+    let b = wait_js(
+        c,
+        "the widget box",
+        "return window.tfEditor.widgetBox(0);",
+        |v| v.is_object(),
+    )
+    .await;
+    let f = |k: &str| b[k].as_f64().unwrap();
+    assert!(
+        (f("y0") - f("h") / 2.0).abs() <= 2.0,
+        "top edge at half height: {b}"
+    );
+    assert!(
+        (f("y1") - f("h")).abs() <= 2.0,
+        "bottom edge at the bottom: {b}"
+    );
+    let sent = wait_js(
+        c,
+        "the widget sent",
+        "const e = window.tfEditor; return e.sent > 0 ? e.tf.gradient_max : null;",
+        |v| v.is_number(),
+    )
+    .await;
+    assert!(
+        (sent.as_f64().unwrap() - gfull).abs() < 1e-9 * gfull,
+        "gradient_max stays the data's: {sent} vs {gfull}"
+    );
+    c.find(Locator::Id("g-auto"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_js(
+        c,
+        "the whole gradient axis",
+        &format!(
+            "const a = window.tfEditor.gradAxis; return Math.abs(a[1] - {gfull}) < 1e-9 * {gfull};"
+        ),
+        |v| v == &json!(true),
+    )
+    .await;
+
+    // Histogram follows lens: the lens region's histogram, and again after the lens moved.
+    c.find(Locator::Id("follow-lens"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_js(
+        c,
+        "the lens histogram",
+        "return document.getElementById('hist-source').textContent;",
+        |v| v == &json!("lens 24,24,24:40,40,40 · level 0"),
+    )
+    .await;
+    assert_no_console_errors(c, "editor").await;
+    c.switch_to_window(viewer.clone()).await.unwrap();
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    canvas.send_keys(&Key::Right.to_string()).await.unwrap();
+    let lens = wait_js(
+        c,
+        "the moved lens",
+        "const l = window.voltile.state.lens; return l.min[0] > 24 ? l : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    let want = format!(
+        "lens {},{},{}:{},{},{} · level 0",
+        lens["min"][0],
+        lens["min"][1],
+        lens["min"][2],
+        lens["max"][0],
+        lens["max"][1],
+        lens["max"][2]
+    );
+    c.switch_to_window(w.handle.clone()).await.unwrap();
+    wait_js(
+        c,
+        "the editor's histogram to follow the lens",
+        "return document.getElementById('hist-source').textContent;",
+        |v| v == &json!(want),
+    )
+    .await;
+    let h = js(c, "return window.tfEditor.histogram.source;").await;
+    assert_eq!(h, json!("lens"));
+    assert_no_console_errors(c, "editor").await;
+    c.switch_to_window(viewer).await.unwrap();
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
