@@ -1,6 +1,6 @@
 //! `voltile render`: batch images of a stored dataset with the CPU ray caster (voltile-render):
 //! one PNG, or a numbered turntable sequence, with an optional high-resolution lens region.
-//! Argument syntax, the store adapter (a [`BrickSource`] over a [`Dataset`]) and file output only.
+//! Argument syntax and file output only; the store adapter is `voltile_ops::StoreSource`.
 //!
 //! ```text
 //! voltile render blobs --tf ct.json --camera az=30,el=20,dist=2.2 --size 1920x1080 -o blobs.png
@@ -17,14 +17,14 @@ use crate::commands::open_store;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::path::{Path, PathBuf};
+use voltile_core::Region;
 use voltile_core::camera::Camera;
 use voltile_core::tf::{Preset, TransferFunction};
-use voltile_core::{AnyVolume, Dims, Region, Spacing, VoxelType};
+use voltile_ops::StoreSource;
 use voltile_render::{
-    BrickSource, Overlays, Quality, RenderError, RenderMode, RenderSettings, RenderVolume, Scene,
-    Shading, View, choose_level, load_context, load_lens, render,
+    BrickSource, Overlays, Quality, RenderMode, RenderSettings, RenderVolume, Scene, Shading, View,
+    choose_level, load_context, load_lens, render,
 };
-use voltile_store::Dataset;
 
 #[derive(Debug, Args)]
 pub struct RenderArgs {
@@ -73,40 +73,6 @@ pub struct RenderArgs {
     pub output: PathBuf,
     #[command(flatten)]
     pub store: StoreArg,
-}
-
-/// A [`BrickSource`] over one time step of a stored dataset.
-struct StoreSource {
-    ds: Dataset,
-    t: u64,
-}
-
-impl BrickSource for StoreSource {
-    fn levels(&self) -> usize {
-        self.ds.info().levels.len().max(1)
-    }
-    fn dims(&self, level: usize) -> Dims {
-        self.ds
-            .info()
-            .level(level)
-            .map(|l| l.dims)
-            .unwrap_or(self.ds.info().dims)
-    }
-    fn spacing(&self, level: usize) -> Spacing {
-        self.ds
-            .info()
-            .level(level)
-            .map(|l| l.spacing)
-            .unwrap_or(self.ds.info().spacing)
-    }
-    fn voxel_type(&self) -> VoxelType {
-        self.ds.info().voxel_type
-    }
-    fn read(&self, level: usize, region: &Region) -> Result<AnyVolume, RenderError> {
-        self.ds
-            .read_region(level, self.t, region)
-            .map_err(|e| RenderError::Source(e.to_string()))
-    }
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32)> {
@@ -195,7 +161,7 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
     let (w, h) = parse_size(&a.size)?;
     let (az, el, dist) = parse_camera(&a.camera)?;
     let mode = parse_mode(&a.mode)?;
-    let src = StoreSource { ds, t: a.time };
+    let src = StoreSource::new(ds, a.time);
 
     // Levels: the lens gets half the budget at the finest level that fits, the context the rest,
     // always coarser than the lens.

@@ -20,11 +20,13 @@
 //! `k` covers 2^k level-0 voxels per axis, so its centre is offset by (2^k − 1)/2 level-0 voxels
 //! ([`physical_origin`]).
 
+mod bricks;
 mod derive;
 mod error;
 mod select;
 mod stream;
 
+pub use bricks::{StoreSource, region_difference};
 pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
 pub use error::OpsError;
 pub use select::{

@@ -2,7 +2,7 @@
 //! statistics, isosurfaces and isopoints, and the server status.
 
 use crate::error::{ApiResult, ServerError};
-use crate::params::{Params, Selection, open_dataset, selection};
+use crate::params::{Params, level_spacing, open_dataset, selection};
 use crate::state::{AppState, lock};
 use axum::Json;
 use axum::body::Body;
@@ -12,7 +12,9 @@ use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use voltile_core::AnyVolume;
 use voltile_formats::image::{PixelFormat, encode_png};
+use voltile_ops::Selection;
 use voltile_process::{Hist2dOptions, IsoOptions, any};
+use voltile_store::Dataset;
 
 /// `GET /api/status`
 pub async fn status(State(app): State<AppState>) -> Json<serde_json::Value> {
@@ -102,28 +104,30 @@ fn header_str(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
 
-fn selection_headers(resp: &mut Response, sel: &Selection) {
+fn selection_headers(resp: &mut Response, ds: &Dataset, sel: &Selection) {
     let h = resp.headers_mut();
     let d = sel.region.dims();
     h.insert(
         "x-voltile-dims",
         header_str(&format!("{},{},{}", d.x, d.y, d.z)),
     );
-    h.insert(
-        "x-voltile-dtype",
-        header_str(sel.dataset.info().voxel_type.name()),
-    );
+    h.insert("x-voltile-dtype", header_str(ds.info().voxel_type.name()));
     h.insert("x-voltile-region", header_str(&sel.region.to_string()));
     h.insert("x-voltile-level", header_str(&sel.level.to_string()));
     h.insert("x-voltile-t", header_str(&sel.t.to_string()));
 }
 
 /// Reads the selection on the compute pool.
-async fn read_selection(app: &AppState, what: &str, sel: &Selection) -> ApiResult<AnyVolume> {
-    let s = sel.clone();
+async fn read_selection(
+    app: &AppState,
+    what: &str,
+    ds: &Dataset,
+    sel: &Selection,
+) -> ApiResult<AnyVolume> {
+    let (s, ds) = (*sel, ds.clone());
     let w = what.to_string();
     app.compute
-        .run(what, move || s.dataset.read_region(s.level, s.t, &s.region))
+        .run(what, move || ds.read_region(s.level, s.t, &s.region))
         .await?
         .map_err(|e| ServerError::from_store(&w, e))
 }
@@ -138,26 +142,25 @@ pub async fn region(
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
     let p = Params::parse(&method, &uri)?;
-    let sel = selection(&app, &p, &name, false)?;
-    let s = sel.clone();
+    let (ds, sel) = selection(&app, &p, &name, false)?;
+    let (s, sds) = (sel, ds.clone());
     let what = p.what.clone();
     let encoding = pick_encoding(&headers);
-    let total = sel.region.voxels() * sel.dataset.info().voxel_type.size_bytes() as u64;
+    let total = sel.region.voxels() * ds.info().voxel_type.size_bytes() as u64;
     if encoding.is_none() && total > app.limits.stream_above_bytes {
-        return Ok(stream_region(&app, &p.what, sel, total));
+        return Ok(stream_region(&app, &p.what, ds, sel, total));
     }
     let (bytes, encoding) = app
         .compute
         .run(
             &p.what,
             move || -> ApiResult<(Vec<u8>, Option<&'static str>)> {
-                let ty = s.dataset.info().voxel_type;
+                let ty = sds.info().voxel_type;
                 let n = (s.region.voxels() as usize)
                     .checked_mul(ty.size_bytes())
                     .ok_or_else(|| ServerError::TooLarge(format!("{what}: region too large")))?;
                 let mut out = vec![0u8; n];
-                s.dataset
-                    .read_region_bytes(s.level, s.t, &s.region, &mut out)
+                sds.read_region_bytes(s.level, s.t, &s.region, &mut out)
                     .map_err(|e| ServerError::from_store(&what, e))?;
                 if cfg!(target_endian = "big") {
                     let w = ty.size_bytes();
@@ -199,26 +202,31 @@ pub async fn region(
     }
     resp.headers_mut()
         .insert(header::VARY, HeaderValue::from_static("accept-encoding"));
-    selection_headers(&mut resp, &sel);
+    selection_headers(&mut resp, &ds, &sel);
     Ok(resp)
 }
 
 /// Streams a region in z-slabs aligned to the chunk grid: each slab is read on the compute pool
 /// (the slot is held only while reading) and queued (at most two slabs ahead) for the socket,
 /// so reading the next slab overlaps sending the previous one and memory stays at a few slabs.
-fn stream_region(app: &AppState, what: &str, sel: Selection, total: u64) -> Response {
+fn stream_region(
+    app: &AppState,
+    what: &str,
+    dataset: Dataset,
+    sel: Selection,
+    total: u64,
+) -> Response {
     use axum::body::Bytes;
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Bytes, std::io::Error>>(2);
     let app = app.clone();
     let what = what.to_string();
-    let ch_z = sel
-        .dataset
+    let ch_z = dataset
         .chunk_shape(sel.level)
         .map(|c| c[2])
         .unwrap_or(64)
         .max(1);
     let r = sel.region;
-    let s2 = sel.clone();
+    let (s2, ds2) = (sel, dataset.clone());
     tokio::spawn(async move {
         let mut z = r.min[2];
         while z < r.max[2] {
@@ -226,7 +234,7 @@ fn stream_region(app: &AppState, what: &str, sel: Selection, total: u64) -> Resp
             let mut slab = r;
             slab.min[2] = z;
             slab.max[2] = z1;
-            let ds = s2.dataset.clone();
+            let ds = ds2.clone();
             let (level, t) = (s2.level, s2.t);
             let w = what.clone();
             let res = app
@@ -270,7 +278,7 @@ fn stream_region(app: &AppState, what: &str, sel: Selection, total: u64) -> Resp
     );
     h.insert(header::CONTENT_LENGTH, header_str(&total.to_string()));
     h.insert(header::VARY, HeaderValue::from_static("accept-encoding"));
-    selection_headers(&mut resp, &sel);
+    selection_headers(&mut resp, &dataset, &sel);
     resp
 }
 
@@ -329,10 +337,10 @@ pub async fn histogram(
         (None, None) => None,
         _ => return Err(p.bad("vmin and vmax must be given together with vmax > vmin".into())),
     };
-    let sel = selection(&app, &p, &name, true)?;
-    let vol = read_selection(&app, &p.what, &sel).await?;
+    let (ds, sel) = selection(&app, &p, &name, true)?;
+    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
     let what = p.what.clone();
-    let spacing = sel.spacing();
+    let spacing = level_spacing(&ds, sel.level);
     let sel_json =
         json!({"dataset": name, "level": sel.level, "t": sel.t, "region": sel.region.to_string()});
     if kind == "1d" {
@@ -384,8 +392,8 @@ pub async fn stats(
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
     let p = Params::parse(&method, &uri)?;
-    let sel = selection(&app, &p, &name, true)?;
-    let vol = read_selection(&app, &p.what, &sel).await?;
+    let (ds, sel) = selection(&app, &p, &name, true)?;
+    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
     let s = app
         .compute
         .run(&p.what, move || any::statistics(&vol))
@@ -398,7 +406,7 @@ pub async fn stats(
     .into_response())
 }
 
-fn iso_options(p: &Params, sel: &Selection) -> ApiResult<IsoOptions> {
+fn iso_options(p: &Params, ds: &Dataset, sel: &Selection) -> ApiResult<IsoOptions> {
     let value = p
         .f64("value")?
         .ok_or_else(|| p.bad("parameter value (the iso level) is required".into()))?;
@@ -406,8 +414,8 @@ fn iso_options(p: &Params, sel: &Selection) -> ApiResult<IsoOptions> {
     // voxels centred over the level-0 voxels they average.
     Ok(IsoOptions {
         level: value,
-        spacing: sel.spacing(),
-        origin: voltile_ops::physical_origin(sel.dataset.info(), sel.level, &sel.region),
+        spacing: level_spacing(ds, sel.level),
+        origin: voltile_ops::physical_origin(ds.info(), sel.level, &sel.region),
     })
 }
 
@@ -420,9 +428,9 @@ pub async fn isosurface(
 ) -> ApiResult<Response> {
     let p = Params::parse(&method, &uri)?;
     let format = p.choice("format", &["glb", "ply"])?;
-    let sel = selection(&app, &p, &name, true)?;
-    let opts = iso_options(&p, &sel)?;
-    let vol = read_selection(&app, &p.what, &sel).await?;
+    let (ds, sel) = selection(&app, &p, &name, true)?;
+    let opts = iso_options(&p, &ds, &sel)?;
+    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
     let what = p.what.clone();
     let (bytes, verts, tris, empty) = app
         .compute
@@ -449,7 +457,7 @@ pub async fn isosurface(
         "application/octet-stream"
     };
     let mut resp = ([(header::CONTENT_TYPE, ctype)], bytes).into_response();
-    selection_headers(&mut resp, &sel);
+    selection_headers(&mut resp, &ds, &sel);
     let h = resp.headers_mut();
     h.insert("x-voltile-vertices", header_str(&verts.to_string()));
     h.insert("x-voltile-triangles", header_str(&tris.to_string()));
@@ -468,9 +476,9 @@ pub async fn isopoints(
 ) -> ApiResult<Response> {
     let p = Params::parse(&method, &uri)?;
     let format = p.choice("format", &["ply", "json"])?;
-    let sel = selection(&app, &p, &name, true)?;
-    let opts = iso_options(&p, &sel)?;
-    let vol = read_selection(&app, &p.what, &sel).await?;
+    let (ds, sel) = selection(&app, &p, &name, true)?;
+    let opts = iso_options(&p, &ds, &sel)?;
+    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
     let what = p.what.clone();
     let pts = app
         .compute
@@ -488,7 +496,7 @@ pub async fn isopoints(
     let bytes = voltile_formats::mesh::encode_points_ply(&pts.points)
         .map_err(|e| ServerError::Internal(format!("{}: encoding points: {e}", p.what)))?;
     let mut resp = ([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response();
-    selection_headers(&mut resp, &sel);
+    selection_headers(&mut resp, &ds, &sel);
     Ok(resp)
 }
 

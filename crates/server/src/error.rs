@@ -71,6 +71,17 @@ impl ServerError {
     }
 
     /// Maps a processing-kernel error.
+    pub fn from_ops(what: &str, e: voltile_ops::OpsError) -> ServerError {
+        use voltile_ops::OpsError as O;
+        match e {
+            O::Store(e) => ServerError::from_store(what, e),
+            O::Process(e) => ServerError::from_process(what, e),
+            O::TooLarge { .. } => ServerError::TooLarge(format!("{what}: {e}")),
+            O::Invalid(_) | O::Core(_) => ServerError::Unprocessable(format!("{what}: {e}")),
+            _ => ServerError::Internal(format!("{what}: {e}")),
+        }
+    }
+
     pub fn from_process(what: &str, e: voltile_process::ProcessError) -> ServerError {
         use voltile_process::ProcessError as P;
         let msg = format!("{what}: {e}");

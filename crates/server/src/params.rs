@@ -1,5 +1,6 @@
 //! Query-string parsing with errors that name the request, the parameter and what was expected,
-//! and the region selection shared by every data endpoint.
+//! and the region selection (a [`voltile_ops::Selection`] of a dataset) shared by every data
+//! endpoint.
 
 use crate::error::{ApiResult, ServerError};
 use crate::state::AppState;
@@ -8,6 +9,7 @@ use axum::http::{Method, Uri};
 use std::collections::HashMap;
 use std::str::FromStr;
 use voltile_core::Region;
+use voltile_ops::Selection;
 use voltile_store::Dataset;
 
 /// The query parameters of one request.
@@ -101,24 +103,12 @@ impl Params {
     }
 }
 
-/// A resolved selection: which voxels of which dataset, checked against the level's extent and
-/// the region limit.
-#[derive(Debug, Clone)]
-pub struct Selection {
-    pub dataset: Dataset,
-    pub level: usize,
-    pub t: u64,
-    pub region: Region,
-}
-
-impl Selection {
-    pub fn spacing(&self) -> voltile_core::Spacing {
-        self.dataset
-            .info()
-            .level(self.level)
-            .map(|l| l.spacing)
-            .unwrap_or_default()
-    }
+/// The spacing of one level of a dataset (level 0's when the level does not exist).
+pub fn level_spacing(ds: &Dataset, level: usize) -> voltile_core::Spacing {
+    ds.info()
+        .level(level)
+        .map(|l| l.spacing)
+        .unwrap_or(ds.info().spacing)
 }
 
 /// Opens a dataset by name (404 when unknown, 400 when the name is invalid).
@@ -128,9 +118,15 @@ pub fn open_dataset(app: &AppState, what: &str, name: &str) -> ApiResult<Dataset
         .map_err(|e| ServerError::from_store(what, e))
 }
 
-/// Resolves `level`, `t` and `region` (default: the whole level). With `auto_level` and no
-/// `level` parameter, the finest level whose selection fits the region limit is used.
-pub fn selection(app: &AppState, p: &Params, name: &str, auto_level: bool) -> ApiResult<Selection> {
+/// Resolves `level`, `t` and `region` (default: the whole level) of dataset `name`, checked
+/// against the level's extent and the region limit. With `auto_level` and no `level` parameter,
+/// the finest level whose selection fits the region limit is used.
+pub fn selection(
+    app: &AppState,
+    p: &Params,
+    name: &str,
+    auto_level: bool,
+) -> ApiResult<(Dataset, Selection)> {
     let ds = open_dataset(app, &p.what, name)?;
     let info = ds.info();
     let nlevels = info.levels.len();
@@ -185,10 +181,5 @@ pub fn selection(app: &AppState, p: &Params, name: &str, auto_level: bool) -> Ap
             region.voxels()
         )));
     }
-    Ok(Selection {
-        dataset: ds,
-        level,
-        t,
-        region,
-    })
+    Ok((ds, Selection { level, t, region }))
 }

@@ -1,18 +1,17 @@
-//! Frames for scene views: the store adapter that loads a context level and a lens region as
-//! render volumes (cached; a moved lens reuses the voxels it shares with the previous one and
+//! Frames for scene views: loading a context level and a lens region as render volumes through
+//! the store adapter `voltile_ops::StoreSource` (cached; a moved lens reuses the voxels it shares with the previous one and
 //! reads only the rest), predictive prefetching of the next lens position, the mapping from
 //! [`SceneState`] to the renderer's settings, and JPEG / PNG encoding, each stage timed.
 
 use crate::error::ServerError;
 use crate::state::{AppState, VolumeKey};
-use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::Instant;
-use voltile_core::{AnyVolume, Region, Volume, Voxel, VoxelType};
+use voltile_core::Region;
+use voltile_ops::{StoreSource, region_difference};
 use voltile_protocol::{FrameFormat, LevelChoice, RenderMode, SceneState, StageTimings};
 use voltile_render::{
-    Axis, ClipPlane, Overlays, Placement, Quality, RenderSettings, RenderVolume, Scene, Shading,
-    View, VolumeData,
+    Axis, ClipPlane, Overlays, Quality, RenderSettings, RenderVolume, Scene, Shading, View,
 };
 use voltile_store::Dataset;
 
@@ -36,8 +35,8 @@ fn generation(ds: &Dataset) -> String {
     format!("{}|{}|{}", i.created, i.size_on_disk_bytes, i.source)
 }
 
-/// Loads (or takes from the cache) one level, or a region of it, as a render volume. A region
-/// not cached is assembled from the cached region of the same level that overlaps it most (the
+/// Loads (or takes from the cache) one level, or a region of it, as a render volume, through
+/// the one store→renderer adapter ([`StoreSource`]). A region not cached is assembled from the cached region of the same level that overlaps it most (the
 /// lens before a move): the shared voxels are copied from it and only the rest is read from the
 /// store. A volume another thread is loading (a prefetch) is waited for, not read twice.
 fn load(
@@ -64,147 +63,23 @@ fn load(
             ServerError::Unprocessable(format!("dataset {:?} has no level {level}", ds.name()))
         })?;
         let r = region.unwrap_or_else(|| li.dims.full_region());
+        let src = StoreSource::new(ds.clone(), t);
         let t0 = Instant::now();
-        let reuse = region.and_then(|_| app.volumes.best_overlap(&key));
-        let vol = match reuse {
-            Some((old, prev)) => read_reusing(ds, level, t, &r, &old, &prev)?,
-            None => None,
-        };
-        let vol = match vol {
-            Some(v) => v,
+        let vol = match region.and_then(|_| app.volumes.best_overlap(&key)) {
+            Some((old, prev)) => src
+                .read_reusing(level, &r, &old, &prev)
+                .map_err(|e| ServerError::from_ops("render", e))?,
             None => ds
                 .read_region(level, t, &r)
                 .map_err(|e| ServerError::from_store("render", e))?,
         };
         timings.read_ms += t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
-        let s = li.spacing.to_array();
-        let placement = Placement {
-            origin: std::array::from_fn(|a| r.min[a] as f64 * s[a]),
-            spacing: li.spacing,
-        };
-        let rv = RenderVolume::new(vol, placement)
+        let rv = RenderVolume::new(vol, src.placement(level, &r))
             .map_err(|e| ServerError::Unprocessable(format!("render volume: {e}")))?;
         timings.transfer_ms += t1.elapsed().as_secs_f64() * 1e3;
         Ok(Arc::new(rv))
     })
-}
-
-/// `region` of `level`, with the voxels it shares with `old` (whose samples `prev` holds)
-/// copied from `prev` and only the rest read from the store. `None` when `prev` does not hold
-/// the dataset's own sample type (widened or narrowed types are read afresh).
-fn read_reusing(
-    ds: &Dataset,
-    level: usize,
-    t: u64,
-    region: &Region,
-    old: &Region,
-    prev: &RenderVolume,
-) -> Result<Option<AnyVolume>, ServerError> {
-    let ty = ds.info().voxel_type;
-    if prev.original_type() != ty || prev.dims() != old.dims() {
-        return Ok(None);
-    }
-    let v = match prev.data() {
-        VolumeData::U8(d) if ty == VoxelType::U8 => {
-            AnyVolume::from(assemble(ds, level, t, region, old, d)?)
-        }
-        VolumeData::U16(d) if ty == VoxelType::U16 => {
-            AnyVolume::from(assemble(ds, level, t, region, old, d)?)
-        }
-        VolumeData::I16(d) if ty == VoxelType::I16 => {
-            AnyVolume::from(assemble(ds, level, t, region, old, d)?)
-        }
-        VolumeData::F32(d) if ty == VoxelType::F32 => {
-            AnyVolume::from(assemble(ds, level, t, region, old, d)?)
-        }
-        _ => return Ok(None),
-    };
-    Ok(Some(v))
-}
-
-/// The boxes of `a` outside `b` (`b` within `a`): at most six, disjoint, z-slabs first.
-fn difference(a: &Region, b: &Region) -> Vec<Region> {
-    if b.is_empty() {
-        return vec![*a];
-    }
-    let (p, q) = (a.min, a.max);
-    let (u, w) = (b.min, b.max);
-    let boxes = [
-        Region::new(p, [q[0], q[1], u[2]]),
-        Region::new([p[0], p[1], w[2]], q),
-        Region::new([p[0], p[1], u[2]], [q[0], u[1], w[2]]),
-        Region::new([p[0], w[1], u[2]], [q[0], q[1], w[2]]),
-        Region::new([p[0], u[1], u[2]], [u[0], w[1], w[2]]),
-        Region::new([w[0], u[1], u[2]], [q[0], w[1], w[2]]),
-    ];
-    boxes.into_iter().filter(|r| !r.is_empty()).collect()
-}
-
-/// Copies the box `part` of the dense volume `src` (covering `src_region`) into `dst`
-/// (covering `dst_region`), row by row, one z-slice per task.
-fn copy_box<T: Voxel>(
-    dst: &mut [T],
-    dst_region: &Region,
-    src: &[T],
-    src_region: &Region,
-    part: &Region,
-) {
-    let (dd, sd) = (dst_region.dims(), src_region.dims());
-    let (dx, dy) = (dd.x as usize, dd.y as usize);
-    let (sx, sy) = (sd.x as usize, sd.y as usize);
-    let w = (part.max[0] - part.min[0]) as usize;
-    let slice = dx * dy;
-    let z0 = (part.min[2] - dst_region.min[2]) as usize;
-    let z1 = (part.max[2] - dst_region.min[2]) as usize;
-    dst[z0 * slice..z1 * slice]
-        .par_chunks_mut(slice)
-        .enumerate()
-        .for_each(|(i, out)| {
-            let z = part.min[2] + i as u64;
-            let szi = (z - src_region.min[2]) as usize;
-            for y in part.min[1]..part.max[1] {
-                let d = (y - dst_region.min[1]) as usize * dx
-                    + (part.min[0] - dst_region.min[0]) as usize;
-                let s = (szi * sy + (y - src_region.min[1]) as usize) * sx
-                    + (part.min[0] - src_region.min[0]) as usize;
-                out[d..d + w].copy_from_slice(&src[s..s + w]);
-            }
-        });
-}
-
-/// `region` assembled from the overlap with `old` (samples `prev`) and store reads of the rest.
-fn assemble<T: Voxel>(
-    ds: &Dataset,
-    level: usize,
-    t: u64,
-    region: &Region,
-    old: &Region,
-    prev: &[T],
-) -> Result<Volume<T>, ServerError> {
-    let overlap = region.intersect(old);
-    let mut out = vec![T::default(); region.voxels() as usize];
-    if !overlap.is_empty() {
-        copy_box(&mut out, region, prev, old, &overlap);
-    }
-    let d = region.dims();
-    for part in difference(region, &overlap) {
-        let pd = part.dims();
-        if pd.x == d.x && pd.y == d.y {
-            // A whole z-slab is contiguous in the output: read straight into it.
-            let slice = (d.x * d.y) as usize;
-            let z0 = (part.min[2] - region.min[2]) as usize;
-            let z1 = (part.max[2] - region.min[2]) as usize;
-            ds.read_region_into(level, t, &part, &mut out[z0 * slice..z1 * slice])
-                .map_err(|e| ServerError::from_store("render", e))?;
-        } else {
-            let mut tmp = vec![T::default(); part.voxels() as usize];
-            ds.read_region_into(level, t, &part, &mut tmp)
-                .map_err(|e| ServerError::from_store("render", e))?;
-            copy_box(&mut out, region, &tmp, &part, &part);
-        }
-    }
-    Volume::from_vec(d, out).map_err(|e| ServerError::Internal(format!("lens assembly: {e}")))
 }
 
 /// Finest level whose whole extent fits `budget` voxels.
@@ -422,7 +297,7 @@ pub fn prefetch_lens(
             let Some((_, nb)) = lens_target(app, &ds, state, shifted(d), cl) else {
                 continue;
             };
-            for part in difference(&nb, &nb.intersect(&cur_l)) {
+            for part in region_difference(&nb, &nb.intersect(&cur_l)) {
                 ds.read_region(ll, t, &part)
                     .map_err(|e| ServerError::from_store("lens prefetch", e))?;
             }
@@ -456,70 +331,6 @@ pub fn encode(frame: &voltile_render::Frame, format: FrameFormat) -> Result<Vec<
             enc.encode(&rgb, w, h, jpeg_encoder::ColorType::Rgb)
                 .map_err(|e| ServerError::Internal(format!("JPEG encoder: {e}")))?;
             Ok(out)
-        }
-    }
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used)]
-mod tests {
-    use super::*;
-    use voltile_core::Dims;
-    use voltile_formats::synth::{SynthKind, SynthSpec, generator};
-    use voltile_store::{ImportOptions, NoProgress, Store};
-
-    #[test]
-    fn difference_tiles_the_rest_exactly() {
-        let a = Region::new([2, 3, 4], [20, 17, 15]);
-        for b in [
-            Region::new([5, 6, 7], [9, 10, 11]),
-            Region::new([2, 3, 4], [20, 17, 15]),
-            Region::new([2, 3, 4], [10, 17, 15]),
-            Region::new([4, 3, 9], [20, 12, 15]),
-        ] {
-            let parts = difference(&a, &b);
-            let total: u64 = parts.iter().map(|p| p.voxels()).sum();
-            assert_eq!(total + b.voxels(), a.voxels(), "{b}");
-            for (i, p) in parts.iter().enumerate() {
-                assert_eq!(p.intersect(&b).voxels(), 0);
-                assert_eq!(p.intersect(&a), *p);
-                for q in &parts[i + 1..] {
-                    assert_eq!(p.intersect(q).voxels(), 0);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn a_moved_lens_assembled_from_the_old_one_equals_a_fresh_read() {
-        let root = tempfile::tempdir().unwrap();
-        let store = Store::open(root.path()).unwrap();
-        let opts = ImportOptions {
-            chunk: 16,
-            ..ImportOptions::default()
-        };
-        let spec = SynthSpec::new(SynthKind::Blobs, Dims::new(50, 44, 39), VoxelType::U8);
-        let mut r = generator(&spec).unwrap();
-        store.import("b", r.as_mut(), &opts, &NoProgress).unwrap();
-        let ds = store.dataset("b").unwrap();
-        let old = Region::new([10, 8, 6], [34, 30, 26]);
-        let prev = ds.read_region(0, 0, &old).unwrap();
-        let prev = prev.downcast_ref::<u8>().unwrap().data().to_vec();
-        for new in [
-            Region::new([16, 8, 6], [40, 30, 26]),
-            Region::new([4, 8, 6], [28, 30, 26]),
-            Region::new([10, 13, 6], [34, 35, 26]),
-            Region::new([10, 8, 0], [34, 30, 20]),
-            Region::new([13, 2, 11], [37, 24, 31]),
-            Region::new([40, 30, 30], [50, 44, 39]),
-        ] {
-            let got = assemble(&ds, 0, 0, &new, &old, &prev).unwrap();
-            let want = ds.read_region(0, 0, &new).unwrap();
-            assert_eq!(
-                got.data(),
-                want.downcast_ref::<u8>().unwrap().data(),
-                "{new}"
-            );
         }
     }
 }

@@ -389,6 +389,9 @@ async fn openapi_lists_every_route() {
         ("get", "/api/scenes/{id}"),
         ("delete", "/api/scenes/{id}"),
         ("post", "/api/scenes/{id}/events"),
+        ("get", "/api/scenes/{id}/slice"),
+        ("get", "/api/scenes/{id}/probe"),
+        ("get", "/api/scenes/{id}/histogram"),
         ("get", "/ws/scene/{id}"),
     ];
     let paths = doc["paths"].as_object().unwrap();
