@@ -14,6 +14,7 @@ GOALS = {
     "gradient-magnitude": ("vtkImageGradientMagnitude", 1.5, "≥1.5×"),
     "isosurface": ("vtkFlyingEdges3D", 1.0, "≥1× (tris ±5%)"),
     "crop": ("memcpy (same bytes)", 0.7, "≥0.7× memcpy"),
+    "crop-into": ("memcpy (same bytes)", 0.7, "≥0.7× memcpy"),
     "resample-trilinear": ("vtkImageReslice linear", 1.0, "≥1×"),
     "stats-minmaxmeanstd": ("numpy min+max+mean+std", 3.0, "≥3×"),
 }
@@ -32,10 +33,11 @@ def main():
     d = sys.argv[1]
     mine = {(r["op"], r["size"]): r for r in load(os.path.join(d, "voltile.jsonl"))}
     peers = load(os.path.join(d, "peers.jsonl"))
-    # memcpy is measured on the Rust side; present it as a crop peer.
+    # memcpy is measured on the Rust side; present it as the peer of its crop (fresh result:
+    # "crop" vs "crop-memcpy"; reused buffer: "crop-into" vs "crop-into-memcpy").
     for (op, size), r in list(mine.items()):
-        if op == "crop-memcpy":
-            peers.append({**r, "op": "crop", "impl": "memcpy (same bytes)"})
+        if op.endswith("-memcpy"):
+            peers.append({**r, "op": op[: -len("-memcpy")], "impl": "memcpy (same bytes)"})
             del mine[(op, size)]
     rows = []
     print("| op | size | Voltile (wall) | peer | peer (wall) | speed-up wall | speed-up CPU | goal | met |")

@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use voltile_core::{Dims, Region, Spacing, Volume, Voxel};
 use voltile_process::{
-    DEFAULT_LIMIT_BYTES, Hist2dOptions, IsoOptions, crop, gradient_magnitude, histogram_2d,
-    isosurface, resample, statistics, summary,
+    DEFAULT_LIMIT_BYTES, Hist2dOptions, IsoOptions, crop, crop_into, gradient_magnitude,
+    histogram_2d, isosurface, resample, statistics, summary,
 };
 
 /// The benchmark field in [0, 1]: smooth waves plus a deterministic ±2% ripple. Python never
@@ -121,14 +121,28 @@ fn run<T: Voxel>(out: &mut Out, dir: &Path, n: u64, tag: &str, level: f64, reps:
             black_box(crop(&vol, &region).expect("crop"));
         });
         out.emit("crop", &size, t, &format!("\"region\":\"{region}\""));
+        // memcpy of as many bytes into a fresh allocation, as the crop gets (malloc, no zeroing).
         let bytes = region.voxels() as usize * size_of::<T>();
         let src = &vol.as_bytes()[..bytes];
         let t = median_time(reps * 3, || {
-            let mut dst = vec![0u8; bytes];
-            dst.copy_from_slice(src);
+            let mut dst: Vec<u8> = Vec::with_capacity(bytes);
+            dst.extend_from_slice(src);
             black_box(dst);
         });
         out.emit("crop-memcpy", &size, t, "");
+        // Both into a buffer reused from run to run.
+        let mut buf = vec![T::default(); region.voxels() as usize];
+        let t = median_time(reps * 3, || {
+            crop_into(&vol, &region, &mut buf).expect("crop into");
+            black_box(&buf);
+        });
+        out.emit("crop-into", &size, t, &format!("\"region\":\"{region}\""));
+        let mut dst = vec![0u8; bytes];
+        let t = median_time(reps * 3, || {
+            dst.copy_from_slice(src);
+            black_box(&dst);
+        });
+        out.emit("crop-into-memcpy", &size, t, "");
     }
 
     if want("resample") {

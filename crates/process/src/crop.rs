@@ -1,16 +1,37 @@
-//! Crop: copy an axis-aligned box out of a volume, one contiguous row copy (`memcpy`) per row,
-//! z-slices in parallel.
+//! Crop: copy an axis-aligned box out of a volume, one contiguous row copy (`memcpy`) per row;
+//! large results z-slices in parallel.
 
 use crate::{ProcessError, Result};
 use rayon::prelude::*;
 use voltile_core::{Region, Volume, Voxel};
 
+/// Results from this size are copied by several threads into a zeroed buffer advised to use
+/// huge pages (see [`crate::alloc`]); smaller ones by one thread appending rows to uninitialised
+/// capacity, which needs no zeroing pass and, as allocators reuse memory of this size, usually
+/// no page faults either.
+const PARALLEL_FROM: usize = 32 << 20;
+
 /// Copies `region` out of `vol` into a new volume. The region must be non-empty and inside.
 pub fn crop<T: Voxel>(vol: &Volume<T>, region: &Region) -> Result<Volume<T>> {
     region.check_within(vol.dims())?;
     let rd = region.dims();
-    let mut out = vec![T::default(); rd.voxels() as usize];
-    crop_into(vol, region, &mut out)?;
+    let n = rd.voxels() as usize;
+    if n * size_of::<T>() >= PARALLEL_FROM {
+        let mut out = crate::alloc::zeroed_vec::<T>(n);
+        crop_into(vol, region, &mut out)?;
+        return Ok(Volume::from_vec(rd, out)?);
+    }
+    let d = vol.dims();
+    let src = vol.data();
+    let row = rd.x as usize;
+    let mut out = Vec::with_capacity(n);
+    for z in region.min[2]..region.max[2] {
+        let mut start = d.index(region.min[0], region.min[1], z);
+        for _ in 0..rd.y {
+            out.extend_from_slice(&src[start..start + row]);
+            start += d.x as usize;
+        }
+    }
     Ok(Volume::from_vec(rd, out)?)
 }
 
