@@ -155,7 +155,12 @@ function declareView() {
   let w = Math.max(1, Math.round(r.width * dpr));
   let h = Math.max(1, Math.round(r.height * dpr));
   const max = 1920 * 1200;
-  if (w * h > max) {
+  // ?view=WxH fixes the rendered size (benchmarks); the canvas shows it scaled to its box.
+  const forced = /^(\d+)x(\d+)$/.exec(param("view") || "");
+  if (forced) {
+    w = Math.max(1, parseInt(forced[1], 10));
+    h = Math.max(1, parseInt(forced[2], 10));
+  } else if (w * h > max) {
     const k = Math.sqrt(max / (w * h));
     w = Math.round(w * k);
     h = Math.round(h * k);
