@@ -63,6 +63,12 @@ pub enum RenderError {
 
 /// Renders a view of a scene: ray casting at the settings' quality (rendering smaller and
 /// upscaling when `image_scale` < 1), then overlays. The frame has the view window's size.
+///
+/// Tiles: a view whose window is a tile of the full image gives exactly those pixels of the
+/// full-image render, at every image scale. At scale `s` the full image is ray cast at
+/// `round(w·s) × round(h·s)` pixels and bilinearly upscaled; a tile ray casts only its part of
+/// that small image (plus one pixel of margin) and upscales from full-image positions, so the
+/// stitched tiles are bit-identical to the whole frame.
 pub fn render(scene: &Scene<'_>, view: &View) -> Result<Frame, RenderError> {
     view.validate()?;
     let start = std::time::Instant::now();
