@@ -21,6 +21,7 @@ mod error;
 pub mod jobs;
 pub mod openapi;
 mod params;
+pub mod persist;
 pub mod render;
 pub mod scene;
 pub mod state;

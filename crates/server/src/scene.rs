@@ -72,6 +72,13 @@ impl SceneHub {
         }
     }
 
+    /// A scene saved by an earlier run, at its revision.
+    pub(crate) fn restore(id: String, rev: u64, state: SceneState) -> SceneHub {
+        let hub = SceneHub::new(id, state);
+        lock(&hub.current).rev = rev;
+        hub
+    }
+
     /// The current revision and state.
     pub fn snapshot(&self) -> (u64, Arc<SceneState>) {
         let c = lock(&self.current);
@@ -119,7 +126,10 @@ impl SceneHub {
         });
         // Sent under the lock so that every client sees revisions in order.
         let _ = self.tx.send(change);
-        Ok(c.rev)
+        let rev = c.rev;
+        drop(c);
+        crate::persist::ScenePersist::changed(app, &self.id);
+        Ok(rev)
     }
 }
 
@@ -202,10 +212,11 @@ pub async fn create_scene(State(app): State<AppState>, body: Body) -> ApiResult<
                 .iter()
                 .filter(|(_, h)| h.clients.load(Ordering::Relaxed) == 0)
                 .map(|(k, _)| k.clone())
-                .min_by_key(|k| k.trim_start_matches('s').parse::<u64>().unwrap_or(0));
+                .min_by_key(|k| crate::persist::scene_number(k).unwrap_or(0));
             match idle {
                 Some(k) => {
                     scenes.remove(&k);
+                    app.persist.remove(&k);
                 }
                 None => {
                     return Err(ServerError::Busy(format!(
@@ -220,6 +231,7 @@ pub async fn create_scene(State(app): State<AppState>, body: Body) -> ApiResult<
             Arc::new(SceneHub::new(id.clone(), state.clone())),
         );
     }
+    crate::persist::ScenePersist::changed(&app, &id);
     Ok((
         StatusCode::CREATED,
         Json(json!({"id": id, "rev": 0, "ws": format!("/ws/scene/{id}"), "state": state})),
@@ -260,6 +272,7 @@ pub async fn delete_scene(
     lock(&app.scenes)
         .remove(&id)
         .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))?;
+    app.persist.remove(&id);
     Ok(Json(json!({"removed": id})).into_response())
 }
 

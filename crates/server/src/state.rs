@@ -4,6 +4,7 @@
 use crate::config::{Limits, ServerConfig};
 use crate::error::{ApiResult, ServerError};
 use crate::jobs::Jobs;
+use crate::persist::{ScenePersist, scene_number};
 use crate::scene::SceneHub;
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -224,6 +225,8 @@ pub struct Inner {
     pub jobs: Jobs,
     pub scenes: Mutex<HashMap<String, Arc<SceneHub>>>,
     pub volumes: VolumeCache,
+    /// Saves scenes under `<store>/scenes/` (see [`crate::persist`]).
+    pub persist: ScenePersist,
     pub demo: Mutex<DemoStatus>,
     next_id: AtomicU64,
     started: std::time::Instant,
@@ -253,6 +256,20 @@ impl AppState {
         })?;
         let l = &cfg.limits;
         let timeout = Duration::from_millis(l.queue_timeout_ms);
+        let persist = ScenePersist::new(store.root());
+        let saved = persist.load_all(&store, l.max_scenes);
+        let next_id = saved
+            .iter()
+            .filter_map(|h| scene_number(&h.id))
+            .max()
+            .map_or(1, |n| n + 1);
+        if !saved.is_empty() {
+            tracing::info!(scenes = saved.len(), "scenes reloaded");
+        }
+        let scenes = saved
+            .into_iter()
+            .map(|h| (h.id.clone(), Arc::new(h)))
+            .collect();
         Ok(AppState(Arc::new(Inner {
             store,
             limits: l.clone(),
@@ -260,10 +277,11 @@ impl AppState {
             compute: Pool::new("compute", l.max_concurrent_compute, timeout),
             render: Pool::new("render", l.max_concurrent_renders, timeout),
             jobs: Jobs::new(l.max_jobs),
-            scenes: Mutex::new(HashMap::new()),
+            scenes: Mutex::new(scenes),
             volumes: VolumeCache::new(512 << 20),
+            persist,
             demo: Mutex::new(DemoStatus::default()),
-            next_id: AtomicU64::new(1),
+            next_id: AtomicU64::new(next_id),
             started: std::time::Instant::now(),
         })))
     }

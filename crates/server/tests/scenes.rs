@@ -357,3 +357,104 @@ async fn a_key_press_settles_and_refines_at_once_and_the_next_lens_is_prefetched
         }
     }
 }
+
+async fn start_on(root: &std::path::Path) -> std::net::SocketAddr {
+    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), root);
+    cfg.demo = voltile_server::Demo::Off;
+    cfg.web_root = None;
+    cfg.limits = test_limits();
+    let server = voltile_server::Server::bind(cfg).await.unwrap();
+    let addr = server.local_addr();
+    tokio::spawn(server.run());
+    addr
+}
+
+/// Waits until the saved file of scene `id` holds revision `rev`.
+async fn saved_rev(root: &std::path::Path, id: &str, rev: u64) -> serde_json::Value {
+    let path = root.join("scenes").join(format!("{id}.json"));
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Ok(b) = std::fs::read(&path)
+            && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&b)
+            && v["rev"] == rev
+        {
+            return v;
+        }
+        assert!(
+            t0.elapsed() < TIMEOUT,
+            "scene {id} was not saved at rev {rev}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scenes_persist_across_restarts_and_corrupt_files_are_skipped() {
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path());
+    let a = start_on(root.path()).await;
+    let id = new_scene(a, "blobs").await;
+    let other = new_scene(a, "wave").await;
+    let r = request(
+        a,
+        "POST",
+        &format!("/api/scenes/{id}/events"),
+        &[],
+        json!([{"type": "zoom", "factor": 1.5}, {"type": "move-lens", "delta": [2, 1, 0]},
+               {"type": "set-shading", "enabled": true}])
+        .to_string()
+        .as_bytes(),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let before = get(a, &format!("/api/scenes/{id}")).await.json();
+    assert_eq!(before["rev"], 3);
+    saved_rev(root.path(), &id, 3).await;
+    saved_rev(root.path(), &other, 0).await;
+    // DELETE removes the file.
+    let r = request(a, "DELETE", &format!("/api/scenes/{other}"), &[], b"").await;
+    assert_eq!(r.status, 200);
+    assert!(
+        !root
+            .path()
+            .join("scenes")
+            .join(format!("{other}.json"))
+            .exists()
+    );
+    // A corrupt file and one for a dataset that does not exist are skipped.
+    let dir = root.path().join("scenes");
+    std::fs::write(dir.join("s900.json"), b"{not json").unwrap();
+    let mut ghost = saved_rev(root.path(), &id, 3).await;
+    ghost["id"] = json!("s901");
+    ghost["state"]["dataset"] = json!("gone");
+    std::fs::write(dir.join("s901.json"), ghost.to_string()).unwrap();
+
+    // A second server on the same store: the scene is back, same revision and state.
+    let b = start_on(root.path()).await;
+    let after = get(b, &format!("/api/scenes/{id}")).await;
+    assert_eq!(
+        after.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&after.body)
+    );
+    let after = after.json();
+    assert_eq!(after["rev"], before["rev"]);
+    assert_eq!(after["state"], before["state"]);
+    let list = get(b, "/api/scenes").await.json();
+    let ids: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, vec![id.as_str()], "{list}");
+    // Events continue from the saved revision; new scenes get fresh ids.
+    let mut ws = ws_connect(b, &id).await;
+    let w = ws_until(&mut ws, "welcome").await;
+    assert_eq!(w["rev"], 3);
+    ws_send(&mut ws, json!({"type": "zoom", "factor": 1.1})).await;
+    assert_eq!(ws_until(&mut ws, "state").await["rev"], 4);
+    let fresh = new_scene(b, "blobs").await;
+    assert_ne!(fresh, id);
+}
