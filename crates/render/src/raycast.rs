@@ -131,6 +131,10 @@ pub(crate) struct Prep<'a> {
     pub inv_spacing: [f32; 3],
     /// x^shininess for x = i / SPEC_N.
     pub spec: Box<[f32; SPEC_N + 1]>,
+    /// World box outside which every sample lies in a cell that need not be sampled (the busy
+    /// cells' bounding box plus half a voxel, reaching the volume's faces where the busy cells
+    /// touch them); `None` when no cell needs sampling.
+    pub busy_box: Option<(Vec3, Vec3)>,
 }
 
 fn prepare<'a>(vol: &'a RenderVolume, scene: &Scene, unit: f64) -> Prep<'a> {
@@ -181,7 +185,34 @@ fn prepare<'a>(vol: &'a RenderVolume, scene: &Scene, unit: f64) -> Prep<'a> {
     let spec = Box::new(std::array::from_fn(|i| {
         (i as f32 / SPEC_N as f32).powf(shin)
     }));
+    let busy_box = class.busy.map(|(lo, hi)| {
+        let n = vol.dims().to_array();
+        let last = cells.n.map(|c| c - 1);
+        // Continuous voxel coordinates (centres at integers) of the busy cells' footprint.
+        let vlo: [f64; 3] = std::array::from_fn(|a| {
+            if lo[a] == 0 {
+                -0.5
+            } else {
+                (lo[a] * MACRO_CELL) as f64 - 0.5
+            }
+        });
+        let vhi: [f64; 3] = std::array::from_fn(|a| {
+            if hi[a] == last[a] {
+                n[a] as f64 - 0.5
+            } else {
+                ((hi[a] + 1) * MACRO_CELL) as f64 + 0.5
+            }
+        });
+        let (blo, bhi) = vol.bounds();
+        let wlo = vol.voxel_to_world(vlo);
+        let whi = vol.voxel_to_world(vhi);
+        (
+            std::array::from_fn(|a| wlo[a].max(blo[a])),
+            std::array::from_fn(|a| whi[a].min(bhi[a])),
+        )
+    });
     Prep {
+        busy_box,
         vol,
         dt: dt as f32,
         lut,
@@ -1018,6 +1049,12 @@ impl<'a> FramePrep<'a> {
     /// Inclusive full-image pixel bounds `(x0, y0, x1, y1)` of the projection of every volume
     /// box (one pixel of margin); the whole image when a box reaches behind the near plane.
     pub fn screen_bounds(&self) -> (i64, i64, i64, i64) {
+        let s = &self.scene.settings;
+        // In composite mode without cut faces or slice planes, a ray that misses every busy
+        // cells' box ends as it began (nothing to composite): only those boxes are projected.
+        let busy_only = s.mode == RenderMode::Composite
+            && s.cut_face_opacity.is_none()
+            && s.slices_in_view.is_empty();
         let (w, h) = (self.view.full_width as f64, self.view.full_height as f64);
         let all = (i64::MIN, i64::MIN, i64::MAX, i64::MAX);
         let (mut x0, mut y0, mut x1, mut y1) = (
@@ -1026,8 +1063,17 @@ impl<'a> FramePrep<'a> {
             f64::NEG_INFINITY,
             f64::NEG_INFINITY,
         );
+        let mut any = false;
         for p in &self.preps {
-            let (lo, hi) = p.vol.bounds();
+            let (lo, hi) = if busy_only {
+                match p.busy_box {
+                    Some(b) => b,
+                    None => continue,
+                }
+            } else {
+                p.vol.bounds()
+            };
+            any = true;
             for i in 0..8 {
                 let c = [
                     if i & 1 != 0 { hi[0] } else { lo[0] },
@@ -1044,6 +1090,10 @@ impl<'a> FramePrep<'a> {
                 y0 = y0.min(fy * h);
                 y1 = y1.max(fy * h);
             }
+        }
+        if !any {
+            // Nothing can be seen: an empty rectangle.
+            return (0, 0, -1, -1);
         }
         if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) {
             return all;
@@ -1297,8 +1347,16 @@ impl<'a> FramePrep<'a> {
                         break;
                     }
                     let p = &self.preps[seg.vol];
+                    // Only the part of the segment inside the busy cells' box can contribute.
+                    let Some((b0, b1)) = p.busy_box.and_then(|(lo, hi)| ray_box(o, d, lo, hi))
+                    else {
+                        continue;
+                    };
+                    let (t0, t1) = (seg.t0.max(b0) as f32, seg.t1.min(b1) as f32);
+                    if !(t0 < t1) {
+                        continue;
+                    }
                     let ray = VoxRay::new(p.vol, o, d);
-                    let (t0, t1) = (seg.t0 as f32, seg.t1 as f32);
                     let stop = s.early_termination;
                     let (a, n, hit) = with_grid!(p, g => match (two_d, shading) {
                         (false, false) => run_composite::<_, false, false>(&g, p, &ray, t0, t1, &mut acc, shade, stop, probe_t),
@@ -1497,4 +1555,96 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
         seconds: 0.0,
     };
     frame
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::scene::{RenderSettings, Shading};
+    use crate::volume::Classification;
+    use voltile_core::camera::Camera;
+    use voltile_core::tf::{ControlPoint, TransferFunction};
+    use voltile_core::{Dims, Volume};
+
+    /// Two Gaussian blobs and a thin spherical shell (like the benchmark volume), u8.
+    fn blobs(n: u64) -> Volume<u8> {
+        let inv = 1.0 / n as f32;
+        Volume::from_fn(Dims::new(n, n, n), |x, y, z| {
+            let p = [x, y, z].map(|v| (v as f32 + 0.5) * inv);
+            let d2 = |c: [f32; 3]| (0..3).map(|a| (p[a] - c[a]).powi(2)).sum::<f32>();
+            let rr = d2([0.5; 3]).sqrt();
+            let f = (-d2([0.4, 0.45, 0.5]) / 0.02).exp()
+                + 0.8 * (-d2([0.65, 0.6, 0.4]) / 0.01).exp()
+                + 0.35 * (-((rr - 0.42) / 0.02).powi(2)).exp();
+            (f.min(1.0) * 255.0).round() as u8
+        })
+    }
+
+    /// The frame prep of `scene` with skipping disabled: every cell must be sampled.
+    fn sample_everywhere<'a>(scene: &'a Scene<'a>, view: &View) -> FramePrep<'a> {
+        let mut prep = FramePrep::new(scene, view).unwrap();
+        for p in prep.preps.iter_mut() {
+            let n = p.cells_n;
+            let len = n[0] * n[1] * n[2];
+            p.class = std::sync::Arc::new(Classification {
+                key: 0,
+                dist: vec![0; len],
+                inside: vec![0; len],
+                busy: Some(([0; 3], n.map(|c| c - 1))),
+            });
+            p.busy_box = Some(p.vol.bounds());
+        }
+        prep
+    }
+
+    /// Empty-space skipping (distance-field jumps, DDA stretches, the busy cells' box and the
+    /// screen culling by it) leaves out only samples of zero opacity: every pixel equals the
+    /// render that samples every position of every ray.
+    #[test]
+    fn skipping_changes_no_pixel() {
+        let n = 40u64;
+        let vol = RenderVolume::from_volume(blobs(n)).unwrap();
+        let tf = TransferFunction::from_points(
+            [0.0, 255.0],
+            vec![
+                ControlPoint {
+                    value: 60.0,
+                    rgba: [0.2, 0.3, 0.9, 0.0],
+                },
+                ControlPoint {
+                    value: 90.0,
+                    rgba: [0.3, 0.6, 1.0, 0.05],
+                },
+                ControlPoint {
+                    value: 255.0,
+                    rgba: [1.0, 1.0, 0.9, 0.6],
+                },
+            ],
+        );
+        let c = n as f64 / 2.0;
+        for (shading, spv) in [(false, 1.0), (true, 1.0), (false, 2.5)] {
+            let mut s = RenderSettings::new(tf.clone());
+            if shading {
+                s.shading = Shading::on();
+            }
+            s.quality.samples_per_voxel = spv;
+            let scene = Scene {
+                context: &vol,
+                lens: None,
+                settings: s,
+            };
+            for az in [10.0, 77.0, 200.0] {
+                let view = View::new(Camera::orbit([c; 3], 2.0 * n as f64, az, 25.0), 56, 44);
+                let fast = render_window(&FramePrep::new(&scene, &view).unwrap());
+                let slow = render_window(&sample_everywhere(&scene, &view));
+                assert_eq!(
+                    fast.pixels, slow.pixels,
+                    "shading {shading} spv {spv} az {az}"
+                );
+                assert!(fast.pixels.chunks(4).any(|p| p[0] > 40));
+                assert!(fast.stats.samples < slow.stats.samples);
+            }
+        }
+    }
 }

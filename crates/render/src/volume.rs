@@ -244,6 +244,9 @@ pub(crate) struct Classification {
     /// sampled (0 for those cells, 255 when there is none): a sampled cell with `inside = R`
     /// sits in a cube of `2R − 1` cells, all sampled, which a ray can cross without the DDA.
     pub inside: Vec<u8>,
+    /// Inclusive macro-cell index range `(lo, hi)` per axis of the cells that must be sampled
+    /// (`None`: no such cell).
+    pub busy: Option<([usize; 3], [usize; 3])>,
 }
 
 #[derive(Default)]
@@ -451,7 +454,24 @@ impl RenderVolume {
         let dist = f();
         let empty: Vec<bool> = dist.iter().map(|&d| d != 0).collect();
         let inside = chebyshev_distance(&empty, self.cells.n);
-        let c = std::sync::Arc::new(Classification { key, dist, inside });
+        let n = self.cells.n;
+        let mut busy: Option<([usize; 3], [usize; 3])> = None;
+        for (i, _) in dist.iter().enumerate().filter(|(_, d)| **d == 0) {
+            let c = [i % n[0], (i / n[0]) % n[1], i / (n[0] * n[1])];
+            busy = Some(match busy {
+                None => (c, c),
+                Some((lo, hi)) => (
+                    std::array::from_fn(|a| lo[a].min(c[a])),
+                    std::array::from_fn(|a| hi[a].max(c[a])),
+                ),
+            });
+        }
+        let c = std::sync::Arc::new(Classification {
+            key,
+            dist,
+            inside,
+            busy,
+        });
         *guard = Some(c.clone());
         c
     }
