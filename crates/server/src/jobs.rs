@@ -1,6 +1,7 @@
 //! Derived datasets as jobs: `POST /api/jobs` (crop, resample or gradient magnitude of a
 //! dataset, stored under a new name) answers 202 with a job id at once; the work runs on the
-//! compute pool and `GET /api/jobs/{id}` reports its state and progress.
+//! compute pool and `GET /api/jobs/{id}` reports its state, phase (queued, starting, computing,
+//! finishing, done / failed) and progress: monotonic over all phases, 1.0 once done.
 
 use crate::error::{ApiResult, ServerError};
 use crate::params::open_dataset;
@@ -16,7 +17,7 @@ use std::collections::BTreeMap;
 use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use voltile_core::{Dims, Region};
 use voltile_store::{ImportOptions, Progress, validate_name};
 
@@ -62,16 +63,68 @@ pub enum JobState {
     Failed,
 }
 
+/// Phases of a job, in order.
+const PHASES: [&str; 6] = [
+    "queued",
+    "starting",
+    "computing",
+    "finishing",
+    "done",
+    "failed",
+];
+const QUEUED: u8 = 0;
+const STARTING: u8 = 1;
+const COMPUTING: u8 = 2;
+const FINISHING: u8 = 3;
+const DONE: u8 = 4;
+const FAILED: u8 = 5;
+
+/// A job's progress over all its phases: queued and starting (opening the source, creating the
+/// output) count 0–2 %; computing — the store's import pulling computed slabs (reading the
+/// source and computing) and encoding and writing chunks as they come — 2–95 % by bytes; finishing
+/// (statistics, metadata, publishing the dataset) 95 %; done 100 %. Reported values never go
+/// down, even if the import restarts its byte count.
 #[derive(Debug, Default)]
-struct Counter {
+struct JobProgress {
     total: AtomicU64,
     done: AtomicU64,
+    phase: AtomicU8,
+    /// The highest progress reported so far, in millionths.
+    best: AtomicU64,
 }
 
-impl Progress for Counter {
+impl JobProgress {
+    fn set_phase(&self, p: u8) {
+        self.phase.fetch_max(p.min(FAILED), Ordering::SeqCst);
+    }
+
+    fn phase(&self) -> u8 {
+        self.phase.load(Ordering::SeqCst)
+    }
+
+    /// Progress in [0, 1], monotonic across calls.
+    fn fraction(&self) -> f64 {
+        let total = self.total.load(Ordering::Relaxed);
+        let done = self.done.load(Ordering::Relaxed);
+        let f = match self.phase() {
+            QUEUED => 0.0,
+            STARTING => 0.02,
+            COMPUTING if total > 0 => 0.02 + 0.93 * (done as f64 / total as f64).min(1.0),
+            COMPUTING => 0.02,
+            FINISHING => 0.95,
+            DONE => 1.0,
+            _ => 0.0, // failed: the best value so far stands
+        };
+        let m = (f * 1e6).round() as u64;
+        self.best.fetch_max(m, Ordering::SeqCst).max(m) as f64 / 1e6
+    }
+}
+
+impl Progress for JobProgress {
     fn start(&self, total_bytes: u64, _what: &str) {
         self.total.store(total_bytes, Ordering::Relaxed);
         self.done.store(0, Ordering::Relaxed);
+        self.set_phase(COMPUTING);
     }
     fn advance(&self, bytes: u64) {
         self.done.fetch_add(bytes, Ordering::Relaxed);
@@ -79,6 +132,7 @@ impl Progress for Counter {
     fn finish(&self) {
         let t = self.total.load(Ordering::Relaxed);
         self.done.store(t, Ordering::Relaxed);
+        self.set_phase(FINISHING);
     }
 }
 
@@ -87,7 +141,7 @@ struct Job {
     request: JobRequest,
     state: JobState,
     error: Option<String>,
-    counter: Arc<Counter>,
+    counter: Arc<JobProgress>,
     started: std::time::Instant,
     seconds: Option<f64>,
 }
@@ -118,6 +172,12 @@ impl Jobs {
         if let Some(j) = lock(&self.table).get_mut(&id) {
             j.state = state;
             j.error = error;
+            j.counter.set_phase(match state {
+                JobState::Queued => QUEUED,
+                JobState::Running => STARTING,
+                JobState::Done => DONE,
+                JobState::Failed => FAILED,
+            });
             if matches!(state, JobState::Done | JobState::Failed) {
                 j.seconds = Some(j.started.elapsed().as_secs_f64());
             }
@@ -125,13 +185,8 @@ impl Jobs {
     }
 
     fn view(id: u64, j: &Job) -> serde_json::Value {
-        let total = j.counter.total.load(Ordering::Relaxed);
-        let done = j.counter.done.load(Ordering::Relaxed);
-        let progress = match j.state {
-            JobState::Done => 1.0,
-            _ if total > 0 => (done as f64 / total as f64).min(1.0),
-            _ => 0.0,
-        };
+        let progress = j.counter.fraction();
+        let phase = PHASES[j.counter.phase() as usize];
         json!({
             "id": id,
             "url": format!("/api/jobs/{id}"),
@@ -140,6 +195,7 @@ impl Jobs {
             "output": j.request.output,
             "state": j.state,
             "progress": progress,
+            "phase": phase,
             "error": j.error,
             "seconds": j.seconds,
         })
@@ -247,7 +303,7 @@ pub async fn create_job(State(app): State<AppState>, body: Body) -> ApiResult<Re
         None
     };
     let id = app.next_id();
-    let counter = Arc::new(Counter::default());
+    let counter = Arc::new(JobProgress::default());
     {
         let mut t = lock(&app.jobs.table);
         let active = t
@@ -314,7 +370,7 @@ fn run_job(
     src: voltile_store::Dataset,
     region: Region,
     to: Option<Dims>,
-    counter: &Counter,
+    counter: &JobProgress,
 ) -> Result<(), ServerError> {
     let what = format!("job {:?} → {:?}", req.source, req.output);
     let opts = ImportOptions {
@@ -406,4 +462,41 @@ pub async fn get_job(State(app): State<AppState>, Path(id): Path<String>) -> Api
         .get(&n)
         .ok_or_else(|| ServerError::NotFound(format!("{what}: no job {n}")))?;
     Ok(Json(Jobs::view(n, j)).into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn progress_covers_every_phase_and_never_goes_down() {
+        let p = JobProgress::default();
+        let mut seen = vec![p.fraction()];
+        p.set_phase(STARTING);
+        seen.push(p.fraction());
+        p.start(1000, "import");
+        seen.push(p.fraction());
+        for _ in 0..4 {
+            p.advance(200);
+            seen.push(p.fraction());
+        }
+        // An import that restarts its byte count does not move the reported progress back.
+        p.start(1000, "import");
+        seen.push(p.fraction());
+        p.advance(900);
+        seen.push(p.fraction());
+        p.finish();
+        seen.push(p.fraction());
+        assert_eq!(PHASES[p.phase() as usize], "finishing");
+        p.set_phase(DONE);
+        seen.push(p.fraction());
+        assert!(seen.windows(2).all(|w| w[0] <= w[1]), "{seen:?}");
+        assert_eq!(seen[0], 0.0);
+        assert!((seen[6] - (0.02 + 0.93 * 0.8)).abs() < 1e-6, "{seen:?}");
+        assert!(seen[seen.len() - 2] < 1.0);
+        assert_eq!(*seen.last().unwrap_or(&0.0), 1.0);
+        // A phase never goes back either.
+        p.set_phase(COMPUTING);
+        assert_eq!(PHASES[p.phase() as usize], "done");
+    }
 }

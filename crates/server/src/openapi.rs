@@ -148,7 +148,7 @@ pub const ROUTES: &[Route] = &[
     Route {
         method: "get",
         path: "/api/jobs/{id}",
-        summary: "State (queued, running, done, failed), progress 0..1 and error of a job",
+        summary: "State (queued, running, done, failed), phase (queued, starting, computing, finishing, done, failed), progress 0..1 (monotonic over all phases, 1 once done) and error of a job",
         query: &[],
         body: None,
         response: "application/json",

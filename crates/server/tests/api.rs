@@ -237,6 +237,70 @@ async fn wait_job(addr: std::net::SocketAddr, id: u64) -> serde_json::Value {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn job_progress_is_monotonic_over_its_phases_and_ends_at_one() {
+    let s = start().await;
+    {
+        let store = s.store();
+        let spec = voltile_formats::synth::SynthSpec::new(
+            voltile_formats::synth::SynthKind::Blobs,
+            voltile_core::Dims::new(160, 160, 160),
+            voltile_core::VoxelType::U8,
+        );
+        let mut r = voltile_formats::synth::generator(&spec).unwrap();
+        let opts = voltile_store::ImportOptions {
+            chunk: 32,
+            ..voltile_store::ImportOptions::default()
+        };
+        store
+            .import("big", r.as_mut(), &opts, &voltile_store::NoProgress)
+            .unwrap();
+    }
+    let r = request(
+        s.addr,
+        "POST",
+        "/api/jobs",
+        &[("content-type", "application/json")],
+        serde_json::json!({"op": "gradient", "source": "big", "output": "big-grad"})
+            .to_string()
+            .as_bytes(),
+    )
+    .await;
+    assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));
+    let first = r.json();
+    let id = first["id"].as_u64().unwrap();
+    let order = ["queued", "starting", "computing", "finishing", "done"];
+    let mut seen: Vec<(usize, f64)> = Vec::new();
+    let mut poll = |j: &serde_json::Value| {
+        let phase = j["phase"].as_str().unwrap();
+        let k = order
+            .iter()
+            .position(|p| *p == phase)
+            .unwrap_or_else(|| panic!("unexpected phase {phase}: {j}"));
+        let f = j["progress"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&f), "{j}");
+        if let Some(&(k0, f0)) = seen.last() {
+            assert!(k >= k0 && f >= f0, "went back: {seen:?} then {j}");
+        }
+        assert_eq!(f == 1.0, phase == "done", "{j}");
+        seen.push((k, f));
+        phase == "done"
+    };
+    poll(&first);
+    let t0 = std::time::Instant::now();
+    loop {
+        let j = get(s.addr, &format!("/api/jobs/{id}")).await.json();
+        assert_ne!(j["state"], "failed", "{j}");
+        if poll(&j) {
+            assert_eq!(j["state"], "done");
+            break;
+        }
+        assert!(t0.elapsed() < TIMEOUT, "job did not finish: {j}");
+        tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+    }
+    assert_eq!(s.store().info("big-grad").unwrap().dims.x, 160);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn derived_datasets_run_as_jobs() {
     let s = start().await;
     let post = |body: serde_json::Value| {
