@@ -431,6 +431,20 @@ fn accumulate<T: Voxel>(
         }
     }
 
+    // 8-bit data: the value slot of every possible byte, looked up instead of computed.
+    let byte_slots: Option<Vec<u32>> =
+        matches!(T::TYPE, VoxelType::U8 | VoxelType::I8).then(|| {
+            (0..=255u8)
+                .map(|b| {
+                    let v = if T::TYPE == VoxelType::U8 {
+                        b as f64
+                    } else {
+                        b as i8 as f64
+                    };
+                    params.vaxis.slot(v as f32 - params.vmin32)
+                })
+                .collect()
+        });
     zs.into_par_iter()
         .fold(
             || Acc {
@@ -445,10 +459,29 @@ fn accumulate<T: Voxel>(
                     acc.flush(stride);
                 }
                 for y in 0..ny {
-                    field.magnitude_row(y, z, &mut acc.mag);
                     let row = field.row(y, z);
-                    bin_row(row, &acc.mag, &mut acc.idx, params);
                     let (t0, t1) = acc.tables.split_at_mut(stride);
+                    if let Some(lut) = &byte_slots {
+                        // 8-bit data: |∇v| and its slot in one vectorised loop, the value slot
+                        // from the table as the counts are scattered.
+                        let (gaxis, gmin32, shift) = (params.gaxis, params.gmin32, params.shift);
+                        field.magnitude_row(y, z, &mut acc.mag);
+                        for (i, &m) in acc.idx.iter_mut().zip(&acc.mag) {
+                            *i = gaxis.slot(m - gmin32) << shift;
+                        }
+                        let bytes: &[u8] = bytemuck::cast_slice(row);
+                        let mut pairs = acc.idx.chunks_exact(2).zip(bytes.chunks_exact(2));
+                        for (p, b) in &mut pairs {
+                            t0[(p[0] | lut[b[0] as usize]) as usize] += 1;
+                            t1[(p[1] | lut[b[1] as usize]) as usize] += 1;
+                        }
+                        if nx % 2 == 1 {
+                            t0[(acc.idx[nx - 1] | lut[bytes[nx - 1] as usize]) as usize] += 1;
+                        }
+                        continue;
+                    }
+                    field.magnitude_row(y, z, &mut acc.mag);
+                    bin_row(row, &acc.mag, &mut acc.idx, params);
                     let mut pairs = acc.idx.chunks_exact(2);
                     for p in &mut pairs {
                         t0[p[0] as usize] += 1;

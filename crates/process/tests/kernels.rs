@@ -550,3 +550,35 @@ fn percentiles_refine_a_crowded_bin_and_stream_in_pieces() {
     assert_eq!(streamed.percentiles, st.percentiles);
     assert_eq!(streamed.stats.count, st.stats.count);
 }
+
+#[test]
+fn histogram_2d_of_8_bit_data_equals_the_same_values_as_16_bit() {
+    // The 8-bit path looks value slots up in a table; the 16-bit one computes them.
+    let d = Dims::new(33, 21, 17);
+    let f = |x: u64, y: u64, z: u64| ((x * 37 + y * 11 + z * z * 3) % 240) as i64 - 120;
+    let a = Volume::<i8>::from_fn(d, |x, y, z| f(x, y, z) as i8);
+    let b = Volume::<i16>::from_fn(d, |x, y, z| f(x, y, z) as i16);
+    let u = Volume::<u8>::from_fn(d, |x, y, z| (f(x, y, z) + 120) as u8);
+    let w = Volume::<u16>::from_fn(d, |x, y, z| (f(x, y, z) + 120) as u16);
+    for (vr, gr) in [(None, None), (Some((-100.0, 90.5)), Some((2.0, 80.0)))] {
+        let opts = Hist2dOptions {
+            value_bins: 77,
+            grad_bins: 40,
+            value_range: vr,
+            grad_range: gr,
+            ..Hist2dOptions::default()
+        };
+        assert_eq!(
+            histogram_2d(&a, &opts).unwrap(),
+            histogram_2d(&b, &opts).unwrap()
+        );
+        let shifted = Hist2dOptions {
+            value_range: vr.map(|(lo, hi)| (lo + 120.0, hi + 120.0)),
+            ..opts
+        };
+        assert_eq!(
+            histogram_2d(&u, &shifted).unwrap(),
+            histogram_2d(&w, &shifted).unwrap()
+        );
+    }
+}
