@@ -7,7 +7,7 @@ use crate::state::{AppState, lock};
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{Path, State};
-use axum::http::{HeaderMap, HeaderValue, Method, Uri, header};
+use axum::http::{HeaderMap, HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use voltile_core::AnyVolume;
@@ -104,6 +104,60 @@ fn header_str(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
 
+/// One data request on a dataset: its query parameters and the selection they name. Every data
+/// endpoint goes through it (parameters, selection, reading, response headers).
+struct DataQuery {
+    p: Params,
+    ds: Dataset,
+    sel: Selection,
+}
+
+impl DataQuery {
+    /// Resolves the selection parameters of `p` on dataset `name` (see [`selection`]).
+    fn new(app: &AppState, p: Params, name: &str, auto_level: bool) -> ApiResult<DataQuery> {
+        let (ds, sel) = selection(app, &p, name, auto_level)?;
+        Ok(DataQuery { p, ds, sel })
+    }
+
+    /// Reads the selection on the compute pool.
+    async fn read(&self, app: &AppState) -> ApiResult<AnyVolume> {
+        let (s, ds) = (self.sel, self.ds.clone());
+        let w = self.p.what.clone();
+        app.compute
+            .run(&self.p.what, move || {
+                ds.read_region(s.level, s.t, &s.region)
+            })
+            .await?
+            .map_err(|e| ServerError::from_store(&w, e))
+    }
+
+    /// The selection as JSON, for analysis results.
+    fn json(&self) -> serde_json::Value {
+        json!({"dataset": self.ds.name(), "level": self.sel.level, "t": self.sel.t,
+               "region": self.sel.region.to_string()})
+    }
+
+    /// `X-Voltile-*` headers describing the selection.
+    fn headers(&self, resp: &mut Response) {
+        selection_headers(resp, &self.ds, &self.sel);
+    }
+
+    /// The isosurface options: the required `value` and the physical frame of the CLI (level
+    /// 0's voxel (0,0,0) centre at the origin, coarse voxels centred over the level-0 voxels
+    /// they average).
+    fn iso_options(&self) -> ApiResult<IsoOptions> {
+        let p = &self.p;
+        let value = p
+            .f64("value")?
+            .ok_or_else(|| p.bad("parameter value (the iso level) is required".into()))?;
+        Ok(IsoOptions {
+            level: value,
+            spacing: level_spacing(&self.ds, self.sel.level),
+            origin: voltile_ops::physical_origin(self.ds.info(), self.sel.level, &self.sel.region),
+        })
+    }
+}
+
 fn selection_headers(resp: &mut Response, ds: &Dataset, sel: &Selection) {
     let h = resp.headers_mut();
     let d = sel.region.dims();
@@ -117,38 +171,22 @@ fn selection_headers(resp: &mut Response, ds: &Dataset, sel: &Selection) {
     h.insert("x-voltile-t", header_str(&sel.t.to_string()));
 }
 
-/// Reads the selection on the compute pool.
-async fn read_selection(
-    app: &AppState,
-    what: &str,
-    ds: &Dataset,
-    sel: &Selection,
-) -> ApiResult<AnyVolume> {
-    let (s, ds) = (*sel, ds.clone());
-    let w = what.to_string();
-    app.compute
-        .run(what, move || ds.read_region(s.level, s.t, &s.region))
-        .await?
-        .map_err(|e| ServerError::from_store(&w, e))
-}
-
 /// `GET /api/datasets/{name}/region?level=&t=&region=x0,y0,z0:x1,y1,z1`: the voxels as little
 /// endian binary, z,y,x order, shape and type in the `X-Voltile-*` headers.
 pub async fn region(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
+    p: Params,
     headers: HeaderMap,
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let (ds, sel) = selection(&app, &p, &name, false)?;
+    let q = DataQuery::new(&app, p, &name, false)?;
+    let (ds, sel, p) = (&q.ds, q.sel, &q.p);
     let (s, sds) = (sel, ds.clone());
     let what = p.what.clone();
     let encoding = pick_encoding(&headers);
     let total = sel.region.voxels() * ds.info().voxel_type.size_bytes() as u64;
     if encoding.is_none() && total > app.limits.stream_above_bytes {
-        return Ok(stream_region(&app, &p.what, ds, sel, total));
+        return Ok(stream_region(&app, &p.what, ds.clone(), sel, total));
     }
     let (bytes, encoding) = app
         .compute
@@ -202,7 +240,7 @@ pub async fn region(
     }
     resp.headers_mut()
         .insert(header::VARY, HeaderValue::from_static("accept-encoding"));
-    selection_headers(&mut resp, &ds, &sel);
+    q.headers(&mut resp);
     Ok(resp)
 }
 
@@ -323,11 +361,9 @@ fn png_response(bytes: Vec<u8>) -> Response {
 /// plus the selection parameters (`level` defaults to the finest that fits the region limit).
 pub async fn histogram(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
+    p: Params,
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
     let kind = p.choice("kind", &["1d", "2d"])?;
     let format = p.choice("format", &["json", "png"])?;
     let bins = p.usize_in("bins", 256, 1..=4096)?;
@@ -337,12 +373,11 @@ pub async fn histogram(
         (None, None) => None,
         _ => return Err(p.bad("vmin and vmax must be given together with vmax > vmin".into())),
     };
-    let (ds, sel) = selection(&app, &p, &name, true)?;
-    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
+    let q = DataQuery::new(&app, p, &name, true)?;
+    let vol = q.read(&app).await?;
+    let (p, sel_json) = (&q.p, q.json());
     let what = p.what.clone();
-    let spacing = level_spacing(&ds, sel.level);
-    let sel_json =
-        json!({"dataset": name, "level": sel.level, "t": sel.t, "region": sel.region.to_string()});
+    let spacing = level_spacing(&q.ds, q.sel.level);
     if kind == "1d" {
         let h = app
             .compute
@@ -387,54 +422,49 @@ pub async fn histogram(
 /// `GET /api/datasets/{name}/stats` (selection parameters; `level` defaults as for histograms).
 pub async fn stats(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
+    p: Params,
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let (ds, sel) = selection(&app, &p, &name, true)?;
-    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
+    let q = DataQuery::new(&app, p, &name, true)?;
+    let vol = q.read(&app).await?;
     let s = app
         .compute
-        .run(&p.what, move || any::statistics(&vol))
+        .run(&q.p.what, move || any::statistics(&vol))
         .await?;
     Ok(Json(json!({
-        "selection": {"dataset": name, "level": sel.level, "t": sel.t, "region": sel.region.to_string()},
+        "selection": q.json(),
         "stats": s.stats,
         "percentiles": s.percentiles,
     }))
     .into_response())
 }
 
-fn iso_options(p: &Params, ds: &Dataset, sel: &Selection) -> ApiResult<IsoOptions> {
-    let value = p
-        .f64("value")?
-        .ok_or_else(|| p.bad("parameter value (the iso level) is required".into()))?;
-    // The same physical frame as the CLI: level 0's voxel (0,0,0) centre at the origin, coarse
-    // voxels centred over the level-0 voxels they average.
-    Ok(IsoOptions {
-        level: value,
-        spacing: level_spacing(ds, sel.level),
-        origin: voltile_ops::physical_origin(ds.info(), sel.level, &sel.region),
-    })
+/// The shared start of the isosurface and isopoints endpoints: the `format` (one of
+/// `formats`, the first the default), the selection, the iso options and the voxels.
+async fn iso_query(
+    app: &AppState,
+    p: Params,
+    name: &str,
+    formats: &[&'static str],
+) -> ApiResult<(DataQuery, &'static str, IsoOptions, AnyVolume)> {
+    let format = p.choice("format", formats)?;
+    let q = DataQuery::new(app, p, name, true)?;
+    let opts = q.iso_options()?;
+    let vol = q.read(app).await?;
+    Ok((q, format, opts, vol))
 }
 
 /// `GET /api/datasets/{name}/isosurface?value=&format=glb|ply` (selection parameters).
 pub async fn isosurface(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
+    p: Params,
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let format = p.choice("format", &["glb", "ply"])?;
-    let (ds, sel) = selection(&app, &p, &name, true)?;
-    let opts = iso_options(&p, &ds, &sel)?;
-    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
-    let what = p.what.clone();
+    let (q, format, opts, vol) = iso_query(&app, p, &name, &["glb", "ply"]).await?;
+    let what = q.p.what.clone();
     let (bytes, verts, tris, empty) = app
         .compute
-        .run(&p.what, move || -> ApiResult<_> {
+        .run(&q.p.what, move || -> ApiResult<_> {
             let iso =
                 any::isosurface(&vol, &opts).map_err(|e| ServerError::from_process(&what, e))?;
             let enc = if format == "glb" {
@@ -457,7 +487,7 @@ pub async fn isosurface(
         "application/octet-stream"
     };
     let mut resp = ([(header::CONTENT_TYPE, ctype)], bytes).into_response();
-    selection_headers(&mut resp, &ds, &sel);
+    q.headers(&mut resp);
     let h = resp.headers_mut();
     h.insert("x-voltile-vertices", header_str(&verts.to_string()));
     h.insert("x-voltile-triangles", header_str(&tris.to_string()));
@@ -470,19 +500,14 @@ pub async fn isosurface(
 /// `GET /api/datasets/{name}/isopoints?value=&format=ply|json` (selection parameters).
 pub async fn isopoints(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
+    p: Params,
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let format = p.choice("format", &["ply", "json"])?;
-    let (ds, sel) = selection(&app, &p, &name, true)?;
-    let opts = iso_options(&p, &ds, &sel)?;
-    let vol = read_selection(&app, &p.what, &ds, &sel).await?;
-    let what = p.what.clone();
+    let (q, format, opts, vol) = iso_query(&app, p, &name, &["ply", "json"]).await?;
+    let what = q.p.what.clone();
     let pts = app
         .compute
-        .run(&p.what, move || any::isopoints(&vol, &opts))
+        .run(&q.p.what, move || any::isopoints(&vol, &opts))
         .await?
         .map_err(|e| ServerError::from_process(&what, e))?;
     if format == "json" {
@@ -494,9 +519,9 @@ pub async fn isopoints(
         .into_response());
     }
     let bytes = voltile_formats::mesh::encode_points_ply(&pts.points)
-        .map_err(|e| ServerError::Internal(format!("{}: encoding points: {e}", p.what)))?;
+        .map_err(|e| ServerError::Internal(format!("{what}: encoding points: {e}")))?;
     let mut resp = ([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response();
-    selection_headers(&mut resp, &ds, &sel);
+    q.headers(&mut resp);
     Ok(resp)
 }
 

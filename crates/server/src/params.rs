@@ -103,6 +103,18 @@ impl Params {
     }
 }
 
+/// Handlers take `p: Params` as an extractor: the one place a query string is parsed.
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Params {
+    type Rejection = ServerError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        _state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        Params::parse(&parts.method, &parts.uri)
+    }
+}
+
 /// The spacing of one level of a dataset (level 0's when the level does not exist).
 pub fn level_spacing(ds: &Dataset, level: usize) -> voltile_core::Spacing {
     ds.info()

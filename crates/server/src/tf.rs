@@ -8,7 +8,6 @@ use crate::state::AppState;
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{Path, State};
-use axum::http::{Method, Uri};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use std::path::PathBuf;
@@ -53,11 +52,9 @@ pub async fn list_tf(State(app): State<AppState>) -> Json<serde_json::Value> {
 /// dataset's value range (or `domain`, default 0,1).
 pub async fn get_tf(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
+    p: Params,
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
     check_name(&p.what, &name)?;
     let path = tf_dir(&app).join(format!("{name}.json"));
     if let Ok(text) = std::fs::read_to_string(&path) {
