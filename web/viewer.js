@@ -715,8 +715,9 @@ function drawSlice(axis) {
     g.strokeStyle = "rgba(80, 160, 255, 0.8)";
     g.strokeRect(x0, r.y + y0 * r.h, x1 - x0, (y1 - y0) * r.h);
   }
-  const lv = s.level != null ? ` · level ${s.level}${s.lensLevel != null ? "/" + s.lensLevel : ""}` : "";
+  const lv = s.level != null ? ` · L${s.level}${s.lensLevel != null ? "/" + s.lensLevel : ""}` : "";
   $("pos-" + axis).textContent = `${["x", "y", "z"][AXES[axis]]} = ${p[AXES[axis]]}${lv}`;
+  $("pos-" + axis).title = "slice index (level-0 voxels) · resolution level shown (context/lens)";
 }
 
 /** Reloads what changed. While the 3D view is behind the scene, waits for its refined frame

@@ -770,3 +770,144 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn layout_at_1280x800_help_overlay_and_touch() {
+    let _serial = common::serial();
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), true);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    {
+        let Some(br) = browser(1280, 800, false).await else {
+            return;
+        };
+        let c = &br.c;
+        open_viewer(c, &base, "wave").await;
+        // Every control is on screen, nothing overflows sideways.
+        let lay = js(
+            c,
+            "const ids = ['dataset', 'new-scene', 'open-tf', 'help-button', 'mode', 'shading', 'adaptive', 'scale', 'spv', 'preset',
+                          'lens-on', 'slices-3d', 'clip-button', 'canvas', 'slice-color', 'slice-z', 'slice-y', 'slice-x', 'status',
+                          'play', 'time', 'speed', 'loop'];
+             const bad = [];
+             for (const id of ids) { const r = document.getElementById(id).getBoundingClientRect();
+               if (!(r.width > 0 && r.height > 0 && r.left >= 0 && r.top >= 0 && r.right <= innerWidth && r.bottom <= innerHeight)) bad.push(id + ' ' + JSON.stringify(r)); }
+             const v = document.getElementById('canvas').getBoundingClientRect();
+             return {bad, overflow: document.documentElement.scrollWidth > innerWidth, view: [v.width, v.height], inner: [innerWidth, innerHeight]};",
+        )
+        .await;
+        assert_eq!(
+            lay["bad"],
+            json!([]),
+            "controls off screen at 1280×800: {lay}"
+        );
+        assert_eq!(lay["overflow"], json!(false), "{lay}");
+        assert!(
+            lay["view"][0].as_f64().unwrap() > 600.0 && lay["view"][1].as_f64().unwrap() > 450.0,
+            "the 3D view keeps most of the window: {lay}"
+        );
+        std::fs::write(
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-1280x800.png"),
+            c.screenshot().await.unwrap(),
+        )
+        .unwrap();
+        // ? opens the help overlay listing the shortcuts; Esc closes it.
+        let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+        canvas.send_keys("?").await.unwrap();
+        let help = wait_js(
+            c,
+            "the help overlay",
+            "const h = document.getElementById('help'); return h.hidden ? null : h.textContent;",
+            |v| v.is_string(),
+        )
+        .await;
+        for k in ["PageUp", "iso", "clip", "play", "probe", "orbit"] {
+            assert!(help.as_str().unwrap().contains(k), "help mentions {k}");
+        }
+        std::fs::write(
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-help.png"),
+            c.screenshot().await.unwrap(),
+        )
+        .unwrap();
+        c.find(Locator::Css("body"))
+            .await
+            .unwrap()
+            .send_keys(&Key::Escape.to_string())
+            .await
+            .unwrap();
+        wait_js(
+            c,
+            "help closed",
+            "return document.getElementById('help').hidden;",
+            |v| v == &json!(true),
+        )
+        .await;
+        canvas.send_keys("c").await.unwrap();
+        wait_js(
+            c,
+            "a clip plane",
+            "return window.voltile.state.clip_planes.length;",
+            |v| v == &json!(1),
+        )
+        .await;
+        settle(c).await;
+        std::fs::write(
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-clip.png"),
+            c.screenshot().await.unwrap(),
+        )
+        .unwrap();
+        assert_no_console_errors(c, "viewer").await;
+        br.c.clone().close().await.unwrap();
+    }
+    // A touch screen: one finger rotates, a tap pins a probe.
+    let Some(br) = browser(1024, 768, true).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "blobs").await;
+    let cam0 = js(c, "return window.voltile.state.camera.eye;").await;
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    let mut drag = TouchActions::new("finger".into())
+        .then(PointerAction::MoveToElement {
+            element: canvas.clone(),
+            duration: None,
+            x: -60.0,
+            y: 0.0,
+        })
+        .then(PointerAction::Down { button: 0 });
+    for _ in 0..6 {
+        drag = drag.then(PointerAction::MoveBy {
+            duration: Some(Duration::from_millis(30)),
+            x: 25.0,
+            y: 3.0,
+        });
+    }
+    c.perform_actions(drag.then(PointerAction::Up { button: 0 }))
+        .await
+        .unwrap();
+    wait_js(c, "the touch drag to rotate the camera", &format!("const e = window.voltile.state.camera.eye; const o = {cam0}; return Math.hypot(e[0]-o[0], e[1]-o[1], e[2]-o[2]);"), |v| v.as_f64().unwrap_or(0.0) > 1.0).await;
+    settle(c).await;
+    c.perform_actions(
+        TouchActions::new("finger".into())
+            .then(PointerAction::MoveToElement {
+                element: canvas.clone(),
+                duration: None,
+                x: 0.0,
+                y: 0.0,
+            })
+            .then(PointerAction::Down { button: 0 })
+            .then(PointerAction::Up { button: 0 }),
+    )
+    .await
+    .unwrap();
+    wait_js(
+        c,
+        "a tap to pin a probe",
+        "return document.getElementById('probe-text').textContent.includes('📌');",
+        |v| v == &json!(true),
+    )
+    .await;
+    assert_no_console_errors(c, "viewer (touch)").await;
+    br.c.clone().close().await.unwrap();
+}
