@@ -445,7 +445,14 @@ fn accumulate<T: Voxel>(
                 })
                 .collect()
         });
-    zs.into_par_iter()
+    // Each task's tables are megabytes to allocate, flush and merge: a few tasks per thread
+    // balance the load without making many of them.
+    let min_len = (zs.end - zs.start).div_ceil(4 * rayon::current_num_threads() as u64);
+    let z0 = zs.start;
+    (0..(zs.end - zs.start) as usize)
+        .into_par_iter()
+        .with_min_len(min_len.max(1) as usize)
+        .map(|k| z0 + k as u64)
         .fold(
             || Acc {
                 tables: vec![0u32; 2 * stride],
