@@ -59,8 +59,9 @@ pub fn crop_into<T: Voxel>(vol: &Volume<T>, region: &Region, out: &mut [T]) -> R
             start += d.x as usize;
         }
     };
-    // Small crops are not worth waking the thread pool for.
-    if std::mem::size_of_val(out) < (1 << 20) {
+    // Below PARALLEL_FROM one thread copies as fast as two here (the rows come from cache and
+    // waking the pool costs as much as it saves).
+    if std::mem::size_of_val(out) < PARALLEL_FROM {
         out.chunks_exact_mut(slice).enumerate().for_each(copy_slice);
     } else {
         out.par_chunks_exact_mut(slice)
