@@ -45,10 +45,14 @@ fn crop_equals_direct_indexing() {
             }
         }
     }
-    // Large enough to take the parallel path.
-    let big = Volume::<u8>::from_fn(Dims::new(200, 200, 60), |x, y, z| (x ^ y ^ z) as u8);
-    let r = Region::new([10, 20, 5], [190, 180, 55]);
-    assert_eq!(crop(&big, &r).unwrap(), big.crop(&r).unwrap());
+    // Large enough to take the parallel path (32 MiB and more).
+    let big = Volume::<f32>::from_fn(Dims::new(258, 260, 130), |x, y, z| (x ^ y ^ z) as f32);
+    let r = Region::new([1, 3, 1], [257, 259, 129]);
+    let want = big.crop(&r).unwrap();
+    assert_eq!(crop(&big, &r).unwrap(), want);
+    let mut buf = vec![0f32; r.voxels() as usize];
+    voltile_process::crop_into(&big, &r, &mut buf).unwrap();
+    assert_eq!(buf, want.data());
 }
 
 #[test]
