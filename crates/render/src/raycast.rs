@@ -656,7 +656,7 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
         }
         while t < tend {
             let c = clamp3(ray.at(t), cmax);
-            let v = g.sample_clamped(c[0], c[1], c[2]);
+            let (v, cell) = g.sample_cell(c[0], c[1], c[2]);
             n += 1;
             if !(T::IS_FLOAT && v.is_nan()) {
                 let s = rgba[lut.index(v)];
@@ -667,7 +667,7 @@ impl<T: SampleValue, const TWO_D: bool, const SHADE: bool> Marcher
                         t = k * dt;
                         continue;
                     }
-                    let gr = g.gradient(c);
+                    let gr = g.gradient_in(cell, c);
                     n += 4;
                     let gw = [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]];
                     if let Some((diff, sp)) = shade.light(gw, spec) {

@@ -104,6 +104,13 @@ fn base_and_fraction(x: f32, max: usize) -> (usize, f32) {
     (i, x - i as f32)
 }
 
+/// The trilinear cell of a sample: base voxel indices and fractions.
+#[derive(Clone, Copy)]
+pub(crate) struct CellPos {
+    pub base: [usize; 3],
+    pub f: [f32; 3],
+}
+
 /// A typed view used by the hot loops.
 pub(crate) struct Grid<'a, T> {
     pub data: &'a [T],
@@ -162,6 +169,46 @@ impl<T: SampleValue> Grid<'_, T> {
         let c0 = c00 + (c10 - c00) * fy;
         let c1 = c01 + (c11 - c01) * fy;
         c0 + (c1 - c0) * fz
+    }
+
+    /// [`Self::sample_clamped`] that also hands back the sample's cell (base indices and
+    /// fractions) for [`Self::gradient_in`].
+    #[inline(always)]
+    pub fn sample_cell(&self, x: f32, y: f32, z: f32) -> (f32, CellPos) {
+        let (xi, fx) = base_and_fraction(x, self.base_max[0]);
+        let (yi, fy) = base_and_fraction(y, self.base_max[1]);
+        let (zi, fz) = base_and_fraction(z, self.base_max[2]);
+        let i = xi + yi * self.stride[1] + zi * self.stride[2];
+        (
+            self.trilinear(i, fx, fy, fz),
+            CellPos {
+                base: [xi, yi, zi],
+                f: [fx, fy, fz],
+            },
+        )
+    }
+
+    /// [`Self::gradient`] at clamped coordinates `c` whose cell [`Self::sample_cell`] already
+    /// found (bit-identical, without computing the cell again).
+    #[inline(always)]
+    pub fn gradient_in(&self, cell: CellPos, c: [f32; 3]) -> [f32; 3] {
+        let [xi, yi, zi] = cell.base;
+        let [fx, fy, fz] = cell.f;
+        let m = self.base_max;
+        if xi >= 1 && yi >= 1 && zi >= 1 && xi < m[0] && yi < m[1] && zi < m[2] {
+            let (sy, sz) = (self.stride[1], self.stride[2]);
+            let i = xi + yi * sy + zi * sz;
+            let a = self.trilinear(i + 1 + sy + sz, fx, fy, fz);
+            let b = self.trilinear(i + 1 - sy - sz, fx, fy, fz);
+            let e = self.trilinear(i - 1 + sy - sz, fx, fy, fz);
+            let f = self.trilinear(i - 1 - sy + sz, fx, fy, fz);
+            return [
+                0.25 * (a + b - e - f),
+                0.25 * (a - b + e - f),
+                0.25 * (a - b - e + f),
+            ];
+        }
+        self.gradient(c)
     }
 
     /// Central-difference gradient of the trilinear field, in data units per voxel.
