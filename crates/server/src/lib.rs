@@ -79,6 +79,7 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
             axum::routing::post(scene::post_events),
         )
         .route("/api/scenes/{id}/slice", get(views::slice))
+        .route("/api/scenes/{id}/oblique", get(views::oblique))
         .route("/api/scenes/{id}/probe", get(views::probe_scene))
         .route("/api/scenes/{id}/histogram", get(views::histogram))
         .fallback(|| async {

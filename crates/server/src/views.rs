@@ -63,6 +63,33 @@ pub const ROUTES: &[Route] = &[
     },
     Route {
         method: "get",
+        path: "/api/scenes/{id}/oblique",
+        summary: "RGBA PNG of an arbitrary plane through the scene's volume (the viewer's textured cut face): sampled from the context level and, where the plane crosses it, the lens; transparent off the volume; coloured like /slice",
+        query: &[
+            (
+                "center",
+                "x,y,z: world point at the image centre (required)",
+            ),
+            ("normal", "x,y,z: plane normal (required)"),
+            (
+                "up",
+                "x,y,z: direction shown upwards, projected into the plane (required)",
+            ),
+            ("extent", "world units across the image width (required)"),
+            ("width", "image width in pixels (default 256)"),
+            ("height", "image height in pixels (default: width)"),
+            (
+                "color",
+                "tf (default) or gray, with window and center as for /slice",
+            ),
+            ("window", "gray: window width"),
+            ("level_center", "gray: window centre"),
+        ],
+        body: None,
+        response: "image/png",
+    },
+    Route {
+        method: "get",
         path: "/api/scenes/{id}/probe",
         summary: "Probe the scene: the first point a 3D-view pixel's ray reaches (through the scene's camera, mode, transfer function, clip planes, context and lens levels), or a level-0 voxel; returns voxel and physical coordinates and the original (level-0) data value",
         query: &[
@@ -397,6 +424,169 @@ fn render_slice(
         .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
     let png = crate::render::encode(&frame, FrameFormat::Png)?;
     Ok((png, lv.context, lens_level))
+}
+
+// ---------------------------------------------------------------- oblique planes
+
+fn vec3(p: &Params, name: &str) -> ApiResult<[f64; 3]> {
+    let s = p
+        .str(name)
+        .ok_or_else(|| p.bad(format!("parameter {name}=x,y,z is required")))?;
+    let v: Vec<f64> = s
+        .split(',')
+        .filter_map(|x| x.trim().parse::<f64>().ok())
+        .filter(|x| x.is_finite())
+        .collect();
+    match v.as_slice() {
+        [a, b, c] if s.split(',').count() == 3 => Ok([*a, *b, *c]),
+        _ => Err(p.bad(format!(
+            "parameter {name}={s:?} is not x,y,z (three finite numbers)"
+        ))),
+    }
+}
+
+/// `GET /api/scenes/{id}/oblique?center=&normal=&up=&extent=&width=&height=&color=`
+pub async fn oblique(
+    State(app): State<AppState>,
+    method: Method,
+    uri: Uri,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let p = Params::parse(&method, &uri)?;
+    let hub = hub(&app, &p.what, &id)?;
+    let (rev, st) = hub.snapshot();
+    let center = vec3(&p, "center")?;
+    let normal = vec3(&p, "normal")?;
+    let up = vec3(&p, "up")?;
+    let extent = p
+        .f64("extent")?
+        .ok_or_else(|| p.bad("parameter extent (world units) is required".into()))?;
+    if extent <= 0.0 {
+        return Err(p.bad(format!("extent {extent} must be positive")));
+    }
+    let width: u32 = p.get("width", "a whole number of pixels")?.unwrap_or(256);
+    let height: u32 = p
+        .get("height", "a whole number of pixels")?
+        .unwrap_or(width);
+    if width == 0 || height == 0 || width > 4096 || height > 4096 {
+        return Err(p.bad(format!(
+            "image {width}×{height} must be 1..=4096 pixels per side"
+        )));
+    }
+    if width as u64 * height as u64 > app.limits.max_image_pixels {
+        return Err(ServerError::TooLarge(format!(
+            "{}: image {width}×{height} exceeds max_image_pixels {}",
+            p.what, app.limits.max_image_pixels
+        )));
+    }
+    let [lo, hi] = st.tf.domain;
+    let color = match p.choice("color", &["tf", "gray"])? {
+        "gray" => {
+            let window = p.f64("window")?.unwrap_or(hi - lo);
+            if window.is_nan() || window <= 0.0 {
+                return Err(p.bad(format!("window {window} must be positive")));
+            }
+            SliceColor::WindowLevel {
+                window,
+                level: p.f64("level_center")?.unwrap_or((lo + hi) / 2.0),
+            }
+        }
+        _ => SliceColor::TransferFunction,
+    };
+    let plane = SlicePlane::Oblique {
+        center,
+        normal,
+        up,
+        width: extent,
+    };
+    let what = p.what.clone();
+    let app2 = app.clone();
+    let png = app
+        .compute
+        .run(&p.what, move || -> ApiResult<Vec<u8>> {
+            let ds = app2
+                .store
+                .dataset(&st.dataset)
+                .map_err(|e| ServerError::from_store(&what, e))?;
+            let t = time_step(&ds, &st);
+            let lv = levels(&app2, &ds, &st);
+            let context = cached_volume(&app2, &ds, &what, lv.context, t, None)?;
+            let lens = match lv.lens {
+                Some((ll, lr)) => Some(cached_volume(&app2, &ds, &what, ll, t, Some(lr))?),
+                None => None,
+            };
+            let scene = Scene {
+                context: &context,
+                lens: lens.as_deref(),
+                settings: crate::render::settings(&st, Quality::default(), lens.is_some()),
+            };
+            let mut frame = slice_image(&scene, &plane, color, width, height)
+                .map_err(|e| ServerError::BadRequest(format!("{what}: {e}")))?;
+            clip_out(&mut frame, &st, center, normal, up, extent);
+            voltile_formats::image::encode_png(
+                frame.width,
+                frame.height,
+                voltile_formats::image::PixelFormat::Rgba8,
+                &frame.pixels,
+            )
+            .map_err(|e| ServerError::Internal(format!("{what}: PNG encoder: {e}")))
+        })
+        .await??;
+    let mut resp = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    h.insert("x-voltile-rev", header_value(&rev.to_string()));
+    Ok(resp)
+}
+
+/// Makes the pixels of an oblique image transparent where the scene's clip planes remove the
+/// volume (points on a plane itself are kept), so that a cut face shows only what remains.
+fn clip_out(
+    frame: &mut voltile_render::Frame,
+    st: &SceneState,
+    center: [f64; 3],
+    normal: [f64; 3],
+    up: [f64; 3],
+    extent: f64,
+) {
+    use voltile_core::camera::{add, cross, dot, normalize, scale, sub};
+    if st.clip_planes.is_empty() {
+        return;
+    }
+    let (Some(n), w, h) = (
+        normalize(normal),
+        frame.width as usize,
+        frame.height as usize,
+    ) else {
+        return;
+    };
+    let Some(right) = normalize(cross(up, n)) else {
+        return;
+    };
+    let upv = cross(n, right);
+    let px = extent / w as f64;
+    let (du, dv) = (scale(right, px), scale(upv, -px));
+    let corner = add(
+        add(center, scale(du, -(w as f64) / 2.0)),
+        scale(dv, -(h as f64) / 2.0),
+    );
+    let eps = 1e-6 * extent.max(1e-300);
+    let planes: Vec<([f64; 3], [f64; 3])> = st
+        .clip_planes
+        .iter()
+        .filter_map(|p| normalize(p.normal).map(|n| (p.point, n)))
+        .collect();
+    for (y, row) in frame.pixels.chunks_exact_mut(w * 4).enumerate() {
+        for (x, px) in row.chunks_exact_mut(4).enumerate() {
+            let p = add(
+                add(corner, scale(du, x as f64 + 0.5)),
+                scale(dv, y as f64 + 0.5),
+            );
+            if planes.iter().any(|(q, m)| dot(sub(p, *q), *m) < -eps) {
+                px.copy_from_slice(&[0, 0, 0, 0]);
+            }
+        }
+    }
 }
 
 // ---------------------------------------------------------------- probe
