@@ -279,7 +279,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     wait_js(
         c,
         "a pinned probe",
-        "return document.getElementById('probe-text').textContent.includes('📌');",
+        "return document.getElementById('probe-text').textContent.includes('pinned · ');",
         |v| v == &json!(true),
     )
     .await;
@@ -488,6 +488,56 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     .await;
     assert!(right.as_f64().unwrap() > 0.9);
 
+    // "cut face shows data": a plane through the centre keeping the far half; its face, seen
+    // from the removed side, is textured with the data (opaque pixels over the 3D view).
+    c.find(Locator::Id("clip-view"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    c.find(Locator::Id("clip-flip"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    set_input(c, "clip-offset", 0.0).await;
+    wait_js(c, "the plane facing away through the centre", "const s = window.voltile.state; const p = s.clip_planes[0]; const c = s.camera;
+        const f = [0,1,2].map(a => c.target[a] - c.eye[a]); const l = Math.hypot(...f);
+        return p && Math.abs(p.point[0] - 32) < 1e-6 && (p.normal[0]*f[0] + p.normal[1]*f[1] + p.normal[2]*f[2]) / l > 0.99;", |v| v == &json!(true)).await;
+    let opaque = "const c = document.getElementById('overlay'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+         let n = 0; for (let o = 3; o < d.length; o += 4) if (d[o] > 250 && d[o - 3] + d[o - 2] + d[o - 1] > 30) n++; return n;";
+    let before_face = js(c, opaque).await.as_u64().unwrap();
+    c.find(Locator::Id("clip-cutface"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let face = wait_js(
+        c,
+        "the textured cut face",
+        &format!("return window.voltile.cut.loads > 0 ? (() => {{ {opaque} }})() : null;"),
+        |v| v.as_u64().unwrap_or(0) > 2000,
+    )
+    .await;
+    assert!(
+        face.as_u64().unwrap() > before_face + 2000,
+        "the cut face shows data: {face} opaque pixels (before {before_face})"
+    );
+    std::fs::write(
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-cutface.png"),
+        c.screenshot().await.unwrap(),
+    )
+    .unwrap();
+    c.find(Locator::Id("clip-cutface"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+
     // Off: the scene has no plane, the picture is whole again; a second plane can be added.
     c.find(Locator::Id("clip-on"))
         .await
@@ -511,16 +561,6 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .await
         .unwrap();
     wait_js(c, "the second plane on", "return window.voltile.state.clip_planes.length === 1 && window.voltile.clip.planes.length === 2;", |v| v == &json!(true)).await;
-    let cut_face = js(
-        c,
-        "return document.getElementById('clip-cutface').disabled;",
-    )
-    .await;
-    assert_eq!(
-        cut_face,
-        json!(true),
-        "no cut-face setting in the scene state yet: the box says so"
-    );
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
@@ -904,7 +944,7 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     wait_js(
         c,
         "a tap to pin a probe",
-        "return document.getElementById('probe-text').textContent.includes('📌');",
+        "return document.getElementById('probe-text').textContent.includes('pinned · ');",
         |v| v == &json!(true),
     )
     .await;

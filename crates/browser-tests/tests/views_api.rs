@@ -331,12 +331,51 @@ async fn openapi_documents_the_view_routes() {
     let doc = http(addr, "GET", "/api/openapi.json", None).await.json();
     for p in [
         "/api/scenes/{id}/slice",
+        "/api/scenes/{id}/oblique",
         "/api/scenes/{id}/probe",
         "/api/scenes/{id}/histogram",
     ] {
         assert!(
             doc["paths"][p]["get"]["summary"].is_string(),
             "{p} documented"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oblique_route_renders_an_rgba_plane_and_refuses_bad_planes() {
+    let (_root, addr, id) = setup().await;
+    let plane = "center=32,32,32&normal=1,1,0&up=0,0,1&extent=110";
+    let r = http(
+        addr,
+        "GET",
+        &format!("/api/scenes/{id}/oblique?{plane}&width=96&height=48"),
+        None,
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(png_size(&r.body), (96, 48));
+    assert_eq!(
+        r.body[25], 6,
+        "colour type 6: RGBA (transparent off the volume)"
+    );
+    for (q, status) in [
+        ("normal=1,0,0&up=0,0,1&extent=10", 400),
+        ("center=1,2&normal=1,0,0&up=0,0,1&extent=10", 400),
+        ("center=1,2,3&normal=0,0,0&up=0,0,1&extent=10", 400),
+        ("center=1,2,3&normal=0,0,1&up=0,0,1&extent=10", 400),
+        ("center=1,2,3&normal=1,0,0&up=0,0,1&extent=0", 400),
+        (
+            "center=1,2,3&normal=1,0,0&up=0,0,1&extent=10&width=2000&height=2000",
+            413,
+        ),
+    ] {
+        let r = http(addr, "GET", &format!("/api/scenes/{id}/oblique?{q}"), None).await;
+        assert_eq!(
+            r.status,
+            status,
+            "{q}: {}",
+            String::from_utf8_lossy(&r.body)
         );
     }
 }
