@@ -174,6 +174,9 @@ async fn roam_latency_in_the_browser() {
     }
     let status = js(c, "return document.getElementById('status').textContent + document.getElementById('roam').textContent;").await;
     println!("  status line: {}", status.as_str().unwrap_or(""));
+    let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-roam.png");
+    std::fs::write(&shot, c.screenshot().await.unwrap()).unwrap();
+    println!("  screenshot: {}", shot.display());
     common::assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
