@@ -441,6 +441,21 @@ fn isosurface_cut_by_a_clip_plane_or_the_camera_shows_a_cap() {
     assert!(hit.value > 190.0, "value {}", hit.value);
     // Rays that miss the disc but cross the plane inside the box still see nothing.
     assert_eq!(f.pixel(1, 1), [0, 0, 0, 255]);
+    // A crop box cutting the sphere at the same plane gives the same cap.
+    let mut sc = s.clone();
+    sc.clip_planes.clear();
+    sc.crop = Some(([0.0; 3], [n as f64, n as f64, c]));
+    let cropped = render(
+        &Scene {
+            context: &vol,
+            lens: None,
+            settings: sc,
+        },
+        &view,
+    )
+    .unwrap();
+    assert_eq!(cropped.pixel(32, 32), f.pixel(32, 32));
+    assert_eq!(cropped.pixel(20, 40), f.pixel(20, 40));
 
     // Camera inside the surface: every pixel shows the cap at the near plane.
     let mut s2 = s.clone();
