@@ -208,6 +208,8 @@ impl<'a, T: Voxel> GradientField<'a, T> {
     }
 
     /// |∇v| of row `y` of slice `z` (global) into `out` (`nx` long), in one fused loop.
+    /// (Always inlined, so that callers built for AVX2 get it vectorised for AVX2.)
+    #[inline(always)]
     pub fn magnitude_row(&self, y: usize, z: u64, out: &mut [f32]) {
         let nx = self.nx;
         let out = &mut out[..nx];
