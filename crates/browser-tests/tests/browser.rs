@@ -19,7 +19,7 @@ use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn viewer_and_editor_in_headless_chromium() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), false);
     let addr = start_server(root.path(), test_limits()).await;

@@ -52,7 +52,7 @@ fn median(v: &mut [f64]) -> f64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "benchmark: generates a 1024³ dataset; run with --ignored --nocapture"]
 async fn roam_latency_in_the_browser() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let size = env_u64("VOLTILE_BENCH_SIZE", 1024);
     let presses = env_u64("VOLTILE_BENCH_PRESSES", 20) as usize;
     let view = std::env::var("VOLTILE_BENCH_VIEW").unwrap_or_else(|_| "1024x768".into());

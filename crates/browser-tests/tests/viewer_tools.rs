@@ -61,7 +61,7 @@ async fn open_viewer(c: &fantoccini::Client, base: &str, dataset: &str) -> Value
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), false);
     let addr = start_server(root.path(), test_limits()).await;
@@ -197,7 +197,7 @@ async fn raw_voxel(c: &fantoccini::Client, v: &Value) -> f64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), false);
     let addr = start_server(root.path(), test_limits()).await;
@@ -370,7 +370,7 @@ async fn overlay_pixels(c: &fantoccini::Client) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clip_planes_are_placed_oriented_and_switched_interactively() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), false);
     let addr = start_server(root.path(), test_limits()).await;
@@ -567,7 +567,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn time_playback_steps_through_frames_one_at_a_time() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), true);
     let addr = start_server(root.path(), test_limits()).await;
@@ -661,7 +661,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn editor_gradient_axis_and_histogram_following_the_lens() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), false);
     let addr = start_server(root.path(), test_limits()).await;
@@ -813,7 +813,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn layout_at_1280x800_help_overlay_and_touch() {
-    let _serial = common::serial();
+    let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), true);
     let addr = start_server(root.path(), test_limits()).await;

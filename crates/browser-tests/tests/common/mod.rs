@@ -21,10 +21,10 @@ use voltile_store::{ImportOptions, NoProgress, Store};
 pub const TIMEOUT: Duration = Duration::from_secs(60);
 
 /// One browser session at a time per test binary (2 cores; parallel Chromiums only thrash).
-pub static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+pub static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
-pub fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+pub async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().await
 }
 
 /// Kills (and reaps) a child process when dropped.
