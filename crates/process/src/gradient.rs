@@ -324,14 +324,47 @@ pub fn gradient_magnitude<T: Voxel>(
     let nx = d.x as usize;
     // Huge pages: the page faults of the fresh 4-byte-per-voxel result cost more than the kernel.
     let mut out = crate::alloc::zeroed_vec::<f32>(d.voxels() as usize);
+    let avx2 = crate::simd::has_avx2();
     out.par_chunks_mut(nx * d.y as usize)
         .enumerate()
         .for_each(|(z, slice)| {
-            for (y, row) in slice.chunks_exact_mut(nx).enumerate() {
-                field.magnitude_row(y, z as u64, row);
+            if avx2 {
+                magnitude_slice_avx2(&field, z as u64, slice);
+            } else {
+                magnitude_slice(&field, z as u64, slice);
             }
         });
     Ok(Volume::from_vec(d, out)?)
+}
+
+/// |∇v| of slice `z` into `out` (one slice), row by row.
+#[inline(always)]
+fn magnitude_slice<T: Voxel>(field: &GradientField<'_, T>, z: u64, out: &mut [f32]) {
+    for (y, row) in out.chunks_exact_mut(field.nx()).enumerate() {
+        field.magnitude_row(y, z, row);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn magnitude_slice_avx2_build<T: Voxel>(field: &GradientField<'_, T>, z: u64, out: &mut [f32]) {
+    magnitude_slice(field, z, out);
+}
+
+/// [`magnitude_slice`] compiled for AVX2 (see [`crate::simd`]); only call when
+/// `simd::has_avx2()` said so.
+fn magnitude_slice_avx2<T: Voxel>(field: &GradientField<'_, T>, z: u64, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the caller checked `has_avx2()`, so the CPU executes the AVX2 instructions of this
+    // build of the same safe code. Unsafe only because a `#[target_feature]` function is called
+    // from code without the feature; used because it was measured faster (256³ u8 gradient
+    // magnitude, native build: 16 -> 11 ms CPU).
+    #[allow(unsafe_code)]
+    unsafe {
+        magnitude_slice_avx2_build(field, z, out)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    magnitude_slice(field, z, out)
 }
 
 /// Largest finite value of a slice, starting from `m` (eight independent lanes, so it vectorises).
@@ -386,4 +419,40 @@ pub fn max_gradient_magnitude_in<T: Voxel>(
         )
         .reduce(|| 0f32, f32::max);
     m as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn avx2_and_plain_builds_give_the_same_magnitudes() {
+        if !crate::simd::has_avx2() {
+            return;
+        }
+        let d = Dims::new(45, 23, 9);
+        let v = Volume::<f32>::from_fn(d, |x, y, z| {
+            ((x * x * 7 + y * 13 + z * z * z) % 101) as f32 * 0.37
+        });
+        let u = Volume::<u16>::from_fn(d, |x, y, z| ((x * 31 + y * y * 5 + z * 977) % 6007) as u16);
+        let sp = Spacing {
+            x: 0.3,
+            y: 1.0,
+            z: 2.5,
+        };
+        let n = d.slice_voxels() as usize;
+        let (fv, fu) = (
+            GradientField::new(&v, sp).unwrap(),
+            GradientField::new(&u, sp).unwrap(),
+        );
+        for z in 0..d.z {
+            let (mut a, mut b) = (vec![0f32; n], vec![0f32; n]);
+            magnitude_slice(&fv, z, &mut a);
+            magnitude_slice_avx2(&fv, z, &mut b);
+            assert_eq!(a, b);
+            magnitude_slice(&fu, z, &mut a);
+            magnitude_slice_avx2(&fu, z, &mut b);
+            assert_eq!(a, b);
+        }
+    }
 }

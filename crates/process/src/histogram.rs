@@ -17,21 +17,11 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
-/// The AVX2 build of the per-slice kernel, chosen at run time (the default build targets SSE2).
+/// The AVX2 build of the per-slice kernel, chosen at run time (see [`crate::simd`]).
 mod simd {
     use super::{Acc, BinParams, GradientField, Voxel, bin_slice};
 
-    /// Whether this CPU runs AVX2 (checked once per call site; the check itself is cached).
-    pub(super) fn has_avx2() -> bool {
-        #[cfg(target_arch = "x86_64")]
-        {
-            std::is_x86_feature_detected!("avx2") && std::env::var_os("VOLTILE_NO_AVX2").is_none()
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            false
-        }
-    }
+    pub(super) use crate::simd::has_avx2;
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]

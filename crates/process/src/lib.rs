@@ -22,6 +22,7 @@ pub mod histogram;
 pub mod iso;
 pub mod plot;
 pub mod resample;
+mod simd;
 pub mod stats;
 
 pub use crop::{crop, crop_into};
