@@ -49,6 +49,11 @@ pub struct StageTimings {
     pub histogram_ms: f64,
     pub render_ms: f64,
     pub encode_ms: f64,
+    /// From the event that caused the frame being applied to the frame's rendering starting
+    /// (waiting for the renderer and the render pool; includes the idle wait of a refinement).
+    /// Not part of [`StageTimings::total_ms`], which sums the work.
+    #[serde(default)]
+    pub wait_ms: f64,
 }
 
 impl StageTimings {

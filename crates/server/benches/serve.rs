@@ -12,7 +12,8 @@
 //!   (a) the first frame of that revision (it shows the new lens data at level 0), (b) the
 //!   `settled` frame (best quality within the server's roam budget, if the server sends one) and
 //!   (c) the final full-quality `refined` frame; once with every press in the same direction
-//!   (the server's prefetch predicts it) and once changing direction on every press;
+//!   (the server's prefetch predicts it) and twice changing direction on every press: pressed
+//!   as soon as the final frame arrives, and `VOLTILE_BENCH_PAUSE_MS` (default 500) later;
 //! - 20 viewers at 640×480 on one scene while one drives it: API latency p50 / p99 and the
 //!   process's resident memory.
 #![allow(clippy::unwrap_used)]
@@ -181,7 +182,7 @@ fn report_presses(label: &str, p: &[Press]) {
     let s = |g: fn(&voltile_protocol::StageTimings) -> f64| med(&|x: &Press| g(&x.first.timings));
     println!("  {label} ({} presses):", p.len());
     println!(
-        "    key → first frame of the new revision (lens level {:?}, image_scale {:.2}, {:.1} samples/voxel, {}): median {:.0} ms; its stages: read {:.1}, transfer {:.1}, histogram {:.1}, render {:.1}, encode {:.1} ms",
+        "    key → first frame of the new revision (lens level {:?}, image_scale {:.2}, {:.1} samples/voxel, {}): median {:.0} ms; its stages: server wait (event applied → render start) {:.1}, read {:.1}, transfer {:.1}, histogram {:.1}, render {:.1}, encode {:.1} ms",
         p[0].first.lens_level,
         med(&|x: &Press| x.first.image_scale as f64),
         med(&|x: &Press| x.first.samples_per_voxel as f64),
@@ -191,6 +192,7 @@ fn report_presses(label: &str, p: &[Press]) {
             "interactive"
         },
         med(&|x: &Press| x.first_ms),
+        s(|t| t.wait_ms),
         s(|t| t.read_ms),
         s(|t| t.transfer_ms),
         s(|t| t.histogram_ms),
@@ -394,7 +396,22 @@ async fn main() {
         for d in turns {
             turning.push(press(&mut a, &mut rev, d).await);
         }
-        report_presses("a new direction on every press", &turning);
+        report_presses(
+            "a new direction on every press, pressed as soon as the final frame arrives",
+            &turning,
+        );
+        let pause = env_u64("VOLTILE_BENCH_PAUSE_MS", 500);
+        let mut turning = Vec::new();
+        for d in turns {
+            tokio::time::sleep(Duration::from_millis(pause)).await;
+            turning.push(press(&mut a, &mut rev, d).await);
+        }
+        report_presses(
+            &format!(
+                "a new direction on every press, {pause} ms after the final frame (time for the server to prefetch the neighbours)"
+            ),
+            &turning,
+        );
     }
 
     // 4. 20 viewers at 640×480, one driver, API latency and memory.

@@ -8,7 +8,7 @@ use crate::state::{AppState, VolumeKey};
 use std::sync::Arc;
 use std::time::Instant;
 use voltile_core::Region;
-use voltile_ops::{StoreSource, region_difference};
+use voltile_ops::StoreSource;
 use voltile_protocol::{FrameFormat, LevelChoice, RenderMode, SceneState, StageTimings};
 use voltile_render::{
     Axis, ClipPlane, Overlays, Quality, RenderSettings, RenderVolume, Scene, Shading, View,
@@ -230,46 +230,56 @@ pub fn render_frame(
     })
 }
 
-/// Optistore-style predictive fetching after the lens moved by `delta` (level-0 voxels) to
-/// `state.lens`: the render volume of the next position in the same direction is built and
-/// cached (so a repeated key press finds it ready), and the chunks that a step of the same size
-/// along any other axis direction would add are read into the store's chunk cache. Blocking: run
-/// it on the compute pool.
-pub fn prefetch_lens(
+/// The lens positions `state.lens` moved by each of `deltas` (level-0 voxels, clamped to the
+/// volume like `move-lens`), without the unmoved ones.
+fn shifted_lenses(state: &SceneState, dims: [u64; 3], deltas: &[[i64; 3]]) -> Vec<Region> {
+    let Some(cur) = state.lens else {
+        return Vec::new();
+    };
+    deltas
+        .iter()
+        .map(|d| {
+            let mut n = cur;
+            for a in 0..3 {
+                let size = cur.max[a] - cur.min[a];
+                let lo =
+                    (cur.min[a] as i128 + d[a] as i128).clamp(0, (dims[a] - size) as i128) as u64;
+                n.min[a] = lo;
+                n.max[a] = lo + size;
+            }
+            n
+        })
+        .filter(|n| *n != cur)
+        .collect()
+}
+
+/// Builds and caches the render volumes of the lens at each of `positions` (level-0 voxels)
+/// that is not cached yet, each with its macro cells classified for the scene's transfer
+/// function (a tiny frame with the scene's settings makes the renderer do it, as a full frame
+/// would otherwise do first). Stops early once `stale()` says the scene moved on.
+fn prefetch_positions(
     app: &AppState,
     state: &SceneState,
-    delta: [i64; 3],
-) -> Result<(), ServerError> {
-    let Some(cur) = state.lens else {
-        return Ok(());
-    };
+    positions: impl Fn(&Dataset) -> Vec<Region>,
+    stale: &dyn Fn() -> bool,
+) -> Result<usize, ServerError> {
     let ds = app
         .store
         .dataset(&state.dataset)
         .map_err(|e| ServerError::from_store("lens prefetch", e))?;
     let t = state.t.min(ds.info().time_steps.saturating_sub(1));
     let cl = context_level(app, &ds, state);
-    let dims = ds.info().dims.to_array();
-    let shifted = |d: [i64; 3]| {
-        let mut n = cur;
-        for a in 0..3 {
-            let size = cur.max[a] - cur.min[a];
-            let lo = (cur.min[a] as i128 + d[a] as i128).clamp(0, (dims[a] - size) as i128) as u64;
-            n.min[a] = lo;
-            n.max[a] = lo + size;
+    let mut built = 0;
+    for lens in positions(&ds) {
+        if stale() {
+            break;
         }
-        n
-    };
-    let next = shifted(delta);
-    if next != cur
-        && let Some((ll, lr)) = lens_target(app, &ds, state, next, cl)
-    {
+        let Some((ll, lr)) = lens_target(app, &ds, state, lens, cl) else {
+            continue;
+        };
         let mut scratch = StageTimings::default();
         let (lens, fresh) = load(app, &ds, ll, t, Some(lr), &mut scratch)?;
         if fresh {
-            // A tiny frame with the scene's settings makes the renderer classify the new lens's
-            // macro cells for the current transfer function (cached in the volume), which a full
-            // frame would otherwise do first.
             let (context, _) = load(app, &ds, cl, t, None, &mut scratch)?;
             let scene = Scene {
                 context: &context,
@@ -278,32 +288,69 @@ pub fn prefetch_lens(
             };
             voltile_render::render(&scene, &View::new(state.camera, 8, 8))
                 .map_err(|e| ServerError::Unprocessable(format!("lens prefetch: {e}")))?;
+            built += 1;
         }
     }
-    let step = delta.iter().map(|d| d.unsigned_abs()).max().unwrap_or(0) as i64;
-    let Some((ll, cur_l)) = lens_target(app, &ds, state, cur, cl) else {
-        return Ok(());
+    Ok(built)
+}
+
+/// Optistore-style predictive fetching after the lens moved by `delta` (level-0 voxels) to
+/// `state.lens`: the next position in the same direction, built and cached so that a repeated
+/// key press finds it ready. Blocking: run it on the compute pool. Returns the volumes built.
+pub fn prefetch_next_lens(
+    app: &AppState,
+    state: &SceneState,
+    delta: [i64; 3],
+) -> Result<usize, ServerError> {
+    prefetch_positions(
+        app,
+        state,
+        |ds| shifted_lenses(state, ds.info().dims.to_array(), &[delta]),
+        &|| false,
+    )
+}
+
+/// After the lens arrived at `state.lens` and its final frame is out: the six neighbouring
+/// positions one step away along each axis (the step of the last move, or a quarter of the
+/// lens, which is what the viewer's arrow keys send), built and cached like
+/// [`prefetch_next_lens`], so that a press in a new direction is served from memory too. Stops
+/// once `stale()` (the scene changed again). Blocking: run it on the compute pool.
+pub fn prefetch_neighbour_lenses(
+    app: &AppState,
+    state: &SceneState,
+    delta: Option<[i64; 3]>,
+    stale: &dyn Fn() -> bool,
+) -> Result<usize, ServerError> {
+    let Some(cur) = state.lens else {
+        return Ok(0);
     };
-    if step == 0 {
-        return Ok(());
-    }
+    let moved = delta.map_or(0, |d| d.iter().map(|v| v.unsigned_abs()).max().unwrap_or(0));
+    let step = |a: usize| {
+        if moved > 0 {
+            moved as i64
+        } else {
+            ((cur.max[a] - cur.min[a]) / 4).max(1) as i64
+        }
+    };
+    // The reverse of the last move first (it is cached already: the previous position), then
+    // the other axes.
+    let mut deltas = Vec::new();
     for a in 0..3 {
-        for sign in [-1i64, 1] {
+        for sign in [1i64, -1] {
             let mut d = [0i64; 3];
-            d[a] = sign * step;
-            if d == delta {
-                continue;
-            }
-            let Some((_, nb)) = lens_target(app, &ds, state, shifted(d), cl) else {
-                continue;
-            };
-            for part in region_difference(&nb, &nb.intersect(&cur_l)) {
-                ds.read_region(ll, t, &part)
-                    .map_err(|e| ServerError::from_store("lens prefetch", e))?;
-            }
+            d[a] = sign * step(a);
+            deltas.push(d);
         }
     }
-    Ok(())
+    if let Some(dl) = delta {
+        deltas.retain(|d| *d != dl);
+    }
+    prefetch_positions(
+        app,
+        state,
+        |ds| shifted_lenses(state, ds.info().dims.to_array(), &deltas),
+        stale,
+    )
 }
 
 /// Encodes an RGBA frame (alpha dropped) as JPEG (quality 80) or PNG.

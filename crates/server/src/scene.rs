@@ -37,6 +37,8 @@ pub struct Change {
     pub state: Arc<SceneState>,
     /// The event is one of a stream sent while dragging ([`SceneEvent::is_continuous`]).
     pub continuous: bool,
+    /// When the event was applied.
+    pub at: std::time::Instant,
     /// The `state` server message, serialised once for all clients.
     pub json: Utf8Bytes,
 }
@@ -122,6 +124,7 @@ impl SceneHub {
             rev: c.rev,
             state: c.state.clone(),
             continuous: ev.is_continuous(),
+            at: std::time::Instant::now(),
             json: msg.to_json().into(),
         });
         // Sent under the lock so that every client sees revisions in order.
@@ -334,6 +337,8 @@ struct FrameRequest {
     height: u32,
     /// Caused by an event of a drag stream (refine only once the stream pauses).
     continuous: bool,
+    /// When the change that asks for it was applied.
+    at: std::time::Instant,
 }
 
 /// What the render worker hands to the socket task.
@@ -409,7 +414,7 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                             )))
                         } else {
                             view = Some((width, height));
-                            let _ = req_tx.send(Some(FrameRequest { rev: latest.0, state: latest.1.clone(), width, height, continuous: false }));
+                            let _ = req_tx.send(Some(FrameRequest { rev: latest.0, state: latest.1.clone(), width, height, continuous: false, at: std::time::Instant::now() }));
                             None
                         }
                     }
@@ -425,7 +430,7 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                 Ok(change) => {
                     latest = (change.rev, change.state.clone());
                     if let Some((width, height)) = view {
-                        let _ = req_tx.send(Some(FrameRequest { rev: change.rev, state: change.state.clone(), width, height, continuous: change.continuous }));
+                        let _ = req_tx.send(Some(FrameRequest { rev: change.rev, state: change.state.clone(), width, height, continuous: change.continuous, at: change.at }));
                     }
                     Some(Message::Text(change.json.clone()))
                 }
@@ -434,7 +439,7 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                     let (rev, st) = hub.snapshot();
                     latest = (rev, st.clone());
                     if let Some((width, height)) = view {
-                        let _ = req_tx.send(Some(FrameRequest { rev, state: st.clone(), width, height, continuous: true }));
+                        let _ = req_tx.send(Some(FrameRequest { rev, state: st.clone(), width, height, continuous: true, at: std::time::Instant::now() }));
                     }
                     let m = ServerMessage::State { rev, from: None, cause: "catch-up".into(), state: (*st).clone() };
                     Some(Message::Text(m.to_json().into()))
@@ -466,6 +471,35 @@ fn lens_delta(prev: &SceneState, next: &SceneState) -> Option<[i64; 3]> {
         return None;
     }
     Some(std::array::from_fn(|i| b.min[i] as i64 - a.min[i] as i64))
+}
+
+/// Quiet time after a final frame before the lens's neighbours are prefetched.
+const NEIGHBOUR_PREFETCH_IDLE: Duration = Duration::from_millis(100);
+
+/// Runs a lens prefetch in the background, on a compute slot and inside the one-thread
+/// prefetch pool (so it never takes both cores from the frames), after `idle` unless `stale()`
+/// by then. Failures are only logged: a prefetch is an optimisation.
+fn spawn_prefetch(
+    app: &AppState,
+    idle: Duration,
+    stale: impl Fn() -> bool + Send + 'static,
+    f: impl FnOnce(&AppState) -> Result<usize, ServerError> + Send + 'static,
+) {
+    let app = app.clone();
+    tokio::spawn(async move {
+        if !idle.is_zero() {
+            tokio::time::sleep(idle).await;
+        }
+        if stale() {
+            return;
+        }
+        let a = app.clone();
+        let run = move || a.prefetch.install(|| f(&a));
+        match app.compute.run("lens prefetch", run).await {
+            Ok(Ok(n)) => tracing::trace!(volumes = n, "lens prefetch"),
+            Ok(Err(e)) | Err(e) => tracing::debug!("lens prefetch: {e}"),
+        }
+    });
 }
 
 /// Renders frames for one client. For each new request: one frame at the quality the adaptive
@@ -502,9 +536,12 @@ async fn render_worker(
                 }
             }
         };
-        let delta = prev_state
-            .replace(req.state.clone())
-            .and_then(|p| lens_delta(&p, &req.state));
+        let prev = prev_state.replace(req.state.clone());
+        let delta = prev.as_ref().and_then(|p| lens_delta(p, &req.state));
+        let lens_moved = req.state.lens.is_some()
+            && prev.as_ref().is_some_and(|p| {
+                p.lens != req.state.lens || p.dataset != req.state.dataset || p.t != req.state.t
+            });
         let q = req.state.quality;
         let max = Quality {
             image_scale: q.image_scale,
@@ -536,6 +573,7 @@ async fn render_worker(
         let res = app
             .render
             .run("render", move || {
+                let wait_ms = r2.at.elapsed().as_secs_f64() * 1e3;
                 render_frame(
                     &app2,
                     &r2.state,
@@ -544,6 +582,10 @@ async fn render_worker(
                     choose,
                     FrameFormat::Jpeg,
                 )
+                .map(|mut r| {
+                    r.timings.wait_ms = wait_ms;
+                    r
+                })
             })
             .await
             .and_then(|r| r);
@@ -608,21 +650,13 @@ async fn render_worker(
         }
         // Predictive fetching of the next lens position, in the background.
         if let Some(d) = delta {
-            let app3 = app.clone();
             let st = req.state.clone();
-            tokio::spawn(async move {
-                let r = app3
-                    .compute
-                    .run("lens prefetch", {
-                        let app4 = app3.clone();
-                        move || crate::render::prefetch_lens(&app4, &st, d)
-                    })
-                    .await
-                    .and_then(|r| r);
-                if let Err(e) = r {
-                    tracing::debug!("lens prefetch: {e}");
-                }
-            });
+            spawn_prefetch(
+                &app,
+                Duration::ZERO,
+                || false,
+                move |app| crate::render::prefetch_next_lens(app, &st, d),
+            );
         }
         if settle {
             if rx.has_changed().unwrap_or(true) {
@@ -702,6 +736,21 @@ async fn render_worker(
                     timings,
                 };
                 permit.send(Outgoing::Binary(encode_frame(&header, &image)));
+                // The lens arrived somewhere new: prefetch its neighbours while the user looks.
+                // Only once the user pauses, so that it never slows a key press's frames.
+                if lens_moved {
+                    let st = req.state.clone();
+                    let (w1, w2) = (rx.clone(), rx.clone());
+                    spawn_prefetch(
+                        &app,
+                        NEIGHBOUR_PREFETCH_IDLE,
+                        move || w1.has_changed().unwrap_or(true),
+                        move |app| {
+                            let stale = || w2.has_changed().unwrap_or(true);
+                            crate::render::prefetch_neighbour_lenses(app, &st, delta, &stale)
+                        },
+                    );
+                }
             }
             Err(e) => permit.send(Outgoing::Text(
                 ServerMessage::Error {

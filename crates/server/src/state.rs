@@ -227,6 +227,8 @@ pub struct Inner {
     pub volumes: VolumeCache,
     /// Saves scenes under `<store>/scenes/` (see [`crate::persist`]).
     pub persist: ScenePersist,
+    /// One thread for background lens prefetching (its parallel loops stay on it).
+    pub prefetch: rayon::ThreadPool,
     pub demo: Mutex<DemoStatus>,
     next_id: AtomicU64,
     started: std::time::Instant,
@@ -256,6 +258,11 @@ impl AppState {
         })?;
         let l = &cfg.limits;
         let timeout = Duration::from_millis(l.queue_timeout_ms);
+        let prefetch = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "voltile-prefetch".into())
+            .build()
+            .map_err(|e| ServerError::Internal(format!("prefetch thread: {e}")))?;
         let persist = ScenePersist::new(store.root());
         let saved = persist.load_all(&store, l.max_scenes);
         let next_id = saved
@@ -280,6 +287,7 @@ impl AppState {
             scenes: Mutex::new(scenes),
             volumes: VolumeCache::new(512 << 20),
             persist,
+            prefetch,
             demo: Mutex::new(DemoStatus::default()),
             next_id: AtomicU64::new(next_id),
             started: std::time::Instant::now(),

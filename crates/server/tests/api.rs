@@ -454,6 +454,7 @@ async fn openapi_lists_every_route() {
         ("delete", "/api/scenes/{id}"),
         ("post", "/api/scenes/{id}/events"),
         ("get", "/api/scenes/{id}/slice"),
+        ("get", "/api/scenes/{id}/oblique"),
         ("get", "/api/scenes/{id}/probe"),
         ("get", "/api/scenes/{id}/histogram"),
         ("get", "/ws/scene/{id}"),
