@@ -422,6 +422,7 @@ pub fn max_gradient_magnitude_in<T: Voxel>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

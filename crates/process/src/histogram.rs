@@ -582,6 +582,7 @@ fn accumulate<T: Voxel>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
