@@ -4,10 +4,15 @@
 //!
 //! A client that declares a view size gets frames: a per-client render worker watches the
 //! latest request (a `watch` channel, so stale requests are coalesced, never queued), renders on
-//! the bounded render pool with the adaptive controller choosing the interactive quality (JPEG),
-//! and after `refine_after_ms` without a change renders the final refinement (PNG). At most one
-//! frame per view is rendered or waiting to be sent at any time. A client that does not read is
-//! disconnected after `send_timeout_ms`; one that lags behind the broadcast gets the latest state.
+//! the bounded render pool with the adaptive controller choosing the quality (JPEG), then the
+//! final refinement (PNG, full quality): during a drag (a continuous event) after
+//! `refine_after_ms` without a change; after a discrete event (a key press roaming the lens) at
+//! once, the first frame being the `settled` one, at the best quality predicted to fit
+//! `roam_budget_ms`. After the lens moves, the next position in the same direction and, once the
+//! user pauses, the six neighbouring positions are prefetched as render volumes (see
+//! [`crate::render`]). At most one frame per view is rendered or waiting to be sent at any time.
+//! A client that does not read is disconnected after `send_timeout_ms`; one that lags behind the
+//! broadcast gets the latest state. Every change is also saved to disk ([`crate::persist`]).
 
 use crate::error::{ApiResult, ServerError};
 use crate::jobs::read_json;
@@ -464,6 +469,33 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
     tracing::debug!(scene = %hub.id, client = client_id, "client detached");
 }
 
+/// The header of a frame of `req` rendered at `q`.
+fn frame_header(
+    req: &FrameRequest,
+    seq: u64,
+    format: FrameFormat,
+    q: Quality,
+    (refined, settled): (bool, bool),
+    levels: (usize, Option<usize>),
+    timings: voltile_protocol::StageTimings,
+) -> FrameHeader {
+    FrameHeader {
+        protocol: PROTOCOL_VERSION,
+        seq,
+        rev: req.rev,
+        width: req.width,
+        height: req.height,
+        format,
+        refined,
+        settled,
+        image_scale: q.image_scale,
+        samples_per_voxel: q.samples_per_voxel,
+        context_level: levels.0,
+        lens_level: levels.1,
+        timings,
+    }
+}
+
 /// The lens moved by whole voxels between two states (same size, same dataset and level choice).
 fn lens_delta(prev: &SceneState, next: &SceneState) -> Option<[i64; 3]> {
     let (a, b) = (prev.lens?, next.lens?);
@@ -628,21 +660,16 @@ async fn render_worker(
             timings.histogram_ms = t0.elapsed().as_secs_f64() * 1e3;
         }
         seq += 1;
-        let header = FrameHeader {
-            protocol: PROTOCOL_VERSION,
+        let levels = (rendered.context_level, rendered.lens_level);
+        let header = frame_header(
+            &req,
             seq,
-            rev: req.rev,
-            width: req.width,
-            height: req.height,
-            format: rendered.format,
-            refined: false,
-            settled: settle,
-            image_scale: interactive.image_scale,
-            samples_per_voxel: interactive.samples_per_voxel,
-            context_level: rendered.context_level,
-            lens_level: rendered.lens_level,
+            rendered.format,
+            interactive,
+            (false, settle),
+            levels,
             timings,
-        };
+        );
         permit.send(Outgoing::Binary(encode_frame(&header, &rendered.image)));
         if let Some(m) = hist_msg {
             let Ok(p) = out.reserve().await else { return };
@@ -720,21 +747,15 @@ async fn render_worker(
                     a.record(max, secs);
                 }
                 timings.encode_ms = encode_ms;
-                let header = FrameHeader {
-                    protocol: PROTOCOL_VERSION,
+                let header = frame_header(
+                    &req,
                     seq,
-                    rev: req.rev,
-                    width: req.width,
-                    height: req.height,
-                    format: FrameFormat::Png,
-                    refined: true,
-                    settled: false,
-                    image_scale: max.image_scale,
-                    samples_per_voxel: max.samples_per_voxel,
-                    context_level: rendered.context_level,
-                    lens_level: rendered.lens_level,
+                    FrameFormat::Png,
+                    max,
+                    (true, false),
+                    levels,
                     timings,
-                };
+                );
                 permit.send(Outgoing::Binary(encode_frame(&header, &image)));
                 // The lens arrived somewhere new: prefetch its neighbours while the user looks.
                 // Only once the user pauses, so that it never slows a key press's frames.

@@ -336,6 +336,15 @@ async fn a_key_press_settles_and_refines_at_once_and_the_next_lens_is_prefetched
         );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
+    // Once the user pauses after the final frame, the neighbours one step away are prefetched.
+    let up = voltile_core::Region::new([16, 16, 8], [48, 48, 40]);
+    while !app.volumes.has_region("blobs", 0, 0, up) {
+        assert!(
+            t0.elapsed() < TIMEOUT,
+            "the neighbouring lens position was not prefetched"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     ws_send(&mut a, json!({"type": "move-lens", "delta": [8, 0, 0]})).await;
     let (f3, _) = frames_of_rev(&mut a, 3).await;
     assert_eq!(
