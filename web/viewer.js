@@ -70,7 +70,7 @@ function updateStatus() {
       ` scale ${h.image_scale.toFixed(2)} spv ${h.samples_per_voxel.toFixed(2)}` +
       ` level ${h.context_level}${h.lens_level != null ? "/" + h.lens_level : ""}` +
       ` | read ${fmt(t.read_ms)} transfer ${fmt(t.transfer_ms)} hist ${fmt(t.histogram_ms)}` +
-      ` render ${fmt(t.render_ms)} encode ${fmt(t.encode_ms)} ms | ${fps.toFixed(1)} fps`;
+      ` render ${fmt(t.render_ms)} encode ${fmt(t.encode_ms)}${t.wait_ms != null ? " wait " + fmt(t.wait_ms) : ""} ms | ${fps.toFixed(1)} fps`;
   } else {
     s = V.socket && V.socket.open ? "connected, waiting for the first frame…" : "connecting…";
   }
@@ -80,7 +80,7 @@ function updateStatus() {
   const r = V.roams[V.roams.length - 1];
   if (r) {
     const ms = V.roams.slice(-20).map((x) => x.ms);
-    roamEl.textContent = ` | roam ${fmt(r.ms)} ms (first frame ${fmt(r.first_ms)} ms), median ${fmt(median(ms))} ms of ${ms.length}`;
+    roamEl.textContent = ` | roam ${fmt(r.ms)} ms (first ${fmt(r.first_ms)}), median ${fmt(median(ms))} of ${ms.length}`;
   }
 }
 setInterval(updateStatus, 500);
@@ -726,11 +726,15 @@ function refreshSlices() {
   for (const axis of ["z", "y", "x"]) drawSlice(axis);
   const behind = V.socket && V.lastHeader && (V.lastHeader.rev < V.socket.rev || !V.lastHeader.refined) && viewSize[0] > 0;
   if (behind && V.sliceLoads >= 3) {
-    slicesDeferred = true;
-    clearTimeout(sliceFallback);
-    sliceFallback = setTimeout(() => {
-      if (slicesDeferred) refreshSlicesNow();
-    }, 400);
+    // The first deferral starts the clock: continuous changes (playback, drags) still update
+    // the panels at least every 400 ms.
+    if (!slicesDeferred) {
+      slicesDeferred = true;
+      clearTimeout(sliceFallback);
+      sliceFallback = setTimeout(() => {
+        if (slicesDeferred) refreshSlicesNow();
+      }, 400);
+    }
     return;
   }
   refreshSlicesNow();

@@ -166,6 +166,7 @@ async fn roam_latency_in_the_browser() {
             "histogram_ms",
             "render_ms",
             "encode_ms",
+            "wait_ms",
         ] {
             let mut v = take(&|r| r[which][s].as_f64());
             line += &format!(" {} {:.1}", s.trim_end_matches("_ms"), median(&mut v));
