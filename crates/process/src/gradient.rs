@@ -368,7 +368,7 @@ fn magnitude_slice_avx2<T: Voxel>(field: &GradientField<'_, T>, z: u64, out: &mu
 }
 
 /// Largest finite value of a slice, starting from `m` (eight independent lanes, so it vectorises).
-#[inline]
+#[inline(always)]
 pub(crate) fn finite_max(s: &[f32], m: f32) -> f32 {
     let mut lanes = [m; 8];
     let mut chunks = s.chunks_exact(8);
@@ -403,22 +403,52 @@ pub fn max_gradient_magnitude_in<T: Voxel>(
     field: &GradientField<'_, T>,
     zs: std::ops::Range<u64>,
 ) -> f64 {
-    let (nx, ny) = (field.nx(), field.ny());
+    let nx = field.nx();
+    let avx2 = crate::simd::has_avx2();
     let m = zs
         .into_par_iter()
         .map_init(
             || vec![0f32; nx],
             |mag, z| {
-                let mut m = 0f32;
-                for y in 0..ny {
-                    field.magnitude_row(y, z, mag);
-                    m = finite_max(mag, m);
+                if avx2 {
+                    slice_max_avx2(field, z, mag)
+                } else {
+                    slice_max(field, z, mag)
                 }
-                m
             },
         )
         .reduce(|| 0f32, f32::max);
     m as f64
+}
+
+/// The largest finite |∇v| of slice `z` (0 when none), with `mag` as row scratch.
+#[inline(always)]
+fn slice_max<T: Voxel>(field: &GradientField<'_, T>, z: u64, mag: &mut [f32]) -> f32 {
+    let mut m = 0f32;
+    for y in 0..field.ny() {
+        field.magnitude_row(y, z, mag);
+        m = finite_max(mag, m);
+    }
+    m
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn slice_max_avx2_build<T: Voxel>(field: &GradientField<'_, T>, z: u64, mag: &mut [f32]) -> f32 {
+    slice_max(field, z, mag)
+}
+
+/// [`slice_max`] compiled for AVX2; only call when `simd::has_avx2()` said so.
+fn slice_max_avx2<T: Voxel>(field: &GradientField<'_, T>, z: u64, mag: &mut [f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the caller checked `has_avx2()`, so the CPU executes this AVX2 build of the same
+    // safe code (see `magnitude_slice_avx2`).
+    #[allow(unsafe_code)]
+    unsafe {
+        slice_max_avx2_build(field, z, mag)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    slice_max(field, z, mag)
 }
 
 #[cfg(test)]
@@ -454,6 +484,10 @@ mod tests {
             magnitude_slice(&fu, z, &mut a);
             magnitude_slice_avx2(&fu, z, &mut b);
             assert_eq!(a, b);
+            let mut row = vec![0f32; d.x as usize];
+            let m = slice_max(&fu, z, &mut row);
+            assert_eq!(m, slice_max_avx2(&fu, z, &mut row));
+            assert_eq!(m, a.iter().copied().fold(0f32, f32::max));
         }
     }
 }
