@@ -36,11 +36,22 @@ pub trait SampleValue: Copy + Send + Sync + 'static {
     const IS_FLOAT: bool;
     fn to_f32(self) -> f32;
 }
+/// `v as f32` for every byte: a load instead of an int → float conversion (two µops and a false
+/// dependency on the destination register each; eight per trilinear sample).
+static U8_TO_F32: [f32; 256] = {
+    let mut t = [0.0f32; 256];
+    let mut i = 0;
+    while i < 256 {
+        t[i] = i as f32;
+        i += 1;
+    }
+    t
+};
 impl SampleValue for u8 {
     const IS_FLOAT: bool = false;
     #[inline(always)]
     fn to_f32(self) -> f32 {
-        self as f32
+        U8_TO_F32[self as usize]
     }
 }
 impl SampleValue for u16 {
