@@ -179,7 +179,8 @@ fn read_volume(
         .map_err(|e| ServerError::Unprocessable(format!("{what}: render volume: {e}")))
 }
 
-/// A whole level or a region of it: from the cache, else read (and cached, as the renderer does).
+/// A whole level or a region of it: from the cache, else read once (and cached, as the renderer
+/// does).
 fn cached_volume(
     app: &AppState,
     ds: &Dataset,
@@ -192,15 +193,24 @@ fn cached_volume(
     if let Some(v) = app.volumes.get(&k) {
         return Ok(v);
     }
-    let full = ds
-        .info()
-        .level(level)
-        .ok_or_else(|| ServerError::Unprocessable(format!("{what}: no level {level}")))?
-        .dims
-        .full_region();
-    let v = Arc::new(read_volume(ds, what, level, t, &region.unwrap_or(full))?);
-    app.volumes.insert(k, v.clone());
-    Ok(v)
+    // Loaded once: a frame (or a prefetch) loading the same volume is waited for.
+    app.volumes
+        .get_or_load(&k, || {
+            let full = ds
+                .info()
+                .level(level)
+                .ok_or_else(|| ServerError::Unprocessable(format!("{what}: no level {level}")))?
+                .dims
+                .full_region();
+            Ok(Arc::new(read_volume(
+                ds,
+                what,
+                level,
+                t,
+                &region.unwrap_or(full),
+            )?))
+        })
+        .map(|(v, _)| v)
 }
 
 /// The levels the renderer shows for a state: the context level and, when the lens is shown at
