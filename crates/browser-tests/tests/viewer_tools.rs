@@ -948,6 +948,36 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
         |v| v == &json!(true),
     )
     .await;
+    // Two fingers spreading apart zoom in: the eye comes closer to the target.
+    let dist = "const c = window.voltile.state.camera; return Math.hypot(...[0,1,2].map(a => c.eye[a] - c.target[a]));";
+    let d0 = js(c, dist).await.as_f64().unwrap();
+    let finger = |name: &str, dx: f64| {
+        let mut t = TouchActions::new(name.into())
+            .then(PointerAction::MoveToElement {
+                element: canvas.clone(),
+                duration: None,
+                x: dx,
+                y: 0.0,
+            })
+            .then(PointerAction::Down { button: 0 });
+        for _ in 0..5 {
+            t = t.then(PointerAction::MoveBy {
+                duration: Some(Duration::from_millis(30)),
+                x: dx.signum() * 20.0,
+                y: 0.0,
+            });
+        }
+        t.then(PointerAction::Up { button: 0 })
+    };
+    c.perform_actions(
+        fantoccini::actions::Actions::from(finger("f1", -30.0)).and(finger("f2", 30.0)),
+    )
+    .await
+    .unwrap();
+    wait_js(c, "the pinch to zoom in", dist, |v| {
+        v.as_f64().unwrap_or(f64::MAX) < 0.8 * d0
+    })
+    .await;
     assert_no_console_errors(c, "viewer (touch)").await;
     br.c.clone().close().await.unwrap();
 }
