@@ -118,11 +118,19 @@ impl Acc for f32 {
     }
     #[inline(always)]
     fn to_voxel<T: Voxel>(self) -> T {
-        if T::TYPE == VoxelType::F32 || T::TYPE == VoxelType::F64 {
-            T::from_f64(self as f64)
-        } else {
+        match T::TYPE {
+            VoxelType::F32 | VoxelType::F64 => T::from_f64(self as f64),
+            VoxelType::U8 | VoxelType::I8 | VoxelType::U16 | VoxelType::I16 => {
+                // Round half away from zero without a libm call (`round` is not an SSE2
+                // instruction): exact for |x| < 2²³, and the clamp keeps the cast in range.
+                let x = self.clamp(-1.0e6, 1.0e6);
+                let t = x as i32;
+                let f = x - t as f32;
+                let r = t + (f >= 0.5) as i32 - (f <= -0.5) as i32;
+                T::from_f64(r as f64)
+            }
             // Round half away from zero, saturate (the `as` casts saturate).
-            T::from_f64(self.round() as f64)
+            _ => T::from_f64(self.round() as f64),
         }
     }
 }

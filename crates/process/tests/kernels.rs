@@ -586,3 +586,38 @@ fn histogram_2d_of_8_bit_data_equals_the_same_values_as_16_bit() {
         );
     }
 }
+
+#[test]
+fn box_downsample_rounds_half_away_from_zero() {
+    // Blocks whose means end in .5 (and negative ones for i16): the rounding of the integer path
+    // must match f64's `round`.
+    let d = Dims::new(16, 8, 6);
+    let f = |x: u64, y: u64, z: u64| ((x * 7 + y * 3 + z * 5) % 23) as i64 * 9 - 100;
+    let v = Volume::<i16>::from_fn(d, |x, y, z| f(x, y, z) as i16);
+    let u = Volume::<u8>::from_fn(d, |x, y, z| (f(x, y, z) + 100) as u8);
+    let to = d.halved();
+    let (rv, ru) = (
+        resample(&v, to, 1 << 20).unwrap(),
+        resample(&u, to, 1 << 20).unwrap(),
+    );
+    let mut halves = 0;
+    for z in 0..to.z {
+        for y in 0..to.y {
+            for x in 0..to.x {
+                let mut sum = 0i64;
+                for (dx, dy, dz) in (0..8).map(|i| (i & 1, (i >> 1) & 1, i >> 2)) {
+                    sum += f(2 * x + dx, 2 * y + dy, 2 * z + dz);
+                }
+                let mean = sum as f64 / 8.0;
+                halves += (mean.fract().abs() == 0.5) as u32;
+                assert_eq!(rv.get(x, y, z) as f64, mean.round(), "i16 at {x},{y},{z}");
+                assert_eq!(
+                    ru.get(x, y, z) as f64,
+                    (mean + 100.0).round(),
+                    "u8 at {x},{y},{z}"
+                );
+            }
+        }
+    }
+    assert!(halves > 0, "the field must produce half-way means");
+}
