@@ -144,7 +144,7 @@ fn fits(sel: &Selection, info: &DatasetInfo, limit_bytes: u64) -> bool {
 }
 
 /// Statistics and exact percentiles of a selection: read whole when it fits `limit_bytes`,
-/// streamed in z-slabs otherwise (same results; see [`crate::stream`]).
+/// streamed in z-slabs otherwise (same results; see the `stream` module).
 pub fn statistics(
     ds: &Dataset,
     sel: &Selection,

@@ -3,8 +3,10 @@
 //!
 //! The 2D histogram is one fused parallel pass: each z-slice computes its gradient rows on the fly
 //! (see [`crate::gradient`]), bins value and |∇v| together and scatters into a per-thread table;
-//! no gradient volume is ever made. Every sample is accounted for: `total() + outside +
-//! non_finite` equals the voxel count.
+//! no gradient volume is ever made; [`Hist2dBuilder`] accumulates it slab by slab (z-windows with
+//! a one-slice halo) with the same counts. 8-bit data looks value slots up in a table, and CPUs
+//! with AVX2 run an AVX2 build of the per-slice kernel. Every sample is accounted for:
+//! `total() + outside + non_finite` equals the voxel count.
 //!
 //! Bin rule (both axes): `bin = ⌊(v − min) · bins / (max − min)⌋`, the maximum itself falling in
 //! the last bin; a degenerate range (`min == max`) puts everything equal to `min` in bin 0. The 2D

@@ -9,6 +9,9 @@
 //!   rank, and one more pass collects just those bins and selects exactly (bins still too full are
 //!   refined again; a bin whose samples are all equal is answered directly). Memory stays bounded.
 //!
+//! [`StatsStream`] runs the same passes over data given in pieces (the z-slabs of a dataset larger
+//! than memory): [`statistics`] is a stream fed the whole slice in each pass it asks for.
+//!
 //! Percentiles interpolate linearly between order statistics, as numpy's default does:
 //! `p` → position `p/100 · (n − 1)` in the sorted finite samples.
 
