@@ -508,13 +508,14 @@ fn lens_delta(prev: &SceneState, next: &SceneState) -> Option<[i64; 3]> {
 /// Quiet time after a final frame before the lens's neighbours are prefetched.
 const NEIGHBOUR_PREFETCH_IDLE: Duration = Duration::from_millis(100);
 
-/// Runs a lens prefetch in the background, on a compute slot and inside the one-thread
-/// prefetch pool (so it never takes both cores from the frames), after `idle` unless `stale()`
-/// by then. Failures are only logged: a prefetch is an optimisation.
+/// Runs a lens prefetch in the background on the one-thread prefetch pool (so it never takes
+/// both cores from the frames, and holds no compute slot that API requests wait for), after
+/// `idle` and unless `stale()` by the time it would start. Failures are only logged: a
+/// prefetch is an optimisation.
 fn spawn_prefetch(
     app: &AppState,
     idle: Duration,
-    stale: impl Fn() -> bool + Send + 'static,
+    stale: impl Fn() -> bool + Send + Sync + 'static,
     f: impl FnOnce(&AppState) -> Result<usize, ServerError> + Send + 'static,
 ) {
     let app = app.clone();
@@ -526,11 +527,15 @@ fn spawn_prefetch(
             return;
         }
         let a = app.clone();
-        let run = move || a.prefetch.install(|| f(&a));
-        match app.compute.run("lens prefetch", run).await {
-            Ok(Ok(n)) => tracing::trace!(volumes = n, "lens prefetch"),
-            Ok(Err(e)) | Err(e) => tracing::debug!("lens prefetch: {e}"),
-        }
+        app.prefetch.spawn(move || {
+            if stale() {
+                return;
+            }
+            match f(&a) {
+                Ok(n) => tracing::trace!(volumes = n, "lens prefetch"),
+                Err(e) => tracing::debug!("lens prefetch: {e}"),
+            }
+        });
     });
 }
 
@@ -757,8 +762,10 @@ async fn render_worker(
                     timings,
                 );
                 permit.send(Outgoing::Binary(encode_frame(&header, &image)));
-                // The lens arrived somewhere new: prefetch its neighbours while the user looks.
-                // Only once the user pauses, so that it never slows a key press's frames.
+                // The lens arrived somewhere new: prefetch its six neighbours while the user
+                // looks at it, so that a press in a new direction is served from memory too.
+                // Only after a moment of quiet: started alongside the refinement instead, it
+                // slowed a quick next press (same direction: ~100 → ~140 ms, loaded machine).
                 if lens_moved {
                     let st = req.state.clone();
                     let (w1, w2) = (rx.clone(), rx.clone());
