@@ -538,9 +538,9 @@ fn accumulate<T: Voxel>(
                 })
                 .collect()
         });
-    // Each task's tables are megabytes to allocate, flush and merge: a few tasks per thread
+    // Each task's tables are megabytes to allocate, flush and merge: two tasks per thread
     // balance the load without making many of them.
-    let min_len = (zs.end - zs.start).div_ceil(4 * rayon::current_num_threads() as u64);
+    let min_len = (zs.end - zs.start).div_ceil(2 * rayon::current_num_threads() as u64);
     let z0 = zs.start;
     (0..(zs.end - zs.start) as usize)
         .into_par_iter()
