@@ -174,7 +174,7 @@ new ResizeObserver(declareView).observe(canvas);
 
 // ---------------------------------------------------------------- sending events (coalesced)
 
-let pending = { rotate: null, pan: null, zoom: 1, clip: false };
+let pending = { rotate: null, pan: null, zoom: 1, clip: false, cutFace: null };
 let flushScheduled = false;
 
 function schedule() {
@@ -210,7 +210,12 @@ function flush() {
     pending.clip = false;
     const planes = clipGeometry();
     lastClipSent = JSON.stringify(planes);
-    s.send({ type: "set-clip-planes", planes });
+    const ev = { type: "set-clip-planes", planes };
+    if (pending.cutFace != null) {
+      ev.cut_face_opacity = pending.cutFace;
+      pending.cutFace = null;
+    }
+    s.send(ev);
   }
 }
 
@@ -883,7 +888,6 @@ function syncClipFromState(st) {
 function clipChanged() {
   pending.clip = true;
   schedule();
-  if (clip.planes.length < cut.faces.length) cut.faces.length = clip.planes.length;
   reflectClip();
   drawOverlay();
 }
@@ -986,126 +990,14 @@ $("clip-view").addEventListener("click", () => {
   p.el = g.el;
   clipChanged();
 });
-// "cut face shows data": the server renders each visible cut plane as an RGBA image
-// (/api/scenes/{id}/oblique, transparent off the volume and where other planes cut), which is
-// texture-mapped onto the plane's polygon over the 3D view — the seed's textured clipping
-// polygon. A face is visible when the camera is on the removed side of its plane.
-const cut = { on: false, faces: [], loads: 0 }; // faces[i]: {key, img, geom, busy, want}
-V.cut = cut;
+// "cut face shows data": a scene setting (`cut_face_opacity` of the clip-plane event, 0 = off):
+// the ray caster draws each cut face with the data's transfer-function colour, so it is hidden
+// correctly wherever the remaining volume lies in front of it.
 $("clip-cutface").addEventListener("change", () => {
-  cut.on = $("clip-cutface").checked;
-  refreshCutFaces();
-  drawOverlay();
+  pending.cutFace = $("clip-cutface").checked ? 1 : 0;
+  pending.clip = true;
+  schedule();
 });
-
-const CUT_SIZE = 256;
-
-/** The image frame of a cut face: centre, normal, up, extent (as the server lays it out). */
-function cutFrame(g) {
-  const { centre, half } = volumeBox();
-  const n = norm(g.normal);
-  const k = dot(sub3(centre, g.point), n);
-  const center = centre.map((c, a) => c - k * n[a]);
-  const up = Math.abs(n[2]) < 0.9 ? [0, 0, 1] : [0, 1, 0];
-  return { center, normal: n, up, extent: 2 * half };
-}
-
-function refreshCutFaces() {
-  if (!cut.on || !V.state) return;
-  const st = V.state;
-  const color = sliceColorQuery();
-  clip.planes.forEach((pl, i) => {
-    if (!pl.on) return;
-    const f = cutFrame(planeGeom(pl));
-    const key = JSON.stringify([f, st.dataset, st.t, color, color === "color=tf" ? st.tf : null, st.lens, st.context_level, st.lens_level, st.clip_planes]);
-    const face = (cut.faces[i] ||= { key: null, img: null, frame: null, busy: false, want: null });
-    if (face.key === key || (face.want && face.want.key === key)) return;
-    const q = `center=${f.center.join(",")}&normal=${f.normal.join(",")}&up=${f.up.join(",")}&extent=${f.extent}&width=${CUT_SIZE}&height=${CUT_SIZE}&${color.replace("center=", "level_center=")}`;
-    face.want = { key, q, frame: f };
-    if (!face.busy) fetchCutFace(face);
-  });
-}
-
-async function fetchCutFace(face) {
-  face.busy = true;
-  try {
-    while (face.want) {
-      const w = face.want;
-      face.want = null;
-      try {
-        const r = await api(`/api/scenes/${encodeURIComponent(V.scene)}/oblique?${w.q}`);
-        const bmp = await createImageBitmap(await r.blob());
-        face.img?.close?.();
-        face.img = bmp;
-        face.key = w.key;
-        face.frame = w.frame;
-        cut.loads += 1;
-        drawOverlay();
-      } catch (e) {
-        V.lastError = e.message;
-      }
-    }
-  } finally {
-    face.busy = false;
-  }
-}
-
-/** Draws a cut-face image mapped onto its plane, by affine triangles of a grid. */
-function drawCutFace(g, face, cam, b, aspect, W, H) {
-  const f = face.frame;
-  const n = f.normal;
-  const right = norm(cross(f.up, n));
-  const upv = cross(n, right);
-  const px = f.extent / CUT_SIZE;
-  const corner = [0, 1, 2].map((a) => f.center[a] - (right[a] * px * CUT_SIZE) / 2 + (upv[a] * px * CUT_SIZE) / 2);
-  const world = (i, j) => [0, 1, 2].map((a) => corner[a] + right[a] * px * i - upv[a] * px * j);
-  const N = 12;
-  const step = CUT_SIZE / N;
-  const scr = [];
-  for (let j = 0; j <= N; j++) {
-    const row = [];
-    for (let i = 0; i <= N; i++) {
-      const p = project(cam, b, aspect, world(i * step, j * step));
-      row.push(p ? [p[0] * W, p[1] * H] : null);
-    }
-    scr.push(row);
-  }
-  const tri = (s0, s1, s2, d0, d1, d2) => {
-    if (!d0 || !d1 || !d2) return;
-    const [u0, v0] = s0, [u1, v1] = s1, [u2, v2] = s2;
-    const [x0, y0] = d0, [x1, y1] = d1, [x2, y2] = d2;
-    const den = (u1 - u0) * (v2 - v0) - (u2 - u0) * (v1 - v0);
-    if (!den) return;
-    const a = ((x1 - x0) * (v2 - v0) - (x2 - x0) * (v1 - v0)) / den;
-    const c = ((x2 - x0) * (u1 - u0) - (x1 - x0) * (u2 - u0)) / den;
-    const bb = ((y1 - y0) * (v2 - v0) - (y2 - y0) * (v1 - v0)) / den;
-    const d = ((y2 - y0) * (u1 - u0) - (y1 - y0) * (u2 - u0)) / den;
-    g.save();
-    // Clip to the triangle, grown by half a pixel so that neighbours leave no seams.
-    const cx = (x0 + x1 + x2) / 3;
-    const cy = (y0 + y1 + y2) / 3;
-    const grow = (x, y) => {
-      const l = Math.hypot(x - cx, y - cy) || 1;
-      return [x + ((x - cx) / l) * 0.7, y + ((y - cy) / l) * 0.7];
-    };
-    g.beginPath();
-    g.moveTo(...grow(x0, y0));
-    g.lineTo(...grow(x1, y1));
-    g.lineTo(...grow(x2, y2));
-    g.closePath();
-    g.clip();
-    g.setTransform(a, bb, c, d, x0 - a * u0 - c * v0, y0 - bb * u0 - d * v0);
-    g.drawImage(face.img, 0, 0);
-    g.restore();
-  };
-  g.imageSmoothingEnabled = true;
-  for (let j = 0; j < N; j++)
-    for (let i = 0; i < N; i++) {
-      const s00 = [i * step, j * step], s10 = [(i + 1) * step, j * step], s01 = [i * step, (j + 1) * step], s11 = [(i + 1) * step, (j + 1) * step];
-      tri(s00, s10, s11, scr[j][i], scr[j][i + 1], scr[j + 1][i + 1]);
-      tri(s00, s11, s01, scr[j][i], scr[j + 1][i + 1], scr[j + 1][i]);
-    }
-}
 
 // The orientation sphere: the normal seen from the camera; drag to point it.
 const sphere = $("clip-sphere");
@@ -1246,16 +1138,6 @@ function drawOverlay() {
   if (!b) return;
   const aspect = W / Math.max(1, H);
   const { size } = volumeBox();
-  if (cut.on) {
-    clip.planes.forEach((pl, i) => {
-      const face = cut.faces[i];
-      if (!pl.on || !face || !face.img || !face.frame) return;
-      const gm = planeGeom(pl);
-      // Visible from the removed side only (the kept volume hides it otherwise).
-      if (dot(sub3(st.camera.eye, gm.point), gm.normal) >= 0) return;
-      drawCutFace(g, face, st.camera, b, aspect, W, H);
-    });
-  }
   clip.planes.forEach((pl, i) => {
     if (!pl.on && i !== clip.sel) return;
     const poly = planePolygon(planeGeom(pl), size);
@@ -1398,7 +1280,7 @@ async function onState(st, msg) {
     lastClipSent = "";
   }
   syncClipFromState(st);
-  refreshCutFaces();
+  if (pending.cutFace == null) $("clip-cutface").checked = (st.cut_face_opacity || 0) > 0;
   drawOverlay();
   drawSphere();
   refreshSlices();

@@ -506,25 +506,61 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     wait_js(c, "the plane facing away through the centre", "const s = window.voltile.state; const p = s.clip_planes[0]; const c = s.camera;
         const f = [0,1,2].map(a => c.target[a] - c.eye[a]); const l = Math.hypot(...f);
         return p && Math.abs(p.point[0] - 32) < 1e-6 && (p.normal[0]*f[0] + p.normal[1]*f[1] + p.normal[2]*f[2]) / l > 0.99;", |v| v == &json!(true)).await;
-    let opaque = "const c = document.getElementById('overlay'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-         let n = 0; for (let o = 3; o < d.length; o += 4) if (d[o] > 250 && d[o - 3] + d[o - 2] + d[o - 1] > 30) n++; return n;";
-    let before_face = js(c, opaque).await.as_u64().unwrap();
+    let rev = wait_js(
+        c,
+        "the face-away plane's frame",
+        "return window.voltile.socket.rev;",
+        |v| v.is_u64(),
+    )
+    .await;
+    settled_frame(c, rev.as_u64().unwrap()).await;
+    let before_face = pixels(c).await;
     c.find(Locator::Id("clip-cutface"))
         .await
         .unwrap()
         .click()
         .await
         .unwrap();
-    let face = wait_js(
+    // The scene now asks the ray caster for cut faces; its refined frame shows the data on the
+    // face (opaque where the transfer function colours it) instead of the far half seen through.
+    let rev = wait_js(
         c,
-        "the textured cut face",
-        &format!("return window.voltile.cut.loads > 0 ? (() => {{ {opaque} }})() : null;"),
-        |v| v.as_u64().unwrap_or(0) > 2000,
+        "the cut-face setting in the scene",
+        "const s = window.voltile.state; return s.cut_face_opacity === 1 ? window.voltile.socket.rev : null;",
+        |v| v.is_u64(),
     )
     .await;
+    settled_frame(c, rev.as_u64().unwrap()).await;
+    let face = pixels(c).await;
+    let cells = |p: &Value| -> Vec<f64> {
+        p["grid"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (g0, g1) = (cells(&before_face), cells(&face));
+    let changed = g0
+        .iter()
+        .zip(&g1)
+        .filter(|(a, b)| (*a - *b).abs() > 0.1 * a.max(**b) + 100.0)
+        .count();
+    eprintln!(
+        "cut face: n {} -> {}, {changed} of 256 cells changed",
+        n(&before_face),
+        n(&face)
+    );
     assert!(
-        face.as_u64().unwrap() > before_face + 2000,
-        "the cut face shows data: {face} opaque pixels (before {before_face})"
+        changed >= 8,
+        "the cut face shows data: {changed} of 256 cells changed ({} -> {} lit pixels)",
+        n(&before_face),
+        n(&face)
+    );
+    // Nothing is drawn over the 3D view for it any more (the renderer draws the face).
+    assert!(
+        js(c, "return !('cut' in window.voltile);").await == json!(true),
+        "no page-side cut-face texturing"
     );
     std::fs::write(
         std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-cutface.png"),
@@ -537,6 +573,13 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .click()
         .await
         .unwrap();
+    wait_js(
+        c,
+        "the cut-face setting off",
+        "return window.voltile.state.cut_face_opacity === 0;",
+        |v| v == &json!(true),
+    )
+    .await;
 
     // Off: the scene has no plane, the picture is whole again; a second plane can be added.
     c.find(Locator::Id("clip-on"))

@@ -101,6 +101,11 @@ pub struct SceneState {
     pub mode: RenderMode,
     pub shading: bool,
     pub clip_planes: Vec<ClipPlane>,
+    /// "Cut face shows data": where the clip planes cut the volume, the renderer draws the cut
+    /// face with the data's transfer-function colour at this opacity, in [0, 1]; 0 (the default,
+    /// also when absent from the JSON): no cut face.
+    #[serde(default)]
+    pub cut_face_opacity: f32,
     pub slices: SlicePositions,
     pub quality: QualityChoice,
     /// The transfer-function editor's histogram follows the lens region.
@@ -166,8 +171,12 @@ pub enum SceneEvent {
     SetPreset {
         preset: Preset,
     },
+    /// Replace the clip planes; `cut_face_opacity` (optional, in [0, 1], 0 = off) also sets
+    /// the scene's cut-face setting, left as it is when absent.
     SetClipPlanes {
         planes: Vec<ClipPlane>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        cut_face_opacity: Option<f32>,
     },
     SetSlices {
         slices: SlicePositions,
@@ -300,6 +309,7 @@ impl SceneState {
             mode: RenderMode::Composite,
             shading: false,
             clip_planes: Vec::new(),
+            cut_face_opacity: 0.0,
             slices: SlicePositions {
                 x: d[0] / 2,
                 y: d[1] / 2,
@@ -430,7 +440,10 @@ impl SceneState {
             SceneEvent::SetPreset { preset } => {
                 self.tf = TransferFunction::preset(*preset, self.tf.domain);
             }
-            SceneEvent::SetClipPlanes { planes } => {
+            SceneEvent::SetClipPlanes {
+                planes,
+                cut_face_opacity,
+            } => {
                 if planes.len() > MAX_CLIP_PLANES {
                     return bad(format!(
                         "{} clip planes given, at most {MAX_CLIP_PLANES} allowed",
@@ -444,7 +457,15 @@ impl SceneState {
                         ));
                     }
                 }
+                if let Some(op) = cut_face_opacity
+                    && !(0.0..=1.0).contains(op)
+                {
+                    return bad(format!("cut_face_opacity {op} must be in [0, 1]"));
+                }
                 self.clip_planes = planes.clone();
+                if let Some(op) = cut_face_opacity {
+                    self.cut_face_opacity = *op;
+                }
             }
             SceneEvent::SetSlices { slices } => {
                 let p = [slices.x, slices.y, slices.z];
@@ -749,11 +770,71 @@ mod tests {
                     };
                     1
                 ],
+                cut_face_opacity: None,
+            },
+            SceneEvent::SetClipPlanes {
+                planes: Vec::new(),
+                cut_face_opacity: Some(1.5),
+            },
+            SceneEvent::SetClipPlanes {
+                planes: Vec::new(),
+                cut_face_opacity: Some(f32::NAN),
             },
         ] {
             assert!(s.apply(&e).is_err(), "{e:?}");
             assert_eq!(s, before);
         }
+    }
+
+    #[test]
+    fn cut_face_setting_is_optional_on_the_wire_and_kept_when_absent() {
+        let mut s = state();
+        assert_eq!(s.cut_face_opacity, 0.0);
+        let plane = r#"{"point": [1, 2, 3], "normal": [0, 0, 1]}"#;
+        let on =
+            format!(r#"{{"type": "set-clip-planes", "planes": [{plane}], "cut_face_opacity": 1}}"#);
+        let ClientMessage::Event(e) = ClientMessage::from_json(&on).unwrap() else {
+            panic!("not an event");
+        };
+        s.apply(&e).unwrap();
+        assert_eq!(s.cut_face_opacity, 1.0);
+        // An older client's message without the field moves the planes, keeps the setting.
+        let old = format!(r#"{{"type": "set-clip-planes", "planes": [{plane}, {plane}]}}"#);
+        let ClientMessage::Event(e) = ClientMessage::from_json(&old).unwrap() else {
+            panic!("not an event");
+        };
+        assert_eq!(
+            e,
+            SceneEvent::SetClipPlanes {
+                planes: vec![
+                    ClipPlane {
+                        point: [1.0, 2.0, 3.0],
+                        normal: [0.0, 0.0, 1.0]
+                    };
+                    2
+                ],
+                cut_face_opacity: None
+            }
+        );
+        // ... and serialises back without it.
+        assert!(
+            !ClientMessage::Event(e.clone())
+                .to_json()
+                .contains("cut_face")
+        );
+        s.apply(&e).unwrap();
+        assert_eq!((s.clip_planes.len(), s.cut_face_opacity), (2, 1.0));
+        s.apply(&SceneEvent::SetClipPlanes {
+            planes: Vec::new(),
+            cut_face_opacity: Some(0.0),
+        })
+        .unwrap();
+        assert_eq!(s.cut_face_opacity, 0.0);
+        // A state written before the setting existed reads as "off".
+        let mut v = serde_json::to_value(&s).unwrap();
+        v.as_object_mut().unwrap().remove("cut_face_opacity");
+        let back: SceneState = serde_json::from_value(v).unwrap();
+        assert_eq!(back, s);
     }
 
     #[test]

@@ -118,6 +118,8 @@ pub fn settings(state: &SceneState, quality: Quality, has_lens: bool) -> RenderS
             normal: p.normal,
         })
         .collect();
+    // "Cut face shows data": 0 is off (the renderer's `None` keeps its empty-space skipping).
+    s.cut_face_opacity = (state.cut_face_opacity > 0.0).then_some(state.cut_face_opacity);
     if state.slices.show_in_3d {
         let sp = state.spacing.to_array();
         let p = [state.slices.x, state.slices.y, state.slices.z];
