@@ -30,9 +30,23 @@ pub struct Rendered {
     pub lens_volume: Option<(Region, Arc<RenderVolume>)>,
 }
 
+/// The cache generation of a dataset (a re-import under the same name differs).
 fn generation(ds: &Dataset) -> String {
     let i = ds.info();
     format!("{}|{}|{}", i.created, i.size_on_disk_bytes, i.source)
+}
+
+/// The volume-cache key of one level (or a region of it, `None`: the whole level) of a time
+/// step: the one key every user of [`AppState::volumes`] builds (frames, prefetches, the scene
+/// views' slices and probes).
+pub(crate) fn volume_key(ds: &Dataset, level: usize, t: u64, region: Option<Region>) -> VolumeKey {
+    VolumeKey {
+        dataset: ds.name().to_string(),
+        generation: generation(ds),
+        level,
+        t,
+        region,
+    }
 }
 
 /// Loads (or takes from the cache) one level, or a region of it, as a render volume, through
@@ -47,13 +61,7 @@ fn load(
     region: Option<Region>,
     timings: &mut StageTimings,
 ) -> Result<(Arc<RenderVolume>, bool), ServerError> {
-    let key = VolumeKey {
-        dataset: ds.name().to_string(),
-        generation: generation(ds),
-        level,
-        t,
-        region,
-    };
+    let key = volume_key(ds, level, t, region);
     if let Some(v) = app.volumes.get(&key) {
         return Ok((v, false));
     }
@@ -140,7 +148,7 @@ pub fn settings(state: &SceneState, quality: Quality, has_lens: bool) -> RenderS
 
 /// The level and the region (in that level's voxels) at which a lens of `lens` (level-0
 /// voxels) is shown over context level `cl`; `None` when it is not finer than the context.
-fn lens_target(
+pub(crate) fn lens_target(
     app: &AppState,
     ds: &Dataset,
     state: &SceneState,
@@ -150,7 +158,7 @@ fn lens_target(
     let nlev = ds.info().levels.len();
     let auto = (0..nlev)
         .find(|&l| lens.at_coarser_level(l as u32).voxels() <= app.limits.lens_voxels)
-        .unwrap_or(nlev - 1);
+        .unwrap_or(nlev.saturating_sub(1));
     let ll = pick(state.lens_level, auto, nlev);
     if ll >= cl {
         return None;
@@ -161,7 +169,9 @@ fn lens_target(
     (!lr.is_empty()).then_some((ll, lr))
 }
 
-fn context_level(app: &AppState, ds: &Dataset, state: &SceneState) -> usize {
+/// The context level a frame of `state` shows (the scene's choice, or the finest level whose
+/// whole extent fits the context budget).
+pub(crate) fn context_level(app: &AppState, ds: &Dataset, state: &SceneState) -> usize {
     pick(
         state.context_level,
         auto_context_level(ds, app.limits.context_voxels),

@@ -13,8 +13,9 @@
 use crate::error::{ApiResult, ServerError};
 use crate::openapi::Route;
 use crate::params::Params;
+use crate::render::{context_level, lens_target, volume_key};
 use crate::scene::SceneHub;
-use crate::state::{AppState, VolumeKey, lock};
+use crate::state::{AppState, lock};
 use axum::Json;
 use axum::extract::{Path, State};
 use axum::http::{HeaderValue, Method, Uri, header};
@@ -22,7 +23,7 @@ use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 use std::sync::Arc;
 use voltile_core::{AnyVolume, Region, Voxel, with_any_volume};
-use voltile_protocol::{FrameFormat, LevelChoice, SceneState};
+use voltile_protocol::{FrameFormat, SceneState};
 use voltile_render::{
     ProbeSource, Quality, RenderVolume, Scene, SliceColor, SlicePlane, View, probe, slice_image,
 };
@@ -139,22 +140,6 @@ fn hub(app: &AppState, what: &str, id: &str) -> ApiResult<Arc<SceneHub>> {
         .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))
 }
 
-/// The cache generation of a dataset, as the renderer keys it (re-imports differ).
-fn generation(ds: &Dataset) -> String {
-    let i = ds.info();
-    format!("{}|{}|{}", i.created, i.size_on_disk_bytes, i.source)
-}
-
-fn key(ds: &Dataset, level: usize, t: u64, region: Option<Region>) -> VolumeKey {
-    VolumeKey {
-        dataset: ds.name().to_string(),
-        generation: generation(ds),
-        level,
-        t,
-        region,
-    }
-}
-
 /// A render volume of `region` (None: the whole level) placed in world space.
 fn read_volume(
     ds: &Dataset,
@@ -189,7 +174,7 @@ fn cached_volume(
     t: u64,
     region: Option<Region>,
 ) -> ApiResult<Arc<RenderVolume>> {
-    let k = key(ds, level, t, region);
+    let k = volume_key(ds, level, t, region);
     if let Some(v) = app.volumes.get(&k) {
         return Ok(v);
     }
@@ -220,33 +205,11 @@ struct Levels {
     lens: Option<(usize, Region)>,
 }
 
-fn pick(choice: LevelChoice, auto: usize, levels: usize) -> usize {
-    match choice {
-        LevelChoice::Auto => auto,
-        LevelChoice::Fixed(l) => l.min(levels.saturating_sub(1)),
-    }
-}
-
+/// The renderer's own level choice ([`crate::render`]), so that slices, probes and histograms
+/// show exactly the levels of the frames.
 fn levels(app: &AppState, ds: &Dataset, st: &SceneState) -> Levels {
-    let lv = &ds.info().levels;
-    let n = lv.len().max(1);
-    let auto_ctx = (0..lv.len())
-        .find(|&l| lv[l].dims.voxels() <= app.limits.context_voxels)
-        .unwrap_or(n - 1);
-    let context = pick(st.context_level, auto_ctx, n);
-    let lens = st.lens.and_then(|r| {
-        let auto = (0..lv.len())
-            .find(|&l| r.at_coarser_level(l as u32).voxels() <= app.limits.lens_voxels)
-            .unwrap_or(n - 1);
-        let ll = pick(st.lens_level, auto, n);
-        if ll >= context {
-            return None;
-        }
-        let lr = r
-            .at_coarser_level(ll as u32)
-            .intersect(&lv[ll].dims.full_region());
-        (!lr.is_empty()).then_some((ll, lr))
-    });
+    let context = context_level(app, ds, st);
+    let lens = st.lens.and_then(|r| lens_target(app, ds, st, r, context));
     Levels { context, lens }
 }
 
@@ -382,7 +345,7 @@ fn render_slice(
     let pos = (index as f64 + 0.5) * s0[axis];
     // The context: the cached whole level if the renderer has it, else a slab.
     let cdims = info.levels[lv.context].dims;
-    let context = match app.volumes.get(&key(&ds, lv.context, t, None)) {
+    let context = match app.volumes.get(&volume_key(&ds, lv.context, t, None)) {
         Some(v) => v,
         None => {
             let il = (index >> lv.context).min(cdims.to_array()[axis].saturating_sub(1));
@@ -400,7 +363,7 @@ fn render_slice(
     let lens = match (st.lens, lv.lens) {
         (Some(r0), Some((ll, lr))) if index >= r0.min[axis] && index < r0.max[axis] => {
             lens_level = Some(ll);
-            Some(match app.volumes.get(&key(&ds, ll, t, Some(lr))) {
+            Some(match app.volumes.get(&volume_key(&ds, ll, t, Some(lr))) {
                 Some(v) => v,
                 None => {
                     let il = (index >> ll).clamp(lr.min[axis], lr.max[axis] - 1);
