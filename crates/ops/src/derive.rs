@@ -1,4 +1,12 @@
 //! Derived datasets: results of operations stored under new names through the store's import.
+//!
+//! Progress: each derive reports through the one [`Progress`] it is given. Crop and gradient
+//! stream slab by slab, so the import's byte count moves while they compute. A resample
+//! computes a whole time step at once, so [`derive_resample`] counts the work before the import
+//! sees it too: it starts the progress with the source bytes to read, the result bytes to
+//! compute and the import's bytes together, advances while it reads the source (in slabs) and
+//! when a step is computed, and hands the import a view of the same count (the import's own
+//! `start` is absorbed so the count does not restart).
 
 use crate::OpsError;
 use rayon::prelude::*;
@@ -78,6 +86,51 @@ where
     }
 }
 
+/// The [`Progress`] an import sees when its caller counted work of its own first: the import's
+/// `start` is absorbed (the caller started the count with the whole total), its advances and
+/// its finish go through.
+struct Continued<'a>(&'a dyn Progress);
+
+impl Progress for Continued<'_> {
+    fn start(&self, _total_bytes: u64, _what: &str) {}
+    fn advance(&self, bytes: u64) {
+        self.0.advance(bytes);
+    }
+    fn finish(&self) {
+        self.0.finish();
+    }
+}
+
+/// Reads `region` of one level and time step in slabs of [`SLAB_SLICES`] slices, advancing
+/// `progress` by each slab's bytes.
+fn read_with_progress<T: Voxel>(
+    ds: &Dataset,
+    level: usize,
+    t: u64,
+    region: &Region,
+    progress: &dyn Progress,
+) -> Result<voltile_core::AnyVolume, OpsError>
+where
+    voltile_core::AnyVolume: From<voltile_core::Volume<T>>,
+{
+    let dims = region.dims();
+    let plane = (dims.x * dims.y) as usize;
+    let mut data = vec![T::default(); region.voxels() as usize];
+    if plane > 0 {
+        for (i, slab) in data.chunks_mut(plane * SLAB_SLICES as usize).enumerate() {
+            let z0 = region.min[2] + i as u64 * SLAB_SLICES;
+            let nz = (slab.len() / plane) as u64;
+            let r = Region::new(
+                [region.min[0], region.min[1], z0],
+                [region.max[0], region.max[1], z0 + nz],
+            );
+            ds.read_region_into::<T>(level, t, &r, slab)?;
+            progress.advance(std::mem::size_of_val(slab) as u64);
+        }
+    }
+    Ok(voltile_core::Volume::from_vec(dims, data)?.into())
+}
+
 fn check_times(info: &DatasetInfo, times: &Range<u64>) -> Result<(), OpsError> {
     if times.is_empty() || times.end > info.time_steps {
         return Err(OpsError::Invalid(format!(
@@ -100,6 +153,7 @@ fn check_level(info: &DatasetInfo, level: usize) -> Result<(), OpsError> {
 }
 
 /// Stores `region` of `level` (time steps `times`) of `ds` as a new dataset `name`, streamed.
+#[allow(clippy::too_many_arguments)]
 pub fn derive_crop(
     store: &Store,
     ds: &Dataset,
@@ -189,17 +243,27 @@ pub fn derive_resample(
             info.name
         ),
     };
+    // One count over reading the source, computing each step and the import's bytes.
+    let steps = times.end - times.start;
+    let out_bytes = to.voxels().saturating_mul(bytes);
+    let src_bytes = src_dims.voxels().saturating_mul(bytes);
+    progress.start(
+        steps.saturating_mul(src_bytes.saturating_add(out_bytes.saturating_mul(2))),
+        &format!("resample {} to {name}", info.name),
+    );
     let src = ds.clone();
     let first = times.start;
+    let ty = info.voxel_type;
     let mut reader = ComputedReader::new(header, to.z, move |t, _z0, _z1| {
-        let vol = src.read_region(level, first + t, &src_region)?;
+        let vol = with_voxel_type!(ty, T => read_with_progress::<T>(&src, level, first + t, &src_region, progress))?;
         let out = voltile_process::any::resample(&vol, to, limit_bytes)?;
+        progress.advance(out_bytes);
         Ok(out.as_bytes().to_vec())
     });
     let mut opts = opts.clone();
     opts.source
         .get_or_insert_with(|| reader.header.source.clone());
-    Ok(store.import(name, &mut reader, &opts, progress)?)
+    Ok(store.import(name, &mut reader, &opts, &Continued(progress))?)
 }
 
 /// Stores the gradient magnitude |∇v| (f32, physical units: the level's spacing divides each
@@ -277,4 +341,94 @@ fn gradient_slab<T: Voxel>(
             }
         });
     Ok(bytemuck::cast_slice(&out).to_vec())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+    use voltile_formats::synth::{SynthKind, SynthSpec, generator};
+    use voltile_store::NoProgress;
+
+    /// Records every call.
+    #[derive(Default)]
+    struct Recorder(Mutex<Vec<(&'static str, u64)>>);
+
+    impl Progress for Recorder {
+        fn start(&self, total_bytes: u64, _what: &str) {
+            self.0.lock().unwrap().push(("start", total_bytes));
+        }
+        fn advance(&self, bytes: u64) {
+            self.0.lock().unwrap().push(("advance", bytes));
+        }
+        fn finish(&self) {
+            self.0.lock().unwrap().push(("finish", 0));
+        }
+    }
+
+    #[test]
+    fn a_resample_counts_reading_and_computing_before_the_import_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path()).unwrap();
+        // 40×30×150 u16, no coarser level at least 40×30×2: level 0 is the source.
+        let spec = SynthSpec::new(SynthKind::Blobs, Dims::new(40, 30, 150), VoxelType::U16);
+        let opts = ImportOptions {
+            chunk: 16,
+            ..ImportOptions::default()
+        };
+        store
+            .import(
+                "src",
+                generator(&spec).unwrap().as_mut(),
+                &opts,
+                &NoProgress,
+            )
+            .unwrap();
+        let ds = store.dataset("src").unwrap();
+        let to = Dims::new(40, 30, 2);
+        let rec = Recorder::default();
+        derive_resample(
+            &store,
+            &ds,
+            Region::new([0, 0, 0], [40, 30, 150]),
+            to,
+            0..1,
+            "out",
+            &ImportOptions::default(),
+            &rec,
+            1 << 30,
+        )
+        .unwrap();
+        let calls = rec.0.into_inner().unwrap();
+        let (src, out) = (40 * 30 * 150 * 2u64, 40 * 30 * 2 * 2u64);
+        // One start with the whole count: source read + result computed + result imported.
+        assert_eq!(calls[0], ("start", src + 2 * out));
+        assert_eq!(calls.iter().filter(|c| c.0 == "start").count(), 1);
+        assert_eq!(*calls.last().unwrap(), ("finish", 0));
+        // The source comes in slabs of 64 slices (64, 64, 22), then the computed step, then the
+        // import's bytes; they add up to the total.
+        let plane = 40 * 30 * 2u64;
+        assert_eq!(
+            &calls[1..4],
+            &[
+                ("advance", 64 * plane),
+                ("advance", 64 * plane),
+                ("advance", 22 * plane)
+            ]
+        );
+        assert_eq!(calls[4], ("advance", out));
+        let advanced: u64 = calls.iter().filter(|c| c.0 == "advance").map(|c| c.1).sum();
+        assert_eq!(advanced, src + 2 * out);
+        // And the result is the kernel's.
+        let want = voltile_process::any::resample(
+            &ds.read_region(0, 0, &Dims::new(40, 30, 150).full_region())
+                .unwrap(),
+            to,
+            1 << 30,
+        )
+        .unwrap();
+        let got = store.dataset("out").unwrap();
+        assert_eq!(got.read_region(0, 0, &to.full_region()).unwrap(), want);
+    }
 }

@@ -236,33 +236,18 @@ async fn wait_job(addr: std::net::SocketAddr, id: u64) -> serde_json::Value {
     panic!("job {id} did not finish");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn job_progress_is_monotonic_over_its_phases_and_ends_at_one() {
-    let s = start().await;
-    {
-        let store = s.store();
-        let spec = voltile_formats::synth::SynthSpec::new(
-            voltile_formats::synth::SynthKind::Blobs,
-            voltile_core::Dims::new(160, 160, 160),
-            voltile_core::VoxelType::U8,
-        );
-        let mut r = voltile_formats::synth::generator(&spec).unwrap();
-        let opts = voltile_store::ImportOptions {
-            chunk: 32,
-            ..voltile_store::ImportOptions::default()
-        };
-        store
-            .import("big", r.as_mut(), &opts, &voltile_store::NoProgress)
-            .unwrap();
-    }
+/// Posts a job and polls it every 2 ms until done, checking that its phase and progress never
+/// go back and that progress is 1 exactly when done; returns the (phase, progress) seen.
+async fn poll_job_to_done(
+    addr: std::net::SocketAddr,
+    body: &serde_json::Value,
+) -> Vec<(usize, f64)> {
     let r = request(
-        s.addr,
+        addr,
         "POST",
         "/api/jobs",
         &[("content-type", "application/json")],
-        serde_json::json!({"op": "gradient", "source": "big", "output": "big-grad"})
-            .to_string()
-            .as_bytes(),
+        body.to_string().as_bytes(),
     )
     .await;
     assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));
@@ -288,7 +273,7 @@ async fn job_progress_is_monotonic_over_its_phases_and_ends_at_one() {
     poll(&first);
     let t0 = std::time::Instant::now();
     loop {
-        let j = get(s.addr, &format!("/api/jobs/{id}")).await.json();
+        let j = get(addr, &format!("/api/jobs/{id}")).await.json();
         assert_ne!(j["state"], "failed", "{j}");
         if poll(&j) {
             assert_eq!(j["state"], "done");
@@ -297,6 +282,44 @@ async fn job_progress_is_monotonic_over_its_phases_and_ends_at_one() {
         assert!(t0.elapsed() < TIMEOUT, "job did not finish: {j}");
         tokio::time::sleep(std::time::Duration::from_millis(2)).await;
     }
+    seen
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn job_progress_is_monotonic_over_its_phases_and_ends_at_one() {
+    let s = start().await;
+    {
+        let store = s.store();
+        let spec = voltile_formats::synth::SynthSpec::new(
+            voltile_formats::synth::SynthKind::Blobs,
+            voltile_core::Dims::new(160, 160, 160),
+            voltile_core::VoxelType::U8,
+        );
+        let mut r = voltile_formats::synth::generator(&spec).unwrap();
+        let opts = voltile_store::ImportOptions {
+            chunk: 32,
+            ..voltile_store::ImportOptions::default()
+        };
+        store
+            .import("big", r.as_mut(), &opts, &voltile_store::NoProgress)
+            .unwrap();
+    }
+    // A gradient streams slab by slab; a resample computes a whole step at once and reports its
+    // source reading and computing as well: both move between "starting" (2 %) and
+    // "finishing" (95 %). The resample reads level 0 of the gradient (f32, 16 MB) and its result
+    // is small (200 kB, written at once), so only progress counted while reading and computing
+    // shows between the two.
+    for body in [
+        serde_json::json!({"op": "gradient", "source": "big", "output": "big-grad"}),
+        serde_json::json!({"op": "resample", "source": "big-grad", "output": "big-small", "dims": [160, 160, 2]}),
+    ] {
+        let seen = poll_job_to_done(s.addr, &body).await;
+        assert!(
+            seen.iter().any(|&(_, f)| f > 0.02 && f < 0.95),
+            "{body}: no progress between 2 % and 95 %: {seen:?}"
+        );
+    }
+    assert_eq!(s.store().info("big-small").unwrap().dims.z, 2);
     assert_eq!(s.store().info("big-grad").unwrap().dims.x, 160);
 }
 
