@@ -181,6 +181,13 @@ fn report_presses(label: &str, p: &[Press]) {
     };
     let s = |g: fn(&voltile_protocol::StageTimings) -> f64| med(&|x: &Press| g(&x.first.timings));
     println!("  {label} ({} presses):", p.len());
+    for (i, x) in p.iter().enumerate() {
+        let st = x.settled.as_ref().unwrap_or(&x.first);
+        println!(
+            "    press {i}: first {:.0} ms (scale {:.2}, {:.1} spv), final {:.0} ms (render {:.1} ms)",
+            x.first_ms, st.image_scale, st.samples_per_voxel, x.final_ms, x.last.timings.render_ms
+        );
+    }
     println!(
         "    key → first frame of the new revision (lens level {:?}, image_scale {:.2}, {:.1} samples/voxel, {}): median {:.0} ms; its stages: server wait (event applied → render start) {:.1}, read {:.1}, transfer {:.1}, histogram {:.1}, render {:.1}, encode {:.1} ms",
         p[0].first.lens_level,

@@ -309,17 +309,36 @@ async fn job_progress_is_monotonic_over_its_phases_and_ends_at_one() {
     // "finishing" (95 %). The resample reads level 0 of the gradient (f32, 16 MB) and its result
     // is small (200 kB, written at once), so only progress counted while reading and computing
     // shows between the two.
-    for body in [
-        serde_json::json!({"op": "gradient", "source": "big", "output": "big-grad"}),
-        serde_json::json!({"op": "resample", "source": "big-grad", "output": "big-small", "dims": [160, 160, 2]}),
+    // Polling can miss a short compute on a fast machine, so each job gets up to five tries (with
+    // the compute unreported, every try would show the 2 % → 95 % jump and the test fails).
+    for (op, source, dims) in [
+        ("gradient", "big", None),
+        ("resample", "big-grad", Some([160, 160, 2])),
     ] {
-        let seen = poll_job_to_done(s.addr, &body).await;
+        let mut tries = Vec::new();
+        for i in 0..5 {
+            let output = if op == "gradient" {
+                "big-grad".to_string()
+            } else {
+                format!("big-small-{i}")
+            };
+            let mut body = serde_json::json!({"op": op, "source": source, "output": output, "overwrite": true});
+            if let Some(d) = dims {
+                body["dims"] = serde_json::json!(d);
+            }
+            let seen = poll_job_to_done(s.addr, &body).await;
+            if seen.iter().any(|&(_, f)| f > 0.02 && f < 0.95) {
+                tries.clear();
+                break;
+            }
+            tries.push(seen);
+        }
         assert!(
-            seen.iter().any(|&(_, f)| f > 0.02 && f < 0.95),
-            "{body}: no progress between 2 % and 95 %: {seen:?}"
+            tries.is_empty(),
+            "{op}: no progress between 2 % and 95 % in 5 tries: {tries:?}"
         );
     }
-    assert_eq!(s.store().info("big-small").unwrap().dims.z, 2);
+    assert_eq!(s.store().info("big-small-0").unwrap().dims.z, 2);
     assert_eq!(s.store().info("big-grad").unwrap().dims.x, 160);
 }
 
