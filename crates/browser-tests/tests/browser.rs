@@ -7,15 +7,13 @@
 mod common;
 
 use common::{
-    assert_no_console_errors, browser, fill_store, grid_difference, pixels, settled_frame,
-    start_server, test_limits, wait_js, workspace_root,
+    assert_no_console_errors, browser, fill_store, grid_difference, mouse_drag, pixels,
+    settled_frame, start_server, test_limits, wait_js, workspace_root,
 };
 use fantoccini::Locator;
-use fantoccini::actions::{InputSource, MouseActions, PointerAction};
 use fantoccini::key::Key;
 use serde_json::{Value, json};
 use std::path::Path;
-use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn viewer_and_editor_in_headless_chromium() {
@@ -54,23 +52,7 @@ async fn viewer_and_editor_in_headless_chromium() {
 
     // 2. Rotating with a mouse drag changes the picture.
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
-    let mut drag = MouseActions::new("mouse".into())
-        .then(PointerAction::MoveToElement {
-            element: canvas.clone(),
-            duration: None,
-            x: -120.0,
-            y: 0.0,
-        })
-        .then(PointerAction::Down { button: 0 });
-    for _ in 0..8 {
-        drag = drag.then(PointerAction::MoveBy {
-            duration: Some(Duration::from_millis(30)),
-            x: 30.0,
-            y: 4.0,
-        });
-    }
-    drag = drag.then(PointerAction::Up { button: 0 });
-    c.perform_actions(drag).await.unwrap();
+    mouse_drag(c, &canvas, (-120.0, 0.0), 8, (30.0, 4.0)).await;
     let rev0 = first["rev"].as_u64().unwrap();
     let rotated = settled_frame(c, rev0 + 1).await;
     let after = pixels(c).await;
@@ -105,19 +87,7 @@ async fn viewer_and_editor_in_headless_chromium() {
     let probe = "const v = window.voltile; return {loads: v.sliceLoads, s: v.state.slices};";
     let s0 = c.execute(probe, vec![]).await.unwrap();
     let axial = c.find(Locator::Id("slice-z")).await.unwrap();
-    c.perform_actions(
-        MouseActions::new("mouse".into())
-            .then(PointerAction::MoveToElement {
-                element: axial,
-                duration: None,
-                x: 30.0,
-                y: -30.0,
-            })
-            .then(PointerAction::Down { button: 0 })
-            .then(PointerAction::Up { button: 0 }),
-    )
-    .await
-    .unwrap();
+    mouse_drag(c, &axial, (30.0, -30.0), 0, (0.0, 0.0)).await;
     let s1 = wait_js(c, "the other two slices to reload", probe, |v| {
         loads(v) >= loads(&s0) + 2 && v["s"] != s0["s"]
     })
@@ -174,24 +144,11 @@ async fn viewer_and_editor_in_headless_chromium() {
     .await;
     let f = |k: &str| b[k].as_f64().unwrap();
     let hist = c.find(Locator::Id("hist")).await.unwrap();
-    let mut mv = MouseActions::new("mouse".into())
-        .then(PointerAction::MoveToElement {
-            element: hist,
-            duration: None,
-            x: ((f("x0") + f("x1")) / 2.0 - f("w") / 2.0).round(),
-            y: (f("y0") + 3.0 - f("h") / 2.0).round(),
-        })
-        .then(PointerAction::Down { button: 0 });
-    for _ in 0..5 {
-        mv = mv.then(PointerAction::MoveBy {
-            duration: Some(Duration::from_millis(30)),
-            x: -10.0,
-            y: 0.0,
-        });
-    }
-    c.perform_actions(mv.then(PointerAction::Up { button: 0 }))
-        .await
-        .unwrap();
+    let at = (
+        ((f("x0") + f("x1")) / 2.0 - f("w") / 2.0).round(),
+        (f("y0") + 3.0 - f("h") / 2.0).round(),
+    );
+    mouse_drag(c, &hist, at, 5, (-10.0, 0.0)).await;
     let moved = wait_js(
         c,
         "the moved widget to be sent",

@@ -7,8 +7,8 @@
 mod common;
 
 use common::{
-    assert_no_console_errors, browser, fill_store, js, pixels, settle, settled_frame, start_server,
-    test_limits, wait_js,
+    assert_no_console_errors, browser, fill_store, js, mouse_drag, pixels, settle, settled_frame,
+    start_server, test_limits, touch_drag, wait_js,
 };
 use fantoccini::Locator;
 use fantoccini::actions::{InputSource, MouseActions, PointerAction, TouchActions};
@@ -263,19 +263,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     );
 
     // A click pins the probe; "iso from probe" makes an isosurface at its value.
-    c.perform_actions(
-        MouseActions::new("mouse".into())
-            .then(PointerAction::MoveToElement {
-                element: canvas.clone(),
-                duration: None,
-                x: 3.0,
-                y: 2.0,
-            })
-            .then(PointerAction::Down { button: 0 })
-            .then(PointerAction::Up { button: 0 }),
-    )
-    .await
-    .unwrap();
+    mouse_drag(c, &canvas, (3.0, 2.0), 0, (0.0, 0.0)).await;
     wait_js(
         c,
         "a pinned probe",
@@ -951,39 +939,10 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     open_viewer(c, &base, "blobs").await;
     let cam0 = js(c, "return window.voltile.state.camera.eye;").await;
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
-    let mut drag = TouchActions::new("finger".into())
-        .then(PointerAction::MoveToElement {
-            element: canvas.clone(),
-            duration: None,
-            x: -60.0,
-            y: 0.0,
-        })
-        .then(PointerAction::Down { button: 0 });
-    for _ in 0..6 {
-        drag = drag.then(PointerAction::MoveBy {
-            duration: Some(Duration::from_millis(30)),
-            x: 25.0,
-            y: 3.0,
-        });
-    }
-    c.perform_actions(drag.then(PointerAction::Up { button: 0 }))
-        .await
-        .unwrap();
+    touch_drag(c, &canvas, (-60.0, 0.0), 6, (25.0, 3.0)).await;
     wait_js(c, "the touch drag to rotate the camera", &format!("const e = window.voltile.state.camera.eye; const o = {cam0}; return Math.hypot(e[0]-o[0], e[1]-o[1], e[2]-o[2]);"), |v| v.as_f64().unwrap_or(0.0) > 1.0).await;
     settle(c).await;
-    c.perform_actions(
-        TouchActions::new("finger".into())
-            .then(PointerAction::MoveToElement {
-                element: canvas.clone(),
-                duration: None,
-                x: 0.0,
-                y: 0.0,
-            })
-            .then(PointerAction::Down { button: 0 })
-            .then(PointerAction::Up { button: 0 }),
-    )
-    .await
-    .unwrap();
+    touch_drag(c, &canvas, (0.0, 0.0), 0, (0.0, 0.0)).await;
     wait_js(
         c,
         "a tap to pin a probe",

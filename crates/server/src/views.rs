@@ -18,7 +18,7 @@ use crate::scene::SceneHub;
 use crate::state::{AppState, lock};
 use axum::Json;
 use axum::extract::{Path, State};
-use axum::http::{HeaderValue, Method, Uri, header};
+use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 use std::sync::Arc;
@@ -133,11 +133,13 @@ pub const ROUTES: &[Route] = &[
     },
 ];
 
-fn hub(app: &AppState, what: &str, id: &str) -> ApiResult<Arc<SceneHub>> {
-    lock(&app.scenes)
+/// The revision and state of scene `id` now.
+fn scene_snapshot(app: &AppState, what: &str, id: &str) -> ApiResult<(u64, Arc<SceneState>)> {
+    let hub: Arc<SceneHub> = lock(&app.scenes)
         .get(id)
         .cloned()
-        .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))
+        .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))?;
+    Ok(hub.snapshot())
 }
 
 /// A render volume of `region` (None: the whole level) placed in world space.
@@ -235,13 +237,10 @@ fn header_value(s: &str) -> HeaderValue {
 /// `GET /api/scenes/{id}/slice?axis=z&index=&color=tf|gray&window=&center=&width=&height=`
 pub async fn slice(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
     Path(id): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let hub = hub(&app, &p.what, &id)?;
-    let (rev, st) = hub.snapshot();
+    let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let axis = match p.str("axis") {
         Some(s) => match s.to_ascii_lowercase().as_str() {
             "x" | "sagittal" => 0,
@@ -421,13 +420,10 @@ fn vec3(p: &Params, name: &str) -> ApiResult<[f64; 3]> {
 /// `GET /api/scenes/{id}/oblique?center=&normal=&up=&extent=&width=&height=&color=`
 pub async fn oblique(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
     Path(id): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let hub = hub(&app, &p.what, &id)?;
-    let (rev, st) = hub.snapshot();
+    let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let center = vec3(&p, "center")?;
     let normal = vec3(&p, "normal")?;
     let up = vec3(&p, "up")?;
@@ -567,13 +563,10 @@ fn clip_out(
 /// `GET /api/scenes/{id}/probe?x=&y=&width=&height=[&opacity=]` or `?voxel=x,y,z`
 pub async fn probe_scene(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
     Path(id): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let hub = hub(&app, &p.what, &id)?;
-    let (rev, st) = hub.snapshot();
+    let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let what = p.what.clone();
     let d0 = st.dims.to_array();
     let request = if let Some(s) = p.str("voxel") {
@@ -723,13 +716,10 @@ fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> 
 /// `GET /api/scenes/{id}/histogram?source=dataset|lens&bins=&gbins=&gmin=&gmax=&level=`
 pub async fn histogram(
     State(app): State<AppState>,
-    method: Method,
-    uri: Uri,
     Path(id): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    let p = Params::parse(&method, &uri)?;
-    let hub = hub(&app, &p.what, &id)?;
-    let (rev, st) = hub.snapshot();
+    let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let source = p.choice("source", &["dataset", "lens"])?;
     let bins = p.usize_in("bins", 256, 1..=4096)?;
     let gbins = p.usize_in("gbins", 128, 1..=4096)?;

@@ -391,3 +391,62 @@ pub async fn http_async(addr: SocketAddr, method: &str, path: &str, body: Option
         .await
         .unwrap()
 }
+
+/// A press at `at` (pixels from `element`'s centre), `moves` steps of `by` pixels 30 ms apart, and
+/// a release: a click or tap when `moves` is 0.
+fn press_moves(
+    element: &fantoccini::elements::Element,
+    at: (f64, f64),
+    moves: usize,
+    by: (f64, f64),
+) -> Vec<fantoccini::actions::PointerAction> {
+    use fantoccini::actions::PointerAction;
+    let mut v = vec![
+        PointerAction::MoveToElement {
+            element: element.clone(),
+            duration: None,
+            x: at.0,
+            y: at.1,
+        },
+        PointerAction::Down { button: 0 },
+    ];
+    v.extend((0..moves).map(|_| PointerAction::MoveBy {
+        duration: Some(Duration::from_millis(30)),
+        x: by.0,
+        y: by.1,
+    }));
+    v.push(PointerAction::Up { button: 0 });
+    v
+}
+
+/// A mouse drag (see [`press_moves`]); a click when `moves` is 0.
+pub async fn mouse_drag(
+    c: &Client,
+    element: &fantoccini::elements::Element,
+    at: (f64, f64),
+    moves: usize,
+    by: (f64, f64),
+) {
+    use fantoccini::actions::InputSource;
+    let mut a = fantoccini::actions::MouseActions::new("mouse".into());
+    for p in press_moves(element, at, moves, by) {
+        a = a.then(p);
+    }
+    c.perform_actions(a).await.unwrap();
+}
+
+/// A one-finger touch drag (see [`press_moves`]); a tap when `moves` is 0.
+pub async fn touch_drag(
+    c: &Client,
+    element: &fantoccini::elements::Element,
+    at: (f64, f64),
+    moves: usize,
+    by: (f64, f64),
+) {
+    use fantoccini::actions::InputSource;
+    let mut a = fantoccini::actions::TouchActions::new("finger".into());
+    for p in press_moves(element, at, moves, by) {
+        a = a.then(p);
+    }
+    c.perform_actions(a).await.unwrap();
+}
