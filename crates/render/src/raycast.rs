@@ -11,6 +11,8 @@
 // NaN-aware comparisons (`!(a < b)`) are intended throughout.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+mod packet;
+
 use crate::RenderError;
 use crate::scene::{Frame, FrameStats, Light, RenderMode, Scene, View};
 use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData, fclamp, round_index};
@@ -308,7 +310,7 @@ const INSIDE_RADIUS: u8 = 2;
 
 /// `x.ceil()` without a libm call (baseline x86-64 has no rounding instruction); |x| < 2³¹.
 #[inline(always)]
-fn fast_ceil(x: f32) -> f32 {
+pub(crate) fn fast_ceil(x: f32) -> f32 {
     let i = x as i32 as f32;
     if i < x { i + 1.0 } else { i }
 }
@@ -922,9 +924,32 @@ fn ray_box_axis(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64, usize
     (t0 < t1).then_some((t0, t1, axis))
 }
 
+/// A ray's segments and what the marching loops need to know about its ends.
+struct RaySegs {
+    segs: Segs,
+    /// Where the first segment starts.
+    first: f64,
+    /// Whether the ray enters through a clip plane or the crop box.
+    cut: bool,
+    /// The first slice plane shown in the view that the ray meets (the segments end there).
+    slice_t: Option<f64>,
+    /// The near plane's distance along the ray.
+    tmin: f64,
+}
+
+/// The part `[t0, t1)` of a composite segment inside the volume's busy cells' box (only that
+/// part can contribute), or `None`.
+fn busy_range(p: &Prep<'_>, o: Vec3, d: Vec3, seg: &Segment) -> Option<(f32, f32)> {
+    let (b0, b1) = p.busy_box.and_then(|(lo, hi)| ray_box(o, d, lo, hi))?;
+    let (t0, t1) = (seg.t0.max(b0) as f32, seg.t1.min(b1) as f32);
+    (t0 < t1).then_some((t0, t1))
+}
+
 /// Everything prepared for one frame.
 pub(crate) struct FramePrep<'a> {
     pub preps: Vec<Prep<'a>>,
+    /// Composite rays go in packets of eight where they can (AVX2 here and not switched off).
+    pub simd: bool,
     pub scene: &'a Scene<'a>,
     pub view: View,
     pub basis: Basis,
@@ -1040,6 +1065,7 @@ impl<'a> FramePrep<'a> {
         }
         Ok(FramePrep {
             preps,
+            simd: packet::available(),
             scene,
             view: *view,
             basis,
@@ -1230,9 +1256,9 @@ impl<'a> FramePrep<'a> {
         Some(pr.lut.straight[pr.lut.index(v)])
     }
 
-    /// Casts one world ray. `probe`: an accumulated-opacity threshold (composite) at which to
-    /// stop and report the hit.
-    pub fn cast(&self, o: Vec3, d: Vec3, probe: Option<f32>) -> RayResult {
+    /// The ray's segments through the context and the lens, clipped, and ended at the first
+    /// slice plane shown in the view; `None` when the ray misses both volumes.
+    fn ray_segments(&self, o: Vec3, d: Vec3) -> Option<RaySegs> {
         let s = &self.scene.settings;
         let tmin = if self.view.frustum.orthographic {
             0.0
@@ -1282,11 +1308,7 @@ impl<'a> FramePrep<'a> {
             (None, None) => {}
         }
         if segs.is_empty() {
-            return RayResult {
-                rgba: [0.0; 4],
-                samples: 0,
-                hit: None,
-            };
+            return None;
         }
         let first = segs[0].t0;
         let cut = match (ci, li) {
@@ -1319,18 +1341,71 @@ impl<'a> FramePrep<'a> {
                 g.t1 = g.t1.min(ts);
             }
         }
+        Some(RaySegs {
+            segs,
+            first,
+            cut,
+            slice_t,
+            tmin,
+        })
+    }
+
+    /// The premultiplied colour a composite ray starts with: the cut face's data where the ray
+    /// enters through a clip plane or the crop box and cut faces are shown, else nothing.
+    fn composite_start(&self, o: Vec3, d: Vec3, first: f64, cut: bool) -> [f32; 4] {
+        let at = |t: f64| voltile_core::camera::add(o, voltile_core::camera::scale(d, t));
+        if let (true, Some(op)) = (cut, self.scene.settings.cut_face_opacity)
+            && let Some(c) = self.straight_at(at(first))
+        {
+            let a = op.clamp(0.0, 1.0);
+            return [c[0] * a, c[1] * a, c[2] * a, a];
+        }
+        [0.0; 4]
+    }
+
+    /// A composite ray's end: a slice plane shown in the view, under what was accumulated.
+    fn composite_end(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        acc: [f32; 4],
+        alive: bool,
+        slice_t: Option<f64>,
+    ) -> [f32; 4] {
+        let at = |t: f64| voltile_core::camera::add(o, voltile_core::camera::scale(d, t));
+        if let (true, Some(ts)) = (alive, slice_t)
+            && let Some(c) = self.straight_at(at(ts))
+        {
+            let w = 1.0 - acc[3];
+            return [acc[0] + w * c[0], acc[1] + w * c[1], acc[2] + w * c[2], 1.0];
+        }
+        acc
+    }
+
+    /// Casts one world ray. `probe`: an accumulated-opacity threshold (composite) at which to
+    /// stop and report the hit.
+    pub fn cast(&self, o: Vec3, d: Vec3, probe: Option<f32>) -> RayResult {
+        let s = &self.scene.settings;
+        let Some(RaySegs {
+            segs,
+            first,
+            cut,
+            slice_t,
+            tmin,
+        }) = self.ray_segments(o, d)
+        else {
+            return RayResult {
+                rgba: [0.0; 4],
+                samples: 0,
+                hit: None,
+            };
+        };
         let at = |t: f64| voltile_core::camera::add(o, voltile_core::camera::scale(d, t));
         let shade = self.shade_ray(d);
         let mut samples = 0u64;
         match s.mode {
             RenderMode::Composite => {
-                let mut acc = [0.0f32; 4];
-                if let (true, Some(op)) = (cut, s.cut_face_opacity)
-                    && let Some(c) = self.straight_at(at(first))
-                {
-                    let a = op.clamp(0.0, 1.0);
-                    acc = [c[0] * a, c[1] * a, c[2] * a, a];
-                }
+                let mut acc = self.composite_start(o, d, first, cut);
                 let probe_t = probe.unwrap_or(f32::INFINITY);
                 if probe.is_some_and(|p| acc[3] >= p) {
                     return RayResult {
@@ -1347,15 +1422,9 @@ impl<'a> FramePrep<'a> {
                         break;
                     }
                     let p = &self.preps[seg.vol];
-                    // Only the part of the segment inside the busy cells' box can contribute.
-                    let Some((b0, b1)) = p.busy_box.and_then(|(lo, hi)| ray_box(o, d, lo, hi))
-                    else {
+                    let Some((t0, t1)) = busy_range(p, o, d, seg) else {
                         continue;
                     };
-                    let (t0, t1) = (seg.t0.max(b0) as f32, seg.t1.min(b1) as f32);
-                    if !(t0 < t1) {
-                        continue;
-                    }
                     let ray = VoxRay::new(p.vol, o, d);
                     let stop = s.early_termination;
                     let (a, n, hit) = with_grid!(p, g => match (two_d, shading) {
@@ -1374,12 +1443,7 @@ impl<'a> FramePrep<'a> {
                         };
                     }
                 }
-                if let (true, Some(ts)) = (alive, slice_t)
-                    && let Some(c) = self.straight_at(at(ts))
-                {
-                    let w = 1.0 - acc[3];
-                    acc = [acc[0] + w * c[0], acc[1] + w * c[1], acc[2] + w * c[2], 1.0];
-                }
+                acc = self.composite_end(o, d, acc, alive, slice_t);
                 RayResult {
                     rgba: acc,
                     samples,
@@ -1516,21 +1580,226 @@ pub(crate) fn finish_pixel(c: [f32; 4], bg: [f32; 4]) -> [u8; 4] {
     [q(rgb[0] * inv), q(rgb[1] * inv), q(rgb[2] * inv), q(a)]
 }
 
+/// How a composite ray starts on the packet path.
+enum LaneStart {
+    /// Finished without marching: premultiplied RGBA.
+    Done([f32; 4]),
+    /// Needs the scalar cast (several segments to march, or one in the lens).
+    Scalar,
+    /// One segment `[t0, t1)` of the context to march, from `acc`.
+    March {
+        acc: [f32; 4],
+        t0: f32,
+        t1: f32,
+        slice_t: Option<f64>,
+    },
+}
+
+impl FramePrep<'_> {
+    /// [`Self::cast`] of a composite ray without a probe, up to its marching: what the scalar
+    /// cast would do before its segment loop, split so that packets can march the segment.
+    fn composite_lane(&self, o: Vec3, d: Vec3) -> LaneStart {
+        let Some(rs) = self.ray_segments(o, d) else {
+            return LaneStart::Done([0.0; 4]);
+        };
+        let acc = self.composite_start(o, d, rs.first, rs.cut);
+        if !(acc[3] < self.scene.settings.early_termination) {
+            return LaneStart::Done(acc);
+        }
+        let mut count = 0;
+        let mut one = None;
+        for seg in rs.segs.iter() {
+            if let Some(r) = busy_range(&self.preps[seg.vol], o, d, seg) {
+                count += 1;
+                one = Some((seg.vol, r));
+            }
+        }
+        match (count, one) {
+            (0, _) => LaneStart::Done(self.composite_end(o, d, acc, true, rs.slice_t)),
+            (1, Some((0, (t0, t1)))) => LaneStart::March {
+                acc,
+                t0,
+                t1,
+                slice_t: rs.slice_t,
+            },
+            _ => LaneStart::Scalar,
+        }
+    }
+}
+
+/// A pixel of a packet: where it goes in the band, its world ray and its slice plane.
+#[derive(Clone, Copy)]
+struct LaneMeta {
+    off: usize,
+    o: Vec3,
+    d: Vec3,
+    slice_t: Option<f64>,
+}
+
+/// Geometry shared by the pixel blocks of one window.
+struct Block {
+    w: usize,
+    x0: i64,
+    bounds: (i64, i64, i64, i64),
+    bg: [f32; 4],
+    shading: bool,
+}
+
+/// Renders the pixels `xs × rows` of a band (full-image row of the band's first row: `y0`) as
+/// one packet of up to eight composite rays; returns the samples taken.
+#[allow(clippy::too_many_arguments)]
+fn packet_block(
+    prep: &FramePrep<'_>,
+    ctx: &packet::Ctx<'_>,
+    geo: &Block,
+    chunk: &mut [u8],
+    y0: i64,
+    rows: std::ops::Range<usize>,
+    xs: std::ops::Range<usize>,
+) -> u64 {
+    let p0 = &prep.preps[0];
+    let inv_dt = 1.0 / p0.dt;
+    let (cx0, cy0, cx1, cy1) = geo.bounds;
+    let mut pk = packet::Packet::default();
+    let mut meta = [LaneMeta {
+        off: 0,
+        o: [0.0; 3],
+        d: [0.0; 3],
+        slice_t: None,
+    }; packet::LANES];
+    let mut nl = 0;
+    let mut n = 0u64;
+    for r in rows {
+        let yi = y0 + r as i64;
+        for x in xs.clone() {
+            let xi = geo.x0 + x as i64;
+            let off = (r * geo.w + x) * 4;
+            let px = &mut chunk[off..off + 4];
+            if xi < cx0 || xi > cx1 || yi < cy0 || yi > cy1 {
+                px.copy_from_slice(&finish_pixel([0.0; 4], geo.bg));
+                continue;
+            }
+            let (o, d) = prep.ray(xi as f64 + 0.5, yi as f64 + 0.5);
+            match prep.composite_lane(o, d) {
+                LaneStart::Done(c) => px.copy_from_slice(&finish_pixel(c, geo.bg)),
+                LaneStart::Scalar => {
+                    let res = prep.cast(o, d, None);
+                    n += res.samples;
+                    px.copy_from_slice(&finish_pixel(res.rgba, geo.bg));
+                }
+                LaneStart::March {
+                    acc,
+                    t0,
+                    t1,
+                    slice_t,
+                } => {
+                    let ray = VoxRay::new(p0.vol, o, d);
+                    for a in 0..3 {
+                        pk.o[a][nl] = ray.o[a];
+                        pk.d[a][nl] = ray.d[a];
+                        pk.inv_d[a][nl] = ray.inv_d[a];
+                    }
+                    pk.k0[nl] = fast_ceil(t0 * inv_dt);
+                    pk.t1[nl] = t1;
+                    pk.live[nl] = true;
+                    for (c, v) in acc.iter().enumerate() {
+                        pk.acc[c][nl] = *v;
+                    }
+                    if geo.shading {
+                        let sr = prep.shade_ray(d);
+                        for a in 0..3 {
+                            pk.l[a][nl] = sr.l[a];
+                            pk.h[a][nl] = sr.h[a];
+                        }
+                    }
+                    meta[nl] = LaneMeta { off, o, d, slice_t };
+                    nl += 1;
+                }
+            }
+        }
+    }
+    if nl > 0 {
+        packet::march(ctx, &mut pk, geo.shading);
+        n += pk.samples;
+        for (lane, m) in meta[..nl].iter().enumerate() {
+            let acc = [
+                pk.acc[0][lane],
+                pk.acc[1][lane],
+                pk.acc[2][lane],
+                pk.acc[3][lane],
+            ];
+            let c = prep.composite_end(m.o, m.d, acc, pk.live[lane], m.slice_t);
+            chunk[m.off..m.off + 4].copy_from_slice(&finish_pixel(c, geo.bg));
+        }
+    }
+    n
+}
+
 /// Ray casts the view's window at full resolution (no image scaling, no overlays).
 pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
     let win = prep.view.window;
     let (w, h) = (win.width as usize, win.height as usize);
-    let bg = prep.scene.settings.background;
+    let s = &prep.scene.settings;
+    let bg = s.background;
     let mut frame = Frame::new(win.width, win.height);
     let empty_px = finish_pixel([0.0; 4], bg);
     // Full-image pixel rectangle that can see any volume; rays outside it miss every box.
     let (cx0, cy0, cx1, cy1) = prep.screen_bounds();
+    // Packets of 4 × 2 pixels for composite rays through a u8 context with a 1D function.
+    let p0 = &prep.preps[0];
+    let grid = match p0.vol.data() {
+        VolumeData::U8(d) if prep.simd && s.mode == RenderMode::Composite && !s.tf.is_2d() => {
+            Some(p0.vol.grid(d))
+        }
+        _ => None,
+    };
+    let ctx = grid
+        .as_ref()
+        .filter(|g| packet::Ctx::supported(g, &p0.class.dist))
+        .map(|g| packet::Ctx {
+            grid: g,
+            dist: &p0.class.dist,
+            cells_n: p0.cells_n,
+            dt: p0.dt,
+            lut: &p0.lut,
+            spec: &p0.spec,
+            inv_spacing: p0.inv_spacing,
+            ka: s.shading.ambient,
+            kd: s.shading.diffuse,
+            ks: s.shading.specular,
+            lim: s.early_termination,
+        });
+    let geo = Block {
+        w,
+        x0: win.x as i64,
+        bounds: (cx0, cy0, cx1, cy1),
+        bg,
+        shading: s.shading.enabled,
+    };
     let samples: u64 = frame
         .pixels
         .par_chunks_mut(BAND * w * 4)
         .enumerate()
         .map(|(band, chunk)| {
             let mut n = 0u64;
+            if let Some(ctx) = &ctx {
+                let rows = chunk.len() / (w * 4);
+                let y0 = win.y as i64 + (band * BAND) as i64;
+                for r in (0..rows).step_by(2) {
+                    for x in (0..w).step_by(4) {
+                        n += packet_block(
+                            prep,
+                            ctx,
+                            &geo,
+                            chunk,
+                            y0,
+                            r..(r + 2).min(rows),
+                            x..(x + 4).min(w),
+                        );
+                    }
+                }
+                return n;
+            }
             for (r, row) in chunk.chunks_exact_mut(w * 4).enumerate() {
                 let yi = win.y as i64 + (band * BAND + r) as i64;
                 let y = yi as f64 + 0.5;
@@ -1645,6 +1914,226 @@ mod tests {
                 assert!(fast.pixels.chunks(4).any(|p| p[0] > 40));
                 assert!(fast.stats.samples < slow.stats.samples);
             }
+        }
+    }
+
+    /// The frame of `view` with composite rays in packets (`simd`) or one by one.
+    fn frame_with(scene: &Scene<'_>, view: &View, simd: bool) -> Frame {
+        let mut prep = FramePrep::new(scene, view).unwrap();
+        prep.simd = simd;
+        render_window(&prep)
+    }
+
+    /// Packets of rays (AVX2) give bit-identical pixels to the scalar path: perspective and
+    /// orthographic cameras, shaded and unshaded, several sample rates, clip planes with cut
+    /// faces, a crop box, slice planes in the view, a lens, early termination, a camera inside
+    /// the volume, odd window sizes and tiles, non-cubic and thin volumes, a 2D function.
+    #[test]
+    fn packets_equal_the_scalar_path() {
+        use crate::scene::{Axis, ClipPlane};
+        use voltile_core::camera::PixelRect;
+        use voltile_core::tf::Widget;
+        let n = 40u64;
+        let vol = RenderVolume::from_volume(blobs(n)).unwrap();
+        let odd =
+            RenderVolume::from_volume(Volume::<u8>::from_fn(Dims::new(37, 29, 23), |x, y, z| {
+                ((x * 7 + y * 3 + z * 5) % 200) as u8
+            }))
+            .unwrap();
+        let thin =
+            RenderVolume::from_volume(Volume::<u8>::from_fn(Dims::new(1, 30, 30), |_, y, z| {
+                (y * 8 + z) as u8
+            }))
+            .unwrap();
+        let src =
+            crate::volume::MemorySource::pyramid_u8(blobs(n), 2, voltile_core::Spacing::default());
+        let coarse = crate::volume::load_context(&src, 1).unwrap();
+        let lens =
+            crate::volume::load_lens(&src, 0, &voltile_core::Region::new([8, 8, 8], [28, 30, 26]))
+                .unwrap();
+        let tf = TransferFunction::from_points(
+            [0.0, 255.0],
+            vec![
+                ControlPoint {
+                    value: 50.0,
+                    rgba: [0.2, 0.3, 0.9, 0.0],
+                },
+                ControlPoint {
+                    value: 90.0,
+                    rgba: [0.3, 0.6, 1.0, 0.08],
+                },
+                ControlPoint {
+                    value: 255.0,
+                    rgba: [1.0, 1.0, 0.9, 0.7],
+                },
+            ],
+        );
+        let c = n as f64 / 2.0;
+        let persp = |az: f64| View::new(Camera::orbit([c; 3], 2.0 * n as f64, az, 25.0), 57, 43);
+        let ortho = View::new(
+            Camera::orbit([c; 3], 2.0 * n as f64, 140.0, -30.0).orthographic(1.3 * n as f64),
+            50,
+            38,
+        );
+        let inside = View::new(
+            Camera::look_at([c - 3.0, c - 12.0, c + 2.0], [c; 3], [0.0, 0.0, 1.0]),
+            48,
+            36,
+        );
+        let mut cases: Vec<(
+            String,
+            RenderSettings,
+            &RenderVolume,
+            Option<&RenderVolume>,
+            View,
+        )> = Vec::new();
+        for shading in [false, true] {
+            for spv in [1.0, 2.5, 0.6] {
+                let mut s = RenderSettings::new(tf.clone());
+                if shading {
+                    s.shading = Shading::on();
+                }
+                s.quality.samples_per_voxel = spv;
+                for az in [10.0, 77.0, 200.0] {
+                    cases.push((
+                        format!("shading {shading} spv {spv} az {az}"),
+                        s.clone(),
+                        &vol,
+                        None,
+                        persp(az),
+                    ));
+                }
+                cases.push((
+                    format!("ortho shading {shading} spv {spv}"),
+                    s.clone(),
+                    &vol,
+                    None,
+                    ortho,
+                ));
+            }
+            let mut s = RenderSettings::new(tf.clone());
+            s.shading.enabled = shading;
+            s.clip_planes = vec![
+                ClipPlane {
+                    point: [c; 3],
+                    normal: [0.3, -1.0, 0.2],
+                },
+                ClipPlane {
+                    point: [c + 8.0, c, c],
+                    normal: [-1.0, 0.1, 0.0],
+                },
+            ];
+            s.cut_face_opacity = Some(0.6);
+            s.crop = Some(([3.0, 2.0, 5.0], [36.0, 38.0, 33.0]));
+            cases.push((
+                format!("clipped shading {shading}"),
+                s.clone(),
+                &vol,
+                None,
+                persp(35.0),
+            ));
+            cases.push((
+                format!("clipped ortho shading {shading}"),
+                s,
+                &vol,
+                None,
+                ortho,
+            ));
+            let mut s = RenderSettings::new(tf.clone());
+            s.shading.enabled = shading;
+            s.slices_in_view = vec![(Axis::Z, c + 3.0), (Axis::X, c - 6.0)];
+            s.early_termination = 0.6;
+            cases.push((
+                format!("slices, early stop, shading {shading}"),
+                s.clone(),
+                &vol,
+                None,
+                persp(120.0),
+            ));
+            cases.push((
+                format!("camera inside, shading {shading}"),
+                s.clone(),
+                &vol,
+                None,
+                inside,
+            ));
+            cases.push((
+                format!("lens shading {shading}"),
+                s.clone(),
+                &coarse,
+                Some(&lens),
+                persp(60.0),
+            ));
+            cases.push((
+                format!("non-cubic shading {shading}"),
+                s.clone(),
+                &odd,
+                None,
+                persp(300.0),
+            ));
+            cases.push((
+                format!("thin shading {shading}"),
+                s,
+                &thin,
+                None,
+                persp(90.0),
+            ));
+        }
+        let mut two_d = tf.clone();
+        two_d.widgets.push(Widget {
+            value_range: [100.0, 255.0],
+            gradient_range: [0.0, 40.0],
+            color: [1.0, 0.4, 0.2],
+            opacity: 0.5,
+            profile: Default::default(),
+        });
+        cases.push((
+            "2D".into(),
+            RenderSettings::new(two_d),
+            &vol,
+            None,
+            persp(45.0),
+        ));
+        let mut differ = 0;
+        for (name, settings, context, lens, view) in cases {
+            let scene = Scene {
+                context,
+                lens,
+                settings,
+            };
+            let fast = frame_with(&scene, &view, packet::available());
+            let slow = frame_with(&scene, &view, false);
+            let bad = fast
+                .pixels
+                .chunks(4)
+                .zip(slow.pixels.chunks(4))
+                .filter(|(a, b)| a != b)
+                .count();
+            assert_eq!(
+                bad, 0,
+                "{name}: pixels differ between packets and single rays"
+            );
+            assert!(
+                fast.pixels.chunks(4).any(|p| p[0] > 20),
+                "{name}: something visible"
+            );
+            differ += (fast.stats.samples != slow.stats.samples) as usize;
+            // An odd tile of the packet render is the same part of the full frame.
+            let tile = view.tile(PixelRect::new(7, 5, 23, 19));
+            let t = frame_with(&scene, &tile, packet::available());
+            for y in 0..19u32 {
+                for x in 0..23u32 {
+                    assert_eq!(
+                        t.pixel(x, y),
+                        fast.pixel(x + 7, y + 5),
+                        "{name}: tile pixel {x},{y}"
+                    );
+                }
+            }
+        }
+        if packet::available() {
+            // The packets did run (they take the union of their lanes' samples).
+            assert!(differ > 10, "{differ}");
         }
     }
 }

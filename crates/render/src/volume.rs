@@ -96,7 +96,7 @@ pub(crate) fn fclamp(v: f32, hi: f32) -> f32 {
 }
 
 /// 1.5 · 2²³: adding it to |x| < 2²² rounds x to an integer held in the low mantissa bits.
-const ROUND_MAGIC: f32 = 12_582_912.0;
+pub(crate) const ROUND_MAGIC: f32 = 12_582_912.0;
 
 /// `round_half_even(x)` for `0 ≤ x < 2²²` (NaN and larger values give some index, which the
 /// callers bound); no saturating conversion.
