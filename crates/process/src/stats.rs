@@ -65,12 +65,118 @@ pub fn summary<T: Voxel>(data: &[T]) -> Stats {
 }
 
 fn running<T: Voxel>(data: &[T]) -> RunningStats {
+    let merge = |mut a: RunningStats, b: RunningStats| {
+        a.merge(&b);
+        a
+    };
+    if T::TYPE == VoxelType::F32 {
+        let f: &[f32] = bytemuck::cast_slice(data);
+        let avx2 = crate::simd::has_avx2();
+        return f
+            .par_chunks(BLOCK)
+            .map(|b| {
+                let r = if avx2 {
+                    simd::f32_block_sums_avx2(b)
+                } else {
+                    f32_block_sums(b)
+                };
+                r.unwrap_or_else(|| block_stats(b))
+            })
+            .reduce(RunningStats::new, merge);
+    }
     data.par_chunks(BLOCK)
         .map(shifted_block_stats)
-        .reduce(RunningStats::new, |mut a, b| {
-            a.merge(&b);
-            a
-        })
+        .reduce(RunningStats::new, merge)
+}
+
+/// The AVX2 build of [`f32_block_sums`], chosen at run time (see [`crate::simd`]).
+mod simd {
+    use super::{RunningStats, f32_block_sums};
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn avx2(s: &[f32]) -> Option<RunningStats> {
+        f32_block_sums(s)
+    }
+
+    /// [`f32_block_sums`] compiled for AVX2; only call when `has_avx2()` said so.
+    #[inline]
+    pub(super) fn f32_block_sums_avx2(s: &[f32]) -> Option<RunningStats> {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: callers pass `has_avx2()`, so the CPU executes the AVX2 instructions this
+        // build of the same safe code contains. Unsafe only because calling a
+        // `#[target_feature]` function from code without the feature needs it; it is used
+        // because the AVX2 build was measured faster (see bench/process/RESULTS.md).
+        #[allow(unsafe_code)]
+        unsafe {
+            avx2(s)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        f32_block_sums(s)
+    }
+}
+
+/// One f32 block's summary in a single pass: minimum and maximum compared as f32 (exact, and
+/// eight f32 lanes per AVX2 instruction), shifted sums `Σ(v − K)` and `Σ(v − K)²` in f64 with
+/// `K` the block's first sample, in eight lanes written so that each lane array vectorises on
+/// its own (the generic [`shifted_block_stats`] let LLVM pair `Σd` with `Σd²` per sample in
+/// scalar arithmetic). The same operations in the same order in both builds, so SSE2 and AVX2
+/// give identical bits. `None` (the caller redoes the block in two passes) when the sums are
+/// not finite (NaN / Inf) or more than three significant digits cancel, as in
+/// [`shifted_block_stats`].
+#[inline(always)]
+fn f32_block_sums(s: &[f32]) -> Option<RunningStats> {
+    const L: usize = 8;
+    let &first = s.first()?;
+    let k = first as f64;
+    let mut s1 = [0f64; L];
+    let mut s2 = [0f64; L];
+    let mut lo = [f32::INFINITY; L];
+    let mut hi = [f32::NEG_INFINITY; L];
+    let (chunks, rest) = s.as_chunks::<L>();
+    // Two loops: in one loop LLVM's SLP vectoriser pairs `Σd` with `Σd²` per lane in scalar
+    // arithmetic; the second reads the block again from L2.
+    for c in chunks {
+        for l in 0..L {
+            lo[l] = if c[l] < lo[l] { c[l] } else { lo[l] };
+            hi[l] = if c[l] > hi[l] { c[l] } else { hi[l] };
+            s1[l] += c[l] as f64 - k;
+        }
+    }
+    for c in chunks {
+        for l in 0..L {
+            let d = c[l] as f64 - k;
+            s2[l] += d * d;
+        }
+    }
+    for &v in rest {
+        let d = v as f64 - k;
+        s1[0] += d;
+        s2[0] += d * d;
+        lo[0] = if v < lo[0] { v } else { lo[0] };
+        hi[0] = if v > hi[0] { v } else { hi[0] };
+    }
+    let (t1, t2): (f64, f64) = (s1.iter().sum(), s2.iter().sum());
+    let n = s.len() as f64;
+    let m2 = t2 - t1 * t1 / n;
+    if !(t1.is_finite() && t2.is_finite()) || (t2 > 0.0 && m2 <= t2 * 1e-3) {
+        return None;
+    }
+    // The lanes' extremes folded with the same select as the loop (a `min` fold here made LLVM
+    // reverse the lanes inside the loop).
+    let (mut min, mut max) = (lo[0], hi[0]);
+    for l in 1..L {
+        min = if lo[l] < min { lo[l] } else { min };
+        max = if hi[l] > max { hi[l] } else { max };
+    }
+    Some(RunningStats::from_parts(
+        s.len() as u64,
+        0,
+        min as f64,
+        max as f64,
+        k + t1 / n,
+        m2,
+    ))
 }
 
 /// One block's summary in a single pass of shifted sums, `Σ(v − K)` and `Σ(v − K)²` with `K`
@@ -778,4 +884,78 @@ fn merge_accs(mut a: Vec<BinAcc>, b: Vec<BinAcc>) -> Vec<BinAcc> {
         merge_acc(x, y);
     }
     a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (xorshift) for test data.
+    fn samples(n: usize, offset: f64, spread: f64, seed: u64) -> Vec<f32> {
+        let mut s = seed | 1;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (offset + spread * ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5)) as f32
+            })
+            .collect()
+    }
+
+    /// Two-pass f64 reference of one block: (count, min, max, mean, m2).
+    fn reference(s: &[f32]) -> (u64, f64, f64, f64, f64) {
+        let f: Vec<f64> = s.iter().map(|&v| v as f64).collect();
+        let n = f.len() as f64;
+        let mean = f.iter().sum::<f64>() / n;
+        let m2 = f.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>();
+        let min = f.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (s.len() as u64, min, max, mean, m2)
+    }
+
+    #[test]
+    fn f32_block_sums_match_the_f64_reference_and_both_builds_agree() {
+        // Blocks of several lengths (remainders of the 8 lanes), offsets up to 1e7 with a spread
+        // of 1 (about seven digits of the shifted sums cancel without the shift).
+        for (k, &(offset, spread)) in [(0.0, 1.0), (1.0e6, 8.0), (1.0e7, 1.0), (-3.0e4, 1e3)]
+            .iter()
+            .enumerate()
+        {
+            for len in [1usize, 7, 8, 9, 1000, BLOCK - 3, BLOCK] {
+                let s = samples(len, offset, spread, 17 + k as u64 * 31 + len as u64);
+                let got = f32_block_sums(&s).expect("no cancellation with these offsets");
+                let st = got.finish();
+                let (n, min, max, mean, m2) = reference(&s);
+                assert_eq!((st.count, st.min, st.max), (n, min, max));
+                assert!((st.mean - mean).abs() <= 1e-12 * mean.abs().max(1.0));
+                let std = (m2 / n as f64).sqrt();
+                assert!(
+                    (st.std - std).abs() <= 1e-9 * std.max(1e-300),
+                    "offset {offset}, len {len}: {} vs {std}",
+                    st.std
+                );
+                if crate::simd::has_avx2() {
+                    let avx = simd::f32_block_sums_avx2(&s).expect("same as plain");
+                    assert_eq!(avx.finish(), st, "offset {offset}, len {len}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn f32_block_sums_hand_nan_inf_and_cancellation_to_the_two_pass_path() {
+        let mut s = samples(5000, 10.0, 1.0, 5);
+        s[77] = f32::NAN;
+        assert!(f32_block_sums(&s).is_none());
+        s[77] = f32::NEG_INFINITY;
+        assert!(f32_block_sums(&s).is_none());
+        let mut far = samples(5000, 1.0, 1e-3, 9);
+        far[0] = -1.0e20;
+        assert!(f32_block_sums(&far).is_none());
+        // And the whole summary still counts and skips them.
+        s[78] = f32::NAN;
+        let st = summary(&s);
+        assert_eq!((st.count, st.non_finite), (4998, 2));
+    }
 }
