@@ -24,6 +24,10 @@ use crate::volume::{CellPos, Grid};
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
+/// A packet jumps over empty cells only when every lane is at least this many macro cells from
+/// a cell that must be sampled (256³ bench, one thread: 1 → 106, 2 → 97, 3 → 92, 4 → 97 ms).
+const PACKET_JUMP: i32 = 3;
+
 /// Lanes per packet.
 pub(crate) const LANES: usize = 8;
 
@@ -373,6 +377,18 @@ fn march_avx2<const SHADE: bool>(ctx: &Ctx<'_>, p: &mut Packet) {
             // No lane must sample here: jump to the first sample any lane may need, each valid
             // lane leaving the empty cube of cells [ci − r + 1, ci + r − 1] around its cell
             // (its macro-cell distance r ≥ 1), each later lane starting at its k0.
+            // Next to data (some lane less than PACKET_JUMP cells from a cell to sample) a jump
+            // would skip one or two samples at the end of a long dependency chain (position,
+            // cell, distance, exit, minimum over the lanes); testing the next sample is cheaper
+            // because its position does not wait for this step's loads.
+            let near = _mm256_and_ps(
+                valid,
+                _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(PACKET_JUMP), r)),
+            );
+            if _mm256_movemask_ps(near) != 0 {
+                k += 1.0;
+                continue;
+            }
             let rf = _mm256_cvtepi32_ps(r);
             let mut exit = inf;
             for a in 0..3 {
