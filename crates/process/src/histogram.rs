@@ -308,13 +308,21 @@ fn bin_row<T: Voxel>(row: &[T], mag: &[f32], idx: &mut [u32], p: BinParams) {
             v.to_f64() as f32 - vmin32
         }
     };
-    let clean = !T::TYPE.is_float()
-        || (row.iter().all(|v| !v.is_non_finite()) && mag.iter().all(|m| *m < f32::INFINITY));
-    if clean {
+    if !T::TYPE.is_float() {
         for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
             *i = (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v));
         }
-    } else {
+        return;
+    }
+    // Float rows: the slots and a flag for NaN / Inf in one vectorised loop (an OR reduction,
+    // where a short-circuiting check before the loop was a scalar pass over row and |∇v|); a
+    // flagged row is redone by the counting path below.
+    let mut bad = false;
+    for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
+        bad |= v.is_non_finite() | !m.is_finite();
+        *i = (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v));
+    }
+    if bad {
         for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
             *i = if v.is_non_finite() || !m.is_finite() {
                 slot_nf

@@ -258,20 +258,22 @@ fn histograms_sum_to_the_voxel_count() {
 }
 
 /// Brute-force 2D histogram: gradient per voxel in f64 from the definition, bins from the rule.
-fn brute_2d(
-    vol: &Volume<u8>,
+/// A voxel whose value or stencil neighbour is NaN / Inf counts as non-finite.
+fn brute_2d_nf<T: voltile_core::Voxel>(
+    vol: &Volume<T>,
     sp: Spacing,
     nv: usize,
     ng: usize,
     vr: (f64, f64),
     gr: (f64, f64),
-) -> (Vec<u64>, u64) {
+) -> (Vec<u64>, u64, u64) {
     let d = vol.dims();
     let dn = d.to_array();
     let s = sp.to_array();
     let mut counts = vec![0u64; nv * ng];
     let mut outside = 0;
-    let val = |p: [u64; 3]| vol.get(p[0], p[1], p[2]) as f64;
+    let mut non_finite = 0;
+    let val = |p: [u64; 3]| vol.get(p[0], p[1], p[2]).to_f64();
     for z in 0..d.z {
         for y in 0..d.y {
             for x in 0..d.x {
@@ -289,6 +291,10 @@ fn brute_2d(
                     g2 += g * g;
                 }
                 let (v, g) = (val(p), g2.sqrt());
+                if !(v.is_finite() && g.is_finite()) {
+                    non_finite += 1;
+                    continue;
+                }
                 if v < vr.0 || v > vr.1 || g < gr.0 || g > gr.1 {
                     outside += 1;
                     continue;
@@ -299,7 +305,66 @@ fn brute_2d(
             }
         }
     }
-    (counts, outside)
+    (counts, outside, non_finite)
+}
+
+fn brute_2d(
+    vol: &Volume<u8>,
+    sp: Spacing,
+    nv: usize,
+    ng: usize,
+    vr: (f64, f64),
+    gr: (f64, f64),
+) -> (Vec<u64>, u64) {
+    let (c, o, _) = brute_2d_nf(vol, sp, nv, ng, vr, gr);
+    (c, o)
+}
+
+#[test]
+fn histogram_2d_of_float_rows_with_nan_and_inf_matches_brute_force() {
+    // Integer-valued f32 data with NaN / ±Inf in a few rows:
+    // those rows take the counting path, the others the vectorised one.
+    let d = Dims::new(41, 23, 17);
+    let mut vol = Volume::<f32>::from_fn(d, |x, y, z| {
+        let f = (x as f64 * 0.23).sin() * 60.0 + (y as f64 * 0.11 + z as f64 * 0.09).cos() * 50.0;
+        (f + 128.0).round() as f32
+    });
+    for (k, &(x, y, z)) in [(0, 0, 0), (40, 5, 3), (17, 22, 16), (20, 11, 8)]
+        .iter()
+        .enumerate()
+    {
+        let v = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::NAN][k];
+        let i = d.index(x, y, z);
+        vol.data_mut()[i] = v;
+    }
+    // Bin widths and spacings that are powers of two: f32 and f64 bin every sample alike.
+    let sp = Spacing {
+        x: 1.0,
+        y: 0.5,
+        z: 2.0,
+    };
+    let (nv, ng, vr, gr) = (56, 64, (16.0, 240.0), (0.0, 64.0));
+    let h = histogram_2d(
+        &vol,
+        &Hist2dOptions {
+            value_bins: nv,
+            grad_bins: ng,
+            value_range: Some(vr),
+            grad_range: Some(gr),
+            spacing: sp,
+        },
+    )
+    .unwrap();
+    let (counts, outside, non_finite) = brute_2d_nf(&vol, sp, nv, ng, vr, gr);
+    assert_eq!(h.non_finite, non_finite);
+    assert_eq!(h.outside, outside);
+    let diff: u64 = h
+        .counts
+        .iter()
+        .zip(&counts)
+        .map(|(a, b)| a.abs_diff(*b))
+        .sum();
+    assert_eq!(diff, 0, "{diff} counts differ");
 }
 
 #[test]
