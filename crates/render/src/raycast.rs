@@ -899,6 +899,30 @@ fn ray_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
     ray_box_axis(o, d, lo, hi).map(|(t0, t1, _)| (t0, t1))
 }
 
+/// [`ray_box`] with the reciprocals `inv` of the direction's components given (the same
+/// operations).
+#[inline(always)]
+fn ray_box_inv(o: Vec3, d: Vec3, inv: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for a in 0..3 {
+        if d[a] == 0.0 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return None;
+            }
+        } else {
+            let (mut ta, mut tb) = ((lo[a] - o[a]) * inv[a], (hi[a] - o[a]) * inv[a]);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            if ta > t0 {
+                t0 = ta;
+            }
+            t1 = t1.min(tb);
+        }
+    }
+    (t0 < t1).then_some((t0, t1))
+}
+
 /// [`ray_box`] plus the axis of the entry face (3 when the ray starts inside every slab).
 fn ray_box_axis(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64, usize)> {
     let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
@@ -1598,6 +1622,43 @@ enum LaneStart {
 impl FramePrep<'_> {
     /// [`Self::cast`] of a composite ray without a probe, up to its marching: what the scalar
     /// cast would do before its segment loop, split so that packets can march the segment.
+    /// [`Self::composite_lane`] for scenes without a lens, clip planes, a crop box or slice
+    /// planes: the same operations on the same values, without building the segment list (the
+    /// per-ray setup is a third of a packet frame).
+    fn composite_lane_simple(&self, o: Vec3, d: Vec3) -> LaneStart {
+        let tmin = if self.view.frustum.orthographic {
+            0.0
+        } else {
+            self.view.frustum.near / dot(d, self.basis.forward).max(1e-12)
+        };
+        let p = &self.preps[0];
+        let inv = d.map(|v| 1.0 / v);
+        let (lo, hi) = p.vol.bounds();
+        let Some((b0, b1)) = ray_box_inv(o, d, inv, lo, hi) else {
+            return LaneStart::Done([0.0; 4]);
+        };
+        let entry = b0.max(tmin);
+        if !(entry < b1) || !(0.0 < self.scene.settings.early_termination) {
+            return LaneStart::Done([0.0; 4]);
+        }
+        let Some((c0, c1)) = p
+            .busy_box
+            .and_then(|(lo, hi)| ray_box_inv(o, d, inv, lo, hi))
+        else {
+            return LaneStart::Done([0.0; 4]);
+        };
+        let (t0, t1) = (entry.max(c0) as f32, b1.min(c1) as f32);
+        if !(t0 < t1) {
+            return LaneStart::Done([0.0; 4]);
+        }
+        LaneStart::March {
+            acc: [0.0; 4],
+            t0,
+            t1,
+            slice_t: None,
+        }
+    }
+
     fn composite_lane(&self, o: Vec3, d: Vec3) -> LaneStart {
         let Some(rs) = self.ray_segments(o, d) else {
             return LaneStart::Done([0.0; 4]);
@@ -1643,6 +1704,8 @@ struct Block {
     bounds: (i64, i64, i64, i64),
     bg: [f32; 4],
     shading: bool,
+    /// No lens, clip planes, crop box or slice planes.
+    simple: bool,
 }
 
 /// Renders the pixels `xs × rows` of a band (full-image row of the band's first row: `y0`) as
@@ -1680,7 +1743,12 @@ fn packet_block(
                 continue;
             }
             let (o, d) = prep.ray(xi as f64 + 0.5, yi as f64 + 0.5);
-            match prep.composite_lane(o, d) {
+            let start = if geo.simple {
+                prep.composite_lane_simple(o, d)
+            } else {
+                prep.composite_lane(o, d)
+            };
+            match start {
                 LaneStart::Done(c) => px.copy_from_slice(&finish_pixel(c, geo.bg)),
                 LaneStart::Scalar => {
                     let res = prep.cast(o, d, None);
@@ -1775,6 +1843,10 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
         bounds: (cx0, cy0, cx1, cy1),
         bg,
         shading: s.shading.enabled,
+        simple: prep.preps.len() == 1
+            && s.clip_planes.is_empty()
+            && s.crop.is_none()
+            && s.slices_in_view.is_empty(),
     };
     let samples: u64 = frame
         .pixels
