@@ -1,6 +1,7 @@
 //! Profiling helper: renders the bench scene repeatedly and prints CPU milliseconds per frame
 //! (process user + system time, so it is meaningful on a loaded machine).
 //! `cargo run --release -p voltile-render --example prof -- SIZE FRAMES [shaded] [spv] [scale]`
+//! (`VOXEL=u16|i16|f32`: the volume in another type; `VOLTILE_NO_AVX2=1`: the scalar path).
 
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};
@@ -53,7 +54,34 @@ fn main() {
     let scale: f32 = a.get(5).and_then(|s| s.parse().ok()).unwrap_or(1.0);
     let c = n as f32 / 2.0;
     let v = blobs(n);
-    let vol = RenderVolume::from_volume(v).expect("volume");
+    // VOXEL=u16 | i16 | f32: the same field in another type (u16 ×257, i16 ×128 − 16384,
+    // f32 / 255), with the transfer function's domain mapped to match.
+    let voxel = std::env::var("VOXEL").unwrap_or_default();
+    let (vol, lo, hi) = match voxel.as_str() {
+        "u16" => (
+            RenderVolume::from_volume(Volume::<u16>::from_fn(v.dims(), |x, y, z| {
+                v.get(x, y, z) as u16 * 257
+            })),
+            0.0,
+            65535.0,
+        ),
+        "i16" => (
+            RenderVolume::from_volume(Volume::<i16>::from_fn(v.dims(), |x, y, z| {
+                (v.get(x, y, z) as i32 * 128 - 16384) as i16
+            })),
+            -16384.0,
+            16256.0,
+        ),
+        "f32" => (
+            RenderVolume::from_volume(Volume::<f32>::from_fn(v.dims(), |x, y, z| {
+                v.get(x, y, z) as f32 / 255.0
+            })),
+            0.0,
+            1.0,
+        ),
+        _ => (RenderVolume::from_volume(v), 0.0, 255.0),
+    };
+    let vol = vol.expect("volume");
     let tf = TransferFunction::from_points(
         [0.0, 255.0],
         vec![
@@ -99,6 +127,13 @@ fn main() {
     } else {
         tf
     };
+    let mut tf = tf;
+    if hi != 255.0 {
+        tf.domain = [lo, hi];
+        for p in tf.points.iter_mut() {
+            p.value = lo + (hi - lo) * p.value / 255.0;
+        }
+    }
     let mut s = RenderSettings::new(tf);
     s.quality = Quality {
         image_scale: scale,

@@ -1,11 +1,11 @@
 //! CPU volume ray caster for Voltile (seed §3.2–3.5): direct volume rendering (front-to-back
 //! compositing, trilinear sampling, post-classification through the transfer function, early ray
 //! termination, empty-space skipping over 4³ macro cells checked against the current transfer
-//! function; composite rays of u8 volumes marched in AVX2 packets of eight where the CPU has it,
-//! bit-identical to the scalar path), maximum intensity projection, shaded isosurfaces (first hit + bisection), Blinn-Phong
-//! shading with gradient normals, a context volume plus a finer lens volume in one image, up to six
-//! clip planes and a crop box with optional cut faces, axis-aligned and oblique slice images,
-//! probing, overlays, tiles and stereo (through [`View`]), and quality control (image scale ×
+//! function; composite rays marched in AVX2 packets of eight where the CPU has it, bit-identical
+//! to the scalar path), maximum intensity projection, shaded isosurfaces (first hit +
+//! bisection), Blinn-Phong shading with gradient normals, a context volume plus a finer lens
+//! volume in one image, up to six clip planes and a crop box with optional cut faces,
+//! axis-aligned and oblique slice images, probing, overlays, tiles and stereo (through [`View`]), and quality control (image scale ×
 //! samples per voxel, a progressive sequence and an adaptive controller).
 //!
 //! The renderer works on in-memory typed volumes ([`RenderVolume`]: u8, u16, i16 and f32 are

@@ -1701,6 +1701,7 @@ struct LaneMeta {
 struct Block {
     w: usize,
     x0: i64,
+    y0: i64,
     bounds: (i64, i64, i64, i64),
     bg: [f32; 4],
     shading: bool,
@@ -1711,9 +1712,9 @@ struct Block {
 /// Renders the pixels `xs × rows` of a band (full-image row of the band's first row: `y0`) as
 /// one packet of up to eight composite rays; returns the samples taken.
 #[allow(clippy::too_many_arguments)]
-fn packet_block(
+fn packet_block<T: packet::PacketVoxel>(
     prep: &FramePrep<'_>,
-    ctx: &packet::Ctx<'_>,
+    ctx: &packet::Ctx<'_, T>,
     geo: &Block,
     chunk: &mut [u8],
     y0: i64,
@@ -1803,6 +1804,60 @@ fn packet_block(
     n
 }
 
+/// The window's pixels by packets, band by band in parallel; `None` when the context volume is
+/// one the packet code does not handle. Returns the samples taken.
+fn packet_frame<T: packet::PacketVoxel>(
+    prep: &FramePrep<'_>,
+    grid: &Grid<'_, T>,
+    geo: &Block,
+    pixels: &mut [u8],
+) -> Option<u64> {
+    let p0 = &prep.preps[0];
+    if !packet::Ctx::supported(grid, &p0.class.dist) {
+        return None;
+    }
+    let sh = &prep.scene.settings.shading;
+    let ctx = packet::Ctx {
+        grid,
+        dist: &p0.class.dist,
+        cells_n: p0.cells_n,
+        dt: p0.dt,
+        lut: &p0.lut,
+        spec: &p0.spec,
+        inv_spacing: p0.inv_spacing,
+        ka: sh.ambient,
+        kd: sh.diffuse,
+        ks: sh.specular,
+        lim: prep.scene.settings.early_termination,
+    };
+    let w = geo.w;
+    Some(
+        pixels
+            .par_chunks_mut(BAND * w * 4)
+            .enumerate()
+            .map(|(band, chunk)| {
+                let mut n = 0u64;
+                let rows = chunk.len() / (w * 4);
+                let y0 = geo.y0 + (band * BAND) as i64;
+                for r in (0..rows).step_by(2) {
+                    for x in (0..w).step_by(4) {
+                        n += packet_block(
+                            prep,
+                            &ctx,
+                            geo,
+                            chunk,
+                            y0,
+                            r..(r + 2).min(rows),
+                            x..(x + 4).min(w),
+                        );
+                    }
+                }
+                n
+            })
+            .sum(),
+    )
+}
+
 /// Ray casts the view's window at full resolution (no image scaling, no overlays).
 pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
     let win = prep.view.window;
@@ -1813,33 +1868,10 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
     let empty_px = finish_pixel([0.0; 4], bg);
     // Full-image pixel rectangle that can see any volume; rays outside it miss every box.
     let (cx0, cy0, cx1, cy1) = prep.screen_bounds();
-    // Packets of 4 × 2 pixels for composite rays through a u8 context with a 1D function.
-    let p0 = &prep.preps[0];
-    let grid = match p0.vol.data() {
-        VolumeData::U8(d) if prep.simd && s.mode == RenderMode::Composite && !s.tf.is_2d() => {
-            Some(p0.vol.grid(d))
-        }
-        _ => None,
-    };
-    let ctx = grid
-        .as_ref()
-        .filter(|g| packet::Ctx::supported(g, &p0.class.dist))
-        .map(|g| packet::Ctx {
-            grid: g,
-            dist: &p0.class.dist,
-            cells_n: p0.cells_n,
-            dt: p0.dt,
-            lut: &p0.lut,
-            spec: &p0.spec,
-            inv_spacing: p0.inv_spacing,
-            ka: s.shading.ambient,
-            kd: s.shading.diffuse,
-            ks: s.shading.specular,
-            lim: s.early_termination,
-        });
     let geo = Block {
         w,
         x0: win.x as i64,
+        y0: win.y as i64,
         bounds: (cx0, cy0, cx1, cy1),
         bg,
         shading: s.shading.enabled,
@@ -1848,30 +1880,30 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
             && s.crop.is_none()
             && s.slices_in_view.is_empty(),
     };
+    // Packets of 4 × 2 pixels for composite rays with a 1D function.
+    if prep.simd && s.mode == RenderMode::Composite && !s.tf.is_2d() {
+        let p0 = &prep.preps[0];
+        let done = match p0.vol.data() {
+            VolumeData::U8(d) => packet_frame(prep, &p0.vol.grid(d), &geo, &mut frame.pixels),
+            VolumeData::U16(d) => packet_frame(prep, &p0.vol.grid(d), &geo, &mut frame.pixels),
+            VolumeData::I16(d) => packet_frame(prep, &p0.vol.grid(d), &geo, &mut frame.pixels),
+            VolumeData::F32(d) => packet_frame(prep, &p0.vol.grid(d), &geo, &mut frame.pixels),
+        };
+        if let Some(samples) = done {
+            frame.stats = FrameStats {
+                rays: (w * h) as u64,
+                samples,
+                seconds: 0.0,
+            };
+            return frame;
+        }
+    }
     let samples: u64 = frame
         .pixels
         .par_chunks_mut(BAND * w * 4)
         .enumerate()
         .map(|(band, chunk)| {
             let mut n = 0u64;
-            if let Some(ctx) = &ctx {
-                let rows = chunk.len() / (w * 4);
-                let y0 = win.y as i64 + (band * BAND) as i64;
-                for r in (0..rows).step_by(2) {
-                    for x in (0..w).step_by(4) {
-                        n += packet_block(
-                            prep,
-                            ctx,
-                            &geo,
-                            chunk,
-                            y0,
-                            r..(r + 2).min(rows),
-                            x..(x + 4).min(w),
-                        );
-                    }
-                }
-                return n;
-            }
             for (r, row) in chunk.chunks_exact_mut(w * 4).enumerate() {
                 let yi = win.y as i64 + (band * BAND + r) as i64;
                 let y = yi as f64 + 0.5;
@@ -2150,6 +2182,58 @@ mod tests {
                 None,
                 persp(90.0),
             ));
+        }
+        // Other voxel types: the same field as u16 (scaled), i16 (scaled, shifted negative)
+        // and f32 with NaN voxels, each with the transfer function mapped onto its values.
+        let b = blobs(n);
+        let wide = RenderVolume::from_volume(Volume::<u16>::from_fn(b.dims(), |x, y, z| {
+            b.get(x, y, z) as u16 * 201 + (x as u16 % 3)
+        }))
+        .unwrap();
+        let signed = RenderVolume::from_volume(Volume::<i16>::from_fn(b.dims(), |x, y, z| {
+            b.get(x, y, z) as i16 * 90 - 9000 - (y as i16 % 2)
+        }))
+        .unwrap();
+        let float = RenderVolume::from_volume(Volume::<f32>::from_fn(b.dims(), |x, y, z| {
+            if (x * 7 + y * 13 + z * 3) % 61 == 0 {
+                f32::NAN
+            } else {
+                b.get(x, y, z) as f32 / 255.0 + 0.001 * z as f32
+            }
+        }))
+        .unwrap();
+        let mapped = |lo: f64, hi: f64| {
+            let mut t = tf.clone();
+            t.domain = [lo, hi];
+            for p in t.points.iter_mut() {
+                p.value = lo + (hi - lo) * p.value / 255.0;
+            }
+            t
+        };
+        for (label, v, t) in [
+            ("u16", &wide, mapped(0.0, 255.0 * 201.0 + 2.0)),
+            ("i16", &signed, mapped(-9001.0, 255.0 * 90.0 - 9000.0)),
+            ("f32", &float, mapped(0.0, 1.04)),
+        ] {
+            for shading in [false, true] {
+                let mut s = RenderSettings::new(t.clone());
+                s.shading.enabled = shading;
+                cases.push((
+                    format!("{label} shading {shading}"),
+                    s.clone(),
+                    v,
+                    None,
+                    persp(250.0),
+                ));
+                s.quality.samples_per_voxel = 1.7;
+                cases.push((
+                    format!("{label} ortho shading {shading}"),
+                    s,
+                    v,
+                    None,
+                    ortho,
+                ));
+            }
         }
         let mut two_d = tf.clone();
         two_d.widgets.push(Widget {

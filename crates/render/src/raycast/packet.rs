@@ -1,11 +1,11 @@
-//! Packets of eight composite rays marched in lockstep with AVX2 (u8 volumes, 1D transfer
-//! functions, shaded or not). The rays of neighbouring pixels share the sample index `k` (every
+//! Packets of eight composite rays marched in lockstep with AVX2 (u8, u16, i16 and f32 volumes,
+//! 1D transfer functions, shaded or not). The rays of neighbouring pixels share the sample index `k` (every
 //! sample sits at `t = k·dt` from its ray's origin), so one step handles the eight samples at `k`:
 //! eight positions, eight macro cells, one "must sample" test for the packet (any lane in a cell
 //! that must be sampled) and, when no lane is, one jump for the packet (the smallest of the lanes'
 //! safe skips across their empty cubes). A step that samples does it for every lane still in its
-//! segment: trilinear interpolation from four 32-bit gathers (a gather at a byte address yields
-//! voxels x and x + 1), the lookup table by gathers, Blinn-Phong from the four-sample gradient
+//! segment: trilinear interpolation from four 32-bit gathers (for 8- and 16-bit data a gather at
+//! a voxel's address yields voxels x and x + 1; f32 takes two per row), the lookup table by gathers, Blinn-Phong from the four-sample gradient
 //! and front-to-back compositing under per-lane masks.
 //!
 //! The lanes are lane-exact: each performs the IEEE operations of the scalar path in the same
@@ -20,7 +20,7 @@
 //! forces the scalar path.
 
 use super::{Lut, SPEC_N};
-use crate::volume::{CellPos, Grid};
+use crate::volume::{CellPos, Grid, SampleValue};
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -43,9 +43,35 @@ pub(crate) fn available() -> bool {
     }
 }
 
+/// How the packet code reads a voxel type.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Kind {
+    U8,
+    U16,
+    I16,
+    F32,
+}
+
+/// The voxel types the packets sample.
+pub(crate) trait PacketVoxel: SampleValue {
+    const KIND: Kind;
+}
+impl PacketVoxel for u8 {
+    const KIND: Kind = Kind::U8;
+}
+impl PacketVoxel for u16 {
+    const KIND: Kind = Kind::U16;
+}
+impl PacketVoxel for i16 {
+    const KIND: Kind = Kind::I16;
+}
+impl PacketVoxel for f32 {
+    const KIND: Kind = Kind::F32;
+}
+
 /// What the lanes share: the volume, its macro-cell distances, the table, lighting constants.
-pub(crate) struct Ctx<'a> {
-    pub grid: &'a Grid<'a, u8>,
+pub(crate) struct Ctx<'a, T> {
+    pub grid: &'a Grid<'a, T>,
     /// Chebyshev distance to the nearest cell that must be sampled, per macro cell.
     pub dist: &'a [u8],
     pub cells_n: [usize; 3],
@@ -60,10 +86,10 @@ pub(crate) struct Ctx<'a> {
     pub lim: f32,
 }
 
-impl Ctx<'_> {
+impl<T: PacketVoxel> Ctx<'_, T> {
     /// Whether the packet code handles this volume (otherwise every ray goes the scalar way):
     /// at least two voxels along x (the voxel-pair gathers), every index within `i32`.
-    pub(crate) fn supported(grid: &Grid<'_, u8>, dist: &[u8]) -> bool {
+    pub(crate) fn supported(grid: &Grid<'_, T>, dist: &[u8]) -> bool {
         let len = grid.data.len();
         let reach = 4 + grid.step[1] + grid.step[2];
         grid.step[0] == 1
@@ -97,7 +123,7 @@ pub(crate) struct Packet {
 
 /// Marches the packet's live lanes through their segments. Call only when [`available`] and
 /// [`Ctx::supported`] said yes.
-pub(crate) fn march(ctx: &Ctx<'_>, p: &mut Packet, shade: bool) {
+pub(crate) fn march<T: PacketVoxel>(ctx: &Ctx<'_, T>, p: &mut Packet, shade: bool) {
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: callers check `available()`, so this CPU executes AVX2 instructions; the
@@ -107,9 +133,9 @@ pub(crate) fn march(ctx: &Ctx<'_>, p: &mut Packet, shade: bool) {
         #[allow(unsafe_code)]
         unsafe {
             if shade {
-                march_avx2::<true>(ctx, p)
+                march_avx2::<T, true>(ctx, p)
             } else {
-                march_avx2::<false>(ctx, p)
+                march_avx2::<T, false>(ctx, p)
             }
         }
     }
@@ -185,6 +211,31 @@ fn gather_u32(data: &[u8], addr: __m256i) -> __m256i {
     }
 }
 
+/// The four bytes at element `idx` of `data` per lane as a little-endian u32 (two 16-bit
+/// voxels, or one 32-bit), the indices clamped first so that the four bytes lie inside `data`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn gather_elem<T: PacketVoxel>(data: &[T], idx: __m256i) -> __m256i {
+    let size = std::mem::size_of::<T>();
+    let need = 4usize.div_ceil(size);
+    if data.len() < need || data.len() > (i32::MAX as usize) / 4 {
+        return _mm256_setzero_si256();
+    }
+    let a = _mm256_min_epu32(idx, _mm256_set1_epi32((data.len() - need) as i32));
+    let ptr = data.as_ptr().cast::<i32>();
+    // SAFETY: every lane of `a` is at most `len − ⌈4 / size⌉` (unsigned minimum above,
+    // non-negative as i32), so each 4-byte read at `data + size·a` lies inside `data`; gathers
+    // need no alignment.
+    #[allow(unsafe_code)]
+    unsafe {
+        match size {
+            1 => _mm256_i32gather_epi32::<1>(ptr, a),
+            2 => _mm256_i32gather_epi32::<2>(ptr, a),
+            _ => _mm256_i32gather_epi32::<4>(ptr, a),
+        }
+    }
+}
+
 /// `data[idx]` per lane (bytes), for indices below `data.len()`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -236,22 +287,13 @@ fn lerp(a: __m256, b: __m256, f: __m256) -> __m256 {
 /// `Grid::trilinear`: the voxel pairs (x, x + 1) of the four rows come from four gathers.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn trilinear(g: &Grid<'_, u8>, i: __m256i, f: [__m256; 3]) -> __m256 {
+fn trilinear<T: PacketVoxel>(g: &Grid<'_, T>, i: __m256i, f: [__m256; 3]) -> __m256 {
     let (sy, sz) = (g.step[1] as i32, g.step[2] as i32);
-    // Clamp the base so that the farthest row's four bytes stay inside the data (only the last
-    // voxels of the volume are affected), and shift the bytes back by what was clamped off.
-    let lim = _mm256_set1_epi32(g.data.len().saturating_sub(4 + (sy + sz) as usize) as i32);
-    let base = _mm256_min_epu32(i, lim);
-    let sh = _mm256_slli_epi32::<3>(_mm256_sub_epi32(i, base));
-    let lo = _mm256_set1_epi32(0xff);
     let row = |off: i32| {
-        let w = _mm256_srlv_epi32(
-            gather_u32(g.data, _mm256_add_epi32(base, _mm256_set1_epi32(off))),
-            sh,
-        );
-        (
-            _mm256_cvtepi32_ps(_mm256_and_si256(w, lo)),
-            _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32::<8>(w), lo)),
+        pair(
+            g.data,
+            _mm256_add_epi32(i, _mm256_set1_epi32(off)),
+            sy + sz - off,
         )
     };
     let (c000, c100) = row(0);
@@ -268,6 +310,46 @@ fn trilinear(g: &Grid<'_, u8>, i: __m256i, f: [__m256; 3]) -> __m256 {
     lerp(c0, c1, fz)
 }
 
+/// Voxels `i` and `i + 1` per lane as floats (exact conversions, as `SampleValue::to_f32`).
+/// `i` is at most `len − 2 − rest` for the lanes that matter (the base of the farthest row lies
+/// `rest` further on); u8 reads four bytes, so the last voxels are read from a clamped address
+/// and shifted back.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn pair<T: PacketVoxel>(data: &[T], i: __m256i, rest: i32) -> (__m256, __m256) {
+    match T::KIND {
+        Kind::U8 => {
+            let lim = data.len().saturating_sub(4 + rest.max(0) as usize) as i32;
+            let base = _mm256_min_epu32(i, _mm256_set1_epi32(lim));
+            let sh = _mm256_slli_epi32::<3>(_mm256_sub_epi32(i, base));
+            let w = _mm256_srlv_epi32(gather_elem(data, base), sh);
+            let lo = _mm256_set1_epi32(0xff);
+            (
+                _mm256_cvtepi32_ps(_mm256_and_si256(w, lo)),
+                _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32::<8>(w), lo)),
+            )
+        }
+        Kind::U16 => {
+            let w = gather_elem(data, i);
+            (
+                _mm256_cvtepi32_ps(_mm256_and_si256(w, _mm256_set1_epi32(0xffff))),
+                _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(w)),
+            )
+        }
+        Kind::I16 => {
+            let w = gather_elem(data, i);
+            (
+                _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(w))),
+                _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(w)),
+            )
+        }
+        Kind::F32 => (
+            _mm256_castsi256_ps(gather_elem(data, i)),
+            _mm256_castsi256_ps(gather_elem(data, _mm256_add_epi32(i, _mm256_set1_epi32(1)))),
+        ),
+    }
+}
+
 /// Smallest lane.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -280,7 +362,7 @@ fn hmin(v: __m256) -> f32 {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn march_avx2<const SHADE: bool>(ctx: &Ctx<'_>, p: &mut Packet) {
+fn march_avx2<T: PacketVoxel, const SHADE: bool>(ctx: &Ctx<'_, T>, p: &mut Packet) {
     let g = ctx.grid;
     let lut = ctx.lut;
     let rgba = lut.rgba.as_flattened();
@@ -439,11 +521,16 @@ fn march_avx2<const SHADE: bool>(ctx: &Ctx<'_>, p: &mut Packet) {
         });
         samples += _mm256_movemask_ps(valid).count_ones() as u64;
         let mut rgb = [s[0], s[1], s[2]];
-        let mut m = valid;
+        // NaN samples (float data) add nothing, as in the scalar loop.
+        let mut m = if T::KIND == Kind::F32 {
+            _mm256_and_ps(valid, _mm256_cmp_ps::<_CMP_ORD_Q>(v, v))
+        } else {
+            valid
+        };
         if SHADE {
             // Transparent samples are skipped (as in the scalar loop: no gradient, no
             // composite).
-            m = _mm256_and_ps(valid, _mm256_cmp_ps::<_CMP_GT_OQ>(s[3], zero));
+            m = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_GT_OQ>(s[3], zero));
             let mbits = _mm256_movemask_ps(m);
             if mbits != 0 {
                 samples += 4 * mbits.count_ones() as u64;
@@ -511,8 +598,8 @@ fn march_avx2<const SHADE: bool>(ctx: &Ctx<'_>, p: &mut Packet) {
 /// scalar code.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn gradient(
-    g: &Grid<'_, u8>,
+fn gradient<T: PacketVoxel>(
+    g: &Grid<'_, T>,
     i: __m256i,
     base: [__m256i; 3],
     f: [__m256; 3],
