@@ -1,7 +1,8 @@
 //! Profiling helper: renders the bench scene repeatedly and prints CPU milliseconds per frame
 //! (process user + system time, so it is meaningful on a loaded machine).
 //! `cargo run --release -p voltile-render --example prof -- SIZE FRAMES [shaded] [spv] [scale]`
-//! (`VOXEL=u16|i16|f32`: the volume in another type; `VOLTILE_NO_AVX2=1`: the scalar path).
+//! (`VOXEL=u16|i16|f32`: the volume in another type; `LENS=1`: a level-1 context with a level-0
+//! lens over the middle half; `VOLTILE_NO_AVX2=1`: the scalar path).
 
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};
@@ -79,9 +80,18 @@ fn main() {
             0.0,
             1.0,
         ),
-        _ => (RenderVolume::from_volume(v), 0.0, 255.0),
+        _ => (RenderVolume::from_volume(v.clone()), 0.0, 255.0),
     };
-    let vol = vol.expect("volume");
+    let mut vol = vol.expect("volume");
+    // LENS=1: the context from level 1 and a lens over the middle half from level 0 (u8).
+    let lens = if std::env::var_os("LENS").is_some() {
+        let src = MemorySource::pyramid_u8(v, 2, voltile_core::Spacing::default());
+        vol = load_context(&src, 1).expect("context");
+        let (a, b) = (n / 4, 3 * n / 4);
+        Some(load_lens(&src, 0, &voltile_core::Region::new([a; 3], [b; 3])).expect("lens"))
+    } else {
+        None
+    };
     let tf = TransferFunction::from_points(
         [0.0, 255.0],
         vec![
@@ -144,7 +154,7 @@ fn main() {
     }
     let scene = Scene {
         context: &vol,
-        lens: None,
+        lens: lens.as_ref(),
         settings: s,
     };
     let cam = Camera::orbit([c as f64; 3], 2.2 * n as f64, 30.0, 20.0);

@@ -1604,24 +1604,29 @@ pub(crate) fn finish_pixel(c: [f32; 4], bg: [f32; 4]) -> [u8; 4] {
     [q(rgb[0] * inv), q(rgb[1] * inv), q(rgb[2] * inv), q(a)]
 }
 
+/// The parts of a composite ray to march, in order: volume and `[t0, t1)` (at most three: context,
+/// lens, context).
+#[derive(Clone, Copy, Default)]
+struct Runs {
+    r: [(usize, f32, f32); 3],
+    n: usize,
+}
+
 /// How a composite ray starts on the packet path.
 enum LaneStart {
     /// Finished without marching: premultiplied RGBA.
     Done([f32; 4]),
-    /// Needs the scalar cast (several segments to march, or one in the lens).
+    /// Needs the scalar cast (a part in a volume the packets do not handle).
     Scalar,
-    /// One segment `[t0, t1)` of the context to march, from `acc`.
+    /// Parts to march from `acc`, then the slice plane at `slice_t`.
     March {
         acc: [f32; 4],
-        t0: f32,
-        t1: f32,
+        runs: Runs,
         slice_t: Option<f64>,
     },
 }
 
 impl FramePrep<'_> {
-    /// [`Self::cast`] of a composite ray without a probe, up to its marching: what the scalar
-    /// cast would do before its segment loop, split so that packets can march the segment.
     /// [`Self::composite_lane`] for scenes without a lens, clip planes, a crop box or slice
     /// planes: the same operations on the same values, without building the segment list (the
     /// per-ray setup is a third of a packet frame).
@@ -1651,15 +1656,20 @@ impl FramePrep<'_> {
         if !(t0 < t1) {
             return LaneStart::Done([0.0; 4]);
         }
+        let mut runs = Runs::default();
+        runs.r[0] = (0, t0, t1);
+        runs.n = 1;
         LaneStart::March {
             acc: [0.0; 4],
-            t0,
-            t1,
+            runs,
             slice_t: None,
         }
     }
 
-    fn composite_lane(&self, o: Vec3, d: Vec3) -> LaneStart {
+    /// [`Self::cast`] of a composite ray without a probe, up to its marching: what the scalar
+    /// cast does before its segment loop, split so that packets can march the segments. `ok`:
+    /// the volumes the packets handle.
+    fn composite_lane(&self, o: Vec3, d: Vec3, ok: [bool; 2]) -> LaneStart {
         let Some(rs) = self.ray_segments(o, d) else {
             return LaneStart::Done([0.0; 4]);
         };
@@ -1667,33 +1677,34 @@ impl FramePrep<'_> {
         if !(acc[3] < self.scene.settings.early_termination) {
             return LaneStart::Done(acc);
         }
-        let mut count = 0;
-        let mut one = None;
+        let mut runs = Runs::default();
         for seg in rs.segs.iter() {
-            if let Some(r) = busy_range(&self.preps[seg.vol], o, d, seg) {
-                count += 1;
-                one = Some((seg.vol, r));
+            if let Some((t0, t1)) = busy_range(&self.preps[seg.vol], o, d, seg) {
+                if !ok.get(seg.vol).copied().unwrap_or(false) || runs.n == runs.r.len() {
+                    return LaneStart::Scalar;
+                }
+                runs.r[runs.n] = (seg.vol, t0, t1);
+                runs.n += 1;
             }
         }
-        match (count, one) {
-            (0, _) => LaneStart::Done(self.composite_end(o, d, acc, true, rs.slice_t)),
-            (1, Some((0, (t0, t1)))) => LaneStart::March {
-                acc,
-                t0,
-                t1,
-                slice_t: rs.slice_t,
-            },
-            _ => LaneStart::Scalar,
+        if runs.n == 0 {
+            return LaneStart::Done(self.composite_end(o, d, acc, true, rs.slice_t));
+        }
+        LaneStart::March {
+            acc,
+            runs,
+            slice_t: rs.slice_t,
         }
     }
 }
 
-/// A pixel of a packet: where it goes in the band, its world ray and its slice plane.
-#[derive(Clone, Copy)]
+/// A pixel of a packet: where it goes in the band, its world ray, its parts and slice plane.
+#[derive(Clone, Copy, Default)]
 struct LaneMeta {
     off: usize,
     o: Vec3,
     d: Vec3,
+    runs: Runs,
     slice_t: Option<f64>,
 }
 
@@ -1710,27 +1721,22 @@ struct Block {
 }
 
 /// Renders the pixels `xs × rows` of a band (full-image row of the band's first row: `y0`) as
-/// one packet of up to eight composite rays; returns the samples taken.
+/// one packet of up to eight composite rays; returns the samples taken. `ctxs`: the packet
+/// context of each volume (context, lens) the packets handle.
 #[allow(clippy::too_many_arguments)]
 fn packet_block<T: packet::PacketVoxel>(
     prep: &FramePrep<'_>,
-    ctx: &packet::Ctx<'_, T>,
+    ctxs: &[Option<packet::Ctx<'_, T>>; 2],
     geo: &Block,
     chunk: &mut [u8],
     y0: i64,
     rows: std::ops::Range<usize>,
     xs: std::ops::Range<usize>,
 ) -> u64 {
-    let p0 = &prep.preps[0];
-    let inv_dt = 1.0 / p0.dt;
+    let ok = [ctxs[0].is_some(), ctxs[1].is_some()];
     let (cx0, cy0, cx1, cy1) = geo.bounds;
     let mut pk = packet::Packet::default();
-    let mut meta = [LaneMeta {
-        off: 0,
-        o: [0.0; 3],
-        d: [0.0; 3],
-        slice_t: None,
-    }; packet::LANES];
+    let mut meta = [LaneMeta::default(); packet::LANES];
     let mut nl = 0;
     let mut n = 0u64;
     for r in rows {
@@ -1747,7 +1753,7 @@ fn packet_block<T: packet::PacketVoxel>(
             let start = if geo.simple {
                 prep.composite_lane_simple(o, d)
             } else {
-                prep.composite_lane(o, d)
+                prep.composite_lane(o, d, ok)
             };
             match start {
                 LaneStart::Done(c) => px.copy_from_slice(&finish_pixel(c, geo.bg)),
@@ -1756,20 +1762,7 @@ fn packet_block<T: packet::PacketVoxel>(
                     n += res.samples;
                     px.copy_from_slice(&finish_pixel(res.rgba, geo.bg));
                 }
-                LaneStart::March {
-                    acc,
-                    t0,
-                    t1,
-                    slice_t,
-                } => {
-                    let ray = VoxRay::new(p0.vol, o, d);
-                    for a in 0..3 {
-                        pk.o[a][nl] = ray.o[a];
-                        pk.d[a][nl] = ray.d[a];
-                        pk.inv_d[a][nl] = ray.inv_d[a];
-                    }
-                    pk.k0[nl] = fast_ceil(t0 * inv_dt);
-                    pk.t1[nl] = t1;
+                LaneStart::March { acc, runs, slice_t } => {
                     pk.live[nl] = true;
                     for (c, v) in acc.iter().enumerate() {
                         pk.acc[c][nl] = *v;
@@ -1781,27 +1774,96 @@ fn packet_block<T: packet::PacketVoxel>(
                             pk.h[a][nl] = sr.h[a];
                         }
                     }
-                    meta[nl] = LaneMeta { off, o, d, slice_t };
+                    meta[nl] = LaneMeta {
+                        off,
+                        o,
+                        d,
+                        runs,
+                        slice_t,
+                    };
                     nl += 1;
                 }
             }
         }
     }
-    if nl > 0 {
+    // Rounds: each marches, for one volume, the next part of every live lane whose next part
+    // lies in that volume (one round without a lens; up to three with one), so each lane
+    // composites its parts in its own front-to-back order.
+    let mut next = [0usize; packet::LANES];
+    loop {
+        let pending: [bool; packet::LANES] =
+            std::array::from_fn(|l| l < nl && pk.live[l] && next[l] < meta[l].runs.n);
+        let Some(vol) = (0..nl)
+            .find(|&l| pending[l])
+            .map(|l| meta[l].runs.r[next[l]].0)
+        else {
+            break;
+        };
+        let (Some(ctx), p) = (&ctxs[vol], &prep.preps[vol]) else {
+            break;
+        };
+        let inv_dt = 1.0 / p.dt;
+        let mut aside = [false; packet::LANES];
+        for l in 0..nl {
+            if pending[l] && meta[l].runs.r[next[l]].0 == vol {
+                let (_, t0, t1) = meta[l].runs.r[next[l]];
+                let ray = VoxRay::new(p.vol, meta[l].o, meta[l].d);
+                for a in 0..3 {
+                    pk.o[a][l] = ray.o[a];
+                    pk.d[a][l] = ray.d[a];
+                    pk.inv_d[a][l] = ray.inv_d[a];
+                }
+                pk.k0[l] = fast_ceil(t0 * inv_dt);
+                pk.t1[l] = t1;
+                next[l] += 1;
+            } else if pk.live[l] {
+                // Not in this round: kept out of the march, live again after it.
+                aside[l] = true;
+                pk.live[l] = false;
+            }
+        }
         packet::march(ctx, &mut pk, geo.shading);
-        n += pk.samples;
-        for (lane, m) in meta[..nl].iter().enumerate() {
-            let acc = [
-                pk.acc[0][lane],
-                pk.acc[1][lane],
-                pk.acc[2][lane],
-                pk.acc[3][lane],
-            ];
-            let c = prep.composite_end(m.o, m.d, acc, pk.live[lane], m.slice_t);
-            chunk[m.off..m.off + 4].copy_from_slice(&finish_pixel(c, geo.bg));
+        for (l, a) in aside.iter().enumerate() {
+            pk.live[l] |= *a;
         }
     }
+    n += pk.samples;
+    for (lane, m) in meta[..nl].iter().enumerate() {
+        let acc = [
+            pk.acc[0][lane],
+            pk.acc[1][lane],
+            pk.acc[2][lane],
+            pk.acc[3][lane],
+        ];
+        let c = prep.composite_end(m.o, m.d, acc, pk.live[lane], m.slice_t);
+        chunk[m.off..m.off + 4].copy_from_slice(&finish_pixel(c, geo.bg));
+    }
     n
+}
+
+/// The packet context of one volume, when the packets handle it (voxel type `T`, sizes).
+fn packet_ctx<'a, T: packet::PacketVoxel>(
+    prep: &'a FramePrep<'_>,
+    p: &'a Prep<'_>,
+    grid: &'a Grid<'a, T>,
+) -> Option<packet::Ctx<'a, T>> {
+    if !packet::Ctx::supported(grid, &p.class.dist) {
+        return None;
+    }
+    let sh = &prep.scene.settings.shading;
+    Some(packet::Ctx {
+        grid,
+        dist: &p.class.dist,
+        cells_n: p.cells_n,
+        dt: p.dt,
+        lut: &p.lut,
+        spec: &p.spec,
+        inv_spacing: p.inv_spacing,
+        ka: sh.ambient,
+        kd: sh.diffuse,
+        ks: sh.specular,
+        lim: prep.scene.settings.early_termination,
+    })
 }
 
 /// The window's pixels by packets, band by band in parallel; `None` when the context volume is
@@ -1812,24 +1874,15 @@ fn packet_frame<T: packet::PacketVoxel>(
     geo: &Block,
     pixels: &mut [u8],
 ) -> Option<u64> {
-    let p0 = &prep.preps[0];
-    if !packet::Ctx::supported(grid, &p0.class.dist) {
-        return None;
-    }
-    let sh = &prep.scene.settings.shading;
-    let ctx = packet::Ctx {
-        grid,
-        dist: &p0.class.dist,
-        cells_n: p0.cells_n,
-        dt: p0.dt,
-        lut: &p0.lut,
-        spec: &p0.spec,
-        inv_spacing: p0.inv_spacing,
-        ka: sh.ambient,
-        kd: sh.diffuse,
-        ks: sh.specular,
-        lim: prep.scene.settings.early_termination,
+    let c0 = packet_ctx(prep, &prep.preps[0], grid)?;
+    // The lens in packets too when it has the context's voxel type.
+    let lens = prep.preps.get(1);
+    let lens_grid = lens.and_then(|l| T::slice(l.vol.data()).map(|d| l.vol.grid(d)));
+    let c1 = match (lens, &lens_grid) {
+        (Some(l), Some(g)) => packet_ctx(prep, l, g),
+        _ => None,
     };
+    let ctxs = [Some(c0), c1];
     let w = geo.w;
     Some(
         pixels
@@ -1843,7 +1896,7 @@ fn packet_frame<T: packet::PacketVoxel>(
                     for x in (0..w).step_by(4) {
                         n += packet_block(
                             prep,
-                            &ctx,
+                            &ctxs,
                             geo,
                             chunk,
                             y0,
@@ -2167,6 +2220,30 @@ mod tests {
                 &coarse,
                 Some(&lens),
                 persp(60.0),
+            ));
+            let mut sl = RenderSettings::new(tf.clone());
+            sl.shading.enabled = shading;
+            for (i, az) in [15.0, 160.0, 290.0].into_iter().enumerate() {
+                cases.push((
+                    format!("lens az {az} shading {shading}"),
+                    sl.clone(),
+                    &coarse,
+                    Some(&lens),
+                    persp(az),
+                ));
+                sl.quality.samples_per_voxel = [2.3, 0.8, 1.0][i];
+            }
+            sl.clip_planes = vec![ClipPlane {
+                point: [c; 3],
+                normal: [0.2, 0.9, -0.3],
+            }];
+            sl.cut_face_opacity = Some(0.4);
+            cases.push((
+                format!("lens clipped ortho shading {shading}"),
+                sl,
+                &coarse,
+                Some(&lens),
+                ortho,
             ));
             cases.push((
                 format!("non-cubic shading {shading}"),

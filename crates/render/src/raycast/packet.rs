@@ -20,7 +20,7 @@
 //! forces the scalar path.
 
 use super::{Lut, SPEC_N};
-use crate::volume::{CellPos, Grid, SampleValue};
+use crate::volume::{CellPos, Grid, SampleValue, VolumeData};
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -55,18 +55,44 @@ pub(crate) enum Kind {
 /// The voxel types the packets sample.
 pub(crate) trait PacketVoxel: SampleValue {
     const KIND: Kind;
+    /// The samples of `data` when they have this type.
+    fn slice(data: &VolumeData) -> Option<&[Self]>;
 }
 impl PacketVoxel for u8 {
     const KIND: Kind = Kind::U8;
+    fn slice(data: &VolumeData) -> Option<&[u8]> {
+        match data {
+            VolumeData::U8(d) => Some(d),
+            _ => None,
+        }
+    }
 }
 impl PacketVoxel for u16 {
     const KIND: Kind = Kind::U16;
+    fn slice(data: &VolumeData) -> Option<&[u16]> {
+        match data {
+            VolumeData::U16(d) => Some(d),
+            _ => None,
+        }
+    }
 }
 impl PacketVoxel for i16 {
     const KIND: Kind = Kind::I16;
+    fn slice(data: &VolumeData) -> Option<&[i16]> {
+        match data {
+            VolumeData::I16(d) => Some(d),
+            _ => None,
+        }
+    }
 }
 impl PacketVoxel for f32 {
     const KIND: Kind = Kind::F32;
+    fn slice(data: &VolumeData) -> Option<&[f32]> {
+        match data {
+            VolumeData::F32(d) => Some(d),
+            _ => None,
+        }
+    }
 }
 
 /// What the lanes share: the volume, its macro-cell distances, the table, lighting constants.
