@@ -77,8 +77,9 @@ pub struct FrameHeader {
     pub refined: bool,
     /// Rendered right after a discrete event (a key press, a lens placed) with no further event
     /// queued, at the best quality the adaptive controller predicted to fit the server's roam
-    /// budget (`Limits::roam_budget_ms`). Not the final refinement: a `refined` frame follows
-    /// unless another event arrives first. False on interactive frames during a drag.
+    /// budget (`Limits::roam_budget_ms`). When that is full quality the frame is lossless and
+    /// `refined` too: the final frame itself, nothing follows. Otherwise a `refined` frame
+    /// follows unless another event arrives first. False on interactive frames during a drag.
     #[serde(default)]
     pub settled: bool,
     /// Quality it was rendered at.

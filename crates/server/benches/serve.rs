@@ -12,8 +12,10 @@
 //!   (a) the first frame of that revision (it shows the new lens data at level 0), (b) the
 //!   `settled` frame (best quality within the server's roam budget, if the server sends one) and
 //!   (c) the final full-quality `refined` frame; once with every press in the same direction
-//!   (the server's prefetch predicts it) and twice changing direction on every press: pressed
-//!   as soon as the final frame arrives, and `VOLTILE_BENCH_PAUSE_MS` (default 500) later;
+//!   (the server's prefetch predicts it), pressed as soon as the final frame arrives and
+//!   `VOLTILE_BENCH_QUICK_MS` (default 150) later, and twice changing direction on every press:
+//!   pressed as soon as the final frame arrives, and `VOLTILE_BENCH_PAUSE_MS` (default 500)
+//!   later; one line per press (its stages, and whether the final frame was the settled one);
 //! - 20 viewers at 640×480 on one scene while one drives it: API latency p50 / p99 and the
 //!   process's resident memory.
 #![allow(clippy::unwrap_used)]
@@ -30,9 +32,15 @@ use voltile_formats::synth::{SynthKind, SynthSpec, generator};
 use voltile_protocol::decode_frame;
 use voltile_store::{ImportOptions, NoProgress, Store};
 
+/// The median (the mean of the two middle values of an even count).
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[v.len() / 2]
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        (v[m - 1] + v[m]) / 2.0
+    }
 }
 
 fn pct(v: &mut [f64], p: f64) -> f64 {
@@ -183,9 +191,23 @@ fn report_presses(label: &str, p: &[Press]) {
     println!("  {label} ({} presses):", p.len());
     for (i, x) in p.iter().enumerate() {
         let st = x.settled.as_ref().unwrap_or(&x.first);
+        let t = &x.first.timings;
+        let fin = if x.last.seq == st.seq {
+            "the same frame (settled = final, one render)".to_string()
+        } else {
+            format!("a second frame, render {:.1} ms", x.last.timings.render_ms)
+        };
         println!(
-            "    press {i}: first {:.0} ms (scale {:.2}, {:.1} spv), final {:.0} ms (render {:.1} ms)",
-            x.first_ms, st.image_scale, st.samples_per_voxel, x.final_ms, x.last.timings.render_ms
+            "    press {i}: first {:.0} ms (scale {:.2}, {:.1} spv, {:?}; read {:.1} transfer {:.1} render {:.1} encode {:.1}), final {:.0} ms: {fin}",
+            x.first_ms,
+            st.image_scale,
+            st.samples_per_voxel,
+            st.format,
+            t.read_ms,
+            t.transfer_ms,
+            t.render_ms,
+            t.encode_ms,
+            x.final_ms,
         );
     }
     println!(
@@ -216,9 +238,14 @@ fn report_presses(label: &str, p: &[Press]) {
     } else {
         println!("    (no settled frames: this server sends only interactive and final frames)");
     }
+    let one = p
+        .iter()
+        .filter(|x| x.settled.as_ref().is_some_and(|s| s.seq == x.last.seq))
+        .count();
     println!(
-        "    key → final full-quality frame (PNG, image_scale {:.2}; render {:.1} ms, encode {:.1} ms): median {:.0} ms",
+        "    key → final full-quality frame (PNG, image_scale {:.2}; the settled frame itself for {one} of {} presses; final-frame render {:.1} ms, encode {:.1} ms): median {:.0} ms",
         p[0].last.image_scale,
+        p.len(),
         med(&|x: &Press| x.last.timings.render_ms),
         med(&|x: &Press| x.last.timings.encode_ms),
         med(&|x: &Press| x.final_ms),
@@ -391,6 +418,18 @@ async fn main() {
             same.push(press(&mut a, &mut rev, [step, 0, 0]).await);
         }
         report_presses("every press in the same direction (+x)", &same);
+        let quick = env_u64("VOLTILE_BENCH_QUICK_MS", 150);
+        let mut same = Vec::new();
+        for _ in 0..6 {
+            tokio::time::sleep(Duration::from_millis(quick)).await;
+            same.push(press(&mut a, &mut rev, [0, step, 0]).await);
+        }
+        report_presses(
+            &format!(
+                "every press in the same direction (+y), {quick} ms after the final frame (a quick next press)"
+            ),
+            &same,
+        );
         let turns = [
             [0, step, 0],
             [0, 0, step],

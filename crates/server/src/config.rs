@@ -35,9 +35,12 @@ pub struct Limits {
     /// Idle time after the last change of a drag (a continuous event) before the final
     /// refinement is rendered. After a discrete event (a key press) it is rendered at once.
     pub refine_after_ms: u64,
-    /// Latency budget of a roam step: after a discrete event, the first frame is rendered at
-    /// the best quality the adaptive controller predicts to fit this budget minus the time
-    /// loading the volumes took (at least the interactive quality).
+    /// Latency budget of a roam step (key press → frame sent): after a discrete event, the
+    /// first frame is rendered at full quality — and is then the final, lossless frame — when
+    /// the adaptive controller predicts the time loading the volumes took plus the render and
+    /// the PNG encode to fit; otherwise at the best quality predicted to fit (at least the
+    /// interactive quality), and the full-quality frame follows. The default leaves about
+    /// 10 ms of the 150 ms key → refined frame goal to the browser's decode and draw.
     pub roam_budget_ms: u64,
     /// Uncompressed region responses larger than this are streamed in chunk-aligned z-slabs
     /// (reading overlaps sending; memory stays at a few slabs).
@@ -60,7 +63,7 @@ impl Default for Limits {
             lens_voxels: 256 * 256 * 256,
             send_timeout_ms: 10_000,
             refine_after_ms: 150,
-            roam_budget_ms: 130,
+            roam_budget_ms: 140,
             stream_above_bytes: 2 << 20,
         }
     }

@@ -1,6 +1,8 @@
 //! Frames for scene views: loading a context level and a lens region as render volumes through
-//! the store adapter `voltile_ops::StoreSource` (cached; a moved lens reuses the voxels it shares with the previous one and
-//! reads only the rest), predictive prefetching of the next lens position, the mapping from
+//! the store adapter `voltile_ops::StoreSource` (cached; a moved lens reuses the voxels it
+//! shares with the previous one and reads only the rest), predictive prefetching of the next
+//! lens positions — cooperative: in chunk-sized steps that wait while any frame loads or
+//! renders ([`crate::state::FrameGate`]), so it never slows a frame — the mapping from
 //! [`SceneState`] to the renderer's settings, and JPEG / PNG encoding, each stage timed.
 
 use crate::error::ServerError;
@@ -190,7 +192,22 @@ pub fn render_frame(
     quality: impl FnOnce(&StageTimings) -> Quality,
     format: FrameFormat,
 ) -> Result<Rendered, ServerError> {
+    render_frame_as(app, state, width, height, |t| (quality(t), format))
+}
+
+/// [`render_frame`] with the encoding chosen together with the quality (a roam frame that
+/// reaches full quality goes out as the lossless final frame at once). While it loads and
+/// renders, the frame holds the frame gate ([`crate::state::FrameGate`]), so that background
+/// prefetches pause.
+pub fn render_frame_as(
+    app: &AppState,
+    state: &SceneState,
+    width: u32,
+    height: u32,
+    choose: impl FnOnce(&StageTimings) -> (Quality, FrameFormat),
+) -> Result<Rendered, ServerError> {
     let mut timings = StageTimings::default();
+    let busy = app.frames.enter();
     let ds = app
         .store
         .dataset(&state.dataset)
@@ -214,7 +231,7 @@ pub fn render_frame(
         }
         None => None,
     };
-    let quality = quality(&timings);
+    let (quality, format) = choose(&timings);
     let scene = Scene {
         context: &context,
         lens: lens.as_deref(),
@@ -226,6 +243,8 @@ pub fn render_frame(
         .map_err(|e| ServerError::Unprocessable(format!("render: {e}")))?;
     let render_seconds = t2.elapsed().as_secs_f64();
     timings.render_ms = render_seconds * 1e3;
+    // Encoding runs on one core: a prefetch may use the other one meanwhile.
+    drop(busy);
     let t3 = Instant::now();
     let image = encode(&frame, format)?;
     timings.encode_ms = t3.elapsed().as_secs_f64() * 1e3;
@@ -266,9 +285,14 @@ fn shifted_lenses(state: &SceneState, dims: [u64; 3], deltas: &[[i64; 3]]) -> Ve
 }
 
 /// Builds and caches the render volumes of the lens at each of `positions` (level-0 voxels)
-/// that is not cached yet, each with its macro cells classified for the scene's transfer
-/// function (a tiny frame with the scene's settings makes the renderer do it, as a full frame
-/// would otherwise do first). Stops early once `stale()` says the scene moved on.
+/// that is neither cached nor being loaded, each with its macro cells classified for the
+/// scene's transfer function (a tiny frame with the scene's settings makes the renderer do it,
+/// as a full frame would otherwise do first). Cooperative: every step (a chunk-thick z-slab
+/// read, building the render volume, classifying it) first waits until no frame is in
+/// progress ([`crate::state::FrameGate`]), so a prefetch never competes with a frame for the
+/// cores; it resumes between frames. A position is built privately and only then cached, so
+/// no frame ever waits for a prefetch: a frame that needs it first loads it itself and the
+/// prefetch drops it. Stops once `stale()` says the scene moved on.
 fn prefetch_positions(
     app: &AppState,
     state: &SceneState,
@@ -289,36 +313,113 @@ fn prefetch_positions(
         let Some((ll, lr)) = lens_target(app, &ds, state, lens, cl) else {
             continue;
         };
-        let mut scratch = StageTimings::default();
-        let (lens, fresh) = load(app, &ds, ll, t, Some(lr), &mut scratch)?;
-        if fresh {
-            let (context, _) = load(app, &ds, cl, t, None, &mut scratch)?;
-            let scene = Scene {
-                context: &context,
-                lens: Some(&lens),
-                settings: settings(state, Quality::default(), true),
-            };
-            voltile_render::render(&scene, &View::new(state.camera, 8, 8))
-                .map_err(|e| ServerError::Unprocessable(format!("lens prefetch: {e}")))?;
-            built += 1;
+        let key = volume_key(&ds, ll, t, Some(lr));
+        if app.volumes.has_or_loading(&key) {
+            continue;
         }
+        // Between steps: wait for frames to finish; give up on this position once a frame
+        // has loaded it (or is loading it) itself.
+        let step = || app.frames.wait_idle(stale) && !app.volumes.has_or_loading(&key);
+        let t0 = Instant::now();
+        let Some(vol) = read_lens_cooperatively(&ds, ll, t, lr, &key, app, &step)? else {
+            tracing::trace!(region = %lr, "lens prefetch given up while reading");
+            continue;
+        };
+        if !step() {
+            continue;
+        }
+        let src = StoreSource::new(ds.clone(), t);
+        let lens = Arc::new(
+            RenderVolume::new(vol, src.placement(ll, &lr))
+                .map_err(|e| ServerError::Unprocessable(format!("lens prefetch: {e}")))?,
+        );
+        if !step() || !app.volumes.insert_if_absent(&key, lens.clone()) {
+            tracing::trace!(region = %lr, "lens prefetch dropped: a frame loaded it first");
+            continue;
+        }
+        built += 1;
+        // Classify it for the scene's transfer function (a frame would do it first otherwise).
+        if !app.frames.wait_idle(stale) {
+            break;
+        }
+        let mut scratch = StageTimings::default();
+        let (context, _) = load(app, &ds, cl, t, None, &mut scratch)?;
+        let scene = Scene {
+            context: &context,
+            lens: Some(&lens),
+            settings: settings(state, Quality::default(), true),
+        };
+        voltile_render::render(&scene, &View::new(state.camera, 8, 8))
+            .map_err(|e| ServerError::Unprocessable(format!("lens prefetch: {e}")))?;
+        tracing::trace!(region = %lr, ms = t0.elapsed().as_secs_f64() * 1e3, "lens prefetched");
     }
     Ok(built)
 }
 
+/// Reads region `lr` of level `ll` in z-slabs one chunk thick (the voxels it shares with the
+/// cached region that overlaps it most are copied from there, the rest read from the store),
+/// calling `step()` before each slab; `None` once `step()` says stop.
+fn read_lens_cooperatively(
+    ds: &Dataset,
+    ll: usize,
+    t: u64,
+    lr: Region,
+    key: &VolumeKey,
+    app: &AppState,
+    step: &dyn Fn() -> bool,
+) -> Result<Option<voltile_core::AnyVolume>, ServerError> {
+    use voltile_core::{AnyVolume, Volume, with_voxel_type};
+    let src = StoreSource::new(ds.clone(), t);
+    let prev = app.volumes.best_overlap(key);
+    let thick = ds.info().chunk[2].max(1);
+    let ty = ds.info().voxel_type;
+    let err = |e: String| ServerError::Internal(format!("lens prefetch of {lr}: {e}"));
+    with_voxel_type!(ty, T => {
+        let mut data: Vec<T> = Vec::with_capacity(lr.voxels() as usize);
+        let mut z = lr.min[2];
+        while z < lr.max[2] {
+            if !step() {
+                return Ok(None);
+            }
+            // Slab ends on chunk boundaries (absolute z), so no chunk is decoded twice.
+            let z1 = ((z / thick + 1) * thick).min(lr.max[2]);
+            let mut slab = lr;
+            slab.min[2] = z;
+            slab.max[2] = z1;
+            let part: AnyVolume = match &prev {
+                Some((old, pv)) => src
+                    .read_reusing(ll, &slab, old, pv)
+                    .map_err(|e| ServerError::from_ops("lens prefetch", e))?,
+                None => ds
+                    .read_region(ll, t, &slab)
+                    .map_err(|e| ServerError::from_store("lens prefetch", e))?,
+            };
+            let typed = part
+                .downcast_ref::<T>()
+                .ok_or_else(|| err(format!("slab {slab} came back as {}", part.voxel_type())))?;
+            data.extend_from_slice(typed.data());
+            z = z1;
+        }
+        let v = Volume::from_vec(lr.dims(), data).map_err(|e| err(e.to_string()))?;
+        Ok(Some(AnyVolume::from(v)))
+    })
+}
+
 /// Optistore-style predictive fetching after the lens moved by `delta` (level-0 voxels) to
 /// `state.lens`: the next position in the same direction, built and cached so that a repeated
-/// key press finds it ready. Blocking: run it on the compute pool. Returns the volumes built.
+/// key press finds it ready. Stops once `stale()`. Blocking: run it on the prefetch pool.
+/// Returns the volumes built.
 pub fn prefetch_next_lens(
     app: &AppState,
     state: &SceneState,
     delta: [i64; 3],
+    stale: &dyn Fn() -> bool,
 ) -> Result<usize, ServerError> {
     prefetch_positions(
         app,
         state,
         |ds| shifted_lenses(state, ds.info().dims.to_array(), &[delta]),
-        &|| false,
+        stale,
     )
 }
 

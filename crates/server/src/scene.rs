@@ -7,10 +7,14 @@
 //! the bounded render pool with the adaptive controller choosing the quality (JPEG), then the
 //! final refinement (PNG, full quality): during a drag (a continuous event) after
 //! `refine_after_ms` without a change; after a discrete event (a key press roaming the lens) at
-//! once, the first frame being the `settled` one, at the best quality predicted to fit
-//! `roam_budget_ms`. After the lens moves, the next position in the same direction and, once the
-//! user pauses, the six neighbouring positions are prefetched as render volumes (see
-//! [`crate::render`]). At most one frame per view is rendered or waiting to be sent at any time.
+//! once, the first frame being the `settled` one. The settled frame is rendered at full quality
+//! when that is predicted to fit `roam_budget_ms` (volumes loaded + render + PNG encode); it is
+//! then sent as PNG flagged `refined` too — the final frame itself, one render per press.
+//! Otherwise it is the best quality predicted to fit, and the final frame follows. After the
+//! lens moves, the next position in the same direction and, once the user pauses, the six
+//! neighbouring positions are prefetched as render volumes in the background, pausing whenever
+//! any frame is being loaded or rendered (see [`crate::render`]). At most one frame per view is
+//! rendered or waiting to be sent at any time.
 //! A client that does not read is disconnected after `send_timeout_ms`; one that lags behind the
 //! broadcast gets the latest state. Every change is also saved to disk ([`crate::persist`]).
 
@@ -539,13 +543,39 @@ fn spawn_prefetch(
     });
 }
 
+/// The lens arrived somewhere new and its final frame is out: prefetch its six neighbours
+/// while the user looks at it, so that a press in a new direction is served from memory too.
+/// After a moment of quiet (a quick next press in the same direction, whose lens the next-lens
+/// prefetch builds first, does not wait behind them), and given up once the view asks for
+/// another frame.
+fn spawn_neighbour_prefetch(
+    app: &AppState,
+    rx: &watch::Receiver<Option<FrameRequest>>,
+    state: &Arc<SceneState>,
+    delta: Option<[i64; 3]>,
+) {
+    let st = state.clone();
+    let (w1, w2) = (rx.clone(), rx.clone());
+    spawn_prefetch(
+        app,
+        NEIGHBOUR_PREFETCH_IDLE,
+        move || w1.has_changed().unwrap_or(true),
+        move |app| {
+            let stale = || w2.has_changed().unwrap_or(true);
+            crate::render::prefetch_neighbour_lenses(app, &st, delta, &stale)
+        },
+    );
+}
+
 /// Renders frames for one client. For each new request: one frame at the quality the adaptive
 /// controller chooses (JPEG). During a drag (a continuous event) that is the interactive frame,
 /// aimed at the scene's target frame time, and the final refinement (PNG, full quality) follows
-/// once requests stop for `refine_after_ms`. After a discrete event (a key press, a lens placed)
-/// with nothing else queued, it is the `settled` frame, aimed at what is left of
-/// `roam_budget_ms` after loading the volumes, and the final refinement follows at once. After
-/// the lens moved, the next position in the same direction is prefetched in the background.
+/// once requests stop for `refine_after_ms` (the interactive pixels re-encoded when they are
+/// full quality already). After a discrete event (a key press, a lens placed) with nothing
+/// else queued, it is the `settled` frame: at full quality, as PNG and final, when the
+/// controller predicts that to fit `roam_budget_ms` after loading the volumes; otherwise at
+/// the best quality that fits, and the final refinement follows at once. After the lens moved,
+/// the next position in the same direction is prefetched in the background.
 async fn render_worker(
     app: AppState,
     mut rx: watch::Receiver<Option<FrameRequest>>,
@@ -558,8 +588,9 @@ async fn render_worker(
     let mut pending: Option<FrameRequest> = None;
     let mut last_hist_lens = None;
     let mut prev_state: Option<Arc<SceneState>> = None;
-    // Recent JPEG encode time, reserved out of the roam budget.
+    // Recent JPEG and PNG encode times, reserved out of the roam budget.
     let mut encode_ms = 10.0f64;
+    let mut png_encode_ms = 10.0f64;
     loop {
         let req = match pending.take() {
             Some(r) => r,
@@ -590,42 +621,57 @@ async fn render_worker(
         // Settle at once after a discrete event when nothing else is queued.
         let settle = !req.continuous && !rx.has_changed().unwrap_or(true);
         let controller = a.clone();
+        let (jpeg_ms, png_ms) = (encode_ms, png_encode_ms);
         let choose = move |t: &voltile_protocol::StageTimings| {
             if !q.adaptive {
-                return max;
+                return (
+                    max,
+                    if settle {
+                        FrameFormat::Png
+                    } else {
+                        FrameFormat::Jpeg
+                    },
+                );
             }
             if !settle {
-                return controller.choose();
+                return (controller.choose(), FrameFormat::Jpeg);
             }
-            let left = roam_budget_ms - t.read_ms - t.transfer_ms - encode_ms;
+            let loaded = t.read_ms + t.transfer_ms;
+            // Full quality when it is predicted to fit the roam budget: that frame is the
+            // final one (lossless, sent once), so a press costs one render.
+            if let Some(p) = controller.predict(max)
+                && loaded + p * 1e3 + png_ms <= roam_budget_ms
+            {
+                return (max, FrameFormat::Png);
+            }
+            let left = roam_budget_ms - loaded - jpeg_ms;
             let mut c = controller.clone();
             c.target_seconds = (left / 1e3).max(controller.target_seconds);
-            c.choose()
+            let best = c.choose();
+            let format = if best == max {
+                FrameFormat::Png
+            } else {
+                FrameFormat::Jpeg
+            };
+            (best, format)
         };
         let Ok(permit) = out.reserve().await else {
             return;
         };
         let app2 = app.clone();
         let r2 = req.clone();
-        let res = app
-            .render
-            .run("render", move || {
-                let wait_ms = r2.at.elapsed().as_secs_f64() * 1e3;
-                render_frame(
-                    &app2,
-                    &r2.state,
-                    r2.width,
-                    r2.height,
-                    choose,
-                    FrameFormat::Jpeg,
-                )
-                .map(|mut r| {
-                    r.timings.wait_ms = wait_ms;
-                    r
+        let res =
+            app.render
+                .run("render", move || {
+                    let wait_ms = r2.at.elapsed().as_secs_f64() * 1e3;
+                    crate::render::render_frame_as(&app2, &r2.state, r2.width, r2.height, choose)
+                        .map(|mut r| {
+                            r.timings.wait_ms = wait_ms;
+                            r
+                        })
                 })
-            })
-            .await
-            .and_then(|r| r);
+                .await
+                .and_then(|r| r);
         let rendered = match res {
             Ok(r) => r,
             Err(e) => {
@@ -642,7 +688,12 @@ async fn render_worker(
         if let Some(a) = adaptive.as_mut() {
             a.record(interactive, rendered.render_seconds);
         }
-        encode_ms = rendered.timings.encode_ms;
+        // A settled frame at full quality went out as PNG: it is the final frame itself.
+        let settled_final = settle && interactive == max && rendered.format == FrameFormat::Png;
+        match rendered.format {
+            FrameFormat::Png => png_encode_ms = rendered.timings.encode_ms,
+            FrameFormat::Jpeg => encode_ms = rendered.timings.encode_ms,
+        }
         let mut timings = rendered.timings;
         // The lens histogram for the transfer-function editor, when asked for.
         let mut hist_msg = None;
@@ -671,7 +722,7 @@ async fn render_worker(
             seq,
             rendered.format,
             interactive,
-            (false, settle),
+            (settled_final, settle),
             levels,
             timings,
         );
@@ -680,15 +731,26 @@ async fn render_worker(
             let Ok(p) = out.reserve().await else { return };
             p.send(Outgoing::Text(m));
         }
-        // Predictive fetching of the next lens position, in the background.
+        // Predictive fetching of the next lens position, in the background (it waits while
+        // any frame is in progress, and gives up once this view asks for another frame).
         if let Some(d) = delta {
             let st = req.state.clone();
+            let (w1, w2) = (rx.clone(), rx.clone());
             spawn_prefetch(
                 &app,
                 Duration::ZERO,
-                || false,
-                move |app| crate::render::prefetch_next_lens(app, &st, d),
+                move || w1.has_changed().unwrap_or(true),
+                move |app| {
+                    let stale = || w2.has_changed().unwrap_or(true);
+                    crate::render::prefetch_next_lens(app, &st, d, &stale)
+                },
             );
+        }
+        if settled_final {
+            if lens_moved {
+                spawn_neighbour_prefetch(&app, &rx, &req.state, delta);
+            }
+            continue;
         }
         if settle {
             if rx.has_changed().unwrap_or(true) {
@@ -762,22 +824,8 @@ async fn render_worker(
                     timings,
                 );
                 permit.send(Outgoing::Binary(encode_frame(&header, &image)));
-                // The lens arrived somewhere new: prefetch its six neighbours while the user
-                // looks at it, so that a press in a new direction is served from memory too.
-                // Only after a moment of quiet: started alongside the refinement instead, it
-                // slowed a quick next press (same direction: ~100 → ~140 ms, loaded machine).
                 if lens_moved {
-                    let st = req.state.clone();
-                    let (w1, w2) = (rx.clone(), rx.clone());
-                    spawn_prefetch(
-                        &app,
-                        NEIGHBOUR_PREFETCH_IDLE,
-                        move || w1.has_changed().unwrap_or(true),
-                        move |app| {
-                            let stale = || w2.has_changed().unwrap_or(true);
-                            crate::render::prefetch_neighbour_lenses(app, &st, delta, &stale)
-                        },
-                    );
+                    spawn_neighbour_prefetch(&app, &rx, &req.state, delta);
                 }
             }
             Err(e) => permit.send(Outgoing::Text(

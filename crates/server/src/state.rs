@@ -1,5 +1,5 @@
-//! Shared server state: the store, the limits, the bounded worker pools, the scenes, the jobs
-//! and the cache of render volumes.
+//! Shared server state: the store, the limits, the bounded worker pools, the scenes, the jobs,
+//! the cache of render volumes and the frame gate that background prefetches yield to.
 
 use crate::config::{Limits, ServerConfig};
 use crate::error::{ApiResult, ServerError};
@@ -182,6 +182,23 @@ impl VolumeCache {
         }
     }
 
+    /// Whether `key` is cached or being loaded right now (without touching its LRU place).
+    pub fn has_or_loading(&self, key: &VolumeKey) -> bool {
+        lock(&self.loading).contains(key) || lock(&self.entries).iter().any(|(k, _)| k == key)
+    }
+
+    /// Caches `v` under `key` unless it is cached or being loaded already (a frame got there
+    /// first); `true` when it was added.
+    pub fn insert_if_absent(&self, key: &VolumeKey, v: Arc<RenderVolume>) -> bool {
+        let l = lock(&self.loading);
+        if l.contains(key) || self.get(key).is_some() {
+            return false;
+        }
+        self.insert(key.clone(), v);
+        drop(l);
+        true
+    }
+
     /// Whether a region volume of `dataset` at `level` and time step `t` is cached.
     pub fn has_region(
         &self,
@@ -198,6 +215,73 @@ impl VolumeCache {
     /// Drops every entry of a dataset (after it was removed or replaced).
     pub fn forget(&self, dataset: &str) {
         lock(&self.entries).retain(|(k, _)| k.dataset != dataset);
+    }
+}
+
+/// Frames in progress, for background work that must never slow one down: a frame holds a
+/// [`FrameActive`] from [`FrameGate::enter`] while it loads its volumes and renders (the phases
+/// that use every core), and a lens prefetch calls [`FrameGate::wait_idle`] between its
+/// chunk-sized steps, so it runs only while no frame of any view is being made and resumes
+/// between frames.
+#[derive(Debug, Default)]
+pub struct FrameGate {
+    active: Mutex<usize>,
+    idle: Condvar,
+    /// Times a background step found a frame in progress and waited.
+    yields: AtomicU64,
+}
+
+/// A frame in progress (see [`FrameGate`]); leaving on drop.
+#[derive(Debug)]
+pub struct FrameActive<'a>(&'a FrameGate);
+
+impl Drop for FrameActive<'_> {
+    fn drop(&mut self) {
+        let mut n = lock(&self.0.active);
+        *n = n.saturating_sub(1);
+        if *n == 0 {
+            self.0.idle.notify_all();
+        }
+    }
+}
+
+impl FrameGate {
+    /// Marks a frame in progress until the returned guard drops.
+    pub fn enter(&self) -> FrameActive<'_> {
+        *lock(&self.active) += 1;
+        FrameActive(self)
+    }
+
+    /// Frames in progress now.
+    pub fn active(&self) -> usize {
+        *lock(&self.active)
+    }
+
+    /// Times a background step waited for frames so far.
+    pub fn yields(&self) -> u64 {
+        self.yields.load(Ordering::Relaxed)
+    }
+
+    /// Waits until no frame is in progress. Returns `false` (at once, or while waiting) when
+    /// `stale()` says the background work is no longer wanted; `stale` is polled every few
+    /// milliseconds while waiting.
+    pub fn wait_idle(&self, stale: &dyn Fn() -> bool) -> bool {
+        let mut n = lock(&self.active);
+        if *n > 0 {
+            self.yields.fetch_add(1, Ordering::Relaxed);
+        }
+        while *n > 0 {
+            if stale() {
+                return false;
+            }
+            n = self
+                .idle
+                .wait_timeout(n, Duration::from_millis(5))
+                .map(|(g, _)| g)
+                .unwrap_or_else(|p| p.into_inner().0);
+        }
+        drop(n);
+        !stale()
     }
 }
 
@@ -229,6 +313,8 @@ pub struct Inner {
     pub persist: ScenePersist,
     /// One thread for background lens prefetching (its parallel loops stay on it).
     pub prefetch: rayon::ThreadPool,
+    /// Frames in progress; prefetches wait for none between their steps.
+    pub frames: FrameGate,
     pub demo: Mutex<DemoStatus>,
     next_id: AtomicU64,
     started: std::time::Instant,
@@ -288,6 +374,7 @@ impl AppState {
             volumes: VolumeCache::new(512 << 20),
             persist,
             prefetch,
+            frames: FrameGate::default(),
             demo: Mutex::new(DemoStatus::default()),
             next_id: AtomicU64::new(next_id),
             started: std::time::Instant::now(),
@@ -325,6 +412,40 @@ mod tests {
         tx.send(()).unwrap();
         assert!(held.await.unwrap().unwrap());
         assert_eq!(pool.run("GET /x", || 2).await.unwrap(), 2);
+    }
+
+    #[test]
+    fn the_frame_gate_holds_background_steps_until_frames_finish() {
+        let gate = Arc::new(FrameGate::default());
+        assert!(gate.wait_idle(&|| false), "idle at once");
+        assert!(!gate.wait_idle(&|| true), "stale work is not wanted");
+        let a = gate.enter();
+        let b = gate.enter();
+        assert_eq!(gate.active(), 2);
+        let passed = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (g2, p2) = (gate.clone(), passed.clone());
+        let waiter = std::thread::spawn(move || {
+            let ok = g2.wait_idle(&|| false);
+            p2.store(true, Ordering::SeqCst);
+            ok
+        });
+        while gate.yields() == 0 {
+            std::thread::yield_now();
+        }
+        drop(a);
+        std::thread::sleep(Duration::from_millis(30));
+        assert!(
+            !passed.load(Ordering::SeqCst),
+            "one frame is still in progress"
+        );
+        drop(b);
+        assert!(waiter.join().unwrap());
+        assert!(passed.load(Ordering::SeqCst));
+        assert_eq!(gate.active(), 0);
+        // Stale while waiting: gives up without the frame ending.
+        let _c = gate.enter();
+        let n = std::sync::atomic::AtomicUsize::new(0);
+        assert!(!gate.wait_idle(&|| n.fetch_add(1, Ordering::SeqCst) > 2));
     }
 
     #[test]

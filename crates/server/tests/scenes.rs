@@ -319,9 +319,17 @@ async fn a_key_press_settles_and_refines_at_once_and_the_next_lens_is_prefetched
     )
     .await;
     let (f1, r1) = frames_of_rev(&mut a, 1).await;
-    assert!(f1.settled && !f1.refined);
+    assert!(f1.settled);
     assert_eq!(f1.lens_level, Some(0));
-    assert!(r1.refined && !r1.settled);
+    if f1.refined {
+        // Settled at full quality: that frame is the final one.
+        assert_eq!(
+            (f1.seq, f1.format, f1.image_scale),
+            (r1.seq, FrameFormat::Png, 1.0)
+        );
+    } else {
+        assert!(r1.refined && !r1.settled);
+    }
     assert!(f1.timings.read_ms > 0.0, "a new lens is read");
     ws_send(&mut a, json!({"type": "move-lens", "delta": [8, 0, 0]})).await;
     let (f2, _) = frames_of_rev(&mut a, 2).await;
@@ -364,6 +372,230 @@ async fn a_key_press_settles_and_refines_at_once_and_the_next_lens_is_prefetched
             assert!(!h.settled && !h.refined);
             break;
         }
+    }
+}
+
+/// A server on the small test store with `limits`, and its shared state.
+async fn start_roam(
+    root: &std::path::Path,
+    limits: voltile_server::Limits,
+) -> (std::net::SocketAddr, voltile_server::AppState) {
+    fill_store(root);
+    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), root);
+    cfg.demo = voltile_server::Demo::Off;
+    cfg.web_root = None;
+    cfg.limits = limits;
+    let server = voltile_server::Server::bind(cfg).await.unwrap();
+    let app = server.state().clone();
+    let addr = server.local_addr();
+    tokio::spawn(server.run());
+    (addr, app)
+}
+
+/// Every frame until the refined frame of revision `last`.
+async fn frames_until_refined(ws: &mut Ws, last: u64) -> Vec<voltile_protocol::FrameHeader> {
+    let mut all = Vec::new();
+    loop {
+        let (h, _) = next_frame(ws).await;
+        let done = h.refined && h.rev == last;
+        all.push(h);
+        if done {
+            return all;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_settled_frame_at_full_quality_is_the_final_one() {
+    let root = tempfile::tempdir().unwrap();
+    let (addr, _app) = start_roam(
+        root.path(),
+        voltile_server::Limits {
+            // Any full-quality frame of this tiny view fits: the settled frame is full quality
+            // as soon as the controller has measured one frame.
+            roam_budget_ms: 600_000,
+            refine_after_ms: 600_000,
+            context_voxels: 50_000,
+            ..test_limits()
+        },
+    )
+    .await;
+    let id = new_scene(addr, "blobs").await;
+    let mut a = ws_connect(addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    ws_send(&mut a, json!({"type": "view", "width": 64, "height": 48})).await;
+    frames_of_rev(&mut a, 0).await;
+    ws_send(
+        &mut a,
+        json!({"type": "set-lens", "region": {"min": [8, 8, 8], "max": [40, 40, 40]}}),
+    )
+    .await;
+    frames_of_rev(&mut a, 1).await;
+    let mut rev = 1;
+    for d in [[8, 0, 0], [0, 8, 0], [-8, 0, 0], [0, 0, 8]] {
+        ws_send(&mut a, json!({"type": "move-lens", "delta": d})).await;
+        rev += 1;
+        // The next press only after this one's final frame: any second frame of this revision
+        // would come before the next revision's.
+        let frames = frames_until_refined(&mut a, rev).await;
+        let mine: Vec<_> = frames.iter().filter(|h| h.rev == rev).collect();
+        assert_eq!(
+            mine.len(),
+            1,
+            "press {rev}: one frame, settled = final: {mine:?}"
+        );
+        let h = mine[0];
+        assert!(h.settled && h.refined, "{h:?}");
+        assert_eq!(h.format, FrameFormat::Png);
+        assert_eq!((h.image_scale, h.samples_per_voxel), (1.0, 1.0));
+        assert_eq!(h.lens_level, Some(0));
+        assert!(h.timings.render_ms > 0.0, "it was rendered once: {h:?}");
+        assert!(h.timings.encode_ms > 0.0);
+    }
+    // The next revision after these, while nothing is pending: no stray frame of an old one.
+    ws_send(&mut a, json!({"type": "move-lens", "delta": [0, -8, 0]})).await;
+    rev += 1;
+    let frames = frames_until_refined(&mut a, rev).await;
+    assert!(frames.iter().all(|h| h.rev == rev), "{frames:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_settled_frame_below_full_quality_is_followed_by_a_rendered_final_one() {
+    let root = tempfile::tempdir().unwrap();
+    let (addr, _app) = start_roam(
+        root.path(),
+        voltile_server::Limits {
+            // Nothing fits: the settled frame takes the cheapest quality on the ladder.
+            roam_budget_ms: 0,
+            refine_after_ms: 600_000,
+            context_voxels: 50_000,
+            ..test_limits()
+        },
+    )
+    .await;
+    let id = new_scene(addr, "blobs").await;
+    let mut a = ws_connect(addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    ws_send(
+        &mut a,
+        json!({"type": "set-quality", "quality": {"adaptive": true, "target_ms": 0.001,
+               "image_scale": 1.0, "samples_per_voxel": 2.0}}),
+    )
+    .await;
+    ws_send(&mut a, json!({"type": "view", "width": 64, "height": 48})).await;
+    ws_send(
+        &mut a,
+        json!({"type": "set-lens", "region": {"min": [8, 8, 8], "max": [40, 40, 40]}}),
+    )
+    .await;
+    frames_until_refined(&mut a, 2).await;
+    ws_send(&mut a, json!({"type": "move-lens", "delta": [8, 0, 0]})).await;
+    let frames = frames_until_refined(&mut a, 3).await;
+    let mine: Vec<_> = frames.iter().filter(|h| h.rev == 3).collect();
+    assert_eq!(mine.len(), 2, "{mine:?}");
+    let (s, f) = (mine[0], mine[1]);
+    assert!(
+        s.settled && !s.refined && s.format == FrameFormat::Jpeg,
+        "{s:?}"
+    );
+    assert!(s.image_scale < 1.0 || s.samples_per_voxel < 2.0, "{s:?}");
+    assert!(
+        f.refined && !f.settled && f.format == FrameFormat::Png,
+        "{f:?}"
+    );
+    assert_eq!((f.image_scale, f.samples_per_voxel), (1.0, 2.0));
+    assert!(
+        f.timings.render_ms > 0.0,
+        "the final frame is a second render: {f:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drag_frame_at_full_quality_is_reused_as_the_final_one() {
+    let root = tempfile::tempdir().unwrap();
+    let (addr, _app) = start_roam(root.path(), test_limits()).await;
+    let id = new_scene(addr, "blobs").await;
+    let mut a = ws_connect(addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    // Not adaptive: every frame is at the scene's full quality.
+    ws_send(
+        &mut a,
+        json!({"type": "set-quality", "quality": {"adaptive": false, "target_ms": 60.0,
+               "image_scale": 1.0, "samples_per_voxel": 1.0}}),
+    )
+    .await;
+    ws_send(&mut a, json!({"type": "view", "width": 64, "height": 48})).await;
+    frames_until_refined(&mut a, 1).await;
+    ws_send(
+        &mut a,
+        json!({"type": "orbit", "dx_degrees": 5.0, "dy_degrees": 0.0}),
+    )
+    .await;
+    let frames = frames_until_refined(&mut a, 2).await;
+    let mine: Vec<_> = frames.iter().filter(|h| h.rev == 2).collect();
+    assert_eq!(mine.len(), 2, "{mine:?}");
+    let (i, f) = (mine[0], mine[1]);
+    assert!(
+        !i.settled && !i.refined && i.format == FrameFormat::Jpeg,
+        "{i:?}"
+    );
+    assert_eq!(i.image_scale, 1.0);
+    assert!(i.timings.render_ms > 0.0);
+    assert!(f.refined && f.format == FrameFormat::Png, "{f:?}");
+    assert_eq!(
+        f.timings.render_ms, 0.0,
+        "the drag frame's pixels are reused: {f:?}"
+    );
+    assert!(f.timings.encode_ms > 0.0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lens_prefetch_waits_while_a_frame_is_in_progress() {
+    let root = tempfile::tempdir().unwrap();
+    let (addr, app) = start_roam(
+        root.path(),
+        voltile_server::Limits {
+            context_voxels: 50_000,
+            ..test_limits()
+        },
+    )
+    .await;
+    let id = new_scene(addr, "blobs").await;
+    let mut a = ws_connect(addr, &id).await;
+    ws_until(&mut a, "welcome").await;
+    ws_send(&mut a, json!({"type": "view", "width": 64, "height": 48})).await;
+    frames_of_rev(&mut a, 0).await;
+    ws_send(
+        &mut a,
+        json!({"type": "set-lens", "region": {"min": [8, 8, 8], "max": [40, 40, 40]}}),
+    )
+    .await;
+    frames_of_rev(&mut a, 1).await;
+    // A frame of some other view "in progress" for as long as the test says.
+    let busy = app.frames.enter();
+    let yields = app.frames.yields();
+    ws_send(&mut a, json!({"type": "move-lens", "delta": [8, 0, 0]})).await;
+    // Frames are not held up by the gate ...
+    frames_of_rev(&mut a, 2).await;
+    // ... but the prefetch of the next position is.
+    let next = voltile_core::Region::new([24, 8, 8], [56, 40, 40]);
+    let t0 = std::time::Instant::now();
+    while app.frames.yields() == yields {
+        assert!(t0.elapsed() < TIMEOUT, "the prefetch never waited");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert!(
+        !app.volumes.has_region("blobs", 0, 0, next),
+        "prefetched while a frame was in progress"
+    );
+    drop(busy);
+    while !app.volumes.has_region("blobs", 0, 0, next) {
+        assert!(
+            t0.elapsed() < TIMEOUT,
+            "the prefetch did not resume after the frame"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }
 
