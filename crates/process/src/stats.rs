@@ -578,6 +578,8 @@ const COLLECT_CAP: u64 = 1 << 22;
 const MAX_DEPTH: usize = 4;
 /// Samples per parallel task of a refinement pass.
 const TASK: usize = 1 << 18;
+/// Samples whose slots are computed together (a stack buffer of u32).
+const SUB: usize = 1024;
 
 /// One level of histogram refinement: samples belong when they fall in `bin` of `lo..=hi`.
 #[derive(Debug, Clone, Copy)]
@@ -613,6 +615,23 @@ impl Bins {
             return None;
         }
         Some((((v - self.lo) * self.scale) as usize).min(REFINE_BINS - 1))
+    }
+
+    /// [`Bins::bin_of`] without branches, for whole sub-blocks at once (vectorises): the bin,
+    /// or [`REFINE_BINS`] for a sample outside the range (NaN and ±Inf included).
+    #[inline(always)]
+    fn slot_of(&self, v: f64) -> u32 {
+        let inside = v >= self.lo && v <= self.hi;
+        let b = (((v - self.lo) * self.scale) as u32).min(REFINE_BINS as u32 - 1);
+        if inside { b } else { REFINE_BINS as u32 }
+    }
+
+    /// The slots of `data` into `out` (same length).
+    #[inline(always)]
+    fn slots<T: Voxel>(&self, data: &[T], out: &mut [u32]) {
+        for (o, &v) in out.iter_mut().zip(data) {
+            *o = self.slot_of(v.to_f64());
+        }
     }
 
     fn level(&self, bin: usize) -> Level {
@@ -709,6 +728,28 @@ impl RankSearch {
         for node in &mut self.nodes {
             let (path, bins) = (&node.path[..], node.bins);
             match &mut node.work {
+                // The first level (every finite sample belongs): slots of sub-blocks in one
+                // vectorised loop, then the counts; out-of-range samples land in an extra slot.
+                Work::Hist { counts, .. } if path.is_empty() => {
+                    let h = data
+                        .par_chunks(TASK)
+                        .fold(
+                            || vec![0u64; REFINE_BINS + 1],
+                            |mut h, c| {
+                                let mut idx = [0u32; SUB];
+                                for sub in c.chunks(SUB) {
+                                    let idx = &mut idx[..sub.len()];
+                                    bins.slots(sub, idx);
+                                    for &i in idx.iter() {
+                                        h[i as usize] += 1;
+                                    }
+                                }
+                                h
+                            },
+                        )
+                        .reduce(|| vec![0u64; REFINE_BINS + 1], add_counts);
+                    add_into(counts, &h[..REFINE_BINS]);
+                }
                 Work::Hist { counts, .. } => {
                     let h = data
                         .par_chunks(TASK)
@@ -741,6 +782,44 @@ impl RankSearch {
                         })
                         .collect();
                     let slot = &slot[..];
+                    if path.is_empty() {
+                        // First level: slots vectorised as above, the scalar loop only looks
+                        // them up (the extra slot REFINE_BINS is never wanted).
+                        let accs = data
+                            .par_chunks(TASK)
+                            .fold(
+                                || empty.clone(),
+                                |mut acc, c| {
+                                    let mut idx = [0u32; SUB];
+                                    for sub in c.chunks(SUB) {
+                                        let idx = &mut idx[..sub.len()];
+                                        bins.slots(sub, idx);
+                                        for (&b, &v) in idx.iter().zip(sub) {
+                                            let Some(&s) = slot.get(b as usize) else {
+                                                continue;
+                                            };
+                                            if s == u8::MAX {
+                                                continue;
+                                            }
+                                            let f = v.to_f64();
+                                            match &mut acc[s as usize] {
+                                                BinAcc::Collect(v) => v.push(f),
+                                                BinAcc::MinMax(lo, hi) => {
+                                                    *lo = lo.min(f);
+                                                    *hi = hi.max(f);
+                                                }
+                                            }
+                                        }
+                                    }
+                                    acc
+                                },
+                            )
+                            .reduce(|| empty.clone(), merge_accs);
+                        for (t, a) in tasks.iter_mut().zip(accs) {
+                            merge_acc(&mut t.acc, a);
+                        }
+                        continue;
+                    }
                     let accs = data
                         .par_chunks(TASK)
                         .fold(
@@ -939,6 +1018,30 @@ mod tests {
                     let avx = simd::f32_block_sums_avx2(&s).expect("same as plain");
                     assert_eq!(avx.finish(), st, "offset {offset}, len {len}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn branchless_slots_equal_bin_of() {
+        let mut vals: Vec<f64> = vec![f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -0.0, 0.0];
+        for (lo, hi) in [(-3.5f64, 1.0e6), (0.25, 0.25), (1.0e-3, 1.0e-3 + 1e-9)] {
+            vals.extend([
+                lo,
+                hi,
+                lo - 1e-12,
+                hi + 1e-9,
+                f64::from_bits(hi.to_bits() - 1),
+            ]);
+            vals.extend(
+                samples(2000, (lo + hi) / 2.0, (hi - lo) * 1.2, 3)
+                    .iter()
+                    .map(|&v| v as f64),
+            );
+            let b = Bins::new(lo, hi);
+            for &v in &vals {
+                let want = b.bin_of(v).map_or(REFINE_BINS as u32, |k| k as u32);
+                assert_eq!(b.slot_of(v), want, "{v} in {lo}..={hi}");
             }
         }
     }
