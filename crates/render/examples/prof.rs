@@ -2,7 +2,8 @@
 //! (process user + system time, so it is meaningful on a loaded machine).
 //! `cargo run --release -p voltile-render --example prof -- SIZE FRAMES [shaded] [spv] [scale]`
 //! (`VOXEL=u16|i16|f32`: the volume in another type; `LENS=1`: a level-1 context with a level-0
-//! lens over the middle half; `VOLTILE_NO_AVX2=1`: the scalar path).
+//! lens over the middle half; `TF_2D=1`: a 2D transfer function; `VOLTILE_NO_AVX2=1`: the
+//! scalar path).
 
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};
@@ -138,6 +139,16 @@ fn main() {
         tf
     };
     let mut tf = tf;
+    // TF_2D=1: add a 2D widget (value × gradient magnitude), so every sample needs a gradient.
+    if std::env::var_os("TF_2D").is_some() {
+        tf.widgets.push(voltile_core::tf::Widget {
+            value_range: [120.0, 255.0],
+            gradient_range: [0.0, 30.0],
+            color: [1.0, 0.5, 0.2],
+            opacity: 0.2,
+            profile: Default::default(),
+        });
+    }
     if hi != 255.0 {
         tf.domain = [lo, hi];
         for p in tf.points.iter_mut() {

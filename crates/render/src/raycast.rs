@@ -1716,6 +1716,7 @@ struct Block {
     bounds: (i64, i64, i64, i64),
     bg: [f32; 4],
     shading: bool,
+    two_d: bool,
     /// No lens, clip planes, crop box or slice planes.
     simple: bool,
 }
@@ -1822,7 +1823,7 @@ fn packet_block<T: packet::PacketVoxel>(
                 pk.live[l] = false;
             }
         }
-        packet::march(ctx, &mut pk, geo.shading);
+        packet::march(ctx, &mut pk, geo.shading, geo.two_d);
         for (l, a) in aside.iter().enumerate() {
             pk.live[l] |= *a;
         }
@@ -1928,13 +1929,14 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
         bounds: (cx0, cy0, cx1, cy1),
         bg,
         shading: s.shading.enabled,
+        two_d: s.tf.is_2d(),
         simple: prep.preps.len() == 1
             && s.clip_planes.is_empty()
             && s.crop.is_none()
             && s.slices_in_view.is_empty(),
     };
-    // Packets of 4 × 2 pixels for composite rays with a 1D function.
-    if prep.simd && s.mode == RenderMode::Composite && !s.tf.is_2d() {
+    // Packets of 4 × 2 pixels for composite rays.
+    if prep.simd && s.mode == RenderMode::Composite {
         let p0 = &prep.preps[0];
         let done = match p0.vol.data() {
             VolumeData::U8(d) => packet_frame(prep, &p0.vol.grid(d), &geo, &mut frame.pixels),
@@ -2320,13 +2322,39 @@ mod tests {
             opacity: 0.5,
             profile: Default::default(),
         });
-        cases.push((
-            "2D".into(),
-            RenderSettings::new(two_d),
-            &vol,
-            None,
-            persp(45.0),
-        ));
+        two_d.widgets.push(Widget {
+            value_range: [40.0, 120.0],
+            gradient_range: [10.0, 200.0],
+            color: [0.2, 0.9, 0.4],
+            opacity: 0.3,
+            profile: voltile_core::tf::OpacityProfile::Tent,
+        });
+        for shading in [false, true] {
+            let mut s = RenderSettings::new(two_d.clone());
+            s.shading.enabled = shading;
+            cases.push((
+                format!("2D shading {shading}"),
+                s.clone(),
+                &vol,
+                None,
+                persp(45.0),
+            ));
+            cases.push((
+                format!("2D ortho shading {shading}"),
+                s.clone(),
+                &vol,
+                None,
+                ortho,
+            ));
+            s.quality.samples_per_voxel = 1.6;
+            cases.push((
+                format!("2D lens shading {shading}"),
+                s,
+                &coarse,
+                Some(&lens),
+                persp(200.0),
+            ));
+        }
         let mut differ = 0;
         for (name, settings, context, lens, view) in cases {
             let scene = Scene {

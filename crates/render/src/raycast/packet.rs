@@ -149,7 +149,7 @@ pub(crate) struct Packet {
 
 /// Marches the packet's live lanes through their segments. Call only when [`available`] and
 /// [`Ctx::supported`] said yes.
-pub(crate) fn march<T: PacketVoxel>(ctx: &Ctx<'_, T>, p: &mut Packet, shade: bool) {
+pub(crate) fn march<T: PacketVoxel>(ctx: &Ctx<'_, T>, p: &mut Packet, shade: bool, two_d: bool) {
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: callers check `available()`, so this CPU executes AVX2 instructions; the
@@ -158,16 +158,17 @@ pub(crate) fn march<T: PacketVoxel>(ctx: &Ctx<'_, T>, p: &mut Packet, shade: boo
         // measured reason in ARCHITECTURE.md (composite frames ≈ 2× cheaper in CPU time).
         #[allow(unsafe_code)]
         unsafe {
-            if shade {
-                march_avx2::<T, true>(ctx, p)
-            } else {
-                march_avx2::<T, false>(ctx, p)
+            match (shade, two_d) {
+                (true, true) => march_avx2::<T, true, true>(ctx, p),
+                (true, false) => march_avx2::<T, true, false>(ctx, p),
+                (false, true) => march_avx2::<T, false, true>(ctx, p),
+                (false, false) => march_avx2::<T, false, false>(ctx, p),
             }
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = (ctx, p, shade);
+        let _ = (ctx, p, shade, two_d);
         unreachable!("packets are x86-64 only; available() is false elsewhere")
     }
 }
@@ -388,7 +389,10 @@ fn hmin(v: __m256) -> f32 {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn march_avx2<T: PacketVoxel, const SHADE: bool>(ctx: &Ctx<'_, T>, p: &mut Packet) {
+fn march_avx2<T: PacketVoxel, const SHADE: bool, const TWO_D: bool>(
+    ctx: &Ctx<'_, T>,
+    p: &mut Packet,
+) {
     let g = ctx.grid;
     let lut = ctx.lut;
     let rgba = lut.rgba.as_flattened();
@@ -431,6 +435,9 @@ fn march_avx2<T: PacketVoxel, const SHADE: bool>(ctx: &Ctx<'_, T>, p: &mut Packe
         _mm256_set1_ps(lut.top),
     );
     let nmax = _mm256_set1_epi32(lut.n as i32 - 1);
+    let ntop = _mm256_set1_ps((lut.n - 1) as f32);
+    let nrow = _mm256_set1_epi32(lut.n as i32);
+    let gscale = _mm256_set1_ps(lut.gscale.unwrap_or(0.0));
     let is = ctx.inv_spacing.map(|v| _mm256_set1_ps(v));
     let (ka, kd, ks) = (
         _mm256_set1_ps(ctx.ka),
@@ -541,26 +548,55 @@ fn march_avx2<T: PacketVoxel, const SHADE: bool>(ctx: &Ctx<'_, T>, p: &mut Packe
             round_index(fclamp(_mm256_mul_ps(_mm256_sub_ps(v, d0), scale), top)),
             nmax,
         );
-        let v4 = _mm256_slli_epi32::<2>(vi);
-        let s: [__m256; 4] = std::array::from_fn(|ch| {
-            gather_f32(rgba, _mm256_add_epi32(v4, _mm256_set1_epi32(ch as i32)))
-        });
         samples += _mm256_movemask_ps(valid).count_ones() as u64;
-        let mut rgb = [s[0], s[1], s[2]];
         // NaN samples (float data) add nothing, as in the scalar loop.
         let mut m = if T::KIND == Kind::F32 {
             _mm256_and_ps(valid, _mm256_cmp_ps::<_CMP_ORD_Q>(v, v))
         } else {
             valid
         };
+        // 2D: every sample's gradient magnitude picks the table row.
+        let mut grad = [zero; 3];
+        let mut row = _mm256_setzero_si256();
+        if TWO_D {
+            let mbits = _mm256_movemask_ps(m);
+            if mbits != 0 {
+                samples += 4 * mbits.count_ones() as u64;
+                grad = gradient(g, i, [xi, yi, zi], [fx, fy, fz], c, bmax_i, mbits);
+                let gm = _mm256_sqrt_ps(_mm256_add_ps(
+                    _mm256_add_ps(
+                        _mm256_mul_ps(grad[0], grad[0]),
+                        _mm256_mul_ps(grad[1], grad[1]),
+                    ),
+                    _mm256_mul_ps(grad[2], grad[2]),
+                ));
+                // `(gm · gscale + 0.5) as usize` capped at n − 1 (NaN → 0).
+                let x = _mm256_add_ps(_mm256_mul_ps(gm, gscale), _mm256_set1_ps(0.5));
+                let x = _mm256_min_ps(_mm256_max_ps(x, zero), ntop);
+                row = _mm256_mullo_epi32(_mm256_cvttps_epi32(x), nrow);
+            }
+        }
+        let v4 = _mm256_slli_epi32::<2>(_mm256_add_epi32(row, vi));
+        let s: [__m256; 4] = std::array::from_fn(|ch| {
+            gather_f32(rgba, _mm256_add_epi32(v4, _mm256_set1_epi32(ch as i32)))
+        });
+        let mut rgb = [s[0], s[1], s[2]];
+        if TWO_D {
+            // Transparent samples are skipped (as in the scalar visit).
+            m = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_GT_OQ>(s[3], zero));
+        }
         if SHADE {
             // Transparent samples are skipped (as in the scalar loop: no gradient, no
             // composite).
             m = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_GT_OQ>(s[3], zero));
             let mbits = _mm256_movemask_ps(m);
             if mbits != 0 {
-                samples += 4 * mbits.count_ones() as u64;
-                let gr = gradient(g, i, [xi, yi, zi], [fx, fy, fz], c, bmax_i, mbits);
+                let gr = if TWO_D {
+                    grad
+                } else {
+                    samples += 4 * mbits.count_ones() as u64;
+                    gradient(g, i, [xi, yi, zi], [fx, fy, fz], c, bmax_i, mbits)
+                };
                 let gw = [
                     _mm256_mul_ps(gr[0], is[0]),
                     _mm256_mul_ps(gr[1], is[1]),
