@@ -2,8 +2,8 @@
 //! (process user + system time, so it is meaningful on a loaded machine).
 //! `cargo run --release -p voltile-render --example prof -- SIZE FRAMES [shaded] [spv] [scale]`
 //! (`VOXEL=u16|i16|f32`: the volume in another type; `LENS=1`: a level-1 context with a level-0
-//! lens over the middle half; `TF_2D=1`: a 2D transfer function; `VOLTILE_NO_AVX2=1`: the
-//! scalar path).
+//! lens over the middle half; `TF_2D=1`: a 2D transfer function; `MIP=1`: maximum intensity
+//! projection; `VOLTILE_NO_AVX2=1`: the scalar path).
 
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};
@@ -162,6 +162,10 @@ fn main() {
     };
     if shaded {
         s.shading = Shading::on();
+    }
+    // MIP=1: maximum intensity projection instead of compositing.
+    if std::env::var_os("MIP").is_some() {
+        s.mode = RenderMode::Mip;
     }
     let scene = Scene {
         context: &vol,

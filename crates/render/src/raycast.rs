@@ -1666,6 +1666,26 @@ impl FramePrep<'_> {
         }
     }
 
+    /// [`Self::cast`] of a MIP ray up to its marching: the segments, unclipped.
+    fn mip_lane(&self, o: Vec3, d: Vec3, ok: [bool; 2]) -> LaneStart {
+        let Some(rs) = self.ray_segments(o, d) else {
+            return LaneStart::Done([0.0; 4]);
+        };
+        let mut runs = Runs::default();
+        for seg in rs.segs.iter() {
+            if !ok.get(seg.vol).copied().unwrap_or(false) || runs.n == runs.r.len() {
+                return LaneStart::Scalar;
+            }
+            runs.r[runs.n] = (seg.vol, seg.t0 as f32, seg.t1 as f32);
+            runs.n += 1;
+        }
+        LaneStart::March {
+            acc: [0.0; 4],
+            runs,
+            slice_t: None,
+        }
+    }
+
     /// [`Self::cast`] of a composite ray without a probe, up to its marching: what the scalar
     /// cast does before its segment loop, split so that packets can march the segments. `ok`:
     /// the volumes the packets handle.
@@ -1717,6 +1737,8 @@ struct Block {
     bg: [f32; 4],
     shading: bool,
     two_d: bool,
+    /// Maximum intensity projection (else composite).
+    mip: bool,
     /// No lens, clip planes, crop box or slice planes.
     simple: bool,
 }
@@ -1736,7 +1758,12 @@ fn packet_block<T: packet::PacketVoxel>(
 ) -> u64 {
     let ok = [ctxs[0].is_some(), ctxs[1].is_some()];
     let (cx0, cy0, cx1, cy1) = geo.bounds;
-    let mut pk = packet::Packet::default();
+    let mut pk = packet::Packet {
+        max: [f32::NEG_INFINITY; packet::LANES],
+        ..Default::default()
+    };
+    // MIP: the volume whose segment gave each lane's maximum.
+    let mut best: [Option<usize>; packet::LANES] = [None; packet::LANES];
     let mut meta = [LaneMeta::default(); packet::LANES];
     let mut nl = 0;
     let mut n = 0u64;
@@ -1751,7 +1778,9 @@ fn packet_block<T: packet::PacketVoxel>(
                 continue;
             }
             let (o, d) = prep.ray(xi as f64 + 0.5, yi as f64 + 0.5);
-            let start = if geo.simple {
+            let start = if geo.mip {
+                prep.mip_lane(o, d, ok)
+            } else if geo.simple {
                 prep.composite_lane_simple(o, d)
             } else {
                 prep.composite_lane(o, d, ok)
@@ -1823,13 +1852,35 @@ fn packet_block<T: packet::PacketVoxel>(
                 pk.live[l] = false;
             }
         }
-        packet::march(ctx, &mut pk, geo.shading, geo.two_d);
+        if geo.mip {
+            let before = pk.max;
+            packet::march_mip(ctx, &p.vol.cells().minmax, &mut pk);
+            for l in 0..nl {
+                if pk.live[l] && pk.max[l] > before[l] {
+                    best[l] = Some(vol);
+                }
+            }
+        } else {
+            packet::march(ctx, &mut pk, geo.shading, geo.two_d);
+        }
         for (l, a) in aside.iter().enumerate() {
             pk.live[l] |= *a;
         }
     }
     n += pk.samples;
     for (lane, m) in meta[..nl].iter().enumerate() {
+        if geo.mip {
+            let c = match best[lane] {
+                Some(v) => {
+                    let lut = &prep.preps[v].lut;
+                    let c = lut.straight[lut.index(pk.max[lane])];
+                    [c[0] * c[3], c[1] * c[3], c[2] * c[3], c[3]]
+                }
+                None => [0.0; 4],
+            };
+            chunk[m.off..m.off + 4].copy_from_slice(&finish_pixel(c, geo.bg));
+            continue;
+        }
         let acc = [
             pk.acc[0][lane],
             pk.acc[1][lane],
@@ -1930,13 +1981,14 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
         bg,
         shading: s.shading.enabled,
         two_d: s.tf.is_2d(),
+        mip: s.mode == RenderMode::Mip,
         simple: prep.preps.len() == 1
             && s.clip_planes.is_empty()
             && s.crop.is_none()
             && s.slices_in_view.is_empty(),
     };
-    // Packets of 4 × 2 pixels for composite rays.
-    if prep.simd && s.mode == RenderMode::Composite {
+    // Packets of 4 × 2 pixels for composite and MIP rays.
+    if prep.simd && matches!(s.mode, RenderMode::Composite | RenderMode::Mip) {
         let p0 = &prep.preps[0];
         let done = match p0.vol.data() {
             VolumeData::U8(d) => packet_frame(prep, &p0.vol.grid(d), &geo, &mut frame.pixels),
@@ -2354,6 +2406,23 @@ mod tests {
                 Some(&lens),
                 persp(200.0),
             ));
+        }
+        // Maximum intensity projection.
+        for (label, v, t, lens_vol) in [
+            ("u8", &vol, tf.clone(), None),
+            ("lens", &coarse, tf.clone(), Some(&lens)),
+            ("u16", &wide, mapped(0.0, 255.0 * 201.0 + 2.0), None),
+            ("f32", &float, mapped(0.0, 1.04), None),
+        ] {
+            let mut s = RenderSettings::new(t);
+            s.mode = RenderMode::Mip;
+            cases.push((format!("MIP {label}"), s.clone(), v, lens_vol, persp(130.0)));
+            s.clip_planes = vec![ClipPlane {
+                point: [c; 3],
+                normal: [-0.4, 0.5, 0.8],
+            }];
+            s.quality.samples_per_voxel = 1.4;
+            cases.push((format!("MIP {label} clipped ortho"), s, v, lens_vol, ortho));
         }
         let mut differ = 0;
         for (name, settings, context, lens, view) in cases {

@@ -143,6 +143,8 @@ pub(crate) struct Packet {
     /// Towards the light and the half vector (shaded).
     pub l: [[f32; LANES]; 3],
     pub h: [[f32; LANES]; 3],
+    /// Maximum intensity projection: the largest sample so far per lane.
+    pub max: [f32; LANES],
     /// Samples taken (trilinear lookups, gradients counting four), all lanes.
     pub samples: u64,
 }
@@ -385,6 +387,161 @@ fn hmin(v: __m256) -> f32 {
     let m = _mm_min_ps(m, _mm_movehl_ps(m, m));
     let m = _mm_min_ss(m, _mm_shuffle_ps::<1>(m, m));
     _mm_cvtss_f32(m)
+}
+
+/// Maximum intensity projection over the live lanes' segments: `p.max` per lane becomes the
+/// largest of it and the samples (a cell is sampled when some lane's cell holds data above that
+/// lane's maximum; an extra sample cannot exceed its lane's maximum, so it changes nothing).
+/// Call only when [`available`] and [`Ctx::supported`] said yes; `minmax` is the volume's
+/// macro-cell min / max.
+pub(crate) fn march_mip<T: PacketVoxel>(ctx: &Ctx<'_, T>, minmax: &[[f32; 2]], p: &mut Packet) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: as in `march`: the CPU has AVX2 (callers check `available()`), nothing else
+        // is required.
+        #[allow(unsafe_code)]
+        unsafe {
+            mip_avx2(ctx, minmax, p)
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (ctx, minmax, p);
+        unreachable!("packets are x86-64 only; available() is false elsewhere")
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn mip_avx2<T: PacketVoxel>(ctx: &Ctx<'_, T>, minmax: &[[f32; 2]], p: &mut Packet) {
+    let g = ctx.grid;
+    let cell_max = minmax.as_flattened();
+    let dt = ctx.dt;
+    let inv_dt = 1.0 / dt;
+    let zero = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let inf = _mm256_set1_ps(f32::INFINITY);
+    let o = p.o.map(|a| load(&a));
+    let d = p.d.map(|a| load(&a));
+    let inv_d = p.inv_d.map(|a| load(&a));
+    let dpos = d.map(|v| _mm256_cmp_ps::<_CMP_GT_OQ>(v, zero));
+    let dneg = d.map(|v| _mm256_cmp_ps::<_CMP_LT_OQ>(v, zero));
+    let k0 = load(&p.k0);
+    let t1 = load(&p.t1);
+    let live_bits: [f32; LANES] = std::array::from_fn(|i| {
+        if p.live[i] {
+            f32::from_bits(u32::MAX)
+        } else {
+            0.0
+        }
+    });
+    let live = load(&live_bits);
+    let mut max = load(&p.max);
+    let cmax = g.cmax.map(|v| _mm256_set1_ps(v));
+    let bmax = g.base_max.map(|m| _mm256_set1_epi32(m as i32));
+    let stride1 = _mm256_set1_epi32(g.stride[1] as i32);
+    let stride2 = _mm256_set1_epi32(g.stride[2] as i32);
+    let cn = ctx.cells_n.map(|c| c as i32);
+    let cell_last = cn.map(|c| _mm256_set1_epi32(c - 1));
+    let (cs1, cs2) = (_mm256_set1_epi32(cn[0]), _mm256_set1_epi32(cn[0] * cn[1]));
+    let inv_cell = _mm256_set1_ps(1.0 / crate::volume::MACRO_CELL as f32);
+    let cs = _mm256_set1_ps(crate::volume::MACRO_CELL as f32);
+    let mut samples = 0u64;
+    let mut k = hmin(_mm256_blendv_ps(inf, k0, live));
+    while k.is_finite() {
+        let t = k * dt;
+        let tv = _mm256_set1_ps(t);
+        let pending = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_LT_OQ>(tv, t1));
+        if _mm256_movemask_ps(pending) == 0 {
+            break;
+        }
+        let valid = _mm256_and_ps(pending, _mm256_cmp_ps::<_CMP_GE_OQ>(_mm256_set1_ps(k), k0));
+        if _mm256_movemask_ps(valid) == 0 {
+            let next = hmin(_mm256_blendv_ps(inf, k0, pending));
+            if !(next > k) {
+                break;
+            }
+            k = next;
+            continue;
+        }
+        let c: [__m256; 3] =
+            std::array::from_fn(|a| fclamp(_mm256_add_ps(o[a], _mm256_mul_ps(d[a], tv)), cmax[a]));
+        let ci: [__m256i; 3] = std::array::from_fn(|a| {
+            _mm256_min_epi32(
+                _mm256_cvttps_epi32(_mm256_mul_ps(c[a], inv_cell)),
+                cell_last[a],
+            )
+        });
+        let cell = _mm256_add_epi32(
+            ci[0],
+            _mm256_add_epi32(
+                _mm256_mullo_epi32(ci[1], cs1),
+                _mm256_mullo_epi32(ci[2], cs2),
+            ),
+        );
+        // The scalar walk's skip: distance 0 but no value above the lane's maximum → 1.
+        let r = gather_u8(ctx.dist, cell);
+        let data = _mm256_cmpeq_epi32(r, _mm256_setzero_si256());
+        let top = gather_f32(
+            cell_max,
+            _mm256_add_epi32(_mm256_slli_epi32::<1>(cell), _mm256_set1_epi32(1)),
+        );
+        let above = _mm256_cmp_ps::<_CMP_NLE_UQ>(top, max);
+        let busy = _mm256_and_ps(_mm256_and_ps(valid, _mm256_castsi256_ps(data)), above);
+        if _mm256_movemask_ps(busy) == 0 {
+            let r = _mm256_blendv_epi8(r, _mm256_set1_epi32(1), data);
+            let near = _mm256_and_ps(
+                valid,
+                _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(PACKET_JUMP), r)),
+            );
+            if _mm256_movemask_ps(near) != 0 {
+                k += 1.0;
+                continue;
+            }
+            let rf = _mm256_cvtepi32_ps(r);
+            let mut exit = inf;
+            for a in 0..3 {
+                let cf = _mm256_cvtepi32_ps(ci[a]);
+                let fwd = _mm256_mul_ps(_mm256_add_ps(cf, rf), cs);
+                let back = _mm256_mul_ps(_mm256_sub_ps(_mm256_add_ps(cf, one), rf), cs);
+                let e_fwd = _mm256_mul_ps(_mm256_sub_ps(fwd, o[a]), inv_d[a]);
+                let e_back = _mm256_mul_ps(_mm256_sub_ps(back, o[a]), inv_d[a]);
+                let e = _mm256_blendv_ps(_mm256_blendv_ps(inf, e_back, dneg[a]), e_fwd, dpos[a]);
+                exit = _mm256_min_ps(exit, e);
+            }
+            let x = _mm256_mul_ps(exit, _mm256_set1_ps(inv_dt));
+            let xi = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x));
+            let kn = _mm256_blendv_ps(
+                xi,
+                _mm256_add_ps(xi, one),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(xi, x),
+            );
+            let cand = _mm256_blendv_ps(_mm256_blendv_ps(inf, k0, pending), kn, valid);
+            let next = hmin(cand).max(k + 1.0);
+            if !(next > k) {
+                break;
+            }
+            k = next;
+            continue;
+        }
+        let (xi, fx) = base_frac(c[0], bmax[0]);
+        let (yi, fy) = base_frac(c[1], bmax[1]);
+        let (zi, fz) = base_frac(c[2], bmax[2]);
+        let i = _mm256_add_epi32(
+            xi,
+            _mm256_add_epi32(
+                _mm256_mullo_epi32(yi, stride1),
+                _mm256_mullo_epi32(zi, stride2),
+            ),
+        );
+        let v = trilinear(g, i, [fx, fy, fz]);
+        samples += _mm256_movemask_ps(valid).count_ones() as u64;
+        let up = _mm256_and_ps(valid, _mm256_cmp_ps::<_CMP_GT_OQ>(v, max));
+        max = _mm256_blendv_ps(max, v, up);
+        k += 1.0;
+    }
+    p.max = store(max);
+    p.samples += samples;
 }
 
 #[cfg(target_arch = "x86_64")]
