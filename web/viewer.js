@@ -57,30 +57,47 @@ function median(a) {
   return s.length % 2 ? s[m] : (s[m - 1] + s[m]) / 2;
 }
 
+/** Fills `el` with `parts` (text, separator before it): each part stays on one line, and a
+ * narrow window wraps the status line between parts. */
+function setParts(el, parts) {
+  el.replaceChildren(
+    ...parts.flatMap(([sep, text]) => {
+      const span = document.createElement("span");
+      span.className = "part";
+      span.textContent = text;
+      return sep ? [sep, span] : [span];
+    }),
+  );
+}
+
 function updateStatus() {
   const h = V.lastHeader;
   const now = performance.now();
   while (frameTimes.length && now - frameTimes[0] > 2000) frameTimes.shift();
   const fps = frameTimes.length > 1 ? ((frameTimes.length - 1) * 1000) / (frameTimes[frameTimes.length - 1] - frameTimes[0]) : 0;
-  let s = "";
+  const parts = [];
   if (h) {
     const t = h.timings;
-    s =
-      `frame ${h.seq} rev ${h.rev} ${h.width}×${h.height} ${h.format}${h.refined ? " refined" : ""}` +
-      ` scale ${h.image_scale.toFixed(2)} spv ${h.samples_per_voxel.toFixed(2)}` +
-      ` level ${h.context_level}${h.lens_level != null ? "/" + h.lens_level : ""}` +
-      ` | read ${fmt(t.read_ms)} transfer ${fmt(t.transfer_ms)} hist ${fmt(t.histogram_ms)}` +
-      ` render ${fmt(t.render_ms)} encode ${fmt(t.encode_ms)}${t.wait_ms != null ? " wait " + fmt(t.wait_ms) : ""} ms | ${fps.toFixed(1)} fps`;
+    parts.push(
+      ["", `frame ${h.seq} rev ${h.rev} ${h.width}×${h.height} ${h.format}${h.refined ? " refined" : ""}`],
+      [" ", `scale ${h.image_scale.toFixed(2)} spv ${h.samples_per_voxel.toFixed(2)} level ${h.context_level}${h.lens_level != null ? "/" + h.lens_level : ""}`],
+      [" | ", `read ${fmt(t.read_ms)} transfer ${fmt(t.transfer_ms)} hist ${fmt(t.histogram_ms)}`],
+      [" ", `render ${fmt(t.render_ms)} encode ${fmt(t.encode_ms)}${t.wait_ms != null ? " wait " + fmt(t.wait_ms) : ""} ms`],
+      [" | ", `${fps.toFixed(1)} fps`],
+    );
   } else {
-    s = V.socket && V.socket.open ? "connected, waiting for the first frame…" : "connecting…";
+    parts.push(["", V.socket && V.socket.open ? "connected, waiting for the first frame…" : "connecting…"]);
   }
-  if (V.lastError) s += "  ⚠ " + V.lastError;
-  statusEl.textContent = s;
+  if (V.lastError) parts.push(["  ", "⚠ " + V.lastError]);
+  setParts(statusEl, parts);
   statusEl.classList.toggle("error", !!V.lastError && !h);
   const r = V.roams[V.roams.length - 1];
   if (r) {
     const ms = V.roams.slice(-20).map((x) => x.ms);
-    roamEl.textContent = ` | roam ${fmt(r.ms)} ms (first ${fmt(r.first_ms)}), median ${fmt(median(ms))} of ${ms.length}`;
+    setParts(roamEl, [
+      [" | ", `roam ${fmt(r.ms)} ms (first ${fmt(r.first_ms)}),`],
+      [" ", `median ${fmt(median(ms))} of ${ms.length}`],
+    ]);
   }
 }
 setInterval(updateStatus, 500);
