@@ -1,5 +1,5 @@
-//! Packets of eight composite rays marched in lockstep with AVX2 (u8, u16, i16 and f32 volumes,
-//! 1D transfer functions, shaded or not). The rays of neighbouring pixels share the sample index `k` (every
+//! Packets of eight rays marched in lockstep with AVX2: compositing (u8, u16, i16 and f32
+//! volumes, 1D and 2D transfer functions, shaded or not) and maximum intensity projection. The rays of neighbouring pixels share the sample index `k` (every
 //! sample sits at `t = k·dt` from its ray's origin), so one step handles the eight samples at `k`:
 //! eight positions, eight macro cells, one "must sample" test for the packet (any lane in a cell
 //! that must be sampled) and, when no lane is, one jump for the packet (the smallest of the lanes'
@@ -379,6 +379,55 @@ fn pair<T: PacketVoxel>(data: &[T], i: __m256i, rest: i32) -> (__m256, __m256) {
     }
 }
 
+/// The first sample index any lane may need when every valid lane leaves the empty cube of
+/// cells `[ci − r + 1, ci + r − 1]` around its cell (its macro-cell distance `r` ≥ 1; the
+/// scalar walk's exit formula) and the pending lanes that have not started yet start at `k0`.
+/// Out-of-range exits give a small index, i.e. a single step.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn jump_target(
+    o: &[__m256; 3],
+    inv_d: &[__m256; 3],
+    dpos: &[__m256; 3],
+    dneg: &[__m256; 3],
+    ci: [__m256i; 3],
+    r: __m256i,
+    k0: __m256,
+    pending: __m256,
+    valid: __m256,
+    inv_dt: f32,
+) -> f32 {
+    let one = _mm256_set1_ps(1.0);
+    let inf = _mm256_set1_ps(f32::INFINITY);
+    let cs = _mm256_set1_ps(crate::volume::MACRO_CELL as f32);
+    let rf = _mm256_cvtepi32_ps(r);
+    let mut exit = inf;
+    for a in 0..3 {
+        let cf = _mm256_cvtepi32_ps(ci[a]);
+        let fwd = _mm256_mul_ps(_mm256_add_ps(cf, rf), cs);
+        let back = _mm256_mul_ps(_mm256_sub_ps(_mm256_add_ps(cf, one), rf), cs);
+        let e_fwd = _mm256_mul_ps(_mm256_sub_ps(fwd, o[a]), inv_d[a]);
+        let e_back = _mm256_mul_ps(_mm256_sub_ps(back, o[a]), inv_d[a]);
+        let e = _mm256_blendv_ps(_mm256_blendv_ps(inf, e_back, dneg[a]), e_fwd, dpos[a]);
+        exit = _mm256_min_ps(exit, e);
+    }
+    // fast_ceil(exit / dt).
+    let x = _mm256_mul_ps(exit, _mm256_set1_ps(inv_dt));
+    let xi = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x));
+    let kn = _mm256_blendv_ps(
+        xi,
+        _mm256_add_ps(xi, one),
+        _mm256_cmp_ps::<_CMP_LT_OQ>(xi, x),
+    );
+    hmin(_mm256_blendv_ps(
+        _mm256_blendv_ps(inf, k0, pending),
+        kn,
+        valid,
+    ))
+}
+
 /// Smallest lane.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -419,7 +468,6 @@ fn mip_avx2<T: PacketVoxel>(ctx: &Ctx<'_, T>, minmax: &[[f32; 2]], p: &mut Packe
     let dt = ctx.dt;
     let inv_dt = 1.0 / dt;
     let zero = _mm256_setzero_ps();
-    let one = _mm256_set1_ps(1.0);
     let inf = _mm256_set1_ps(f32::INFINITY);
     let o = p.o.map(|a| load(&a));
     let d = p.d.map(|a| load(&a));
@@ -445,7 +493,6 @@ fn mip_avx2<T: PacketVoxel>(ctx: &Ctx<'_, T>, minmax: &[[f32; 2]], p: &mut Packe
     let cell_last = cn.map(|c| _mm256_set1_epi32(c - 1));
     let (cs1, cs2) = (_mm256_set1_epi32(cn[0]), _mm256_set1_epi32(cn[0] * cn[1]));
     let inv_cell = _mm256_set1_ps(1.0 / crate::volume::MACRO_CELL as f32);
-    let cs = _mm256_set1_ps(crate::volume::MACRO_CELL as f32);
     let mut samples = 0u64;
     let mut k = hmin(_mm256_blendv_ps(inf, k0, live));
     while k.is_finite() {
@@ -498,26 +545,8 @@ fn mip_avx2<T: PacketVoxel>(ctx: &Ctx<'_, T>, minmax: &[[f32; 2]], p: &mut Packe
                 k += 1.0;
                 continue;
             }
-            let rf = _mm256_cvtepi32_ps(r);
-            let mut exit = inf;
-            for a in 0..3 {
-                let cf = _mm256_cvtepi32_ps(ci[a]);
-                let fwd = _mm256_mul_ps(_mm256_add_ps(cf, rf), cs);
-                let back = _mm256_mul_ps(_mm256_sub_ps(_mm256_add_ps(cf, one), rf), cs);
-                let e_fwd = _mm256_mul_ps(_mm256_sub_ps(fwd, o[a]), inv_d[a]);
-                let e_back = _mm256_mul_ps(_mm256_sub_ps(back, o[a]), inv_d[a]);
-                let e = _mm256_blendv_ps(_mm256_blendv_ps(inf, e_back, dneg[a]), e_fwd, dpos[a]);
-                exit = _mm256_min_ps(exit, e);
-            }
-            let x = _mm256_mul_ps(exit, _mm256_set1_ps(inv_dt));
-            let xi = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x));
-            let kn = _mm256_blendv_ps(
-                xi,
-                _mm256_add_ps(xi, one),
-                _mm256_cmp_ps::<_CMP_LT_OQ>(xi, x),
-            );
-            let cand = _mm256_blendv_ps(_mm256_blendv_ps(inf, k0, pending), kn, valid);
-            let next = hmin(cand).max(k + 1.0);
+            let next = jump_target(&o, &inv_d, &dpos, &dneg, ci, r, k0, pending, valid, inv_dt)
+                .max(k + 1.0);
             if !(next > k) {
                 break;
             }
@@ -584,7 +613,6 @@ fn march_avx2<T: PacketVoxel, const SHADE: bool, const TWO_D: bool>(
     let cell_last = cn.map(|c| _mm256_set1_epi32(c - 1));
     let (cs1, cs2) = (_mm256_set1_epi32(cn[0]), _mm256_set1_epi32(cn[0] * cn[1]));
     let inv_cell = _mm256_set1_ps(1.0 / crate::volume::MACRO_CELL as f32);
-    let cs = _mm256_set1_ps(crate::volume::MACRO_CELL as f32);
     let lim = _mm256_set1_ps(ctx.lim);
     let (d0, scale, top) = (
         _mm256_set1_ps(lut.d0),
@@ -661,27 +689,8 @@ fn march_avx2<T: PacketVoxel, const SHADE: bool, const TWO_D: bool>(
                 k += 1.0;
                 continue;
             }
-            let rf = _mm256_cvtepi32_ps(r);
-            let mut exit = inf;
-            for a in 0..3 {
-                let cf = _mm256_cvtepi32_ps(ci[a]);
-                let fwd = _mm256_mul_ps(_mm256_add_ps(cf, rf), cs);
-                let back = _mm256_mul_ps(_mm256_sub_ps(_mm256_add_ps(cf, one), rf), cs);
-                let e_fwd = _mm256_mul_ps(_mm256_sub_ps(fwd, o[a]), inv_d[a]);
-                let e_back = _mm256_mul_ps(_mm256_sub_ps(back, o[a]), inv_d[a]);
-                let e = _mm256_blendv_ps(_mm256_blendv_ps(inf, e_back, dneg[a]), e_fwd, dpos[a]);
-                exit = _mm256_min_ps(exit, e);
-            }
-            // fast_ceil(exit / dt); out-of-range values give a small k, i.e. a single step.
-            let x = _mm256_mul_ps(exit, _mm256_set1_ps(inv_dt));
-            let xi = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x));
-            let kn = _mm256_blendv_ps(
-                xi,
-                _mm256_add_ps(xi, one),
-                _mm256_cmp_ps::<_CMP_LT_OQ>(xi, x),
-            );
-            let cand = _mm256_blendv_ps(_mm256_blendv_ps(inf, k0, pending), kn, valid);
-            let next = hmin(cand).max(k + 1.0);
+            let next = jump_target(&o, &inv_d, &dpos, &dneg, ci, r, k0, pending, valid, inv_dt)
+                .max(k + 1.0);
             if !(next > k) {
                 break;
             }
