@@ -19,6 +19,9 @@
 //! the `#[target_feature]` entry is called only after a run-time CPU check. `VOLTILE_NO_AVX2=1`
 //! forces the scalar path.
 
+// Elsewhere than on x86-64 only the types remain (`available()` is false there).
+#![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+
 use super::{Lut, SPEC_N};
 use crate::volume::{CellPos, Grid, SampleValue, VolumeData};
 #[cfg(target_arch = "x86_64")]
