@@ -463,7 +463,7 @@ struct Acc {
 }
 impl Acc {
     fn flush(&mut self, stride: usize) {
-        let (t0, t1) = self.tables.split_at_mut(stride);
+        let (t0, t1) = split_tables(&mut self.tables, stride);
         for ((t, a), b) in self.totals.iter_mut().zip(t0.iter_mut()).zip(t1.iter_mut()) {
             *t += *a as u64 + *b as u64;
             *a = 0;
@@ -471,6 +471,19 @@ impl Acc {
         }
         self.since_flush = 0;
     }
+}
+
+/// Entries between the two tables of a task. Their strides are multiples of 4 KiB, so without a
+/// gap `t0[i]` and `t1[i]` share address bits 0..12 and the CPU, which compares only those bits
+/// when it checks a load against the stores in flight ("4K aliasing"), delays the load of one
+/// voxel's counter behind the store of its neighbour's whenever the two fall in the same slot.
+const TABLE_GAP: usize = 16;
+
+/// The two tables of a task (`stride` entries each, [`TABLE_GAP`] apart).
+#[inline(always)]
+fn split_tables(tables: &mut [u32], stride: usize) -> (&mut [u32], &mut [u32]) {
+    let (t0, rest) = tables.split_at_mut(stride);
+    (t0, &mut rest[TABLE_GAP..TABLE_GAP + stride])
 }
 
 /// Bins slice `z` of `field` into `acc` (see [`accumulate`]); inlined into a plain and an AVX2
@@ -487,7 +500,7 @@ fn bin_slice<T: Voxel>(
     let (nx, ny) = (field.nx(), field.ny());
     for y in 0..ny {
         let row = field.row(y, z);
-        let (t0, t1) = acc.tables.split_at_mut(stride);
+        let (t0, t1) = split_tables(&mut acc.tables, stride);
         if let Some(lut) = byte_slots {
             // 8-bit data: |∇v| and its slot in one vectorised loop, the value slot
             // from the table as the counts are scattered.
@@ -556,7 +569,7 @@ fn accumulate<T: Voxel>(
         .map(|k| z0 + k as u64)
         .fold(
             || Acc {
-                tables: vec![0u32; 2 * stride],
+                tables: vec![0u32; 2 * stride + TABLE_GAP],
                 since_flush: 0,
                 totals: vec![0u64; stride],
                 mag: vec![0f32; nx],
