@@ -1,23 +1,27 @@
 //! Packets of eight rays marched in lockstep with AVX2: compositing (u8, u16, i16 and f32
-//! volumes, 1D and 2D transfer functions, shaded or not) and maximum intensity projection. The rays of neighbouring pixels share the sample index `k` (every
-//! sample sits at `t = k·dt` from its ray's origin), so one step handles the eight samples at `k`:
-//! eight positions, eight macro cells, one "must sample" test for the packet (any lane in a cell
-//! that must be sampled) and, when no lane is, one jump for the packet (the smallest of the lanes'
-//! safe skips across their empty cubes). A step that samples does it for every lane still in its
-//! segment: trilinear interpolation from four 32-bit gathers (for 8- and 16-bit data a gather at
-//! a voxel's address yields voxels x and x + 1; f32 takes two per row), the lookup table by gathers, Blinn-Phong from the four-sample gradient
-//! and front-to-back compositing under per-lane masks.
+//! volumes, 1D and 2D transfer functions, shaded or not) and maximum intensity projection. The
+//! rays of neighbouring pixels share the sample index `k` (every sample sits at `t = k·dt` from
+//! its ray's origin), so one step handles the eight samples at `k`: eight positions, eight macro
+//! cells, one "must sample" test for the packet (any lane in a cell that must be sampled) and,
+//! when no lane is, one jump for the packet (the smallest of the lanes' safe skips across their
+//! empty cubes). A step that samples does it for every lane still in its segment: trilinear
+//! interpolation from four 32-bit gathers (for 8- and 16-bit data a gather at a voxel's address
+//! yields voxels x and x + 1; f32 takes two per row), the lookup table by gathers, the
+//! four-sample gradient and Blinn-Phong eight-wide, and front-to-back compositing under per-lane
+//! masks. The caller (`raycast::packet_block`) sets the lanes up and marches a ray with a lens
+//! in rounds, one volume per round.
 //!
 //! The lanes are lane-exact: each performs the IEEE operations of the scalar path in the same
 //! order (no fused multiply-adds), so a lane's result is bit-identical to the scalar cast. A lane
 //! also takes the samples at steps where only other lanes must sample; such a sample lies in a
-//! macro cell whose value range has zero opacity, so it adds exactly nothing, which keeps pixels
-//! independent of their packet (tiles and thread counts stay bit-identical).
+//! macro cell whose value range has zero opacity (MIP: no value above the lane's maximum), so it
+//! changes nothing, which keeps pixels independent of their packet (tiles and thread counts stay
+//! bit-identical).
 //!
 //! This is the render crate's one `unsafe` exception: the gathers take raw pointers (their
-//! indices are clamped into the slice first, so every read is in bounds whatever the inputs) and
-//! the `#[target_feature]` entry is called only after a run-time CPU check. `VOLTILE_NO_AVX2=1`
-//! forces the scalar path.
+//! indices are clamped into the slice first, so every read is in bounds whatever the inputs),
+//! two stores write whole local arrays, and the `#[target_feature]` entries are called only after
+//! a run-time CPU check. `VOLTILE_NO_AVX2=1` forces the scalar path.
 
 // Elsewhere than on x86-64 only the types remain (`available()` is false there).
 #![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
