@@ -972,8 +972,9 @@ fn busy_range(p: &Prep<'_>, o: Vec3, d: Vec3, seg: &Segment) -> Option<(f32, f32
 /// Everything prepared for one frame.
 pub(crate) struct FramePrep<'a> {
     pub preps: Vec<Prep<'a>>,
-    /// Composite rays go in packets of eight where they can (AVX2 here and not switched off).
-    pub simd: bool,
+    /// Composite and MIP rays go in packets of eight where they can, with this build (`None`:
+    /// one by one; AVX2 missing or switched off).
+    pub simd: Option<packet::Isa>,
     pub scene: &'a Scene<'a>,
     pub view: View,
     pub basis: Basis,
@@ -1089,7 +1090,7 @@ impl<'a> FramePrep<'a> {
         }
         Ok(FramePrep {
             preps,
-            simd: packet::available(),
+            simd: packet::detect(),
             scene,
             view: *view,
             basis,
@@ -1739,6 +1740,8 @@ struct Block {
     two_d: bool,
     /// Maximum intensity projection (else composite).
     mip: bool,
+    /// The packet build.
+    isa: packet::Isa,
     /// No lens, clip planes, crop box or slice planes.
     simple: bool,
 }
@@ -1854,14 +1857,14 @@ fn packet_block<T: packet::PacketVoxel>(
         }
         if geo.mip {
             let before = pk.max;
-            packet::march_mip(ctx, &p.vol.cells().minmax, &mut pk);
+            packet::march_mip(ctx, &p.vol.cells().minmax, &mut pk, geo.isa);
             for l in 0..nl {
                 if pk.live[l] && pk.max[l] > before[l] {
                     best[l] = Some(vol);
                 }
             }
         } else {
-            packet::march(ctx, &mut pk, geo.shading, geo.two_d);
+            packet::march(ctx, &mut pk, geo.shading, geo.two_d, geo.isa);
         }
         for (l, a) in aside.iter().enumerate() {
             pk.live[l] |= *a;
@@ -1982,13 +1985,15 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
         shading: s.shading.enabled,
         two_d: s.tf.is_2d(),
         mip: s.mode == RenderMode::Mip,
+        isa: packet::Isa::Avx2,
         simple: prep.preps.len() == 1
             && s.clip_planes.is_empty()
             && s.crop.is_none()
             && s.slices_in_view.is_empty(),
     };
     // Packets of 4 × 2 pixels for composite and MIP rays.
-    if prep.simd && matches!(s.mode, RenderMode::Composite | RenderMode::Mip) {
+    if let (Some(isa), RenderMode::Composite | RenderMode::Mip) = (prep.simd, s.mode) {
+        let geo = Block { isa, ..geo };
         let p0 = &prep.preps[0];
         let done = match p0.vol.data() {
             VolumeData::U8(d) => packet_frame(prep, &p0.vol.grid(d), &geo, &mut frame.pixels),
@@ -2129,7 +2134,7 @@ mod tests {
     }
 
     /// The frame of `view` with composite rays in packets (`simd`) or one by one.
-    fn frame_with(scene: &Scene<'_>, view: &View, simd: bool) -> Frame {
+    fn frame_with(scene: &Scene<'_>, view: &View, simd: Option<packet::Isa>) -> Frame {
         let mut prep = FramePrep::new(scene, view).unwrap();
         prep.simd = simd;
         render_window(&prep)
@@ -2431,18 +2436,26 @@ mod tests {
                 lens,
                 settings,
             };
-            let fast = frame_with(&scene, &view, packet::available());
-            let slow = frame_with(&scene, &view, false);
-            let bad = fast
-                .pixels
-                .chunks(4)
-                .zip(slow.pixels.chunks(4))
-                .filter(|(a, b)| a != b)
-                .count();
-            assert_eq!(
-                bad, 0,
-                "{name}: pixels differ between packets and single rays"
-            );
+            let slow = frame_with(&scene, &view, None);
+            // Every packet build this CPU runs.
+            let mut builds = vec![packet::detect()];
+            if packet::available() && packet::has_avx512() {
+                builds = vec![Some(packet::Isa::Avx2), Some(packet::Isa::Avx512)];
+            }
+            let mut fast = slow.clone();
+            for isa in builds {
+                fast = frame_with(&scene, &view, isa);
+                let bad = fast
+                    .pixels
+                    .chunks(4)
+                    .zip(slow.pixels.chunks(4))
+                    .filter(|(a, b)| a != b)
+                    .count();
+                assert_eq!(
+                    bad, 0,
+                    "{name} ({isa:?}): pixels differ between packets and single rays"
+                );
+            }
             assert!(
                 fast.pixels.chunks(4).any(|p| p[0] > 20),
                 "{name}: something visible"
@@ -2450,7 +2463,7 @@ mod tests {
             differ += (fast.stats.samples != slow.stats.samples) as usize;
             // An odd tile of the packet render is the same part of the full frame.
             let tile = view.tile(PixelRect::new(7, 5, 23, 19));
-            let t = frame_with(&scene, &tile, packet::available());
+            let t = frame_with(&scene, &tile, packet::detect());
             for y in 0..19u32 {
                 for x in 0..23u32 {
                     assert_eq!(
