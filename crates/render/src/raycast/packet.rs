@@ -18,10 +18,15 @@
 //! changes nothing, which keeps pixels independent of their packet (tiles and thread counts stay
 //! bit-identical).
 //!
+//! The kernels are compiled twice from one source (`kernels!`): for AVX2, and with AVX-512F/VL
+//! enabled as well, which lets the same AVX2 intrinsics use 32 vector registers instead of 16
+//! (fewer spills; same operations, same results). The build is chosen at run time ([`detect`]).
+//!
 //! This is the render crate's one `unsafe` exception: the gathers take raw pointers (their
 //! indices are clamped into the slice first, so every read is in bounds whatever the inputs),
 //! two stores write whole local arrays, and the `#[target_feature]` entries are called only after
-//! a run-time CPU check. `VOLTILE_NO_AVX2=1` forces the scalar path.
+//! a run-time CPU check. `VOLTILE_NO_AVX2=1` forces the scalar path, `VOLTILE_NO_AVX512=1` the
+//! AVX2 build.
 
 // Elsewhere than on x86-64 only the types remain (`available()` is false there).
 #![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
