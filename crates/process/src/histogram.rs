@@ -275,6 +275,15 @@ impl Axis {
     }
 }
 
+/// Table entries per gradient row: `nv + 2` rounded up to whole 64-byte lines, an odd number of
+/// them. (A power of two made rows two apart share their low 12 address bits, so counters of
+/// neighbouring voxels falsely waited on each other's stores, and it spread the table over
+/// twice the pages.)
+fn row_pitch(nv: usize) -> usize {
+    let lines = (nv + 2).div_ceil(16);
+    (lines | 1) * 16
+}
+
 /// Everything [`bin_row`] needs, passed by value so that the compiler sees no aliasing with
 /// the output and keeps it in registers (the loop then vectorises).
 #[derive(Debug, Clone, Copy)]
@@ -284,7 +293,8 @@ struct BinParams {
     vmin: f64,
     vmin32: f32,
     gmin32: f32,
-    shift: u32,
+    /// Table entries per gradient row (see [`row_pitch`]).
+    pitch: u32,
     slot_nf: u32,
 }
 
@@ -297,7 +307,7 @@ fn bin_row<T: Voxel>(row: &[T], mag: &[f32], idx: &mut [u32], p: BinParams) {
         vmin,
         vmin32,
         gmin32,
-        shift,
+        pitch,
         slot_nf,
     } = p;
     let wide = matches!(T::TYPE, VoxelType::F64 | VoxelType::I32 | VoxelType::U32);
@@ -310,7 +320,7 @@ fn bin_row<T: Voxel>(row: &[T], mag: &[f32], idx: &mut [u32], p: BinParams) {
     };
     if !T::TYPE.is_float() {
         for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
-            *i = (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v));
+            *i = gaxis.slot(m - gmin32) * pitch + vaxis.slot(offset(v));
         }
         return;
     }
@@ -320,14 +330,14 @@ fn bin_row<T: Voxel>(row: &[T], mag: &[f32], idx: &mut [u32], p: BinParams) {
     let mut bad = false;
     for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
         bad |= v.is_non_finite() | !m.is_finite();
-        *i = (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v));
+        *i = gaxis.slot(m - gmin32) * pitch + vaxis.slot(offset(v));
     }
     if bad {
         for ((i, &v), &m) in idx.iter_mut().zip(row).zip(mag) {
             *i = if v.is_non_finite() || !m.is_finite() {
                 slot_nf
             } else {
-                (gaxis.slot(m - gmin32) << shift) | vaxis.slot(offset(v))
+                gaxis.slot(m - gmin32) * pitch + vaxis.slot(offset(v))
             };
         }
     }
@@ -381,9 +391,9 @@ impl Hist2dBuilder {
         check_range("gradient", grad_range)?;
         let (vmin, vmax) = value_range;
         let (gmin, gmax) = grad_range;
-        // Table: (ng + 2) rows of 2^shift ≥ nv + 2 slots, plus one slot for non-finite samples.
-        let shift = (nv + 2).next_power_of_two().trailing_zeros();
-        let slot_nf = (ng + 2) << shift;
+        // Table: (ng + 2) rows of `pitch` ≥ nv + 2 slots, plus one slot for non-finite samples.
+        let pitch = row_pitch(nv);
+        let slot_nf = (ng + 2) * pitch;
         Ok(Hist2dBuilder {
             params: BinParams {
                 vaxis: Axis::new(nv, vmax - vmin),
@@ -391,7 +401,7 @@ impl Hist2dBuilder {
                 vmin,
                 vmin32: vmin as f32,
                 gmin32: gmin as f32,
-                shift,
+                pitch: pitch as u32,
                 slot_nf: slot_nf as u32,
             },
             nv,
@@ -422,15 +432,15 @@ impl Hist2dBuilder {
 
     /// The histogram of everything added.
     pub fn finish(self) -> Histogram2d {
-        let (nv, ng, shift) = (self.nv, self.ng, self.params.shift);
+        let (nv, ng) = (self.nv, self.ng);
         let totals = &self.totals;
         let non_finite = totals[self.params.slot_nf as usize];
-        let width = 1usize << shift;
+        let width = self.params.pitch as usize;
         let mut counts = vec![0u64; nv * ng];
         let mut outside = 0u64;
         for kg in 0..ng + 2 {
             for kv in 0..width {
-                let c = totals[(kg << shift) | kv];
+                let c = totals[kg * width + kv];
                 if (1..=ng).contains(&kg) && (1..=nv).contains(&kv) {
                     counts[(kg - 1) * nv + kv - 1] = c;
                 } else {
@@ -473,10 +483,11 @@ impl Acc {
     }
 }
 
-/// Entries between the two tables of a task. Their strides are multiples of 4 KiB, so without a
-/// gap `t0[i]` and `t1[i]` share address bits 0..12 and the CPU, which compares only those bits
-/// when it checks a load against the stores in flight ("4K aliasing"), delays the load of one
-/// voxel's counter behind the store of its neighbour's whenever the two fall in the same slot.
+/// Entries between the two tables of a task, so that `t0[i]` and `t1[i]` never share their low
+/// 12 address bits: the CPU compares only those bits when it checks a load against the stores
+/// in flight ("4K aliasing") and would hold one voxel's counter load behind its neighbour's
+/// store whenever both fall in one slot (with power-of-two row pitches the table strides were
+/// multiples of 4 KiB).
 const TABLE_GAP: usize = 16;
 
 /// The two tables of a task (`stride` entries each, [`TABLE_GAP`] apart).
@@ -504,19 +515,19 @@ fn bin_slice<T: Voxel>(
         if let Some(lut) = byte_slots {
             // 8-bit data: |∇v| and its slot in one vectorised loop, the value slot
             // from the table as the counts are scattered.
-            let (gaxis, gmin32, shift) = (params.gaxis, params.gmin32, params.shift);
+            let (gaxis, gmin32, pitch) = (params.gaxis, params.gmin32, params.pitch);
             field.magnitude_row(y, z, &mut acc.mag);
             for (i, &m) in acc.idx.iter_mut().zip(&acc.mag) {
-                *i = gaxis.slot(m - gmin32) << shift;
+                *i = gaxis.slot(m - gmin32) * pitch;
             }
             let bytes: &[u8] = bytemuck::cast_slice(row);
             let mut pairs = acc.idx.chunks_exact(2).zip(bytes.chunks_exact(2));
             for (p, b) in &mut pairs {
-                t0[(p[0] | lut[b[0] as usize]) as usize] += 1;
-                t1[(p[1] | lut[b[1] as usize]) as usize] += 1;
+                t0[(p[0] + lut[b[0] as usize]) as usize] += 1;
+                t1[(p[1] + lut[b[1] as usize]) as usize] += 1;
             }
             if nx % 2 == 1 {
-                t0[(acc.idx[nx - 1] | lut[bytes[nx - 1] as usize]) as usize] += 1;
+                t0[(acc.idx[nx - 1] + lut[bytes[nx - 1] as usize]) as usize] += 1;
             }
             continue;
         }
