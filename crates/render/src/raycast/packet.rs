@@ -340,14 +340,17 @@ macro_rules! kernels {
         fn gather_elem<T: PacketVoxel>(data: &[T], idx: __m256i) -> __m256i {
             let size = std::mem::size_of::<T>();
             let need = 4usize.div_ceil(size);
-            if data.len() < need || data.len() > (i32::MAX as usize) / 4 {
+            // The limit is on the element index (as for `gather_u32`), not on the byte offset:
+            // the gather scales the sign-extended index in 64-bit address arithmetic.
+            if data.len() < need || data.len() > i32::MAX as usize {
                 return _mm256_setzero_si256();
             }
             let a = _mm256_min_epu32(idx, _mm256_set1_epi32((data.len() - need) as i32));
             let ptr = data.as_ptr().cast::<i32>();
             // SAFETY: every lane of `a` is at most `len − ⌈4 / size⌉` (unsigned minimum above,
-            // non-negative as i32), so each 4-byte read at `data + size·a` lies inside `data`; gathers
-            // need no alignment.
+            // non-negative as i32 because `len` ≤ i32::MAX), so each 4-byte read at
+            // `data + size·a` (computed in 64 bits, no overflow) lies inside `data`; gathers need
+            // no alignment.
             #[allow(unsafe_code)]
             unsafe {
                 match size {
@@ -975,4 +978,120 @@ mod avx2 {
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     kernels!("avx2,avx512f,avx512vl");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::volume::fclamp;
+    use voltile_core::tf::{ControlPoint, TransferFunction};
+
+    /// Rays through bright voxels beyond the first 2²⁹ elements of a volume the packets accept
+    /// (more than 2³¹ bytes for f32): the packets read them (no zero fallback) and composite
+    /// exactly as a brute-force march over the same samples. The volume is zero-allocated, so
+    /// only the pages written and read cost memory.
+    fn far_voxels<T: PacketVoxel + From<u8> + Default>() {
+        let n = [1024usize, 1024, 520];
+        let len = n[0] * n[1] * n[2];
+        assert!(len > i32::MAX as usize / 4);
+        let mut data = vec![T::default(); len];
+        for z in 514..518 {
+            for y in 598..606 {
+                for x in 495..505 {
+                    data[x + n[0] * (y + n[1] * z)] = T::from(200);
+                }
+            }
+        }
+        let stride = [1, n[0], n[0] * n[1]];
+        let grid = Grid {
+            data: &data,
+            n,
+            base_max: n.map(|v| v - 2),
+            step: stride,
+            stride,
+            cmax: n.map(|v| (v - 1) as f32),
+        };
+        let cells_n = n.map(|v| (v - 1).div_ceil(crate::volume::MACRO_CELL));
+        // Every cell must be sampled.
+        let dist = vec![0u8; cells_n.iter().product()];
+        assert!(Ctx::supported(&grid, &dist));
+        let tf = TransferFunction::from_points(
+            [0.0, 255.0],
+            vec![
+                ControlPoint {
+                    value: 0.0,
+                    rgba: [0.0, 0.0, 0.0, 0.0],
+                },
+                ControlPoint {
+                    value: 255.0,
+                    rgba: [1.0, 0.5, 0.25, 0.5],
+                },
+            ],
+        );
+        let lut = Lut::new(&tf, 1.0);
+        let spec = [0.0f32; SPEC_N + 1];
+        let ctx = Ctx {
+            grid: &grid,
+            dist: &dist,
+            cells_n,
+            dt: 0.5,
+            lut: &lut,
+            spec: &spec,
+            inv_spacing: [1.0; 3],
+            ka: 0.0,
+            kd: 0.0,
+            ks: 0.0,
+            lim: 0.99,
+        };
+        let mut p = Packet::default();
+        for l in 0..LANES {
+            p.o[0][l] = 490.0;
+            p.o[1][l] = 599.0 + 0.7 * l as f32;
+            p.o[2][l] = 515.3 + 0.1 * l as f32;
+            p.d[0][l] = 1.0;
+            p.inv_d = [[1.0; LANES], [f32::INFINITY; LANES], [f32::INFINITY; LANES]];
+            p.t1[l] = 24.0;
+            p.live[l] = true;
+        }
+        // Brute force: every sample k·dt < t1 composited front to back.
+        let want: [[f32; 4]; LANES] = std::array::from_fn(|l| {
+            let mut acc = [0.0f32; 4];
+            let mut k = 0.0f32;
+            while k * ctx.dt < p.t1[l] && acc[3] < ctx.lim {
+                let t = k * ctx.dt;
+                let c: [f32; 3] =
+                    std::array::from_fn(|a| fclamp(p.o[a][l] + p.d[a][l] * t, grid.cmax[a]));
+                let s = lut.rgba[lut.index(grid.sample(c))];
+                let w = 1.0 - acc[3];
+                for ch in 0..4 {
+                    acc[ch] += w * s[ch];
+                }
+                k += 1.0;
+            }
+            acc
+        });
+        assert!(want.iter().all(|a| a[3] > 0.3), "{want:?}");
+        let mut builds = vec![];
+        if let Some(isa) = detect() {
+            builds.push(isa);
+            if isa == Isa::Avx512 {
+                builds.push(Isa::Avx2);
+            }
+        }
+        for isa in builds {
+            let mut q = p;
+            march(&ctx, &mut q, false, false, isa);
+            for (l, w) in want.iter().enumerate() {
+                let got = [q.acc[0][l], q.acc[1][l], q.acc[2][l], q.acc[3][l]];
+                assert_eq!(&got, w, "{isa:?} lane {l}");
+            }
+        }
+    }
+
+    #[test]
+    fn packets_read_voxels_beyond_a_quarter_of_the_index_range() {
+        far_voxels::<u8>();
+        far_voxels::<u16>();
+        far_voxels::<f32>();
+    }
 }
