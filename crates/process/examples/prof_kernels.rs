@@ -2,7 +2,7 @@
 //! 512³ volumes (not a benchmark harness: see benches/peers.rs).
 //!
 //! `cargo run --release -p voltile-process --example prof_kernels -- <op> [reps] [raw dir]` with
-//! `<op>` one of `stats-f32`, `stats-all-f32`, `hist2d-f32`, `hist2d-u8`, `crop-u8`, `crop-into-u8`, `memcpy-u8`, `memcpy-into-u8`,
+//! `<op>` one of `stats-f32`, `stats-u8`, `stats-all-f32`, `hist2d-f32`, `hist2d-u8`, `crop-u8`, `crop-into-u8`, `memcpy-u8`, `memcpy-into-u8`,
 //! `crop-bound-u8`; the volumes are
 //! the raw files `bench/run-process.sh` writes (`target/bench-process/vol_512_{u8,f32}.raw`), or a
 //! generated field when they are missing; `PROF_N=256` for the 256³ ones. Prints the median wall and CPU time per call.
@@ -80,6 +80,12 @@ fn main() {
     match op {
         "stats-f32" => {
             let vol = load::<f32>(dir, "f32", 1000.0, n);
+            time(op, &mut || {
+                black_box(summary(vol.data()));
+            });
+        }
+        "stats-u8" => {
+            let vol = load::<u8>(dir, "u8", 255.0, n);
             time(op, &mut || {
                 black_box(summary(vol.data()));
             });
