@@ -173,6 +173,33 @@ async fn roam_latency_in_the_browser() {
         }
         println!("{line}");
     }
+    // Where the stages do not cover a roam: the refined frame was the first one (settled =
+    // final), so key → drawn minus the server's stages is the key event's way to the server,
+    // the frame's transfer and the browser's decode and draw.
+    let stages = |t: &Value| -> f64 {
+        [
+            "wait_ms",
+            "read_ms",
+            "transfer_ms",
+            "histogram_ms",
+            "render_ms",
+            "encode_ms",
+        ]
+        .iter()
+        .filter_map(|s| t[*s].as_f64())
+        .sum()
+    };
+    let mut rest: Vec<f64> = roams
+        .iter()
+        .filter(|r| r["ms"].as_f64() == r["first_ms"].as_f64())
+        .filter_map(|r| Some(r["ms"].as_f64()? - stages(&r["refined_timings"])))
+        .collect();
+    println!(
+        "  refined frame = first frame (one render) in {} of {} roams; for those, key → drawn minus the server stages (event to the server, frame transfer, decode, draw): median {:.1} ms",
+        rest.len(),
+        roams.len(),
+        median(&mut rest)
+    );
     let status = js(c, "return document.getElementById('status').textContent + document.getElementById('roam').textContent;").await;
     println!("  status line: {}", status.as_str().unwrap_or(""));
     let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-roam.png");

@@ -52,9 +52,12 @@ pub(crate) fn volume_key(ds: &Dataset, level: usize, t: u64, region: Option<Regi
 }
 
 /// Loads (or takes from the cache) one level, or a region of it, as a render volume, through
-/// the one store→renderer adapter ([`StoreSource`]). A region not cached is assembled from the cached region of the same level that overlaps it most (the
-/// lens before a move): the shared voxels are copied from it and only the rest is read from the
-/// store. A volume another thread is loading (a prefetch) is waited for, not read twice.
+/// the one store→renderer adapter ([`StoreSource`]). A region not cached is assembled from the
+/// cached region of the same level that overlaps it most (the lens before a move): the shared
+/// voxels are copied from it and only the rest is read from the store. A volume another thread
+/// is loading (a prefetch, another view's frame) is waited for, not read twice; the wait counts
+/// as read time. A frame (`frame`) holds the frame gate while it loads itself, not while it
+/// waits, so a prefetch it waits for goes on.
 fn load(
     app: &AppState,
     ds: &Dataset,
@@ -62,12 +65,16 @@ fn load(
     t: u64,
     region: Option<Region>,
     timings: &mut StageTimings,
+    frame: bool,
 ) -> Result<(Arc<RenderVolume>, bool), ServerError> {
     let key = volume_key(ds, level, t, region);
     if let Some(v) = app.volumes.get(&key) {
         return Ok((v, false));
     }
-    app.volumes.get_or_load(&key, || {
+    let t_all = Instant::now();
+    let mut own = 0.0;
+    let res = app.volumes.get_or_load(&key, || {
+        let _busy = frame.then(|| app.frames.enter());
         let info = ds.info();
         let li = info.level(level).ok_or_else(|| {
             ServerError::Unprocessable(format!("dataset {:?} has no level {level}", ds.name()))
@@ -88,8 +95,12 @@ fn load(
         let rv = RenderVolume::new(vol, src.placement(level, &r))
             .map_err(|e| ServerError::Unprocessable(format!("render volume: {e}")))?;
         timings.transfer_ms += t1.elapsed().as_secs_f64() * 1e3;
+        own = t0.elapsed().as_secs_f64() * 1e3;
         Ok(Arc::new(rv))
-    })
+    });
+    // Time spent waiting for another loader (before this call loaded it, or instead).
+    timings.read_ms += (t_all.elapsed().as_secs_f64() * 1e3 - own).max(0.0);
+    res
 }
 
 /// Finest level whose whole extent fits `budget` voxels.
@@ -196,9 +207,9 @@ pub fn render_frame(
 }
 
 /// [`render_frame`] with the encoding chosen together with the quality (a roam frame that
-/// reaches full quality goes out as the lossless final frame at once). While it loads and
-/// renders, the frame holds the frame gate ([`crate::state::FrameGate`]), so that background
-/// prefetches pause.
+/// reaches full quality goes out as the lossless final frame at once). While it loads its
+/// volumes itself and while it renders, the frame holds the frame gate
+/// ([`crate::state::FrameGate`]), so that background prefetches pause.
 pub fn render_frame_as(
     app: &AppState,
     state: &SceneState,
@@ -207,14 +218,13 @@ pub fn render_frame_as(
     choose: impl FnOnce(&StageTimings) -> (Quality, FrameFormat),
 ) -> Result<Rendered, ServerError> {
     let mut timings = StageTimings::default();
-    let busy = app.frames.enter();
     let ds = app
         .store
         .dataset(&state.dataset)
         .map_err(|e| ServerError::from_store("render", e))?;
     let t = state.t.min(ds.info().time_steps.saturating_sub(1));
     let cl = context_level(app, &ds, state);
-    let (context, _) = load(app, &ds, cl, t, None, &mut timings)?;
+    let (context, _) = load(app, &ds, cl, t, None, &mut timings, true)?;
     let mut lens_level = None;
     let mut lens_volume = None;
     let lens = match state
@@ -222,7 +232,7 @@ pub fn render_frame_as(
         .and_then(|r| lens_target(app, &ds, state, r, cl).map(|x| (r, x)))
     {
         Some((r, (ll, lr))) => {
-            let (v, fresh) = load(app, &ds, ll, t, Some(lr), &mut timings)?;
+            let (v, fresh) = load(app, &ds, ll, t, Some(lr), &mut timings, true)?;
             lens_level = Some(ll);
             if fresh {
                 lens_volume = Some((r, v.clone()));
@@ -238,6 +248,7 @@ pub fn render_frame_as(
         settings: settings(state, quality, lens.is_some()),
     };
     let view = View::new(state.camera, width, height);
+    let busy = app.frames.enter();
     let t2 = Instant::now();
     let frame = voltile_render::render(&scene, &view)
         .map_err(|e| ServerError::Unprocessable(format!("render: {e}")))?;
@@ -288,16 +299,18 @@ fn shifted_lenses(state: &SceneState, dims: [u64; 3], deltas: &[[i64; 3]]) -> Ve
 /// that is neither cached nor being loaded, each with its macro cells classified for the
 /// scene's transfer function (a tiny frame with the scene's settings makes the renderer do it,
 /// as a full frame would otherwise do first). Cooperative: every step (a chunk-thick z-slab
-/// read, building the render volume, classifying it) first waits until no frame is in
-/// progress ([`crate::state::FrameGate`]), so a prefetch never competes with a frame for the
-/// cores; it resumes between frames. A position is built privately and only then cached, so
-/// no frame ever waits for a prefetch: a frame that needs it first loads it itself and the
-/// prefetch drops it. Stops once `stale()` says the scene moved on.
+/// read, building the render volume, classifying it) first waits until no frame is loading or
+/// rendering ([`crate::state::FrameGate`]), so a prefetch never competes with a frame for the
+/// cores; it resumes between frames. A position is skipped or given up once `wanted(lens)` is
+/// false (the view asked for something else). It is read privately — a frame that needs it
+/// meanwhile loads it itself and the prefetch drops it — and then built registered as loading:
+/// a frame that needs it during that last step waits for it (not counting as in progress, so
+/// the step is not held up).
 fn prefetch_positions(
     app: &AppState,
     state: &SceneState,
     positions: impl Fn(&Dataset) -> Vec<Region>,
-    stale: &dyn Fn() -> bool,
+    wanted: &dyn Fn(&Region) -> bool,
 ) -> Result<usize, ServerError> {
     let ds = app
         .store
@@ -307,8 +320,8 @@ fn prefetch_positions(
     let cl = context_level(app, &ds, state);
     let mut built = 0;
     for lens in positions(&ds) {
-        if stale() {
-            break;
+        if !wanted(&lens) {
+            continue;
         }
         let Some((ll, lr)) = lens_target(app, &ds, state, lens, cl) else {
             continue;
@@ -317,36 +330,40 @@ fn prefetch_positions(
         if app.volumes.has_or_loading(&key) {
             continue;
         }
-        // Between steps: wait for frames to finish; give up on this position once a frame
-        // has loaded it (or is loading it) itself.
-        let step = || app.frames.wait_idle(stale) && !app.volumes.has_or_loading(&key);
         let t0 = Instant::now();
-        let Some(vol) = read_lens_cooperatively(&ds, ll, t, lr, &key, app, &step)? else {
+        let step = || app.frames.wait_idle(&|| !wanted(&lens));
+        // Read privately: a frame that needs this position meanwhile loads it itself (in
+        // parallel, faster than waiting for the rest of a background read) and the prefetch
+        // gives it up.
+        let mine = || step() && !app.volumes.has_or_loading(&key);
+        let Some(vol) = read_lens_cooperatively(&ds, ll, t, lr, &key, app, &mine)? else {
             tracing::trace!(region = %lr, "lens prefetch given up while reading");
             continue;
         };
+        if !mine() {
+            continue;
+        }
+        // Build registered as loading: a frame that needs it now waits for the short rest.
+        let res = app.volumes.get_or_load(&key, || {
+            let src = StoreSource::new(ds.clone(), t);
+            RenderVolume::new(vol, src.placement(ll, &lr))
+                .map(Arc::new)
+                .map_err(|e| ServerError::Unprocessable(format!("lens prefetch: {e}")))
+        });
+        let lens_vol = match res? {
+            (v, true) => v,
+            (_, false) => continue,
+        };
+        built += 1;
+        // Classify it for the scene's transfer function (a frame would do it first otherwise).
         if !step() {
             continue;
         }
-        let src = StoreSource::new(ds.clone(), t);
-        let lens = Arc::new(
-            RenderVolume::new(vol, src.placement(ll, &lr))
-                .map_err(|e| ServerError::Unprocessable(format!("lens prefetch: {e}")))?,
-        );
-        if !step() || !app.volumes.insert_if_absent(&key, lens.clone()) {
-            tracing::trace!(region = %lr, "lens prefetch dropped: a frame loaded it first");
-            continue;
-        }
-        built += 1;
-        // Classify it for the scene's transfer function (a frame would do it first otherwise).
-        if !app.frames.wait_idle(stale) {
-            break;
-        }
         let mut scratch = StageTimings::default();
-        let (context, _) = load(app, &ds, cl, t, None, &mut scratch)?;
+        let (context, _) = load(app, &ds, cl, t, None, &mut scratch, false)?;
         let scene = Scene {
             context: &context,
-            lens: Some(&lens),
+            lens: Some(&lens_vol),
             settings: settings(state, Quality::default(), true),
         };
         voltile_render::render(&scene, &View::new(state.camera, 8, 8))
@@ -407,32 +424,32 @@ fn read_lens_cooperatively(
 
 /// Optistore-style predictive fetching after the lens moved by `delta` (level-0 voxels) to
 /// `state.lens`: the next position in the same direction, built and cached so that a repeated
-/// key press finds it ready. Stops once `stale()`. Blocking: run it on the prefetch pool.
+/// key press finds it ready, while `wanted(position)`. Blocking: run it on the prefetch pool.
 /// Returns the volumes built.
 pub fn prefetch_next_lens(
     app: &AppState,
     state: &SceneState,
     delta: [i64; 3],
-    stale: &dyn Fn() -> bool,
+    wanted: &dyn Fn(&Region) -> bool,
 ) -> Result<usize, ServerError> {
     prefetch_positions(
         app,
         state,
         |ds| shifted_lenses(state, ds.info().dims.to_array(), &[delta]),
-        stale,
+        wanted,
     )
 }
 
 /// After the lens arrived at `state.lens` and its final frame is out: the six neighbouring
 /// positions one step away along each axis (the step of the last move, or a quarter of the
 /// lens, which is what the viewer's arrow keys send), built and cached like
-/// [`prefetch_next_lens`], so that a press in a new direction is served from memory too. Stops
-/// once `stale()` (the scene changed again). Blocking: run it on the compute pool.
+/// [`prefetch_next_lens`], so that a press in a new direction is served from memory too; each
+/// while `wanted(position)`. Blocking: run it on the prefetch pool.
 pub fn prefetch_neighbour_lenses(
     app: &AppState,
     state: &SceneState,
     delta: Option<[i64; 3]>,
-    stale: &dyn Fn() -> bool,
+    wanted: &dyn Fn(&Region) -> bool,
 ) -> Result<usize, ServerError> {
     let Some(cur) = state.lens else {
         return Ok(0);
@@ -462,7 +479,7 @@ pub fn prefetch_neighbour_lenses(
         app,
         state,
         |ds| shifted_lenses(state, ds.info().dims.to_array(), &deltas),
-        stale,
+        wanted,
     )
 }
 

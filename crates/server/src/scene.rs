@@ -512,14 +512,14 @@ fn lens_delta(prev: &SceneState, next: &SceneState) -> Option<[i64; 3]> {
 /// Quiet time after a final frame before the lens's neighbours are prefetched.
 const NEIGHBOUR_PREFETCH_IDLE: Duration = Duration::from_millis(100);
 
-/// Runs a lens prefetch in the background on the one-thread prefetch pool (so it never takes
-/// both cores from the frames, and holds no compute slot that API requests wait for), after
-/// `idle` and unless `stale()` by the time it would start. Failures are only logged: a
-/// prefetch is an optimisation.
+/// Runs a lens prefetch in the background, after `idle`: queued on the one-thread prefetch
+/// pool (one prefetch at a time, holding no compute slot that API requests wait for), and run
+/// from a helper thread of its own, so that its parallel loops use every core — it only works
+/// while no frame is loading or rendering ([`crate::state::FrameGate`]). Failures are only
+/// logged: a prefetch is an optimisation.
 fn spawn_prefetch(
     app: &AppState,
     idle: Duration,
-    stale: impl Fn() -> bool + Send + Sync + 'static,
     f: impl FnOnce(&AppState) -> Result<usize, ServerError> + Send + 'static,
 ) {
     let app = app.clone();
@@ -527,27 +527,41 @@ fn spawn_prefetch(
         if !idle.is_zero() {
             tokio::time::sleep(idle).await;
         }
-        if stale() {
-            return;
-        }
         let a = app.clone();
         app.prefetch.spawn(move || {
-            if stale() {
-                return;
-            }
-            match f(&a) {
-                Ok(n) => tracing::trace!(volumes = n, "lens prefetch"),
-                Err(e) => tracing::debug!("lens prefetch: {e}"),
+            // Not a rayon worker: the prefetch's parallel loops run on the global pool.
+            let res = std::thread::scope(|s| s.spawn(|| f(&a)).join());
+            match res {
+                Ok(Ok(n)) => tracing::trace!(volumes = n, "lens prefetch"),
+                Ok(Err(e)) => tracing::debug!("lens prefetch: {e}"),
+                Err(_) => tracing::warn!("lens prefetch panicked"),
             }
         });
     });
 }
 
+/// Whether a view still wants the lens at `target` prefetched from `base`: its latest request
+/// shows the same dataset and time step with the lens still where `base` has it, or at
+/// `target` (the predicted press came: its frame waits for the prefetch to finish it).
+fn still_wanted(
+    rx: &watch::Receiver<Option<FrameRequest>>,
+    base: &SceneState,
+    target: &voltile_core::Region,
+) -> bool {
+    match &*rx.borrow() {
+        Some(r) => {
+            r.state.dataset == base.dataset
+                && r.state.t == base.t
+                && (r.state.lens == base.lens || r.state.lens == Some(*target))
+        }
+        None => false,
+    }
+}
+
 /// The lens arrived somewhere new and its final frame is out: prefetch its six neighbours
 /// while the user looks at it, so that a press in a new direction is served from memory too.
 /// After a moment of quiet (a quick next press in the same direction, whose lens the next-lens
-/// prefetch builds first, does not wait behind them), and given up once the view asks for
-/// another frame.
+/// prefetch builds first, does not wait behind them), each while the view still wants it.
 fn spawn_neighbour_prefetch(
     app: &AppState,
     rx: &watch::Receiver<Option<FrameRequest>>,
@@ -555,16 +569,11 @@ fn spawn_neighbour_prefetch(
     delta: Option<[i64; 3]>,
 ) {
     let st = state.clone();
-    let (w1, w2) = (rx.clone(), rx.clone());
-    spawn_prefetch(
-        app,
-        NEIGHBOUR_PREFETCH_IDLE,
-        move || w1.has_changed().unwrap_or(true),
-        move |app| {
-            let stale = || w2.has_changed().unwrap_or(true);
-            crate::render::prefetch_neighbour_lenses(app, &st, delta, &stale)
-        },
-    );
+    let w = rx.clone();
+    spawn_prefetch(app, NEIGHBOUR_PREFETCH_IDLE, move |app| {
+        let wanted = |target: &voltile_core::Region| still_wanted(&w, &st, target);
+        crate::render::prefetch_neighbour_lenses(app, &st, delta, &wanted)
+    });
 }
 
 /// Renders frames for one client. For each new request: one frame at the quality the adaptive
@@ -732,19 +741,14 @@ async fn render_worker(
             p.send(Outgoing::Text(m));
         }
         // Predictive fetching of the next lens position, in the background (it waits while
-        // any frame is in progress, and gives up once this view asks for another frame).
+        // any frame is in progress, and gives up once this view wants another position).
         if let Some(d) = delta {
             let st = req.state.clone();
-            let (w1, w2) = (rx.clone(), rx.clone());
-            spawn_prefetch(
-                &app,
-                Duration::ZERO,
-                move || w1.has_changed().unwrap_or(true),
-                move |app| {
-                    let stale = || w2.has_changed().unwrap_or(true);
-                    crate::render::prefetch_next_lens(app, &st, d, &stale)
-                },
-            );
+            let w = rx.clone();
+            spawn_prefetch(&app, Duration::ZERO, move |app| {
+                let wanted = |target: &voltile_core::Region| still_wanted(&w, &st, target);
+                crate::render::prefetch_next_lens(app, &st, d, &wanted)
+            });
         }
         if settled_final {
             if lens_moved {

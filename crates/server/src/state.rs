@@ -219,10 +219,11 @@ impl VolumeCache {
 }
 
 /// Frames in progress, for background work that must never slow one down: a frame holds a
-/// [`FrameActive`] from [`FrameGate::enter`] while it loads its volumes and renders (the phases
-/// that use every core), and a lens prefetch calls [`FrameGate::wait_idle`] between its
-/// chunk-sized steps, so it runs only while no frame of any view is being made and resumes
-/// between frames.
+/// [`FrameActive`] from [`FrameGate::enter`] while it loads its volumes itself and while it
+/// renders (the phases that use every core; not while it waits for a volume another thread
+/// is loading), and a lens prefetch calls [`FrameGate::wait_idle`] between its chunk-sized
+/// steps, so it runs only while no frame of any view is being made and resumes between
+/// frames.
 #[derive(Debug, Default)]
 pub struct FrameGate {
     active: Mutex<usize>,
@@ -311,7 +312,7 @@ pub struct Inner {
     pub volumes: VolumeCache,
     /// Saves scenes under `<store>/scenes/` (see [`crate::persist`]).
     pub persist: ScenePersist,
-    /// One thread for background lens prefetching (its parallel loops stay on it).
+    /// The queue of background lens prefetches: one at a time (see `scene::spawn_prefetch`).
     pub prefetch: rayon::ThreadPool,
     /// Frames in progress; prefetches wait for none between their steps.
     pub frames: FrameGate,
