@@ -18,7 +18,7 @@ use crate::scene::{Frame, FrameStats, Light, RenderMode, Scene, View};
 use crate::volume::{Grid, MACRO_CELL, RenderVolume, SampleValue, VolumeData, fclamp, round_index};
 use rayon::prelude::*;
 use std::hash::{Hash, Hasher};
-use voltile_core::camera::{Basis, Vec3, dot};
+use voltile_core::camera::{Basis, Vec3, dot, length, sub};
 use voltile_core::tf::opacity_correct;
 
 /// Entries of the renderer's 1D lookup table (finer than the 256 of the model so that nearest
@@ -1087,6 +1087,27 @@ impl<'a> FramePrep<'a> {
         let mut preps = vec![prepare(scene.context, scene, unit)];
         if let Some(l) = scene.lens {
             preps.push(prepare(l, scene, unit));
+        }
+        // Samples sit at t = k·dt along a ray from the eye (or its near-plane point) with k
+        // counted in f32, exact only below 2²⁴: a camera so far away that the volume's far
+        // corner lies beyond that would step at one k for ever.
+        for p in &preps {
+            let (lo, hi) = p.vol.bounds();
+            let far = (0..8)
+                .map(|c: usize| {
+                    let q: Vec3 =
+                        std::array::from_fn(|a| if c >> a & 1 == 0 { lo[a] } else { hi[a] });
+                    length(sub(q, view.camera.eye))
+                })
+                .fold(0.0f64, f64::max);
+            let most = packet::MAX_K as f64 * p.dt as f64;
+            if !(far < most) {
+                return Err(RenderError::Invalid(format!(
+                    "camera {far:.4e} from the volume's far corner: at most {most:.4e} at a \
+                     sample distance of {}",
+                    p.dt
+                )));
+            }
         }
         Ok(FramePrep {
             preps,
@@ -2477,6 +2498,69 @@ mod tests {
         if packet::available() {
             // The packets did run (they take the union of their lanes' samples).
             assert!(differ > 10, "{differ}");
+        }
+    }
+
+    /// A camera so far away that the sample indices along its rays would pass 2²³ (both paths
+    /// used to step at one `k` for ever past 2²⁴) is refused; one just inside the limit
+    /// (orthographic, so the volume fills the image) renders, packets equal to single rays.
+    #[test]
+    fn far_cameras_are_refused_or_finish() {
+        let vol = RenderVolume::from_volume(blobs(24)).unwrap();
+        let tf = TransferFunction::from_points(
+            [0.0, 255.0],
+            vec![
+                ControlPoint {
+                    value: 0.0,
+                    rgba: [1.0, 1.0, 1.0, 0.0],
+                },
+                ControlPoint {
+                    value: 255.0,
+                    rgba: [1.0, 0.8, 0.6, 0.3],
+                },
+            ],
+        );
+        let view = |dist: f64| {
+            View::new(
+                Camera::orbit([12.0; 3], dist, 30.0, 20.0).orthographic(30.0),
+                12,
+                10,
+            )
+        };
+        for mode in [RenderMode::Composite, RenderMode::Mip] {
+            let mut settings = RenderSettings::new(tf.clone());
+            settings.mode = mode;
+            let scene = Scene {
+                context: &vol,
+                lens: None,
+                settings: settings.clone(),
+            };
+            // dt = 1 here: the limit is 2²³ world units to the far corner.
+            for dist in [8.5e6, 3e7, 1e12] {
+                assert!(FramePrep::new(&scene, &view(dist)).is_err(), "{dist}");
+            }
+            let (tx, rx) = std::sync::mpsc::channel();
+            let vol = vol.clone();
+            let v = view(8.3e6);
+            std::thread::spawn(move || {
+                let scene = Scene {
+                    context: &vol,
+                    lens: None,
+                    settings,
+                };
+                let slow = frame_with(&scene, &v, None);
+                let fast = frame_with(&scene, &v, packet::detect());
+                let _ = tx.send((slow.pixels, fast.pixels));
+            });
+            // A liveness guard, not a timing: the frames take well under a second.
+            let (slow, fast) = rx
+                .recv_timeout(std::time::Duration::from_secs(300))
+                .expect("the far-camera frames finish");
+            assert!(
+                slow.chunks(4).any(|p| p[0] > 20),
+                "{mode:?}: something visible"
+            );
+            assert_eq!(slow, fast, "{mode:?}");
         }
     }
 }

@@ -43,6 +43,10 @@ const PACKET_JUMP: i32 = 3;
 /// Lanes per packet.
 pub(crate) const LANES: usize = 8;
 
+/// Largest segment end `t1 / dt` a lane may have: the sample index `k` steps by 1.0 in f32, which
+/// stops being exact at 2²⁴ (half of that leaves room for the rounding of `t1 / dt`).
+pub(crate) const MAX_K: f32 = (1u32 << 23) as f32;
+
 /// Whether packets can run here: x86-64 with AVX2, not switched off by `VOLTILE_NO_AVX2`.
 pub(crate) fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -65,29 +69,30 @@ pub(crate) enum Isa {
 }
 
 /// The packet build this CPU runs, `None` when packets cannot run ([`available`] is false).
-/// `VOLTILE_NO_AVX512=1` keeps the AVX2 build on a CPU with AVX-512F and VL.
+/// `VOLTILE_NO_AVX512=1` keeps the AVX2 build on a CPU that has them ([`has_avx512`]).
 pub(crate) fn detect() -> Option<Isa> {
     if !available() {
         return None;
     }
     #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx512f")
-            && std::is_x86_feature_detected!("avx512vl")
-            && std::env::var_os("VOLTILE_NO_AVX512").is_none()
-        {
+        if has_avx512() && std::env::var_os("VOLTILE_NO_AVX512").is_none() {
             return Some(Isa::Avx512);
         }
     }
     Some(Isa::Avx2)
 }
 
-/// Whether this CPU runs the AVX-512 build (for tests that compare both builds).
-#[cfg(test)]
+/// Whether this CPU has every feature the AVX-512 build enables: AVX-512F and VL, and FMA and
+/// F16C, which rustc's `avx512f` implies (the kernels use no FMA, so the results stay those of
+/// the AVX2 build).
 pub(crate) fn has_avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl")
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512vl")
+            && std::is_x86_feature_detected!("fma")
+            && std::is_x86_feature_detected!("f16c")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -202,7 +207,8 @@ pub(crate) struct Packet {
 }
 
 /// Marches the packet's live lanes through their segments. Call only when [`available`] and
-/// [`Ctx::supported`] said yes.
+/// [`Ctx::supported`] said yes, with every live lane's `t1 / dt` below [`MAX_K`] (else the loop
+/// may not end; `FramePrep::new` refuses cameras that far away).
 pub(crate) fn march<T: PacketVoxel>(
     ctx: &Ctx<'_, T>,
     p: &mut Packet,
@@ -216,7 +222,8 @@ pub(crate) fn march<T: PacketVoxel>(
         // function has no other precondition (its gathers clamp their indices into the slices).
         // Unsafe only because it is a `#[target_feature]` function called from baseline code;
         // measured reason in ARCHITECTURE.md (composite frames ≈ 2× cheaper in CPU time).
-        // With `Isa::Avx512` callers also checked AVX-512F and VL (`detect()`).
+        // With `Isa::Avx512` callers also checked every feature of that build (`detect()`,
+        // `has_avx512`).
         #[allow(unsafe_code)]
         unsafe {
             match (isa, shade, two_d) {
@@ -241,7 +248,7 @@ pub(crate) fn march<T: PacketVoxel>(
 /// Maximum intensity projection over the live lanes' segments: `p.max` per lane becomes the
 /// largest of it and the samples (a cell is sampled when some lane's cell holds data above that
 /// lane's maximum; an extra sample cannot exceed its lane's maximum, so it changes nothing).
-/// Call only when [`available`] and [`Ctx::supported`] said yes; `minmax` is the volume's
+/// Call only as [`march`]; `minmax` is the volume's
 /// macro-cell min / max.
 pub(crate) fn march_mip<T: PacketVoxel>(
     ctx: &Ctx<'_, T>,
@@ -252,7 +259,8 @@ pub(crate) fn march_mip<T: PacketVoxel>(
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: as in `march`: the CPU has AVX2 (callers check `available()`, and for
-        // `Isa::Avx512` AVX-512F and VL through `detect()`), nothing else is required.
+        // `Isa::Avx512` every feature of that build through `detect()`); nothing else is
+        // required.
         #[allow(unsafe_code)]
         unsafe {
             match isa {
