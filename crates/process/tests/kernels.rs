@@ -45,7 +45,7 @@ fn crop_equals_direct_indexing() {
             }
         }
     }
-    // Large enough to take the parallel path (32 MiB and more).
+    // 32 MiB and more: a fresh `mmap` advised to use huge pages; `crop_into` on all threads.
     let big = Volume::<f32>::from_fn(Dims::new(258, 260, 130), |x, y, z| (x ^ y ^ z) as f32);
     let r = Region::new([1, 3, 1], [257, 259, 129]);
     let want = big.crop(&r).unwrap();
