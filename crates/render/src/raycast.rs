@@ -2182,6 +2182,33 @@ mod tests {
                 (y * 8 + z) as u8
             }))
             .unwrap();
+        // Thin along y or z (steps zeroed: the packets handle those), two voxels along x.
+        let flat = |d: Dims| {
+            RenderVolume::from_volume(Volume::<u8>::from_fn(d, |x, y, z| {
+                (60 + (x * 5 + y * 7 + z * 3) % 190) as u8
+            }))
+            .unwrap()
+        };
+        // Two slabs of data far apart, seen straight along x: the packets' jumps across the
+        // empty cells between them end exactly at the far slab's cells.
+        let slab = RenderVolume::from_volume(Volume::<u8>::from_fn(
+            Dims::new(64, 20, 20),
+            |x, y, z| match x {
+                0 | 1 => 80,
+                57 | 58 => (120 + (y * 5 + z * 3) % 130) as u8,
+                _ => 0,
+            },
+        ))
+        .unwrap();
+        let along_x = View::new(
+            Camera::look_at([-30.0, 10.2, 9.9], [20.0, 10.2, 9.9], [0.0, 0.0, 1.0])
+                .orthographic(24.0),
+            36,
+            30,
+        );
+        let thin_y = flat(Dims::new(30, 1, 30));
+        let thin_z = flat(Dims::new(30, 30, 1));
+        let two_x = flat(Dims::new(2, 30, 30));
         let src =
             crate::volume::MemorySource::pyramid_u8(blobs(n), 2, voltile_core::Spacing::default());
         let coarse = crate::volume::load_context(&src, 1).unwrap();
@@ -2334,11 +2361,27 @@ mod tests {
             ));
             cases.push((
                 format!("thin shading {shading}"),
-                s,
+                s.clone(),
                 &thin,
                 None,
                 persp(90.0),
             ));
+            cases.push((
+                format!("slab along x shading {shading}"),
+                s.clone(),
+                &slab,
+                None,
+                along_x,
+            ));
+            for (label, v) in [("y", &thin_y), ("z", &thin_z), ("2 x", &two_x)] {
+                cases.push((
+                    format!("thin {label} shading {shading}"),
+                    s.clone(),
+                    v,
+                    None,
+                    persp(70.0),
+                ));
+            }
         }
         // Other voxel types: the same field as u16 (scaled), i16 (scaled, shifted negative)
         // and f32 with NaN voxels, each with the transfer function mapped onto its values.
@@ -2438,6 +2481,7 @@ mod tests {
             ("u8", &vol, tf.clone(), None),
             ("lens", &coarse, tf.clone(), Some(&lens)),
             ("u16", &wide, mapped(0.0, 255.0 * 201.0 + 2.0), None),
+            ("i16", &signed, mapped(-9001.0, 255.0 * 90.0 - 9000.0), None),
             ("f32", &float, mapped(0.0, 1.04), None),
         ] {
             let mut s = RenderSettings::new(t);
