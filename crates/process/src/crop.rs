@@ -1,5 +1,5 @@
 //! Crop: copy an axis-aligned box out of a volume, one contiguous row copy (`memcpy`) per row;
-//! results from [`PARALLEL_FROM`] bytes are copied z-slices in parallel, straight into the
+//! results from 1 MiB (`PARALLEL_FROM`) are copied z-slices in parallel, straight into the
 //! uninitialised capacity of the fresh result (no zeroing pass).
 
 use crate::{ProcessError, Result};
