@@ -55,7 +55,8 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = Limits::default().refine_after_ms)]
     pub refine_after_ms: u64,
     /// Latency budget of a roam step (key press → settled frame), in ms: after a key press the
-    /// first frame gets the best quality predicted to fit it.
+    /// first frame gets the best quality predicted to fit it; when that is full quality, it is
+    /// also the final frame of the step (one render per press).
     #[arg(long, default_value_t = Limits::default().roam_budget_ms)]
     pub roam_budget_ms: u64,
     /// Voxels of a view's context volume when its level is automatic.
