@@ -18,8 +18,10 @@ const PARALLEL_FROM: usize = 1 << 20;
 const FRESH_FROM: usize = 32 << 20;
 
 /// `crop_into` copies with all threads from this many bytes (the destination is reused, so its
-/// lines are often in cache and one thread copied as fast as two below this).
-const INTO_PARALLEL_FROM: usize = 32 << 20;
+/// lines are often in cache and one thread copied as fast as two below this). Quiet machine,
+/// `VOLTILE_BENCH_ONLY=crop bench/run-process.sh`: 16 MiB into a reused buffer 1.66 → 0.98 ms with
+/// two threads; 2 MiB 0.22 ms with one thread, 0.30 ms with two.
+const INTO_PARALLEL_FROM: usize = 4 << 20;
 
 /// Copies `region` out of `vol` into a new volume. The region must be non-empty and inside.
 pub fn crop<T: Voxel>(vol: &Volume<T>, region: &Region) -> Result<Volume<T>> {
