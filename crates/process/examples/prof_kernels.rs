@@ -111,28 +111,14 @@ fn main() {
         }
         "hist2d-f32" => {
             let vol = load::<f32>(dir, "f32", 1000.0, n);
-            let st = summary(vol.data());
-            let gmax = voltile_process::max_gradient_magnitude(&vol, Spacing::default())
-                .expect("max grad");
-            let opts = Hist2dOptions {
-                value_range: Some((st.min, st.max)),
-                grad_range: Some((0.0, gmax)),
-                ..Hist2dOptions::default()
-            };
+            let opts = full_range_options(&vol);
             time(op, &mut || {
                 black_box(histogram_2d(&vol, &opts).expect("hist2d"));
             });
         }
         "hist2d-u8" => {
             let vol = load::<u8>(dir, "u8", 255.0, n);
-            let st = summary(vol.data());
-            let gmax = voltile_process::max_gradient_magnitude(&vol, Spacing::default())
-                .expect("max grad");
-            let opts = Hist2dOptions {
-                value_range: Some((st.min, st.max)),
-                grad_range: Some((0.0, gmax)),
-                ..Hist2dOptions::default()
-            };
+            let opts = full_range_options(&vol);
             time(op, &mut || {
                 black_box(histogram_2d(&vol, &opts).expect("hist2d"));
             });
@@ -206,5 +192,17 @@ fn main() {
             });
         }
         _ => eprintln!("unknown op {op}"),
+    }
+}
+
+/// 2D histogram options over the volume's whole value and gradient-magnitude ranges (what the
+/// bench's `hist2d-fused` row uses).
+fn full_range_options<T: Voxel>(vol: &Volume<T>) -> Hist2dOptions {
+    let st = summary(vol.data());
+    let gmax = voltile_process::max_gradient_magnitude(vol, Spacing::default()).expect("max grad");
+    Hist2dOptions {
+        value_range: Some((st.min, st.max)),
+        grad_range: Some((0.0, gmax)),
+        ..Hist2dOptions::default()
     }
 }

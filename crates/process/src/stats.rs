@@ -669,6 +669,20 @@ enum BinAcc {
     MinMax(f64, f64),
 }
 
+impl BinAcc {
+    /// Takes one sample of the bin.
+    #[inline]
+    fn add(&mut self, f: f64) {
+        match self {
+            BinAcc::Collect(v) => v.push(f),
+            BinAcc::MinMax(lo, hi) => {
+                *lo = lo.min(f);
+                *hi = hi.max(f);
+            }
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct BinTask {
     members: Vec<Member>,
@@ -801,14 +815,7 @@ impl RankSearch {
                                             if s == u8::MAX {
                                                 continue;
                                             }
-                                            let f = v.to_f64();
-                                            match &mut acc[s as usize] {
-                                                BinAcc::Collect(v) => v.push(f),
-                                                BinAcc::MinMax(lo, hi) => {
-                                                    *lo = lo.min(f);
-                                                    *hi = hi.max(f);
-                                                }
-                                            }
+                                            acc[s as usize].add(v.to_f64());
                                         }
                                     }
                                     acc
@@ -835,13 +842,7 @@ impl RankSearch {
                                     if s == u8::MAX || !in_path(f, path) {
                                         continue;
                                     }
-                                    match &mut acc[s as usize] {
-                                        BinAcc::Collect(v) => v.push(f),
-                                        BinAcc::MinMax(lo, hi) => {
-                                            *lo = lo.min(f);
-                                            *hi = hi.max(f);
-                                        }
-                                    }
+                                    acc[s as usize].add(f);
                                 }
                                 acc
                             },

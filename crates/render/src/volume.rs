@@ -203,8 +203,18 @@ impl<T: SampleValue> Grid<'_, T> {
     /// found (bit-identical, without computing the cell again).
     #[inline(always)]
     pub fn gradient_in(&self, cell: CellPos, c: [f32; 3]) -> [f32; 3] {
-        let [xi, yi, zi] = cell.base;
-        let [fx, fy, fz] = cell.f;
+        match self.interior_gradient(cell.base, cell.f) {
+            Some(g) => g,
+            None => self.gradient(c),
+        }
+    }
+
+    /// The tetrahedral gradient of [`Self::gradient`] for a cell whose four neighbour cells lie
+    /// inside the volume (they share the fractions `f`); `None` next to the border.
+    #[inline(always)]
+    fn interior_gradient(&self, base: [usize; 3], f: [f32; 3]) -> Option<[f32; 3]> {
+        let [xi, yi, zi] = base;
+        let [fx, fy, fz] = f;
         let m = self.base_max;
         if xi >= 1 && yi >= 1 && zi >= 1 && xi < m[0] && yi < m[1] && zi < m[2] {
             let (sy, sz) = (self.stride[1], self.stride[2]);
@@ -213,13 +223,13 @@ impl<T: SampleValue> Grid<'_, T> {
             let b = self.trilinear(i + 1 - sy - sz, fx, fy, fz);
             let e = self.trilinear(i - 1 + sy - sz, fx, fy, fz);
             let f = self.trilinear(i - 1 - sy + sz, fx, fy, fz);
-            return [
+            return Some([
                 0.25 * (a + b - e - f),
                 0.25 * (a - b + e - f),
                 0.25 * (a - b - e + f),
-            ];
+            ]);
         }
-        self.gradient(c)
+        None
     }
 
     /// Central-difference gradient of the trilinear field, in data units per voxel.
@@ -232,19 +242,8 @@ impl<T: SampleValue> Grid<'_, T> {
         let (xi, fx) = base_and_fraction(fclamp(c[0], self.cmax[0]), self.base_max[0]);
         let (yi, fy) = base_and_fraction(fclamp(c[1], self.cmax[1]), self.base_max[1]);
         let (zi, fz) = base_and_fraction(fclamp(c[2], self.cmax[2]), self.base_max[2]);
-        let m = self.base_max;
-        if xi >= 1 && yi >= 1 && zi >= 1 && xi < m[0] && yi < m[1] && zi < m[2] {
-            let (sy, sz) = (self.stride[1], self.stride[2]);
-            let i = xi + yi * sy + zi * sz;
-            let a = self.trilinear(i + 1 + sy + sz, fx, fy, fz);
-            let b = self.trilinear(i + 1 - sy - sz, fx, fy, fz);
-            let e = self.trilinear(i - 1 + sy - sz, fx, fy, fz);
-            let f = self.trilinear(i - 1 - sy + sz, fx, fy, fz);
-            return [
-                0.25 * (a + b - e - f),
-                0.25 * (a - b + e - f),
-                0.25 * (a - b - e + f),
-            ];
+        if let Some(g) = self.interior_gradient([xi, yi, zi], [fx, fy, fz]) {
+            return g;
         }
         let s = |dx: f32, dy: f32, dz: f32| self.sample([c[0] + dx, c[1] + dy, c[2] + dz]);
         let a = s(1.0, 1.0, 1.0);
