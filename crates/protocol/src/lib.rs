@@ -22,8 +22,8 @@ pub use frame::{
     decode_region, encode_frame, encode_region,
 };
 pub use scene::{
-    ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, QualityChoice, RenderMode, SceneEvent,
-    SceneState, ServerMessage, SlicePositions,
+    ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_VIRTUAL_FRAME_SIDE, QualityChoice,
+    RenderMode, SceneEvent, SceneState, ServerMessage, SlicePositions, ViewSpec, ViewTile,
 };
 
 use thiserror::Error;

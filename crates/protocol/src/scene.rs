@@ -533,13 +533,94 @@ impl SceneState {
 ///
 /// `{"type": "view", "width": 800, "height": 600}` declares (or changes) the client's view size:
 /// from then on the server streams frames to it; `{"type": "view", "width": 0, "height": 0}`
-/// stops them. `{"type": "ping", "id": 1}` is answered by a pong. Any other `type` is a
-/// [`SceneEvent`].
+/// stops them. A view may also be one tile of a larger virtual frame (`"tile": {"x", "y",
+/// "full_width", "full_height"}`, a wall tile) and one eye of a stereo pair (`"eye": "left"` or
+/// `"right"`), see [`ViewSpec`]. `{"type": "ping", "id": 1}` is answered by a pong. Any other
+/// `type` is a [`SceneEvent`].
 #[derive(Debug, Clone, PartialEq)]
 pub enum ClientMessage {
-    View { width: u32, height: u32 },
+    View(ViewSpec),
     Ping { id: u64 },
     Event(SceneEvent),
+}
+
+/// Largest virtual frame a tile may belong to, per side (a 16-tile 4K wall is 15360 wide).
+pub const MAX_VIRTUAL_FRAME_SIDE: u32 = 65536;
+
+/// Where a view's pixels lie in a larger virtual frame: the view is the `width` × `height`
+/// window at (`x`, `y`) (from the top-left corner) of a `full_width` × `full_height` frame, so
+/// the rays and the off-axis frustum are those of the whole frame (seed §3.4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ViewTile {
+    pub x: u32,
+    pub y: u32,
+    pub full_width: u32,
+    pub full_height: u32,
+}
+
+/// One view of a scene: the image size, optionally the tile of a larger virtual frame it
+/// shows, and the eye (none: mono).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ViewSpec {
+    pub width: u32,
+    pub height: u32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tile: Option<ViewTile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eye: Option<voltile_core::camera::Eye>,
+}
+
+impl ViewSpec {
+    /// A plain full-frame mono view.
+    pub fn new(width: u32, height: u32) -> ViewSpec {
+        ViewSpec {
+            width,
+            height,
+            tile: None,
+            eye: None,
+        }
+    }
+
+    /// Whether the view asks for no frames (a zero size).
+    pub fn is_off(&self) -> bool {
+        self.width == 0 || self.height == 0
+    }
+
+    /// The virtual frame's size: the tile's frame, or the view itself.
+    pub fn full_size(&self) -> (u32, u32) {
+        match self.tile {
+            Some(t) => (t.full_width, t.full_height),
+            None => (self.width, self.height),
+        }
+    }
+
+    /// Checks that the tile lies inside its virtual frame and the frame is of a sane size.
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        let bad = |why: String| ProtocolError::Malformed { what: "view", why };
+        if let Some(t) = self.tile {
+            if t.full_width == 0
+                || t.full_height == 0
+                || t.full_width > MAX_VIRTUAL_FRAME_SIDE
+                || t.full_height > MAX_VIRTUAL_FRAME_SIDE
+            {
+                return Err(bad(format!(
+                    "tile's virtual frame {}x{} must be 1..={MAX_VIRTUAL_FRAME_SIDE} on each side",
+                    t.full_width, t.full_height
+                )));
+            }
+            if t.x as u64 + self.width as u64 > t.full_width as u64
+                || t.y as u64 + self.height as u64 > t.full_height as u64
+            {
+                return Err(bad(format!(
+                    "tile {}x{} at ({}, {}) does not lie inside its virtual frame {}x{}",
+                    self.width, self.height, t.x, t.y, t.full_width, t.full_height
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 #[derive(Deserialize)]
@@ -549,6 +630,10 @@ struct ViewMsg {
     r#type: String,
     width: u32,
     height: u32,
+    #[serde(default)]
+    tile: Option<ViewTile>,
+    #[serde(default)]
+    eye: Option<voltile_core::camera::Eye>,
 }
 
 #[derive(Deserialize)]
@@ -578,10 +663,14 @@ impl ClientMessage {
             "view" => {
                 let m: ViewMsg =
                     serde_json::from_value(v).map_err(|e| malformed(format!("view: {e}")))?;
-                Ok(ClientMessage::View {
+                let spec = ViewSpec {
                     width: m.width,
                     height: m.height,
-                })
+                    tile: m.tile,
+                    eye: m.eye,
+                };
+                spec.validate()?;
+                Ok(ClientMessage::View(spec))
             }
             "ping" => {
                 let m: PingMsg =
@@ -597,8 +686,12 @@ impl ClientMessage {
     /// The JSON text of this message.
     pub fn to_json(&self) -> String {
         match self {
-            ClientMessage::View { width, height } => {
-                serde_json::json!({"type": "view", "width": width, "height": height}).to_string()
+            ClientMessage::View(spec) => {
+                let mut v = serde_json::to_value(spec).unwrap_or_default();
+                if let Some(o) = v.as_object_mut() {
+                    o.insert("type".into(), "view".into());
+                }
+                v.to_string()
             }
             ClientMessage::Ping { id } => serde_json::json!({"type": "ping", "id": id}).to_string(),
             ClientMessage::Event(e) => serde_json::to_string(e).unwrap_or_default(),
@@ -706,6 +799,35 @@ mod tests {
             state: st,
         };
         assert_eq!(ServerMessage::from_json(&m.to_json()).unwrap(), m);
+    }
+
+    #[test]
+    fn views_carry_an_optional_tile_and_eye() {
+        let plain =
+            ClientMessage::from_json(r#"{"type": "view", "width": 800, "height": 600}"#).unwrap();
+        assert_eq!(plain, ClientMessage::View(ViewSpec::new(800, 600)));
+        let text = r#"{"type": "view", "width": 960, "height": 540,
+            "tile": {"x": 960, "y": 540, "full_width": 1920, "full_height": 1080}, "eye": "left"}"#;
+        let ClientMessage::View(v) = ClientMessage::from_json(text).unwrap() else {
+            panic!("not a view");
+        };
+        assert_eq!(v.full_size(), (1920, 1080));
+        assert_eq!(v.eye, Some(voltile_core::camera::Eye::Left));
+        assert_eq!(
+            ClientMessage::from_json(&ClientMessage::View(v).to_json()).unwrap(),
+            ClientMessage::View(v)
+        );
+        // A tile reaching past its frame, an empty or absurd frame, an unknown eye.
+        for t in [
+            r#"{"type": "view", "width": 961, "height": 540, "tile": {"x": 960, "y": 0, "full_width": 1920, "full_height": 1080}}"#,
+            r#"{"type": "view", "width": 10, "height": 10, "tile": {"x": 0, "y": 0, "full_width": 0, "full_height": 10}}"#,
+            r#"{"type": "view", "width": 10, "height": 10, "tile": {"x": 0, "y": 0, "full_width": 10, "full_height": 99999999}}"#,
+            r#"{"type": "view", "width": 10, "height": 10, "eye": "middle"}"#,
+            r#"{"type": "view", "width": 10, "height": 10, "tile": {"x": 4294967295, "y": 0, "full_width": 10, "full_height": 10}}"#,
+        ] {
+            let e = ClientMessage::from_json(t).unwrap_err();
+            assert!(e.to_string().contains("view"), "{t}: {e}");
+        }
     }
 
     #[test]

@@ -408,8 +408,9 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                 Some(Ok(Message::Text(t))) => match ClientMessage::from_json(t.as_str()) {
                     Err(e) => Some(error(e.to_string())),
                     Ok(ClientMessage::Ping { id }) => Some(Message::Text(ServerMessage::Pong { id }.to_json().into())),
-                    Ok(ClientMessage::View { width, height }) => {
-                        if width == 0 || height == 0 {
+                    Ok(ClientMessage::View(spec)) => {
+                        let (width, height) = (spec.width, spec.height);
+                        if spec.is_off() {
                             view = None;
                             let _ = req_tx.send(None);
                             None
