@@ -289,7 +289,13 @@ pub fn gradient(a: GradientArgs, quiet: bool) -> Result<()> {
 }
 
 fn parse_bins(s: Option<&str>, two_d: bool) -> Result<(usize, usize)> {
-    let Some(s) = s else { return Ok((256, 256)) };
+    let Some(s) = s else {
+        return Ok(if two_d {
+            voltile_ops::HIST2D_DEFAULT_BINS
+        } else {
+            (voltile_ops::HIST1D_DEFAULT_BINS, 1)
+        });
+    };
     let parts: Vec<&str> = s.split(['x', 'X', '×']).collect();
     let n = |t: &str| -> Result<usize> {
         let v: usize = t
@@ -319,16 +325,6 @@ pub fn histogram(a: HistogramArgs, quiet: bool) -> Result<()> {
             a.dataset, sel.level, sel.region, sel.t
         );
     }
-    let counts_json = |counts: &[u64]| -> serde_json::Value {
-        if a.log {
-            counts
-                .iter()
-                .map(|&c| ((1.0 + c as f64).ln() * 1e6).round() / 1e6)
-                .collect()
-        } else {
-            counts.iter().copied().collect()
-        }
-    };
     let (json, picture) = if a.two_d {
         let opts = voltile_process::Hist2dOptions {
             value_bins: vb,
@@ -336,14 +332,7 @@ pub fn histogram(a: HistogramArgs, quiet: bool) -> Result<()> {
             ..Default::default()
         };
         let h = voltile_ops::histogram_2d(&ds, &sel, &opts, a.select.memory_limit)?;
-        let json = serde_json::json!({
-            "dataset": a.dataset, "level": sel.level, "time": sel.t, "region": sel.region.to_string(),
-            "kind": "2d", "log": a.log,
-            "value_range": [h.value_min, h.value_max], "gradient_range": [h.grad_min, h.grad_max],
-            "value_bins": h.value_bins, "gradient_bins": h.grad_bins,
-            "layout": "counts[g * value_bins + v]",
-            "counts": counts_json(&h.counts), "outside": h.outside, "non_finite": h.non_finite,
-        });
+        let json = voltile_ops::histogram_2d_json(&a.dataset, &sel, &h, a.log);
         let plot = voltile_process::plot::PlotOptions {
             log: a.log,
             title: format!("{} level {} region {}", a.dataset, sel.level, sel.region),
@@ -356,11 +345,7 @@ pub fn histogram(a: HistogramArgs, quiet: bool) -> Result<()> {
         (json, picture)
     } else {
         let h = voltile_ops::histogram_1d(&ds, &sel, vb, None, a.select.memory_limit)?;
-        let json = serde_json::json!({
-            "dataset": a.dataset, "level": sel.level, "time": sel.t, "region": sel.region.to_string(),
-            "kind": "1d", "log": a.log, "value_range": [h.min, h.max], "bins": h.bins(),
-            "counts": counts_json(&h.counts), "outside": h.outside, "non_finite": h.non_finite,
-        });
+        let json = voltile_ops::histogram_1d_json(&a.dataset, &sel, &h, a.log);
         let plot = voltile_process::plot::PlotOptions {
             log: a.log,
             title: format!("{} level {} region {}", a.dataset, sel.level, sel.region),
@@ -397,13 +382,8 @@ pub fn stats(a: StatsArgs, quiet: bool) -> Result<()> {
     let st = vs.stats;
     let pct = vs.percentiles.map(|p| p.to_array());
     if a.json {
-        let json = serde_json::json!({
-            "dataset": a.dataset, "level": sel.level, "time": sel.t, "region": sel.region.to_string(),
-            "count": st.count, "non_finite": st.non_finite, "min": st.min, "max": st.max,
-            "mean": st.mean, "std": st.std,
-            "percentiles": pct.map(|p| serde_json::json!({"p1": p[0], "p5": p[1], "p50": p[2], "p95": p[3], "p99": p[4]})),
-        });
-        println!("{}", serde_json::to_string_pretty(&json)?);
+        let json = voltile_ops::statistics_json(&a.dataset, &sel, &vs);
+        println!("{}", serde_json::to_string(&json)?);
         return Ok(());
     }
     let _ = quiet;

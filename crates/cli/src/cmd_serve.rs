@@ -2,7 +2,7 @@
 //! the URL to open. Thin glue: parse the arguments into a `ServerConfig`, start a tokio runtime,
 //! serve until interrupted.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use voltile_server::{Demo, Limits, Server, ServerConfig};
@@ -30,9 +30,10 @@ pub struct ServeArgs {
     /// Access token required on every request and WebSocket.
     #[arg(long, env = "VOLTILE_TOKEN")]
     pub token: Option<String>,
-    /// Folder of static files served at / (the web viewer).
-    #[arg(long, default_value = "web")]
-    pub web: PathBuf,
+    /// Serve the web viewer from this folder instead of the copy built into the binary (for
+    /// live editing of `web/`).
+    #[arg(long, value_name = "DIR")]
+    pub web_dir: Option<PathBuf>,
     /// Most voxels one region read or analysis may load.
     #[arg(long, default_value_t = Limits::default().max_region_voxels)]
     pub max_region_voxels: u64,
@@ -97,7 +98,12 @@ impl ServeArgs {
             _ => Demo::IfEmpty,
         };
         cfg.demo_size = self.demo_size;
-        cfg.web_root = Some(self.web.clone());
+        if let Some(w) = &self.web_dir
+            && !w.is_dir()
+        {
+            bail!("--web-dir {}: not a folder", w.display());
+        }
+        cfg.web_root = self.web_dir.clone();
         Ok(cfg)
     }
 }
@@ -106,7 +112,6 @@ impl ServeArgs {
 pub fn run(args: &ServeArgs) -> Result<()> {
     let cfg = args.config()?;
     let root = cfg.store_root.clone();
-    let web = cfg.web_root.clone();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -121,14 +126,6 @@ pub fn run(args: &ServeArgs) -> Result<()> {
             && let Some(t) = server.token()
         {
             println!("Access token (required off loopback): {t}");
-        }
-        if !web.as_deref().is_some_and(|w| w.is_dir()) {
-            println!(
-                "(no web viewer folder at {}; the API is at /api, see /api/openapi.json)",
-                web.as_deref()
-                    .map(|w| w.display().to_string())
-                    .unwrap_or_default()
-            );
         }
         tokio::select! {
             r = server.run() => r.context("serving")?,

@@ -185,6 +185,17 @@ impl Region {
     pub fn at_coarser_level(&self, levels: u32) -> Region {
         (0..levels).fold(*self, |r, _| r.halved())
     }
+
+    /// The finest of a pyramid's `levels` levels (0 = full resolution, each coarser level
+    /// halving every axis) at which this region, given in level-0 voxels, holds at most
+    /// `max_voxels` voxels; the coarsest level when none does. The one rule behind every
+    /// "finest level under a budget" choice (context and lens levels, analyses under a memory
+    /// limit, `--level auto`); a budget in bytes is `budget_bytes / voxel size` voxels.
+    pub fn finest_level_within(&self, levels: usize, max_voxels: u64) -> usize {
+        (0..levels)
+            .find(|&l| self.at_coarser_level(l as u32).voxels() <= max_voxels)
+            .unwrap_or(levels.saturating_sub(1))
+    }
 }
 
 impl fmt::Display for Region {
@@ -316,6 +327,23 @@ impl FromStr for Spacing {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_finest_level_within_a_budget() {
+        // 100³ at levels 0..4: 100³, 50³, 25³, 13³.
+        let r = Dims::new(100, 100, 100).full_region();
+        assert_eq!(r.finest_level_within(4, 1_000_000), 0);
+        assert_eq!(r.finest_level_within(4, 999_999), 1);
+        assert_eq!(r.finest_level_within(4, 25 * 25 * 25), 2);
+        assert_eq!(r.finest_level_within(4, 13 * 13 * 13), 3);
+        // Nothing fits: the coarsest level; an empty pyramid: level 0.
+        assert_eq!(r.finest_level_within(4, 10), 3);
+        assert_eq!(r.finest_level_within(0, 10), 0);
+        // A region off the origin rounds outwards at each level.
+        let lens = Region::new([1, 1, 1], [5, 5, 5]);
+        assert_eq!(lens.at_coarser_level(1).voxels(), 27);
+        assert_eq!(lens.finest_level_within(3, 27), 1);
+    }
 
     #[test]
     fn dims_parse() {

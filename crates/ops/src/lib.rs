@@ -16,6 +16,10 @@
 //!   whole when the selection fits the memory limit, streamed in z-slabs otherwise, with the same
 //!   results), [`isosurface`] (slab-streamed, any size) and [`isopoints`] (in memory).
 //!
+//! - The JSON documents of the analyses ([`statistics_json`], [`histogram_1d_json`],
+//!   [`histogram_2d_json`]), one for every caller: the CLI and the HTTP API answer the same
+//!   selection with the same bytes.
+//!
 //! Physical coordinates: the centre of voxel (0, 0, 0) of level 0 is the origin; a voxel of level
 //! `k` covers 2^k level-0 voxels per axis, so its centre is offset by (2^k − 1)/2 level-0 voxels
 //! ([`physical_origin`]).
@@ -23,12 +27,16 @@
 mod bricks;
 mod derive;
 mod error;
+mod report;
 mod select;
 mod stream;
 
 pub use bricks::{StoreSource, region_difference};
 pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
 pub use error::OpsError;
+pub use report::{
+    HIST1D_DEFAULT_BINS, HIST2D_DEFAULT_BINS, histogram_1d_json, histogram_2d_json, statistics_json,
+};
 pub use select::{
     DEFAULT_MEMORY_LIMIT, LevelChoice, Selection, histogram_1d, histogram_2d, isopoints,
     isosurface, physical_origin, statistics,

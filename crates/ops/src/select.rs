@@ -62,9 +62,7 @@ impl Selection {
             LevelChoice::Auto => {
                 let r0 = region.unwrap_or(info.dims.full_region());
                 r0.check_within(info.dims)?;
-                (0..info.levels.len())
-                    .find(|&k| r0.at_coarser_level(k as u32).voxels() * bytes_per <= limit_bytes)
-                    .unwrap_or(info.levels.len().saturating_sub(1))
+                r0.finest_level_within(info.levels.len(), limit_bytes / bytes_per.max(1))
             }
         };
         let dims = info.levels[chosen].dims;

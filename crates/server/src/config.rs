@@ -42,6 +42,12 @@ pub struct Limits {
     /// interactive quality), and the full-quality frame follows. The default leaves about
     /// 10 ms of the 150 ms key → refined frame goal to the browser's decode and draw.
     pub roam_budget_ms: u64,
+    /// Bytes every heavy request together may hold at once (region reads, histograms,
+    /// statistics, isosurfaces): each reserves what it will hold before it reads; analyses of
+    /// larger selections stream within their share (see `budget.rs`).
+    pub memory_budget_bytes: u64,
+    /// Bytes of render volumes (context levels and lenses) the frame service keeps cached.
+    pub volume_cache_bytes: usize,
     /// Uncompressed region responses larger than this are streamed in chunk-aligned z-slabs
     /// (reading overlaps sending; memory stays at a few slabs).
     pub stream_above_bytes: u64,
@@ -65,6 +71,8 @@ impl Default for Limits {
             refine_after_ms: 150,
             roam_budget_ms: 140,
             stream_above_bytes: 2 << 20,
+            memory_budget_bytes: 1 << 30,
+            volume_cache_bytes: 512 << 20,
         }
     }
 }
@@ -92,12 +100,14 @@ pub struct ServerConfig {
     pub demo: Demo,
     /// Edge of the largest demo dataset (the blobs cube); the others are smaller.
     pub demo_size: u64,
-    /// Static files served at `/` (the web viewer), when the folder exists.
+    /// Where the web viewer served at `/` comes from: `None`, the copy built into the binary;
+    /// a folder, that folder (`--web-dir`, for live editing).
     pub web_root: Option<PathBuf>,
 }
 
 impl ServerConfig {
-    /// Loopback on `bind`, default limits, no token, demo data if the store is empty, `web/`.
+    /// Loopback on `bind`, default limits, no token, demo data if the store is empty, the
+    /// built-in viewer.
     pub fn new(bind: SocketAddr, store_root: impl Into<PathBuf>) -> ServerConfig {
         ServerConfig {
             bind,
@@ -106,7 +116,7 @@ impl ServerConfig {
             token: None,
             demo: Demo::IfEmpty,
             demo_size: 512,
-            web_root: Some(PathBuf::from("web")),
+            web_root: None,
         }
     }
 }

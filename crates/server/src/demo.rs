@@ -2,7 +2,7 @@
 //! a time-varying spherical wave and a layered, faulted seismic cube, streamed from
 //! `voltile_formats::synth` into the store in the background while the server already answers.
 
-use crate::state::{AppState, lock};
+use crate::app::{AppState, lock};
 use voltile_core::{Dims, VoxelType};
 use voltile_formats::synth::{SynthKind, SynthSpec, generator};
 use voltile_store::{ImportOptions, NoProgress};

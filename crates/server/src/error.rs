@@ -82,6 +82,30 @@ impl ServerError {
         }
     }
 
+    /// Maps a frame-service error (which already names what it was doing) for `what`.
+    pub fn from_view(what: &str, e: voltile_view::ViewError) -> ServerError {
+        use voltile_view::ViewError as V;
+        let msg = |m: String| {
+            if m.starts_with(what) {
+                m
+            } else {
+                format!("{what}: {m}")
+            }
+        };
+        match e {
+            V::NotFound(m) => ServerError::NotFound(msg(m)),
+            V::Invalid(m) => ServerError::Unprocessable(msg(m)),
+            V::TooLarge(m) => ServerError::TooLarge(msg(m)),
+            V::Busy(m) => ServerError::Busy(msg(m)),
+            V::Data(m) | V::Internal(m) => ServerError::Internal(msg(m)),
+        }
+    }
+
+    /// [`ServerError::from_view`] for errors outside any request (start-up).
+    pub fn from_view_plain(e: voltile_view::ViewError) -> ServerError {
+        ServerError::from_view("", e)
+    }
+
     pub fn from_process(what: &str, e: voltile_process::ProcessError) -> ServerError {
         use voltile_process::ProcessError as P;
         let msg = format!("{what}: {e}");
@@ -90,6 +114,13 @@ impl ServerError {
             P::BadParameter(_) => ServerError::BadRequest(msg),
             _ => ServerError::Unprocessable(msg),
         }
+    }
+}
+
+/// Pool and frame-service errors carry the request's name already.
+impl From<voltile_view::ViewError> for ServerError {
+    fn from(e: voltile_view::ViewError) -> ServerError {
+        ServerError::from_view("", e)
     }
 }
 

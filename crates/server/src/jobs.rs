@@ -1,16 +1,12 @@
-//! Derived datasets as jobs: `POST /api/jobs` (crop, resample or gradient magnitude of a
-//! dataset, stored under a new name) answers 202 with a job id at once; the work runs on the
-//! compute pool and `GET /api/jobs/{id}` reports its state, phase (queued, starting, computing,
-//! finishing, done / failed) and progress: monotonic over all phases, 1.0 once done.
+//! Derived datasets as jobs ([`Jobs`]): a crop, resample or gradient magnitude of a dataset,
+//! stored under a new name through `voltile-ops`, is checked and queued at once
+//! ([`Jobs::submit`], answered 202 by `POST /api/jobs`); the work runs on the compute pool and
+//! each job reports its state, phase (queued, starting, computing, finishing, done / failed)
+//! and progress: monotonic over all phases, 1.0 once done.
 
+use crate::app::lock;
+use crate::config::Limits;
 use crate::error::{ApiResult, ServerError};
-use crate::params::open_dataset;
-use crate::state::{AppState, lock};
-use axum::Json;
-use axum::body::Body;
-use axum::extract::{Path, State};
-use axum::http::StatusCode;
-use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -19,7 +15,8 @@ use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use voltile_core::{Dims, Region};
-use voltile_store::{ImportOptions, Progress, validate_name};
+use voltile_store::{ImportOptions, Progress, Store, validate_name};
+use voltile_view::{FrameService, WorkPool};
 
 /// Operation of a job.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -146,19 +143,47 @@ struct Job {
     seconds: Option<f64>,
 }
 
-/// The job table: bounded number of active jobs, finished ones kept (the newest 256).
-#[derive(Debug)]
+/// The job table: bounded number of active jobs, finished ones kept (the newest 256). Cheap
+/// to clone (a running job holds a clone to report its end).
+#[derive(Debug, Clone)]
 pub struct Jobs {
     max_active: usize,
-    table: Mutex<BTreeMap<u64, Job>>,
+    table: Arc<Mutex<BTreeMap<u64, Job>>>,
+    next_id: Arc<AtomicU64>,
+}
+
+/// What a job needs besides its request: the store, the compute pool it runs on, the frame
+/// service whose cached volumes of the output it drops, the limits.
+#[derive(Debug, Clone)]
+pub struct JobContext {
+    pub store: Store,
+    pub compute: WorkPool,
+    pub frames: Arc<FrameService>,
+    pub limits: Limits,
 }
 
 impl Jobs {
     pub fn new(max_active: usize) -> Jobs {
         Jobs {
             max_active: max_active.max(1),
-            table: Mutex::new(BTreeMap::new()),
+            table: Arc::new(Mutex::new(BTreeMap::new())),
+            next_id: Arc::new(AtomicU64::new(1)),
         }
+    }
+
+    /// Every job, oldest first, as JSON.
+    pub fn list(&self) -> serde_json::Value {
+        let t = lock(&self.table);
+        json!(
+            t.iter()
+                .map(|(id, j)| Jobs::view(*id, j))
+                .collect::<Vec<_>>()
+        )
+    }
+
+    /// Job `id` as JSON.
+    pub fn get(&self, id: u64) -> Option<serde_json::Value> {
+        lock(&self.table).get(&id).map(|j| Jobs::view(id, j))
     }
 
     pub fn active(&self) -> usize {
@@ -202,170 +227,154 @@ impl Jobs {
     }
 }
 
-/// Reads and parses a JSON body with the upload limit; errors name the request.
-pub async fn read_json<T: serde::de::DeserializeOwned>(
-    body: Body,
-    limit: usize,
-    what: &str,
-) -> ApiResult<T> {
-    let bytes = axum::body::to_bytes(body, limit).await.map_err(|e| {
-        if std::error::Error::source(&e)
-            .is_some_and(|s| s.to_string().contains("length limit"))
-            || e.to_string().contains("length limit")
-        {
-            ServerError::TooLarge(format!(
-                "{what}: the request body is larger than the limit of {limit} bytes (max_upload_bytes)"
-            ))
-        } else {
-            ServerError::BadRequest(format!("{what}: could not read the request body: {e}"))
+impl Jobs {
+    /// Checks `req` (named `what` in errors) and queues it on the compute pool; the job's JSON
+    /// view. Needs a tokio runtime.
+    pub fn submit(
+        &self,
+        cx: &JobContext,
+        what: &str,
+        req: JobRequest,
+    ) -> ApiResult<serde_json::Value> {
+        let app = cx;
+        let src = app
+            .store
+            .dataset(&req.source)
+            .map_err(|e| ServerError::from_store(what, e))?;
+        validate_name(&req.output)
+            .map_err(|e| ServerError::BadRequest(format!("{what}: output: {e}")))?;
+        if !req.overwrite && app.store.info(&req.output).is_ok() {
+            return Err(ServerError::Conflict(format!(
+                "{what}: a dataset named {:?} already exists (set \"overwrite\": true to replace it)",
+                req.output
+            )));
         }
-    })?;
-    serde_json::from_slice(&bytes)
-        .map_err(|e| ServerError::BadRequest(format!("{what}: malformed JSON body: {e}")))
-}
-
-/// `POST /api/jobs`
-pub async fn create_job(State(app): State<AppState>, body: Body) -> ApiResult<Response> {
-    let what = "POST /api/jobs";
-    let req: JobRequest = read_json(body, app.limits.max_upload_bytes, what).await?;
-    let src = open_dataset(&app, what, &req.source)?;
-    validate_name(&req.output)
-        .map_err(|e| ServerError::BadRequest(format!("{what}: output: {e}")))?;
-    if !req.overwrite && app.store.info(&req.output).is_ok() {
-        return Err(ServerError::Conflict(format!(
-            "{what}: a dataset named {:?} already exists (set \"overwrite\": true to replace it)",
-            req.output
-        )));
-    }
-    if req.output == req.source {
-        return Err(ServerError::BadRequest(format!(
-            "{what}: output must differ from source"
-        )));
-    }
-    let info = src.info().clone();
-    let Some(li) = info.level(req.level).cloned() else {
-        return Err(ServerError::Unprocessable(format!(
-            "{what}: level {} does not exist (dataset {:?} has {} levels)",
-            req.level,
-            req.source,
-            info.levels.len()
-        )));
-    };
-    let region = match &req.region {
-        None => li.dims.full_region(),
-        Some(s) => Region::from_str(s).map_err(|e| {
-            ServerError::BadRequest(format!(
-                "{what}: region {s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
-            ))
-        })?,
-    };
-    let d = li.dims.to_array();
-    if region.is_empty() || (0..3).any(|a| region.max[a] > d[a]) {
-        return Err(ServerError::Unprocessable(format!(
-            "{what}: region {region} is outside {:?} at level {}, which is {}",
-            req.source, req.level, li.dims
-        )));
-    }
-    if let Some(t) = req.t
-        && t >= info.time_steps
-    {
-        return Err(ServerError::Unprocessable(format!(
-            "{what}: time step {t} does not exist ({:?} has {})",
-            req.source, info.time_steps
-        )));
-    }
-    let limit = app.limits.max_region_voxels;
-    match req.op {
-        JobOp::Crop => {}
-        JobOp::Resample | JobOp::Gradient => {
-            if region.voxels() > limit {
-                return Err(ServerError::TooLarge(format!(
-                    "{what}: region {region} has {} voxels, more than max_region_voxels {limit}",
-                    region.voxels()
-                )));
-            }
-        }
-    }
-    let to = if req.op == JobOp::Resample {
-        let Some(dims) = req.dims else {
+        if req.output == req.source {
             return Err(ServerError::BadRequest(format!(
-                "{what}: resample needs \"dims\": [x, y, z]"
+                "{what}: output must differ from source"
+            )));
+        }
+        let info = src.info().clone();
+        let Some(li) = info.level(req.level).cloned() else {
+            return Err(ServerError::Unprocessable(format!(
+                "{what}: level {} does not exist (dataset {:?} has {} levels)",
+                req.level,
+                req.source,
+                info.levels.len()
             )));
         };
-        let to = Dims::from_array(dims);
-        if to.is_empty() || to.checked_voxels().is_none_or(|v| v > limit) {
-            return Err(ServerError::TooLarge(format!(
-                "{what}: resample dims {to} must be non-empty with at most max_region_voxels {limit} voxels"
+        let region = match &req.region {
+            None => li.dims.full_region(),
+            Some(s) => Region::from_str(s).map_err(|e| {
+                ServerError::BadRequest(format!(
+                    "{what}: region {s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
+                ))
+            })?,
+        };
+        let d = li.dims.to_array();
+        if region.is_empty() || (0..3).any(|a| region.max[a] > d[a]) {
+            return Err(ServerError::Unprocessable(format!(
+                "{what}: region {region} is outside {:?} at level {}, which is {}",
+                req.source, req.level, li.dims
             )));
         }
-        Some(to)
-    } else {
-        None
-    };
-    let id = app.next_id();
-    let counter = Arc::new(JobProgress::default());
-    {
-        let mut t = lock(&app.jobs.table);
-        let active = t
-            .values()
-            .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
-            .count();
-        if active >= app.jobs.max_active {
-            return Err(ServerError::Busy(format!(
-                "{what}: {active} jobs are already queued or running (max_jobs {}); try again later",
-                app.jobs.max_active
+        if let Some(t) = req.t
+            && t >= info.time_steps
+        {
+            return Err(ServerError::Unprocessable(format!(
+                "{what}: time step {t} does not exist ({:?} has {})",
+                req.source, info.time_steps
             )));
         }
-        t.insert(
-            id,
-            Job {
-                request: req.clone(),
-                state: JobState::Queued,
-                error: None,
-                counter: counter.clone(),
-                started: std::time::Instant::now(),
-                seconds: None,
-            },
-        );
-        while t.len() > 256 {
-            let Some((&old, _)) = t
-                .iter()
-                .find(|(_, j)| matches!(j.state, JobState::Done | JobState::Failed))
-            else {
-                break;
-            };
-            t.remove(&old);
-        }
-    }
-    let a = app.clone();
-    tokio::spawn(async move {
-        let a2 = a.clone();
-        let r = a
-            .compute
-            .run("job", move || {
-                a2.jobs.set(id, JobState::Running, None);
-                run_job(&a2, &req, src, region, to, &counter)
-            })
-            .await;
-        match r {
-            Ok(Ok(())) => a.jobs.set(id, JobState::Done, None),
-            Ok(Err(e)) | Err(e) => {
-                tracing::warn!(job = id, error = %e, "job failed");
-                a.jobs.set(id, JobState::Failed, Some(e.to_string()));
+        let limit = app.limits.max_region_voxels;
+        match req.op {
+            JobOp::Crop => {}
+            JobOp::Resample | JobOp::Gradient => {
+                if region.voxels() > limit {
+                    return Err(ServerError::TooLarge(format!(
+                        "{what}: region {region} has {} voxels, more than max_region_voxels {limit}",
+                        region.voxels()
+                    )));
+                }
             }
         }
-    });
-    let view = Jobs::view(
-        id,
-        lock(&app.jobs.table)
-            .get(&id)
-            .ok_or_else(|| ServerError::Internal("job vanished".into()))?,
-    );
-    Ok((StatusCode::ACCEPTED, Json(view)).into_response())
+        let to = if req.op == JobOp::Resample {
+            let Some(dims) = req.dims else {
+                return Err(ServerError::BadRequest(format!(
+                    "{what}: resample needs \"dims\": [x, y, z]"
+                )));
+            };
+            let to = Dims::from_array(dims);
+            if to.is_empty() || to.checked_voxels().is_none_or(|v| v > limit) {
+                return Err(ServerError::TooLarge(format!(
+                    "{what}: resample dims {to} must be non-empty with at most max_region_voxels {limit} voxels"
+                )));
+            }
+            Some(to)
+        } else {
+            None
+        };
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let counter = Arc::new(JobProgress::default());
+        {
+            let mut t = lock(&self.table);
+            let active = t
+                .values()
+                .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
+                .count();
+            if active >= self.max_active {
+                return Err(ServerError::Busy(format!(
+                    "{what}: {active} jobs are already queued or running (max_jobs {}); try again later",
+                    self.max_active
+                )));
+            }
+            t.insert(
+                id,
+                Job {
+                    request: req.clone(),
+                    state: JobState::Queued,
+                    error: None,
+                    counter: counter.clone(),
+                    started: std::time::Instant::now(),
+                    seconds: None,
+                },
+            );
+            while t.len() > 256 {
+                let Some((&old, _)) = t
+                    .iter()
+                    .find(|(_, j)| matches!(j.state, JobState::Done | JobState::Failed))
+                else {
+                    break;
+                };
+                t.remove(&old);
+            }
+        }
+        let (cx, jobs) = (app.clone(), self.clone());
+        tokio::spawn(async move {
+            let (cx2, jobs2) = (cx.clone(), jobs.clone());
+            let r = cx
+                .compute
+                .run("job", move || {
+                    jobs2.set(id, JobState::Running, None);
+                    run_job(&cx2, &req, src, region, to, &counter)
+                })
+                .await
+                .map_err(|e| ServerError::from_view("job", e));
+            match r {
+                Ok(Ok(())) => jobs.set(id, JobState::Done, None),
+                Ok(Err(e)) | Err(e) => {
+                    tracing::warn!(job = id, error = %e, "job failed");
+                    jobs.set(id, JobState::Failed, Some(e.to_string()));
+                }
+            }
+        });
+        self.get(id)
+            .ok_or_else(|| ServerError::Internal("job vanished".into()))
+    }
 }
 
 fn run_job(
-    app: &AppState,
+    app: &JobContext,
     req: &JobRequest,
     src: voltile_store::Dataset,
     region: Region,
@@ -385,11 +394,7 @@ fn run_job(
         Some(t) => t..t + 1,
         None => 0..src.info().time_steps,
     };
-    let ops_err = |e: voltile_ops::OpsError| match e {
-        voltile_ops::OpsError::Store(e) => ServerError::from_store(&what, e),
-        voltile_ops::OpsError::Process(e) => ServerError::from_process(&what, e),
-        other => ServerError::BadRequest(format!("{what}: {other}")),
-    };
+    let ops_err = |e: voltile_ops::OpsError| ServerError::from_ops(&what, e);
     match req.op {
         JobOp::Crop => voltile_ops::derive_crop(
             &app.store,
@@ -436,32 +441,9 @@ fn run_job(
         ),
     }
     .map_err(ops_err)?;
-    app.volumes.forget(&req.output);
+    app.frames.forget(&req.output);
     tracing::info!(output = %req.output, "job done");
     Ok(())
-}
-
-/// `GET /api/jobs`
-pub async fn list_jobs(State(app): State<AppState>) -> Json<serde_json::Value> {
-    let t = lock(&app.jobs.table);
-    Json(json!(
-        t.iter()
-            .map(|(id, j)| Jobs::view(*id, j))
-            .collect::<Vec<_>>()
-    ))
-}
-
-/// `GET /api/jobs/{id}`
-pub async fn get_job(State(app): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    let what = format!("GET /api/jobs/{id}");
-    let n: u64 = id
-        .parse()
-        .map_err(|_| ServerError::BadRequest(format!("{what}: job id {id:?} is not a number")))?;
-    let t = lock(&app.jobs.table);
-    let j = t
-        .get(&n)
-        .ok_or_else(|| ServerError::NotFound(format!("{what}: no job {n}")))?;
-    Ok(Json(Jobs::view(n, j)).into_response())
 }
 
 #[cfg(test)]

@@ -2,198 +2,41 @@
 //! Vol-a-Tile's frame source, §3.1.3, §4.1, §4.3): an axum + tokio HTTP API over a
 //! `voltile-store` catalog — datasets by symbolic name, region reads as little-endian binary
 //! (gzip/zstd when accepted), histograms, statistics, isosurfaces, derived datasets run as jobs,
-//! transfer functions saved as JSON — and shared scenes over WebSockets with server-rendered,
-//! progressively refined frames (wire types in `voltile-protocol`).
+//! transfer functions saved as JSON — and shared scenes over WebSockets with progressively
+//! refined frames from the frame service (`voltile-view`; wire types in `voltile-protocol`).
 //!
-//! Design: CPU-heavy work never runs on the async threads; it goes through two bounded
-//! [`state::Pool`]s (compute and render, `spawn_blocking` behind a semaphore) so that one heavy
-//! request cannot starve the rest, and a request that waits too long is answered 429. Every
-//! error is JSON `{"error": "..."}` naming the request (a middleware rewrites axum's own plain
-//! text rejections). Off loopback an access token is required on every request and WebSocket.
+//! Layout, bottom to top: infrastructure (`config`, `error`, `budget` — the memory budget every
+//! heavy request reserves from), services that take their dependencies explicitly (`scenes` —
+//! the registry that owns the scenes and their persistence, `jobs`, `demo`; frames come from
+//! [`voltile_view::FrameService`]), the application state that bundles them (`app`), and the
+//! HTTP / WebSocket layer on top (`http`), the only code that sees the whole state.
+//!
+//! Design: CPU-heavy work never runs on the async threads; it goes through bounded
+//! [`voltile_view::WorkPool`]s (compute and render, `spawn_blocking` behind a semaphore) so that
+//! one heavy request cannot starve the rest, and a request that waits too long is answered
+//! 429. Every error is JSON `{"error": "..."}` naming the request (a middleware rewrites axum's
+//! own plain text rejections). Off loopback an access token is required on every request and
+//! WebSocket.
 //!
 //! Entry points: [`ServerConfig`], [`Server::bind`] / [`Server::run`] (or [`serve`]) and the
 //! testable [`router`] over an [`AppState`].
 
-pub mod api;
+pub mod app;
+pub mod budget;
 pub mod config;
 pub mod demo;
 mod error;
+pub mod http;
 pub mod jobs;
-pub mod openapi;
-mod params;
-pub mod persist;
-pub mod render;
-pub mod scene;
-pub mod state;
-pub mod tf;
-mod views;
+pub mod scenes;
 
+pub use app::AppState;
 pub use config::{Demo, Limits, ServerConfig};
 pub use error::{ApiResult, ServerError};
-pub use state::AppState;
+pub use http::{generate_token, router};
 
 use axum::Router;
-use axum::extract::{Request, State};
-use axum::http::{HeaderValue, header};
-use axum::middleware::{self, Next};
-use axum::response::{IntoResponse, Response};
-use axum::routing::get;
 use std::net::SocketAddr;
-use tower_http::compression::CompressionLayer;
-
-/// The application: every route, the JSON-error and token middleware, compression on `/api`,
-/// and the static `web/` folder at `/` when it exists.
-pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
-    let api = Router::new()
-        .route(
-            "/api/openapi.json",
-            get(|| async { axum::Json(openapi::document()) }),
-        )
-        .route("/api/status", get(api::status))
-        .route("/api/datasets", get(api::list_datasets))
-        .route(
-            "/api/datasets/{name}",
-            get(api::dataset_info).delete(api::remove_dataset),
-        )
-        .route("/api/datasets/{name}/histogram", get(api::histogram))
-        .route("/api/datasets/{name}/stats", get(api::stats))
-        .route("/api/datasets/{name}/isosurface", get(api::isosurface))
-        .route("/api/datasets/{name}/isopoints", get(api::isopoints))
-        .route("/api/jobs", get(jobs::list_jobs).post(jobs::create_job))
-        .route("/api/jobs/{id}", get(jobs::get_job))
-        .route("/api/tf", get(tf::list_tf))
-        .route(
-            "/api/tf/{name}",
-            get(tf::get_tf).put(tf::put_tf).delete(tf::delete_tf),
-        )
-        .route(
-            "/api/scenes",
-            get(scene::list_scenes).post(scene::create_scene),
-        )
-        .route(
-            "/api/scenes/{id}",
-            get(scene::get_scene).delete(scene::delete_scene),
-        )
-        .route(
-            "/api/scenes/{id}/events",
-            axum::routing::post(scene::post_events),
-        )
-        .route("/api/scenes/{id}/slice", get(views::slice))
-        .route("/api/scenes/{id}/oblique", get(views::oblique))
-        .route("/api/scenes/{id}/probe", get(views::probe_scene))
-        .route("/api/scenes/{id}/histogram", get(views::histogram))
-        .fallback(|| async {
-            ServerError::NotFound("no such API route (see /api/openapi.json)".into())
-        })
-        .layer(CompressionLayer::new());
-    // The region endpoint compresses on the compute pool itself (see `api::region`), so it sits
-    // outside the compression layer.
-    let mut app = Router::new()
-        .route("/api/datasets/{name}/region", get(api::region))
-        .merge(api)
-        .route("/ws/scene/{id}", get(scene::ws_scene));
-    if let Some(w) = web_root
-        && w.is_dir()
-    {
-        app = app.fallback_service(tower_http::services::ServeDir::new(w));
-    }
-    app.layer(middleware::from_fn(json_errors))
-        .layer(middleware::from_fn_with_state(state.clone(), require_token))
-        .with_state(state)
-}
-
-/// Rewrites error responses that are not JSON (axum's extractor rejections, 404/405) into
-/// `{"error": "<METHOD> <path>: <text>"}`.
-async fn json_errors(req: Request, next: Next) -> Response {
-    let what = format!("{} {}", req.method(), req.uri().path());
-    let resp = next.run(req).await;
-    let status = resp.status();
-    if !(status.is_client_error() || status.is_server_error()) {
-        return resp;
-    }
-    let is_json = resp
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.starts_with("application/json"));
-    if is_json {
-        return resp;
-    }
-    let (parts, body) = resp.into_parts();
-    let text = axum::body::to_bytes(body, 64 << 10)
-        .await
-        .map(|b| String::from_utf8_lossy(&b).trim().to_string())
-        .unwrap_or_default();
-    let text = if text.is_empty() {
-        status.canonical_reason().unwrap_or("error").to_string()
-    } else {
-        text
-    };
-    let mut r = (
-        parts.status,
-        axum::Json(serde_json::json!({"error": format!("{what}: {text}")})),
-    )
-        .into_response();
-    if let Some(a) = parts.headers.get(header::ALLOW) {
-        r.headers_mut().insert(header::ALLOW, a.clone());
-    }
-    r
-}
-
-fn token_ok(req: &Request, token: &str) -> bool {
-    if let Some(v) = req.headers().get(header::AUTHORIZATION)
-        && let Ok(s) = v.to_str()
-        && let Some(t) = s.strip_prefix("Bearer ")
-        && t.trim() == token
-    {
-        return true;
-    }
-    req.uri()
-        .query()
-        .unwrap_or("")
-        .split('&')
-        .filter_map(|kv| kv.split_once('='))
-        .any(|(k, v)| k == "token" && v == token)
-}
-
-async fn require_token(State(app): State<AppState>, req: Request, next: Next) -> Response {
-    if let Some(t) = &app.token
-        && !token_ok(&req, t)
-    {
-        let what = format!("{} {}", req.method(), req.uri().path());
-        let mut r = ServerError::Unauthorized(format!(
-            "{what}: this server requires its access token (header 'Authorization: Bearer <token>' or query '?token=<token>')"
-        ))
-        .into_response();
-        r.headers_mut()
-            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-        return r;
-    }
-    next.run(req).await
-}
-
-/// A random access token (32 hex digits from the OS's random source).
-pub fn generate_token() -> String {
-    let mut b = [0u8; 16];
-    let ok = std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut b))
-        .is_ok();
-    if !ok {
-        // Fallback: std's randomly keyed hasher, twice.
-        use std::hash::{BuildHasher, Hasher};
-        for half in 0..2 {
-            let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-            h.write_u128(
-                std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map(|d| d.as_nanos())
-                    .unwrap_or(0),
-            );
-            b[half * 8..half * 8 + 8].copy_from_slice(&h.finish().to_le_bytes());
-        }
-    }
-    b.iter().map(|x| format!("{x:02x}")).collect()
-}
 
 /// A bound, not yet running server.
 pub struct Server {

@@ -11,7 +11,7 @@ use serde_json::json;
 use voltile_core::camera::Camera;
 use voltile_protocol::{ClipPlane, FrameFormat, LevelChoice, SceneEvent, SceneState};
 use voltile_render::Quality;
-use voltile_server::{AppState, Demo, ServerConfig, render::render_frame};
+use voltile_server::{AppState, Demo, ServerConfig};
 
 #[test]
 fn a_frame_with_cut_faces_differs_from_one_without_exactly_on_the_face() {
@@ -47,7 +47,10 @@ fn a_frame_with_cut_faces_differs_from_one_without_exactly_on_the_face() {
         st.apply(&ev).unwrap();
     }
     let frame = |st: &SceneState| {
-        render_frame(&app, st, 100, 100, |_| Quality::default(), FrameFormat::Png)
+        app.frames
+            .render(st, &voltile_protocol::ViewSpec::new(100, 100), |_| {
+                (Quality::default(), FrameFormat::Png)
+            })
             .unwrap()
             .pixels
             .unwrap()

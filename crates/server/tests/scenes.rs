@@ -337,7 +337,7 @@ async fn a_key_press_settles_and_refines_at_once_and_the_next_lens_is_prefetched
     // After the move the next position in the same direction is prefetched.
     let next = voltile_core::Region::new([24, 8, 8], [56, 40, 40]);
     let t0 = std::time::Instant::now();
-    while !app.volumes.has_region("blobs", 0, 0, next) {
+    while !app.frames.volumes().has_region("blobs", 0, 0, next) {
         assert!(
             t0.elapsed() < TIMEOUT,
             "the next lens position was not prefetched"
@@ -346,7 +346,7 @@ async fn a_key_press_settles_and_refines_at_once_and_the_next_lens_is_prefetched
     }
     // Once the user pauses after the final frame, the neighbours one step away are prefetched.
     let up = voltile_core::Region::new([16, 16, 8], [48, 48, 40]);
-    while !app.volumes.has_region("blobs", 0, 0, up) {
+    while !app.frames.volumes().has_region("blobs", 0, 0, up) {
         assert!(
             t0.elapsed() < TIMEOUT,
             "the neighbouring lens position was not prefetched"
@@ -572,25 +572,25 @@ async fn a_lens_prefetch_waits_while_a_frame_is_in_progress() {
     .await;
     frames_of_rev(&mut a, 1).await;
     // A frame of some other view "in progress" for as long as the test says.
-    let busy = app.frames.enter();
-    let yields = app.frames.yields();
+    let busy = app.frames.gate().enter();
+    let yields = app.frames.gate().yields();
     ws_send(&mut a, json!({"type": "move-lens", "delta": [8, 0, 0]})).await;
     // Frames are not held up by the gate ...
     frames_of_rev(&mut a, 2).await;
     // ... but the prefetch of the next position is.
     let next = voltile_core::Region::new([24, 8, 8], [56, 40, 40]);
     let t0 = std::time::Instant::now();
-    while app.frames.yields() == yields {
+    while app.frames.gate().yields() == yields {
         assert!(t0.elapsed() < TIMEOUT, "the prefetch never waited");
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
     assert!(
-        !app.volumes.has_region("blobs", 0, 0, next),
+        !app.frames.volumes().has_region("blobs", 0, 0, next),
         "prefetched while a frame was in progress"
     );
     drop(busy);
-    while !app.volumes.has_region("blobs", 0, 0, next) {
+    while !app.frames.volumes().has_region("blobs", 0, 0, next) {
         assert!(
             t0.elapsed() < TIMEOUT,
             "the prefetch did not resume after the frame"

@@ -241,7 +241,7 @@ pub const ROUTES: &[Route] = &[
 /// Builds the document.
 pub fn document() -> Value {
     let mut paths = Map::new();
-    for r in ROUTES.iter().chain(crate::views::ROUTES) {
+    for r in ROUTES.iter().chain(crate::http::views::ROUTES) {
         let mut params: Vec<Value> = Vec::new();
         for seg in r.path.split('/') {
             if let Some(n) = seg.strip_prefix('{').and_then(|s| s.strip_suffix('}')) {

@@ -5,14 +5,18 @@
 //! the server starts; a file that does not parse, names another scene, or refers to a dataset
 //! that is gone or changed shape is skipped with a warning naming the file. Deleting a scene
 //! (or evicting an idle one at `max_scenes`) removes its file.
+//!
+//! Locks: the pending set and the file lock are leaves; a save takes the file lock and then
+//! checks the hub's own `removed` flag (set by the registry before it removes the file), so it
+//! never needs the registry and never resurrects a removed scene.
 
-use crate::scene::SceneHub;
-use crate::state::{AppState, lock};
+use crate::app::lock;
+use crate::scenes::hub::SceneHub;
 use serde::{Deserialize, Serialize};
-use std::collections::HashSet;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use voltile_protocol::SceneState;
 use voltile_store::Store;
@@ -28,13 +32,18 @@ struct SavedScene {
     state: SceneState,
 }
 
-/// The scenes folder of a store and the scenes waiting to be saved.
+/// The scenes folder of a store and the scenes waiting to be saved. Cheap to clone (the
+/// debounce task holds a clone).
+#[derive(Debug, Clone)]
+pub struct ScenePersist(Arc<PersistInner>);
+
 #[derive(Debug)]
-pub struct ScenePersist {
+struct PersistInner {
     dir: PathBuf,
-    dirty: Mutex<HashSet<String>>,
+    /// Scenes changed since their last save, by id.
+    pending: Mutex<HashMap<String, Arc<SceneHub>>>,
     scheduled: AtomicBool,
-    /// Held while a file is written or removed, so a save never resurrects a deleted scene.
+    /// Held while a file is written or removed.
     io: Mutex<()>,
 }
 
@@ -45,79 +54,77 @@ pub fn scene_number(id: &str) -> Option<u64> {
 
 impl ScenePersist {
     pub fn new(store_root: &Path) -> ScenePersist {
-        ScenePersist {
+        ScenePersist(Arc::new(PersistInner {
             dir: store_root.join("scenes"),
-            dirty: Mutex::new(HashSet::new()),
+            pending: Mutex::new(HashMap::new()),
             scheduled: AtomicBool::new(false),
             io: Mutex::new(()),
-        }
+        }))
     }
 
     fn path(&self, id: &str) -> PathBuf {
-        self.dir.join(format!("{id}.json"))
+        self.0.dir.join(format!("{id}.json"))
     }
 
-    /// Marks scene `id` changed and schedules a save (on the tokio runtime when there is one,
-    /// else at once).
-    pub fn changed(app: &AppState, id: &str) {
-        let p = &app.persist;
-        lock(&p.dirty).insert(id.to_string());
-        if p.scheduled.swap(true, Ordering::SeqCst) {
+    /// Marks `hub` changed and schedules a save (on the tokio runtime when there is one, else
+    /// at once).
+    pub fn changed(&self, hub: &Arc<SceneHub>) {
+        lock(&self.0.pending).insert(hub.id.clone(), hub.clone());
+        if self.0.scheduled.swap(true, Ordering::SeqCst) {
             return;
         }
-        let app = app.clone();
+        let me = self.clone();
         match tokio::runtime::Handle::try_current() {
             Ok(h) => {
                 h.spawn(async move {
                     tokio::time::sleep(SAVE_DEBOUNCE).await;
-                    let a = app.clone();
-                    if let Err(e) = tokio::task::spawn_blocking(move || a.persist.flush(&a)).await {
+                    if let Err(e) = tokio::task::spawn_blocking(move || me.flush()).await {
                         tracing::warn!("saving scenes: {e}");
                     }
                 });
             }
-            Err(_) => app.persist.flush(&app),
+            Err(_) => me.flush(),
         }
     }
 
     /// Saves every scene marked changed, now.
-    pub fn flush(&self, app: &AppState) {
+    pub fn flush(&self) {
         // Cleared first: a change during the writes schedules another flush.
-        self.scheduled.store(false, Ordering::SeqCst);
-        let ids: Vec<String> = lock(&self.dirty).drain().collect();
-        for id in ids {
-            self.save(app, &id);
+        self.0.scheduled.store(false, Ordering::SeqCst);
+        let hubs: Vec<Arc<SceneHub>> = lock(&self.0.pending).drain().map(|(_, h)| h).collect();
+        for hub in hubs {
+            self.save(&hub);
         }
     }
 
-    fn save(&self, app: &AppState, id: &str) {
-        let _io = lock(&self.io);
-        let Some(hub) = lock(&app.scenes).get(id).cloned() else {
-            return; // deleted meanwhile
-        };
+    fn save(&self, hub: &SceneHub) {
+        let _io = lock(&self.0.io);
+        if hub.is_removed() {
+            return; // deleted or evicted meanwhile: its file is gone and stays gone
+        }
         let (rev, state) = hub.snapshot();
         let saved = SavedScene {
-            id: id.to_string(),
+            id: hub.id.clone(),
             rev,
             state: (*state).clone(),
         };
-        let path = self.path(id);
+        let dir = &self.0.dir;
+        let path = self.path(&hub.id);
         let res = serde_json::to_vec_pretty(&saved)
             .map_err(|e| e.to_string())
             .and_then(|json| {
-                std::fs::create_dir_all(&self.dir)
-                    .map_err(|e| format!("{}: {e}", self.dir.display()))?;
+                std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
                 voltile_formats::image::write_file_atomic(&path, &json).map_err(|e| e.to_string())
             });
         if let Err(e) = res {
-            tracing::warn!("saving scene {id} to {}: {e}", path.display());
+            tracing::warn!("saving scene {} to {}: {e}", hub.id, path.display());
         }
     }
 
     /// Removes the file of scene `id` (and forgets a pending save).
     pub fn remove(&self, id: &str) {
-        lock(&self.dirty).remove(id);
-        let _io = lock(&self.io);
+        lock(&self.0.pending).remove(id);
+        let _io = lock(&self.0.io);
         let path = self.path(id);
         match std::fs::remove_file(&path) {
             Ok(()) => {}
@@ -128,7 +135,7 @@ impl ScenePersist {
 
     /// The saved scenes that are still valid for `store`, lowest id first, at most `max`.
     pub fn load_all(&self, store: &Store, max: usize) -> Vec<SceneHub> {
-        let Ok(rd) = std::fs::read_dir(&self.dir) else {
+        let Ok(rd) = std::fs::read_dir(&self.0.dir) else {
             return Vec::new();
         };
         let mut out: Vec<(u64, SceneHub)> = Vec::new();
@@ -176,7 +183,7 @@ impl ScenePersist {
                     continue;
                 }
             }
-            out.push((n, SceneHub::restore(saved.id, saved.rev, saved.state)));
+            out.push((n, SceneHub::new(saved.id, saved.rev, saved.state)));
         }
         out.sort_by_key(|(n, _)| *n);
         out.truncate(max);

@@ -10,12 +10,10 @@
 //! slice right after a frame reads nothing from the store; what is not cached is read as thin
 //! slabs (slices) or single voxels (probe values). All work runs on the bounded compute pool.
 
+use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::openapi::Route;
-use crate::params::Params;
-use crate::render::{context_level, lens_target, volume_key};
-use crate::scene::SceneHub;
-use crate::state::{AppState, lock};
+use crate::http::openapi::Route;
+use crate::http::params::Params;
 use axum::Json;
 use axum::extract::{Path, State};
 use axum::http::{HeaderValue, header};
@@ -23,11 +21,11 @@ use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 use std::sync::Arc;
 use voltile_core::{AnyVolume, Region, Voxel, with_any_volume};
-use voltile_protocol::{FrameFormat, SceneState};
+use voltile_protocol::{FrameFormat, SceneState, ServerMessage};
 use voltile_render::{
-    ProbeSource, Quality, RenderVolume, Scene, SliceColor, SlicePlane, View, probe, slice_image,
+    ProbeSource, Quality, Scene, SliceColor, SlicePlane, View, probe, slice_image,
 };
-use voltile_store::Dataset;
+use voltile_view::{FrameLevels, FrameService, SourceDataset, settings};
 
 /// The routes of this module, for the OpenAPI document.
 pub const ROUTES: &[Route] = &[
@@ -135,96 +133,62 @@ pub const ROUTES: &[Route] = &[
 
 /// The revision and state of scene `id` now.
 fn scene_snapshot(app: &AppState, what: &str, id: &str) -> ApiResult<(u64, Arc<SceneState>)> {
-    let hub: Arc<SceneHub> = lock(&app.scenes)
-        .get(id)
-        .cloned()
-        .ok_or_else(|| ServerError::NotFound(format!("{what}: no scene {id:?}")))?;
-    Ok(hub.snapshot())
+    Ok(app.scenes.get(what, id)?.snapshot())
 }
 
-/// A render volume of `region` (None: the whole level) placed in world space.
-fn read_volume(
-    ds: &Dataset,
-    what: &str,
-    level: usize,
-    t: u64,
-    region: &Region,
-) -> ApiResult<RenderVolume> {
-    let li = ds
-        .info()
-        .level(level)
-        .ok_or_else(|| ServerError::Unprocessable(format!("{what}: no level {level}")))?;
-    let vol = ds
-        .read_region(level, t, region)
-        .map_err(|e| ServerError::from_store(what, e))?;
-    let s = li.spacing.to_array();
-    let placement = voltile_render::Placement {
-        origin: std::array::from_fn(|a| region.min[a] as f64 * s[a]),
-        spacing: li.spacing,
-    };
-    RenderVolume::new(vol, placement)
-        .map_err(|e| ServerError::Unprocessable(format!("{what}: render volume: {e}")))
+/// The scene's dataset, opened through the frame service.
+fn open(app: &AppState, what: &str, st: &SceneState) -> ApiResult<Arc<dyn SourceDataset>> {
+    app.frames
+        .open(what, &st.dataset)
+        .map_err(|e| ServerError::from_view(what, e))
 }
 
-/// A whole level or a region of it: from the cache, else read once (and cached, as the renderer
-/// does).
-fn cached_volume(
+/// The volumes a frame of `st` shows (cached, loaded once): its levels, time step, context
+/// and lens.
+type SceneVolumes = (
+    FrameLevels,
+    u64,
+    Arc<voltile_render::RenderVolume>,
+    Option<Arc<voltile_render::RenderVolume>>,
+);
+
+fn scene_volumes(
     app: &AppState,
-    ds: &Dataset,
     what: &str,
-    level: usize,
-    t: u64,
-    region: Option<Region>,
-) -> ApiResult<Arc<RenderVolume>> {
-    let k = volume_key(ds, level, t, region);
-    if let Some(v) = app.volumes.get(&k) {
-        return Ok(v);
-    }
-    // Loaded once: a frame (or a prefetch) loading the same volume is waited for.
-    app.volumes
-        .get_or_load(&k, || {
-            let full = ds
-                .info()
-                .level(level)
-                .ok_or_else(|| ServerError::Unprocessable(format!("{what}: no level {level}")))?
-                .dims
-                .full_region();
-            Ok(Arc::new(read_volume(
-                ds,
-                what,
-                level,
-                t,
-                &region.unwrap_or(full),
-            )?))
-        })
-        .map(|(v, _)| v)
+    ds: &dyn SourceDataset,
+    st: &SceneState,
+) -> ApiResult<SceneVolumes> {
+    let t = FrameService::time_step(ds, st);
+    let lv = app.frames.levels(ds, st);
+    let context = app
+        .frames
+        .volume(ds, lv.context, t, None)
+        .map_err(view_err(what))?;
+    let lens = match lv.lens {
+        Some((ll, lr)) => Some(
+            app.frames
+                .volume(ds, ll, t, Some(lr))
+                .map_err(view_err(what))?,
+        ),
+        None => None,
+    };
+    Ok((lv, t, context, lens))
 }
 
-/// The levels the renderer shows for a state: the context level and, when the lens is shown at
-/// a finer level, that level and the lens region at it.
-struct Levels {
-    context: usize,
-    lens: Option<(usize, Region)>,
-}
-
-/// The renderer's own level choice ([`crate::render`]), so that slices, probes and histograms
-/// show exactly the levels of the frames.
-fn levels(app: &AppState, ds: &Dataset, st: &SceneState) -> Levels {
-    let context = context_level(app, ds, st);
-    let lens = st.lens.and_then(|r| lens_target(app, ds, st, r, context));
-    Levels { context, lens }
-}
-
-fn time_step(ds: &Dataset, st: &SceneState) -> u64 {
-    st.t.min(ds.info().time_steps.saturating_sub(1))
+fn view_err(what: &str) -> impl Fn(voltile_view::ViewError) -> ServerError + '_ {
+    move |e| ServerError::from_view(what, e)
 }
 
 /// The original value of one voxel of a level.
-fn voxel_value(ds: &Dataset, what: &str, level: usize, t: u64, v: [u64; 3]) -> ApiResult<f64> {
+fn voxel_value(
+    ds: &dyn SourceDataset,
+    what: &str,
+    level: usize,
+    t: u64,
+    v: [u64; 3],
+) -> ApiResult<f64> {
     let r = Region::new(v, [v[0] + 1, v[1] + 1, v[2] + 1]);
-    let vol: AnyVolume = ds
-        .read_region(level, t, &r)
-        .map_err(|e| ServerError::from_store(what, e))?;
+    let vol: AnyVolume = ds.read(level, t, &r).map_err(view_err(what))?;
     Ok(with_any_volume!(&vol, x => x.data().first().map(|s| s.to_f64()).unwrap_or(f64::NAN)))
 }
 
@@ -332,29 +296,26 @@ fn render_slice(
     width: Option<u32>,
     height: Option<u32>,
 ) -> ApiResult<(Vec<u8>, usize, Option<usize>)> {
-    let ds = app
-        .store
-        .dataset(&st.dataset)
-        .map_err(|e| ServerError::from_store(what, e))?;
-    let t = time_step(&ds, st);
-    let lv = levels(app, &ds, st);
+    let ds = open(app, what, st)?;
+    let ds = ds.as_ref();
+    let t = FrameService::time_step(ds, st);
+    let lv = app.frames.levels(ds, st);
     let info = ds.info();
     let s0 = st.spacing.to_array();
     // The plane through the level-0 voxel's centre.
     let pos = (index as f64 + 0.5) * s0[axis];
     // The context: the cached whole level if the renderer has it, else a slab.
     let cdims = info.levels[lv.context].dims;
-    let context = match app.volumes.get(&volume_key(&ds, lv.context, t, None)) {
+    let context = match app.frames.cached(ds, lv.context, t, None) {
         Some(v) => v,
         None => {
             let il = (index >> lv.context).min(cdims.to_array()[axis].saturating_sub(1));
-            Arc::new(read_volume(
-                &ds,
-                what,
-                lv.context,
-                t,
-                &slab(cdims.full_region(), axis, il),
-            )?)
+            let r = slab(cdims.full_region(), axis, il);
+            Arc::new(
+                app.frames
+                    .read_volume(ds, lv.context, t, &r)
+                    .map_err(view_err(what))?,
+            )
         }
     };
     // The lens, where the plane crosses it.
@@ -362,11 +323,16 @@ fn render_slice(
     let lens = match (st.lens, lv.lens) {
         (Some(r0), Some((ll, lr))) if index >= r0.min[axis] && index < r0.max[axis] => {
             lens_level = Some(ll);
-            Some(match app.volumes.get(&volume_key(&ds, ll, t, Some(lr))) {
+            Some(match app.frames.cached(ds, ll, t, Some(lr)) {
                 Some(v) => v,
                 None => {
                     let il = (index >> ll).clamp(lr.min[axis], lr.max[axis] - 1);
-                    Arc::new(read_volume(&ds, what, ll, t, &slab(lr, axis, il))?)
+                    let r = slab(lr, axis, il);
+                    Arc::new(
+                        app.frames
+                            .read_volume(ds, ll, t, &r)
+                            .map_err(view_err(what))?,
+                    )
                 }
             })
         }
@@ -390,11 +356,11 @@ fn render_slice(
     let scene = Scene {
         context: &context,
         lens: lens.as_deref(),
-        settings: crate::render::settings(st, Quality::default(), lens.is_some()),
+        settings: settings(st, Quality::default(), lens.is_some()),
     };
     let frame = slice_image(&scene, &plane, color, w, h)
         .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
-    let png = crate::render::encode(&frame, FrameFormat::Png)?;
+    let png = voltile_view::encode(&frame, FrameFormat::Png).map_err(view_err(what))?;
     Ok((png, lv.context, lens_level))
 }
 
@@ -473,21 +439,12 @@ pub async fn oblique(
     let png = app
         .compute
         .run(&p.what, move || -> ApiResult<Vec<u8>> {
-            let ds = app2
-                .store
-                .dataset(&st.dataset)
-                .map_err(|e| ServerError::from_store(&what, e))?;
-            let t = time_step(&ds, &st);
-            let lv = levels(&app2, &ds, &st);
-            let context = cached_volume(&app2, &ds, &what, lv.context, t, None)?;
-            let lens = match lv.lens {
-                Some((ll, lr)) => Some(cached_volume(&app2, &ds, &what, ll, t, Some(lr))?),
-                None => None,
-            };
+            let ds = open(&app2, &what, &st)?;
+            let (_, _, context, lens) = scene_volumes(&app2, &what, ds.as_ref(), &st)?;
             let scene = Scene {
                 context: &context,
                 lens: lens.as_deref(),
-                settings: crate::render::settings(&st, Quality::default(), lens.is_some()),
+                settings: settings(&st, Quality::default(), lens.is_some()),
             };
             let mut frame = slice_image(&scene, &plane, color, width, height)
                 .map_err(|e| ServerError::BadRequest(format!("{what}: {e}")))?;
@@ -636,11 +593,9 @@ enum ProbeRequest {
 }
 
 fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> ApiResult<Value> {
-    let ds = app
-        .store
-        .dataset(&st.dataset)
-        .map_err(|e| ServerError::from_store(what, e))?;
-    let t = time_step(&ds, st);
+    let ds = open(app, what, st)?;
+    let ds = ds.as_ref();
+    let t = FrameService::time_step(ds, st);
     let s0 = st.spacing.to_array();
     let d0 = st.dims.to_array();
     let base = json!({"dataset": st.dataset, "t": t});
@@ -656,16 +611,11 @@ fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> 
             height,
             opacity,
         } => {
-            let lv = levels(app, &ds, st);
-            let context = cached_volume(app, &ds, what, lv.context, t, None)?;
-            let lens = match lv.lens {
-                Some((ll, lr)) => Some(cached_volume(app, &ds, what, ll, t, Some(lr))?),
-                None => None,
-            };
+            let (lv, _, context, lens) = scene_volumes(app, what, ds, st)?;
             let scene = Scene {
                 context: &context,
                 lens: lens.as_deref(),
-                settings: crate::render::settings(st, Quality::default(), lens.is_some()),
+                settings: settings(st, Quality::default(), lens.is_some()),
             };
             let view = View::new(st.camera, width, height);
             let hit = probe(&scene, &view, x, y, opacity)
@@ -699,7 +649,7 @@ fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> 
             )
         }
     };
-    let value = voxel_value(&ds, what, 0, t, voxel)?;
+    let value = voxel_value(ds, what, 0, t, voxel)?;
     let mut b = base;
     b["hit"] = json!(true);
     b["voxel"] = json!(voxel);
@@ -713,6 +663,101 @@ fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> 
 
 // ---------------------------------------------------------------- histogram
 
+/// The 2D histogram of a region of the scene's dataset at its time step, through the one
+/// 2D-histogram path (`voltile_ops::histogram_2d`, streamed within a reserved share of the
+/// memory budget): `region0` in level-0 voxels, at `level` or else the finest level at which it
+/// holds at most `budget_voxels`, over the transfer function's domain. Returns the selection
+/// and the histogram.
+async fn scene_histogram(
+    app: &AppState,
+    what: &str,
+    st: &SceneState,
+    region0: Region,
+    level: Option<usize>,
+    budget_voxels: u64,
+    bins: (usize, usize),
+    grad_range: Option<(f64, f64)>,
+) -> ApiResult<(voltile_ops::Selection, voltile_process::Histogram2d)> {
+    let ds = app
+        .store
+        .dataset(&st.dataset)
+        .map_err(|e| ServerError::from_store(what, e))?;
+    let info = ds.info();
+    let nlev = info.levels.len();
+    if let Some(l) = level
+        && l >= nlev
+    {
+        return Err(ServerError::Unprocessable(format!(
+            "{what}: level {l} does not exist (dataset {:?} has {nlev} levels)",
+            st.dataset
+        )));
+    }
+    let level = level.unwrap_or_else(|| region0.finest_level_within(nlev, budget_voxels));
+    let region = region0
+        .at_coarser_level(level as u32)
+        .intersect(&info.levels[level].dims.full_region());
+    if region.voxels() > app.limits.max_region_voxels {
+        return Err(ServerError::TooLarge(format!(
+            "{what}: region {region} at level {level} has more than max_region_voxels {}",
+            app.limits.max_region_voxels
+        )));
+    }
+    let t = st.t.min(info.time_steps.saturating_sub(1));
+    let sel = voltile_ops::Selection { level, t, region };
+    let [lo, hi] = st.tf.domain;
+    let opts = voltile_process::Hist2dOptions {
+        value_bins: bins.0,
+        grad_bins: bins.1,
+        value_range: (hi > lo).then_some((lo, hi)),
+        grad_range,
+        spacing: info.levels[level].spacing,
+    };
+    let share = app.memory.share_bytes(app.limits.max_concurrent_compute);
+    let reserved = app.memory.reserve(what, sel.bytes(info).min(share)).await?;
+    let limit = reserved.bytes();
+    let w = what.to_string();
+    let h = app
+        .compute
+        .run(what, move || {
+            let _reserved = reserved;
+            voltile_ops::histogram_2d(&ds, &sel, &opts, limit)
+                .map_err(|e| ServerError::from_ops(&w, e))
+        })
+        .await??;
+    Ok((sel, h))
+}
+
+/// The `lens-histogram` message of the transfer-function editor when the scene's histogram
+/// follows the lens: the lens region at the finest level within the lens budget, default bins.
+pub async fn lens_histogram_message(
+    app: &AppState,
+    st: &SceneState,
+    lens: Region,
+    rev: u64,
+) -> ApiResult<String> {
+    let (_, h) = scene_histogram(
+        app,
+        "lens histogram",
+        st,
+        lens,
+        None,
+        app.limits.lens_voxels,
+        voltile_ops::HIST2D_DEFAULT_BINS,
+        None,
+    )
+    .await?;
+    Ok(ServerMessage::LensHistogram {
+        rev,
+        region: lens,
+        value_range: [h.value_min, h.value_max],
+        grad_range: [h.grad_min, h.grad_max],
+        value_bins: h.value_bins,
+        grad_bins: h.grad_bins,
+        log_counts: h.log_counts(),
+    }
+    .to_json())
+}
+
 /// `GET /api/scenes/{id}/histogram?source=dataset|lens&bins=&gbins=&gmin=&gmax=&level=`
 pub async fn histogram(
     State(app): State<AppState>,
@@ -721,8 +766,9 @@ pub async fn histogram(
 ) -> ApiResult<Response> {
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let source = p.choice("source", &["dataset", "lens"])?;
-    let bins = p.usize_in("bins", 256, 1..=4096)?;
-    let gbins = p.usize_in("gbins", 128, 1..=4096)?;
+    let (dv, dg) = voltile_ops::HIST2D_DEFAULT_BINS;
+    let bins = p.usize_in("bins", dv, 1..=4096)?;
+    let gbins = p.usize_in("gbins", dg, 1..=4096)?;
     let grad_range = match (p.f64("gmin")?, p.f64("gmax")?) {
         (None, None) => None,
         (a, Some(b)) if b > a.unwrap_or(0.0) => Some((a.unwrap_or(0.0), b)),
@@ -733,74 +779,33 @@ pub async fn histogram(
         }
     };
     let level: Option<usize> = p.get("level", "a whole number")?;
-    let ds = app
-        .store
-        .dataset(&st.dataset)
-        .map_err(|e| ServerError::from_store(&p.what, e))?;
-    let info = ds.info().clone();
-    let nlev = info.levels.len();
-    if let Some(l) = level
-        && l >= nlev
-    {
-        return Err(ServerError::Unprocessable(format!(
-            "{}: level {l} does not exist (dataset {:?} has {nlev} levels)",
-            p.what, st.dataset
-        )));
-    }
-    let region0 = if source == "lens" {
-        st.lens.ok_or_else(|| {
+    let (region0, budget) = if source == "lens" {
+        let lens = st.lens.ok_or_else(|| {
             ServerError::Unprocessable(format!("{}: the scene has no lens", p.what))
-        })?
+        })?;
+        (lens, app.limits.lens_voxels)
     } else {
-        st.dims.full_region()
+        (st.dims.full_region(), app.limits.context_voxels)
     };
-    let budget = if source == "lens" {
-        app.limits.lens_voxels
-    } else {
-        app.limits.context_voxels
-    };
-    let level = level.unwrap_or_else(|| {
-        (0..nlev)
-            .find(|&l| region0.at_coarser_level(l as u32).voxels() <= budget)
-            .unwrap_or(nlev.saturating_sub(1))
-    });
-    let region = region0
-        .at_coarser_level(level as u32)
-        .intersect(&info.levels[level].dims.full_region());
-    if region.voxels() > app.limits.max_region_voxels {
-        return Err(ServerError::TooLarge(format!(
-            "{}: region {region} at level {level} has more than max_region_voxels {}",
-            p.what, app.limits.max_region_voxels
-        )));
-    }
-    let t = time_step(&ds, &st);
-    let [lo, hi] = st.tf.domain;
-    let opts = voltile_process::Hist2dOptions {
-        value_bins: bins,
-        grad_bins: gbins,
-        value_range: (hi > lo).then_some((lo, hi)),
+    let (sel, h) = scene_histogram(
+        &app,
+        &p.what,
+        &st,
+        region0,
+        level,
+        budget,
+        (bins, gbins),
         grad_range,
-        spacing: info.levels[level].spacing,
-    };
-    let what = p.what.clone();
-    let h = app
-        .compute
-        .run(&p.what, move || -> ApiResult<_> {
-            let vol = ds
-                .read_region(level, t, &region)
-                .map_err(|e| ServerError::from_store(&what, e))?;
-            voltile_process::any::histogram_2d(&vol, &opts)
-                .map_err(|e| ServerError::from_process(&what, e))
-        })
-        .await??;
+    )
+    .await?;
     let mut v = serde_json::to_value(&h).map_err(|e| ServerError::Internal(e.to_string()))?;
     if let Value::Object(o) = &mut v {
         o.insert("kind".into(), json!("2d"));
         o.insert("rev".into(), json!(rev));
         o.insert(
             "selection".into(),
-            json!({"dataset": st.dataset, "source": source, "level": level, "t": t,
-                   "region": region.to_string(), "lens": st.lens.map(|r| r.to_string())}),
+            json!({"dataset": st.dataset, "source": source, "level": sel.level, "t": sel.t,
+                   "region": sel.region.to_string(), "lens": st.lens.map(|r| r.to_string())}),
         );
         o.insert("total".into(), json!(h.total()));
     }

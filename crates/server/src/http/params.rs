@@ -2,8 +2,8 @@
 //! and the region selection (a [`voltile_ops::Selection`] of a dataset) shared by every data
 //! endpoint.
 
+use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::state::AppState;
 use axum::extract::Query;
 use axum::http::{Method, Uri};
 use std::collections::HashMap;
@@ -101,6 +101,18 @@ impl Params {
     pub fn bad(&self, why: String) -> ServerError {
         ServerError::BadRequest(format!("{}: {why}", self.what))
     }
+
+    /// The `region` parameter, `x0,y0,z0:x1,y1,z1`.
+    pub fn region(&self) -> ApiResult<Option<Region>> {
+        match self.str("region") {
+            None => Ok(None),
+            Some(s) => Region::from_str(s).map(Some).map_err(|e| {
+                self.bad(format!(
+                    "parameter region={s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
+                ))
+            }),
+        }
+    }
 }
 
 /// Handlers take `p: Params` as an extractor: the one place a query string is parsed.
@@ -115,31 +127,13 @@ impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Params {
     }
 }
 
-/// The spacing of one level of a dataset (level 0's when the level does not exist).
-pub fn level_spacing(ds: &Dataset, level: usize) -> voltile_core::Spacing {
-    ds.info()
-        .level(level)
-        .map(|l| l.spacing)
-        .unwrap_or(ds.info().spacing)
-}
-
-/// Opens a dataset by name (404 when unknown, 400 when the name is invalid).
-pub fn open_dataset(app: &AppState, what: &str, name: &str) -> ApiResult<Dataset> {
-    app.store
+/// Resolves `level` (default 0), `t` and `region` (default: the whole level) of dataset
+/// `name` for a region read, checked against the level's extent and the region limit.
+pub fn selection(app: &AppState, p: &Params, name: &str) -> ApiResult<(Dataset, Selection)> {
+    let ds = app
+        .store
         .dataset(name)
-        .map_err(|e| ServerError::from_store(what, e))
-}
-
-/// Resolves `level`, `t` and `region` (default: the whole level) of dataset `name`, checked
-/// against the level's extent and the region limit. With `auto_level` and no `level` parameter,
-/// the finest level whose selection fits the region limit is used.
-pub fn selection(
-    app: &AppState,
-    p: &Params,
-    name: &str,
-    auto_level: bool,
-) -> ApiResult<(Dataset, Selection)> {
-    let ds = open_dataset(app, &p.what, name)?;
+        .map_err(|e| ServerError::from_store(&p.what, e))?;
     let info = ds.info();
     let nlevels = info.levels.len();
     let t: u64 = p.get("t", "a whole number")?.unwrap_or(0);
@@ -150,14 +144,7 @@ pub fn selection(
         )));
     }
     let level_param: Option<usize> = p.get("level", "a whole number")?;
-    let region_param: Option<Region> = match p.str("region") {
-        None => None,
-        Some(s) => Some(Region::from_str(s).map_err(|e| {
-            p.bad(format!(
-                "parameter region={s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
-            ))
-        })?),
-    };
+    let region_param = p.region()?;
     let limit = app.limits.max_region_voxels;
     let level = match level_param {
         Some(l) => {
@@ -170,9 +157,6 @@ pub fn selection(
             }
             l
         }
-        None if auto_level && region_param.is_none() => (0..nlevels)
-            .find(|&l| info.levels[l].dims.voxels() <= limit)
-            .unwrap_or(nlevels.saturating_sub(1)),
         None => 0,
     };
     let dims = info.levels[level].dims;

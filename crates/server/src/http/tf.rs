@@ -1,10 +1,10 @@
 //! Transfer functions over HTTP: the built-in presets and saved functions, stored as JSON files
 //! `<store root>/tf/<name>.json` (names validated like dataset names, written atomically).
 
+use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::jobs::read_json;
-use crate::params::Params;
-use crate::state::AppState;
+use crate::http::json::read_json;
+use crate::http::params::Params;
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{Path, State};
@@ -101,7 +101,7 @@ pub async fn put_tf(
 ) -> ApiResult<Response> {
     let what = format!("PUT /api/tf/{name}");
     check_name(&what, &name)?;
-    let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what).await?;
+    let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what, None).await?;
     let tf = TransferFunction::from_json(&v.to_string())
         .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
     let dir = tf_dir(&app);

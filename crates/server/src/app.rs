@@ -1,0 +1,116 @@
+//! The application state ([`AppState`]): the services the HTTP layer calls, each built once
+//! here and owning its own state. Only `http/` sees the whole of it; services take what they
+//! need explicitly (the scene registry owns the scenes and their persistence, the frame
+//! service owns the render volumes, the job table owns the jobs, the memory budget owns its
+//! bytes).
+//!
+//! Lock order (the only nesting there is): a scene hub's state lock is taken alone, or before
+//! the broadcast send it guards; the scene registry's map lock, the persistence's pending set,
+//! its file lock, the job table, the volume cache and the demo status are leaves, never held
+//! while another lock is taken. See `scenes/mod.rs` for why the registry never holds its map
+//! while it touches files.
+
+use crate::budget::MemoryBudget;
+use crate::config::{Limits, ServerConfig};
+use crate::error::ServerError;
+use crate::jobs::Jobs;
+use crate::scenes::SceneRegistry;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+use voltile_store::Store;
+use voltile_view::{FrameLimits, FrameService, WorkPool};
+
+/// Progress of demo-data generation, for `GET /api/status`.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct DemoStatus {
+    pub pending: Vec<String>,
+    pub done: Vec<String>,
+    pub failed: Vec<String>,
+}
+
+/// Everything the handlers share.
+#[derive(Debug)]
+pub struct Services {
+    pub store: Store,
+    pub limits: Limits,
+    pub token: Option<String>,
+    /// Analyses, region reads and jobs: bounded in number of slots...
+    pub compute: WorkPool,
+    /// ...and in bytes (every heavy request reserves what it will hold before it reads).
+    pub memory: MemoryBudget,
+    /// Frames of every view: bounded in number of slots.
+    pub render: WorkPool,
+    /// Scene → frame: levels, render volumes, prefetch, encoding.
+    pub frames: Arc<FrameService>,
+    pub scenes: SceneRegistry,
+    pub jobs: Jobs,
+    pub demo: Mutex<DemoStatus>,
+    next_id: AtomicU64,
+    started: std::time::Instant,
+}
+
+/// Cheap-to-clone handle on the services; build it with [`AppState::new`] and pass it to
+/// [`crate::router`].
+#[derive(Debug, Clone)]
+pub struct AppState(pub Arc<Services>);
+
+impl std::ops::Deref for AppState {
+    type Target = Services;
+    fn deref(&self) -> &Services {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// Opens the store, reloads the saved scenes and sets up the pools. `cfg.token` is the
+    /// effective access token (see [`crate::Server::bind`], which generates one off loopback).
+    pub fn new(cfg: &ServerConfig) -> Result<AppState, ServerError> {
+        let store = Store::open(&cfg.store_root).map_err(|e| {
+            ServerError::Internal(format!(
+                "cannot open the store at {}: {e}",
+                cfg.store_root.display()
+            ))
+        })?;
+        let l = &cfg.limits;
+        let timeout = Duration::from_millis(l.queue_timeout_ms);
+        let frames = FrameService::new(
+            Arc::new(store.clone()),
+            FrameLimits {
+                context_voxels: l.context_voxels,
+                lens_voxels: l.lens_voxels,
+                volume_cache_bytes: l.volume_cache_bytes,
+            },
+        )
+        .map_err(ServerError::from_view_plain)?;
+        let scenes = SceneRegistry::open(&store, l.max_scenes);
+        Ok(AppState(Arc::new(Services {
+            limits: l.clone(),
+            token: cfg.token.clone(),
+            compute: WorkPool::new("compute", l.max_concurrent_compute, timeout),
+            memory: MemoryBudget::new(l.memory_budget_bytes, timeout),
+            render: WorkPool::new("render", l.max_concurrent_renders, timeout),
+            frames: Arc::new(frames),
+            scenes,
+            jobs: Jobs::new(l.max_jobs),
+            demo: Mutex::new(DemoStatus::default()),
+            next_id: AtomicU64::new(1),
+            started: std::time::Instant::now(),
+            store,
+        })))
+    }
+
+    /// A fresh id, unique within this process.
+    pub fn next_id(&self) -> u64 {
+        self.next_id.fetch_add(1, Ordering::Relaxed)
+    }
+
+    pub fn uptime_seconds(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+}
+
+/// Locks a mutex, recovering the data if a holder panicked (the data are simple state).
+pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}

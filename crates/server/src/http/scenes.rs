@@ -1,0 +1,136 @@
+//! The scenes' REST routes: create (`POST /api/scenes`), list, get, delete, and events posted
+//! over HTTP (`POST /api/scenes/{id}/events`). The registry ([`crate::scenes`]) owns the
+//! scenes; the WebSocket of a scene is in [`crate::http::ws`].
+
+use crate::app::AppState;
+use crate::error::{ApiResult, ServerError};
+use crate::http::json::read_json;
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use serde_json::json;
+use voltile_protocol::{SceneEvent, SceneState};
+
+#[derive(serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct NewScene {
+    #[serde(default)]
+    dataset: Option<String>,
+    /// Events applied to the default state before the scene is published.
+    #[serde(default)]
+    events: Vec<SceneEvent>,
+}
+
+/// `POST /api/scenes {"dataset": "...", "events": [...]}`: a new scene (dataset defaults to the
+/// first in the store).
+pub async fn create_scene(State(app): State<AppState>, body: Body) -> ApiResult<Response> {
+    let what = "POST /api/scenes";
+    let req: NewScene = read_json(
+        body,
+        app.limits.max_upload_bytes,
+        what,
+        Some(NewScene::default),
+    )
+    .await?;
+    let name = match req.dataset {
+        Some(n) => n,
+        None => app
+            .store
+            .list()
+            .map_err(|e| ServerError::from_store(what, e))?
+            .first()
+            .map(|i| i.name.clone())
+            .ok_or_else(|| {
+                ServerError::Unprocessable(format!(
+                    "{what}: the store holds no dataset yet (demo data may still be generating)"
+                ))
+            })?,
+    };
+    let info = app
+        .store
+        .info(&name)
+        .map_err(|e| ServerError::from_store(what, e))?;
+    let mut state = SceneState::for_dataset(
+        &info.name,
+        info.dims,
+        info.spacing,
+        info.time_steps,
+        info.value_range,
+    );
+    for (i, ev) in req.events.iter().enumerate() {
+        if matches!(ev, SceneEvent::SetDataset { .. }) {
+            return Err(ServerError::BadRequest(format!(
+                "{what}: events[{i}]: give the dataset as \"dataset\", not as an event"
+            )));
+        }
+        state
+            .apply(ev)
+            .map_err(|e| ServerError::Unprocessable(format!("{what}: events[{i}]: {e}")))?;
+    }
+    let hub = app.scenes.create(what, state.clone())?;
+    let id = &hub.id;
+    Ok((
+        StatusCode::CREATED,
+        Json(json!({"id": id, "rev": 0, "ws": format!("/ws/scene/{id}"), "state": state})),
+    )
+        .into_response())
+}
+
+/// `GET /api/scenes`
+pub async fn list_scenes(State(app): State<AppState>) -> Json<serde_json::Value> {
+    let v: Vec<_> = app
+        .scenes
+        .list()
+        .iter()
+        .map(|h| {
+            let (rev, st) = h.snapshot();
+            json!({"id": h.id, "rev": rev, "dataset": st.dataset, "clients": h.clients()})
+        })
+        .collect();
+    Json(json!(v))
+}
+
+/// `GET /api/scenes/{id}`
+pub async fn get_scene(State(app): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    let hub = app.scenes.get(&format!("GET /api/scenes/{id}"), &id)?;
+    let (rev, st) = hub.snapshot();
+    Ok(Json(json!({"id": id, "rev": rev, "clients": hub.clients(), "state": *st})).into_response())
+}
+
+/// `DELETE /api/scenes/{id}`
+pub async fn delete_scene(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    app.scenes
+        .remove(&format!("DELETE /api/scenes/{id}"), &id)?;
+    Ok(Json(json!({"removed": id})).into_response())
+}
+
+/// `POST /api/scenes/{id}/events`: one event or an array of events, applied in order (stops at
+/// the first invalid one).
+pub async fn post_events(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    body: Body,
+) -> ApiResult<Response> {
+    let what = format!("POST /api/scenes/{id}/events");
+    let hub = app.scenes.get(&what, &id)?;
+    let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what, None).await?;
+    let list = match v {
+        serde_json::Value::Array(a) => a,
+        other => vec![other],
+    };
+    let mut rev = hub.snapshot().0;
+    for (i, e) in list.into_iter().enumerate() {
+        let ev: SceneEvent = serde_json::from_value(e)
+            .map_err(|e| ServerError::BadRequest(format!("{what}: event {i}: {e}")))?;
+        rev = app
+            .scenes
+            .apply(&app.store, &hub, &ev, None)
+            .map_err(|e| ServerError::Unprocessable(format!("{what}: event {i}: {e}")))?;
+    }
+    Ok(Json(json!({"rev": rev})).into_response())
+}

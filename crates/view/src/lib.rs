@@ -1,0 +1,42 @@
+//! `voltile-view` is Voltile's frame service: the one loop from a scene to frames. Its input
+//! is a scene state ([`voltile_protocol::SceneState`]), one view
+//! ([`voltile_protocol::ViewSpec`]: an image size, an optional tile of a larger virtual frame,
+//! an eye) and a [`DataSource`]; its output is encoded frames with stage timings. The server
+//! streams them to browsers, `voltile render` writes them to files, and the wall ranks and the
+//! movie renderer build on the same service — none of them has a render loop of its own.
+//!
+//! - [`FrameService`] (`service`): picks the levels a state shows (the scene's choice, or the
+//!   finest level under the context and lens budgets), loads them as render volumes through
+//!   the data source into a bounded, load-once [`VolumeCache`] (a moved lens reuses its
+//!   overlap with the previous one), maps the state onto the renderer's settings, renders the
+//!   view's tile and eye and encodes the pixels.
+//! - [`stream_frames`] (`stream`): the progressive loop of one view — the adaptive quality
+//!   controller, interactive frames during drags, the settled / final frames of a roam step,
+//!   the refinement — with at most one frame per view in flight.
+//! - `prefetch`: predictive lens prefetch (the next position, then the six neighbours), in
+//!   steps that wait while any frame loads or renders ([`FrameGate`]).
+//! - [`WorkPool`] (`pool`): a bounded pool for blocking work with a queue timeout.
+//!
+//! The data comes through a trait so that a store, an HTTP data server or a test can feed the
+//! service; the store implements it here. This crate knows no transport: no HTTP, no
+//! WebSocket, no MPI.
+
+mod cache;
+mod error;
+mod gate;
+mod locks;
+mod pool;
+mod prefetch;
+mod service;
+mod source;
+mod stream;
+
+pub use cache::{VolumeCache, VolumeKey};
+pub use error::ViewError;
+pub use gate::{FrameActive, FrameGate};
+pub use pool::WorkPool;
+pub use service::{
+    FrameLevels, FrameLimits, FrameService, Rendered, default_stereo, encode, render_view, settings,
+};
+pub use source::{DataSource, SourceDataset};
+pub use stream::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stream_frames};

@@ -1,0 +1,424 @@
+//! The frame service proper ([`FrameService`]): a scene state and one view in, an encoded
+//! frame with its stage timings out. It owns the render-volume cache, the frame gate and the
+//! prefetch queue; it picks the levels a state shows (the one rule, [`FrameService::levels`]),
+//! loads them through the [`DataSource`] (a moved lens reuses the voxels it shares with the
+//! previous one), maps the state onto the renderer's settings, renders the view's tile and eye
+//! and encodes the pixels (JPEG while interacting, PNG when final).
+
+use crate::ViewError;
+use crate::cache::{VolumeCache, VolumeKey};
+use crate::gate::FrameGate;
+use crate::source::{DataSource, SourceDataset};
+use std::sync::Arc;
+use std::time::Instant;
+use voltile_core::Region;
+use voltile_core::camera::{Camera, PixelRect, Stereo};
+use voltile_protocol::{FrameFormat, LevelChoice, RenderMode, SceneState, StageTimings, ViewSpec};
+use voltile_render::{
+    Axis, ClipPlane, Frame, Overlays, Quality, RenderSettings, RenderVolume, Scene, Shading, View,
+};
+
+/// How much a frame may load when the scene leaves its levels on `auto`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameLimits {
+    /// Voxels of the context volume (the whole volume at one level).
+    pub context_voxels: u64,
+    /// Voxels of the lens region at its level.
+    pub lens_voxels: u64,
+    /// Bytes of render volumes kept in the cache.
+    pub volume_cache_bytes: usize,
+}
+
+impl Default for FrameLimits {
+    fn default() -> Self {
+        FrameLimits {
+            context_voxels: 128 * 128 * 128,
+            lens_voxels: 256 * 256 * 256,
+            volume_cache_bytes: 512 << 20,
+        }
+    }
+}
+
+/// The levels a frame of a state shows: the context level and, when the lens is shown finer
+/// than the context, its level and its region at that level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameLevels {
+    pub context: usize,
+    pub lens: Option<(usize, Region)>,
+}
+
+/// A rendered, encoded frame with what it took.
+#[derive(Debug)]
+pub struct Rendered {
+    pub image: Vec<u8>,
+    pub pixels: Option<Frame>,
+    pub format: FrameFormat,
+    pub quality: Quality,
+    pub context_level: usize,
+    pub lens_level: Option<usize>,
+    pub timings: StageTimings,
+    pub render_seconds: f64,
+}
+
+/// Scene + view + data → frames. Shared (`Arc`) by every view of every scene of a process.
+pub struct FrameService {
+    data: Arc<dyn DataSource>,
+    limits: FrameLimits,
+    volumes: VolumeCache,
+    gate: FrameGate,
+    /// The queue of background lens prefetches: one at a time (see [`crate::prefetch`]).
+    pub(crate) prefetch: rayon::ThreadPool,
+}
+
+impl std::fmt::Debug for FrameService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrameService")
+            .field("limits", &self.limits)
+            .field("volumes", &self.volumes)
+            .finish_non_exhaustive()
+    }
+}
+
+impl FrameService {
+    pub fn new(data: Arc<dyn DataSource>, limits: FrameLimits) -> Result<FrameService, ViewError> {
+        let prefetch = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "voltile-prefetch".into())
+            .build()
+            .map_err(|e| ViewError::Internal(format!("prefetch thread: {e}")))?;
+        Ok(FrameService {
+            data,
+            limits,
+            volumes: VolumeCache::new(limits.volume_cache_bytes),
+            gate: FrameGate::default(),
+            prefetch,
+        })
+    }
+
+    pub fn limits(&self) -> &FrameLimits {
+        &self.limits
+    }
+
+    /// The render volumes held (frames, prefetches and panels share them).
+    pub fn volumes(&self) -> &VolumeCache {
+        &self.volumes
+    }
+
+    /// Frames in progress; background work waits for none.
+    pub fn gate(&self) -> &FrameGate {
+        &self.gate
+    }
+
+    /// Opens a dataset of the data source; `what` names the request in the error.
+    pub fn open(&self, what: &str, dataset: &str) -> Result<Arc<dyn SourceDataset>, ViewError> {
+        self.data.open(dataset).map_err(|e| match e {
+            ViewError::NotFound(m) => ViewError::NotFound(format!("{what}: {m}")),
+            ViewError::Invalid(m) => ViewError::Invalid(format!("{what}: {m}")),
+            other => other,
+        })
+    }
+
+    /// Drops every cached volume of a dataset (after it was removed or replaced).
+    pub fn forget(&self, dataset: &str) {
+        self.volumes.forget(dataset);
+    }
+
+    /// The levels a frame of `state` shows: the scene's choices, or on `auto` the finest level
+    /// whose whole extent fits the context budget and the finest at which the lens region fits
+    /// the lens budget; the lens only when it is finer than the context.
+    pub fn levels(&self, ds: &dyn SourceDataset, state: &SceneState) -> FrameLevels {
+        let info = ds.info();
+        let nlev = info.levels.len();
+        let auto = info
+            .dims
+            .full_region()
+            .finest_level_within(nlev, self.limits.context_voxels);
+        let context = pick_level(state.context_level, auto, nlev);
+        let lens = state
+            .lens
+            .and_then(|lens| self.lens_target(ds, state, lens, context));
+        FrameLevels { context, lens }
+    }
+
+    /// The level and the region (in that level's voxels) at which a lens at `lens` (level-0
+    /// voxels) is shown over context level `context`; `None` when it is not finer.
+    pub fn lens_target(
+        &self,
+        ds: &dyn SourceDataset,
+        state: &SceneState,
+        lens: Region,
+        context: usize,
+    ) -> Option<(usize, Region)> {
+        let info = ds.info();
+        let nlev = info.levels.len();
+        let auto = lens.finest_level_within(nlev, self.limits.lens_voxels);
+        let ll = pick_level(state.lens_level, auto, nlev);
+        if ll >= context {
+            return None;
+        }
+        let lr = lens
+            .at_coarser_level(ll as u32)
+            .intersect(&info.levels[ll].dims.full_region());
+        (!lr.is_empty()).then_some((ll, lr))
+    }
+
+    /// The time step a frame of `state` shows (clamped to the dataset's).
+    pub fn time_step(ds: &dyn SourceDataset, state: &SceneState) -> u64 {
+        state.t.min(ds.info().time_steps.saturating_sub(1))
+    }
+
+    /// The cache key of one level (or a region of it, `None`: the whole level) of a time step:
+    /// the one key every user of the cache builds.
+    pub fn key(ds: &dyn SourceDataset, level: usize, t: u64, region: Option<Region>) -> VolumeKey {
+        VolumeKey {
+            dataset: ds.info().name.clone(),
+            generation: ds.generation(),
+            level,
+            t,
+            region,
+        }
+    }
+
+    /// A cached volume, if it is in memory now.
+    pub fn cached(
+        &self,
+        ds: &dyn SourceDataset,
+        level: usize,
+        t: u64,
+        region: Option<Region>,
+    ) -> Option<Arc<RenderVolume>> {
+        self.volumes.get(&Self::key(ds, level, t, region))
+    }
+
+    /// One level (or a region of it) as a cached render volume, loaded once whoever asks.
+    pub fn volume(
+        &self,
+        ds: &dyn SourceDataset,
+        level: usize,
+        t: u64,
+        region: Option<Region>,
+    ) -> Result<Arc<RenderVolume>, ViewError> {
+        let mut scratch = StageTimings::default();
+        self.load(ds, level, t, region, &mut scratch, false)
+            .map(|(v, _)| v)
+    }
+
+    /// A render volume of `region` of `level`, read now and not cached (a slice's thin slab).
+    pub fn read_volume(
+        &self,
+        ds: &dyn SourceDataset,
+        level: usize,
+        t: u64,
+        region: &Region,
+    ) -> Result<RenderVolume, ViewError> {
+        if ds.info().level(level).is_none() {
+            return Err(ViewError::Invalid(format!(
+                "dataset {:?} has no level {level}",
+                ds.info().name
+            )));
+        }
+        let vol = ds.read(level, t, region)?;
+        RenderVolume::new(vol, ds.placement(level, region))
+            .map_err(|e| ViewError::from_render("render volume", e))
+    }
+
+    /// Loads (or takes from the cache) one level, or a region of it, as a render volume. A
+    /// region not cached is assembled from the cached region of the same level that overlaps it
+    /// most (the lens before a move): the shared voxels are copied from it and only the rest is
+    /// read. A volume another thread is loading (a prefetch, another view's frame) is waited
+    /// for, not read twice; the wait counts as read time. A frame (`frame`) holds the frame
+    /// gate while it loads itself, not while it waits, so a prefetch it waits for goes on.
+    /// Returns whether this call loaded it.
+    pub(crate) fn load(
+        &self,
+        ds: &dyn SourceDataset,
+        level: usize,
+        t: u64,
+        region: Option<Region>,
+        timings: &mut StageTimings,
+        frame: bool,
+    ) -> Result<(Arc<RenderVolume>, bool), ViewError> {
+        let key = Self::key(ds, level, t, region);
+        if let Some(v) = self.volumes.get(&key) {
+            return Ok((v, false));
+        }
+        let t_all = Instant::now();
+        let mut own = 0.0;
+        let res = self.volumes.get_or_load(&key, || {
+            let _busy = frame.then(|| self.gate.enter());
+            let li = ds.info().level(level).ok_or_else(|| {
+                ViewError::Invalid(format!("dataset {:?} has no level {level}", ds.info().name))
+            })?;
+            let r = region.unwrap_or_else(|| li.dims.full_region());
+            let t0 = Instant::now();
+            let vol = match region.and_then(|_| self.volumes.best_overlap(&key)) {
+                Some((old, prev)) => ds.read_reusing(level, t, &r, &old, &prev)?,
+                None => ds.read(level, t, &r)?,
+            };
+            timings.read_ms += t0.elapsed().as_secs_f64() * 1e3;
+            let t1 = Instant::now();
+            let rv = RenderVolume::new(vol, ds.placement(level, &r))
+                .map_err(|e| ViewError::from_render("render volume", e))?;
+            timings.transfer_ms += t1.elapsed().as_secs_f64() * 1e3;
+            own = t0.elapsed().as_secs_f64() * 1e3;
+            Ok(Arc::new(rv))
+        });
+        // Time spent waiting for another loader (before this call loaded it, or instead).
+        timings.read_ms += (t_all.elapsed().as_secs_f64() * 1e3 - own).max(0.0);
+        res
+    }
+
+    /// Renders one frame of `state` for `view`, encoded as `choose` says. The quality and the
+    /// encoding are chosen once the volumes are loaded, from what loading them took (so a roam
+    /// frame can spend on rendering what reading did not; one that reaches full quality goes
+    /// out as the lossless final frame at once). While it loads its volumes itself and while it
+    /// renders, the frame holds the frame gate, so that background prefetches pause. Blocking:
+    /// call it on a work pool.
+    pub fn render(
+        &self,
+        state: &SceneState,
+        view: &ViewSpec,
+        choose: impl FnOnce(&StageTimings) -> (Quality, FrameFormat),
+    ) -> Result<Rendered, ViewError> {
+        let mut timings = StageTimings::default();
+        let ds = self.open("frame", &state.dataset)?;
+        let ds = ds.as_ref();
+        let t = Self::time_step(ds, state);
+        let levels = self.levels(ds, state);
+        let (context, _) = self.load(ds, levels.context, t, None, &mut timings, true)?;
+        let lens = match levels.lens {
+            Some((ll, lr)) => Some(self.load(ds, ll, t, Some(lr), &mut timings, true)?.0),
+            None => None,
+        };
+        let (quality, format) = choose(&timings);
+        let scene = Scene {
+            context: &context,
+            lens: lens.as_deref(),
+            settings: settings(state, quality, lens.is_some()),
+        };
+        let rview = render_view(state.camera, view);
+        let busy = self.gate.enter();
+        let t2 = Instant::now();
+        let frame = voltile_render::render(&scene, &rview)
+            .map_err(|e| ViewError::from_render("render", e))?;
+        let render_seconds = t2.elapsed().as_secs_f64();
+        timings.render_ms = render_seconds * 1e3;
+        // Encoding runs on one core: a prefetch may use the other one meanwhile.
+        drop(busy);
+        let t3 = Instant::now();
+        let image = encode(&frame, format)?;
+        timings.encode_ms = t3.elapsed().as_secs_f64() * 1e3;
+        Ok(Rendered {
+            image,
+            pixels: Some(frame),
+            format,
+            quality,
+            context_level: levels.context,
+            lens_level: levels.lens.map(|(l, _)| l),
+            timings,
+            render_seconds,
+        })
+    }
+}
+
+/// A scene's level choice: its fixed level (clamped to the pyramid) or the automatic one.
+fn pick_level(choice: LevelChoice, auto: usize, levels: usize) -> usize {
+    match choice {
+        LevelChoice::Auto => auto,
+        LevelChoice::Fixed(l) => l.min(levels.saturating_sub(1)),
+    }
+}
+
+/// Eye separation of a stereo view when the scene gives none: a thirtieth of the viewing
+/// distance, with the zero-parallax plane through the target (a comfortable default).
+pub fn default_stereo(camera: &Camera) -> Stereo {
+    let d = camera.distance().max(1e-9);
+    Stereo {
+        eye_separation: d / 30.0,
+        focal_distance: d,
+    }
+}
+
+/// The renderer's view of a [`ViewSpec`]: the whole virtual frame's camera and frustum (one
+/// eye of a stereo pair when asked), restricted to the view's tile.
+pub fn render_view(camera: Camera, spec: &ViewSpec) -> View {
+    let (fw, fh) = spec.full_size();
+    let full = match spec.eye {
+        None => View::new(camera, fw, fh),
+        Some(eye) => View::eye(camera, fw, fh, eye, default_stereo(&camera)),
+    };
+    match spec.tile {
+        Some(t) => full.tile(PixelRect::new(t.x, t.y, spec.width, spec.height)),
+        None => full,
+    }
+}
+
+/// The renderer's settings for a scene state at a quality.
+pub fn settings(state: &SceneState, quality: Quality, has_lens: bool) -> RenderSettings {
+    let mut s = RenderSettings::new(state.tf.clone());
+    s.mode = match state.mode {
+        RenderMode::Composite => voltile_render::RenderMode::Composite,
+        RenderMode::Mip => voltile_render::RenderMode::Mip,
+        RenderMode::Isosurface { value } => voltile_render::RenderMode::Isosurface { value },
+    };
+    s.shading = if state.shading {
+        Shading::on()
+    } else {
+        Shading::default()
+    };
+    s.clip_planes = state
+        .clip_planes
+        .iter()
+        .map(|p| ClipPlane {
+            point: p.point,
+            normal: p.normal,
+        })
+        .collect();
+    // "Cut face shows data": 0 is off (the renderer's `None` keeps its empty-space skipping).
+    s.cut_face_opacity = (state.cut_face_opacity > 0.0).then_some(state.cut_face_opacity);
+    if state.slices.show_in_3d {
+        let sp = state.spacing.to_array();
+        let p = [state.slices.x, state.slices.y, state.slices.z];
+        s.slices_in_view = [Axis::X, Axis::Y, Axis::Z]
+            .iter()
+            .enumerate()
+            .map(|(a, &ax)| (ax, (p[a] as f64 + 0.5) * sp[a]))
+            .collect();
+    }
+    s.quality = quality;
+    s.overlays = Overlays {
+        bounding_box: true,
+        lens_box: has_lens,
+        axes: false,
+    };
+    s
+}
+
+/// Encodes an RGBA frame (alpha dropped) as JPEG (quality 80) or PNG.
+pub fn encode(frame: &Frame, format: FrameFormat) -> Result<Vec<u8>, ViewError> {
+    let rgb = frame.to_rgb8();
+    match format {
+        FrameFormat::Png => voltile_formats::image::encode_png(
+            frame.width,
+            frame.height,
+            voltile_formats::image::PixelFormat::Rgb8,
+            &rgb,
+        )
+        .map_err(|e| ViewError::Internal(format!("PNG encoder: {e}"))),
+        FrameFormat::Jpeg => {
+            let (w, h) = (
+                u16::try_from(frame.width).map_err(|_| {
+                    ViewError::TooLarge(format!("JPEG width {} exceeds 65535", frame.width))
+                })?,
+                u16::try_from(frame.height).map_err(|_| {
+                    ViewError::TooLarge(format!("JPEG height {} exceeds 65535", frame.height))
+                })?,
+            );
+            let mut out = Vec::with_capacity(rgb.len() / 10 + 1024);
+            let enc = jpeg_encoder::Encoder::new(&mut out, 80);
+            enc.encode(&rgb, w, h, jpeg_encoder::ColorType::Rgb)
+                .map_err(|e| ViewError::Internal(format!("JPEG encoder: {e}")))?;
+            Ok(out)
+        }
+    }
+}

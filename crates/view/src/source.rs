@@ -1,0 +1,96 @@
+//! Where the frame service gets its voxels: a [`DataSource`] opens a dataset by name as a
+//! [`SourceDataset`], which describes itself with the store's [`DatasetInfo`] and reads regions
+//! of a level and time step. The store implements it here ([`voltile_store::Store`], through
+//! the one store→renderer adapter [`voltile_ops::StoreSource`], which also assembles a moved
+//! lens from its overlap with the previous one); an HTTP data server or a test can feed the
+//! service the same way.
+
+use crate::ViewError;
+use std::sync::Arc;
+use voltile_core::{AnyVolume, Region};
+use voltile_ops::StoreSource;
+use voltile_render::{Placement, RenderVolume};
+use voltile_store::{Dataset, DatasetInfo, Store};
+
+/// Opens datasets by name.
+pub trait DataSource: Send + Sync {
+    fn open(&self, dataset: &str) -> Result<Arc<dyn SourceDataset>, ViewError>;
+}
+
+/// One opened dataset: its description and region reads.
+pub trait SourceDataset: Send + Sync {
+    fn info(&self) -> &DatasetInfo;
+
+    /// Reads `region` (voxels of `level`) of time step `t`.
+    fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError>;
+
+    /// Reads `region`, taking the voxels it shares with `old` from `prev` (a render volume
+    /// holding exactly `old` of the same level and time step) where the source can; the
+    /// default reads everything.
+    fn read_reusing(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        _old: &Region,
+        _prev: &RenderVolume,
+    ) -> Result<AnyVolume, ViewError> {
+        self.read(level, t, region)
+    }
+
+    /// Distinguishes re-imports under the same name (render volumes are cached by it).
+    fn generation(&self) -> String {
+        let i = self.info();
+        format!("{}|{}|{}", i.created, i.size_on_disk_bytes, i.source)
+    }
+
+    /// Where `region` (voxels of `level`) sits in world space: the outer corner of its first
+    /// voxel, as the renderer places a lens.
+    fn placement(&self, level: usize, region: &Region) -> Placement {
+        let info = self.info();
+        let spacing = info.level(level).map_or(info.spacing, |l| l.spacing);
+        let s = spacing.to_array();
+        Placement {
+            origin: std::array::from_fn(|a| region.min[a] as f64 * s[a]),
+            spacing,
+        }
+    }
+}
+
+impl DataSource for Store {
+    fn open(&self, dataset: &str) -> Result<Arc<dyn SourceDataset>, ViewError> {
+        let ds = self
+            .dataset(dataset)
+            .map_err(|e| ViewError::from_store(&format!("dataset {dataset:?}"), e))?;
+        Ok(Arc::new(ds))
+    }
+}
+
+impl SourceDataset for Dataset {
+    fn info(&self) -> &DatasetInfo {
+        Dataset::info(self)
+    }
+
+    fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError> {
+        self.read_region(level, t, region).map_err(|e| {
+            ViewError::from_store(&format!("reading {region} of {:?}", self.name()), e)
+        })
+    }
+
+    fn read_reusing(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        old: &Region,
+        prev: &RenderVolume,
+    ) -> Result<AnyVolume, ViewError> {
+        StoreSource::new(self.clone(), t)
+            .read_reusing(level, region, old, prev)
+            .map_err(|e| ViewError::Data(format!("reading {region} of {:?}: {e}", self.name())))
+    }
+
+    fn placement(&self, level: usize, region: &Region) -> Placement {
+        StoreSource::new(self.clone(), 0).placement(level, region)
+    }
+}

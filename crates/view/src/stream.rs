@@ -1,0 +1,390 @@
+//! The progressive frame loop of one view ([`stream_frames`]): it watches the view's latest
+//! [`FrameRequest`] (a `watch` channel, so stale requests are coalesced, never queued) and
+//! answers each with frames on an `mpsc` channel of capacity one (at most one frame per view
+//! is rendered or waiting to be sent at any time).
+//!
+//! For each request: one frame at the quality the adaptive controller chooses. During a drag
+//! (a continuous event) that is the interactive frame (JPEG), aimed at the scene's target frame
+//! time, and the final refinement (PNG, full quality) follows once requests stop for
+//! `refine_after` (the interactive pixels re-encoded when they are full quality already).
+//! After a discrete event (a key press, a lens placed) with nothing else queued, it is the
+//! `settled` frame: at full quality, as PNG and final, when the controller predicts that to fit
+//! the roam budget after loading the volumes; otherwise at the best quality that fits, and the
+//! final refinement follows at once. After the lens moved, the next position in the same
+//! direction and, once the final frame is out and the user pauses, the six neighbours are
+//! prefetched in the background ([`crate::prefetch`]).
+
+use crate::ViewError;
+use crate::pool::WorkPool;
+use crate::service::{FrameService, Rendered, encode};
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, watch};
+use voltile_core::Region;
+use voltile_protocol::{
+    FrameFormat, FrameHeader, PROTOCOL_VERSION, SceneState, StageTimings, ViewSpec, encode_frame,
+};
+use voltile_render::{AdaptiveQuality, Quality};
+
+/// A request for a frame: the state to show and the view to show it in.
+#[derive(Debug, Clone)]
+pub struct FrameRequest {
+    pub rev: u64,
+    pub state: Arc<SceneState>,
+    pub view: ViewSpec,
+    /// Caused by an event of a drag stream (refine only once the stream pauses).
+    pub continuous: bool,
+    /// When the change that asks for it was applied.
+    pub at: Instant,
+}
+
+/// What the loop hands to the transport.
+#[derive(Debug)]
+pub enum FrameOut {
+    /// A binary frame message ([`voltile_protocol::encode_frame`]).
+    Frame(Vec<u8>),
+    /// A JSON text message: an error naming the revision, or the lens histogram.
+    Text(String),
+}
+
+/// The JSON message (the lens histogram of the transfer-function editor) sent after a frame
+/// whose state asks for it when the lens moved: given the state, the lens and the revision.
+pub type LensHistogramFn = Arc<
+    dyn Fn(Arc<SceneState>, Region, u64) -> Pin<Box<dyn Future<Output = Option<String>> + Send>>
+        + Send
+        + Sync,
+>;
+
+/// How one view's loop behaves.
+#[derive(Clone)]
+pub struct StreamSettings {
+    /// Quiet time after the last change of a drag before the final refinement.
+    pub refine_after: Duration,
+    /// Key press → settled frame budget, in milliseconds.
+    pub roam_budget_ms: f64,
+    /// Sends the lens histogram after frames whose lens moved (None: never).
+    pub lens_histogram: Option<LensHistogramFn>,
+}
+
+/// Quiet time after a final frame before the lens's neighbours are prefetched.
+const NEIGHBOUR_PREFETCH_IDLE: Duration = Duration::from_millis(100);
+
+/// The lens moved by whole voxels between two states (same size, same dataset and time).
+fn lens_delta(prev: &SceneState, next: &SceneState) -> Option<[i64; 3]> {
+    let (a, b) = (prev.lens?, next.lens?);
+    if prev.dataset != next.dataset || prev.t != next.t || a.dims() != b.dims() || a == b {
+        return None;
+    }
+    Some(std::array::from_fn(|i| b.min[i] as i64 - a.min[i] as i64))
+}
+
+/// Whether a view still wants the lens at `target` prefetched from `base`: its latest request
+/// shows the same dataset and time step with the lens still where `base` has it, or at
+/// `target` (the predicted press came: its frame waits for the prefetch to finish it).
+fn still_wanted(
+    rx: &watch::Receiver<Option<FrameRequest>>,
+    base: &SceneState,
+    target: &Region,
+) -> bool {
+    match &*rx.borrow() {
+        Some(r) => {
+            r.state.dataset == base.dataset
+                && r.state.t == base.t
+                && (r.state.lens == base.lens || r.state.lens == Some(*target))
+        }
+        None => false,
+    }
+}
+
+/// Prefetches the next lens position (after the lens moved by `delta`) at once, while the view
+/// wants it.
+fn spawn_next_prefetch(
+    fs: &Arc<FrameService>,
+    rx: &watch::Receiver<Option<FrameRequest>>,
+    state: &Arc<SceneState>,
+    delta: [i64; 3],
+) {
+    let (st, w) = (state.clone(), rx.clone());
+    fs.spawn_prefetch(Duration::ZERO, move |fs| {
+        let wanted = |target: &Region| still_wanted(&w, &st, target);
+        fs.prefetch_next_lens(&st, delta, &wanted)
+    });
+}
+
+/// The lens arrived somewhere new and its final frame is out: prefetch its six neighbours
+/// after a moment of quiet (a quick next press in the same direction, whose lens the next-lens
+/// prefetch builds first, does not wait behind them), each while the view still wants it.
+fn spawn_neighbour_prefetch(
+    fs: &Arc<FrameService>,
+    rx: &watch::Receiver<Option<FrameRequest>>,
+    state: &Arc<SceneState>,
+    delta: Option<[i64; 3]>,
+) {
+    let (st, w) = (state.clone(), rx.clone());
+    fs.spawn_prefetch(NEIGHBOUR_PREFETCH_IDLE, move |fs| {
+        let wanted = |target: &Region| still_wanted(&w, &st, target);
+        fs.prefetch_neighbour_lenses(&st, delta, &wanted)
+    });
+}
+
+/// The header of a frame of `req` rendered at `q`.
+fn frame_header(
+    req: &FrameRequest,
+    seq: u64,
+    format: FrameFormat,
+    q: Quality,
+    (refined, settled): (bool, bool),
+    levels: (usize, Option<usize>),
+    timings: StageTimings,
+) -> FrameHeader {
+    FrameHeader {
+        protocol: PROTOCOL_VERSION,
+        seq,
+        rev: req.rev,
+        width: req.view.width,
+        height: req.view.height,
+        format,
+        refined,
+        settled,
+        image_scale: q.image_scale,
+        samples_per_voxel: q.samples_per_voxel,
+        context_level: levels.0,
+        lens_level: levels.1,
+        timings,
+    }
+}
+
+fn error_text(message: String) -> FrameOut {
+    FrameOut::Text(voltile_protocol::ServerMessage::Error { message }.to_json())
+}
+
+/// Renders frames for one view until `rx` or `out` closes (see the module docs). Heavy work
+/// runs on `pool` (a request that cannot get a slot in time is answered with an error message).
+pub async fn stream_frames(
+    fs: Arc<FrameService>,
+    pool: WorkPool,
+    settings: StreamSettings,
+    mut rx: watch::Receiver<Option<FrameRequest>>,
+    out: mpsc::Sender<FrameOut>,
+) {
+    let refine_after = settings.refine_after;
+    let roam_budget_ms = settings.roam_budget_ms;
+    let mut adaptive: Option<AdaptiveQuality> = None;
+    let mut seq = 0u64;
+    let mut pending: Option<FrameRequest> = None;
+    let mut last_hist_lens = None;
+    let mut prev_state: Option<Arc<SceneState>> = None;
+    // Recent JPEG and PNG encode times, reserved out of the roam budget.
+    let mut encode_ms = 10.0f64;
+    let mut png_encode_ms = 10.0f64;
+    loop {
+        let req = match pending.take() {
+            Some(r) => r,
+            None => {
+                if rx.changed().await.is_err() {
+                    return;
+                }
+                match rx.borrow_and_update().clone() {
+                    Some(r) => r,
+                    None => continue,
+                }
+            }
+        };
+        let prev = prev_state.replace(req.state.clone());
+        let delta = prev.as_ref().and_then(|p| lens_delta(p, &req.state));
+        let lens_moved = req.state.lens.is_some()
+            && prev.as_ref().is_some_and(|p| {
+                p.lens != req.state.lens || p.dataset != req.state.dataset || p.t != req.state.t
+            });
+        let q = req.state.quality;
+        let max = Quality {
+            image_scale: q.image_scale,
+            samples_per_voxel: q.samples_per_voxel,
+        };
+        let a = adaptive.get_or_insert_with(|| AdaptiveQuality::new(q.target_ms / 1e3, max));
+        a.target_seconds = q.target_ms / 1e3;
+        a.max = max;
+        // Settle at once after a discrete event when nothing else is queued.
+        let settle = !req.continuous && !rx.has_changed().unwrap_or(true);
+        let controller = a.clone();
+        let (jpeg_ms, png_ms) = (encode_ms, png_encode_ms);
+        let choose = move |t: &StageTimings| {
+            if !q.adaptive {
+                let format = if settle {
+                    FrameFormat::Png
+                } else {
+                    FrameFormat::Jpeg
+                };
+                return (max, format);
+            }
+            if !settle {
+                return (controller.choose(), FrameFormat::Jpeg);
+            }
+            let loaded = t.read_ms + t.transfer_ms;
+            // Full quality when it is predicted to fit the roam budget: that frame is the
+            // final one (lossless, sent once), so a press costs one render.
+            if let Some(p) = controller.predict(max)
+                && loaded + p * 1e3 + png_ms <= roam_budget_ms
+            {
+                return (max, FrameFormat::Png);
+            }
+            let left = roam_budget_ms - loaded - jpeg_ms;
+            let mut c = controller.clone();
+            c.target_seconds = (left / 1e3).max(controller.target_seconds);
+            let best = c.choose();
+            let format = if best == max {
+                FrameFormat::Png
+            } else {
+                FrameFormat::Jpeg
+            };
+            (best, format)
+        };
+        let Ok(permit) = out.reserve().await else {
+            return;
+        };
+        let (fs2, r2) = (fs.clone(), req.clone());
+        let res = pool
+            .run("render", move || {
+                let wait_ms = r2.at.elapsed().as_secs_f64() * 1e3;
+                fs2.render(&r2.state, &r2.view, choose).map(|mut r| {
+                    r.timings.wait_ms = wait_ms;
+                    r
+                })
+            })
+            .await
+            .and_then(|r| r);
+        let rendered: Rendered = match res {
+            Ok(r) => r,
+            Err(e) => {
+                permit.send(error_text(format!("frame for rev {}: {e}", req.rev)));
+                continue;
+            }
+        };
+        let interactive = rendered.quality;
+        if let Some(a) = adaptive.as_mut() {
+            a.record(interactive, rendered.render_seconds);
+        }
+        // A settled frame at full quality went out as PNG: it is the final frame itself.
+        let settled_final = settle && interactive == max && rendered.format == FrameFormat::Png;
+        match rendered.format {
+            FrameFormat::Png => png_encode_ms = rendered.timings.encode_ms,
+            FrameFormat::Jpeg => encode_ms = rendered.timings.encode_ms,
+        }
+        let mut timings = rendered.timings;
+        // The lens histogram for the transfer-function editor, when asked for.
+        let mut hist_msg = None;
+        if let Some(hist) = &settings.lens_histogram
+            && req.state.histogram_follows_lens
+            && let Some(r) = req.state.lens
+            && last_hist_lens != Some((req.state.dataset.clone(), r))
+        {
+            let t0 = Instant::now();
+            if let Some(m) = hist(req.state.clone(), r, req.rev).await {
+                hist_msg = Some(m);
+                last_hist_lens = Some((req.state.dataset.clone(), r));
+            }
+            timings.histogram_ms = t0.elapsed().as_secs_f64() * 1e3;
+        }
+        seq += 1;
+        let levels = (rendered.context_level, rendered.lens_level);
+        let header = frame_header(
+            &req,
+            seq,
+            rendered.format,
+            interactive,
+            (settled_final, settle),
+            levels,
+            timings,
+        );
+        permit.send(FrameOut::Frame(encode_frame(&header, &rendered.image)));
+        if let Some(m) = hist_msg {
+            let Ok(p) = out.reserve().await else { return };
+            p.send(FrameOut::Text(m));
+        }
+        // Predictive fetching of the next lens position, in the background (it waits while
+        // any frame is in progress, and gives up once this view wants another position).
+        if let Some(d) = delta {
+            spawn_next_prefetch(&fs, &rx, &req.state, d);
+        }
+        if settled_final {
+            if lens_moved {
+                spawn_neighbour_prefetch(&fs, &rx, &req.state, delta);
+            }
+            continue;
+        }
+        if settle {
+            if rx.has_changed().unwrap_or(true) {
+                pending = rx.borrow_and_update().clone();
+                continue;
+            }
+        } else {
+            // Wait for quiet, then refine.
+            match tokio::time::timeout(refine_after, rx.changed()).await {
+                Ok(Ok(())) => {
+                    pending = rx.borrow_and_update().clone();
+                    continue;
+                }
+                Ok(Err(_)) => return,
+                Err(_) => {}
+            }
+        }
+        let Ok(permit) = out.reserve().await else {
+            return;
+        };
+        if rx.has_changed().unwrap_or(true) {
+            continue; // stale before it started
+        }
+        let (fs2, r2) = (fs.clone(), req.clone());
+        let reuse = (interactive == max).then_some(rendered.pixels);
+        let res = pool
+            .run("refine", move || -> Result<_, ViewError> {
+                match reuse.flatten() {
+                    Some(frame) => {
+                        let t0 = Instant::now();
+                        let image = encode(&frame, FrameFormat::Png)?;
+                        Ok((image, None, t0.elapsed().as_secs_f64() * 1e3))
+                    }
+                    None => fs2
+                        .render(&r2.state, &r2.view, |_| (max, FrameFormat::Png))
+                        .map(|r| {
+                            let encode_ms = r.timings.encode_ms;
+                            (r.image, Some((r.timings, r.render_seconds)), encode_ms)
+                        }),
+                }
+            })
+            .await
+            .and_then(|r| r);
+        if rx.has_changed().unwrap_or(true) {
+            continue; // stale: drop it, the next request is waiting
+        }
+        match res {
+            Ok((image, t, encode_ms)) => {
+                seq += 1;
+                let mut timings = t.map(|x| x.0).unwrap_or_default();
+                if let (Some((_, secs)), Some(a)) = (t, adaptive.as_mut()) {
+                    a.record(max, secs);
+                }
+                timings.encode_ms = encode_ms;
+                let header = frame_header(
+                    &req,
+                    seq,
+                    FrameFormat::Png,
+                    max,
+                    (true, false),
+                    levels,
+                    timings,
+                );
+                permit.send(FrameOut::Frame(encode_frame(&header, &image)));
+                if lens_moved {
+                    spawn_neighbour_prefetch(&fs, &rx, &req.state, delta);
+                }
+            }
+            Err(e) => permit.send(error_text(format!(
+                "refined frame for rev {}: {e}",
+                req.rev
+            ))),
+        }
+    }
+}
