@@ -66,6 +66,16 @@ pub struct ServeArgs {
     /// Voxels of a view's lens when its level is automatic.
     #[arg(long, default_value_t = Limits::default().lens_voxels)]
     pub lens_voxels: u64,
+    /// Bytes all heavy requests together may hold at once (each reserves before it reads;
+    /// analyses of larger selections stream within their share).
+    #[arg(long, default_value_t = Limits::default().memory_budget_bytes)]
+    pub memory_budget: u64,
+    /// Bytes of decoded chunks the store keeps cached.
+    #[arg(long, default_value_t = Limits::default().chunk_cache_bytes)]
+    pub chunk_cache: u64,
+    /// Bytes of render volumes (context levels, lenses) kept cached for frames.
+    #[arg(long, default_value_t = Limits::default().volume_cache_bytes)]
+    pub volume_cache: usize,
 }
 
 impl ServeArgs {
@@ -89,6 +99,9 @@ impl ServeArgs {
             roam_budget_ms: self.roam_budget_ms,
             context_voxels: self.context_voxels,
             lens_voxels: self.lens_voxels,
+            memory_budget_bytes: self.memory_budget,
+            chunk_cache_bytes: self.chunk_cache,
+            volume_cache_bytes: self.volume_cache,
             ..Limits::default()
         };
         cfg.token = self.token.clone().filter(|t| !t.is_empty());

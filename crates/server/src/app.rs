@@ -12,22 +12,15 @@
 
 use crate::budget::MemoryBudget;
 use crate::config::{Limits, ServerConfig};
+use crate::demo::DemoStatus;
 use crate::error::ServerError;
 use crate::jobs::Jobs;
 use crate::scenes::SceneRegistry;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use voltile_store::Store;
 use voltile_view::{FrameLimits, FrameService, WorkPool};
-
-/// Progress of demo-data generation, for `GET /api/status`.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct DemoStatus {
-    pub pending: Vec<String>,
-    pub done: Vec<String>,
-    pub failed: Vec<String>,
-}
 
 /// Everything the handlers share.
 #[derive(Debug)]
@@ -66,13 +59,15 @@ impl AppState {
     /// Opens the store, reloads the saved scenes and sets up the pools. `cfg.token` is the
     /// effective access token (see [`crate::Server::bind`], which generates one off loopback).
     pub fn new(cfg: &ServerConfig) -> Result<AppState, ServerError> {
-        let store = Store::open(&cfg.store_root).map_err(|e| {
-            ServerError::Internal(format!(
-                "cannot open the store at {}: {e}",
-                cfg.store_root.display()
-            ))
-        })?;
         let l = &cfg.limits;
+        let store = Store::open(&cfg.store_root)
+            .map_err(|e| {
+                ServerError::Internal(format!(
+                    "cannot open the store at {}: {e}",
+                    cfg.store_root.display()
+                ))
+            })?
+            .with_cache_budget(l.chunk_cache_bytes);
         let timeout = Duration::from_millis(l.queue_timeout_ms);
         let frames = FrameService::new(
             Arc::new(store.clone()),
@@ -108,9 +103,4 @@ impl AppState {
     pub fn uptime_seconds(&self) -> f64 {
         self.started.elapsed().as_secs_f64()
     }
-}
-
-/// Locks a mutex, recovering the data if a holder panicked (the data are simple state).
-pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
 }

@@ -48,6 +48,9 @@ pub struct Limits {
     pub memory_budget_bytes: u64,
     /// Bytes of render volumes (context levels and lenses) the frame service keeps cached.
     pub volume_cache_bytes: usize,
+    /// Bytes of decoded chunks the store keeps cached. With the two above, this bounds the
+    /// server's memory: about chunk cache + volume cache + memory budget + a small base.
+    pub chunk_cache_bytes: u64,
     /// Uncompressed region responses larger than this are streamed in chunk-aligned z-slabs
     /// (reading overlaps sending; memory stays at a few slabs).
     pub stream_above_bytes: u64,
@@ -73,6 +76,7 @@ impl Default for Limits {
             stream_above_bytes: 2 << 20,
             memory_budget_bytes: 1 << 30,
             volume_cache_bytes: 512 << 20,
+            chunk_cache_bytes: 1 << 30,
         }
     }
 }

@@ -4,9 +4,9 @@
 //! each job reports its state, phase (queued, starting, computing, finishing, done / failed)
 //! and progress: monotonic over all phases, 1.0 once done.
 
-use crate::app::lock;
 use crate::config::Limits;
 use crate::error::{ApiResult, ServerError};
+use crate::sync::lock;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::collections::BTreeMap;

@@ -29,6 +29,7 @@ mod error;
 pub mod http;
 pub mod jobs;
 pub mod scenes;
+mod sync;
 
 pub use app::AppState;
 pub use config::{Demo, Limits, ServerConfig};
@@ -112,7 +113,7 @@ impl Server {
     pub async fn run(self) -> Result<(), ServerError> {
         if let Some(size) = self.demo {
             let st = self.state.clone();
-            tokio::task::spawn_blocking(move || demo::generate(&st, size));
+            tokio::task::spawn_blocking(move || demo::generate(&st.store, &st.demo, size));
         }
         tracing::info!(addr = %self.local_addr, "serving");
         axum::serve(self.listener, self.router)

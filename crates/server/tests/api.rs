@@ -186,13 +186,13 @@ async fn histograms_and_stats_agree_with_brute_force() {
     let st = get(s.addr, "/api/datasets/blobs/stats?region=2,3,4:30,31,28").await;
     assert_eq!(st.status, 200);
     let st = st.json();
-    assert_eq!(st["stats"]["count"].as_u64().unwrap(), reg.voxels());
+    assert_eq!(st["count"].as_u64().unwrap(), reg.voxels());
     let min = *bytes.iter().min().unwrap() as f64;
     let max = *bytes.iter().max().unwrap() as f64;
     let mean = bytes.iter().map(|&b| b as f64).sum::<f64>() / bytes.len() as f64;
-    assert_eq!(st["stats"]["min"].as_f64().unwrap(), min);
-    assert_eq!(st["stats"]["max"].as_f64().unwrap(), max);
-    assert!((st["stats"]["mean"].as_f64().unwrap() - mean).abs() < 1e-9 * mean.max(1.0));
+    assert_eq!(st["min"].as_f64().unwrap(), min);
+    assert_eq!(st["max"].as_f64().unwrap(), max);
+    assert!((st["mean"].as_f64().unwrap() - mean).abs() < 1e-9 * mean.max(1.0));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -573,10 +573,13 @@ async fn bad_requests_are_answered_with_json_errors() {
         let e = r.error();
         assert!(e.contains(needle), "{m} {p}: {e}");
     }
-    // Histograms of the whole dataset pick a level that fits the limit.
+    // Analyses of the whole dataset read level 0, as the CLI does (streamed when larger than
+    // the memory they were given).
     let h = get(s.addr, "/api/datasets/blobs/histogram").await;
     assert_eq!(h.status, 200, "{}", String::from_utf8_lossy(&h.body));
-    assert!(h.json()["selection"]["level"].as_u64().unwrap() >= 1);
+    let h = h.json();
+    assert_eq!(h["level"].as_u64().unwrap(), 0);
+    assert_eq!(h["total"].as_u64().unwrap(), 80 * 72 * 66);
     // Bodies: malformed, too large.
     let r = request(s.addr, "POST", "/api/jobs", &[], b"{\"op\":").await;
     assert_eq!(r.status, 400);

@@ -33,7 +33,7 @@ pub async fn status(State(app): State<AppState>) -> Json<serde_json::Value> {
         "version": env!("CARGO_PKG_VERSION"),
         "protocol": voltile_protocol::PROTOCOL_VERSION,
         "uptime_seconds": app.uptime_seconds(),
-        "demo": *crate::app::lock(&app.demo),
+        "demo": *crate::sync::lock(&app.demo),
         "scenes": app.scenes.len(),
         "jobs_active": app.jobs.active(),
         "free_render_slots": app.render.available(),

@@ -70,9 +70,13 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
         .route("/api/scenes/{id}/oblique", get(views::oblique))
         .route("/api/scenes/{id}/probe", get(views::probe_scene))
         .route("/api/scenes/{id}/histogram", get(views::histogram))
-        .fallback(|| async {
-            ServerError::NotFound("no such API route (see /api/openapi.json)".into())
-        })
+        // Unknown API paths are API errors, not files of the viewer.
+        .route(
+            "/api/{*rest}",
+            axum::routing::any(|| async {
+                ServerError::NotFound("no such API route (see /api/openapi.json)".into())
+            }),
+        )
         .layer(CompressionLayer::new());
     // The region endpoint compresses on the compute pool itself (see `datasets::region`), so it sits
     // outside the compression layer.

@@ -4,8 +4,8 @@
 //! slaves. The hub knows nothing of the registry, the store or the disk: the registry resolves
 //! dataset switches and schedules saves (see `scenes/mod.rs`).
 
-use crate::app::lock;
 use crate::error::{ApiResult, ServerError};
+use crate::sync::lock;
 use axum::extract::ws::Utf8Bytes;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};

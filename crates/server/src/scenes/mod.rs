@@ -14,8 +14,8 @@
 pub mod hub;
 pub mod persist;
 
-use crate::app::lock;
 use crate::error::{ApiResult, ServerError};
+use crate::sync::lock;
 pub use hub::{Change, SceneHub};
 use persist::{ScenePersist, scene_number};
 use std::collections::HashMap;

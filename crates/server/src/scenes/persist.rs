@@ -10,8 +10,8 @@
 //! checks the hub's own `removed` flag (set by the registry before it removes the file), so it
 //! never needs the registry and never resurrects a removed scene.
 
-use crate::app::lock;
 use crate::scenes::hub::SceneHub;
+use crate::sync::lock;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -1,0 +1,332 @@
+//! `voltile serve` as a user runs it: started from a folder that is not the repository it
+//! shows the web viewer (the assets are built into the binary), `--web-dir` serves a folder
+//! instead, and its HTTP API answers analyses with the very bytes the CLI prints. Uses the real
+//! binary and raw HTTP over loopback.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A `voltile serve` child on a free loopback port, killed on drop.
+struct Served {
+    child: Child,
+    addr: String,
+    _store: tempfile::TempDir,
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Serves `store` (a fresh empty one when `None`) from the working directory `cwd`.
+fn serve(cwd: &std::path::Path, store: Option<&std::path::Path>, extra: &[&str]) -> Served {
+    let empty = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_voltile"))
+        .current_dir(cwd)
+        .args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--store"])
+        .arg(store.unwrap_or(empty.path()))
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The server prints "Open http://127.0.0.1:PORT/".
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let addr = loop {
+        assert!(
+            Instant::now() < deadline,
+            "the server never said where it listens"
+        );
+        let line = lines.next().unwrap().unwrap();
+        if let Some(url) = line.strip_prefix("Open http://") {
+            break url.trim_end_matches('/').to_string();
+        }
+    };
+    Served {
+        child,
+        addr,
+        _store: empty,
+    }
+}
+
+/// Status line, headers (lower-cased) and body of `GET path`.
+fn get(addr: &str, path: &str) -> (u16, String, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut all = Vec::new();
+    s.read_to_end(&mut all).unwrap();
+    let split = all.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8_lossy(&all[..split]).to_ascii_lowercase();
+    let status = head[9..12].parse().unwrap();
+    (status, head, all[split + 4..].to_vec())
+}
+
+#[test]
+fn the_built_in_viewer_is_served_from_any_folder() {
+    let elsewhere = tempfile::tempdir().unwrap();
+    let s = serve(elsewhere.path(), None, &[]);
+    let (status, head, body) = get(&s.addr, "/");
+    assert_eq!(status, 200, "{head}");
+    assert!(head.contains("content-type: text/html"), "{head}");
+    let page = String::from_utf8_lossy(&body);
+    // The very page of the repository's web/ folder, and the files it loads.
+    let want = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../web/index.html"),
+    )
+    .unwrap();
+    assert_eq!(page, want);
+    for asset in ["/viewer.js", "/style.css", "/tf.html"] {
+        let (status, head, body) = get(&s.addr, asset);
+        assert_eq!(status, 200, "{asset}: {head}");
+        assert!(!body.is_empty(), "{asset}");
+    }
+    let (_, head, _) = get(&s.addr, "/viewer.js");
+    assert!(head.contains("javascript"), "{head}");
+    assert_eq!(get(&s.addr, "/nope.js").0, 404);
+    assert_eq!(get(&s.addr, "/api/status").0, 200);
+}
+
+#[test]
+fn web_dir_serves_a_folder_instead() {
+    let web = tempfile::tempdir().unwrap();
+    std::fs::write(web.path().join("index.html"), "<!doctype html><p>mine").unwrap();
+    let s = serve(
+        web.path(),
+        None,
+        &["--web-dir", web.path().to_str().unwrap()],
+    );
+    let (status, _, body) = get(&s.addr, "/");
+    assert_eq!(status, 200);
+    assert_eq!(body, b"<!doctype html><p>mine");
+    // A folder that does not exist is refused at start.
+    let out = Command::new(env!("CARGO_BIN_EXE_voltile"))
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--no-demo",
+            "--web-dir",
+            "/nonexistent-web",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--web-dir"));
+}
+
+fn voltile(args: &[&str]) -> Vec<u8> {
+    let out = Command::new(env!("CARGO_BIN_EXE_voltile"))
+        .args(args)
+        .arg("-q")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "voltile {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
+}
+
+/// The same analysis asked of the CLI and of a server over HTTP gives the same bytes: JSON
+/// documents (statistics, 1D and 2D histograms, with selections) and meshes.
+#[test]
+fn the_http_api_and_the_cli_answer_with_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let st = store.to_str().unwrap();
+    for (name, dtype) in [("b", "u8"), ("f", "f32")] {
+        let raw = dir.path().join(format!("{name}.raw"));
+        let raw = raw.to_str().unwrap();
+        voltile(&[
+            "generate", "blobs", "--dims", "80x72x66", "--dtype", dtype, "-o", raw,
+        ]);
+        voltile(&[
+            "import", raw, "--dims", "80x72x66", "--dtype", dtype, "--name", name, "--store", st,
+            "--chunk", "16",
+        ]);
+    }
+    let s = serve(dir.path(), Some(&store), &[]);
+    let http = |path: &str| {
+        let (status, head, body) = get(&s.addr, path);
+        assert_eq!(
+            status,
+            200,
+            "{path}: {head} {}",
+            String::from_utf8_lossy(&body)
+        );
+        body
+    };
+    let cli = |args: &[&str]| {
+        let mut a = args.to_vec();
+        a.extend(["--store", st]);
+        let mut out = voltile(&a);
+        assert_eq!(out.pop(), Some(b'\n'));
+        out
+    };
+    let cases: &[(&[&str], &str)] = &[
+        (&["stats", "b", "--json"], "/api/datasets/b/stats"),
+        (&["stats", "f", "--json"], "/api/datasets/f/stats"),
+        (
+            &[
+                "stats",
+                "b",
+                "--json",
+                "--level",
+                "1",
+                "--region",
+                "2,3,1:17,15,12",
+            ],
+            "/api/datasets/b/stats?level=1&region=2,3,1:17,15,12",
+        ),
+        (&["histogram", "b"], "/api/datasets/b/histogram?kind=1d"),
+        (
+            &["histogram", "f", "--bins", "50"],
+            "/api/datasets/f/histogram?kind=1d&bins=50",
+        ),
+        (
+            &["histogram", "b", "--2d"],
+            "/api/datasets/b/histogram?kind=2d",
+        ),
+        (
+            &[
+                "histogram",
+                "f",
+                "--2d",
+                "--bins",
+                "64x32",
+                "--log",
+                "--time",
+                "0",
+            ],
+            "/api/datasets/f/histogram?kind=2d&bins=64&gbins=32&log=true&t=0",
+        ),
+    ];
+    for (args, path) in cases {
+        let (a, b) = (cli(args), http(path));
+        assert_eq!(
+            String::from_utf8_lossy(&a),
+            String::from_utf8_lossy(&b),
+            "voltile {args:?} vs GET {path}"
+        );
+    }
+    // Meshes: the file `voltile isosurface` writes is the body the API sends.
+    for (ext, format) in [("glb", "glb"), ("ply", "ply")] {
+        let out = dir.path().join(format!("m.{ext}"));
+        voltile(&[
+            "isosurface",
+            "b",
+            "--level",
+            "100",
+            "-o",
+            out.to_str().unwrap(),
+            "--store",
+            st,
+        ]);
+        let file = std::fs::read(&out).unwrap();
+        let body = http(&format!(
+            "/api/datasets/b/isosurface?value=100&format={format}"
+        ));
+        assert!(file.len() > 1000, "{ext}: {} bytes", file.len());
+        assert!(file == body, "{ext}: the CLI's mesh differs from the API's");
+    }
+}
+
+/// Peak resident memory of a process, from `/proc/<pid>/status` (VmHWM), in bytes.
+fn peak_rss(pid: u32) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kb: u64 = s
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap();
+    kb << 10
+}
+
+/// Regression: each concurrent histogram or statistics request held its whole selection in
+/// memory (reading under one compute slot, then waiting for a second one while holding the
+/// volume), so 20 parallel requests on a 512³ f32 dataset took the server to 11 GB. Now every
+/// request reserves its bytes in the memory budget first and analyses stream within their
+/// share: the peak stays below chunk cache + memory budget + 256 MiB whatever the concurrency.
+#[test]
+fn twenty_parallel_analyses_stay_within_the_memory_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let st = store.to_str().unwrap();
+    let raw = dir.path().join("c.raw");
+    let raw = raw.to_str().unwrap();
+    // 256³ f32: 64 MiB a copy.
+    voltile(&[
+        "generate",
+        "blobs",
+        "--dims",
+        "256x256x256",
+        "--dtype",
+        "f32",
+        "-o",
+        raw,
+    ]);
+    voltile(&[
+        "import",
+        raw,
+        "--dims",
+        "256x256x256",
+        "--dtype",
+        "f32",
+        "--name",
+        "c",
+        "--store",
+        st,
+    ]);
+    std::fs::remove_file(raw).unwrap();
+    let (budget, cache) = (96u64 << 20, 64u64 << 20);
+    let s = serve(
+        dir.path(),
+        Some(&store),
+        &[
+            "--memory-budget",
+            &budget.to_string(),
+            "--chunk-cache",
+            &cache.to_string(),
+            "--queue-timeout-ms",
+            "600000",
+        ],
+    );
+    let base = peak_rss(s.child.id());
+    let paths = [
+        "/api/datasets/c/histogram?kind=2d",
+        "/api/datasets/c/stats",
+        "/api/datasets/c/histogram?kind=1d",
+        "/api/datasets/c/isopoints?value=100&level=1&format=json",
+    ];
+    let workers: Vec<_> = (0..20)
+        .map(|i| {
+            let (addr, path) = (s.addr.clone(), paths[i % paths.len()]);
+            std::thread::spawn(move || get(&addr, path))
+        })
+        .collect();
+    for w in workers {
+        let (status, head, body) = w.join().unwrap();
+        assert_eq!(status, 200, "{head} {}", String::from_utf8_lossy(&body));
+    }
+    let peak = peak_rss(s.child.id());
+    let bound = cache + budget + (256 << 20);
+    assert!(
+        peak <= bound,
+        "peak RSS {} MiB over the bound {} MiB (started at {} MiB)",
+        peak >> 20,
+        bound >> 20,
+        base >> 20
+    );
+}
