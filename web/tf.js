@@ -5,11 +5,15 @@
 // the scene (/api/scenes/{id}/histogram): of the whole dataset, or of the scene's lens region
 // when "histogram follows lens" is on (refetched whenever the lens moves), with a chosen
 // gradient-magnitude range on the vertical axis.
-// `window.tfEditor` exposes the editor to scripts and the browser tests.
+// `window.voltileTest` (lib/testhook.js, documented in web/README.md) gives scripts and the
+// browser tests a few views of the editor and one action.
 
-import { api, apiJson, openScene, SceneSocket } from "./common.js";
+import { api, apiJson, openScene, pageLink, scenePath } from "./lib/api.js";
+import { $, devicePos, fitCanvas } from "./lib/dom.js";
+import { newestWins } from "./lib/newest.js";
+import { SceneSocket } from "./lib/socket.js";
+import { exposeTestHook } from "./lib/testhook.js";
 
-const $ = (id) => document.getElementById(id);
 const hist = $("hist");
 const one = $("tf1d");
 const bar = $("tfbar");
@@ -20,8 +24,6 @@ let state = null;
 let tf = null; // the edited transfer function (the scene's, plus local edits)
 let histo = null; // {vmin, vmax, gmin, gmax, vbins, gbins, log: Float32Array, source, region, level}
 let histoKey = ""; // what the shown (or loading) histogram is of
-let histoBusy = false;
-let histoWanted = null; // the newest histogram request waiting for the one in flight
 let gradFull = null; // the data's largest gradient magnitude (from an automatic-range histogram)
 let sceneId = null;
 let histLoads = 0;
@@ -30,26 +32,19 @@ let selectedPoint = -1;
 let drag = null; // current drag on the histogram or the 1D editor
 let sent = 0;
 
-const E = (window.tfEditor = {
-  get tf() {
-    return tf;
-  },
-  get sent() {
-    return sent;
-  },
-  get histogram() {
-    return histo;
-  },
-  get ready() {
-    return !!tf && !!socket && socket.open;
-  },
-  get histLoads() {
-    return histLoads;
-  },
-  /** The gradient range the vertical axis shows. */
-  get gradAxis() {
-    return [gradMin(), gradMax()];
-  },
+exposeTestHook({
+  /** The edited transfer function (the scene's, plus local edits), or null. */
+  tf: () => tf,
+  /** How many `set-tf` events the editor has sent. */
+  sent: () => sent,
+  /** The histogram shown: {vmin, vmax, gmin, gmax, vbins, gbins, log, source, region, level}. */
+  histogram: () => histo,
+  /** Whether the editor has the scene's transfer function and an open socket. */
+  ready: () => !!tf && !!socket && socket.open,
+  /** Histograms loaded so far. */
+  histLoads: () => histLoads,
+  /** The gradient range the vertical axis shows: [min, max]. */
+  gradAxis: () => [gradMin(), gradMax()],
   /** Widget `i`'s rectangle on the histogram canvas, CSS pixels from its top-left corner. */
   widgetBox(i) {
     const w = tf && tf.widgets[i];
@@ -59,9 +54,7 @@ const E = (window.tfEditor = {
     return { x0: r.x0 / dpr, x1: r.x1 / dpr, y0: r.y0 / dpr, y1: r.y1 / dpr, w: hist.clientWidth, h: hist.clientHeight };
   },
   /** Adds a widget (fields as in the wire format; missing ones defaulted) and sends the TF. */
-  addWidget(w) {
-    addWidget(w);
-  },
+  addWidget: (w) => addWidget(w),
 });
 
 // ---------------------------------------------------------------- colour helpers
@@ -131,16 +124,6 @@ function gradMin() {
 /** The largest gradient a widget may reach: the data's, or the axis's when that is larger. */
 function gradLimit() {
   return Math.max(gradFull || 0, gradMax());
-}
-function fitCanvas(c) {
-  const dpr = window.devicePixelRatio || 1;
-  const W = Math.max(1, Math.round(c.clientWidth * dpr));
-  const H = Math.max(1, Math.round(c.clientHeight * dpr));
-  if (c.width !== W || c.height !== H) {
-    c.width = W;
-    c.height = H;
-  }
-  return [W, H, dpr];
 }
 const vToX = (v, W) => ((v - domain()[0]) / (domain()[1] - domain()[0] || 1)) * W;
 const xToV = (x, W) => domain()[0] + (x / W) * (domain()[1] - domain()[0]);
@@ -341,12 +324,6 @@ function addWidget(w = {}) {
   sendTf();
 }
 
-function pos(e, c) {
-  const b = c.getBoundingClientRect();
-  const dpr = window.devicePixelRatio || 1;
-  return [(e.clientX - b.left) * dpr, (e.clientY - b.top) * dpr, dpr];
-}
-
 function hitWidget(x, y, W, H, dpr) {
   for (let i = tf.widgets.length - 1; i >= 0; i--) {
     const r = widgetRect(tf.widgets[i], W, H);
@@ -359,7 +336,7 @@ function hitWidget(x, y, W, H, dpr) {
 
 hist.addEventListener("pointerdown", (e) => {
   if (!tf) return;
-  const [x, y, dpr] = pos(e, hist);
+  const [x, y, dpr] = devicePos(e, hist);
   const [W, H] = [hist.width, hist.height];
   const [i, what] = hitWidget(x, y, W, H, dpr);
   selected = i;
@@ -373,7 +350,7 @@ hist.addEventListener("pointerdown", (e) => {
 
 hist.addEventListener("pointermove", (e) => {
   if (!drag || !tf || drag.kind === "point") return;
-  const [x, y] = pos(e, hist);
+  const [x, y] = devicePos(e, hist);
   const [W, H] = [hist.width, hist.height];
   const w = tf.widgets[drag.i];
   if (!w) return;
@@ -423,7 +400,7 @@ hist.addEventListener("pointerup", endDrag);
 hist.addEventListener("pointercancel", endDrag);
 hist.addEventListener("dblclick", (e) => {
   if (!tf) return;
-  const [x, y, dpr] = pos(e, hist);
+  const [x, y, dpr] = devicePos(e, hist);
   const [W, H] = [hist.width, hist.height];
   if (hitWidget(x, y, W, H, dpr)[0] >= 0) return;
   const [d0, d1] = domain();
@@ -442,27 +419,20 @@ $("del-widget").addEventListener("click", () => {
   redraw();
   sendTf();
 });
-$("w-color").addEventListener("input", () => {
-  const w = tf && tf.widgets[selected];
-  if (!w) return;
-  w.color = unhex($("w-color").value);
-  redraw();
-  sendTf();
-});
-$("w-opacity").addEventListener("input", () => {
-  const w = tf && tf.widgets[selected];
-  if (!w) return;
-  w.opacity = parseFloat($("w-opacity").value);
-  redraw();
-  sendTf();
-});
-$("w-profile").addEventListener("change", () => {
-  const w = tf && tf.widgets[selected];
-  if (!w) return;
-  w.profile = $("w-profile").value;
-  redraw();
-  sendTf();
-});
+// The selected widget's colour, opacity and profile controls.
+for (const [id, event, set] of [
+  ["w-color", "input", (w, v) => (w.color = unhex(v))],
+  ["w-opacity", "input", (w, v) => (w.opacity = parseFloat(v))],
+  ["w-profile", "change", (w, v) => (w.profile = v)],
+]) {
+  $(id).addEventListener(event, () => {
+    const w = tf && tf.widgets[selected];
+    if (!w) return;
+    set(w, $(id).value);
+    redraw();
+    sendTf();
+  });
+}
 
 // ---------------------------------------------------------------- 1D editor
 
@@ -483,7 +453,7 @@ function sortPoints() {
 
 one.addEventListener("pointerdown", (e) => {
   if (!tf) return;
-  const [x, y, dpr] = pos(e, one);
+  const [x, y, dpr] = devicePos(e, one);
   const [W, H] = [one.width, one.height];
   let i = hitPoint(x, y, W, H, dpr);
   if (i < 0) {
@@ -505,7 +475,7 @@ one.addEventListener("pointermove", (e) => {
   if (!drag || drag.kind !== "point" || !tf) return;
   const p = tf.points[selectedPoint];
   if (!p) return;
-  const [x, y] = pos(e, one);
+  const [x, y] = devicePos(e, one);
   const [W, H] = [one.width, one.height];
   const [d0, d1] = domain();
   p.value = Math.max(d0, Math.min(d1, xToV(x, W)));
@@ -517,7 +487,7 @@ one.addEventListener("pointermove", (e) => {
 one.addEventListener("pointerup", endDrag);
 one.addEventListener("dblclick", (e) => {
   if (!tf) return;
-  const [x, y, dpr] = pos(e, one);
+  const [x, y, dpr] = devicePos(e, one);
   const i = hitPoint(x, y, one.width, one.height, dpr);
   if (i >= 0) {
     tf.points.splice(i, 1);
@@ -621,39 +591,30 @@ function loadHistogram() {
   histoKey = key;
   let q = `bins=256&gbins=128&source=${follow ? "lens" : "dataset"}`;
   if (g) q += `&gmin=${g[0]}&gmax=${g[1]}`;
-  histoWanted = { key, q, ranged: !!g };
-  if (!histoBusy) runHistograms();
+  fetchHistogram({ key, q, ranged: !!g });
 }
 
-async function runHistograms() {
-  histoBusy = true;
+/** Fetches one histogram (the newest request: one in flight, the newest waiting). */
+const fetchHistogram = newestWins(async (w) => {
   try {
-    while (histoWanted) {
-      const w = histoWanted;
-      histoWanted = null;
-      try {
-        const h = await apiJson(`/api/scenes/${encodeURIComponent(sceneId)}/histogram?${w.q}`);
-        const log = new Float32Array(h.counts.length);
-        for (let i = 0; i < log.length; i++) log[i] = Math.log1p(h.counts[i]);
-        histo = {
-          vmin: h.value_min, vmax: h.value_max, gmin: h.grad_min, gmax: h.grad_max,
-          vbins: h.value_bins, gbins: h.grad_bins, log,
-          source: h.selection.source, region: h.selection.region, level: h.selection.level, lens: h.selection.lens,
-        };
-        if (!w.ranged) gradFull = h.grad_max;
-        histLoads += 1;
-        showHistSource();
-        buildHistImage();
-        redraw();
-      } catch (e) {
-        if (histoKey === w.key) histoKey = "";
-        statusEl.textContent = e.message;
-      }
-    }
-  } finally {
-    histoBusy = false;
+    const h = await apiJson(`${scenePath(sceneId, "histogram")}?${w.q}`);
+    const log = new Float32Array(h.counts.length);
+    for (let i = 0; i < log.length; i++) log[i] = Math.log1p(h.counts[i]);
+    histo = {
+      vmin: h.value_min, vmax: h.value_max, gmin: h.grad_min, gmax: h.grad_max,
+      vbins: h.value_bins, gbins: h.grad_bins, log,
+      source: h.selection.source, region: h.selection.region, level: h.selection.level, lens: h.selection.lens,
+    };
+    if (!w.ranged) gradFull = h.grad_max;
+    histLoads += 1;
+    showHistSource();
+    buildHistImage();
+    redraw();
+  } catch (e) {
+    if (histoKey === w.key) histoKey = "";
+    statusEl.textContent = e.message;
   }
-}
+});
 
 function showHistSource() {
   if (!histo) return;
@@ -686,7 +647,7 @@ function onState(st, msg) {
   state = st;
   $("follow-lens").checked = st.histogram_follows_lens;
   // Our own edits come back as state: keep the local copy while dragging.
-  const mine = msg.type === "state" && msg.from === socket.client && msg.cause === "set-tf";
+  const mine = socket.mine(msg) && msg.cause === "set-tf";
   if (!drag && !mine) {
     tf = JSON.parse(JSON.stringify(st.tf));
     tf.points = tf.points || [];
@@ -703,9 +664,7 @@ async function main() {
     const id = await openScene();
     sceneId = id;
     $("scene-id").textContent = "scene " + id;
-    const v = new URL("index.html", location.href);
-    v.search = location.search;
-    $("open-viewer").href = v.toString();
+    $("open-viewer").href = pageLink("index.html");
     socket = new SceneSocket(id, {
       onState,
       onLensHistogram,

@@ -7,7 +7,7 @@
 mod common;
 
 use common::{
-    assert_no_console_errors, browser, fill_store, grid_difference, mouse_drag, pixels,
+    assert_no_console_errors, browser, fill_store, grid_difference, js, mouse_drag, pixels,
     settled_frame, start_server, test_limits, wait_js, workspace_root,
 };
 use fantoccini::Locator;
@@ -45,10 +45,25 @@ async fn viewer_and_editor_in_headless_chromium() {
     wait_js(
         c,
         "three slices",
-        "return window.voltile.sliceLoads;",
+        "return window.voltileTest.slices().loads;",
         |v| v.as_u64().unwrap_or(0) >= 3,
     )
     .await;
+    // Every module the page loaded was preloaded by index.html, and every preload was used.
+    let modules = js(
+        c,
+        "const path = (u) => new URL(u, location.href).pathname;
+         const pre = [...document.querySelectorAll('link[rel=modulepreload]')].map((l) => path(l.href)).sort();
+         const used = [...new Set(performance.getEntriesByType('resource').map((e) => path(e.name)))]
+           .filter((p) => p.endsWith('.js') && p !== '/errors.js').sort();
+         return {pre, used};",
+    )
+    .await;
+    assert_eq!(
+        modules["pre"], modules["used"],
+        "index.html's modulepreload list = the modules loaded"
+    );
+    assert!(modules["used"].as_array().unwrap().len() > 10, "{modules}");
 
     // 2. Rotating with a mouse drag changes the picture.
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
@@ -65,7 +80,7 @@ async fn viewer_and_editor_in_headless_chromium() {
     // 3. Roaming the lens with the keyboard brings a new frame and moves the lens.
     let lens = |v: &Value| v["min"][0].as_u64();
     let lens_before = c
-        .execute("return window.voltile.state.lens;", vec![])
+        .execute("return window.voltileTest.state().lens;", vec![])
         .await
         .unwrap();
     let frames_before = rotated["frames"].as_u64().unwrap();
@@ -73,7 +88,7 @@ async fn viewer_and_editor_in_headless_chromium() {
     let roamed = settled_frame(c, rotated["rev"].as_u64().unwrap() + 1).await;
     assert!(roamed["frames"].as_u64().unwrap() > frames_before);
     let lens_after = c
-        .execute("return window.voltile.state.lens;", vec![])
+        .execute("return window.voltileTest.state().lens;", vec![])
         .await
         .unwrap();
     assert!(
@@ -84,7 +99,7 @@ async fn viewer_and_editor_in_headless_chromium() {
 
     // 4. A click in the axial panel moves the coronal and sagittal slices (and only those).
     let loads = |v: &Value| v["loads"].as_u64().unwrap_or(0);
-    let probe = "const v = window.voltile; return {loads: v.sliceLoads, s: v.state.slices};";
+    let probe = "const v = window.voltileTest; return {loads: v.slices().loads, s: v.state().slices};";
     let s0 = c.execute(probe, vec![]).await.unwrap();
     let axial = c.find(Locator::Id("slice-z")).await.unwrap();
     mouse_drag(c, &axial, (30.0, -30.0), 0, (0.0, 0.0)).await;
@@ -118,13 +133,13 @@ async fn viewer_and_editor_in_headless_chromium() {
     wait_js(
         c,
         "the editor and its histogram",
-        "return !!(window.tfEditor && window.tfEditor.ready && window.tfEditor.histogram);",
+        "const e = window.voltileTest; return !!(e && e.ready() && e.histogram());",
         |v| v == &json!(true),
     )
     .await;
     c.execute(
-        "const d = window.tfEditor.tf.domain; const g = window.tfEditor.histogram.gmax;
-         window.tfEditor.addWidget({value_range: [d[0] + 0.15 * (d[1] - d[0]), d[1]],
+        "const d = window.voltileTest.tf().domain; const g = window.voltileTest.histogram().gmax;
+         window.voltileTest.addWidget({value_range: [d[0] + 0.15 * (d[1] - d[0]), d[1]],
            gradient_range: [0, g], color: [1, 0, 0], opacity: 1}); return true;",
         vec![],
     )
@@ -132,13 +147,13 @@ async fn viewer_and_editor_in_headless_chromium() {
     .unwrap();
     // Drag the widget's top bar to the left: it moves to lower values, and the edit is sent.
     let sent0 = c
-        .execute("return window.tfEditor.sent;", vec![])
+        .execute("return window.voltileTest.sent();", vec![])
         .await
         .unwrap();
     let b = wait_js(
         c,
         "the widget box",
-        "return window.tfEditor.widgetBox(0);",
+        "return window.voltileTest.widgetBox(0);",
         |v| v.is_object(),
     )
     .await;
@@ -152,7 +167,7 @@ async fn viewer_and_editor_in_headless_chromium() {
     let moved = wait_js(
         c,
         "the moved widget to be sent",
-        "return {sent: window.tfEditor.sent, w: window.tfEditor.tf.widgets[0], d: window.tfEditor.tf.domain};",
+        "const e = window.voltileTest; return {sent: e.sent(), w: e.tf().widgets[0], d: e.tf().domain};",
         |v| v["sent"].as_u64() > sent0.as_u64(),
     )
     .await;
@@ -169,7 +184,7 @@ async fn viewer_and_editor_in_headless_chromium() {
     let st = wait_js(
         c,
         "the widget in the viewer's scene state",
-        &format!("const w = window.voltile.state.tf.widgets; return w.length > 0 && w[0].value_range[0] < {lo} + 1e-9 ? window.voltile.socket.rev : null;"),
+        &format!("const w = window.voltileTest.state().tf.widgets; return w.length > 0 && w[0].value_range[0] < {lo} + 1e-9 ? window.voltileTest.scene().rev : null;"),
         |v| v.is_u64(),
     )
     .await;
@@ -202,5 +217,126 @@ async fn viewer_and_editor_in_headless_chromium() {
     }
 
     assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
+
+/// The page as one tile of a wall: `?tile=x,y,full_width,full_height&eye=` go into the view
+/// message (the server checks the tile against its frame), and the probe casts the ray of the
+/// tile's pixel in the whole virtual frame.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn viewer_as_one_tile_of_a_wall() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1200, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    // The top-right quarter of a 640×480 frame, left eye.
+    c.goto(&format!(
+        "{base}/?dataset=blobs&view=320x240&tile=320,0,640,480&eye=left"
+    ))
+    .await
+    .unwrap();
+    let f = settled_frame(c, 0).await;
+    let view = js(c, "return window.voltileTest.view();").await;
+    assert_eq!(
+        view,
+        json!({"width": 320, "height": 240, "tile": {"x": 320, "y": 0, "full_width": 640, "full_height": 480}, "eye": "left"}),
+        "{f}"
+    );
+    let header = js(c, "return window.voltileTest.frame().header;").await;
+    assert_eq!(
+        (header["width"].as_u64(), header["height"].as_u64()),
+        (Some(320), Some(240)),
+        "frames of the tile's size: {header}"
+    );
+    let status = js(c, "return document.getElementById('status').textContent;").await;
+    assert!(
+        !status.as_str().unwrap().contains('⚠'),
+        "the server took the tile: {status}"
+    );
+    // Hovering near the tile's bottom-left corner probes the ray of that pixel of the whole
+    // frame: the same answer as the probe route gives for the full frame's pixel.
+    let (fx, fy) = (0.1, 0.9);
+    let scene = js(c, "return window.voltileTest.scene().id;").await;
+    let n0 = js(c, "return window.voltileTest.probe().count;").await;
+    js(
+        c,
+        &format!(
+            "const c = document.getElementById('canvas'); const r = c.getBoundingClientRect();
+             c.dispatchEvent(new PointerEvent('pointermove', {{pointerType: 'mouse', bubbles: true,
+               clientX: r.left + {fx} * r.width, clientY: r.top + {fy} * r.height}})); return 1;"
+        ),
+    )
+    .await;
+    let tile_probe = wait_js(
+        c,
+        "the tile's probe",
+        &format!("const p = window.voltileTest.probe(); return p.count > {n0} ? p.last : null;"),
+        |v| v.is_object(),
+    )
+    .await;
+    let (x, y) = (320.0 + fx * 320.0, fy * 240.0);
+    let truth = common::http_async(
+        addr,
+        "GET",
+        &format!(
+            "/api/scenes/{}/probe?x={x:.1}&y={y:.1}&width=640&height=480",
+            scene.as_str().unwrap()
+        ),
+        None,
+    )
+    .await
+    .json();
+    assert_eq!(
+        tile_probe["hit"],
+        json!(true),
+        "the ray near the frame's centre hits the blobs: {tile_probe}"
+    );
+    assert_eq!(
+        (&tile_probe["voxel"], &tile_probe["value"]),
+        (&truth["voxel"], &truth["value"]),
+        "tile probe = the full frame's probe at ({x}, {y})"
+    );
+    assert_no_console_errors(c, "viewer (tile)").await;
+
+    // A tile that does not fit its frame: the server's refusal shows in the status line.
+    c.goto(&format!(
+        "{base}/?scene={}&view=320x240&tile=400,0,640,480",
+        scene.as_str().unwrap()
+    ))
+    .await
+    .unwrap();
+    wait_js(
+        c,
+        "the server's refusal of the tile",
+        "return document.getElementById('status').textContent;",
+        |v| {
+            v.as_str()
+                .is_some_and(|s| s.contains("does not lie inside its virtual frame"))
+        },
+    )
+    .await;
+    // A malformed tile parameter: the page says what is wrong and shows the whole frame.
+    c.goto(&format!("{base}/?scene={}&tile=1,2", scene.as_str().unwrap()))
+        .await
+        .unwrap();
+    settled_frame(c, 0).await;
+    let status = js(c, "return document.getElementById('status').textContent;").await;
+    assert!(
+        status
+            .as_str()
+            .unwrap()
+            .contains("?tile=1,2: expected x,y,full_width,full_height"),
+        "{status}"
+    );
+    assert_eq!(
+        js(c, "return window.voltileTest.view().tile || null;").await,
+        Value::Null
+    );
+    assert_no_console_errors(c, "viewer (bad tile)").await;
     br.c.clone().close().await.unwrap();
 }

@@ -86,7 +86,7 @@ async fn roam_latency_in_the_browser() {
         .await
         .unwrap();
     common::settled_frame(c, 0).await;
-    let lens = js(c, "return window.voltile.state.lens;").await;
+    let lens = js(c, "return window.voltileTest.state().lens;").await;
     println!(
         "viewer at {view}, lens {:?}..{:?}",
         lens["min"], lens["max"]
@@ -112,7 +112,7 @@ async fn roam_latency_in_the_browser() {
         }
     }
     for (i, k) in keys.iter().enumerate() {
-        let n = js(c, "return window.voltile.roams.length;")
+        let n = js(c, "return window.voltileTest.roams().length;")
             .await
             .as_u64()
             .unwrap();
@@ -120,7 +120,7 @@ async fn roam_latency_in_the_browser() {
         wait_js(
             c,
             &format!("roam {i} to its refined frame"),
-            &format!("return window.voltile.roams.length > {n};"),
+            &format!("return window.voltileTest.roams().length > {n};"),
             |v| v == &serde_json::json!(true),
         )
         .await;
@@ -128,12 +128,12 @@ async fn roam_latency_in_the_browser() {
         wait_js(
             c,
             "the slice panels",
-            "const s = window.voltile.sliceInFlight; return s.x + s.y + s.z === 0;",
+            "const s = window.voltileTest.slices().inFlight; return s.x + s.y + s.z === 0;",
             |v| v == &serde_json::json!(true),
         )
         .await;
     }
-    let roams = js(c, "return window.voltile.roams;").await;
+    let roams = js(c, "return window.voltileTest.roams();").await;
     let roams = roams.as_array().unwrap();
     let take =
         |f: &dyn Fn(&Value) -> Option<f64>| -> Vec<f64> { roams.iter().filter_map(f).collect() };

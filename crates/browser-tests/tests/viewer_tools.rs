@@ -52,7 +52,7 @@ async fn open_viewer(c: &fantoccini::Client, base: &str, dataset: &str) -> Value
     wait_js(
         c,
         "three slices",
-        "return window.voltile.sliceLoads;",
+        "return window.voltileTest.slices().loads;",
         |v| v.as_u64().unwrap_or(0) >= 3,
     )
     .await;
@@ -75,8 +75,8 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     // The server's gray window/level image equals the raw voxels mapped by hand.
     let err = js_async(
         c,
-        r#"const V = window.voltile; const z = V.state.slices.z;
-           const r = await fetch(`/api/scenes/${V.scene}/slice?axis=z&index=${z}&color=gray&window=100&center=120&width=64&height=64`);
+        r#"const V = window.voltileTest; const z = V.state().slices.z;
+           const r = await fetch(`/api/scenes/${V.scene().id}/slice?axis=z&index=${z}&color=gray&window=100&center=120&width=64&height=64`);
            const bmp = await createImageBitmap(await r.blob());
            const cv = new OffscreenCanvas(64, 64); const g = cv.getContext('2d'); g.drawImage(bmp, 0, 0);
            const px = g.getImageData(0, 0, 64, 64).data;
@@ -105,7 +105,7 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     assert!(grey["n"].as_u64().unwrap() > 100, "{grey}");
     let ratio = |p: &Value| p["r"].as_f64().unwrap() / p["b"].as_f64().unwrap().max(1.0);
     assert!(ratio(&grey) < 1.1, "grayscale panel: {grey}");
-    let loads = js(c, "return window.voltile.sliceLoads;")
+    let loads = js(c, "return window.voltileTest.slices().loads;")
         .await
         .as_u64()
         .unwrap();
@@ -113,7 +113,7 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     wait_js(
         c,
         "the panels to reload for the new TF",
-        "return window.voltile.sliceLoads;",
+        "return window.voltileTest.slices().loads;",
         |v| v.as_u64().unwrap_or(0) >= loads + 3,
     )
     .await;
@@ -121,12 +121,12 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     assert!(ratio(&hot) > 2.0, "hot panel is red-dominant: {hot}");
 
     // The gray window/level alternative, from the panel's own controls.
-    let loads = js(c, "return window.voltile.sliceLoads;")
+    let loads = js(c, "return window.voltileTest.slices().loads;")
         .await
         .as_u64()
         .unwrap();
     js(c, "const s = document.getElementById('slice-color'); s.value = 'gray'; s.dispatchEvent(new Event('change')); return 1;").await;
-    wait_js(c, "gray panels", "return window.voltile.sliceLoads;", |v| {
+    wait_js(c, "gray panels", "return window.voltileTest.slices().loads;", |v| {
         v.as_u64().unwrap_or(0) >= loads + 3
     })
     .await;
@@ -139,7 +139,7 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     // Fast wheel steps: one request in flight per panel, stale ones never sent, the last shown.
     let before = js(
         c,
-        "return {req: window.voltile.sliceRequests, z: window.voltile.state.slices.z};",
+        "return {req: window.voltileTest.slices().requests, z: window.voltileTest.state().slices.z};",
     )
     .await;
     js(
@@ -153,13 +153,13 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     let after = wait_js(
         c,
         "the axial panel at the last wheel position",
-        &format!("const V = window.voltile; return V.state.slices.z === {z_want} && document.getElementById('pos-z').textContent.startsWith('z = {z_want}') && V.sliceInFlight.z === 0 ? {{req: V.sliceRequests, max: V.sliceMaxInFlight}} : null;"),
+        &format!("const V = window.voltileTest; const s = V.slices(); return V.state().slices.z === {z_want} && document.getElementById('pos-z').textContent.startsWith('z = {z_want}') && s.inFlight.z === 0 ? {{req: s.requests, max: s.maxInFlight}} : null;"),
         |v| v.is_object(),
     )
     .await;
     // Let any deferred reload happen, then check the last image is the one asked for last.
     settle(c).await;
-    wait_js(c, "the final axial slice", &format!("const s = window.voltile; return s.sliceInFlight.z === 0 && s.state.slices.z === {z_want};"), |v| v == &json!(true)).await;
+    wait_js(c, "the final axial slice", &format!("const s = window.voltileTest; return s.slices().inFlight.z === 0 && s.state().slices.z === {z_want};"), |v| v == &json!(true)).await;
     assert_eq!(
         after["max"],
         json!(1),
@@ -210,7 +210,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
 
     // Hovering the middle of the 3D view probes what the ray reaches there.
-    let n0 = js(c, "return window.voltile.probes;")
+    let n0 = js(c, "return window.voltileTest.probe().count;")
         .await
         .as_u64()
         .unwrap();
@@ -227,7 +227,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     let p = wait_js(
         c,
         "a hover probe",
-        &format!("const v = window.voltile; return v.probes > {n0} ? v.probe : null;"),
+        &format!("const p = window.voltileTest.probe(); return p.count > {n0} ? p.last : null;"),
         |v| v.is_object(),
     )
     .await;
@@ -271,7 +271,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
         |v| v == &json!(true),
     )
     .await;
-    let pinned = js(c, "return window.voltile.probe;").await;
+    let pinned = js(c, "return window.voltileTest.probe().last;").await;
     let before = pixels(c).await;
     c.find(Locator::Id("iso-from-probe"))
         .await
@@ -282,7 +282,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     let rev = wait_js(
         c,
         "isosurface mode at the probed value",
-        "const s = window.voltile.state; return s.mode.mode === 'isosurface' ? {v: s.mode.value, rev: window.voltile.socket.rev} : null;",
+        "const s = window.voltileTest.state(); return s.mode.mode === 'isosurface' ? {v: s.mode.value, rev: window.voltileTest.scene().rev} : null;",
         |v| v.is_object(),
     )
     .await;
@@ -306,7 +306,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
         .await
         .unwrap();
     let axial = c.find(Locator::Id("slice-z")).await.unwrap();
-    let n1 = js(c, "return window.voltile.probes;")
+    let n1 = js(c, "return window.voltileTest.probe().count;")
         .await
         .as_u64()
         .unwrap();
@@ -320,8 +320,8 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     )
     .await
     .unwrap();
-    let s = wait_js(c, "a slice probe", &format!("const v = window.voltile; return v.probes > {n1} && v.probe.source === 'voxel' ? v.probe : null;"), |v| v.is_object()).await;
-    let z = js(c, "return window.voltile.state.slices.z;").await;
+    let s = wait_js(c, "a slice probe", &format!("const p = window.voltileTest.probe(); return p.count > {n1} && p.last.source === 'voxel' ? p.last : null;"), |v| v.is_object()).await;
+    let z = js(c, "return window.voltileTest.state().slices.z;").await;
     assert_eq!(
         s["voxel"][2], z,
         "the axial panel's voxel lies on its slice: {s}"
@@ -377,7 +377,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     let st = wait_js(
         c,
         "one clip plane in the scene",
-        "const s = window.voltile.state; return s.clip_planes.length === 1 ? s : null;",
+        "const s = window.voltileTest.state(); return s.clip_planes.length === 1 ? s : null;",
         |v| v.is_object(),
     )
     .await;
@@ -410,7 +410,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .await
         .unwrap();
     set_input(c, "clip-offset", 0.6).await;
-    let st = wait_js(c, "the plane along +x, moved", "const p = window.voltile.state.clip_planes[0]; return p && p.normal[0] > 0.999 && p.point[0] > 50 ? window.voltile.socket.rev : null;", |v| v.is_u64()).await;
+    let st = wait_js(c, "the plane along +x, moved", "const p = window.voltileTest.state().clip_planes[0]; return p && p.normal[0] > 0.999 && p.point[0] > 50 ? window.voltileTest.scene().rev : null;", |v| v.is_u64()).await;
     settled_frame(c, st.as_u64().unwrap()).await;
     let cut = pixels(c).await;
     let n = |p: &Value| p["n"].as_f64().unwrap();
@@ -425,7 +425,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     wait_js(
         c,
         "the normal along +y",
-        "const p = window.voltile.state.clip_planes[0]; return p && p.normal[1] > 0.999;",
+        "const p = window.voltileTest.state().clip_planes[0]; return p && p.normal[1] > 0.999;",
         |v| v == &json!(true),
     )
     .await;
@@ -433,7 +433,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     wait_js(
         c,
         "the normal along +z",
-        "const p = window.voltile.state.clip_planes[0]; return p && p.normal[2] > 0.999;",
+        "const p = window.voltileTest.state().clip_planes[0]; return p && p.normal[2] > 0.999;",
         |v| v == &json!(true),
     )
     .await;
@@ -467,7 +467,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     let right = wait_js(
         c,
         "the normal along the camera's right",
-        "const s = window.voltile.state; const c = s.camera; const f = [0,1,2].map(a => c.target[a] - c.eye[a]);
+        "const s = window.voltileTest.state(); const c = s.camera; const f = [0,1,2].map(a => c.target[a] - c.eye[a]);
          const r = [f[1]*c.up[2]-f[2]*c.up[1], f[2]*c.up[0]-f[0]*c.up[2], f[0]*c.up[1]-f[1]*c.up[0]];
          const l = Math.hypot(...r); const n = s.clip_planes[0].normal;
          return (n[0]*r[0] + n[1]*r[1] + n[2]*r[2]) / l;",
@@ -491,18 +491,19 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .await
         .unwrap();
     set_input(c, "clip-offset", 0.0).await;
-    wait_js(c, "the plane facing away through the centre", "const s = window.voltile.state; const p = s.clip_planes[0]; const c = s.camera;
+    wait_js(c, "the plane facing away through the centre", "const s = window.voltileTest.state(); const p = s.clip_planes[0]; const c = s.camera;
         const f = [0,1,2].map(a => c.target[a] - c.eye[a]); const l = Math.hypot(...f);
         return p && Math.abs(p.point[0] - 32) < 1e-6 && (p.normal[0]*f[0] + p.normal[1]*f[1] + p.normal[2]*f[2]) / l > 0.99;", |v| v == &json!(true)).await;
     let rev = wait_js(
         c,
         "the face-away plane's frame",
-        "return window.voltile.socket.rev;",
+        "return window.voltileTest.scene().rev;",
         |v| v.is_u64(),
     )
     .await;
     settled_frame(c, rev.as_u64().unwrap()).await;
     let before_face = pixels(c).await;
+    let overlay_before_face = overlay_pixels(c).await;
     c.find(Locator::Id("clip-cutface"))
         .await
         .unwrap()
@@ -514,7 +515,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     let rev = wait_js(
         c,
         "the cut-face setting in the scene",
-        "const s = window.voltile.state; return s.cut_face_opacity === 1 ? window.voltile.socket.rev : null;",
+        "const s = window.voltileTest.state(); return s.cut_face_opacity === 1 ? window.voltileTest.scene().rev : null;",
         |v| v.is_u64(),
     )
     .await;
@@ -545,10 +546,12 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         n(&before_face),
         n(&face)
     );
-    // Nothing is drawn over the 3D view for it any more (the renderer draws the face).
-    assert!(
-        js(c, "return !('cut' in window.voltile);").await == json!(true),
-        "no page-side cut-face texturing"
+    // Nothing is drawn over the 3D view for it (the renderer draws the face): the overlay is
+    // the same plane outline as before.
+    assert_eq!(
+        overlay_pixels(c).await,
+        overlay_before_face,
+        "no page-side cut-face texturing over the 3D view"
     );
     std::fs::write(
         std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-cutface.png"),
@@ -564,7 +567,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     wait_js(
         c,
         "the cut-face setting off",
-        "return window.voltile.state.cut_face_opacity === 0;",
+        "return window.voltileTest.state().cut_face_opacity === 0;",
         |v| v == &json!(true),
     )
     .await;
@@ -576,7 +579,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .click()
         .await
         .unwrap();
-    let rev = wait_js(c, "no clip planes", "const s = window.voltile.state; return s.clip_planes.length === 0 ? window.voltile.socket.rev : null;", |v| v.is_u64()).await;
+    let rev = wait_js(c, "no clip planes", "const s = window.voltileTest.state(); return s.clip_planes.length === 0 ? window.voltileTest.scene().rev : null;", |v| v.is_u64()).await;
     settled_frame(c, rev.as_u64().unwrap()).await;
     let whole = pixels(c).await;
     assert!(
@@ -591,7 +594,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .click()
         .await
         .unwrap();
-    wait_js(c, "the second plane on", "return window.voltile.state.clip_planes.length === 1 && window.voltile.clip.planes.length === 2;", |v| v == &json!(true)).await;
+    wait_js(c, "the second plane on", "return window.voltileTest.state().clip_planes.length === 1 && window.voltileTest.clipPlanes().planes.length === 2;", |v| v == &json!(true)).await;
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
@@ -625,7 +628,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     let rev = wait_js(
         c,
         "step 1",
-        "return window.voltile.state.t === 1 ? window.voltile.socket.rev : null;",
+        "return window.voltileTest.state().t === 1 ? window.voltileTest.scene().rev : null;",
         |v| v.is_u64(),
     )
     .await;
@@ -652,7 +655,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     let log = wait_js(
         c,
         "six played steps",
-        "const p = window.voltile.play; return p.steps >= 6 ? p.log : null;",
+        "const p = window.voltileTest.playback(); return p.steps >= 6 ? p.log : null;",
         |v| v.is_array(),
     )
     .await;
@@ -680,9 +683,9 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         .await
         .unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let a = js(c, "return window.voltile.state.t;").await;
+    let a = js(c, "return window.voltileTest.state().t;").await;
     tokio::time::sleep(Duration::from_millis(700)).await;
-    let b = js(c, "return [window.voltile.state.t, document.getElementById('time-counter').textContent, window.voltile.play.on];").await;
+    let b = js(c, "return [window.voltileTest.state().t, document.getElementById('time-counter').textContent, window.voltileTest.playback().on];").await;
     assert_eq!(b[0], a, "paused");
     assert_eq!(b[1], json!(format!("t {} / 3", a)));
     assert_eq!(b[2], json!(false));
@@ -702,7 +705,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     };
     let c = &br.c;
     open_viewer(c, &base, "blobs").await;
-    let scene = js(c, "return window.voltile.scene;").await;
+    let scene = js(c, "return window.voltileTest.scene().id;").await;
     let viewer = c.window().await.unwrap();
     let w = c.new_window(false).await.unwrap();
     c.switch_to_window(w.handle.clone()).await.unwrap();
@@ -712,7 +715,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let h = wait_js(
         c,
         "the editor's histogram",
-        "const e = window.tfEditor; return e && e.ready && e.histogram ? e.histogram : null;",
+        "const e = window.voltileTest; return e && e.ready() && e.histogram() ? e.histogram() : null;",
         |v| v.is_object(),
     )
     .await;
@@ -729,7 +732,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     assert!(gfull > 0.0);
 
     // The gradient axis: max = half the data's largest gradient.
-    let loads = js(c, "return window.tfEditor.histLoads;")
+    let loads = js(c, "return window.voltileTest.histLoads();")
         .await
         .as_u64()
         .unwrap();
@@ -737,7 +740,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let axis = wait_js(
         c,
         "the zoomed gradient axis",
-        &format!("const e = window.tfEditor; return e.histLoads > {loads} ? e.gradAxis : null;"),
+        &format!("const e = window.voltileTest; return e.histLoads() > {loads} ? e.gradAxis() : null;"),
         |v| v.is_array(),
     )
     .await;
@@ -748,11 +751,11 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     );
     // A widget up to a quarter of the data's gradient range reaches half-way up the axis, and
     // the transfer function still spans the data's whole gradient range.
-    js(c, &format!("window.tfEditor.addWidget({{value_range: [50, 200], gradient_range: [0, {}], color: [0, 1, 0], opacity: 0.8}}); return 1;", gfull / 4.0)).await;
+    js(c, &format!("window.voltileTest.addWidget({{value_range: [50, 200], gradient_range: [0, {}], color: [0, 1, 0], opacity: 0.8}}); return 1;", gfull / 4.0)).await;
     let b = wait_js(
         c,
         "the widget box",
-        "return window.tfEditor.widgetBox(0);",
+        "return window.voltileTest.widgetBox(0);",
         |v| v.is_object(),
     )
     .await;
@@ -768,7 +771,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let sent = wait_js(
         c,
         "the widget sent",
-        "const e = window.tfEditor; return e.sent > 0 ? e.tf.gradient_max : null;",
+        "const e = window.voltileTest; return e.sent() > 0 ? e.tf().gradient_max : null;",
         |v| v.is_number(),
     )
     .await;
@@ -786,7 +789,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
         c,
         "the whole gradient axis",
         &format!(
-            "const a = window.tfEditor.gradAxis; return Math.abs(a[1] - {gfull}) < 1e-9 * {gfull};"
+            "const a = window.voltileTest.gradAxis(); return Math.abs(a[1] - {gfull}) < 1e-9 * {gfull};"
         ),
         |v| v == &json!(true),
     )
@@ -813,7 +816,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let lens = wait_js(
         c,
         "the moved lens",
-        "const l = window.voltile.state.lens; return l.min[0] > 24 ? l : null;",
+        "const l = window.voltileTest.state().lens; return l.min[0] > 24 ? l : null;",
         |v| v.is_object(),
     )
     .await;
@@ -834,7 +837,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
         |v| v == &json!(want),
     )
     .await;
-    let h = js(c, "return window.tfEditor.histogram.source;").await;
+    let h = js(c, "return window.voltileTest.histogram().source;").await;
     assert_eq!(h, json!("lens"));
     assert_no_console_errors(c, "editor").await;
     c.switch_to_window(viewer).await.unwrap();
@@ -918,7 +921,7 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
         wait_js(
             c,
             "a clip plane",
-            "return window.voltile.state.clip_planes.length;",
+            "return window.voltileTest.state().clip_planes.length;",
             |v| v == &json!(1),
         )
         .await;
@@ -937,10 +940,10 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     };
     let c = &br.c;
     open_viewer(c, &base, "blobs").await;
-    let cam0 = js(c, "return window.voltile.state.camera.eye;").await;
+    let cam0 = js(c, "return window.voltileTest.state().camera.eye;").await;
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
     touch_drag(c, &canvas, (-60.0, 0.0), 6, (25.0, 3.0)).await;
-    wait_js(c, "the touch drag to rotate the camera", &format!("const e = window.voltile.state.camera.eye; const o = {cam0}; return Math.hypot(e[0]-o[0], e[1]-o[1], e[2]-o[2]);"), |v| v.as_f64().unwrap_or(0.0) > 1.0).await;
+    wait_js(c, "the touch drag to rotate the camera", &format!("const e = window.voltileTest.state().camera.eye; const o = {cam0}; return Math.hypot(e[0]-o[0], e[1]-o[1], e[2]-o[2]);"), |v| v.as_f64().unwrap_or(0.0) > 1.0).await;
     settle(c).await;
     touch_drag(c, &canvas, (0.0, 0.0), 0, (0.0, 0.0)).await;
     wait_js(
@@ -951,7 +954,7 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     )
     .await;
     // Two fingers spreading apart zoom in: the eye comes closer to the target.
-    let dist = "const c = window.voltile.state.camera; return Math.hypot(...[0,1,2].map(a => c.eye[a] - c.target[a]));";
+    let dist = "const c = window.voltileTest.state().camera; return Math.hypot(...[0,1,2].map(a => c.eye[a] - c.target[a]));";
     let d0 = js(c, dist).await.as_f64().unwrap();
     let finger = |name: &str, dx: f64| {
         let mut t = TouchActions::new(name.into())

@@ -1,6 +1,7 @@
 //! Shared harness of the end-to-end tests: stores filled with generated data, the server
 //! in-process, chromedriver + headless Chromium through `fantoccini`, polling helpers that read
-//! the pages' state and pixels back through JavaScript, and a tiny HTTP/1.1 client for API tests
+//! the pages' state (through their test hook `window.voltileTest`, web/README.md) and pixels
+//! back through JavaScript, and a tiny HTTP/1.1 client for API tests
 //! over real sockets. Without Chromium / chromedriver the browser tests print a skip notice and
 //! pass, unless `VOLTILE_REQUIRE_BROWSER=1`, where they fail.
 #![allow(clippy::unwrap_used, clippy::expect_used, dead_code)]
@@ -239,8 +240,8 @@ pub async fn js(c: &Client, script: &str) -> Value {
 
 /// Waits until the viewer has drawn a refined frame of scene revision ≥ `rev`; returns it.
 pub async fn settled_frame(c: &Client, rev: u64) -> Value {
-    let script = "const v = window.voltile; return v && v.lastHeader && v.socket ? \
-                  {rev: v.lastHeader.rev, refined: v.lastHeader.refined, frames: v.frames, scene_rev: v.socket.rev} : null;";
+    let script = "const v = window.voltileTest; if (!v) return null; const f = v.frame(); \
+                  return f.header ? {rev: f.header.rev, refined: f.header.refined, frames: f.count, scene_rev: v.scene().rev} : null;";
     wait_js(
         c,
         &format!("a refined frame of revision >= {rev}"),
@@ -256,7 +257,7 @@ pub async fn settled_frame(c: &Client, rev: u64) -> Value {
 
 /// Waits for a refined frame of the scene's current revision.
 pub async fn settle(c: &Client) -> Value {
-    let rev = js(c, "return window.voltile.socket.rev;").await;
+    let rev = js(c, "return window.voltileTest.scene().rev;").await;
     settled_frame(c, rev.as_u64().unwrap_or(0)).await
 }
 

@@ -1,0 +1,287 @@
+// The slice panels (axial, coronal, sagittal; GET /api/scenes/{id}/slice): rendered by the
+// server at the scene's time step and level, through the scene's transfer function or a gray
+// window/level, at the panel's pixel size. One request per panel in flight; a newer wish
+// replaces an older one (stale requests are never sent); while the 3D view is behind the scene
+// (a roam refining) the panels wait for its refined frame, or 400 ms. Crosshair and lens
+// footprint drawn on top; click/drag moves the shared slice point (and probes the voxel), hover
+// probes, the wheel steps the panel's own slice (fast steps add up here, ahead of the scene).
+
+import { api, scenePath } from "../lib/api.js";
+import { $, devicePos, fitCanvas } from "../lib/dom.js";
+import { newestWins } from "../lib/newest.js";
+
+const AXES = { x: 0, y: 1, z: 2 };
+const ORDER = ["z", "y", "x"];
+// For a panel fixing axis `a`: which volume axes run along the image's columns and rows, and
+// whether rows run downwards (false: the row axis points up, as for z in coronal/sagittal).
+const PANEL = {
+  z: { u: 0, v: 1, down: true },
+  y: { u: 0, v: 2, down: false },
+  x: { u: 1, v: 2, down: false },
+};
+const dimsOf = (info) => [info.dims.x, info.dims.y, info.dims.z];
+
+/** `probe` is the probe feature (probe.js). Returns the counters {loads, requests,
+ * maxInFlight, inFlight: {x, y, z}} (live). */
+export function setupSlices(store, outbox, probe) {
+  const canvases = { z: $("slice-z"), y: $("slice-y"), x: $("slice-x") };
+  // Per panel: the image shown (bitmap + its key and levels), the key of the request in flight
+  // and the panel's request queue (one in flight, the newest waiting).
+  const panels = {};
+  for (const a of ORDER) panels[a] = { img: null, have: null, inflight: null, level: null, lensLevel: null, submit: newestWins((k) => fetchSlice(a, k)) };
+  const counters = { loads: 0, requests: 0, maxInFlight: 0, inFlight: { x: 0, y: 0, z: 0 } };
+  let deferred = false;
+  let fallback = null;
+  // The slice point as this page last set it (ahead of the scene while its events travel).
+  let slicePos = null;
+  const ready = () => {
+    const { scene, info } = store.get();
+    return scene && info && info.name === scene.dataset ? { st: scene, info } : null;
+  };
+
+  function current() {
+    const s = store.get().scene.slices;
+    return slicePos ? slicePos.slice() : [s.x, s.y, s.z];
+  }
+  function sendSlices(p) {
+    slicePos = p.slice();
+    outbox.send({ type: "set-slices", slices: { x: p[0], y: p[1], z: p[2], show_in_3d: store.get().scene.slices.show_in_3d } });
+  }
+
+  function colorQuery() {
+    if ($("slice-color").value !== "gray") return "color=tf";
+    const w = parseFloat($("wl-window").value);
+    const c = parseFloat($("wl-center").value);
+    let q = "color=gray";
+    if (Number.isFinite(w) && w > 0) q += `&window=${w}`;
+    if (Number.isFinite(c)) q += `&center=${c}`;
+    return q;
+  }
+
+  /** Where a panel draws its slice: the largest rectangle of the slice's physical aspect. */
+  function panelRect(axis, info) {
+    const c = canvases[axis];
+    fitCanvas(c);
+    const P = PANEL[axis];
+    const d = dimsOf(info);
+    const s = [info.spacing.x, info.spacing.y, info.spacing.z];
+    const pw = d[P.u] * s[P.u];
+    const ph = d[P.v] * s[P.v];
+    const k = Math.min(c.width / pw, c.height / ph);
+    const w = pw * k;
+    const h = ph * k;
+    return { x: (c.width - w) / 2, y: (c.height - h) / 2, w, h };
+  }
+
+  /** What a panel should show now: a key (the image changes when it changes) and the query. */
+  function wanted(axis) {
+    const r0 = ready();
+    if (!r0) return null;
+    const { st, info } = r0;
+    const r = panelRect(axis, info);
+    const w = Math.max(1, Math.min(1024, Math.round(r.w)));
+    const h = Math.max(1, Math.min(1024, Math.round(r.h)));
+    const index = st.slices[axis];
+    const color = colorQuery();
+    const tfPart = color === "color=tf" ? st.tf : null;
+    const key = JSON.stringify([st.dataset, st.t, index, color, tfPart, st.lens, st.context_level, st.lens_level, w, h]);
+    return { key, query: `axis=${axis}&index=${index}&${color}&width=${w}&height=${h}` };
+  }
+
+  function load(axis) {
+    const k = wanted(axis);
+    const s = panels[axis];
+    if (k && s.have !== k.key && s.inflight !== k.key) s.submit(k);
+  }
+
+  /** Fetches one panel's image (the newest wish of that panel, lib/newest.js). */
+  async function fetchSlice(axis, k) {
+    const s = panels[axis];
+    if (k.key === s.have) return;
+    s.inflight = k.key;
+    counters.inFlight[axis] += 1;
+    counters.maxInFlight = Math.max(counters.maxInFlight, counters.inFlight[axis]);
+    counters.requests += 1;
+    try {
+      const r = await api(`${scenePath(store.get().sceneId, "slice")}?${k.query}`);
+      const bmp = await createImageBitmap(await r.blob());
+      s.img?.close?.();
+      s.img = bmp;
+      s.have = k.key;
+      s.level = r.headers.get("x-voltile-level");
+      s.lensLevel = r.headers.get("x-voltile-lens-level");
+      counters.loads += 1;
+      draw(axis);
+    } catch (e) {
+      store.set({ error: e.message });
+    } finally {
+      counters.inFlight[axis] -= 1;
+      s.inflight = null;
+    }
+  }
+
+  function draw(axis) {
+    const c = canvases[axis];
+    const [W, H, dpr] = fitCanvas(c);
+    const g = c.getContext("2d");
+    g.fillStyle = "#000";
+    g.fillRect(0, 0, W, H);
+    const r0 = ready();
+    if (!r0) return;
+    const { st, info } = r0;
+    const r = panelRect(axis, info);
+    const s = panels[axis];
+    if (s.img) {
+      g.imageSmoothingEnabled = false;
+      g.drawImage(s.img, r.x, r.y, r.w, r.h);
+    }
+    // Crosshair at the other two slice positions.
+    const P = PANEL[axis];
+    const d = dimsOf(info);
+    const p = [st.slices.x, st.slices.y, st.slices.z];
+    const cx = r.x + ((p[P.u] + 0.5) / d[P.u]) * r.w;
+    const fv = (p[P.v] + 0.5) / d[P.v];
+    const cy = r.y + (P.down ? fv : 1 - fv) * r.h;
+    g.strokeStyle = "rgba(255, 200, 0, 0.85)";
+    g.lineWidth = Math.max(1, dpr);
+    g.beginPath();
+    g.moveTo(cx, r.y);
+    g.lineTo(cx, r.y + r.h);
+    g.moveTo(r.x, cy);
+    g.lineTo(r.x + r.w, cy);
+    g.stroke();
+    // The lens footprint.
+    if (st.lens) {
+      const l = st.lens;
+      const x0 = r.x + (l.min[P.u] / d[P.u]) * r.w;
+      const x1 = r.x + (l.max[P.u] / d[P.u]) * r.w;
+      let y0 = l.min[P.v] / d[P.v];
+      let y1 = l.max[P.v] / d[P.v];
+      if (!P.down) [y0, y1] = [1 - y1, 1 - y0];
+      g.strokeStyle = "rgba(80, 160, 255, 0.8)";
+      g.strokeRect(x0, r.y + y0 * r.h, x1 - x0, (y1 - y0) * r.h);
+    }
+    const lv = s.level != null ? ` · L${s.level}${s.lensLevel != null ? "/" + s.lensLevel : ""}` : "";
+    const pos = $("pos-" + axis);
+    pos.textContent = `${axis} = ${p[AXES[axis]]}${lv}`;
+    pos.title = "slice index (level-0 voxels) · resolution level shown (context/lens)";
+  }
+
+  /** Reloads what changed. While the 3D view is behind the scene, waits for its refined frame
+   * (or 400 ms) so that slices never compete with a roam. */
+  function refresh() {
+    for (const axis of ORDER) draw(axis);
+    const { frame, rev, view } = store.get();
+    const behind = frame && (frame.rev < rev || !frame.refined) && view && view.width > 0;
+    if (behind && counters.loads >= 3) {
+      // The first deferral starts the clock: continuous changes (playback, drags) still update
+      // the panels at least every 400 ms.
+      if (!deferred) {
+        deferred = true;
+        clearTimeout(fallback);
+        fallback = setTimeout(() => {
+          if (deferred) refreshNow();
+        }, 400);
+      }
+      return;
+    }
+    refreshNow();
+  }
+
+  function refreshNow() {
+    deferred = false;
+    clearTimeout(fallback);
+    for (const axis of ORDER) load(axis);
+  }
+
+  store.subscribe(["scene"], ({ change }) => {
+    // Another client's slice move (or a new dataset) wins over this page's pending ones.
+    if (!(change.mine && change.cause === "set-slices")) slicePos = null;
+    if (ready()) refresh();
+  });
+  store.subscribe(["info"], () => {
+    for (const a of ORDER) {
+      panels[a].img = null;
+      panels[a].have = null;
+    }
+    if (ready()) refresh();
+  });
+  store.subscribe(["frame"], ({ frame: h, rev }) => {
+    if (deferred && h && h.refined && h.rev >= rev) refresh();
+  });
+
+  $("slice-color").addEventListener("change", () => {
+    $("wl").hidden = $("slice-color").value !== "gray";
+    const st = store.get().scene;
+    if ($("slice-color").value === "gray" && st && !$("wl-window").value) {
+      const [lo, hi] = st.tf.domain;
+      $("wl-window").value = +(hi - lo).toPrecision(6);
+      $("wl-center").value = +((lo + hi) / 2).toPrecision(6);
+    }
+    refreshNow();
+  });
+  for (const id of ["wl-window", "wl-center"]) $(id).addEventListener("change", refreshNow);
+
+  /** The level-0 voxel under a pointer in a slice panel, or null off the slice. */
+  function voxelAt(axis, e) {
+    const r0 = ready();
+    if (!r0) return null;
+    const [x, y] = devicePos(e, canvases[axis]);
+    const r = panelRect(axis, r0.info);
+    const fx = (x - r.x) / r.w;
+    let fy = (y - r.y) / r.h;
+    if (fx < 0 || fx > 1 || fy < 0 || fy > 1) return null;
+    const P = PANEL[axis];
+    if (!P.down) fy = 1 - fy;
+    const d = dimsOf(r0.info);
+    const p = current();
+    p[P.u] = Math.min(d[P.u] - 1, Math.floor(fx * d[P.u]));
+    p[P.v] = Math.min(d[P.v] - 1, Math.floor(fy * d[P.v]));
+    return p;
+  }
+
+  let dragging = null;
+  for (const axis of ORDER) {
+    const c = canvases[axis];
+    const moveTo = (e) => {
+      const p = voxelAt(axis, e);
+      if (!p) return;
+      sendSlices(p);
+      probe.voxel(p);
+    };
+    c.addEventListener("pointerdown", (e) => {
+      c.setPointerCapture(e.pointerId);
+      dragging = axis;
+      moveTo(e);
+    });
+    c.addEventListener("pointermove", (e) => {
+      if (dragging === axis) moveTo(e);
+      else if (e.pointerType === "mouse" && !store.get().probe.pinned) {
+        const p = voxelAt(axis, e);
+        if (p) probe.voxel(p);
+      }
+    });
+    c.addEventListener("pointerup", () => (dragging = null));
+    c.addEventListener("pointercancel", () => (dragging = null));
+    c.addEventListener(
+      "wheel",
+      (e) => {
+        // Wheel steps through this panel's own slice.
+        e.preventDefault();
+        const r0 = ready();
+        if (!r0) return;
+        const a = AXES[axis];
+        const d = dimsOf(r0.info);
+        const p = current();
+        p[a] = Math.max(0, Math.min(d[a] - 1, p[a] + (e.deltaY < 0 ? 1 : -1)));
+        sendSlices(p);
+      },
+      { passive: false },
+    );
+    new ResizeObserver(() => {
+      draw(axis);
+      load(axis);
+    }).observe(c);
+  }
+  return counters;
+}
