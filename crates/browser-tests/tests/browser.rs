@@ -99,7 +99,8 @@ async fn viewer_and_editor_in_headless_chromium() {
 
     // 4. A click in the axial panel moves the coronal and sagittal slices (and only those).
     let loads = |v: &Value| v["loads"].as_u64().unwrap_or(0);
-    let probe = "const v = window.voltileTest; return {loads: v.slices().loads, s: v.state().slices};";
+    let probe =
+        "const v = window.voltileTest; return {loads: v.slices().loads, s: v.state().slices};";
     let s0 = c.execute(probe, vec![]).await.unwrap();
     let axial = c.find(Locator::Id("slice-z")).await.unwrap();
     mouse_drag(c, &axial, (30.0, -30.0), 0, (0.0, 0.0)).await;
@@ -297,9 +298,9 @@ async fn viewer_as_one_tile_of_a_wall() {
         "the ray near the frame's centre hits the blobs: {tile_probe}"
     );
     assert_eq!(
-        (&tile_probe["voxel"], &tile_probe["value"]),
-        (&truth["voxel"], &truth["value"]),
-        "tile probe = the full frame's probe at ({x}, {y})"
+        (&tile_probe["voxel"], tile_probe["value"].as_f64()),
+        (&truth["voxel"], truth["value"].as_f64()),
+        "tile probe = the full frame's probe at ({x}, {y}): {tile_probe} vs {truth}"
     );
     assert_no_console_errors(c, "viewer (tile)").await;
 
@@ -321,9 +322,12 @@ async fn viewer_as_one_tile_of_a_wall() {
     )
     .await;
     // A malformed tile parameter: the page says what is wrong and shows the whole frame.
-    c.goto(&format!("{base}/?scene={}&tile=1,2", scene.as_str().unwrap()))
-        .await
-        .unwrap();
+    c.goto(&format!(
+        "{base}/?scene={}&tile=1,2",
+        scene.as_str().unwrap()
+    ))
+    .await
+    .unwrap();
     settled_frame(c, 0).await;
     let status = js(c, "return document.getElementById('status').textContent;").await;
     assert!(

@@ -126,9 +126,12 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
         .as_u64()
         .unwrap();
     js(c, "const s = document.getElementById('slice-color'); s.value = 'gray'; s.dispatchEvent(new Event('change')); return 1;").await;
-    wait_js(c, "gray panels", "return window.voltileTest.slices().loads;", |v| {
-        v.as_u64().unwrap_or(0) >= loads + 3
-    })
+    wait_js(
+        c,
+        "gray panels",
+        "return window.voltileTest.slices().loads;",
+        |v| v.as_u64().unwrap_or(0) >= loads + 3,
+    )
     .await;
     let gray = panel_colour(c, "slice-z").await;
     assert!(
@@ -740,7 +743,9 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let axis = wait_js(
         c,
         "the zoomed gradient axis",
-        &format!("const e = window.voltileTest; return e.histLoads() > {loads} ? e.gradAxis() : null;"),
+        &format!(
+            "const e = window.voltileTest; return e.histLoads() > {loads} ? e.gradAxis() : null;"
+        ),
         |v| v.is_array(),
     )
     .await;
