@@ -784,6 +784,21 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
         (sent.as_f64().unwrap() - gfull).abs() < 1e-9 * gfull,
         "gradient_max stays the data's: {sent} vs {gfull}"
     );
+    // The selected widget's colour, opacity and profile controls edit it, and the scene (as
+    // the server sends it back) holds the edit.
+    set_input(c, "w-opacity", 0.25).await;
+    js(c, "const p = document.getElementById('w-profile'); p.value = 'tent'; p.dispatchEvent(new Event('change'));
+           const k = document.getElementById('w-color'); k.value = '#0000ff'; k.dispatchEvent(new Event('input')); return 1;").await;
+    c.switch_to_window(viewer.clone()).await.unwrap();
+    wait_js(
+        c,
+        "the edited widget in the scene",
+        "const w = window.voltileTest.state().tf.widgets[0];
+         return !!w && w.opacity === 0.25 && w.profile === 'tent' && w.color[0] === 0 && w.color[1] === 0 && w.color[2] === 1;",
+        |v| v == &json!(true),
+    )
+    .await;
+    c.switch_to_window(w.handle.clone()).await.unwrap();
     c.find(Locator::Id("g-auto"))
         .await
         .unwrap()
@@ -989,5 +1004,180 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     })
     .await;
     assert_no_console_errors(c, "viewer (touch)").await;
+    br.c.clone().close().await.unwrap();
+}
+
+/// The camera of the viewer's scene state: eye, target, up.
+async fn camera(c: &fantoccini::Client) -> Value {
+    js(c, "return window.voltileTest.state().camera;").await
+}
+
+fn vec3(v: &Value) -> [f64; 3] {
+    [0, 1, 2].map(|a| v[a].as_f64().unwrap())
+}
+
+fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn len3(a: [f64; 3]) -> f64 {
+    dot3(a, a).sqrt()
+}
+
+/// Waits for a scene revision after `rev` and returns it.
+async fn next_rev(c: &fantoccini::Client, what: &str, rev: u64) -> u64 {
+    wait_js(c, what, "return window.voltileTest.scene().rev;", |v| {
+        v.as_u64().unwrap_or(0) > rev
+    })
+    .await
+    .as_u64()
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn keyboard_and_mouse_shortcuts_drive_the_scene() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    let f = open_viewer(c, &base, "blobs").await;
+    let mut rev = f["rev"].as_u64().unwrap();
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    canvas.click().await.unwrap();
+    rev = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap()
+        .max(rev);
+
+    // M cycles the render mode: composite → MIP → isosurface → composite.
+    for want in ["mip", "isosurface", "composite"] {
+        canvas.send_keys("m").await.unwrap();
+        rev = next_rev(c, "the next render mode", rev).await;
+        let st = js(c, "return window.voltileTest.state().mode.mode;").await;
+        assert_eq!(st, json!(want));
+        assert_eq!(
+            js(c, "return document.getElementById('mode').value;").await,
+            json!(want),
+            "the control follows"
+        );
+    }
+    // L switches the lens off and on again; S shows the slices in 3D.
+    canvas.send_keys("l").await.unwrap();
+    rev = next_rev(c, "the lens off", rev).await;
+    assert_eq!(
+        js(c, "return window.voltileTest.state().lens;").await,
+        Value::Null
+    );
+    canvas.send_keys("L").await.unwrap();
+    rev = next_rev(c, "the lens on", rev).await;
+    let lens = js(c, "return window.voltileTest.state().lens;").await;
+    assert!(lens.is_object(), "{lens}");
+    canvas.send_keys("s").await.unwrap();
+    rev = next_rev(c, "slices in 3D", rev).await;
+    assert_eq!(
+        js(c, "return window.voltileTest.state().slices.show_in_3d;").await,
+        json!(true)
+    );
+    // PageUp moves the lens up in z by a quarter of its side; + grows it.
+    canvas.send_keys(&Key::PageUp.to_string()).await.unwrap();
+    rev = next_rev(c, "the lens up in z", rev).await;
+    let up = js(c, "return window.voltileTest.state().lens;").await;
+    let side = lens["max"][2].as_u64().unwrap() - lens["min"][2].as_u64().unwrap();
+    assert_eq!(
+        up["min"][2].as_u64().unwrap(),
+        lens["min"][2].as_u64().unwrap() + (side as f64 / 4.0).round().max(1.0) as u64,
+        "{lens} → {up}"
+    );
+    assert_eq!(up["min"][0], lens["min"][0]);
+    canvas.send_keys("+").await.unwrap();
+    rev = next_rev(c, "a larger lens", rev).await;
+    let grown = js(c, "return window.voltileTest.state().lens;").await;
+    assert!(
+        grown["max"][0].as_u64().unwrap() - grown["min"][0].as_u64().unwrap()
+            > up["max"][0].as_u64().unwrap() - up["min"][0].as_u64().unwrap(),
+        "{up} → {grown}"
+    );
+
+    // z zooms in: the eye comes 1.2 times closer to the target.
+    let cam0 = camera(c).await;
+    let dist = |cam: &Value| len3(sub3(vec3(&cam["eye"]), vec3(&cam["target"])));
+    canvas.send_keys("z").await.unwrap();
+    rev = next_rev(c, "the zoom", rev).await;
+    let cam1 = camera(c).await;
+    assert!(
+        (dist(&cam1) - dist(&cam0) / 1.2).abs() < 1e-6 * dist(&cam0),
+        "{cam0} → {cam1}"
+    );
+    // Shift+→ orbits by 5° at the same distance.
+    canvas
+        .send_keys(&format!("{}{}", Key::Shift, Key::Right))
+        .await
+        .unwrap();
+    rev = next_rev(c, "the orbit", rev).await;
+    let cam2 = camera(c).await;
+    let (r1, r2) = (
+        sub3(vec3(&cam1["eye"]), vec3(&cam1["target"])),
+        sub3(vec3(&cam2["eye"]), vec3(&cam2["target"])),
+    );
+    let angle = (dot3(r1, r2) / (len3(r1) * len3(r2)))
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    assert!((angle - 5.0).abs() < 0.01, "orbit by {angle}°");
+    assert!((len3(r2) - len3(r1)).abs() < 1e-6 * len3(r1));
+    // A right-button drag to the right pans: the target moves against the camera's right.
+    let right = {
+        let f = sub3(vec3(&cam2["target"]), vec3(&cam2["eye"]));
+        let u = vec3(&cam2["up"]);
+        [
+            f[1] * u[2] - f[2] * u[1],
+            f[2] * u[0] - f[0] * u[2],
+            f[0] * u[1] - f[1] * u[0],
+        ]
+    };
+    let mut a = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveToElement {
+            element: canvas.clone(),
+            duration: None,
+            x: 0.0,
+            y: 0.0,
+        })
+        .then(PointerAction::Down { button: 2 });
+    for _ in 0..4 {
+        a = a.then(PointerAction::MoveBy {
+            duration: Some(Duration::from_millis(30)),
+            x: 15.0,
+            y: 0.0,
+        });
+    }
+    c.perform_actions(a.then(PointerAction::Up { button: 2 }))
+        .await
+        .unwrap();
+    next_rev(c, "the pan", rev).await;
+    let moved = wait_js(
+        c,
+        "the panned target",
+        &format!(
+            "const t = window.voltileTest.state().camera.target; const o = {}; return [t[0] - o[0], t[1] - o[1], t[2] - o[2]];",
+            cam2["target"]
+        ),
+        |v| len3(vec3(v)) > 0.5,
+    )
+    .await;
+    assert!(
+        dot3(vec3(&moved), right) < 0.0,
+        "the scene follows the pointer: target moved {moved}, right {right:?}"
+    );
+    assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
