@@ -52,7 +52,7 @@ async fn open_viewer(c: &fantoccini::Client, base: &str, dataset: &str) -> Value
     wait_js(
         c,
         "three slices",
-        "return window.voltile.sliceLoads;",
+        "return window.voltileTest.slices().loads;",
         |v| v.as_u64().unwrap_or(0) >= 3,
     )
     .await;
@@ -75,8 +75,8 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     // The server's gray window/level image equals the raw voxels mapped by hand.
     let err = js_async(
         c,
-        r#"const V = window.voltile; const z = V.state.slices.z;
-           const r = await fetch(`/api/scenes/${V.scene}/slice?axis=z&index=${z}&color=gray&window=100&center=120&width=64&height=64`);
+        r#"const V = window.voltileTest; const z = V.state().slices.z;
+           const r = await fetch(`/api/scenes/${V.scene().id}/slice?axis=z&index=${z}&color=gray&window=100&center=120&width=64&height=64`);
            const bmp = await createImageBitmap(await r.blob());
            const cv = new OffscreenCanvas(64, 64); const g = cv.getContext('2d'); g.drawImage(bmp, 0, 0);
            const px = g.getImageData(0, 0, 64, 64).data;
@@ -105,7 +105,7 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     assert!(grey["n"].as_u64().unwrap() > 100, "{grey}");
     let ratio = |p: &Value| p["r"].as_f64().unwrap() / p["b"].as_f64().unwrap().max(1.0);
     assert!(ratio(&grey) < 1.1, "grayscale panel: {grey}");
-    let loads = js(c, "return window.voltile.sliceLoads;")
+    let loads = js(c, "return window.voltileTest.slices().loads;")
         .await
         .as_u64()
         .unwrap();
@@ -113,7 +113,7 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     wait_js(
         c,
         "the panels to reload for the new TF",
-        "return window.voltile.sliceLoads;",
+        "return window.voltileTest.slices().loads;",
         |v| v.as_u64().unwrap_or(0) >= loads + 3,
     )
     .await;
@@ -121,14 +121,17 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     assert!(ratio(&hot) > 2.0, "hot panel is red-dominant: {hot}");
 
     // The gray window/level alternative, from the panel's own controls.
-    let loads = js(c, "return window.voltile.sliceLoads;")
+    let loads = js(c, "return window.voltileTest.slices().loads;")
         .await
         .as_u64()
         .unwrap();
     js(c, "const s = document.getElementById('slice-color'); s.value = 'gray'; s.dispatchEvent(new Event('change')); return 1;").await;
-    wait_js(c, "gray panels", "return window.voltile.sliceLoads;", |v| {
-        v.as_u64().unwrap_or(0) >= loads + 3
-    })
+    wait_js(
+        c,
+        "gray panels",
+        "return window.voltileTest.slices().loads;",
+        |v| v.as_u64().unwrap_or(0) >= loads + 3,
+    )
     .await;
     let gray = panel_colour(c, "slice-z").await;
     assert!(
@@ -139,7 +142,7 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     // Fast wheel steps: one request in flight per panel, stale ones never sent, the last shown.
     let before = js(
         c,
-        "return {req: window.voltile.sliceRequests, z: window.voltile.state.slices.z};",
+        "return {req: window.voltileTest.slices().requests, z: window.voltileTest.state().slices.z};",
     )
     .await;
     js(
@@ -153,13 +156,13 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     let after = wait_js(
         c,
         "the axial panel at the last wheel position",
-        &format!("const V = window.voltile; return V.state.slices.z === {z_want} && document.getElementById('pos-z').textContent.startsWith('z = {z_want}') && V.sliceInFlight.z === 0 ? {{req: V.sliceRequests, max: V.sliceMaxInFlight}} : null;"),
+        &format!("const V = window.voltileTest; const s = V.slices(); return V.state().slices.z === {z_want} && document.getElementById('pos-z').textContent.startsWith('z = {z_want}') && s.inFlight.z === 0 ? {{req: s.requests, max: s.maxInFlight}} : null;"),
         |v| v.is_object(),
     )
     .await;
     // Let any deferred reload happen, then check the last image is the one asked for last.
     settle(c).await;
-    wait_js(c, "the final axial slice", &format!("const s = window.voltile; return s.sliceInFlight.z === 0 && s.state.slices.z === {z_want};"), |v| v == &json!(true)).await;
+    wait_js(c, "the final axial slice", &format!("const s = window.voltileTest; return s.slices().inFlight.z === 0 && s.state().slices.z === {z_want};"), |v| v == &json!(true)).await;
     assert_eq!(
         after["max"],
         json!(1),
@@ -210,7 +213,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
 
     // Hovering the middle of the 3D view probes what the ray reaches there.
-    let n0 = js(c, "return window.voltile.probes;")
+    let n0 = js(c, "return window.voltileTest.probe().count;")
         .await
         .as_u64()
         .unwrap();
@@ -227,7 +230,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     let p = wait_js(
         c,
         "a hover probe",
-        &format!("const v = window.voltile; return v.probes > {n0} ? v.probe : null;"),
+        &format!("const p = window.voltileTest.probe(); return p.count > {n0} ? p.last : null;"),
         |v| v.is_object(),
     )
     .await;
@@ -271,7 +274,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
         |v| v == &json!(true),
     )
     .await;
-    let pinned = js(c, "return window.voltile.probe;").await;
+    let pinned = js(c, "return window.voltileTest.probe().last;").await;
     let before = pixels(c).await;
     c.find(Locator::Id("iso-from-probe"))
         .await
@@ -282,7 +285,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     let rev = wait_js(
         c,
         "isosurface mode at the probed value",
-        "const s = window.voltile.state; return s.mode.mode === 'isosurface' ? {v: s.mode.value, rev: window.voltile.socket.rev} : null;",
+        "const s = window.voltileTest.state(); return s.mode.mode === 'isosurface' ? {v: s.mode.value, rev: window.voltileTest.scene().rev} : null;",
         |v| v.is_object(),
     )
     .await;
@@ -306,7 +309,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
         .await
         .unwrap();
     let axial = c.find(Locator::Id("slice-z")).await.unwrap();
-    let n1 = js(c, "return window.voltile.probes;")
+    let n1 = js(c, "return window.voltileTest.probe().count;")
         .await
         .as_u64()
         .unwrap();
@@ -320,8 +323,8 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     )
     .await
     .unwrap();
-    let s = wait_js(c, "a slice probe", &format!("const v = window.voltile; return v.probes > {n1} && v.probe.source === 'voxel' ? v.probe : null;"), |v| v.is_object()).await;
-    let z = js(c, "return window.voltile.state.slices.z;").await;
+    let s = wait_js(c, "a slice probe", &format!("const p = window.voltileTest.probe(); return p.count > {n1} && p.last.source === 'voxel' ? p.last : null;"), |v| v.is_object()).await;
+    let z = js(c, "return window.voltileTest.state().slices.z;").await;
     assert_eq!(
         s["voxel"][2], z,
         "the axial panel's voxel lies on its slice: {s}"
@@ -377,7 +380,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     let st = wait_js(
         c,
         "one clip plane in the scene",
-        "const s = window.voltile.state; return s.clip_planes.length === 1 ? s : null;",
+        "const s = window.voltileTest.state(); return s.clip_planes.length === 1 ? s : null;",
         |v| v.is_object(),
     )
     .await;
@@ -410,7 +413,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .await
         .unwrap();
     set_input(c, "clip-offset", 0.6).await;
-    let st = wait_js(c, "the plane along +x, moved", "const p = window.voltile.state.clip_planes[0]; return p && p.normal[0] > 0.999 && p.point[0] > 50 ? window.voltile.socket.rev : null;", |v| v.is_u64()).await;
+    let st = wait_js(c, "the plane along +x, moved", "const p = window.voltileTest.state().clip_planes[0]; return p && p.normal[0] > 0.999 && p.point[0] > 50 ? window.voltileTest.scene().rev : null;", |v| v.is_u64()).await;
     settled_frame(c, st.as_u64().unwrap()).await;
     let cut = pixels(c).await;
     let n = |p: &Value| p["n"].as_f64().unwrap();
@@ -425,7 +428,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     wait_js(
         c,
         "the normal along +y",
-        "const p = window.voltile.state.clip_planes[0]; return p && p.normal[1] > 0.999;",
+        "const p = window.voltileTest.state().clip_planes[0]; return p && p.normal[1] > 0.999;",
         |v| v == &json!(true),
     )
     .await;
@@ -433,7 +436,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     wait_js(
         c,
         "the normal along +z",
-        "const p = window.voltile.state.clip_planes[0]; return p && p.normal[2] > 0.999;",
+        "const p = window.voltileTest.state().clip_planes[0]; return p && p.normal[2] > 0.999;",
         |v| v == &json!(true),
     )
     .await;
@@ -467,7 +470,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     let right = wait_js(
         c,
         "the normal along the camera's right",
-        "const s = window.voltile.state; const c = s.camera; const f = [0,1,2].map(a => c.target[a] - c.eye[a]);
+        "const s = window.voltileTest.state(); const c = s.camera; const f = [0,1,2].map(a => c.target[a] - c.eye[a]);
          const r = [f[1]*c.up[2]-f[2]*c.up[1], f[2]*c.up[0]-f[0]*c.up[2], f[0]*c.up[1]-f[1]*c.up[0]];
          const l = Math.hypot(...r); const n = s.clip_planes[0].normal;
          return (n[0]*r[0] + n[1]*r[1] + n[2]*r[2]) / l;",
@@ -491,18 +494,19 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .await
         .unwrap();
     set_input(c, "clip-offset", 0.0).await;
-    wait_js(c, "the plane facing away through the centre", "const s = window.voltile.state; const p = s.clip_planes[0]; const c = s.camera;
+    wait_js(c, "the plane facing away through the centre", "const s = window.voltileTest.state(); const p = s.clip_planes[0]; const c = s.camera;
         const f = [0,1,2].map(a => c.target[a] - c.eye[a]); const l = Math.hypot(...f);
         return p && Math.abs(p.point[0] - 32) < 1e-6 && (p.normal[0]*f[0] + p.normal[1]*f[1] + p.normal[2]*f[2]) / l > 0.99;", |v| v == &json!(true)).await;
     let rev = wait_js(
         c,
         "the face-away plane's frame",
-        "return window.voltile.socket.rev;",
+        "return window.voltileTest.scene().rev;",
         |v| v.is_u64(),
     )
     .await;
     settled_frame(c, rev.as_u64().unwrap()).await;
     let before_face = pixels(c).await;
+    let overlay_before_face = overlay_pixels(c).await;
     c.find(Locator::Id("clip-cutface"))
         .await
         .unwrap()
@@ -514,7 +518,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     let rev = wait_js(
         c,
         "the cut-face setting in the scene",
-        "const s = window.voltile.state; return s.cut_face_opacity === 1 ? window.voltile.socket.rev : null;",
+        "const s = window.voltileTest.state(); return s.cut_face_opacity === 1 ? window.voltileTest.scene().rev : null;",
         |v| v.is_u64(),
     )
     .await;
@@ -545,10 +549,12 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         n(&before_face),
         n(&face)
     );
-    // Nothing is drawn over the 3D view for it any more (the renderer draws the face).
-    assert!(
-        js(c, "return !('cut' in window.voltile);").await == json!(true),
-        "no page-side cut-face texturing"
+    // Nothing is drawn over the 3D view for it (the renderer draws the face): the overlay is
+    // the same plane outline as before.
+    assert_eq!(
+        overlay_pixels(c).await,
+        overlay_before_face,
+        "no page-side cut-face texturing over the 3D view"
     );
     std::fs::write(
         std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-cutface.png"),
@@ -564,7 +570,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     wait_js(
         c,
         "the cut-face setting off",
-        "return window.voltile.state.cut_face_opacity === 0;",
+        "return window.voltileTest.state().cut_face_opacity === 0;",
         |v| v == &json!(true),
     )
     .await;
@@ -576,7 +582,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .click()
         .await
         .unwrap();
-    let rev = wait_js(c, "no clip planes", "const s = window.voltile.state; return s.clip_planes.length === 0 ? window.voltile.socket.rev : null;", |v| v.is_u64()).await;
+    let rev = wait_js(c, "no clip planes", "const s = window.voltileTest.state(); return s.clip_planes.length === 0 ? window.voltileTest.scene().rev : null;", |v| v.is_u64()).await;
     settled_frame(c, rev.as_u64().unwrap()).await;
     let whole = pixels(c).await;
     assert!(
@@ -591,7 +597,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .click()
         .await
         .unwrap();
-    wait_js(c, "the second plane on", "return window.voltile.state.clip_planes.length === 1 && window.voltile.clip.planes.length === 2;", |v| v == &json!(true)).await;
+    wait_js(c, "the second plane on", "return window.voltileTest.state().clip_planes.length === 1 && window.voltileTest.clipPlanes().planes.length === 2;", |v| v == &json!(true)).await;
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
@@ -625,7 +631,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     let rev = wait_js(
         c,
         "step 1",
-        "return window.voltile.state.t === 1 ? window.voltile.socket.rev : null;",
+        "return window.voltileTest.state().t === 1 ? window.voltileTest.scene().rev : null;",
         |v| v.is_u64(),
     )
     .await;
@@ -652,7 +658,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     let log = wait_js(
         c,
         "six played steps",
-        "const p = window.voltile.play; return p.steps >= 6 ? p.log : null;",
+        "const p = window.voltileTest.playback(); return p.steps >= 6 ? p.log : null;",
         |v| v.is_array(),
     )
     .await;
@@ -680,9 +686,9 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         .await
         .unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let a = js(c, "return window.voltile.state.t;").await;
+    let a = js(c, "return window.voltileTest.state().t;").await;
     tokio::time::sleep(Duration::from_millis(700)).await;
-    let b = js(c, "return [window.voltile.state.t, document.getElementById('time-counter').textContent, window.voltile.play.on];").await;
+    let b = js(c, "return [window.voltileTest.state().t, document.getElementById('time-counter').textContent, window.voltileTest.playback().on];").await;
     assert_eq!(b[0], a, "paused");
     assert_eq!(b[1], json!(format!("t {} / 3", a)));
     assert_eq!(b[2], json!(false));
@@ -702,7 +708,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     };
     let c = &br.c;
     open_viewer(c, &base, "blobs").await;
-    let scene = js(c, "return window.voltile.scene;").await;
+    let scene = js(c, "return window.voltileTest.scene().id;").await;
     let viewer = c.window().await.unwrap();
     let w = c.new_window(false).await.unwrap();
     c.switch_to_window(w.handle.clone()).await.unwrap();
@@ -712,7 +718,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let h = wait_js(
         c,
         "the editor's histogram",
-        "const e = window.tfEditor; return e && e.ready && e.histogram ? e.histogram : null;",
+        "const e = window.voltileTest; return e && e.ready() && e.histogram() ? e.histogram() : null;",
         |v| v.is_object(),
     )
     .await;
@@ -729,7 +735,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     assert!(gfull > 0.0);
 
     // The gradient axis: max = half the data's largest gradient.
-    let loads = js(c, "return window.tfEditor.histLoads;")
+    let loads = js(c, "return window.voltileTest.histLoads();")
         .await
         .as_u64()
         .unwrap();
@@ -737,7 +743,9 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let axis = wait_js(
         c,
         "the zoomed gradient axis",
-        &format!("const e = window.tfEditor; return e.histLoads > {loads} ? e.gradAxis : null;"),
+        &format!(
+            "const e = window.voltileTest; return e.histLoads() > {loads} ? e.gradAxis() : null;"
+        ),
         |v| v.is_array(),
     )
     .await;
@@ -748,11 +756,11 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     );
     // A widget up to a quarter of the data's gradient range reaches half-way up the axis, and
     // the transfer function still spans the data's whole gradient range.
-    js(c, &format!("window.tfEditor.addWidget({{value_range: [50, 200], gradient_range: [0, {}], color: [0, 1, 0], opacity: 0.8}}); return 1;", gfull / 4.0)).await;
+    js(c, &format!("window.voltileTest.addWidget({{value_range: [50, 200], gradient_range: [0, {}], color: [0, 1, 0], opacity: 0.8}}); return 1;", gfull / 4.0)).await;
     let b = wait_js(
         c,
         "the widget box",
-        "return window.tfEditor.widgetBox(0);",
+        "return window.voltileTest.widgetBox(0);",
         |v| v.is_object(),
     )
     .await;
@@ -768,7 +776,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let sent = wait_js(
         c,
         "the widget sent",
-        "const e = window.tfEditor; return e.sent > 0 ? e.tf.gradient_max : null;",
+        "const e = window.voltileTest; return e.sent() > 0 ? e.tf().gradient_max : null;",
         |v| v.is_number(),
     )
     .await;
@@ -776,6 +784,21 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
         (sent.as_f64().unwrap() - gfull).abs() < 1e-9 * gfull,
         "gradient_max stays the data's: {sent} vs {gfull}"
     );
+    // The selected widget's colour, opacity and profile controls edit it, and the scene (as
+    // the server sends it back) holds the edit.
+    set_input(c, "w-opacity", 0.25).await;
+    js(c, "const p = document.getElementById('w-profile'); p.value = 'tent'; p.dispatchEvent(new Event('change'));
+           const k = document.getElementById('w-color'); k.value = '#0000ff'; k.dispatchEvent(new Event('input')); return 1;").await;
+    c.switch_to_window(viewer.clone()).await.unwrap();
+    wait_js(
+        c,
+        "the edited widget in the scene",
+        "const w = window.voltileTest.state().tf.widgets[0];
+         return !!w && w.opacity === 0.25 && w.profile === 'tent' && w.color[0] === 0 && w.color[1] === 0 && w.color[2] === 1;",
+        |v| v == &json!(true),
+    )
+    .await;
+    c.switch_to_window(w.handle.clone()).await.unwrap();
     c.find(Locator::Id("g-auto"))
         .await
         .unwrap()
@@ -786,7 +809,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
         c,
         "the whole gradient axis",
         &format!(
-            "const a = window.tfEditor.gradAxis; return Math.abs(a[1] - {gfull}) < 1e-9 * {gfull};"
+            "const a = window.voltileTest.gradAxis(); return Math.abs(a[1] - {gfull}) < 1e-9 * {gfull};"
         ),
         |v| v == &json!(true),
     )
@@ -813,7 +836,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     let lens = wait_js(
         c,
         "the moved lens",
-        "const l = window.voltile.state.lens; return l.min[0] > 24 ? l : null;",
+        "const l = window.voltileTest.state().lens; return l.min[0] > 24 ? l : null;",
         |v| v.is_object(),
     )
     .await;
@@ -834,7 +857,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
         |v| v == &json!(want),
     )
     .await;
-    let h = js(c, "return window.tfEditor.histogram.source;").await;
+    let h = js(c, "return window.voltileTest.histogram().source;").await;
     assert_eq!(h, json!("lens"));
     assert_no_console_errors(c, "editor").await;
     c.switch_to_window(viewer).await.unwrap();
@@ -918,7 +941,7 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
         wait_js(
             c,
             "a clip plane",
-            "return window.voltile.state.clip_planes.length;",
+            "return window.voltileTest.state().clip_planes.length;",
             |v| v == &json!(1),
         )
         .await;
@@ -937,10 +960,10 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     };
     let c = &br.c;
     open_viewer(c, &base, "blobs").await;
-    let cam0 = js(c, "return window.voltile.state.camera.eye;").await;
+    let cam0 = js(c, "return window.voltileTest.state().camera.eye;").await;
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
     touch_drag(c, &canvas, (-60.0, 0.0), 6, (25.0, 3.0)).await;
-    wait_js(c, "the touch drag to rotate the camera", &format!("const e = window.voltile.state.camera.eye; const o = {cam0}; return Math.hypot(e[0]-o[0], e[1]-o[1], e[2]-o[2]);"), |v| v.as_f64().unwrap_or(0.0) > 1.0).await;
+    wait_js(c, "the touch drag to rotate the camera", &format!("const e = window.voltileTest.state().camera.eye; const o = {cam0}; return Math.hypot(e[0]-o[0], e[1]-o[1], e[2]-o[2]);"), |v| v.as_f64().unwrap_or(0.0) > 1.0).await;
     settle(c).await;
     touch_drag(c, &canvas, (0.0, 0.0), 0, (0.0, 0.0)).await;
     wait_js(
@@ -951,7 +974,7 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     )
     .await;
     // Two fingers spreading apart zoom in: the eye comes closer to the target.
-    let dist = "const c = window.voltile.state.camera; return Math.hypot(...[0,1,2].map(a => c.eye[a] - c.target[a]));";
+    let dist = "const c = window.voltileTest.state().camera; return Math.hypot(...[0,1,2].map(a => c.eye[a] - c.target[a]));";
     let d0 = js(c, dist).await.as_f64().unwrap();
     let finger = |name: &str, dx: f64| {
         let mut t = TouchActions::new(name.into())
@@ -981,5 +1004,180 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
     })
     .await;
     assert_no_console_errors(c, "viewer (touch)").await;
+    br.c.clone().close().await.unwrap();
+}
+
+/// The camera of the viewer's scene state: eye, target, up.
+async fn camera(c: &fantoccini::Client) -> Value {
+    js(c, "return window.voltileTest.state().camera;").await
+}
+
+fn vec3(v: &Value) -> [f64; 3] {
+    [0, 1, 2].map(|a| v[a].as_f64().unwrap())
+}
+
+fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn len3(a: [f64; 3]) -> f64 {
+    dot3(a, a).sqrt()
+}
+
+/// Waits for a scene revision after `rev` and returns it.
+async fn next_rev(c: &fantoccini::Client, what: &str, rev: u64) -> u64 {
+    wait_js(c, what, "return window.voltileTest.scene().rev;", |v| {
+        v.as_u64().unwrap_or(0) > rev
+    })
+    .await
+    .as_u64()
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn keyboard_and_mouse_shortcuts_drive_the_scene() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    let f = open_viewer(c, &base, "blobs").await;
+    let mut rev = f["rev"].as_u64().unwrap();
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    canvas.click().await.unwrap();
+    rev = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap()
+        .max(rev);
+
+    // M cycles the render mode: composite → MIP → isosurface → composite.
+    for want in ["mip", "isosurface", "composite"] {
+        canvas.send_keys("m").await.unwrap();
+        rev = next_rev(c, "the next render mode", rev).await;
+        let st = js(c, "return window.voltileTest.state().mode.mode;").await;
+        assert_eq!(st, json!(want));
+        assert_eq!(
+            js(c, "return document.getElementById('mode').value;").await,
+            json!(want),
+            "the control follows"
+        );
+    }
+    // L switches the lens off and on again; S shows the slices in 3D.
+    canvas.send_keys("l").await.unwrap();
+    rev = next_rev(c, "the lens off", rev).await;
+    assert_eq!(
+        js(c, "return window.voltileTest.state().lens;").await,
+        Value::Null
+    );
+    canvas.send_keys("L").await.unwrap();
+    rev = next_rev(c, "the lens on", rev).await;
+    let lens = js(c, "return window.voltileTest.state().lens;").await;
+    assert!(lens.is_object(), "{lens}");
+    canvas.send_keys("s").await.unwrap();
+    rev = next_rev(c, "slices in 3D", rev).await;
+    assert_eq!(
+        js(c, "return window.voltileTest.state().slices.show_in_3d;").await,
+        json!(true)
+    );
+    // PageUp moves the lens up in z by a quarter of its side; + grows it.
+    canvas.send_keys(&Key::PageUp.to_string()).await.unwrap();
+    rev = next_rev(c, "the lens up in z", rev).await;
+    let up = js(c, "return window.voltileTest.state().lens;").await;
+    let side = lens["max"][2].as_u64().unwrap() - lens["min"][2].as_u64().unwrap();
+    assert_eq!(
+        up["min"][2].as_u64().unwrap(),
+        lens["min"][2].as_u64().unwrap() + (side as f64 / 4.0).round().max(1.0) as u64,
+        "{lens} → {up}"
+    );
+    assert_eq!(up["min"][0], lens["min"][0]);
+    canvas.send_keys("+").await.unwrap();
+    rev = next_rev(c, "a larger lens", rev).await;
+    let grown = js(c, "return window.voltileTest.state().lens;").await;
+    assert!(
+        grown["max"][0].as_u64().unwrap() - grown["min"][0].as_u64().unwrap()
+            > up["max"][0].as_u64().unwrap() - up["min"][0].as_u64().unwrap(),
+        "{up} → {grown}"
+    );
+
+    // z zooms in: the eye comes 1.2 times closer to the target.
+    let cam0 = camera(c).await;
+    let dist = |cam: &Value| len3(sub3(vec3(&cam["eye"]), vec3(&cam["target"])));
+    canvas.send_keys("z").await.unwrap();
+    rev = next_rev(c, "the zoom", rev).await;
+    let cam1 = camera(c).await;
+    assert!(
+        (dist(&cam1) - dist(&cam0) / 1.2).abs() < 1e-6 * dist(&cam0),
+        "{cam0} → {cam1}"
+    );
+    // Shift+→ orbits by 5° at the same distance.
+    canvas
+        .send_keys(&format!("{}{}", Key::Shift, Key::Right))
+        .await
+        .unwrap();
+    rev = next_rev(c, "the orbit", rev).await;
+    let cam2 = camera(c).await;
+    let (r1, r2) = (
+        sub3(vec3(&cam1["eye"]), vec3(&cam1["target"])),
+        sub3(vec3(&cam2["eye"]), vec3(&cam2["target"])),
+    );
+    let angle = (dot3(r1, r2) / (len3(r1) * len3(r2)))
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    assert!((angle - 5.0).abs() < 0.01, "orbit by {angle}°");
+    assert!((len3(r2) - len3(r1)).abs() < 1e-6 * len3(r1));
+    // A right-button drag to the right pans: the target moves against the camera's right.
+    let right = {
+        let f = sub3(vec3(&cam2["target"]), vec3(&cam2["eye"]));
+        let u = vec3(&cam2["up"]);
+        [
+            f[1] * u[2] - f[2] * u[1],
+            f[2] * u[0] - f[0] * u[2],
+            f[0] * u[1] - f[1] * u[0],
+        ]
+    };
+    let mut a = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveToElement {
+            element: canvas.clone(),
+            duration: None,
+            x: 0.0,
+            y: 0.0,
+        })
+        .then(PointerAction::Down { button: 2 });
+    for _ in 0..4 {
+        a = a.then(PointerAction::MoveBy {
+            duration: Some(Duration::from_millis(30)),
+            x: 15.0,
+            y: 0.0,
+        });
+    }
+    c.perform_actions(a.then(PointerAction::Up { button: 2 }))
+        .await
+        .unwrap();
+    next_rev(c, "the pan", rev).await;
+    let moved = wait_js(
+        c,
+        "the panned target",
+        &format!(
+            "const t = window.voltileTest.state().camera.target; const o = {}; return [t[0] - o[0], t[1] - o[1], t[2] - o[2]];",
+            cam2["target"]
+        ),
+        |v| len3(vec3(v)) > 0.5,
+    )
+    .await;
+    assert!(
+        dot3(vec3(&moved), right) < 0.0,
+        "the scene follows the pointer: target moved {moved}, right {right:?}"
+    );
+    assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
