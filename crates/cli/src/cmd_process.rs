@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::path::PathBuf;
 use voltile_core::{Dims, Region};
-use voltile_ops::{DEFAULT_MEMORY_LIMIT, LevelChoice, Selection};
+use voltile_ops::{DEFAULT_MEMORY_LIMIT, ReadLevel, Selection};
 use voltile_process::EmptyReason;
 use voltile_store::{Compression, Dataset, ImportOptions, Store};
 
@@ -107,7 +107,7 @@ pub struct SelectArgs {
     /// Pyramid level, or `auto`: level 0, full resolution (selections larger than the memory
     /// limit are streamed in z-slabs; regions are given in level-0 voxels).
     #[arg(long, default_value = "auto", value_parser = parse_level_choice)]
-    pub level: LevelChoice,
+    pub level: ReadLevel,
     /// Region x0,y0,z0:x1,y1,z1 (default: the whole volume).
     #[arg(long)]
     pub region: Option<Region>,
@@ -131,12 +131,12 @@ impl SelectArgs {
     }
 }
 
-fn parse_level_choice(s: &str) -> Result<LevelChoice, String> {
+fn parse_level_choice(s: &str) -> Result<ReadLevel, String> {
     if s.eq_ignore_ascii_case("auto") {
-        return Ok(LevelChoice::Auto);
+        return Ok(ReadLevel::Auto);
     }
     s.parse::<usize>()
-        .map(LevelChoice::Level)
+        .map(ReadLevel::Level)
         .map_err(|_| format!("{s:?}: expected a level number or `auto`"))
 }
 
@@ -413,7 +413,7 @@ pub fn isosurface(a: IsosurfaceArgs, quiet: bool) -> Result<()> {
     let (_store, ds) = open(&a.store, &a.dataset)?;
     let sel = Selection::resolve(
         ds.info(),
-        LevelChoice::Level(a.resolution),
+        ReadLevel::Level(a.resolution),
         a.time,
         a.region,
         a.memory_limit,

@@ -8,7 +8,7 @@
 //! symbolic name).
 //!
 //! - [`Selection`]: which level, time step and region of a dataset an operation reads, with
-//!   [`LevelChoice::Auto`] picking the finest level that fits the memory limit.
+//!   [`ReadLevel::Auto`] picking the finest level that fits the memory limit.
 //! - Derived datasets: [`derive_crop`], [`derive_resample`], [`derive_gradient_magnitude`].
 //!   Crop and gradient stream slab by slab, so they work on datasets larger than memory;
 //!   resample holds one source level and one result in memory, both checked against the limit.
@@ -24,20 +24,19 @@
 //! `k` covers 2^k level-0 voxels per axis, so its centre is offset by (2^k − 1)/2 level-0 voxels
 //! ([`physical_origin`]).
 
+mod analyses;
 mod bricks;
 mod derive;
 mod error;
 mod report;
-mod select;
+mod selection;
 mod stream;
 
+pub use analyses::{histogram_1d, histogram_2d, isopoints, isosurface, statistics};
 pub use bricks::{StoreSource, region_difference};
 pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
 pub use error::OpsError;
 pub use report::{
     HIST1D_DEFAULT_BINS, HIST2D_DEFAULT_BINS, histogram_1d_json, histogram_2d_json, statistics_json,
 };
-pub use select::{
-    DEFAULT_MEMORY_LIMIT, LevelChoice, Selection, histogram_1d, histogram_2d, isopoints,
-    isosurface, physical_origin, statistics,
-};
+pub use selection::{DEFAULT_MEMORY_LIMIT, ReadLevel, Selection, physical_origin};

@@ -9,7 +9,7 @@
 //! [`voltile_process::StatsStream`]); each pass reads the selection again.
 
 use crate::OpsError;
-use crate::select::Selection;
+use crate::selection::Selection;
 use voltile_core::{Histogram, Region, Voxel};
 use voltile_process::{
     GradientField, Hist2dBuilder, Hist2dOptions, Histogram2d, StatsStream, VolumeStats,

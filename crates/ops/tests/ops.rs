@@ -4,7 +4,7 @@
 use voltile_core::{Dims, Region, Spacing, Volume, VoxelType};
 use voltile_formats::MemoryReader;
 use voltile_formats::synth::{SynthKind, SynthSpec, generator};
-use voltile_ops::{LevelChoice, Selection};
+use voltile_ops::{ReadLevel, Selection};
 use voltile_store::{Dataset, ImportOptions, NoProgress, Store};
 
 fn store_with(
@@ -169,7 +169,7 @@ fn resample_keeps_extent_and_matches_the_kernel() {
 fn streamed_isosurface_equals_one_piece() {
     let dims = Dims::new(40, 44, 140);
     let (_d, _store, ds) = store_with(SynthKind::Sphere, dims, VoxelType::F32, Spacing::default());
-    let sel = Selection::resolve(ds.info(), LevelChoice::Level(0), None, None, u64::MAX).unwrap();
+    let sel = Selection::resolve(ds.info(), ReadLevel::Level(0), None, None, u64::MAX).unwrap();
     let streamed = voltile_ops::isosurface(&ds, &sel, 18.0).unwrap();
     let whole = ds.read_region(0, 0, &dims.full_region()).unwrap();
     let opts = voltile_process::IsoOptions::new(18.0);
@@ -201,12 +201,12 @@ fn auto_level_fits_the_memory_limit() {
         voltile_ops::physical_origin(info, 0, &Region::new([3, 0, 1], [4, 1, 2])),
         [3.0, 0.0, 1.0]
     );
-    let s = Selection::resolve(info, LevelChoice::Auto, None, None, 300_000).unwrap();
+    let s = Selection::resolve(info, ReadLevel::Auto, None, None, 300_000).unwrap();
     assert_eq!(s.level, 1);
     assert_eq!(s.region, Region::new([0; 3], [64, 64, 64]));
     let s = Selection::resolve(
         info,
-        LevelChoice::Auto,
+        ReadLevel::Auto,
         None,
         Some(Region::new([0, 0, 0], [60, 60, 60])),
         300_000,
@@ -215,7 +215,7 @@ fn auto_level_fits_the_memory_limit() {
     assert_eq!(s.level, 0);
     let s = Selection::resolve(
         info,
-        LevelChoice::Auto,
+        ReadLevel::Auto,
         None,
         Some(Region::new([10, 10, 10], [128, 128, 128])),
         300_000,
@@ -225,12 +225,12 @@ fn auto_level_fits_the_memory_limit() {
         (s.level, s.region),
         (1, Region::new([5, 5, 5], [64, 64, 64]))
     );
-    assert!(Selection::resolve(info, LevelChoice::Level(9), None, None, 1).is_err());
-    assert!(Selection::resolve(info, LevelChoice::Level(0), Some(1), None, 1).is_err());
+    assert!(Selection::resolve(info, ReadLevel::Level(9), None, None, 1).is_err());
+    assert!(Selection::resolve(info, ReadLevel::Level(0), Some(1), None, 1).is_err());
     assert!(
         Selection::resolve(
             info,
-            LevelChoice::Level(0),
+            ReadLevel::Level(0),
             None,
             Some(Region::new([0; 3], [129, 1, 1])),
             1
@@ -238,7 +238,7 @@ fn auto_level_fits_the_memory_limit() {
         .is_err()
     );
     // Statistics of a selection over the limit stream it in slabs (see tests/stream.rs).
-    let big = Selection::resolve(info, LevelChoice::Level(0), None, None, 1).unwrap();
+    let big = Selection::resolve(info, ReadLevel::Level(0), None, None, 1).unwrap();
     let st = voltile_ops::statistics(&ds, &big, 1000).unwrap();
     assert_eq!(st.stats.count, 128 * 128 * 128);
 }
@@ -248,14 +248,8 @@ fn statistics_and_histograms_of_a_region() {
     let dims = Dims::new(30, 20, 10);
     let (_d, _store, ds) = store_with(SynthKind::Blobs, dims, VoxelType::U8, Spacing::default());
     let region = Region::new([5, 5, 2], [25, 15, 9]);
-    let sel = Selection::resolve(
-        ds.info(),
-        LevelChoice::Level(0),
-        None,
-        Some(region),
-        u64::MAX,
-    )
-    .unwrap();
+    let sel =
+        Selection::resolve(ds.info(), ReadLevel::Level(0), None, Some(region), u64::MAX).unwrap();
     let direct = ds.read_region(0, 0, &region).unwrap();
     let v: &Volume<u8> = direct.downcast_ref().unwrap();
     let st = voltile_ops::statistics(&ds, &sel, u64::MAX).unwrap();

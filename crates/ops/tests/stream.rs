@@ -4,7 +4,7 @@
 
 use voltile_core::{AnyVolume, Dims, Region, Spacing, Volume, Voxel};
 use voltile_formats::MemoryReader;
-use voltile_ops::{LevelChoice, Selection};
+use voltile_ops::{ReadLevel, Selection};
 use voltile_process::{Hist2dOptions, VolumeStats};
 use voltile_store::{Dataset, ImportOptions, NoProgress, Store};
 
@@ -67,7 +67,7 @@ where
     let sp = Spacing::from_array([1.0, 0.5, 2.0]);
     let (_d, ds) = store_vol(AnyVolume::from(vol), sp);
     let info = ds.info();
-    let sel = Selection::resolve_streamed(info, LevelChoice::Auto, None, region).unwrap();
+    let sel = Selection::resolve_streamed(info, ReadLevel::Auto, None, region).unwrap();
     assert_eq!(sel.level, 0, "streamed analyses read level 0");
     let rd = sel.region.dims();
     let limit = limit_of(rd, info.voxel_type.size_bytes() as u64, slab_slices);
@@ -170,7 +170,7 @@ fn f32_with_nan_inf_and_ties_streams_equal_in_memory() {
         .collect();
     finite.sort_by(f64::total_cmp);
     let (_d, ds) = store_vol(AnyVolume::from(v.clone()), Spacing::default());
-    let sel = Selection::resolve_streamed(ds.info(), LevelChoice::Auto, None, None).unwrap();
+    let sel = Selection::resolve_streamed(ds.info(), ReadLevel::Auto, None, None).unwrap();
     let st = voltile_ops::statistics(&ds, &sel, limit_of(d, 4, 2)).unwrap();
     assert!(st.stats.non_finite > 0);
     assert_eq!(st.stats.count as usize, finite.len());

@@ -15,13 +15,13 @@
 //! depend on the store, the renderer or any transport.
 
 mod frame;
-mod scene;
+mod state;
 
 pub use frame::{
     FRAME_MAGIC, FrameFormat, FrameHeader, REGION_MAGIC, RegionHeader, StageTimings, decode_frame,
     decode_region, encode_frame, encode_region,
 };
-pub use scene::{
+pub use state::{
     ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_VIRTUAL_FRAME_SIDE, QualityChoice,
     RenderMode, SceneEvent, SceneState, ServerMessage, SlicePositions, ViewSpec, ViewTile,
 };

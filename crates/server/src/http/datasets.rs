@@ -21,7 +21,7 @@ use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use voltile_core::Region;
 use voltile_formats::mesh::MeshFormat;
-use voltile_ops::{LevelChoice, Selection};
+use voltile_ops::{ReadLevel, Selection};
 use voltile_process::Hist2dOptions;
 use voltile_store::Dataset;
 
@@ -377,8 +377,8 @@ fn analysis_selection(app: &AppState, p: &Params, name: &str) -> ApiResult<(Data
         .dataset(name)
         .map_err(|e| ServerError::from_store(&p.what, e))?;
     let level = match p.get::<usize>("level", "a whole number")? {
-        Some(l) => LevelChoice::Level(l),
-        None => LevelChoice::Auto,
+        Some(l) => ReadLevel::Level(l),
+        None => ReadLevel::Auto,
     };
     let t: Option<u64> = p.get("t", "a whole number")?;
     let region = p.region()?;
@@ -526,7 +526,7 @@ fn iso_query(
         .map_err(|e| ServerError::from_store(&p.what, e))?;
     let level = p.get::<usize>("level", "a whole number")?.unwrap_or(0);
     let t: Option<u64> = p.get("t", "a whole number")?;
-    let sel = Selection::resolve_streamed(ds.info(), LevelChoice::Level(level), t, p.region()?)
+    let sel = Selection::resolve_streamed(ds.info(), ReadLevel::Level(level), t, p.region()?)
         .map_err(|e| ServerError::from_ops(&p.what, e))?;
     Ok((format, value, ds, sel))
 }
