@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The one test command (README "Test", and what .ci/run calls). It installs what the tests need —
 # Chromium + ChromeDriver for the browser tests, a Python venv with zarr-python and pynrrd for the
-# interoperability tests — and then runs every test of the
-# workspace. Safe to run twice: the venv is reused once built.
+# interoperability tests — checks formatting and lints (rustfmt, clippy with warnings as
+# errors), and then runs every test of the workspace. Safe to run twice: the venv is reused once built.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -24,6 +24,12 @@ VOLTILE_PYTHON=$(bash scripts/python-venv.sh | tail -n 1)
 export VOLTILE_PYTHON
 export VOLTILE_REQUIRE_PYTHON=1
 "$VOLTILE_PYTHON" -c 'import zarr, numpy; print("zarr", zarr.__version__, "numpy", numpy.__version__)'
+
+echo "== cargo fmt --check"
+cargo fmt --all --check
+
+echo "== cargo clippy (warnings are errors)"
+cargo clippy --workspace --all-targets --locked -- -D warnings
 
 echo "== cargo test --workspace"
 cargo test --workspace --locked "$@"
