@@ -1,6 +1,6 @@
 //! The catalog: symbolic names mapped to datasets under a root directory
-//! (`<root>/<name>.ome.zarr`), with atomic import (temporary hidden directory + rename),
-//! removal, listing, and the shared chunk cache.
+//! (`<root>/<name>.ome.zarr`), with crash-safe import (temporary hidden directory, published by
+//! [`crate::publish`]), removal, listing, and the shared chunk cache.
 
 use crate::StoreError;
 use crate::cache::{CacheStats, ChunkCache};
@@ -8,19 +8,16 @@ use crate::dataset::Dataset;
 use crate::import::write_dataset;
 use crate::meta::{DatasetInfo, read_attrs};
 use crate::options::{ImportOptions, Progress, validate_name};
+use crate::publish::{Published, TMP_PREFIX, hidden_path, publish, recover};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use voltile_formats::VolumeReader;
 
 /// Suffix of a dataset directory.
 pub const DATASET_SUFFIX: &str = ".ome.zarr";
-const TMP_PREFIX: &str = ".tmp-";
 /// Default chunk-cache budget: 1 GiB.
 pub const DEFAULT_CACHE_BUDGET: u64 = 1 << 30;
-
-static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// A catalog of named datasets under one root directory.
 #[derive(Clone)]
@@ -53,8 +50,9 @@ impl Drop for TempGuard {
 }
 
 impl Store {
-    /// Opens (creating if missing) a store root, removing temporary directories left by
-    /// imports whose process is gone.
+    /// Opens (creating if missing) a store root, finishing or undoing the publications of
+    /// processes that are gone (a parked old dataset is put back when its replacement never
+    /// arrived) and removing their temporary directories.
     pub fn open(root: &Path) -> Result<Store, StoreError> {
         std::fs::create_dir_all(root).map_err(|e| StoreError::io(root, e))?;
         let store = Store {
@@ -62,7 +60,7 @@ impl Store {
             cache: Arc::new(ChunkCache::new(DEFAULT_CACHE_BUDGET)),
             handles: Arc::new(Mutex::new(HashMap::new())),
         };
-        store.remove_stale_temps()?;
+        recover(root, DATASET_SUFFIX).map_err(|e| StoreError::io(root, e))?;
         Ok(store)
     }
 
@@ -92,38 +90,17 @@ impl Store {
         Ok(self.root.join(format!("{name}{DATASET_SUFFIX}")))
     }
 
-    fn remove_stale_temps(&self) -> Result<(), StoreError> {
-        let rd = std::fs::read_dir(&self.root).map_err(|e| StoreError::io(&self.root, e))?;
-        for e in rd.flatten() {
-            let fname = e.file_name();
-            let Some(n) = fname.to_str() else { continue };
-            let Some(rest) = n.strip_prefix(TMP_PREFIX) else {
-                continue;
-            };
-            let mut parts = rest.rsplitn(3, '-');
-            let (_counter, pid) = (
-                parts.next(),
-                parts.next().and_then(|p| p.parse::<u32>().ok()),
-            );
-            let Some(pid) = pid else { continue };
-            if pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists() {
-                continue;
-            }
-            tracing::info!(path = %e.path().display(), "removing a stale temporary import directory");
-            std::fs::remove_dir_all(e.path()).map_err(|err| StoreError::io(e.path(), err))?;
-        }
-        Ok(())
-    }
-
     fn temp_path(&self, name: &str) -> PathBuf {
-        let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-        self.root
-            .join(format!("{TMP_PREFIX}{name}-{}-{n}", std::process::id()))
+        hidden_path(&self.root, TMP_PREFIX, name)
     }
 
     /// Every dataset, sorted by name. Entries that are hidden, badly named or not readable
-    /// Voltile datasets are skipped (with a warning for the unreadable ones).
+    /// Voltile datasets are skipped (with a warning for the unreadable ones). Publications that
+    /// crashed since the store was opened (another process's) are recovered first, as by `open`.
     pub fn list(&self) -> Result<Vec<DatasetInfo>, StoreError> {
+        if let Err(e) = recover(&self.root, DATASET_SUFFIX) {
+            tracing::warn!(path = %self.root.display(), error = %e, "could not recover interrupted imports");
+        }
         let rd = std::fs::read_dir(&self.root).map_err(|e| StoreError::io(&self.root, e))?;
         let mut out = Vec::new();
         for e in rd {
@@ -211,35 +188,14 @@ impl Store {
         let t0 = std::time::Instant::now();
         let attrs = write_dataset(&tmp, name, reader, opts, progress).map_err(wrap)?;
         crate::fsstore::sync_tree(&tmp).map_err(|e| wrap(StoreError::io(&tmp, e)))?;
-        // Publish.
-        let mut old_guard = TempGuard(None);
-        if path.exists() {
-            if !opts.overwrite {
+        match publish(&self.root, &tmp, &path, name, opts.overwrite) {
+            Ok(Published::Done) => guard.0 = None,
+            Ok(Published::Exists) => {
                 return Err(StoreError::Exists {
                     name: name.to_string(),
                 });
             }
-            let old = self.temp_path(name);
-            std::fs::rename(&path, &old).map_err(|e| wrap(StoreError::io(&path, e)))?;
-            old_guard.0 = Some(old);
-        }
-        if let Err(e) = std::fs::rename(&tmp, &path) {
-            // Put the old dataset back if we moved it away.
-            if let Some(old) = old_guard.0.take() {
-                let _ = std::fs::rename(&old, &path);
-            }
-            if e.kind() == std::io::ErrorKind::DirectoryNotEmpty || path.exists() {
-                return Err(StoreError::Exists {
-                    name: name.to_string(),
-                });
-            }
-            return Err(wrap(StoreError::io(&path, e)));
-        }
-        guard.0 = None;
-        drop(old_guard);
-        if let Err(e) = crate::fsstore::sync_dir(&self.root) {
-            // Published already; only the durability of the rename is in doubt.
-            tracing::warn!(dataset = name, error = %e, "could not sync the store directory");
+            Err(e) => return Err(wrap(StoreError::io(&path, e))),
         }
         if opts.overwrite {
             self.cache.evict_prefix(&path.display().to_string());

@@ -1,43 +1,101 @@
 //! The one error type of the store: every variant names the dataset or path it is about.
+//!
+//! Each message is complete on its own (`to_string()` is what the server answers and the logs
+//! show), so a variant that prints its cause does not also return it from
+//! [`std::error::Error::source`]: the binary prints the whole chain (`{:#}`), and a cause that is
+//! both printed and chained would appear twice ("x.gz: incomplete deflate stream: incomplete
+//! deflate stream"). Only the transparent [`StoreError::Format`] forwards its inner error's
+//! source, as if it were that error.
 
 use std::path::PathBuf;
-use thiserror::Error;
 
 /// Errors from the catalog, import and region reads.
-#[derive(Debug, Error)]
+#[derive(Debug)]
 pub enum StoreError {
-    #[error("no dataset named {name:?} in the store")]
-    NotFound { name: String },
-    #[error("invalid dataset name {name:?}: {why}")]
-    BadName { name: String, why: String },
-    #[error("a dataset named {name:?} already exists (use overwrite to replace it)")]
-    Exists { name: String },
-    #[error(transparent)]
-    Format(#[from] voltile_formats::FormatError),
-    #[error("{path}: zarr: {message}")]
-    Zarr { path: PathBuf, message: String },
-    #[error("{path}: {source}")]
+    NotFound {
+        name: String,
+    },
+    BadName {
+        name: String,
+        why: String,
+    },
+    Exists {
+        name: String,
+    },
+    /// A reader's error, shown as itself.
+    Format(voltile_formats::FormatError),
+    Zarr {
+        path: PathBuf,
+        message: String,
+    },
+    /// An I/O error on `path`; the message includes `source` (not chained, see the module doc).
     Io {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("dataset {name:?}: region {region} {why}")]
     Region {
         name: String,
         region: String,
         why: String,
     },
-    #[error("dataset {name:?}: {why}")]
-    Invalid { name: String, why: String },
-    #[error("{path}: invalid metadata: {why}")]
-    Metadata { path: PathBuf, why: String },
-    #[error("invalid option: {0}")]
+    Invalid {
+        name: String,
+        why: String,
+    },
+    Metadata {
+        path: PathBuf,
+        why: String,
+    },
     Options(String),
-    #[error("import of dataset {name:?} failed: {source}")]
+    /// An import that failed; the message includes `source` (not chained, see the module doc).
     Import {
         name: String,
         source: Box<StoreError>,
     },
+}
+
+impl std::fmt::Display for StoreError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StoreError::NotFound { name } => write!(f, "no dataset named {name:?} in the store"),
+            StoreError::BadName { name, why } => write!(f, "invalid dataset name {name:?}: {why}"),
+            StoreError::Exists { name } => write!(
+                f,
+                "a dataset named {name:?} already exists (use overwrite to replace it)"
+            ),
+            StoreError::Format(e) => e.fmt(f),
+            StoreError::Zarr { path, message } => {
+                write!(f, "{}: zarr: {message}", path.display())
+            }
+            StoreError::Io { path, source } => write!(f, "{}: {source}", path.display()),
+            StoreError::Region { name, region, why } => {
+                write!(f, "dataset {name:?}: region {region} {why}")
+            }
+            StoreError::Invalid { name, why } => write!(f, "dataset {name:?}: {why}"),
+            StoreError::Metadata { path, why } => {
+                write!(f, "{}: invalid metadata: {why}", path.display())
+            }
+            StoreError::Options(why) => write!(f, "invalid option: {why}"),
+            StoreError::Import { name, source } => {
+                write!(f, "import of dataset {name:?} failed: {source}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for StoreError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            StoreError::Format(e) => e.source(),
+            _ => None,
+        }
+    }
+}
+
+impl From<voltile_formats::FormatError> for StoreError {
+    fn from(e: voltile_formats::FormatError) -> Self {
+        StoreError::Format(e)
+    }
 }
 
 impl StoreError {

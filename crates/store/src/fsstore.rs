@@ -3,12 +3,13 @@
 //! published ([`sync_tree`]).
 //!
 //! `zarrs_filesystem` syncs every chunk file before returning, which made a 256³ import spend
-//! most of its time in `fsync` (~300 files). An import is published by renaming a temporary
-//! directory, so a crash before the rename leaves only a temporary directory that the next
-//! `Store::open` removes; chunk files need no individual barrier while they are written. Before
-//! the rename the whole temporary tree is made durable at once (`syncfs` on Linux, one `fsync`
-//! per file elsewhere), and after it the store directory is synced, so a crash at any point
-//! leaves either the old dataset or the complete new one.
+//! most of its time in `fsync` (~300 files). An import is published by renaming (or, over an
+//! old dataset, atomically exchanging) a temporary directory (`crate::publish`), so a crash
+//! before that leaves only a temporary directory that the next `Store::open` removes; chunk
+//! files need no individual barrier while they are written. Before the rename the whole
+//! temporary tree is made durable at once (`syncfs` on Linux, one `fsync` per file elsewhere),
+//! and after it the store directory is synced, so a crash at any point leaves either the old
+//! dataset or the complete new one.
 
 use std::path::Path;
 use zarrs::filesystem::FilesystemStore;

@@ -11,7 +11,9 @@
 //! - **Import** ([`Store::import`]) streams any [`voltile_formats::VolumeReader`] slab by slab in
 //!   one pass — chunks encoded in parallel, statistics, histogram and every pyramid level built on
 //!   the fly — into a hidden temporary directory that is made durable (one `syncfs`) and
-//!   published by rename. A failed or interrupted import leaves nothing visible. Derived datasets (results of operations) are
+//!   published by rename, or for an overwrite by an atomic exchange with the old dataset
+//!   (`publish`). A failed or interrupted import leaves nothing visible, and a crash at any
+//!   step leaves the old dataset or the complete new one. Derived datasets (results of operations) are
 //!   stored through the same path from a `MemoryReader` or a [`Dataset::region_reader`].
 //! - **Read** ([`Dataset::read_region`]) decodes only the chunks a region touches, through one
 //!   bounded LRU chunk cache shared by all datasets of a store ([`Store::cache_stats`]).
@@ -24,11 +26,13 @@ mod cache;
 mod catalog;
 mod dataset;
 mod error;
+mod fault;
 mod foreign;
 mod fsstore;
 mod import;
 mod meta;
 mod options;
+mod publish;
 
 pub use cache::CacheStats;
 pub use catalog::{DATASET_SUFFIX, DEFAULT_CACHE_BUDGET, Store};

@@ -915,3 +915,132 @@ fn large_region_reads_match_the_source() {
         AnyVolume::from(full.crop(&region).unwrap())
     );
 }
+
+/// Imports `vol` under `name` (overwriting) with `source` as its provenance.
+fn import_u8(store: &Store, name: &str, vol: &AnyVolume, source: &str) {
+    let opts = ImportOptions {
+        overwrite: true,
+        chunk: 8,
+        ..Default::default()
+    };
+    let mut r = MemoryReader::new(vol.clone(), Spacing::default(), source);
+    store.import(name, &mut r, &opts, &NoProgress).unwrap();
+}
+
+#[test]
+fn a_parked_old_dataset_of_a_dead_process_is_restored_or_removed() {
+    // The state an overwrite without RENAME_EXCHANGE leaves when killed between its renames:
+    // the old dataset parked as `.old-<name>-<pid>-<n>`, the new one not in place.
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("s");
+    let store = Store::open(&root).unwrap();
+    let d = Dims::new(12, 10, 9);
+    let old = AnyVolume::from(voltile_core::Volume::<u8>::from_fn(d, |x, y, z| {
+        (x + 3 * y + 7 * z) as u8
+    }));
+    let new = AnyVolume::from(voltile_core::Volume::<u8>::from_fn(d, |x, _, _| {
+        200 - x as u8
+    }));
+    import_u8(&store, "v", &old, "old");
+    import_u8(&store, "w", &old, "old");
+    std::fs::rename(root.join("v.ome.zarr"), root.join(".old-v-4000000-0")).unwrap();
+    // A half-written temporary of the same dead process is debris either way.
+    std::fs::create_dir_all(root.join(".tmp-v-4000000-1/0")).unwrap();
+    // `w`: killed after the new copy was renamed in; the parked old copy must go.
+    std::fs::rename(root.join("w.ome.zarr"), root.join(".old-w-4000002-0")).unwrap();
+    import_u8(&store, "w", &new, "new");
+    // Parked by this (live) process: left alone.
+    let mine = format!(".old-x-{}-0", std::process::id());
+    std::fs::create_dir_all(root.join(&mine)).unwrap();
+
+    let store = Store::open(&root).unwrap();
+    assert_eq!(
+        entries(&root),
+        vec![
+            mine.clone(),
+            "v.ome.zarr".to_string(),
+            "w.ome.zarr".to_string()
+        ]
+    );
+    let names: Vec<String> = store.list().unwrap().into_iter().map(|i| i.name).collect();
+    assert_eq!(names, ["v", "w"]);
+    let v = store.dataset("v").unwrap();
+    assert_eq!(v.info().source, "old");
+    assert_eq!(v.read_region(0, 0, &d.full_region()).unwrap(), old);
+    let w = store.dataset("w").unwrap();
+    assert_eq!(w.info().source, "new");
+    assert_eq!(w.read_region(0, 0, &d.full_region()).unwrap(), new);
+    // A second open changes nothing.
+    drop(Store::open(&root).unwrap());
+    assert_eq!(entries(&root).len(), 3);
+}
+
+#[test]
+fn overwrite_swaps_in_place_and_leaves_no_hidden_entries() {
+    let (_tmp, store) = temp_store();
+    let d = Dims::new(9, 11, 13);
+    let a = AnyVolume::from(voltile_core::Volume::<u8>::from_fn(d, |x, y, _| {
+        (x * y) as u8
+    }));
+    let b = AnyVolume::from(voltile_core::Volume::<u8>::from_fn(d, |_, _, z| z as u8));
+    import_u8(&store, "v", &a, "a");
+    let before = store.dataset("v").unwrap();
+    for (vol, src) in [(&b, "b"), (&a, "a2"), (&b, "b2")] {
+        import_u8(&store, "v", vol, src);
+        assert_eq!(entries(store.root()), vec!["v.ome.zarr".to_string()]);
+        let ds = store.dataset("v").unwrap();
+        assert_eq!(ds.info().source, src);
+        assert_eq!(ds.read_region(0, 0, &d.full_region()).unwrap(), *vol);
+    }
+    drop(before);
+}
+
+/// The message the binary prints for an error: it and its sources joined by ": " (what
+/// `anyhow`'s `{:#}` writes).
+fn printed_chain(e: &dyn std::error::Error) -> String {
+    let mut parts = vec![e.to_string()];
+    let mut cur = e.source();
+    while let Some(s) = cur {
+        parts.push(s.to_string());
+        cur = s.source();
+    }
+    parts.join(": ")
+}
+
+#[test]
+fn printed_error_chains_state_their_cause_once() {
+    let dir = tempfile::tempdir().unwrap();
+    // An I/O error of the store: its root below a file.
+    let file = dir.path().join("file");
+    std::fs::write(&file, "x").unwrap();
+    let cause = std::fs::create_dir(file.join("s")).unwrap_err().to_string();
+    let e = Store::open(&file.join("s")).unwrap_err();
+    let chain = printed_chain(&e);
+    assert_eq!(chain.matches(&cause).count(), 1, "{chain}");
+    assert!(chain.contains("file"), "{chain}");
+
+    // An import failing on a truncated gzip file (a reader's I/O error inside an import error).
+    let d = Dims::new(64, 64, 32);
+    let (r, _) = reader::<u16>(d, 1);
+    let gz = dir.path().join("v.gz");
+    let mut w =
+        voltile_formats::create_writer(&gz, &r.header, &voltile_formats::WriteOptions::default())
+            .unwrap();
+    w.write_slices(&r.data).unwrap();
+    w.finish().unwrap();
+    let bytes = std::fs::read(&gz).unwrap();
+    std::fs::write(&gz, &bytes[..bytes.len() / 2]).unwrap();
+    let mut rd = voltile_formats::open_reader(&gz, &Default::default()).unwrap();
+    let store = Store::open(&dir.path().join("store")).unwrap();
+    let e = store
+        .import("t", rd.as_mut(), &ImportOptions::default(), &NoProgress)
+        .unwrap_err();
+    let chain = printed_chain(&e);
+    let shown = e.to_string();
+    let at = format!("{}: ", gz.display());
+    let cause = &shown[shown.find(&at).expect("the message names the file") + at.len()..];
+    assert!(!cause.is_empty(), "{shown}");
+    assert_eq!(chain.matches(cause).count(), 1, "{chain}");
+    assert_eq!(chain.matches(&at).count(), 1, "{chain}");
+    assert!(chain.contains("\"t\""), "{chain}");
+}
