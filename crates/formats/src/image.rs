@@ -93,6 +93,7 @@ pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

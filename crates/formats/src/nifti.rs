@@ -319,6 +319,9 @@ struct NiftiReader {
     next_slice: u64,
     total_slices: u64,
     scratch: Vec<u8>,
+    /// The data is gzip: its end is only found by reading past the last slice.
+    gzip: bool,
+    allow_trailing: bool,
 }
 
 impl NiftiReader {
@@ -362,6 +365,22 @@ impl NiftiReader {
                     ),
                 ));
             }
+            if len > need {
+                let what = format!(
+                    "file has {len} bytes, but dims {} × {} steps of {} at vox_offset {} need {need}",
+                    info.dims, info.time_steps, info.stored_type, info.vox_offset
+                );
+                if !opts.allow_trailing {
+                    return Err(FormatError::invalid(
+                        &data_path,
+                        format!(
+                            "{what}: {} bytes of trailing data (allow_trailing accepts them)",
+                            len - need
+                        ),
+                    ));
+                }
+                tracing::warn!(path = %data_path.display(), "{what}: the last {} bytes are ignored (allow_trailing)", len - need);
+            }
             f.seek(SeekFrom::Start(info.vox_offset))
                 .map_err(|e| FormatError::io(&data_path, e))?;
             Box::new(BufReader::with_capacity(1 << 20, f))
@@ -404,7 +423,35 @@ impl NiftiReader {
             swap,
             next_slice: 0,
             scratch: Vec::new(),
+            gzip: gz,
+            allow_trailing: opts.allow_trailing,
         })
+    }
+
+    /// After the last slice of a gzip stream: the decompressed data must end there.
+    fn check_end(&mut self) -> Result<(), FormatError> {
+        let mut probe = [0u8; 1];
+        let n =
+            read_full(self.src.as_mut(), &mut probe).map_err(|e| FormatError::io(&self.path, e))?;
+        if n == 0 {
+            return Ok(());
+        }
+        let data = self.info.dims.voxels()
+            * self.info.time_steps
+            * self.info.stored_type.size_bytes() as u64;
+        let need = self.info.vox_offset.saturating_add(data);
+        let what = format!(
+            "decompressed data continues past the {need} bytes that dims {} × {} steps of {} at vox_offset {} need",
+            self.info.dims, self.info.time_steps, self.info.stored_type, self.info.vox_offset
+        );
+        if self.allow_trailing {
+            tracing::warn!(path = %self.path.display(), "{what}; the rest is ignored (allow_trailing)");
+            return Ok(());
+        }
+        Err(FormatError::invalid(
+            &self.path,
+            format!("{what} (trailing data; allow_trailing accepts it)"),
+        ))
     }
 
     fn read_raw(&mut self, buf: &mut [u8], first_slice: u64) -> Result<(), FormatError> {
@@ -477,6 +524,9 @@ impl VolumeReader for NiftiReader {
             }
         }
         self.next_slice += n;
+        if self.gzip && self.next_slice == self.total_slices {
+            self.check_end()?;
+        }
         Ok(())
     }
 }

@@ -476,6 +476,7 @@ struct DataPlan {
     voxel_type: VoxelType,
     endian: Endian,
     need: String,
+    allow_trailing: bool,
 }
 
 impl DataPlan {
@@ -493,7 +494,8 @@ impl DataPlan {
                 self.endian,
                 self.total,
                 self.need.clone(),
-            )),
+            )
+            .allow_trailing(self.allow_trailing)),
             NrrdEncoding::Gzip => {
                 let mut r = BufReader::with_capacity(READ_BUFFER_BYTES, f);
                 check_gzip_magic(p, &mut r)?;
@@ -505,7 +507,8 @@ impl DataPlan {
                     self.endian,
                     self.total,
                     self.need.clone(),
-                );
+                )
+                .allow_trailing(self.allow_trailing);
                 s.skip(self.skip_decoded)?;
                 Ok(s)
             }
@@ -644,7 +647,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
             } else {
                 after_lines.saturating_add(h.byte_skip as u64)
             };
-            check_plain_size(&data_path, data_len, off, total, &need)?;
+            check_plain_size(&data_path, data_len, off, total, &need, opts.allow_trailing)?;
             (off, 0)
         }
         NrrdEncoding::Gzip => (after_lines, h.byte_skip.max(0) as u64),
@@ -658,6 +661,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
         voxel_type: vt,
         endian,
         need,
+        allow_trailing: opts.allow_trailing,
     };
     let enc = match h.encoding {
         NrrdEncoding::Raw => "raw",

@@ -33,6 +33,10 @@ pub struct OpenOptions {
     pub header_bytes: u64,
     /// Seconds between time steps (for sequences and 4D files).
     pub time_step_seconds: Option<f64>,
+    /// Accept bytes after the declared samples (a raw, NRRD or NIfTI file longer than its data,
+    /// a gzip stream that continues past it) with a warning, instead of refusing the file. An
+    /// RLE container is always strict: it declares its decoded length itself.
+    pub allow_trailing: bool,
 }
 
 impl FileFormat {

@@ -106,6 +106,9 @@ pub struct RawLayout {
     pub header_bytes: u64,
     pub time_steps: u64,
     pub time_step_seconds: Option<f64>,
+    /// Bytes after the samples are ignored with a warning instead of refused
+    /// ([`OpenOptions::allow_trailing`]).
+    pub allow_trailing: bool,
 }
 
 impl RawLayout {
@@ -142,7 +145,8 @@ impl RawLayout {
             self.endian,
             self.data_bytes(path)?,
             self.describe(),
-        );
+        )
+        .allow_trailing(self.allow_trailing);
         stream.skip(skip)?;
         let source = format!(
             "{} ({encoding} {} {}-endian)",
@@ -267,6 +271,7 @@ pub fn resolve_layout(path: &Path, opts: &OpenOptions) -> Result<RawLayout, Form
         header_bytes,
         time_steps,
         time_step_seconds,
+        allow_trailing: opts.allow_trailing,
     };
     layout.data_bytes(path)?;
     Ok(layout)
@@ -321,6 +326,7 @@ pub(crate) struct SampleStream {
     total: u64,
     done: u64,
     need: String,
+    allow_trailing: bool,
 }
 
 impl SampleStream {
@@ -347,7 +353,15 @@ impl SampleStream {
             total,
             done: 0,
             need,
+            allow_trailing: false,
         }
+    }
+
+    /// Whether a decoded stream may continue past the declared data (then the rest is not
+    /// read, and a warning says so) instead of that being an error.
+    pub(crate) fn allow_trailing(mut self, allow: bool) -> SampleStream {
+        self.allow_trailing = allow;
+        self
     }
 
     fn stream_error(&self, at: u64, e: io::Error) -> FormatError {
@@ -454,11 +468,22 @@ impl SampleStream {
         loop {
             match self.src.read(&mut probe) {
                 Ok(0) => return Ok(()),
+                Ok(_) if self.allow_trailing => {
+                    tracing::warn!(
+                        path = %self.path.display(),
+                        "{} continues past the {} bytes {} need; the rest is ignored (allow_trailing)",
+                        self.kind.what(),
+                        self.total,
+                        self.need
+                    );
+                    return Ok(());
+                }
                 Ok(_) => {
                     return Err(FormatError::invalid(
                         &self.path,
                         format!(
-                            "{} continues past the {} bytes {} need (trailing data)",
+                            "{} continues past the {} bytes {} need (trailing data; \
+                             allow_trailing accepts it)",
                             self.kind.what(),
                             self.total,
                             self.need
@@ -518,16 +543,26 @@ fn open_file(path: &Path) -> Result<(File, u64), FormatError> {
     Ok((f, meta.len()))
 }
 
-/// Checks that a plain file holds exactly `offset + data` bytes.
+/// Checks that a plain file holds exactly `offset + data` bytes (or more, with
+/// `allow_trailing`: then a warning names the extra bytes).
 pub(crate) fn check_plain_size(
     path: &Path,
     file_len: u64,
     offset: u64,
     data: u64,
     need: &str,
+    allow_trailing: bool,
 ) -> Result<(), FormatError> {
     let want = offset.saturating_add(data);
     if file_len == want {
+        return Ok(());
+    }
+    if file_len > want && allow_trailing {
+        tracing::warn!(
+            path = %path.display(),
+            "file has {file_len} bytes, {need} need {want}: the last {} bytes are ignored (allow_trailing)",
+            file_len - want
+        );
         return Ok(());
     }
     let header = if offset > 0 {
@@ -538,7 +573,7 @@ pub(crate) fn check_plain_size(
     let (diff, which) = if file_len < want {
         (want - file_len, "short")
     } else {
-        (file_len - want, "too many")
+        (file_len - want, "too many; allow_trailing accepts them")
     };
     Err(FormatError::invalid(
         path,
@@ -553,7 +588,14 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
     let layout = resolve_layout(path, opts)?;
     let data = layout.data_bytes(path)?;
     let (mut f, len) = open_file(path)?;
-    check_plain_size(path, len, layout.header_bytes, data, &layout.describe())?;
+    check_plain_size(
+        path,
+        len,
+        layout.header_bytes,
+        data,
+        &layout.describe(),
+        layout.allow_trailing,
+    )?;
     f.seek(SeekFrom::Start(layout.header_bytes))
         .map_err(|e| FormatError::io(path, e))?;
     tracing::debug!(path = %path.display(), dims = %layout.dims, "opened raw file");
@@ -1026,6 +1068,7 @@ mod tests {
             0,
             16777216,
             "dims 256×256×256 u8",
+            false,
         )
         .unwrap_err()
         .to_string();

@@ -279,6 +279,67 @@ fn nifti_gzip_and_hdr_img_pair() {
     assert_eq!(read_all(r.as_mut(), 5), bytes);
 }
 
+/// A NIfTI file with data past its declared dims used to import silently while a raw file with
+/// extra bytes was refused. Now both refuse, naming the file and the byte counts, unless
+/// `allow_trailing` (then the declared samples are read and the rest ignored).
+#[test]
+fn nifti_data_past_its_dims_is_refused_unless_allow_trailing() {
+    let dir = tempfile::tempdir().unwrap();
+    let data: Vec<u8> = (0..4 * 3 * 2).map(|i| i as u8 * 3).collect();
+    let mut longer = data.clone();
+    longer.extend_from_slice(&[9u8; 10]);
+    let nii = Nii::new(&[4, 3, 2], 2, 8);
+    let allow = OpenOptions {
+        allow_trailing: true,
+        ..Default::default()
+    };
+    // Single file: 352 + 24 bytes needed, 10 more present.
+    let p = write(dir.path(), "long.nii", &nii.file(&longer));
+    let e = err_text(voltile_formats::nifti::open(&p, &OpenOptions::default()));
+    assert!(
+        e.contains("long.nii")
+            && e.contains("file has 386 bytes")
+            && e.contains("need 376")
+            && e.contains("10 bytes of trailing data")
+            && e.contains("allow_trailing"),
+        "{e}"
+    );
+    let mut r = voltile_formats::nifti::open(&p, &allow).unwrap();
+    assert_eq!(read_all(r.as_mut(), 2), data);
+    // Gzip: found at the end of the stream, after the last slice.
+    let p = write(dir.path(), "long.nii.gz", &gzip(&nii.file(&longer)));
+    let mut r = voltile_formats::nifti::open(&p, &OpenOptions::default()).unwrap();
+    let mut first = vec![0u8; 12];
+    r.read_slices(&mut first).unwrap();
+    assert_eq!(first, data[..12]);
+    let e = r.read_slices(&mut first).unwrap_err().to_string();
+    assert!(
+        e.contains("long.nii.gz")
+            && e.contains("continues past the 376 bytes")
+            && e.contains("allow_trailing"),
+        "{e}"
+    );
+    let mut r = voltile_formats::nifti::open(&p, &allow).unwrap();
+    assert_eq!(read_all(r.as_mut(), 1), data);
+    // The exact size still opens without the option, plain and gzip.
+    let p = write(dir.path(), "exact.nii.gz", &gzip(&nii.file(&data)));
+    let mut r = voltile_formats::nifti::open(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(read_all(r.as_mut(), 2), data);
+    // A .hdr / .img pair: the .img holds the extra bytes.
+    let mut pair = Nii::new(&[4, 3, 2], 2, 8);
+    pair.magic = *b"ni1\0";
+    pair.vox_offset = 0.0;
+    let hdr = write(dir.path(), "pair.hdr", &pair.header());
+    write(dir.path(), "pair.img", &longer);
+    let e = err_text(voltile_formats::nifti::open(&hdr, &OpenOptions::default()));
+    assert!(
+        e.contains("pair.img") && e.contains("file has 34 bytes") && e.contains("need 24"),
+        "{e}"
+    );
+    let mut r = voltile_formats::nifti::open(&hdr, &allow).unwrap();
+    assert_eq!(read_all(r.as_mut(), 2), data);
+}
+
 #[test]
 fn nifti_bad_files_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();

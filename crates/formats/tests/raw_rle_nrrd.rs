@@ -224,6 +224,65 @@ fn multi_member_gzip_is_read_whole() {
     assert_eq!(back, data);
 }
 
+/// `allow_trailing` (the option NIfTI got for data past its dims) accepts the extra bytes of
+/// a raw file, a gzip stream and an NRRD file too, reading the declared samples; without it
+/// each is refused as before.
+#[test]
+fn allow_trailing_reads_the_declared_samples_of_longer_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let dims = Dims::new(5, 4, 3);
+    let data = sample_bytes(VoxelType::U8, dims, 1);
+    let mut longer = data.clone();
+    longer.extend_from_slice(b"trailing");
+    let strict = raw_opts(dims, VoxelType::U8);
+    let allow = OpenOptions {
+        allow_trailing: true,
+        ..strict.clone()
+    };
+    let raw = dir.path().join("t.raw");
+    std::fs::write(&raw, &longer).unwrap();
+    let e = open_reader(&raw, &strict).err().unwrap().to_string();
+    assert!(e.contains("t.raw") && e.contains("8 bytes too many"), "{e}");
+    assert_eq!(open_all(&raw, &allow).unwrap().1, data);
+
+    let gz = dir.path().join("t.gz");
+    std::fs::write(&gz, gzip(&longer)).unwrap();
+    let e = open_all(&gz, &strict).err().unwrap().to_string();
+    assert!(e.contains("t.gz") && e.contains("trailing data"), "{e}");
+    assert_eq!(open_all(&gz, &allow).unwrap().1, data);
+
+    let rle = dir.path().join("t.rle");
+    let mut bytes = voltile_formats::rle::container_header(data.len() as u64).to_vec();
+    voltile_formats::rle::packbits_encode(&data, &mut bytes);
+    voltile_formats::rle::packbits_encode(b"trailing", &mut bytes);
+    std::fs::write(&rle, &bytes).unwrap();
+    // RLE stays strict: its container declares the decoded length, so packets past it are a
+    // broken container, not padding.
+    for o in [&strict, &allow] {
+        let e = open_all(&rle, o).err().unwrap().to_string();
+        assert!(e.contains("t.rle") && e.contains("trailing data"), "{e}");
+    }
+
+    let nrrd = dir.path().join("t.nrrd");
+    let mut bytes =
+        b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 5 4 3\nencoding: raw\n\n".to_vec();
+    bytes.extend_from_slice(&longer);
+    std::fs::write(&nrrd, &bytes).unwrap();
+    let e = open_reader(&nrrd, &OpenOptions::default())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("t.nrrd") && e.contains("8 bytes too many"),
+        "{e}"
+    );
+    let o = OpenOptions {
+        allow_trailing: true,
+        ..Default::default()
+    };
+    assert_eq!(open_all(&nrrd, &o).unwrap().1, data);
+}
+
 #[test]
 fn raw_size_mismatches_are_refused_at_open() {
     let dir = tempfile::tempdir().unwrap();
