@@ -1,0 +1,27 @@
+//! Fuzzes the NIfTI-1 reader through `open_reader`. First byte even: the rest is `v.nii` (plain
+//! or gzip, found by magic). Odd: a `.hdr`/`.img` pair, the first 348 bytes of the rest being
+//! `v.hdr` and what follows `v.img`.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use voltile_formats::{OpenOptions, open_reader};
+use voltile_fuzz::{LimitAlloc, drain, put, scratch_dir};
+
+#[global_allocator]
+static ALLOC: LimitAlloc = LimitAlloc;
+
+fuzz_target!(|data: &[u8]| {
+    let Some((&mode, rest)) = data.split_first() else {
+        return;
+    };
+    let dir = scratch_dir();
+    let path = if mode & 1 == 0 {
+        put(&dir, "v.nii", rest)
+    } else {
+        let (h, img) = rest.split_at(rest.len().min(348));
+        put(&dir, "v.img", img);
+        put(&dir, "v.hdr", h)
+    };
+    if let Ok(mut r) = open_reader(&path, &OpenOptions::default()) {
+        drain(r.as_mut());
+    }
+});

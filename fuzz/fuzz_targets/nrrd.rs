@@ -1,0 +1,23 @@
+//! Fuzzes the NRRD reader through `open_reader`: the input is `v.nrrd`; the bytes after its
+//! first blank line are also written as `v.raw`, so that a detached header naming `v.raw` finds
+//! data.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use voltile_formats::{OpenOptions, open_reader};
+use voltile_fuzz::{LimitAlloc, drain, put, scratch_dir};
+
+#[global_allocator]
+static ALLOC: LimitAlloc = LimitAlloc;
+
+fuzz_target!(|data: &[u8]| {
+    let dir = scratch_dir();
+    let path = put(&dir, "v.nrrd", data);
+    let body = data
+        .windows(2)
+        .position(|w| w == b"\n\n")
+        .map_or(data, |i| &data[i + 2..]);
+    put(&dir, "v.raw", body);
+    if let Ok(mut r) = open_reader(&path, &OpenOptions::default()) {
+        drain(r.as_mut());
+    }
+});

@@ -1,0 +1,24 @@
+//! Fuzzes the headerless raw reader through `open_reader`: the first 6 bytes choose the layout (see
+//! `voltile_fuzz::headerless_opts`), the rest is the file.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use voltile_formats::{FileFormat, OpenOptions, open_reader};
+use voltile_fuzz::{LimitAlloc, drain, headerless_opts, put, scratch_dir};
+
+#[global_allocator]
+static ALLOC: LimitAlloc = LimitAlloc;
+
+fuzz_target!(|data: &[u8]| {
+    let Some((opts, file)) = headerless_opts(data) else {
+        return;
+    };
+    let dir = scratch_dir();
+    let path = put(&dir, "v.raw", file);
+    let opts = OpenOptions {
+        format: Some(FileFormat::Raw),
+        ..opts
+    };
+    if let Ok(mut r) = open_reader(&path, &opts) {
+        drain(r.as_mut());
+    }
+});
