@@ -3,7 +3,7 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{FileFormat, OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, headerless_opts, put, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, headerless_opts, put, scratch_dir};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
@@ -18,7 +18,9 @@ fuzz_target!(|data: &[u8]| {
         format: Some(FileFormat::RawGzip),
         ..opts
     };
-    if let Ok(mut r) = open_reader(&path, &opts) {
+    let opened = open_reader(&path, &opts);
+    report(&opened);
+    if let Ok(mut r) = opened {
         drain(r.as_mut());
     }
 });

@@ -4,7 +4,7 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, put, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, put, scratch_dir};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
@@ -21,7 +21,9 @@ fuzz_target!(|data: &[u8]| {
         put(&dir, "v.img", img);
         put(&dir, "v.hdr", h)
     };
-    if let Ok(mut r) = open_reader(&path, &OpenOptions::default()) {
+    let opened = open_reader(&path, &OpenOptions::default());
+    report(&opened);
+    if let Ok(mut r) = opened {
         drain(r.as_mut());
     }
 });

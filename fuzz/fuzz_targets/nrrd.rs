@@ -4,7 +4,7 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, put, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, put, scratch_dir};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
@@ -17,7 +17,9 @@ fuzz_target!(|data: &[u8]| {
         .position(|w| w == b"\n\n")
         .map_or(data, |i| &data[i + 2..]);
     put(&dir, "v.raw", body);
-    if let Ok(mut r) = open_reader(&path, &OpenOptions::default()) {
+    let opened = open_reader(&path, &OpenOptions::default());
+    report(&opened);
+    if let Ok(mut r) = opened {
         drain(r.as_mut());
     }
 });

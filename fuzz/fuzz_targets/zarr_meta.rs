@@ -1,10 +1,11 @@
 //! Fuzzes the foreign Zarr reader (`voltile_store::open_foreign`): its parsing of `zarr.json`,
 //! `.zarray` and the OME multiscales attributes, then a read of every slice. The first byte
 //! chooses which metadata file the input is (the others are fixed valid files); input bytes
-//! after the first NUL are written as the chunk at the origin (`c/0/0/0` and `0.0.0`).
+//! after the first NUL are written as the chunk at the origin (`c/0/0/0` and `0.0.0`, at the
+//! root and in `0/`).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use voltile_fuzz::{LimitAlloc, drain, put, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, put, scratch_dir};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
@@ -28,39 +29,38 @@ fuzz_target!(|data: &[u8]| {
     };
     let dir = scratch_dir();
     let img = dir.join("img");
-    let array = match mode % 5 {
+    match mode % 5 {
         0 => {
+            // An array, or a group whose level 0 is the fixed array `0`.
             put(&img, "zarr.json", meta);
-            ""
+            put(&img, "0/zarr.json", V3_ARRAY.as_bytes());
         }
         1 => {
             put(&img, "zarr.json", V3_GROUP.as_bytes());
             put(&img, "0/zarr.json", meta);
-            "0/"
         }
         2 => {
             put(&img, ".zarray", meta);
-            ""
         }
         3 => {
             put(&img, ".zgroup", br#"{"zarr_format":2}"#);
             put(&img, ".zattrs", meta);
             put(&img, "0/.zarray", V2_ARRAY.as_bytes());
-            "0/"
         }
         _ => {
             put(&img, ".zgroup", br#"{"zarr_format":2}"#);
             put(&img, ".zattrs", V2_ATTRS.as_bytes());
             put(&img, "0/.zarray", meta);
-            put(&img, "0/zarr.json", V3_ARRAY.as_bytes());
-            "0/"
         }
-    };
-    if let Some(c) = chunk {
-        put(&img, &format!("{array}c/0/0/0"), c);
-        put(&img, &format!("{array}0.0.0"), c);
     }
-    if let Ok(mut r) = voltile_store::open_foreign(&img) {
+    if let Some(c) = chunk {
+        for key in ["c/0/0/0", "0.0.0", "0/c/0/0/0", "0/0.0.0"] {
+            put(&img, key, c);
+        }
+    }
+    let opened = voltile_store::open_foreign(&img);
+    report(&opened);
+    if let Ok(mut r) = opened {
         drain(r.as_mut());
     }
 });

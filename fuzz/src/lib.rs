@@ -88,6 +88,25 @@ pub fn put(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
     p
 }
 
+/// With `VOLTILE_FUZZ_VERBOSE` set, prints what each input opened as (or why not): run a
+/// target binary on a few files to see that seeds are accepted.
+pub fn report<E: std::fmt::Display>(opened: &Result<Box<dyn VolumeReader>, E>) {
+    static VERBOSE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    if !*VERBOSE.get_or_init(|| std::env::var_os("VOLTILE_FUZZ_VERBOSE").is_some()) {
+        return;
+    }
+    match opened {
+        Ok(r) => {
+            let h = r.header();
+            eprintln!(
+                "opened: {} {} × {} steps ({})",
+                h.dims, h.voxel_type, h.time_steps, h.source
+            );
+        }
+        Err(e) => eprintln!("refused: {e}"),
+    }
+}
+
 /// Reads every slice of `r` (one slice per call, then the rest in one call when it fits) under
 /// the limits above; stops at the first error. Returns the bytes read.
 pub fn drain(r: &mut dyn VolumeReader) -> u64 {

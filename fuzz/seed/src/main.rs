@@ -608,7 +608,7 @@ fn segy(s: &mut Seeds) -> Res<()> {
     irregular.reverse();
     let ext = Segy {
         format: 5,
-        ext: vec!["EXTENDED".into(), "((SEG: EndText))".into()],
+        ext: vec!["EXTENDED".into(), "((SEG: ENDTEXT))".into()],
         ext_count: -1,
         traces: irregular,
         ns: 3,
@@ -661,8 +661,12 @@ fn zarr(s: &mut Seeds) -> Res<()> {
     s.put("zarr_meta", "ome05_level0.json", &with(1, &v3("int16", bytes), Some(&samples)))?;
     let v2 = r#"{"zarr_format":2,"shape":[2,2,3,4],"chunks":[1,2,3,4],"dtype":"<u2","compressor":null,"fill_value":0,"order":"C","filters":null}"#;
     s.put("zarr_meta", "v2_array_4d.zarray", &with(2, v2, None))?;
-    let v2z = r#"{"zarr_format":2,"shape":[2,3,4],"chunks":[2,3,4],"dtype":"<u2","compressor":{"id":"zlib","level":1},"fill_value":0,"order":"C","filters":null}"#;
-    s.put("zarr_meta", "v2_array_zlib.zarray", &with(2, v2z, None))?;
+    let v2z = r#"{"zarr_format":2,"shape":[2,3,4],"chunks":[2,3,4],"dtype":"<u2","compressor":{"id":"gzip","level":1},"fill_value":0,"order":"C","filters":null}"#;
+    s.put("zarr_meta", "v2_array_gzip.zarray", &with(2, v2z, Some(&gz)))?;
+    let v2s = r#"{"zarr_format":2,"shape":[2,3,4],"chunks":[1,3,4],"dtype":">i4","compressor":{"id":"zstd","level":1},"fill_value":-1,"order":"C","filters":null}"#;
+    s.put("zarr_meta", "v2_array_zstd.zarray", &with(2, v2s, None))?;
+    let group = r#"{"zarr_format":3,"node_type":"group","attributes":{"multiscales":[{"axes":[{"name":"c","type":"channel"},{"name":"z","type":"space"},{"name":"y","type":"space"},{"name":"x","type":"space"}],"datasets":[{"path":"0"}]}]}}"#;
+    s.put("zarr_meta", "v3_group_plain_multiscales.json", &with(0, group, None))?;
     let attrs = r#"{"multiscales":[{"version":"0.4","axes":[{"name":"t","type":"time","unit":"millisecond"},{"name":"z","type":"space","unit":"micrometer"},{"name":"y","type":"space"},{"name":"x","type":"space"}],"datasets":[{"path":"0","coordinateTransformations":[{"type":"scale","scale":[50.0,2.0,1.0,1.0]}]},{"path":"1","coordinateTransformations":[{"type":"scale","scale":[50.0,4.0,2.0,2.0]}]}]}]}"#;
     s.put("zarr_meta", "ome04.zattrs", &with(3, attrs, None))?;
     let v2b = r#"{"zarr_format":2,"shape":[4,3,2],"chunks":[4,3,2],"dtype":"|u1","compressor":{"id":"blosc","cname":"lz4","clevel":5,"shuffle":1,"blocksize":0},"fill_value":0,"order":"C","filters":null}"#;
