@@ -3,7 +3,7 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{FileFormat, OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, report, headerless_opts, put, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, headerless_opts, put, report, scratch_dir};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;

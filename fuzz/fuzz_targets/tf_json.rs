@@ -21,5 +21,8 @@ fuzz_target!(|data: &[u8]| {
     assert_eq!(lut2.rgba.len(), 32 * 16);
     let _ = tf.rasterize_1d_max(32, 8);
     let again = TransferFunction::from_json(&tf.to_json());
-    assert!(again.is_ok(), "a valid transfer function does not reload: {again:?}");
+    assert!(
+        again.is_ok(),
+        "a valid transfer function does not reload: {again:?}"
+    );
 });

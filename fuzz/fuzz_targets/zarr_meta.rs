@@ -5,7 +5,7 @@
 //! root and in `0/`).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use voltile_fuzz::{LimitAlloc, drain, report, put, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, put, report, scratch_dir};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;

@@ -30,7 +30,9 @@ pub struct LimitAlloc;
 
 fn too_big(size: usize) -> ! {
     // `eprintln!` of an integer formats on the stack: no allocation inside the allocator.
-    eprintln!("voltile-fuzz: an allocation of {size} bytes exceeds the {MAX_ALLOC_BYTES}-byte limit");
+    eprintln!(
+        "voltile-fuzz: an allocation of {size} bytes exceeds the {MAX_ALLOC_BYTES}-byte limit"
+    );
     std::process::abort();
 }
 

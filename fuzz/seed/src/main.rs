@@ -15,7 +15,11 @@ use voltile_formats::{FileFormat, VolumeHeader, WriteOptions, create_writer};
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
 fn main() -> Res<()> {
-    let root = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "fuzz/corpus".into()));
+    let root = PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .unwrap_or_else(|| "fuzz/corpus".into()),
+    );
     let mut seeds = Seeds {
         root,
         scratch: std::env::temp_dir().join(format!("voltile-seed-{}", std::process::id())),
@@ -114,7 +118,9 @@ fn check_file_seeds(s: &Seeds) -> Res<usize> {
             match result {
                 Ok(h) => println!(
                     "{target}/{}: {} {} × {} steps",
-                    seed.file_name().map(|n| n.to_string_lossy()).unwrap_or_default(),
+                    seed.file_name()
+                        .map(|n| n.to_string_lossy())
+                        .unwrap_or_default(),
                     h.dims,
                     h.voxel_type,
                     h.time_steps
@@ -251,9 +257,21 @@ fn nrrd(s: &mut Seeds) -> Res<()> {
     };
     let d = Dims::new(4, 3, 2);
     let cases = [
-        ("u8.nrrd", spec(SynthKind::Sphere, d, VoxelType::U8, 1), &raw),
-        ("u16be.nrrd", spec(SynthKind::Wave, d, VoxelType::U16, 1), &big),
-        ("f32gz.nrrd", spec(SynthKind::Blobs, d, VoxelType::F32, 1), &gz),
+        (
+            "u8.nrrd",
+            spec(SynthKind::Sphere, d, VoxelType::U8, 1),
+            &raw,
+        ),
+        (
+            "u16be.nrrd",
+            spec(SynthKind::Wave, d, VoxelType::U16, 1),
+            &big,
+        ),
+        (
+            "f32gz.nrrd",
+            spec(SynthKind::Blobs, d, VoxelType::F32, 1),
+            &gz,
+        ),
         (
             "i16_4d.nrrd",
             spec(SynthKind::Seismic, d, VoxelType::I16, 3),
@@ -312,7 +330,10 @@ impl Nii {
         };
         put(&mut h, 70, &self.datatype.to_le_bytes());
         put(&mut h, 72, &bits.to_le_bytes());
-        for (i, p) in [1.0f32, 0.5, 0.75, 2.0, 1.5, 0.0, 0.0, 0.0].iter().enumerate() {
+        for (i, p) in [1.0f32, 0.5, 0.75, 2.0, 1.5, 0.0, 0.0, 0.0]
+            .iter()
+            .enumerate()
+        {
             put(&mut h, 76 + 4 * i, &p.to_le_bytes());
         }
         put(&mut h, 108, &self.vox_offset.to_le_bytes());
@@ -351,7 +372,9 @@ fn nifti(s: &mut Seeds) -> Res<()> {
         units: 2 | 8,
         ..base
     };
-    let i16s: Vec<u8> = (0..24i16).flat_map(|v| (v * 100 - 900).to_be_bytes()).collect();
+    let i16s: Vec<u8> = (0..24i16)
+        .flat_map(|v| (v * 100 - 900).to_be_bytes())
+        .collect();
     s.put("nifti", "i16be_4d.nii", &single(&be4d, &i16s))?;
     let scaled = Nii {
         dim: vec![2, 2, 2],
@@ -398,10 +421,20 @@ fn tiff(s: &mut Seeds) -> Res<()> {
     let (w, h) = (7u32, 5u32);
     let px = |z: u32| -> Vec<u32> { (0..w * h).map(|i| (i * 37 + z * 101) % 251).collect() };
     let u8p = |z| px(z).iter().map(|&v| v as u8).collect::<Vec<u8>>();
-    let u16p = |z| px(z).iter().map(|&v| (v * 250) as u16).collect::<Vec<u16>>();
+    let u16p = |z| {
+        px(z)
+            .iter()
+            .map(|&v| (v * 250) as u16)
+            .collect::<Vec<u16>>()
+    };
     let i16p = |z| px(z).iter().map(|&v| v as i16 - 120).collect::<Vec<i16>>();
     let f32p = |z| px(z).iter().map(|&v| v as f32 * 0.5).collect::<Vec<f32>>();
-    let f64p = |z| px(z).iter().map(|&v| v as f64 * -0.25).collect::<Vec<f64>>();
+    let f64p = |z| {
+        px(z)
+            .iter()
+            .map(|&v| v as f64 * -0.25)
+            .collect::<Vec<f64>>()
+    };
 
     let mut c = Cursor::new(Vec::new());
     let mut e = TiffEncoder::new(&mut c)?.with_compression(Compression::Lzw);
@@ -446,14 +479,14 @@ fn tiff(s: &mut Seeds) -> Res<()> {
     b.extend_from_slice(b"MM\0*");
     b.extend_from_slice(&8u32.to_be_bytes());
     let entries: [(u16, u16, u32, u32); 8] = [
-        (256, 3, 1, 2 << 16),  // ImageWidth = 2 (SHORT, left-justified)
-        (257, 3, 1, 2 << 16),  // ImageLength = 2
-        (258, 3, 1, 16 << 16), // BitsPerSample = 16
-        (259, 3, 1, 1 << 16),  // Compression = none
-        (262, 3, 1, 1 << 16),  // PhotometricInterpretation = BlackIsZero
+        (256, 3, 1, 2 << 16),            // ImageWidth = 2 (SHORT, left-justified)
+        (257, 3, 1, 2 << 16),            // ImageLength = 2
+        (258, 3, 1, 16 << 16),           // BitsPerSample = 16
+        (259, 3, 1, 1 << 16),            // Compression = none
+        (262, 3, 1, 1 << 16),            // PhotometricInterpretation = BlackIsZero
         (273, 4, 1, 8 + 2 + 8 * 12 + 4), // StripOffsets
-        (278, 3, 1, 2 << 16),  // RowsPerStrip = 2
-        (279, 4, 1, 8),        // StripByteCounts
+        (278, 3, 1, 2 << 16),            // RowsPerStrip = 2
+        (279, 4, 1, 8),                  // StripByteCounts
     ];
     b.extend_from_slice(&(entries.len() as u16).to_be_bytes());
     for (tag, ty, n, v) in entries {
@@ -655,22 +688,50 @@ fn zarr(s: &mut Seeds) -> Res<()> {
         }
         v
     };
-    s.put("zarr_meta", "v3_array_u8.json", &with(0, &v3("uint8", bytes), Some(&[5u8; 24])))?;
-    s.put("zarr_meta", "v3_array_u16_gzip.json", &with(0, &v3("uint16", gzip), Some(&gz)))?;
-    s.put("zarr_meta", "v3_array_f32_fill.json", &with(0, &v3("float32", bytes), None))?;
-    s.put("zarr_meta", "ome05_level0.json", &with(1, &v3("int16", bytes), Some(&samples)))?;
+    s.put(
+        "zarr_meta",
+        "v3_array_u8.json",
+        &with(0, &v3("uint8", bytes), Some(&[5u8; 24])),
+    )?;
+    s.put(
+        "zarr_meta",
+        "v3_array_u16_gzip.json",
+        &with(0, &v3("uint16", gzip), Some(&gz)),
+    )?;
+    s.put(
+        "zarr_meta",
+        "v3_array_f32_fill.json",
+        &with(0, &v3("float32", bytes), None),
+    )?;
+    s.put(
+        "zarr_meta",
+        "ome05_level0.json",
+        &with(1, &v3("int16", bytes), Some(&samples)),
+    )?;
     let v2 = r#"{"zarr_format":2,"shape":[2,2,3,4],"chunks":[1,2,3,4],"dtype":"<u2","compressor":null,"fill_value":0,"order":"C","filters":null}"#;
     s.put("zarr_meta", "v2_array_4d.zarray", &with(2, v2, None))?;
     let v2z = r#"{"zarr_format":2,"shape":[2,3,4],"chunks":[2,3,4],"dtype":"<u2","compressor":{"id":"gzip","level":1},"fill_value":0,"order":"C","filters":null}"#;
-    s.put("zarr_meta", "v2_array_gzip.zarray", &with(2, v2z, Some(&gz)))?;
+    s.put(
+        "zarr_meta",
+        "v2_array_gzip.zarray",
+        &with(2, v2z, Some(&gz)),
+    )?;
     let v2s = r#"{"zarr_format":2,"shape":[2,3,4],"chunks":[1,3,4],"dtype":">i4","compressor":{"id":"zstd","level":1},"fill_value":-1,"order":"C","filters":null}"#;
     s.put("zarr_meta", "v2_array_zstd.zarray", &with(2, v2s, None))?;
     let group = r#"{"zarr_format":3,"node_type":"group","attributes":{"multiscales":[{"axes":[{"name":"c","type":"channel"},{"name":"z","type":"space"},{"name":"y","type":"space"},{"name":"x","type":"space"}],"datasets":[{"path":"0"}]}]}}"#;
-    s.put("zarr_meta", "v3_group_plain_multiscales.json", &with(0, group, None))?;
+    s.put(
+        "zarr_meta",
+        "v3_group_plain_multiscales.json",
+        &with(0, group, None),
+    )?;
     let attrs = r#"{"multiscales":[{"version":"0.4","axes":[{"name":"t","type":"time","unit":"millisecond"},{"name":"z","type":"space","unit":"micrometer"},{"name":"y","type":"space"},{"name":"x","type":"space"}],"datasets":[{"path":"0","coordinateTransformations":[{"type":"scale","scale":[50.0,2.0,1.0,1.0]}]},{"path":"1","coordinateTransformations":[{"type":"scale","scale":[50.0,4.0,2.0,2.0]}]}]}]}"#;
     s.put("zarr_meta", "ome04.zattrs", &with(3, attrs, None))?;
     let v2b = r#"{"zarr_format":2,"shape":[4,3,2],"chunks":[4,3,2],"dtype":"|u1","compressor":{"id":"blosc","cname":"lz4","clevel":5,"shuffle":1,"blocksize":0},"fill_value":0,"order":"C","filters":null}"#;
-    s.put("zarr_meta", "ome04_level0_blosc.zarray", &with(4, v2b, None))?;
+    s.put(
+        "zarr_meta",
+        "ome04_level0_blosc.zarray",
+        &with(4, v2b, None),
+    )?;
     Ok(())
 }
 
@@ -771,10 +832,22 @@ fn scene_events(s: &mut Seeds) -> Res<()> {
         r#"{"type":"view","width":320,"height":240,"tile":{"x":320,"y":0,"full_width":1280,"full_height":480},"eye":"left"}"#.to_string(),
         r#"{"type":"ping","id":7}"#.to_string(),
     ];
-    lines.extend(events.into_iter().map(|e| ClientMessage::Event(e).to_json()));
-    s.put("scene_events", "all_events.jsonl", lines.join("\n").as_bytes())?;
+    lines.extend(
+        events
+            .into_iter()
+            .map(|e| ClientMessage::Event(e).to_json()),
+    );
+    s.put(
+        "scene_events",
+        "all_events.jsonl",
+        lines.join("\n").as_bytes(),
+    )?;
     for (i, l) in lines.iter().enumerate() {
-        s.put("scene_events", &format!("message_{i:02}.json"), l.as_bytes())?;
+        s.put(
+            "scene_events",
+            &format!("message_{i:02}.json"),
+            l.as_bytes(),
+        )?;
     }
     Ok(())
 }
@@ -808,8 +881,16 @@ fn frame_region(s: &mut Seeds) -> Res<()> {
         &voltile_protocol::encode_frame(&frame, &png),
     )?;
     for (name, vt, region) in [
-        ("region_u8.bin", VoxelType::U8, Region::new([0, 0, 0], [4, 3, 2])),
-        ("region_f32.bin", VoxelType::F32, Region::new([2, 1, 0], [4, 3, 1])),
+        (
+            "region_u8.bin",
+            VoxelType::U8,
+            Region::new([0, 0, 0], [4, 3, 2]),
+        ),
+        (
+            "region_f32.bin",
+            VoxelType::F32,
+            Region::new([2, 1, 0], [4, 3, 1]),
+        ),
     ] {
         let h = RegionHeader::new("fuzz", 0, 0, region, vt);
         let n = h.payload_bytes().unwrap_or(0) as usize;
