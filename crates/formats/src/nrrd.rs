@@ -615,16 +615,29 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
         }
         None => (path.to_path_buf(), h.header_bytes),
     };
-    if h.data_file.is_some()
-        && let Err(e) = std::fs::metadata(&data_path)
-    {
-        return Err(FormatError::invalid(
-            path,
-            format!(
-                "cannot open the data file {} that the header names: {e}",
-                data_path.display()
-            ),
-        ));
+    if h.data_file.is_some() {
+        match std::fs::metadata(&data_path) {
+            Err(e) => {
+                return Err(FormatError::invalid(
+                    path,
+                    format!(
+                        "cannot open the data file {} that the header names: {e}",
+                        data_path.display()
+                    ),
+                ));
+            }
+            // A FIFO or a device (`data file: /dev/stdin`) would block or never end.
+            Ok(m) if !m.is_file() => {
+                return Err(FormatError::invalid(
+                    path,
+                    format!(
+                        "the data file {} that the header names is not a regular file",
+                        data_path.display()
+                    ),
+                ));
+            }
+            Ok(_) => {}
+        }
     }
     let after_lines = skip_lines(&data_path, start, h.line_skip)?;
     let data_len = std::fs::metadata(&data_path)

@@ -1093,3 +1093,36 @@ for name, dt, enc, endian, detached in [('a', 'int16', 'gzip', 'big', False), ('
         assert_eq!(back, formula(vt, dims, 1), "{name}");
     }
 }
+
+/// A detached header could name a FIFO or a device (`data file: /dev/stdin`) as its data:
+/// opening it blocked until a writer came, for ever on a server. Now refused at once.
+#[test]
+fn nrrd_data_file_that_is_a_fifo_is_refused_not_waited_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("pipe.raw");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let hdr = dir.path().join("f.nhdr");
+    std::fs::write(
+        &hdr,
+        "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: gzip\ndata file: pipe.raw\n",
+    )
+    .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let h = hdr.clone();
+    std::thread::spawn(move || {
+        let r = open_reader(&h, &OpenOptions::default()).map(|_| ());
+        let _ = tx.send(r.map_err(|e| e.to_string()));
+    });
+    let e = rx
+        .recv_timeout(std::time::Duration::from_secs(30))
+        .expect("opening a header whose data file is a FIFO blocked")
+        .unwrap_err();
+    assert!(
+        e.contains("f.nhdr") && e.contains("pipe.raw") && e.contains("not a regular file"),
+        "{e}"
+    );
+}
