@@ -14,6 +14,7 @@
 //! [`Volume`] / [`AnyVolume`], [`RunningStats`] and [`Histogram`].
 
 pub mod camera;
+pub mod cpu;
 mod dims;
 mod error;
 pub mod mesh;

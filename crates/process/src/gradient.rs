@@ -9,6 +9,7 @@
 //! For voxel `x` on an axis of `n` voxels and spacing `s`: `(v[x+1] − v[x−1]) / 2s` inside,
 //! `(v[1] − v[0]) / s` and `(v[n−1] − v[n−2]) / s` at the ends, and `0` when `n = 1`.
 
+use crate::simd::Avx2;
 use crate::{ProcessError, Result};
 use rayon::prelude::*;
 use voltile_core::{Dims, Spacing, Volume, Voxel, VoxelType};
@@ -324,15 +325,12 @@ pub fn gradient_magnitude<T: Voxel>(
     let nx = d.x as usize;
     // Huge pages: the page faults of the fresh 4-byte-per-voxel result cost more than the kernel.
     let mut out = crate::alloc::zeroed_vec::<f32>(d.voxels() as usize);
-    let avx2 = crate::simd::has_avx2();
+    let avx2 = crate::simd::avx2();
     out.par_chunks_mut(nx * d.y as usize)
         .enumerate()
-        .for_each(|(z, slice)| {
-            if avx2 {
-                magnitude_slice_avx2(&field, z as u64, slice);
-            } else {
-                magnitude_slice(&field, z as u64, slice);
-            }
+        .for_each(|(z, slice)| match avx2 {
+            Some(token) => magnitude_slice_avx2(token, &field, z as u64, slice),
+            None => magnitude_slice(&field, z as u64, slice),
         });
     Ok(Volume::from_vec(d, out)?)
 }
@@ -351,12 +349,19 @@ fn magnitude_slice_avx2_build<T: Voxel>(field: &GradientField<'_, T>, z: u64, ou
     magnitude_slice(field, z, out);
 }
 
-/// [`magnitude_slice`] compiled for AVX2 (see [`crate::simd`]); only call when
-/// `simd::has_avx2()` said so.
-fn magnitude_slice_avx2<T: Voxel>(field: &GradientField<'_, T>, z: u64, out: &mut [f32]) {
+/// [`magnitude_slice`] compiled for AVX2 (see [`crate::simd`]; the token proves the CPU runs
+/// it).
+fn magnitude_slice_avx2<T: Voxel>(
+    token: Avx2,
+    field: &GradientField<'_, T>,
+    z: u64,
+    out: &mut [f32],
+) {
+    let _ = token;
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: the caller checked `has_avx2()`, so the CPU executes the AVX2 instructions of this
-    // build of the same safe code. Unsafe only because a `#[target_feature]` function is called
+    // SAFETY: an `Avx2` token exists only when the cached run-time detection found AVX2
+    // (`voltile_core::cpu::avx2`), so the CPU executes the AVX2 instructions of this build of
+    // the same safe code. Unsafe only because a `#[target_feature]` function is called
     // from code without the feature; used because it was measured faster (256³ u8 gradient
     // magnitude, native build: 16 -> 11 ms CPU).
     #[allow(unsafe_code)]
@@ -404,17 +409,14 @@ pub fn max_gradient_magnitude_in<T: Voxel>(
     zs: std::ops::Range<u64>,
 ) -> f64 {
     let nx = field.nx();
-    let avx2 = crate::simd::has_avx2();
+    let avx2 = crate::simd::avx2();
     let m = zs
         .into_par_iter()
         .map_init(
             || vec![0f32; nx],
-            |mag, z| {
-                if avx2 {
-                    slice_max_avx2(field, z, mag)
-                } else {
-                    slice_max(field, z, mag)
-                }
+            |mag, z| match avx2 {
+                Some(token) => slice_max_avx2(token, field, z, mag),
+                None => slice_max(field, z, mag),
             },
         )
         .reduce(|| 0f32, f32::max);
@@ -438,11 +440,17 @@ fn slice_max_avx2_build<T: Voxel>(field: &GradientField<'_, T>, z: u64, mag: &mu
     slice_max(field, z, mag)
 }
 
-/// [`slice_max`] compiled for AVX2; only call when `simd::has_avx2()` said so.
-fn slice_max_avx2<T: Voxel>(field: &GradientField<'_, T>, z: u64, mag: &mut [f32]) -> f32 {
+/// [`slice_max`] compiled for AVX2 (the token proves the CPU runs it).
+fn slice_max_avx2<T: Voxel>(
+    token: Avx2,
+    field: &GradientField<'_, T>,
+    z: u64,
+    mag: &mut [f32],
+) -> f32 {
+    let _ = token;
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: the caller checked `has_avx2()`, so the CPU executes this AVX2 build of the same
-    // safe code (see `magnitude_slice_avx2`).
+    // SAFETY: an `Avx2` token exists only when the cached run-time detection found AVX2, so the
+    // CPU executes this AVX2 build of the same safe code (see `magnitude_slice_avx2`).
     #[allow(unsafe_code)]
     unsafe {
         slice_max_avx2_build(field, z, mag)
@@ -458,9 +466,9 @@ mod tests {
 
     #[test]
     fn avx2_and_plain_builds_give_the_same_magnitudes() {
-        if !crate::simd::has_avx2() {
+        let Some(token) = crate::simd::avx2() else {
             return;
-        }
+        };
         let d = Dims::new(45, 23, 9);
         let v = Volume::<f32>::from_fn(d, |x, y, z| {
             ((x * x * 7 + y * 13 + z * z * z) % 101) as f32 * 0.37
@@ -479,14 +487,14 @@ mod tests {
         for z in 0..d.z {
             let (mut a, mut b) = (vec![0f32; n], vec![0f32; n]);
             magnitude_slice(&fv, z, &mut a);
-            magnitude_slice_avx2(&fv, z, &mut b);
+            magnitude_slice_avx2(token, &fv, z, &mut b);
             assert_eq!(a, b);
             magnitude_slice(&fu, z, &mut a);
-            magnitude_slice_avx2(&fu, z, &mut b);
+            magnitude_slice_avx2(token, &fu, z, &mut b);
             assert_eq!(a, b);
             let mut row = vec![0f32; d.x as usize];
             let m = slice_max(&fu, z, &mut row);
-            assert_eq!(m, slice_max_avx2(&fu, z, &mut row));
+            assert_eq!(m, slice_max_avx2(token, &fu, z, &mut row));
             assert_eq!(m, a.iter().copied().fold(0f32, f32::max));
         }
     }

@@ -23,7 +23,7 @@ use std::ops::Range;
 mod simd {
     use super::{Acc, BinParams, GradientField, Voxel, bin_slice};
 
-    pub(super) use crate::simd::has_avx2;
+    use crate::simd::Avx2;
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
@@ -38,9 +38,10 @@ mod simd {
         bin_slice(field, z, acc, params, byte_slots, stride);
     }
 
-    /// [`bin_slice`] compiled for AVX2; only call when [`has_avx2`] said so.
+    /// [`bin_slice`] compiled for AVX2 (the token proves the CPU runs it).
     #[inline]
     pub(super) fn bin_slice_avx2<T: Voxel>(
+        token: Avx2,
         field: &GradientField<'_, T>,
         z: u64,
         acc: &mut Acc,
@@ -48,9 +49,11 @@ mod simd {
         byte_slots: Option<&[u32]>,
         stride: usize,
     ) {
+        let _ = token;
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: callers pass `has_avx2()`, so the CPU executes the AVX2 instructions this
-        // build of the same safe code contains. Unsafe only because calling a
+        // SAFETY: an `Avx2` token exists only when the cached run-time detection found AVX2
+        // (`voltile_core::cpu::avx2`), so the CPU executes the AVX2 instructions this build of
+        // the same safe code contains. Unsafe only because calling a
         // `#[target_feature]` function from code without the feature needs it; it is used because
         // the AVX2 build was measured 33 % faster (256³ u8: 32.5 -> 21.8 ms CPU with native code).
         #[allow(unsafe_code)]
@@ -423,7 +426,13 @@ impl Hist2dBuilder {
                 zs.start, zs.end, w.start, w.end
             )));
         }
-        let t = accumulate(field, zs, self.params, self.totals.len(), simd::has_avx2());
+        let t = accumulate(
+            field,
+            zs,
+            self.params,
+            self.totals.len(),
+            crate::simd::avx2(),
+        );
         for (a, b) in self.totals.iter_mut().zip(&t) {
             *a += b;
         }
@@ -550,7 +559,7 @@ fn accumulate<T: Voxel>(
     zs: Range<u64>,
     params: BinParams,
     stride: usize,
-    avx2: bool,
+    avx2: Option<crate::simd::Avx2>,
 ) -> Vec<u64> {
     let nx = field.nx();
     let ny = field.ny();
@@ -591,10 +600,11 @@ fn accumulate<T: Voxel>(
                     acc.flush(stride);
                 }
                 let lut = byte_slots.as_deref();
-                if avx2 {
-                    simd::bin_slice_avx2(field, z, &mut acc, params, lut, stride);
-                } else {
-                    bin_slice(field, z, &mut acc, params, lut, stride);
+                match avx2 {
+                    Some(token) => {
+                        simd::bin_slice_avx2(token, field, z, &mut acc, params, lut, stride)
+                    }
+                    None => bin_slice(field, z, &mut acc, params, lut, stride),
                 }
                 acc.since_flush += slice_voxels;
                 acc
@@ -633,9 +643,9 @@ mod tests {
 
     #[test]
     fn avx2_and_plain_builds_count_the_same() {
-        if !simd::has_avx2() {
+        let Some(token) = crate::simd::avx2() else {
             return;
-        }
+        };
         let d = voltile_core::Dims::new(67, 31, 19);
         let f =
             |x: u64, y: u64, z: u64| ((x * x + 3 * y * z) % 251) as f64 * 0.9 + (y as f64).sin();
@@ -647,7 +657,7 @@ mod tests {
                 f(x, y, z) as f32
             }
         });
-        fn both<T: Voxel>(v: &Volume<T>) {
+        fn both<T: Voxel>(v: &Volume<T>, token: crate::simd::Avx2) {
             let sp = Spacing {
                 x: 1.0,
                 y: 0.7,
@@ -657,12 +667,12 @@ mod tests {
             let b = Hist2dBuilder::new(100, 60, (0.0, 250.0), (0.5, 150.0)).unwrap();
             let n = b.totals.len();
             let zs = 0..v.dims().z;
-            let plain = accumulate(&field, zs.clone(), b.params, n, false);
-            assert_eq!(plain, accumulate(&field, zs, b.params, n, true));
+            let plain = accumulate(&field, zs.clone(), b.params, n, None);
+            assert_eq!(plain, accumulate(&field, zs, b.params, n, Some(token)));
             assert_eq!(plain.iter().sum::<u64>(), v.dims().voxels());
         }
-        both(&u);
-        both(&w);
+        both(&u, token);
+        both(&w, token);
     }
 
     #[test]

@@ -71,14 +71,13 @@ fn running<T: Voxel>(data: &[T]) -> RunningStats {
     };
     if T::TYPE == VoxelType::F32 {
         let f: &[f32] = bytemuck::cast_slice(data);
-        let avx2 = crate::simd::has_avx2();
+        let avx2 = crate::simd::avx2();
         return f
             .par_chunks(BLOCK)
             .map(|b| {
-                let r = if avx2 {
-                    simd::f32_block_sums_avx2(b)
-                } else {
-                    f32_block_sums(b)
+                let r = match avx2 {
+                    Some(token) => simd::f32_block_sums_avx2(token, b),
+                    None => f32_block_sums(b),
                 };
                 r.unwrap_or_else(|| block_stats(b))
             })
@@ -92,6 +91,7 @@ fn running<T: Voxel>(data: &[T]) -> RunningStats {
 /// The AVX2 build of [`f32_block_sums`], chosen at run time (see [`crate::simd`]).
 mod simd {
     use super::{RunningStats, f32_block_sums};
+    use crate::simd::Avx2;
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
@@ -99,14 +99,16 @@ mod simd {
         f32_block_sums(s)
     }
 
-    /// [`f32_block_sums`] compiled for AVX2; only call when `has_avx2()` said so.
+    /// [`f32_block_sums`] compiled for AVX2 (the token proves the CPU runs it).
     #[inline]
-    pub(super) fn f32_block_sums_avx2(s: &[f32]) -> Option<RunningStats> {
+    pub(super) fn f32_block_sums_avx2(token: Avx2, s: &[f32]) -> Option<RunningStats> {
+        let _ = token;
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: callers pass `has_avx2()`, so the CPU executes the AVX2 instructions this
-        // build of the same safe code contains. Unsafe only because calling a
-        // `#[target_feature]` function from code without the feature needs it; it is used
-        // because the AVX2 build was measured faster (see bench/process/RESULTS.md).
+        // SAFETY: an `Avx2` token exists only when the cached run-time detection found AVX2
+        // (`voltile_core::cpu::avx2`), so the CPU executes the AVX2 instructions this build of
+        // the same safe code contains. Unsafe only because calling a `#[target_feature]`
+        // function from code without the feature needs it; it is used because the AVX2 build
+        // was measured faster (see bench/process/RESULTS.md).
         #[allow(unsafe_code)]
         unsafe {
             avx2(s)
@@ -1015,8 +1017,8 @@ mod tests {
                     "offset {offset}, len {len}: {} vs {std}",
                     st.std
                 );
-                if crate::simd::has_avx2() {
-                    let avx = simd::f32_block_sums_avx2(&s).expect("same as plain");
+                if let Some(token) = crate::simd::avx2() {
+                    let avx = simd::f32_block_sums_avx2(token, &s).expect("same as plain");
                     assert_eq!(avx.finish(), st, "offset {offset}, len {len}");
                 }
             }

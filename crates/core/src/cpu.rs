@@ -1,0 +1,109 @@
+//! Which SIMD builds this CPU runs: one run-time detection, cached for the process, and the
+//! tokens that prove its answer. Voltile is built for baseline x86-64 (SSE2); its hottest loops
+//! have a second build inside `#[target_feature]` functions (the process crate's AVX2 slice
+//! loops, the renderer's AVX2 / AVX-512 ray packets). Calling such a function on a CPU without
+//! the feature is undefined behaviour, so each one takes a token: [`Avx2`] or [`Avx512`], whose
+//! only source is [`avx2`] / [`avx512`], i.e. this detection. Safe code therefore cannot reach a
+//! kernel the CPU lacks; the one `unsafe` call inside each kernel's entry rests on the token.
+//!
+//! `VOLTILE_NO_AVX2` (set to anything, e.g. `1`) switches every SIMD build off (no token of
+//! either kind); `VOLTILE_NO_AVX512` keeps the AVX2 builds but gives no [`Avx512`]. Both are read
+//! once, at the first detection.
+
+use std::sync::OnceLock;
+
+/// Proof that this CPU executes AVX2 instructions and that `VOLTILE_NO_AVX2` is not set. Only
+/// [`avx2`] (and [`Avx512::avx2`]) give one; it has no public constructor, no `Default`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Avx2 {
+    _detected: (),
+}
+
+/// Proof that this CPU executes everything the renderer's AVX-512 build enables — AVX2,
+/// AVX-512F and VL, and FMA and F16C, which rustc's `avx512f` implies — and that neither
+/// `VOLTILE_NO_AVX2` nor `VOLTILE_NO_AVX512` is set. Only [`avx512`] gives one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Avx512 {
+    _detected: (),
+}
+
+impl Avx512 {
+    /// The AVX2 token this one implies (for running the AVX2 build on an AVX-512 CPU).
+    pub fn avx2(self) -> Avx2 {
+        Avx2 { _detected: () }
+    }
+}
+
+/// The cached detection: (AVX2, AVX-512 build).
+fn detected() -> (Option<Avx2>, Option<Avx512>) {
+    static FEATURES: OnceLock<(Option<Avx2>, Option<Avx512>)> = OnceLock::new();
+    *FEATURES.get_or_init(|| {
+        let off = |name: &str| std::env::var_os(name).is_some();
+        let (has_avx2, has_avx512) = cpu_has();
+        let avx2 = (has_avx2 && !off("VOLTILE_NO_AVX2")).then_some(Avx2 { _detected: () });
+        let avx512 = (avx2.is_some() && has_avx512 && !off("VOLTILE_NO_AVX512"))
+            .then_some(Avx512 { _detected: () });
+        (avx2, avx512)
+    })
+}
+
+/// What the CPU itself reports: (AVX2, every feature of the AVX-512 build).
+fn cpu_has() -> (bool, bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        (
+            std::is_x86_feature_detected!("avx2"),
+            std::is_x86_feature_detected!("avx512f")
+                && std::is_x86_feature_detected!("avx512vl")
+                && std::is_x86_feature_detected!("fma")
+                && std::is_x86_feature_detected!("f16c"),
+        )
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        (false, false)
+    }
+}
+
+/// The AVX2 token, when this CPU runs AVX2 and `VOLTILE_NO_AVX2` is not set.
+pub fn avx2() -> Option<Avx2> {
+    detected().0
+}
+
+/// The AVX-512 token, when this CPU runs every feature of the AVX-512 build and neither
+/// `VOLTILE_NO_AVX2` nor `VOLTILE_NO_AVX512` is set.
+pub fn avx512() -> Option<Avx512> {
+    detected().1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tokens agree with the kernel's own account of the CPU (`/proc/cpuinfo`, read
+    /// independently of the detection) and with the switches; an AVX-512 token implies AVX2.
+    #[cfg(all(target_os = "linux", target_arch = "x86_64"))]
+    #[test]
+    fn tokens_follow_the_cpu_and_the_switches() {
+        let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let flags: Vec<&str> = info
+            .lines()
+            .find(|l| l.starts_with("flags"))
+            .map(|l| l.split_whitespace().collect())
+            .unwrap_or_default();
+        assert!(flags.contains(&"sse2"), "no flags line in /proc/cpuinfo");
+        let has = |f: &str| flags.contains(&f);
+        let on = |name: &str| std::env::var_os(name).is_none();
+        let a2 = has("avx2") && on("VOLTILE_NO_AVX2");
+        let a512 = a2
+            && ["avx512f", "avx512vl", "fma", "f16c"]
+                .iter()
+                .all(|f| has(f))
+            && on("VOLTILE_NO_AVX512");
+        assert_eq!(avx2().is_some(), a2);
+        assert_eq!(avx512().is_some(), a512);
+        if let Some(t) = avx512() {
+            assert_eq!(Some(t.avx2()), avx2());
+        }
+    }
+}
