@@ -65,6 +65,27 @@ pub struct ServeArgs {
     /// Voxels of a view's lens when its level is automatic.
     #[arg(long, default_value_t = Limits::default().lens_voxels)]
     pub lens_voxels: u64,
+    /// Another origin (`scheme://host[:port]`) whose pages may change things and open
+    /// WebSockets; the server's own pages always may. Repeatable.
+    #[arg(long = "allow-origin", value_name = "ORIGIN")]
+    pub allow_origins: Vec<String>,
+    /// Another `Host` header value to answer (a name this server is reached by, e.g. behind a
+    /// proxy); without a port it also matches with the bound port. On a loopback bind, other
+    /// names are refused (against DNS rebinding). Repeatable.
+    #[arg(long = "allow-host", value_name = "HOST")]
+    pub allow_hosts: Vec<String>,
+    /// Time a client gets to send a request's headers, and that a kept-alive connection may
+    /// stay idle, in ms.
+    #[arg(long, default_value_t = Limits::default().header_read_timeout_ms)]
+    pub header_read_timeout_ms: u64,
+    /// A client that sends nothing of a request body, or reads nothing of a response, for this
+    /// long is disconnected, in ms.
+    #[arg(long, default_value_t = Limits::default().idle_timeout_ms)]
+    pub idle_timeout_ms: u64,
+    /// Most connections open at once, WebSockets included (lowered to stay below the
+    /// open-file limit).
+    #[arg(long, default_value_t = Limits::default().max_connections)]
+    pub max_connections: usize,
 }
 
 impl ServeArgs {
@@ -88,6 +109,9 @@ impl ServeArgs {
             roam_budget_ms: self.roam_budget_ms,
             context_voxels: self.context_voxels,
             lens_voxels: self.lens_voxels,
+            header_read_timeout_ms: self.header_read_timeout_ms,
+            idle_timeout_ms: self.idle_timeout_ms,
+            max_connections: self.max_connections,
             ..Limits::default()
         };
         cfg.token = self.token.clone().filter(|t| !t.is_empty());
@@ -98,6 +122,8 @@ impl ServeArgs {
         };
         cfg.demo_size = self.demo_size;
         cfg.web_root = Some(self.web.clone());
+        cfg.allow_origins = self.allow_origins.clone();
+        cfg.allow_hosts = self.allow_hosts.clone();
         Ok(cfg)
     }
 }
@@ -130,10 +156,12 @@ pub fn run(args: &ServeArgs) -> Result<()> {
                     .unwrap_or_default()
             );
         }
-        tokio::select! {
-            r = server.run() => r.context("serving")?,
-            _ = tokio::signal::ctrl_c() => println!("stopped"),
-        }
+        let interrupted = async {
+            let _ = tokio::signal::ctrl_c().await;
+            println!("stopping (finishing requests in progress)");
+        };
+        server.run_until(interrupted).await.context("serving")?;
+        println!("stopped");
         Ok(())
     })
 }

@@ -45,6 +45,17 @@ pub struct Limits {
     /// Uncompressed region responses larger than this are streamed in chunk-aligned z-slabs
     /// (reading overlaps sending; memory stays at a few slabs).
     pub stream_above_bytes: u64,
+    /// How long a client may take to send a request's headers; also how long a kept-alive
+    /// connection may sit idle between requests. Then the connection is closed (see
+    /// [`crate::listener`]).
+    pub header_read_timeout_ms: u64,
+    /// A client that sends nothing while the server waits for its request body, or reads
+    /// nothing while the server writes to it, for this long is disconnected.
+    pub idle_timeout_ms: u64,
+    /// Most connections open at once (WebSockets included). The server lowers it to stay below
+    /// its file-descriptor limit; at the limit, the connection idle the longest (no request in
+    /// progress) is closed to make room for a new one.
+    pub max_connections: usize,
 }
 
 impl Default for Limits {
@@ -65,6 +76,9 @@ impl Default for Limits {
             refine_after_ms: 150,
             roam_budget_ms: 140,
             stream_above_bytes: 2 << 20,
+            header_read_timeout_ms: 10_000,
+            idle_timeout_ms: 30_000,
+            max_connections: 4096,
         }
     }
 }
@@ -94,6 +108,12 @@ pub struct ServerConfig {
     pub demo_size: u64,
     /// Static files served at `/` (the web viewer), when the folder exists.
     pub web_root: Option<PathBuf>,
+    /// Origins (`scheme://host[:port]`) whose pages may send state-changing requests and open
+    /// WebSockets, besides the server's own origin (see [`crate::guard`]).
+    pub allow_origins: Vec<String>,
+    /// `Host` header values accepted besides the loopback names of the bound port (checked on
+    /// a loopback bind, or whenever this list is not empty; see [`crate::guard`]).
+    pub allow_hosts: Vec<String>,
 }
 
 impl ServerConfig {
@@ -107,6 +127,8 @@ impl ServerConfig {
             demo: Demo::IfEmpty,
             demo_size: 512,
             web_root: Some(PathBuf::from("web")),
+            allow_origins: Vec::new(),
+            allow_hosts: Vec::new(),
         }
     }
 }

@@ -18,7 +18,9 @@ pub mod api;
 pub mod config;
 pub mod demo;
 mod error;
+pub mod guard;
 pub mod jobs;
+pub mod listener;
 pub mod openapi;
 mod params;
 pub mod persist;
@@ -33,17 +35,18 @@ pub use error::{ApiResult, ServerError};
 pub use state::AppState;
 
 use axum::Router;
-use axum::extract::{Request, State};
-use axum::http::{HeaderValue, header};
+use axum::extract::Request;
+use axum::http::header;
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use std::net::SocketAddr;
 use tower_http::compression::CompressionLayer;
 
-/// The application: every route, the JSON-error and token middleware, compression on `/api`,
-/// and the static `web/` folder at `/` when it exists.
-pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
+/// The application: every route, the JSON-error middleware and the request guards of `guard`
+/// (Host, Origin, access token, JSON bodies), compression on `/api`, and the static `web/`
+/// folder at `/` when it exists.
+pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard::Guard) -> Router {
     let api = Router::new()
         .route(
             "/api/openapi.json",
@@ -98,7 +101,7 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
         app = app.fallback_service(tower_http::services::ServeDir::new(w));
     }
     app.layer(middleware::from_fn(json_errors))
-        .layer(middleware::from_fn_with_state(state.clone(), require_token))
+        .layer(middleware::from_fn_with_state(guard, guard::check))
         .with_state(state)
 }
 
@@ -140,38 +143,6 @@ async fn json_errors(req: Request, next: Next) -> Response {
     r
 }
 
-fn token_ok(req: &Request, token: &str) -> bool {
-    if let Some(v) = req.headers().get(header::AUTHORIZATION)
-        && let Ok(s) = v.to_str()
-        && let Some(t) = s.strip_prefix("Bearer ")
-        && t.trim() == token
-    {
-        return true;
-    }
-    req.uri()
-        .query()
-        .unwrap_or("")
-        .split('&')
-        .filter_map(|kv| kv.split_once('='))
-        .any(|(k, v)| k == "token" && v == token)
-}
-
-async fn require_token(State(app): State<AppState>, req: Request, next: Next) -> Response {
-    if let Some(t) = &app.token
-        && !token_ok(&req, t)
-    {
-        let what = format!("{} {}", req.method(), req.uri().path());
-        let mut r = ServerError::Unauthorized(format!(
-            "{what}: this server requires its access token (header 'Authorization: Bearer <token>' or query '?token=<token>')"
-        ))
-        .into_response();
-        r.headers_mut()
-            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-        return r;
-    }
-    next.run(req).await
-}
-
 /// A random access token (32 hex digits from the OS's random source).
 pub fn generate_token() -> String {
     let mut b = [0u8; 16];
@@ -202,6 +173,7 @@ pub struct Server {
     router: Router,
     local_addr: SocketAddr,
     demo: Option<u64>,
+    conn_limits: listener::ConnLimits,
 }
 
 impl Server {
@@ -229,13 +201,24 @@ impl Server {
             Demo::IfEmpty if empty => Some(cfg.demo_size),
             _ => None,
         };
-        let router = router(state.clone(), cfg.web_root.as_deref());
+        let guard = guard::Guard::new(&cfg, local_addr, state.token.clone());
+        let router = router(state.clone(), cfg.web_root.as_deref(), guard);
+        let fd_limit = listener::raise_fd_limit();
+        let conn_limits = listener::ConnLimits::new(&cfg.limits, fd_limit);
+        if conn_limits.max_connections < cfg.limits.max_connections {
+            tracing::info!(
+                max_connections = conn_limits.max_connections,
+                fd_limit = fd_limit.unwrap_or(0),
+                "connection limit lowered below the open-file limit"
+            );
+        }
         Ok(Server {
             listener,
             state,
             router,
             local_addr,
             demo,
+            conn_limits,
         })
     }
 
@@ -267,17 +250,22 @@ impl Server {
 
     /// Serves until the process ends (demo data, if due, is generated in the background).
     pub async fn run(self) -> Result<(), ServerError> {
+        self.run_until(std::future::pending()).await
+    }
+
+    /// Serves until `shutdown` completes, then stops accepting and lets in-flight requests
+    /// finish (see [`listener`]).
+    pub async fn run_until(
+        self,
+        shutdown: impl std::future::Future<Output = ()> + Send,
+    ) -> Result<(), ServerError> {
         if let Some(size) = self.demo {
             let st = self.state.clone();
             tokio::task::spawn_blocking(move || demo::generate(&st, size));
         }
-        tracing::info!(addr = %self.local_addr, "serving");
-        axum::serve(self.listener, self.router)
-            .await
-            .map_err(|e| ServerError::Io {
-                what: "server".into(),
-                source: e,
-            })
+        tracing::info!(addr = %self.local_addr, max_connections = self.conn_limits.max_connections, "serving");
+        listener::serve(self.listener, self.router, self.conn_limits, shutdown).await;
+        Ok(())
     }
 }
 

@@ -261,9 +261,23 @@ pub fn document() -> Value {
                         "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}},
             },
         });
+        // The request guards (`crate::guard`) answer these before any handler.
+        let refusal = |d: &str| json!({"description": d, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
+        op["responses"]["401"] = refusal(
+            "the server has an access token and the request carries none (header, query or cookie)",
+        );
+        op["responses"]["403"] = if r.method == "get" && !r.path.starts_with("/ws/") {
+            refusal("unknown Host on a loopback server (see --allow-host)")
+        } else {
+            refusal(
+                "unknown Host on a loopback server (see --allow-host), or a page of another origin (see --allow-origin); requests without Origin pass",
+            )
+        };
         if let Some(b) = r.body {
             op["requestBody"] =
                 json!({"description": b, "required": true, "content": {"application/json": {}}});
+            op["responses"]["415"] =
+                refusal("the body was not sent with Content-Type: application/json");
         }
         let entry = paths
             .entry(r.path.to_string())
@@ -277,12 +291,12 @@ pub fn document() -> Value {
         "info": {
             "title": "Voltile",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>` or `?token=<token>`.",
+            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>`, `?token=<token>` or the `voltile_token` cookie (a page URL opened with `?token=` sets it and redirects to the URL without the token). Request bodies must be sent as `application/json`. On a loopback bind only requests addressed to the server's own names are answered (`--allow-host` adds names), and state-changing requests and WebSockets from pages of other origins are refused (`--allow-origin` allows an origin).",
         },
         "paths": paths,
         "components": {
             "schemas": {"Error": {"type": "object", "properties": {"error": {"type": "string"}}, "required": ["error"]}},
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}, "query": {"type": "apiKey", "in": "query", "name": "token"}},
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}, "query": {"type": "apiKey", "in": "query", "name": "token"}, "cookie": {"type": "apiKey", "in": "cookie", "name": crate::guard::TOKEN_COOKIE}},
         },
     })
 }

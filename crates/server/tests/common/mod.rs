@@ -146,6 +146,10 @@ pub async fn request(
         for (k, v) in headers {
             head.push_str(&format!("{k}: {v}\r\n"));
         }
+        // The API takes JSON bodies only when declared JSON (see `voltile_server::guard`).
+        if !body.is_empty() && !headers.iter().any(|(k, _)| k.eq_ignore_ascii_case("content-type")) {
+            head.push_str("Content-Type: application/json\r\n");
+        }
         head.push_str("\r\n");
         s.write_all(head.as_bytes()).await.unwrap();
         s.write_all(body).await.unwrap();
@@ -251,4 +255,71 @@ pub async fn new_scene(addr: SocketAddr, dataset: &str) -> String {
     .await;
     assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
     r.json()["id"].as_str().unwrap().to_string()
+}
+
+/// A server over a fresh store (filled as by [`fill_store`] when `fill`) whose configuration
+/// `adjust` changes (bind, token, allowed origins and hosts, limits). `addr` is the address to
+/// connect to (loopback for an unspecified bind).
+pub async fn start_config(fill: bool, adjust: impl FnOnce(&mut ServerConfig)) -> TestServer {
+    let root = tempfile::tempdir().unwrap();
+    if fill {
+        fill_store(root.path());
+    }
+    let mut cfg = ServerConfig::new("127.0.0.1:0".parse().unwrap(), root.path());
+    cfg.demo = Demo::Off;
+    cfg.limits = test_limits();
+    cfg.web_root = None;
+    adjust(&mut cfg);
+    let server = Server::bind(cfg).await.unwrap();
+    let mut addr = server.local_addr();
+    if addr.ip().is_unspecified() {
+        addr.set_ip(std::net::Ipv4Addr::LOCALHOST.into());
+    }
+    let token = server.token().map(String::from);
+    tokio::spawn(server.run());
+    TestServer { addr, root, token }
+}
+
+/// Parses a whole HTTP/1.1 response (chunked bodies decoded).
+pub fn parse_response(buf: &[u8]) -> Resp {
+    let p = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .unwrap_or_else(|| panic!("no end of headers in {:?}", String::from_utf8_lossy(buf)));
+    let head = String::from_utf8_lossy(&buf[..p]).to_string();
+    let mut lines = head.split("\r\n");
+    let status: u16 = lines
+        .next()
+        .and_then(|l| l.split(' ').nth(1))
+        .and_then(|s| s.parse().ok())
+        .expect("a status line");
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    let raw = &buf[p + 4..];
+    let chunked = headers
+        .iter()
+        .any(|(k, v)| k == "transfer-encoding" && v.contains("chunked"));
+    let body = if chunked { dechunk(raw) } else { raw.to_vec() };
+    Resp {
+        status,
+        headers,
+        body,
+    }
+}
+
+/// Sends `raw` exactly as given on a fresh connection and reads the response to the end (so
+/// `raw` should ask for `Connection: close`).
+pub async fn raw_request(addr: SocketAddr, raw: &[u8]) -> Resp {
+    let fut = async {
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        s.write_all(raw).await.unwrap();
+        let mut buf = Vec::new();
+        s.read_to_end(&mut buf).await.unwrap();
+        parse_response(&buf)
+    };
+    tokio::time::timeout(TIMEOUT, fut)
+        .await
+        .expect("HTTP request timed out")
 }
