@@ -99,8 +99,7 @@ async fn jobs(addr: SocketAddr, query: &str) -> usize {
 /// Opens the attack page at `page` against `target` and waits until its write has been
 /// answered and its WebSocket has closed; returns `window.attack`.
 async fn run_attack(br: &Browser, page: &str, target: SocketAddr, scene: &str) -> Value {
-    br.c
-        .goto(&format!("{page}?target={target}&scene={scene}"))
+    br.c.goto(&format!("{page}?target={target}&scene={scene}"))
         .await
         .unwrap();
     wait_js(
@@ -230,7 +229,9 @@ async fn the_viewer_loads_on_a_token_protected_server() {
     c.goto(&format!("{base}/?dataset=blobs")).await.unwrap();
     let text = js(c, "return document.body ? document.body.innerText : '';").await;
     assert!(
-        text.as_str().unwrap_or("").contains("requires its access token"),
+        text.as_str()
+            .unwrap_or("")
+            .contains("requires its access token"),
         "the page without a token was not refused: {text}"
     );
     let viewer = js(c, "return typeof window.voltile;").await;

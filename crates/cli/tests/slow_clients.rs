@@ -22,8 +22,10 @@ impl Drop for Reaper {
 
 fn status(addr: SocketAddr, within: Duration) -> Result<u16, String> {
     let mut s = TcpStream::connect_timeout(&addr, within).map_err(|e| format!("connect: {e}"))?;
-    s.set_read_timeout(Some(within)).map_err(|e| e.to_string())?;
-    s.set_write_timeout(Some(within)).map_err(|e| e.to_string())?;
+    s.set_read_timeout(Some(within))
+        .map_err(|e| e.to_string())?;
+    s.set_write_timeout(Some(within))
+        .map_err(|e| e.to_string())?;
     s.write_all(
         format!("GET /api/status HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes(),
     )
@@ -44,7 +46,14 @@ fn slow_clients_cannot_exhaust_the_server_under_a_256_descriptor_limit() {
         .arg("-c")
         .arg("ulimit -n 256 && exec \"$0\" \"$@\"")
         .arg(env!("CARGO_BIN_EXE_voltile"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--web", "/nonexistent"])
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--no-demo",
+            "--web",
+            "/nonexistent",
+        ])
         .arg("--store")
         .arg(store.path())
         .env_remove("VOLTILE_STORE")

@@ -129,7 +129,10 @@ fn unauthorized(what: &str) -> Response {
 fn host_of(req: &Request) -> Option<String> {
     match req.headers().get(header::HOST) {
         Some(h) => h.to_str().ok().map(|s| s.trim().to_ascii_lowercase()),
-        None => req.uri().authority().map(|a| a.as_str().to_ascii_lowercase()),
+        None => req
+            .uri()
+            .authority()
+            .map(|a| a.as_str().to_ascii_lowercase()),
     }
 }
 
@@ -167,9 +170,11 @@ impl Guard {
             return Ok(());
         };
         let Some(host) = host_of(req) else {
-            return Err("the request has no Host header; this server answers requests \
+            return Err(
+                "the request has no Host header; this server answers requests \
                  addressed to it by name (e.g. Host: localhost:PORT)"
-                .into());
+                    .into(),
+            );
         };
         if allowed.iter().any(|a| *a == host) {
             return Ok(());
@@ -200,9 +205,11 @@ impl Guard {
             return Ok(());
         }
         if origin == "null" {
-            return Err("refused a request from a page without an origin ('Origin: null', \
+            return Err(
+                "refused a request from a page without an origin ('Origin: null', \
                  e.g. a file:// page or a sandboxed frame): open the viewer from this server"
-                .into());
+                    .into(),
+            );
         }
         if let Some((scheme, authority)) = origin.split_once("://")
             && let Some(host) = host_of(req)
@@ -332,7 +339,10 @@ fn exchange(req: &Request, token: &str) -> Response {
     h.insert(header::LOCATION, location);
     h.insert(header::SET_COOKIE, cookie);
     h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
-    h.insert(header::REFERRER_POLICY, HeaderValue::from_static("no-referrer"));
+    h.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
     r
 }
 
@@ -353,7 +363,9 @@ fn check_json_body(req: &Request) -> Result<(), String> {
     if !has_body {
         return Ok(());
     }
-    let ct = h.get(header::CONTENT_TYPE).map(|v| v.to_str().unwrap_or("?"));
+    let ct = h
+        .get(header::CONTENT_TYPE)
+        .map(|v| v.to_str().unwrap_or("?"));
     let essence = ct.map(|c| c.split(';').next().unwrap_or("").trim());
     if essence.is_some_and(|e| e.eq_ignore_ascii_case("application/json")) {
         return Ok(());
@@ -373,10 +385,7 @@ fn same_secret(given: &[u8], token: &[u8]) -> bool {
     if given.len() != token.len() {
         return false;
     }
-    let diff = given
-        .iter()
-        .zip(token)
-        .fold(0u8, |d, (a, b)| d | (a ^ b));
+    let diff = given.iter().zip(token).fold(0u8, |d, (a, b)| d | (a ^ b));
     std::hint::black_box(diff) == 0
 }
 

@@ -297,7 +297,12 @@ async fn connection(
                 if resp.status() == StatusCode::SWITCHING_PROTOCOLS {
                     slot.upgraded.store(true, Ordering::Release);
                 }
-                Ok::<_, Infallible>(resp.map(|b| Body::new(Tracked { inner: b, _busy: busy })))
+                Ok::<_, Infallible>(resp.map(|b| {
+                    Body::new(Tracked {
+                        inner: b,
+                        _busy: busy,
+                    })
+                }))
             }
         })
     };
@@ -403,7 +408,11 @@ struct Conn {
 }
 
 impl Conn {
-    fn guard_write<T>(&mut self, cx: &mut Context<'_>, r: Poll<io::Result<T>>) -> Poll<io::Result<T>> {
+    fn guard_write<T>(
+        &mut self,
+        cx: &mut Context<'_>,
+        r: Poll<io::Result<T>>,
+    ) -> Poll<io::Result<T>> {
         match r {
             Poll::Pending if self.write_stall.expired(cx) => Poll::Ready(Err(self
                 .write_stall
@@ -428,7 +437,11 @@ impl AsyncRead for Conn {
 }
 
 impl AsyncWrite for Conn {
-    fn poll_write(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
+    fn poll_write(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
         let me = self.get_mut();
         let r = Pin::new(&mut me.tcp).poll_write(cx, buf);
         me.guard_write(cx, r)

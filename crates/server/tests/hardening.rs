@@ -34,7 +34,11 @@ async fn json_bodies_need_a_json_content_type() {
     let s = start().await;
     let a = s.addr;
     // text/plain is what a page of any origin may send without asking the server first.
-    for ct in ["text/plain", "text/plain;charset=UTF-8", "application/x-www-form-urlencoded"] {
+    for ct in [
+        "text/plain",
+        "text/plain;charset=UTF-8",
+        "application/x-www-form-urlencoded",
+    ] {
         let r = request(a, "POST", "/api/scenes", &[("Content-Type", ct)], SCENE).await;
         assert_eq!(r.status, 415, "{ct}: {}", String::from_utf8_lossy(&r.body));
         let e = r.error();
@@ -206,7 +210,10 @@ async fn unknown_host_names_are_refused_on_loopback() {
     assert!(e.contains("GET /api/status"), "{e}");
     assert!(e.contains(&format!("--allow-host {evil}")), "{e}");
     // The WebSocket and static files too.
-    assert_eq!(get_with_host(a, "/ws/scene/x", Some(&evil)).await.status, 403);
+    assert_eq!(
+        get_with_host(a, "/ws/scene/x", Some(&evil)).await.status,
+        403
+    );
     assert_eq!(get_with_host(a, "/", Some(&evil)).await.status, 403);
     // A request without Host (HTTP/1.0 style) names nothing.
     let r = raw_request(a, b"GET /api/status HTTP/1.0\r\n\r\n").await;
@@ -229,7 +236,9 @@ async fn unknown_host_names_are_refused_on_loopback() {
     let p2 = s2.addr.port();
     for ok in ["voltile.test".to_string(), format!("voltile.test:{p2}")] {
         assert_eq!(
-            get_with_host(s2.addr, "/api/status", Some(&ok)).await.status,
+            get_with_host(s2.addr, "/api/status", Some(&ok))
+                .await
+                .status,
             200,
             "{ok}"
         );
@@ -346,7 +355,9 @@ async fn stalled_headers_and_idle_keep_alive_connections_are_closed() {
     let s = start_config(true, |c| c.limits = slow_limits()).await;
     // Headers that never end.
     let mut c = tokio::net::TcpStream::connect(s.addr).await.unwrap();
-    c.write_all(b"GET /api/status HTTP/1.1\r\nHo").await.unwrap();
+    c.write_all(b"GET /api/status HTTP/1.1\r\nHo")
+        .await
+        .unwrap();
     read_until_closed(&mut c).await;
     // A connection that says nothing.
     let mut c = tokio::net::TcpStream::connect(s.addr).await.unwrap();
@@ -444,7 +455,9 @@ async fn a_connection_flood_cannot_lock_out_a_client() {
     let mut flood = Vec::new();
     for _ in 0..100 {
         let mut c = tokio::net::TcpStream::connect(a).await.unwrap();
-        c.write_all(b"GET /api/status HTTP/1.1\r\nHo").await.unwrap();
+        c.write_all(b"GET /api/status HTTP/1.1\r\nHo")
+            .await
+            .unwrap();
         flood.push(c);
     }
     for _ in 0..5 {

@@ -147,7 +147,11 @@ pub async fn request(
             head.push_str(&format!("{k}: {v}\r\n"));
         }
         // The API takes JSON bodies only when declared JSON (see `voltile_server::guard`).
-        if !body.is_empty() && !headers.iter().any(|(k, _)| k.eq_ignore_ascii_case("content-type")) {
+        if !body.is_empty()
+            && !headers
+                .iter()
+                .any(|(k, _)| k.eq_ignore_ascii_case("content-type"))
+        {
             head.push_str("Content-Type: application/json\r\n");
         }
         head.push_str("\r\n");
