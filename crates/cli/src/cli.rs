@@ -113,6 +113,10 @@ pub struct ImportArgs {
     /// Time between steps, e.g. 10s, 250ms, 2min.
     #[arg(long, value_parser = parse_duration_seconds)]
     pub time_step: Option<f64>,
+    /// Accept bytes after the declared samples (a raw, NRRD or NIfTI file longer than its
+    /// data) with a warning, instead of refusing the file.
+    #[arg(long)]
+    pub allow_trailing: bool,
     /// Chunk edge in voxels.
     #[arg(long, default_value_t = 64)]
     pub chunk: u64,

@@ -128,6 +128,7 @@ fn open_inputs(a: &ImportArgs) -> Result<Box<dyn VolumeReader>> {
         spacing: a.spacing,
         header_bytes: a.header_bytes,
         time_step_seconds: a.time_step,
+        allow_trailing: a.allow_trailing,
     };
     let paths: Vec<PathBuf> = voltile_formats::open::expand_inputs(&a.inputs)?;
     let reader = match paths.as_slice() {

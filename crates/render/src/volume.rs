@@ -812,14 +812,8 @@ fn check_level(src: &dyn BrickSource, level: usize) -> Result<(), RenderError> {
 
 /// `--level auto`: the finest level whose region (in level-0 voxels) fits `budget_bytes`.
 pub fn choose_level(src: &dyn BrickSource, region_level0: &Region, budget_bytes: u64) -> usize {
-    let ty = src.voxel_type().size_bytes() as u64;
-    for l in 0..src.levels() {
-        let r = region_level0.at_coarser_level(l as u32);
-        if r.voxels().saturating_mul(ty) <= budget_bytes {
-            return l;
-        }
-    }
-    src.levels().saturating_sub(1)
+    let ty = (src.voxel_type().size_bytes() as u64).max(1);
+    region_level0.finest_level_within(src.levels(), budget_bytes / ty)
 }
 
 #[cfg(test)]

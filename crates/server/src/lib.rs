@@ -28,6 +28,7 @@ pub mod demo;
 mod error;
 pub mod http;
 pub mod jobs;
+pub mod listener;
 pub mod scenes;
 mod sync;
 
@@ -46,6 +47,7 @@ pub struct Server {
     router: Router,
     local_addr: SocketAddr,
     demo: Option<u64>,
+    conn_limits: listener::ConnLimits,
 }
 
 impl Server {
@@ -73,13 +75,24 @@ impl Server {
             Demo::IfEmpty if empty => Some(cfg.demo_size),
             _ => None,
         };
-        let router = router(state.clone(), cfg.web_root.as_deref());
+        let guard = http::guard::Guard::new(&cfg, local_addr, state.token.clone());
+        let router = router(state.clone(), cfg.web_root.as_deref(), guard);
+        let fd_limit = listener::raise_fd_limit();
+        let conn_limits = listener::ConnLimits::new(&cfg.limits, fd_limit);
+        if conn_limits.max_connections < cfg.limits.max_connections {
+            tracing::info!(
+                max_connections = conn_limits.max_connections,
+                fd_limit = fd_limit.unwrap_or(0),
+                "connection limit lowered below the open-file limit"
+            );
+        }
         Ok(Server {
             listener,
             state,
             router,
             local_addr,
             demo,
+            conn_limits,
         })
     }
 
@@ -111,17 +124,22 @@ impl Server {
 
     /// Serves until the process ends (demo data, if due, is generated in the background).
     pub async fn run(self) -> Result<(), ServerError> {
+        self.run_until(std::future::pending()).await
+    }
+
+    /// Serves until `shutdown` completes, then stops accepting and lets in-flight requests
+    /// finish (see [`listener`]).
+    pub async fn run_until(
+        self,
+        shutdown: impl std::future::Future<Output = ()> + Send,
+    ) -> Result<(), ServerError> {
         if let Some(size) = self.demo {
             let st = self.state.clone();
             tokio::task::spawn_blocking(move || demo::generate(&st.store, &st.demo, size));
         }
-        tracing::info!(addr = %self.local_addr, "serving");
-        axum::serve(self.listener, self.router)
-            .await
-            .map_err(|e| ServerError::Io {
-                what: "server".into(),
-                source: e,
-            })
+        tracing::info!(addr = %self.local_addr, max_connections = self.conn_limits.max_connections, "serving");
+        listener::serve(self.listener, self.router, self.conn_limits, shutdown).await;
+        Ok(())
     }
 }
 

@@ -10,6 +10,7 @@
 
 pub mod assets;
 pub mod datasets;
+pub mod guard;
 pub mod jobs;
 pub mod json;
 pub mod openapi;
@@ -22,16 +23,17 @@ pub mod ws;
 use crate::app::AppState;
 use crate::error::ServerError;
 use axum::Router;
-use axum::extract::{Request, State};
-use axum::http::{HeaderValue, header};
+use axum::extract::Request;
+use axum::http::header;
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use tower_http::compression::CompressionLayer;
 
-/// The application: every route, the JSON-error and token middleware, compression on `/api`,
-/// and the web viewer at `/` (built in, or the folder `web_root`).
-pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
+/// The application: every route, the JSON-error middleware and the request guards of
+/// [`guard`] (Host, Origin, access token, JSON bodies), compression on `/api`, and the web
+/// viewer at `/` (built in, or the folder `web_root`).
+pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard::Guard) -> Router {
     let api = Router::new()
         .route(
             "/api/openapi.json",
@@ -89,7 +91,7 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>) -> Router {
         None => app.fallback(assets::embedded),
     };
     app.layer(middleware::from_fn(json_errors))
-        .layer(middleware::from_fn_with_state(state.clone(), require_token))
+        .layer(middleware::from_fn_with_state(guard, guard::check))
         .with_state(state)
 }
 
@@ -129,38 +131,6 @@ async fn json_errors(req: Request, next: Next) -> Response {
         r.headers_mut().insert(header::ALLOW, a.clone());
     }
     r
-}
-
-fn token_ok(req: &Request, token: &str) -> bool {
-    if let Some(v) = req.headers().get(header::AUTHORIZATION)
-        && let Ok(s) = v.to_str()
-        && let Some(t) = s.strip_prefix("Bearer ")
-        && t.trim() == token
-    {
-        return true;
-    }
-    req.uri()
-        .query()
-        .unwrap_or("")
-        .split('&')
-        .filter_map(|kv| kv.split_once('='))
-        .any(|(k, v)| k == "token" && v == token)
-}
-
-async fn require_token(State(app): State<AppState>, req: Request, next: Next) -> Response {
-    if let Some(t) = &app.token
-        && !token_ok(&req, t)
-    {
-        let what = format!("{} {}", req.method(), req.uri().path());
-        let mut r = ServerError::Unauthorized(format!(
-            "{what}: this server requires its access token (header 'Authorization: Bearer <token>' or query '?token=<token>')"
-        ))
-        .into_response();
-        r.headers_mut()
-            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-        return r;
-    }
-    next.run(req).await
 }
 
 /// A random access token (32 hex digits from the OS's random source).
