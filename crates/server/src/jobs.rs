@@ -396,16 +396,24 @@ fn run_job(
     };
     let ops_err = |e: voltile_ops::OpsError| ServerError::from_ops(&what, e);
     match req.op {
-        JobOp::Crop => voltile_ops::derive_crop(
-            &app.store,
-            &src,
-            req.level,
-            times,
-            region,
-            &req.output,
-            &opts,
-            counter,
-        ),
+        JobOp::Crop | JobOp::Gradient => {
+            // Both stream the region slab by slab into the new dataset.
+            let derive = if req.op == JobOp::Crop {
+                voltile_ops::derive_crop
+            } else {
+                voltile_ops::derive_gradient_magnitude
+            };
+            derive(
+                &app.store,
+                &src,
+                req.level,
+                times,
+                region,
+                &req.output,
+                &opts,
+                counter,
+            )
+        }
         JobOp::Resample => {
             // The request's region is in its level's voxels; resampling reads whichever level
             // suits the target, so hand it the region in level-0 voxels.
@@ -429,16 +437,6 @@ fn run_job(
                 limit,
             )
         }
-        JobOp::Gradient => voltile_ops::derive_gradient_magnitude(
-            &app.store,
-            &src,
-            req.level,
-            times,
-            region,
-            &req.output,
-            &opts,
-            counter,
-        ),
     }
     .map_err(ops_err)?;
     app.frames.forget(&req.output);
