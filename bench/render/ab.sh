@@ -19,6 +19,7 @@ scenes=(
   "MIP=1|MIP=1|"
   "TF_2D=1|TF_2D=1|"
   "LENS=1|LENS=1|"
+  "VOLTILE_NO_AVX2=1|VOLTILE_NO_AVX2=1|"
 )
 out=$(mktemp)
 echo "load average at start: $(cut -d' ' -f1-3 /proc/loadavg)"

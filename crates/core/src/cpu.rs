@@ -13,7 +13,12 @@
 use std::sync::OnceLock;
 
 /// Proof that this CPU executes AVX2 instructions and that `VOLTILE_NO_AVX2` is not set. Only
-/// [`avx2`] (and [`Avx512::avx2`]) give one; it has no public constructor, no `Default`.
+/// [`avx2`] (and [`Avx512::avx2`]) give one; it has no public constructor, no `Default`, so
+/// outside this module it cannot be made from nothing:
+///
+/// ```compile_fail,E0451
+/// let forged = voltile_core::cpu::Avx2 { _detected: () }; // error: the field is private
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Avx2 {
     _detected: (),
@@ -21,7 +26,11 @@ pub struct Avx2 {
 
 /// Proof that this CPU executes everything the renderer's AVX-512 build enables — AVX2,
 /// AVX-512F and VL, and FMA and F16C, which rustc's `avx512f` implies — and that neither
-/// `VOLTILE_NO_AVX2` nor `VOLTILE_NO_AVX512` is set. Only [`avx512`] gives one.
+/// `VOLTILE_NO_AVX2` nor `VOLTILE_NO_AVX512` is set. Only [`avx512`] gives one:
+///
+/// ```compile_fail,E0451
+/// let forged = voltile_core::cpu::Avx512 { _detected: () }; // error: the field is private
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Avx512 {
     _detected: (),

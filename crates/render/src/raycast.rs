@@ -96,6 +96,7 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
 
 /// Volumes and frames that the tests of several layers share.
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod fixtures {
     use super::*;
     use crate::scene::{Scene, View};

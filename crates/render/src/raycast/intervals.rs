@@ -66,6 +66,7 @@ const EMPTY_SEGMENT: Segment = Segment {
 };
 
 /// Ray–box slab test: `(t_enter, t_exit)` or `None`.
+#[inline]
 fn ray_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
     ray_box_axis(o, d, lo, hi).map(|(t0, t1, _)| (t0, t1))
 }

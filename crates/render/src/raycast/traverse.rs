@@ -16,6 +16,7 @@ pub(crate) struct VoxRay {
 }
 
 impl VoxRay {
+    #[inline]
     pub(super) fn new(vol: &RenderVolume, o: Vec3, d: Vec3) -> VoxRay {
         let c = vol.world_to_voxel(o);
         let s = vol.placement().spacing.to_array();

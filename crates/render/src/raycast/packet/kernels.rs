@@ -1,9 +1,10 @@
 //! The packet kernels: marching a [`Packet`]'s live lanes through their segments, compositing
 //! ([`march`]) or maximum intensity projection ([`march_mip`]). The kernels are written once
 //! (`kernels!`) and compiled twice, for AVX2 and with AVX-512F/VL enabled as well ([`Isa`]);
-//! both marches share one step routine (`Walk::at`: positions, macro cells and their distances at
-//! a sample index; `Walk::skip`: the packet's next sample index when no lane must sample) and
-//! one trilinear sampler.
+//! both marches share one step routine (`Walk::lanes`: which lanes sample at a sample index;
+//! `Walk::locate`: their positions, macro cells and the cells' distances; `Walk::skip`: the
+//! packet's next sample index when no lane must sample; `Walk::cells`: the trilinear cells of
+//! the sample positions).
 //!
 //! This is the render crate's one `unsafe` exception: the gathers take raw pointers (their
 //! indices are clamped into the slice first, so every read is in bounds whatever the inputs),
@@ -314,8 +315,9 @@ macro_rules! kernels {
         }
 
         /// A packet's rays and the volume's walk constants, loaded once per march, with the step
-        /// routine both marches share: where the lanes are at a sample index ([`Walk::at`]) and
-        /// where the packet goes when no lane must sample there ([`Walk::skip`]).
+        /// routine both marches share: where the lanes are at a sample index ([`Walk::lanes`],
+        /// [`Walk::locate`]) and where the packet goes when no lane must sample there
+        /// ([`Walk::skip`]).
         struct Walk {
             o: [__m256; 3],
             d: [__m256; 3],
@@ -336,21 +338,6 @@ macro_rules! kernels {
             cell_last: [__m256i; 3],
             cell_stride: [__m256i; 2],
             inv_cell: __m256,
-        }
-
-        /// The lanes at a sample index where some lane takes a sample.
-        struct At {
-            /// Live lanes still in their segment.
-            pending: __m256,
-            /// Pending lanes that have started (`k ≥ k0`): those that sample here.
-            valid: __m256,
-            /// Sample positions, clamped to the grid.
-            c: [__m256; 3],
-            /// Their macro cells (per axis, and as an index) and the cells' distances (0: to be
-            /// sampled).
-            ci: [__m256i; 3],
-            cell: __m256i,
-            r: __m256i,
         }
 
         impl Walk {
@@ -389,14 +376,14 @@ macro_rules! kernels {
                 ))
             }
 
-            /// Where the lanes in `live` stand at sample index `k`, with the distances `dist`
-            /// of their macro cells gathered. `None` when no lane samples at `k`, which then
-            /// moves on: to the first start of the lanes that start later, or to infinity when
-            /// no live lane has a sample left (or that start is not past `k`).
+            /// The lanes in `live` that sample at index `k`: `(pending, valid)`, the live lanes
+            /// still in their segment and those of them that have started (`k ≥ k0`). `None`
+            /// when no lane samples at `k`, which then moves on: to the first start of the lanes
+            /// that start later, or to infinity when no live lane has a sample left (or that
+            /// start is not past `k`).
             #[target_feature(enable = $features)]
             #[inline]
-            fn at(&self, dist: &[u8], k: &mut f32, live: __m256) -> Option<At> {
-                let inf = _mm256_set1_ps(f32::INFINITY);
+            fn lanes(&self, k: &mut f32, live: __m256) -> Option<(__m256, __m256)> {
                 let tv = _mm256_set1_ps(*k * self.dt);
                 let pending = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_LT_OQ>(tv, self.t1));
                 if _mm256_movemask_ps(pending) == 0 {
@@ -407,11 +394,20 @@ macro_rules! kernels {
                 let valid = _mm256_and_ps(pending, _mm256_cmp_ps::<_CMP_GE_OQ>(kv, self.k0));
                 if _mm256_movemask_ps(valid) == 0 {
                     // Only lanes that start later: go to the first of their starts.
+                    let inf = _mm256_set1_ps(f32::INFINITY);
                     let next = hmin(_mm256_blendv_ps(inf, self.k0, pending));
                     *k = if next > *k { next } else { f32::INFINITY };
                     return None;
                 }
-                // Sample positions (clamped to the grid) and their macro cells.
+                Some((pending, valid))
+            }
+
+            /// The sample positions at index `k` (clamped to the grid), their macro cells (per
+            /// axis, and as an index) and the cells' distances from `dist` (0: to be sampled).
+            #[target_feature(enable = $features)]
+            #[inline]
+            fn locate(&self, dist: &[u8], k: f32) -> ([__m256; 3], [__m256i; 3], __m256i, __m256i) {
+                let tv = _mm256_set1_ps(k * self.dt);
                 let c: [__m256; 3] = std::array::from_fn(|a| {
                     fclamp(
                         _mm256_add_ps(self.o[a], _mm256_mul_ps(self.d[a], tv)),
@@ -431,15 +427,7 @@ macro_rules! kernels {
                         _mm256_mullo_epi32(ci[2], self.cell_stride[1]),
                     ),
                 );
-                let r = gather_u8(dist, cell);
-                Some(At {
-                    pending,
-                    valid,
-                    c,
-                    ci,
-                    cell,
-                    r,
-                })
+                (c, ci, cell, gather_u8(dist, cell))
             }
 
             /// The next sample index when no lane must sample at `k` (`r`: the lanes' skip
@@ -453,15 +441,15 @@ macro_rules! kernels {
             /// later lane starts at its `k0`.
             #[target_feature(enable = $features)]
             #[inline]
-            fn skip(&self, k: f32, at: &At, r: __m256i) -> f32 {
+            fn skip(&self, k: f32, lanes: (__m256, __m256), ci: [__m256i; 3], r: __m256i) -> f32 {
                 let near = _mm256_and_ps(
-                    at.valid,
+                    lanes.1,
                     _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(PACKET_JUMP), r)),
                 );
                 if _mm256_movemask_ps(near) != 0 {
                     return k + 1.0;
                 }
-                let next = self.jump_target(at, r).max(k + 1.0);
+                let next = self.jump_target(lanes, ci, r).max(k + 1.0);
                 if next > k { next } else { f32::INFINITY }
             }
 
@@ -472,14 +460,15 @@ macro_rules! kernels {
             /// step.
             #[target_feature(enable = $features)]
             #[inline]
-            fn jump_target(&self, at: &At, r: __m256i) -> f32 {
+            fn jump_target(&self, lanes: (__m256, __m256), ci: [__m256i; 3], r: __m256i) -> f32 {
+                let (pending, valid) = lanes;
                 let one = _mm256_set1_ps(1.0);
                 let inf = _mm256_set1_ps(f32::INFINITY);
                 let cs = _mm256_set1_ps(crate::volume::MACRO_CELL as f32);
                 let rf = _mm256_cvtepi32_ps(r);
                 let mut exit = inf;
                 for a in 0..3 {
-                    let cf = _mm256_cvtepi32_ps(at.ci[a]);
+                    let cf = _mm256_cvtepi32_ps(ci[a]);
                     let fwd = _mm256_mul_ps(_mm256_add_ps(cf, rf), cs);
                     let back = _mm256_mul_ps(_mm256_sub_ps(_mm256_add_ps(cf, one), rf), cs);
                     let e_fwd = _mm256_mul_ps(_mm256_sub_ps(fwd, self.o[a]), self.inv_d[a]);
@@ -500,21 +489,17 @@ macro_rules! kernels {
                     _mm256_cmp_ps::<_CMP_LT_OQ>(xi, x),
                 );
                 hmin(_mm256_blendv_ps(
-                    _mm256_blendv_ps(inf, self.k0, at.pending),
+                    _mm256_blendv_ps(inf, self.k0, pending),
                     kn,
-                    at.valid,
+                    valid,
                 ))
             }
 
-            /// The trilinear samples at positions `c`: base sample index, per-axis base and
-            /// fraction (for the gradient), value.
+            /// The trilinear cells at positions `c`: base sample index, and per axis the base
+            /// and the fraction (for [`trilinear`] and the gradient).
             #[target_feature(enable = $features)]
             #[inline]
-            fn sample<T: PacketVoxel>(
-                &self,
-                g: &Grid<'_, T>,
-                c: &[__m256; 3],
-            ) -> (__m256i, [__m256i; 3], [__m256; 3], __m256) {
+            fn cells(&self, c: &[__m256; 3]) -> (__m256i, [__m256i; 3], [__m256; 3]) {
                 let (xi, fx) = base_frac(c[0], self.bmax[0]);
                 let (yi, fy) = base_frac(c[1], self.bmax[1]);
                 let (zi, fz) = base_frac(c[2], self.bmax[2]);
@@ -525,7 +510,7 @@ macro_rules! kernels {
                         _mm256_mullo_epi32(zi, self.stride[1]),
                     ),
                 );
-                (i, [xi, yi, zi], [fx, fy, fz], trilinear(g, i, [fx, fy, fz]))
+                (i, [xi, yi, zi], [fx, fy, fz])
             }
         }
 
@@ -539,24 +524,32 @@ macro_rules! kernels {
             let mut samples = 0u64;
             let mut k = walk.first(live);
             while k.is_finite() {
-                let Some(at) = walk.at(ctx.dist, &mut k, live) else {
+                let Some(lanes) = walk.lanes(&mut k, live) else {
                     continue;
                 };
+                let valid = lanes.1;
+                let (c, ci, cell, r) = walk.locate(ctx.dist, k);
                 // The scalar walk's skip: distance 0 but no value above the lane's maximum → 1.
-                let data = _mm256_cmpeq_epi32(at.r, _mm256_setzero_si256());
+                let data = _mm256_cmpeq_epi32(r, _mm256_setzero_si256());
                 let top = gather_f32(
                     cell_max,
-                    _mm256_add_epi32(_mm256_slli_epi32::<1>(at.cell), _mm256_set1_epi32(1)),
+                    _mm256_add_epi32(_mm256_slli_epi32::<1>(cell), _mm256_set1_epi32(1)),
                 );
                 let above = _mm256_cmp_ps::<_CMP_NLE_UQ>(top, max);
-                let busy = _mm256_and_ps(_mm256_and_ps(at.valid, _mm256_castsi256_ps(data)), above);
+                let busy = _mm256_and_ps(_mm256_and_ps(valid, _mm256_castsi256_ps(data)), above);
                 if _mm256_movemask_ps(busy) == 0 {
-                    k = walk.skip(k, &at, _mm256_blendv_epi8(at.r, _mm256_set1_epi32(1), data));
+                    k = walk.skip(
+                        k,
+                        lanes,
+                        ci,
+                        _mm256_blendv_epi8(r, _mm256_set1_epi32(1), data),
+                    );
                     continue;
                 }
-                let (_, _, _, v) = walk.sample(g, &at.c);
-                samples += _mm256_movemask_ps(at.valid).count_ones() as u64;
-                let up = _mm256_and_ps(at.valid, _mm256_cmp_ps::<_CMP_GT_OQ>(v, max));
+                let (i, _, f) = walk.cells(&c);
+                let v = trilinear(g, i, f);
+                samples += _mm256_movemask_ps(valid).count_ones() as u64;
+                let up = _mm256_and_ps(valid, _mm256_cmp_ps::<_CMP_GT_OQ>(v, max));
                 max = _mm256_blendv_ps(max, v, up);
                 k += 1.0;
             }
@@ -601,23 +594,25 @@ macro_rules! kernels {
             // First sample index of any live lane.
             let mut k = walk.first(live);
             while k.is_finite() {
-                let Some(at) = walk.at(ctx.dist, &mut k, live) else {
+                let Some(lanes) = walk.lanes(&mut k, live) else {
                     continue;
                 };
+                let valid = lanes.1;
+                let (c, ci, _, r) = walk.locate(ctx.dist, k);
                 let busy = _mm256_and_ps(
-                    at.valid,
-                    _mm256_castsi256_ps(_mm256_cmpeq_epi32(at.r, _mm256_setzero_si256())),
+                    valid,
+                    _mm256_castsi256_ps(_mm256_cmpeq_epi32(r, _mm256_setzero_si256())),
                 );
                 if _mm256_movemask_ps(busy) == 0 {
                     // No lane must sample here: step or jump to the first sample any lane may
                     // need (each valid lane's distance r ≥ 1).
-                    k = walk.skip(k, &at, at.r);
+                    k = walk.skip(k, lanes, ci, r);
                     continue;
                 }
 
                 // Sample every valid lane at k.
-                let (valid, c) = (at.valid, at.c);
-                let (i, base, f, v) = walk.sample(g, &c);
+                let (i, base, f) = walk.cells(&c);
+                let v = trilinear(g, i, f);
                 let vi = _mm256_min_epu32(
                     round_index(fclamp(_mm256_mul_ps(_mm256_sub_ps(v, d0), scale), top)),
                     nmax,
