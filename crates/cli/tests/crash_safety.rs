@@ -271,8 +271,6 @@ fn serve(
             "--no-demo",
             "--bind",
             "127.0.0.1:0",
-            "--web",
-            s(&store.join("no-web")),
         ])
         .env("VOLTILE_FAULT", fault)
         .stdout(Stdio::piped())

@@ -51,8 +51,6 @@ fn slow_clients_cannot_exhaust_the_server_under_a_256_descriptor_limit() {
             "--bind",
             "127.0.0.1:0",
             "--no-demo",
-            "--web",
-            "/nonexistent",
         ])
         .arg("--store")
         .arg(store.path())
