@@ -3,7 +3,8 @@
 //! page works; and a token-protected server (`--bind 0.0.0.0:PORT --token T`) serves the viewer
 //! to a browser that opened `/?token=T` once (the cookie exchange), and nothing to one that did
 //! not. Each attack is first run against a server that allows the attacking origin
-//! (`--allow-origin`), which shows that the browser does send it: the refusal is the server's.
+//! (`--allow-origin`), whose WebSocket opens: the browser does send it, the refusal is the
+//! server's.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -137,14 +138,11 @@ async fn pages_of_other_origins_cannot_write_or_read_scenes() {
         return;
     };
     for page in [format!("{site_origin}/attack.html"), file_url] {
+        // (Its text/plain write is refused all the same, as 415: that guard does not depend
+        // on the origin.)
         let scene = new_scene(open, "").await;
-        let before = jobs(open, "").await;
         let a = run_attack(&br, &page, open, &scene).await;
-        assert_eq!(
-            jobs(open, "").await,
-            before + 1,
-            "{page}: the control server got no job from the page: {a}"
-        );
+        assert_eq!(jobs(open, "").await, 0, "{page}: {a}");
         assert_eq!(a["wsOpen"], json!(true), "{page}: control WebSocket: {a}");
         assert!(a["wsMessages"].as_u64().unwrap() >= 1, "{page}: {a}");
 

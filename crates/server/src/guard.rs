@@ -201,6 +201,12 @@ impl Guard {
             .trim()
             .trim_end_matches('/')
             .to_ascii_lowercase();
+        // Chromium's WebSockets name a file:// page's origin `file://`; its fetches, `null`.
+        let origin = if origin.starts_with("file:") {
+            "null".to_string()
+        } else {
+            origin
+        };
         if self.0.origins.iter().any(|o| *o == origin) {
             return Ok(());
         }
