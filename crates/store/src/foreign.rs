@@ -205,13 +205,24 @@ pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
     } else {
         vec![]
     };
-    let time_steps: u64 = lead.iter().product();
-    if dims.is_empty() || time_steps == 0 {
+    let time_steps = lead.iter().try_fold(1u64, |a, &n| a.checked_mul(n));
+    if dims.is_empty() || time_steps == Some(0) {
         return Err(StoreError::meta(
             &apath,
             format!("array shape {shape:?} is empty"),
         ));
     }
+    let bytes = time_steps.and_then(|t| {
+        dims.checked_voxels()?
+            .checked_mul(t)?
+            .checked_mul(voxel_type.size_bytes() as u64)
+    });
+    let (Some(time_steps), Some(_)) = (time_steps, bytes) else {
+        return Err(StoreError::meta(
+            &apath,
+            format!("array shape {shape:?} holds more bytes than fit in 64 bits"),
+        ));
+    };
     let spacing = scale
         .map(|s| Spacing {
             x: s[2],
