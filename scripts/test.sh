@@ -31,5 +31,8 @@ cargo fmt --all --check
 echo "== cargo clippy (warnings are errors)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
+echo "== fuzz smoke (every reader's seed corpus + 3 s of fuzzing each)"
+bash scripts/fuzz.sh --smoke
+
 echo "== cargo test --workspace"
 cargo test --workspace --locked "$@"

@@ -1,6 +1,7 @@
 //! End-to-end tests of the `voltile` binary: the commands a user types, on files made here, with
 //! exit codes and messages checked. Values are checked against the generator's own bytes (an
 //! independent path: the generator never goes through the store).
+#![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,5 +1,6 @@
 //! End-to-end tests of the processing subcommands against values computed here from the
 //! generator's raw bytes.
+#![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,6 +3,7 @@
 //! connections, send part of a request line and stall. The server must keep answering
 //! `/api/status` (within 1 s: a bound for a wedged server, not a performance figure) and must
 //! not run out of descriptors (`accept error: Too many open files`).
+#![allow(clippy::unwrap_used)]
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -46,12 +47,7 @@ fn slow_clients_cannot_exhaust_the_server_under_a_256_descriptor_limit() {
         .arg("-c")
         .arg("ulimit -n 256 && exec \"$0\" \"$@\"")
         .arg(env!("CARGO_BIN_EXE_voltile"))
-        .args([
-            "serve",
-            "--bind",
-            "127.0.0.1:0",
-            "--no-demo",
-        ])
+        .args(["serve", "--bind", "127.0.0.1:0", "--no-demo"])
         .arg("--store")
         .arg(store.path())
         .env_remove("VOLTILE_STORE")

@@ -1,5 +1,6 @@
 //! Operations on stored datasets against independent truths: the same kernels applied to the
 //! whole level read in one piece, and direct region reads.
+#![allow(clippy::unwrap_used)]
 
 use voltile_core::{Dims, Region, Spacing, Volume, VoxelType};
 use voltile_formats::MemoryReader;

@@ -3,6 +3,7 @@
 //! each kernel and prints one JSON line per measurement (median of several runs).
 //!
 //! `cargo bench -p voltile-process --bench peers -- <data dir> [quick]`; see bench/run-process.sh.
+#![allow(clippy::unwrap_used)]
 
 use std::hint::black_box;
 use std::io::Write;

@@ -1,6 +1,7 @@
 //! Profiling driver for the fused 2D histogram and the gradient magnitude (not a benchmark
 //! harness: see benches/peers.rs). `cargo run --release -p voltile-process --example prof_hist2d [reps]`
 //! prints the median wall and CPU time per call on a 256³ u8 field.
+#![allow(clippy::unwrap_used)]
 
 use std::hint::black_box;
 use std::time::Instant;

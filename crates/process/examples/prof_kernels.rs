@@ -6,6 +6,7 @@
 //! `crop-bound-u8`; the volumes are
 //! the raw files `bench/run-process.sh` writes (`target/bench-process/vol_512_{u8,f32}.raw`), or a
 //! generated field when they are missing; `PROF_N=256` for the 256³ ones. Prints the median wall and CPU time per call.
+#![allow(clippy::unwrap_used)]
 
 use std::hint::black_box;
 use std::time::Instant;

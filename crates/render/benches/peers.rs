@@ -9,6 +9,7 @@
 //! object per size on stdout.
 //!
 //! `cargo bench -p voltile-render --bench peers -- [--sizes 256,512] [--frames 5] [--out DIR]`
+#![allow(clippy::unwrap_used)]
 
 use std::time::Instant;
 use voltile_core::camera::Camera;

@@ -2,6 +2,7 @@
 //! `cargo run --release -p voltile-render --example gallery -- docs/render`
 //! (composite, shaded composite with a clip plane and cut face, MIP, isosurface, context + lens,
 //! a stereo pair side by side, and an axial slice).
+#![allow(clippy::unwrap_used)]
 
 use voltile_core::camera::{Camera, Eye, Stereo};
 use voltile_core::tf::{ControlPoint, Preset, TransferFunction};

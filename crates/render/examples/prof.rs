@@ -4,6 +4,7 @@
 //! (`VOXEL=u16|i16|f32`: the volume in another type; `LENS=1`: a level-1 context with a level-0
 //! lens over the middle half; `TF_2D=1`: a 2D transfer function; `MIP=1`: maximum intensity
 //! projection; `VOLTILE_NO_AVX2=1`: the scalar path).
+#![allow(clippy::unwrap_used)]
 
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};

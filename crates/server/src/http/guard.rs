@@ -176,7 +176,7 @@ impl Guard {
                     .into(),
             );
         };
-        if allowed.iter().any(|a| *a == host) {
+        if allowed.contains(&host) {
             return Ok(());
         }
         Err(format!(
@@ -207,7 +207,7 @@ impl Guard {
         } else {
             origin
         };
-        if self.0.origins.iter().any(|o| *o == origin) {
+        if self.0.origins.contains(&origin) {
             return Ok(());
         }
         if origin == "null" {

@@ -668,6 +668,7 @@ fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> 
 /// memory budget): `region0` in level-0 voxels, at `level` or else the finest level at which it
 /// holds at most `budget_voxels`, over the transfer function's domain. Returns the selection
 /// and the histogram.
+#[allow(clippy::too_many_arguments)]
 async fn scene_histogram(
     app: &AppState,
     what: &str,
