@@ -322,6 +322,12 @@ fn twenty_parallel_analyses_stay_within_the_memory_budget() {
     }
     let peak = peak_rss(s.child.id());
     let bound = cache + budget + (256 << 20);
+    eprintln!(
+        "20 parallel analyses of a 256³ f32 dataset: peak RSS {} MiB (idle {} MiB, bound {} MiB)",
+        peak >> 20,
+        base >> 20,
+        bound >> 20
+    );
     assert!(
         peak <= bound,
         "peak RSS {} MiB over the bound {} MiB (started at {} MiB)",
