@@ -14,6 +14,12 @@ pub enum ServerError {
     /// Missing or wrong access token (401).
     #[error("{0}")]
     Unauthorized(String),
+    /// Refused by a request guard: a foreign `Origin`, an unknown `Host` (403).
+    #[error("{0}")]
+    Forbidden(String),
+    /// A request body that is not `application/json` (415).
+    #[error("{0}")]
+    UnsupportedMediaType(String),
     /// Unknown dataset, scene, job or transfer function (404).
     #[error("{0}")]
     NotFound(String),
@@ -45,6 +51,8 @@ impl ServerError {
         match self {
             ServerError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ServerError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
+            ServerError::Forbidden(_) => StatusCode::FORBIDDEN,
+            ServerError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ServerError::NotFound(_) => StatusCode::NOT_FOUND,
             ServerError::Conflict(_) => StatusCode::CONFLICT,
             ServerError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,

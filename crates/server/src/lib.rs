@@ -15,8 +15,10 @@
 //! [`voltile_view::WorkPool`]s (compute and render, `spawn_blocking` behind a semaphore) so that
 //! one heavy request cannot starve the rest, and a request that waits too long is answered
 //! 429. Every error is JSON `{"error": "..."}` naming the request (a middleware rewrites axum's
-//! own plain text rejections). Off loopback an access token is required on every request and
-//! WebSocket.
+//! own plain text rejections). Every request passes the guards of [`http::guard`] first (Host
+//! allowlist on a loopback bind, Origin on writes and WebSocket upgrades, the access token —
+//! required off loopback — and JSON bodies), and connections are served by [`listener`]
+//! (header-read and stall timeouts, a connection limit below the open-file limit).
 //!
 //! Entry points: [`ServerConfig`], [`Server::bind`] / [`Server::run`] (or [`serve`]) and the
 //! testable [`router`] over an [`AppState`].

@@ -26,6 +26,7 @@
 //! Origin, 401 for the token, 415 for the content type.
 
 use crate::config::ServerConfig;
+use crate::error::ServerError;
 use axum::extract::{Request, State};
 use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
 use axum::middleware::Next;
@@ -90,10 +91,10 @@ impl Guard {
 pub async fn check(State(g): State<Guard>, req: Request, next: Next) -> Response {
     let what = format!("{} {}", req.method(), req.uri().path());
     if let Err(msg) = g.check_host(&req) {
-        return refuse(StatusCode::FORBIDDEN, format!("{what}: {msg}"));
+        return ServerError::Forbidden(format!("{what}: {msg}")).into_response();
     }
     if let Err(msg) = g.check_origin(&req) {
-        return refuse(StatusCode::FORBIDDEN, format!("{what}: {msg}"));
+        return ServerError::Forbidden(format!("{what}: {msg}")).into_response();
     }
     match g.credential(&req) {
         Credential::Valid => {}
@@ -101,25 +102,18 @@ pub async fn check(State(g): State<Guard>, req: Request, next: Next) -> Response
         Credential::Missing => return unauthorized(&what),
     }
     if let Err(msg) = check_json_body(&req) {
-        return refuse(StatusCode::UNSUPPORTED_MEDIA_TYPE, format!("{what}: {msg}"));
+        return ServerError::UnsupportedMediaType(format!("{what}: {msg}")).into_response();
     }
     next.run(req).await
 }
 
-fn refuse(status: StatusCode, msg: String) -> Response {
-    tracing::debug!(%status, "refused: {msg}");
-    (status, axum::Json(serde_json::json!({ "error": msg }))).into_response()
-}
-
 fn unauthorized(what: &str) -> Response {
-    let mut r = refuse(
-        StatusCode::UNAUTHORIZED,
-        format!(
-            "{what}: this server requires its access token: open the page once as \
+    let mut r = ServerError::Unauthorized(format!(
+        "{what}: this server requires its access token: open the page once as \
              '/?token=<token>' (a cookie then keeps it), or send the header \
              'Authorization: Bearer <token>' or the query '?token=<token>'"
-        ),
-    );
+    ))
+    .into_response();
     r.headers_mut()
         .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
     r
@@ -335,10 +329,8 @@ fn exchange(req: &Request, token: &str) -> Response {
         HeaderValue::from_str(&location),
         HeaderValue::from_str(&cookie),
     ) else {
-        return refuse(
-            StatusCode::BAD_REQUEST,
-            format!("GET {}: malformed page URL", req.uri().path()),
-        );
+        return ServerError::BadRequest(format!("GET {}: malformed page URL", req.uri().path()))
+            .into_response();
     };
     let mut r = StatusCode::SEE_OTHER.into_response();
     let h = r.headers_mut();
