@@ -390,7 +390,7 @@ fn analysis_selection(app: &AppState, p: &Params, name: &str) -> ApiResult<(Data
 /// Reserves the memory an analysis of `sel` holds: `factor` times the selection when it fits
 /// an equal share of the budget, else the share (the analysis then streams in slabs that fit
 /// it). Returns the reservation and the memory limit to hand to `voltile-ops`.
-async fn reserve_for(
+pub(crate) async fn reserve_for(
     app: &AppState,
     what: &str,
     ds: &Dataset,
@@ -405,7 +405,7 @@ async fn reserve_for(
 }
 
 /// Runs `f` on the compute pool with the reservation held until it returns.
-async fn compute<R: Send + 'static>(
+pub(crate) async fn compute<R: Send + 'static>(
     app: &AppState,
     what: &str,
     reserved: Reservation,

@@ -713,18 +713,12 @@ async fn scene_histogram(
         grad_range,
         spacing: info.levels[level].spacing,
     };
-    let share = app.memory.share_bytes(app.limits.max_concurrent_compute);
-    let reserved = app.memory.reserve(what, sel.bytes(info).min(share)).await?;
-    let limit = reserved.bytes();
+    let (reserved, limit) = crate::http::datasets::reserve_for(app, what, &ds, &sel, 1).await?;
     let w = what.to_string();
-    let h = app
-        .compute
-        .run(what, move || {
-            let _reserved = reserved;
-            voltile_ops::histogram_2d(&ds, &sel, &opts, limit)
-                .map_err(|e| ServerError::from_ops(&w, e))
-        })
-        .await??;
+    let h = crate::http::datasets::compute(app, what, reserved, move || {
+        voltile_ops::histogram_2d(&ds, &sel, &opts, limit).map_err(|e| ServerError::from_ops(&w, e))
+    })
+    .await?;
     Ok((sel, h))
 }
 
