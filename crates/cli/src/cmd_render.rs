@@ -1,73 +1,79 @@
-//! `voltile render`: batch images of a stored dataset with the CPU ray caster (voltile-render):
-//! one PNG, or a numbered turntable sequence, with an optional high-resolution lens region.
-//! Argument syntax and file output only; the store adapter is `voltile_ops::StoreSource`.
+//! `voltile render`: batch images of a stored dataset: one PNG, or a numbered turntable
+//! sequence, with an optional high-resolution lens region, or the view of a scene saved from the
+//! viewer (`--scene`). It renders through the frame service (voltile-view), the path the
+//! server's frames take, so a scene renders here exactly as in the browser. Argument syntax and
+//! file output only.
 //!
 //! ```text
 //! voltile render blobs --tf ct.json --camera az=30,el=20,dist=2.2 --size 1920x1080 -o blobs.png
 //! voltile render blobs --mode mip --turntable 72 -o frames/
 //! voltile render seismic --lens 200,200,100:456,456,356 --level auto --size 3840x2160 -o big.png
+//! voltile render --scene scene.json --size 3840x2160 -o big.png
 //! ```
-//!
-//! Wiring (for the lead): `mod cmd_render;`, a `Render(cmd_render::RenderArgs)` variant in
-//! `cli::Command`, `Command::Render(a) => cmd_render::run(a, quiet)`, and
-//! `voltile-render.workspace = true` in crates/cli/Cargo.toml.
 
 use crate::cli::StoreArg;
 use crate::commands::open_store;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use voltile_core::Region;
 use voltile_core::camera::Camera;
 use voltile_core::tf::{Preset, TransferFunction};
-use voltile_ops::StoreSource;
-use voltile_render::{
-    BrickSource, Overlays, Quality, RenderMode, RenderSettings, RenderVolume, Scene, Shading, View,
-    choose_level, load_context, load_lens, render,
-};
+use voltile_protocol::{LevelChoice, QualityChoice, RenderMode, SceneState, ViewSpec};
+use voltile_render::{Overlays, Quality};
+use voltile_view::{FrameLimits, FrameService};
 
 #[derive(Debug, Args)]
 pub struct RenderArgs {
-    /// The dataset to render.
-    pub dataset: String,
+    /// The dataset to render (with --scene: the scene's dataset when left out).
+    pub dataset: Option<String>,
+    /// A scene of the viewer: a file holding the JSON of `GET /api/scenes/ID` (or its
+    /// `state`), or the ID of a scene the store's server keeps (`<store>/scenes/ID.json`). The
+    /// image shows what the viewer shows (camera, lens, transfer function, clipping, mode,
+    /// samples per voxel, fixed levels; levels left on auto are the finest that fit
+    /// --memory-budget); the options given here override it.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
     /// Transfer function: a JSON file, or a preset (grayscale, hot, cool-warm, seismic, ct).
     /// Default: grayscale over the dataset's value range.
     #[arg(long)]
     pub tf: Option<String>,
     /// Camera orbit around the volume centre: az, el in degrees, dist in units of the volume's
-    /// largest extent.
-    #[arg(long, default_value = "az=30,el=20,dist=2.2")]
-    pub camera: String,
+    /// largest extent [default: az=30,el=20,dist=2.2].
+    #[arg(long)]
+    pub camera: Option<String>,
     /// Image size, e.g. 1920x1080.
     #[arg(long, default_value = "1024x768")]
     pub size: String,
-    /// composite | mip | iso=VALUE
-    #[arg(long, default_value = "composite")]
-    pub mode: String,
+    /// composite | mip | iso=VALUE [default: composite]
+    #[arg(long)]
+    pub mode: Option<String>,
     /// Blinn-Phong shading with gradient normals (isosurfaces are always shaded).
     #[arg(long)]
     pub shade: bool,
-    /// Samples per voxel along each ray.
-    #[arg(long, default_value_t = 1.0)]
-    pub samples_per_voxel: f32,
+    /// Samples per voxel along each ray [default: 1, or the scene's].
+    #[arg(long)]
+    pub samples_per_voxel: Option<f32>,
     /// Render N frames turning the camera once around; -o is then a folder.
     #[arg(long)]
     pub turntable: Option<u32>,
     /// A lens region x0,y0,z0:x1,y1,z1 (level-0 voxels) shown at a finer level.
     #[arg(long)]
     pub lens: Option<Region>,
-    /// Context level, or `auto`: the finest level that fits --memory-budget.
-    #[arg(long, default_value = "auto")]
-    pub level: String,
+    /// Context level, or `auto`: the finest level that fits --memory-budget [default: auto].
+    #[arg(long)]
+    pub level: Option<String>,
     /// Memory budget for the loaded volumes, bytes (context and lens share it).
     #[arg(long, default_value_t = 1 << 30)]
     pub memory_budget: u64,
-    /// Draw the bounding box, lens box and axes.
+    /// Draw the bounding box, lens box and axes (default: none; with --scene the viewer's
+    /// outlines).
     #[arg(long)]
     pub overlays: bool,
-    /// Time step.
-    #[arg(long, default_value_t = 0)]
-    pub time: u64,
+    /// Time step [default: 0, or the scene's].
+    #[arg(long)]
+    pub time: Option<u64>,
     /// Output PNG (or folder with --turntable).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -144,122 +150,206 @@ fn load_tf(spec: Option<&str>, range: (f64, f64)) -> Result<TransferFunction> {
     TransferFunction::from_json(&text).with_context(|| format!("transfer function {spec}"))
 }
 
+/// The scene a `--scene` file holds: a scene state, or the document `GET /api/scenes/ID`
+/// answers (`{"id", "rev", "state"}`).
+fn read_scene(path: &Path) -> Result<SceneState> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let state = match v.get("state") {
+        Some(s) if v.get("version").is_none() => s.clone(),
+        _ => v,
+    };
+    serde_json::from_value(state)
+        .with_context(|| format!("{}: not a Voltile scene state", path.display()))
+}
+
 pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
     let store = open_store(&a.store)?;
+    let scene_file = a.scene.as_deref().map(|p| {
+        let kept = store.root().join("scenes").join(p).with_extension("json");
+        if !p.exists() && p.components().count() == 1 && kept.is_file() {
+            kept
+        } else {
+            p.to_path_buf()
+        }
+    });
+    let scene = scene_file.as_deref().map(read_scene).transpose()?;
+    let name = match (&a.dataset, &scene) {
+        (Some(d), _) => d.clone(),
+        (None, Some(s)) => s.dataset.clone(),
+        (None, None) => bail!("name the dataset to render, or give --scene"),
+    };
     let ds = store
-        .dataset(&a.dataset)
-        .with_context(|| format!("opening dataset {}", a.dataset))?;
+        .dataset(&name)
+        .with_context(|| format!("opening dataset {name}"))?;
     let info = ds.info().clone();
-    if a.time >= info.time_steps.max(1) {
-        bail!(
-            "{}: time step {} requested, the dataset has {}",
-            info.name,
-            a.time,
-            info.time_steps
-        );
-    }
     let (w, h) = parse_size(&a.size)?;
-    let (az, el, dist) = parse_camera(&a.camera)?;
-    let mode = parse_mode(&a.mode)?;
-    let src = StoreSource::new(ds, a.time);
 
-    // Levels: the lens gets half the budget at the finest level that fits, the context the rest,
-    // always coarser than the lens.
-    let full = info.dims.full_region();
-    let lens_level = a.lens.map(|r| choose_level(&src, &r, a.memory_budget / 2));
-    let ctx_level = match a.level.as_str() {
-        "auto" => {
-            let budget = if a.lens.is_some() {
-                a.memory_budget / 2
-            } else {
-                a.memory_budget
-            };
-            let l = choose_level(&src, &full, budget);
-            match lens_level {
-                Some(ll) => l.max(ll + 1).min(src.levels() - 1),
-                None => l,
+    // The scene: the saved one (for this dataset), or the viewer's default state; then the
+    // options given.
+    let mut state = match scene {
+        Some(mut s) => {
+            if s.dims != info.dims {
+                bail!(
+                    "{}: the scene was made for a {} dataset, {name} is {}",
+                    scene_file.as_deref().unwrap_or(Path::new("")).display(),
+                    s.dims,
+                    info.dims
+                );
             }
+            s.dataset = name.clone();
+            s
         }
-        s => s
-            .parse()
-            .with_context(|| format!("--level: {s:?} (expected a number or auto)"))?,
-    };
-    let context = load_context(&src, ctx_level)
-        .with_context(|| format!("loading level {ctx_level} of {}", info.name))?;
-    let lens: Option<RenderVolume> = match (a.lens, lens_level) {
-        (Some(r), Some(l)) => {
-            Some(load_lens(&src, l, &r).with_context(|| format!("loading lens {r} at level {l}"))?)
+        None => {
+            let mut s = SceneState::for_dataset(
+                &name,
+                info.dims,
+                info.spacing,
+                info.time_steps,
+                info.value_range,
+            );
+            s.lens = None;
+            s
         }
-        _ => None,
     };
-    if !quiet {
-        eprintln!(
-            "{}: context level {ctx_level} ({}){}",
-            info.name,
-            context.dims(),
-            lens.as_ref()
-                .map(|l| format!(", lens level {} ({})", lens_level.unwrap_or(0), l.dims()))
-                .unwrap_or_default()
+    if let Some(t) = a.time {
+        state.t = t;
+    }
+    if state.t >= info.time_steps.max(1) {
+        bail!(
+            "{name}: time step {} requested, the dataset has {}",
+            state.t,
+            info.time_steps.max(1)
         );
     }
-
-    let mut settings = RenderSettings::new(load_tf(a.tf.as_deref(), info.value_range)?);
-    settings.mode = mode;
-    settings.shading = if a.shade || matches!(mode, RenderMode::Isosurface { .. }) {
-        Shading::on()
-    } else {
-        Shading::default()
-    };
-    settings.quality = Quality {
-        image_scale: 1.0,
-        samples_per_voxel: a.samples_per_voxel,
-    };
-    // Opacities refer to level-0 voxels, so the look does not depend on the level shown.
-    let s0 = src.spacing(0);
-    settings.opacity_unit_length = Some(s0.x.min(s0.y).min(s0.z));
-    if a.overlays {
-        settings.overlays = Overlays {
-            bounding_box: true,
-            lens_box: true,
-            axes: true,
-        };
+    if let Some(tf) = &a.tf {
+        state.tf = load_tf(Some(tf), info.value_range)?;
     }
-    let scene = Scene {
-        context: &context,
-        lens: lens.as_ref(),
-        settings,
+    if let Some(m) = &a.mode {
+        state.mode = parse_mode(m)?;
+    }
+    state.shading |= a.shade || matches!(state.mode, RenderMode::Isosurface { .. });
+    if a.lens.is_some() {
+        state.lens = a.lens;
+    }
+    let levels = info.levels.len();
+    match a.level.as_deref() {
+        None | Some("auto") if a.scene.is_none() => state.context_level = LevelChoice::Auto,
+        None => {}
+        Some("auto") => state.context_level = LevelChoice::Auto,
+        Some(s) => {
+            let l: usize = s
+                .parse()
+                .with_context(|| format!("--level: {s:?} (expected a number or auto)"))?;
+            if l >= levels {
+                bail!("--level {l}: {name} has levels 0 to {}", levels - 1);
+            }
+            state.context_level = LevelChoice::Fixed(l);
+        }
+    }
+    let spv = a
+        .samples_per_voxel
+        .unwrap_or(state.quality.samples_per_voxel);
+    if !(spv > 0.0 && spv.is_finite()) {
+        bail!("--samples-per-voxel must be positive");
+    }
+    let quality = Quality {
+        image_scale: 1.0,
+        samples_per_voxel: spv,
     };
-
-    let (lo, hi) = context.bounds();
-    let centre = [
-        (lo[0] + hi[0]) / 2.0,
-        (lo[1] + hi[1]) / 2.0,
-        (lo[2] + hi[2]) / 2.0,
-    ];
-    let extent = (0..3).map(|i| hi[i] - lo[i]).fold(0.0, f64::max);
-    let camera_at = |azimuth: f64| {
-        let mut c = Camera::orbit(centre, dist * extent, azimuth, el);
+    state.quality = QualityChoice {
+        adaptive: false,
+        image_scale: 1.0,
+        samples_per_voxel: spv,
+        ..state.quality
+    };
+    // The camera of frame `turn` (a fraction of a full turn): an orbit as --camera says, or
+    // the scene's camera turned about its up vector.
+    let orbit = match (&a.camera, a.scene.is_some()) {
+        (Some(c), _) => Some(parse_camera(c)?),
+        (None, false) => Some(parse_camera("")?),
+        (None, true) => None,
+    };
+    let camera_at = |turn: f64| -> Camera {
+        let Some((az, el, dist)) = orbit else {
+            let mut c = state.camera;
+            c.orbit_by(std::f64::consts::TAU * turn, 0.0);
+            return c;
+        };
+        let s = info.spacing.to_array();
+        let d = info.dims.to_array();
+        let size: [f64; 3] = std::array::from_fn(|i| d[i] as f64 * s[i]);
+        let centre: [f64; 3] = std::array::from_fn(|i| size[i] / 2.0);
+        let extent = size.into_iter().fold(0.0, f64::max);
+        let mut c = Camera::orbit(centre, dist * extent, az + 360.0 * turn, el);
         c.near = extent * 1e-3;
         c.far = extent * (dist + 4.0);
         c
     };
-    let write = |path: &Path, azimuth: f64| -> Result<()> {
-        let frame = render(&scene, &View::new(camera_at(azimuth), w, h))?;
+
+    // The budget: the lens gets half when there is one, the context the rest.
+    let voxel = (info.voxel_type.size_bytes() as u64).max(1);
+    let share = if state.lens.is_some() {
+        a.memory_budget / 2
+    } else {
+        a.memory_budget
+    };
+    let frames = FrameService::new(
+        Arc::new(store.clone()),
+        FrameLimits {
+            context_voxels: share / voxel,
+            lens_voxels: (a.memory_budget / 2) / voxel,
+            volume_cache_bytes: usize::try_from(a.memory_budget).unwrap_or(usize::MAX),
+        },
+    )?;
+    let overlays = if a.overlays {
+        Some(Overlays {
+            bounding_box: true,
+            lens_box: true,
+            axes: true,
+        })
+    } else if a.scene.is_some() {
+        None
+    } else {
+        Some(Overlays::default())
+    };
+    let view = ViewSpec::new(w, h);
+    view.validate()?;
+    let mut announced = false;
+    let mut write = |path: &Path, turn: f64| -> Result<()> {
+        let mut st = state.clone();
+        st.camera = camera_at(turn);
+        let drawn = frames.draw(&st, &view, overlays, |_| quality)?;
+        if !quiet && !announced {
+            announced = true;
+            let lv = drawn.levels;
+            let lens = match (lv.lens, st.lens) {
+                (Some((l, r)), _) => format!(", lens level {l} ({})", r.dims()),
+                (None, Some(_)) => ", lens at the context's level".to_string(),
+                (None, None) => String::new(),
+            };
+            eprintln!(
+                "{name}: context level {} ({}){lens}",
+                lv.context, info.levels[lv.context].dims
+            );
+        }
         voltile_formats::image::write_png(
             path,
             w,
             h,
             voltile_formats::image::PixelFormat::Rgba8,
-            &frame.pixels,
+            &drawn.frame.pixels,
         )
         .with_context(|| format!("writing {}", path.display()))?;
         if !quiet {
-            eprintln!("{} ({:.0} ms)", path.display(), frame.stats.seconds * 1e3);
+            eprintln!("{} ({:.0} ms)", path.display(), drawn.render_seconds * 1e3);
         }
         Ok(())
     };
     match a.turntable {
-        None => write(&a.output, az),
+        None => write(&a.output, 0.0),
         Some(0) => bail!("--turntable needs at least 1 frame"),
         Some(n) => {
             std::fs::create_dir_all(&a.output)
@@ -267,7 +357,7 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
             for i in 0..n {
                 write(
                     &a.output.join(format!("frame_{i:04}.png")),
-                    az + 360.0 * i as f64 / n as f64,
+                    i as f64 / n as f64,
                 )?;
             }
             Ok(())

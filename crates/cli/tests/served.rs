@@ -336,3 +336,156 @@ fn twenty_parallel_analyses_stay_within_the_memory_budget() {
         base >> 20
     );
 }
+
+/// Status and body of a request with a JSON body.
+fn send_json(addr: &str, method: &str, path: &str, body: &str) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\
+         Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut all = Vec::new();
+    s.read_to_end(&mut all).unwrap();
+    let split = all.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let status = String::from_utf8_lossy(&all[9..12]).parse().unwrap();
+    (status, all[split + 4..].to_vec())
+}
+
+/// Width, height and RGB pixels of a PNG (RGB or RGBA).
+fn png_rgb(bytes: &[u8]) -> (u32, u32, Vec<u8>) {
+    let mut r = png::Decoder::new(std::io::Cursor::new(bytes))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; r.output_buffer_size().unwrap()];
+    let info = r.next_frame(&mut buf).unwrap();
+    let n = info.color_type.samples();
+    let rgb = buf[..info.buffer_size()]
+        .chunks(n)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .collect();
+    (info.width, info.height, rgb)
+}
+
+/// A scene edited over HTTP renders to the same pixels through `GET /api/scenes/{id}/frame`
+/// and through `voltile render --scene` of the scene's JSON: both go through the frame service.
+/// The picture is the scene's: its clip plane, lens and eye change it.
+#[test]
+fn a_scene_renders_the_same_over_http_and_from_the_cli() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let st = store.to_str().unwrap();
+    let raw = dir.path().join("b.raw");
+    let raw = raw.to_str().unwrap();
+    voltile(&["generate", "blobs", "--dims", "96x80x72", "-o", raw]);
+    voltile(&[
+        "import",
+        raw,
+        "--dims",
+        "96x80x72",
+        "--dtype",
+        "u8",
+        "--name",
+        "b",
+        "--store",
+        st,
+        "--chunk",
+        "16",
+        "--spacing",
+        "1,1.25,1.5",
+    ]);
+    let s = serve(dir.path(), Some(&store), &[]);
+    let (status, body) = send_json(&s.addr, "POST", "/api/scenes", r#"{"dataset":"b"}"#);
+    assert_eq!(status, 201, "{}", String::from_utf8_lossy(&body));
+    let created: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    let id = created["id"].as_str().unwrap().to_string();
+    let events = r#"[
+        {"type":"set-preset","preset":"hot"},
+        {"type":"set-shading","enabled":true},
+        {"type":"set-levels","context":{"kind":"fixed","level":1},"lens":{"kind":"fixed","level":0}},
+        {"type":"set-lens","region":{"min":[30,20,20],"max":[70,60,50]}},
+        {"type":"set-clip-planes","planes":[{"point":[48,50,54],"normal":[0.6,0,-0.8]}]},
+        {"type":"orbit","dx_degrees":25,"dy_degrees":-10}
+    ]"#;
+    let (status, body) = send_json(&s.addr, "POST", &format!("/api/scenes/{id}/events"), events);
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let (status, _, doc) = get(&s.addr, &format!("/api/scenes/{id}"));
+    assert_eq!(status, 200);
+    let scene = dir.path().join("scene.json");
+    std::fs::write(&scene, &doc).unwrap();
+
+    let frame = |query: &str| {
+        let (status, head, body) = get(&s.addr, &format!("/api/scenes/{id}/frame?{query}"));
+        assert_eq!(status, 200, "{head} {}", String::from_utf8_lossy(&body));
+        (head, png_rgb(&body))
+    };
+    let (head, http) = frame("width=160&height=120");
+    assert!(head.contains("x-voltile-level: 1"), "{head}");
+    assert!(head.contains("x-voltile-lens-level: 0"), "{head}");
+    let out = dir.path().join("cli.png");
+    voltile(&[
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--size",
+        "160x120",
+        "-o",
+        out.to_str().unwrap(),
+        "--store",
+        st,
+    ]);
+    let cli = png_rgb(&std::fs::read(&out).unwrap());
+    assert_eq!((cli.0, cli.1), (160, 120));
+    assert!(
+        cli.2 == http.2,
+        "voltile render --scene differs from the HTTP frame"
+    );
+    // Not a blank picture: the blobs cover a part of it.
+    let lit = cli
+        .2
+        .chunks(3)
+        .filter(|p| p.iter().any(|&c| c > 40))
+        .count();
+    assert!(lit > 160 * 120 / 20, "{lit} lit pixels");
+
+    // The scene's state is what the picture shows: without the clip plane (CLI) and for the
+    // left eye (HTTP) it changes.
+    let (status, _) = send_json(
+        &s.addr,
+        "POST",
+        &format!("/api/scenes/{id}/events"),
+        r#"{"type":"set-clip-planes","planes":[]}"#,
+    );
+    assert_eq!(status, 200);
+    let (_, unclipped) = frame("width=160&height=120");
+    assert!(
+        unclipped.2 != http.2,
+        "the clip plane did not change the frame"
+    );
+    let (_, left) = frame("width=160&height=120&eye=left");
+    assert!(
+        left.2 != unclipped.2,
+        "the left eye looks like the mono view"
+    );
+    // A tile of a virtual frame is that part of the whole frame.
+    let (_, tile) = frame("width=80&height=60&tile=80,60,160,120");
+    let part: Vec<u8> = (60..120)
+        .flat_map(|y| unclipped.2[(y * 160 + 80) * 3..(y * 160 + 160) * 3].to_vec())
+        .collect();
+    assert!(
+        tile.2 == part,
+        "the tile is not the bottom-right quarter of the frame"
+    );
+    // Bad requests are named.
+    let (status, _, body) = get(&s.addr, &format!("/api/scenes/{id}/frame?tile=1,2"));
+    assert_eq!(status, 400);
+    assert!(String::from_utf8_lossy(&body).contains("tile"));
+    let (status, _, _) = get(
+        &s.addr,
+        &format!("/api/scenes/{id}/frame?width=100000&height=100000"),
+    );
+    assert!(status == 400 || status == 413, "{status}");
+}

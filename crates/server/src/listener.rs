@@ -285,9 +285,10 @@ async fn connection(
             let slot = slot.clone();
             async move {
                 let req = req.map(|b| {
-                    Body::new(StallBody {
+                    Body::new(Guarded {
                         inner: b,
-                        stall: Stall::new(idle),
+                        stall: Some(Stall::new(idle)),
+                        _busy: None,
                     })
                 });
                 let resp = match app.oneshot(req).await {
@@ -298,9 +299,10 @@ async fn connection(
                     slot.upgraded.store(true, Ordering::Release);
                 }
                 Ok::<_, Infallible>(resp.map(|b| {
-                    Body::new(Tracked {
+                    Body::new(Guarded {
                         inner: b,
-                        _busy: busy,
+                        stall: None,
+                        _busy: Some(busy),
                     })
                 }))
             }
@@ -472,13 +474,20 @@ impl AsyncWrite for Conn {
     }
 }
 
-/// A request body that fails when the client sends nothing of it for the stall timeout.
-struct StallBody {
-    inner: Incoming,
-    stall: Stall,
+/// A body passed through with its guards: a request body fails when the client sends nothing
+/// of it for the stall timeout (`stall`); a response body keeps its request counted as in
+/// progress until it is sent (`busy`).
+struct Guarded<B> {
+    inner: B,
+    stall: Option<Stall>,
+    _busy: Option<Busy>,
 }
 
-impl HttpBody for StallBody {
+impl<B> HttpBody for Guarded<B>
+where
+    B: HttpBody<Data = Bytes> + Unpin,
+    B::Error: Into<axum::BoxError>,
+{
     type Data = Bytes;
     type Error = axum::BoxError;
 
@@ -488,42 +497,22 @@ impl HttpBody for StallBody {
     ) -> Poll<Option<Result<Frame<Bytes>, Self::Error>>> {
         let me = self.get_mut();
         match Pin::new(&mut me.inner).poll_frame(cx) {
-            Poll::Pending if me.stall.expired(cx) => Poll::Ready(Some(Err(me
-                .stall
-                .error("the client sent nothing of the request body")
-                .into()))),
-            Poll::Pending => Poll::Pending,
+            Poll::Pending => {
+                if let Some(stall) = me.stall.as_mut()
+                    && stall.expired(cx)
+                {
+                    let e = stall.error("the client sent nothing of the request body");
+                    return Poll::Ready(Some(Err(e.into())));
+                }
+                Poll::Pending
+            }
             Poll::Ready(r) => {
-                me.stall.progress();
+                if let Some(stall) = &mut me.stall {
+                    stall.progress();
+                }
                 Poll::Ready(r.map(|f| f.map_err(Into::into)))
             }
         }
-    }
-
-    fn is_end_stream(&self) -> bool {
-        self.inner.is_end_stream()
-    }
-
-    fn size_hint(&self) -> SizeHint {
-        self.inner.size_hint()
-    }
-}
-
-/// A response body that keeps its request counted as in progress until it is sent.
-struct Tracked {
-    inner: Body,
-    _busy: Busy,
-}
-
-impl HttpBody for Tracked {
-    type Data = Bytes;
-    type Error = axum::Error;
-
-    fn poll_frame(
-        self: Pin<&mut Self>,
-        cx: &mut Context<'_>,
-    ) -> Poll<Option<Result<Frame<Bytes>, Self::Error>>> {
-        Pin::new(&mut self.get_mut().inner).poll_frame(cx)
     }
 
     fn is_end_stream(&self) -> bool {

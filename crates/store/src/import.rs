@@ -30,13 +30,19 @@ const MAX_SLAB_BYTES: u64 = 8 << 30;
 pub(crate) type FsArray = Array<FilesystemStore>;
 type ImportArray = Array<ImportStore>;
 
-/// Voxel types with a count-by-value histogram table (8/16-bit integers).
+/// Voxel types with a count-by-value histogram table (8/16-bit integers); the others have an
+/// empty one and their histogram takes a second pass.
 pub(crate) trait TableVoxel: Voxel {
     /// Table length (0: no table, histogram takes a second pass).
     const TABLE_LEN: usize;
     /// Value of table index 0.
     const TABLE_OFFSET: i64;
     fn table_index(self) -> usize;
+}
+
+/// Voxel types the pyramid is averaged in: each coarser voxel is the mean of (up to) 2×2×2 finer
+/// ones.
+pub(crate) trait MeanVoxel: Voxel {
     /// Accumulator for 2×2×2 means: exact integers for integer types, f64 for floats.
     type Acc: Copy + Default + std::ops::AddAssign + std::ops::Add<Output = Self::Acc> + Send + Sync;
     fn acc(self) -> Self::Acc;
@@ -86,6 +92,8 @@ macro_rules! table_voxel {
             fn table_index(self) -> usize {
                 (self as i64 - $off) as usize
             }
+        }
+        impl MeanVoxel for $t {
             int_acc!($t);
         }
     };
@@ -103,6 +111,8 @@ macro_rules! no_table_voxel {
             fn table_index(self) -> usize {
                 0
             }
+        }
+        impl MeanVoxel for $t {
             $($acc)*
         }
     };
@@ -345,7 +355,7 @@ pub(crate) fn write_dataset(
 
 type PipelineOut = (Vec<Stats>, Histogram);
 
-fn run_pipeline<T: TableVoxel>(
+fn run_pipeline<T: TableVoxel + MeanVoxel>(
     dir: &Path,
     reader: &mut dyn VolumeReader,
     lays: &[LevelLayout],
@@ -441,7 +451,7 @@ fn run_pipeline<T: TableVoxel>(
 }
 
 /// Writes the slab of `states[0]`, accumulates its statistics and feeds the next level.
-fn flush<T: TableVoxel>(
+fn flush<T: TableVoxel + MeanVoxel>(
     states: &mut [LevelState<T>],
     ctx: &mut Ctx<'_>,
     last: bool,
@@ -564,7 +574,7 @@ fn write_slab<T: Voxel>(dir: &Path, s: &LevelState<T>, t: Option<u64>) -> Result
 
 /// Mean of the existing voxels of each 2×2×2 block (`b` is the second slice, if any).
 /// Integer types round to nearest (half away from zero).
-pub(crate) fn downsample<T: TableVoxel>(
+pub(crate) fn downsample<T: MeanVoxel>(
     a: &[T],
     b: Option<&[T]>,
     fine: Dims,

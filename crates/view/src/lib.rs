@@ -36,7 +36,8 @@ pub use error::ViewError;
 pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
 pub use service::{
-    FrameLevels, FrameLimits, FrameService, Rendered, default_stereo, encode, render_view, settings,
+    Drawn, FrameLevels, FrameLimits, FrameService, Rendered, default_stereo, encode, render_view,
+    scene_overlays, settings,
 };
 pub use source::{DataSource, SourceDataset};
 pub use stream::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stream_frames};

@@ -10,7 +10,7 @@
 
 use crate::ViewError;
 use crate::cache::VolumeCache;
-use crate::service::{FrameService, settings};
+use crate::service::{FrameService, scene_overlays, settings};
 use crate::source::SourceDataset;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -184,7 +184,7 @@ impl FrameService {
             let scene = Scene {
                 context: &context,
                 lens: Some(&lens_vol),
-                settings: settings(state, Quality::default(), true),
+                settings: settings(state, Quality::default(), scene_overlays(true)),
             };
             voltile_render::render(&scene, &View::new(state.camera, 8, 8))
                 .map_err(|e| ViewError::from_render("lens prefetch", e))?;

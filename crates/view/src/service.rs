@@ -47,6 +47,18 @@ pub struct FrameLevels {
     pub lens: Option<(usize, Region)>,
 }
 
+/// A rendered frame, not encoded ([`FrameService::draw`]), with what it took.
+#[derive(Debug)]
+pub struct Drawn {
+    /// RGBA pixels of the view (its tile, when it has one).
+    pub frame: Frame,
+    pub quality: Quality,
+    pub levels: FrameLevels,
+    /// Read, transfer and render times (no encoding).
+    pub timings: StageTimings,
+    pub render_seconds: f64,
+}
+
 /// A rendered, encoded frame with what it took.
 #[derive(Debug)]
 pub struct Rendered {
@@ -271,15 +283,48 @@ impl FrameService {
     /// Renders one frame of `state` for `view`, encoded as `choose` says. The quality and the
     /// encoding are chosen once the volumes are loaded, from what loading them took (so a roam
     /// frame can spend on rendering what reading did not; one that reaches full quality goes
-    /// out as the lossless final frame at once). While it loads its volumes itself and while it
-    /// renders, the frame holds the frame gate, so that background prefetches pause. Blocking:
-    /// call it on a work pool.
+    /// out as the lossless final frame at once). The overlays are the viewer's
+    /// ([`scene_overlays`]). Blocking: call it on a work pool.
     pub fn render(
         &self,
         state: &SceneState,
         view: &ViewSpec,
         choose: impl FnOnce(&StageTimings) -> (Quality, FrameFormat),
     ) -> Result<Rendered, ViewError> {
+        let mut format = FrameFormat::Png;
+        let drawn = self.draw(state, view, None, |t| {
+            let (q, f) = choose(t);
+            format = f;
+            q
+        })?;
+        let mut timings = drawn.timings;
+        let t3 = Instant::now();
+        let image = encode(&drawn.frame, format)?;
+        timings.encode_ms = t3.elapsed().as_secs_f64() * 1e3;
+        Ok(Rendered {
+            image,
+            pixels: Some(drawn.frame),
+            format,
+            quality: drawn.quality,
+            context_level: drawn.levels.context,
+            lens_level: drawn.levels.lens.map(|(l, _)| l),
+            timings,
+            render_seconds: drawn.render_seconds,
+        })
+    }
+
+    /// Renders one frame of `state` for `view` as RGBA pixels, not encoded: loads the levels
+    /// the state shows, lets `choose` pick the quality from what loading took, and renders
+    /// with `overlays` (`None`: the viewer's, [`scene_overlays`]). While it loads its volumes
+    /// itself and while it renders, the frame holds the frame gate, so that background
+    /// prefetches pause. Blocking.
+    pub fn draw(
+        &self,
+        state: &SceneState,
+        view: &ViewSpec,
+        overlays: Option<Overlays>,
+        choose: impl FnOnce(&StageTimings) -> Quality,
+    ) -> Result<Drawn, ViewError> {
         let mut timings = StageTimings::default();
         let ds = self.open("frame", &state.dataset)?;
         let ds = ds.as_ref();
@@ -290,31 +335,24 @@ impl FrameService {
             Some((ll, lr)) => Some(self.load(ds, ll, t, Some(lr), &mut timings, true)?.0),
             None => None,
         };
-        let (quality, format) = choose(&timings);
+        let quality = choose(&timings);
+        let overlays = overlays.unwrap_or_else(|| scene_overlays(lens.is_some()));
         let scene = Scene {
             context: &context,
             lens: lens.as_deref(),
-            settings: settings(state, quality, lens.is_some()),
+            settings: settings(state, quality, overlays),
         };
         let rview = render_view(state.camera, view);
-        let busy = self.gate.enter();
+        let _busy = self.gate.enter();
         let t2 = Instant::now();
         let frame = voltile_render::render(&scene, &rview)
             .map_err(|e| ViewError::from_render("render", e))?;
         let render_seconds = t2.elapsed().as_secs_f64();
         timings.render_ms = render_seconds * 1e3;
-        // Encoding runs on one core: a prefetch may use the other one meanwhile.
-        drop(busy);
-        let t3 = Instant::now();
-        let image = encode(&frame, format)?;
-        timings.encode_ms = t3.elapsed().as_secs_f64() * 1e3;
-        Ok(Rendered {
-            image,
-            pixels: Some(frame),
-            format,
+        Ok(Drawn {
+            frame,
             quality,
-            context_level: levels.context,
-            lens_level: levels.lens.map(|(l, _)| l),
+            levels,
             timings,
             render_seconds,
         })
@@ -353,8 +391,20 @@ pub fn render_view(camera: Camera, spec: &ViewSpec) -> View {
     }
 }
 
-/// The renderer's settings for a scene state at a quality.
-pub fn settings(state: &SceneState, quality: Quality, has_lens: bool) -> RenderSettings {
+/// The overlays of the viewer's frames: the volume's outline, and the lens box when a lens is
+/// shown.
+pub fn scene_overlays(has_lens: bool) -> Overlays {
+    Overlays {
+        bounding_box: true,
+        lens_box: has_lens,
+        axes: false,
+    }
+}
+
+/// The renderer's settings for a scene state at a quality, with `overlays`. Opacities refer to
+/// the dataset's smallest level-0 voxel edge, whatever level is shown, so that a frame looks
+/// the same at every level (and the lens the same as the context around it).
+pub fn settings(state: &SceneState, quality: Quality, overlays: Overlays) -> RenderSettings {
     let mut s = RenderSettings::new(state.tf.clone());
     s.mode = match state.mode {
         RenderMode::Composite => voltile_render::RenderMode::Composite,
@@ -386,11 +436,13 @@ pub fn settings(state: &SceneState, quality: Quality, has_lens: bool) -> RenderS
             .collect();
     }
     s.quality = quality;
-    s.overlays = Overlays {
-        bounding_box: true,
-        lens_box: has_lens,
-        axes: false,
-    };
+    let unit = state
+        .spacing
+        .to_array()
+        .into_iter()
+        .fold(f64::INFINITY, f64::min);
+    s.opacity_unit_length = (unit > 0.0 && unit.is_finite()).then_some(unit);
+    s.overlays = overlays;
     s
 }
 

@@ -67,8 +67,9 @@ pub async fn list_datasets(State(app): State<AppState>) -> ApiResult<Response> {
 pub async fn dataset_info(
     State(app): State<AppState>,
     Path(name): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    let what = format!("GET /api/datasets/{name}");
+    let what = p.what;
     let info = app
         .store
         .info(&name)
@@ -80,8 +81,9 @@ pub async fn dataset_info(
 pub async fn remove_dataset(
     State(app): State<AppState>,
     Path(name): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    let what = format!("DELETE /api/datasets/{name}");
+    let what = p.what;
     app.store
         .remove(&name)
         .map_err(|e| ServerError::from_store(&what, e))?;

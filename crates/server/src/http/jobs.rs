@@ -4,6 +4,7 @@
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
 use crate::http::json::read_json;
+use crate::http::params::Params;
 use crate::jobs::{JobContext, JobRequest};
 use axum::Json;
 use axum::body::Body;
@@ -31,8 +32,12 @@ pub async fn list_jobs(State(app): State<AppState>) -> Json<serde_json::Value> {
 }
 
 /// `GET /api/jobs/{id}`
-pub async fn get_job(State(app): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    let what = format!("GET /api/jobs/{id}");
+pub async fn get_job(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    p: Params,
+) -> ApiResult<Response> {
+    let what = p.what;
     let n: u64 = id
         .parse()
         .map_err(|_| ServerError::BadRequest(format!("{what}: job id {id:?} is not a number")))?;

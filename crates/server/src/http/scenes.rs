@@ -5,6 +5,7 @@
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
 use crate::http::json::read_json;
+use crate::http::params::Params;
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{Path, State};
@@ -93,8 +94,12 @@ pub async fn list_scenes(State(app): State<AppState>) -> Json<serde_json::Value>
 }
 
 /// `GET /api/scenes/{id}`
-pub async fn get_scene(State(app): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    let hub = app.scenes.get(&format!("GET /api/scenes/{id}"), &id)?;
+pub async fn get_scene(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    p: Params,
+) -> ApiResult<Response> {
+    let hub = app.scenes.get(&p.what, &id)?;
     let (rev, st) = hub.snapshot();
     Ok(Json(json!({"id": id, "rev": rev, "clients": hub.clients(), "state": *st})).into_response())
 }
@@ -103,9 +108,9 @@ pub async fn get_scene(State(app): State<AppState>, Path(id): Path<String>) -> A
 pub async fn delete_scene(
     State(app): State<AppState>,
     Path(id): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    app.scenes
-        .remove(&format!("DELETE /api/scenes/{id}"), &id)?;
+    app.scenes.remove(&p.what, &id)?;
     Ok(Json(json!({"removed": id})).into_response())
 }
 
@@ -114,9 +119,10 @@ pub async fn delete_scene(
 pub async fn post_events(
     State(app): State<AppState>,
     Path(id): Path<String>,
+    p: Params,
     body: Body,
 ) -> ApiResult<Response> {
-    let what = format!("POST /api/scenes/{id}/events");
+    let what = p.what;
     let hub = app.scenes.get(&what, &id)?;
     let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what, None).await?;
     let list = match v {

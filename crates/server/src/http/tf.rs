@@ -97,9 +97,10 @@ pub async fn get_tf(
 pub async fn put_tf(
     State(app): State<AppState>,
     Path(name): Path<String>,
+    p: Params,
     body: Body,
 ) -> ApiResult<Response> {
-    let what = format!("PUT /api/tf/{name}");
+    let what = p.what;
     check_name(&what, &name)?;
     let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what, None).await?;
     let tf = TransferFunction::from_json(&v.to_string())
@@ -117,8 +118,9 @@ pub async fn put_tf(
 pub async fn delete_tf(
     State(app): State<AppState>,
     Path(name): Path<String>,
+    p: Params,
 ) -> ApiResult<Response> {
-    let what = format!("DELETE /api/tf/{name}");
+    let what = p.what;
     check_name(&what, &name)?;
     let path = tf_dir(&app).join(format!("{name}.json"));
     match std::fs::remove_file(&path) {

@@ -20,15 +20,36 @@ use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 use std::sync::Arc;
+use voltile_core::camera::Eye;
 use voltile_core::{AnyVolume, Region, Voxel, with_any_volume};
-use voltile_protocol::{FrameFormat, SceneState, ServerMessage};
+use voltile_protocol::{FrameFormat, SceneState, ServerMessage, ViewSpec, ViewTile};
 use voltile_render::{
     ProbeSource, Quality, Scene, SliceColor, SlicePlane, View, probe, slice_image,
 };
-use voltile_view::{FrameLevels, FrameService, SourceDataset, settings};
+use voltile_view::{FrameLevels, FrameService, SourceDataset, scene_overlays, settings};
 
 /// The routes of this module, for the OpenAPI document.
 pub const ROUTES: &[Route] = &[
+    Route {
+        method: "get",
+        path: "/api/scenes/{id}/frame",
+        summary: "One full-quality frame of the scene's 3D view, rendered through the frame service exactly as the viewer's final frame and `voltile render --scene` (the scene's camera, lens, levels, transfer function, clipping, mode, samples per voxel); PNG or JPEG; X-Voltile-Rev, X-Voltile-Level, X-Voltile-Lens-Level, X-Voltile-Render-Ms headers",
+        query: &[
+            ("width", "image width in pixels (default 1024)"),
+            ("height", "image height in pixels (default 768)"),
+            ("format", "png (default) or jpeg"),
+            (
+                "eye",
+                "left or right: one eye of the scene's stereo pair (default: mono)",
+            ),
+            (
+                "tile",
+                "x,y,W,H: the image is the width×height tile at (x, y) of a W×H virtual frame",
+            ),
+        ],
+        body: None,
+        response: "image/png",
+    },
     Route {
         method: "get",
         path: "/api/scenes/{id}/slice",
@@ -196,6 +217,97 @@ fn header_value(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
 
+// ---------------------------------------------------------------- frame
+
+/// `GET /api/scenes/{id}/frame?width=&height=&format=png|jpeg&eye=&tile=x,y,W,H`: the final
+/// frame of the scene's view, on the render pool.
+pub async fn frame(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    p: Params,
+) -> ApiResult<Response> {
+    let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
+    let width: u32 = p.get("width", "a whole number of pixels")?.unwrap_or(1024);
+    let height: u32 = p.get("height", "a whole number of pixels")?.unwrap_or(768);
+    let format = match p.choice("format", &["png", "jpeg"])? {
+        "jpeg" => FrameFormat::Jpeg,
+        _ => FrameFormat::Png,
+    };
+    let eye = match p.choice("eye", &["mono", "left", "right"])? {
+        "left" => Some(Eye::Left),
+        "right" => Some(Eye::Right),
+        _ => None,
+    };
+    let tile = match p.str("tile") {
+        None => None,
+        Some(t) => {
+            let v: Vec<u32> = t
+                .split(',')
+                .map(|x| x.trim().parse::<u32>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| p.bad(format!("parameter tile={t:?} is not x,y,W,H in pixels")))?;
+            let [x, y, full_width, full_height] = v[..] else {
+                return Err(p.bad(format!("parameter tile={t:?} is not x,y,W,H in pixels")));
+            };
+            Some(ViewTile {
+                x,
+                y,
+                full_width,
+                full_height,
+            })
+        }
+    };
+    let view = ViewSpec {
+        width,
+        height,
+        tile,
+        eye,
+    };
+    view.validate()
+        .map_err(|e| p.bad(format!("view {width}×{height}: {e}")))?;
+    if width as u64 * height as u64 > app.limits.max_image_pixels {
+        return Err(ServerError::TooLarge(format!(
+            "{}: frame {width}×{height} exceeds max_image_pixels {}",
+            p.what, app.limits.max_image_pixels
+        )));
+    }
+    let what = p.what.clone();
+    let frames = app.frames.clone();
+    let r = app
+        .render
+        .run(&p.what, move || {
+            let q = st.quality;
+            let best = Quality {
+                image_scale: q.image_scale,
+                samples_per_voxel: q.samples_per_voxel,
+            };
+            frames.render(&st, &view, |_| (best, format))
+        })
+        .await
+        .map_err(view_err(&what))?
+        .map_err(view_err(&what))?;
+    let mime = match format {
+        FrameFormat::Png => "image/png",
+        FrameFormat::Jpeg => "image/jpeg",
+    };
+    let mut resp = ([(header::CONTENT_TYPE, mime)], r.image).into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    h.insert("x-voltile-rev", header_value(&rev.to_string()));
+    h.insert(
+        "x-voltile-level",
+        header_value(&r.context_level.to_string()),
+    );
+    if let Some(l) = r.lens_level {
+        h.insert("x-voltile-lens-level", header_value(&l.to_string()));
+    }
+    h.insert(
+        "x-voltile-render-ms",
+        header_value(&format!("{:.1}", r.render_seconds * 1e3)),
+    );
+    Ok(resp)
+}
+
 // ---------------------------------------------------------------- slice
 
 /// `GET /api/scenes/{id}/slice?axis=z&index=&color=tf|gray&window=&center=&width=&height=`
@@ -356,7 +468,7 @@ fn render_slice(
     let scene = Scene {
         context: &context,
         lens: lens.as_deref(),
-        settings: settings(st, Quality::default(), lens.is_some()),
+        settings: settings(st, Quality::default(), scene_overlays(lens.is_some())),
     };
     let frame = slice_image(&scene, &plane, color, w, h)
         .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
@@ -444,7 +556,7 @@ pub async fn oblique(
             let scene = Scene {
                 context: &context,
                 lens: lens.as_deref(),
-                settings: settings(&st, Quality::default(), lens.is_some()),
+                settings: settings(&st, Quality::default(), scene_overlays(lens.is_some())),
             };
             let mut frame = slice_image(&scene, &plane, color, width, height)
                 .map_err(|e| ServerError::BadRequest(format!("{what}: {e}")))?;
@@ -615,7 +727,7 @@ fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> 
             let scene = Scene {
                 context: &context,
                 lens: lens.as_deref(),
-                settings: settings(st, Quality::default(), lens.is_some()),
+                settings: settings(st, Quality::default(), scene_overlays(lens.is_some())),
             };
             let view = View::new(st.camera, width, height);
             let hit = probe(&scene, &view, x, y, opacity)

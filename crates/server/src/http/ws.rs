@@ -10,6 +10,7 @@
 
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
+use crate::http::params::Params;
 use crate::scenes::SceneHub;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Path, State};
@@ -25,9 +26,10 @@ use voltile_view::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stre
 pub async fn ws_scene(
     State(app): State<AppState>,
     Path(id): Path<String>,
+    p: Params,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> ApiResult<Response> {
-    let what = format!("GET /ws/scene/{id}");
+    let what = p.what;
     let hub = app.scenes.get(&what, &id)?;
     let ws = ws.map_err(|e| {
         ServerError::BadRequest(format!("{what}: not a WebSocket upgrade request: {e}"))
