@@ -101,6 +101,21 @@ async fn frame_of(ws: &mut Ws) -> voltile_protocol::FrameHeader {
 }
 
 /// The bench store (kept between runs) with `blobs{n}` for each edge in `sizes`.
+/// A new scene of `dataset` with one 1024×768 view attached, once its first refined frame came
+/// (its volumes are loaded).
+async fn open_view(addr: std::net::SocketAddr, dataset: &str) -> (String, Ws) {
+    let id = new_scene(addr, dataset).await;
+    let mut ws = ws_connect(addr, &id).await;
+    ws_until(&mut ws, "welcome").await;
+    ws_send(
+        &mut ws,
+        json!({"type": "view", "width": 1024, "height": 768}),
+    )
+    .await;
+    while !frame_of(&mut ws).await.refined {}
+    (id, ws)
+}
+
 fn bench_store(sizes: &[u64]) -> std::path::PathBuf {
     let root = std::env::var_os("VOLTILE_BENCH_STORE")
         .map(std::path::PathBuf::from)
@@ -317,20 +332,7 @@ async fn main() {
 
     // 2. Interactive frame rate at 1024×768 while dragging.
     if want("drag") {
-        let id = new_scene(addr, &name).await;
-        let mut a = ws_connect(addr, &id).await;
-        ws_until(&mut a, "welcome").await;
-        ws_send(
-            &mut a,
-            json!({"type": "view", "width": 1024, "height": 768}),
-        )
-        .await;
-        // Wait for the first refined frame (volumes loaded).
-        loop {
-            if frame_of(&mut a).await.refined {
-                break;
-            }
-        }
+        let (id, mut a) = open_view(addr, &name).await;
         let (ev_tx, mut ev_rx) = tokio::sync::mpsc::channel::<()>(1);
         let drag_secs = 4.0;
         let mut b = ws_connect(addr, &id).await;
@@ -381,20 +383,8 @@ async fn main() {
     // 3. Roam latency on the large dataset.
     if want("roam") {
         let rname = format!("blobs{roam_n}");
-        let id = new_scene(addr, &rname).await;
-        let mut a = ws_connect(addr, &id).await;
-        ws_until(&mut a, "welcome").await;
-        ws_send(
-            &mut a,
-            json!({"type": "view", "width": 1024, "height": 768}),
-        )
-        .await;
+        let (_, mut a) = open_view(addr, &rname).await;
         let mut rev = 0u64;
-        loop {
-            if frame_of(&mut a).await.refined {
-                break;
-            }
-        }
         // A 256³ lens (level 0) at a chunk corner, 1/4 into the volume.
         let e = 256.min(roam_n);
         let l0 = (roam_n / 4).min(roam_n - e);

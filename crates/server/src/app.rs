@@ -16,7 +16,6 @@ use crate::demo::DemoStatus;
 use crate::error::ServerError;
 use crate::jobs::Jobs;
 use crate::scenes::SceneRegistry;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use voltile_store::Store;
@@ -27,7 +26,6 @@ use voltile_view::{FrameLimits, FrameService, WorkPool};
 pub struct Services {
     pub store: Store,
     pub limits: Limits,
-    pub token: Option<String>,
     /// Analyses, region reads and jobs: bounded in number of slots...
     pub compute: WorkPool,
     /// ...and in bytes (every heavy request reserves what it will hold before it reads).
@@ -39,7 +37,6 @@ pub struct Services {
     pub scenes: SceneRegistry,
     pub jobs: Jobs,
     pub demo: Mutex<DemoStatus>,
-    next_id: AtomicU64,
     started: std::time::Instant,
 }
 
@@ -47,6 +44,18 @@ pub struct Services {
 /// [`crate::router`].
 #[derive(Debug, Clone)]
 pub struct AppState(pub Arc<Services>);
+
+/// Handlers take the application as a plain `app: AppState` argument: the router's state.
+impl axum::extract::FromRequestParts<AppState> for AppState {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(
+        _parts: &mut axum::http::request::Parts,
+        state: &AppState,
+    ) -> Result<Self, Self::Rejection> {
+        Ok(state.clone())
+    }
+}
 
 impl std::ops::Deref for AppState {
     type Target = Services;
@@ -56,8 +65,8 @@ impl std::ops::Deref for AppState {
 }
 
 impl AppState {
-    /// Opens the store, reloads the saved scenes and sets up the pools. `cfg.token` is the
-    /// effective access token (see [`crate::Server::bind`], which generates one off loopback).
+    /// Opens the store, reloads the saved scenes and sets up the pools (the access token and
+    /// the other request guards are the router's, [`crate::http::guard`]).
     pub fn new(cfg: &ServerConfig) -> Result<AppState, ServerError> {
         let l = &cfg.limits;
         let store = Store::open(&cfg.store_root)
@@ -81,7 +90,6 @@ impl AppState {
         let scenes = SceneRegistry::open(&store, l.max_scenes);
         Ok(AppState(Arc::new(Services {
             limits: l.clone(),
-            token: cfg.token.clone(),
             compute: WorkPool::new("compute", l.max_concurrent_compute, timeout),
             memory: MemoryBudget::new(l.memory_budget_bytes, timeout),
             render: WorkPool::new("render", l.max_concurrent_renders, timeout),
@@ -89,15 +97,9 @@ impl AppState {
             scenes,
             jobs: Jobs::new(l.max_jobs),
             demo: Mutex::new(DemoStatus::default()),
-            next_id: AtomicU64::new(1),
             started: std::time::Instant::now(),
             store,
         })))
-    }
-
-    /// A fresh id, unique within this process.
-    pub fn next_id(&self) -> u64 {
-        self.next_id.fetch_add(1, Ordering::Relaxed)
     }
 
     pub fn uptime_seconds(&self) -> f64 {

@@ -50,6 +50,8 @@ pub struct Server {
     local_addr: SocketAddr,
     demo: Option<u64>,
     conn_limits: listener::ConnLimits,
+    /// The access token in force (the request guard checks it).
+    token: Option<String>,
 }
 
 impl Server {
@@ -77,7 +79,7 @@ impl Server {
             Demo::IfEmpty if empty => Some(cfg.demo_size),
             _ => None,
         };
-        let guard = http::guard::Guard::new(&cfg, local_addr, state.token.clone());
+        let guard = http::guard::Guard::new(&cfg, local_addr, cfg.token.clone());
         let router = router(state.clone(), cfg.web_root.as_deref(), guard);
         let fd_limit = listener::raise_fd_limit();
         let conn_limits = listener::ConnLimits::new(&cfg.limits, fd_limit);
@@ -95,6 +97,7 @@ impl Server {
             local_addr,
             demo,
             conn_limits,
+            token: cfg.token,
         })
     }
 
@@ -104,7 +107,7 @@ impl Server {
 
     /// The access token in force, if any.
     pub fn token(&self) -> Option<&str> {
-        self.state.token.as_deref()
+        self.token.as_deref()
     }
 
     /// The URL to open (with `?token=` when a token is required).

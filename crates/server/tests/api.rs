@@ -495,6 +495,7 @@ async fn openapi_lists_every_route() {
         ("get", "/api/scenes/{id}"),
         ("delete", "/api/scenes/{id}"),
         ("post", "/api/scenes/{id}/events"),
+        ("get", "/api/scenes/{id}/frame"),
         ("get", "/api/scenes/{id}/slice"),
         ("get", "/api/scenes/{id}/oblique"),
         ("get", "/api/scenes/{id}/probe"),

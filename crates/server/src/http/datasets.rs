@@ -15,7 +15,7 @@ use crate::error::{ApiResult, ServerError};
 use crate::http::params::{Params, selection};
 use axum::Json;
 use axum::body::Body;
-use axum::extract::{Path, State};
+use axum::extract::Path;
 use axum::http::{HeaderMap, HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
@@ -26,7 +26,7 @@ use voltile_process::Hist2dOptions;
 use voltile_store::Dataset;
 
 /// `GET /api/status`
-pub async fn status(State(app): State<AppState>) -> Json<serde_json::Value> {
+pub async fn status(app: AppState) -> Json<serde_json::Value> {
     let cache = app.store.cache_stats();
     Json(json!({
         "name": "voltile",
@@ -52,7 +52,7 @@ pub async fn status(State(app): State<AppState>) -> Json<serde_json::Value> {
 }
 
 /// `GET /api/datasets`
-pub async fn list_datasets(State(app): State<AppState>) -> ApiResult<Response> {
+pub async fn list_datasets(app: AppState) -> ApiResult<Response> {
     let a = app.clone();
     let list = app
         .compute
@@ -65,7 +65,7 @@ pub async fn list_datasets(State(app): State<AppState>) -> ApiResult<Response> {
 
 /// `GET /api/datasets/{name}`
 pub async fn dataset_info(
-    State(app): State<AppState>,
+    app: AppState,
     Path(name): Path<String>,
     p: Params,
 ) -> ApiResult<Response> {
@@ -79,7 +79,7 @@ pub async fn dataset_info(
 
 /// `DELETE /api/datasets/{name}`
 pub async fn remove_dataset(
-    State(app): State<AppState>,
+    app: AppState,
     Path(name): Path<String>,
     p: Params,
 ) -> ApiResult<Response> {
@@ -215,7 +215,7 @@ fn read_le(ds: &Dataset, level: usize, t: u64, region: &Region, what: &str) -> A
 /// than `stream_above_bytes` are streamed in chunk-aligned z-slabs (compressed slab by slab
 /// when the client accepts zstd or gzip), so memory stays at a few slabs.
 pub async fn region(
-    State(app): State<AppState>,
+    app: AppState,
     p: Params,
     headers: HeaderMap,
     Path(name): Path<String>,
@@ -440,11 +440,7 @@ fn bool_param(p: &Params, name: &str) -> ApiResult<bool> {
 /// `GET /api/datasets/{name}/histogram?kind=1d|2d&bins=&gbins=&vmin=&vmax=&log=&format=json|png`
 /// plus the selection parameters; the JSON of `voltile histogram`, the picture of
 /// `voltile histogram -o h.png`.
-pub async fn histogram(
-    State(app): State<AppState>,
-    p: Params,
-    Path(name): Path<String>,
-) -> ApiResult<Response> {
+pub async fn histogram(app: AppState, p: Params, Path(name): Path<String>) -> ApiResult<Response> {
     let kind = p.choice("kind", &["1d", "2d"])?;
     let format = p.choice("format", &["json", "png"])?;
     let log = bool_param(&p, "log")?;
@@ -492,11 +488,7 @@ pub async fn histogram(
 }
 
 /// `GET /api/datasets/{name}/stats` (selection parameters): the JSON of `voltile stats --json`.
-pub async fn stats(
-    State(app): State<AppState>,
-    p: Params,
-    Path(name): Path<String>,
-) -> ApiResult<Response> {
+pub async fn stats(app: AppState, p: Params, Path(name): Path<String>) -> ApiResult<Response> {
     let (ds, sel) = analysis_selection(&app, &p, &name)?;
     // Exact percentiles of a selection held whole collect up to a copy of it.
     let (reserved, limit) = reserve_for(&app, &p.what, &ds, &sel, 2).await?;
@@ -535,11 +527,7 @@ fn iso_query(
 
 /// `GET /api/datasets/{name}/isosurface?value=&format=glb|ply` (selection parameters): the
 /// mesh `voltile isosurface` writes.
-pub async fn isosurface(
-    State(app): State<AppState>,
-    p: Params,
-    Path(name): Path<String>,
-) -> ApiResult<Response> {
+pub async fn isosurface(app: AppState, p: Params, Path(name): Path<String>) -> ApiResult<Response> {
     let (format, value, ds, sel) = iso_query(&app, &p, &name, &["glb", "ply"])?;
     // Streamed in slabs of 64 slices: the slab, plus as much again for the mesh.
     let slab = sel.region.dims().slice_voxels() * 65 * ds.info().voxel_type.size_bytes() as u64;
@@ -589,11 +577,7 @@ pub async fn isosurface(
 
 /// `GET /api/datasets/{name}/isopoints?value=&format=ply|json` (selection parameters; held in
 /// memory, so the selection must fit a share of the memory budget).
-pub async fn isopoints(
-    State(app): State<AppState>,
-    p: Params,
-    Path(name): Path<String>,
-) -> ApiResult<Response> {
+pub async fn isopoints(app: AppState, p: Params, Path(name): Path<String>) -> ApiResult<Response> {
     let (format, value, ds, sel) = iso_query(&app, &p, &name, &["ply", "json"])?;
     // The selection and, as points, up to as much again.
     let (reserved, limit) = reserve_for(&app, &p.what, &ds, &sel, 2).await?;

@@ -3,19 +3,17 @@
 
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::http::json::read_json;
+use crate::http::json::JsonBody;
 use crate::http::params::Params;
 use crate::jobs::{JobContext, JobRequest};
 use axum::Json;
-use axum::body::Body;
-use axum::extract::{Path, State};
+use axum::extract::Path;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 
 /// `POST /api/jobs`: 202 with the queued job.
-pub async fn create_job(State(app): State<AppState>, body: Body) -> ApiResult<Response> {
-    let what = "POST /api/jobs";
-    let req: JobRequest = read_json(body, app.limits.max_upload_bytes, what, None).await?;
+pub async fn create_job(app: AppState, body: JsonBody<JobRequest>) -> ApiResult<Response> {
+    let (what, req) = (body.what.as_str(), body.value);
     let cx = JobContext {
         store: app.store.clone(),
         compute: app.compute.clone(),
@@ -27,16 +25,12 @@ pub async fn create_job(State(app): State<AppState>, body: Body) -> ApiResult<Re
 }
 
 /// `GET /api/jobs`
-pub async fn list_jobs(State(app): State<AppState>) -> Json<serde_json::Value> {
+pub async fn list_jobs(app: AppState) -> Json<serde_json::Value> {
     Json(app.jobs.list())
 }
 
 /// `GET /api/jobs/{id}`
-pub async fn get_job(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn get_job(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let what = p.what;
     let n: u64 = id
         .parse()

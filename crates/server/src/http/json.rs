@@ -1,8 +1,38 @@
 //! JSON request bodies: read with the upload limit, parsed, every error naming the request
 //! (413 past `max_upload_bytes`, 400 for a body that is not the expected JSON).
 
+use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
 use axum::body::Body;
+use axum::extract::{FromRequest, Request};
+
+/// A handler's JSON body, read within `max_upload_bytes` and parsed as `T`, with the request's
+/// name (`METHOD /path`) for its errors. An empty body (only whitespace) is JSON `null`: `None`
+/// for an optional body, refused otherwise.
+pub struct JsonBody<T> {
+    pub what: String,
+    pub value: T,
+}
+
+impl<T: serde::de::DeserializeOwned> FromRequest<AppState> for JsonBody<T> {
+    type Rejection = ServerError;
+
+    async fn from_request(req: Request, app: &AppState) -> Result<Self, Self::Rejection> {
+        let what = format!("{} {}", req.method(), req.uri().path());
+        let bytes = read_body(req.into_body(), app.limits.max_upload_bytes, &what).await?;
+        let value = if bytes.iter().all(|b| b.is_ascii_whitespace()) {
+            serde_json::from_slice(b"null").map_err(|_| {
+                ServerError::BadRequest(format!(
+                    "{what}: the request body is empty; a JSON document is expected"
+                ))
+            })?
+        } else {
+            serde_json::from_slice(&bytes)
+                .map_err(|e| ServerError::BadRequest(format!("{what}: malformed JSON body: {e}")))?
+        };
+        Ok(JsonBody { what, value })
+    }
+}
 
 /// Reads a request body with the upload limit; errors name the request.
 pub async fn read_body(body: Body, limit: usize, what: &str) -> ApiResult<axum::body::Bytes> {
@@ -17,22 +47,4 @@ pub async fn read_body(body: Body, limit: usize, what: &str) -> ApiResult<axum::
             ServerError::BadRequest(format!("{what}: could not read the request body: {e}"))
         }
     })
-}
-
-/// Reads and parses a JSON body with the upload limit; an empty body (only whitespace) is
-/// `empty()` when given, else refused.
-pub async fn read_json<T: serde::de::DeserializeOwned>(
-    body: Body,
-    limit: usize,
-    what: &str,
-    empty: Option<fn() -> T>,
-) -> ApiResult<T> {
-    let bytes = read_body(body, limit, what).await?;
-    if let Some(f) = empty
-        && bytes.iter().all(|b| b.is_ascii_whitespace())
-    {
-        return Ok(f());
-    }
-    serde_json::from_slice(&bytes)
-        .map_err(|e| ServerError::BadRequest(format!("{what}: malformed JSON body: {e}")))
 }

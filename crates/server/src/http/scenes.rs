@@ -4,19 +4,19 @@
 
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::http::json::read_json;
+use crate::http::json::JsonBody;
 use crate::http::params::Params;
 use axum::Json;
-use axum::body::Body;
-use axum::extract::{Path, State};
+use axum::extract::Path;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use voltile_protocol::{SceneEvent, SceneState};
 
+/// The body of `POST /api/scenes` (all optional).
 #[derive(serde::Deserialize, Default)]
 #[serde(deny_unknown_fields)]
-struct NewScene {
+pub struct NewScene {
     #[serde(default)]
     dataset: Option<String>,
     /// Events applied to the default state before the scene is published.
@@ -26,15 +26,9 @@ struct NewScene {
 
 /// `POST /api/scenes {"dataset": "...", "events": [...]}`: a new scene (dataset defaults to the
 /// first in the store).
-pub async fn create_scene(State(app): State<AppState>, body: Body) -> ApiResult<Response> {
-    let what = "POST /api/scenes";
-    let req: NewScene = read_json(
-        body,
-        app.limits.max_upload_bytes,
-        what,
-        Some(NewScene::default),
-    )
-    .await?;
+pub async fn create_scene(app: AppState, body: JsonBody<Option<NewScene>>) -> ApiResult<Response> {
+    let what = body.what.as_str();
+    let req = body.value.unwrap_or_default();
     let name = match req.dataset {
         Some(n) => n,
         None => app
@@ -80,7 +74,7 @@ pub async fn create_scene(State(app): State<AppState>, body: Body) -> ApiResult<
 }
 
 /// `GET /api/scenes`
-pub async fn list_scenes(State(app): State<AppState>) -> Json<serde_json::Value> {
+pub async fn list_scenes(app: AppState) -> Json<serde_json::Value> {
     let v: Vec<_> = app
         .scenes
         .list()
@@ -94,22 +88,14 @@ pub async fn list_scenes(State(app): State<AppState>) -> Json<serde_json::Value>
 }
 
 /// `GET /api/scenes/{id}`
-pub async fn get_scene(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn get_scene(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let hub = app.scenes.get(&p.what, &id)?;
     let (rev, st) = hub.snapshot();
     Ok(Json(json!({"id": id, "rev": rev, "clients": hub.clients(), "state": *st})).into_response())
 }
 
 /// `DELETE /api/scenes/{id}`
-pub async fn delete_scene(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn delete_scene(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     app.scenes.remove(&p.what, &id)?;
     Ok(Json(json!({"removed": id})).into_response())
 }
@@ -117,14 +103,12 @@ pub async fn delete_scene(
 /// `POST /api/scenes/{id}/events`: one event or an array of events, applied in order (stops at
 /// the first invalid one).
 pub async fn post_events(
-    State(app): State<AppState>,
+    app: AppState,
     Path(id): Path<String>,
-    p: Params,
-    body: Body,
+    body: JsonBody<serde_json::Value>,
 ) -> ApiResult<Response> {
-    let what = p.what;
+    let (what, v) = (body.what, body.value);
     let hub = app.scenes.get(&what, &id)?;
-    let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what, None).await?;
     let list = match v {
         serde_json::Value::Array(a) => a,
         other => vec![other],

@@ -3,11 +3,10 @@
 
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::http::json::read_json;
+use crate::http::json::JsonBody;
 use crate::http::params::Params;
 use axum::Json;
-use axum::body::Body;
-use axum::extract::{Path, State};
+use axum::extract::Path;
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use std::path::PathBuf;
@@ -43,18 +42,14 @@ fn saved_names(app: &AppState) -> Vec<String> {
 }
 
 /// `GET /api/tf`: preset and saved names.
-pub async fn list_tf(State(app): State<AppState>) -> Json<serde_json::Value> {
+pub async fn list_tf(app: AppState) -> Json<serde_json::Value> {
     let presets: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
     Json(json!({"presets": presets, "saved": saved_names(&app)}))
 }
 
 /// `GET /api/tf/{name}?dataset=&domain=lo,hi`: a saved function, else a preset over the
 /// dataset's value range (or `domain`, default 0,1).
-pub async fn get_tf(
-    State(app): State<AppState>,
-    p: Params,
-    Path(name): Path<String>,
-) -> ApiResult<Response> {
+pub async fn get_tf(app: AppState, p: Params, Path(name): Path<String>) -> ApiResult<Response> {
     check_name(&p.what, &name)?;
     let path = tf_dir(&app).join(format!("{name}.json"));
     if let Ok(text) = std::fs::read_to_string(&path) {
@@ -95,14 +90,12 @@ pub async fn get_tf(
 
 /// `PUT /api/tf/{name}`: validates and saves a transfer function.
 pub async fn put_tf(
-    State(app): State<AppState>,
+    app: AppState,
     Path(name): Path<String>,
-    p: Params,
-    body: Body,
+    body: JsonBody<serde_json::Value>,
 ) -> ApiResult<Response> {
-    let what = p.what;
+    let (what, v) = (body.what, body.value);
     check_name(&what, &name)?;
-    let v: serde_json::Value = read_json(body, app.limits.max_upload_bytes, &what, None).await?;
     let tf = TransferFunction::from_json(&v.to_string())
         .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
     let dir = tf_dir(&app);
@@ -115,11 +108,7 @@ pub async fn put_tf(
 }
 
 /// `DELETE /api/tf/{name}`
-pub async fn delete_tf(
-    State(app): State<AppState>,
-    Path(name): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn delete_tf(app: AppState, Path(name): Path<String>, p: Params) -> ApiResult<Response> {
     let what = p.what;
     check_name(&what, &name)?;
     let path = tf_dir(&app).join(format!("{name}.json"));

@@ -15,7 +15,7 @@ use crate::error::{ApiResult, ServerError};
 use crate::http::openapi::Route;
 use crate::http::params::Params;
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::Path;
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
@@ -221,11 +221,7 @@ fn header_value(s: &str) -> HeaderValue {
 
 /// `GET /api/scenes/{id}/frame?width=&height=&format=png|jpeg&eye=&tile=x,y,W,H`: the final
 /// frame of the scene's view, on the render pool.
-pub async fn frame(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn frame(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let width: u32 = p.get("width", "a whole number of pixels")?.unwrap_or(1024);
     let height: u32 = p.get("height", "a whole number of pixels")?.unwrap_or(768);
@@ -311,11 +307,7 @@ pub async fn frame(
 // ---------------------------------------------------------------- slice
 
 /// `GET /api/scenes/{id}/slice?axis=z&index=&color=tf|gray&window=&center=&width=&height=`
-pub async fn slice(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn slice(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let axis = match p.str("axis") {
         Some(s) => match s.to_ascii_lowercase().as_str() {
@@ -496,11 +488,7 @@ fn vec3(p: &Params, name: &str) -> ApiResult<[f64; 3]> {
 }
 
 /// `GET /api/scenes/{id}/oblique?center=&normal=&up=&extent=&width=&height=&color=`
-pub async fn oblique(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn oblique(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let center = vec3(&p, "center")?;
     let normal = vec3(&p, "normal")?;
@@ -630,11 +618,7 @@ fn clip_out(
 // ---------------------------------------------------------------- probe
 
 /// `GET /api/scenes/{id}/probe?x=&y=&width=&height=[&opacity=]` or `?voxel=x,y,z`
-pub async fn probe_scene(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn probe_scene(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let what = p.what.clone();
     let d0 = st.dims.to_array();
@@ -866,11 +850,7 @@ pub async fn lens_histogram_message(
 }
 
 /// `GET /api/scenes/{id}/histogram?source=dataset|lens&bins=&gbins=&gmin=&gmax=&level=`
-pub async fn histogram(
-    State(app): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn histogram(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let source = p.choice("source", &["dataset", "lens"])?;
     let (dv, dg) = voltile_ops::HIST2D_DEFAULT_BINS;

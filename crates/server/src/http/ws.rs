@@ -12,8 +12,8 @@ use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
 use crate::http::params::Params;
 use crate::scenes::SceneHub;
+use axum::extract::Path;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, State};
 use axum::response::Response;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -24,7 +24,7 @@ use voltile_view::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stre
 
 /// `GET /ws/scene/{id}`: attach to a scene.
 pub async fn ws_scene(
-    State(app): State<AppState>,
+    app: AppState,
     Path(id): Path<String>,
     p: Params,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
