@@ -5,6 +5,8 @@
 # (process user + system time, meaningful on a loaded machine) and the medians, and checks
 # that both builds draw byte-identical last frames.
 # Usage: bench/render/ab.sh OLD_PROF NEW_PROF [REPS] [SIZE]
+# AB_ONLY=unshaded,AVX2-MIP limits the run to those scenes (AVX2-* force the AVX2 build on a CPU
+# with AVX-512).
 # Build each with `cargo build --release -p voltile-render --example prof --locked` and pass
 # target/release/examples/prof (copied aside, since both builds write the same path).
 set -euo pipefail
@@ -19,12 +21,15 @@ scenes=(
   "MIP=1|MIP=1|"
   "TF_2D=1|TF_2D=1|"
   "LENS=1|LENS=1|"
+  "AVX2-unshaded|VOLTILE_NO_AVX512=1|"
+  "AVX2-MIP|VOLTILE_NO_AVX512=1 MIP=1|"
   "VOLTILE_NO_AVX2=1|VOLTILE_NO_AVX2=1|"
 )
 out=$(mktemp)
 echo "load average at start: $(cut -d' ' -f1-3 /proc/loadavg)"
 for s in "${scenes[@]}"; do
   IFS='|' read -r name envs args <<<"$s"
+  if [ -n "${AB_ONLY:-}" ] && ! grep -qw -- "$name" <<<"${AB_ONLY//,/ }"; then continue; fi
   for r in $(seq 1 "$reps"); do
     for which in old new; do
       bin=$old

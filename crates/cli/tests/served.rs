@@ -489,3 +489,21 @@ fn a_scene_renders_the_same_over_http_and_from_the_cli() {
     );
     assert!(status == 400 || status == 413, "{status}");
 }
+
+/// A port already taken is refused with one message that names the address and says why,
+/// once (the I/O error is not repeated as a cause).
+#[test]
+fn a_taken_port_is_named_once() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let store = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_voltile"))
+        .args(["serve", "--no-demo", "--bind", &addr, "--store"])
+        .arg(store.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("cannot listen on {addr}")), "{err}");
+    assert_eq!(err.matches("in use").count(), 1, "{err}");
+}

@@ -38,11 +38,12 @@ pub enum ServerError {
     /// Something failed on the server's side (500).
     #[error("{0}")]
     Internal(String),
-    /// Could not bind or serve.
-    #[error("{what}: {source}")]
+    /// Could not bind or serve (the I/O error's text is part of the message, so it is not a
+    /// `source`: a caller printing the error chain prints it once).
+    #[error("{what}: {error}")]
     Io {
         what: String,
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 

@@ -67,11 +67,11 @@ impl Server {
                 .await
                 .map_err(|e| ServerError::Io {
                     what: format!("cannot listen on {}", cfg.bind),
-                    source: e,
+                    error: e,
                 })?;
         let local_addr = listener.local_addr().map_err(|e| ServerError::Io {
             what: "local address".into(),
-            source: e,
+            error: e,
         })?;
         let empty = state.store.list().map(|l| l.is_empty()).unwrap_or(false);
         let demo = match cfg.demo {
