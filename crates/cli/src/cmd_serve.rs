@@ -156,9 +156,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async move {
-        let server = Server::bind(cfg)
-            .await
-            .with_context(|| format!("starting the server on {}", args.bind))?;
+        let server = Server::bind(cfg).await.context("starting the server")?;
         println!("Voltile is serving the store {}", root.display());
         println!("Open {}", server.url());
         if args.token.is_none()

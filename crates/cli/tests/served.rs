@@ -506,4 +506,5 @@ fn a_taken_port_is_named_once() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains(&format!("cannot listen on {addr}")), "{err}");
     assert_eq!(err.matches("in use").count(), 1, "{err}");
+    assert_eq!(err.matches(&addr).count(), 1, "{err}");
 }

@@ -41,10 +41,7 @@ pub enum ServerError {
     /// Could not bind or serve (the I/O error's text is part of the message, so it is not a
     /// `source`: a caller printing the error chain prints it once).
     #[error("{what}: {error}")]
-    Io {
-        what: String,
-        error: std::io::Error,
-    },
+    Io { what: String, error: std::io::Error },
 }
 
 impl ServerError {
