@@ -260,16 +260,49 @@ async fn unknown_host_names_are_refused_on_loopback() {
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
 }
 
+/// Two protected servers on one host, each visited with its own `?token=` in one browser: a
+/// browser keeps one cookie per name and host whatever the port (RFC 6265 §8.5), so with one
+/// cookie name the second visit overwrote the first server's token and its page went blank.
+/// The jar here is keyed as a browser's is, by name only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_servers_of_one_host_keep_their_own_cookies() {
+    let a = start_config(true, |c| c.token = Some("alpha".into())).await;
+    let b = start_config(true, |c| c.token = Some("bravo".into())).await;
+    let mut jar = std::collections::BTreeMap::new();
+    for (s, token) in [(&a, "alpha"), (&b, "bravo")] {
+        let r = get(s.addr, &format!("/?token={token}")).await;
+        assert_eq!(r.status, 303);
+        let cookie = r.header("set-cookie").expect("a cookie");
+        let (name, value) = cookie.split(';').next().unwrap().split_once('=').unwrap();
+        jar.insert(name.to_string(), value.to_string());
+    }
+    let sent: Vec<String> = jar.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    let sent = sent.join("; ");
+    for s in [&a, &b] {
+        let r = request(
+            s.addr,
+            "GET",
+            "/api/status",
+            &[("Cookie", sent.as_str())],
+            b"",
+        )
+        .await;
+        assert_eq!(r.status, 200, "{}: {sent}", s.addr);
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_token_is_exchanged_for_a_cookie_on_a_page_url() {
     let s = start_config(true, |c| c.token = Some("sesame".into())).await;
     let a = s.addr;
+    // The cookie is named by the port: two servers of one host keep their own tokens.
+    let name = format!("voltile_token_{}", a.port());
     let r = get(a, "/?token=sesame&scene=s1").await;
     assert_eq!(r.status, 303, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.header("location"), Some("/?scene=s1"));
     let cookie = r.header("set-cookie").expect("a cookie");
     let parts: Vec<&str> = cookie.split(';').map(str::trim).collect();
-    assert_eq!(parts[0], "voltile_token=sesame", "{cookie}");
+    assert_eq!(parts[0], format!("{name}=sesame"), "{cookie}");
     for attr in ["HttpOnly", "SameSite=Strict", "Path=/"] {
         assert!(parts.contains(&attr), "{cookie} lacks {attr}");
     }
@@ -282,31 +315,38 @@ async fn the_token_is_exchanged_for_a_cookie_on_a_page_url() {
     assert!(r.header("set-cookie").is_none());
 
     // The cookie is a credential on every route.
-    let with = |c: &'static str| [("Cookie", c)];
-    let r = request(a, "GET", "/api/status", &with("voltile_token=sesame"), b"").await;
+    let good = format!("{name}=sesame");
+    fn with(c: &str) -> [(&'static str, &str); 1] {
+        [("Cookie", c)]
+    }
+    let r = request(a, "GET", "/api/status", &with(&good), b"").await;
     assert_eq!(r.status, 200);
     let r = request(
         a,
         "GET",
         "/api/datasets",
-        &with("other=1; voltile_token=sesame; more=2"),
+        &with(&format!("other=1; {name}=sesame; more=2")),
         b"",
     )
     .await;
     assert_eq!(r.status, 200);
-    let r = request(a, "GET", "/api/status", &with("voltile_token=sesamf"), b"").await;
-    assert_eq!(r.status, 401);
     let r = request(
         a,
-        "POST",
-        "/api/scenes",
-        &with("voltile_token=sesame"),
-        SCENE,
+        "GET",
+        "/api/status",
+        &with(&format!("{name}=sesamf")),
+        b"",
     )
     .await;
+    assert_eq!(r.status, 401);
+    // Another port's cookie (another server of this host) is not this server's.
+    let other = format!("voltile_token_{}=sesame", a.port().wrapping_add(1));
+    let r = request(a, "GET", "/api/status", &with(&other), b"").await;
+    assert_eq!(r.status, 401);
+    let r = request(a, "POST", "/api/scenes", &with(&good), SCENE).await;
     assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
     let id = r.json()["id"].as_str().unwrap().to_string();
-    let (status, ws) = ws_handshake(a, &id, &[("Cookie", "voltile_token=sesame")]).await;
+    let (status, ws) = ws_handshake(a, &id, &[("Cookie", good.as_str())]).await;
     assert_eq!(status, 101);
     ws_until(&mut ws.unwrap(), "welcome").await;
     let (status, _) = ws_handshake(a, &id, &[]).await;
@@ -520,6 +560,6 @@ async fn openapi_documents_the_refusals() {
     assert!(doc["paths"]["/api/status"]["get"]["responses"]["415"].is_null());
     assert_eq!(
         doc["components"]["securitySchemes"]["cookie"]["name"],
-        json!("voltile_token")
+        json!(format!("voltile_token_{}", s.addr.port()))
     );
 }

@@ -12,7 +12,9 @@
 //!    null` says otherwise; a request without
 //!    `Origin` (curl, scripts) is not a browser's cross-origin request and passes.
 //! 3. **Access token**, when the server has one: `Authorization: Bearer <token>` (the scheme in
-//!    any case, RFC 9110), `?token=<token>` or the `voltile_token` cookie. A page URL (a GET
+//!    any case, RFC 9110), `?token=<token>` or the `voltile_token_<port>` cookie (named by the
+//!    port, since browsers share cookies between the ports of a host: two servers on one
+//!    machine keep their own tokens). A page URL (a GET
 //!    outside `/api` and `/ws`) with a valid `?token=` is answered with the cookie (HttpOnly,
 //!    SameSite=Strict) and a 303 to the same URL without the token, so that the page's own
 //!    scripts, styles, API calls and WebSocket are authorised by the cookie. Tokens are compared
@@ -34,8 +36,10 @@ use axum::response::{IntoResponse, Response};
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-/// Name of the cookie that carries the access token of a browser page.
-pub const TOKEN_COOKIE: &str = "voltile_token";
+/// Name of the cookie that carries the access token of a browser page of the server on `port`.
+pub fn token_cookie(port: u16) -> String {
+    format!("voltile_token_{port}")
+}
 
 /// The rules of [`check`]: cheap to clone, built once per server.
 #[derive(Debug, Clone)]
@@ -44,6 +48,8 @@ pub struct Guard(Arc<Rules>);
 #[derive(Debug)]
 struct Rules {
     token: Option<String>,
+    /// [`token_cookie`] of this server's port.
+    cookie: String,
     /// Accepted `Host` values, lowercase; `None`: any.
     hosts: Option<Vec<String>>,
     /// Accepted foreign origins, lowercase, without a trailing `/`.
@@ -51,6 +57,11 @@ struct Rules {
 }
 
 impl Guard {
+    /// The name of this server's token cookie ([`token_cookie`]).
+    pub fn cookie_name(&self) -> &str {
+        &self.0.cookie
+    }
+
     /// The rules for a server bound to `local` (the real port, after binding) with access
     /// `token` (the effective one).
     pub fn new(cfg: &ServerConfig, local: SocketAddr, token: Option<String>) -> Guard {
@@ -81,6 +92,7 @@ impl Guard {
             .collect();
         Guard(Arc::new(Rules {
             token,
+            cookie: token_cookie(port),
             hosts,
             origins,
         }))
@@ -98,7 +110,7 @@ pub async fn check(State(g): State<Guard>, req: Request, next: Next) -> Response
     }
     match g.credential(&req) {
         Credential::Valid => {}
-        Credential::PageToken(token) => return exchange(&req, token),
+        Credential::PageToken(token) => return exchange(&req, token, &g.0.cookie),
         Credential::Missing => return unauthorized(&what),
     }
     if let Err(msg) = check_json_body(&req) {
@@ -234,7 +246,7 @@ impl Guard {
         };
         let token = token.as_bytes();
         if bearer(req.headers()).is_some_and(|t| same_secret(t.as_bytes(), token))
-            || cookies(req.headers(), TOKEN_COOKIE)
+            || cookies(req.headers(), &self.0.cookie)
                 .any(|c| percent_decode(c).is_some_and(|c| same_secret(&c, token)))
         {
             // A valid cookie or header: a page URL that also carries `?token=` is still
@@ -309,7 +321,7 @@ fn is_page(req: &Request) -> bool {
 
 /// The 303 of a page URL with a valid `?token=`: the token as an HttpOnly, SameSite=Strict
 /// cookie, and the same URL without it.
-fn exchange(req: &Request, token: &str) -> Response {
+fn exchange(req: &Request, token: &str, cookie_name: &str) -> Response {
     let rest: Vec<&str> = req
         .uri()
         .query()
@@ -324,7 +336,7 @@ fn exchange(req: &Request, token: &str) -> Response {
     }
     // The token is re-encoded so that the cookie value holds only cookie-safe characters.
     let value = percent_decode(token).map_or_else(String::new, |t| percent_encode(&t));
-    let cookie = format!("{TOKEN_COOKIE}={value}; HttpOnly; SameSite=Strict; Path=/");
+    let cookie = format!("{cookie_name}={value}; HttpOnly; SameSite=Strict; Path=/");
     let (Ok(location), Ok(cookie)) = (
         HeaderValue::from_str(&location),
         HeaderValue::from_str(&cookie),

@@ -35,10 +35,11 @@ use tower_http::compression::CompressionLayer;
 /// viewer at `/` (built in, or the folder `web_root`).
 pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard::Guard) -> Router {
     let api = Router::new()
-        .route(
-            "/api/openapi.json",
-            get(|| async { axum::Json(openapi::document()) }),
-        )
+        .route("/api/openapi.json", {
+            let mut doc = openapi::document();
+            doc["components"]["securitySchemes"]["cookie"]["name"] = guard.cookie_name().into();
+            get(|| async { axum::Json(doc) })
+        })
         .route("/api/status", get(datasets::status))
         .route("/api/datasets", get(datasets::list_datasets))
         .route(

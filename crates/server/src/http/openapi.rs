@@ -291,12 +291,12 @@ pub fn document() -> Value {
         "info": {
             "title": "Voltile",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>`, `?token=<token>` or the `voltile_token` cookie (a page URL opened with `?token=` sets it and redirects to the URL without the token). Request bodies must be sent as `application/json`. On a loopback bind only requests addressed to the server's own names are answered (`--allow-host` adds names), and state-changing requests and WebSockets from pages of other origins are refused (`--allow-origin` allows an origin).",
+            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>`, `?token=<token>` or the `voltile_token_<port>` cookie (a page URL opened with `?token=` sets it and redirects to the URL without the token). Request bodies must be sent as `application/json`. On a loopback bind only requests addressed to the server's own names are answered (`--allow-host` adds names), and state-changing requests and WebSockets from pages of other origins are refused (`--allow-origin` allows an origin).",
         },
         "paths": paths,
         "components": {
             "schemas": {"Error": {"type": "object", "properties": {"error": {"type": "string"}}, "required": ["error"]}},
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}, "query": {"type": "apiKey", "in": "query", "name": "token"}, "cookie": {"type": "apiKey", "in": "cookie", "name": crate::http::guard::TOKEN_COOKIE}},
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}, "query": {"type": "apiKey", "in": "query", "name": "token"}, "cookie": {"type": "apiKey", "in": "cookie", "name": "voltile_token_PORT"}},
         },
     })
 }
