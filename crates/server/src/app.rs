@@ -28,15 +28,20 @@ pub struct Services {
     pub limits: Limits,
     /// Analyses, region reads and jobs: bounded in number of slots...
     pub compute: WorkPool,
-    /// ...and in bytes (every heavy request reserves what it will hold before it reads).
+    /// ...and in bytes: every heavy request reserves what it will hold before it reads
+    /// (`--memory-budget`).
     pub memory: MemoryBudget,
     /// Frames of every view: bounded in number of slots.
     pub render: WorkPool,
     /// Scene → frame: levels, render volumes, prefetch, encoding.
     pub frames: Arc<FrameService>,
+    /// Every scene: its state, its clients, its saved file.
     pub scenes: SceneRegistry,
+    /// Derived-dataset jobs (crop, resample, gradient) and their progress.
     pub jobs: Jobs,
+    /// Progress of the demo datasets generated into an empty store.
     pub demo: Mutex<DemoStatus>,
+    /// When the server started (`uptime_seconds` in the status).
     started: std::time::Instant,
 }
 

@@ -52,7 +52,7 @@ pub async fn status(app: AppState) -> Json<serde_json::Value> {
 }
 
 /// `GET /api/datasets`
-pub async fn list_datasets(app: AppState) -> ApiResult<Response> {
+pub async fn list(app: AppState) -> ApiResult<Response> {
     let a = app.clone();
     let list = app
         .compute
@@ -64,11 +64,7 @@ pub async fn list_datasets(app: AppState) -> ApiResult<Response> {
 }
 
 /// `GET /api/datasets/{name}`
-pub async fn dataset_info(
-    app: AppState,
-    Path(name): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn info(app: AppState, Path(name): Path<String>, p: Params) -> ApiResult<Response> {
     let what = p.what;
     let info = app
         .store
@@ -78,11 +74,7 @@ pub async fn dataset_info(
 }
 
 /// `DELETE /api/datasets/{name}`
-pub async fn remove_dataset(
-    app: AppState,
-    Path(name): Path<String>,
-    p: Params,
-) -> ApiResult<Response> {
+pub async fn remove(app: AppState, Path(name): Path<String>, p: Params) -> ApiResult<Response> {
     let what = p.what;
     app.store
         .remove(&name)

@@ -41,10 +41,10 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
             get(|| async { axum::Json(doc) })
         })
         .route("/api/status", get(datasets::status))
-        .route("/api/datasets", get(datasets::list_datasets))
+        .route("/api/datasets", get(datasets::list))
         .route(
             "/api/datasets/{name}",
-            get(datasets::dataset_info).delete(datasets::remove_dataset),
+            get(datasets::info).delete(datasets::remove),
         )
         .route("/api/datasets/{name}/histogram", get(datasets::histogram))
         .route("/api/datasets/{name}/stats", get(datasets::stats))

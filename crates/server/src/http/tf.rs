@@ -94,8 +94,8 @@ pub async fn put_tf(
     Path(name): Path<String>,
     body: JsonBody<serde_json::Value>,
 ) -> ApiResult<Response> {
+    check_name(&body.what, &name)?;
     let (what, v) = (body.what, body.value);
-    check_name(&what, &name)?;
     let tf = TransferFunction::from_json(&v.to_string())
         .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
     let dir = tf_dir(&app);
