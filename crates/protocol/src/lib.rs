@@ -23,7 +23,8 @@ pub use frame::{
 };
 pub use state::{
     ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_VIRTUAL_FRAME_SIDE, QualityChoice,
-    RenderMode, SceneEvent, SceneState, ServerMessage, SlicePositions, ViewSpec, ViewTile,
+    RenderMode, SceneEvent, SceneState, ServerMessage, SlicePositions, StereoSpec, ViewSpec,
+    ViewTile,
 };
 
 use thiserror::Error;

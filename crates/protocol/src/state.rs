@@ -559,9 +559,50 @@ pub struct ViewTile {
     pub full_height: u32,
 }
 
+/// The geometry of a stereo pair relative to the scene's camera, so that one setting fits
+/// every camera: both distances are in units of the camera's distance to its target. The
+/// default, a separation of 1/30 with the zero-parallax plane through the target, is a
+/// comfortable one; a separation of 0 gives both eyes exactly the mono picture.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StereoSpec {
+    /// Distance between the eyes / the camera's distance to its target, ≥ 0.
+    pub eye_separation: f64,
+    /// Distance of the zero-parallax plane from the eyes / the camera's distance, > 0.
+    pub focal_distance: f64,
+}
+
+impl Default for StereoSpec {
+    fn default() -> Self {
+        StereoSpec {
+            eye_separation: 1.0 / 30.0,
+            focal_distance: 1.0,
+        }
+    }
+}
+
+impl StereoSpec {
+    /// Checks that the separation is finite and not negative and the focal distance positive.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.eye_separation.is_finite() && self.eye_separation >= 0.0) {
+            return Err(format!(
+                "eye_separation {} must be a finite number ≥ 0",
+                self.eye_separation
+            ));
+        }
+        if !(self.focal_distance.is_finite() && self.focal_distance > 0.0) {
+            return Err(format!(
+                "focal_distance {} must be a finite number > 0",
+                self.focal_distance
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// One view of a scene: the image size, optionally the tile of a larger virtual frame it
-/// shows, and the eye (none: mono).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// shows, and the eye (none: mono) with the stereo geometry (none: [`StereoSpec::default`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ViewSpec {
     pub width: u32,
@@ -570,6 +611,8 @@ pub struct ViewSpec {
     pub tile: Option<ViewTile>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eye: Option<voltile_core::camera::Eye>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stereo: Option<StereoSpec>,
 }
 
 impl ViewSpec {
@@ -580,6 +623,7 @@ impl ViewSpec {
             height,
             tile: None,
             eye: None,
+            stereo: None,
         }
     }
 
@@ -596,9 +640,13 @@ impl ViewSpec {
         }
     }
 
-    /// Checks that the tile lies inside its virtual frame and the frame is of a sane size.
+    /// Checks that the tile lies inside its virtual frame, the frame is of a sane size and the
+    /// stereo geometry is usable.
     pub fn validate(&self) -> Result<(), ProtocolError> {
         let bad = |why: String| ProtocolError::Malformed { what: "view", why };
+        if let Some(s) = self.stereo {
+            s.validate().map_err(|why| bad(format!("stereo: {why}")))?;
+        }
         if let Some(t) = self.tile {
             if t.full_width == 0
                 || t.full_height == 0
@@ -634,6 +682,8 @@ struct ViewMsg {
     tile: Option<ViewTile>,
     #[serde(default)]
     eye: Option<voltile_core::camera::Eye>,
+    #[serde(default)]
+    stereo: Option<StereoSpec>,
 }
 
 #[derive(Deserialize)]
@@ -668,6 +718,7 @@ impl ClientMessage {
                     height: m.height,
                     tile: m.tile,
                     eye: m.eye,
+                    stereo: m.stereo,
                 };
                 spec.validate()?;
                 Ok(ClientMessage::View(spec))

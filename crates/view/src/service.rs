@@ -13,7 +13,9 @@ use std::sync::Arc;
 use std::time::Instant;
 use voltile_core::Region;
 use voltile_core::camera::{Camera, PixelRect, Stereo};
-use voltile_protocol::{FrameFormat, LevelChoice, RenderMode, SceneState, StageTimings, ViewSpec};
+use voltile_protocol::{
+    FrameFormat, LevelChoice, RenderMode, SceneState, StageTimings, StereoSpec, ViewSpec,
+};
 use voltile_render::{
     Axis, ClipPlane, Frame, Overlays, Quality, RenderSettings, RenderVolume, Scene, Shading, View,
 };
@@ -367,14 +369,21 @@ fn pick_level(choice: LevelChoice, auto: usize, levels: usize) -> usize {
     }
 }
 
-/// Eye separation of a stereo view when the scene gives none: a thirtieth of the viewing
-/// distance, with the zero-parallax plane through the target (a comfortable default).
-pub fn default_stereo(camera: &Camera) -> Stereo {
+/// The stereo geometry of a view for `camera`, in world units: the view's [`StereoSpec`]
+/// (default: a thirtieth of the viewing distance, with the zero-parallax plane through the
+/// target) scaled by the camera's distance to its target.
+pub fn view_stereo(camera: &Camera, spec: Option<StereoSpec>) -> Stereo {
     let d = camera.distance().max(1e-9);
+    let s = spec.unwrap_or_default();
     Stereo {
-        eye_separation: d / 30.0,
-        focal_distance: d,
+        eye_separation: s.eye_separation * d,
+        focal_distance: s.focal_distance * d,
     }
+}
+
+/// The default stereo geometry for `camera` ([`view_stereo`] of no [`StereoSpec`]).
+pub fn default_stereo(camera: &Camera) -> Stereo {
+    view_stereo(camera, None)
 }
 
 /// The renderer's view of a [`ViewSpec`]: the whole virtual frame's camera and frustum (one
@@ -383,7 +392,7 @@ pub fn render_view(camera: Camera, spec: &ViewSpec) -> View {
     let (fw, fh) = spec.full_size();
     let full = match spec.eye {
         None => View::new(camera, fw, fh),
-        Some(eye) => View::eye(camera, fw, fh, eye, default_stereo(&camera)),
+        Some(eye) => View::eye(camera, fw, fh, eye, view_stereo(&camera, spec.stereo)),
     };
     match spec.tile {
         Some(t) => full.tile(PixelRect::new(t.x, t.y, spec.width, spec.height)),

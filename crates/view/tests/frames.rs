@@ -66,6 +66,7 @@ fn stitched(
                     full_height: h,
                 }),
                 eye,
+                stereo: None,
             };
             out.blit(&pixels(fs, st, view), x0, y0);
         }

@@ -262,6 +262,7 @@ pub async fn frame(
         height,
         tile,
         eye,
+        stereo: None,
     };
     view.validate()
         .map_err(|e| p.bad(format!("view {width}×{height}: {e}")))?;

@@ -1,0 +1,62 @@
+//! The wall's one error type. A configuration error names the file and the field; a runtime
+//! error names the rank.
+
+use std::path::PathBuf;
+use thiserror::Error;
+
+/// Errors of a wall: its configuration, the rank count, rendering and presenting.
+#[derive(Debug, Error)]
+pub enum WallError {
+    /// The wall file could not be read.
+    #[error("{}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The wall file is not valid TOML or not of the expected shape.
+    #[error("{}: {why}", path.display())]
+    Syntax { path: PathBuf, why: String },
+    /// A field of the wall file has an unusable value.
+    #[error("{}: {field}: {why}", path.display())]
+    Field {
+        path: PathBuf,
+        field: String,
+        why: String,
+    },
+    /// The job's rank count does not match the wall's mapping.
+    #[error(
+        "{}: the wall is driven by {expected} ranks (its `ranks`, or its mapping's highest rank + 1), but this job has {world} (run it with mpirun -np {expected})",
+        path.display()
+    )]
+    RankCount {
+        path: PathBuf,
+        expected: usize,
+        world: usize,
+    },
+    /// The data of a frame could not be opened.
+    #[error("rank {rank}: {why}")]
+    Data { rank: usize, why: String },
+    /// A tile could not be rendered.
+    #[error("rank {rank}, tile {tile:?}: {source}")]
+    Render {
+        rank: usize,
+        tile: String,
+        source: voltile_view::ViewError,
+    },
+    /// A tile's frame could not be written.
+    #[error("rank {rank}: presenting tile {tile:?}: {why}")]
+    Present {
+        rank: usize,
+        tile: String,
+        why: String,
+    },
+    /// Another rank failed, so this one stops too.
+    #[error("rank {rank} failed at revision {rev}; rank {this} stops too")]
+    Peer { rank: usize, rev: u64, this: usize },
+    /// The master stopped the wall with an error.
+    #[error("the master (rank 0) stopped the wall: {0}")]
+    Master(String),
+    /// The message passing itself failed.
+    #[error("fabric: {0}")]
+    Fabric(String),
+}

@@ -1,0 +1,307 @@
+//! The wall model every configuration form becomes ([`Wall`], [`Tile`], [`StereoMode`]) and
+//! its layout math: which rectangle of the virtual frame a tile shows, the views
+//! ([`ViewSpec`]) that render it, and how the eye images of a stereo tile are packed into the
+//! tile's picture ([`pack_eyes`]).
+//!
+//! The virtual frame spans the whole wall, mullions included: a tile shows its own rectangle
+//! of it, and the pixels behind a mullion belong to no tile, so the picture continues across a
+//! mullion as it would through a window frame instead of being squeezed together.
+
+use std::path::PathBuf;
+use voltile_core::camera::{Eye, PixelRect};
+use voltile_protocol::{StereoSpec, ViewSpec, ViewTile};
+use voltile_render::Frame;
+
+/// What a tile shows of the stereo pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StereoMode {
+    /// One picture from the mono camera.
+    Mono,
+    /// The left eye only (one projector of a passive pair).
+    Left,
+    /// The right eye only.
+    Right,
+    /// Both eyes in one picture: the left eye in the left half, the right eye in the right
+    /// half, each squeezed to half the width (the "side-by-side half" input of passive 3D
+    /// projectors and TVs, which stretch each half back over the whole screen).
+    SideBySide,
+    /// Both eyes in one picture: the left eye in the top half, the right eye in the bottom
+    /// half, each squeezed to half the height.
+    TopBottom,
+    /// Red-cyan anaglyph: red from the left eye, green and blue from the right eye.
+    Anaglyph,
+}
+
+impl StereoMode {
+    /// Every mode with its name in the wall file.
+    pub const ALL: [(&'static str, StereoMode); 6] = [
+        ("mono", StereoMode::Mono),
+        ("left", StereoMode::Left),
+        ("right", StereoMode::Right),
+        ("side-by-side", StereoMode::SideBySide),
+        ("top-bottom", StereoMode::TopBottom),
+        ("anaglyph", StereoMode::Anaglyph),
+    ];
+
+    /// The mode named `name` in a wall file.
+    pub fn from_name(name: &str) -> Option<StereoMode> {
+        Self::ALL.iter().find(|(n, _)| *n == name).map(|(_, m)| *m)
+    }
+
+    /// The name of the mode in a wall file.
+    pub fn name(self) -> &'static str {
+        Self::ALL
+            .iter()
+            .find(|(_, m)| *m == self)
+            .map(|(n, _)| *n)
+            .unwrap_or("mono")
+    }
+
+    /// The eyes the tile's picture is made of, in packing order (`None`: the mono camera).
+    pub fn eyes(self) -> &'static [Option<Eye>] {
+        match self {
+            StereoMode::Mono => &[None],
+            StereoMode::Left => &[Some(Eye::Left)],
+            StereoMode::Right => &[Some(Eye::Right)],
+            StereoMode::SideBySide | StereoMode::TopBottom | StereoMode::Anaglyph => {
+                &[Some(Eye::Left), Some(Eye::Right)]
+            }
+        }
+    }
+
+    /// Whether two tiles in these modes may show the same part of the wall: only a left and
+    /// a right tile may (the two projectors of a passive stereo pair).
+    pub fn may_overlap(self, other: StereoMode) -> bool {
+        matches!(
+            (self, other),
+            (StereoMode::Left, StereoMode::Right) | (StereoMode::Right, StereoMode::Left)
+        )
+    }
+}
+
+/// One display tile: an id, the rectangle of the virtual frame it shows (its picture has that
+/// size), its stereo mode and the rank that renders it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Tile {
+    /// The tile's name; its frames go to `tile-<id>/`.
+    pub id: String,
+    /// Where the tile lies in the virtual frame, pixels from the top-left corner.
+    pub rect: PixelRect,
+    pub mode: StereoMode,
+    /// The rank that renders and presents it.
+    pub rank: usize,
+}
+
+/// What a tile presents: numbered frames in a folder (the only output so far).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    /// `tile-<id>/frame_NNNN.png` under the folder given at run time.
+    PngFrames,
+}
+
+/// A validated wall: the virtual frame, its tiles, the rank count and the stereo geometry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Wall {
+    /// The file it was read from (named in errors).
+    pub source: PathBuf,
+    /// Size of the virtual frame, mullions included.
+    pub frame_width: u32,
+    pub frame_height: u32,
+    /// In the order of the file (a grid: row by row).
+    pub tiles: Vec<Tile>,
+    /// Ranks that drive the wall (`mpirun -np`); a rank may have no tile.
+    pub ranks: usize,
+    pub stereo: StereoSpec,
+    pub output: Output,
+}
+
+/// One render of a tile: the view, and where its picture goes in the tile's picture.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TileView {
+    pub view: ViewSpec,
+    pub eye: Option<Eye>,
+}
+
+impl Wall {
+    /// The tiles rank `rank` renders; in a job of one process (`world` = 1), every tile.
+    pub fn tiles_of(&self, rank: usize, world: usize) -> impl Iterator<Item = &Tile> {
+        self.tiles
+            .iter()
+            .filter(move |t| world == 1 || t.rank == rank)
+    }
+
+    /// Checks a job's rank count: one process renders every tile; otherwise the job must have
+    /// exactly the wall's ranks.
+    pub fn check_world(&self, world: usize) -> Result<(), crate::WallError> {
+        if world == 1 || world == self.ranks {
+            Ok(())
+        } else {
+            Err(crate::WallError::RankCount {
+                path: self.source.clone(),
+                expected: self.ranks,
+                world,
+            })
+        }
+    }
+
+    /// The renders a tile's picture is made of: one per eye of its mode, each the tile's
+    /// rectangle of the virtual frame with the whole frame's (off-axis) frustum.
+    pub fn views(&self, tile: &Tile) -> Vec<TileView> {
+        tile.mode
+            .eyes()
+            .iter()
+            .map(|&eye| TileView {
+                view: ViewSpec {
+                    width: tile.rect.width,
+                    height: tile.rect.height,
+                    tile: Some(ViewTile {
+                        x: tile.rect.x,
+                        y: tile.rect.y,
+                        full_width: self.frame_width,
+                        full_height: self.frame_height,
+                    }),
+                    eye,
+                    stereo: eye.map(|_| self.stereo),
+                },
+                eye,
+            })
+            .collect()
+    }
+}
+
+/// The picture of a tile in `mode` from its eye renders (in the order of
+/// [`StereoMode::eyes`], each the size of the tile). Side-by-side and top-bottom halve each
+/// eye by averaging pairs of columns (rows), rounding halves up; the tile's width (height) is
+/// even, as the configuration checks.
+pub fn pack_eyes(mode: StereoMode, mut eyes: Vec<Frame>) -> Frame {
+    match (mode, eyes.len()) {
+        (StereoMode::Mono | StereoMode::Left | StereoMode::Right, _) | (_, 0 | 1) => {
+            eyes.swap_remove(0)
+        }
+        (StereoMode::Anaglyph, _) => {
+            let right = eyes.swap_remove(1);
+            let mut out = eyes.swap_remove(0);
+            for (o, r) in out
+                .pixels
+                .chunks_exact_mut(4)
+                .zip(right.pixels.chunks_exact(4))
+            {
+                o[1] = r[1];
+                o[2] = r[2];
+                o[3] = o[3].max(r[3]);
+            }
+            out
+        }
+        (StereoMode::SideBySide, _) => {
+            let (w, h) = (eyes[0].width, eyes[0].height);
+            let mut out = Frame::new(w, h);
+            for (i, eye) in eyes.iter().enumerate() {
+                out.blit(&squeeze_columns(eye), i as u32 * (w / 2), 0);
+            }
+            out
+        }
+        (StereoMode::TopBottom, _) => {
+            let (w, h) = (eyes[0].width, eyes[0].height);
+            let mut out = Frame::new(w, h);
+            for (i, eye) in eyes.iter().enumerate() {
+                out.blit(&squeeze_rows(eye), 0, i as u32 * (h / 2));
+            }
+            out
+        }
+    }
+}
+
+/// Mean of two channel values, halves rounded up.
+fn mean2(a: u8, b: u8) -> u8 {
+    (a as u16 + b as u16).div_ceil(2) as u8
+}
+
+/// The frame at half its width: each pixel the mean of a pair of columns.
+fn squeeze_columns(f: &Frame) -> Frame {
+    let mut out = Frame::new(f.width / 2, f.height);
+    for y in 0..out.height {
+        for x in 0..out.width {
+            let (a, b) = (f.pixel(2 * x, y), f.pixel(2 * x + 1, y));
+            let i = (y as usize * out.width as usize + x as usize) * 4;
+            for c in 0..4 {
+                out.pixels[i + c] = mean2(a[c], b[c]);
+            }
+        }
+    }
+    out
+}
+
+/// The frame at half its height: each pixel the mean of a pair of rows.
+fn squeeze_rows(f: &Frame) -> Frame {
+    let mut out = Frame::new(f.width, f.height / 2);
+    for y in 0..out.height {
+        for x in 0..out.width {
+            let (a, b) = (f.pixel(x, 2 * y), f.pixel(x, 2 * y + 1));
+            let i = (y as usize * out.width as usize + x as usize) * 4;
+            for c in 0..4 {
+                out.pixels[i + c] = mean2(a[c], b[c]);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn frame(w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 4]) -> Frame {
+        let mut out = Frame::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let i = (y * w + x) as usize * 4;
+                out.pixels[i..i + 4].copy_from_slice(&f(x, y));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn anaglyph_takes_red_from_the_left_eye_and_green_blue_from_the_right() {
+        let left = frame(3, 2, |x, y| [10 + x as u8, 20, 30, 200 + y as u8]);
+        let right = frame(3, 2, |x, _| [90, 100 + x as u8, 110, 100]);
+        let out = pack_eyes(StereoMode::Anaglyph, vec![left, right]);
+        assert_eq!(out.pixel(2, 1), [12, 102, 110, 201]);
+        assert_eq!(out.pixel(0, 0), [10, 100, 110, 200]);
+    }
+
+    #[test]
+    fn side_by_side_squeezes_each_eye_into_its_half() {
+        // Left eye: columns alternate 0 and 255; right eye: value = 10 · column.
+        let left = frame(4, 2, |x, _| [if x % 2 == 0 { 0 } else { 255 }; 4]);
+        let right = frame(4, 2, |x, _| [10 * x as u8; 4]);
+        let out = pack_eyes(StereoMode::SideBySide, vec![left, right]);
+        assert_eq!((out.width, out.height), (4, 2));
+        // (0 + 255 + 1) / 2 = 128 in both left columns; (0+10+1)/2 = 5, (20+30+1)/2 = 25.
+        let row: Vec<u8> = (0..4).map(|x| out.pixel(x, 1)[0]).collect();
+        assert_eq!(row, [128, 128, 5, 25]);
+    }
+
+    #[test]
+    fn top_bottom_squeezes_each_eye_into_its_half() {
+        let left = frame(1, 4, |_, y| [y as u8 * 2; 4]);
+        let right = frame(1, 4, |_, y| [100 + y as u8; 4]);
+        let out = pack_eyes(StereoMode::TopBottom, vec![left, right]);
+        let col: Vec<u8> = (0..4).map(|y| out.pixel(0, y)[0]).collect();
+        // (0+2+1)/2 = 1, (4+6+1)/2 = 5, (100+101+1)/2 = 101, (102+103+1)/2 = 103.
+        assert_eq!(col, [1, 5, 101, 103]);
+    }
+
+    #[test]
+    fn mode_names_round_trip_and_unknown_names_are_refused() {
+        for (name, mode) in StereoMode::ALL {
+            assert_eq!(StereoMode::from_name(name), Some(mode));
+            assert_eq!(mode.name(), name);
+        }
+        assert_eq!(StereoMode::from_name("sideways"), None);
+        assert!(StereoMode::Left.may_overlap(StereoMode::Right));
+        assert!(!StereoMode::Left.may_overlap(StereoMode::Left));
+        assert!(!StereoMode::Mono.may_overlap(StereoMode::Right));
+    }
+}

@@ -1,0 +1,40 @@
+//! `voltile-cluster` drives walls: tiled displays and passive-stereo projector pairs, one or
+//! many processes (MPI ranks) rendering parts of one picture (seed §3.4, §4.2).
+//!
+//! - `config`: the wall file (TOML, [`read_wall`]) — a grid with mullions, or a list of tiles
+//!   placed in pixels or millimetres; the rank of each tile; per-tile stereo modes; the eye
+//!   separation and focal distance — validated into one model, with errors that name the file
+//!   and the field.
+//! - `layout`: that model ([`Wall`], [`Tile`], [`StereoMode`]) and its math: the virtual frame
+//!   spans the wall mullions included and each tile shows its own rectangle of it (so the
+//!   picture is hidden behind a mullion, not squeezed); each tile becomes one [`ViewSpec`] per
+//!   eye ([`Wall::views`]) and the eyes are packed into its picture ([`pack_eyes`]).
+//! - `frame_loop`: the frame loop every rank runs ([`run_rank`]): the master broadcasts each
+//!   scene revision, every rank renders its tiles through the frame service
+//!   ([`voltile_view::FrameService::draw`] — walls have no render loop of their own), waits at
+//!   the swap barrier, presents (numbered PNG frames) and logs the revision it presented.
+//! - `fabric`: the collectives the loop needs ([`Fabric`]); [`SingleProcess`] renders every
+//!   tile in one process, and the `mpi` feature adds `MpiFabric` (rsmpi). Without the feature
+//!   this crate does not link MPI, so a plain `cargo build` needs no MPI installed.
+//!
+//! It knows no HTTP and no store: the caller hands it a frame service over its data.
+//!
+//! [`ViewSpec`]: voltile_protocol::ViewSpec
+
+mod config;
+mod error;
+mod fabric;
+mod frame_loop;
+mod layout;
+#[cfg(feature = "mpi")]
+mod mpi_fabric;
+
+pub use config::{parse_wall, read_wall};
+pub use error::WallError;
+pub use fabric::{Fabric, SingleProcess};
+pub use frame_loop::{
+    OneScene, Presented, RankSettings, SceneFeed, ServiceFor, WallMessage, frame_path, run_rank,
+};
+pub use layout::{Output, StereoMode, Tile, TileView, Wall, pack_eyes};
+#[cfg(feature = "mpi")]
+pub use mpi_fabric::MpiFabric;

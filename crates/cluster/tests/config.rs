@@ -1,0 +1,315 @@
+//! Wall files: every form becomes the tiles, ranks and views that hand arithmetic gives, the
+//! example files of `docs/walls/` parse, and each kind of bad file is refused with one error
+//! naming the file and the field.
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+use voltile_cluster::{StereoMode, Wall, WallError, parse_wall};
+use voltile_core::camera::{Eye, PixelRect};
+use voltile_protocol::{StereoSpec, ViewTile};
+
+fn wall(text: &str) -> Wall {
+    parse_wall(Path::new("test.toml"), text).unwrap()
+}
+
+/// The error of a bad wall file, as the user sees it.
+fn refused(text: &str) -> String {
+    let e = parse_wall(Path::new("bad.toml"), text).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.starts_with("bad.toml: "), "{msg}");
+    msg
+}
+
+fn rects(w: &Wall) -> Vec<(String, PixelRect, usize)> {
+    w.tiles
+        .iter()
+        .map(|t| (t.id.clone(), t.rect, t.rank))
+        .collect()
+}
+
+#[test]
+fn a_grid_with_mullions_places_each_tile_past_the_hidden_pixels() {
+    let w = wall(
+        "[grid]\ncolumns = 2\nrows = 2\ntile_width = 960\ntile_height = 540\nmullion_x = 40\nmullion_y = 30\n",
+    );
+    // 2 · 960 + 40 = 1960 wide, 2 · 540 + 30 = 1110 high.
+    assert_eq!((w.frame_width, w.frame_height), (1960, 1110));
+    assert_eq!(
+        rects(&w),
+        vec![
+            ("r0c0".into(), PixelRect::new(0, 0, 960, 540), 0),
+            ("r0c1".into(), PixelRect::new(1000, 0, 960, 540), 1),
+            ("r1c0".into(), PixelRect::new(0, 570, 960, 540), 2),
+            ("r1c1".into(), PixelRect::new(1000, 570, 960, 540), 3),
+        ]
+    );
+    assert_eq!(w.ranks, 4);
+    // Each tile is one mono view: its rectangle of the whole virtual frame.
+    let v = w.views(&w.tiles[3]);
+    assert_eq!(v.len(), 1);
+    assert_eq!((v[0].view.width, v[0].view.height), (960, 540));
+    assert_eq!(
+        v[0].view.tile,
+        Some(ViewTile {
+            x: 1000,
+            y: 570,
+            full_width: 1960,
+            full_height: 1110
+        })
+    );
+    assert_eq!((v[0].view.eye, v[0].view.stereo), (None, None));
+    // One process renders every tile; rank 2 of 4 renders r1c0 only.
+    assert_eq!(w.tiles_of(0, 1).count(), 4);
+    let mine: Vec<&str> = w.tiles_of(2, 4).map(|t| t.id.as_str()).collect();
+    assert_eq!(mine, ["r1c0"]);
+    assert!(w.check_world(1).is_ok() && w.check_world(4).is_ok());
+    let e = w.check_world(3).unwrap_err().to_string();
+    assert!(e.contains("4 ranks") && e.contains("has 3"), "{e}");
+}
+
+#[test]
+fn mullions_in_millimetres_are_converted_with_the_tiles_pixel_pitch() {
+    // 960 px over 480 mm: 2 px/mm, so 10 mm → 20 px; 540 px over 270 mm: 7.5 mm → 15 px.
+    let w = wall(
+        "[grid]\ncolumns = 3\nrows = 1\ntile_width = 960\ntile_height = 540\ntile_width_mm = 480\ntile_height_mm = 270\nmullion_x_mm = 10\nmullion_y_mm = 7.5\n",
+    );
+    assert_eq!((w.frame_width, w.frame_height), (3 * 960 + 2 * 20, 540));
+    assert_eq!(w.tiles[2].rect, PixelRect::new(2 * 980, 0, 960, 540));
+}
+
+#[test]
+fn a_list_of_tiles_in_millimetres_lands_on_the_pixel_grid() {
+    // 0.5 mm per pixel; the second screen starts 10 mm (20 px) after the first ends, the
+    // third sits below the first with a 5 mm (10 px) gap. The wall's origin is its top-left.
+    let w = wall(
+        r#"
+[[tile]]
+id = "a"
+width = 1000
+height = 500
+x_mm = 100
+y_mm = 40
+width_mm = 500
+height_mm = 250
+[[tile]]
+id = "b"
+width = 1000
+height = 500
+x_mm = 610
+y_mm = 40
+width_mm = 500
+height_mm = 250
+[[tile]]
+id = "c"
+width = 1000
+height = 500
+x_mm = 100
+y_mm = 295
+width_mm = 500
+height_mm = 250
+"#,
+    );
+    assert_eq!(
+        rects(&w),
+        vec![
+            ("a".into(), PixelRect::new(0, 0, 1000, 500), 0),
+            ("b".into(), PixelRect::new(1020, 0, 1000, 500), 1),
+            ("c".into(), PixelRect::new(0, 510, 1000, 500), 2),
+        ]
+    );
+    assert_eq!((w.frame_width, w.frame_height), (2020, 1010));
+}
+
+#[test]
+fn a_mapping_gives_several_tiles_to_one_rank_and_idle_ranks_are_allowed() {
+    let w = wall(
+        "ranks = 3\n[grid]\ncolumns = 2\nrows = 1\ntile_width = 64\ntile_height = 48\n[mapping]\nr0c0 = 1\nr0c1 = [1]\n",
+    );
+    assert_eq!(w.ranks, 3);
+    assert_eq!(w.tiles_of(1, 3).count(), 2);
+    assert_eq!(w.tiles_of(0, 3).count(), 0);
+    assert_eq!(w.tiles_of(2, 3).count(), 0);
+}
+
+#[test]
+fn a_passive_pair_shares_the_screen_and_stereo_tiles_render_both_eyes() {
+    let w = wall(
+        r#"
+[stereo]
+eye_separation = 0.05
+focal_distance = 1.2
+[[tile]]
+id = "left"
+width = 800
+height = 600
+x = 0
+y = 0
+mode = "left"
+[[tile]]
+id = "right"
+width = 800
+height = 600
+x = 0
+y = 0
+mode = "right"
+"#,
+    );
+    let spec = StereoSpec {
+        eye_separation: 0.05,
+        focal_distance: 1.2,
+    };
+    assert_eq!((w.frame_width, w.frame_height), (800, 600));
+    let l = w.views(&w.tiles[0]);
+    let r = w.views(&w.tiles[1]);
+    assert_eq!((l.len(), r.len()), (1, 1));
+    assert_eq!(
+        (l[0].view.eye, l[0].view.stereo),
+        (Some(Eye::Left), Some(spec))
+    );
+    assert_eq!(r[0].view.eye, Some(Eye::Right));
+    // Packed modes render both eyes over the tile's whole rectangle.
+    for mode in ["side-by-side", "top-bottom", "anaglyph"] {
+        let w = wall(&format!(
+            "[grid]\ncolumns = 1\nrows = 1\ntile_width = 64\ntile_height = 48\nmode = \"{mode}\"\n"
+        ));
+        assert_eq!(w.tiles[0].mode, StereoMode::from_name(mode).unwrap());
+        let v = w.views(&w.tiles[0]);
+        let eyes: Vec<_> = v.iter().map(|v| v.view.eye).collect();
+        assert_eq!(eyes, [Some(Eye::Left), Some(Eye::Right)]);
+        assert!(v.iter().all(|v| (v.view.width, v.view.height) == (64, 48)));
+        assert!(
+            v.iter()
+                .all(|v| v.view.stereo == Some(StereoSpec::default()))
+        );
+    }
+}
+
+#[test]
+fn bad_walls_are_refused_naming_the_field() {
+    let grid = "[grid]\ncolumns = 2\nrows = 1\ntile_width = 64\ntile_height = 48\n";
+    let cases: Vec<(String, &str)> = vec![
+        // Overlapping tiles.
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 100\nheight = 100\nx = 0\ny = 0\n[[tile]]\nid = \"b\"\nwidth = 100\nheight = 100\nx = 99\ny = 0\n".into(),
+            "tile[1] (id \"b\"): overlaps tile \"a\"",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 100\nheight = 100\nx = 0\ny = 0\nmode = \"left\"\n[[tile]]\nid = \"b\"\nwidth = 100\nheight = 100\nx = 50\ny = 50\nmode = \"left\"\n".into(),
+            "overlaps tile \"a\"",
+        ),
+        // Unknown stereo mode.
+        (
+            format!("{grid}mode = \"sideways\"\n"),
+            "grid.mode: unknown stereo mode \"sideways\" (expected one of: mono, left, right, side-by-side, top-bottom, anaglyph)",
+        ),
+        // Zero sizes.
+        (
+            "[grid]\ncolumns = 2\nrows = 1\ntile_width = 0\ntile_height = 48\n".into(),
+            "grid.tile_width: 0: must be 1 to",
+        ),
+        (
+            "[grid]\ncolumns = 0\nrows = 1\ntile_width = 8\ntile_height = 8\n".into(),
+            "grid.columns: 0",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 0\nx = 0\ny = 0\n".into(),
+            "tile[0] (id \"a\").height: 0",
+        ),
+        // The rank mapping.
+        (format!("ranks = 1\n{grid}"), "ranks: 1, but the mapping gives a tile to rank 1"),
+        (
+            format!("{grid}[mapping]\nr0c0 = 0\n"),
+            "mapping: tile \"r0c1\" has no rank",
+        ),
+        (
+            format!("{grid}[mapping]\nr0c0 = 0\nr0c1 = 1\nr9c9 = 2\n"),
+            "mapping.r9c9: no tile has the id",
+        ),
+        (
+            format!("{grid}[mapping]\nr0c0 = [0, 1]\nr0c1 = 2\n"),
+            "mapping.r0c0: several ranks for one tile (composited in image strips) are not supported yet",
+        ),
+        (format!("{grid}[mapping]\nr0c0 = -1\nr0c1 = 0\n"), "mapping.r0c0: -1"),
+        // Stereo geometry and packing.
+        (
+            format!("{grid}[stereo]\neye_separation = -0.1\n"),
+            "stereo.eye_separation: eye_separation -0.1",
+        ),
+        (format!("{grid}[stereo]\nfocal_distance = 0\n"), "stereo.focal_distance"),
+        (
+            "[grid]\ncolumns = 1\nrows = 1\ntile_width = 63\ntile_height = 48\nmode = \"side-by-side\"\n".into(),
+            "grid.mode: side-by-side halves the tile's width, which must be even (it is 63)",
+        ),
+        // Shape of the file.
+        ("ranks = 2\n".into(), "grid: the file describes no display"),
+        (format!("{grid}colour = \"red\"\n"), "unknown field `colour`"),
+        (format!("{grid}[output]\nkind = \"window\"\n"), "output.kind: \"window\": not supported yet"),
+        (
+            "[[tile]]\nid = \"a b\"\nwidth = 10\nheight = 10\nx = 0\ny = 0\n".into(),
+            "tile[0].id: \"a b\"",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 10\nx = 0\ny = 0\n[[tile]]\nid = \"a\"\nwidth = 10\nheight = 10\nx = 20\ny = 0\n".into(),
+            "tile[1] (id \"a\").id: tile[0] has the same id",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 10\n".into(),
+            "tile[0] (id \"a\").x: give the tile's place",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 10\nx_mm = 0\ny_mm = 0\nwidth_mm = 5\nheight_mm = 5\n[[tile]]\nid = \"b\"\nwidth = 10\nheight = 10\nx_mm = 6\ny_mm = 0\nwidth_mm = 8\nheight_mm = 5\n".into(),
+            "tile[1] (id \"b\").width_mm: its pixels are",
+        ),
+        (
+            format!("{grid}mullion_x_mm = 3\n"),
+            "grid.tile_width_mm: mullion_x_mm needs the tile's physical width",
+        ),
+        (
+            "[grid]\ncolumns = 3\nrows = 1\ntile_width = 8000\ntile_height = 100\n".into(),
+            "the virtual frame of the wall is 24000×100 pixels",
+        ),
+    ];
+    for (text, expected) in cases {
+        let msg = refused(&text);
+        assert!(
+            msg.contains(expected),
+            "for\n{text}\nexpected {expected:?} in\n{msg}"
+        );
+    }
+    // A file that is not TOML names its line.
+    let msg = refused("[grid\ncolumns = 2\n");
+    assert!(msg.contains("line 1"), "{msg}");
+    // A missing file names the file.
+    let e = voltile_cluster::read_wall(Path::new("/nonexistent/wall.toml")).unwrap_err();
+    assert!(matches!(e, WallError::Read { .. }));
+    assert!(e.to_string().starts_with("/nonexistent/wall.toml: "), "{e}");
+}
+
+/// The example walls of the documentation are valid, and are what their text says.
+#[test]
+fn the_documented_example_walls_parse() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/walls");
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let w = voltile_cluster::read_wall(&path).unwrap();
+            assert!(!w.tiles.is_empty());
+            names.push((path.file_name().unwrap().to_string_lossy().into_owned(), w));
+        }
+    }
+    names.sort_by(|a, b| a.0.cmp(&b.0));
+    let get = |n: &str| &names.iter().find(|(f, _)| f == n).unwrap().1;
+    assert!(
+        names.len() >= 3,
+        "{:?}",
+        names.iter().map(|n| &n.0).collect::<Vec<_>>()
+    );
+    assert_eq!(get("2x2-mullions.toml").tiles.len(), 4);
+    assert_eq!(get("4x2.toml").tiles.len(), 8);
+    assert_eq!(get("4x2.toml").ranks, 8);
+    let pair = get("passive-stereo-pair.toml");
+    let modes: Vec<StereoMode> = pair.tiles.iter().map(|t| t.mode).collect();
+    assert_eq!(modes, [StereoMode::Left, StereoMode::Right]);
+    assert_eq!(pair.tiles[0].rect, pair.tiles[1].rect);
+}
