@@ -59,6 +59,9 @@ pub enum Command {
     Render(crate::cmd_render::RenderArgs),
     /// Serve the store over HTTP and WebSocket: API, scenes, streamed frames, the web viewer.
     Serve(crate::cmd_serve::ServeArgs),
+    /// Show a scene on a wall of tiles (tiled displays, passive stereo): every tile's frames
+    /// as PNG; under `mpirun` (built with the `mpi` feature) each rank renders its tiles.
+    Wall(crate::cmd_wall::WallArgs),
 }
 
 #[derive(Debug, Args)]

@@ -22,6 +22,7 @@ use voltile_core::camera::Camera;
 use voltile_core::tf::{Preset, TransferFunction};
 use voltile_protocol::{LevelChoice, QualityChoice, RenderMode, SceneState, ViewSpec};
 use voltile_render::{Overlays, Quality};
+use voltile_store::{DatasetInfo, Store};
 use voltile_view::{FrameLimits, FrameService};
 
 #[derive(Debug, Args)]
@@ -150,32 +151,84 @@ fn load_tf(spec: Option<&str>, range: (f64, f64)) -> Result<TransferFunction> {
     TransferFunction::from_json(&text).with_context(|| format!("transfer function {spec}"))
 }
 
+/// The file a scene argument names: the file itself, or the scene the store's server keeps
+/// under that ID (`<store>/scenes/ID.json`) when no such file exists.
+pub(crate) fn scene_path(store: &Store, p: &Path) -> PathBuf {
+    let kept = store.root().join("scenes").join(p).with_extension("json");
+    if !p.exists() && p.components().count() == 1 && kept.is_file() {
+        kept
+    } else {
+        p.to_path_buf()
+    }
+}
+
 /// The scene a `--scene` file holds: a scene state, or the document `GET /api/scenes/ID`
-/// answers (`{"id", "rev", "state"}`).
-fn read_scene(path: &Path) -> Result<SceneState> {
+/// answers (`{"id", "rev", "state"}`), with its revision (0 when the file has none).
+pub(crate) fn read_scene_revision(path: &Path) -> Result<(u64, SceneState)> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let v: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    let state = match v.get("state") {
-        Some(s) if v.get("version").is_none() => s.clone(),
-        _ => v,
+    let (rev, state) = match v.get("state") {
+        Some(s) if v.get("version").is_none() => (
+            v.get("rev").and_then(|r| r.as_u64()).unwrap_or(0),
+            s.clone(),
+        ),
+        _ => (0, v),
     };
-    serde_json::from_value(state)
-        .with_context(|| format!("{}: not a Voltile scene state", path.display()))
+    let state = serde_json::from_value(state)
+        .with_context(|| format!("{}: not a Voltile scene state", path.display()))?;
+    Ok((rev, state))
+}
+
+/// Checks that a saved scene fits the dataset it is shown with (`name`, described by `info`).
+pub(crate) fn check_scene_dims(
+    path: &Path,
+    scene: &SceneState,
+    name: &str,
+    info: &DatasetInfo,
+) -> Result<()> {
+    if scene.dims != info.dims {
+        bail!(
+            "{}: the scene was made for a {} dataset, {name} is {}",
+            path.display(),
+            scene.dims,
+            info.dims
+        );
+    }
+    Ok(())
+}
+
+/// The frame service's limits under a memory budget: the lens gets half when there is one,
+/// the context the rest.
+pub(crate) fn frame_limits(budget_bytes: u64, voxel_bytes: u64, has_lens: bool) -> FrameLimits {
+    let voxel = voxel_bytes.max(1);
+    let share = if has_lens {
+        budget_bytes / 2
+    } else {
+        budget_bytes
+    };
+    FrameLimits {
+        context_voxels: share / voxel,
+        lens_voxels: (budget_bytes / 2) / voxel,
+        volume_cache_bytes: usize::try_from(budget_bytes).unwrap_or(usize::MAX),
+    }
+}
+
+/// A saved scene's state as `voltile render` and `voltile wall` show it: isosurfaces are
+/// always shaded.
+pub(crate) fn shade_isosurfaces(state: &mut SceneState) {
+    state.shading |= matches!(state.mode, RenderMode::Isosurface { .. });
 }
 
 pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
     let store = open_store(&a.store)?;
-    let scene_file = a.scene.as_deref().map(|p| {
-        let kept = store.root().join("scenes").join(p).with_extension("json");
-        if !p.exists() && p.components().count() == 1 && kept.is_file() {
-            kept
-        } else {
-            p.to_path_buf()
-        }
-    });
-    let scene = scene_file.as_deref().map(read_scene).transpose()?;
+    let scene_file = a.scene.as_deref().map(|p| scene_path(&store, p));
+    let scene = scene_file
+        .as_deref()
+        .map(read_scene_revision)
+        .transpose()?
+        .map(|(_, s)| s);
     let name = match (&a.dataset, &scene) {
         (Some(d), _) => d.clone(),
         (None, Some(s)) => s.dataset.clone(),
@@ -191,14 +244,12 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
     // options given.
     let mut state = match scene {
         Some(mut s) => {
-            if s.dims != info.dims {
-                bail!(
-                    "{}: the scene was made for a {} dataset, {name} is {}",
-                    scene_file.as_deref().unwrap_or(Path::new("")).display(),
-                    s.dims,
-                    info.dims
-                );
-            }
+            check_scene_dims(
+                scene_file.as_deref().unwrap_or(Path::new("")),
+                &s,
+                &name,
+                &info,
+            )?;
             s.dataset = name.clone();
             s
         }
@@ -230,7 +281,8 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
     if let Some(m) = &a.mode {
         state.mode = parse_mode(m)?;
     }
-    state.shading |= a.shade || matches!(state.mode, RenderMode::Isosurface { .. });
+    state.shading |= a.shade;
+    shade_isosurfaces(&mut state);
     if a.lens.is_some() {
         state.lens = a.lens;
     }
@@ -289,20 +341,13 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
         c
     };
 
-    // The budget: the lens gets half when there is one, the context the rest.
-    let voxel = (info.voxel_type.size_bytes() as u64).max(1);
-    let share = if state.lens.is_some() {
-        a.memory_budget / 2
-    } else {
-        a.memory_budget
-    };
     let frames = FrameService::new(
         Arc::new(store.clone()),
-        FrameLimits {
-            context_voxels: share / voxel,
-            lens_voxels: (a.memory_budget / 2) / voxel,
-            volume_cache_bytes: usize::try_from(a.memory_budget).unwrap_or(usize::MAX),
-        },
+        frame_limits(
+            a.memory_budget,
+            info.voxel_type.size_bytes() as u64,
+            state.lens.is_some(),
+        ),
     )?;
     let overlays = if a.overlays {
         Some(Overlays {

@@ -5,6 +5,7 @@ mod cli;
 mod cmd_process;
 mod cmd_render;
 mod cmd_serve;
+mod cmd_wall;
 mod commands;
 mod progress;
 

@@ -1,0 +1,173 @@
+//! `voltile wall` in one process (no MPI): the real binary renders every tile of a wall file
+//! for a saved scene, and each tile's PNG equals its rectangle of one `voltile render` of the
+//! wall's whole virtual frame, bit for bit (mullions excluded); the stereo modes are what they
+//! say against renders of each eye; bad wall files stop it with one error naming the field.
+#![allow(clippy::unwrap_used)]
+
+mod wall_common;
+
+use wall_common::*;
+
+fn run_wall(
+    d: &Data,
+    wall: &std::path::Path,
+    scene: &std::path::Path,
+    frames: &str,
+) -> std::path::PathBuf {
+    let dir = d.dir.path().join(frames);
+    let out = ok(&[
+        "wall",
+        s(wall),
+        "--scene-file",
+        s(scene),
+        "--frames",
+        s(&dir),
+        "--store",
+        s(&d.store),
+    ]);
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        log.contains("wall rank 0/1: presented revision 7 as frame 0000"),
+        "{log}"
+    );
+    dir
+}
+
+#[test]
+fn tiles_of_a_wall_equal_the_full_frame_for_perspective_and_orthographic_cameras() {
+    let d = data();
+    for ortho in [false, true] {
+        let scene = scene(&d, if ortho { "ortho" } else { "persp" }, ortho);
+        // A 2×2 wall with mullions and a 3×1 wall with mullions between the columns.
+        for (name, g) in [("2x2", (2, 2, 48, 36, 6, 4)), ("3x1", (3, 1, 30, 64, 5, 0))] {
+            let (c, r, tw, th, mx, my) = g;
+            let wall = wall_file(&d, name, &grid(c, r, tw, th, mx, my, "mono"));
+            let frames = run_wall(&d, &wall, &scene, &format!("{name}-{ortho}"));
+            let full = render_full(&d, &scene, c * tw + (c - 1) * mx, r * th + (r - 1) * my);
+            assert_eq!(assert_grid_stitches(&frames, &full, g), (c * r) as usize);
+        }
+    }
+}
+
+#[test]
+fn stereo_modes_are_made_of_the_eyes() {
+    let d = data();
+    let scene = scene(&d, "persp", false);
+    let (w, h) = (80, 60);
+    let mono = render_full(&d, &scene, w, h);
+    let one = |mode: &str, extra: &str, name: &str| {
+        let wall = wall_file(
+            &d,
+            name,
+            &format!("{}{extra}", grid(1, 1, w, h, 0, 0, mode)),
+        );
+        Image::read(&run_wall(&d, &wall, &scene, name).join("tile-r0c0/frame_0000.png"))
+    };
+    // Zero eye separation: each eye is exactly the mono picture.
+    let flat = "[stereo]\neye_separation = 0\n";
+    assert!(
+        one("left", flat, "left0") == mono,
+        "a left eye at separation 0 is not mono"
+    );
+    assert!(
+        one("right", flat, "right0") == mono,
+        "a right eye at separation 0 is not mono"
+    );
+    // A passive pair: two projectors on the same screen, one rank.
+    let pair = wall_file(
+        &d,
+        "pair",
+        &format!(
+            "[[tile]]\nid = \"l\"\nwidth = {w}\nheight = {h}\nx = 0\ny = 0\nmode = \"left\"\n[[tile]]\nid = \"r\"\nwidth = {w}\nheight = {h}\nx = 0\ny = 0\nmode = \"right\"\n[stereo]\neye_separation = 0.05\n"
+        ),
+    );
+    let frames = run_wall(&d, &pair, &scene, "pair");
+    let left = Image::read(&frames.join("tile-l/frame_0000.png"));
+    let right = Image::read(&frames.join("tile-r/frame_0000.png"));
+    assert!(left != right, "the eyes see the same picture");
+    assert!(left != mono && right != mono);
+    assert!(left.lit() > 100 && right.lit() > 100);
+    // Anaglyph: red from the left eye, green and blue from the right.
+    let sep = "[stereo]\neye_separation = 0.05\n";
+    let ana = one("anaglyph", sep, "anaglyph");
+    for y in 0..h {
+        for x in 0..w {
+            let (a, l, r) = (ana.pixel(x, y), left.pixel(x, y), right.pixel(x, y));
+            assert_eq!(
+                (a[0], a[1], a[2], a[3]),
+                (l[0], r[1], r[2], l[3].max(r[3])),
+                "anaglyph pixel ({x}, {y})"
+            );
+        }
+    }
+    // Side by side: each eye squeezed into its half, pairs of columns averaged (halves up).
+    let sbs = one("side-by-side", sep, "sbs");
+    for (eye, x0) in [(&left, 0), (&right, w / 2)] {
+        for y in 0..h {
+            for x in 0..w / 2 {
+                let (p, q) = (eye.pixel(2 * x, y), eye.pixel(2 * x + 1, y));
+                let mean: Vec<u8> = (0..4)
+                    .map(|c| (p[c] as u16 + q[c] as u16).div_ceil(2) as u8)
+                    .collect();
+                assert_eq!(
+                    sbs.pixel(x0 + x, y).to_vec(),
+                    mean,
+                    "side-by-side ({}, {y})",
+                    x0 + x
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_walls_and_scenes_stop_with_one_error_naming_them() {
+    let d = data();
+    let scene = scene(&d, "persp", false);
+    let frames = d.dir.path().join("bad-frames");
+    let fails = |wall: &std::path::Path, scene: &std::path::Path| -> String {
+        let out = voltile()
+            .args([
+                "wall",
+                s(wall),
+                "--scene-file",
+                s(scene),
+                "--frames",
+                s(&frames),
+                "--store",
+                s(&d.store),
+            ])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success(), "should fail: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert_eq!(
+            err.lines().filter(|l| l.starts_with("error:")).count(),
+            1,
+            "{err}"
+        );
+        err
+    };
+    let bad_mode = wall_file(&d, "bad-mode", &grid(2, 1, 20, 20, 0, 0, "holographic"));
+    let err = fails(&bad_mode, &scene);
+    assert!(
+        err.contains("bad-mode.toml: grid.mode: unknown stereo mode \"holographic\""),
+        "{err}"
+    );
+    let overlap = wall_file(
+        &d,
+        "overlap",
+        "[[tile]]\nid = \"a\"\nwidth = 20\nheight = 20\nx = 0\ny = 0\n[[tile]]\nid = \"b\"\nwidth = 20\nheight = 20\nx = 10\ny = 10\n",
+    );
+    let err = fails(&overlap, &scene);
+    assert!(
+        err.contains("overlap.toml: tile[1] (id \"b\"): overlaps tile \"a\""),
+        "{err}"
+    );
+    let good = wall_file(&d, "good", &grid(2, 1, 20, 20, 0, 0, "mono"));
+    let missing = d.dir.path().join("no-such-scene.json");
+    let err = fails(&good, &missing);
+    assert!(err.contains("no-such-scene.json"), "{err}");
+    assert!(!frames.exists(), "a failed wall presented frames");
+}
