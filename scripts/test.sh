@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The one test command (README "Test", and what .ci/run calls). It installs what the tests need —
-# Chromium + ChromeDriver for the browser tests, a Python venv with zarr-python and pynrrd for the
-# interoperability tests — checks formatting and lints (rustfmt, clippy with warnings as
-# errors), and then runs every test of the workspace. Safe to run twice: the venv is reused once built.
+# Chromium + ChromeDriver for the browser tests, OpenMPI + clang for the MPI wall test, a Python
+# venv with zarr-python and pynrrd for the interoperability tests — checks formatting and lints
+# (rustfmt, clippy with warnings as errors), runs every test of the workspace, and then the MPI
+# wall test under mpirun (voltile built with its `mpi` feature). Safe to run twice: the venv is
+# reused once built, and packages already there are not installed again.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -18,6 +20,20 @@ if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; the
   fi
 fi
 export VOLTILE_REQUIRE_BROWSER=1
+
+echo "== system packages: OpenMPI and clang (bindgen) for the MPI wall test"
+if ! command -v mpirun >/dev/null || ! pkg-config --exists ompi-c || ! command -v clang >/dev/null \
+  || ! ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libopenmpi-dev openmpi-bin libclang-dev clang pkg-config >/dev/null
+  else
+    echo "OpenMPI / clang missing and not root: install them (apt-get install libopenmpi-dev openmpi-bin libclang-dev clang pkg-config)" >&2
+    exit 1
+  fi
+fi
+# mpirun as root in CI, with more ranks than cores.
+export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_rmaps_base_oversubscribe=1
 
 echo "== setting up the Python venv for interoperability tests"
 VOLTILE_PYTHON=$(bash scripts/python-venv.sh | tail -n 1)
@@ -36,3 +52,6 @@ bash scripts/fuzz.sh --smoke
 
 echo "== cargo test --workspace"
 cargo test --workspace --locked "$@"
+
+echo "== the MPI wall under mpirun (voltile built with the mpi feature)"
+cargo test --workspace --locked --features voltile/mpi --test wall_mpi "$@"

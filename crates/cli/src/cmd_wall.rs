@@ -54,11 +54,16 @@ fn fabric() -> Result<Box<dyn Fabric>> {
 
 pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
     let fabric = fabric()?;
-    // Every rank reads and checks the wall itself, so a bad file or a wrong rank count stops
-    // each of them with the same error before any collective.
-    let wall = voltile_cluster::read_wall(&a.wall)?;
-    wall.check_world(fabric.size())?;
-    let store = open_store(&a.store)?;
+    // Every rank reads and checks the wall itself, and opens the store; all agree on the start,
+    // so that a bad file or a wrong rank count stops each of them with its error.
+    let setup = voltile_cluster::read_wall(&a.wall)
+        .map_err(anyhow::Error::from)
+        .and_then(|wall| {
+            wall.check_world(fabric.size())?;
+            Ok((wall, open_store(&a.store)?))
+        })
+        .map_err(|e| format!("{e:#}"));
+    let (wall, store) = voltile_cluster::start_together(fabric.as_ref(), setup)?;
 
     // The master's one revision: the saved scene, for the dataset it names (an error reading
     // it stops every rank).
@@ -107,12 +112,12 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         },
     )?;
     if !quiet && fabric.rank() == 0 {
-        eprintln!(
+        voltile_cluster::log_line(&format!(
             "wall: {} tiles, {} frame(s) in {}",
             wall.tiles.len(),
             presented.len(),
             a.frames.display()
-        );
+        ));
     }
     Ok(())
 }

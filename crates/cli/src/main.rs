@@ -18,7 +18,14 @@ fn main() -> ExitCode {
     match commands::run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // A wall rank has logged its error already; otherwise one write, so that the
+            // errors of MPI ranks sharing a terminal stay whole lines.
+            let reported = e
+                .downcast_ref::<voltile_cluster::WallError>()
+                .is_some_and(|w| w.is_reported());
+            if !reported {
+                voltile_cluster::log_line(&format!("error: {e:#}"));
+            }
             ExitCode::FAILURE
         }
     }

@@ -50,6 +50,16 @@ pub enum WallError {
         tile: String,
         why: String,
     },
+    /// This rank could not start (its wall file, its rank count, its store).
+    #[error("{0}")]
+    Setup(String),
+    /// Another rank could not start, so this one stops too.
+    #[error("rank {rank} could not start; rank {this} stops too")]
+    PeerSetup { rank: usize, this: usize },
+    /// An error that this rank has logged already, after which all ranks stopped together
+    /// ([`crate::stop_together`]): not to be printed again.
+    #[error("{0}")]
+    Reported(Box<WallError>),
     /// Another rank failed, so this one stops too.
     #[error("rank {rank} failed at revision {rev}; rank {this} stops too")]
     Peer { rank: usize, rev: u64, this: usize },
@@ -59,4 +69,11 @@ pub enum WallError {
     /// The message passing itself failed.
     #[error("fabric: {0}")]
     Fabric(String),
+}
+
+impl WallError {
+    /// Whether the error was logged already ([`WallError::Reported`]).
+    pub fn is_reported(&self) -> bool {
+        matches!(self, WallError::Reported(_))
+    }
 }

@@ -51,6 +51,38 @@ impl SceneFeed for OneScene {
     }
 }
 
+/// The start of a wall, agreed by every rank: each passes the result of its own setup (reading
+/// the wall file, checking the rank count, opening its data); when any rank failed, every rank
+/// stops with an error ([`stop_together`]): its own, or which rank could not start.
+pub fn start_together<T, E: std::fmt::Display>(
+    fabric: &dyn Fabric,
+    setup: Result<T, E>,
+) -> Result<T, WallError> {
+    let failed = fabric.first_failure(setup.is_ok())?;
+    match (setup, failed) {
+        (Ok(t), None) => Ok(t),
+        (Err(e), _) => Err(stop_together(fabric, WallError::Setup(e.to_string()))),
+        (Ok(_), Some(r)) => Err(stop_together(
+            fabric,
+            WallError::PeerSetup {
+                rank: r,
+                this: fabric.rank(),
+            },
+        )),
+    }
+}
+
+/// Stops this rank with `e`, which every rank knows of (a collective told them): each rank
+/// logs its error line, then all meet once more, so that none exits — which makes `mpirun`
+/// kill the others — before every rank has said why it stops. The result is
+/// [`WallError::Reported`], not to be printed again.
+pub fn stop_together(fabric: &dyn Fabric, e: WallError) -> WallError {
+    log_line(&format!("error: {e}"));
+    // The last meeting; a failure of it changes nothing: this rank stops anyway.
+    let _ = fabric.first_failure(false);
+    WallError::Reported(Box::new(e))
+}
+
 /// How this rank renders and presents.
 #[derive(Debug, Clone, Copy)]
 pub struct RankSettings<'a> {
@@ -112,8 +144,8 @@ pub fn run_rank(
         let (rev, frame, quality, state) = match msg {
             WallMessage::Stop => return Ok(presented),
             WallMessage::Abort { why } => {
-                // The master reports its own error; the others report the master's.
-                return Err(WallError::Master(master_error.unwrap_or(why)));
+                let why = master_error.unwrap_or(why);
+                return Err(stop_together(fabric, WallError::Master(why)));
             }
             WallMessage::Frame {
                 rev,
@@ -140,39 +172,41 @@ pub fn run_rank(
                 render_tiles(wall, rank, &tiles, &frames, &state, quality, settings)
             });
         if let Some(failed) = fabric.first_failure(rendered.is_ok())? {
-            return Err(match rendered {
+            let e = match rendered {
                 Err(e) => e,
                 Ok(_) => WallError::Peer {
                     rank: failed,
                     rev,
                     this: rank,
                 },
-            });
+            };
+            return Err(stop_together(fabric, e));
         }
         let pictures = rendered?;
 
         // Present, and agree that every rank did.
         let written = present(rank, settings.frames_dir, frame, &pictures);
         if let Some(failed) = fabric.first_failure(written.is_ok())? {
-            return Err(match written {
+            let e = match written {
                 Err(e) => e,
                 Ok(()) => WallError::Peer {
                     rank: failed,
                     rev,
                     this: rank,
                 },
-            });
+            };
+            return Err(stop_together(fabric, e));
         }
         if settings.log {
             let ids: Vec<&str> = tiles.iter().map(|t| t.id.as_str()).collect();
-            eprintln!(
-                "wall rank {rank}/{world}: presented revision {rev} as frame {frame:04} (tiles: {})",
-                if ids.is_empty() {
-                    "none".to_string()
-                } else {
-                    ids.join(", ")
-                }
-            );
+            let ids = if ids.is_empty() {
+                "none".to_string()
+            } else {
+                ids.join(", ")
+            };
+            log_line(&format!(
+                "wall rank {rank}/{world}: presented revision {rev} as frame {frame:04} (tiles: {ids})"
+            ));
         }
         presented.push((rev, frame));
     }
@@ -245,4 +279,13 @@ fn present(
         .map_err(|e| failed(format!("writing {}: {e}", path.display())))?;
     }
     Ok(())
+}
+
+/// Writes one line to stderr in one write, so that the lines of ranks sharing a terminal
+/// (`mpirun` forwards them all) do not interleave mid-line.
+pub fn log_line(line: &str) {
+    use std::io::Write;
+    let _ = std::io::stderr()
+        .lock()
+        .write_all(format!("{line}\n").as_bytes());
 }

@@ -33,7 +33,8 @@ pub use config::{parse_wall, read_wall};
 pub use error::WallError;
 pub use fabric::{Fabric, SingleProcess};
 pub use frame_loop::{
-    OneScene, Presented, RankSettings, SceneFeed, ServiceFor, WallMessage, frame_path, run_rank,
+    OneScene, Presented, RankSettings, SceneFeed, ServiceFor, WallMessage, frame_path, log_line,
+    run_rank, start_together, stop_together,
 };
 pub use layout::{Output, StereoMode, Tile, TileView, Wall, pack_eyes};
 #[cfg(feature = "mpi")]
