@@ -868,13 +868,31 @@ mod tests {
             ClientMessage::from_json(&ClientMessage::View(v).to_json()).unwrap(),
             ClientMessage::View(v)
         );
-        // A tile reaching past its frame, an empty or absurd frame, an unknown eye.
+        // The stereo geometry of a wall tile travels with the view.
+        let text = r#"{"type": "view", "width": 64, "height": 48, "eye": "right",
+            "stereo": {"eye_separation": 0.05, "focal_distance": 1.5}}"#;
+        let ClientMessage::View(v) = ClientMessage::from_json(text).unwrap() else {
+            panic!("not a view");
+        };
+        let stereo = StereoSpec {
+            eye_separation: 0.05,
+            focal_distance: 1.5,
+        };
+        assert_eq!(v.stereo, Some(stereo));
+        assert_eq!(
+            ClientMessage::from_json(&ClientMessage::View(v).to_json()).unwrap(),
+            ClientMessage::View(v)
+        );
+        // A tile reaching past its frame, an empty or absurd frame, an unknown eye, unusable
+        // stereo geometry.
         for t in [
             r#"{"type": "view", "width": 961, "height": 540, "tile": {"x": 960, "y": 0, "full_width": 1920, "full_height": 1080}}"#,
             r#"{"type": "view", "width": 10, "height": 10, "tile": {"x": 0, "y": 0, "full_width": 0, "full_height": 10}}"#,
             r#"{"type": "view", "width": 10, "height": 10, "tile": {"x": 0, "y": 0, "full_width": 10, "full_height": 99999999}}"#,
             r#"{"type": "view", "width": 10, "height": 10, "eye": "middle"}"#,
             r#"{"type": "view", "width": 10, "height": 10, "tile": {"x": 4294967295, "y": 0, "full_width": 10, "full_height": 10}}"#,
+            r#"{"type": "view", "width": 10, "height": 10, "stereo": {"eye_separation": -1, "focal_distance": 1}}"#,
+            r#"{"type": "view", "width": 10, "height": 10, "stereo": {"eye_separation": 0.1, "focal_distance": 0}}"#,
         ] {
             let e = ClientMessage::from_json(t).unwrap_err();
             assert!(e.to_string().contains("view"), "{t}: {e}");
