@@ -196,7 +196,7 @@ pub fn pack_eyes(mode: StereoMode, mut eyes: Vec<Frame>) -> Frame {
             let (w, h) = (eyes[0].width, eyes[0].height);
             let mut out = Frame::new(w, h);
             for (i, eye) in eyes.iter().enumerate() {
-                out.blit(&squeeze_columns(eye), i as u32 * (w / 2), 0);
+                out.blit(&halve(eye, Side::Width), i as u32 * (w / 2), 0);
             }
             out
         }
@@ -204,7 +204,7 @@ pub fn pack_eyes(mode: StereoMode, mut eyes: Vec<Frame>) -> Frame {
             let (w, h) = (eyes[0].width, eyes[0].height);
             let mut out = Frame::new(w, h);
             for (i, eye) in eyes.iter().enumerate() {
-                out.blit(&squeeze_rows(eye), 0, i as u32 * (h / 2));
+                out.blit(&halve(eye, Side::Height), 0, i as u32 * (h / 2));
             }
             out
         }
@@ -216,27 +216,25 @@ fn mean2(a: u8, b: u8) -> u8 {
     (a as u16 + b as u16).div_ceil(2) as u8
 }
 
-/// The frame at half its width: each pixel the mean of a pair of columns.
-fn squeeze_columns(f: &Frame) -> Frame {
-    let mut out = Frame::new(f.width / 2, f.height);
-    for y in 0..out.height {
-        for x in 0..out.width {
-            let (a, b) = (f.pixel(2 * x, y), f.pixel(2 * x + 1, y));
-            let i = (y as usize * out.width as usize + x as usize) * 4;
-            for c in 0..4 {
-                out.pixels[i + c] = mean2(a[c], b[c]);
-            }
-        }
-    }
-    out
+/// Which side of a frame [`halve`] halves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Width,
+    Height,
 }
 
-/// The frame at half its height: each pixel the mean of a pair of rows.
-fn squeeze_rows(f: &Frame) -> Frame {
-    let mut out = Frame::new(f.width, f.height / 2);
+/// The frame at half its width (height): each pixel the mean of a pair of columns (rows).
+fn halve(f: &Frame, side: Side) -> Frame {
+    let mut out = match side {
+        Side::Width => Frame::new(f.width / 2, f.height),
+        Side::Height => Frame::new(f.width, f.height / 2),
+    };
     for y in 0..out.height {
         for x in 0..out.width {
-            let (a, b) = (f.pixel(x, 2 * y), f.pixel(x, 2 * y + 1));
+            let (a, b) = match side {
+                Side::Width => (f.pixel(2 * x, y), f.pixel(2 * x + 1, y)),
+                Side::Height => (f.pixel(x, 2 * y), f.pixel(x, 2 * y + 1)),
+            };
             let i = (y as usize * out.width as usize + x as usize) * 4;
             for c in 0..4 {
                 out.pixels[i + c] = mean2(a[c], b[c]);
