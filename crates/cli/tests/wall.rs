@@ -1,7 +1,7 @@
 //! `voltile wall` in one process (no MPI): the real binary renders every tile of a wall file
 //! for a saved scene, and each tile's PNG equals its rectangle of one `voltile render` of the
 //! wall's whole virtual frame, bit for bit (mullions excluded); the stereo modes are what they
-//! say against renders of each eye; bad wall files stop it with one error naming the field.
+//! say against renders of each eye (which differ horizontally only); bad wall files stop it with one error naming the field.
 #![allow(clippy::unwrap_used)]
 
 mod wall_common;
@@ -87,6 +87,32 @@ fn stereo_modes_are_made_of_the_eyes() {
     assert!(left != right, "the eyes see the same picture");
     assert!(left != mono && right != mono);
     assert!(left.lit() > 100 && right.lit() > 100);
+    // Parallel view axes: the eyes differ horizontally, never vertically, so each row shows
+    // something in one eye exactly when it does in the other.
+    let rows_lit = |im: &Image| -> Vec<bool> {
+        (0..h)
+            .map(|y| (0..w).any(|x| im.pixel(x, y)[..3].iter().any(|&c| c > 40)))
+            .collect()
+    };
+    assert_eq!(
+        rows_lit(&left),
+        rows_lit(&right),
+        "the eyes differ vertically"
+    );
+    assert!(
+        rows_lit(&left).iter().any(|&r| !r),
+        "every row is lit: a vacuous check"
+    );
+    let two_rows_down: Vec<bool> = [false, false]
+        .into_iter()
+        .chain(rows_lit(&left))
+        .take(h as usize)
+        .collect();
+    assert_ne!(
+        two_rows_down,
+        rows_lit(&left),
+        "the check misses a 2-row shift"
+    );
     // Anaglyph: red from the left eye, green and blue from the right.
     let sep = "[stereo]\neye_separation = 0.05\n";
     let ana = one("anaglyph", sep, "anaglyph");
