@@ -258,6 +258,7 @@ pub async fn frame(app: AppState, Path(id): Path<String>, p: Params) -> ApiResul
         height,
         tile,
         eye,
+        stereo: None,
     };
     view.validate()
         .map_err(|e| p.bad(format!("view {width}×{height}: {e}")))?;
