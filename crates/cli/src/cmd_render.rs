@@ -380,14 +380,8 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
                 lv.context, info.levels[lv.context].dims
             );
         }
-        voltile_formats::image::write_png(
-            path,
-            w,
-            h,
-            voltile_formats::image::PixelFormat::Rgba8,
-            &drawn.frame.pixels,
-        )
-        .with_context(|| format!("writing {}", path.display()))?;
+        // The error names the file.
+        voltile_view::save_png(&drawn.frame, path).context("writing the image")?;
         if !quiet {
             eprintln!("{} ({:.0} ms)", path.display(), drawn.render_seconds * 1e3);
         }

@@ -269,14 +269,8 @@ fn present(
             std::fs::create_dir_all(folder)
                 .map_err(|e| failed(format!("creating {}: {e}", folder.display())))?;
         }
-        voltile_formats::image::write_png(
-            &path,
-            picture.width,
-            picture.height,
-            voltile_formats::image::PixelFormat::Rgba8,
-            &picture.pixels,
-        )
-        .map_err(|e| failed(format!("writing {}: {e}", path.display())))?;
+        voltile_view::save_png(picture, &path)
+            .map_err(|e| failed(format!("writing the frame: {e}")))?;
     }
     Ok(())
 }

@@ -37,7 +37,7 @@ pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
 pub use service::{
     Drawn, FrameLevels, FrameLimits, FrameService, Rendered, default_stereo, encode, render_view,
-    scene_overlays, settings, view_stereo,
+    save_png, scene_overlays, settings, view_stereo,
 };
 pub use source::{DataSource, SourceDataset};
 pub use stream::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stream_frames};

@@ -455,6 +455,17 @@ pub fn settings(state: &SceneState, quality: Quality, overlays: Overlays) -> Ren
     s
 }
 
+/// Writes an RGBA frame to a PNG file, alpha kept (batch renders, wall tiles), atomically.
+pub fn save_png(frame: &Frame, path: &std::path::Path) -> Result<(), voltile_formats::FormatError> {
+    voltile_formats::image::write_png(
+        path,
+        frame.width,
+        frame.height,
+        voltile_formats::image::PixelFormat::Rgba8,
+        &frame.pixels,
+    )
+}
+
 /// Encodes an RGBA frame (alpha dropped) as JPEG (quality 80) or PNG.
 pub fn encode(frame: &Frame, format: FrameFormat) -> Result<Vec<u8>, ViewError> {
     let rgb = frame.to_rgb8();
