@@ -210,8 +210,23 @@ impl fmt::Display for Region {
 
 impl FromStr for Region {
     type Err = CoreError;
-    /// Parses `x0,y0,z0:x1,y1,z1` (half-open).
+    /// Parses `x0,y0,z0:x1,y1,z1` (half-open), refusing an empty region.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let r = Region::parse_corners(s)?;
+        if r.is_empty() {
+            return Err(CoreError::BadRegion {
+                text: s.to_string(),
+                why: "max must exceed min on every axis".to_string(),
+            });
+        }
+        Ok(r)
+    }
+}
+
+impl Region {
+    /// Parses the two corners `x0,y0,z0:x1,y1,z1`, which may make an empty region (a caller
+    /// that tells a malformed text from an empty box checks [`Region::is_empty`] itself).
+    pub fn parse_corners(s: &str) -> Result<Region, CoreError> {
         let bad = |why: &str| CoreError::BadRegion {
             text: s.to_string(),
             why: why.to_string(),
@@ -232,14 +247,10 @@ impl FromStr for Region {
             }
             Ok(c)
         };
-        let r = Region {
+        Ok(Region {
             min: corner(a)?,
             max: corner(b)?,
-        };
-        if r.is_empty() {
-            return Err(bad("max must exceed min on every axis"));
-        }
-        Ok(r)
+        })
     }
 }
 

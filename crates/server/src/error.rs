@@ -20,6 +20,9 @@ pub enum ServerError {
     /// A request body that is not `application/json` (415).
     #[error("{0}")]
     UnsupportedMediaType(String),
+    /// A WebSocket route asked without the upgrade handshake (426, with `Upgrade: websocket`).
+    #[error("{0}")]
+    UpgradeRequired(String),
     /// Unknown dataset, scene, job or transfer function (404).
     #[error("{0}")]
     NotFound(String),
@@ -53,6 +56,7 @@ impl ServerError {
             ServerError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             ServerError::Forbidden(_) => StatusCode::FORBIDDEN,
             ServerError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ServerError::UpgradeRequired(_) => StatusCode::UPGRADE_REQUIRED,
             ServerError::NotFound(_) => StatusCode::NOT_FOUND,
             ServerError::Conflict(_) => StatusCode::CONFLICT,
             ServerError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
@@ -139,7 +143,14 @@ impl IntoResponse for ServerError {
             tracing::warn!(error = %self, "request failed");
         }
         let body = serde_json::json!({ "error": self.to_string() });
-        (status, axum::Json(body)).into_response()
+        let mut r = (status, axum::Json(body)).into_response();
+        if matches!(self, ServerError::UpgradeRequired(_)) {
+            r.headers_mut().insert(
+                axum::http::header::UPGRADE,
+                axum::http::HeaderValue::from_static("websocket"),
+            );
+        }
+        r
     }
 }
 

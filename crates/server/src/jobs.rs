@@ -10,7 +10,6 @@ use crate::sync::lock;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::collections::BTreeMap;
-use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
@@ -250,7 +249,7 @@ impl Jobs {
             )));
         }
         if req.output == req.source {
-            return Err(ServerError::BadRequest(format!(
+            return Err(ServerError::Unprocessable(format!(
                 "{what}: output must differ from source"
             )));
         }
@@ -265,7 +264,7 @@ impl Jobs {
         };
         let region = match &req.region {
             None => li.dims.full_region(),
-            Some(s) => Region::from_str(s).map_err(|e| {
+            Some(s) => Region::parse_corners(s).map_err(|e| {
                 ServerError::BadRequest(format!(
                     "{what}: region {s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
                 ))

@@ -536,7 +536,7 @@ async fn bad_requests_are_answered_with_json_errors() {
         (
             "GET",
             "/api/datasets/blobs/region?region=5,5,5:5,6,6",
-            400,
+            422,
             "region",
         ),
         (

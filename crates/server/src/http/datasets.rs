@@ -454,7 +454,12 @@ pub async fn histogram(
     let range = match (p.f64("vmin")?, p.f64("vmax")?) {
         (Some(a), Some(b)) if b > a => Some((a, b)),
         (None, None) => None,
-        _ => return Err(p.bad("vmin and vmax must be given together with vmax > vmin".into())),
+        _ => {
+            return Err(ServerError::Unprocessable(format!(
+                "{}: vmin and vmax must be given together with vmax > vmin",
+                p.what
+            )));
+        }
     };
     let (ds, sel) = analysis_selection(&app, &p, &name)?;
     let (reserved, limit) = reserve_for(&app, &p.what, &ds, &sel, 1).await?;

@@ -20,7 +20,9 @@ pub async fn read_body(body: Body, limit: usize, what: &str) -> ApiResult<axum::
 }
 
 /// Reads and parses a JSON body with the upload limit; an empty body (only whitespace) is
-/// `empty()` when given, else refused.
+/// `empty()` when given, else refused. JSON does not tell `3.0` from `3` (nor does the JSON
+/// Schema of the OpenAPI document: both are integers), so whole numbers written with a
+/// fraction are read as integers wherever one is expected.
 pub async fn read_json<T: serde::de::DeserializeOwned>(
     body: Body,
     limit: usize,
@@ -33,6 +35,62 @@ pub async fn read_json<T: serde::de::DeserializeOwned>(
     {
         return Ok(f());
     }
-    serde_json::from_slice(&bytes)
-        .map_err(|e| ServerError::BadRequest(format!("{what}: malformed JSON body: {e}")))
+    let malformed = |e: serde_json::Error| {
+        ServerError::BadRequest(format!("{what}: malformed JSON body: {e}"))
+    };
+    let mut v: serde_json::Value = serde_json::from_slice(&bytes).map_err(malformed)?;
+    whole_numbers_as_integers(&mut v);
+    serde_json::from_value(v).map_err(malformed)
+}
+
+/// Rewrites every number of `v` that is a whole number in the range of `i64` or `u64` but was
+/// written with a fraction or an exponent (`3.0`, `1e3`) as that integer.
+fn whole_numbers_as_integers(v: &mut serde_json::Value) {
+    use serde_json::Value;
+    match v {
+        Value::Number(n) if n.is_f64() => {
+            let x = n.as_f64().unwrap_or(f64::NAN);
+            // 2^63 and 2^64 are exact in f64: the bounds of the integer types.
+            if x.fract() == 0.0 && x >= -9.223_372_036_854_776e18 && x < 1.844_674_407_370_955_2e19
+            {
+                *v = if x < 0.0 {
+                    Value::from(x as i64)
+                } else {
+                    Value::from(x as u64)
+                };
+            }
+        }
+        Value::Array(a) => a.iter_mut().for_each(whole_numbers_as_integers),
+        Value::Object(o) => o.values_mut().for_each(whole_numbers_as_integers),
+        _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn whole_numbers_with_a_fraction_are_integers() {
+        #[derive(serde::Deserialize, Debug, PartialEq)]
+        struct T {
+            t: u64,
+            d: [i64; 2],
+            x: f64,
+        }
+        let body = Body::from(r#"{"t": 3.0, "d": [-2.0, 1e3], "x": 0.5}"#);
+        let t: T = read_json(body, 1000, "test", None).await.unwrap();
+        assert_eq!(
+            t,
+            T {
+                t: 3,
+                d: [-2, 1000],
+                x: 0.5
+            }
+        );
+        // A fraction is still not an integer.
+        let body = Body::from(r#"{"t": 3.5, "d": [0, 0], "x": 1}"#);
+        let e = read_json::<T>(body, 1000, "test", None).await.unwrap_err();
+        assert!(matches!(e, ServerError::BadRequest(_)), "{e}");
+    }
 }

@@ -35,10 +35,7 @@ use tower_http::compression::CompressionLayer;
 /// viewer at `/` (built in, or the folder `web_root`).
 pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard::Guard) -> Router {
     let api = Router::new()
-        .route(
-            "/api/openapi.json",
-            get(|| async { axum::Json(openapi::document()) }),
-        )
+        .route("/api/openapi.json", get(openapi_document))
         .route("/api/status", get(datasets::status))
         .route("/api/datasets", get(datasets::list_datasets))
         .route(
@@ -94,6 +91,20 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
     app.layer(middleware::from_fn(json_errors))
         .layer(middleware::from_fn_with_state(guard, guard::check))
         .with_state(state)
+}
+
+/// `GET /api/openapi.json`: the document, with the store's dataset names as examples.
+async fn openapi_document(
+    axum::extract::State(app): axum::extract::State<AppState>,
+) -> axum::Json<serde_json::Value> {
+    let store = app.store.clone();
+    let names: Vec<String> = tokio::task::spawn_blocking(move || store.list())
+        .await
+        .ok()
+        .and_then(Result::ok)
+        .map(|l| l.into_iter().map(|i| i.name).collect())
+        .unwrap_or_default();
+    axum::Json(openapi::document(&names))
 }
 
 /// Rewrites error responses that are not JSON (axum's extractor rejections, 404/405) into

@@ -1,284 +1,944 @@
-//! The OpenAPI 3.1 document of the HTTP API, written by hand from one route table ([`ROUTES`]),
-//! served at `GET /api/openapi.json`.
+//! The OpenAPI 3.1 document of the HTTP API, served at `GET /api/openapi.json` and written by
+//! hand from one typed route table: [`ROUTES`] here and `ROUTES` of [`crate::http::views`].
+//! Each [`Route`] names its parameters with their types and bounds ([`Param`], [`Schema`]), its
+//! request body (a schema of [`components`], which mirror the serde types the handlers parse:
+//! scene events, transfer functions, jobs) and every response it can give ([`Resp`]), with
+//! media types, body schemas and the links a client follows from a created scene or job.
+//! The request guards' answers (401, 403, and 413 / 415 for routes with a body) are added to
+//! every route by [`document`].
 
 use serde_json::{Map, Value, json};
 
-/// A documented route: method, path (OpenAPI template syntax), summary, query parameters
-/// (`name`, description), body description (if any), response media type.
+/// Where a parameter is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum In {
+    Path,
+    Query,
+}
+
+/// The type of a parameter, as the handler parses it.
+#[derive(Debug, Clone, Copy)]
+pub enum Schema {
+    /// A whole number in `min..=max`.
+    Int { min: u64, max: u64 },
+    /// A finite number in `min..=max` (either end open when `None`).
+    Num { min: Option<f64>, max: Option<f64> },
+    /// A finite number above 0, at most `max` when given.
+    Positive { max: Option<f64> },
+    /// One of these words (matched without regard to case; the first is the default).
+    Enum(&'static [&'static str]),
+    /// `true` or `false`.
+    Bool,
+    /// A string matching a regular expression.
+    Pattern(&'static str),
+    /// A dataset, transfer-function or output name: 1..=128 of `[A-Za-z0-9._-]`, not starting
+    /// with `.` (see `voltile_store::validate_name`).
+    Name,
+    /// Any string (scene ids).
+    Str,
+}
+
+/// Any `u64`.
+pub const U64: Schema = Schema::Int {
+    min: 0,
+    max: u64::MAX,
+};
+/// Any `u32`.
+pub const U32: Schema = Schema::Int {
+    min: 0,
+    max: u32::MAX as u64,
+};
+/// A finite number.
+pub const NUM: Schema = Schema::Num {
+    min: None,
+    max: None,
+};
+/// What `str::trim` removes around each number of a list: Unicode white space.
+macro_rules! ws {
+    () => {
+        r"[\t\n\x0b\x0c\r \x85\xa0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]*"
+    };
+}
+/// A whole number that fits `u64` (at most 19 digits but leading zeros), trimmed.
+macro_rules! uint_re {
+    () => {
+        concat!(ws!(), r"\+?0*[0-9]{1,19}", ws!())
+    };
+}
+/// A whole number that fits `u32`, trimmed.
+macro_rules! u32_re {
+    () => {
+        concat!(ws!(), r"\+?0*[0-9]{1,9}", ws!())
+    };
+}
+/// A finite number as `f64::from_str` reads it (at most 200 digits before the point and a
+/// two-digit exponent, so that it never overflows), trimmed.
+macro_rules! num_re {
+    () => {
+        concat!(
+            ws!(),
+            r"[-+]?([0-9]{1,200}(\.[0-9]*)?|\.[0-9]+)([eE][-+]?0*[0-9]{1,2})?",
+            ws!()
+        )
+    };
+}
+
+/// `x0,y0,z0:x1,y1,z1` (whole numbers; white space around each is ignored).
+pub const REGION: Schema = Schema::Pattern(REGION_PATTERN);
+const REGION_PATTERN: &str = concat!(
+    "^",
+    uint_re!(),
+    ",",
+    uint_re!(),
+    ",",
+    uint_re!(),
+    ":",
+    uint_re!(),
+    ",",
+    uint_re!(),
+    ",",
+    uint_re!(),
+    "$"
+);
+/// `x,y,z` of three whole numbers.
+pub const UINT3: Schema = Schema::Pattern(concat!(
+    "^",
+    uint_re!(),
+    ",",
+    uint_re!(),
+    ",",
+    uint_re!(),
+    "$"
+));
+/// `x,y,W,H` of four whole numbers that fit `u32` (at most 9 digits but leading zeros).
+pub const UINT4: Schema = Schema::Pattern(concat!(
+    "^",
+    u32_re!(),
+    ",",
+    u32_re!(),
+    ",",
+    u32_re!(),
+    ",",
+    u32_re!(),
+    "$"
+));
+/// `x,y,z` of three finite numbers.
+pub const VEC3: Schema = Schema::Pattern(concat!(
+    "^",
+    num_re!(),
+    ",",
+    num_re!(),
+    ",",
+    num_re!(),
+    "$"
+));
+/// `lo,hi` of two finite numbers.
+pub const PAIR: Schema = Schema::Pattern(concat!("^", num_re!(), ",", num_re!(), "$"));
+
+/// A path or query parameter.
+#[derive(Debug, Clone, Copy)]
+pub struct Param {
+    pub name: &'static str,
+    pub location: In,
+    pub schema: Schema,
+    pub description: &'static str,
+    pub required: bool,
+}
+
+impl Param {
+    /// An optional query parameter.
+    pub const fn query(name: &'static str, schema: Schema, description: &'static str) -> Param {
+        Param {
+            name,
+            location: In::Query,
+            schema,
+            description,
+            required: false,
+        }
+    }
+
+    /// A path parameter (always required).
+    pub const fn path(name: &'static str, schema: Schema, description: &'static str) -> Param {
+        Param {
+            name,
+            location: In::Path,
+            schema,
+            description,
+            required: true,
+        }
+    }
+
+    /// The same parameter, required.
+    pub const fn required(self) -> Param {
+        Param {
+            required: true,
+            ..self
+        }
+    }
+}
+
+/// A JSON request body: the name of its schema in [`components`].
+#[derive(Debug, Clone, Copy)]
+pub struct Body {
+    pub schema: &'static str,
+    pub description: &'static str,
+    /// Whether an empty body is refused (an empty body of `POST /api/scenes` means `{}`).
+    pub required: bool,
+}
+
+/// A link from a response to another operation: `parameter` of `operation` is taken from the
+/// response (`$response.body#/id`).
+#[derive(Debug, Clone, Copy)]
+pub struct Link {
+    pub name: &'static str,
+    pub operation: &'static str,
+    pub parameter: &'static str,
+    pub expression: &'static str,
+}
+
+/// One response a route can give: status, what it means, its media types (each with the name
+/// of a schema in [`components`], or `None` for binary data) and links.
+#[derive(Debug, Clone, Copy)]
+pub struct Resp {
+    pub status: u16,
+    pub description: &'static str,
+    pub content: &'static [(&'static str, Option<&'static str>)],
+    pub links: &'static [Link],
+}
+
+impl Resp {
+    /// An error answered with the [`Error`](components) body.
+    pub const fn error(status: u16, description: &'static str) -> Resp {
+        Resp {
+            status,
+            description,
+            content: ERROR_BODY,
+            links: &[],
+        }
+    }
+}
+
+const ERROR_BODY: &[(&str, Option<&str>)] = &[("application/json", Some("Error"))];
+
+/// 400: a parameter that is missing, of the wrong type or out of its bounds.
+pub const E400: Resp = Resp::error(
+    400,
+    "a malformed request: a parameter missing, not of its type or outside its bounds, or a body that is not the expected JSON",
+);
+/// 404 for a dataset.
+pub const E404_DATASET: Resp = Resp::error(404, "no such dataset");
+/// 404 for a scene.
+pub const E404_SCENE: Resp = Resp::error(404, "no such scene");
+/// 413: more than a configured limit.
+pub const E413: Resp = Resp::error(
+    413,
+    "the request asks for more than a configured limit (max_region_voxels, max_image_pixels, max_upload_bytes)",
+);
+/// 422: well-formed but impossible for this dataset or scene.
+pub const E422: Resp = Resp::error(
+    422,
+    "well-formed but impossible here: a level, time step, region, index or voxel the dataset does not have, an event the scene cannot take",
+);
+/// 429: every slot or the memory budget busy for longer than the queue timeout.
+pub const E429: Resp = Resp::error(
+    429,
+    "every compute / render slot or the memory budget was busy for longer than the queue timeout; try again",
+);
+
+/// The errors of a route reading a selection of a dataset.
+macro_rules! data_errors {
+    () => {
+        [E400, E404_DATASET, E413, E422, E429]
+    };
+}
+
+/// A 200 with one JSON body.
+macro_rules! ok_json {
+    ($schema:expr, $desc:expr) => {
+        Resp {
+            status: 200,
+            description: $desc,
+            content: &[("application/json", Some($schema))],
+            links: &[],
+        }
+    };
+}
+
+/// A documented route: method, path (OpenAPI template syntax), summary, parameters (path and
+/// query), JSON body (if any) and every response of the handler.
+#[derive(Debug, Clone, Copy)]
 pub struct Route {
     pub method: &'static str,
     pub path: &'static str,
     pub summary: &'static str,
-    pub query: &'static [(&'static str, &'static str)],
-    pub body: Option<&'static str>,
-    pub response: &'static str,
+    pub params: &'static [Param],
+    pub body: Option<Body>,
+    pub responses: &'static [Resp],
 }
 
-const SEL: [(&str, &str); 3] = [
-    (
-        "level",
-        "resolution level (0 = full); default 0, or for analyses the finest that fits max_region_voxels",
-    ),
-    ("t", "time step (default 0)"),
-    (
-        "region",
-        "x0,y0,z0:x1,y1,z1 half-open, in voxels of the level (default: the whole level)",
-    ),
+impl Route {
+    /// The operation id: the method and the path's words, `get_api_scenes_id`.
+    pub fn operation_id(&self) -> String {
+        let mut id = self.method.to_string();
+        for w in self
+            .path
+            .split(|c: char| !c.is_ascii_alphanumeric())
+            .filter(|w| !w.is_empty())
+        {
+            id.push('_');
+            id.push_str(w);
+        }
+        id
+    }
+}
+
+const DATASET: Param = Param::path("name", Schema::Name, "dataset name");
+const SCENE: Param = Param::path("id", Schema::Str, "scene id (from POST /api/scenes)");
+const TF_NAME: Param = Param::path(
+    "name",
+    Schema::Name,
+    "transfer-function name: a saved function or a preset (grayscale, hot, cool-warm, seismic, ct-bone-skin)",
+);
+const T: Param = Param::query(
+    "t",
+    U64,
+    "time step (default 0); one the dataset does not have is 422",
+);
+const REGION_Q: Param = Param::query(
+    "region",
+    REGION,
+    "x0,y0,z0:x1,y1,z1 half-open, in voxels of the level (default: the whole level); max must exceed min on every axis, and a region outside the level is 422",
+);
+const LEVEL_READ: Param = Param::query(
+    "level",
+    Schema::Int {
+        min: 0,
+        max: usize::MAX as u64,
+    },
+    "resolution level (0 = full resolution, the default); one the dataset does not have is 422",
+);
+const FORMAT_ISO_VALUE: Param = Param::query("value", NUM, "iso level").required();
+const BINS: Param = Param::query(
+    "bins",
+    Schema::Int { min: 1, max: 4096 },
+    "value bins (default 256)",
+);
+
+/// Links from a created scene to the operations on it.
+const SCENE_LINKS: &[Link] = &[
+    Link {
+        name: "GetScene",
+        operation: "get_api_scenes_id",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
+        name: "PostEvents",
+        operation: "post_api_scenes_id_events",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
+        name: "Frame",
+        operation: "get_api_scenes_id_frame",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
+        name: "Slice",
+        operation: "get_api_scenes_id_slice",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
+        name: "Oblique",
+        operation: "get_api_scenes_id_oblique",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
+        name: "Probe",
+        operation: "get_api_scenes_id_probe",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
+        name: "Histogram",
+        operation: "get_api_scenes_id_histogram",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
+        name: "DeleteScene",
+        operation: "delete_api_scenes_id",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
 ];
 
-macro_rules! q {
-    ($($extra:expr),* $(,)?) => {
-        &[SEL[0], SEL[1], SEL[2], $($extra),*]
-    };
-}
-
-/// Every route the server answers.
+/// Every route the server answers, but the scene views of [`crate::http::views::ROUTES`].
 pub const ROUTES: &[Route] = &[
     Route {
         method: "get",
         path: "/api/openapi.json",
         summary: "This document",
-        query: &[],
+        params: &[],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("Any", "the OpenAPI 3.1 document")],
     },
     Route {
         method: "get",
         path: "/api/status",
         summary: "Server status: version, demo-data progress, pools, cache, limits",
-        query: &[],
+        params: &[],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("Status", "the status")],
     },
     Route {
         method: "get",
         path: "/api/datasets",
         summary: "Every dataset with its metadata",
-        query: &[],
+        params: &[],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("DatasetList", "the catalog"), E429],
     },
     Route {
         method: "get",
         path: "/api/datasets/{name}",
         summary: "Metadata of one dataset (dims, type, levels, statistics, histogram, provenance)",
-        query: &[],
+        params: &[DATASET],
         body: None,
-        response: "application/json",
+        responses: &[
+            ok_json!("DatasetInfo", "the dataset's metadata"),
+            E400,
+            E404_DATASET,
+        ],
     },
     Route {
         method: "delete",
         path: "/api/datasets/{name}",
         summary: "Remove a dataset",
-        query: &[],
+        params: &[DATASET],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("Removed", "removed"), E400, E404_DATASET],
     },
     Route {
         method: "get",
         path: "/api/datasets/{name}/region",
-        summary: "Voxels of a region as little-endian binary, z,y,x order; X-Voltile-Dims (x,y,z), X-Voltile-Dtype, X-Voltile-Region, X-Voltile-Level, X-Voltile-T headers; gzip/zstd when accepted",
-        query: q!(),
+        summary: "Voxels of a region as little-endian binary, z,y,x order; X-Voltile-Dims (x,y,z), X-Voltile-Dtype, X-Voltile-Region, X-Voltile-Level, X-Voltile-T headers; zstd or gzip Content-Encoding when accepted",
+        params: &[DATASET, LEVEL_READ, T, REGION_Q],
         body: None,
-        response: "application/octet-stream",
+        responses: &{
+            let [a, b, c, d, e] = data_errors!();
+            [
+                Resp {
+                    status: 200,
+                    description: "the voxels",
+                    content: &[("application/octet-stream", None)],
+                    links: &[],
+                },
+                a,
+                b,
+                c,
+                d,
+                e,
+            ]
+        },
     },
     Route {
         method: "get",
         path: "/api/datasets/{name}/histogram",
-        summary: "1D histogram or 2D value × gradient-magnitude histogram, as JSON or a PNG picture",
-        query: q!(
-            ("kind", "1d (default) or 2d"),
-            ("bins", "value bins, 1..=4096 (default 256)"),
-            ("gbins", "gradient bins of a 2D histogram (default 256)"),
-            ("vmin", "low end of the value range"),
-            ("vmax", "high end of the value range"),
-            ("format", "json (default) or png")
-        ),
+        summary: "1D histogram or 2D value × gradient-magnitude histogram of a selection, as JSON (voltile histogram) or a PNG picture",
+        params: &[
+            DATASET,
+            Param::query(
+                "level",
+                Schema::Int {
+                    min: 0,
+                    max: usize::MAX as u64,
+                },
+                "resolution level (default 0); one the dataset does not have is 422",
+            ),
+            T,
+            REGION_Q,
+            Param::query("kind", Schema::Enum(&["1d", "2d"]), "1d (default) or 2d"),
+            BINS,
+            Param::query(
+                "gbins",
+                Schema::Int { min: 1, max: 4096 },
+                "gradient bins of a 2D histogram (default 128)",
+            ),
+            Param::query(
+                "vmin",
+                NUM,
+                "low end of the value range (with vmax, which must be larger)",
+            ),
+            Param::query("vmax", NUM, "high end of the value range (with vmin)"),
+            Param::query("log", Schema::Bool, "logarithmic counts (default false)"),
+            Param::query(
+                "format",
+                Schema::Enum(&["json", "png"]),
+                "json (default) or png",
+            ),
+        ],
         body: None,
-        response: "application/json",
+        responses: &{
+            let [a, b, c, d, e] = data_errors!();
+            [
+                Resp {
+                    status: 200,
+                    description: "the histogram",
+                    content: &[
+                        ("application/json", Some("Histogram")),
+                        ("image/png", None),
+                    ],
+                    links: &[],
+                },
+                a,
+                b,
+                c,
+                d,
+                e,
+            ]
+        },
     },
     Route {
         method: "get",
         path: "/api/datasets/{name}/stats",
-        summary: "Statistics (count, min, max, mean, std, percentiles) of a selection",
-        query: q!(),
+        summary: "Statistics (count, min, max, mean, std, percentiles) of a selection: the JSON of voltile stats --json",
+        params: &[DATASET, LEVEL_READ, T, REGION_Q],
         body: None,
-        response: "application/json",
+        responses: &{
+            let [a, b, c, d, e] = data_errors!();
+            [ok_json!("Statistics", "the statistics"), a, b, c, d, e]
+        },
     },
     Route {
         method: "get",
         path: "/api/datasets/{name}/isosurface",
-        summary: "Marching-cubes isosurface as binary glTF or PLY",
-        query: q!(
-            ("value", "iso level (required)"),
-            ("format", "glb (default) or ply")
-        ),
+        summary: "Marching-cubes isosurface as binary glTF or PLY; X-Voltile-Vertices, X-Voltile-Triangles (and X-Voltile-Empty when there is none) headers",
+        params: &[
+            DATASET,
+            LEVEL_READ,
+            T,
+            REGION_Q,
+            FORMAT_ISO_VALUE,
+            Param::query(
+                "format",
+                Schema::Enum(&["glb", "ply"]),
+                "glb (default) or ply",
+            ),
+        ],
         body: None,
-        response: "model/gltf-binary",
+        responses: &{
+            let [a, b, c, d, e] = data_errors!();
+            [
+                Resp {
+                    status: 200,
+                    description: "the mesh",
+                    content: &[
+                        ("model/gltf-binary", None),
+                        ("application/octet-stream", None),
+                    ],
+                    links: &[],
+                },
+                a,
+                b,
+                c,
+                d,
+                e,
+            ]
+        },
     },
     Route {
         method: "get",
         path: "/api/datasets/{name}/isopoints",
         summary: "Points on the isosurface as PLY or JSON",
-        query: q!(
-            ("value", "iso level (required)"),
-            ("format", "ply (default) or json")
-        ),
+        params: &[
+            DATASET,
+            LEVEL_READ,
+            T,
+            REGION_Q,
+            FORMAT_ISO_VALUE,
+            Param::query(
+                "format",
+                Schema::Enum(&["ply", "json"]),
+                "ply (default) or json",
+            ),
+        ],
         body: None,
-        response: "application/octet-stream",
+        responses: &{
+            let [a, b, c, d, e] = data_errors!();
+            [
+                Resp {
+                    status: 200,
+                    description: "the points",
+                    content: &[
+                        ("application/octet-stream", None),
+                        ("application/json", Some("Isopoints")),
+                    ],
+                    links: &[],
+                },
+                a,
+                b,
+                c,
+                d,
+                e,
+            ]
+        },
     },
     Route {
         method: "get",
         path: "/api/jobs",
         summary: "Derived-dataset jobs, with state and progress",
-        query: &[],
+        params: &[],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("JobList", "every job, oldest first")],
     },
     Route {
         method: "post",
         path: "/api/jobs",
-        summary: "Start a derived-dataset job (202 with the job id)",
-        query: &[],
-        body: Some(
-            "{\"op\": \"crop\"|\"resample\"|\"gradient\", \"source\", \"output\", \"level\"?, \"t\"?, \"region\"?, \"dims\"? (resample), \"overwrite\"?}",
-        ),
-        response: "application/json",
+        summary: "Start a derived-dataset job: crop, resample or gradient of a selection into a new dataset",
+        params: &[],
+        body: Some(Body {
+            schema: "JobRequest",
+            description: "the job",
+            required: true,
+        }),
+        responses: &[
+            Resp {
+                status: 202,
+                description: "the job, queued",
+                content: &[("application/json", Some("Job"))],
+                links: &[Link {
+                    name: "GetJob",
+                    operation: "get_api_jobs_id",
+                    parameter: "id",
+                    expression: "$response.body#/id",
+                }],
+            },
+            E400,
+            Resp::error(404, "no such source dataset"),
+            Resp::error(
+                409,
+                "the output dataset exists and overwrite is not set, or is being replaced by another job",
+            ),
+            E413,
+            E422,
+            Resp::error(429, "max_jobs jobs are already queued or running"),
+        ],
     },
     Route {
         method: "get",
         path: "/api/jobs/{id}",
         summary: "State (queued, running, done, failed), phase (queued, starting, computing, finishing, done, failed), progress 0..1 (monotonic over all phases, 1 once done) and error of a job",
-        query: &[],
+        params: &[Param::path("id", U64, "job id (from POST /api/jobs)")],
         body: None,
-        response: "application/json",
+        responses: &[
+            ok_json!("Job", "the job"),
+            E400,
+            Resp::error(404, "no such job"),
+        ],
     },
     Route {
         method: "get",
         path: "/api/tf",
         summary: "Names of the transfer-function presets and of the saved functions",
-        query: &[],
+        params: &[],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("TfList", "the names")],
     },
     Route {
         method: "get",
         path: "/api/tf/{name}",
         summary: "A saved transfer function, or a preset over a dataset's value range",
-        query: &[
-            ("dataset", "dataset whose value range a preset spans"),
-            ("domain", "lo,hi value range of a preset (default 0,1)"),
+        params: &[
+            TF_NAME,
+            Param::query(
+                "dataset",
+                Schema::Name,
+                "dataset whose value range a preset spans",
+            ),
+            Param::query(
+                "domain",
+                PAIR,
+                "lo,hi value range of a preset, hi > lo (default 0,1)",
+            ),
         ],
         body: None,
-        response: "application/json",
+        responses: &[
+            ok_json!("TransferFunction", "the transfer function"),
+            E400,
+            Resp::error(
+                404,
+                "no saved function and no preset of that name, or no such dataset",
+            ),
+        ],
     },
     Route {
         method: "put",
         path: "/api/tf/{name}",
         summary: "Save a transfer function (validated) as <store>/tf/<name>.json",
-        query: &[],
-        body: Some("a transfer function (domain, gradient_max, points, widgets)"),
-        response: "application/json",
+        params: &[TF_NAME],
+        body: Some(Body {
+            schema: "TransferFunction",
+            description: "the transfer function",
+            required: true,
+        }),
+        responses: &[
+            ok_json!("Saved", "saved"),
+            E400,
+            Resp::error(
+                422,
+                "not a valid transfer function (domain, colours, widget ranges)",
+            ),
+        ],
     },
     Route {
         method: "delete",
         path: "/api/tf/{name}",
         summary: "Remove a saved transfer function",
-        query: &[],
+        params: &[TF_NAME],
         body: None,
-        response: "application/json",
+        responses: &[
+            ok_json!("Removed", "removed"),
+            E400,
+            Resp::error(404, "no saved transfer function of that name"),
+        ],
     },
     Route {
         method: "get",
         path: "/api/scenes",
         summary: "Scenes with their dataset, revision and attached clients",
-        query: &[],
+        params: &[],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("SceneList", "the scenes")],
     },
     Route {
         method: "post",
         path: "/api/scenes",
-        summary: "Create a scene (201): {\"dataset\"?, \"events\"?}",
-        query: &[],
-        body: Some("{\"dataset\": name, \"events\": [scene events]} (both optional)"),
-        response: "application/json",
+        summary: "Create a scene of a dataset (default: the first of the store), with events applied to its default state",
+        params: &[],
+        body: Some(Body {
+            schema: "NewScene",
+            description: "the dataset and events, both optional; an empty body is {}",
+            required: false,
+        }),
+        responses: &[
+            Resp {
+                status: 201,
+                description: "the scene, created",
+                content: &[("application/json", Some("SceneCreated"))],
+                links: SCENE_LINKS,
+            },
+            E400,
+            Resp::error(404, "no such dataset"),
+            Resp::error(
+                422,
+                "an event the scene cannot take, or a store without datasets",
+            ),
+            Resp::error(
+                429,
+                "max_scenes scenes exist and none can be evicted (each has clients)",
+            ),
+        ],
     },
     Route {
         method: "get",
         path: "/api/scenes/{id}",
         summary: "The state and revision of a scene",
-        query: &[],
+        params: &[SCENE],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("Scene", "the scene"), E404_SCENE],
     },
     Route {
         method: "delete",
         path: "/api/scenes/{id}",
         summary: "Remove a scene",
-        query: &[],
+        params: &[SCENE],
         body: None,
-        response: "application/json",
+        responses: &[ok_json!("Removed", "removed"), E404_SCENE],
     },
     Route {
         method: "post",
         path: "/api/scenes/{id}/events",
-        summary: "Apply one event or an array of events and broadcast the new state",
-        query: &[],
-        body: Some("a scene event {\"type\": ...} or an array of them"),
-        response: "application/json",
+        summary: "Apply one event or an array of events in order (stopping at the first invalid one) and broadcast the new state",
+        params: &[SCENE],
+        body: Some(Body {
+            schema: "SceneEvents",
+            description: "a scene event or an array of them",
+            required: true,
+        }),
+        responses: &[
+            ok_json!("Rev", "the scene's revision after the events"),
+            E400,
+            Resp::error(404, "no such scene, or (set-dataset) no such dataset"),
+            Resp::error(422, "an event the scene cannot take"),
+        ],
     },
     Route {
         method: "get",
         path: "/ws/scene/{id}",
         summary: "WebSocket: attach to a scene. Client text messages: scene events, {\"type\":\"view\",width,height}, {\"type\":\"ping\"}. Server text messages: welcome, state, error, pong, lens-histogram; binary: frames (magic VTFR, u32 LE header length, JSON FrameHeader, JPEG/PNG)",
-        query: &[],
+        params: &[SCENE],
         body: None,
-        response: "application/octet-stream",
+        responses: &[
+            Resp {
+                status: 101,
+                description: "switching to the WebSocket protocol",
+                content: &[],
+                links: &[],
+            },
+            Resp::error(400, "not a WebSocket upgrade request"),
+            E404_SCENE,
+            Resp::error(426, "the connection cannot be upgraded"),
+            Resp::error(429, "the scene has max_clients_per_scene clients"),
+        ],
     },
 ];
 
-/// Builds the document.
-pub fn document() -> Value {
-    let mut paths = Map::new();
-    for r in ROUTES.iter().chain(crate::http::views::ROUTES) {
-        let mut params: Vec<Value> = Vec::new();
-        for seg in r.path.split('/') {
-            if let Some(n) = seg.strip_prefix('{').and_then(|s| s.strip_suffix('}')) {
-                params.push(json!({"name": n, "in": "path", "required": true, "schema": {"type": "string"}}));
+/// Every route of the document.
+pub fn all_routes() -> impl Iterator<Item = &'static Route> {
+    ROUTES.iter().chain(crate::http::views::ROUTES)
+}
+
+fn param_schema(s: Schema, examples: &[String]) -> Value {
+    match s {
+        Schema::Int { min, max } => json!({"type": "integer", "minimum": min, "maximum": max}),
+        Schema::Num { min, max } => {
+            let mut v = json!({"type": "number"});
+            if let Some(m) = min {
+                v["minimum"] = json!(m);
             }
+            if let Some(m) = max {
+                v["maximum"] = json!(m);
+            }
+            v
         }
-        for (n, d) in r.query {
-            params.push(json!({"name": n, "in": "query", "required": *n == "value", "description": d, "schema": {"type": "string"}}));
+        Schema::Positive { max } => {
+            let mut v = json!({"type": "number", "exclusiveMinimum": 0});
+            if let Some(m) = max {
+                v["maximum"] = json!(m);
+            }
+            v
         }
+        Schema::Enum(words) => json!({"type": "string", "enum": words}),
+        Schema::Bool => json!({"type": "boolean"}),
+        Schema::Pattern(p) => json!({"type": "string", "pattern": p}),
+        Schema::Name => {
+            let mut v = json!({"$ref": "#/components/schemas/Name"});
+            if !examples.is_empty() {
+                v = json!({"allOf": [v], "examples": examples});
+            }
+            v
+        }
+        Schema::Str => json!({"type": "string"}),
+    }
+}
+
+fn error_response(description: &str) -> Value {
+    json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
+}
+
+/// Builds the document; `datasets` (the store's names now) are given as examples of dataset
+/// names (path parameters, a job's source, a new scene's dataset).
+pub fn document(datasets: &[String]) -> Value {
+    let mut paths = Map::new();
+    for r in all_routes() {
+        let params: Vec<Value> = r
+            .params
+            .iter()
+            .map(|p| {
+                let examples = if matches!(p.schema, Schema::Name)
+                    && (p.name == "dataset" || r.path.starts_with("/api/datasets/"))
+                {
+                    datasets
+                } else {
+                    &[]
+                };
+                let mut schema = param_schema(p.schema, examples);
+                if p.location == In::Query && !p.required {
+                    // `Params` reads `?x=` as `x` not given.
+                    schema = json!({"anyOf": [schema, {"type": "string", "maxLength": 0}]});
+                }
+                json!({
+                    "name": p.name,
+                    "in": match p.location { In::Path => "path", In::Query => "query" },
+                    "required": p.required,
+                    "description": p.description,
+                    "schema": schema,
+                })
+            })
+            .collect();
+        let mut responses = Map::new();
+        for resp in r.responses {
+            let mut content = Map::new();
+            for (media, schema) in resp.content {
+                content.insert(
+                    media.to_string(),
+                    match schema {
+                        Some(s) => json!({"schema": {"$ref": format!("#/components/schemas/{s}")}}),
+                        None => json!({"schema": {"type": "string", "format": "binary"}}),
+                    },
+                );
+            }
+            let mut v = json!({"description": resp.description});
+            if !content.is_empty() {
+                v["content"] = Value::Object(content);
+            }
+            if !resp.links.is_empty() {
+                let links: Map<String, Value> = resp
+                    .links
+                    .iter()
+                    .map(|l| {
+                        (
+                            l.name.to_string(),
+                            json!({"operationId": l.operation, "parameters": {l.parameter: l.expression}}),
+                        )
+                    })
+                    .collect();
+                v["links"] = Value::Object(links);
+            }
+            responses.insert(resp.status.to_string(), v);
+        }
+        // The request guards (`crate::http::guard`) answer these before any handler.
+        responses.insert(
+            "401".into(),
+            error_response(
+                "the server has an access token and the request carries none (header, query or cookie)",
+            ),
+        );
+        responses.insert(
+            "403".into(),
+            error_response(if r.method == "get" && !r.path.starts_with("/ws/") {
+                "unknown Host on a loopback server (see --allow-host)"
+            } else {
+                "unknown Host on a loopback server (see --allow-host), or a page of another origin (see --allow-origin); requests without Origin pass"
+            }),
+        );
         let mut op = json!({
             "summary": r.summary,
-            "operationId": format!("{}{}", r.method, r.path.replace(['/', '{', '}', '.'], "_")),
+            "operationId": r.operation_id(),
             "parameters": params,
-            "responses": {
-                "200": {"description": "success", "content": {r.response: {}}},
-                "4XX": {"description": "bad request; the body is {\"error\": \"...\"} naming the request and what was wrong",
-                        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}},
-            },
         });
-        // The request guards (`crate::http::guard`) answer these before any handler.
-        let refusal = |d: &str| json!({"description": d, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
-        op["responses"]["401"] = refusal(
-            "the server has an access token and the request carries none (header, query or cookie)",
-        );
-        op["responses"]["403"] = if r.method == "get" && !r.path.starts_with("/ws/") {
-            refusal("unknown Host on a loopback server (see --allow-host)")
-        } else {
-            refusal(
-                "unknown Host on a loopback server (see --allow-host), or a page of another origin (see --allow-origin); requests without Origin pass",
-            )
-        };
         if let Some(b) = r.body {
-            op["requestBody"] =
-                json!({"description": b, "required": true, "content": {"application/json": {}}});
-            op["responses"]["415"] =
-                refusal("the body was not sent with Content-Type: application/json");
+            op["requestBody"] = json!({
+                "description": b.description,
+                "required": b.required,
+                "content": {"application/json": {"schema": {"$ref": format!("#/components/schemas/{}", b.schema)}}},
+            });
+            responses.insert(
+                "413".into(),
+                error_response(
+                    "the body, or what it asks for, is larger than a configured limit (max_upload_bytes, max_region_voxels)",
+                ),
+            );
+            responses.insert(
+                "415".into(),
+                error_response("the body was not sent with Content-Type: application/json"),
+            );
         }
+        op["responses"] = Value::Object(responses);
         let entry = paths
             .entry(r.path.to_string())
             .or_insert_with(|| Value::Object(Map::new()));
@@ -286,17 +946,464 @@ pub fn document() -> Value {
             m.insert(r.method.to_string(), op);
         }
     }
+    let mut schemas = components();
+    if !datasets.is_empty() {
+        for (schema, field) in [("JobRequest", "source"), ("NewScene", "dataset")] {
+            let name = json!({"allOf": [r("Name")], "examples": datasets});
+            schemas[schema]["properties"][field] = if schema == "NewScene" {
+                json!({"oneOf": [name, {"type": "null"}]})
+            } else {
+                name
+            };
+        }
+    }
     json!({
         "openapi": "3.1.0",
         "info": {
             "title": "Voltile",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>`, `?token=<token>` or the `voltile_token` cookie (a page URL opened with `?token=` sets it and redirects to the URL without the token). Request bodies must be sent as `application/json`. On a loopback bind only requests addressed to the server's own names are answered (`--allow-host` adds names), and state-changing requests and WebSockets from pages of other origins are refused (`--allow-origin` allows an origin).",
+            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>`, `?token=<token>` or the `voltile_token` cookie (a page URL opened with `?token=` sets it and redirects to the URL without the token). Request bodies must be sent as `application/json`. On a loopback bind only requests addressed to the server's own names are answered (`--allow-host` adds names), and state-changing requests and WebSockets from pages of other origins are refused (`--allow-origin` allows an origin). Every error is answered with the JSON body `{\"error\": \"<METHOD> <path>: what was wrong\"}`.",
         },
         "paths": paths,
         "components": {
-            "schemas": {"Error": {"type": "object", "properties": {"error": {"type": "string"}}, "required": ["error"]}},
+            "schemas": schemas,
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}, "query": {"type": "apiKey", "in": "query", "name": "token"}, "cookie": {"type": "apiKey", "in": "cookie", "name": crate::http::guard::TOKEN_COOKIE}},
         },
     })
+}
+
+/// A `$ref` to a schema of [`components`].
+fn r(name: &str) -> Value {
+    json!({"$ref": format!("#/components/schemas/{name}")})
+}
+
+/// An array of exactly `n` items of `item`.
+fn tuple(item: Value, n: usize) -> Value {
+    json!({"type": "array", "items": item, "minItems": n, "maxItems": n})
+}
+
+/// An object with `required` and optional `optional` properties; `closed`: unknown fields are
+/// refused (serde's `deny_unknown_fields`).
+fn object(required: &[(&str, Value)], optional: &[(&str, Value)], closed: bool) -> Value {
+    let mut props = Map::new();
+    for (k, v) in required.iter().chain(optional) {
+        props.insert(k.to_string(), v.clone());
+    }
+    let names: Vec<&str> = required.iter().map(|(k, _)| *k).collect();
+    let mut o = json!({"type": "object", "properties": props, "required": names});
+    if closed {
+        o["additionalProperties"] = json!(false);
+    }
+    o
+}
+
+/// A scene event `{"type": name, ...fields}` (events refuse unknown fields).
+fn event(name: &str, required: &[(&str, Value)], optional: &[(&str, Value)]) -> Value {
+    let mut req = vec![("type", json!({"const": name}))];
+    req.extend(required.iter().cloned());
+    object(&req, optional, true)
+}
+
+/// The schemas of bodies and answers: request bodies mirror the serde types their handlers
+/// parse (`voltile_protocol::SceneEvent`, `voltile_core::tf::TransferFunction`,
+/// `crate::jobs::JobRequest`), answers what the handlers write.
+pub fn components() -> Value {
+    let u64_ = json!({"type": "integer", "minimum": 0, "maximum": u64::MAX});
+    let uint = json!({"type": "integer", "minimum": 0, "maximum": usize::MAX as u64});
+    let num = json!({"type": "number"});
+    // What serde_json writes for an f64 that may be NaN or infinite.
+    let num_or_null = json!({"type": ["number", "null"]});
+    let string = json!({"type": "string"});
+    let boolean = json!({"type": "boolean"});
+    let vec3 = tuple(num.clone(), 3);
+    let xyz = |t: &Value| {
+        object(
+            &[("x", t.clone()), ("y", t.clone()), ("z", t.clone())],
+            &[],
+            false,
+        )
+    };
+    let region = object(
+        &[
+            ("min", tuple(u64_.clone(), 3)),
+            ("max", tuple(u64_.clone(), 3)),
+        ],
+        &[],
+        false,
+    );
+    let projection = json!({"oneOf": [
+        object(&[("kind", json!({"const": "perspective"})), ("fovy_degrees", num.clone())], &[], false),
+        object(&[("kind", json!({"const": "orthographic"})), ("height", num.clone())], &[], false),
+    ]});
+    let camera = object(
+        &[
+            ("eye", vec3.clone()),
+            ("target", vec3.clone()),
+            ("up", vec3.clone()),
+        ],
+        &[
+            ("projection", r("Projection")),
+            ("near", num.clone()),
+            ("far", num.clone()),
+        ],
+        false,
+    );
+    let level_choice = json!({"oneOf": [
+        object(&[("kind", json!({"const": "auto"}))], &[], false),
+        object(&[("kind", json!({"const": "fixed"})), ("level", uint.clone())], &[], false),
+    ]});
+    let unit = json!({"type": "number", "minimum": 0, "maximum": 1});
+    let control_point = object(
+        &[("value", num.clone()), ("rgba", tuple(unit.clone(), 4))],
+        &[],
+        false,
+    );
+    let widget = object(
+        &[
+            ("value_range", tuple(num.clone(), 2)),
+            ("gradient_range", tuple(num.clone(), 2)),
+            ("color", tuple(unit.clone(), 3)),
+            ("opacity", unit.clone()),
+        ],
+        &[(
+            "profile",
+            json!({"type": "string", "enum": ["constant", "ramp-up", "ramp-down", "tent"]}),
+        )],
+        false,
+    );
+    let tf = object(
+        &[("domain", tuple(num.clone(), 2))],
+        &[
+            ("name", string.clone()),
+            ("gradient_max", json!({"type": "number", "exclusiveMinimum": 0})),
+            ("points", json!({"type": "array", "items": r("ControlPoint")})),
+            ("widgets", json!({"type": "array", "items": r("Widget")})),
+        ],
+        false,
+    );
+    let preset = json!({"type": "string", "enum": voltile_core::tf::Preset::ALL.map(|p| p.name())});
+    let clip_plane = object(
+        &[("point", vec3.clone()), ("normal", vec3.clone())],
+        &[],
+        false,
+    );
+    let slices = object(
+        &[("x", u64_.clone()), ("y", u64_.clone()), ("z", u64_.clone())],
+        &[("show_in_3d", boolean.clone())],
+        false,
+    );
+    let mode = json!({"oneOf": [
+        object(&[("mode", json!({"const": "composite"}))], &[], false),
+        object(&[("mode", json!({"const": "mip"}))], &[], false),
+        object(&[("mode", json!({"const": "isosurface"})), ("value", num.clone())], &[], false),
+    ]});
+    let quality = object(
+        &[
+            ("adaptive", boolean.clone()),
+            ("target_ms", num.clone()),
+            ("image_scale", num.clone()),
+            ("samples_per_voxel", num.clone()),
+        ],
+        &[],
+        false,
+    );
+    let scene_event = json!({"oneOf": [
+        event("set-dataset", &[("dataset", r("Name"))], &[]),
+        event("set-time", &[("t", u64_.clone())], &[]),
+        event("set-camera", &[("camera", r("Camera"))], &[]),
+        event("rotate", &[("from", tuple(num.clone(), 2)), ("to", tuple(num.clone(), 2))], &[]),
+        event("orbit", &[("dx_degrees", num.clone()), ("dy_degrees", num.clone())], &[]),
+        event("pan", &[("dx", num.clone()), ("dy", num.clone())], &[("aspect", num.clone())]),
+        event("zoom", &[("factor", num.clone())], &[]),
+        event("set-lens", &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))], &[]),
+        event("move-lens", &[("delta", tuple(json!({"type": "integer", "minimum": i64::MIN, "maximum": i64::MAX}), 3))], &[]),
+        event("resize-lens", &[("factor", num.clone())], &[]),
+        event("set-levels", &[("context", r("LevelChoice")), ("lens", r("LevelChoice"))], &[]),
+        event("set-tf", &[("tf", r("TransferFunction"))], &[]),
+        event("set-preset", &[("preset", r("Preset"))], &[]),
+        event("set-clip-planes", &[("planes", json!({"type": "array", "items": r("ClipPlane")}))], &[("cut_face_opacity", json!({"type": ["number", "null"]}))]),
+        event("set-slices", &[("slices", r("SlicePositions"))], &[]),
+        event("set-mode", &[("mode", r("RenderMode"))], &[]),
+        event("set-shading", &[("enabled", boolean.clone())], &[]),
+        event("set-quality", &[("quality", r("QualityChoice"))], &[]),
+        event("set-histogram-follows-lens", &[("enabled", boolean.clone())], &[]),
+    ]});
+    let scene_state = object(
+        &[
+            ("version", u64_.clone()),
+            ("dataset", string.clone()),
+            ("dims", r("Dims")),
+            ("spacing", r("Spacing")),
+            ("time_steps", u64_.clone()),
+            ("t", u64_.clone()),
+            ("camera", r("Camera")),
+            ("lens", json!({"oneOf": [r("Region"), {"type": "null"}]})),
+            ("context_level", r("LevelChoice")),
+            ("lens_level", r("LevelChoice")),
+            ("tf", r("TransferFunction")),
+            ("mode", r("RenderMode")),
+            ("shading", boolean.clone()),
+            ("clip_planes", json!({"type": "array", "items": r("ClipPlane")})),
+            ("cut_face_opacity", num.clone()),
+            ("slices", r("SlicePositions")),
+            ("quality", r("QualityChoice")),
+            ("histogram_follows_lens", boolean.clone()),
+        ],
+        &[],
+        false,
+    );
+    let job_request = object(
+        &[
+            (
+                "op",
+                json!({"type": "string", "enum": ["crop", "resample", "gradient"]}),
+            ),
+            ("source", r("Name")),
+            ("output", r("Name")),
+        ],
+        &[
+            ("level", uint.clone()),
+            ("t", json!({"oneOf": [u64_.clone(), {"type": "null"}]})),
+            (
+                "region",
+                json!({"oneOf": [{"type": "string", "pattern": REGION_PATTERN}, {"type": "null"}]}),
+            ),
+            (
+                "dims",
+                json!({"oneOf": [tuple(u64_.clone(), 3), {"type": "null"}]}),
+            ),
+            ("overwrite", boolean.clone()),
+        ],
+        true,
+    );
+    let job = object(
+        &[
+            ("id", u64_.clone()),
+            ("url", string.clone()),
+            (
+                "op",
+                json!({"type": "string", "enum": ["crop", "resample", "gradient"]}),
+            ),
+            ("source", string.clone()),
+            ("output", string.clone()),
+            (
+                "state",
+                json!({"type": "string", "enum": ["queued", "running", "done", "failed"]}),
+            ),
+            ("progress", json!({"type": "number", "minimum": 0, "maximum": 1})),
+            (
+                "phase",
+                json!({"type": "string", "enum": ["queued", "starting", "computing", "finishing", "done", "failed"]}),
+            ),
+            ("error", json!({"type": ["string", "null"]})),
+            ("seconds", json!({"type": ["number", "null"]})),
+        ],
+        &[],
+        false,
+    );
+    let stats = object(
+        &[
+            ("count", u64_.clone()),
+            ("non_finite", u64_.clone()),
+            ("min", num_or_null.clone()),
+            ("max", num_or_null.clone()),
+            ("mean", num_or_null.clone()),
+            ("std", num_or_null.clone()),
+        ],
+        &[],
+        false,
+    );
+    let dataset_info = object(
+        &[
+            ("name", string.clone()),
+            ("dims", r("Dims")),
+            ("spacing", r("Spacing")),
+            ("voxel_type", string.clone()),
+            ("bytes_per_sample", uint.clone()),
+            ("time_steps", u64_.clone()),
+            ("time_step_seconds", num_or_null.clone()),
+            (
+                "levels",
+                json!({"type": "array", "minItems": 1, "items": object(&[("dims", r("Dims")), ("spacing", r("Spacing")), ("stats", r("Stats"))], &[], false)}),
+            ),
+            ("stats", r("Stats")),
+            ("histogram", json!({"type": "object"})),
+            ("value_range", tuple(num_or_null.clone(), 2)),
+            ("chunk", tuple(u64_.clone(), 3)),
+            ("compression", string.clone()),
+            ("shard_chunks", json!({"type": ["integer", "null"], "minimum": 0})),
+            ("size_on_disk_bytes", u64_.clone()),
+            ("source", string.clone()),
+            ("created", string.clone()),
+        ],
+        &[],
+        false,
+    );
+    let status = object(
+        &[
+            ("name", json!({"const": "voltile"})),
+            ("version", string.clone()),
+            ("protocol", u64_.clone()),
+            ("uptime_seconds", num.clone()),
+            ("scenes", u64_.clone()),
+            ("jobs_active", u64_.clone()),
+            ("free_render_slots", u64_.clone()),
+            ("free_compute_slots", u64_.clone()),
+            (
+                "memory_budget",
+                object(
+                    &[("bytes", u64_.clone()), ("free_bytes", u64_.clone())],
+                    &[],
+                    false,
+                ),
+            ),
+            (
+                "chunk_cache",
+                object(
+                    &[
+                        ("hits", u64_.clone()),
+                        ("misses", u64_.clone()),
+                        ("bytes", u64_.clone()),
+                        ("entries", u64_.clone()),
+                    ],
+                    &[],
+                    false,
+                ),
+            ),
+            ("limits", json!({"type": "object"})),
+        ],
+        &[("demo", json!({}))],
+        false,
+    );
+    // The selection of `voltile_ops::*_json` documents.
+    let selection = [
+        ("dataset", string.clone()),
+        ("level", uint.clone()),
+        ("time", u64_.clone()),
+        ("region", string.clone()),
+    ];
+    let mut fields = selection.to_vec();
+    fields.extend([
+        ("kind", json!({"type": "string", "enum": ["1d", "2d"]})),
+        ("log", boolean.clone()),
+    ]);
+    let histogram = object(&fields, &[], false);
+    let mut fields = selection.to_vec();
+    fields.extend([
+        ("count", u64_.clone()),
+        ("non_finite", u64_.clone()),
+        ("min", num_or_null.clone()),
+        ("max", num_or_null.clone()),
+        ("mean", num_or_null.clone()),
+        ("std", num_or_null.clone()),
+        ("percentiles", json!({"type": "object", "additionalProperties": num_or_null.clone()})),
+    ]);
+    let statistics = object(&fields, &[], false);
+    let id_rev = |extra: &[(&str, Value)]| {
+        let mut req = vec![("id", string.clone()), ("rev", u64_.clone())];
+        req.extend(extra.iter().cloned());
+        object(&req, &[], false)
+    };
+    let schemas: Vec<(&str, Value)> = vec![
+        ("Any", json!({})),
+        ("Error", object(&[("error", string.clone())], &[], false)),
+        ("Name", json!({"type": "string", "minLength": 1, "maxLength": 128, "pattern": r"^[A-Za-z0-9_](\.?[A-Za-z0-9_-])*\.?$"})),
+        ("Dims", xyz(&u64_)),
+        ("Spacing", xyz(&num)),
+        ("Region", region),
+        ("Projection", projection),
+        ("Camera", camera),
+        ("LevelChoice", level_choice),
+        ("ControlPoint", control_point),
+        ("Widget", widget),
+        ("TransferFunction", tf),
+        ("Preset", preset),
+        ("ClipPlane", clip_plane),
+        ("SlicePositions", slices),
+        ("RenderMode", mode),
+        ("QualityChoice", quality),
+        ("SceneEvent", scene_event),
+        ("SceneEvents", json!({"oneOf": [r("SceneEvent"), {"type": "array", "items": r("SceneEvent")}]})),
+        ("SceneState", scene_state),
+        ("NewScene", object(&[], &[("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})), ("events", json!({"type": "array", "items": r("SceneEvent")}))], true)),
+        ("SceneCreated", id_rev(&[("ws", string.clone()), ("state", r("SceneState"))])),
+        ("Scene", id_rev(&[("clients", u64_.clone()), ("state", r("SceneState"))])),
+        ("SceneList", json!({"type": "array", "items": id_rev(&[("dataset", string.clone()), ("clients", u64_.clone())])})),
+        ("Rev", object(&[("rev", u64_.clone())], &[], false)),
+        ("Removed", object(&[("removed", string.clone())], &[], false)),
+        ("Saved", object(&[("saved", string.clone())], &[], false)),
+        ("JobRequest", job_request),
+        ("Job", job),
+        ("JobList", json!({"type": "array", "items": r("Job")})),
+        ("TfList", object(&[("presets", json!({"type": "array", "items": r("Preset")})), ("saved", json!({"type": "array", "items": r("Name")}))], &[], false)),
+        ("Stats", stats),
+        ("DatasetInfo", dataset_info),
+        ("DatasetList", json!({"type": "array", "items": r("DatasetInfo")})),
+        ("Status", status),
+        ("Histogram", histogram),
+        ("Statistics", statistics),
+        ("Isopoints", object(&[("count", u64_.clone()), ("positions", json!({"type": "array", "items": vec3})), ("empty", json!({"type": ["string", "null"]}))], &[], false)),
+        ("Probe", object(&[("dataset", string.clone()), ("t", u64_.clone()), ("hit", boolean.clone()), ("rev", u64_.clone())], &[("voxel", tuple(u64_.clone(), 3)), ("world", tuple(num.clone(), 3)), ("value", num_or_null.clone()), ("source", json!({"enum": ["voxel", "lens", "context"]})), ("level", uint.clone())], false)),
+        ("SceneHistogram", json!({"type": "object", "required": ["kind", "rev", "selection", "total"], "properties": {"kind": {"const": "2d"}, "rev": u64_, "total": {"type": "number"}, "selection": {"type": "object"}}})),
+    ];
+    Value::Object(schemas.into_iter().map(|(k, v)| (k.to_string(), v)).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every `{param}` of a path has its path parameter in the table, and no other.
+    #[test]
+    fn path_templates_and_path_parameters_agree() {
+        for r in all_routes() {
+            let in_path: Vec<&str> = r
+                .path
+                .split('/')
+                .filter_map(|s| s.strip_prefix('{').and_then(|s| s.strip_suffix('}')))
+                .collect();
+            let declared: Vec<&str> = r
+                .params
+                .iter()
+                .filter(|p| p.location == In::Path)
+                .map(|p| p.name)
+                .collect();
+            assert_eq!(in_path, declared, "{} {}", r.method, r.path);
+        }
+    }
+
+    /// Every `$ref` and link of the document names something that exists.
+    #[test]
+    fn references_and_links_resolve() {
+        let doc = document(&["c".into()]);
+        let schemas = doc["components"]["schemas"].as_object().unwrap().clone();
+        let ops: Vec<String> = all_routes().map(|r| r.operation_id()).collect();
+        fn walk(v: &Value, refs: &mut Vec<String>, links: &mut Vec<String>) {
+            match v {
+                Value::Object(m) => {
+                    if let Some(Value::String(s)) = m.get("$ref") {
+                        refs.push(s.clone());
+                    }
+                    if let Some(Value::String(s)) = m.get("operationId") {
+                        links.push(s.clone());
+                    }
+                    m.values().for_each(|x| walk(x, refs, links));
+                }
+                Value::Array(a) => a.iter().for_each(|x| walk(x, refs, links)),
+                _ => {}
+            }
+        }
+        let (mut refs, mut linked) = (Vec::new(), Vec::new());
+        walk(&doc, &mut refs, &mut linked);
+        assert!(!refs.is_empty());
+        for r in refs {
+            let name = r.strip_prefix("#/components/schemas/").unwrap();
+            assert!(schemas.contains_key(name), "{r}");
+        }
+        for l in linked {
+            assert!(ops.contains(&l), "link to unknown operation {l}");
+        }
+        let ids: std::collections::HashSet<&String> = ops.iter().collect();
+        assert_eq!(ids.len(), ops.len(), "operation ids are unique");
+    }
 }

@@ -63,22 +63,30 @@ impl Params {
         Ok(v)
     }
 
-    /// A whole number within `range`.
+    /// A whole number within `range`, if given.
+    pub fn int_in<T>(&self, name: &str, range: std::ops::RangeInclusive<T>) -> ApiResult<Option<T>>
+    where
+        T: FromStr + PartialOrd + std::fmt::Display,
+    {
+        let v: Option<T> = self.get(name, "a whole number")?;
+        match v {
+            Some(v) if !range.contains(&v) => Err(self.bad(format!(
+                "parameter {name}={v} is outside {}..={}",
+                range.start(),
+                range.end()
+            ))),
+            v => Ok(v),
+        }
+    }
+
+    /// A whole number within `range`, `default` when not given.
     pub fn usize_in(
         &self,
         name: &str,
         default: usize,
         range: std::ops::RangeInclusive<usize>,
     ) -> ApiResult<usize> {
-        let v: usize = self.get(name, "a whole number")?.unwrap_or(default);
-        if !range.contains(&v) {
-            return Err(self.bad(format!(
-                "parameter {name}={v} is outside {}..={}",
-                range.start(),
-                range.end()
-            )));
-        }
-        Ok(v)
+        Ok(self.int_in(name, range)?.unwrap_or(default))
     }
 
     /// One of `choices` (the first is the default).
@@ -102,16 +110,23 @@ impl Params {
         ServerError::BadRequest(format!("{}: {why}", self.what))
     }
 
-    /// The `region` parameter, `x0,y0,z0:x1,y1,z1`.
+    /// The `region` parameter, `x0,y0,z0:x1,y1,z1`: 400 when malformed, 422 when empty.
     pub fn region(&self) -> ApiResult<Option<Region>> {
-        match self.str("region") {
-            None => Ok(None),
-            Some(s) => Region::from_str(s).map(Some).map_err(|e| {
-                self.bad(format!(
-                    "parameter region={s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
-                ))
-            }),
+        let Some(s) = self.str("region") else {
+            return Ok(None);
+        };
+        let r = Region::parse_corners(s).map_err(|e| {
+            self.bad(format!(
+                "parameter region={s:?}: {e} (expected x0,y0,z0:x1,y1,z1)"
+            ))
+        })?;
+        if r.is_empty() {
+            return Err(ServerError::Unprocessable(format!(
+                "{}: region {s:?} is empty: max must exceed min on every axis",
+                self.what
+            )));
         }
+        Ok(Some(r))
     }
 }
 

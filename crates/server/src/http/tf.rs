@@ -56,6 +56,32 @@ pub async fn get_tf(
     Path(name): Path<String>,
 ) -> ApiResult<Response> {
     check_name(&p.what, &name)?;
+    // Every parameter is checked, whether or not a saved function makes it moot.
+    let domain = match p.str("domain") {
+        None => None,
+        Some(d) => {
+            let v: Vec<f64> = d
+                .split(',')
+                .map(|s| s.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| p.bad(format!("parameter domain={d:?} is not two numbers lo,hi")))?;
+            match v[..] {
+                [lo, hi] if lo.is_finite() && hi.is_finite() && hi > lo => Some([lo, hi]),
+                [_, _] => {
+                    return Err(ServerError::Unprocessable(format!(
+                        "{}: parameter domain={d:?} must be lo,hi with hi > lo",
+                        p.what
+                    )));
+                }
+                _ => return Err(p.bad(format!("parameter domain={d:?} is not two numbers lo,hi"))),
+            }
+        }
+    };
+    let dataset = p.str("dataset");
+    if let Some(ds) = dataset {
+        voltile_store::validate_name(ds)
+            .map_err(|e| ServerError::from_store(&p.what, e))?;
+    }
     let path = tf_dir(&app).join(format!("{name}.json"));
     if let Ok(text) = std::fs::read_to_string(&path) {
         let tf = TransferFunction::from_json(&text).map_err(|e| {
@@ -70,25 +96,15 @@ pub async fn get_tf(
             Preset::ALL.map(|p| p.name()).join(", ")
         ))
     })?;
-    let domain = if let Some(ds) = p.str("dataset") {
+    let domain = if let Some(ds) = dataset {
         let info = app
             .store
             .info(ds)
             .map_err(|e| ServerError::from_store(&p.what, e))?;
         let (lo, hi) = info.value_range;
         if hi > lo { [lo, hi] } else { [lo, lo + 1.0] }
-    } else if let Some(d) = p.str("domain") {
-        let v: Vec<f64> = d
-            .split(',')
-            .map(|s| s.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| p.bad(format!("parameter domain={d:?} is not two numbers lo,hi")))?;
-        match v[..] {
-            [lo, hi] if lo.is_finite() && hi.is_finite() && hi > lo => [lo, hi],
-            _ => return Err(p.bad(format!("parameter domain={d:?} must be lo,hi with hi > lo"))),
-        }
     } else {
-        [0.0, 1.0]
+        domain.unwrap_or([0.0, 1.0])
     };
     Ok(Json(TransferFunction::preset(preset, domain)).into_response())
 }

@@ -12,7 +12,9 @@
 
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::http::openapi::Route;
+use crate::http::openapi::{
+    E400, E404_SCENE, E413, E422, E429, NUM, Param, Resp, Route, Schema, U64, UINT3, UINT4, VEC3,
+};
 use crate::http::params::Params;
 use axum::Json;
 use axum::extract::{Path, State};
@@ -22,11 +24,36 @@ use serde_json::{Value, json};
 use std::sync::Arc;
 use voltile_core::camera::Eye;
 use voltile_core::{AnyVolume, Region, Voxel, with_any_volume};
-use voltile_protocol::{FrameFormat, SceneState, ServerMessage, ViewSpec, ViewTile};
+use voltile_protocol::{
+    FrameFormat, MAX_VIRTUAL_FRAME_SIDE, SceneState, ServerMessage, ViewSpec, ViewTile,
+};
 use voltile_render::{
     ProbeSource, Quality, Scene, SliceColor, SlicePlane, View, probe, slice_image,
 };
 use voltile_view::{FrameLevels, FrameService, SourceDataset, scene_overlays, settings};
+
+const SCENE: Param = Param::path("id", Schema::Str, "scene id (from POST /api/scenes)");
+const PIXELS: Schema = Schema::Int { min: 1, max: 4096 };
+const COLOR: Param = Param::query(
+    "color",
+    Schema::Enum(&["tf", "gray"]),
+    "tf (the scene's transfer function, the default) or gray (window / level)",
+);
+const WINDOW: Param = Param::query(
+    "window",
+    Schema::Positive { max: None },
+    "gray: window width in data values, > 0 (default: the transfer function's domain)",
+);
+
+/// A 200 with one body of `media`.
+const fn image(media: &'static [(&'static str, Option<&'static str>)]) -> Resp {
+    Resp {
+        status: 200,
+        description: "the image",
+        content: media,
+        links: &[],
+    }
+}
 
 /// The routes of this module, for the OpenAPI document.
 pub const ROUTES: &[Route] = &[
@@ -34,121 +61,157 @@ pub const ROUTES: &[Route] = &[
         method: "get",
         path: "/api/scenes/{id}/frame",
         summary: "One full-quality frame of the scene's 3D view, rendered through the frame service exactly as the viewer's final frame and `voltile render --scene` (the scene's camera, lens, levels, transfer function, clipping, mode, samples per voxel); PNG or JPEG; X-Voltile-Rev, X-Voltile-Level, X-Voltile-Lens-Level, X-Voltile-Render-Ms headers",
-        query: &[
-            ("width", "image width in pixels (default 1024)"),
-            ("height", "image height in pixels (default 768)"),
-            ("format", "png (default) or jpeg"),
-            (
-                "eye",
-                "left or right: one eye of the scene's stereo pair (default: mono)",
+        params: &[
+            SCENE,
+            Param::query(
+                "width",
+                Schema::Int { min: 1, max: MAX_VIRTUAL_FRAME_SIDE as u64 },
+                "image width in pixels (default 1024); width × height at most max_image_pixels (else 413)",
             ),
-            (
+            Param::query(
+                "height",
+                Schema::Int { min: 1, max: MAX_VIRTUAL_FRAME_SIDE as u64 },
+                "image height in pixels (default 768)",
+            ),
+            Param::query("format", Schema::Enum(&["png", "jpeg"]), "png (default) or jpeg"),
+            Param::query(
+                "eye",
+                Schema::Enum(&["mono", "left", "right"]),
+                "mono (default), or left or right: one eye of the scene's stereo pair",
+            ),
+            Param::query(
                 "tile",
-                "x,y,W,H: the image is the width×height tile at (x, y) of a W×H virtual frame",
+                UINT4,
+                "x,y,W,H: the image is the width×height tile at (x, y) of a W×H virtual frame (W, H in 1..=65536, the tile inside it)",
             ),
         ],
         body: None,
-        response: "image/png",
+        responses: &[
+            image(&[("image/png", None), ("image/jpeg", None)]),
+            E400,
+            E404_SCENE,
+            E413,
+            E422,
+            E429,
+        ],
     },
     Route {
         method: "get",
         path: "/api/scenes/{id}/slice",
         summary: "PNG slice image of the scene at its time step and context level (finer lens level where the plane crosses the lens), coloured by the scene's transfer function or a grayscale window/level; X-Voltile-Rev, X-Voltile-Index, X-Voltile-Level, X-Voltile-Lens-Level headers",
-        query: &[
-            ("axis", "z (axial), y (coronal) or x (sagittal); required"),
-            (
+        params: &[
+            SCENE,
+            Param::query(
+                "axis",
+                Schema::Enum(&["z", "y", "x", "axial", "coronal", "sagittal"]),
+                "z (axial), y (coronal) or x (sagittal)",
+            )
+            .required(),
+            Param::query(
                 "index",
-                "level-0 voxel index of the plane along the axis (default: the scene's slice point)",
+                U64,
+                "level-0 voxel index of the plane along the axis (default: the scene's slice point); outside the volume is 422",
             ),
-            ("color", "tf (default) or gray"),
-            (
-                "window",
-                "gray: window width in data values (default: the transfer function's domain)",
-            ),
-            (
-                "center",
-                "gray: window centre in data values (default: the domain's middle)",
-            ),
-            (
-                "width",
-                "image width in pixels (default: the level's voxels along the image's x)",
-            ),
-            (
-                "height",
-                "image height in pixels (default: the level's voxels along the image's y)",
-            ),
+            COLOR,
+            WINDOW,
+            Param::query("center", NUM, "gray: window centre in data values (default: the domain's middle)"),
+            Param::query("width", PIXELS, "image width in pixels (default: the level's voxels along the image's x)"),
+            Param::query("height", PIXELS, "image height in pixels (default: the level's voxels along the image's y)"),
         ],
         body: None,
-        response: "image/png",
+        responses: &[image(&[("image/png", None)]), E400, E404_SCENE, E413, E422, E429],
     },
     Route {
         method: "get",
         path: "/api/scenes/{id}/oblique",
         summary: "RGBA PNG of an arbitrary plane through the scene's volume (the viewer's textured cut face): sampled from the context level and, where the plane crosses it, the lens; transparent off the volume; coloured like /slice",
-        query: &[
-            (
-                "center",
-                "x,y,z: world point at the image centre (required)",
-            ),
-            ("normal", "x,y,z: plane normal (required)"),
-            (
-                "up",
-                "x,y,z: direction shown upwards, projected into the plane (required)",
-            ),
-            ("extent", "world units across the image width (required)"),
-            ("width", "image width in pixels (default 256)"),
-            ("height", "image height in pixels (default: width)"),
-            (
-                "color",
-                "tf (default) or gray, with window and center as for /slice",
-            ),
-            ("window", "gray: window width"),
-            ("level_center", "gray: window centre"),
+        params: &[
+            SCENE,
+            Param::query("center", VEC3, "x,y,z: world point at the image centre").required(),
+            Param::query("normal", VEC3, "x,y,z: plane normal").required(),
+            Param::query("up", VEC3, "x,y,z: direction shown upwards, projected into the plane").required(),
+            Param::query(
+                "extent",
+                Schema::Positive { max: None },
+                "world units across the image width, > 0",
+            )
+            .required(),
+            Param::query("width", PIXELS, "image width in pixels (default 256)"),
+            Param::query("height", PIXELS, "image height in pixels (default: width)"),
+            COLOR,
+            WINDOW,
+            Param::query("level_center", NUM, "gray: window centre"),
         ],
         body: None,
-        response: "image/png",
+        responses: &[image(&[("image/png", None)]), E400, E404_SCENE, E413, E422, E429],
     },
     Route {
         method: "get",
         path: "/api/scenes/{id}/probe",
-        summary: "Probe the scene: the first point a 3D-view pixel's ray reaches (through the scene's camera, mode, transfer function, clip planes, context and lens levels), or a level-0 voxel; returns voxel and physical coordinates and the original (level-0) data value",
-        query: &[
-            (
-                "x",
-                "3D view pixel column (from the left; with y, width, height)",
-            ),
-            ("y", "3D view pixel row (from the top)"),
-            ("width", "3D view width in pixels"),
-            ("height", "3D view height in pixels"),
-            (
+        summary: "Probe the scene: the first point a 3D-view pixel's ray reaches (through the scene's camera, mode, transfer function, clip planes, context and lens levels), or a level-0 voxel; returns voxel and physical coordinates and the original (level-0) data value. Give x, y, width and height, or voxel",
+        params: &[
+            SCENE,
+            Param::query("x", Schema::Num { min: Some(0.0), max: Some(16384.0) }, "3D view pixel column from the left, 0..=width"),
+            Param::query("y", Schema::Num { min: Some(0.0), max: Some(16384.0) }, "3D view pixel row from the top, 0..=height"),
+            Param::query("width", Schema::Num { min: Some(1.0), max: Some(16384.0) }, "3D view width in pixels"),
+            Param::query("height", Schema::Num { min: Some(1.0), max: Some(16384.0) }, "3D view height in pixels"),
+            Param::query(
                 "opacity",
-                "accumulated opacity that counts as a hit in composite mode (default 0.5)",
+                Schema::Positive { max: Some(1.0) },
+                "accumulated opacity in (0, 1] that counts as a hit in composite mode (default 0.5)",
             ),
-            ("voxel", "x,y,z: probe this level-0 voxel instead of a ray"),
+            Param::query(
+                "voxel",
+                UINT3,
+                "x,y,z: probe this level-0 voxel instead of a ray; outside the volume is 422",
+            ),
         ],
         body: None,
-        response: "application/json",
+        responses: &[
+            Resp {
+                status: 200,
+                description: "what the probe found",
+                content: &[("application/json", Some("Probe"))],
+                links: &[],
+            },
+            E400,
+            E404_SCENE,
+            E413,
+            E422,
+            E429,
+        ],
     },
     Route {
         method: "get",
         path: "/api/scenes/{id}/histogram",
         summary: "2D histogram (value × gradient magnitude) of the scene's dataset or lens region at its time step, over the transfer function's domain and a chosen gradient range, as JSON",
-        query: &[
-            ("source", "dataset (default) or lens"),
-            ("bins", "value bins, 1..=4096 (default 256)"),
-            ("gbins", "gradient bins, 1..=4096 (default 128)"),
-            ("gmin", "low end of the gradient-magnitude axis (with gmax)"),
-            (
-                "gmax",
-                "high end of the gradient-magnitude axis (default: 0..the largest gradient)",
-            ),
-            (
+        params: &[
+            SCENE,
+            Param::query("source", Schema::Enum(&["dataset", "lens"]), "dataset (default) or lens (422 when the scene has none)"),
+            Param::query("bins", Schema::Int { min: 1, max: 4096 }, "value bins (default 256)"),
+            Param::query("gbins", Schema::Int { min: 1, max: 4096 }, "gradient bins (default 128)"),
+            Param::query("gmin", NUM, "low end of the gradient-magnitude axis (default 0; with gmax)"),
+            Param::query("gmax", NUM, "high end of the gradient-magnitude axis, > gmin (default: 0..the largest gradient)"),
+            Param::query(
                 "level",
-                "resolution level (default: the finest that fits the context / lens budget)",
+                Schema::Int { min: 0, max: usize::MAX as u64 },
+                "resolution level (default: the finest that fits the context / lens budget); one the dataset does not have is 422",
             ),
         ],
         body: None,
-        response: "application/json",
+        responses: &[
+            Resp {
+                status: 200,
+                description: "the histogram",
+                content: &[("application/json", Some("SceneHistogram"))],
+                links: &[],
+            },
+            E400,
+            E404_SCENE,
+            E413,
+            E422,
+            E429,
+        ],
     },
 ];
 
@@ -227,8 +290,12 @@ pub async fn frame(
     p: Params,
 ) -> ApiResult<Response> {
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
-    let width: u32 = p.get("width", "a whole number of pixels")?.unwrap_or(1024);
-    let height: u32 = p.get("height", "a whole number of pixels")?.unwrap_or(768);
+    let width: u32 = p
+        .int_in("width", 1..=MAX_VIRTUAL_FRAME_SIDE)?
+        .unwrap_or(1024);
+    let height: u32 = p
+        .int_in("height", 1..=MAX_VIRTUAL_FRAME_SIDE)?
+        .unwrap_or(768);
     let format = match p.choice("format", &["png", "jpeg"])? {
         "jpeg" => FrameFormat::Jpeg,
         _ => FrameFormat::Png,
@@ -263,8 +330,9 @@ pub async fn frame(
         tile,
         eye,
     };
-    view.validate()
-        .map_err(|e| p.bad(format!("view {width}×{height}: {e}")))?;
+    view.validate().map_err(|e| {
+        ServerError::Unprocessable(format!("{}: view {width}×{height}: {e}", p.what))
+    })?;
     if width as u64 * height as u64 > app.limits.max_image_pixels {
         return Err(ServerError::TooLarge(format!(
             "{}: frame {width}×{height} exceeds max_image_pixels {}",
@@ -342,23 +410,9 @@ pub async fn slice(
             ["x", "y", "z"][axis]
         )));
     }
-    let [lo, hi] = st.tf.domain;
-    let color = match p.choice("color", &["tf", "gray"])? {
-        "gray" => {
-            let window = p.f64("window")?.unwrap_or(hi - lo);
-            let center = p.f64("center")?.unwrap_or((lo + hi) / 2.0);
-            if window.is_nan() || window <= 0.0 {
-                return Err(p.bad(format!("window {window} must be positive")));
-            }
-            SliceColor::WindowLevel {
-                window,
-                level: center,
-            }
-        }
-        _ => SliceColor::TransferFunction,
-    };
-    let width: Option<u32> = p.get("width", "a whole number of pixels")?;
-    let height: Option<u32> = p.get("height", "a whole number of pixels")?;
+    let color = slice_color(&p, &st, "center")?;
+    let width: Option<u32> = p.int_in("width", 1..=4096)?;
+    let height: Option<u32> = p.int_in("height", 1..=4096)?;
     let what = p.what.clone();
     let app2 = app.clone();
     let (png, cl, ll) = app
@@ -377,6 +431,28 @@ pub async fn slice(
         h.insert("x-voltile-lens-level", header_value(&l.to_string()));
     }
     Ok(resp)
+}
+
+/// The colouring of a slice or oblique image: `color=tf|gray`, and for gray the `window`
+/// (default: the transfer function's domain) and its centre (parameter `center_name`, default
+/// the domain's middle). Both are checked whichever colouring is asked for.
+fn slice_color(p: &Params, st: &SceneState, center_name: &str) -> ApiResult<SliceColor> {
+    let [lo, hi] = st.tf.domain;
+    let color = p.choice("color", &["tf", "gray"])?;
+    let window = p.f64("window")?;
+    let center = p.f64(center_name)?;
+    if let Some(w) = window
+        && w <= 0.0
+    {
+        return Err(p.bad(format!("parameter window={w} must be positive")));
+    }
+    Ok(match color {
+        "gray" => SliceColor::WindowLevel {
+            window: window.unwrap_or(hi - lo),
+            level: center.unwrap_or((lo + hi) / 2.0),
+        },
+        _ => SliceColor::TransferFunction,
+    })
 }
 
 /// The two in-plane axes of a slice across `axis` (image x, image y), as `slice_image` lays
@@ -526,20 +602,7 @@ pub async fn oblique(
             p.what, app.limits.max_image_pixels
         )));
     }
-    let [lo, hi] = st.tf.domain;
-    let color = match p.choice("color", &["tf", "gray"])? {
-        "gray" => {
-            let window = p.f64("window")?.unwrap_or(hi - lo);
-            if window.is_nan() || window <= 0.0 {
-                return Err(p.bad(format!("window {window} must be positive")));
-            }
-            SliceColor::WindowLevel {
-                window,
-                level: p.f64("level_center")?.unwrap_or((lo + hi) / 2.0),
-            }
-        }
-        _ => SliceColor::TransferFunction,
-    };
+    let color = slice_color(&p, &st, "level_center")?;
     let plane = SlicePlane::Oblique {
         center,
         normal,
@@ -638,6 +701,24 @@ pub async fn probe_scene(
     let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
     let what = p.what.clone();
     let d0 = st.dims.to_array();
+    // Every parameter is checked against its bounds, whichever kind of probe it is.
+    let within = |n: &str, lo: f64, hi: f64| -> ApiResult<Option<f64>> {
+        match p.f64(n)? {
+            Some(v) if !(lo..=hi).contains(&v) => {
+                Err(p.bad(format!("parameter {n}={v} is outside {lo}..={hi}")))
+            }
+            v => Ok(v),
+        }
+    };
+    let (x, y) = (within("x", 0.0, 16384.0)?, within("y", 0.0, 16384.0)?);
+    let (w, h) = (
+        within("width", 1.0, 16384.0)?,
+        within("height", 1.0, 16384.0)?,
+    );
+    let opacity = within("opacity", 0.0, 1.0)?;
+    if opacity == Some(0.0) {
+        return Err(p.bad("parameter opacity must be in (0, 1]".into()));
+    }
     let request = if let Some(s) = p.str("voxel") {
         let parts: Vec<Option<u64>> = s.split(',').map(|x| x.trim().parse().ok()).collect();
         let v = match parts.as_slice() {
@@ -656,31 +737,22 @@ pub async fn probe_scene(
         }
         ProbeRequest::Voxel(v)
     } else {
-        let need = |n: &str| -> ApiResult<f64> {
-            p.f64(n)?.ok_or_else(|| {
-                p.bad(format!(
-                    "parameter {n} is required (give x, y, width, height, or voxel=x,y,z)"
-                ))
-            })
+        let (Some(x), Some(y), Some(w), Some(h)) = (x, y, w, h) else {
+            return Err(p.bad(
+                "parameters x, y, width and height are required (or give voxel=x,y,z)".into(),
+            ));
         };
-        let (x, y) = (need("x")?, need("y")?);
-        let (w, h) = (need("width")?, need("height")?);
-        if !(w >= 1.0 && h >= 1.0 && w <= 16384.0 && h <= 16384.0) {
-            return Err(p.bad(format!("view {w}×{h} must be 1..=16384 pixels per side")));
-        }
-        if !(x >= 0.0 && y >= 0.0 && x <= w && y <= h) {
-            return Err(p.bad(format!("pixel ({x}, {y}) lies outside the {w}×{h} view")));
-        }
-        let opacity = p.f64("opacity")?.unwrap_or(0.5);
-        if !(opacity > 0.0 && opacity <= 1.0) {
-            return Err(p.bad(format!("opacity {opacity} must be in (0, 1]")));
+        if !(x <= w && y <= h) {
+            return Err(ServerError::Unprocessable(format!(
+                "{what}: pixel ({x}, {y}) lies outside the {w}×{h} view"
+            )));
         }
         ProbeRequest::Pixel {
             x,
             y,
             width: w as u32,
             height: h as u32,
-            opacity: opacity as f32,
+            opacity: opacity.unwrap_or(0.5) as f32,
         }
     };
     let app2 = app.clone();
@@ -880,9 +952,10 @@ pub async fn histogram(
         (None, None) => None,
         (a, Some(b)) if b > a.unwrap_or(0.0) => Some((a.unwrap_or(0.0), b)),
         _ => {
-            return Err(
-                p.bad("gmax must be given (with an optional gmin) and be larger than gmin".into())
-            );
+            return Err(ServerError::Unprocessable(format!(
+                "{}: gmax must be given (with an optional gmin) and be larger than gmin",
+                p.what
+            )));
         }
     };
     let level: Option<usize> = p.get("level", "a whole number")?;

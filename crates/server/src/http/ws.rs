@@ -32,7 +32,7 @@ pub async fn ws_scene(
     let what = p.what;
     let hub = app.scenes.get(&what, &id)?;
     let ws = ws.map_err(|e| {
-        ServerError::BadRequest(format!("{what}: not a WebSocket upgrade request: {e}"))
+        ServerError::UpgradeRequired(format!("{what}: not a WebSocket upgrade request: {e}"))
     })?;
     let max = app.limits.max_clients_per_scene;
     if hub.clients() >= max {
