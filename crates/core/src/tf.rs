@@ -456,7 +456,9 @@ pub enum Preset {
     CoolWarm,
     /// Blue-white-red with the middle (zero amplitude) transparent and both extremes opaque.
     Seismic,
-    /// CT in Hounsfield units: faint skin, opaque bone.
+    /// CT in Hounsfield units: faint skin, opaque bone. Also read as `ct`, its [`Preset::name`]
+    /// (the name `GET /api/tf` and the CLI give it).
+    #[serde(alias = "ct")]
     CtBoneSkin,
 }
 

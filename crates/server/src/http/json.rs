@@ -50,8 +50,10 @@ fn whole_numbers_as_integers(v: &mut serde_json::Value) {
     match v {
         Value::Number(n) if n.is_f64() => {
             let x = n.as_f64().unwrap_or(f64::NAN);
-            // 2^63 and 2^64 are exact in f64: the bounds of the integer types.
-            if x.fract() == 0.0 && x >= -9.223_372_036_854_776e18 && x < 1.844_674_407_370_955_2e19
+            // -2^63 and 2^64 are exact in f64. An integer literal outside the integer types
+            // is read as a float that rounds to a bound or beyond, so the open range leaves it
+            // a float (and refused where an integer is expected).
+            if x.fract() == 0.0 && x > -9.223_372_036_854_776e18 && x < 1.844_674_407_370_955_2e19
             {
                 *v = if x < 0.0 {
                     Value::from(x as i64)
@@ -88,6 +90,10 @@ mod tests {
                 x: 0.5
             }
         );
+        // An integer literal beyond i64 is not clamped into it.
+        let body = Body::from(r#"{"t": 1, "d": [-9223372036854775809, 0], "x": 1}"#);
+        let e = read_json::<T>(body, 1000, "test", None).await.unwrap_err();
+        assert!(matches!(e, ServerError::BadRequest(_)), "{e}");
         // A fraction is still not an integer.
         let body = Body::from(r#"{"t": 3.5, "d": [0, 0], "x": 1}"#);
         let e = read_json::<T>(body, 1000, "test", None).await.unwrap_err();

@@ -297,7 +297,7 @@ const SCENE: Param = Param::path("id", Schema::Str, "scene id (from POST /api/sc
 const TF_NAME: Param = Param::path(
     "name",
     Schema::Name,
-    "transfer-function name: a saved function or a preset (grayscale, hot, cool-warm, seismic, ct-bone-skin)",
+    "transfer-function name: a saved function or a preset (grayscale, hot, cool-warm, seismic, ct)",
 );
 const T: Param = Param::query(
     "t",
@@ -673,6 +673,7 @@ pub const ROUTES: &[Route] = &[
                 404,
                 "no saved function and no preset of that name, or no such dataset",
             ),
+            Resp::error(422, "a domain with hi ≤ lo"),
         ],
     },
     Route {
@@ -950,11 +951,13 @@ pub fn document(datasets: &[String]) -> Value {
     if !datasets.is_empty() {
         for (schema, field) in [("JobRequest", "source"), ("NewScene", "dataset")] {
             let name = json!({"allOf": [r("Name")], "examples": datasets});
-            schemas[schema]["properties"][field] = if schema == "NewScene" {
-                json!({"oneOf": [name, {"type": "null"}]})
-            } else {
-                name
-            };
+            if schema == "NewScene" {
+                schemas[schema]["properties"][field] = json!({"oneOf": [name, {"type": "null"}]});
+            } else if let Some(variants) = schemas[schema]["oneOf"].as_array_mut() {
+                for v in variants {
+                    v["properties"][field] = name.clone();
+                }
+            }
         }
     }
     json!({
@@ -997,7 +1000,15 @@ fn object(required: &[(&str, Value)], optional: &[(&str, Value)], closed: bool) 
     o
 }
 
-/// A scene event `{"type": name, ...fields}` (events refuse unknown fields).
+/// The tag of variant number `index` of an internally tagged enum without
+/// `deny_unknown_fields` (`RenderMode`, `Projection`): its name, or, as serde reads such a
+/// tag, its index.
+fn tag(name: &str, index: usize) -> Value {
+    json!({"enum": [name, index]})
+}
+
+/// A scene event `{"type": name, ...fields}` (events refuse unknown fields, and serde reads
+/// their tag by name only).
 fn event(name: &str, required: &[(&str, Value)], optional: &[(&str, Value)]) -> Value {
     let mut req = vec![("type", json!({"const": name}))];
     req.extend(required.iter().cloned());
@@ -1032,8 +1043,8 @@ pub fn components() -> Value {
         false,
     );
     let projection = json!({"oneOf": [
-        object(&[("kind", json!({"const": "perspective"})), ("fovy_degrees", num.clone())], &[], false),
-        object(&[("kind", json!({"const": "orthographic"})), ("height", num.clone())], &[], false),
+        object(&[("kind", tag("perspective", 0)), ("fovy_degrees", num.clone())], &[], false),
+        object(&[("kind", tag("orthographic", 1)), ("height", num.clone())], &[], false),
     ]});
     let camera = object(
         &[
@@ -1049,7 +1060,8 @@ pub fn components() -> Value {
         false,
     );
     let level_choice = json!({"oneOf": [
-        object(&[("kind", json!({"const": "auto"}))], &[], false),
+        // A unit variant of an adjacently tagged enum: its content absent or null.
+        object(&[("kind", json!({"const": "auto"}))], &[("level", json!({"type": "null"}))], false),
         object(&[("kind", json!({"const": "fixed"})), ("level", uint.clone())], &[], false),
     ]});
     let unit = json!({"type": "number", "minimum": 0, "maximum": 1});
@@ -1081,7 +1093,18 @@ pub fn components() -> Value {
         ],
         false,
     );
-    let preset = json!({"type": "string", "enum": voltile_core::tf::Preset::ALL.map(|p| p.name())});
+    // The serde names (`ct-bone-skin`) and the short names `GET /api/tf` lists (`ct`).
+    let mut presets: Vec<Value> = Vec::new();
+    for p in voltile_core::tf::Preset::ALL {
+        for name in [serde_json::to_value(p).unwrap_or_default(), json!(p.name())] {
+            if !presets.contains(&name) {
+                presets.push(name);
+            }
+        }
+    }
+    let preset = json!({"type": "string", "enum": presets});
+    let preset_name =
+        json!({"type": "string", "enum": voltile_core::tf::Preset::ALL.map(|p| p.name())});
     let clip_plane = object(
         &[("point", vec3.clone()), ("normal", vec3.clone())],
         &[],
@@ -1093,9 +1116,9 @@ pub fn components() -> Value {
         false,
     );
     let mode = json!({"oneOf": [
-        object(&[("mode", json!({"const": "composite"}))], &[], false),
-        object(&[("mode", json!({"const": "mip"}))], &[], false),
-        object(&[("mode", json!({"const": "isosurface"})), ("value", num.clone())], &[], false),
+        object(&[("mode", tag("composite", 0))], &[], false),
+        object(&[("mode", tag("mip", 1))], &[], false),
+        object(&[("mode", tag("isosurface", 2)), ("value", num.clone())], &[], false),
     ]});
     let quality = object(
         &[
@@ -1107,7 +1130,8 @@ pub fn components() -> Value {
         &[],
         false,
     );
-    let scene_event = json!({"oneOf": [
+    // `SceneEvent`'s variants, set-dataset first.
+    let events = vec![
         event("set-dataset", &[("dataset", r("Name"))], &[]),
         event("set-time", &[("t", u64_.clone())], &[]),
         event("set-camera", &[("camera", r("Camera"))], &[]),
@@ -1127,7 +1151,10 @@ pub fn components() -> Value {
         event("set-shading", &[("enabled", boolean.clone())], &[]),
         event("set-quality", &[("quality", r("QualityChoice"))], &[]),
         event("set-histogram-follows-lens", &[("enabled", boolean.clone())], &[]),
-    ]});
+    ];
+    // A new scene's dataset is given as "dataset", not as an event.
+    let new_scene_event = json!({"oneOf": events[1..]});
+    let scene_event = json!({"oneOf": events});
     let scene_state = object(
         &[
             ("version", u64_.clone()),
@@ -1152,30 +1179,35 @@ pub fn components() -> Value {
         &[],
         false,
     );
-    let job_request = object(
-        &[
-            (
-                "op",
-                json!({"type": "string", "enum": ["crop", "resample", "gradient"]}),
-            ),
+    // A resample needs the target dims; crop and gradient ignore them.
+    let job_request = |ops: &[&str], dims: Option<Value>| {
+        let mut required = vec![
+            ("op", json!({"type": "string", "enum": ops})),
             ("source", r("Name")),
             ("output", r("Name")),
-        ],
-        &[
+        ];
+        let mut optional = vec![
             ("level", uint.clone()),
             ("t", json!({"oneOf": [u64_.clone(), {"type": "null"}]})),
             (
                 "region",
                 json!({"oneOf": [{"type": "string", "pattern": REGION_PATTERN}, {"type": "null"}]}),
             ),
-            (
+            ("overwrite", boolean.clone()),
+        ];
+        match dims {
+            Some(d) => required.push(("dims", d)),
+            None => optional.push((
                 "dims",
                 json!({"oneOf": [tuple(u64_.clone(), 3), {"type": "null"}]}),
-            ),
-            ("overwrite", boolean.clone()),
-        ],
-        true,
-    );
+            )),
+        }
+        object(&required, &optional, true)
+    };
+    let job_request = json!({"oneOf": [
+        job_request(&["crop", "gradient"], None),
+        job_request(&["resample"], Some(tuple(json!({"type": "integer", "minimum": 1, "maximum": u64::MAX}), 3))),
+    ]});
     let job = object(
         &[
             ("id", u64_.clone()),
@@ -1325,7 +1357,8 @@ pub fn components() -> Value {
         ("SceneEvent", scene_event),
         ("SceneEvents", json!({"oneOf": [r("SceneEvent"), {"type": "array", "items": r("SceneEvent")}]})),
         ("SceneState", scene_state),
-        ("NewScene", object(&[], &[("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})), ("events", json!({"type": "array", "items": r("SceneEvent")}))], true)),
+        ("NewSceneEvent", new_scene_event),
+        ("NewScene", object(&[], &[("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})), ("events", json!({"type": "array", "items": r("NewSceneEvent")}))], true)),
         ("SceneCreated", id_rev(&[("ws", string.clone()), ("state", r("SceneState"))])),
         ("Scene", id_rev(&[("clients", u64_.clone()), ("state", r("SceneState"))])),
         ("SceneList", json!({"type": "array", "items": id_rev(&[("dataset", string.clone()), ("clients", u64_.clone())])})),
@@ -1335,7 +1368,7 @@ pub fn components() -> Value {
         ("JobRequest", job_request),
         ("Job", job),
         ("JobList", json!({"type": "array", "items": r("Job")})),
-        ("TfList", object(&[("presets", json!({"type": "array", "items": r("Preset")})), ("saved", json!({"type": "array", "items": r("Name")}))], &[], false)),
+        ("TfList", object(&[("presets", json!({"type": "array", "items": preset_name})), ("saved", json!({"type": "array", "items": r("Name")}))], &[], false)),
         ("Stats", stats),
         ("DatasetInfo", dataset_info),
         ("DatasetList", json!({"type": "array", "items": r("DatasetInfo")})),

@@ -621,8 +621,9 @@ pub async fn oblique(
                 lens: lens.as_deref(),
                 settings: settings(&st, Quality::default(), scene_overlays(lens.is_some())),
             };
+            // A zero normal, or an up along it: no plane to show.
             let mut frame = slice_image(&scene, &plane, color, width, height)
-                .map_err(|e| ServerError::BadRequest(format!("{what}: {e}")))?;
+                .map_err(|e| ServerError::Unprocessable(format!("{what}: {e}")))?;
             clip_out(&mut frame, &st, center, normal, up, extent);
             voltile_formats::image::encode_png(
                 frame.width,
@@ -738,9 +739,9 @@ pub async fn probe_scene(
         ProbeRequest::Voxel(v)
     } else {
         let (Some(x), Some(y), Some(w), Some(h)) = (x, y, w, h) else {
-            return Err(p.bad(
-                "parameters x, y, width and height are required (or give voxel=x,y,z)".into(),
-            ));
+            return Err(ServerError::Unprocessable(format!(
+                "{what}: parameters x, y, width and height are required (or give voxel=x,y,z)"
+            )));
         };
         if !(x <= w && y <= h) {
             return Err(ServerError::Unprocessable(format!(
