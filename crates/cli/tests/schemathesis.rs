@@ -133,15 +133,17 @@ fn peak_rss(pid: u32) -> u64 {
     kb << 10
 }
 
-/// Checks that accept what the document says a request may be answered: 413 and 422 are how
-/// the server answers a well-typed request that asks too much or for what a dataset does not
-/// have (a level, time step or region it lacks), which no schema can tell in advance.
+/// Statuses the checks accept besides their defaults, each one the document gives: 413 and
+/// 422 are how the server answers a well-typed request that asks too much or for what a
+/// dataset or scene does not have (a level, time step or region it lacks, a tile outside its
+/// frame), which no schema can tell in advance; 426 is the answer of the WebSocket route to a
+/// GET without the upgrade handshake, which OpenAPI cannot describe.
 const CONFIG: &str = r#"
 [checks.positive_data_acceptance]
-expected-statuses = ["2xx", "401", "403", "404", "409", "413", "422", "429"]
+expected-statuses = ["2xx", "401", "403", "404", "409", "413", "422", "426", "429"]
 
 [checks.negative_data_rejection]
-expected-statuses = ["400", "401", "403", "404", "405", "409", "413", "415", "422", "429"]
+expected-statuses = ["400", "401", "403", "404", "405", "409", "413", "415", "422", "426", "429"]
 "#;
 
 /// The outcome of one schemathesis pass.
@@ -151,7 +153,14 @@ struct Pass {
     cases: u64,
 }
 
-fn schemathesis(py: &Path, dir: &Path, addr: &str, filter: &[&str], seconds: u32) -> Pass {
+fn schemathesis(
+    py: &Path,
+    dir: &Path,
+    addr: &str,
+    phases: &str,
+    filter: &[&str],
+    seconds: u32,
+) -> Pass {
     let config = dir.join("schemathesis.toml");
     std::fs::write(&config, CONFIG).unwrap();
     let started = Instant::now();
@@ -165,10 +174,12 @@ fn schemathesis(py: &Path, dir: &Path, addr: &str, filter: &[&str], seconds: u32
         .arg(&config)
         .args(["run", &format!("http://{addr}/api/openapi.json")])
         .args(["--checks", "all"])
-        .args(["--phases", "examples,coverage,fuzzing,stateful"])
+        .args(["--phases", phases])
         .args(["--max-time", &seconds.to_string()])
         .args(["--max-examples", "40"])
-        .args(["--workers", "2"])
+        // One worker: hypothesis 6 with two threads fails now and then inside its own
+        // lambda descriptions (a Python `ast` recursion error), which is not a finding.
+        .args(["--workers", "1"])
         .args(["--request-timeout", "20"])
         .args(["--seed", "15"])
         .args(["--generation-database", "none"])
@@ -238,7 +249,7 @@ fn schemathesis_finds_no_server_error_and_no_disagreement_with_the_document() {
             "--volume-cache",
             &volumes.to_string(),
             "--max-image-pixels",
-            "262144",
+            "1048576",
             "--queue-timeout-ms",
             "15000",
         ],
@@ -247,6 +258,7 @@ fn schemathesis_finds_no_server_error_and_no_disagreement_with_the_document() {
         &py,
         dir.path(),
         &s.addr,
+        "examples,coverage,fuzzing,stateful",
         &["--exclude-operation-id", "delete_api_datasets_name"],
         100,
     );
@@ -254,6 +266,8 @@ fn schemathesis_finds_no_server_error_and_no_disagreement_with_the_document() {
         &py,
         dir.path(),
         &s.addr,
+        // (no links lead from a deletion: nothing stateful to run)
+        "examples,coverage,fuzzing",
         &["--include-operation-id", "delete_api_datasets_name"],
         20,
     );

@@ -369,6 +369,12 @@ const SCENE_LINKS: &[Link] = &[
         expression: "$response.body#/id",
     },
     Link {
+        name: "WebSocket",
+        operation: "get_ws_scene_id",
+        parameter: "id",
+        expression: "$response.body#/id",
+    },
+    Link {
         name: "DeleteScene",
         operation: "delete_api_scenes_id",
         parameter: "id",
@@ -1139,7 +1145,8 @@ pub fn components() -> Value {
         event("orbit", &[("dx_degrees", num.clone()), ("dy_degrees", num.clone())], &[]),
         event("pan", &[("dx", num.clone()), ("dy", num.clone())], &[("aspect", num.clone())]),
         event("zoom", &[("factor", num.clone())], &[]),
-        event("set-lens", &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))], &[]),
+        // (serde reads a missing `Option` as `None`: no lens)
+        event("set-lens", &[], &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))]),
         event("move-lens", &[("delta", tuple(json!({"type": "integer", "minimum": i64::MIN, "maximum": i64::MAX}), 3))], &[]),
         event("resize-lens", &[("factor", num.clone())], &[]),
         event("set-levels", &[("context", r("LevelChoice")), ("lens", r("LevelChoice"))], &[]),
