@@ -292,7 +292,11 @@ fn schemathesis_finds_no_server_error_and_no_disagreement_with_the_document() {
             pass.output,
             tail(&server_log, 40)
         );
-        assert!(pass.cases > 0, "schemathesis ran no test case:\n{}", pass.output);
+        assert!(
+            pass.cases > 0,
+            "schemathesis ran no test case:\n{}",
+            pass.output
+        );
     }
     assert!(
         !server_log.contains("panicked"),

@@ -279,20 +279,19 @@ async fn ws_client(id: u64, setup: Arc<Setup>, stats: Shared) {
     let url = format!("ws://{}/ws/scene/{scene}", setup.addr);
     while Instant::now() < setup.until {
         let t0 = Instant::now();
-        let mut ws = match tokio::time::timeout(TIMEOUT, tokio_tungstenite::connect_async(&url))
-            .await
-        {
-            Ok(Ok((ws, _))) => ws,
-            Ok(Err(e)) => {
-                record(&stats, "ws connect", Err(format!("{url}: {e}")));
-                tokio::time::sleep(Duration::from_millis(500)).await;
-                continue;
-            }
-            Err(_) => {
-                record(&stats, "ws connect", Err(format!("{url}: no answer")));
-                continue;
-            }
-        };
+        let mut ws =
+            match tokio::time::timeout(TIMEOUT, tokio_tungstenite::connect_async(&url)).await {
+                Ok(Ok((ws, _))) => ws,
+                Ok(Err(e)) => {
+                    record(&stats, "ws connect", Err(format!("{url}: {e}")));
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                    continue;
+                }
+                Err(_) => {
+                    record(&stats, "ws connect", Err(format!("{url}: no answer")));
+                    continue;
+                }
+            };
         // The welcome, then the view; frames follow every change.
         let welcome = tokio::time::timeout(TIMEOUT, ws_next(&mut ws)).await;
         match welcome {
@@ -325,7 +324,8 @@ async fn ws_client(id: u64, setup: Arc<Setup>, stats: Shared) {
 async fn drive(ws: &mut Ws, rng: &mut Rng, setup: &Setup, stats: &Shared) -> bool {
     let mut seen_rev = 0u64;
     while Instant::now() < setup.until {
-        let ev = json!({"type": "orbit", "dx_degrees": 1.0 + rng.below(5) as f64, "dy_degrees": 0.0});
+        let ev =
+            json!({"type": "orbit", "dx_degrees": 1.0 + rng.below(5) as f64, "dy_degrees": 0.0});
         let t0 = Instant::now();
         if let Err(e) = ws.send(Message::Text(ev.to_string().into())).await {
             record(stats, "ws event → state", Err(format!("send: {e}")));
@@ -363,7 +363,11 @@ async fn drive(ws: &mut Ws, rng: &mut Rng, setup: &Setup, stats: &Shared) -> boo
                     }
                 }
                 Ok(v) if v["type"] == "error" => {
-                    record(stats, "ws event → state", Err(format!("error message: {v}")));
+                    record(
+                        stats,
+                        "ws event → state",
+                        Err(format!("error message: {v}")),
+                    );
                     return false;
                 }
                 Ok(_) => {}
@@ -420,7 +424,12 @@ fn pct(v: &[f64], p: f64) -> f64 {
 /// A setup request that must succeed.
 async fn must(http: &mut Http, path: &str) -> Value {
     let (status, body) = http.get(path).await.unwrap();
-    assert_eq!(status, 200, "GET {path}: {}", String::from_utf8_lossy(&body));
+    assert_eq!(
+        status,
+        200,
+        "GET {path}: {}",
+        String::from_utf8_lossy(&body)
+    );
     serde_json::from_slice(&body).unwrap()
 }
 

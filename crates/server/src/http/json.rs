@@ -35,9 +35,8 @@ pub async fn read_json<T: serde::de::DeserializeOwned>(
     {
         return Ok(f());
     }
-    let malformed = |e: serde_json::Error| {
-        ServerError::BadRequest(format!("{what}: malformed JSON body: {e}"))
-    };
+    let malformed =
+        |e: serde_json::Error| ServerError::BadRequest(format!("{what}: malformed JSON body: {e}"));
     let mut v: serde_json::Value = serde_json::from_slice(&bytes).map_err(malformed)?;
     whole_numbers_as_integers(&mut v);
     serde_json::from_value(v).map_err(malformed)
@@ -53,8 +52,7 @@ fn whole_numbers_as_integers(v: &mut serde_json::Value) {
             // -2^63 and 2^64 are exact in f64. An integer literal outside the integer types
             // is read as a float that rounds to a bound or beyond, so the open range leaves it
             // a float (and refused where an integer is expected).
-            if x.fract() == 0.0 && x > -9.223_372_036_854_776e18 && x < 1.844_674_407_370_955_2e19
-            {
+            if x.fract() == 0.0 && x > -9.223_372_036_854_776e18 && x < 1.844_674_407_370_955_2e19 {
                 *v = if x < 0.0 {
                     Value::from(x as i64)
                 } else {

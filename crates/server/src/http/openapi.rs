@@ -123,15 +123,8 @@ pub const UINT4: Schema = Schema::Pattern(concat!(
     "$"
 ));
 /// `x,y,z` of three finite numbers.
-pub const VEC3: Schema = Schema::Pattern(concat!(
-    "^",
-    num_re!(),
-    ",",
-    num_re!(),
-    ",",
-    num_re!(),
-    "$"
-));
+pub const VEC3: Schema =
+    Schema::Pattern(concat!("^", num_re!(), ",", num_re!(), ",", num_re!(), "$"));
 /// `lo,hi` of two finite numbers.
 pub const PAIR: Schema = Schema::Pattern(concat!("^", num_re!(), ",", num_re!(), "$"));
 
@@ -494,10 +487,7 @@ pub const ROUTES: &[Route] = &[
                 Resp {
                     status: 200,
                     description: "the histogram",
-                    content: &[
-                        ("application/json", Some("Histogram")),
-                        ("image/png", None),
-                    ],
+                    content: &[("application/json", Some("Histogram")), ("image/png", None)],
                     links: &[],
                 },
                 a,
@@ -1093,8 +1083,14 @@ pub fn components() -> Value {
         &[("domain", tuple(num.clone(), 2))],
         &[
             ("name", string.clone()),
-            ("gradient_max", json!({"type": "number", "exclusiveMinimum": 0})),
-            ("points", json!({"type": "array", "items": r("ControlPoint")})),
+            (
+                "gradient_max",
+                json!({"type": "number", "exclusiveMinimum": 0}),
+            ),
+            (
+                "points",
+                json!({"type": "array", "items": r("ControlPoint")}),
+            ),
             ("widgets", json!({"type": "array", "items": r("Widget")})),
         ],
         false,
@@ -1117,7 +1113,11 @@ pub fn components() -> Value {
         false,
     );
     let slices = object(
-        &[("x", u64_.clone()), ("y", u64_.clone()), ("z", u64_.clone())],
+        &[
+            ("x", u64_.clone()),
+            ("y", u64_.clone()),
+            ("z", u64_.clone()),
+        ],
         &[("show_in_3d", boolean.clone())],
         false,
     );
@@ -1141,23 +1141,64 @@ pub fn components() -> Value {
         event("set-dataset", &[("dataset", r("Name"))], &[]),
         event("set-time", &[("t", u64_.clone())], &[]),
         event("set-camera", &[("camera", r("Camera"))], &[]),
-        event("rotate", &[("from", tuple(num.clone(), 2)), ("to", tuple(num.clone(), 2))], &[]),
-        event("orbit", &[("dx_degrees", num.clone()), ("dy_degrees", num.clone())], &[]),
-        event("pan", &[("dx", num.clone()), ("dy", num.clone())], &[("aspect", num.clone())]),
+        event(
+            "rotate",
+            &[
+                ("from", tuple(num.clone(), 2)),
+                ("to", tuple(num.clone(), 2)),
+            ],
+            &[],
+        ),
+        event(
+            "orbit",
+            &[("dx_degrees", num.clone()), ("dy_degrees", num.clone())],
+            &[],
+        ),
+        event(
+            "pan",
+            &[("dx", num.clone()), ("dy", num.clone())],
+            &[("aspect", num.clone())],
+        ),
         event("zoom", &[("factor", num.clone())], &[]),
         // (serde reads a missing `Option` as `None`: no lens)
-        event("set-lens", &[], &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))]),
-        event("move-lens", &[("delta", tuple(json!({"type": "integer", "minimum": i64::MIN, "maximum": i64::MAX}), 3))], &[]),
+        event(
+            "set-lens",
+            &[],
+            &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))],
+        ),
+        event(
+            "move-lens",
+            &[(
+                "delta",
+                tuple(
+                    json!({"type": "integer", "minimum": i64::MIN, "maximum": i64::MAX}),
+                    3,
+                ),
+            )],
+            &[],
+        ),
         event("resize-lens", &[("factor", num.clone())], &[]),
-        event("set-levels", &[("context", r("LevelChoice")), ("lens", r("LevelChoice"))], &[]),
+        event(
+            "set-levels",
+            &[("context", r("LevelChoice")), ("lens", r("LevelChoice"))],
+            &[],
+        ),
         event("set-tf", &[("tf", r("TransferFunction"))], &[]),
         event("set-preset", &[("preset", r("Preset"))], &[]),
-        event("set-clip-planes", &[("planes", json!({"type": "array", "items": r("ClipPlane")}))], &[("cut_face_opacity", json!({"type": ["number", "null"]}))]),
+        event(
+            "set-clip-planes",
+            &[("planes", json!({"type": "array", "items": r("ClipPlane")}))],
+            &[("cut_face_opacity", json!({"type": ["number", "null"]}))],
+        ),
         event("set-slices", &[("slices", r("SlicePositions"))], &[]),
         event("set-mode", &[("mode", r("RenderMode"))], &[]),
         event("set-shading", &[("enabled", boolean.clone())], &[]),
         event("set-quality", &[("quality", r("QualityChoice"))], &[]),
-        event("set-histogram-follows-lens", &[("enabled", boolean.clone())], &[]),
+        event(
+            "set-histogram-follows-lens",
+            &[("enabled", boolean.clone())],
+            &[],
+        ),
     ];
     // A new scene's dataset is given as "dataset", not as an event.
     let new_scene_event = json!({"oneOf": events[1..]});
@@ -1177,7 +1218,10 @@ pub fn components() -> Value {
             ("tf", r("TransferFunction")),
             ("mode", r("RenderMode")),
             ("shading", boolean.clone()),
-            ("clip_planes", json!({"type": "array", "items": r("ClipPlane")})),
+            (
+                "clip_planes",
+                json!({"type": "array", "items": r("ClipPlane")}),
+            ),
             ("cut_face_opacity", num.clone()),
             ("slices", r("SlicePositions")),
             ("quality", r("QualityChoice")),
@@ -1229,7 +1273,10 @@ pub fn components() -> Value {
                 "state",
                 json!({"type": "string", "enum": ["queued", "running", "done", "failed"]}),
             ),
-            ("progress", json!({"type": "number", "minimum": 0, "maximum": 1})),
+            (
+                "progress",
+                json!({"type": "number", "minimum": 0, "maximum": 1}),
+            ),
             (
                 "phase",
                 json!({"type": "string", "enum": ["queued", "starting", "computing", "finishing", "done", "failed"]}),
@@ -1270,7 +1317,10 @@ pub fn components() -> Value {
             ("value_range", tuple(num_or_null.clone(), 2)),
             ("chunk", tuple(u64_.clone(), 3)),
             ("compression", string.clone()),
-            ("shard_chunks", json!({"type": ["integer", "null"], "minimum": 0})),
+            (
+                "shard_chunks",
+                json!({"type": ["integer", "null"], "minimum": 0}),
+            ),
             ("size_on_disk_bytes", u64_.clone()),
             ("source", string.clone()),
             ("created", string.clone()),
@@ -1335,7 +1385,10 @@ pub fn components() -> Value {
         ("max", num_or_null.clone()),
         ("mean", num_or_null.clone()),
         ("std", num_or_null.clone()),
-        ("percentiles", json!({"type": "object", "additionalProperties": num_or_null.clone()})),
+        (
+            "percentiles",
+            json!({"type": "object", "additionalProperties": num_or_null.clone()}),
+        ),
     ]);
     let statistics = object(&fields, &[], false);
     let id_rev = |extra: &[(&str, Value)]| {
@@ -1346,7 +1399,10 @@ pub fn components() -> Value {
     let schemas: Vec<(&str, Value)> = vec![
         ("Any", json!({})),
         ("Error", object(&[("error", string.clone())], &[], false)),
-        ("Name", json!({"type": "string", "minLength": 1, "maxLength": 128, "pattern": r"^[A-Za-z0-9_](\.?[A-Za-z0-9_-])*\.?$"})),
+        (
+            "Name",
+            json!({"type": "string", "minLength": 1, "maxLength": 128, "pattern": r"^[A-Za-z0-9_](\.?[A-Za-z0-9_-])*\.?$"}),
+        ),
         ("Dims", xyz(&u64_)),
         ("Spacing", xyz(&num)),
         ("Region", region),
@@ -1362,31 +1418,109 @@ pub fn components() -> Value {
         ("RenderMode", mode),
         ("QualityChoice", quality),
         ("SceneEvent", scene_event),
-        ("SceneEvents", json!({"oneOf": [r("SceneEvent"), {"type": "array", "items": r("SceneEvent")}]})),
+        (
+            "SceneEvents",
+            json!({"oneOf": [r("SceneEvent"), {"type": "array", "items": r("SceneEvent")}]}),
+        ),
         ("SceneState", scene_state),
         ("NewSceneEvent", new_scene_event),
-        ("NewScene", object(&[], &[("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})), ("events", json!({"type": "array", "items": r("NewSceneEvent")}))], true)),
-        ("SceneCreated", id_rev(&[("ws", string.clone()), ("state", r("SceneState"))])),
-        ("Scene", id_rev(&[("clients", u64_.clone()), ("state", r("SceneState"))])),
-        ("SceneList", json!({"type": "array", "items": id_rev(&[("dataset", string.clone()), ("clients", u64_.clone())])})),
+        (
+            "NewScene",
+            object(
+                &[],
+                &[
+                    ("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})),
+                    (
+                        "events",
+                        json!({"type": "array", "items": r("NewSceneEvent")}),
+                    ),
+                ],
+                true,
+            ),
+        ),
+        (
+            "SceneCreated",
+            id_rev(&[("ws", string.clone()), ("state", r("SceneState"))]),
+        ),
+        (
+            "Scene",
+            id_rev(&[("clients", u64_.clone()), ("state", r("SceneState"))]),
+        ),
+        (
+            "SceneList",
+            json!({"type": "array", "items": id_rev(&[("dataset", string.clone()), ("clients", u64_.clone())])}),
+        ),
         ("Rev", object(&[("rev", u64_.clone())], &[], false)),
-        ("Removed", object(&[("removed", string.clone())], &[], false)),
+        (
+            "Removed",
+            object(&[("removed", string.clone())], &[], false),
+        ),
         ("Saved", object(&[("saved", string.clone())], &[], false)),
         ("JobRequest", job_request),
         ("Job", job),
         ("JobList", json!({"type": "array", "items": r("Job")})),
-        ("TfList", object(&[("presets", json!({"type": "array", "items": preset_name})), ("saved", json!({"type": "array", "items": r("Name")}))], &[], false)),
+        (
+            "TfList",
+            object(
+                &[
+                    ("presets", json!({"type": "array", "items": preset_name})),
+                    ("saved", json!({"type": "array", "items": r("Name")})),
+                ],
+                &[],
+                false,
+            ),
+        ),
         ("Stats", stats),
         ("DatasetInfo", dataset_info),
-        ("DatasetList", json!({"type": "array", "items": r("DatasetInfo")})),
+        (
+            "DatasetList",
+            json!({"type": "array", "items": r("DatasetInfo")}),
+        ),
         ("Status", status),
         ("Histogram", histogram),
         ("Statistics", statistics),
-        ("Isopoints", object(&[("count", u64_.clone()), ("positions", json!({"type": "array", "items": vec3})), ("empty", json!({"type": ["string", "null"]}))], &[], false)),
-        ("Probe", object(&[("dataset", string.clone()), ("t", u64_.clone()), ("hit", boolean.clone()), ("rev", u64_.clone())], &[("voxel", tuple(u64_.clone(), 3)), ("world", tuple(num.clone(), 3)), ("value", num_or_null.clone()), ("source", json!({"enum": ["voxel", "lens", "context"]})), ("level", uint.clone())], false)),
-        ("SceneHistogram", json!({"type": "object", "required": ["kind", "rev", "selection", "total"], "properties": {"kind": {"const": "2d"}, "rev": u64_, "total": {"type": "number"}, "selection": {"type": "object"}}})),
+        (
+            "Isopoints",
+            object(
+                &[
+                    ("count", u64_.clone()),
+                    ("positions", json!({"type": "array", "items": vec3})),
+                    ("empty", json!({"type": ["string", "null"]})),
+                ],
+                &[],
+                false,
+            ),
+        ),
+        (
+            "Probe",
+            object(
+                &[
+                    ("dataset", string.clone()),
+                    ("t", u64_.clone()),
+                    ("hit", boolean.clone()),
+                    ("rev", u64_.clone()),
+                ],
+                &[
+                    ("voxel", tuple(u64_.clone(), 3)),
+                    ("world", tuple(num.clone(), 3)),
+                    ("value", num_or_null.clone()),
+                    ("source", json!({"enum": ["voxel", "lens", "context"]})),
+                    ("level", uint.clone()),
+                ],
+                false,
+            ),
+        ),
+        (
+            "SceneHistogram",
+            json!({"type": "object", "required": ["kind", "rev", "selection", "total"], "properties": {"kind": {"const": "2d"}, "rev": u64_, "total": {"type": "number"}, "selection": {"type": "object"}}}),
+        ),
     ];
-    Value::Object(schemas.into_iter().map(|(k, v)| (k.to_string(), v)).collect())
+    Value::Object(
+        schemas
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect(),
+    )
 }
 
 #[cfg(test)]

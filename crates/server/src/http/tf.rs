@@ -79,8 +79,7 @@ pub async fn get_tf(
     };
     let dataset = p.str("dataset");
     if let Some(ds) = dataset {
-        voltile_store::validate_name(ds)
-            .map_err(|e| ServerError::from_store(&p.what, e))?;
+        voltile_store::validate_name(ds).map_err(|e| ServerError::from_store(&p.what, e))?;
     }
     let path = tf_dir(&app).join(format!("{name}.json"));
     if let Ok(text) = std::fs::read_to_string(&path) {

@@ -65,15 +65,25 @@ pub const ROUTES: &[Route] = &[
             SCENE,
             Param::query(
                 "width",
-                Schema::Int { min: 1, max: MAX_VIRTUAL_FRAME_SIDE as u64 },
+                Schema::Int {
+                    min: 1,
+                    max: MAX_VIRTUAL_FRAME_SIDE as u64,
+                },
                 "image width in pixels (default 1024); width × height at most max_image_pixels (else 413)",
             ),
             Param::query(
                 "height",
-                Schema::Int { min: 1, max: MAX_VIRTUAL_FRAME_SIDE as u64 },
+                Schema::Int {
+                    min: 1,
+                    max: MAX_VIRTUAL_FRAME_SIDE as u64,
+                },
                 "image height in pixels (default 768)",
             ),
-            Param::query("format", Schema::Enum(&["png", "jpeg"]), "png (default) or jpeg"),
+            Param::query(
+                "format",
+                Schema::Enum(&["png", "jpeg"]),
+                "png (default) or jpeg",
+            ),
             Param::query(
                 "eye",
                 Schema::Enum(&["mono", "left", "right"]),
@@ -114,12 +124,31 @@ pub const ROUTES: &[Route] = &[
             ),
             COLOR,
             WINDOW,
-            Param::query("center", NUM, "gray: window centre in data values (default: the domain's middle)"),
-            Param::query("width", PIXELS, "image width in pixels (default: the level's voxels along the image's x)"),
-            Param::query("height", PIXELS, "image height in pixels (default: the level's voxels along the image's y)"),
+            Param::query(
+                "center",
+                NUM,
+                "gray: window centre in data values (default: the domain's middle)",
+            ),
+            Param::query(
+                "width",
+                PIXELS,
+                "image width in pixels (default: the level's voxels along the image's x)",
+            ),
+            Param::query(
+                "height",
+                PIXELS,
+                "image height in pixels (default: the level's voxels along the image's y)",
+            ),
         ],
         body: None,
-        responses: &[image(&[("image/png", None)]), E400, E404_SCENE, E413, E422, E429],
+        responses: &[
+            image(&[("image/png", None)]),
+            E400,
+            E404_SCENE,
+            E413,
+            E422,
+            E429,
+        ],
     },
     Route {
         method: "get",
@@ -129,7 +158,12 @@ pub const ROUTES: &[Route] = &[
             SCENE,
             Param::query("center", VEC3, "x,y,z: world point at the image centre").required(),
             Param::query("normal", VEC3, "x,y,z: plane normal").required(),
-            Param::query("up", VEC3, "x,y,z: direction shown upwards, projected into the plane").required(),
+            Param::query(
+                "up",
+                VEC3,
+                "x,y,z: direction shown upwards, projected into the plane",
+            )
+            .required(),
             Param::query(
                 "extent",
                 Schema::Positive { max: None },
@@ -143,7 +177,14 @@ pub const ROUTES: &[Route] = &[
             Param::query("level_center", NUM, "gray: window centre"),
         ],
         body: None,
-        responses: &[image(&[("image/png", None)]), E400, E404_SCENE, E413, E422, E429],
+        responses: &[
+            image(&[("image/png", None)]),
+            E400,
+            E404_SCENE,
+            E413,
+            E422,
+            E429,
+        ],
     },
     Route {
         method: "get",
@@ -151,10 +192,38 @@ pub const ROUTES: &[Route] = &[
         summary: "Probe the scene: the first point a 3D-view pixel's ray reaches (through the scene's camera, mode, transfer function, clip planes, context and lens levels), or a level-0 voxel; returns voxel and physical coordinates and the original (level-0) data value. Give x, y, width and height, or voxel",
         params: &[
             SCENE,
-            Param::query("x", Schema::Num { min: Some(0.0), max: Some(16384.0) }, "3D view pixel column from the left, 0..=width"),
-            Param::query("y", Schema::Num { min: Some(0.0), max: Some(16384.0) }, "3D view pixel row from the top, 0..=height"),
-            Param::query("width", Schema::Num { min: Some(1.0), max: Some(16384.0) }, "3D view width in pixels"),
-            Param::query("height", Schema::Num { min: Some(1.0), max: Some(16384.0) }, "3D view height in pixels"),
+            Param::query(
+                "x",
+                Schema::Num {
+                    min: Some(0.0),
+                    max: Some(16384.0),
+                },
+                "3D view pixel column from the left, 0..=width",
+            ),
+            Param::query(
+                "y",
+                Schema::Num {
+                    min: Some(0.0),
+                    max: Some(16384.0),
+                },
+                "3D view pixel row from the top, 0..=height",
+            ),
+            Param::query(
+                "width",
+                Schema::Num {
+                    min: Some(1.0),
+                    max: Some(16384.0),
+                },
+                "3D view width in pixels",
+            ),
+            Param::query(
+                "height",
+                Schema::Num {
+                    min: Some(1.0),
+                    max: Some(16384.0),
+                },
+                "3D view height in pixels",
+            ),
             Param::query(
                 "opacity",
                 Schema::Positive { max: Some(1.0) },
@@ -187,14 +256,37 @@ pub const ROUTES: &[Route] = &[
         summary: "2D histogram (value × gradient magnitude) of the scene's dataset or lens region at its time step, over the transfer function's domain and a chosen gradient range, as JSON",
         params: &[
             SCENE,
-            Param::query("source", Schema::Enum(&["dataset", "lens"]), "dataset (default) or lens (422 when the scene has none)"),
-            Param::query("bins", Schema::Int { min: 1, max: 4096 }, "value bins (default 256)"),
-            Param::query("gbins", Schema::Int { min: 1, max: 4096 }, "gradient bins (default 128)"),
-            Param::query("gmin", NUM, "low end of the gradient-magnitude axis (default 0; with gmax)"),
-            Param::query("gmax", NUM, "high end of the gradient-magnitude axis, > gmin (default: 0..the largest gradient)"),
+            Param::query(
+                "source",
+                Schema::Enum(&["dataset", "lens"]),
+                "dataset (default) or lens (422 when the scene has none)",
+            ),
+            Param::query(
+                "bins",
+                Schema::Int { min: 1, max: 4096 },
+                "value bins (default 256)",
+            ),
+            Param::query(
+                "gbins",
+                Schema::Int { min: 1, max: 4096 },
+                "gradient bins (default 128)",
+            ),
+            Param::query(
+                "gmin",
+                NUM,
+                "low end of the gradient-magnitude axis (default 0; with gmax)",
+            ),
+            Param::query(
+                "gmax",
+                NUM,
+                "high end of the gradient-magnitude axis, > gmin (default: 0..the largest gradient)",
+            ),
             Param::query(
                 "level",
-                Schema::Int { min: 0, max: usize::MAX as u64 },
+                Schema::Int {
+                    min: 0,
+                    max: usize::MAX as u64,
+                },
                 "resolution level (default: the finest that fits the context / lens budget); one the dataset does not have is 422",
             ),
         ],
