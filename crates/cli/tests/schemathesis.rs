@@ -202,9 +202,16 @@ fn schemathesis(
         .and_then(|n| n.parse().ok())
         .unwrap_or(0);
     eprintln!(
-        "schemathesis {filter:?}: {cases} test cases in {:.0} s, exit {:?}",
+        "schemathesis {filter:?}: {cases} test cases in {:.0} s, exit {:?}\n{}",
         started.elapsed().as_secs_f64(),
-        out.status.code()
+        out.status.code(),
+        // Its summary: stateful scenarios and links covered, phases, failures, test cases.
+        output
+            .lines()
+            .filter(|l| l.contains("Scenarios:") || l.contains("API Links:"))
+            .chain(output.lines().skip_while(|l| !l.contains("SUMMARY")))
+            .collect::<Vec<_>>()
+            .join("\n")
     );
     Pass {
         ok: out.status.success(),

@@ -636,6 +636,18 @@ mod tests {
         assert_eq!(minimal.rasterize_1d(256).rgba[100], [0.0; 4]);
     }
 
+    /// Every preset is read by its serde name and by [`Preset::name`] (what `GET /api/tf`
+    /// lists): `ct` was refused in a `set-preset` event.
+    #[test]
+    fn presets_are_read_by_either_name() {
+        for p in Preset::ALL {
+            let by_name: Preset = serde_json::from_str(&format!("\"{}\"", p.name())).unwrap();
+            assert_eq!(by_name, p);
+            let round: Preset = serde_json::from_value(serde_json::to_value(p).unwrap()).unwrap();
+            assert_eq!(round, p);
+        }
+    }
+
     #[test]
     fn presets_are_valid() {
         for p in Preset::ALL {

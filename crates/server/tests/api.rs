@@ -726,3 +726,80 @@ async fn the_web_folder_is_served_at_the_root() {
     // The API still wins over the folder.
     assert_eq!(get(addr, "/api/datasets").await.status, 200);
 }
+
+/// What schemathesis found where the server and its OpenAPI document disagreed (see
+/// `crates/cli/tests/schemathesis.rs`): each request here is answered as the document says.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn requests_are_answered_as_the_openapi_document_says() {
+    let s = start().await;
+    let a = s.addr;
+    let id = new_scene(a, "blobs").await;
+    let status = |r: &Resp| r.status;
+    let post = |path: String, body: &'static str| async move {
+        request(a, "POST", &path, &[], body.as_bytes()).await
+    };
+    // JSON does not tell 3.0 from 3: a whole number written with a fraction is an integer.
+    let r = post(
+        "/api/scenes".into(),
+        r#"{"dataset": "blobs", "events": [{"type": "set-time", "t": 0.0}]}"#,
+    )
+    .await;
+    assert_eq!(status(&r), 201, "{}", r.error());
+    let r = post(
+        format!("/api/scenes/{id}/events"),
+        r#"{"type": "move-lens", "delta": [1.0, 0, -1e0]}"#,
+    )
+    .await;
+    assert_eq!(status(&r), 200, "{}", r.error());
+    // ... but an integer beyond i64 is not clamped into it.
+    let r = post(
+        format!("/api/scenes/{id}/events"),
+        r#"{"type": "move-lens", "delta": [-9223372036854775809, 0, 0]}"#,
+    )
+    .await;
+    assert_eq!(status(&r), 400, "{}", r.error());
+    // The preset names GET /api/tf lists are the names set-preset takes.
+    let presets = get(a, "/api/tf").await.json()["presets"].clone();
+    for p in presets.as_array().unwrap() {
+        let body = format!(r#"{{"type": "set-preset", "preset": {p}}}"#);
+        let r = request(a, "POST", &format!("/api/scenes/{id}/events"), &[], body.as_bytes()).await;
+        assert_eq!(status(&r), 200, "{p}: {}", r.error());
+    }
+    // A GET of the WebSocket route without the handshake: 426 Upgrade Required.
+    let r = get(a, &format!("/ws/scene/{id}")).await;
+    assert_eq!(status(&r), 426, "{}", r.error());
+    assert_eq!(r.header("upgrade"), Some("websocket"));
+    // Every parameter is checked, whether or not the request uses it.
+    let cases: Vec<(String, u16)> = vec![
+        (format!("/api/scenes/{id}/probe?voxel=1,1,1&width=0"), 400),
+        (format!("/api/scenes/{id}/probe?voxel=1,1,1&opacity=2"), 400),
+        (format!("/api/scenes/{id}/slice?axis=z&window=-1"), 400),
+        (format!("/api/scenes/{id}/oblique?center=1,1,1&normal=0,0,1&up=0,1,0&extent=10&window=0"), 400),
+        ("/api/tf/grayscale?dataset=blobs&domain=x".into(), 400),
+        ("/api/tf/grayscale?domain=0,1&dataset=..".into(), 400),
+        // Out of their documented bounds: refused, not clamped.
+        (format!("/api/scenes/{id}/slice?axis=z&width=0"), 400),
+        (format!("/api/scenes/{id}/slice?axis=z&width=5000"), 400),
+        (format!("/api/scenes/{id}/frame?width=0"), 400),
+        // Well-formed but impossible: 422.
+        (format!("/api/scenes/{id}/frame?width=8&height=8&tile=0,0,0,0"), 422),
+        (format!("/api/scenes/{id}/probe"), 422),
+        (format!("/api/scenes/{id}/probe?x=20&y=1&width=10&height=10"), 422),
+        (format!("/api/scenes/{id}/oblique?center=1,1,1&normal=0,0,0&up=0,1,0&extent=10"), 422),
+        (format!("/api/scenes/{id}/histogram?gmin=5"), 422),
+        ("/api/datasets/blobs/histogram?vmin=5".into(), 422),
+        ("/api/tf/grayscale?domain=1,1".into(), 422),
+        ("/api/datasets/blobs/stats?region=1,1,1:1,2,2".into(), 422),
+    ];
+    for (path, want) in cases {
+        let r = get(a, &path).await;
+        assert_eq!(status(&r), want, "GET {path}: {}", r.error());
+    }
+    let r = post(
+        "/api/jobs".into(),
+        r#"{"op": "crop", "source": "blobs", "output": "blobs", "overwrite": true}"#,
+    )
+    .await;
+    assert_eq!(status(&r), 422, "{}", r.error());
+    assert!(r.error().contains("differ"), "{}", r.error());
+}

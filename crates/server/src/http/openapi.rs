@@ -31,8 +31,8 @@ pub enum Schema {
     Bool,
     /// A string matching a regular expression.
     Pattern(&'static str),
-    /// A dataset, transfer-function or output name: 1..=128 of `[A-Za-z0-9._-]`, not starting
-    /// with `.` (see `voltile_store::validate_name`).
+    /// A dataset or transfer-function name: 1..=128 of `[A-Za-z0-9._-]`, not starting with `.`
+    /// or `-`, without `..` (`voltile_store::validate_name`).
     Name,
     /// Any string (scene ids).
     Str,
@@ -42,11 +42,6 @@ pub enum Schema {
 pub const U64: Schema = Schema::Int {
     min: 0,
     max: u64::MAX,
-};
-/// Any `u32`.
-pub const U32: Schema = Schema::Int {
-    min: 0,
-    max: u32::MAX as u64,
 };
 /// A finite number.
 pub const NUM: Schema = Schema::Num {
