@@ -495,6 +495,7 @@ async fn openapi_lists_every_route() {
         ("get", "/api/scenes/{id}"),
         ("delete", "/api/scenes/{id}"),
         ("post", "/api/scenes/{id}/events"),
+        ("get", "/api/scenes/{id}/frame"),
         ("get", "/api/scenes/{id}/slice"),
         ("get", "/api/scenes/{id}/oblique"),
         ("get", "/api/scenes/{id}/probe"),
@@ -762,7 +763,14 @@ async fn requests_are_answered_as_the_openapi_document_says() {
     let presets = get(a, "/api/tf").await.json()["presets"].clone();
     for p in presets.as_array().unwrap() {
         let body = format!(r#"{{"type": "set-preset", "preset": {p}}}"#);
-        let r = request(a, "POST", &format!("/api/scenes/{id}/events"), &[], body.as_bytes()).await;
+        let r = request(
+            a,
+            "POST",
+            &format!("/api/scenes/{id}/events"),
+            &[],
+            body.as_bytes(),
+        )
+        .await;
         assert_eq!(status(&r), 200, "{p}: {}", r.error());
     }
     // A GET of the WebSocket route without the handshake: 426 Upgrade Required.
@@ -774,7 +782,12 @@ async fn requests_are_answered_as_the_openapi_document_says() {
         (format!("/api/scenes/{id}/probe?voxel=1,1,1&width=0"), 400),
         (format!("/api/scenes/{id}/probe?voxel=1,1,1&opacity=2"), 400),
         (format!("/api/scenes/{id}/slice?axis=z&window=-1"), 400),
-        (format!("/api/scenes/{id}/oblique?center=1,1,1&normal=0,0,1&up=0,1,0&extent=10&window=0"), 400),
+        (
+            format!(
+                "/api/scenes/{id}/oblique?center=1,1,1&normal=0,0,1&up=0,1,0&extent=10&window=0"
+            ),
+            400,
+        ),
         ("/api/tf/grayscale?dataset=blobs&domain=x".into(), 400),
         ("/api/tf/grayscale?domain=0,1&dataset=..".into(), 400),
         // Out of their documented bounds: refused, not clamped.
@@ -782,10 +795,19 @@ async fn requests_are_answered_as_the_openapi_document_says() {
         (format!("/api/scenes/{id}/slice?axis=z&width=5000"), 400),
         (format!("/api/scenes/{id}/frame?width=0"), 400),
         // Well-formed but impossible: 422.
-        (format!("/api/scenes/{id}/frame?width=8&height=8&tile=0,0,0,0"), 422),
+        (
+            format!("/api/scenes/{id}/frame?width=8&height=8&tile=0,0,0,0"),
+            422,
+        ),
         (format!("/api/scenes/{id}/probe"), 422),
-        (format!("/api/scenes/{id}/probe?x=20&y=1&width=10&height=10"), 422),
-        (format!("/api/scenes/{id}/oblique?center=1,1,1&normal=0,0,0&up=0,1,0&extent=10"), 422),
+        (
+            format!("/api/scenes/{id}/probe?x=20&y=1&width=10&height=10"),
+            422,
+        ),
+        (
+            format!("/api/scenes/{id}/oblique?center=1,1,1&normal=0,0,0&up=0,1,0&extent=10"),
+            422,
+        ),
         (format!("/api/scenes/{id}/histogram?gmin=5"), 422),
         ("/api/datasets/blobs/histogram?vmin=5".into(), 422),
         ("/api/tf/grayscale?domain=1,1".into(), 422),

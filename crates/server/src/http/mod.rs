@@ -35,12 +35,15 @@ use tower_http::compression::CompressionLayer;
 /// viewer at `/` (built in, or the folder `web_root`).
 pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard::Guard) -> Router {
     let api = Router::new()
-        .route("/api/openapi.json", get(openapi_document))
+        .route("/api/openapi.json", {
+            let cookie = guard.cookie_name().to_string();
+            get(move |app: AppState| openapi_document(app, cookie.clone()))
+        })
         .route("/api/status", get(datasets::status))
-        .route("/api/datasets", get(datasets::list_datasets))
+        .route("/api/datasets", get(datasets::list))
         .route(
             "/api/datasets/{name}",
-            get(datasets::dataset_info).delete(datasets::remove_dataset),
+            get(datasets::info).delete(datasets::remove),
         )
         .route("/api/datasets/{name}/histogram", get(datasets::histogram))
         .route("/api/datasets/{name}/stats", get(datasets::stats))
@@ -93,10 +96,9 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
         .with_state(state)
 }
 
-/// `GET /api/openapi.json`: the document, with the store's dataset names as examples.
-async fn openapi_document(
-    axum::extract::State(app): axum::extract::State<AppState>,
-) -> axum::Json<serde_json::Value> {
+/// `GET /api/openapi.json`: the document, with the store's dataset names as examples and the
+/// server's token cookie.
+async fn openapi_document(app: AppState, cookie: String) -> axum::Json<serde_json::Value> {
     let store = app.store.clone();
     let names: Vec<String> = tokio::task::spawn_blocking(move || store.list())
         .await
@@ -104,7 +106,9 @@ async fn openapi_document(
         .and_then(Result::ok)
         .map(|l| l.into_iter().map(|i| i.name).collect())
         .unwrap_or_default();
-    axum::Json(openapi::document(&names))
+    let mut doc = openapi::document(&names);
+    doc["components"]["securitySchemes"]["cookie"]["name"] = cookie.into();
+    axum::Json(doc)
 }
 
 /// Rewrites error responses that are not JSON (axum's extractor rejections, 404/405) into

@@ -712,8 +712,8 @@ pub const ROUTES: &[Route] = &[
         summary: "Create a scene of a dataset (default: the first of the store), with events applied to its default state",
         params: &[],
         body: Some(Body {
-            schema: "NewScene",
-            description: "the dataset and events, both optional; an empty body is {}",
+            schema: "NewSceneBody",
+            description: "the dataset and events, both optional; an empty body, or null, is {}",
             required: false,
         }),
         responses: &[
@@ -956,12 +956,12 @@ pub fn document(datasets: &[String]) -> Value {
         "info": {
             "title": "Voltile",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>`, `?token=<token>` or the `voltile_token` cookie (a page URL opened with `?token=` sets it and redirects to the URL without the token). Request bodies must be sent as `application/json`. On a loopback bind only requests addressed to the server's own names are answered (`--allow-host` adds names), and state-changing requests and WebSockets from pages of other origins are refused (`--allow-origin` allows an origin). Every error is answered with the JSON body `{\"error\": \"<METHOD> <path>: what was wrong\"}`.",
+            "description": "Roam large volume datasets: catalog, regions, analyses, derived datasets, transfer functions and shared scenes with streamed frames. When the server has an access token, every request needs `Authorization: Bearer <token>`, `?token=<token>` or the `voltile_token_<port>` cookie (a page URL opened with `?token=` sets it and redirects to the URL without the token). Request bodies must be sent as `application/json`. On a loopback bind only requests addressed to the server's own names are answered (`--allow-host` adds names), and state-changing requests and WebSockets from pages of other origins are refused (`--allow-origin` allows an origin). Every error is answered with the JSON body `{\"error\": \"<METHOD> <path>: what was wrong\"}`.",
         },
         "paths": paths,
         "components": {
             "schemas": schemas,
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}, "query": {"type": "apiKey", "in": "query", "name": "token"}, "cookie": {"type": "apiKey", "in": "cookie", "name": crate::http::guard::TOKEN_COOKIE}},
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}, "query": {"type": "apiKey", "in": "query", "name": "token"}, "cookie": {"type": "apiKey", "in": "cookie", "name": "voltile_token_PORT"}},
         },
     })
 }
