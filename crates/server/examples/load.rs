@@ -482,13 +482,25 @@ async fn main() {
     });
     let stats: Shared = Arc::default();
     let started = Instant::now();
-    // RSS over time.
+    // RSS over time, with the chunk cache's bytes (from /api/status) to tell cache growth from
+    // the rest.
+    let status_addr = addr.clone();
     let sampler = tokio::spawn(async move {
+        let mut status = Http {
+            addr: status_addr,
+            conn: None,
+        };
         let mut samples = Vec::new();
         loop {
             let t = started.elapsed().as_secs();
+            let cache = match status.get("/api/status").await {
+                Ok((200, body)) => serde_json::from_slice::<Value>(&body)
+                    .ok()
+                    .and_then(|v| v["chunk_cache"]["bytes"].as_u64()),
+                _ => None,
+            };
             if let Some(kib) = rss_kib(pid, "VmRSS:") {
-                samples.push((t, kib));
+                samples.push((t, kib, cache));
             }
             if t >= seconds {
                 break;
@@ -554,11 +566,17 @@ async fn main() {
         out.push_str(e);
         out.push('\n');
     }
-    out.push_str("\nServer RSS (VmRSS) over time:\n\n| t (s) | RSS MiB |\n|---:|---:|\n");
-    for (t, kib) in &samples {
-        out.push_str(&format!("| {t} | {:.0} |\n", *kib as f64 / 1024.0));
+    out.push_str(
+        "\nServer RSS (VmRSS) over time, and the chunk cache's bytes:\n\n| t (s) | RSS MiB | chunk cache MiB |\n|---:|---:|---:|\n",
+    );
+    for (t, kib, cache) in &samples {
+        out.push_str(&format!(
+            "| {t} | {:.0} | {} |\n",
+            *kib as f64 / 1024.0,
+            cache.map_or("?".to_string(), |b| format!("{:.1}", b as f64 / 1048576.0))
+        ));
     }
-    let after_warmup = samples.iter().find(|(t, _)| *t >= warmup).map(|s| s.1);
+    let after_warmup = samples.iter().find(|(t, _, _)| *t >= warmup).map(|s| s.1);
     let last = samples.last().map(|s| s.1);
     if let (Some(a), Some(b)) = (after_warmup, last) {
         out.push_str(&format!(

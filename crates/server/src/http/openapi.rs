@@ -1420,6 +1420,10 @@ pub fn components() -> Value {
         ("SceneState", scene_state),
         ("NewSceneEvent", new_scene_event),
         (
+            "NewSceneBody",
+            json!({"oneOf": [r("NewScene"), {"type": "null"}]}),
+        ),
+        (
             "NewScene",
             object(
                 &[],
