@@ -52,10 +52,12 @@ done
 echo "== $mode: $clients clients for $seconds s against $addr (server pid $server)" >&2
 
 tmp=$(mktemp)
+load_before=$(cut -d' ' -f1-3 /proc/loadavg)
 VOLTILE_LOAD_ADDR=$addr VOLTILE_LOAD_PID=$server VOLTILE_LOAD_DATASET=vol \
   VOLTILE_LOAD_CLIENTS=$clients VOLTILE_LOAD_SECONDS=$seconds VOLTILE_LOAD_WARMUP_SECONDS=$warmup \
   VOLTILE_LOAD_THINK_MS=$think VOLTILE_LOAD_OUT="$tmp" "$client"
 
+load_after=$(cut -d' ' -f1-3 /proc/loadavg)
 cpu=$(lscpu | sed -n 's/^Model name: *//p' | head -n 1)
 cmd="bash bench/run-load.sh"
 [ "$mode" = soak ] && cmd="SOAK=1 bash bench/run-load.sh"
@@ -65,6 +67,7 @@ cmd="bash bench/run-load.sh"
   echo "- Command: \`$cmd\`${CLIENTS:+ (CLIENTS=$CLIENTS)}${THINK_MS:+ (THINK_MS=$THINK_MS)}"
   echo "- Date: $(date -u '+%Y-%m-%d %H:%M UTC')"
   echo "- CPU: $cpu ($(nproc) cores), $(free -g | awk '/^Mem:/ {print $2}') GiB memory"
+  echo "- Load average (1, 5, 15 min) before the run: $load_before; after: $load_after (the machine is shared)"
   echo "- Server: release build, \`voltile serve --no-demo\` with default limits, on a 256³ u8 dataset (\`voltile generate blobs\`)"
   echo "- Server errors and warnings logged: $(grep -c -i 'warn\|error' "$out/load-server.log" || true)"
   echo
