@@ -36,9 +36,8 @@ use tower_http::compression::CompressionLayer;
 pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard::Guard) -> Router {
     let api = Router::new()
         .route("/api/openapi.json", {
-            let mut doc = openapi::document();
-            doc["components"]["securitySchemes"]["cookie"]["name"] = guard.cookie_name().into();
-            get(|| async { axum::Json(doc) })
+            let cookie = guard.cookie_name().to_string();
+            get(move |app: AppState| openapi_document(app, cookie.clone()))
         })
         .route("/api/status", get(datasets::status))
         .route("/api/datasets", get(datasets::list))
@@ -95,6 +94,21 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
     app.layer(middleware::from_fn(json_errors))
         .layer(middleware::from_fn_with_state(guard, guard::check))
         .with_state(state)
+}
+
+/// `GET /api/openapi.json`: the document, with the store's dataset names as examples and the
+/// server's token cookie.
+async fn openapi_document(app: AppState, cookie: String) -> axum::Json<serde_json::Value> {
+    let store = app.store.clone();
+    let names: Vec<String> = tokio::task::spawn_blocking(move || store.list())
+        .await
+        .ok()
+        .and_then(Result::ok)
+        .map(|l| l.into_iter().map(|i| i.name).collect())
+        .unwrap_or_default();
+    let mut doc = openapi::document(&names);
+    doc["components"]["securitySchemes"]["cookie"]["name"] = cookie.into();
+    axum::Json(doc)
 }
 
 /// Rewrites error responses that are not JSON (axum's extractor rejections, 404/405) into
