@@ -11,6 +11,7 @@
 //! slabs (slices) or single voxels (probe values). All work runs on the bounded compute pool.
 
 use crate::app::AppState;
+use crate::budget::Reservation;
 use crate::error::{ApiResult, ServerError};
 use crate::http::openapi::{
     E400, E404_SCENE, E413, E422, E429, NUM, Param, Resp, Route, Schema, U64, UINT3, UINT4, VEC3,
@@ -368,6 +369,25 @@ fn voxel_value(
     Ok(with_any_volume!(&vol, x => x.data().first().map(|s| s.to_f64()).unwrap_or(f64::NAN)))
 }
 
+/// Bytes an image holds per pixel while it is made and encoded: the RGBA frame, its RGB copy
+/// and the encoder's buffers (at most about as much again).
+const IMAGE_BYTES_PER_PIXEL: u64 = 12;
+
+/// Checks an image of `w`×`h` against `max_image_pixels` and reserves the bytes it will hold in
+/// the memory budget (held until the returned reservation is dropped).
+async fn reserve_image(app: &AppState, what: &str, w: u32, h: u32) -> ApiResult<Reservation> {
+    let pixels = w as u64 * h as u64;
+    if pixels > app.limits.max_image_pixels {
+        return Err(ServerError::TooLarge(format!(
+            "{what}: image {w}×{h} exceeds max_image_pixels {}",
+            app.limits.max_image_pixels
+        )));
+    }
+    app.memory
+        .reserve(what, pixels * IMAGE_BYTES_PER_PIXEL)
+        .await
+}
+
 fn header_value(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
@@ -422,12 +442,7 @@ pub async fn frame(app: AppState, Path(id): Path<String>, p: Params) -> ApiResul
     view.validate().map_err(|e| {
         ServerError::Unprocessable(format!("{}: view {width}×{height}: {e}", p.what))
     })?;
-    if width as u64 * height as u64 > app.limits.max_image_pixels {
-        return Err(ServerError::TooLarge(format!(
-            "{}: frame {width}×{height} exceeds max_image_pixels {}",
-            p.what, app.limits.max_image_pixels
-        )));
-    }
+    let _memory = reserve_image(&app, &p.what, width, height).await?;
     let what = p.what.clone();
     let frames = app.frames.clone();
     let r = app
@@ -498,6 +513,13 @@ pub async fn slice(app: AppState, Path(id): Path<String>, p: Params) -> ApiResul
     let color = slice_color(&p, &st, "center")?;
     let width: Option<u32> = p.int_in("width", 1..=4096)?;
     let height: Option<u32> = p.int_in("height", 1..=4096)?;
+    // At most the level-0 voxels across the plane when the size is left to the level.
+    let (u, v) = in_plane(axis);
+    let (wmax, hmax) = (
+        width.unwrap_or(d0[u].min(4096) as u32),
+        height.unwrap_or(d0[v].min(4096) as u32),
+    );
+    let _memory = reserve_image(&app, &p.what, wmax, hmax).await?;
     let what = p.what.clone();
     let app2 = app.clone();
     let (png, cl, ll) = app
@@ -677,12 +699,7 @@ pub async fn oblique(app: AppState, Path(id): Path<String>, p: Params) -> ApiRes
             "image {width}×{height} must be 1..=4096 pixels per side"
         )));
     }
-    if width as u64 * height as u64 > app.limits.max_image_pixels {
-        return Err(ServerError::TooLarge(format!(
-            "{}: image {width}×{height} exceeds max_image_pixels {}",
-            p.what, app.limits.max_image_pixels
-        )));
-    }
+    let _memory = reserve_image(&app, &p.what, width, height).await?;
     let color = slice_color(&p, &st, "level_center")?;
     let plane = SlicePlane::Oblique {
         center,
