@@ -140,9 +140,10 @@ async fn probe_of_a_voxel_returns_the_generated_value() {
         ("voxel=64,0,0", 422),
         ("voxel=1,2", 400),
         ("voxel=a,b,c", 400),
-        ("", 400),
+        // Well-formed but impossible here (no pixel, a pixel outside the view): 422.
+        ("", 422),
         ("x=1&y=1&width=0&height=10", 400),
-        ("x=20&y=1&width=10&height=10", 400),
+        ("x=20&y=1&width=10&height=10", 422),
         ("x=1&y=1&width=10&height=10&opacity=2", 400),
     ] {
         let r = http(addr, "GET", &format!("/api/scenes/{id}/probe?{q}"), None).await;
@@ -286,8 +287,8 @@ async fn histogram_route_covers_the_dataset_or_the_lens_with_the_asked_gradient_
     assert_eq!(j["selection"]["region"], json!("32,24,8:48,40,24"));
     assert_eq!(count(&j), 16 * 16 * 16);
     for (q, status) in [
-        ("gmin=5&gmax=1", 400),
-        ("gmin=1", 400),
+        ("gmin=5&gmax=1", 422),
+        ("gmin=1", 422),
         ("source=moon", 400),
         ("level=1", 422),
         ("bins=0", 400),
@@ -362,8 +363,9 @@ async fn oblique_route_renders_an_rgba_plane_and_refuses_bad_planes() {
     for (q, status) in [
         ("normal=1,0,0&up=0,0,1&extent=10", 400),
         ("center=1,2&normal=1,0,0&up=0,0,1&extent=10", 400),
-        ("center=1,2,3&normal=0,0,0&up=0,0,1&extent=10", 400),
-        ("center=1,2,3&normal=0,0,1&up=0,0,1&extent=10", 400),
+        // A degenerate plane is well-formed but impossible: 422.
+        ("center=1,2,3&normal=0,0,0&up=0,0,1&extent=10", 422),
+        ("center=1,2,3&normal=0,0,1&up=0,0,1&extent=10", 422),
         ("center=1,2,3&normal=1,0,0&up=0,0,1&extent=0", 400),
         (
             "center=1,2,3&normal=1,0,0&up=0,0,1&extent=10&width=2000&height=2000",
