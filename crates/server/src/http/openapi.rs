@@ -240,6 +240,12 @@ macro_rules! data_errors {
     };
 }
 
+/// The answers of a route reading a selection of a dataset: `ok`, or one of its errors.
+const fn with_data_errors(ok: Resp) -> [Resp; 6] {
+    let [a, b, c, d, e] = data_errors!();
+    [ok, a, b, c, d, e]
+}
+
 /// A 200 with one JSON body.
 macro_rules! ok_json {
     ($schema:expr, $desc:expr) => {
@@ -422,22 +428,12 @@ pub const ROUTES: &[Route] = &[
         summary: "Voxels of a region as little-endian binary, z,y,x order; X-Voltile-Dims (x,y,z), X-Voltile-Dtype, X-Voltile-Region, X-Voltile-Level, X-Voltile-T headers; zstd or gzip Content-Encoding when accepted",
         params: &[DATASET, LEVEL_READ, T, REGION_Q],
         body: None,
-        responses: &{
-            let [a, b, c, d, e] = data_errors!();
-            [
-                Resp {
-                    status: 200,
-                    description: "the voxels",
-                    content: &[("application/octet-stream", None)],
-                    links: &[],
-                },
-                a,
-                b,
-                c,
-                d,
-                e,
-            ]
-        },
+        responses: &with_data_errors(Resp {
+            status: 200,
+            description: "the voxels",
+            content: &[("application/octet-stream", None)],
+            links: &[],
+        }),
     },
     Route {
         method: "get",
@@ -476,22 +472,12 @@ pub const ROUTES: &[Route] = &[
             ),
         ],
         body: None,
-        responses: &{
-            let [a, b, c, d, e] = data_errors!();
-            [
-                Resp {
-                    status: 200,
-                    description: "the histogram",
-                    content: &[("application/json", Some("Histogram")), ("image/png", None)],
-                    links: &[],
-                },
-                a,
-                b,
-                c,
-                d,
-                e,
-            ]
-        },
+        responses: &with_data_errors(Resp {
+            status: 200,
+            description: "the histogram",
+            content: &[("application/json", Some("Histogram")), ("image/png", None)],
+            links: &[],
+        }),
     },
     Route {
         method: "get",
@@ -521,25 +507,15 @@ pub const ROUTES: &[Route] = &[
             ),
         ],
         body: None,
-        responses: &{
-            let [a, b, c, d, e] = data_errors!();
-            [
-                Resp {
-                    status: 200,
-                    description: "the mesh",
-                    content: &[
-                        ("model/gltf-binary", None),
-                        ("application/octet-stream", None),
-                    ],
-                    links: &[],
-                },
-                a,
-                b,
-                c,
-                d,
-                e,
-            ]
-        },
+        responses: &with_data_errors(Resp {
+            status: 200,
+            description: "the mesh",
+            content: &[
+                ("model/gltf-binary", None),
+                ("application/octet-stream", None),
+            ],
+            links: &[],
+        }),
     },
     Route {
         method: "get",
@@ -558,25 +534,15 @@ pub const ROUTES: &[Route] = &[
             ),
         ],
         body: None,
-        responses: &{
-            let [a, b, c, d, e] = data_errors!();
-            [
-                Resp {
-                    status: 200,
-                    description: "the points",
-                    content: &[
-                        ("application/octet-stream", None),
-                        ("application/json", Some("Isopoints")),
-                    ],
-                    links: &[],
-                },
-                a,
-                b,
-                c,
-                d,
-                e,
-            ]
-        },
+        responses: &with_data_errors(Resp {
+            status: 200,
+            description: "the points",
+            content: &[
+                ("application/octet-stream", None),
+                ("application/json", Some("Isopoints")),
+            ],
+            links: &[],
+        }),
     },
     Route {
         method: "get",

@@ -56,6 +56,11 @@ const fn image(media: &'static [(&'static str, Option<&'static str>)]) -> Resp {
     }
 }
 
+/// The answers of a scene view route: `ok`, or one of the errors every such route can give.
+const fn scene_view_responses(ok: Resp) -> [Resp; 6] {
+    [ok, E400, E404_SCENE, E413, E422, E429]
+}
+
 /// The routes of this module, for the OpenAPI document.
 pub const ROUTES: &[Route] = &[
     Route {
@@ -97,14 +102,7 @@ pub const ROUTES: &[Route] = &[
             ),
         ],
         body: None,
-        responses: &[
-            image(&[("image/png", None), ("image/jpeg", None)]),
-            E400,
-            E404_SCENE,
-            E413,
-            E422,
-            E429,
-        ],
+        responses: &scene_view_responses(image(&[("image/png", None), ("image/jpeg", None)])),
     },
     Route {
         method: "get",
@@ -142,14 +140,7 @@ pub const ROUTES: &[Route] = &[
             ),
         ],
         body: None,
-        responses: &[
-            image(&[("image/png", None)]),
-            E400,
-            E404_SCENE,
-            E413,
-            E422,
-            E429,
-        ],
+        responses: &scene_view_responses(image(&[("image/png", None)])),
     },
     Route {
         method: "get",
@@ -178,14 +169,7 @@ pub const ROUTES: &[Route] = &[
             Param::query("level_center", NUM, "gray: window centre"),
         ],
         body: None,
-        responses: &[
-            image(&[("image/png", None)]),
-            E400,
-            E404_SCENE,
-            E413,
-            E422,
-            E429,
-        ],
+        responses: &scene_view_responses(image(&[("image/png", None)])),
     },
     Route {
         method: "get",
@@ -237,19 +221,12 @@ pub const ROUTES: &[Route] = &[
             ),
         ],
         body: None,
-        responses: &[
-            Resp {
-                status: 200,
-                description: "what the probe found",
-                content: &[("application/json", Some("Probe"))],
-                links: &[],
-            },
-            E400,
-            E404_SCENE,
-            E413,
-            E422,
-            E429,
-        ],
+        responses: &scene_view_responses(Resp {
+            status: 200,
+            description: "what the probe found",
+            content: &[("application/json", Some("Probe"))],
+            links: &[],
+        }),
     },
     Route {
         method: "get",
@@ -292,19 +269,12 @@ pub const ROUTES: &[Route] = &[
             ),
         ],
         body: None,
-        responses: &[
-            Resp {
-                status: 200,
-                description: "the histogram",
-                content: &[("application/json", Some("SceneHistogram"))],
-                links: &[],
-            },
-            E400,
-            E404_SCENE,
-            E413,
-            E422,
-            E429,
-        ],
+        responses: &scene_view_responses(Resp {
+            status: 200,
+            description: "the histogram",
+            content: &[("application/json", Some("SceneHistogram"))],
+            links: &[],
+        }),
     },
 ];
 
