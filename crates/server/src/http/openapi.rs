@@ -944,6 +944,11 @@ fn tuple(item: Value, n: usize) -> Value {
 
 /// An object with `required` and optional `optional` properties; `closed`: unknown fields are
 /// refused (serde's `deny_unknown_fields`).
+/// An open object schema whose fields are all required.
+fn record(required: &[(&str, Value)]) -> Value {
+    object(required, &[], false)
+}
+
 fn object(required: &[(&str, Value)], optional: &[(&str, Value)], closed: bool) -> Value {
     let mut props = Map::new();
     for (k, v) in required.iter().chain(optional) {
@@ -984,24 +989,14 @@ pub fn components() -> Value {
     let string = json!({"type": "string"});
     let boolean = json!({"type": "boolean"});
     let vec3 = tuple(num.clone(), 3);
-    let xyz = |t: &Value| {
-        object(
-            &[("x", t.clone()), ("y", t.clone()), ("z", t.clone())],
-            &[],
-            false,
-        )
-    };
-    let region = object(
-        &[
-            ("min", tuple(u64_.clone(), 3)),
-            ("max", tuple(u64_.clone(), 3)),
-        ],
-        &[],
-        false,
-    );
+    let xyz = |t: &Value| record(&[("x", t.clone()), ("y", t.clone()), ("z", t.clone())]);
+    let region = record(&[
+        ("min", tuple(u64_.clone(), 3)),
+        ("max", tuple(u64_.clone(), 3)),
+    ]);
     let projection = json!({"oneOf": [
-        object(&[("kind", tag("perspective", 0)), ("fovy_degrees", num.clone())], &[], false),
-        object(&[("kind", tag("orthographic", 1)), ("height", num.clone())], &[], false),
+        record(&[("kind", tag("perspective", 0)), ("fovy_degrees", num.clone())]),
+        record(&[("kind", tag("orthographic", 1)), ("height", num.clone())]),
     ]});
     let camera = object(
         &[
@@ -1019,14 +1014,10 @@ pub fn components() -> Value {
     let level_choice = json!({"oneOf": [
         // A unit variant of an adjacently tagged enum: its content absent or null.
         object(&[("kind", json!({"const": "auto"}))], &[("level", json!({"type": "null"}))], false),
-        object(&[("kind", json!({"const": "fixed"})), ("level", uint.clone())], &[], false),
+        record(&[("kind", json!({"const": "fixed"})), ("level", uint.clone())]),
     ]});
     let unit = json!({"type": "number", "minimum": 0, "maximum": 1});
-    let control_point = object(
-        &[("value", num.clone()), ("rgba", tuple(unit.clone(), 4))],
-        &[],
-        false,
-    );
+    let control_point = record(&[("value", num.clone()), ("rgba", tuple(unit.clone(), 4))]);
     let widget = object(
         &[
             ("value_range", tuple(num.clone(), 2)),
@@ -1068,11 +1059,7 @@ pub fn components() -> Value {
     let preset = json!({"type": "string", "enum": presets});
     let preset_name =
         json!({"type": "string", "enum": voltile_core::tf::Preset::ALL.map(|p| p.name())});
-    let clip_plane = object(
-        &[("point", vec3.clone()), ("normal", vec3.clone())],
-        &[],
-        false,
-    );
+    let clip_plane = record(&[("point", vec3.clone()), ("normal", vec3.clone())]);
     let slices = object(
         &[
             ("x", u64_.clone()),
@@ -1083,20 +1070,16 @@ pub fn components() -> Value {
         false,
     );
     let mode = json!({"oneOf": [
-        object(&[("mode", tag("composite", 0))], &[], false),
-        object(&[("mode", tag("mip", 1))], &[], false),
-        object(&[("mode", tag("isosurface", 2)), ("value", num.clone())], &[], false),
+        record(&[("mode", tag("composite", 0))]),
+        record(&[("mode", tag("mip", 1))]),
+        record(&[("mode", tag("isosurface", 2)), ("value", num.clone())]),
     ]});
-    let quality = object(
-        &[
-            ("adaptive", boolean.clone()),
-            ("target_ms", num.clone()),
-            ("image_scale", num.clone()),
-            ("samples_per_voxel", num.clone()),
-        ],
-        &[],
-        false,
-    );
+    let quality = record(&[
+        ("adaptive", boolean.clone()),
+        ("target_ms", num.clone()),
+        ("image_scale", num.clone()),
+        ("samples_per_voxel", num.clone()),
+    ]);
     // `SceneEvent`'s variants, set-dataset first.
     let events = vec![
         event("set-dataset", &[("dataset", r("Name"))], &[]),
@@ -1164,33 +1147,29 @@ pub fn components() -> Value {
     // A new scene's dataset is given as "dataset", not as an event.
     let new_scene_event = json!({"oneOf": events[1..]});
     let scene_event = json!({"oneOf": events});
-    let scene_state = object(
-        &[
-            ("version", u64_.clone()),
-            ("dataset", string.clone()),
-            ("dims", r("Dims")),
-            ("spacing", r("Spacing")),
-            ("time_steps", u64_.clone()),
-            ("t", u64_.clone()),
-            ("camera", r("Camera")),
-            ("lens", json!({"oneOf": [r("Region"), {"type": "null"}]})),
-            ("context_level", r("LevelChoice")),
-            ("lens_level", r("LevelChoice")),
-            ("tf", r("TransferFunction")),
-            ("mode", r("RenderMode")),
-            ("shading", boolean.clone()),
-            (
-                "clip_planes",
-                json!({"type": "array", "items": r("ClipPlane")}),
-            ),
-            ("cut_face_opacity", num.clone()),
-            ("slices", r("SlicePositions")),
-            ("quality", r("QualityChoice")),
-            ("histogram_follows_lens", boolean.clone()),
-        ],
-        &[],
-        false,
-    );
+    let scene_state = record(&[
+        ("version", u64_.clone()),
+        ("dataset", string.clone()),
+        ("dims", r("Dims")),
+        ("spacing", r("Spacing")),
+        ("time_steps", u64_.clone()),
+        ("t", u64_.clone()),
+        ("camera", r("Camera")),
+        ("lens", json!({"oneOf": [r("Region"), {"type": "null"}]})),
+        ("context_level", r("LevelChoice")),
+        ("lens_level", r("LevelChoice")),
+        ("tf", r("TransferFunction")),
+        ("mode", r("RenderMode")),
+        ("shading", boolean.clone()),
+        (
+            "clip_planes",
+            json!({"type": "array", "items": r("ClipPlane")}),
+        ),
+        ("cut_face_opacity", num.clone()),
+        ("slices", r("SlicePositions")),
+        ("quality", r("QualityChoice")),
+        ("histogram_follows_lens", boolean.clone()),
+    ]);
     // A resample needs the target dims; crop and gradient ignore them.
     let job_request = |ops: &[&str], dims: Option<Value>| {
         let mut required = vec![
@@ -1220,75 +1199,63 @@ pub fn components() -> Value {
         job_request(&["crop", "gradient"], None),
         job_request(&["resample"], Some(tuple(json!({"type": "integer", "minimum": 1, "maximum": u64::MAX}), 3))),
     ]});
-    let job = object(
-        &[
-            ("id", u64_.clone()),
-            ("url", string.clone()),
-            (
-                "op",
-                json!({"type": "string", "enum": ["crop", "resample", "gradient"]}),
-            ),
-            ("source", string.clone()),
-            ("output", string.clone()),
-            (
-                "state",
-                json!({"type": "string", "enum": ["queued", "running", "done", "failed"]}),
-            ),
-            (
-                "progress",
-                json!({"type": "number", "minimum": 0, "maximum": 1}),
-            ),
-            (
-                "phase",
-                json!({"type": "string", "enum": ["queued", "starting", "computing", "finishing", "done", "failed"]}),
-            ),
-            ("error", json!({"type": ["string", "null"]})),
-            ("seconds", json!({"type": ["number", "null"]})),
-        ],
-        &[],
-        false,
-    );
-    let stats = object(
-        &[
-            ("count", u64_.clone()),
-            ("non_finite", u64_.clone()),
-            ("min", num_or_null.clone()),
-            ("max", num_or_null.clone()),
-            ("mean", num_or_null.clone()),
-            ("std", num_or_null.clone()),
-        ],
-        &[],
-        false,
-    );
-    let dataset_info = object(
-        &[
-            ("name", string.clone()),
-            ("dims", r("Dims")),
-            ("spacing", r("Spacing")),
-            ("voxel_type", string.clone()),
-            ("bytes_per_sample", uint.clone()),
-            ("time_steps", u64_.clone()),
-            ("time_step_seconds", num_or_null.clone()),
-            (
-                "levels",
-                json!({"type": "array", "minItems": 1, "items": object(&[("dims", r("Dims")), ("spacing", r("Spacing")), ("stats", r("Stats"))], &[], false)}),
-            ),
-            ("stats", r("Stats")),
-            ("histogram", json!({"type": "object"})),
-            ("value_range", tuple(num_or_null.clone(), 2)),
-            ("chunk", tuple(u64_.clone(), 3)),
-            ("compression", string.clone()),
-            (
-                "shard_chunks",
-                json!({"type": ["integer", "null"], "minimum": 0}),
-            ),
-            ("size_on_disk_bytes", u64_.clone()),
-            ("source", string.clone()),
-            ("created", string.clone()),
-        ],
-        &[],
-        false,
-    );
+    let job = record(&[
+        ("id", u64_.clone()),
+        ("url", string.clone()),
+        (
+            "op",
+            json!({"type": "string", "enum": ["crop", "resample", "gradient"]}),
+        ),
+        ("source", string.clone()),
+        ("output", string.clone()),
+        (
+            "state",
+            json!({"type": "string", "enum": ["queued", "running", "done", "failed"]}),
+        ),
+        (
+            "progress",
+            json!({"type": "number", "minimum": 0, "maximum": 1}),
+        ),
+        (
+            "phase",
+            json!({"type": "string", "enum": ["queued", "starting", "computing", "finishing", "done", "failed"]}),
+        ),
+        ("error", json!({"type": ["string", "null"]})),
+        ("seconds", json!({"type": ["number", "null"]})),
+    ]);
+    let stats = record(&[
+        ("count", u64_.clone()),
+        ("non_finite", u64_.clone()),
+        ("min", num_or_null.clone()),
+        ("max", num_or_null.clone()),
+        ("mean", num_or_null.clone()),
+        ("std", num_or_null.clone()),
+    ]);
+    let dataset_info = record(&[
+        ("name", string.clone()),
+        ("dims", r("Dims")),
+        ("spacing", r("Spacing")),
+        ("voxel_type", string.clone()),
+        ("bytes_per_sample", uint.clone()),
+        ("time_steps", u64_.clone()),
+        ("time_step_seconds", num_or_null.clone()),
+        (
+            "levels",
+            json!({"type": "array", "minItems": 1, "items": object(&[("dims", r("Dims")), ("spacing", r("Spacing")), ("stats", r("Stats"))], &[], false)}),
+        ),
+        ("stats", r("Stats")),
+        ("histogram", json!({"type": "object"})),
+        ("value_range", tuple(num_or_null.clone(), 2)),
+        ("chunk", tuple(u64_.clone(), 3)),
+        ("compression", string.clone()),
+        (
+            "shard_chunks",
+            json!({"type": ["integer", "null"], "minimum": 0}),
+        ),
+        ("size_on_disk_bytes", u64_.clone()),
+        ("source", string.clone()),
+        ("created", string.clone()),
+    ]);
     let status = object(
         &[
             ("name", json!({"const": "voltile"})),
@@ -1337,7 +1304,7 @@ pub fn components() -> Value {
         ("kind", json!({"type": "string", "enum": ["1d", "2d"]})),
         ("log", boolean.clone()),
     ]);
-    let histogram = object(&fields, &[], false);
+    let histogram = record(&fields);
     let mut fields = selection.to_vec();
     fields.extend([
         ("count", u64_.clone()),
@@ -1351,15 +1318,15 @@ pub fn components() -> Value {
             json!({"type": "object", "additionalProperties": num_or_null.clone()}),
         ),
     ]);
-    let statistics = object(&fields, &[], false);
+    let statistics = record(&fields);
     let id_rev = |extra: &[(&str, Value)]| {
         let mut req = vec![("id", string.clone()), ("rev", u64_.clone())];
         req.extend(extra.iter().cloned());
-        object(&req, &[], false)
+        record(&req)
     };
     let schemas: Vec<(&str, Value)> = vec![
         ("Any", json!({})),
-        ("Error", object(&[("error", string.clone())], &[], false)),
+        ("Error", record(&[("error", string.clone())])),
         (
             "Name",
             json!({"type": "string", "minLength": 1, "maxLength": 128, "pattern": r"^[A-Za-z0-9_](\.?[A-Za-z0-9_-])*\.?$"}),
@@ -1415,25 +1382,18 @@ pub fn components() -> Value {
             "SceneList",
             json!({"type": "array", "items": id_rev(&[("dataset", string.clone()), ("clients", u64_.clone())])}),
         ),
-        ("Rev", object(&[("rev", u64_.clone())], &[], false)),
-        (
-            "Removed",
-            object(&[("removed", string.clone())], &[], false),
-        ),
-        ("Saved", object(&[("saved", string.clone())], &[], false)),
+        ("Rev", record(&[("rev", u64_.clone())])),
+        ("Removed", record(&[("removed", string.clone())])),
+        ("Saved", record(&[("saved", string.clone())])),
         ("JobRequest", job_request),
         ("Job", job),
         ("JobList", json!({"type": "array", "items": r("Job")})),
         (
             "TfList",
-            object(
-                &[
-                    ("presets", json!({"type": "array", "items": preset_name})),
-                    ("saved", json!({"type": "array", "items": r("Name")})),
-                ],
-                &[],
-                false,
-            ),
+            record(&[
+                ("presets", json!({"type": "array", "items": preset_name})),
+                ("saved", json!({"type": "array", "items": r("Name")})),
+            ]),
         ),
         ("Stats", stats),
         ("DatasetInfo", dataset_info),
@@ -1446,15 +1406,11 @@ pub fn components() -> Value {
         ("Statistics", statistics),
         (
             "Isopoints",
-            object(
-                &[
-                    ("count", u64_.clone()),
-                    ("positions", json!({"type": "array", "items": vec3})),
-                    ("empty", json!({"type": ["string", "null"]})),
-                ],
-                &[],
-                false,
-            ),
+            record(&[
+                ("count", u64_.clone()),
+                ("positions", json!({"type": "array", "items": vec3})),
+                ("empty", json!({"type": ["string", "null"]})),
+            ]),
         ),
         (
             "Probe",
