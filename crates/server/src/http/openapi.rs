@@ -6,6 +6,10 @@
 //! media types, body schemas and the links a client follows from a created scene or job.
 //! The request guards' answers (401, 403, and 413 / 415 for routes with a body) are added to
 //! every route by [`document`].
+//!
+//! The route tables are written one builder chain a route (`Route::get(path, summary)
+//! .params(..).body(..).responds(..)`), one line per part however long: a table row reads
+//! across, and rustfmt leaves chains with long string literals as they are written.
 
 use serde_json::{Map, Value, json};
 
@@ -156,6 +160,11 @@ impl Param {
         }
     }
 
+    /// The optional `format` query parameter: one of `choices`, the first the default.
+    pub const fn format(choices: &'static [&'static str], description: &'static str) -> Param {
+        Param::query("format", Schema::Enum(choices), description)
+    }
+
     /// The same parameter, required.
     pub const fn required(self) -> Param {
         Param {
@@ -174,6 +183,26 @@ pub struct Body {
     pub required: bool,
 }
 
+impl Body {
+    /// A body that must be given.
+    pub const fn json(schema: &'static str, description: &'static str) -> Body {
+        Body {
+            schema,
+            description,
+            required: true,
+        }
+    }
+
+    /// A body that may be left empty.
+    pub const fn optional_json(schema: &'static str, description: &'static str) -> Body {
+        Body {
+            schema,
+            description,
+            required: false,
+        }
+    }
+}
+
 /// A link from a response to another operation: `parameter` of `operation` is taken from the
 /// response (`$response.body#/id`).
 #[derive(Debug, Clone, Copy)]
@@ -182,6 +211,18 @@ pub struct Link {
     pub operation: &'static str,
     pub parameter: &'static str,
     pub expression: &'static str,
+}
+
+impl Link {
+    /// A link that passes the response's `id` as the `id` parameter of `operation`.
+    pub const fn by_id(name: &'static str, operation: &'static str) -> Link {
+        Link {
+            name,
+            operation,
+            parameter: "id",
+            expression: "$response.body#/id",
+        }
+    }
 }
 
 /// One response a route can give: status, what it means, its media types (each with the name
@@ -195,6 +236,29 @@ pub struct Resp {
 }
 
 impl Resp {
+    /// A 200 with these media types.
+    pub const fn ok(
+        description: &'static str,
+        content: &'static [(&'static str, Option<&'static str>)],
+    ) -> Resp {
+        Resp {
+            status: 200,
+            description,
+            content,
+            links: &[],
+        }
+    }
+
+    /// The same response with another status.
+    pub const fn status(self, status: u16) -> Resp {
+        Resp { status, ..self }
+    }
+
+    /// The same response with these links.
+    pub const fn links(self, links: &'static [Link]) -> Resp {
+        Resp { links, ..self }
+    }
+
     /// An error answered with the [`Error`](components) body.
     pub const fn error(status: u16, description: &'static str) -> Resp {
         Resp {
@@ -233,30 +297,19 @@ pub const E429: Resp = Resp::error(
     "every compute / render slot or the memory budget was busy for longer than the queue timeout; try again",
 );
 
-/// The errors of a route reading a selection of a dataset.
-macro_rules! data_errors {
-    () => {
-        [E400, E404_DATASET, E413, E422, E429]
-    };
-}
-
-/// The answers of a route reading a selection of a dataset: `ok`, or one of its errors.
+/// The answers of a route reading a selection of a dataset: `ok`, or a malformed request, no
+/// such dataset, too large, impossible here, or busy.
 const fn with_data_errors(ok: Resp) -> [Resp; 6] {
-    let [a, b, c, d, e] = data_errors!();
-    [ok, a, b, c, d, e]
+    [ok, E400, E404_DATASET, E413, E422, E429]
 }
 
 /// A 200 with one JSON body.
 macro_rules! ok_json {
     ($schema:expr, $desc:expr) => {
-        Resp {
-            status: 200,
-            description: $desc,
-            content: &[("application/json", Some($schema))],
-            links: &[],
-        }
+        Resp::ok($desc, &[("application/json", Some($schema))])
     };
 }
+pub(crate) use ok_json;
 
 /// A documented route: method, path (OpenAPI template syntax), summary, parameters (path and
 /// query), JSON body (if any) and every response of the handler.
@@ -271,6 +324,55 @@ pub struct Route {
 }
 
 impl Route {
+    const fn new(method: &'static str, path: &'static str, summary: &'static str) -> Route {
+        Route {
+            method,
+            path,
+            summary,
+            params: &[],
+            body: None,
+            responses: &[],
+        }
+    }
+
+    /// A `GET` route with no parameters, no body and no responses yet.
+    pub const fn get(path: &'static str, summary: &'static str) -> Route {
+        Route::new("get", path, summary)
+    }
+
+    /// A `POST` route.
+    pub const fn post(path: &'static str, summary: &'static str) -> Route {
+        Route::new("post", path, summary)
+    }
+
+    /// A `PUT` route.
+    pub const fn put(path: &'static str, summary: &'static str) -> Route {
+        Route::new("put", path, summary)
+    }
+
+    /// A `DELETE` route.
+    pub const fn delete(path: &'static str, summary: &'static str) -> Route {
+        Route::new("delete", path, summary)
+    }
+
+    /// The same route with these path and query parameters.
+    pub const fn params(self, params: &'static [Param]) -> Route {
+        Route { params, ..self }
+    }
+
+    /// The same route with this JSON body.
+    pub const fn body(self, body: Body) -> Route {
+        Route {
+            body: Some(body),
+            ..self
+        }
+    }
+
+    /// The same route with these responses.
+    pub const fn responds(self, responses: &'static [Resp]) -> Route {
+        Route { responses, ..self }
+    }
+
     /// The operation id: the method and the path's words, `get_api_scenes_id`.
     pub fn operation_id(&self) -> String {
         let mut id = self.method.to_string();
@@ -318,441 +420,115 @@ const BINS: Param = Param::query(
     "value bins (default 256)",
 );
 
+/// The parameters of an isosurface route: dataset, selection, iso level and `format`.
+const fn iso_params(format: Param) -> [Param; 6] {
+    [DATASET, LEVEL_READ, T, REGION_Q, FORMAT_ISO_VALUE, format]
+}
+
 /// Links from a created scene to the operations on it.
 const SCENE_LINKS: &[Link] = &[
-    Link {
-        name: "GetScene",
-        operation: "get_api_scenes_id",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "PostEvents",
-        operation: "post_api_scenes_id_events",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "Frame",
-        operation: "get_api_scenes_id_frame",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "Slice",
-        operation: "get_api_scenes_id_slice",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "Oblique",
-        operation: "get_api_scenes_id_oblique",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "Probe",
-        operation: "get_api_scenes_id_probe",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "Histogram",
-        operation: "get_api_scenes_id_histogram",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "WebSocket",
-        operation: "get_ws_scene_id",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
-    Link {
-        name: "DeleteScene",
-        operation: "delete_api_scenes_id",
-        parameter: "id",
-        expression: "$response.body#/id",
-    },
+    Link::by_id("GetScene", "get_api_scenes_id"),
+    Link::by_id("PostEvents", "post_api_scenes_id_events"),
+    Link::by_id("Frame", "get_api_scenes_id_frame"),
+    Link::by_id("Slice", "get_api_scenes_id_slice"),
+    Link::by_id("Oblique", "get_api_scenes_id_oblique"),
+    Link::by_id("Probe", "get_api_scenes_id_probe"),
+    Link::by_id("Histogram", "get_api_scenes_id_histogram"),
+    Link::by_id("WebSocket", "get_ws_scene_id"),
+    Link::by_id("DeleteScene", "delete_api_scenes_id"),
 ];
 
 /// Every route the server answers, but the scene views of [`crate::http::views::ROUTES`].
 pub const ROUTES: &[Route] = &[
-    Route {
-        method: "get",
-        path: "/api/openapi.json",
-        summary: "This document",
-        params: &[],
-        body: None,
-        responses: &[ok_json!("Any", "the OpenAPI 3.1 document")],
-    },
-    Route {
-        method: "get",
-        path: "/api/status",
-        summary: "Server status: version, demo-data progress, pools, cache, limits",
-        params: &[],
-        body: None,
-        responses: &[ok_json!("Status", "the status")],
-    },
-    Route {
-        method: "get",
-        path: "/api/datasets",
-        summary: "Every dataset with its metadata",
-        params: &[],
-        body: None,
-        responses: &[ok_json!("DatasetList", "the catalog"), E429],
-    },
-    Route {
-        method: "get",
-        path: "/api/datasets/{name}",
-        summary: "Metadata of one dataset (dims, type, levels, statistics, histogram, provenance)",
-        params: &[DATASET],
-        body: None,
-        responses: &[
-            ok_json!("DatasetInfo", "the dataset's metadata"),
-            E400,
-            E404_DATASET,
-        ],
-    },
-    Route {
-        method: "delete",
-        path: "/api/datasets/{name}",
-        summary: "Remove a dataset",
-        params: &[DATASET],
-        body: None,
-        responses: &[ok_json!("Removed", "removed"), E400, E404_DATASET],
-    },
-    Route {
-        method: "get",
-        path: "/api/datasets/{name}/region",
-        summary: "Voxels of a region as little-endian binary, z,y,x order; X-Voltile-Dims (x,y,z), X-Voltile-Dtype, X-Voltile-Region, X-Voltile-Level, X-Voltile-T headers; zstd or gzip Content-Encoding when accepted",
-        params: &[DATASET, LEVEL_READ, T, REGION_Q],
-        body: None,
-        responses: &with_data_errors(Resp {
-            status: 200,
-            description: "the voxels",
-            content: &[("application/octet-stream", None)],
-            links: &[],
-        }),
-    },
-    Route {
-        method: "get",
-        path: "/api/datasets/{name}/histogram",
-        summary: "1D histogram or 2D value × gradient-magnitude histogram of a selection, as JSON (voltile histogram) or a PNG picture",
-        params: &[
+    Route::get("/api/openapi.json", "This document")
+        .responds(&[ok_json!("Any", "the OpenAPI 3.1 document")]),
+    Route::get("/api/status", "Server status: version, demo-data progress, pools, cache, limits")
+        .responds(&[ok_json!("Status", "the status")]),
+    Route::get("/api/datasets", "Every dataset with its metadata")
+        .responds(&[ok_json!("DatasetList", "the catalog"), E429]),
+    Route::get("/api/datasets/{name}", "Metadata of one dataset (dims, type, levels, statistics, histogram, provenance)")
+        .params(&[DATASET])
+        .responds(&[ok_json!("DatasetInfo", "the dataset's metadata"), E400, E404_DATASET]),
+    Route::delete("/api/datasets/{name}", "Remove a dataset")
+        .params(&[DATASET])
+        .responds(&[ok_json!("Removed", "removed"), E400, E404_DATASET]),
+    Route::get("/api/datasets/{name}/region", "Voxels of a region as little-endian binary, z,y,x order; X-Voltile-Dims (x,y,z), X-Voltile-Dtype, X-Voltile-Region, X-Voltile-Level, X-Voltile-T headers; zstd or gzip Content-Encoding when accepted")
+        .params(&[DATASET, LEVEL_READ, T, REGION_Q])
+        .responds(&with_data_errors(Resp::ok(
+            "the voxels",
+            &[("application/octet-stream", None)],
+        ))),
+    Route::get("/api/datasets/{name}/histogram", "1D histogram or 2D value × gradient-magnitude histogram of a selection, as JSON (voltile histogram) or a PNG picture")
+        .params(&[
             DATASET,
-            Param::query(
-                "level",
-                Schema::Int {
-                    min: 0,
-                    max: usize::MAX as u64,
-                },
-                "resolution level (default 0); one the dataset does not have is 422",
-            ),
+            Param::query("level", Schema::Int { min: 0, max: usize::MAX as u64, }, "resolution level (default 0); one the dataset does not have is 422"),
             T,
             REGION_Q,
             Param::query("kind", Schema::Enum(&["1d", "2d"]), "1d (default) or 2d"),
             BINS,
-            Param::query(
-                "gbins",
-                Schema::Int { min: 1, max: 4096 },
-                "gradient bins of a 2D histogram (default 128)",
-            ),
-            Param::query(
-                "vmin",
-                NUM,
-                "low end of the value range (with vmax, which must be larger)",
-            ),
+            Param::query("gbins", Schema::Int { min: 1, max: 4096 }, "gradient bins of a 2D histogram (default 128)"),
+            Param::query("vmin", NUM, "low end of the value range (with vmax, which must be larger)"),
             Param::query("vmax", NUM, "high end of the value range (with vmin)"),
             Param::query("log", Schema::Bool, "logarithmic counts (default false)"),
-            Param::query(
-                "format",
-                Schema::Enum(&["json", "png"]),
-                "json (default) or png",
-            ),
-        ],
-        body: None,
-        responses: &with_data_errors(Resp {
-            status: 200,
-            description: "the histogram",
-            content: &[("application/json", Some("Histogram")), ("image/png", None)],
-            links: &[],
-        }),
-    },
-    Route {
-        method: "get",
-        path: "/api/datasets/{name}/stats",
-        summary: "Statistics (count, min, max, mean, std, percentiles) of a selection: the JSON of voltile stats --json",
-        params: &[DATASET, LEVEL_READ, T, REGION_Q],
-        body: None,
-        responses: &{
-            let [a, b, c, d, e] = data_errors!();
-            [ok_json!("Statistics", "the statistics"), a, b, c, d, e]
-        },
-    },
-    Route {
-        method: "get",
-        path: "/api/datasets/{name}/isosurface",
-        summary: "Marching-cubes isosurface as binary glTF or PLY; X-Voltile-Vertices, X-Voltile-Triangles (and X-Voltile-Empty when there is none) headers",
-        params: &[
-            DATASET,
-            LEVEL_READ,
-            T,
-            REGION_Q,
-            FORMAT_ISO_VALUE,
-            Param::query(
-                "format",
-                Schema::Enum(&["glb", "ply"]),
-                "glb (default) or ply",
-            ),
-        ],
-        body: None,
-        responses: &with_data_errors(Resp {
-            status: 200,
-            description: "the mesh",
-            content: &[
-                ("model/gltf-binary", None),
-                ("application/octet-stream", None),
-            ],
-            links: &[],
-        }),
-    },
-    Route {
-        method: "get",
-        path: "/api/datasets/{name}/isopoints",
-        summary: "Points on the isosurface as PLY or JSON",
-        params: &[
-            DATASET,
-            LEVEL_READ,
-            T,
-            REGION_Q,
-            FORMAT_ISO_VALUE,
-            Param::query(
-                "format",
-                Schema::Enum(&["ply", "json"]),
-                "ply (default) or json",
-            ),
-        ],
-        body: None,
-        responses: &with_data_errors(Resp {
-            status: 200,
-            description: "the points",
-            content: &[
-                ("application/octet-stream", None),
-                ("application/json", Some("Isopoints")),
-            ],
-            links: &[],
-        }),
-    },
-    Route {
-        method: "get",
-        path: "/api/jobs",
-        summary: "Derived-dataset jobs, with state and progress",
-        params: &[],
-        body: None,
-        responses: &[ok_json!("JobList", "every job, oldest first")],
-    },
-    Route {
-        method: "post",
-        path: "/api/jobs",
-        summary: "Start a derived-dataset job: crop, resample or gradient of a selection into a new dataset",
-        params: &[],
-        body: Some(Body {
-            schema: "JobRequest",
-            description: "the job",
-            required: true,
-        }),
-        responses: &[
-            Resp {
-                status: 202,
-                description: "the job, queued",
-                content: &[("application/json", Some("Job"))],
-                links: &[Link {
-                    name: "GetJob",
-                    operation: "get_api_jobs_id",
-                    parameter: "id",
-                    expression: "$response.body#/id",
-                }],
-            },
-            E400,
-            Resp::error(404, "no such source dataset"),
-            Resp::error(
-                409,
-                "the output dataset exists and overwrite is not set, or is being replaced by another job",
-            ),
-            E413,
-            E422,
-            Resp::error(429, "max_jobs jobs are already queued or running"),
-        ],
-    },
-    Route {
-        method: "get",
-        path: "/api/jobs/{id}",
-        summary: "State (queued, running, done, failed), phase (queued, starting, computing, finishing, done, failed), progress 0..1 (monotonic over all phases, 1 once done) and error of a job",
-        params: &[Param::path("id", U64, "job id (from POST /api/jobs)")],
-        body: None,
-        responses: &[
-            ok_json!("Job", "the job"),
-            E400,
-            Resp::error(404, "no such job"),
-        ],
-    },
-    Route {
-        method: "get",
-        path: "/api/tf",
-        summary: "Names of the transfer-function presets and of the saved functions",
-        params: &[],
-        body: None,
-        responses: &[ok_json!("TfList", "the names")],
-    },
-    Route {
-        method: "get",
-        path: "/api/tf/{name}",
-        summary: "A saved transfer function, or a preset over a dataset's value range",
-        params: &[
-            TF_NAME,
-            Param::query(
-                "dataset",
-                Schema::Name,
-                "dataset whose value range a preset spans",
-            ),
-            Param::query(
-                "domain",
-                PAIR,
-                "lo,hi value range of a preset, hi > lo (default 0,1)",
-            ),
-        ],
-        body: None,
-        responses: &[
-            ok_json!("TransferFunction", "the transfer function"),
-            E400,
-            Resp::error(
-                404,
-                "no saved function and no preset of that name, or no such dataset",
-            ),
-            Resp::error(422, "a domain with hi ≤ lo"),
-        ],
-    },
-    Route {
-        method: "put",
-        path: "/api/tf/{name}",
-        summary: "Save a transfer function (validated) as <store>/tf/<name>.json",
-        params: &[TF_NAME],
-        body: Some(Body {
-            schema: "TransferFunction",
-            description: "the transfer function",
-            required: true,
-        }),
-        responses: &[
-            ok_json!("Saved", "saved"),
-            E400,
-            Resp::error(
-                422,
-                "not a valid transfer function (domain, colours, widget ranges)",
-            ),
-        ],
-    },
-    Route {
-        method: "delete",
-        path: "/api/tf/{name}",
-        summary: "Remove a saved transfer function",
-        params: &[TF_NAME],
-        body: None,
-        responses: &[
-            ok_json!("Removed", "removed"),
-            E400,
-            Resp::error(404, "no saved transfer function of that name"),
-        ],
-    },
-    Route {
-        method: "get",
-        path: "/api/scenes",
-        summary: "Scenes with their dataset, revision and attached clients",
-        params: &[],
-        body: None,
-        responses: &[ok_json!("SceneList", "the scenes")],
-    },
-    Route {
-        method: "post",
-        path: "/api/scenes",
-        summary: "Create a scene of a dataset (default: the first of the store), with events applied to its default state",
-        params: &[],
-        body: Some(Body {
-            schema: "NewSceneBody",
-            description: "the dataset and events, both optional; an empty body, or null, is {}",
-            required: false,
-        }),
-        responses: &[
-            Resp {
-                status: 201,
-                description: "the scene, created",
-                content: &[("application/json", Some("SceneCreated"))],
-                links: SCENE_LINKS,
-            },
-            E400,
-            Resp::error(404, "no such dataset"),
-            Resp::error(
-                422,
-                "an event the scene cannot take, or a store without datasets",
-            ),
-            Resp::error(
-                429,
-                "max_scenes scenes exist and none can be evicted (each has clients)",
-            ),
-        ],
-    },
-    Route {
-        method: "get",
-        path: "/api/scenes/{id}",
-        summary: "The state and revision of a scene",
-        params: &[SCENE],
-        body: None,
-        responses: &[ok_json!("Scene", "the scene"), E404_SCENE],
-    },
-    Route {
-        method: "delete",
-        path: "/api/scenes/{id}",
-        summary: "Remove a scene",
-        params: &[SCENE],
-        body: None,
-        responses: &[ok_json!("Removed", "removed"), E404_SCENE],
-    },
-    Route {
-        method: "post",
-        path: "/api/scenes/{id}/events",
-        summary: "Apply one event or an array of events in order (stopping at the first invalid one) and broadcast the new state",
-        params: &[SCENE],
-        body: Some(Body {
-            schema: "SceneEvents",
-            description: "a scene event or an array of them",
-            required: true,
-        }),
-        responses: &[
-            ok_json!("Rev", "the scene's revision after the events"),
-            E400,
-            Resp::error(404, "no such scene, or (set-dataset) no such dataset"),
-            Resp::error(422, "an event the scene cannot take"),
-        ],
-    },
-    Route {
-        method: "get",
-        path: "/ws/scene/{id}",
-        summary: "WebSocket: attach to a scene. Client text messages: scene events, {\"type\":\"view\",width,height}, {\"type\":\"ping\"}. Server text messages: welcome, state, error, pong, lens-histogram; binary: frames (magic VTFR, u32 LE header length, JSON FrameHeader, JPEG/PNG)",
-        params: &[SCENE],
-        body: None,
-        responses: &[
-            Resp {
-                status: 101,
-                description: "switching to the WebSocket protocol",
-                content: &[],
-                links: &[],
-            },
-            Resp::error(400, "not a WebSocket upgrade request"),
-            E404_SCENE,
-            Resp::error(426, "the connection cannot be upgraded"),
-            Resp::error(429, "the scene has max_clients_per_scene clients"),
-        ],
-    },
+            Param::format(&["json", "png"], "json (default) or png"),
+        ])
+        .responds(&with_data_errors(Resp::ok(
+            "the histogram",
+            &[("application/json", Some("Histogram")), ("image/png", None)],
+        ))),
+    Route::get("/api/datasets/{name}/stats", "Statistics (count, min, max, mean, std, percentiles) of a selection: the JSON of voltile stats --json")
+        .params(&[DATASET, LEVEL_READ, T, REGION_Q])
+        .responds(&with_data_errors(ok_json!("Statistics", "the statistics"))),
+    Route::get("/api/datasets/{name}/isosurface", "Marching-cubes isosurface as binary glTF or PLY; X-Voltile-Vertices, X-Voltile-Triangles (and X-Voltile-Empty when there is none) headers")
+        .params(&iso_params(Param::format(&["glb", "ply"], "glb (default) or ply")))
+        .responds(&with_data_errors(Resp::ok(
+            "the mesh",
+            &[("model/gltf-binary", None), ("application/octet-stream", None)],
+        ))),
+    Route::get("/api/datasets/{name}/isopoints", "Points on the isosurface as PLY or JSON")
+        .params(&iso_params(Param::format(&["ply", "json"], "ply (default) or json")))
+        .responds(&with_data_errors(Resp::ok(
+            "the points",
+            &[("application/octet-stream", None), ("application/json", Some("Isopoints"))],
+        ))),
+    Route::get("/api/jobs", "Derived-dataset jobs, with state and progress")
+        .responds(&[ok_json!("JobList", "every job, oldest first")]),
+    Route::post("/api/jobs", "Start a derived-dataset job: crop, resample or gradient of a selection into a new dataset")
+        .body(Body::json("JobRequest", "the job"))
+        .responds(&[ok_json!("Job", "the job, queued") .status(202) .links(&[Link::by_id("GetJob", "get_api_jobs_id")]), E400, Resp::error(404, "no such source dataset"), Resp::error(409, "the output dataset exists and overwrite is not set, or is being replaced by another job"), E413, E422, Resp::error(429, "max_jobs jobs are already queued or running")]),
+    Route::get("/api/jobs/{id}", "State (queued, running, done, failed), phase (queued, starting, computing, finishing, done, failed), progress 0..1 (monotonic over all phases, 1 once done) and error of a job")
+        .params(&[Param::path("id", U64, "job id (from POST /api/jobs)")])
+        .responds(&[ok_json!("Job", "the job"), E400, Resp::error(404, "no such job")]),
+    Route::get("/api/tf", "Names of the transfer-function presets and of the saved functions")
+        .responds(&[ok_json!("TfList", "the names")]),
+    Route::get("/api/tf/{name}", "A saved transfer function, or a preset over a dataset's value range")
+        .params(&[TF_NAME, Param::query("dataset", Schema::Name, "dataset whose value range a preset spans"), Param::query("domain", PAIR, "lo,hi value range of a preset, hi > lo (default 0,1)")])
+        .responds(&[ok_json!("TransferFunction", "the transfer function"), E400, Resp::error(404, "no saved function and no preset of that name, or no such dataset"), Resp::error(422, "a domain with hi ≤ lo")]),
+    Route::put("/api/tf/{name}", "Save a transfer function (validated) as <store>/tf/<name>.json")
+        .params(&[TF_NAME])
+        .body(Body::json("TransferFunction", "the transfer function"))
+        .responds(&[ok_json!("Saved", "saved"), E400, Resp::error(422, "not a valid transfer function (domain, colours, widget ranges)")]),
+    Route::delete("/api/tf/{name}", "Remove a saved transfer function")
+        .params(&[TF_NAME])
+        .responds(&[ok_json!("Removed", "removed"), E400, Resp::error(404, "no saved transfer function of that name")]),
+    Route::get("/api/scenes", "Scenes with their dataset, revision and attached clients")
+        .responds(&[ok_json!("SceneList", "the scenes")]),
+    Route::post("/api/scenes", "Create a scene of a dataset (default: the first of the store), with events applied to its default state")
+        .body(Body::optional_json("NewSceneBody", "the dataset and events, both optional; an empty body, or null, is {}"))
+        .responds(&[ok_json!("SceneCreated", "the scene, created").status(201).links(SCENE_LINKS), E400, Resp::error(404, "no such dataset"), Resp::error(422, "an event the scene cannot take, or a store without datasets"), Resp::error(429, "max_scenes scenes exist and none can be evicted (each has clients)")]),
+    Route::get("/api/scenes/{id}", "The state and revision of a scene")
+        .params(&[SCENE])
+        .responds(&[ok_json!("Scene", "the scene"), E404_SCENE]),
+    Route::delete("/api/scenes/{id}", "Remove a scene")
+        .params(&[SCENE])
+        .responds(&[ok_json!("Removed", "removed"), E404_SCENE]),
+    Route::post("/api/scenes/{id}/events", "Apply one event or an array of events in order (stopping at the first invalid one) and broadcast the new state")
+        .params(&[SCENE])
+        .body(Body::json("SceneEvents", "a scene event or an array of them"))
+        .responds(&[ok_json!("Rev", "the scene's revision after the events"), E400, Resp::error(404, "no such scene, or (set-dataset) no such dataset"), Resp::error(422, "an event the scene cannot take")]),
+    Route::get("/ws/scene/{id}", "WebSocket: attach to a scene. Client text messages: scene events, {\"type\":\"view\",width,height}, {\"type\":\"ping\"}. Server text messages: welcome, state, error, pong, lens-histogram; binary: frames (magic VTFR, u32 LE header length, JSON FrameHeader, JPEG/PNG)")
+        .params(&[SCENE])
+        .responds(&[Resp { status: 101, description: "switching to the WebSocket protocol", content: &[], links: &[], }, Resp::error(400, "not a WebSocket upgrade request"), E404_SCENE, Resp::error(426, "the connection cannot be upgraded"), Resp::error(429, "the scene has max_clients_per_scene clients")]),
 ];
 
 /// Every route of the document.

@@ -15,6 +15,7 @@ use crate::budget::Reservation;
 use crate::error::{ApiResult, ServerError};
 use crate::http::openapi::{
     E400, E404_SCENE, E413, E422, E429, NUM, Param, Resp, Route, Schema, U64, UINT3, UINT4, VEC3,
+    ok_json,
 };
 use crate::http::params::Params;
 use axum::Json;
@@ -48,12 +49,7 @@ const WINDOW: Param = Param::query(
 
 /// A 200 with one body of `media`.
 const fn image(media: &'static [(&'static str, Option<&'static str>)]) -> Resp {
-    Resp {
-        status: 200,
-        description: "the image",
-        content: media,
-        links: &[],
-    }
+    Resp::ok("the image", media)
 }
 
 /// The answers of a scene view route: `ok`, or one of the errors every such route can give.
@@ -63,52 +59,18 @@ const fn scene_view_responses(ok: Resp) -> [Resp; 6] {
 
 /// The routes of this module, for the OpenAPI document.
 pub const ROUTES: &[Route] = &[
-    Route {
-        method: "get",
-        path: "/api/scenes/{id}/frame",
-        summary: "One full-quality frame of the scene's 3D view, rendered through the frame service exactly as the viewer's final frame and `voltile render --scene` (the scene's camera, lens, levels, transfer function, clipping, mode, samples per voxel); PNG or JPEG; X-Voltile-Rev, X-Voltile-Level, X-Voltile-Lens-Level, X-Voltile-Render-Ms headers",
-        params: &[
+    Route::get("/api/scenes/{id}/frame", "One full-quality frame of the scene's 3D view, rendered through the frame service exactly as the viewer's final frame and `voltile render --scene` (the scene's camera, lens, levels, transfer function, clipping, mode, samples per voxel); PNG or JPEG; X-Voltile-Rev, X-Voltile-Level, X-Voltile-Lens-Level, X-Voltile-Render-Ms headers")
+        .params(&[
             SCENE,
-            Param::query(
-                "width",
-                Schema::Int {
-                    min: 1,
-                    max: MAX_VIRTUAL_FRAME_SIDE as u64,
-                },
-                "image width in pixels (default 1024); width × height at most max_image_pixels (else 413)",
-            ),
-            Param::query(
-                "height",
-                Schema::Int {
-                    min: 1,
-                    max: MAX_VIRTUAL_FRAME_SIDE as u64,
-                },
-                "image height in pixels (default 768)",
-            ),
-            Param::query(
-                "format",
-                Schema::Enum(&["png", "jpeg"]),
-                "png (default) or jpeg",
-            ),
-            Param::query(
-                "eye",
-                Schema::Enum(&["mono", "left", "right"]),
-                "mono (default), or left or right: one eye of the scene's stereo pair",
-            ),
-            Param::query(
-                "tile",
-                UINT4,
-                "x,y,W,H: the image is the width×height tile at (x, y) of a W×H virtual frame (W, H in 1..=65536, the tile inside it)",
-            ),
-        ],
-        body: None,
-        responses: &scene_view_responses(image(&[("image/png", None), ("image/jpeg", None)])),
-    },
-    Route {
-        method: "get",
-        path: "/api/scenes/{id}/slice",
-        summary: "PNG slice image of the scene at its time step and context level (finer lens level where the plane crosses the lens), coloured by the scene's transfer function or a grayscale window/level; X-Voltile-Rev, X-Voltile-Index, X-Voltile-Level, X-Voltile-Lens-Level headers",
-        params: &[
+            Param::query("width", Schema::Int { min: 1, max: MAX_VIRTUAL_FRAME_SIDE as u64, }, "image width in pixels (default 1024); width × height at most max_image_pixels (else 413)"),
+            Param::query("height", Schema::Int { min: 1, max: MAX_VIRTUAL_FRAME_SIDE as u64, }, "image height in pixels (default 768)"),
+            Param::format(&["png", "jpeg"], "png (default) or jpeg"),
+            Param::query("eye", Schema::Enum(&["mono", "left", "right"]), "mono (default), or left or right: one eye of the scene's stereo pair"),
+            Param::query("tile", UINT4, "x,y,W,H: the image is the width×height tile at (x, y) of a W×H virtual frame (W, H in 1..=65536, the tile inside it)"),
+        ])
+        .responds(&scene_view_responses(image(&[("image/png", None), ("image/jpeg", None)]))),
+    Route::get("/api/scenes/{id}/slice", "PNG slice image of the scene at its time step and context level (finer lens level where the plane crosses the lens), coloured by the scene's transfer function or a grayscale window/level; X-Voltile-Rev, X-Voltile-Index, X-Voltile-Level, X-Voltile-Lens-Level headers")
+        .params(&[
             SCENE,
             Param::query(
                 "axis",
@@ -116,37 +78,16 @@ pub const ROUTES: &[Route] = &[
                 "z (axial), y (coronal) or x (sagittal)",
             )
             .required(),
-            Param::query(
-                "index",
-                U64,
-                "level-0 voxel index of the plane along the axis (default: the scene's slice point); outside the volume is 422",
-            ),
+            Param::query("index", U64, "level-0 voxel index of the plane along the axis (default: the scene's slice point); outside the volume is 422"),
             COLOR,
             WINDOW,
-            Param::query(
-                "center",
-                NUM,
-                "gray: window centre in data values (default: the domain's middle)",
-            ),
-            Param::query(
-                "width",
-                PIXELS,
-                "image width in pixels (default: the level's voxels along the image's x)",
-            ),
-            Param::query(
-                "height",
-                PIXELS,
-                "image height in pixels (default: the level's voxels along the image's y)",
-            ),
-        ],
-        body: None,
-        responses: &scene_view_responses(image(&[("image/png", None)])),
-    },
-    Route {
-        method: "get",
-        path: "/api/scenes/{id}/oblique",
-        summary: "RGBA PNG of an arbitrary plane through the scene's volume (the viewer's textured cut face): sampled from the context level and, where the plane crosses it, the lens; transparent off the volume; coloured like /slice",
-        params: &[
+            Param::query("center", NUM, "gray: window centre in data values (default: the domain's middle)"),
+            Param::query("width", PIXELS, "image width in pixels (default: the level's voxels along the image's x)"),
+            Param::query("height", PIXELS, "image height in pixels (default: the level's voxels along the image's y)"),
+        ])
+        .responds(&scene_view_responses(image(&[("image/png", None)]))),
+    Route::get("/api/scenes/{id}/oblique", "RGBA PNG of an arbitrary plane through the scene's volume (the viewer's textured cut face): sampled from the context level and, where the plane crosses it, the lens; transparent off the volume; coloured like /slice")
+        .params(&[
             SCENE,
             Param::query("center", VEC3, "x,y,z: world point at the image centre").required(),
             Param::query("normal", VEC3, "x,y,z: plane normal").required(),
@@ -167,115 +108,30 @@ pub const ROUTES: &[Route] = &[
             COLOR,
             WINDOW,
             Param::query("level_center", NUM, "gray: window centre"),
-        ],
-        body: None,
-        responses: &scene_view_responses(image(&[("image/png", None)])),
-    },
-    Route {
-        method: "get",
-        path: "/api/scenes/{id}/probe",
-        summary: "Probe the scene: the first point a 3D-view pixel's ray reaches (through the scene's camera, mode, transfer function, clip planes, context and lens levels), or a level-0 voxel; returns voxel and physical coordinates and the original (level-0) data value. Give x, y, width and height, or voxel",
-        params: &[
+        ])
+        .responds(&scene_view_responses(image(&[("image/png", None)]))),
+    Route::get("/api/scenes/{id}/probe", "Probe the scene: the first point a 3D-view pixel's ray reaches (through the scene's camera, mode, transfer function, clip planes, context and lens levels), or a level-0 voxel; returns voxel and physical coordinates and the original (level-0) data value. Give x, y, width and height, or voxel")
+        .params(&[
             SCENE,
-            Param::query(
-                "x",
-                Schema::Num {
-                    min: Some(0.0),
-                    max: Some(16384.0),
-                },
-                "3D view pixel column from the left, 0..=width",
-            ),
-            Param::query(
-                "y",
-                Schema::Num {
-                    min: Some(0.0),
-                    max: Some(16384.0),
-                },
-                "3D view pixel row from the top, 0..=height",
-            ),
-            Param::query(
-                "width",
-                Schema::Num {
-                    min: Some(1.0),
-                    max: Some(16384.0),
-                },
-                "3D view width in pixels",
-            ),
-            Param::query(
-                "height",
-                Schema::Num {
-                    min: Some(1.0),
-                    max: Some(16384.0),
-                },
-                "3D view height in pixels",
-            ),
-            Param::query(
-                "opacity",
-                Schema::Positive { max: Some(1.0) },
-                "accumulated opacity in (0, 1] that counts as a hit in composite mode (default 0.5)",
-            ),
-            Param::query(
-                "voxel",
-                UINT3,
-                "x,y,z: probe this level-0 voxel instead of a ray; outside the volume is 422",
-            ),
-        ],
-        body: None,
-        responses: &scene_view_responses(Resp {
-            status: 200,
-            description: "what the probe found",
-            content: &[("application/json", Some("Probe"))],
-            links: &[],
-        }),
-    },
-    Route {
-        method: "get",
-        path: "/api/scenes/{id}/histogram",
-        summary: "2D histogram (value × gradient magnitude) of the scene's dataset or lens region at its time step, over the transfer function's domain and a chosen gradient range, as JSON",
-        params: &[
+            Param::query("x", Schema::Num { min: Some(0.0), max: Some(16384.0), }, "3D view pixel column from the left, 0..=width"),
+            Param::query("y", Schema::Num { min: Some(0.0), max: Some(16384.0), }, "3D view pixel row from the top, 0..=height"),
+            Param::query("width", Schema::Num { min: Some(1.0), max: Some(16384.0), }, "3D view width in pixels"),
+            Param::query("height", Schema::Num { min: Some(1.0), max: Some(16384.0), }, "3D view height in pixels"),
+            Param::query("opacity", Schema::Positive { max: Some(1.0) }, "accumulated opacity in (0, 1] that counts as a hit in composite mode (default 0.5)"),
+            Param::query("voxel", UINT3, "x,y,z: probe this level-0 voxel instead of a ray; outside the volume is 422"),
+        ])
+        .responds(&scene_view_responses(ok_json!("Probe", "what the probe found"))),
+    Route::get("/api/scenes/{id}/histogram", "2D histogram (value × gradient magnitude) of the scene's dataset or lens region at its time step, over the transfer function's domain and a chosen gradient range, as JSON")
+        .params(&[
             SCENE,
-            Param::query(
-                "source",
-                Schema::Enum(&["dataset", "lens"]),
-                "dataset (default) or lens (422 when the scene has none)",
-            ),
-            Param::query(
-                "bins",
-                Schema::Int { min: 1, max: 4096 },
-                "value bins (default 256)",
-            ),
-            Param::query(
-                "gbins",
-                Schema::Int { min: 1, max: 4096 },
-                "gradient bins (default 128)",
-            ),
-            Param::query(
-                "gmin",
-                NUM,
-                "low end of the gradient-magnitude axis (default 0; with gmax)",
-            ),
-            Param::query(
-                "gmax",
-                NUM,
-                "high end of the gradient-magnitude axis, > gmin (default: 0..the largest gradient)",
-            ),
-            Param::query(
-                "level",
-                Schema::Int {
-                    min: 0,
-                    max: usize::MAX as u64,
-                },
-                "resolution level (default: the finest that fits the context / lens budget); one the dataset does not have is 422",
-            ),
-        ],
-        body: None,
-        responses: &scene_view_responses(Resp {
-            status: 200,
-            description: "the histogram",
-            content: &[("application/json", Some("SceneHistogram"))],
-            links: &[],
-        }),
-    },
+            Param::query("source", Schema::Enum(&["dataset", "lens"]), "dataset (default) or lens (422 when the scene has none)"),
+            Param::query("bins", Schema::Int { min: 1, max: 4096 }, "value bins (default 256)"),
+            Param::query("gbins", Schema::Int { min: 1, max: 4096 }, "gradient bins (default 128)"),
+            Param::query("gmin", NUM, "low end of the gradient-magnitude axis (default 0; with gmax)"),
+            Param::query("gmax", NUM, "high end of the gradient-magnitude axis, > gmin (default: 0..the largest gradient)"),
+            Param::query("level", Schema::Int { min: 0, max: usize::MAX as u64, }, "resolution level (default: the finest that fits the context / lens budget); one the dataset does not have is 422"),
+        ])
+        .responds(&scene_view_responses(ok_json!("SceneHistogram", "the histogram"))),
 ];
 
 /// The revision and state of scene `id` now.
