@@ -82,33 +82,18 @@ macro_rules! num_re {
     };
 }
 
+/// `x,y,z`: three whole numbers that fit `u64`, comma-separated.
+macro_rules! uint3_re {
+    () => {
+        concat!(uint_re!(), ",", uint_re!(), ",", uint_re!())
+    };
+}
+
 /// `x0,y0,z0:x1,y1,z1` (whole numbers; white space around each is ignored).
 pub const REGION: Schema = Schema::Pattern(REGION_PATTERN);
-const REGION_PATTERN: &str = concat!(
-    "^",
-    uint_re!(),
-    ",",
-    uint_re!(),
-    ",",
-    uint_re!(),
-    ":",
-    uint_re!(),
-    ",",
-    uint_re!(),
-    ",",
-    uint_re!(),
-    "$"
-);
+const REGION_PATTERN: &str = concat!("^", uint3_re!(), ":", uint3_re!(), "$");
 /// `x,y,z` of three whole numbers.
-pub const UINT3: Schema = Schema::Pattern(concat!(
-    "^",
-    uint_re!(),
-    ",",
-    uint_re!(),
-    ",",
-    uint_re!(),
-    "$"
-));
+pub const UINT3: Schema = Schema::Pattern(concat!("^", uint3_re!(), "$"));
 /// `x,y,W,H` of four whole numbers that fit `u32` (at most 9 digits but leading zeros).
 pub const UINT4: Schema = Schema::Pattern(concat!(
     "^",
@@ -718,13 +703,13 @@ fn tuple(item: Value, n: usize) -> Value {
     json!({"type": "array", "items": item, "minItems": n, "maxItems": n})
 }
 
-/// An object with `required` and optional `optional` properties; `closed`: unknown fields are
-/// refused (serde's `deny_unknown_fields`).
 /// An open object schema whose fields are all required.
 fn record(required: &[(&str, Value)]) -> Value {
     object(required, &[], false)
 }
 
+/// An object with `required` and optional `optional` properties; `closed`: unknown fields are
+/// refused (serde's `deny_unknown_fields`).
 fn object(required: &[(&str, Value)], optional: &[(&str, Value)], closed: bool) -> Value {
     let mut props = Map::new();
     for (k, v) in required.iter().chain(optional) {
@@ -999,14 +984,16 @@ pub fn components() -> Value {
         ("error", json!({"type": ["string", "null"]})),
         ("seconds", json!({"type": ["number", "null"]})),
     ]);
-    let stats = record(&[
+    // `voltile_core::Stats`, stored per level; the statistics document adds percentiles.
+    let stats_fields = [
         ("count", u64_.clone()),
         ("non_finite", u64_.clone()),
         ("min", num_or_null.clone()),
         ("max", num_or_null.clone()),
         ("mean", num_or_null.clone()),
         ("std", num_or_null.clone()),
-    ]);
+    ];
+    let stats = record(&stats_fields);
     let dataset_info = record(&[
         ("name", string.clone()),
         ("dims", r("Dims")),
@@ -1017,7 +1004,7 @@ pub fn components() -> Value {
         ("time_step_seconds", num_or_null.clone()),
         (
             "levels",
-            json!({"type": "array", "minItems": 1, "items": object(&[("dims", r("Dims")), ("spacing", r("Spacing")), ("stats", r("Stats"))], &[], false)}),
+            json!({"type": "array", "minItems": 1, "items": record(&[("dims", r("Dims")), ("spacing", r("Spacing")), ("stats", r("Stats"))])}),
         ),
         ("stats", r("Stats")),
         ("histogram", json!({"type": "object"})),
@@ -1044,24 +1031,16 @@ pub fn components() -> Value {
             ("free_compute_slots", u64_.clone()),
             (
                 "memory_budget",
-                object(
-                    &[("bytes", u64_.clone()), ("free_bytes", u64_.clone())],
-                    &[],
-                    false,
-                ),
+                record(&[("bytes", u64_.clone()), ("free_bytes", u64_.clone())]),
             ),
             (
                 "chunk_cache",
-                object(
-                    &[
-                        ("hits", u64_.clone()),
-                        ("misses", u64_.clone()),
-                        ("bytes", u64_.clone()),
-                        ("entries", u64_.clone()),
-                    ],
-                    &[],
-                    false,
-                ),
+                record(&[
+                    ("hits", u64_.clone()),
+                    ("misses", u64_.clone()),
+                    ("bytes", u64_.clone()),
+                    ("entries", u64_.clone()),
+                ]),
             ),
             ("limits", json!({"type": "object"})),
         ],
@@ -1082,18 +1061,11 @@ pub fn components() -> Value {
     ]);
     let histogram = record(&fields);
     let mut fields = selection.to_vec();
-    fields.extend([
-        ("count", u64_.clone()),
-        ("non_finite", u64_.clone()),
-        ("min", num_or_null.clone()),
-        ("max", num_or_null.clone()),
-        ("mean", num_or_null.clone()),
-        ("std", num_or_null.clone()),
-        (
-            "percentiles",
-            json!({"type": "object", "additionalProperties": num_or_null.clone()}),
-        ),
-    ]);
+    fields.extend(stats_fields);
+    fields.push((
+        "percentiles",
+        json!({"type": "object", "additionalProperties": num_or_null.clone()}),
+    ));
     let statistics = record(&fields);
     let id_rev = |extra: &[(&str, Value)]| {
         let mut req = vec![("id", string.clone()), ("rev", u64_.clone())];
