@@ -106,6 +106,25 @@ impl Params {
         }
     }
 
+    /// `N` comma-separated values (`x,y,z`, `lo,hi`), if given; 400 naming `expected` when
+    /// there are not exactly `N` or one does not parse. White space around each is ignored.
+    pub fn list<T: FromStr, const N: usize>(
+        &self,
+        name: &str,
+        expected: &str,
+    ) -> ApiResult<Option<[T; N]>> {
+        let Some(s) = self.str(name) else {
+            return Ok(None);
+        };
+        let malformed = || self.bad(format!("parameter {name}={s:?} is not {expected}"));
+        let values: Vec<T> = s
+            .split(',')
+            .map(|x| x.trim().parse::<T>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| malformed())?;
+        values.try_into().map(Some).map_err(|_| malformed())
+    }
+
     pub fn bad(&self, why: String) -> ServerError {
         ServerError::BadRequest(format!("{}: {why}", self.what))
     }

@@ -52,25 +52,14 @@ pub async fn list_tf(app: AppState) -> Json<serde_json::Value> {
 pub async fn get_tf(app: AppState, p: Params, Path(name): Path<String>) -> ApiResult<Response> {
     check_name(&p.what, &name)?;
     // Every parameter is checked, whether or not a saved function makes it moot.
-    let domain = match p.str("domain") {
-        None => None,
-        Some(d) => {
-            let v: Vec<f64> = d
-                .split(',')
-                .map(|s| s.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .map_err(|_| p.bad(format!("parameter domain={d:?} is not two numbers lo,hi")))?;
-            match v[..] {
-                [lo, hi] if lo.is_finite() && hi.is_finite() && hi > lo => Some([lo, hi]),
-                [_, _] => {
-                    return Err(ServerError::Unprocessable(format!(
-                        "{}: parameter domain={d:?} must be lo,hi with hi > lo",
-                        p.what
-                    )));
-                }
-                _ => return Err(p.bad(format!("parameter domain={d:?} is not two numbers lo,hi"))),
-            }
+    let domain = match p.list::<f64, 2>("domain", "two numbers lo,hi")? {
+        Some([lo, hi]) if !(lo.is_finite() && hi.is_finite() && hi > lo) => {
+            return Err(ServerError::Unprocessable(format!(
+                "{}: parameter domain={lo},{hi} must be lo,hi with hi > lo",
+                p.what
+            )));
         }
+        d => d,
     };
     let dataset = p.str("dataset");
     if let Some(ds) = dataset {

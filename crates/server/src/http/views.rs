@@ -239,25 +239,14 @@ pub async fn frame(app: AppState, Path(id): Path<String>, p: Params) -> ApiResul
         "right" => Some(Eye::Right),
         _ => None,
     };
-    let tile = match p.str("tile") {
-        None => None,
-        Some(t) => {
-            let v: Vec<u32> = t
-                .split(',')
-                .map(|x| x.trim().parse::<u32>())
-                .collect::<Result<_, _>>()
-                .map_err(|_| p.bad(format!("parameter tile={t:?} is not x,y,W,H in pixels")))?;
-            let [x, y, full_width, full_height] = v[..] else {
-                return Err(p.bad(format!("parameter tile={t:?} is not x,y,W,H in pixels")));
-            };
-            Some(ViewTile {
+    let tile =
+        p.list::<u32, 4>("tile", "x,y,W,H in pixels")?
+            .map(|[x, y, full_width, full_height]| ViewTile {
                 x,
                 y,
                 full_width,
                 full_height,
-            })
-        }
-    };
+            });
     let view = ViewSpec {
         width,
         height,
@@ -488,19 +477,14 @@ fn render_slice(
 // ---------------------------------------------------------------- oblique planes
 
 fn vec3(p: &Params, name: &str) -> ApiResult<[f64; 3]> {
-    let s = p
-        .str(name)
-        .ok_or_else(|| p.bad(format!("parameter {name}=x,y,z is required")))?;
-    let v: Vec<f64> = s
-        .split(',')
-        .filter_map(|x| x.trim().parse::<f64>().ok())
-        .filter(|x| x.is_finite())
-        .collect();
-    match v.as_slice() {
-        [a, b, c] if s.split(',').count() == 3 => Ok([*a, *b, *c]),
-        _ => Err(p.bad(format!(
-            "parameter {name}={s:?} is not x,y,z (three finite numbers)"
+    let expected = "x,y,z (three finite numbers)";
+    match p.list::<f64, 3>(name, expected)? {
+        Some(v) if v.iter().all(|x| x.is_finite()) => Ok(v),
+        Some(_) => Err(p.bad(format!(
+            "parameter {name}={:?} is not {expected}",
+            p.str(name).unwrap_or_default()
         ))),
+        None => Err(p.bad(format!("parameter {name}=x,y,z is required"))),
     }
 }
 
@@ -640,16 +624,7 @@ pub async fn probe_scene(app: AppState, Path(id): Path<String>, p: Params) -> Ap
     if opacity == Some(0.0) {
         return Err(p.bad("parameter opacity must be in (0, 1]".into()));
     }
-    let request = if let Some(s) = p.str("voxel") {
-        let parts: Vec<Option<u64>> = s.split(',').map(|x| x.trim().parse().ok()).collect();
-        let v = match parts.as_slice() {
-            [Some(a), Some(b), Some(c)] => [*a, *b, *c],
-            _ => {
-                return Err(p.bad(format!(
-                    "parameter voxel={s:?} is not x,y,z (three whole numbers)"
-                )));
-            }
-        };
+    let request = if let Some(v) = p.list::<u64, 3>("voxel", "x,y,z (three whole numbers)")? {
         if (0..3).any(|a| v[a] >= d0[a]) {
             return Err(ServerError::Unprocessable(format!(
                 "{what}: voxel ({}, {}, {}) lies outside the volume {}",
