@@ -207,45 +207,32 @@ async fn http_client(id: u64, setup: Arc<Setup>, stats: Shared) {
         conn: None,
     };
     let d = setup.dims;
-    let corner = |rng: &mut Rng, edge: u64| -> [u64; 3] {
-        std::array::from_fn(|a| rng.below(d[a].saturating_sub(edge) + 1))
+    // A random cube of `edge` voxels inside the dataset, as a `region=` value.
+    let cube = |rng: &mut Rng, edge: u64| -> String {
+        let c: [u64; 3] = std::array::from_fn(|a| rng.below(d[a].saturating_sub(edge) + 1));
+        let e: [u64; 3] = std::array::from_fn(|a| (c[a] + edge).min(d[a]));
+        format!("{},{},{}:{},{},{}", c[0], c[1], c[2], e[0], e[1], e[2])
     };
     while Instant::now() < setup.until {
         let (route, path) = match rng.below(10) {
             0..=1 => ("GET /api/datasets", "/api/datasets".to_string()),
             2..=3 => ("GET /api/status", "/api/status".to_string()),
-            4..=7 => {
-                let c = corner(&mut rng, 32);
-                (
-                    "GET region 32³",
-                    format!(
-                        "/api/datasets/{}/region?region={},{},{}:{},{},{}",
-                        setup.dataset,
-                        c[0],
-                        c[1],
-                        c[2],
-                        (c[0] + 32).min(d[0]),
-                        (c[1] + 32).min(d[1]),
-                        (c[2] + 32).min(d[2])
-                    ),
-                )
-            }
-            _ => {
-                let c = corner(&mut rng, 64);
-                (
-                    "GET histogram 64³",
-                    format!(
-                        "/api/datasets/{}/histogram?region={},{},{}:{},{},{}",
-                        setup.dataset,
-                        c[0],
-                        c[1],
-                        c[2],
-                        (c[0] + 64).min(d[0]),
-                        (c[1] + 64).min(d[1]),
-                        (c[2] + 64).min(d[2])
-                    ),
-                )
-            }
+            4..=7 => (
+                "GET region 32³",
+                format!(
+                    "/api/datasets/{}/region?region={}",
+                    setup.dataset,
+                    cube(&mut rng, 32)
+                ),
+            ),
+            _ => (
+                "GET histogram 64³",
+                format!(
+                    "/api/datasets/{}/histogram?region={}",
+                    setup.dataset,
+                    cube(&mut rng, 64)
+                ),
+            ),
         };
         let r = timed_get(&mut http, &path).await;
         record(&stats, route, r);
