@@ -3,7 +3,7 @@
 //! (Owned by the lead engineer: helpers report changes they need instead of editing.)
 
 use crate::cli::StoreArg;
-use crate::commands::open_store;
+use crate::commands::{open_store, output_format};
 use crate::progress::Bar;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -155,11 +155,12 @@ pub struct HistogramArgs {
     pub log: bool,
     #[command(flatten)]
     pub select: SelectArgs,
-    /// Write a picture (.png) with labelled axes (bars for 1D, colours for --2d); without it,
-    /// JSON goes to stdout.
+    /// Write the histogram to a file, in the format its extension names: .json (the JSON that
+    /// is otherwise printed) or .png (a picture with labelled axes: bars for 1D, colours for
+    /// --2d). Without it, JSON goes to stdout.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
-    /// Print JSON (also when -o is given).
+    /// Also print the JSON to stdout when -o is given.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
@@ -315,7 +316,25 @@ fn parse_bins(s: Option<&str>, two_d: bool) -> Result<(usize, usize)> {
     }
 }
 
+/// What `histogram -o` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum HistogramFile {
+    Json,
+    Picture,
+}
+
 pub fn histogram(a: HistogramArgs, quiet: bool) -> Result<()> {
+    let file = match &a.output {
+        Some(path) => Some(output_format(
+            path,
+            "a histogram",
+            &[
+                ("json", HistogramFile::Json),
+                ("png", HistogramFile::Picture),
+            ],
+        )?),
+        None => None,
+    };
     let (_store, ds) = open(&a.store, &a.dataset)?;
     let sel = a.select.resolve(&ds)?;
     let (vb, gb) = parse_bins(a.bins.as_deref(), a.two_d)?;
@@ -338,10 +357,8 @@ pub fn histogram(a: HistogramArgs, quiet: bool) -> Result<()> {
             title: format!("{} level {} region {}", a.dataset, sel.level, sel.region),
             ..Default::default()
         };
-        let picture = a
-            .output
-            .as_ref()
-            .map(|_| voltile_process::plot::plot_histogram_2d(&h, &plot));
+        let picture = (file == Some(HistogramFile::Picture))
+            .then(|| voltile_process::plot::plot_histogram_2d(&h, &plot));
         (json, picture)
     } else {
         let h = voltile_ops::histogram_1d(&ds, &sel, vb, None, a.select.memory_limit)?;
@@ -351,20 +368,25 @@ pub fn histogram(a: HistogramArgs, quiet: bool) -> Result<()> {
             title: format!("{} level {} region {}", a.dataset, sel.level, sel.region),
             ..Default::default()
         };
-        let picture = a
-            .output
-            .as_ref()
-            .map(|_| voltile_process::plot::plot_histogram_1d(&h, &plot));
+        let picture = (file == Some(HistogramFile::Picture))
+            .then(|| voltile_process::plot::plot_histogram_1d(&h, &plot));
         (json, picture)
     };
-    if let (Some(path), Some(pic)) = (&a.output, picture) {
-        voltile_formats::image::write_png(
-            path,
-            pic.width,
-            pic.height,
-            voltile_formats::image::PixelFormat::Rgb8,
-            &pic.pixels,
-        )?;
+    if let Some(path) = &a.output {
+        match picture {
+            Some(pic) => voltile_formats::image::write_png(
+                path,
+                pic.width,
+                pic.height,
+                voltile_formats::image::PixelFormat::Rgb8,
+                &pic.pixels,
+            )?,
+            None => {
+                let mut text = serde_json::to_string(&json)?;
+                text.push('\n');
+                voltile_formats::image::write_file_atomic(path, text.as_bytes())?;
+            }
+        }
         if !quiet {
             eprintln!("wrote {}", path.display());
         }
@@ -410,6 +432,22 @@ pub fn stats(a: StatsArgs, quiet: bool) -> Result<()> {
 }
 
 pub fn isosurface(a: IsosurfaceArgs, quiet: bool) -> Result<()> {
+    use voltile_formats::mesh::MeshFormat;
+    let mesh_format = if a.points {
+        output_format(&a.output, "a point cloud", &[("ply", ())])?;
+        None
+    } else {
+        Some(output_format(
+            &a.output,
+            "a mesh",
+            &[
+                ("glb", MeshFormat::Glb),
+                ("ply", MeshFormat::Ply),
+                ("obj", MeshFormat::Obj),
+                ("stl", MeshFormat::Stl),
+            ],
+        )?)
+    };
     let (_store, ds) = open(&a.store, &a.dataset)?;
     let sel = Selection::resolve(
         ds.info(),
@@ -424,7 +462,7 @@ pub fn isosurface(a: IsosurfaceArgs, quiet: bool) -> Result<()> {
         (p.points.positions.len(), "points", p.empty_reason)
     } else {
         let s = voltile_ops::isosurface(&ds, &sel, a.value)?;
-        voltile_formats::mesh::write_mesh(&a.output, &s.mesh, None)?;
+        voltile_formats::mesh::write_mesh(&a.output, &s.mesh, mesh_format)?;
         (s.mesh.indices.len() / 3, "triangles", s.empty_reason)
     };
     if let Some(why) = empty {

@@ -222,6 +222,9 @@ pub(crate) fn shade_isosurfaces(state: &mut SceneState) {
 }
 
 pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
+    if a.turntable.is_none() {
+        crate::commands::output_format(&a.output, "an image", &[("png", ())])?;
+    }
     let store = open_store(&a.store)?;
     let scene_file = a.scene.as_deref().map(|p| scene_path(&store, p));
     let scene = scene_file

@@ -32,6 +32,31 @@ pub fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// The format an output path asks for by its extension (compared without regard to case),
+/// among `choices` of (extension, format); an error names the path, the `what` and the
+/// extensions accepted. Checked before any work, so a typo costs nothing.
+pub fn output_format<T: Copy>(path: &Path, what: &str, choices: &[(&str, T)]) -> Result<T> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    if let Some(ext) = &ext
+        && let Some((_, format)) = choices.iter().find(|(e, _)| e == ext)
+    {
+        return Ok(*format);
+    }
+    let accepted: Vec<String> = choices.iter().map(|(e, _)| format!(".{e}")).collect();
+    let given = match &ext {
+        Some(e) => format!("a .{e} file"),
+        None => "a file without an extension".to_string(),
+    };
+    bail!(
+        "{}: {what} is written as {}, not as {given}; the extension of -o chooses the format",
+        path.display(),
+        accepted.join(" or ")
+    )
+}
+
 /// The store named by `--store` / `VOLTILE_STORE`, else `<data dir>/voltile/store`.
 pub fn open_store(arg: &StoreArg) -> Result<Store> {
     let root = match &arg.store {

@@ -233,6 +233,50 @@ fn stats_and_histograms_match_the_bytes() {
     ]);
     assert!(msg.contains("outside"), "{msg}");
     fails(&["histogram", "blobs", "--bins", "0", "--store", s(&store)]);
+
+    // -o chooses the format from the extension: .json writes the JSON that stdout gets...
+    let json_file = dir.path().join("h.json");
+    let printed = ok(&["histogram", "blobs", "--bins", "64", "--store", s(&store)]);
+    ok(&[
+        "histogram",
+        "blobs",
+        "--bins",
+        "64",
+        "-o",
+        s(&json_file),
+        "--store",
+        s(&store),
+    ]);
+    let written = std::fs::read_to_string(&json_file).unwrap();
+    assert_eq!(written.trim(), printed.trim());
+    // ...and an extension that is neither is refused before any work, naming the file.
+    for bad in ["h.txt", "h", "h.jpg"] {
+        let path = dir.path().join(bad);
+        let msg = fails(&["histogram", "blobs", "-o", s(&path), "--store", s(&store)]);
+        assert!(msg.contains(bad) && msg.contains(".json or .png"), "{msg}");
+        assert!(!path.exists());
+    }
+    let msg = fails(&[
+        "render",
+        "blobs",
+        "-o",
+        s(&dir.path().join("r.json")),
+        "--store",
+        s(&store),
+    ]);
+    assert!(msg.contains("r.json") && msg.contains(".png"), "{msg}");
+    let msg = fails(&[
+        "isosurface",
+        "blobs",
+        "--level",
+        "100",
+        "--points",
+        "-o",
+        s(&dir.path().join("p.glb")),
+        "--store",
+        s(&store),
+    ]);
+    assert!(msg.contains("p.glb") && msg.contains(".ply"), "{msg}");
 }
 
 #[test]
