@@ -21,8 +21,16 @@
 //! survey) are filled with 0**. Otherwise traces are taken in file order: dims from
 //! `OpenOptions::dims` (x must equal the samples per trace, y·z the trace count), else y = traces
 //! per ensemble from the binary header when it divides the count, else one inline of all traces.
-//! `OpenOptions::dims` also overrides the headers. Spacing is `OpenOptions::spacing` or 1,1,1 (the
-//! sample interval is named in the header's `source`).
+//! `OpenOptions::dims` also overrides the headers. Spacing is `OpenOptions::spacing`; else, when
+//! the grid came from the headers and the traces carry coordinates (CDP X/Y, else source X/Y,
+//! with the coordinate scalar), the distances between neighbouring crosslines and inlines, and
+//! the sample interval in ms as the x spacing (1 ms per length unit: the aspect of a time
+//! section at 2000 m/s two-way); else 1,1,1. The source text names which.
+//!
+//! **Tolerance.** Real files often carry trace headers whose sample count (bytes 115-116)
+//! disagrees with the binary header's. As segyio does, the binary header's count is used when
+//! the file size fits it, with a warning that names the first disagreeing trace; the first
+//! trace header's count when only it fits the size; an error when neither does.
 //!
 //! Opening scans every trace header (240 bytes each) to check the sample counts and build the
 //! grid; the grid map costs 4 bytes per (inline, crossline) position. Reading holds one trace.
@@ -31,7 +39,7 @@ use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader};
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use voltile_core::{Dims, VoxelType};
+use voltile_core::{Dims, Spacing, VoxelType};
 
 const TEXT_BYTES: u64 = 3200;
 const BINARY_BYTES: u64 = 400;
@@ -159,6 +167,15 @@ pub struct SegyInfo {
     /// Grid positions without a trace (filled with 0).
     pub missing_traces: u64,
     pub dims: Dims,
+    /// Distance between neighbouring crosslines and between neighbouring inlines, from the
+    /// trace coordinates (CDP X/Y, bytes 181-188, else source X/Y, bytes 73-80, scaled by
+    /// bytes 71-72), in `length_unit`; when the grid came from the headers and they are set.
+    pub trace_spacing: Option<(f64, f64)>,
+    /// The unit of the coordinates: binary header bytes 3255-3256 (1 metre, 2 foot).
+    pub length_unit: Option<&'static str>,
+    /// What the reader tolerated (trace headers that disagree with the sample count the file
+    /// size fits), each naming where; also logged as warnings and kept in the source text.
+    pub warnings: Vec<String>,
 }
 
 fn gcd(a: i64, b: i64) -> i64 {
@@ -286,15 +303,29 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
             ));
         }
     }
-    let trace_bytes = TRACE_HEADER_BYTES + ns * sample_bytes as u64;
+    // The sample count: the binary header's when the file size fits it (as segyio trusts it),
+    // else the first trace header's when the size fits that; strict when it fits neither.
     let data_len = len - data_start;
-    if !data_len.is_multiple_of(trace_bytes) {
-        return Err(bad(format!(
-            "file size is not a whole number of traces: {data_len} bytes after the headers, {trace_bytes} per trace \
-             (240 + {ns} samples × {sample_bytes} bytes) leaves {} over",
-            data_len % trace_bytes
-        )));
+    let fits = |n: u64| data_len.is_multiple_of(TRACE_HEADER_BYTES + n * sample_bytes as u64);
+    let first_ns = th_u16(&th, 114) as u64;
+    let mut warnings = Vec::new();
+    if !fits(ns) {
+        let trace_bytes = TRACE_HEADER_BYTES + ns * sample_bytes as u64;
+        if first_ns != 0 && first_ns != ns && fits(first_ns) {
+            warnings.push(format!(
+                "the binary header says {ns} samples per trace (bytes 3221-3222), but the file size fits the \
+                 {first_ns} of the first trace header (bytes 115-116); read as {first_ns}"
+            ));
+            ns = first_ns;
+        } else {
+            return Err(bad(format!(
+                "file size is not a whole number of traces: {data_len} bytes after the headers, {trace_bytes} per trace \
+                 (240 + {ns} samples × {sample_bytes} bytes) leaves {} over",
+                data_len % trace_bytes
+            )));
+        }
     }
+    let trace_bytes = TRACE_HEADER_BYTES + ns * sample_bytes as u64;
     let count = data_len / trace_bytes;
     if count >= NO_TRACE as u64 {
         return Err(bad(format!(
@@ -302,6 +333,7 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
         )));
     }
     // Scan every trace header: sample counts and positions.
+    let (mut disagreeing, mut first_disagreeing) = (0u64, (0u64, 0u64));
     let mut il = Vec::with_capacity(count as usize);
     let mut xl = Vec::with_capacity(count as usize);
     let mut r = BufReader::with_capacity(1 << 16, f);
@@ -314,14 +346,25 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
         r.read_exact(&mut th).map_err(io)?;
         let tns = th_u16(&th, 114) as u64;
         if tns != 0 && tns != ns {
-            return Err(bad(format!(
-                "trace {} (at byte {}) header says {tns} samples (bytes 115-116), expected {ns} as in the binary header",
-                i + 1,
-                data_start + i * trace_bytes
-            )));
+            disagreeing += 1;
+            if disagreeing == 1 {
+                first_disagreeing = (i, tns);
+            }
         }
         il.push(th_i32(&th, 188));
         xl.push(th_i32(&th, 192));
+    }
+    if disagreeing > 0 {
+        let (i, tns) = first_disagreeing;
+        warnings.push(format!(
+            "{disagreeing} of {count} trace headers disagree with the {ns} samples per trace that the file size \
+             fits, the first trace {} (at byte {}): {tns} samples (bytes 115-116); read as {ns}",
+            i + 1,
+            data_start + i * trace_bytes
+        ));
+    }
+    for w in &warnings {
+        tracing::warn!(path = %path.display(), "SEG-Y: {w}");
     }
 
     let mut info = SegyInfo {
@@ -337,6 +380,13 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
         crosslines: None,
         missing_traces: 0,
         dims: Dims::new(ns, count, 1),
+        trace_spacing: None,
+        length_unit: match get16(54) {
+            1 => Some("metre"),
+            2 => Some("foot"),
+            _ => None,
+        },
+        warnings,
     };
     let _ = format_name;
 
@@ -349,7 +399,60 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
         info.dims = d;
         return Ok(Layout { info, map: None });
     }
-    if let Some(layout) = grid_from_headers(&il, &xl, &mut info) {
+    if let Some(mut layout) = grid_from_headers(&il, &xl, &mut info) {
+        let map = layout.map.as_deref().unwrap_or_default();
+        let nx = layout.info.dims.y as usize;
+        // The coordinates of the trace at grid cell (crossline index, inline index).
+        let mut at = |cx: usize, ci: usize| -> Result<Option<(f64, f64)>, FormatError> {
+            let t = map.get(ci * nx + cx).copied().unwrap_or(NO_TRACE);
+            if t == NO_TRACE {
+                return Ok(None);
+            }
+            r.seek(SeekFrom::Start(data_start + t as u64 * trace_bytes))
+                .map_err(io)?;
+            r.read_exact(&mut th).map_err(io)?;
+            let scalar = th_u16(&th, 70) as i16;
+            let scale = match scalar {
+                0 => 1.0,
+                s if s < 0 => 1.0 / -(s as f64),
+                s => s as f64,
+            };
+            let xy = |o: usize| {
+                (
+                    th_i32(&th, o) as f64 * scale,
+                    th_i32(&th, o + 4) as f64 * scale,
+                )
+            };
+            Ok(match (xy(180), xy(72)) {
+                (c, _) if c != (0.0, 0.0) => Some(c),
+                (_, s) if s != (0.0, 0.0) => Some(s),
+                _ => None,
+            })
+        };
+        let distance = |a: Option<(f64, f64)>, b: Option<(f64, f64)>| match (a, b) {
+            (Some(a), Some(b)) => {
+                let d = ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt();
+                (d > 0.0 && d.is_finite()).then_some(d)
+            }
+            _ => None,
+        };
+        let origin = at(0, 0)?;
+        let along_crossline = if nx > 1 {
+            distance(origin, at(1, 0)?)
+        } else {
+            None
+        };
+        let along_inline = if layout.info.dims.z > 1 {
+            distance(origin, at(0, 1)?)
+        } else {
+            None
+        };
+        layout.info.trace_spacing = match (along_crossline, along_inline) {
+            (Some(a), Some(b)) => Some((a, b)),
+            (Some(a), None) => Some((a, a)),
+            (None, Some(b)) => Some((b, b)),
+            (None, None) => None,
+        };
         return Ok(layout);
     }
     if il.iter().chain(&xl).any(|&v| v != 0) {
@@ -437,11 +540,35 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
     } else {
         source += ", trace order";
     }
-    source += "; axes x = sample, y = crossline, z = inline)";
+    source += "; axes x = sample, y = crossline, z = inline";
+    // Trace spacing from the coordinates, with the sample axis at 1 ms (or 1 mm in depth) per
+    // length unit: the aspect of a time section at 2000 m/s two-way, the usual first look.
+    let spacing = match (opts.spacing, info.trace_spacing) {
+        (Some(s), _) => s,
+        (None, Some((sy, sz))) if info.sample_interval_us > 0 => {
+            let unit = info.length_unit.unwrap_or("coordinate unit");
+            source += &format!(
+                "; spacing from the trace coordinates: {sy} {unit}s between crosslines, {sz} between inlines, \
+                 samples {} ms apart shown as {} {unit}s",
+                info.sample_interval_us as f64 / 1000.0,
+                info.sample_interval_us as f64 / 1000.0
+            );
+            Spacing {
+                x: info.sample_interval_us as f64 / 1000.0,
+                y: sy,
+                z: sz,
+            }
+        }
+        (None, _) => Spacing::default(),
+    };
+    for w in &info.warnings {
+        source += &format!("; tolerated: {w}");
+    }
+    source += ")";
     let header = VolumeHeader {
         dims: info.dims,
         voxel_type: VoxelType::F32,
-        spacing: opts.spacing.unwrap_or_default(),
+        spacing,
         time_steps: 1,
         time_step_seconds: None,
         source,

@@ -2,6 +2,8 @@
 //! crate's encoder) in the test.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use voltile_core::{Dims, Spacing, Voxel, VoxelType, with_voxel_type};
@@ -462,6 +464,8 @@ struct Trace {
     xl: i32,
     samples: Vec<f64>,
     header_ns: u16,
+    /// CDP X, Y (bytes 181-188) and the coordinate scalar (bytes 71-72).
+    cdp: (i32, i32, i16),
 }
 
 struct SegyFile {
@@ -517,7 +521,10 @@ impl SegyFile {
         }
         for t in &self.traces {
             let mut th = vec![0u8; 240];
+            th[70..72].copy_from_slice(&t.cdp.2.to_be_bytes());
             th[114..116].copy_from_slice(&t.header_ns.to_be_bytes());
+            th[180..184].copy_from_slice(&t.cdp.0.to_be_bytes());
+            th[184..188].copy_from_slice(&t.cdp.1.to_be_bytes());
             th[116..118].copy_from_slice(&self.interval_us.to_be_bytes());
             th[188..192].copy_from_slice(&t.il.to_be_bytes());
             th[192..196].copy_from_slice(&t.xl.to_be_bytes());
@@ -543,6 +550,7 @@ impl SegyFile {
             xl,
             samples,
             header_ns,
+            cdp: (0, 0, 0),
         });
     }
 }
@@ -709,12 +717,19 @@ fn segy_inconsistent_files_are_errors() {
         e.contains("short.sgy") && e.contains("whole number of traces"),
         "{e}"
     );
-    // A trace header disagreeing with the binary header's sample count.
+    // A size that fits neither the binary header's nor the trace headers' sample count.
     let mut s = survey(1, 5);
-    s.traces[1].header_ns = 7;
-    let p = write(dir.path(), "ns.sgy", &s.bytes());
+    for t in &mut s.traces {
+        t.header_ns = 7;
+    }
+    let mut b = s.bytes();
+    b.truncate(b.len() - 3);
+    let p = write(dir.path(), "neither.sgy", &b);
     let e = err_text(voltile_formats::segy::open(&p, &o));
-    assert!(e.contains("trace 2") && e.contains("7 samples"), "{e}");
+    assert!(
+        e.contains("neither.sgy") && e.contains("whole number of traces"),
+        "{e}"
+    );
     // Unknown sample format.
     let mut b = survey(1, 5).bytes();
     b[3224..3226].copy_from_slice(&4i16.to_be_bytes());
@@ -729,6 +744,157 @@ fn segy_inconsistent_files_are_errors() {
     let p = write(dir.path(), "dup.sgy", &s.bytes());
     let r = voltile_formats::segy::open(&p, &o).unwrap();
     assert_eq!(r.header().dims, Dims::new(2, 12, 1));
+}
+
+/// Trace headers that disagree with the binary header, as in segyio's tutorial file: the file
+/// size fits the binary header, so the file imports with a warning naming the first trace that
+/// disagrees, and the values are those of the binary header's layout.
+#[test]
+fn segy_trace_headers_that_disagree_are_tolerated_when_the_size_fits() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = OpenOptions::default();
+    let mut s = survey(5, 6);
+    for t in &mut s.traces[1..] {
+        t.header_ns = 1500;
+    }
+    let p = write(dir.path(), "disagree.sgy", &s.bytes());
+    let info = voltile_formats::segy::inspect(&p, &o).unwrap();
+    assert_eq!(info.samples_per_trace, 6);
+    assert_eq!(info.warnings.len(), 1, "{:?}", info.warnings);
+    let w = &info.warnings[0];
+    assert!(
+        w.contains("11 of 12") && w.contains("trace 2") && w.contains("1500 samples"),
+        "{w}"
+    );
+    let mut r = voltile_formats::segy::open(&p, &o).unwrap();
+    assert!(
+        r.header().source.contains("tolerated"),
+        "{}",
+        r.header().source
+    );
+    let h = r.header().clone();
+    let v = as_f64(&read_all(r.as_mut(), 3), VoxelType::F32);
+    for (zi, il) in [100, 102, 104].into_iter().enumerate() {
+        for (yi, xl) in (10..=13).enumerate() {
+            for x in 0..6 {
+                let got = v[h.dims.index(x, yi as u64, zi as u64)];
+                assert_eq!(got, value(il, xl, x as usize) as f32 as f64);
+            }
+        }
+    }
+
+    // The binary header's count does not fit the size, every trace header's does: read with
+    // the trace headers' count, and say so.
+    let mut s = survey(5, 4);
+    s.ns = 9;
+    let p = write(dir.path(), "binary-wrong.sgy", &s.bytes());
+    let info = voltile_formats::segy::inspect(&p, &o).unwrap();
+    assert_eq!(info.samples_per_trace, 4);
+    assert!(
+        info.warnings[0].contains("binary header says 9"),
+        "{:?}",
+        info.warnings
+    );
+}
+
+/// Spacing from the trace coordinates: 25 m between crosslines and 12.5 m (scalar -10) between
+/// inlines of a rotated grid, the 4 ms sample interval as the sample axis.
+#[test]
+fn segy_spacing_comes_from_the_trace_coordinates() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = survey(5, 3);
+    s.interval_us = 4000;
+    // The grid is rotated by 30°: crossline direction (cos, sin), inline direction (-sin, cos).
+    let (c, sn) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+    for t in &mut s.traces {
+        let (ix, xx) = (((t.il - 100) / 2) as f64, (t.xl - 10) as f64);
+        let x = 500_000.0 + xx * 25.0 * c - ix * 12.5 * sn;
+        let y = 6_000_000.0 + xx * 25.0 * sn + ix * 12.5 * c;
+        t.cdp = ((x * 10.0).round() as i32, (y * 10.0).round() as i32, -10);
+    }
+    let p = write(dir.path(), "coords.sgy", &s.bytes());
+    let r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
+    let sp = r.header().spacing;
+    assert_eq!(sp.x, 4.0);
+    assert!((sp.y - 25.0).abs() < 0.1, "{sp:?}"); // coordinates rounded to 0.1
+    assert!((sp.z - 12.5).abs() < 0.1, "{sp:?}");
+    assert!(r.header().source.contains("trace coordinates"));
+    // Without coordinates: 1, 1, 1 as before.
+    let p = write(dir.path(), "plain.sgy", &survey(5, 3).bytes());
+    let r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(r.header().spacing, voltile_core::Spacing::default());
+}
+
+/// A cube written by segyio (IBM floats, CDP coordinates with a scalar, 4 ms), with every trace
+/// header claiming 1500 samples where the binary header and the file size say 50, as in the
+/// file of segyio's tutorial: Voltile imports it with a warning, and reads what segyio reads.
+#[test]
+fn segyio_files_with_disagreeing_trace_headers_import() {
+    let Some(py) = common::python_with("segyio, numpy", "segyio_interop") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let sgy = dir.path().join("tutorial.sgy");
+    let cube = dir.path().join("cube.f32");
+    let script = r#"
+import sys, segyio, numpy as np
+path, cube_path = sys.argv[1], sys.argv[2]
+ilines, xlines, ns = [1, 2, 3, 4], [20, 21, 22, 23, 24], 50
+spec = segyio.spec()
+spec.format, spec.sorting = 1, 2
+spec.iline, spec.xline = 189, 193
+spec.samples, spec.ilines, spec.xlines = list(range(ns)), ilines, xlines
+rng = np.random.default_rng(7)
+data = rng.normal(size=(len(ilines), len(xlines), ns)).astype(np.float32)
+with segyio.create(path, spec) as f:
+    tr = 0
+    for i, il in enumerate(ilines):
+        for j, xl in enumerate(xlines):
+            f.header[tr] = {
+                segyio.su.iline: il, segyio.su.xline: xl,
+                segyio.su.scalco: -100,
+                segyio.su.cdpx: int(round((400000 + 25.0 * j) * 100)),
+                segyio.su.cdpy: int(round((7000000 + 12.5 * i) * 100)),
+                segyio.su.ns: 1500, segyio.su.dt: 4000,
+            }
+            f.trace[tr] = data[i, j]
+            tr += 1
+    f.bin.update(hns=ns, hdt=4000)
+with segyio.open(path, ignore_geometry=False) as f:
+    segyio.tools.cube(f).astype('<f4').tofile(cube_path)
+"#;
+    let out = std::process::Command::new(&py)
+        .args(["-c", script])
+        .arg(&sgy)
+        .arg(&cube)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "segyio: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want: Vec<f64> = std::fs::read(&cube)
+        .unwrap()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64)
+        .collect();
+    let info = voltile_formats::segy::inspect(&sgy, &OpenOptions::default()).unwrap();
+    assert_eq!(info.samples_per_trace, 50);
+    assert!(
+        info.warnings.len() == 1 && info.warnings[0].contains("trace 1"),
+        "{:?}",
+        info.warnings
+    );
+    let mut r = voltile_formats::segy::open(&sgy, &OpenOptions::default()).unwrap();
+    assert_eq!(r.header().dims, Dims::new(50, 5, 4));
+    let sp = r.header().spacing;
+    assert!(
+        sp.x == 4.0 && (sp.y - 25.0).abs() < 1e-9 && (sp.z - 12.5).abs() < 1e-9,
+        "{sp:?}"
+    );
+    let got = as_f64(&read_all(r.as_mut(), 2), VoxelType::F32);
+    assert_eq!(got, want);
 }
 
 // -----------------------------------------------------------------------------------------------

@@ -2,6 +2,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use flate2::Compression;
 use flate2::write::GzEncoder;
 use std::io::Write;
@@ -953,21 +955,6 @@ fn damaged_nrrd_headers_never_panic() {
     }
 }
 
-/// A Python with `pynrrd` and numpy: `$VOLTILE_PYTHON`, else the repository's `.venv`.
-fn python_with_pynrrd() -> Option<PathBuf> {
-    let mut candidates: Vec<PathBuf> = std::env::var_os("VOLTILE_PYTHON")
-        .map(PathBuf::from)
-        .into_iter()
-        .collect();
-    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"));
-    candidates.into_iter().find(|py| {
-        std::process::Command::new(py)
-            .args(["-c", "import nrrd, numpy"])
-            .output()
-            .is_ok_and(|o| o.status.success())
-    })
-}
-
 fn run_python(py: &Path, script: &str, args: &[&Path]) {
     let out = std::process::Command::new(py)
         .arg("-c")
@@ -1006,12 +993,7 @@ fn formula(vt: VoxelType, dims: Dims, steps: u64) -> Vec<u8> {
 /// and we read what pynrrd writes (gzip, big endian, detached, space directions).
 #[test]
 fn pynrrd_interop() {
-    let Some(py) = python_with_pynrrd() else {
-        assert!(
-            std::env::var("VOLTILE_REQUIRE_PYTHON").as_deref() != Ok("1"),
-            "VOLTILE_REQUIRE_PYTHON=1 but no python with pynrrd and numpy was found (VOLTILE_PYTHON)"
-        );
-        eprintln!("pynrrd_interop skipped: no python with pynrrd (set VOLTILE_PYTHON)");
+    let Some(py) = common::python_with("nrrd, numpy", "pynrrd_interop") else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
