@@ -9,6 +9,8 @@ pub enum CoreError {
     BadRegion { text: String, why: String },
     #[error("invalid spacing {text:?}: {why} (expected e.g. 1,1,2.5 — positive, finite)")]
     BadSpacing { text: String, why: String },
+    #[error("invalid orientation: {0}")]
+    BadSpace(String),
     #[error("unknown voxel type {0:?} (expected one of u8 i8 u16 i16 u32 i32 f32 f64)")]
     BadVoxelType(String),
     #[error("region {region} is outside the volume {dims}")]

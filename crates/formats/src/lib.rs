@@ -13,7 +13,7 @@
 mod error;
 pub use error::FormatError;
 
-use voltile_core::{Dims, Spacing, VoxelType};
+use voltile_core::{Dims, Space, Spacing, VoxelType};
 
 /// What a reader knows about the volume it streams.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +27,9 @@ pub struct VolumeHeader {
     pub time_step_seconds: Option<f64>,
     /// Human-readable description of the source (file path, format, encoding).
     pub source: String,
+    /// Where the voxels are in the world (origin, directions, frame, units), as far as the
+    /// file says; the default (identity, no units) otherwise.
+    pub space: Space,
 }
 
 impl VolumeHeader {

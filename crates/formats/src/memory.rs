@@ -24,6 +24,7 @@ impl MemoryReader {
             time_steps: 1,
             time_step_seconds: None,
             source: source.into(),
+            space: Default::default(),
         };
         MemoryReader {
             header,

@@ -5,21 +5,24 @@
 //! `sizeof_hdr` (348 in one order or the other); the magic must be `n+1\0` (single file, data at
 //! `vox_offset`) or `ni1\0` (header and `.img` pair). Gzip is recognised by its magic bytes, not
 //! by the extension. Supported datatypes: uint8, int8, int16, uint16, int32, uint32, float32,
-//! float64. Spacing is `|pixdim[1..=3]|` in the file's spatial unit (`xyzt_units`); a 4D file has
+//! float64. Spacing is `|pixdim[1..=3]|` (the column lengths of the sform when that is used) in the file's spatial unit (`xyzt_units`); a 4D file has
 //! `dim[4]` time steps, `pixdim[4]` apart (converted to seconds from the temporal unit, seconds
 //! assumed when the unit is unset). 5D and higher files are refused.
 //!
 //! Scaling: when `scl_slope` is non-zero and finite and `(scl_slope, scl_inter)` is not `(1, 0)`,
 //! the reader outputs f32 values `v·slope + inter` (the header's voxel type becomes F32);
-//! otherwise it outputs the raw samples in their own type. Orientation (qform/sform) is not
-//! applied: voxels come out in file order, i fastest.
+//! otherwise it outputs the raw samples in their own type. Voxels come out in file order, i
+//! fastest; the orientation goes into the header's [`Space`] (RAS): the sform when
+//! `sform_code > 0`, else the qform (quaternion, offsets and `qfac = pixdim[0]`) when
+//! `qform_code > 0`, else the identity ("method 1"). A sheared or degenerate matrix is ignored
+//! with a warning.
 
 use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader};
 use flate2::read::MultiGzDecoder;
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use voltile_core::{Dims, Spacing, Voxel, VoxelType};
+use voltile_core::{Dims, Frame, Space, Spacing, Voxel, VoxelType};
 
 /// What the NIfTI-1 header says, validated.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,6 +41,11 @@ pub struct NiftiInfo {
     pub scaling: Option<(f64, f64)>,
     /// Spatial unit name from `xyzt_units` (`"mm"`, `"m"`, `"um"`), if set.
     pub spatial_unit: Option<&'static str>,
+    /// The orientation (RAS), from the sform, else the qform; the identity when neither is
+    /// set or usable. Its units are the spatial unit's.
+    pub space: Space,
+    /// Which transform `space` came from: `"sform"`, `"qform"` or `"none"`.
+    pub orientation_from: &'static str,
 }
 
 const HEADER_BYTES: usize = 348;
@@ -242,7 +250,73 @@ pub fn parse_header(path: &Path, h: &[u8]) -> Result<NiftiInfo, FormatError> {
             "dims {dims} × {time_steps} steps exceed 2^48 voxels"
         )));
     }
+    // Orientation: the sform (an affine of three rows), else the qform (a rotation given by a
+    // quaternion, with qfac flipping z), in RAS.
+    let qfac = if pixdim[0] < 0.0 { -1.0 } else { 1.0 };
+    let mut orientation_from = "none";
+    let mut space = Space::default();
+    let row = |o: usize| -> [f64; 4] { std::array::from_fn(|k| f32_at(o + 4 * k) as f64) };
+    let candidates: [(&'static str, i16, Option<([[f64; 3]; 3], [f64; 3])>); 2] = [
+        ("sform", i16_at(254), {
+            let (x, y, z) = (row(280), row(296), row(312));
+            Some((
+                std::array::from_fn(|a| [x[a], y[a], z[a]]),
+                [x[3], y[3], z[3]],
+            ))
+        }),
+        ("qform", i16_at(252), {
+            let (b, c, d) = (f32_at(256) as f64, f32_at(260) as f64, f32_at(264) as f64);
+            let a = (1.0 - (b * b + c * c + d * d)).max(0.0).sqrt();
+            let r = [
+                [
+                    a * a + b * b - c * c - d * d,
+                    2.0 * (b * c - a * d),
+                    2.0 * (b * d + a * c),
+                ],
+                [
+                    2.0 * (b * c + a * d),
+                    a * a + c * c - b * b - d * d,
+                    2.0 * (c * d - a * b),
+                ],
+                [
+                    2.0 * (b * d - a * c),
+                    2.0 * (c * d + a * b),
+                    a * a + d * d - c * c - b * b,
+                ],
+            ];
+            // Column k of r is the direction of index axis k; z is flipped by qfac.
+            let steps = std::array::from_fn(|k| {
+                let f = if k == 2 { qfac } else { 1.0 };
+                std::array::from_fn(|row| r[row][k] * f * sp[k])
+            });
+            Some((
+                steps,
+                [f32_at(268) as f64, f32_at(272) as f64, f32_at(276) as f64],
+            ))
+        }),
+    ];
+    for (name, code, m) in candidates {
+        if code <= 0 {
+            continue;
+        }
+        match m.and_then(|(steps, origin)| Space::from_steps(steps, origin, Frame::Ras)) {
+            Some((s, steps)) => {
+                // The sform's columns carry the voxel size; pixdim may describe the qform.
+                space = s;
+                sp = steps.to_array();
+                orientation_from = name;
+                break;
+            }
+            None => tracing::warn!(
+                path = %path.display(),
+                "NIfTI {name} (code {code}) is sheared, degenerate or not finite; ignored"
+            ),
+        }
+    }
+    let space = space.with_unit(spatial_unit.and_then(voltile_core::space::unit_name));
     Ok(NiftiInfo {
+        space,
+        orientation_from,
         big_endian: big,
         single_file,
         dims,
@@ -403,6 +477,9 @@ impl NiftiReader {
         if let Some(u) = info.spatial_unit {
             source += &format!(", spacing in {u}");
         }
+        if info.orientation_from != "none" {
+            source += &format!(", orientation from the {}", info.orientation_from);
+        }
         source += ")";
         let header = VolumeHeader {
             dims: info.dims,
@@ -411,6 +488,7 @@ impl NiftiReader {
             time_steps: info.time_steps,
             time_step_seconds: info.time_step_seconds.or(opts.time_step_seconds),
             source,
+            space: info.space.clone(),
         };
         let swap =
             info.big_endian != cfg!(target_endian = "big") && info.stored_type.size_bytes() > 1;

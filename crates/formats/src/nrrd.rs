@@ -695,6 +695,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
                 ""
             }
         ),
+        space: Default::default(),
     };
     let stream = plan.open_stream()?;
     if taxis == TimeAxis::First && steps > 1 {

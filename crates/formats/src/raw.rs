@@ -165,6 +165,7 @@ impl RawLayout {
             time_steps: self.time_steps,
             time_step_seconds: self.time_step_seconds,
             source,
+            space: Default::default(),
         }
     }
 }

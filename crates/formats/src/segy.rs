@@ -572,6 +572,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
         time_steps: 1,
         time_step_seconds: None,
         source,
+        space: Default::default(),
     };
     let trace_bytes = TRACE_HEADER_BYTES + info.samples_per_trace * sample_bytes as u64;
     Ok(Box::new(SegyReader {

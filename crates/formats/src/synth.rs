@@ -178,6 +178,7 @@ pub fn generator(spec: &SynthSpec) -> Result<Box<dyn VolumeReader>, FormatError>
                 String::new()
             }
         ),
+        space: Default::default(),
     };
     Ok(Box::new(SynthReader {
         header,

@@ -212,6 +212,7 @@ pub fn open_files(
         time_steps: 1,
         time_step_seconds: None,
         source,
+        space: Default::default(),
     };
     Ok(Box::new(TiffStackReader {
         header,

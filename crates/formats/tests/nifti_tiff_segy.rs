@@ -897,6 +897,80 @@ with segyio.open(path, ignore_geometry=False) as f:
     assert_eq!(got, want);
 }
 
+/// The orientation nibabel writes: an oblique sform (which wins over the qform), and a file
+/// with only a qform (a rotation and qfac = −1). Every voxel centre Voltile places must be
+/// where nibabel's affine puts it.
+#[test]
+fn nibabel_orientations_place_voxels_where_nibabel_does() {
+    let Some(py) = common::python_with("nibabel, numpy", "nibabel_orientation") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let script = r#"
+import sys, json, nibabel as nib, numpy as np
+out = sys.argv[1]
+data = np.arange(4 * 3 * 2, dtype=np.int16).reshape((4, 3, 2), order='F')
+t = np.deg2rad(20)
+rot = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+sform = np.eye(4); sform[:3, :3] = rot @ np.diag([0.8, 0.9, 2.5]); sform[:3, 3] = [-90, 12.5, 40]
+img = nib.Nifti1Image(data, sform)
+img.header.set_xyzt_units('mm')
+img.set_qform(np.diag([3.0, 3.0, 3.0, 1.0]), code=1)
+img.set_sform(sform, code=2)
+nib.save(img, out + '/sform.nii')
+# Only a qform: a sagittal acquisition (x along anterior, y along -superior), z flipped.
+q = np.array([[0, 0, -1.2, 10], [1.0, 0, 0, -20], [0, -1.1, 0, 30], [0, 0, 0, 1]])
+img = nib.Nifti1Image(data, None)
+img.set_qform(q, code=1)
+img.set_sform(None, code=0)
+nib.save(img, out + '/qform.nii')
+res = {}
+for name in ['sform', 'qform']:
+    i = nib.load(out + '/' + name + '.nii')
+    res[name] = i.affine.tolist()
+print(json.dumps(res))
+"#;
+    let out = std::process::Command::new(&py)
+        .args(["-c", script])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "nibabel: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let affines: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for name in ["sform", "qform"] {
+        let a: Vec<Vec<f64>> = serde_json::from_value(affines[name].clone()).unwrap();
+        let r = voltile_formats::open_reader(
+            &dir.path().join(format!("{name}.nii")),
+            &OpenOptions::default(),
+        )
+        .unwrap();
+        let h = r.header();
+        assert_eq!(h.space.frame, voltile_core::Frame::Ras, "{name}");
+        for idx in [
+            [0.0, 0.0, 0.0],
+            [3.0, 0.0, 0.0],
+            [0.0, 2.0, 1.0],
+            [3.0, 2.0, 1.0],
+        ] {
+            let want: Vec<f64> = (0..3)
+                .map(|c| a[c][3] + (0..3).map(|k| a[c][k] * idx[k]).sum::<f64>())
+                .collect();
+            let got = h.space.to_physical(h.spacing, idx);
+            for c in 0..3 {
+                assert!(
+                    (got[c] - want[c]).abs() < 1e-4,
+                    "{name} voxel {idx:?}: {got:?}, nibabel {want:?}"
+                );
+            }
+        }
+        assert!(h.source.contains(name), "{}", h.source);
+    }
+}
+
 // -----------------------------------------------------------------------------------------------
 // TIFF stacks
 

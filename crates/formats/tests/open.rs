@@ -18,6 +18,7 @@ fn header(dims: Dims, vt: VoxelType, spacing: Spacing, steps: u64) -> VolumeHead
         time_steps: steps,
         time_step_seconds: None,
         source: "t".into(),
+        space: Default::default(),
     }
 }
 

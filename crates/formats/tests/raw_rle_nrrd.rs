@@ -41,6 +41,7 @@ fn header(vt: VoxelType, dims: Dims, steps: u64) -> VolumeHeader {
         time_steps: steps,
         time_step_seconds: if steps > 1 { Some(0.5) } else { None },
         source: "test".into(),
+        space: Default::default(),
     }
 }
 

@@ -242,6 +242,14 @@ pub fn derive_resample(
             "resample of {} region {region} (level {level}) to {to}",
             info.name
         ),
+        // The first new voxel's centre, in level 0's voxels (the region's).
+        space: info.space_at(
+            0,
+            std::array::from_fn(|a| {
+                let (min, n, to) = (region.min[a], extent.to_array()[a], to.to_array()[a]);
+                min as f64 + 0.5 * n as f64 / to as f64 - 0.5
+            }),
+        ),
     };
     // One count over reading the source, computing each step and the import's bytes.
     let steps = times.end - times.start;
@@ -297,6 +305,7 @@ pub fn derive_gradient_magnitude(
             "gradient magnitude of {} level {level} region {region}",
             info.name
         ),
+        space: info.space_at(level, region.min.map(|v| v as f64)),
     };
     let src = ds.clone();
     let first = times.start;

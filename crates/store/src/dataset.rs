@@ -443,6 +443,7 @@ impl Dataset {
                 "voltile dataset {} level {level} region {region} t {}..{}",
                 info.name, times.start, times.end
             ),
+            space: info.space_at(level, region.min.map(|v| v as f64)),
         };
         Ok(Box::new(RegionReader {
             ds: self.clone(),

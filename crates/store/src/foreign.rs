@@ -238,6 +238,7 @@ pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
         time_steps,
         time_step_seconds,
         source: format!("{} ({kind})", path.display()),
+        space: Default::default(),
     };
     Ok(Box::new(ForeignReader {
         array,

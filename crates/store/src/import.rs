@@ -330,6 +330,7 @@ pub(crate) fn write_dataset(
         size_on_disk_bytes: 0,
         source: opts.source.clone().unwrap_or_else(|| h.source.clone()),
         created: created.clone(),
+        space: h.space.clone(),
     };
     info.size_on_disk_bytes = dir_size(dir)?;
     let attrs = VoltileAttrs {

@@ -5,7 +5,7 @@
 use crate::StoreError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-use voltile_core::{Dims, Histogram, Spacing, Stats, VoxelType};
+use voltile_core::{Dims, Histogram, Space, Spacing, Stats, VoxelType};
 
 /// One resolution level of a dataset (level 0 is full resolution).
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -42,6 +42,10 @@ pub struct DatasetInfo {
     pub source: String,
     /// RFC 3339, UTC.
     pub created: String,
+    /// Where level 0's voxels are in the world: origin, directions, frame, units (datasets
+    /// imported before it was kept read as the identity without units).
+    #[serde(default)]
+    pub space: Space,
 }
 
 impl DatasetInfo {
@@ -50,6 +54,24 @@ impl DatasetInfo {
     }
     pub fn has_time(&self) -> bool {
         self.time_steps > 1
+    }
+
+    /// The space of a grid whose first voxel centre is at `index` in the voxel coordinates of
+    /// `level` (fractional allowed): a region of that level, or a resampling of one. A voxel of
+    /// level `l` averages `f = spacing_l / spacing_0` voxels of level 0 along each axis, so its
+    /// centre lies at `f · i + (f − 1) / 2` in level-0 coordinates.
+    pub fn space_at(&self, level: usize, index: [f64; 3]) -> Space {
+        let s0 = self.spacing.to_array();
+        let sl = self
+            .levels
+            .get(level)
+            .map_or(self.spacing, |l| l.spacing)
+            .to_array();
+        let index0: [f64; 3] = std::array::from_fn(|a| {
+            let f = sl[a] / s0[a];
+            f * index[a] + (f - 1.0) / 2.0
+        });
+        self.space.at(self.spacing, index0)
     }
 }
 

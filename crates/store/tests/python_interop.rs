@@ -127,6 +127,7 @@ fn zarr_python_reads_what_voltile_writes() {
             time_steps: steps,
             time_step_seconds: Some(3.0),
             source: "python interop".into(),
+            space: Default::default(),
         };
         let opts = ImportOptions {
             chunk: 16,

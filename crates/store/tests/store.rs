@@ -90,6 +90,7 @@ fn reader<T: Voxel>(d: Dims, steps: u64) -> (StepsReader, Vec<Vec<T>>) {
         time_steps: steps,
         time_step_seconds: (steps > 1).then_some(0.25),
         source: "test field".into(),
+        space: Default::default(),
     };
     (
         StepsReader {
@@ -816,6 +817,7 @@ fn handles_are_thread_safe_and_bad_sources_are_refused() {
         time_steps: 1,
         time_step_seconds: None,
         source: "huge.raw".into(),
+        space: Default::default(),
     };
     let mut r = StepsReader {
         header: header.clone(),
