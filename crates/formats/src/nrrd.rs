@@ -8,7 +8,7 @@
 //! interleaved per voxel, so each time step re-reads (raw: re-seeks, gzip: re-decompresses) the
 //! data, one slab at a time. Fields used: `type` (every NRRD spelling of our 8 types), `sizes`,
 //! `endian`, `encoding` (raw, gzip), `spacings` or `space directions` (spacing = norm of each
-//! direction vector), `space origin` (parsed, ignored), `kinds`, `byte skip` (-1 for raw: the data
+//! direction vector), `space origin`, `space` and `space units` (the orientation: [`Space`]), `kinds`, `byte skip` (-1 for raw: the data
 //! ends the file), `line skip`, `data file`. For gzip, `line skip` counts lines of the file before
 //! the compressed stream and `byte skip` counts decompressed bytes. Key/value pairs (`key:=value`),
 //! comments and other fields are skipped.
@@ -26,7 +26,8 @@ use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader, VolumeWriter};
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use voltile_core::{Dims, Endian, Spacing, VoxelType};
+use voltile_core::space::unit_name;
+use voltile_core::{Dims, Endian, Frame, Space, Spacing, VoxelType};
 
 /// Scratch bytes used to de-interleave a first-axis time (more steps than fit are skipped
 /// sample by sample instead).
@@ -54,6 +55,10 @@ pub struct NrrdHeader {
     /// One entry per axis; `None` for a `none` (non-spatial) axis.
     pub space_directions: Option<Vec<Option<Vec<f64>>>>,
     pub space_origin: Option<Vec<f64>>,
+    /// The `space` field (`left-posterior-superior`, `RAS`, `scanner-xyz`, ...), lower case.
+    pub space: Option<String>,
+    /// The `space units` field, one unit per space axis, unquoted.
+    pub space_units: Option<Vec<String>>,
     pub kinds: Option<Vec<String>>,
     pub byte_skip: i64,
     pub line_skip: u64,
@@ -215,6 +220,8 @@ pub fn parse_header<R: BufRead>(path: &Path, r: &mut R) -> Result<NrrdHeader, Fo
     let mut dirs_s: Option<String> = None;
     let mut origin_s: Option<String> = None;
     let mut kinds_s: Option<String> = None;
+    let mut space: Option<String> = None;
+    let mut space_units: Option<Vec<String>> = None;
     let mut byte_skip: i64 = 0;
     let mut line_skip: u64 = 0;
     let mut data_file: Option<String> = None;
@@ -253,6 +260,17 @@ pub fn parse_header<R: BufRead>(path: &Path, r: &mut R) -> Result<NrrdHeader, Fo
             "space directions" => dirs_s = Some(value),
             "space origin" => origin_s = Some(value),
             "kinds" => kinds_s = Some(value),
+            "space" => space = Some(value.to_ascii_lowercase()),
+            "space units" => {
+                space_units = Some(
+                    value
+                        .split('"')
+                        .map(str::trim)
+                        .filter(|u| !u.is_empty())
+                        .map(str::to_string)
+                        .collect(),
+                )
+            }
             "byte skip" | "byteskip" => byte_skip = parse_num(path, "byte skip", &value)?,
             "line skip" | "lineskip" => line_skip = parse_num(path, "line skip", &value)?,
             "data file" | "datafile" => data_file = Some(value),
@@ -400,6 +418,8 @@ pub fn parse_header<R: BufRead>(path: &Path, r: &mut R) -> Result<NrrdHeader, Fo
         spacings,
         space_directions,
         space_origin,
+        space,
+        space_units,
         kinds,
         byte_skip,
         line_skip,
@@ -544,6 +564,54 @@ fn skip_lines(path: &Path, offset: u64, lines: u64) -> Result<u64, FormatError> 
     Ok(pos)
 }
 
+/// The orientation of the spatial axes: `space directions` (in RAS or LPS as `space` names
+/// it, LAS turned into RAS) and `space origin`, with `space units`; the identity when the
+/// directions are missing, not 3-vectors, or sheared (with a warning).
+fn nrrd_space(path: &Path, h: &NrrdHeader, spatial: [usize; 3]) -> Space {
+    let unit = h.space_units.as_ref().and_then(|u| {
+        let first = u.first()?;
+        u.iter()
+            .all(|v| v == first)
+            .then(|| unit_name(first))
+            .flatten()
+    });
+    let Some(dirs) = &h.space_directions else {
+        return Space::default().with_unit(unit);
+    };
+    let (frame, flip_x) = match h.space.as_deref() {
+        Some("right-anterior-superior" | "ras") => (Frame::Ras, false),
+        Some("left-anterior-superior" | "las") => (Frame::Ras, true),
+        Some("left-posterior-superior" | "lps") => (Frame::Lps, false),
+        _ => (Frame::Unspecified, false),
+    };
+    let flip = |v: &[f64]| -> Option<[f64; 3]> {
+        let v: [f64; 3] = v.try_into().ok()?;
+        Some(if flip_x { [-v[0], v[1], v[2]] } else { v })
+    };
+    let steps: Option<Vec<[f64; 3]>> = spatial
+        .iter()
+        .map(|&ax| dirs.get(ax)?.as_deref().and_then(flip))
+        .collect();
+    let origin = match &h.space_origin {
+        Some(o) => flip(o),
+        None => Some([0.0; 3]),
+    };
+    let found = match (steps, origin) {
+        (Some(s), Some(o)) => Space::from_steps([s[0], s[1], s[2]], o, frame),
+        _ => None,
+    };
+    match found {
+        Some((space, _)) => space.with_unit(unit),
+        None => {
+            tracing::warn!(
+                path = %path.display(),
+                "NRRD space directions / origin are not three perpendicular 3-vectors; orientation ignored"
+            );
+            Space::default().with_unit(unit)
+        }
+    }
+}
+
 /// Opens an NRRD file (`.nrrd` attached or `.nhdr` detached).
 pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, FormatError> {
     let h = read_header(path)?;
@@ -594,6 +662,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
             format!("spacing {spacing} is not positive and finite"),
         ));
     }
+    let space = nrrd_space(path, &h, spatial);
     let time_step_seconds = opts.time_step_seconds.or_else(|| {
         let i = t_idx?;
         h.spacings
@@ -695,7 +764,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
                 ""
             }
         ),
-        space: Default::default(),
+        space,
     };
     let stream = plan.open_stream()?;
     if taxis == TimeAxis::First && steps > 1 {
@@ -795,19 +864,51 @@ pub fn header_text(
     let s = header.spacing;
     let mut t = String::from("NRRD0004\n# written by Voltile\n");
     t += &format!("type: {}\n", type_name(header.voxel_type));
+    // An oriented volume is written with space directions (which carry the spacing), others
+    // with spacings, as before.
+    let space = &header.space;
+    let oriented = *space != Space::default().with_unit(space.units[0].as_deref())
+        || space.frame != Frame::Unspecified;
+    let spatial_spacings = if oriented {
+        "nan nan nan".to_string()
+    } else {
+        format!("{} {} {}", s.x, s.y, s.z)
+    };
     if header.time_steps > 1 {
         let ts = header
             .time_step_seconds
             .map_or("nan".to_string(), |v| v.to_string());
         t += "dimension: 4\n";
         t += &format!("sizes: {} {} {} {}\n", d.x, d.y, d.z, header.time_steps);
-        t += &format!("spacings: {} {} {} {ts}\n", s.x, s.y, s.z);
+        t += &format!("spacings: {spatial_spacings} {ts}\n");
         t += "kinds: domain domain domain time\n";
     } else {
         t += "dimension: 3\n";
         t += &format!("sizes: {} {} {}\n", d.x, d.y, d.z);
-        t += &format!("spacings: {} {} {}\n", s.x, s.y, s.z);
+        if !oriented {
+            t += &format!("spacings: {spatial_spacings}\n");
+        }
         t += "kinds: domain domain domain\n";
+    }
+    if oriented {
+        let vector = |v: [f64; 3]| format!("({},{},{})", v[0], v[1], v[2]);
+        t += match space.frame {
+            Frame::Ras => "space: right-anterior-superior\n",
+            Frame::Lps => "space: left-posterior-superior\n",
+            Frame::Unspecified => "space: 3D-right-handed\n",
+        };
+        let sp = s.to_array();
+        let dirs: Vec<String> = (0..3)
+            .map(|a| vector(space.directions[a].map(|c| c * sp[a])))
+            .collect();
+        let none = if header.time_steps > 1 { " none" } else { "" };
+        t += &format!("space directions: {}{none}\n", dirs.join(" "));
+        t += &format!("space origin: {}\n", vector(space.origin));
+        if let Some(u) = &space.units[0]
+            && space.units.iter().all(|v| v.as_ref() == Some(u))
+        {
+            t += &format!("space units: \"{u}\" \"{u}\" \"{u}\"\n");
+        }
     }
     if header.voxel_type.size_bytes() > 1 {
         t += &format!("endian: {}\n", endian_name(endian));

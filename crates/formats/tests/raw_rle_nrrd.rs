@@ -514,6 +514,66 @@ fn nrrd_detached_big_endian_space_directions() {
     assert_eq!(bytemuck::cast_slice::<u8, f32>(&back), &vals[..]);
 }
 
+/// An oblique LPS volume: written with space directions, origin, space and units, read back
+/// the same; pynrrd sees the directions (spacing included) and the origin; a handwritten LAS
+/// header comes out in RAS, and a sheared one falls back to the identity.
+#[test]
+fn nrrd_orientation_round_trips_and_pynrrd_agrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let (c, s) = (0.6f64, 0.8f64);
+    let mut h = header(VoxelType::I16, Dims::new(4, 3, 2), 1);
+    h.space = voltile_core::Space {
+        origin: [-120.5, 80.0, 33.25],
+        directions: [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]],
+        frame: voltile_core::Frame::Lps,
+        units: std::array::from_fn(|_| Some("millimeter".to_string())),
+    };
+    let data = sample_bytes(h.voxel_type, h.dims, 1);
+    let p = dir.path().join("lps.nrrd");
+    write(&p, &h, &data, &WriteOptions::default());
+    let (back, bytes) = open_all(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(bytes, data);
+    assert_eq!(back.space.frame, voltile_core::Frame::Lps);
+    assert_eq!(back.space.units, h.space.units);
+    for (a, b) in back.space.origin.iter().zip(h.space.origin) {
+        assert!((a - b).abs() < 1e-12);
+    }
+    for a in 0..3 {
+        assert!((back.spacing.to_array()[a] - h.spacing.to_array()[a]).abs() < 1e-12);
+        for k in 0..3 {
+            assert!((back.space.directions[a][k] - h.space.directions[a][k]).abs() < 1e-12);
+        }
+    }
+    if let Some(py) = common::python_with("nrrd, numpy", "nrrd_orientation_pynrrd") {
+        let check = r#"
+import sys, nrrd, numpy as np
+d, h = nrrd.read(sys.argv[1])
+assert h['space'] == 'left-posterior-superior', h['space']
+want = np.array([[0.6 * 0.5, 0.8 * 0.5, 0], [-0.8, 0.6, 0], [0, 0, 2.25]])
+assert np.allclose(h['space directions'], want), h['space directions']
+assert np.allclose(h['space origin'], [-120.5, 80.0, 33.25]), h['space origin']
+"#;
+        run_python(&py, check, &[&p]);
+    }
+    // LAS is RAS with x flipped.
+    let las = "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2\nspace: left-anterior-superior\n\
+               space directions: (1.5,0,0) (0,1,0) (0,0,1)\nspace origin: (10,0,0)\n\
+               space units: \"mm\" \"mm\" \"mm\"\nencoding: raw\n\n";
+    let p = nrrd_file(dir.path(), "las.nrrd", las, &[0u8; 8]);
+    let (h, _) = open_all(&p, &OpenOptions::default()).unwrap();
+    assert_eq!(h.space.frame, voltile_core::Frame::Ras);
+    assert_eq!(h.space.directions[0], [-1.0, 0.0, 0.0]);
+    assert_eq!(h.space.origin, [-10.0, 0.0, 0.0]);
+    assert_eq!(h.space.axis_labels(0), Some(("R", "L")));
+    assert_eq!(h.space.units[2].as_deref(), Some("millimeter"));
+    // Sheared directions: the spacing still comes from their lengths, the orientation is not used.
+    let sheared = "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2\nspace: RAS\n\
+                   space directions: (1,0,0) (1,1,0) (0,0,1)\nencoding: raw\n\n";
+    let p = nrrd_file(dir.path(), "shear.nrrd", sheared, &[0u8; 8]);
+    let (h, _) = open_all(&p, &OpenOptions::default()).unwrap();
+    assert!(h.space.is_identity() && h.space.frame == voltile_core::Frame::Unspecified);
+}
+
 #[test]
 fn nrrd_gzip_with_skips() {
     let dir = tempfile::tempdir().unwrap();
