@@ -39,7 +39,7 @@ use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader};
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use voltile_core::{Dims, Spacing, VoxelType};
+use voltile_core::{Dims, Frame, Space, Spacing, VoxelType};
 
 const TEXT_BYTES: u64 = 3200;
 const BINARY_BYTES: u64 = 400;
@@ -171,6 +171,10 @@ pub struct SegyInfo {
     /// trace coordinates (CDP X/Y, bytes 181-188, else source X/Y, bytes 73-80, scaled by
     /// bytes 71-72), in `length_unit`; when the grid came from the headers and they are set.
     pub trace_spacing: Option<(f64, f64)>,
+    /// Where the traces are: origin at the first grid position (map coordinates, time 0),
+    /// samples downwards, crosslines and inlines along their coordinate steps; when the
+    /// coordinates give both steps and they are perpendicular.
+    pub orientation: Option<Space>,
     /// The unit of the coordinates: binary header bytes 3255-3256 (1 metre, 2 foot).
     pub length_unit: Option<&'static str>,
     /// What the reader tolerated (trace headers that disagree with the sample count the file
@@ -381,8 +385,9 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
         missing_traces: 0,
         dims: Dims::new(ns, count, 1),
         trace_spacing: None,
+        orientation: None,
         length_unit: match get16(54) {
-            1 => Some("metre"),
+            1 => Some("meter"),
             2 => Some("foot"),
             _ => None,
         },
@@ -429,30 +434,50 @@ fn scan(path: &Path, opts: &OpenOptions) -> Result<Layout, FormatError> {
                 _ => None,
             })
         };
-        let distance = |a: Option<(f64, f64)>, b: Option<(f64, f64)>| match (a, b) {
-            (Some(a), Some(b)) => {
-                let d = ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt();
-                (d > 0.0 && d.is_finite()).then_some(d)
-            }
-            _ => None,
-        };
+        // The step to a neighbouring trace, (dx, dy, length), measured to the farthest trace
+        // on the axis that has one (coordinates are rounded, often to the metre).
         let origin = at(0, 0)?;
-        let along_crossline = if nx > 1 {
-            distance(origin, at(1, 0)?)
-        } else {
-            None
+        let nz = layout.info.dims.z as usize;
+        let mut step_along = |cells: &mut dyn Iterator<Item = (usize, usize, usize)>| {
+            for (cx, ci, n) in cells {
+                if let (Some(a), Some(b)) = (origin, at(cx, ci)?) {
+                    let (dx, dy) = ((b.0 - a.0) / n as f64, (b.1 - a.1) / n as f64);
+                    let d = (dx * dx + dy * dy).sqrt();
+                    if d > 0.0 && d.is_finite() {
+                        return Ok::<_, FormatError>(Some((dx, dy, d)));
+                    }
+                }
+            }
+            Ok(None)
         };
-        let along_inline = if layout.info.dims.z > 1 {
-            distance(origin, at(0, 1)?)
-        } else {
-            None
-        };
+        let along_crossline = step_along(&mut (1..nx).rev().map(|k| (k, 0, k)))?;
+        let along_inline = step_along(&mut (1..nz).rev().map(|k| (0, k, k)))?;
         layout.info.trace_spacing = match (along_crossline, along_inline) {
-            (Some(a), Some(b)) => Some((a, b)),
-            (Some(a), None) => Some((a, a)),
-            (None, Some(b)) => Some((b, b)),
+            (Some(a), Some(b)) => Some((a.2, b.2)),
+            (Some(a), None) => Some((a.2, a.2)),
+            (None, Some(b)) => Some((b.2, b.2)),
             (None, None) => None,
         };
+        // Map coordinates (easting, northing, up): samples go down, crosslines and inlines
+        // along their steps. Steps within 1° of perpendicular are made exactly so (rounding);
+        // a skewed survey keeps the identity.
+        if let (Some(o), Some(xl), Some(il)) = (origin, along_crossline, along_inline) {
+            let (ux, uy) = (xl.0 / xl.2, xl.1 / xl.2);
+            let (vx, vy) = (il.0 / il.2, il.1 / il.2);
+            let cos = ux * vx + uy * vy;
+            if cos.abs() < 1f64.to_radians().sin() {
+                let (wx, wy) = (vx - cos * ux, vy - cos * uy);
+                let steps = [[0.0, 0.0, -1.0], [ux, uy, 0.0], [wx, wy, 0.0]];
+                layout.info.orientation =
+                    Space::from_steps(steps, [o.0, o.1, 0.0], Frame::Unspecified).map(|(s, _)| s);
+            } else {
+                layout.info.warnings.push(format!(
+                    "crosslines and inlines are {:.1}° apart, not perpendicular: a skewed survey, \
+                     shown unrotated",
+                    cos.clamp(-1.0, 1.0).acos().to_degrees()
+                ));
+            }
+        }
         return Ok(layout);
     }
     if il.iter().chain(&xl).any(|&v| v != 0) {
@@ -548,8 +573,8 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
         (None, Some((sy, sz))) if info.sample_interval_us > 0 => {
             let unit = info.length_unit.unwrap_or("coordinate unit");
             source += &format!(
-                "; spacing from the trace coordinates: {sy} {unit}s between crosslines, {sz} between inlines, \
-                 samples {} ms apart shown as {} {unit}s",
+                "; spacing from the trace coordinates: {sy} ({unit}) between crosslines, {sz} between inlines, \
+                 samples {} ms apart shown as {} ({unit})",
                 info.sample_interval_us as f64 / 1000.0,
                 info.sample_interval_us as f64 / 1000.0
             );
@@ -560,6 +585,16 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
             }
         }
         (None, _) => Spacing::default(),
+    };
+    // Units: the sample axis in ms (µs in the header), the trace axes in the coordinates' unit.
+    let units = [
+        (info.sample_interval_us > 0).then(|| "millisecond".to_string()),
+        info.length_unit.map(str::to_string),
+        info.length_unit.map(str::to_string),
+    ];
+    let space = Space {
+        units,
+        ..info.orientation.clone().unwrap_or_default()
     };
     for w in &info.warnings {
         source += &format!("; tolerated: {w}");
@@ -572,7 +607,7 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
         time_steps: 1,
         time_step_seconds: None,
         source,
-        space: Default::default(),
+        space,
     };
     let trace_bytes = TRACE_HEADER_BYTES + info.samples_per_trace * sample_bytes as u64;
     Ok(Box::new(SegyReader {

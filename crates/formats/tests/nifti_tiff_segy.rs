@@ -819,6 +819,21 @@ fn segy_spacing_comes_from_the_trace_coordinates() {
     assert!((sp.y - 25.0).abs() < 0.1, "{sp:?}"); // coordinates rounded to 0.1
     assert!((sp.z - 12.5).abs() < 0.1, "{sp:?}");
     assert!(r.header().source.contains("trace coordinates"));
+    // The orientation: samples down, crosslines along (cos, sin), inlines along (−sin, cos).
+    let space = &r.header().space;
+    let want = [[0.0, 0.0, -1.0], [c, sn, 0.0], [-sn, c, 0.0]];
+    for a in 0..3 {
+        for k in 0..3 {
+            assert!(
+                (space.directions[a][k] - want[a][k]).abs() < 0.01,
+                "{space:?}"
+            );
+        }
+    }
+    assert!(
+        (space.origin[0] - 500_000.0).abs() < 0.1 && (space.origin[1] - 6_000_000.0).abs() < 0.1
+    );
+    assert_eq!(space.units[0].as_deref(), Some("millisecond"));
     // Without coordinates: 1, 1, 1 as before.
     let p = write(dir.path(), "plain.sgy", &survey(5, 3).bytes());
     let r = voltile_formats::segy::open(&p, &OpenOptions::default()).unwrap();
