@@ -254,7 +254,19 @@ fn describe(d: &DatasetInfo) -> String {
         "dims",
         format!("{} (x×y×z), {} voxels", d.dims, d.dims.voxels()),
     );
-    line("spacing", format!("{} (x,y,z)", d.spacing));
+    let units: Vec<&str> = d
+        .space
+        .units
+        .iter()
+        .map(|u| u.as_deref().unwrap_or("?"))
+        .collect();
+    let units = if units.iter().all(|u| *u == "?") {
+        String::new()
+    } else {
+        format!(" {}", units.join(" / "))
+    };
+    line("spacing", format!("{} (x,y,z){units}", d.spacing));
+    line("orientation", d.space.describe());
     line(
         "dtype",
         format!(

@@ -34,6 +34,14 @@ impl MemoryReader {
     }
 }
 
+impl MemoryReader {
+    /// The same reader, placing its voxels in `space`.
+    pub fn with_space(mut self, space: voltile_core::Space) -> Self {
+        self.header.space = space;
+        self
+    }
+}
+
 impl VolumeReader for MemoryReader {
     fn header(&self) -> &VolumeHeader {
         &self.header

@@ -8,7 +8,8 @@
 use crate::StoreError;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use voltile_core::{Dims, Spacing, VoxelType};
+use voltile_core::space::unit_name;
+use voltile_core::{Dims, Space, Spacing, VoxelType};
 use voltile_formats::{FormatError, VolumeHeader, VolumeReader};
 use zarrs::array::{Array, ArrayBytes, ArraySubset, data_type};
 use zarrs::filesystem::FilesystemStore;
@@ -31,6 +32,8 @@ struct Level0 {
     scale: Option<[f64; 3]>,
     /// Scale of the time axis converted to seconds, where the axes name one with a known unit.
     time_step_seconds: Option<f64>,
+    /// The translation of the last three axes (the origin) and their units.
+    space: Space,
 }
 
 /// Seconds per unit of an OME-NGFF time-axis unit (UDUNITS-2 names the spec allows).
@@ -52,6 +55,19 @@ fn seconds_per_time_unit(unit: &str) -> Option<f64> {
     })
 }
 
+/// The numbers of a dataset's coordinate transformation of `kind` (`scale`, `translation`),
+/// one per axis, when all are numbers.
+fn transform_of(dataset: &serde_json::Value, kind: &str) -> Option<Vec<f64>> {
+    let t = dataset
+        .get("coordinateTransformations")?
+        .as_array()?
+        .iter()
+        .find(|t| t.get("type").and_then(|v| v.as_str()) == Some(kind))?;
+    let s = t.get(kind)?.as_array()?;
+    let v: Vec<f64> = s.iter().filter_map(|x| x.as_f64()).collect();
+    (v.len() == s.len()).then_some(v)
+}
+
 /// Finds level 0 in a multiscales attribute.
 fn multiscale_level0(ms: &serde_json::Value, p: &Path) -> Result<Level0, StoreError> {
     let d0 = ms
@@ -69,19 +85,7 @@ fn multiscale_level0(ms: &serde_json::Value, p: &Path) -> Result<Level0, StoreEr
             format!("dataset path {path:?} leaves the image"),
         ));
     }
-    let full_scale: Option<Vec<f64>> = d0
-        .get("coordinateTransformations")
-        .and_then(|c| c.as_array())
-        .and_then(|a| {
-            a.iter()
-                .find(|t| t.get("type").and_then(|v| v.as_str()) == Some("scale"))
-        })
-        .and_then(|t| t.get("scale"))
-        .and_then(|s| s.as_array())
-        .and_then(|s| {
-            let v: Vec<f64> = s.iter().filter_map(|x| x.as_f64()).collect();
-            (v.len() == s.len()).then_some(v)
-        });
+    let full_scale = transform_of(d0, "scale");
     let scale = full_scale
         .as_ref()
         .and_then(|v| (v.len() >= 3).then(|| [v[v.len() - 3], v[v.len() - 2], v[v.len() - 1]]));
@@ -97,10 +101,24 @@ fn multiscale_level0(ms: &serde_json::Value, p: &Path) -> Result<Level0, StoreEr
         let dt = sc.get(i)? * seconds_per_time_unit(unit)?;
         (dt.is_finite() && dt > 0.0).then_some(dt)
     });
+    let translation = transform_of(d0, "translation")
+        .and_then(|v| (v.len() >= 3).then(|| [v[v.len() - 1], v[v.len() - 2], v[v.len() - 3]]))
+        .filter(|o| o.iter().all(|x| x.is_finite()));
+    let units: [Option<String>; 3] = std::array::from_fn(|k| {
+        // x, y, z are the last three axes, in reverse.
+        let axes = axes?;
+        let axis = axes.get(axes.len().checked_sub(1 + k)?)?;
+        unit_name(axis.get("unit")?.as_str()?).map(str::to_string)
+    });
     Ok(Level0 {
         path: path.to_string(),
         scale,
         time_step_seconds,
+        space: Space {
+            origin: translation.unwrap_or_default(),
+            units,
+            ..Space::default()
+        },
     })
 }
 
@@ -112,56 +130,53 @@ pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
             "not a directory (expected a Zarr array or OME-Zarr image)",
         ));
     }
-    let (array_path, scale, time_step_seconds, kind) =
-        if let Some(v) = read_json(&path.join("zarr.json"))? {
-            match v.get("node_type").and_then(|n| n.as_str()) {
-                Some("array") => ("/".to_string(), None, None, "zarr v3 array"),
-                Some("group") => {
-                    let attrs = v.get("attributes");
-                    let ms = attrs
-                        .and_then(|a| a.get("ome"))
-                        .and_then(|o| o.get("multiscales"))
-                        .or_else(|| attrs.and_then(|a| a.get("multiscales")))
-                        .ok_or_else(|| {
-                            StoreError::meta(
-                                path.join("zarr.json"),
-                                "group has no OME multiscales attribute",
-                            )
-                        })?;
-                    let l0 = multiscale_level0(ms, &path.join("zarr.json"))?;
-                    (
-                        format!("/{}", l0.path.trim_matches('/')),
-                        l0.scale,
-                        l0.time_step_seconds,
-                        "OME-Zarr 0.5 image",
-                    )
-                }
-                _ => {
-                    return Err(StoreError::meta(
-                        path.join("zarr.json"),
-                        "node_type is neither array nor group",
-                    ));
-                }
+    let (array_path, level0, kind) = if let Some(v) = read_json(&path.join("zarr.json"))? {
+        match v.get("node_type").and_then(|n| n.as_str()) {
+            Some("array") => ("/".to_string(), None, "zarr v3 array"),
+            Some("group") => {
+                let attrs = v.get("attributes");
+                let ms = attrs
+                    .and_then(|a| a.get("ome"))
+                    .and_then(|o| o.get("multiscales"))
+                    .or_else(|| attrs.and_then(|a| a.get("multiscales")))
+                    .ok_or_else(|| {
+                        StoreError::meta(
+                            path.join("zarr.json"),
+                            "group has no OME multiscales attribute",
+                        )
+                    })?;
+                let l0 = multiscale_level0(ms, &path.join("zarr.json"))?;
+                (
+                    format!("/{}", l0.path.trim_matches('/')),
+                    Some(l0),
+                    "OME-Zarr 0.5 image",
+                )
             }
-        } else if path.join(".zarray").is_file() {
-            ("/".to_string(), None, None, "zarr v2 array")
-        } else if let Some(a) = read_json(&path.join(".zattrs"))? {
-            let ms = a.get("multiscales").ok_or_else(|| {
-                StoreError::meta(path.join(".zattrs"), "no multiscales attribute")
-            })?;
-            let l0 = multiscale_level0(ms, &path.join(".zattrs"))?;
-            (
-                format!("/{}", l0.path.trim_matches('/')),
-                l0.scale,
-                l0.time_step_seconds,
-                "OME-Zarr 0.4 image",
-            )
-        } else {
-            return Err(StoreError::meta(
-                path,
-                "no zarr.json, .zarray or .zattrs: not a Zarr array or OME-Zarr image",
-            ));
-        };
+            _ => {
+                return Err(StoreError::meta(
+                    path.join("zarr.json"),
+                    "node_type is neither array nor group",
+                ));
+            }
+        }
+    } else if path.join(".zarray").is_file() {
+        ("/".to_string(), None, "zarr v2 array")
+    } else if let Some(a) = read_json(&path.join(".zattrs"))? {
+        let ms = a
+            .get("multiscales")
+            .ok_or_else(|| StoreError::meta(path.join(".zattrs"), "no multiscales attribute"))?;
+        let l0 = multiscale_level0(ms, &path.join(".zattrs"))?;
+        (
+            format!("/{}", l0.path.trim_matches('/')),
+            Some(l0),
+            "OME-Zarr 0.4 image",
+        )
+    } else {
+        return Err(StoreError::meta(
+            path,
+            "no zarr.json, .zarray or .zattrs: not a Zarr array or OME-Zarr image",
+        ));
+    };
     let storage = Arc::new(FilesystemStore::new(path).map_err(|e| StoreError::zarr(path, e))?);
     let apath: PathBuf = path.join(array_path.trim_start_matches('/'));
     let array = Array::open(storage, &array_path).map_err(|e| StoreError::zarr(&apath, e))?;
@@ -223,6 +238,10 @@ pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
             format!("array shape {shape:?} holds more bytes than fit in 64 bits"),
         ));
     };
+    let (scale, time_step_seconds, space) = match level0 {
+        Some(l0) => (l0.scale, l0.time_step_seconds, l0.space),
+        None => (None, None, Space::default()),
+    };
     let spacing = scale
         .map(|s| Spacing {
             x: s[2],
@@ -238,7 +257,7 @@ pub fn open_foreign(path: &Path) -> Result<Box<dyn VolumeReader>, StoreError> {
         time_steps,
         time_step_seconds,
         source: format!("{} ({kind})", path.display()),
-        space: Default::default(),
+        space,
     };
     Ok(Box::new(ForeignReader {
         array,

@@ -138,8 +138,14 @@ pub(crate) fn ome_attrs(name: &str, info: &DatasetInfo) -> serde_json::Value {
     if has_t {
         axes.push(json!({"name": "t", "type": "time", "unit": "second"}));
     }
-    for a in ["z", "y", "x"] {
-        axes.push(json!({"name": a, "type": "space"}));
+    // A space axis carries its unit when it is a length (NGFF allows only those on space
+    // axes); a seismic time axis keeps its unit in the `voltile` attribute's `space`.
+    for (a, k) in [("z", 2), ("y", 1), ("x", 0)] {
+        let mut axis = json!({"name": a, "type": "space"});
+        if let Some(u) = info.space.units[k].as_deref().filter(|u| is_length_unit(u)) {
+            axis["unit"] = json!(u);
+        }
+        axes.push(axis);
     }
     let datasets: Vec<serde_json::Value> = info
         .levels
@@ -147,15 +153,57 @@ pub(crate) fn ome_attrs(name: &str, info: &DatasetInfo) -> serde_json::Value {
         .enumerate()
         .map(|(i, l)| {
             let mut scale = Vec::new();
+            let mut translation = Vec::new();
             if has_t {
                 scale.push(info.time_step_seconds.unwrap_or(1.0));
+                translation.push(0.0);
             }
             scale.extend([l.spacing.z, l.spacing.y, l.spacing.x]);
-            json!({"path": i.to_string(),
-                   "coordinateTransformations": [{"type": "scale", "scale": scale}]})
+            // Where the level's first voxel centre lies; exact for unrotated data (a rotation
+            // is in the `voltile` attribute, which NGFF 0.5 has no transform for).
+            let o = info.space_at(i, [0.0; 3]).origin;
+            translation.extend([o[2], o[1], o[0]]);
+            let mut transforms = vec![json!({"type": "scale", "scale": scale})];
+            if translation.iter().any(|v| *v != 0.0) {
+                transforms.push(json!({"type": "translation", "translation": translation}));
+            }
+            json!({"path": i.to_string(), "coordinateTransformations": transforms})
         })
         .collect();
     json!({"version": "0.5", "multiscales": [{"name": name, "axes": axes, "datasets": datasets}]})
+}
+
+/// Whether `unit` is one of the UDUNITS-2 length names that OME-NGFF allows on space axes.
+fn is_length_unit(unit: &str) -> bool {
+    matches!(
+        unit,
+        "angstrom"
+            | "attometer"
+            | "centimeter"
+            | "decimeter"
+            | "exameter"
+            | "femtometer"
+            | "foot"
+            | "gigameter"
+            | "hectometer"
+            | "inch"
+            | "kilometer"
+            | "megameter"
+            | "meter"
+            | "micrometer"
+            | "mile"
+            | "millimeter"
+            | "nanometer"
+            | "parsec"
+            | "petameter"
+            | "picometer"
+            | "terameter"
+            | "yard"
+            | "yoctometer"
+            | "yottameter"
+            | "zeptometer"
+            | "zettameter"
+    )
 }
 
 /// Reads `<dir>/zarr.json` and returns the voltile attributes.

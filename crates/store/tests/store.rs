@@ -1046,3 +1046,77 @@ fn printed_error_chains_state_their_cause_once() {
     assert_eq!(chain.matches(&at).count(), 1, "{chain}");
     assert!(chain.contains("\"t\""), "{chain}");
 }
+
+/// The orientation survives an import: kept in the dataset's info, written as NGFF units and
+/// per-level translations (the first voxel centre of each level), carried into region reads,
+/// and read back from the OME-Zarr by the foreign reader.
+#[test]
+fn orientation_is_kept_written_as_ngff_and_read_back() {
+    let (_dir, store) = temp_store();
+    let d = Dims::new(130, 70, 10);
+    let space = voltile_core::Space {
+        origin: [-100.0, 50.0, 12.5],
+        directions: [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+        frame: voltile_core::Frame::Lps,
+        units: std::array::from_fn(|_| Some("millimeter".to_string())),
+    };
+    let spacing = Spacing::from_array([0.5, 0.75, 2.0]);
+    let vol = voltile_core::AnyVolume::U8(
+        voltile_core::Volume::from_vec(d, vec![7u8; d.voxels() as usize]).unwrap(),
+    );
+    let mut r = MemoryReader::new(vol, spacing, "oriented").with_space(space.clone());
+    let info = store
+        .import("oriented", &mut r, &ImportOptions::default(), &NoProgress)
+        .unwrap();
+    assert_eq!(info.space, space);
+    let ds = store.dataset("oriented").unwrap();
+    assert_eq!(ds.info().space, space);
+    assert!(ds.info().levels.len() >= 2);
+
+    let zarr: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(store.dataset_path("oriented").unwrap().join("zarr.json")).unwrap(),
+    )
+    .unwrap();
+    let ms = &zarr["attributes"]["ome"]["multiscales"][0];
+    for axis in ms["axes"].as_array().unwrap() {
+        assert_eq!(axis["unit"], "millimeter", "{axis}");
+    }
+    for (level, ngff) in ms["datasets"].as_array().unwrap().iter().enumerate() {
+        let t = ngff["coordinateTransformations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["type"] == "translation")
+            .unwrap();
+        let got: Vec<f64> = serde_json::from_value(t["translation"].clone()).unwrap();
+        // Level l's first voxel averages 2^l voxels of level 0 along each halved axis.
+        let f = ds.info().levels[level].spacing.to_array();
+        let centre: [f64; 3] = std::array::from_fn(|a| (f[a] / spacing.to_array()[a] - 1.0) / 2.0);
+        let want = space.to_physical(spacing, centre);
+        assert_eq!(got, vec![want[2], want[1], want[0]], "level {level}");
+    }
+
+    // A region of level 1 starts at its first voxel's centre.
+    let region = voltile_core::Region::new([2, 3, 1], [10, 9, 3]);
+    let rr = ds.region_reader(1, 0..1, region).unwrap();
+    let f = ds.info().levels[1].spacing.to_array();
+    let s0 = spacing.to_array();
+    let centre: [f64; 3] = std::array::from_fn(|a| {
+        let k = f[a] / s0[a];
+        k * region.min[a] as f64 + (k - 1.0) / 2.0
+    });
+    let want = space.to_physical(spacing, centre);
+    for (g, w) in rr.header().space.origin.iter().zip(want) {
+        assert!(
+            (g - w).abs() < 1e-9,
+            "{:?} vs {want:?}",
+            rr.header().space.origin
+        );
+    }
+    assert_eq!(rr.header().space.directions, space.directions);
+
+    // The foreign reader takes the translation and the units from the NGFF metadata.
+    let foreign = voltile_store::open_foreign(&store.dataset_path("oriented").unwrap()).unwrap();
+    assert_eq!(foreign.header().space.origin, space.origin);
+    assert_eq!(foreign.header().space.units, space.units);
+}

@@ -1018,6 +1018,7 @@ pub fn components() -> Value {
         ("size_on_disk_bytes", u64_.clone()),
         ("source", string.clone()),
         ("created", string.clone()),
+        ("space", r("Space")),
     ]);
     let status = object(
         &[
@@ -1080,6 +1081,15 @@ pub fn components() -> Value {
             json!({"type": "string", "minLength": 1, "maxLength": 128, "pattern": r"^[A-Za-z0-9_](\.?[A-Za-z0-9_-])*\.?$"}),
         ),
         ("Dims", xyz(&u64_)),
+        (
+            "Space",
+            record(&[
+                ("origin", vec3.clone()),
+                ("directions", tuple(vec3.clone(), 3)),
+                ("frame", json!({"enum": ["unspecified", "ras", "lps"]})),
+                ("units", tuple(json!({"type": ["string", "null"]}), 3)),
+            ]),
+        ),
         ("Spacing", xyz(&num)),
         ("Region", region),
         ("Projection", projection),
