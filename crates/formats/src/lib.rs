@@ -90,6 +90,7 @@ pub trait VolumeWriter: Send {
     fn finish(self: Box<Self>) -> Result<(), FormatError>;
 }
 
+pub mod dicom;
 pub mod image;
 pub mod memory;
 pub mod mesh;

@@ -17,6 +17,8 @@ pub enum FileFormat {
     Nifti,
     Tiff,
     SegY,
+    /// A DICOM series: a folder of slices, or `.dcm` files.
+    Dicom,
 }
 
 /// What the user said about a file on the command line. Header formats ignore the layout fields
@@ -37,13 +39,18 @@ pub struct OpenOptions {
     /// a gzip stream that continues past it) with a warning, instead of refusing the file. An
     /// RLE container is always strict: it declares its decoded length itself.
     pub allow_trailing: bool,
+    /// The SeriesInstanceUID to read when DICOM inputs hold several series.
+    pub series: Option<String>,
 }
 
 impl FileFormat {
-    /// Guesses the format from a file name (`None` for an unknown extension). Directories are
-    /// TIFF stacks.
+    /// Guesses the format from a file name (`None` for an unknown extension). A directory is a
+    /// DICOM series when it holds DICOM files, else a TIFF stack.
     pub fn from_path(path: &Path) -> Option<FileFormat> {
         if path.is_dir() {
+            if crate::dicom::is_dicom_dir(path) {
+                return Some(FileFormat::Dicom);
+            }
             return Some(FileFormat::Tiff);
         }
         let name = path.file_name()?.to_string_lossy().to_ascii_lowercase();
@@ -59,6 +66,7 @@ impl FileFormat {
             "img" if has_sibling_hdr(path) => FileFormat::Nifti,
             "tif" | "tiff" => FileFormat::Tiff,
             "sgy" | "segy" => FileFormat::SegY,
+            "dcm" | "dicom" => FileFormat::Dicom,
             _ => return None,
         };
         Some(f)
@@ -80,6 +88,8 @@ impl FileFormat {
             || head.len() >= 8 && (&head[4..8] == b"n+2\0" || &head[4..8] == b"ni2\0")
         {
             Some(FileFormat::Nifti)
+        } else if head.len() >= 132 && &head[128..132] == b"DICM" {
+            Some(FileFormat::Dicom)
         } else if head.starts_with(&[0x1f, 0x8b]) {
             Some(FileFormat::RawGzip)
         } else {
@@ -96,6 +106,7 @@ impl FileFormat {
             FileFormat::Nifti => "NIfTI",
             FileFormat::Tiff => "TIFF",
             FileFormat::SegY => "SEG-Y",
+            FileFormat::Dicom => "DICOM",
         }
     }
 }
@@ -111,9 +122,10 @@ impl std::str::FromStr for FileFormat {
             "nii" | "nifti" | "nii.gz" => FileFormat::Nifti,
             "tif" | "tiff" => FileFormat::Tiff,
             "sgy" | "segy" | "seg-y" => FileFormat::SegY,
+            "dcm" | "dicom" => FileFormat::Dicom,
             _ => {
                 return Err(format!(
-                    "unknown format {s:?} (expected raw, gz, rle, nrrd, nifti, tiff or segy)"
+                    "unknown format {s:?} (expected raw, gz, rle, nrrd, nifti, tiff, segy or dicom)"
                 ));
             }
         };
@@ -206,6 +218,7 @@ pub fn open_reader(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeRead
         FileFormat::Nifti => crate::nifti::open(path, opts),
         FileFormat::Tiff => crate::tiff_stack::open(path, opts),
         FileFormat::SegY => crate::segy::open(path, opts),
+        FileFormat::Dicom => crate::dicom::open(&[path.to_path_buf()], opts),
     }
 }
 
