@@ -1,11 +1,14 @@
-//! `voltile wall`: a wall of display tiles (`crates/cluster`, `docs/wall.md`) showing a scene
-//! saved from the viewer. Built with the `mpi` feature and started by `mpirun`, every rank
-//! renders its own tiles; otherwise one process renders them all. Argument syntax, the store
-//! and the scene file only: the frame loop is `voltile_cluster::run_rank`.
+//! `voltile wall`: a wall of display tiles (`crates/cluster`, `docs/wall.md`) showing a scene:
+//! one saved from the viewer (`--scene-file`), or a scene of a running `voltile serve`
+//! followed live over its WebSocket (`--scene URL`, [`crate::scene_socket`]), every edit of
+//! every viewer. Built with the `mpi` feature and started by `mpirun`, every rank renders its
+//! own tiles; otherwise one process renders them all. Argument syntax, the store and the
+//! master's feed only: the frame loop is `voltile_cluster::run_rank`.
 //!
 //! ```text
 //! voltile wall docs/walls/2x2-mullions.toml --scene-file scene.json --frames out/
 //! mpirun -np 4 voltile wall docs/walls/2x2-mullions.toml --scene-file scene.json --frames out/
+//! mpirun -np 4 voltile wall docs/walls/2x2-mullions.toml --scene http://host:8080/?scene=ID --frames out/
 //! ```
 
 use crate::cli::StoreArg;
@@ -13,29 +16,59 @@ use crate::cmd_render::{
     check_scene_dims, frame_limits, read_scene_revision, scene_path, shade_isosurfaces,
 };
 use crate::commands::open_store;
-use anyhow::{Context, Result};
-use clap::Args;
-use std::path::PathBuf;
+use crate::scene_socket::{SceneSocket, SceneUrl};
+use anyhow::Result;
+use clap::{ArgGroup, Args};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use voltile_cluster::{Fabric, OneScene, RankSettings};
+use std::time::Duration;
+use voltile_cluster::{Fabric, FeedPoll, OneScene, RankSettings, SceneFeed};
 use voltile_protocol::SceneState;
+use voltile_store::Store;
 use voltile_view::FrameService;
 
 #[derive(Debug, Args)]
+#[command(group(ArgGroup::new("source").required(true).args(["scene", "scene_file"])))]
 pub struct WallArgs {
     /// The wall file (TOML; see docs/wall.md).
     pub wall: PathBuf,
+    /// A scene of a running `voltile serve` to follow: its WebSocket,
+    /// `ws://HOST:PORT/ws/scene/ID`, or the viewer's address of it,
+    /// `http://HOST:PORT/?scene=ID` (a `token=` is passed on). The master (rank 0) attaches and
+    /// shows every revision until the socket closes or a stop below.
+    #[arg(long, value_name = "URL")]
+    pub scene: Option<String>,
     /// The scene to show: a file holding the JSON of `GET /api/scenes/ID` (or its `state`),
     /// or the ID of a scene the store's server keeps (as `voltile render --scene`). Read by
     /// the master (rank 0) only.
-    #[arg(long)]
-    pub scene_file: PathBuf,
+    #[arg(long, value_name = "FILE")]
+    pub scene_file: Option<PathBuf>,
     /// The folder of the frames: `tile-<id>/frame_NNNN.png` for each tile.
     #[arg(long)]
     pub frames: PathBuf,
     /// Memory budget of each rank for the loaded volumes, bytes (as `voltile render`'s).
     #[arg(long, default_value_t = 1 << 30)]
     pub memory_budget: u64,
+    /// Stop once a revision ≥ REV has been presented at full quality.
+    #[arg(long, value_name = "REV")]
+    pub exit_after_revision: Option<u64>,
+    /// Stop after N presents.
+    #[arg(long, value_name = "N")]
+    pub max_presents: Option<u64>,
+    /// After the scene file's revision, N more, each orbiting the camera by 360/N degrees
+    /// about the vertical (a turntable: the benchmark's frames, `bench/run-wall.sh`).
+    #[arg(long, value_name = "N", requires = "scene_file")]
+    pub turntable: Option<u64>,
+    /// Seconds the master waits for a rank at the swap barrier (beyond twice its own time for
+    /// the step) before it names the rank and ends the job.
+    #[arg(long, value_name = "SECONDS", default_value = "10", value_parser = seconds)]
+    pub rank_timeout: Duration,
+    /// Milliseconds the scene must stay quiet after an interactive frame before it is refined.
+    #[arg(long, value_name = "MS", default_value_t = 150)]
+    pub refine_after_ms: u64,
+    /// Seconds the master waits for the server of `--scene` to accept and welcome it.
+    #[arg(long, value_name = "SECONDS", default_value = "10", value_parser = seconds)]
+    pub connect_timeout: Duration,
     #[command(flatten)]
     pub store: StoreArg,
 }
@@ -52,34 +85,133 @@ fn fabric() -> Result<Box<dyn Fabric>> {
     Ok(Box::new(voltile_cluster::SingleProcess))
 }
 
+/// A positive number of seconds.
+fn seconds(s: &str) -> Result<Duration, String> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && *v > 0.0 && *v <= 86_400.0)
+        .map(Duration::from_secs_f64)
+        .ok_or_else(|| format!("{s:?}: expected seconds, a number > 0 and ≤ 86400"))
+}
+
+/// The master's feed with each revision prepared as `voltile render --scene` prepares a
+/// scene: its dataset looked up in the store and checked (whenever the dataset changes),
+/// isosurfaces shaded.
+struct Prepared<'s> {
+    inner: Box<dyn SceneFeed>,
+    store: &'s Store,
+    /// The scene's file or address, for the errors.
+    what: PathBuf,
+    checked: Option<String>,
+}
+
+impl SceneFeed for Prepared<'_> {
+    fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String> {
+        let (rev, mut state, at) = match self.inner.poll(wait)? {
+            FeedPoll::Revision { rev, state, at } => (rev, state, at),
+            other => return Ok(other),
+        };
+        if self.checked.as_deref() != Some(state.dataset.as_str()) {
+            let path = &self.what;
+            let info = self.store.info(&state.dataset).map_err(|e| {
+                format!("{}: opening its dataset {}: {e}", path.display(), state.dataset)
+            })?;
+            check_scene_dims(path, &state, &state.dataset, &info).map_err(|e| format!("{e:#}"))?;
+            self.checked = Some(state.dataset.clone());
+        }
+        shade_isosurfaces(&mut state);
+        Ok(FeedPoll::Revision { rev, state, at })
+    }
+}
+
+/// A saved scene, then `left` more revisions, each one orbit of `degrees` from the last.
+struct Turntable {
+    first: OneScene,
+    last: Option<(u64, SceneState)>,
+    left: u64,
+    degrees: f64,
+}
+
+impl SceneFeed for Turntable {
+    fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String> {
+        if let FeedPoll::Revision { rev, state, at } = self.first.poll(wait)? {
+            self.last = Some((rev, state.clone()));
+            return Ok(FeedPoll::Revision { rev, state, at });
+        }
+        let Some((rev, state)) = self.last.as_mut().filter(|_| self.left > 0) else {
+            return Ok(FeedPoll::End);
+        };
+        self.left -= 1;
+        let orbit = voltile_protocol::SceneEvent::Orbit {
+            dx_degrees: self.degrees,
+            dy_degrees: 0.0,
+        };
+        state.apply(&orbit).map_err(|e| format!("turntable: {e}"))?;
+        *rev += 1;
+        Ok(FeedPoll::Revision {
+            rev: *rev,
+            state: state.clone(),
+            at: std::time::Instant::now(),
+        })
+    }
+}
+
+/// The master's feed: the scene socket it attached to at the start, or the saved scene (its
+/// one revision, or the error reading it).
+fn master_feed<'s>(a: &WallArgs, store: &'s Store, socket: Option<SceneSocket>) -> Prepared<'s> {
+    let (inner, what): (Box<dyn SceneFeed>, PathBuf) = match (socket, &a.scene_file) {
+        (Some(socket), _) => {
+            let what = PathBuf::from(socket.url());
+            (Box::new(socket), what)
+        }
+        (None, file) => {
+            let path = scene_path(store, file.as_deref().unwrap_or(Path::new("")));
+            let read = read_scene_revision(&path).map_err(|e| format!("{e:#}"));
+            let first = OneScene(Some(read));
+            let feed: Box<dyn SceneFeed> = match a.turntable {
+                Some(n) => Box::new(Turntable {
+                    first,
+                    last: None,
+                    left: n,
+                    degrees: 360.0 / n.max(1) as f64,
+                }),
+                None => Box::new(first),
+            };
+            (feed, path)
+        }
+    };
+    Prepared {
+        inner,
+        store,
+        what,
+        checked: None,
+    }
+}
+
 pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
     let fabric = fabric()?;
     // Every rank reads and checks the wall itself, and opens the store; all agree on the start,
     // so that a bad file or a wrong rank count stops each of them with its error.
+    // The master also attaches to its scene's server here: one that does not answer stops
+    // every rank before anything is rendered.
     let setup = voltile_cluster::read_wall(&a.wall)
         .map_err(anyhow::Error::from)
         .and_then(|wall| {
             wall.check_world(fabric.size())?;
             Ok((wall, open_store(&a.store)?))
         })
+        .and_then(|(wall, store)| {
+            let socket = match (&a.scene, fabric.rank()) {
+                (Some(url), 0) => {
+                    let url = SceneUrl::parse(url)?;
+                    Some(SceneSocket::connect(&url, a.connect_timeout)?)
+                }
+                _ => None,
+            };
+            Ok((wall, store, socket))
+        })
         .map_err(|e| format!("{e:#}"));
-    let (wall, store) = voltile_cluster::start_together(fabric.as_ref(), setup)?;
-
-    // The master's one revision: the saved scene, for the dataset it names (an error reading
-    // it stops every rank).
-    let mut feed = OneScene(None);
-    if fabric.rank() == 0 {
-        let path = scene_path(&store, &a.scene_file);
-        let read = read_scene_revision(&path).and_then(|(rev, mut state)| {
-            let info = store
-                .info(&state.dataset)
-                .with_context(|| format!("{}: opening its dataset", path.display()))?;
-            check_scene_dims(&path, &state, &state.dataset, &info)?;
-            shade_isosurfaces(&mut state);
-            Ok((rev, state))
-        });
-        feed.0 = Some(read.map_err(|e| format!("{e:#}")));
-    }
+    let (wall, store, socket) = voltile_cluster::start_together(fabric.as_ref(), setup)?;
 
     // One frame service per dataset (and lens presence, which sets the budgets' split).
     let mut service: Option<((String, bool), Arc<FrameService>)> = None;
@@ -100,15 +232,25 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         service = Some((key, s.clone()));
         Ok(s)
     };
+    // Only the master's feed is read; the other ranks pass an empty one.
+    let mut feed: Box<dyn SceneFeed + '_> = if fabric.rank() == 0 {
+        Box::new(master_feed(&a, &store, socket))
+    } else {
+        Box::new(OneScene(None))
+    };
     let presented = voltile_cluster::run_rank(
         &wall,
         fabric.as_ref(),
         &mut service_for,
-        &mut feed,
+        feed.as_mut(),
         RankSettings {
             frames_dir: &a.frames,
             overlays: None,
             log: !quiet,
+            rank_timeout: a.rank_timeout,
+            refine_after: Duration::from_millis(a.refine_after_ms),
+            exit_after_revision: a.exit_after_revision,
+            max_presents: a.max_presents,
         },
     )?;
     if !quiet && fabric.rank() == 0 {

@@ -6,6 +6,7 @@ mod cmd_process;
 mod cmd_render;
 mod cmd_serve;
 mod cmd_wall;
+mod scene_socket;
 mod commands;
 mod progress;
 

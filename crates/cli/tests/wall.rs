@@ -197,3 +197,120 @@ fn bad_walls_and_scenes_stop_with_one_error_naming_them() {
     assert!(err.contains("no-such-scene.json"), "{err}");
     assert!(!frames.exists(), "a failed wall presented frames");
 }
+
+/// `voltile wall` with one error line and a non-zero exit, nothing rendered.
+fn wall_fails(args: &[&str]) -> String {
+    let out = voltile().arg("wall").args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "should fail: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(
+        err.lines().filter(|l| l.starts_with("error:")).count(),
+        1,
+        "{err}"
+    );
+    err
+}
+
+/// `--scene URL`: a scene the server does not have, a server that accepts but never answers,
+/// and an address that is not a scene's each stop the wall with one clear error, in bounded
+/// time (the test's own guard: the connect timeout).
+#[test]
+fn a_scene_url_that_leads_nowhere_stops_the_wall() {
+    let d = data();
+    let wall = wall_file(&d, "good", &grid(2, 1, 20, 20, 0, 0, "mono"));
+    let frames = d.dir.path().join("never");
+    let server = serve(&d.store);
+    let common = ["--frames", s(&frames), "--store", s(&d.store)];
+    let url = format!("http://{}/?scene=nope", server.addr);
+    let mut args = vec![s(&wall), "--scene", &url];
+    args.extend(common);
+    let err = wall_fails(&args);
+    assert!(
+        err.contains(&format!(
+            "cannot attach to the scene at ws://{}/ws/scene/nope: the server answered 404 Not Found",
+            server.addr
+        )),
+        "{err}"
+    );
+
+    // Accepts connections (the kernel's backlog) but never answers the handshake.
+    let silent = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("ws://{}/ws/scene/x", silent.local_addr().unwrap());
+    let mut args = vec![s(&wall), "--scene", &url, "--connect-timeout", "1"];
+    args.extend(common);
+    let err = wall_fails(&args);
+    assert!(err.contains("cannot attach to the scene at"), "{err}");
+    drop(silent);
+
+    let mut args = vec![s(&wall), "--scene", "ftp://h:1/x"];
+    args.extend(common);
+    let err = wall_fails(&args);
+    assert!(err.contains("the scheme must be ws or http"), "{err}");
+    assert!(!frames.exists(), "a failed wall presented frames");
+}
+
+/// A turntable (`--turntable`): every revision is presented in order, the master logs each
+/// frame with its quality and stage timings, the last revision ends refined, and the last
+/// frame is one render of the final state.
+#[test]
+fn a_changing_scene_is_presented_revision_by_revision_and_ends_refined() {
+    let d = data();
+    let scene = scene(&d, "persp", false);
+    let wall = wall_file(&d, "2x1", &grid(2, 1, 40, 30, 4, 0, "mono"));
+    let frames = d.dir.path().join("turn");
+    let out = ok(&[
+        "wall",
+        s(&wall),
+        "--scene-file",
+        s(&scene),
+        "--turntable",
+        "3",
+        "--frames",
+        s(&frames),
+        "--store",
+        s(&d.store),
+    ]);
+    let log = String::from_utf8_lossy(&out.stderr);
+    let seq = presented_by_rank(&log, 1).remove(0);
+    let revs: Vec<u64> = seq.iter().map(|&(r, _)| r).collect();
+    // Revision 7 (the file's) and three turns of 120°, each at least once, in order.
+    let mut distinct = revs.clone();
+    distinct.dedup();
+    assert_eq!(distinct, vec![7, 8, 9, 10], "{log}");
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(frames.join("wall-timings.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), seq.len());
+    assert_eq!(lines[0]["refined"], true, "a quiet wall's first frame is full quality");
+    let last = lines.last().unwrap();
+    assert_eq!((last["rev"].as_u64(), &last["refined"]), (Some(10), &true.into()));
+    for l in &lines {
+        let q = (l["image_scale"].as_f64().unwrap(), l["samples_per_voxel"].as_f64().unwrap());
+        assert!(q.0 > 0.0 && q.0 <= 1.0 && q.1 > 0.0, "{l}");
+        assert_eq!(l["refined"], (q.0 == 1.0 && q.1 == 1.0).into(), "{l}");
+        assert_eq!(l["ranks"].as_array().unwrap().len(), 1);
+    }
+    assert!(log.contains("wall frame 0000 revision 7 (full"), "{log}");
+
+    // The final state: the scene file's, turned three times by 120°.
+    let text = std::fs::read_to_string(&scene).unwrap();
+    let mut doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let mut st: voltile_protocol::SceneState =
+        serde_json::from_value(doc["state"].clone()).unwrap();
+    for _ in 0..3 {
+        st.apply(&voltile_protocol::SceneEvent::Orbit {
+            dx_degrees: 120.0,
+            dy_degrees: 0.0,
+        })
+        .unwrap();
+    }
+    doc["state"] = serde_json::to_value(&st).unwrap();
+    let turned = d.dir.path().join("turned.json");
+    std::fs::write(&turned, doc.to_string()).unwrap();
+    let full = render_full(&d, &turned, 2 * 40 + 4, 30);
+    let (_, frame) = *seq.last().unwrap();
+    assert_grid_frame_stitches(&frames, frame, &full, (2, 1, 40, 30, 4, 0));
+}

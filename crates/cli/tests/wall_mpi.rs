@@ -8,13 +8,22 @@
 
 mod wall_common;
 
-use std::process::{Command, Output, Stdio};
+use std::io::{BufRead, BufReader, Read};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use wall_common::*;
 
-/// `mpirun -np N voltile ARGS`, killed if it is still running after a generous guard time (a
-/// hung job fails the test instead of hanging it).
-fn mpirun(np: usize, args: &[&str]) -> Output {
+/// A running `mpirun -np N voltile ARGS`, its output (stdout and stderr, line by line) collected
+/// as it comes; on drop, or when it outlives a wait, mpirun and every process under it are
+/// killed (a hung job fails the test instead of hanging it).
+struct Job {
+    child: Child,
+    lines: Arc<Mutex<Vec<String>>>,
+    what: String,
+}
+
+fn start(np: usize, args: &[&str]) -> Job {
     let mut child = Command::new("mpirun")
         .args(["-np", &np.to_string(), env!("CARGO_BIN_EXE_voltile")])
         .args(args)
@@ -29,15 +38,123 @@ fn mpirun(np: usize, args: &[&str]) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .expect("mpirun (OpenMPI) must be installed: apt-get install openmpi-bin libopenmpi-dev");
-    let deadline = Instant::now() + Duration::from_secs(300);
-    while child.try_wait().unwrap().is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("mpirun -np {np} voltile {} hung", args.join(" "));
-        }
-        std::thread::sleep(Duration::from_millis(50));
+    let lines = Arc::new(Mutex::new(Vec::new()));
+    let out: Box<dyn Read + Send> = Box::new(child.stdout.take().unwrap());
+    let err: Box<dyn Read + Send> = Box::new(child.stderr.take().unwrap());
+    for pipe in [out, err] {
+        let lines = lines.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                lines.lock().unwrap().push(line);
+            }
+        });
     }
-    child.wait_with_output().unwrap()
+    Job {
+        child,
+        lines,
+        what: format!("mpirun -np {np} voltile {}", args.join(" ")),
+    }
+}
+
+impl Job {
+    fn log(&self) -> String {
+        self.lines.lock().unwrap().join("\n")
+    }
+
+    /// Waits until `done` holds for the output so far, at most `limit`.
+    fn wait_for(&mut self, what: &str, limit: Duration, done: impl Fn(&str) -> bool) {
+        let deadline = Instant::now() + limit;
+        while !done(&self.log()) {
+            let ended = self.child.try_wait().unwrap().is_some();
+            if ended || Instant::now() > deadline {
+                // The last lines may still be on their way.
+                std::thread::sleep(Duration::from_millis(200));
+                if done(&self.log()) {
+                    return;
+                }
+                panic!("{}: {what} never came:\n{}", self.what, self.log());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits for the job's end, at most `limit`: its status and its whole output.
+    fn finish(mut self, limit: Duration) -> (ExitStatus, String) {
+        let deadline = Instant::now() + limit;
+        let status = loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                break st;
+            }
+            if Instant::now() > deadline {
+                kill_tree(self.child.id());
+                panic!("{} hung:\n{}", self.what, self.log());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        // The readers end with the pipes.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Arc::strong_count(&self.lines) > 1 && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        (status, self.log())
+    }
+}
+
+impl Drop for Job {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            kill_tree(self.child.id());
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// `pid` and every process below it (from `/proc`), children first.
+fn process_tree(pid: u32) -> Vec<u32> {
+    let parents: Vec<(u32, u32)> = std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter_map(|p| {
+            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).ok()?;
+            // pid (comm) state ppid …: the command may hold spaces and parentheses.
+            let after = &stat[stat.rfind(')')? + 2..];
+            Some((p, after.split(' ').nth(1)?.parse().ok()?))
+        })
+        .collect();
+    let mut tree = vec![pid];
+    let mut i = 0;
+    while i < tree.len() {
+        let p = tree[i];
+        tree.extend(parents.iter().filter(|(_, pp)| *pp == p).map(|(c, _)| *c));
+        i += 1;
+    }
+    tree.reverse();
+    tree
+}
+
+fn signal(pid: u32, sig: &str) {
+    let _ = Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .stderr(Stdio::null())
+        .status();
+}
+
+fn kill_tree(pid: u32) {
+    for p in process_tree(pid) {
+        signal(p, "-KILL");
+    }
+}
+
+/// `mpirun -np N voltile ARGS` to its end (at most five minutes).
+fn mpirun(np: usize, args: &[&str]) -> Output {
+    let (status, log) = start(np, args).finish(Duration::from_secs(300));
+    Output {
+        status,
+        stdout: Vec::new(),
+        stderr: log.into_bytes(),
+    }
 }
 
 #[test]
@@ -131,4 +248,224 @@ fn a_rank_count_that_does_not_match_the_wall_stops_every_rank() {
         "one error per rank expected in\n{log}"
     );
     assert!(!frames.exists(), "a refused wall presented frames");
+}
+
+/// The wall follows a served scene: the master attaches to its WebSocket, a client sends 200
+/// events, and at every present index all four ranks presented the same revision; the last
+/// present is the server's final state at full quality, equal to one `voltile render` of it.
+#[test]
+fn four_ranks_present_the_same_revision_across_200_events_from_a_websocket_client() {
+    let d = data();
+    let server = serve(&d.store);
+    let (id, rev0) = served_scene(&server);
+    const EVENTS: u64 = 200;
+    let last = rev0 + EVENTS;
+    let g = (2, 2, 48, 36, 6, 4);
+    let wall = wall_file(&d, "2x2", &grid(2, 2, 48, 36, 6, 4, "mono"));
+    let frames = d.dir.path().join("live");
+    let url = format!("ws://{}/ws/scene/{id}", server.addr);
+    let last_s = last.to_string();
+    let mut job = start(
+        4,
+        &[
+            "wall",
+            s(&wall),
+            "--scene",
+            &url,
+            "--frames",
+            s(&frames),
+            "--store",
+            s(&d.store),
+            "--exit-after-revision",
+            &last_s,
+        ],
+    );
+    // Every rank shows the scene as it is before the first event.
+    job.wait_for("the first presents", Duration::from_secs(120), |log| {
+        (0..4).all(|r| log.contains(&format!("wall rank {r}/4: presented revision {rev0} ")))
+    });
+
+    // A viewer's edits: orbits, zooms, lens moves and presets, each sent once the server has
+    // broadcast the one before.
+    let (mut ws, _) = tungstenite::connect(&url).unwrap();
+    let welcome = ws.read().unwrap();
+    assert!(welcome.to_text().unwrap().contains("\"welcome\""));
+    for i in 0..EVENTS {
+        let ev = match i % 10 {
+            3 => r#"{"type":"zoom","factor":1.02}"#.to_string(),
+            5 => format!(r#"{{"type":"move-lens","delta":[{},0,0]}}"#, if i % 20 == 5 { 1 } else { -1 }),
+            7 => format!(
+                r#"{{"type":"set-preset","preset":"{}"}}"#,
+                if i % 20 == 7 { "grayscale" } else { "hot" }
+            ),
+            _ => r#"{"type":"orbit","dx_degrees":1.5,"dy_degrees":0.5}"#.to_string(),
+        };
+        ws.send(tungstenite::Message::text(ev)).unwrap();
+        let want = format!("\"rev\":{}", rev0 + i + 1);
+        loop {
+            let m = ws.read().unwrap();
+            let t = m.to_text().unwrap_or("");
+            assert!(!t.contains("\"type\":\"error\""), "event {i} refused: {t}");
+            if t.contains(&want) {
+                break;
+            }
+        }
+    }
+    let (status, log) = job.finish(Duration::from_secs(300));
+    assert!(status.success(), "{log}");
+    assert!(!log.contains("panicked"), "{log}");
+
+    // The swap barrier: the same revision at every present index on every rank.
+    let by_rank = presented_by_rank(&log, 4);
+    let master = &by_rank[0];
+    for (r, seq) in by_rank.iter().enumerate() {
+        assert_eq!(seq, master, "rank {r} presented otherwise than rank 0:\n{log}");
+    }
+    let revs: Vec<u64> = master.iter().map(|&(rev, _)| rev).collect();
+    assert_eq!(revs.first(), Some(&rev0), "{log}");
+    assert_eq!(revs.last(), Some(&last), "{log}");
+    assert!(revs.windows(2).all(|w| w[0] <= w[1]), "{revs:?}");
+    let frames_seen: Vec<u64> = master.iter().map(|&(_, f)| f).collect();
+    assert_eq!(frames_seen, (0..master.len() as u64).collect::<Vec<_>>());
+
+    // The master's timings log: one line per present, with every rank's stages.
+    let timings = std::fs::read_to_string(frames.join("wall-timings.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = timings
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), master.len());
+    for (l, &(rev, frame)) in lines.iter().zip(master) {
+        assert_eq!((l["rev"].as_u64(), l["frame"].as_u64()), (Some(rev), Some(frame)));
+        let ranks = l["ranks"].as_array().unwrap();
+        assert_eq!(ranks.len(), 4);
+        for (r, t) in ranks.iter().enumerate() {
+            assert_eq!(t["rank"].as_u64(), Some(r as u64));
+            for k in ["read_ms", "render_ms", "sync_ms", "present_ms"] {
+                assert!(t[k].as_f64().is_some_and(|v| v >= 0.0), "{k} of {t}");
+            }
+        }
+    }
+    let final_line = lines.last().unwrap();
+    assert_eq!(final_line["refined"], true, "{final_line}");
+
+    // The last frame is the server's final state, as one render of the virtual frame shows it.
+    let (saved, rev) = save_served_scene(&d, &server, &id);
+    assert_eq!(rev, last);
+    let full = render_full(&d, &saved, 2 * 48 + 6, 2 * 36 + 4);
+    assert!(full.lit() > 100, "the picture is blank");
+    let (_, frame) = *master.last().unwrap();
+    assert_grid_frame_stitches(&frames, frame, &full, g);
+}
+
+/// A master that cannot reach its server stops every rank with one error, before anything is
+/// rendered.
+#[test]
+fn a_server_that_does_not_answer_stops_every_rank() {
+    let d = data();
+    let wall = wall_file(&d, "2x1", &grid(2, 1, 16, 16, 0, 0, "mono"));
+    let frames = d.dir.path().join("never");
+    // A port nobody listens on.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let url = format!("http://127.0.0.1:{port}/?scene=abc");
+    let out = mpirun(
+        2,
+        &[
+            "wall",
+            s(&wall),
+            "--scene",
+            &url,
+            "--frames",
+            s(&frames),
+            "--store",
+            s(&d.store),
+        ],
+    );
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{log}");
+    assert!(!log.contains("panicked"), "{log}");
+    let master = format!(
+        "error: cannot attach to the scene at ws://127.0.0.1:{port}/ws/scene/abc: connecting to 127.0.0.1:{port}: "
+    );
+    assert_eq!(log.matches(&master).count(), 1, "{log}");
+    assert!(
+        log.contains("error: rank 0 could not start; rank 1 stops too"),
+        "{log}"
+    );
+    assert!(!frames.exists(), "a refused wall presented frames");
+}
+
+/// The pid each rank logs at its start.
+fn rank_pid(log: &str, rank: usize, ranks: usize) -> u32 {
+    let prefix = format!("wall rank {rank}/{ranks}: started, pid ");
+    log.lines()
+        .find_map(|l| l.strip_prefix(&prefix))
+        .and_then(|p| p.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no pid of rank {rank} in\n{log}"))
+}
+
+/// A wall attached to a served scene, all four ranks having presented its first revision.
+fn live_wall(d: &Data, server: &Server, extra: &[&str]) -> (Job, String, u64) {
+    let (id, rev0) = served_scene(server);
+    let wall = wall_file(d, "2x2", &grid(2, 2, 24, 18, 2, 2, "mono"));
+    let frames = d.dir.path().join(format!("live-{id}"));
+    let url = format!("http://{}/?scene={id}", server.addr);
+    let mut args = vec![
+        "wall",
+        s(&wall),
+        "--scene",
+        &url,
+        "--frames",
+        s(&frames),
+        "--store",
+        s(&d.store),
+    ];
+    args.extend_from_slice(extra);
+    let mut job = start(4, &args);
+    job.wait_for("the first presents", Duration::from_secs(120), |log| {
+        (0..4).all(|r| log.contains(&format!("wall rank {r}/4: presented revision {rev0} ")))
+    });
+    (job, id, rev0)
+}
+
+/// A rank killed while the wall runs ends the job within seconds, with the dead rank named
+/// (by `mpirun`, which ends the others at once); a rank that stops answering is named by the
+/// master, which ends the job after its rank timeout. Nothing hangs.
+#[test]
+fn a_dead_or_stopped_rank_is_named_and_the_wall_ends() {
+    let d = data();
+    let server = serve(&d.store);
+
+    // Killed.
+    let (job, _, _) = live_wall(&d, &server, &[]);
+    let pid = rank_pid(&job.log(), 2, 4);
+    signal(pid, "-KILL");
+    let (status, log) = job.finish(Duration::from_secs(30));
+    assert!(!status.success(), "{log}");
+    assert!(!log.contains("panicked"), "{log}");
+    assert!(log.contains(&format!("process rank 2 with PID {pid}")), "{log}");
+
+    // Stopped (SIGSTOP: alive, but it never answers): the next event's frame finds it.
+    let (job, id, _) = live_wall(&d, &server, &["--rank-timeout", "2"]);
+    let pid = rank_pid(&job.log(), 2, 4);
+    signal(pid, "-STOP");
+    let (st, v) = http(
+        &server.addr,
+        "POST",
+        &format!("/api/scenes/{id}/events"),
+        Some(r#"{"type":"orbit","dx_degrees":10,"dy_degrees":0}"#),
+    );
+    assert_eq!(st, 200, "{v}");
+    let (status, log) = job.finish(Duration::from_secs(60));
+    signal(pid, "-KILL");
+    assert!(!status.success(), "{log}");
+    assert!(!log.contains("panicked"), "{log}");
+    assert!(
+        log.contains("rank 2 did not answer the master within"),
+        "the master did not name rank 2:\n{log}"
+    );
 }

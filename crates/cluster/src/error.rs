@@ -66,6 +66,17 @@ pub enum WallError {
     /// The master stopped the wall with an error.
     #[error("the master (rank 0) stopped the wall: {0}")]
     Master(String),
+    /// Ranks that did not answer the master in time (killed, stopped or hung): the master
+    /// names them and ends the job.
+    #[error(
+        "rank {} did not answer the master within {:.1} s (killed, stopped or hung); the wall stops",
+        ranks.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(", "),
+        timeout.as_secs_f64()
+    )]
+    Unresponsive {
+        ranks: Vec<usize>,
+        timeout: std::time::Duration,
+    },
     /// The message passing itself failed.
     #[error("fabric: {0}")]
     Fabric(String),

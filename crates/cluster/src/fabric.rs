@@ -1,8 +1,10 @@
-//! How the ranks of a wall talk: the [`Fabric`] trait (broadcast from the master, and the swap
-//! barrier that also tells every rank whether all of them succeeded), the one-process
-//! [`SingleProcess`], and with the `mpi` feature [`crate::MpiFabric`].
+//! How the ranks of a wall talk: the [`Fabric`] trait (the master's broadcast, the gather of
+//! every rank's report at the master with a deadline, the agreement on a start or a stop, and
+//! the abort of the whole job), the one-process [`SingleProcess`], and with the `mpi` feature
+//! [`crate::MpiFabric`].
 
 use crate::WallError;
+use std::time::Duration;
 
 /// The collective steps of the wall's frame loop. Every rank calls each method in the same
 /// order (they are collectives: a rank that skips one leaves the others waiting).
@@ -11,11 +13,22 @@ pub trait Fabric {
     fn rank(&self) -> usize;
     /// The job's rank count.
     fn size(&self) -> usize;
-    /// The master's `bytes` on every rank (what other ranks pass in is replaced).
-    fn broadcast(&self, bytes: &mut Vec<u8>) -> Result<(), WallError>;
-    /// Waits until every rank has arrived (the swap barrier), with each rank's `ok`: returns
-    /// the lowest rank that was not ok, `None` when all were.
+    /// The master's `bytes` on every rank (what other ranks pass in is replaced). The master
+    /// waits at most `timeout` for the ranks to take them; then it names the ranks that did
+    /// not ([`WallError::Unresponsive`]) and ends the job ([`Fabric::abort`]). The other
+    /// ranks wait for the master as long as it takes (a wall waits for the next event).
+    fn broadcast(&self, bytes: &mut Vec<u8>, timeout: Duration) -> Result<(), WallError>;
+    /// Every rank's `report` at the master, in rank order; the other ranks get an empty list.
+    /// The master waits at most `timeout` for the others, and then, as for
+    /// [`Fabric::broadcast`], names the ranks still missing and ends the job.
+    fn gather(&self, report: &[u8], timeout: Duration) -> Result<Vec<Vec<u8>>, WallError>;
+    /// Waits until every rank has arrived, with each rank's `ok`: returns the lowest rank that
+    /// was not ok, `None` when all were. Unbounded: for the start and the last meeting, where
+    /// every rank is known to be alive.
     fn first_failure(&self, ok: bool) -> Result<Option<usize>, WallError>;
+    /// Ends every rank of the job now, with exit status `code` (`MPI_Abort`): for a master that
+    /// has lost a rank, after it said which.
+    fn abort(&self, code: i32) -> !;
 }
 
 /// A wall of one process: every tile renders here, and the collectives are trivial.
@@ -29,10 +42,25 @@ impl Fabric for SingleProcess {
     fn size(&self) -> usize {
         1
     }
-    fn broadcast(&self, _bytes: &mut Vec<u8>) -> Result<(), WallError> {
+    fn broadcast(&self, _bytes: &mut Vec<u8>, _timeout: Duration) -> Result<(), WallError> {
         Ok(())
+    }
+    fn gather(&self, report: &[u8], _timeout: Duration) -> Result<Vec<Vec<u8>>, WallError> {
+        Ok(vec![report.to_vec()])
     }
     fn first_failure(&self, ok: bool) -> Result<Option<usize>, WallError> {
         Ok((!ok).then_some(0))
     }
+    fn abort(&self, code: i32) -> ! {
+        std::process::exit(code)
+    }
+}
+
+/// The master's end of a job that lost ranks: it logs which and ends every rank.
+pub(crate) fn abort_unresponsive(fabric: &dyn Fabric, ranks: Vec<usize>, timeout: Duration) -> ! {
+    crate::log_line(&format!(
+        "error: {}",
+        WallError::Unresponsive { ranks, timeout }
+    ));
+    fabric.abort(1)
 }

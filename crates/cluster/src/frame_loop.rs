@@ -1,18 +1,27 @@
-//! The wall's frame loop, the same on every rank (seed §4.2): the master takes the next scene
-//! revision from its [`SceneFeed`] and broadcasts it ([`WallMessage`], serde JSON bytes);
-//! every rank renders its tiles through the frame service ([`FrameService::draw`], one render
-//! per eye), packs the eyes into each tile's picture, waits at the swap barrier (which also
-//! tells it whether every rank rendered), and presents: writes `tile-<id>/frame_NNNN.png` and
-//! logs the revision it presented. A rank that fails stops every rank, each with an error and
-//! none hanging: a failure before or at the barrier is known to all of them from the barrier.
+//! The wall's frame loop, the same on every rank (seed §4.2): the master takes the newest scene
+//! revision from its [`SceneFeed`], chooses one quality for every tile, and broadcasts both
+//! ([`WallMessage`], serde JSON bytes); every rank renders its tiles through the frame service
+//! ([`FrameService::draw`], one render per eye), packs the eyes into each tile's picture, and
+//! meets the others at the swap barrier: its report (did it render, what reading and rendering
+//! took) goes to the master, which answers every rank with one verdict. Then each presents —
+//! writes `tile-<id>/frame_NNNN.png` and logs the revision it presented — and reports its
+//! sync and present times. A rank that fails stops every rank, each with an error; a rank that
+//! does not answer the master in time is named by it, and the job ends (`MPI_Abort`).
+//!
+//! Quality: while the scene changes (a revision is already waiting when a frame ends) frames
+//! are rendered at the interactive quality that the adaptive controller predicts to fit the
+//! scene's target frame time from the *slowest* rank's render times; once the scene is quiet
+//! for `refine_after`, the same revision is refined up the progressive sequence to full quality.
+//! A revision that arrives on a quiet wall renders at full quality at once.
 
 use crate::layout::{Tile, Wall, pack_eyes};
 use crate::{Fabric, WallError};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 use voltile_protocol::SceneState;
-use voltile_render::{Frame, Overlays, Quality};
+use voltile_render::{AdaptiveQuality, Frame, Overlays, Quality, progressive_sequence};
 use voltile_view::FrameService;
 
 /// What the master broadcasts before each frame.
@@ -21,24 +30,45 @@ use voltile_view::FrameService;
 pub enum WallMessage {
     /// Render and present `state` (scene revision `rev`) as frame number `frame`, at the
     /// quality the master chose (the same on every tile, so none is sharper than its
-    /// neighbour).
+    /// neighbour); `refined`: that quality is the revision's full one.
     Frame {
         rev: u64,
         frame: u64,
         image_scale: f32,
         samples_per_voxel: f32,
+        refined: bool,
         state: Box<SceneState>,
     },
     /// No more revisions: every rank ends without an error.
     Stop,
-    /// The master failed (its scene could not be read): every rank ends with this error.
+    /// The master stopped the wall (its scene could not be read, a rank could not present):
+    /// every rank ends with this error.
     Abort { why: String },
 }
 
-/// Where the master's revisions come from (a scene file; later a scene WebSocket).
+/// What a [`SceneFeed`] has for the master.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FeedPoll {
+    /// The newest revision not taken yet (older ones that were never taken are skipped), and
+    /// when the feed received it (the start of its event → present time).
+    Revision {
+        rev: u64,
+        state: SceneState,
+        at: Instant,
+    },
+    /// Nothing new within the wait.
+    Nothing,
+    /// No revision will come any more.
+    End,
+}
+
+/// Where the master's revisions come from: a scene file ([`OneScene`]), or the scene
+/// WebSocket of a running server (`voltile wall --scene URL`, in the binary: this crate knows
+/// no HTTP).
 pub trait SceneFeed {
-    /// The next revision and its state, `None` when there is no more.
-    fn next_revision(&mut self) -> Result<Option<(u64, SceneState)>, String>;
+    /// The newest revision not taken yet, waiting at most `wait` for one. An error is a
+    /// message naming what failed; it stops the wall.
+    fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String>;
 }
 
 /// One scene revision (or the error reading it), then the end: `voltile wall --scene-file`.
@@ -46,8 +76,16 @@ pub trait SceneFeed {
 pub struct OneScene(pub Option<Result<(u64, SceneState), String>>);
 
 impl SceneFeed for OneScene {
-    fn next_revision(&mut self) -> Result<Option<(u64, SceneState)>, String> {
-        self.0.take().transpose()
+    fn poll(&mut self, _wait: Duration) -> Result<FeedPoll, String> {
+        match self.0.take() {
+            None => Ok(FeedPoll::End),
+            Some(Ok((rev, state))) => Ok(FeedPoll::Revision {
+                rev,
+                state,
+                at: Instant::now(),
+            }),
+            Some(Err(why)) => Err(why),
+        }
     }
 }
 
@@ -83,15 +121,41 @@ pub fn stop_together(fabric: &dyn Fabric, e: WallError) -> WallError {
     WallError::Reported(Box::new(e))
 }
 
-/// How this rank renders and presents.
+/// How this rank renders and presents, and when the master stops.
 #[derive(Debug, Clone, Copy)]
 pub struct RankSettings<'a> {
-    /// The folder of the frames (`tile-<id>/` under it).
+    /// The folder of the frames (`tile-<id>/` under it, and the master's `wall-timings.jsonl`).
     pub frames_dir: &'a Path,
     /// `None`: the viewer's overlays.
     pub overlays: Option<Overlays>,
-    /// Print a line per present on stderr.
+    /// Print a line per present on stderr (and the master's status line).
     pub log: bool,
+    /// How long the master waits for a rank at the swap barrier and after presenting, beyond
+    /// twice the longer of its own time for that step and the slowest rank's last frame,
+    /// before it names the rank and ends the job.
+    pub rank_timeout: Duration,
+    /// After an interactive frame, how long the scene must stay quiet before it is refined.
+    pub refine_after: Duration,
+    /// The master stops once it has presented a revision ≥ this one at full quality.
+    pub exit_after_revision: Option<u64>,
+    /// The master stops after this many presents.
+    pub max_presents: Option<u64>,
+}
+
+impl<'a> RankSettings<'a> {
+    /// Frames into `frames_dir`, logged, with the defaults: the viewer's overlays, 10 s of
+    /// rank timeout, 150 ms of quiet before refining, no stop before the feed ends.
+    pub fn new(frames_dir: &'a Path) -> RankSettings<'a> {
+        RankSettings {
+            frames_dir,
+            overlays: None,
+            log: true,
+            rank_timeout: Duration::from_secs(10),
+            refine_after: Duration::from_millis(150),
+            exit_after_revision: None,
+            max_presents: None,
+        }
+    }
 }
 
 /// What one rank presented: (revision, frame number) in order.
@@ -101,9 +165,189 @@ pub type Presented = Vec<(u64, u64)>;
 /// for the state's dataset); an error is a message naming what failed.
 pub type ServiceFor<'a> = dyn FnMut(&SceneState) -> Result<Arc<FrameService>, String> + 'a;
 
-/// Runs the wall's frame loop on this rank until the master's feed ends. Only the master's
-/// `feed` is read; each revision renders at full quality (the scene's samples per voxel).
-/// Every rank must call it (it is a sequence of collectives).
+/// One rank's stage times of one frame, milliseconds, as the master logs them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct RankTimings {
+    pub rank: usize,
+    /// Reading the frame's volumes from the store (0 when they were loaded already).
+    pub read_ms: f64,
+    /// Handing the voxels to the renderer.
+    pub transfer_ms: f64,
+    /// Ray casting and packing the rank's tiles.
+    pub render_ms: f64,
+    /// At the swap barrier: from its report to the master's verdict (waiting for the slowest
+    /// rank included).
+    pub sync_ms: f64,
+    /// Writing its tiles' frames.
+    pub present_ms: f64,
+}
+
+/// A rank's report to the master, at the swap barrier and after presenting.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct Report {
+    error: Option<String>,
+    timings: RankTimings,
+}
+
+/// The master's answer at the swap barrier: the lowest rank that failed, and why.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct Verdict {
+    failed: Option<(usize, String)>,
+}
+
+/// The full quality of a state: the one `voltile render --scene` uses.
+fn full_quality(state: &SceneState) -> Quality {
+    Quality {
+        image_scale: 1.0,
+        samples_per_voxel: state.quality.samples_per_voxel,
+    }
+}
+
+/// What the master does next.
+enum Plan {
+    Frame {
+        rev: u64,
+        state: SceneState,
+        quality: Quality,
+        arrived: Option<Instant>,
+    },
+    Stop,
+    Abort(String),
+}
+
+/// The master's side of the loop: its feed, the revision shown, the refinement steps left for
+/// it, and the adaptive controller fed with the slowest rank's render times.
+struct Master<'f> {
+    feed: &'f mut dyn SceneFeed,
+    current: Option<(u64, SceneState)>,
+    /// Qualities still to render for `current`, rising to its full one; empty: `current` was
+    /// presented at full quality.
+    steps: Vec<Quality>,
+    last_interactive: bool,
+    adaptive: Option<AdaptiveQuality>,
+    ended: bool,
+}
+
+impl Master<'_> {
+    fn controller(&mut self, state: &SceneState) -> &mut AdaptiveQuality {
+        let target = state.quality.target_ms / 1e3;
+        let full = full_quality(state);
+        let a = self
+            .adaptive
+            .get_or_insert_with(|| AdaptiveQuality::new(target, full));
+        a.target_seconds = target;
+        a.max = full;
+        a
+    }
+
+    /// A new revision: at full quality on a quiet wall, at the interactive quality while the
+    /// scene changes (`busy`: it was waiting when the last frame ended).
+    fn take(&mut self, rev: u64, state: SceneState, at: Instant, busy: bool) -> Plan {
+        let full = full_quality(&state);
+        let quality = if busy && state.quality.adaptive {
+            self.controller(&state).choose()
+        } else {
+            full
+        };
+        self.steps = if quality == full {
+            Vec::new()
+        } else {
+            progressive_sequence(full)
+                .into_iter()
+                .filter(|s| s.cost() > quality.cost())
+                .collect()
+        };
+        self.last_interactive = quality != full;
+        self.current = Some((rev, state.clone()));
+        Plan::Frame {
+            rev,
+            state,
+            quality,
+            arrived: Some(at),
+        }
+    }
+
+    /// Polls the feed; `Err` is the plan that stops the wall (an error), `Ok(None)` nothing.
+    fn poll(&mut self, wait: Duration) -> Result<Option<(u64, SceneState, Instant)>, Plan> {
+        if self.ended {
+            return Ok(None);
+        }
+        match self.feed.poll(wait) {
+            Ok(FeedPoll::Revision { rev, state, at }) => Ok(Some((rev, state, at))),
+            Ok(FeedPoll::Nothing) => Ok(None),
+            Ok(FeedPoll::End) => {
+                self.ended = true;
+                Ok(None)
+            }
+            Err(why) => Err(Plan::Abort(why)),
+        }
+    }
+
+    fn next(&mut self, presents: u64, s: &RankSettings<'_>) -> Plan {
+        if s.max_presents.is_some_and(|m| presents >= m) {
+            return Plan::Stop;
+        }
+        let settled = self.steps.is_empty();
+        if settled
+            && let (Some(n), Some((rev, _))) = (s.exit_after_revision, &self.current)
+            && *rev >= n
+        {
+            return Plan::Stop;
+        }
+        // A revision waiting already: the scene is changing.
+        match self.poll(Duration::ZERO) {
+            Err(p) => return p,
+            Ok(Some((rev, state, at))) => {
+                let busy = self.current.is_some();
+                return self.take(rev, state, at, busy);
+            }
+            Ok(None) => {}
+        }
+        if !settled {
+            // Refine once the scene has been quiet for a moment.
+            if self.last_interactive {
+                match self.poll(s.refine_after) {
+                    Err(p) => return p,
+                    Ok(Some((rev, state, at))) => return self.take(rev, state, at, true),
+                    Ok(None) => {}
+                }
+            }
+            self.last_interactive = false;
+            if let Some((rev, state)) = &self.current {
+                let quality = self.steps.remove(0);
+                return Plan::Frame {
+                    rev: *rev,
+                    state: state.clone(),
+                    quality,
+                    arrived: None,
+                };
+            }
+        }
+        // Quiet: wait for the next revision, a bounded wait at a time.
+        loop {
+            if self.ended {
+                return Plan::Stop;
+            }
+            match self.poll(Duration::from_millis(250)) {
+                Err(p) => return p,
+                Ok(Some((rev, state, at))) => return self.take(rev, state, at, false),
+                Ok(None) => {}
+            }
+        }
+    }
+
+    /// Records a frame at `quality` whose slowest rank rendered for `seconds`.
+    fn record(&mut self, state: &SceneState, quality: Quality, seconds: f64) {
+        self.controller(state).record(quality, seconds);
+    }
+}
+
+/// The name of the master's timings log under the frames folder (JSON lines, one per frame).
+pub const TIMINGS_LOG: &str = "wall-timings.jsonl";
+
+/// Runs the wall's frame loop on this rank until the master stops it: its feed ends, or a
+/// stop in `settings` is reached. Only the master's `feed` is read. Every rank must call it
+/// (it is a sequence of collectives).
 pub fn run_rank(
     wall: &Wall,
     fabric: &dyn Fabric,
@@ -114,37 +358,69 @@ pub fn run_rank(
     let (rank, world) = (fabric.rank(), fabric.size());
     wall.check_world(world)?;
     let tiles: Vec<&Tile> = wall.tiles_of(rank, world).collect();
+    if settings.log {
+        log_line(&format!(
+            "wall rank {rank}/{world}: started, pid {}",
+            std::process::id()
+        ));
+    }
+    let mut master = (rank == 0).then(|| Master {
+        feed,
+        current: None,
+        steps: Vec::new(),
+        last_interactive: false,
+        adaptive: None,
+        ended: false,
+    });
+    // The master's timings log, created with the first present.
+    let mut timings_log: Option<std::fs::File> = None;
+    let mut pending_abort = None;
     let mut presented = Vec::new();
     let mut next_frame = 0;
+    let mut slowest_ms = 0.0f64;
     loop {
+        // How long the master waits for the ranks at a step it took `own_ms` for itself.
+        let timeout = |own_ms: f64| {
+            settings.rank_timeout + Duration::from_secs_f64(2.0 * own_ms.max(slowest_ms) / 1e3)
+        };
         // The master's next message, on every rank.
         let mut bytes = Vec::new();
-        let mut master_error = None;
-        if rank == 0 {
-            let msg = match feed.next_revision() {
-                Ok(Some((rev, state))) => WallMessage::Frame {
+        let mut arrived = None;
+        if let Some(m) = master.as_mut() {
+            let plan = match pending_abort.take() {
+                Some(why) => Plan::Abort(why),
+                None => m.next(presented.len() as u64, &settings),
+            };
+            let msg = match plan {
+                Plan::Frame {
                     rev,
-                    frame: next_frame,
-                    image_scale: 1.0,
-                    samples_per_voxel: state.quality.samples_per_voxel,
-                    state: Box::new(state),
-                },
-                Ok(None) => WallMessage::Stop,
-                Err(why) => {
-                    master_error = Some(why.clone());
-                    WallMessage::Abort { why }
+                    state,
+                    quality,
+                    arrived: at,
+                } => {
+                    arrived = at;
+                    WallMessage::Frame {
+                        rev,
+                        frame: next_frame,
+                        image_scale: quality.image_scale,
+                        samples_per_voxel: quality.samples_per_voxel,
+                        refined: quality == full_quality(&state),
+                        state: Box::new(state),
+                    }
                 }
+                Plan::Stop => WallMessage::Stop,
+                Plan::Abort(why) => WallMessage::Abort { why },
             };
             bytes = serde_json::to_vec(&msg)
                 .map_err(|e| WallError::Fabric(format!("encoding the broadcast: {e}")))?;
         }
-        fabric.broadcast(&mut bytes)?;
+        let t_frame = Instant::now();
+        fabric.broadcast(&mut bytes, timeout(0.0))?;
         let msg: WallMessage = serde_json::from_slice(&bytes)
             .map_err(|e| WallError::Fabric(format!("rank {rank}: the master's broadcast: {e}")))?;
-        let (rev, frame, quality, state) = match msg {
+        let (rev, frame, quality, refined, state) = match msg {
             WallMessage::Stop => return Ok(presented),
             WallMessage::Abort { why } => {
-                let why = master_error.unwrap_or(why);
                 return Err(stop_together(fabric, WallError::Master(why)));
             }
             WallMessage::Frame {
@@ -152,6 +428,7 @@ pub fn run_rank(
                 frame,
                 image_scale,
                 samples_per_voxel,
+                refined,
                 state,
             } => (
                 rev,
@@ -160,18 +437,58 @@ pub fn run_rank(
                     image_scale,
                     samples_per_voxel,
                 },
+                refined,
                 state,
             ),
         };
         next_frame = frame + 1;
 
         // Render this rank's tiles, then the swap barrier: nobody presents unless all rendered.
+        let t_render = Instant::now();
+        let mut timings = RankTimings {
+            rank,
+            ..RankTimings::default()
+        };
         let rendered = service_for(&state)
             .map_err(|why| WallError::Data { rank, why })
             .and_then(|frames| {
-                render_tiles(wall, rank, &tiles, &frames, &state, quality, settings)
+                render_tiles(
+                    wall,
+                    rank,
+                    &tiles,
+                    &frames,
+                    &state,
+                    quality,
+                    settings,
+                    &mut timings,
+                )
             });
-        if let Some(failed) = fabric.first_failure(rendered.is_ok())? {
+        let own = t_render.elapsed().as_secs_f64() * 1e3;
+        let t_sync = Instant::now();
+        let report = Report {
+            error: rendered.as_ref().err().map(|e| e.to_string()),
+            timings,
+        };
+        let reports = gather_reports(fabric, &report, timeout(own))?;
+        let mut verdict = Vec::new();
+        if let Some(m) = master.as_mut() {
+            let slowest = reports
+                .iter()
+                .map(|r| r.timings.render_ms)
+                .fold(0.0, f64::max);
+            m.record(&state, quality, slowest / 1e3);
+            let failed = reports
+                .iter()
+                .enumerate()
+                .find_map(|(r, rep)| rep.error.clone().map(|why| (r, why)));
+            verdict = serde_json::to_vec(&Verdict { failed })
+                .map_err(|e| WallError::Fabric(format!("encoding the verdict: {e}")))?;
+        }
+        fabric.broadcast(&mut verdict, timeout(0.0))?;
+        let verdict: Verdict = serde_json::from_slice(&verdict)
+            .map_err(|e| WallError::Fabric(format!("rank {rank}: the master's verdict: {e}")))?;
+        timings.sync_ms = t_sync.elapsed().as_secs_f64() * 1e3;
+        if let Some((failed, _)) = verdict.failed {
             let e = match rendered {
                 Err(e) => e,
                 Ok(_) => WallError::Peer {
@@ -184,36 +501,154 @@ pub fn run_rank(
         }
         let pictures = rendered?;
 
-        // Present, and agree that every rank did.
+        // Present, and tell the master (a failure stops every rank at the next message).
+        let t_present = Instant::now();
         let written = present(rank, settings.frames_dir, frame, &pictures);
-        if let Some(failed) = fabric.first_failure(written.is_ok())? {
-            let e = match written {
-                Err(e) => e,
-                Ok(()) => WallError::Peer {
-                    rank: failed,
-                    rev,
-                    this: rank,
-                },
-            };
-            return Err(stop_together(fabric, e));
+        timings.present_ms = t_present.elapsed().as_secs_f64() * 1e3;
+        if written.is_ok() {
+            if settings.log {
+                let ids: Vec<&str> = tiles.iter().map(|t| t.id.as_str()).collect();
+                let ids = if ids.is_empty() {
+                    "none".to_string()
+                } else {
+                    ids.join(", ")
+                };
+                log_line(&format!(
+                    "wall rank {rank}/{world}: presented revision {rev} as frame {frame:04} (tiles: {ids})"
+                ));
+            }
+            presented.push((rev, frame));
         }
-        if settings.log {
-            let ids: Vec<&str> = tiles.iter().map(|t| t.id.as_str()).collect();
-            let ids = if ids.is_empty() {
-                "none".to_string()
-            } else {
-                ids.join(", ")
+        let report = Report {
+            error: written.err().map(|e| e.to_string()),
+            timings,
+        };
+        let reports = gather_reports(fabric, &report, timeout(timings.present_ms))?;
+        if rank == 0 {
+            if let Some((r, why)) = reports
+                .iter()
+                .enumerate()
+                .find_map(|(r, rep)| rep.error.clone().map(|why| (r, why)))
+            {
+                pending_abort = Some(format!("rank {r} could not present frame {frame}: {why}"));
+                continue;
+            }
+            let all: Vec<RankTimings> = reports.iter().map(|r| r.timings).collect();
+            slowest_ms = all
+                .iter()
+                .map(|t| t.read_ms + t.transfer_ms + t.render_ms)
+                .fold(0.0, f64::max);
+            let line = FrameLog {
+                frame,
+                rev,
+                refined,
+                image_scale: quality.image_scale,
+                samples_per_voxel: quality.samples_per_voxel,
+                event_to_present_ms: arrived.map(|a| a.elapsed().as_secs_f64() * 1e3),
+                frame_ms: t_frame.elapsed().as_secs_f64() * 1e3,
+                slowest_frame_ms: slowest_ms,
+                ranks: all,
             };
-            log_line(&format!(
-                "wall rank {rank}/{world}: presented revision {rev} as frame {frame:04} (tiles: {ids})"
-            ));
+            if settings.log {
+                log_line(&line.status());
+            }
+            let log_path = settings.frames_dir.join(TIMINGS_LOG);
+            let written = match timings_log.as_mut() {
+                Some(f) => line.append(f),
+                None => open_timings_log(&log_path).and_then(|mut f| {
+                    let w = line.append(&mut f);
+                    timings_log = Some(f);
+                    w
+                }),
+            };
+            if let Err(why) = written {
+                pending_abort = Some(format!("writing {}: {why}", log_path.display()));
+            }
         }
-        presented.push((rev, frame));
     }
 }
 
+/// The master's record of one presented frame (a line of [`TIMINGS_LOG`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct FrameLog {
+    pub frame: u64,
+    pub rev: u64,
+    /// Rendered at the revision's full quality.
+    pub refined: bool,
+    pub image_scale: f32,
+    pub samples_per_voxel: f32,
+    /// From the feed receiving the revision to every rank having presented it (the first
+    /// frame of a revision only).
+    pub event_to_present_ms: Option<f64>,
+    /// From the master's broadcast of the frame to every rank having presented it.
+    pub frame_ms: f64,
+    /// The slowest rank's read + transfer + render.
+    pub slowest_frame_ms: f64,
+    pub ranks: Vec<RankTimings>,
+}
+
+impl FrameLog {
+    /// The master's status line.
+    pub fn status(&self) -> String {
+        let mut s = format!(
+            "wall frame {:04} revision {} ({} {:.2}× {} spv)",
+            self.frame,
+            self.rev,
+            if self.refined { "full" } else { "interactive" },
+            self.image_scale,
+            self.samples_per_voxel
+        );
+        s += &format!(", frame {:.1} ms", self.frame_ms);
+        if let Some(e) = self.event_to_present_ms {
+            s += &format!(", event → present {e:.1} ms");
+        }
+        for t in &self.ranks {
+            s += &format!(
+                "; rank {}: read {:.1} render {:.1} sync {:.1} present {:.1} ms",
+                t.rank,
+                t.read_ms + t.transfer_ms,
+                t.render_ms,
+                t.sync_ms,
+                t.present_ms
+            );
+        }
+        s
+    }
+
+    fn append(&self, f: &mut std::fs::File) -> Result<(), String> {
+        use std::io::Write;
+        let mut line = serde_json::to_vec(self).map_err(|e| e.to_string())?;
+        line.push(b'\n');
+        f.write_all(&line).map_err(|e| e.to_string())
+    }
+}
+
+/// Creates (truncates) the master's timings log.
+fn open_timings_log(path: &Path) -> Result<std::fs::File, String> {
+    std::fs::File::create(path).map_err(|e| format!("creating it: {e}"))
+}
+
+/// Gathers every rank's report at the master (a rank that does not answer in time: the
+/// master names it and ends the job, see [`Fabric::gather`]).
+fn gather_reports(
+    fabric: &dyn Fabric,
+    report: &Report,
+    timeout: Duration,
+) -> Result<Vec<Report>, WallError> {
+    let bytes = serde_json::to_vec(report)
+        .map_err(|e| WallError::Fabric(format!("encoding a report: {e}")))?;
+    fabric
+        .gather(&bytes, timeout)?
+        .iter()
+        .map(|b| {
+            serde_json::from_slice(b).map_err(|e| WallError::Fabric(format!("a rank's report: {e}")))
+        })
+        .collect()
+}
+
 /// The pictures of `tiles` for `state`: each eye of a tile rendered through the frame
-/// service, packed as the tile's mode says.
+/// service, packed as the tile's mode says; adds what reading and rendering took to `timings`.
+#[allow(clippy::too_many_arguments)]
 fn render_tiles<'t>(
     wall: &Wall,
     rank: usize,
@@ -222,27 +657,30 @@ fn render_tiles<'t>(
     state: &SceneState,
     quality: Quality,
     settings: RankSettings<'_>,
+    timings: &mut RankTimings,
 ) -> Result<Vec<(&'t Tile, Frame)>, WallError> {
-    tiles
-        .iter()
-        .map(|&tile| {
-            let eyes = wall
-                .views(tile)
-                .iter()
-                .map(|v| {
-                    frames
-                        .draw(state, &v.view, settings.overlays, |_| quality)
-                        .map(|d| d.frame)
-                        .map_err(|source| WallError::Render {
-                            rank,
-                            tile: tile.id.clone(),
-                            source,
-                        })
-                })
-                .collect::<Result<Vec<Frame>, WallError>>()?;
-            Ok((tile, pack_eyes(tile.mode, eyes)))
-        })
-        .collect()
+    let mut out = Vec::with_capacity(tiles.len());
+    for &tile in tiles {
+        let t0 = Instant::now();
+        let mut loading = 0.0;
+        let mut eyes = Vec::new();
+        for v in wall.views(tile) {
+            let d = frames
+                .draw(state, &v.view, settings.overlays, |_| quality)
+                .map_err(|source| WallError::Render {
+                    rank,
+                    tile: tile.id.clone(),
+                    source,
+                })?;
+            timings.read_ms += d.timings.read_ms;
+            timings.transfer_ms += d.timings.transfer_ms;
+            loading += d.timings.read_ms + d.timings.transfer_ms;
+            eyes.push(d.frame);
+        }
+        out.push((tile, pack_eyes(tile.mode, eyes)));
+        timings.render_ms += (t0.elapsed().as_secs_f64() * 1e3 - loading).max(0.0);
+    }
+    Ok(out)
 }
 
 /// The file of frame `frame` of tile `id` under `dir`.

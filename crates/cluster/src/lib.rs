@@ -9,15 +9,21 @@
 //!   spans the wall mullions included and each tile shows its own rectangle of it (so the
 //!   picture is hidden behind a mullion, not squeezed); each tile becomes one [`ViewSpec`] per
 //!   eye ([`Wall::views`]) and the eyes are packed into its picture ([`pack_eyes`]).
-//! - `frame_loop`: the frame loop every rank runs ([`run_rank`]): the master broadcasts each
-//!   scene revision, every rank renders its tiles through the frame service
-//!   ([`voltile_view::FrameService::draw`] — walls have no render loop of their own), waits at
-//!   the swap barrier, presents (numbered PNG frames) and logs the revision it presented.
+//! - `frame_loop`: the frame loop every rank runs ([`run_rank`]): the master takes the newest
+//!   scene revision from its [`SceneFeed`] (a scene file, or in the binary a server's scene
+//!   WebSocket), chooses one quality for all tiles from the slowest rank's render times
+//!   (interactive while the scene changes, then refined) and broadcasts it; every rank renders
+//!   its tiles through the frame service ([`voltile_view::FrameService::draw`] — walls have no
+//!   render loop of their own), meets the others at the swap barrier (its report and stage
+//!   timings to the master, the master's verdict back; a rank that does not answer in time is
+//!   named and the job ends), presents (numbered PNG frames) and logs the revision it
+//!   presented; the master logs every rank's stage timings ([`FrameLog`]).
 //! - `fabric`: the collectives the loop needs ([`Fabric`]); [`SingleProcess`] renders every
 //!   tile in one process, and the `mpi` feature adds `MpiFabric` (rsmpi). Without the feature
 //!   this crate does not link MPI, so a plain `cargo build` needs no MPI installed.
 //!
-//! It knows no HTTP and no store: the caller hands it a frame service over its data.
+//! It knows no HTTP and no store: the caller hands it a frame service over its data and a
+//! scene feed.
 //!
 //! [`ViewSpec`]: voltile_protocol::ViewSpec
 
@@ -33,8 +39,8 @@ pub use config::{parse_wall, read_wall};
 pub use error::WallError;
 pub use fabric::{Fabric, SingleProcess};
 pub use frame_loop::{
-    OneScene, Presented, RankSettings, SceneFeed, ServiceFor, WallMessage, frame_path, log_line,
-    run_rank, start_together, stop_together,
+    FeedPoll, FrameLog, OneScene, Presented, RankSettings, RankTimings, SceneFeed, ServiceFor,
+    TIMINGS_LOG, WallMessage, frame_path, log_line, run_rank, start_together, stop_together,
 };
 pub use layout::{Output, StereoMode, Tile, TileView, Wall, pack_eyes};
 #[cfg(feature = "mpi")]

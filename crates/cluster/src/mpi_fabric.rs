@@ -2,10 +2,12 @@
 //! `MPI_Init` when made, `MPI_Finalize` when dropped; a plain process without `mpirun` is a
 //! job of one rank (an MPI singleton).
 
+use crate::fabric::abort_unresponsive;
 use crate::{Fabric, WallError};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
-use mpi::traits::{Communicator, CommunicatorCollectives, Root};
+use mpi::traits::{Communicator, CommunicatorCollectives, Destination, MatchedReceiveVec, Source};
+use std::time::{Duration, Instant};
 
 /// The wall's collectives over `MPI_COMM_WORLD`.
 pub struct MpiFabric {
@@ -36,6 +38,33 @@ impl MpiFabric {
     }
 }
 
+/// Message tags: the master's broadcast and the ranks' reports.
+const TAG_BROADCAST: i32 = 11;
+const TAG_REPORT: i32 = 12;
+
+/// Polls `probe` until it yields something: a short spin, then naps that grow to half a
+/// millisecond, so that a rank waiting for the next event costs no CPU (a blocking MPI
+/// collective spins, which on an oversubscribed node starves the ranks that work). `None` once
+/// `deadline` has passed.
+fn poll_until<T>(deadline: Option<Instant>, mut probe: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    let mut nap = Duration::from_micros(10);
+    loop {
+        if let Some(t) = probe() {
+            return Some(t);
+        }
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            return None;
+        }
+        if start.elapsed() < Duration::from_micros(200) {
+            std::thread::yield_now();
+        } else {
+            std::thread::sleep(nap);
+            nap = (nap * 2).min(Duration::from_micros(500));
+        }
+    }
+}
+
 impl Fabric for MpiFabric {
     fn rank(&self) -> usize {
         self.world.rank() as usize
@@ -45,15 +74,71 @@ impl Fabric for MpiFabric {
         self.world.size() as usize
     }
 
-    fn broadcast(&self, bytes: &mut Vec<u8>) -> Result<(), WallError> {
-        let root = self.world.process_at_rank(0);
-        let mut len = bytes.len() as u64;
-        root.broadcast_into(&mut len);
-        let len = usize::try_from(len)
-            .map_err(|_| WallError::Fabric(format!("a broadcast of {len} bytes")))?;
-        bytes.resize(len, 0);
-        root.broadcast_into(&mut bytes[..]);
+    /// Point to point from the master (non-blocking sends, completed within `timeout`),
+    /// received by polling: see [`poll_until`].
+    fn broadcast(&self, bytes: &mut Vec<u8>, timeout: Duration) -> Result<(), WallError> {
+        if self.world.rank() != 0 {
+            let master = self.world.process_at_rank(0);
+            let probed = poll_until(None, || {
+                master.immediate_matched_probe_with_tag(TAG_BROADCAST)
+            });
+            if let Some(m) = probed {
+                *bytes = m.matched_receive_vec::<u8>().0;
+            }
+            return Ok(());
+        }
+        let deadline = Instant::now() + timeout;
+        let buf: &[u8] = &bytes[..];
+        mpi::request::scope(|scope| {
+            let mut pending: Vec<_> = (1..self.world.size())
+                .map(|r| {
+                    let p = self.world.process_at_rank(r);
+                    (r as usize, p.immediate_send_with_tag(scope, buf, TAG_BROADCAST))
+                })
+                .collect();
+            let done = poll_until(Some(deadline), || {
+                pending = std::mem::take(&mut pending)
+                    .into_iter()
+                    .filter_map(|(r, req)| req.test().err().map(|req| (r, req)))
+                    .collect();
+                pending.is_empty().then_some(())
+            });
+            if done.is_none() {
+                // Still inside the scope of the sends: the job ends here.
+                let ranks = pending.iter().map(|(r, _)| *r).collect();
+                abort_unresponsive(self, ranks, timeout);
+            }
+        });
         Ok(())
+    }
+
+    fn gather(&self, report: &[u8], timeout: Duration) -> Result<Vec<Vec<u8>>, WallError> {
+        if self.world.rank() != 0 {
+            self.world.process_at_rank(0).send_with_tag(report, TAG_REPORT);
+            return Ok(Vec::new());
+        }
+        let n = self.world.size() as usize;
+        let mut got: Vec<Option<Vec<u8>>> = vec![None; n];
+        got[0] = Some(report.to_vec());
+        let deadline = Instant::now() + timeout;
+        let all = poll_until(Some(deadline), || {
+            for (r, slot) in got.iter_mut().enumerate().skip(1) {
+                if slot.is_none()
+                    && let Some(m) = self
+                        .world
+                        .process_at_rank(r as i32)
+                        .immediate_matched_probe_with_tag(TAG_REPORT)
+                {
+                    *slot = Some(m.matched_receive_vec::<u8>().0);
+                }
+            }
+            got.iter().all(Option::is_some).then_some(())
+        });
+        if all.is_none() {
+            let ranks = (0..n).filter(|&r| got[r].is_none()).collect();
+            abort_unresponsive(self, ranks, timeout);
+        }
+        Ok(got.into_iter().flatten().collect())
     }
 
     fn first_failure(&self, ok: bool) -> Result<Option<usize>, WallError> {
@@ -62,5 +147,9 @@ impl Fabric for MpiFabric {
         self.world
             .all_reduce_into(&mine, &mut lowest, SystemOperation::min());
         Ok((lowest != i32::MAX).then_some(lowest as usize))
+    }
+
+    fn abort(&self, code: i32) -> ! {
+        self.world.abort(code)
     }
 }

@@ -213,3 +213,134 @@ pub fn assert_grid_stitches(
     assert!(seen.windows(2).any(|w| w[0] != w[1]), "all tiles are alike");
     seen.len()
 }
+
+/// Asserts that every tile of a grid wall's frame `frame` equals its rectangle of `full`.
+pub fn assert_grid_frame_stitches(
+    frames: &Path,
+    frame: u64,
+    full: &Image,
+    (columns, rows, tw, th, mx, my): (u32, u32, u32, u32, u32, u32),
+) {
+    for r in 0..rows {
+        for c in 0..columns {
+            let path = frames.join(format!("tile-r{r}c{c}/frame_{frame:04}.png"));
+            let (x, y) = (c * (tw + mx), r * (th + my));
+            assert!(
+                Image::read(&path) == full.crop(x, y, tw, th),
+                "{} differs from the full frame's {tw}×{th} at ({x}, {y})",
+                path.display()
+            );
+        }
+    }
+}
+
+/// A `voltile serve` of a store on a free loopback port, killed on drop.
+pub struct Server {
+    child: std::process::Child,
+    pub addr: String,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Serves `store`, once it says where it listens (at most a minute).
+pub fn serve(store: &Path) -> Server {
+    use std::io::BufRead;
+    let mut child = voltile()
+        .args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--store", s(store)])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(url) = line.strip_prefix("Open http://") {
+                let _ = tx.send(url.trim_end_matches('/').to_string());
+            }
+        }
+    });
+    let addr = rx
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .expect("the server never said where it listens");
+    Server { child, addr }
+}
+
+/// Status and JSON body of one request to `addr` (`body`: a JSON request body).
+pub fn http(addr: &str, method: &str, path: &str, body: Option<&str>) -> (u16, serde_json::Value) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(std::time::Duration::from_secs(60)))
+        .unwrap();
+    let body = body.unwrap_or("");
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut all = Vec::new();
+    s.read_to_end(&mut all).unwrap();
+    let text = String::from_utf8_lossy(&all);
+    let (head, rest) = text.split_once("\r\n\r\n").unwrap();
+    let status = head[9..12].parse().unwrap();
+    // The body may be chunked: the JSON is between the first '{' and the last '}'.
+    let json = match (rest.find('{'), rest.rfind('}')) {
+        (Some(a), Some(b)) => serde_json::from_str(&rest[a..=b]).unwrap_or_default(),
+        _ => serde_json::Value::Null,
+    };
+    (status, json)
+}
+
+/// A scene of `b` on the server (the perspective scene of [`scene`]'s events), with its id
+/// and revision.
+pub fn served_scene(server: &Server) -> (String, u64) {
+    let body = r#"{"dataset": "b", "events": [
+        {"type":"set-preset","preset":"hot"},
+        {"type":"set-levels","context":{"kind":"fixed","level":1},"lens":{"kind":"fixed","level":0}},
+        {"type":"set-lens","region":{"min":[16,12,10],"max":[44,40,34]}},
+        {"type":"set-clip-planes","planes":[{"point":[32,36,24],"normal":[0.6,0,-0.8]}]},
+        {"type":"orbit","dx_degrees":25,"dy_degrees":-10}
+    ]}"#;
+    let (status, v) = http(&server.addr, "POST", "/api/scenes", Some(body));
+    assert!(status == 200 || status == 201, "{status} {v}");
+    let id = v["id"].as_str().unwrap().to_string();
+    let (_, v) = http(&server.addr, "GET", &format!("/api/scenes/{id}"), None);
+    (id, v["rev"].as_u64().unwrap())
+}
+
+/// Saves the server's scene `id` as a file (`GET /api/scenes/ID`), for `voltile render`.
+pub fn save_served_scene(d: &Data, server: &Server, id: &str) -> (PathBuf, u64) {
+    let (status, v) = http(&server.addr, "GET", &format!("/api/scenes/{id}"), None);
+    assert_eq!(status, 200, "{v}");
+    let path = d.dir.path().join(format!("served-{id}.json"));
+    std::fs::write(&path, v.to_string()).unwrap();
+    (path, v["rev"].as_u64().unwrap())
+}
+
+/// The `(revision, frame)` lines `wall rank R/N: presented revision V as frame F` of each
+/// rank in `log`, in order.
+pub fn presented_by_rank(log: &str, ranks: usize) -> Vec<Vec<(u64, u64)>> {
+    let mut out = vec![Vec::new(); ranks];
+    for line in log.lines() {
+        let Some(rest) = line.strip_prefix("wall rank ") else {
+            continue;
+        };
+        let Some((rank, rest)) = rest.split_once('/') else {
+            continue;
+        };
+        let Some((_, rest)) = rest.split_once(": presented revision ") else {
+            continue;
+        };
+        let mut words = rest.split(' ');
+        let rev: u64 = words.next().unwrap().parse().unwrap();
+        let frame: u64 = words.nth(2).unwrap().parse().unwrap();
+        out[rank.parse::<usize>().unwrap()].push((rev, frame));
+    }
+    out
+}
