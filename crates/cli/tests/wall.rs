@@ -290,7 +290,7 @@ fn a_changing_scene_is_presented_revision_by_revision_and_ends_refined() {
     for l in &lines {
         let q = (l["image_scale"].as_f64().unwrap(), l["samples_per_voxel"].as_f64().unwrap());
         assert!(q.0 > 0.0 && q.0 <= 1.0 && q.1 > 0.0, "{l}");
-        assert_eq!(l["refined"], (q.0 == 1.0 && q.1 == 1.0).into(), "{l}");
+        assert_eq!(l["refined"].as_bool(), Some(q.0 == 1.0 && q.1 == 1.0), "{l}");
         assert_eq!(l["ranks"].as_array().unwrap().len(), 1);
     }
     assert!(log.contains("wall frame 0000 revision 7 (full"), "{log}");

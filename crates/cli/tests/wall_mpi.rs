@@ -447,7 +447,12 @@ fn a_dead_or_stopped_rank_is_named_and_the_wall_ends() {
     let (status, log) = job.finish(Duration::from_secs(30));
     assert!(!status.success(), "{log}");
     assert!(!log.contains("panicked"), "{log}");
-    assert!(log.contains(&format!("process rank 2 with PID {pid}")), "{log}");
+    // OpenMPI 4.1 names the rank (its PID field reads 0).
+    assert!(
+        log.contains("mpirun noticed that process rank 2 with PID")
+            && log.contains("exited on signal 9 (Killed)"),
+        "{log}"
+    );
 
     // Stopped (SIGSTOP: alive, but it never answers): the next event's frame finds it.
     let (job, id, _) = live_wall(&d, &server, &["--rank-timeout", "2"]);
