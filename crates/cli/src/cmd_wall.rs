@@ -114,7 +114,11 @@ impl SceneFeed for Prepared<'_> {
         if self.checked.as_deref() != Some(state.dataset.as_str()) {
             let path = &self.what;
             let info = self.store.info(&state.dataset).map_err(|e| {
-                format!("{}: opening its dataset {}: {e}", path.display(), state.dataset)
+                format!(
+                    "{}: opening its dataset {}: {e}",
+                    path.display(),
+                    state.dataset
+                )
             })?;
             check_scene_dims(path, &state, &state.dataset, &info).map_err(|e| format!("{e:#}"))?;
             self.checked = Some(state.dataset.clone());
@@ -135,7 +139,7 @@ struct Turntable {
 impl SceneFeed for Turntable {
     fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String> {
         if let FeedPoll::Revision { rev, state, at } = self.first.poll(wait)? {
-            self.last = Some((rev, state.clone()));
+            self.last = Some((rev, (*state).clone()));
             return Ok(FeedPoll::Revision { rev, state, at });
         }
         let Some((rev, state)) = self.last.as_mut().filter(|_| self.left > 0) else {
@@ -150,7 +154,7 @@ impl SceneFeed for Turntable {
         *rev += 1;
         Ok(FeedPoll::Revision {
             rev: *rev,
-            state: state.clone(),
+            state: Box::new(state.clone()),
             at: std::time::Instant::now(),
         })
     }

@@ -6,9 +6,9 @@ mod cmd_process;
 mod cmd_render;
 mod cmd_serve;
 mod cmd_wall;
-mod scene_socket;
 mod commands;
 mod progress;
+mod scene_socket;
 
 use clap::Parser;
 use std::process::ExitCode;

@@ -127,7 +127,11 @@ impl SceneSocket {
                     .as_deref()
                     .map(String::from_utf8_lossy)
                     .unwrap_or_default();
-                fail(format!("the server answered {}: {}", r.status(), body.trim()))
+                fail(format!(
+                    "the server answered {}: {}",
+                    r.status(),
+                    body.trim()
+                ))
             }
             tungstenite::HandshakeError::Failure(e) => fail(e.to_string()),
             tungstenite::HandshakeError::Interrupted(_) => {
@@ -233,7 +237,11 @@ impl SceneFeed for SceneSocket {
         let mut slot = lock(m);
         loop {
             if let Some((rev, state, at)) = slot.newest.take() {
-                return Ok(FeedPoll::Revision { rev, state, at });
+                return Ok(FeedPoll::Revision {
+                    rev,
+                    state: Box::new(state),
+                    at,
+                });
             }
             match &slot.end {
                 Some(Ok(())) => {

@@ -284,13 +284,26 @@ fn a_changing_scene_is_presented_revision_by_revision_and_ends_refined() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(lines.len(), seq.len());
-    assert_eq!(lines[0]["refined"], true, "a quiet wall's first frame is full quality");
+    assert_eq!(
+        lines[0]["refined"], true,
+        "a quiet wall's first frame is full quality"
+    );
     let last = lines.last().unwrap();
-    assert_eq!((last["rev"].as_u64(), &last["refined"]), (Some(10), &true.into()));
+    assert_eq!(
+        (last["rev"].as_u64(), &last["refined"]),
+        (Some(10), &true.into())
+    );
     for l in &lines {
-        let q = (l["image_scale"].as_f64().unwrap(), l["samples_per_voxel"].as_f64().unwrap());
+        let q = (
+            l["image_scale"].as_f64().unwrap(),
+            l["samples_per_voxel"].as_f64().unwrap(),
+        );
         assert!(q.0 > 0.0 && q.0 <= 1.0 && q.1 > 0.0, "{l}");
-        assert_eq!(l["refined"].as_bool(), Some(q.0 == 1.0 && q.1 == 1.0), "{l}");
+        assert_eq!(
+            l["refined"].as_bool(),
+            Some(q.0 == 1.0 && q.1 == 1.0),
+            "{l}"
+        );
         assert_eq!(l["ranks"].as_array().unwrap().len(), 1);
     }
     assert!(log.contains("wall frame 0000 revision 7 (full"), "{log}");

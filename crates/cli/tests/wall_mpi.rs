@@ -293,7 +293,10 @@ fn four_ranks_present_the_same_revision_across_200_events_from_a_websocket_clien
     for i in 0..EVENTS {
         let ev = match i % 10 {
             3 => r#"{"type":"zoom","factor":1.02}"#.to_string(),
-            5 => format!(r#"{{"type":"move-lens","delta":[{},0,0]}}"#, if i % 20 == 5 { 1 } else { -1 }),
+            5 => format!(
+                r#"{{"type":"move-lens","delta":[{},0,0]}}"#,
+                if i % 20 == 5 { 1 } else { -1 }
+            ),
             7 => format!(
                 r#"{{"type":"set-preset","preset":"{}"}}"#,
                 if i % 20 == 7 { "grayscale" } else { "hot" }
@@ -319,7 +322,10 @@ fn four_ranks_present_the_same_revision_across_200_events_from_a_websocket_clien
     let by_rank = presented_by_rank(&log, 4);
     let master = &by_rank[0];
     for (r, seq) in by_rank.iter().enumerate() {
-        assert_eq!(seq, master, "rank {r} presented otherwise than rank 0:\n{log}");
+        assert_eq!(
+            seq, master,
+            "rank {r} presented otherwise than rank 0:\n{log}"
+        );
     }
     let revs: Vec<u64> = master.iter().map(|&(rev, _)| rev).collect();
     assert_eq!(revs.first(), Some(&rev0), "{log}");
@@ -336,7 +342,10 @@ fn four_ranks_present_the_same_revision_across_200_events_from_a_websocket_clien
         .collect();
     assert_eq!(lines.len(), master.len());
     for (l, &(rev, frame)) in lines.iter().zip(master) {
-        assert_eq!((l["rev"].as_u64(), l["frame"].as_u64()), (Some(rev), Some(frame)));
+        assert_eq!(
+            (l["rev"].as_u64(), l["frame"].as_u64()),
+            (Some(rev), Some(frame))
+        );
         let ranks = l["ranks"].as_array().unwrap();
         assert_eq!(ranks.len(), 4);
         for (r, t) in ranks.iter().enumerate() {

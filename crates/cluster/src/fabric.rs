@@ -57,6 +57,7 @@ impl Fabric for SingleProcess {
 }
 
 /// The master's end of a job that lost ranks: it logs which and ends every rank.
+#[cfg(feature = "mpi")]
 pub(crate) fn abort_unresponsive(fabric: &dyn Fabric, ranks: Vec<usize>, timeout: Duration) -> ! {
     crate::log_line(&format!(
         "error: {}",

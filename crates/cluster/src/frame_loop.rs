@@ -53,7 +53,7 @@ pub enum FeedPoll {
     /// when the feed received it (the start of its event → present time).
     Revision {
         rev: u64,
-        state: SceneState,
+        state: Box<SceneState>,
         at: Instant,
     },
     /// Nothing new within the wait.
@@ -81,7 +81,7 @@ impl SceneFeed for OneScene {
             None => Ok(FeedPoll::End),
             Some(Ok((rev, state))) => Ok(FeedPoll::Revision {
                 rev,
-                state,
+                state: Box::new(state),
                 at: Instant::now(),
             }),
             Some(Err(why)) => Err(why),
@@ -207,7 +207,7 @@ fn full_quality(state: &SceneState) -> Quality {
 enum Plan {
     Frame {
         rev: u64,
-        state: SceneState,
+        state: Box<SceneState>,
         quality: Quality,
         arrived: Option<Instant>,
     },
@@ -242,7 +242,7 @@ impl Master<'_> {
 
     /// A new revision: at full quality on a quiet wall, at the interactive quality while the
     /// scene changes (`busy`: it was waiting when the last frame ended).
-    fn take(&mut self, rev: u64, state: SceneState, at: Instant, busy: bool) -> Plan {
+    fn take(&mut self, rev: u64, state: Box<SceneState>, at: Instant, busy: bool) -> Plan {
         let full = full_quality(&state);
         let quality = if busy && state.quality.adaptive {
             self.controller(&state).choose()
@@ -258,7 +258,7 @@ impl Master<'_> {
                 .collect()
         };
         self.last_interactive = quality != full;
-        self.current = Some((rev, state.clone()));
+        self.current = Some((rev, (*state).clone()));
         Plan::Frame {
             rev,
             state,
@@ -268,7 +268,7 @@ impl Master<'_> {
     }
 
     /// Polls the feed; `Err` is the plan that stops the wall (an error), `Ok(None)` nothing.
-    fn poll(&mut self, wait: Duration) -> Result<Option<(u64, SceneState, Instant)>, Plan> {
+    fn poll(&mut self, wait: Duration) -> Result<Option<(u64, Box<SceneState>, Instant)>, Plan> {
         if self.ended {
             return Ok(None);
         }
@@ -317,7 +317,7 @@ impl Master<'_> {
                 let quality = self.steps.remove(0);
                 return Plan::Frame {
                     rev: *rev,
-                    state: state.clone(),
+                    state: Box::new(state.clone()),
                     quality,
                     arrived: None,
                 };
@@ -405,7 +405,7 @@ pub fn run_rank(
                         image_scale: quality.image_scale,
                         samples_per_voxel: quality.samples_per_voxel,
                         refined: quality == full_quality(&state),
-                        state: Box::new(state),
+                        state,
                     }
                 }
                 Plan::Stop => WallMessage::Stop,
@@ -641,7 +641,8 @@ fn gather_reports(
         .gather(&bytes, timeout)?
         .iter()
         .map(|b| {
-            serde_json::from_slice(b).map_err(|e| WallError::Fabric(format!("a rank's report: {e}")))
+            serde_json::from_slice(b)
+                .map_err(|e| WallError::Fabric(format!("a rank's report: {e}")))
         })
         .collect()
 }

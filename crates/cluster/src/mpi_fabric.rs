@@ -93,7 +93,10 @@ impl Fabric for MpiFabric {
             let mut pending: Vec<_> = (1..self.world.size())
                 .map(|r| {
                     let p = self.world.process_at_rank(r);
-                    (r as usize, p.immediate_send_with_tag(scope, buf, TAG_BROADCAST))
+                    (
+                        r as usize,
+                        p.immediate_send_with_tag(scope, buf, TAG_BROADCAST),
+                    )
                 })
                 .collect();
             let done = poll_until(Some(deadline), || {
@@ -114,7 +117,9 @@ impl Fabric for MpiFabric {
 
     fn gather(&self, report: &[u8], timeout: Duration) -> Result<Vec<Vec<u8>>, WallError> {
         if self.world.rank() != 0 {
-            self.world.process_at_rank(0).send_with_tag(report, TAG_REPORT);
+            self.world
+                .process_at_rank(0)
+                .send_with_tag(report, TAG_REPORT);
             return Ok(Vec::new());
         }
         let n = self.world.size() as usize;

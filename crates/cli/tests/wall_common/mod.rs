@@ -251,7 +251,14 @@ impl Drop for Server {
 pub fn serve(store: &Path) -> Server {
     use std::io::BufRead;
     let mut child = voltile()
-        .args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--store", s(store)])
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--no-demo",
+            "--store",
+            s(store),
+        ])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -259,7 +266,10 @@ pub fn serve(store: &Path) -> Server {
     let stdout = child.stdout.take().unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
-        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
             if let Some(url) = line.strip_prefix("Open http://") {
                 let _ = tx.send(url.trim_end_matches('/').to_string());
             }
