@@ -152,28 +152,15 @@ fn bad_walls_and_scenes_stop_with_one_error_naming_them() {
     let scene = scene(&d, "persp", false);
     let frames = d.dir.path().join("bad-frames");
     let fails = |wall: &std::path::Path, scene: &std::path::Path| -> String {
-        let out = voltile()
-            .args([
-                "wall",
-                s(wall),
-                "--scene-file",
-                s(scene),
-                "--frames",
-                s(&frames),
-                "--store",
-                s(&d.store),
-            ])
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr).into_owned();
-        assert!(!out.status.success(), "should fail: {err}");
-        assert!(!err.contains("panicked"), "{err}");
-        assert_eq!(
-            err.lines().filter(|l| l.starts_with("error:")).count(),
-            1,
-            "{err}"
-        );
-        err
+        wall_fails(&[
+            s(wall),
+            "--scene-file",
+            s(scene),
+            "--frames",
+            s(&frames),
+            "--store",
+            s(&d.store),
+        ])
     };
     let bad_mode = wall_file(&d, "bad-mode", &grid(2, 1, 20, 20, 0, 0, "holographic"));
     let err = fails(&bad_mode, &scene);

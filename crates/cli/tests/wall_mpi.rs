@@ -147,6 +147,14 @@ fn kill_tree(pid: u32) {
     }
 }
 
+/// The output of a job that must have failed, without a panic.
+fn failed(out: &Output) -> String {
+    let log = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "{log}");
+    assert!(!log.contains("panicked"), "{log}");
+    log
+}
+
 /// `mpirun -np N voltile ARGS` to its end (at most five minutes).
 fn mpirun(np: usize, args: &[&str]) -> Output {
     let (status, log) = start(np, args).finish(Duration::from_secs(300));
@@ -238,9 +246,7 @@ fn a_rank_count_that_does_not_match_the_wall_stops_every_rank() {
             s(&d.store),
         ],
     );
-    let log = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{log}");
-    assert!(!log.contains("panicked"), "{log}");
+    let log = failed(&out);
     let expected = "2x2.toml: the wall is driven by 4 ranks (its `ranks`, or its mapping's highest rank + 1), but this job has 3";
     assert_eq!(
         log.matches(expected).count(),
@@ -331,6 +337,13 @@ fn four_ranks_present_the_same_revision_across_200_events_from_a_websocket_clien
     assert_eq!(revs.first(), Some(&rev0), "{log}");
     assert_eq!(revs.last(), Some(&last), "{log}");
     assert!(revs.windows(2).all(|w| w[0] <= w[1]), "{revs:?}");
+    let mut distinct = revs.clone();
+    distinct.dedup();
+    eprintln!(
+        "{} presents of {} distinct revisions for {EVENTS} events",
+        revs.len(),
+        distinct.len()
+    );
     let frames_seen: Vec<u64> = master.iter().map(|&(_, f)| f).collect();
     assert_eq!(frames_seen, (0..master.len() as u64).collect::<Vec<_>>());
 
@@ -394,9 +407,7 @@ fn a_server_that_does_not_answer_stops_every_rank() {
             s(&d.store),
         ],
     );
-    let log = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{log}");
-    assert!(!log.contains("panicked"), "{log}");
+    let log = failed(&out);
     let master = format!(
         "error: cannot attach to the scene at ws://127.0.0.1:{port}/ws/scene/abc: connecting to 127.0.0.1:{port}: "
     );
