@@ -237,13 +237,20 @@ fn a_scene_url_that_leads_nowhere_stops_the_wall() {
     assert!(!frames.exists(), "a failed wall presented frames");
 }
 
-/// A turntable (`--turntable`): every revision is presented in order, the master logs each
-/// frame with its quality and stage timings, the last revision ends refined, and the last
-/// frame is one render of the final state.
+/// A turntable (`--turntable`): every revision is presented in order, at the interactive
+/// quality the adaptive controller picks while the scene changes (a quiet wall's first frame
+/// at full quality), then refined up the progressive sequence; the master logs each frame with
+/// its quality and stage timings, and the last frame is one render of the final state.
 #[test]
 fn a_changing_scene_is_presented_revision_by_revision_and_ends_refined() {
     let d = data();
     let scene = scene(&d, "persp", false);
+    // A target frame time no frame meets: the controller picks its cheapest interactive
+    // quality while the scene turns.
+    let mut doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&scene).unwrap()).unwrap();
+    doc["state"]["quality"]["target_ms"] = 0.001.into();
+    std::fs::write(&scene, doc.to_string()).unwrap();
     let wall = wall_file(&d, "2x1", &grid(2, 1, 40, 30, 4, 0, "mono"));
     let frames = d.dir.path().join("turn");
     let out = ok(&[
@@ -294,6 +301,31 @@ fn a_changing_scene_is_presented_revision_by_revision_and_ends_refined() {
         assert_eq!(l["ranks"].as_array().unwrap().len(), 1);
     }
     assert!(log.contains("wall frame 0000 revision 7 (full"), "{log}");
+    // While it turns, the interactive quality; once it stops, refined up the progressive
+    // sequence: half resolution, then full.
+    let q: Vec<(u64, f64, f64)> = lines
+        .iter()
+        .map(|l| {
+            let f = |k: &str| l[k].as_f64().unwrap();
+            (
+                l["rev"].as_u64().unwrap(),
+                f("image_scale"),
+                f("samples_per_voxel"),
+            )
+        })
+        .collect();
+    assert_eq!(
+        q,
+        vec![
+            (7, 1.0, 1.0),
+            (8, 0.25, 0.5),
+            (9, 0.25, 0.5),
+            (10, 0.25, 0.5),
+            (10, 0.5, 1.0),
+            (10, 1.0, 1.0)
+        ],
+        "{log}"
+    );
 
     // The final state: the scene file's, turned three times by 120°.
     let text = std::fs::read_to_string(&scene).unwrap();
