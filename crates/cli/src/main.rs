@@ -8,6 +8,7 @@ mod cmd_serve;
 mod cmd_wall;
 mod commands;
 mod progress;
+mod scene_socket;
 
 use clap::Parser;
 use std::process::ExitCode;
