@@ -7,13 +7,13 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv="${VOLTILE_VENV:-$root/.venv}"
-stamp="$venv/.voltile-interop-5"
+stamp="$venv/.voltile-interop-6"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv" >&2
 fi
 if [ ! -f "$stamp" ]; then
   "$venv/bin/pip" install --quiet --disable-pip-version-check 'zarr>=3,<4' 'numcodecs' 'numpy' 'pynrrd' \
-    'schemathesis==4.32.5' 'segyio==1.9.14' 'nibabel==5.3.2' >&2
+    'schemathesis==4.32.5' 'segyio==1.9.14' 'nibabel==5.3.2' 'pydicom==3.0.1' >&2
   touch "$stamp"
 fi
 echo "$venv/bin/python"

@@ -89,8 +89,8 @@ pub struct GenerateArgs {
 #[derive(Debug, Args)]
 pub struct ImportArgs {
     /// Input file(s) or glob pattern(s). Several files are the time steps of one dataset (TIFF
-    /// files are the slices of one stack). A directory of TIFFs is a stack; a .zarr directory is
-    /// an existing (OME-)Zarr image.
+    /// files are the slices of one stack). A directory of TIFFs is a stack; a directory (or a list)
+    /// of DICOM files is a series; a .zarr directory is an existing (OME-)Zarr image.
     #[arg(required = true)]
     pub inputs: Vec<String>,
     /// Symbolic name of the new dataset.
@@ -120,6 +120,10 @@ pub struct ImportArgs {
     /// data) with a warning, instead of refusing the file.
     #[arg(long)]
     pub allow_trailing: bool,
+    /// The DICOM series to import (its SeriesInstanceUID) when the inputs hold several; without
+    /// it, such inputs are refused with the list of their series.
+    #[arg(long, value_name = "UID")]
+    pub series: Option<String>,
     /// Chunk edge in voxels.
     #[arg(long, default_value_t = 64)]
     pub chunk: u64,

@@ -155,6 +155,7 @@ fn open_inputs(a: &ImportArgs) -> Result<Box<dyn VolumeReader>> {
         header_bytes: a.header_bytes,
         time_step_seconds: a.time_step,
         allow_trailing: a.allow_trailing,
+        series: a.series.clone(),
     };
     let paths: Vec<PathBuf> = voltile_formats::open::expand_inputs(&a.inputs)?;
     let reader = match paths.as_slice() {
@@ -163,6 +164,12 @@ fn open_inputs(a: &ImportArgs) -> Result<Box<dyn VolumeReader>> {
         [one] => voltile_formats::open_reader(one, &opts)?,
         many if many.iter().all(|p| is_tiff(p)) => {
             voltile_formats::tiff_stack::open_files(many, &opts)?
+        }
+        many if many
+            .iter()
+            .all(|p| p.is_dir() || voltile_formats::dicom::is_dicom_file(p)) =>
+        {
+            voltile_formats::dicom::open(many, &opts)?
         }
         many => voltile_formats::open_sequence(many, &opts)?,
     };

@@ -107,7 +107,8 @@ impl Space {
             )));
         }
         for (a, d) in self.directions.iter().enumerate() {
-            if !((norm(*d) - 1.0).abs() <= TOLERANCE) {
+            let off = (norm(*d) - 1.0).abs();
+            if off.is_nan() || off > TOLERANCE {
                 return Err(CoreError::BadSpace(format!(
                     "direction of axis {} {d:?} is not a unit vector",
                     ["x", "y", "z"][a]

@@ -35,7 +35,10 @@ use voltile_core::{Dims, Frame, Space, Spacing, VoxelType};
 const DECODABLE: &[(&str, &str)] = &[
     ("1.2.840.10008.1.2", "implicit VR little endian"),
     ("1.2.840.10008.1.2.1", "explicit VR little endian"),
-    ("1.2.840.10008.1.2.1.99", "deflated explicit VR little endian"),
+    (
+        "1.2.840.10008.1.2.1.99",
+        "deflated explicit VR little endian",
+    ),
     ("1.2.840.10008.1.2.5", "RLE lossless"),
     ("1.2.840.10008.1.2.4.50", "JPEG baseline"),
     ("1.2.840.10008.1.2.4.51", "JPEG extended"),
@@ -174,7 +177,10 @@ fn read_header(path: &Path) -> Result<SliceHeader, FormatError> {
                 if v.len() != n || v.iter().any(|x| !x.is_finite()) {
                     return Err(bad(
                         path,
-                        format!("{name} has {} values {v:?}, expected {n} finite numbers", v.len()),
+                        format!(
+                            "{name} has {} values {v:?}, expected {n} finite numbers",
+                            v.len()
+                        ),
                     ));
                 }
                 Ok(Some(v))
@@ -189,15 +195,19 @@ fn read_header(path: &Path) -> Result<SliceHeader, FormatError> {
     if series.is_empty() {
         return Err(bad(path, "SeriesInstanceUID is missing"));
     }
-    let orientation = floats(tags::IMAGE_ORIENTATION_PATIENT, "ImageOrientationPatient", 6)?
-        .ok_or_else(|| {
-            bad(
-                path,
-                "ImageOrientationPatient is missing: not a slice of a 3D series",
-            )
-        })?;
-    let position = floats(tags::IMAGE_POSITION_PATIENT, "ImagePositionPatient", 3)?
-        .ok_or_else(|| {
+    let orientation = floats(
+        tags::IMAGE_ORIENTATION_PATIENT,
+        "ImageOrientationPatient",
+        6,
+    )?
+    .ok_or_else(|| {
+        bad(
+            path,
+            "ImageOrientationPatient is missing: not a slice of a 3D series",
+        )
+    })?;
+    let position =
+        floats(tags::IMAGE_POSITION_PATIENT, "ImagePositionPatient", 3)?.ok_or_else(|| {
             bad(
                 path,
                 "ImagePositionPatient is missing: not a slice of a 3D series",
@@ -250,7 +260,10 @@ fn scan(inputs: &[PathBuf]) -> Result<BTreeMap<String, Vec<SliceHeader>>, Format
         if p.is_dir() {
             let found = files_below(p)?;
             if found.is_empty() {
-                return Err(bad(p, "no DICOM files (with the DICM preamble) in this folder"));
+                return Err(bad(
+                    p,
+                    "no DICOM files (with the DICM preamble) in this folder",
+                ));
             }
             files.extend(found);
         } else {
@@ -317,7 +330,10 @@ fn conversion(series: &[SliceHeader]) -> Result<Conversion, FormatError> {
     };
     let bits = h.bits_stored.clamp(1, h.bits_allocated);
     let (lo, hi) = if h.signed {
-        (-(2f64.powi(bits as i32 - 1)), 2f64.powi(bits as i32 - 1) - 1.0)
+        (
+            -(2f64.powi(bits as i32 - 1)),
+            2f64.powi(bits as i32 - 1) - 1.0,
+        )
     } else {
         (0.0, 2f64.powi(bits as i32) - 1.0)
     };
@@ -491,7 +507,11 @@ fn plan(
                 format!(
                     "about {} slice{} missing between {a} and {b}: they are {g:.4} mm apart, the series' spacing is {spacing_z:.4} mm",
                     ratio.round() as u64 - 1,
-                    if ratio.round() as u64 == 2 { " is" } else { "s are" }
+                    if ratio.round() as u64 == 2 {
+                        " is"
+                    } else {
+                        "s are"
+                    }
                 )
             } else {
                 format!(

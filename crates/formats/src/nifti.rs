@@ -256,13 +256,15 @@ pub fn parse_header(path: &Path, h: &[u8]) -> Result<NiftiInfo, FormatError> {
     let mut orientation_from = "none";
     let mut space = Space::default();
     let row = |o: usize| -> [f64; 4] { std::array::from_fn(|k| f32_at(o + 4 * k) as f64) };
-    let candidates: [(&'static str, i16, Option<([[f64; 3]; 3], [f64; 3])>); 2] = [
+    // (name, code, (steps of x, y, z; origin)).
+    type Affine = ([[f64; 3]; 3], [f64; 3]);
+    let candidates: [(&'static str, i16, Affine); 2] = [
         ("sform", i16_at(254), {
             let (x, y, z) = (row(280), row(296), row(312));
-            Some((
+            (
                 std::array::from_fn(|a| [x[a], y[a], z[a]]),
                 [x[3], y[3], z[3]],
-            ))
+            )
         }),
         ("qform", i16_at(252), {
             let (b, c, d) = (f32_at(256) as f64, f32_at(260) as f64, f32_at(264) as f64);
@@ -289,17 +291,17 @@ pub fn parse_header(path: &Path, h: &[u8]) -> Result<NiftiInfo, FormatError> {
                 let f = if k == 2 { qfac } else { 1.0 };
                 std::array::from_fn(|row| r[row][k] * f * sp[k])
             });
-            Some((
+            (
                 steps,
                 [f32_at(268) as f64, f32_at(272) as f64, f32_at(276) as f64],
-            ))
+            )
         }),
     ];
     for (name, code, m) in candidates {
         if code <= 0 {
             continue;
         }
-        match m.and_then(|(steps, origin)| Space::from_steps(steps, origin, Frame::Ras)) {
+        match Space::from_steps(m.0, m.1, Frame::Ras) {
             Some((s, steps)) => {
                 // The sform's columns carry the voxel size; pixdim may describe the qform.
                 space = s;

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
 //! DICOM series written by pydicom during the test: values, order, spacing and orientation as
 //! pydicom sees them, and the errors for series Voltile cannot make a volume of.
 
@@ -165,9 +166,16 @@ fn pydicom_series_read_as_pydicom_reads_them() {
     assert!((h.spacing.x - 0.6).abs() < 1e-9 && (h.spacing.y - 0.7).abs() < 1e-9);
     assert!((h.spacing.z - 2.5).abs() < 1e-6, "{:?}", h.spacing);
     assert_eq!(h.space.frame, Frame::Lps);
-    for (a, want) in [vec3("row"), vec3("col"), vec3("normal")].iter().enumerate() {
+    for (a, want) in [vec3("row"), vec3("col"), vec3("normal")]
+        .iter()
+        .enumerate()
+    {
         for c in 0..3 {
-            assert!((h.space.directions[a][c] - want[c]).abs() < 1e-6, "{:?}", h.space);
+            assert!(
+                (h.space.directions[a][c] - want[c]).abs() < 1e-6,
+                "{:?}",
+                h.space
+            );
         }
     }
     for c in 0..3 {
@@ -210,7 +218,10 @@ fn pydicom_series_read_as_pydicom_reads_them() {
     let e = err(&[dir.path().join("missing")], &o);
     assert!(e.contains("slice is missing") && e.contains("2.dcm"), "{e}");
     let e = err(&[dir.path().join("uneven")], &o);
-    assert!(e.contains("uneven slice spacing") && e.contains("3.dcm"), "{e}");
+    assert!(
+        e.contains("uneven slice spacing") && e.contains("3.dcm"),
+        "{e}"
+    );
     let e = err(&[dir.path().join("j2k")], &o);
     assert!(
         e.contains("1.2.840.10008.1.2.4.90") && e.contains("cannot be decoded"),

@@ -1,6 +1,6 @@
 //! NIfTI-1, TIFF stack and SEG-Y readers, against files built byte by byte (or with the tiff
 //! crate's encoder) in the test.
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
 
 mod common;
 
