@@ -66,7 +66,8 @@ pub enum Command {
 
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
-    /// blobs | marschner-lobb | seismic | sphere | wave
+    /// blobs | marschner-lobb | seismic | sphere | wave | ct-head | ct-spheres (the CT phantoms
+    /// are always i16 Hounsfield units, one step: --dtype, --steps and --seed do not apply)
     pub kind: String,
     #[arg(long, default_value = "256x256x256")]
     pub dims: Dims,

@@ -254,13 +254,9 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
             s
         }
         None => {
-            let mut s = SceneState::for_dataset(
-                &name,
-                info.dims,
-                info.spacing,
-                info.time_steps,
-                info.value_range,
-            );
+            // The viewer's first state for this dataset: its first look (a transfer function
+            // computed from its histograms) and the front camera.
+            let mut s = voltile_view::first_state(&ds);
             s.lens = None;
             s
         }

@@ -70,15 +70,21 @@ fn copy_slices(
 }
 
 fn generate(a: GenerateArgs, quiet: bool) -> Result<()> {
-    let kind: SynthKind = a.kind.parse().map_err(anyhow::Error::msg)?;
-    let spec = SynthSpec {
-        kind,
-        dims: a.dims,
-        voxel_type: a.dtype,
-        steps: a.steps,
-        seed: a.seed,
+    let mut reader = match voltile_formats::synth_ct::CtPhantom::from_name(&a.kind) {
+        // The CT phantoms are i16 Hounsfield units, one step.
+        Some(ph) => voltile_formats::synth_ct::generator(ph, a.dims)?,
+        None => {
+            let kind: SynthKind = a.kind.parse().map_err(anyhow::Error::msg)?;
+            let spec = SynthSpec {
+                kind,
+                dims: a.dims,
+                voxel_type: a.dtype,
+                steps: a.steps,
+                seed: a.seed,
+            };
+            voltile_formats::synth::generator(&spec)?
+        }
     };
-    let mut reader = voltile_formats::synth::generator(&spec)?;
     let header = reader.header().clone();
     let wopts = WriteOptions {
         format: None,

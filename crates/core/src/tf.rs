@@ -16,7 +16,8 @@
 //!
 //! Transfer functions save to and load from JSON ([`TransferFunction::to_json`],
 //! [`TransferFunction::from_json`]); loading validates the content and never panics. Presets:
-//! [`Preset`] (grayscale, hot, cool-warm, seismic blue-white-red, CT bone + skin).
+//! [`Preset`] (grayscale, hot, cool-warm, seismic blue-white-red, and CT in Hounsfield units:
+//! skin + bone, soft tissue, bone, vessels; stretched over domains that are not HU).
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -29,7 +30,7 @@ pub enum TfError {
     #[error("transfer function is invalid: {0}")]
     Invalid(String),
     #[error(
-        "unknown transfer-function preset {0:?} (expected grayscale, hot, cool-warm, seismic or ct)"
+        "unknown transfer-function preset {0:?} (expected grayscale, hot, cool-warm, seismic, ct, ct-soft-tissue, ct-bone or ct-vessels)"
     )]
     UnknownPreset(String),
 }
@@ -397,20 +398,17 @@ impl TransferFunction {
                 (0.75, [1.0, 0.3, 0.2, 0.6]),
                 (1.0, [0.6, 0.0, 0.0, 1.0]),
             ]),
-            Preset::CtBoneSkin => {
-                // Values in Hounsfield units, independent of the domain: skin / soft tissue
-                // around −500..100 HU faint and skin-coloured, bone above ~300 HU opaque white.
-                let hu = |v: f64, rgba: [f32; 4]| ControlPoint { value: v, rgba };
-                vec![
-                    hu(-1024.0, [0.0, 0.0, 0.0, 0.0]),
-                    hu(-600.0, [0.0, 0.0, 0.0, 0.0]),
-                    hu(-400.0, [0.93, 0.65, 0.52, 0.08]),
-                    hu(0.0, [0.93, 0.7, 0.6, 0.08]),
-                    hu(150.0, [0.9, 0.4, 0.3, 0.0]),
-                    hu(250.0, [0.95, 0.9, 0.8, 0.0]),
-                    hu(400.0, [0.97, 0.95, 0.9, 0.8]),
-                    hu(3071.0, [1.0, 1.0, 1.0, 0.95]),
-                ]
+            Preset::CtBoneSkin | Preset::CtSoftTissue | Preset::CtBone | Preset::CtVessels => {
+                // Defined in Hounsfield units; on a domain that is not HU the same shape is
+                // stretched over it (see `hounsfield_map`).
+                let map = hounsfield_map(domain);
+                ct_points(preset)
+                    .iter()
+                    .map(|&(v, rgba)| ControlPoint {
+                        value: map(v),
+                        rgba,
+                    })
+                    .collect()
             }
         };
         TransferFunction::from_points(domain, points).named(preset.name())
@@ -444,6 +442,79 @@ impl TransferFunction {
     }
 }
 
+/// Whether a value range looks like CT in Hounsfield units: air (−1000, or the −1024 / −2048 /
+/// −3024 padding of scanners) at the bottom and at least bone-like values at the top.
+pub fn looks_like_hounsfield(lo: f64, hi: f64) -> bool {
+    (-3100.0..=-900.0).contains(&lo) && (250.0..=33000.0).contains(&hi)
+}
+
+/// How a preset's HU values land on `domain`: unchanged when the domain covers air to bone
+/// (it is HU, or at least spans those values), else the HU range −1024..3071 stretched
+/// linearly over the domain, so a CT preset keeps its shape on data in other units.
+fn hounsfield_map(domain: [f64; 2]) -> impl Fn(f64) -> f64 {
+    let [d0, d1] = domain;
+    let hu = d0 <= -900.0 && d1 >= 250.0;
+    move |v: f64| {
+        if hu {
+            v
+        } else {
+            d0 + (v + 1024.0) / 4095.0 * (d1 - d0)
+        }
+    }
+}
+
+/// The control points of the CT presets, in HU. The skin is drawn where air meets tissue
+/// (−700..−150 HU occur only in that thin partial-volume layer), not over the tissue plateau
+/// around 0..80 HU, which is centimetres thick and would hide everything inside it.
+fn ct_points(preset: Preset) -> &'static [(f64, [f32; 4])] {
+    const SKIN: [f32; 3] = [0.95, 0.72, 0.6];
+    const BONE: [f32; 3] = [1.0, 0.97, 0.9];
+    const fn c(rgb: [f32; 3], a: f32) -> [f32; 4] {
+        [rgb[0], rgb[1], rgb[2], a]
+    }
+    match preset {
+        Preset::CtSoftTissue => &[
+            (-1024.0, c(SKIN, 0.0)),
+            (-700.0, c(SKIN, 0.0)),
+            (-400.0, c(SKIN, 0.12)),
+            (-150.0, c([0.95, 0.85, 0.45], 0.0)),
+            (-90.0, c([0.95, 0.85, 0.45], 0.02)),
+            (-30.0, c([0.8, 0.3, 0.25], 0.0)),
+            (30.0, c([0.8, 0.25, 0.2], 0.02)),
+            (90.0, c([0.9, 0.4, 0.3], 0.03)),
+            (250.0, c(BONE, 0.0)),
+            (700.0, c(BONE, 0.15)),
+            (3071.0, c([1.0; 3], 0.2)),
+        ],
+        Preset::CtBone => &[
+            (-1024.0, c(BONE, 0.0)),
+            (180.0, c([0.85, 0.6, 0.45], 0.0)),
+            (450.0, c(BONE, 0.85)),
+            (3071.0, c([1.0; 3], 1.0)),
+        ],
+        Preset::CtVessels => &[
+            (-1024.0, c([0.8, 0.1, 0.1], 0.0)),
+            (120.0, c([0.8, 0.1, 0.1], 0.0)),
+            (220.0, c([0.9, 0.15, 0.12], 0.6)),
+            (380.0, c([0.95, 0.3, 0.2], 0.6)),
+            (480.0, c(BONE, 0.1)),
+            (3071.0, c([1.0; 3], 0.3)),
+        ],
+        // Skin and bone.
+        _ => &[
+            (-1024.0, c(SKIN, 0.0)),
+            (-700.0, c(SKIN, 0.0)),
+            (-420.0, c(SKIN, 0.35)),
+            (-150.0, c(SKIN, 0.0)),
+            (-100.0, c([0.85, 0.45, 0.4], 0.0)),
+            (80.0, c([0.85, 0.45, 0.4], 0.004)),
+            (200.0, c([0.9, 0.75, 0.6], 0.0)),
+            (450.0, c(BONE, 0.9)),
+            (3071.0, c([1.0; 3], 1.0)),
+        ],
+    }
+}
+
 /// Built-in transfer functions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -456,19 +527,29 @@ pub enum Preset {
     CoolWarm,
     /// Blue-white-red with the middle (zero amplitude) transparent and both extremes opaque.
     Seismic,
-    /// CT in Hounsfield units: faint skin, opaque bone. Also read as `ct`, its [`Preset::name`]
-    /// (the name `GET /api/tf` and the CLI give it).
+    /// CT in Hounsfield units: the skin surface faint, bone opaque. Also read as `ct`, its
+    /// [`Preset::name`] (the name `GET /api/tf` and the CLI give it). The CT presets keep HU
+    /// values on a domain that spans air to bone and are stretched over any other domain.
     #[serde(alias = "ct")]
     CtBoneSkin,
+    /// CT soft tissue: fat and muscle faintly, skin and bone a little.
+    CtSoftTissue,
+    /// CT bone only.
+    CtBone,
+    /// CT angiography: contrast-filled vessels (about 150..400 HU) red, bone faint.
+    CtVessels,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 5] = [
+    pub const ALL: [Preset; 8] = [
         Preset::Grayscale,
         Preset::Hot,
         Preset::CoolWarm,
         Preset::Seismic,
         Preset::CtBoneSkin,
+        Preset::CtSoftTissue,
+        Preset::CtBone,
+        Preset::CtVessels,
     ];
 
     pub fn name(self) -> &'static str {
@@ -478,6 +559,9 @@ impl Preset {
             Preset::CoolWarm => "cool-warm",
             Preset::Seismic => "seismic",
             Preset::CtBoneSkin => "ct",
+            Preset::CtSoftTissue => "ct-soft-tissue",
+            Preset::CtBone => "ct-bone",
+            Preset::CtVessels => "ct-vessels",
         }
     }
 }
@@ -491,7 +575,10 @@ impl std::str::FromStr for Preset {
             "hot" => Preset::Hot,
             "cool-warm" | "coolwarm" => Preset::CoolWarm,
             "seismic" | "bwr" => Preset::Seismic,
-            "ct" | "ct-bone-skin" | "bone" => Preset::CtBoneSkin,
+            "ct" | "ct-bone-skin" | "ct-skin-bone" => Preset::CtBoneSkin,
+            "ct-soft-tissue" | "soft-tissue" => Preset::CtSoftTissue,
+            "ct-bone" | "bone" => Preset::CtBone,
+            "ct-vessels" | "vessels" | "cta" => Preset::CtVessels,
             _ => return Err(TfError::UnknownPreset(s.to_string())),
         };
         Ok(p)
@@ -655,12 +742,31 @@ mod tests {
             tf.validate().unwrap();
             assert_eq!(p.name().parse::<Preset>().unwrap(), p);
             let lut = tf.rasterize_1d(256);
-            assert!(lut.rgba.iter().any(|c| c[3] > 0.0) || p == Preset::CtBoneSkin);
+            // Every preset shows something, also the CT ones on a u8 domain (stretched).
+            assert!(lut.rgba.iter().any(|c| c[3] > 0.0), "{p:?}");
         }
         let ct = TransferFunction::preset(Preset::CtBoneSkin, [-1024.0, 3071.0]);
         assert!(ct.eval_1d(1000.0)[3] > 0.5, "bone opaque");
         assert!(ct.eval_1d(-1000.0)[3] == 0.0, "air transparent");
-        assert!(ct.eval_1d(-200.0)[3] > 0.0, "skin visible");
+        assert!(ct.eval_1d(-400.0)[3] > 0.2, "the skin's partial-volume layer visible");
+        assert!(
+            ct.eval_1d(40.0)[3] < 0.01,
+            "the soft-tissue plateau nearly transparent, so it does not hide the bone"
+        );
+        // A CT preset on a domain in other units keeps its shape, stretched: bone-like values
+        // (the same fraction of the domain) opaque, the bottom transparent.
+        let u8ct = TransferFunction::preset(Preset::CtBoneSkin, [0.0, 255.0]);
+        let at = |hu: f64| (hu + 1024.0) / 4095.0 * 255.0;
+        assert!((u8ct.eval_1d(at(1000.0))[3] - ct.eval_1d(1000.0)[3]).abs() < 1e-6);
+        assert_eq!(u8ct.eval_1d(0.0)[3], 0.0);
+        // On a wider HU range (scanner padding at −3024) the HU values stay.
+        let wide = TransferFunction::preset(Preset::CtBone, [-3024.0, 3071.0]);
+        assert_eq!(wide.eval_1d(100.0)[3], 0.0);
+        assert!(wide.eval_1d(600.0)[3] > 0.8);
+        assert!(looks_like_hounsfield(-1024.0, 3071.0));
+        assert!(looks_like_hounsfield(-3024.0, 1800.0));
+        assert!(!looks_like_hounsfield(0.0, 255.0));
+        assert!(!looks_like_hounsfield(-1.0, 1.0));
         let lut = TransferFunction::preset(Preset::Grayscale, [0.0, 1.0]).rasterize_1d(256);
         let corrected = lut.opacity_corrected(1.0, 2.0);
         assert!(corrected.rgba[200][3] < lut.rgba[200][3]);

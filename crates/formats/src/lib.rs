@@ -97,6 +97,7 @@ pub mod raw;
 pub mod rle;
 pub mod segy;
 pub mod synth;
+pub mod synth_ct;
 pub mod tiff_stack;
 
 pub use memory::MemoryReader;

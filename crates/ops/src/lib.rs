@@ -16,6 +16,11 @@
 //!   whole when the selection fits the memory limit, streamed in z-slabs otherwise, with the same
 //!   results), [`isosurface`] (slab-streamed, any size) and [`isopoints`] (in memory).
 //!
+//! - The first look of a dataset ([`first_look`]): its first transfer function, from the stored
+//!   histogram's percentiles, Kindlmann–Durkin boundary emphasis from a coarse level's gradient
+//!   histogram, and the CT preset for data in Hounsfield units; new scenes and `voltile render`
+//!   without `--tf` both start from it.
+//!
 //! - The JSON documents of the analyses ([`statistics_json`], [`histogram_1d_json`],
 //!   [`histogram_2d_json`]), one for every caller: the CLI and the HTTP API answer the same
 //!   selection with the same bytes.
@@ -28,6 +33,7 @@ mod analyses;
 mod bricks;
 mod derive;
 mod error;
+pub mod first_look;
 mod report;
 mod selection;
 mod stream;
@@ -36,6 +42,7 @@ pub use analyses::{histogram_1d, histogram_2d, isopoints, isosurface, statistics
 pub use bricks::{StoreSource, region_difference};
 pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
 pub use error::OpsError;
+pub use first_look::{FirstLook, FirstLookRule, first_look};
 pub use report::{
     HIST1D_DEFAULT_BINS, HIST2D_DEFAULT_BINS, histogram_1d_json, histogram_2d_json, statistics_json,
 };

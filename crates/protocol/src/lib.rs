@@ -24,7 +24,7 @@ pub use frame::{
 pub use state::{
     ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_VIRTUAL_FRAME_SIDE, QualityChoice,
     RenderMode, SceneEvent, SceneState, ServerMessage, SlicePositions, StereoSpec, ViewSpec,
-    ViewTile,
+    ViewTile, front_camera,
 };
 
 use thiserror::Error;

@@ -258,13 +258,67 @@ impl SceneEvent {
     }
 }
 
+/// The first camera of a volume of `dims` × `spacing`: looking at its centre from the front of
+/// the object, a little from its right and above (20° and 15°), far enough (2.8 bounding-sphere
+/// radii) that the whole volume is in view.
+///
+/// "Front" and "up" are anatomical: anterior and superior. `orientation` gives the volume's
+/// axes in patient space: column `j` is the unit RAS direction (+x the patient's right, +y
+/// anterior, +z superior, as in NIfTI) of voxel axis `j` (a rotation); the camera then stands
+/// on the anterior side with superior up, whatever the storage order. `None` (no orientation known,
+/// today for every dataset) takes the voxel axes as RAS: the face towards +y, the top of the
+/// head towards +z, which is how the CT head of issue 12 (and NIfTI files without a rotation)
+/// store it; so the camera stands on the +y side, and +x shows on the left of the image,
+/// as the patient's right does when facing them.
+pub fn front_camera(dims: Dims, spacing: Spacing, orientation: Option<[[f64; 3]; 3]>) -> Camera {
+    let s = spacing.to_array();
+    let d = dims.to_array();
+    let size: [f64; 3] = std::array::from_fn(|a| d[a] as f64 * s[a]);
+    let centre: [f64; 3] = std::array::from_fn(|a| size[a] / 2.0);
+    let radius = 0.5 * length(size).max(1e-9);
+    // World (voxel-axis) directions of anterior, superior and the patient's right: rows of the
+    // inverse of the orthonormal rotation, i.e. the columns' components.
+    let m = orientation
+        .filter(|m| m.iter().flatten().all(|v| v.is_finite()))
+        .unwrap_or([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    let world = |ras: [f64; 3]| -> [f64; 3] {
+        std::array::from_fn(|j| (0..3).map(|i| m[i][j] * ras[i]).sum())
+    };
+    let unit = |v: [f64; 3], fallback: [f64; 3]| {
+        let l = length(v);
+        if l > 1e-12 && l.is_finite() {
+            v.map(|x| x / l)
+        } else {
+            fallback
+        }
+    };
+    let anterior = unit(world([0.0, 1.0, 0.0]), [0.0, 1.0, 0.0]);
+    let superior = unit(world([0.0, 0.0, 1.0]), [0.0, 0.0, 1.0]);
+    let right = unit(world([1.0, 0.0, 0.0]), [1.0, 0.0, 0.0]);
+    let (az, el) = (20f64.to_radians(), 15f64.to_radians());
+    let dir: [f64; 3] = std::array::from_fn(|a| {
+        el.cos() * (az.cos() * anterior[a] + az.sin() * right[a]) + el.sin() * superior[a]
+    });
+    let dir = unit(dir, anterior);
+    let eye: [f64; 3] = std::array::from_fn(|a| centre[a] + dir[a] * radius * 2.8);
+    // The up hint must not be parallel to the view (a degenerate orientation): fall back.
+    let up = if dot(superior, dir).abs() > 0.999 {
+        anterior
+    } else {
+        superior
+    };
+    Camera::look_at(eye, centre, up)
+}
+
 fn finite(v: &[f64]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
 impl SceneState {
-    /// The default state for a dataset: a camera looking at the volume's centre from the front
-    /// and above, a centred lens of a quarter of each extent, grayscale over the value range.
+    /// The default state for a dataset: the [`front_camera`] (no orientation known yet), a
+    /// centred lens of a quarter of each extent, grayscale over the value range (servers and
+    /// `voltile render` replace it by the dataset's first look, `voltile_ops::first_look`,
+    /// which needs the data).
     pub fn for_dataset(
         dataset: &str,
         dims: Dims,
@@ -276,8 +330,7 @@ impl SceneState {
         let d = dims.to_array();
         let size: [f64; 3] = std::array::from_fn(|a| d[a] as f64 * s[a]);
         let centre: [f64; 3] = std::array::from_fn(|a| size[a] / 2.0);
-        let radius = 0.5 * length(size).max(1e-9);
-        let camera = Camera::orbit(centre, radius * 2.8, 30.0, 20.0);
+        let camera = front_camera(dims, spacing, None);
         let lens = {
             let half: [u64; 3] = std::array::from_fn(|a| (d[a] / 8).max(1));
             let mid: [u64; 3] = std::array::from_fn(|a| d[a] / 2);

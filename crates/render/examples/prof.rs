@@ -3,7 +3,7 @@
 //! `cargo run --release -p voltile-render --example prof -- SIZE FRAMES [shaded] [spv] [scale]`
 //! (`VOXEL=u16|i16|f32`: the volume in another type; `LENS=1`: a level-1 context with a level-0
 //! lens over the middle half; `TF_2D=1`: a 2D transfer function; `MIP=1`: maximum intensity
-//! projection; `VOLTILE_NO_AVX2=1`: the scalar path).
+//! projection; `JITTER=0`: no jittered ray starts; `VOLTILE_NO_AVX2=1`: the scalar path).
 #![allow(clippy::unwrap_used)]
 
 use voltile_core::camera::Camera;
@@ -164,6 +164,8 @@ fn main() {
     if shaded {
         s.shading = Shading::on();
     }
+    // JITTER=0: samples at whole steps from the eye (the renderer's default jitters them).
+    s.jitter = std::env::var("JITTER").map_or(true, |v| v != "0");
     // MIP=1: maximum intensity projection instead of compositing.
     if std::env::var_os("MIP").is_some() {
         s.mode = RenderMode::Mip;

@@ -219,7 +219,7 @@ pub fn probe(
     let prep = raycast::FramePrep::new(scene, view)?;
     let (o, d) = prep.ray(x, y);
     let th = opacity_threshold.clamp(1e-6, 1.0);
-    let res = prep.cast(o, d, Some(th));
+    let res = prep.cast(o, d, 0.0, Some(th));
     Ok(res.hit.map(|(vi, t)| {
         let vol = if vi == 0 {
             scene.context

@@ -15,7 +15,9 @@
 //! at a time, parallel over bands of rows.
 //!
 //! Samples along a ray sit at `t = k · dt` from the ray origin (k integer), each volume with its own
-//! `dt` (its smallest voxel edge / samples per voxel); a segment `[a, b)` takes the samples with
+//! `dt` (its smallest voxel edge / samples per voxel); a frame's pixel rays have their origins
+//! moved back from the eye by a per-pixel fraction of the context's step (jittered starts,
+//! [`FramePrep::pixel_ray`]), so neighbouring rays sample at different depths; a segment `[a, b)` takes the samples with
 //! `a ≤ t < b`, so context and lens segments that meet at the lens box neither overlap nor leave a
 //! gap. Every pixel is computed independently from its full-image position: the output is
 //! deterministic and independent of tiling and thread count.
@@ -68,15 +70,14 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
                     let mut n = 0u64;
                     for (r, row) in chunk.chunks_exact_mut(w * 4).enumerate() {
                         let yi = win.y as i64 + (band * BAND + r) as i64;
-                        let y = yi as f64 + 0.5;
                         for (x, px) in row.chunks_exact_mut(4).enumerate() {
                             let xi = win.x as i64 + x as i64;
                             if xi < cx0 || xi > cx1 || yi < cy0 || yi > cy1 {
                                 px.copy_from_slice(&empty_px);
                                 continue;
                             }
-                            let (o, d) = prep.ray(xi as f64 + 0.5, y);
-                            let res = prep.cast(o, d, None);
+                            let (o, d, lead) = prep.pixel_ray(xi, yi);
+                            let res = prep.cast(o, d, lead, None);
                             n += res.samples;
                             px.copy_from_slice(&finish_pixel(res.rgba, bg));
                         }

@@ -162,6 +162,17 @@ pub struct RenderSettings {
     pub opacity_unit_length: Option<f64>,
     #[serde(default)]
     pub overlays: Overlays,
+    /// Jittered ray starts: each pixel's samples start early by a fraction of the step that
+    /// varies from pixel to pixel (a fixed pattern of the pixel's position in the full image,
+    /// so tiles and stereo eyes still stitch bit for bit), which turns the concentric
+    /// "wood-grain" rings of samples at equal distances from the eye into fine noise. On by
+    /// default; off gives every ray its samples at whole steps from its origin.
+    #[serde(default = "jitter_default")]
+    pub jitter: bool,
+}
+
+fn jitter_default() -> bool {
+    true
 }
 
 impl RenderSettings {
@@ -179,6 +190,7 @@ impl RenderSettings {
             early_termination: 0.99,
             opacity_unit_length: None,
             overlays: Overlays::default(),
+            jitter: true,
         }
     }
 }

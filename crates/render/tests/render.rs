@@ -1151,3 +1151,90 @@ fn lens_boundary_has_no_seam() {
         "lens vs context: mean {mean} p99 {p99} max {max}"
     );
 }
+
+/// PSNR (dB) of the RGB channels of `a` against `r`, after a `k`×`k` box filter of both when
+/// `k` > 1 (what is left is the low-frequency error: rings, not fine noise).
+fn psnr_lowpass(a: &Frame, r: &Frame, k: u32) -> f64 {
+    let (w, h) = (a.width, a.height);
+    let blur = |f: &Frame, x0: u32, y0: u32, c: usize| -> f64 {
+        let mut s = 0.0;
+        for y in y0..y0 + k {
+            for x in x0..x0 + k {
+                s += f.pixel(x, y)[c] as f64;
+            }
+        }
+        s / (k * k) as f64
+    };
+    let (mut se, mut n) = (0.0, 0.0);
+    for y0 in (0..=h - k).step_by(k as usize) {
+        for x0 in (0..=w - k).step_by(k as usize) {
+            for c in 0..3 {
+                let d = blur(a, x0, y0, c) - blur(r, x0, y0, c);
+                se += d * d;
+                n += 1.0;
+            }
+        }
+    }
+    10.0 * (255.0f64 * 255.0 / (se / n).max(1e-12)).log10()
+}
+
+/// Jittered ray starts remove the wood-grain rings: a ball whose surface is a narrow opacity
+/// step, seen close up in perspective, at 1 sample per voxel. Without jitter every ray samples
+/// at whole steps from the eye, so the sampled depth of the surface jumps by a step along
+/// concentric rings; with jitter the error becomes fine noise. Against an 8-samples-per-voxel
+/// reference, the jittered image is closer both as it is and (by more) after a 4×4 box filter,
+/// which keeps the rings and averages the noise away. The same frame with jitter is also the
+/// same with packets or single rays (tested with the packet path), and tiles of it stitch (the
+/// stitching tests run with jitter on, the default).
+#[test]
+fn jitter_removes_wood_grain_rings() {
+    let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
+    let tf = TransferFunction::from_points(
+        [0.0, 255.0],
+        vec![
+            ControlPoint {
+                value: 60.0,
+                rgba: [1.0, 0.7, 0.4, 0.0],
+            },
+            ControlPoint {
+                value: 75.0,
+                rgba: [1.0, 0.8, 0.5, 0.5],
+            },
+            ControlPoint {
+                value: 255.0,
+                rgba: [1.0, 1.0, 1.0, 0.9],
+            },
+        ],
+    );
+    let c = N as f64 / 2.0;
+    let view = View::new(Camera::orbit([c; 3], N as f64 * 1.2, 30.0, 20.0), 96, 96);
+    for shading in [Shading::default(), Shading::on()] {
+        let draw = |spv: f32, jitter: bool| {
+            let mut s = settings(tf.clone());
+            s.shading = shading;
+            s.quality.samples_per_voxel = spv;
+            s.jitter = jitter;
+            render(
+                &Scene {
+                    context: &vol,
+                    lens: None,
+                    settings: s,
+                },
+                &view,
+            )
+            .unwrap()
+        };
+        let reference = draw(8.0, true);
+        let (off, on) = (draw(1.0, false), draw(1.0, true));
+        let (p_off, p_on) = (psnr_lowpass(&off, &reference, 1), psnr_lowpass(&on, &reference, 1));
+        let (l_off, l_on) = (psnr_lowpass(&off, &reference, 4), psnr_lowpass(&on, &reference, 4));
+        eprintln!(
+            "shading {}: PSNR off {p_off:.2} on {p_on:.2}; 4×4 low-pass off {l_off:.2} on {l_on:.2}",
+            shading.enabled
+        );
+        assert!(p_on > p_off + 1.0, "PSNR {p_on} vs {p_off} without jitter");
+        assert!(l_on > l_off + 3.0, "low-pass PSNR {l_on} vs {l_off} without jitter");
+        // Jitter off is exactly the old sampling: the reference without jitter differs.
+        assert_ne!(off.pixels, on.pixels);
+    }
+}

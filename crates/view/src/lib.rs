@@ -15,6 +15,8 @@
 //!   the refinement — with at most one frame per view in flight.
 //! - `prefetch`: predictive lens prefetch (the next position, then the six neighbours), in
 //!   steps that wait while any frame loads or renders ([`FrameGate`]).
+//! - [`first_state`] (`first`): the state a new scene of a dataset starts from (its first
+//!   look: a transfer function from its histograms, the front camera).
 //! - [`WorkPool`] (`pool`): a bounded pool for blocking work with a queue timeout.
 //!
 //! The data comes through a trait so that a store, an HTTP data server or a test can feed the
@@ -23,6 +25,7 @@
 
 mod cache;
 mod error;
+mod first;
 mod gate;
 mod locks;
 mod pool;
@@ -33,6 +36,7 @@ mod stream;
 
 pub use cache::{VolumeCache, VolumeKey};
 pub use error::ViewError;
+pub use first::first_state;
 pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
 pub use service::{

@@ -13,7 +13,7 @@ use super::traverse::{VoxRay, clamp3, traverse};
 use crate::RenderError;
 use crate::scene::{Light, RenderMode, Scene, View};
 use crate::volume::{Grid, SampleValue, VolumeData};
-use voltile_core::camera::{Basis, Vec3, length, sub};
+use voltile_core::camera::{Basis, Vec3, length, scale, sub};
 
 /// Everything prepared for one frame.
 pub(crate) struct FramePrep<'a> {
@@ -24,6 +24,8 @@ pub(crate) struct FramePrep<'a> {
     pub scene: &'a Scene<'a>,
     pub view: View,
     pub basis: Basis,
+    /// Jittered ray starts (the settings' `jitter`), see [`FramePrep::pixel_ray`].
+    pub jitter: bool,
 }
 
 /// Result of casting one ray.
@@ -132,6 +134,7 @@ impl<'a> FramePrep<'a> {
             scene,
             view: *view,
             basis,
+            jitter: s.jitter,
         })
     }
 
@@ -205,6 +208,22 @@ impl<'a> FramePrep<'a> {
             .ray(&self.basis, &self.view.frustum, fx, fy)
     }
 
+    /// The ray of full-image pixel (`xi`, `yi`) as a frame casts it: through the pixel's centre,
+    /// its origin moved back along the ray by `lead`, the pixel's jitter ([`jitter_fraction`] of
+    /// the context's step; 0 with jitter off). Samples sit at whole steps from that origin, so
+    /// they lie `lead` earlier than whole steps from the eye, and the ray's near plane `lead`
+    /// further along it (what [`Self::cast`] and the packet lanes take `lead` for). Every path
+    /// (single rays, packets, tiles, eyes) makes a pixel's ray here, from its full-image
+    /// position, so the pattern is the same in each.
+    pub fn pixel_ray(&self, xi: i64, yi: i64) -> (Vec3, Vec3, f64) {
+        let (o, d) = self.ray(xi as f64 + 0.5, yi as f64 + 0.5);
+        if !self.jitter {
+            return (o, d, 0.0);
+        }
+        let lead = jitter_fraction(xi, yi) * self.preps[0].dt as f64;
+        (sub(o, scale(d, lead)), d, lead)
+    }
+
     pub(super) fn shade_ray(&self, d: Vec3) -> ShadeRay {
         let sh = &self.scene.settings.shading;
         let v = [-d[0], -d[1], -d[2]];
@@ -275,9 +294,10 @@ impl<'a> FramePrep<'a> {
         acc
     }
 
-    /// Casts one world ray. `probe`: an accumulated-opacity threshold (composite) at which to
-    /// stop and report the hit.
-    pub fn cast(&self, o: Vec3, d: Vec3, probe: Option<f32>) -> RayResult {
+    /// Casts one world ray whose origin lies `lead` before its start (see
+    /// [`Self::pixel_ray`]; 0 for a ray from the eye). `probe`: an accumulated-opacity threshold
+    /// (composite) at which to stop and report the hit.
+    pub fn cast(&self, o: Vec3, d: Vec3, lead: f64, probe: Option<f32>) -> RayResult {
         let s = &self.scene.settings;
         let Some(RaySegs {
             segs,
@@ -285,7 +305,7 @@ impl<'a> FramePrep<'a> {
             cut,
             slice_t,
             tmin,
-        }) = self.ray_segments(o, d)
+        }) = self.ray_segments(o, d, lead)
         else {
             return RayResult {
                 rgba: [0.0; 4],
@@ -453,6 +473,16 @@ impl<'a> FramePrep<'a> {
 
 fn g_clamp<T: SampleValue>(g: &Grid<'_, T>, c: [f32; 3]) -> [f32; 3] {
     clamp3(c, g.cmax)
+}
+
+/// The jitter of full-image pixel (`xi`, `yi`), in [0, 1): interleaved gradient noise
+/// (Jimenez 2014), a fixed pattern whose neighbouring values differ by about a third of a step
+/// in every direction, so the rings of equal sample depth break into fine, even noise rather
+/// than blotches. Exact in f64 for every image size the renderer accepts.
+#[inline]
+pub(crate) fn jitter_fraction(xi: i64, yi: i64) -> f64 {
+    let f = (0.067_110_56 * xi as f64 + 0.005_837_15 * yi as f64).fract();
+    (52.982_918_9 * f).fract().abs()
 }
 
 /// Converts premultiplied RGBA over a straight background to straight RGBA8.

@@ -229,10 +229,11 @@ impl FramePrep<'_> {
     }
 
     /// The ray's segments through the context and the lens, clipped, and ended at the first
-    /// slice plane shown in the view; `None` when the ray misses both volumes.
-    pub(super) fn ray_segments(&self, o: Vec3, d: Vec3) -> Option<RaySegs> {
+    /// slice plane shown in the view; `None` when the ray misses both volumes. `lead`: how far
+    /// the ray's origin lies before the eye's (its jitter), moving the near plane as far along.
+    pub(super) fn ray_segments(&self, o: Vec3, d: Vec3, lead: f64) -> Option<RaySegs> {
         let s = &self.scene.settings;
-        let tmin = self.near_t(d);
+        let tmin = self.near_t(d) + lead;
         let ctx = &self.preps[0];
         let (clo, chi) = ctx.vol.bounds();
         let ci = self.interval(o, d, clo, chi, tmin);

@@ -43,17 +43,16 @@ pub async fn create_scene(app: AppState, body: JsonBody<Option<NewScene>>) -> Ap
                 ))
             })?,
     };
-    let info = app
+    let ds = app
         .store
-        .info(&name)
+        .dataset(&name)
         .map_err(|e| ServerError::from_store(what, e))?;
-    let mut state = SceneState::for_dataset(
-        &info.name,
-        info.dims,
-        info.spacing,
-        info.time_steps,
-        info.value_range,
-    );
+    // The first look reads a coarse level (at most 8 MiB) for its gradient histogram.
+    let mut state = app
+        .compute
+        .run(what, move || voltile_view::first_state(&ds))
+        .await
+        .map_err(|e| ServerError::from_view(what, e))?;
     for (i, ev) in req.events.iter().enumerate() {
         if matches!(ev, SceneEvent::SetDataset { .. }) {
             return Err(ServerError::BadRequest(format!(

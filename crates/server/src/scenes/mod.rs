@@ -144,16 +144,10 @@ impl SceneRegistry {
     ) -> ApiResult<u64> {
         let fresh = match ev {
             SceneEvent::SetDataset { dataset } => {
-                let info = store.info(dataset).map_err(|e| {
+                let ds = store.dataset(dataset).map_err(|e| {
                     ServerError::from_store(&format!("event set-dataset on scene {}", hub.id), e)
                 })?;
-                Some(SceneState::for_dataset(
-                    &info.name,
-                    info.dims,
-                    info.spacing,
-                    info.time_steps,
-                    info.value_range,
-                ))
+                Some(voltile_view::first_state(&ds))
             }
             _ => None,
         };

@@ -66,8 +66,8 @@ impl FramePrep<'_> {
     /// [`Self::composite_lane`] for scenes without a lens, clip planes, a crop box or slice
     /// planes: the same operations on the same values, without building the segment list (the
     /// per-ray setup is a third of a packet frame).
-    fn composite_lane_simple(&self, o: Vec3, d: Vec3) -> LaneStart {
-        let tmin = self.near_t(d);
+    fn composite_lane_simple(&self, o: Vec3, d: Vec3, lead: f64) -> LaneStart {
+        let tmin = self.near_t(d) + lead;
         let p = &self.preps[0];
         let inv = d.map(|v| 1.0 / v);
         let (lo, hi) = p.vol.bounds();
@@ -94,8 +94,8 @@ impl FramePrep<'_> {
     }
 
     /// [`Self::cast`] of a MIP ray up to its marching: the segments, unclipped.
-    fn mip_lane(&self, o: Vec3, d: Vec3, ok: [bool; 2]) -> LaneStart {
-        let Some(rs) = self.ray_segments(o, d) else {
+    fn mip_lane(&self, o: Vec3, d: Vec3, lead: f64, ok: [bool; 2]) -> LaneStart {
+        let Some(rs) = self.ray_segments(o, d, lead) else {
             return LaneStart::Done([0.0; 4]);
         };
         let mut runs = Runs::default();
@@ -110,8 +110,8 @@ impl FramePrep<'_> {
     /// [`Self::cast`] of a composite ray without a probe, up to its marching: what the scalar
     /// cast does before its segment loop, split so that packets can march the segments. `ok`:
     /// the volumes the packets handle.
-    fn composite_lane(&self, o: Vec3, d: Vec3, ok: [bool; 2]) -> LaneStart {
-        let Some(rs) = self.ray_segments(o, d) else {
+    fn composite_lane(&self, o: Vec3, d: Vec3, lead: f64, ok: [bool; 2]) -> LaneStart {
+        let Some(rs) = self.ray_segments(o, d, lead) else {
             return LaneStart::Done([0.0; 4]);
         };
         let acc = self.composite_start(o, d, rs.first, rs.cut);
@@ -198,18 +198,18 @@ fn packet_block<T: PacketVoxel>(
                 px.copy_from_slice(&finish_pixel([0.0; 4], geo.bg));
                 continue;
             }
-            let (o, d) = prep.ray(xi as f64 + 0.5, yi as f64 + 0.5);
+            let (o, d, lead) = prep.pixel_ray(xi, yi);
             let start = if geo.mip {
-                prep.mip_lane(o, d, ok)
+                prep.mip_lane(o, d, lead, ok)
             } else if geo.simple {
-                prep.composite_lane_simple(o, d)
+                prep.composite_lane_simple(o, d, lead)
             } else {
-                prep.composite_lane(o, d, ok)
+                prep.composite_lane(o, d, lead, ok)
             };
             match start {
                 LaneStart::Done(c) => px.copy_from_slice(&finish_pixel(c, geo.bg)),
                 LaneStart::Scalar => {
-                    let res = prep.cast(o, d, None);
+                    let res = prep.cast(o, d, lead, None);
                     n += res.samples;
                     px.copy_from_slice(&finish_pixel(res.rgba, geo.bg));
                 }

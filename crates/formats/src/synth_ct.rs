@@ -1,0 +1,286 @@
+//! CT-like phantoms in Hounsfield units, streamed as i16 [`VolumeReader`]s: test and demo data
+//! whose materials are known (air −1000, fat −90, soft tissue 40, brain 35, CSF 8, bone up to
+//! 1400, enamel 2500).
+//!
+//! - [`CtPhantom::Head`]: a head and neck in RAS voxel axes (+x the patient's right, +y
+//!   anterior: the face looks towards +y, +z superior): scalp, a skull of
+//!   two cortical tables around cancellous diploë, brain with two ventricles, eyes in bony
+//!   orbits, a nose, maxillary sinuses, ears, a jaw with teeth and a cervical spine, plus a
+//!   little deterministic noise.
+//! - [`CtPhantom::Spheres`]: nested spheres: air, a soft-tissue ball of radius 0.42 and a bone
+//!   ball of radius 0.2 at its centre (radii as fractions of the largest extent).
+//!
+//! Every edge is a linear ramp over about one voxel (partial volume), so the phantoms are
+//! band-limited enough for gradients and ray casting. The same dims always give the same
+//! bytes, whatever slab sizes they are read in. Values are the HU themselves (no type mapping).
+
+use crate::{FormatError, VolumeHeader, VolumeReader};
+use rayon::prelude::*;
+use voltile_core::{Dims, Spacing, VoxelType};
+
+/// Which CT phantom.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum CtPhantom {
+    Head,
+    Spheres,
+}
+
+impl CtPhantom {
+    pub fn name(self) -> &'static str {
+        match self {
+            CtPhantom::Head => "ct-head",
+            CtPhantom::Spheres => "ct-spheres",
+        }
+    }
+
+    /// The phantom of a name (`ct-head`, `ct-spheres`), `None` for any other.
+    pub fn from_name(s: &str) -> Option<CtPhantom> {
+        match s.trim().to_ascii_lowercase().replace('_', "-").as_str() {
+            "ct-head" | "head" => Some(CtPhantom::Head),
+            "ct-spheres" | "spheres" => Some(CtPhantom::Spheres),
+            _ => None,
+        }
+    }
+}
+
+/// Hounsfield units of the materials.
+pub mod hu {
+    pub const AIR: f64 = -1000.0;
+    pub const FAT: f64 = -90.0;
+    pub const SOFT_TISSUE: f64 = 40.0;
+    pub const BRAIN: f64 = 35.0;
+    pub const CSF: f64 = 8.0;
+    pub const EYE: f64 = 12.0;
+    pub const CANCELLOUS: f64 = 450.0;
+    pub const CORTICAL: f64 = 1400.0;
+    pub const BONE: f64 = 1000.0;
+    pub const ENAMEL: f64 = 2500.0;
+}
+
+/// The phantom's value in HU at voxel (x, y, z) (voxel centres at integers) of a volume of
+/// `dims`, before rounding to i16.
+pub fn value(phantom: CtPhantom, dims: Dims, x: f64, y: f64, z: f64) -> f64 {
+    let l = dims.x.max(dims.y).max(dims.z).max(1) as f64;
+    // Centred coordinates in units of the largest extent.
+    let q = [
+        (x + 0.5 - dims.x as f64 / 2.0) / l,
+        (y + 0.5 - dims.y as f64 / 2.0) / l,
+        (z + 0.5 - dims.z as f64 / 2.0) / l,
+    ];
+    // One voxel, and the partial-volume weight of a signed distance (negative inside).
+    let w = 1.0 / l;
+    let inside = |d: f64| (0.5 - d / (1.2 * w)).clamp(0.0, 1.0);
+    match phantom {
+        CtPhantom::Spheres => {
+            let r = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+            let mut v = hu::AIR;
+            v = mix(v, hu::SOFT_TISSUE, inside(r - 0.42));
+            mix(v, hu::BONE, inside(r - 0.2))
+        }
+        CtPhantom::Head => head(q, inside) + noise(x, y, z),
+    }
+}
+
+fn mix(a: f64, b: f64, t: f64) -> f64 {
+    a + (b - a) * t
+}
+
+/// Approximate signed distance to an axis-aligned ellipsoid (exact for spheres).
+fn ellipsoid(q: [f64; 3], c: [f64; 3], r: [f64; 3]) -> f64 {
+    let k: f64 = (0..3)
+        .map(|a| ((q[a] - c[a]) / r[a]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    (k - 1.0) * r[0].min(r[1]).min(r[2])
+}
+
+/// Smooth union of two signed distances (blend radius `k`).
+fn smin(a: f64, b: f64, k: f64) -> f64 {
+    let h = (0.5 + 0.5 * (b - a) / k).clamp(0.0, 1.0);
+    b + (a - b) * h - k * h * (1.0 - h)
+}
+
+fn head(q: [f64; 3], inside: impl Fn(f64) -> f64) -> f64 {
+    let [x, y, z] = q;
+    // The skull's vault and the face.
+    let cranium = |s: f64| ellipsoid(q, [0.0, -0.03, 0.07], [0.29 - s, 0.34 - s, 0.31 - s]);
+    let face = ellipsoid(q, [0.0, 0.07, -0.13], [0.22, 0.27, 0.21]);
+    let nose = ellipsoid(q, [0.0, 0.335, -0.07], [0.035, 0.06, 0.085]);
+    let ears = ellipsoid(q, [x.signum() * 0.29, -0.02, 0.0], [0.025, 0.05, 0.07]);
+    let neck = {
+        let radial = (x * x / 0.13f64.powi(2) + (y + 0.03).powi(2) / 0.14f64.powi(2)).sqrt();
+        ((radial - 1.0) * 0.13).max(z - (-0.12))
+    };
+    let body = smin(
+        smin(smin(cranium(0.0), face, 0.06), neck, 0.05),
+        smin(nose, ears, 0.001),
+        0.02,
+    );
+    let mut v = hu::AIR;
+    v = mix(v, hu::SOFT_TISSUE, inside(body));
+    // A thin layer of subcutaneous fat under the scalp.
+    v = mix(v, hu::FAT, inside(cranium(0.012)) * (1.0 - inside(cranium(0.02))));
+    // The eyes and their orbits.
+    let eye_c = [x.signum() * 0.1, 0.26, 0.0];
+    let eye = ellipsoid(q, eye_c, [0.042; 3]);
+    let orbit = ellipsoid(q, eye_c, [0.056; 3]);
+    // Skull: outer and inner cortical tables around the diploë; open where the orbits are.
+    let outer = cranium(0.02);
+    let inner = cranium(0.05);
+    let skull = inside(outer) * (1.0 - inside(inner)) * (1.0 - inside(orbit));
+    let diploe = inside(cranium(0.028)) * (1.0 - inside(cranium(0.042)));
+    let bone = mix(hu::CORTICAL, hu::CANCELLOUS, diploe);
+    v = mix(v, bone, skull);
+    // A rim of bone around each orbit, in front of the vault.
+    let rim = inside(ellipsoid(q, eye_c, [0.066; 3])) * (1.0 - inside(orbit));
+    v = mix(v, hu::BONE, rim * inside(face) * (y > 0.2) as u8 as f64);
+    v = mix(v, hu::EYE, inside(eye));
+    // Brain with two ventricles.
+    v = mix(v, hu::BRAIN, inside(inner));
+    for sx in [-1.0, 1.0] {
+        let vent = ellipsoid(q, [sx * 0.045, -0.01, 0.1], [0.03, 0.11, 0.045]);
+        v = mix(v, hu::CSF, inside(vent));
+    }
+    // Maxillary sinuses (air) behind the cheeks.
+    for sx in [-1.0, 1.0] {
+        v = mix(
+            v,
+            hu::AIR,
+            inside(ellipsoid(q, [sx * 0.07, 0.2, -0.12], [0.04, 0.045, 0.04])),
+        );
+    }
+    // The jaw: a U of bone under the face, with a row of teeth above it.
+    let jaw_out = ellipsoid(q, [0.0, 0.07, -0.13], [0.19, 0.24, 0.3]);
+    let jaw_in = ellipsoid(q, [0.0, 0.07, -0.13], [0.16, 0.21, 0.3]);
+    let jaw_band = |z0: f64, z1: f64| inside(z0 - z) * inside(z - z1) * (y > -0.02) as u8 as f64;
+    v = mix(
+        v,
+        hu::BONE,
+        inside(jaw_out) * (1.0 - inside(jaw_in)) * jaw_band(-0.31, -0.25),
+    );
+    v = mix(
+        v,
+        hu::ENAMEL,
+        inside(jaw_out) * (1.0 - inside(jaw_in)) * jaw_band(-0.24, -0.21) * (y > 0.08) as u8 as f64,
+    );
+    // The cervical spine: vertebral bodies with discs between them.
+    let spine = ((x * x + (y + 0.07).powi(2)).sqrt() - 0.035).max(z - (-0.18));
+    let disc = ((z * 40.0).fract().abs() < 0.2) as u8 as f64;
+    v = mix(v, mix(hu::BONE, hu::SOFT_TISSUE, disc), inside(spine));
+    v
+}
+
+/// Deterministic noise of about ±6 HU (a hash of the voxel position).
+fn noise(x: f64, y: f64, z: f64) -> f64 {
+    let mut h = (x as i64 as u64)
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add((y as i64 as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F))
+        .wrapping_add((z as i64 as u64).wrapping_mul(0x1656_67B1_9E37_79F9));
+    h ^= h >> 31;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 29;
+    // Sum of two uniforms: a triangular distribution on [−6, 6].
+    let a = (h & 0xFFFF) as f64 / 65535.0;
+    let b = ((h >> 16) & 0xFFFF) as f64 / 65535.0;
+    (a + b - 1.0) * 6.0
+}
+
+/// The i16 value the reader emits at voxel (x, y, z).
+pub fn voxel_value(phantom: CtPhantom, dims: Dims, x: u64, y: u64, z: u64) -> i16 {
+    value(phantom, dims, x as f64, y as f64, z as f64)
+        .round()
+        .clamp(-1024.0, 3071.0) as i16
+}
+
+/// Streams a phantom of `dims` as i16 HU, unit spacing, one time step.
+pub fn generator(phantom: CtPhantom, dims: Dims) -> Result<Box<dyn VolumeReader>, FormatError> {
+    if dims.is_empty() || dims.checked_voxels().is_none_or(|v| v > 1 << 40) {
+        return Err(FormatError::Usage(format!(
+            "synthetic {}: dims {dims} must be at least 1 and at most 2^40 voxels",
+            phantom.name()
+        )));
+    }
+    Ok(Box::new(CtReader {
+        header: VolumeHeader {
+            dims,
+            voxel_type: VoxelType::I16,
+            spacing: Spacing::default(),
+            time_steps: 1,
+            time_step_seconds: None,
+            source: format!("synthetic {} {dims} i16 (HU)", phantom.name()),
+        },
+        phantom,
+        next: 0,
+    }))
+}
+
+struct CtReader {
+    header: VolumeHeader,
+    phantom: CtPhantom,
+    next: u64,
+}
+
+impl VolumeReader for CtReader {
+    fn header(&self) -> &VolumeHeader {
+        &self.header
+    }
+
+    fn read_slices(&mut self, out: &mut [u8]) -> Result<(), FormatError> {
+        let n = self.header.slices_to_read(out.len(), self.next)?;
+        let sb = self.header.slice_bytes();
+        let dims = self.header.dims;
+        let (start, phantom) = (self.next, self.phantom);
+        out.par_chunks_mut(sb).enumerate().for_each(|(i, slice)| {
+            let z = (start + i as u64) % dims.z;
+            for (j, px) in slice.chunks_exact_mut(2).enumerate() {
+                let (x, y) = (j as u64 % dims.x, j as u64 / dims.x);
+                px.copy_from_slice(&voxel_value(phantom, dims, x, y, z).to_ne_bytes());
+            }
+        });
+        self.next += n;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn materials_sit_where_they_should() {
+        let d = Dims::new(64, 64, 64);
+        // Spheres: centre bone, between the radii tissue, corners air.
+        assert_eq!(voxel_value(CtPhantom::Spheres, d, 32, 32, 32), 1000);
+        assert_eq!(voxel_value(CtPhantom::Spheres, d, 32, 32, 52), 40);
+        assert_eq!(voxel_value(CtPhantom::Spheres, d, 0, 0, 0), -1000);
+        // Head: brain in the middle of the vault, air in the corners, bone on the top of the
+        // skull, a nose towards +y.
+        let v = |x, y, z| voxel_value(CtPhantom::Head, d, x, y, z) as f64;
+        assert!((v(32, 30, 40) - hu::BRAIN).abs() < 10.0, "{}", v(32, 30, 40));
+        assert!((v(0, 0, 63) - hu::AIR).abs() < 10.0);
+        let top = (40..64).map(|z| v(32, 30, z)).fold(f64::MIN, f64::max);
+        assert!(top > 900.0, "skull top {top}");
+        assert!((v(32, 54, 27) - hu::SOFT_TISSUE).abs() < 15.0, "nose {}", v(32, 54, 27));
+        assert!((v(32, 9, 27) - hu::AIR).abs() < 10.0, "behind the head");
+    }
+
+    #[test]
+    fn slabs_read_the_same_bytes() {
+        let d = Dims::new(20, 18, 16);
+        let mut whole = vec![0u8; 20 * 18 * 16 * 2];
+        generator(CtPhantom::Head, d)
+            .unwrap()
+            .read_slices(&mut whole)
+            .unwrap();
+        let mut r = generator(CtPhantom::Head, d).unwrap();
+        let mut parts = Vec::new();
+        for n in [3usize, 5, 8] {
+            let mut b = vec![0u8; n * 20 * 18 * 2];
+            r.read_slices(&mut b).unwrap();
+            parts.extend(b);
+        }
+        assert_eq!(parts, whole);
+        assert!(generator(CtPhantom::Head, Dims::new(0, 1, 1)).is_err());
+    }
+}

@@ -1,0 +1,201 @@
+//! Image quality of jittered ray starts: PSNR of renders at 1, 2 and 4 samples per voxel against
+//! a reference at 8 samples per voxel, with jitter off (samples at whole steps from the eye: the
+//! wood-grain rings) and on, on a CT head phantom (i16 HU, `voltile_formats::synth_ct`) and on
+//! the blobs volume of the profiler, shaded and unshaded. Prints a Markdown table (and the CPU
+//! time per frame of each render, process user + system time).
+//!
+//! `cargo run --release -p voltile-render --example psnr -- [SIZE] [IMAGE]` (volume side,
+//! default 160; image side, default 400). `PSNR_PNG=DIR` also writes every image as a PNG.
+//! `bench/render/psnr.sh` runs it and is what `bench/render/PSNR.md` reports.
+#![allow(clippy::unwrap_used)]
+
+use voltile_core::camera::Camera;
+use voltile_core::tf::{ControlPoint, TransferFunction};
+use voltile_core::{Dims, Volume};
+use voltile_formats::synth_ct::{self, CtPhantom};
+use voltile_render::*;
+
+fn cpu_seconds() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
+}
+
+/// Six Gaussian blobs and a thin shell (the volume of `prof.rs` and `bench/render`).
+fn blobs(n: u64) -> Volume<u8> {
+    let blobs: [([f32; 3], f32, f32); 6] = [
+        ([0.35, 0.4, 0.45], 0.16, 1.0),
+        ([0.65, 0.55, 0.4], 0.12, 0.9),
+        ([0.5, 0.7, 0.65], 0.1, 0.8),
+        ([0.3, 0.7, 0.3], 0.08, 0.85),
+        ([0.7, 0.3, 0.7], 0.09, 0.95),
+        ([0.55, 0.45, 0.75], 0.07, 0.7),
+    ];
+    let inv = 1.0 / n as f32;
+    Volume::from_fn(Dims::new(n, n, n), |x, y, z| {
+        let p = [x, y, z].map(|v| (v as f32 + 0.5) * inv);
+        let mut f = 0.0f32;
+        for (c, r, a) in blobs {
+            let d2 = (0..3).map(|k| (p[k] - c[k]).powi(2)).sum::<f32>();
+            f += a * (-d2 / (r * r)).exp();
+        }
+        let rr = (0..3).map(|k| (p[k] - 0.5).powi(2)).sum::<f32>().sqrt();
+        f += 0.35 * (-((rr - 0.42) / 0.015).powi(2)).exp();
+        (f.min(1.0) * 255.0).round() as u8
+    })
+}
+
+fn ct_head(n: u64) -> Volume<i16> {
+    let d = Dims::new(n, n, n);
+    Volume::from_fn(d, |x, y, z| {
+        synth_ct::voxel_value(CtPhantom::Head, d, x, y, z)
+    })
+}
+
+fn point(value: f64, rgba: [f32; 4]) -> ControlPoint {
+    ControlPoint { value, rgba }
+}
+
+/// Skin faint, bone opaque: the kind of function that shows rings (a narrow opacity rise).
+fn ct_tf() -> TransferFunction {
+    TransferFunction::from_points(
+        [-1024.0, 3071.0],
+        vec![
+            point(-1024.0, [0.0, 0.0, 0.0, 0.0]),
+            point(-300.0, [0.0, 0.0, 0.0, 0.0]),
+            point(-100.0, [0.9, 0.6, 0.5, 0.12]),
+            point(100.0, [0.9, 0.6, 0.5, 0.12]),
+            point(200.0, [0.9, 0.6, 0.5, 0.0]),
+            point(300.0, [0.95, 0.92, 0.85, 0.0]),
+            point(500.0, [0.97, 0.95, 0.9, 0.9]),
+            point(3071.0, [1.0, 1.0, 1.0, 1.0]),
+        ],
+    )
+}
+
+fn blobs_tf() -> TransferFunction {
+    TransferFunction::from_points(
+        [0.0, 255.0],
+        vec![
+            point(40.0, [0.2, 0.3, 0.9, 0.0]),
+            point(70.0, [0.3, 0.6, 1.0, 0.08]),
+            point(140.0, [1.0, 0.7, 0.3, 0.1]),
+            point(170.0, [1.0, 0.9, 0.8, 0.7]),
+            point(255.0, [1.0, 1.0, 1.0, 0.9]),
+        ],
+    )
+}
+
+/// PSNR (dB) of the RGB channels of `a` against `r`.
+fn psnr(a: &Frame, r: &Frame) -> f64 {
+    let mut se = 0.0f64;
+    let mut n = 0usize;
+    for (pa, pr) in a.pixels.chunks_exact(4).zip(r.pixels.chunks_exact(4)) {
+        for k in 0..3 {
+            let d = pa[k] as f64 - pr[k] as f64;
+            se += d * d;
+            n += 1;
+        }
+    }
+    let mse = se / n.max(1) as f64;
+    if mse == 0.0 {
+        return f64::INFINITY;
+    }
+    10.0 * (255.0f64 * 255.0 / mse).log10()
+}
+
+fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
+fn main() {
+    let a: Vec<String> = std::env::args().collect();
+    let n: u64 = a.get(1).and_then(|s| s.parse().ok()).unwrap_or(160);
+    let side: u32 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(400);
+    let png_dir = std::env::var_os("PSNR_PNG").map(std::path::PathBuf::from);
+    if let Some(d) = &png_dir {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    let c = n as f64 / 2.0;
+    let vols = [
+        (
+            "CT head (i16 HU)",
+            "ct",
+            RenderVolume::from_volume(ct_head(n)).unwrap(),
+            ct_tf(),
+            // From the front (+y), a little to the side and above.
+            Camera::orbit([c; 3], n as f64 * 1.9, 160.0, 15.0),
+        ),
+        (
+            "blobs (u8)",
+            "blobs",
+            RenderVolume::from_volume(blobs(n)).unwrap(),
+            blobs_tf(),
+            Camera::orbit([c; 3], n as f64 * 1.9, 30.0, 20.0),
+        ),
+    ];
+    println!("CPU: {}; volumes {n}³, images {side}×{side}", cpu_name());
+    println!();
+    println!(
+        "| volume | shading | samples/voxel | PSNR jitter off (dB) | PSNR jitter on (dB) | gain (dB) | CPU ms off | CPU ms on |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for (label, tag, vol, tf, cam) in &vols {
+        let view = View::new(*cam, side, side);
+        for shaded in [false, true] {
+            let draw = |spv: f32, jitter: bool| {
+                let mut s = RenderSettings::new(tf.clone());
+                s.quality.samples_per_voxel = spv;
+                s.jitter = jitter;
+                if shaded {
+                    s.shading = Shading::on();
+                }
+                let scene = Scene {
+                    context: vol,
+                    lens: None,
+                    settings: s,
+                };
+                let t0 = cpu_seconds();
+                let f = render(&scene, &view).unwrap();
+                let ms = (cpu_seconds() - t0) * 1e3;
+                if let Some(d) = &png_dir {
+                    let name = format!(
+                        "{tag}_{}_spv{spv}_{}.png",
+                        if shaded { "shaded" } else { "unshaded" },
+                        if jitter { "jitter" } else { "nojitter" }
+                    );
+                    voltile_formats::image::write_png(
+                        &d.join(name),
+                        f.width,
+                        f.height,
+                        voltile_formats::image::PixelFormat::Rgba8,
+                        &f.pixels,
+                    )
+                    .unwrap();
+                }
+                (f, ms)
+            };
+            let (reference, _) = draw(8.0, true);
+            for spv in [1.0f32, 2.0, 4.0] {
+                let (off, ms_off) = draw(spv, false);
+                let (on, ms_on) = draw(spv, true);
+                let (p_off, p_on) = (psnr(&off, &reference), psnr(&on, &reference));
+                println!(
+                    "| {label} | {} | {spv} | {p_off:.2} | {p_on:.2} | {:+.2} | {ms_off:.0} | {ms_on:.0} |",
+                    if shaded { "shaded" } else { "unshaded" },
+                    p_on - p_off
+                );
+            }
+        }
+    }
+}

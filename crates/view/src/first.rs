@@ -1,0 +1,24 @@
+//! The state a new scene of a stored dataset starts from: the same for a new viewer scene, a
+//! dataset switch and `voltile render` without `--tf`, so they all show the same first picture.
+
+use voltile_protocol::SceneState;
+use voltile_store::Dataset;
+
+/// [`SceneState::for_dataset`] (the front camera, the centred lens) with the dataset's first
+/// look ([`voltile_ops::first_look`]: a transfer function computed from its histograms, and
+/// shading for CT) in place of the grayscale ramp.
+pub fn first_state(ds: &Dataset) -> SceneState {
+    let info = ds.info();
+    let mut s = SceneState::for_dataset(
+        &info.name,
+        info.dims,
+        info.spacing,
+        info.time_steps,
+        info.value_range,
+    );
+    let look = voltile_ops::first_look(ds);
+    tracing::debug!(dataset = %info.name, rule = ?look.rule, "first look");
+    s.tf = look.tf;
+    s.shading = look.shading;
+    s
+}

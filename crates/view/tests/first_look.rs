@@ -1,0 +1,243 @@
+//! The first look of a dataset (`voltile_view::first_state`: the transfer function computed from
+//! its histograms, and the front camera) rendered through the real frame service, checked by
+//! pixel statistics on phantoms with known materials: each boundary is visible (the skin does
+//! not hide the bone; the bone changes the picture), and dense f32 data no longer give a uniform
+//! grey cube.
+#![allow(clippy::unwrap_used)]
+
+use std::sync::Arc;
+use voltile_core::{AnyVolume, Dims, Spacing, Volume, VoxelType};
+use voltile_formats::memory::MemoryReader;
+use voltile_formats::synth::{SynthKind, SynthSpec, generator};
+use voltile_formats::synth_ct::{self, CtPhantom, hu};
+use voltile_ops::FirstLookRule;
+use voltile_protocol::{SceneState, ViewSpec};
+use voltile_render::{Frame, Quality};
+use voltile_store::{ImportOptions, NoProgress, Store};
+use voltile_view::{FrameLimits, FrameService, first_state};
+
+const N: u64 = 64;
+const SIDE: u32 = 128;
+
+fn import(store: &Store, name: &str, vol: AnyVolume) {
+    let mut r = MemoryReader::new(vol, Spacing::default(), "test phantom");
+    let opts = ImportOptions {
+        chunk: 16,
+        ..ImportOptions::default()
+    };
+    store.import(name, &mut r, &opts, &NoProgress).unwrap();
+}
+
+/// Nested spheres (as `synth_ct`'s `ct-spheres`) with the given values of air, tissue and
+/// bone.
+fn spheres<T: voltile_core::Voxel>(v: [f64; 3], to: impl Fn(f64) -> T) -> Volume<T> {
+    let d = Dims::new(N, N, N);
+    Volume::from_fn(d, |x, y, z| {
+        // The phantom's partial-volume mix, re-expressed with these three values.
+        let h = synth_ct::value(CtPhantom::Spheres, d, x as f64, y as f64, z as f64);
+        let val = if h <= hu::SOFT_TISSUE {
+            let t = (h - hu::AIR) / (hu::SOFT_TISSUE - hu::AIR);
+            v[0] + (v[1] - v[0]) * t
+        } else {
+            let t = (h - hu::SOFT_TISSUE) / (hu::BONE - hu::SOFT_TISSUE);
+            v[1] + (v[2] - v[1]) * t
+        };
+        to(val)
+    })
+}
+
+fn draw(fs: &FrameService, st: &SceneState) -> Frame {
+    let view = ViewSpec {
+        width: SIDE,
+        height: SIDE,
+        tile: None,
+        eye: None,
+        stereo: None,
+    };
+    fs.draw(st, &view, None, |_| Quality::default())
+        .unwrap()
+        .frame
+}
+
+fn luma(p: [u8; 4]) -> f64 {
+    0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64
+}
+
+/// Mean RGB of the pixels within `r0..r1` pixels of the image centre.
+fn ring_mean(f: &Frame, r0: f64, r1: f64) -> [f64; 3] {
+    let c = f.width as f64 / 2.0;
+    let (mut s, mut n) = ([0.0; 3], 0.0);
+    for y in 0..f.height {
+        for x in 0..f.width {
+            let r = ((x as f64 + 0.5 - c).powi(2) + (y as f64 + 0.5 - c).powi(2)).sqrt();
+            if r >= r0 && r < r1 {
+                let p = f.pixel(x, y);
+                for k in 0..3 {
+                    s[k] += p[k] as f64;
+                }
+                n += 1.0;
+            }
+        }
+    }
+    s.map(|v| v / n.max(1.0))
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+}
+
+/// The radius (pixels from the centre) of the lit disc: the farthest pixel brighter than the
+/// background.
+fn disc_radius(f: &Frame) -> f64 {
+    let c = f.width as f64 / 2.0;
+    let mut r = 0.0f64;
+    for y in 0..f.height {
+        for x in 0..f.width {
+            if luma(f.pixel(x, y)) > 8.0 {
+                r = r.max(((x as f64 + 0.5 - c).powi(2) + (y as f64 + 0.5 - c).powi(2)).sqrt());
+            }
+        }
+    }
+    r
+}
+
+/// Renders the dataset with bone and the same one without (bone replaced by tissue), both with
+/// the first look of the one with bone, and checks that the skin is seen (the tissue ring is
+/// lit), that the bone shows through it (the centre of the picture changes with the bone) and
+/// that the bone does not look like the skin.
+fn check_boundaries(store: &Store, fs: &FrameService, with: &str, without: &str) -> FirstLookRule {
+    let ds = store.dataset(with).unwrap();
+    let st = first_state(&ds);
+    let rule = voltile_ops::first_look(&ds).rule;
+    let mut st_without = st.clone();
+    st_without.dataset = without.to_string();
+    let (a, b) = (draw(fs, &st), draw(fs, &st_without));
+    let skin = disc_radius(&b);
+    assert!(skin > 20.0, "{rule:?}: the tissue ball is seen ({skin} px)");
+    // The bone ball's radius is 0.2 / 0.42 of the tissue ball's (a little more in perspective).
+    let bone = skin * 0.2 / 0.42;
+    let centre_with = ring_mean(&a, 0.0, 0.6 * bone);
+    let centre_without = ring_mean(&b, 0.0, 0.6 * bone);
+    let tissue_ring = ring_mean(&b, 1.4 * bone, 0.85 * skin);
+    eprintln!(
+        "{with}: {rule:?}, skin {skin:.1} px; centre with bone {centre_with:?}, without \
+         {centre_without:?}; tissue ring {tissue_ring:?}"
+    );
+    // The skin boundary is visible, but not opaque: through it the bone changes the picture.
+    assert!(
+        tissue_ring.iter().sum::<f64>() / 3.0 > 15.0,
+        "{with}: skin invisible {tissue_ring:?}"
+    );
+    assert!(
+        dist(centre_with, centre_without) > 40.0,
+        "{with}: the bone is hidden: {centre_with:?} vs {centre_without:?}"
+    );
+    // Not a uniform picture: the bone's disc differs from the ring of skin around it.
+    assert!(
+        dist(centre_with, ring_mean(&a, 1.4 * bone, 0.85 * skin)) > 25.0,
+        "{with}: bone and skin look alike"
+    );
+    rule
+}
+
+#[test]
+fn each_boundary_of_nested_spheres_is_visible() {
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    // CT: air, soft tissue, bone in HU (i16).
+    let hu_i16 = |v: f64| v.round() as i16;
+    import(&store, "ct", spheres([hu::AIR, hu::SOFT_TISSUE, hu::BONE], hu_i16).into());
+    import(
+        &store,
+        "ct-nobone",
+        spheres([hu::AIR, hu::SOFT_TISSUE, hu::SOFT_TISSUE], hu_i16).into(),
+    );
+    // The same materials in other units (u8 0 / 100 / 200): no CT preset, the generic window
+    // and the Kindlmann–Durkin boundaries of the gradient histogram must find them.
+    let u8v = |v: f64| v.round() as u8;
+    import(&store, "u8", spheres([0.0, 100.0, 200.0], u8v).into());
+    import(&store, "u8-nobone", spheres([0.0, 100.0, 100.0], u8v).into());
+    let fs = FrameService::new(Arc::new(store.clone()), FrameLimits::default()).unwrap();
+    assert_eq!(
+        check_boundaries(&store, &fs, "ct", "ct-nobone"),
+        FirstLookRule::Hounsfield
+    );
+    let rule = check_boundaries(&store, &fs, "u8", "u8-nobone");
+    assert!(
+        matches!(rule, FirstLookRule::Window { boundaries } if boundaries >= 2),
+        "{rule:?}"
+    );
+}
+
+/// The standard deviation of the luminance over the pixels where the volume is (those not
+/// plain background), and the fraction of those pixels.
+fn spread(f: &Frame) -> (f64, usize) {
+    let l: Vec<f64> = (0..f.height)
+        .flat_map(|y| (0..f.width).map(move |x| (x, y)))
+        .map(|(x, y)| luma(f.pixel(x, y)))
+        .filter(|v| *v > 2.0)
+        .collect();
+    let m = l.iter().sum::<f64>() / l.len().max(1) as f64;
+    let var = l.iter().map(|v| (v - m).powi(2)).sum::<f64>() / l.len().max(1) as f64;
+    (var.sqrt(), l.len())
+}
+
+/// Dense f32 data (blobs over their whole box) and signed seismic amplitudes: the old default
+/// (grayscale over the value range) made a nearly uniform grey box of the blobs; the first
+/// look shows structure (a wide spread of brightness), and for the seismic cube both polarities.
+#[test]
+fn dense_f32_data_are_not_a_uniform_cube() {
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    for (name, kind) in [("blobs", SynthKind::Blobs), ("seismic", SynthKind::Seismic)] {
+        let spec = SynthSpec::new(kind, Dims::new(N, N, N), VoxelType::F32);
+        let mut r = generator(&spec).unwrap();
+        store
+            .import(name, r.as_mut(), &ImportOptions::default(), &NoProgress)
+            .unwrap();
+    }
+    let fs = FrameService::new(Arc::new(store.clone()), FrameLimits::default()).unwrap();
+    let ds = store.dataset("blobs").unwrap();
+    let st = first_state(&ds);
+    let i = ds.info();
+    let old = SceneState {
+        tf: SceneState::for_dataset(&i.name, i.dims, i.spacing, 1, i.value_range).tf,
+        ..st.clone()
+    };
+    let (new_f, old_f) = (draw(&fs, &st), draw(&fs, &old));
+    let ((s_new, n_new), (s_old, _)) = (spread(&new_f), spread(&old_f));
+    eprintln!("blobs f32: spread first look {s_new:.1} over {n_new} px, old default {s_old:.1}");
+    assert!(
+        s_new > 1.5 * s_old && s_new > 20.0,
+        "{s_new} vs {s_old}"
+    );
+    let look = voltile_ops::first_look(&ds);
+    assert!(matches!(look.rule, FirstLookRule::Window { .. }), "{:?}", look.rule);
+
+    let ds = store.dataset("seismic").unwrap();
+    assert_eq!(voltile_ops::first_look(&ds).rule, FirstLookRule::Signed);
+    let f = draw(&fs, &first_state(&ds));
+    let px: Vec<[u8; 4]> = f.pixels.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
+    let red = px.iter().filter(|p| p[0] as i32 > p[2] as i32 + 30).count();
+    let blue = px.iter().filter(|p| p[2] as i32 > p[0] as i32 + 30).count();
+    eprintln!("seismic: {red} red px, {blue} blue px");
+    assert!(red > 200 && blue > 200, "red {red} blue {blue}");
+}
+
+/// The first camera looks at the front: on the head phantom (face towards +y), the camera
+/// stands on the +y side with +z up.
+#[test]
+fn the_first_camera_faces_the_front() {
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    let mut r = synth_ct::generator(CtPhantom::Head, Dims::new(32, 32, 32)).unwrap();
+    store
+        .import("head", r.as_mut(), &ImportOptions::default(), &NoProgress)
+        .unwrap();
+    let st = first_state(&store.dataset("head").unwrap());
+    let c = st.camera;
+    assert!(c.eye[1] > c.target[1] + 30.0, "in front (+y): {:?}", c.eye);
+    assert!(c.up[2] > 0.9, "head up: {:?}", c.up);
+    assert!(st.shading, "CT is shaded");
+    assert_eq!(st.tf.name, "ct");
+}
