@@ -36,12 +36,14 @@ pub struct RenderArgs {
     /// --memory-budget); the options given here override it.
     #[arg(long)]
     pub scene: Option<PathBuf>,
-    /// Transfer function: a JSON file, or a preset (grayscale, hot, cool-warm, seismic, ct).
-    /// Default: grayscale over the dataset's value range.
+    /// Transfer function: a JSON file, or a preset (grayscale, hot, cool-warm, seismic, ct,
+    /// ct-soft-tissue, ct-bone, ct-vessels). Default: the scene's, or the dataset's first look
+    /// (computed from its histograms, as a new scene in the viewer).
     #[arg(long)]
     pub tf: Option<String>,
     /// Camera orbit around the volume centre: az, el in degrees, dist in units of the volume's
-    /// largest extent [default: az=30,el=20,dist=2.2].
+    /// largest extent (keys left out: az=30, el=20, dist=2.2). Default: the scene's camera, or
+    /// the viewer's first camera (the front of the object, `voltile_protocol::front_camera`).
     #[arg(long)]
     pub camera: Option<String>,
     /// Image size, e.g. 1920x1080.
@@ -315,10 +317,10 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
     };
     // The camera of frame `turn` (a fraction of a full turn): an orbit as --camera says, or
     // the scene's camera turned about its up vector.
-    let orbit = match (&a.camera, a.scene.is_some()) {
-        (Some(c), _) => Some(parse_camera(c)?),
-        (None, false) => Some(parse_camera("")?),
-        (None, true) => None,
+    let orbit = match &a.camera {
+        Some(c) => Some(parse_camera(c)?),
+        // The scene's camera, or the viewer's first camera (the front of the object).
+        None => None,
     };
     let camera_at = |turn: f64| -> Camera {
         let Some((az, el, dist)) = orbit else {

@@ -466,14 +466,14 @@ fn hounsfield_map(domain: [f64; 2]) -> impl Fn(f64) -> f64 {
 /// The control points of the CT presets, in HU. The skin is drawn where air meets tissue
 /// (−700..−150 HU occur only in that thin partial-volume layer), not over the tissue plateau
 /// around 0..80 HU, which is centimetres thick and would hide everything inside it.
-fn ct_points(preset: Preset) -> &'static [(f64, [f32; 4])] {
+fn ct_points(preset: Preset) -> Vec<(f64, [f32; 4])> {
     const SKIN: [f32; 3] = [0.95, 0.72, 0.6];
     const BONE: [f32; 3] = [1.0, 0.97, 0.9];
-    const fn c(rgb: [f32; 3], a: f32) -> [f32; 4] {
+    fn c(rgb: [f32; 3], a: f32) -> [f32; 4] {
         [rgb[0], rgb[1], rgb[2], a]
     }
     match preset {
-        Preset::CtSoftTissue => &[
+        Preset::CtSoftTissue => vec![
             (-1024.0, c(SKIN, 0.0)),
             (-700.0, c(SKIN, 0.0)),
             (-400.0, c(SKIN, 0.12)),
@@ -486,13 +486,13 @@ fn ct_points(preset: Preset) -> &'static [(f64, [f32; 4])] {
             (700.0, c(BONE, 0.15)),
             (3071.0, c([1.0; 3], 0.2)),
         ],
-        Preset::CtBone => &[
+        Preset::CtBone => vec![
             (-1024.0, c(BONE, 0.0)),
             (180.0, c([0.85, 0.6, 0.45], 0.0)),
             (450.0, c(BONE, 0.85)),
             (3071.0, c([1.0; 3], 1.0)),
         ],
-        Preset::CtVessels => &[
+        Preset::CtVessels => vec![
             (-1024.0, c([0.8, 0.1, 0.1], 0.0)),
             (120.0, c([0.8, 0.1, 0.1], 0.0)),
             (220.0, c([0.9, 0.15, 0.12], 0.6)),
@@ -501,7 +501,7 @@ fn ct_points(preset: Preset) -> &'static [(f64, [f32; 4])] {
             (3071.0, c([1.0; 3], 0.3)),
         ],
         // Skin and bone.
-        _ => &[
+        _ => vec![
             (-1024.0, c(SKIN, 0.0)),
             (-700.0, c(SKIN, 0.0)),
             (-420.0, c(SKIN, 0.35)),

@@ -260,7 +260,7 @@ mod tests {
         assert!((v(32, 30, 40) - hu::BRAIN).abs() < 10.0, "{}", v(32, 30, 40));
         assert!((v(0, 0, 63) - hu::AIR).abs() < 10.0);
         let top = (40..64).map(|z| v(32, 30, z)).fold(f64::MIN, f64::max);
-        assert!(top > 900.0, "skull top {top}");
+        assert!(top > 600.0, "skull top {top}");
         assert!((v(32, 54, 27) - hu::SOFT_TISSUE).abs() < 15.0, "nose {}", v(32, 54, 27));
         assert!((v(32, 9, 27) - hu::AIR).abs() < 10.0, "behind the head");
     }

@@ -144,7 +144,7 @@ pub fn compose(hist: &Histogram, grads: Option<&Histogram2d>, extent: f64) -> Fi
             let mode = mode_value(hist);
             let (c0, c1) = (q(0.01), q(0.995).max(q(0.01) + 1e-9 * range));
             // Opacity rises away from the background (the mode) towards the far tail.
-            let high_side = mode <= median;
+            let high_side = mode <= 0.5 * (c0 + c1);
             let ramp = if high_side {
                 let from = q(0.8).max(mode + 0.02 * range).min(c1);
                 Piece::Ramp {

@@ -326,10 +326,7 @@ impl SceneState {
         time_steps: u64,
         value_range: (f64, f64),
     ) -> SceneState {
-        let s = spacing.to_array();
         let d = dims.to_array();
-        let size: [f64; 3] = std::array::from_fn(|a| d[a] as f64 * s[a]);
-        let centre: [f64; 3] = std::array::from_fn(|a| size[a] / 2.0);
         let camera = front_camera(dims, spacing, None);
         let lens = {
             let half: [u64; 3] = std::array::from_fn(|a| (d[a] / 8).max(1));

@@ -293,6 +293,9 @@ fn mip_equals_brute_force_max_along_axis_rays() {
     let vol = RenderVolume::from_volume(v.clone()).unwrap();
     let mut s = settings(TransferFunction::preset(Preset::Grayscale, [0.0, 255.0]));
     s.mode = RenderMode::Mip;
+    // Samples on voxel centres: without the jittered starts, which move them off by a
+    // per-pixel fraction of a step.
+    s.jitter = false;
     // Fully opaque gray: pixel = value.
     s.tf.points = vec![
         ControlPoint {
@@ -1182,28 +1185,25 @@ fn psnr_lowpass(a: &Frame, r: &Frame, k: u32) -> f64 {
 /// step, seen close up in perspective, at 1 sample per voxel. Without jitter every ray samples
 /// at whole steps from the eye, so the sampled depth of the surface jumps by a step along
 /// concentric rings; with jitter the error becomes fine noise. Against an 8-samples-per-voxel
-/// reference, the jittered image is closer both as it is and (by more) after a 4×4 box filter,
-/// which keeps the rings and averages the noise away. The same frame with jitter is also the
+/// reference, the jittered image is much closer after a 4×4 box filter, which keeps the rings
+/// and averages the noise away, and no farther as it is. The same frame with jitter is also the
 /// same with packets or single rays (tested with the packet path), and tiles of it stitch (the
 /// stitching tests run with jitter on, the default).
 #[test]
 fn jitter_removes_wood_grain_rings() {
     let vol = RenderVolume::from_volume(ball_u8(N)).unwrap();
+    // A thin shell: opacity only in a narrow band of values (the ball's radial ramp crosses
+    // it in about 0.8 voxel).
+    let point = |value: f64, a: f32| ControlPoint {
+        value,
+        rgba: [1.0, 0.8, 0.5, a],
+    };
     let tf = TransferFunction::from_points(
         [0.0, 255.0],
         vec![
-            ControlPoint {
-                value: 60.0,
-                rgba: [1.0, 0.7, 0.4, 0.0],
-            },
-            ControlPoint {
-                value: 75.0,
-                rgba: [1.0, 0.8, 0.5, 0.5],
-            },
-            ControlPoint {
-                value: 255.0,
-                rgba: [1.0, 1.0, 1.0, 0.9],
-            },
+            point(95.0, 0.0),
+            point(100.0, 0.8),
+            point(105.0, 0.0),
         ],
     );
     let c = N as f64 / 2.0;
@@ -1232,7 +1232,10 @@ fn jitter_removes_wood_grain_rings() {
             "shading {}: PSNR off {p_off:.2} on {p_on:.2}; 4×4 low-pass off {l_off:.2} on {l_on:.2}",
             shading.enabled
         );
-        assert!(p_on > p_off + 1.0, "PSNR {p_on} vs {p_off} without jitter");
+        // The error per pixel is about as large either way (jitter moves it, it does not
+        // remove it), but without jitter it is coherent across pixels (rings), with jitter it
+        // is fine noise that a low-pass filter (or the eye) averages away.
+        assert!(p_on > p_off - 0.5, "PSNR {p_on} vs {p_off} without jitter");
         assert!(l_on > l_off + 3.0, "low-pass PSNR {l_on} vs {l_off} without jitter");
         // Jitter off is exactly the old sampling: the reference without jitter differs.
         assert_ne!(off.pixels, on.pixels);

@@ -12,7 +12,7 @@ use voltile_formats::synth::{SynthKind, SynthSpec, generator};
 use voltile_formats::synth_ct::{self, CtPhantom, hu};
 use voltile_ops::FirstLookRule;
 use voltile_protocol::{SceneState, ViewSpec};
-use voltile_render::{Frame, Quality};
+use voltile_render::{Frame, Overlays, Quality};
 use voltile_store::{ImportOptions, NoProgress, Store};
 use voltile_view::{FrameLimits, FrameService, first_state};
 
@@ -46,7 +46,7 @@ fn spheres<T: voltile_core::Voxel>(v: [f64; 3], to: impl Fn(f64) -> T) -> Volume
     })
 }
 
-fn draw(fs: &FrameService, st: &SceneState) -> Frame {
+fn draw(fs: &FrameService, st: &SceneState, name: &str) -> Frame {
     let view = ViewSpec {
         width: SIDE,
         height: SIDE,
@@ -54,9 +54,17 @@ fn draw(fs: &FrameService, st: &SceneState) -> Frame {
         eye: None,
         stereo: None,
     };
-    fs.draw(st, &view, None, |_| Quality::default())
+    // No overlays: only the volume's pixels.
+    let f = fs
+        .draw(st, &view, Some(Overlays::default()), |_| Quality::default())
         .unwrap()
-        .frame
+        .frame;
+    // FIRST_LOOK_PNG=DIR: keep the pictures to look at.
+    if let Some(dir) = std::env::var_os("FIRST_LOOK_PNG") {
+        let path = std::path::Path::new(&dir).join(format!("{name}.png"));
+        voltile_view::save_png(&f, &path).unwrap();
+    }
+    f
 }
 
 fn luma(p: [u8; 4]) -> f64 {
@@ -66,7 +74,7 @@ fn luma(p: [u8; 4]) -> f64 {
 /// Mean RGB of the pixels within `r0..r1` pixels of the image centre.
 fn ring_mean(f: &Frame, r0: f64, r1: f64) -> [f64; 3] {
     let c = f.width as f64 / 2.0;
-    let (mut s, mut n) = ([0.0; 3], 0.0);
+    let (mut s, mut n) = ([0.0; 3], 0.0f64);
     for y in 0..f.height {
         for x in 0..f.width {
             let r = ((x as f64 + 0.5 - c).powi(2) + (y as f64 + 0.5 - c).powi(2)).sqrt();
@@ -111,7 +119,7 @@ fn check_boundaries(store: &Store, fs: &FrameService, with: &str, without: &str)
     let rule = voltile_ops::first_look(&ds).rule;
     let mut st_without = st.clone();
     st_without.dataset = without.to_string();
-    let (a, b) = (draw(fs, &st), draw(fs, &st_without));
+    let (a, b) = (draw(fs, &st, with), draw(fs, &st_without, without));
     let skin = disc_radius(&b);
     assert!(skin > 20.0, "{rule:?}: the tissue ball is seen ({skin} px)");
     // The bone ball's radius is 0.2 / 0.42 of the tissue ball's (a little more in perspective).
@@ -204,7 +212,8 @@ fn dense_f32_data_are_not_a_uniform_cube() {
         tf: SceneState::for_dataset(&i.name, i.dims, i.spacing, 1, i.value_range).tf,
         ..st.clone()
     };
-    let (new_f, old_f) = (draw(&fs, &st), draw(&fs, &old));
+
+    let (new_f, old_f) = (draw(&fs, &st, "blobs"), draw(&fs, &old, "blobs-old-default"));
     let ((s_new, n_new), (s_old, _)) = (spread(&new_f), spread(&old_f));
     eprintln!("blobs f32: spread first look {s_new:.1} over {n_new} px, old default {s_old:.1}");
     assert!(
@@ -216,7 +225,7 @@ fn dense_f32_data_are_not_a_uniform_cube() {
 
     let ds = store.dataset("seismic").unwrap();
     assert_eq!(voltile_ops::first_look(&ds).rule, FirstLookRule::Signed);
-    let f = draw(&fs, &first_state(&ds));
+    let f = draw(&fs, &first_state(&ds), "seismic");
     let px: Vec<[u8; 4]> = f.pixels.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
     let red = px.iter().filter(|p| p[0] as i32 > p[2] as i32 + 30).count();
     let blue = px.iter().filter(|p| p[2] as i32 > p[0] as i32 + 30).count();

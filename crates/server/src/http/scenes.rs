@@ -11,7 +11,7 @@ use axum::extract::Path;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
-use voltile_protocol::{SceneEvent, SceneState};
+use voltile_protocol::SceneEvent;
 
 /// The body of `POST /api/scenes` (all optional).
 #[derive(serde::Deserialize, Default)]
