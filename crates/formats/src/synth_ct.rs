@@ -10,8 +10,8 @@
 //! - [`CtPhantom::Spheres`]: nested spheres: air, a soft-tissue ball of radius 0.42 and a bone
 //!   ball of radius 0.2 at its centre (radii as fractions of the largest extent).
 //!
-//! Every edge is a linear ramp over about one voxel (partial volume), so the phantoms are
-//! band-limited enough for gradients and ray casting. The same dims always give the same
+//! Every edge is a smooth step over about 2.4 voxels (partial volume and the scanner's blur), so
+//! the phantoms are band-limited enough for gradients and ray casting. The same dims always give the same
 //! bytes, whatever slab sizes they are read in. Values are the HU themselves (no type mapping).
 
 use crate::{FormatError, VolumeHeader, VolumeReader};
@@ -69,7 +69,12 @@ pub fn value(phantom: CtPhantom, dims: Dims, x: f64, y: f64, z: f64) -> f64 {
     ];
     // One voxel, and the partial-volume weight of a signed distance (negative inside).
     let w = 1.0 / l;
-    let inside = |d: f64| (0.5 - d / (1.2 * w)).clamp(0.0, 1.0);
+    // A smooth step over 2.4 voxels, like a scanner's blur: sharper edges alias into terraces
+    // (contour rings in shaded renders, whatever the sampling).
+    let inside = |d: f64| {
+        let t = (0.5 - d / (2.4 * w)).clamp(0.0, 1.0);
+        t * t * (3.0 - 2.0 * t)
+    };
     match phantom {
         CtPhantom::Spheres => {
             let r = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
@@ -102,69 +107,67 @@ fn smin(a: f64, b: f64, k: f64) -> f64 {
 
 fn head(q: [f64; 3], inside: impl Fn(f64) -> f64) -> f64 {
     let [x, y, z] = q;
-    // The skull's vault and the face.
-    let cranium = |s: f64| ellipsoid(q, [0.0, -0.03, 0.07], [0.29 - s, 0.34 - s, 0.31 - s]);
-    let face = ellipsoid(q, [0.0, 0.07, -0.13], [0.22, 0.27, 0.21]);
-    let nose = ellipsoid(q, [0.0, 0.335, -0.07], [0.035, 0.06, 0.085]);
-    let ears = ellipsoid(q, [x.signum() * 0.29, -0.02, 0.0], [0.025, 0.05, 0.07]);
+    let above = |z0: f64| inside(z0 - z);
+    let below = |z0: f64| inside(z - z0);
+    // The vault of the skull (above its base) and the face in front of and below it.
+    let cranium = |s: f64| ellipsoid(q, [0.0, -0.04, 0.08], [0.27 - s, 0.32 - s, 0.28 - s]);
+    let face = |s: f64| ellipsoid(q, [0.0, 0.1, -0.1], [0.2 - s, 0.21 - s, 0.2 - s]);
+    let nose = ellipsoid(q, [0.0, 0.31, -0.05], [0.03, 0.06, 0.075]);
+    let ears = ellipsoid(q, [x.signum() * 0.27, -0.03, 0.0], [0.025, 0.05, 0.065]);
     let neck = {
-        let radial = (x * x / 0.13f64.powi(2) + (y + 0.03).powi(2) / 0.14f64.powi(2)).sqrt();
-        ((radial - 1.0) * 0.13).max(z - (-0.12))
+        let radial = (x * x / 0.12f64.powi(2) + (y + 0.03).powi(2) / 0.13f64.powi(2)).sqrt();
+        ((radial - 1.0) * 0.12).max(z + 0.1)
     };
     let body = smin(
-        smin(smin(cranium(0.0), face, 0.06), neck, 0.05),
+        smin(smin(cranium(0.0), face(0.0), 0.06), neck, 0.05),
         smin(nose, ears, 0.001),
-        0.02,
+        0.015,
     );
     let mut v = hu::AIR;
     v = mix(v, hu::SOFT_TISSUE, inside(body));
     // A thin layer of subcutaneous fat under the scalp.
-    v = mix(v, hu::FAT, inside(cranium(0.012)) * (1.0 - inside(cranium(0.02))));
+    v = mix(v, hu::FAT, inside(cranium(0.01)) * (1.0 - inside(cranium(0.018))));
     // The eyes and their orbits.
-    let eye_c = [x.signum() * 0.1, 0.26, 0.0];
-    let eye = ellipsoid(q, eye_c, [0.042; 3]);
-    let orbit = ellipsoid(q, eye_c, [0.056; 3]);
-    // Skull: outer and inner cortical tables around the diploë; open where the orbits are.
-    let outer = cranium(0.02);
-    let inner = cranium(0.05);
-    let skull = inside(outer) * (1.0 - inside(inner)) * (1.0 - inside(orbit));
+    let eye_c = [x.signum() * 0.095, 0.235, 0.0];
+    let eye = ellipsoid(q, eye_c, [0.038; 3]);
+    let orbit = ellipsoid(q, eye_c, [0.05; 3]);
+    // Skull: outer and inner cortical tables around the diploë, above the skull base, open
+    // where the orbits are.
+    let base = above(-0.06);
+    let skull = inside(cranium(0.02)) * (1.0 - inside(cranium(0.05))) * (1.0 - inside(orbit));
     let diploe = inside(cranium(0.028)) * (1.0 - inside(cranium(0.042)));
-    let bone = mix(hu::CORTICAL, hu::CANCELLOUS, diploe);
-    v = mix(v, bone, skull);
-    // A rim of bone around each orbit, in front of the vault.
-    let rim = inside(ellipsoid(q, eye_c, [0.066; 3])) * (1.0 - inside(orbit));
-    v = mix(v, hu::BONE, rim * inside(face) * (y > 0.2) as u8 as f64);
+    v = mix(v, mix(hu::CORTICAL, hu::CANCELLOUS, diploe), skull * base);
+    // The skull base: a plate under the brain.
+    let plate = inside(cranium(0.02)) * above(-0.07) * below(-0.04);
+    v = mix(v, hu::BONE, plate);
+    // Facial bones: a shell under the skin of the face (cheekbones, maxilla), the orbits'
+    // rims.
+    let facial = inside(face(0.02)) * (1.0 - inside(face(0.035)));
+    v = mix(v, hu::BONE, facial * inside(0.06 - y) * above(-0.17) * below(0.03));
+    let rim = inside(ellipsoid(q, eye_c, [0.06; 3])) * (1.0 - inside(orbit));
+    v = mix(v, hu::BONE, rim * (y > 0.2) as u8 as f64);
     v = mix(v, hu::EYE, inside(eye));
     // Brain with two ventricles.
-    v = mix(v, hu::BRAIN, inside(inner));
+    v = mix(v, hu::BRAIN, inside(cranium(0.05)) * above(-0.04));
     for sx in [-1.0, 1.0] {
-        let vent = ellipsoid(q, [sx * 0.045, -0.01, 0.1], [0.03, 0.11, 0.045]);
+        let vent = ellipsoid(q, [sx * 0.04, -0.02, 0.1], [0.028, 0.1, 0.04]);
         v = mix(v, hu::CSF, inside(vent));
     }
     // Maxillary sinuses (air) behind the cheeks.
     for sx in [-1.0, 1.0] {
-        v = mix(
-            v,
-            hu::AIR,
-            inside(ellipsoid(q, [sx * 0.07, 0.2, -0.12], [0.04, 0.045, 0.04])),
-        );
+        let sinus = ellipsoid(q, [sx * 0.065, 0.2, -0.1], [0.035, 0.04, 0.035]);
+        v = mix(v, hu::AIR, inside(sinus));
     }
-    // The jaw: a U of bone under the face, with a row of teeth above it.
-    let jaw_out = ellipsoid(q, [0.0, 0.07, -0.13], [0.19, 0.24, 0.3]);
-    let jaw_in = ellipsoid(q, [0.0, 0.07, -0.13], [0.16, 0.21, 0.3]);
-    let jaw_band = |z0: f64, z1: f64| inside(z0 - z) * inside(z - z1) * (y > -0.02) as u8 as f64;
-    v = mix(
-        v,
-        hu::BONE,
-        inside(jaw_out) * (1.0 - inside(jaw_in)) * jaw_band(-0.31, -0.25),
-    );
+    // The jaw: a U of bone low in the face, with a row of teeth above it.
+    let u_shape = inside(face(0.025)) * (1.0 - inside(face(0.05))) * (y > 0.0) as u8 as f64;
+    v = mix(v, hu::BONE, u_shape * above(-0.27) * below(-0.21));
     v = mix(
         v,
         hu::ENAMEL,
-        inside(jaw_out) * (1.0 - inside(jaw_in)) * jaw_band(-0.24, -0.21) * (y > 0.08) as u8 as f64,
+        u_shape * above(-0.2) * below(-0.17) * (y > 0.12) as u8 as f64,
     );
     // The cervical spine: vertebral bodies with discs between them.
-    let spine = ((x * x + (y + 0.07).powi(2)).sqrt() - 0.035).max(z - (-0.18));
+    let spine = ((x * x + (y + 0.06).powi(2)).sqrt() - 0.032).max(z + 0.09);
     let disc = ((z * 40.0).fract().abs() < 0.2) as u8 as f64;
     v = mix(v, mix(hu::BONE, hu::SOFT_TISSUE, disc), inside(spine));
     v
@@ -260,8 +263,8 @@ mod tests {
         assert!((v(32, 30, 40) - hu::BRAIN).abs() < 10.0, "{}", v(32, 30, 40));
         assert!((v(0, 0, 63) - hu::AIR).abs() < 10.0);
         let top = (40..64).map(|z| v(32, 30, z)).fold(f64::MIN, f64::max);
-        assert!(top > 600.0, "skull top {top}");
-        assert!((v(32, 54, 27) - hu::SOFT_TISSUE).abs() < 15.0, "nose {}", v(32, 54, 27));
+        assert!(top > 400.0, "skull top {top}");
+        assert!((v(32, 52, 27) - hu::SOFT_TISSUE).abs() < 15.0, "nose {}", v(32, 52, 27));
         assert!((v(32, 9, 27) - hu::AIR).abs() < 10.0, "behind the head");
     }
 

@@ -88,18 +88,31 @@ fn blobs_tf() -> TransferFunction {
     )
 }
 
-/// PSNR (dB) of the RGB channels of `a` against `r`.
-fn psnr(a: &Frame, r: &Frame) -> f64 {
-    let mut se = 0.0f64;
-    let mut n = 0usize;
-    for (pa, pr) in a.pixels.chunks_exact(4).zip(r.pixels.chunks_exact(4)) {
-        for k in 0..3 {
-            let d = pa[k] as f64 - pr[k] as f64;
-            se += d * d;
-            n += 1;
+/// PSNR (dB) of the RGB channels of `a` against `r`, after a `k`×`k` box filter of both (`k` =
+/// 1: plain PSNR; 4: the low-frequency error, i.e. rings and bands, with fine noise averaged
+/// away as the eye does at a distance).
+fn psnr(a: &Frame, r: &Frame, k: u32) -> f64 {
+    let (w, h) = (a.width, a.height);
+    let blur = |f: &Frame, x0: u32, y0: u32, c: usize| -> f64 {
+        let mut s = 0.0;
+        for y in y0..y0 + k {
+            for x in x0..x0 + k {
+                s += f.pixel(x, y)[c] as f64;
+            }
+        }
+        s / (k * k) as f64
+    };
+    let (mut se, mut n) = (0.0f64, 0.0f64);
+    for y0 in (0..=h - k).step_by(k as usize) {
+        for x0 in (0..=w - k).step_by(k as usize) {
+            for c in 0..3 {
+                let d = blur(a, x0, y0, c) - blur(r, x0, y0, c);
+                se += d * d;
+                n += 1.0;
+            }
         }
     }
-    let mse = se / n.max(1) as f64;
+    let mse = se / n.max(1.0);
     if mse == 0.0 {
         return f64::INFINITY;
     }
@@ -147,9 +160,9 @@ fn main() {
     println!("CPU: {}; volumes {n}³, images {side}×{side}", cpu_name());
     println!();
     println!(
-        "| volume | shading | samples/voxel | PSNR jitter off (dB) | PSNR jitter on (dB) | gain (dB) | CPU ms off | CPU ms on |"
+        "| volume | shading | samples/voxel | PSNR off (dB) | PSNR on (dB) | gain | 4×4 low-pass PSNR off | on | gain | CPU ms off | CPU ms on |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (label, tag, vol, tf, cam) in &vols {
         let view = View::new(*cam, side, side);
         for shaded in [false, true] {
@@ -189,11 +202,13 @@ fn main() {
             for spv in [1.0f32, 2.0, 4.0] {
                 let (off, ms_off) = draw(spv, false);
                 let (on, ms_on) = draw(spv, true);
-                let (p_off, p_on) = (psnr(&off, &reference), psnr(&on, &reference));
+                let (p_off, p_on) = (psnr(&off, &reference, 1), psnr(&on, &reference, 1));
+                let (l_off, l_on) = (psnr(&off, &reference, 4), psnr(&on, &reference, 4));
                 println!(
-                    "| {label} | {} | {spv} | {p_off:.2} | {p_on:.2} | {:+.2} | {ms_off:.0} | {ms_on:.0} |",
+                    "| {label} | {} | {spv} | {p_off:.2} | {p_on:.2} | {:+.2} | {l_off:.2} | {l_on:.2} | {:+.2} | {ms_off:.0} | {ms_on:.0} |",
                     if shaded { "shaded" } else { "unshaded" },
-                    p_on - p_off
+                    p_on - p_off,
+                    l_on - l_off
                 );
             }
         }

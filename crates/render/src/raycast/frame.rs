@@ -475,14 +475,18 @@ fn g_clamp<T: SampleValue>(g: &Grid<'_, T>, c: [f32; 3]) -> [f32; 3] {
     clamp3(c, g.cmax)
 }
 
-/// The jitter of full-image pixel (`xi`, `yi`), in [0, 1): interleaved gradient noise
-/// (Jimenez 2014), a fixed pattern whose neighbouring values differ by about a third of a step
-/// in every direction, so the rings of equal sample depth break into fine, even noise rather
-/// than blotches. Exact in f64 for every image size the renderer accepts.
+/// The jitter of full-image pixel (`xi`, `yi`), in [0, 1): a hash of the position
+/// (splitmix64's finaliser), white noise without the lattice that ordered patterns (interleaved
+/// gradient noise, R2) print on a smooth surface.
 #[inline]
 pub(crate) fn jitter_fraction(xi: i64, yi: i64) -> f64 {
-    let f = (0.067_110_56 * xi as f64 + 0.005_837_15 * yi as f64).fract();
-    (52.982_918_9 * f).fract().abs()
+    let mut h = (xi as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (yi as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    h ^= h >> 30;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 27;
+    h = h.wrapping_mul(0x94D0_49BB_1331_11EB);
+    h ^= h >> 31;
+    (h >> 11) as f64 / (1u64 << 53) as f64
 }
 
 /// Converts premultiplied RGBA over a straight background to straight RGBA8.
