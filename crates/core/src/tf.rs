@@ -748,7 +748,10 @@ mod tests {
         let ct = TransferFunction::preset(Preset::CtBoneSkin, [-1024.0, 3071.0]);
         assert!(ct.eval_1d(1000.0)[3] > 0.5, "bone opaque");
         assert!(ct.eval_1d(-1000.0)[3] == 0.0, "air transparent");
-        assert!(ct.eval_1d(-400.0)[3] > 0.2, "the skin's partial-volume layer visible");
+        assert!(
+            ct.eval_1d(-400.0)[3] > 0.2,
+            "the skin's partial-volume layer visible"
+        );
         assert!(
             ct.eval_1d(40.0)[3] < 0.01,
             "the soft-tissue plateau nearly transparent, so it does not hide the bone"

@@ -126,7 +126,11 @@ fn head(q: [f64; 3], inside: impl Fn(f64) -> f64) -> f64 {
     let mut v = hu::AIR;
     v = mix(v, hu::SOFT_TISSUE, inside(body));
     // A thin layer of subcutaneous fat under the scalp.
-    v = mix(v, hu::FAT, inside(cranium(0.01)) * (1.0 - inside(cranium(0.018))));
+    v = mix(
+        v,
+        hu::FAT,
+        inside(cranium(0.01)) * (1.0 - inside(cranium(0.018))),
+    );
     // The eyes and their orbits.
     let eye_c = [x.signum() * 0.095, 0.235, 0.0];
     let eye = ellipsoid(q, eye_c, [0.038; 3]);
@@ -143,7 +147,11 @@ fn head(q: [f64; 3], inside: impl Fn(f64) -> f64) -> f64 {
     // Facial bones: a shell under the skin of the face (cheekbones, maxilla), the orbits'
     // rims.
     let facial = inside(face(0.02)) * (1.0 - inside(face(0.035)));
-    v = mix(v, hu::BONE, facial * inside(0.06 - y) * above(-0.17) * below(0.03));
+    v = mix(
+        v,
+        hu::BONE,
+        facial * inside(0.06 - y) * above(-0.17) * below(0.03),
+    );
     let rim = inside(ellipsoid(q, eye_c, [0.06; 3])) * (1.0 - inside(orbit));
     v = mix(v, hu::BONE, rim * (y > 0.2) as u8 as f64);
     v = mix(v, hu::EYE, inside(eye));
@@ -260,11 +268,19 @@ mod tests {
         // Head: brain in the middle of the vault, air in the corners, bone on the top of the
         // skull, a nose towards +y.
         let v = |x, y, z| voxel_value(CtPhantom::Head, d, x, y, z) as f64;
-        assert!((v(32, 30, 40) - hu::BRAIN).abs() < 10.0, "{}", v(32, 30, 40));
+        assert!(
+            (v(32, 30, 40) - hu::BRAIN).abs() < 10.0,
+            "{}",
+            v(32, 30, 40)
+        );
         assert!((v(0, 0, 63) - hu::AIR).abs() < 10.0);
         let top = (40..64).map(|z| v(32, 30, z)).fold(f64::MIN, f64::max);
         assert!(top > 400.0, "skull top {top}");
-        assert!((v(32, 52, 27) - hu::SOFT_TISSUE).abs() < 15.0, "nose {}", v(32, 52, 27));
+        assert!(
+            (v(32, 52, 27) - hu::SOFT_TISSUE).abs() < 15.0,
+            "nose {}",
+            v(32, 52, 27)
+        );
         assert!((v(32, 9, 27) - hu::AIR).abs() < 10.0, "behind the head");
     }
 

@@ -112,8 +112,10 @@ pub fn compose(hist: &Histogram, grads: Option<&Histogram2d>, extent: f64) -> Fi
     let q = |p: f64| percentile(hist, p);
     let median = q(0.5);
     let range = hi - lo;
-    let signed =
-        lo < 0.0 && hi > 0.0 && median.abs() < 0.1 * range && lo.abs().min(hi) > 0.25 * lo.abs().max(hi);
+    let signed = lo < 0.0
+        && hi > 0.0
+        && median.abs() < 0.1 * range
+        && lo.abs().min(hi) > 0.25 * lo.abs().max(hi);
     let (pieces, colour, rule): (Vec<Piece>, Box<dyn Fn(f64) -> [f32; 3]>, FirstLookRule) =
         if signed {
             let (a0, a1) = (abs_percentile(hist, 0.85), abs_percentile(hist, 0.995));
@@ -166,7 +168,11 @@ pub fn compose(hist: &Histogram, grads: Option<&Histogram2d>, extent: f64) -> Fi
             let n = found.len();
             for (i, b) in found.iter().enumerate() {
                 // Outer boundaries (nearer the background) fainter than inner ones.
-                let rank = if n > 1 { i as f64 / (n - 1) as f64 } else { 1.0 };
+                let rank = if n > 1 {
+                    i as f64 / (n - 1) as f64
+                } else {
+                    1.0
+                };
                 let rank = if high_side { rank } else { 1.0 - rank };
                 pieces.push(Piece::Tent {
                     centre: b.centre,
@@ -448,7 +454,11 @@ mod tests {
         let ct = compose(&hist(-1024.0, 3071.0, |_| 5), None, 64.0);
         assert_eq!(ct.rule, FirstLookRule::Hounsfield);
         assert!(ct.shading);
-        let u8s = compose(&hist(0.0, 255.0, |v| if v < 20.0 { 100 } else { 5 }), None, 64.0);
+        let u8s = compose(
+            &hist(0.0, 255.0, |v| if v < 20.0 { 100 } else { 5 }),
+            None,
+            64.0,
+        );
         assert_eq!(u8s.rule, FirstLookRule::Window { boundaries: 0 });
         // The background (the mode, at 0..20) is transparent, the high tail opaque.
         assert_eq!(u8s.tf.eval_1d(5.0)[3], 0.0);
@@ -461,7 +471,9 @@ mod tests {
     #[test]
     fn signed_data_show_both_tails() {
         // A Laplacian-like amplitude distribution around zero.
-        let h = hist(-1.0, 1.0, |v| (1000.0 * (-(v.abs()) * 8.0).exp()) as u64 + 1);
+        let h = hist(-1.0, 1.0, |v| {
+            (1000.0 * (-(v.abs()) * 8.0).exp()) as u64 + 1
+        });
         let fl = compose(&h, None, 64.0);
         assert_eq!(fl.rule, FirstLookRule::Signed);
         let tf = &fl.tf;
@@ -478,7 +490,11 @@ mod tests {
         let fl = compose(&h, None, 256.0);
         let lut = fl.tf.rasterize_1d(256);
         let mean: f64 = lut.rgba.iter().map(|c| c[3] as f64).sum::<f64>() / 256.0;
-        assert!((mean * 256.0 - TARGET_DEPTH).abs() < 0.3, "{}", mean * 256.0);
+        assert!(
+            (mean * 256.0 - TARGET_DEPTH).abs() < 0.3,
+            "{}",
+            mean * 256.0
+        );
     }
 
     /// A value × gradient histogram of three materials (0, 100, 200) with blurred boundaries

@@ -1200,11 +1200,7 @@ fn jitter_removes_wood_grain_rings() {
     };
     let tf = TransferFunction::from_points(
         [0.0, 255.0],
-        vec![
-            point(95.0, 0.0),
-            point(100.0, 0.8),
-            point(105.0, 0.0),
-        ],
+        vec![point(95.0, 0.0), point(100.0, 0.8), point(105.0, 0.0)],
     );
     let c = N as f64 / 2.0;
     let view = View::new(Camera::orbit([c; 3], N as f64 * 1.2, 30.0, 20.0), 96, 96);
@@ -1226,8 +1222,14 @@ fn jitter_removes_wood_grain_rings() {
         };
         let reference = draw(8.0, true);
         let (off, on) = (draw(1.0, false), draw(1.0, true));
-        let (p_off, p_on) = (psnr_lowpass(&off, &reference, 1), psnr_lowpass(&on, &reference, 1));
-        let (l_off, l_on) = (psnr_lowpass(&off, &reference, 4), psnr_lowpass(&on, &reference, 4));
+        let (p_off, p_on) = (
+            psnr_lowpass(&off, &reference, 1),
+            psnr_lowpass(&on, &reference, 1),
+        );
+        let (l_off, l_on) = (
+            psnr_lowpass(&off, &reference, 4),
+            psnr_lowpass(&on, &reference, 4),
+        );
         eprintln!(
             "shading {}: PSNR off {p_off:.2} on {p_on:.2}; 4×4 low-pass off {l_off:.2} on {l_on:.2}",
             shading.enabled
@@ -1236,7 +1238,10 @@ fn jitter_removes_wood_grain_rings() {
         // remove it), but without jitter it is coherent across pixels (rings), with jitter it
         // is fine noise that a low-pass filter (or the eye) averages away.
         assert!(p_on > p_off - 0.5, "PSNR {p_on} vs {p_off} without jitter");
-        assert!(l_on > l_off + 3.0, "low-pass PSNR {l_on} vs {l_off} without jitter");
+        assert!(
+            l_on > l_off + 3.0,
+            "low-pass PSNR {l_on} vs {l_off} without jitter"
+        );
         // Jitter off is exactly the old sampling: the reference without jitter differs.
         assert_ne!(off.pixels, on.pixels);
     }

@@ -154,7 +154,11 @@ fn each_boundary_of_nested_spheres_is_visible() {
     let store = Store::open(root.path()).unwrap();
     // CT: air, soft tissue, bone in HU (i16).
     let hu_i16 = |v: f64| v.round() as i16;
-    import(&store, "ct", spheres([hu::AIR, hu::SOFT_TISSUE, hu::BONE], hu_i16).into());
+    import(
+        &store,
+        "ct",
+        spheres([hu::AIR, hu::SOFT_TISSUE, hu::BONE], hu_i16).into(),
+    );
     import(
         &store,
         "ct-nobone",
@@ -164,7 +168,11 @@ fn each_boundary_of_nested_spheres_is_visible() {
     // and the Kindlmann–Durkin boundaries of the gradient histogram must find them.
     let u8v = |v: f64| v.round() as u8;
     import(&store, "u8", spheres([0.0, 100.0, 200.0], u8v).into());
-    import(&store, "u8-nobone", spheres([0.0, 100.0, 100.0], u8v).into());
+    import(
+        &store,
+        "u8-nobone",
+        spheres([0.0, 100.0, 100.0], u8v).into(),
+    );
     let fs = FrameService::new(Arc::new(store.clone()), FrameLimits::default()).unwrap();
     assert_eq!(
         check_boundaries(&store, &fs, "ct", "ct-nobone"),
@@ -213,20 +221,28 @@ fn dense_f32_data_are_not_a_uniform_cube() {
         ..st.clone()
     };
 
-    let (new_f, old_f) = (draw(&fs, &st, "blobs"), draw(&fs, &old, "blobs-old-default"));
+    let (new_f, old_f) = (
+        draw(&fs, &st, "blobs"),
+        draw(&fs, &old, "blobs-old-default"),
+    );
     let ((s_new, n_new), (s_old, _)) = (spread(&new_f), spread(&old_f));
     eprintln!("blobs f32: spread first look {s_new:.1} over {n_new} px, old default {s_old:.1}");
-    assert!(
-        s_new > 1.5 * s_old && s_new > 20.0,
-        "{s_new} vs {s_old}"
-    );
+    assert!(s_new > 1.5 * s_old && s_new > 20.0, "{s_new} vs {s_old}");
     let look = voltile_ops::first_look(&ds);
-    assert!(matches!(look.rule, FirstLookRule::Window { .. }), "{:?}", look.rule);
+    assert!(
+        matches!(look.rule, FirstLookRule::Window { .. }),
+        "{:?}",
+        look.rule
+    );
 
     let ds = store.dataset("seismic").unwrap();
     assert_eq!(voltile_ops::first_look(&ds).rule, FirstLookRule::Signed);
     let f = draw(&fs, &first_state(&ds), "seismic");
-    let px: Vec<[u8; 4]> = f.pixels.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
+    let px: Vec<[u8; 4]> = f
+        .pixels
+        .chunks(4)
+        .map(|p| [p[0], p[1], p[2], p[3]])
+        .collect();
     let red = px.iter().filter(|p| p[0] as i32 > p[2] as i32 + 30).count();
     let blue = px.iter().filter(|p| p[2] as i32 > p[0] as i32 + 30).count();
     eprintln!("seismic: {red} red px, {blue} blue px");

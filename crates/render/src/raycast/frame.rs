@@ -480,7 +480,8 @@ fn g_clamp<T: SampleValue>(g: &Grid<'_, T>, c: [f32; 3]) -> [f32; 3] {
 /// gradient noise, R2) print on a smooth surface.
 #[inline]
 pub(crate) fn jitter_fraction(xi: i64, yi: i64) -> f64 {
-    let mut h = (xi as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (yi as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    let mut h = (xi as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (yi as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
     h ^= h >> 30;
     h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
     h ^= h >> 27;
