@@ -1155,31 +1155,8 @@ fn lens_boundary_has_no_seam() {
     );
 }
 
-/// PSNR (dB) of the RGB channels of `a` against `r`, after a `k`×`k` box filter of both when
-/// `k` > 1 (what is left is the low-frequency error: rings, not fine noise).
-fn psnr_lowpass(a: &Frame, r: &Frame, k: u32) -> f64 {
-    let (w, h) = (a.width, a.height);
-    let blur = |f: &Frame, x0: u32, y0: u32, c: usize| -> f64 {
-        let mut s = 0.0;
-        for y in y0..y0 + k {
-            for x in x0..x0 + k {
-                s += f.pixel(x, y)[c] as f64;
-            }
-        }
-        s / (k * k) as f64
-    };
-    let (mut se, mut n) = (0.0, 0.0);
-    for y0 in (0..=h - k).step_by(k as usize) {
-        for x0 in (0..=w - k).step_by(k as usize) {
-            for c in 0..3 {
-                let d = blur(a, x0, y0, c) - blur(r, x0, y0, c);
-                se += d * d;
-                n += 1.0;
-            }
-        }
-    }
-    10.0 * (255.0f64 * 255.0 / (se / n).max(1e-12)).log10()
-}
+#[path = "../examples/common/mod.rs"]
+mod common;
 
 /// Jittered ray starts remove the wood-grain rings: a ball whose surface is a narrow opacity
 /// step, seen close up in perspective, at 1 sample per voxel. Without jitter every ray samples
@@ -1223,12 +1200,12 @@ fn jitter_removes_wood_grain_rings() {
         let reference = draw(8.0, true);
         let (off, on) = (draw(1.0, false), draw(1.0, true));
         let (p_off, p_on) = (
-            psnr_lowpass(&off, &reference, 1),
-            psnr_lowpass(&on, &reference, 1),
+            common::psnr(&off, &reference, 1),
+            common::psnr(&on, &reference, 1),
         );
         let (l_off, l_on) = (
-            psnr_lowpass(&off, &reference, 4),
-            psnr_lowpass(&on, &reference, 4),
+            common::psnr(&off, &reference, 4),
+            common::psnr(&on, &reference, 4),
         );
         eprintln!(
             "shading {}: PSNR off {p_off:.2} on {p_on:.2}; 4×4 low-pass off {l_off:.2} on {l_on:.2}",
