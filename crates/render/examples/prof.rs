@@ -8,7 +8,7 @@
 
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};
-use voltile_core::{Dims, Volume};
+use voltile_core::Volume;
 use voltile_render::*;
 
 mod common;
