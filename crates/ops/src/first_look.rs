@@ -116,77 +116,76 @@ pub fn compose(hist: &Histogram, grads: Option<&Histogram2d>, extent: f64) -> Fi
         && hi > 0.0
         && median.abs() < 0.1 * range
         && lo.abs().min(hi) > 0.25 * lo.abs().max(hi);
-    let (pieces, colour, rule): (Vec<Piece>, Box<dyn Fn(f64) -> [f32; 3]>, FirstLookRule) =
-        if signed {
-            let (a0, a1) = (abs_percentile(hist, 0.85), abs_percentile(hist, 0.995));
-            let a1 = a1.max(a0 + 1e-9 * range);
-            let pieces = vec![
-                Piece::Ramp {
-                    from: -a0,
-                    to: -a1,
-                    alpha: 0.8,
-                },
-                Piece::Ramp {
-                    from: a0,
-                    to: a1,
-                    alpha: 0.8,
-                },
-            ];
-            let colour = move |v: f64| {
-                let t = (v.abs() / a1).min(1.0) as f32;
-                let far = if v < 0.0 {
-                    [0.1, 0.3, 0.9]
-                } else {
-                    [0.9, 0.15, 0.1]
-                };
-                mix3([0.95, 0.95, 0.95], far, t)
-            };
-            (pieces, Box::new(colour), FirstLookRule::Signed)
-        } else {
-            let mode = mode_value(hist);
-            let (c0, c1) = (q(0.01), q(0.995).max(q(0.01) + 1e-9 * range));
-            // Opacity rises away from the background (the mode) towards the far tail.
-            let high_side = mode <= 0.5 * (c0 + c1);
-            let ramp = if high_side {
-                let from = q(0.8).max(mode + 0.02 * range).min(c1);
-                Piece::Ramp {
-                    from,
-                    to: c1,
-                    alpha: 0.6,
-                }
+    let (pieces, colour, rule): (Vec<Piece>, Colours, FirstLookRule) = if signed {
+        let (a0, a1) = (abs_percentile(hist, 0.85), abs_percentile(hist, 0.995));
+        let a1 = a1.max(a0 + 1e-9 * range);
+        let pieces = vec![
+            Piece::Ramp {
+                from: -a0,
+                to: -a1,
+                alpha: 0.8,
+            },
+            Piece::Ramp {
+                from: a0,
+                to: a1,
+                alpha: 0.8,
+            },
+        ];
+        let colour = move |v: f64| {
+            let t = (v.abs() / a1).min(1.0) as f32;
+            let far = if v < 0.0 {
+                [0.1, 0.3, 0.9]
             } else {
-                let to = c0;
-                let from = q(0.2).min(mode - 0.02 * range).max(to);
-                Piece::Ramp {
-                    from,
-                    to,
-                    alpha: 0.6,
-                }
+                [0.9, 0.15, 0.1]
             };
-            let mut pieces = vec![ramp];
-            let found = grads.map(|g| boundaries(g, mode)).unwrap_or_default();
-            let n = found.len();
-            for (i, b) in found.iter().enumerate() {
-                // Outer boundaries (nearer the background) fainter than inner ones.
-                let rank = if n > 1 {
-                    i as f64 / (n - 1) as f64
-                } else {
-                    1.0
-                };
-                let rank = if high_side { rank } else { 1.0 - rank };
-                pieces.push(Piece::Tent {
-                    centre: b.centre,
-                    half: b.half,
-                    alpha: (0.25 + 0.5 * rank) as f32,
-                });
-            }
-            let colour = move |v: f64| sequential(((v - c0) / (c1 - c0)).clamp(0.0, 1.0));
-            (
-                pieces,
-                Box::new(colour),
-                FirstLookRule::Window { boundaries: n },
-            )
+            mix3([0.95, 0.95, 0.95], far, t)
         };
+        (pieces, Box::new(colour), FirstLookRule::Signed)
+    } else {
+        let mode = mode_value(hist);
+        let (c0, c1) = (q(0.01), q(0.995).max(q(0.01) + 1e-9 * range));
+        // Opacity rises away from the background (the mode) towards the far tail.
+        let high_side = mode <= 0.5 * (c0 + c1);
+        let ramp = if high_side {
+            let from = q(0.8).max(mode + 0.02 * range).min(c1);
+            Piece::Ramp {
+                from,
+                to: c1,
+                alpha: 0.6,
+            }
+        } else {
+            let to = c0;
+            let from = q(0.2).min(mode - 0.02 * range).max(to);
+            Piece::Ramp {
+                from,
+                to,
+                alpha: 0.6,
+            }
+        };
+        let mut pieces = vec![ramp];
+        let found = grads.map(|g| boundaries(g, mode)).unwrap_or_default();
+        let n = found.len();
+        for (i, b) in found.iter().enumerate() {
+            // Outer boundaries (nearer the background) fainter than inner ones.
+            let rank = if n > 1 {
+                i as f64 / (n - 1) as f64
+            } else {
+                1.0
+            };
+            let rank = if high_side { rank } else { 1.0 - rank };
+            pieces.push(Piece::Tent {
+                centre: b.centre,
+                half: b.half,
+                alpha: (0.25 + 0.5 * rank) as f32,
+            });
+        }
+        let colour = move |v: f64| sequential(((v - c0) / (c1 - c0)).clamp(0.0, 1.0));
+        (
+            pieces,
+            Box::new(colour),
+            FirstLookRule::Window { boundaries: n },
+        )
+    };
     // Breakpoints: the domain's ends, every piece's corners, and a few points for the colours.
     let mut at: Vec<f64> = vec![lo, hi];
     for p in &pieces {
@@ -230,6 +229,9 @@ pub fn compose(hist: &Histogram, grads: Option<&Histogram2d>, extent: f64) -> Fi
         rule,
     }
 }
+
+/// A colour map: value → RGB.
+type Colours = Box<dyn Fn(f64) -> [f32; 3]>;
 
 /// One part of an opacity curve.
 enum Piece {
@@ -281,7 +283,11 @@ pub struct Boundary {
 /// (`mode`) are not boundaries. At most three, the strongest, sorted by value.
 pub fn boundaries(h: &Histogram2d, mode: f64) -> Vec<Boundary> {
     let (nv, ng) = (h.value_bins, h.grad_bins);
-    if nv < 3 || ng == 0 || h.counts.len() != nv * ng || !(h.value_max > h.value_min) {
+    if nv < 3
+        || ng == 0
+        || h.counts.len() != nv * ng
+        || h.value_max.partial_cmp(&h.value_min) != Some(std::cmp::Ordering::Greater)
+    {
         return Vec::new();
     }
     let gstep = (h.grad_max - h.grad_min) / ng as f64;
@@ -314,7 +320,7 @@ pub fn boundaries(h: &Histogram2d, mode: f64) -> Vec<Boundary> {
         })
         .collect();
     let top = smooth.iter().cloned().fold(0.0f64, f64::max);
-    if !(top > 0.0) {
+    if top.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return Vec::new();
     }
     let vstep = (h.value_max - h.value_min) / nv as f64;

@@ -6,9 +6,9 @@
 //! projection; `JITTER=0`: no jittered ray starts; `VOLTILE_NO_AVX2=1`: the scalar path).
 #![allow(clippy::unwrap_used)]
 
+use voltile_core::Volume;
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};
-use voltile_core::Volume;
 use voltile_render::*;
 
 mod common;
