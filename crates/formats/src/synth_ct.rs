@@ -219,6 +219,12 @@ pub fn generator(phantom: CtPhantom, dims: Dims) -> Result<Box<dyn VolumeReader>
             time_steps: 1,
             time_step_seconds: None,
             source: format!("synthetic {} {dims} i16 (HU)", phantom.name()),
+            // A patient lying in RAS: x to the right, the face towards +y, the top at +z.
+            space: voltile_core::Space {
+                frame: voltile_core::Frame::Ras,
+                ..voltile_core::Space::default()
+            }
+            .with_unit(Some("millimeter")),
         },
         phantom,
         next: 0,

@@ -20,5 +20,14 @@ pub fn first_state(ds: &Dataset) -> SceneState {
     tracing::debug!(dataset = %info.name, rule = ?look.rule, "first look");
     s.tf = look.tf;
     s.shading = look.shading;
+    // The front of the patient, whatever the storage order, when the dataset says where that is.
+    let space = &info.space;
+    let ras: Option<[[f64; 3]; 3]> = (0..3)
+        .map(|j| space.ras_direction(j))
+        .collect::<Option<Vec<_>>>()
+        .map(|cols| std::array::from_fn(|i| std::array::from_fn(|j| cols[j][i])));
+    if ras.is_some() {
+        s.camera = voltile_protocol::front_camera(info.dims, info.spacing, ras);
+    }
     s
 }

@@ -266,3 +266,51 @@ fn the_first_camera_faces_the_front() {
     assert!(st.shading, "CT is shaded");
     assert_eq!(st.tf.name, "ct");
 }
+
+/// With an orientation, "front" is the patient's anterior whatever the storage order: the same
+/// head stored as an LPS series (as DICOM stores an axial scan: x towards the patient's left,
+/// y posterior) faces −y, and a head whose voxel z runs inferior (feet first) keeps superior up.
+#[test]
+fn the_first_camera_follows_the_orientation() {
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    let cases = [
+        // (name, frame, directions, which voxel-axis sign the eye is on, up axis and sign)
+        (
+            "lps",
+            voltile_core::Frame::Lps,
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            (1, -1.0),
+            (2, 1.0),
+        ),
+        (
+            "feet-first",
+            voltile_core::Frame::Ras,
+            [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+            (1, -1.0),
+            (2, -1.0),
+        ),
+    ];
+    for (name, frame, directions, (front_axis, front_sign), (up_axis, up_sign)) in cases {
+        let vol: AnyVolume = spheres([-1000.0, 40.0, 1000.0], |v| v as i16).into();
+        let space = voltile_core::Space {
+            frame,
+            directions,
+            ..voltile_core::Space::default()
+        };
+        let mut r =
+            MemoryReader::new(vol, Spacing::default(), "oriented phantom").with_space(space);
+        store
+            .import(name, &mut r, &ImportOptions::default(), &NoProgress)
+            .unwrap();
+        let c = first_state(&store.dataset(name).unwrap()).camera;
+        let toward = (c.eye[front_axis] - c.target[front_axis]) * front_sign;
+        assert!(
+            toward > 30.0,
+            "{name}: eye {:?}, target {:?}",
+            c.eye,
+            c.target
+        );
+        assert!(c.up[up_axis] * up_sign > 0.9, "{name}: up {:?}", c.up);
+    }
+}
