@@ -7,6 +7,7 @@
 //! Both carry only plain data plus a few geometric checks (area, enclosed volume, closedness) that
 //! tests and tools use.
 
+use crate::camera::{cross, dot, sub};
 use std::collections::HashMap;
 
 /// An indexed triangle mesh. `normals` is either empty or as long as `positions`.
@@ -159,20 +160,6 @@ fn bounds_of(p: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
             [hi[0].max(v[0]), hi[1].max(v[1]), hi[2].max(v[2])],
         )
     }))
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 #[cfg(test)]

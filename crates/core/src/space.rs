@@ -8,6 +8,7 @@
 //! [`Frame`]: RAS (NIfTI: +x right, +y anterior, +z superior), LPS (DICOM and most NRRD: +x
 //! left, +y posterior, +z superior), or unspecified (microscopy, seismic, simulations).
 
+use crate::camera::{dot, length as norm};
 use crate::{CoreError, Spacing};
 use serde::{Deserialize, Serialize};
 
@@ -53,14 +54,6 @@ const IDENTITY: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.
 /// How far from unit length and from perpendicular the directions may be (files store them
 /// rounded, often to 6 digits).
 const TOLERANCE: f64 = 1e-3;
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
 
 impl Space {
     /// The same units on every axis.

@@ -29,6 +29,7 @@ use dicom_object::{DefaultDicomObject, OpenFileOptions};
 use dicom_pixeldata::PixelDecoder;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use voltile_core::camera::{cross, dot};
 use voltile_core::{Dims, Frame, Space, Spacing, VoxelType};
 
 /// The transfer syntaxes whose pixel data this build decodes.
@@ -291,18 +292,6 @@ pub fn list_series(inputs: &[PathBuf]) -> Result<Vec<SeriesSummary>, FormatError
             uid,
         })
         .collect())
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// How values come out: the stored samples converted to `out` after the rescale.
