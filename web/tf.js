@@ -95,7 +95,12 @@ const css = (c, a) => `rgba(${c.slice(0, 3).map((v) => Math.round(clamp01(v) * 2
 // ---------------------------------------------------------------- sending
 
 let sendScheduled = false;
-function sendTf() {
+// The built-in presets' names: an edited preset is no longer that preset (the viewer's preset
+// menu then shows "custom").
+const PRESET_NAMES = new Set([...document.querySelectorAll("#preset option")].map((o) => o.value).filter(Boolean));
+/** Sends the function after an edit; `keepName` for one loaded as it is (a saved function). */
+function sendTf(keepName = false) {
+  if (tf && !keepName && PRESET_NAMES.has(tf.name)) tf.name = "custom";
   if (sendScheduled) return;
   sendScheduled = true;
   const go = () => {
@@ -559,7 +564,7 @@ $("load").addEventListener("click", async () => {
     tf = t;
     selected = selectedPoint = -1;
     redraw();
-    sendTf();
+    sendTf(true);
     statusEl.textContent = `loaded ${name}`;
   } catch (e) {
     statusEl.textContent = e.message;

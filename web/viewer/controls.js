@@ -35,8 +35,7 @@ export function setupControls(store, outbox) {
   for (const id of ["adaptive", "scale", "spv"]) $(id).addEventListener("change", () => send({ type: "set-quality", quality: quality() }));
   $("preset").addEventListener("change", () => {
     const p = $("preset").value;
-    if (p) send({ type: "set-preset", preset: p === "ct" ? "ct-bone-skin" : p });
-    $("preset").value = "";
+    if (p) send({ type: "set-preset", preset: p });
   });
   $("lens-on").addEventListener("change", () => {
     const st = store.get().scene;
@@ -69,6 +68,9 @@ export function setupControls(store, outbox) {
     $("lens-on").checked = !!st.lens;
     $("slices-3d").checked = st.slices.show_in_3d;
     if ($("dataset").value !== st.dataset) $("dataset").value = st.dataset;
+    // The menu shows the scene's preset; any other function (edited, saved, computed) is "custom".
+    const preset = [...$("preset").options].some((o) => o.value && o.value === st.tf.name) ? st.tf.name : "";
+    if (document.activeElement !== $("preset")) $("preset").value = preset;
   });
 
   return {

@@ -119,6 +119,29 @@ async fn slice_panels_are_server_rendered_through_the_scene_tf_or_window_level()
     .await;
     let hot = panel_colour(c, "slice-z").await;
     assert!(ratio(&hot) > 2.0, "hot panel is red-dominant: {hot}");
+    // The preset menu shows the active preset (it used to snap back to "—"), and a function
+    // that is no preset shows as "custom".
+    wait_js(
+        c,
+        "the preset menu to show hot",
+        "return document.getElementById('preset').value;",
+        |v| v == "hot",
+    )
+    .await;
+    js_async(
+        c,
+        r#"const V = window.voltileTest; const tf = structuredClone(V.state().tf); tf.name = "mine";
+           await fetch(`/api/scenes/${V.scene().id}/events`, {method: "POST", headers: {"content-type": "application/json"},
+             body: JSON.stringify({type: "set-tf", tf})}); return 1;"#,
+    )
+    .await;
+    wait_js(
+        c,
+        "the preset menu to show custom",
+        "return document.getElementById('preset').value;",
+        |v| v == "",
+    )
+    .await;
 
     // The gray window/level alternative, from the panel's own controls.
     let loads = js(c, "return window.voltileTest.slices().loads;")
