@@ -203,8 +203,66 @@ async fn viewer_and_editor_in_headless_chromium() {
         ratio(&red)
     );
 
-    // A screenshot of the viewer: always under the target's tmp dir; docs/viewer.png (for the
-    // README) when it is missing or VOLTILE_UPDATE_SCREENSHOT=1, so a test run leaves the tree clean.
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
+
+/// The first look, with no click: the CT head phantom (i16 Hounsfield units) opened in the
+/// viewer shows a shaded head from the front through the default transfer function (the `ct`
+/// preset, named by the menu), in skin tones, not a grey fog. The screenshot goes under the target's
+/// tmp dir, and to docs/viewer.png (the README's picture) when that is missing or
+/// VOLTILE_UPDATE_SCREENSHOT=1, so a test run leaves the tree clean.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn first_look_at_a_ct_head_needs_no_click() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    {
+        let store = voltile_store::Store::open(root.path()).unwrap();
+        let mut r = voltile_formats::synth_ct::generator(
+            voltile_formats::synth_ct::CtPhantom::Head,
+            voltile_core::Dims::new(160, 160, 160),
+        )
+        .unwrap();
+        store
+            .import(
+                "ct-head",
+                r.as_mut(),
+                &voltile_store::ImportOptions::default(),
+                &voltile_store::NoProgress,
+            )
+            .unwrap();
+    }
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1400, 900, false).await else {
+        return;
+    };
+    let c = &br.c;
+    c.goto(&format!("{base}/?dataset=ct-head")).await.unwrap();
+    settled_frame(c, 0).await;
+    wait_js(
+        c,
+        "three slices",
+        "return window.voltileTest.slices().loads;",
+        |v| v.as_u64().unwrap_or(0) >= 3,
+    )
+    .await;
+    let tones = js(
+        c,
+        r#"const c = document.getElementById('canvas');
+           const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+           let lit = 0, warm = 0, grey = 0, n = 0;
+           for (let o = 0; o < d.length; o += 8) {
+             const [r, g, b] = [d[o], d[o + 1], d[o + 2]]; n++;
+             if (r + g + b <= 60) continue;
+             lit++;
+             if (r > b + 15) warm++;
+             if (Math.abs(r - g) < 6 && Math.abs(g - b) < 6) grey++;
+           }
+           return {lit: lit / n, warm: warm / Math.max(lit, 1), grey: grey / Math.max(lit, 1),
+                   preset: document.getElementById('preset').value};"#,
+    )
+    .await;
     let png = c.screenshot().await.unwrap();
     std::fs::write(
         Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer.png"),
@@ -216,7 +274,13 @@ async fn viewer_and_editor_in_headless_chromium() {
         std::fs::create_dir_all(doc.parent().unwrap()).unwrap();
         std::fs::write(&doc, &png).unwrap();
     }
-
+    let f = |k: &str| tones[k].as_f64().unwrap();
+    assert!(f("lit") > 0.05, "the head fills part of the view: {tones}");
+    assert!(f("warm") > 0.5, "skin tones, not a grey fog: {tones}");
+    assert_eq!(
+        tones["preset"], "ct",
+        "the menu names the first look's preset"
+    );
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
