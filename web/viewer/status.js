@@ -1,7 +1,8 @@
-// The status line: the last frame's header (sequence, revision, size, format, refined, image
-// scale, samples per voxel, levels) and its stage timings (read, transfer, histogram, render,
-// encode, wait), the frame rate, the last error, and the roam latency (last value and the
-// median of the last 20). Redrawn with every frame and error, and twice a second.
+// The status line, in plain words: whether the picture is sharp or a preview, its size, the
+// detail of the volume and of the lens, the stages that took time (reading, transfer,
+// histogram, render, encoding, waiting), the frame rate while frames arrive ("idle" at rest),
+// the last error, and the roam latency (last value and the median of the last 20). The frame
+// and revision numbers are in its tooltip. Redrawn with every frame and error, and twice a second.
 
 import { $ } from "../lib/dom.js";
 
@@ -43,14 +44,22 @@ export function setupStatus(store, connected, roams) {
     const fps = n > 1 ? ((n - 1) * 1000) / (frameTimes[n - 1] - frameTimes[0]) : 0;
     const parts = [];
     if (h) {
+      // Plain words: how sharp the picture is, how much detail it shows, where the time went
+      // (only the stages that took any), and the frame rate while frames arrive.
       const t = h.timings;
-      parts.push(
-        ["", `frame ${h.seq} rev ${h.rev} ${h.width}×${h.height} ${h.format}${h.refined ? " refined" : ""}`],
-        [" ", `scale ${h.image_scale.toFixed(2)} spv ${h.samples_per_voxel.toFixed(2)} level ${h.context_level}${h.lens_level != null ? "/" + h.lens_level : ""}`],
-        [" | ", `read ${fmt(t.read_ms)} transfer ${fmt(t.transfer_ms)} hist ${fmt(t.histogram_ms)}`],
-        [" ", `render ${fmt(t.render_ms)} encode ${fmt(t.encode_ms)}${t.wait_ms != null ? " wait " + fmt(t.wait_ms) : ""} ms`],
-        [" | ", `${fps.toFixed(1)} fps`],
-      );
+      const detail = (level) => (level === 0 ? "full resolution" : `1/${2 ** level} resolution (level ${level})`);
+      let quality = h.refined ? "sharp" : "preview while moving";
+      if (h.image_scale < 0.999) quality += `, ${Math.round(h.image_scale * 100)}% of the pixels`;
+      if (Math.abs(h.samples_per_voxel - 1) > 1e-3) quality += `, ${+h.samples_per_voxel.toFixed(2)} samples per voxel`;
+      parts.push(["", `${quality} · ${h.width}×${h.height}`]);
+      parts.push([" · ", `volume at ${detail(h.context_level)}${h.lens_level != null ? `, lens at ${detail(h.lens_level)}` : ""}`]);
+      const stages = [
+        ["reading", t.read_ms], ["transfer", t.transfer_ms], ["histogram", t.histogram_ms],
+        ["render", t.render_ms], ["encoding", t.encode_ms], ["waiting", t.wait_ms],
+      ].filter(([, ms]) => ms != null && ms >= 0.05);
+      if (stages.length) parts.push([" · ", stages.map(([name, ms]) => `${name} ${fmt(ms)} ms`).join(", ")]);
+      parts.push([" · ", n > 1 ? `${fps.toFixed(1)} frames/s` : "idle"]);
+      statusEl.title = `frame ${h.seq} of revision ${h.rev}, ${h.format}`;
     } else {
       parts.push(["", connected() ? "connected, waiting for the first frame…" : "connecting…"]);
     }

@@ -281,6 +281,24 @@ async fn first_look_at_a_ct_head_needs_no_click() {
         tones["preset"], "ct",
         "the menu names the first look's preset"
     );
+    // The status line speaks plainly: no "level 1/0", no zero stages, no "0.0 fps" at rest.
+    let status = wait_js(
+        c,
+        "the status line at rest",
+        "return document.getElementById('status').textContent;",
+        |v| v.as_str().is_some_and(|s| s.contains("idle")),
+    )
+    .await;
+    let status = status.as_str().unwrap();
+    println!("status line at rest: {status}");
+    assert!(
+        status.contains("sharp") && status.contains("resolution"),
+        "{status}"
+    );
+    assert!(
+        !status.contains(" 0.0") && !status.contains("level 1/0") && !status.contains("fps"),
+        "{status}"
+    );
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
