@@ -703,6 +703,11 @@ fn tuple(item: Value, n: usize) -> Value {
     json!({"type": "array", "items": item, "minItems": n, "maxItems": n})
 }
 
+/// Fields `names`, all of type `schema`.
+fn of_type<'a>(schema: &Value, names: &[&'a str]) -> Vec<(&'a str, Value)> {
+    names.iter().map(|n| (*n, schema.clone())).collect()
+}
+
 /// An open object schema whose fields are all required.
 fn record(required: &[(&str, Value)]) -> Value {
     object(required, &[], false)
@@ -986,13 +991,10 @@ pub fn components() -> Value {
     ]);
     // `voltile_core::Stats`, stored per level; the statistics document adds percentiles.
     let stats_fields = [
-        ("count", u64_.clone()),
-        ("non_finite", u64_.clone()),
-        ("min", num_or_null.clone()),
-        ("max", num_or_null.clone()),
-        ("mean", num_or_null.clone()),
-        ("std", num_or_null.clone()),
-    ];
+        of_type(&u64_, &["count", "non_finite"]),
+        of_type(&num_or_null, &["min", "max", "mean", "std"]),
+    ]
+    .concat();
     let stats = record(&stats_fields);
     let dataset_info = record(&[
         ("name", string.clone()),
@@ -1020,34 +1022,34 @@ pub fn components() -> Value {
         ("created", string.clone()),
         ("space", r("Space")),
     ]);
-    let status = object(
-        &[
+    let status_fields = [
+        vec![
             ("name", json!({"const": "voltile"})),
             ("version", string.clone()),
-            ("protocol", u64_.clone()),
             ("uptime_seconds", num.clone()),
-            ("scenes", u64_.clone()),
-            ("jobs_active", u64_.clone()),
-            ("free_render_slots", u64_.clone()),
-            ("free_compute_slots", u64_.clone()),
             (
                 "memory_budget",
-                record(&[("bytes", u64_.clone()), ("free_bytes", u64_.clone())]),
+                record(&of_type(&u64_, &["bytes", "free_bytes"])),
             ),
             (
                 "chunk_cache",
-                record(&[
-                    ("hits", u64_.clone()),
-                    ("misses", u64_.clone()),
-                    ("bytes", u64_.clone()),
-                    ("entries", u64_.clone()),
-                ]),
+                record(&of_type(&u64_, &["hits", "misses", "bytes", "entries"])),
             ),
             ("limits", json!({"type": "object"})),
         ],
-        &[("demo", json!({}))],
-        false,
-    );
+        of_type(
+            &u64_,
+            &[
+                "protocol",
+                "scenes",
+                "jobs_active",
+                "free_render_slots",
+                "free_compute_slots",
+            ],
+        ),
+    ]
+    .concat();
+    let status = object(&status_fields, &[("demo", json!({}))], false);
     // The selection of `voltile_ops::*_json` documents.
     let selection = [
         ("dataset", string.clone()),
