@@ -182,6 +182,17 @@ fn open_inputs(a: &ImportArgs) -> Result<Box<dyn VolumeReader>> {
     Ok(reader)
 }
 
+/// A dataset's `source`: what the reader says of its input (which names the file), with what
+/// the user typed in front only when the reader's text does not already start with it (a glob,
+/// a list of files).
+fn provenance(typed: &str, reader: &str) -> String {
+    if reader.starts_with(typed) {
+        reader.to_string()
+    } else {
+        format!("{typed} ({reader})")
+    }
+}
+
 fn import(a: ImportArgs, quiet: bool) -> Result<()> {
     let store = open_store(&a.store)?;
     let compression: Compression = a.compression.parse().map_err(anyhow::Error::msg)?;
@@ -192,7 +203,7 @@ fn import(a: ImportArgs, quiet: bool) -> Result<()> {
         compression,
         shard_chunks: a.shard,
         overwrite: a.overwrite,
-        source: Some(format!("{} ({})", source, reader.header().source)),
+        source: Some(provenance(&source, &reader.header().source)),
     };
     let started = std::time::Instant::now();
     let info = store

@@ -125,6 +125,10 @@ fn generate_import_info_export_round_trip() {
     let max = *samples.iter().max().unwrap() as f64;
     assert_eq!(info["stats"]["min"].as_f64().unwrap(), min);
     assert_eq!(info["stats"]["max"].as_f64().unwrap(), max);
+    // The source names the file once (it read "f.raw (f.raw (raw …))").
+    let source = info["source"].as_str().unwrap();
+    let file = a_raw_path_in(source);
+    assert_eq!(source.matches(file).count(), 1, "{source}");
 
     let text = ok(&["info", "blobs", "--store", s(&e.store)]);
     for key in [
@@ -573,4 +577,9 @@ fn malformed_header_files_are_refused_with_their_names() {
         assert!(msg.contains(name), "{name}: {msg}");
     }
     assert!(list_names(&e.store).is_empty());
+}
+
+/// The first word of a dataset's source text: the input path.
+fn a_raw_path_in(source: &str) -> &str {
+    source.split_whitespace().next().unwrap_or_default()
 }
