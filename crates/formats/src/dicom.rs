@@ -281,17 +281,7 @@ fn scan(inputs: &[PathBuf]) -> Result<BTreeMap<String, Vec<SliceHeader>>, Format
 
 /// The series among `inputs`, each with its file count and slice size.
 pub fn list_series(inputs: &[PathBuf]) -> Result<Vec<SeriesSummary>, FormatError> {
-    Ok(scan(inputs)?
-        .into_iter()
-        .map(|(uid, s)| SeriesSummary {
-            description: s[0].description.clone(),
-            modality: s[0].modality.clone(),
-            files: s.len(),
-            rows: s[0].rows,
-            columns: s[0].columns,
-            uid,
-        })
-        .collect())
+    Ok(list_summaries(&scan(inputs)?))
 }
 
 /// How values come out: the stored samples converted to `out` after the rescale.

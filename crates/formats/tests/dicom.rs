@@ -138,17 +138,8 @@ fn pydicom_series_read_as_pydicom_reads_them() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(&py)
-        .args(["-c", WRITE])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "pydicom: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let geo: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = common::run_python(&py, WRITE, &[dir.path()]);
+    let geo: serde_json::Value = serde_json::from_slice(&out).unwrap();
     let vec3 = |k: &str| -> [f64; 3] {
         let v: Vec<f64> = serde_json::from_value(geo[k].clone()).unwrap();
         [v[0], v[1], v[2]]

@@ -878,17 +878,7 @@ with segyio.create(path, spec) as f:
 with segyio.open(path, ignore_geometry=False) as f:
     segyio.tools.cube(f).astype('<f4').tofile(cube_path)
 "#;
-    let out = std::process::Command::new(&py)
-        .args(["-c", script])
-        .arg(&sgy)
-        .arg(&cube)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "segyio: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::run_python(&py, script, &[&sgy, &cube]);
     let want: Vec<f64> = std::fs::read(&cube)
         .unwrap()
         .chunks_exact(4)
@@ -945,17 +935,8 @@ for name in ['sform', 'qform']:
     res[name] = i.affine.tolist()
 print(json.dumps(res))
 "#;
-    let out = std::process::Command::new(&py)
-        .args(["-c", script])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "nibabel: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let affines: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = common::run_python(&py, script, &[dir.path()]);
+    let affines: serde_json::Value = serde_json::from_slice(&out).unwrap();
     for name in ["sform", "qform"] {
         let a: Vec<Vec<f64>> = serde_json::from_value(affines[name].clone()).unwrap();
         let r = voltile_formats::open_reader(

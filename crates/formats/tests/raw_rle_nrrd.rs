@@ -553,7 +553,7 @@ want = np.array([[0.6 * 0.5, 0.8 * 0.5, 0], [-0.8, 0.6, 0], [0, 0, 2.25]])
 assert np.allclose(h['space directions'], want), h['space directions']
 assert np.allclose(h['space origin'], [-120.5, 80.0, 33.25]), h['space origin']
 "#;
-        run_python(&py, check, &[&p]);
+        common::run_python(&py, check, &[&p]);
     }
     // LAS is RAS with x flipped.
     let las = "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2\nspace: left-anterior-superior\n\
@@ -1016,21 +1016,6 @@ fn damaged_nrrd_headers_never_panic() {
     }
 }
 
-fn run_python(py: &Path, script: &str, args: &[&Path]) {
-    let out = std::process::Command::new(py)
-        .arg("-c")
-        .arg(script)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "python failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// v(x, y, z, t) = x + 3y + 7z + 11t, exact in every voxel type.
 fn formula(vt: VoxelType, dims: Dims, steps: u64) -> Vec<u8> {
     let mut vals = Vec::new();
@@ -1093,7 +1078,7 @@ assert list(h['spacings'][:3]) == [0.5, 1.0, 2.25], h
                     endian: Some(endian),
                 },
             );
-            run_python(&py, check, &[&p, Path::new(&steps.to_string())]);
+            common::run_python(&py, check, &[&p, Path::new(&steps.to_string())]);
             n += 1;
         }
     }
@@ -1113,7 +1098,7 @@ for name, dt, enc, endian, detached in [('a', 'int16', 'gzip', 'big', False), ('
     ext = '.nhdr' if detached else '.nrrd'
     nrrd.write(out + '/' + name + ext, v.astype(dt), hdr, detached_header=detached, index_order='C')
 "#;
-    run_python(&py, make, &[dir.path()]);
+    common::run_python(&py, make, &[dir.path()]);
     for (name, vt) in [
         ("a.nrrd", VoxelType::I16),
         ("b.nhdr", VoxelType::F32),

@@ -1,4 +1,5 @@
 //! What the interoperability tests of this crate share.
+#![allow(clippy::unwrap_used, dead_code)]
 
 use std::path::{Path, PathBuf};
 
@@ -25,4 +26,22 @@ pub fn python_with(modules: &str, test: &str) -> Option<PathBuf> {
         eprintln!("{test} skipped: no python with {modules} (set VOLTILE_PYTHON)");
     }
     found
+}
+
+/// Runs `script` with `py` and `args`, fails the test with its output when it fails, and
+/// returns what it printed.
+pub fn run_python(py: &Path, script: &str, args: &[&Path]) -> Vec<u8> {
+    let out = std::process::Command::new(py)
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
 }
