@@ -16,10 +16,13 @@
 //! `VOLTILE_REQUIRE_PYTHON=1` (as `scripts/test.sh` sets), when it fails.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader, Read, Write};
+mod serve_common;
+
+use serve_common::{Served, peak_rss, serve_command, start};
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// The schemathesis version the venv pins (its CLI changed between 3.x and 4.x).
@@ -65,41 +68,11 @@ fn voltile(args: &[&str]) {
     );
 }
 
-/// A `voltile serve` child on a free loopback port, killed on drop.
-struct Served {
-    child: Child,
-    addr: String,
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
+/// Serves `store` with `extra` flags, its stderr into `log`.
 fn serve(store: &Path, log: &Path, extra: &[&str]) -> Served {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_voltile"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--store"])
-        .arg(store)
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(log).unwrap())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let addr = loop {
-        assert!(
-            Instant::now() < deadline,
-            "the server never said where it listens"
-        );
-        let line = lines.next().unwrap().unwrap();
-        if let Some(url) = line.strip_prefix("Open http://") {
-            break url.trim_end_matches('/').to_string();
-        }
-    };
-    Served { child, addr }
+    let mut c = serve_command(store, extra);
+    c.stderr(std::fs::File::create(log).unwrap());
+    start(c)
 }
 
 /// Status and body of `GET path`.
@@ -120,17 +93,6 @@ fn get(addr: &str, path: &str) -> (u16, String) {
         .map(|(_, b)| b.to_string())
         .unwrap_or_default();
     (status, body)
-}
-
-/// Peak resident memory of a process, bytes (`VmHWM`).
-fn peak_rss(pid: u32) -> u64 {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
-    let kb: u64 = s
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap();
-    kb << 10
 }
 
 /// Statuses the checks accept besides their defaults, each one the document gives: 413 and

@@ -4,54 +4,36 @@
 //! binary and raw HTTP over loopback.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader, Read, Write};
+mod serve_common;
+
+use serve_common::{peak_rss, serve_command, start};
+use std::io::{Read, Write};
 use std::net::TcpStream;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
-/// A `voltile serve` child on a free loopback port, killed on drop.
-struct Served {
-    child: Child,
-    addr: String,
-    _store: tempfile::TempDir,
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+/// Serves `store` (a fresh empty one when `None`, kept with the server) from the working
+/// directory `cwd`.
+fn serve(cwd: &std::path::Path, store: Option<&std::path::Path>, extra: &[&str]) -> Served {
+    let empty = tempfile::tempdir().unwrap();
+    let mut c = serve_command(store.unwrap_or(empty.path()), extra);
+    c.current_dir(cwd).stderr(Stdio::null());
+    Served {
+        server: start(c),
+        _store: empty,
     }
 }
 
-/// Serves `store` (a fresh empty one when `None`) from the working directory `cwd`.
-fn serve(cwd: &std::path::Path, store: Option<&std::path::Path>, extra: &[&str]) -> Served {
-    let empty = tempfile::tempdir().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_voltile"))
-        .current_dir(cwd)
-        .args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--store"])
-        .arg(store.unwrap_or(empty.path()))
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    // The server prints "Open http://127.0.0.1:PORT/".
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let addr = loop {
-        assert!(
-            Instant::now() < deadline,
-            "the server never said where it listens"
-        );
-        let line = lines.next().unwrap().unwrap();
-        if let Some(url) = line.strip_prefix("Open http://") {
-            break url.trim_end_matches('/').to_string();
-        }
-    };
-    Served {
-        child,
-        addr,
-        _store: empty,
+/// The server and the empty store it may serve.
+struct Served {
+    server: serve_common::Served,
+    _store: tempfile::TempDir,
+}
+
+impl std::ops::Deref for Served {
+    type Target = serve_common::Served;
+    fn deref(&self) -> &serve_common::Served {
+        &self.server
     }
 }
 
@@ -241,17 +223,6 @@ fn the_http_api_and_the_cli_answer_with_the_same_bytes() {
         assert!(file.len() > 1000, "{ext}: {} bytes", file.len());
         assert!(file == body, "{ext}: the CLI's mesh differs from the API's");
     }
-}
-
-/// Peak resident memory of a process, from `/proc/<pid>/status` (VmHWM), in bytes.
-fn peak_rss(pid: u32) -> u64 {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
-    let kb: u64 = s
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap();
-    kb << 10
 }
 
 /// Regression: each concurrent histogram or statistics request held its whole selection in

@@ -1,0 +1,62 @@
+//! A real `voltile serve` child for the tests that talk to it over HTTP (served.rs,
+//! schemathesis.rs): started on a free loopback port, found by the address it prints, killed
+//! on drop; and its peak memory.
+#![allow(clippy::unwrap_used, dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A `voltile serve` child, killed on drop.
+pub struct Served {
+    pub child: Child,
+    /// `127.0.0.1:PORT`.
+    pub addr: String,
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `voltile serve` on a free loopback port over `store`, with `extra` flags: the command to
+/// adjust (working directory, stderr) before [`start`].
+pub fn serve_command(store: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_voltile"));
+    c.args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--store"])
+        .arg(store)
+        .args(extra);
+    c
+}
+
+/// Starts `serve` and waits (at most a minute) for the "Open http://127.0.0.1:PORT/" line.
+pub fn start(mut serve: Command) -> Served {
+    let mut child = serve.stdout(Stdio::piped()).spawn().unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let addr = loop {
+        assert!(
+            Instant::now() < deadline,
+            "the server never said where it listens"
+        );
+        let line = lines.next().unwrap().unwrap();
+        if let Some(url) = line.strip_prefix("Open http://") {
+            break url.trim_end_matches('/').to_string();
+        }
+    };
+    Served { child, addr }
+}
+
+/// Peak resident memory of a process, bytes (`VmHWM`).
+pub fn peak_rss(pid: u32) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kb: u64 = s
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap();
+    kb << 10
+}
