@@ -1,12 +1,12 @@
 //! A real `voltile serve` child for the tests that talk to it over HTTP (served.rs,
-//! schemathesis.rs): started on a free loopback port, found by the address it prints, killed
+//! schemathesis.rs, the wall tests): started on a free loopback port, found by the address it prints, killed
 //! on drop; and its peak memory.
 #![allow(clippy::unwrap_used, dead_code)]
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A `voltile serve` child, killed on drop.
 pub struct Served {
@@ -32,21 +32,22 @@ pub fn serve_command(store: &Path, extra: &[&str]) -> Command {
     c
 }
 
-/// Starts `serve` and waits (at most a minute) for the "Open http://127.0.0.1:PORT/" line.
+/// Starts `serve` and waits at most a minute for its "Open http://127.0.0.1:PORT/" line (read
+/// on a thread, so a server that prints nothing cannot hang the test).
 pub fn start(mut serve: Command) -> Served {
     let mut child = serve.stdout(Stdio::piped()).spawn().unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let addr = loop {
-        assert!(
-            Instant::now() < deadline,
-            "the server never said where it listens"
-        );
-        let line = lines.next().unwrap().unwrap();
-        if let Some(url) = line.strip_prefix("Open http://") {
-            break url.trim_end_matches('/').to_string();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(url) = line.strip_prefix("Open http://") {
+                let _ = tx.send(url.trim_end_matches('/').to_string());
+            }
         }
-    };
+    });
+    let addr = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the server never said where it listens");
     Served { child, addr }
 }
 

@@ -3,6 +3,9 @@
 //! rectangle of one `voltile render` of the whole virtual frame.
 #![allow(dead_code)]
 
+#[path = "../serve_common/mod.rs"]
+mod serve_common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use voltile_protocol::{SceneEvent, SceneState};
@@ -235,50 +238,13 @@ pub fn assert_grid_frame_stitches(
 }
 
 /// A `voltile serve` of a store on a free loopback port, killed on drop.
-pub struct Server {
-    child: std::process::Child,
-    pub addr: String,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+pub use serve_common::Served as Server;
 
 /// Serves `store`, once it says where it listens (at most a minute).
 pub fn serve(store: &Path) -> Server {
-    use std::io::BufRead;
-    let mut child = voltile()
-        .args([
-            "serve",
-            "--bind",
-            "127.0.0.1:0",
-            "--no-demo",
-            "--store",
-            s(store),
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in std::io::BufReader::new(stdout)
-            .lines()
-            .map_while(Result::ok)
-        {
-            if let Some(url) = line.strip_prefix("Open http://") {
-                let _ = tx.send(url.trim_end_matches('/').to_string());
-            }
-        }
-    });
-    let addr = rx
-        .recv_timeout(std::time::Duration::from_secs(60))
-        .expect("the server never said where it listens");
-    Server { child, addr }
+    let mut c = serve_common::serve_command(store, &[]);
+    c.stderr(std::process::Stdio::null());
+    serve_common::start(c)
 }
 
 /// Status and JSON body of one request to `addr` (`body`: a JSON request body).
