@@ -117,8 +117,9 @@ pub fn is_dicom_file(path: &Path) -> bool {
     f.read_exact(&mut head).is_ok() && &head[128..132] == b"DICM"
 }
 
-/// The DICOM files below `dir` (recursively), in name order.
-fn files_below(dir: &Path) -> Result<Vec<PathBuf>, FormatError> {
+/// The DICOM files below `dir` (recursively), in name order; with `first_only`, stops at the
+/// first one found.
+fn find_below(dir: &Path, first_only: bool) -> Result<Vec<PathBuf>, FormatError> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
@@ -129,6 +130,9 @@ fn files_below(dir: &Path) -> Result<Vec<PathBuf>, FormatError> {
                 stack.push(p);
             } else if is_dicom_file(&p) {
                 out.push(p);
+                if first_only {
+                    return Ok(out);
+                }
             }
         }
     }
@@ -136,9 +140,14 @@ fn files_below(dir: &Path) -> Result<Vec<PathBuf>, FormatError> {
     Ok(out)
 }
 
-/// True when `dir` holds at least one DICOM file (looked for recursively).
+/// The DICOM files below `dir` (recursively), in name order.
+fn files_below(dir: &Path) -> Result<Vec<PathBuf>, FormatError> {
+    find_below(dir, false)
+}
+
+/// True when `dir` holds at least one DICOM file (looked for recursively, up to the first).
 pub fn is_dicom_dir(dir: &Path) -> bool {
-    dir.is_dir() && files_below(dir).is_ok_and(|f| !f.is_empty())
+    dir.is_dir() && find_below(dir, true).is_ok_and(|f| !f.is_empty())
 }
 
 fn read_header(path: &Path) -> Result<SliceHeader, FormatError> {

@@ -867,8 +867,11 @@ pub fn header_text(
     // An oriented volume is written with space directions (which carry the spacing), others
     // with spacings, as before.
     let space = &header.space;
-    let oriented = *space != Space::default().with_unit(space.units[0].as_deref())
-        || space.frame != Frame::Unspecified;
+    let plain = Space::default();
+    let oriented = space.frame != Frame::Unspecified
+        || space.origin != plain.origin
+        || space.directions != plain.directions
+        || space.units.iter().any(|u| *u != space.units[0]);
     let spatial_spacings = if oriented {
         "nan nan nan".to_string()
     } else {
