@@ -26,8 +26,11 @@ use voltile_view::{FrameLimits, FrameService, WorkPool};
 pub struct Services {
     pub store: Store,
     pub limits: Limits,
-    /// Analyses, region reads and jobs: bounded in number of slots...
+    /// Analyses, large region reads and jobs: bounded in number of slots...
     pub compute: WorkPool,
+    /// The catalog and small region reads: a few slots of their own, so that a quick request
+    /// never waits for a heavy one.
+    pub light: WorkPool,
     /// ...and in bytes: every heavy request reserves what it will hold before it reads
     /// (`--memory-budget`).
     pub memory: MemoryBudget,
@@ -96,6 +99,7 @@ impl AppState {
         Ok(AppState(Arc::new(Services {
             limits: l.clone(),
             compute: WorkPool::new("compute", l.max_concurrent_compute, timeout),
+            light: WorkPool::new("light", l.max_concurrent_light, timeout),
             memory: MemoryBudget::new(l.memory_budget_bytes, timeout),
             render: WorkPool::new("render", l.max_concurrent_renders, timeout),
             frames: Arc::new(frames),

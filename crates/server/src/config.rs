@@ -16,6 +16,12 @@ pub struct Limits {
     pub max_concurrent_renders: usize,
     /// Other CPU-heavy requests (region reads, histograms, isosurfaces, jobs) running at once.
     pub max_concurrent_compute: usize,
+    /// Quick requests — the catalog, and regions of at most `light_region_bytes` — running at
+    /// once. They have a pool of their own, so that they never queue behind the heavy
+    /// analyses of the compute pool.
+    pub max_concurrent_light: usize,
+    /// Largest region read (uncompressed bytes) that counts as quick.
+    pub light_region_bytes: u64,
     /// How long a heavy request may wait for a free slot before it is answered 429.
     pub queue_timeout_ms: u64,
     /// Largest request body (transfer functions, events, job descriptions).
@@ -74,6 +80,8 @@ impl Default for Limits {
             max_image_pixels: 4096 * 4096,
             max_concurrent_renders: 2,
             max_concurrent_compute: 2,
+            max_concurrent_light: 4,
+            light_region_bytes: 1 << 20,
             queue_timeout_ms: 10_000,
             max_upload_bytes: 4 << 20,
             max_scenes: 256,

@@ -563,3 +563,56 @@ async fn openapi_documents_the_refusals() {
         json!(format!("voltile_token_{}", s.addr.port()))
     );
 }
+
+/// The catalog and small regions have a pool of their own: with every compute slot held by
+/// heavy work (here: closures that wait for the test), a histogram queues until its timeout
+/// and is answered 429, while the catalog and a 32³ region are answered at once. (Before the
+/// light pool they queued with the histogram: the load bench's catalog p99 was 122 ms at 100
+/// clients.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn quick_requests_do_not_wait_for_heavy_ones() {
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path());
+    let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), root.path());
+    cfg.demo = voltile_server::Demo::Off;
+    cfg.web_root = None;
+    cfg.limits = Limits {
+        max_concurrent_compute: 2,
+        queue_timeout_ms: 500,
+        ..test_limits()
+    };
+    let server = voltile_server::Server::bind(cfg).await.unwrap();
+    let a = server.local_addr();
+    let app = server.state().clone();
+    tokio::spawn(server.run());
+    // Hold both compute slots until the end of the test.
+    let (release, held) = std::sync::mpsc::channel::<()>();
+    let held = std::sync::Arc::new(std::sync::Mutex::new(held));
+    let mut holders = Vec::new();
+    for _ in 0..2 {
+        let (pool, held) = (app.compute.clone(), held.clone());
+        holders.push(tokio::spawn(async move {
+            pool.run("held by the test", move || {
+                let _ = held.lock().unwrap().recv();
+            })
+            .await
+        }));
+    }
+    while app.compute.available() > 0 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let r = get(a, "/api/datasets/blobs/histogram?level=1").await;
+    assert_eq!(r.status, 429, "{}", r.error());
+    let r = get(a, "/api/datasets").await;
+    assert_eq!(r.status, 200, "{}", r.error());
+    assert_eq!(r.json().as_array().unwrap().len(), 2);
+    let r = get(a, "/api/datasets/blobs/region?region=0,0,0:32,32,32").await;
+    assert_eq!(r.status, 200, "{}", r.error());
+    assert_eq!(r.body.len(), 32 * 32 * 32);
+    for _ in 0..2 {
+        release.send(()).unwrap();
+    }
+    for h in holders {
+        h.await.unwrap().unwrap();
+    }
+}

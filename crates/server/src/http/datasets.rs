@@ -7,7 +7,8 @@
 //! (`voltile_ops::*_json`) and mesh encoders, so that `voltile stats --json`, `voltile
 //! histogram` and `voltile isosurface` answer the same selection with the same bytes. Every
 //! request reserves the bytes it will hold in the server's memory budget before it reads
-//! (see [`crate::budget`]), and reads and computes under one compute slot.
+//! (see [`crate::budget`]), and reads and computes under one compute slot. The catalog and
+//! small regions run on the light pool instead, so that they never wait behind an analysis.
 
 use crate::app::AppState;
 use crate::budget::Reservation;
@@ -38,6 +39,7 @@ pub async fn status(app: AppState) -> Json<serde_json::Value> {
         "jobs_active": app.jobs.active(),
         "free_render_slots": app.render.available(),
         "free_compute_slots": app.compute.available(),
+        "free_light_slots": app.light.available(),
         "memory_budget": {"bytes": app.memory.total_bytes(), "free_bytes": app.memory.available_bytes()},
         "chunk_cache": {"hits": cache.hits, "misses": cache.misses, "bytes": cache.bytes, "entries": cache.entries},
         "limits": {
@@ -45,6 +47,7 @@ pub async fn status(app: AppState) -> Json<serde_json::Value> {
             "max_image_pixels": app.limits.max_image_pixels,
             "max_concurrent_renders": app.limits.max_concurrent_renders,
             "max_concurrent_compute": app.limits.max_concurrent_compute,
+            "max_concurrent_light": app.limits.max_concurrent_light,
             "max_upload_bytes": app.limits.max_upload_bytes,
             "memory_budget_bytes": app.limits.memory_budget_bytes,
         },
@@ -55,7 +58,7 @@ pub async fn status(app: AppState) -> Json<serde_json::Value> {
 pub async fn list(app: AppState) -> ApiResult<Response> {
     let a = app.clone();
     let list = app
-        .compute
+        .light
         .run("GET /api/datasets", move || a.store.list())
         .await
         .map_err(|e| ServerError::from_view("GET /api/datasets", e))?
@@ -221,8 +224,12 @@ pub async fn region(
     // The voxels and, compressed, at most as many bytes again.
     let reserved = app.memory.reserve(&p.what, total * 2).await?;
     let (what, sds) = (p.what.clone(), ds.clone());
-    let (bytes, encoding) = app
-        .compute
+    let pool = if total <= app.limits.light_region_bytes {
+        &app.light
+    } else {
+        &app.compute
+    };
+    let (bytes, encoding) = pool
         .run(
             &p.what,
             move || -> ApiResult<(Vec<u8>, Option<Encoding>)> {

@@ -1045,6 +1045,7 @@ pub fn components() -> Value {
                 "jobs_active",
                 "free_render_slots",
                 "free_compute_slots",
+                "free_light_slots",
             ],
         ),
     ]
