@@ -616,3 +616,96 @@ async fn quick_requests_do_not_wait_for_heavy_ones() {
         h.await.unwrap().unwrap();
     }
 }
+
+async fn free_budget(addr: SocketAddr) -> u64 {
+    get(addr, "/api/status").await.json()["memory_budget"]["free_bytes"]
+        .as_u64()
+        .unwrap()
+}
+
+/// Waits until the budget's free bytes are `want` (a lens histogram may hold some for a
+/// moment); panics with `why` after the tests' timeout.
+async fn until_free(addr: SocketAddr, want: u64, why: &str) {
+    let t0 = std::time::Instant::now();
+    loop {
+        let free = free_budget(addr).await;
+        if free == want {
+            return;
+        }
+        assert!(
+            t0.elapsed() < TIMEOUT,
+            "{why}: {free} bytes free, expected {want}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// A WebSocket view's frames count in the memory budget while the view is on (12 bytes a
+/// pixel, as an HTTP frame): a 1024×1024 view takes 12 MiB of a 32 MiB budget, gives it back
+/// when it is turned off or the client leaves, and a view the budget cannot hold is refused
+/// with a message while the client stays attached. (Before, the status showed the whole budget
+/// free while views rendered.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn websocket_views_reserve_their_frames_in_the_memory_budget() {
+    let s = start_with(
+        Limits {
+            memory_budget_bytes: 32 << 20,
+            queue_timeout_ms: 300,
+            ..test_limits()
+        },
+        None,
+        true,
+    )
+    .await;
+    let a = s.addr;
+    let id = new_scene(a, "blobs").await;
+    let total = 32u64 << 20;
+    until_free(a, total, "no view yet").await;
+    let mut ws = ws_connect(a, &id).await;
+    ws_until(&mut ws, "welcome").await;
+    ws_send(
+        &mut ws,
+        json!({"type": "view", "width": 1024, "height": 1024}),
+    )
+    .await;
+    // The first frame comes after the reservation.
+    loop {
+        if let Incoming::Binary(_) = ws_next(&mut ws).await {
+            break;
+        }
+    }
+    until_free(a, total - (12 << 20), "a 1024×1024 view").await;
+    // A second client's view that does not fit what is left: refused, still attached.
+    let mut other = ws_connect(a, &id).await;
+    ws_until(&mut other, "welcome").await;
+    ws_send(
+        &mut other,
+        json!({"type": "view", "width": 2048, "height": 1024}),
+    )
+    .await;
+    let e = ws_until(&mut other, "error").await;
+    let m = e["message"].as_str().unwrap();
+    assert!(
+        m.contains("memory budget") && m.contains("view 2048×1024"),
+        "{m}"
+    );
+    ws_send(&mut other, json!({"type": "ping", "id": 7})).await;
+    assert_eq!(ws_until(&mut other, "pong").await["id"], 7);
+    // Off: the bytes come back.
+    ws_send(&mut ws, json!({"type": "view", "width": 0, "height": 0})).await;
+    until_free(a, total, "the view turned off").await;
+    // And when a client with a view leaves.
+    ws_send(
+        &mut other,
+        json!({"type": "view", "width": 512, "height": 512}),
+    )
+    .await;
+    loop {
+        if let Incoming::Binary(_) = ws_next(&mut other).await {
+            break;
+        }
+    }
+    until_free(a, total - (3 << 20), "a 512×512 view").await;
+    drop(other);
+    until_free(a, total, "a closed client's view").await;
+}

@@ -201,7 +201,12 @@ const IMAGE_BYTES_PER_PIXEL: u64 = 12;
 
 /// Checks an image of `w`×`h` against `max_image_pixels` and reserves the bytes it will hold in
 /// the memory budget (held until the returned reservation is dropped).
-async fn reserve_image(app: &AppState, what: &str, w: u32, h: u32) -> ApiResult<Reservation> {
+pub(crate) async fn reserve_image(
+    app: &AppState,
+    what: &str,
+    w: u32,
+    h: u32,
+) -> ApiResult<Reservation> {
     let pixels = w as u64 * h as u64;
     if pixels > app.limits.max_image_pixels {
         return Err(ServerError::TooLarge(format!(

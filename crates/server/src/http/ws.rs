@@ -7,6 +7,12 @@
 //!
 //! A client that does not read is disconnected after `send_timeout_ms`; one that lags behind
 //! the broadcast gets the latest state.
+//!
+//! A view's frames count in the server's memory budget: declaring a view reserves what one of
+//! its frames holds while it is rendered, encoded and queued (the same bytes per pixel as an
+//! HTTP frame), for as long as the view is on; the loop keeps at most one frame of a view in
+//! flight. A view the budget cannot hold within the queue timeout is refused with an error
+//! message, and the client stays attached.
 
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
@@ -105,6 +111,8 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
         out_tx,
     ));
     let mut view: Option<ViewSpec> = None;
+    // The memory budget held for the view's frames while it is on.
+    let mut view_memory: Option<crate::budget::Reservation> = None;
     let mut latest = (rev, state);
     let request = |view: ViewSpec, rev: u64, state: &Arc<SceneState>, continuous, at| {
         Some(FrameRequest {
@@ -128,20 +136,33 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                         let (width, height) = (spec.width, spec.height);
                         if spec.is_off() {
                             view = None;
+                            view_memory = None;
                             let _ = req_tx.send(None);
                             None
-                        } else if (width as u64) * (height as u64) > app.limits.max_image_pixels
-                            || width > voltile_render::MAX_IMAGE_SIDE
+                        } else if width > voltile_render::MAX_IMAGE_SIDE
                             || height > voltile_render::MAX_IMAGE_SIDE
                         {
                             Some(error(format!(
-                                "view {width}×{height} refused: more than max_image_pixels {} (or a side over {})",
-                                app.limits.max_image_pixels, voltile_render::MAX_IMAGE_SIDE
+                                "view {width}×{height} refused: a side over {}",
+                                voltile_render::MAX_IMAGE_SIDE
                             )))
                         } else {
-                            view = Some(spec);
-                            let _ = req_tx.send(request(spec, latest.0, &latest.1, false, Instant::now()));
-                            None
+                            // The old view's bytes are given back before the new one asks.
+                            view_memory = None;
+                            let what = format!("view {width}×{height}");
+                            match crate::http::views::reserve_image(&app, &what, width, height).await {
+                                Ok(r) => {
+                                    view_memory = Some(r);
+                                    view = Some(spec);
+                                    let _ = req_tx.send(request(spec, latest.0, &latest.1, false, Instant::now()));
+                                    None
+                                }
+                                Err(e) => {
+                                    view = None;
+                                    let _ = req_tx.send(None);
+                                    Some(error(format!("{e} (the view is off)")))
+                                }
+                            }
                         }
                     }
                     Ok(ClientMessage::Event(ev)) => match app.scenes.apply(&app.store, &hub, &ev, Some(client_id)) {
@@ -187,5 +208,6 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
     }
     drop(req_tx);
     worker.abort();
+    drop(view_memory);
     tracing::debug!(scene = %hub.id, client = client_id, "client detached");
 }
