@@ -15,12 +15,14 @@
 //! depend on the store, the renderer or any transport.
 
 mod frame;
+mod json;
 mod state;
 
 pub use frame::{
     FRAME_MAGIC, FrameFormat, FrameHeader, REGION_MAGIC, RegionHeader, StageTimings, decode_frame,
     decode_region, encode_frame, encode_region,
 };
+pub use json::whole_numbers_as_integers;
 pub use state::{
     ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_VIRTUAL_FRAME_SIDE, QualityChoice,
     RenderMode, SceneEvent, SceneState, ServerMessage, SlicePositions, StereoSpec, ViewSpec,

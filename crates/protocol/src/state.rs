@@ -752,8 +752,9 @@ impl ClientMessage {
             what: "client message",
             why,
         };
-        let v: serde_json::Value =
+        let mut v: serde_json::Value =
             serde_json::from_str(text).map_err(|e| malformed(format!("not JSON: {e}")))?;
+        crate::whole_numbers_as_integers(&mut v);
         let ty = v
             .get("type")
             .and_then(|t| t.as_str())
@@ -900,6 +901,26 @@ mod tests {
             state: st,
         };
         assert_eq!(ServerMessage::from_json(&m.to_json()).unwrap(), m);
+    }
+
+    /// As in HTTP bodies, `64.0` is the integer 64 (a JavaScript client may well send it);
+    /// `64.5` is still refused where an integer is expected.
+    #[test]
+    fn whole_numbers_with_a_fraction_are_integers_on_the_socket_too() {
+        assert_eq!(
+            ClientMessage::from_json(r#"{"type": "view", "width": 64.0, "height": 4.8e1}"#)
+                .unwrap(),
+            ClientMessage::View(ViewSpec::new(64, 48))
+        );
+        assert_eq!(
+            ClientMessage::from_json(r#"{"type": "set-time", "t": 2.0}"#).unwrap(),
+            ClientMessage::Event(SceneEvent::SetTime { t: 2 })
+        );
+        assert_eq!(
+            ClientMessage::from_json(r#"{"type": "ping", "id": 7.0}"#).unwrap(),
+            ClientMessage::Ping { id: 7 }
+        );
+        assert!(ClientMessage::from_json(r#"{"type": "set-time", "t": 2.5}"#).is_err());
     }
 
     #[test]
