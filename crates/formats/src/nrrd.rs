@@ -5,8 +5,8 @@
 //! Read: dimension 3 (x, y, z), and dimension 4 where the first or the last axis is time (or a
 //! list / vector axis), taken as time steps. The non-spatial axis is found from `kinds`, else
 //! from a `none` entry of `space directions`, else it is the last axis. A first-axis time is
-//! interleaved per voxel, so each time step re-reads (raw: re-seeks, gzip: re-decompresses) the
-//! data, one slab at a time. Fields used: `type` (every NRRD spelling of our 8 types), `sizes`,
+//! interleaved per voxel: one pass over the data gathers as many steps as fit in 128 MiB, so
+//! the data is read (raw: re-seeked, gzip: re-decompressed) once per such batch of steps. Fields used: `type` (every NRRD spelling of our 8 types), `sizes`,
 //! `endian`, `encoding` (raw, gzip), `spacings` or `space directions` (spacing = norm of each
 //! direction vector), `space origin`, `space` and `space units` (the orientation: [`Space`]), `kinds`, `byte skip` (-1 for raw: the data
 //! ends the file), `line skip`, `data file`. For gzip, `line skip` counts lines of the file before
@@ -26,6 +26,8 @@ use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader, VolumeWriter};
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use voltile_core::space::unit_name;
 use voltile_core::{Dims, Endian, Frame, Space, Spacing, VoxelType};
 
@@ -614,6 +616,16 @@ fn nrrd_space(path: &Path, h: &NrrdHeader, spatial: [usize; 3]) -> Space {
 
 /// Opens an NRRD file (`.nrrd` attached or `.nhdr` detached).
 pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, FormatError> {
+    Ok(open_with_batch(path, opts, INTERLEAVED_BATCH_BYTES)?.0)
+}
+
+/// [`open`], with the memory a pass over a time-first file gathers its steps in; also returns
+/// that reader's count of passes (for the tests).
+fn open_with_batch(
+    path: &Path,
+    opts: &OpenOptions,
+    batch_bytes: usize,
+) -> Result<(Box<dyn VolumeReader>, Arc<AtomicU64>), FormatError> {
     let h = read_header(path)?;
     let taxis = time_axis(path, &h)?;
     let (spatial, t_idx): ([usize; 3], Option<usize>) = match taxis {
@@ -767,24 +779,23 @@ pub fn open(path: &Path, opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, Fo
         space,
     };
     let stream = plan.open_stream()?;
+    let passes = Arc::new(AtomicU64::new(0));
     if taxis == TimeAxis::First && steps > 1 {
-        Ok(Box::new(InterleavedReader {
-            header,
-            plan,
-            stream,
-            steps,
-            step: 0,
-            z: 0,
-            scratch: Vec::new(),
-        }))
+        let r = InterleavedReader::new(header, plan, stream, steps, batch_bytes, passes.clone());
+        Ok((Box::new(r), passes))
     } else {
-        Ok(Box::new(StreamReader::new(header, stream)))
+        Ok((Box::new(StreamReader::new(header, stream)), passes))
     }
 }
 
-/// Reads a 4D file whose first (fastest) axis is time: each z-slice of the file holds all time
-/// steps of each voxel, so time step `t` is gathered from every `steps`-th sample, and the data
-/// is streamed once per time step.
+/// Reads a 4D file whose first (fastest) axis is time: each voxel of the file holds all its
+/// time steps, so time step `t` is every `steps`-th sample. One pass over the data gathers as
+/// many steps as fit in [`INTERLEAVED_BATCH_BYTES`] (a batch: each voxel's samples of those
+/// steps, kept interleaved as in the file), and the batch's steps are then handed out slice by
+/// slice; the next pass gathers the next batch. A file whose steps all fit is read once, and
+/// the reads grow as steps / batch, not as steps² (a 128×128×60 f32 series of 300 steps is read
+/// 3 times, not 300). A step larger than half the batch is streamed from the file on its own
+/// pass.
 struct InterleavedReader {
     header: VolumeHeader,
     plan: DataPlan,
@@ -792,7 +803,111 @@ struct InterleavedReader {
     steps: u64,
     step: u64,
     z: u64,
+    /// Steps gathered per pass (1: each step streamed straight from the file).
+    batch_steps: u64,
+    /// The steps `batch_start..batch_start + batch_len` of every voxel read so far in this pass,
+    /// interleaved (`voxel × batch_len + k`); empty when streaming.
+    batch: Vec<u8>,
+    batch_start: u64,
+    batch_len: u64,
+    /// Whether the stream is at the start of the data (a fresh pass needs no reopening).
+    fresh: bool,
+    /// Passes over the data so far.
+    passes: Arc<AtomicU64>,
     scratch: Vec<u8>,
+}
+
+/// Memory that gathers the steps of one pass over a time-first 4D file.
+const INTERLEAVED_BATCH_BYTES: usize = 128 << 20;
+
+impl InterleavedReader {
+    fn new(
+        header: VolumeHeader,
+        plan: DataPlan,
+        stream: SampleStream,
+        steps: u64,
+        batch_bytes: usize,
+        passes: Arc<AtomicU64>,
+    ) -> Self {
+        let step_bytes = header.dims.voxels() * header.voxel_type.size_bytes() as u64;
+        let batch_steps = (batch_bytes as u64 / step_bytes.max(1)).clamp(1, steps);
+        InterleavedReader {
+            header,
+            plan,
+            stream,
+            steps,
+            step: 0,
+            z: 0,
+            batch_steps: if batch_steps >= 2 { batch_steps } else { 1 },
+            batch: Vec::new(),
+            batch_start: 0,
+            batch_len: 0,
+            fresh: true,
+            passes,
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Starts a pass over the data at its first sample.
+    fn rewind(&mut self) -> Result<(), FormatError> {
+        if !self.fresh {
+            self.stream = self.plan.open_stream()?;
+        }
+        self.fresh = false;
+        self.passes.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Reads the steps `batch_start..batch_start + batch_len` of the next `voxels` voxels of the
+    /// pass into `batch` (a z-slice at a time, so a short file fails where it ends).
+    fn gather(&mut self, voxels: usize) -> Result<(), FormatError> {
+        let es = self.header.voxel_type.size_bytes();
+        let group = es * self.steps as usize;
+        let (k0, kn) = (self.batch_start as usize * es, self.batch_len as usize * es);
+        let per = (INTERLEAVED_CHUNK_BYTES / group).max(1);
+        let mut left = voxels;
+        while left > 0 {
+            let n = left.min(per);
+            self.scratch.resize(n * group, 0);
+            self.stream.read(&mut self.scratch)?;
+            for src in self.scratch.chunks_exact(group) {
+                self.batch.extend_from_slice(&src[k0..k0 + kn]);
+            }
+            left -= n;
+        }
+        Ok(())
+    }
+
+    /// Streams slice `self.z` of step `self.step` straight from the file into `slice`.
+    fn stream_slice(&mut self, slice: &mut [u8]) -> Result<(), FormatError> {
+        let es = self.header.voxel_type.size_bytes();
+        let t = self.steps as usize;
+        let step = self.step as usize;
+        let group = es * t; // bytes of one voxel, all steps
+        if group <= INTERLEAVED_CHUNK_BYTES {
+            // Read whole voxel groups in chunks and pick this step's sample.
+            let per = INTERLEAVED_CHUNK_BYTES / group;
+            for dst in slice.chunks_mut(per * es) {
+                let n = dst.len() / es;
+                self.scratch.resize(n * group, 0);
+                self.stream.read(&mut self.scratch)?;
+                for (d, src) in dst
+                    .chunks_exact_mut(es)
+                    .zip(self.scratch.chunks_exact(group))
+                {
+                    d.copy_from_slice(&src[step * es..(step + 1) * es]);
+                }
+            }
+        } else {
+            // Very many steps: skip to this step's sample in each voxel group.
+            for d in slice.chunks_exact_mut(es) {
+                self.stream.discard((step * es) as u64)?;
+                self.stream.read(d)?;
+                self.stream.discard(((t - step - 1) * es) as u64)?;
+            }
+        }
+        Ok(())
+    }
 }
 
 impl VolumeReader for InterleavedReader {
@@ -804,47 +919,42 @@ impl VolumeReader for InterleavedReader {
         check_whole_slices(&self.header, out.len())?;
         let sb = self.header.slice_bytes();
         let es = self.header.voxel_type.size_bytes();
-        let t = self.steps as usize;
+        let slice_voxels = sb / es;
         for slice in out.chunks_exact_mut(sb) {
+            if self.z == self.header.dims.z {
+                self.z = 0;
+                self.step += 1;
+            }
             if self.step >= self.steps {
                 return Err(FormatError::Usage(format!(
                     "{}: read past the last time step",
                     self.header.source
                 )));
             }
-            if self.z == self.header.dims.z {
-                self.z = 0;
-                self.step += 1;
-                if self.step >= self.steps {
-                    return Err(FormatError::Usage(format!(
-                        "{}: read past the last time step",
-                        self.header.source
-                    )));
-                }
-                self.stream = self.plan.open_stream()?;
+            if self.z == 0
+                && (self.batch_steps == 1 || self.step >= self.batch_start + self.batch_len)
+            {
+                // A new pass: this step (and, batched, the ones after it that fit).
+                self.rewind()?;
+                self.batch.clear();
+                self.batch_start = self.step;
+                self.batch_len = self.batch_steps.min(self.steps - self.step);
             }
-            let step = self.step as usize;
-            let group = es * t; // bytes of one voxel, all steps
-            if group <= INTERLEAVED_CHUNK_BYTES {
-                // Read whole voxel groups in chunks and pick this step's sample.
-                let per = INTERLEAVED_CHUNK_BYTES / group;
-                for dst in slice.chunks_mut(per * es) {
-                    let n = dst.len() / es;
-                    self.scratch.resize(n * group, 0);
-                    self.stream.read(&mut self.scratch)?;
-                    for (d, src) in dst
-                        .chunks_exact_mut(es)
-                        .zip(self.scratch.chunks_exact(group))
-                    {
-                        d.copy_from_slice(&src[step * es..(step + 1) * es]);
-                    }
-                }
+            if self.batch_steps == 1 {
+                self.stream_slice(slice)?;
             } else {
-                // Very many steps: skip to this step's sample in each voxel group.
-                for d in slice.chunks_exact_mut(es) {
-                    self.stream.discard((step * es) as u64)?;
-                    self.stream.read(d)?;
-                    self.stream.discard(((t - step - 1) * es) as u64)?;
+                // The first step of a batch reads its slice from the file; later steps find it.
+                let (k, b) = (
+                    (self.step - self.batch_start) as usize,
+                    self.batch_len as usize,
+                );
+                let first = slice_voxels * self.z as usize;
+                if k == 0 {
+                    self.gather(slice_voxels)?;
+                }
+                let rows = &self.batch[first * b * es..(first + slice_voxels) * b * es];
+                for (d, src) in slice.chunks_exact_mut(es).zip(rows.chunks_exact(b * es)) {
+                    d.copy_from_slice(&src[k * es..(k + 1) * es]);
                 }
             }
             self.z += 1;
@@ -972,6 +1082,66 @@ pub fn create(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    /// A time-first file of `steps` steps of 4×3×2 u16, each voxel's samples together, read
+    /// with a batch of `batch_steps` steps: every step equals the step-major truth, and the
+    /// data is read once per batch (the last partial), or once per step when a step does not
+    /// fit in half the batch (streamed).
+    #[test]
+    fn time_first_files_are_read_once_per_batch_of_steps() {
+        let dir = std::env::temp_dir().join(format!("voltile-nrrd-batch-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (nvox, steps) = (24usize, 10usize);
+        let value = |t: usize, v: usize| (t * 1000 + v * 7) as u16;
+        let mut body = Vec::new();
+        for v in 0..nvox {
+            for t in 0..steps {
+                body.extend_from_slice(&value(t, v).to_le_bytes());
+            }
+        }
+        let mut file = format!(
+            "NRRD0004\ntype: ushort\ndimension: 4\nsizes: {steps} 4 3 2\nkinds: time domain domain domain\nendian: little\nencoding: raw\n\n"
+        )
+        .into_bytes();
+        file.extend(&body);
+        let path = dir.join("tfirst.nrrd");
+        std::fs::write(&path, &file).unwrap();
+        let step_bytes = nvox * 2;
+        // (batch in steps, passes expected); 1 step per batch means streamed.
+        for (batch, passes) in [(10, 1), (16, 1), (4, 3), (2, 5), (1, 10)] {
+            let (mut r, count) =
+                open_with_batch(&path, &OpenOptions::default(), batch * step_bytes).unwrap();
+            assert_eq!(r.header().time_steps, steps as u64);
+            let mut slice = vec![0u8; 4 * 3 * 2];
+            for t in 0..steps {
+                for z in 0..2 {
+                    r.read_slices(&mut slice).unwrap();
+                    let got: Vec<u16> = slice
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                        .collect();
+                    let want: Vec<u16> = (0..12).map(|i| value(t, z * 12 + i)).collect();
+                    assert_eq!(got, want, "batch {batch}, step {t}, z {z}");
+                }
+            }
+            assert!(r.read_slices(&mut slice).is_err(), "past the last step");
+            assert_eq!(
+                count.load(Ordering::Relaxed),
+                passes,
+                "batch of {batch} steps"
+            );
+        }
+        // A file cut short fails where it ends, in any mode.
+        std::fs::write(&path, &file[..file.len() - 5]).unwrap();
+        for batch in [10, 1] {
+            let opened = open_with_batch(&path, &OpenOptions::default(), batch * step_bytes);
+            if let Ok((mut r, _)) = opened {
+                let mut all = vec![0u8; 4 * 3 * 2 * 2 * steps];
+                assert!(r.read_slices(&mut all).is_err(), "batch {batch}");
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn type_spellings() {

@@ -967,7 +967,7 @@ fn throughput() {
 
 #[test]
 fn nrrd_list_first_with_very_many_steps() {
-    // 1.1 M steps of u8 per voxel: more than the de-interleave buffer, so samples are skipped.
+    // 1.1 M steps of u8 per voxel: a voxel's samples are more than the 1 MiB read at once.
     let dir = tempfile::tempdir().unwrap();
     let steps = 1_100_000usize;
     let mut data = Vec::with_capacity(steps * 2);
