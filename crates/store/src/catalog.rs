@@ -124,6 +124,26 @@ impl Store {
         Ok(out)
     }
 
+    /// The names of the datasets, sorted, without reading their metadata (nor recovering
+    /// interrupted imports, as [`Store::list`] does): what the OpenAPI document gives as
+    /// examples.
+    pub fn names(&self) -> Result<Vec<String>, StoreError> {
+        let rd = std::fs::read_dir(&self.root).map_err(|e| StoreError::io(&self.root, e))?;
+        let mut out: Vec<String> = rd
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                let n = e
+                    .file_name()
+                    .to_str()?
+                    .strip_suffix(DATASET_SUFFIX)?
+                    .to_string();
+                validate_name(&n).is_ok().then_some(n)
+            })
+            .collect();
+        out.sort();
+        Ok(out)
+    }
+
     /// Metadata of one dataset.
     pub fn info(&self, name: &str) -> Result<DatasetInfo, StoreError> {
         Ok(self.load(name)?.0)

@@ -534,6 +534,17 @@ fn stale_temp_dirs_are_removed_and_hidden_entries_ignored() {
         ]
     );
     assert!(store.list().unwrap().is_empty());
+    assert!(store.names().unwrap().is_empty());
+    // `names` gives the names `list` gives, sorted, without reading metadata.
+    for name in ["zeta", "alpha"] {
+        let (mut r, _) = reader::<u8>(Dims::new(4, 4, 4), 1);
+        store
+            .import(name, &mut r, &ImportOptions::default(), &NoProgress)
+            .unwrap();
+    }
+    let listed: Vec<String> = store.list().unwrap().into_iter().map(|i| i.name).collect();
+    assert_eq!(listed, ["alpha", "zeta"]);
+    assert_eq!(store.names().unwrap(), listed);
 }
 
 #[derive(Default)]

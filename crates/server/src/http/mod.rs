@@ -99,12 +99,14 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
 /// `GET /api/openapi.json`: the document, with the store's dataset names as examples and the
 /// server's token cookie.
 async fn openapi_document(app: AppState, cookie: String) -> axum::Json<serde_json::Value> {
+    // The names only (no metadata read), on the light pool: bounded like the catalog.
     let store = app.store.clone();
-    let names: Vec<String> = tokio::task::spawn_blocking(move || store.list())
+    let names: Vec<String> = app
+        .light
+        .run("GET /api/openapi.json", move || store.names())
         .await
         .ok()
         .and_then(Result::ok)
-        .map(|l| l.into_iter().map(|i| i.name).collect())
         .unwrap_or_default();
     let mut doc = openapi::document(&names);
     doc["components"]["securitySchemes"]["cookie"]["name"] = cookie.into();
