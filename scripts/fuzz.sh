@@ -7,6 +7,8 @@
 #   scripts/fuzz.sh --smoke                              replay every seed corpus and fuzz each
 #                                                        target a few seconds (the test command)
 #   scripts/fuzz.sh --seeds                              regenerate fuzz/corpus/ with fuzz/seed
+#   VOLTILE_FUZZ_RUNS=N scripts/fuzz.sh SECS ...         stop each target after N executions
+#                                                        (or SECS, whichever comes first)
 #
 # The smoke run uses an unoptimised build (fuzz/target/<host>/debug), a real run an optimised one
 # (…/release). Prints one line per target: executions, seconds, crashes. A crash, hang (-timeout), memory
@@ -17,13 +19,13 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
-all=(raw gzip rle nrrd nifti tiff segy zarr_meta tf_json scene_events frame_region)
+all=(raw gzip rle nrrd nifti tiff segy dicom zarr_meta tf_json scene_events wall_toml frame_region)
 mode=run
 secs=60
 case "${1:-}" in
   --smoke) mode=smoke; secs=${VOLTILE_FUZZ_SMOKE_SECONDS:-3}; shift ;;
   --seeds) mode=seeds; shift ;;
-  -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+  -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
   '') ;;
   *[!0-9]*) echo "usage: scripts/fuzz.sh [seconds-per-target] [target ...] | --smoke | --seeds" >&2; exit 2 ;;
   *) secs=$1; shift ;;
@@ -78,7 +80,7 @@ for t in "${targets[@]}"; do
   log=$(mktemp)
   start=$(date +%s)
   set +e
-  "$bin/$t" "$work" "fuzz/corpus/$t" \
+  "$bin/$t" "$work" "fuzz/corpus/$t" ${VOLTILE_FUZZ_RUNS:+-runs=$VOLTILE_FUZZ_RUNS} \
     -max_total_time="$secs" -timeout=20 -rss_limit_mb=2048 -max_len=16384 \
     -print_final_stats=1 -artifact_prefix="$art/" </dev/null >"$log" 2>&1 &
   pid=$!

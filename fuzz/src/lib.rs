@@ -21,6 +21,9 @@ pub const MAX_SLICE_BYTES: usize = 16 << 20;
 /// Most bytes the harness reads from one input (the declared size may be larger: then only the
 /// first slices are read).
 pub const MAX_TOTAL_BYTES: u64 = 64 << 20;
+/// Between the files of one input of the `dicom` target (a series of slices).
+pub const DICOM_SEPARATOR: &[u8] = b"--voltile-next-file--";
+
 /// Largest single allocation any code under test may make.
 pub const MAX_ALLOC_BYTES: usize = 256 << 20;
 

@@ -1,7 +1,9 @@
 //! Writes the seed corpora of the fuzz targets into `fuzz/corpus/<target>/`: small valid files
 //! made by the project's own writers (raw, gzip, RLE, NRRD) and synthetic generators, the `tiff`
 //! crate's encoder, NIfTI-1 and SEG-Y files laid out field by field, Zarr metadata, transfer
-//! functions from the presets, scene events and encoded frame / region messages.
+//! functions from the presets, scene events and encoded frame / region messages, DICOM series
+//! written with `dicom-object` (slices joined by the `dicom` target's separator) and the wall
+//! files of `docs/walls/` with a few variants.
 //!
 //! Run from the repository root: `cargo run --manifest-path fuzz/Cargo.toml -p voltile-fuzz-seed`
 //! (`scripts/fuzz.sh --seeds` does). Output is deterministic; the corpus stays a few hundred KiB.
@@ -36,6 +38,8 @@ fn main() -> Res<()> {
     tf_json(&mut seeds)?;
     scene_events(&mut seeds)?;
     frame_region(&mut seeds)?;
+    dicom(&mut seeds)?;
+    wall_toml(&mut seeds)?;
     let refused = check_file_seeds(&seeds)?;
     let _ = std::fs::remove_dir_all(&seeds.scratch);
     println!(
@@ -55,7 +59,9 @@ fn main() -> Res<()> {
 fn check_file_seeds(s: &Seeds) -> Res<usize> {
     use voltile_formats::{OpenOptions, open_reader};
     let mut refused = 0;
-    for target in ["raw", "gzip", "rle", "nrrd", "nifti", "tiff", "segy"] {
+    for target in [
+        "raw", "gzip", "rle", "nrrd", "nifti", "tiff", "segy", "dicom",
+    ] {
         let mut names: Vec<_> = std::fs::read_dir(s.root.join(target))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .collect();
@@ -105,6 +111,24 @@ fn check_file_seeds(s: &Seeds) -> Res<usize> {
                 }
                 "nifti" => put("v.nii", &data[1..])?,
                 "tiff" => put("v.tif", &data)?,
+                "dicom" => {
+                    let sep: &[u8] = b"--voltile-next-file--";
+                    let series = dir.join("series");
+                    std::fs::create_dir_all(&series)?;
+                    let mut rest = &data[..];
+                    for i in 0.. {
+                        let cut = rest
+                            .windows(sep.len())
+                            .position(|w| w == sep)
+                            .unwrap_or(rest.len());
+                        std::fs::write(series.join(format!("s{i}.dcm")), &rest[..cut])?;
+                        if cut == rest.len() {
+                            break;
+                        }
+                        rest = &rest[cut + sep.len()..];
+                    }
+                    series
+                }
                 _ => put("v.sgy", &data)?,
             };
             let result = open_reader(&path, &opts).and_then(|mut r| {
@@ -900,6 +924,145 @@ fn frame_region(s: &mut Seeds) -> Res<()> {
             name,
             &voltile_protocol::encode_region(&h, &voxels),
         )?;
+    }
+    Ok(())
+}
+
+/// A DICOM slice of a CT series: 6 × 5 pixels, explicit or implicit VR little endian, signed or
+/// unsigned 16-bit (or 8-bit) samples with a rescale, at `z` along an oblique normal.
+fn dicom_slice(series: &str, z: usize, syntax: &str, bits: u16, signed: bool) -> Res<Vec<u8>> {
+    use dicom_core::{DataElement, PrimitiveValue, VR};
+    use dicom_dictionary_std::tags;
+    use dicom_object::{FileMetaTableBuilder, InMemDicomObject};
+    let (rows, cols) = (6u16, 5u16);
+    let pixels: Vec<u8> = (0..rows as usize * cols as usize)
+        .flat_map(|i| {
+            let v = ((i * 37 + z * 11) % 200) as u16;
+            if bits == 8 {
+                vec![v as u8]
+            } else {
+                v.to_le_bytes().to_vec()
+            }
+        })
+        .collect();
+    let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+    let obj = InMemDicomObject::from_element_iter([
+        DataElement::new(tags::SOP_CLASS_UID, VR::UI, "1.2.840.10008.5.1.4.1.1.2"),
+        DataElement::new(tags::SOP_INSTANCE_UID, VR::UI, format!("{series}.{z}")),
+        DataElement::new(tags::MODALITY, VR::CS, "CT"),
+        DataElement::new(tags::SERIES_INSTANCE_UID, VR::UI, series.to_string()),
+        DataElement::new(tags::INSTANCE_NUMBER, VR::IS, (z + 1).to_string()),
+        DataElement::new(
+            tags::IMAGE_POSITION_PATIENT,
+            VR::DS,
+            format!("-100\\20\\{}", 35.0 + 2.5 * z as f64),
+        ),
+        DataElement::new(
+            tags::IMAGE_ORIENTATION_PATIENT,
+            VR::DS,
+            format!("{c}\\{s}\\0\\{}\\{c}\\0", -s),
+        ),
+        DataElement::new(tags::PIXEL_SPACING, VR::DS, "0.7\\0.6"),
+        DataElement::new(tags::SLICE_THICKNESS, VR::DS, "2.5"),
+        DataElement::new(tags::ROWS, VR::US, PrimitiveValue::from(rows)),
+        DataElement::new(tags::COLUMNS, VR::US, PrimitiveValue::from(cols)),
+        DataElement::new(tags::SAMPLES_PER_PIXEL, VR::US, PrimitiveValue::from(1u16)),
+        DataElement::new(tags::PHOTOMETRIC_INTERPRETATION, VR::CS, "MONOCHROME2"),
+        DataElement::new(tags::BITS_ALLOCATED, VR::US, PrimitiveValue::from(bits)),
+        DataElement::new(
+            tags::BITS_STORED,
+            VR::US,
+            PrimitiveValue::from(bits.min(12)),
+        ),
+        DataElement::new(
+            tags::HIGH_BIT,
+            VR::US,
+            PrimitiveValue::from(bits.min(12) - 1),
+        ),
+        DataElement::new(
+            tags::PIXEL_REPRESENTATION,
+            VR::US,
+            PrimitiveValue::from(u16::from(signed)),
+        ),
+        DataElement::new(tags::RESCALE_SLOPE, VR::DS, "1"),
+        DataElement::new(tags::RESCALE_INTERCEPT, VR::DS, "-1024"),
+        DataElement::new(
+            tags::PIXEL_DATA,
+            if bits == 8 { VR::OB } else { VR::OW },
+            PrimitiveValue::from(pixels),
+        ),
+    ]);
+    let file = obj.with_meta(FileMetaTableBuilder::new().transfer_syntax(syntax))?;
+    let mut bytes = Vec::new();
+    file.write_all(&mut bytes)?;
+    Ok(bytes)
+}
+
+/// Series of three slices, each input the slices joined by the target's separator, and a
+/// single slice.
+fn dicom(s: &mut Seeds) -> Res<()> {
+    let explicit = "1.2.840.10008.1.2.1";
+    let implicit = "1.2.840.10008.1.2";
+    let cases = [
+        ("explicit_u16", explicit, 16, false, 3),
+        ("implicit_i16", implicit, 16, true, 3),
+        ("explicit_u8", explicit, 8, false, 3),
+        ("single", explicit, 16, true, 1),
+    ];
+    for (k, (name, syntax, bits, signed, slices)) in cases.into_iter().enumerate() {
+        let series = format!("1.2.826.0.1.3680043.9.7777.{}", k + 1);
+        let mut input = Vec::new();
+        for z in 0..slices {
+            if z > 0 {
+                input.extend_from_slice(b"--voltile-next-file--");
+            }
+            input.extend(dicom_slice(&series, z, syntax, bits, signed)?);
+        }
+        s.put("dicom", &format!("{name}.bin"), &input)?;
+    }
+    Ok(())
+}
+
+/// The wall files of `docs/walls/`, and variants: tiles placed in millimetres, anaglyph and
+/// top-bottom stereo.
+fn wall_toml(s: &mut Seeds) -> Res<()> {
+    let mut names: Vec<_> = std::fs::read_dir("docs/walls")?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    names.sort();
+    for p in names {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        s.put("wall_toml", &name, &std::fs::read(&p)?)?;
+    }
+    let variants = [
+        (
+            "anaglyph-grid.toml",
+            "ranks = 2\n[grid]\ncolumns = 2\nrows = 1\ntile_width = 64\ntile_height = 48\nmullion_x = 4\nmode = \"anaglyph\"\n[stereo]\neye_separation = 0.05\nfocal_distance = 1.0\n[output]\nkind = \"png\"\n",
+        ),
+        (
+            "top-bottom-mm.toml",
+            "[[tile]]\nid = \"a\"\nwidth = 64\nheight = 48\nx_mm = 0.0\ny_mm = 0.0\nwidth_mm = 320.0\nheight_mm = 240.0\nmode = \"top-bottom\"\n[[tile]]\nid = \"b\"\nwidth = 64\nheight = 48\nx_mm = 330.0\ny_mm = 0.0\nwidth_mm = 320.0\nheight_mm = 240.0\nmode = \"side-by-side\"\n[mapping]\na = 0\nb = 1\n",
+        ),
+    ];
+    for (name, text) in variants {
+        s.put("wall_toml", name, text.as_bytes())?;
+    }
+    // Every wall seed must be a valid wall.
+    for e in std::fs::read_dir(s.root.join("wall_toml"))? {
+        let p = e?.path();
+        let wall = voltile_cluster::read_wall(&p)?;
+        println!(
+            "wall_toml/{}: {} tiles, {} ranks",
+            p.file_name()
+                .map(|n| n.to_string_lossy())
+                .unwrap_or_default(),
+            wall.tiles.len(),
+            wall.ranks
+        );
     }
     Ok(())
 }
