@@ -11,6 +11,7 @@ use serde_json::{Value, json};
 use std::collections::HashMap;
 use std::io::{Read, Write};
 use std::net::SocketAddr;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -28,11 +29,17 @@ pub async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
     SERIAL.lock().await
 }
 
-/// Kills (and reaps) a child process when dropped.
+/// Kills (and reaps) a child process started as the leader of its own process group
+/// (`process_group(0)`) when dropped, with everything it started: chromedriver's Chromium
+/// would otherwise outlive a test that panics before it closes its session.
 pub struct Reaper(pub Child);
 
 impl Drop for Reaper {
     fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-KILL", "--", &format!("-{}", self.0.id())])
+            .stderr(Stdio::null())
+            .status();
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
@@ -153,6 +160,7 @@ pub async fn browser(width: u32, height: u32, touch: bool) -> Option<Browser> {
     let driver = Reaper(
         Command::new(&driver)
             .arg(format!("--port={port}"))
+            .process_group(0)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
