@@ -1,6 +1,9 @@
 //! Optistore-style predictive fetching of lens positions: after the lens moved, the next
 //! position in the same direction, and once the user pauses the six neighbouring positions, are
 //! built as render volumes in the background so that the next key press is served from memory.
+//! Likewise for time: while a scene plays (its time step moved), the context level and the
+//! lens of the next steps in playback order ([`FrameService::prefetch_steps`]), within half
+//! the render-volume cache, so that the played steps are served from memory.
 //!
 //! Cooperative: every step (a chunk-thick z-slab read, building the render volume, classifying
 //! it) first waits until no frame is loading or rendering ([`crate::FrameGate`]), so a prefetch
@@ -124,6 +127,113 @@ impl FrameService {
         )
     }
 
+    /// While a scene plays: the context level and the lens (when finer) of time steps
+    /// `steps` (in playback order), each built while `wanted(step)`, as many as fit in half
+    /// the render-volume cache (what one step's volumes take is known from the current step's
+    /// levels). Each step's volumes are classified for the scene's transfer function as a
+    /// frame would do first. Blocking: run it through [`FrameService::spawn_prefetch`].
+    /// Returns the volumes built.
+    pub fn prefetch_steps(
+        &self,
+        state: &SceneState,
+        steps: &[u64],
+        wanted: &dyn Fn(u64) -> bool,
+    ) -> Result<usize, ViewError> {
+        let ds = self.open("time prefetch", &state.dataset)?;
+        let ds = ds.as_ref();
+        let info = ds.info();
+        let levels = self.levels(ds, state);
+        let cl = levels.context;
+        let lens = levels.lens;
+        let voxel = info.voxel_type.size_bytes() as u64;
+        let step_bytes = info
+            .level(cl)
+            .map_or(0, |l| l.dims.voxels() * voxel)
+            .saturating_add(lens.map_or(0, |(_, r)| r.voxels() * voxel));
+        let fit = (self.limits().volume_cache_bytes as u64 / 2) / step_bytes.max(1);
+        let mut targets = vec![(cl, None)];
+        targets.extend(lens.map(|(ll, lr)| (ll, Some(lr))));
+        let mut built = 0;
+        for &t in steps.iter().take(fit as usize) {
+            if t >= info.time_steps || !wanted(t) {
+                continue;
+            }
+            let step = || self.gate().wait_idle(&|| !wanted(t));
+            let mut fresh = false;
+            for &(level, region) in &targets {
+                match self.build_ahead(ds, level, t, region, &step)? {
+                    Some(_) => {
+                        built += 1;
+                        fresh = true;
+                    }
+                    None if !wanted(t) => break,
+                    None => {}
+                }
+            }
+            if !fresh || !step() {
+                continue;
+            }
+            // Classify them for the transfer function (a frame would do it first otherwise).
+            let mut scratch = StageTimings::default();
+            let (context, _) = self.load(ds, cl, t, None, &mut scratch, false)?;
+            let lens_vol = match lens {
+                Some((ll, lr)) => Some(self.load(ds, ll, t, Some(lr), &mut scratch, false)?.0),
+                None => None,
+            };
+            let scene = Scene {
+                context: &context,
+                lens: lens_vol.as_deref(),
+                settings: settings(state, Quality::default(), scene_overlays(lens.is_some())),
+            };
+            voltile_render::render(&scene, &View::new(state.camera, 8, 8))
+                .map_err(|e| ViewError::from_render("time prefetch", e))?;
+            tracing::trace!(t, "time step prefetched");
+        }
+        Ok(built)
+    }
+
+    /// Builds one render volume ahead of the frames that will want it: a level (`region`
+    /// `None`: all of it) of step `t`, unless it is cached or being loaded. Read privately in
+    /// slabs, calling `step()` before each (a frame that needs it meanwhile loads it itself,
+    /// and this gives up), then built registered as loading (a frame that needs it during that
+    /// last step waits for it). `Some` when this call built it.
+    fn build_ahead(
+        &self,
+        ds: &dyn SourceDataset,
+        level: usize,
+        t: u64,
+        region: Option<Region>,
+        step: &dyn Fn() -> bool,
+    ) -> Result<Option<Arc<RenderVolume>>, ViewError> {
+        let key = FrameService::key(ds, level, t, region);
+        let cache: &VolumeCache = self.volumes();
+        if cache.has_or_loading(&key) {
+            return Ok(None);
+        }
+        let Some(li) = ds.info().level(level) else {
+            return Ok(None);
+        };
+        let r = region.unwrap_or_else(|| li.dims.full_region());
+        let mine = || step() && !cache.has_or_loading(&key);
+        let prev = region.and_then(|_| cache.best_overlap(&key));
+        let Some(vol) = read_cooperatively(ds, level, t, r, prev, &mine)? else {
+            tracing::trace!(region = %r, t, "prefetch given up while reading");
+            return Ok(None);
+        };
+        if !mine() {
+            return Ok(None);
+        }
+        let res = cache.get_or_load(&key, || {
+            RenderVolume::new(vol, ds.placement(level, &r))
+                .map(Arc::new)
+                .map_err(|e| ViewError::from_render("prefetch", e))
+        });
+        Ok(match res? {
+            (v, true) => Some(v),
+            (_, false) => None,
+        })
+    }
+
     /// Builds and caches the render volumes of the lens at each of `positions` (level-0
     /// voxels) that is neither cached nor being loaded, each with its macro cells classified
     /// for the scene's transfer function (a tiny frame with the scene's settings makes the
@@ -148,31 +258,10 @@ impl FrameService {
             let Some((ll, lr)) = self.lens_target(ds, state, lens, cl) else {
                 continue;
             };
-            let key = FrameService::key(ds, ll, t, Some(lr));
-            let cache: &VolumeCache = self.volumes();
-            if cache.has_or_loading(&key) {
-                continue;
-            }
             let t0 = Instant::now();
             let step = || self.gate().wait_idle(&|| !wanted(&lens));
-            let mine = || step() && !cache.has_or_loading(&key);
-            let Some(vol) = read_cooperatively(ds, ll, t, lr, cache.best_overlap(&key), &mine)?
-            else {
-                tracing::trace!(region = %lr, "lens prefetch given up while reading");
+            let Some(lens_vol) = self.build_ahead(ds, ll, t, Some(lr), &step)? else {
                 continue;
-            };
-            if !mine() {
-                continue;
-            }
-            // Build registered as loading: a frame that needs it now waits for the short rest.
-            let res = cache.get_or_load(&key, || {
-                RenderVolume::new(vol, ds.placement(ll, &lr))
-                    .map(Arc::new)
-                    .map_err(|e| ViewError::from_render("lens prefetch", e))
-            });
-            let lens_vol = match res? {
-                (v, true) => v,
-                (_, false) => continue,
             };
             built += 1;
             // Classify it for the transfer function (a frame would do it first otherwise).

@@ -10,6 +10,7 @@ use crate::cache::{VolumeCache, VolumeKey};
 use crate::gate::FrameGate;
 use crate::source::{DataSource, SourceDataset};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 use voltile_core::Region;
 use voltile_core::camera::{Camera, PixelRect, Stereo};
@@ -82,6 +83,18 @@ pub struct FrameService {
     gate: FrameGate,
     /// The queue of background lens prefetches: one at a time (see [`crate::prefetch`]).
     pub(crate) prefetch: rayon::ThreadPool,
+    /// Render volumes frames found in the cache / had to load or wait for.
+    frame_hits: AtomicU64,
+    frame_misses: AtomicU64,
+}
+
+/// How often frames found their render volumes in memory ([`FrameService::frame_cache_stats`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameCacheStats {
+    /// Volumes a frame took from the cache.
+    pub hits: u64,
+    /// Volumes a frame had to read, or wait for while another thread (a prefetch) read them.
+    pub misses: u64,
 }
 
 impl std::fmt::Debug for FrameService {
@@ -106,7 +119,17 @@ impl FrameService {
             volumes: VolumeCache::new(limits.volume_cache_bytes),
             gate: FrameGate::default(),
             prefetch,
+            frame_hits: AtomicU64::new(0),
+            frame_misses: AtomicU64::new(0),
         })
+    }
+
+    /// How often frames found their volumes in memory, since the service started.
+    pub fn frame_cache_stats(&self) -> FrameCacheStats {
+        FrameCacheStats {
+            hits: self.frame_hits.load(Ordering::Relaxed),
+            misses: self.frame_misses.load(Ordering::Relaxed),
+        }
     }
 
     pub fn limits(&self) -> &FrameLimits {
@@ -253,7 +276,15 @@ impl FrameService {
         frame: bool,
     ) -> Result<(Arc<RenderVolume>, bool), ViewError> {
         let key = Self::key(ds, level, t, region);
-        if let Some(v) = self.volumes.get(&key) {
+        let cached = self.volumes.get(&key);
+        if frame {
+            let counter = match cached {
+                Some(_) => &self.frame_hits,
+                None => &self.frame_misses,
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+        }
+        if let Some(v) = cached {
             return Ok((v, false));
         }
         let t_all = Instant::now();

@@ -12,7 +12,8 @@
 //! the roam budget after loading the volumes; otherwise at the best quality that fits, and the
 //! final refinement follows at once. After the lens moved, the next position in the same
 //! direction and, once the final frame is out and the user pauses, the six neighbours are
-//! prefetched in the background ([`crate::prefetch`]).
+//! prefetched in the background ([`crate::prefetch`]); after the time step moved, the next
+//! steps in the same direction.
 
 use crate::ViewError;
 use crate::pool::WorkPool;
@@ -78,6 +79,71 @@ fn lens_delta(prev: &SceneState, next: &SceneState) -> Option<[i64; 3]> {
         return None;
     }
     Some(std::array::from_fn(|i| b.min[i] as i64 - a.min[i] as i64))
+}
+
+/// Time steps prefetched ahead of a playing scene (fewer when they do not fit in half the
+/// render-volume cache).
+const TIME_PREFETCH_STEPS: u64 = 3;
+
+/// The time step moved by one between two states of the same dataset: +1 forward (from the
+/// last step to the first too: a looping scene), −1 backward (a bounce, or stepping back). A
+/// jump to another step is not playback, and prefetches nothing.
+fn time_delta(prev: &SceneState, next: &SceneState) -> Option<i64> {
+    let n = next.time_steps as i64;
+    if prev.dataset != next.dataset || prev.t == next.t || n < 2 {
+        return None;
+    }
+    match (next.t as i64 - prev.t as i64).rem_euclid(n) {
+        1 => Some(1),
+        k if k == n - 1 => Some(-1),
+        _ => None,
+    }
+}
+
+/// The `count` steps after `t` in playback order: `d` steps at a time, wrapping round the
+/// series (a looping scene goes on at the start).
+fn steps_ahead(t: u64, d: i64, n: u64, count: u64) -> Vec<u64> {
+    (1..=count.min(n.saturating_sub(1)))
+        .map(|k| (t as i64 + d * k as i64).rem_euclid(n as i64) as u64)
+        .collect()
+}
+
+/// Whether a view that was at step `base` of `dataset` (with the lens of `lens`) still wants
+/// step `target` prefetched: its latest request shows the same dataset and lens at a step no
+/// further from `target`, in playback direction `d`, than `base` was (a jump elsewhere, or
+/// playing the other way, makes it stale).
+fn still_playing_towards(
+    rx: &watch::Receiver<Option<FrameRequest>>,
+    base: &SceneState,
+    d: i64,
+    target: u64,
+) -> bool {
+    let n = base.time_steps.max(1) as i64;
+    let ahead = |from: u64| ((target as i64 - from as i64) * d.signum()).rem_euclid(n);
+    match &*rx.borrow() {
+        Some(r) => {
+            r.state.dataset == base.dataset
+                && r.state.lens == base.lens
+                && ahead(r.state.t) <= ahead(base.t)
+        }
+        None => false,
+    }
+}
+
+/// The scene's time moved by `d` steps: prefetch the next steps in the same direction, at
+/// once, each while the view still plays towards it.
+fn spawn_time_prefetch(
+    fs: &Arc<FrameService>,
+    rx: &watch::Receiver<Option<FrameRequest>>,
+    state: &Arc<SceneState>,
+    d: i64,
+) {
+    let (st, w) = (state.clone(), rx.clone());
+    let steps = steps_ahead(state.t, d, state.time_steps, TIME_PREFETCH_STEPS);
+    fs.spawn_prefetch(Duration::ZERO, move |fs| {
+        let wanted = |t: u64| still_playing_towards(&w, &st, d, t);
+        fs.prefetch_steps(&st, &steps, &wanted)
+    });
 }
 
 /// Whether a view still wants the lens at `target` prefetched from `base`: its latest request
@@ -194,6 +260,7 @@ pub async fn stream_frames(
         };
         let prev = prev_state.replace(req.state.clone());
         let delta = prev.as_ref().and_then(|p| lens_delta(p, &req.state));
+        let time_moved = prev.as_ref().and_then(|p| time_delta(p, &req.state));
         let lens_moved = req.state.lens.is_some()
             && prev.as_ref().is_some_and(|p| {
                 p.lens != req.state.lens || p.dataset != req.state.dataset || p.t != req.state.t
@@ -308,6 +375,10 @@ pub async fn stream_frames(
         if let Some(d) = delta {
             spawn_next_prefetch(&fs, &rx, &req.state, d);
         }
+        // Likewise the next time steps of a playing scene.
+        if let Some(d) = time_moved {
+            spawn_time_prefetch(&fs, &rx, &req.state, d);
+        }
         if settled_final {
             if lens_moved {
                 spawn_neighbour_prefetch(&fs, &rx, &req.state, delta);
@@ -386,5 +457,32 @@ pub async fn stream_frames(
                 req.rev
             ))),
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use voltile_core::{Dims, Spacing};
+
+    fn at(t: u64) -> SceneState {
+        let mut s =
+            SceneState::for_dataset("d", Dims::new(8, 8, 8), Spacing::default(), 10, (0.0, 1.0));
+        s.t = t;
+        s
+    }
+
+    #[test]
+    fn playback_is_a_step_of_one_either_way_round_the_series() {
+        assert_eq!(time_delta(&at(3), &at(4)), Some(1));
+        assert_eq!(time_delta(&at(9), &at(0)), Some(1));
+        assert_eq!(time_delta(&at(4), &at(3)), Some(-1));
+        assert_eq!(time_delta(&at(0), &at(9)), Some(-1));
+        assert_eq!(time_delta(&at(3), &at(7)), None, "a jump");
+        assert_eq!(time_delta(&at(3), &at(3)), None);
+        assert_eq!(steps_ahead(8, 1, 10, 3), [9, 0, 1]);
+        assert_eq!(steps_ahead(1, -1, 10, 3), [0, 9, 8]);
+        assert_eq!(steps_ahead(0, 1, 2, 3), [1]);
     }
 }
