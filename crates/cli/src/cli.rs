@@ -57,6 +57,9 @@ pub enum Command {
     Isosurface(crate::cmd_process::IsosurfaceArgs),
     /// Render images of a dataset with the CPU ray caster (PNG, or a turntable of PNGs).
     Render(crate::cmd_render::RenderArgs),
+    /// Render a keyframed movie (TOML keyframes, docs/movie.md) at full quality: numbered
+    /// PNGs, or an H.264 MP4 through ffmpeg; resumable.
+    Movie(crate::cmd_movie::MovieArgs),
     /// Serve the store over HTTP and WebSocket: API, scenes, streamed frames, the web viewer.
     Serve(crate::cmd_serve::ServeArgs),
     /// Show a scene on a wall of tiles (tiled displays, passive stereo): every tile's frames

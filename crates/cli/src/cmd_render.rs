@@ -84,7 +84,7 @@ pub struct RenderArgs {
     pub store: StoreArg,
 }
 
-fn parse_size(s: &str) -> Result<(u32, u32)> {
+pub(crate) fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s
         .split_once(['x', 'X', '×'])
         .context("--size: expected WIDTHxHEIGHT, e.g. 1920x1080")?;
@@ -331,15 +331,7 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
             c.orbit_by(std::f64::consts::TAU * turn, 0.0);
             return c;
         };
-        let s = info.spacing.to_array();
-        let d = info.dims.to_array();
-        let size: [f64; 3] = std::array::from_fn(|i| d[i] as f64 * s[i]);
-        let centre: [f64; 3] = std::array::from_fn(|i| size[i] / 2.0);
-        let extent = size.into_iter().fold(0.0, f64::max);
-        let mut c = Camera::orbit(centre, dist * extent, az + 360.0 * turn, el);
-        c.near = extent * 1e-3;
-        c.far = extent * (dist + 4.0);
-        c
+        voltile_view::movie::orbit_camera(info.dims, info.spacing, az + 360.0 * turn, el, dist)
     };
 
     let frames = FrameService::new(

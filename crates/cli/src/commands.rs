@@ -27,6 +27,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Stats(a) => cmd_process::stats(a, quiet),
         Command::Isosurface(a) => cmd_process::isosurface(a, quiet),
         Command::Render(a) => crate::cmd_render::run(a, quiet),
+        Command::Movie(a) => crate::cmd_movie::run(a, quiet),
         Command::Serve(a) => crate::cmd_serve::run(&a),
         Command::Wall(a) => crate::cmd_wall::run(a, quiet),
     }

@@ -2,6 +2,7 @@
 //! the libraries; every piece of real work lives in a library crate.
 
 mod cli;
+mod cmd_movie;
 mod cmd_process;
 mod cmd_render;
 mod cmd_serve;

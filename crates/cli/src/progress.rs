@@ -4,7 +4,8 @@
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 
-/// Implements the store's progress trait on top of an indicatif bar.
+/// Implements the store's progress trait on top of an indicatif bar (its units are bytes, or
+/// what a [`Bar::counting`] counts).
 pub struct Bar {
     bar: ProgressBar,
 }
@@ -23,6 +24,19 @@ impl Bar {
             .progress_chars("=> "),
         );
         Bar { bar }
+    }
+
+    /// A bar counting things (`unit`: "frames") rather than bytes: position, rate, ETA.
+    pub fn counting(quiet: bool, unit: &str) -> Bar {
+        let b = Bar::new(quiet);
+        b.bar.set_style(
+            ProgressStyle::with_template(&format!(
+                "{{msg:>12}} [{{bar:32}}] {{pos}}/{{len}} {unit} {{per_sec}} eta {{eta}}"
+            ))
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        b
     }
 }
 

@@ -6,11 +6,12 @@
 //! (`no-exchange`: behave as if the filesystem refused `RENAME_EXCHANGE`, to exercise the
 //! fallback). Reaching an armed point calls [`std::process::abort`], which, like `kill -9`, skips
 //! every destructor and cleanup. Without the feature (the default) every function here is an
-//! empty inline function and the environment is never read.
+//! empty inline function and the environment is never read. Public so that the crates above
+//! can name points of their own (the movie's `movie:after-frame-N`).
 
 /// Dies at once if `VOLTILE_FAULT` names `point`.
 #[cfg(feature = "fault-points")]
-pub(crate) fn point(point: &str) {
+pub fn point(point: &str) {
     if armed(point) {
         eprintln!("voltile: fault point {point} reached: aborting");
         std::process::abort();
@@ -19,7 +20,7 @@ pub(crate) fn point(point: &str) {
 
 /// Whether `VOLTILE_FAULT` names `name` (a point or a switch).
 #[cfg(feature = "fault-points")]
-pub(crate) fn armed(name: &str) -> bool {
+pub fn armed(name: &str) -> bool {
     static SET: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
     SET.get_or_init(|| {
         std::env::var("VOLTILE_FAULT")
@@ -35,10 +36,10 @@ pub(crate) fn armed(name: &str) -> bool {
 
 #[cfg(not(feature = "fault-points"))]
 #[inline(always)]
-pub(crate) fn point(_point: &str) {}
+pub fn point(_point: &str) {}
 
 #[cfg(not(feature = "fault-points"))]
 #[inline(always)]
-pub(crate) fn armed(_name: &str) -> bool {
+pub fn armed(_name: &str) -> bool {
     false
 }

@@ -26,7 +26,7 @@ mod cache;
 mod catalog;
 mod dataset;
 mod error;
-mod fault;
+pub mod fault;
 mod foreign;
 mod fsstore;
 mod import;

@@ -18,6 +18,9 @@
 //! - [`first_state`] (`first`): the state a new scene of a dataset starts from (its first
 //!   look: a transfer function from its histograms, the front camera).
 //! - [`WorkPool`] (`pool`): a bounded pool for blocking work with a queue timeout.
+//! - [`movie`]: keyframed movies — the keyframe file, interpolation between keyframes (the
+//!   camera on an orbit), and the frame loop that renders every frame through
+//!   [`FrameService::draw`] into PNGs or an MP4 (ffmpeg), resumably.
 //!
 //! The data comes through a trait so that a store, an HTTP data server or a test can feed the
 //! service; the store implements it here. This crate knows no transport: no HTTP, no
@@ -28,6 +31,7 @@ mod error;
 mod first;
 mod gate;
 mod locks;
+pub mod movie;
 mod pool;
 mod prefetch;
 mod service;
