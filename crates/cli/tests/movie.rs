@@ -96,6 +96,17 @@ fn env() -> Env {
     }
 }
 
+/// The 10-frame MP4 of [`ORBIT`]: 64×48 at 10 fps.
+const TO_MP4: [&str; 7] = [
+    "keys.toml",
+    "-o",
+    "out.mp4",
+    "--size",
+    "64x48",
+    "--fps",
+    "10",
+];
+
 const ORBIT: &str = "dataset = \"ball\"\n\
 [[key]]\ntime = 0\norbit = { azimuth_degrees = 0, elevation_degrees = 20, distance = 2.2 }\n\
 [[key]]\ntime = 1\norbit = { azimuth_degrees = 90, elevation_degrees = 20, distance = 2.2 }\n";
@@ -199,7 +210,7 @@ fn a_two_keyframe_movie_of_10_frames_is_10_pngs_and_an_mp4_ffprobe_agrees_with()
     // The movie documents itself: the keyframes as given, under what they were rendered with.
     let copy = std::fs::read_to_string(e.root.join("out.mp4.keys.toml")).unwrap();
     assert!(copy.ends_with(ORBIT), "{copy}");
-    assert!(copy.contains("size 64x48, 10 fps, 10 frames (1 s), dataset ball (32x32x32 u8)"));
+    assert!(copy.contains("size 64x48, 10 fps, 10 frames (1 s), dataset ball (32×32×32 u8)"));
     // ... and the copy is a keyframe file that renders the same frames again.
     check(
         e.movie(&[
@@ -270,15 +281,7 @@ fn resume_after_a_kill_renders_only_the_missing_frames() {
         return;
     }
     let e = env();
-    let args = [
-        "keys.toml",
-        "-o",
-        "out.mp4",
-        "--size",
-        "64x48",
-        "--fps",
-        "10",
-    ];
+    let args = TO_MP4;
     let stderr = fails(
         e.movie_with(&args, |c| {
             c.env("VOLTILE_FAULT", "movie:after-frame-3");
@@ -377,15 +380,7 @@ fn ffmpeg_failing_half_way_keeps_the_pngs_and_names_the_frame() {
         bin.display(),
         std::env::var("PATH").unwrap_or_default()
     );
-    let args = [
-        "keys.toml",
-        "-o",
-        "out.mp4",
-        "--size",
-        "64x48",
-        "--fps",
-        "10",
-    ];
+    let args = TO_MP4;
     let stderr = fails(
         e.movie_with(&args, |c| {
             c.env("PATH", &path);
