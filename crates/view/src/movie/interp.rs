@@ -251,7 +251,7 @@ pub fn interpolate_camera(a: &Camera, b: &Camera, u: f64) -> Camera {
 /// The lens between two boxes: centre and size linear, rounded, inside `dims`.
 fn interpolate_lens(a: Region, b: Region, u: f64, dims: [u64; 3]) -> Region {
     let mut r = a;
-    for ax in 0..3 {
+    for (ax, &dim) in dims.iter().enumerate() {
         let centre = lerp(
             (a.min[ax] + a.max[ax]) as f64 / 2.0,
             (b.min[ax] + b.max[ax]) as f64 / 2.0,
@@ -262,7 +262,7 @@ fn interpolate_lens(a: Region, b: Region, u: f64, dims: [u64; 3]) -> Region {
             (b.max[ax] - b.min[ax]) as f64,
             u,
         );
-        let d = dims[ax].max(1);
+        let d = dim.max(1);
         let size = (size.round().max(1.0) as u64).min(d);
         let lo = ((centre - size as f64 / 2.0).round().max(0.0) as u64).min(d - size);
         r.min[ax] = lo;
