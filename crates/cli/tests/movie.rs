@@ -179,18 +179,7 @@ fn a_two_keyframe_movie_of_10_frames_is_10_pngs_and_an_mp4_ffprobe_agrees_with()
         return;
     }
     let e = env();
-    let stderr = check(
-        e.movie(&[
-            "keys.toml",
-            "-o",
-            "out.mp4",
-            "--size",
-            "64x48",
-            "--fps",
-            "10",
-        ]),
-        "movie",
-    );
+    let stderr = check(e.movie(&TO_MP4), "movie");
     assert!(stderr.contains("rendered 10, kept 0"), "{stderr}");
     let frames = e.root.join("out.frames");
     let names = pngs(&frames);
