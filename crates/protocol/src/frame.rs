@@ -89,6 +89,14 @@ pub struct FrameHeader {
     pub context_level: usize,
     pub lens_level: Option<usize>,
     pub timings: StageTimings,
+    /// Every volume the state asks for was drawn. False only in fixed-rate playback, for a
+    /// frame drawn without a lens that was not loaded yet (`lens_level` is then `None`).
+    #[serde(default = "drawn_whole")]
+    pub complete: bool,
+}
+
+fn drawn_whole() -> bool {
+    true
 }
 
 fn encode(magic: [u8; 4], header: &[u8], payload: &[u8]) -> Vec<u8> {
@@ -240,6 +248,7 @@ mod tests {
                 render_ms: 3.5,
                 ..Default::default()
             },
+            complete: false,
         };
         let img = [1u8, 2, 3, 4, 5];
         let m = encode_frame(&h, &img);

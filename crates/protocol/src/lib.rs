@@ -24,9 +24,10 @@ pub use frame::{
 };
 pub use json::whole_numbers_as_integers;
 pub use state::{
-    ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_VIRTUAL_FRAME_SIDE, QualityChoice,
-    RenderMode, SceneEvent, SceneState, ServerMessage, SlicePositions, StereoSpec, ViewSpec,
-    ViewTile, front_camera,
+    ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_PLAYBACK_RATE,
+    MAX_VIRTUAL_FRAME_SIDE, Playback, PlaybackMode, PlaybackRepeat, QualityChoice, RenderMode,
+    SceneEvent, SceneState, ServerMessage, SlicePositions, StereoSpec, ViewSpec, ViewTile,
+    front_camera,
 };
 
 use thiserror::Error;

@@ -76,6 +76,73 @@ impl Default for QualityChoice {
     }
 }
 
+/// How a scene's time steps are shown while it plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlaybackMode {
+    /// Every step is shown only once all its volumes (context level and lens) are loaded; the
+    /// rate adapts (the viewer sends the next step when the frame of this one is drawn).
+    #[default]
+    Complete,
+    /// Steps are shown at the chosen rate with what is loaded: a lens not in memory yet is left
+    /// out of that frame, and the frame says it is incomplete.
+    FixedRate,
+}
+
+/// What happens at the end of the series.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlaybackRepeat {
+    /// Stop at the last step.
+    Once,
+    /// Go on from the first.
+    #[default]
+    Loop,
+    /// Turn round, and back.
+    Bounce,
+}
+
+/// A scene's playback: whether it plays, how, and how fast. Part of the state, so that every
+/// client of the scene (a wall's ranks too) and a saved or shared scene know it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Playback {
+    #[serde(default)]
+    pub playing: bool,
+    #[serde(default)]
+    pub mode: PlaybackMode,
+    /// Steps per second: the pace of fixed-rate playback, the most of complete-frame playback.
+    #[serde(default = "default_rate")]
+    pub rate: f64,
+    #[serde(default)]
+    pub repeat: PlaybackRepeat,
+}
+
+fn default_rate() -> f64 {
+    5.0
+}
+
+/// The fastest playback rate, steps per second.
+pub const MAX_PLAYBACK_RATE: f64 = 120.0;
+
+impl Default for Playback {
+    fn default() -> Self {
+        Playback {
+            playing: false,
+            mode: PlaybackMode::default(),
+            rate: default_rate(),
+            repeat: PlaybackRepeat::default(),
+        }
+    }
+}
+
+impl Playback {
+    /// Whether frames may leave out what is not loaded yet (fixed-rate playback, playing).
+    pub fn shows_what_is_loaded(&self) -> bool {
+        self.playing && self.mode == PlaybackMode::FixedRate
+    }
+}
+
 /// Everything a view of a dataset depends on. One state per scene, held by the server; every
 /// attached client receives it after each change.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -111,6 +178,9 @@ pub struct SceneState {
     /// The transfer-function editor's histogram follows the lens region.
     #[serde(default)]
     pub histogram_follows_lens: bool,
+    /// Playback of the time steps (absent in older saved scenes: paused, complete frames).
+    #[serde(default)]
+    pub playback: Playback,
 }
 
 /// One change to a scene. JSON: `{"type": "<kebab-case name>", ...fields}`.
@@ -123,6 +193,10 @@ pub enum SceneEvent {
     },
     SetTime {
         t: u64,
+    },
+    /// Play or pause, and how: mode, rate (steps per second, in (0, 120]) and repeat.
+    SetPlayback {
+        playback: Playback,
     },
     SetCamera {
         camera: Camera,
@@ -224,6 +298,7 @@ impl SceneEvent {
         match self {
             SceneEvent::SetDataset { .. } => "set-dataset",
             SceneEvent::SetTime { .. } => "set-time",
+            SceneEvent::SetPlayback { .. } => "set-playback",
             SceneEvent::SetCamera { .. } => "set-camera",
             SceneEvent::Rotate { .. } => "rotate",
             SceneEvent::Orbit { .. } => "orbit",
@@ -368,6 +443,7 @@ impl SceneState {
             },
             quality: QualityChoice::default(),
             histogram_follows_lens: false,
+            playback: Playback::default(),
         }
     }
 
@@ -554,6 +630,15 @@ impl SceneState {
             }
             SceneEvent::SetHistogramFollowsLens { enabled } => {
                 self.histogram_follows_lens = *enabled
+            }
+            SceneEvent::SetPlayback { playback } => {
+                let r = playback.rate;
+                if !(r.is_finite() && r > 0.0 && r <= MAX_PLAYBACK_RATE) {
+                    return bad(format!(
+                        "rate {r} must be in (0, {MAX_PLAYBACK_RATE}] steps per second"
+                    ));
+                }
+                self.playback = *playback;
             }
         }
         Ok(())

@@ -500,6 +500,7 @@ async fn openapi_lists_every_route() {
         ("get", "/api/scenes/{id}/oblique"),
         ("get", "/api/scenes/{id}/probe"),
         ("get", "/api/scenes/{id}/histogram"),
+        ("get", "/api/scenes/{id}/cached-steps"),
         ("get", "/ws/scene/{id}"),
     ];
     let paths = doc["paths"].as_object().unwrap();

@@ -699,3 +699,102 @@ async fn scenes_persist_across_restarts_and_corrupt_files_are_skipped() {
     let fresh = new_scene(b, "blobs").await;
     assert_ne!(fresh, id);
 }
+
+async fn post_events(addr: std::net::SocketAddr, id: &str, events: serde_json::Value) -> Resp {
+    request(
+        addr,
+        "POST",
+        &format!("/api/scenes/{id}/events"),
+        &[("Content-Type", "application/json")],
+        events.to_string().as_bytes(),
+    )
+    .await
+}
+
+/// The playback settings are scene state (every client and a saved scene know them), checked
+/// like any event; the cached-steps route lists exactly the steps whose volumes a frame of the
+/// scene has loaded.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn playback_is_scene_state_and_the_cached_steps_are_listed() {
+    let s = start().await;
+    let a = s.addr;
+    let id = new_scene(a, "wave").await;
+    let st = get(a, &format!("/api/scenes/{id}")).await.json();
+    assert_eq!(
+        st["state"]["playback"],
+        json!({"playing": false, "mode": "complete", "rate": 5.0, "repeat": "loop"})
+    );
+    let play = json!({"type": "set-playback", "playback": {"playing": true, "mode": "fixed-rate", "rate": 12.0, "repeat": "bounce"}});
+    assert_eq!(post_events(a, &id, play.clone()).await.status, 200);
+    let st = get(a, &format!("/api/scenes/{id}")).await.json();
+    assert_eq!(st["state"]["playback"], play["playback"]);
+    for (rate, why) in [(0.0, "zero"), (-1.0, "negative"), (500.0, "over 120")] {
+        let bad = json!({"type": "set-playback", "playback": {"playing": true, "rate": rate}});
+        let r = post_events(a, &id, bad).await;
+        assert_eq!(r.status, 422, "rate {why}: {}", r.error());
+        assert!(r.error().contains("rate"), "{}", r.error());
+    }
+    let paused = json!({"type": "set-playback", "playback": {"playing": false}});
+    assert_eq!(post_events(a, &id, paused).await.status, 200);
+
+    let cached = |body: serde_json::Value| -> Vec<u64> {
+        assert_eq!(body["time_steps"], 3, "{body}");
+        body["cached"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect()
+    };
+    assert_eq!(
+        cached(
+            get(a, &format!("/api/scenes/{id}/cached-steps"))
+                .await
+                .json()
+        ),
+        Vec::<u64>::new()
+    );
+    assert_eq!(
+        get(a, &format!("/api/scenes/{id}/frame?width=32&height=24"))
+            .await
+            .status,
+        200
+    );
+    assert_eq!(
+        cached(
+            get(a, &format!("/api/scenes/{id}/cached-steps"))
+                .await
+                .json()
+        ),
+        [0]
+    );
+    assert_eq!(
+        post_events(a, &id, json!({"type": "set-time", "t": 2}))
+            .await
+            .status,
+        200
+    );
+    assert_eq!(
+        cached(
+            get(a, &format!("/api/scenes/{id}/cached-steps"))
+                .await
+                .json()
+        ),
+        [0]
+    );
+    assert_eq!(
+        get(a, &format!("/api/scenes/{id}/frame?width=32&height=24"))
+            .await
+            .status,
+        200
+    );
+    assert_eq!(
+        cached(
+            get(a, &format!("/api/scenes/{id}/cached-steps"))
+                .await
+                .json()
+        ),
+        [0, 2]
+    );
+    assert_eq!(get(a, "/api/scenes/nope/cached-steps").await.status, 404);
+}

@@ -120,6 +120,11 @@ impl VolumeCache {
         }
     }
 
+    /// Whether `key` is cached (without touching its LRU place).
+    pub fn contains(&self, key: &VolumeKey) -> bool {
+        lock(&self.entries).iter().any(|(k, _)| k == key)
+    }
+
     /// Whether `key` is cached or being loaded right now (without touching its LRU place).
     pub fn has_or_loading(&self, key: &VolumeKey) -> bool {
         lock(&self.loading).contains(key) || lock(&self.entries).iter().any(|(k, _)| k == key)

@@ -56,10 +56,14 @@ pub struct Drawn {
     /// RGBA pixels of the view (its tile, when it has one).
     pub frame: Frame,
     pub quality: Quality,
+    /// The levels drawn (without the lens when it was left out).
     pub levels: FrameLevels,
     /// Read, transfer and render times (no encoding).
     pub timings: StageTimings,
     pub render_seconds: f64,
+    /// Everything the state asks for was drawn: false when fixed-rate playback left out a
+    /// lens that was not in memory ([`voltile_protocol::Playback::shows_what_is_loaded`]).
+    pub complete: bool,
 }
 
 /// A rendered, encoded frame with what it took.
@@ -73,6 +77,8 @@ pub struct Rendered {
     pub lens_level: Option<usize>,
     pub timings: StageTimings,
     pub render_seconds: f64,
+    /// See [`Drawn::complete`].
+    pub complete: bool,
 }
 
 /// Scene + view + data → frames. Shared (`Arc`) by every view of every scene of a process.
@@ -122,6 +128,22 @@ impl FrameService {
             frame_hits: AtomicU64::new(0),
             frame_misses: AtomicU64::new(0),
         })
+    }
+
+    /// The time steps of `state`'s dataset whose volumes, at the levels a frame of `state`
+    /// shows (its context level and, when shown, its lens), are all in memory now: the
+    /// viewer's playback timeline. Does not change what the cache keeps.
+    pub fn cached_steps(&self, ds: &dyn SourceDataset, state: &SceneState) -> Vec<u64> {
+        let levels = self.levels(ds, state);
+        (0..ds.info().time_steps)
+            .filter(|&t| {
+                self.volumes
+                    .contains(&Self::key(ds, levels.context, t, None))
+                    && levels.lens.is_none_or(|(ll, lr)| {
+                        self.volumes.contains(&Self::key(ds, ll, t, Some(lr)))
+                    })
+            })
+            .collect()
     }
 
     /// How often frames found their volumes in memory, since the service started.
@@ -343,6 +365,7 @@ impl FrameService {
             lens_level: drawn.levels.lens.map(|(l, _)| l),
             timings,
             render_seconds: drawn.render_seconds,
+            complete: drawn.complete,
         })
     }
 
@@ -362,9 +385,24 @@ impl FrameService {
         let ds = self.open("frame", &state.dataset)?;
         let ds = ds.as_ref();
         let t = Self::time_step(ds, state);
-        let levels = self.levels(ds, state);
+        let mut levels = self.levels(ds, state);
         let (context, _) = self.load(ds, levels.context, t, None, &mut timings, true)?;
+        let mut complete = true;
         let lens = match levels.lens {
+            // Fixed-rate playback shows what is loaded: a lens not in memory is left out.
+            Some((ll, lr)) if state.playback.shows_what_is_loaded() => {
+                let cached = self.cached(ds, ll, t, Some(lr));
+                let counter = match cached {
+                    Some(_) => &self.frame_hits,
+                    None => &self.frame_misses,
+                };
+                counter.fetch_add(1, Ordering::Relaxed);
+                if cached.is_none() {
+                    complete = false;
+                    levels.lens = None;
+                }
+                cached
+            }
             Some((ll, lr)) => Some(self.load(ds, ll, t, Some(lr), &mut timings, true)?.0),
             None => None,
         };
@@ -388,6 +426,7 @@ impl FrameService {
             levels,
             timings,
             render_seconds,
+            complete,
         })
     }
 }

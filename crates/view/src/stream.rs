@@ -202,7 +202,7 @@ fn frame_header(
     format: FrameFormat,
     q: Quality,
     (refined, settled): (bool, bool),
-    levels: (usize, Option<usize>),
+    (levels, complete): ((usize, Option<usize>), bool),
     timings: StageTimings,
 ) -> FrameHeader {
     FrameHeader {
@@ -219,6 +219,7 @@ fn frame_header(
         context_level: levels.0,
         lens_level: levels.1,
         timings,
+        complete,
     }
 }
 
@@ -355,7 +356,10 @@ pub async fn stream_frames(
             timings.histogram_ms = t0.elapsed().as_secs_f64() * 1e3;
         }
         seq += 1;
-        let levels = (rendered.context_level, rendered.lens_level);
+        let levels = (
+            (rendered.context_level, rendered.lens_level),
+            rendered.complete,
+        );
         let header = frame_header(
             &req,
             seq,
@@ -415,13 +419,19 @@ pub async fn stream_frames(
                     Some(frame) => {
                         let t0 = Instant::now();
                         let image = encode(&frame, FrameFormat::Png)?;
-                        Ok((image, None, t0.elapsed().as_secs_f64() * 1e3))
+                        Ok((image, None, t0.elapsed().as_secs_f64() * 1e3, levels))
                     }
                     None => fs2
                         .render(&r2.state, &r2.view, |_| (max, FrameFormat::Png))
                         .map(|r| {
                             let encode_ms = r.timings.encode_ms;
-                            (r.image, Some((r.timings, r.render_seconds)), encode_ms)
+                            let drawn = ((r.context_level, r.lens_level), r.complete);
+                            (
+                                r.image,
+                                Some((r.timings, r.render_seconds)),
+                                encode_ms,
+                                drawn,
+                            )
                         }),
                 }
             })
@@ -431,7 +441,7 @@ pub async fn stream_frames(
             continue; // stale: drop it, the next request is waiting
         }
         match res {
-            Ok((image, t, encode_ms)) => {
+            Ok((image, t, encode_ms, levels)) => {
                 seq += 1;
                 let mut timings = t.map(|x| x.0).unwrap_or_default();
                 if let (Some((_, secs)), Some(a)) = (t, adaptive.as_mut()) {

@@ -7,12 +7,15 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
+use voltile_core::AnyVolume;
 use voltile_core::{Dims, Region, VoxelType};
 use voltile_formats::synth::{SynthKind, SynthSpec, generator};
-use voltile_protocol::{SceneState, ViewSpec, decode_frame};
+use voltile_protocol::{Playback, PlaybackMode, SceneState, ViewSpec, decode_frame};
+use voltile_render::Quality;
 use voltile_store::{ImportOptions, NoProgress, Store};
 use voltile_view::{
-    FrameLimits, FrameOut, FrameRequest, FrameService, StreamSettings, WorkPool, stream_frames,
+    DataSource, FrameLimits, FrameOut, FrameRequest, FrameService, SourceDataset, StreamSettings,
+    ViewError, WorkPool, stream_frames,
 };
 
 const STEPS: u64 = 8;
@@ -141,5 +144,154 @@ async fn the_steps_of_a_playing_scene_are_served_from_memory() {
     for t in 0..STEPS {
         let cached = fs.cached(ds.as_ref(), 1, t, None).is_some();
         assert_eq!(cached, t == jump, "step {t} after a jump to {jump}");
+    }
+}
+
+/// A store whose reads take `delay` each and are counted: a slow link, for the complete-frame
+/// test.
+struct Slowed {
+    store: Store,
+    delay: Duration,
+    reads: Arc<std::sync::atomic::AtomicU64>,
+}
+
+struct SlowedDataset {
+    inner: Arc<dyn SourceDataset>,
+    delay: Duration,
+    reads: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl DataSource for Slowed {
+    fn open(&self, dataset: &str) -> Result<Arc<dyn SourceDataset>, ViewError> {
+        Ok(Arc::new(SlowedDataset {
+            inner: DataSource::open(&self.store, dataset)?,
+            delay: self.delay,
+            reads: self.reads.clone(),
+        }))
+    }
+}
+
+impl SourceDataset for SlowedDataset {
+    fn info(&self) -> &voltile_store::DatasetInfo {
+        self.inner.info()
+    }
+    fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError> {
+        std::thread::sleep(self.delay);
+        self.reads.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        self.inner.read(level, t, region)
+    }
+    fn generation(&self) -> String {
+        self.inner.generation()
+    }
+}
+
+/// A store with one time series `w` (80³ f32 × 8, chunks of 16), and a state of it with a
+/// lens, at step `t`, whose context is level 1 and lens level 0 under `LIMITS`.
+fn series() -> (tempfile::TempDir, Store) {
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    let mut spec = SynthSpec::new(SynthKind::Wave, Dims::new(80, 80, 80), VoxelType::F32);
+    spec.steps = STEPS;
+    let opts = ImportOptions {
+        chunk: 16,
+        ..ImportOptions::default()
+    };
+    store
+        .import("w", generator(&spec).unwrap().as_mut(), &opts, &NoProgress)
+        .unwrap();
+    (root, store)
+}
+
+const LIMITS: FrameLimits = FrameLimits {
+    context_voxels: 40 * 40 * 40,
+    lens_voxels: 32 * 32 * 32,
+    volume_cache_bytes: 64 << 20,
+};
+
+fn lensed(store: &Store, t: u64, playback: Playback) -> SceneState {
+    let i = store.info("w").unwrap();
+    let mut st = SceneState::for_dataset(&i.name, i.dims, i.spacing, i.time_steps, i.value_range);
+    st.lens = Some(Region::new([8, 8, 8], [40, 40, 40]));
+    st.t = t;
+    st.playback = playback;
+    st
+}
+
+fn draw(fs: &FrameService, st: &SceneState) -> voltile_view::Drawn {
+    fs.draw(st, &ViewSpec::new(64, 48), None, |_| Quality::default())
+        .unwrap()
+}
+
+/// Fixed-rate playback draws what is loaded: exactly the frames whose lens was not in memory
+/// are incomplete, and those look as the scene without a lens does; once the lens is loaded
+/// the frame is complete and looks as a complete-mode frame does.
+#[test]
+fn fixed_rate_frames_are_incomplete_exactly_when_the_lens_is_missing() {
+    let (_root, store) = series();
+    let fs = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    let fixed = Playback {
+        playing: true,
+        mode: PlaybackMode::FixedRate,
+        ..Playback::default()
+    };
+    let ds = fs.open("test", "w").unwrap();
+    for t in 0..3 {
+        let st = lensed(&store, t, fixed);
+        let (ll, lr) = fs.levels(ds.as_ref(), &st).lens.unwrap();
+        let missing = draw(&fs, &st);
+        assert!(!missing.complete, "step {t}: the lens was not loaded");
+        assert_eq!(missing.levels.lens, None);
+        let mut no_lens = st.clone();
+        no_lens.lens = None;
+        no_lens.playback = Playback::default();
+        assert_eq!(
+            missing.frame.pixels,
+            draw(&fs, &no_lens).frame.pixels,
+            "step {t}"
+        );
+        // Load the lens (as the time prefetch does): now the frame is whole.
+        fs.volume(ds.as_ref(), ll, t, Some(lr)).unwrap();
+        let whole = draw(&fs, &st);
+        assert!(whole.complete, "step {t}");
+        assert_eq!(whole.levels.lens, Some((ll, lr)));
+        let mut complete_mode = st.clone();
+        complete_mode.playback.mode = PlaybackMode::Complete;
+        assert_eq!(whole.frame.pixels, draw(&fs, &complete_mode).frame.pixels);
+    }
+    // Paused, a fixed-rate scene loads what it shows.
+    let mut paused = lensed(&store, 5, fixed);
+    paused.playback.playing = false;
+    assert!(draw(&fs, &paused).complete);
+}
+
+/// Complete-frame playback over a slow source: no frame is drawn before every volume of its
+/// step is read — the frame reads them itself (counted), is complete, and equals the frame of
+/// a service whose data came at once.
+#[test]
+fn complete_frames_wait_for_every_volume_of_their_step() {
+    let (_root, store) = series();
+    let reads = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let slow = Slowed {
+        store: store.clone(),
+        delay: Duration::from_millis(30),
+        reads: reads.clone(),
+    };
+    let fs = FrameService::new(Arc::new(slow), LIMITS).unwrap();
+    let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    let playing = Playback {
+        playing: true,
+        ..Playback::default()
+    };
+    for t in 0..3 {
+        let st = lensed(&store, t, playing);
+        let before = reads.load(std::sync::atomic::Ordering::SeqCst);
+        let d = draw(&fs, &st);
+        assert_eq!(
+            reads.load(std::sync::atomic::Ordering::SeqCst) - before,
+            2,
+            "step {t}: the context and the lens were read before the frame"
+        );
+        assert!(d.complete && d.levels.lens.is_some(), "step {t}");
+        assert_eq!(d.frame.pixels, draw(&quick, &st).frame.pixels, "step {t}");
     }
 }

@@ -69,6 +69,7 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
             axum::routing::post(scenes::post_events),
         )
         .route("/api/scenes/{id}/frame", get(views::frame))
+        .route("/api/scenes/{id}/cached-steps", get(views::cached_steps))
         .route("/api/scenes/{id}/slice", get(views::slice))
         .route("/api/scenes/{id}/oblique", get(views::oblique))
         .route("/api/scenes/{id}/probe", get(views::probe_scene))

@@ -419,6 +419,7 @@ const SCENE_LINKS: &[Link] = &[
     Link::by_id("Oblique", "get_api_scenes_id_oblique"),
     Link::by_id("Probe", "get_api_scenes_id_probe"),
     Link::by_id("Histogram", "get_api_scenes_id_histogram"),
+    Link::by_id("CachedSteps", "get_api_scenes_id_cached_steps"),
     Link::by_id("WebSocket", "get_ws_scene_id"),
     Link::by_id("DeleteScene", "delete_api_scenes_id"),
 ];
@@ -504,6 +505,9 @@ pub const ROUTES: &[Route] = &[
     Route::get("/api/scenes/{id}", "The state and revision of a scene")
         .params(&[SCENE])
         .responds(&[ok_json!("Scene", "the scene"), E404_SCENE]),
+    Route::get("/api/scenes/{id}/cached-steps", "The time steps whose volumes, at the levels the scene's frames show (its context level and, when shown, its lens), are in memory now: the viewer's playback timeline")
+        .params(&[SCENE])
+        .responds(&[ok_json!("CachedSteps", "the steps in memory, in order"), E404_SCENE]),
     Route::delete("/api/scenes/{id}", "Remove a scene")
         .params(&[SCENE])
         .responds(&[ok_json!("Removed", "removed"), E404_SCENE]),
@@ -846,10 +850,31 @@ pub fn components() -> Value {
         ("image_scale", num.clone()),
         ("samples_per_voxel", num.clone()),
     ]);
+    // Every field has a default (paused, complete frames, 5 steps/s, loop).
+    let playback = object(
+        &[],
+        &[
+            ("playing", boolean.clone()),
+            (
+                "mode",
+                json!({"type": "string", "enum": ["complete", "fixed-rate"]}),
+            ),
+            (
+                "rate",
+                json!({"type": "number", "exclusiveMinimum": 0, "maximum": voltile_protocol::MAX_PLAYBACK_RATE}),
+            ),
+            (
+                "repeat",
+                json!({"type": "string", "enum": ["once", "loop", "bounce"]}),
+            ),
+        ],
+        false,
+    );
     // `SceneEvent`'s variants, set-dataset first.
     let events = vec![
         event("set-dataset", &[("dataset", r("Name"))], &[]),
         event("set-time", &[("t", u64_.clone())], &[]),
+        event("set-playback", &[("playback", r("Playback"))], &[]),
         event("set-camera", &[("camera", r("Camera"))], &[]),
         event(
             "rotate",
@@ -935,6 +960,7 @@ pub fn components() -> Value {
         ("slices", r("SlicePositions")),
         ("quality", r("QualityChoice")),
         ("histogram_follows_lens", boolean.clone()),
+        ("playback", r("Playback")),
     ]);
     // A resample needs the target dims; crop and gradient ignore them.
     let job_request = |ops: &[&str], dims: Option<Value>| {
@@ -1106,6 +1132,7 @@ pub fn components() -> Value {
         ("SlicePositions", slices),
         ("RenderMode", mode),
         ("QualityChoice", quality),
+        ("Playback", playback),
         ("SceneEvent", scene_event),
         (
             "SceneEvents",
@@ -1144,6 +1171,14 @@ pub fn components() -> Value {
             json!({"type": "array", "items": id_rev(&[("dataset", string.clone()), ("clients", u64_.clone())])}),
         ),
         ("Rev", record(&[("rev", u64_.clone())])),
+        (
+            "CachedSteps",
+            record(&[
+                ("rev", u64_.clone()),
+                ("time_steps", u64_.clone()),
+                ("cached", json!({"type": "array", "items": u64_.clone()})),
+            ]),
+        ),
         ("Removed", record(&[("removed", string.clone())])),
         ("Saved", record(&[("saved", string.clone())])),
         ("JobRequest", job_request),

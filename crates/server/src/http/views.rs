@@ -223,6 +223,20 @@ fn header_value(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
 
+// ---------------------------------------------------------------- cached steps
+
+/// `GET /api/scenes/{id}/cached-steps`: the time steps whose volumes, at the scene's levels,
+/// are in memory (the viewer's playback timeline).
+pub async fn cached_steps(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
+    let (rev, st) = scene_snapshot(&app, &p.what, &id)?;
+    let ds = open(&app, &p.what, &st)?;
+    let cached = app.frames.cached_steps(ds.as_ref(), &st);
+    Ok(
+        Json(json!({"rev": rev, "time_steps": ds.info().time_steps, "cached": cached}))
+            .into_response(),
+    )
+}
+
 // ---------------------------------------------------------------- frame
 
 /// `GET /api/scenes/{id}/frame?width=&height=&format=png|jpeg&eye=&tile=x,y,W,H`: the final
