@@ -53,6 +53,8 @@ export function setupStatus(store, connected, roams) {
       if (Math.abs(h.samples_per_voxel - 1) > 1e-3) quality += `, ${+h.samples_per_voxel.toFixed(2)} samples per voxel`;
       parts.push(["", `${quality} · ${h.width}×${h.height}`]);
       parts.push([" · ", `volume at ${detail(h.context_level)}${h.lens_level != null ? `, lens at ${detail(h.lens_level)}` : ""}`]);
+      // Fixed-rate playback left out a lens that was not in memory yet.
+      if (h.complete === false) parts.push([" · ", "incomplete: the lens is not loaded yet"]);
       const stages = [
         ["reading", t.read_ms], ["transfer", t.transfer_ms], ["histogram", t.histogram_ms],
         ["render", t.render_ms], ["encoding", t.encode_ms], ["waiting", t.wait_ms],

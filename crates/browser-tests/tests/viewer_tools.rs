@@ -637,12 +637,25 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     };
     let c = &br.c;
     open_viewer(c, &base, "wave").await;
-    let shown = js(c, "return !document.getElementById('time-bar').hidden && document.getElementById('time-counter').textContent;").await;
-    assert_eq!(
-        shown,
-        json!("t 0 / 3"),
-        "the time bar shows for a 4-step dataset"
-    );
+    // The counter gives the time in seconds too: the dataset's step duration (the API's).
+    let dt = js_async(
+        c,
+        "const i = await (await fetch('/api/datasets/wave')).json(); return i.time_step_seconds;",
+    )
+    .await
+    .as_f64()
+    .expect("the wave series has a step duration");
+    let at = |t: u64| format!("t {t} / 3 · {} s", t as f64 * dt);
+    wait_js(
+        c,
+        "the time bar for a 4-step dataset",
+        &format!(
+            "return !document.getElementById('time-bar').hidden && document.getElementById('time-counter').textContent === {:?};",
+            at(0)
+        ),
+        |v| v == &json!(true),
+    )
+    .await;
     let t0 = pixels(c).await;
     // ] steps forward; the picture of step 1 differs from step 0.
     c.find(Locator::Id("canvas"))
@@ -701,6 +714,20 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         ts.contains(&0) && ts.contains(&3),
         "the loop wrapped: {ts:?}"
     );
+    // Playing is scene state: the server knows the page plays, in complete-frame mode.
+    let pb = js(c, "return window.voltileTest.state().playback;").await;
+    assert_eq!(
+        pb,
+        json!({"playing": true, "mode": "complete", "rate": 30, "repeat": "loop"})
+    );
+    // Every step played is in memory now: the strip under the slider shows all four.
+    wait_js(
+        c,
+        "every step in the cached strip",
+        "const p = window.voltileTest.playback(); return p.cached.length === 4 ? p.cached : null;",
+        |v| v == &json!([0, 1, 2, 3]),
+    )
+    .await;
     // Pause: the time step stays put.
     c.find(Locator::Id("play"))
         .await
@@ -708,13 +735,88 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         .click()
         .await
         .unwrap();
+    wait_js(
+        c,
+        "paused in the scene state",
+        "return window.voltileTest.state().playback.playing === false;",
+        |v| v == &json!(true),
+    )
+    .await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let a = js(c, "return window.voltileTest.state().t;").await;
     tokio::time::sleep(Duration::from_millis(700)).await;
     let b = js(c, "return [window.voltileTest.state().t, document.getElementById('time-counter').textContent, window.voltileTest.playback().on];").await;
     assert_eq!(b[0], a, "paused");
-    assert_eq!(b[1], json!(format!("t {} / 3", a)));
+    assert_eq!(b[1], json!(at(a.as_u64().unwrap())));
     assert_eq!(b[2], json!(false));
+    // The step buttons move one step and stay paused.
+    let t = a.as_u64().unwrap();
+    let (button, want) = if t == 3 {
+        ("step-back", 2)
+    } else {
+        ("step-fwd", t + 1)
+    };
+    c.find(Locator::Id(button))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_js(
+        c,
+        "one step",
+        &format!("return window.voltileTest.state().t === {want};"),
+        |v| v == &json!(true),
+    )
+    .await;
+    // Fixed rate, bounce: steps come at the rate and turn round at the ends.
+    js(
+        c,
+        "document.getElementById('speed').value = '5';
+         const m = document.getElementById('play-mode'); m.value = 'fixed-rate'; m.dispatchEvent(new Event('change'));
+         const r = document.getElementById('repeat'); r.value = 'bounce'; r.dispatchEvent(new Event('change')); return 1;",
+    )
+    .await;
+    c.find(Locator::Id("play"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let seen = wait_js(
+        c,
+        "a bounce at both ends",
+        "window.seenT = window.seenT || []; const t = window.voltileTest.state().t;
+         if (window.seenT[window.seenT.length - 1] !== t) window.seenT.push(t);
+         const s = window.seenT; const i3 = s.indexOf(3);
+         return i3 >= 0 && s.indexOf(0, i3) > i3 ? s : null;",
+        |v| v.is_array(),
+    )
+    .await;
+    let seen: Vec<i64> = seen
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_i64().unwrap())
+        .collect();
+    let i3 = seen.iter().position(|&t| t == 3).unwrap();
+    let i0 = i3 + seen[i3..].iter().position(|&t| t == 0).unwrap();
+    assert_eq!(
+        seen[i3..=i0],
+        [3, 2, 1, 0],
+        "after the last step it goes back down, a step at a time: {seen:?}"
+    );
+    let pb = js(c, "return window.voltileTest.state().playback;").await;
+    assert_eq!(
+        pb,
+        json!({"playing": true, "mode": "fixed-rate", "rate": 5, "repeat": "bounce"})
+    );
+    c.find(Locator::Id("play"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
@@ -906,7 +1008,7 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
             c,
             "const ids = ['dataset', 'new-scene', 'open-tf', 'help-button', 'mode', 'shading', 'adaptive', 'scale', 'spv', 'preset',
                           'lens-on', 'slices-3d', 'clip-button', 'canvas', 'slice-color', 'slice-z', 'slice-y', 'slice-x', 'status',
-                          'play', 'time', 'speed', 'loop'];
+                          'step-back', 'play', 'step-fwd', 'time', 'time-cache', 'speed', 'play-mode', 'repeat'];
              const bad = [];
              for (const id of ids) { const r = document.getElementById(id).getBoundingClientRect();
                if (!(r.width > 0 && r.height > 0 && r.left >= 0 && r.top >= 0 && r.right <= innerWidth && r.bottom <= innerHeight)) bad.push(id + ' ' + JSON.stringify(r)); }
