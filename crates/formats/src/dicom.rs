@@ -151,6 +151,7 @@ pub fn is_dicom_dir(dir: &Path) -> bool {
 }
 
 fn read_header(path: &Path) -> Result<SliceHeader, FormatError> {
+    crate::dicom_scan::check_lengths(path).map_err(|why| bad(path, why))?;
     let obj = OpenFileOptions::new()
         .read_until(tags::PIXEL_DATA)
         .open_file(path)
@@ -629,6 +630,8 @@ fn rescaled(
 
 impl DicomReader {
     fn read_slice(&self, s: &SliceHeader, out: &mut [u8]) -> Result<(), FormatError> {
+        // Checked again: the file may have changed since the series was planned.
+        crate::dicom_scan::check_lengths(&s.path).map_err(|why| bad(&s.path, why))?;
         let obj: DefaultDicomObject = OpenFileOptions::new()
             .open_file(&s.path)
             .map_err(|e| bad(&s.path, format!("not a readable DICOM file: {e}")))?;

@@ -91,6 +91,7 @@ pub trait VolumeWriter: Send {
 }
 
 pub mod dicom;
+mod dicom_scan;
 pub mod image;
 pub mod memory;
 pub mod mesh;

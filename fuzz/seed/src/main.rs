@@ -788,6 +788,14 @@ fn scene_events(s: &mut Seeds) -> Res<()> {
     );
     let events = [
         SceneEvent::SetTime { t: 2 },
+        SceneEvent::SetPlayback {
+            playback: voltile_protocol::Playback {
+                playing: true,
+                mode: voltile_protocol::PlaybackMode::FixedRate,
+                rate: 12.0,
+                repeat: voltile_protocol::PlaybackRepeat::Bounce,
+            },
+        },
         SceneEvent::SetCamera {
             camera: state.camera,
         },
@@ -892,6 +900,7 @@ fn frame_region(s: &mut Seeds) -> Res<()> {
         context_level: 1,
         lens_level: Some(0),
         timings: StageTimings::default(),
+        complete: false,
     };
     let png = voltile_formats::image::encode_png(
         4,

@@ -1,0 +1,229 @@
+//! A check of a DICOM file's element lengths before `dicom-object` parses it: the parser sets
+//! aside (and zero-fills) the length an element header declares before it reads the value, so
+//! a damaged or hostile 1 KB file declaring a 4 GB element would cost 4 GB of memory on every
+//! open (the fuzzer found a 783-byte file that asked for 408 MB). [`check_lengths`] walks the
+//! element headers only — the preamble and meta group, then the data set in its transfer
+//! syntax, into sequences and items, over encapsulated pixel fragments — seeking over every
+//! value, and refuses the file when a declared length is larger than the bytes left in it.
+//!
+//! Deflated data sets are not walked (their inflated size is not known from the file); their
+//! meta group still is.
+
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::path::Path;
+
+use dicom_core::Tag;
+use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry, VirtualVr};
+use dicom_dictionary_std::StandardDataDictionary;
+
+/// How the data set's element headers are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Syntax {
+    explicit: bool,
+    big_endian: bool,
+}
+
+/// VRs whose explicit header has two reserved bytes and a 32-bit length.
+const LONG_VRS: [&[u8; 2]; 13] = [
+    b"OB", b"OD", b"OF", b"OL", b"OV", b"OW", b"SQ", b"SV", b"UC", b"UN", b"UR", b"UT", b"UV",
+];
+
+const UNDEFINED: u32 = 0xFFFF_FFFF;
+const ITEM: (u16, u16) = (0xFFFE, 0xE000);
+const ITEM_END: (u16, u16) = (0xFFFE, 0xE00D);
+const SEQUENCE_END: (u16, u16) = (0xFFFE, 0xE0DD);
+const PIXEL_DATA: (u16, u16) = (0x7FE0, 0x0010);
+const TRANSFER_SYNTAX: (u16, u16) = (0x0002, 0x0010);
+
+struct Walker<R> {
+    r: R,
+    pos: u64,
+    len: u64,
+}
+
+impl<R: Read + Seek> Walker<R> {
+    fn left(&self) -> u64 {
+        self.len.saturating_sub(self.pos)
+    }
+
+    fn bytes<const N: usize>(&mut self) -> Result<[u8; N], String> {
+        let mut b = [0u8; N];
+        self.r.read_exact(&mut b).map_err(|_| {
+            format!(
+                "the file ends inside an element header at byte {}",
+                self.pos
+            )
+        })?;
+        self.pos += N as u64;
+        Ok(b)
+    }
+
+    fn skip(&mut self, n: u64) -> Result<(), String> {
+        self.r
+            .seek(SeekFrom::Current(n as i64))
+            .map_err(|e| format!("cannot seek over {n} bytes at byte {}: {e}", self.pos))?;
+        self.pos += n;
+        Ok(())
+    }
+
+    /// One element header: tag, explicit VR (when the syntax has them and the tag is not an
+    /// item or delimiter) and length.
+    fn header(&mut self, syntax: Syntax) -> Result<((u16, u16), Option<[u8; 2]>, u32), String> {
+        let u16_of = |b: [u8; 2]| {
+            if syntax.big_endian {
+                u16::from_be_bytes(b)
+            } else {
+                u16::from_le_bytes(b)
+            }
+        };
+        let u32_of = |b: [u8; 4]| {
+            if syntax.big_endian {
+                u32::from_be_bytes(b)
+            } else {
+                u32::from_le_bytes(b)
+            }
+        };
+        let tag = (u16_of(self.bytes::<2>()?), u16_of(self.bytes::<2>()?));
+        if tag.0 == 0xFFFE || !syntax.explicit {
+            return Ok((tag, None, u32_of(self.bytes::<4>()?)));
+        }
+        let vr = self.bytes::<2>()?;
+        let len = if LONG_VRS.contains(&&vr) {
+            self.bytes::<2>()?;
+            u32_of(self.bytes::<4>()?)
+        } else {
+            u16_of(self.bytes::<2>()?) as u32
+        };
+        Ok((tag, Some(vr), len))
+    }
+
+    fn check(&self, tag: (u16, u16), len: u32) -> Result<(), String> {
+        if len as u64 > self.left() {
+            return Err(format!(
+                "element ({:04X},{:04X}) at byte {} declares {len} bytes, more than the {} left in the file",
+                tag.0,
+                tag.1,
+                self.pos,
+                self.left()
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Whether the element is a sequence (its items hold data sets): its explicit VR, else the
+/// standard dictionary's.
+fn is_sequence(tag: (u16, u16), vr: Option<[u8; 2]>) -> bool {
+    match vr {
+        Some(v) => &v == b"SQ",
+        None => StandardDataDictionary
+            .by_tag(Tag(tag.0, tag.1))
+            .is_some_and(|e| e.vr() == VirtualVr::Exact(dicom_core::VR::SQ)),
+    }
+}
+
+/// Refuses `path` when one of its elements declares more bytes than the file has left (see
+/// the module note). A file that does not look like DICOM Part 10 passes: the parser names
+/// what is wrong with it.
+pub(crate) fn check_lengths(path: &Path) -> Result<(), String> {
+    let f = File::open(path).map_err(|e| e.to_string())?;
+    let len = f.metadata().map_err(|e| e.to_string())?.len();
+    let mut w = Walker {
+        r: BufReader::with_capacity(4096, f),
+        pos: 0,
+        len,
+    };
+    // The preamble, when there is one, then "DICM".
+    let mut head = [0u8; 132];
+    if w.r.read_exact(&mut head).is_err() {
+        return Ok(());
+    }
+    let start = if &head[128..132] == b"DICM" {
+        132
+    } else if &head[..4] == b"DICM" {
+        4
+    } else {
+        return Ok(());
+    };
+    w.r.seek(SeekFrom::Start(start))
+        .map_err(|e| e.to_string())?;
+    w.pos = start;
+    // The meta group: explicit VR little endian, group 2.
+    let meta = Syntax {
+        explicit: true,
+        big_endian: false,
+    };
+    let mut transfer = String::new();
+    loop {
+        if w.left() < 8 {
+            return Ok(());
+        }
+        let at = w.pos;
+        let (tag, _, n) = w.header(meta)?;
+        if tag.0 != 0x0002 {
+            w.r.seek(SeekFrom::Start(at)).map_err(|e| e.to_string())?;
+            w.pos = at;
+            break;
+        }
+        w.check(tag, n)?;
+        if tag == TRANSFER_SYNTAX && n <= 64 {
+            let mut b = vec![0u8; n as usize];
+            w.r.read_exact(&mut b).map_err(|e| e.to_string())?;
+            w.pos += n as u64;
+            transfer = String::from_utf8_lossy(&b)
+                .trim_end_matches(['\0', ' '])
+                .to_string();
+        } else {
+            w.skip(n as u64)?;
+        }
+    }
+    let syntax = match transfer.as_str() {
+        "1.2.840.10008.1.2" => Syntax {
+            explicit: false,
+            big_endian: false,
+        },
+        "1.2.840.10008.1.2.2" => Syntax {
+            explicit: true,
+            big_endian: true,
+        },
+        // Deflated: the data set is compressed (see the module note).
+        "1.2.840.10008.1.2.1.99" | "1.2.840.10008.1.2.8.1" => return Ok(()),
+        _ => Syntax {
+            explicit: true,
+            big_endian: false,
+        },
+    };
+    // The data set. Sequences and their items are walked into (their elements are checked one
+    // by one); the items of encapsulated pixel data are fragments, skipped whole.
+    let mut fragments = false;
+    while w.left() >= 8 {
+        let (tag, vr, n) = w.header(syntax)?;
+        if tag == ITEM_END {
+            continue;
+        }
+        if tag == SEQUENCE_END {
+            fragments = false;
+            continue;
+        }
+        if tag == ITEM {
+            if n != UNDEFINED {
+                w.check(tag, n)?;
+                if fragments {
+                    w.skip(n as u64)?;
+                }
+            }
+            continue;
+        }
+        if n == UNDEFINED {
+            // An undefined-length value: a sequence, or encapsulated pixel data.
+            fragments = tag == PIXEL_DATA;
+            continue;
+        }
+        w.check(tag, n)?;
+        if !is_sequence(tag, vr) {
+            w.skip(n as u64)?;
+        }
+    }
+    Ok(())
+}
