@@ -36,6 +36,9 @@ const SEQUENCE_END: (u16, u16) = (0xFFFE, 0xE0DD);
 const PIXEL_DATA: (u16, u16) = (0x7FE0, 0x0010);
 const TRANSFER_SYNTAX: (u16, u16) = (0x0002, 0x0010);
 
+/// An element header: (group, element), the explicit VR if written, the declared length.
+type Header = ((u16, u16), Option<[u8; 2]>, u32);
+
 struct Walker<R> {
     r: R,
     pos: u64,
@@ -69,7 +72,7 @@ impl<R: Read + Seek> Walker<R> {
 
     /// One element header: tag, explicit VR (when the syntax has them and the tag is not an
     /// item or delimiter) and length.
-    fn header(&mut self, syntax: Syntax) -> Result<((u16, u16), Option<[u8; 2]>, u32), String> {
+    fn header(&mut self, syntax: Syntax) -> Result<Header, String> {
         let u16_of = |b: [u8; 2]| {
             if syntax.big_endian {
                 u16::from_be_bytes(b)
