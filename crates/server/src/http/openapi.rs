@@ -378,7 +378,7 @@ const SCENE: Param = Param::path("id", Schema::Str, "scene id (from POST /api/sc
 const TF_NAME: Param = Param::path(
     "name",
     Schema::Name,
-    "transfer-function name: a saved function or a preset (grayscale, hot, cool-warm, seismic, ct)",
+    "transfer-function name: a saved function or a preset (grayscale, hot, cool-warm, seismic, ct, ct-soft-tissue, ct-bone, ct-vessels)",
 );
 const T: Param = Param::query(
     "t",
@@ -1243,6 +1243,24 @@ pub fn components() -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The transfer-function name's description lists every preset (it had fallen behind
+    /// when the CT presets came).
+    #[test]
+    fn the_tf_name_lists_every_preset() {
+        for p in voltile_core::tf::Preset::ALL {
+            let listed = TF_NAME
+                .description
+                .split(['(', ')', ','])
+                .any(|w| w.trim() == p.name());
+            assert!(
+                listed,
+                "{} is missing from {:?}",
+                p.name(),
+                TF_NAME.description
+            );
+        }
+    }
 
     /// Every `{param}` of a path has its path parameter in the table, and no other.
     #[test]
