@@ -798,3 +798,35 @@ async fn playback_is_scene_state_and_the_cached_steps_are_listed() {
     );
     assert_eq!(get(a, "/api/scenes/nope/cached-steps").await.status, 404);
 }
+
+/// Deleting a scene tells its attached clients and closes their sockets (they used to stay
+/// open on a scene that no longer existed, waiting for changes that never came).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deleting_a_scene_closes_its_clients() {
+    use futures_util::StreamExt;
+    let s = start().await;
+    let id = new_scene(s.addr, "blobs").await;
+    let mut ws = ws_connect(s.addr, &id).await;
+    ws_until(&mut ws, "welcome").await;
+    let r = request(s.addr, "DELETE", &format!("/api/scenes/{id}"), &[], b"").await;
+    assert_eq!(r.status, 200, "{}", r.error());
+    let e = ws_until(&mut ws, "error").await;
+    assert!(
+        e["message"].as_str().unwrap().contains("was removed"),
+        "{e}"
+    );
+    let closed = tokio::time::timeout(TIMEOUT, async {
+        loop {
+            match ws.next().await {
+                None | Some(Err(_)) => return None,
+                Some(Ok(tokio_tungstenite::tungstenite::Message::Close(f))) => return f,
+                Some(Ok(_)) => {}
+            }
+        }
+    })
+    .await
+    .expect("the socket closes");
+    let f = closed.expect("a close frame");
+    assert_eq!(u16::from(f.code), 1001);
+    assert_eq!(f.reason.as_str(), "scene removed");
+}

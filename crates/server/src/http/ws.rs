@@ -6,7 +6,8 @@
 //! frames it makes. Transport only: what a frame is and when it is refined is decided there.
 //!
 //! A client that does not read is disconnected after `send_timeout_ms`; one that lags behind
-//! the broadcast gets the latest state.
+//! the broadcast gets the latest state. When the scene is deleted, its clients get an error
+//! message saying so and the socket is closed (code 1001, "scene removed").
 //!
 //! A view's frames count in the server's memory budget: declaring a view reserves what one of
 //! its frames holds while it is rendered, encoded and queued (the same bytes per pixel as an
@@ -77,6 +78,7 @@ fn lens_histogram(app: &AppState) -> LensHistogramFn {
 
 async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
     let (client_id, mut rx, _attached) = hub.attach();
+    let mut removed = hub.removed_signal();
     let timeout = Duration::from_millis(app.limits.send_timeout_ms);
     let (rev, state) = hub.snapshot();
     let welcome = ServerMessage::Welcome {
@@ -125,7 +127,19 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
     };
     let error = |m: String| Message::Text(ServerMessage::Error { message: m }.to_json().into());
     loop {
+        if *removed.borrow() {
+            // The scene was deleted: say so, and close.
+            let m = format!("scene {:?} was removed; this connection closes", hub.id);
+            let _ = send_timed(&mut socket, error(m), timeout).await;
+            let close = axum::extract::ws::CloseFrame {
+                code: axum::extract::ws::close_code::AWAY,
+                reason: "scene removed".into(),
+            };
+            let _ = send_timed(&mut socket, Message::Close(Some(close)), timeout).await;
+            break;
+        }
         let out: Option<Message> = tokio::select! {
+            _ = removed.changed() => continue,
             m = socket.recv() => match m {
                 None | Some(Err(_)) => break,
                 Some(Ok(Message::Close(_))) => break,

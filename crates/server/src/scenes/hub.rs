@@ -7,9 +7,9 @@
 use crate::error::{ApiResult, ServerError};
 use crate::sync::lock;
 use axum::extract::ws::Utf8Bytes;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
-use tokio::sync::broadcast;
+use tokio::sync::{broadcast, watch};
 use voltile_protocol::{SceneEvent, SceneState, ServerMessage};
 
 /// One broadcast change.
@@ -39,8 +39,9 @@ pub struct SceneHub {
     tx: broadcast::Sender<Arc<Change>>,
     clients: AtomicUsize,
     next_client: AtomicU64,
-    /// Set once the scene left the registry (deleted or evicted): a pending save skips it.
-    removed: AtomicBool,
+    /// Set once the scene left the registry (deleted or evicted): a pending save skips it,
+    /// and its attached clients are told and closed.
+    removed: watch::Sender<bool>,
 }
 
 /// Counts a client attached until dropped.
@@ -65,7 +66,7 @@ impl SceneHub {
             tx,
             clients: AtomicUsize::new(0),
             next_client: AtomicU64::new(1),
-            removed: AtomicBool::new(false),
+            removed: watch::Sender::new(false),
         }
     }
 
@@ -89,11 +90,16 @@ impl SceneHub {
     }
 
     pub(crate) fn mark_removed(&self) {
-        self.removed.store(true, Ordering::SeqCst);
+        self.removed.send_replace(true);
     }
 
     pub(crate) fn is_removed(&self) -> bool {
-        self.removed.load(Ordering::SeqCst)
+        *self.removed.borrow()
+    }
+
+    /// Changes to `true` once the scene is removed (a client's socket then closes).
+    pub fn removed_signal(&self) -> watch::Receiver<bool> {
+        self.removed.subscribe()
     }
 
     /// Applies one event — or, for a dataset switch, replaces the state by `fresh`, the
