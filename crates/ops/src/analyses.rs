@@ -16,6 +16,44 @@ fn fits(sel: &Selection, info: &DatasetInfo, limit_bytes: u64) -> bool {
     sel.bytes(info) <= limit_bytes
 }
 
+/// The statistics of every step the import stored (level 0), when `level` is unasked or 0 and
+/// there are: no voxel is read.
+pub fn stored_time_statistics(
+    ds: &Dataset,
+    level: Option<usize>,
+) -> Result<Option<Vec<voltile_core::Stats>>, OpsError> {
+    if level.unwrap_or(0) != 0 {
+        return Ok(None);
+    }
+    Ok(ds
+        .step_summaries()?
+        .filter(|s| s.len() as u64 == ds.info().time_steps)
+        .map(|s| s.into_iter().map(|s| s.stats).collect()))
+}
+
+/// Statistics of every time step of a dataset at a level: what the import stored (level 0,
+/// exact) when `level` is unasked or 0 and it stored them; otherwise each step computed at the
+/// level (unasked: the coarsest), whole or streamed within `limit_bytes`. Returns the level.
+pub fn time_statistics(
+    ds: &Dataset,
+    level: Option<usize>,
+    limit_bytes: u64,
+) -> Result<(usize, Vec<voltile_core::Stats>), OpsError> {
+    let info = ds.info();
+    if let Some(stored) = stored_time_statistics(ds, level)? {
+        return Ok((0, stored));
+    }
+    let level = level.unwrap_or(info.levels.len().saturating_sub(1));
+    let steps = (0..info.time_steps)
+        .map(|t| {
+            let sel =
+                Selection::resolve_streamed(info, crate::ReadLevel::Level(level), Some(t), None)?;
+            Ok(statistics(ds, &sel, limit_bytes)?.stats)
+        })
+        .collect::<Result<Vec<_>, OpsError>>()?;
+    Ok((level, steps))
+}
+
 /// Statistics and exact percentiles of a selection: read whole when it fits `limit_bytes`,
 /// streamed in z-slabs otherwise (same results; see the `stream` module).
 pub fn statistics(

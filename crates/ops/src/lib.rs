@@ -38,12 +38,16 @@ mod report;
 mod selection;
 mod stream;
 
-pub use analyses::{histogram_1d, histogram_2d, isopoints, isosurface, statistics};
+pub use analyses::{
+    histogram_1d, histogram_2d, isopoints, isosurface, statistics, stored_time_statistics,
+    time_statistics,
+};
 pub use bricks::{StoreSource, region_difference};
 pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
 pub use error::OpsError;
 pub use first_look::{FirstLook, FirstLookRule, first_look};
 pub use report::{
-    HIST1D_DEFAULT_BINS, HIST2D_DEFAULT_BINS, histogram_1d_json, histogram_2d_json, statistics_json,
+    HIST1D_DEFAULT_BINS, HIST2D_DEFAULT_BINS, histogram_1d_json, histogram_2d_json,
+    statistics_json, time_statistics_json,
 };
 pub use selection::{DEFAULT_MEMORY_LIMIT, ReadLevel, Selection, physical_origin};

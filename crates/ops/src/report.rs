@@ -36,6 +36,24 @@ fn counts(counts: &[u64], log: bool) -> Value {
 
 /// Statistics of a selection: count, non-finite samples skipped, min, max, mean, std and the
 /// exact percentiles.
+/// The JSON of [`crate::time_statistics`]: the dataset, the level, the step duration and, for
+/// each step, its count, min, max, mean and std.
+pub fn time_statistics_json(
+    info: &voltile_store::DatasetInfo,
+    level: usize,
+    steps: &[voltile_core::Stats],
+) -> Value {
+    json!({
+        "dataset": info.name,
+        "level": level,
+        "time_steps": info.time_steps,
+        "time_step_seconds": info.time_step_seconds,
+        "steps": steps.iter().enumerate().map(|(t, s)| json!({
+            "t": t, "count": s.count, "min": s.min, "max": s.max, "mean": s.mean, "std": s.std,
+        })).collect::<Vec<_>>(),
+    })
+}
+
 pub fn statistics_json(dataset: &str, sel: &Selection, s: &VolumeStats) -> Value {
     let mut m = selection_fields(dataset, sel);
     let st = &s.stats;

@@ -481,6 +481,7 @@ async fn openapi_lists_every_route() {
         ("get", "/api/datasets/{name}/region"),
         ("get", "/api/datasets/{name}/histogram"),
         ("get", "/api/datasets/{name}/stats"),
+        ("get", "/api/datasets/{name}/time-stats"),
         ("get", "/api/datasets/{name}/isosurface"),
         ("get", "/api/datasets/{name}/isopoints"),
         ("get", "/api/jobs"),
@@ -825,4 +826,51 @@ async fn requests_are_answered_as_the_openapi_document_says() {
     .await;
     assert_eq!(status(&r), 422, "{}", r.error());
     assert!(r.error().contains("differ"), "{}", r.error());
+}
+
+/// Per-step statistics: the stored level-0 ones for a series, each step equal to the
+/// statistics route's answer for that step; a level asked for is computed, equal to the
+/// statistics route at that level; a level the dataset lacks is 422.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn time_statistics_agree_with_the_statistics_of_each_step() {
+    let s = start().await;
+    let a = s.addr;
+    let levels = get(a, "/api/datasets/wave").await.json()["levels"]
+        .as_array()
+        .unwrap()
+        .len();
+    for level in [None, Some(levels - 1)] {
+        let q = level.map_or(String::new(), |l| format!("?level={l}"));
+        let r = get(a, &format!("/api/datasets/wave/time-stats{q}")).await;
+        assert_eq!(r.status, 200, "{}", r.error());
+        let j = r.json();
+        assert_eq!(j["time_steps"], 3);
+        assert_eq!(j["level"], level.unwrap_or(0));
+        let steps = j["steps"].as_array().unwrap();
+        assert_eq!(steps.len(), 3);
+        for (t, st) in steps.iter().enumerate() {
+            let one = get(
+                a,
+                &format!(
+                    "/api/datasets/wave/stats?t={t}&level={}",
+                    level.unwrap_or(0)
+                ),
+            )
+            .await
+            .json();
+            for k in ["count", "min", "max"] {
+                assert_eq!(st[k], one[k], "{k} of step {t} at {level:?}");
+            }
+            for k in ["mean", "std"] {
+                let (x, y) = (st[k].as_f64().unwrap(), one[k].as_f64().unwrap());
+                assert!(
+                    (x - y).abs() <= 1e-9 * y.abs().max(1.0),
+                    "{k} of step {t}: {x} vs {y}"
+                );
+            }
+        }
+    }
+    let r = get(a, "/api/datasets/wave/time-stats?level=99").await;
+    assert_eq!(r.status, 422, "{}", r.error());
+    assert_eq!(get(a, "/api/datasets/nope/time-stats").await.status, 404);
 }

@@ -130,6 +130,20 @@ impl Dataset {
         &self.inner.info
     }
 
+    /// The per-step statistics and histograms the import stored for a series (`None` for a
+    /// single volume, a foreign dataset, or one imported before they were stored).
+    pub fn step_summaries(&self) -> Result<Option<Vec<crate::StepSummary>>, StoreError> {
+        let path = self.inner.path.join(crate::meta::STEPS_FILE);
+        let text = match std::fs::read(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(StoreError::io(&path, e)),
+        };
+        serde_json::from_slice(&text)
+            .map(Some)
+            .map_err(|e| StoreError::meta(&path, e.to_string()))
+    }
+
     pub fn name(&self) -> &str {
         &self.inner.info.name
     }

@@ -13,7 +13,9 @@
 
 use crate::StoreError;
 use crate::fsstore::ImportStore;
-use crate::meta::{DatasetInfo, LevelInfo, LevelLayout, VoltileAttrs, layouts, ome_attrs};
+use crate::meta::{
+    DatasetInfo, LevelInfo, LevelLayout, STEPS_FILE, StepSummary, VoltileAttrs, layouts, ome_attrs,
+};
 use crate::options::{Compression, ImportOptions, Progress};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -219,6 +221,9 @@ struct Ctx<'a> {
     /// Count-by-value table of level 0 (8/16-bit types).
     table: &'a mut Vec<u64>,
     level0_stats: &'a mut RunningStats,
+    /// The same two for the current time step only.
+    step_table: &'a mut Vec<u64>,
+    step_stats: &'a mut RunningStats,
 }
 
 /// Writes a whole dataset into `dir` (which must be empty or absent) and returns its metadata.
@@ -294,7 +299,13 @@ pub(crate) fn write_dataset(
     );
     let levels = with_voxel_type!(h.voxel_type, T => run_pipeline::<T>(dir, reader, &lays, arrays, h.time_steps, progress)?);
     progress.finish();
-    let (level_stats, histogram) = levels;
+    let (level_stats, histogram, step_summaries) = levels;
+    if !step_summaries.is_empty() {
+        let path = dir.join(STEPS_FILE);
+        let text = serde_json::to_vec(&step_summaries)
+            .map_err(|e| StoreError::meta(&path, e.to_string()))?;
+        std::fs::write(&path, text).map_err(|e| StoreError::io(&path, e))?;
+    }
 
     let mut spacing = h.spacing;
     let level_infos: Vec<LevelInfo> = lays
@@ -354,7 +365,8 @@ pub(crate) fn write_dataset(
     Ok(attrs)
 }
 
-type PipelineOut = (Vec<Stats>, Histogram);
+/// Per-level statistics, the level-0 histogram, and (for a series) each step's summary.
+type PipelineOut = (Vec<Stats>, Histogram, Vec<StepSummary>);
 
 fn run_pipeline<T: TableVoxel + MeanVoxel>(
     dir: &Path,
@@ -385,6 +397,10 @@ fn run_pipeline<T: TableVoxel + MeanVoxel>(
         .collect();
     let mut table = vec![0u64; T::TABLE_LEN];
     let mut level0_stats = RunningStats::new();
+    let mut step_table = vec![0u64; if time_steps > 1 { T::TABLE_LEN } else { 0 }];
+    let mut step_stats = RunningStats::new();
+    // Each finished step's statistics, and its histogram when a count table gives it now.
+    let mut steps: Vec<(Stats, Option<Histogram>)> = Vec::new();
     let has_t = time_steps > 1;
     let nz = lays[0].dims.z;
     // Every level-0 slab in stream order: (time step, first z, slices).
@@ -423,6 +439,8 @@ fn run_pipeline<T: TableVoxel + MeanVoxel>(
             t: has_t.then_some(t),
             table: &mut table,
             level0_stats: &mut level0_stats,
+            step_table: &mut step_table,
+            step_stats: &mut step_stats,
         };
         let last = z + n == nz;
         match slabs.get(i + 1) {
@@ -437,18 +455,40 @@ fn run_pipeline<T: TableVoxel + MeanVoxel>(
             }
             None => flush(&mut states, &mut ctx, last)?,
         }
+        if last && time_steps > 1 {
+            // The step is whole: its summary, and a fresh start for the next.
+            if T::TABLE_LEN > 0 {
+                let (st, h) = table_stats_and_histogram::<T>(&step_table);
+                steps.push((st, Some(h)));
+                step_table.fill(0);
+            } else {
+                steps.push((step_stats.finish(), None));
+                step_stats = RunningStats::new();
+            }
+        }
     }
     // Level statistics and the level-0 histogram.
     let mut out: Vec<Stats> = states.iter().map(|s| s.stats.finish()).collect();
-    let hist = if T::TABLE_LEN > 0 {
+    let (hist, step_hists) = if T::TABLE_LEN > 0 {
         let (st, h) = table_stats_and_histogram::<T>(&table);
         out[0] = st;
-        h
+        (h, steps.iter().filter_map(|s| s.1.clone()).collect())
     } else {
         out[0] = level0_stats.finish();
-        second_pass_histogram::<T>(dir, &states[0], time_steps, &out[0])?
+        let ranges: Vec<Stats> = steps.iter().map(|s| s.0).collect();
+        second_pass_histogram::<T>(dir, &states[0], time_steps, &out[0], &ranges)?
     };
-    Ok((out, hist))
+    let summaries = steps
+        .into_iter()
+        .zip(step_hists)
+        .enumerate()
+        .map(|(t, ((stats, _), histogram))| StepSummary {
+            t: t as u64,
+            stats,
+            histogram,
+        })
+        .collect();
+    Ok((out, hist, summaries))
 }
 
 /// Writes the slab of `states[0]`, accumulates its statistics and feeds the next level.
@@ -482,8 +522,12 @@ fn flush<T: TableVoxel + MeanVoxel>(
                 for (a, b) in ctx.table.iter_mut().zip(&tab) {
                     *a += b;
                 }
+                for (a, b) in ctx.step_table.iter_mut().zip(&tab) {
+                    *a += b;
+                }
             } else {
                 ctx.level0_stats.merge(&st);
+                ctx.step_stats.merge(&st);
             }
         } else {
             cur.stats.merge(&st);
@@ -721,62 +765,87 @@ fn table_stats_and_histogram<T: TableVoxel>(table: &[u64]) -> (Stats, Histogram)
     (stats, h)
 }
 
-/// Histogram of level 0 over the final range: decodes every written chunk once more.
+/// Histogram of level 0 over the final range, and (for a series) each step's over the range of
+/// its `steps` statistics: decodes every written chunk once more, step by step.
 fn second_pass_histogram<T: Voxel>(
     dir: &Path,
     s: &LevelState<T>,
     time_steps: u64,
     stats: &Stats,
-) -> Result<Histogram, StoreError> {
+    steps: &[Stats],
+) -> Result<(Histogram, Vec<Histogram>), StoreError> {
     let wc = s.layout.write_chunk();
     let d = s.layout.dims.to_array();
     let grid = [0, 1, 2].map(|i| d[i].div_ceil(wc[i]));
     let has_t = time_steps > 1;
-    let mut jobs = Vec::new();
-    for t in 0..time_steps {
-        for z in 0..grid[2] {
-            for y in 0..grid[1] {
-                for x in 0..grid[0] {
-                    jobs.push((t, [x, y, z]));
-                }
+    let mut chunks = Vec::new();
+    for z in 0..grid[2] {
+        for y in 0..grid[1] {
+            for x in 0..grid[0] {
+                chunks.push([x, y, z]);
             }
         }
     }
-    let empty = || {
-        let mut h = Histogram::new(256, stats.min, stats.max);
+    let empty = |lo: f64, hi: f64| {
+        let mut h = Histogram::new(256, lo, hi);
         h.non_finite = 0;
         h
     };
-    jobs.into_par_iter()
-        .map(|(t, c)| -> Result<Histogram, StoreError> {
-            let mut idx = Vec::with_capacity(4);
-            if has_t {
-                idx.push(t);
-            }
-            idx.extend([c[2], c[1], c[0]]);
-            let mut h = empty();
-            let bytes: ArrayBytes<'static> = s
-                .array
-                .retrieve_chunk(&idx)
-                .map_err(|e| StoreError::zarr(dir.join("0"), e))?;
-            let raw = bytes
-                .into_fixed()
-                .map_err(|e| StoreError::zarr(dir.join("0"), e))?;
-            let data: Vec<T> = bytemuck::pod_collect_to_vec(&raw);
-            let valid = [0, 1, 2].map(|i| (d[i] - c[i] * wc[i]).min(wc[i]) as usize);
-            let (cx, cy) = (wc[0] as usize, wc[1] as usize);
-            for z in 0..valid[2] {
-                for y in 0..valid[1] {
-                    let r = (y + cy * z) * cx;
-                    h.add_slice(&data[r..r + valid[0]]);
+    let mut all = empty(stats.min, stats.max);
+    let mut per_step = Vec::with_capacity(steps.len());
+    for t in 0..time_steps {
+        let range = steps.get(t as usize).map(|st| (st.min, st.max));
+        let one = || {
+            (
+                empty(stats.min, stats.max),
+                range.map(|(lo, hi)| empty(lo, hi)),
+            )
+        };
+        let (a, step) = chunks
+            .par_iter()
+            .map(|c| -> Result<(Histogram, Option<Histogram>), StoreError> {
+                let mut idx = Vec::with_capacity(4);
+                if has_t {
+                    idx.push(t);
                 }
-            }
-            Ok(h)
-        })
-        .try_reduce(empty, |mut a, b| {
-            a.merge(&b);
-            Ok(a)
-        })
+                idx.extend([c[2], c[1], c[0]]);
+                let (mut h, mut hs) = one();
+                let bytes: ArrayBytes<'static> = s
+                    .array
+                    .retrieve_chunk(&idx)
+                    .map_err(|e| StoreError::zarr(dir.join("0"), e))?;
+                let raw = bytes
+                    .into_fixed()
+                    .map_err(|e| StoreError::zarr(dir.join("0"), e))?;
+                let data: Vec<T> = bytemuck::pod_collect_to_vec(&raw);
+                let valid = [0, 1, 2].map(|i| (d[i] - c[i] * wc[i]).min(wc[i]) as usize);
+                let (cx, cy) = (wc[0] as usize, wc[1] as usize);
+                for z in 0..valid[2] {
+                    for y in 0..valid[1] {
+                        let r = (y + cy * z) * cx;
+                        h.add_slice(&data[r..r + valid[0]]);
+                        if let Some(hs) = hs.as_mut() {
+                            hs.add_slice(&data[r..r + valid[0]]);
+                        }
+                    }
+                }
+                Ok((h, hs))
+            })
+            .try_reduce(one, |(mut a, sa), (b, sb)| {
+                a.merge(&b);
+                let s = match (sa, sb) {
+                    (Some(mut x), Some(y)) => {
+                        x.merge(&y);
+                        Some(x)
+                    }
+                    (x, _) => x,
+                };
+                Ok((a, s))
+            })?;
+        all.merge(&a);
+        per_step.extend(step);
+    }
+    Ok((all, per_step))
 }
 
 fn now_rfc3339() -> String {

@@ -39,5 +39,5 @@ pub use catalog::{DATASET_SUFFIX, DEFAULT_CACHE_BUDGET, Store};
 pub use dataset::Dataset;
 pub use error::StoreError;
 pub use foreign::open_foreign;
-pub use meta::{DatasetInfo, LevelInfo};
+pub use meta::{DatasetInfo, LevelInfo, StepSummary};
 pub use options::{Compression, ImportOptions, NoProgress, Progress, validate_name};

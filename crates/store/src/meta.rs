@@ -15,6 +15,19 @@ pub struct LevelInfo {
     pub stats: Stats,
 }
 
+/// Statistics and histogram of one time step of a series (`<dataset>/steps.json`, written by
+/// the import for datasets of more than one step): the level-0 samples of that step, the
+/// histogram over the step's own value range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepSummary {
+    pub t: u64,
+    pub stats: Stats,
+    pub histogram: Histogram,
+}
+
+/// The file of a dataset's per-step summaries.
+pub const STEPS_FILE: &str = "steps.json";
+
 /// What the catalog knows about a dataset.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 pub struct DatasetInfo {

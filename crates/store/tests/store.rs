@@ -1131,3 +1131,50 @@ fn orientation_is_kept_written_as_ngff_and_read_back() {
     assert_eq!(foreign.header().space.origin, space.origin);
     assert_eq!(foreign.header().space.units, space.units);
 }
+
+/// A series stores each step's statistics and histogram (over the step's own range), equal to
+/// those of the step's voxels computed here; a single volume stores none. Through the table
+/// path (u8, i16) and the second-pass path (f32).
+#[test]
+fn each_time_step_has_its_statistics_and_histogram() {
+    let (_tmp, store) = temp_store();
+    let d = Dims::new(21, 9, 13);
+    for ty in [VoxelType::U8, VoxelType::I16, VoxelType::F32] {
+        with_voxel_type!(ty, T => {
+            let name = format!("steps-{ty}");
+            let (mut r, steps) = reader::<T>(d, 3);
+            let opts = ImportOptions {
+                chunk: 8,
+                ..Default::default()
+            };
+            store.import(&name, &mut r, &opts, &NoProgress).unwrap();
+            let got = store.dataset(&name).unwrap().step_summaries().unwrap().unwrap();
+            assert_eq!(got.len(), 3, "{name}");
+            for (t, (s, data)) in got.iter().zip(&steps).enumerate() {
+                assert_eq!(s.t, t as u64);
+                let v: Vec<f64> = data.iter().map(|x| x.to_f64()).collect();
+                let (lo, hi) = v.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                assert_eq!(s.stats.count, d.voxels(), "{name} t {t}");
+                assert_eq!((s.stats.min, s.stats.max), (lo, hi), "{name} t {t}");
+                assert!((s.stats.mean - mean).abs() <= 1e-9 * mean.abs().max(1.0), "{name} t {t}");
+                let mut want = voltile_core::Histogram::new(256, lo, hi);
+                want.add_slice(data);
+                assert_eq!(s.histogram.counts, want.counts, "{name} t {t}");
+                assert_eq!((s.histogram.min, s.histogram.max), (lo, hi), "{name} t {t}");
+            }
+        });
+    }
+    let (mut r, _) = reader::<u8>(d, 1);
+    store
+        .import("single", &mut r, &ImportOptions::default(), &NoProgress)
+        .unwrap();
+    assert!(
+        store
+            .dataset("single")
+            .unwrap()
+            .step_summaries()
+            .unwrap()
+            .is_none()
+    );
+}

@@ -505,6 +505,41 @@ pub async fn stats(app: AppState, p: Params, Path(name): Path<String>) -> ApiRes
     .await
 }
 
+/// `GET /api/datasets/{name}/time-stats?level=`
+pub async fn time_stats(app: AppState, p: Params, Path(name): Path<String>) -> ApiResult<Response> {
+    let ds = app
+        .store
+        .dataset(&name)
+        .map_err(|e| ServerError::from_store(&p.what, e))?;
+    let level: Option<usize> = p.get("level", "a whole number")?;
+    if let Some(l) = level
+        && ds.info().level(l).is_none()
+    {
+        return Err(ServerError::Unprocessable(format!(
+            "{}: dataset {name:?} has no level {l} (it has {})",
+            p.what,
+            ds.info().levels.len()
+        )));
+    }
+    // Stored by the import: no voxel to read.
+    let stored = voltile_ops::stored_time_statistics(&ds, level)
+        .map_err(|e| ServerError::from_ops(&p.what, e))?;
+    if let Some(steps) = stored {
+        return Ok(Json(voltile_ops::time_statistics_json(ds.info(), 0, &steps)).into_response());
+    }
+    // Each step is analysed in turn, within one share of the budget.
+    let share = app.memory.share_bytes(app.limits.max_concurrent_compute);
+    let reserved = app.memory.reserve(&p.what, share).await?;
+    let limit = reserved.bytes() / 2;
+    let what = p.what.clone();
+    compute(&app, &p.what, reserved, move || {
+        let (level, steps) = voltile_ops::time_statistics(&ds, level, limit)
+            .map_err(|e| ServerError::from_ops(&what, e))?;
+        Ok(Json(voltile_ops::time_statistics_json(ds.info(), level, &steps)).into_response())
+    })
+    .await
+}
+
 /// The shared start of the isosurface and isopoints endpoints: the `format` (one of
 /// `formats`, the first the default), the iso value, and the selection (`level` default 0, as
 /// `voltile isosurface --resolution`).

@@ -47,6 +47,7 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
         )
         .route("/api/datasets/{name}/histogram", get(datasets::histogram))
         .route("/api/datasets/{name}/stats", get(datasets::stats))
+        .route("/api/datasets/{name}/time-stats", get(datasets::time_stats))
         .route("/api/datasets/{name}/isosurface", get(datasets::isosurface))
         .route("/api/datasets/{name}/isopoints", get(datasets::isopoints))
         .route("/api/jobs", get(jobs::list_jobs).post(jobs::create_job))

@@ -465,6 +465,9 @@ pub const ROUTES: &[Route] = &[
     Route::get("/api/datasets/{name}/stats", "Statistics (count, min, max, mean, std, percentiles) of a selection: the JSON of voltile stats --json")
         .params(&[DATASET, LEVEL_READ, T, REGION_Q])
         .responds(&with_data_errors(ok_json!("Statistics", "the statistics"))),
+    Route::get("/api/datasets/{name}/time-stats", "Count, min, max, mean and std of every time step (a plot over time): stored by the import at level 0, or computed at the level asked for (default without stored ones: the coarsest)")
+        .params(&[DATASET, Param::query("level", Schema::Int { min: 0, max: usize::MAX as u64 }, "resolution level; unasked: the stored level-0 statistics when the import kept them, else the coarsest level; one the dataset does not have is 422")])
+        .responds(&with_data_errors(ok_json!("TimeStatistics", "the statistics of each step"))),
     Route::get("/api/datasets/{name}/isosurface", "Marching-cubes isosurface as binary glTF or PLY; X-Voltile-Vertices, X-Voltile-Triangles (and X-Voltile-Empty when there is none) headers")
         .params(&iso_params(Param::format(&["glb", "ply"], "glb (default) or ply")))
         .responds(&with_data_errors(Resp::ok(
@@ -1200,6 +1203,26 @@ pub fn components() -> Value {
         ("Status", status),
         ("Histogram", histogram),
         ("Statistics", statistics),
+        (
+            "TimeStatistics",
+            record(&[
+                ("dataset", string.clone()),
+                ("level", uint.clone()),
+                ("time_steps", u64_.clone()),
+                ("time_step_seconds", json!({"type": ["number", "null"]})),
+                (
+                    "steps",
+                    json!({"type": "array", "items": record(&[
+                        ("t", u64_.clone()),
+                        ("count", u64_.clone()),
+                        ("min", num.clone()),
+                        ("max", num.clone()),
+                        ("mean", num.clone()),
+                        ("std", num.clone()),
+                    ])}),
+                ),
+            ]),
+        ),
         (
             "Isopoints",
             record(&[
