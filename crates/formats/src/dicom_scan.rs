@@ -24,9 +24,11 @@ struct Syntax {
     big_endian: bool,
 }
 
-/// VRs whose explicit header has two reserved bytes and a 32-bit length.
-const LONG_VRS: [&[u8; 2]; 13] = [
-    b"OB", b"OD", b"OF", b"OL", b"OV", b"OW", b"SQ", b"SV", b"UC", b"UN", b"UR", b"UT", b"UV",
+/// VRs whose explicit header has a 16-bit length (PS3.5 7.1.2); every other VR — an unknown
+/// one too, which the parser reads as UN — has two reserved bytes and a 32-bit length.
+const SHORT_VRS: [&[u8; 2]; 21] = [
+    b"AE", b"AS", b"AT", b"CS", b"DA", b"DS", b"DT", b"FL", b"FD", b"IS", b"LO", b"LT", b"PN",
+    b"SH", b"SL", b"SS", b"ST", b"TM", b"UI", b"UL", b"US",
 ];
 
 const UNDEFINED: u32 = 0xFFFF_FFFF;
@@ -92,11 +94,11 @@ impl<R: Read + Seek> Walker<R> {
             return Ok((tag, None, u32_of(self.bytes::<4>()?)));
         }
         let vr = self.bytes::<2>()?;
-        let len = if LONG_VRS.contains(&&vr) {
+        let len = if SHORT_VRS.contains(&&vr) {
+            u16_of(self.bytes::<2>()?) as u32
+        } else {
             self.bytes::<2>()?;
             u32_of(self.bytes::<4>()?)
-        } else {
-            u16_of(self.bytes::<2>()?) as u32
         };
         Ok((tag, Some(vr), len))
     }

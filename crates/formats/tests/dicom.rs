@@ -224,20 +224,25 @@ fn pydicom_series_read_as_pydicom_reads_them() {
 /// parser sets aside (and zero-fills) a declared length before reading it, so opening the file
 /// cost 408 MB; the reader now refuses it first, naming the first element longer than the rest
 /// of the file and the bytes left.
+/// The second: an element with an unknown VR, which the parser reads as UN with a 32-bit
+/// length (1.5 GB here), where the first version of the check read a 16-bit one.
 #[test]
 fn an_element_longer_than_its_file_is_refused_before_it_is_read() {
-    let dir = tempfile::tempdir().unwrap();
-    let series = dir.path().join("series");
-    std::fs::create_dir_all(&series).unwrap();
-    let file = series.join("s0.dcm");
-    std::fs::copy(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dicom-408mb-element.dcm"),
-        &file,
-    )
-    .unwrap();
-    let e = err(&[series], &OpenOptions::default());
-    assert!(
-        e.contains("s0.dcm") && e.contains(" declares ") && e.contains("left in the file"),
-        "{e}"
-    );
+    for name in ["dicom-408mb-element.dcm", "dicom-unknown-vr-1.5gb.dcm"] {
+        let dir = tempfile::tempdir().unwrap();
+        let series = dir.path().join("series");
+        std::fs::create_dir_all(&series).unwrap();
+        std::fs::copy(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/data")
+                .join(name),
+            series.join("s0.dcm"),
+        )
+        .unwrap();
+        let e = err(&[series], &OpenOptions::default());
+        assert!(
+            e.contains("s0.dcm") && e.contains(" declares ") && e.contains("left in the file"),
+            "{name}: {e}"
+        );
+    }
 }
