@@ -609,6 +609,7 @@ const fetchHistogram = newestWins(async (w) => {
       vmin: h.value_min, vmax: h.value_max, gmin: h.grad_min, gmax: h.grad_max,
       vbins: h.value_bins, gbins: h.grad_bins, log,
       source: h.selection.source, region: h.selection.region, level: h.selection.level, lens: h.selection.lens,
+      time: h.selection.time,
     };
     if (!w.ranged) gradFull = h.grad_max;
     histLoads += 1;
@@ -623,8 +624,10 @@ const fetchHistogram = newestWins(async (w) => {
 
 function showHistSource() {
   if (!histo) return;
+  // The scene's time step, for a series (the histogram follows it).
+  const t = state && state.time_steps > 1 && histo.time != null ? ` · t ${histo.time}` : "";
   $("hist-source").textContent =
-    histo.source === "lens" ? `lens ${histo.region} · level ${histo.level}` : `dataset · level ${histo.level}`;
+    histo.source === "lens" ? `lens ${histo.region}${t} · level ${histo.level}` : `dataset${t} · level ${histo.level}`;
 }
 
 for (const id of ["g-min", "g-max"]) $(id).addEventListener("change", loadHistogram);
