@@ -11,7 +11,8 @@
 //   fixed rate  a step every 1/rate s whatever the frames do; the server draws what is in
 //               memory and marks a frame without its lens incomplete (the status line says so).
 // The strip is `GET /api/scenes/{id}/cached-steps`, asked for twice a second while playing and
-// once after each change of step.
+// once after each change of step. Above the slider, a plot of each step's value range and mean
+// (`GET /api/datasets/{name}/time-stats`, once per dataset) with a marker at the step shown.
 
 import { apiJson, scenePath } from "../lib/api.js";
 import { $ } from "../lib/dom.js";
@@ -19,7 +20,7 @@ import { $ } from "../lib/dom.js";
 /** Returns {toggle(on?), step(delta), stats} for the keys and the test hook: `stats` is
  * {on, steps, incomplete, cached, log: [{t, rev, frame_rev, ms}]} (live). */
 export function setupPlayback(store, outbox) {
-  const stats = { on: false, steps: 0, incomplete: 0, cached: [], log: [] };
+  const stats = { on: false, steps: 0, incomplete: 0, cached: [], timeStats: null, log: [] };
   let sent = 0; // set-time events sent by this page
   let acked = 0; // of those, the ones whose new state came back
   let dragging = false; // the slider is held
@@ -133,6 +134,50 @@ export function setupPlayback(store, outbox) {
     if (stats.on) refreshCache();
   }, 500);
 
+  // The plot of the steps' statistics.
+  let plotOf = null; // the dataset it is of
+  async function loadTimeStats(st) {
+    if (plotOf === st.dataset) return;
+    plotOf = st.dataset;
+    stats.timeStats = null;
+    try {
+      const r = await apiJson(`/api/datasets/${encodeURIComponent(st.dataset)}/time-stats`);
+      if (plotOf !== st.dataset) return;
+      stats.timeStats = r.steps;
+      drawPlot();
+    } catch (_) {
+      plotOf = null; // try again at the next change
+    }
+  }
+  function drawPlot() {
+    const c = $("time-plot");
+    const steps = stats.timeStats;
+    const st = scene();
+    const w = Math.max(1, Math.round(c.clientWidth * (window.devicePixelRatio || 1)));
+    if (c.width !== w) c.width = w;
+    const g = c.getContext("2d");
+    g.clearRect(0, 0, c.width, c.height);
+    if (!steps || !steps.length || !st) return;
+    const lo = Math.min(...steps.map((s) => s.min));
+    const hi = Math.max(...steps.map((s) => s.max));
+    const n = steps.length;
+    const x = (t) => (n > 1 ? (t / (n - 1)) * (c.width - 2) + 1 : c.width / 2);
+    const y = (v) => (hi > lo ? c.height - 1 - ((v - lo) / (hi - lo)) * (c.height - 2) : c.height / 2);
+    g.fillStyle = "rgba(100, 160, 255, 0.3)";
+    g.beginPath();
+    steps.forEach((s, t) => (t ? g.lineTo(x(t), y(s.max)) : g.moveTo(x(t), y(s.max))));
+    for (let t = n - 1; t >= 0; t--) g.lineTo(x(t), y(steps[t].min));
+    g.closePath();
+    g.fill();
+    g.strokeStyle = "#8ab4ff";
+    g.lineWidth = 1.5;
+    g.beginPath();
+    steps.forEach((s, t) => (t ? g.lineTo(x(t), y(s.mean)) : g.moveTo(x(t), y(s.mean))));
+    g.stroke();
+    g.fillStyle = "#ffcc00";
+    g.fillRect(Math.round(x(Math.min(st.t, n - 1))) - 1, 0, 2, c.height);
+  }
+
   function counter(st, t) {
     const info = store.get().info;
     const dt = info && info.time_step_seconds;
@@ -154,6 +199,10 @@ export function setupPlayback(store, outbox) {
       if ([...$("speed").options].some((o) => +o.value === st.playback.rate)) $("speed").value = String(st.playback.rate);
     }
     $("time-bar").hidden = st.time_steps <= 1;
+    if (st.time_steps > 1) {
+      loadTimeStats(st);
+      drawPlot();
+    }
     $("time").max = Math.max(0, st.time_steps - 1);
     if (document.activeElement !== $("time") || !dragging) $("time").value = st.t;
     $("time-counter").textContent = counter(st, st.t);

@@ -720,6 +720,33 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         pb,
         json!({"playing": true, "mode": "complete", "rate": 30, "repeat": "loop"})
     );
+    // The plot above the slider has every step's statistics, as the API gives them.
+    let plotted = wait_js(
+        c,
+        "the time plot",
+        "const p = window.voltileTest.playback(); return p.timeStats;",
+        |v| v.is_array(),
+    )
+    .await;
+    let api = js_async(
+        c,
+        "return (await (await fetch('/api/datasets/wave/time-stats')).json()).steps;",
+    )
+    .await;
+    assert_eq!(plotted, api);
+    assert_eq!(plotted.as_array().unwrap().len(), 4);
+    let inked = js(
+        c,
+        "const c = document.getElementById('time-plot'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+         let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n / (c.width * c.height);",
+    )
+    .await
+    .as_f64()
+    .unwrap();
+    assert!(
+        inked > 0.05,
+        "the plot draws the steps' range and mean: {inked}"
+    );
     // Every step played is in memory now: the strip under the slider shows all four.
     wait_js(
         c,
@@ -1008,7 +1035,7 @@ async fn layout_at_1280x800_help_overlay_and_touch() {
             c,
             "const ids = ['dataset', 'new-scene', 'open-tf', 'help-button', 'mode', 'shading', 'adaptive', 'scale', 'spv', 'preset',
                           'lens-on', 'slices-3d', 'clip-button', 'canvas', 'slice-color', 'slice-z', 'slice-y', 'slice-x', 'status',
-                          'step-back', 'play', 'step-fwd', 'time', 'time-cache', 'speed', 'play-mode', 'repeat'];
+                          'step-back', 'play', 'step-fwd', 'time-plot', 'time', 'time-cache', 'speed', 'play-mode', 'repeat'];
              const bad = [];
              for (const id of ids) { const r = document.getElementById(id).getBoundingClientRect();
                if (!(r.width > 0 && r.height > 0 && r.left >= 0 && r.top >= 0 && r.right <= innerWidth && r.bottom <= innerHeight)) bad.push(id + ' ' + JSON.stringify(r)); }
