@@ -156,8 +156,39 @@ async fn scene(addr: &str, dataset: &str, lens: Option<u64>, view: (u32, u32)) -
     ws
 }
 
-/// Plays `steps` steps in complete-frame mode; returns steps/s and the per-step ms.
-async fn play_complete(ws: &mut Ws, steps: u64, n: u64) -> (f64, Vec<f64>) {
+/// The stages of the frames of a run (the frame headers' timings), for the report.
+#[derive(Default)]
+struct Stages {
+    read: Vec<f64>,
+    render: Vec<f64>,
+    encode: Vec<f64>,
+    wait: Vec<f64>,
+}
+
+impl Stages {
+    fn add(&mut self, h: &Value) {
+        let t = &h["timings"];
+        let ms = |k: &str| t[k].as_f64().unwrap_or(0.0);
+        self.read.push(ms("read_ms") + ms("transfer_ms"));
+        self.render.push(ms("render_ms"));
+        self.encode.push(ms("encode_ms"));
+        self.wait.push(ms("wait_ms"));
+    }
+
+    fn medians(&mut self) -> String {
+        format!(
+            "read {:.1}, render {:.1}, encode {:.1}, wait {:.1}",
+            median(&mut self.read),
+            median(&mut self.render),
+            median(&mut self.encode),
+            median(&mut self.wait)
+        )
+    }
+}
+
+/// Plays `steps` steps in complete-frame mode; returns steps/s, the per-step ms and the
+/// frames' stage timings.
+async fn play_complete(ws: &mut Ws, steps: u64, n: u64) -> (f64, Vec<f64>, Stages) {
     let rev = event(
         ws,
         json!({"type": "set-playback", "playback": {"playing": true, "mode": "complete", "rate": 120}}),
@@ -165,15 +196,16 @@ async fn play_complete(ws: &mut Ws, steps: u64, n: u64) -> (f64, Vec<f64>) {
     .await;
     first_frame_of(ws, rev).await;
     let mut per = Vec::new();
+    let mut stages = Stages::default();
     let t0 = Instant::now();
     for k in 1..=steps {
         let s = Instant::now();
         let rev = event(ws, json!({"type": "set-time", "t": k % n})).await;
-        first_frame_of(ws, rev).await;
+        stages.add(&first_frame_of(ws, rev).await);
         per.push(s.elapsed().as_secs_f64() * 1e3);
     }
     let secs = t0.elapsed().as_secs_f64();
-    (steps as f64 / secs, per)
+    (steps as f64 / secs, per, stages)
 }
 
 #[tokio::main]
@@ -200,21 +232,22 @@ async fn main() {
         view.0,
         view.1
     );
-    out += "| run | steps/s | median ms per step | p90 ms |\n|---|---:|---:|---:|\n";
+    out += "| run | steps/s | median ms per step | p90 ms | frame stages, median ms |\n|---|---:|---:|---:|---|\n";
     for (label, lens) in [
         ("complete frames, context level only", None),
         ("complete frames, with a lens at level 0", Some(lens_edge)),
     ] {
         let mut ws = scene(&addr, &dataset, lens, view).await;
-        let (sps, mut per) = play_complete(&mut ws, steps, n).await;
+        let (sps, mut per, mut stages) = play_complete(&mut ws, steps, n).await;
         let label = match lens {
             Some(e) => format!("{label} ({e}³)"),
             None => label.to_string(),
         };
         out += &format!(
-            "| {label} | {sps:.1} | {:.1} | {:.1} |\n",
+            "| {label} | {sps:.1} | {:.1} | {:.1} | {} |\n",
             median(&mut per),
-            pct(&mut per, 0.9)
+            pct(&mut per, 0.9),
+            stages.medians()
         );
         let _ = ws.close(None).await;
     }
