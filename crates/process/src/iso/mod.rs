@@ -17,6 +17,7 @@
 //! different threads, or from successive slabs of a volume that never fits in memory
 //! ([`SlabIsosurfacer`]), concatenate into exactly the one-piece mesh: no cracks, no duplicates.
 
+mod extract;
 mod tables;
 
 use crate::gradient::GradientField;
@@ -119,58 +120,7 @@ struct Ctx<'f, 'a, T: Voxel> {
     origin: [f64; 3],
     nx: usize,
     ny: usize,
-}
-
-/// Per-slice state: inside mask and in-slice edge ids.
-struct SliceIds {
-    mask: Vec<u8>,
-    xid: Vec<u32>,
-    yid: Vec<u32>,
-}
-
-impl SliceIds {
-    fn new(n: usize) -> Self {
-        SliceIds {
-            mask: vec![0; n],
-            xid: vec![NONE; n],
-            yid: vec![NONE; n],
-        }
-    }
-}
-
-/// (id array, dx, dy) of each cube edge relative to the cell's corner c0; arrays are
-/// 0: x-edges of the lower slice, 1: its y-edges, 2, 3: the same for the upper slice, 4: z-edges.
-const EDGE_SRC: [(usize, usize, usize); 12] = [
-    (0, 0, 0),
-    (1, 1, 0),
-    (0, 0, 1),
-    (1, 0, 0),
-    (2, 0, 0),
-    (3, 1, 0),
-    (2, 0, 1),
-    (3, 0, 0),
-    (4, 0, 0),
-    (4, 1, 0),
-    (4, 1, 1),
-    (4, 0, 1),
-];
-
-/// The marching-cubes case of each cell of a row, from the four corner rows' masks.
-#[inline(always)]
-fn row_cases(a0: &[u8], a1: &[u8], b0: &[u8], b1: &[u8], cases: &mut [u8]) {
-    let n = cases.len();
-    let (a0l, a0r, a1l, a1r) = (&a0[..n], &a0[1..=n], &a1[..n], &a1[1..=n]);
-    let (b0l, b0r, b1l, b1r) = (&b0[..n], &b0[1..=n], &b1[..n], &b1[1..=n]);
-    for x in 0..n {
-        cases[x] = a0l[x]
-            | a0r[x] << 1
-            | a1r[x] << 2
-            | a1l[x] << 3
-            | b0l[x] << 4
-            | b0r[x] << 5
-            | b1r[x] << 6
-            | b1l[x] << 7;
-    }
+    threshold: Threshold<T>,
 }
 
 impl<T: Voxel> Ctx<'_, '_, T> {
@@ -178,7 +128,7 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         let n = self.nx * self.ny;
         let slice = &self.field.slice(z)[..n];
         let mask = &mut mask[..n];
-        match inside_threshold::<T>(self.level) {
+        match self.threshold {
             Threshold::Above(thr) => {
                 for (m, &v) in mask.iter_mut().zip(slice) {
                     *m = (v > thr) as u8;
@@ -224,185 +174,11 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         };
         (pos, n)
     }
-
-    /// Number of in-slice (x and y) crossing edges of a slice mask.
-    fn count_slice(&self, mask: &[u8]) -> usize {
-        let (nx, ny) = (self.nx, self.ny);
-        let mut n = 0usize;
-        for y in 0..ny {
-            let row = &mask[y * nx..(y + 1) * nx];
-            n += row
-                .windows(2)
-                .map(|w| (w[0] != w[1]) as usize)
-                .sum::<usize>();
-            if y + 1 < ny {
-                let below = &mask[(y + 1) * nx..(y + 2) * nx];
-                n += row
-                    .iter()
-                    .zip(below)
-                    .map(|(a, b)| (a != b) as usize)
-                    .sum::<usize>();
-            }
-        }
-        n
-    }
-
-    /// In-slice edge vertices of slice `z`, in canonical order (row by row, x-edge before
-    /// y-edge at each voxel); ghosts are numbered only.
-    fn slice_vertices(&self, z: u64, s: &mut SliceIds, sink: &mut Sink, ghost: bool) {
-        let (nx, ny) = (self.nx, self.ny);
-        for y in 0..ny {
-            let row = &s.mask[y * nx..(y + 1) * nx];
-            let below = if y + 1 < ny {
-                Some(&s.mask[(y + 1) * nx..(y + 2) * nx])
-            } else {
-                None
-            };
-            for x in 0..nx {
-                let m = row[x];
-                if x + 1 < nx && row[x + 1] != m {
-                    s.xid[y * nx + x] = if ghost {
-                        sink.ghost()
-                    } else {
-                        let (p, n) = self.vertex([x, y], z, 0);
-                        sink.push(p, n)
-                    };
-                }
-                if let Some(b) = below
-                    && b[x] != m
-                {
-                    s.yid[y * nx + x] = if ghost {
-                        sink.ghost()
-                    } else {
-                        let (p, n) = self.vertex([x, y], z, 1);
-                        sink.push(p, n)
-                    };
-                }
-            }
-        }
-    }
-
-    /// Vertical edge vertices between slices `z` and `z + 1`.
-    fn z_vertices(&self, z: u64, m0: &[u8], m1: &[u8], zid: &mut [u32], sink: &mut Sink) {
-        let nx = self.nx;
-        for (i, (&a, &b)) in m0.iter().zip(m1).enumerate() {
-            if a != b {
-                let (p, n) = self.vertex([i % nx, i / nx], z, 2);
-                zid[i] = sink.push(p, n);
-            }
-        }
-    }
-
-    /// Triangles of the layer between two slices.
-    fn cells(&self, s0: &SliceIds, s1: &SliceIds, zid: &[u32], cases: &mut [u8], sink: &mut Sink) {
-        let (nx, ny) = (self.nx, self.ny);
-        let tab = table();
-        let ids: [&[u32]; 5] = [&s0.xid, &s0.yid, &s1.xid, &s1.yid, zid];
-        let edge_off: [(usize, usize); 12] = EDGE_SRC.map(|(a, dx, dy)| (a, dy * nx + dx));
-        let out = &mut *sink.indices;
-        let mut w = sink.written_indices;
-        for y in 0..ny - 1 {
-            let cases = &mut cases[..nx - 1];
-            row_cases(
-                &s0.mask[y * nx..(y + 1) * nx],
-                &s0.mask[(y + 1) * nx..(y + 2) * nx],
-                &s1.mask[y * nx..(y + 1) * nx],
-                &s1.mask[(y + 1) * nx..(y + 2) * nx],
-                cases,
-            );
-            for (x, &c) in cases.iter().enumerate() {
-                if c == 0 || c == 255 {
-                    continue;
-                }
-                let base = y * nx + x;
-                for tri in tab.triangles(c as usize) {
-                    for (k, &e) in tri.iter().enumerate() {
-                        let (arr, o) = edge_off[e as usize];
-                        out[w + k] = ids[arr][base + o];
-                    }
-                    w += 3;
-                }
-            }
-        }
-        sink.written_indices = w;
-    }
-
-    /// Counting pass over layers `layers` (layer `z` lies between slices `z` and `z + 1`).
-    fn count(&self, layers: Range<u64>) -> Counts {
-        let n = self.nx * self.ny;
-        let total_z = self.field.total_z();
-        let tab = table();
-        let mut m0 = vec![0u8; n];
-        let mut m1 = vec![0u8; n];
-        let mut cases = vec![0u8; self.nx];
-        let mut c = Counts::default();
-        if layers.is_empty() {
-            return c;
-        }
-        self.fill_mask(layers.start, &mut m0);
-        c.own += self.count_slice(&m0);
-        for z in layers.clone() {
-            self.fill_mask(z + 1, &mut m1);
-            c.own += m0
-                .iter()
-                .zip(&m1)
-                .map(|(a, b)| (a != b) as usize)
-                .sum::<usize>();
-            if z + 1 < layers.end || z + 2 == total_z {
-                c.own += self.count_slice(&m1);
-            }
-            let nx = self.nx;
-            for y in 0..self.ny - 1 {
-                let cases = &mut cases[..nx - 1];
-                row_cases(
-                    &m0[y * nx..(y + 1) * nx],
-                    &m0[(y + 1) * nx..(y + 2) * nx],
-                    &m1[y * nx..(y + 1) * nx],
-                    &m1[(y + 1) * nx..(y + 2) * nx],
-                    cases,
-                );
-                c.triangles += cases
-                    .iter()
-                    .map(|&k| (tab.start[k as usize + 1] - tab.start[k as usize]) as usize)
-                    .sum::<usize>();
-            }
-            std::mem::swap(&mut m0, &mut m1);
-        }
-        c
-    }
-
-    /// Fill pass over `layers`, writing into `sink`.
-    fn fill(&self, layers: Range<u64>, sink: &mut Sink) {
-        let n = self.nx * self.ny;
-        let total_z = self.field.total_z();
-        let mut cur = SliceIds::new(n);
-        let mut nxt = SliceIds::new(n);
-        let mut zid = vec![NONE; n];
-        let mut cases = vec![0u8; self.nx];
-        if layers.is_empty() {
-            return;
-        }
-        self.fill_mask(layers.start, &mut cur.mask);
-        self.slice_vertices(layers.start, &mut cur, sink, false);
-        for z in layers.clone() {
-            self.fill_mask(z + 1, &mut nxt.mask);
-            self.z_vertices(z, &cur.mask, &nxt.mask, &mut zid, sink);
-            let ghost = z + 1 == layers.end && z + 2 != total_z;
-            self.slice_vertices(z + 1, &mut nxt, sink, ghost);
-            self.cells(&cur, &nxt, &zid, &mut cases, sink);
-            std::mem::swap(&mut cur, &mut nxt);
-        }
-        debug_assert_eq!(
-            sink.written_indices,
-            sink.indices.len(),
-            "count and fill passes agree"
-        );
-        debug_assert!(sink.next >= sink.positions.len());
-    }
 }
 
 /// How "inside" (`v > level`, compared in f64) reads in the voxel type itself, so that the
 /// mask loop compares native values and vectorises.
+#[derive(Clone, Copy)]
 enum Threshold<T> {
     /// Inside exactly when `v > thr`.
     Above(T),
@@ -474,6 +250,7 @@ fn extract<T: Voxel>(
         origin: opts.origin,
         nx: field.nx(),
         ny: field.ny(),
+        threshold: inside_threshold(opts.level),
     };
     let n = layers.end.saturating_sub(layers.start);
     if n == 0 {
@@ -484,7 +261,8 @@ fn extract<T: Voxel>(
         .map(|i| layers.start + n * i / pieces..layers.start + n * (i + 1) / pieces)
         .filter(|r| !r.is_empty())
         .collect();
-    let counts: Vec<Counts> = ranges.par_iter().map(|r| ctx.count(r.clone())).collect();
+    let (counts, bits): (Vec<Counts>, Vec<extract::Bits>) =
+        ranges.par_iter().map(|r| ctx.count(r.clone())).unzip();
     let own: usize = counts.iter().map(|c| c.own).sum();
     let tris: usize = counts.iter().map(|c| c.triangles).sum();
     let (v0, i0) = (mesh.positions.len(), mesh.indices.len());
@@ -496,7 +274,7 @@ fn extract<T: Voxel>(
     let mut idx = &mut mesh.indices[i0..];
     let mut base = v0 as u32;
     let mut jobs = Vec::with_capacity(ranges.len());
-    for (r, c) in ranges.into_iter().zip(&counts) {
+    for ((r, c), b) in ranges.into_iter().zip(&counts).zip(&bits) {
         let (p, rest_p) = std::mem::take(&mut pos).split_at_mut(c.own);
         let (q, rest_n) = std::mem::take(&mut nrm).split_at_mut(c.own);
         let (t, rest_i) = std::mem::take(&mut idx).split_at_mut(3 * c.triangles);
@@ -505,6 +283,7 @@ fn extract<T: Voxel>(
         idx = rest_i;
         jobs.push((
             r,
+            b,
             Sink {
                 positions: p,
                 normals: q,
@@ -517,7 +296,7 @@ fn extract<T: Voxel>(
         base += c.own as u32;
     }
     jobs.into_par_iter()
-        .for_each(|(r, mut sink)| ctx.fill(r, &mut sink));
+        .for_each(|(r, b, mut sink)| ctx.fill(r, b, &mut sink));
 }
 
 fn check_level(level: f64) -> Result<()> {
@@ -740,6 +519,7 @@ pub fn isopoints<T: Voxel>(vol: &Volume<T>, opts: &IsoOptions) -> Result<Isopoin
             origin: opts.origin,
             nx: d.x as usize,
             ny: d.y as usize,
+            threshold: inside_threshold(opts.level),
         };
         let parts: Vec<PointCloud> = (0..d.z - 1)
             .into_par_iter()
@@ -805,5 +585,152 @@ impl<T: Voxel> Ctx<'_, '_, T> {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tables::{CORNERS, EDGES, table};
+    use super::*;
+
+    /// A small deterministic generator (no dependency for a handful of test volumes).
+    fn lcg(seed: &mut u64) -> u64 {
+        *seed = seed
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        *seed >> 33
+    }
+
+    /// Marching cubes the slow way: every cell on its own, its case from the eight corners
+    /// compared in f64, each triangle's corners interpolated on the spot (no shared vertices, no
+    /// bit masks, no parts). Returns the triangles in layer, row, cell order and the number of
+    /// distinct crossing grid edges.
+    fn brute_force<T: Voxel>(vol: &Volume<T>, level: f64) -> (Vec<[[f32; 3]; 3]>, usize) {
+        let d = vol.dims();
+        let inside = |x: u64, y: u64, z: u64| vol.get(x, y, z).to_f64() > level;
+        let point = |p: [u64; 3], axis: usize| {
+            let mut q = p;
+            q[axis] += 1;
+            let a = vol.get(p[0], p[1], p[2]).to_f64();
+            let b = vol.get(q[0], q[1], q[2]).to_f64();
+            let mut t = (level - a) / (b - a);
+            if !t.is_finite() {
+                t = 0.5;
+            }
+            let t = t.clamp(0.0, 1.0);
+            [0, 1, 2].map(|k| (p[k] as f64 + if k == axis { t } else { 0.0 }) as f32)
+        };
+        let mut tris = Vec::new();
+        for z in 0..d.z - 1 {
+            for y in 0..d.y - 1 {
+                for x in 0..d.x - 1 {
+                    let corner = |c: [u8; 3]| [x + c[0] as u64, y + c[1] as u64, z + c[2] as u64];
+                    let mut case = 0;
+                    for (k, &c) in CORNERS.iter().enumerate() {
+                        let p = corner(c);
+                        case |= (inside(p[0], p[1], p[2]) as usize) << k;
+                    }
+                    for tri in table().triangles(case) {
+                        tris.push(tri.map(|e| {
+                            let (a, b) = EDGES[e as usize];
+                            let (ca, cb) = (CORNERS[a as usize], CORNERS[b as usize]);
+                            let axis = (0..3).find(|&k| ca[k] != cb[k]).unwrap_or(0);
+                            let lo = if ca[axis] < cb[axis] { ca } else { cb };
+                            point(corner(lo), axis)
+                        }));
+                    }
+                }
+            }
+        }
+        let mut edges = 0;
+        for z in 0..d.z {
+            for y in 0..d.y {
+                for x in 0..d.x {
+                    let v = inside(x, y, z);
+                    edges += (x + 1 < d.x && inside(x + 1, y, z) != v) as usize;
+                    edges += (y + 1 < d.y && inside(x, y + 1, z) != v) as usize;
+                    edges += (z + 1 < d.z && inside(x, y, z + 1) != v) as usize;
+                }
+            }
+        }
+        (tris, edges)
+    }
+
+    fn check_against_brute_force<T: Voxel>(vol: &Volume<T>, level: f64) -> usize {
+        let m = isosurface(vol, &IsoOptions::new(level)).unwrap().mesh;
+        let (tris, edges) = brute_force(vol, level);
+        let got: Vec<[[f32; 3]; 3]> = m
+            .indices
+            .chunks_exact(3)
+            .map(|t| [0, 1, 2].map(|k| m.positions[t[k] as usize]))
+            .collect();
+        assert_eq!(got, tris, "{} level {level}", vol.dims());
+        assert_eq!(m.vertex_count(), edges, "one vertex per crossing edge");
+        tris.len()
+    }
+
+    #[test]
+    fn cases_match_brute_force_marching_cubes_on_random_volumes() {
+        let mut seed = 7u64;
+        let mut total = 0;
+        // Rows shorter than, equal to and longer than one 64-bit word, and thin volumes.
+        for (nx, ny, nz) in [
+            (2, 2, 2),
+            (3, 5, 4),
+            (7, 2, 9),
+            (63, 3, 4),
+            (64, 4, 3),
+            (65, 5, 4),
+            (129, 3, 3),
+            (130, 6, 5),
+        ] {
+            let d = Dims::new(nx, ny, nz);
+            let bytes: Vec<u8> = (0..d.voxels())
+                .map(|_| (lcg(&mut seed) % 4) as u8)
+                .collect();
+            let vol = Volume::from_vec(d, bytes).unwrap();
+            for level in [0.5, 1.5, 2.5, -1.0, 3.0] {
+                total += check_against_brute_force(&vol, level);
+            }
+            let floats: Vec<f32> = (0..d.voxels())
+                .map(|_| (lcg(&mut seed) % 2001) as f32 / 1000.0 - 1.0)
+                .collect();
+            let vol = Volume::from_vec(d, floats).unwrap();
+            total += check_against_brute_force(&vol, 0.0);
+            total += check_against_brute_force(&vol, 0.25);
+        }
+        assert!(
+            total > 10_000,
+            "the volumes cross the levels ({total} triangles)"
+        );
+    }
+
+    #[test]
+    fn one_and_two_threads_give_identical_meshes() {
+        let mut seed = 11u64;
+        let d = Dims::new(70, 33, 41);
+        let data: Vec<u8> = (0..d.voxels()).map(|_| lcg(&mut seed) as u8).collect();
+        let vol = Volume::from_vec(d, data).unwrap();
+        let opts = IsoOptions::new(127.5);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| isosurface(&vol, &opts).unwrap().mesh)
+        };
+        let one = run(1);
+        assert!(one.triangle_count() > 10_000);
+        for threads in [2, 3] {
+            let m = run(threads);
+            assert_eq!(m.indices, one.indices, "{threads} threads");
+            let bits = |v: &[[f32; 3]]| v.iter().flatten().map(|c| c.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&m.positions),
+                bits(&one.positions),
+                "{threads} threads"
+            );
+            assert_eq!(bits(&m.normals), bits(&one.normals), "{threads} threads");
+        }
     }
 }
