@@ -226,11 +226,15 @@ fn inside_threshold<T: Voxel>(level: f64) -> Threshold<T> {
     }
 }
 
-/// Grows a vector by `n` zeroed elements (a fresh allocation stays lazily zeroed).
-fn grow<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
+/// Grows a vector by `n` zeroed elements (a fresh allocation stays lazily zeroed). The new
+/// memory is advised to use huge pages: a 256³ mesh of this benchmark is 130 MB of fresh output,
+/// and its 4 KiB page faults were a fifth of the extraction's CPU time.
+fn grow<T: Copy + Default + bytemuck::Zeroable>(v: &mut Vec<T>, n: usize) {
     if v.is_empty() {
-        *v = vec![T::default(); n];
+        *v = crate::alloc::zeroed_vec(n);
     } else {
+        v.reserve(n);
+        crate::alloc::advise_huge_pages(&v.spare_capacity_mut()[..n]);
         v.resize(v.len() + n, T::default());
     }
 }
