@@ -218,140 +218,188 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         (c, bits)
     }
 
-    /// In-slice edge vertices of slice `z`, in canonical order (row by row, x-edge before
-    /// y-edge at each voxel); ghosts are numbered only.
-    fn slice_vertices(&self, z: u64, s: &[u64], ids: &mut EdgeIds, sink: &mut Sink, ghost: bool) {
-        let (nx, ny, wpr) = (self.nx, self.ny, self.words_per_row());
-        for y in 0..ny {
-            let r = &s[y * wpr..(y + 1) * wpr];
-            let below = (y + 1 < ny).then(|| &s[(y + 1) * wpr..(y + 2) * wpr]);
-            for w in 0..wpr {
-                let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
-                let yc = below.map_or(0, |q| r[w] ^ q[w]);
-                for_bits(xc | yc, w, |x, b| {
-                    let i = y * nx + x;
-                    if xc >> b & 1 != 0 {
-                        ids.x[i] = if ghost {
-                            sink.ghost()
+    /// Numbers the crossing in-slice edges of row `y` of slice `z` from `*next` on, in
+    /// canonical order (x-edge before y-edge at each voxel), into `ids.x` / `ids.y` by voxel;
+    /// with a sink, also writes their vertices.
+    fn in_slice_row(
+        &self,
+        (z, y): (u64, usize),
+        s: &[u64],
+        ids: &mut RowIds,
+        next: &mut u32,
+        mut sink: Option<&mut Sink>,
+    ) {
+        let wpr = self.words_per_row();
+        let r = &s[y * wpr..(y + 1) * wpr];
+        let below = (y + 1 < self.ny).then(|| &s[(y + 1) * wpr..(y + 2) * wpr]);
+        for w in 0..wpr {
+            let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
+            let yc = below.map_or(0, |q| r[w] ^ q[w]);
+            for_bits(xc | yc, w, |x, b| {
+                for (axis, crossing) in [(0, xc), (1, yc)] {
+                    if crossing >> b & 1 != 0 {
+                        let id = *next;
+                        *next += 1;
+                        if let Some(sink) = sink.as_deref_mut() {
+                            let (p, n) = self.vertex([x, y], z, axis);
+                            sink.put(id, p, n);
+                        }
+                        if axis == 0 {
+                            ids.x[x] = id;
                         } else {
-                            let (p, n) = self.vertex([x, y], z, 0);
-                            sink.push(p, n)
-                        };
+                            ids.y[x] = id;
+                        }
                     }
-                    if yc >> b & 1 != 0 {
-                        ids.y[i] = if ghost {
-                            sink.ghost()
-                        } else {
-                            let (p, n) = self.vertex([x, y], z, 1);
-                            sink.push(p, n)
-                        };
-                    }
-                });
-            }
-        }
-    }
-
-    /// Vertical edge vertices between slices `z` and `z + 1`.
-    fn z_vertices(&self, z: u64, s0: &[u64], s1: &[u64], zid: &mut [u32], sink: &mut Sink) {
-        let (nx, wpr) = (self.nx, self.words_per_row());
-        for y in 0..self.ny {
-            for w in 0..wpr {
-                let i = y * wpr + w;
-                for_bits(s0[i] ^ s1[i], w, |x, _| {
-                    let (p, n) = self.vertex([x, y], z, 2);
-                    zid[y * nx + x] = sink.push(p, n);
-                });
-            }
-        }
-    }
-
-    /// Triangles of the layer between slices `z` and `z + 1`.
-    fn cells(&self, bits: (&[u64], &[u64]), ids: (&EdgeIds, &EdgeIds, &[u32]), sink: &mut Sink) {
-        let nx = self.nx;
-        let tab = table();
-        let (lo, hi, zid) = ids;
-        let arrays: [&[u32]; 5] = [&lo.x, &lo.y, &hi.x, &hi.y, zid];
-        let edge_off: [(usize, usize); 12] = EDGE_SRC.map(|(a, dx, dy)| (a, dy * nx + dx));
-        let out = &mut *sink.indices;
-        let mut w = sink.written_indices;
-        for y in 0..self.ny - 1 {
-            self.active_cells(&self.cell_rows(bits.0, bits.1, y), |x, case| {
-                let base = y * nx + x;
-                for tri in tab.triangles(case) {
-                    for (k, &e) in tri.iter().enumerate() {
-                        let (arr, o) = edge_off[e as usize];
-                        out[w + k] = arrays[arr][base + o];
-                    }
-                    w += 3;
                 }
             });
         }
+    }
+
+    /// Numbers and writes the vertical edge vertices of row `y` between slices `z` and `z + 1`.
+    fn z_row(
+        &self,
+        (z, y): (u64, usize),
+        s: (&[u64], &[u64]),
+        ids: &mut [u32],
+        next: &mut u32,
+        sink: &mut Sink,
+    ) {
+        let wpr = self.words_per_row();
+        for w in 0..wpr {
+            let i = y * wpr + w;
+            for_bits(s.0[i] ^ s.1[i], w, |x, _| {
+                let (p, n) = self.vertex([x, y], z, 2);
+                sink.put(*next, p, n);
+                ids[x] = *next;
+                *next += 1;
+            });
+        }
+    }
+
+    /// Triangles of cell row `y` of the layer between slices `z` and `z + 1`, from the ids of
+    /// rows `y` (`r0`) and `y + 1` (`r1`).
+    fn cell_row(
+        &self,
+        bits: (&[u64], &[u64]),
+        y: usize,
+        r0: &LayerRow,
+        r1: &LayerRow,
+        sink: &mut Sink,
+    ) {
+        let tab = table();
+        let arrays: [&[u32]; 8] = [
+            &r0.lo.x, &r1.lo.x, &r0.lo.y, &r0.hi.x, &r1.hi.x, &r0.hi.y, &r0.z, &r1.z,
+        ];
+        let out = &mut *sink.indices;
+        let mut w = sink.written_indices;
+        self.active_cells(&self.cell_rows(bits.0, bits.1, y), |x, case| {
+            for tri in tab.triangles(case) {
+                for (k, &e) in tri.iter().enumerate() {
+                    let (a, dx) = EDGE_SRC[e as usize];
+                    out[w + k] = arrays[a as usize][x + dx as usize];
+                }
+                w += 3;
+            }
+        });
         sink.written_indices = w;
     }
 
     /// Fill pass over `layers`, from the counting pass's bits, writing into `sink`.
+    ///
+    /// Vertex ids follow the canonical order (slice `a`'s in-slice edges, layer `a`'s z-edges,
+    /// slice `a + 1`'s in-slice edges, …), but the pass walks each layer row by row: three
+    /// running counters (the lower slice's, the layer's z-edges', the upper slice's) number the
+    /// crossings of each row as it goes, and every vertex is written at its id. So the ids a
+    /// row of cells needs are in two rows' buffers, never in slice-sized arrays, and each row
+    /// of samples is read while it is in cache. The lower slice's ids are numbered again
+    /// (cheaply, from its bits) rather than kept from the layer before.
     pub(super) fn fill(&self, layers: Range<u64>, bits: &Bits, sink: &mut Sink) {
         if layers.is_empty() {
             return;
         }
-        let n = self.nx * self.ny;
+        let (nx, ny) = (self.nx, self.ny);
         let total_z = self.field.total_z();
-        let mut cur = EdgeIds::new(n);
-        let mut nxt = EdgeIds::new(n);
-        let mut zid = vec![NONE; n];
-        self.slice_vertices(
-            layers.start,
-            bits.slice(layers.start),
-            &mut cur,
-            sink,
-            false,
-        );
+        let mut rows = [LayerRow::new(nx), LayerRow::new(nx)];
+        // The lower slice's first id and size.
+        let mut lo_base = sink.base;
+        let mut lo_count = self.count_slice(bits.slice(layers.start)) as u32;
         for z in layers.clone() {
             let (s0, s1) = (bits.slice(z), bits.slice(z + 1));
-            self.z_vertices(z, s0, s1, &mut zid, sink);
+            let z_base = lo_base + lo_count;
+            let z_count: u32 = s0.iter().zip(s1).map(|(a, b)| (a ^ b).count_ones()).sum();
+            let hi_base = z_base + z_count;
             let ghost = z + 1 == layers.end && z + 2 != total_z;
-            self.slice_vertices(z + 1, s1, &mut nxt, sink, ghost);
-            self.cells((s0, s1), (&cur, &nxt, &zid), sink);
-            std::mem::swap(&mut cur, &mut nxt);
+            let (mut lo_next, mut z_next, mut hi_next) = (lo_base, z_base, hi_base);
+            for y in 0..ny {
+                let row = &mut rows[y & 1];
+                let lo_sink = (z == layers.start).then_some(&mut *sink);
+                self.in_slice_row((z, y), s0, &mut row.lo, &mut lo_next, lo_sink);
+                self.z_row((z, y), (s0, s1), &mut row.z, &mut z_next, sink);
+                let hi_sink = (!ghost).then_some(&mut *sink);
+                self.in_slice_row((z + 1, y), s1, &mut row.hi, &mut hi_next, hi_sink);
+                if y >= 1 {
+                    let (r0, r1) = if y & 1 == 1 {
+                        (&rows[0], &rows[1])
+                    } else {
+                        (&rows[1], &rows[0])
+                    };
+                    self.cell_row((s0, s1), y - 1, r0, r1, sink);
+                }
+            }
+            debug_assert_eq!((lo_next, z_next), (z_base, hi_base));
+            lo_base = hi_base;
+            lo_count = hi_next - hi_base;
         }
         debug_assert_eq!(
             sink.written_indices,
             sink.indices.len(),
             "count and fill passes agree"
         );
-        debug_assert!(sink.next >= sink.positions.len());
     }
 }
 
-/// Vertex ids of the crossing in-slice edges of one slice, by voxel (only crossing edges are
-/// ever read, so stale ids elsewhere do no harm).
-struct EdgeIds {
+/// Vertex ids of one row's crossing in-slice edges, by voxel (only crossing edges are ever
+/// read, so stale ids elsewhere do no harm).
+struct RowIds {
     x: Vec<u32>,
     y: Vec<u32>,
 }
 
-impl EdgeIds {
-    fn new(n: usize) -> Self {
-        EdgeIds {
-            x: vec![NONE; n],
-            y: vec![NONE; n],
+/// The ids of one row of a layer: its lower slice's, its upper slice's and its z-edges.
+struct LayerRow {
+    lo: RowIds,
+    hi: RowIds,
+    z: Vec<u32>,
+}
+
+impl LayerRow {
+    fn new(nx: usize) -> Self {
+        let ids = || RowIds {
+            x: vec![NONE; nx],
+            y: vec![NONE; nx],
+        };
+        LayerRow {
+            lo: ids(),
+            hi: ids(),
+            z: vec![NONE; nx],
         }
     }
 }
 
-/// (id array, dx, dy) of each cube edge relative to the cell's corner c0; arrays are
-/// 0: x-edges of the lower slice, 1: its y-edges, 2, 3: the same for the upper slice, 4: z-edges.
-const EDGE_SRC: [(usize, usize, usize); 12] = [
-    (0, 0, 0),
-    (1, 1, 0),
-    (0, 0, 1),
-    (1, 0, 0),
-    (2, 0, 0),
-    (3, 1, 0),
-    (2, 0, 1),
-    (3, 0, 0),
-    (4, 0, 0),
-    (4, 1, 0),
-    (4, 1, 1),
-    (4, 0, 1),
+/// Where each cube edge's id is, relative to the cell's corner c0: (array of
+/// [`Ctx::cell_row`]'s eight — lower slice x-edges of rows y and y + 1, its y-edges of row y,
+/// the same three for the upper slice, z-edges of rows y and y + 1 — and dx).
+const EDGE_SRC: [(u8, u8); 12] = [
+    (0, 0),
+    (2, 1),
+    (1, 0),
+    (2, 0),
+    (3, 0),
+    (5, 1),
+    (4, 0),
+    (5, 0),
+    (6, 0),
+    (6, 1),
+    (7, 1),
+    (7, 0),
 ];

@@ -90,26 +90,16 @@ struct Sink<'m> {
     indices: &'m mut [u32],
     /// Global id of the part's first vertex.
     base: u32,
-    /// Vertices emitted so far (own, then ghosts, which are only numbered).
-    next: usize,
     written_indices: usize,
 }
 
 impl Sink<'_> {
+    /// Writes vertex `id` (global) of the part.
     #[inline(always)]
-    fn push(&mut self, pos: [f32; 3], n: [f32; 3]) -> u32 {
-        let i = self.next;
+    fn put(&mut self, id: u32, pos: [f32; 3], n: [f32; 3]) {
+        let i = (id - self.base) as usize;
         self.positions[i] = pos;
         self.normals[i] = n;
-        self.next += 1;
-        self.base + i as u32
-    }
-    /// Numbers a vertex that the next part owns (and writes).
-    #[inline(always)]
-    fn ghost(&mut self) -> u32 {
-        let i = self.next;
-        self.next += 1;
-        self.base + i as u32
     }
 }
 
@@ -293,7 +283,6 @@ fn extract<T: Voxel>(
                 normals: q,
                 indices: t,
                 base,
-                next: 0,
                 written_indices: 0,
             },
         ));
