@@ -71,6 +71,14 @@ impl GradRow {
     }
 }
 
+/// The two samples and gradients at the ends of one grid edge ([`GradientField::edge`]).
+pub(crate) struct Edge<T> {
+    pub a: T,
+    pub b: T,
+    pub grad_a: [f32; 3],
+    pub grad_b: [f32; 3],
+}
+
 /// A view of samples (a whole volume, or slices `z0..z0 + n` of a volume `total_z` tall) that
 /// yields gradients on demand.
 #[derive(Debug, Clone, Copy)]
@@ -243,7 +251,19 @@ impl<'a, T: Voxel> GradientField<'a, T> {
     /// [`GradientField::grad_at`] gives them, with a direct-offset path away from the borders.
     #[inline]
     pub fn edge_gradients(&self, x: usize, y: usize, z: u64, axis: usize) -> ([f32; 3], [f32; 3]) {
+        let e = self.edge(x, y, z, axis);
+        (e.grad_a, e.grad_b)
+    }
+
+    /// The samples and gradients at both ends of the grid edge from (x, y, z) along `axis`
+    /// (the isosurface's vertices need all four; the index is computed once).
+    #[inline(always)]
+    pub(crate) fn edge(&self, x: usize, y: usize, z: u64, axis: usize) -> Edge<T> {
         let (nx, ny) = (self.nx, self.ny);
+        let slice = nx * ny;
+        let i = ((z - self.z0) as usize * ny + y) * nx + x;
+        let j = i + [1, nx, slice][axis];
+        let d = self.data;
         let step = [
             (axis == 0) as usize,
             (axis == 1) as usize,
@@ -256,14 +276,18 @@ impl<'a, T: Voxel> GradientField<'a, T> {
             && z >= 1
             && z + 1 + (step[2] as u64) < self.total_z;
         if !interior {
-            let a = self.grad_at(x, y, z);
-            let b = self.grad_at(x + step[0], y + step[1], z + step[2] as u64);
-            return (a, b);
+            let (x2, y2, z2) = match axis {
+                0 => (x + 1, y, z),
+                1 => (x, y + 1, z),
+                _ => (x, y, z + 1),
+            };
+            return Edge {
+                a: d[i],
+                b: d[j],
+                grad_a: self.grad_at(x, y, z),
+                grad_b: self.grad_at(x2, y2, z2),
+            };
         }
-        let slice = nx * ny;
-        let i = ((z - self.z0) as usize * ny + y) * nx + x;
-        let j = i + [1, nx, slice][axis];
-        let d = self.data;
         let c = self.central;
         let g = |i: usize| {
             [
@@ -272,7 +296,12 @@ impl<'a, T: Voxel> GradientField<'a, T> {
                 diff(d[i + slice], d[i - slice]) * c[2],
             ]
         };
-        (g(i), g(j))
+        Edge {
+            a: d[i],
+            b: d[j],
+            grad_a: g(i),
+            grad_b: g(j),
+        }
     }
 
     /// The gradient at one voxel (global z).

@@ -14,6 +14,7 @@
 
 use super::tables::table;
 use super::{Counts, Ctx, NONE, Sink};
+use crate::gradient::GradientField;
 use std::ops::Range;
 use voltile_core::Voxel;
 
@@ -227,31 +228,49 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         s: &[u64],
         ids: &mut RowIds,
         next: &mut u32,
-        mut sink: Option<&mut Sink>,
+        out: Option<(&mut Batch, &mut Sink)>,
     ) {
         let wpr = self.words_per_row();
         let r = &s[y * wpr..(y + 1) * wpr];
         let below = (y + 1 < self.ny).then(|| &s[(y + 1) * wpr..(y + 2) * wpr]);
-        for w in 0..wpr {
-            let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
-            let yc = below.map_or(0, |q| r[w] ^ q[w]);
-            for_bits(xc | yc, w, |x, b| {
-                for (axis, crossing) in [(0, xc), (1, yc)] {
-                    if crossing >> b & 1 != 0 {
-                        let id = *next;
-                        *next += 1;
-                        if let Some(sink) = sink.as_deref_mut() {
-                            let (p, n) = self.vertex([x, y], z, axis);
-                            sink.put(id, p, n);
+        let first = *next;
+        match out {
+            Some((batch, sink)) => {
+                batch.clear();
+                for w in 0..wpr {
+                    let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
+                    let yc = below.map_or(0, |q| r[w] ^ q[w]);
+                    for_bits(xc | yc, w, |x, b| {
+                        if xc >> b & 1 != 0 {
+                            ids.x[x] = *next;
+                            *next += 1;
+                            batch.push(self.field, (x, y, z), 0);
                         }
-                        if axis == 0 {
-                            ids.x[x] = id;
-                        } else {
-                            ids.y[x] = id;
+                        if yc >> b & 1 != 0 {
+                            ids.y[x] = *next;
+                            *next += 1;
+                            batch.push(self.field, (x, y, z), 1);
                         }
-                    }
+                    });
                 }
-            });
+                batch.write(self, (y, z), first, sink);
+            }
+            None => {
+                for w in 0..wpr {
+                    let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
+                    let yc = below.map_or(0, |q| r[w] ^ q[w]);
+                    for_bits(xc | yc, w, |x, b| {
+                        if xc >> b & 1 != 0 {
+                            ids.x[x] = *next;
+                            *next += 1;
+                        }
+                        if yc >> b & 1 != 0 {
+                            ids.y[x] = *next;
+                            *next += 1;
+                        }
+                    });
+                }
+            }
         }
     }
 
@@ -262,18 +281,20 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         s: (&[u64], &[u64]),
         ids: &mut [u32],
         next: &mut u32,
-        sink: &mut Sink,
+        (batch, sink): (&mut Batch, &mut Sink),
     ) {
         let wpr = self.words_per_row();
+        let first = *next;
+        batch.clear();
         for w in 0..wpr {
             let i = y * wpr + w;
             for_bits(s.0[i] ^ s.1[i], w, |x, _| {
-                let (p, n) = self.vertex([x, y], z, 2);
-                sink.put(*next, p, n);
                 ids[x] = *next;
                 *next += 1;
+                batch.push(self.field, (x, y, z), 2);
             });
         }
+        batch.write(self, (y, z), first, sink);
     }
 
     /// Triangles of cell row `y` of the layer between slices `z` and `z + 1`, from the ids of
@@ -320,6 +341,7 @@ impl<T: Voxel> Ctx<'_, '_, T> {
         let (nx, ny) = (self.nx, self.ny);
         let total_z = self.field.total_z();
         let mut rows = [LayerRow::new(nx), LayerRow::new(nx)];
+        let mut batch = Batch::new(2 * nx);
         // The lower slice's first id and size.
         let mut lo_base = sink.base;
         let mut lo_count = self.count_slice(bits.slice(layers.start)) as u32;
@@ -332,11 +354,12 @@ impl<T: Voxel> Ctx<'_, '_, T> {
             let (mut lo_next, mut z_next, mut hi_next) = (lo_base, z_base, hi_base);
             for y in 0..ny {
                 let row = &mut rows[y & 1];
-                let lo_sink = (z == layers.start).then_some(&mut *sink);
-                self.in_slice_row((z, y), s0, &mut row.lo, &mut lo_next, lo_sink);
-                self.z_row((z, y), (s0, s1), &mut row.z, &mut z_next, sink);
-                let hi_sink = (!ghost).then_some(&mut *sink);
-                self.in_slice_row((z + 1, y), s1, &mut row.hi, &mut hi_next, hi_sink);
+                let lo_out = (z == layers.start).then_some((&mut batch, &mut *sink));
+                self.in_slice_row((z, y), s0, &mut row.lo, &mut lo_next, lo_out);
+                let z_out = (&mut batch, &mut *sink);
+                self.z_row((z, y), (s0, s1), &mut row.z, &mut z_next, z_out);
+                let hi_out = (!ghost).then_some((&mut batch, &mut *sink));
+                self.in_slice_row((z + 1, y), s1, &mut row.hi, &mut hi_next, hi_out);
                 if y >= 1 {
                     let (r0, r1) = if y & 1 == 1 {
                         (&rows[0], &rows[1])
@@ -403,3 +426,104 @@ const EDGE_SRC: [(u8, u8); 12] = [
     (7, 1),
     (7, 0),
 ];
+
+/// The vertices of one row of one stream (consecutive ids), computed in three steps: gather
+/// the edge's samples and end gradients (scalar loads), then the interpolation parameters and
+/// the normals in loops over the whole row, which vectorise (one vertex at a time, the
+/// divide → square root → divide chain of each vertex was its cost), then the positions,
+/// written with the normals at their ids. The arithmetic is [`Ctx::vertex`]'s, operation for
+/// operation, so the results are the same bits.
+pub(super) struct Batch {
+    len: usize,
+    x: Vec<u32>,
+    axis: Vec<u8>,
+    a: Vec<f64>,
+    b: Vec<f64>,
+    t: Vec<f64>,
+    /// Gradient components at the edge's two ends: a.x, a.y, a.z, b.x, b.y, b.z.
+    g: [Vec<f32>; 6],
+    n: [Vec<f32>; 3],
+}
+
+impl Batch {
+    fn new(cap: usize) -> Self {
+        Batch {
+            len: 0,
+            x: vec![0; cap],
+            axis: vec![0; cap],
+            a: vec![0.0; cap],
+            b: vec![0.0; cap],
+            t: vec![0.0; cap],
+            g: std::array::from_fn(|_| vec![0.0; cap]),
+            n: std::array::from_fn(|_| vec![0.0; cap]),
+        }
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    #[inline(always)]
+    fn push<T: Voxel>(
+        &mut self,
+        field: &GradientField<T>,
+        (x, y, z): (usize, usize, u64),
+        axis: usize,
+    ) {
+        let i = self.len;
+        let e = field.edge(x, y, z, axis);
+        self.x[i] = x as u32;
+        self.axis[i] = axis as u8;
+        self.a[i] = e.a.to_f64();
+        self.b[i] = e.b.to_f64();
+        for k in 0..3 {
+            self.g[k][i] = e.grad_a[k];
+            self.g[3 + k][i] = e.grad_b[k];
+        }
+        self.len = i + 1;
+    }
+
+    /// Computes the batch's vertices and writes them at ids `first ..`.
+    fn write<T: Voxel>(&mut self, ctx: &Ctx<T>, (y, z): (usize, u64), first: u32, sink: &mut Sink) {
+        let n = self.len;
+        if n == 0 {
+            return;
+        }
+        let level = ctx.level;
+        let t = &mut self.t[..n];
+        for ((t, &a), &b) in t.iter_mut().zip(&self.a[..n]).zip(&self.b[..n]) {
+            let v = (level - a) / (b - a);
+            let v = if v.is_finite() { v } else { 0.5 };
+            *t = v.clamp(0.0, 1.0);
+        }
+        let [ax, ay, az, bx, by, bz] = &self.g;
+        let [nx, ny, nz] = &mut self.n;
+        let (nx, ny, nz) = (&mut nx[..n], &mut ny[..n], &mut nz[..n]);
+        for i in 0..n {
+            let tf = t[i] as f32;
+            let gx = ax[i] + tf * (bx[i] - ax[i]);
+            let gy = ay[i] + tf * (by[i] - ay[i]);
+            let gz = az[i] + tf * (bz[i] - az[i]);
+            let inv = 1.0 / (gx * gx + gy * gy + gz * gz).sqrt();
+            let ok = inv.is_finite() && inv > 0.0;
+            nx[i] = if ok { -gx * inv } else { 0.0 };
+            ny[i] = if ok { -gy * inv } else { 0.0 };
+            nz[i] = if ok { -gz * inv } else { 0.0 };
+        }
+        let start = (first - sink.base) as usize;
+        let pos = &mut sink.positions[start..start + n];
+        let nrm = &mut sink.normals[start..start + n];
+        let (o, sp) = (ctx.origin, ctx.spacing);
+        let (yf, zf) = (y as f64, z as f64);
+        for i in 0..n {
+            let (t, axis) = (t[i], self.axis[i]);
+            let c = [
+                self.x[i] as f64 + if axis == 0 { t } else { 0.0 },
+                yf + if axis == 1 { t } else { 0.0 },
+                zf + if axis == 2 { t } else { 0.0 },
+            ];
+            pos[i] = [0, 1, 2].map(|k| (o[k] + c[k] * sp[k]) as f32);
+            nrm[i] = [nx[i], ny[i], nz[i]];
+        }
+    }
+}

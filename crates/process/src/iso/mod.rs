@@ -93,16 +93,6 @@ struct Sink<'m> {
     written_indices: usize,
 }
 
-impl Sink<'_> {
-    /// Writes vertex `id` (global) of the part.
-    #[inline(always)]
-    fn put(&mut self, id: u32, pos: [f32; 3], n: [f32; 3]) {
-        let i = (id - self.base) as usize;
-        self.positions[i] = pos;
-        self.normals[i] = n;
-    }
-}
-
 struct Ctx<'f, 'a, T: Voxel> {
     field: &'f GradientField<'a, T>,
     level: f64,
@@ -132,16 +122,8 @@ impl<T: Voxel> Ctx<'_, '_, T> {
     /// Position and outward normal of the vertex on the edge from voxel `p` to `p + unit(axis)`.
     #[inline]
     fn vertex(&self, p: [usize; 2], z: u64, axis: usize) -> ([f32; 3], [f32; 3]) {
-        let f = self.field;
-        let mut q = p;
-        let mut zq = z;
-        match axis {
-            0 => q[0] += 1,
-            1 => q[1] += 1,
-            _ => zq += 1,
-        }
-        let a = f.value(p[0], p[1], z).to_f64();
-        let b = f.value(q[0], q[1], zq).to_f64();
+        let e = self.field.edge(p[0], p[1], z, axis);
+        let (a, b) = (e.a.to_f64(), e.b.to_f64());
         let mut t = (self.level - a) / (b - a);
         if !t.is_finite() {
             t = 0.5;
@@ -153,12 +135,13 @@ impl<T: Voxel> Ctx<'_, '_, T> {
             let c = pz[k] + if k == axis { t } else { 0.0 };
             pos[k] = (self.origin[k] + c * self.spacing[k]) as f32;
         }
-        let (ga, gb) = f.edge_gradients(p[0], p[1], z, axis);
         let tf = t as f32;
+        let (ga, gb) = (e.grad_a, e.grad_b);
         let g = [0, 1, 2].map(|k| ga[k] + tf * (gb[k] - ga[k]));
-        let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-        let n = if len > 0.0 && len.is_finite() {
-            g.map(|c| -c / len)
+        // One division for the three components (the normal is within an ulp of g / |g|).
+        let inv = 1.0 / (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        let n = if inv.is_finite() && inv > 0.0 {
+            g.map(|c| -c * inv)
         } else {
             [0.0; 3]
         };
@@ -596,9 +579,14 @@ mod tests {
 
     /// Marching cubes the slow way: every cell on its own, its case from the eight corners
     /// compared in f64, each triangle's corners interpolated on the spot (no shared vertices, no
-    /// bit masks, no parts). Returns the triangles in layer, row, cell order and the number of
-    /// distinct crossing grid edges.
-    fn brute_force<T: Voxel>(vol: &Volume<T>, level: f64) -> (Vec<[[f32; 3]; 3]>, usize) {
+    /// bit masks, no parts, no batches). Returns the triangles in layer, row, cell order as
+    /// (position, grid edge: lower voxel and axis) per corner, and the number of distinct
+    /// crossing grid edges.
+    #[allow(clippy::type_complexity)]
+    fn brute_force<T: Voxel>(
+        vol: &Volume<T>,
+        level: f64,
+    ) -> (Vec<[([f32; 3], [u64; 3], usize); 3]>, usize) {
         let d = vol.dims();
         let inside = |x: u64, y: u64, z: u64| vol.get(x, y, z).to_f64() > level;
         let point = |p: [u64; 3], axis: usize| {
@@ -628,8 +616,8 @@ mod tests {
                             let (a, b) = EDGES[e as usize];
                             let (ca, cb) = (CORNERS[a as usize], CORNERS[b as usize]);
                             let axis = (0..3).find(|&k| ca[k] != cb[k]).unwrap_or(0);
-                            let lo = if ca[axis] < cb[axis] { ca } else { cb };
-                            point(corner(lo), axis)
+                            let lo = corner(if ca[axis] < cb[axis] { ca } else { cb });
+                            (point(lo, axis), lo, axis)
                         }));
                     }
                 }
@@ -649,15 +637,47 @@ mod tests {
         (tris, edges)
     }
 
+    /// The mesh against [`brute_force`]: the same triangles, vertex positions equal to the
+    /// brute force's, normals bit-identical to the one-vertex-at-a-time [`Ctx::vertex`] (the
+    /// batched path computes them row by row).
     fn check_against_brute_force<T: Voxel>(vol: &Volume<T>, level: f64) -> usize {
-        let m = isosurface(vol, &IsoOptions::new(level)).unwrap().mesh;
+        let opts = IsoOptions::new(level);
+        let m = isosurface(vol, &opts).unwrap().mesh;
         let (tris, edges) = brute_force(vol, level);
-        let got: Vec<[[f32; 3]; 3]> = m
-            .indices
-            .chunks_exact(3)
-            .map(|t| [0, 1, 2].map(|k| m.positions[t[k] as usize]))
-            .collect();
-        assert_eq!(got, tris, "{} level {level}", vol.dims());
+        let field = GradientField::new(vol, opts.spacing).unwrap();
+        let ctx = Ctx {
+            field: &field,
+            level,
+            spacing: opts.spacing.to_array(),
+            origin: opts.origin,
+            nx: field.nx(),
+            ny: field.ny(),
+            threshold: inside_threshold(level),
+        };
+        assert_eq!(
+            m.triangle_count(),
+            tris.len(),
+            "{} level {level}",
+            vol.dims()
+        );
+        for (t, want) in m.indices.chunks_exact(3).zip(&tris) {
+            for (&id, &(pos, p, axis)) in t.iter().zip(want) {
+                assert_eq!(
+                    m.positions[id as usize],
+                    pos,
+                    "{} level {level}",
+                    vol.dims()
+                );
+                let (p2, n2) = ctx.vertex([p[0] as usize, p[1] as usize], p[2], axis);
+                assert_eq!(p2, pos);
+                let bits = |v: [f32; 3]| v.map(f32::to_bits);
+                assert_eq!(
+                    bits(m.normals[id as usize]),
+                    bits(n2),
+                    "normal at {p:?} {axis}"
+                );
+            }
+        }
         assert_eq!(m.vertex_count(), edges, "one vertex per crossing edge");
         tris.len()
     }
