@@ -205,6 +205,12 @@ def main():
     with open(os.path.join(data_dir, "peers.jsonl"), "w") as f:
         for r in OUT:
             f.write(json.dumps(r) + "\n")
+    with open("/proc/loadavg") as f:
+        load = " ".join(f.read().split()[:3])
+    print(f"load average after the peers: {load}", file=sys.stderr)
+    with open(os.path.join(data_dir, "peers-machine.json"), "w") as f:
+        json.dump({"vtk": vtk.vtkVersion.GetVTKVersion(), "numpy": np.__version__, "threads": THREADS,
+                   "load_after": load}, f)
 
 
 if __name__ == "__main__":
