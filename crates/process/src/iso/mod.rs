@@ -5,8 +5,22 @@
 //! along the edge), so they point outward too. Positions are physical: `origin + (x, y, z) ·
 //! spacing`, with voxel centres at integer (x, y, z).
 //!
-//! **Shared vertices.** Every vertex lies on a grid edge and is created once, by an edge-indexed
-//! map per slice (x- and y-edges) and per layer (z-edges); triangles refer to those ids.
+//! **Shared vertices.** Every vertex lies on a grid edge and is created once; its id is its
+//! place in the canonical order below, so triangles refer to ids that are known before any vertex
+//! is written (no hashing, no per-slice id maps).
+//!
+//! **Passes** (the shape of flying edges, on bit masks; `extract.rs`). Each part (a run of
+//! layers) is first *counted*: its slices become one bit per voxel (inside or not), and
+//! crossing x-, y- and z-edges and active cells are found 64 voxels at a time with a few bit
+//! operations and counted (triangles from the case table, for active cells only). The counts of
+//! all parts give every part its offsets into the preallocated mesh (a prefix sum). The *fill*
+//! pass then walks each layer row by row, numbering each row's crossings from running counters
+//! and computing its vertices a row at a time (samples and end gradients gathered, then the
+//! interpolation and the normals in vectorising loops), writing them and the triangles of the
+//! row of cells straight into the part's slices of the mesh. Both passes run in parallel over
+//! parts. Compared with `vtkFlyingEdges3D`, which classifies every x-edge into a byte array the
+//! size of the volume, the bits are one eighth of a u8 volume and the empty runs of a row cost
+//! one word test per 64 voxels.
 //!
 //! **Order, slabs and threads.** The output is canonical: vertices of slice 0's in-slice edges
 //! (row by row, x-edge before y-edge at each voxel), then layer 0's z-edges, then slice 1's
