@@ -221,56 +221,43 @@ impl<T: Voxel> Ctx<'_, '_, T> {
 
     /// Numbers the crossing in-slice edges of row `y` of slice `z` from `*next` on, in
     /// canonical order (x-edge before y-edge at each voxel), into `ids.x` / `ids.y` by voxel;
-    /// with a sink, also writes their vertices.
-    fn in_slice_row(
+    /// with `WRITE`, also computes their vertices and writes them into the sink. (A constant,
+    /// not a run-time flag: the numbering-only copy then has no vertex code in its loop; the
+    /// run-time choice measured 5 % slower.)
+    fn in_slice_row<const WRITE: bool>(
         &self,
         (z, y): (u64, usize),
         s: &[u64],
-        ids: &mut RowIds,
-        next: &mut u32,
-        out: Option<(&mut Batch, &mut Sink)>,
+        (ids, next): (&mut RowIds, &mut u32),
+        (batch, sink): (&mut Batch, &mut Sink),
     ) {
         let wpr = self.words_per_row();
         let r = &s[y * wpr..(y + 1) * wpr];
         let below = (y + 1 < self.ny).then(|| &s[(y + 1) * wpr..(y + 2) * wpr]);
         let first = *next;
-        match out {
-            Some((batch, sink)) => {
-                batch.clear();
-                for w in 0..wpr {
-                    let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
-                    let yc = below.map_or(0, |q| r[w] ^ q[w]);
-                    for_bits(xc | yc, w, |x, b| {
-                        if xc >> b & 1 != 0 {
-                            ids.x[x] = *next;
-                            *next += 1;
-                            batch.push(self.field, (x, y, z), 0);
-                        }
-                        if yc >> b & 1 != 0 {
-                            ids.y[x] = *next;
-                            *next += 1;
-                            batch.push(self.field, (x, y, z), 1);
-                        }
-                    });
+        batch.clear();
+        for w in 0..wpr {
+            let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
+            let yc = below.map_or(0, |q| r[w] ^ q[w]);
+            for_bits(xc | yc, w, |x, b| {
+                if xc >> b & 1 != 0 {
+                    ids.x[x] = *next;
+                    *next += 1;
+                    if WRITE {
+                        batch.push(self.field, (x, y, z), 0);
+                    }
                 }
-                batch.write(self, (y, z), first, sink);
-            }
-            None => {
-                for w in 0..wpr {
-                    let xc = (r[w] ^ shifted(r, w)) & self.valid(w);
-                    let yc = below.map_or(0, |q| r[w] ^ q[w]);
-                    for_bits(xc | yc, w, |x, b| {
-                        if xc >> b & 1 != 0 {
-                            ids.x[x] = *next;
-                            *next += 1;
-                        }
-                        if yc >> b & 1 != 0 {
-                            ids.y[x] = *next;
-                            *next += 1;
-                        }
-                    });
+                if yc >> b & 1 != 0 {
+                    ids.y[x] = *next;
+                    *next += 1;
+                    if WRITE {
+                        batch.push(self.field, (x, y, z), 1);
+                    }
                 }
-            }
+            });
+        }
+        if WRITE {
+            batch.write(self, (y, z), first, sink);
         }
     }
 
@@ -354,12 +341,20 @@ impl<T: Voxel> Ctx<'_, '_, T> {
             let (mut lo_next, mut z_next, mut hi_next) = (lo_base, z_base, hi_base);
             for y in 0..ny {
                 let row = &mut rows[y & 1];
-                let lo_out = (z == layers.start).then_some((&mut batch, &mut *sink));
-                self.in_slice_row((z, y), s0, &mut row.lo, &mut lo_next, lo_out);
+                let lo = (&mut row.lo, &mut lo_next);
+                if z == layers.start {
+                    self.in_slice_row::<true>((z, y), s0, lo, (&mut batch, sink));
+                } else {
+                    self.in_slice_row::<false>((z, y), s0, lo, (&mut batch, sink));
+                }
                 let z_out = (&mut batch, &mut *sink);
                 self.z_row((z, y), (s0, s1), &mut row.z, &mut z_next, z_out);
-                let hi_out = (!ghost).then_some((&mut batch, &mut *sink));
-                self.in_slice_row((z + 1, y), s1, &mut row.hi, &mut hi_next, hi_out);
+                let hi = (&mut row.hi, &mut hi_next);
+                if ghost {
+                    self.in_slice_row::<false>((z + 1, y), s1, hi, (&mut batch, sink));
+                } else {
+                    self.in_slice_row::<true>((z + 1, y), s1, hi, (&mut batch, sink));
+                }
                 if y >= 1 {
                     let (r0, r1) = if y & 1 == 1 {
                         (&rows[0], &rows[1])
