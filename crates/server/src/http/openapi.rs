@@ -853,7 +853,7 @@ pub fn components() -> Value {
         ("image_scale", num.clone()),
         ("samples_per_voxel", num.clone()),
     ]);
-    // Every field has a default (paused, complete frames, 5 steps/s, loop).
+    // Every field has a default (paused, complete frames, 5 steps/s, loop); unknown ones are refused.
     let playback = object(
         &[],
         &[
@@ -871,7 +871,8 @@ pub fn components() -> Value {
                 json!({"type": "string", "enum": ["once", "loop", "bounce"]}),
             ),
         ],
-        false,
+        // Closed, as serde's deny_unknown_fields reads it (schemathesis sent unknown fields).
+        true,
     );
     // `SceneEvent`'s variants, set-dataset first.
     let events = vec![
