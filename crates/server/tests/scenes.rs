@@ -737,65 +737,32 @@ async fn playback_is_scene_state_and_the_cached_steps_are_listed() {
     let paused = json!({"type": "set-playback", "playback": {"playing": false}});
     assert_eq!(post_events(a, &id, paused).await.status, 200);
 
-    let cached = |body: serde_json::Value| -> Vec<u64> {
+    // The steps the route lists now; a frame of the scene's current step.
+    let cached = || async {
+        let body = get(a, &format!("/api/scenes/{id}/cached-steps"))
+            .await
+            .json();
         assert_eq!(body["time_steps"], 3, "{body}");
-        body["cached"]
+        let steps: Vec<u64> = body["cached"]
             .as_array()
             .unwrap()
             .iter()
             .map(|v| v.as_u64().unwrap())
-            .collect()
+            .collect();
+        steps
     };
-    assert_eq!(
-        cached(
-            get(a, &format!("/api/scenes/{id}/cached-steps"))
-                .await
-                .json()
-        ),
-        Vec::<u64>::new()
-    );
-    assert_eq!(
-        get(a, &format!("/api/scenes/{id}/frame?width=32&height=24"))
-            .await
-            .status,
-        200
-    );
-    assert_eq!(
-        cached(
-            get(a, &format!("/api/scenes/{id}/cached-steps"))
-                .await
-                .json()
-        ),
-        [0]
-    );
-    assert_eq!(
-        post_events(a, &id, json!({"type": "set-time", "t": 2}))
-            .await
-            .status,
-        200
-    );
-    assert_eq!(
-        cached(
-            get(a, &format!("/api/scenes/{id}/cached-steps"))
-                .await
-                .json()
-        ),
-        [0]
-    );
-    assert_eq!(
-        get(a, &format!("/api/scenes/{id}/frame?width=32&height=24"))
-            .await
-            .status,
-        200
-    );
-    assert_eq!(
-        cached(
-            get(a, &format!("/api/scenes/{id}/cached-steps"))
-                .await
-                .json()
-        ),
-        [0, 2]
-    );
+    let frame = || async {
+        let r = get(a, &format!("/api/scenes/{id}/frame?width=32&height=24")).await;
+        assert_eq!(r.status, 200, "{}", r.error());
+    };
+    assert_eq!(cached().await, Vec::<u64>::new());
+    frame().await;
+    assert_eq!(cached().await, [0]);
+    let r = post_events(a, &id, json!({"type": "set-time", "t": 2})).await;
+    assert_eq!(r.status, 200);
+    assert_eq!(cached().await, [0]);
+    frame().await;
+    assert_eq!(cached().await, [0, 2]);
     assert_eq!(get(a, "/api/scenes/nope/cached-steps").await.status, 404);
 }
 

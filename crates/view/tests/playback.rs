@@ -45,27 +45,10 @@ fn misses(fs: &FrameService) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_steps_of_a_playing_scene_are_served_from_memory() {
-    let root = tempfile::tempdir().unwrap();
-    let store = Store::open(root.path()).unwrap();
-    let mut spec = SynthSpec::new(SynthKind::Wave, Dims::new(80, 80, 80), VoxelType::F32);
-    spec.steps = STEPS;
-    let opts = ImportOptions {
-        chunk: 16,
-        ..ImportOptions::default()
-    };
-    store
-        .import("w", generator(&spec).unwrap().as_mut(), &opts, &NoProgress)
-        .unwrap();
+    let (_root, store) = series();
     // Context at level 1 (40³), the lens at level 0.
-    let limits = FrameLimits {
-        context_voxels: 40 * 40 * 40,
-        lens_voxels: 32 * 32 * 32,
-        volume_cache_bytes: 64 << 20,
-    };
-    let fs = Arc::new(FrameService::new(Arc::new(store.clone()), limits).unwrap());
-    let i = store.info("w").unwrap();
-    let mut st = SceneState::for_dataset(&i.name, i.dims, i.spacing, i.time_steps, i.value_range);
-    st.lens = Some(Region::new([8, 8, 8], [40, 40, 40]));
+    let fs = Arc::new(FrameService::new(Arc::new(store.clone()), LIMITS).unwrap());
+    let mut st = lensed(&store, 0, Playback::default());
     let ds = fs.open("test", "w").unwrap();
     let levels = fs.levels(ds.as_ref(), &st);
     let (ll, lr) = levels.lens.expect("a lens finer than the context");
