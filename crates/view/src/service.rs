@@ -146,6 +146,16 @@ impl FrameService {
             .collect()
     }
 
+    /// Counts a frame's look for one of its volumes in the cache ([`FrameCacheStats`]).
+    fn count_frame_lookup(&self, found: bool) {
+        let counter = if found {
+            &self.frame_hits
+        } else {
+            &self.frame_misses
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+
     /// How often frames found their volumes in memory, since the service started.
     pub fn frame_cache_stats(&self) -> FrameCacheStats {
         FrameCacheStats {
@@ -300,11 +310,7 @@ impl FrameService {
         let key = Self::key(ds, level, t, region);
         let cached = self.volumes.get(&key);
         if frame {
-            let counter = match cached {
-                Some(_) => &self.frame_hits,
-                None => &self.frame_misses,
-            };
-            counter.fetch_add(1, Ordering::Relaxed);
+            self.count_frame_lookup(cached.is_some());
         }
         if let Some(v) = cached {
             return Ok((v, false));
@@ -392,11 +398,7 @@ impl FrameService {
             // Fixed-rate playback shows what is loaded: a lens not in memory is left out.
             Some((ll, lr)) if state.playback.shows_what_is_loaded() => {
                 let cached = self.cached(ds, ll, t, Some(lr));
-                let counter = match cached {
-                    Some(_) => &self.frame_hits,
-                    None => &self.frame_misses,
-                };
-                counter.fetch_add(1, Ordering::Relaxed);
+                self.count_frame_lookup(cached.is_some());
                 if cached.is_none() {
                     complete = false;
                     levels.lens = None;
