@@ -54,6 +54,12 @@ export VOLTILE_PYTHON
 export VOLTILE_REQUIRE_PYTHON=1
 "$VOLTILE_PYTHON" -c 'import zarr, numpy; print("zarr", zarr.__version__, "numpy", numpy.__version__)'
 
+# A clean build gains nothing from incremental state, and on CI's shared disk it cost
+# gigabytes; a developer's own setting is kept.
+if [ "${CI:-}" = true ]; then
+  export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+fi
+
 echo "== cargo fmt --check"
 cargo fmt --all --check
 
