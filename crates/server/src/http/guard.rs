@@ -15,7 +15,7 @@
 //!    any case, RFC 9110), `?token=<token>` or the `voltile_token_<port>` cookie (named by the
 //!    port, since browsers share cookies between the ports of a host: two servers on one
 //!    machine keep their own tokens). A page URL (a GET
-//!    outside `/api` and `/ws`) with a valid `?token=` is answered with the cookie (HttpOnly,
+//!    outside `/api`, `/ws` and `/zarr`) with a valid `?token=` is answered with the cookie (HttpOnly,
 //!    SameSite=Strict) and a 303 to the same URL without the token, so that the page's own
 //!    scripts, styles, API calls and WebSocket are authorised by the cookie. Tokens are compared
 //!    in constant time.
@@ -57,6 +57,13 @@ struct Rules {
 }
 
 impl Guard {
+    /// Whether `origin` (an `Origin` header's value) is one of the `--allow-origin` values: a
+    /// foreign page that may read this server (the CORS headers of `/zarr/`).
+    pub fn allows_origin(&self, origin: &str) -> bool {
+        let o = origin.trim().trim_end_matches('/').to_ascii_lowercase();
+        self.0.origins.contains(&o)
+    }
+
     /// The name of this server's token cookie ([`token_cookie`]).
     pub fn cookie_name(&self) -> &str {
         &self.0.cookie
@@ -317,6 +324,8 @@ fn is_page(req: &Request) -> bool {
         && p != "/api"
         && !p.starts_with("/api/")
         && !p.starts_with("/ws/")
+        && p != "/zarr"
+        && !p.starts_with("/zarr/")
 }
 
 /// The 303 of a page URL with a valid `?token=`: the token as an HttpOnly, SameSite=Strict

@@ -5,7 +5,8 @@
 //! - `datasets`: catalog, region reads, histograms, statistics, isosurfaces (through
 //!   `voltile-ops`, within the memory budget), status.
 //! - `jobs`, `tf`, `scenes` (REST), `ws` (a scene's WebSocket and its frames), `views` (slices,
-//!   oblique planes, probes, histograms of a scene), `openapi`, `assets` (the built-in viewer).
+//!   oblique planes, probes, histograms of a scene), `openapi`, `assets` (the built-in viewer),
+//!   `zarr` (every dataset as a read-only Zarr v3 / OME-Zarr store under `/zarr/`).
 //! - `params` (query strings and region selections), `json` (request bodies).
 
 pub mod assets;
@@ -19,6 +20,7 @@ pub mod scenes;
 pub mod tf;
 pub mod views;
 pub mod ws;
+pub mod zarr;
 
 use crate::app::AppState;
 use crate::error::ServerError;
@@ -88,7 +90,14 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
     let mut app = Router::new()
         .route("/api/datasets/{name}/region", get(datasets::region))
         .merge(api)
-        .route("/ws/scene/{id}", get(ws::ws_scene));
+        .route("/ws/scene/{id}", get(ws::ws_scene))
+        // The datasets as plain Zarr stores: files streamed as stored, outside compression.
+        .route("/zarr/{*path}", {
+            let guard = guard.clone();
+            get(move |app: AppState, path, headers| {
+                zarr::get_key(app, guard.clone(), path, headers)
+            })
+        });
     app = match web_root {
         Some(w) => app.fallback_service(tower_http::services::ServeDir::new(w)),
         None => app.fallback(assets::embedded),
