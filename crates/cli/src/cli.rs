@@ -24,7 +24,9 @@ pub struct Cli {
 
 #[derive(Debug, Args, Clone)]
 pub struct StoreArg {
-    /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory).
+    /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory): a
+    /// directory, or a Voltile server's export `http://host:port/zarr/` read over HTTP (read
+    /// only; the server's access token from $VOLTILE_TOKEN).
     #[arg(long, env = "VOLTILE_STORE", global = true)]
     pub store: Option<PathBuf>,
 }

@@ -103,6 +103,13 @@ impl ServeArgs {
     /// The server configuration these arguments describe.
     pub fn config(&self) -> Result<ServerConfig> {
         let root = match &self.store {
+            Some(p) if crate::commands::is_store_url(p) => bail!(
+                "--store {}: voltile serve needs a local store directory (it keeps scenes and \
+                 transfer functions there); read a served store with the other commands, e.g. \
+                 voltile render --store {}",
+                p.display(),
+                p.display()
+            ),
             Some(p) => p.clone(),
             None => dirs::data_dir()
                 .map(|d| d.join("voltile").join("store"))

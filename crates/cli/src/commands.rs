@@ -58,8 +58,22 @@ pub fn output_format<T: Copy>(path: &Path, what: &str, choices: &[(&str, T)]) ->
     )
 }
 
-/// The store named by `--store` / `VOLTILE_STORE`, else `<data dir>/voltile/store`.
+/// Whether a `--store` value is a URL (`http://`, `https://`) rather than a directory.
+pub fn is_store_url(p: &std::path::Path) -> bool {
+    p.to_str()
+        .is_some_and(|s| s.starts_with("http://") || s.starts_with("https://"))
+}
+
+/// The store named by `--store` / `VOLTILE_STORE`, else `<data dir>/voltile/store`; a URL is a
+/// server's `/zarr/` export, read with the token in `VOLTILE_TOKEN`.
 pub fn open_store(arg: &StoreArg) -> Result<Store> {
+    if let Some(url) = arg.store.as_deref().filter(|p| is_store_url(p)) {
+        let url = url.to_string_lossy();
+        let token = std::env::var("VOLTILE_TOKEN")
+            .ok()
+            .filter(|t| !t.is_empty());
+        return Store::open_url(&url, token).with_context(|| format!("opening the store at {url}"));
+    }
     let root = match &arg.store {
         Some(p) => p.clone(),
         None => dirs::data_dir()

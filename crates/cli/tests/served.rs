@@ -422,6 +422,36 @@ fn a_scene_renders_the_same_over_http_and_from_the_cli() {
         .count();
     assert!(lit > 160 * 120 / 20, "{lit} lit pixels");
 
+    // The same render with the store read over HTTP from the server's /zarr/ export, as the
+    // ranks of a wall on other machines read it; `list` lists it; `serve` wants a directory.
+    let url = format!("http://{}/zarr/", s.addr);
+    let remote_png = dir.path().join("remote.png");
+    voltile(&[
+        "render",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--size",
+        "160x120",
+        "-o",
+        remote_png.to_str().unwrap(),
+        "--store",
+        &url,
+    ]);
+    let remote = png_rgb(&std::fs::read(&remote_png).unwrap());
+    assert!(
+        remote.2 == cli.2,
+        "voltile render over --store {url} differs from the local store's"
+    );
+    let listed = String::from_utf8(voltile(&["list", "--store", &url])).unwrap();
+    assert!(listed.lines().any(|l| l.starts_with('b')), "{listed}");
+    let refused = Command::new(env!("CARGO_BIN_EXE_voltile"))
+        .args(["serve", "--store", &url, "--bind", "127.0.0.1:0"])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    let msg = String::from_utf8_lossy(&refused.stderr);
+    assert!(msg.contains("needs a local store directory"), "{msg}");
+
     // The scene's state is what the picture shows: without the clip plane (CLI) and for the
     // left eye (HTTP) it changes.
     let (status, _) = send_json(

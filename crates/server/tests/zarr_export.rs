@@ -351,3 +351,186 @@ for name in ["blobs", "wave"]:
         }
     }
 }
+
+/// Every level and step of `name` read through `remote` equals the local store's read.
+fn same_everywhere(local: &voltile_store::Store, remote: &voltile_store::Store, name: &str) {
+    let (l, r) = (local.dataset(name).unwrap(), remote.dataset(name).unwrap());
+    let (li, ri) = (l.info(), r.info());
+    assert_eq!(
+        serde_json::to_value(li).unwrap(),
+        serde_json::to_value(ri).unwrap(),
+        "{name}: metadata"
+    );
+    for (level, lev) in li.levels.iter().enumerate() {
+        let d = lev.dims;
+        // The whole level and an off-grid box inside it.
+        let boxes = [
+            Region::new([0; 3], [d.x, d.y, d.z]),
+            Region::new(
+                [d.x / 3, d.y / 4, d.z / 5],
+                [d.x - d.x / 5, d.y - 1, d.z - d.z / 3],
+            ),
+        ];
+        for region in boxes {
+            for t in 0..li.time_steps {
+                let n = region.voxels() as usize * li.bytes_per_sample;
+                let (mut a, mut b) = (vec![0u8; n], vec![1u8; n]);
+                l.read_region_bytes(level, t, &region, &mut a).unwrap();
+                r.read_region_bytes(level, t, &region, &mut b).unwrap();
+                assert!(a == b, "{name} level {level} step {t} {region}");
+            }
+        }
+    }
+    assert_eq!(
+        serde_json::to_value(l.step_summaries().unwrap()).unwrap(),
+        serde_json::to_value(r.step_summaries().unwrap()).unwrap(),
+        "{name}: step summaries"
+    );
+}
+
+/// `Store::open_url` on a server's `/zarr/`: the same names, metadata and voxels as the local
+/// store, for plain, time-series and sharded datasets (shards are read by byte ranges), a chunk
+/// that was never written reads as zeros on both sides, and changes are refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_remote_store_reads_what_the_server_holds() {
+    let s = start_with(test_limits(), Some("sesame".into()), true).await;
+    let local = s.store();
+    let spec = voltile_formats::synth::SynthSpec::new(
+        voltile_formats::synth::SynthKind::Blobs,
+        voltile_core::Dims::new(70, 64, 40),
+        voltile_core::VoxelType::I16,
+    );
+    let mut reader = voltile_formats::synth::generator(&spec).unwrap();
+    let opts = voltile_store::ImportOptions {
+        chunk: 16,
+        shard_chunks: Some(2),
+        ..voltile_store::ImportOptions::default()
+    };
+    local
+        .import(
+            "sharded",
+            reader.as_mut(),
+            &opts,
+            &voltile_store::NoProgress,
+        )
+        .unwrap();
+    assert!(local.info("sharded").unwrap().shard_chunks.is_some());
+    // A chunk of blobs' level 0 that is not on disk any more: fill values on both sides.
+    let (key, _) = some_chunk(s.root.path(), "blobs", 0);
+    std::fs::remove_file(s.root.path().join("blobs.ome.zarr").join(&key)).unwrap();
+
+    let url = format!("http://{}/zarr/", s.addr);
+    let index = request(
+        s.addr,
+        "GET",
+        "/zarr/",
+        &[("Authorization", "Bearer sesame")],
+        b"",
+    )
+    .await;
+    assert_eq!(
+        index.json(),
+        serde_json::json!({"datasets": ["blobs", "sharded", "wave"]})
+    );
+    tokio::task::spawn_blocking(move || {
+        let remote = voltile_store::Store::open_url(&url, Some("sesame".into())).unwrap();
+        assert_eq!(remote.url(), Some(url.as_str()));
+        assert_eq!(remote.names().unwrap(), local.names().unwrap());
+        assert_eq!(remote.list().unwrap().len(), 3);
+        for name in ["blobs", "wave", "sharded"] {
+            same_everywhere(&local, &remote, name);
+        }
+        let err = remote.info("nobody").unwrap_err().to_string();
+        assert!(err.contains("nobody"), "{err}");
+        let mut reader = voltile_formats::synth::generator(&spec).unwrap();
+        let err = remote
+            .import("new", reader.as_mut(), &opts, &voltile_store::NoProgress)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("read over HTTP") && err.contains(&url),
+            "{err}"
+        );
+        let err = remote.remove("blobs").unwrap_err().to_string();
+        assert!(err.contains("cannot be changed"), "{err}");
+        assert!(local.info("blobs").is_ok());
+    })
+    .await
+    .unwrap();
+}
+
+/// A remote store that cannot be read says which URL and why: nothing listening, refused
+/// credentials, not a Voltile export, a body cut short, a URL it cannot use.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_remote_store_that_fails_says_why() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let s = start_with(test_limits(), Some("sesame".into()), true).await;
+    // A port with nothing behind it: bind one, then close it.
+    let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let dead = closed.local_addr().unwrap();
+    drop(closed);
+    // A server that promises 100 bytes of every key and sends 10.
+    let short = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let short_addr = short.local_addr().unwrap();
+    let meta = std::fs::read(s.root.path().join("blobs.ome.zarr/zarr.json")).unwrap();
+    tokio::spawn(async move {
+        while let Ok((mut c, _)) = short.accept().await {
+            let meta = meta.clone();
+            tokio::spawn(async move {
+                let mut buf = [0u8; 4096];
+                let n = c.read(&mut buf).await.unwrap_or(0);
+                let req = String::from_utf8_lossy(&buf[..n]).to_string();
+                let body: Vec<u8> = if req.starts_with("GET /zarr/blobs.ome.zarr/zarr.json") {
+                    meta
+                } else {
+                    vec![7u8; 10]
+                };
+                let declared = if body.len() == 10 { 100 } else { body.len() };
+                let head = format!(
+                    "HTTP/1.1 200 OK\r\nContent-Length: {declared}\r\nConnection: close\r\n\r\n"
+                );
+                let _ = c.write_all(head.as_bytes()).await;
+                let _ = c.write_all(&body).await;
+            });
+        }
+    });
+    let addr = s.addr;
+    tokio::task::spawn_blocking(move || {
+        let err = |url: &str, token: Option<&str>| -> String {
+            let store = match voltile_store::Store::open_url(url, token.map(String::from)) {
+                Ok(st) => st,
+                Err(e) => return e.to_string(),
+            };
+            match store.info("blobs").and_then(|_| {
+                let ds = store.dataset("blobs")?;
+                let mut out = vec![0u8; 16 * 16 * 16];
+                ds.read_region_bytes(0, 0, &Region::new([0; 3], [16; 3]), &mut out)
+            }) {
+                Ok(()) => panic!("{url}: no error"),
+                Err(e) => e.to_string(),
+            }
+        };
+        let e = err(&format!("http://{dead}/zarr/"), None);
+        assert!(
+            e.contains(&format!("http://{dead}/zarr/")) && e.contains("reachable"),
+            "{e}"
+        );
+        let e = err(&format!("http://{addr}/zarr/"), Some("wrong"));
+        assert!(e.contains("refused the credentials"), "{e}");
+        let e = err(&format!("http://{addr}/zarr/"), None);
+        assert!(e.contains("refused the credentials"), "{e}");
+        let e = err(&format!("http://{addr}/api/"), Some("sesame"));
+        assert!(e.contains("blobs"), "{e}");
+        let e = err(&format!("http://{short_addr}/zarr/"), None);
+        assert!(
+            e.contains("/zarr/blobs.ome.zarr/0/zarr.json") && e.contains("cut short"),
+            "{e}"
+        );
+        let e = err("https://example.invalid/zarr/", None);
+        assert!(e.contains("https is not supported"), "{e}");
+        let e = err(&format!("http://{addr}/zarr/?token=sesame"), None);
+        assert!(e.contains("VOLTILE_TOKEN"), "{e}");
+    })
+    .await
+    .unwrap();
+}

@@ -1,6 +1,8 @@
 //! The catalog: symbolic names mapped to datasets under a root directory
 //! (`<root>/<name>.ome.zarr`), with crash-safe import (temporary hidden directory, published by
-//! [`crate::publish`]), removal, listing, and the shared chunk cache.
+//! [`crate::publish`]), removal, listing, and the shared chunk cache. A store can also be a
+//! server's `/zarr/` export read over HTTP ([`Store::open_url`], [`crate::remote`]): listing,
+//! metadata and reads then go to the server, and changes are refused.
 
 use crate::StoreError;
 use crate::cache::{CacheStats, ChunkCache};
@@ -9,6 +11,7 @@ use crate::import::write_dataset;
 use crate::meta::{DatasetInfo, read_attrs};
 use crate::options::{ImportOptions, Progress, validate_name};
 use crate::publish::{Published, TMP_PREFIX, hidden_path, publish, recover};
+use crate::remote::{HttpRoot, HttpStorage};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -22,7 +25,10 @@ pub const DEFAULT_CACHE_BUDGET: u64 = 1 << 30;
 /// A catalog of named datasets under one root directory.
 #[derive(Clone)]
 pub struct Store {
+    /// The directory, or for a remote store its URL (in messages).
     root: PathBuf,
+    /// The client of a remote store; `None` for a directory.
+    remote: Option<Arc<HttpRoot>>,
     cache: Arc<ChunkCache>,
     /// Open dataset handles by name, reused while the dataset's import id is unchanged (keeps
     /// `dataset()` cheap and shares zarrs' shard-index caches between callers).
@@ -57,11 +63,40 @@ impl Store {
         std::fs::create_dir_all(root).map_err(|e| StoreError::io(root, e))?;
         let store = Store {
             root: root.to_path_buf(),
+            remote: None,
             cache: Arc::new(ChunkCache::new(DEFAULT_CACHE_BUDGET)),
             handles: Arc::new(Mutex::new(HashMap::new())),
         };
         recover(root, DATASET_SUFFIX).map_err(|e| StoreError::io(root, e))?;
         Ok(store)
+    }
+
+    /// A store read over HTTP from a server's `/zarr/` export (`http://host:port/zarr/`), with
+    /// the server's access token if it has one. Nothing is fetched until it is used.
+    pub fn open_url(url: &str, token: Option<String>) -> Result<Store, StoreError> {
+        let remote = HttpRoot::new(url, token)?;
+        Ok(Store {
+            root: remote.label(),
+            remote: Some(Arc::new(remote)),
+            cache: Arc::new(ChunkCache::new(DEFAULT_CACHE_BUDGET)),
+            handles: Arc::new(Mutex::new(HashMap::new())),
+        })
+    }
+
+    /// The URL of a store read over HTTP, `None` for a directory.
+    pub fn url(&self) -> Option<&str> {
+        self.remote.as_deref().map(HttpRoot::url)
+    }
+
+    /// The refusal of a change to a remote store.
+    fn refuse_remote(&self, what: &str) -> Result<(), StoreError> {
+        match &self.remote {
+            Some(r) => Err(StoreError::ReadOnly {
+                url: r.url().to_string(),
+                what: what.to_string(),
+            }),
+            None => Ok(()),
+        }
     }
 
     /// Sets the chunk-cache budget in bytes (shared by every dataset of this store).
@@ -70,6 +105,7 @@ impl Store {
         self
     }
 
+    /// The store's directory (for a remote store, its URL as a path: for messages only).
     pub fn root(&self) -> &Path {
         &self.root
     }
@@ -98,6 +134,9 @@ impl Store {
     /// Voltile datasets are skipped (with a warning for the unreadable ones). Publications that
     /// crashed since the store was opened (another process's) are recovered first, as by `open`.
     pub fn list(&self) -> Result<Vec<DatasetInfo>, StoreError> {
+        if self.remote.is_some() {
+            return self.names()?.iter().map(|n| self.info(n)).collect();
+        }
         if let Err(e) = recover(&self.root, DATASET_SUFFIX) {
             tracing::warn!(path = %self.root.display(), error = %e, "could not recover interrupted imports");
         }
@@ -128,6 +167,9 @@ impl Store {
     /// interrupted imports, as [`Store::list`] does): what the OpenAPI document gives as
     /// examples.
     pub fn names(&self) -> Result<Vec<String>, StoreError> {
+        if let Some(r) = &self.remote {
+            return r.names();
+        }
         let rd = std::fs::read_dir(&self.root).map_err(|e| StoreError::io(&self.root, e))?;
         let mut out: Vec<String> = rd
             .filter_map(|e| e.ok())
@@ -151,6 +193,18 @@ impl Store {
 
     fn load(&self, name: &str) -> Result<(DatasetInfo, String, PathBuf), StoreError> {
         let path = self.dataset_path(name)?;
+        if let Some(r) = &self.remote {
+            let key = format!("{name}{DATASET_SUFFIX}/zarr.json");
+            let Some(text) = r.get_json(&key)? else {
+                return Err(StoreError::NotFound {
+                    name: name.to_string(),
+                });
+            };
+            let a = crate::meta::parse_attrs(&text, &path.join("zarr.json"))?;
+            let mut info = a.info;
+            info.name = name.to_string();
+            return Ok((info, a.uid, path));
+        }
         if !path.join("zarr.json").is_file() {
             return Err(StoreError::NotFound {
                 name: name.to_string(),
@@ -171,7 +225,17 @@ impl Store {
         {
             return Ok(ds.clone());
         }
-        let ds = Dataset::open(&path, info, &uid, self.cache.clone())?;
+        let storage: crate::dataset::ReadStorage = match &self.remote {
+            Some(r) => Arc::new(HttpStorage::new(
+                r.clone(),
+                &format!("{name}{DATASET_SUFFIX}"),
+            )),
+            None => Arc::new(
+                zarrs::filesystem::FilesystemStore::new(&path)
+                    .map_err(|e| StoreError::zarr(&path, e))?,
+            ),
+        };
+        let ds = Dataset::open(storage, &path, info, &uid, self.cache.clone())?;
         handles.insert(name.to_string(), (uid, ds.clone()));
         Ok(ds)
     }
@@ -192,6 +256,7 @@ impl Store {
         opts: &ImportOptions,
         progress: &dyn Progress,
     ) -> Result<DatasetInfo, StoreError> {
+        self.refuse_remote(&format!("importing {name:?}"))?;
         let path = self.dataset_path(name)?;
         opts.validate()?;
         if path.exists() && !opts.overwrite {
@@ -234,6 +299,7 @@ impl Store {
 
     /// Removes a dataset (renamed away first, so it disappears from `list` at once).
     pub fn remove(&self, name: &str) -> Result<(), StoreError> {
+        self.refuse_remote(&format!("removing {name:?}"))?;
         let path = self.dataset_path(name)?;
         if !path.exists() {
             return Err(StoreError::NotFound {

@@ -8,7 +8,6 @@
 
 use crate::StoreError;
 use crate::cache::{CacheStats, ChunkCache, ChunkData, ChunkKey};
-use crate::import::FsArray;
 use crate::meta::{DatasetInfo, LevelLayout};
 use rayon::prelude::*;
 use std::ops::Range;
@@ -19,7 +18,10 @@ use voltile_formats::{FormatError, VolumeHeader, VolumeReader};
 use zarrs::array::{
     Array, ArrayBytes, ArrayShardedExt, ArrayShardedReadableExt, ArrayShardedReadableExtCache,
 };
-use zarrs::filesystem::FilesystemStore;
+use zarrs::storage::{ReadableStorageTraits, StoreKey};
+
+/// Where a dataset's keys are read from: a directory, or a remote store ([`crate::remote`]).
+pub(crate) type ReadStorage = Arc<dyn ReadableStorageTraits>;
 
 /// Decoded bytes fetched at once by one region read (bounds its extra memory).
 const READ_BATCH_BYTES: usize = 256 << 20;
@@ -28,13 +30,15 @@ const PARALLEL_COPY_BYTES: usize = 4 << 20;
 
 struct LevelReader {
     layout: LevelLayout,
-    array: FsArray,
+    array: Array<dyn ReadableStorageTraits>,
     shard_cache: Option<ArrayShardedReadableExtCache>,
 }
 
 struct Inner {
     info: DatasetInfo,
+    /// The dataset's directory, or its URL for a remote one (in messages and cache keys).
     path: PathBuf,
+    storage: ReadStorage,
     key: Arc<str>,
     levels: Vec<LevelReader>,
     cache: Arc<ChunkCache>,
@@ -56,13 +60,14 @@ impl std::fmt::Debug for Dataset {
 }
 
 impl Dataset {
+    /// Opens the levels of a dataset whose keys `storage` reads; `path` names it in messages.
     pub(crate) fn open(
+        storage: ReadStorage,
         path: &Path,
         info: DatasetInfo,
         uid: &str,
         cache: Arc<ChunkCache>,
     ) -> Result<Dataset, StoreError> {
-        let storage = Arc::new(FilesystemStore::new(path).map_err(|e| StoreError::zarr(path, e))?);
         let mut levels = Vec::with_capacity(info.levels.len());
         for (i, li) in info.levels.iter().enumerate() {
             let apath = path.join(i.to_string());
@@ -119,6 +124,7 @@ impl Dataset {
             inner: Arc::new(Inner {
                 info,
                 path: path.to_path_buf(),
+                storage,
                 key,
                 levels,
                 cache,
@@ -134,10 +140,14 @@ impl Dataset {
     /// single volume, a foreign dataset, or one imported before they were stored).
     pub fn step_summaries(&self) -> Result<Option<Vec<crate::StepSummary>>, StoreError> {
         let path = self.inner.path.join(crate::meta::STEPS_FILE);
-        let text = match std::fs::read(&path) {
-            Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(e) => return Err(StoreError::io(&path, e)),
+        let key = StoreKey::new(crate::meta::STEPS_FILE).map_err(|e| StoreError::zarr(&path, e))?;
+        let Some(text) = self
+            .inner
+            .storage
+            .get(&key)
+            .map_err(|e| StoreError::zarr(&path, e))?
+        else {
+            return Ok(None);
         };
         serde_json::from_slice(&text)
             .map(Some)
@@ -148,7 +158,7 @@ impl Dataset {
         &self.inner.info.name
     }
 
-    /// The dataset's directory (`<root>/<name>.ome.zarr`).
+    /// The dataset's directory (`<root>/<name>.ome.zarr`), or its URL when the store is remote.
     pub fn path(&self) -> &Path {
         &self.inner.path
     }

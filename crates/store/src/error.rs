@@ -47,6 +47,17 @@ pub enum StoreError {
         why: String,
     },
     Options(String),
+    /// A remote store (`http://…/zarr/`) that could not be read: unreachable, refused
+    /// credentials, an answer that is not what was asked.
+    Remote {
+        url: String,
+        why: String,
+    },
+    /// A change (import, removal) asked of a store that is read over HTTP.
+    ReadOnly {
+        url: String,
+        what: String,
+    },
     /// An import that failed; the message includes `source` (not chained, see the module doc).
     Import {
         name: String,
@@ -76,6 +87,12 @@ impl std::fmt::Display for StoreError {
                 write!(f, "{}: invalid metadata: {why}", path.display())
             }
             StoreError::Options(why) => write!(f, "invalid option: {why}"),
+            StoreError::Remote { url, why } => write!(f, "remote store {url}: {why}"),
+            StoreError::ReadOnly { url, what } => write!(
+                f,
+                "the store at {url} is read over HTTP and cannot be changed: {what} needs a \
+                 local store directory"
+            ),
             StoreError::Import { name, source } => {
                 write!(f, "import of dataset {name:?} failed: {source}")
             }

@@ -23,13 +23,11 @@ use std::sync::Arc;
 use voltile_core::{Dims, Histogram, RunningStats, Stats, Voxel, with_voxel_type};
 use voltile_formats::VolumeReader;
 use zarrs::array::{Array, ArrayBuilder, ArrayBytes, ArrayMetadataOptions, codec, data_type};
-use zarrs::filesystem::FilesystemStore;
 use zarrs::group::GroupBuilder;
 
 /// Largest level-0 slab the importer will hold in memory.
 const MAX_SLAB_BYTES: u64 = 8 << 30;
 
-pub(crate) type FsArray = Array<FilesystemStore>;
 type ImportArray = Array<ImportStore>;
 
 /// Voxel types with a count-by-value histogram table (8/16-bit integers); the others have an

@@ -17,6 +17,8 @@
 //!   stored through the same path from a `MemoryReader` or a [`Dataset::region_reader`].
 //! - **Read** ([`Dataset::read_region`]) decodes only the chunks a region touches, through one
 //!   bounded LRU chunk cache shared by all datasets of a store ([`Store::cache_stats`]).
+//! - **Remote stores** ([`Store::open_url`]) read a Voltile server's `/zarr/` export over
+//!   HTTP with the same chunk cache and region reads; changes are refused.
 //! - **Foreign data** ([`open_foreign`]) reads level 0 of Zarr v3 arrays and OME-Zarr 0.5 / 0.4
 //!   images written by other tools.
 //!
@@ -33,6 +35,7 @@ mod import;
 mod meta;
 mod options;
 mod publish;
+mod remote;
 
 pub use cache::CacheStats;
 pub use catalog::{DATASET_SUFFIX, DEFAULT_CACHE_BUDGET, Store};

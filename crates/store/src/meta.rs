@@ -223,19 +223,21 @@ fn is_length_unit(unit: &str) -> bool {
 pub(crate) fn read_attrs(dir: &Path) -> Result<VoltileAttrs, StoreError> {
     let p = dir.join("zarr.json");
     let text = std::fs::read(&p).map_err(|e| StoreError::io(&p, e))?;
+    parse_attrs(&text, &p)
+}
+
+/// The `voltile` attribute of a group's `zarr.json` text (read from `p`: a file or a URL).
+pub(crate) fn parse_attrs(text: &[u8], p: &Path) -> Result<VoltileAttrs, StoreError> {
     let v: serde_json::Value =
-        serde_json::from_slice(&text).map_err(|e| StoreError::meta(&p, e.to_string()))?;
+        serde_json::from_slice(text).map_err(|e| StoreError::meta(p, e.to_string()))?;
     let attrs = v
         .get("attributes")
         .and_then(|a| a.get("voltile"))
-        .ok_or_else(|| StoreError::meta(&p, "no \"voltile\" attribute: not a Voltile dataset"))?;
+        .ok_or_else(|| StoreError::meta(p, "no \"voltile\" attribute: not a Voltile dataset"))?;
     let a: VoltileAttrs = serde_json::from_value(attrs.clone())
-        .map_err(|e| StoreError::meta(&p, format!("\"voltile\" attribute: {e}")))?;
+        .map_err(|e| StoreError::meta(p, format!("\"voltile\" attribute: {e}")))?;
     if a.info.levels.is_empty() {
-        return Err(StoreError::meta(
-            &p,
-            "\"voltile\" attribute lists no levels",
-        ));
+        return Err(StoreError::meta(p, "\"voltile\" attribute lists no levels"));
     }
     Ok(a)
 }

@@ -92,6 +92,7 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
         .merge(api)
         .route("/ws/scene/{id}", get(ws::ws_scene))
         // The datasets as plain Zarr stores: files streamed as stored, outside compression.
+        .route("/zarr/", get(zarr::index))
         .route("/zarr/{*path}", {
             let guard = guard.clone();
             get(move |app: AppState, path, headers| {

@@ -2,6 +2,7 @@
 //! OME-Zarr (NGFF 0.5) store it is on disk, so that zarr-python (fsspec's HTTP filesystem),
 //! napari and Neuroglancer open a dataset straight from a Voltile server.
 //!
+//! - `GET /zarr/` is the index: `{"datasets": [names]}` (what `--store http://…/zarr/` lists).
 //! - A key is a path of the dataset's store: `zarr.json` (the group: multiscales and the
 //!   `voltile` attribute), `<level>/zarr.json`, `<level>/c/<z>/<y>/<x>` (chunks or shards).
 //!   A key that names no file is a 404, which Zarr readers take as a chunk of fill values.
@@ -36,6 +37,18 @@ use voltile_store::DATASET_SUFFIX;
 
 /// Bytes read from the file per piece of a streamed body.
 const PIECE: usize = 64 << 10;
+
+/// `GET /zarr/`: the names of the datasets, `{"datasets": [...]}` (on the light pool: no
+/// metadata is read).
+pub async fn index(app: AppState) -> Result<axum::Json<serde_json::Value>, ServerError> {
+    let store = app.store.clone();
+    let names = app
+        .light
+        .run("GET /zarr/", move || store.names())
+        .await?
+        .map_err(|e| ServerError::from_store("GET /zarr/", e))?;
+    Ok(axum::Json(serde_json::json!({ "datasets": names })))
+}
 
 /// `GET` / `HEAD /zarr/{*path}`.
 pub async fn get_key(
