@@ -346,3 +346,31 @@ fn a_changing_scene_is_presented_revision_by_revision_and_ends_refined() {
     let (_, frame) = *seq.last().unwrap();
     assert_grid_frame_stitches(&frames, frame, &full, (2, 1, 40, 30, 4, 0));
 }
+
+/// The wall's ranks read the store over HTTP from a server's `/zarr/` export (`--store
+/// http://…/zarr/`, as on a cluster whose display nodes do not hold the data): every tile
+/// equals its rectangle of the full frame rendered from the local store.
+#[test]
+fn a_wall_reads_its_store_over_http() {
+    let d = data();
+    let scene = scene(&d, "persp", false);
+    let server = serve(&d.store);
+    let url = format!("http://{}/zarr/", server.addr);
+    let g = (2, 2, 48, 36, 6, 4);
+    let wall = wall_file(&d, "2x2-http", &grid(2, 2, 48, 36, 6, 4, "mono"));
+    let frames = d.dir.path().join("over-http");
+    let out = ok(&[
+        "wall",
+        s(&wall),
+        "--scene-file",
+        s(&scene),
+        "--frames",
+        s(&frames),
+        "--store",
+        &url,
+    ]);
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(log.contains("presented revision 7 as frame 0000"), "{log}");
+    let full = render_full(&d, &scene, 2 * 48 + 6, 2 * 36 + 4);
+    assert_eq!(assert_grid_stitches(&frames, &full, g), 4);
+}
