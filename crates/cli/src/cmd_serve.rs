@@ -60,6 +60,11 @@ pub struct ServeArgs {
     /// also the final frame of the step (one render per press).
     #[arg(long, default_value_t = Limits::default().roam_budget_ms)]
     pub roam_budget_ms: u64,
+    /// On a slow store: the longest a frame waits for a lens not in memory, in ms; past it the
+    /// context is shown alone (the frame says it is incomplete) and the lens follows once read.
+    /// Unset: frames wait for their lens.
+    #[arg(long)]
+    pub lens_wait_ms: Option<u64>,
     /// Voxels of a view's context volume when its level is automatic.
     #[arg(long, default_value_t = Limits::default().context_voxels)]
     pub context_voxels: u64,
@@ -125,6 +130,7 @@ impl ServeArgs {
             queue_timeout_ms: self.queue_timeout_ms,
             refine_after_ms: self.refine_after_ms,
             roam_budget_ms: self.roam_budget_ms,
+            lens_wait_ms: self.lens_wait_ms,
             context_voxels: self.context_voxels,
             lens_voxels: self.lens_voxels,
             memory_budget_bytes: self.memory_budget,

@@ -48,6 +48,10 @@ pub struct Limits {
     /// interactive quality), and the full-quality frame follows. The default leaves about
     /// 10 ms of the 150 ms key → refined frame goal to the browser's decode and draw.
     pub roam_budget_ms: u64,
+    /// The longest a frame waits for a lens that is not in memory (a store on a slow link):
+    /// past it the frame shows the context alone, marked incomplete, and the complete frame
+    /// follows once the lens has been read. `None` (the default): frames wait for their lens.
+    pub lens_wait_ms: Option<u64>,
     /// Bytes every heavy request together may hold at once (region reads, histograms,
     /// statistics, isosurfaces): each reserves what it will hold before it reads; analyses of
     /// larger selections stream within their share (see `budget.rs`).
@@ -92,6 +96,7 @@ impl Default for Limits {
             send_timeout_ms: 10_000,
             refine_after_ms: 150,
             roam_budget_ms: 140,
+            lens_wait_ms: None,
             stream_above_bytes: 2 << 20,
             memory_budget_bytes: 1 << 30,
             volume_cache_bytes: 512 << 20,

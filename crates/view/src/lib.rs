@@ -44,8 +44,8 @@ pub use first::first_state;
 pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
 pub use service::{
-    Drawn, FrameCacheStats, FrameLevels, FrameLimits, FrameService, Rendered, default_stereo,
-    encode, render_view, save_png, scene_overlays, settings, view_stereo,
+    Drawn, FrameCacheStats, FrameLevels, FrameLimits, FrameService, LensNeed, Rendered,
+    default_stereo, encode, render_view, save_png, scene_overlays, settings, view_stereo,
 };
 pub use source::{DataSource, SourceDataset};
 pub use stream::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stream_frames};

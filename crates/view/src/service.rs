@@ -50,6 +50,16 @@ pub struct FrameLevels {
     pub lens: Option<(usize, Region)>,
 }
 
+/// What a frame does about a lens that is not in memory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LensNeed {
+    /// Loads it, however long that takes (every frame but the ones below).
+    Load,
+    /// Leaves it out and says so ([`Drawn::complete`]): a frame on a slow link that may not
+    /// wait for it ([`crate::StreamSettings::lens_wait`]), while it goes on loading.
+    InMemory,
+}
+
 /// A rendered frame, not encoded ([`FrameService::draw`]), with what it took.
 #[derive(Debug)]
 pub struct Drawn {
@@ -61,8 +71,9 @@ pub struct Drawn {
     /// Read, transfer and render times (no encoding).
     pub timings: StageTimings,
     pub render_seconds: f64,
-    /// Everything the state asks for was drawn: false when fixed-rate playback left out a
-    /// lens that was not in memory ([`voltile_protocol::Playback::shows_what_is_loaded`]).
+    /// Everything the state asks for was drawn: false when fixed-rate playback
+    /// ([`voltile_protocol::Playback::shows_what_is_loaded`]) or [`LensNeed::InMemory`] left
+    /// out a lens that was not in memory.
     pub complete: bool,
 }
 
@@ -352,8 +363,19 @@ impl FrameService {
         view: &ViewSpec,
         choose: impl FnOnce(&StageTimings) -> (Quality, FrameFormat),
     ) -> Result<Rendered, ViewError> {
+        self.render_with(state, view, LensNeed::Load, choose)
+    }
+
+    /// [`FrameService::render`], with what to do about a lens that is not in memory.
+    pub fn render_with(
+        &self,
+        state: &SceneState,
+        view: &ViewSpec,
+        lens: LensNeed,
+        choose: impl FnOnce(&StageTimings) -> (Quality, FrameFormat),
+    ) -> Result<Rendered, ViewError> {
         let mut format = FrameFormat::Png;
-        let drawn = self.draw(state, view, None, |t| {
+        let drawn = self.draw_with(state, view, None, lens, |t| {
             let (q, f) = choose(t);
             format = f;
             q
@@ -387,6 +409,18 @@ impl FrameService {
         overlays: Option<Overlays>,
         choose: impl FnOnce(&StageTimings) -> Quality,
     ) -> Result<Drawn, ViewError> {
+        self.draw_with(state, view, overlays, LensNeed::Load, choose)
+    }
+
+    /// [`FrameService::draw`], with what to do about a lens that is not in memory.
+    pub fn draw_with(
+        &self,
+        state: &SceneState,
+        view: &ViewSpec,
+        overlays: Option<Overlays>,
+        lens_need: LensNeed,
+        choose: impl FnOnce(&StageTimings) -> Quality,
+    ) -> Result<Drawn, ViewError> {
         let mut timings = StageTimings::default();
         let ds = self.open("frame", &state.dataset)?;
         let ds = ds.as_ref();
@@ -395,8 +429,11 @@ impl FrameService {
         let (context, _) = self.load(ds, levels.context, t, None, &mut timings, true)?;
         let mut complete = true;
         let lens = match levels.lens {
-            // Fixed-rate playback shows what is loaded: a lens not in memory is left out.
-            Some((ll, lr)) if state.playback.shows_what_is_loaded() => {
+            // Fixed-rate playback shows what is loaded, and so does a frame that may not wait
+            // for its lens: a lens not in memory is left out.
+            Some((ll, lr))
+                if state.playback.shows_what_is_loaded() || lens_need == LensNeed::InMemory =>
+            {
                 let cached = self.cached(ds, ll, t, Some(lr));
                 self.count_frame_lookup(cached.is_some());
                 if cached.is_none() {

@@ -14,10 +14,15 @@
 //! direction and, once the final frame is out and the user pauses, the six neighbours are
 //! prefetched in the background ([`crate::prefetch`]); after the time step moved, the next
 //! steps in the same direction.
+//!
+//! On a slow link ([`StreamSettings::lens_wait`]) a frame waits at most that long for a lens
+//! that is not in memory: the lens is read in the background (one read at a time per view), a
+//! frame of the context alone goes out marked incomplete, and the complete frame follows as
+//! soon as the lens has arrived (or the next request is answered instead).
 
 use crate::ViewError;
 use crate::pool::WorkPool;
-use crate::service::{FrameService, Rendered, encode};
+use crate::service::{FrameService, LensNeed, Rendered, encode};
 use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
@@ -67,6 +72,50 @@ pub struct StreamSettings {
     pub roam_budget_ms: f64,
     /// Sends the lens histogram after frames whose lens moved (None: never).
     pub lens_histogram: Option<LensHistogramFn>,
+    /// The longest a frame waits for a lens that is not in memory before it goes out without
+    /// it (then the complete frame follows once the lens is read); `None`: frames wait for
+    /// their lens.
+    pub lens_wait: Option<Duration>,
+}
+
+/// The background read of a lens for one view: its task, done or not.
+type LensRead = tokio::task::JoinHandle<Result<(), ViewError>>;
+
+/// Whether the lens `state` shows is in memory, after waiting at most `wait` for it: a lens
+/// that is not is read in the background, unless this view's previous read is still going on
+/// (one at a time per view), and the read is kept in `read`. A lens whose read failed counts as
+/// there: the frame then reads it itself and reports the error.
+async fn lens_in_memory(
+    fs: &Arc<FrameService>,
+    state: &SceneState,
+    read: &mut Option<LensRead>,
+    wait: Duration,
+) -> bool {
+    let Ok(ds) = fs.open("frame", &state.dataset) else {
+        return true;
+    };
+    let Some((ll, lr)) = fs.levels(ds.as_ref(), state).lens else {
+        return true;
+    };
+    let t = FrameService::time_step(ds.as_ref(), state);
+    if fs.cached(ds.as_ref(), ll, t, Some(lr)).is_some() {
+        return true;
+    }
+    if read.as_ref().is_none_or(|h| h.is_finished()) {
+        let (fs2, ds2) = (fs.clone(), ds.clone());
+        *read = Some(tokio::task::spawn_blocking(move || {
+            fs2.volume(ds2.as_ref(), ll, t, Some(lr)).map(|_| ())
+        }));
+    }
+    if let Some(h) = read.as_mut()
+        && let Ok(done) = tokio::time::timeout(wait, h).await
+    {
+        *read = None;
+        if !matches!(done, Ok(Ok(()))) {
+            return true;
+        }
+    }
+    fs.cached(ds.as_ref(), ll, t, Some(lr)).is_some()
 }
 
 /// Quiet time after a final frame before the lens's neighbours are prefetched.
@@ -246,6 +295,7 @@ pub async fn stream_frames(
     // Recent JPEG and PNG encode times, reserved out of the roam budget.
     let mut encode_ms = 10.0f64;
     let mut png_encode_ms = 10.0f64;
+    let mut lens_read: Option<LensRead> = None;
     loop {
         let req = match pending.take() {
             Some(r) => r,
@@ -309,6 +359,17 @@ pub async fn stream_frames(
             };
             (best, format)
         };
+        // A slow link: the frame does not wait longer than `lens_wait` for its lens.
+        let lens_need = match settings.lens_wait {
+            Some(wait) if !req.state.playback.shows_what_is_loaded() => {
+                if lens_in_memory(&fs, &req.state, &mut lens_read, wait).await {
+                    LensNeed::Load
+                } else {
+                    LensNeed::InMemory
+                }
+            }
+            _ => LensNeed::Load,
+        };
         let Ok(permit) = out.reserve().await else {
             return;
         };
@@ -316,10 +377,11 @@ pub async fn stream_frames(
         let res = pool
             .run("render", move || {
                 let wait_ms = r2.at.elapsed().as_secs_f64() * 1e3;
-                fs2.render(&r2.state, &r2.view, choose).map(|mut r| {
-                    r.timings.wait_ms = wait_ms;
-                    r
-                })
+                fs2.render_with(&r2.state, &r2.view, lens_need, choose)
+                    .map(|mut r| {
+                        r.timings.wait_ms = wait_ms;
+                        r
+                    })
             })
             .await
             .and_then(|r| r);
@@ -335,7 +397,9 @@ pub async fn stream_frames(
             a.record(interactive, rendered.render_seconds);
         }
         // A settled frame at full quality went out as PNG: it is the final frame itself.
-        let settled_final = settle && interactive == max && rendered.format == FrameFormat::Png;
+        let lens_left_out = lens_need == LensNeed::InMemory && !rendered.complete;
+        let settled_final =
+            settle && interactive == max && rendered.format == FrameFormat::Png && !lens_left_out;
         match rendered.format {
             FrameFormat::Png => png_encode_ms = rendered.timings.encode_ms,
             FrameFormat::Jpeg => encode_ms = rendered.timings.encode_ms,
@@ -382,6 +446,27 @@ pub async fn stream_frames(
         // Likewise the next time steps of a playing scene.
         if let Some(d) = time_moved {
             spawn_time_prefetch(&fs, &rx, &req.state, d);
+        }
+        if lens_left_out {
+            // The lens comes later: the complete frame as soon as it has been read, unless
+            // another request comes first.
+            let Some(read) = lens_read.as_mut() else {
+                pending = Some(req);
+                continue;
+            };
+            tokio::select! {
+                changed = rx.changed() => {
+                    if changed.is_err() {
+                        return;
+                    }
+                    pending = rx.borrow_and_update().clone();
+                }
+                _ = read => {
+                    lens_read = None;
+                    pending = Some(req);
+                }
+            }
+            continue;
         }
         if settled_final {
             if lens_moved {

@@ -60,6 +60,7 @@ async fn the_steps_of_a_playing_scene_are_served_from_memory() {
         refine_after: Duration::from_millis(50),
         roam_budget_ms: 140.0,
         lens_histogram: None,
+        lens_wait: None,
     };
     let pool = WorkPool::new("render", 2, Duration::from_secs(30));
     tokio::spawn(stream_frames(fs.clone(), pool, settings, rx, otx));
@@ -277,4 +278,191 @@ fn complete_frames_wait_for_every_volume_of_their_step() {
         assert!(d.complete && d.levels.lens.is_some(), "step {t}");
         assert_eq!(d.frame.pixels, draw(&quick, &st).frame.pixels, "step {t}");
     }
+}
+
+/// A store on a slow link: reads of level 0 (the lens) block until the test opens the gate;
+/// the others come at once. Counts level-0 reads and the most that ran at once.
+struct Gated {
+    store: Store,
+    gate: Arc<Gate>,
+}
+
+#[derive(Default)]
+struct Gate {
+    open: std::sync::Mutex<bool>,
+    opened: std::sync::Condvar,
+    running: std::sync::atomic::AtomicU64,
+    most: std::sync::atomic::AtomicU64,
+    reads: std::sync::atomic::AtomicU64,
+}
+
+impl Gate {
+    fn set(&self, open: bool) {
+        *self.open.lock().unwrap() = open;
+        self.opened.notify_all();
+    }
+    fn pass(&self) {
+        use std::sync::atomic::Ordering::SeqCst;
+        let now = self.running.fetch_add(1, SeqCst) + 1;
+        self.most.fetch_max(now, SeqCst);
+        self.reads.fetch_add(1, SeqCst);
+        let mut open = self.open.lock().unwrap();
+        while !*open {
+            let (o, timeout) = self
+                .opened
+                .wait_timeout(open, Duration::from_secs(60))
+                .unwrap();
+            open = o;
+            assert!(!timeout.timed_out(), "the gate stayed shut");
+        }
+        self.running.fetch_sub(1, SeqCst);
+    }
+}
+
+struct GatedDataset {
+    inner: Arc<dyn SourceDataset>,
+    gate: Arc<Gate>,
+}
+
+impl DataSource for Gated {
+    fn open(&self, dataset: &str) -> Result<Arc<dyn SourceDataset>, ViewError> {
+        Ok(Arc::new(GatedDataset {
+            inner: DataSource::open(&self.store, dataset)?,
+            gate: self.gate.clone(),
+        }))
+    }
+}
+
+impl SourceDataset for GatedDataset {
+    fn info(&self) -> &voltile_store::DatasetInfo {
+        self.inner.info()
+    }
+    fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError> {
+        if level == 0 {
+            self.gate.pass();
+        }
+        self.inner.read(level, t, region)
+    }
+    fn generation(&self) -> String {
+        self.inner.generation()
+    }
+}
+
+/// The next frame of revision `rev` (earlier revisions' frames are skipped).
+async fn next_frame(
+    out: &mut mpsc::Receiver<FrameOut>,
+    rev: u64,
+) -> (voltile_protocol::FrameHeader, Vec<u8>) {
+    loop {
+        match tokio::time::timeout(Duration::from_secs(60), out.recv()).await {
+            Ok(Some(FrameOut::Frame(b))) => {
+                let (h, img) = decode_frame(&b).unwrap();
+                if h.rev == rev {
+                    return (h, img.to_vec());
+                }
+            }
+            Ok(Some(FrameOut::Text(t))) => assert!(!t.contains("\"error\""), "{t}"),
+            Ok(None) => panic!("the frame loop ended"),
+            Err(_) => panic!("no frame of rev {rev} in time"),
+        }
+    }
+}
+
+/// With `lens_wait`, a frame whose lens is stuck on a slow link goes out without it, marked
+/// incomplete — while the read is still blocked, so it did not wait for it — and the complete
+/// frame, equal to the frame of a store without delay, follows once the read is let through.
+/// Lens moves while a read is blocked start no second read: one at a time per view.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
+    use std::sync::atomic::Ordering::SeqCst;
+    let (_root, store) = series();
+    let gate = Arc::new(Gate::default());
+    let gated = Gated {
+        store: store.clone(),
+        gate: gate.clone(),
+    };
+    let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
+    let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    let (tx, rx) = watch::channel(None);
+    let (otx, mut orx) = mpsc::channel(1);
+    let settings = StreamSettings {
+        refine_after: Duration::from_millis(50),
+        roam_budget_ms: 140.0,
+        lens_histogram: None,
+        lens_wait: Some(Duration::from_millis(20)),
+    };
+    let pool = WorkPool::new("render", 2, Duration::from_secs(30));
+    tokio::spawn(stream_frames(fs.clone(), pool, settings, rx, otx));
+    let view = ViewSpec::new(64, 48);
+    let show = |st: &SceneState, rev: u64| {
+        tx.send(Some(FrameRequest {
+            rev,
+            state: Arc::new(st.clone()),
+            view,
+            continuous: false,
+            at: Instant::now(),
+        }))
+        .unwrap();
+    };
+    let mut st = lensed(&store, 0, Playback::default());
+    st.quality.adaptive = false;
+    let full = |st: &SceneState| {
+        quick
+            .render(st, &view, |_| {
+                (
+                    Quality {
+                        image_scale: st.quality.image_scale,
+                        samples_per_voxel: st.quality.samples_per_voxel,
+                    },
+                    voltile_protocol::FrameFormat::Png,
+                )
+            })
+            .unwrap()
+            .image
+    };
+
+    show(&st, 1);
+    let (h, _) = next_frame(&mut orx, 1).await;
+    assert!(!h.complete && h.lens_level.is_none() && !h.refined, "{h:?}");
+    assert_eq!(
+        gate.running.load(SeqCst),
+        1,
+        "the lens read is still blocked"
+    );
+    gate.set(true);
+    let (h, img) = next_frame(&mut orx, 1).await;
+    assert!(h.complete && h.refined && h.lens_level == Some(0), "{h:?}");
+    assert!(
+        img == full(&st),
+        "the complete frame differs from the quick store's"
+    );
+    assert_eq!(
+        gate.reads.load(SeqCst),
+        1,
+        "the frame used the background read"
+    );
+
+    // Two moves while the first read is blocked: still one read at a time. (The lens changes
+    // size, so that no next-position prefetch reads beside the loop.)
+    gate.set(false);
+    st.lens = Some(Region::new([16, 8, 8], [46, 38, 38]));
+    show(&st, 2);
+    let (h, _) = next_frame(&mut orx, 2).await;
+    assert!(!h.complete, "{h:?}");
+    st.lens = Some(Region::new([24, 8, 8], [52, 36, 36]));
+    show(&st, 3);
+    let (h, _) = next_frame(&mut orx, 3).await;
+    assert!(!h.complete, "{h:?}");
+    assert_eq!(gate.most.load(SeqCst), 1);
+    gate.set(true);
+    loop {
+        let (h, img) = next_frame(&mut orx, 3).await;
+        if h.complete {
+            assert!(h.refined && h.lens_level == Some(0), "{h:?}");
+            assert!(img == full(&st));
+            break;
+        }
+    }
+    assert_eq!(gate.most.load(SeqCst), 1, "never two lens reads at once");
+    assert_eq!(gate.reads.load(SeqCst), 3, "rev 2's read, then rev 3's");
 }

@@ -104,6 +104,7 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
         refine_after: Duration::from_millis(app.limits.refine_after_ms),
         roam_budget_ms: app.limits.roam_budget_ms as f64,
         lens_histogram: Some(lens_histogram(&app)),
+        lens_wait: app.limits.lens_wait_ms.map(Duration::from_millis),
     };
     let worker = tokio::spawn(stream_frames(
         app.frames.clone(),
