@@ -136,9 +136,13 @@ pub struct ImportArgs {
     /// zstd[:level] | gzip[:level] | none
     #[arg(long, default_value = "zstd")]
     pub compression: String,
-    /// Group chunks into shards of N×N×N chunks.
-    #[arg(long)]
+    /// Group chunks into shards of N×N×N chunks (default: datasets over 4 GiB are sharded,
+    /// 4³ or 2³ chunks a shard, so that they are not millions of files).
+    #[arg(long, conflicts_with = "no_shard")]
     pub shard: Option<u64>,
+    /// Never shard, whatever the size.
+    #[arg(long)]
+    pub no_shard: bool,
     /// Replace an existing dataset of the same name.
     #[arg(long)]
     pub overwrite: bool,

@@ -36,9 +36,8 @@ impl DeriveOut {
         Ok(ImportOptions {
             chunk: self.chunk,
             compression,
-            shard_chunks: None,
             overwrite: self.overwrite,
-            source: None,
+            ..ImportOptions::default()
         })
     }
 }

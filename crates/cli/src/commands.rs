@@ -217,6 +217,7 @@ fn import(a: ImportArgs, quiet: bool) -> Result<()> {
         chunk: a.chunk,
         compression,
         shard_chunks: a.shard,
+        shard_above_bytes: (!a.no_shard).then_some(voltile_store::AUTO_SHARD_ABOVE_BYTES),
         overwrite: a.overwrite,
         source: Some(provenance(&source, &reader.header().source)),
     };

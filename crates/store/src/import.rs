@@ -256,16 +256,17 @@ pub(crate) fn write_dataset(
             h.source, h.spacing
         )));
     }
+    let shard_chunks = opts.shards_for(h.dims, h.time_steps, h.voxel_type.size_bytes());
     let slab_bytes = h
         .dims
         .slice_voxels()
-        .saturating_mul(opts.chunk.min(h.dims.z) * opts.shard_chunks.unwrap_or(1))
+        .saturating_mul(opts.chunk.min(h.dims.z) * shard_chunks.unwrap_or(1))
         .saturating_mul(h.voxel_type.size_bytes() as u64);
     if slab_bytes > MAX_SLAB_BYTES {
         return Err(invalid(format!(
             "{}: one slab of {} slices of {} {} needs {:.1} GiB (limit {} GiB): use a smaller chunk or no sharding",
             h.source,
-            opts.chunk * opts.shard_chunks.unwrap_or(1),
+            opts.chunk * shard_chunks.unwrap_or(1),
             h.dims,
             h.voxel_type,
             slab_bytes as f64 / (1u64 << 30) as f64,
@@ -274,7 +275,7 @@ pub(crate) fn write_dataset(
     }
     std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
     let storage = Arc::new(ImportStore::new(dir).map_err(|e| StoreError::zarr(dir, e))?);
-    let lays = layouts(h.dims, opts.chunk, opts.shard_chunks);
+    let lays = layouts(h.dims, opts.chunk, shard_chunks);
     let time_axis = (h.time_steps > 1).then_some(h.time_steps);
     let arrays = lays
         .iter()
@@ -335,7 +336,7 @@ pub(crate) fn write_dataset(
         value_range: (stats.min, stats.max),
         chunk: lays[0].chunk,
         compression: opts.compression.to_string(),
-        shard_chunks: opts.shard_chunks,
+        shard_chunks,
         size_on_disk_bytes: 0,
         source: opts.source.clone().unwrap_or_else(|| h.source.clone()),
         created: created.clone(),

@@ -43,4 +43,7 @@ pub use dataset::Dataset;
 pub use error::StoreError;
 pub use foreign::open_foreign;
 pub use meta::{DatasetInfo, LevelInfo, StepSummary};
-pub use options::{Compression, ImportOptions, NoProgress, Progress, validate_name};
+pub use options::{
+    AUTO_SHARD_ABOVE_BYTES, AUTO_SHARD_SLAB_BYTES, Compression, ImportOptions, NoProgress,
+    Progress, validate_name,
+};

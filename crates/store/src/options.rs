@@ -3,6 +3,7 @@
 use crate::StoreError;
 use std::fmt;
 use std::str::FromStr;
+use voltile_core::Dims;
 
 /// How chunks are compressed on disk.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,14 +80,25 @@ impl FromStr for Compression {
     }
 }
 
+/// Level-0 bytes (all time steps) above which an import without `shard_chunks` is sharded:
+/// 4 GiB, so that a large dataset is thousands of files rather than millions.
+pub const AUTO_SHARD_ABOVE_BYTES: u64 = 4 << 30;
+/// The most an automatically chosen shard depth may make the importer hold in one slab (a
+/// slab is `chunk × shard` slices deep).
+pub const AUTO_SHARD_SLAB_BYTES: u64 = 2 << 30;
+
 /// How to import a volume.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImportOptions {
     /// Edge of the cubic chunks in voxels (default 64; clipped to the volume on small axes).
     pub chunk: u64,
     pub compression: Compression,
-    /// Shard the arrays: each shard file holds `n×n×n` chunks.
+    /// Shard the arrays: each shard file holds `n×n×n` chunks. `None`: unsharded, unless the
+    /// dataset is larger than `shard_above_bytes` ([`ImportOptions::shards_for`]).
     pub shard_chunks: Option<u64>,
+    /// Level-0 bytes above which a dataset is sharded when `shard_chunks` is `None` (default
+    /// [`AUTO_SHARD_ABOVE_BYTES`]); `None`: never.
+    pub shard_above_bytes: Option<u64>,
     /// Replace an existing dataset of the same name.
     pub overwrite: bool,
     /// Description of the source; defaults to the reader's.
@@ -99,6 +111,7 @@ impl Default for ImportOptions {
             chunk: 64,
             compression: Compression::default(),
             shard_chunks: None,
+            shard_above_bytes: Some(AUTO_SHARD_ABOVE_BYTES),
             overwrite: false,
             source: None,
         }
@@ -106,6 +119,27 @@ impl Default for ImportOptions {
 }
 
 impl ImportOptions {
+    /// The shard depth an import of a volume of `dims` × `time_steps` with samples of
+    /// `bytes_per_sample` uses: `shard_chunks` when given; else, for a dataset larger than
+    /// `shard_above_bytes`, the deepest of 4 and 2 chunks per shard edge whose slab fits in
+    /// [`AUTO_SHARD_SLAB_BYTES`] (none when neither does).
+    pub fn shards_for(&self, dims: Dims, time_steps: u64, bytes_per_sample: usize) -> Option<u64> {
+        if self.shard_chunks.is_some() {
+            return self.shard_chunks;
+        }
+        let bps = bytes_per_sample as u64;
+        let total = dims.voxels().saturating_mul(bps).saturating_mul(time_steps);
+        if self.shard_above_bytes.is_none_or(|limit| total <= limit) {
+            return None;
+        }
+        let chunk = self.chunk.max(1);
+        let slice = dims.slice_voxels().saturating_mul(bps);
+        // The importer's slab: `chunk × n` slices (see `import::write_dataset`).
+        [4u64, 2]
+            .into_iter()
+            .find(|&n| slice.saturating_mul(chunk.min(dims.z) * n) <= AUTO_SHARD_SLAB_BYTES)
+    }
+
     pub(crate) fn validate(&self) -> Result<(), StoreError> {
         if !(1..=1024).contains(&self.chunk) {
             return Err(StoreError::Options(format!(

@@ -379,6 +379,55 @@ fn compressions_and_sharding_round_trip() {
     );
 }
 
+/// A dataset over `shard_above_bytes` is sharded without being asked (4³ chunks a shard when
+/// the slab fits), one at or under it is not, and `--no-shard` (`None`) never shards; the
+/// values round-trip either way. The files on disk are the truth: far fewer when sharded.
+#[test]
+fn large_datasets_are_sharded_without_being_asked() {
+    let (_tmp, store) = temp_store();
+    let d = Dims::new(67, 40, 36);
+    let bytes = d.voxels() * 2;
+    let auto = |limit: Option<u64>| ImportOptions {
+        chunk: 8,
+        shard_above_bytes: limit,
+        ..Default::default()
+    };
+    check_round_trip::<i16>(&store, "over", d, 1, &auto(Some(bytes - 1)));
+    check_round_trip::<i16>(&store, "at", d, 1, &auto(Some(bytes)));
+    check_round_trip::<i16>(&store, "never", d, 1, &auto(None));
+    assert_eq!(store.info("over").unwrap().shard_chunks, Some(4));
+    assert_eq!(store.info("at").unwrap().shard_chunks, None);
+    assert_eq!(store.info("never").unwrap().shard_chunks, None);
+    let files = |name: &str| {
+        fn count(p: &Path) -> usize {
+            std::fs::read_dir(p)
+                .unwrap()
+                .map(|e| {
+                    let p = e.unwrap().path();
+                    if p.is_dir() { count(&p) } else { 1 }
+                })
+                .sum()
+        }
+        count(&store.root().join(format!("{name}.ome.zarr")))
+    };
+    // Level 0 alone is 9×5×5 = 225 chunks; its shards, 3×2×2 = 12.
+    assert!(files("at") > 225, "{}", files("at"));
+    assert!(files("over") < 60, "{}", files("over"));
+
+    // The rule itself: the default threshold is 4 GiB, and the slab must fit in 2 GiB.
+    let opts = ImportOptions::default();
+    assert_eq!(opts.shards_for(Dims::new(1024, 1024, 1024), 1, 1), None);
+    assert_eq!(opts.shards_for(Dims::new(2048, 2048, 2048), 1, 1), Some(4));
+    assert_eq!(opts.shards_for(Dims::new(4096, 4096, 2048), 1, 1), Some(2));
+    assert_eq!(opts.shards_for(Dims::new(16384, 16384, 64), 1, 1), None);
+    assert_eq!(opts.shards_for(Dims::new(512, 512, 512), 169, 4), Some(4));
+    let asked = ImportOptions {
+        shard_chunks: Some(3),
+        ..Default::default()
+    };
+    assert_eq!(asked.shards_for(Dims::new(8, 8, 8), 1, 1), Some(3));
+}
+
 #[test]
 fn names_are_validated() {
     let (tmp, store) = temp_store();
