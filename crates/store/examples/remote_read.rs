@@ -85,7 +85,7 @@ fn main() {
         "dataset {name}: {}x{}x{} {}, chunks {:?}, {}",
         d.x, d.y, d.z, info.voxel_type, info.chunk, info.compression
     );
-    println!("| read | local MB/s | over HTTP MB/s | HTTP / local |\n|---|---:|---:|---:|");
+    println!("\n| read | local MB/s | over HTTP MB/s | HTTP / local |\n|---|---:|---:|---:|");
     println!(
         "| {reads} boxes of {}x{}x{}, cold, median | {lmed:.0} | {rmed:.0} | {:.2} |",
         e[0],
