@@ -25,9 +25,10 @@ pub struct Cli {
 #[derive(Debug, Args, Clone)]
 pub struct StoreArg {
     /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory): a
-    /// directory, or a Voltile server's export `http://host:port/zarr/` read over HTTP (read
-    /// only; the server's access token from $VOLTILE_TOKEN).
-    #[arg(long, env = "VOLTILE_STORE", global = true)]
+    /// directory, or a Voltile server's datasets read over HTTP, `http://host:port` (its
+    /// export `/zarr/`; read only; the server's access token from $VOLTILE_TOKEN). `--data`
+    /// is another name for it.
+    #[arg(long, alias = "data", env = "VOLTILE_STORE", global = true)]
     pub store: Option<PathBuf>,
 }
 

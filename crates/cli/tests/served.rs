@@ -442,7 +442,8 @@ fn a_scene_renders_the_same_over_http_and_from_the_cli() {
         remote.2 == cli.2,
         "voltile render over --store {url} differs from the local store's"
     );
-    let listed = String::from_utf8(voltile(&["list", "--store", &url])).unwrap();
+    let listed =
+        String::from_utf8(voltile(&["list", "--data", &format!("http://{}", s.addr)])).unwrap();
     assert!(listed.lines().any(|l| l.starts_with('b')), "{listed}");
     let refused = Command::new(env!("CARGO_BIN_EXE_voltile"))
         .args(["serve", "--store", &url, "--bind", "127.0.0.1:0"])

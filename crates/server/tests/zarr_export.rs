@@ -420,6 +420,7 @@ async fn a_remote_store_reads_what_the_server_holds() {
     std::fs::remove_file(s.root.path().join("blobs.ome.zarr").join(&key)).unwrap();
 
     let url = format!("http://{}/zarr/", s.addr);
+    let addr = s.addr;
     let index = request(
         s.addr,
         "GET",
@@ -436,6 +437,11 @@ async fn a_remote_store_reads_what_the_server_holds() {
         let remote = voltile_store::Store::open_url(&url, Some("sesame".into())).unwrap();
         assert_eq!(remote.url(), Some(url.as_str()));
         assert_eq!(remote.names().unwrap(), local.names().unwrap());
+        // The server's address alone means its /zarr/ export.
+        let bare = format!("http://{addr}");
+        let by_address = voltile_store::Store::open_url(&bare, Some("sesame".into())).unwrap();
+        assert_eq!(by_address.url(), Some(url.as_str()));
+        assert_eq!(by_address.names().unwrap(), local.names().unwrap());
         assert_eq!(remote.list().unwrap().len(), 3);
         for name in ["blobs", "wave", "sharded"] {
             same_everywhere(&local, &remote, name);

@@ -53,7 +53,8 @@ impl From<HttpFailure> for StorageError {
 }
 
 impl HttpRoot {
-    /// A client of `url` (`http://host:port/zarr/`; a missing trailing `/` is added), sending
+    /// A client of `url` (`http://host:port/zarr/`; a missing trailing `/` is added, and a
+    /// server's address alone, `http://host:port`, means its `/zarr/`), sending
     /// `Authorization: Bearer <token>` when a token is given.
     pub fn new(url: &str, token: Option<String>) -> Result<HttpRoot, StoreError> {
         let bad = |why: &str| StoreError::Remote {
@@ -77,10 +78,11 @@ impl HttpRoot {
                 "the URL has a query or fragment: give the token with VOLTILE_TOKEN instead",
             ));
         }
-        let base = if url.ends_with('/') {
-            url.to_string()
-        } else {
-            format!("{url}/")
+        // A server's address alone (`http://host:port`) means its export, `/zarr/`.
+        let base = match rest.split_once('/') {
+            None | Some((_, "")) => format!("http://{}/zarr/", rest.trim_end_matches('/')),
+            Some(_) if url.ends_with('/') => url.to_string(),
+            Some(_) => format!("{url}/"),
         };
         let agent: ureq::Agent = ureq::Agent::config_builder()
             .http_status_as_error(false)
