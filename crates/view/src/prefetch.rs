@@ -197,7 +197,7 @@ impl FrameService {
     /// slabs, calling `step()` before each (a frame that needs it meanwhile loads it itself,
     /// and this gives up), then built registered as loading (a frame that needs it during that
     /// last step waits for it). `Some` when this call built it.
-    fn build_ahead(
+    pub(crate) fn build_ahead(
         &self,
         ds: &dyn SourceDataset,
         level: usize,

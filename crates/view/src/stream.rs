@@ -83,10 +83,13 @@ type LensRead = tokio::task::JoinHandle<Result<(), ViewError>>;
 
 /// Whether the lens `state` shows is in memory, after waiting at most `wait` for it: a lens
 /// that is not is read in the background, unless this view's previous read is still going on
-/// (one at a time per view), and the read is kept in `read`. A lens whose read failed counts as
-/// there: the frame then reads it itself and reports the error.
+/// (one at a time per view), and the read is kept in `read`. The read goes slab by slab and
+/// stops once the view's latest request shows another lens (a lens moved on is not read to
+/// the end); a lens another thread is loading is waited for. A lens whose read failed counts
+/// as there: the frame then reads it itself and reports the error.
 async fn lens_in_memory(
     fs: &Arc<FrameService>,
+    rx: &watch::Receiver<Option<FrameRequest>>,
     state: &SceneState,
     read: &mut Option<LensRead>,
     wait: Duration,
@@ -102,9 +105,19 @@ async fn lens_in_memory(
         return true;
     }
     if read.as_ref().is_none_or(|h| h.is_finished()) {
-        let (fs2, ds2) = (fs.clone(), ds.clone());
+        let (fs2, ds2, w) = (fs.clone(), ds.clone(), rx.clone());
+        let (dataset, lens) = (state.dataset.clone(), state.lens);
         *read = Some(tokio::task::spawn_blocking(move || {
-            fs2.volume(ds2.as_ref(), ll, t, Some(lr)).map(|_| ())
+            let wanted = || match &*w.borrow() {
+                Some(r) => r.state.dataset == dataset && r.state.t == t && r.state.lens == lens,
+                None => false,
+            };
+            let ds = ds2.as_ref();
+            if fs2.build_ahead(ds, ll, t, Some(lr), &wanted)?.is_none() && wanted() {
+                // Cached or being loaded by another thread meanwhile: wait for it.
+                fs2.volume(ds, ll, t, Some(lr))?;
+            }
+            Ok(())
         }));
     }
     if let Some(h) = read.as_mut()
@@ -362,7 +375,7 @@ pub async fn stream_frames(
         // A slow link: the frame does not wait longer than `lens_wait` for its lens.
         let lens_need = match settings.lens_wait {
             Some(wait) if !req.state.playback.shows_what_is_loaded() => {
-                if lens_in_memory(&fs, &req.state, &mut lens_read, wait).await {
+                if lens_in_memory(&fs, &rx, &req.state, &mut lens_read, wait).await {
                     LensNeed::Load
                 } else {
                     LensNeed::InMemory

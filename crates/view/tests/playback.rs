@@ -281,7 +281,7 @@ fn complete_frames_wait_for_every_volume_of_their_step() {
 }
 
 /// A store on a slow link: reads of level 0 (the lens) block until the test opens the gate;
-/// the others come at once. Counts level-0 reads and the most that ran at once.
+/// the others come at once. Keeps the level-0 regions read and the most reads at once.
 struct Gated {
     store: Store,
     gate: Arc<Gate>,
@@ -293,7 +293,7 @@ struct Gate {
     opened: std::sync::Condvar,
     running: std::sync::atomic::AtomicU64,
     most: std::sync::atomic::AtomicU64,
-    reads: std::sync::atomic::AtomicU64,
+    read: std::sync::Mutex<Vec<Region>>,
 }
 
 impl Gate {
@@ -301,11 +301,11 @@ impl Gate {
         *self.open.lock().unwrap() = open;
         self.opened.notify_all();
     }
-    fn pass(&self) {
+    fn pass(&self, region: Region) {
         use std::sync::atomic::Ordering::SeqCst;
         let now = self.running.fetch_add(1, SeqCst) + 1;
         self.most.fetch_max(now, SeqCst);
-        self.reads.fetch_add(1, SeqCst);
+        self.read.lock().unwrap().push(region);
         let mut open = self.open.lock().unwrap();
         while !*open {
             let (o, timeout) = self
@@ -339,7 +339,7 @@ impl SourceDataset for GatedDataset {
     }
     fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError> {
         if level == 0 {
-            self.gate.pass();
+            self.gate.pass(*region);
         }
         self.inner.read(level, t, region)
     }
@@ -371,7 +371,8 @@ async fn next_frame(
 /// With `lens_wait`, a frame whose lens is stuck on a slow link goes out without it, marked
 /// incomplete — while the read is still blocked, so it did not wait for it — and the complete
 /// frame, equal to the frame of a store without delay, follows once the read is let through.
-/// Lens moves while a read is blocked start no second read: one at a time per view.
+/// Lens moves while a read is blocked start no second read (one at a time per view), and the
+/// read of a lens the view has moved away from stops after the slab it was in.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
     use std::sync::atomic::Ordering::SeqCst;
@@ -436,11 +437,14 @@ async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
         img == full(&st),
         "the complete frame differs from the quick store's"
     );
+    let first: Vec<Region> = gate.read.lock().unwrap().clone();
+    let mut once = first.clone();
+    once.dedup();
     assert_eq!(
-        gate.reads.load(SeqCst),
-        1,
-        "the frame used the background read"
+        once, first,
+        "the frame used the background read, slab by slab"
     );
+    assert!(first.iter().all(|r| r.min[0] == 8), "{first:?}");
 
     // Two moves while the first read is blocked: still one read at a time. (The lens changes
     // size, so that no next-position prefetch reads beside the loop.)
@@ -464,5 +468,13 @@ async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
         }
     }
     assert_eq!(gate.most.load(SeqCst), 1, "never two lens reads at once");
-    assert_eq!(gate.reads.load(SeqCst), 3, "rev 2's read, then rev 3's");
+    let read = gate.read.lock().unwrap().clone();
+    let of = |x0: u64| read.iter().filter(|r| r.min[0] == x0).count();
+    assert_eq!(
+        of(16),
+        1,
+        "rev 2's lens was dropped after its first slab: {read:?}"
+    );
+    // Rev 3's lens (28 deep from z = 8, chunks of 16): slabs 8..16, 16..32, 32..36.
+    assert_eq!(of(24), 3, "rev 3's lens was read whole: {read:?}");
 }
