@@ -15,9 +15,15 @@
 //! ([`Frame`]); encoding is someone else's job. Depends only on `voltile-core` (camera and
 //! transfer-function model live there), `rayon`, `serde` and `tracing`.
 //!
+//! Sort-last (data-parallel) rendering: [`KdBricks`] cuts a volume into bricks and orders them
+//! for a view, [`render_brick`] renders one brick (with its ghost layer) into a
+//! [`PremultipliedImage`] holding exactly its share of every ray's samples, and
+//! [`composite_over`] puts the images together (the transport is the cluster crate's).
+//!
 //! Main entry points: [`render`], [`probe`], [`slice_image`], [`AdaptiveQuality`],
-//! [`progressive_sequence`].
+//! [`progressive_sequence`], [`render_brick`].
 
+mod brick;
 mod overlay;
 mod quality;
 mod raycast;
@@ -25,6 +31,10 @@ mod scene;
 mod slice;
 mod volume;
 
+pub use brick::{
+    KdBricks, MAX_BRICKS, NO_EARLY_TERMINATION, PremultipliedImage, composite_over,
+    composite_under, ghost_voxels, render_brick,
+};
 pub use quality::{AdaptiveQuality, progressive_sequence};
 pub use scene::{
     Axis, ClipPlane, Frame, FrameStats, Light, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE, Overlays, Quality,

@@ -32,10 +32,9 @@ mod intervals;
 mod packet;
 mod traverse;
 
-pub(crate) use frame::FramePrep;
+pub(crate) use frame::{BrickClip, FramePrep, PixelOut, finish_pixel};
 
 use crate::scene::{Frame, FrameStats, RenderMode};
-use frame::finish_pixel;
 use rayon::prelude::*;
 
 /// Rows per parallel band.
@@ -44,26 +43,38 @@ const BAND: usize = 8;
 /// Ray casts the view's window at full resolution (no image scaling, no overlays).
 pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
     let win = prep.view.window;
-    let (w, h) = (win.width as usize, win.height as usize);
+    let mut frame = Frame::new(win.width, win.height);
+    let samples = render_window_into(prep, &mut frame.pixels);
+    frame.stats = FrameStats {
+        rays: win.width as u64 * win.height as u64,
+        samples,
+        seconds: 0.0,
+    };
+    frame
+}
+
+/// Ray casts the view's window into `pixels` (four values per pixel, rows top first, the
+/// window's size): RGBA8 over the background, or premultiplied RGBA as the rays ended
+/// ([`PixelOut`]). Returns the samples taken.
+pub(crate) fn render_window_into<P: PixelOut>(prep: &FramePrep<'_>, pixels: &mut [P]) -> u64 {
+    let win = prep.view.window;
+    let w = win.width as usize;
     let s = &prep.scene.settings;
     let bg = s.background;
-    let mut frame = Frame::new(win.width, win.height);
     // Full-image pixel rectangle that can see any volume; rays outside it miss every box.
     let bounds = prep.screen_bounds();
     // Packets of 4 × 2 pixels for composite and MIP rays.
     let packets = match (prep.simd, s.mode) {
         (Some(isa), RenderMode::Composite | RenderMode::Mip) => {
-            packet::render_packets(prep, isa, bounds, &mut frame.pixels)
+            packet::render_packets(prep, isa, bounds, pixels)
         }
         _ => None,
     };
-    let samples = match packets {
+    match packets {
         Some(samples) => samples,
         None => {
             let (cx0, cy0, cx1, cy1) = bounds;
-            let empty_px = finish_pixel([0.0; 4], bg);
-            frame
-                .pixels
+            pixels
                 .par_chunks_mut(BAND * w * 4)
                 .enumerate()
                 .map(|(band, chunk)| {
@@ -73,26 +84,20 @@ pub(crate) fn render_window(prep: &FramePrep<'_>) -> Frame {
                         for (x, px) in row.chunks_exact_mut(4).enumerate() {
                             let xi = win.x as i64 + x as i64;
                             if xi < cx0 || xi > cx1 || yi < cy0 || yi > cy1 {
-                                px.copy_from_slice(&empty_px);
+                                P::put(px, [0.0; 4], bg);
                                 continue;
                             }
                             let (o, d, lead) = prep.pixel_ray(xi, yi);
                             let res = prep.cast(o, d, lead, None);
                             n += res.samples;
-                            px.copy_from_slice(&finish_pixel(res.rgba, bg));
+                            P::put(px, res.rgba, bg);
                         }
                     }
                     n
                 })
                 .sum()
         }
-    };
-    frame.stats = FrameStats {
-        rays: (w * h) as u64,
-        samples,
-        seconds: 0.0,
-    };
-    frame
+    }
 }
 
 /// Volumes and frames that the tests of several layers share.

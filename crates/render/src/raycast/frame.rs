@@ -26,6 +26,72 @@ pub(crate) struct FramePrep<'a> {
     pub basis: Basis,
     /// Jittered ray starts (the settings' `jitter`), see [`FramePrep::pixel_ray`].
     pub jitter: bool,
+    /// A brick of a sort-last render: which samples of each ray are this brick's.
+    pub brick: Option<BrickClip>,
+}
+
+/// What a brick of a sort-last (data-parallel) render changes in a frame ([`crate::brick`]):
+/// rays are clipped against the whole volume's box (as the single-process render clips them,
+/// so each ray has the same samples), and each ray keeps only the samples whose index falls in
+/// its window through the brick's own box ([`BrickClip::window`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BrickClip {
+    /// The whole volume's world box, in place of the brick volume's.
+    pub volume_box: (Vec3, Vec3),
+    /// The brick's own box (ghost layer excluded); a face on the volume's boundary lies at
+    /// infinity, so that the bricks' boxes tile all of space.
+    pub lo: Vec3,
+    pub hi: Vec3,
+}
+
+impl BrickClip {
+    /// The part of a ray (origin `o`, direction `d`, samples at `t = k·dt`) that this brick
+    /// marches, as `[t0, t1)` halfway between samples: the sample indices `k` of the points
+    /// inside the brick's box. Per axis, the planes between bricks give sample indices by one
+    /// formula (`ceil(t / dt)` of the plane's crossing), the same number for the bricks on
+    /// both sides, so the bricks' index ranges partition every ray's samples exactly: no
+    /// sample is taken twice or lost at a face, whatever the rounding. `None`: no sample.
+    pub fn window(&self, o: Vec3, d: Vec3, dt: f64) -> Option<(f64, f64)> {
+        let (mut k0, mut k1) = (f64::NEG_INFINITY, f64::INFINITY);
+        for a in 0..3 {
+            let (lo, hi) = (self.lo[a], self.hi[a]);
+            if d[a] == 0.0 {
+                // Parallel to the planes: in exactly one brick along this axis (half-open).
+                if !(o[a] >= lo && o[a] < hi) {
+                    return None;
+                }
+                continue;
+            }
+            let inv = 1.0 / d[a];
+            let (ta, tb) = ((lo - o[a]) * inv, (hi - o[a]) * inv);
+            let (enter, leave) = if d[a] > 0.0 { (ta, tb) } else { (tb, ta) };
+            k0 = k0.max((enter / dt).ceil());
+            k1 = k1.min((leave / dt).ceil());
+        }
+        (k0 < k1).then(|| ((k0 - 0.5) * dt, (k1 - 0.5) * dt))
+    }
+}
+
+/// How a frame's pixels are written: four values per pixel.
+pub(crate) trait PixelOut: Copy + Default + Send + Sync {
+    /// Writes a ray's premultiplied colour `c` (background `bg`) into `px` (four values).
+    fn put(px: &mut [Self], c: [f32; 4], bg: [f32; 4]);
+}
+
+/// RGBA8 over the background ([`finish_pixel`]): frames.
+impl PixelOut for u8 {
+    #[inline]
+    fn put(px: &mut [u8], c: [f32; 4], bg: [f32; 4]) {
+        px.copy_from_slice(&finish_pixel(c, bg));
+    }
+}
+
+/// Premultiplied RGBA as the ray ended, no background: bricks, composited later.
+impl PixelOut for f32 {
+    #[inline]
+    fn put(px: &mut [f32], c: [f32; 4], _bg: [f32; 4]) {
+        px.copy_from_slice(&c);
+    }
 }
 
 /// Result of casting one ray.
@@ -135,6 +201,7 @@ impl<'a> FramePrep<'a> {
             view: *view,
             basis,
             jitter: s.jitter,
+            brick: None,
         })
     }
 

@@ -235,8 +235,23 @@ impl FramePrep<'_> {
         let s = &self.scene.settings;
         let tmin = self.near_t(d) + lead;
         let ctx = &self.preps[0];
-        let (clo, chi) = ctx.vol.bounds();
-        let ci = self.interval(o, d, clo, chi, tmin);
+        let ci = match &self.brick {
+            None => {
+                let (clo, chi) = ctx.vol.bounds();
+                self.interval(o, d, clo, chi, tmin)
+            }
+            // A brick: the whole volume's interval, as the single-process render has it, cut
+            // to the samples inside the brick.
+            Some(b) => {
+                let (vlo, vhi) = b.volume_box;
+                self.interval(o, d, vlo, vhi, tmin)
+                    .and_then(|(c0, c1, cut)| {
+                        let (w0, w1) = b.window(o, d, ctx.dt as f64)?;
+                        let (t0, t1) = (c0.max(w0), c1.min(w1));
+                        (t0 < t1).then_some((t0, t1, cut))
+                    })
+            }
+        };
         let li = self.preps.get(1).and_then(|l| {
             let (lo, hi) = l.vol.bounds();
             self.interval(o, d, lo, hi, tmin)

@@ -8,7 +8,7 @@
 use super::{Ctx, Isa, LANES, Packet, PacketVoxel, kernels};
 use crate::raycast::BAND;
 use crate::raycast::classify::Prep;
-use crate::raycast::frame::{FramePrep, finish_pixel};
+use crate::raycast::frame::{FramePrep, PixelOut};
 use crate::raycast::intervals::{busy_range, ray_box_inv};
 use crate::raycast::traverse::{VoxRay, fast_ceil};
 use crate::scene::RenderMode;
@@ -168,11 +168,11 @@ struct Block {
 /// one packet of up to eight composite rays; returns the samples taken. `ctxs`: the packet
 /// context of each volume (context, lens) the packets handle.
 #[allow(clippy::too_many_arguments)]
-fn packet_block<T: PacketVoxel>(
+fn packet_block<T: PacketVoxel, P: PixelOut>(
     prep: &FramePrep<'_>,
     ctxs: &[Option<Ctx<'_, T>>; 2],
     geo: &Block,
-    chunk: &mut [u8],
+    chunk: &mut [P],
     y0: i64,
     rows: std::ops::Range<usize>,
     xs: std::ops::Range<usize>,
@@ -195,7 +195,7 @@ fn packet_block<T: PacketVoxel>(
             let off = (r * geo.w + x) * 4;
             let px = &mut chunk[off..off + 4];
             if xi < cx0 || xi > cx1 || yi < cy0 || yi > cy1 {
-                px.copy_from_slice(&finish_pixel([0.0; 4], geo.bg));
+                P::put(px, [0.0; 4], geo.bg);
                 continue;
             }
             let (o, d, lead) = prep.pixel_ray(xi, yi);
@@ -207,11 +207,11 @@ fn packet_block<T: PacketVoxel>(
                 prep.composite_lane(o, d, lead, ok)
             };
             match start {
-                LaneStart::Done(c) => px.copy_from_slice(&finish_pixel(c, geo.bg)),
+                LaneStart::Done(c) => P::put(px, c, geo.bg),
                 LaneStart::Scalar => {
                     let res = prep.cast(o, d, lead, None);
                     n += res.samples;
-                    px.copy_from_slice(&finish_pixel(res.rgba, geo.bg));
+                    P::put(px, res.rgba, geo.bg);
                 }
                 LaneStart::March { acc, runs, slice_t } => {
                     pk.live[nl] = true;
@@ -299,7 +299,7 @@ fn packet_block<T: PacketVoxel>(
                 }
                 None => [0.0; 4],
             };
-            chunk[m.off..m.off + 4].copy_from_slice(&finish_pixel(c, geo.bg));
+            P::put(&mut chunk[m.off..m.off + 4], c, geo.bg);
             continue;
         }
         let acc = [
@@ -309,7 +309,7 @@ fn packet_block<T: PacketVoxel>(
             pk.acc[3][lane],
         ];
         let c = prep.composite_end(m.o, m.d, acc, pk.live[lane], m.slice_t);
-        chunk[m.off..m.off + 4].copy_from_slice(&finish_pixel(c, geo.bg));
+        P::put(&mut chunk[m.off..m.off + 4], c, geo.bg);
     }
     n
 }
@@ -341,11 +341,11 @@ fn packet_ctx<'a, T: PacketVoxel>(
 
 /// The window's pixels by packets, band by band in parallel; `None` when the context volume is
 /// one the packet code does not handle. Returns the samples taken.
-fn packet_frame<T: PacketVoxel>(
+fn packet_frame<T: PacketVoxel, P: PixelOut>(
     prep: &FramePrep<'_>,
     grid: &Grid<'_, T>,
     geo: &Block,
-    pixels: &mut [u8],
+    pixels: &mut [P],
 ) -> Option<u64> {
     let c0 = packet_ctx(prep, &prep.preps[0], grid)?;
     // The lens in packets too when it has the context's voxel type.
@@ -387,11 +387,11 @@ fn packet_frame<T: PacketVoxel>(
 /// The window's pixels by packets (`bounds`: [`FramePrep::screen_bounds`]), marched by the
 /// kernel build `isa`; `None`, with the pixels untouched, when the context volume is one the
 /// packets do not handle. Returns the samples taken.
-pub(crate) fn render_packets(
+pub(crate) fn render_packets<P: PixelOut>(
     prep: &FramePrep<'_>,
     isa: Isa,
     bounds: (i64, i64, i64, i64),
-    pixels: &mut [u8],
+    pixels: &mut [P],
 ) -> Option<u64> {
     let win = prep.view.window;
     let s = &prep.scene.settings;
@@ -406,6 +406,7 @@ pub(crate) fn render_packets(
         mip: s.mode == RenderMode::Mip,
         isa,
         simple: prep.preps.len() == 1
+            && prep.brick.is_none()
             && s.clip_planes.is_empty()
             && s.crop.is_none()
             && s.slices_in_view.is_empty(),
