@@ -77,6 +77,20 @@ pub enum WallError {
         ranks: Vec<usize>,
         timeout: std::time::Duration,
     },
+    /// A rank waited for another in a point-to-point step (sort-last compositing) and heard
+    /// nothing in time.
+    #[error(
+        "rank {this}: rank {peer} did not answer within {:.1} s (killed, stopped or hung); the job stops",
+        timeout.as_secs_f64()
+    )]
+    Silent {
+        this: usize,
+        peer: usize,
+        timeout: std::time::Duration,
+    },
+    /// A rank of a sort-last render failed (its message says why), so every rank stops.
+    #[error("rank {rank} failed: {why}")]
+    Failed { rank: usize, why: String },
     /// The message passing itself failed.
     #[error("fabric: {0}")]
     Fabric(String),

@@ -1,6 +1,7 @@
 //! How the ranks of a wall talk: the [`Fabric`] trait (the master's broadcast, the gather of
-//! every rank's report at the master with a deadline, the agreement on a start or a stop, and
-//! the abort of the whole job), the one-process [`SingleProcess`], and with the `mpi` feature
+//! every rank's report at the master with a deadline, the agreement on a start or a stop, the
+//! abort of the whole job, and the point-to-point messages of sort-last compositing, each with
+//! a deadline), the one-process [`SingleProcess`], and with the `mpi` feature
 //! [`crate::MpiFabric`].
 
 use crate::WallError;
@@ -29,6 +30,16 @@ pub trait Fabric {
     /// Ends every rank of the job now, with exit status `code` (`MPI_Abort`): for a master that
     /// has lost a rank, after it said which.
     fn abort(&self, code: i32) -> !;
+    /// Sends `bytes` to rank `peer` (messages from one rank to another arrive in the order
+    /// sent). The send completes within `timeout` or fails: [`WallError::Silent`], with which
+    /// the MPI fabric names the peer and ends the job.
+    fn send(&self, peer: usize, bytes: &[u8], timeout: Duration) -> Result<(), WallError>;
+    /// The next message from rank `peer`, waited for at most `timeout` (then, as for
+    /// [`Fabric::send`], [`WallError::Silent`]).
+    fn receive(&self, peer: usize, timeout: Duration) -> Result<Vec<u8>, WallError>;
+    /// [`Fabric::send`] to `peer` and [`Fabric::receive`] from it at once (both ranks call it:
+    /// neither send waits for the other's receive), within `timeout`.
+    fn exchange(&self, peer: usize, bytes: &[u8], timeout: Duration) -> Result<Vec<u8>, WallError>;
 }
 
 /// A wall of one process: every tile renders here, and the collectives are trivial.
@@ -54,6 +65,27 @@ impl Fabric for SingleProcess {
     fn abort(&self, code: i32) -> ! {
         std::process::exit(code)
     }
+    fn send(&self, peer: usize, _bytes: &[u8], _timeout: Duration) -> Result<(), WallError> {
+        Err(no_peer(peer))
+    }
+    fn receive(&self, peer: usize, _timeout: Duration) -> Result<Vec<u8>, WallError> {
+        Err(no_peer(peer))
+    }
+    fn exchange(
+        &self,
+        peer: usize,
+        _bytes: &[u8],
+        _timeout: Duration,
+    ) -> Result<Vec<u8>, WallError> {
+        Err(no_peer(peer))
+    }
+}
+
+/// A job of one process has no other rank to talk to.
+fn no_peer(peer: usize) -> WallError {
+    WallError::Fabric(format!(
+        "rank {peer} does not exist in a job of one process"
+    ))
 }
 
 /// The master's end of a job that lost ranks: it logs which and ends every rank.

@@ -22,6 +22,11 @@
 //!   tile in one process, and the `mpi` feature adds `MpiFabric` (rsmpi). Without the feature
 //!   this crate does not link MPI, so a plain `cargo build` needs no MPI installed.
 //!
+//! - `sortlast`: sort-last (data-parallel) compositing: every rank renders its brick of the
+//!   volume ([`voltile_render::render_brick`]) and [`binary_swap`] composites the bricks'
+//!   images in visibility order over the fabric's point-to-point messages, gathering the frame
+//!   on rank 0; [`ready_together`] is the bounded meeting before it.
+//!
 //! It knows no HTTP and no store: the caller hands it a frame service over its data and a
 //! scene feed.
 //!
@@ -34,6 +39,7 @@ mod frame_loop;
 mod layout;
 #[cfg(feature = "mpi")]
 mod mpi_fabric;
+mod sortlast;
 
 pub use config::{parse_wall, read_wall};
 pub use error::WallError;
@@ -45,3 +51,4 @@ pub use frame_loop::{
 pub use layout::{Output, StereoMode, Tile, TileView, Wall, pack_eyes};
 #[cfg(feature = "mpi")]
 pub use mpi_fabric::MpiFabric;
+pub use sortlast::{ReadyReport, SwapStats, binary_swap, ready_together};

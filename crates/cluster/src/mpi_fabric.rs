@@ -38,9 +38,10 @@ impl MpiFabric {
     }
 }
 
-/// Message tags: the master's broadcast and the ranks' reports.
+/// Message tags: the master's broadcast, the ranks' reports, point to point (sort-last).
 const TAG_BROADCAST: i32 = 11;
 const TAG_REPORT: i32 = 12;
+const TAG_P2P: i32 = 13;
 
 /// Polls `probe` until it yields something: a short spin, then naps that grow to half a
 /// millisecond, so that a rank waiting for the next event costs no CPU (a blocking MPI
@@ -156,5 +157,86 @@ impl Fabric for MpiFabric {
 
     fn abort(&self, code: i32) -> ! {
         self.world.abort(code)
+    }
+
+    /// A non-blocking send completed by polling within `timeout`.
+    fn send(&self, peer: usize, bytes: &[u8], timeout: Duration) -> Result<(), WallError> {
+        let p = self.peer(peer)?;
+        let deadline = Instant::now() + timeout;
+        mpi::request::scope(|scope| {
+            let mut req = Some(p.immediate_send_with_tag(scope, bytes, TAG_P2P));
+            let done = poll_until(Some(deadline), || {
+                req = req.take().and_then(|r| r.test().err());
+                req.is_none().then_some(())
+            });
+            if done.is_none() {
+                // Still inside the scope of the send: the job ends here.
+                self.abort_silent(peer, timeout);
+            }
+        });
+        Ok(())
+    }
+
+    /// Probed for by polling until `timeout`.
+    fn receive(&self, peer: usize, timeout: Duration) -> Result<Vec<u8>, WallError> {
+        let p = self.peer(peer)?;
+        let deadline = Instant::now() + timeout;
+        match poll_until(Some(deadline), || {
+            p.immediate_matched_probe_with_tag(TAG_P2P)
+        }) {
+            Some(m) => Ok(m.matched_receive_vec::<u8>().0),
+            None => self.abort_silent(peer, timeout),
+        }
+    }
+
+    /// The send posted first, then both polled until `timeout`.
+    fn exchange(&self, peer: usize, bytes: &[u8], timeout: Duration) -> Result<Vec<u8>, WallError> {
+        let p = self.peer(peer)?;
+        let deadline = Instant::now() + timeout;
+        mpi::request::scope(|scope| {
+            let mut req = Some(p.immediate_send_with_tag(scope, bytes, TAG_P2P));
+            let mut got: Option<Vec<u8>> = None;
+            let done = poll_until(Some(deadline), || {
+                req = req.take().and_then(|r| r.test().err());
+                if got.is_none()
+                    && let Some(m) = p.immediate_matched_probe_with_tag(TAG_P2P)
+                {
+                    got = Some(m.matched_receive_vec::<u8>().0);
+                }
+                (req.is_none() && got.is_some()).then_some(())
+            });
+            match (done, got) {
+                (Some(()), Some(g)) => Ok(g),
+                // Still inside the scope of the send: the job ends here.
+                _ => self.abort_silent(peer, timeout),
+            }
+        })
+    }
+}
+
+impl MpiFabric {
+    /// Rank `peer` of the world, refused when it is this rank or not in the job.
+    fn peer(&self, peer: usize) -> Result<mpi::topology::Process<'_>, WallError> {
+        let n = self.world.size() as usize;
+        if peer >= n || peer == self.world.rank() as usize {
+            return Err(WallError::Fabric(format!(
+                "rank {}: no peer rank {peer} in a job of {n}",
+                self.world.rank()
+            )));
+        }
+        Ok(self.world.process_at_rank(peer as i32))
+    }
+
+    /// Logs that `peer` did not answer this rank within `timeout`, and ends the job.
+    fn abort_silent(&self, peer: usize, timeout: Duration) -> ! {
+        crate::log_line(&format!(
+            "error: {}",
+            WallError::Silent {
+                this: self.world.rank() as usize,
+                peer,
+                timeout,
+            }
+        ));
+        self.abort(1)
     }
 }

@@ -1,0 +1,518 @@
+//! Sort-last compositing over a [`Fabric`]: every rank holds the premultiplied image of its
+//! brick ([`voltile_render::render_brick`]; rank `r` renders brick `r` of a
+//! [`voltile_render::KdBricks`] split), and binary swap puts them together in visibility order.
+//!
+//! Binary swap (Ma et al. 1994; IceT's anchor): in round `r` rank `i` pairs with `i ^ 2^r`,
+//! the two ranks whose parts of the volume are the two halves of one kd node. Each keeps half
+//! of the pixels it holds (the rank with bit `r` clear the first half) and sends the other
+//! half to its partner, then composites the half it kept with what the partner sent, the
+//! half of the node in front "over" the other ([`voltile_render::KdBricks::low_in_front`]).
+//! After `log2 N` rounds each rank holds `1/N` of the pixels, fully composited, and the
+//! display rank (0) gathers them. Only the part of a half between its first and last pixel
+//! that holds anything travels (a brick covers part of the screen; transparent pixels change
+//! nothing under "over" either way).
+//!
+//! Every wait is bounded: the rank-ready meeting before compositing ([`ready_together`]),
+//! each exchange and the gather name a rank that does not answer in time and end the job
+//! (the MPI fabric logs the rank and calls `MPI_Abort`), so a rank that dies or hangs during
+//! compositing never hangs the others.
+
+use crate::{Fabric, WallError};
+use std::time::Duration;
+use voltile_render::{PremultipliedImage, composite_over, composite_under};
+
+/// Bytes of a piece's header: its first pixel and its pixel count, u64 little-endian each.
+const HEADER: usize = 16;
+
+/// The part of `rgba` (four values per pixel, the pixels `first..` of the image) between its
+/// first and last pixel with anything in them, as a message: `(first pixel, count)` and the
+/// values. An empty piece has count 0.
+fn encode(rgba: &[f32], first: usize) -> Vec<u8> {
+    let busy = |p: &[f32]| p.iter().any(|v| *v != 0.0);
+    let px: Vec<&[f32]> = rgba.chunks_exact(4).collect();
+    let (lo, hi) = match (
+        px.iter().position(|p| busy(p)),
+        px.iter().rposition(|p| busy(p)),
+    ) {
+        (Some(lo), Some(hi)) => (lo, hi + 1),
+        _ => (0, 0),
+    };
+    let vals = &rgba[lo * 4..hi * 4];
+    let mut out = Vec::with_capacity(HEADER + vals.len() * 4);
+    out.extend_from_slice(&((first + lo) as u64).to_le_bytes());
+    out.extend_from_slice(&((hi - lo) as u64).to_le_bytes());
+    out.extend_from_slice(bytemuck::cast_slice(vals));
+    out
+}
+
+/// A piece from [`encode`]: its first pixel and its values, checked to lie in the pixels
+/// `range` of an image (a peer's message is data, not trusted).
+fn decode(msg: &[u8], range: (usize, usize), from: usize) -> Result<(usize, Vec<f32>), WallError> {
+    let bad = |why: String| WallError::Fabric(format!("a piece of image from rank {from}: {why}"));
+    let (Some(a), Some(b)) = (msg.get(0..8), msg.get(8..HEADER)) else {
+        return Err(bad(format!("{} bytes, shorter than its header", msg.len())));
+    };
+    let word = |s: &[u8]| {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(s);
+        u64::from_le_bytes(w)
+    };
+    let (first, count) = (word(a), word(b));
+    let body = &msg[HEADER..];
+    if count == 0 {
+        return Ok((range.0, Vec::new()));
+    }
+    let fits = usize::try_from(first)
+        .ok()
+        .zip(usize::try_from(count).ok())
+        .filter(|&(f, c)| f >= range.0 && f.checked_add(c).is_some_and(|e| e <= range.1));
+    let Some((first, count)) = fits else {
+        return Err(bad(format!(
+            "pixels {first}+{count} outside the expected {}..{}",
+            range.0, range.1
+        )));
+    };
+    if body.len() != count * 16 {
+        return Err(bad(format!(
+            "{} bytes of values for {count} pixels",
+            body.len()
+        )));
+    }
+    Ok((first, bytemuck::pod_collect_to_vec(body)))
+}
+
+/// The bytes of one rank's part of a binary swap, for the timings.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SwapStats {
+    /// Bytes this rank sent (exchanges and its gathered piece).
+    pub bytes_sent: u64,
+}
+
+/// Binary swap of this rank's brick image (see the module notes); the whole composited image
+/// on rank 0, `None` on the others. `low_in_front[r]`: at round `r`, whether the half of this
+/// rank's node with bit `r` of the rank clear lies in front
+/// ([`voltile_render::KdBricks::low_in_front`] of this rank's brick). The job's size must be
+/// `2^low_in_front.len()`, every image of the same size. Each wait lasts at most `timeout`.
+pub fn binary_swap(
+    fabric: &dyn Fabric,
+    mut image: PremultipliedImage,
+    low_in_front: &[bool],
+    timeout: Duration,
+) -> Result<(Option<PremultipliedImage>, SwapStats), WallError> {
+    let (rank, size) = (fabric.rank(), fabric.size());
+    if size != 1 << low_in_front.len() {
+        return Err(WallError::Fabric(format!(
+            "binary swap of {} rounds needs {} ranks, the job has {size}",
+            low_in_front.len(),
+            1usize << low_in_front.len()
+        )));
+    }
+    let mut stats = SwapStats::default();
+    let npx = image.width as usize * image.height as usize;
+    let (mut lo, mut hi) = (0usize, npx);
+    for (r, &low_front) in low_in_front.iter().enumerate() {
+        let bit = 1 << r;
+        let partner = rank ^ bit;
+        let mid = lo + (hi - lo) / 2;
+        let low = rank & bit == 0;
+        let (keep, give) = if low {
+            ((lo, mid), (mid, hi))
+        } else {
+            ((mid, hi), (lo, mid))
+        };
+        let msg = encode(&image.rgba[give.0 * 4..give.1 * 4], give.0);
+        stats.bytes_sent += msg.len() as u64;
+        let got = fabric.exchange(partner, &msg, timeout)?;
+        let (first, theirs) = decode(&got, keep, partner)?;
+        let mine = &mut image.rgba[first * 4..first * 4 + theirs.len()];
+        // This rank's half of the node is in front when it is the low half and the low half
+        // is in front, or the high half and the high half is.
+        if low == low_front {
+            composite_over(mine, &theirs);
+        } else {
+            composite_under(mine, &theirs);
+        }
+        (lo, hi) = keep;
+    }
+    let piece = encode(&image.rgba[lo * 4..hi * 4], lo);
+    if rank != 0 {
+        stats.bytes_sent += piece.len() as u64;
+        fabric.send(0, &piece, timeout)?;
+        return Ok((None, stats));
+    }
+    let mut out = PremultipliedImage::new(image.width, image.height);
+    out.rgba[lo * 4..hi * 4].copy_from_slice(&image.rgba[lo * 4..hi * 4]);
+    for from in 1..size {
+        let got = fabric.receive(from, timeout)?;
+        let (first, vals) = decode(&got, final_range(from, low_in_front.len(), npx), from)?;
+        out.rgba[first * 4..first * 4 + vals.len()].copy_from_slice(&vals);
+    }
+    Ok((Some(out), stats))
+}
+
+/// The pixels rank `rank` holds after `rounds` rounds of binary swap of `npx` pixels.
+fn final_range(rank: usize, rounds: usize, npx: usize) -> (usize, usize) {
+    let (mut lo, mut hi) = (0, npx);
+    for r in 0..rounds {
+        let mid = lo + (hi - lo) / 2;
+        (lo, hi) = if rank & (1 << r) == 0 {
+            (lo, mid)
+        } else {
+            (mid, hi)
+        };
+    }
+    (lo, hi)
+}
+
+/// One rank's report at the meeting before compositing: whether its brick rendered (else
+/// why not) and how long reading and rendering took.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReadyReport {
+    pub error: Option<String>,
+    pub read_ms: f64,
+    pub render_ms: f64,
+}
+
+impl ReadyReport {
+    fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        out.extend_from_slice(&self.read_ms.to_le_bytes());
+        out.extend_from_slice(&self.render_ms.to_le_bytes());
+        if let Some(e) = &self.error {
+            out.extend_from_slice(e.as_bytes());
+        }
+        out
+    }
+
+    fn from_bytes(b: &[u8], from: usize) -> Result<ReadyReport, WallError> {
+        let f = |s: Option<&[u8]>| {
+            let mut w = [0u8; 8];
+            w.copy_from_slice(s?);
+            Some(f64::from_le_bytes(w))
+        };
+        let (Some(read_ms), Some(render_ms)) = (f(b.get(0..8)), f(b.get(8..16))) else {
+            return Err(WallError::Fabric(format!(
+                "rank {from}'s report has {} bytes, fewer than 16",
+                b.len()
+            )));
+        };
+        let text = String::from_utf8_lossy(&b[16..]).into_owned();
+        Ok(ReadyReport {
+            error: (!text.is_empty()).then_some(text),
+            read_ms,
+            render_ms,
+        })
+    }
+}
+
+/// The meeting of every rank after rendering, before compositing (what makes the
+/// compositing time a time of its own): every rank's report at rank 0, and rank 0's verdict
+/// back, each wait at most `timeout`. Every rank's reports on rank 0 (rank order), an empty
+/// list on the others; when a rank failed, every rank returns [`WallError::Failed`] naming the
+/// lowest such rank and why.
+pub fn ready_together(
+    fabric: &dyn Fabric,
+    mine: ReadyReport,
+    timeout: Duration,
+) -> Result<Vec<ReadyReport>, WallError> {
+    let (rank, size) = (fabric.rank(), fabric.size());
+    if rank != 0 {
+        fabric.send(0, &mine.to_bytes(), timeout)?;
+        let verdict = fabric.receive(0, timeout)?;
+        return match verdict.split_first() {
+            Some((0, _)) => Ok(Vec::new()),
+            Some((_, rest)) => {
+                let failed = rest.get(0..8).map_or(0, |w| {
+                    let mut a = [0u8; 8];
+                    a.copy_from_slice(w);
+                    u64::from_le_bytes(a) as usize
+                });
+                Err(WallError::Failed {
+                    rank: failed,
+                    why: String::from_utf8_lossy(rest.get(8..).unwrap_or_default()).into_owned(),
+                })
+            }
+            None => Err(WallError::Fabric("an empty verdict from rank 0".into())),
+        };
+    }
+    let mut all = vec![mine];
+    for from in 1..size {
+        let got = fabric.receive(from, timeout)?;
+        all.push(ReadyReport::from_bytes(&got, from)?);
+    }
+    let failed = all
+        .iter()
+        .enumerate()
+        .find_map(|(r, rep)| rep.error.clone().map(|e| (r, e)));
+    let verdict = match &failed {
+        None => vec![0u8],
+        Some((r, why)) => {
+            let mut v = vec![1u8];
+            v.extend_from_slice(&(*r as u64).to_le_bytes());
+            v.extend_from_slice(why.as_bytes());
+            v
+        }
+    };
+    for to in 1..size {
+        fabric.send(to, &verdict, timeout)?;
+    }
+    match failed {
+        None => Ok(all),
+        Some((rank, why)) => Err(WallError::Failed { rank, why }),
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+    use std::sync::mpsc::{Receiver, Sender, channel};
+
+    /// A job of `n` threads: a channel from every rank to every other.
+    struct Threads {
+        rank: usize,
+        size: usize,
+        to: Vec<Sender<Vec<u8>>>,
+        from: Vec<Mutex<Receiver<Vec<u8>>>>,
+    }
+
+    fn job(n: usize) -> Vec<Threads> {
+        // chans[a][b]: a → b.
+        let mut tx: Vec<Vec<Option<Sender<Vec<u8>>>>> = (0..n).map(|_| vec![None; n]).collect();
+        let mut rx: Vec<Vec<Option<Receiver<Vec<u8>>>>> =
+            (0..n).map(|_| (0..n).map(|_| None).collect()).collect();
+        for a in 0..n {
+            for b in 0..n {
+                let (t, r) = channel();
+                tx[a][b] = Some(t);
+                rx[b][a] = Some(r);
+            }
+        }
+        (0..n)
+            .map(|rank| Threads {
+                rank,
+                size: n,
+                to: tx[rank].iter_mut().map(|t| t.take().unwrap()).collect(),
+                from: rx[rank]
+                    .iter_mut()
+                    .map(|r| Mutex::new(r.take().unwrap()))
+                    .collect(),
+            })
+            .collect()
+    }
+
+    impl Fabric for Threads {
+        fn rank(&self) -> usize {
+            self.rank
+        }
+        fn size(&self) -> usize {
+            self.size
+        }
+        fn broadcast(&self, _: &mut Vec<u8>, _: Duration) -> Result<(), WallError> {
+            Err(WallError::Fabric("not in these tests".into()))
+        }
+        fn gather(&self, _: &[u8], _: Duration) -> Result<Vec<Vec<u8>>, WallError> {
+            Err(WallError::Fabric("not in these tests".into()))
+        }
+        fn first_failure(&self, _: bool) -> Result<Option<usize>, WallError> {
+            Err(WallError::Fabric("not in these tests".into()))
+        }
+        fn abort(&self, code: i32) -> ! {
+            panic!("abort({code})")
+        }
+        fn send(&self, peer: usize, bytes: &[u8], _: Duration) -> Result<(), WallError> {
+            self.to[peer]
+                .send(bytes.to_vec())
+                .map_err(|_| WallError::Fabric(format!("rank {peer} is gone")))
+        }
+        fn receive(&self, peer: usize, timeout: Duration) -> Result<Vec<u8>, WallError> {
+            self.from[peer]
+                .lock()
+                .unwrap()
+                .recv_timeout(timeout)
+                .map_err(|_| WallError::Silent {
+                    this: self.rank,
+                    peer,
+                    timeout,
+                })
+        }
+        fn exchange(
+            &self,
+            peer: usize,
+            bytes: &[u8],
+            timeout: Duration,
+        ) -> Result<Vec<u8>, WallError> {
+            self.send(peer, bytes, timeout)?;
+            self.receive(peer, timeout)
+        }
+    }
+
+    /// A brick image: something in a band of rows and columns that depends on the rank
+    /// (bricks cover parts of the screen), premultiplied (each colour ≤ its alpha).
+    fn image(rank: usize, w: u32, h: u32) -> PremultipliedImage {
+        let mut img = PremultipliedImage::new(w, h);
+        for y in 0..h as usize {
+            for x in 0..w as usize {
+                if (x + 3 * rank) % 11 < 7 && y >= rank % 3 && y < h as usize - rank % 2 {
+                    let a = ((x * 7 + y * 13 + rank * 29) % 100) as f32 / 110.0;
+                    let i = (y * w as usize + x) * 4;
+                    img.rgba[i..i + 4].copy_from_slice(&[
+                        a * ((rank % 3) as f32 / 2.0),
+                        a * ((x % 5) as f32 / 4.0),
+                        a * 0.5,
+                        a,
+                    ]);
+                }
+            }
+        }
+        img
+    }
+
+    /// The reference: every image "over" the next, in the visibility order, one by one.
+    fn reference(order: &[usize], w: u32, h: u32) -> PremultipliedImage {
+        let mut acc = PremultipliedImage::new(w, h);
+        for &b in order {
+            composite_over(&mut acc.rgba, &image(b, w, h).rgba);
+        }
+        acc
+    }
+
+    /// Binary swap over a job of 1, 2, 4 and 8 threads equals compositing every image one by
+    /// one in the visibility order (brute force), for every choice of which half is in front
+    /// at each node; only the association of "over" differs, so within float rounding.
+    #[test]
+    fn binary_swap_equals_compositing_in_visibility_order() {
+        let (w, h) = (23u32, 9u32);
+        for rounds in 0..=3usize {
+            let n = 1 << rounds;
+            // Which half is in front, per node: node (level, prefix) as a bit of a pattern.
+            for pattern in [0u64, u64::MAX, 0b1011_0110_1001, 0x5a5a_5a5a] {
+                // The node of round r holding rank i: the ranks sharing bits above r.
+                let front_low = |i: usize, r: usize| {
+                    let node = (i >> (r + 1)) + (1 << (rounds - 1 - r)) - 1;
+                    (pattern >> (node % 64)) & 1 == 1
+                };
+                // The visibility order those choices give: split from the root down.
+                let mut order = vec![0usize];
+                for r in (0..rounds).rev() {
+                    order = order
+                        .into_iter()
+                        .flat_map(|i| {
+                            let hi = i | (1 << r);
+                            if front_low(i, r) { [i, hi] } else { [hi, i] }
+                        })
+                        .collect();
+                }
+                let truth = reference(&order, w, h);
+                let ranks = job(n);
+                let out: Vec<Option<PremultipliedImage>> = std::thread::scope(|s| {
+                    let handles: Vec<_> = ranks
+                        .iter()
+                        .map(|f| {
+                            s.spawn(move || {
+                                let lf: Vec<bool> =
+                                    (0..rounds).map(|r| front_low(f.rank, r)).collect();
+                                binary_swap(f, image(f.rank, w, h), &lf, Duration::from_secs(20))
+                                    .unwrap()
+                                    .0
+                            })
+                        })
+                        .collect();
+                    handles.into_iter().map(|h| h.join().unwrap()).collect()
+                });
+                assert!(out.iter().skip(1).all(Option::is_none));
+                let got = out[0].as_ref().unwrap();
+                let worst = got
+                    .rgba
+                    .iter()
+                    .zip(&truth.rgba)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(worst < 1e-5, "{n} ranks, pattern {pattern:x}: {worst}");
+                // Not vacuous: the order matters for these images.
+                if n > 1 {
+                    let mut rev = order.clone();
+                    rev.reverse();
+                    let other = reference(&rev, w, h);
+                    let d = other
+                        .rgba
+                        .iter()
+                        .zip(&truth.rgba)
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0f32, f32::max);
+                    assert!(d > 0.01, "{n}: {d}");
+                }
+            }
+        }
+    }
+
+    /// A rank that never answers: its partner names it after the timeout instead of waiting
+    /// for ever; a rank whose brick failed stops every rank with its message.
+    #[test]
+    fn a_silent_rank_is_named_and_a_failed_one_stops_all() {
+        let ranks = job(4);
+        let t = Duration::from_millis(300);
+        let errs: Vec<String> = std::thread::scope(|s| {
+            let handles: Vec<_> = ranks
+                .iter()
+                .filter(|f| f.rank != 3)
+                .map(|f| {
+                    s.spawn(move || {
+                        binary_swap(f, image(f.rank, 8, 4), &[true, false], t)
+                            .map(|_| ())
+                            .unwrap_err()
+                            .to_string()
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        // Rank 2 waited for rank 3 in round 0; ranks 0 and 1 then waited for rank 2.
+        assert!(
+            errs[2].contains("rank 2: rank 3 did not answer within 0.3 s"),
+            "{errs:?}"
+        );
+        assert!(errs[0].contains("rank 0: rank 1") || errs[0].contains("rank 0: rank 2"));
+
+        let ranks = job(4);
+        let errs: Vec<String> = std::thread::scope(|s| {
+            let handles: Vec<_> = ranks
+                .iter()
+                .map(|f| {
+                    s.spawn(move || {
+                        let rep = ReadyReport {
+                            error: (f.rank == 2).then(|| "brick 2: no such level".to_string()),
+                            read_ms: 1.0,
+                            render_ms: 2.0,
+                        };
+                        ready_together(f, rep, Duration::from_secs(20))
+                            .unwrap_err()
+                            .to_string()
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for e in &errs {
+            assert_eq!(e, "rank 2 failed: brick 2: no such level");
+        }
+    }
+
+    /// Pieces: only the busy part travels, and a piece outside its range is refused.
+    #[test]
+    fn pieces_are_trimmed_and_checked() {
+        let mut v = vec![0.0f32; 40];
+        v[13] = 0.5;
+        v[22] = 0.25;
+        let msg = encode(&v, 100);
+        assert_eq!(msg.len(), HEADER + 3 * 16);
+        let (first, vals) = decode(&msg, (100, 110), 1).unwrap();
+        assert_eq!(first, 103);
+        assert_eq!(vals, v[12..24].to_vec());
+        assert!(decode(&msg, (104, 110), 1).is_err());
+        assert!(decode(&msg[..20], (100, 110), 1).is_err());
+        let empty = encode(&[0.0; 8], 5);
+        assert_eq!(decode(&empty, (5, 7), 1).unwrap(), (5, vec![]));
+    }
+}
