@@ -9,7 +9,18 @@
 //! voltile render blobs --mode mip --turntable 72 -o frames/
 //! voltile render seismic --lens 200,200,100:456,456,356 --level auto --size 3840x2160 -o big.png
 //! voltile render --scene scene.json --size 3840x2160 -o big.png
+//! mpirun -np 8 voltile render big --distributed --camera az=40,el=25 -o big.png
 //! ```
+//!
+//! `--distributed` (sort-last, data-parallel; built with the `mpi` feature and started by
+//! `mpirun`, a power of two of ranks): each rank reads only its brick of the level drawn (its
+//! voxels and a ghost layer) and ray casts it, and the ranks composite the bricks' images by
+//! binary swap (`voltile_cluster::binary_swap`), rank 0 writing the PNG. The image equals
+//! `voltile render --no-early-termination` with the same options within one level per
+//! channel (early ray termination is off in a sort-last render: a brick cannot know the
+//! opacity in front of it).
+
+mod distributed;
 
 use crate::cli::StoreArg;
 use crate::commands::open_store;
@@ -80,6 +91,23 @@ pub struct RenderArgs {
     /// Output PNG (or folder with --turntable).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Sort-last (data-parallel) rendering under `mpirun -np N` (N a power of two; the binary
+    /// built with the `mpi` feature): every rank reads and ray casts only its brick of the
+    /// volume, the bricks are composited by binary swap and rank 0 writes the image, equal to
+    /// `--no-early-termination`'s within one level per channel. Composite mode, no lens, no
+    /// overlays, no cut faces or slices in the view; `--level auto` is the finest level
+    /// whose largest brick fits --memory-budget. Rank 0 prints each frame's read, render and
+    /// compositing times.
+    #[arg(long)]
+    pub distributed: bool,
+    /// Early ray termination off: rays go through the whole volume instead of stopping at 99 %
+    /// opacity (what a --distributed render does; this is the single-process image it equals).
+    #[arg(long)]
+    pub no_early_termination: bool,
+    /// With --distributed: seconds a rank waits for another (beyond twice its own read and
+    /// render time before compositing) before it names the rank and ends the job.
+    #[arg(long, value_name = "SECONDS", default_value = "30", value_parser = crate::cmd_wall::seconds)]
+    pub rank_timeout: std::time::Duration,
     #[command(flatten)]
     pub store: StoreArg,
 }
@@ -355,11 +383,36 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
     };
     let view = ViewSpec::new(w, h);
     view.validate()?;
+    if a.distributed {
+        if a.overlays {
+            bail!("--distributed draws no overlays (leave out --overlays)");
+        }
+        return distributed::run(
+            &a,
+            &state,
+            &frames,
+            &view,
+            &camera_at,
+            quiet,
+            &info.levels.iter().map(|l| l.dims).collect::<Vec<_>>(),
+        );
+    }
+    let no_et = a.no_early_termination;
     let mut announced = false;
     let mut write = |path: &Path, turn: f64| -> Result<()> {
         let mut st = state.clone();
         st.camera = camera_at(turn);
-        let drawn = frames.draw(&st, &view, overlays, |_| quality)?;
+        let drawn = frames.draw_with(
+            &st,
+            &view,
+            overlays,
+            |_| quality,
+            |s| {
+                if no_et {
+                    s.early_termination = voltile_render::NO_EARLY_TERMINATION;
+                }
+            },
+        )?;
         if !quiet && !announced {
             announced = true;
             let lv = drawn.levels;

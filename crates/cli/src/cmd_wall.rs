@@ -76,17 +76,17 @@ pub struct WallArgs {
 /// The job's fabric: MPI when built with it (a plain process is a job of one), else one
 /// process.
 #[cfg(feature = "mpi")]
-fn fabric() -> Result<Box<dyn Fabric>> {
+pub(crate) fn fabric() -> Result<Box<dyn Fabric>> {
     Ok(Box::new(voltile_cluster::MpiFabric::init()?))
 }
 
 #[cfg(not(feature = "mpi"))]
-fn fabric() -> Result<Box<dyn Fabric>> {
+pub(crate) fn fabric() -> Result<Box<dyn Fabric>> {
     Ok(Box::new(voltile_cluster::SingleProcess))
 }
 
 /// A positive number of seconds.
-fn seconds(s: &str) -> Result<Duration, String> {
+pub(crate) fn seconds(s: &str) -> Result<Duration, String> {
     s.parse::<f64>()
         .ok()
         .filter(|v| v.is_finite() && *v > 0.0 && *v <= 86_400.0)

@@ -25,7 +25,9 @@
 //! - `sortlast`: sort-last (data-parallel) compositing: every rank renders its brick of the
 //!   volume ([`voltile_render::render_brick`]) and [`binary_swap`] composites the bricks'
 //!   images in visibility order over the fabric's point-to-point messages, gathering the frame
-//!   on rank 0; [`ready_together`] is the bounded meeting before it.
+//!   on rank 0; [`ready_together`] is the bounded meeting before it. `distributed`: one
+//!   rank of `voltile render --distributed` ([`SortLastRank`]: the level, the kd split, this
+//!   rank's brick read alone through the frame service, [`composite_bricks`]).
 //!
 //! It knows no HTTP and no store: the caller hands it a frame service over its data and a
 //! scene feed.
@@ -33,6 +35,7 @@
 //! [`ViewSpec`]: voltile_protocol::ViewSpec
 
 mod config;
+mod distributed;
 mod error;
 mod fabric;
 mod frame_loop;
@@ -42,6 +45,7 @@ mod mpi_fabric;
 mod sortlast;
 
 pub use config::{parse_wall, read_wall};
+pub use distributed::{RenderedBrick, SortLastRank, composite_bricks};
 pub use error::WallError;
 pub use fabric::{Fabric, SingleProcess};
 pub use frame_loop::{

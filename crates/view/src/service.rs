@@ -387,6 +387,20 @@ impl FrameService {
         overlays: Option<Overlays>,
         choose: impl FnOnce(&StageTimings) -> Quality,
     ) -> Result<Drawn, ViewError> {
+        self.draw_with(state, view, overlays, choose, |_| {})
+    }
+
+    /// [`Self::draw`] with the renderer's settings changed by `adjust` after they are made
+    /// from the state (`voltile render --no-early-termination`: the single-process image a
+    /// sort-last render equals).
+    pub fn draw_with(
+        &self,
+        state: &SceneState,
+        view: &ViewSpec,
+        overlays: Option<Overlays>,
+        choose: impl FnOnce(&StageTimings) -> Quality,
+        adjust: impl FnOnce(&mut RenderSettings),
+    ) -> Result<Drawn, ViewError> {
         let mut timings = StageTimings::default();
         let ds = self.open("frame", &state.dataset)?;
         let ds = ds.as_ref();
@@ -410,10 +424,12 @@ impl FrameService {
         };
         let quality = choose(&timings);
         let overlays = overlays.unwrap_or_else(|| scene_overlays(lens.is_some()));
+        let mut rsettings = settings(state, quality, overlays);
+        adjust(&mut rsettings);
         let scene = Scene {
             context: &context,
             lens: lens.as_deref(),
-            settings: settings(state, quality, overlays),
+            settings: rsettings,
         };
         let rview = render_view(state.camera, view);
         let _busy = self.gate.enter();
