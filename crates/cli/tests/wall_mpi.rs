@@ -3,6 +3,10 @@
 //! master broadcasts the scene, each rank renders its own tiles, and the stitched tiles equal
 //! one `voltile render` of the virtual frame bit for bit; every rank logs the revision it
 //! presented; a rank count that does not match the wall stops every rank with one error.
+//! Sort-last rendering (`voltile render --distributed`) at 2, 4 and 8 ranks equals the
+//! single-process render with early termination off within one level per channel, each rank
+//! holding only its brick; a rank that dies or hangs while the others composite ends the job
+//! with its rank named, never a hang.
 #![cfg(feature = "mpi")]
 #![allow(clippy::unwrap_used)]
 
@@ -24,9 +28,15 @@ struct Job {
 }
 
 fn start(np: usize, args: &[&str]) -> Job {
+    start_with(np, args, &[])
+}
+
+/// [`start`] with more environment variables (`VOLTILE_FAULT` for the test build's faults).
+fn start_with(np: usize, args: &[&str], env: &[(&str, &str)]) -> Job {
     let mut child = Command::new("mpirun")
         .args(["-np", &np.to_string(), env!("CARGO_BIN_EXE_voltile")])
         .args(args)
+        .envs(env.iter().copied())
         .env_remove("VOLTILE_STORE")
         .env_remove("RUST_LOG")
         .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
@@ -493,4 +503,178 @@ fn a_dead_or_stopped_rank_is_named_and_the_wall_ends() {
         log.contains("rank 2 did not answer the master within"),
         "the master did not name rank 2:\n{log}"
     );
+}
+
+/// The largest difference of two images of one size, per channel.
+fn max_channel_difference(a: &Image, b: &Image) -> u8 {
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    a.rgba
+        .iter()
+        .zip(&b.rgba)
+        .map(|(x, y)| x.abs_diff(*y))
+        .max()
+        .unwrap_or(0)
+}
+
+/// The bytes of volume the frame line of a sort-last render says each rank holds at most.
+fn held_bytes(log: &str) -> u64 {
+    let at = log
+        .find("at most ")
+        .unwrap_or_else(|| panic!("no frame line in\n{log}"));
+    log[at + 8..]
+        .split(' ')
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no byte count in\n{log}"))
+}
+
+/// `mpirun -np N voltile render --distributed` at 2, 4 and 8 ranks writes the image of one
+/// `voltile render --no-early-termination` with the same options, within one level per
+/// channel (the bricks sample in their own voxel coordinates and "over" is associated
+/// otherwise: not bit for bit), at oblique angles, unshaded and shaded (two voxels of ghost
+/// layer for the gradients), perspective; every rank holds only its brick: the largest
+/// volume a rank holds shrinks with the rank count.
+#[test]
+fn sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks() {
+    let d = data();
+    let cases: [(&str, &[&str]); 2] = [
+        ("unshaded", &["--camera", "az=37,el=23,dist=1.5"]),
+        (
+            "shaded",
+            &[
+                "--camera",
+                "az=212,el=-31,dist=1.7",
+                "--shade",
+                "--samples-per-voxel",
+                "1.5",
+            ],
+        ),
+    ];
+    for (name, opts) in cases {
+        let single = d.dir.path().join(format!("single-{name}.png"));
+        let mut args = vec!["render", "b", "--size", "200x150", "--store", s(&d.store)];
+        args.extend_from_slice(opts);
+        let mut one = args.clone();
+        one.extend_from_slice(&["--no-early-termination", "-o", s(&single)]);
+        ok(&one);
+        let truth = Image::read(&single);
+        let visible = truth
+            .rgba
+            .chunks(4)
+            .filter(|p| p[..3].iter().any(|&c| c > 40))
+            .count();
+        eprintln!("{name}: {visible} pixels visible");
+        assert!(
+            visible > 2000,
+            "{name}: the image shows little ({visible} pixels)"
+        );
+        let mut held = Vec::new();
+        for np in [2, 4, 8] {
+            let out_png = d.dir.path().join(format!("sort-last-{name}-{np}.png"));
+            let mut dist = args.clone();
+            dist.extend_from_slice(&["--distributed", "-o", s(&out_png)]);
+            let out = mpirun(np, &dist);
+            let log = String::from_utf8_lossy(&out.stderr).into_owned();
+            assert!(out.status.success(), "{log}");
+            assert!(
+                log.contains(&format!("sort-last over {np} rank(s), level 0 (64×56×48)")),
+                "{log}"
+            );
+            let got = Image::read(&out_png);
+            let diff = max_channel_difference(&truth, &got);
+            assert!(
+                diff <= 1,
+                "{name}, {np} ranks: differs by {diff} levels\n{log}"
+            );
+            held.push(held_bytes(&log));
+        }
+        // A 64×56×48 u8 level is 172 032 bytes of samples; a rank's brick with its ghost
+        // layer holds a fraction of it that halves (nearly) with each doubling of the ranks.
+        assert!(held[0] < 172_032 * 2 / 3, "{held:?}");
+        assert!(
+            held[1] < held[0] * 2 / 3 && held[2] < held[1] * 2 / 3,
+            "{held:?}"
+        );
+    }
+    // The early termination the single-process render has by default is what differs.
+    let et = d.dir.path().join("single-et.png");
+    ok(&[
+        "render",
+        "b",
+        "--size",
+        "200x150",
+        "--store",
+        s(&d.store),
+        "--camera",
+        "az=37,el=23",
+        "-o",
+        s(&et),
+    ]);
+    let unshaded = Image::read(&d.dir.path().join("sort-last-unshaded-2.png"));
+    assert!(max_channel_difference(&Image::read(&et), &unshaded) > 1);
+}
+
+/// A rank that dies after the ranks met, while the others composite, ends the job (mpirun
+/// names it); one that hangs there is named by its partner after --rank-timeout and the job
+/// is aborted. Neither leaves a rank waiting: both jobs end, non-zero, within a minute. A
+/// lens the sort-last render cannot draw is refused on every rank before anything is read.
+#[test]
+fn a_rank_that_dies_or_hangs_while_compositing_ends_the_job_with_its_rank_named() {
+    let d = data();
+    let out_png = d.dir.path().join("never.png");
+    let args = [
+        "render",
+        "b",
+        "--size",
+        "120x90",
+        "--store",
+        s(&d.store),
+        "--distributed",
+        "--rank-timeout",
+        "2",
+        "-o",
+        s(&out_png),
+    ];
+    let dies = [("VOLTILE_FAULT", "sort-last:rank-3-dies-compositing")];
+    let (status, log) = start_with(4, &args, &dies).finish(Duration::from_secs(60));
+    assert!(!status.success(), "{log}");
+    assert!(
+        log.contains("fault point sort-last:rank-3-dies-compositing reached"),
+        "{log}"
+    );
+    assert!(
+        log.contains("rank 3"),
+        "mpirun names the rank that died:\n{log}"
+    );
+    assert!(!log.contains("panicked"), "{log}");
+
+    let hangs = [("VOLTILE_FAULT", "sort-last:rank-1-hangs-compositing")];
+    let start_at = Instant::now();
+    let (status, log) = start_with(4, &args, &hangs).finish(Duration::from_secs(60));
+    assert!(!status.success(), "{log}");
+    // Rank 0 is rank 1's partner in the first round of binary swap.
+    assert!(
+        log.contains("error: rank 0: rank 1 did not answer within 2.0 s (killed, stopped or hung); the job stops"),
+        "{log}"
+    );
+    assert!(!log.contains("panicked"), "{log}");
+    assert!(start_at.elapsed() < Duration::from_secs(60));
+    assert!(!out_png.exists(), "a failed job wrote its image");
+
+    let lens = scene(&d, "lens", false);
+    let out = mpirun(
+        2,
+        &[
+            "render",
+            "--scene",
+            s(&lens),
+            "--store",
+            s(&d.store),
+            "--distributed",
+            "-o",
+            s(&out_png),
+        ],
+    );
+    let log = failed(&out);
+    assert!(log.contains("the scene's lens cannot be shown"), "{log}");
 }

@@ -48,6 +48,9 @@ pub struct RenderedBrick {
     /// Reading the brick (0 when it was in the cache) and ray casting it.
     pub read_ms: f64,
     pub render_ms: f64,
+    /// Bytes of the brick's render volume (samples and macro cells): all the volume this rank
+    /// holds.
+    pub volume_bytes: u64,
 }
 
 impl SortLastRank {
@@ -68,12 +71,8 @@ impl SortLastRank {
             let li = info.level(level).ok_or_else(|| {
                 ViewError::Invalid(format!("dataset {:?} has no level {level}", info.name))
             })?;
-            KdBricks::new(
-                li.dims,
-                ds.placement(level, &li.dims.full_region()),
-                ranks,
-            )
-            .map_err(|e| ViewError::from_render(&format!("level {level}"), e))
+            KdBricks::new(li.dims, ds.placement(level, &li.dims.full_region()), ranks)
+                .map_err(|e| ViewError::from_render(&format!("level {level}"), e))
         };
         let (level, bricks) = match state.context_level {
             LevelChoice::Fixed(l) => {
@@ -152,6 +151,7 @@ impl SortLastRank {
         let vol = service.volume(self.ds.as_ref(), self.level, t, Some(region))?;
         let read_ms = t0.elapsed().as_secs_f64() * 1e3;
         let background = s.background;
+        let volume_bytes = vol.bytes() as u64;
         let scene = Scene {
             context: &vol,
             lens: None,
@@ -171,6 +171,7 @@ impl SortLastRank {
             background,
             read_ms,
             render_ms,
+            volume_bytes,
         })
     }
 }
@@ -182,7 +183,11 @@ pub fn composite_bricks(
     brick: RenderedBrick,
     timeout: Duration,
 ) -> Result<(Option<Frame>, SwapStats), WallError> {
-    let bg = brick.background;
-    let (image, stats) = binary_swap(fabric, brick.image, &brick.low_in_front, timeout)?;
-    Ok((image.map(|i| i.finish(bg)), stats))
+    binary_swap(
+        fabric,
+        brick.image,
+        &brick.low_in_front,
+        brick.background,
+        timeout,
+    )
 }

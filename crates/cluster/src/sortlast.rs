@@ -19,7 +19,7 @@
 
 use crate::{Fabric, WallError};
 use std::time::Duration;
-use voltile_render::{PremultipliedImage, composite_over, composite_under};
+use voltile_render::{Frame, PremultipliedImage, composite_over, composite_under};
 
 /// Bytes of a piece's header: its first pixel and its pixel count, u64 little-endian each.
 const HEADER: usize = 16;
@@ -28,12 +28,9 @@ const HEADER: usize = 16;
 /// first and last pixel with anything in them, as a message: `(first pixel, count)` and the
 /// values. An empty piece has count 0.
 fn encode(rgba: &[f32], first: usize) -> Vec<u8> {
-    let busy = |p: &[f32]| p.iter().any(|v| *v != 0.0);
-    let px: Vec<&[f32]> = rgba.chunks_exact(4).collect();
-    let (lo, hi) = match (
-        px.iter().position(|p| busy(p)),
-        px.iter().rposition(|p| busy(p)),
-    ) {
+    let busy = |i: &usize| rgba[i * 4..i * 4 + 4].iter().any(|v| *v != 0.0);
+    let n = rgba.len() / 4;
+    let (lo, hi) = match ((0..n).find(busy), (0..n).rev().find(busy)) {
         (Some(lo), Some(hi)) => (lo, hi + 1),
         _ => (0, 0),
     };
@@ -88,17 +85,64 @@ pub struct SwapStats {
     pub bytes_sent: u64,
 }
 
-/// Binary swap of this rank's brick image (see the module notes); the whole composited image
-/// on rank 0, `None` on the others. `low_in_front[r]`: at round `r`, whether the half of this
-/// rank's node with bit `r` of the rank clear lies in front
-/// ([`voltile_render::KdBricks::low_in_front`] of this rank's brick). The job's size must be
-/// `2^low_in_front.len()`, every image of the same size. Each wait lasts at most `timeout`.
+/// Binary swap of this rank's brick image (see the module notes); on rank 0 the whole
+/// composited frame, each pixel put over the straight RGBA `background` (every rank finishes
+/// its own piece, and the pieces travel to rank 0 as RGBA8), `None` on the others.
+/// `low_in_front[r]`: at round `r`, whether the half of this rank's node with bit `r` of the
+/// rank clear lies in front ([`voltile_render::KdBricks::low_in_front`] of this rank's
+/// brick). The job's size must be `2^low_in_front.len()`, every image of the same size. A
+/// wait in round `r` lasts at most `(r + 1)·timeout` (the gather's `(rounds + 1)·timeout`), so
+/// that of the ranks waiting, the partner of the rank that stopped is the first to say so.
 pub fn binary_swap(
+    fabric: &dyn Fabric,
+    image: PremultipliedImage,
+    low_in_front: &[bool],
+    background: [f32; 4],
+    timeout: Duration,
+) -> Result<(Option<Frame>, SwapStats), WallError> {
+    let (rank, size) = (fabric.rank(), fabric.size());
+    let (w, h) = (image.width, image.height);
+    let (image, (lo, hi), mut stats) = swap_rounds(fabric, image, low_in_front, timeout)?;
+    // This rank's piece, finished: RGBA8 of the pixels lo..hi.
+    let piece = PremultipliedImage {
+        width: (hi - lo) as u32,
+        height: 1,
+        rgba: image.rgba[lo * 4..hi * 4].to_vec(),
+    }
+    .finish(background)
+    .pixels;
+    let gather_wait = timeout * (low_in_front.len() as u32 + 1);
+    if rank != 0 {
+        stats.bytes_sent += piece.len() as u64;
+        fabric.send(0, &piece, gather_wait)?;
+        return Ok((None, stats));
+    }
+    let mut out = Frame::new(w, h);
+    out.pixels[lo * 4..hi * 4].copy_from_slice(&piece);
+    let npx = w as usize * h as usize;
+    for from in 1..size {
+        let got = fabric.receive(from, gather_wait)?;
+        let (a, b) = final_range(from, low_in_front.len(), npx);
+        if got.len() != (b - a) * 4 {
+            return Err(WallError::Fabric(format!(
+                "rank {from} sent {} bytes for its {} pixels",
+                got.len(),
+                b - a
+            )));
+        }
+        out.pixels[a * 4..b * 4].copy_from_slice(&got);
+    }
+    Ok((Some(out), stats))
+}
+
+/// The rounds of binary swap: this rank's image, composited in the pixels it holds at the
+/// end (the range returned; elsewhere what was left of it), and the bytes it sent.
+fn swap_rounds(
     fabric: &dyn Fabric,
     mut image: PremultipliedImage,
     low_in_front: &[bool],
     timeout: Duration,
-) -> Result<(Option<PremultipliedImage>, SwapStats), WallError> {
+) -> Result<(PremultipliedImage, (usize, usize), SwapStats), WallError> {
     let (rank, size) = (fabric.rank(), fabric.size());
     if size != 1 << low_in_front.len() {
         return Err(WallError::Fabric(format!(
@@ -122,7 +166,9 @@ pub fn binary_swap(
         };
         let msg = encode(&image.rgba[give.0 * 4..give.1 * 4], give.0);
         stats.bytes_sent += msg.len() as u64;
-        let got = fabric.exchange(partner, &msg, timeout)?;
+        // Later rounds wait longer: the partner of a rank that stopped names it first (its
+        // wait ends first), before the ranks waiting on that partner would blame it.
+        let got = fabric.exchange(partner, &msg, timeout * (r as u32 + 1))?;
         let (first, theirs) = decode(&got, keep, partner)?;
         let mine = &mut image.rgba[first * 4..first * 4 + theirs.len()];
         // This rank's half of the node is in front when it is the low half and the low half
@@ -134,20 +180,7 @@ pub fn binary_swap(
         }
         (lo, hi) = keep;
     }
-    let piece = encode(&image.rgba[lo * 4..hi * 4], lo);
-    if rank != 0 {
-        stats.bytes_sent += piece.len() as u64;
-        fabric.send(0, &piece, timeout)?;
-        return Ok((None, stats));
-    }
-    let mut out = PremultipliedImage::new(image.width, image.height);
-    out.rgba[lo * 4..hi * 4].copy_from_slice(&image.rgba[lo * 4..hi * 4]);
-    for from in 1..size {
-        let got = fabric.receive(from, timeout)?;
-        let (first, vals) = decode(&got, final_range(from, low_in_front.len(), npx), from)?;
-        out.rgba[first * 4..first * 4 + vals.len()].copy_from_slice(&vals);
-    }
-    Ok((Some(out), stats))
+    Ok((image, (lo, hi), stats))
 }
 
 /// The pixels rank `rank` holds after `rounds` rounds of binary swap of `npx` pixels.
@@ -165,19 +198,24 @@ fn final_range(rank: usize, rounds: usize, npx: usize) -> (usize, usize) {
 }
 
 /// One rank's report at the meeting before compositing: whether its brick rendered (else
-/// why not) and how long reading and rendering took.
+/// why not), how long reading and rendering took, and the bytes of volume it holds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReadyReport {
     pub error: Option<String>,
     pub read_ms: f64,
     pub render_ms: f64,
+    pub volume_bytes: u64,
 }
+
+/// Bytes of a [`ReadyReport`] before its error text.
+const REPORT_HEADER: usize = 24;
 
 impl ReadyReport {
     fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::new();
         out.extend_from_slice(&self.read_ms.to_le_bytes());
         out.extend_from_slice(&self.render_ms.to_le_bytes());
+        out.extend_from_slice(&self.volume_bytes.to_le_bytes());
         if let Some(e) = &self.error {
             out.extend_from_slice(e.as_bytes());
         }
@@ -185,22 +223,27 @@ impl ReadyReport {
     }
 
     fn from_bytes(b: &[u8], from: usize) -> Result<ReadyReport, WallError> {
-        let f = |s: Option<&[u8]>| {
+        let word = |s: Option<&[u8]>| {
             let mut w = [0u8; 8];
             w.copy_from_slice(s?);
-            Some(f64::from_le_bytes(w))
+            Some(w)
         };
-        let (Some(read_ms), Some(render_ms)) = (f(b.get(0..8)), f(b.get(8..16))) else {
+        let (Some(read), Some(render), Some(bytes)) = (
+            word(b.get(0..8)),
+            word(b.get(8..16)),
+            word(b.get(16..REPORT_HEADER)),
+        ) else {
             return Err(WallError::Fabric(format!(
-                "rank {from}'s report has {} bytes, fewer than 16",
+                "rank {from}'s report has {} bytes, fewer than {REPORT_HEADER}",
                 b.len()
             )));
         };
-        let text = String::from_utf8_lossy(&b[16..]).into_owned();
+        let text = String::from_utf8_lossy(&b[REPORT_HEADER..]).into_owned();
         Ok(ReadyReport {
             error: (!text.is_empty()).then_some(text),
-            read_ms,
-            render_ms,
+            read_ms: f64::from_le_bytes(read),
+            render_ms: f64::from_le_bytes(render),
+            volume_bytes: u64::from_le_bytes(bytes),
         })
     }
 }
@@ -378,17 +421,22 @@ mod tests {
         acc
     }
 
+    /// The background of the tests' frames.
+    const BG: [f32; 4] = [0.1, 0.2, 0.3, 1.0];
+
     /// Binary swap over a job of 1, 2, 4 and 8 threads equals compositing every image one by
-    /// one in the visibility order (brute force), for every choice of which half is in front
-    /// at each node; only the association of "over" differs, so within float rounding.
+    /// one in the visibility order (brute force), for several choices of which half is in
+    /// front at each node: each rank's final piece within float rounding (only the
+    /// association of "over" differs), the frame gathered on rank 0 within one level.
     #[test]
     fn binary_swap_equals_compositing_in_visibility_order() {
         let (w, h) = (23u32, 9u32);
+        let t = Duration::from_secs(20);
         for rounds in 0..=3usize {
             let n = 1 << rounds;
-            // Which half is in front, per node: node (level, prefix) as a bit of a pattern.
             for pattern in [0u64, u64::MAX, 0b1011_0110_1001, 0x5a5a_5a5a] {
-                // The node of round r holding rank i: the ranks sharing bits above r.
+                // Which half is in front at the node of round r holding rank i (the ranks
+                // sharing the bits above r), from a bit of the pattern per node.
                 let front_low = |i: usize, r: usize| {
                     let node = (i >> (r + 1)) + (1 << (rounds - 1 - r)) - 1;
                     (pattern >> (node % 64)) & 1 == 1
@@ -405,31 +453,54 @@ mod tests {
                         .collect();
                 }
                 let truth = reference(&order, w, h);
+                let lf = |rank: usize| -> Vec<bool> {
+                    (0..rounds).map(|r| front_low(rank, r)).collect()
+                };
                 let ranks = job(n);
-                let out: Vec<Option<PremultipliedImage>> = std::thread::scope(|s| {
-                    let handles: Vec<_> = ranks
+                let pieces: Vec<_> = std::thread::scope(|s| {
+                    let hs: Vec<_> = ranks
                         .iter()
                         .map(|f| {
-                            s.spawn(move || {
-                                let lf: Vec<bool> =
-                                    (0..rounds).map(|r| front_low(f.rank, r)).collect();
-                                binary_swap(f, image(f.rank, w, h), &lf, Duration::from_secs(20))
-                                    .unwrap()
-                                    .0
-                            })
+                            s.spawn(move || swap_rounds(f, image(f.rank, w, h), &lf(f.rank), t))
                         })
                         .collect();
-                    handles.into_iter().map(|h| h.join().unwrap()).collect()
+                    hs.into_iter().map(|h| h.join().unwrap().unwrap()).collect()
                 });
-                assert!(out.iter().skip(1).all(Option::is_none));
-                let got = out[0].as_ref().unwrap();
-                let worst = got
-                    .rgba
+                for (rank, (img, (lo, hi), _)) in pieces.iter().enumerate() {
+                    assert_eq!((*lo, *hi), final_range(rank, rounds, (w * h) as usize));
+                    let worst = img.rgba[lo * 4..hi * 4]
+                        .iter()
+                        .zip(&truth.rgba[lo * 4..hi * 4])
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0f32, f32::max);
+                    assert!(
+                        worst < 1e-5,
+                        "{n} ranks, pattern {pattern:x}, rank {rank}: {worst}"
+                    );
+                }
+                let ranks = job(n);
+                let frames: Vec<Option<Frame>> = std::thread::scope(|s| {
+                    let hs: Vec<_> = ranks
+                        .iter()
+                        .map(|f| {
+                            s.spawn(move || binary_swap(f, image(f.rank, w, h), &lf(f.rank), BG, t))
+                        })
+                        .collect();
+                    hs.into_iter()
+                        .map(|h| h.join().unwrap().unwrap().0)
+                        .collect()
+                });
+                assert!(frames.iter().skip(1).all(Option::is_none));
+                let got = frames[0].as_ref().unwrap();
+                let want = truth.finish(BG);
+                let off = got
+                    .pixels
                     .iter()
-                    .zip(&truth.rgba)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
-                assert!(worst < 1e-5, "{n} ranks, pattern {pattern:x}: {worst}");
+                    .zip(&want.pixels)
+                    .map(|(a, b)| a.abs_diff(*b))
+                    .max()
+                    .unwrap();
+                assert!(off <= 1, "{n} ranks, pattern {pattern:x}: {off}");
                 // Not vacuous: the order matters for these images.
                 if n > 1 {
                     let mut rev = order.clone();
@@ -459,7 +530,7 @@ mod tests {
                 .filter(|f| f.rank != 3)
                 .map(|f| {
                     s.spawn(move || {
-                        binary_swap(f, image(f.rank, 8, 4), &[true, false], t)
+                        binary_swap(f, image(f.rank, 8, 4), &[true, false], BG, t)
                             .map(|_| ())
                             .unwrap_err()
                             .to_string()
@@ -485,6 +556,7 @@ mod tests {
                             error: (f.rank == 2).then(|| "brick 2: no such level".to_string()),
                             read_ms: 1.0,
                             render_ms: 2.0,
+                            volume_bytes: 3,
                         };
                         ready_together(f, rep, Duration::from_secs(20))
                             .unwrap_err()

@@ -248,10 +248,18 @@ impl PremultipliedImage {
     /// The frame: every pixel over the straight RGBA `background`, as a single-process
     /// frame's pixels are finished.
     pub fn finish(&self, background: [f32; 4]) -> Frame {
+        use rayon::prelude::*;
         let mut f = Frame::new(self.width, self.height);
-        for (px, c) in f.pixels.chunks_exact_mut(4).zip(self.rgba.chunks_exact(4)) {
-            px.copy_from_slice(&finish_pixel([c[0], c[1], c[2], c[3]], background));
-        }
+        // In blocks of 16 Ki pixels over the threads.
+        const BLOCK: usize = 1 << 16;
+        f.pixels
+            .par_chunks_mut(BLOCK)
+            .zip(self.rgba.par_chunks(BLOCK))
+            .for_each(|(out, rgba)| {
+                for (px, c) in out.chunks_exact_mut(4).zip(rgba.chunks_exact(4)) {
+                    px.copy_from_slice(&finish_pixel([c[0], c[1], c[2], c[3]], background));
+                }
+            });
         f
     }
 }

@@ -56,9 +56,8 @@ pub(super) fn run(
         Some(0) => bail!("--turntable needs at least 1 frame"),
         Some(n) => {
             if rank == 0 {
-                std::fs::create_dir_all(&a.output).map_err(|e| {
-                    anyhow::anyhow!("creating {}: {e}", a.output.display())
-                })?;
+                std::fs::create_dir_all(&a.output)
+                    .map_err(|e| anyhow::anyhow!("creating {}: {e}", a.output.display()))?;
             }
             (0..n)
                 .map(|i| {
@@ -81,11 +80,13 @@ pub(super) fn run(
                 error: None,
                 read_ms: r.read_ms,
                 render_ms: r.render_ms,
+                volume_bytes: r.volume_bytes,
             },
             Err(e) => ReadyReport {
                 error: Some(format!("{e}")),
                 read_ms: 0.0,
                 render_ms: 0.0,
+                volume_bytes: 0,
             },
         };
         let own = Duration::from_secs_f64((report.read_ms + report.render_ms).max(0.0) / 1e3);
@@ -117,6 +118,7 @@ pub(super) fn run(
                 .map(|(r, rep)| (r, rep.render_ms))
                 .fold((0, 0.0f64), |m, x| if x.1 > m.1 { x } else { m });
             let read_ms = reports.iter().map(|r| r.read_ms).fold(0.0f64, f64::max);
+            let held = reports.iter().map(|r| r.volume_bytes).max().unwrap_or(0);
             slowest = Duration::from_secs_f64(
                 reports
                     .iter()
@@ -128,7 +130,7 @@ pub(super) fn run(
                 log_line(&format!(
                     "sort-last frame {i:04}: {size} ranks, read {read_ms:.1} ms, render \
                      {render_ms:.1} ms (slowest: rank {worst}), composite {composite_ms:.2} ms \
-                     (rank 0 sent {} KiB) → {}",
+                     (rank 0 sent {} KiB), at most {held} bytes of volume per rank → {}",
                     stats.bytes_sent / 1024,
                     show(path)
                 ));
