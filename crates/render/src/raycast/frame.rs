@@ -68,7 +68,7 @@ impl BrickClip {
             k0 = k0.max((enter / dt).ceil());
             k1 = k1.min((leave / dt).ceil());
         }
-        (k0 < k1).then(|| ((k0 - 0.5) * dt, (k1 - 0.5) * dt))
+        (k0 < k1).then_some(((k0 - 0.5) * dt, (k1 - 0.5) * dt))
     }
 }
 
