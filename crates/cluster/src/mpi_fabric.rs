@@ -47,7 +47,22 @@ const TAG_P2P: i32 = 13;
 /// millisecond, so that a rank waiting for the next event costs no CPU (a blocking MPI
 /// collective spins, which on an oversubscribed node starves the ranks that work). `None` once
 /// `deadline` has passed.
-fn poll_until<T>(deadline: Option<Instant>, mut probe: impl FnMut() -> Option<T>) -> Option<T> {
+fn poll_until<T>(deadline: Option<Instant>, probe: impl FnMut() -> Option<T>) -> Option<T> {
+    poll_spinning(deadline, Duration::from_micros(200), probe)
+}
+
+/// How long a point-to-point step polls without napping: compositing's waits are short (every
+/// rank is ready when they start), and a large message moves only while both ends call into
+/// MPI, so napping between polls would stretch each transfer by the naps. Longer waits (the
+/// meeting before compositing, a stopped rank) nap as [`poll_until`] does.
+const P2P_SPIN: Duration = Duration::from_millis(50);
+
+/// [`poll_until`] yielding between polls for `spin` before it naps.
+fn poll_spinning<T>(
+    deadline: Option<Instant>,
+    spin: Duration,
+    mut probe: impl FnMut() -> Option<T>,
+) -> Option<T> {
     let start = Instant::now();
     let mut nap = Duration::from_micros(10);
     loop {
@@ -57,7 +72,7 @@ fn poll_until<T>(deadline: Option<Instant>, mut probe: impl FnMut() -> Option<T>
         if deadline.is_some_and(|d| Instant::now() >= d) {
             return None;
         }
-        if start.elapsed() < Duration::from_micros(200) {
+        if start.elapsed() < spin {
             std::thread::yield_now();
         } else {
             std::thread::sleep(nap);
@@ -165,7 +180,7 @@ impl Fabric for MpiFabric {
         let deadline = Instant::now() + timeout;
         mpi::request::scope(|scope| {
             let mut req = Some(p.immediate_send_with_tag(scope, bytes, TAG_P2P));
-            let done = poll_until(Some(deadline), || {
+            let done = poll_spinning(Some(deadline), P2P_SPIN, || {
                 req = req.take().and_then(|r| r.test().err());
                 req.is_none().then_some(())
             });
@@ -181,7 +196,7 @@ impl Fabric for MpiFabric {
     fn receive(&self, peer: usize, timeout: Duration) -> Result<Vec<u8>, WallError> {
         let p = self.peer(peer)?;
         let deadline = Instant::now() + timeout;
-        match poll_until(Some(deadline), || {
+        match poll_spinning(Some(deadline), P2P_SPIN, || {
             p.immediate_matched_probe_with_tag(TAG_P2P)
         }) {
             Some(m) => Ok(m.matched_receive_vec::<u8>().0),
@@ -196,7 +211,7 @@ impl Fabric for MpiFabric {
         mpi::request::scope(|scope| {
             let mut req = Some(p.immediate_send_with_tag(scope, bytes, TAG_P2P));
             let mut got: Option<Vec<u8>> = None;
-            let done = poll_until(Some(deadline), || {
+            let done = poll_spinning(Some(deadline), P2P_SPIN, || {
                 req = req.take().and_then(|r| r.test().err());
                 if got.is_none()
                     && let Some(m) = p.immediate_matched_probe_with_tag(TAG_P2P)

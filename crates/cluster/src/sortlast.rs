@@ -8,9 +8,10 @@
 //! half to its partner, then composites the half it kept with what the partner sent, the
 //! half of the node in front "over" the other ([`voltile_render::KdBricks::low_in_front`]).
 //! After `log2 N` rounds each rank holds `1/N` of the pixels, fully composited, and the
-//! display rank (0) gathers them. Only the part of a half between its first and last pixel
-//! that holds anything travels (a brick covers part of the screen; transparent pixels change
-//! nothing under "over" either way).
+//! display rank (0) gathers them, each rank finishing its own pixels over the background
+//! first (RGBA8 travels). Of a half only its spans of non-empty pixels travel, at 16-bit fixed
+//! point (a brick covers part of the screen; transparent pixels change nothing under "over"
+//! either way; 1/65535 steps are far below the image's 1/255).
 //!
 //! Every wait is bounded: the rank-ready meeting before compositing ([`ready_together`]),
 //! each exchange and the gather name a rank that does not answer in time and end the job
@@ -19,63 +20,135 @@
 
 use crate::{Fabric, WallError};
 use std::time::Duration;
-use voltile_render::{Frame, PremultipliedImage, composite_over, composite_under};
+use voltile_render::{Frame, PremultipliedImage, composite_over, composite_under, finish_into};
 
-/// Bytes of a piece's header: its first pixel and its pixel count, u64 little-endian each.
+/// Bytes of a piece's header: its first pixel and its number of spans, u64 little-endian each.
 const HEADER: usize = 16;
 
-/// The part of `rgba` (four values per pixel, the pixels `first..` of the image) between its
-/// first and last pixel with anything in them, as a message: `(first pixel, count)` and the
-/// values. An empty piece has count 0.
+/// A premultiplied value as it travels: fixed point, 1/65535 steps (far below the 1/255 of
+/// the image).
+fn quantize(v: f32) -> u16 {
+    (v.clamp(0.0, 1.0) * 65535.0 + 0.5) as u16
+}
+
+/// What travels of `rgba` (four values per pixel, pixels `first..` of the image): the spans of
+/// pixels with anything in them (at 16-bit fixed point; transparent pixels change nothing
+/// under "over" either way) as a message: header, `(start − first, length)` per span as u32
+/// pairs, then the spans' values as u16.
 fn encode(rgba: &[f32], first: usize) -> Vec<u8> {
-    let busy = |i: &usize| rgba[i * 4..i * 4 + 4].iter().any(|v| *v != 0.0);
     let n = rgba.len() / 4;
-    let (lo, hi) = match ((0..n).find(busy), (0..n).rev().find(busy)) {
-        (Some(lo), Some(hi)) => (lo, hi + 1),
-        _ => (0, 0),
-    };
-    let vals = &rgba[lo * 4..hi * 4];
-    let mut out = Vec::with_capacity(HEADER + vals.len() * 4);
-    out.extend_from_slice(&((first + lo) as u64).to_le_bytes());
-    out.extend_from_slice(&((hi - lo) as u64).to_le_bytes());
-    out.extend_from_slice(bytemuck::cast_slice(vals));
+    let q: Vec<u16> = rgba.iter().map(|&v| quantize(v)).collect();
+    let busy = |i: usize| q[i * 4..i * 4 + 4].iter().any(|&v| v != 0);
+    let mut spans: Vec<(u32, u32)> = Vec::new();
+    let mut i = 0;
+    while i < n {
+        if !busy(i) {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i < n && busy(i) {
+            i += 1;
+        }
+        spans.push((start as u32, (i - start) as u32));
+    }
+    let total: usize = spans.iter().map(|s| s.1 as usize).sum();
+    let mut out = Vec::with_capacity(HEADER + spans.len() * 8 + total * 8);
+    out.extend_from_slice(&(first as u64).to_le_bytes());
+    out.extend_from_slice(&(spans.len() as u64).to_le_bytes());
+    for (start, len) in &spans {
+        out.extend_from_slice(&start.to_le_bytes());
+        out.extend_from_slice(&len.to_le_bytes());
+    }
+    for &(start, len) in &spans {
+        let (a, b) = (start as usize * 4, (start + len) as usize * 4);
+        out.extend_from_slice(bytemuck::cast_slice(&q[a..b]));
+    }
     out
 }
 
-/// A piece from [`encode`]: its first pixel and its values, checked to lie in the pixels
-/// `range` of an image (a peer's message is data, not trusted).
-fn decode(msg: &[u8], range: (usize, usize), from: usize) -> Result<(usize, Vec<f32>), WallError> {
+/// A piece from [`encode`]: its spans (first pixel in the image, length) and their values,
+/// checked to lie in the pixels `range` of an image (a peer's message is data, not trusted).
+struct Piece {
+    spans: Vec<(usize, usize)>,
+    values: Vec<u16>,
+}
+
+fn decode(msg: &[u8], range: (usize, usize), from: usize) -> Result<Piece, WallError> {
     let bad = |why: String| WallError::Fabric(format!("a piece of image from rank {from}: {why}"));
-    let (Some(a), Some(b)) = (msg.get(0..8), msg.get(8..HEADER)) else {
+    let word = |at: usize| -> Option<u64> {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(msg.get(at..at + 8)?);
+        Some(u64::from_le_bytes(w))
+    };
+    let (Some(first), Some(nspans)) = (word(0), word(8)) else {
         return Err(bad(format!("{} bytes, shorter than its header", msg.len())));
     };
-    let word = |s: &[u8]| {
-        let mut w = [0u8; 8];
-        w.copy_from_slice(s);
-        u64::from_le_bytes(w)
-    };
-    let (first, count) = (word(a), word(b));
-    let body = &msg[HEADER..];
-    if count == 0 {
-        return Ok((range.0, Vec::new()));
-    }
-    let fits = usize::try_from(first)
+    let table = usize::try_from(nspans)
         .ok()
-        .zip(usize::try_from(count).ok())
-        .filter(|&(f, c)| f >= range.0 && f.checked_add(c).is_some_and(|e| e <= range.1));
-    let Some((first, count)) = fits else {
+        .and_then(|n| n.checked_mul(8))
+        .and_then(|t| t.checked_add(HEADER))
+        .filter(|&t| t <= msg.len())
+        .ok_or_else(|| bad(format!("{nspans} spans in {} bytes", msg.len())))?;
+    let first = usize::try_from(first).map_err(|_| bad(format!("first pixel {first}")))?;
+    let mut spans = Vec::new();
+    let mut end = range.0;
+    let mut total = 0usize;
+    for i in (HEADER..table).step_by(8) {
+        let half = |at: usize| {
+            let mut w = [0u8; 4];
+            w.copy_from_slice(&msg[at..at + 4]);
+            u32::from_le_bytes(w) as usize
+        };
+        let (start, len) = (first.saturating_add(half(i)), half(i + 4));
+        if start < end || start.saturating_add(len) > range.1 || len == 0 {
+            return Err(bad(format!(
+                "span {start}+{len} out of order or outside the expected {}..{}",
+                range.0, range.1
+            )));
+        }
+        end = start + len;
+        total += len;
+        spans.push((start, len));
+    }
+    let body = &msg[table..];
+    if body.len() != total * 8 {
         return Err(bad(format!(
-            "pixels {first}+{count} outside the expected {}..{}",
-            range.0, range.1
-        )));
-    };
-    if body.len() != count * 16 {
-        return Err(bad(format!(
-            "{} bytes of values for {count} pixels",
+            "{} bytes of values for {total} pixels",
             body.len()
         )));
     }
-    Ok((first, bytemuck::pod_collect_to_vec(body)))
+    Ok(Piece {
+        spans,
+        values: bytemuck::pod_collect_to_vec(body),
+    })
+}
+
+/// Composites a piece into `image` (premultiplied RGBA f32, the whole image's pixels): the
+/// piece in front ("over") when `piece_in_front`, else behind.
+fn composite_piece(image: &mut [f32], piece: &Piece, piece_in_front: bool) {
+    let scale = 1.0 / 65535.0;
+    let mut at = 0;
+    let mut theirs = [0.0f32; 64];
+    for &(start, len) in &piece.spans {
+        // In blocks of 16 pixels through a small buffer of floats.
+        let mut done = 0;
+        while done < len {
+            let k = (len - done).min(16);
+            let src = &piece.values[(at + done) * 4..(at + done + k) * 4];
+            for (t, &q) in theirs.iter_mut().zip(src) {
+                *t = q as f32 * scale;
+            }
+            let mine = &mut image[(start + done) * 4..(start + done + k) * 4];
+            if piece_in_front {
+                composite_under(mine, &theirs[..k * 4]);
+            } else {
+                composite_over(mine, &theirs[..k * 4]);
+            }
+            done += k;
+        }
+        at += len;
+    }
 }
 
 /// The bytes of one rank's part of a binary swap, for the timings.
@@ -104,21 +177,20 @@ pub fn binary_swap(
     let (w, h) = (image.width, image.height);
     let (image, (lo, hi), mut stats) = swap_rounds(fabric, image, low_in_front, timeout)?;
     // This rank's piece, finished: RGBA8 of the pixels lo..hi.
-    let piece = PremultipliedImage {
-        width: (hi - lo) as u32,
-        height: 1,
-        rgba: image.rgba[lo * 4..hi * 4].to_vec(),
-    }
-    .finish(background)
-    .pixels;
     let gather_wait = timeout * (low_in_front.len() as u32 + 1);
     if rank != 0 {
+        let mut piece = vec![0u8; (hi - lo) * 4];
+        finish_into(&image.rgba[lo * 4..hi * 4], background, &mut piece);
         stats.bytes_sent += piece.len() as u64;
         fabric.send(0, &piece, gather_wait)?;
         return Ok((None, stats));
     }
     let mut out = Frame::new(w, h);
-    out.pixels[lo * 4..hi * 4].copy_from_slice(&piece);
+    finish_into(
+        &image.rgba[lo * 4..hi * 4],
+        background,
+        &mut out.pixels[lo * 4..hi * 4],
+    );
     let npx = w as usize * h as usize;
     for from in 1..size {
         let got = fabric.receive(from, gather_wait)?;
@@ -169,15 +241,10 @@ fn swap_rounds(
         // Later rounds wait longer: the partner of a rank that stopped names it first (its
         // wait ends first), before the ranks waiting on that partner would blame it.
         let got = fabric.exchange(partner, &msg, timeout * (r as u32 + 1))?;
-        let (first, theirs) = decode(&got, keep, partner)?;
-        let mine = &mut image.rgba[first * 4..first * 4 + theirs.len()];
+        let piece = decode(&got, keep, partner)?;
         // This rank's half of the node is in front when it is the low half and the low half
         // is in front, or the high half and the high half is.
-        if low == low_front {
-            composite_over(mine, &theirs);
-        } else {
-            composite_under(mine, &theirs);
-        }
+        composite_piece(&mut image.rgba, &piece, low != low_front);
         (lo, hi) = keep;
     }
     Ok((image, (lo, hi), stats))
@@ -473,8 +540,9 @@ mod tests {
                         .zip(&truth.rgba[lo * 4..hi * 4])
                         .map(|(a, b)| (a - b).abs())
                         .fold(0.0f32, f32::max);
+                    // The pieces travel at 16 bits: within a few steps of 1/65535.
                     assert!(
-                        worst < 1e-5,
+                        worst < 1e-4,
                         "{n} ranks, pattern {pattern:x}, rank {rank}: {worst}"
                     );
                 }
@@ -571,20 +639,27 @@ mod tests {
         }
     }
 
-    /// Pieces: only the busy part travels, and a piece outside its range is refused.
+    /// Pieces: only the spans of non-empty pixels travel, at 16 bits, and a piece outside
+    /// its range is refused.
     #[test]
-    fn pieces_are_trimmed_and_checked() {
+    fn pieces_carry_the_busy_spans_and_are_checked() {
         let mut v = vec![0.0f32; 40];
-        v[13] = 0.5;
-        v[22] = 0.25;
+        v[13] = 0.5; // pixel 3
+        v[22] = 0.25; // pixel 5
+        v[24] = 1.0; // pixel 6
         let msg = encode(&v, 100);
-        assert_eq!(msg.len(), HEADER + 3 * 16);
-        let (first, vals) = decode(&msg, (100, 110), 1).unwrap();
-        assert_eq!(first, 103);
-        assert_eq!(vals, v[12..24].to_vec());
+        assert_eq!(msg.len(), HEADER + 2 * 8 + 3 * 8);
+        let p = decode(&msg, (100, 110), 1).unwrap();
+        assert_eq!(p.spans, vec![(103, 1), (105, 2)]);
+        let mut img = vec![0.0f32; 110 * 4];
+        composite_piece(&mut img, &p, true);
+        for (i, want) in v.iter().enumerate() {
+            assert!((img[400 + i] - want).abs() < 1e-5, "{i}");
+        }
         assert!(decode(&msg, (104, 110), 1).is_err());
-        assert!(decode(&msg[..20], (100, 110), 1).is_err());
+        assert!(decode(&msg, (100, 106), 1).is_err());
+        assert!(decode(&msg[..30], (100, 110), 1).is_err());
         let empty = encode(&[0.0; 8], 5);
-        assert_eq!(decode(&empty, (5, 7), 1).unwrap(), (5, vec![]));
+        assert!(decode(&empty, (5, 7), 1).unwrap().spans.is_empty());
     }
 }

@@ -248,20 +248,25 @@ impl PremultipliedImage {
     /// The frame: every pixel over the straight RGBA `background`, as a single-process
     /// frame's pixels are finished.
     pub fn finish(&self, background: [f32; 4]) -> Frame {
-        use rayon::prelude::*;
         let mut f = Frame::new(self.width, self.height);
-        // In blocks of 16 Ki pixels over the threads.
-        const BLOCK: usize = 1 << 16;
-        f.pixels
-            .par_chunks_mut(BLOCK)
-            .zip(self.rgba.par_chunks(BLOCK))
-            .for_each(|(out, rgba)| {
-                for (px, c) in out.chunks_exact_mut(4).zip(rgba.chunks_exact(4)) {
-                    px.copy_from_slice(&finish_pixel([c[0], c[1], c[2], c[3]], background));
-                }
-            });
+        finish_into(&self.rgba, background, &mut f.pixels);
         f
     }
+}
+
+/// Premultiplied RGBA `rgba` (four values per pixel) over the straight RGBA `background`
+/// into RGBA8 `out` (as long), as a single-process frame's pixels are finished; in parallel.
+pub fn finish_into(rgba: &[f32], background: [f32; 4], out: &mut [u8]) {
+    use rayon::prelude::*;
+    // In blocks of 16 Ki pixels over the threads.
+    const BLOCK: usize = 1 << 16;
+    out.par_chunks_mut(BLOCK)
+        .zip(rgba.par_chunks(BLOCK))
+        .for_each(|(out, rgba)| {
+            for (px, c) in out.chunks_exact_mut(4).zip(rgba.chunks_exact(4)) {
+                px.copy_from_slice(&finish_pixel([c[0], c[1], c[2], c[3]], background));
+            }
+        });
 }
 
 /// `front` ← `front` over `back` (premultiplied RGBA, four values per pixel, equal lengths):
