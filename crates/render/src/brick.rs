@@ -547,6 +547,60 @@ mod tests {
         assert!(visible > 5000, "{visible}");
     }
 
+    /// A brick's rays in packets of eight (AVX2 / AVX-512, the fast path for scenes without
+    /// clipping included) give the same premultiplied values as one by one, bit for bit.
+    #[test]
+    fn brick_packets_equal_single_rays() {
+        let d = Dims::new(37, 30, 26);
+        let pl = placement();
+        let v = field(d);
+        let mut clipped = RenderSettings::new(tf());
+        clipped.clip_planes = vec![ClipPlane {
+            point: [20.0, 18.0, 10.0],
+            normal: [0.5, -0.3, 0.8],
+        }];
+        let mut shaded = RenderSettings::new(tf());
+        shaded.shading = Shading::on();
+        let mut compared = 0;
+        for s in [RenderSettings::new(tf()), clipped, shaded] {
+            let kd = KdBricks::new(d, pl, 4).unwrap();
+            for b in 0..4 {
+                let vol = crop(&v, kd.ghosted(b, ghost_voxels(&s)), pl);
+                let mut settings = s.clone();
+                settings.early_termination = NO_EARLY_TERMINATION;
+                let scene = Scene {
+                    context: &vol,
+                    lens: None,
+                    settings,
+                };
+                for (_, view) in views(d, pl) {
+                    let image = |simd| {
+                        let mut prep = FramePrep::new(&scene, &view).unwrap();
+                        prep.brick = Some(kd.clip(b));
+                        prep.simd = simd;
+                        let mut px =
+                            vec![
+                                0.0f32;
+                                view.window.width as usize * view.window.height as usize * 4
+                            ];
+                        render_window_into(&prep, &mut px);
+                        px
+                    };
+                    let slow = image(None);
+                    for isa in crate::raycast::packet_builds() {
+                        assert_eq!(slow, image(Some(isa)), "brick {b}, {isa:?}");
+                        compared += 1;
+                    }
+                }
+            }
+        }
+        if crate::raycast::packet_builds().is_empty() {
+            eprintln!("no packet build on this CPU: nothing compared");
+        } else {
+            assert!(compared >= 48, "{compared}");
+        }
+    }
+
     /// The order of [`KdBricks::front_to_back`] is the order in which rays meet the bricks:
     /// for many pixel rays, the bricks a ray enters, sorted by the distance where it enters
     /// each (brute force against the bricks' boxes), appear in that order in the list.

@@ -33,6 +33,8 @@ mod packet;
 mod traverse;
 
 pub(crate) use frame::{BrickClip, FramePrep, PixelOut, finish_pixel};
+#[cfg(test)]
+pub(crate) use packet::builds as packet_builds;
 
 use crate::scene::{Frame, FrameStats, RenderMode};
 use rayon::prelude::*;

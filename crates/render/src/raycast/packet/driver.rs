@@ -64,19 +64,32 @@ impl LaneStart {
 
 impl FramePrep<'_> {
     /// [`Self::composite_lane`] for scenes without a lens, clip planes, a crop box or slice
-    /// planes: the same operations on the same values, without building the segment list (the
-    /// per-ray setup is a third of a packet frame).
+    /// planes (a brick's too): the same operations on the same values, without building the
+    /// segment list (the per-ray setup is a third of a packet frame).
     fn composite_lane_simple(&self, o: Vec3, d: Vec3, lead: f64) -> LaneStart {
         let tmin = self.near_t(d) + lead;
         let p = &self.preps[0];
         let inv = d.map(|v| 1.0 / v);
-        let (lo, hi) = p.vol.bounds();
-        let Some((b0, b1)) = ray_box_inv(o, d, inv, lo, hi) else {
+        // A brick: the whole volume's box, then the brick's window (as `ray_segments`).
+        let (lo, hi) = match &self.brick {
+            Some(b) => b.volume_box,
+            None => p.vol.bounds(),
+        };
+        let Some((b0, mut b1)) = ray_box_inv(o, d, inv, lo, hi) else {
             return LaneStart::Done([0.0; 4]);
         };
-        let entry = b0.max(tmin);
+        let mut entry = b0.max(tmin);
         if !(entry < b1) || !(0.0 < self.scene.settings.early_termination) {
             return LaneStart::Done([0.0; 4]);
+        }
+        if let Some(b) = &self.brick {
+            let Some((w0, w1)) = b.window(o, d, p.dt as f64) else {
+                return LaneStart::Done([0.0; 4]);
+            };
+            (entry, b1) = (entry.max(w0), b1.min(w1));
+            if !(entry < b1) {
+                return LaneStart::Done([0.0; 4]);
+            }
         }
         let Some((c0, c1)) = p
             .busy_box
@@ -406,7 +419,6 @@ pub(crate) fn render_packets<P: PixelOut>(
         mip: s.mode == RenderMode::Mip,
         isa,
         simple: prep.preps.len() == 1
-            && prep.brick.is_none()
             && s.clip_planes.is_empty()
             && s.crop.is_none()
             && s.slices_in_view.is_empty(),
