@@ -22,7 +22,6 @@ camera=${CAMERA:-az=35,el=25,dist=1.6}
 out=${OUT:-$root/target/bench-sort-last}
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$root/target}
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_rmaps_base_oversubscribe=1
-export OMPI_MCA_btl_vader_single_copy_mechanism=none
 load_before=$(cut -d' ' -f1-3 /proc/loadavg)
 mkdir -p "$out"
 echo "== building (release, --features voltile/mpi)" >&2
@@ -34,6 +33,16 @@ if ! "$bin" info "b$n" --store "$store" > /dev/null 2>&1; then
   "$bin" -q generate blobs --dims "${n}x${n}x${n}" -o "$out/b$n.raw"
   "$bin" -q import "$out/b$n.raw" --dims "${n}x${n}x${n}" --dtype u8 --name "b$n" --store "$store"
   rm -f "$out/b$n.raw"
+fi
+# Shared-memory MPI moves a large message in one copy by cross-memory attach (CMA) where the
+# machine allows it (containers often do not: then copy-in / copy-out, `none`), and the ranks
+# are not bound to cores (mpirun binds up to 2 ranks to one core each by default).
+mech=${SINGLE_COPY:-cma}
+export OMPI_MCA_btl_vader_single_copy_mechanism=$mech
+if ! mpirun --bind-to none -np 2 "$bin" -q render "b$n" --store "$store" --size 16x12 --level 0 \
+  --distributed -o "$out/probe.png" > /dev/null 2>&1; then
+  mech=none
+  export OMPI_MCA_btl_vader_single_copy_mechanism=none
 fi
 common=(render "b$n" --store "$store" --size "$image" --camera "$camera" --turntable "$frames" --level 0)
 
@@ -50,7 +59,7 @@ rows=()
 for np in $ranks; do
   echo "== sort-last, $np rank(s)" >&2
   log=$out/sort-last-$np.log
-  mpirun -np "$np" "$bin" "${common[@]}" --distributed -o "$out/sort-last-$np" 2> "$log"
+  mpirun --bind-to none -np "$np" "$bin" "${common[@]}" --distributed -o "$out/sort-last-$np" 2> "$log"
   render=$(sed -n 's/.*, render \([0-9.]*\) ms (slowest.*/\1/p' "$log" | median)
   composite=$(sed -n 's/.*, composite \([0-9.]*\) ms .*/\1/p' "$log" | median)
   held=$(sed -n 's/.*at most \([0-9]*\) bytes of volume.*/\1/p' "$log" | head -1)
@@ -59,7 +68,7 @@ done
 
 echo
 echo "CPU: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores; load average before: $load_before"
-echo "blobs ${n}³ u8, level 0, $image, camera $camera, median of $frames turntable frames"
+echo "blobs ${n}³ u8, level 0, $image, camera $camera, median of $frames turntable frames; MPI single copy: $mech"
 echo "single process: render $single ms without early termination ($single_et ms with it)"
 echo
 printf '| ranks | render, slowest rank (ms) | composite (ms) | render + composite (ms) | × single-process render | volume per rank (MiB) |\n'
