@@ -104,8 +104,10 @@ pub struct RenderArgs {
     /// opacity (what a --distributed render does; this is the single-process image it equals).
     #[arg(long)]
     pub no_early_termination: bool,
-    /// With --distributed: seconds a rank waits for another (beyond twice its own read and
-    /// render time before compositing) before it names the rank and ends the job.
+    /// With --distributed: seconds a rank waits for another before it names the rank and ends
+    /// the job (at the meeting before compositing beyond twice the longer of its own read and
+    /// render time and the slowest rank's of the frame before; longer in later rounds of
+    /// compositing).
     #[arg(long, value_name = "SECONDS", default_value = "30", value_parser = crate::cmd_wall::seconds)]
     pub rank_timeout: std::time::Duration,
     #[command(flatten)]

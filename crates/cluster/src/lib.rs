@@ -55,4 +55,4 @@ pub use frame_loop::{
 pub use layout::{Output, StereoMode, Tile, TileView, Wall, pack_eyes};
 #[cfg(feature = "mpi")]
 pub use mpi_fabric::MpiFabric;
-pub use sortlast::{ReadyReport, SwapStats, binary_swap, ready_together};
+pub use sortlast::{Meeting, ReadyReport, SwapStats, binary_swap, ready_together};

@@ -315,33 +315,43 @@ impl ReadyReport {
     }
 }
 
+/// What the meeting before compositing tells a rank ([`ready_together`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Meeting {
+    /// Every rank's report, in rank order, on rank 0; empty on the others.
+    pub reports: Vec<ReadyReport>,
+    /// The slowest rank's read + render time, ms (on every rank: what the next meeting may
+    /// have to wait for).
+    pub slowest_ms: f64,
+}
+
 /// The meeting of every rank after rendering, before compositing (what makes the
 /// compositing time a time of its own): every rank's report at rank 0, and rank 0's verdict
-/// back, each wait at most `timeout`. Every rank's reports on rank 0 (rank order), an empty
-/// list on the others; when a rank failed, every rank returns [`WallError::Failed`] naming the
-/// lowest such rank and why.
+/// back, each wait at most `timeout`. When a rank failed, every rank returns
+/// [`WallError::Failed`] naming the lowest such rank and why.
 pub fn ready_together(
     fabric: &dyn Fabric,
     mine: ReadyReport,
     timeout: Duration,
-) -> Result<Vec<ReadyReport>, WallError> {
+) -> Result<Meeting, WallError> {
     let (rank, size) = (fabric.rank(), fabric.size());
+    let word = |b: Option<&[u8]>| -> Option<[u8; 8]> {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(b?);
+        Some(w)
+    };
     if rank != 0 {
         fabric.send(0, &mine.to_bytes(), timeout)?;
         let verdict = fabric.receive(0, timeout)?;
         return match verdict.split_first() {
-            Some((0, _)) => Ok(Vec::new()),
-            Some((_, rest)) => {
-                let failed = rest.get(0..8).map_or(0, |w| {
-                    let mut a = [0u8; 8];
-                    a.copy_from_slice(w);
-                    u64::from_le_bytes(a) as usize
-                });
-                Err(WallError::Failed {
-                    rank: failed,
-                    why: String::from_utf8_lossy(rest.get(8..).unwrap_or_default()).into_owned(),
-                })
-            }
+            Some((0, rest)) => Ok(Meeting {
+                reports: Vec::new(),
+                slowest_ms: word(rest.get(0..8)).map_or(0.0, f64::from_le_bytes),
+            }),
+            Some((_, rest)) => Err(WallError::Failed {
+                rank: word(rest.get(0..8)).map_or(0, |w| u64::from_le_bytes(w) as usize),
+                why: String::from_utf8_lossy(rest.get(8..).unwrap_or_default()).into_owned(),
+            }),
             None => Err(WallError::Fabric("an empty verdict from rank 0".into())),
         };
     }
@@ -354,8 +364,16 @@ pub fn ready_together(
         .iter()
         .enumerate()
         .find_map(|(r, rep)| rep.error.clone().map(|e| (r, e)));
+    let slowest_ms = all
+        .iter()
+        .map(|r| r.read_ms + r.render_ms)
+        .fold(0.0f64, f64::max);
     let verdict = match &failed {
-        None => vec![0u8],
+        None => {
+            let mut v = vec![0u8];
+            v.extend_from_slice(&slowest_ms.to_le_bytes());
+            v
+        }
         Some((r, why)) => {
             let mut v = vec![1u8];
             v.extend_from_slice(&(*r as u64).to_le_bytes());
@@ -367,7 +385,10 @@ pub fn ready_together(
         fabric.send(to, &verdict, timeout)?;
     }
     match failed {
-        None => Ok(all),
+        None => Ok(Meeting {
+            reports: all,
+            slowest_ms,
+        }),
         Some((rank, why)) => Err(WallError::Failed { rank, why }),
     }
 }
@@ -637,6 +658,30 @@ mod tests {
         for e in &errs {
             assert_eq!(e, "rank 2 failed: brick 2: no such level");
         }
+
+        // When all are ready: every rank learns the slowest rank's time, rank 0 the reports.
+        let ranks = job(4);
+        let met: Vec<Meeting> = std::thread::scope(|s| {
+            let handles: Vec<_> = ranks
+                .iter()
+                .map(|f| {
+                    s.spawn(move || {
+                        let rep = ReadyReport {
+                            error: None,
+                            read_ms: 1.0,
+                            render_ms: 10.0 * f.rank as f64,
+                            volume_bytes: f.rank as u64,
+                        };
+                        ready_together(f, rep, Duration::from_secs(20)).unwrap()
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        assert!(met.iter().all(|m| m.slowest_ms == 31.0), "{met:?}");
+        let bytes: Vec<u64> = met[0].reports.iter().map(|r| r.volume_bytes).collect();
+        assert_eq!(bytes, vec![0, 1, 2, 3]);
+        assert!(met[1..].iter().all(|m| m.reports.is_empty()));
     }
 
     /// Pieces: only the spans of non-empty pixels travel, at 16 bits, and a piece outside

@@ -69,7 +69,8 @@ pub(super) fn run(
                 .collect()
         }
     };
-    // The slowest rank's read + render time of the last frame: the next meeting waits for it.
+    // The slowest rank's read + render time of the last frame (every rank learns it at the
+    // meeting): the next meeting may wait that long for it.
     let mut slowest = Duration::ZERO;
     for (i, (path, turn)) in paths.iter().enumerate() {
         let mut st = state.clone();
@@ -91,8 +92,8 @@ pub(super) fn run(
         };
         let own = Duration::from_secs_f64((report.read_ms + report.render_ms).max(0.0) / 1e3);
         let wait = a.rank_timeout + 2 * own.max(slowest);
-        let reports = match voltile_cluster::ready_together(fabric.as_ref(), report, wait) {
-            Ok(r) => r,
+        let met = match voltile_cluster::ready_together(fabric.as_ref(), report, wait) {
+            Ok(m) => m,
             Err(e @ WallError::Failed { .. }) => {
                 // Every rank knows; rank 0 says why, then all stop together.
                 if rank == 0 {
@@ -103,6 +104,8 @@ pub(super) fn run(
             }
             Err(e) => return Err(e.into()),
         };
+        slowest = Duration::from_secs_f64(met.slowest_ms.max(0.0) / 1e3);
+        let reports = met.reports;
         fault_points(rank);
         let brick = rendered?;
         let t0 = Instant::now();
@@ -119,13 +122,6 @@ pub(super) fn run(
                 .fold((0, 0.0f64), |m, x| if x.1 > m.1 { x } else { m });
             let read_ms = reports.iter().map(|r| r.read_ms).fold(0.0f64, f64::max);
             let held = reports.iter().map(|r| r.volume_bytes).max().unwrap_or(0);
-            slowest = Duration::from_secs_f64(
-                reports
-                    .iter()
-                    .map(|r| r.read_ms + r.render_ms)
-                    .fold(0.0f64, f64::max)
-                    / 1e3,
-            );
             if !quiet {
                 log_line(&format!(
                     "sort-last frame {i:04}: {size} ranks, read {read_ms:.1} ms, render \
