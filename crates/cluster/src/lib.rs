@@ -22,20 +22,30 @@
 //!   tile in one process, and the `mpi` feature adds `MpiFabric` (rsmpi). Without the feature
 //!   this crate does not link MPI, so a plain `cargo build` needs no MPI installed.
 //!
+//! - `sortlast`: sort-last (data-parallel) compositing: every rank renders its brick of the
+//!   volume ([`voltile_render::render_brick`]) and [`binary_swap`] composites the bricks'
+//!   images in visibility order over the fabric's point-to-point messages, gathering the frame
+//!   on rank 0; [`ready_together`] is the bounded meeting before it. `distributed`: one
+//!   rank of `voltile render --distributed` ([`SortLastRank`]: the level, the kd split, this
+//!   rank's brick read alone through the frame service, [`composite_bricks`]).
+//!
 //! It knows no HTTP and no store: the caller hands it a frame service over its data and a
 //! scene feed.
 //!
 //! [`ViewSpec`]: voltile_protocol::ViewSpec
 
 mod config;
+mod distributed;
 mod error;
 mod fabric;
 mod frame_loop;
 mod layout;
 #[cfg(feature = "mpi")]
 mod mpi_fabric;
+mod sortlast;
 
 pub use config::{parse_wall, read_wall};
+pub use distributed::{RenderedBrick, SortLastRank, composite_bricks};
 pub use error::WallError;
 pub use fabric::{Fabric, SingleProcess};
 pub use frame_loop::{
@@ -45,3 +55,4 @@ pub use frame_loop::{
 pub use layout::{Output, StereoMode, Tile, TileView, Wall, pack_eyes};
 #[cfg(feature = "mpi")]
 pub use mpi_fabric::MpiFabric;
+pub use sortlast::{Meeting, ReadyReport, SwapStats, binary_swap, ready_together};

@@ -375,11 +375,18 @@ impl FrameService {
         choose: impl FnOnce(&StageTimings) -> (Quality, FrameFormat),
     ) -> Result<Rendered, ViewError> {
         let mut format = FrameFormat::Png;
-        let drawn = self.draw_with(state, view, None, lens, |t| {
-            let (q, f) = choose(t);
-            format = f;
-            q
-        })?;
+        let drawn = self.draw_with(
+            state,
+            view,
+            None,
+            lens,
+            |t| {
+                let (q, f) = choose(t);
+                format = f;
+                q
+            },
+            |_| {},
+        )?;
         let mut timings = drawn.timings;
         let t3 = Instant::now();
         let image = encode(&drawn.frame, format)?;
@@ -409,10 +416,12 @@ impl FrameService {
         overlays: Option<Overlays>,
         choose: impl FnOnce(&StageTimings) -> Quality,
     ) -> Result<Drawn, ViewError> {
-        self.draw_with(state, view, overlays, LensNeed::Load, choose)
+        self.draw_with(state, view, overlays, LensNeed::Load, choose, |_| {})
     }
 
-    /// [`FrameService::draw`], with what to do about a lens that is not in memory.
+    /// [`FrameService::draw`], with what to do about a lens that is not in memory, and the
+    /// renderer's settings changed by `adjust` after they are made from the state (`voltile
+    /// render --no-early-termination`: the single-process image a sort-last render equals).
     pub fn draw_with(
         &self,
         state: &SceneState,
@@ -420,6 +429,7 @@ impl FrameService {
         overlays: Option<Overlays>,
         lens_need: LensNeed,
         choose: impl FnOnce(&StageTimings) -> Quality,
+        adjust: impl FnOnce(&mut RenderSettings),
     ) -> Result<Drawn, ViewError> {
         let mut timings = StageTimings::default();
         let ds = self.open("frame", &state.dataset)?;
@@ -447,10 +457,12 @@ impl FrameService {
         };
         let quality = choose(&timings);
         let overlays = overlays.unwrap_or_else(|| scene_overlays(lens.is_some()));
+        let mut rsettings = settings(state, quality, overlays);
+        adjust(&mut rsettings);
         let scene = Scene {
             context: &context,
             lens: lens.as_deref(),
-            settings: settings(state, quality, overlays),
+            settings: rsettings,
         };
         let rview = render_view(state.camera, view);
         let _busy = self.gate.enter();
