@@ -128,11 +128,7 @@ pub fn run(a: MovieArgs, quiet: bool) -> Result<()> {
     let has_lens = movie.keys().iter().any(|k| k.state.lens.is_some());
     let frames = FrameService::new(
         Arc::new(store.clone()),
-        frame_limits(
-            a.memory_budget,
-            info.voxel_type.size_bytes() as u64,
-            has_lens,
-        ),
+        frame_limits(&info, a.memory_budget, has_lens)?,
     )?;
     let dataset = format!("{name} ({} {})", info.dims, info.voxel_type);
     let spec = MovieSpec {

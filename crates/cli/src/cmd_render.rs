@@ -233,18 +233,35 @@ pub(crate) fn check_scene_dims(
 
 /// The frame service's limits under a memory budget: the lens gets half when there is one,
 /// the context the rest.
-pub(crate) fn frame_limits(budget_bytes: u64, voxel_bytes: u64, has_lens: bool) -> FrameLimits {
-    let voxel = voxel_bytes.max(1);
+pub(crate) fn frame_limits(
+    info: &DatasetInfo,
+    budget_bytes: u64,
+    has_lens: bool,
+) -> Result<FrameLimits> {
+    let voxel = info.voxel_type.size_bytes().max(1) as u64;
+    // The coarsest level is what any frame holds at least.
+    if let Some(coarsest) = info.levels.last() {
+        let need = coarsest.dims.voxels().saturating_mul(voxel);
+        if need > budget_bytes {
+            bail!(
+                "--memory-budget {budget_bytes} bytes cannot hold even the coarsest level of \
+                 dataset {:?} (level {}, {}, {need} bytes): give at least --memory-budget {need}",
+                info.name,
+                info.levels.len() - 1,
+                coarsest.dims
+            );
+        }
+    }
     let share = if has_lens {
         budget_bytes / 2
     } else {
         budget_bytes
     };
-    FrameLimits {
+    Ok(FrameLimits {
         context_voxels: share / voxel,
         lens_voxels: (budget_bytes / 2) / voxel,
         volume_cache_bytes: usize::try_from(budget_bytes).unwrap_or(usize::MAX),
-    }
+    })
 }
 
 /// A saved scene's state as `voltile render` and `voltile wall` show it: isosurfaces are
@@ -366,11 +383,7 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
 
     let frames = FrameService::new(
         Arc::new(store.clone()),
-        frame_limits(
-            a.memory_budget,
-            info.voxel_type.size_bytes() as u64,
-            state.lens.is_some(),
-        ),
+        frame_limits(&info, a.memory_budget, state.lens.is_some())?,
     )?;
     let overlays = if a.overlays {
         Some(Overlays {

@@ -229,7 +229,7 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         let info = store
             .info(&state.dataset)
             .map_err(|e| format!("opening dataset {}: {e}", state.dataset))?;
-        let limits = frame_limits(a.memory_budget, info.voxel_type.size_bytes() as u64, key.1);
+        let limits = frame_limits(&info, a.memory_budget, key.1).map_err(|e| e.to_string())?;
         let s = Arc::new(
             FrameService::new(Arc::new(store.clone()), limits).map_err(|e| e.to_string())?,
         );

@@ -265,6 +265,23 @@ fn stats_and_histograms_match_the_bytes() {
         s(&store),
     ]);
     assert!(msg.contains("r.json") && msg.contains(".png"), "{msg}");
+    // A memory budget that cannot hold the coarsest level is refused, naming what it needs.
+    let png = dir.path().join("tiny.png");
+    let msg = fails(&[
+        "render",
+        "blobs",
+        "--memory-budget",
+        "1000",
+        "-o",
+        s(&png),
+        "--store",
+        s(&store),
+    ]);
+    assert!(
+        msg.contains("cannot hold even the coarsest level") && msg.contains("\"blobs\""),
+        "{msg}"
+    );
+    assert!(!png.exists());
     let msg = fails(&[
         "isosurface",
         "blobs",
