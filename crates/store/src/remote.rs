@@ -108,6 +108,17 @@ impl HttpRoot {
         format!("{}{key}", self.base)
     }
 
+    /// `req` with the bearer token, when the store has one.
+    fn authorised(
+        &self,
+        req: ureq::RequestBuilder<ureq::typestate::WithoutBody>,
+    ) -> ureq::RequestBuilder<ureq::typestate::WithoutBody> {
+        match &self.token {
+            Some(t) => req.header("Authorization", format!("Bearer {t}")),
+            None => req,
+        }
+    }
+
     /// `GET <root><key>`: `None` on 404; with `range` (first, length) a 206 of exactly that
     /// many bytes (a server that ignores ranges is answered from the whole body).
     pub(crate) fn get(
@@ -121,10 +132,7 @@ impl HttpRoot {
             url: url.clone(),
             why,
         };
-        let mut req = self.agent.get(&url);
-        if let Some(t) = &self.token {
-            req = req.header("Authorization", format!("Bearer {t}"));
-        }
+        let mut req = self.authorised(self.agent.get(&url));
         if let Some((first, len)) = range {
             if len == 0 {
                 return Ok(Some(Vec::new()));
@@ -220,11 +228,10 @@ impl HttpRoot {
             url: url.clone(),
             why,
         };
-        let mut req = self.agent.head(&url);
-        if let Some(t) = &self.token {
-            req = req.header("Authorization", format!("Bearer {t}"));
-        }
-        let resp = req.call().map_err(|e| fail(describe(&e)))?;
+        let resp = self
+            .authorised(self.agent.head(&url))
+            .call()
+            .map_err(|e| fail(describe(&e)))?;
         match resp.status().as_u16() {
             200 => resp
                 .headers()

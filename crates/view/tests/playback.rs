@@ -39,6 +39,41 @@ async fn final_frame(out: &mut mpsc::Receiver<FrameOut>, rev: u64) {
     }
 }
 
+/// The view every test shows.
+fn view() -> ViewSpec {
+    ViewSpec::new(64, 48)
+}
+
+/// One view's frame loop over `fs` (a roam budget of 140 ms, refinement after 50 ms of quiet,
+/// `lens_wait` as given): a function that shows a state as revision `rev` (a discrete event),
+/// and the loop's frames.
+fn start_view(
+    fs: &Arc<FrameService>,
+    lens_wait: Option<Duration>,
+) -> (impl Fn(&SceneState, u64), mpsc::Receiver<FrameOut>) {
+    let (tx, rx) = watch::channel(None);
+    let (otx, orx) = mpsc::channel(1);
+    let settings = StreamSettings {
+        refine_after: Duration::from_millis(50),
+        roam_budget_ms: 140.0,
+        lens_histogram: None,
+        lens_wait,
+    };
+    let pool = WorkPool::new("render", 2, Duration::from_secs(30));
+    tokio::spawn(stream_frames(fs.clone(), pool, settings, rx, otx));
+    let show = move |st: &SceneState, rev: u64| {
+        tx.send(Some(FrameRequest {
+            rev,
+            state: Arc::new(st.clone()),
+            view: view(),
+            continuous: false,
+            at: Instant::now(),
+        }))
+        .unwrap();
+    };
+    (show, orx)
+}
+
 fn misses(fs: &FrameService) -> u64 {
     fs.frame_cache_stats().misses
 }
@@ -54,27 +89,7 @@ async fn the_steps_of_a_playing_scene_are_served_from_memory() {
     let (ll, lr) = levels.lens.expect("a lens finer than the context");
     assert_eq!((levels.context, ll), (1, 0));
 
-    let (tx, rx) = watch::channel(None);
-    let (otx, mut orx) = mpsc::channel(1);
-    let settings = StreamSettings {
-        refine_after: Duration::from_millis(50),
-        roam_budget_ms: 140.0,
-        lens_histogram: None,
-        lens_wait: None,
-    };
-    let pool = WorkPool::new("render", 2, Duration::from_secs(30));
-    tokio::spawn(stream_frames(fs.clone(), pool, settings, rx, otx));
-    let view = ViewSpec::new(64, 48);
-    let show = |st: &SceneState, rev: u64| {
-        tx.send(Some(FrameRequest {
-            rev,
-            state: Arc::new(st.clone()),
-            view,
-            continuous: false,
-            at: Instant::now(),
-        }))
-        .unwrap();
-    };
+    let (show, mut orx) = start_view(&fs, None);
     // Both of a step's volumes are in memory (the prefetch's work), waiting at most 60 s.
     let ready = |t: u64| {
         let deadline = Instant::now() + Duration::from_secs(60);
@@ -202,8 +217,7 @@ fn lensed(store: &Store, t: u64, playback: Playback) -> SceneState {
 }
 
 fn draw(fs: &FrameService, st: &SceneState) -> voltile_view::Drawn {
-    fs.draw(st, &ViewSpec::new(64, 48), None, |_| Quality::default())
-        .unwrap()
+    fs.draw(st, &view(), None, |_| Quality::default()).unwrap()
 }
 
 /// Fixed-rate playback draws what is loaded: exactly the frames whose lens was not in memory
@@ -384,27 +398,8 @@ async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
     };
     let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
     let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
-    let (tx, rx) = watch::channel(None);
-    let (otx, mut orx) = mpsc::channel(1);
-    let settings = StreamSettings {
-        refine_after: Duration::from_millis(50),
-        roam_budget_ms: 140.0,
-        lens_histogram: None,
-        lens_wait: Some(Duration::from_millis(20)),
-    };
-    let pool = WorkPool::new("render", 2, Duration::from_secs(30));
-    tokio::spawn(stream_frames(fs.clone(), pool, settings, rx, otx));
-    let view = ViewSpec::new(64, 48);
-    let show = |st: &SceneState, rev: u64| {
-        tx.send(Some(FrameRequest {
-            rev,
-            state: Arc::new(st.clone()),
-            view,
-            continuous: false,
-            at: Instant::now(),
-        }))
-        .unwrap();
-    };
+    let (show, mut orx) = start_view(&fs, Some(Duration::from_millis(20)));
+    let view = view();
     let mut st = lensed(&store, 0, Playback::default());
     st.quality.adaptive = false;
     let full = |st: &SceneState| {
