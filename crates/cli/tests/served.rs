@@ -396,19 +396,23 @@ fn a_scene_renders_the_same_over_http_and_from_the_cli() {
     let (head, http) = frame("width=160&height=120");
     assert!(head.contains("x-voltile-level: 1"), "{head}");
     assert!(head.contains("x-voltile-lens-level: 0"), "{head}");
-    let out = dir.path().join("cli.png");
-    voltile(&[
-        "render",
-        "--scene",
-        scene.to_str().unwrap(),
-        "--size",
-        "160x120",
-        "-o",
-        out.to_str().unwrap(),
-        "--store",
-        st,
-    ]);
-    let cli = png_rgb(&std::fs::read(&out).unwrap());
+    // `voltile render --scene` of the saved scene from `store` (a directory or a URL).
+    let render_scene = |png: &str, store: &str| {
+        let out = dir.path().join(png);
+        voltile(&[
+            "render",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--size",
+            "160x120",
+            "-o",
+            out.to_str().unwrap(),
+            "--store",
+            store,
+        ]);
+        png_rgb(&std::fs::read(&out).unwrap())
+    };
+    let cli = render_scene("cli.png", st);
     assert_eq!((cli.0, cli.1), (160, 120));
     assert!(
         cli.2 == http.2,
@@ -425,19 +429,7 @@ fn a_scene_renders_the_same_over_http_and_from_the_cli() {
     // The same render with the store read over HTTP from the server's /zarr/ export, as the
     // ranks of a wall on other machines read it; `list` lists it; `serve` wants a directory.
     let url = format!("http://{}/zarr/", s.addr);
-    let remote_png = dir.path().join("remote.png");
-    voltile(&[
-        "render",
-        "--scene",
-        scene.to_str().unwrap(),
-        "--size",
-        "160x120",
-        "-o",
-        remote_png.to_str().unwrap(),
-        "--store",
-        &url,
-    ]);
-    let remote = png_rgb(&std::fs::read(&remote_png).unwrap());
+    let remote = render_scene("remote.png", &url);
     assert!(
         remote.2 == cli.2,
         "voltile render over --store {url} differs from the local store's"

@@ -41,6 +41,11 @@ impl std::fmt::Debug for Store {
     }
 }
 
+/// The name of a dataset's directory (and of its keys' prefix in a remote store).
+fn dir_name(name: &str) -> String {
+    format!("{name}{DATASET_SUFFIX}")
+}
+
 /// Removes a temporary directory on drop unless disarmed (also on panic).
 struct TempGuard(Option<PathBuf>);
 
@@ -123,7 +128,7 @@ impl Store {
     /// Directory of a (validated) dataset name.
     pub fn dataset_path(&self, name: &str) -> Result<PathBuf, StoreError> {
         validate_name(name)?;
-        Ok(self.root.join(format!("{name}{DATASET_SUFFIX}")))
+        Ok(self.root.join(dir_name(name)))
     }
 
     fn temp_path(&self, name: &str) -> PathBuf {
@@ -194,8 +199,7 @@ impl Store {
     fn load(&self, name: &str) -> Result<(DatasetInfo, String, PathBuf), StoreError> {
         let path = self.dataset_path(name)?;
         if let Some(r) = &self.remote {
-            let key = format!("{name}{DATASET_SUFFIX}/zarr.json");
-            let Some(text) = r.get_json(&key)? else {
+            let Some(text) = r.get_json(&format!("{}/zarr.json", dir_name(name)))? else {
                 return Err(StoreError::NotFound {
                     name: name.to_string(),
                 });
@@ -226,10 +230,7 @@ impl Store {
             return Ok(ds.clone());
         }
         let storage: crate::dataset::ReadStorage = match &self.remote {
-            Some(r) => Arc::new(HttpStorage::new(
-                r.clone(),
-                &format!("{name}{DATASET_SUFFIX}"),
-            )),
+            Some(r) => Arc::new(HttpStorage::new(r.clone(), &dir_name(name))),
             None => Arc::new(
                 zarrs::filesystem::FilesystemStore::new(&path)
                     .map_err(|e| StoreError::zarr(&path, e))?,

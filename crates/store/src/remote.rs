@@ -141,7 +141,6 @@ impl HttpRoot {
         }
         let mut resp = req.call().map_err(|e| fail(describe(&e)))?;
         let status = resp.status().as_u16();
-        let limit = range.map_or(limit, |(_, len)| len);
         match status {
             200 | 206 => {}
             404 => return Ok(None),
@@ -166,24 +165,17 @@ impl HttpRoot {
             .get("content-length")
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.parse::<u64>().ok());
-        // A server that ignored the range sends the whole value: read up to its end.
-        let whole_limit = if status == 200 {
-            range.map_or(limit, |(first, len)| first + len)
-        } else {
-            limit
+        // What the answer may hold: the range asked for, or from a server that ignored the
+        // range, the whole value up to the range's end.
+        let most = match (status, range) {
+            (200, Some((first, len))) => first + len,
+            (_, Some((_, len))) => len,
+            (_, None) => limit,
         };
-        if let Some(n) = declared
-            && n > whole_limit.max(limit)
-            && status == 206
-        {
-            return Err(fail(format!(
-                "the server sent {n} bytes for a range of {limit}"
-            )));
-        }
         let body = resp
             .body_mut()
             .with_config()
-            .limit(whole_limit.max(1))
+            .limit(most.max(1))
             .read_to_vec()
             .map_err(|e| match e {
                 ureq::Error::Io(io) => fail(format!("the body was cut short: {io}")),
