@@ -397,12 +397,10 @@ fn a_server_that_does_not_answer_stops_every_rank() {
     let d = data();
     let wall = wall_file(&d, "2x1", &grid(2, 1, 16, 16, 0, 0, "mono"));
     let frames = d.dir.path().join("never");
-    // A port nobody listens on.
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    // A port nobody listens on: 1 (tcpmux), outside the ephemeral range. (A port bound and
+    // released here could be taken at once by OpenMPI's own TCP transport, which then got the
+    // wall's handshake: the test failed that way once.)
+    let port = 1;
     let url = format!("http://127.0.0.1:{port}/?scene=abc");
     let out = mpirun(
         2,
