@@ -471,10 +471,9 @@ async fn a_remote_store_reads_what_the_server_holds() {
 async fn a_remote_store_that_fails_says_why() {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let s = start_with(test_limits(), Some("sesame".into()), true).await;
-    // A port with nothing behind it: bind one, then close it.
-    let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    let dead = closed.local_addr().unwrap();
-    drop(closed);
+    // A port with nothing behind it: 1 (tcpmux), outside the ephemeral range, so that no other
+    // test's listener can take it meanwhile.
+    let dead: std::net::SocketAddr = "127.0.0.1:1".parse().unwrap();
     // A server that promises 100 bytes of every key and sends 10.
     let short = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let short_addr = short.local_addr().unwrap();
