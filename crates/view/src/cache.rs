@@ -3,7 +3,8 @@
 //! panels ask for it at the same time.
 
 use crate::locks::lock;
-use std::collections::HashSet;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use voltile_render::RenderVolume;
 
@@ -21,21 +22,63 @@ pub struct VolumeKey {
 
 /// A small LRU of render volumes, bounded in bytes. A volume being loaded is loaded once:
 /// [`VolumeCache::get_or_load`] makes a second asker (a frame needing the lens a prefetch is
-/// building) wait for the first instead of reading it again.
+/// building) wait for the first instead of reading it again, and a background loader holding
+/// a [`Claim`] sees that someone waits for it ([`Claim::waited_for`]) and stops yielding to
+/// frames.
+///
+/// Lock order: `loading` before `entries`, never the other way round.
 #[derive(Debug)]
 pub struct VolumeCache {
     budget_bytes: usize,
     entries: Mutex<Vec<(VolumeKey, Arc<RenderVolume>)>>,
-    loading: Mutex<HashSet<VolumeKey>>,
+    /// Keys being loaded now, each with its load's ticket and how many askers wait for it.
+    loading: Mutex<HashMap<VolumeKey, InFlight>>,
     loaded: Condvar,
+    tickets: AtomicU64,
 }
 
-/// Removes a key from the in-flight set (also when the loader panics) and wakes the waiters.
-struct Loading<'a>(&'a VolumeCache, &'a VolumeKey);
-impl Drop for Loading<'_> {
+/// One load in flight: its ticket (told apart from a later load of the same key) and the
+/// askers waiting for it.
+#[derive(Debug, Clone, Copy)]
+struct InFlight {
+    ticket: u64,
+    waiters: usize,
+}
+
+/// The right to load one key ([`VolumeCache::claim`], or inside
+/// [`VolumeCache::get_or_load`]): others asking for the key wait until it is finished or
+/// dropped. Dropped unfinished (the load was given up, failed or panicked), it wakes the
+/// waiters and one of them loads the key itself.
+#[derive(Debug)]
+pub struct Claim<'a> {
+    cache: &'a VolumeCache,
+    key: VolumeKey,
+    ticket: u64,
+}
+
+impl Drop for Claim<'_> {
     fn drop(&mut self) {
-        lock(&self.0.loading).remove(self.1);
-        self.0.loaded.notify_all();
+        let mut l = lock(&self.cache.loading);
+        if l.get(&self.key).is_some_and(|f| f.ticket == self.ticket) {
+            l.remove(&self.key);
+        }
+        drop(l);
+        self.cache.loaded.notify_all();
+    }
+}
+
+impl Claim<'_> {
+    /// Whether someone waits for this load now (a frame that needs the volume).
+    pub fn waited_for(&self) -> bool {
+        lock(&self.cache.loading)
+            .get(&self.key)
+            .is_some_and(|f| f.ticket == self.ticket && f.waiters > 0)
+    }
+
+    /// Caches the loaded volume and wakes the waiters, who find it.
+    pub fn finish(self, v: Arc<RenderVolume>) {
+        // Inserted before the claim leaves the loading set (on drop), so a waiter finds it.
+        self.cache.insert(self.key.clone(), v);
     }
 }
 
@@ -44,35 +87,61 @@ impl VolumeCache {
         VolumeCache {
             budget_bytes,
             entries: Mutex::new(Vec::new()),
-            loading: Mutex::new(HashSet::new()),
+            loading: Mutex::new(HashMap::new()),
             loaded: Condvar::new(),
+            tickets: AtomicU64::new(0),
+        }
+    }
+
+    /// The right to load `key`, unless it is cached or being loaded already. Never waits.
+    pub fn claim(&self, key: &VolumeKey) -> Option<Claim<'_>> {
+        let mut l = lock(&self.loading);
+        if l.contains_key(key) || self.contains(key) {
+            return None;
+        }
+        Some(self.claim_locked(&mut l, key))
+    }
+
+    fn claim_locked(&self, l: &mut HashMap<VolumeKey, InFlight>, key: &VolumeKey) -> Claim<'_> {
+        let ticket = self.tickets.fetch_add(1, Ordering::Relaxed);
+        l.insert(key.clone(), InFlight { ticket, waiters: 0 });
+        Claim {
+            cache: self,
+            key: key.clone(),
+            ticket,
         }
     }
 
     /// The cached volume for `key`, or the one `load` builds (cached when it succeeds); `true`
-    /// when it was loaded by this call. Waits while another thread loads the same key.
+    /// when it was loaded by this call. Waits while another thread loads the same key (counted
+    /// as its waiter, see [`Claim::waited_for`]).
     pub fn get_or_load<E>(
         &self,
         key: &VolumeKey,
         load: impl FnOnce() -> Result<Arc<RenderVolume>, E>,
     ) -> Result<(Arc<RenderVolume>, bool), E> {
-        {
+        let claim = {
             let mut l = lock(&self.loading);
             loop {
-                if !l.contains(key) {
+                let Some(f) = l.get_mut(key) else {
                     // Loaders insert before leaving the set, so a finished load is seen here.
                     if let Some(v) = self.get(key) {
                         return Ok((v, false));
                     }
-                    l.insert(key.clone());
-                    break;
-                }
+                    break self.claim_locked(&mut l, key);
+                };
+                f.waiters += 1;
+                let ticket = f.ticket;
                 l = self.loaded.wait(l).unwrap_or_else(|p| p.into_inner());
+                if let Some(f) = l.get_mut(key)
+                    && f.ticket == ticket
+                {
+                    f.waiters -= 1;
+                }
             }
-        }
-        let _guard = Loading(self, key);
+        };
         let v = load()?;
-        self.insert(key.clone(), v.clone());
+        claim.finish(v.clone());
         Ok((v, true))
     }
 
@@ -127,14 +196,14 @@ impl VolumeCache {
 
     /// Whether `key` is cached or being loaded right now (without touching its LRU place).
     pub fn has_or_loading(&self, key: &VolumeKey) -> bool {
-        lock(&self.loading).contains(key) || lock(&self.entries).iter().any(|(k, _)| k == key)
+        lock(&self.loading).contains_key(key) || lock(&self.entries).iter().any(|(k, _)| k == key)
     }
 
     /// Caches `v` under `key` unless it is cached or being loaded already (a frame got there
     /// first); `true` when it was added.
     pub fn insert_if_absent(&self, key: &VolumeKey, v: Arc<RenderVolume>) -> bool {
         let l = lock(&self.loading);
-        if l.contains(key) || self.get(key).is_some() {
+        if l.contains_key(key) || self.get(key).is_some() {
             return false;
         }
         self.insert(key.clone(), v);

@@ -55,11 +55,20 @@ impl FrameGate {
     /// `stale()` says the background work is no longer wanted; `stale` is polled every few
     /// milliseconds while waiting.
     pub fn wait_idle(&self, stale: &dyn Fn() -> bool) -> bool {
+        self.wait_idle_unless(stale, &|| false)
+    }
+
+    /// [`FrameGate::wait_idle`], but returning `true` without waiting further once `urgent()`
+    /// (polled like `stale`) says a frame is waiting for this very work.
+    pub fn wait_idle_unless(&self, stale: &dyn Fn() -> bool, urgent: &dyn Fn() -> bool) -> bool {
         let mut n = lock(&self.active);
         if *n > 0 {
             self.yields.fetch_add(1, Ordering::Relaxed);
         }
         while *n > 0 {
+            if urgent() {
+                return true;
+            }
             if stale() {
                 return false;
             }
@@ -70,7 +79,7 @@ impl FrameGate {
                 .unwrap_or_else(|p| p.into_inner().0);
         }
         drop(n);
-        !stale()
+        urgent() || !stale()
     }
 }
 
@@ -113,5 +122,10 @@ mod tests {
         let _c = gate.enter();
         let n = std::sync::atomic::AtomicUsize::new(0);
         assert!(!gate.wait_idle(&|| n.fetch_add(1, Ordering::SeqCst) > 2));
+        // Urgent while waiting (a frame waits for this work): goes on without the frame ending,
+        // stale or not.
+        let n = std::sync::atomic::AtomicUsize::new(0);
+        assert!(gate.wait_idle_unless(&|| true, &|| n.fetch_add(1, Ordering::SeqCst) > 2));
+        assert_eq!(gate.active(), 1);
     }
 }

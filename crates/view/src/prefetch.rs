@@ -7,9 +7,13 @@
 //!
 //! Cooperative: every step (a chunk-thick z-slab read, building the render volume, classifying
 //! it) first waits until no frame is loading or rendering ([`crate::FrameGate`]), so a prefetch
-//! never competes with a frame for the cores; it resumes between frames. One prefetch runs at a
-//! time (a one-thread queue), from a helper thread of its own so that its parallel loops use
-//! every core. A position is given up once the view no longer wants it.
+//! never competes with a frame for the cores; it resumes between frames. A volume being
+//! prefetched is claimed in the cache, so a frame that needs it waits for the prefetch rather
+//! than reading it again, and the prefetch stops yielding while a frame waits for it (during
+//! back-to-back playback the next step is read while the last frame is encoded and sent, and
+//! finished when the frame for it asks). One prefetch runs at a time (a one-thread queue),
+//! from a helper thread of its own so that its parallel loops use every core. A position is
+//! given up once the view no longer wants it and no frame waits for it.
 
 use crate::ViewError;
 use crate::cache::VolumeCache;
@@ -161,7 +165,7 @@ impl FrameService {
             let step = || self.gate().wait_idle(&|| !wanted(t));
             let mut fresh = false;
             for &(level, region) in &targets {
-                match self.build_ahead(ds, level, t, region, &step)? {
+                match self.build_ahead(ds, level, t, region, &|| wanted(t), true)? {
                     Some(_) => {
                         built += 1;
                         fresh = true;
@@ -193,53 +197,57 @@ impl FrameService {
     }
 
     /// Builds one render volume ahead of the frames that will want it: a level (`region`
-    /// `None`: all of it) of step `t`, unless it is cached or being loaded. Read privately in
-    /// slabs, calling `step()` before each (a frame that needs it meanwhile loads it itself,
-    /// and this gives up), then built registered as loading (a frame that needs it during that
-    /// last step waits for it). `Some` when this call built it.
+    /// `None`: all of it) of step `t`, unless it is cached or being loaded. The key is claimed
+    /// in the cache first, so a frame that needs it meanwhile waits for this read instead of
+    /// reading it again. Read in slabs; before each, `gated` work waits until no frame is in
+    /// progress (the frame gate), unless a frame is waiting for this very volume, and the read
+    /// is given up once nobody waits and `wanted()` says no more. `Some` when this call built
+    /// it.
     pub(crate) fn build_ahead(
         &self,
         ds: &dyn SourceDataset,
         level: usize,
         t: u64,
         region: Option<Region>,
-        step: &dyn Fn() -> bool,
+        wanted: &dyn Fn() -> bool,
+        gated: bool,
     ) -> Result<Option<Arc<RenderVolume>>, ViewError> {
         let key = FrameService::key(ds, level, t, region);
         let cache: &VolumeCache = self.volumes();
-        if cache.has_or_loading(&key) {
-            return Ok(None);
-        }
         let Some(li) = ds.info().level(level) else {
             return Ok(None);
         };
+        let Some(claim) = cache.claim(&key) else {
+            return Ok(None);
+        };
         let r = region.unwrap_or_else(|| li.dims.full_region());
-        let mine = || step() && !cache.has_or_loading(&key);
+        let urgent = || claim.waited_for();
+        let go = || {
+            urgent()
+                || if gated {
+                    self.gate().wait_idle_unless(&|| !wanted(), &urgent)
+                } else {
+                    wanted()
+                }
+        };
         let prev = region.and_then(|_| cache.best_overlap(&key));
-        let Some(vol) = read_cooperatively(ds, level, t, r, prev, &mine)? else {
+        let Some(vol) = read_cooperatively(ds, level, t, r, prev, &go)? else {
             tracing::trace!(region = %r, t, "prefetch given up while reading");
             return Ok(None);
         };
-        if !mine() {
-            return Ok(None);
-        }
-        let res = cache.get_or_load(&key, || {
-            RenderVolume::new(vol, ds.placement(level, &r))
-                .map(Arc::new)
-                .map_err(|e| ViewError::from_render("prefetch", e))
-        });
-        Ok(match res? {
-            (v, true) => Some(v),
-            (_, false) => None,
-        })
+        let v = RenderVolume::new(vol, ds.placement(level, &r))
+            .map(Arc::new)
+            .map_err(|e| ViewError::from_render("prefetch", e))?;
+        claim.finish(v.clone());
+        Ok(Some(v))
     }
 
     /// Builds and caches the render volumes of the lens at each of `positions` (level-0
     /// voxels) that is neither cached nor being loaded, each with its macro cells classified
     /// for the scene's transfer function (a tiny frame with the scene's settings makes the
-    /// renderer do it, as a full frame would otherwise do first). A position is read privately
-    /// — a frame that needs it meanwhile loads it itself and the prefetch drops it — and then
-    /// built registered as loading: a frame that needs it during that last step waits for it.
+    /// renderer do it, as a full frame would otherwise do first). A position is claimed before
+    /// it is read ([`FrameService::build_ahead`]): a frame that needs it meanwhile waits for the
+    /// read, which then goes on without yielding.
     fn prefetch_positions(
         &self,
         state: &SceneState,
@@ -260,7 +268,8 @@ impl FrameService {
             };
             let t0 = Instant::now();
             let step = || self.gate().wait_idle(&|| !wanted(&lens));
-            let Some(lens_vol) = self.build_ahead(ds, ll, t, Some(lr), &step)? else {
+            let Some(lens_vol) = self.build_ahead(ds, ll, t, Some(lr), &|| wanted(&lens), true)?
+            else {
                 continue;
             };
             built += 1;

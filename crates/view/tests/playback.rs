@@ -473,3 +473,61 @@ async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
     // Rev 3's lens (28 deep from z = 8, chunks of 16): slabs 8..16, 16..32, 32..36.
     assert_eq!(of(24), 3, "rev 3's lens was read whole: {read:?}");
 }
+
+/// A frame that needs a volume a prefetch is half-way through reading waits for the prefetch
+/// — which stops yielding to other frames while it is waited for — instead of reading it
+/// again: every lens voxel is read once, and the frame looks as a fresh service's does.
+/// (Before, the prefetch read privately: a frame asking meanwhile read the whole lens itself
+/// and the prefetch's slabs were thrown away, so back-to-back playback read each step twice.)
+#[test]
+fn a_frame_waits_for_the_prefetch_of_its_volume_instead_of_reading_it_again() {
+    let (_root, store) = series();
+    let gate = Arc::new(Gate::default());
+    let gated = Gated {
+        store: store.clone(),
+        gate: gate.clone(),
+    };
+    let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
+    let st = lensed(&store, 1, Playback::default());
+    let lens = st.lens.unwrap();
+
+    // The prefetch of step 1: its context, then its lens slab by slab (z 8..16, 16..32,
+    // 32..40); the first lens slab blocks on the slow link.
+    let (fs2, st2) = (fs.clone(), st.clone());
+    let prefetch = std::thread::spawn(move || fs2.prefetch_steps(&st2, &[1], &|_| true));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while gate.read.lock().unwrap().is_empty() {
+        assert!(Instant::now() < deadline, "the prefetch never reached the lens");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // Another view's frame is in progress: the prefetch yields before its next slab.
+    let busy = fs.gate().enter();
+    gate.set(true);
+    while fs.gate().yields() == 0 {
+        assert!(Instant::now() < deadline, "the prefetch did not yield to the frame");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // This view's frame needs the lens now.
+    let (tx, rx) = std::sync::mpsc::channel();
+    let (fs3, st3) = (fs.clone(), st.clone());
+    std::thread::spawn(move || tx.send(draw(&fs3, &st3)).unwrap());
+    let drawn = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the frame waited for the yielding prefetch (or read nothing)");
+    drop(busy);
+    assert_eq!(prefetch.join().unwrap().unwrap(), 2, "context and lens built");
+
+    let read = gate.read.lock().unwrap().clone();
+    let voxels: u64 = read.iter().map(|r| r.voxels()).sum();
+    assert!(
+        read.iter().all(|r| r.intersect(&lens) == *r),
+        "only the lens is read at level 0: {read:?}"
+    );
+    assert_eq!(voxels, lens.voxels(), "each lens voxel read once: {read:?}");
+    assert_eq!(drawn.levels.lens.map(|(l, _)| l), Some(0));
+    let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    assert!(
+        drawn.frame.pixels == draw(&quick, &st).frame.pixels,
+        "the frame differs from a fresh service's"
+    );
+}
