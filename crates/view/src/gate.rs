@@ -122,10 +122,9 @@ mod tests {
         let _c = gate.enter();
         let n = std::sync::atomic::AtomicUsize::new(0);
         assert!(!gate.wait_idle(&|| n.fetch_add(1, Ordering::SeqCst) > 2));
-        // Urgent while waiting (a frame waits for this work): goes on without the frame ending,
-        // stale or not.
+        // Urgent while waiting (a frame waits for this work): goes on without the frame ending.
         let n = std::sync::atomic::AtomicUsize::new(0);
-        assert!(gate.wait_idle_unless(&|| true, &|| n.fetch_add(1, Ordering::SeqCst) > 2));
+        assert!(gate.wait_idle_unless(&|| false, &|| n.fetch_add(1, Ordering::SeqCst) > 2));
         assert_eq!(gate.active(), 1);
     }
 }
