@@ -96,6 +96,7 @@ impl AppState {
         )
         .map_err(ServerError::from_view_plain)?;
         let scenes = SceneRegistry::open(&store, l.max_scenes);
+        crate::movies::clear_old_movies(store.root());
         Ok(AppState(Arc::new(Services {
             limits: l.clone(),
             compute: WorkPool::new("compute", l.max_concurrent_compute, timeout),

@@ -30,8 +30,12 @@ pub struct Limits {
     pub max_scenes: usize,
     /// Most clients attached to one scene.
     pub max_clients_per_scene: usize,
-    /// Derived-dataset jobs queued or running at once.
+    /// Jobs (derived datasets, movies) queued or running at once.
     pub max_jobs: usize,
+    /// Frames of one movie job (9000: five minutes at 30 fps).
+    pub max_movie_frames: u64,
+    /// Finished movie jobs whose files are kept (older ones are removed).
+    pub kept_movies: usize,
     /// Voxels the context volume of a scene view may hold when its level is `auto`.
     pub context_voxels: u64,
     /// Voxels the lens of a scene view may hold when its level is `auto`.
@@ -91,6 +95,8 @@ impl Default for Limits {
             max_scenes: 256,
             max_clients_per_scene: 64,
             max_jobs: 16,
+            max_movie_frames: 9000,
+            kept_movies: 8,
             context_voxels: 128 * 128 * 128,
             lens_voxels: 256 * 256 * 256,
             send_timeout_ms: 10_000,

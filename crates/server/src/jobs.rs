@@ -81,7 +81,7 @@ const FAILED: u8 = 5;
 /// (statistics, metadata, publishing the dataset) 95 %; done 100 %. Reported values never go
 /// down, even if the import restarts its byte count.
 #[derive(Debug, Default)]
-struct JobProgress {
+pub(crate) struct JobProgress {
     total: AtomicU64,
     done: AtomicU64,
     phase: AtomicU8,
@@ -132,14 +132,28 @@ impl Progress for JobProgress {
     }
 }
 
+/// What a job makes, for its JSON view: the operation (`crop`, `resample`, `gradient`,
+/// `movie`), the dataset it reads and what it writes (a dataset's name, or a movie's file).
+#[derive(Debug, Clone)]
+pub struct JobSummary {
+    pub op: String,
+    pub source: String,
+    pub output: String,
+}
+
 #[derive(Debug)]
 struct Job {
-    request: JobRequest,
+    summary: JobSummary,
     state: JobState,
     error: Option<String>,
     counter: Arc<JobProgress>,
     started: std::time::Instant,
     seconds: Option<f64>,
+    /// A movie job's folder (its MP4 and saved keyframes), removed when the job leaves the
+    /// table or makes room for newer movies.
+    files: Option<std::path::PathBuf>,
+    /// The files a finished job offers for download, by name (`movie.mp4`, `keys.toml`).
+    downloads: Vec<&'static str>,
 }
 
 /// The job table: bounded number of active jobs, finished ones kept (the newest 256). Cheap
@@ -211,18 +225,159 @@ impl Jobs {
     fn view(id: u64, j: &Job) -> serde_json::Value {
         let progress = j.counter.fraction();
         let phase = PHASES[j.counter.phase() as usize];
-        json!({
+        let mut v = json!({
             "id": id,
             "url": format!("/api/jobs/{id}"),
-            "op": j.request.op,
-            "source": j.request.source,
-            "output": j.request.output,
+            "op": j.summary.op,
+            "source": j.summary.source,
+            "output": j.summary.output,
             "state": j.state,
             "progress": progress,
             "phase": phase,
             "error": j.error,
             "seconds": j.seconds,
-        })
+        });
+        if !j.downloads.is_empty() {
+            v["downloads"] = json!(
+                j.downloads
+                    .iter()
+                    .map(|n| (n.to_string(), json!(format!("/api/jobs/{id}/{n}"))))
+                    .collect::<serde_json::Map<_, _>>()
+            );
+        }
+        v
+    }
+
+    /// Puts a new job in the table, queued (refused with 429 when `max_jobs` are queued or
+    /// running). The oldest finished jobs leave the table beyond 256, and beyond
+    /// `keep_movies` finished movies the oldest movie's files are removed. A job that writes
+    /// files gets the folder `job-<id>` of `files_root`. Returns its id, progress counter and
+    /// folder.
+    pub(crate) fn queue(
+        &self,
+        what: &str,
+        summary: JobSummary,
+        files_root: Option<&std::path::Path>,
+        keep_movies: usize,
+    ) -> ApiResult<(u64, Arc<JobProgress>, Option<std::path::PathBuf>)> {
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let files = files_root.map(|r| r.join(format!("job-{id}")));
+        let counter = Arc::new(JobProgress::default());
+        let mut t = lock(&self.table);
+        let active = t
+            .values()
+            .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
+            .count();
+        if active >= self.max_active {
+            return Err(ServerError::Busy(format!(
+                "{what}: {active} jobs are already queued or running (max_jobs {}); try again later",
+                self.max_active
+            )));
+        }
+        let finished = |j: &Job| matches!(j.state, JobState::Done | JobState::Failed);
+        let mut gone = Vec::new();
+        while t.len() >= 256 {
+            let Some((&old, _)) = t.iter().find(|(_, j)| finished(j)) else {
+                break;
+            };
+            gone.extend(t.remove(&old).and_then(|j| j.files));
+        }
+        if files.is_some() {
+            let kept: Vec<u64> = t
+                .iter()
+                .filter(|(_, j)| finished(j) && j.files.is_some())
+                .map(|(id, _)| *id)
+                .collect();
+            for old in kept
+                .iter()
+                .take(kept.len().saturating_sub(keep_movies.saturating_sub(1)))
+            {
+                if let Some(j) = t.get_mut(old) {
+                    gone.extend(j.files.take());
+                    j.downloads.clear();
+                    j.error.get_or_insert_with(|| {
+                        format!("its files were removed to make room for newer movies (at most {keep_movies} are kept)")
+                    });
+                }
+            }
+        }
+        t.insert(
+            id,
+            Job {
+                summary,
+                state: JobState::Queued,
+                error: None,
+                counter: counter.clone(),
+                started: std::time::Instant::now(),
+                seconds: None,
+                files: files.clone(),
+                downloads: Vec::new(),
+            },
+        );
+        drop(t);
+        for dir in gone {
+            if let Err(e) = std::fs::remove_dir_all(&dir) {
+                tracing::warn!("removing the old job files {}: {e}", dir.display());
+            }
+        }
+        Ok((id, counter, files))
+    }
+
+    /// Runs job `id` on `pool`: `work` returns the files it offers for download.
+    pub(crate) fn start(
+        &self,
+        id: u64,
+        pool: &WorkPool,
+        work: impl FnOnce() -> Result<Vec<&'static str>, ServerError> + Send + 'static,
+    ) {
+        let (pool, jobs) = (pool.clone(), self.clone());
+        tokio::spawn(async move {
+            let jobs2 = jobs.clone();
+            let r = pool
+                .run("job", move || {
+                    jobs2.set(id, JobState::Running, None);
+                    work()
+                })
+                .await
+                .map_err(|e| ServerError::from_view("job", e));
+            match r {
+                Ok(Ok(downloads)) => {
+                    if let Some(j) = lock(&jobs.table).get_mut(&id) {
+                        j.downloads = downloads;
+                    }
+                    jobs.set(id, JobState::Done, None)
+                }
+                Ok(Err(e)) | Err(e) => {
+                    tracing::warn!(job = id, error = %e, "job failed");
+                    jobs.set(id, JobState::Failed, Some(e.to_string()));
+                }
+            }
+        });
+    }
+
+    /// The file `name` a finished job `id` offers (`what` names the request in errors): 404
+    /// for no such job or file, 409 while the job has not finished.
+    pub fn download(&self, what: &str, id: u64, name: &str) -> ApiResult<std::path::PathBuf> {
+        let t = lock(&self.table);
+        let j = t
+            .get(&id)
+            .ok_or_else(|| ServerError::NotFound(format!("{what}: no job {id}")))?;
+        match (j.state, &j.files) {
+            (JobState::Queued | JobState::Running, Some(_)) => Err(ServerError::Conflict(format!(
+                "{what}: job {id} is still {} ({:.0} %): its files come when it is done",
+                PHASES[j.counter.phase() as usize],
+                j.counter.fraction() * 100.0
+            ))),
+            (_, Some(dir)) if j.downloads.contains(&name) => Ok(dir.join(name)),
+            _ => Err(ServerError::NotFound(format!(
+                "{what}: job {id} offers no file {name:?}{}",
+                match (&j.error, j.downloads.is_empty()) {
+                    (Some(e), _) => format!(" ({e})"),
+                    (None, true) => String::new(),
+                    (None, false) => format!(" (it offers {})", j.downloads.join(", ")),
+                }
+            ))),
+        }
     }
 }
 
@@ -313,59 +468,18 @@ impl Jobs {
         } else {
             None
         };
-        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
-        let counter = Arc::new(JobProgress::default());
-        {
-            let mut t = lock(&self.table);
-            let active = t
-                .values()
-                .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
-                .count();
-            if active >= self.max_active {
-                return Err(ServerError::Busy(format!(
-                    "{what}: {active} jobs are already queued or running (max_jobs {}); try again later",
-                    self.max_active
-                )));
-            }
-            t.insert(
-                id,
-                Job {
-                    request: req.clone(),
-                    state: JobState::Queued,
-                    error: None,
-                    counter: counter.clone(),
-                    started: std::time::Instant::now(),
-                    seconds: None,
-                },
-            );
-            while t.len() > 256 {
-                let Some((&old, _)) = t
-                    .iter()
-                    .find(|(_, j)| matches!(j.state, JobState::Done | JobState::Failed))
-                else {
-                    break;
-                };
-                t.remove(&old);
-            }
-        }
-        let (cx, jobs) = (app.clone(), self.clone());
-        tokio::spawn(async move {
-            let (cx2, jobs2) = (cx.clone(), jobs.clone());
-            let r = cx
-                .compute
-                .run("job", move || {
-                    jobs2.set(id, JobState::Running, None);
-                    run_job(&cx2, &req, src, region, to, &counter)
-                })
-                .await
-                .map_err(|e| ServerError::from_view("job", e));
-            match r {
-                Ok(Ok(())) => jobs.set(id, JobState::Done, None),
-                Ok(Err(e)) | Err(e) => {
-                    tracing::warn!(job = id, error = %e, "job failed");
-                    jobs.set(id, JobState::Failed, Some(e.to_string()));
-                }
-            }
+        let summary = JobSummary {
+            op: serde_json::to_value(req.op)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
+            source: req.source.clone(),
+            output: req.output.clone(),
+        };
+        let (id, counter, _) = self.queue(what, summary, None, 0)?;
+        let cx = app.clone();
+        self.start(id, &app.compute, move || {
+            run_job(&cx, &req, src, region, to, &counter).map(|()| Vec::new())
         });
         self.get(id)
             .ok_or_else(|| ServerError::Internal("job vanished".into()))

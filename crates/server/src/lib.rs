@@ -31,6 +31,7 @@ mod error;
 pub mod http;
 pub mod jobs;
 pub mod listener;
+pub mod movies;
 pub mod scenes;
 mod sync;
 

@@ -487,6 +487,8 @@ async fn openapi_lists_every_route() {
         ("get", "/api/jobs"),
         ("post", "/api/jobs"),
         ("get", "/api/jobs/{id}"),
+        ("get", "/api/jobs/{id}/{file}"),
+        ("post", "/api/movies"),
         ("get", "/api/tf"),
         ("get", "/api/tf/{name}"),
         ("put", "/api/tf/{name}"),

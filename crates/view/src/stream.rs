@@ -113,7 +113,11 @@ async fn lens_in_memory(
                 None => false,
             };
             let ds = ds2.as_ref();
-            if fs2.build_ahead(ds, ll, t, Some(lr), &wanted, false)?.is_none() && wanted() {
+            if fs2
+                .build_ahead(ds, ll, t, Some(lr), &wanted, false)?
+                .is_none()
+                && wanted()
+            {
                 // Cached or being loaded by another thread meanwhile: wait for it.
                 fs2.volume(ds, ll, t, Some(lr))?;
             }

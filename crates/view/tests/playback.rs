@@ -497,14 +497,20 @@ fn a_frame_waits_for_the_prefetch_of_its_volume_instead_of_reading_it_again() {
     let prefetch = std::thread::spawn(move || fs2.prefetch_steps(&st2, &[1], &|_| true));
     let deadline = Instant::now() + Duration::from_secs(60);
     while gate.read.lock().unwrap().is_empty() {
-        assert!(Instant::now() < deadline, "the prefetch never reached the lens");
+        assert!(
+            Instant::now() < deadline,
+            "the prefetch never reached the lens"
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     // Another view's frame is in progress: the prefetch yields before its next slab.
     let busy = fs.gate().enter();
     gate.set(true);
     while fs.gate().yields() == 0 {
-        assert!(Instant::now() < deadline, "the prefetch did not yield to the frame");
+        assert!(
+            Instant::now() < deadline,
+            "the prefetch did not yield to the frame"
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     // This view's frame needs the lens now.
@@ -515,7 +521,11 @@ fn a_frame_waits_for_the_prefetch_of_its_volume_instead_of_reading_it_again() {
         .recv_timeout(Duration::from_secs(60))
         .expect("the frame waited for the yielding prefetch (or read nothing)");
     drop(busy);
-    assert_eq!(prefetch.join().unwrap().unwrap(), 2, "context and lens built");
+    assert_eq!(
+        prefetch.join().unwrap().unwrap(),
+        2,
+        "context and lens built"
+    );
 
     let read = gate.read.lock().unwrap().clone();
     let voxels: u64 = read.iter().map(|r| r.voxels()).sum();

@@ -11,6 +11,7 @@
 
 pub mod assets;
 pub mod datasets;
+pub(crate) mod files;
 pub mod guard;
 pub mod jobs;
 pub mod json;
@@ -54,6 +55,8 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
         .route("/api/datasets/{name}/isopoints", get(datasets::isopoints))
         .route("/api/jobs", get(jobs::list_jobs).post(jobs::create_job))
         .route("/api/jobs/{id}", get(jobs::get_job))
+        .route("/api/jobs/{id}/{file}", get(jobs::job_file))
+        .route("/api/movies", axum::routing::post(jobs::create_movie))
         .route("/api/tf", get(tf::list_tf))
         .route(
             "/api/tf/{name}",

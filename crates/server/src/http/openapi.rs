@@ -485,9 +485,15 @@ pub const ROUTES: &[Route] = &[
     Route::post("/api/jobs", "Start a derived-dataset job: crop, resample or gradient of a selection into a new dataset")
         .body(Body::json("JobRequest", "the job"))
         .responds(&[ok_json!("Job", "the job, queued") .status(202) .links(&[Link::by_id("GetJob", "get_api_jobs_id")]), E400, Resp::error(404, "no such source dataset"), Resp::error(409, "the output dataset exists and overwrite is not set, or is being replaced by another job"), E413, E422, Resp::error(429, "max_jobs jobs are already queued or running")]),
-    Route::get("/api/jobs/{id}", "State (queued, running, done, failed), phase (queued, starting, computing, finishing, done, failed), progress 0..1 (monotonic over all phases, 1 once done) and error of a job")
-        .params(&[Param::path("id", U64, "job id (from POST /api/jobs)")])
+    Route::get("/api/jobs/{id}", "State (queued, running, done, failed), phase (queued, starting, computing, finishing, done, failed), progress 0..1 (monotonic over all phases, 1 once done), error and downloads of a job")
+        .params(&[Param::path("id", U64, "job id (from POST /api/jobs or POST /api/movies)")])
         .responds(&[ok_json!("Job", "the job"), E400, Resp::error(404, "no such job")]),
+    Route::post("/api/movies", "Render a keyframed movie of a scene as a job (H.264 MP4 by ffmpeg, at full quality; a preview is at most 480 pixels wide, 12 fps, half a sample per voxel); the keyframes are a keyframe file's [[key]] entries (docs/movie.md)")
+        .body(Body::json("MovieRequest", "the movie"))
+        .responds(&[ok_json!("Job", "the movie job, queued") .status(202) .links(&[Link::by_id("GetMovieJob", "get_api_jobs_id")]), E400, Resp::error(404, "no such scene"), E413, Resp::error(422, "keyframes or settings that cannot be rendered (the message names the field), or no ffmpeg on the server"), Resp::error(429, "max_jobs jobs are already queued or running, or the memory budget is taken")]),
+    Route::get("/api/jobs/{id}/{file}", "A finished job's file: a movie's movie.mp4 (byte ranges, ETag) or keys.toml (the keyframe file voltile movie renders again)")
+        .params(&[Param::path("id", U64, "job id"), Param::path("file", Schema::Enum(&["movie.mp4", "keys.toml"]), "the file")])
+        .responds(&[Resp::ok("the file", &[("video/mp4", None), ("application/toml", None)]), Resp::ok("a byte range of the file", &[("video/mp4", None), ("application/toml", None)]).status(206), Resp::ok("not modified (If-None-Match)", &[]).status(304), E400, Resp::error(404, "no such job, or the job offers no such file (not a movie, failed, or its files were removed to make room)"), Resp::error(409, "the job has not finished"), Resp::error(416, "the range is outside the file")]),
     Route::get("/api/tf", "Names of the transfer-function presets and of the saved functions")
         .responds(&[ok_json!("TfList", "the names")]),
     Route::get("/api/tf/{name}", "A saved transfer function, or a preset over a dataset's value range")
@@ -1000,7 +1006,7 @@ pub fn components() -> Value {
         ("url", string.clone()),
         (
             "op",
-            json!({"type": "string", "enum": ["crop", "resample", "gradient"]}),
+            json!({"type": "string", "enum": ["crop", "resample", "gradient", "movie"]}),
         ),
         ("source", string.clone()),
         ("output", string.clone()),
@@ -1019,6 +1025,74 @@ pub fn components() -> Value {
         ("error", json!({"type": ["string", "null"]})),
         ("seconds", json!({"type": ["number", "null"]})),
     ]);
+    let mut job = job;
+    job["properties"]["downloads"] = json!({
+        "type": "object",
+        "description": "a finished job's files by name, each with its URL",
+        "additionalProperties": string,
+    });
+    // The body of `POST /api/movies` (`crate::movies::MovieRequest`); each key is a keyframe
+    // file's `[[key]]` table, checked field by field by the server (docs/movie.md).
+    let movie_key = object(
+        &[(
+            "time",
+            json!({"type": "number", "minimum": 0, "maximum": 86400}),
+        )],
+        &[
+            ("scene", string.clone()),
+            ("camera", r("Camera")),
+            (
+                "lens",
+                json!({"oneOf": [r("Region"), {"type": "string", "enum": ["none"]}]}),
+            ),
+            (
+                "tf",
+                json!({"oneOf": [string.clone(), r("TransferFunction")]}),
+            ),
+            (
+                "clip_planes",
+                json!({"type": "array", "items": r("ClipPlane")}),
+            ),
+            (
+                "cut_face_opacity",
+                json!({"type": "number", "minimum": 0, "maximum": 1}),
+            ),
+            ("slices", r("SlicePositions")),
+            (
+                "mode",
+                json!({"type": "string", "enum": ["composite", "mip", "isosurface"]}),
+            ),
+            ("isovalue", num.clone()),
+            ("shading", boolean.clone()),
+            ("step", u64_.clone()),
+        ],
+        true,
+    );
+    let side = json!({"type": "integer", "minimum": 2, "maximum": 8192});
+    let movie_request = object(
+        &[
+            ("scene", string.clone()),
+            (
+                "keys",
+                json!({"type": "array", "minItems": 1, "items": movie_key}),
+            ),
+        ],
+        &[
+            (
+                "duration",
+                json!({"type": ["number", "null"], "exclusiveMinimum": 0, "maximum": 86400}),
+            ),
+            ("width", side.clone()),
+            ("height", side),
+            (
+                "fps",
+                json!({"type": "number", "exclusiveMinimum": 0, "maximum": 1000}),
+            ),
+            ("preview", boolean.clone()),
+            ("overlays", boolean.clone()),
+        ],
+        true,
+    );
     // `voltile_core::Stats`, stored per level; the statistics document adds percentiles.
     let stats_fields = [
         of_type(&u64_, &["count", "non_finite"]),
@@ -1186,6 +1260,7 @@ pub fn components() -> Value {
         ("Removed", record(&[("removed", string.clone())])),
         ("Saved", record(&[("saved", string.clone())])),
         ("JobRequest", job_request),
+        ("MovieRequest", movie_request),
         ("Job", job),
         ("JobList", json!({"type": "array", "items": r("Job")})),
         (

@@ -197,6 +197,41 @@ pub fn parse_keyframes(path: &Path, text: &str) -> Result<KeyFile, MovieError> {
     Ok(file)
 }
 
+/// A keyframe file given as JSON (the server's movie jobs: the viewer sends its keyframes so):
+/// written as the TOML file it stands for — `null` meaning absent — and read back through
+/// [`parse_keyframes`], so it is checked exactly as a file is. Returns the file and its TOML
+/// text (the copy saved beside the movie, which `voltile movie` can render again).
+pub fn keyframes_from_json(
+    path: &Path,
+    value: &serde_json::Value,
+) -> Result<(KeyFile, String), MovieError> {
+    fn without_nulls(v: &serde_json::Value) -> serde_json::Value {
+        use serde_json::Value as J;
+        match v {
+            J::Object(m) => J::Object(
+                m.iter()
+                    .filter(|(_, v)| !v.is_null())
+                    .map(|(k, v)| (k.clone(), without_nulls(v)))
+                    .collect(),
+            ),
+            J::Array(a) => J::Array(a.iter().map(without_nulls).collect()),
+            other => other.clone(),
+        }
+    }
+    let syntax = |why: String| MovieError::Syntax {
+        path: path.to_path_buf(),
+        why,
+    };
+    let clean = without_nulls(value);
+    if !clean.is_object() {
+        return Err(syntax("the keyframes must be a JSON object".into()));
+    }
+    let text = toml::to_string(&clean)
+        .map_err(|e| syntax(format!("cannot be written as a keyframe file: {e}")))?;
+    let file = parse_keyframes(path, &text)?;
+    Ok((file, text))
+}
+
 /// The first key of `given` (the text as read) that `known` (the parsed file written back)
 /// lacks, as a dotted path (`key[1].camera.fov`).
 fn unknown_field(given: &toml::Value, known: &toml::Value, at: &str) -> Option<String> {

@@ -27,8 +27,9 @@ pub use error::MovieError;
 pub use interp::{Key, interpolate, interpolate_camera, interpolate_tf, tf_matches};
 pub use keys::{
     KeyAssets, KeyFile, KeyFrame, LensKey, MAX_MOVIE_SECONDS, ModeKey, Movie, NoLens, Orbit, TfKey,
-    orbit_camera, parse_keyframes, relative_to,
+    keyframes_from_json, orbit_camera, parse_keyframes, relative_to,
 };
 pub use render::{
-    MAX_MOVIE_FPS, MAX_MOVIE_FRAMES, MovieOutput, MovieReport, MovieSpec, frame_name, render_movie,
+    MAX_MOVIE_FPS, MAX_MOVIE_FRAMES, MovieOutput, MovieReport, MovieSpec, check_spec, frame_name,
+    render_movie,
 };

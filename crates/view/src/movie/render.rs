@@ -116,8 +116,9 @@ pub fn frame_name(i: u64, frames: u64) -> String {
     format!("frame_{i:0w$}.png", w = width.max(5))
 }
 
-/// Checks the size, rate and frame count of a movie; returns its frame count.
-fn check_spec(spec: &MovieSpec) -> Result<u64, MovieError> {
+/// Checks the size, rate and frame count of a movie (as [`render_movie`] does before any
+/// work); returns its frame count.
+pub fn check_spec(spec: &MovieSpec) -> Result<u64, MovieError> {
     let (w, h) = (spec.width, spec.height);
     if w == 0 || h == 0 {
         return Err(MovieError::Settings(format!(
