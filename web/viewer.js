@@ -6,6 +6,7 @@
 //   view                the view frames are asked for (size, wall tile, eye)
 //   frame               the header of the frame last drawn on the 3D canvas
 //   probe, clip         the probe's result and the clip-plane model (for the overlay)
+//   movie               the movie panel's keyframes and its last job
 //   error, closedAt     the last error text, when the socket last closed (status line)
 // and `window.voltileTest` (lib/testhook.js) gives scripts and the browser tests a few
 // read-only views of them.
@@ -19,6 +20,7 @@ import { setupControls } from "./viewer/controls.js";
 import { ServerFrameSource } from "./viewer/frames.js";
 import { setupKeys } from "./viewer/keys.js";
 import { setupLens } from "./viewer/lens.js";
+import { setupMovie } from "./viewer/movie.js";
 import { Outbox } from "./viewer/outbox.js";
 import { setupOverlay } from "./viewer/overlay.js";
 import { setupPlayback } from "./viewer/playback.js";
@@ -43,9 +45,10 @@ const playback = setupPlayback(store, outbox);
 setupView3d(store, outbox, canvas, probe);
 const slices = setupSlices(store, outbox, probe);
 const clip = setupClip(store, outbox);
+const movie = setupMovie(store, outbox);
 setupOverlay(store, $("overlay"));
 setupStatus(store, connection.connected, lens.roams);
-setupKeys(store, outbox, canvas, { lens, clip, probe, controls, playback });
+setupKeys(store, outbox, canvas, { lens, clip, probe, controls, playback, movie });
 
 // The test hook (documented in web/README.md).
 exposeTestHook({
@@ -65,6 +68,8 @@ exposeTestHook({
   clipPlanes: () => ({ planes: store.get().clip.planes, sel: store.get().clip.sel }),
   /** {on, steps, log: [{t, rev, frame_rev, ms}]}: time playback. */
   playback: () => playback.stats,
+  /** {keys, job}: the movie panel's keyframes ([[key]] entries) and its last job's JSON. */
+  movie: () => store.get().movie,
   /** Roam latencies: [{ms, first_ms, rev, first_timings, refined_timings, key}]. */
   roams: () => lens.roams,
 });

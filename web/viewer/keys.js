@@ -1,8 +1,8 @@
 // The keyboard shortcuts and the help overlay (? or H shows them all; Esc closes it and unpins
 // a probe). With the 3D view focused (or nothing): arrows move the lens in x/y, PageUp/PageDown
 // in z, +/- resize it, shift+arrows orbit by 5°, z/Z zoom. Anywhere but in a text field: L lens
-// on/off, S slices in 3D, M next render mode, C clip-plane panel, I isosurface from the probe,
-// space play/pause, [ / ] previous / next time step.
+// on/off, S slices in 3D, M next render mode, C clip-plane panel, V movie panel, K add a movie
+// keyframe, I isosurface from the probe, space play/pause, [ / ] previous / next time step.
 
 import { $ } from "../lib/dom.js";
 
@@ -14,7 +14,7 @@ function typing(e) {
   return t.tagName === "INPUT" && !["checkbox", "button"].includes(t.type);
 }
 
-/** `f` holds the features the keys drive: lens, clip, probe, controls, playback. */
+/** `f` holds the features the keys drive: lens, clip, probe, controls, playback, movie. */
 export function setupKeys(store, outbox, canvas, f) {
   const help = $("help");
   const toggleHelp = () => (help.hidden = !help.hidden);
@@ -43,6 +43,8 @@ export function setupKeys(store, outbox, canvas, f) {
     const k = e.key.length === 1 ? e.key.toLowerCase() : e.key;
     if (e.key === "?" || e.key === "h") toggleHelp();
     else if (k === "c") f.clip.togglePanel();
+    else if (k === "v") f.movie.togglePanel();
+    else if (k === "k") f.movie.addKey();
     else if (k === "l") f.controls.toggle("lens-on");
     else if (k === "s") f.controls.toggle("slices-3d");
     else if (k === "i") f.probe.isoFromProbe();

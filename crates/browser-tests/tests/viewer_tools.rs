@@ -1333,3 +1333,187 @@ async fn keyboard_and_mouse_shortcuts_drive_the_scene() {
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
+
+/// The movie panel: keyframes taken from the scene (V opens the panel, K or "+ keyframe" adds
+/// one), kept across a reload, "go to" sends a keyframe back to the scene, and the preview and
+/// the movie come back from the server's jobs as MP4s of the right size and length, played in
+/// the panel's video when this Chromium decodes H.264, with links to the MP4 and keys.toml.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn movie_keyframes_preview_and_render_in_the_viewer() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    let f = open_viewer(c, &base, "blobs").await;
+    let mut rev = f["rev"].as_u64().unwrap();
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    canvas.click().await.unwrap();
+    rev = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap()
+        .max(rev);
+    canvas.send_keys("v").await.unwrap();
+    assert_eq!(
+        js(c, "return document.getElementById('movie-panel').hidden;").await,
+        json!(false)
+    );
+    let start_camera = camera(c).await;
+    c.find(Locator::Id("movie-add"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    assert_eq!(
+        js(c, "return [document.getElementById('movie-preview').disabled, document.getElementById('movie-hint').textContent];").await,
+        json!([true, "add at least two keyframes"])
+    );
+    // A quarter turn (shift+arrow orbits by 5°), then K takes the second keyframe.
+    for _ in 0..18 {
+        canvas
+            .send_keys(&format!("{}{}", Key::Shift, Key::Right))
+            .await
+            .unwrap();
+    }
+    wait_js(
+        c,
+        "the orbit",
+        "return window.voltileTest.state().camera.eye;",
+        |v| len3(sub3(vec3(v), vec3(&start_camera["eye"]))) > 1.0,
+    )
+    .await;
+    rev = next_rev(c, "the orbit", rev).await;
+    canvas.send_keys("k").await.unwrap();
+    let keys = wait_js(
+        c,
+        "two keyframes",
+        "const m = window.voltileTest.movie(); return m.keys.length === 2 ? m.keys : null;",
+        |v| v.is_array(),
+    )
+    .await;
+    assert_eq!(keys[0]["time"], json!(0));
+    assert_eq!(keys[1]["time"], json!(2));
+    assert_eq!(keys[0]["camera"], start_camera);
+    assert_eq!(keys[1]["camera"], camera(c).await);
+    assert_eq!(keys[1]["mode"], json!("composite"));
+    // The second keyframe at 1 s instead.
+    js(
+        c,
+        "const t = document.querySelectorAll('.movie-time')[1]; t.value = '1'; t.dispatchEvent(new Event('change')); return 1;",
+    )
+    .await;
+    // Kept across a reload of the scene's page.
+    let url = c.current_url().await.unwrap();
+    c.goto(url.as_str()).await.unwrap();
+    settled_frame(c, 0).await;
+    let times = wait_js(
+        c,
+        "the keyframes after a reload",
+        "const m = window.voltileTest.movie(); return m && m.keys.length === 2 ? m.keys.map((k) => k.time) : null;",
+        |v| v.is_array(),
+    )
+    .await;
+    assert_eq!(times, json!([0, 1]));
+    rev = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap()
+        .max(rev);
+    // "go to" the first keyframe: the scene's camera is the first keyframe's again.
+    js(
+        c,
+        "document.getElementById('movie-panel').hidden = false; document.querySelectorAll('#movie-keys button')[0].click(); return 1;",
+    )
+    .await;
+    next_rev(c, "go to the first keyframe", rev).await;
+    wait_js(
+        c,
+        "the first keyframe's camera",
+        "return window.voltileTest.state().camera;",
+        |v| v == &start_camera,
+    )
+    .await;
+
+    let h264 = js(
+        c,
+        "return document.createElement('video').canPlayType('video/mp4; codecs=\"avc1.42E01E\"');",
+    )
+    .await;
+    let plays = h264.as_str().is_some_and(|s| !s.is_empty());
+    // Preview (of 1280×720 at 30 fps: 480×270 at 12 fps), then the movie at 640×360, 24 fps.
+    for (button, size, fps, want) in [
+        ("movie-preview", "1280x720", "30", (480, 270, 12)),
+        ("movie-render", "640x360", "24", (640, 360, 24)),
+    ] {
+        let before = js(
+            c,
+            "const m = window.voltileTest.movie(); return m.job ? m.job.id : 0;",
+        )
+        .await;
+        js(
+            c,
+            &format!(
+                "document.getElementById('movie-size').value = '{size}'; document.getElementById('movie-fps').value = '{fps}'; document.getElementById('{button}').click(); return 1;"
+            ),
+        )
+        .await;
+        let job = wait_js(
+            c,
+            button,
+            &format!(
+                "const j = window.voltileTest.movie().job; return j && j.id !== {before} && (j.state === 'done' || j.state === 'failed') ? j : null;"
+            ),
+            |v| v.is_object(),
+        )
+        .await;
+        assert_eq!(job["state"], json!("done"), "{job}");
+        assert_eq!(job["op"], json!("movie"));
+        let status = js(
+            c,
+            "return document.getElementById('movie-status').textContent;",
+        )
+        .await;
+        assert!(status.as_str().unwrap().contains("done"), "{status}");
+        // The links: the MP4 (an ISO media file) and the keyframe file.
+        let got = js_async(
+            c,
+            "const a = document.getElementById('movie-download'); const k = document.getElementById('movie-keys-file');
+             const mp4 = new Uint8Array(await (await fetch(a.href)).arrayBuffer());
+             const keys = await (await fetch(k.href)).text();
+             return {hidden: a.hidden || k.hidden, ftyp: String.fromCharCode(...mp4.slice(4, 8)), bytes: mp4.length, keys: keys.includes('[[key]]') && keys.includes('time = 1')};",
+        )
+        .await;
+        assert_eq!(got["hidden"], json!(false), "{got}");
+        assert_eq!(got["ftyp"], json!("ftyp"), "{got}");
+        assert_eq!(got["keys"], json!(true), "{got}");
+        assert!(
+            job["output"]
+                .as_str()
+                .unwrap()
+                .contains(&format!("{}×{} at {} fps", want.0, want.1, want.2)),
+            "{job}"
+        );
+        if plays {
+            let v = wait_js(
+                c,
+                "the video's metadata",
+                "const v = document.getElementById('movie-video'); return v.readyState >= 1 ? [v.videoWidth, v.videoHeight, v.duration] : (v.error ? 'error ' + v.error.code : null);",
+                |v| !v.is_null(),
+            )
+            .await;
+            assert_eq!(v[0], json!(want.0), "{v}");
+            assert_eq!(v[1], json!(want.1), "{v}");
+            let seconds = v[2].as_f64().unwrap();
+            assert!((seconds - 1.0).abs() < 0.1, "{v}");
+        } else {
+            eprintln!("this Chromium does not decode H.264 ({h264}): the video is not played");
+        }
+    }
+    assert_no_console_errors(c, "viewer").await;
+}

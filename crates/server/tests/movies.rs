@@ -131,6 +131,16 @@ async fn a_movie_job_renders_its_keyframes_into_an_mp4_beside_its_keyframe_file(
     let part = request(s.addr, "GET", &url, &[("range", "bytes=4-99")], b"").await;
     assert_eq!(part.status, 206);
     assert_eq!(part.body, mp4.body[4..100]);
+    // As a browser asks: the file as stored, never re-encoded (a compressed body would not be
+    // the bytes its ranges address).
+    let encodings = ("accept-encoding", "gzip, deflate, br, zstd");
+    for (status, range) in [(200, None), (206, Some(("range", "bytes=0-")))] {
+        let headers: Vec<(&str, &str)> = std::iter::once(encodings).chain(range).collect();
+        let got = request(s.addr, "GET", &url, &headers, b"").await;
+        assert_eq!(got.status, status);
+        assert_eq!(got.header("content-encoding"), None);
+        assert_eq!(got.body, mp4.body);
+    }
 
     // The keyframes, saved as the keyframe file `voltile movie` reads.
     let keys = get(s.addr, done["downloads"]["keys.toml"].as_str().unwrap()).await;

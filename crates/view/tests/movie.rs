@@ -279,3 +279,46 @@ fn parsing_never_panics_on_odd_text() {
         );
     }
 }
+
+/// Keyframes given as JSON (the server's movie jobs) are the keyframe file they stand for: the
+/// same movie as the TOML text, `null` read as absent, the TOML text handed back re-readable,
+/// and unknown fields and bad values refused with the field named.
+#[test]
+fn keyframes_as_json_are_the_keyframe_file_they_stand_for() {
+    use voltile_view::movie::keyframes_from_json;
+    let path = Path::new("keyframes");
+    let toml_text = r#"
+[[key]]
+time = 0.0
+orbit = { azimuth_degrees = 0.0, elevation_degrees = 20.0, distance = 2.2 }
+[[key]]
+time = 2.0
+orbit = { azimuth_degrees = 90.0, elevation_degrees = 20.0, distance = 2.2 }
+tf = "hot"
+step = 3
+"#;
+    let json = serde_json::json!({
+        "duration": null,
+        "key": [
+            {"time": 0, "orbit": {"azimuth_degrees": 0, "elevation_degrees": 20, "distance": 2.2}, "lens": null},
+            {"time": 2, "orbit": {"azimuth_degrees": 90, "elevation_degrees": 20, "distance": 2.2}, "tf": "hot", "step": 3},
+        ],
+    });
+    let (file, text) = keyframes_from_json(path, &json).unwrap();
+    let from_json = file.resolve(path, base(), &NoAssets).unwrap();
+    assert_eq!(from_json, movie(toml_text));
+    assert_eq!(parse_keyframes(path, &text).unwrap(), file, "{text}");
+
+    let bad = |v: serde_json::Value| keyframes_from_json(path, &v).unwrap_err().to_string();
+    let e = bad(serde_json::json!({"key": [{"time": 0, "fov": 40}]}));
+    assert!(
+        e.contains("key[0].fov") && e.contains("unknown field"),
+        "{e}"
+    );
+    let e = bad(serde_json::json!({"key": [{"time": 1}, {"time": 0.5}]}));
+    assert!(e.contains("key[1].time"), "{e}");
+    let e = bad(serde_json::json!({"key": []}));
+    assert!(e.contains("no [[key]]"), "{e}");
+    let e = bad(serde_json::json!([1, 2]));
+    assert!(e.contains("JSON object"), "{e}");
+}

@@ -91,7 +91,8 @@ pub(crate) async fn send_file(
             .await
             .map_err(|e| ServerError::Internal(format!("{what}: {e}")))?;
     }
-    let body = Body::from_stream(futures_util::stream::unfold(
+    // Fused: a layer that polls once more after the end gets `None` again, not a panic.
+    let body = Body::from_stream(futures_util::StreamExt::fuse(futures_util::stream::unfold(
         (f, len),
         |(mut f, left)| async move {
             if left == 0 {
@@ -110,7 +111,7 @@ pub(crate) async fn send_file(
                 Err(e) => Some((Err(e), (f, 0))),
             }
         },
-    ));
+    )));
     Ok((status, base, body).into_response())
 }
 

@@ -55,7 +55,6 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
         .route("/api/datasets/{name}/isopoints", get(datasets::isopoints))
         .route("/api/jobs", get(jobs::list_jobs).post(jobs::create_job))
         .route("/api/jobs/{id}", get(jobs::get_job))
-        .route("/api/jobs/{id}/{file}", get(jobs::job_file))
         .route("/api/movies", axum::routing::post(jobs::create_movie))
         .route("/api/tf", get(tf::list_tf))
         .route(
@@ -89,9 +88,11 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
         )
         .layer(CompressionLayer::new());
     // The region endpoint compresses on the compute pool itself (see `datasets::region`), so it sits
-    // outside the compression layer.
+    // outside the compression layer, and so do a job's files (an MP4 is compressed already, and
+    // its byte ranges address the file as stored).
     let mut app = Router::new()
         .route("/api/datasets/{name}/region", get(datasets::region))
+        .route("/api/jobs/{id}/{file}", get(jobs::job_file))
         .merge(api)
         .route("/ws/scene/{id}", get(ws::ws_scene))
         // The datasets as plain Zarr stores: files streamed as stored, outside compression.
