@@ -18,6 +18,7 @@ import { setupClip } from "./viewer/clip.js";
 import { setupConnection } from "./viewer/connection.js";
 import { setupControls } from "./viewer/controls.js";
 import { ServerFrameSource } from "./viewer/frames.js";
+import { setupInfo } from "./viewer/info.js";
 import { setupKeys } from "./viewer/keys.js";
 import { setupLens } from "./viewer/lens.js";
 import { setupMovie } from "./viewer/movie.js";
@@ -46,9 +47,10 @@ setupView3d(store, outbox, canvas, probe);
 const slices = setupSlices(store, outbox, probe);
 const clip = setupClip(store, outbox);
 const movie = setupMovie(store, outbox);
+const info = setupInfo(store);
 setupOverlay(store, $("overlay"));
 setupStatus(store, connection.connected, lens.roams);
-setupKeys(store, outbox, canvas, { lens, clip, probe, controls, playback, movie });
+setupKeys(store, outbox, canvas, { lens, clip, probe, controls, playback, movie, info });
 
 // The test hook (documented in web/README.md).
 exposeTestHook({

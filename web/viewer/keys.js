@@ -2,7 +2,8 @@
 // a probe). With the 3D view focused (or nothing): arrows move the lens in x/y, PageUp/PageDown
 // in z, +/- resize it, shift+arrows orbit by 5°, z/Z zoom. Anywhere but in a text field: L lens
 // on/off, S slices in 3D, M next render mode, C clip-plane panel, V movie panel, K add a movie
-// keyframe, I isosurface from the probe, space play/pause, [ / ] previous / next time step.
+// keyframe, D dataset information, P screenshot, I isosurface from the probe, space
+// play/pause, [ / ] previous / next time step.
 
 import { $ } from "../lib/dom.js";
 
@@ -14,7 +15,7 @@ function typing(e) {
   return t.tagName === "INPUT" && !["checkbox", "button"].includes(t.type);
 }
 
-/** `f` holds the features the keys drive: lens, clip, probe, controls, playback, movie. */
+/** `f` holds the features the keys drive: lens, clip, probe, controls, playback, movie, info. */
 export function setupKeys(store, outbox, canvas, f) {
   const help = $("help");
   const toggleHelp = () => (help.hidden = !help.hidden);
@@ -45,6 +46,8 @@ export function setupKeys(store, outbox, canvas, f) {
     else if (k === "c") f.clip.togglePanel();
     else if (k === "v") f.movie.togglePanel();
     else if (k === "k") f.movie.addKey();
+    else if (k === "d") f.info.togglePanel();
+    else if (k === "p") $("shot").click();
     else if (k === "l") f.controls.toggle("lens-on");
     else if (k === "s") f.controls.toggle("slices-3d");
     else if (k === "i") f.probe.isoFromProbe();

@@ -1517,3 +1517,84 @@ async fn movie_keyframes_preview_and_render_in_the_viewer() {
     }
     assert_no_console_errors(c, "viewer").await;
 }
+
+/// The dataset information panel (D) shows what the API says of the dataset, the orientation
+/// of each data axis in words, and the screenshot button (P) downloads a server-rendered PNG of
+/// the chosen size (the view's size by default).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dataset_information_and_screenshots_at_a_chosen_size() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), true);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "wave").await;
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    canvas.click().await.unwrap();
+    canvas.send_keys("d").await.unwrap();
+    let rows = wait_js(
+        c,
+        "the information panel",
+        "if (document.getElementById('info-panel').hidden) return null;
+         const r = {}; for (const tr of document.querySelectorAll('#info-table tr')) r[tr.cells[0].textContent] = tr.cells[1].textContent;
+         return r.dataset ? r : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    let info = js_async(
+        c,
+        "return await (await fetch('/api/datasets/wave')).json();",
+    )
+    .await;
+    let d = &info["dims"];
+    assert_eq!(
+        rows["dimensions"],
+        json!(format!("{} × {} × {} voxels", d["x"], d["y"], d["z"]))
+    );
+    assert_eq!(rows["type"], info["voxel_type"]);
+    assert_eq!(
+        rows["time steps"],
+        json!(format!(
+            "{}, {} s apart",
+            info["time_steps"],
+            info["time_step_seconds"].as_f64().unwrap()
+        ))
+    );
+    assert_eq!(rows["orientation"], json!("not given (x +x, y +y, z +z)"));
+    assert_eq!(rows["source"], info["source"]);
+    // The orientation words for anatomical frames.
+    let runs = js_async(
+        c,
+        "const m = await import('/viewer/info.js');
+         return [m.axisRuns([-1, 0, 0], 'lps'), m.axisRuns([0, 1, 0], 'lps'), m.axisRuns([1, 0, 0], 'ras'), m.axisRuns([0, 0.6, -0.8], 'ras')];",
+    )
+    .await;
+    assert_eq!(runs, json!(["L→R", "A→P", "L→R", "S→I (oblique)"]));
+
+    // Screenshots: the chosen size, then the view's.
+    let view = js(c, "const c = document.getElementById('canvas'); return [Math.round(c.clientWidth * devicePixelRatio), Math.round(c.clientHeight * devicePixelRatio)];").await;
+    for (choice, want) in [("1920x1080", json!([1920, 1080])), ("view", view.clone())] {
+        js(
+            c,
+            &format!("document.getElementById('shot-size').value = '{choice}'; return 1;"),
+        )
+        .await;
+        canvas.send_keys("p").await.unwrap();
+        let got = js_async(
+            c,
+            "const a = document.getElementById('shot-link');
+             const r = await fetch(a.href); const b = new DataView(await r.arrayBuffer());
+             return {type: r.headers.get('content-type'), png: b.getUint32(0) === 0x89504e47, w: b.getUint32(16), h: b.getUint32(20), name: a.download};",
+        )
+        .await;
+        assert_eq!(got["type"], json!("image/png"), "{got}");
+        assert_eq!(got["png"], json!(true), "{got}");
+        assert_eq!(json!([got["w"], got["h"]]), want, "{got}");
+        assert!(got["name"].as_str().unwrap().starts_with("wave-"), "{got}");
+    }
+    assert_no_console_errors(c, "viewer").await;
+}

@@ -1,0 +1,123 @@
+// The dataset information panel (Info button, or D) and the screenshot button (P).
+//   info        the scene dataset's dimensions, spacing with units, voxel type, value range,
+//               time steps, orientation (which anatomical or world direction each data axis
+//               runs along), levels, size on disk, source and import date, from the `info`
+//               store part (GET /api/datasets/{name});
+//   screenshot  a full-quality PNG of the scene rendered by the server at the chosen size
+//               (GET /api/scenes/{id}/frame?format=png), downloaded under the dataset's name.
+
+import { scenePath, withToken } from "../lib/api.js";
+import { $ } from "../lib/dom.js";
+
+/** Letters of each world axis's negative and positive ends in an anatomical frame. */
+const ENDS = {
+  ras: [["L", "R"], ["P", "A"], ["I", "S"]],
+  lps: [["R", "L"], ["A", "P"], ["I", "S"]],
+};
+
+/** Where data axis `a` (unit direction `d` in the frame's world axes) runs: "L→R" for the
+ * frame's ends, or the world axis it follows ("+x") when the frame is unspecified; the
+ * dominant world axis names an oblique direction. */
+export function axisRuns(d, frame) {
+  let k = 0;
+  for (let i = 1; i < 3; i++) if (Math.abs(d[i]) > Math.abs(d[k])) k = i;
+  const sign = d[k] >= 0;
+  const ends = ENDS[frame];
+  const oblique = Math.abs(d[k]) < 0.999 ? " (oblique)" : "";
+  if (!ends) return `${sign ? "+" : "−"}${"xyz"[k]}${oblique}`;
+  const [neg, pos] = ends[k];
+  return (sign ? `${neg}→${pos}` : `${pos}→${neg}`) + oblique;
+}
+
+/** A number for the panel: up to 6 significant digits, no trailing zeros. */
+function num(v) {
+  if (v == null || !Number.isFinite(v)) return "—";
+  return String(Number(v.toPrecision(6)));
+}
+
+function bytes(n) {
+  const units = ["B", "KiB", "MiB", "GiB", "TiB"];
+  let i = 0;
+  while (n >= 1024 && i < units.length - 1) {
+    n /= 1024;
+    i++;
+  }
+  return `${i ? n.toFixed(1) : n} ${units[i]}`;
+}
+
+/** The rows of the information panel for a dataset's info: [[label, text], ...]. */
+export function infoRows(info) {
+  const d = info.dims;
+  const s = info.spacing;
+  const sp = info.space || {};
+  const units = sp.units || [null, null, null];
+  const unit = (i) => (units[i] ? ` ${units[i]}` : "");
+  const rows = [
+    ["dataset", info.name],
+    ["dimensions", `${d.x} × ${d.y} × ${d.z} voxels`],
+    ["spacing", `${num(s.x)}${unit(0)} × ${num(s.y)}${unit(1)} × ${num(s.z)}${unit(2)}`],
+    ["extent", `${num(d.x * s.x)}${unit(0)} × ${num(d.y * s.y)}${unit(1)} × ${num(d.z * s.z)}${unit(2)}`],
+    ["type", info.voxel_type],
+    ["value range", `${num(info.value_range[0])} … ${num(info.value_range[1])}`],
+  ];
+  if (info.time_steps > 1) {
+    const dt = info.time_step_seconds ? `, ${num(info.time_step_seconds)} s apart` : "";
+    rows.push(["time steps", `${info.time_steps}${dt}`]);
+  }
+  const frame = sp.frame || "unspecified";
+  const dirs = sp.directions || [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
+  const runs = dirs.map((dir, a) => `${"xyz"[a]} ${axisRuns(dir, frame)}`).join(", ");
+  rows.push(["orientation", frame === "unspecified" ? `not given (${runs})` : `${frame.toUpperCase()}: ${runs}`]);
+  if (sp.origin) rows.push(["origin", `(${sp.origin.map(num).join(", ")})${unit(0)}`]);
+  rows.push(["levels", info.levels.map((l) => `${l.dims.x}×${l.dims.y}×${l.dims.z}`).join(", ")]);
+  rows.push(["on disk", `${bytes(info.size_on_disk_bytes)} (${info.compression})`]);
+  rows.push(["source", info.source || "—"]);
+  rows.push(["imported", info.created || "—"]);
+  return rows;
+}
+
+/** Sets up the info panel and the screenshot button. */
+export function setupInfo(store) {
+  function reflect() {
+    const info = store.get().info;
+    const t = $("info-table");
+    t.innerHTML = "";
+    if (!info) return;
+    for (const [k, v] of infoRows(info)) {
+      const tr = document.createElement("tr");
+      const th = document.createElement("th");
+      th.textContent = k;
+      const td = document.createElement("td");
+      td.textContent = v;
+      tr.append(th, td);
+      t.appendChild(tr);
+    }
+  }
+  function togglePanel(show) {
+    const p = $("info-panel");
+    p.hidden = show === undefined ? !p.hidden : !show;
+    $("info-button").setAttribute("aria-pressed", String(!p.hidden));
+  }
+  $("info-button").addEventListener("click", () => togglePanel());
+  $("info-close").addEventListener("click", () => togglePanel(false));
+  store.subscribe(["info"], reflect);
+
+  // Screenshot: the server renders the scene at full quality at the chosen size.
+  $("shot").addEventListener("click", () => {
+    const id = store.get().sceneId;
+    const st = store.get().scene;
+    if (!id || !st) return;
+    let [w, h] = $("shot-size").value.split("x").map(Number);
+    if (!w) {
+      const c = $("canvas");
+      const dpr = window.devicePixelRatio || 1;
+      w = Math.round(c.clientWidth * dpr);
+      h = Math.round(c.clientHeight * dpr);
+    }
+    const a = $("shot-link");
+    a.href = withToken(`${scenePath(id, "frame")}?width=${w}&height=${h}&format=png`);
+    a.download = `${st.dataset}-${id}-t${st.t}-${w}x${h}.png`;
+    a.click();
+  });
+  return { togglePanel };
+}
