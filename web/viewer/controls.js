@@ -1,5 +1,5 @@
 // The control bar: dataset, render mode (+ isosurface value), shading, adaptive quality, image
-// scale, samples per voxel, preset, lens on/off and slices in 3D. Each control sends its scene
+// scale, samples per voxel, preset, lens on/off, slices in 3D and reset view. Each control sends its scene
 // event; every scene state is reflected back into them (so another viewer's change shows here).
 
 import { $ } from "../lib/dom.js";
@@ -28,6 +28,7 @@ export function setupControls(store, outbox) {
     return { mode: "isosurface", value: v };
   }
   const sendMode = () => send({ type: "set-mode", mode: mode() });
+  $("reset-view").addEventListener("click", () => send({ type: "reset-camera" }));
 
   $("mode").addEventListener("change", sendMode);
   $("iso").addEventListener("change", sendMode);

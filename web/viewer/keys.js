@@ -1,7 +1,7 @@
 // The keyboard shortcuts and the help overlay (? or H shows them all; Esc closes it and unpins
 // a probe). With the 3D view focused (or nothing): arrows move the lens in x/y, PageUp/PageDown
 // in z, +/- resize it, shift+arrows orbit by 5°, z/Z zoom. Anywhere but in a text field: L lens
-// on/off, S slices in 3D, M next render mode, C clip-plane panel, V movie panel, K add a movie
+// on/off, S slices in 3D, R reset the view, M next render mode, C clip-plane panel, V movie panel, K add a movie
 // keyframe, D dataset information, P screenshot, I isosurface from the probe, space
 // play/pause, [ / ] previous / next time step.
 
@@ -47,6 +47,7 @@ export function setupKeys(store, outbox, canvas, f) {
     else if (k === "v") f.movie.togglePanel();
     else if (k === "k") f.movie.addKey();
     else if (k === "d") f.info.togglePanel();
+    else if (k === "r") outbox.send({ type: "reset-camera" });
     else if (k === "p") $("shot").click();
     else if (k === "l") f.controls.toggle("lens-on");
     else if (k === "s") f.controls.toggle("slices-3d");

@@ -1519,10 +1519,11 @@ async fn movie_keyframes_preview_and_render_in_the_viewer() {
 }
 
 /// The dataset information panel (D) shows what the API says of the dataset, the orientation
-/// of each data axis in words, and the screenshot button (P) downloads a server-rendered PNG of
-/// the chosen size (the view's size by default).
+/// of each data axis in words; reset view (R, or its button) goes back to the first camera; and
+/// the screenshot button (P) downloads a server-rendered PNG of the chosen size (the view's size
+/// by default).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn dataset_information_and_screenshots_at_a_chosen_size() {
+async fn dataset_information_reset_view_and_screenshots_at_a_chosen_size() {
     let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     fill_store(root.path(), true);
@@ -1574,6 +1575,32 @@ async fn dataset_information_and_screenshots_at_a_chosen_size() {
     )
     .await;
     assert_eq!(runs, json!(["L→R", "A→P", "L→R", "S→I (oblique)"]));
+
+    // Reset view (R, or the button) after an orbit: the scene's first camera again.
+    let first = camera(c).await;
+    let rev = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap();
+    canvas
+        .send_keys(&format!("{}{}", Key::Shift, Key::Left))
+        .await
+        .unwrap();
+    let rev = next_rev(c, "an orbit", rev).await;
+    assert_ne!(camera(c).await, first);
+    canvas.send_keys("r").await.unwrap();
+    let rev = next_rev(c, "reset view", rev).await;
+    assert_eq!(camera(c).await, first);
+    canvas.send_keys("z").await.unwrap();
+    let rev = next_rev(c, "a zoom", rev).await;
+    c.find(Locator::Id("reset-view"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    next_rev(c, "reset view by the button", rev).await;
+    assert_eq!(camera(c).await, first);
 
     // Screenshots: the chosen size, then the view's.
     let view = js(c, "const c = document.getElementById('canvas'); return [Math.round(c.clientWidth * devicePixelRatio), Math.round(c.clientHeight * devicePixelRatio)];").await;

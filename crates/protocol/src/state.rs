@@ -264,6 +264,9 @@ pub enum SceneEvent {
     SetQuality {
         quality: QualityChoice,
     },
+    /// Back to the dataset's first camera, the one a new scene of it starts with (servers look
+    /// the dataset's orientation up; without it, [`front_camera`] of the volume's box).
+    ResetCamera,
     SetHistogramFollowsLens {
         enabled: bool,
     },
@@ -316,6 +319,7 @@ impl SceneEvent {
             SceneEvent::SetShading { .. } => "set-shading",
             SceneEvent::SetQuality { .. } => "set-quality",
             SceneEvent::SetHistogramFollowsLens { .. } => "set-histogram-follows-lens",
+            SceneEvent::ResetCamera => "reset-camera",
         }
     }
 
@@ -329,6 +333,7 @@ impl SceneEvent {
                 | SceneEvent::Orbit { .. }
                 | SceneEvent::Pan { .. }
                 | SceneEvent::Zoom { .. }
+                | SceneEvent::ResetCamera
         )
     }
 }
@@ -627,6 +632,9 @@ impl SceneState {
                     ));
                 }
                 self.quality = *q;
+            }
+            SceneEvent::ResetCamera => {
+                self.camera = front_camera(self.dims, self.spacing, None);
             }
             SceneEvent::SetHistogramFollowsLens { enabled } => {
                 self.histogram_follows_lens = *enabled

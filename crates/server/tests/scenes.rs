@@ -797,3 +797,57 @@ async fn deleting_a_scene_closes_its_clients() {
     assert_eq!(u16::from(f.code), 1001);
     assert_eq!(f.reason.as_str(), "scene removed");
 }
+
+/// `reset-camera` takes a scene back to the camera it started with — the dataset's first
+/// camera, which follows its orientation (a feet-first head: superior is −z, so the camera's
+/// up points down the voxel z axis), not the plain front of the box.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reset_camera_returns_to_the_first_camera_of_an_oriented_dataset() {
+    let s = start().await;
+    let vol =
+        voltile_core::Volume::<i16>::from_fn(voltile_core::Dims::new(24, 20, 16), |x, y, z| {
+            ((x + y + z) % 7) as i16 * 100
+        });
+    let space = voltile_core::Space {
+        frame: voltile_core::Frame::Ras,
+        directions: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+        ..voltile_core::Space::default()
+    };
+    let mut r = voltile_formats::memory::MemoryReader::new(
+        vol.into(),
+        voltile_core::Spacing::default(),
+        "feet-first head",
+    )
+    .with_space(space);
+    s.store()
+        .import(
+            "feet-first",
+            &mut r,
+            &voltile_store::ImportOptions::default(),
+            &voltile_store::NoProgress,
+        )
+        .unwrap();
+    let id = new_scene(s.addr, "feet-first").await;
+    let first = get(s.addr, &format!("/api/scenes/{id}")).await.json()["state"]["camera"].clone();
+    assert!(first["up"][2].as_f64().unwrap() < -0.9, "{first}");
+    let post = |events: serde_json::Value| {
+        let (addr, id) = (s.addr, id.clone());
+        async move {
+            let r = request(
+                addr,
+                "POST",
+                &format!("/api/scenes/{id}/events"),
+                &[],
+                events.to_string().as_bytes(),
+            )
+            .await;
+            assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        }
+    };
+    post(json!([{"type": "orbit", "dx_degrees": 40.0, "dy_degrees": 10.0}, {"type": "zoom", "factor": 1.5}])).await;
+    let moved = get(s.addr, &format!("/api/scenes/{id}")).await.json()["state"]["camera"].clone();
+    assert_ne!(moved, first);
+    post(json!([{"type": "reset-camera"}])).await;
+    let back = get(s.addr, &format!("/api/scenes/{id}")).await.json()["state"]["camera"].clone();
+    assert_eq!(back, first);
+}

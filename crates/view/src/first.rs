@@ -1,8 +1,9 @@
 //! The state a new scene of a stored dataset starts from: the same for a new viewer scene, a
 //! dataset switch and `voltile render` without `--tf`, so they all show the same first picture.
 
+use voltile_core::camera::Camera;
 use voltile_protocol::SceneState;
-use voltile_store::Dataset;
+use voltile_store::{Dataset, DatasetInfo};
 
 /// [`SceneState::for_dataset`] (the front camera, the centred lens) with the dataset's first
 /// look ([`voltile_ops::first_look`]: a transfer function computed from its histograms, and
@@ -20,14 +21,18 @@ pub fn first_state(ds: &Dataset) -> SceneState {
     tracing::debug!(dataset = %info.name, rule = ?look.rule, "first look");
     s.tf = look.tf;
     s.shading = look.shading;
-    // The front of the patient, whatever the storage order, when the dataset says where that is.
+    s.camera = first_camera(info);
+    s
+}
+
+/// The camera a new scene of a dataset starts with (and `reset-camera` goes back to): in front
+/// of the patient and superior up, whatever the storage order, when the dataset says where that
+/// is; else the front of the volume's box.
+pub fn first_camera(info: &DatasetInfo) -> Camera {
     let space = &info.space;
     let ras: Option<[[f64; 3]; 3]> = (0..3)
         .map(|j| space.ras_direction(j))
         .collect::<Option<Vec<_>>>()
         .map(|cols| std::array::from_fn(|i| std::array::from_fn(|j| cols[j][i])));
-    if ras.is_some() {
-        s.camera = voltile_protocol::front_camera(info.dims, info.spacing, ras);
-    }
-    s
+    voltile_protocol::front_camera(info.dims, info.spacing, ras)
 }

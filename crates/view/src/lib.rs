@@ -40,7 +40,7 @@ mod stream;
 
 pub use cache::{VolumeCache, VolumeKey};
 pub use error::ViewError;
-pub use first::first_state;
+pub use first::{first_camera, first_state};
 pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
 pub use service::{

@@ -939,6 +939,7 @@ pub fn components() -> Value {
         event("set-mode", &[("mode", r("RenderMode"))], &[]),
         event("set-shading", &[("enabled", boolean.clone())], &[]),
         event("set-quality", &[("quality", r("QualityChoice"))], &[]),
+        event("reset-camera", &[], &[]),
         event(
             "set-histogram-follows-lens",
             &[("enabled", boolean.clone())],

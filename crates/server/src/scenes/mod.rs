@@ -133,8 +133,8 @@ impl SceneRegistry {
     }
 
     /// Applies one event to `hub` (a dataset switch starts from the new dataset's default
-    /// state, looked up in `store`), broadcasts it and schedules the save. Returns the new
-    /// revision.
+    /// state, looked up in `store`; `reset-camera` goes to the dataset's first camera, which
+    /// knows its orientation), broadcasts it and schedules the save. Returns the new revision.
     pub fn apply(
         &self,
         store: &Store,
@@ -148,6 +148,16 @@ impl SceneRegistry {
                     ServerError::from_store(&format!("event set-dataset on scene {}", hub.id), e)
                 })?;
                 Some(voltile_view::first_state(&ds))
+            }
+            SceneEvent::ResetCamera => {
+                let (_, st) = hub.snapshot();
+                let info = store.info(&st.dataset).map_err(|e| {
+                    ServerError::from_store(&format!("event reset-camera on scene {}", hub.id), e)
+                })?;
+                let camera = voltile_view::first_camera(&info);
+                let rev = hub.apply(&SceneEvent::SetCamera { camera }, from, None)?;
+                self.persist.changed(hub);
+                return Ok(rev);
             }
             _ => None,
         };
