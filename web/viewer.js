@@ -70,6 +70,8 @@ exposeTestHook({
   clipPlanes: () => ({ planes: store.get().clip.planes, sel: store.get().clip.sel }),
   /** {on, steps, log: [{t, rev, frame_rev, ms}]}: time playback. */
   playback: () => playback.stats,
+  /** {scale: {length, unit, px}, axes: [{axis, label, dx, dy}]}: the scale bar and axes marker. */
+  marks: () => store.get().marks,
   /** {keys, job}: the movie panel's keyframes ([[key]] entries) and its last job's JSON. */
   movie: () => store.get().movie,
   /** Roam latencies: [{ms, first_ms, rev, first_timings, refined_timings, key}]. */

@@ -1,11 +1,16 @@
 // What is drawn over the 3D view (the overlay canvas): the outline of each clip plane where it
 // cuts the volume box (the selected one highlighted while the clip panel is open, planes that
-// are off dashed) and the probe's marker (pink when pinned). Projected through the scene's
-// camera onto the virtual frame (view.js) and cropped to this canvas's part of it.
+// are off dashed), the probe's marker (pink when pinned), the axes marker (bottom left: the
+// data axes x, y, z as the camera sees them, each labelled with the anatomical or world
+// direction its positive end points to when the dataset says) and the scale bar (bottom right:
+// a round length in the dataset's units at the depth of the camera's target). Projected through
+// the scene's camera onto the virtual frame (view.js) and cropped to this canvas's part of it.
+// Store part `marks`: {scale: {length, unit, px}, axes: [{axis, label, dx, dy}]} for the tests.
 
 import { basis, cross, dot, norm, project, sub3 } from "../lib/camera.js";
 import { fitCanvas } from "../lib/dom.js";
 import { planeGeom, volumeBox } from "./clip.js";
+import { axisRuns } from "./info.js";
 import { fromFrame, frameAspect } from "./view.js";
 
 /** The polygon where a plane {point, normal} cuts the box [0, size] (world points, in order), or []. */
@@ -36,7 +41,87 @@ function planePolygon(g, size) {
     .map((x) => x.p);
 }
 
+/** Short names of the UDUNITS lengths the formats write. */
+const UNIT_SHORT = { millimeter: "mm", micrometer: "µm", micron: "µm", nanometer: "nm", centimeter: "cm", meter: "m", kilometer: "km", angstrom: "Å", foot: "ft", inch: "in" };
+
+/** The largest 1, 2 or 5 × 10^k not above `v`. */
+function roundLength(v) {
+  const p = 10 ** Math.floor(Math.log10(v));
+  return [5, 2, 1].map((m) => m * p).find((x) => x <= v) || p;
+}
+
+/** The scale bar: a round length whose bar is at most `maxPx` long, at the target's depth. */
+function scaleBar(st, b, info, toPx, maxPx) {
+  const t = st.camera.target;
+  const { half } = volumeBox(st);
+  const p0 = toPx(t);
+  const p1 = toPx(t.map((v, k) => v + b.right[k] * half));
+  if (!p0 || !p1) return null;
+  const perUnit = Math.hypot(p1[0] - p0[0], p1[1] - p0[1]) / half;
+  if (!(perUnit > 0) || !Number.isFinite(perUnit)) return null;
+  const length = roundLength(maxPx / perUnit);
+  const units = (info && info.space && info.space.units) || [];
+  const u = units[0];
+  return { length, unit: u ? UNIT_SHORT[u] || u : "units", px: length * perUnit };
+}
+
+/** The data axes as the camera sees them: screen directions (y down), longest 1. */
+function axesMarker(b, info) {
+  const sp = info && info.space;
+  const frame = (sp && sp.frame) || "unspecified";
+  const dirs = (sp && sp.directions) || [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
+  return [0, 1, 2].map((a) => {
+    const e = [0, 0, 0];
+    e[a] = 1;
+    const runs = axisRuns(dirs[a], frame).replace(" (oblique)", "");
+    const end = frame === "unspecified" ? "" : runs.slice(-1);
+    return { axis: "xyz"[a], label: end ? `${"xyz"[a]} ${end}` : "xyz"[a], dx: dot(e, b.right), dy: -dot(e, b.up) };
+  });
+}
+
 export function setupOverlay(store, overlay) {
+  function drawMarks(g, st, b, W, H, dpr, toPx) {
+    const info = store.get().info;
+    const axes = axesMarker(b, info);
+    const scale = scaleBar(st, b, info, toPx, 140 * dpr);
+    const font = `${11 * dpr}px ui-monospace, monospace`;
+    g.font = font;
+    g.lineWidth = 2 * dpr;
+    // Axes marker: from a centre 44 px in from the bottom-left corner, 30 px long.
+    const cx = 44 * dpr;
+    const cy = H - 44 * dpr;
+    const len = 30 * dpr;
+    const colours = { x: "#ff6b6b", y: "#6bdc6b", z: "#6ba8ff" };
+    // The axis pointing most away from the viewer is drawn first.
+    const order = [...axes].sort((p, q) => Math.hypot(p.dx, p.dy) - Math.hypot(q.dx, q.dy));
+    for (const a of order) {
+      g.strokeStyle = colours[a.axis];
+      g.fillStyle = colours[a.axis];
+      g.beginPath();
+      g.moveTo(cx, cy);
+      g.lineTo(cx + a.dx * len, cy + a.dy * len);
+      g.stroke();
+      g.fillText(a.label, cx + a.dx * (len + 6 * dpr) - 4 * dpr, cy + a.dy * (len + 6 * dpr) + 4 * dpr);
+    }
+    if (scale) {
+      const x1 = W - 16 * dpr;
+      const x0 = x1 - scale.px;
+      const y = H - 18 * dpr;
+      g.strokeStyle = "rgba(255, 255, 255, 0.9)";
+      g.fillStyle = "rgba(255, 255, 255, 0.9)";
+      g.beginPath();
+      g.moveTo(x0, y - 5 * dpr);
+      g.lineTo(x0, y);
+      g.lineTo(x1, y);
+      g.lineTo(x1, y - 5 * dpr);
+      g.stroke();
+      const text = `${scale.length} ${scale.unit}`;
+      g.fillText(text, (x0 + x1) / 2 - g.measureText(text).width / 2, y - 7 * dpr);
+    }
+    const marks = { scale, axes };
+    if (JSON.stringify(marks) !== JSON.stringify(store.get().marks)) store.set({ marks });
+  }
+
   function draw() {
     const [W, H, dpr] = fitCanvas(overlay);
     const g = overlay.getContext("2d");
@@ -46,6 +131,14 @@ export function setupOverlay(store, overlay) {
     const b = basis(st.camera);
     if (!b) return;
     const aspect = frameAspect(view, W / Math.max(1, H));
+    const toPx = (p) => {
+      const f = project(st.camera, b, aspect, p);
+      if (!f) return null;
+      const [x, y] = fromFrame(view, ...f);
+      return [x * W, y * H];
+    };
+    // A wall's tiles show the picture alone (one marker per tile would repeat it).
+    if (!view.tile) drawMarks(g, st, b, W, H, dpr, toPx);
     const { size } = volumeBox(st);
     (clip ? clip.planes : []).forEach((pl, i) => {
       if (!pl.on && i !== clip.sel) return;
@@ -82,6 +175,6 @@ export function setupOverlay(store, overlay) {
       g.stroke();
     }
   }
-  store.subscribe(["scene", "view", "clip", "probe", "frame"], draw);
+  store.subscribe(["scene", "view", "clip", "probe", "frame", "info"], draw);
   new ResizeObserver(draw).observe(overlay);
 }

@@ -1576,7 +1576,75 @@ async fn dataset_information_reset_view_and_screenshots_at_a_chosen_size() {
     .await;
     assert_eq!(runs, json!(["L→R", "A→P", "L→R", "S→I (oblique)"]));
 
+    // The axes marker and the scale bar: x to the right and z up from the first camera; a
+    // zoom by 1.2 makes a unit 1.2 times longer on the screen.
+    let marks = wait_js(c, "the marks", "return window.voltileTest.marks();", |v| {
+        v["scale"].is_object()
+    })
+    .await;
+    // Each axis on the screen is its component along the camera's right and up.
+    let cam = camera(c).await;
+    let fwd = sub3(vec3(&cam["target"]), vec3(&cam["eye"]));
+    let up0 = vec3(&cam["up"]);
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let unit = |a: [f64; 3]| {
+        let l = len3(a);
+        [a[0] / l, a[1] / l, a[2] / l]
+    };
+    let right = unit(cross(fwd, up0));
+    let up = cross(right, unit(fwd));
+    for k in 0..3 {
+        let dx = marks["axes"][k]["dx"].as_f64().unwrap();
+        let dy = marks["axes"][k]["dy"].as_f64().unwrap();
+        assert!(
+            (dx - right[k]).abs() < 1e-9 && (dy + up[k]).abs() < 1e-9,
+            "{marks} {cam}"
+        );
+    }
+    assert_eq!(marks["scale"]["unit"], json!("units"), "{marks}");
+    let per_unit =
+        |m: &Value| m["scale"]["px"].as_f64().unwrap() / m["scale"]["length"].as_f64().unwrap();
+    let rev0 = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap();
+    canvas.send_keys("z").await.unwrap();
+    next_rev(c, "zoom in", rev0).await;
+    let zoomed = wait_js(
+        c,
+        "the marks after a zoom",
+        "return window.voltileTest.marks();",
+        |v| {
+            (v["scale"]["px"].as_f64().unwrap_or(0.0)
+                / v["scale"]["length"].as_f64().unwrap_or(1.0)
+                - per_unit(&marks))
+            .abs()
+                > 1e-9
+        },
+    )
+    .await;
+    let ratio = per_unit(&zoomed) / per_unit(&marks);
+    assert!((ratio - 1.2).abs() < 0.02, "{marks} → {zoomed}");
+    let corner = js(
+        c,
+        "const o = document.getElementById('overlay'); const d = o.getContext('2d').getImageData(0, o.height - 90, 90, 90).data;
+         let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;",
+    )
+    .await;
+    assert!(
+        corner.as_u64().unwrap() > 50,
+        "the axes marker is drawn: {corner}"
+    );
+
     // Reset view (R, or the button) after an orbit: the scene's first camera again.
+    canvas.send_keys("r").await.unwrap();
+    next_rev(c, "reset after the zoom", rev0 + 1).await;
     let first = camera(c).await;
     let rev = js(c, "return window.voltileTest.scene().rev;")
         .await
