@@ -29,6 +29,14 @@ export function axisRuns(d, frame) {
   return (sign ? `${neg}→${pos}` : `${pos}→${neg}`) + oblique;
 }
 
+/** Short names of the UDUNITS lengths the formats write. */
+export const UNIT_SHORT = { millimeter: "mm", micrometer: "µm", micron: "µm", nanometer: "nm", centimeter: "cm", meter: "m", kilometer: "km", angstrom: "Å", foot: "ft", inch: "in" };
+
+/** The short name of a unit (as written when it has none). */
+export function shortUnit(u) {
+  return u ? UNIT_SHORT[u] || u : "";
+}
+
 /** A number for the panel: up to 6 significant digits, no trailing zeros. */
 function num(v) {
   if (v == null || !Number.isFinite(v)) return "—";
@@ -50,13 +58,18 @@ export function infoRows(info) {
   const d = info.dims;
   const s = info.spacing;
   const sp = info.space || {};
-  const units = sp.units || [null, null, null];
+  const units = (sp.units || [null, null, null]).map(shortUnit);
+  // "1 × 1 × 2 mm" when the axes share a unit, else each number with its own.
+  const triple = (v) => {
+    if (units.every((u) => u === units[0])) return `${v.map(num).join(" × ")}${units[0] ? " " + units[0] : ""}`;
+    return v.map((x, i) => `${num(x)}${units[i] ? " " + units[i] : ""}`).join(" × ");
+  };
   const unit = (i) => (units[i] ? ` ${units[i]}` : "");
   const rows = [
     ["dataset", info.name],
     ["dimensions", `${d.x} × ${d.y} × ${d.z} voxels`],
-    ["spacing", `${num(s.x)}${unit(0)} × ${num(s.y)}${unit(1)} × ${num(s.z)}${unit(2)}`],
-    ["extent", `${num(d.x * s.x)}${unit(0)} × ${num(d.y * s.y)}${unit(1)} × ${num(d.z * s.z)}${unit(2)}`],
+    ["spacing", triple([s.x, s.y, s.z])],
+    ["extent", triple([d.x * s.x, d.y * s.y, d.z * s.z])],
     ["type", info.voxel_type],
     ["value range", `${num(info.value_range[0])} … ${num(info.value_range[1])}`],
   ];

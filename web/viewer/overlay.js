@@ -10,7 +10,7 @@
 import { basis, cross, dot, norm, project, sub3 } from "../lib/camera.js";
 import { fitCanvas } from "../lib/dom.js";
 import { planeGeom, volumeBox } from "./clip.js";
-import { axisRuns } from "./info.js";
+import { axisRuns, shortUnit } from "./info.js";
 import { fromFrame, frameAspect } from "./view.js";
 
 /** The polygon where a plane {point, normal} cuts the box [0, size] (world points, in order), or []. */
@@ -41,9 +41,6 @@ function planePolygon(g, size) {
     .map((x) => x.p);
 }
 
-/** Short names of the UDUNITS lengths the formats write. */
-const UNIT_SHORT = { millimeter: "mm", micrometer: "µm", micron: "µm", nanometer: "nm", centimeter: "cm", meter: "m", kilometer: "km", angstrom: "Å", foot: "ft", inch: "in" };
-
 /** The largest 1, 2 or 5 × 10^k not above `v`. */
 function roundLength(v) {
   const p = 10 ** Math.floor(Math.log10(v));
@@ -62,7 +59,7 @@ function scaleBar(st, b, info, toPx, maxPx) {
   const length = roundLength(maxPx / perUnit);
   const units = (info && info.space && info.space.units) || [];
   const u = units[0];
-  return { length, unit: u ? UNIT_SHORT[u] || u : "units", px: length * perUnit };
+  return { length, unit: shortUnit(u) || "units", px: length * perUnit };
 }
 
 /** The data axes as the camera sees them: screen directions (y down), longest 1. */
