@@ -11,6 +11,7 @@
 import { api, apiJson, openScene, pageLink, scenePath } from "./lib/api.js";
 import { $, devicePos, fitCanvas } from "./lib/dom.js";
 import { newestWins } from "./lib/newest.js";
+import { evalPoints } from "./lib/tf.js";
 import { SceneSocket } from "./lib/socket.js";
 import { exposeTestHook } from "./lib/testhook.js";
 
@@ -232,21 +233,7 @@ function drawBar() {
   g.putImageData(img, 0, 0);
 }
 
-function eval1d(v) {
-  const p = tf ? tf.points : [];
-  if (!p.length) return [0, 0, 0, 0];
-  if (v <= p[0].value) return p[0].rgba;
-  if (v >= p[p.length - 1].value) return p[p.length - 1].rgba;
-  for (let i = 1; i < p.length; i++) {
-    if (v <= p[i].value) {
-      const a = p[i - 1];
-      const b = p[i];
-      const t = b.value > a.value ? (v - a.value) / (b.value - a.value) : 1;
-      return a.rgba.map((x, k) => x + (b.rgba[k] - x) * t);
-    }
-  }
-  return [0, 0, 0, 0];
-}
+const eval1d = (v) => evalPoints(tf, v);
 
 function draw1d() {
   const [W, H, dpr] = fitCanvas(one);

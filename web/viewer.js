@@ -20,6 +20,7 @@ import { setupControls } from "./viewer/controls.js";
 import { ServerFrameSource } from "./viewer/frames.js";
 import { setupInfo } from "./viewer/info.js";
 import { setupKeys } from "./viewer/keys.js";
+import { setupLegend } from "./viewer/legend.js";
 import { setupLens } from "./viewer/lens.js";
 import { setupMovie } from "./viewer/movie.js";
 import { Outbox } from "./viewer/outbox.js";
@@ -49,6 +50,7 @@ const clip = setupClip(store, outbox);
 const movie = setupMovie(store, outbox);
 const info = setupInfo(store);
 setupOverlay(store, $("overlay"));
+setupLegend(store);
 setupStatus(store, connection.connected, lens.roams);
 setupKeys(store, outbox, canvas, { lens, clip, probe, controls, playback, movie, info });
 
@@ -72,6 +74,8 @@ exposeTestHook({
   playback: () => playback.stats,
   /** {scale: {length, unit, px}, axes: [{axis, label, dx, dy}]}: the scale bar and axes marker. */
   marks: () => store.get().marks,
+  /** {domain, labels, widgets: [[lo, hi]]}: the colour legend. */
+  legend: () => store.get().legend,
   /** {keys, job}: the movie panel's keyframes ([[key]] entries) and its last job's JSON. */
   movie: () => store.get().movie,
   /** Roam latencies: [{ms, first_ms, rev, first_timings, refined_timings, key}]. */

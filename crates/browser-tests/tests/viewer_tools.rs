@@ -1642,6 +1642,57 @@ async fn dataset_information_reset_view_and_screenshots_at_a_chosen_size() {
         "the axes marker is drawn: {corner}"
     );
 
+    // The colour legend: the scene's transfer function over its domain, labelled in data
+    // units; it follows a new transfer function and shows a 2D widget's value span.
+    let legend = wait_js(
+        c,
+        "the legend",
+        "return window.voltileTest.legend();",
+        |v| v.is_object(),
+    )
+    .await;
+    let tf = js(c, "return window.voltileTest.state().tf;").await;
+    assert_eq!(legend["domain"], tf["domain"], "{legend}");
+    let id = js(c, "return window.voltileTest.scene().id;").await;
+    let id = id.as_str().unwrap();
+    let mut hot = tf.clone();
+    hot["domain"] = json!([-2.0, 6.0]);
+    hot["points"] = json!([{"value": -2.0, "rgba": [0.0, 0.0, 1.0, 0.0]}, {"value": 6.0, "rgba": [1.0, 0.0, 0.0, 1.0]}]);
+    hot["widgets"] = json!([{"value_range": [0.0, 2.0], "gradient_range": [0.0, 1.0], "color": [0.0, 1.0, 0.0], "opacity": 0.5}]);
+    hot["gradient_max"] = json!(1.0);
+    let r = common::http_async(
+        addr,
+        "POST",
+        &format!("/api/scenes/{id}/events"),
+        Some(&json!([{"type": "set-tf", "tf": hot}]).to_string()),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let legend = wait_js(
+        c,
+        "the legend of the new function",
+        "const l = window.voltileTest.legend(); return l.domain[0] === -2 ? l : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    assert_eq!(legend["labels"], json!(["-2", "2", "6"]), "{legend}");
+    assert_eq!(legend["widgets"], json!([[0, 2]]), "{legend}");
+    // The right end is the last point's red at full opacity, the left end transparent (the
+    // dark background).
+    let ends = js(
+        c,
+        "const l = document.getElementById('legend'); const g = l.getContext('2d'); const y = Math.round(12 * devicePixelRatio);
+         return [Array.from(g.getImageData(l.width - 1, y, 1, 1).data), Array.from(g.getImageData(0, y, 1, 1).data)];",
+    )
+    .await;
+    let right = &ends[0];
+    assert!(
+        right[0].as_u64().unwrap() > 240 && right[1].as_u64().unwrap() < 20,
+        "{ends}"
+    );
+    let left = &ends[1];
+    assert!(left[2].as_u64().unwrap() < 60, "{ends}");
+
     // Reset view (R, or the button) after an orbit: the scene's first camera again.
     canvas.send_keys("r").await.unwrap();
     next_rev(c, "reset after the zoom", rev0 + 1).await;
