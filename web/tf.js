@@ -8,7 +8,7 @@
 // `window.voltileTest` (lib/testhook.js, documented in web/README.md) gives scripts and the
 // browser tests a few views of the editor and one action.
 
-import { api, apiJson, openScene, pageLink, scenePath } from "./lib/api.js";
+import { api, apiJson, openScene, pageLink, param, rememberScene, scenePath } from "./lib/api.js";
 import { $, devicePos, fitCanvas } from "./lib/dom.js";
 import { newestWins } from "./lib/newest.js";
 import { evalPoints } from "./lib/tf.js";
@@ -654,9 +654,47 @@ function onState(st, msg) {
   redraw();
 }
 
+/** Without a scene in the link: the scenes to attach to (the newest first), or a new scene when
+ * there is none. Resolves to the chosen scene's id. */
+async function chooseScene() {
+  const scenes = await apiJson("/api/scenes");
+  if (!scenes.length) return (await openScene()).id;
+  const sel = $("scene-choice");
+  sel.innerHTML = "";
+  for (const sc of [...scenes].reverse()) {
+    const o = document.createElement("option");
+    o.value = sc.id;
+    o.textContent = `${sc.id}: ${sc.dataset}${sc.clients ? ` (${sc.clients} attached)` : ""}`;
+    sel.appendChild(o);
+  }
+  const o = document.createElement("option");
+  o.value = "";
+  o.textContent = "a new scene";
+  sel.appendChild(o);
+  $("scene-pick").hidden = false;
+  statusEl.textContent = "choose the scene whose transfer function to edit";
+  return new Promise((resolve) => {
+    $("scene-attach").addEventListener("click", async () => {
+      $("scene-pick").hidden = true;
+      statusEl.textContent = "";
+      if (sel.value) {
+        rememberScene(sel.value);
+        resolve(sel.value);
+      } else resolve((await openScene()).id);
+    }, { once: true });
+  });
+}
+
 async function main() {
   try {
-    const id = await openScene();
+    let id;
+    if (param("scene") || param("copy")) {
+      const opened = await openScene();
+      id = opened.id;
+      if (opened.notice) statusEl.textContent = opened.notice;
+    } else {
+      id = await chooseScene();
+    }
     sceneId = id;
     $("scene-id").textContent = "scene " + id;
     $("open-viewer").href = pageLink("index.html");

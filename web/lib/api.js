@@ -41,17 +41,19 @@ export function scenePath(id, route) {
   return `/api/scenes/${encodeURIComponent(id)}/${route}`;
 }
 
-/** Replaces the page URL's query so that it names the scene (a pasted link reopens it). */
+/** Replaces the page URL's query so that it names the scene (a pasted link rejoins it). */
 export function rememberScene(id) {
   const p = new URLSearchParams(location.search);
   p.set("scene", id);
   p.delete("dataset");
+  p.delete("copy");
   history.replaceState(null, "", location.pathname + "?" + p.toString());
 }
 
-/** Creates a scene for `dataset` (or the store's first one); returns its id. */
-export async function createScene(dataset) {
-  const body = dataset ? { dataset } : {};
+/** Creates a scene for `dataset` (or the store's first one), or a copy of scene `copyOf`;
+ * returns its id. */
+export async function createScene(dataset, copyOf = null) {
+  const body = copyOf ? { copy_of: copyOf } : dataset ? { dataset } : {};
   const j = await apiJson("/api/scenes", {
     method: "POST",
     headers: { "Content-Type": "application/json" },
@@ -60,23 +62,54 @@ export async function createScene(dataset) {
   return j.id;
 }
 
-/** Opens the page's scene: `?scene=` when given, else a new one for `?dataset=` (or the first). */
+/** Whether a scene exists. */
+async function sceneExists(id) {
+  try {
+    await apiJson("/api/scenes/" + encodeURIComponent(id));
+    return true;
+  } catch (_) {
+    return false;
+  }
+}
+
+/** Links to a scene: `join` opens the live scene itself (everyone on it sees and changes the
+ * same view), `copy` opens an independent copy of it as it is when the link is opened. */
+export function sceneLinks(id) {
+  const link = (key) => {
+    const u = new URL(location.href);
+    const p = new URLSearchParams(u.search);
+    p.delete("scene");
+    p.delete("copy");
+    p.delete("dataset");
+    p.set(key, id);
+    u.search = p.toString();
+    return u.toString();
+  };
+  return { join: link("scene"), copy: link("copy") };
+}
+
+/** Opens the page's scene: `?scene=` joins it, `?copy=` starts a copy of it, else a new scene
+ * for `?dataset=` (or the first). Returns {id, notice}: the notice says what happened when the
+ * link could not be followed as written (a stale link), or that this is a copy. */
 export async function openScene() {
-  let id = param("scene");
-  if (id) {
-    // A link to a scene that no longer exists (e.g. the server restarted): start a new one.
-    try {
-      await apiJson("/api/scenes/" + encodeURIComponent(id));
-    } catch (e) {
-      console.warn(`scene ${id}: ${e.message}; opening a new scene`);
-      id = null;
+  const join = param("scene");
+  const copy = param("copy");
+  let notice = null;
+  let id = null;
+  if (join) {
+    if (await sceneExists(join)) id = join;
+    else notice = `scene ${join} of this link no longer exists (the server was restarted, or the scene was removed): this is a new scene`;
+  } else if (copy) {
+    if (await sceneExists(copy)) {
+      id = await createScene(null, copy);
+      notice = `a copy of scene ${copy}: changes here do not reach it (its own link joins it)`;
+    } else {
+      notice = `scene ${copy}, which this link copies, no longer exists (the server was restarted, or the scene was removed): this is a new scene`;
     }
   }
-  if (!id) {
-    id = await createScene(param("dataset"));
-    rememberScene(id);
-  }
-  return id;
+  if (!id) id = await createScene(param("dataset"));
+  if (id !== join) rememberScene(id);
+  return { id, notice };
 }
 
 /** The URL of the other page (`viewer` ↔ `tf.html`) for the same scene and token. */

@@ -4,7 +4,7 @@
 // event that made it and whether this page sent it), `info` (the scene dataset's
 // /api/datasets/{name}) and `error`.
 
-import { apiJson, createScene, openScene, pageLink, param, rememberScene } from "../lib/api.js";
+import { apiJson, createScene, openScene, pageLink, param, rememberScene, sceneLinks } from "../lib/api.js";
 import { $ } from "../lib/dom.js";
 import { SceneSocket } from "../lib/socket.js";
 
@@ -18,7 +18,9 @@ export function setupConnection(store, frames) {
     socket?.close();
     store.set({ sceneId: id });
     $("scene-id").textContent = "scene " + id;
-    $("share").href = new URL(location.href).toString();
+    const links = sceneLinks(id);
+    $("share").href = links.join;
+    $("share-copy").href = links.copy;
     $("open-tf").href = pageLink("tf.html");
     const s = new SceneSocket(id, {
       onState: (scene, msg) => store.set({ scene, rev: msg.rev, change: { cause: msg.cause ?? null, mine: s.mine(msg) } }),
@@ -44,10 +46,18 @@ export function setupConnection(store, frames) {
     }
   });
 
+  /** A notice about the scene the link opened (a copy, a stale link), until dismissed. */
+  function showNotice(text) {
+    $("notice").hidden = !text;
+    $("notice-text").textContent = text || "";
+  }
+  $("notice-close").addEventListener("click", () => showNotice(null));
+
   $("new-scene").addEventListener("click", async () => {
     try {
       const id = await createScene($("dataset").value || null);
       rememberScene(id);
+      showNotice(null);
       attach(id);
     } catch (e) {
       store.set({ error: e.message });
@@ -66,7 +76,9 @@ export function setupConnection(store, frames) {
         sel.appendChild(o);
       }
       if (param("dataset")) sel.value = param("dataset");
-      attach(await openScene());
+      const { id, notice } = await openScene();
+      showNotice(notice);
+      attach(id);
     } catch (e) {
       store.set({ error: e.message });
     }

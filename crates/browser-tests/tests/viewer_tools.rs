@@ -1744,3 +1744,155 @@ async fn dataset_information_reset_view_and_screenshots_at_a_chosen_size() {
     }
     assert_no_console_errors(c, "viewer").await;
 }
+
+/// Scene links: the join link opens the live scene itself; the copy link an independent copy
+/// of it (the page says so, and changes to the copy do not reach the original); a stale link
+/// says the scene no longer exists; the editor opened without a scene offers the scenes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scene_links_join_or_copy_and_a_stale_link_says_so() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &base, "blobs").await;
+    let a = js(c, "return window.voltileTest.scene().id;").await;
+    let a = a.as_str().unwrap().to_string();
+    let links = js(
+        c,
+        "return [document.getElementById('share').href, document.getElementById('share-copy').href, document.getElementById('notice').hidden];",
+    )
+    .await;
+    assert!(
+        links[0].as_str().unwrap().ends_with(&format!("?scene={a}")),
+        "{links}"
+    );
+    assert!(
+        links[1].as_str().unwrap().ends_with(&format!("?copy={a}")),
+        "{links}"
+    );
+    assert_eq!(links[2], json!(true), "no notice on a plain start");
+    let state_a = js(c, "return window.voltileTest.state();").await;
+
+    // The copy link: a new scene with the same state, which says it is a copy.
+    c.goto(links[1].as_str().unwrap()).await.unwrap();
+    settled_frame(c, 0).await;
+    let b = js(c, "return window.voltileTest.scene().id;").await;
+    let b = b.as_str().unwrap().to_string();
+    assert_ne!(b, a);
+    assert!(
+        c.current_url()
+            .await
+            .unwrap()
+            .as_str()
+            .ends_with(&format!("?scene={b}"))
+    );
+    let notice = js(
+        c,
+        "const n = document.getElementById('notice'); return n.hidden ? null : n.textContent;",
+    )
+    .await;
+    assert!(
+        notice
+            .as_str()
+            .unwrap()
+            .contains(&format!("a copy of scene {a}")),
+        "{notice}"
+    );
+    assert_eq!(js(c, "return window.voltileTest.state();").await, state_a);
+    // Changing the copy leaves the original as it was.
+    let rev = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap();
+    c.find(Locator::Id("canvas"))
+        .await
+        .unwrap()
+        .send_keys("z")
+        .await
+        .unwrap();
+    next_rev(c, "a zoom of the copy", rev).await;
+    let original = common::http_async(addr, "GET", &format!("/api/scenes/{a}"), None)
+        .await
+        .json();
+    for k in ["eye", "target", "up"] {
+        assert_eq!(
+            vec3(&original["state"]["camera"][k]),
+            vec3(&state_a["camera"][k]),
+            "{k}"
+        );
+    }
+
+    // The join link: the live scene itself, no notice.
+    c.goto(links[0].as_str().unwrap()).await.unwrap();
+    settled_frame(c, 0).await;
+    assert_eq!(
+        js(c, "return window.voltileTest.scene().id;").await,
+        json!(a)
+    );
+    assert_eq!(
+        js(c, "return document.getElementById('notice').hidden;").await,
+        json!(true)
+    );
+
+    // A stale link says so, and opens a new scene.
+    c.goto(&format!("{base}/?scene=s999")).await.unwrap();
+    settled_frame(c, 0).await;
+    let notice = js(
+        c,
+        "const n = document.getElementById('notice'); return n.hidden ? null : n.textContent;",
+    )
+    .await;
+    assert!(
+        notice
+            .as_str()
+            .unwrap()
+            .contains("scene s999 of this link no longer exists"),
+        "{notice}"
+    );
+    let fresh = js(c, "return window.voltileTest.scene().id;").await;
+    assert!(
+        fresh != json!(a) && fresh != json!(b) && fresh != json!("s999"),
+        "{fresh}"
+    );
+
+    // The editor without a scene: the scenes to attach to.
+    c.goto(&format!("{base}/tf.html")).await.unwrap();
+    let options = wait_js(
+        c,
+        "the scene chooser",
+        "const p = document.getElementById('scene-pick'); return p.hidden ? null : [...document.querySelectorAll('#scene-choice option')].map((o) => o.value);",
+        |v| v.is_array(),
+    )
+    .await;
+    for id in [&a, &b] {
+        assert!(
+            options.as_array().unwrap().contains(&json!(id)),
+            "{options}"
+        );
+    }
+    js(
+        c,
+        &format!("document.getElementById('scene-choice').value = '{a}'; document.getElementById('scene-attach').click(); return 1;"),
+    )
+    .await;
+    wait_js(
+        c,
+        "attached to the chosen scene",
+        "return document.getElementById('scene-id').textContent;",
+        |v| v == &json!(format!("scene {a}")),
+    )
+    .await;
+    assert!(
+        c.current_url()
+            .await
+            .unwrap()
+            .as_str()
+            .ends_with(&format!("?scene={a}"))
+    );
+    assert_no_console_errors(c, "editor").await;
+}

@@ -851,3 +851,65 @@ async fn reset_camera_returns_to_the_first_camera_of_an_oriented_dataset() {
     let back = get(s.addr, &format!("/api/scenes/{id}")).await.json()["state"]["camera"].clone();
     assert_eq!(back, first);
 }
+
+/// `copy_of` makes an independent scene from another's current state; a missing scene is a
+/// 404 and a dataset beside it a 400.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_scene_copy_starts_from_the_state_of_the_other_and_stays_apart() {
+    let s = start().await;
+    let a = new_scene(s.addr, "blobs").await;
+    let post = |body: serde_json::Value| {
+        let addr = s.addr;
+        async move {
+            request(
+                addr,
+                "POST",
+                "/api/scenes",
+                &[("content-type", "application/json")],
+                body.to_string().as_bytes(),
+            )
+            .await
+        }
+    };
+    let ev = |id: &str, events: serde_json::Value| {
+        let (addr, id) = (s.addr, id.to_string());
+        async move {
+            let r = request(
+                addr,
+                "POST",
+                &format!("/api/scenes/{id}/events"),
+                &[],
+                events.to_string().as_bytes(),
+            )
+            .await;
+            assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        }
+    };
+    ev(
+        &a,
+        json!([{"type": "set-shading", "enabled": true}, {"type": "zoom", "factor": 2.0}]),
+    )
+    .await;
+    let r = post(json!({"copy_of": a, "events": [{"type": "set-mode", "mode": {"mode": "mip"}}]}))
+        .await;
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    let b = r.json()["id"].as_str().unwrap().to_string();
+    assert_ne!(a, b);
+    let sa = get(s.addr, &format!("/api/scenes/{a}")).await.json()["state"].clone();
+    let sb = get(s.addr, &format!("/api/scenes/{b}")).await.json()["state"].clone();
+    assert_eq!(sb["camera"], sa["camera"]);
+    assert_eq!(sb["shading"], true);
+    assert_eq!(sb["mode"]["mode"], "mip");
+    assert_eq!(sa["mode"]["mode"], "composite");
+    ev(&b, json!([{"type": "zoom", "factor": 2.0}])).await;
+    let sa2 = get(s.addr, &format!("/api/scenes/{a}")).await.json()["state"].clone();
+    assert_eq!(
+        sa2["camera"], sa["camera"],
+        "the copy's changes stay in the copy"
+    );
+    let r = post(json!({"copy_of": "s9999"})).await;
+    assert_eq!(r.status, 404, "{}", r.error());
+    let r = post(json!({"copy_of": a, "dataset": "wave"})).await;
+    assert_eq!(r.status, 400, "{}", r.error());
+    assert!(r.error().contains("copy_of"), "{}", r.error());
+}

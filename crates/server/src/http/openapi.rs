@@ -508,9 +508,9 @@ pub const ROUTES: &[Route] = &[
         .responds(&[ok_json!("Removed", "removed"), E400, Resp::error(404, "no saved transfer function of that name")]),
     Route::get("/api/scenes", "Scenes with their dataset, revision and attached clients")
         .responds(&[ok_json!("SceneList", "the scenes")]),
-    Route::post("/api/scenes", "Create a scene of a dataset (default: the first of the store), with events applied to its default state")
-        .body(Body::optional_json("NewSceneBody", "the dataset and events, both optional; an empty body, or null, is {}"))
-        .responds(&[ok_json!("SceneCreated", "the scene, created").status(201).links(SCENE_LINKS), E400, Resp::error(404, "no such dataset"), Resp::error(422, "an event the scene cannot take, or a store without datasets"), Resp::error(429, "max_scenes scenes exist and none can be evicted (each has clients)")]),
+    Route::post("/api/scenes", "Create a scene of a dataset (default: the first of the store), or a copy of another scene's current state (copy_of: an independent scene), with events applied to its first state")
+        .body(Body::optional_json("NewSceneBody", "the dataset (or copy_of) and events, all optional; an empty body, or null, is {}"))
+        .responds(&[ok_json!("SceneCreated", "the scene, created").status(201).links(SCENE_LINKS), E400, Resp::error(404, "no such dataset, or no scene to copy"), Resp::error(422, "an event the scene cannot take, or a store without datasets"), Resp::error(429, "max_scenes scenes exist and none can be evicted (each has clients)")]),
     Route::get("/api/scenes/{id}", "The state and revision of a scene")
         .params(&[SCENE])
         .responds(&[ok_json!("Scene", "the scene"), E404_SCENE]),
@@ -683,7 +683,8 @@ pub fn document(datasets: &[String]) -> Value {
         for (schema, field) in [("JobRequest", "source"), ("NewScene", "dataset")] {
             let name = json!({"allOf": [r("Name")], "examples": datasets});
             if schema == "NewScene" {
-                schemas[schema]["properties"][field] = json!({"oneOf": [name, {"type": "null"}]});
+                schemas[schema]["oneOf"][0]["properties"][field] =
+                    json!({"oneOf": [name, {"type": "null"}]});
             } else if let Some(variants) = schemas[schema]["oneOf"].as_array_mut() {
                 for v in variants {
                     v["properties"][field] = name.clone();
@@ -1225,17 +1226,22 @@ pub fn components() -> Value {
         ),
         (
             "NewScene",
-            object(
-                &[],
-                &[
-                    ("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})),
-                    (
-                        "events",
-                        json!({"type": "array", "items": r("NewSceneEvent")}),
-                    ),
-                ],
-                true,
-            ),
+            // A scene of a dataset, or a copy of another scene ("share a copy"), never both.
+            json!({"oneOf": [
+                object(
+                    &[],
+                    &[
+                        ("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})),
+                        ("events", json!({"type": "array", "items": r("NewSceneEvent")})),
+                    ],
+                    true,
+                ),
+                object(
+                    &[("copy_of", json!({"type": "string", "description": "the id of the scene whose current state the new scene starts from"}))],
+                    &[("events", json!({"type": "array", "items": r("NewSceneEvent")}))],
+                    true,
+                ),
+            ]}),
         ),
         (
             "SceneCreated",

@@ -11,7 +11,7 @@ use axum::extract::Path;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
-use voltile_protocol::SceneEvent;
+use voltile_protocol::{SceneEvent, SceneState};
 
 /// The body of `POST /api/scenes` (all optional).
 #[derive(serde::Deserialize, Default)]
@@ -19,16 +19,30 @@ use voltile_protocol::SceneEvent;
 pub struct NewScene {
     #[serde(default)]
     dataset: Option<String>,
+    /// Start from a copy of this scene's current state (the viewer's "share a copy" link): an
+    /// independent scene, not joined to it.
+    #[serde(default)]
+    copy_of: Option<String>,
     /// Events applied to the default state before the scene is published.
     #[serde(default)]
     events: Vec<SceneEvent>,
 }
 
-/// `POST /api/scenes {"dataset": "...", "events": [...]}`: a new scene (dataset defaults to the
-/// first in the store).
+/// `POST /api/scenes {"dataset": "...", "events": [...]}` or `{"copy_of": "s3", "events": [...]}`:
+/// a new scene (dataset defaults to the first in the store; a copy starts from the other scene's
+/// state as it is now).
 pub async fn create_scene(app: AppState, body: JsonBody<Option<NewScene>>) -> ApiResult<Response> {
     let what = body.what.as_str();
     let req = body.value.unwrap_or_default();
+    if let Some(src) = &req.copy_of {
+        if req.dataset.is_some() {
+            return Err(ServerError::BadRequest(format!(
+                "{what}: give \"dataset\" or \"copy_of\", not both (a copy shows its scene's dataset)"
+            )));
+        }
+        let state = (*app.scenes.get(what, src)?.snapshot().1).clone();
+        return publish_scene(&app, what, state, &req.events);
+    }
     let name = match req.dataset {
         Some(n) => n,
         None => app
@@ -48,12 +62,22 @@ pub async fn create_scene(app: AppState, body: JsonBody<Option<NewScene>>) -> Ap
         .dataset(&name)
         .map_err(|e| ServerError::from_store(what, e))?;
     // The first look reads a coarse level (at most 8 MiB) for its gradient histogram.
-    let mut state = app
+    let state = app
         .compute
         .run(what, move || voltile_view::first_state(&ds))
         .await
         .map_err(|e| ServerError::from_view(what, e))?;
-    for (i, ev) in req.events.iter().enumerate() {
+    publish_scene(&app, what, state, &req.events)
+}
+
+/// Applies a new scene's `events` to its first `state` and publishes it: 201 with its id.
+fn publish_scene(
+    app: &AppState,
+    what: &str,
+    mut state: SceneState,
+    events: &[SceneEvent],
+) -> ApiResult<Response> {
+    for (i, ev) in events.iter().enumerate() {
         if matches!(ev, SceneEvent::SetDataset { .. }) {
             return Err(ServerError::BadRequest(format!(
                 "{what}: events[{i}]: give the dataset as \"dataset\", not as an event"
