@@ -23,6 +23,7 @@ const statusEl = $("tf-status");
 let socket = null;
 let state = null;
 let tf = null; // the edited transfer function (the scene's, plus local edits)
+let axes = { value: [], gradient: [] }; // the histogram's ticks, as drawn
 let histo = null; // {vmin, vmax, gmin, gmax, vbins, gbins, log: Float32Array, source, region, level}
 let histoKey = ""; // what the shown (or loading) histogram is of
 let gradFull = null; // the data's largest gradient magnitude (from an automatic-range histogram)
@@ -46,6 +47,8 @@ exposeTestHook({
   histLoads: () => histLoads,
   /** The gradient range the vertical axis shows: [min, max]. */
   gradAxis: () => [gradMin(), gradMax()],
+  /** The histogram's tick values as drawn: {value: [...], gradient: [...]}. */
+  axes: () => axes,
   /** Widget `i`'s rectangle on the histogram canvas, CSS pixels from its top-left corner. */
   widgetBox(i) {
     const w = tf && tf.widgets[i];
@@ -214,6 +217,52 @@ function drawHist() {
     g.strokeStyle = "#000";
     g.stroke();
   });
+  drawAxes(g, W, H, dpr);
+}
+
+/** Round tick values covering [lo, hi]: about `n` of them at 1, 2 or 5 × 10^k apart. */
+export function ticks(lo, hi, n) {
+  const span = hi - lo;
+  if (!(span > 0) || !Number.isFinite(span)) return [lo];
+  const p = 10 ** Math.floor(Math.log10(span / n));
+  // The 1-2-5 step whose tick count is nearest `n`.
+  const steps = [1, 2, 5, 10, 20].map((m) => m * p);
+  const step = steps.reduce((a, b) => (Math.abs(span / b - n) < Math.abs(span / a - n) ? b : a));
+  const out = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) out.push(Number(v.toPrecision(12)));
+  return out;
+}
+
+/** The histogram's axes: value ticks along the bottom, gradient-magnitude ticks up the left,
+ * labelled in data units (the test hook's `axes()` lists them). */
+function drawAxes(g, W, H, dpr) {
+  const [d0, d1] = domain();
+  const vt = ticks(d0, d1, 6);
+  const gt = ticks(gradMin(), gradMax(), 4);
+  g.font = `${10 * dpr}px ui-monospace, monospace`;
+  g.fillStyle = "rgba(255, 255, 255, 0.85)";
+  g.strokeStyle = "rgba(255, 255, 255, 0.5)";
+  g.lineWidth = 1 * dpr;
+  const lab = (v) => String(Number(v.toPrecision(4)));
+  for (const v of vt) {
+    const x = vToX(v, W);
+    g.beginPath();
+    g.moveTo(x, H);
+    g.lineTo(x, H - 5 * dpr);
+    g.stroke();
+    const t = lab(v);
+    const tw = g.measureText(t).width;
+    g.fillText(t, Math.min(W - tw, Math.max(0, x - tw / 2)), H - 7 * dpr);
+  }
+  for (const v of gt) {
+    const y = gToY(v, H);
+    g.beginPath();
+    g.moveTo(0, y);
+    g.lineTo(5 * dpr, y);
+    g.stroke();
+    g.fillText(lab(v), 7 * dpr, Math.max(10 * dpr, Math.min(H - 18 * dpr, y + 4 * dpr)));
+  }
+  axes = { value: vt, gradient: gt };
 }
 
 function drawBar() {
@@ -292,6 +341,7 @@ function reflectSelection() {
   if (w) {
     $("w-color").value = hex(w.color);
     $("w-opacity").value = w.opacity;
+    $("w-opacity-out").value = Number(w.opacity).toFixed(2);
     $("w-profile").value = w.profile || "constant";
   }
   const p = tf && tf.points[selectedPoint];
@@ -421,6 +471,7 @@ for (const [id, event, set] of [
     const w = tf && tf.widgets[selected];
     if (!w) return;
     set(w, $(id).value);
+    $("w-opacity-out").value = Number(w.opacity).toFixed(2);
     redraw();
     sendTf();
   });

@@ -34,6 +34,12 @@ export function setupControls(store, outbox) {
   $("iso").addEventListener("change", sendMode);
   $("shading").addEventListener("change", () => send({ type: "set-shading", enabled: $("shading").checked }));
   for (const id of ["adaptive", "scale", "spv"]) $(id).addEventListener("change", () => send({ type: "set-quality", quality: quality() }));
+  // The sliders' numbers, while dragging too.
+  const showNumbers = () => {
+    $("scale-out").value = Number($("scale").value).toFixed(2);
+    $("spv-out").value = Number($("spv").value).toFixed(2);
+  };
+  for (const id of ["scale", "spv"]) $(id).addEventListener("input", showNumbers);
   $("preset").addEventListener("change", () => {
     const p = $("preset").value;
     if (p) send({ type: "set-preset", preset: p });
@@ -66,6 +72,7 @@ export function setupControls(store, outbox) {
     $("adaptive").checked = st.quality.adaptive;
     $("scale").value = st.quality.image_scale;
     $("spv").value = st.quality.samples_per_voxel;
+    showNumbers();
     $("lens-on").checked = !!st.lens;
     $("slices-3d").checked = st.slices.show_in_3d;
     if ($("dataset").value !== st.dataset) $("dataset").value = st.dataset;

@@ -875,6 +875,28 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     )
     .await;
     assert_eq!(h["source"], json!("dataset"));
+    // Numbers on the histogram's axes: round values inside the value domain along the bottom,
+    // inside the gradient axis up the left, increasing.
+    let axes = js(c, "return window.voltileTest.axes();").await;
+    let (tf, grad) = (
+        js(c, "return window.voltileTest.tf().domain;").await,
+        js(c, "return window.voltileTest.gradAxis();").await,
+    );
+    for (ticks, range) in [(&axes["value"], &tf), (&axes["gradient"], &grad)] {
+        let t: Vec<f64> = ticks
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let (lo, hi) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
+        assert!(t.len() >= 3, "{axes} over {range}");
+        assert!(t.windows(2).all(|w| w[0] < w[1]), "{axes}");
+        assert!(
+            t.iter().all(|&v| v >= lo - 1e-9 && v <= hi + 1e-9),
+            "{axes} over {range}"
+        );
+    }
     assert_eq!(
         js(
             c,
@@ -1362,6 +1384,11 @@ async fn movie_keyframes_preview_and_render_in_the_viewer() {
     assert_eq!(
         js(c, "return document.getElementById('movie-panel').hidden;").await,
         json!(false)
+    );
+    // Numbers beside the quality sliders, following a drag.
+    assert_eq!(
+        js(c, "const s = document.getElementById('scale'); s.value = '0.45'; s.dispatchEvent(new Event('input')); return [document.getElementById('scale-out').value, document.getElementById('spv-out').value];").await,
+        json!(["0.45", "1.00"])
     );
     let start_camera = camera(c).await;
     c.find(Locator::Id("movie-add"))
