@@ -2,8 +2,10 @@
 //! serve` over the scene WebSocket the way the viewer does, and prints a Markdown report.
 //!
 //! - **Complete frames** (the viewer's default): send `set-time`, wait for the first frame of
-//!   that revision, send the next step at once (the rate capped only by the frames): steps/s
-//!   at the context level (no lens), and with a lens at level 0.
+//!   that revision, send the next step at once, with the scene's playback rate (its most
+//!   steps/s, to which the interactive quality adapts) `VOLTILE_PLAY_COMPLETE_RATE` (15, the
+//!   goal): steps/s at the context level (no lens), and with a lens at level 0, and the image
+//!   scale the frames had.
 //! - **Jumps**: `set-time` to a random step, time to the first frame of that revision.
 //! - **Fixed rate**: a step every 1/rate s whatever the frames do, with the lens: the share
 //!   of frames drawn without their lens (`FrameHeader.complete` false).
@@ -163,6 +165,7 @@ struct Stages {
     render: Vec<f64>,
     encode: Vec<f64>,
     wait: Vec<f64>,
+    scale: Vec<f64>,
 }
 
 impl Stages {
@@ -173,25 +176,27 @@ impl Stages {
         self.render.push(ms("render_ms"));
         self.encode.push(ms("encode_ms"));
         self.wait.push(ms("wait_ms"));
+        self.scale.push(h["image_scale"].as_f64().unwrap_or(0.0));
     }
 
     fn medians(&mut self) -> String {
         format!(
-            "read {:.1}, render {:.1}, encode {:.1}, wait {:.1}",
+            "read {:.1}, render {:.1}, encode {:.1}, wait {:.1} | {:.2}",
             median(&mut self.read),
             median(&mut self.render),
             median(&mut self.encode),
-            median(&mut self.wait)
+            median(&mut self.wait),
+            median(&mut self.scale)
         )
     }
 }
 
 /// Plays `steps` steps in complete-frame mode; returns steps/s, the per-step ms and the
 /// frames' stage timings.
-async fn play_complete(ws: &mut Ws, steps: u64, n: u64) -> (f64, Vec<f64>, Stages) {
+async fn play_complete(ws: &mut Ws, steps: u64, n: u64, rate: f64) -> (f64, Vec<f64>, Stages) {
     let rev = event(
         ws,
-        json!({"type": "set-playback", "playback": {"playing": true, "mode": "complete", "rate": 120}}),
+        json!({"type": "set-playback", "playback": {"playing": true, "mode": "complete", "rate": rate}}),
     )
     .await;
     first_frame_of(ws, rev).await;
@@ -222,6 +227,7 @@ async fn main() {
     let steps = env("VOLTILE_PLAY_STEPS", n);
     let jumps = env("VOLTILE_PLAY_JUMPS", 20u64);
     let rate = env("VOLTILE_PLAY_RATE", 15.0f64);
+    let complete_rate = env("VOLTILE_PLAY_COMPLETE_RATE", 15.0f64);
     let mut out = String::new();
     out += &format!(
         "Dataset `{dataset}`: {}×{}×{} {} × {n} steps; view {}×{}, adaptive (interactive) quality.\n\n",
@@ -232,13 +238,16 @@ async fn main() {
         view.0,
         view.1
     );
-    out += "| run | steps/s | median ms per step | p90 ms | frame stages, median ms |\n|---|---:|---:|---:|---|\n";
+    out += &format!(
+        "Complete frames at a playback rate of {complete_rate} steps/s (the most; the interactive quality adapts to it).\n\n"
+    );
+    out += "| run | steps/s | median ms per step | p90 ms | frame stages, median ms | image scale, median |\n|---|---:|---:|---:|---|---:|\n";
     for (label, lens) in [
         ("complete frames, context level only", None),
         ("complete frames, with a lens at level 0", Some(lens_edge)),
     ] {
         let mut ws = scene(&addr, &dataset, lens, view).await;
-        let (sps, mut per, mut stages) = play_complete(&mut ws, steps, n).await;
+        let (sps, mut per, mut stages) = play_complete(&mut ws, steps, n, complete_rate).await;
         let label = match lens {
             Some(e) => format!("{label} ({e}³)"),
             None => label.to_string(),

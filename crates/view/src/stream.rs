@@ -135,6 +135,21 @@ async fn lens_in_memory(
     fs.cached(ds.as_ref(), ll, t, Some(lr)).is_some()
 }
 
+/// The render time an interactive frame of `state` aims at: the scene's target, or while it
+/// plays what is left of a step at the playback rate (its most in complete-frame mode, its
+/// pace at a fixed rate) once `overhead_ms` — loading and encoding, as the last frame took —
+/// are taken off, so that the quality adapts to the rate asked for. At least a tenth of the
+/// scene's target.
+pub fn render_target_seconds(state: &SceneState, overhead_ms: f64) -> f64 {
+    let target = state.quality.target_ms / 1e3;
+    let p = &state.playback;
+    if !p.playing || state.time_steps < 2 || !(p.rate > 0.0) {
+        return target;
+    }
+    let left = 1.0 / p.rate - overhead_ms.max(0.0) / 1e3;
+    left.clamp(target / 10.0, target)
+}
+
 /// Quiet time after a final frame before the lens's neighbours are prefetched.
 const NEIGHBOUR_PREFETCH_IDLE: Duration = Duration::from_millis(100);
 
@@ -312,6 +327,8 @@ pub async fn stream_frames(
     // Recent JPEG and PNG encode times, reserved out of the roam budget.
     let mut encode_ms = 10.0f64;
     let mut png_encode_ms = 10.0f64;
+    // What the last frame took to load its volumes (a played step's share besides rendering).
+    let mut loaded_ms = 0.0f64;
     let mut lens_read: Option<LensRead> = None;
     loop {
         let req = match pending.take() {
@@ -338,8 +355,9 @@ pub async fn stream_frames(
             image_scale: q.image_scale,
             samples_per_voxel: q.samples_per_voxel,
         };
-        let a = adaptive.get_or_insert_with(|| AdaptiveQuality::new(q.target_ms / 1e3, max));
-        a.target_seconds = q.target_ms / 1e3;
+        let target = render_target_seconds(&req.state, loaded_ms + encode_ms);
+        let a = adaptive.get_or_insert_with(|| AdaptiveQuality::new(target, max));
+        a.target_seconds = target;
         a.max = max;
         // Settle at once after a discrete event when nothing else is queued.
         let settle = !req.continuous && !rx.has_changed().unwrap_or(true);
@@ -421,6 +439,7 @@ pub async fn stream_frames(
             FrameFormat::Png => png_encode_ms = rendered.timings.encode_ms,
             FrameFormat::Jpeg => encode_ms = rendered.timings.encode_ms,
         }
+        loaded_ms = rendered.timings.read_ms + rendered.timings.transfer_ms;
         let mut timings = rendered.timings;
         // The lens histogram for the transfer-function editor, when asked for.
         let mut hist_msg = None;
@@ -596,5 +615,27 @@ mod tests {
         assert_eq!(steps_ahead(8, 1, 10, 3), [9, 0, 1]);
         assert_eq!(steps_ahead(1, -1, 10, 3), [0, 9, 8]);
         assert_eq!(steps_ahead(0, 1, 2, 3), [1]);
+    }
+
+    #[test]
+    fn a_playing_scene_renders_within_its_step_at_the_rate_asked_for() {
+        let mut s = at(0);
+        s.quality.target_ms = 60.0;
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        // Paused: the scene's own target, whatever loading took.
+        assert!(close(render_target_seconds(&s, 30.0), 0.060));
+        s.playback.playing = true;
+        s.playback.rate = 15.0;
+        // 1/15 s a step, 20 ms of it loading and encoding: 46.7 ms to render.
+        assert!(close(render_target_seconds(&s, 20.0), 1.0 / 15.0 - 0.020));
+        // Slow rates keep the scene's target; fast ones go down to a tenth of it.
+        s.playback.rate = 2.0;
+        assert!(close(render_target_seconds(&s, 20.0), 0.060));
+        s.playback.rate = 120.0;
+        assert!(close(render_target_seconds(&s, 20.0), 0.006));
+        // One step is not a series.
+        let mut one = s.clone();
+        one.time_steps = 1;
+        assert!(close(render_target_seconds(&one, 20.0), 0.060));
     }
 }
