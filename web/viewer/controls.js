@@ -44,12 +44,17 @@ export function setupControls(store, outbox) {
     const p = $("preset").value;
     if (p) send({ type: "set-preset", preset: p });
   });
+  // The lens the scene had last (of this dataset): switching the lens off and on brings it back.
+  let lastLens = null;
   $("lens-on").addEventListener("change", () => {
     const st = store.get().scene;
     if (!st) return;
     if (!$("lens-on").checked) return send({ type: "set-lens", region: null });
-    // A new lens: a quarter of each side, around the centre.
     const d = [st.dims.x, st.dims.y, st.dims.z];
+    if (lastLens && lastLens.dataset === st.dataset && lastLens.region.max.every((v, a) => v <= d[a])) {
+      return send({ type: "set-lens", region: lastLens.region });
+    }
+    // A new lens: a quarter of each side, around the centre.
     const min = d.map((n) => Math.max(0, Math.floor(n / 2) - Math.max(1, Math.floor(n / 8))));
     const max = d.map((n, a) => Math.min(n, Math.max(min[a] + 1, Math.floor(n / 2) + Math.max(1, Math.floor(n / 8)))));
     send({ type: "set-lens", region: { min, max } });
@@ -65,6 +70,7 @@ export function setupControls(store, outbox) {
   });
 
   store.subscribe(["scene"], ({ scene: st }) => {
+    if (st.lens) lastLens = { dataset: st.dataset, region: st.lens };
     $("mode").value = st.mode.mode;
     $("iso-label").hidden = st.mode.mode !== "isosurface";
     if (st.mode.mode === "isosurface" && document.activeElement !== $("iso")) $("iso").value = st.mode.value;

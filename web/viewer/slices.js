@@ -48,7 +48,18 @@ export function setupSlices(store, outbox, probe) {
     outbox.send({ type: "set-slices", slices: { x: p[0], y: p[1], z: p[2], show_in_3d: store.get().scene.slices.show_in_3d } });
   }
 
+  /** Whether the scene's transfer function colours nothing by value alone (only 2D widgets,
+   * which need a gradient a slice does not show): its slices would be empty. */
+  function twoDOnly(st) {
+    const tf = st && st.tf;
+    return !!tf && tf.widgets.length > 0 && tf.points.every((p) => p.rgba[3] === 0);
+  }
+
   function colorQuery() {
+    const st = store.get().scene;
+    const grayForced = $("slice-color").value !== "gray" && twoDOnly(st);
+    $("slice-note").hidden = !grayForced;
+    if (grayForced) return "color=gray";
     if ($("slice-color").value !== "gray") return "color=tf";
     const w = parseFloat($("wl-window").value);
     const c = parseFloat($("wl-center").value);

@@ -30,6 +30,14 @@ function setParts(el, parts) {
   );
 }
 
+/** Why a scene's lens shows nothing finer than the volume around it, or null when it does (or
+ * there is no lens). */
+export function lensNote(st, h) {
+  if (!st || !st.lens || h.lens_level != null) return null;
+  if (h.context_level === 0) return "the lens adds no detail: the whole volume is already at full resolution";
+  return "the lens adds no detail: no finer level of it fits the lens budget (make it smaller with −)";
+}
+
 /** `connected()` says whether the scene socket is open; `roams` is the lens's list. */
 export function setupStatus(store, connected, roams) {
   const statusEl = $("status");
@@ -55,6 +63,10 @@ export function setupStatus(store, connected, roams) {
       parts.push([" · ", `volume at ${detail(h.context_level)}${h.lens_level != null ? `, lens at ${detail(h.lens_level)}` : ""}`]);
       // Fixed-rate playback left out a lens that was not in memory yet.
       if (h.complete === false) parts.push([" · ", "incomplete: the lens is not loaded yet"]);
+      else {
+        const note = lensNote(store.get().scene, h);
+        if (note) parts.push([" · ", note]);
+      }
       const stages = [
         ["reading", t.read_ms], ["transfer", t.transfer_ms], ["histogram", t.histogram_ms],
         ["render", t.render_ms], ["encoding", t.encode_ms], ["waiting", t.wait_ms],

@@ -1281,6 +1281,41 @@ async fn keyboard_and_mouse_shortcuts_drive_the_scene() {
             > up["max"][0].as_u64().unwrap() - up["min"][0].as_u64().unwrap(),
         "{up} → {grown}"
     );
+    // L off and on again brings the moved, grown lens back (not a new centred one).
+    canvas.send_keys("l").await.unwrap();
+    rev = next_rev(c, "the lens off again", rev).await;
+    canvas.send_keys("l").await.unwrap();
+    rev = next_rev(c, "the lens back", rev).await;
+    assert_eq!(
+        js(c, "return window.voltileTest.state().lens;").await,
+        grown
+    );
+
+    // With the volume itself at full resolution the lens cannot add detail, and the status
+    // line says so.
+    let fixed = js_async(
+        c,
+        "const id = window.voltileTest.scene().id;
+         const r = await fetch(`/api/scenes/${id}/events`, {method: 'POST', headers: {'Content-Type': 'application/json'},
+           body: JSON.stringify([{type: 'set-levels', context: {kind: 'fixed', level: 0}, lens: {kind: 'auto'}}])});
+         return r.status;",
+    )
+    .await;
+    assert_eq!(fixed, json!(200));
+    wait_js(
+        c,
+        "the lens note",
+        "return document.getElementById('status').textContent;",
+        |v| {
+            v.as_str().is_some_and(|t| {
+                t.contains(
+                    "the lens adds no detail: the whole volume is already at full resolution",
+                )
+            })
+        },
+    )
+    .await;
+    rev = next_rev(c, "context at level 0", rev).await;
 
     // z zooms in: the eye comes 1.2 times closer to the target.
     let cam0 = camera(c).await;
@@ -1719,6 +1754,45 @@ async fn dataset_information_reset_view_and_screenshots_at_a_chosen_size() {
     );
     let left = &ends[1];
     assert!(left[2].as_u64().unwrap() < 60, "{ends}");
+
+    // A transfer function of 2D widgets only colours no slice: the panels go gray, and say so.
+    assert_eq!(
+        js(c, "return document.getElementById('slice-note').hidden;").await,
+        json!(true)
+    );
+    let loads = js(c, "return window.voltileTest.slices().loads;")
+        .await
+        .as_u64()
+        .unwrap();
+    let mut widgets_only = hot.clone();
+    widgets_only["points"] = json!([{"value": -2.0, "rgba": [0.0, 0.0, 0.0, 0.0]}, {"value": 6.0, "rgba": [1.0, 1.0, 1.0, 0.0]}]);
+    let r = common::http_async(
+        addr,
+        "POST",
+        &format!("/api/scenes/{id}/events"),
+        Some(&json!([{"type": "set-tf", "tf": widgets_only}]).to_string()),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    wait_js(
+        c,
+        "gray slices for a 2D-only function",
+        &format!("return !document.getElementById('slice-note').hidden && window.voltileTest.slices().loads >= {} ? 1 : null;", loads + 3),
+        |v| !v.is_null(),
+    )
+    .await;
+    // Gray pixels that are not black: the data in gray (a 2D-only function would leave the
+    // slice black but for its coloured crosshair).
+    let gray = js(
+        c,
+        "const p = document.getElementById('slice-z'); const d = p.getContext('2d').getImageData(0, 0, p.width, p.height).data;
+         let n = 0; for (let o = 0; o < d.length; o += 4) if (d[o] > 30 && Math.abs(d[o] - d[o + 1]) < 6 && Math.abs(d[o + 1] - d[o + 2]) < 6) n++; return n;",
+    )
+    .await;
+    assert!(
+        gray.as_u64().unwrap() > 1000,
+        "the slice shows the data in gray: {gray}"
+    );
 
     // Reset view (R, or the button) after an orbit: the scene's first camera again.
     canvas.send_keys("r").await.unwrap();

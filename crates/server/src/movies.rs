@@ -133,6 +133,32 @@ impl KeyAssets for ServerAssets<'_> {
     }
 }
 
+/// What a movie job renders: the resolved keyframes, the size and rate, the keyframe file's
+/// text (saved beside the MP4) and what the movie shows.
+struct MovieJob {
+    movie: movie::Movie,
+    width: u32,
+    height: u32,
+    fps: f64,
+    text: String,
+    label: String,
+}
+
+impl MovieJob {
+    fn spec<'a>(&'a self, output: &'a MovieOutput) -> MovieSpec<'a> {
+        MovieSpec {
+            movie: &self.movie,
+            width: self.width,
+            height: self.height,
+            fps: self.fps,
+            output,
+            resume: false,
+            keys_text: &self.text,
+            dataset: &self.label,
+        }
+    }
+}
+
 /// Checks a movie request and queues its job; the job's JSON view.
 pub async fn submit(app: &AppState, what: &str, req: MovieRequest) -> ApiResult<serde_json::Value> {
     let base = ServerAssets(app)
@@ -160,24 +186,21 @@ pub async fn submit(app: &AppState, what: &str, req: MovieRequest) -> ApiResult<
     let movie = keys
         .resolve(path, base.clone(), &ServerAssets(app))
         .map_err(|e| movie_error(what, e))?;
-    let output = MovieOutput::Mp4(PathBuf::from("movie.mp4"));
-    let label = format!("{} ({} {})", info.name, info.dims, info.voxel_type);
-    let spec = MovieSpec {
-        movie: &movie,
+    let job = MovieJob {
+        label: format!("{} ({} {})", info.name, info.dims, info.voxel_type),
+        movie,
         width,
         height,
         fps,
-        output: &output,
-        resume: false,
-        keys_text: &text,
-        dataset: &label,
+        text,
     };
-    let frames = movie::check_spec(&spec).map_err(|e| movie_error(what, e))?;
+    let frames = movie::check_spec(&job.spec(&MovieOutput::Mp4(PathBuf::from("movie.mp4"))))
+        .map_err(|e| movie_error(what, e))?;
     let limit = app.limits.max_movie_frames;
     if frames > limit {
         return Err(ServerError::TooLarge(format!(
             "{what}: {frames} frames ({} s at {fps} fps) is more than max_movie_frames {limit}",
-            movie.duration
+            job.movie.duration
         )));
     }
     let pixels = width as u64 * height as u64;
@@ -213,17 +236,7 @@ pub async fn submit(app: &AppState, what: &str, req: MovieRequest) -> ApiResult<
         let output = MovieOutput::Mp4(dir.join("movie.mp4"));
         std::fs::create_dir_all(&dir)
             .map_err(|e| ServerError::Internal(format!("{job_what}: {}: {e}", dir.display())))?;
-        let spec = MovieSpec {
-            movie: &movie,
-            width,
-            height,
-            fps,
-            output: &output,
-            resume: false,
-            keys_text: &text,
-            dataset: &label,
-        };
-        let report = movie::render_movie(&frames_service, &spec, counter.as_ref())
+        let report = movie::render_movie(&frames_service, &job.spec(&output), counter.as_ref())
             .map_err(|e| movie_error(&job_what, e))?;
         if let Err(e) = std::fs::rename(&report.keys_copy, dir.join("keys.toml")) {
             tracing::warn!("{job_what}: keeping the keyframes: {e}");

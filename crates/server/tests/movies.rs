@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{Resp, get, new_scene, request, start};
+use common::{Resp, get, new_scene, post_json, request, start};
 use serde_json::json;
 use std::net::SocketAddr;
 use std::process::Command;
@@ -61,14 +61,7 @@ fn probe(bytes: &[u8]) -> (u64, u32, u32, f64) {
 }
 
 async fn post_movie(addr: SocketAddr, body: serde_json::Value) -> Resp {
-    request(
-        addr,
-        "POST",
-        "/api/movies",
-        &[("content-type", "application/json")],
-        body.to_string().as_bytes(),
-    )
-    .await
+    post_json(addr, "/api/movies", &body).await
 }
 
 async fn wait_done(addr: SocketAddr, id: u64) -> serde_json::Value {
@@ -243,14 +236,10 @@ async fn bad_movie_requests_are_refused_naming_what_is_wrong() {
     let early = get(s.addr, &format!("/api/jobs/{id}/movie.mp4")).await;
     assert_eq!(early.status, 409, "{}", early.error());
     assert!(early.error().contains("still"), "{}", early.error());
-    let crop = request(
+    let crop = post_json(
         s.addr,
-        "POST",
         "/api/jobs",
-        &[("content-type", "application/json")],
-        json!({"op": "crop", "source": "wave", "output": "wave-c", "region": "0,0,0:4,4,4"})
-            .to_string()
-            .as_bytes(),
+        &json!({"op": "crop", "source": "wave", "output": "wave-c", "region": "0,0,0:4,4,4"}),
     )
     .await;
     assert_eq!(crop.status, 202);

@@ -830,24 +830,10 @@ async fn reset_camera_returns_to_the_first_camera_of_an_oriented_dataset() {
     let id = new_scene(s.addr, "feet-first").await;
     let first = get(s.addr, &format!("/api/scenes/{id}")).await.json()["state"]["camera"].clone();
     assert!(first["up"][2].as_f64().unwrap() < -0.9, "{first}");
-    let post = |events: serde_json::Value| {
-        let (addr, id) = (s.addr, id.clone());
-        async move {
-            let r = request(
-                addr,
-                "POST",
-                &format!("/api/scenes/{id}/events"),
-                &[],
-                events.to_string().as_bytes(),
-            )
-            .await;
-            assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
-        }
-    };
-    post(json!([{"type": "orbit", "dx_degrees": 40.0, "dy_degrees": 10.0}, {"type": "zoom", "factor": 1.5}])).await;
+    events(s.addr, &id, json!([{"type": "orbit", "dx_degrees": 40.0, "dy_degrees": 10.0}, {"type": "zoom", "factor": 1.5}])).await;
     let moved = get(s.addr, &format!("/api/scenes/{id}")).await.json()["state"]["camera"].clone();
     assert_ne!(moved, first);
-    post(json!([{"type": "reset-camera"}])).await;
+    events(s.addr, &id, json!([{"type": "reset-camera"}])).await;
     let back = get(s.addr, &format!("/api/scenes/{id}")).await.json()["state"]["camera"].clone();
     assert_eq!(back, first);
 }
@@ -860,32 +846,10 @@ async fn a_scene_copy_starts_from_the_state_of_the_other_and_stays_apart() {
     let a = new_scene(s.addr, "blobs").await;
     let post = |body: serde_json::Value| {
         let addr = s.addr;
-        async move {
-            request(
-                addr,
-                "POST",
-                "/api/scenes",
-                &[("content-type", "application/json")],
-                body.to_string().as_bytes(),
-            )
-            .await
-        }
+        async move { post_json(addr, "/api/scenes", &body).await }
     };
-    let ev = |id: &str, events: serde_json::Value| {
-        let (addr, id) = (s.addr, id.to_string());
-        async move {
-            let r = request(
-                addr,
-                "POST",
-                &format!("/api/scenes/{id}/events"),
-                &[],
-                events.to_string().as_bytes(),
-            )
-            .await;
-            assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
-        }
-    };
-    ev(
+    events(
+        s.addr,
         &a,
         json!([{"type": "set-shading", "enabled": true}, {"type": "zoom", "factor": 2.0}]),
     )
@@ -901,7 +865,7 @@ async fn a_scene_copy_starts_from_the_state_of_the_other_and_stays_apart() {
     assert_eq!(sb["shading"], true);
     assert_eq!(sb["mode"]["mode"], "mip");
     assert_eq!(sa["mode"]["mode"], "composite");
-    ev(&b, json!([{"type": "zoom", "factor": 2.0}])).await;
+    events(s.addr, &b, json!([{"type": "zoom", "factor": 2.0}])).await;
     let sa2 = get(s.addr, &format!("/api/scenes/{a}")).await.json()["state"].clone();
     assert_eq!(
         sa2["camera"], sa["camera"],
@@ -912,4 +876,10 @@ async fn a_scene_copy_starts_from_the_state_of_the_other_and_stays_apart() {
     let r = post(json!({"copy_of": a, "dataset": "wave"})).await;
     assert_eq!(r.status, 400, "{}", r.error());
     assert!(r.error().contains("copy_of"), "{}", r.error());
+}
+
+/// Posts scene events to scene `id` over HTTP; they must be taken.
+async fn events(addr: std::net::SocketAddr, id: &str, events: serde_json::Value) {
+    let r = post_json(addr, &format!("/api/scenes/{id}/events"), &events).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
 }

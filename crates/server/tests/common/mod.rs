@@ -197,6 +197,12 @@ pub async fn get(addr: SocketAddr, path: &str) -> Resp {
     request(addr, "GET", path, &[], b"").await
 }
 
+/// `POST path` with a JSON body.
+pub async fn post_json(addr: SocketAddr, path: &str, body: &serde_json::Value) -> Resp {
+    let headers = [("content-type", "application/json")];
+    request(addr, "POST", path, &headers, body.to_string().as_bytes()).await
+}
+
 pub type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
