@@ -4,7 +4,7 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, put, report, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, write_input};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
@@ -13,13 +13,11 @@ fuzz_target!(|data: &[u8]| {
     let Some((&mode, rest)) = data.split_first() else {
         return;
     };
-    let dir = scratch_dir();
     let path = if mode & 1 == 0 {
-        put(&dir, "v.nii", rest)
+        write_input(&[("v.nii", rest)]).join("v.nii")
     } else {
         let (h, img) = rest.split_at(rest.len().min(348));
-        put(&dir, "v.img", img);
-        put(&dir, "v.hdr", h)
+        write_input(&[("v.img", img), ("v.hdr", h)]).join("v.hdr")
     };
     let opened = open_reader(&path, &OpenOptions::default());
     report(&opened);

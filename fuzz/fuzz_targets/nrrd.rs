@@ -4,19 +4,17 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, put, report, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, write_input};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
 
 fuzz_target!(|data: &[u8]| {
-    let dir = scratch_dir();
-    let path = put(&dir, "v.nrrd", data);
     let body = data
         .windows(2)
         .position(|w| w == b"\n\n")
         .map_or(data, |i| &data[i + 2..]);
-    put(&dir, "v.raw", body);
+    let path = write_input(&[("v.nrrd", data), ("v.raw", body)]).join("v.nrrd");
     let opened = open_reader(&path, &OpenOptions::default());
     report(&opened);
     if let Ok(mut r) = opened {

@@ -3,7 +3,7 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{FileFormat, OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, headerless_opts, put, report, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, headerless_opts, report, write_input};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
@@ -12,8 +12,7 @@ fuzz_target!(|data: &[u8]| {
     let Some((opts, file)) = headerless_opts(data) else {
         return;
     };
-    let dir = scratch_dir();
-    let path = put(&dir, "v.rle", file);
+    let path = write_input(&[("v.rle", file)]).join("v.rle");
     let opts = OpenOptions {
         format: Some(FileFormat::Rle),
         ..opts

@@ -2,14 +2,13 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use voltile_formats::{OpenOptions, open_reader};
-use voltile_fuzz::{LimitAlloc, drain, put, report, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, write_input};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
 
 fuzz_target!(|data: &[u8]| {
-    let dir = scratch_dir();
-    let path = put(&dir, "v.sgy", data);
+    let path = write_input(&[("v.sgy", data)]).join("v.sgy");
     let opened = open_reader(&path, &OpenOptions::default());
     report(&opened);
     if let Ok(mut r) = opened {

@@ -5,7 +5,7 @@
 //! root and in `0/`).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use voltile_fuzz::{LimitAlloc, drain, put, report, scratch_dir};
+use voltile_fuzz::{LimitAlloc, drain, report, write_input};
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc;
@@ -27,37 +27,34 @@ fuzz_target!(|data: &[u8]| {
         Some(i) => (&rest[..i], Some(&rest[i + 1..])),
         None => (rest, None),
     };
-    let dir = scratch_dir();
-    let img = dir.join("img");
-    match mode % 5 {
-        0 => {
-            // An array, or a group whose level 0 is the fixed array `0`.
-            put(&img, "zarr.json", meta);
-            put(&img, "0/zarr.json", V3_ARRAY.as_bytes());
-        }
-        1 => {
-            put(&img, "zarr.json", V3_GROUP.as_bytes());
-            put(&img, "0/zarr.json", meta);
-        }
-        2 => {
-            put(&img, ".zarray", meta);
-        }
-        3 => {
-            put(&img, ".zgroup", br#"{"zarr_format":2}"#);
-            put(&img, ".zattrs", meta);
-            put(&img, "0/.zarray", V2_ARRAY.as_bytes());
-        }
-        _ => {
-            put(&img, ".zgroup", br#"{"zarr_format":2}"#);
-            put(&img, ".zattrs", V2_ATTRS.as_bytes());
-            put(&img, "0/.zarray", meta);
-        }
-    }
+    let mut files: Vec<(&str, &[u8])> = match mode % 5 {
+        // An array, or a group whose level 0 is the fixed array `0`.
+        0 => vec![
+            ("img/zarr.json", meta),
+            ("img/0/zarr.json", V3_ARRAY.as_bytes()),
+        ],
+        1 => vec![
+            ("img/zarr.json", V3_GROUP.as_bytes()),
+            ("img/0/zarr.json", meta),
+        ],
+        2 => vec![("img/.zarray", meta)],
+        3 => vec![
+            ("img/.zgroup", br#"{"zarr_format":2}"#),
+            ("img/.zattrs", meta),
+            ("img/0/.zarray", V2_ARRAY.as_bytes()),
+        ],
+        _ => vec![
+            ("img/.zgroup", br#"{"zarr_format":2}"#),
+            ("img/.zattrs", V2_ATTRS.as_bytes()),
+            ("img/0/.zarray", meta),
+        ],
+    };
     if let Some(c) = chunk {
-        for key in ["c/0/0/0", "0.0.0", "0/c/0/0/0", "0/0.0.0"] {
-            put(&img, key, c);
+        for key in ["img/c/0/0/0", "img/0.0.0", "img/0/c/0/0/0", "img/0/0.0.0"] {
+            files.push((key, c));
         }
     }
+    let img = write_input(&files).join("img");
     let opened = voltile_store::open_foreign(&img);
     report(&opened);
     if let Ok(mut r) = opened {

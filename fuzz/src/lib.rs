@@ -1,5 +1,5 @@
 //! Shared harness code for the fuzz targets in `fuzz_targets/`: a scratch directory per process
-//! where each input is written as a real file, a reader drain that reads every slice under the
+//! where each input is written as real files ([`write_input`]), a reader drain that reads every slice under the
 //! declared-size limit, a decoder of the option bytes that headerless formats need, and a
 //! global allocator that aborts on any single allocation above [`MAX_ALLOC_BYTES`].
 //!
@@ -12,7 +12,13 @@
 //! that libFuzzer records, with or without a sanitizer.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::RefCell;
+use std::collections::{BTreeSet, HashMap};
+use std::fs::File;
+use std::io::Write;
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use voltile_core::{Dims, Endian, VoxelType};
 use voltile_formats::{OpenOptions, VolumeReader};
 
@@ -69,9 +75,10 @@ unsafe impl GlobalAlloc for LimitAlloc {
     }
 }
 
-/// A scratch directory for this process (under `/dev/shm` when it exists, so that writing each
-/// input costs no disk I/O), emptied of what a previous input left.
-pub fn scratch_dir() -> PathBuf {
+/// This process's scratch directory (under `/dev/shm` when it exists, so that writing each
+/// input costs no disk I/O): `voltile-fuzz-<pid>`, made once, emptied of anything a previous
+/// process with the same id left.
+fn scratch_root() -> PathBuf {
     let base = if Path::new("/dev/shm").is_dir() {
         PathBuf::from("/dev/shm")
     } else {
@@ -83,14 +90,125 @@ pub fn scratch_dir() -> PathBuf {
     dir
 }
 
-/// Writes `bytes` to `dir/name` (creating parent folders) and returns the path.
-pub fn put(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
-    let p = dir.join(name);
-    if let Some(parent) = p.parent() {
-        let _ = std::fs::create_dir_all(parent);
+/// What the scratch directory holds between inputs: the files of the last input (each kept
+/// open for writing) and the folders made for them.
+struct Scratch {
+    root: PathBuf,
+    /// Relative name → the open file, for every file of the last input.
+    files: HashMap<String, File>,
+    /// Folders (relative, never the root) that exist now, made for some file.
+    dirs: BTreeSet<String>,
+}
+
+static SCRATCH: Mutex<Option<Scratch>> = Mutex::new(None);
+
+/// The folders above a relative name, outermost first (`a/b/c` → `a`, `a/b`).
+fn ancestors(name: &str) -> impl Iterator<Item = &str> {
+    name.match_indices('/').map(|(i, _)| &name[..i])
+}
+
+/// Makes the scratch directory hold exactly `files` (relative names, `/` between folders, each
+/// with its bytes) and nothing else, then returns the directory: every input is read from real
+/// files, as if written into a fresh, empty folder.
+///
+/// Cheaper than emptying and refilling the folder for every input (the cost that bounded the
+/// file-reader targets at a few thousand executions per second): a file the previous input also
+/// had is rewritten in place through a handle kept open (`pwrite` and `ftruncate`: no path walk,
+/// no inode made or freed), only the files and folders this input lacks are removed, and only the
+/// missing folders are made. A later name must not be a folder of an earlier one.
+pub fn write_input(files: &[(&str, &[u8])]) -> PathBuf {
+    let mut guard = SCRATCH.lock().unwrap_or_else(|e| e.into_inner());
+    let s = guard.get_or_insert_with(|| Scratch {
+        root: scratch_root(),
+        files: HashMap::new(),
+        dirs: BTreeSet::new(),
+    });
+    // What the last input had and this one lacks: its files, then its folders, innermost first.
+    let root = &s.root;
+    s.files.retain(|name, _| {
+        let keep = files.iter().any(|(n, _)| n == name);
+        if !keep {
+            let _ = std::fs::remove_file(root.join(name));
+        }
+        keep
+    });
+    let needed: BTreeSet<&str> = files.iter().flat_map(|(n, _)| ancestors(n)).collect();
+    let stale: Vec<String> = s
+        .dirs
+        .iter()
+        .filter(|d| !needed.contains(d.as_str()))
+        .cloned()
+        .collect();
+    for d in stale.iter().rev() {
+        let _ = std::fs::remove_dir(s.root.join(d));
+        s.dirs.remove(d);
     }
-    let _ = std::fs::write(&p, bytes);
-    p
+    for &(name, bytes) in files {
+        if let Some(f) = s.files.get(name) {
+            if f.write_all_at(bytes, 0).is_ok() && f.set_len(bytes.len() as u64).is_ok() {
+                continue;
+            }
+            s.files.remove(name);
+        }
+        for d in ancestors(name) {
+            if !s.dirs.contains(d) {
+                let _ = std::fs::create_dir(s.root.join(d));
+                s.dirs.insert(d.to_string());
+            }
+        }
+        let p = s.root.join(name);
+        if let Ok(mut f) = File::create(&p)
+            && f.write_all(bytes).is_ok()
+        {
+            s.files.insert(name.to_string(), f);
+        }
+    }
+    static CHECK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    if *CHECK.get_or_init(|| std::env::var_os("VOLTILE_FUZZ_CHECK_SCRATCH").is_some()) {
+        check_scratch(&s.root, files);
+    }
+    s.root.clone()
+}
+
+/// Panics unless `root` holds exactly `files` (with their bytes) and the folders above them:
+/// with `VOLTILE_FUZZ_CHECK_SCRATCH` set (the smoke run sets it), after every [`write_input`].
+fn check_scratch(root: &Path, files: &[(&str, &[u8])]) {
+    fn walk(root: &Path, rel: &str, found: &mut BTreeSet<String>) {
+        let Ok(entries) = std::fs::read_dir(root.join(rel)) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let r = if rel.is_empty() {
+                name
+            } else {
+                format!("{rel}/{name}")
+            };
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(root, &r, found);
+                found.insert(format!("{r}/"));
+            } else {
+                found.insert(r);
+            }
+        }
+    }
+    let mut found = BTreeSet::new();
+    walk(root, "", &mut found);
+    let mut want: BTreeSet<String> = files.iter().map(|(n, _)| n.to_string()).collect();
+    want.extend(
+        files
+            .iter()
+            .flat_map(|(n, _)| ancestors(n))
+            .map(|d| format!("{d}/")),
+    );
+    assert_eq!(
+        found, want,
+        "the scratch directory does not hold exactly this input's files"
+    );
+    for (n, bytes) in files {
+        let on_disk = std::fs::read(root.join(n)).unwrap_or_default();
+        assert!(on_disk == *bytes, "{n} does not hold this input's bytes");
+    }
 }
 
 /// With `VOLTILE_FUZZ_VERBOSE` set, prints what each input opened as (or why not): run a
@@ -122,17 +240,29 @@ pub fn drain(r: &mut dyn VolumeReader) -> u64 {
     }
     let slices = h.dims.z.saturating_mul(h.time_steps);
     let budget = MAX_TOTAL_BYTES / sb as u64;
-    let mut buf = vec![0u8; sb];
+    // One buffer for the whole process, grown to the largest slice seen (at most
+    // MAX_SLICE_BYTES): zero-filling a fresh slice buffer per input cost more than many reads.
+    thread_local!(static BUF: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) });
+    BUF.with_borrow_mut(|buf| {
+        if buf.len() < sb {
+            buf.resize(sb, 0);
+        }
+        drain_into(r, &mut buf[..sb], slices, budget)
+    })
+}
+
+fn drain_into(r: &mut dyn VolumeReader, buf: &mut [u8], slices: u64, budget: u64) -> u64 {
+    let sb = buf.len();
     let mut read = 0u64;
     for _ in 0..slices.min(budget.max(1)) {
-        if r.read_slices(&mut buf).is_err() {
+        if r.read_slices(buf).is_err() {
             return read;
         }
         read += sb as u64;
     }
     // Past the end must be an error, not a panic.
     if slices <= budget {
-        let _ = r.read_slices(&mut buf);
+        let _ = r.read_slices(buf);
     }
     read
 }
