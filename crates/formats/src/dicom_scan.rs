@@ -6,6 +6,12 @@
 //! syntax, into sequences and items, over encapsulated pixel fragments — seeking over every
 //! value, and refuses the file when a declared length is larger than the bytes left in it.
 //!
+//! A value of a binary-number VR (US, SS, OW, UL, SL, FL, OF, OL, AT, FD, OD, SV, UV, OV) must
+//! be a whole number of values: the parser reads `length / size` values and then goes on as if
+//! it had read `length` bytes, so a US value of 39 bytes left it one byte behind the walk,
+//! reading the next header from the middle of one (the fuzzer's 753-byte file then asked for
+//! 671 MB). Such a file is refused.
+//!
 //! Deflated data sets are not walked (their inflated size is not known from the file); their
 //! meta group still is.
 
@@ -117,6 +123,53 @@ impl<R: Read + Seek> Walker<R> {
     }
 }
 
+/// Bytes per value of a binary-number VR (1 for every other, byte- or text-valued, VR).
+fn value_size(vr: [u8; 2]) -> u32 {
+    match &vr {
+        b"US" | b"SS" | b"OW" => 2,
+        b"UL" | b"SL" | b"FL" | b"OF" | b"OL" | b"AT" => 4,
+        b"FD" | b"OD" | b"SV" | b"UV" | b"OV" => 8,
+        _ => 1,
+    }
+}
+
+/// The VR the parser reads an element with: the explicit one, else (implicit VR) OW for pixel
+/// and overlay data and the standard dictionary's for the rest (US for US-or-SS, OW for
+/// OB-or-OW), UN when the dictionary does not know the tag.
+fn parsed_vr(tag: (u16, u16), vr: Option<[u8; 2]>) -> [u8; 2] {
+    if let Some(v) = vr {
+        return v;
+    }
+    if tag == PIXEL_DATA || (tag.0 >> 8 == 0x60 && tag.1 == 0x3000) {
+        return *b"OW";
+    }
+    StandardDataDictionary
+        .by_tag(Tag(tag.0, tag.1))
+        .map_or(*b"UN", |e| e.vr().relaxed().to_bytes())
+}
+
+/// Refuses a defined length that is not a whole number of the element's values (see the module
+/// note).
+fn check_whole_values(
+    tag: (u16, u16),
+    vr: Option<[u8; 2]>,
+    len: u32,
+    at: u64,
+) -> Result<(), String> {
+    let v = parsed_vr(tag, vr);
+    let size = value_size(v);
+    if len % size != 0 {
+        return Err(format!(
+            "element ({:04X},{:04X}) at byte {at} declares {len} bytes, not a whole number of its \
+             {size}-byte {} values",
+            tag.0,
+            tag.1,
+            String::from_utf8_lossy(&v)
+        ));
+    }
+    Ok(())
+}
+
 /// Whether the element is a sequence (its items hold data sets): its explicit VR, else the
 /// standard dictionary's.
 fn is_sequence(tag: (u16, u16), vr: Option<[u8; 2]>) -> bool {
@@ -226,6 +279,7 @@ pub(crate) fn check_lengths(path: &Path) -> Result<(), String> {
             continue;
         }
         w.check(tag, n)?;
+        check_whole_values(tag, vr, n, w.pos)?;
         if !is_sequence(tag, vr) {
             w.skip(n as u64)?;
         }

@@ -246,3 +246,27 @@ fn an_element_longer_than_its_file_is_refused_before_it_is_read() {
         );
     }
 }
+
+/// Found by the `dicom` fuzz target (campaign of issue 15): a 753-byte file whose Columns
+/// (0028,0011) is a US value of 39 bytes. The parser read 19 values (38 bytes) and went on one
+/// byte behind the length check's walk, so it read the next header from the middle of one and
+/// set aside 671 MB for an "OB" value that the check had never seen. The reader now refuses a
+/// binary-number value that is not a whole number of values, naming the element.
+#[test]
+fn a_binary_value_of_a_partial_number_of_values_is_refused_before_it_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let series = dir.path().join("series");
+    std::fs::create_dir_all(&series).unwrap();
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dicom-odd-length-us-671mb.dcm"),
+        series.join("s0.dcm"),
+    )
+    .unwrap();
+    let e = err(&[series], &OpenOptions::default());
+    assert!(
+        e.contains("s0.dcm")
+            && e.contains("(0028,0011)")
+            && e.contains("declares 39 bytes, not a whole number of its 2-byte US values"),
+        "{e}"
+    );
+}
