@@ -158,7 +158,7 @@ fn check_whole_values(
 ) -> Result<(), String> {
     let v = parsed_vr(tag, vr);
     let size = value_size(v);
-    if len % size != 0 {
+    if !len.is_multiple_of(size) {
         return Err(format!(
             "element ({:04X},{:04X}) at byte {at} declares {len} bytes, not a whole number of its \
              {size}-byte {} values",

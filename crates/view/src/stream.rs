@@ -143,7 +143,7 @@ async fn lens_in_memory(
 pub fn render_target_seconds(state: &SceneState, overhead_ms: f64) -> f64 {
     let target = state.quality.target_ms / 1e3;
     let p = &state.playback;
-    if !p.playing || state.time_steps < 2 || !(p.rate > 0.0) {
+    if !p.playing || state.time_steps < 2 || p.rate.is_nan() || p.rate <= 0.0 {
         return target;
     }
     let left = 1.0 / p.rate - overhead_ms.max(0.0) / 1e3;
