@@ -266,7 +266,7 @@ pub enum SceneEvent {
     },
     /// Back to the dataset's first camera, the one a new scene of it starts with (servers look
     /// the dataset's orientation up; without it, [`front_camera`] of the volume's box).
-    ResetCamera,
+    ResetCamera {},
     SetHistogramFollowsLens {
         enabled: bool,
     },
@@ -319,7 +319,7 @@ impl SceneEvent {
             SceneEvent::SetShading { .. } => "set-shading",
             SceneEvent::SetQuality { .. } => "set-quality",
             SceneEvent::SetHistogramFollowsLens { .. } => "set-histogram-follows-lens",
-            SceneEvent::ResetCamera => "reset-camera",
+            SceneEvent::ResetCamera {} => "reset-camera",
         }
     }
 
@@ -333,7 +333,7 @@ impl SceneEvent {
                 | SceneEvent::Orbit { .. }
                 | SceneEvent::Pan { .. }
                 | SceneEvent::Zoom { .. }
-                | SceneEvent::ResetCamera
+                | SceneEvent::ResetCamera {}
         )
     }
 }
@@ -633,7 +633,7 @@ impl SceneState {
                 }
                 self.quality = *q;
             }
-            SceneEvent::ResetCamera => {
+            SceneEvent::ResetCamera {} => {
                 self.camera = front_camera(self.dims, self.spacing, None);
             }
             SceneEvent::SetHistogramFollowsLens { enabled } => {

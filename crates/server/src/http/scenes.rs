@@ -13,19 +13,40 @@ use axum::response::{IntoResponse, Response};
 use serde_json::json;
 use voltile_protocol::{SceneEvent, SceneState};
 
-/// The body of `POST /api/scenes` (all optional).
+/// The body of `POST /api/scenes` (all optional): a JSON object (an array is refused, though
+/// serde would read one as the struct's fields in order).
 #[derive(serde::Deserialize, Default)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "serde_json::Map<String, serde_json::Value>")]
 pub struct NewScene {
-    #[serde(default)]
     dataset: Option<String>,
     /// Start from a copy of this scene's current state (the viewer's "share a copy" link): an
     /// independent scene, not joined to it.
-    #[serde(default)]
     copy_of: Option<String>,
     /// Events applied to the default state before the scene is published.
+    events: Vec<SceneEvent>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewSceneFields {
+    #[serde(default)]
+    dataset: Option<String>,
+    #[serde(default)]
+    copy_of: Option<String>,
     #[serde(default)]
     events: Vec<SceneEvent>,
+}
+
+impl TryFrom<serde_json::Map<String, serde_json::Value>> for NewScene {
+    type Error = serde_json::Error;
+    fn try_from(m: serde_json::Map<String, serde_json::Value>) -> Result<Self, Self::Error> {
+        let f: NewSceneFields = serde_json::from_value(serde_json::Value::Object(m))?;
+        Ok(NewScene {
+            dataset: f.dataset,
+            copy_of: f.copy_of,
+            events: f.events,
+        })
+    }
 }
 
 /// `POST /api/scenes {"dataset": "...", "events": [...]}` or `{"copy_of": "s3", "events": [...]}`:

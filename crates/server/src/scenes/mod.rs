@@ -149,7 +149,7 @@ impl SceneRegistry {
                 })?;
                 Some(voltile_view::first_state(&ds))
             }
-            SceneEvent::ResetCamera => {
+            SceneEvent::ResetCamera {} => {
                 let (_, st) = hub.snapshot();
                 let info = store.info(&st.dataset).map_err(|e| {
                     ServerError::from_store(&format!("event reset-camera on scene {}", hub.id), e)
