@@ -6,6 +6,13 @@
 //! syntax, into sequences and items, over encapsulated pixel fragments — seeking over every
 //! value, and refuses the file when a declared length is larger than the bytes left in it.
 //!
+//! The meta group ends where its group length (0002,0000) says: the parser reads meta elements
+//! (in explicit VR little endian) until that many bytes, whatever their group, and starts the
+//! data set there. A walk that ended the group at the first element of another group started
+//! the data set elsewhere than the parser when the group length was wrong (the fuzzer's 347-byte
+//! file: the parser read four more "meta" elements, then an implicit-VR (0000,0000) declaring
+//! 788 MB that the walk had never seen).
+//!
 //! A value of a binary-number VR (US, SS, OW, UL, SL, FL, OF, OL, AT, FD, OD, SV, UV, OV) must
 //! be a whole number of values: the parser reads `length / size` values and then goes on as if
 //! it had read `length` bytes, so a US value of 39 bytes left it one byte behind the walk,
@@ -213,17 +220,23 @@ pub(crate) fn check_lengths(path: &Path) -> Result<(), String> {
         big_endian: false,
     };
     let mut transfer = String::new();
-    loop {
+    // The group length first: without it (or with another length than 4) the parser refuses the
+    // file itself. Then, as the parser reads them, elements until that many bytes, whatever
+    // their group: the data set starts there.
+    if w.left() < 12 {
+        return Ok(());
+    }
+    let (tag, _, n) = w.header(meta)?;
+    if tag != (0x0002, 0x0000) || n != 4 {
+        return Ok(());
+    }
+    let group_length = u32::from_le_bytes(w.bytes::<4>()?) as u64;
+    let meta_start = w.pos;
+    while w.pos - meta_start < group_length {
         if w.left() < 8 {
             return Ok(());
         }
-        let at = w.pos;
         let (tag, _, n) = w.header(meta)?;
-        if tag.0 != 0x0002 {
-            w.r.seek(SeekFrom::Start(at)).map_err(|e| e.to_string())?;
-            w.pos = at;
-            break;
-        }
         w.check(tag, n)?;
         if tag == TRANSFER_SYNTAX && n <= 64 {
             let mut b = vec![0u8; n as usize];

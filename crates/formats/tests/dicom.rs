@@ -270,3 +270,28 @@ fn a_binary_value_of_a_partial_number_of_values_is_refused_before_it_is_read() {
         "{e}"
     );
 }
+
+/// Found by the `dicom` fuzz target (campaign of issue 15): a 347-byte file whose meta group
+/// length (0002,0000) says 188 bytes where its group-2 elements take 124. The parser reads meta
+/// elements until the group length, so it read four more, started the (implicit VR) data set 68
+/// bytes later than the length check's walk, and set aside 788 MB for a (0000,0000) value the
+/// check had never seen. The check now ends the meta group where the parser does, and refuses
+/// the element there.
+#[test]
+fn the_data_set_is_checked_from_where_the_meta_group_length_ends_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let series = dir.path().join("series");
+    std::fs::create_dir_all(&series).unwrap();
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/dicom-meta-group-length-788mb.dcm"),
+        series.join("s0.dcm"),
+    )
+    .unwrap();
+    let e = err(&[series], &OpenOptions::default());
+    assert!(
+        e.contains("s0.dcm")
+            && e.contains("element (0000,0000) at byte 344 declares 788529152 bytes")
+            && e.contains("left in the file"),
+        "{e}"
+    );
+}
