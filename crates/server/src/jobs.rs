@@ -200,10 +200,7 @@ impl Jobs {
     }
 
     pub fn active(&self) -> usize {
-        lock(&self.table)
-            .values()
-            .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
-            .count()
+        count_active(&lock(&self.table))
     }
 
     fn set(&self, id: u64, state: JobState, error: Option<String>) {
@@ -264,10 +261,7 @@ impl Jobs {
         let files = files_root.map(|r| r.join(format!("job-{id}")));
         let counter = Arc::new(JobProgress::default());
         let mut t = lock(&self.table);
-        let active = t
-            .values()
-            .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
-            .count();
+        let active = count_active(&t);
         if active >= self.max_active {
             return Err(ServerError::Busy(format!(
                 "{what}: {active} jobs are already queued or running (max_jobs {}); try again later",
@@ -484,6 +478,13 @@ impl Jobs {
         self.get(id)
             .ok_or_else(|| ServerError::Internal("job vanished".into()))
     }
+}
+
+/// Jobs queued or running in a job table.
+fn count_active(t: &BTreeMap<u64, Job>) -> usize {
+    t.values()
+        .filter(|j| matches!(j.state, JobState::Queued | JobState::Running))
+        .count()
 }
 
 fn run_job(

@@ -194,23 +194,6 @@ impl VolumeCache {
         lock(&self.entries).iter().any(|(k, _)| k == key)
     }
 
-    /// Whether `key` is cached or being loaded right now (without touching its LRU place).
-    pub fn has_or_loading(&self, key: &VolumeKey) -> bool {
-        lock(&self.loading).contains_key(key) || lock(&self.entries).iter().any(|(k, _)| k == key)
-    }
-
-    /// Caches `v` under `key` unless it is cached or being loaded already (a frame got there
-    /// first); `true` when it was added.
-    pub fn insert_if_absent(&self, key: &VolumeKey, v: Arc<RenderVolume>) -> bool {
-        let l = lock(&self.loading);
-        if l.contains_key(key) || self.get(key).is_some() {
-            return false;
-        }
-        self.insert(key.clone(), v);
-        drop(l);
-        true
-    }
-
     /// Whether a region volume of `dataset` at `level` and time step `t` is cached.
     pub fn has_region(
         &self,
