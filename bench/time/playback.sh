@@ -9,6 +9,7 @@
 #   bench/time/playback.sh                    # 256³ f32 × 169 steps (10.8 GB raw: needs ~25 GB of disk)
 #   DIM=256 STEPS=32 bench/time/playback.sh   # what fits beside other work on a 2-core machine
 #   DIM=128 STEPS=64 VIEW=1024x768 LENS=64 bench/time/playback.sh
+#   BROWSER=1 …                               # then the viewer in headless Chromium too
 # Results: the report on stdout and in $OUT/playback.md (default target/bench-time).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
@@ -73,4 +74,20 @@ echo "== playing ($addr)" >&2
 VOLTILE_PLAY_ADDR=$addr VOLTILE_PLAY_DATASET=$name VOLTILE_PLAY_WIDTH=${view%x*} \
   VOLTILE_PLAY_HEIGHT=${view#*x} VOLTILE_PLAY_LENS=$lens "$client" >> "$report"
 echo "- Load average after: $(cut -d' ' -f1-3 /proc/loadavg)" >> "$report"
+if [ "${BROWSER:-0}" = 1 ]; then
+  # The viewer itself in headless Chromium, on its own in-process server over the same store.
+  kill "$server" 2>/dev/null || true
+  wait "$server" 2>/dev/null || true
+  echo "== playing in Chromium" >&2
+  {
+    echo
+    echo "### In Chromium (crates/browser-tests/tests/playback_rate.rs)"
+    echo
+    VOLTILE_REQUIRE_BROWSER=1 VOLTILE_BENCH_STORE=$store VOLTILE_BENCH_DATASET=$name \
+      VOLTILE_BENCH_VIEW=$view cargo test -q --release --locked -p voltile-browser-tests \
+      --test playback_rate -- --ignored --nocapture 2>"$out/browser.log" | grep -E '^(\||playback in)'
+    echo
+    echo "- Load average after: $(cut -d' ' -f1-3 /proc/loadavg)"
+  } >> "$report"
+fi
 cat "$report"

@@ -7,7 +7,10 @@
 // (`set-playback`), so every client of the scene, a wall and a saved scene know them.
 //   complete    one `set-time` at a time: the next step is sent once a frame of this one is
 //               drawn (never more than one step outstanding; should the frame never come, it
-//               goes on after 10 s), and no sooner than the rate allows.
+//               goes on after 10 s), and no sooner than the rate's clock allows. The steps keep
+//               to that clock, a period apart on average: a quick frame makes up for a slow
+//               one, but a step never waits less than the clock allows nor makes up more than
+//               one period (no burst after a stall).
 //   fixed rate  a step every 1/rate s whatever the frames do; the server draws what is in
 //               memory and marks a frame without its lens incomplete (the status line says so).
 // The strip is `GET /api/scenes/{id}/cached-steps`, asked for twice a second while playing and
@@ -18,13 +21,14 @@ import { apiJson, scenePath } from "../lib/api.js";
 import { $ } from "../lib/dom.js";
 
 /** Returns {toggle(on?), step(delta), stats} for the keys and the test hook: `stats` is
- * {on, steps, incomplete, cached, log: [{t, rev, frame_rev, ms}]} (live). */
+ * {on, steps, incomplete, cached, log: [{t, rev, frame_rev, ms, at, timings, image_scale}]}
+ * (live; `at`: performance.now() when the step's frame was drawn). */
 export function setupPlayback(store, outbox) {
   const stats = { on: false, steps: 0, incomplete: 0, cached: [], timeStats: null, log: [] };
   let sent = 0; // set-time events sent by this page
   let acked = 0; // of those, the ones whose new state came back
   let dragging = false; // the slider is held
-  const play = { t: 0, t0: 0, seq: 0, waitRev: null, timer: null, dir: 1 };
+  const play = { t: 0, t0: 0, seq: 0, waitRev: null, timer: null, dir: 1, due: 0 }; // due: when the next step may go
   const rate = () => parseFloat($("speed").value) || 5;
   const mode = () => $("play-mode").value;
   const scene = () => store.get().scene;
@@ -65,6 +69,8 @@ export function setupPlayback(store, outbox) {
     const t = after(st.t, st.time_steps);
     if (t == null) return toggle(false);
     sendTime(t);
+    const period = 1000 / rate();
+    play.due = Math.max(play.due, play.t0 - period) + period;
     clearTimeout(play.timer);
     if (mode() === "fixed-rate") {
       // The next step at the rate, whatever the frames do.
@@ -88,6 +94,7 @@ export function setupPlayback(store, outbox) {
     $("play").setAttribute("aria-label", stats.on ? "pause" : "play");
     clearTimeout(play.timer);
     if (scene() && was !== stats.on) sendSettings();
+    play.due = performance.now();
     if (stats.on) next();
   }
 
@@ -219,12 +226,12 @@ export function setupPlayback(store, outbox) {
     if (stats.on && h.complete === false) stats.incomplete += 1;
     if (!stats.on || mode() !== "complete" || play.waitRev == null || h.rev < play.waitRev) return;
     const now = performance.now();
-    stats.log.push({ t: play.t, rev: play.waitRev, frame_rev: h.rev, ms: now - play.t0 });
+    stats.log.push({ t: play.t, rev: play.waitRev, frame_rev: h.rev, ms: now - play.t0, at: now, timings: h.timings, image_scale: h.image_scale });
     if (stats.log.length > 200) stats.log.shift();
     stats.steps += 1;
     play.waitRev = null;
     clearTimeout(play.timer);
-    play.timer = setTimeout(next, Math.max(0, 1000 / rate() - (now - play.t0)));
+    play.timer = setTimeout(next, Math.max(0, play.due - now));
   });
 
   $("play").addEventListener("click", () => toggle());

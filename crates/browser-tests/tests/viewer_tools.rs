@@ -714,6 +714,21 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         ts.contains(&0) && ts.contains(&3),
         "the loop wrapped: {ts:?}"
     );
+    // The steps keep to the rate's clock: step k goes no sooner than k periods after the
+    // first (a quick frame waits; a slow one is made up, never more than the clock allows).
+    let sent: Vec<f64> = log
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["at"].as_f64().unwrap() - e["ms"].as_f64().unwrap())
+        .collect();
+    for (k, s) in sent.iter().enumerate() {
+        assert!(
+            s - sent[0] >= k as f64 * 1000.0 / 30.0 - 0.5,
+            "step {k} of the log went {} ms after the first, sooner than 30 steps/s allow: {sent:?}",
+            s - sent[0]
+        );
+    }
     // Playing is scene state: the server knows the page plays, in complete-frame mode.
     let pb = js(c, "return window.voltileTest.state().playback;").await;
     assert_eq!(

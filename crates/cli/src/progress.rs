@@ -52,4 +52,7 @@ impl voltile_store::Progress for Bar {
     fn finish(&self) {
         self.bar.finish_and_clear();
     }
+    fn describe(&self, what: &str) {
+        self.bar.set_message(what.to_string());
+    }
 }

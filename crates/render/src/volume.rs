@@ -322,54 +322,61 @@ impl std::fmt::Debug for ClassCache {
 }
 
 /// Exact Chebyshev (chessboard) distance transform of `busy` cells over a grid, by the two-pass
-/// 26-neighbour chamfer with unit weights.
+/// 26-neighbour chamfer with unit weights. The grid is padded by one far cell on every side, so
+/// the 13 neighbours a scan has already visited are fixed offsets without bounds tests.
 pub(crate) fn chebyshev_distance(busy: &[bool], n: [usize; 3]) -> Vec<u8> {
-    let mut d: Vec<u8> = busy.iter().map(|&b| if b { 0 } else { 255 }).collect();
-    let idx = |x: usize, y: usize, z: usize| x + n[0] * (y + n[1] * z);
-    let (nx, ny, nz) = (n[0] as isize, n[1] as isize, n[2] as isize);
+    let p = [n[0] + 2, n[1] + 2, n[2] + 2];
+    let at = |x: usize, y: usize, z: usize| x + p[0] * (y + p[1] * z);
+    let mut d = vec![255u8; p[0] * p[1] * p[2]];
+    for z in 0..n[2] {
+        for y in 0..n[1] {
+            let row = n[0] * (y + n[1] * z);
+            for x in 0..n[0] {
+                if busy[row + x] {
+                    d[at(x + 1, y + 1, z + 1)] = 0;
+                }
+            }
+        }
+    }
+    // The neighbours before a cell in forward scan order (z, then y, then x increasing).
+    let mut before = Vec::with_capacity(13);
+    let (sx, sy) = (1isize, p[0] as isize);
+    let sz = sy * p[1] as isize;
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            before.push(-sz + dy * sy + dx * sx);
+        }
+    }
+    before.extend([-sy - sx, -sy, -sy + sx, -sx]);
     for pass in 0..2 {
-        let sign: isize = if pass == 0 { -1 } else { 1 };
-        for zz in 0..nz {
-            let z = if pass == 0 { zz } else { nz - 1 - zz };
-            for yy in 0..ny {
-                let y = if pass == 0 { yy } else { ny - 1 - yy };
-                for xx in 0..nx {
-                    let x = if pass == 0 { xx } else { nx - 1 - xx };
-                    let here = idx(x as usize, y as usize, z as usize);
+        let sign: isize = if pass == 0 { 1 } else { -1 };
+        for zz in 0..n[2] {
+            let z = if pass == 0 { zz } else { n[2] - 1 - zz };
+            for yy in 0..n[1] {
+                let y = if pass == 0 { yy } else { n[1] - 1 - yy };
+                for xx in 0..n[0] {
+                    let x = if pass == 0 { xx } else { n[0] - 1 - xx };
+                    let here = at(x + 1, y + 1, z + 1);
                     if d[here] == 0 {
                         continue;
                     }
                     let mut best = d[here];
-                    // The 13 neighbours already visited in this scan order.
-                    for dz in [0, sign] {
-                        for dy in [-1isize, 0, 1] {
-                            for dx in [-1isize, 0, 1] {
-                                let before = if dz != 0 {
-                                    true
-                                } else if dy != 0 {
-                                    dy == sign
-                                } else {
-                                    dx == sign
-                                };
-                                if !before {
-                                    continue;
-                                }
-                                let (a, b, c) = (x + dx, y + dy, z + dz);
-                                if a < 0 || b < 0 || c < 0 || a >= nx || b >= ny || c >= nz {
-                                    continue;
-                                }
-                                best = best.min(
-                                    d[idx(a as usize, b as usize, c as usize)].saturating_add(1),
-                                );
-                            }
-                        }
+                    for &o in &before {
+                        best = best.min(d[here.wrapping_add_signed(sign * o)].saturating_add(1));
                     }
                     d[here] = best;
                 }
             }
         }
     }
-    d
+    let mut out = Vec::with_capacity(busy.len());
+    for z in 0..n[2] {
+        for y in 0..n[1] {
+            let r = at(1, y + 1, z + 1);
+            out.extend_from_slice(&d[r..r + n[0]]);
+        }
+    }
+    out
 }
 
 fn cells_per_axis(n: usize) -> usize {
@@ -383,35 +390,42 @@ fn build_cells<T: SampleValue>(data: &[T], n: [usize; 3]) -> MacroCells {
         cells_per_axis(n[2]),
     ];
     let (nx, ny) = (n[0], n[1]);
+    let none = [f32::INFINITY, f32::NEG_INFINITY];
     // One rayon task per z-layer of cells. Border voxels belong to both neighbouring cells.
+    // Each voxel row is reduced once to its cells' min/max in x, then merged into the one or
+    // two cell rows (in y) it belongs to: whole-row element-wise work, and `f32::min`/`max`
+    // rather than branches (which noisy data mispredicts; they skip NaN alike).
     let rows: Vec<Vec<[f32; 2]>> = (0..g[2])
         .into_par_iter()
         .map(|cz| {
-            let mut out = vec![[f32::INFINITY, f32::NEG_INFINITY]; g[0] * g[1]];
+            let mut out = vec![none; g[0] * g[1]];
+            let mut in_row = vec![none; g[0]];
             let z0 = cz * MACRO_CELL;
             let z1 = (z0 + MACRO_CELL).min(n[2] - 1);
-            for cy in 0..g[1] {
-                let y0 = cy * MACRO_CELL;
-                let y1 = (y0 + MACRO_CELL).min(ny - 1);
-                for z in z0..=z1 {
-                    for y in y0..=y1 {
-                        let row = &data[(z * ny + y) * nx..(z * ny + y + 1) * nx];
-                        for cx in 0..g[0] {
-                            let x0 = cx * MACRO_CELL;
-                            let x1 = (x0 + MACRO_CELL).min(nx - 1);
-                            let cell = &mut out[cy * g[0] + cx];
-                            let (mut lo, mut hi) = (cell[0], cell[1]);
-                            for &v in &row[x0..=x1] {
-                                let f = v.to_f32();
-                                // NaN compares false both ways and is skipped.
-                                if f < lo {
-                                    lo = f;
-                                }
-                                if f > hi {
-                                    hi = f;
-                                }
-                            }
-                            *cell = [lo, hi];
+            for z in z0..=z1 {
+                for y in 0..ny {
+                    let row = &data[(z * ny + y) * nx..(z * ny + y + 1) * nx];
+                    for (cx, cell) in in_row.iter_mut().enumerate() {
+                        let x0 = cx * MACRO_CELL;
+                        let x1 = (x0 + MACRO_CELL).min(nx - 1);
+                        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                        for &v in &row[x0..=x1] {
+                            let f = v.to_f32();
+                            lo = lo.min(f);
+                            hi = hi.max(f);
+                        }
+                        *cell = [lo, hi];
+                    }
+                    // Cell row cy spans voxel rows cy·M ..= cy·M + M.
+                    let last = (y / MACRO_CELL).min(g[1] - 1);
+                    let first = if y % MACRO_CELL == 0 && y >= MACRO_CELL {
+                        y / MACRO_CELL - 1
+                    } else {
+                        last
+                    };
+                    for cy in first..=last {
+                        for (c, r) in out[cy * g[0]..(cy + 1) * g[0]].iter_mut().zip(&in_row) {
+                            *c = [c[0].min(r[0]), c[1].max(r[1])];
                         }
                     }
                 }
@@ -821,37 +835,62 @@ pub fn choose_level(src: &dyn BrickSource, region_level0: &Region, budget_bytes:
 mod tests {
     use super::*;
 
-    #[test]
-    fn macro_cells_bound_every_sample() {
-        let d = Dims::new(19, 9, 17);
-        let v = Volume::<u8>::from_fn(d, |x, y, z| ((x * 7 + y * 13 + z * 29) % 251) as u8);
-        let rv = RenderVolume::from_volume(v.clone()).unwrap();
-        let c = rv.cells();
+    /// Each cell's min/max against the voxels `[m·b, min(m·b + m, n − 1)]` along each axis
+    /// (brute force), NaN left out.
+    fn check_cells(v: &Volume<f32>, c: &MacroCells) {
         let m = MACRO_CELL;
-        assert_eq!(
-            c.n,
-            [18usize.div_ceil(m), 8usize.div_ceil(m), 16usize.div_ceil(m)]
-        );
-        // Brute force: each cell's min/max equals that of voxels [m·b, min(m·b + m, n − 1)].
+        let d = v.dims();
+        let n = [d.x as usize, d.y as usize, d.z as usize];
+        let per = |k: usize| (n[k] - 1).div_ceil(m).max(1);
+        assert_eq!(c.n, [per(0), per(1), per(2)], "cell grid of {d}");
         for cz in 0..c.n[2] {
             for cy in 0..c.n[1] {
                 for cx in 0..c.n[0] {
-                    let (mut lo, mut hi) = (255u8, 0u8);
-                    for z in cz * m..=(cz * m + m).min(16) {
-                        for y in cy * m..=(cy * m + m).min(8) {
-                            for x in cx * m..=(cx * m + m).min(18) {
+                    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                    for z in cz * m..=(cz * m + m).min(n[2] - 1) {
+                        for y in cy * m..=(cy * m + m).min(n[1] - 1) {
+                            for x in cx * m..=(cx * m + m).min(n[0] - 1) {
                                 let s = v.get(x as u64, y as u64, z as u64);
-                                lo = lo.min(s);
-                                hi = hi.max(s);
+                                if s < lo {
+                                    lo = s;
+                                }
+                                if s > hi {
+                                    hi = s;
+                                }
                             }
                         }
                     }
                     assert_eq!(
                         c.minmax[(cz * c.n[1] + cy) * c.n[0] + cx],
-                        [lo as f32, hi as f32]
+                        [lo, hi],
+                        "cell {cx},{cy},{cz} of {d}"
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn macro_cells_bound_every_sample() {
+        let d = Dims::new(19, 9, 17);
+        let v = Volume::<u8>::from_fn(d, |x, y, z| ((x * 7 + y * 13 + z * 29) % 251) as u8);
+        let rv = RenderVolume::from_volume(v.clone()).unwrap();
+        let as_f32 = Volume::<f32>::from_fn(d, |x, y, z| v.get(x, y, z) as f32);
+        check_cells(&as_f32, rv.cells());
+        // Floating point with NaN (left out of the bounds), sizes that end on a cell border or
+        // not, and one-voxel axes.
+        for d in [
+            Dims::new(21, 6, 13),
+            Dims::new(5, 1, 9),
+            Dims::new(1, 1, 1),
+            Dims::new(2, 17, 3),
+        ] {
+            let v = Volume::<f32>::from_fn(d, |x, y, z| {
+                let h = (x * 7 + y * 13 + z * 29) % 31;
+                if h == 5 { f32::NAN } else { h as f32 - 10.5 }
+            });
+            let rv = RenderVolume::from_volume(v.clone()).unwrap();
+            check_cells(&v, rv.cells());
         }
     }
 
@@ -884,9 +923,19 @@ mod tests {
 
     #[test]
     fn chebyshev_distance_matches_brute_force() {
-        let n = [7usize, 5, 6];
+        for (n, every) in [
+            ([7usize, 5, 6], 37),
+            ([1, 1, 1], 2),
+            ([3, 1, 4], 5),
+            ([4, 3, 2], 1000),
+        ] {
+            check_chebyshev(n, every);
+        }
+    }
+
+    fn check_chebyshev(n: [usize; 3], every: usize) {
         let busy: Vec<bool> = (0..n[0] * n[1] * n[2])
-            .map(|i| i % 37 == 3 || i == 100)
+            .map(|i| i % every == 3 || i == 100)
             .collect();
         let d = chebyshev_distance(&busy, n);
         for z in 0..n[2] {

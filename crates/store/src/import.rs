@@ -292,11 +292,8 @@ pub(crate) fn write_dataset(
             )
         })
         .collect::<Result<Vec<_>, _>>()?;
-    progress.start(
-        h.step_bytes().saturating_mul(h.time_steps),
-        &format!("import {name}"),
-    );
-    let levels = with_voxel_type!(h.voxel_type, T => run_pipeline::<T>(dir, reader, &lays, arrays, h.time_steps, progress)?);
+    let what = format!("import {name}");
+    let levels = with_voxel_type!(h.voxel_type, T => run_pipeline::<T>(dir, reader, &lays, arrays, h.time_steps, (progress, &what))?);
     progress.finish();
     let (level_stats, histogram, step_summaries) = levels;
     if !step_summaries.is_empty() {
@@ -373,8 +370,16 @@ fn run_pipeline<T: TableVoxel + MeanVoxel>(
     lays: &[LevelLayout],
     arrays: Vec<ImportArray>,
     time_steps: u64,
-    progress: &dyn Progress,
+    (progress, what): (&dyn Progress, &str),
 ) -> Result<PipelineOut, StoreError> {
+    // The bar counts the source's bytes once, and once more when the histograms need a second
+    // pass over the written chunks (floating-point data: its range is known only at the end).
+    let step_bytes = lays[0].dims.voxels() * std::mem::size_of::<T>() as u64;
+    let passes = if T::TABLE_LEN > 0 { 1 } else { 2 };
+    progress.start(
+        step_bytes.saturating_mul(time_steps).saturating_mul(passes),
+        what,
+    );
     let mut states: Vec<LevelState<T>> = lays
         .iter()
         .zip(arrays)
@@ -426,6 +431,9 @@ fn run_pipeline<T: TableVoxel + MeanVoxel>(
     }
     for (i, &(t, z, n)) in slabs.iter().enumerate() {
         if z == 0 {
+            if has_t {
+                progress.describe(&format!("{what} · step {}/{time_steps}", t + 1));
+            }
             for s in states.iter_mut() {
                 s.filled = 0;
                 s.z0 = 0;
@@ -475,7 +483,13 @@ fn run_pipeline<T: TableVoxel + MeanVoxel>(
     } else {
         out[0] = level0_stats.finish();
         let ranges: Vec<Stats> = steps.iter().map(|s| s.0).collect();
-        second_pass_histogram::<T>(dir, &states[0], time_steps, &out[0], &ranges)?
+        progress.describe(&format!("{what} · histograms"));
+        second_pass_histogram::<T>(
+            dir,
+            &states[0],
+            (time_steps, &out[0], &ranges),
+            (progress, what),
+        )?
     };
     let summaries = steps
         .into_iter()
@@ -769,9 +783,8 @@ fn table_stats_and_histogram<T: TableVoxel>(table: &[u64]) -> (Stats, Histogram)
 fn second_pass_histogram<T: Voxel>(
     dir: &Path,
     s: &LevelState<T>,
-    time_steps: u64,
-    stats: &Stats,
-    steps: &[Stats],
+    (time_steps, stats, steps): (u64, &Stats, &[Stats]),
+    (progress, what): (&dyn Progress, &str),
 ) -> Result<(Histogram, Vec<Histogram>), StoreError> {
     let wc = s.layout.write_chunk();
     let d = s.layout.dims.to_array();
@@ -793,6 +806,12 @@ fn second_pass_histogram<T: Voxel>(
     let mut all = empty(stats.min, stats.max);
     let mut per_step = Vec::with_capacity(steps.len());
     for t in 0..time_steps {
+        if has_t {
+            progress.describe(&format!(
+                "{what} · histogram of step {}/{time_steps}",
+                t + 1
+            ));
+        }
         let range = steps.get(t as usize).map(|st| (st.min, st.max));
         let one = || {
             (
@@ -818,6 +837,7 @@ fn second_pass_histogram<T: Voxel>(
                     .map_err(|e| StoreError::zarr(dir.join("0"), e))?;
                 let data: Vec<T> = bytemuck::pod_collect_to_vec(&raw);
                 let valid = [0, 1, 2].map(|i| (d[i] - c[i] * wc[i]).min(wc[i]) as usize);
+                progress.advance((valid.iter().product::<usize>() * size_of::<T>()) as u64);
                 let (cx, cy) = (wc[0] as usize, wc[1] as usize);
                 for z in 0..valid[2] {
                     for y in 0..valid[1] {

@@ -163,6 +163,8 @@ pub trait Progress: Send + Sync {
     fn start(&self, total_bytes: u64, what: &str);
     fn advance(&self, bytes: u64);
     fn finish(&self);
+    /// Says what the operation does now (`import wave · step 3/169`), the count unchanged.
+    fn describe(&self, _what: &str) {}
 }
 
 /// A [`Progress`] that reports nothing.

@@ -602,6 +602,7 @@ struct Counting {
     done: AtomicU64,
     finished: AtomicU64,
     what: Mutex<String>,
+    described: Mutex<Vec<String>>,
 }
 impl Progress for Counting {
     fn start(&self, total: u64, what: &str) {
@@ -613,6 +614,9 @@ impl Progress for Counting {
     }
     fn finish(&self) {
         self.finished.fetch_add(1, Ordering::SeqCst);
+    }
+    fn describe(&self, what: &str) {
+        self.described.lock().unwrap().push(what.to_string());
     }
 }
 
@@ -632,11 +636,41 @@ fn progress_counts_every_byte() {
             &p,
         )
         .unwrap();
-    let total = 30 * 20 * 70 * 4 * 2;
+    // Floating-point samples: the source's bytes of both steps, then the histograms' second
+    // pass over the same voxels; the bar names the step it is at.
+    let total = 30 * 20 * 70 * 4 * 2 * 2;
     assert_eq!(p.total.load(Ordering::SeqCst), total);
     assert_eq!(p.done.load(Ordering::SeqCst), total);
     assert_eq!(p.finished.load(Ordering::SeqCst), 1);
     assert!(p.what.lock().unwrap().contains('p'));
+    assert_eq!(
+        *p.described.lock().unwrap(),
+        [
+            "import p · step 1/2",
+            "import p · step 2/2",
+            "import p · histograms",
+            "import p · histogram of step 1/2",
+            "import p · histogram of step 2/2",
+        ]
+    );
+
+    // Integer samples count their histograms as they go: one pass.
+    let (mut r, _) = reader::<u16>(Dims::new(30, 20, 70), 3);
+    let p = Counting::default();
+    store
+        .import("q", &mut r, &ImportOptions::default(), &p)
+        .unwrap();
+    let total = 30 * 20 * 70 * 2 * 3;
+    assert_eq!(p.total.load(Ordering::SeqCst), total);
+    assert_eq!(p.done.load(Ordering::SeqCst), total);
+    assert_eq!(
+        *p.described.lock().unwrap(),
+        [
+            "import q · step 1/3",
+            "import q · step 2/3",
+            "import q · step 3/3"
+        ]
+    );
 }
 
 #[test]

@@ -307,7 +307,8 @@ fn read_cooperatively(
     let ty = ds.info().voxel_type;
     let err = |e: String| ViewError::Internal(format!("lens prefetch of {lr}: {e}"));
     with_voxel_type!(ty, T => {
-        let mut data: Vec<T> = Vec::with_capacity(lr.voxels() as usize);
+        let mut data: Vec<T> = vec![T::default(); lr.voxels() as usize];
+        let slice = (lr.dims().x * lr.dims().y) as usize;
         let mut z = lr.min[2];
         while z < lr.max[2] {
             if !step() {
@@ -318,14 +319,25 @@ fn read_cooperatively(
             let mut slab = lr;
             slab.min[2] = z;
             slab.max[2] = z1;
-            let part: AnyVolume = match &prev {
-                Some((old, pv)) => ds.read_reusing(ll, t, &slab, old, pv)?,
-                None => ds.read(ll, t, &slab)?,
-            };
-            let typed = part
-                .downcast_ref::<T>()
-                .ok_or_else(|| err(format!("slab {slab} came back as {}", part.voxel_type())))?;
-            data.extend_from_slice(typed.data());
+            // The slab's samples are one contiguous run of the region's (z is the slowest).
+            let out = &mut data[(z - lr.min[2]) as usize * slice..(z1 - lr.min[2]) as usize * slice];
+            match &prev {
+                Some((old, pv)) => {
+                    let part = ds.read_reusing(ll, t, &slab, old, pv)?;
+                    let typed = part
+                        .downcast_ref::<T>()
+                        .filter(|v| v.data().len() == out.len())
+                        .ok_or_else(|| {
+                            err(format!(
+                                "slab {slab} came back as {} {}",
+                                part.dims(),
+                                part.voxel_type()
+                            ))
+                        })?;
+                    out.copy_from_slice(typed.data());
+                }
+                None => ds.read_into(ll, t, &slab, bytemuck::cast_slice_mut(out))?,
+            }
             z = z1;
         }
         let v = Volume::from_vec(lr.dims(), data).map_err(|e| err(e.to_string()))?;

@@ -24,6 +24,29 @@ pub trait SourceDataset: Send + Sync {
     /// Reads `region` (voxels of `level`) of time step `t`.
     fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError>;
 
+    /// Reads `region` into `out`: its samples in the dataset's type, native-endian, x fastest
+    /// then y then z (`region.voxels()` × the sample size bytes). The default reads a volume
+    /// and copies it; the store decodes straight into `out`.
+    fn read_into(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        out: &mut [u8],
+    ) -> Result<(), ViewError> {
+        let v = self.read(level, t, region)?;
+        let b = v.as_bytes();
+        if b.len() != out.len() {
+            return Err(ViewError::Internal(format!(
+                "reading {region}: {} bytes came back for a buffer of {}",
+                b.len(),
+                out.len()
+            )));
+        }
+        out.copy_from_slice(b);
+        Ok(())
+    }
+
     /// Reads `region`, taking the voxels it shares with `old` from `prev` (a render volume
     /// holding exactly `old` of the same level and time step) where the source can; the
     /// default reads everything.
@@ -73,6 +96,18 @@ impl SourceDataset for Dataset {
 
     fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError> {
         self.read_region(level, t, region).map_err(|e| {
+            ViewError::from_store(&format!("reading {region} of {:?}", self.name()), e)
+        })
+    }
+
+    fn read_into(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        out: &mut [u8],
+    ) -> Result<(), ViewError> {
+        self.read_region_bytes(level, t, region, out).map_err(|e| {
             ViewError::from_store(&format!("reading {region} of {:?}", self.name()), e)
         })
     }
