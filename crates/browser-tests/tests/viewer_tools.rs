@@ -11,7 +11,10 @@ use common::{
     start_server, test_limits, touch_drag, wait_js,
 };
 use fantoccini::Locator;
-use fantoccini::actions::{InputSource, MouseActions, PointerAction, TouchActions};
+use fantoccini::actions::{
+    ActionSequence, Actions, InputSource, KeyAction, KeyActions, MouseActions, PointerAction,
+    TouchActions,
+};
 use fantoccini::key::Key;
 use serde_json::{Value, json};
 use std::time::Duration;
@@ -1401,6 +1404,203 @@ async fn keyboard_and_mouse_shortcuts_drive_the_scene() {
     assert!(
         dot3(vec3(&moved), right) < 0.0,
         "the scene follows the pointer: target moved {moved}, right {right:?}"
+    );
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
+
+/// Where the camera of `cam` (scene JSON) projects world point `p`, as fractions of a frame of
+/// aspect `aspect` from its top left (the pinhole model, perspective or parallel).
+fn project(cam: &Value, aspect: f64, p: [f64; 3]) -> [f64; 2] {
+    let (eye, target, up0) = (vec3(&cam["eye"]), vec3(&cam["target"]), vec3(&cam["up"]));
+    let unit = |a: [f64; 3]| {
+        let l = len3(a);
+        [a[0] / l, a[1] / l, a[2] / l]
+    };
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let f = unit(sub3(target, eye));
+    let r = unit(cross(f, up0));
+    let u = cross(r, f);
+    let d = sub3(p, eye);
+    let (x, y) = (dot3(d, r), dot3(d, u));
+    let proj = &cam["projection"];
+    let half = if proj["kind"] == json!("orthographic") {
+        proj["height"].as_f64().unwrap() / 2.0
+    } else {
+        dot3(d, f) * (proj["fovy_degrees"].as_f64().unwrap_or(45.0).to_radians() / 2.0).tan()
+    };
+    [0.5 + x / (2.0 * half * aspect), 0.5 - y / (2.0 * half)]
+}
+
+/// The lens follows a ctrl-drag (alt works too) in the view plane: its centre stays under the
+/// pointer, to the voxel, while the camera stays put; a plain drag still rotates.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ctrl_drag_moves_the_lens_with_the_pointer() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &format!("http://{addr}"), "blobs").await;
+    let before = js(c, "return window.voltileTest.state();").await;
+    let rect = js(
+        c,
+        "const r = document.getElementById('canvas').getBoundingClientRect(); const v = window.voltileTest.view(); return [r.width, r.height, v.width / v.height];",
+    )
+    .await;
+    let (w, h, aspect) = (
+        rect[0].as_f64().unwrap(),
+        rect[1].as_f64().unwrap(),
+        rect[2].as_f64().unwrap(),
+    );
+    let spacing = |st: &Value| {
+        let s = &st["spacing"];
+        [
+            s["x"].as_f64().unwrap(),
+            s["y"].as_f64().unwrap(),
+            s["z"].as_f64().unwrap(),
+        ]
+    };
+    // The lens's centre (world) and where it is on the canvas (CSS pixels).
+    let centre = |st: &Value, shift: [f64; 3]| -> [f64; 3] {
+        let s = spacing(st);
+        std::array::from_fn(|a| {
+            let (lo, hi) = (
+                st["lens"]["min"][a].as_f64().unwrap(),
+                st["lens"]["max"][a].as_f64().unwrap(),
+            );
+            ((lo + hi) / 2.0 + shift[a]) * s[a]
+        })
+    };
+    let on_canvas = |st: &Value, shift: [f64; 3]| {
+        let f = project(&st["camera"], aspect, centre(st, shift));
+        [f[0] * w, f[1] * h]
+    };
+    let p0 = on_canvas(&before, [0.0; 3]);
+    // How far one voxel moves the centre on the canvas, at most (the rounding allowed).
+    let voxel_px = (0..3)
+        .map(|a| {
+            let mut e = [0.0; 3];
+            e[a] = 1.0;
+            let q = on_canvas(&before, e);
+            (q[0] - p0[0]).hypot(q[1] - p0[1])
+        })
+        .fold(0.0, f64::max);
+    let canvas = c.find(Locator::Id("canvas")).await.unwrap();
+    let (dx, dy) = (90.0, -45.0);
+    let mut mouse = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveToElement {
+            element: canvas.clone(),
+            duration: None,
+            x: p0[0] - w / 2.0,
+            y: p0[1] - h / 2.0,
+        })
+        .then(PointerAction::Down { button: 0 });
+    let mut keys = KeyActions::new("keys".into())
+        .then(KeyAction::Down {
+            value: Key::Control.into(),
+        })
+        .then(KeyAction::Pause {
+            duration: Duration::ZERO,
+        });
+    for _ in 0..3 {
+        mouse = mouse.then(PointerAction::MoveBy {
+            duration: Some(Duration::from_millis(60)),
+            x: dx / 3.0,
+            y: dy / 3.0,
+        });
+        keys = keys.then(KeyAction::Pause {
+            duration: Duration::ZERO,
+        });
+    }
+    let mouse = mouse.then(PointerAction::Up { button: 0 });
+    let keys = keys.then(KeyAction::Up {
+        value: Key::Control.into(),
+    });
+    c.perform_actions(Actions::from(vec![
+        ActionSequence::from(mouse),
+        ActionSequence::from(keys),
+    ]))
+    .await
+    .unwrap();
+    wait_js(
+        c,
+        "the dragged lens",
+        &format!(
+            "return JSON.stringify(window.voltileTest.state().lens) !== {:?};",
+            before["lens"].to_string()
+        ),
+        |v| v == &json!(true),
+    )
+    .await;
+    settle(c).await;
+    let after = js(c, "return window.voltileTest.state();").await;
+    assert_eq!(
+        after["camera"], before["camera"],
+        "a lens drag leaves the camera"
+    );
+    assert_eq!(
+        (after["lens"]["max"][0].as_u64().unwrap() - after["lens"]["min"][0].as_u64().unwrap()),
+        (before["lens"]["max"][0].as_u64().unwrap() - before["lens"]["min"][0].as_u64().unwrap()),
+        "a drag moves the lens, it does not resize it"
+    );
+    let p1 = on_canvas(&after, [0.0; 3]);
+    let off = ((p1[0] - p0[0] - dx).hypot(p1[1] - p0[1] - dy), voxel_px);
+    assert!(
+        off.0 <= 1.5 * off.1 + 1.0,
+        "the lens centre moved from {p0:?} to {p1:?} for a drag of ({dx}, {dy}) px: {:.1} px off (a voxel is {:.1} px)",
+        off.0,
+        off.1
+    );
+    // The centre stays in the plane facing the camera: no move along the view direction.
+    let cam = &before["camera"];
+    let f = sub3(vec3(&cam["target"]), vec3(&cam["eye"]));
+    let moved = sub3(centre(&after, [0.0; 3]), centre(&before, [0.0; 3]));
+    let along = dot3(moved, f) / len3(f);
+    let s = spacing(&before);
+    assert!(
+        along.abs() <= 1.5 * s.iter().fold(0.0f64, |m, v| m.max(*v)),
+        "the lens moved {along} along the view direction ({moved:?})"
+    );
+    // Without the modifier the same drag rotates, as before.
+    let rev = js(c, "return window.voltileTest.scene().rev;")
+        .await
+        .as_u64()
+        .unwrap();
+    c.perform_actions(
+        MouseActions::new("mouse".into())
+            .then(PointerAction::MoveToElement {
+                element: canvas.clone(),
+                duration: None,
+                x: 0.0,
+                y: 0.0,
+            })
+            .then(PointerAction::Down { button: 0 })
+            .then(PointerAction::MoveBy {
+                duration: Some(Duration::from_millis(60)),
+                x: 60.0,
+                y: 0.0,
+            })
+            .then(PointerAction::Up { button: 0 }),
+    )
+    .await
+    .unwrap();
+    next_rev(c, "the rotation", rev).await;
+    settle(c).await;
+    let rotated = js(c, "return window.voltileTest.state();").await;
+    assert_ne!(rotated["camera"], after["camera"], "a plain drag rotates");
+    assert_eq!(
+        rotated["lens"], after["lens"],
+        "a plain drag leaves the lens"
     );
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();

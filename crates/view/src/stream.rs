@@ -138,16 +138,34 @@ async fn lens_in_memory(
 /// The render time an interactive frame of `state` aims at: the scene's target, or while it
 /// plays what is left of a step at the playback rate (its most in complete-frame mode, its
 /// pace at a fixed rate) once `overhead_ms` — loading and encoding, as the last frame took —
-/// are taken off, so that the quality adapts to the rate asked for. At least a tenth of the
-/// scene's target.
-pub fn render_target_seconds(state: &SceneState, overhead_ms: f64) -> f64 {
+/// are taken off, times `pace` (see [`next_pace`]), so that the quality adapts to the rate
+/// asked for. At least a tenth of the scene's target.
+pub fn render_target_seconds(state: &SceneState, overhead_ms: f64, pace: f64) -> f64 {
     let target = state.quality.target_ms / 1e3;
     let p = &state.playback;
     if !p.playing || state.time_steps < 2 || p.rate.is_nan() || p.rate <= 0.0 {
         return target;
     }
-    let left = 1.0 / p.rate - overhead_ms.max(0.0) / 1e3;
+    let left = (1.0 / p.rate - overhead_ms.max(0.0) / 1e3) * pace.clamp(MIN_PACE, 1.0);
     left.clamp(target / 10.0, target)
+}
+
+/// The least share of a step's render time [`next_pace`] goes down to.
+const MIN_PACE: f64 = 0.2;
+
+/// The share of what is left of a step that a played frame renders in, after a step that came
+/// `period_s` after the one before while the rate asks for `want_s`. What the server does not
+/// see of a step (the event's and the frame's way, the browser's decode and draw, another
+/// program on the same cores) makes the steps come slower than the frames take; the share then
+/// shrinks in proportion (by at most 30 % a step). Steps that come on time (the client waits
+/// for the rate's clock) let it grow back by 5 % a step, up to 1.
+pub fn next_pace(pace: f64, period_s: f64, want_s: f64) -> f64 {
+    let next = if period_s > want_s {
+        (pace * want_s / period_s).max(pace * 0.7)
+    } else {
+        pace * 1.05
+    };
+    next.clamp(MIN_PACE, 1.0)
 }
 
 /// Quiet time after a final frame before the lens's neighbours are prefetched.
@@ -329,6 +347,10 @@ pub async fn stream_frames(
     let mut png_encode_ms = 10.0f64;
     // What the last frame took to load its volumes (a played step's share besides rendering).
     let mut loaded_ms = 0.0f64;
+    // While the scene plays: the share of a step's render time (`next_pace`), and when the
+    // last step's request came.
+    let mut pace = 1.0f64;
+    let mut last_step_at: Option<Instant> = None;
     let mut lens_read: Option<LensRead> = None;
     loop {
         let req = match pending.take() {
@@ -355,7 +377,17 @@ pub async fn stream_frames(
             image_scale: q.image_scale,
             samples_per_voxel: q.samples_per_voxel,
         };
-        let target = render_target_seconds(&req.state, loaded_ms + encode_ms);
+        let playing = req.state.playback.playing && req.state.playback.rate > 0.0;
+        if !playing {
+            (pace, last_step_at) = (1.0, None);
+        } else if time_moved.is_some() {
+            if let Some(at) = last_step_at {
+                let period = req.at.saturating_duration_since(at).as_secs_f64();
+                pace = next_pace(pace, period, 1.0 / req.state.playback.rate);
+            }
+            last_step_at = Some(req.at);
+        }
+        let target = render_target_seconds(&req.state, loaded_ms + encode_ms, pace);
         let a = adaptive.get_or_insert_with(|| AdaptiveQuality::new(target, max));
         a.target_seconds = target;
         a.max = max;
@@ -623,19 +655,61 @@ mod tests {
         s.quality.target_ms = 60.0;
         let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
         // Paused: the scene's own target, whatever loading took.
-        assert!(close(render_target_seconds(&s, 30.0), 0.060));
+        assert!(close(render_target_seconds(&s, 30.0, 1.0), 0.060));
         s.playback.playing = true;
         s.playback.rate = 15.0;
         // 1/15 s a step, 20 ms of it loading and encoding: 46.7 ms to render.
-        assert!(close(render_target_seconds(&s, 20.0), 1.0 / 15.0 - 0.020));
+        assert!(close(
+            render_target_seconds(&s, 20.0, 1.0),
+            1.0 / 15.0 - 0.020
+        ));
         // Slow rates keep the scene's target; fast ones go down to a tenth of it.
         s.playback.rate = 2.0;
-        assert!(close(render_target_seconds(&s, 20.0), 0.060));
+        assert!(close(render_target_seconds(&s, 20.0, 1.0), 0.060));
         s.playback.rate = 120.0;
-        assert!(close(render_target_seconds(&s, 20.0), 0.006));
+        assert!(close(render_target_seconds(&s, 20.0, 1.0), 0.006));
         // One step is not a series.
         let mut one = s.clone();
         one.time_steps = 1;
-        assert!(close(render_target_seconds(&one, 20.0), 0.060));
+        assert!(close(render_target_seconds(&one, 20.0, 1.0), 0.060));
+        // At a pace of one half, half of what is left.
+        s.playback.rate = 15.0;
+        assert!(close(
+            render_target_seconds(&s, 20.0, 0.5),
+            0.5 * (1.0 / 15.0 - 0.020)
+        ));
+    }
+
+    #[test]
+    fn the_pace_follows_the_steps_that_come_late_and_recovers_when_they_come_on_time() {
+        let want = 1.0 / 15.0;
+        // A step 25 % late: the share shrinks by that much; one twice as late by at most 30 %.
+        assert!((next_pace(1.0, want * 1.25, want) - 0.8).abs() < 1e-12);
+        assert!((next_pace(1.0, want * 2.0, want) - 0.7).abs() < 1e-12);
+        // On time (or early: a step made up for a late one): it grows back by 5 % a step, to 1
+        // at most.
+        assert!((next_pace(0.5, want, want) - 0.525).abs() < 1e-12);
+        assert!((next_pace(0.5, want * 0.8, want) - 0.525).abs() < 1e-12);
+        assert_eq!(next_pace(0.97, want, want), 1.0);
+        // Never below a fifth, however late.
+        let mut p = 1.0;
+        for _ in 0..50 {
+            p = next_pace(p, 1.0, want);
+        }
+        assert_eq!(p, MIN_PACE);
+        // Steps of 40 ms besides 40 ms of rendering at full share: the pace settles where they
+        // keep to the rate, on average within 1 % (the clock never lets one come early).
+        let (mut p, fixed, per_share): (f64, f64, f64) = (1.0, 0.040, 0.040);
+        let mut periods = Vec::new();
+        for _ in 0..200 {
+            let period = (fixed + per_share * p).max(want);
+            periods.push(period);
+            p = next_pace(p, period, want);
+        }
+        let mean = periods[100..].iter().sum::<f64>() / 100.0;
+        assert!(
+            mean < want * 1.01,
+            "steps of {mean} s on average, at pace {p}"
+        );
     }
 }
