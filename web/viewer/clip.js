@@ -4,7 +4,9 @@
 // `cut_face_opacity`: the ray caster draws each cut face in the data's transfer-function colours).
 // The local model is {on, az, el, offset} per plane (degrees; offset in half volume diagonals
 // from the centre along the normal); the scene holds the enabled planes as point + normal, sent
-// coalesced through the outbox, and a change from elsewhere rebuilds the model from the scene.
+// coalesced through the outbox, and a change from elsewhere rebuilds the model from the scene
+// (the same number of planes moved: off planes keep their places in the list). A new plane, and
+// "view", face the camera and cut the near half away.
 // Store part `clip`: {planes (copies of the model), sel, panelOpen} for the overlay.
 
 import { basis, dot } from "../lib/camera.js";
@@ -54,19 +56,24 @@ function fromGeom(st, g) {
 export function setupClip(store, outbox) {
   const model = { planes: [], sel: -1 };
   let panelOpen = false;
-  let lastSent = "[]"; // the scene planes this page sent last (its own echo changes nothing)
   const pending = { clip: false, cutFace: null };
   const scene = () => store.get().scene;
   const selPlane = () => model.planes[model.sel];
   const publish = () => store.set({ clip: { planes: model.planes.map((p) => ({ ...p })), sel: model.sel, panelOpen } });
-  const facingCamera = (st, b) => fromGeom(st, { point: volumeBox(st).centre, normal: b.forward.map((v) => -v) });
+  // A plane facing the camera cuts away the near side (its normal points away from the camera,
+  // into the kept half), so the first plane opens the volume where the user looks.
+  const facingCamera = (st, b) => fromGeom(st, { point: volumeBox(st).centre, normal: b.forward });
+  // The scene planes of the model (the enabled ones, as sent), and those sent whose echo has
+  // not come back yet, oldest first.
+  const sceneJson = (st) => JSON.stringify(model.planes.filter((p) => p.on).map((p) => planeGeom(st, p)));
+  const inFlight = [];
 
   outbox.addProducer(() => {
     if (!pending.clip) return [];
     pending.clip = false;
     const st = scene();
     const planes = model.planes.filter((p) => p.on).map((p) => planeGeom(st, p));
-    lastSent = JSON.stringify(planes);
+    inFlight.push(JSON.stringify(planes));
     const ev = { type: "set-clip-planes", planes };
     if (pending.cutFace != null) {
       ev.cut_face_opacity = pending.cutFace;
@@ -124,7 +131,7 @@ export function setupClip(store, outbox) {
   function addPlane() {
     const st = scene();
     if (model.planes.length >= MAX_PLANES || !st) return;
-    // A new plane faces the camera, through the centre.
+    // A new plane faces the camera, through the centre, and cuts the near half away.
     const pl = { on: true, az: 0, el: 0, offset: 0 };
     const b = basis(st.camera);
     if (b) Object.assign(pl, facingCamera(st, b), { offset: 0 });
@@ -260,16 +267,30 @@ export function setupClip(store, outbox) {
   sphere.addEventListener("pointerup", () => (sphereDrag = false));
   sphere.addEventListener("pointercancel", () => (sphereDrag = false));
 
-  store.subscribe(["scene"], ({ scene: st }, prev) => {
-    if (!prev.scene || prev.scene.dataset !== st.dataset) {
-      model.planes = [];
-      lastSent = "";
-    }
+  store.subscribe(["scene"], ({ scene: st, change }, prev) => {
+    if (!prev.scene || prev.scene.dataset !== st.dataset) model.planes = [];
+    // A new dataset or a (re)joined scene: no echo of an earlier edit is to come.
+    if (!prev.scene || prev.scene.dataset !== st.dataset || !change || change.cause == null) inFlight.length = 0;
     const j = JSON.stringify(st.clip_planes);
-    if (j !== lastSent) {
-      lastSent = j;
-      const off = model.planes.filter((p) => !p.on);
-      model.planes = st.clip_planes.map((g) => fromGeom(st, g)).concat(off).slice(0, MAX_PLANES);
+    // This panel's own edits come back in the order they were sent. While a newer one is on its
+    // way the model is ahead of the echo, which is passed over: quick edits neither reorder the
+    // list (off planes keep their place) nor land on another plane. Anything else that differs
+    // from the model (another client, the movie panel's "go to", a joined scene) replaces it.
+    let ahead = false;
+    if (change && change.mine && change.cause === "set-clip-planes" && inFlight[0] === j) {
+      inFlight.shift();
+      ahead = inFlight.length > 0;
+    }
+    if (!ahead && j !== sceneJson(st)) {
+      const on = st.clip_planes.map((g) => fromGeom(st, g));
+      if (on.length === model.planes.filter((p) => p.on).length) {
+        // The same planes, moved: each takes the place of its enabled plane, off ones stay.
+        let k = 0;
+        model.planes = model.planes.map((p) => (p.on ? on[k++] : p));
+      } else {
+        const off = model.planes.filter((p) => !p.on);
+        model.planes = on.concat(off).slice(0, MAX_PLANES);
+      }
       if (model.sel >= model.planes.length) model.sel = model.planes.length - 1;
       if (model.sel < 0 && model.planes.length) model.sel = 0;
       reflect();

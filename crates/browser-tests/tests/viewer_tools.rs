@@ -401,7 +401,8 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     // Without a lens the picture is one level throughout (simpler to compare).
     let canvas = c.find(Locator::Id("canvas")).await.unwrap();
     canvas.click().await.unwrap();
-    // C opens the panel with one plane through the centre, facing the camera.
+    // C opens the panel with one plane through the centre, facing the camera, that cuts the
+    // near half away: the first plane already changes the picture.
     canvas.send_keys("c").await.unwrap();
     let st = wait_js(
         c,
@@ -422,10 +423,16 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .map(|a| pl["normal"][a].as_f64().unwrap() * (eye[a].as_f64().unwrap() - 32.0))
         .sum();
     assert!(
-        towards > 0.0,
-        "the normal faces the camera (the near half is kept): {pl}"
+        towards < 0.0,
+        "the normal points away from the camera (the near half is cut away): {pl}"
     );
     settle(c).await;
+    let first = pixels(c).await;
+    let d = common::grid_difference(&full, &first);
+    assert!(
+        d > 0.005,
+        "the first plane visibly opens the volume: {d} ({full} vs {first})"
+    );
     assert!(
         overlay_pixels(c).await > 50,
         "the plane's outline is drawn over the 3D view"
@@ -505,20 +512,35 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     .await;
     assert!(right.as_f64().unwrap() > 0.9);
 
-    // "cut face shows data": a plane through the centre keeping the far half; its face, seen
-    // from the removed side, is textured with the data (opaque pixels over the 3D view).
+    // "cut face shows data": a plane through the centre keeping the far half ("view"; flip
+    // turns it round and back); its face, seen from the removed side, is textured with the data
+    // (opaque pixels over the 3D view).
     c.find(Locator::Id("clip-view"))
         .await
         .unwrap()
         .click()
         .await
         .unwrap();
-    c.find(Locator::Id("clip-flip"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    let facing =
+        "const s = window.voltileTest.state(); const p = s.clip_planes[0]; const c = s.camera;
+        const f = [0,1,2].map(a => c.target[a] - c.eye[a]); const l = Math.hypot(...f);
+        return p ? (p.normal[0]*f[0] + p.normal[1]*f[1] + p.normal[2]*f[2]) / l : null;";
+    wait_js(c, "the plane facing away", facing, |v| {
+        v.as_f64().unwrap_or(0.0) > 0.99
+    })
+    .await;
+    for want in [-1.0, 1.0] {
+        c.find(Locator::Id("clip-flip"))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+        wait_js(c, "the flipped plane", facing, |v| {
+            (v.as_f64().unwrap_or(0.0) - want).abs() < 0.01
+        })
+        .await;
+    }
     set_input(c, "clip-offset", 0.0).await;
     wait_js(c, "the plane facing away through the centre", "const s = window.voltileTest.state(); const p = s.clip_planes[0]; const c = s.camera;
         const f = [0,1,2].map(a => c.target[a] - c.eye[a]); const l = Math.hypot(...f);
@@ -624,6 +646,57 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         .await
         .unwrap();
     wait_js(c, "the second plane on", "return window.voltileTest.state().clip_planes.length === 1 && window.voltileTest.clipPlanes().planes.length === 2;", |v| v == &json!(true)).await;
+
+    // A stable list: the off plane keeps its place and the selection its plane when another
+    // client moves the planes. Planes: 1 off, 2 facing the camera, 3 along +z (selected).
+    c.find(Locator::Id("clip-add"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    c.find(Locator::Id("clip-z"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_js(c, "planes 2 and 3 in the scene", "const s = window.voltileTest.state(); return s.clip_planes.length === 2 && s.clip_planes[1].normal[2] > 0.999;", |v| v == &json!(true)).await;
+    let model = js(c, "return window.voltileTest.clipPlanes();").await;
+    assert_eq!(model["sel"], json!(2), "the new plane is selected: {model}");
+    assert_eq!(model["planes"][0]["on"], json!(false), "{model}");
+    // Another client pushes both scene planes 5 units along their normals.
+    js_async(
+        c,
+        "const id = window.voltileTest.scene().id;
+         const planes = window.voltileTest.state().clip_planes.map((p) => ({normal: p.normal, point: p.point.map((v, a) => v + 5 * p.normal[a])}));
+         const ws = new WebSocket(`ws://${location.host}/ws/scene/${id}`);
+         await new Promise((ok, fail) => { ws.onmessage = (m) => { if (JSON.parse(m.data).type === 'welcome') ok(); }; ws.onerror = fail; });
+         ws.send(JSON.stringify({type: 'set-clip-planes', planes}));
+         await new Promise((ok) => { ws.onmessage = (m) => { if (typeof m.data === 'string' && JSON.parse(m.data).type === 'state') ok(); }; });
+         ws.close(); return 1;",
+    )
+    .await;
+    let moved = wait_js(
+        c,
+        "the moved planes in the panel",
+        "const m = window.voltileTest.clipPlanes(); return m.planes.length === 3 && m.planes.some((p) => p.on && p.offset > 0.05) ? m : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    assert_eq!(
+        moved["planes"][0]["on"],
+        json!(false),
+        "the off plane keeps its place: {moved}"
+    );
+    assert_eq!(moved["sel"], json!(2), "{moved}");
+    let p3 = &moved["planes"][2];
+    assert!(
+        p3["on"] == json!(true)
+            && (p3["el"].as_f64().unwrap() - 90.0).abs() < 1e-6
+            && p3["offset"].as_f64().unwrap() > 0.05,
+        "the selection stays on the moved +z plane: {moved}"
+    );
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
