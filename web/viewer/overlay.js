@@ -3,7 +3,8 @@
 // are off dashed), the probe's marker (pink when pinned), the axes marker (bottom left: the
 // data axes x, y, z as the camera sees them, each labelled with the anatomical or world
 // direction its positive end points to when the dataset says) and the scale bar (bottom right:
-// a round length in the dataset's units at the depth of the camera's target). Projected through
+// a round length in the dataset's units at the depth of the camera's target); both above the
+// time bar when it shows. Projected through
 // the scene's camera onto the virtual frame (view.js) and cropped to this canvas's part of it.
 // Store part `marks`: {scale: {length, unit, px}, axes: [{axis, label, dx, dy}]} for the tests.
 
@@ -77,8 +78,11 @@ function axesMarker(b, info) {
 }
 
 export function setupOverlay(store, overlay) {
-  function drawMarks(g, st, b, W, H, dpr, toPx) {
+  function drawMarks(g, st, b, W, H0, dpr, toPx) {
     const info = store.get().info;
+    // Above the time bar when it shows (it floats at the bottom of the 3D view).
+    const bar = document.getElementById("time-bar");
+    const H = H0 - (bar && !bar.hidden ? (bar.offsetHeight + 8) * dpr : 0);
     const axes = axesMarker(b, info);
     const scale = scaleBar(st, b, info, toPx, 140 * dpr);
     const font = `${11 * dpr}px ui-monospace, monospace`;

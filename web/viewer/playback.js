@@ -206,6 +206,8 @@ export function setupPlayback(store, outbox) {
       if ([...$("speed").options].some((o) => +o.value === st.playback.rate)) $("speed").value = String(st.playback.rate);
     }
     $("time-bar").hidden = st.time_steps <= 1;
+    // The legend and the overlay's marks sit above it (style.css, overlay.js).
+    $("time-bar").parentElement.classList.toggle("timed", st.time_steps > 1);
     if (st.time_steps > 1) {
       loadTimeStats(st);
       drawPlot();

@@ -294,5 +294,20 @@ export function setupSlices(store, outbox, probe) {
       load(axis);
     }).observe(c);
   }
+  // The column is as wide as its three square panels can be in the height there is (the bars
+  // above wrap in a narrow window): every panel stays on screen, from 1024×640 up.
+  const column = document.querySelector(".slices");
+  function fitColumn() {
+    const cs = getComputedStyle(column);
+    const gap = parseFloat(cs.rowGap) || 0;
+    const pad = parseFloat(cs.paddingTop) + parseFloat(cs.paddingBottom);
+    const tools = column.querySelector(".slice-tools").offsetHeight;
+    const caption = column.querySelector("figcaption").offsetHeight;
+    const side = Math.floor((column.clientHeight - pad - tools - 3 * caption - 3 * gap) / 3);
+    const extra = parseFloat(cs.paddingLeft) + parseFloat(cs.paddingRight) + parseFloat(cs.borderLeftWidth);
+    column.style.width = `${Math.max(120, Math.min(320, side + extra))}px`;
+  }
+  new ResizeObserver(fitColumn).observe(column.parentElement);
+  fitColumn();
   return counters;
 }

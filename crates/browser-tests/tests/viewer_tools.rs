@@ -1482,6 +1482,82 @@ async fn keyboard_and_mouse_shortcuts_drive_the_scene() {
     br.c.clone().close().await.unwrap();
 }
 
+/// The smallest window the viewer is laid out for, 1024×640: every control and panel on
+/// screen, no panel under another or under the status line, the colour legend clear of the
+/// time bar, nothing overflowing, and the 3D view the largest.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_panel_is_on_screen_at_1024x640() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), true);
+    let addr = start_server(root.path(), test_limits()).await;
+    let Some(br) = browser(1024, 640, false).await else {
+        return;
+    };
+    let c = &br.c;
+    // A page of 1024×640 CSS pixels: the window is that plus the browser's own frame.
+    c.goto(&format!("http://{addr}/api/status")).await.unwrap();
+    let frame = js(
+        c,
+        "return [outerWidth - innerWidth, outerHeight - innerHeight];",
+    )
+    .await;
+    c.set_window_size(
+        1024 + frame[0].as_u64().unwrap() as u32,
+        640 + frame[1].as_u64().unwrap() as u32,
+    )
+    .await
+    .unwrap();
+    open_viewer(c, &format!("http://{addr}"), "wave").await;
+    let lay = js(
+        c,
+        "const ids = ['dataset', 'new-scene', 'open-tf', 'help-button', 'mode', 'shading', 'adaptive', 'scale', 'spv', 'preset',
+                      'lens-on', 'slices-3d', 'clip-button', 'canvas', 'slice-color', 'slice-z', 'slice-y', 'slice-x', 'status',
+                      'step-back', 'play', 'step-fwd', 'time-plot', 'time', 'time-cache', 'speed', 'play-mode', 'repeat'];
+         const bad = []; const rect = {};
+         for (const id of ids) { const r = document.getElementById(id).getBoundingClientRect(); rect[id] = r;
+           if (!(r.width > 0 && r.height > 0 && r.left >= 0 && r.top >= 0 && r.right <= innerWidth + 0.5 && r.bottom <= innerHeight + 0.5)) bad.push(id + ' ' + JSON.stringify(r)); }
+         const panels = ['canvas', 'slice-z', 'slice-y', 'slice-x'];
+         rect.legend = document.getElementById('legend').getBoundingClientRect();
+         rect.timebar = document.getElementById('time-bar').getBoundingClientRect();
+         rect.footer = document.querySelector('footer.status').getBoundingClientRect();
+         const pairs = [['legend', 'timebar']];
+         for (const a of panels) { pairs.push([a, 'footer']); for (const b of panels) if (a < b) pairs.push([a, b]); }
+         const overlaps = [];
+         for (const [a, b] of pairs) { const p = rect[a], q = rect[b];
+           if (Math.min(p.right, q.right) - Math.max(p.left, q.left) > 1 && Math.min(p.bottom, q.bottom) - Math.max(p.top, q.top) > 1) overlaps.push(a + '/' + b); }
+         const area = (id) => rect[id].width * rect[id].height;
+         return {bad, overlaps, overflow: document.documentElement.scrollWidth > innerWidth || document.documentElement.scrollHeight > innerHeight,
+                 view: [rect.canvas.width, rect.canvas.height], slice: [rect['slice-x'].width, rect['slice-x'].height],
+                 largest: panels.every((p) => area('canvas') >= area(p)), inner: [innerWidth, innerHeight]};",
+    )
+    .await;
+    std::fs::write(
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-1024x640.png"),
+        c.screenshot().await.unwrap(),
+    )
+    .unwrap();
+    assert_eq!(lay["inner"], json!([1024, 640]), "{lay}");
+    assert_eq!(
+        lay["bad"],
+        json!([]),
+        "controls off screen at 1024×640: {lay}"
+    );
+    assert_eq!(lay["overlaps"], json!([]), "{lay}");
+    assert_eq!(lay["overflow"], json!(false), "{lay}");
+    assert_eq!(
+        lay["largest"],
+        json!(true),
+        "the 3D view is the largest panel: {lay}"
+    );
+    assert!(
+        lay["slice"][0].as_f64().unwrap() >= 120.0 && lay["slice"][1].as_f64().unwrap() >= 90.0,
+        "the slice panels stay usable: {lay}"
+    );
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}
+
 /// Where the camera of `cam` (scene JSON) projects world point `p`, as fractions of a frame of
 /// aspect `aspect` from its top left (the pinhole model, perspective or parallel).
 fn project(cam: &Value, aspect: f64, p: [f64; 3]) -> [f64; 2] {
