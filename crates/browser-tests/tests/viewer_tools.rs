@@ -2059,7 +2059,9 @@ async fn dataset_information_reset_view_and_screenshots_at_a_chosen_size() {
     assert!((ratio - 1.2).abs() < 0.02, "{marks} → {zoomed}");
     let corner = js(
         c,
-        "const o = document.getElementById('overlay'); const d = o.getContext('2d').getImageData(0, o.height - 90, 90, 90).data;
+        "const o = document.getElementById('overlay'); const b = document.getElementById('time-bar');
+         const lift = b.hidden ? 0 : Math.round((b.offsetHeight + 8) * devicePixelRatio);
+         const d = o.getContext('2d').getImageData(0, o.height - lift - 90, 90, 90).data;
          let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;",
     )
     .await;
