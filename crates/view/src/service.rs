@@ -179,6 +179,12 @@ impl FrameService {
         &self.limits
     }
 
+    /// Blocks until every prefetch queued so far has run (the queue is one thread, first in
+    /// first out). Not from a prefetch itself.
+    pub fn wait_for_queued_prefetches(&self) {
+        self.prefetch.install(|| ());
+    }
+
     /// The render volumes held (frames, prefetches and panels share them).
     pub fn volumes(&self) -> &VolumeCache {
         &self.volumes

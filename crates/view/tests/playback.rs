@@ -128,11 +128,14 @@ async fn the_steps_of_a_playing_scene_are_served_from_memory() {
         assert!(after.hits > before.hits, "step {t}: {before:?} → {after:?}");
     }
     // A jump is not playback: nothing after it is prefetched. (The prefetches of the steps
-    // after the last one shown finish first, so that none lands after the cache is emptied.)
+    // after the last one shown finish first, and every one queued before, so that none lands
+    // after the cache is emptied: on a loaded machine the queue lags behind the frames, and an
+    // old one from step 6 would still want steps 7, 0 and 1 once the view is back at 6.)
     let now = st.t;
     for k in 1..=3 {
         ready((now + k) % STEPS);
     }
+    fs.wait_for_queued_prefetches();
     let jump = (now + 4) % STEPS;
     fs.volumes().forget("w");
     st.t = jump;
