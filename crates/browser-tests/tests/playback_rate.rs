@@ -22,8 +22,7 @@
 
 mod common;
 
-use common::{browser, js, settled_frame, start_server, wait_js};
-use fantoccini::Locator;
+use common::{browser, click, env_u64, js, settled_frame, start_server, wait_js};
 use serde_json::{Value, json};
 use std::time::Instant;
 use voltile_core::{Dims, VoxelType};
@@ -33,13 +32,6 @@ use voltile_store::Store;
 
 /// Steps played before the measured ones.
 const WARM_UP: u64 = 4;
-
-fn env_u64(name: &str, default: u64) -> u64 {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
@@ -135,12 +127,7 @@ async fn playback_rate_in_the_browser() {
     for lens in [false, true] {
         let on = js(c, "return document.getElementById('lens-on').checked;").await;
         if on != json!(lens) {
-            c.find(Locator::Id("lens-on"))
-                .await
-                .unwrap()
-                .click()
-                .await
-                .unwrap();
+            click(c, "lens-on").await;
             wait_js(
                 c,
                 "the lens switched",
@@ -153,12 +140,7 @@ async fn playback_rate_in_the_browser() {
             .await
             .as_u64()
             .unwrap();
-        c.find(Locator::Id("play"))
-            .await
-            .unwrap()
-            .click()
-            .await
-            .unwrap();
+        click(c, "play").await;
         let want = start + WARM_UP + steps;
         let log = wait_js(
             c,
@@ -169,12 +151,7 @@ async fn playback_rate_in_the_browser() {
             |v| v.is_array(),
         )
         .await;
-        c.find(Locator::Id("play"))
-            .await
-            .unwrap()
-            .click()
-            .await
-            .unwrap();
+        click(c, "play").await;
         wait_js(
             c,
             "playback paused",

@@ -19,7 +19,7 @@
 
 mod common;
 
-use common::{browser, js, settle, start_server, wait_js};
+use common::{browser, env_u64, js, settle, start_server, wait_js};
 use fantoccini::Locator;
 use fantoccini::key::Key;
 use serde_json::Value;
@@ -28,13 +28,6 @@ use voltile_core::{Dims, VoxelType};
 use voltile_formats::synth::{SynthKind, SynthSpec};
 use voltile_server::Limits;
 use voltile_store::Store;
-
-fn env_u64(name: &str, default: u64) -> u64 {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {

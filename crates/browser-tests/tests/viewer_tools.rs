@@ -7,8 +7,8 @@
 mod common;
 
 use common::{
-    assert_no_console_errors, browser, fill_store, js, mouse_drag, pixels, settle, settled_frame,
-    start_server, test_limits, touch_drag, wait_js,
+    assert_no_console_errors, browser, click, fill_store, js, mouse_drag, pixels, settle,
+    settled_frame, start_server, test_limits, touch_drag, wait_js,
 };
 use fantoccini::Locator;
 use fantoccini::actions::{
@@ -302,12 +302,7 @@ async fn probe_shows_voxel_position_and_value_and_sets_the_isosurface() {
     .await;
     let pinned = js(c, "return window.voltileTest.probe().last;").await;
     let before = pixels(c).await;
-    c.find(Locator::Id("iso-from-probe"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "iso-from-probe").await;
     let rev = wait_js(
         c,
         "isosurface mode at the probed value",
@@ -439,12 +434,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     );
 
     // Normal along +x and offset 0.6 keep only a thin slab at high x: most of the picture goes.
-    c.find(Locator::Id("clip-x"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "clip-x").await;
     set_input(c, "clip-offset", 0.6).await;
     let st = wait_js(c, "the plane along +x, moved", "const p = window.voltileTest.state().clip_planes[0]; return p && p.normal[0] > 0.999 && p.point[0] > 50 ? window.voltileTest.scene().rev : null;", |v| v.is_u64()).await;
     settled_frame(c, st.as_u64().unwrap()).await;
@@ -515,12 +505,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     // "cut face shows data": a plane through the centre keeping the far half ("view"; flip
     // turns it round and back); its face, seen from the removed side, is textured with the data
     // (opaque pixels over the 3D view).
-    c.find(Locator::Id("clip-view"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "clip-view").await;
     let facing =
         "const s = window.voltileTest.state(); const p = s.clip_planes[0]; const c = s.camera;
         const f = [0,1,2].map(a => c.target[a] - c.eye[a]); const l = Math.hypot(...f);
@@ -530,12 +515,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     })
     .await;
     for want in [-1.0, 1.0] {
-        c.find(Locator::Id("clip-flip"))
-            .await
-            .unwrap()
-            .click()
-            .await
-            .unwrap();
+        click(c, "clip-flip").await;
         wait_js(c, "the flipped plane", facing, |v| {
             (v.as_f64().unwrap_or(0.0) - want).abs() < 0.01
         })
@@ -555,12 +535,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     settled_frame(c, rev.as_u64().unwrap()).await;
     let before_face = pixels(c).await;
     let overlay_before_face = overlay_pixels(c).await;
-    c.find(Locator::Id("clip-cutface"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "clip-cutface").await;
     // The scene now asks the ray caster for cut faces; its refined frame shows the data on the
     // face (opaque where the transfer function colours it) instead of the far half seen through.
     let rev = wait_js(
@@ -609,12 +584,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         c.screenshot().await.unwrap(),
     )
     .unwrap();
-    c.find(Locator::Id("clip-cutface"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "clip-cutface").await;
     wait_js(
         c,
         "the cut-face setting off",
@@ -624,12 +594,7 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
     .await;
 
     // Off: the scene has no plane, the picture is whole again; a second plane can be added.
-    c.find(Locator::Id("clip-on"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "clip-on").await;
     let rev = wait_js(c, "no clip planes", "const s = window.voltileTest.state(); return s.clip_planes.length === 0 ? window.voltileTest.scene().rev : null;", |v| v.is_u64()).await;
     settled_frame(c, rev.as_u64().unwrap()).await;
     let whole = pixels(c).await;
@@ -639,28 +604,13 @@ async fn clip_planes_are_placed_oriented_and_switched_interactively() {
         n(&whole),
         n(&full)
     );
-    c.find(Locator::Id("clip-add"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "clip-add").await;
     wait_js(c, "the second plane on", "return window.voltileTest.state().clip_planes.length === 1 && window.voltileTest.clipPlanes().planes.length === 2;", |v| v == &json!(true)).await;
 
     // A stable list: the off plane keeps its place and the selection its plane when another
     // client moves the planes. Planes: 1 off, 2 facing the camera, 3 along +z (selected).
-    c.find(Locator::Id("clip-add"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
-    c.find(Locator::Id("clip-z"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "clip-add").await;
+    click(c, "clip-z").await;
     wait_js(c, "planes 2 and 3 in the scene", "const s = window.voltileTest.state(); return s.clip_planes.length === 2 && s.clip_planes[1].normal[2] > 0.999;", |v| v == &json!(true)).await;
     let model = js(c, "return window.voltileTest.clipPlanes();").await;
     assert_eq!(model["sel"], json!(2), "the new plane is selected: {model}");
@@ -761,12 +711,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         "document.getElementById('speed').value = '30'; return 1;",
     )
     .await;
-    c.find(Locator::Id("play"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "play").await;
     let log = wait_js(
         c,
         "six played steps",
@@ -847,12 +792,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
     )
     .await;
     // Pause: the time step stays put.
-    c.find(Locator::Id("play"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "play").await;
     wait_js(
         c,
         "paused in the scene state",
@@ -895,12 +835,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
          const r = document.getElementById('repeat'); r.value = 'bounce'; r.dispatchEvent(new Event('change')); return 1;",
     )
     .await;
-    c.find(Locator::Id("play"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "play").await;
     let seen = wait_js(
         c,
         "a bounce at both ends",
@@ -929,12 +864,7 @@ async fn time_playback_steps_through_frames_one_at_a_time() {
         pb,
         json!({"playing": true, "mode": "fixed-rate", "rate": 5, "repeat": "bounce"})
     );
-    c.find(Locator::Id("play"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "play").await;
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
@@ -1064,12 +994,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     )
     .await;
     c.switch_to_window(w.handle.clone()).await.unwrap();
-    c.find(Locator::Id("g-auto"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "g-auto").await;
     wait_js(
         c,
         "the whole gradient axis",
@@ -1081,12 +1006,7 @@ async fn editor_gradient_axis_and_histogram_following_the_lens() {
     .await;
 
     // Histogram follows lens: the lens region's histogram, and again after the lens moved.
-    c.find(Locator::Id("follow-lens"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "follow-lens").await;
     wait_js(
         c,
         "the lens histogram",
@@ -1790,12 +1710,7 @@ async fn movie_keyframes_preview_and_render_in_the_viewer() {
         json!(["0.45", "1.00"])
     );
     let start_camera = camera(c).await;
-    c.find(Locator::Id("movie-add"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "movie-add").await;
     assert_eq!(
         js(c, "return [document.getElementById('movie-preview').disabled, document.getElementById('movie-hint').textContent];").await,
         json!([true, "add at least two keyframes"])
@@ -2179,12 +2094,7 @@ async fn dataset_information_reset_view_and_screenshots_at_a_chosen_size() {
     assert_eq!(camera(c).await, first);
     canvas.send_keys("z").await.unwrap();
     let rev = next_rev(c, "a zoom", rev).await;
-    c.find(Locator::Id("reset-view"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(c, "reset-view").await;
     next_rev(c, "reset view by the button", rev).await;
     assert_eq!(camera(c).await, first);
 

@@ -240,6 +240,26 @@ pub async fn wait_js(c: &Client, what: &str, script: &str, ok: impl Fn(&Value) -
 }
 
 /// Runs a script and returns its value (panics on a script error).
+/// Clicks the element with id `id`.
+#[allow(dead_code)] // (not every test binary clicks)
+pub async fn click(c: &Client, id: &str) {
+    c.find(fantoccini::Locator::Id(id))
+        .await
+        .unwrap_or_else(|e| panic!("no element #{id}: {e}"))
+        .click()
+        .await
+        .unwrap_or_else(|e| panic!("clicking #{id}: {e}"));
+}
+
+/// A benchmark's setting from the environment, or `default`.
+#[allow(dead_code)] // (the benchmarks only)
+pub fn env_u64(name: &str, default: u64) -> u64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
 pub async fn js(c: &Client, script: &str) -> Value {
     c.execute(script, vec![])
         .await
