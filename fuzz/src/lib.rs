@@ -27,6 +27,11 @@ pub const MAX_SLICE_BYTES: usize = 16 << 20;
 /// Most bytes the harness reads from one input (the declared size may be larger: then only the
 /// first slices are read).
 pub const MAX_TOTAL_BYTES: u64 = 64 << 20;
+/// Most slice reads the harness makes for one input. A declared size of billions of tiny
+/// slices (a Zarr array of 3 555 555 555 × 6 × 4 `i2` in 2 × 2 × 1 chunks, found by `zarr_meta`)
+/// made 1.4 M reads within the byte budget: 26 s, a libFuzzer timeout that measured only the
+/// number of calls (each of them bounded: about 18 µs here).
+pub const MAX_SLICE_READS: u64 = 256;
 /// Between the files of one input of the `dicom` target (a series of slices).
 pub const DICOM_SEPARATOR: &[u8] = b"--voltile-next-file--";
 
@@ -239,7 +244,7 @@ pub fn drain(r: &mut dyn VolumeReader) -> u64 {
         return 0;
     }
     let slices = h.dims.z.saturating_mul(h.time_steps);
-    let budget = MAX_TOTAL_BYTES / sb as u64;
+    let budget = (MAX_TOTAL_BYTES / sb as u64).min(MAX_SLICE_READS);
     // One buffer for the whole process, grown to the largest slice seen (at most
     // MAX_SLICE_BYTES): zero-filling a fresh slice buffer per input cost more than many reads.
     thread_local!(static BUF: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) });

@@ -756,6 +756,14 @@ fn zarr(s: &mut Seeds) -> Res<()> {
         "ome04_level0_blosc.zarray",
         &with(4, v2b, None),
     )?;
+    // Billions of tiny slices (found by the fuzzer as a 26 s timeout; the harness now caps its
+    // slice reads, `MAX_SLICE_READS`).
+    let tiny = r#"{"zarr_format":2,"shape":[3555555555,6,4],"chunks":[2,2,1],"dtype":">i2","compressor":null,"fill_value":0,"order":"F","filters":null}"#;
+    s.put(
+        "zarr_meta",
+        "regress_v2_billions_of_tiny_slices",
+        &with(2, tiny, None),
+    )?;
     Ok(())
 }
 
