@@ -80,9 +80,9 @@ function axesMarker(b, info) {
 export function setupOverlay(store, overlay) {
   function drawMarks(g, st, b, W, H0, dpr, toPx) {
     const info = store.get().info;
-    // Above the time bar when it shows (it floats at the bottom of the 3D view).
-    const bar = document.getElementById("time-bar");
-    const H = H0 - (bar && !bar.hidden ? (bar.offsetHeight + 8) * dpr : 0);
+    // Above the time bar when it shows (it floats at the bottom of the 3D view; playback.js).
+    const lift = parseFloat(getComputedStyle(overlay).getPropertyValue("--below-time-bar")) || 0;
+    const H = H0 - lift * dpr;
     const axes = axesMarker(b, info);
     const scale = scaleBar(st, b, info, toPx, 140 * dpr);
     const font = `${11 * dpr}px ui-monospace, monospace`;

@@ -207,7 +207,8 @@ export function setupPlayback(store, outbox) {
     }
     $("time-bar").hidden = st.time_steps <= 1;
     // The legend and the overlay's marks sit above it (style.css, overlay.js).
-    $("time-bar").parentElement.classList.toggle("timed", st.time_steps > 1);
+    const lift = st.time_steps > 1 ? $("time-bar").offsetHeight + 8 : 0;
+    $("time-bar").parentElement.style.setProperty("--below-time-bar", `${lift}px`);
     if (st.time_steps > 1) {
       loadTimeStats(st);
       drawPlot();

@@ -95,9 +95,8 @@ impl SourceDataset for Dataset {
     }
 
     fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError> {
-        self.read_region(level, t, region).map_err(|e| {
-            ViewError::from_store(&format!("reading {region} of {:?}", self.name()), e)
-        })
+        self.read_region(level, t, region)
+            .map_err(|e| read_error(self, region, e))
     }
 
     fn read_into(
@@ -107,9 +106,8 @@ impl SourceDataset for Dataset {
         region: &Region,
         out: &mut [u8],
     ) -> Result<(), ViewError> {
-        self.read_region_bytes(level, t, region, out).map_err(|e| {
-            ViewError::from_store(&format!("reading {region} of {:?}", self.name()), e)
-        })
+        self.read_region_bytes(level, t, region, out)
+            .map_err(|e| read_error(self, region, e))
     }
 
     fn read_reusing(
@@ -128,4 +126,9 @@ impl SourceDataset for Dataset {
     fn placement(&self, level: usize, region: &Region) -> Placement {
         StoreSource::new(self.clone(), 0).placement(level, region)
     }
+}
+
+/// A store error reading `region` of `ds`, naming both.
+fn read_error(ds: &Dataset, region: &Region, e: voltile_store::StoreError) -> ViewError {
+    ViewError::from_store(&format!("reading {region} of {:?}", ds.name()), e)
 }
