@@ -5,21 +5,19 @@
 // (a roam refining) the panels wait for its refined frame, or 400 ms. Crosshair and lens
 // footprint drawn on top; click/drag moves the shared slice point (and probes the voxel), hover
 // probes, the wheel steps the panel's own slice (fast steps add up here, ahead of the scene).
+// Each panel is laid out by orient.js: for anatomical data in the radiological or neurological
+// convention (the select under the slice tools), named by its anatomical plane and lettered
+// A/P, L/R, S/I at its edges; the server's image is turned into that layout when drawn.
 
 import { api, scenePath } from "../lib/api.js";
 import { $, devicePos, fitCanvas } from "../lib/dom.js";
 import { newestWins } from "../lib/newest.js";
+import { CONVENTIONS, IMAGE, fromPanel, imageTransform, panelLayout, rasDirections, toPanel } from "./orient.js";
 
 const AXES = { x: 0, y: 1, z: 2 };
 const ORDER = ["z", "y", "x"];
-// For a panel fixing axis `a`: which volume axes run along the image's columns and rows, and
-// whether rows run downwards (false: the row axis points up, as for z in coronal/sagittal).
-const PANEL = {
-  z: { u: 0, v: 1, down: true },
-  y: { u: 0, v: 2, down: false },
-  x: { u: 1, v: 2, down: false },
-};
 const dimsOf = (info) => [info.dims.x, info.dims.y, info.dims.z];
+const CONVENTION_KEY = "voltile.slice-convention";
 
 /** `probe` is the probe feature (probe.js). Returns the counters {loads, requests,
  * maxInFlight, inFlight: {x, y, z}} (live). */
@@ -29,7 +27,9 @@ export function setupSlices(store, outbox, probe) {
   // and the panel's request queue (one in flight, the newest waiting).
   const panels = {};
   for (const a of ORDER) panels[a] = { img: null, have: null, inflight: null, level: null, lensLevel: null, submit: newestWins((k) => fetchSlice(a, k)) };
-  const counters = { loads: 0, requests: 0, maxInFlight: 0, inFlight: { x: 0, y: 0, z: 0 } };
+  // How each panel was last laid out (orient.js, plus its rectangle in canvas pixels).
+  const layouts = {};
+  const counters = { loads: 0, requests: 0, maxInFlight: 0, inFlight: { x: 0, y: 0, z: 0 }, layouts };
   let deferred = false;
   let fallback = null;
   // The slice point as this page last set it (ahead of the scene while its events travel).
@@ -69,15 +69,23 @@ export function setupSlices(store, outbox, probe) {
     return q;
   }
 
+  /** The display convention for anatomical data (the select, kept in localStorage). */
+  const conventionSelect = $("slice-convention");
+  conventionSelect.value = CONVENTIONS.includes(localStorage.getItem(CONVENTION_KEY)) ? localStorage.getItem(CONVENTION_KEY) : "radiological";
+  /** How a panel lies on the screen (orient.js). */
+  function layoutOf(axis, info) {
+    return panelLayout(AXES[axis], info.space, conventionSelect.value);
+  }
+
   /** Where a panel draws its slice: the largest rectangle of the slice's physical aspect. */
   function panelRect(axis, info) {
     const c = canvases[axis];
     fitCanvas(c);
-    const P = PANEL[axis];
+    const L = layoutOf(axis, info);
     const d = dimsOf(info);
     const s = [info.spacing.x, info.spacing.y, info.spacing.z];
-    const pw = d[P.u] * s[P.u];
-    const ph = d[P.v] * s[P.v];
+    const pw = d[L.right.axis] * s[L.right.axis];
+    const ph = d[L.down.axis] * s[L.down.axis];
     const k = Math.min(c.width / pw, c.height / ph);
     const w = pw * k;
     const h = ph * k;
@@ -90,8 +98,11 @@ export function setupSlices(store, outbox, probe) {
     if (!r0) return null;
     const { st, info } = r0;
     const r = panelRect(axis, info);
-    const w = Math.max(1, Math.min(1024, Math.round(r.w)));
-    const h = Math.max(1, Math.min(1024, Math.round(r.h)));
+    // The server's image is in the data's own layout (orient.js IMAGE): its columns may be
+    // the panel's rows.
+    const across = layoutOf(axis, info).right.axis === IMAGE[AXES[axis]].u;
+    const w = Math.max(1, Math.min(1024, Math.round(across ? r.w : r.h)));
+    const h = Math.max(1, Math.min(1024, Math.round(across ? r.h : r.w)));
     const index = st.slices[axis];
     const color = colorQuery();
     const tfPart = color === "color=tf" ? st.tf : null;
@@ -141,18 +152,23 @@ export function setupSlices(store, outbox, probe) {
     if (!r0) return;
     const { st, info } = r0;
     const r = panelRect(axis, info);
+    const L = layoutOf(axis, info);
     const s = panels[axis];
     if (s.img) {
+      g.save();
+      g.setTransform(...imageTransform(AXES[axis], L, r, s.img.width, s.img.height));
       g.imageSmoothingEnabled = false;
-      g.drawImage(s.img, r.x, r.y, r.w, r.h);
+      g.drawImage(s.img, 0, 0);
+      g.restore();
     }
-    // Crosshair at the other two slice positions.
-    const P = PANEL[axis];
     const d = dimsOf(info);
+    const onPanel = (f) => {
+      const [X, Y] = toPanel(L, f);
+      return [r.x + X * r.w, r.y + Y * r.h];
+    };
+    // Crosshair at the other two slice positions.
     const p = [st.slices.x, st.slices.y, st.slices.z];
-    const cx = r.x + ((p[P.u] + 0.5) / d[P.u]) * r.w;
-    const fv = (p[P.v] + 0.5) / d[P.v];
-    const cy = r.y + (P.down ? fv : 1 - fv) * r.h;
+    const [cx, cy] = onPanel(p.map((v, i) => (v + 0.5) / d[i]));
     g.strokeStyle = "rgba(255, 200, 0, 0.85)";
     g.lineWidth = Math.max(1, dpr);
     g.beginPath();
@@ -163,15 +179,33 @@ export function setupSlices(store, outbox, probe) {
     g.stroke();
     // The lens footprint.
     if (st.lens) {
-      const l = st.lens;
-      const x0 = r.x + (l.min[P.u] / d[P.u]) * r.w;
-      const x1 = r.x + (l.max[P.u] / d[P.u]) * r.w;
-      let y0 = l.min[P.v] / d[P.v];
-      let y1 = l.max[P.v] / d[P.v];
-      if (!P.down) [y0, y1] = [1 - y1, 1 - y0];
+      const a0 = onPanel(st.lens.min.map((v, i) => v / d[i]));
+      const a1 = onPanel(st.lens.max.map((v, i) => v / d[i]));
       g.strokeStyle = "rgba(80, 160, 255, 0.8)";
-      g.strokeRect(x0, r.y + y0 * r.h, x1 - x0, (y1 - y0) * r.h);
+      g.strokeRect(Math.min(a0[0], a1[0]), Math.min(a0[1], a1[1]), Math.abs(a1[0] - a0[0]), Math.abs(a1[1] - a0[1]));
     }
+    // The anatomical letters at the edges of the slice.
+    if (L.labels) {
+      g.font = `bold ${11 * dpr}px ui-sans-serif, sans-serif`;
+      g.fillStyle = "#ffd75e";
+      g.shadowColor = "#000";
+      g.shadowBlur = 3 * dpr;
+      const m = 3 * dpr;
+      const mid = [r.x + r.w / 2, r.y + r.h / 2];
+      const put = (text, x, y, align, base) => {
+        g.textAlign = align;
+        g.textBaseline = base;
+        g.fillText(text, x, y);
+      };
+      put(L.labels.top, mid[0], Math.max(0, r.y) + m, "center", "top");
+      put(L.labels.bottom, mid[0], Math.min(H, r.y + r.h) - m, "center", "bottom");
+      put(L.labels.left, Math.max(0, r.x) + m, mid[1], "left", "middle");
+      put(L.labels.right, Math.min(W, r.x + r.w) - m, mid[1], "right", "middle");
+      g.shadowBlur = 0;
+    }
+    layouts[axis] = { ...L, rect: r };
+    $("plane-" + axis).textContent = L.plane;
+    c.setAttribute("aria-label", `${L.plane} slice: click to move the other slices, wheel to step`);
     const lv = s.level != null ? ` · L${s.level}${s.lensLevel != null ? "/" + s.lensLevel : ""}` : "";
     const pos = $("pos-" + axis);
     pos.textContent = `${axis} = ${p[AXES[axis]]}${lv}`;
@@ -210,7 +244,9 @@ export function setupSlices(store, outbox, probe) {
     if (!(change.mine && change.cause === "set-slices")) slicePos = null;
     if (ready()) refresh();
   });
-  store.subscribe(["info"], () => {
+  store.subscribe(["info"], ({ info }) => {
+    // The convention matters only where there is an anatomy to orient.
+    $("convention-label").hidden = !rasDirections(info && info.space);
     for (const a of ORDER) {
       panels[a].img = null;
       panels[a].have = null;
@@ -232,6 +268,10 @@ export function setupSlices(store, outbox, probe) {
     refreshNow();
   });
   for (const id of ["wl-window", "wl-center"]) $(id).addEventListener("change", refreshNow);
+  conventionSelect.addEventListener("change", () => {
+    localStorage.setItem(CONVENTION_KEY, conventionSelect.value);
+    refresh();
+  });
 
   /** The level-0 voxel under a pointer in a slice panel, or null off the slice. */
   function voxelAt(axis, e) {
@@ -239,15 +279,14 @@ export function setupSlices(store, outbox, probe) {
     if (!r0) return null;
     const [x, y] = devicePos(e, canvases[axis]);
     const r = panelRect(axis, r0.info);
-    const fx = (x - r.x) / r.w;
-    let fy = (y - r.y) / r.h;
-    if (fx < 0 || fx > 1 || fy < 0 || fy > 1) return null;
-    const P = PANEL[axis];
-    if (!P.down) fy = 1 - fy;
+    const X = (x - r.x) / r.w;
+    const Y = (y - r.y) / r.h;
+    if (X < 0 || X > 1 || Y < 0 || Y > 1) return null;
+    const L = layoutOf(axis, r0.info);
     const d = dimsOf(r0.info);
     const p = current();
-    p[P.u] = Math.min(d[P.u] - 1, Math.floor(fx * d[P.u]));
-    p[P.v] = Math.min(d[P.v] - 1, Math.floor(fy * d[P.v]));
+    const f = fromPanel(L, X, Y, [0, 0, 0]);
+    for (const b of [L.right.axis, L.down.axis]) p[b] = Math.min(d[b] - 1, Math.floor(f[b] * d[b]));
     return p;
   }
 

@@ -1429,9 +1429,7 @@ async fn every_panel_is_on_screen_at_1024x640() {
     .await
     .unwrap();
     open_viewer(c, &format!("http://{addr}"), "wave").await;
-    let lay = js(
-        c,
-        "const ids = ['dataset', 'new-scene', 'open-tf', 'help-button', 'mode', 'shading', 'adaptive', 'scale', 'spv', 'preset',
+    let layout = "const ids = ['dataset', 'new-scene', 'open-tf', 'help-button', 'mode', 'shading', 'adaptive', 'scale', 'spv', 'preset',
                       'lens-on', 'slices-3d', 'clip-button', 'canvas', 'slice-color', 'slice-z', 'slice-y', 'slice-x', 'status',
                       'step-back', 'play', 'step-fwd', 'time-plot', 'time', 'time-cache', 'speed', 'play-mode', 'repeat'];
          const bad = []; const rect = {};
@@ -1449,9 +1447,8 @@ async fn every_panel_is_on_screen_at_1024x640() {
          const area = (id) => rect[id].width * rect[id].height;
          return {bad, overlaps, overflow: document.documentElement.scrollWidth > innerWidth || document.documentElement.scrollHeight > innerHeight,
                  view: [rect.canvas.width, rect.canvas.height], slice: [rect['slice-x'].width, rect['slice-x'].height],
-                 largest: panels.every((p) => area('canvas') >= area(p)), inner: [innerWidth, innerHeight]};",
-    )
-    .await;
+                 largest: panels.every((p) => area('canvas') >= area(p)), inner: [innerWidth, innerHeight]};";
+    let lay = js(c, layout).await;
     std::fs::write(
         std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-1024x640.png"),
         c.screenshot().await.unwrap(),
@@ -1473,6 +1470,26 @@ async fn every_panel_is_on_screen_at_1024x640() {
     assert!(
         lay["slice"][0].as_f64().unwrap() >= 120.0 && lay["slice"][1].as_f64().unwrap() >= 90.0,
         "the slice panels stay usable: {lay}"
+    );
+    // The isosurface mode adds its value field to the control bar: the bar does not grow a
+    // line, so the 3D view keeps its size, and everything stays on screen.
+    js(c, "const m = document.getElementById('mode'); m.value = 'isosurface'; m.dispatchEvent(new Event('change')); return 1;").await;
+    wait_js(c, "the iso field", "const r = document.getElementById('iso').getBoundingClientRect(); return r.width > 0 && getComputedStyle(document.getElementById('iso-label')).visibility === 'visible';", |v| v == &json!(true)).await;
+    let iso = js(
+        c,
+        &layout.replace("const ids = ['dataset',", "const ids = ['iso', 'dataset',"),
+    )
+    .await;
+    assert_eq!(
+        iso["bad"],
+        json!([]),
+        "controls off screen in iso mode: {iso}"
+    );
+    assert_eq!(iso["overlaps"], json!([]), "{iso}");
+    assert_eq!(iso["overflow"], json!(false), "{iso}");
+    assert_eq!(
+        iso["view"], lay["view"],
+        "the 3D view keeps its size in iso mode: {iso} vs {lay}"
     );
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
@@ -2272,4 +2289,355 @@ async fn scene_links_join_or_copy_and_a_stale_link_says_so() {
             .ends_with(&format!("?scene={a}"))
     );
     assert_no_console_errors(c, "editor").await;
+}
+
+/// A 32 × 24 × 16 u8 volume, 40 but for its high octant (x ≥ 22, y ≥ 16, z ≥ 10) at 200, placed
+/// with `directions` in `frame`.
+fn octant_dataset(
+    root: &std::path::Path,
+    name: &str,
+    frame: voltile_core::Frame,
+    directions: [[f64; 3]; 3],
+) {
+    let vol =
+        voltile_core::Volume::<u8>::from_fn(voltile_core::Dims::new(32, 24, 16), |x, y, z| {
+            if x >= 22 && y >= 16 && z >= 10 {
+                200
+            } else {
+                40
+            }
+        });
+    let space = voltile_core::Space {
+        frame,
+        directions,
+        ..voltile_core::Space::default()
+    };
+    let mut r = voltile_formats::memory::MemoryReader::new(
+        vol.into(),
+        voltile_core::Spacing::default(),
+        name,
+    )
+    .with_space(space);
+    voltile_store::Store::open(root)
+        .unwrap()
+        .import(
+            name,
+            &mut r,
+            &voltile_store::ImportOptions::default(),
+            &voltile_store::NoProgress,
+        )
+        .unwrap();
+}
+
+/// Per panel (z, y, x): its plane name, edge letters, the rectangle's width / height, and on
+/// which side of the rectangle's centre the bright octant's pixels lie (−1 left / top, 1 right /
+/// bottom), from the canvas pixels.
+async fn panel_orientation(c: &fantoccini::Client) -> Value {
+    js(
+        c,
+        r#"const out = {};
+           for (const a of ['z', 'y', 'x']) {
+             const L = window.voltileTest.slices().layouts[a];
+             const cv = document.getElementById('slice-' + a);
+             const d = cv.getContext('2d').getImageData(0, 0, cv.width, cv.height).data;
+             let sx = 0, sy = 0, n = 0;
+             for (let y = 0; y < cv.height; y++) for (let x = 0; x < cv.width; x++) {
+               const o = (y * cv.width + x) * 4;
+               if (d[o] > 150 && Math.abs(d[o] - d[o + 1]) < 8 && Math.abs(d[o + 1] - d[o + 2]) < 8) { sx += x; sy += y; n++; }
+             }
+             const r = L.rect;
+             out[a] = {plane: document.getElementById('plane-' + a).textContent, labels: L.labels,
+                       aspect: r.w / r.h, n,
+                       side: n ? [Math.sign(sx / n - (r.x + r.w / 2)), Math.sign(sy / n - (r.y + r.h / 2))] : null};
+           }
+           return out;"#,
+    )
+    .await
+}
+
+/// Opens `dataset` with gray slices through (26, 20, 13), inside the bright octant.
+async fn open_octant(c: &fantoccini::Client, base: &str, dataset: &str) {
+    open_viewer(c, base, dataset).await;
+    js_async(
+        c,
+        r#"const V = window.voltileTest;
+           await fetch(`/api/scenes/${V.scene().id}/events`, {method: "POST", headers: {"content-type": "application/json"},
+             body: JSON.stringify({type: "set-slices", slices: {x: 26, y: 20, z: 13, show_in_3d: false}})}); return 1;"#,
+    )
+    .await;
+    wait_js(c, "the slices at the octant", "return document.getElementById('pos-z').textContent.startsWith('z = 13') && document.getElementById('pos-x').textContent.startsWith('x = 26');", |v| v == &json!(true)).await;
+    let loads = js(c, "return window.voltileTest.slices().loads;")
+        .await
+        .as_u64()
+        .unwrap();
+    js(c, "const s = document.getElementById('slice-color'); s.value = 'gray'; s.dispatchEvent(new Event('change')); return 1;").await;
+    wait_js(
+        c,
+        "gray panels through the octant",
+        &format!("const s = window.voltileTest.slices(); return s.loads >= {} && s.inFlight.x + s.inFlight.y + s.inFlight.z === 0;", loads + 3),
+        |v| v == &json!(true),
+    )
+    .await;
+}
+
+/// The expected placement of one panel: plane, letters (left, right, top, bottom), the
+/// rectangle's aspect and the octant's side.
+fn expect_panel(
+    got: &Value,
+    axis: &str,
+    plane: &str,
+    letters: [&str; 4],
+    aspect: f64,
+    side: [i64; 2],
+    what: &str,
+) {
+    let p = &got[axis];
+    assert_eq!(p["plane"], json!(plane), "{what}, panel {axis}: {got}");
+    assert_eq!(
+        p["labels"],
+        json!({"left": letters[0], "right": letters[1], "top": letters[2], "bottom": letters[3]}),
+        "{what}, panel {axis}: {got}"
+    );
+    assert!(
+        (p["aspect"].as_f64().unwrap() - aspect).abs() < 0.05,
+        "{what}, panel {axis} aspect {aspect}: {got}"
+    );
+    assert!(
+        p["n"].as_u64().unwrap() > 20,
+        "{what}, panel {axis}: the octant shows: {got}"
+    );
+    assert_eq!(
+        p["side"],
+        json!(side),
+        "{what}, panel {axis}: the octant's side: {got}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slice_panels_are_lettered_and_oriented_in_either_convention() {
+    use voltile_core::Frame;
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    octant_dataset(root.path(), "ras", Frame::Ras, id);
+    octant_dataset(root.path(), "lps", Frame::Lps, id);
+    // A sagittal acquisition: x runs P→A, y S→I, z L→R.
+    octant_dataset(
+        root.path(),
+        "sag",
+        Frame::Ras,
+        [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]],
+    );
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+
+    // RAS, radiological (the default): the octant (patient right, anterior, superior) is on the
+    // viewer's left in the axial and coronal panels (the patient's right is drawn on the left),
+    // at the top of the axial panel (anterior up), and on the left of the sagittal panel
+    // (anterior on the left); superior up in both vertical panels.
+    open_octant(c, &base, "ras").await;
+    assert_eq!(
+        js(
+            c,
+            "return document.getElementById('slice-convention').value;"
+        )
+        .await,
+        json!("radiological")
+    );
+    assert_eq!(
+        js(
+            c,
+            "return document.getElementById('convention-label').hidden;"
+        )
+        .await,
+        json!(false)
+    );
+    let got = panel_orientation(c).await;
+    let what = "RAS radiological";
+    expect_panel(
+        &got,
+        "z",
+        "axial",
+        ["R", "L", "A", "P"],
+        32.0 / 24.0,
+        [-1, -1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "y",
+        "coronal",
+        ["R", "L", "S", "I"],
+        32.0 / 16.0,
+        [-1, -1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "x",
+        "sagittal",
+        ["A", "P", "S", "I"],
+        24.0 / 16.0,
+        [-1, -1],
+        what,
+    );
+
+    // Neurological: right and left change places in the axial and coronal panels, and the
+    // choice is kept when the page is opened again.
+    js(c, "const s = document.getElementById('slice-convention'); s.value = 'neurological'; s.dispatchEvent(new Event('change')); return 1;").await;
+    let got = panel_orientation(c).await;
+    let what = "RAS neurological";
+    expect_panel(
+        &got,
+        "z",
+        "axial",
+        ["L", "R", "A", "P"],
+        32.0 / 24.0,
+        [1, -1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "y",
+        "coronal",
+        ["L", "R", "S", "I"],
+        32.0 / 16.0,
+        [1, -1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "x",
+        "sagittal",
+        ["A", "P", "S", "I"],
+        24.0 / 16.0,
+        [-1, -1],
+        what,
+    );
+    c.refresh().await.unwrap();
+    wait_js(
+        c,
+        "the convention kept",
+        "return window.voltileTest && document.getElementById('slice-convention').value;",
+        |v| v == "neurological",
+    )
+    .await;
+    js(c, "const s = document.getElementById('slice-convention'); s.value = 'radiological'; s.dispatchEvent(new Event('change')); return 1;").await;
+
+    // LPS, the same voxels: the octant is now the patient's left, posterior, superior.
+    open_octant(c, &base, "lps").await;
+    let got = panel_orientation(c).await;
+    let what = "LPS radiological";
+    expect_panel(
+        &got,
+        "z",
+        "axial",
+        ["R", "L", "A", "P"],
+        32.0 / 24.0,
+        [1, 1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "y",
+        "coronal",
+        ["R", "L", "S", "I"],
+        32.0 / 16.0,
+        [1, -1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "x",
+        "sagittal",
+        ["A", "P", "S", "I"],
+        24.0 / 16.0,
+        [1, -1],
+        what,
+    );
+
+    // The sagittal acquisition: the panel of z is sagittal, that of y axial (its image turned
+    // a quarter: z across, x down), that of x coronal. The octant is right, anterior, inferior.
+    open_octant(c, &base, "sag").await;
+    let got = panel_orientation(c).await;
+    let what = "sagittal acquisition";
+    expect_panel(
+        &got,
+        "z",
+        "sagittal",
+        ["A", "P", "S", "I"],
+        32.0 / 24.0,
+        [-1, 1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "y",
+        "axial",
+        ["R", "L", "A", "P"],
+        16.0 / 32.0,
+        [-1, -1],
+        what,
+    );
+    expect_panel(
+        &got,
+        "x",
+        "coronal",
+        ["R", "L", "S", "I"],
+        16.0 / 24.0,
+        [-1, 1],
+        what,
+    );
+
+    // A click in the axial panel's top-left quarter (right, anterior: 22 % across, 23.5 % down) moves the slice point to
+    // high z (right) and high x (anterior); the panel's own y stays.
+    let at = js(
+        c,
+        "const cv = document.getElementById('slice-y'); const r = window.voltileTest.slices().layouts.y.rect;
+         const k = cv.width / cv.clientWidth;
+         return [(r.x + 0.22 * r.w) / k - cv.clientWidth / 2, (r.y + 0.235 * r.h) / k - cv.clientHeight / 2];",
+    )
+    .await;
+    let axial = c.find(Locator::Id("slice-y")).await.unwrap();
+    mouse_drag(
+        c,
+        &axial,
+        (at[0].as_f64().unwrap(), at[1].as_f64().unwrap()),
+        0,
+        (0.0, 0.0),
+    )
+    .await;
+    let s = wait_js(
+        c,
+        "the slice point to move",
+        "const s = window.voltileTest.state().slices; return s.z !== 13 ? s : null;",
+        |v| v.is_object(),
+    )
+    .await;
+    assert_eq!(s["y"], json!(20), "the axial panel's own slice stays: {s}");
+    assert_eq!(
+        s["z"],
+        json!(12),
+        "22 % in from the left edge (R) is z = 12 of 16: {s}"
+    );
+    assert_eq!(
+        s["x"],
+        json!(24),
+        "23.5 % down from the top (A) is x = 24 of 32: {s}"
+    );
+
+    // Without an anatomical frame the panels keep the data's own layout and no letters.
+    fill_store(root.path(), false);
+    open_viewer(c, &base, "blobs").await;
+    let got = js(c, "const s = window.voltileTest.slices().layouts; return [s.z.plane, s.z.labels, s.z.right, s.z.down, document.getElementById('convention-label').hidden];").await;
+    assert_eq!(
+        got,
+        json!(["x–y", null, {"axis": 0, "sign": 1}, {"axis": 1, "sign": 1}, true])
+    );
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
 }
