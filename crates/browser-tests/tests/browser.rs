@@ -275,7 +275,9 @@ async fn first_look_at_a_ct_head_needs_no_click() {
         std::fs::write(&doc, &png).unwrap();
     }
     let f = |k: &str| tones[k].as_f64().unwrap();
-    assert!(f("lit") > 0.05, "the head fills part of the view: {tones}");
+    // About 5 % of the 3D view's pixels at 1400×900 (the translucent skin's faint edges are
+    // under the threshold); an empty or fogged view is 0 or 1.
+    assert!(f("lit") > 0.04, "the head fills part of the view: {tones}");
     assert!(f("warm") > 0.5, "skin tones, not a grey fog: {tones}");
     assert_eq!(
         tones["preset"], "ct",

@@ -504,10 +504,10 @@ fn ct_points(preset: Preset) -> Vec<(f64, [f32; 4])> {
         _ => vec![
             (-1024.0, c(SKIN, 0.0)),
             (-700.0, c(SKIN, 0.0)),
-            (-420.0, c(SKIN, 0.35)),
+            (-420.0, c(SKIN, 0.2)),
             (-150.0, c(SKIN, 0.0)),
             (-100.0, c([0.85, 0.45, 0.4], 0.0)),
-            (80.0, c([0.85, 0.45, 0.4], 0.004)),
+            (80.0, c([0.85, 0.45, 0.4], 0.0025)),
             (200.0, c([0.9, 0.75, 0.6], 0.0)),
             (450.0, c(BONE, 0.9)),
             (3071.0, c([1.0; 3], 1.0)),
@@ -749,7 +749,7 @@ mod tests {
         assert!(ct.eval_1d(1000.0)[3] > 0.5, "bone opaque");
         assert!(ct.eval_1d(-1000.0)[3] == 0.0, "air transparent");
         assert!(
-            ct.eval_1d(-400.0)[3] > 0.2,
+            ct.eval_1d(-400.0)[3] > 0.15,
             "the skin's partial-volume layer visible"
         );
         assert!(

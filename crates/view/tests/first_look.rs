@@ -47,9 +47,13 @@ fn spheres<T: voltile_core::Voxel>(v: [f64; 3], to: impl Fn(f64) -> T) -> Volume
 }
 
 fn draw(fs: &FrameService, st: &SceneState, name: &str) -> Frame {
+    draw_sized(fs, st, name, SIDE)
+}
+
+fn draw_sized(fs: &FrameService, st: &SceneState, name: &str, side: u32) -> Frame {
     let view = ViewSpec {
-        width: SIDE,
-        height: SIDE,
+        width: side,
+        height: side,
         tile: None,
         eye: None,
         stereo: None,
@@ -313,4 +317,108 @@ fn the_first_camera_follows_the_orientation() {
         );
         assert!(c.up[up_axis] * up_sign > 0.9, "{name}: up {:?}", c.up);
     }
+}
+
+/// The CT head phantom at its first look (no click): the skin is seen, and the skull shows
+/// through it (the acceptance of issue 12: bone and skin visible at 0 clicks). The same head with its bone replaced by soft tissue, drawn with the same scene,
+/// is the truth to compare with: where the skull is, the picture must change.
+#[test]
+fn a_ct_head_shows_skin_and_bone_at_first_look() {
+    const HEAD: u64 = 160;
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    let d = Dims::new(HEAD, HEAD, HEAD);
+    let space =
+        voltile_formats::VolumeReader::header(&*synth_ct::generator(CtPhantom::Head, d).unwrap())
+            .space
+            .clone();
+    for (name, bone) in [("head", true), ("head-nobone", false)] {
+        let vol = Volume::<i16>::from_fn(d, |x, y, z| {
+            let h = synth_ct::value(CtPhantom::Head, d, x as f64, y as f64, z as f64);
+            (if bone { h } else { h.min(hu::SOFT_TISSUE) }).round() as i16
+        });
+        let mut r = MemoryReader::new(vol.into(), Spacing::default(), "CT head phantom")
+            .with_space(space.clone());
+        store
+            .import(name, &mut r, &ImportOptions::default(), &NoProgress)
+            .unwrap();
+    }
+    let fs = FrameService::new(Arc::new(store.clone()), FrameLimits::default()).unwrap();
+    let ds = store.dataset("head").unwrap();
+    assert_eq!(voltile_ops::first_look(&ds).rule, FirstLookRule::Hounsfield);
+    let st = first_state(&ds);
+    let mut st_without = st.clone();
+    st_without.dataset = "head-nobone".to_string();
+    let (a, b) = (
+        draw_sized(&fs, &st, "head", 320),
+        draw_sized(&fs, &st_without, "head-nobone", 320),
+    );
+    // The skull alone (the `ct-bone` preset on the same scene): the first look must show its
+    // shapes, so the two pictures' luminances correlate over the head.
+    let mut st_bone = st.clone();
+    st_bone.tf =
+        voltile_core::tf::TransferFunction::preset(voltile_core::tf::Preset::CtBone, st.tf.domain);
+    let skull = draw_sized(&fs, &st_bone, "head-bone-only", 320);
+    let corr = {
+        let pts: Vec<(f64, f64)> = (0..a.height)
+            .flat_map(|y| (0..a.width).map(move |x| (x, y)))
+            .filter(|&(x, y)| luma(a.pixel(x, y)) > 8.0 || luma(skull.pixel(x, y)) > 8.0)
+            .map(|(x, y)| (luma(a.pixel(x, y)), luma(skull.pixel(x, y))))
+            .collect();
+        let n = pts.len().max(1) as f64;
+        let (ma, mb) = (
+            pts.iter().map(|p| p.0).sum::<f64>() / n,
+            pts.iter().map(|p| p.1).sum::<f64>() / n,
+        );
+        let cov: f64 = pts.iter().map(|p| (p.0 - ma) * (p.1 - mb)).sum();
+        let va: f64 = pts.iter().map(|p| (p.0 - ma).powi(2)).sum();
+        let vb: f64 = pts.iter().map(|p| (p.1 - mb).powi(2)).sum();
+        cov / (va * vb).sqrt().max(1e-9)
+    };
+    eprintln!("correlation with the skull alone: {corr:.3}");
+    // Over the head (the pixels the bone-less head lights): how lit and warm the skin is, and
+    // how much the skull changes the picture.
+    let (mut head, mut warm, mut changed, mut diff) = (0usize, 0usize, 0usize, 0.0f64);
+    for y in 0..b.height {
+        for x in 0..b.width {
+            let (pa, pb) = (a.pixel(x, y), b.pixel(x, y));
+            if luma(pb) <= 8.0 {
+                continue;
+            }
+            head += 1;
+            if pb[0] as f64 > pb[2] as f64 + 20.0 {
+                warm += 1;
+            }
+            let dl = (luma(pa) - luma(pb)).abs() + (pa[2] as f64 - pb[2] as f64).abs();
+            diff += dl;
+            if dl > 25.0 {
+                changed += 1;
+            }
+        }
+    }
+    let n = (b.width * b.height) as f64;
+    let (head_f, warm_f, changed_f, diff_m) = (
+        head as f64 / n,
+        warm as f64 / head.max(1) as f64,
+        changed as f64 / head.max(1) as f64,
+        diff / head.max(1) as f64,
+    );
+    eprintln!(
+        "head {head_f:.3} of the picture, warm {warm_f:.3}, changed by the bone {changed_f:.3}, \
+         mean change {diff_m:.1}"
+    );
+    assert!(head_f > 0.05, "the head fills part of the view: {head_f}");
+    assert!(warm_f > 0.6, "the skin is seen, in skin tones: {warm_f}");
+    // The skull shows through the skin: it changes most of the head, by much (the skin of
+    // the previous preset, 0.35 per voxel with 0.004 on the tissue, changed it by 120 and
+    // correlated 0.93 with the skull alone: a skin-coloured head with the bone a glow behind
+    // it), and its shapes are those of the skull alone.
+    assert!(
+        changed_f > 0.6 && diff_m > 145.0,
+        "the skull shows through the skin: {changed_f} of the head changed, by {diff_m} on average"
+    );
+    assert!(
+        corr > 0.95,
+        "the picture has the skull's shapes: correlation {corr}"
+    );
 }
