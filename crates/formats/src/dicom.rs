@@ -1,5 +1,6 @@
-//! DICOM series reader: a folder (searched recursively) or a list of single-frame DICOM files,
-//! one series of them, as one volume, streamed one slice (one file) at a time.
+//! DICOM series reader: a folder (searched recursively), a zip archive of one (extracted into
+//! a temporary folder first, `dicom_zip.rs`) or a list of single-frame DICOM files, one series
+//! of them, as one volume, streamed one slice (one file) at a time.
 //!
 //! Opening reads only the headers (everything before Pixel Data) of every file, groups the
 //! files by SeriesInstanceUID, and, for the series chosen (the only one, or
@@ -23,6 +24,7 @@
 //! direction), y down the columns (its second), z along the normal in the sorted order; the
 //! origin is the first slice's ImagePositionPatient; the frame is LPS, in millimetres.
 
+use crate::dicom_zip::Extracted;
 use crate::{FormatError, OpenOptions, VolumeHeader, VolumeReader};
 use dicom_dictionary_std::tags;
 use dicom_object::{DefaultDicomObject, OpenFileOptions};
@@ -291,7 +293,38 @@ fn scan(inputs: &[PathBuf]) -> Result<BTreeMap<String, Vec<SliceHeader>>, Format
 
 /// The series among `inputs`, each with its file count and slice size.
 pub fn list_series(inputs: &[PathBuf]) -> Result<Vec<SeriesSummary>, FormatError> {
-    Ok(list_summaries(&scan(inputs)?))
+    let (inputs, zips) = unpack(inputs)?;
+    scan(&inputs)
+        .map(|all| list_summaries(&all))
+        .map_err(|e| rebase(&zips, e))
+}
+
+/// `inputs` with each zip archive replaced by the folder it is extracted into, and those
+/// extractions (the folders live as long as they do).
+fn unpack(inputs: &[PathBuf]) -> Result<(Vec<PathBuf>, Vec<Extracted>), FormatError> {
+    let mut out = Vec::with_capacity(inputs.len());
+    let mut zips = Vec::new();
+    for p in inputs {
+        if p.is_file() && crate::dicom_zip::is_zip_file(p) {
+            let x = crate::dicom_zip::extract(p)?;
+            if !is_dicom_dir(x.dir()) {
+                return Err(bad(
+                    p,
+                    "no DICOM files (with the DICM preamble) in this archive",
+                ));
+            }
+            out.push(x.dir().to_path_buf());
+            zips.push(x);
+        } else {
+            out.push(p.clone());
+        }
+    }
+    Ok((out, zips))
+}
+
+/// An error with the paths inside extracted archives named through the archives.
+fn rebase(zips: &[Extracted], e: FormatError) -> FormatError {
+    zips.iter().fold(e, |e, x| x.rebase(e))
 }
 
 /// How values come out: the stored samples converted to `out` after the rescale.
@@ -590,12 +623,17 @@ fn list_summaries(all: &BTreeMap<String, Vec<SliceHeader>>) -> Vec<SeriesSummary
 
 /// Opens one series among `inputs` (DICOM files, or folders searched recursively).
 pub fn open(inputs: &[PathBuf], opts: &OpenOptions) -> Result<Box<dyn VolumeReader>, FormatError> {
-    let (slices, header, conv) = plan(inputs, opts)?;
+    let (inputs, zips) = unpack(inputs)?;
+    let (slices, mut header, conv) = plan(&inputs, opts).map_err(|e| rebase(&zips, e))?;
+    for x in &zips {
+        header.source = x.rebase_text(&header.source);
+    }
     Ok(Box::new(DicomReader {
         slices,
         header,
         conv,
         next: 0,
+        zips,
     }))
 }
 
@@ -604,6 +642,8 @@ struct DicomReader {
     header: VolumeHeader,
     conv: Conversion,
     next: u64,
+    /// The archives the slices were extracted from (their folders are removed with the reader).
+    zips: Vec<Extracted>,
 }
 
 /// The stored little-endian samples of a slice as f64 values after the rescale.
@@ -714,7 +754,8 @@ impl VolumeReader for DicomReader {
         for k in 0..n as usize {
             let i = self.next as usize + k;
             let s = self.slices[i].clone();
-            self.read_slice(&s, &mut out[k * sb..(k + 1) * sb])?;
+            self.read_slice(&s, &mut out[k * sb..(k + 1) * sb])
+                .map_err(|e| rebase(&self.zips, e))?;
         }
         self.next += n;
         Ok(())

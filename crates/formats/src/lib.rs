@@ -92,6 +92,7 @@ pub trait VolumeWriter: Send {
 
 pub mod dicom;
 mod dicom_scan;
+pub mod dicom_zip;
 pub mod image;
 pub mod memory;
 pub mod mesh;

@@ -67,6 +67,8 @@ impl FileFormat {
             "tif" | "tiff" => FileFormat::Tiff,
             "sgy" | "segy" => FileFormat::SegY,
             "dcm" | "dicom" => FileFormat::Dicom,
+            // The one archive read: a zipped DICOM series (dicom_zip.rs).
+            "zip" => FileFormat::Dicom,
             _ => return None,
         };
         Some(f)
@@ -89,6 +91,8 @@ impl FileFormat {
         {
             Some(FileFormat::Nifti)
         } else if head.len() >= 132 && &head[128..132] == b"DICM" {
+            Some(FileFormat::Dicom)
+        } else if head.starts_with(b"PK\x03\x04") {
             Some(FileFormat::Dicom)
         } else if head.starts_with(&[0x1f, 0x8b]) {
             Some(FileFormat::RawGzip)

@@ -97,6 +97,27 @@ for name, zs in [('missing', [0, 2, 4, 8]), ('uneven', [0, 2, 4, 5.2])]:
 uid = generate_uid()
 for z in range(2):
     write(out + '/j2k', f'{z}.dcm', uid, [0, 0, z], [1, 0, 0, 0, 1, 0], np.zeros((rows, cols)), syntax=JPEG2000Lossless)
+# Zip archives, as PACS exports hand series out: the oblique series in sub-folders beside a
+# text file, the two series, the missing slice; one whose entry would land outside the folder,
+# and one whose entry inflates past the size it declares.
+import zipfile, struct
+def zipdir(folder, name, prefix):
+    with zipfile.ZipFile(out + '/' + name, 'w', zipfile.ZIP_DEFLATED) as z:
+        z.writestr('README.txt', 'exported by a test')
+        for f in sorted(os.listdir(out + '/' + folder)):
+            z.write(out + '/' + folder + '/' + f, prefix + f)
+zipdir('oblique', 'oblique.zip', 'study/CT 2.5mm/')
+zipdir('mixed', 'mixed.zip', '')
+zipdir('missing', 'missing.zip', 'series/')
+with zipfile.ZipFile(out + '/evil.zip', 'w') as z:
+    z.write(out + '/missing/0.dcm', '../evil.dcm')
+with zipfile.ZipFile(out + '/bomb.zip', 'w', zipfile.ZIP_DEFLATED) as z:
+    z.writestr('bomb.dcm', b'\0' * 100000)
+b = bytearray(open(out + '/bomb.zip', 'rb').read())
+struct.pack_into('<I', b, 22, 1000)
+c = b.rfind(b'PK\x01\x02')
+struct.pack_into('<I', b, c + 24, 1000)
+open(out + '/bomb.zip', 'wb').write(bytes(b))
 print(json.dumps({'row': list(row), 'col': list(col), 'normal': list(normal), 'origin': list(origin)}))
 "#;
 
@@ -176,6 +197,61 @@ fn pydicom_series_read_as_pydicom_reads_them() {
     // The same through open_reader (a folder of DICOM files).
     let r = voltile_formats::open_reader(&folder, &o).unwrap();
     assert_eq!(r.header().dims, Dims::new(5, 6, 7));
+
+    // The same series zipped in sub-folders beside a text file: the same voxels and geometry;
+    // the source names the archive, and the extracted copy is gone with the reader.
+    let zips = || {
+        std::fs::read_dir(std::env::temp_dir())
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with("voltile-dicom-zip-")
+            })
+            .count()
+    };
+    let before = zips();
+    let archive = dir.path().join("oblique.zip");
+    let mut z = voltile_formats::open_reader(&archive, &o).unwrap();
+    assert_eq!(zips(), before + 1, "extracted once");
+    assert_eq!(z.header().dims, h.dims);
+    assert_eq!(z.header().space, h.space);
+    assert!(
+        z.header().source.contains("oblique.zip")
+            && !z.header().source.contains("voltile-dicom-zip-"),
+        "{}",
+        z.header().source
+    );
+    assert_eq!(read_all(z.as_mut()), truth(&dir.path().join("oblique.f64")));
+    drop(z);
+    assert_eq!(
+        zips(),
+        before,
+        "the extracted copy is removed with the reader"
+    );
+    // Two series in an archive are listed like those of a folder; a missing slice names the
+    // file inside the archive; an entry leaving the folder, and one inflating past its size,
+    // are refused.
+    assert_eq!(
+        dicom::list_series(&[dir.path().join("mixed.zip")])
+            .unwrap()
+            .len(),
+        2
+    );
+    let e = err(&[dir.path().join("missing.zip")], &o);
+    assert!(
+        e.contains("slice is missing")
+            && e.contains("missing.zip/series/2.dcm")
+            && !e.contains("voltile-dicom-zip-"),
+        "{e}"
+    );
+    let e = err(&[dir.path().join("evil.zip")], &o);
+    assert!(e.contains("evil.zip") && e.contains("outside"), "{e}");
+    let e = err(&[dir.path().join("bomb.zip")], &o);
+    assert!(e.contains("bomb.zip") && e.contains("bomb.dcm"), "{e}");
+    assert_eq!(zips(), before, "nothing is left of refused archives");
 
     // RLE lossless with slope 0.5: f32 values.
     let mut r = dicom::open(&[dir.path().join("rle")], &o).unwrap();
