@@ -2641,3 +2641,87 @@ async fn slice_panels_are_lettered_and_oriented_in_either_convention() {
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
 }
+
+/// Where a slice crosses the lens it is drawn from the lens's finer level: a one-voxel
+/// checkerboard (0 / 200, 128³) averages to a flat 100 at level 1, so at level-0 resolution the
+/// slice alternates inside the lens's footprint and is flat outside it; a slice past the lens
+/// is flat everywhere.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slices_are_drawn_at_the_lens_level_where_they_cross_the_lens() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    {
+        let vol = voltile_core::Volume::<u8>::from_fn(
+            voltile_core::Dims::new(128, 128, 128),
+            |x, y, z| {
+                if (x + y + z) % 2 == 0 { 0 } else { 200 }
+            },
+        );
+        let mut r = voltile_formats::memory::MemoryReader::new(
+            vol.into(),
+            voltile_core::Spacing::default(),
+            "checkerboard",
+        );
+        let opts = voltile_store::ImportOptions {
+            chunk: 16,
+            ..voltile_store::ImportOptions::default()
+        };
+        voltile_store::Store::open(root.path())
+            .unwrap()
+            .import("checker", &mut r, &opts, &voltile_store::NoProgress)
+            .unwrap();
+    }
+    let addr = start_server(root.path(), test_limits()).await;
+    let Some(br) = browser(800, 600, false).await else {
+        return;
+    };
+    let c = &br.c;
+    c.goto(&format!("http://{addr}/api/status")).await.unwrap();
+    let got = js_async(
+        c,
+        r#"const post = (url, body) => fetch(url, {method: "POST", headers: {"content-type": "application/json"}, body: JSON.stringify(body)});
+           const id = (await (await post('/api/scenes', {dataset: 'checker'})).json()).id;
+           const ev = await post(`/api/scenes/${id}/events`, [
+             {type: 'set-levels', context: {kind: 'fixed', level: 1}, lens: {kind: 'fixed', level: 0}},
+             {type: 'set-lens', region: {min: [32, 32, 0], max: [96, 96, 64]}}]);
+           if (!ev.ok) return 'error: ' + await ev.text();
+           const slice = async (index) => {
+             const r = await fetch(`/api/scenes/${id}/slice?axis=z&index=${index}&color=gray&window=200&center=100&width=128&height=128`);
+             const cv = new OffscreenCanvas(128, 128); const g = cv.getContext('2d'); g.drawImage(await createImageBitmap(await r.blob()), 0, 0);
+             const px = g.getImageData(0, 0, 128, 128).data;
+             // Mean |difference| of horizontal neighbours inside the lens footprint and outside.
+             let inside = 0, ni = 0, outside = 0, no = 0;
+             for (let y = 1; y < 127; y++) for (let x = 1; x < 126; x++) {
+               const d = Math.abs(px[(y * 128 + x) * 4] - px[(y * 128 + x + 1) * 4]);
+               if (x >= 36 && x < 91 && y >= 36 && y < 92) { inside += d; ni++; }
+               else if (x < 26 || x > 102 || y < 26 || y > 102) { outside += d; no++; }
+             }
+             return {level: r.headers.get('x-voltile-level'), lens: r.headers.get('x-voltile-lens-level'), inside: inside / ni, outside: outside / no};
+           };
+           const info = await (await fetch('/api/datasets/checker')).json();
+           const st = (await (await fetch(`/api/scenes/${id}`)).json()).state;
+           return {crossing: await slice(40), past: await slice(80), levels: info.levels.length, cl: st.context_level, lens: st.lens};"#,
+    )
+    .await;
+    let f = |k: &str, v: &str| got[k][v].as_f64().unwrap();
+    assert_eq!(got["crossing"]["level"], json!("1"), "{got}");
+    assert_eq!(got["crossing"]["lens"], json!("0"), "{got}");
+    assert!(
+        f("crossing", "inside") > 200.0,
+        "the checkerboard at full resolution in the lens: {got}"
+    );
+    assert!(
+        f("crossing", "outside") < 5.0,
+        "the flat level 1 around it: {got}"
+    );
+    assert_eq!(
+        got["past"]["lens"],
+        json!(null),
+        "a slice past the lens: {got}"
+    );
+    assert!(
+        f("past", "inside") < 5.0 && f("past", "outside") < 5.0,
+        "{got}"
+    );
+    br.c.clone().close().await.unwrap();
+}
