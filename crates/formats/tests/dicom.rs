@@ -252,6 +252,16 @@ fn pydicom_series_read_as_pydicom_reads_them() {
     let e = err(&[dir.path().join("bomb.zip")], &o);
     assert!(e.contains("bomb.zip") && e.contains("bomb.dcm"), "{e}");
     assert_eq!(zips(), before, "nothing is left of refused archives");
+    let fake = dir.path().join("fake.zip");
+    std::fs::write(&fake, b"not an archive").unwrap();
+    let e = voltile_formats::open_reader(&fake, &o)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("fake.zip") && e.contains("not a zip archive"),
+        "{e}"
+    );
 
     // RLE lossless with slope 0.5: f32 values.
     let mut r = dicom::open(&[dir.path().join("rle")], &o).unwrap();
