@@ -2725,3 +2725,104 @@ async fn slices_are_drawn_at_the_lens_level_where_they_cross_the_lens() {
     );
     br.c.clone().close().await.unwrap();
 }
+
+/// The crop box (in the clip-plane panel): dragging "x to" down to voxel 31 crops the scene to
+/// x < 32, and the picture is the one a clip plane keeping x < 32 makes (the renderer's other
+/// way of cutting, the truth here); "whole volume" takes the crop away.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_crop_box_draws_only_the_voxels_inside_it() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let addr = start_server(root.path(), test_limits()).await;
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    open_viewer(c, &format!("http://{addr}"), "blobs").await;
+    let whole = pixels(c).await;
+    click(c, "clip-button").await;
+    // Opening the panel adds a first plane facing the camera: removed, so that only the crop
+    // cuts.
+    wait_js(
+        c,
+        "the panel's first plane",
+        "return window.voltileTest.state().clip_planes.length;",
+        |v| v == &json!(1),
+    )
+    .await;
+    click(c, "clip-remove").await;
+    wait_js(
+        c,
+        "no clip plane",
+        "return window.voltileTest.state().clip_planes.length;",
+        |v| v == &json!(0),
+    )
+    .await;
+    assert_eq!(
+        js(c, "return document.getElementById('crop-on').checked;").await,
+        json!(false)
+    );
+    assert_eq!(
+        js(c, "return document.getElementById('crop-x-max').max;").await,
+        json!("63")
+    );
+    // A drag of the slider: a few input events, then the change.
+    js(
+        c,
+        "const s = document.getElementById('crop-x-max');
+         for (const v of [50, 40, 31]) { s.value = String(v); s.dispatchEvent(new Event('input', {bubbles: true})); }
+         s.dispatchEvent(new Event('change', {bubbles: true})); return 1;",
+    )
+    .await;
+    wait_js(
+        c,
+        "the crop in the scene",
+        "return window.voltileTest.state().crop;",
+        |v| v == &json!({"min": [0, 0, 0], "max": [32, 64, 64]}),
+    )
+    .await;
+    assert_eq!(
+        js(c, "return document.getElementById('crop-on').checked;").await,
+        json!(true)
+    );
+    settle(c).await;
+    let cropped = pixels(c).await;
+    assert!(
+        common::grid_difference(&whole, &cropped) > 0.1,
+        "the crop changes the picture: {whole} vs {cropped}"
+    );
+    // Back to the whole volume, then the same cut as a clip plane.
+    click(c, "crop-reset").await;
+    wait_js(
+        c,
+        "no crop",
+        "return window.voltileTest.state().crop;",
+        |v| v.is_null(),
+    )
+    .await;
+    assert_eq!(js(c, "return [document.getElementById('crop-on').checked, document.getElementById('crop-x-max').value];").await, json!([false, "63"]));
+    js_async(
+        c,
+        r#"const V = window.voltileTest;
+           await fetch(`/api/scenes/${V.scene().id}/events`, {method: "POST", headers: {"content-type": "application/json"},
+             body: JSON.stringify({type: "set-clip-planes", planes: [{point: [32, 32, 32], normal: [-1, 0, 0]}]})}); return 1;"#,
+    )
+    .await;
+    wait_js(
+        c,
+        "the clip plane",
+        "return window.voltileTest.state().clip_planes.length;",
+        |v| v == &json!(1),
+    )
+    .await;
+    settle(c).await;
+    let clipped = pixels(c).await;
+    let d = common::grid_difference(&cropped, &clipped);
+    assert!(
+        d < 0.02,
+        "crop x < 32 and the clip plane x < 32 draw the same: {d}"
+    );
+    assert_no_console_errors(c, "viewer").await;
+    br.c.clone().close().await.unwrap();
+}

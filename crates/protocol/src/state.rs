@@ -168,6 +168,10 @@ pub struct SceneState {
     pub mode: RenderMode,
     pub shading: bool,
     pub clip_planes: Vec<ClipPlane>,
+    /// The crop box in level-0 voxels: only what lies inside it is drawn (the renderer's ray
+    /// interval is cut to it); `None`, also when absent from the JSON: the whole volume.
+    #[serde(default)]
+    pub crop: Option<Region>,
     /// "Cut face shows data": where the clip planes cut the volume, the renderer draws the cut
     /// face with the data's transfer-function colour at this opacity, in [0, 1]; 0 (the default,
     /// also when absent from the JSON): no cut face.
@@ -224,6 +228,11 @@ pub enum SceneEvent {
     },
     /// Place the lens box (level-0 voxels), or remove it with `null`.
     SetLens {
+        region: Option<Region>,
+    },
+    /// Crop the view to a box of level-0 voxels (non-empty, inside the volume), or show the
+    /// whole volume again with `null`.
+    SetCrop {
         region: Option<Region>,
     },
     /// Move the lens by whole voxels; it is clamped to stay inside the volume.
@@ -292,6 +301,7 @@ impl SceneEvent {
                 | SceneEvent::Zoom { .. }
                 | SceneEvent::SetTf { .. }
                 | SceneEvent::SetClipPlanes { .. }
+                | SceneEvent::SetCrop { .. }
                 | SceneEvent::SetSlices { .. }
                 | SceneEvent::SetTime { .. }
         )
@@ -308,6 +318,7 @@ impl SceneEvent {
             SceneEvent::Pan { .. } => "pan",
             SceneEvent::Zoom { .. } => "zoom",
             SceneEvent::SetLens { .. } => "set-lens",
+            SceneEvent::SetCrop { .. } => "set-crop",
             SceneEvent::MoveLens { .. } => "move-lens",
             SceneEvent::ResizeLens { .. } => "resize-lens",
             SceneEvent::SetLevels { .. } => "set-levels",
@@ -439,6 +450,7 @@ impl SceneState {
             mode: RenderMode::Composite,
             shading: false,
             clip_planes: Vec::new(),
+            crop: None,
             cut_face_opacity: 0.0,
             slices: SlicePositions {
                 x: d[0] / 2,
@@ -525,6 +537,17 @@ impl SceneState {
                     ));
                 }
                 self.lens = *region;
+            }
+            SceneEvent::SetCrop { region } => {
+                if let Some(r) = region
+                    && (r.is_empty() || (0..3).any(|a| r.max[a] > dims[a]))
+                {
+                    return bad(format!(
+                        "crop box {r} must be non-empty and inside the volume {}",
+                        self.dims
+                    ));
+                }
+                self.crop = *region;
             }
             SceneEvent::MoveLens { delta } => {
                 let Some(r) = self.lens else {
@@ -960,6 +983,43 @@ mod tests {
             3,
             (0.0, 255.0),
         )
+    }
+
+    #[test]
+    fn a_crop_box_is_set_inside_the_volume_and_taken_away_with_null() {
+        let mut st = state();
+        let ev: SceneEvent = serde_json::from_str(
+            r#"{"type": "set-crop", "region": {"min": [0, 4, 2], "max": [32, 32, 16]}}"#,
+        )
+        .unwrap();
+        assert!(ev.is_continuous());
+        st.apply(&ev).unwrap();
+        assert_eq!(st.crop, Some(Region::new([0, 4, 2], [32, 32, 16])));
+        // Saved scenes from before the crop box read as uncropped.
+        let mut old = serde_json::to_value(&st).unwrap();
+        old.as_object_mut().unwrap().remove("crop");
+        assert_eq!(
+            serde_json::from_value::<SceneState>(old).unwrap().crop,
+            None
+        );
+        for bad in [
+            r#"{"type": "set-crop", "region": {"min": [0, 0, 0], "max": [65, 32, 16]}}"#,
+            r#"{"type": "set-crop", "region": {"min": [3, 0, 0], "max": [3, 32, 16]}}"#,
+        ] {
+            let e = st
+                .apply(&serde_json::from_str(bad).unwrap())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("crop box"), "{e}");
+        }
+        assert_eq!(
+            st.crop,
+            Some(Region::new([0, 4, 2], [32, 32, 16])),
+            "refused: unchanged"
+        );
+        st.apply(&serde_json::from_str(r#"{"type": "set-crop", "region": null}"#).unwrap())
+            .unwrap();
+        assert_eq!(st.crop, None);
     }
 
     #[test]

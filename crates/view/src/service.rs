@@ -560,10 +560,17 @@ pub fn settings(state: &SceneState, quality: Quality, overlays: Overlays) -> Ren
             normal: p.normal,
         })
         .collect();
+    // The crop box: its level-0 voxels' outer corners in world units.
+    let sp = state.spacing.to_array();
+    s.crop = state.crop.map(|r| {
+        (
+            std::array::from_fn(|a| r.min[a] as f64 * sp[a]),
+            std::array::from_fn(|a| r.max[a] as f64 * sp[a]),
+        )
+    });
     // "Cut face shows data": 0 is off (the renderer's `None` keeps its empty-space skipping).
     s.cut_face_opacity = (state.cut_face_opacity > 0.0).then_some(state.cut_face_opacity);
     if state.slices.show_in_3d {
-        let sp = state.spacing.to_array();
         let p = [state.slices.x, state.slices.y, state.slices.z];
         s.slices_in_view = [Axis::X, Axis::Y, Axis::Z]
             .iter()

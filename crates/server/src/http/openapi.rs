@@ -913,6 +913,11 @@ pub fn components() -> Value {
             &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))],
         ),
         event(
+            "set-crop",
+            &[],
+            &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))],
+        ),
+        event(
             "move-lens",
             &[(
                 "delta",
@@ -968,6 +973,7 @@ pub fn components() -> Value {
             "clip_planes",
             json!({"type": "array", "items": r("ClipPlane")}),
         ),
+        ("crop", json!({"oneOf": [r("Region"), {"type": "null"}]})),
         ("cut_face_opacity", num.clone()),
         ("slices", r("SlicePositions")),
         ("quality", r("QualityChoice")),
