@@ -23,7 +23,7 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
-all=(raw gzip rle nrrd nifti tiff segy dicom zarr_meta tf_json scene_events wall_toml frame_region)
+all=(raw gzip rle nrrd nifti tiff segy dicom dicom_zip zarr_meta tf_json scene_events wall_toml frame_region)
 mode=run
 secs=60
 case "${1:-}" in

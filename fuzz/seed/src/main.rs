@@ -60,7 +60,7 @@ fn check_file_seeds(s: &Seeds) -> Res<usize> {
     use voltile_formats::{OpenOptions, open_reader};
     let mut refused = 0;
     for target in [
-        "raw", "gzip", "rle", "nrrd", "nifti", "tiff", "segy", "dicom",
+        "raw", "gzip", "rle", "nrrd", "nifti", "tiff", "segy", "dicom", "dicom_zip",
     ] {
         let mut names: Vec<_> = std::fs::read_dir(s.root.join(target))?
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -129,6 +129,7 @@ fn check_file_seeds(s: &Seeds) -> Res<usize> {
                     }
                     series
                 }
+                "dicom_zip" => put("series.zip", &data)?,
                 _ => put("v.sgy", &data)?,
             };
             let result = open_reader(&path, &opts).and_then(|mut r| {
@@ -1036,7 +1037,28 @@ fn dicom(s: &mut Seeds) -> Res<()> {
             input.extend(dicom_slice(&series, z, syntax, bits, signed)?);
         }
         s.put("dicom", &format!("{name}.bin"), &input)?;
+        // The same slices as a zip archive (the `dicom_zip` target), deflated, in a folder.
+        let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+        let deflated = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated);
+        for z in 0..slices {
+            zip.start_file(format!("study/{name}/IM{z:04}"), deflated)?;
+            zip.write_all(&dicom_slice(&series, z, syntax, bits, signed)?)?;
+        }
+        s.put("dicom_zip", &format!("{name}.zip"), &zip.finish()?.into_inner())?;
     }
+    // A stored (uncompressed) archive with a text file beside the slices.
+    let series = "1.2.826.0.1.3680043.9.7777.9";
+    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let stored =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    zip.start_file("README.txt", stored)?;
+    zip.write_all(b"a test export")?;
+    for z in 0..2 {
+        zip.start_file(format!("s{z}.dcm"), stored)?;
+        zip.write_all(&dicom_slice(series, z, explicit, 16, true)?)?;
+    }
+    s.put("dicom_zip", "stored.zip", &zip.finish()?.into_inner())?;
     Ok(())
 }
 

@@ -1,0 +1,31 @@
+//! Fuzzes a zipped DICOM series through `open_reader`: the input is written as `series.zip`,
+//! which the reader extracts (bounded: names that leave the folder, entries inflating past
+//! their declared size, encrypted entries and oversized archives are refused) into a temporary
+//! folder and reads as a series folder. The temporary folders go under this process's scratch
+//! directory in `/dev/shm` (TMPDIR is set there once), so an input costs no disk I/O.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use std::sync::Once;
+use voltile_formats::{OpenOptions, open_reader};
+use voltile_fuzz::{LimitAlloc, drain, report, write_input};
+
+#[global_allocator]
+static ALLOC: LimitAlloc = LimitAlloc;
+
+static TMPDIR: Once = Once::new();
+
+fuzz_target!(|data: &[u8]| {
+    let archive = write_input(&[("series.zip", data)]).join("series.zip");
+    TMPDIR.call_once(|| {
+        let tmp = archive.with_file_name("tmp");
+        let _ = std::fs::create_dir_all(&tmp);
+        // SAFETY: set once, before any reader runs, while libFuzzer's one thread is the only
+        // one of this process that reads the environment.
+        unsafe { std::env::set_var("TMPDIR", &tmp) };
+    });
+    let opened = open_reader(&archive, &OpenOptions::default());
+    report(&opened);
+    if let Ok(mut r) = opened {
+        drain(r.as_mut());
+    }
+});
