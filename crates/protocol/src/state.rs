@@ -285,6 +285,11 @@ fn one() -> f64 {
     1.0
 }
 
+/// Whether `r` is a non-empty box inside a volume of `dims` (voxels).
+fn inside(r: &Region, dims: [u64; 3]) -> bool {
+    !r.is_empty() && (0..3).all(|a| r.max[a] <= dims[a])
+}
+
 impl SceneEvent {
     /// The event's wire name (`rotate`, `set-lens`, ...).
     /// Whether clients send this event in streams while something is being dragged (camera
@@ -528,9 +533,7 @@ impl SceneState {
                 self.set_camera_checked(c, name)?;
             }
             SceneEvent::SetLens { region } => {
-                if let Some(r) = region
-                    && (r.is_empty() || (0..3).any(|a| r.max[a] > dims[a]))
-                {
+                if let Some(r) = region.filter(|r| !inside(r, dims)) {
                     return bad(format!(
                         "lens {r} must be non-empty and inside the volume {}",
                         self.dims
@@ -539,9 +542,7 @@ impl SceneState {
                 self.lens = *region;
             }
             SceneEvent::SetCrop { region } => {
-                if let Some(r) = region
-                    && (r.is_empty() || (0..3).any(|a| r.max[a] > dims[a]))
-                {
+                if let Some(r) = region.filter(|r| !inside(r, dims)) {
                     return bad(format!(
                         "crop box {r} must be non-empty and inside the volume {}",
                         self.dims
