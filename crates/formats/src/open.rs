@@ -90,9 +90,10 @@ impl FileFormat {
             || head.len() >= 8 && (&head[4..8] == b"n+2\0" || &head[4..8] == b"ni2\0")
         {
             Some(FileFormat::Nifti)
-        } else if head.len() >= 132 && &head[128..132] == b"DICM" {
-            Some(FileFormat::Dicom)
-        } else if head.starts_with(b"PK\x03\x04") {
+        } else if head.len() >= 132 && &head[128..132] == b"DICM"
+            // A zip archive: the one archive read, a zipped DICOM series.
+            || head.starts_with(b"PK\x03\x04")
+        {
             Some(FileFormat::Dicom)
         } else if head.starts_with(&[0x1f, 0x8b]) {
             Some(FileFormat::RawGzip)
