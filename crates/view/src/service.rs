@@ -35,7 +35,10 @@ pub struct FrameLimits {
 impl Default for FrameLimits {
     fn default() -> Self {
         FrameLimits {
-            context_voxels: 128 * 128 * 128,
+            // 192³ (7.1 M voxels): a 160³ CT is drawn whole at full resolution (at level 1, its
+            // 1–1.5-voxel cortical shell shows terraces), while a 256³ series stays at level 1 and
+            // plays as fast as before. 160³ i16 at 600², AMD EPYC: 27 ms at level 0, 20 ms at 1.
+            context_voxels: 192 * 192 * 192,
             lens_voxels: 256 * 256 * 256,
             volume_cache_bytes: 512 << 20,
         }

@@ -409,16 +409,17 @@ fn a_ct_head_shows_skin_and_bone_at_first_look() {
     );
     assert!(head_f > 0.05, "the head fills part of the view: {head_f}");
     assert!(warm_f > 0.6, "the skin is seen, in skin tones: {warm_f}");
-    // The skull shows through the skin: it changes most of the head, by much (the skin of
-    // the previous preset, 0.35 per voxel with 0.004 on the tissue, changed it by 120 and
-    // correlated 0.93 with the skull alone: a skin-coloured head with the bone a glow behind
-    // it), and its shapes are those of the skull alone.
+    // The skull shows through the skin: it changes most of the head, by much, and the picture
+    // has the skull's shapes. Measured (160³ at level 0, the default context budget of 192³):
+    // 192.8 and 0.981; with the previous preset (skin 0.35 per voxel, tissue 0.004) 148.2 and
+    // 0.960 — a skin-coloured head with the bone a glow behind it — and 119.8 and 0.929 when
+    // that was drawn at level 1 (the former 128³ budget).
     assert!(
-        changed_f > 0.6 && diff_m > 145.0,
+        changed_f > 0.6 && diff_m > 170.0,
         "the skull shows through the skin: {changed_f} of the head changed, by {diff_m} on average"
     );
     assert!(
-        corr > 0.95,
+        corr > 0.97,
         "the picture has the skull's shapes: correlation {corr}"
     );
 }
