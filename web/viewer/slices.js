@@ -72,16 +72,13 @@ export function setupSlices(store, outbox, probe) {
   /** The display convention for anatomical data (the select, kept in localStorage). */
   const conventionSelect = $("slice-convention");
   conventionSelect.value = CONVENTIONS.includes(localStorage.getItem(CONVENTION_KEY)) ? localStorage.getItem(CONVENTION_KEY) : "radiological";
-  /** How a panel lies on the screen (orient.js). */
-  function layoutOf(axis, info) {
-    return panelLayout(AXES[axis], info.space, conventionSelect.value);
-  }
 
-  /** Where a panel draws its slice: the largest rectangle of the slice's physical aspect. */
+  /** Where a panel draws its slice: the largest rectangle of the slice's physical aspect, and
+   * the panel's layout (`L`). */
   function panelRect(axis, info) {
     const c = canvases[axis];
     fitCanvas(c);
-    const L = layoutOf(axis, info);
+    const L = panelLayout(AXES[axis], info.space, conventionSelect.value);
     const d = dimsOf(info);
     const s = [info.spacing.x, info.spacing.y, info.spacing.z];
     const pw = d[L.right.axis] * s[L.right.axis];
@@ -89,7 +86,7 @@ export function setupSlices(store, outbox, probe) {
     const k = Math.min(c.width / pw, c.height / ph);
     const w = pw * k;
     const h = ph * k;
-    return { x: (c.width - w) / 2, y: (c.height - h) / 2, w, h };
+    return { x: (c.width - w) / 2, y: (c.height - h) / 2, w, h, L };
   }
 
   /** What a panel should show now: a key (the image changes when it changes) and the query. */
@@ -100,7 +97,7 @@ export function setupSlices(store, outbox, probe) {
     const r = panelRect(axis, info);
     // The server's image is in the data's own layout (orient.js IMAGE): its columns may be
     // the panel's rows.
-    const across = layoutOf(axis, info).right.axis === IMAGE[AXES[axis]].u;
+    const across = r.L.right.axis === IMAGE[AXES[axis]].u;
     const w = Math.max(1, Math.min(1024, Math.round(across ? r.w : r.h)));
     const h = Math.max(1, Math.min(1024, Math.round(across ? r.h : r.w)));
     const index = st.slices[axis];
@@ -152,7 +149,7 @@ export function setupSlices(store, outbox, probe) {
     if (!r0) return;
     const { st, info } = r0;
     const r = panelRect(axis, info);
-    const L = layoutOf(axis, info);
+    const L = r.L;
     const s = panels[axis];
     if (s.img) {
       g.save();
@@ -203,7 +200,7 @@ export function setupSlices(store, outbox, probe) {
       put(L.labels.right, Math.min(W, r.x + r.w) - m, mid[1], "right", "middle");
       g.shadowBlur = 0;
     }
-    layouts[axis] = { ...L, rect: r };
+    layouts[axis] = { ...L, rect: { x: r.x, y: r.y, w: r.w, h: r.h } };
     $("plane-" + axis).textContent = L.plane;
     c.setAttribute("aria-label", `${L.plane} slice: click to move the other slices, wheel to step`);
     const lv = s.level != null ? ` · L${s.level}${s.lensLevel != null ? "/" + s.lensLevel : ""}` : "";
@@ -282,7 +279,7 @@ export function setupSlices(store, outbox, probe) {
     const X = (x - r.x) / r.w;
     const Y = (y - r.y) / r.h;
     if (X < 0 || X > 1 || Y < 0 || Y > 1) return null;
-    const L = layoutOf(axis, r0.info);
+    const { L } = r;
     const d = dimsOf(r0.info);
     const p = current();
     const f = fromPanel(L, X, Y, [0, 0, 0]);

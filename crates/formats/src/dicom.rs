@@ -305,14 +305,14 @@ fn unpack(inputs: &[PathBuf]) -> Result<(Vec<PathBuf>, Vec<Extracted>), FormatEr
     let mut out = Vec::with_capacity(inputs.len());
     let mut zips = Vec::new();
     for p in inputs {
-        let zip_name = p.extension().is_some_and(|e| e.eq_ignore_ascii_case("zip"));
-        if zip_name && p.is_file() && !crate::dicom_zip::is_zip_file(p) {
+        let zip = p.is_file() && crate::dicom_zip::is_zip_file(p);
+        if !zip && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("zip")) && p.is_file() {
             return Err(bad(
                 p,
                 "not a zip archive: the file does not start with a zip header (PK\\3\\4)",
             ));
         }
-        if p.is_file() && crate::dicom_zip::is_zip_file(p) {
+        if zip {
             let x = crate::dicom_zip::extract(p)?;
             if !is_dicom_dir(x.dir()) {
                 return Err(bad(

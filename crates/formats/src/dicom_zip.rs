@@ -50,7 +50,7 @@ impl Extracted {
     }
 
     /// The same text with the temporary folder replaced by the archive's path.
-    fn outside_text(&self, text: &str) -> String {
+    pub(crate) fn rebase_text(&self, text: &str) -> String {
         text.replace(
             &self.dir.path().display().to_string(),
             &self.archive.display().to_string(),
@@ -63,18 +63,14 @@ impl Extracted {
         match e {
             FormatError::Io { path, error } => FormatError::Io {
                 path: self.outside(&path),
-                error: std::io::Error::new(error.kind(), self.outside_text(&error.to_string())),
+                error: std::io::Error::new(error.kind(), self.rebase_text(&error.to_string())),
             },
             FormatError::Invalid { path, message } => FormatError::Invalid {
                 path: self.outside(&path),
-                message: self.outside_text(&message),
+                message: self.rebase_text(&message),
             },
             e => e,
         }
-    }
-
-    pub(crate) fn rebase_text(&self, text: &str) -> String {
-        self.outside_text(text)
     }
 }
 

@@ -97,11 +97,9 @@ impl Default for Limits {
             max_jobs: 16,
             max_movie_frames: 9000,
             kept_movies: 8,
-            // 192³ (7.1 M voxels): a 160³ CT is drawn whole at full resolution (at level 1, its
-            // 1–1.5-voxel cortical shell shows terraces), while a 256³ series stays at level 1 and
-            // plays as fast as before. 160³ i16 at 600², AMD EPYC: 27 ms at level 0, 20 ms at 1.
-            context_voxels: 192 * 192 * 192,
-            lens_voxels: 256 * 256 * 256,
+            // The frame service's own budgets (`FrameLimits`, where they are explained).
+            context_voxels: voltile_view::FrameLimits::default().context_voxels,
+            lens_voxels: voltile_view::FrameLimits::default().lens_voxels,
             send_timeout_ms: 10_000,
             refine_after_ms: 150,
             roam_budget_ms: 140,

@@ -1029,21 +1029,21 @@ fn dicom(s: &mut Seeds) -> Res<()> {
     ];
     for (k, (name, syntax, bits, signed, slices)) in cases.into_iter().enumerate() {
         let series = format!("1.2.826.0.1.3680043.9.7777.{}", k + 1);
-        let mut input = Vec::new();
-        for z in 0..slices {
-            if z > 0 {
-                input.extend_from_slice(b"--voltile-next-file--");
-            }
-            input.extend(dicom_slice(&series, z, syntax, bits, signed)?);
-        }
-        s.put("dicom", &format!("{name}.bin"), &input)?;
+        let files = (0..slices)
+            .map(|z| dicom_slice(&series, z, syntax, bits, signed))
+            .collect::<Res<Vec<_>>>()?;
+        s.put(
+            "dicom",
+            &format!("{name}.bin"),
+            &files.join(&b"--voltile-next-file--"[..]),
+        )?;
         // The same slices as a zip archive (the `dicom_zip` target), deflated, in a folder.
         let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
         let deflated = zip::write::SimpleFileOptions::default()
             .compression_method(zip::CompressionMethod::Deflated);
-        for z in 0..slices {
+        for (z, file) in files.iter().enumerate() {
             zip.start_file(format!("study/{name}/IM{z:04}"), deflated)?;
-            zip.write_all(&dicom_slice(&series, z, syntax, bits, signed)?)?;
+            zip.write_all(file)?;
         }
         s.put("dicom_zip", &format!("{name}.zip"), &zip.finish()?.into_inner())?;
     }

@@ -764,6 +764,8 @@ pub fn components() -> Value {
     let u64_ = json!({"type": "integer", "minimum": 0, "maximum": u64::MAX});
     let uint = json!({"type": "integer", "minimum": 0, "maximum": usize::MAX as u64});
     let num = json!({"type": "number"});
+    // A region, or null (serde reads a missing `Option` as `None` too).
+    let region_or_null = json!({"oneOf": [r("Region"), {"type": "null"}]});
     // What serde_json writes for an f64 that may be NaN or infinite.
     let num_or_null = json!({"type": ["number", "null"]});
     let string = json!({"type": "string"});
@@ -907,16 +909,8 @@ pub fn components() -> Value {
         ),
         event("zoom", &[("factor", num.clone())], &[]),
         // (serde reads a missing `Option` as `None`: no lens)
-        event(
-            "set-lens",
-            &[],
-            &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))],
-        ),
-        event(
-            "set-crop",
-            &[],
-            &[("region", json!({"oneOf": [r("Region"), {"type": "null"}]}))],
-        ),
+        event("set-lens", &[], &[("region", region_or_null.clone())]),
+        event("set-crop", &[], &[("region", region_or_null.clone())]),
         event(
             "move-lens",
             &[(
@@ -963,7 +957,7 @@ pub fn components() -> Value {
         ("time_steps", u64_.clone()),
         ("t", u64_.clone()),
         ("camera", r("Camera")),
-        ("lens", json!({"oneOf": [r("Region"), {"type": "null"}]})),
+        ("lens", region_or_null.clone()),
         ("context_level", r("LevelChoice")),
         ("lens_level", r("LevelChoice")),
         ("tf", r("TransferFunction")),
@@ -973,7 +967,7 @@ pub fn components() -> Value {
             "clip_planes",
             json!({"type": "array", "items": r("ClipPlane")}),
         ),
-        ("crop", json!({"oneOf": [r("Region"), {"type": "null"}]})),
+        ("crop", region_or_null.clone()),
         ("cut_face_opacity", num.clone()),
         ("slices", r("SlicePositions")),
         ("quality", r("QualityChoice")),
