@@ -50,7 +50,7 @@ const slices = setupSlices(store, outbox, probe);
 const clip = setupClip(store, outbox);
 setupCrop(store, outbox);
 const movie = setupMovie(store, outbox);
-const info = setupInfo(store);
+const info = setupInfo(store, outbox);
 setupOverlay(store, $("overlay"));
 setupLegend(store);
 setupStatus(store, connection.connected, lens.roams);

@@ -10,13 +10,15 @@ export const norm = (a) => {
   return l > 0 ? a.map((v) => v / l) : null;
 };
 
-/** The camera frame {forward, right, up}, or null when the camera is degenerate. */
+/** The camera frame {forward, right, up}, or null when the camera is degenerate. A mirrored
+ * camera (a dataset whose axes are left-handed in physical space) has `right` reversed. */
 export function basis(cam) {
   const forward = norm(sub3(cam.target, cam.eye));
   if (!forward) return null;
   const right = norm(cross(forward, cam.up));
   if (!right) return null;
-  return { forward, right, up: cross(right, forward) };
+  const up = cross(right, forward);
+  return { forward, right: cam.mirror ? right.map((v) => -v) : right, up };
 }
 
 /** Projects a world point to fractions of a frame of aspect `aspect` (width / height): [x from

@@ -2,7 +2,9 @@
 //   info        the scene dataset's dimensions, spacing with units, voxel type, value range,
 //               time steps, orientation (which anatomical or world direction each data axis
 //               runs along), levels, size on disk, source and import date, from the `info`
-//               store part (GET /api/datasets/{name});
+//               store part (GET /api/datasets/{name}); under it the vertical exaggeration (the
+//               scene's `exaggeration` of one axis: event set-exaggeration), on the axis in a
+//               unit of time when one is (a seismic cube's samples), else z;
 //   screenshot  a full-quality PNG of the scene rendered by the server at the chosen size
 //               (GET /api/scenes/{id}/frame?format=png), downloaded under the dataset's name.
 
@@ -89,8 +91,19 @@ export function infoRows(info) {
   return rows;
 }
 
-/** Sets up the info panel and the screenshot button. */
-export function setupInfo(store) {
+/** Units of time, as the formats write them. */
+const TIME_UNITS = new Set(["millisecond", "second", "microsecond", "nanosecond", "minute", "hour"]);
+
+/** The axis a vertical exaggeration stretches first: the one axis in a unit of time (a seismic
+ * cube's samples), else z. */
+export function verticalAxis(info) {
+  const units = (info && info.space && info.space.units) || [];
+  const timed = [0, 1, 2].filter((a) => TIME_UNITS.has(units[a]));
+  return timed.length === 1 ? timed[0] : 2;
+}
+
+/** Sets up the info panel, its exaggeration control and the screenshot button. */
+export function setupInfo(store, outbox) {
   function reflect() {
     const info = store.get().info;
     const t = $("info-table");
@@ -114,6 +127,38 @@ export function setupInfo(store) {
   $("info-button").addEventListener("click", () => togglePanel());
   $("info-close").addEventListener("click", () => togglePanel(false));
   store.subscribe(["info"], reflect);
+
+  // Vertical exaggeration: the factor of the chosen axis (the others 1).
+  const axisSel = $("exaggeration-axis");
+  const factorIn = $("exaggeration");
+  function labelAxes() {
+    const info = store.get().info;
+    const units = (info && info.space && info.space.units) || [];
+    for (const o of axisSel.options) {
+      const u = shortUnit(units[Number(o.value)]);
+      o.textContent = `${"xyz"[Number(o.value)]}${u ? ` (${u})` : ""}`;
+    }
+    axisSel.value = String(verticalAxis(info));
+  }
+  function reflectExaggeration() {
+    const st = store.get().scene;
+    const ex = (st && st.exaggeration) || [1, 1, 1];
+    // A stretched axis shows itself; otherwise the choice stays.
+    const a = ex.findIndex((f) => f !== 1);
+    if (a >= 0) axisSel.value = String(a);
+    if (document.activeElement !== factorIn) factorIn.value = String(Number(ex[Number(axisSel.value)].toPrecision(4)));
+  }
+  function sendExaggeration() {
+    const f = parseFloat(factorIn.value);
+    if (!(f >= 0.01 && f <= 100)) return;
+    const factors = [1, 1, 1];
+    factors[Number(axisSel.value)] = f;
+    outbox.send({ type: "set-exaggeration", factors });
+  }
+  factorIn.addEventListener("change", sendExaggeration);
+  axisSel.addEventListener("change", sendExaggeration);
+  store.subscribe(["info"], labelAxes);
+  store.subscribe(["scene"], reflectExaggeration);
 
   // Screenshot: the server renders the scene at full quality at the chosen size.
   $("shot").addEventListener("click", () => {

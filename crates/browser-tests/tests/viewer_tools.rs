@@ -7,8 +7,8 @@
 mod common;
 
 use common::{
-    assert_no_console_errors, browser, click, fill_store, js, mouse_drag, pixels, settle,
-    settled_frame, start_server, test_limits, touch_drag, wait_js,
+    assert_no_console_errors, browser, click, fill_store, grid_difference, js, mouse_drag, pixels,
+    settle, settled_frame, start_server, test_limits, touch_drag, wait_js,
 };
 use fantoccini::Locator;
 use fantoccini::actions::{
@@ -2292,15 +2292,17 @@ async fn scene_links_join_or_copy_and_a_stale_link_says_so() {
 }
 
 /// A 32 × 24 × 16 u8 volume, 40 but for its high octant (x ≥ 22, y ≥ 16, z ≥ 10) at 200, placed
-/// with `directions` in `frame`.
+/// with `directions` in `frame`; `flip_x`: stored with x reversed (the octant at x ≤ 9).
 fn octant_dataset(
     root: &std::path::Path,
     name: &str,
     frame: voltile_core::Frame,
     directions: [[f64; 3]; 3],
+    flip_x: bool,
 ) {
     let vol =
         voltile_core::Volume::<u8>::from_fn(voltile_core::Dims::new(32, 24, 16), |x, y, z| {
+            let x = if flip_x { 31 - x } else { x };
             if x >= 22 && y >= 16 && z >= 10 {
                 200
             } else {
@@ -2419,14 +2421,15 @@ async fn slice_panels_are_lettered_and_oriented_in_either_convention() {
     let _serial = common::serial().await;
     let root = tempfile::tempdir().unwrap();
     let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    octant_dataset(root.path(), "ras", Frame::Ras, id);
-    octant_dataset(root.path(), "lps", Frame::Lps, id);
+    octant_dataset(root.path(), "ras", Frame::Ras, id, false);
+    octant_dataset(root.path(), "lps", Frame::Lps, id, false);
     // A sagittal acquisition: x runs P→A, y S→I, z L→R.
     octant_dataset(
         root.path(),
         "sag",
         Frame::Ras,
         [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]],
+        false,
     );
     let addr = start_server(root.path(), test_limits()).await;
     let base = format!("http://{addr}");
@@ -2825,4 +2828,113 @@ async fn the_crop_box_draws_only_the_voxels_inside_it() {
     );
     assert_no_console_errors(c, "viewer").await;
     br.c.clone().close().await.unwrap();
+}
+
+/// The 16 × 16 brightness grid of `pixels` mirrored left to right.
+fn mirrored_grid(p: &Value) -> Value {
+    let g = p["grid"].as_array().unwrap();
+    let m: Vec<Value> = (0..256)
+        .map(|i| g[i / 16 * 16 + 15 - i % 16].clone())
+        .collect();
+    json!({"grid": m})
+}
+
+/// A left-handed dataset (the same anatomy stored with x towards the patient's left) looks in
+/// the viewer as it does stored right-handed: the same picture, not its mirror image, and the
+/// axes marker's x (towards L) points to the right. The vertical-exaggeration control (dataset
+/// panel) stretches the chosen axis: z by default, the axis in a unit of time for a seismic
+/// cube; the scene's exaggeration and world spacing follow, and so does the picture.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_left_handed_dataset_is_not_mirrored_and_an_axis_can_be_exaggerated() {
+    use voltile_core::Frame;
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    octant_dataset(root.path(), "ras", Frame::Ras, id, false);
+    let las = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    octant_dataset(root.path(), "las", Frame::Ras, las, true);
+    let addr = start_server(root.path(), test_limits()).await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(1280, 800, false).await else {
+        return;
+    };
+    let c = &br.c;
+    let x_mark = |m: &Value| {
+        let x = &m["axes"][0];
+        (
+            x["label"].as_str().unwrap().to_string(),
+            x["dx"].as_f64().unwrap(),
+        )
+    };
+    let marks = "return window.voltileTest.marks();";
+
+    open_viewer(c, &base, "ras").await;
+    let p_ras = pixels(c).await;
+    let m = wait_js(c, "the marks", marks, |v| v["axes"].is_array()).await;
+    let (label, dx) = x_mark(&m);
+    // Seen from the front, the patient's right is on the viewer's left.
+    assert!(label == "x R" && dx < -0.5, "RAS: {m}");
+
+    open_viewer(c, &base, "las").await;
+    let p_las = pixels(c).await;
+    let m = wait_js(c, "the marks", marks, |v| v["axes"].is_array()).await;
+    let (label, dx) = x_mark(&m);
+    assert!(label == "x L" && dx > 0.5, "LAS: {m}");
+    let state = js(c, "return window.voltileTest.state();").await;
+    assert_eq!(state["camera"]["mirror"], json!(true), "{state}");
+    let same = grid_difference(&p_ras, &p_las);
+    let mirror_image = grid_difference(&p_ras, &mirrored_grid(&p_las));
+    assert!(
+        same < 0.03 && mirror_image > 5.0 * same.max(0.01),
+        "LAS vs RAS {same}, vs RAS mirrored {mirror_image}"
+    );
+
+    // The exaggeration: z by default here, "x (ms)" first for a seismic cube's samples.
+    let vertical = js_async(
+        c,
+        "const m = await import('/viewer/info.js');
+         return [m.verticalAxis({space: {units: ['millisecond', 'meter', 'meter']}}), m.verticalAxis({space: {units: [null, null, null]}}), m.verticalAxis(null)];",
+    )
+    .await;
+    assert_eq!(vertical, json!([0, 2, 2]));
+    click(c, "info-button").await;
+    let axis = js(
+        c,
+        "const s = document.getElementById('exaggeration-axis'); return [s.value, s.options[2].textContent];",
+    )
+    .await;
+    assert_eq!(axis, json!(["2", "z"]));
+    let rev = js(c, "return window.voltileTest.scene().rev;").await;
+    js(
+        c,
+        "const e = document.getElementById('exaggeration'); e.value = '2'; e.dispatchEvent(new Event('change')); return 1;",
+    )
+    .await;
+    let st = wait_js(
+        c,
+        "the exaggerated scene",
+        "return window.voltileTest.state();",
+        |v| v["exaggeration"][2].as_f64() == Some(2.0),
+    )
+    .await;
+    let nums = |v: &Value, keys: &[&str]| -> Vec<f64> {
+        keys.iter().map(|k| v[*k].as_f64().unwrap()).collect()
+    };
+    let ex: Vec<f64> = st["exaggeration"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(ex, [1.0, 1.0, 2.0], "{st}");
+    assert_eq!(
+        nums(&st["spacing"], &["x", "y", "z"]),
+        [1.0, 1.0, 2.0],
+        "{st}"
+    );
+    settled_frame(c, rev.as_u64().unwrap() + 1).await;
+    let p_tall = pixels(c).await;
+    let changed = grid_difference(&p_las, &p_tall);
+    assert!(changed > 0.1, "the picture after stretching z: {changed}");
+    assert_no_console_errors(c, "viewer").await;
 }

@@ -378,7 +378,18 @@ pub fn run(a: RenderArgs, quiet: bool) -> Result<()> {
             c.orbit_by(std::f64::consts::TAU * turn, 0.0);
             return c;
         };
-        voltile_view::movie::orbit_camera(info.dims, info.spacing, az + 360.0 * turn, el, dist)
+        // About the box as the scene shows it (stretched by its exaggeration), mirrored as its
+        // cameras are.
+        Camera {
+            mirror: state.camera.mirror,
+            ..voltile_view::movie::orbit_camera(
+                info.dims,
+                state.spacing,
+                az + 360.0 * turn,
+                el,
+                dist,
+            )
+        }
     };
 
     let frames = FrameService::new(

@@ -64,7 +64,7 @@ impl SortLastRank {
         rank: usize,
         ranks: usize,
     ) -> Result<SortLastRank, ViewError> {
-        let ds = service.open("frame", &state.dataset)?;
+        let ds = service.open_scene("frame", state)?;
         let info = ds.info();
         let nlev = info.levels.len();
         let split = |level: usize| -> Result<KdBricks, ViewError> {

@@ -209,6 +209,15 @@ pub struct Camera {
     pub near: f64,
     #[serde(default = "default_far")]
     pub far: f64,
+    /// A left-handed view: screen right is the opposite of `forward × up`, so the picture is
+    /// mirrored left to right. Cameras of a dataset whose index axes are left-handed in
+    /// physical space ([`crate::Space::is_left_handed`]: a scan stored with one axis reversed)
+    /// carry it. The world is the index grid scaled by the spacing, which mirrors such a
+    /// dataset, and the mirrored view shows it as it is in physical space. Everything that
+    /// takes the camera's frame from [`Camera::basis`] (rays, projection, stereo eyes,
+    /// trackball and pan) follows.
+    #[serde(default)]
+    pub mirror: bool,
 }
 
 fn default_near() -> f64 {
@@ -228,6 +237,7 @@ impl Camera {
             projection: Projection::default(),
             near: default_near(),
             far: default_far(),
+            mirror: false,
         }
     }
 
@@ -291,11 +301,17 @@ impl Camera {
         })
     }
 
-    /// The orthonormal frame, `None` when eye = target or up ∥ forward.
+    /// The orthonormal frame, `None` when eye = target or up ∥ forward. Its `right` is
+    /// `forward × up`, reversed for a [`mirror`](Camera::mirror)ed camera.
     pub fn basis(&self) -> Option<Basis> {
         let forward = normalize(sub(self.target, self.eye))?;
         let right = normalize(cross(forward, self.up))?;
         let up = cross(right, forward);
+        let right = if self.mirror {
+            scale(right, -1.0)
+        } else {
+            right
+        };
         Some(Basis { right, up, forward })
     }
 
@@ -400,6 +416,16 @@ impl Camera {
     /// normalized window coordinates (x right, y up, both in [−1, 1], centre 0). The eye orbits the
     /// target; the up vector turns with it.
     pub fn trackball_rotate(&mut self, from: [f64; 2], to: [f64; 2]) {
+        if self.mirror {
+            // The mirrored picture's drag is the plain picture's drag mirrored.
+            let mut plain = Camera {
+                mirror: false,
+                ..*self
+            };
+            plain.trackball_rotate([-from[0], from[1]], [-to[0], to[1]]);
+            (self.eye, self.up) = (plain.eye, plain.up);
+            return;
+        }
         let Some(b) = self.basis() else { return };
         let on_sphere = |p: [f64; 2]| -> Vec3 {
             let r2 = p[0] * p[0] + p[1] * p[1];
@@ -433,6 +459,16 @@ impl Camera {
 
     /// Simple rotation: `dx` turns about the up vector, `dy` about the right vector (radians).
     pub fn orbit_by(&mut self, dx: f64, dy: f64) {
+        if self.mirror {
+            // Turning right in the mirrored picture is turning left in the plain one.
+            let mut plain = Camera {
+                mirror: false,
+                ..*self
+            };
+            plain.orbit_by(-dx, dy);
+            (self.eye, self.up) = (plain.eye, plain.up);
+            return;
+        }
         let Some(b) = self.basis() else { return };
         let rel = sub(self.eye, self.target);
         let rel = rotate_about(rel, b.up, -dx);
@@ -484,6 +520,64 @@ mod tests {
 
     fn cam() -> Camera {
         Camera::look_at([0.0, -5.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    }
+
+    /// A mirrored camera sees the mirror image of what the same camera sees: the ray through a
+    /// window point is the plain camera's ray through the point mirrored left to right, a world
+    /// point projects there, a drag to the right turns the scene to the right on screen, and
+    /// the left eye of a stereo pair still sits on the left of the picture.
+    #[test]
+    fn a_mirrored_camera_sees_the_mirror_image() {
+        let plain = cam();
+        let mirrored = Camera {
+            mirror: true,
+            ..plain
+        };
+        let f = plain.frustum(1.5);
+        let (bp, bm) = (plain.basis().unwrap(), mirrored.basis().unwrap());
+        assert_eq!(bm.up, bp.up);
+        assert_eq!(bm.forward, bp.forward);
+        for (fx, fy) in [(0.1, 0.3), (0.5, 0.5), (0.93, 0.8)] {
+            let (o, d) = mirrored.ray(&bm, &f, fx, fy);
+            let (po, pd) = plain.ray(&bp, &f, 1.0 - fx, fy);
+            assert!(length(sub(o, po)) < 1e-12 && length(sub(d, pd)) < 1e-12);
+            let p = add(o, scale(d, 4.0));
+            let (x, y, _) = mirrored.project(&bm, &f, p).unwrap();
+            assert!((x - fx).abs() < 1e-12 && (y - fy).abs() < 1e-12);
+        }
+        // A point on the world's +x side (screen right of the plain camera, which looks along +y
+        // with z up) is on the left of the mirrored picture.
+        let (x, _, _) = mirrored.project(&bm, &f, [1.0, 0.0, 0.0]).unwrap();
+        assert!(x < 0.5, "{x}");
+        // Dragging right carries the point in front of the target to the right of the picture.
+        let front = [0.0, -1.0, 0.0];
+        let mut turned = mirrored;
+        turned.trackball_rotate([0.0, 0.0], [0.3, 0.0]);
+        let bt = turned.basis().unwrap();
+        let (x, _, _) = turned.project(&bt, &f, front).unwrap();
+        assert!(x > 0.5 + 1e-3, "{x}");
+        // And so does turning by angles (the arrow keys), as for the plain camera; a tilt
+        // moves the point as it does there.
+        let (mut tp, mut tm) = (plain, mirrored);
+        tp.orbit_by(0.2, 0.1);
+        tm.orbit_by(0.2, 0.1);
+        let xp = tp.project(&tp.basis().unwrap(), &f, front).unwrap();
+        let xm = tm.project(&tm.basis().unwrap(), &f, front).unwrap();
+        assert!((xp.0 - 0.5) * (xm.0 - 0.5) > 0.0, "{xp:?} {xm:?}");
+        assert!((xp.1 - xm.1).abs() < 1e-12, "{xp:?} {xm:?}");
+        // The left eye is on the picture's left: it sees a point at the target further right.
+        let stereo = Stereo {
+            eye_separation: 0.4,
+            focal_distance: 5.0,
+        };
+        let (le, lf) = mirrored.eye_view(1.5, Eye::Left, stereo);
+        let (re, rf) = mirrored.eye_view(1.5, Eye::Right, stereo);
+        let near = [0.0, -2.0, 0.4];
+        let lx = le.project(&le.basis().unwrap(), &lf, near).unwrap().0;
+        let rx = re.project(&re.basis().unwrap(), &rf, near).unwrap().0;
+        // A point in front of the focal plane has crossed disparity: the left eye sees it
+        // further right than the right eye does.
+        assert!(lx > rx + 1e-3, "{lx} {rx}");
     }
 
     #[test]

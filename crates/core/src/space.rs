@@ -8,7 +8,7 @@
 //! [`Frame`]: RAS (NIfTI: +x right, +y anterior, +z superior), LPS (DICOM and most NRRD: +x
 //! left, +y posterior, +z superior), or unspecified (microscopy, seismic, simulations).
 
-use crate::camera::{dot, length as norm};
+use crate::camera::{cross, dot, length as norm};
 use crate::{CoreError, Spacing};
 use serde::{Deserialize, Serialize};
 
@@ -124,6 +124,15 @@ impl Space {
     /// sense (the directions are the identity within the tolerance).
     pub fn is_identity(&self) -> bool {
         (0..3).all(|a| (0..3).all(|c| (self.directions[a][c] - IDENTITY[a][c]).abs() <= TOLERANCE))
+    }
+
+    /// Whether the index axes x, y, z form a left-handed frame in physical space (the
+    /// directions' determinant is negative): one axis (or all three) stored reversed, as in a
+    /// radiological NIfTI whose x runs towards the patient's left. Drawn in index space such a
+    /// dataset is mirrored ([`crate::camera::Camera::mirror`]).
+    pub fn is_left_handed(&self) -> bool {
+        let [a, b, c] = self.directions;
+        dot(a, cross(b, c)) < 0.0
     }
 
     /// The physical position of the centre of voxel `index` (fractional indices allowed).

@@ -24,10 +24,10 @@ pub use frame::{
 };
 pub use json::whole_numbers_as_integers;
 pub use state::{
-    ClientMessage, ClipPlane, LevelChoice, MAX_CLIP_PLANES, MAX_PLAYBACK_RATE,
+    ClientMessage, ClipPlane, EXAGGERATION_RANGE, LevelChoice, MAX_CLIP_PLANES, MAX_PLAYBACK_RATE,
     MAX_VIRTUAL_FRAME_SIDE, Playback, PlaybackMode, PlaybackRepeat, QualityChoice, RenderMode,
     SceneEvent, SceneState, ServerMessage, SlicePositions, StereoSpec, ViewSpec, ViewTile,
-    front_camera,
+    front_camera, stretch_camera,
 };
 
 use thiserror::Error;

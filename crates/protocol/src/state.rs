@@ -153,8 +153,13 @@ pub struct SceneState {
     pub dataset: String,
     /// Level-0 dims of the dataset (filled by the server; events are validated against it).
     pub dims: Dims,
-    /// Level-0 voxel size (world units per voxel).
+    /// Level-0 voxel size in world units: the dataset's spacing times `exaggeration`.
     pub spacing: Spacing,
+    /// How much the scene stretches each axis of the dataset (1: as it is). A seismic cube,
+    /// whose sample axis is in milliseconds and whose trace axes are in metres, is often seen
+    /// with its time axis exaggerated. Absent in older saved scenes: 1, 1, 1.
+    #[serde(default = "unit_scale")]
+    pub exaggeration: [f64; 3],
     /// Number of time steps of the dataset.
     pub time_steps: u64,
     /// Current time step.
@@ -279,11 +284,53 @@ pub enum SceneEvent {
     SetHistogramFollowsLens {
         enabled: bool,
     },
+    /// Stretch the dataset's axes by these factors (each in [0.01, 100]; 1 is as it is): the
+    /// vertical exaggeration of a seismic section. The camera and the clip planes stretch with
+    /// the world, so the view keeps its place on the data.
+    SetExaggeration {
+        factors: [f64; 3],
+    },
 }
 
 fn one() -> f64 {
     1.0
 }
+
+fn unit_scale() -> [f64; 3] {
+    [1.0; 3]
+}
+
+/// `v` scaled to unit length, or `old` when that is not possible.
+fn unit_or(v: [f64; 3], old: [f64; 3]) -> [f64; 3] {
+    let l = length(v);
+    if l > 1e-300 && l.is_finite() {
+        v.map(|x| x / l)
+    } else {
+        old
+    }
+}
+
+/// `camera` in a world stretched by `r` per axis: its eye and target stretched, its up as a
+/// direction in the stretched world (kept when the stretch would make it parallel to the view).
+/// A dataset's first camera is made in its unstretched world; a scene with an exaggeration
+/// takes it through this.
+pub fn stretch_camera(camera: Camera, r: [f64; 3]) -> Camera {
+    let point = |p: [f64; 3]| -> [f64; 3] { std::array::from_fn(|a| p[a] * r[a]) };
+    let c = Camera {
+        eye: point(camera.eye),
+        target: point(camera.target),
+        up: unit_or(point(camera.up), camera.up),
+        ..camera
+    };
+    if c.basis().is_some() {
+        c
+    } else {
+        Camera { up: camera.up, ..c }
+    }
+}
+
+/// The range of an axis's [`SceneState::exaggeration`].
+pub const EXAGGERATION_RANGE: (f64, f64) = (0.01, 100.0);
 
 /// Whether `r` is a non-empty box inside a volume of `dims` (voxels).
 fn inside(r: &Region, dims: [u64; 3]) -> bool {
@@ -336,6 +383,7 @@ impl SceneEvent {
             SceneEvent::SetQuality { .. } => "set-quality",
             SceneEvent::SetHistogramFollowsLens { .. } => "set-histogram-follows-lens",
             SceneEvent::ResetCamera {} => "reset-camera",
+            SceneEvent::SetExaggeration { .. } => "set-exaggeration",
         }
     }
 
@@ -411,6 +459,22 @@ fn finite(v: &[f64]) -> bool {
 }
 
 impl SceneState {
+    /// Sets the scene's exaggeration to `factors`: the world spacing, and the camera and clip
+    /// planes (world points) with it, stretched by the ratio to the present one.
+    fn stretch(&mut self, factors: [f64; 3]) {
+        let r: [f64; 3] = std::array::from_fn(|a| factors[a] / self.exaggeration[a]);
+        let s = self.spacing.to_array();
+        self.spacing = Spacing::from_array(std::array::from_fn(|a| s[a] * r[a]));
+        self.camera = stretch_camera(self.camera, r);
+        for p in &mut self.clip_planes {
+            p.point = std::array::from_fn(|a| p.point[a] * r[a]);
+            // A plane's normal takes the inverse stretch (it still cuts the same voxels).
+            let n: [f64; 3] = std::array::from_fn(|a| p.normal[a] / r[a]);
+            p.normal = unit_or(n, p.normal);
+        }
+        self.exaggeration = factors;
+    }
+
     /// The default state for a dataset: the [`front_camera`] (no orientation known yet), a
     /// centred lens of a quarter of each extent, grayscale over the value range (servers and
     /// `voltile render` replace it by the dataset's first look, `voltile_ops::first_look`,
@@ -445,6 +509,7 @@ impl SceneState {
             dataset: dataset.to_string(),
             dims,
             spacing,
+            exaggeration: unit_scale(),
             time_steps: time_steps.max(1),
             t: 0,
             camera,
@@ -495,7 +560,12 @@ impl SceneState {
                 if let Err(e) = camera.validate() {
                     return bad(e.to_string());
                 }
-                self.camera = *camera;
+                // Whether the view is mirrored belongs to the dataset (its handedness), not to
+                // the camera a client sends.
+                self.camera = Camera {
+                    mirror: self.camera.mirror,
+                    ..*camera
+                };
             }
             SceneEvent::Rotate { from, to } => {
                 if !finite(from) || !finite(to) {
@@ -658,10 +728,23 @@ impl SceneState {
                 self.quality = *q;
             }
             SceneEvent::ResetCamera {} => {
-                self.camera = front_camera(self.dims, self.spacing, None);
+                // `spacing` is the stretched one: the front of the box as the scene shows it.
+                self.camera = Camera {
+                    mirror: self.camera.mirror,
+                    ..front_camera(self.dims, self.spacing, None)
+                };
             }
             SceneEvent::SetHistogramFollowsLens { enabled } => {
                 self.histogram_follows_lens = *enabled
+            }
+            SceneEvent::SetExaggeration { factors } => {
+                let (lo, hi) = EXAGGERATION_RANGE;
+                if !factors.iter().all(|f| (lo..=hi).contains(f)) {
+                    return bad(format!(
+                        "exaggeration {factors:?}: each factor must lie in [{lo}, {hi}]"
+                    ));
+                }
+                self.stretch(*factors);
             }
             SceneEvent::SetPlayback { playback } => {
                 let r = playback.rate;
@@ -984,6 +1067,65 @@ mod tests {
             3,
             (0.0, 255.0),
         )
+    }
+
+    /// An exaggeration stretches the world: the spacing, the camera's points and up, and the
+    /// clip planes (points by the stretch, normals by its inverse, so that a plane still cuts
+    /// the same voxels); going back to 1 restores them; out-of-range factors are refused; old
+    /// saved scenes read as unstretched.
+    #[test]
+    fn an_exaggeration_stretches_the_world_and_what_lies_in_it() {
+        let mut st = state();
+        st.clip_planes = vec![ClipPlane {
+            point: [10.0, 8.0, 4.0],
+            normal: [0.0, 0.6, 0.8],
+        }];
+        let before = st.clone();
+        let ev: SceneEvent =
+            serde_json::from_str(r#"{"type": "set-exaggeration", "factors": [1, 1, 3]}"#).unwrap();
+        st.apply(&ev).unwrap();
+        assert_eq!(st.exaggeration, [1.0, 1.0, 3.0]);
+        assert_eq!(st.spacing, Spacing::from_array([1.0, 1.0, 3.0]));
+        assert_eq!(st.camera.target[2], before.camera.target[2] * 3.0);
+        assert_eq!(st.camera.eye[2], before.camera.eye[2] * 3.0);
+        assert_eq!(st.camera.eye[0], before.camera.eye[0]);
+        // The plane keeps the voxels it cut: a voxel's world centre is on the same side, at a
+        // distance stretched the same way.
+        let side = |s: &SceneState, v: [f64; 3]| {
+            let sp = s.spacing.to_array();
+            let p = &s.clip_planes[0];
+            (0..3)
+                .map(|a| ((v[a] + 0.5) * sp[a] - p.point[a]) * p.normal[a])
+                .sum::<f64>()
+        };
+        for v in [
+            [3.0, 2.0, 1.0],
+            [30.0, 9.0, 5.0],
+            [0.0, 20.0, 0.0],
+            [60.0, 1.0, 15.0],
+        ] {
+            assert_eq!(side(&before, v) > 0.0, side(&st, v) > 0.0, "{v:?}");
+        }
+        let back: SceneEvent =
+            serde_json::from_str(r#"{"type": "set-exaggeration", "factors": [1, 1, 1]}"#).unwrap();
+        st.apply(&back).unwrap();
+        assert_eq!(st.spacing, before.spacing);
+        for a in 0..3 {
+            assert!((st.camera.eye[a] - before.camera.eye[a]).abs() < 1e-9);
+            assert!((st.clip_planes[0].normal[a] - before.clip_planes[0].normal[a]).abs() < 1e-12);
+        }
+        for bad in [[0.0, 1.0, 1.0], [1.0, 1.0, 101.0], [1.0, f64::NAN, 1.0]] {
+            let ev = SceneEvent::SetExaggeration { factors: bad };
+            assert!(st.clone().apply(&ev).is_err(), "{bad:?}");
+        }
+        let mut old = serde_json::to_value(&st).unwrap();
+        old.as_object_mut().unwrap().remove("exaggeration");
+        assert_eq!(
+            serde_json::from_value::<SceneState>(old)
+                .unwrap()
+                .exaggeration,
+            [1.0; 3]
+        );
     }
 
     #[test]

@@ -27,12 +27,16 @@ pub fn first_state(ds: &Dataset) -> SceneState {
 
 /// The camera a new scene of a dataset starts with (and `reset-camera` goes back to): in front
 /// of the patient and superior up, whatever the storage order, when the dataset says where that
-/// is; else the front of the volume's box.
+/// is; else the front of the volume's box. Mirrored when the dataset's axes are left-handed in
+/// physical space, so that the picture is the object as it is, not its mirror image.
 pub fn first_camera(info: &DatasetInfo) -> Camera {
     let space = &info.space;
     let ras: Option<[[f64; 3]; 3]> = (0..3)
         .map(|j| space.ras_direction(j))
         .collect::<Option<Vec<_>>>()
         .map(|cols| std::array::from_fn(|i| std::array::from_fn(|j| cols[j][i])));
-    voltile_protocol::front_camera(info.dims, info.spacing, ras)
+    Camera {
+        mirror: space.is_left_handed(),
+        ..voltile_protocol::front_camera(info.dims, info.spacing, ras)
+    }
 }

@@ -143,7 +143,7 @@ impl FrameService {
         steps: &[u64],
         wanted: &dyn Fn(u64) -> bool,
     ) -> Result<usize, ViewError> {
-        let ds = self.open("time prefetch", &state.dataset)?;
+        let ds = self.open_scene("time prefetch", state)?;
         let ds = ds.as_ref();
         let info = ds.info();
         let levels = self.levels(ds, state);
@@ -254,7 +254,7 @@ impl FrameService {
         positions: impl Fn(&dyn SourceDataset) -> Vec<Region>,
         wanted: &dyn Fn(&Region) -> bool,
     ) -> Result<usize, ViewError> {
-        let ds = self.open("lens prefetch", &state.dataset)?;
+        let ds = self.open_scene("lens prefetch", state)?;
         let ds = ds.as_ref();
         let t = FrameService::time_step(ds, state);
         let cl = self.levels(ds, state).context;

@@ -207,6 +207,19 @@ impl FrameService {
         })
     }
 
+    /// Opens the dataset of a scene as its frames draw it: stretched by the scene's
+    /// exaggeration ([`crate::source::stretched`]). `what` names the request in the error.
+    pub fn open_scene(
+        &self,
+        what: &str,
+        state: &SceneState,
+    ) -> Result<Arc<dyn SourceDataset>, ViewError> {
+        Ok(crate::source::stretched(
+            self.open(what, &state.dataset)?,
+            state.exaggeration,
+        ))
+    }
+
     /// Drops every cached volume of a dataset (after it was removed or replaced).
     pub fn forget(&self, dataset: &str) {
         self.volumes.forget(dataset);
@@ -441,7 +454,7 @@ impl FrameService {
         adjust: impl FnOnce(&mut RenderSettings),
     ) -> Result<Drawn, ViewError> {
         let mut timings = StageTimings::default();
-        let ds = self.open("frame", &state.dataset)?;
+        let ds = self.open_scene("frame", state)?;
         let ds = ds.as_ref();
         let t = Self::time_step(ds, state);
         let mut levels = self.levels(ds, state);

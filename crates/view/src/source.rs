@@ -128,6 +128,68 @@ impl SourceDataset for Dataset {
     }
 }
 
+/// `ds` with its axes stretched by `factors` (a scene's exaggeration): the same voxels, placed
+/// with the spacing (and origin) times the factors. Its generation differs, so its render
+/// volumes are cached apart from the unstretched ones. `ds` itself for 1, 1, 1.
+pub fn stretched(ds: Arc<dyn SourceDataset>, factors: [f64; 3]) -> Arc<dyn SourceDataset> {
+    if factors == [1.0; 3] {
+        ds
+    } else {
+        Arc::new(Stretched { inner: ds, factors })
+    }
+}
+
+struct Stretched {
+    inner: Arc<dyn SourceDataset>,
+    factors: [f64; 3],
+}
+
+impl SourceDataset for Stretched {
+    fn info(&self) -> &DatasetInfo {
+        self.inner.info()
+    }
+
+    fn read(&self, level: usize, t: u64, region: &Region) -> Result<AnyVolume, ViewError> {
+        self.inner.read(level, t, region)
+    }
+
+    fn read_into(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        out: &mut [u8],
+    ) -> Result<(), ViewError> {
+        self.inner.read_into(level, t, region, out)
+    }
+
+    fn read_reusing(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        old: &Region,
+        prev: &RenderVolume,
+    ) -> Result<AnyVolume, ViewError> {
+        self.inner.read_reusing(level, t, region, old, prev)
+    }
+
+    fn generation(&self) -> String {
+        format!("{}|stretched {:?}", self.inner.generation(), self.factors)
+    }
+
+    fn placement(&self, level: usize, region: &Region) -> Placement {
+        let p = self.inner.placement(level, region);
+        let s = p.spacing.to_array();
+        Placement {
+            origin: std::array::from_fn(|a| p.origin[a] * self.factors[a]),
+            spacing: voltile_core::Spacing::from_array(std::array::from_fn(|a| {
+                s[a] * self.factors[a]
+            })),
+        }
+    }
+}
+
 /// A store error reading `region` of `ds`, naming both.
 fn read_error(ds: &Dataset, region: &Region, e: voltile_store::StoreError) -> ViewError {
     ViewError::from_store(&format!("reading {region} of {:?}", ds.name()), e)

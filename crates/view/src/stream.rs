@@ -94,7 +94,7 @@ async fn lens_in_memory(
     read: &mut Option<LensRead>,
     wait: Duration,
 ) -> bool {
-    let Ok(ds) = fs.open("frame", &state.dataset) else {
+    let Ok(ds) = fs.open_scene("frame", state) else {
         return true;
     };
     let Some((ll, lr)) = fs.levels(ds.as_ref(), state).lens else {

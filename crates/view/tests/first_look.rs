@@ -319,6 +319,96 @@ fn the_first_camera_follows_the_orientation() {
     }
 }
 
+/// A dataset whose index axes are left-handed in physical space is drawn as the object is, not
+/// as its mirror image. The same head, with a bone ball on the patient's right, is stored twice:
+/// in RAS order, and with x reversed (x towards the patient's left, as a radiological NIfTI stores
+/// it; the directions' determinant is −1). Drawn in index space the second is the mirror image
+/// of the first; its first camera is mirrored, so both first pictures agree. The truth for "as
+/// it is" is the RAS picture; that the test can tell is shown by the second drawn unmirrored,
+/// which is the RAS picture flipped left to right.
+#[test]
+fn a_left_handed_dataset_is_drawn_as_it_is_not_its_mirror_image() {
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    let d = Dims::new(N, N, N);
+    let value = |x: f64, y: f64, z: f64| {
+        let h = synth_ct::value(CtPhantom::Head, d, x, y, z);
+        // The ball: on the patient's right (+x in RAS), at eye height, in front.
+        let c = [0.8 * N as f64, 0.62 * N as f64, 0.6 * N as f64];
+        let r2 = (x - c[0]).powi(2) + (y - c[1]).powi(2) + (z - c[2]).powi(2);
+        if r2 < (0.14 * N as f64).powi(2) {
+            hu::BONE
+        } else {
+            h
+        }
+        .round() as i16
+    };
+    for (name, dir_x) in [("ras", 1.0), ("las", -1.0)] {
+        let vol = Volume::<i16>::from_fn(d, |x, y, z| {
+            let xr = if dir_x > 0.0 { x } else { N - 1 - x };
+            value(xr as f64, y as f64, z as f64)
+        });
+        let space = voltile_core::Space {
+            frame: voltile_core::Frame::Ras,
+            directions: [[dir_x, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            ..voltile_core::Space::default()
+        };
+        let mut r =
+            MemoryReader::new(vol.into(), Spacing::default(), "oriented head").with_space(space);
+        store
+            .import(name, &mut r, &ImportOptions::default(), &NoProgress)
+            .unwrap();
+    }
+    let fs = FrameService::new(Arc::new(store.clone()), FrameLimits::default()).unwrap();
+    // Unshaded: the tetrahedral gradient is not mirror-symmetric (its four samples go to the
+    // other four corners of the cube), which would add noise of its own.
+    let unshaded = |name: &str| SceneState {
+        shading: false,
+        ..first_state(&store.dataset(name).unwrap())
+    };
+    let (ras, las) = (unshaded("ras"), unshaded("las"));
+    assert!(!ras.camera.mirror && las.camera.mirror);
+    let a = draw_sized(&fs, &ras, "ras", 160);
+    let b = draw_sized(&fs, &las, "las", 160);
+    let mut plain = las.clone();
+    plain.camera.mirror = false;
+    let c = draw_sized(&fs, &plain, "las-unmirrored", 160);
+    let flipped = |f: &Frame| {
+        let mut g = f.clone();
+        for y in 0..f.height {
+            for x in 0..f.width {
+                let p = f.pixel(f.width - 1 - x, y);
+                let i = 4 * (y * f.width + x) as usize;
+                g.pixels[i..i + 4].copy_from_slice(&p);
+            }
+        }
+        g
+    };
+    let diff = |p: &Frame, q: &Frame| {
+        let n = (p.width * p.height) as f64;
+        let mut s = 0.0;
+        for y in 0..p.height {
+            for x in 0..p.width {
+                s += (luma(p.pixel(x, y)) - luma(q.pixel(x, y))).abs();
+            }
+        }
+        s / n
+    };
+    let same = diff(&a, &b);
+    let mirror_image = diff(&a, &flipped(&c));
+    let unmirrored = diff(&a, &c);
+    assert!(same < 1.0, "mirrored first look vs RAS: {same}");
+    assert!(
+        mirror_image < 1.0,
+        "unmirrored = RAS flipped: {mirror_image}"
+    );
+    // The ball makes the head asymmetric: its mirror image is another picture.
+    assert!(
+        unmirrored > 8.0 * same.max(0.5),
+        "unmirrored vs RAS: {unmirrored}"
+    );
+}
+
 /// The CT head phantom at its first look (no click): the skin is seen, and the skull shows
 /// through it (the acceptance of issue 12: bone and skin visible at 0 clicks). The same head with its bone replaced by soft tissue, drawn with the same scene,
 /// is the truth to compare with: where the skull is, the picture must change.

@@ -155,3 +155,60 @@ fn a_moved_lens_is_assembled_from_the_previous_one_with_the_same_pixels() {
     let fresh = FrameService::new(Arc::new(store.clone()), FrameLimits::default()).unwrap();
     assert_eq!(pixels(&fresh, &st, view).pixels, reused.pixels);
 }
+
+/// A scene's exaggeration draws the dataset as if its voxels were that much longer: the frame
+/// of the blobs stretched ×2.5 along z equals the frame of the same blobs imported with z
+/// spacing 2.5 (the independent truth: a placement the store gives), seen by the same camera.
+/// The stretched volumes are cached apart, and going back to 1 gives the first picture again.
+#[test]
+fn an_exaggerated_scene_is_drawn_as_longer_voxels() {
+    let (_root, store, fs) = service(FrameLimits::default());
+    let spec = SynthSpec::new(SynthKind::Blobs, Dims::new(80, 72, 66), VoxelType::U8);
+    // The same voxels as the service's "b".
+    let vol = voltile_core::Volume::<u8>::from_fn(spec.dims, |x, y, z| {
+        voltile_formats::synth::voxel_value(&spec, x, y, z, 0) as u8
+    });
+    let mut r = voltile_formats::memory::MemoryReader::new(
+        vol.into(),
+        voltile_core::Spacing::from_array([1.0, 1.0, 2.5]),
+        "tall blobs",
+    );
+    let opts = ImportOptions {
+        chunk: 16,
+        ..ImportOptions::default()
+    };
+    store.import("tall", &mut r, &opts, &NoProgress).unwrap();
+    let view = ViewSpec {
+        width: 96,
+        height: 80,
+        tile: None,
+        eye: None,
+        stereo: None,
+    };
+    let mut st = state(&store);
+    let plain = pixels(&fs, &st, view);
+    st.apply(&SceneEvent::SetExaggeration {
+        factors: [1.0, 1.0, 2.5],
+    })
+    .unwrap();
+    let stretched = pixels(&fs, &st, view);
+    let mut tall = st.clone();
+    tall.dataset = "tall".into();
+    tall.exaggeration = [1.0; 3];
+    assert_eq!(tall.spacing, store.info("tall").unwrap().spacing);
+    let truth = pixels(&fs, &tall, view);
+    assert_eq!(stretched.pixels, truth.pixels, "stretched vs imported tall");
+    assert_ne!(stretched.pixels, plain.pixels);
+    st.apply(&SceneEvent::SetExaggeration { factors: [1.0; 3] })
+        .unwrap();
+    let again = pixels(&fs, &st, view);
+    let most = plain
+        .pixels
+        .iter()
+        .zip(&again.pixels)
+        .map(|(a, b)| a.abs_diff(*b))
+        .max()
+        .unwrap();
+    // The camera went there and back through a stretch: equal to rounding.
+    assert!(most <= 2, "back to 1: differs by {most}");
+}

@@ -790,6 +790,7 @@ pub fn components() -> Value {
             ("projection", r("Projection")),
             ("near", num.clone()),
             ("far", num.clone()),
+            ("mirror", json!({"type": "boolean"})),
         ],
         false,
     );
@@ -945,6 +946,17 @@ pub fn components() -> Value {
             &[("enabled", boolean.clone())],
             &[],
         ),
+        event(
+            "set-exaggeration",
+            &[(
+                "factors",
+                tuple(
+                    json!({"type": "number", "minimum": 0.01, "maximum": 100}),
+                    3,
+                ),
+            )],
+            &[],
+        ),
     ];
     // A new scene's dataset is given as "dataset", not as an event.
     let new_scene_event = json!({"oneOf": events[1..]});
@@ -954,6 +966,7 @@ pub fn components() -> Value {
         ("dataset", string.clone()),
         ("dims", r("Dims")),
         ("spacing", r("Spacing")),
+        ("exaggeration", tuple(num.clone(), 3)),
         ("time_steps", u64_.clone()),
         ("t", u64_.clone()),
         ("camera", r("Camera")),

@@ -139,10 +139,11 @@ fn scene_snapshot(app: &AppState, what: &str, id: &str) -> ApiResult<(u64, Arc<S
     Ok(app.scenes.get(what, id)?.snapshot())
 }
 
-/// The scene's dataset, opened through the frame service.
+/// The scene's dataset, opened through the frame service (stretched by the scene's
+/// exaggeration, as its frames draw it).
 fn open(app: &AppState, what: &str, st: &SceneState) -> ApiResult<Arc<dyn SourceDataset>> {
     app.frames
-        .open(what, &st.dataset)
+        .open_scene(what, st)
         .map_err(|e| ServerError::from_view(what, e))
 }
 
@@ -752,6 +753,8 @@ fn run_probe(app: &AppState, what: &str, st: &SceneState, req: ProbeRequest) -> 
     let mut b = base;
     b["hit"] = json!(true);
     b["voxel"] = json!(voxel);
+    // The dataset's own world position (index × spacing), not the scene's stretched one.
+    let world: [f64; 3] = std::array::from_fn(|a| world[a] / st.exaggeration[a]);
     b["world"] = json!(world);
     b["value"] = json!(value);
     if let (Value::Object(m), Value::Object(e)) = (&mut b, extra) {

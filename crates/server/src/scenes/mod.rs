@@ -154,7 +154,10 @@ impl SceneRegistry {
                 let info = store.info(&st.dataset).map_err(|e| {
                     ServerError::from_store(&format!("event reset-camera on scene {}", hub.id), e)
                 })?;
-                let camera = voltile_view::first_camera(&info);
+                let camera = voltile_protocol::stretch_camera(
+                    voltile_view::first_camera(&info),
+                    st.exaggeration,
+                );
                 let rev = hub.apply(&SceneEvent::SetCamera { camera }, from, None)?;
                 self.persist.changed(hub);
                 return Ok(rev);

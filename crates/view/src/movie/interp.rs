@@ -214,7 +214,16 @@ impl Quat {
 /// The camera between `a` and `b`: an orbit about the interpolated look-at point (see the
 /// module). A camera without a frame (eye on its target) steps.
 pub fn interpolate_camera(a: &Camera, b: &Camera, u: f64) -> Camera {
-    let (Some(ba), Some(bb)) = (a.basis(), b.basis()) else {
+    // The rotations between the plain (right-handed) frames; the result is mirrored as `a` is
+    // (the scene's dataset decides that, so both keys agree).
+    let plain = |c: &Camera| {
+        Camera {
+            mirror: false,
+            ..*c
+        }
+        .basis()
+    };
+    let (Some(ba), Some(bb)) = (plain(a), plain(b)) else {
         return *a;
     };
     let qa = Quat::from_columns([ba.right, ba.up, scale(ba.forward, -1.0)]);
@@ -245,6 +254,7 @@ pub fn interpolate_camera(a: &Camera, b: &Camera, u: f64) -> Camera {
         projection,
         near: lerp(a.near, b.near, u),
         far: lerp(a.far, b.far, u),
+        mirror: a.mirror,
     }
 }
 
