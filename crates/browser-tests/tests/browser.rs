@@ -7,8 +7,8 @@
 mod common;
 
 use common::{
-    assert_no_console_errors, browser, fill_store, grid_difference, js, mouse_drag, pixels,
-    settled_frame, start_server, test_limits, wait_js, workspace_root,
+    assert_no_console_errors, browser, fill_store, grid_difference, js, js_async, mouse_drag,
+    pixels, settled_frame, start_server, start_server_with, test_limits, wait_js, workspace_root,
 };
 use fantoccini::Locator;
 use fantoccini::key::Key;
@@ -427,4 +427,109 @@ async fn viewer_as_one_tile_of_a_wall() {
     );
     assert_no_console_errors(c, "viewer (bad tile)").await;
     br.c.clone().close().await.unwrap();
+}
+
+/// A tile of a wall of `voltile serve --wall`, shown by `wall.html` in Chromium, has the pixels
+/// of its rectangle of one render of the wall's whole virtual frame (the truth, decoded by the
+/// same browser), behind its mullion; after a scene event it shows the next revision. A page
+/// without its parameters, or of a tile the wall lacks, says so.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wall_tile_in_a_browser_shows_its_part_of_the_wall() {
+    let _serial = common::serial().await;
+    let root = tempfile::tempdir().unwrap();
+    fill_store(root.path(), false);
+    let path = root.path().join("two.toml");
+    std::fs::write(
+        &path,
+        "ranks = 2\n[grid]\ncolumns = 2\nrows = 1\ntile_width = 64\ntile_height = 48\nmullion_x = 8\n",
+    )
+    .unwrap();
+    let wall = voltile_cluster::read_wall(&path).unwrap();
+    let addr = start_server_with(root.path(), test_limits(), |cfg| {
+        cfg.walls.insert("two".into(), wall);
+    })
+    .await;
+    let base = format!("http://{addr}");
+    let Some(br) = browser(800, 600, false).await else {
+        return;
+    };
+    let c = &br.c;
+    // A scene, made by the viewer.
+    c.goto(&format!("{base}/?dataset=blobs")).await.unwrap();
+    settled_frame(c, 0).await;
+    let scene = js(c, "return window.voltileTest.scene().id;").await;
+    let scene = scene.as_str().unwrap().to_string();
+
+    c.goto(&format!(
+        "{base}/wall.html?wall=two&tile=r0c1&scene={scene}"
+    ))
+    .await
+    .unwrap();
+    let t = wait_js(
+        c,
+        "the tile's first picture",
+        "return window.voltileTest.tile();",
+        |v| v["presents"].as_u64().unwrap_or(0) >= 1,
+    )
+    .await;
+    assert_eq!(
+        (t["width"].clone(), t["height"].clone(), t["rev"].clone()),
+        (json!(64), json!(48), json!(0)),
+        "{t}"
+    );
+    // The canvas against the virtual frame's render (136 × 48), columns 72..136.
+    let diff = js_async(
+        c,
+        &format!(
+            "const r = await fetch('/api/scenes/{scene}/frame?width=136&height=48&format=png');
+             const bmp = await createImageBitmap(await r.blob());
+             const o = new OffscreenCanvas(136, 48); const og = o.getContext('2d'); og.drawImage(bmp, 0, 0);
+             const want = og.getImageData(72, 0, 64, 48).data;
+             const cv = document.getElementById('tile');
+             const got = cv.getContext('2d').getImageData(0, 0, cv.width, cv.height).data;
+             let most = 0, lit = 0;
+             for (let i = 0; i < want.length; i++) {{ most = Math.max(most, Math.abs(want[i] - got[i])); if (i % 4 < 3 && want[i] > 40) lit++; }}
+             return {{most, lit, n: got.length}};"
+        ),
+    )
+    .await;
+    assert_eq!(diff["n"], json!(64 * 48 * 4), "{diff}");
+    assert_eq!(diff["most"], json!(0), "{diff}");
+    assert!(
+        diff["lit"].as_u64().unwrap() > 200,
+        "the tile shows data: {diff}"
+    );
+    // The next revision.
+    js_async(
+        c,
+        &format!(
+            "await fetch('/api/scenes/{scene}/events', {{method: 'POST', headers: {{'content-type': 'application/json'}},
+               body: JSON.stringify({{type: 'orbit', dx_degrees: 15, dy_degrees: 0}})}}); return 1;"
+        ),
+    )
+    .await;
+    wait_js(
+        c,
+        "the next revision",
+        "return window.voltileTest.tile();",
+        |v| v["rev"].as_u64().unwrap_or(0) >= 1,
+    )
+    .await;
+    assert_no_console_errors(c, "wall tile").await;
+
+    for (q, says) in [
+        ("wall=two&tile=r0c1".to_string(), "missing: scene"),
+        (format!("wall=two&tile=r5c5&scene={scene}"), "r0c0, r0c1"),
+        (format!("wall=big&tile=r0c0&scene={scene}"), "no wall"),
+    ] {
+        c.goto(&format!("{base}/wall.html?{q}")).await.unwrap();
+        let e = wait_js(
+            c,
+            "the page's error",
+            "return window.voltileTest.tile().error;",
+            |v| v.is_string(),
+        )
+        .await;
+        assert!(e.as_str().unwrap().contains(says), "{q}: {e}");
+    }
 }

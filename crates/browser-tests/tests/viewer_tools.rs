@@ -7,8 +7,8 @@
 mod common;
 
 use common::{
-    assert_no_console_errors, browser, click, fill_store, grid_difference, js, mouse_drag, pixels,
-    settle, settled_frame, start_server, test_limits, touch_drag, wait_js,
+    assert_no_console_errors, browser, click, fill_store, grid_difference, js, js_async,
+    mouse_drag, pixels, settle, settled_frame, start_server, test_limits, touch_drag, wait_js,
 };
 use fantoccini::Locator;
 use fantoccini::actions::{
@@ -18,21 +18,6 @@ use fantoccini::actions::{
 use fantoccini::key::Key;
 use serde_json::{Value, json};
 use std::time::Duration;
-
-/// Runs an async script (`done(value)` answers) and returns its value.
-async fn js_async(c: &fantoccini::Client, body: &str) -> Value {
-    let script = format!(
-        "const done = arguments[arguments.length - 1]; (async () => {{ {body} }})().then(done, (e) => done('error: ' + e));"
-    );
-    let v = c
-        .execute_async(&script, vec![])
-        .await
-        .unwrap_or_else(|e| panic!("async script failed: {e}"));
-    if let Some(s) = v.as_str() {
-        assert!(!s.starts_with("error: "), "{s}");
-    }
-    v
-}
 
 /// Colour sums of a slice panel's canvas.
 async fn panel_colour(c: &fantoccini::Client, id: &str) -> Value {

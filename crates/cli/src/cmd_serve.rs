@@ -102,6 +102,11 @@ pub struct ServeArgs {
     /// open-file limit).
     #[arg(long, default_value_t = Limits::default().max_connections)]
     pub max_connections: usize,
+    /// A wall file (as `voltile wall` reads, docs/wall.md) whose tiles browsers may show:
+    /// `http://HOST:PORT/wall.html?wall=NAME&tile=ID&scene=ID`, NAME the file's name without
+    /// `.toml`. Repeatable.
+    #[arg(long = "wall", value_name = "FILE")]
+    pub walls: Vec<PathBuf>,
 }
 
 impl ServeArgs {
@@ -156,6 +161,24 @@ impl ServeArgs {
         cfg.web_root = self.web_dir.clone();
         cfg.allow_origins = self.allow_origins.clone();
         cfg.allow_hosts = self.allow_hosts.clone();
+        for path in &self.walls {
+            let wall = voltile_cluster::read_wall(path)?;
+            let name = path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .filter(|s| !s.is_empty())
+                .with_context(|| format!("--wall {}: no file name", path.display()))?
+                .to_string();
+            if let Some(other) = cfg.walls.get(&name) {
+                bail!(
+                    "--wall {}: another wall is named {name:?} ({}); walls are named by their \
+                     file names",
+                    path.display(),
+                    other.source.display()
+                );
+            }
+            cfg.walls.insert(name, wall);
+        }
         Ok(cfg)
     }
 }

@@ -14,7 +14,7 @@
 //! for `refine_after`, the same revision is refined up the progressive sequence to full quality.
 //! A revision that arrives on a quiet wall renders at full quality at once.
 
-use crate::layout::{Tile, Wall, pack_eyes};
+use crate::layout::{Tile, Wall};
 use crate::{Fabric, WallError};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -663,22 +663,17 @@ fn render_tiles<'t>(
     let mut out = Vec::with_capacity(tiles.len());
     for &tile in tiles {
         let t0 = Instant::now();
-        let mut loading = 0.0;
-        let mut eyes = Vec::new();
-        for v in wall.views(tile) {
-            let d = frames
-                .draw(state, &v.view, settings.overlays, |_| quality)
-                .map_err(|source| WallError::Render {
-                    rank,
-                    tile: tile.id.clone(),
-                    source,
-                })?;
-            timings.read_ms += d.timings.read_ms;
-            timings.transfer_ms += d.timings.transfer_ms;
-            loading += d.timings.read_ms + d.timings.transfer_ms;
-            eyes.push(d.frame);
-        }
-        out.push((tile, pack_eyes(tile.mode, eyes)));
+        let (picture, t) = wall
+            .picture(tile, frames, state, quality, settings.overlays)
+            .map_err(|source| WallError::Render {
+                rank,
+                tile: tile.id.clone(),
+                source,
+            })?;
+        timings.read_ms += t.read_ms;
+        timings.transfer_ms += t.transfer_ms;
+        out.push((tile, picture));
+        let loading = t.read_ms + t.transfer_ms;
         timings.render_ms += (t0.elapsed().as_secs_f64() * 1e3 - loading).max(0.0);
     }
     Ok(out)

@@ -169,6 +169,32 @@ impl Wall {
     }
 }
 
+impl Wall {
+    /// The picture of `tile` for `state`: each of its views ([`Wall::views`]) drawn by the frame
+    /// service at `quality` with `overlays` (`None`: the viewer's), packed as its mode says
+    /// ([`pack_eyes`]). The one way a tile's picture is made: by a wall rank and by the
+    /// server's browser tiles. Also returns the reading and handing-over time (ms) of its
+    /// volumes.
+    pub fn picture(
+        &self,
+        tile: &Tile,
+        frames: &voltile_view::FrameService,
+        state: &voltile_protocol::SceneState,
+        quality: voltile_render::Quality,
+        overlays: Option<voltile_render::Overlays>,
+    ) -> Result<(Frame, voltile_protocol::StageTimings), voltile_view::ViewError> {
+        let mut eyes = Vec::new();
+        let mut timings = voltile_protocol::StageTimings::default();
+        for v in self.views(tile) {
+            let d = frames.draw(state, &v.view, overlays, |_| quality)?;
+            timings.read_ms += d.timings.read_ms;
+            timings.transfer_ms += d.timings.transfer_ms;
+            eyes.push(d.frame);
+        }
+        Ok((pack_eyes(tile.mode, eyes), timings))
+    }
+}
+
 /// The picture of a tile in `mode` from its eye renders (in the order of
 /// [`StereoMode::eyes`], each the size of the tile). Side-by-side and top-bottom halve each
 /// eye by averaging pairs of columns (rows), rounding halves up; the tile's width (height) is

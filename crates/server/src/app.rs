@@ -6,7 +6,8 @@
 //!
 //! Lock order (the only nesting there is): a scene hub's state lock is taken alone, or before
 //! the broadcast send it guards; the scene registry's map lock, the persistence's pending set,
-//! its file lock, the job table, the volume cache and the demo status are leaves, never held
+//! its file lock, the job table, the volume cache, the demo status and a wall's
+//! present barrier are leaves, never held
 //! while another lock is taken. See `scenes/mod.rs` for why the registry never holds its map
 //! while it touches files.
 
@@ -44,6 +45,8 @@ pub struct Services {
     pub jobs: Jobs,
     /// Progress of the demo datasets generated into an empty store.
     pub demo: Mutex<DemoStatus>,
+    /// The walls browsers show tiles of, and their present barriers.
+    pub walls: crate::walls::Walls,
     /// When the server started (`uptime_seconds` in the status).
     started: std::time::Instant,
 }
@@ -107,6 +110,7 @@ impl AppState {
             scenes,
             jobs: Jobs::new(l.max_jobs),
             demo: Mutex::new(DemoStatus::default()),
+            walls: crate::walls::Walls::new(cfg.walls.clone()),
             started: std::time::Instant::now(),
             store,
         })))

@@ -147,6 +147,8 @@ pub struct ServerConfig {
     /// `Host` header values accepted besides the loopback names of the bound port (checked on
     /// a loopback bind, or whenever this list is not empty; see [`crate::http::guard`]).
     pub allow_hosts: Vec<String>,
+    /// Walls whose tiles browsers may show (`wall.html?wall=NAME&tile=ID&scene=ID`), by name.
+    pub walls: std::collections::BTreeMap<String, voltile_cluster::Wall>,
 }
 
 impl ServerConfig {
@@ -163,6 +165,7 @@ impl ServerConfig {
             web_root: None,
             allow_origins: Vec::new(),
             allow_hosts: Vec::new(),
+            walls: Default::default(),
         }
     }
 }

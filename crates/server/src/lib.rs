@@ -34,6 +34,7 @@ pub mod listener;
 pub mod movies;
 pub mod scenes;
 mod sync;
+pub mod walls;
 
 pub use app::AppState;
 pub use config::{Demo, Limits, ServerConfig};

@@ -109,10 +109,20 @@ pub fn fill_store(root: &Path, with_wave: bool) {
 
 /// Starts the server in-process over `root`, serving web/; returns its address.
 pub async fn start_server(root: &Path, limits: Limits) -> SocketAddr {
+    start_server_with(root, limits, |_| {}).await
+}
+
+/// [`start_server`] with its configuration changed by `adjust` (walls, for instance).
+pub async fn start_server_with(
+    root: &Path,
+    limits: Limits,
+    adjust: impl FnOnce(&mut ServerConfig),
+) -> SocketAddr {
     let mut cfg = ServerConfig::new("127.0.0.1:0".parse().unwrap(), root);
     cfg.demo = Demo::Off;
     cfg.web_root = Some(workspace_root().join("web"));
     cfg.limits = limits;
+    adjust(&mut cfg);
     let server = Server::bind(cfg).await.unwrap();
     let addr = server.local_addr();
     tokio::spawn(server.run());
@@ -258,6 +268,21 @@ pub fn env_u64(name: &str, default: u64) -> u64 {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
+}
+
+/// Runs an async script (`done(value)` answers) and returns its value.
+pub async fn js_async(c: &Client, body: &str) -> Value {
+    let script = format!(
+        "const done = arguments[arguments.length - 1]; (async () => {{ {body} }})().then(done, (e) => done('error: ' + e));"
+    );
+    let v = c
+        .execute_async(&script, vec![])
+        .await
+        .unwrap_or_else(|e| panic!("async script failed: {e}"));
+    if let Some(s) = v.as_str() {
+        assert!(!s.starts_with("error: "), "{s}");
+    }
+    v
 }
 
 pub async fn js(c: &Client, script: &str) -> Value {

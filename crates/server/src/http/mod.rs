@@ -5,7 +5,8 @@
 //! - `datasets`: catalog, region reads, histograms, statistics, isosurfaces (through
 //!   `voltile-ops`, within the memory budget), status.
 //! - `jobs`, `tf`, `scenes` (REST), `ws` (a scene's WebSocket and its frames), `views` (slices,
-//!   oblique planes, probes, histograms of a scene), `openapi`, `assets` (the built-in viewer),
+//!   oblique planes, probes, histograms of a scene), `walls` (the tiles of `--wall` walls for
+//!   browsers), `openapi`, `assets` (the built-in viewer),
 //!   `zarr` (every dataset as a read-only Zarr v3 / OME-Zarr store under `/zarr/`).
 //! - `params` (query strings and region selections), `json` (request bodies).
 
@@ -20,6 +21,7 @@ pub mod params;
 pub mod scenes;
 pub mod tf;
 pub mod views;
+pub mod walls;
 pub mod ws;
 pub mod zarr;
 
@@ -79,6 +81,8 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
         .route("/api/scenes/{id}/oblique", get(views::oblique))
         .route("/api/scenes/{id}/probe", get(views::probe_scene))
         .route("/api/scenes/{id}/histogram", get(views::histogram))
+        .route("/api/walls", get(walls::list))
+        .route("/api/walls/{name}", get(walls::get_wall))
         // Unknown API paths are API errors, not files of the viewer.
         .route(
             "/api/{*rest}",
@@ -93,6 +97,11 @@ pub fn router(state: AppState, web_root: Option<&std::path::Path>, guard: guard:
     let mut app = Router::new()
         .route("/api/datasets/{name}/region", get(datasets::region))
         .route("/api/jobs/{id}/{file}", get(jobs::job_file))
+        // PNG already, and long-polled: outside compression too.
+        .route(
+            "/api/walls/{name}/tiles/{tile}/frame",
+            get(walls::tile_frame),
+        )
         .merge(api)
         .route("/ws/scene/{id}", get(ws::ws_scene))
         // The datasets as plain Zarr stores: files streamed as stored, outside compression.

@@ -531,7 +531,10 @@ pub const ROUTES: &[Route] = &[
 
 /// Every route of the document.
 pub fn all_routes() -> impl Iterator<Item = &'static Route> {
-    ROUTES.iter().chain(crate::http::views::ROUTES)
+    ROUTES
+        .iter()
+        .chain(crate::http::views::ROUTES)
+        .chain(crate::http::walls::ROUTES)
 }
 
 fn param_schema(s: Schema, examples: &[String]) -> Value {
@@ -1277,6 +1280,34 @@ pub fn components() -> Value {
                 ("cached", json!({"type": "array", "items": u64_.clone()})),
             ]),
         ),
+        (
+            "Wall",
+            record(&[
+                ("name", string.clone()),
+                ("frame_width", u64_.clone()),
+                ("frame_height", u64_.clone()),
+                (
+                    "stereo",
+                    record(&[
+                        ("eye_separation", num.clone()),
+                        ("focal_distance", num.clone()),
+                    ]),
+                ),
+                (
+                    "tiles",
+                    json!({"type": "array", "items": record(&[
+                        ("id", string.clone()),
+                        ("x", u64_.clone()),
+                        ("y", u64_.clone()),
+                        ("width", u64_.clone()),
+                        ("height", u64_.clone()),
+                        ("mode", json!({"type": "string", "enum": ["mono", "left", "right", "side-by-side", "top-bottom", "anaglyph"]})),
+                        ("rank", u64_.clone()),
+                    ])}),
+                ),
+            ]),
+        ),
+        ("WallList", json!({"type": "array", "items": r("Wall")})),
         ("Removed", record(&[("removed", string.clone())])),
         ("Saved", record(&[("saved", string.clone())])),
         ("JobRequest", job_request),

@@ -179,7 +179,7 @@ fn scene_volumes(
     Ok((lv, t, context, lens))
 }
 
-fn view_err(what: &str) -> impl Fn(voltile_view::ViewError) -> ServerError + '_ {
+pub(crate) fn view_err(what: &str) -> impl Fn(voltile_view::ViewError) -> ServerError + '_ {
     move |e| ServerError::from_view(what, e)
 }
 
@@ -220,7 +220,7 @@ pub(crate) async fn reserve_image(
         .await
 }
 
-fn header_value(s: &str) -> HeaderValue {
+pub(crate) fn header_value(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
 

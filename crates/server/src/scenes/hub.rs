@@ -89,6 +89,12 @@ impl SceneHub {
         (id, self.tx.subscribe(), Attached(self))
     }
 
+    /// A receiver of every later change, without attaching as a client (a wall tile waiting
+    /// for the next revision).
+    pub fn changes(&self) -> broadcast::Receiver<Arc<Change>> {
+        self.tx.subscribe()
+    }
+
     pub(crate) fn mark_removed(&self) {
         self.removed.send_replace(true);
     }

@@ -1,0 +1,133 @@
+//! The walls of `voltile serve --wall FILE`, whose tiles browsers show (`wall.html`): the tiles'
+//! pictures are their rectangles of one render of the wall's whole virtual frame (mullions left
+//! out), the tiles of a revision go out together, a tile asking for the next revision waits for
+//! it, and every bad request names what was wrong.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::{TIMEOUT, get, new_scene, post_json, start_config};
+use serde_json::json;
+use std::time::{Duration, Instant};
+
+const WALL: &str =
+    "ranks = 2\n[grid]\ncolumns = 2\nrows = 1\ntile_width = 40\ntile_height = 36\nmullion_x = 6\n";
+
+/// RGB pixels of a PNG.
+fn rgb(png: &[u8]) -> (u32, u32, Vec<u8>) {
+    let mut d = png::Decoder::new(std::io::Cursor::new(png))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; d.output_buffer_size().unwrap()];
+    let info = d.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, buf)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn browser_tiles_are_their_part_of_the_wall_and_go_out_together() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("two.toml");
+    std::fs::write(&path, WALL).unwrap();
+    let wall = voltile_cluster::read_wall(&path).unwrap();
+    let s = start_config(true, |cfg| {
+        cfg.walls.insert("two".into(), wall);
+    })
+    .await;
+    let id = new_scene(s.addr, "blobs").await;
+
+    let w = get(s.addr, "/api/walls/two").await;
+    assert_eq!(w.status, 200);
+    let w = w.json();
+    assert_eq!(
+        (w["frame_width"].clone(), w["frame_height"].clone()),
+        (json!(86), json!(36))
+    );
+    let ids: Vec<&str> = w["tiles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, ["r0c0", "r0c1"]);
+    assert_eq!(w["tiles"][1]["x"], json!(46));
+    let list = get(s.addr, "/api/walls").await.json();
+    assert_eq!(list.as_array().unwrap().len(), 1);
+
+    // The truth: the whole virtual frame in one render.
+    let full = get(
+        s.addr,
+        &format!("/api/scenes/{id}/frame?width=86&height=36&format=png"),
+    )
+    .await;
+    assert_eq!(full.status, 200);
+    let (fw, _, full) = rgb(&full.body);
+    let addr = s.addr;
+    let tile = |t: &str, q: &str| {
+        let path = format!("/api/walls/two/tiles/{t}/frame?scene={id}{q}");
+        async move { get(addr, &path).await }
+    };
+    // Both tiles asked at once: each is its rectangle of the whole frame, and they go out
+    // together.
+    let (a, b) = tokio::join!(tile("r0c0", ""), tile("r0c1", ""));
+    for (r, x0) in [(&a, 0usize), (&b, 46)] {
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert_eq!(r.header("x-voltile-rev"), Some("0"));
+        assert_eq!(r.header("x-voltile-synced"), Some("true"));
+        let (w, h, px) = rgb(&r.body);
+        assert_eq!((w, h), (40, 36));
+        for y in 0..36usize {
+            let row = &px[y * 120..(y + 1) * 120];
+            let want = &full[(y * fw as usize + x0) * 3..(y * fw as usize + x0 + 40) * 3];
+            assert_eq!(row, want, "tile at x {x0}, row {y}");
+        }
+    }
+
+    // Asking for the revision after 0 waits for the next change; the other tile, showing but
+    // not asking, holds it back for the barrier's wait at most, then it goes out alone.
+    let id2 = id.clone();
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(400)).await;
+        let ev = json!({"type": "orbit", "dx_degrees": 20.0, "dy_degrees": 0.0});
+        post_json(addr, &format!("/api/scenes/{id2}/events"), &ev).await;
+    });
+    let t0 = Instant::now();
+    let next = tokio::time::timeout(TIMEOUT, tile("r0c0", "&after=0"))
+        .await
+        .unwrap();
+    let waited = t0.elapsed();
+    assert_eq!(next.status, 200);
+    assert_eq!(next.header("x-voltile-rev"), Some("1"));
+    assert_eq!(next.header("x-voltile-synced"), Some("false"));
+    assert!(waited >= Duration::from_millis(350), "{waited:?}");
+    assert_ne!(
+        rgb(&next.body).2,
+        rgb(&a.body).2,
+        "the orbit changed the picture"
+    );
+
+    // Bad requests name what was wrong.
+    let r = get(
+        s.addr,
+        &format!("/api/walls/nope/tiles/r0c0/frame?scene={id}"),
+    )
+    .await;
+    assert_eq!(r.status, 404);
+    assert!(
+        r.error().contains("no wall \"nope\"") && r.error().contains("two"),
+        "{}",
+        r.error()
+    );
+    let r = tile("r9c9", "").await;
+    assert_eq!(r.status, 404);
+    assert!(r.error().contains("r0c0, r0c1"), "{}", r.error());
+    let r = get(s.addr, "/api/walls/two/tiles/r0c0/frame").await;
+    assert_eq!(r.status, 400);
+    assert!(r.error().contains("scene"), "{}", r.error());
+    let r = tile("r0c0", "&after=soon").await;
+    assert_eq!(r.status, 400);
+    assert!(r.error().contains("after"), "{}", r.error());
+    let r = get(s.addr, "/api/walls/two/tiles/r0c0/frame?scene=999").await;
+    assert_eq!(r.status, 404);
+}
