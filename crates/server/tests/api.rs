@@ -504,6 +504,9 @@ async fn openapi_lists_every_route() {
         ("get", "/api/scenes/{id}/probe"),
         ("get", "/api/scenes/{id}/histogram"),
         ("get", "/api/scenes/{id}/cached-steps"),
+        ("get", "/api/walls"),
+        ("get", "/api/walls/{name}"),
+        ("get", "/api/walls/{name}/tiles/{tile}/frame"),
         ("get", "/ws/scene/{id}"),
     ];
     let paths = doc["paths"].as_object().unwrap();
