@@ -85,9 +85,54 @@ pub fn avx512() -> Option<Avx512> {
     detected().1
 }
 
+/// Whether the packet kernels read their lookup tables with one 16-byte load per lane rather
+/// than a gather per channel: on AMD CPUs, where gathers were measured slow
+/// (`bench/render/RESULTS.md`: 256³ unshaded frames 0.70–0.79 of the time with the loads on an
+/// AMD EPYC); elsewhere the gathers stay until loads are measured faster there.
+/// `VOLTILE_TABLE_LOADS=1` / `=0` forces the choice (for measuring). Read once.
+pub fn table_loads() -> bool {
+    static CHOICE: OnceLock<bool> = OnceLock::new();
+    *CHOICE.get_or_init(|| match std::env::var("VOLTILE_TABLE_LOADS").as_deref() {
+        Ok("1") => true,
+        Ok("0") => false,
+        _ => vendor() == Some(*b"AuthenticAMD"),
+    })
+}
+
+/// The CPU vendor's identification string (CPUID leaf 0), on x86-64.
+fn vendor() -> Option<[u8; 12]> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let r = std::arch::x86_64::__cpuid(0);
+        let mut v = [0u8; 12];
+        v[..4].copy_from_slice(&r.ebx.to_le_bytes());
+        v[4..8].copy_from_slice(&r.edx.to_le_bytes());
+        v[8..].copy_from_slice(&r.ecx.to_le_bytes());
+        Some(v)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        None
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The vendor string is the kernel's `vendor_id`.
+    #[cfg(all(target_os = "linux", target_arch = "x86_64"))]
+    #[test]
+    fn the_vendor_is_the_kernels() {
+        let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let id = info
+            .lines()
+            .find(|l| l.starts_with("vendor_id"))
+            .and_then(|l| l.split(':').nth(1))
+            .map(|v| v.trim().to_string());
+        let v = vendor().map(|b| String::from_utf8_lossy(&b).to_string());
+        assert_eq!(v, id);
+    }
 
     /// The tokens agree with the kernel's own account of the CPU (`/proc/cpuinfo`, read
     /// independently of the detection) and with the switches; an AVX-512 token implies AVX2.

@@ -127,6 +127,9 @@ pub(crate) struct Ctx<'a, T> {
     pub ks: f32,
     /// Early-termination opacity.
     pub lim: f32,
+    /// Read the lookup table with one load per lane instead of a gather per channel
+    /// ([`voltile_core::cpu::table_loads`]; the same values either way).
+    pub table_loads: bool,
 }
 
 impl<T: PacketVoxel> Ctx<'_, T> {

@@ -349,6 +349,7 @@ fn packet_ctx<'a, T: PacketVoxel>(
         kd: sh.diffuse,
         ks: sh.specular,
         lim: prep.scene.settings.early_termination,
+        table_loads: voltile_core::cpu::table_loads(),
     })
 }
 

@@ -138,6 +138,37 @@ macro_rules! kernels {
             }
         }
 
+        /// `table[idx]` per lane as one vector per channel: each lane's entry read whole (one
+        /// 16-byte load) and the eight entries transposed, instead of one gather per channel;
+        /// the indices clamped to the table first. The same values as four `gather_f32`.
+        #[target_feature(enable = $features)]
+        fn table_rgba(table: &[[f32; 4]], idx: __m256i) -> [__m256; 4] {
+            let last = table.len().saturating_sub(1);
+            let i = store_i(idx);
+            let row = |l: usize| {
+                let e = table
+                    .get((i[l] as u32 as usize).min(last))
+                    .copied()
+                    .unwrap_or([0.0; 4]);
+                _mm_setr_ps(e[0], e[1], e[2], e[3])
+            };
+            // Lanes l and l + 4 share a register; a 4 × 4 transpose in each 128-bit half.
+            let a = _mm256_set_m128(row(4), row(0));
+            let b = _mm256_set_m128(row(5), row(1));
+            let c = _mm256_set_m128(row(6), row(2));
+            let d = _mm256_set_m128(row(7), row(3));
+            let t0 = _mm256_unpacklo_ps(a, b);
+            let t1 = _mm256_unpackhi_ps(a, b);
+            let t2 = _mm256_unpacklo_ps(c, d);
+            let t3 = _mm256_unpackhi_ps(c, d);
+            [
+                _mm256_shuffle_ps::<0x44>(t0, t2),
+                _mm256_shuffle_ps::<0xEE>(t0, t2),
+                _mm256_shuffle_ps::<0x44>(t1, t3),
+                _mm256_shuffle_ps::<0xEE>(t1, t3),
+            ]
+        }
+
         /// The four bytes at `data[addr .. addr + 4]` per lane as a little-endian u32, the addresses
         /// clamped to `len − 4` first.
         #[target_feature(enable = $features)]
@@ -645,10 +676,15 @@ macro_rules! kernels {
                         row = _mm256_mullo_epi32(_mm256_cvttps_epi32(x), nrow);
                     }
                 }
-                let v4 = _mm256_slli_epi32::<2>(_mm256_add_epi32(row, vi));
-                let s: [__m256; 4] = std::array::from_fn(|ch| {
-                    gather_f32(rgba, _mm256_add_epi32(v4, _mm256_set1_epi32(ch as i32)))
-                });
+                let entry = _mm256_add_epi32(row, vi);
+                let s: [__m256; 4] = if ctx.table_loads {
+                    table_rgba(&lut.rgba, entry)
+                } else {
+                    let v4 = _mm256_slli_epi32::<2>(entry);
+                    std::array::from_fn(|ch| {
+                        gather_f32(rgba, _mm256_add_epi32(v4, _mm256_set1_epi32(ch as i32)))
+                    })
+                };
                 let mut rgb = [s[0], s[1], s[2]];
                 if TWO_D {
                     // Transparent samples are skipped (as in the scalar visit).
@@ -875,6 +911,7 @@ mod tests {
             kd: 0.0,
             ks: 0.0,
             lim: 0.99,
+            table_loads: false,
         };
         let mut p = Packet::default();
         for l in 0..LANES {
@@ -904,12 +941,16 @@ mod tests {
             acc
         });
         assert!(want.iter().all(|a| a[3] > 0.3), "{want:?}");
-        for isa in crate::raycast::packet::builds() {
-            let mut q = p;
-            march(&ctx, &mut q, false, false, isa);
-            for (l, w) in want.iter().enumerate() {
-                let got = [q.acc[0][l], q.acc[1][l], q.acc[2][l], q.acc[3][l]];
-                assert_eq!(&got, w, "{isa:?} lane {l}");
+        // Both ways of reading the table: gathers per channel, and a load per lane.
+        for table_loads in [false, true] {
+            let ctx = Ctx { table_loads, ..ctx };
+            for isa in crate::raycast::packet::builds() {
+                let mut q = p;
+                march(&ctx, &mut q, false, false, isa);
+                for (l, w) in want.iter().enumerate() {
+                    let got = [q.acc[0][l], q.acc[1][l], q.acc[2][l], q.acc[3][l]];
+                    assert_eq!(&got, w, "{isa:?} lane {l}, table loads {table_loads}");
+                }
             }
         }
     }
