@@ -310,16 +310,20 @@ fn unit_or(v: [f64; 3], old: [f64; 3]) -> [f64; 3] {
     }
 }
 
+/// World point (or direction along the view) `p` in a world stretched by `r` per axis.
+fn stretch_point(p: [f64; 3], r: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|a| p[a] * r[a])
+}
+
 /// `camera` in a world stretched by `r` per axis: its eye and target stretched, its up as a
 /// direction in the stretched world (kept when the stretch would make it parallel to the view).
 /// A dataset's first camera is made in its unstretched world; a scene with an exaggeration
 /// takes it through this.
 pub fn stretch_camera(camera: Camera, r: [f64; 3]) -> Camera {
-    let point = |p: [f64; 3]| -> [f64; 3] { std::array::from_fn(|a| p[a] * r[a]) };
     let c = Camera {
-        eye: point(camera.eye),
-        target: point(camera.target),
-        up: unit_or(point(camera.up), camera.up),
+        eye: stretch_point(camera.eye, r),
+        target: stretch_point(camera.target, r),
+        up: unit_or(stretch_point(camera.up, r), camera.up),
         ..camera
     };
     if c.basis().is_some() {
@@ -467,7 +471,7 @@ impl SceneState {
         self.spacing = Spacing::from_array(std::array::from_fn(|a| s[a] * r[a]));
         self.camera = stretch_camera(self.camera, r);
         for p in &mut self.clip_planes {
-            p.point = std::array::from_fn(|a| p.point[a] * r[a]);
+            p.point = stretch_point(p.point, r);
             // A plane's normal takes the inverse stretch (it still cuts the same voxels).
             let n: [f64; 3] = std::array::from_fn(|a| p.normal[a] / r[a]);
             p.normal = unit_or(n, p.normal);

@@ -162,7 +162,6 @@ pub async fn tile_frame(
     let _memory = reserve_image(&app, &what, tile.rect.width, tile.rect.height * eyes).await?;
     let wall = shown.wall.clone();
     let frames = app.frames.clone();
-    let w = what.clone();
     let image = app
         .render
         .run(&what, move || {
@@ -175,8 +174,8 @@ pub async fn tile_frame(
             voltile_view::encode(&picture, FrameFormat::Png)
         })
         .await
-        .map_err(view_err(&w))?
-        .map_err(view_err(&w))?;
+        .map_err(view_err(&what))?
+        .map_err(view_err(&what))?;
     let synced = shown.ready(&tile_id, rev, PRESENT_WAIT).await;
     let mut resp = ([(header::CONTENT_TYPE, "image/png")], image).into_response();
     let h = resp.headers_mut();
