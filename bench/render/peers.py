@@ -1,13 +1,14 @@
 """VTK half of the side-by-side render benchmark (see bench/run-render.sh).
 
-Reads the raw volume and scene description written by the Rust bench (crates/render/benches/
-peers.rs), renders the same volume, transfer function, camera path and image size with
-vtkFixedPointVolumeRayCastMapper (CPU, 2 threads) unshaded and shaded, and with
-vtkGPUVolumeRayCastMapper offscreen through Mesa (EGL) when that works, at sample distance 1.0
-(= 1 sample per voxel at unit spacing; automatic sample-distance adjustment off), and prints one
-JSON object per size with median fps. Writes the first frame of each as a PNG next to the data.
+Reads every case written by the Rust bench (crates/render/benches/peers.rs): `case-KEY.json`
+(volume file, type, transfer function, image size, and the cameras: one warm-up, then the timed
+ones). Renders each with vtkFixedPointVolumeRayCastMapper (CPU, 2 threads) unshaded and shaded
+and, for the cases that ask (`gpu`), with vtkGPUVolumeRayCastMapper offscreen through Mesa (EGL)
+when that works, at the case's sample distance (automatic sample-distance adjustment off), and
+prints one JSON object per case with median fps and CPU ms per frame. Writes the first frame of
+each as a PNG next to the data, and what it ran with to peers-machine.json.
 
-usage: peers.py DATA_DIR SIZE [SIZE ...] [--frames N] [--no-gpu]
+usage: peers.py DATA_DIR [--only WORD,...] [--no-gpu]
 """
 
 import json
@@ -20,16 +21,25 @@ import vtk
 from vtk.util import numpy_support
 
 
-def build_volume(raw_path, n):
-    data = np.fromfile(raw_path, dtype=np.uint8)
-    assert data.size == n * n * n, f"{raw_path}: {data.size} bytes, expected {n**3}"
+DTYPES = {
+    "u8": (np.uint8, vtk.VTK_UNSIGNED_CHAR),
+    "i16": (np.int16, vtk.VTK_SHORT),
+    "f32": (np.float32, vtk.VTK_FLOAT),
+}
+
+
+def build_volume(raw_path, dims, dtype, spacing):
+    npt, vt = DTYPES[dtype]
+    data = np.fromfile(raw_path, dtype=npt)
+    want = dims[0] * dims[1] * dims[2]
+    assert data.size == want, f"{raw_path}: {data.size} voxels, expected {want}"
     img = vtk.vtkImageData()
-    img.SetDimensions(n, n, n)
-    img.SetSpacing(1.0, 1.0, 1.0)
+    img.SetDimensions(*dims)
+    img.SetSpacing(*spacing)
     # VTK puts point samples at the grid points; Voltile treats voxels as cells with the sample at
     # the centre: shift by half a voxel so both sample the same positions.
-    img.SetOrigin(0.5, 0.5, 0.5)
-    arr = numpy_support.numpy_to_vtk(data, deep=False, array_type=vtk.VTK_UNSIGNED_CHAR)
+    img.SetOrigin(*[0.5 * s for s in spacing])
+    arr = numpy_support.numpy_to_vtk(data, deep=False, array_type=vt)
     arr.SetName("v")
     img.GetPointData().SetScalars(arr)
     img._keep = data  # keep the numpy buffer alive
@@ -60,8 +70,7 @@ def build_property(tf, shaded):
     return prop
 
 
-def render_fps(img, scene, mapper_kind, shaded, frames, png_path):
-    n = scene["dims"][0]
+def render_fps(img, scene, mapper_kind, shaded, png_path):
     if mapper_kind == "fixed":
         mapper = vtk.vtkFixedPointVolumeRayCastMapper()
         mapper.SetNumberOfThreads(2)
@@ -92,35 +101,23 @@ def render_fps(img, scene, mapper_kind, shaded, frames, png_path):
     win.AddRenderer(ren)
     cam = ren.GetActiveCamera()
     cam.SetViewAngle(scene["fovy_degrees"])
-    target = scene["target"]
-    up = scene["up"]
     ren.AutomaticLightCreationOff()
     light = vtk.vtkLight()
     light.SetLightTypeToHeadlight()
     ren.AddLight(light)
 
-    def place(i):
-        # Same orbit as the Rust side: azimuth 30° + i·step about +z, elevation 20°.
-        az = np.radians(30.0 + i * scene["azimuth_step_degrees"])
-        el = np.radians(20.0)
-        dist = 2.2 * n
-        d = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
-        eye = np.array(target) + dist * d
-        cam.SetPosition(*eye)
-        cam.SetFocalPoint(*target)
-        cam.SetViewUp(*up)
-        cam.SetClippingRange(0.01 * dist, 4.0 * dist)
-
     times = []
     cpu = 0.0
-    for i in range(frames + 1):
-        place(i)
+    # The first camera is the warm-up frame (and the PNG); the rest are timed.
+    for i, c in enumerate(scene["cameras"]):
+        cam.SetPosition(*c["eye"])
+        cam.SetFocalPoint(*c["target"])
+        cam.SetViewUp(*c["up"])
+        cam.SetClippingRange(c["near"], c["far"])
         t = time.perf_counter()
-        c = time.process_time()
+        p = time.process_time()
         win.Render()
         dt = time.perf_counter() - t
-        if i > 0:
-            cpu += time.process_time() - c
         if i == 0:
             grab = vtk.vtkWindowToImageFilter()
             grab.SetInput(win)
@@ -131,41 +128,49 @@ def render_fps(img, scene, mapper_kind, shaded, frames, png_path):
             w.SetInputConnection(grab.GetOutputPort())
             w.Write()
         else:
+            cpu += time.process_time() - p
             times.append(dt)
     times.sort()
-    return 1.0 / times[len(times) // 2], win, 1e3 * cpu / max(frames, 1)
+    timed = max(len(times), 1)
+    return 1.0 / times[len(times) // 2], win, 1e3 * cpu / timed
 
 
 def main():
     args = sys.argv[1:]
-    frames = 5
     gpu = True
-    if "--frames" in args:
-        i = args.index("--frames")
-        frames = int(args[i + 1])
+    only = []
+    if "--only" in args:
+        i = args.index("--only")
+        only = args[i + 1].split(",")
         del args[i : i + 2]
     if "--no-gpu" in args:
         args.remove("--no-gpu")
         gpu = False
-    data_dir, sizes = args[0], [int(s) for s in args[1:]]
+    data_dir = args[0]
     vtk.vtkObject.GlobalWarningDisplayOff()
     vtk.vtkMultiThreader.SetGlobalMaximumNumberOfThreads(2)
-    for n in sizes:
-        scene = json.load(open(os.path.join(data_dir, f"scene{n}.json")))
-        img = build_volume(os.path.join(data_dir, scene["raw"]), n)
-        out = {"size": n, "vtk_version": vtk.vtkVersion.GetVTKVersion()}
-        out["vtk_fixed_fps"], _, out["vtk_fixed_cpu_ms"] = render_fps(img, scene, "fixed", False, frames, os.path.join(data_dir, f"vtk_fixed_{n}.png"))
-        out["vtk_fixed_shaded_fps"], _, out["vtk_fixed_shaded_cpu_ms"] = render_fps(img, scene, "fixed", True, frames, os.path.join(data_dir, f"vtk_fixed_shaded_{n}.png"))
-        if gpu:
+    cases = sorted(f for f in os.listdir(data_dir) if f.startswith("case-") and f.endswith(".json"))
+    for name in cases:
+        scene = json.load(open(os.path.join(data_dir, name)))
+        key = scene["key"]
+        if only and not any(w in key for w in only):
+            continue
+        img = build_volume(os.path.join(data_dir, scene["raw"]), scene["dims"], scene["dtype"], scene["spacing"])
+        out = {"case": key, "vtk_version": vtk.vtkVersion.GetVTKVersion(), "modes": {}}
+        for mode, shaded in (("full", False), ("shaded", True)):
+            fps, _, cpu = render_fps(img, scene, "fixed", shaded, os.path.join(data_dir, f"vtk_{mode}_{key}.png"))
+            out["modes"][mode] = {"fps": fps, "cpu_ms": cpu}
+        if gpu and scene.get("gpu"):
             try:
-                fps, win, cpu = render_fps(img, scene, "gpu", False, frames, os.path.join(data_dir, f"vtk_gpu_{n}.png"))
-                out["vtk_gpu_fps"] = fps
-                out["vtk_gpu_cpu_ms"] = cpu
-                out["vtk_gpu_renderer"] = (win.ReportCapabilities() or "").split("\n")[:4]
+                fps, win, cpu = render_fps(img, scene, "gpu", False, os.path.join(data_dir, f"vtk_gpu_{key}.png"))
+                out["gpu"] = {"fps": fps, "cpu_ms": cpu, "renderer": (win.ReportCapabilities() or "").split("\n")[:4]}
             except Exception as e:  # noqa: BLE001 - report and go on
-                out["vtk_gpu_fps"] = None
-                out["vtk_gpu_error"] = str(e)
+                out["gpu"] = {"fps": None, "error": str(e)}
         print(json.dumps(out), flush=True)
+    with open("/proc/loadavg") as f:
+        load = [float(v) for v in f.read().split()[:3]]
+    with open(os.path.join(data_dir, "peers-machine.json"), "w") as f:
+        json.dump({"vtk": vtk.vtkVersion.GetVTKVersion(), "threads": 2, "load_after": load}, f)
 
 
 if __name__ == "__main__":

@@ -99,6 +99,104 @@ pub fn table_loads() -> bool {
     })
 }
 
+/// The SIMD build the renderer's packets and the process kernels run on this CPU: `"AVX-512"`,
+/// `"AVX2"` or `"scalar"` (the detection above, switches included).
+pub fn isa_path() -> &'static str {
+    if avx512().is_some() {
+        "AVX-512"
+    } else if avx2().is_some() {
+        "AVX2"
+    } else {
+        "scalar"
+    }
+}
+
+/// What a measurement ran on, so that figures from different CPUs are never compared by
+/// accident: the CPU's brand string and vendor (CPUID), the SIMD path and table reads chosen
+/// here, the worker threads, and the load average (Linux `/proc/loadavg`) when it was taken.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Machine {
+    pub cpu: String,
+    pub vendor: String,
+    pub isa: &'static str,
+    pub table_loads: bool,
+    pub threads: usize,
+    /// The 1-, 5- and 15-minute load averages; `None` where the system does not say.
+    pub load_average: Option<[f64; 3]>,
+}
+
+impl Machine {
+    /// This machine now, with `threads` workers (a benchmark's rayon pool).
+    pub fn detect(threads: usize) -> Machine {
+        Machine {
+            cpu: brand().unwrap_or_else(|| "unknown CPU".into()),
+            vendor: vendor().map_or_else(
+                || "unknown vendor".into(),
+                |v| String::from_utf8_lossy(&v).trim().to_string(),
+            ),
+            isa: isa_path(),
+            table_loads: table_loads(),
+            threads,
+            load_average: load_average(),
+        }
+    }
+
+    /// One line for a benchmark's header, e.g. `CPU: AMD EPYC 7B13 (AuthenticAMD); ISA path:
+    /// AVX2, table loads; 2 threads; load average 0.52 0.61 0.70`.
+    pub fn describe(&self) -> String {
+        let load = self.load_average.map_or_else(
+            || "unknown".into(),
+            |l| format!("{:.2} {:.2} {:.2}", l[0], l[1], l[2]),
+        );
+        format!(
+            "CPU: {} ({}); ISA path: {}, {}; {} threads; load average {load}",
+            self.cpu,
+            self.vendor,
+            self.isa,
+            if self.table_loads {
+                "table loads"
+            } else {
+                "table gathers"
+            },
+            self.threads
+        )
+    }
+}
+
+/// The 1-, 5- and 15-minute load averages, from `/proc/loadavg` (Linux); `None` elsewhere.
+pub fn load_average() -> Option<[f64; 3]> {
+    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let mut it = s.split_whitespace().map(|v| v.parse::<f64>().ok());
+    Some([it.next()??, it.next()??, it.next()??])
+}
+
+/// The CPU's brand string (CPUID leaves 0x8000_0002..4), on x86-64 CPUs that have it.
+fn brand() -> Option<String> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::__cpuid;
+        if __cpuid(0x8000_0000).eax < 0x8000_0004 {
+            return None;
+        }
+        let mut b = Vec::with_capacity(48);
+        for leaf in 0x8000_0002u32..=0x8000_0004 {
+            let r = __cpuid(leaf);
+            for w in [r.eax, r.ebx, r.ecx, r.edx] {
+                b.extend_from_slice(&w.to_le_bytes());
+            }
+        }
+        let s = String::from_utf8_lossy(&b)
+            .trim_matches(char::from(0))
+            .trim()
+            .to_string();
+        (!s.is_empty()).then_some(s)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        None
+    }
+}
+
 /// The CPU vendor's identification string (CPUID leaf 0), on x86-64.
 fn vendor() -> Option<[u8; 12]> {
     #[cfg(target_arch = "x86_64")]
@@ -132,6 +230,28 @@ mod tests {
             .map(|v| v.trim().to_string());
         let v = vendor().map(|b| String::from_utf8_lossy(&b).to_string());
         assert_eq!(v, id);
+    }
+
+    /// The brand string is the kernel's `model name`, and a description names it with the
+    /// path chosen.
+    #[cfg(all(target_os = "linux", target_arch = "x86_64"))]
+    #[test]
+    fn the_machine_is_the_kernels_cpu() {
+        let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let model = info
+            .lines()
+            .find(|l| l.starts_with("model name"))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.split_whitespace().collect::<Vec<_>>().join(" "));
+        let m = Machine::detect(3);
+        let squeezed = m.cpu.split_whitespace().collect::<Vec<_>>().join(" ");
+        assert_eq!(Some(squeezed), model);
+        assert!(m.load_average.is_some());
+        let d = m.describe();
+        assert!(
+            d.contains(&m.cpu) && d.contains(isa_path()) && d.contains("3 threads"),
+            "{d}"
+        );
     }
 
     /// The tokens agree with the kernel's own account of the CPU (`/proc/cpuinfo`, read

@@ -9,6 +9,7 @@ use std::hint::black_box;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use voltile_core::cpu::{self, Machine};
 use voltile_core::{Dims, Region, Spacing, Volume, Voxel};
 use voltile_process::{
     DEFAULT_LIMIT_BYTES, Hist2dOptions, IsoOptions, crop, crop_into, gradient_magnitude,
@@ -89,71 +90,31 @@ fn median_time(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
     (wall[wall.len() / 2], cpu[cpu.len() / 2])
 }
 
-/// The 1-, 5- and 15-minute load averages (Linux), as written in /proc/loadavg.
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
+/// The load average as the table prints it.
+fn load_text(l: Option<[f64; 3]>) -> String {
+    l.map_or_else(
+        || "unknown".into(),
+        |l| format!("{:.2} {:.2} {:.2}", l[0], l[1], l[2]),
+    )
 }
 
-/// A field of the first processor in /proc/cpuinfo (`model name`, `vendor_id`).
-fn cpuinfo(key: &str) -> String {
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    info.lines()
-        .find(|l| l.split(':').next().map(str::trim) == Some(key))
-        .and_then(|l| l.split_once(':'))
-        .map_or_else(|| "unknown".into(), |(_, v)| v.trim().to_string())
-}
-
-/// What the run ran on, so that figures from different CPUs are never compared by accident:
-/// printed first and written to `machine.json` for the table (load average before here, after
-/// in [`Machine::finish`]).
-struct Machine {
-    cpu: String,
-    vendor: String,
-    isa: &'static str,
-    threads: usize,
-    load_before: String,
-}
-
-impl Machine {
-    fn detect() -> Self {
-        use voltile_core::cpu;
-        let isa = if cpu::avx512().is_some() {
-            "AVX-512"
-        } else if cpu::avx2().is_some() {
-            "AVX2"
-        } else {
-            "scalar"
-        };
-        let m = Machine {
-            cpu: cpuinfo("model name"),
-            vendor: cpuinfo("vendor_id"),
-            isa,
-            threads: rayon::current_num_threads(),
-            load_before: load_average(),
-        };
-        eprintln!(
-            "CPU: {} ({}); ISA path chosen by voltile_core::cpu: {}; threads: {}; load average before: {}",
-            m.cpu, m.vendor, m.isa, m.threads, m.load_before
-        );
-        m
-    }
-
-    fn finish(&self, dir: &Path) {
-        let after = load_average();
-        eprintln!("load average after: {after}");
-        let esc = |s: &str| s.replace('\\', "\\\\").replace('"', "\\\"");
-        let json = format!(
-            "{{\"cpu\":\"{}\",\"vendor\":\"{}\",\"isa\":\"{}\",\"threads\":{},\"load_before\":\"{}\",\"load_after\":\"{after}\"}}\n",
-            esc(&self.cpu),
-            esc(&self.vendor),
-            self.isa,
-            self.threads,
-            self.load_before
-        );
-        std::fs::write(dir.join("machine.json"), json).expect("write machine.json");
-    }
+/// Writes `machine.json` for the table: what the run ran on, and the load average before
+/// (`before`, taken at the start) and after.
+fn write_machine(dir: &Path, before: &Machine) {
+    let after = cpu::load_average();
+    eprintln!("load average after: {}", load_text(after));
+    let esc = |s: &str| s.replace('\\', "\\\\").replace('"', "\\\"");
+    let json = format!(
+        "{{\"cpu\":\"{}\",\"vendor\":\"{}\",\"isa\":\"{}\",\"table_loads\":{},\"threads\":{},\"load_before\":\"{}\",\"load_after\":\"{}\"}}",
+        esc(&before.cpu),
+        esc(&before.vendor),
+        before.isa,
+        before.table_loads,
+        before.threads,
+        load_text(before.load_average),
+        load_text(after)
+    );
+    std::fs::write(dir.join("machine.json"), format!("{json}\n")).expect("write machine.json");
 }
 
 struct Out {
@@ -303,7 +264,8 @@ fn main() {
     let quick = args.iter().any(|a| a == "quick");
     std::fs::create_dir_all(&dir).expect("create data dir");
     let mut out = Out { lines: Vec::new() };
-    let machine = Machine::detect();
+    let machine = Machine::detect(rayon::current_num_threads());
+    eprintln!("{}", machine.describe());
     run::<u8>(&mut out, &dir, 256, "u8", 128.5, 7);
     if !quick {
         run::<u8>(&mut out, &dir, 512, "u8", 128.5, 5);
@@ -313,5 +275,5 @@ fn main() {
     for l in &out.lines {
         writeln!(f, "{l}").expect("write results");
     }
-    machine.finish(&dir);
+    write_machine(&dir, &machine);
 }

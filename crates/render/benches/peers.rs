@@ -1,97 +1,126 @@
 //! Side-by-side benchmark, Voltile half (run by bench/run-render.sh, which then runs the VTK half
 //! in bench/render/peers.py on the same data).
 //!
-//! For each size (256³, 512³ u8 by default) it generates the deterministic "blobs" volume, writes
-//! it as a raw file plus a scene description (camera, transfer function, image size) for the
-//! peer script, and measures at 1024×768: full quality unshaded and shaded (1 sample per voxel =
-//! sample distance 1.0 world units at unit spacing), interactive quality, the renderer's working
-//! set, and the PSNR of each quality against a reference at 8 samples per voxel. Prints one JSON
-//! object per size on stdout.
+//! Each *case* is a volume, a transfer function and a camera path at 1024×768, 1 sample per voxel
+//! (sample distance 1.0 world units at unit spacing):
+//! - `orbit`: the deterministic "blobs" volume (256³ and 512³ u8, 512³ f32) seen whole from
+//!   2.2 sides away, turning 2° a frame;
+//! - `zoom-out` / `zoom-in`: the volume filling the whole frame, the camera just outside it or
+//!   inside it (blobs 256³ u8 and the CT head phantom at 256² × 108 i16; the bench checks that
+//!   every edge pixel's ray meets the volume).
 //!
-//! `cargo bench -p voltile-render --bench peers -- [--sizes 256,512] [--frames 5] [--out DIR]`
+//! For every case it writes the volume as a raw file and `case-KEY.json` (volume, transfer
+//! function, every camera) for the peer script, then times full quality unshaded and shaded
+//! (orbit cases also interactive quality, the renderer's working set, and the PSNR against a
+//! reference at 8 samples per voxel). Prints one JSON object per case on stdout and what it ran
+//! on (`voltile_core::cpu::Machine`) on stderr and in `machine.json`.
+//!
+//! `cargo bench -p voltile-render --bench peers -- [--sizes 256,512] [--frames 5] [--out DIR]
+//! [--only WORD,...]` (`--only`: the cases whose key contains one of the words).
 #![allow(clippy::unwrap_used)]
 
+use std::path::Path;
 use std::time::Instant;
-use voltile_core::camera::Camera;
+use voltile_core::camera::{Camera, Vec3};
+use voltile_core::cpu::{self, Machine};
 use voltile_core::tf::{ControlPoint, TransferFunction};
-use voltile_core::{Dims, Volume};
+use voltile_core::{AnyVolume, Dims};
 use voltile_render::*;
+
+#[path = "../examples/common/mod.rs"]
+mod common;
 
 const W: u32 = 1024;
 const H: u32 = 768;
+const FOVY: f64 = 45.0;
 /// The quality used while the user interacts.
 const INTERACTIVE: Quality = Quality {
     image_scale: 0.35,
     samples_per_voxel: 0.5,
 };
 
-/// Six Gaussian blobs plus a faint shell, scaled to 0..255. The same formula is documented in
-/// peers.py, which reads the raw file rather than recomputing it.
-fn blobs(n: u64) -> Volume<u8> {
-    let blobs: [([f32; 3], f32, f32); 6] = [
-        ([0.35, 0.4, 0.45], 0.16, 1.0),
-        ([0.65, 0.55, 0.4], 0.12, 0.9),
-        ([0.5, 0.7, 0.65], 0.1, 0.8),
-        ([0.3, 0.7, 0.3], 0.08, 0.85),
-        ([0.7, 0.3, 0.7], 0.09, 0.95),
-        ([0.55, 0.45, 0.75], 0.07, 0.7),
-    ];
-    let inv = 1.0 / n as f32;
-    let mut data = vec![0u8; (n * n * n) as usize];
-    use rayon::prelude::*;
-    data.par_chunks_mut((n * n) as usize)
-        .enumerate()
-        .for_each(|(z, slab)| {
-            let w = (z as f32 + 0.5) * inv;
-            for y in 0..n as usize {
-                let v = (y as f32 + 0.5) * inv;
-                for x in 0..n as usize {
-                    let u = (x as f32 + 0.5) * inv;
-                    let mut f = 0.0f32;
-                    for (c, r, a) in blobs {
-                        let d2 = (u - c[0]).powi(2) + (v - c[1]).powi(2) + (w - c[2]).powi(2);
-                        f += a * (-d2 / (r * r)).exp();
-                    }
-                    let rr = ((u - 0.5).powi(2) + (v - 0.5).powi(2) + (w - 0.5).powi(2)).sqrt();
-                    f += 0.35 * (-((rr - 0.42) / 0.015).powi(2)).exp();
-                    slab[y * n as usize + x] = (f.min(1.0) * 255.0).round() as u8;
-                }
-            }
-        });
-    Volume::from_vec(Dims::new(n, n, n), data).expect("sizes match")
-}
-
-fn tf() -> TransferFunction {
+fn blobs_tf() -> TransferFunction {
+    let p = |value: f64, rgba: [f32; 4]| ControlPoint { value, rgba };
     TransferFunction::from_points(
         [0.0, 255.0],
         vec![
-            ControlPoint {
-                value: 0.0,
-                rgba: [0.0, 0.0, 0.0, 0.0],
-            },
-            ControlPoint {
-                value: 60.0,
-                rgba: [0.2, 0.3, 0.9, 0.0],
-            },
-            ControlPoint {
-                value: 90.0,
-                rgba: [0.3, 0.6, 1.0, 0.03],
-            },
-            ControlPoint {
-                value: 150.0,
-                rgba: [1.0, 0.5, 0.1, 0.15],
-            },
-            ControlPoint {
-                value: 255.0,
-                rgba: [1.0, 1.0, 0.9, 0.5],
-            },
+            p(0.0, [0.0, 0.0, 0.0, 0.0]),
+            p(60.0, [0.2, 0.3, 0.9, 0.0]),
+            p(90.0, [0.3, 0.6, 1.0, 0.03]),
+            p(150.0, [1.0, 0.5, 0.1, 0.15]),
+            p(255.0, [1.0, 1.0, 0.9, 0.5]),
         ],
     )
 }
 
-fn camera(n: u64, i: usize) -> Camera {
-    let c = n as f64 / 2.0;
-    Camera::orbit([c, c, c], 2.2 * n as f64, 30.0 + i as f64 * 2.0, 20.0)
+/// Which camera path.
+#[derive(Clone, Copy, PartialEq)]
+enum Path3 {
+    Orbit,
+    ZoomOutside,
+    ZoomInside,
+}
+
+impl Path3 {
+    fn key(self) -> &'static str {
+        match self {
+            Path3::Orbit => "orbit",
+            Path3::ZoomOutside => "zoom-out",
+            Path3::ZoomInside => "zoom-in",
+        }
+    }
+    fn title(self) -> &'static str {
+        match self {
+            Path3::Orbit => "whole volume",
+            Path3::ZoomOutside => "zoomed in, camera outside",
+            Path3::ZoomInside => "zoomed in, camera inside",
+        }
+    }
+}
+
+/// Where a volume's cameras look from: the first frame's azimuth and the elevation (degrees,
+/// as in [`Camera::orbit`]), and the eye's distance from the centre when zoomed in from outside
+/// and from inside, in units of the volume's largest side.
+#[derive(Clone, Copy)]
+struct Viewpoint {
+    azimuth: f64,
+    elevation: f64,
+    outside: f64,
+    inside: f64,
+}
+
+/// Frame `i` of a path around the centre `c` of a volume whose largest side is `n`, turning
+/// 2° a frame. `Orbit`: the whole volume from 2.2 n away; the zoomed paths look at the centre
+/// from `outside` / `inside`.
+fn camera(path: Path3, from: Viewpoint, c: Vec3, n: f64, i: usize) -> Camera {
+    let az = from.azimuth + i as f64 * 2.0;
+    let distance = match path {
+        Path3::Orbit => 2.2,
+        Path3::ZoomOutside => from.outside,
+        Path3::ZoomInside => from.inside,
+    };
+    Camera::orbit(c, distance * n, az, from.elevation)
+}
+
+/// Whether the rays through every edge pixel of the frame meet the volume's box.
+fn fills_frame(vol: &RenderVolume, cam: &Camera) -> bool {
+    let (lo, hi) = vol.bounds();
+    let basis = cam.basis().unwrap();
+    let frustum = cam.frustum(W as f64 / H as f64);
+    let hits = |fx: f64, fy: f64| {
+        let (o, d) = cam.ray(&basis, &frustum, fx, fy);
+        let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+        for k in 0..3 {
+            let (a, b) = ((lo[k] - o[k]) / d[k], (hi[k] - o[k]) / d[k]);
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+        t0 < t1
+    };
+    (0..=64).all(|i| {
+        let f = i as f64 / 64.0;
+        hits(f, 0.0) && hits(f, 1.0) && hits(0.0, f) && hits(1.0, f)
+    })
 }
 
 fn rss_kib(field: &str) -> u64 {
@@ -105,26 +134,17 @@ fn rss_kib(field: &str) -> u64 {
         .unwrap_or(0)
 }
 
-/// Process CPU seconds (user + system, all threads), from /proc/self/stat.
-fn cpu_seconds() -> f64 {
-    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let after = s.rsplit_once(')').map(|x| x.1).unwrap_or("");
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (tick(11) + tick(12)) / 100.0
-}
-
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
 }
 
-/// PSNR over RGB; `foreground_only` restricts it to pixels where either image is not black
-/// background (the volume's footprint), which is the honest figure for a mostly empty frame.
-fn psnr(a: &Frame, b: &Frame, foreground_only: bool) -> f64 {
+/// PSNR over RGB of the pixels where either image is not black background (the volume's
+/// footprint), the honest figure for a mostly empty frame.
+fn psnr_foreground(a: &Frame, b: &Frame) -> f64 {
     let (mut se, mut count) = (0.0f64, 0usize);
     for (p, q) in a.pixels.chunks_exact(4).zip(b.pixels.chunks_exact(4)) {
-        if foreground_only && p[..3] == [0, 0, 0] && q[..3] == [0, 0, 0] {
+        if p[..3] == [0, 0, 0] && q[..3] == [0, 0, 0] {
             continue;
         }
         se += (0..3)
@@ -140,24 +160,186 @@ fn psnr(a: &Frame, b: &Frame, foreground_only: bool) -> f64 {
     }
 }
 
-/// (median wall seconds, CPU seconds per frame, first frame).
-fn time_frames(vol: &RenderVolume, s: &RenderSettings, n: u64, frames: usize) -> (f64, f64, Frame) {
+/// A timed mode: (median wall seconds, CPU seconds per frame, samples per frame, first frame).
+struct Timed {
+    wall: f64,
+    cpu: f64,
+    samples: u64,
+    first: Frame,
+}
+
+/// One warm-up frame (`cams[0]`, also the image kept), then one timed frame per further camera.
+fn time_frames(vol: &RenderVolume, s: &RenderSettings, cams: &[Camera]) -> Timed {
     let scene = Scene {
         context: vol,
         lens: None,
         settings: s.clone(),
     };
-    // One warm-up frame (also the image kept), then `frames` timed ones at turning azimuths.
-    let first = render(&scene, &View::new(camera(n, 0), W, H)).expect("render");
+    let first = render(&scene, &View::new(cams[0], W, H)).expect("render");
     let mut times = Vec::new();
-    let c0 = cpu_seconds();
-    for i in 1..=frames {
+    let mut samples = 0;
+    let c0 = common::cpu_seconds();
+    for cam in &cams[1..] {
         let t = Instant::now();
-        let _f = render(&scene, &View::new(camera(n, i), W, H)).expect("render");
+        let f = render(&scene, &View::new(*cam, W, H)).expect("render");
         times.push(t.elapsed().as_secs_f64());
+        samples += f.stats.samples;
     }
-    let cpu = (cpu_seconds() - c0) / frames.max(1) as f64;
-    (median(times), cpu, first)
+    let timed = (cams.len() - 1).max(1);
+    Timed {
+        wall: median(times),
+        cpu: (common::cpu_seconds() - c0) / timed as f64,
+        samples: samples / timed as u64,
+        first,
+    }
+}
+
+fn write_png(path: &Path, f: &Frame) {
+    let _ = voltile_formats::image::write_png(
+        path,
+        f.width,
+        f.height,
+        voltile_formats::image::PixelFormat::Rgba8,
+        &f.pixels,
+    );
+}
+
+/// A volume of the bench: its name, type and transfer function, and the raw file the peer
+/// script reads.
+struct Data {
+    key: String,
+    title: String,
+    dtype: &'static str,
+    raw: String,
+    bytes: usize,
+    tf: TransferFunction,
+    from: Viewpoint,
+}
+
+/// A volume the bench plans to render: its key, the camera paths, and how to make it.
+struct Planned {
+    key: String,
+    title: String,
+    dtype: &'static str,
+    tf: TransferFunction,
+    from: Viewpoint,
+    paths: Vec<Path3>,
+    make: Box<dyn Fn() -> AnyVolume>,
+}
+
+impl Planned {
+    /// Makes the volume, writes it as raw bytes (once) and builds the render volume.
+    fn load(&self, out: &Path) -> (Data, RenderVolume) {
+        let volume = (self.make)();
+        let raw = format!("{}.raw", self.key);
+        let bytes = volume.as_bytes().len();
+        let path = out.join(&raw);
+        if std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) != bytes as u64 {
+            std::fs::write(&path, volume.as_bytes()).expect("write raw");
+        }
+        let data = Data {
+            key: self.key.clone(),
+            title: self.title.clone(),
+            dtype: self.dtype,
+            raw,
+            bytes,
+            tf: self.tf.clone(),
+            from: self.from,
+        };
+        (
+            data,
+            RenderVolume::new(volume, Placement::default()).expect("volume"),
+        )
+    }
+}
+
+fn run_case(out: &Path, d: &Data, vol: &RenderVolume, path: Path3, frames: usize) {
+    let key = format!("{}-{}", d.key, path.key());
+    let dims = vol.dims();
+    let (lo, hi) = vol.bounds();
+    let c = [0, 1, 2].map(|k| (lo[k] + hi[k]) / 2.0);
+    let n = (0..3).map(|k| hi[k] - lo[k]).fold(0.0, f64::max);
+    let cams: Vec<Camera> = (0..=frames)
+        .map(|i| camera(path, d.from, c, n, i))
+        .collect();
+    if path != Path3::Orbit {
+        for cam in &cams {
+            assert!(
+                fills_frame(vol, cam),
+                "{key}: the volume does not fill the frame"
+            );
+        }
+    }
+    let scene_json = serde_json::json!({
+        "key": key, "title": format!("{}, {}", d.title, path.title()),
+        "dims": [dims.x, dims.y, dims.z], "dtype": d.dtype, "raw": d.raw,
+        "spacing": [1.0, 1.0, 1.0],
+        "width": W, "height": H, "fovy_degrees": FOVY,
+        "sample_distance": 1.0,
+        "cameras": cams.iter().map(|c| serde_json::json!({
+            "eye": c.eye, "target": c.target, "up": c.up,
+            "near": if path == Path3::Orbit { 0.01 * 2.2 * n } else { 0.5 },
+            "far": 4.0 * 2.2 * n,
+        })).collect::<Vec<_>>(),
+        "gpu": path == Path3::Orbit,
+        "tf": d.tf,
+    });
+    std::fs::write(
+        out.join(format!("case-{key}.json")),
+        serde_json::to_string_pretty(&scene_json).expect("json"),
+    )
+    .expect("write scene");
+
+    let base_rss = rss_kib("VmRSS:");
+    let mut full = RenderSettings::new(d.tf.clone());
+    full.quality = Quality {
+        image_scale: 1.0,
+        samples_per_voxel: 1.0,
+    };
+    let mut shaded = full.clone();
+    shaded.shading = Shading::on();
+    let t_full = time_frames(vol, &full, &cams);
+    let ws_bytes = (rss_kib("VmHWM:").saturating_sub(base_rss)) as f64 * 1024.0;
+    let t_shaded = time_frames(vol, &shaded, &cams);
+    let mode = |t: &Timed| serde_json::json!({"fps": 1.0 / t.wall, "cpu_ms": t.cpu * 1e3, "samples": t.samples});
+    let mut result = serde_json::json!({
+        "case": key,
+        "title": format!("{}, {}", d.title, path.title()),
+        "modes": {"full": mode(&t_full), "shaded": mode(&t_shaded)},
+    });
+    write_png(&out.join(format!("voltile_full_{key}.png")), &t_full.first);
+    write_png(
+        &out.join(format!("voltile_shaded_{key}.png")),
+        &t_shaded.first,
+    );
+    if path == Path3::Orbit {
+        let mut inter = full.clone();
+        inter.quality = INTERACTIVE;
+        let t_inter = time_frames(vol, &inter, &cams);
+        result["modes"]["interactive"] = mode(&t_inter);
+        result["interactive_quality"] = serde_json::json!({
+            "image_scale": INTERACTIVE.image_scale, "samples_per_voxel": INTERACTIVE.samples_per_voxel});
+        let mut reference = full.clone();
+        reference.quality.samples_per_voxel = 8.0;
+        let f_ref = time_frames(vol, &reference, &cams[..1]).first;
+        let mut shaded_ref = shaded.clone();
+        shaded_ref.quality.samples_per_voxel = 8.0;
+        let f_sref = time_frames(vol, &shaded_ref, &cams[..1]).first;
+        write_png(&out.join(format!("voltile_reference8_{key}.png")), &f_ref);
+        let p = |a: &Frame, b: &Frame| common::psnr(a, b, 1);
+        result["psnr"] = serde_json::json!({
+            "full": p(&t_full.first, &f_ref),
+            "shaded": p(&t_shaded.first, &f_sref),
+            "interactive": p(&t_inter.first, &f_ref),
+            "fg_full": psnr_foreground(&t_full.first, &f_ref),
+            "fg_shaded": psnr_foreground(&t_shaded.first, &f_sref),
+            "fg_interactive": psnr_foreground(&t_inter.first, &f_ref),
+        });
+        let volume_bytes = d.bytes as f64;
+        result["working_set_ratio"] = serde_json::json!(vol.bytes() as f64 / volume_bytes);
+        result["peak_working_set_ratio"] = serde_json::json!(ws_bytes / volume_bytes);
+    }
+    println!("{}", serde_json::to_string(&result).expect("json"));
 }
 
 fn main() {
@@ -173,94 +355,94 @@ fn main() {
         .split(',')
         .filter_map(|s| s.trim().parse().ok())
         .collect();
-    let frames: usize = arg("--frames").and_then(|s| s.parse().ok()).unwrap_or(5);
+    let frames: usize = arg("--frames")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5)
+        .max(1);
+    let only: Vec<String> = arg("--only")
+        .map(|s| s.split(',').map(str::to_string).collect())
+        .unwrap_or_default();
+    let wanted = |key: &str| only.is_empty() || only.iter().any(|w| key.contains(w.as_str()));
     let out =
         std::path::PathBuf::from(arg("--out").unwrap_or_else(|| "target/bench-render".into()));
     std::fs::create_dir_all(&out).expect("create output dir");
-    for n in sizes {
-        let base_rss = rss_kib("VmRSS:");
-        let t0 = Instant::now();
-        let v = blobs(n);
-        let gen_s = t0.elapsed().as_secs_f64();
-        let raw = out.join(format!("blobs{n}.raw"));
-        if std::fs::metadata(&raw).map(|m| m.len()).unwrap_or(0) != n * n * n {
-            std::fs::write(&raw, v.as_bytes()).expect("write raw");
-        }
-        let volume_bytes = (n * n * n) as f64;
-        let vol = RenderVolume::from_volume(v).expect("volume");
-        let tf = tf();
-        let cam = camera(n, 0);
-        let scene_json = serde_json::json!({
-            "dims": [n, n, n], "raw": raw.file_name().map(|s| s.to_string_lossy().to_string()),
-            "width": W, "height": H,
-            "eye": cam.eye, "target": cam.target, "up": cam.up, "fovy_degrees": 45.0,
-            "azimuth_step_degrees": 2.0, "frames": frames,
-            "sample_distance": 1.0,
-            "tf": tf,
-        });
-        std::fs::write(
-            out.join(format!("scene{n}.json")),
-            serde_json::to_string_pretty(&scene_json).expect("json"),
-        )
-        .expect("write scene");
+    let machine = Machine::detect(rayon::current_num_threads());
+    eprintln!("{}", machine.describe());
 
-        let mut full = RenderSettings::new(tf.clone());
-        full.quality = Quality {
-            image_scale: 1.0,
-            samples_per_voxel: 1.0,
+    // The blobs from above one side (the near face and two sides fill the zoomed frame); the
+    // head from the front, a little to the side, at eye level (it is only 108 voxels tall);
+    // zoomed in from inside, the eye is in the air in front of the face, within the volume's
+    // box (inside the head itself the skin band of the function is brain too: an opaque fog).
+    let blobs_view = Viewpoint {
+        azimuth: 30.0,
+        elevation: 20.0,
+        outside: 0.72,
+        inside: 0.25,
+    };
+    let head_view = Viewpoint {
+        azimuth: 160.0,
+        elevation: 5.0,
+        outside: 0.62,
+        inside: 0.46,
+    };
+    let mut plan = Vec::new();
+    for &n in &sizes {
+        let paths = if n == 256 {
+            vec![Path3::Orbit, Path3::ZoomOutside, Path3::ZoomInside]
+        } else {
+            vec![Path3::Orbit]
         };
-        let (t_full, c_full, f_full) = time_frames(&vol, &full, n, frames);
-        // Working set of volume + renderer (macro cells, classification, tables, one frame).
-        let ws_bytes = (rss_kib("VmHWM:").saturating_sub(base_rss)) as f64 * 1024.0;
-        let mut shaded = full.clone();
-        shaded.shading = Shading::on();
-        let (t_shaded, c_shaded, f_shaded) = time_frames(&vol, &shaded, n, frames);
-        let mut inter = full.clone();
-        inter.quality = INTERACTIVE;
-        let (t_inter, c_inter, f_inter) = time_frames(&vol, &inter, n, frames);
-        let mut reference = full.clone();
-        reference.quality.samples_per_voxel = 8.0;
-        let (_, _, f_ref) = time_frames(&vol, &reference, n, 1);
-        let mut shaded_ref = shaded.clone();
-        shaded_ref.quality.samples_per_voxel = 8.0;
-        let (_, _, f_sref) = time_frames(&vol, &shaded_ref, n, 1);
-        for (name, f) in [
-            ("full", &f_full),
-            ("shaded", &f_shaded),
-            ("interactive", &f_inter),
-            ("reference8", &f_ref),
-        ] {
-            let _ = voltile_formats::image::write_png(
-                &out.join(format!("voltile_{name}_{n}.png")),
-                f.width,
-                f.height,
-                voltile_formats::image::PixelFormat::Rgba8,
-                &f.pixels,
-            );
-        }
-        let result = serde_json::json!({
-            "size": n,
-            "generate_s": gen_s,
-            "fps_full": 1.0 / t_full,
-            "fps_shaded": 1.0 / t_shaded,
-            "fps_interactive": 1.0 / t_inter,
-            "cpu_ms_full": c_full * 1e3,
-            "cpu_ms_shaded": c_shaded * 1e3,
-            "cpu_ms_interactive": c_inter * 1e3,
-            "interactive_quality": {"image_scale": INTERACTIVE.image_scale, "samples_per_voxel": INTERACTIVE.samples_per_voxel},
-            "psnr_full_vs_ref8": psnr(&f_full, &f_ref, false),
-            "psnr_shaded_vs_ref8": psnr(&f_shaded, &f_sref, false),
-            "psnr_interactive_vs_ref8": psnr(&f_inter, &f_ref, false),
-            "psnr_fg_full_vs_ref8": psnr(&f_full, &f_ref, true),
-            "psnr_fg_shaded_vs_ref8": psnr(&f_shaded, &f_sref, true),
-            "psnr_fg_interactive_vs_ref8": psnr(&f_inter, &f_ref, true),
-            "renderer_bytes": vol.bytes(),
-            "volume_bytes": volume_bytes,
-            "working_set_ratio": vol.bytes() as f64 / volume_bytes,
-            "peak_working_set_ratio": ws_bytes / volume_bytes,
-            "samples_full": f_full.stats.samples,
+        plan.push(Planned {
+            key: format!("blobs{n}-u8"),
+            title: format!("blobs {n}³ u8"),
+            dtype: "u8",
+            tf: blobs_tf(),
+            from: blobs_view,
+            paths,
+            make: Box::new(move || AnyVolume::U8(common::blobs(n))),
         });
-        println!("{}", serde_json::to_string(&result).expect("json"));
-        drop(vol);
+        if n >= 512 {
+            plan.push(Planned {
+                key: format!("blobs{n}-f32"),
+                title: format!("blobs {n}³ f32"),
+                dtype: "f32",
+                tf: blobs_tf(),
+                from: blobs_view,
+                paths: vec![Path3::Orbit],
+                make: Box::new(move || AnyVolume::F32(common::blobs_field(n))),
+            });
+        }
     }
+    plan.push(Planned {
+        key: "ct256x108-i16".into(),
+        title: "CT head 256² × 108 i16".into(),
+        dtype: "i16",
+        tf: common::ct_tf(),
+        from: head_view,
+        paths: vec![Path3::ZoomOutside, Path3::ZoomInside],
+        make: Box::new(|| AnyVolume::I16(common::ct_head(Dims::new(256, 256, 108)))),
+    });
+    for p in plan {
+        let paths: Vec<Path3> = (p.paths.iter().copied())
+            .filter(|path| wanted(&format!("{}-{}", p.key, path.key())))
+            .collect();
+        if paths.is_empty() {
+            continue;
+        }
+        let (data, vol) = p.load(&out);
+        for path in paths {
+            run_case(&out, &data, &vol, path, frames);
+        }
+    }
+    let after = cpu::load_average();
+    let mut m = serde_json::to_value(&machine).expect("json");
+    m["load_after"] = serde_json::json!(after);
+    eprintln!(
+        "load average after: {}",
+        after.map_or("unknown".into(), |l| format!(
+            "{:.2} {:.2} {:.2}",
+            l[0], l[1], l[2]
+        ))
+    );
+    std::fs::write(out.join("machine.json"), format!("{m}\n")).expect("write machine.json");
 }

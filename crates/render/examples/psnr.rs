@@ -9,41 +9,16 @@
 //! `bench/render/psnr.sh` runs it and is what `bench/render/PSNR.md` reports.
 #![allow(clippy::unwrap_used)]
 
+use voltile_core::Dims;
 use voltile_core::camera::Camera;
 use voltile_core::tf::{ControlPoint, TransferFunction};
-use voltile_core::{Dims, Volume};
-use voltile_formats::synth_ct::{self, CtPhantom};
 use voltile_render::*;
 
 mod common;
-use common::{blobs, cpu_seconds, psnr};
-
-fn ct_head(n: u64) -> Volume<i16> {
-    let d = Dims::new(n, n, n);
-    Volume::from_fn(d, |x, y, z| {
-        synth_ct::voxel_value(CtPhantom::Head, d, x, y, z)
-    })
-}
+use common::{blobs, cpu_seconds, ct_head, ct_tf, psnr};
 
 fn point(value: f64, rgba: [f32; 4]) -> ControlPoint {
     ControlPoint { value, rgba }
-}
-
-/// Skin faint, bone opaque: the kind of function that shows rings (a narrow opacity rise).
-fn ct_tf() -> TransferFunction {
-    TransferFunction::from_points(
-        [-1024.0, 3071.0],
-        vec![
-            point(-1024.0, [0.0, 0.0, 0.0, 0.0]),
-            point(-300.0, [0.0, 0.0, 0.0, 0.0]),
-            point(-100.0, [0.9, 0.6, 0.5, 0.12]),
-            point(100.0, [0.9, 0.6, 0.5, 0.12]),
-            point(200.0, [0.9, 0.6, 0.5, 0.0]),
-            point(300.0, [0.95, 0.92, 0.85, 0.0]),
-            point(500.0, [0.97, 0.95, 0.9, 0.9]),
-            point(3071.0, [1.0, 1.0, 1.0, 1.0]),
-        ],
-    )
 }
 
 fn blobs_tf() -> TransferFunction {
@@ -59,18 +34,6 @@ fn blobs_tf() -> TransferFunction {
     )
 }
 
-fn cpu_name() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split_once(':'))
-                .map(|(_, v)| v.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into())
-}
-
 fn main() {
     let a: Vec<String> = std::env::args().collect();
     let n: u64 = a.get(1).and_then(|s| s.parse().ok()).unwrap_or(160);
@@ -84,7 +47,7 @@ fn main() {
         (
             "CT head (i16 HU)",
             "ct",
-            RenderVolume::from_volume(ct_head(n)).unwrap(),
+            RenderVolume::from_volume(ct_head(Dims::new(n, n, n))).unwrap(),
             ct_tf(),
             // From the front (+y), a little to the side and above.
             Camera::orbit([c; 3], n as f64 * 1.9, 160.0, 15.0),
@@ -97,7 +60,10 @@ fn main() {
             Camera::orbit([c; 3], n as f64 * 1.9, 30.0, 20.0),
         ),
     ];
-    println!("CPU: {}; volumes {n}³, images {side}×{side}", cpu_name());
+    println!(
+        "{}; volumes {n}³, images {side}×{side}",
+        voltile_core::cpu::Machine::detect(rayon::current_num_threads()).describe()
+    );
     println!();
     println!(
         "| volume | shading | samples/voxel | PSNR off (dB) | PSNR on (dB) | gain | 4×4 low-pass PSNR off | on | gain | CPU ms off | CPU ms on |"
