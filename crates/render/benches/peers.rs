@@ -136,7 +136,7 @@ fn rss_kib(field: &str) -> u64 {
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// PSNR over RGB of the pixels where either image is not black background (the volume's
@@ -168,14 +168,23 @@ struct Timed {
     first: Frame,
 }
 
-/// One warm-up frame (`cams[0]`, also the image kept), then one timed frame per further camera.
-fn time_frames(vol: &RenderVolume, s: &RenderSettings, cams: &[Camera]) -> Timed {
+fn render_one(vol: &RenderVolume, s: &RenderSettings, cam: &Camera) -> Frame {
     let scene = Scene {
         context: vol,
         lens: None,
         settings: s.clone(),
     };
-    let first = render(&scene, &View::new(cams[0], W, H)).expect("render");
+    render(&scene, &View::new(*cam, W, H)).expect("render")
+}
+
+/// One warm-up frame (`cams[0]`, also the image kept), then one timed frame per further camera.
+fn time_frames(vol: &RenderVolume, s: &RenderSettings, cams: &[Camera]) -> Timed {
+    let first = render_one(vol, s, &cams[0]);
+    let scene = Scene {
+        context: vol,
+        lens: None,
+        settings: s.clone(),
+    };
     let mut times = Vec::new();
     let mut samples = 0;
     let c0 = common::cpu_seconds();
@@ -321,10 +330,10 @@ fn run_case(out: &Path, d: &Data, vol: &RenderVolume, path: Path3, frames: usize
             "image_scale": INTERACTIVE.image_scale, "samples_per_voxel": INTERACTIVE.samples_per_voxel});
         let mut reference = full.clone();
         reference.quality.samples_per_voxel = 8.0;
-        let f_ref = time_frames(vol, &reference, &cams[..1]).first;
+        let f_ref = render_one(vol, &reference, &cams[0]);
         let mut shaded_ref = shaded.clone();
         shaded_ref.quality.samples_per_voxel = 8.0;
-        let f_sref = time_frames(vol, &shaded_ref, &cams[..1]).first;
+        let f_sref = render_one(vol, &shaded_ref, &cams[0]);
         write_png(&out.join(format!("voltile_reference8_{key}.png")), &f_ref);
         let p = |a: &Frame, b: &Frame| common::psnr(a, b, 1);
         result["psnr"] = serde_json::json!({
