@@ -24,6 +24,10 @@ scenes=(
   "AVX2-unshaded|VOLTILE_NO_AVX512=1|"
   "AVX2-MIP|VOLTILE_NO_AVX512=1 MIP=1|"
   "VOLTILE_NO_AVX2=1|VOLTILE_NO_AVX2=1|"
+  "interactive||x 0.5 0.35"
+  "ZOOM=out|ZOOM=out|"
+  "ZOOM=in|ZOOM=in|"
+  "shaded-ZOOM=out|ZOOM=out|shaded"
 )
 out=$(mktemp)
 echo "load average at start: $(cut -d' ' -f1-3 /proc/loadavg)"
@@ -44,11 +48,11 @@ for s in "${scenes[@]}"; do
   done
 done
 echo "load average at end: $(cut -d' ' -f1-3 /proc/loadavg)"
-python3 - "$out" <<'PY'
+python3 - "$out" "$size" <<'PY'
 import sys, statistics
 rows = [l.split() for l in open(sys.argv[1])]
 names = list(dict.fromkeys(r[0] for r in rows))
-print("| scene (256³ u8, 1 thread) | old CPU ms/frame (runs) | median | new CPU ms/frame (runs) | median | new / old | samples equal |")
+print(f"| scene ({sys.argv[2]}³ u8, 1 thread) | old CPU ms/frame (runs) | median | new CPU ms/frame (runs) | median | new / old | samples equal |")
 print("|---|---|---|---|---|---|---|")
 for n in names:
     o = [float(r[3]) for r in rows if r[0] == n and r[1] == "old"]

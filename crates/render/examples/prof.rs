@@ -1,7 +1,8 @@
 //! Profiling helper: renders the bench scene repeatedly and prints CPU milliseconds per frame
 //! (process user + system time, so it is meaningful on a loaded machine).
 //! `cargo run --release -p voltile-render --example prof -- SIZE FRAMES [shaded] [spv] [scale]`
-//! (`VOXEL=u16|i16|f32`: the volume in another type; `LENS=1`: a level-1 context with a level-0
+//! (`VOXEL=u16|i16|f32`: the volume in another type; `ZOOM=out|in`: zoomed in from outside
+//! or inside; `LENS=1`: a level-1 context with a level-0
 //! lens over the middle half; `TF_2D=1`: a 2D transfer function; `MIP=1`: maximum intensity
 //! projection; `JITTER=0`: no jittered ray starts; `VOLTILE_NO_AVX2=1`: the scalar path).
 #![allow(clippy::unwrap_used)]
@@ -141,7 +142,14 @@ fn main() {
         lens: lens.as_ref(),
         settings: s,
     };
-    let cam = Camera::orbit([c as f64; 3], 2.2 * n as f64, 30.0, 20.0);
+    // ZOOM=out / in: the volume filling the frame, the eye just outside it or inside it (the
+    // render bench's zoomed-in cameras).
+    let distance = match std::env::var("ZOOM").as_deref() {
+        Ok("out") => 0.72,
+        Ok("in") => 0.25,
+        _ => 2.2,
+    };
+    let cam = Camera::orbit([c as f64; 3], distance * n as f64, 30.0, 20.0);
     let view = View::new(cam, 1024, 768);
     let _ = render(&scene, &view).expect("render");
     let t0 = cpu_seconds();

@@ -164,23 +164,33 @@ fn upscale(small: &Frame, inner: &View, outer: &View) -> Frame {
         })
         .collect();
     let row_bytes = small.width as usize * 4;
+    let width = ow.width as usize * 4;
+    // Across, once per row of the small image: each output column's two taps blended, 8-bit
+    // fixed point (at most 255 · 256, so it fits u16). Each small row serves 1 / scale output
+    // rows, and the pass down them is then a plain loop over arrays (it vectorises).
+    let mut across = vec![0u16; ih as usize * width];
+    across
+        .par_chunks_mut(width)
+        .zip(small.pixels.par_chunks(row_bytes))
+        .for_each(|(h, src)| {
+            for (hp, &(xa, xb, tx)) in h.chunks_exact_mut(4).zip(&cols) {
+                for k in 0..4 {
+                    hp[k] = (src[xa + k] as u32 * (256 - tx) + src[xb + k] as u32 * tx) as u16;
+                }
+            }
+        });
     out.pixels
-        .par_chunks_mut(ow.width as usize * 4)
+        .par_chunks_mut(width)
         .enumerate()
         .for_each(|(y, row)| {
             let (ya, yb, ty) = taps(ow.y + y as u32, sy, inner.full_height, inner.window.y, ih);
-            let (ya, yb) = (ya * row_bytes, yb * row_bytes);
-            let (ra, rb) = (
-                &small.pixels[ya..ya + row_bytes],
-                &small.pixels[yb..yb + row_bytes],
+            let (top, bot) = (
+                &across[ya * width..(ya + 1) * width],
+                &across[yb * width..(yb + 1) * width],
             );
-            for (px, &(xa, xb, tx)) in row.chunks_exact_mut(4).zip(&cols) {
-                for k in 0..4 {
-                    // 8-bit fixed-point bilinear weights.
-                    let top = ra[xa + k] as u32 * (256 - tx) + ra[xb + k] as u32 * tx;
-                    let bot = rb[xa + k] as u32 * (256 - tx) + rb[xb + k] as u32 * tx;
-                    px[k] = ((top * (256 - ty) + bot * ty + (1 << 15)) >> 16) as u8;
-                }
+            let (wa, wb) = (256 - ty, ty);
+            for ((px, &a), &b) in row.iter_mut().zip(top).zip(bot) {
+                *px = ((a as u32 * wa + b as u32 * wb + (1 << 15)) >> 16) as u8;
             }
         });
     out
@@ -251,4 +261,70 @@ pub fn probe(
             t,
         }
     }))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use voltile_core::camera::{Camera, PixelRect};
+
+    /// The two-pass upscale (across once per small row, then down) gives, byte for byte, the
+    /// bilinear blend written out per output pixel: the two taps of the whole-image position in
+    /// each direction (clamped at the small image's edges), 8-bit weights, rounded once. For
+    /// the whole image and for a tile, at several scales.
+    #[test]
+    fn the_upscale_is_the_bilinear_blend_of_each_pixel() {
+        let cam = Camera::look_at([0.0, -5.0, 0.0], [0.0; 3], [0.0, 0.0, 1.0]);
+        let whole = View::new(cam, 203, 131);
+        for view in [whole.clone(), whole.tile(PixelRect::new(37, 20, 90, 77))] {
+            for scale in [0.35f32, 0.5, 0.77] {
+                let inner = scaled_view(&view, scale);
+                let mut small = Frame::new(inner.window.width, inner.window.height);
+                let mut seed = 12345u32;
+                for b in small.pixels.iter_mut() {
+                    seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    *b = (seed >> 24) as u8;
+                }
+                let out = upscale(&small, &inner, &view);
+                // One direction's taps: small-window indices of the two pixels and the weight.
+                let tap = |o: u32, full_out: u32, full_in: u32, w0: u32, wn: u32| {
+                    let f = (o as f64 + 0.5) * full_in as f64 / full_out as f64 - 0.5;
+                    let t = ((f - f.floor()) * 256.0).round() as u32;
+                    let at = |i: f64| {
+                        let i = (i as i64).clamp(0, full_in as i64 - 1) - w0 as i64;
+                        i.clamp(0, wn as i64 - 1) as u32
+                    };
+                    (at(f.floor()), at(f.floor() + 1.0), t)
+                };
+                let w = view.window;
+                for y in 0..w.height {
+                    let (ya, yb, ty) = tap(
+                        w.y + y,
+                        view.full_height,
+                        inner.full_height,
+                        inner.window.y,
+                        small.height,
+                    );
+                    for x in 0..w.width {
+                        let (xa, xb, tx) = tap(
+                            w.x + x,
+                            view.full_width,
+                            inner.full_width,
+                            inner.window.x,
+                            small.width,
+                        );
+                        let (a, b) = (small.pixel(xa, ya), small.pixel(xb, ya));
+                        let (c, d) = (small.pixel(xa, yb), small.pixel(xb, yb));
+                        let want: [u8; 4] = std::array::from_fn(|k| {
+                            let top = a[k] as u32 * (256 - tx) + b[k] as u32 * tx;
+                            let bot = c[k] as u32 * (256 - tx) + d[k] as u32 * tx;
+                            ((top * (256 - ty) + bot * ty + (1 << 15)) >> 16) as u8
+                        });
+                        assert_eq!(out.pixel(x, y), want, "scale {scale} pixel ({x}, {y})");
+                    }
+                }
+            }
+        }
+    }
 }
