@@ -117,9 +117,6 @@ pub(crate) struct Ctx<'a, T> {
     pub grid: &'a Grid<'a, T>,
     /// Chebyshev distance to the nearest cell that must be sampled, per macro cell.
     pub dist: &'a [u8],
-    /// Per macro cell that must be sampled: Chebyshev distance to the nearest one that need not
-    /// be (`Classification::inside`).
-    pub inside: &'a [u8],
     pub cells_n: [usize; 3],
     pub dt: f32,
     pub lut: &'a Lut,

@@ -340,7 +340,6 @@ fn packet_ctx<'a, T: PacketVoxel>(
     Some(Ctx {
         grid,
         dist: &p.class.dist,
-        inside: &p.class.inside,
         cells_n: p.cells_n,
         dt: p.dt,
         lut: &p.lut,

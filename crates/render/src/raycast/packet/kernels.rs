@@ -89,42 +89,6 @@ pub(crate) fn march_mip<T: PacketVoxel>(
     }
 }
 
-/// `table[idx]` per lane as one vector per channel (`[__m256; 4]`): each lane's entry read
-/// whole (one 16-byte load) and the eight entries transposed, instead of one gather per channel;
-/// the indices clamped to the table first. The same values as four `gather_f32`. A macro, not
-/// a function, so that it is always inlined into the kernel that uses it (rustc does not inline
-/// it as a `#[target_feature]` function, and `#[inline(always)]` is refused there): it expands
-/// inside that kernel, whose target features its intrinsics need.
-macro_rules! table_rgba {
-    ($table:expr, $idx:expr) => {{
-        let table: &[[f32; 4]] = $table;
-        let last = table.len().saturating_sub(1);
-        let i = store_i($idx);
-        let row = |l: usize| {
-            let e = table
-                .get((i[l] as u32 as usize).min(last))
-                .copied()
-                .unwrap_or([0.0; 4]);
-            _mm_setr_ps(e[0], e[1], e[2], e[3])
-        };
-        // Lanes l and l + 4 share a register; a 4 × 4 transpose in each 128-bit half.
-        let a = _mm256_set_m128(row(4), row(0));
-        let b = _mm256_set_m128(row(5), row(1));
-        let c = _mm256_set_m128(row(6), row(2));
-        let d = _mm256_set_m128(row(7), row(3));
-        let t0 = _mm256_unpacklo_ps(a, b);
-        let t1 = _mm256_unpackhi_ps(a, b);
-        let t2 = _mm256_unpacklo_ps(c, d);
-        let t3 = _mm256_unpackhi_ps(c, d);
-        [
-            _mm256_shuffle_ps::<0x44>(t0, t2),
-            _mm256_shuffle_ps::<0xEE>(t0, t2),
-            _mm256_shuffle_ps::<0x44>(t1, t3),
-            _mm256_shuffle_ps::<0xEE>(t1, t3),
-        ]
-    }};
-}
-
 /// The kernels, compiled once per build ([`Isa`]): the same source with different target
 /// features.
 macro_rules! kernels {
@@ -172,6 +136,37 @@ macro_rules! kernels {
             unsafe {
                 _mm256_i32gather_ps::<4>(table.as_ptr(), i)
             }
+        }
+
+        /// `table[idx]` per lane as one vector per channel: each lane's entry read whole (one
+        /// 16-byte load) and the eight entries transposed, instead of one gather per channel;
+        /// the indices clamped to the table first. The same values as four `gather_f32`.
+        #[target_feature(enable = $features)]
+        fn table_rgba(table: &[[f32; 4]], idx: __m256i) -> [__m256; 4] {
+            let last = table.len().saturating_sub(1);
+            let i = store_i(idx);
+            let row = |l: usize| {
+                let e = table
+                    .get((i[l] as u32 as usize).min(last))
+                    .copied()
+                    .unwrap_or([0.0; 4]);
+                _mm_setr_ps(e[0], e[1], e[2], e[3])
+            };
+            // Lanes l and l + 4 share a register; a 4 × 4 transpose in each 128-bit half.
+            let a = _mm256_set_m128(row(4), row(0));
+            let b = _mm256_set_m128(row(5), row(1));
+            let c = _mm256_set_m128(row(6), row(2));
+            let d = _mm256_set_m128(row(7), row(3));
+            let t0 = _mm256_unpacklo_ps(a, b);
+            let t1 = _mm256_unpackhi_ps(a, b);
+            let t2 = _mm256_unpacklo_ps(c, d);
+            let t3 = _mm256_unpackhi_ps(c, d);
+            [
+                _mm256_shuffle_ps::<0x44>(t0, t2),
+                _mm256_shuffle_ps::<0xEE>(t0, t2),
+                _mm256_shuffle_ps::<0x44>(t1, t3),
+                _mm256_shuffle_ps::<0xEE>(t1, t3),
+            ]
         }
 
         /// The four bytes at `data[addr .. addr + 4]` per lane as a little-endian u32, the addresses
@@ -438,25 +433,18 @@ macro_rules! kernels {
                 Some((pending, valid))
             }
 
-            /// The sample positions at index `k`, clamped to the grid.
-            #[target_feature(enable = $features)]
-            #[inline]
-            fn position(&self, k: f32) -> [__m256; 3] {
-                let tv = _mm256_set1_ps(k * self.dt);
-                std::array::from_fn(|a| {
-                    fclamp(
-                        _mm256_add_ps(self.o[a], _mm256_mul_ps(self.d[a], tv)),
-                        self.cmax[a],
-                    )
-                })
-            }
-
             /// The sample positions at index `k` (clamped to the grid), their macro cells (per
             /// axis, and as an index) and the cells' distances from `dist` (0: to be sampled).
             #[target_feature(enable = $features)]
             #[inline]
             fn locate(&self, dist: &[u8], k: f32) -> ([__m256; 3], [__m256i; 3], __m256i, __m256i) {
-                let c = self.position(k);
+                let tv = _mm256_set1_ps(k * self.dt);
+                let c: [__m256; 3] = std::array::from_fn(|a| {
+                    fclamp(
+                        _mm256_add_ps(self.o[a], _mm256_mul_ps(self.d[a], tv)),
+                        self.cmax[a],
+                    )
+                });
                 let ci: [__m256i; 3] = std::array::from_fn(|a| {
                     _mm256_min_epi32(
                         _mm256_cvttps_epi32(_mm256_mul_ps(c[a], self.inv_cell)),
@@ -636,39 +624,22 @@ macro_rules! kernels {
 
             // First sample index of any live lane.
             let mut k = walk.first(live);
-            // Sample indices below this one lie, for every lane that was valid when it was set,
-            // in a cube of cells that must all be sampled: they are sampled without looking up
-            // their cells. (Whatever it is, the pixels are the same: a lane's extra sample in
-            // a cell that need not be sampled adds nothing, as above; it only saves work.)
-            let mut dense_end = f32::NEG_INFINITY;
             while k.is_finite() {
                 let Some(lanes) = walk.lanes(&mut k, live) else {
                     continue;
                 };
                 let valid = lanes.1;
-                let c = if k < dense_end {
-                    walk.position(k)
-                } else {
-                    let (c, ci, cell, r) = walk.locate(ctx.dist, k);
-                    let busy = _mm256_and_ps(
-                        valid,
-                        _mm256_castsi256_ps(_mm256_cmpeq_epi32(r, _mm256_setzero_si256())),
-                    );
-                    let busy_bits = _mm256_movemask_ps(busy);
-                    if busy_bits == 0 {
-                        // No lane must sample here: step or jump to the first sample any lane
-                        // may need (each valid lane's distance r ≥ 1).
-                        k = walk.skip(k, lanes, ci, r);
-                        continue;
-                    }
-                    if busy_bits == _mm256_movemask_ps(valid) {
-                        // Every valid lane is in data: the samples until the first of them
-                        // leaves the cube of sampled cells around its cell (radius `inside`
-                        // ≥ 1) need no lookup.
-                        dense_end = walk.jump_target(lanes, ci, gather_u8(ctx.inside, cell));
-                    }
-                    c
-                };
+                let (c, ci, _, r) = walk.locate(ctx.dist, k);
+                let busy = _mm256_and_ps(
+                    valid,
+                    _mm256_castsi256_ps(_mm256_cmpeq_epi32(r, _mm256_setzero_si256())),
+                );
+                if _mm256_movemask_ps(busy) == 0 {
+                    // No lane must sample here: step or jump to the first sample any lane may
+                    // need (each valid lane's distance r ≥ 1).
+                    k = walk.skip(k, lanes, ci, r);
+                    continue;
+                }
 
                 // Sample every valid lane at k.
                 let (i, base, f) = walk.cells(&c);
@@ -707,7 +678,7 @@ macro_rules! kernels {
                 }
                 let entry = _mm256_add_epi32(row, vi);
                 let s: [__m256; 4] = if ctx.table_loads {
-                    table_rgba!(&lut.rgba, entry)
+                    table_rgba(&lut.rgba, entry)
                 } else {
                     let v4 = _mm256_slli_epi32::<2>(entry);
                     std::array::from_fn(|ch| {
@@ -928,14 +899,9 @@ mod tests {
         );
         let lut = Lut::new(&tf, 1.0);
         let spec = [0.0f32; SPEC_N + 1];
-        // Cubes of sampled cells of radius 1 (a packet looks up every cell it enters) and 255
-        // (it crosses the whole segment without a lookup): the same pixels.
-        let inside_one = vec![1u8; dist.len()];
-        let inside_far = vec![255u8; dist.len()];
         let ctx = Ctx {
             grid: &grid,
             dist: &dist,
-            inside: &inside_one,
             cells_n,
             dt: 0.5,
             lut: &lut,
@@ -976,26 +942,14 @@ mod tests {
         });
         assert!(want.iter().all(|a| a[3] > 0.3), "{want:?}");
         // Both ways of reading the table: gathers per channel, and a load per lane.
-        for (table_loads, inside) in [
-            (false, &inside_one),
-            (true, &inside_one),
-            (true, &inside_far),
-        ] {
-            let ctx = Ctx {
-                table_loads,
-                inside,
-                ..ctx
-            };
+        for table_loads in [false, true] {
+            let ctx = Ctx { table_loads, ..ctx };
             for isa in crate::raycast::packet::builds() {
                 let mut q = p;
                 march(&ctx, &mut q, false, false, isa);
                 for (l, w) in want.iter().enumerate() {
                     let got = [q.acc[0][l], q.acc[1][l], q.acc[2][l], q.acc[3][l]];
-                    assert_eq!(
-                        &got, w,
-                        "{isa:?} lane {l}, table loads {table_loads}, inside {}",
-                        inside[0]
-                    );
+                    assert_eq!(&got, w, "{isa:?} lane {l}, table loads {table_loads}");
                 }
             }
         }
