@@ -4,7 +4,7 @@
 //! (`VOXEL=u16|i16|f32`: the volume in another type; `ZOOM=out|in`: zoomed in from outside
 //! or inside; `LENS=1`: a level-1 context with a level-0
 //! lens over the middle half; `TF_2D=1`: a 2D transfer function; `MIP=1`: maximum intensity
-//! projection; `JITTER=0`: no jittered ray starts; `VOLTILE_NO_AVX2=1`: the scalar path).
+//! projection; `ISO=v`: an isosurface at v of 0..255; `JITTER=0`: no jittered ray starts; `VOLTILE_NO_AVX2=1`: the scalar path).
 #![allow(clippy::unwrap_used)]
 
 use voltile_core::Volume;
@@ -136,6 +136,15 @@ fn main() {
     // MIP=1: maximum intensity projection instead of compositing.
     if std::env::var_os("MIP").is_some() {
         s.mode = RenderMode::Mip;
+    }
+    // ISO=value: an isosurface at that value (of the 0..255 field).
+    if let Some(v) = std::env::var("ISO")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+    {
+        s.mode = RenderMode::Isosurface {
+            value: lo + (hi - lo) * v / 255.0,
+        };
     }
     let scene = Scene {
         context: &vol,

@@ -1,9 +1,9 @@
 //! CPU volume ray caster for Voltile (seed §3.2–3.5): direct volume rendering (front-to-back
 //! compositing, trilinear sampling, post-classification through the transfer function, early ray
 //! termination, empty-space skipping over 4³ macro cells checked against the current transfer
-//! function; composite rays marched in AVX2 packets of eight where the CPU has it, bit-identical
-//! to the scalar path), maximum intensity projection, shaded isosurfaces (first hit +
-//! bisection), Blinn-Phong shading with gradient normals, a context volume plus a finer lens
+//! function), maximum intensity projection, shaded isosurfaces (first hit + bisection), all
+//! three marched in AVX2 packets of eight where the CPU has it, bit-identical to the scalar
+//! path, Blinn-Phong shading with gradient normals, a context volume plus a finer lens
 //! volume in one image, up to six clip planes and a crop box with optional cut faces,
 //! axis-aligned and oblique slice images, probing, overlays, tiles and stereo (through [`View`]), and quality control (image scale ×
 //! samples per voxel, a progressive sequence and an adaptive controller).
@@ -277,7 +277,7 @@ mod tests {
     fn the_upscale_is_the_bilinear_blend_of_each_pixel() {
         let cam = Camera::look_at([0.0, -5.0, 0.0], [0.0; 3], [0.0, 0.0, 1.0]);
         let whole = View::new(cam, 203, 131);
-        for view in [whole.clone(), whole.tile(PixelRect::new(37, 20, 90, 77))] {
+        for view in [whole, whole.tile(PixelRect::new(37, 20, 90, 77))] {
             for scale in [0.35f32, 0.5, 0.77] {
                 let inner = scaled_view(&view, scale);
                 let mut small = Frame::new(inner.window.width, inner.window.height);

@@ -36,7 +36,7 @@ pub(crate) use frame::{BrickClip, FramePrep, PixelOut, finish_pixel};
 #[cfg(test)]
 pub(crate) use packet::builds as packet_builds;
 
-use crate::scene::{Frame, FrameStats, RenderMode};
+use crate::scene::{Frame, FrameStats};
 use rayon::prelude::*;
 
 /// Rows per parallel band.
@@ -65,13 +65,10 @@ pub(crate) fn render_window_into<P: PixelOut>(prep: &FramePrep<'_>, pixels: &mut
     let bg = s.background;
     // Full-image pixel rectangle that can see any volume; rays outside it miss every box.
     let bounds = prep.screen_bounds();
-    // Packets of 4 × 2 pixels for composite and MIP rays.
-    let packets = match (prep.simd, s.mode) {
-        (Some(isa), RenderMode::Composite | RenderMode::Mip) => {
-            packet::render_packets(prep, isa, bounds, pixels)
-        }
-        _ => None,
-    };
+    // Packets of 4 × 2 pixels (every mode) where this CPU runs them.
+    let packets = prep
+        .simd
+        .and_then(|isa| packet::render_packets(prep, isa, bounds, pixels));
     match packets {
         Some(samples) => samples,
         None => {

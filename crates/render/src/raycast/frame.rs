@@ -6,7 +6,7 @@
 //! slice planes). [`finish_pixel`] puts a ray's colour over the background.
 
 use super::classify::{Prep, prepare};
-use super::integrate::{Iso, Mip, ShadeRay, run_composite};
+use super::integrate::{Iso, Mip, ShadeRay, iso_refine, run_composite};
 use super::intervals::{RaySegs, busy_range};
 use super::packet;
 use super::traverse::{VoxRay, clamp3, traverse};
@@ -18,8 +18,8 @@ use voltile_core::camera::{Basis, Vec3, length, scale, sub};
 /// Everything prepared for one frame.
 pub(crate) struct FramePrep<'a> {
     pub preps: Vec<Prep<'a>>,
-    /// Composite and MIP rays go in packets of eight where they can, with this build (`None`:
-    /// one by one; AVX2 missing or switched off).
+    /// Rays go in packets of eight where they can (composite, MIP and isosurface), with this
+    /// build (`None`: one by one; AVX2 missing or switched off).
     pub simd: Option<packet::Isa>,
     pub scene: &'a Scene<'a>,
     pub view: View,
@@ -342,6 +342,96 @@ impl<'a> FramePrep<'a> {
         [0.0; 4]
     }
 
+    /// An isosurface ray that starts inside the surface (value ≥ `iso` where it enters volume
+    /// `vol` at `first`: camera inside, or a clip plane / crop box / the volume's box cutting the
+    /// surface) shows the cut face as a cap, shaded with the face's normal: its colour, else
+    /// `None`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn iso_cap(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        vol: usize,
+        first: f64,
+        tmin: f64,
+        iso: f32,
+        shade: ShadeRay,
+    ) -> Option<[f32; 4]> {
+        let p = &self.preps[vol];
+        let ray = VoxRay::new(p.vol, o, d);
+        let v0 = with_grid!(p, g => g.sample(ray.at(first as f32)));
+        if !(v0 >= iso) {
+            return None;
+        }
+        let (lo, hi) = p.vol.bounds();
+        let nrm = self.entry_normal(o, d, lo, hi, tmin);
+        let c = p.lut.straight[p.lut.index(iso)];
+        let mut rgb = [c[0], c[1], c[2]];
+        if self.scene.settings.shading.enabled
+            && let Some((diff, spec)) = shade.light(nrm.map(|x| x as f32), &p.spec)
+        {
+            rgb = rgb.map(|x| x * diff + spec);
+        }
+        Some([rgb[0], rgb[1], rgb[2], 1.0])
+    }
+
+    /// The colour of the isosurface hit at `t` along the ray in volume `vol`: the isovalue's
+    /// colour, lit with the normal of the gradient there when shading is on; opaque.
+    pub(super) fn iso_color(
+        &self,
+        vol: usize,
+        o: Vec3,
+        d: Vec3,
+        t: f32,
+        iso: f32,
+        shade: ShadeRay,
+    ) -> [f32; 4] {
+        let p = &self.preps[vol];
+        let ray = VoxRay::new(p.vol, o, d);
+        let gr = with_grid!(p, g => g.gradient(g_clamp(&g, ray.at(t))));
+        let c = p.lut.straight[p.lut.index(iso)];
+        let is = p.inv_spacing;
+        let gw = [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]];
+        let mut rgb = [c[0], c[1], c[2]];
+        if self.scene.settings.shading.enabled
+            && let Some((diff, spec)) = shade.light(gw, &p.spec)
+        {
+            rgb = rgb.map(|x| x * diff + spec);
+        }
+        [rgb[0], rgb[1], rgb[2], 1.0]
+    }
+
+    /// The crossing of a packet lane's isosurface march in volume `vol`, refined by the scalar
+    /// bisection between its samples `(t0, v0)` and the one at `t1`: `(t, samples taken)`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn iso_hit(
+        &self,
+        vol: usize,
+        o: Vec3,
+        d: Vec3,
+        iso: f32,
+        before: (f32, f32),
+        t1: f32,
+    ) -> (f32, u64) {
+        let p = &self.preps[vol];
+        let ray = VoxRay::new(p.vol, o, d);
+        let mut n = 0;
+        let t = with_grid!(p, g => iso_refine(&g, &ray, p.dt, iso, before, t1, &mut n));
+        (t, n)
+    }
+
+    /// An isosurface ray that met no surface: the slice plane shown in the view where it has
+    /// one, else nothing.
+    pub(super) fn iso_end(&self, o: Vec3, d: Vec3, slice_t: Option<f64>) -> [f32; 4] {
+        let at = |t: f64| voltile_core::camera::add(o, voltile_core::camera::scale(d, t));
+        if let Some(ts) = slice_t
+            && let Some(c) = self.straight_at(at(ts))
+        {
+            return [c[0], c[1], c[2], 1.0];
+        }
+        [0.0; 4]
+    }
+
     /// A composite ray's end: a slice plane shown in the view, under what was accumulated.
     pub(super) fn composite_end(
         &self,
@@ -463,27 +553,9 @@ impl<'a> FramePrep<'a> {
             }
             RenderMode::Isosurface { value } => {
                 let iso = value as f32;
-                // A ray that starts inside the surface (value ≥ isovalue where it enters the
-                // volume: camera inside, or a clip plane / crop box / the volume's box cutting
-                // the surface) shows the cut face as a cap, shaded with the face's normal.
-                let v0 = {
-                    let p = &self.preps[segs[0].vol];
-                    let ray = VoxRay::new(p.vol, o, d);
-                    with_grid!(p, g => g.sample(ray.at(first as f32)))
-                };
-                if v0 >= iso {
-                    let p = &self.preps[segs[0].vol];
-                    let (lo, hi) = p.vol.bounds();
-                    let nrm = self.entry_normal(o, d, lo, hi, tmin);
-                    let c = p.lut.straight[p.lut.index(iso)];
-                    let mut rgb = [c[0], c[1], c[2]];
-                    if s.shading.enabled
-                        && let Some((diff, spec)) = shade.light(nrm.map(|x| x as f32), &p.spec)
-                    {
-                        rgb = rgb.map(|x| x * diff + spec);
-                    }
+                if let Some(rgba) = self.iso_cap(o, d, segs[0].vol, first, tmin, iso, shade) {
                     return RayResult {
-                        rgba: [rgb[0], rgb[1], rgb[2], 1.0],
+                        rgba,
                         samples: 1,
                         hit: Some((segs[0].vol, first)),
                     };
@@ -494,42 +566,23 @@ impl<'a> FramePrep<'a> {
                 for seg in segs.iter() {
                     let p = &self.preps[seg.vol];
                     let ray = VoxRay::new(p.vol, o, d);
-                    let (hit, n, grad) = with_grid!(p, g => {
+                    let (hit, n) = with_grid!(p, g => {
                         let mut m = Iso { g: &g, p, ray, iso, prev: carry, hit: None, samples: 0 };
                         traverse(p, g.cmax, &ray, seg.t0 as f32, seg.t1 as f32, &mut m);
                         carry = m.prev;
-                        let grad = m.hit.map(|t| g.gradient(g_clamp(&g, ray.at(t))));
-                        (m.hit, m.samples + 4, grad)
+                        (m.hit, m.samples + 4)
                     });
                     samples += n;
-                    if let (Some(t), Some(gr)) = (hit, grad) {
-                        let c = p.lut.straight[p.lut.index(iso)];
-                        let is = p.inv_spacing;
-                        let gw = [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]];
-                        let mut rgb = [c[0], c[1], c[2]];
-                        if s.shading.enabled
-                            && let Some((diff, spec)) = shade.light(gw, &p.spec)
-                        {
-                            rgb = rgb.map(|x| x * diff + spec);
-                        }
+                    if let Some(t) = hit {
                         return RayResult {
-                            rgba: [rgb[0], rgb[1], rgb[2], 1.0],
+                            rgba: self.iso_color(seg.vol, o, d, t, iso, shade),
                             samples,
                             hit: Some((seg.vol, t as f64)),
                         };
                     }
                 }
-                if let Some(ts) = slice_t
-                    && let Some(c) = self.straight_at(at(ts))
-                {
-                    return RayResult {
-                        rgba: [c[0], c[1], c[2], 1.0],
-                        samples,
-                        hit: None,
-                    };
-                }
                 RayResult {
-                    rgba: [0.0; 4],
+                    rgba: self.iso_end(o, d, slice_t),
                     samples,
                     hit: None,
                 }

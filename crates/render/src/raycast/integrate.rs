@@ -244,6 +244,41 @@ impl<T: SampleValue> Marcher for Mip<'_, '_, T> {
     }
 }
 
+/// The isosurface crossing between the sample `(pt, pv)` and the sample at `t` on the other
+/// side of `iso`, by bisection. The two samples may lie far apart when the walk skipped cells
+/// between them; those cells hold no crossing (their value range misses the isovalue), so the
+/// crossing is still between the two samples: it is refined to the same precision as for
+/// neighbouring samples `dt` apart (a missed crossing was a hole). Counts its samples.
+pub(super) fn iso_refine<T: SampleValue>(
+    g: &Grid<'_, T>,
+    ray: &VoxRay,
+    dt: f32,
+    iso: f32,
+    (pt, pv): (f32, f32),
+    t: f32,
+    samples: &mut u64,
+) -> f32 {
+    let (mut a, mut b) = (pt, t);
+    let below_a = pv < iso;
+    let mut iters = 8;
+    let mut gap = t - pt;
+    while gap > 1.5 * dt && iters < 24 {
+        gap *= 0.5;
+        iters += 1;
+    }
+    for _ in 0..iters {
+        let m = 0.5 * (a + b);
+        let vm = g.sample(ray.at(m));
+        *samples += 1;
+        if (vm < iso) == below_a {
+            a = m;
+        } else {
+            b = m;
+        }
+    }
+    0.5 * (a + b)
+}
+
 pub(super) struct Iso<'g, 'p, T> {
     pub g: &'g Grid<'g, T>,
     pub p: &'p Prep<'p>,
@@ -267,32 +302,18 @@ impl<T: SampleValue> Marcher for Iso<'_, '_, T> {
             self.prev = None;
             return true;
         }
-        if let Some((pt, pv)) = self.prev
-            && (pv < self.iso) != (v < self.iso)
+        if let Some(prev) = self.prev
+            && (prev.1 < self.iso) != (v < self.iso)
         {
-            // Bisection on [pt, t]. The two samples may lie far apart when the walk skipped
-            // cells between them; those cells hold no crossing (their value range misses the
-            // isovalue), so the crossing is still between the two samples: refine it to the
-            // same precision as for neighbouring samples (a missed crossing was a hole).
-            let (mut a, mut b) = (pt, t);
-            let below_a = pv < self.iso;
-            let mut iters = 8;
-            let mut gap = t - pt;
-            while gap > 1.5 * self.p.dt && iters < 24 {
-                gap *= 0.5;
-                iters += 1;
-            }
-            for _ in 0..iters {
-                let m = 0.5 * (a + b);
-                let vm = self.g.sample(self.ray.at(m));
-                self.samples += 1;
-                if (vm < self.iso) == below_a {
-                    a = m;
-                } else {
-                    b = m;
-                }
-            }
-            self.hit = Some(0.5 * (a + b));
+            self.hit = Some(iso_refine(
+                self.g,
+                &self.ray,
+                self.p.dt,
+                self.iso,
+                prev,
+                t,
+                &mut self.samples,
+            ));
             return false;
         }
         self.prev = Some((t, v));

@@ -8,7 +8,9 @@
 //! interpolation from four 32-bit gathers (for 8- and 16-bit data a gather at a voxel's address
 //! yields voxels x and x + 1; f32 takes two per row), the lookup table by gathers, the
 //! four-sample gradient and Blinn-Phong eight-wide, and front-to-back compositing under per-lane
-//! masks.
+//! masks. Isosurfaces march the same way, each lane looking for the first pair of its own
+//! samples on either side of the isovalue; the crossing is then refined and shaded per lane by
+//! the scalar code.
 //!
 //! This file holds what the two halves share: the packet ([`Packet`]), what its lanes share
 //! ([`Ctx`]), the voxel types it reads ([`PacketVoxel`]) and the kernel build ([`Isa`]). The
@@ -165,6 +167,17 @@ pub(crate) struct Packet {
     pub h: [[f32; LANES]; 3],
     /// Maximum intensity projection: the largest sample so far per lane.
     pub max: [f32; LANES],
+    /// Isosurface: each lane's last sample `(t, v)` so far (`prev_set`: there is one), carried
+    /// from one volume's part to the next as the scalar walk carries it; and, once the lane met
+    /// the surface, the samples on either side (`cross_t0`, `cross_v0`; `cross_t`) for the
+    /// scalar bisection.
+    pub prev_set: [bool; LANES],
+    pub prev_t: [f32; LANES],
+    pub prev_v: [f32; LANES],
+    pub crossed: [bool; LANES],
+    pub cross_t0: [f32; LANES],
+    pub cross_v0: [f32; LANES],
+    pub cross_t: [f32; LANES],
     /// Samples taken (trilinear lookups, gradients counting four), all lanes.
     pub samples: u64,
 }

@@ -106,6 +106,29 @@ impl FramePrep<'_> {
         LaneStart::from_start(runs)
     }
 
+    /// [`Self::cast`] of an isosurface ray up to its marching: the cap where the ray starts
+    /// inside the surface, else the segments.
+    fn iso_lane(&self, o: Vec3, d: Vec3, lead: f64, ok: [bool; 2], iso: f32) -> LaneStart {
+        let Some(rs) = self.ray_segments(o, d, lead) else {
+            return LaneStart::Done([0.0; 4]);
+        };
+        let vol = rs.segs[0].vol;
+        if let Some(c) = self.iso_cap(o, d, vol, rs.first, rs.tmin, iso, self.shade_ray(d)) {
+            return LaneStart::Done(c);
+        }
+        let mut runs = Runs::default();
+        for seg in rs.segs.iter() {
+            if !runs.push(ok, seg.vol, seg.t0 as f32, seg.t1 as f32) {
+                return LaneStart::Scalar;
+            }
+        }
+        LaneStart::March {
+            acc: [0.0; 4],
+            runs,
+            slice_t: rs.slice_t,
+        }
+    }
+
     /// [`Self::cast`] of a MIP ray up to its marching: the segments, unclipped.
     fn mip_lane(&self, o: Vec3, d: Vec3, lead: f64, ok: [bool; 2]) -> LaneStart {
         let Some(rs) = self.ray_segments(o, d, lead) else {
@@ -169,8 +192,10 @@ struct Block {
     bg: [f32; 4],
     shading: bool,
     two_d: bool,
-    /// Maximum intensity projection (else composite).
+    /// Maximum intensity projection (else composite or isosurface).
     mip: bool,
+    /// An isosurface at this value (else composite or MIP).
+    iso: Option<f32>,
     /// The packet build.
     isa: Isa,
     /// No lens, clip planes, crop box or slice planes.
@@ -196,7 +221,8 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
         max: [f32::NEG_INFINITY; LANES],
         ..Default::default()
     };
-    // MIP: the volume whose segment gave each lane's maximum.
+    // MIP: the volume whose segment gave each lane's maximum; isosurface: the volume whose
+    // segment the lane met the surface in.
     let mut best: [Option<usize>; LANES] = [None; LANES];
     let mut meta = [LaneMeta::default(); LANES];
     let mut nl = 0;
@@ -214,6 +240,8 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
             let (o, d, lead) = prep.pixel_ray(xi, yi);
             let start = if geo.mip {
                 prep.mip_lane(o, d, lead, ok)
+            } else if let Some(iso) = geo.iso {
+                prep.iso_lane(o, d, lead, ok, iso)
             } else if geo.simple {
                 prep.composite_lane_simple(o, d, lead)
             } else {
@@ -294,6 +322,14 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
                     best[l] = Some(vol);
                 }
             }
+        } else if let Some(iso) = geo.iso {
+            let before = pk.crossed;
+            kernels::march_iso(ctx, iso, &mut pk, geo.isa);
+            for l in 0..nl {
+                if pk.crossed[l] && !before[l] {
+                    best[l] = Some(vol);
+                }
+            }
         } else {
             kernels::march(ctx, &mut pk, geo.shading, geo.two_d, geo.isa);
         }
@@ -303,6 +339,20 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
     }
     n += pk.samples;
     for (lane, m) in meta[..nl].iter().enumerate() {
+        if let Some(iso) = geo.iso {
+            let c = match best[lane] {
+                Some(vol) => {
+                    let before = (pk.cross_t0[lane], pk.cross_v0[lane]);
+                    let (t, k) = prep.iso_hit(vol, m.o, m.d, iso, before, pk.cross_t[lane]);
+                    // The gradient at the hit counts four, as in the scalar cast.
+                    n += k + 4;
+                    prep.iso_color(vol, m.o, m.d, t, iso, prep.shade_ray(m.d))
+                }
+                None => prep.iso_end(m.o, m.d, m.slice_t),
+            };
+            P::put(&mut chunk[m.off..m.off + 4], c, geo.bg);
+            continue;
+        }
         if geo.mip {
             let c = match best[lane] {
                 Some(v) => {
@@ -418,6 +468,10 @@ pub(crate) fn render_packets<P: PixelOut>(
         shading: s.shading.enabled,
         two_d: s.tf.is_2d(),
         mip: s.mode == RenderMode::Mip,
+        iso: match s.mode {
+            RenderMode::Isosurface { value } => Some(value as f32),
+            _ => None,
+        },
         isa,
         simple: prep.preps.len() == 1
             && s.clip_planes.is_empty()
@@ -777,6 +831,72 @@ mod tests {
             }];
             s.quality.samples_per_voxel = 1.4;
             cases.push((format!("MIP {label} clipped ortho"), s, v, lens_vol, ortho));
+        }
+        // Isosurfaces: each voxel type (the f32 one with NaN voxels), a lens (the crossing
+        // carried from one volume's part to the next), clip planes and a crop box (caps where a
+        // ray starts inside the surface), slice planes behind missed surfaces, a camera inside,
+        // several sample rates, shaded and not.
+        for (label, v, t, iso, lens_vol) in [
+            ("u8", &vol, tf.clone(), 120.0, None),
+            ("lens", &coarse, tf.clone(), 100.0, Some(&lens)),
+            (
+                "u16",
+                &wide,
+                mapped(0.0, 255.0 * 201.0 + 2.0),
+                110.0 * 201.0,
+                None,
+            ),
+            (
+                "i16",
+                &signed,
+                mapped(-9001.0, 255.0 * 90.0 - 9000.0),
+                130.0 * 90.0 - 9000.0,
+                None,
+            ),
+            ("f32", &float, mapped(0.0, 1.04), 0.45, None),
+        ] {
+            for shading in [false, true] {
+                let mut s = RenderSettings::new(t.clone());
+                s.mode = RenderMode::Isosurface { value: iso };
+                s.shading.enabled = shading;
+                for (az, spv) in [(20.0, 1.0), (150.0, 0.7), (260.0, 2.2)] {
+                    s.quality.samples_per_voxel = spv;
+                    cases.push((
+                        format!("iso {label} shading {shading} az {az}"),
+                        s.clone(),
+                        v,
+                        lens_vol,
+                        persp(az),
+                    ));
+                }
+                cases.push((
+                    format!("iso {label} ortho shading {shading}"),
+                    s.clone(),
+                    v,
+                    lens_vol,
+                    ortho,
+                ));
+                cases.push((
+                    format!("iso {label} inside shading {shading}"),
+                    s.clone(),
+                    v,
+                    lens_vol,
+                    inside,
+                ));
+                s.clip_planes = vec![ClipPlane {
+                    point: [c; 3],
+                    normal: [0.3, -1.0, 0.2],
+                }];
+                s.crop = Some(([3.0, 2.0, 5.0], [36.0, 38.0, 33.0]));
+                s.slices_in_view = vec![(Axis::Z, c - 9.0)];
+                cases.push((
+                    format!("iso {label} clipped, slice, shading {shading}"),
+                    s,
+                    v,
+                    lens_vol,
+                    persp(80.0),
+                ));
+            }
         }
         let mut differ = 0;
         for (name, settings, context, lens, view) in cases {

@@ -89,6 +89,31 @@ pub(crate) fn march_mip<T: PacketVoxel>(
     }
 }
 
+/// Isosurface march over the live lanes' segments: each lane takes the samples at the indices
+/// whose cell must be sampled for it (the cells whose value range holds `iso`), the scalar walk's
+/// samples; the first pair of them on either side of `iso` (no NaN between) ends the lane, with
+/// the pair in `p.cross_*` (`p.crossed`). `p.prev_*` carries each lane's last sample in and out.
+/// Call only as [`march`].
+pub(crate) fn march_iso<T: PacketVoxel>(ctx: &Ctx<'_, T>, iso: f32, p: &mut Packet, isa: Isa) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: as in `march`: `isa` holds the run-time detection's token for its build, so
+        // the CPU executes every instruction that build enables; nothing else is required.
+        #[allow(unsafe_code)]
+        unsafe {
+            match isa {
+                Isa::Avx2(_) => avx2::iso(ctx, iso, p),
+                Isa::Avx512(_) => avx512::iso(ctx, iso, p),
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (ctx, iso, p, isa);
+        unreachable!("packets are x86-64 only; no ISA token exists elsewhere")
+    }
+}
+
 /// The kernels, compiled once per build ([`Isa`]): the same source with different target
 /// features.
 macro_rules! kernels {
@@ -585,6 +610,88 @@ macro_rules! kernels {
                 k += 1.0;
             }
             p.max = store(max);
+            p.samples += samples;
+        }
+
+        /// A lane mask from per-lane flags.
+        #[target_feature(enable = $features)]
+        fn mask_of(flags: &[bool; LANES]) -> __m256 {
+            let bits: [f32; LANES] = std::array::from_fn(|i| {
+                if flags[i] {
+                    f32::from_bits(u32::MAX)
+                } else {
+                    0.0
+                }
+            });
+            load(&bits)
+        }
+
+        /// Per-lane flags from a lane mask.
+        #[target_feature(enable = $features)]
+        fn flags_of(m: __m256) -> [bool; LANES] {
+            let bits = _mm256_movemask_ps(m);
+            std::array::from_fn(|i| bits & (1 << i) != 0)
+        }
+
+        #[target_feature(enable = $features)]
+        pub(super) fn iso<T: PacketVoxel>(ctx: &Ctx<'_, T>, iso: f32, p: &mut Packet) {
+            let g = ctx.grid;
+            let walk = Walk::new(ctx, p);
+            let mut live = live_mask(p);
+            let isov = _mm256_set1_ps(iso);
+            let mut has = mask_of(&p.prev_set);
+            let (mut pt, mut pv) = (load(&p.prev_t), load(&p.prev_v));
+            let mut crossed = mask_of(&p.crossed);
+            let (mut ct0, mut cv0, mut ct) =
+                (load(&p.cross_t0), load(&p.cross_v0), load(&p.cross_t));
+            let mut samples = 0u64;
+            let mut k = walk.first(live);
+            while k.is_finite() {
+                let Some(lanes) = walk.lanes(&mut k, live) else {
+                    continue;
+                };
+                let (c, ci, _, r) = walk.locate(ctx.dist, k);
+                // A lane's own samples: where its cell must be sampled (the scalar walk's).
+                let own = _mm256_and_ps(
+                    lanes.1,
+                    _mm256_castsi256_ps(_mm256_cmpeq_epi32(r, _mm256_setzero_si256())),
+                );
+                if _mm256_movemask_ps(own) == 0 {
+                    k = walk.skip(k, lanes, ci, r);
+                    continue;
+                }
+                let (i, _, f) = walk.cells(&c);
+                let v = trilinear(g, i, f);
+                samples += _mm256_movemask_ps(own).count_ones() as u64;
+                let t = _mm256_set1_ps(k * walk.dt);
+                let number = _mm256_cmp_ps::<_CMP_ORD_Q>(v, v);
+                let side = _mm256_xor_ps(
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(v, isov),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(pv, isov),
+                );
+                let cross = _mm256_and_ps(_mm256_and_ps(own, has), _mm256_and_ps(number, side));
+                if _mm256_movemask_ps(cross) != 0 {
+                    ct0 = _mm256_blendv_ps(ct0, pt, cross);
+                    cv0 = _mm256_blendv_ps(cv0, pv, cross);
+                    ct = _mm256_blendv_ps(ct, t, cross);
+                    crossed = _mm256_or_ps(crossed, cross);
+                    live = _mm256_andnot_ps(cross, live);
+                }
+                // The other own lanes: a NaN forgets the last sample, a number becomes it.
+                let keep = _mm256_andnot_ps(cross, own);
+                has = _mm256_blendv_ps(has, number, keep);
+                pt = _mm256_blendv_ps(pt, t, keep);
+                pv = _mm256_blendv_ps(pv, v, keep);
+                k += 1.0;
+            }
+            p.live = flags_of(live);
+            p.prev_set = flags_of(has);
+            p.prev_t = store(pt);
+            p.prev_v = store(pv);
+            p.crossed = flags_of(crossed);
+            p.cross_t0 = store(ct0);
+            p.cross_v0 = store(cv0);
+            p.cross_t = store(ct);
             p.samples += samples;
         }
 
