@@ -2,8 +2,9 @@
 # Alternating A/B comparison of two builds of the renderer's CPU-time profiler
 # (crates/render/examples/prof.rs): for each scene, OLD and NEW run in turn, REPS times each,
 # one rayon thread, 256³ u8 blobs volume, 1024×768, 8 frames; prints each run's CPU ms per frame
-# (process user + system time, meaningful on a loaded machine) and the medians, and checks
-# that both builds draw byte-identical last frames.
+# (process user + system time, meaningful on a loaded machine), the medians and the ratio of
+# the minima (the least disturbed runs: on a machine whose neighbours move a run by ±30 %, use
+# 10 reps and read that column), and checks that both builds draw byte-identical last frames.
 # Usage: bench/render/ab.sh OLD_PROF NEW_PROF [REPS] [SIZE]
 # AB_ONLY=unshaded,AVX2-MIP limits the run to those scenes (AVX2-* force the AVX2 build on a CPU
 # with AVX-512).
@@ -52,14 +53,14 @@ python3 - "$out" "$size" <<'PY'
 import sys, statistics
 rows = [l.split() for l in open(sys.argv[1])]
 names = list(dict.fromkeys(r[0] for r in rows))
-print(f"| scene ({sys.argv[2]}³ u8, 1 thread) | old CPU ms/frame (runs) | median | new CPU ms/frame (runs) | median | new / old | samples equal |")
-print("|---|---|---|---|---|---|---|")
+print(f"| scene ({sys.argv[2]}³ u8, 1 thread) | old CPU ms/frame (runs) | median | new CPU ms/frame (runs) | median | new / old | new / old by minimum | samples equal |")
+print("|---|---|---|---|---|---|---|---|")
 for n in names:
     o = [float(r[3]) for r in rows if r[0] == n and r[1] == "old"]
     w = [float(r[3]) for r in rows if r[0] == n and r[1] == "new"]
     so = {r[4] for r in rows if r[0] == n and r[1] == "old"}
     sw = {r[4] for r in rows if r[0] == n and r[1] == "new"}
     mo, mw = statistics.median(o), statistics.median(w)
-    print(f"| {n} | {', '.join(map(str, o))} | {mo:.1f} | {', '.join(map(str, w))} | {mw:.1f} | {mw / mo:.3f} | {'yes' if so == sw else 'no'} |")
+    print(f"| {n} | {', '.join(map(str, o))} | {mo:.1f} | {', '.join(map(str, w))} | {mw:.1f} | {mw / mo:.3f} | {min(w) / min(o):.3f} | {'yes' if so == sw else 'no'} |")
 PY
 rm -f "$out" "$out.old" "$out.new"
