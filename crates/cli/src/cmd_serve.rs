@@ -163,12 +163,8 @@ impl ServeArgs {
         cfg.allow_hosts = self.allow_hosts.clone();
         for path in &self.walls {
             let wall = voltile_cluster::read_wall(path)?;
-            let name = path
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .filter(|s| !s.is_empty())
-                .with_context(|| format!("--wall {}: no file name", path.display()))?
-                .to_string();
+            let name = voltile_cluster::wall_name(path)
+                .with_context(|| format!("--wall {}: no file name", path.display()))?;
             if let Some(other) = cfg.walls.get(&name) {
                 bail!(
                     "--wall {}: another wall is named {name:?} ({}); walls are named by their \

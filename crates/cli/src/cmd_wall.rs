@@ -106,6 +106,10 @@ struct Prepared<'s> {
 }
 
 impl SceneFeed for Prepared<'_> {
+    fn report(&mut self, frame: &voltile_cluster::FrameLog) {
+        self.inner.report(frame);
+    }
+
     fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String> {
         let (rev, mut state, at) = match self.inner.poll(wait)? {
             FeedPoll::Revision { rev, state, at } => (rev, state, at),
@@ -137,6 +141,10 @@ struct Turntable {
 }
 
 impl SceneFeed for Turntable {
+    fn report(&mut self, frame: &voltile_cluster::FrameLog) {
+        self.first.report(frame);
+    }
+
     fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String> {
         if let FeedPoll::Revision { rev, state, at } = self.first.poll(wait)? {
             self.last = Some((rev, (*state).clone()));
@@ -208,7 +216,8 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
             let socket = match (&a.scene, fabric.rank()) {
                 (Some(url), 0) => {
                     let url = SceneUrl::parse(url)?;
-                    Some(SceneSocket::connect(&url, a.connect_timeout)?)
+                    let name = voltile_cluster::wall_name(&a.wall).unwrap_or_default();
+                    Some(SceneSocket::connect(&url, a.connect_timeout, name)?)
                 }
                 _ => None,
             };

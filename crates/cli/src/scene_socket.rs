@@ -86,6 +86,8 @@ struct Slot {
     newest: Option<(u64, SceneState, Instant)>,
     /// The socket ended: `Ok` closed by the server, `Err` broken.
     end: Option<Result<(), String>>,
+    /// The master's latest status not sent yet (JSON text); a newer one replaces it.
+    status: Option<String>,
 }
 
 type Shared = Arc<(Mutex<Slot>, Condvar)>;
@@ -94,16 +96,20 @@ fn lock(s: &Mutex<Slot>) -> MutexGuard<'_, Slot> {
     s.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// A scene's WebSocket, read on its own thread.
+/// A scene's WebSocket, read on its own thread, which also sends the wall's latest status
+/// (at most a second late: it sends between reads, which wake every second).
 pub struct SceneSocket {
     shared: Shared,
     stop: Arc<AtomicBool>,
     url: String,
+    /// The wall's name, for its status on the server.
+    wall: String,
 }
 
 impl SceneSocket {
-    /// Connects and waits for the server's welcome, each step within `timeout`.
-    pub fn connect(url: &SceneUrl, timeout: Duration) -> Result<SceneSocket> {
+    /// Connects and waits for the server's welcome, each step within `timeout`; `wall`: the
+    /// wall's name, as its status on the server gives it.
+    pub fn connect(url: &SceneUrl, timeout: Duration, wall: String) -> Result<SceneSocket> {
         let shown = url.display();
         let fail = |what: String| anyhow!("cannot attach to the scene at {shown}: {what}");
         let addr = url
@@ -175,6 +181,7 @@ impl SceneSocket {
             shared,
             stop,
             url: shown,
+            wall,
         })
     }
 }
@@ -200,6 +207,20 @@ fn read_loop(mut ws: tungstenite::WebSocket<TcpStream>, shared: Shared, stop: Ar
             let _ = ws.close(None);
             let _ = ws.flush();
             return;
+        }
+        // The wall's latest status, if any. A send the server is slow to take stays queued in
+        // the socket (sent with the next one); only a broken socket ends the feed.
+        let status = lock(&shared.0).status.take();
+        if let Some(text) = status {
+            match ws.send(Message::Text(text.into())) {
+                Ok(()) => {}
+                Err(tungstenite::Error::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(e) => break Err(format!("sending the wall's status: {e}")),
+            }
         }
         match ws.read() {
             Ok(Message::Text(t)) => {
@@ -231,6 +252,12 @@ fn read_loop(mut ws: tungstenite::WebSocket<TcpStream>, shared: Shared, stop: Ar
 }
 
 impl SceneFeed for SceneSocket {
+    fn report(&mut self, frame: &voltile_cluster::FrameLog) {
+        let m =
+            voltile_protocol::ClientMessage::WallStatus(Box::new(frame.wall_status(&self.wall)));
+        lock(&self.shared.0).status = Some(m.to_json());
+    }
+
     fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String> {
         let deadline = Instant::now() + wait;
         let (m, cv) = &*self.shared;

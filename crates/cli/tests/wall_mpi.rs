@@ -301,6 +301,30 @@ fn four_ranks_present_the_same_revision_across_200_events_from_a_websocket_clien
         (0..4).all(|r| log.contains(&format!("wall rank {r}/4: presented revision {rev0} ")))
     });
 
+    // The master reports each frame's stage times to the server: the scene shows them for
+    // all four ranks, under the wall's name (within a second or so of a present).
+    let start_wait = std::time::Instant::now();
+    loop {
+        let (code, scene) = http(&server.addr, "GET", &format!("/api/scenes/{id}"), None);
+        assert_eq!(code, 200, "{scene}");
+        if let Some(w) = scene["walls"].as_array().and_then(|w| w.first()) {
+            let st = &w["status"];
+            assert_eq!(st["wall"], "2x2", "{scene}");
+            let ranks = st["ranks"].as_array().unwrap();
+            assert_eq!(ranks.len(), 4, "{scene}");
+            for (r, t) in ranks.iter().enumerate() {
+                assert_eq!(t["rank"].as_u64(), Some(r as u64));
+                assert!(t["render_ms"].as_f64().is_some_and(|v| v >= 0.0), "{t}");
+            }
+            break;
+        }
+        assert!(
+            start_wait.elapsed() < Duration::from_secs(30),
+            "no wall status on the server: {scene}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
     // A viewer's edits: orbits, zooms, lens moves and presets, each sent once the server has
     // broadcast the one before.
     let (mut ws, _) = tungstenite::connect(&url).unwrap();

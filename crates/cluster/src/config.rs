@@ -82,6 +82,15 @@ struct OutputFile {
     kind: String,
 }
 
+/// A wall's name: its file's stem (`walls/2x2.toml` is `2x2`), as `voltile serve --wall` and a
+/// wall's status on the server call it; `None` for a path without one.
+pub fn wall_name(path: &Path) -> Option<String> {
+    path.file_stem()
+        .and_then(|s| s.to_str())
+        .filter(|s| !s.is_empty())
+        .map(str::to_string)
+}
+
 /// Reads and validates a wall file.
 pub fn read_wall(path: &Path) -> Result<Wall, WallError> {
     let text = std::fs::read_to_string(path).map_err(|source| WallError::Read {

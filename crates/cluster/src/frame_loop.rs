@@ -69,6 +69,9 @@ pub trait SceneFeed {
     /// The newest revision not taken yet, waiting at most `wait` for one. An error is a
     /// message naming what failed; it stops the wall.
     fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String>;
+    /// The master's record of a frame it presented, for whoever the feed comes from (a
+    /// server shows it); must not block. No default: a feed that wraps another passes it on.
+    fn report(&mut self, frame: &FrameLog);
 }
 
 /// One scene revision (or the error reading it), then the end: `voltile wall --scene-file`.
@@ -76,6 +79,9 @@ pub trait SceneFeed {
 pub struct OneScene(pub Option<Result<(u64, SceneState), String>>);
 
 impl SceneFeed for OneScene {
+    /// A scene file has nobody to tell.
+    fn report(&mut self, _frame: &FrameLog) {}
+
     fn poll(&mut self, _wait: Duration) -> Result<FeedPoll, String> {
         match self.0.take() {
             None => Ok(FeedPoll::End),
@@ -165,22 +171,7 @@ pub type Presented = Vec<(u64, u64)>;
 /// for the state's dataset); an error is a message naming what failed.
 pub type ServiceFor<'a> = dyn FnMut(&SceneState) -> Result<Arc<FrameService>, String> + 'a;
 
-/// One rank's stage times of one frame, milliseconds, as the master logs them.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct RankTimings {
-    pub rank: usize,
-    /// Reading the frame's volumes from the store (0 when they were loaded already).
-    pub read_ms: f64,
-    /// Handing the voxels to the renderer.
-    pub transfer_ms: f64,
-    /// Ray casting and packing the rank's tiles.
-    pub render_ms: f64,
-    /// At the swap barrier: from its report to the master's verdict (waiting for the slowest
-    /// rank included).
-    pub sync_ms: f64,
-    /// Writing its tiles' frames.
-    pub present_ms: f64,
-}
+pub use voltile_protocol::RankTimings;
 
 /// A rank's report to the master, at the swap barrier and after presenting.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -552,6 +543,9 @@ pub fn run_rank(
             if settings.log {
                 log_line(&line.status());
             }
+            if let Some(m) = master.as_mut() {
+                m.feed.report(&line);
+            }
             let log_path = settings.frames_dir.join(TIMINGS_LOG);
             let written = match timings_log.as_mut() {
                 Some(f) => line.append(f),
@@ -588,6 +582,22 @@ pub struct FrameLog {
 }
 
 impl FrameLog {
+    /// This record as the status a wall's master sends the server (`wall`: the wall's name).
+    pub fn wall_status(&self, wall: &str) -> voltile_protocol::WallStatus {
+        voltile_protocol::WallStatus {
+            wall: wall.to_string(),
+            frame: self.frame,
+            rev: self.rev,
+            refined: self.refined,
+            image_scale: self.image_scale,
+            samples_per_voxel: self.samples_per_voxel,
+            frame_ms: self.frame_ms,
+            slowest_frame_ms: self.slowest_frame_ms,
+            event_to_present_ms: self.event_to_present_ms,
+            ranks: self.ranks.clone(),
+        }
+    }
+
     /// The master's status line.
     pub fn status(&self) -> String {
         let mut s = format!(

@@ -44,7 +44,7 @@ mod layout;
 mod mpi_fabric;
 mod sortlast;
 
-pub use config::{parse_wall, read_wall};
+pub use config::{parse_wall, read_wall, wall_name};
 pub use distributed::{RenderedBrick, SortLastRank, composite_bricks};
 pub use error::WallError;
 pub use fabric::{Fabric, SingleProcess};

@@ -17,6 +17,7 @@
 mod frame;
 mod json;
 mod state;
+mod wall;
 
 pub use frame::{
     FRAME_MAGIC, FrameFormat, FrameHeader, REGION_MAGIC, RegionHeader, StageTimings, decode_frame,
@@ -29,6 +30,7 @@ pub use state::{
     SceneEvent, SceneState, ServerMessage, SlicePositions, StereoSpec, ViewSpec, ViewTile,
     front_camera, stretch_camera,
 };
+pub use wall::{MAX_WALL_NAME, MAX_WALL_RANKS, RankTimings, WallStatus};
 
 use thiserror::Error;
 

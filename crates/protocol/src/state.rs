@@ -790,12 +790,14 @@ impl SceneState {
 /// stops them. A view may also be one tile of a larger virtual frame (`"tile": {"x", "y",
 /// "full_width", "full_height"}`, a wall tile) and one eye of a stereo pair (`"eye": "left"` or
 /// `"right"`), see [`ViewSpec`]. `{"type": "ping", "id": 1}` is answered by a pong. Any other
-/// `type` is a [`SceneEvent`].
+/// `type` is a [`SceneEvent`]. A wall's master sends `{"type": "wall-status", "status":
+/// {…}}` after each frame it presents ([`crate::WallStatus`]).
 #[derive(Debug, Clone, PartialEq)]
 pub enum ClientMessage {
     View(ViewSpec),
     Ping { id: u64 },
     Event(SceneEvent),
+    WallStatus(Box<crate::WallStatus>),
 }
 
 /// Largest virtual frame a tile may belong to, per side (a 16-tile 4K wall is 15360 wide).
@@ -949,6 +951,14 @@ struct PingMsg {
     id: u64,
 }
 
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WallStatusMsg {
+    #[allow(dead_code)]
+    r#type: String,
+    status: crate::WallStatus,
+}
+
 impl ClientMessage {
     /// Parses one text message; the error says what was wrong.
     pub fn from_json(text: &str) -> Result<ClientMessage, ProtocolError> {
@@ -983,6 +993,14 @@ impl ClientMessage {
                     serde_json::from_value(v).map_err(|e| malformed(format!("ping: {e}")))?;
                 Ok(ClientMessage::Ping { id: m.id })
             }
+            "wall-status" => {
+                let m: WallStatusMsg = serde_json::from_value(v)
+                    .map_err(|e| malformed(format!("wall-status: {e}")))?;
+                m.status
+                    .validate()
+                    .map_err(|e| malformed(format!("wall-status: {e}")))?;
+                Ok(ClientMessage::WallStatus(Box::new(m.status)))
+            }
             _ => serde_json::from_value::<SceneEvent>(v)
                 .map(ClientMessage::Event)
                 .map_err(|e| malformed(format!("event {ty:?}: {e}"))),
@@ -1000,6 +1018,9 @@ impl ClientMessage {
                 v.to_string()
             }
             ClientMessage::Ping { id } => serde_json::json!({"type": "ping", "id": id}).to_string(),
+            ClientMessage::WallStatus(s) => {
+                serde_json::json!({"type": "wall-status", "status": s}).to_string()
+            }
             ClientMessage::Event(e) => serde_json::to_string(e).unwrap_or_default(),
         }
     }
@@ -1201,6 +1222,63 @@ mod tests {
             state: st,
         };
         assert_eq!(ServerMessage::from_json(&m.to_json()).unwrap(), m);
+    }
+
+    /// A wall master's status goes to JSON and back; a bad one is refused with what was
+    /// wrong.
+    #[test]
+    fn a_wall_status_round_trips_and_bad_ones_are_named() {
+        let rank = |r: usize| crate::RankTimings {
+            rank: r,
+            read_ms: 1.5,
+            transfer_ms: 0.25,
+            render_ms: 30.0 + r as f64,
+            sync_ms: 0.5,
+            present_ms: 2.0,
+        };
+        let s = crate::WallStatus {
+            wall: "2x2".into(),
+            frame: 12,
+            rev: 7,
+            refined: false,
+            image_scale: 0.5,
+            samples_per_voxel: 0.5,
+            frame_ms: 41.0,
+            slowest_frame_ms: 35.0,
+            event_to_present_ms: Some(44.0),
+            ranks: vec![rank(0), rank(1)],
+        };
+        let m = ClientMessage::WallStatus(Box::new(s.clone()));
+        assert_eq!(ClientMessage::from_json(&m.to_json()).unwrap(), m);
+        let refused = |f: &dyn Fn(&mut crate::WallStatus)| {
+            let mut bad = s.clone();
+            f(&mut bad);
+            let text = ClientMessage::WallStatus(Box::new(bad)).to_json();
+            ClientMessage::from_json(&text).unwrap_err().to_string()
+        };
+        let e = refused(&|b| b.ranks[1].render_ms = -1.0);
+        assert!(e.contains("rank 1 render_ms -1"), "{e}");
+        // JSON has no infinity (it goes out as null, which is refused as such); the check
+        // itself names the field.
+        let e = refused(&|b| b.frame_ms = f64::INFINITY);
+        assert!(e.contains("wall-status: invalid type: null"), "{e}");
+        let mut inf = s.clone();
+        inf.frame_ms = f64::INFINITY;
+        assert_eq!(
+            inf.validate().unwrap_err(),
+            "frame_ms inf is not a time in milliseconds"
+        );
+        let e = refused(&|b| b.wall = "w".repeat(crate::MAX_WALL_NAME + 1));
+        assert!(e.contains("wall name of 257 bytes"), "{e}");
+        let e = refused(&|b| b.ranks = vec![rank(0); crate::MAX_WALL_RANKS + 1]);
+        assert!(e.contains("4097 ranks"), "{e}");
+        let e = ClientMessage::from_json(r#"{"type": "wall-status", "status": {"wall": "w"}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("malformed client message: wall-status:"),
+            "{e}"
+        );
     }
 
     /// As in HTTP bodies, `64.0` is the integer 64 (a JavaScript client may well send it);

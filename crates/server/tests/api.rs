@@ -753,6 +753,13 @@ async fn requests_are_answered_as_the_openapi_document_says() {
     )
     .await;
     assert_eq!(status(&r), 201, "{}", r.error());
+    // `"copy_of": null` is no copy, as an absent field: taken, and so documented (schemathesis
+    // found the document refusing what the server took).
+    let r = post("/api/scenes".into(), r#"{"copy_of": null, "events": []}"#).await;
+    assert_eq!(status(&r), 201, "{}", r.error());
+    let doc = get(a, "/api/openapi.json").await.json();
+    let plain = &doc["components"]["schemas"]["NewScene"]["oneOf"][0];
+    assert_eq!(plain["properties"]["copy_of"]["type"], "null", "{plain}");
     let r = post(
         format!("/api/scenes/{id}/events"),
         r#"{"type": "move-lens", "delta": [1.0, 0, -1e0]}"#,

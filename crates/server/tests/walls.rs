@@ -131,3 +131,61 @@ async fn browser_tiles_are_their_part_of_the_wall_and_go_out_together() {
     let r = get(s.addr, "/api/walls/two/tiles/r0c0/frame?scene=999").await;
     assert_eq!(r.status, 404);
 }
+
+/// A wall master attached to a scene (`voltile wall --scene`) reports each frame's stage times
+/// per rank; the scene's JSON shows the latest report of each attached master, a bad report
+/// is refused with what was wrong, and the report goes when its master detaches.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wall_masters_stage_times_show_on_the_scene() {
+    use common::{ws_connect, ws_send, ws_until};
+    let s = start_config(true, |_| {}).await;
+    let id = new_scene(s.addr, "blobs").await;
+    let mut ws = ws_connect(s.addr, &id).await;
+    let welcome = ws_until(&mut ws, "welcome").await;
+    let rank = |r: u64, render: f64| {
+        json!({"rank": r, "read_ms": 2.5, "transfer_ms": 0.5, "render_ms": render,
+               "sync_ms": 0.25, "present_ms": 1.0})
+    };
+    let status = json!({"wall": "2x2", "frame": 3, "rev": 1, "refined": true,
+        "image_scale": 1.0, "samples_per_voxel": 1.0, "frame_ms": 40.0,
+        "slowest_frame_ms": 36.0, "event_to_present_ms": 42.0,
+        "ranks": [rank(0, 30.0), rank(1, 33.0)]});
+    ws_send(&mut ws, json!({"type": "wall-status", "status": status})).await;
+    // Messages are handled in order: once the pong is back, the status is in.
+    ws_send(&mut ws, json!({"type": "ping", "id": 9})).await;
+    ws_until(&mut ws, "pong").await;
+    let scene = get(s.addr, &format!("/api/scenes/{id}")).await.json();
+    let walls = scene["walls"].as_array().unwrap();
+    assert_eq!(walls.len(), 1, "{scene}");
+    assert_eq!(walls[0]["client"], welcome["client"]);
+    assert_eq!(walls[0]["status"], status);
+    assert!(walls[0]["age_s"].as_f64().unwrap() < TIMEOUT.as_secs_f64());
+
+    // A time that is not one: refused, named, and the last good status stays.
+    let mut bad = status.clone();
+    bad["ranks"][1]["render_ms"] = json!(-4.0);
+    ws_send(&mut ws, json!({"type": "wall-status", "status": bad})).await;
+    let e = ws_until(&mut ws, "error").await;
+    let m = e["message"].as_str().unwrap();
+    assert!(
+        m.contains("wall-status") && m.contains("rank 1 render_ms -4"),
+        "{m}"
+    );
+    let scene = get(s.addr, &format!("/api/scenes/{id}")).await.json();
+    assert_eq!(scene["walls"][0]["status"], status);
+
+    // The master detaches: its status goes.
+    drop(ws);
+    let start = Instant::now();
+    loop {
+        let scene = get(s.addr, &format!("/api/scenes/{id}")).await.json();
+        if scene["walls"].as_array().unwrap().is_empty() {
+            break;
+        }
+        assert!(
+            start.elapsed() < TIMEOUT,
+            "the status outlived its client: {scene}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}

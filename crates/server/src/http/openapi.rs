@@ -511,7 +511,7 @@ pub const ROUTES: &[Route] = &[
     Route::post("/api/scenes", "Create a scene of a dataset (default: the first of the store), or a copy of another scene's current state (copy_of: an independent scene), with events applied to its first state")
         .body(Body::optional_json("NewSceneBody", "the dataset (or copy_of) and events, all optional; an empty body, or null, is {}"))
         .responds(&[ok_json!("SceneCreated", "the scene, created").status(201).links(SCENE_LINKS), E400, Resp::error(404, "no such dataset, or no scene to copy"), Resp::error(422, "an event the scene cannot take, or a store without datasets"), Resp::error(429, "max_scenes scenes exist and none can be evicted (each has clients)")]),
-    Route::get("/api/scenes/{id}", "The state and revision of a scene")
+    Route::get("/api/scenes/{id}", "The state and revision of a scene, its attached clients, and the latest status of each wall master attached to it (`voltile wall --scene`: frame, revision, quality, and every rank's read, transfer, render, sync and present times)")
         .params(&[SCENE])
         .responds(&[ok_json!("Scene", "the scene"), E404_SCENE]),
     Route::get("/api/scenes/{id}/cached-steps", "The time steps whose volumes, at the levels the scene's frames show (its context level and, when shown, its lens), are in memory now: the viewer's playback timeline")
@@ -1248,6 +1248,8 @@ pub fn components() -> Value {
                     &[],
                     &[
                         ("dataset", json!({"oneOf": [r("Name"), {"type": "null"}]})),
+                        // `null` is no copy, as an absent field.
+                        ("copy_of", json!({"type": "null"})),
                         ("events", json!({"type": "array", "items": r("NewSceneEvent")})),
                     ],
                     true,
@@ -1265,7 +1267,52 @@ pub fn components() -> Value {
         ),
         (
             "Scene",
-            id_rev(&[("clients", u64_.clone()), ("state", r("SceneState"))]),
+            id_rev(&[
+                ("clients", u64_.clone()),
+                (
+                    "walls",
+                    json!({"type": "array", "items": record(&[
+                        ("client", u64_.clone()),
+                        ("age_s", json!({"type": "number", "description": "seconds since the status came"})),
+                        ("status", r("WallStatus")),
+                    ])}),
+                ),
+                ("state", r("SceneState")),
+            ]),
+        ),
+        (
+            "WallStatus",
+            record(&[
+                ("wall", string.clone()),
+                ("frame", u64_.clone()),
+                ("rev", u64_.clone()),
+                (
+                    "refined",
+                    json!({"type": "boolean", "description": "rendered at the revision's full quality (else interactive)"}),
+                ),
+                ("image_scale", json!({"type": "number"})),
+                ("samples_per_voxel", json!({"type": "number"})),
+                (
+                    "frame_ms",
+                    json!({"type": "number", "description": "from the master's broadcast to every rank having presented"}),
+                ),
+                (
+                    "slowest_frame_ms",
+                    json!({"type": "number", "description": "the slowest rank's read + transfer + render"}),
+                ),
+                ("event_to_present_ms", json!({"type": ["number", "null"]})),
+                (
+                    "ranks",
+                    json!({"type": "array", "items": record(&[
+                        ("rank", u64_.clone()),
+                        ("read_ms", json!({"type": "number"})),
+                        ("transfer_ms", json!({"type": "number"})),
+                        ("render_ms", json!({"type": "number"})),
+                        ("sync_ms", json!({"type": "number"})),
+                        ("present_ms", json!({"type": "number"})),
+                    ])}),
+                ),
+            ]),
         ),
         (
             "SceneList",

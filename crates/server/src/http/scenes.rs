@@ -135,7 +135,15 @@ pub async fn list_scenes(app: AppState) -> Json<serde_json::Value> {
 pub async fn get_scene(app: AppState, Path(id): Path<String>, p: Params) -> ApiResult<Response> {
     let hub = app.scenes.get(&p.what, &id)?;
     let (rev, st) = hub.snapshot();
-    Ok(Json(json!({"id": id, "rev": rev, "clients": hub.clients(), "state": *st})).into_response())
+    let walls: Vec<_> = hub
+        .wall_statuses()
+        .into_iter()
+        .map(|(client, age, status)| json!({"client": client, "age_s": age, "status": status}))
+        .collect();
+    Ok(
+        Json(json!({"id": id, "rev": rev, "clients": hub.clients(), "walls": walls, "state": *st}))
+            .into_response(),
+    )
 }
 
 /// `DELETE /api/scenes/{id}`

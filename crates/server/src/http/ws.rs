@@ -180,6 +180,10 @@ async fn client(app: AppState, hub: Arc<SceneHub>, mut socket: WebSocket) {
                             }
                         }
                     }
+                    Ok(ClientMessage::WallStatus(status)) => {
+                        hub.set_wall_status(client_id, *status);
+                        None
+                    }
                     Ok(ClientMessage::Event(ev)) => match app.scenes.apply(&app.store, &hub, &ev, Some(client_id)) {
                         Ok(_) => None,
                         Err(e) => Some(error(e.to_string())),

@@ -7,10 +7,12 @@
 use crate::error::{ApiResult, ServerError};
 use crate::sync::lock;
 use axum::extract::ws::Utf8Bytes;
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 use tokio::sync::{broadcast, watch};
-use voltile_protocol::{SceneEvent, SceneState, ServerMessage};
+use voltile_protocol::{SceneEvent, SceneState, ServerMessage, WallStatus};
 
 /// One broadcast change.
 #[derive(Debug)]
@@ -42,14 +44,19 @@ pub struct SceneHub {
     /// Set once the scene left the registry (deleted or evicted): a pending save skips it,
     /// and its attached clients are told and closed.
     removed: watch::Sender<bool>,
+    /// The latest status of each attached wall master (`voltile wall --scene`), by client id,
+    /// with when it came; an entry goes when its client detaches. Its lock is never held with
+    /// `current`'s.
+    walls: Mutex<BTreeMap<u64, (Instant, WallStatus)>>,
 }
 
-/// Counts a client attached until dropped.
+/// Counts a client attached until dropped (and then forgets its wall status).
 #[derive(Debug)]
-pub struct Attached<'a>(&'a SceneHub);
+pub struct Attached<'a>(&'a SceneHub, u64);
 
 impl Drop for Attached<'_> {
     fn drop(&mut self) {
+        lock(&self.0.walls).remove(&self.1);
         self.0.clients.fetch_sub(1, Ordering::Relaxed);
     }
 }
@@ -67,6 +74,7 @@ impl SceneHub {
             clients: AtomicUsize::new(0),
             next_client: AtomicU64::new(1),
             removed: watch::Sender::new(false),
+            walls: Mutex::default(),
         }
     }
 
@@ -86,7 +94,21 @@ impl SceneHub {
     pub fn attach(&self) -> (u64, broadcast::Receiver<Arc<Change>>, Attached<'_>) {
         self.clients.fetch_add(1, Ordering::Relaxed);
         let id = self.next_client.fetch_add(1, Ordering::Relaxed);
-        (id, self.tx.subscribe(), Attached(self))
+        (id, self.tx.subscribe(), Attached(self, id))
+    }
+
+    /// Keeps `status` as the latest of the wall master attached as `client`.
+    pub fn set_wall_status(&self, client: u64, status: WallStatus) {
+        lock(&self.walls).insert(client, (Instant::now(), status));
+    }
+
+    /// The latest status of each attached wall master: (client id, seconds since it came,
+    /// status), by client id.
+    pub fn wall_statuses(&self) -> Vec<(u64, f64, WallStatus)> {
+        lock(&self.walls)
+            .iter()
+            .map(|(c, (at, s))| (*c, at.elapsed().as_secs_f64(), s.clone()))
+            .collect()
     }
 
     /// A receiver of every later change, without attaching as a client (a wall tile waiting
