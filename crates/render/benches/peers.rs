@@ -213,18 +213,6 @@ fn write_png(path: &Path, f: &Frame) {
     );
 }
 
-/// A volume of the bench: its name, type and transfer function, and the raw file the peer
-/// script reads.
-struct Data {
-    key: String,
-    title: String,
-    dtype: &'static str,
-    raw: String,
-    bytes: usize,
-    tf: TransferFunction,
-    from: Viewpoint,
-}
-
 /// A volume the bench plans to render: its key, the camera paths, and how to make it.
 struct Planned {
     key: String,
@@ -236,33 +224,32 @@ struct Planned {
     make: Box<dyn Fn() -> AnyVolume>,
 }
 
+/// The raw file a volume of the bench was written to, for the peer script: its name and size.
+struct Raw {
+    name: String,
+    bytes: usize,
+}
+
 impl Planned {
     /// Makes the volume, writes it as raw bytes (once) and builds the render volume.
-    fn load(&self, out: &Path) -> (Data, RenderVolume) {
+    fn load(&self, out: &Path) -> (Raw, RenderVolume) {
         let volume = (self.make)();
-        let raw = format!("{}.raw", self.key);
-        let bytes = volume.as_bytes().len();
-        let path = out.join(&raw);
-        if std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) != bytes as u64 {
+        let raw = Raw {
+            name: format!("{}.raw", self.key),
+            bytes: volume.as_bytes().len(),
+        };
+        let path = out.join(&raw.name);
+        if std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) != raw.bytes as u64 {
             std::fs::write(&path, volume.as_bytes()).expect("write raw");
         }
-        let data = Data {
-            key: self.key.clone(),
-            title: self.title.clone(),
-            dtype: self.dtype,
-            raw,
-            bytes,
-            tf: self.tf.clone(),
-            from: self.from,
-        };
         (
-            data,
+            raw,
             RenderVolume::new(volume, Placement::default()).expect("volume"),
         )
     }
 }
 
-fn run_case(out: &Path, d: &Data, vol: &RenderVolume, path: Path3, frames: usize) {
+fn run_case(out: &Path, d: &Planned, raw: &Raw, vol: &RenderVolume, path: Path3, frames: usize) {
     let key = format!("{}-{}", d.key, path.key());
     let dims = vol.dims();
     let (lo, hi) = vol.bounds();
@@ -281,7 +268,7 @@ fn run_case(out: &Path, d: &Data, vol: &RenderVolume, path: Path3, frames: usize
     }
     let scene_json = serde_json::json!({
         "key": key, "title": format!("{}, {}", d.title, path.title()),
-        "dims": [dims.x, dims.y, dims.z], "dtype": d.dtype, "raw": d.raw,
+        "dims": [dims.x, dims.y, dims.z], "dtype": d.dtype, "raw": raw.name,
         "spacing": [1.0, 1.0, 1.0],
         "width": W, "height": H, "fovy_degrees": FOVY,
         "sample_distance": 1.0,
@@ -344,7 +331,7 @@ fn run_case(out: &Path, d: &Data, vol: &RenderVolume, path: Path3, frames: usize
             "fg_shaded": psnr_foreground(&t_shaded.first, &f_sref),
             "fg_interactive": psnr_foreground(&t_inter.first, &f_ref),
         });
-        let volume_bytes = d.bytes as f64;
+        let volume_bytes = raw.bytes as f64;
         result["working_set_ratio"] = serde_json::json!(vol.bytes() as f64 / volume_bytes);
         result["peak_working_set_ratio"] = serde_json::json!(ws_bytes / volume_bytes);
     }
@@ -438,9 +425,9 @@ fn main() {
         if paths.is_empty() {
             continue;
         }
-        let (data, vol) = p.load(&out);
+        let (raw, vol) = p.load(&out);
         for path in paths {
-            run_case(&out, &data, &vol, path, frames);
+            run_case(&out, &p, &raw, &vol, path, frames);
         }
     }
     let after = cpu::load_average();

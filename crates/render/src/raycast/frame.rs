@@ -365,14 +365,19 @@ impl<'a> FramePrep<'a> {
         }
         let (lo, hi) = p.vol.bounds();
         let nrm = self.entry_normal(o, d, lo, hi, tmin);
+        Some(self.iso_lit(p, nrm.map(|x| x as f32), iso, shade))
+    }
+
+    /// The isovalue's colour in `p`'s table, lit along `normal` when shading is on; opaque.
+    fn iso_lit(&self, p: &Prep<'_>, normal: [f32; 3], iso: f32, shade: ShadeRay) -> [f32; 4] {
         let c = p.lut.straight[p.lut.index(iso)];
         let mut rgb = [c[0], c[1], c[2]];
         if self.scene.settings.shading.enabled
-            && let Some((diff, spec)) = shade.light(nrm.map(|x| x as f32), &p.spec)
+            && let Some((diff, spec)) = shade.light(normal, &p.spec)
         {
             rgb = rgb.map(|x| x * diff + spec);
         }
-        Some([rgb[0], rgb[1], rgb[2], 1.0])
+        [rgb[0], rgb[1], rgb[2], 1.0]
     }
 
     /// The colour of the isosurface hit at `t` along the ray in volume `vol`: the isovalue's
@@ -389,21 +394,12 @@ impl<'a> FramePrep<'a> {
         let p = &self.preps[vol];
         let ray = VoxRay::new(p.vol, o, d);
         let gr = with_grid!(p, g => g.gradient(g_clamp(&g, ray.at(t))));
-        let c = p.lut.straight[p.lut.index(iso)];
         let is = p.inv_spacing;
-        let gw = [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]];
-        let mut rgb = [c[0], c[1], c[2]];
-        if self.scene.settings.shading.enabled
-            && let Some((diff, spec)) = shade.light(gw, &p.spec)
-        {
-            rgb = rgb.map(|x| x * diff + spec);
-        }
-        [rgb[0], rgb[1], rgb[2], 1.0]
+        self.iso_lit(p, [gr[0] * is[0], gr[1] * is[1], gr[2] * is[2]], iso, shade)
     }
 
     /// The crossing of a packet lane's isosurface march in volume `vol`, refined by the scalar
     /// bisection between its samples `(t0, v0)` and the one at `t1`: `(t, samples taken)`.
-    #[allow(clippy::too_many_arguments)]
     pub(super) fn iso_hit(
         &self,
         vol: usize,

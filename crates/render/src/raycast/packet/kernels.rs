@@ -357,17 +357,24 @@ macro_rules! kernels {
             _mm_cvtss_f32(m)
         }
 
-        /// The live lanes of a packet as a mask.
+        /// A lane mask from per-lane flags.
         #[target_feature(enable = $features)]
-        fn live_mask(p: &Packet) -> __m256 {
+        fn mask_of(flags: &[bool; LANES]) -> __m256 {
             let bits: [f32; LANES] = std::array::from_fn(|i| {
-                if p.live[i] {
+                if flags[i] {
                     f32::from_bits(u32::MAX)
                 } else {
                     0.0
                 }
             });
             load(&bits)
+        }
+
+        /// Per-lane flags from a lane mask.
+        #[target_feature(enable = $features)]
+        fn flags_of(m: __m256) -> [bool; LANES] {
+            let bits = _mm256_movemask_ps(m);
+            std::array::from_fn(|i| bits & (1 << i) != 0)
         }
 
         /// A packet's rays and the volume's walk constants, loaded once per march, with the step
@@ -575,7 +582,7 @@ macro_rules! kernels {
             let g = ctx.grid;
             let cell_max = minmax.as_flattened();
             let walk = Walk::new(ctx, p);
-            let live = live_mask(p);
+            let live = mask_of(&p.live);
             let mut max = load(&p.max);
             let mut samples = 0u64;
             let mut k = walk.first(live);
@@ -613,31 +620,11 @@ macro_rules! kernels {
             p.samples += samples;
         }
 
-        /// A lane mask from per-lane flags.
-        #[target_feature(enable = $features)]
-        fn mask_of(flags: &[bool; LANES]) -> __m256 {
-            let bits: [f32; LANES] = std::array::from_fn(|i| {
-                if flags[i] {
-                    f32::from_bits(u32::MAX)
-                } else {
-                    0.0
-                }
-            });
-            load(&bits)
-        }
-
-        /// Per-lane flags from a lane mask.
-        #[target_feature(enable = $features)]
-        fn flags_of(m: __m256) -> [bool; LANES] {
-            let bits = _mm256_movemask_ps(m);
-            std::array::from_fn(|i| bits & (1 << i) != 0)
-        }
-
         #[target_feature(enable = $features)]
         pub(super) fn iso<T: PacketVoxel>(ctx: &Ctx<'_, T>, iso: f32, p: &mut Packet) {
             let g = ctx.grid;
             let walk = Walk::new(ctx, p);
-            let mut live = live_mask(p);
+            let mut live = mask_of(&p.live);
             let isov = _mm256_set1_ps(iso);
             let mut has = mask_of(&p.prev_set);
             let (mut pt, mut pv) = (load(&p.prev_t), load(&p.prev_v));
@@ -706,7 +693,7 @@ macro_rules! kernels {
             let zero = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
             let walk = Walk::new(ctx, p);
-            let mut live = live_mask(p);
+            let mut live = mask_of(&p.live);
             let mut acc = p.acc.map(|a| load(&a));
             let (l, h) = (p.l.map(|a| load(&a)), p.h.map(|a| load(&a)));
             let bmax_i = g.base_max.map(|m| m as i32);
@@ -863,10 +850,7 @@ macro_rules! kernels {
                 live = _mm256_andnot_ps(done, live);
                 k += 1.0;
             }
-            let live_out = _mm256_movemask_ps(live);
-            for (i, lv) in p.live.iter_mut().enumerate() {
-                *lv = live_out & (1 << i) != 0;
-            }
+            p.live = flags_of(live);
             p.acc = acc.map(|v| store(v));
             p.samples += samples;
         }
