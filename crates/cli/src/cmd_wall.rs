@@ -228,7 +228,12 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
 
     // One frame service per dataset (and lens presence, which sets the budgets' split).
     let mut service: Option<((String, bool), Arc<FrameService>)> = None;
+    let rank = fabric.rank();
     let mut service_for = |state: &SceneState| -> Result<Arc<FrameService>, String> {
+        // Test-only (`VOLTILE_FAULT`, the binary's test builds): a rank whose data is gone.
+        if voltile_store::fault::armed(&format!("wall:rank-{rank}-loses-its-data")) {
+            return Err(format!("fault wall:rank-{rank}-loses-its-data: no data"));
+        }
         let key = (state.dataset.clone(), state.lens.is_some());
         if let Some((k, s)) = &service
             && *k == key

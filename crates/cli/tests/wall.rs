@@ -373,4 +373,38 @@ fn a_wall_reads_its_store_over_http() {
     assert!(log.contains("presented revision 7 as frame 0000"), "{log}");
     let full = render_full(&d, &scene, 2 * 48 + 6, 2 * 36 + 4);
     assert_eq!(assert_grid_stitches(&frames, &full, g), 4);
+
+    // The same as `--data http://HOST:PORT` (the server's address; its `/zarr/` export).
+    let frames = d.dir.path().join("over-data");
+    let data_url = format!("http://{}", server.addr);
+    ok(&[
+        "wall",
+        s(&wall),
+        "--scene-file",
+        s(&scene),
+        "--frames",
+        s(&frames),
+        "--data",
+        &data_url,
+    ]);
+    assert_eq!(assert_grid_stitches(&frames, &full, g), 4);
+
+    // A scene of a dataset the data server does not have: one error naming it, no frame.
+    let mut doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&scene).unwrap()).unwrap();
+    doc["state"]["dataset"] = "not-served".into();
+    let elsewhere = d.dir.path().join("elsewhere.json");
+    std::fs::write(&elsewhere, doc.to_string()).unwrap();
+    let frames = d.dir.path().join("not-served");
+    let err = wall_fails(&[
+        s(&wall),
+        "--scene-file",
+        s(&elsewhere),
+        "--frames",
+        s(&frames),
+        "--data",
+        &data_url,
+    ]);
+    assert!(err.contains("not-served"), "{err}");
+    assert!(!frames.exists(), "a wall without its data presented frames");
 }

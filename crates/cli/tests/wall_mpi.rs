@@ -237,6 +237,115 @@ fn ranks_render_their_tiles_and_the_wall_equals_the_single_render() {
     );
 }
 
+/// Several ranks per tile: each renders a strip of the tile's rows and sends it to the tile's
+/// first rank, which presents the picture put together. Mono, top-bottom and anaglyph tiles,
+/// a rank that helps two tiles and a rank that displays one tile and helps another: every
+/// tile equals the tile that one process renders whole, and the mono tile equals its
+/// rectangle of one render of the virtual frame, bit for bit.
+#[test]
+fn ranks_that_share_a_tile_render_it_in_strips_and_it_equals_the_whole_tile() {
+    let d = data();
+    let persp = scene(&d, "persp", false);
+    let text = r#"
+[stereo]
+eye_separation = 0.05
+
+[[tile]]
+id = "a"
+width = 40
+height = 33
+x = 0
+y = 0
+
+[[tile]]
+id = "b"
+width = 40
+height = 34
+x = 46
+y = 0
+mode = "top-bottom"
+
+[[tile]]
+id = "c"
+width = 86
+height = 20
+x = 0
+y = 40
+mode = "anaglyph"
+
+[mapping]
+a = [0, 1, 2]
+b = [2, 1]
+c = [1, 0]
+"#;
+    let wall = wall_file(&d, "strips", text);
+    let run = |np: usize, dir: &str| {
+        let frames = d.dir.path().join(dir);
+        let args = [
+            "wall",
+            s(&wall),
+            "--scene-file",
+            s(&persp),
+            "--frames",
+            s(&frames),
+            "--store",
+            s(&d.store),
+        ];
+        let out = mpirun(np, &args);
+        let log = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{log}");
+        (frames, log)
+    };
+    let (strips, log) = run(3, "strips-3");
+    let (whole, _) = run(1, "strips-1");
+    for line in [
+        "wall rank 0/3: presented revision 7 as frame 0000 (tiles: a; strips of: c)",
+        "wall rank 1/3: presented revision 7 as frame 0000 (tiles: c; strips of: a, b)",
+        "wall rank 2/3: presented revision 7 as frame 0000 (tiles: b; strips of: a)",
+    ] {
+        assert!(log.contains(line), "no {line:?} in\n{log}");
+    }
+    for id in ["a", "b", "c"] {
+        let path = |dir: &std::path::Path| dir.join(format!("tile-{id}/frame_0000.png"));
+        let (got, expected) = (Image::read(&path(&strips)), Image::read(&path(&whole)));
+        assert!(expected.lit() > 50, "tile {id} is blank");
+        assert!(
+            got == expected,
+            "tile {id} rendered in strips differs from the whole tile"
+        );
+    }
+    let full = render_full(&d, &persp, 86, 60);
+    assert!(Image::read(&strips.join("tile-a/frame_0000.png")) == full.crop(0, 0, 40, 33));
+
+    // A rank that cannot render its strip sends why; the tile's display rank fails with it,
+    // and every rank stops with an error: none waits for a strip that will not come.
+    let frames = d.dir.path().join("strips-fault");
+    let args = [
+        "wall",
+        s(&wall),
+        "--scene-file",
+        s(&persp),
+        "--frames",
+        s(&frames),
+        "--store",
+        s(&d.store),
+    ];
+    let fault = [("VOLTILE_FAULT", "wall:rank-1-loses-its-data")];
+    let (status, log) = start_with(3, &args, &fault).finish(Duration::from_secs(60));
+    assert!(!status.success(), "{log}");
+    for line in [
+        "error: rank 1: fault wall:rank-1-loses-its-data: no data",
+        "error: rank 0, tile \"a\": the strip of rank 1: rank 1: fault wall:rank-1-loses-its-data: no data",
+        "error: rank 2, tile \"b\": the strip of rank 1: rank 1: fault",
+    ] {
+        assert!(log.contains(line), "no {line:?} in\n{log}");
+    }
+    assert!(
+        !log.contains("panicked") && !log.contains("presented"),
+        "{log}"
+    );
+}
+
 #[test]
 fn a_rank_count_that_does_not_match_the_wall_stops_every_rank() {
     let d = data();

@@ -10,7 +10,8 @@
 //!   place in the wall: `x`, `y` in pixels of the virtual frame, or `x_mm`, `y_mm` with its
 //!   physical size `width_mm` × `height_mm` (converted with the wall's pixel pitch).
 //!
-//! `ranks` (the job's rank count), `[mapping]` (tile id → rank), `[stereo]` (`eye_separation`,
+//! `ranks` (the job's rank count), `[mapping]` (tile id → rank, or a list of ranks that
+//! render the tile in strips, the first presenting it), `[stereo]` (`eye_separation`,
 //! `focal_distance`) and `[output]` (`kind = "png"`) are shared by both. Every error names the
 //! file and the field ([`WallError::Field`]).
 
@@ -189,14 +190,18 @@ impl Checker {
                         id: p.id,
                         rect,
                         mode: p.mode,
-                        rank: 0,
+                        ranks: vec![0],
                     },
                 )
             })
             .collect();
         self.no_overlaps(&tiles)?;
         self.map_ranks(&mut tiles, file.mapping)?;
-        let highest = tiles.iter().map(|(_, t)| t.rank).max().unwrap_or(0);
+        let highest = tiles
+            .iter()
+            .flat_map(|(_, t)| t.ranks.iter().copied())
+            .max()
+            .unwrap_or(0);
         let ranks = match file.ranks {
             None => highest + 1,
             Some(n) if n < 1 => return Err(self.bad("ranks", format!("{n}: must be at least 1"))),
@@ -491,8 +496,9 @@ impl Checker {
         Ok(())
     }
 
-    /// Gives each tile its rank: the `[mapping]` (every tile named once), or one tile per rank
-    /// in the order of the file.
+    /// Gives each tile its ranks: the `[mapping]` (every tile named once, with a rank or a list
+    /// of distinct ranks, at most one per row of the tile), or one tile per rank in the order of
+    /// the file.
     fn map_ranks(
         &self,
         tiles: &mut [(String, Tile)],
@@ -500,7 +506,7 @@ impl Checker {
     ) -> Result<(), WallError> {
         let Some(mapping) = mapping else {
             for (i, (_, t)) in tiles.iter_mut().enumerate() {
-                t.rank = i;
+                t.ranks = vec![i];
             }
             return Ok(());
         };
@@ -520,26 +526,36 @@ impl Checker {
                     format!("tile {:?} has no rank (a [mapping] names every tile)", t.id),
                 )
             })?;
-            let rank = match value {
-                toml::Value::Integer(r) => *r,
-                toml::Value::Array(a) => match a.as_slice() {
-                    [toml::Value::Integer(r)] => *r,
-                    [] => return Err(self.bad(&field, "an empty list of ranks")),
-                    _ => {
-                        return Err(self.bad(
-                            &field,
-                            "several ranks for one tile (composited in image strips) are not supported yet: give one rank per tile",
-                        ));
-                    }
-                },
-                other => {
-                    return Err(self.bad(&field, format!("{other}: expected a rank number")));
+            let rank = |v: &toml::Value| match v {
+                toml::Value::Integer(r) if *r >= 0 => Ok(*r as usize),
+                toml::Value::Integer(r) => {
+                    Err(self.bad(&field, format!("{r}: ranks count from 0")))
                 }
+                other => Err(self.bad(&field, format!("{other}: expected a rank number"))),
             };
-            if rank < 0 {
-                return Err(self.bad(&field, format!("{rank}: ranks count from 0")));
+            let ranks = match value {
+                toml::Value::Array(a) if a.is_empty() => {
+                    return Err(self.bad(&field, "an empty list of ranks"));
+                }
+                toml::Value::Array(a) => a.iter().map(rank).collect::<Result<Vec<_>, _>>()?,
+                one => vec![rank(one)?],
+            };
+            for (i, r) in ranks.iter().enumerate() {
+                if ranks[..i].contains(r) {
+                    return Err(self.bad(&field, format!("rank {r} is listed twice")));
+                }
             }
-            t.rank = rank as usize;
+            if ranks.len() > t.rect.height as usize {
+                return Err(self.bad(
+                    &field,
+                    format!(
+                        "{} ranks share the tile in strips of its rows, but it has only {} rows",
+                        ranks.len(),
+                        t.rect.height
+                    ),
+                ));
+            }
+            t.ranks = ranks;
         }
         Ok(())
     }

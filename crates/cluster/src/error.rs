@@ -43,6 +43,14 @@ pub enum WallError {
         tile: String,
         source: voltile_view::ViewError,
     },
+    /// The strip of a tile that another of its ranks renders did not come, or came wrong.
+    #[error("rank {rank}, tile {tile:?}: the strip of rank {from}: {why}")]
+    Strip {
+        rank: usize,
+        tile: String,
+        from: usize,
+        why: String,
+    },
     /// A tile's frame could not be written.
     #[error("rank {rank}: presenting tile {tile:?}: {why}")]
     Present {

@@ -1,7 +1,9 @@
 //! The wall's frame loop, the same on every rank (seed §4.2): the master takes the newest scene
 //! revision from its [`SceneFeed`], chooses one quality for every tile, and broadcasts both
 //! ([`WallMessage`], serde JSON bytes); every rank renders its tiles through the frame service
-//! ([`FrameService::draw`], one render per eye), packs the eyes into each tile's picture, and
+//! ([`FrameService::draw`], one render per eye), packs the eyes into each tile's picture (a
+//! tile shared by several ranks: each renders a strip of it and sends it to the tile's first
+//! rank, which puts the tile together), and
 //! meets the others at the swap barrier: its report (did it render, what reading and rendering
 //! took) goes to the master, which answers every rank with one verdict. Then each presents —
 //! writes `tile-<id>/frame_NNNN.png` and logs the revision it presented — and reports its
@@ -14,7 +16,7 @@
 //! for `refine_after`, the same revision is refined up the progressive sequence to full quality.
 //! A revision that arrives on a quiet wall renders at full quality at once.
 
-use crate::layout::{Tile, Wall};
+use crate::layout::{Tile, Wall, join_strips};
 use crate::{Fabric, WallError};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -446,6 +448,7 @@ pub fn run_rank(
                 render_tiles(
                     wall,
                     rank,
+                    world,
                     &tiles,
                     &frames,
                     &state,
@@ -454,7 +457,13 @@ pub fn run_rank(
                     &mut timings,
                 )
             });
-        let own = t_render.elapsed().as_secs_f64() * 1e3;
+        // The strips of tiles shared by several ranks go to the tile's display rank, even
+        // when this rank could not render (it sends why), so that no rank waits in vain.
+        let t_strips = Instant::now();
+        let rendered = join_tiles(wall, fabric, rank, rendered, timeout(0.0))?;
+        let strips_ms = t_strips.elapsed().as_secs_f64() * 1e3;
+        timings.transfer_ms += strips_ms;
+        let own = t_render.elapsed().as_secs_f64() * 1e3 - strips_ms;
         let t_sync = Instant::now();
         let report = Report {
             error: rendered.as_ref().err().map(|e| e.to_string()),
@@ -498,14 +507,24 @@ pub fn run_rank(
         timings.present_ms = t_present.elapsed().as_secs_f64() * 1e3;
         if written.is_ok() {
             if settings.log {
-                let ids: Vec<&str> = tiles.iter().map(|t| t.id.as_str()).collect();
+                let ids: Vec<&str> = pictures.iter().map(|(t, _)| t.id.as_str()).collect();
                 let ids = if ids.is_empty() {
                     "none".to_string()
                 } else {
                     ids.join(", ")
                 };
+                let strips: Vec<&str> = tiles
+                    .iter()
+                    .filter(|t| world > 1 && t.display_rank() != rank)
+                    .map(|t| t.id.as_str())
+                    .collect();
+                let strips = if strips.is_empty() {
+                    String::new()
+                } else {
+                    format!("; strips of: {}", strips.join(", "))
+                };
                 log_line(&format!(
-                    "wall rank {rank}/{world}: presented revision {rev} as frame {frame:04} (tiles: {ids})"
+                    "wall rank {rank}/{world}: presented revision {rev} as frame {frame:04} (tiles: {ids}{strips})"
                 ));
             }
             presented.push((rev, frame));
@@ -657,36 +676,188 @@ fn gather_reports(
         .collect()
 }
 
-/// The pictures of `tiles` for `state`: each eye of a tile rendered through the frame
-/// service, packed as the tile's mode says; adds what reading and rendering took to `timings`.
+/// The pictures a rank presents, or why it cannot (the swap barrier tells the others).
+type Pictures<'t> = Result<Vec<(&'t Tile, Frame)>, WallError>;
+
+/// What a rank rendered of one of its tiles.
+enum Part {
+    /// The tile's picture (the rank renders all of it).
+    Whole(Frame),
+    /// The eye renders of the rank's strip of a tile that several ranks share
+    /// ([`Tile::strip_rect`]), not packed yet.
+    Strip(Vec<Frame>),
+}
+
+/// This rank's part of each of `tiles` for `state`: the picture of a tile it renders alone
+/// (each eye through the frame service, packed as the tile's mode says), the eyes of its strip
+/// of a tile shared with other ranks (in a job of several); adds what reading and rendering
+/// took to `timings`.
 #[allow(clippy::too_many_arguments)]
 fn render_tiles<'t>(
     wall: &Wall,
     rank: usize,
+    world: usize,
     tiles: &[&'t Tile],
     frames: &FrameService,
     state: &SceneState,
     quality: Quality,
     settings: RankSettings<'_>,
     timings: &mut RankTimings,
-) -> Result<Vec<(&'t Tile, Frame)>, WallError> {
+) -> Result<Vec<(&'t Tile, Part)>, WallError> {
     let mut out = Vec::with_capacity(tiles.len());
     for &tile in tiles {
         let t0 = Instant::now();
-        let (picture, t) = wall
-            .picture(tile, frames, state, quality, settings.overlays)
-            .map_err(|source| WallError::Render {
-                rank,
-                tile: tile.id.clone(),
-                source,
-            })?;
+        let failed = |source| WallError::Render {
+            rank,
+            tile: tile.id.clone(),
+            source,
+        };
+        let strip = tile.ranks.iter().position(|&r| r == rank);
+        let (part, t) = match strip {
+            Some(i) if world > 1 && tile.ranks.len() > 1 => {
+                let rect = tile.strip_rect(i);
+                let (eyes, t) = wall
+                    .eyes(tile, rect, frames, state, quality, settings.overlays)
+                    .map_err(failed)?;
+                (Part::Strip(eyes), t)
+            }
+            _ => {
+                let (picture, t) = wall
+                    .picture(tile, frames, state, quality, settings.overlays)
+                    .map_err(failed)?;
+                (Part::Whole(picture), t)
+            }
+        };
         timings.read_ms += t.read_ms;
         timings.transfer_ms += t.transfer_ms;
-        out.push((tile, picture));
+        out.push((tile, part));
         let loading = t.read_ms + t.transfer_ms;
         timings.render_ms += (t0.elapsed().as_secs_f64() * 1e3 - loading).max(0.0);
     }
     Ok(out)
+}
+
+/// The pictures this rank presents, from what it `rendered`: its whole tiles as they are, and
+/// each tile shared by several ranks that it displays put together from every rank's strip
+/// ([`join_strips`]); the strips of tiles displayed elsewhere are sent there. The strips move
+/// tile by tile in the wall's order, every rank of a tile sending to its display rank, which
+/// receives them in rank order: so every send meets its receive, and no two ranks wait for
+/// each other. A rank that could not render sends why instead of its strip, and its display
+/// rank fails with that (the error of the lowest failing rank stops the wall at the barrier).
+fn join_tiles<'t>(
+    wall: &'t Wall,
+    fabric: &dyn Fabric,
+    rank: usize,
+    rendered: Result<Vec<(&'t Tile, Part)>, WallError>,
+    timeout: Duration,
+) -> Result<Pictures<'t>, WallError> {
+    let (mut parts, mut failure) = match rendered {
+        Ok(parts) => (parts, None),
+        Err(e) => (Vec::new(), Some(e)),
+    };
+    if fabric.size() > 1 {
+        for tile in wall.tiles.iter().filter(|t| t.ranks.len() > 1) {
+            let Some(i) = tile.ranks.iter().position(|&r| r == rank) else {
+                continue;
+            };
+            let mine = parts.iter().position(|(t, _)| t.id == tile.id);
+            if i > 0 {
+                let bytes = match (mine.map(|m| &parts[m].1), &failure) {
+                    (Some(Part::Strip(eyes)), _) => encode_strip(eyes),
+                    (_, Some(e)) => encode_strip_error(&e.to_string()),
+                    _ => encode_strip_error("it rendered no strip"),
+                };
+                fabric.send(tile.display_rank(), &bytes, timeout)?;
+                continue;
+            }
+            let Some(m) = mine else {
+                // This rank failed already; it still takes the strips sent to it.
+                for &r in &tile.ranks[1..] {
+                    fabric.receive(r, timeout)?;
+                }
+                continue;
+            };
+            let own = match parts.remove(m).1 {
+                Part::Strip(eyes) => eyes,
+                Part::Whole(_) => unreachable!("a shared tile is rendered in strips"),
+            };
+            let mut strips = vec![own];
+            for (j, &r) in tile.ranks.iter().enumerate().skip(1) {
+                let bytes = fabric.receive(r, timeout)?;
+                match decode_strip(tile, j, &bytes) {
+                    Ok(eyes) => strips.push(eyes),
+                    Err(why) => {
+                        failure.get_or_insert(WallError::Strip {
+                            rank,
+                            tile: tile.id.clone(),
+                            from: r,
+                            why,
+                        });
+                    }
+                }
+            }
+            if strips.len() == tile.ranks.len() {
+                parts.push((tile, Part::Whole(join_strips(tile, strips))));
+            }
+        }
+    }
+    if let Some(e) = failure {
+        return Ok(Err(e));
+    }
+    // The display's pictures in the wall's order.
+    let mut out: Vec<(&Tile, Frame)> = parts
+        .into_iter()
+        .filter_map(|(t, p)| match p {
+            Part::Whole(f) => Some((t, f)),
+            Part::Strip(_) => None,
+        })
+        .collect();
+    out.sort_by_key(|(t, _)| wall.tiles.iter().position(|w| w.id == t.id));
+    Ok(Ok(out))
+}
+
+/// A strip's eye renders as one message: a 0 byte, then each eye's RGBA rows in turn.
+fn encode_strip(eyes: &[Frame]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(1 + eyes.iter().map(|e| e.pixels.len()).sum::<usize>());
+    out.push(0);
+    for e in eyes {
+        out.extend_from_slice(&e.pixels);
+    }
+    out
+}
+
+/// A rank's word that it has no strip: a 1 byte, then why (UTF-8).
+fn encode_strip_error(why: &str) -> Vec<u8> {
+    let mut out = vec![1];
+    out.extend_from_slice(why.as_bytes());
+    out
+}
+
+/// The eyes of the `i`-th strip of `tile` from its message (or the sender's reason).
+fn decode_strip(tile: &Tile, i: usize, bytes: &[u8]) -> Result<Vec<Frame>, String> {
+    let rect = tile.strip_rect(i);
+    let eyes = tile.mode.eyes().len();
+    let size = rect.width as usize * rect.height as usize * 4;
+    match bytes.split_first() {
+        Some((0, pixels)) if pixels.len() == eyes * size => Ok(pixels
+            .chunks_exact(size.max(1))
+            .map(|p| {
+                let mut f = Frame::new(rect.width, rect.height);
+                f.pixels.copy_from_slice(p);
+                f
+            })
+            .collect()),
+        Some((0, pixels)) => Err(format!(
+            "{} bytes of pixels, expected {} ({} eye(s) of {}×{})",
+            pixels.len(),
+            eyes * size,
+            eyes,
+            rect.width,
+            rect.height
+        )),
+        Some((1, why)) => Err(String::from_utf8_lossy(why).into_owned()),
+        _ => Err("a message that is not a strip".to_string()),
+    }
 }
 
 /// The file of frame `frame` of tile `id` under `dir`.

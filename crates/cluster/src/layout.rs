@@ -80,7 +80,7 @@ impl StereoMode {
 }
 
 /// One display tile: an id, the rectangle of the virtual frame it shows (its picture has that
-/// size), its stereo mode and the rank that renders it.
+/// size), its stereo mode and the ranks that render it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Tile {
     /// The tile's name; its frames go to `tile-<id>/`.
@@ -88,8 +88,36 @@ pub struct Tile {
     /// Where the tile lies in the virtual frame, pixels from the top-left corner.
     pub rect: PixelRect,
     pub mode: StereoMode,
-    /// The rank that renders and presents it.
-    pub rank: usize,
+    /// The ranks that render it, distinct, at least one: the first presents it; with several,
+    /// each renders a strip of its rows ([`Tile::strip`]) and the others send theirs to the
+    /// first, which puts the picture together (several machines rendering one display).
+    pub ranks: Vec<usize>,
+}
+
+impl Tile {
+    /// The rank that presents the tile (its display's machine).
+    pub fn display_rank(&self) -> usize {
+        self.ranks[0]
+    }
+
+    /// The rows `[top, bottom)` of the tile that its `i`-th rank renders: the height split as
+    /// evenly as whole rows allow, the first strip at the top.
+    pub fn strip(&self, i: usize) -> (u32, u32) {
+        let (h, n) = (self.rect.height as u64, self.ranks.len().max(1) as u64);
+        let row = |k: u64| (k * h / n) as u32;
+        (row(i as u64), row(i as u64 + 1))
+    }
+
+    /// The rectangle of the virtual frame that the tile's `i`-th rank renders.
+    pub fn strip_rect(&self, i: usize) -> PixelRect {
+        let (top, bottom) = self.strip(i);
+        PixelRect::new(
+            self.rect.x,
+            self.rect.y + top,
+            self.rect.width,
+            bottom - top,
+        )
+    }
 }
 
 /// What a tile presents: numbered frames in a folder (the only output so far).
@@ -123,11 +151,12 @@ pub struct TileView {
 }
 
 impl Wall {
-    /// The tiles rank `rank` renders; in a job of one process (`world` = 1), every tile.
+    /// The tiles rank `rank` renders all or a strip of; in a job of one process (`world` = 1),
+    /// every tile.
     pub fn tiles_of(&self, rank: usize, world: usize) -> impl Iterator<Item = &Tile> {
         self.tiles
             .iter()
-            .filter(move |t| world == 1 || t.rank == rank)
+            .filter(move |t| world == 1 || t.ranks.contains(&rank))
     }
 
     /// Checks a job's rank count: one process renders every tile; otherwise the job must have
@@ -147,16 +176,21 @@ impl Wall {
     /// The renders a tile's picture is made of: one per eye of its mode, each the tile's
     /// rectangle of the virtual frame with the whole frame's (off-axis) frustum.
     pub fn views(&self, tile: &Tile) -> Vec<TileView> {
+        self.views_of(tile, tile.rect)
+    }
+
+    /// The renders of `rect` (the tile's, or a strip of it) for each eye of the tile's mode.
+    fn views_of(&self, tile: &Tile, rect: PixelRect) -> Vec<TileView> {
         tile.mode
             .eyes()
             .iter()
             .map(|&eye| TileView {
                 view: ViewSpec {
-                    width: tile.rect.width,
-                    height: tile.rect.height,
+                    width: rect.width,
+                    height: rect.height,
                     tile: Some(ViewTile {
-                        x: tile.rect.x,
-                        y: tile.rect.y,
+                        x: rect.x,
+                        y: rect.y,
                         full_width: self.frame_width,
                         full_height: self.frame_height,
                     }),
@@ -183,16 +217,47 @@ impl Wall {
         quality: voltile_render::Quality,
         overlays: Option<voltile_render::Overlays>,
     ) -> Result<(Frame, voltile_protocol::StageTimings), voltile_view::ViewError> {
+        let (eyes, timings) = self.eyes(tile, tile.rect, frames, state, quality, overlays)?;
+        Ok((pack_eyes(tile.mode, eyes), timings))
+    }
+
+    /// The eye renders of `rect` — a tile's rectangle ([`Wall::picture`]) or the strip of it
+    /// that one of its ranks renders ([`Tile::strip_rect`]) — in the order of
+    /// [`StereoMode::eyes`], not packed yet; and the reading and handing-over time (ms).
+    pub fn eyes(
+        &self,
+        tile: &Tile,
+        rect: PixelRect,
+        frames: &voltile_view::FrameService,
+        state: &voltile_protocol::SceneState,
+        quality: voltile_render::Quality,
+        overlays: Option<voltile_render::Overlays>,
+    ) -> Result<(Vec<Frame>, voltile_protocol::StageTimings), voltile_view::ViewError> {
         let mut eyes = Vec::new();
         let mut timings = voltile_protocol::StageTimings::default();
-        for v in self.views(tile) {
+        for v in self.views_of(tile, rect) {
             let d = frames.draw(state, &v.view, overlays, |_| quality)?;
             timings.read_ms += d.timings.read_ms;
             timings.transfer_ms += d.timings.transfer_ms;
             eyes.push(d.frame);
         }
-        Ok((pack_eyes(tile.mode, eyes), timings))
+        Ok((eyes, timings))
     }
+}
+
+/// A tile's eye renders put together from the strips of its ranks (`strips[i]`: the eyes of
+/// the `i`-th rank's strip, [`Wall::eyes`]), then packed as its mode says ([`pack_eyes`]).
+pub fn join_strips(tile: &Tile, strips: Vec<Vec<Frame>>) -> Frame {
+    let eyes = (0..tile.mode.eyes().len())
+        .map(|e| {
+            let mut eye = Frame::new(tile.rect.width, tile.rect.height);
+            for (i, strip) in strips.iter().enumerate() {
+                eye.blit(&strip[e], 0, tile.strip(i).0);
+            }
+            eye
+        })
+        .collect();
+    pack_eyes(tile.mode, eyes)
 }
 
 /// The picture of a tile in `mode` from its eye renders (in the order of
@@ -315,6 +380,69 @@ mod tests {
         let col: Vec<u8> = (0..4).map(|y| out.pixel(0, y)[0]).collect();
         // (0+2+1)/2 = 1, (4+6+1)/2 = 5, (100+101+1)/2 = 101, (102+103+1)/2 = 103.
         assert_eq!(col, [1, 5, 101, 103]);
+    }
+
+    /// Strips of the eye renders, put together, give what packing the whole eye renders gives,
+    /// in every mode (top-bottom halves pairs of rows that strips of odd heights split).
+    #[test]
+    fn a_tile_joined_from_strips_equals_the_tile_packed_whole() {
+        let (w, h) = (6u32, 7u32);
+        let left = frame(w, h, |x, y| [x as u8 * 40, y as u8 * 30, 7, 255]);
+        let right = frame(w, h, |x, y| [3, x as u8 * 20 + y as u8, y as u8 * 35, 200]);
+        for (_, mode) in StereoMode::ALL {
+            let eyes: Vec<Frame> = match mode.eyes().len() {
+                1 => vec![left.clone()],
+                _ => vec![left.clone(), right.clone()],
+            };
+            let tile = Tile {
+                id: "t".into(),
+                rect: PixelRect::new(10, 20, w, h),
+                mode,
+                ranks: vec![4, 1, 2],
+            };
+            let strips: Vec<Vec<Frame>> = (0..3)
+                .map(|i| {
+                    let (top, bottom) = tile.strip(i);
+                    eyes.iter()
+                        .map(|e| frame(w, bottom - top, |x, y| e.pixel(x, y + top)))
+                        .collect()
+                })
+                .collect();
+            let heights: Vec<u32> = strips.iter().map(|s| s[0].height).collect();
+            assert_eq!(heights, [2, 2, 3]);
+            if mode == StereoMode::TopBottom {
+                // Packing halves the height, which must be even: checked below.
+                continue;
+            }
+            assert_eq!(
+                join_strips(&tile, strips),
+                pack_eyes(mode, eyes),
+                "{mode:?}"
+            );
+        }
+        // Top-bottom and side-by-side on an even tile, split into odd strips.
+        let (w, h) = (6u32, 6u32);
+        let left = frame(w, h, |x, y| [x as u8 * 40, y as u8 * 30, 7, 255]);
+        let right = frame(w, h, |x, y| [3, x as u8 * 20 + y as u8, y as u8 * 35, 200]);
+        for mode in [StereoMode::TopBottom, StereoMode::SideBySide] {
+            let tile = Tile {
+                id: "t".into(),
+                rect: PixelRect::new(0, 0, w, h),
+                mode,
+                ranks: vec![0, 1],
+            };
+            let strips: Vec<Vec<Frame>> = [(0, 3), (3, 6)]
+                .iter()
+                .map(|&(top, bottom)| {
+                    [&left, &right]
+                        .iter()
+                        .map(|e| frame(w, bottom - top, |x, y| e.pixel(x, y + top)))
+                        .collect()
+                })
+                .collect();
+            let whole = pack_eyes(mode, vec![left.clone(), right.clone()]);
+            assert_eq!(join_strips(&tile, strips), whole, "{mode:?}");
+        }
     }
 
     #[test]

@@ -14,7 +14,8 @@
 //!   WebSocket), chooses one quality for all tiles from the slowest rank's render times
 //!   (interactive while the scene changes, then refined) and broadcasts it; every rank renders
 //!   its tiles through the frame service ([`voltile_view::FrameService::draw`] — walls have no
-//!   render loop of their own), meets the others at the swap barrier (its report and stage
+//!   render loop of their own), or its strip of a tile that several ranks share (the strips go
+//!   to the tile's first rank, which puts it together, [`join_strips`]), meets the others at the swap barrier (its report and stage
 //!   timings to the master, the master's verdict back; a rank that does not answer in time is
 //!   named and the job ends), presents (numbered PNG frames) and logs the revision it
 //!   presented; the master logs every rank's stage timings ([`FrameLog`]).
@@ -52,7 +53,7 @@ pub use frame_loop::{
     FeedPoll, FrameLog, OneScene, Presented, RankSettings, RankTimings, SceneFeed, ServiceFor,
     TIMINGS_LOG, WallMessage, frame_path, log_line, run_rank, start_together, stop_together,
 };
-pub use layout::{Output, StereoMode, Tile, TileView, Wall, pack_eyes};
+pub use layout::{Output, StereoMode, Tile, TileView, Wall, join_strips, pack_eyes};
 #[cfg(feature = "mpi")]
 pub use mpi_fabric::MpiFabric;
 pub use sortlast::{Meeting, ReadyReport, SwapStats, binary_swap, ready_together};

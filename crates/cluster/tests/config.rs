@@ -23,7 +23,7 @@ fn refused(text: &str) -> String {
 fn rects(w: &Wall) -> Vec<(String, PixelRect, usize)> {
     w.tiles
         .iter()
-        .map(|t| (t.id.clone(), t.rect, t.rank))
+        .map(|t| (t.id.clone(), t.rect, t.display_rank()))
         .collect()
 }
 
@@ -184,6 +184,36 @@ mode = "right"
     }
 }
 
+/// A tile may be rendered by several ranks, each a strip of its rows (the first rank presents
+/// it); the strips cover the tile's rows once, top to bottom, as evenly as whole rows allow.
+#[test]
+fn ranks_that_share_a_tile_split_its_rows_into_strips() {
+    let text = "[grid]\ncolumns = 2\nrows = 1\ntile_width = 64\ntile_height = 50\n\
+                [mapping]\nr0c0 = [2, 0, 1]\nr0c1 = 1\n";
+    let w = voltile_cluster::parse_wall(Path::new("strips.toml"), text).unwrap();
+    assert_eq!(w.ranks, 3);
+    let shared = &w.tiles[0];
+    assert_eq!(shared.ranks, [2, 0, 1]);
+    assert_eq!(shared.display_rank(), 2);
+    let strips: Vec<(u32, u32)> = (0..3).map(|i| shared.strip(i)).collect();
+    assert_eq!(strips, [(0, 16), (16, 33), (33, 50)]);
+    let r = shared.strip_rect(1);
+    assert_eq!((r.x, r.y, r.width, r.height), (0, 16, 64, 17));
+    // Every rank of the tile renders it (a strip of it); rank 1 also its own tile.
+    let of = |rank| -> Vec<&str> { w.tiles_of(rank, 3).map(|t| t.id.as_str()).collect() };
+    assert_eq!(of(0), ["r0c0"]);
+    assert_eq!(of(1), ["r0c0", "r0c1"]);
+    assert_eq!(of(2), ["r0c0"]);
+    // A tile of one rank is one strip, the whole tile.
+    assert_eq!(w.tiles[1].strip(0), (0, 50));
+    // As many ranks as rows: a row each.
+    let text =
+        "[[tile]]\nid = \"a\"\nwidth = 8\nheight = 3\nx = 0\ny = 0\n[mapping]\na = [0, 1, 2]\n";
+    let w = voltile_cluster::parse_wall(Path::new("rows.toml"), text).unwrap();
+    let strips: Vec<(u32, u32)> = (0..3).map(|i| w.tiles[0].strip(i)).collect();
+    assert_eq!(strips, [(0, 1), (1, 2), (2, 3)]);
+}
+
 #[test]
 fn bad_walls_are_refused_naming_the_field() {
     let grid = "[grid]\ncolumns = 2\nrows = 1\ntile_width = 64\ntile_height = 48\n";
@@ -226,8 +256,21 @@ fn bad_walls_are_refused_naming_the_field() {
             "mapping.r9c9: no tile has the id",
         ),
         (
-            format!("{grid}[mapping]\nr0c0 = [0, 1]\nr0c1 = 2\n"),
-            "mapping.r0c0: several ranks for one tile (composited in image strips) are not supported yet",
+            format!("{grid}[mapping]\nr0c0 = [0, 1, 0]\nr0c1 = 2\n"),
+            "mapping.r0c0: rank 0 is listed twice",
+        ),
+        (format!("{grid}[mapping]\nr0c0 = []\nr0c1 = 0\n"), "mapping.r0c0: an empty list of ranks"),
+        (
+            format!("{grid}[mapping]\nr0c0 = [0, \"one\"]\nr0c1 = 0\n"),
+            "mapping.r0c0: \"one\": expected a rank number",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 2\nx = 0\ny = 0\n[mapping]\na = [0, 1, 2]\n".into(),
+            "mapping.a: 3 ranks share the tile in strips of its rows, but it has only 2 rows",
+        ),
+        (
+            format!("ranks = 3\n{grid}[mapping]\nr0c0 = [1, 3]\nr0c1 = 0\n"),
+            "ranks: 3, but the mapping gives a tile to rank 3",
         ),
         (format!("{grid}[mapping]\nr0c0 = -1\nr0c1 = 0\n"), "mapping.r0c0: -1"),
         // Stereo geometry and packing.

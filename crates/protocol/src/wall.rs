@@ -17,7 +17,8 @@ pub struct RankTimings {
     pub rank: usize,
     /// Reading the frame's volumes from the store (0 when they were loaded already).
     pub read_ms: f64,
-    /// Handing the voxels to the renderer.
+    /// Handing the voxels to the renderer, and moving the image strips of tiles that several
+    /// ranks share to the rank that presents them.
     pub transfer_ms: f64,
     /// Ray casting and packing the rank's tiles.
     pub render_ms: f64,

@@ -1349,7 +1349,7 @@ pub fn components() -> Value {
                         ("width", u64_.clone()),
                         ("height", u64_.clone()),
                         ("mode", json!({"type": "string", "enum": ["mono", "left", "right", "side-by-side", "top-bottom", "anaglyph"]})),
-                        ("rank", u64_.clone()),
+                        ("ranks", json!({"type": "array", "minItems": 1, "items": u64_.clone(), "description": "the MPI ranks of `voltile wall` that render the tile (the first presents it; several share it in strips of rows)"})),
                     ])}),
                 ),
             ]),

@@ -67,7 +67,7 @@ fn wall_json(name: &str, wall: &Wall) -> Value {
             "width": t.rect.width,
             "height": t.rect.height,
             "mode": t.mode.name(),
-            "rank": t.rank,
+            "ranks": t.ranks,
         })).collect::<Vec<_>>(),
     })
 }
