@@ -5,8 +5,13 @@
 //! own tiles; otherwise one process renders them all. Argument syntax, the store and the
 //! master's feed only: the frame loop is `voltile_cluster::run_rank`.
 //!
+//! Tiles whose output is a window are shown in windows of this process ([`TileWindows`],
+//! `voltile-window`), opened at the first picture; the master's windows are then its controls
+//! ([`crate::wall_input`]) when it shows a saved scene.
+//!
 //! ```text
 //! voltile wall docs/walls/2x2-mullions.toml --scene-file scene.json --frames out/
+//! voltile wall docs/walls/desk-2x1-windows.toml --scene-file scene.json
 //! mpirun -np 4 voltile wall docs/walls/2x2-mullions.toml --scene-file scene.json --frames out/
 //! mpirun -np 4 voltile wall docs/walls/2x2-mullions.toml --scene http://host:8080/?scene=ID --frames out/
 //! ```
@@ -19,13 +24,20 @@ use crate::commands::open_store;
 use crate::scene_socket::{SceneSocket, SceneUrl};
 use anyhow::Result;
 use clap::{ArgGroup, Args};
+use crate::wall_input::Steered;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::mpsc::{Sender, channel};
 use std::time::Duration;
-use voltile_cluster::{Fabric, FeedPoll, OneScene, RankSettings, SceneFeed};
+use voltile_cluster::{
+    Fabric, FeedPoll, NoScreens, OneScene, Output, RankSettings, SceneFeed, Screens, Tile, Wall,
+};
 use voltile_protocol::SceneState;
+use voltile_render::Frame;
 use voltile_store::Store;
 use voltile_view::FrameService;
+use voltile_window::{Input, WindowSpec, Windows};
 
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("source").required(true).args(["scene", "scene_file"])))]
@@ -43,9 +55,10 @@ pub struct WallArgs {
     /// the master (rank 0) only.
     #[arg(long, value_name = "FILE")]
     pub scene_file: Option<PathBuf>,
-    /// The folder of the frames: `tile-<id>/frame_NNNN.png` for each tile.
-    #[arg(long)]
-    pub frames: PathBuf,
+    /// The folder of the frames: `tile-<id>/frame_NNNN.png` for each tile (window tiles
+    /// too), and the master's `wall-timings.jsonl`. Needed when a tile's output is "png".
+    #[arg(long, value_name = "DIR")]
+    pub frames: Option<PathBuf>,
     /// Memory budget of each rank for the loaded volumes, bytes (as `voltile render`'s).
     #[arg(long, default_value_t = 1 << 30)]
     pub memory_budget: u64,
@@ -168,6 +181,118 @@ impl SceneFeed for Turntable {
     }
 }
 
+/// How long a picture may take to reach the screen before the wall stops with an error.
+const SHOW_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The windows of the tiles this rank presents whose output is a window, one each, opened at
+/// the first picture: every error of the setup and of the first scene comes before any window
+/// opens.
+struct TileWindows {
+    specs: Vec<WindowSpec>,
+    /// Each tile's window, by its index in `specs`.
+    index: HashMap<String, usize>,
+    input: Sender<(usize, Input)>,
+    windows: Option<Windows>,
+}
+
+impl TileWindows {
+    /// The windows of rank `rank`'s window tiles (in the wall file's order), their input to
+    /// `input`; `None` when it presents none.
+    fn of(
+        wall: &Wall,
+        wall_name: &str,
+        rank: usize,
+        world: usize,
+        input: Sender<(usize, Input)>,
+    ) -> Option<TileWindows> {
+        let tiles = window_tiles(wall, rank, world);
+        if tiles.is_empty() {
+            return None;
+        }
+        let specs = tiles
+            .iter()
+            .map(|t| {
+                let (x, y) = wall.window_position(t, world);
+                WindowSpec {
+                title: format!("voltile wall {wall_name}: tile {}", t.id),
+                width: t.rect.width,
+                height: t.rect.height,
+                x,
+                y,
+                fullscreen: matches!(t.output, Output::Window { fullscreen: true }),
+            }})
+            .collect();
+        let index = tiles
+            .iter()
+            .enumerate()
+            .map(|(i, t)| (t.id.clone(), i))
+            .collect();
+        Some(TileWindows {
+            specs,
+            index,
+            input,
+            windows: None,
+        })
+    }
+}
+
+impl Screens for TileWindows {
+    fn show(&mut self, tile: &Tile, picture: &Frame) -> Result<(), String> {
+        let Some(&window) = self.index.get(&tile.id) else {
+            return Err(format!("tile {:?} has no window on this rank", tile.id));
+        };
+        let windows = match &mut self.windows {
+            Some(w) => w,
+            slot => slot.insert(
+                Windows::open(self.specs.clone(), self.input.clone()).map_err(|e| e.to_string())?,
+            ),
+        };
+        windows
+            .show(
+                window,
+                &picture.pixels,
+                picture.width,
+                picture.height,
+                SHOW_TIMEOUT,
+            )
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// The tiles rank `rank` presents in windows, in the wall file's order.
+fn window_tiles(wall: &Wall, rank: usize, world: usize) -> Vec<Tile> {
+    wall.tiles
+        .iter()
+        .filter(|t| world == 1 || t.display_rank() == rank)
+        .filter(|t| matches!(t.output, Output::Window { .. }))
+        .cloned()
+        .collect()
+}
+
+/// What the wall's outputs need of the command line and of this rank's machine: a frames
+/// folder for PNG tiles, an X display for this rank's window tiles.
+fn check_outputs(a: &WallArgs, wall: &Wall, rank: usize, world: usize) -> Result<()> {
+    if a.frames.is_none()
+        && let Some(t) = wall.tiles.iter().find(|t| t.output == Output::PngFrames)
+    {
+        anyhow::bail!(
+            "{}: tile {:?} presents numbered PNG frames (its output is \"png\"): give --frames DIR",
+            a.wall.display(),
+            t.id
+        );
+    }
+    if let Some(t) = window_tiles(wall, rank, world).first() {
+        voltile_window::display().map_err(|e| {
+            anyhow::anyhow!(
+                "{}: tile {:?} is shown in a window (rank {rank}): {e}",
+                a.wall.display(),
+                t.id
+            )
+        })?;
+    }
+    Ok(())
+}
+
 /// The master's feed: the scene socket it attached to at the start, or the saved scene (its
 /// one revision, or the error reading it).
 fn master_feed<'s>(a: &WallArgs, store: &'s Store, socket: Option<SceneSocket>) -> Prepared<'s> {
@@ -210,6 +335,7 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         .map_err(anyhow::Error::from)
         .and_then(|wall| {
             wall.check_world(fabric.size())?;
+            check_outputs(&a, &wall, fabric.rank(), fabric.size())?;
             Ok((wall, open_store(&a.store)?))
         })
         .and_then(|(wall, store)| {
@@ -250,19 +376,48 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         service = Some((key, s.clone()));
         Ok(s)
     };
+    // This rank's windows; the master's are its controls when it shows a saved scene (a
+    // scene it follows is steered from the viewers; its windows' input is dropped).
+    let (input_tx, input_rx) = channel();
+    let wall_name = voltile_cluster::wall_name(&a.wall).unwrap_or_default();
+    let mut windows = TileWindows::of(&wall, &wall_name, rank, fabric.size(), input_tx);
     // Only the master's feed is read; the other ranks pass an empty one.
-    let mut feed: Box<dyn SceneFeed + '_> = if fabric.rank() == 0 {
-        Box::new(master_feed(&a, &store, socket))
+    let mut feed: Box<dyn SceneFeed + '_> = if rank == 0 {
+        let master = master_feed(&a, &store, socket);
+        match &windows {
+            Some(w) if a.scene.is_none() => {
+                let tiles = window_tiles(&wall, rank, fabric.size());
+                debug_assert_eq!(tiles.len(), w.specs.len());
+                Box::new(Prepared {
+                    inner: Box::new(Steered {
+                        inner: master.inner,
+                        input: input_rx,
+                        tiles,
+                        frame: (wall.frame_width, wall.frame_height),
+                        last: None,
+                        inner_ended: false,
+                    }),
+                    ..master
+                })
+            }
+            _ => Box::new(master),
+        }
     } else {
         Box::new(OneScene(None))
+    };
+    let mut no_screens = NoScreens;
+    let screens: &mut dyn Screens = match windows.as_mut() {
+        Some(w) => w,
+        None => &mut no_screens,
     };
     let presented = voltile_cluster::run_rank(
         &wall,
         fabric.as_ref(),
         &mut service_for,
         feed.as_mut(),
+        screens,
         RankSettings {
-            frames_dir: &a.frames,
+            frames_dir: a.frames.as_deref(),
             overlays: None,
             log: !quiet,
             rank_timeout: a.rank_timeout,
@@ -272,11 +427,14 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         },
     )?;
     if !quiet && fabric.rank() == 0 {
+        let frames = match &a.frames {
+            Some(dir) => format!(" in {}", dir.display()),
+            None => String::new(),
+        };
         voltile_cluster::log_line(&format!(
-            "wall: {} tiles, {} frame(s) in {}",
+            "wall: {} tiles, {} frame(s){frames}",
             wall.tiles.len(),
             presented.len(),
-            a.frames.display()
         ));
     }
     Ok(())

@@ -10,6 +10,7 @@ mod cmd_wall;
 mod commands;
 mod progress;
 mod scene_socket;
+mod wall_input;
 
 use clap::Parser;
 use std::process::ExitCode;

@@ -12,11 +12,12 @@
 //!
 //! `ranks` (the job's rank count), `[mapping]` (tile id → rank, or a list of ranks that
 //! render the tile in strips, the first presenting it), `[stereo]` (`eye_separation`,
-//! `focal_distance`) and `[output]` (`kind = "png"`) are shared by both. Every error names the
+//! `focal_distance`) and `[output]` (`kind = "png"` or `"window"`, `fullscreen`) are shared by
+//! both; a listed tile may name its own `output` and its window's `screen_x`, `screen_y`. Every error names the
 //! file and the field ([`WallError::Field`]).
 
 use crate::WallError;
-use crate::layout::{Output, StereoMode, Tile, Wall};
+use crate::layout::{Output, Screen, StereoMode, Tile, Wall};
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -68,6 +69,9 @@ struct TileFile {
     width_mm: Option<f64>,
     height_mm: Option<f64>,
     mode: Option<String>,
+    output: Option<String>,
+    screen_x: Option<i64>,
+    screen_y: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -80,7 +84,8 @@ struct StereoFile {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct OutputFile {
-    kind: String,
+    kind: Option<String>,
+    fullscreen: Option<bool>,
 }
 
 /// A wall's name: its file's stem (`walls/2x2.toml` is `2x2`), as `voltile serve --wall` and a
@@ -127,6 +132,12 @@ struct Placed {
     width: u32,
     height: u32,
     mode: StereoMode,
+    /// Its output, when the tile names one (else the wall's).
+    output: Option<String>,
+    /// Its window's place on its X screen: given (a listed tile's `screen_x`, `screen_y`), or
+    /// `Err` of its place among the tiles ([`Screen::Auto`]), before the frame is moved to the
+    /// origin.
+    screen: Result<(i64, i64), (i64, i64)>,
 }
 
 impl Checker {
@@ -180,23 +191,36 @@ impl Checker {
                 ),
             ));
         }
-        let mut tiles: Vec<(String, Tile)> = placed
-            .into_iter()
-            .map(|p| {
-                let rect = PixelRect::new((p.x - x0) as u32, (p.y - y0) as u32, p.width, p.height);
-                (
-                    p.field,
-                    Tile {
-                        id: p.id,
-                        rect,
-                        mode: p.mode,
-                        ranks: vec![0],
-                    },
-                )
-            })
-            .collect();
+        let (default_output, fullscreen) = match &file.output {
+            None => (None, None),
+            Some(o) => (o.kind.clone(), o.fullscreen),
+        };
+        let fullscreen = fullscreen.unwrap_or(true);
+        let default_output = self.output("output.kind", default_output.as_deref(), fullscreen)?;
+        let mut screens = Vec::with_capacity(placed.len());
+        let mut tiles: Vec<(String, Tile)> = Vec::with_capacity(placed.len());
+        for p in placed {
+            let rect = PixelRect::new((p.x - x0) as u32, (p.y - y0) as u32, p.width, p.height);
+            let output = match &p.output {
+                None => default_output,
+                Some(name) => self.output(&format!("{}.output", p.field), Some(name), fullscreen)?,
+            };
+            screens.push(p.screen.map_err(|(x, y)| ((x - x0) as u32, (y - y0) as u32)));
+            tiles.push((
+                p.field,
+                Tile {
+                    id: p.id,
+                    rect,
+                    mode: p.mode,
+                    ranks: vec![0],
+                    output,
+                    screen: Screen::Auto(0, 0),
+                },
+            ));
+        }
         self.no_overlaps(&tiles)?;
         self.map_ranks(&mut tiles, file.mapping)?;
+        self.place_windows(&mut tiles, &screens)?;
         let highest = tiles
             .iter()
             .flat_map(|(_, t)| t.ranks.iter().copied())
@@ -214,27 +238,6 @@ impl Checker {
             Some(n) => n as usize,
         };
         let stereo = self.stereo(file.stereo)?;
-        let output = match file.output {
-            None => Output::PngFrames,
-            Some(o) => match o.kind.as_str() {
-                "png" => Output::PngFrames,
-                "window" | "browser" => {
-                    return Err(self.bad(
-                        "output.kind",
-                        format!(
-                            "{:?}: not supported yet (numbered PNG frames, \"png\", are)",
-                            o.kind
-                        ),
-                    ));
-                }
-                k => {
-                    return Err(self.bad(
-                        "output.kind",
-                        format!("unknown output {k:?} (expected \"png\")"),
-                    ));
-                }
-            },
-        };
         Ok(Wall {
             source: self.path.clone(),
             frame_width: fw as u32,
@@ -242,8 +245,48 @@ impl Checker {
             tiles: tiles.into_iter().map(|(_, t)| t).collect(),
             ranks,
             stereo,
-            output,
         })
+    }
+
+    /// An output by its name in the file (`None`: numbered PNG frames).
+    fn output(&self, field: &str, name: Option<&str>, fullscreen: bool) -> Result<Output, WallError> {
+        match name {
+            None | Some("png") => Ok(Output::PngFrames),
+            Some("window") => Ok(Output::Window { fullscreen }),
+            Some("browser") => Err(self.bad(
+                field,
+                "\"browser\": the tiles of a wall are shown in browsers by `voltile serve --wall FILE` (wall.html?wall=NAME&tile=ID), whatever their output; `voltile wall` presents \"png\" or \"window\"",
+            )),
+            Some(k) => Err(self.bad(
+                field,
+                format!("unknown output {k:?} (expected \"png\" or \"window\")"),
+            )),
+        }
+    }
+
+    /// Gives each tile its window's place: as given (checked to be a position on a screen),
+    /// or its place among the tiles ([`Screen::Auto`]).
+    fn place_windows(
+        &self,
+        tiles: &mut [(String, Tile)],
+        screens: &[Result<(i64, i64), (u32, u32)>],
+    ) -> Result<(), WallError> {
+        let fits = |field: &str, v: i64| -> Result<i32, WallError> {
+            i32::try_from(v)
+                .ok()
+                .filter(|v| v.abs() <= 1 << 20)
+                .ok_or_else(|| self.bad(field, format!("{v}: not a position on a screen")))
+        };
+        for ((field, t), s) in tiles.iter_mut().zip(screens) {
+            t.screen = match *s {
+                Ok((x, y)) => Screen::At(
+                    fits(&format!("{field}.screen_x"), x)?,
+                    fits(&format!("{field}.screen_y"), y)?,
+                ),
+                Err((x, y)) => Screen::Auto(x, y),
+            };
+        }
+        Ok(())
     }
 
     /// A pixel count ≥ 1 (≥ 0 when `zero_ok`) that fits the renderer.
@@ -362,6 +405,8 @@ impl Checker {
                     width: tw,
                     height: th,
                     mode,
+                    output: None,
+                    screen: Err((c as i64 * tw as i64, r as i64 * th as i64)),
                 });
             }
         }
@@ -438,6 +483,16 @@ impl Checker {
                     ));
                 }
             };
+            let screen = match (t.screen_x, t.screen_y) {
+                (Some(sx), Some(sy)) => Ok((sx, sy)),
+                (None, None) => Err((x, y)),
+                _ => {
+                    return Err(self.bad(
+                        field("screen_x"),
+                        "give both screen_x and screen_y (the window's place on its X screen), or neither",
+                    ));
+                }
+            };
             out.push(Placed {
                 id: t.id.clone(),
                 field: format!("tile[{i}] (id {:?})", t.id),
@@ -446,6 +501,8 @@ impl Checker {
                 width: w,
                 height: h,
                 mode,
+                output: t.output.clone(),
+                screen,
             });
         }
         if physical {
@@ -464,6 +521,9 @@ impl Checker {
                 }
                 p.x = (xm / px).round() as i64;
                 p.y = (ym / py).round() as i64;
+                if p.screen.is_err() {
+                    p.screen = Err((p.x, p.y));
+                }
             }
         }
         Ok(out)

@@ -16,7 +16,7 @@
 //! for `refine_after`, the same revision is refined up the progressive sequence to full quality.
 //! A revision that arrives on a quiet wall renders at full quality at once.
 
-use crate::layout::{Tile, Wall, join_strips};
+use crate::layout::{Output, Tile, Wall, join_strips};
 use crate::{Fabric, WallError};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -132,8 +132,10 @@ pub fn stop_together(fabric: &dyn Fabric, e: WallError) -> WallError {
 /// How this rank renders and presents, and when the master stops.
 #[derive(Debug, Clone, Copy)]
 pub struct RankSettings<'a> {
-    /// The folder of the frames (`tile-<id>/` under it, and the master's `wall-timings.jsonl`).
-    pub frames_dir: &'a Path,
+    /// The folder of the frames (`tile-<id>/` under it, and the master's `wall-timings.jsonl`):
+    /// every tile presented is also written there. `None`: only the window tiles are
+    /// presented (a PNG tile is then an error).
+    pub frames_dir: Option<&'a Path>,
     /// `None`: the viewer's overlays.
     pub overlays: Option<Overlays>,
     /// Print a line per present on stderr (and the master's status line).
@@ -155,7 +157,7 @@ impl<'a> RankSettings<'a> {
     /// rank timeout, 150 ms of quiet before refining, no stop before the feed ends.
     pub fn new(frames_dir: &'a Path) -> RankSettings<'a> {
         RankSettings {
-            frames_dir,
+            frames_dir: Some(frames_dir),
             overlays: None,
             log: true,
             rank_timeout: Duration::from_secs(10),
@@ -346,6 +348,7 @@ pub fn run_rank(
     fabric: &dyn Fabric,
     service_for: &mut ServiceFor<'_>,
     feed: &mut dyn SceneFeed,
+    screens: &mut dyn Screens,
     settings: RankSettings<'_>,
 ) -> Result<Presented, WallError> {
     let (rank, world) = (fabric.rank(), fabric.size());
@@ -503,7 +506,7 @@ pub fn run_rank(
 
         // Present, and tell the master (a failure stops every rank at the next message).
         let t_present = Instant::now();
-        let written = present(rank, settings.frames_dir, frame, &pictures);
+        let written = present(rank, settings.frames_dir, screens, frame, &pictures);
         timings.present_ms = t_present.elapsed().as_secs_f64() * 1e3;
         if written.is_ok() {
             if settings.log {
@@ -565,17 +568,19 @@ pub fn run_rank(
             if let Some(m) = master.as_mut() {
                 m.feed.report(&line);
             }
-            let log_path = settings.frames_dir.join(TIMINGS_LOG);
-            let written = match timings_log.as_mut() {
-                Some(f) => line.append(f),
-                None => open_timings_log(&log_path).and_then(|mut f| {
-                    let w = line.append(&mut f);
-                    timings_log = Some(f);
-                    w
-                }),
-            };
-            if let Err(why) = written {
-                pending_abort = Some(format!("writing {}: {why}", log_path.display()));
+            if let Some(dir) = settings.frames_dir {
+                let log_path = dir.join(TIMINGS_LOG);
+                let written = match timings_log.as_mut() {
+                    Some(f) => line.append(f),
+                    None => open_timings_log(&log_path).and_then(|mut f| {
+                        let w = line.append(&mut f);
+                        timings_log = Some(f);
+                        w
+                    }),
+                };
+                if let Err(why) = written {
+                    pending_abort = Some(format!("writing {}: {why}", log_path.display()));
+                }
             }
         }
     }
@@ -866,26 +871,60 @@ pub fn frame_path(dir: &Path, id: &str, frame: u64) -> PathBuf {
         .join(format!("frame_{frame:04}.png"))
 }
 
-/// Writes each tile's picture as the next numbered PNG of its folder.
+/// Where a rank shows the tiles whose output is a window (the binary's windows: this crate
+/// opens none).
+pub trait Screens {
+    /// Shows `picture` in the window of `tile`, and returns once it is on screen; an error
+    /// is a message naming what failed (it stops the wall).
+    fn show(&mut self, tile: &Tile, picture: &Frame) -> Result<(), String>;
+}
+
+/// A rank without windows: every tile it presents writes PNG frames.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoScreens;
+
+impl Screens for NoScreens {
+    fn show(&mut self, tile: &Tile, _picture: &Frame) -> Result<(), String> {
+        Err(format!(
+            "tile {:?} is shown in a window, but this rank opened none",
+            tile.id
+        ))
+    }
+}
+
+/// Presents each tile's picture: the next numbered PNG of its folder under `dir` (every tile,
+/// when there is a folder), and the tile's window (a window tile).
 fn present(
     rank: usize,
-    dir: &Path,
+    dir: Option<&Path>,
+    screens: &mut dyn Screens,
     frame: u64,
     pictures: &[(&Tile, Frame)],
 ) -> Result<(), WallError> {
     for (tile, picture) in pictures {
-        let path = frame_path(dir, &tile.id, frame);
         let failed = |why: String| WallError::Present {
             rank,
             tile: tile.id.clone(),
             why,
         };
-        if let Some(folder) = path.parent() {
-            std::fs::create_dir_all(folder)
-                .map_err(|e| failed(format!("creating {}: {e}", folder.display())))?;
+        if let Some(dir) = dir {
+            let path = frame_path(dir, &tile.id, frame);
+            if let Some(folder) = path.parent() {
+                std::fs::create_dir_all(folder)
+                    .map_err(|e| failed(format!("creating {}: {e}", folder.display())))?;
+            }
+            voltile_view::save_png(picture, &path)
+                .map_err(|e| failed(format!("writing the frame: {e}")))?;
         }
-        voltile_view::save_png(picture, &path)
-            .map_err(|e| failed(format!("writing the frame: {e}")))?;
+        match tile.output {
+            Output::Window { .. } => screens.show(tile, picture).map_err(failed)?,
+            Output::PngFrames if dir.is_none() => {
+                return Err(failed(
+                    "its output is numbered PNG frames, and no folder was given for them".into(),
+                ));
+            }
+            Output::PngFrames => {}
+        }
     }
     Ok(())
 }

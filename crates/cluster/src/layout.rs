@@ -92,6 +92,23 @@ pub struct Tile {
     /// each renders a strip of its rows ([`Tile::strip`]) and the others send theirs to the
     /// first, which puts the picture together (several machines rendering one display).
     pub ranks: Vec<usize>,
+    /// How its display rank presents it.
+    pub output: Output,
+    /// With a window output: where its window goes on the X screen of the process that
+    /// presents it ([`Wall::window_position`]).
+    pub screen: Screen,
+}
+
+/// Where a tile's window goes on its X screen (with fullscreen: which monitor it fills).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Screen {
+    /// At this top-left corner, as the wall file says.
+    At(i32, i32),
+    /// At this place among the wall's tiles (a grid tile's column and row times the tile's
+    /// size, mullions left out; a listed tile's corner in the virtual frame), moved to the
+    /// origin with the other tiles of the same process: one tile per machine fills its screen
+    /// from the top-left corner, the tiles of one board sit side by side as its monitors do.
+    Auto(u32, u32),
 }
 
 impl Tile {
@@ -120,11 +137,25 @@ impl Tile {
     }
 }
 
-/// What a tile presents: numbered frames in a folder (the only output so far).
+/// How a tile is presented. Either way, `voltile wall --frames DIR` also writes every tile's
+/// frames as numbered PNGs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Output {
     /// `tile-<id>/frame_NNNN.png` under the folder given at run time.
     PngFrames,
+    /// A window on the display rank's X screen, at the tile's `screen` position: `fullscreen`,
+    /// borderless over the monitor there, else the tile's size.
+    Window { fullscreen: bool },
+}
+
+impl Output {
+    /// The output's name in a wall file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Output::PngFrames => "png",
+            Output::Window { .. } => "window",
+        }
+    }
 }
 
 /// A validated wall: the virtual frame, its tiles, the rank count and the stereo geometry.
@@ -140,7 +171,6 @@ pub struct Wall {
     /// Ranks that drive the wall (`mpirun -np`); a rank may have no tile.
     pub ranks: usize,
     pub stereo: StereoSpec,
-    pub output: Output,
 }
 
 /// One render of a tile: the view, and where its picture goes in the tile's picture.
@@ -151,6 +181,26 @@ pub struct TileView {
 }
 
 impl Wall {
+    /// The top-left corner of `tile`'s window on the X screen of the process that presents it,
+    /// in a job of `world` processes (with one, that process presents every tile).
+    pub fn window_position(&self, tile: &Tile, world: usize) -> (i32, i32) {
+        let (x, y) = match tile.screen {
+            Screen::At(x, y) => return (x, y),
+            Screen::Auto(x, y) => (x as i64, y as i64),
+        };
+        let (mut x0, mut y0) = (x, y);
+        for t in &self.tiles {
+            if let Screen::Auto(tx, ty) = t.screen
+                && (world == 1 || t.display_rank() == tile.display_rank())
+            {
+                x0 = x0.min(tx as i64);
+                y0 = y0.min(ty as i64);
+            }
+        }
+        let clamp = |v: i64| v.clamp(0, i32::MAX as i64) as i32;
+        (clamp(x - x0), clamp(y - y0))
+    }
+
     /// The tiles rank `rank` renders all or a strip of; in a job of one process (`world` = 1),
     /// every tile.
     pub fn tiles_of(&self, rank: usize, world: usize) -> impl Iterator<Item = &Tile> {
@@ -399,6 +449,8 @@ mod tests {
                 rect: PixelRect::new(10, 20, w, h),
                 mode,
                 ranks: vec![4, 1, 2],
+                output: Output::PngFrames,
+                screen: Screen::Auto(0, 0),
             };
             let strips: Vec<Vec<Frame>> = (0..3)
                 .map(|i| {
@@ -430,6 +482,8 @@ mod tests {
                 rect: PixelRect::new(0, 0, w, h),
                 mode,
                 ranks: vec![0, 1],
+                output: Output::PngFrames,
+                screen: Screen::Auto(0, 0),
             };
             let strips: Vec<Vec<Frame>> = [(0, 3), (3, 6)]
                 .iter()

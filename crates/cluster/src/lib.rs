@@ -17,7 +17,8 @@
 //!   render loop of their own), or its strip of a tile that several ranks share (the strips go
 //!   to the tile's first rank, which puts it together, [`join_strips`]), meets the others at the swap barrier (its report and stage
 //!   timings to the master, the master's verdict back; a rank that does not answer in time is
-//!   named and the job ends), presents (numbered PNG frames) and logs the revision it
+//!   named and the job ends), presents (numbered PNG frames, and windows through the caller's
+//!   [`Screens`]) and logs the revision it
 //!   presented; the master logs every rank's stage timings ([`FrameLog`]).
 //! - `fabric`: the collectives the loop needs ([`Fabric`]); [`SingleProcess`] renders every
 //!   tile in one process, and the `mpi` feature adds `MpiFabric` (rsmpi). Without the feature
@@ -50,10 +51,11 @@ pub use distributed::{RenderedBrick, SortLastRank, composite_bricks};
 pub use error::WallError;
 pub use fabric::{Fabric, SingleProcess};
 pub use frame_loop::{
-    FeedPoll, FrameLog, OneScene, Presented, RankSettings, RankTimings, SceneFeed, ServiceFor,
-    TIMINGS_LOG, WallMessage, frame_path, log_line, run_rank, start_together, stop_together,
+    FeedPoll, FrameLog, NoScreens, OneScene, Presented, RankSettings, RankTimings, SceneFeed,
+    Screens, ServiceFor, TIMINGS_LOG, WallMessage, frame_path, log_line, run_rank,
+    start_together, stop_together,
 };
-pub use layout::{Output, StereoMode, Tile, TileView, Wall, join_strips, pack_eyes};
+pub use layout::{Output, Screen, StereoMode, Tile, TileView, Wall, join_strips, pack_eyes};
 #[cfg(feature = "mpi")]
 pub use mpi_fabric::MpiFabric;
 pub use sortlast::{Meeting, ReadyReport, SwapStats, binary_swap, ready_together};

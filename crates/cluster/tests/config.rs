@@ -215,6 +215,61 @@ fn ranks_that_share_a_tile_split_its_rows_into_strips() {
 }
 
 #[test]
+fn window_tiles_sit_where_their_monitors_are_on_the_screen_of_the_process_that_shows_them() {
+    use voltile_cluster::{Output, Screen};
+    // A 2×2 grid of windows with mullions: one tile per rank under mpirun, each window at its
+    // screen's corner; in one process, the four side by side as four monitors of one board,
+    // mullions left out (they are the monitors' bezels, not pixels of the screen).
+    let w = wall(
+        "[grid]\ncolumns = 2\nrows = 2\ntile_width = 64\ntile_height = 48\nmullion_x = 10\nmullion_y = 6\n[output]\nkind = \"window\"\nfullscreen = false\n",
+    );
+    assert!(
+        w.tiles
+            .iter()
+            .all(|t| t.output == Output::Window { fullscreen: false })
+    );
+    let at = |world: usize| -> Vec<(i32, i32)> {
+        w.tiles
+            .iter()
+            .map(|t| w.window_position(t, world))
+            .collect()
+    };
+    assert_eq!(at(4), vec![(0, 0); 4]);
+    assert_eq!(at(1), vec![(0, 0), (64, 0), (0, 48), (64, 48)]);
+    // Fullscreen is the default; tiles of one rank sit side by side from its corner.
+    let w = wall(
+        "[grid]\ncolumns = 3\nrows = 1\ntile_width = 64\ntile_height = 48\n[mapping]\nr0c0 = 0\nr0c1 = 1\nr0c2 = 1\n[output]\nkind = \"window\"\n",
+    );
+    assert_eq!(w.tiles[0].output, Output::Window { fullscreen: true });
+    let at: Vec<_> = w.tiles.iter().map(|t| w.window_position(t, 2)).collect();
+    assert_eq!(at, vec![(0, 0), (0, 0), (64, 0)]);
+    // A listed tile may name its own output and its window's place; the others take the
+    // wall's output and their corner in the wall.
+    let w = wall(concat!(
+        "[[tile]]\nid = \"a\"\nwidth = 40\nheight = 30\nx = 100\ny = 50\noutput = \"png\"\n",
+        "[[tile]]\nid = \"b\"\nwidth = 40\nheight = 30\nx = 140\ny = 50\nscreen_x = 1920\nscreen_y = 8\n",
+        "[[tile]]\nid = \"c\"\nwidth = 40\nheight = 30\nx = 180\ny = 80\n",
+        "[mapping]\na = 0\nb = 0\nc = 0\n[output]\nkind = \"window\"\nfullscreen = false\n",
+    ));
+    let outputs: Vec<_> = w.tiles.iter().map(|t| t.output).collect();
+    assert_eq!(
+        outputs,
+        vec![
+            Output::PngFrames,
+            Output::Window { fullscreen: false },
+            Output::Window { fullscreen: false }
+        ]
+    );
+    assert_eq!(w.tiles[1].screen, Screen::At(1920, 8));
+    // c's place among the tiles placed automatically (a at (0, 0), c at (80, 30)).
+    assert_eq!(w.window_position(&w.tiles[2], 1), (80, 30));
+    assert_eq!(w.window_position(&w.tiles[1], 1), (1920, 8));
+    // Without [output] every tile writes PNG frames.
+    let w = wall("[grid]\ncolumns = 1\nrows = 1\ntile_width = 8\ntile_height = 8\n");
+    assert_eq!(w.tiles[0].output, Output::PngFrames);
+}
+
+#[test]
 fn bad_walls_are_refused_naming_the_field() {
     let grid = "[grid]\ncolumns = 2\nrows = 1\ntile_width = 64\ntile_height = 48\n";
     let cases: Vec<(String, &str)> = vec![
@@ -286,7 +341,30 @@ fn bad_walls_are_refused_naming_the_field() {
         // Shape of the file.
         ("ranks = 2\n".into(), "grid: the file describes no display"),
         (format!("{grid}colour = \"red\"\n"), "unknown field `colour`"),
-        (format!("{grid}[output]\nkind = \"window\"\n"), "output.kind: \"window\": not supported yet"),
+        (
+            format!("{grid}[output]\nkind = \"browser\"\n"),
+            "output.kind: \"browser\": the tiles of a wall are shown in browsers by `voltile serve --wall FILE`",
+        ),
+        (
+            format!("{grid}[output]\nkind = \"hdmi\"\n"),
+            "output.kind: unknown output \"hdmi\" (expected \"png\" or \"window\")",
+        ),
+        (
+            format!("{grid}[output]\nfullscreen = \"yes\"\n"),
+            "invalid type",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 10\nx = 0\ny = 0\noutput = \"vga\"\n".into(),
+            "tile[0] (id \"a\").output: unknown output \"vga\"",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 10\nx = 0\ny = 0\nscreen_x = 5\n".into(),
+            "tile[0] (id \"a\").screen_x: give both screen_x and screen_y",
+        ),
+        (
+            "[[tile]]\nid = \"a\"\nwidth = 10\nheight = 10\nx = 0\ny = 0\nscreen_x = 5\nscreen_y = 99999999999\n".into(),
+            "tile[0] (id \"a\").screen_y: 99999999999: not a position on a screen",
+        ),
         (
             "[[tile]]\nid = \"a b\"\nwidth = 10\nheight = 10\nx = 0\ny = 0\n".into(),
             "tile[0].id: \"a b\"",
