@@ -22,9 +22,9 @@ use crate::cmd_render::{
 };
 use crate::commands::open_store;
 use crate::scene_socket::{SceneSocket, SceneUrl};
+use crate::wall_input::Steered;
 use anyhow::Result;
 use clap::{ArgGroup, Args};
-use crate::wall_input::Steered;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -214,13 +214,14 @@ impl TileWindows {
             .map(|t| {
                 let (x, y) = wall.window_position(t, world);
                 WindowSpec {
-                title: format!("voltile wall {wall_name}: tile {}", t.id),
-                width: t.rect.width,
-                height: t.rect.height,
-                x,
-                y,
-                fullscreen: matches!(t.output, Output::Window { fullscreen: true }),
-            }})
+                    title: format!("voltile wall {wall_name}: tile {}", t.id),
+                    width: t.rect.width,
+                    height: t.rect.height,
+                    x,
+                    y,
+                    fullscreen: matches!(t.output, Output::Window { fullscreen: true }),
+                }
+            })
             .collect();
         let index = tiles
             .iter()

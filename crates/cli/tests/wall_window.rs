@@ -89,7 +89,10 @@ impl Xvfb {
         let word = |i: usize| u32::from_be_bytes(bytes[i * 4..i * 4 + 4].try_into().unwrap());
         let (header, width, height) = (word(0) as usize, word(4), word(5));
         let (bits_per_pixel, bytes_per_line, colours) = (word(11), word(12) as usize, word(19));
-        assert_eq!(bits_per_pixel, 32, "a 24-bit Xvfb screen keeps 32-bit pixels");
+        assert_eq!(
+            bits_per_pixel, 32,
+            "a 24-bit Xvfb screen keeps 32-bit pixels"
+        );
         let start = header + colours as usize * 12;
         let mut rgba = Vec::with_capacity((width * height * 4) as usize);
         for y in 0..height as usize {
@@ -182,10 +185,7 @@ impl RunningWall {
                 return;
             }
             if let Some(status) = self.child.try_wait().unwrap() {
-                panic!(
-                    "the wall ended ({status}) before {text:?}:\n{}",
-                    self.log()
-                );
+                panic!("the wall ended ({status}) before {text:?}:\n{}", self.log());
             }
             std::thread::sleep(Duration::from_millis(50));
         }
@@ -262,7 +262,7 @@ fn window_tiles_show_their_frames_where_their_monitors_are_and_the_masters_input
     }
     let d = data();
     let scene = scene(&d, "persp", false);
-    let (tw, th) = (96, 72);
+    let (tw, th) = (80, 96);
     let x11 = Xvfb::start(320, 200);
     // Two monitors side by side with a mullion; one process shows both windows, side by side
     // on its screen (the mullion is the monitors' bezels, not screen pixels).
@@ -289,9 +289,8 @@ fn window_tiles_show_their_frames_where_their_monitors_are_and_the_masters_input
         ],
     );
     w.wait_for("presented revision 7 as frame 0000");
-    let frame = |n: u64, tile: &str| {
-        Image::read(&frames.join(format!("tile-{tile}/frame_{n:04}.png")))
-    };
+    let frame =
+        |n: u64, tile: &str| Image::read(&frames.join(format!("tile-{tile}/frame_{n:04}.png")));
     // The frames are the wall's tiles (the PNG path's own test stitches them against one
     // render), and the windows show them pixel for pixel.
     let full = render_full(&d, &scene, 2 * tw + 8, th);
@@ -327,19 +326,25 @@ fn window_tiles_show_their_frames_where_their_monitors_are_and_the_masters_input
     let n = w.last_full_frame();
     let full = render_full(&d, &zoomed, 2 * tw + 8, th);
     let left = frame(n, "r0c0");
-    assert_eq!(left, full.crop(0, 0, tw, th), "the zoomed left tile");
-    assert_eq!(frame(n, "r0c1"), full.crop(tw + 8, 0, tw, th), "the zoomed right tile");
-    assert_ne!(left, frame(0, "r0c0"), "the zoom changed nothing");
+    assert!(
+        left == full.crop(0, 0, tw, th),
+        "the zoomed left tile (a key that counted twice zooms 1.44×)"
+    );
+    assert!(
+        frame(n, "r0c1") == full.crop(tw + 8, 0, tw, th),
+        "the zoomed right tile"
+    );
+    assert!(left != frame(0, "r0c0"), "the zoom changed nothing");
     assert_on_screen(&x11, &left, 0, 0, "tile r0c0 zoomed");
 
     // A left drag across the left window rotates the scene: a new revision, another picture.
-    x11.xdotool(&["mousemove", "--sync", "30", "36"]);
+    x11.xdotool(&["mousemove", "--sync", "30", "48"]);
     x11.xdotool(&["mousedown", "1"]);
-    x11.xdotool(&["mousemove", "--sync", "70", "40"]);
+    x11.xdotool(&["mousemove", "--sync", "70", "52"]);
     x11.xdotool(&["mouseup", "1"]);
     w.wait_for("revision 9 (full");
     let rotated = frame(w.last_full_frame(), "r0c0");
-    assert_ne!(rotated, left, "the drag changed nothing");
+    assert!(rotated != left, "the drag changed nothing");
     assert_on_screen(&x11, &rotated, 0, 0, "tile r0c0 rotated");
 
     // Esc stops the wall, with exit 0.
@@ -366,7 +371,10 @@ fn a_fullscreen_tile_covers_its_screen_with_the_picture_centred_and_needs_no_fra
     let wall = wall_file(
         &d,
         "kiosk",
-        &format!("{}[output]\nkind = \"window\"\n", grid(1, 1, tw, th, 0, 0, "mono")),
+        &format!(
+            "{}[output]\nkind = \"window\"\n",
+            grid(1, 1, tw, th, 0, 0, "mono")
+        ),
     );
     let mut w = RunningWall::start(
         &x11.display,
@@ -407,7 +415,10 @@ fn window_tiles_without_a_display_and_png_tiles_without_a_folder_stop_before_ren
     let windows = wall_file(
         &d,
         "win",
-        &format!("{}[output]\nkind = \"window\"\n", grid(1, 1, 40, 30, 0, 0, "mono")),
+        &format!(
+            "{}[output]\nkind = \"window\"\n",
+            grid(1, 1, 40, 30, 0, 0, "mono")
+        ),
     );
     let pngs = wall_file(&d, "pngs", &grid(1, 1, 40, 30, 0, 0, "mono"));
     let run = |wall: &Path, display: Option<&str>| {

@@ -203,9 +203,14 @@ impl Checker {
             let rect = PixelRect::new((p.x - x0) as u32, (p.y - y0) as u32, p.width, p.height);
             let output = match &p.output {
                 None => default_output,
-                Some(name) => self.output(&format!("{}.output", p.field), Some(name), fullscreen)?,
+                Some(name) => {
+                    self.output(&format!("{}.output", p.field), Some(name), fullscreen)?
+                }
             };
-            screens.push(p.screen.map_err(|(x, y)| ((x - x0) as u32, (y - y0) as u32)));
+            screens.push(
+                p.screen
+                    .map_err(|(x, y)| ((x - x0) as u32, (y - y0) as u32)),
+            );
             tiles.push((
                 p.field,
                 Tile {
@@ -249,7 +254,12 @@ impl Checker {
     }
 
     /// An output by its name in the file (`None`: numbered PNG frames).
-    fn output(&self, field: &str, name: Option<&str>, fullscreen: bool) -> Result<Output, WallError> {
+    fn output(
+        &self,
+        field: &str,
+        name: Option<&str>,
+        fullscreen: bool,
+    ) -> Result<Output, WallError> {
         match name {
             None | Some("png") => Ok(Output::PngFrames),
             Some("window") => Ok(Output::Window { fullscreen }),

@@ -52,8 +52,8 @@ pub use error::WallError;
 pub use fabric::{Fabric, SingleProcess};
 pub use frame_loop::{
     FeedPoll, FrameLog, NoScreens, OneScene, Presented, RankSettings, RankTimings, SceneFeed,
-    Screens, ServiceFor, TIMINGS_LOG, WallMessage, frame_path, log_line, run_rank,
-    start_together, stop_together,
+    Screens, ServiceFor, TIMINGS_LOG, WallMessage, frame_path, log_line, run_rank, start_together,
+    stop_together,
 };
 pub use layout::{Output, Screen, StereoMode, Tile, TileView, Wall, join_strips, pack_eyes};
 #[cfg(feature = "mpi")]

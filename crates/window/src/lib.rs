@@ -262,7 +262,6 @@ impl Windows {
             }),
         }
     }
-
 }
 
 impl Drop for Windows {
@@ -346,8 +345,7 @@ impl Slot {
     /// Draws the last picture (black without one) and presents it.
     fn draw(&mut self) -> Result<(), String> {
         let size = self.window.inner_size();
-        let (Some(w), Some(h)) = (NonZeroU32::new(size.width), NonZeroU32::new(size.height))
-        else {
+        let (Some(w), Some(h)) = (NonZeroU32::new(size.width), NonZeroU32::new(size.height)) else {
             return Ok(());
         };
         self.surface
@@ -555,7 +553,13 @@ impl ApplicationHandler<Command> for App {
                     self.send(i, Input::Wheel { lines });
                 }
             }
-            WindowEvent::KeyboardInput { event, .. } if event.state == ElementState::Pressed => {
+            // Synthetic presses are winit's report of keys held when a window gains focus
+            // (a key pressed just before the focus came would count twice).
+            WindowEvent::KeyboardInput {
+                event,
+                is_synthetic: false,
+                ..
+            } if event.state == ElementState::Pressed => {
                 let key = match &event.logical_key {
                     WinitKey::Named(NamedKey::ArrowLeft) => Key::Left,
                     WinitKey::Named(NamedKey::ArrowRight) => Key::Right,
