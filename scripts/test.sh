@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The one test command (README "Test", and what .ci/run calls). It installs what the tests need —
 # Chromium + ChromeDriver for the browser tests, OpenMPI + clang for the MPI wall test, ffmpeg for
-# the movie tests (`voltile movie -o X.mp4`, checked with ffprobe), a Python
+# the movie tests (`voltile movie -o X.mp4`, checked with ffprobe), Xvfb + xdotool for the wall's
+# window tiles (a real X server, input sent as a user's), a Python
 # venv with zarr-python and pynrrd for the interoperability tests — checks formatting and lints
 # (rustfmt, clippy with warnings as errors), runs every test of the workspace, and then the MPI
 # wall test under mpirun (voltile built with its `mpi` feature). Safe to run twice: the venv is
@@ -35,6 +36,18 @@ if ! command -v mpirun >/dev/null || ! pkg-config --exists ompi-c || ! command -
 fi
 # mpirun as root in CI, with more ranks than cores.
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_rmaps_base_oversubscribe=1
+
+echo "== system packages: Xvfb and xdotool for the wall's window tiles"
+if ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null; then
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends xvfb xdotool >/dev/null
+  else
+    echo "Xvfb / xdotool missing and not root: install them (apt-get install xvfb xdotool)" >&2
+    exit 1
+  fi
+fi
+export VOLTILE_REQUIRE_XVFB=1
 
 echo "== system packages: ffmpeg (and ffprobe) for the movie tests"
 if ! command -v ffmpeg >/dev/null || ! command -v ffprobe >/dev/null; then

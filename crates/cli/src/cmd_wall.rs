@@ -378,7 +378,7 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         Ok(s)
     };
     // This rank's windows; the master's are its controls when it shows a saved scene (a
-    // scene it follows is steered from the viewers; its windows' input is dropped).
+    // scene it follows is steered from the viewers: its windows only stop the wall).
     let (input_tx, input_rx) = channel();
     let wall_name = voltile_cluster::wall_name(&a.wall).unwrap_or_default();
     let mut windows = TileWindows::of(&wall, &wall_name, rank, fabric.size(), input_tx);
@@ -386,7 +386,7 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
     let mut feed: Box<dyn SceneFeed + '_> = if rank == 0 {
         let master = master_feed(&a, &store, socket);
         match &windows {
-            Some(w) if a.scene.is_none() => {
+            Some(w) => {
                 let tiles = window_tiles(&wall, rank, fabric.size());
                 debug_assert_eq!(tiles.len(), w.specs.len());
                 Box::new(Prepared {
@@ -397,6 +397,7 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
                         frame: (wall.frame_width, wall.frame_height),
                         last: None,
                         inner_ended: false,
+                        steers: a.scene.is_none(),
                     }),
                     ..master
                 })

@@ -21,6 +21,18 @@ use voltile_cluster::{FeedPoll, FrameLog, SceneFeed, Tile};
 use voltile_protocol::{SceneEvent, SceneState};
 use voltile_window::{Button, Input, Key};
 
+/// Whether `input` asks to stop the wall: Esc, `q`, or the window's close button.
+pub fn stops(input: &Input) -> bool {
+    matches!(
+        input,
+        Input::Close
+            | Input::Key {
+                key: Key::Escape | Key::Char('q'),
+                ..
+            }
+    )
+}
+
 /// What one input asks of the scene.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Steer {
@@ -41,6 +53,9 @@ pub fn events_of(input: &Input, tile: &Tile, frame: (u32, u32), state: &SceneSta
         [gx * 2.0 - 1.0, 1.0 - gy * 2.0]
     };
     let one = |e: SceneEvent| Steer::Events(vec![e]);
+    if stops(input) {
+        return Steer::Quit;
+    }
     match *input {
         Input::Close => Steer::Quit,
         Input::Drag {
@@ -81,7 +96,6 @@ pub fn events_of(input: &Input, tile: &Tile, frame: (u32, u32), state: &SceneSta
                 one(SceneEvent::MoveLens { delta })
             };
             match (key, shift) {
-                (Key::Escape | Key::Char('q'), _) => Steer::Quit,
                 (Key::Left, true) => orbit(-5.0, 0.0),
                 (Key::Right, true) => orbit(5.0, 0.0),
                 (Key::Up, true) => orbit(0.0, 5.0),
@@ -113,6 +127,10 @@ pub fn events_of(input: &Input, tile: &Tile, frame: (u32, u32), state: &SceneSta
 /// turntable), then one more for each batch of window input that changes the scene (the
 /// input that came while a frame was drawn is applied at once, as one revision). It ends when
 /// the input asks to stop (or the windows are gone), not when `inner` ends.
+///
+/// A feed that is not the master's to steer (`steers` false: a scene followed on a server,
+/// whose viewers edit it) passes `inner` on unchanged; of the windows' input only a stop
+/// counts.
 pub struct Steered {
     pub inner: Box<dyn SceneFeed>,
     pub input: Receiver<(usize, Input)>,
@@ -122,6 +140,7 @@ pub struct Steered {
     pub frame: (u32, u32),
     pub last: Option<(u64, SceneState)>,
     pub inner_ended: bool,
+    pub steers: bool,
 }
 
 impl SceneFeed for Steered {
@@ -130,6 +149,13 @@ impl SceneFeed for Steered {
     }
 
     fn poll(&mut self, wait: Duration) -> Result<FeedPoll, String> {
+        if !self.steers {
+            if self.input.try_iter().any(|(_, i)| stops(&i)) {
+                voltile_cluster::log_line("wall: stopped from the master's window");
+                return Ok(FeedPoll::End);
+            }
+            return self.inner.poll(wait);
+        }
         if !self.inner_ended {
             match self.inner.poll(wait)? {
                 FeedPoll::Revision { rev, state, at } => {

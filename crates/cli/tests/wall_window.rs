@@ -408,6 +408,52 @@ fn a_fullscreen_tile_covers_its_screen_with_the_picture_centred_and_needs_no_fra
     assert!(status.success(), "{status}:\n{}", w.log());
 }
 
+/// A wall that follows a served scene shows it in its window; the scene is the viewers' to
+/// edit, so the master's keys do not change it, but Esc still stops the wall.
+#[test]
+fn a_window_wall_following_a_served_scene_ignores_its_keys_but_stops_on_esc() {
+    if !have_x_tools() {
+        return;
+    }
+    let d = data();
+    let server = serve(&d.store);
+    let (id, rev) = served_scene(&server);
+    let (saved, _) = save_served_scene(&d, &server, &id);
+    let (tw, th) = (64, 48);
+    let x11 = Xvfb::start(100, 80);
+    let wall = wall_file(
+        &d,
+        "live",
+        &format!(
+            "{}[output]\nkind = \"window\"\nfullscreen = false\n",
+            grid(1, 1, tw, th, 0, 0, "mono")
+        ),
+    );
+    let url = format!("http://{}/?scene={id}", server.addr);
+    let mut w = RunningWall::start(
+        &x11.display,
+        &["wall", s(&wall), "--scene", &url, "--store", s(&d.store)],
+    );
+    w.wait_for(&format!("presented revision {rev} as frame 0000"));
+    let full = render_full(&d, &saved, tw, th);
+    assert_on_screen(&x11, &full, 0, 0, "the live tile");
+    let window = x11.xdotool(&["search", "--name", "voltile wall live: tile r0c0"]);
+    x11.xdotool(&["windowfocus", "--sync", &window, "key", "z"]);
+    std::thread::sleep(Duration::from_millis(500));
+    x11.xdotool(&["windowfocus", "--sync", &window, "key", "Escape"]);
+    let status = w.wait_end();
+    assert!(status.success(), "{status}:\n{}", w.log());
+    let log = w.log();
+    assert!(
+        log.contains("wall: stopped from the master's window"),
+        "{log}"
+    );
+    assert!(
+        !log.contains(&format!("presented revision {}", rev + 1)),
+        "a key changed the served scene's wall:\n{log}"
+    );
+}
+
 #[test]
 fn window_tiles_without_a_display_and_png_tiles_without_a_folder_stop_before_rendering() {
     let d = data();
