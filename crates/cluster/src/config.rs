@@ -123,6 +123,10 @@ struct Checker {
     path: PathBuf,
 }
 
+/// A window's place as the file gives it (`Ok`: `screen_x`, `screen_y`), or `Err` of the
+/// tile's place in the virtual frame, to be placed among the tiles ([`Screen::Auto`]).
+type ScreenPlace = Result<(i64, i64), (u32, u32)>;
+
 /// A tile placed in pixels, before the frame is moved to the origin.
 struct Placed {
     id: String,
@@ -279,7 +283,7 @@ impl Checker {
     fn place_windows(
         &self,
         tiles: &mut [(String, Tile)],
-        screens: &[Result<(i64, i64), (u32, u32)>],
+        screens: &[ScreenPlace],
     ) -> Result<(), WallError> {
         let fits = |field: &str, v: i64| -> Result<i32, WallError> {
             i32::try_from(v)

@@ -299,11 +299,7 @@ fn picture_offset(window: (u32, u32), picture: (u32, u32)) -> (i64, i64) {
 /// The window thread: builds the event loop (X11, off the main thread), hands its proxy to
 /// [`Windows::open`] once the windows exist (or why they could not), and runs until told to
 /// exit.
-fn run_loop(
-    specs: Vec<WindowSpec>,
-    ready: SyncSender<Result<EventLoopProxy<Command>, String>>,
-    input: Sender<(usize, Input)>,
-) {
+fn run_loop(specs: Vec<WindowSpec>, ready: Ready, input: Sender<(usize, Input)>) {
     let event_loop = match EventLoop::<Command>::with_user_event()
         .with_x11()
         .with_any_thread(true)
@@ -392,14 +388,14 @@ impl Slot {
     }
 }
 
+/// Where the event loop says whether the windows opened: its proxy, or why not.
+type Ready = SyncSender<Result<EventLoopProxy<Command>, String>>;
+
 struct App {
     specs: Vec<WindowSpec>,
     slots: Vec<Slot>,
     /// Until the windows exist: whom to tell, and the proxy to hand over.
-    ready: Option<(
-        SyncSender<Result<EventLoopProxy<Command>, String>>,
-        EventLoopProxy<Command>,
-    )>,
+    ready: Option<(Ready, EventLoopProxy<Command>)>,
     input: Sender<(usize, Input)>,
     modifiers: ModifiersState,
 }
