@@ -59,6 +59,10 @@ pub struct WallArgs {
     /// too), and the master's `wall-timings.jsonl`. Needed when a tile's output is "png".
     #[arg(long, value_name = "DIR")]
     pub frames: Option<PathBuf>,
+    /// The master's timings log, a JSON line per frame (default: DIR/wall-timings.jsonl of
+    /// --frames; without either, none).
+    #[arg(long, value_name = "FILE")]
+    pub timings: Option<PathBuf>,
     /// Memory budget of each rank for the loaded volumes, bytes (as `voltile render`'s).
     #[arg(long, default_value_t = 1 << 30)]
     pub memory_budget: u64,
@@ -420,6 +424,7 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         screens,
         RankSettings {
             frames_dir: a.frames.as_deref(),
+            timings_log: a.timings.as_deref(),
             overlays: None,
             log: !quiet,
             rank_timeout: a.rank_timeout,

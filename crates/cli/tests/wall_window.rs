@@ -368,6 +368,8 @@ fn a_fullscreen_tile_covers_its_screen_with_the_picture_centred_and_needs_no_fra
     let (tw, th) = (80, 60);
     // A monitor larger than the tile: the picture sits in its middle, on black.
     let x11 = Xvfb::start(120, 90);
+    // Without a frames folder the master's timings go where `--timings` says.
+    let timings = d.dir.path().join("kiosk-timings.jsonl");
     let wall = wall_file(
         &d,
         "kiosk",
@@ -385,6 +387,8 @@ fn a_fullscreen_tile_covers_its_screen_with_the_picture_centred_and_needs_no_fra
             s(&scene),
             "--store",
             s(&d.store),
+            "--timings",
+            s(&timings),
         ],
     );
     w.wait_for("presented revision 7 as frame 0000");
@@ -406,6 +410,9 @@ fn a_fullscreen_tile_covers_its_screen_with_the_picture_centred_and_needs_no_fra
     x11.xdotool(&["windowclose", &window]);
     let status = w.wait_end();
     assert!(status.success(), "{status}:\n{}", w.log());
+    let log = std::fs::read_to_string(&timings).unwrap();
+    let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
+    assert_eq!((first["frame"].as_u64(), first["rev"].as_u64()), (Some(0), Some(7)), "{log}");
 }
 
 /// A wall that follows a served scene shows it in its window; the scene is the viewers' to

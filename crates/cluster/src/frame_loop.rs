@@ -136,6 +136,9 @@ pub struct RankSettings<'a> {
     /// every tile presented is also written there. `None`: only the window tiles are
     /// presented (a PNG tile is then an error).
     pub frames_dir: Option<&'a Path>,
+    /// The master's timings log (a line per frame, [`TIMINGS_LOG`]); `None`: the one in
+    /// `frames_dir`, if any.
+    pub timings_log: Option<&'a Path>,
     /// `None`: the viewer's overlays.
     pub overlays: Option<Overlays>,
     /// Print a line per present on stderr (and the master's status line).
@@ -158,6 +161,7 @@ impl<'a> RankSettings<'a> {
     pub fn new(frames_dir: &'a Path) -> RankSettings<'a> {
         RankSettings {
             frames_dir: Some(frames_dir),
+            timings_log: None,
             overlays: None,
             log: true,
             rank_timeout: Duration::from_secs(10),
@@ -568,8 +572,12 @@ pub fn run_rank(
             if let Some(m) = master.as_mut() {
                 m.feed.report(&line);
             }
-            if let Some(dir) = settings.frames_dir {
-                let log_path = dir.join(TIMINGS_LOG);
+            let log_path = match (settings.timings_log, settings.frames_dir) {
+                (Some(path), _) => Some(path.to_path_buf()),
+                (None, Some(dir)) => Some(dir.join(TIMINGS_LOG)),
+                (None, None) => None,
+            };
+            if let Some(log_path) = log_path {
                 let written = match timings_log.as_mut() {
                     Some(f) => line.append(f),
                     None => open_timings_log(&log_path).and_then(|mut f| {
