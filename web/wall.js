@@ -3,18 +3,22 @@
 // drawn by the server as a wall rank draws it (the tile's rectangle of the whole wall's virtual
 // frame, its stereo mode packed) and handed out through the wall's present barrier, so the
 // tiles of a revision appear together. The page asks for the first revision after the one it
-// shows (`after=REV`, a long poll) and draws each picture pixel for pixel. The status line
+// shows (`after=REV`, a long poll) and draws each picture pixel for pixel. While the scene
+// changes the server hands out drafts (`x-voltile-refined: false`, one interactive quality for
+// the whole wall); for a draft the page asks with `draft=true`, and gets the refined picture once
+// the scene is quiet, or the next revision. The status line
 // shows only what is wrong (a missing parameter, an unknown wall or tile, a lost server);
 // `?status=1` keeps the tile's name and revision in a corner.
 //
-// Test hook: `voltileTest.tile()` = {wall, tile, width, height, rev, presents, synced, error}.
+// Test hook: `voltileTest.tile()` = {wall, tile, width, height, rev, refined, presents, drafts,
+// synced, error}.
 
 import { param, withToken } from "./lib/api.js";
 import { exposeTestHook } from "./lib/testhook.js";
 
 const canvas = document.getElementById("tile");
 const status = document.getElementById("wall-status");
-const shown = { wall: param("wall"), tile: param("tile"), width: 0, height: 0, rev: null, presents: 0, synced: null, error: null };
+const shown = { wall: param("wall"), tile: param("tile"), width: 0, height: 0, rev: null, refined: null, presents: 0, drafts: 0, synced: null, error: null };
 exposeTestHook({ tile: () => ({ ...shown }) });
 
 function say(text, isError) {
@@ -55,7 +59,7 @@ async function run() {
   const path = `/api/walls/${enc(wall.name)}/tiles/${enc(tile.id)}/frame?scene=${enc(scene)}`;
   let failures = 0;
   for (;;) {
-    const after = shown.rev === null ? "" : `&after=${shown.rev}`;
+    const after = shown.rev === null ? "" : `&after=${shown.rev}${shown.refined ? "" : "&draft=true"}`;
     let res;
     try {
       res = await fetch(withToken(path + after), { cache: "no-store" });
@@ -78,9 +82,11 @@ async function run() {
     g.drawImage(bmp, 0, 0);
     bmp.close();
     shown.rev = Number(res.headers.get("x-voltile-rev"));
+    shown.refined = res.headers.get("x-voltile-refined") !== "false";
     shown.synced = res.headers.get("x-voltile-synced") === "true";
     shown.presents++;
-    say(keep ? `${wall.name} · ${tile.id} · revision ${shown.rev}${shown.synced ? "" : " · alone"}` : "", false);
+    if (!shown.refined) shown.drafts++;
+    say(keep ? `${wall.name} · ${tile.id} · revision ${shown.rev}${shown.refined ? "" : " · draft"}${shown.synced ? "" : " · alone"}` : "", false);
   }
 }
 

@@ -429,6 +429,27 @@ async fn viewer_as_one_tile_of_a_wall() {
     br.c.clone().close().await.unwrap();
 }
 
+/// The wall page's canvas (tile r0c1 of a 2×1 wall of 64×48 tiles, 8 px mullion) against its
+/// columns 72..136 of one render of the virtual frame (136 × 48) of `scene`, decoded by the
+/// same browser: the largest channel difference, the lit channels, the canvas's bytes.
+async fn tile_against_the_wall(c: &fantoccini::Client, scene: &str) -> Value {
+    js_async(
+        c,
+        &format!(
+            "const r = await fetch('/api/scenes/{scene}/frame?width=136&height=48&format=png');
+             const bmp = await createImageBitmap(await r.blob());
+             const o = new OffscreenCanvas(136, 48); const og = o.getContext('2d'); og.drawImage(bmp, 0, 0);
+             const want = og.getImageData(72, 0, 64, 48).data;
+             const cv = document.getElementById('tile');
+             const got = cv.getContext('2d').getImageData(0, 0, cv.width, cv.height).data;
+             let most = 0, lit = 0;
+             for (let i = 0; i < want.length; i++) {{ most = Math.max(most, Math.abs(want[i] - got[i])); if (i % 4 < 3 && want[i] > 40) lit++; }}
+             return {{most, lit, n: got.length}};"
+        ),
+    )
+    .await
+}
+
 /// A tile of a wall of `voltile serve --wall`, shown by `wall.html` in Chromium, has the pixels
 /// of its rectangle of one render of the wall's whole virtual frame (the truth, decoded by the
 /// same browser), behind its mullion; after a scene event it shows the next revision. A page
@@ -477,22 +498,7 @@ async fn a_wall_tile_in_a_browser_shows_its_part_of_the_wall() {
         (json!(64), json!(48), json!(0)),
         "{t}"
     );
-    // The canvas against the virtual frame's render (136 × 48), columns 72..136.
-    let diff = js_async(
-        c,
-        &format!(
-            "const r = await fetch('/api/scenes/{scene}/frame?width=136&height=48&format=png');
-             const bmp = await createImageBitmap(await r.blob());
-             const o = new OffscreenCanvas(136, 48); const og = o.getContext('2d'); og.drawImage(bmp, 0, 0);
-             const want = og.getImageData(72, 0, 64, 48).data;
-             const cv = document.getElementById('tile');
-             const got = cv.getContext('2d').getImageData(0, 0, cv.width, cv.height).data;
-             let most = 0, lit = 0;
-             for (let i = 0; i < want.length; i++) {{ most = Math.max(most, Math.abs(want[i] - got[i])); if (i % 4 < 3 && want[i] > 40) lit++; }}
-             return {{most, lit, n: got.length}};"
-        ),
-    )
-    .await;
+    let diff = tile_against_the_wall(c, &scene).await;
     assert_eq!(diff["n"], json!(64 * 48 * 4), "{diff}");
     assert_eq!(diff["most"], json!(0), "{diff}");
     assert!(
@@ -515,6 +521,28 @@ async fn a_wall_tile_in_a_browser_shows_its_part_of_the_wall() {
         |v| v["rev"].as_u64().unwrap_or(0) >= 1,
     )
     .await;
+    // A burst of events at a frame time no frame meets: whatever drafts the tile got on the
+    // way, it ends on the last revision, refined, with the wall's pixels.
+    let last = js_async(
+        c,
+        &format!(
+            "const post = (e) => fetch('/api/scenes/{scene}/events', {{method: 'POST', headers: {{'content-type': 'application/json'}}, body: JSON.stringify(e)}}).then((r) => r.json());
+             await post({{type: 'set-quality', quality: {{adaptive: true, target_ms: 0.001, image_scale: 1, samples_per_voxel: 1}}}});
+             let rev = 0;
+             for (let i = 0; i < 12; i++) rev = (await post({{type: 'orbit', dx_degrees: 4, dy_degrees: 0}})).rev;
+             return rev;"
+        ),
+    )
+    .await;
+    let t = wait_js(
+        c,
+        "the last revision, refined",
+        "return window.voltileTest.tile();",
+        |v| v["rev"] == last && v["refined"] == json!(true),
+    )
+    .await;
+    let diff = tile_against_the_wall(c, &scene).await;
+    assert_eq!(diff["most"], json!(0), "{diff} {t}");
     assert_no_console_errors(c, "wall tile").await;
 
     for (q, says) in [

@@ -412,7 +412,11 @@ fn a_fullscreen_tile_covers_its_screen_with_the_picture_centred_and_needs_no_fra
     assert!(status.success(), "{status}:\n{}", w.log());
     let log = std::fs::read_to_string(&timings).unwrap();
     let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
-    assert_eq!((first["frame"].as_u64(), first["rev"].as_u64()), (Some(0), Some(7)), "{log}");
+    assert_eq!(
+        (first["frame"].as_u64(), first["rev"].as_u64()),
+        (Some(0), Some(7)),
+        "{log}"
+    );
 }
 
 /// A wall that follows a served scene shows it in its window; the scene is the viewers' to

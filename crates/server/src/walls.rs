@@ -8,6 +8,13 @@
 //! later one, at most [`PRESENT_WAIT`]. So the tiles of a revision go out together, and a tile
 //! whose browser went away holds the others back for one wait at most. The barrier's lock is a
 //! leaf: taken alone, never across an await.
+//!
+//! While the scene changes, the tiles show drafts: each revision's quality is chosen once for
+//! the whole wall ([`WallShown::quality_of`], by the first tile to draw it), at the interactive
+//! quality of an adaptive controller fed with the slowest tile's render time of the revision
+//! before, so that no tile is sharper than its neighbour; a draft is then refined to full
+//! quality once the scene is quiet. Drafts and refined pictures pass the barrier as separate
+//! steps ([`present_step`]). The quality lock is a leaf too, and never held with the barrier's.
 
 use crate::sync::lock;
 use std::collections::{BTreeMap, HashMap};
@@ -15,11 +22,24 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
 use voltile_cluster::Wall;
+use voltile_protocol::SceneState;
+use voltile_render::{AdaptiveQuality, Quality};
 
 /// A tile that asked for a picture within this long is showing: the barrier waits for it.
 pub const ACTIVE: Duration = Duration::from_secs(10);
 /// The longest a tile's picture waits at the barrier for the other tiles.
 pub const PRESENT_WAIT: Duration = Duration::from_secs(2);
+/// How long the scene must stay quiet before a draft is refined (as `voltile wall`'s default
+/// `--refine-after-ms`).
+pub const REFINE_AFTER: Duration = Duration::from_millis(150);
+/// Revisions whose quality is remembered (a tile further behind draws at full quality).
+const CHOICES_KEPT: usize = 16;
+
+/// The barrier's step of a picture: a revision's draft comes before its refined picture, and
+/// both before the next revision's.
+pub fn present_step(rev: u64, refined: bool) -> u64 {
+    rev.saturating_mul(2).saturating_add(refined as u64)
+}
 
 /// The walls of the server, by name (the wall file's stem).
 #[derive(Debug, Default)]
@@ -50,6 +70,17 @@ pub struct WallShown {
     pub wall: Wall,
     tiles: Mutex<HashMap<String, TileSeen>>,
     changed: Notify,
+    qualities: Mutex<Qualities>,
+}
+
+/// The quality chosen for each recent revision, and the controller that chooses drafts.
+#[derive(Debug, Default)]
+struct Qualities {
+    /// (revision, quality of its first pictures), newest last.
+    chosen: Vec<(u64, Quality)>,
+    adaptive: Option<AdaptiveQuality>,
+    /// The slowest draw of the newest draft revision so far: (revision, quality, seconds).
+    slowest: Option<(u64, Quality, f64)>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -66,6 +97,53 @@ impl WallShown {
             wall,
             tiles: Mutex::new(HashMap::new()),
             changed: Notify::new(),
+            qualities: Mutex::new(Qualities::default()),
+        }
+    }
+
+    /// The quality of revision `rev`'s first pictures (`state`: the scene at it), the same for
+    /// every tile: chosen by the first tile that draws it, at the interactive quality when the
+    /// scene is `moving` (a newer revision was waiting when the tile asked) and the scene's
+    /// quality is adaptive, else at full quality. A quality below full is a draft.
+    pub fn quality_of(&self, rev: u64, state: &SceneState, moving: bool) -> Quality {
+        let full = voltile_view::best_quality(state);
+        let mut q = lock(&self.qualities);
+        if let Some(&(_, chosen)) = q.chosen.iter().find(|(r, _)| *r == rev) {
+            return chosen;
+        }
+        if let Some((_, drawn, seconds)) = q.slowest.take() {
+            let target = state.quality.target_ms / 1e3;
+            q.adaptive
+                .get_or_insert_with(|| AdaptiveQuality::new(target, full))
+                .record(drawn, seconds);
+        }
+        let chosen = if moving && state.quality.adaptive {
+            let a = q
+                .adaptive
+                .get_or_insert_with(|| AdaptiveQuality::new(state.quality.target_ms / 1e3, full));
+            a.target_seconds = state.quality.target_ms / 1e3;
+            a.max = full;
+            a.choose()
+        } else {
+            full
+        };
+        q.chosen.push((rev, chosen));
+        if q.chosen.len() > CHOICES_KEPT {
+            q.chosen.remove(0);
+        }
+        chosen
+    }
+
+    /// A tile drew revision `rev` at `quality` in `seconds`: the slowest of a draft revision
+    /// sets the next draft's quality.
+    pub fn drawn(&self, rev: u64, quality: Quality, seconds: f64) {
+        let mut q = lock(&self.qualities);
+        let slower = match q.slowest {
+            Some((r, _, s)) => r < rev || (r == rev && seconds > s),
+            None => true,
+        };
+        if slower {
+            q.slowest = Some((rev, quality, seconds));
         }
     }
 
@@ -79,9 +157,9 @@ impl WallShown {
         e.asked = Instant::now();
     }
 
-    /// Tile `id` has its picture of revision `rev`: waits until every showing tile has one of
-    /// `rev` or later, at most `limit`. True when they all had it (false: the picture goes out
-    /// alone, a tile being late or gone).
+    /// Tile `id` has its picture of step `rev` ([`present_step`]): waits until every showing
+    /// tile has one of `rev` or later, at most `limit`. True when they all had it (false: the
+    /// picture goes out alone, a tile being late or gone).
     pub async fn ready(&self, id: &str, rev: u64, limit: Duration) -> bool {
         {
             let mut t = lock(&self.tiles);

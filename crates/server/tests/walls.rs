@@ -132,6 +132,110 @@ async fn browser_tiles_are_their_part_of_the_wall_and_go_out_together() {
     assert_eq!(r.status, 404);
 }
 
+/// While the scene changes, a wall's browser tiles get drafts, all at one interactive quality;
+/// a tile showing a draft gets its refined picture once the scene is quiet (the tile's part of
+/// one render of the virtual frame), and a revision on a quiet wall comes refined at once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn browser_tiles_show_drafts_while_the_scene_moves_and_refine_when_it_rests() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("two.toml");
+    std::fs::write(&path, WALL).unwrap();
+    let wall = voltile_cluster::read_wall(&path).unwrap();
+    let s = start_config(true, |cfg| {
+        cfg.walls.insert("two".into(), wall);
+    })
+    .await;
+    let id = new_scene(s.addr, "blobs").await;
+    let addr = s.addr;
+    let event = |ev: serde_json::Value| {
+        let path = format!("/api/scenes/{id}/events");
+        async move { assert_eq!(post_json(addr, &path, &ev).await.status, 200) }
+    };
+    // A frame time no frame meets: every draft is at the controller's lowest quality.
+    event(
+        json!({"type": "set-quality", "quality": {"adaptive": true, "target_ms": 0.001,
+        "image_scale": 1.0, "samples_per_voxel": 1.0}}),
+    )
+    .await;
+    let tile = |t: &str, q: String| {
+        let path = format!("/api/walls/two/tiles/{t}/frame?scene={id}{q}");
+        async move { get(addr, &path).await }
+    };
+    let both = |q: String| async move { tokio::join!(tile("r0c0", q.clone()), tile("r0c1", q)) };
+    let look = |r: &common::Resp| {
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        (
+            r.header("x-voltile-rev").unwrap().parse::<u64>().unwrap(),
+            r.header("x-voltile-refined").unwrap().to_string(),
+            r.header("x-voltile-synced").unwrap().to_string(),
+        )
+    };
+    // A quiet wall: the first pictures are refined.
+    let (a, b) = both(String::new()).await;
+    let rev = look(&a).0;
+    assert_eq!(look(&a), (rev, "true".into(), "true".into()));
+    assert_eq!(look(&b), (rev, "true".into(), "true".into()));
+
+    // Two events before the tiles ask: the scene moves, so both tiles get a draft of the
+    // newest revision.
+    let orbit = json!({"type": "orbit", "dx_degrees": 20.0, "dy_degrees": 0.0});
+    event(orbit.clone()).await;
+    event(orbit.clone()).await;
+    let (a, b) = both(format!("&after={rev}")).await;
+    let moved = rev + 2;
+    assert_eq!(look(&a), (moved, "false".into(), "true".into()));
+    assert_eq!(look(&b), (moved, "false".into(), "true".into()));
+
+    // Quiet now: asked for with draft=true, the same revision refined, after the quiet time.
+    let t0 = Instant::now();
+    let (ra, rb) = both(format!("&after={moved}&draft=true")).await;
+    assert!(
+        t0.elapsed() >= Duration::from_millis(140),
+        "{:?}",
+        t0.elapsed()
+    );
+    assert_eq!(look(&ra), (moved, "true".into(), "true".into()));
+    assert_eq!(look(&rb), (moved, "true".into(), "true".into()));
+    let full = get(
+        addr,
+        &format!("/api/scenes/{id}/frame?width=86&height=36&format=png"),
+    )
+    .await;
+    let (fw, _, full) = rgb(&full.body);
+    for (r, draft, x0) in [(&ra, &a, 0usize), (&rb, &b, 46)] {
+        let (w, h, px) = rgb(&r.body);
+        assert_eq!((w, h), (40, 36));
+        for y in 0..36usize {
+            let want = &full[(y * fw as usize + x0) * 3..(y * fw as usize + x0 + 40) * 3];
+            assert_eq!(
+                &px[y * 120..(y + 1) * 120],
+                want,
+                "refined tile at x {x0}, row {y}"
+            );
+        }
+        assert_ne!(
+            rgb(&draft.body).2,
+            px,
+            "the draft equals the refined picture"
+        );
+    }
+
+    // A draft whose scene moves on while it waits: the newer revision, a draft again.
+    let events = format!("/api/scenes/{id}/events");
+    let later = tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        post_json(addr, &events, &orbit).await.status
+    });
+    let r = tile("r0c0", format!("&after={moved}&draft=true")).await;
+    assert_eq!(later.await.unwrap(), 200);
+    assert_eq!(look(&r).0, moved + 1);
+    assert_eq!(look(&r).1, "false");
+    // And a bad draft flag is named.
+    let r = tile("r0c0", "&after=1&draft=maybe".into()).await;
+    assert_eq!(r.status, 400);
+    assert!(r.error().contains("draft"), "{}", r.error());
+}
+
 /// A wall master attached to a scene (`voltile wall --scene`) reports each frame's stage times
 /// per rank; the scene's JSON shows the latest report of each attached master, a bad report
 /// is refused with what was wrong, and the report goes when its master detaches.

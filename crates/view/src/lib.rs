@@ -45,7 +45,8 @@ pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
 pub use service::{
     Drawn, FrameCacheStats, FrameLevels, FrameLimits, FrameService, LensNeed, Rendered,
-    default_stereo, encode, render_view, save_png, scene_overlays, settings, view_stereo,
+    best_quality, default_stereo, encode, render_view, save_png, scene_overlays, settings,
+    view_stereo,
 };
 pub use source::{DataSource, SourceDataset};
 pub use stream::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stream_frames};

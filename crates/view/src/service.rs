@@ -504,6 +504,15 @@ impl FrameService {
     }
 }
 
+/// The best quality of a scene (its `quality`'s image scale and samples per voxel): that of
+/// its refined frames, of `voltile render` and of a wall's refined pictures.
+pub fn best_quality(state: &SceneState) -> Quality {
+    Quality {
+        image_scale: state.quality.image_scale,
+        samples_per_voxel: state.quality.samples_per_voxel,
+    }
+}
+
 /// A scene's level choice: its fixed level (clamped to the pyramid) or the automatic one.
 fn pick_level(choice: LevelChoice, auto: usize, levels: usize) -> usize {
     match choice {

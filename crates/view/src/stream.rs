@@ -372,11 +372,7 @@ pub async fn stream_frames(
             && prev.as_ref().is_some_and(|p| {
                 p.lens != req.state.lens || p.dataset != req.state.dataset || p.t != req.state.t
             });
-        let q = req.state.quality;
-        let max = Quality {
-            image_scale: q.image_scale,
-            samples_per_voxel: q.samples_per_voxel,
-        };
+        let max = crate::best_quality(&req.state);
         let playing = req.state.playback.playing && req.state.playback.rate > 0.0;
         if !playing {
             (pace, last_step_at) = (1.0, None);
@@ -395,8 +391,9 @@ pub async fn stream_frames(
         let settle = !req.continuous && !rx.has_changed().unwrap_or(true);
         let controller = a.clone();
         let (jpeg_ms, png_ms) = (encode_ms, png_encode_ms);
+        let adaptive_on = req.state.quality.adaptive;
         let choose = move |t: &StageTimings| {
-            if !q.adaptive {
+            if !adaptive_on {
                 let format = if settle {
                     FrameFormat::Png
                 } else {

@@ -283,11 +283,7 @@ pub async fn frame(app: AppState, Path(id): Path<String>, p: Params) -> ApiResul
     let r = app
         .render
         .run(&p.what, move || {
-            let q = st.quality;
-            let best = Quality {
-                image_scale: q.image_scale,
-                samples_per_voxel: q.samples_per_voxel,
-            };
+            let best = voltile_view::best_quality(&st);
             frames.render(&st, &view, |_| (best, format))
         })
         .await

@@ -10,7 +10,7 @@ use super::params::Params;
 use super::views::{header_value, reserve_image, view_err};
 use crate::app::AppState;
 use crate::error::{ApiResult, ServerError};
-use crate::walls::{PRESENT_WAIT, WallShown};
+use crate::walls::{PRESENT_WAIT, REFINE_AFTER, WallShown, present_step};
 use axum::extract::Path;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Json, Response};
@@ -18,7 +18,6 @@ use serde_json::{Value, json};
 use std::time::Duration;
 use voltile_cluster::{Tile, Wall};
 use voltile_protocol::FrameFormat;
-use voltile_render::Quality;
 
 const WALL: Param = Param::path(
     "name",
@@ -33,12 +32,13 @@ pub const ROUTES: &[Route] = &[
     Route::get("/api/walls/{name}", "One wall: its virtual frame, stereo geometry and tiles (id, rectangle in the virtual frame, stereo mode, rank)")
         .params(&[WALL])
         .responds(&[ok_json!("Wall", "the wall"), E400, Resp::error(404, "no such wall")]),
-    Route::get("/api/walls/{name}/tiles/{tile}/frame", "PNG picture of one tile of a wall for a scene: the tile's rectangle of the wall's virtual frame, each eye of its stereo mode, packed, as `voltile wall` draws it; held until every showing tile of the wall has its picture of the revision (at most 2 s). With after=REV, the first revision after REV, waiting at most 20 s (then 204). X-Voltile-Rev and X-Voltile-Synced headers")
+    Route::get("/api/walls/{name}/tiles/{tile}/frame", "PNG picture of one tile of a wall for a scene: the tile's rectangle of the wall's virtual frame, each eye of its stereo mode, packed, as `voltile wall` draws it; held until every showing tile of the wall has its picture of the revision (at most 2 s). With after=REV, the first revision after REV, waiting at most 20 s (then 204). While the scene changes (a newer revision already waiting) the wall's tiles get drafts at one interactive quality (X-Voltile-Refined: false), refined with draft=true. X-Voltile-Rev, X-Voltile-Refined and X-Voltile-Synced headers")
         .params(&[
             WALL,
             Param::path("tile", Schema::Name, "the tile's id"),
             Param::query("scene", Schema::Name, "the scene to show").required(),
             Param::query("after", U64, "a revision: answer with the first one after it"),
+            Param::query("draft", Schema::Bool, "true: the tile shows a draft of `after` (X-Voltile-Refined: false), so answer with its refined picture once the scene has been quiet for 150 ms, or with a newer revision"),
         ])
         .responds(&[
             Resp::ok("the picture", &[("image/png", None)]),
@@ -134,13 +134,30 @@ pub async fn tile_frame(
         .ok_or_else(|| p.bad("parameter scene (the id of the scene to show) is missing".into()))?
         .to_string();
     let after: Option<u64> = p.get("after", "a revision (a whole number)")?;
+    let draft: bool = p.get("draft", "true or false")?.unwrap_or(false);
+    if draft && after.is_none() {
+        return Err(
+            p.bad("parameter draft needs after (the revision whose draft the tile shows)".into())
+        );
+    }
     let hub = app.scenes.get(&what, &scene)?;
     shown.asked(&tile.id);
+    // The scene is moving when a newer revision is already waiting, or comes while a draft
+    // waits to be refined; a draft is refined once the scene has been quiet for a moment.
+    let mut moving = false;
+    let mut refine = false;
     if let Some(after) = after {
         let mut changes = hub.changes();
         let deadline = tokio::time::Instant::now() + LONG_POLL;
+        moving = hub.snapshot().0 > after;
+        let quiet = tokio::time::Instant::now() + REFINE_AFTER;
         while hub.snapshot().0 <= after {
-            match tokio::time::timeout_at(deadline, changes.recv()).await {
+            let until = if draft { quiet } else { deadline };
+            match tokio::time::timeout_at(until, changes.recv()).await {
+                Err(_) if draft => {
+                    refine = true;
+                    break;
+                }
                 Err(_) => {
                     let mut r = StatusCode::NO_CONTENT.into_response();
                     let rev = hub.snapshot().0.to_string();
@@ -153,34 +170,50 @@ pub async fn tile_frame(
                     )));
                 }
                 // A change, or changes missed while lagging: look at the revision again.
-                Ok(_) => {}
+                Ok(_) => moving |= draft,
             }
         }
     }
     let (rev, st) = hub.snapshot();
+    // A draft whose revision has meanwhile gone is not refined: the newest revision is drawn.
+    let refine = refine && after == Some(rev);
     let eyes = tile.mode.eyes().len() as u32;
     let _memory = reserve_image(&app, &what, tile.rect.width, tile.rect.height * eyes).await?;
+    let full = voltile_view::best_quality(&st);
+    let quality = if refine {
+        full
+    } else {
+        shown.quality_of(rev, &st, moving)
+    };
+    let refined = quality == full;
     let wall = shown.wall.clone();
     let frames = app.frames.clone();
-    let image = app
+    let (image, seconds) = app
         .render
         .run(&what, move || {
-            let q = st.quality;
-            let best = Quality {
-                image_scale: q.image_scale,
-                samples_per_voxel: q.samples_per_voxel,
-            };
-            let (picture, _) = wall.picture(&tile, &frames, &st, best, None)?;
-            voltile_view::encode(&picture, FrameFormat::Png)
+            let t0 = std::time::Instant::now();
+            let (picture, _) = wall.picture(&tile, &frames, &st, quality, None)?;
+            let seconds = t0.elapsed().as_secs_f64();
+            Ok::<_, voltile_view::ViewError>((
+                voltile_view::encode(&picture, FrameFormat::Png)?,
+                seconds,
+            ))
         })
         .await
         .map_err(view_err(&what))?
         .map_err(view_err(&what))?;
-    let synced = shown.ready(&tile_id, rev, PRESENT_WAIT).await;
+    shown.drawn(rev, quality, seconds);
+    let synced = shown
+        .ready(&tile_id, present_step(rev, refined), PRESENT_WAIT)
+        .await;
     let mut resp = ([(header::CONTENT_TYPE, "image/png")], image).into_response();
     let h = resp.headers_mut();
     h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
     h.insert("x-voltile-rev", header_value(&rev.to_string()));
+    h.insert(
+        "x-voltile-refined",
+        HeaderValue::from_static(if refined { "true" } else { "false" }),
+    );
     h.insert(
         "x-voltile-synced",
         HeaderValue::from_static(if synced { "true" } else { "false" }),
