@@ -218,6 +218,10 @@ pub struct View {
     pub window: PixelRect,
 }
 
+/// Pixels around a window within which [`View::may_see_box`] counts a box as seen: more than
+/// a reduced-resolution frame's upscale reaches past the window, and an outline's width.
+pub const SEES_MARGIN: f64 = 16.0;
+
 impl View {
     /// A full-frame view with the camera's symmetric frustum.
     pub fn new(camera: Camera, width: u32, height: u32) -> View {
@@ -247,6 +251,36 @@ impl View {
     /// The same view restricted to a tile of the image.
     pub fn tile(&self, window: PixelRect) -> View {
         View { window, ..*self }
+    }
+
+    /// Whether the box `lo`..`hi` (world) may show in this view's window, within
+    /// [`SEES_MARGIN`] pixels around it: the bounding rectangle of the box's projected corners
+    /// against the window. Conservative: a corner behind the near plane (or a camera without a
+    /// basis) counts as seen. A box it says is not seen is crossed by no ray of the window, so
+    /// leaving it out changes no pixel.
+    pub fn may_see_box(&self, lo: [f64; 3], hi: [f64; 3]) -> bool {
+        let Some(basis) = self.camera.basis() else {
+            return true;
+        };
+        let (w, h) = (self.full_width as f64, self.full_height as f64);
+        let (mut x0, mut y0) = (f64::INFINITY, f64::INFINITY);
+        let (mut x1, mut y1) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+        for c in 0..8usize {
+            let p = std::array::from_fn(|a| if c >> a & 1 == 0 { lo[a] } else { hi[a] });
+            match self.camera.project(&basis, &self.frustum, p) {
+                Some((fx, fy, _)) if fx.is_finite() && fy.is_finite() => {
+                    (x0, x1) = (x0.min(fx * w), x1.max(fx * w));
+                    (y0, y1) = (y0.min(fy * h), y1.max(fy * h));
+                }
+                _ => return true,
+            }
+        }
+        let r = self.window;
+        let m = SEES_MARGIN;
+        x1 + m >= r.x as f64
+            && x0 - m <= (r.x + r.width) as f64
+            && y1 + m >= r.y as f64
+            && y0 - m <= (r.y + r.height) as f64
     }
 
     /// Checks the sizes (0 and absurd sizes refused) and that the window lies in the image.

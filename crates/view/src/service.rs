@@ -458,6 +458,13 @@ impl FrameService {
         let ds = ds.as_ref();
         let t = Self::time_step(ds, state);
         let mut levels = self.levels(ds, state);
+        let rview = render_view(state.camera, view);
+        // A lens the view cannot see is neither loaded nor drawn (a wall tile away from it).
+        if let Some((ll, lr)) = levels.lens
+            && !sees_region(ds, &rview, ll, &lr)
+        {
+            levels.lens = None;
+        }
         let (context, _) = self.load(ds, levels.context, t, None, &mut timings, true)?;
         let mut complete = true;
         let lens = match levels.lens {
@@ -486,7 +493,6 @@ impl FrameService {
             lens: lens.as_deref(),
             settings: rsettings,
         };
-        let rview = render_view(state.camera, view);
         let _busy = self.gate.enter();
         let t2 = Instant::now();
         let frame = voltile_render::render(&scene, &rview)
@@ -511,6 +517,18 @@ pub fn best_quality(state: &SceneState) -> Quality {
         image_scale: state.quality.image_scale,
         samples_per_voxel: state.quality.samples_per_voxel,
     }
+}
+
+/// Whether `view` may see `region` (voxels of `level`) of `ds`: its box in the world, one voxel
+/// larger on every side (the trilinear and gradient footprint), against the view's window.
+fn sees_region(ds: &dyn SourceDataset, view: &View, level: usize, region: &Region) -> bool {
+    let p = ds.placement(level, region);
+    let s = p.spacing.to_array();
+    let lo = std::array::from_fn(|a| p.origin[a] - s[a]);
+    let hi = std::array::from_fn(|a| {
+        p.origin[a] + (region.max[a].saturating_sub(region.min[a]) as f64 + 1.0) * s[a]
+    });
+    view.may_see_box(lo, hi)
 }
 
 /// A scene's level choice: its fixed level (clamped to the pyramid) or the automatic one.

@@ -212,3 +212,70 @@ fn an_exaggerated_scene_is_drawn_as_longer_voxels() {
     // The camera went there and back through a stretch: equal to rounding.
     assert!(most <= 2, "back to 1: differs by {most}");
 }
+
+/// A wall tile that cannot see the lens neither loads nor draws it: each tile drawn by a
+/// service of its own (as each wall rank has its own), the tiles away from the lens hold no
+/// lens volume, and all the tiles still stitch into the full frame, lens and all, bit for bit.
+#[test]
+fn a_tile_away_from_the_lens_does_not_load_it() {
+    // Context at level 1, the lens at level 0 (as in the levels test).
+    let limits = FrameLimits {
+        context_voxels: 50_000,
+        lens_voxels: 16 * 16 * 16,
+        volume_cache_bytes: 64 << 20,
+    };
+    let (_root, store, fs) = service(limits);
+    let mut st = state(&store);
+    st.apply(&SceneEvent::SetLens {
+        region: Some(Region::new([4, 4, 4], [20, 20, 20])),
+    })
+    .unwrap();
+    let (w, h, cols, rows) = (96, 72, 4, 4);
+    let full = pixels(&fs, &st, ViewSpec::new(w, h));
+    let ds = fs.open("test", "b").unwrap();
+    let (ll, lr) = fs
+        .levels(ds.as_ref(), &st)
+        .lens
+        .expect("the scene shows a lens");
+    let t = FrameService::time_step(ds.as_ref(), &st);
+    let mut out = Frame::new(w, h);
+    let (mut with, mut without) = (0, 0);
+    for r in 0..rows {
+        for c in 0..cols {
+            let (x0, y0, tw, th) = (c * w / cols, r * h / rows, w / cols, h / rows);
+            let view = ViewSpec {
+                width: tw,
+                height: th,
+                tile: Some(ViewTile {
+                    x: x0,
+                    y: y0,
+                    full_width: w,
+                    full_height: h,
+                }),
+                eye: None,
+                stereo: None,
+            };
+            let rank = FrameService::new(Arc::new(store.clone()), limits).unwrap();
+            let drawn = rank.draw(&st, &view, None, |_| Quality::default()).unwrap();
+            let rds = rank.open("test", "b").unwrap();
+            let held = rank.cached(rds.as_ref(), ll, t, Some(lr)).is_some();
+            match drawn.levels.lens {
+                Some(l) => {
+                    assert_eq!(l, (ll, lr));
+                    assert!(held, "tile ({c}, {r}) drew a lens it does not hold");
+                    with += 1;
+                }
+                None => {
+                    assert!(!held, "tile ({c}, {r}) loaded a lens it does not draw");
+                    without += 1;
+                }
+            }
+            out.blit(&drawn.frame, x0, y0);
+        }
+    }
+    assert!(
+        with >= 1 && without >= 4,
+        "{with} tiles with the lens, {without} without"
+    );
+    assert_eq!(out.pixels, full.pixels, "the tiles stitched");
+}
