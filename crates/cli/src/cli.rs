@@ -65,8 +65,9 @@ pub enum Command {
     Movie(crate::cmd_movie::MovieArgs),
     /// Serve the store over HTTP and WebSocket: API, scenes, streamed frames, the web viewer.
     Serve(crate::cmd_serve::ServeArgs),
-    /// Show a scene on a wall of tiles (tiled displays, passive stereo): every tile's frames
-    /// as PNG; under `mpirun` (built with the `mpi` feature) each rank renders its tiles.
+    /// Show a scene on a wall of tiles (tiled displays, passive stereo): each tile in a window
+    /// or as numbered PNG frames; under `mpirun` (built with the `mpi` feature) each rank
+    /// renders its tiles.
     Wall(crate::cmd_wall::WallArgs),
 }
 
