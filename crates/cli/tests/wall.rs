@@ -405,6 +405,11 @@ fn a_wall_reads_its_store_over_http() {
         "--data",
         &data_url,
     ]);
-    assert!(err.contains("not-served"), "{err}");
+    assert!(
+        err.contains(&format!(
+            "no dataset named \"not-served\" in the store at {data_url}/zarr/"
+        )),
+        "{err}"
+    );
     assert!(!frames.exists(), "a wall without its data presented frames");
 }

@@ -202,6 +202,7 @@ impl Store {
             let Some(text) = r.get_json(&format!("{}/zarr.json", dir_name(name)))? else {
                 return Err(StoreError::NotFound {
                     name: name.to_string(),
+                    remote: Some(r.url().to_string()),
                 });
             };
             let a = crate::meta::parse_attrs(&text, &path.join("zarr.json"))?;
@@ -212,6 +213,7 @@ impl Store {
         if !path.join("zarr.json").is_file() {
             return Err(StoreError::NotFound {
                 name: name.to_string(),
+                remote: None,
             });
         }
         let a = read_attrs(&path)?;
@@ -305,6 +307,7 @@ impl Store {
         if !path.exists() {
             return Err(StoreError::NotFound {
                 name: name.to_string(),
+                remote: None,
             });
         }
         let tmp = self.temp_path(name);

@@ -14,6 +14,9 @@ use std::path::PathBuf;
 pub enum StoreError {
     NotFound {
         name: String,
+        /// The root URL of a store read over HTTP (a local store's path is not named: a
+        /// server passes these messages on to its clients).
+        remote: Option<String>,
     },
     BadName {
         name: String,
@@ -68,7 +71,13 @@ pub enum StoreError {
 impl std::fmt::Display for StoreError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            StoreError::NotFound { name } => write!(f, "no dataset named {name:?} in the store"),
+            StoreError::NotFound { name, remote: None } => {
+                write!(f, "no dataset named {name:?} in the store")
+            }
+            StoreError::NotFound {
+                name,
+                remote: Some(url),
+            } => write!(f, "no dataset named {name:?} in the store at {url}"),
             StoreError::BadName { name, why } => write!(f, "invalid dataset name {name:?}: {why}"),
             StoreError::Exists { name } => write!(
                 f,
