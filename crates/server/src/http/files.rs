@@ -3,6 +3,7 @@
 //! strong `ETag`s (size, modification time, inode) with `If-None-Match` (304) and `If-Range`,
 //! and `Cache-Control: no-cache`.
 
+use super::views::header_value;
 use crate::error::ServerError;
 use axum::body::Body;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -198,11 +199,6 @@ fn tag_matches(list: &str, etag: &HeaderValue) -> bool {
     list.split(',')
         .map(str::trim)
         .any(|t| t == "*" || t.strip_prefix("W/").unwrap_or(t) == tag)
-}
-
-fn header_value(s: &str) -> HeaderValue {
-    // Only ASCII digits, letters, quotes, '-', '/', '*' and spaces are formatted here.
-    HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static(""))
 }
 
 #[cfg(test)]

@@ -220,6 +220,8 @@ pub(crate) async fn reserve_image(
         .await
 }
 
+/// A response header's value from text the server formats itself (numbers, ETags, byte
+/// ranges: visible ASCII), "?" should one ever not be one.
 pub(crate) fn header_value(s: &str) -> HeaderValue {
     HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("?"))
 }
