@@ -146,6 +146,17 @@ fn over_black(im: &Image) -> Image {
     out
 }
 
+/// A wall file `name` of `display` (a `[grid]` or `[[tile]]` text) whose tiles are windows,
+/// `fullscreen` as given (`None`: the default).
+fn window_wall(d: &Data, name: &str, display: &str, fullscreen: Option<bool>) -> PathBuf {
+    let fullscreen = fullscreen.map_or(String::new(), |f| format!("fullscreen = {f}\n"));
+    wall_file(
+        d,
+        name,
+        &format!("{display}[output]\nkind = \"window\"\n{fullscreen}"),
+    )
+}
+
 /// A running wall with its stderr collected line by line.
 struct RunningWall {
     child: Child,
@@ -266,14 +277,7 @@ fn window_tiles_show_their_frames_where_their_monitors_are_and_the_masters_input
     let x11 = Xvfb::start(320, 200);
     // Two monitors side by side with a mullion; one process shows both windows, side by side
     // on its screen (the mullion is the monitors' bezels, not screen pixels).
-    let wall = wall_file(
-        &d,
-        "desk",
-        &format!(
-            "{}[output]\nkind = \"window\"\nfullscreen = false\n",
-            grid(2, 1, tw, th, 8, 0, "mono")
-        ),
-    );
+    let wall = window_wall(&d, "desk", &grid(2, 1, tw, th, 8, 0, "mono"), Some(false));
     let frames = d.dir.path().join("desk-frames");
     let mut w = RunningWall::start(
         &x11.display,
@@ -370,14 +374,7 @@ fn a_fullscreen_tile_covers_its_screen_with_the_picture_centred_and_needs_no_fra
     let x11 = Xvfb::start(120, 90);
     // Without a frames folder the master's timings go where `--timings` says.
     let timings = d.dir.path().join("kiosk-timings.jsonl");
-    let wall = wall_file(
-        &d,
-        "kiosk",
-        &format!(
-            "{}[output]\nkind = \"window\"\n",
-            grid(1, 1, tw, th, 0, 0, "mono")
-        ),
-    );
+    let wall = window_wall(&d, "kiosk", &grid(1, 1, tw, th, 0, 0, "mono"), None);
     let mut w = RunningWall::start(
         &x11.display,
         &[
@@ -432,14 +429,7 @@ fn a_window_wall_following_a_served_scene_ignores_its_keys_but_stops_on_esc() {
     let (saved, _) = save_served_scene(&d, &server, &id);
     let (tw, th) = (64, 48);
     let x11 = Xvfb::start(100, 80);
-    let wall = wall_file(
-        &d,
-        "live",
-        &format!(
-            "{}[output]\nkind = \"window\"\nfullscreen = false\n",
-            grid(1, 1, tw, th, 0, 0, "mono")
-        ),
-    );
+    let wall = window_wall(&d, "live", &grid(1, 1, tw, th, 0, 0, "mono"), Some(false));
     let url = format!("http://{}/?scene={id}", server.addr);
     let mut w = RunningWall::start(
         &x11.display,
@@ -469,14 +459,7 @@ fn a_window_wall_following_a_served_scene_ignores_its_keys_but_stops_on_esc() {
 fn window_tiles_without_a_display_and_png_tiles_without_a_folder_stop_before_rendering() {
     let d = data();
     let scene = scene(&d, "persp", false);
-    let windows = wall_file(
-        &d,
-        "win",
-        &format!(
-            "{}[output]\nkind = \"window\"\n",
-            grid(1, 1, 40, 30, 0, 0, "mono")
-        ),
-    );
+    let windows = window_wall(&d, "win", &grid(1, 1, 40, 30, 0, 0, "mono"), None);
     let pngs = wall_file(&d, "pngs", &grid(1, 1, 40, 30, 0, 0, "mono"));
     let run = |wall: &Path, display: Option<&str>| {
         let mut c = voltile();

@@ -229,14 +229,11 @@ struct Master<'f> {
 
 impl Master<'_> {
     fn controller(&mut self, state: &SceneState) -> &mut AdaptiveQuality {
-        let target = state.quality.target_ms / 1e3;
-        let full = full_quality(state);
-        let a = self
-            .adaptive
-            .get_or_insert_with(|| AdaptiveQuality::new(target, full));
-        a.target_seconds = target;
-        a.max = full;
-        a
+        AdaptiveQuality::retarget(
+            &mut self.adaptive,
+            state.quality.target_ms / 1e3,
+            full_quality(state),
+        )
     }
 
     /// A new revision: at full quality on a quiet wall, at the interactive quality while the

@@ -55,6 +55,19 @@ impl AdaptiveQuality {
         }
     }
 
+    /// The controller in `slot` (made there on first use) aimed at `target_seconds`, with
+    /// `max` its best quality: a view's controller whose scene may change both between frames.
+    pub fn retarget(
+        slot: &mut Option<AdaptiveQuality>,
+        target_seconds: f64,
+        max: Quality,
+    ) -> &mut AdaptiveQuality {
+        let a = slot.get_or_insert_with(|| AdaptiveQuality::new(target_seconds, max));
+        a.target_seconds = target_seconds;
+        a.max = max;
+        a
+    }
+
     /// Records a rendered frame's quality and wall time.
     pub fn record(&mut self, q: Quality, seconds: f64) {
         let c = q.cost();

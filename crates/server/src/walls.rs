@@ -107,22 +107,16 @@ impl WallShown {
     /// quality is adaptive, else at full quality. A quality below full is a draft.
     pub fn quality_of(&self, rev: u64, state: &SceneState, moving: bool) -> Quality {
         let full = voltile_view::best_quality(state);
-        let mut q = lock(&self.qualities);
+        let mut guard = lock(&self.qualities);
+        let q = &mut *guard;
         if let Some(&(_, chosen)) = q.chosen.iter().find(|(r, _)| *r == rev) {
             return chosen;
         }
+        let a = AdaptiveQuality::retarget(&mut q.adaptive, state.quality.target_ms / 1e3, full);
         if let Some((_, drawn, seconds)) = q.slowest.take() {
-            let target = state.quality.target_ms / 1e3;
-            q.adaptive
-                .get_or_insert_with(|| AdaptiveQuality::new(target, full))
-                .record(drawn, seconds);
+            a.record(drawn, seconds);
         }
         let chosen = if moving && state.quality.adaptive {
-            let a = q
-                .adaptive
-                .get_or_insert_with(|| AdaptiveQuality::new(state.quality.target_ms / 1e3, full));
-            a.target_seconds = state.quality.target_ms / 1e3;
-            a.max = full;
             a.choose()
         } else {
             full

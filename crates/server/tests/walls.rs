@@ -25,8 +25,8 @@ fn rgb(png: &[u8]) -> (u32, u32, Vec<u8>) {
     (info.width, info.height, buf)
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn browser_tiles_are_their_part_of_the_wall_and_go_out_together() {
+/// A server that shows the wall `two` ([`WALL`], read from its file), and a scene of the blobs.
+async fn serve_two() -> (common::TestServer, String) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("two.toml");
     std::fs::write(&path, WALL).unwrap();
@@ -36,6 +36,12 @@ async fn browser_tiles_are_their_part_of_the_wall_and_go_out_together() {
     })
     .await;
     let id = new_scene(s.addr, "blobs").await;
+    (s, id)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn browser_tiles_are_their_part_of_the_wall_and_go_out_together() {
+    let (s, id) = serve_two().await;
 
     let w = get(s.addr, "/api/walls/two").await;
     assert_eq!(w.status, 200);
@@ -137,15 +143,7 @@ async fn browser_tiles_are_their_part_of_the_wall_and_go_out_together() {
 /// one render of the virtual frame), and a revision on a quiet wall comes refined at once.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn browser_tiles_show_drafts_while_the_scene_moves_and_refine_when_it_rests() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("two.toml");
-    std::fs::write(&path, WALL).unwrap();
-    let wall = voltile_cluster::read_wall(&path).unwrap();
-    let s = start_config(true, |cfg| {
-        cfg.walls.insert("two".into(), wall);
-    })
-    .await;
-    let id = new_scene(s.addr, "blobs").await;
+    let (s, id) = serve_two().await;
     let addr = s.addr;
     let event = |ev: serde_json::Value| {
         let path = format!("/api/scenes/{id}/events");

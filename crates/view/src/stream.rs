@@ -384,9 +384,7 @@ pub async fn stream_frames(
             last_step_at = Some(req.at);
         }
         let target = render_target_seconds(&req.state, loaded_ms + encode_ms, pace);
-        let a = adaptive.get_or_insert_with(|| AdaptiveQuality::new(target, max));
-        a.target_seconds = target;
-        a.max = max;
+        let a = AdaptiveQuality::retarget(&mut adaptive, target, max);
         // Settle at once after a discrete event when nothing else is queued.
         let settle = !req.continuous && !rx.has_changed().unwrap_or(true);
         let controller = a.clone();
