@@ -34,7 +34,7 @@ use voltile_core::tf::{Preset, TransferFunction};
 use voltile_protocol::{LevelChoice, QualityChoice, RenderMode, SceneState, ViewSpec};
 use voltile_render::{Overlays, Quality};
 use voltile_store::{DatasetInfo, Store};
-use voltile_view::{FrameLimits, FrameService};
+use voltile_view::{ContextLoad, FrameLimits, FrameService};
 
 #[derive(Debug, Args)]
 pub struct RenderArgs {
@@ -261,6 +261,7 @@ pub(crate) fn frame_limits(
         context_voxels: share / voxel,
         lens_voxels: (budget_bytes / 2) / voxel,
         volume_cache_bytes: usize::try_from(budget_bytes).unwrap_or(usize::MAX),
+        context_load: ContextLoad::Whole,
     })
 }
 

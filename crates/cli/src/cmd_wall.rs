@@ -36,7 +36,7 @@ use voltile_cluster::{
 use voltile_protocol::SceneState;
 use voltile_render::Frame;
 use voltile_store::Store;
-use voltile_view::FrameService;
+use voltile_view::{ContextLoad, FrameLimits, FrameService};
 use voltile_window::{Input, WindowSpec, Windows};
 
 #[derive(Debug, Args)]
@@ -374,7 +374,11 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         let info = store
             .info(&state.dataset)
             .map_err(|e| format!("opening dataset {}: {e}", state.dataset))?;
-        let limits = frame_limits(&info, a.memory_budget, key.1).map_err(|e| e.to_string())?;
+        let limits = FrameLimits {
+            // A rank reads only the chunks its tiles' frusta see.
+            context_load: ContextLoad::Seen,
+            ..frame_limits(&info, a.memory_budget, key.1).map_err(|e| e.to_string())?
+        };
         let s = Arc::new(
             FrameService::new(Arc::new(store.clone()), limits).map_err(|e| e.to_string())?,
         );

@@ -158,7 +158,7 @@ pub fn region_difference(a: &Region, b: &Region) -> Vec<Region> {
 
 /// Copies the box `part` of the dense volume `src` (covering `src_region`) into `dst`
 /// (covering `dst_region`), row by row, one z-slice per task.
-fn copy_box<T: Voxel>(
+pub fn copy_box<T: Voxel>(
     dst: &mut [T],
     dst_region: &Region,
     src: &[T],

@@ -42,7 +42,7 @@ pub use analyses::{
     histogram_1d, histogram_2d, isopoints, isosurface, statistics, stored_time_statistics,
     time_statistics,
 };
-pub use bricks::{StoreSource, region_difference};
+pub use bricks::{StoreSource, copy_box, region_difference};
 pub use derive::{derive_crop, derive_gradient_magnitude, derive_resample};
 pub use error::OpsError;
 pub use first_look::{FirstLook, FirstLookRule, first_look};

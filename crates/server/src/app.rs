@@ -20,7 +20,7 @@ use crate::scenes::SceneRegistry;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use voltile_store::Store;
-use voltile_view::{FrameLimits, FrameService, WorkPool};
+use voltile_view::{ContextLoad, FrameLimits, FrameService, WorkPool};
 
 /// Everything the handlers share.
 #[derive(Debug)]
@@ -95,6 +95,7 @@ impl AppState {
                 context_voxels: l.context_voxels,
                 lens_voxels: l.lens_voxels,
                 volume_cache_bytes: l.volume_cache_bytes,
+                context_load: ContextLoad::Whole,
             },
         )
         .map_err(ServerError::from_view_plain)?;

@@ -6,10 +6,12 @@ use crate::locks::lock;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
+use crate::seen::ChunkSet;
 use voltile_render::RenderVolume;
 
 /// Key of a cached render volume: one level (and time step) of one import of a dataset, and the
-/// region read (None: the whole level).
+/// region read (None: the whole level), or the chunks of the whole level it holds (a wall
+/// rank's context, [`crate::ContextLoad::Seen`]).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct VolumeKey {
     pub dataset: String,
@@ -18,6 +20,8 @@ pub struct VolumeKey {
     pub level: usize,
     pub t: u64,
     pub region: Option<voltile_core::Region>,
+    /// The blocks held of a level read in part (`region` is then `None`); `None`: all of it.
+    pub seen: Option<ChunkSet>,
 }
 
 /// A small LRU of render volumes, bounded in bytes. A volume being loaded is loaded once:
@@ -169,6 +173,51 @@ impl VolumeCache {
             .map(|(_, r, v)| (r, v))
     }
 
+    /// The cached partial volumes of `key`'s dataset, level and time step
+    /// ([`VolumeKey::seen`]): one whose blocks cover `need` (taken as used), else the one
+    /// holding the most blocks, with its blocks, to build on.
+    pub fn seen(
+        &self,
+        key: &VolumeKey,
+        need: &ChunkSet,
+    ) -> Result<Arc<RenderVolume>, Option<(ChunkSet, Arc<RenderVolume>)>> {
+        let mut e = lock(&self.entries);
+        let same = |k: &VolumeKey| {
+            k.dataset == key.dataset
+                && k.generation == key.generation
+                && k.level == key.level
+                && k.t == key.t
+                && k.region.is_none()
+        };
+        if let Some(i) = e
+            .iter()
+            .position(|(k, _)| same(k) && k.seen.as_ref().is_some_and(|s| s.covers(need)))
+        {
+            let item = e.remove(i);
+            let v = item.1.clone();
+            e.push(item);
+            return Ok(v);
+        }
+        Err(e
+            .iter()
+            .filter_map(|(k, v)| Some((k.seen.as_ref().filter(|_| same(k))?, v)))
+            .max_by_key(|(s, _)| s.len())
+            .map(|(s, v)| (s.clone(), v.clone())))
+    }
+
+    /// Drops the partial volumes that `key` (a partial volume just cached) covers.
+    pub fn forget_covered(&self, key: &VolumeKey) {
+        let Some(holds) = &key.seen else { return };
+        lock(&self.entries).retain(|(k, _)| {
+            k == key
+                || !(k.dataset == key.dataset
+                    && k.generation == key.generation
+                    && k.level == key.level
+                    && k.t == key.t
+                    && k.seen.as_ref().is_some_and(|s| holds.covers(s)))
+        });
+    }
+
     pub fn get(&self, key: &VolumeKey) -> Option<Arc<RenderVolume>> {
         let mut e = lock(&self.entries);
         let i = e.iter().position(|(k, _)| k == key)?;
@@ -236,6 +285,7 @@ mod tests {
             level: i,
             t: 0,
             region: None,
+            seen: None,
         };
         for i in 0..5 {
             cache.insert(key(i), v(32));

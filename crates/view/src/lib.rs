@@ -34,6 +34,7 @@ mod locks;
 pub mod movie;
 mod pool;
 mod prefetch;
+mod seen;
 mod service;
 mod source;
 mod stream;
@@ -44,9 +45,10 @@ pub use first::{first_camera, first_state};
 pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
 pub use service::{
-    Drawn, FrameCacheStats, FrameLevels, FrameLimits, FrameService, LensNeed, Rendered,
+    ContextLoad, Drawn, FrameCacheStats, FrameLevels, FrameLimits, FrameService, LensNeed, Rendered,
     best_quality, default_stereo, encode, render_view, save_png, scene_overlays, settings,
     view_stereo,
 };
+pub use seen::{ChunkSet, SEEN_MARGIN_VOXELS};
 pub use source::{DataSource, SourceDataset};
 pub use stream::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stream_frames};

@@ -8,17 +8,19 @@
 use crate::ViewError;
 use crate::cache::{VolumeCache, VolumeKey};
 use crate::gate::FrameGate;
+use crate::seen::{ChunkSet, read_seen};
 use crate::source::{DataSource, SourceDataset};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
-use voltile_core::Region;
+use voltile_core::{AnyVolume, Region};
 use voltile_core::camera::{Camera, PixelRect, Stereo};
 use voltile_protocol::{
     FrameFormat, LevelChoice, RenderMode, SceneState, StageTimings, StereoSpec, ViewSpec,
 };
 use voltile_render::{
-    Axis, ClipPlane, Frame, Overlays, Quality, RenderSettings, RenderVolume, Scene, Shading, View,
+    Axis, ClipPlane, Frame, Overlays, Placement, Quality, RenderSettings, RenderVolume, Scene,
+    Shading, View,
 };
 
 /// How much a frame may load when the scene leaves its levels on `auto`.
@@ -30,6 +32,20 @@ pub struct FrameLimits {
     pub lens_voxels: u64,
     /// Bytes of render volumes kept in the cache.
     pub volume_cache_bytes: usize,
+    /// How much of the context level a frame loads.
+    pub context_load: ContextLoad,
+}
+
+/// How much of the context level a frame loads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ContextLoad {
+    /// The whole level: what a viewer keeps, which sees all of it sooner or later.
+    #[default]
+    Whole,
+    /// The chunks of the level that the frame's view sees, kept in a volume of the level's
+    /// extent that grows as later views see more ([`crate::seen`]): a wall rank's, whose
+    /// tiles each see a part of the volume. The pixels are those of the whole level.
+    Seen,
 }
 
 impl Default for FrameLimits {
@@ -41,6 +57,7 @@ impl Default for FrameLimits {
             context_voxels: 192 * 192 * 192,
             lens_voxels: 256 * 256 * 256,
             volume_cache_bytes: 512 << 20,
+            context_load: ContextLoad::Whole,
         }
     }
 }
@@ -278,6 +295,7 @@ impl FrameService {
             level,
             t,
             region,
+            seen: None,
         }
     }
 
@@ -314,10 +332,7 @@ impl FrameService {
         region: &Region,
     ) -> Result<RenderVolume, ViewError> {
         if ds.info().level(level).is_none() {
-            return Err(ViewError::Invalid(format!(
-                "dataset {:?} has no level {level}",
-                ds.info().name
-            )));
+            return Err(no_level(ds, level));
         }
         let vol = ds.read(level, t, region)?;
         RenderVolume::new(vol, ds.placement(level, region))
@@ -348,22 +363,79 @@ impl FrameService {
         if let Some(v) = cached {
             return Ok((v, false));
         }
-        let t_all = Instant::now();
-        let mut own = 0.0;
-        let res = self.volumes.get_or_load(&key, || {
-            let _busy = frame.then(|| self.gate.enter());
-            let li = ds.info().level(level).ok_or_else(|| {
-                ViewError::Invalid(format!("dataset {:?} has no level {level}", ds.info().name))
-            })?;
+        self.load_key(&key, timings, frame, || {
+            let li = ds.info().level(level).ok_or_else(|| no_level(ds, level))?;
             let r = region.unwrap_or_else(|| li.dims.full_region());
-            let t0 = Instant::now();
             let vol = match region.and_then(|_| self.volumes.best_overlap(&key)) {
                 Some((old, prev)) => ds.read_reusing(level, t, &r, &old, &prev)?,
                 None => ds.read(level, t, &r)?,
             };
+            Ok((vol, ds.placement(level, &r)))
+        })
+    }
+
+    /// The context level as far as `view` sees it ([`ContextLoad::Seen`]): the cached partial
+    /// volume that holds every block the view sees, or a new one that adds those blocks to the
+    /// largest cached one (its voxels copied, only the new blocks read), which then replaces
+    /// the partial volumes it covers. So a rank's tiles and a moving camera grow one volume.
+    fn load_seen(
+        &self,
+        ds: &dyn SourceDataset,
+        level: usize,
+        t: u64,
+        view: &View,
+        timings: &mut StageTimings,
+    ) -> Result<Arc<RenderVolume>, ViewError> {
+        let full = ds
+            .info()
+            .level(level)
+            .ok_or_else(|| no_level(ds, level))?
+            .dims
+            .full_region();
+        let need = ChunkSet::seen(ds, level, view);
+        let base = Self::key(ds, level, t, None);
+        let prev = match self.volumes.seen(&base, &need) {
+            Ok(v) => {
+                self.count_frame_lookup(true);
+                return Ok(v);
+            }
+            Err(prev) => prev,
+        };
+        self.count_frame_lookup(false);
+        let want = prev.as_ref().map_or(need.clone(), |(have, _)| have.union(&need));
+        let key = VolumeKey {
+            seen: Some(want.clone()),
+            ..base
+        };
+        let (v, loaded) = self.load_key(&key, timings, true, || {
+            let prev = prev.as_ref().map(|(have, v)| (have, v.as_ref()));
+            Ok((read_seen(ds, level, t, &want, prev)?, ds.placement(level, &full)))
+        })?;
+        if loaded {
+            self.volumes.forget_covered(&key);
+        }
+        Ok(v)
+    }
+
+    /// Loads `key` once however many ask ([`VolumeCache::get_or_load`]): `read` gives its
+    /// voxels and placement, made into a render volume. The read counts as read time, making
+    /// the render volume as transfer time, and waiting for another loader as read time.
+    fn load_key(
+        &self,
+        key: &VolumeKey,
+        timings: &mut StageTimings,
+        frame: bool,
+        read: impl FnOnce() -> Result<(AnyVolume, Placement), ViewError>,
+    ) -> Result<(Arc<RenderVolume>, bool), ViewError> {
+        let t_all = Instant::now();
+        let mut own = 0.0;
+        let res = self.volumes.get_or_load(key, || {
+            let _busy = frame.then(|| self.gate.enter());
+            let t0 = Instant::now();
+            let (vol, placement) = read()?;
             timings.read_ms += t0.elapsed().as_secs_f64() * 1e3;
             let t1 = Instant::now();
-            let rv = RenderVolume::new(vol, ds.placement(level, &r))
+            let rv = RenderVolume::new(vol, placement)
                 .map_err(|e| ViewError::from_render("render volume", e))?;
             timings.transfer_ms += t1.elapsed().as_secs_f64() * 1e3;
             own = t0.elapsed().as_secs_f64() * 1e3;
@@ -465,7 +537,10 @@ impl FrameService {
         {
             levels.lens = None;
         }
-        let (context, _) = self.load(ds, levels.context, t, None, &mut timings, true)?;
+        let context = match self.limits.context_load {
+            ContextLoad::Whole => self.load(ds, levels.context, t, None, &mut timings, true)?.0,
+            ContextLoad::Seen => self.load_seen(ds, levels.context, t, &rview, &mut timings)?,
+        };
         let mut complete = true;
         let lens = match levels.lens {
             // Fixed-rate playback shows what is loaded, and so does a frame that may not wait
@@ -529,6 +604,11 @@ fn sees_region(ds: &dyn SourceDataset, view: &View, level: usize, region: &Regio
         p.origin[a] + (region.max[a].saturating_sub(region.min[a]) as f64 + 1.0) * s[a]
     });
     view.may_see_box(lo, hi)
+}
+
+/// The error for a level `ds` does not have.
+fn no_level(ds: &dyn SourceDataset, level: usize) -> ViewError {
+    ViewError::Invalid(format!("dataset {:?} has no level {level}", ds.info().name))
 }
 
 /// A scene's level choice: its fixed level (clamped to the pyramid) or the automatic one.

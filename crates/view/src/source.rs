@@ -61,6 +61,12 @@ pub trait SourceDataset: Send + Sync {
         self.read(level, t, region)
     }
 
+    /// The voxels of one chunk of `level` along each axis (x, y, z): the unit a read decodes.
+    /// The default is the dataset's level-0 chunk shape.
+    fn chunk_shape(&self, _level: usize) -> [u64; 3] {
+        self.info().chunk
+    }
+
     /// Distinguishes re-imports under the same name (render volumes are cached by it).
     fn generation(&self) -> String {
         let i = self.info();
@@ -123,6 +129,10 @@ impl SourceDataset for Dataset {
             .map_err(|e| ViewError::Data(format!("reading {region} of {:?}: {e}", self.name())))
     }
 
+    fn chunk_shape(&self, level: usize) -> [u64; 3] {
+        Dataset::chunk_shape(self, level).unwrap_or(Dataset::info(self).chunk)
+    }
+
     fn placement(&self, level: usize, region: &Region) -> Placement {
         StoreSource::new(self.clone(), 0).placement(level, region)
     }
@@ -172,6 +182,10 @@ impl SourceDataset for Stretched {
         prev: &RenderVolume,
     ) -> Result<AnyVolume, ViewError> {
         self.inner.read_reusing(level, t, region, old, prev)
+    }
+
+    fn chunk_shape(&self, level: usize) -> [u64; 3] {
+        self.inner.chunk_shape(level)
     }
 
     fn generation(&self) -> String {

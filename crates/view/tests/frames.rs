@@ -10,7 +10,7 @@ use voltile_formats::synth::{SynthKind, SynthSpec, generator};
 use voltile_protocol::{FrameFormat, LevelChoice, SceneEvent, SceneState, ViewSpec, ViewTile};
 use voltile_render::{Frame, Quality};
 use voltile_store::{ImportOptions, NoProgress, Store};
-use voltile_view::{FrameLimits, FrameService};
+use voltile_view::{ContextLoad, FrameLimits, FrameService};
 
 fn service(limits: FrameLimits) -> (tempfile::TempDir, Store, FrameService) {
     let root = tempfile::tempdir().unwrap();
@@ -115,6 +115,7 @@ fn levels_follow_the_budgets_and_the_scene_choice() {
         context_voxels: 50_000,
         lens_voxels: 16 * 16 * 16,
         volume_cache_bytes: 64 << 20,
+        context_load: ContextLoad::Whole,
     });
     let mut st = state(&store);
     st.apply(&SceneEvent::SetLens { region: None }).unwrap();
@@ -223,6 +224,7 @@ fn a_tile_away_from_the_lens_does_not_load_it() {
         context_voxels: 50_000,
         lens_voxels: 16 * 16 * 16,
         volume_cache_bytes: 64 << 20,
+        context_load: ContextLoad::Whole,
     };
     let (_root, store, fs) = service(limits);
     let mut st = state(&store);
@@ -278,4 +280,196 @@ fn a_tile_away_from_the_lens_does_not_load_it() {
         "{with} tiles with the lens, {without} without"
     );
     assert_eq!(out.pixels, full.pixels, "the tiles stitched");
+}
+
+/// A store that records the regions read from it (every level).
+struct Recorded {
+    store: Store,
+    reads: Arc<std::sync::Mutex<Vec<(usize, Region)>>>,
+}
+
+struct RecordedDataset {
+    inner: Arc<dyn voltile_view::SourceDataset>,
+    reads: Arc<std::sync::Mutex<Vec<(usize, Region)>>>,
+}
+
+impl voltile_view::DataSource for Recorded {
+    fn open(
+        &self,
+        dataset: &str,
+    ) -> Result<Arc<dyn voltile_view::SourceDataset>, voltile_view::ViewError> {
+        Ok(Arc::new(RecordedDataset {
+            inner: voltile_view::DataSource::open(&self.store, dataset)?,
+            reads: self.reads.clone(),
+        }))
+    }
+}
+
+impl voltile_view::SourceDataset for RecordedDataset {
+    fn info(&self) -> &voltile_store::DatasetInfo {
+        self.inner.info()
+    }
+    fn read(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+    ) -> Result<voltile_core::AnyVolume, voltile_view::ViewError> {
+        self.reads.lock().unwrap().push((level, *region));
+        self.inner.read(level, t, region)
+    }
+    fn read_into(
+        &self,
+        level: usize,
+        t: u64,
+        region: &Region,
+        out: &mut [u8],
+    ) -> Result<(), voltile_view::ViewError> {
+        self.reads.lock().unwrap().push((level, *region));
+        self.inner.read_into(level, t, region, out)
+    }
+    fn chunk_shape(&self, level: usize) -> [u64; 3] {
+        self.inner.chunk_shape(level)
+    }
+}
+
+/// A wall rank (`ContextLoad::Seen`) reads only the chunks of the context level that its
+/// tiles see, and its tiles still stitch into the full frame bit for bit — shaded, with a
+/// clip plane, with and without a lens, perspective and orthographic, and again after the
+/// camera turns, when each rank reads only chunks it did not hold. The truth for "only what
+/// it sees": cameras looking straight down z, whose left half of the frame shows only the
+/// volume's x below the camera's x, so the left tiles read no chunk a chunk and the margins
+/// beyond it, and the right tiles none as far before it. The orthographic case is zoomed in
+/// to 40 pixels a voxel, with its centre half a voxel before a chunk's edge, so that a chunk
+/// left out for lack of the gradient's reach would change pixels at the tiles' seam.
+#[test]
+fn a_wall_rank_reads_only_the_chunks_its_tiles_see() {
+    // Chunks of 8, so that level 1 (40×36×33) has 5×5×5 of them.
+    let root = tempfile::tempdir().unwrap();
+    let store = Store::open(root.path()).unwrap();
+    let spec = SynthSpec::new(SynthKind::Blobs, Dims::new(80, 72, 66), VoxelType::U8);
+    let opts = ImportOptions {
+        chunk: 8,
+        ..ImportOptions::default()
+    };
+    let mut r = generator(&spec).unwrap();
+    store.import("b", r.as_mut(), &opts, &NoProgress).unwrap();
+    let k = 8;
+    assert_eq!(store.dataset("b").unwrap().chunk_shape(1), Some([k; 3]));
+    use voltile_core::camera::{Camera, Projection};
+    let down_z = |x: f64| Camera::look_at([x, 36.0, 240.0], [x, 36.0, 33.0], [0.0, 1.0, 0.0]);
+    let zoomed = Camera {
+        projection: Projection::Orthographic { height: 8.0 },
+        ..down_z(47.5)
+    };
+    // (lens, camera, the left tiles read chunks starting before, the right tiles chunks ending
+    // after: level-0 voxels)
+    let cases = [
+        (false, down_z(40.0), 64, 16),
+        (true, down_z(40.0), 64, 16),
+        (false, zoomed, 56, 40),
+    ];
+    for (lens, camera, left_below, right_above) in cases {
+        let limits = FrameLimits {
+            // Level 0 as the context without a lens; level 1 under a level-0 lens.
+            context_voxels: if lens { 50_000 } else { 400_000 },
+            lens_voxels: 16 * 16 * 16,
+            volume_cache_bytes: 64 << 20,
+            context_load: ContextLoad::Whole,
+        };
+        let whole = FrameService::new(Arc::new(store.clone()), limits).unwrap();
+        let mut st = state(&store);
+        st.camera = camera;
+        st.shading = true;
+        st.clip_planes = vec![voltile_protocol::ClipPlane {
+            point: [40.0, 20.0, 33.0],
+            normal: [0.2, 1.0, 0.1],
+        }];
+        st.lens = lens.then(|| Region::new([8, 8, 8], [24, 24, 24]));
+        let (w, h, cols, rows) = (480u32, 320u32, 2u32, 2u32);
+        let seen_limits = FrameLimits {
+            context_load: ContextLoad::Seen,
+            ..limits
+        };
+        let ranks: Vec<_> = (0..cols * rows)
+            .map(|_| {
+                let reads = Arc::new(std::sync::Mutex::new(Vec::new()));
+                let source = Recorded {
+                    store: store.clone(),
+                    reads: reads.clone(),
+                };
+                (
+                    FrameService::new(Arc::new(source), seen_limits).unwrap(),
+                    reads,
+                )
+            })
+            .collect();
+        let context = whole
+            .levels(whole.open("test", "b").unwrap().as_ref(), &st)
+            .context;
+        assert_eq!(context, usize::from(lens));
+        let level_dims = store.info("b").unwrap().levels[context].dims;
+        let blocks = level_dims.to_array().map(|n| n.div_ceil(k)).iter().product::<u64>();
+        for turn in [0.0, 0.15] {
+            st.camera.orbit_by(turn, 0.0);
+            let full = pixels(&whole, &st, ViewSpec::new(w, h));
+            assert!(full.pixels.chunks(4).filter(|p| p[3] > 0).count() > 1000, "{camera:?}");
+            let mut out = Frame::new(w, h);
+            for (i, (rank, reads)) in ranks.iter().enumerate() {
+                let (c, r) = (i as u32 % cols, i as u32 / cols);
+                let (x0, y0, tw, th) = (c * w / cols, r * h / rows, w / cols, h / rows);
+                let view = ViewSpec {
+                    width: tw,
+                    height: th,
+                    tile: Some(ViewTile {
+                        x: x0,
+                        y: y0,
+                        full_width: w,
+                        full_height: h,
+                    }),
+                    eye: None,
+                    stereo: None,
+                };
+                let before = reads.lock().unwrap().len();
+                let drawn = rank.draw(&st, &view, None, |_| Quality::default()).unwrap();
+                assert_eq!(drawn.levels.context, context);
+                out.blit(&drawn.frame, x0, y0);
+                let reads = reads.lock().unwrap();
+                let of_context = |r: &[(usize, Region)]| -> Vec<Region> {
+                    r.iter().filter(|(l, _)| *l == context).map(|(_, r)| *r).collect()
+                };
+                let mut all = of_context(&reads);
+                let now = of_context(&reads[before..]);
+                all.sort_by_key(|r| (r.min, r.max));
+                let n = all.len();
+                all.dedup();
+                assert_eq!(all.len(), n, "lens {lens}, turn {turn}: tile {i} read a chunk twice");
+                let d = level_dims.to_array();
+                for r in &now {
+                    assert!(
+                        (0..3).all(|a| r.min[a] % k == 0
+                            && (r.max[a] == r.min[a] + k || r.max[a] == d[a])),
+                        "tile {i} read {r}, not one chunk"
+                    );
+                }
+                if turn == 0.0 {
+                    // The left column sees x below the camera's only (level-0 voxels; f at level 1).
+                    let f = 1 << context;
+                    for r in &now {
+                        if c == 0 {
+                            assert!(r.min[0] * f < left_below, "{camera:?}: left tile {i} read {r}");
+                        } else {
+                            assert!(r.max[0] * f > right_above, "{camera:?}: right tile {i} read {r}");
+                        }
+                    }
+                    assert!(
+                        !now.is_empty() && (now.len() as u64) < blocks,
+                        "lens {lens}: tile {i} read {} of {blocks} chunks",
+                        now.len()
+                    );
+                }
+            }
+            assert_eq!(out.pixels, full.pixels, "lens {lens}, turn {turn}: stitched");
+        }
+    }
 }

@@ -14,7 +14,7 @@ use voltile_protocol::{Playback, PlaybackMode, SceneState, ViewSpec, decode_fram
 use voltile_render::Quality;
 use voltile_store::{ImportOptions, NoProgress, Store};
 use voltile_view::{
-    DataSource, FrameLimits, FrameOut, FrameRequest, FrameService, SourceDataset, StreamSettings,
+    ContextLoad, DataSource, FrameLimits, FrameOut, FrameRequest, FrameService, SourceDataset, StreamSettings,
     ViewError, WorkPool, stream_frames,
 };
 
@@ -208,6 +208,7 @@ const LIMITS: FrameLimits = FrameLimits {
     context_voxels: 40 * 40 * 40,
     lens_voxels: 32 * 32 * 32,
     volume_cache_bytes: 64 << 20,
+    context_load: ContextLoad::Whole,
 };
 
 fn lensed(store: &Store, t: u64, playback: Playback) -> SceneState {
