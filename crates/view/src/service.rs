@@ -413,6 +413,14 @@ impl FrameService {
         })?;
         if loaded {
             self.volumes.forget_covered(&key);
+            tracing::debug!(
+                dataset = %ds.info().name,
+                level,
+                t,
+                chunks = want.len(),
+                of = want.blocks(),
+                "context held in part"
+            );
         }
         Ok(v)
     }
