@@ -37,7 +37,7 @@ use voltile_protocol::SceneState;
 use voltile_render::Frame;
 use voltile_store::Store;
 use voltile_view::{ContextLoad, FrameLimits, FrameService};
-use voltile_window::{Input, WindowSpec, Windows};
+use voltile_window::{Input, Picture, WindowSpec, Windows};
 
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("source").required(true).args(["scene", "scene_file"])))]
@@ -197,6 +197,8 @@ struct TileWindows {
     index: HashMap<String, usize>,
     input: Sender<(usize, Input)>,
     windows: Option<Windows>,
+    /// Each window's picture converted before the swap barrier, shown after it.
+    prepared: HashMap<String, Picture>,
 }
 
 impl TileWindows {
@@ -237,14 +239,25 @@ impl TileWindows {
             index,
             input,
             windows: None,
+            prepared: HashMap::new(),
         })
     }
 }
 
 impl Screens for TileWindows {
-    fn show(&mut self, tile: &Tile, picture: &Frame) -> Result<(), String> {
+    fn prepare(&mut self, tile: &Tile, picture: &Frame) -> Result<(), String> {
+        let converted = Picture::from_rgba(&picture.pixels, picture.width, picture.height)
+            .map_err(|why| format!("tile {:?}: {why}", tile.id))?;
+        self.prepared.insert(tile.id.clone(), converted);
+        Ok(())
+    }
+
+    fn show(&mut self, tile: &Tile) -> Result<(), String> {
         let Some(&window) = self.index.get(&tile.id) else {
             return Err(format!("tile {:?} has no window on this rank", tile.id));
+        };
+        let Some(picture) = self.prepared.remove(&tile.id) else {
+            return Err(format!("tile {:?} has no picture to show", tile.id));
         };
         let windows = match &mut self.windows {
             Some(w) => w,
@@ -253,13 +266,7 @@ impl Screens for TileWindows {
             ),
         };
         windows
-            .show(
-                window,
-                &picture.pixels,
-                picture.width,
-                picture.height,
-                SHOW_TIMEOUT,
-            )
+            .show_picture(window, picture, SHOW_TIMEOUT)
             .map_err(|e| e.to_string())
     }
 }

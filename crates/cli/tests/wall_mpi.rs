@@ -506,7 +506,7 @@ fn four_ranks_present_the_same_revision_across_200_events_from_a_websocket_clien
         assert_eq!(ranks.len(), 4);
         for (r, t) in ranks.iter().enumerate() {
             assert_eq!(t["rank"].as_u64(), Some(r as u64));
-            for k in ["read_ms", "render_ms", "sync_ms", "present_ms"] {
+            for k in ["read_ms", "render_ms", "encode_ms", "sync_ms", "present_ms"] {
                 assert!(t[k].as_f64().is_some_and(|v| v >= 0.0), "{k} of {t}");
             }
         }

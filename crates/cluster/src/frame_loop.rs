@@ -467,6 +467,15 @@ pub fn run_rank(
         let rendered = join_tiles(wall, fabric, rank, rendered, timeout(0.0))?;
         let strips_ms = t_strips.elapsed().as_secs_f64() * 1e3;
         timings.transfer_ms += strips_ms;
+        // Each picture made ready for its output before the barrier (a PNG written under a
+        // temporary name, a window's picture converted), so that presenting after it is only
+        // the swap: a rename, a copy to the screen.
+        let t_encode = Instant::now();
+        let rendered = rendered.and_then(|pictures| {
+            let ready = prepare_present(rank, settings.frames_dir, screens, frame, &pictures)?;
+            Ok((pictures, ready))
+        });
+        timings.encode_ms = t_encode.elapsed().as_secs_f64() * 1e3;
         let own = t_render.elapsed().as_secs_f64() * 1e3 - strips_ms;
         let t_sync = Instant::now();
         let report = Report {
@@ -495,19 +504,24 @@ pub fn run_rank(
         if let Some((failed, _)) = verdict.failed {
             let e = match rendered {
                 Err(e) => e,
-                Ok(_) => WallError::Peer {
-                    rank: failed,
-                    rev,
-                    this: rank,
-                },
+                Ok((_, ready)) => {
+                    for w in ready {
+                        let _ = std::fs::remove_file(w.part);
+                    }
+                    WallError::Peer {
+                        rank: failed,
+                        rev,
+                        this: rank,
+                    }
+                }
             };
             return Err(stop_together(fabric, e));
         }
-        let pictures = rendered?;
+        let (pictures, ready) = rendered?;
 
         // Present, and tell the master (a failure stops every rank at the next message).
         let t_present = Instant::now();
-        let written = present(rank, settings.frames_dir, screens, frame, &pictures);
+        let written = present(rank, screens, ready, &pictures);
         timings.present_ms = t_present.elapsed().as_secs_f64() * 1e3;
         if written.is_ok() {
             if settings.log {
@@ -550,7 +564,7 @@ pub fn run_rank(
             let all: Vec<RankTimings> = reports.iter().map(|r| r.timings).collect();
             slowest_ms = all
                 .iter()
-                .map(|t| t.read_ms + t.transfer_ms + t.render_ms)
+                .map(|t| t.read_ms + t.transfer_ms + t.render_ms + t.encode_ms)
                 .fold(0.0, f64::max);
             let line = FrameLog {
                 frame,
@@ -605,7 +619,7 @@ pub struct FrameLog {
     pub event_to_present_ms: Option<f64>,
     /// From the master's broadcast of the frame to every rank having presented it.
     pub frame_ms: f64,
-    /// The slowest rank's read + transfer + render.
+    /// The slowest rank's read + transfer + render + encode: its frame, up to the barrier.
     pub slowest_frame_ms: f64,
     pub ranks: Vec<RankTimings>,
 }
@@ -643,10 +657,11 @@ impl FrameLog {
         }
         for t in &self.ranks {
             s += &format!(
-                "; rank {}: read {:.1} render {:.1} sync {:.1} present {:.1} ms",
+                "; rank {}: read {:.1} render {:.1} encode {:.1} sync {:.1} present {:.1} ms",
                 t.rank,
                 t.read_ms + t.transfer_ms,
                 t.render_ms,
+                t.encode_ms,
                 t.sync_ms,
                 t.present_ms
             );
@@ -879,33 +894,47 @@ pub fn frame_path(dir: &Path, id: &str, frame: u64) -> PathBuf {
 /// Where a rank shows the tiles whose output is a window (the binary's windows: this crate
 /// opens none).
 pub trait Screens {
-    /// Shows `picture` in the window of `tile`, and returns once it is on screen; an error
-    /// is a message naming what failed (it stops the wall).
-    fn show(&mut self, tile: &Tile, picture: &Frame) -> Result<(), String>;
+    /// Makes `picture` ready for the window of `tile` (before the swap barrier: converted to
+    /// the window's pixels) and keeps it for [`Screens::show`]; an error is a message naming
+    /// what failed (it stops the wall).
+    fn prepare(&mut self, tile: &Tile, picture: &Frame) -> Result<(), String>;
+
+    /// Shows the picture prepared for `tile` in its window and returns once it is on screen.
+    fn show(&mut self, tile: &Tile) -> Result<(), String>;
 }
 
-/// A rank without windows: every tile it presents writes PNG frames.
-#[derive(Debug, Default, Clone, Copy)]
+/// No windows: a rank whose tiles are all PNG frames.
+#[derive(Debug, Default)]
 pub struct NoScreens;
 
 impl Screens for NoScreens {
-    fn show(&mut self, tile: &Tile, _picture: &Frame) -> Result<(), String> {
+    fn prepare(&mut self, tile: &Tile, _picture: &Frame) -> Result<(), String> {
         Err(format!(
-            "tile {:?} is shown in a window, but this rank opened none",
+            "tile {:?} is a window, and this rank has none",
+            tile.id
+        ))
+    }
+
+    fn show(&mut self, tile: &Tile) -> Result<(), String> {
+        Err(format!(
+            "tile {:?} is a window, and this rank has none",
             tile.id
         ))
     }
 }
 
-/// Presents each tile's picture: the next numbered PNG of its folder under `dir` (every tile,
-/// when there is a folder), and the tile's window (a window tile).
-fn present(
+/// Makes each tile's picture ready to present, before the swap barrier: the next numbered PNG
+/// of its folder under `dir` (every tile, when there is a folder) written under a temporary
+/// name beside it, and the picture of a window tile converted ([`Screens::prepare`]). Returns
+/// the PNGs written, as (temporary, final) paths.
+fn prepare_present(
     rank: usize,
     dir: Option<&Path>,
     screens: &mut dyn Screens,
     frame: u64,
     pictures: &[(&Tile, Frame)],
-) -> Result<(), WallError> {
+) -> Result<Vec<Written>, WallError> {
+    let mut ready = Vec::new();
     for (tile, picture) in pictures {
         let failed = |why: String| WallError::Present {
             rank,
@@ -914,21 +943,61 @@ fn present(
         };
         if let Some(dir) = dir {
             let path = frame_path(dir, &tile.id, frame);
-            if let Some(folder) = path.parent() {
-                std::fs::create_dir_all(folder)
-                    .map_err(|e| failed(format!("creating {}: {e}", folder.display())))?;
-            }
-            voltile_view::save_png(picture, &path)
+            let folder = path.parent().unwrap_or(dir);
+            std::fs::create_dir_all(folder)
+                .map_err(|e| failed(format!("creating {}: {e}", folder.display())))?;
+            let name = path.file_name().unwrap_or_default().to_string_lossy();
+            let part = folder.join(format!(".{name}.part"));
+            voltile_view::save_png(picture, &part)
                 .map_err(|e| failed(format!("writing the frame: {e}")))?;
+            ready.push(Written {
+                tile: tile.id.clone(),
+                part,
+                path,
+            });
         }
         match tile.output {
-            Output::Window { .. } => screens.show(tile, picture).map_err(failed)?,
+            Output::Window { .. } => screens.prepare(tile, picture).map_err(failed)?,
             Output::PngFrames if dir.is_none() => {
                 return Err(failed(
                     "its output is numbered PNG frames, and no folder was given for them".into(),
                 ));
             }
             Output::PngFrames => {}
+        }
+    }
+    Ok(ready)
+}
+
+/// A tile's PNG written under a temporary name (`part`), to be renamed to its numbered name.
+struct Written {
+    tile: String,
+    part: PathBuf,
+    path: PathBuf,
+}
+
+/// Presents what [`prepare_present`] made ready, after the swap barrier: the PNGs renamed to
+/// their numbered names, the window tiles' pictures shown.
+fn present(
+    rank: usize,
+    screens: &mut dyn Screens,
+    ready: Vec<Written>,
+    pictures: &[(&Tile, Frame)],
+) -> Result<(), WallError> {
+    for w in ready {
+        std::fs::rename(&w.part, &w.path).map_err(|e| WallError::Present {
+            rank,
+            tile: w.tile,
+            why: format!("renaming {} to {}: {e}", w.part.display(), w.path.display()),
+        })?;
+    }
+    for (tile, _) in pictures {
+        if let Output::Window { .. } = tile.output {
+            screens.show(tile).map_err(|why| WallError::Present {
+                rank,
+                tile: tile.id.clone(),
+                why,
+            })?;
         }
     }
     Ok(())

@@ -1233,6 +1233,7 @@ mod tests {
             read_ms: 1.5,
             transfer_ms: 0.25,
             render_ms: 30.0 + r as f64,
+            encode_ms: 3.0,
             sync_ms: 0.5,
             present_ms: 2.0,
         };
@@ -1258,6 +1259,16 @@ mod tests {
         };
         let e = refused(&|b| b.ranks[1].render_ms = -1.0);
         assert!(e.contains("rank 1 render_ms -1"), "{e}");
+        let e = refused(&|b| b.ranks[0].encode_ms = -2.0);
+        assert!(e.contains("rank 0 encode_ms -2"), "{e}");
+        // A rank's times without encode_ms (a master from before it was kept) read as 0.
+        let old = m.to_json().replace(r#""encode_ms":3.0,"#, "");
+        assert!(!old.contains("encode_ms"), "{old}");
+        let ClientMessage::WallStatus(read) = ClientMessage::from_json(&old).unwrap() else {
+            panic!("not a wall status: {old}");
+        };
+        assert_eq!(read.ranks[1].encode_ms, 0.0);
+        assert_eq!(read.ranks[1].render_ms, 31.0);
         // JSON has no infinity (it goes out as null, which is refused as such); the check
         // itself names the field.
         let e = refused(&|b| b.frame_ms = f64::INFINITY);

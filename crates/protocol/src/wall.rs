@@ -22,10 +22,15 @@ pub struct RankTimings {
     pub transfer_ms: f64,
     /// Ray casting and packing the rank's tiles.
     pub render_ms: f64,
+    /// Making its tiles' pictures ready for their outputs before the barrier: a PNG encoded
+    /// and written under a temporary name, a window's picture converted to its pixels.
+    #[serde(default)]
+    pub encode_ms: f64,
     /// At the swap barrier: from its report to the master's verdict (waiting for the slowest
     /// rank included).
     pub sync_ms: f64,
-    /// Writing its tiles' frames.
+    /// After the barrier: its PNGs renamed to their numbered names, its windows' pictures
+    /// copied to the screen.
     pub present_ms: f64,
 }
 
@@ -44,7 +49,7 @@ pub struct WallStatus {
     pub samples_per_voxel: f32,
     /// From the master's broadcast to every rank having presented.
     pub frame_ms: f64,
-    /// The slowest rank's read + transfer + render.
+    /// The slowest rank's read + transfer + render + encode: its frame, up to the barrier.
     pub slowest_frame_ms: f64,
     /// From the revision reaching the master to every rank having presented it (the first
     /// frame of a revision only).
@@ -86,6 +91,7 @@ impl WallStatus {
             time(&format!("rank {r} read_ms"), t.read_ms)?;
             time(&format!("rank {r} transfer_ms"), t.transfer_ms)?;
             time(&format!("rank {r} render_ms"), t.render_ms)?;
+            time(&format!("rank {r} encode_ms"), t.encode_ms)?;
             time(&format!("rank {r} sync_ms"), t.sync_ms)?;
             time(&format!("rank {r} present_ms"), t.present_ms)?;
         }

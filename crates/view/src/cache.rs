@@ -3,10 +3,10 @@
 //! panels ask for it at the same time.
 
 use crate::locks::lock;
+use crate::seen::ChunkSet;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
-use crate::seen::ChunkSet;
 use voltile_render::RenderVolume;
 
 /// Key of a cached render volume: one level (and time step) of one import of a dataset, and the

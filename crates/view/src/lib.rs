@@ -44,11 +44,11 @@ pub use error::ViewError;
 pub use first::{first_camera, first_state};
 pub use gate::{FrameActive, FrameGate};
 pub use pool::WorkPool;
-pub use service::{
-    ContextLoad, Drawn, FrameCacheStats, FrameLevels, FrameLimits, FrameService, LensNeed, Rendered,
-    best_quality, default_stereo, encode, render_view, save_png, scene_overlays, settings,
-    view_stereo,
-};
 pub use seen::{ChunkSet, SEEN_MARGIN_VOXELS};
+pub use service::{
+    ContextLoad, Drawn, FrameCacheStats, FrameLevels, FrameLimits, FrameService, LensNeed,
+    Rendered, best_quality, default_stereo, encode, render_view, save_png, scene_overlays,
+    settings, view_stereo,
+};
 pub use source::{DataSource, SourceDataset};
 pub use stream::{FrameOut, FrameRequest, LensHistogramFn, StreamSettings, stream_frames};

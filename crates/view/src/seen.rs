@@ -44,7 +44,8 @@ impl ChunkSet {
     pub fn empty(dims: Dims, chunk: [u64; 3]) -> ChunkSet {
         let dims = dims.to_array();
         let mut block: [u64; 3] = std::array::from_fn(|a| chunk[a].clamp(1, dims[a].max(1)));
-        let grid_of = |b: &[u64; 3]| -> [u64; 3] { std::array::from_fn(|a| dims[a].div_ceil(b[a])) };
+        let grid_of =
+            |b: &[u64; 3]| -> [u64; 3] { std::array::from_fn(|a| dims[a].div_ceil(b[a])) };
         while grid_of(&block).iter().product::<u64>() > MAX_BLOCKS {
             block = std::array::from_fn(|a| (block[a] * 2).min(dims[a].max(1)));
         }
@@ -237,6 +238,9 @@ mod tests {
         let s = ChunkSet::empty(Dims::new(4096, 4096, 2048), [32, 32, 32]);
         assert!(s.blocks() as u64 <= MAX_BLOCKS, "{}", s.blocks());
         assert_eq!(s.block, [128, 128, 128]);
-        assert_eq!(ChunkSet::empty(Dims::new(3, 2, 1), [0, 64, 64]).block, [1, 2, 1]);
+        assert_eq!(
+            ChunkSet::empty(Dims::new(3, 2, 1), [0, 64, 64]).block,
+            [1, 2, 1]
+        );
     }
 }

@@ -13,8 +13,8 @@ use crate::source::{DataSource, SourceDataset};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
-use voltile_core::{AnyVolume, Region};
 use voltile_core::camera::{Camera, PixelRect, Stereo};
+use voltile_core::{AnyVolume, Region};
 use voltile_protocol::{
     FrameFormat, LevelChoice, RenderMode, SceneState, StageTimings, StereoSpec, ViewSpec,
 };
@@ -402,14 +402,19 @@ impl FrameService {
             Err(prev) => prev,
         };
         self.count_frame_lookup(false);
-        let want = prev.as_ref().map_or(need.clone(), |(have, _)| have.union(&need));
+        let want = prev
+            .as_ref()
+            .map_or(need.clone(), |(have, _)| have.union(&need));
         let key = VolumeKey {
             seen: Some(want.clone()),
             ..base
         };
         let (v, loaded) = self.load_key(&key, timings, true, || {
             let prev = prev.as_ref().map(|(have, v)| (have, v.as_ref()));
-            Ok((read_seen(ds, level, t, &want, prev)?, ds.placement(level, &full)))
+            Ok((
+                read_seen(ds, level, t, &want, prev)?,
+                ds.placement(level, &full),
+            ))
         })?;
         if loaded {
             self.volumes.forget_covered(&key);
@@ -546,7 +551,10 @@ impl FrameService {
             levels.lens = None;
         }
         let context = match self.limits.context_load {
-            ContextLoad::Whole => self.load(ds, levels.context, t, None, &mut timings, true)?.0,
+            ContextLoad::Whole => {
+                self.load(ds, levels.context, t, None, &mut timings, true)?
+                    .0
+            }
             ContextLoad::Seen => self.load_seen(ds, levels.context, t, &rview, &mut timings)?,
         };
         let mut complete = true;

@@ -409,11 +409,18 @@ fn a_wall_rank_reads_only_the_chunks_its_tiles_see() {
             .context;
         assert_eq!(context, usize::from(lens));
         let level_dims = store.info("b").unwrap().levels[context].dims;
-        let blocks = level_dims.to_array().map(|n| n.div_ceil(k)).iter().product::<u64>();
+        let blocks = level_dims
+            .to_array()
+            .map(|n| n.div_ceil(k))
+            .iter()
+            .product::<u64>();
         for turn in [0.0, 0.15] {
             st.camera.orbit_by(turn, 0.0);
             let full = pixels(&whole, &st, ViewSpec::new(w, h));
-            assert!(full.pixels.chunks(4).filter(|p| p[3] > 0).count() > 1000, "{camera:?}");
+            assert!(
+                full.pixels.chunks(4).filter(|p| p[3] > 0).count() > 1000,
+                "{camera:?}"
+            );
             let mut out = Frame::new(w, h);
             for (i, (rank, reads)) in ranks.iter().enumerate() {
                 let (c, r) = (i as u32 % cols, i as u32 / cols);
@@ -436,19 +443,27 @@ fn a_wall_rank_reads_only_the_chunks_its_tiles_see() {
                 out.blit(&drawn.frame, x0, y0);
                 let reads = reads.lock().unwrap();
                 let of_context = |r: &[(usize, Region)]| -> Vec<Region> {
-                    r.iter().filter(|(l, _)| *l == context).map(|(_, r)| *r).collect()
+                    r.iter()
+                        .filter(|(l, _)| *l == context)
+                        .map(|(_, r)| *r)
+                        .collect()
                 };
                 let mut all = of_context(&reads);
                 let now = of_context(&reads[before..]);
                 all.sort_by_key(|r| (r.min, r.max));
                 let n = all.len();
                 all.dedup();
-                assert_eq!(all.len(), n, "lens {lens}, turn {turn}: tile {i} read a chunk twice");
+                assert_eq!(
+                    all.len(),
+                    n,
+                    "lens {lens}, turn {turn}: tile {i} read a chunk twice"
+                );
                 let d = level_dims.to_array();
                 for r in &now {
                     assert!(
-                        (0..3).all(|a| r.min[a] % k == 0
-                            && (r.max[a] == r.min[a] + k || r.max[a] == d[a])),
+                        (0..3)
+                            .all(|a| r.min[a] % k == 0
+                                && (r.max[a] == r.min[a] + k || r.max[a] == d[a])),
                         "tile {i} read {r}, not one chunk"
                     );
                 }
@@ -457,9 +472,15 @@ fn a_wall_rank_reads_only_the_chunks_its_tiles_see() {
                     let f = 1 << context;
                     for r in &now {
                         if c == 0 {
-                            assert!(r.min[0] * f < left_below, "{camera:?}: left tile {i} read {r}");
+                            assert!(
+                                r.min[0] * f < left_below,
+                                "{camera:?}: left tile {i} read {r}"
+                            );
                         } else {
-                            assert!(r.max[0] * f > right_above, "{camera:?}: right tile {i} read {r}");
+                            assert!(
+                                r.max[0] * f > right_above,
+                                "{camera:?}: right tile {i} read {r}"
+                            );
                         }
                     }
                     assert!(
@@ -469,7 +490,10 @@ fn a_wall_rank_reads_only_the_chunks_its_tiles_see() {
                     );
                 }
             }
-            assert_eq!(out.pixels, full.pixels, "lens {lens}, turn {turn}: stitched");
+            assert_eq!(
+                out.pixels, full.pixels,
+                "lens {lens}, turn {turn}: stitched"
+            );
         }
     }
 }

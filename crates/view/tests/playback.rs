@@ -14,8 +14,8 @@ use voltile_protocol::{Playback, PlaybackMode, SceneState, ViewSpec, decode_fram
 use voltile_render::Quality;
 use voltile_store::{ImportOptions, NoProgress, Store};
 use voltile_view::{
-    ContextLoad, DataSource, FrameLimits, FrameOut, FrameRequest, FrameService, SourceDataset, StreamSettings,
-    ViewError, WorkPool, stream_frames,
+    ContextLoad, DataSource, FrameLimits, FrameOut, FrameRequest, FrameService, SourceDataset,
+    StreamSettings, ViewError, WorkPool, stream_frames,
 };
 
 const STEPS: u64 = 8;

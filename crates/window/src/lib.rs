@@ -123,11 +123,31 @@ enum Command {
     Exit,
 }
 
-/// A picture as the framebuffer takes it: 0RGB words, rows top first.
-struct Picture {
+/// A picture as the framebuffer takes it: 0RGB words, rows top first ([`Picture::from_rgba`];
+/// made before a wall's swap barrier, so that showing it after is only the copy to the screen).
+#[derive(Debug)]
+pub struct Picture {
     width: u32,
     height: u32,
     words: Vec<u32>,
+}
+
+impl Picture {
+    /// `rgba` (`width` × `height`, straight alpha, rows top first) composited over black as
+    /// the framebuffer's words; an error names the sizes that disagree.
+    pub fn from_rgba(rgba: &[u8], width: u32, height: u32) -> Result<Picture, String> {
+        if rgba.len() != width as usize * height as usize * 4 {
+            return Err(format!(
+                "{} bytes are not a {width}×{height} RGBA picture",
+                rgba.len()
+            ));
+        }
+        Ok(Picture {
+            width,
+            height,
+            words: to_words(rgba),
+        })
+    }
 }
 
 /// The windows of this process and their thread.
@@ -217,6 +237,23 @@ impl Windows {
         height: u32,
         timeout: Duration,
     ) -> Result<(), WindowError> {
+        match Picture::from_rgba(rgba, width, height) {
+            Ok(picture) => self.show_picture(window, picture, timeout),
+            Err(why) => Err(WindowError::Show {
+                display: self.display.clone(),
+                window: self.titles.get(window).cloned().unwrap_or_default(),
+                why,
+            }),
+        }
+    }
+
+    /// [`Windows::show`] of a picture converted already.
+    pub fn show_picture(
+        &self,
+        window: usize,
+        picture: Picture,
+        timeout: Duration,
+    ) -> Result<(), WindowError> {
         let name = self.titles.get(window).cloned().unwrap_or_default();
         let failed = |why: String| WindowError::Show {
             display: self.display.clone(),
@@ -229,18 +266,7 @@ impl Windows {
                 self.titles.len()
             )));
         }
-        if rgba.len() != width as usize * height as usize * 4 {
-            return Err(failed(format!(
-                "{} bytes are not a {width}×{height} RGBA picture",
-                rgba.len()
-            )));
-        }
         let (done, shown) = sync_channel(1);
-        let picture = Picture {
-            width,
-            height,
-            words: to_words(rgba),
-        };
         self.proxy
             .send_event(Command::Show {
                 window,

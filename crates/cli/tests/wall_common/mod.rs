@@ -202,7 +202,15 @@ pub fn assert_grid_stitches(
     let mut seen = Vec::new();
     for r in 0..rows {
         for c in 0..columns {
-            let tile = Image::read(&frames.join(format!("tile-r{r}c{c}/frame_0000.png")));
+            let folder = frames.join(format!("tile-r{r}c{c}"));
+            // Only the presented frame is there: the file written before the swap barrier
+            // was renamed to it.
+            let names: Vec<String> = std::fs::read_dir(&folder)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            assert_eq!(names, ["frame_0000.png"], "in {}", folder.display());
+            let tile = Image::read(&folder.join("frame_0000.png"));
             let (x, y) = (c * (tw + mx), r * (th + my));
             let expected = full.crop(x, y, tw, th);
             assert!(

@@ -1298,19 +1298,19 @@ pub fn components() -> Value {
                 ),
                 (
                     "slowest_frame_ms",
-                    json!({"type": "number", "description": "the slowest rank's read + transfer + render"}),
+                    json!({"type": "number", "description": "the slowest rank's read + transfer + render + encode"}),
                 ),
                 ("event_to_present_ms", json!({"type": ["number", "null"]})),
                 (
                     "ranks",
-                    json!({"type": "array", "items": record(&[
+                    json!({"type": "array", "items": object(&[
                         ("rank", u64_.clone()),
                         ("read_ms", json!({"type": "number"})),
                         ("transfer_ms", json!({"type": "number"})),
                         ("render_ms", json!({"type": "number"})),
                         ("sync_ms", json!({"type": "number"})),
                         ("present_ms", json!({"type": "number"})),
-                    ])}),
+                    ], &[("encode_ms", json!({"type": "number"}))], false)}),
                 ),
             ]),
         ),
