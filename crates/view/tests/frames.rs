@@ -41,6 +41,26 @@ fn pixels(fs: &FrameService, st: &SceneState, view: ViewSpec) -> Frame {
     f
 }
 
+/// Tile (`c`, `r`) of a `cols` × `rows` wall of a `w` × `h` virtual frame: its view and its
+/// top-left corner in the frame.
+fn tile_view(w: u32, h: u32, cols: u32, rows: u32, c: u32, r: u32) -> (ViewSpec, u32, u32) {
+    let (x0, x1) = (w * c / cols, w * (c + 1) / cols);
+    let (y0, y1) = (h * r / rows, h * (r + 1) / rows);
+    let view = ViewSpec {
+        width: x1 - x0,
+        height: y1 - y0,
+        tile: Some(ViewTile {
+            x: x0,
+            y: y0,
+            full_width: w,
+            full_height: h,
+        }),
+        eye: None,
+        stereo: None,
+    };
+    (view, x0, y0)
+}
+
 /// The tiles of a `cols` × `rows` wall of a `w` × `h` virtual frame, stitched.
 fn stitched(
     fs: &FrameService,
@@ -54,21 +74,8 @@ fn stitched(
     let mut out = Frame::new(w, h);
     for r in 0..rows {
         for c in 0..cols {
-            let (x0, x1) = (w * c / cols, w * (c + 1) / cols);
-            let (y0, y1) = (h * r / rows, h * (r + 1) / rows);
-            let view = ViewSpec {
-                width: x1 - x0,
-                height: y1 - y0,
-                tile: Some(ViewTile {
-                    x: x0,
-                    y: y0,
-                    full_width: w,
-                    full_height: h,
-                }),
-                eye,
-                stereo: None,
-            };
-            out.blit(&pixels(fs, st, view), x0, y0);
+            let (view, x0, y0) = tile_view(w, h, cols, rows, c, r);
+            out.blit(&pixels(fs, st, ViewSpec { eye, ..view }), x0, y0);
         }
     }
     out
@@ -244,19 +251,7 @@ fn a_tile_away_from_the_lens_does_not_load_it() {
     let (mut with, mut without) = (0, 0);
     for r in 0..rows {
         for c in 0..cols {
-            let (x0, y0, tw, th) = (c * w / cols, r * h / rows, w / cols, h / rows);
-            let view = ViewSpec {
-                width: tw,
-                height: th,
-                tile: Some(ViewTile {
-                    x: x0,
-                    y: y0,
-                    full_width: w,
-                    full_height: h,
-                }),
-                eye: None,
-                stereo: None,
-            };
+            let (view, x0, y0) = tile_view(w, h, cols, rows, c, r);
             let rank = FrameService::new(Arc::new(store.clone()), limits).unwrap();
             let drawn = rank.draw(&st, &view, None, |_| Quality::default()).unwrap();
             let rds = rank.open("test", "b").unwrap();
@@ -424,19 +419,7 @@ fn a_wall_rank_reads_only_the_chunks_its_tiles_see() {
             let mut out = Frame::new(w, h);
             for (i, (rank, reads)) in ranks.iter().enumerate() {
                 let (c, r) = (i as u32 % cols, i as u32 / cols);
-                let (x0, y0, tw, th) = (c * w / cols, r * h / rows, w / cols, h / rows);
-                let view = ViewSpec {
-                    width: tw,
-                    height: th,
-                    tile: Some(ViewTile {
-                        x: x0,
-                        y: y0,
-                        full_width: w,
-                        full_height: h,
-                    }),
-                    eye: None,
-                    stereo: None,
-                };
+                let (view, x0, y0) = tile_view(w, h, cols, rows, c, r);
                 let before = reads.lock().unwrap().len();
                 let drawn = rank.draw(&st, &view, None, |_| Quality::default()).unwrap();
                 assert_eq!(drawn.levels.context, context);
