@@ -460,6 +460,21 @@ async fn a_remote_store_reads_what_the_server_holds() {
         let err = remote.remove("blobs").unwrap_err().to_string();
         assert!(err.contains("cannot be changed"), "{err}");
         assert!(local.info("blobs").is_ok());
+
+        // An open dataset is reused for REMOTE_RECHECK without asking the server again (a wall
+        // rank opens it for every tile of every frame); then the server's change is seen.
+        let opened = std::time::Instant::now();
+        let before = remote.dataset("sharded").unwrap();
+        local.remove("sharded").unwrap();
+        let again = remote.dataset("sharded");
+        if opened.elapsed() < voltile_store::REMOTE_RECHECK {
+            assert_eq!(again.unwrap().info(), before.info(), "reused");
+        }
+        let err = remote.info("sharded").unwrap_err().to_string();
+        assert!(err.contains("sharded") && err.contains(&url), "{err}");
+        std::thread::sleep(voltile_store::REMOTE_RECHECK);
+        let err = remote.dataset("sharded").unwrap_err().to_string();
+        assert!(err.contains("sharded") && err.contains(&url), "{err}");
     })
     .await
     .unwrap();

@@ -15,6 +15,7 @@ use crate::remote::{HttpRoot, HttpStorage};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 use voltile_formats::VolumeReader;
 
 /// Suffix of a dataset directory.
@@ -31,9 +32,22 @@ pub struct Store {
     remote: Option<Arc<HttpRoot>>,
     cache: Arc<ChunkCache>,
     /// Open dataset handles by name, reused while the dataset's import id is unchanged (keeps
-    /// `dataset()` cheap and shares zarrs' shard-index caches between callers).
-    handles: Arc<Mutex<HashMap<String, (String, Dataset)>>>,
+    /// `dataset()` cheap and shares zarrs' shard-index caches between callers), with when
+    /// that id was last checked.
+    handles: Arc<Mutex<HashMap<String, Handle>>>,
 }
+
+/// An open dataset: its import id, the handle, and when the id was last read.
+struct Handle {
+    uid: String,
+    ds: Dataset,
+    checked: Instant,
+}
+
+/// How long a store read over HTTP reuses an open dataset without asking the server whether
+/// it was imported again: a wall rank opens its dataset for every tile and eye of every frame,
+/// and each check is a request (`zarr.json`). A re-import on the server is seen within this.
+pub const REMOTE_RECHECK: Duration = Duration::from_secs(1);
 
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -224,12 +238,19 @@ impl Store {
 
     /// Opens a dataset for reading (cheap; shares the store's chunk cache).
     pub fn dataset(&self, name: &str) -> Result<Dataset, StoreError> {
-        let (info, uid, path) = self.load(name)?;
-        let mut handles = self.handles.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some((u, ds)) = handles.get(name)
-            && *u == uid
+        if self.remote.is_some()
+            && let Some(h) = self.handles().get(name)
+            && h.checked.elapsed() < REMOTE_RECHECK
         {
-            return Ok(ds.clone());
+            return Ok(h.ds.clone());
+        }
+        let (info, uid, path) = self.load(name)?;
+        let mut handles = self.handles();
+        if let Some(h) = handles.get_mut(name)
+            && h.uid == uid
+        {
+            h.checked = Instant::now();
+            return Ok(h.ds.clone());
         }
         let storage: crate::dataset::ReadStorage = match &self.remote {
             Some(r) => Arc::new(HttpStorage::new(r.clone(), &dir_name(name))),
@@ -239,15 +260,23 @@ impl Store {
             ),
         };
         let ds = Dataset::open(storage, &path, info, &uid, self.cache.clone())?;
-        handles.insert(name.to_string(), (uid, ds.clone()));
+        handles.insert(
+            name.to_string(),
+            Handle {
+                uid,
+                ds: ds.clone(),
+                checked: Instant::now(),
+            },
+        );
         Ok(ds)
     }
 
+    fn handles(&self) -> std::sync::MutexGuard<'_, HashMap<String, Handle>> {
+        self.handles.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     fn forget_handle(&self, name: &str) {
-        self.handles
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(name);
+        self.handles().remove(name);
     }
 
     /// Imports a volume under `name`: streams it into a temporary hidden directory and publishes

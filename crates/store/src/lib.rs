@@ -38,7 +38,7 @@ mod publish;
 mod remote;
 
 pub use cache::CacheStats;
-pub use catalog::{DATASET_SUFFIX, DEFAULT_CACHE_BUDGET, Store};
+pub use catalog::{DATASET_SUFFIX, DEFAULT_CACHE_BUDGET, REMOTE_RECHECK, Store};
 pub use dataset::Dataset;
 pub use error::StoreError;
 pub use foreign::open_foreign;
