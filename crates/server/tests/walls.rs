@@ -246,7 +246,7 @@ async fn a_wall_masters_stage_times_show_on_the_scene() {
     let welcome = ws_until(&mut ws, "welcome").await;
     let rank = |r: u64, render: f64| {
         json!({"rank": r, "read_ms": 2.5, "transfer_ms": 0.5, "render_ms": render,
-               "sync_ms": 0.25, "present_ms": 1.0})
+               "encode_ms": 4.0, "sync_ms": 0.25, "present_ms": 1.0})
     };
     let status = json!({"wall": "2x2", "frame": 3, "rev": 1, "refined": true,
         "image_scale": 1.0, "samples_per_voxel": 1.0, "frame_ms": 40.0,
