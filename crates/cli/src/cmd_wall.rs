@@ -28,7 +28,7 @@ use clap::{ArgGroup, Args};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::mpsc::{Sender, channel};
+use std::sync::mpsc::{Receiver, Sender, channel};
 use std::time::Duration;
 use voltile_cluster::{
     Fabric, FeedPoll, NoScreens, OneScene, Output, RankSettings, SceneFeed, Screens, Tile, Wall,
@@ -271,6 +271,15 @@ impl Screens for TileWindows {
     }
 }
 
+/// Where the input of rank `rank`'s windows goes: the master's feed reads it (its drags and
+/// keys steer a saved scene, Esc or a close stops the wall); the other ranks keep no
+/// receiver, so their windows' input is dropped at once instead of piling up unread for as
+/// long as the wall runs.
+fn input_channel(rank: usize) -> (Sender<(usize, Input)>, Option<Receiver<(usize, Input)>>) {
+    let (tx, rx) = channel();
+    (tx, (rank == 0).then_some(rx))
+}
+
 /// The tiles rank `rank` presents in windows, in the wall file's order.
 fn window_tiles(wall: &Wall, rank: usize, world: usize) -> Vec<Tile> {
     wall.tiles
@@ -394,14 +403,14 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
     };
     // This rank's windows; the master's are its controls when it shows a saved scene (a
     // scene it follows is steered from the viewers: its windows only stop the wall).
-    let (input_tx, input_rx) = channel();
+    let (input_tx, input_rx) = input_channel(rank);
     let wall_name = voltile_cluster::wall_name(&a.wall).unwrap_or_default();
     let mut windows = TileWindows::of(&wall, &wall_name, rank, fabric.size(), input_tx);
     // Only the master's feed is read; the other ranks pass an empty one.
     let mut feed: Box<dyn SceneFeed + '_> = if rank == 0 {
         let master = master_feed(&a, &store, socket);
-        match &windows {
-            Some(w) => {
+        match (&windows, input_rx) {
+            (Some(w), Some(input_rx)) => {
                 let tiles = window_tiles(&wall, rank, fabric.size());
                 debug_assert_eq!(tiles.len(), w.specs.len());
                 Box::new(Prepared {
@@ -456,4 +465,32 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Only the master keeps its windows' input: on another rank a drag or a key is refused at
+    /// once (the window thread drops it), so nothing accumulates unread.
+    #[test]
+    fn only_the_masters_window_input_is_kept() {
+        let key = || {
+            (
+                0,
+                Input::Key {
+                    key: voltile_window::Key::Escape,
+                    shift: false,
+                },
+            )
+        };
+        let (tx, rx) = input_channel(0);
+        tx.send(key()).unwrap();
+        assert!(matches!(rx.unwrap().try_recv(), Ok((0, Input::Key { .. }))));
+        for rank in [1, 3] {
+            let (tx, rx) = input_channel(rank);
+            assert!(rx.is_none());
+            assert!(tx.send(key()).is_err(), "rank {rank} kept its input");
+        }
+    }
 }
