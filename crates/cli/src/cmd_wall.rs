@@ -271,11 +271,14 @@ impl Screens for TileWindows {
     }
 }
 
+/// One window's input, with the window's index.
+type WindowInput = (usize, Input);
+
 /// Where the input of rank `rank`'s windows goes: the master's feed reads it (its drags and
 /// keys steer a saved scene, Esc or a close stops the wall); the other ranks keep no
 /// receiver, so their windows' input is dropped at once instead of piling up unread for as
 /// long as the wall runs.
-fn input_channel(rank: usize) -> (Sender<(usize, Input)>, Option<Receiver<(usize, Input)>>) {
+fn input_channel(rank: usize) -> (Sender<WindowInput>, Option<Receiver<WindowInput>>) {
     let (tx, rx) = channel();
     (tx, (rank == 0).then_some(rx))
 }
