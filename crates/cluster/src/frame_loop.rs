@@ -903,30 +903,33 @@ pub trait Screens {
     fn show(&mut self, tile: &Tile) -> Result<(), String>;
 }
 
-/// No windows: a rank whose tiles are all PNG frames.
-#[derive(Debug, Default)]
+/// A rank without windows: every tile it presents writes PNG frames.
+#[derive(Debug, Default, Clone, Copy)]
 pub struct NoScreens;
+
+impl NoScreens {
+    fn none(tile: &Tile) -> String {
+        format!(
+            "tile {:?} is shown in a window, but this rank opened none",
+            tile.id
+        )
+    }
+}
 
 impl Screens for NoScreens {
     fn prepare(&mut self, tile: &Tile, _picture: &Frame) -> Result<(), String> {
-        Err(format!(
-            "tile {:?} is a window, and this rank has none",
-            tile.id
-        ))
+        Err(NoScreens::none(tile))
     }
 
     fn show(&mut self, tile: &Tile) -> Result<(), String> {
-        Err(format!(
-            "tile {:?} is a window, and this rank has none",
-            tile.id
-        ))
+        Err(NoScreens::none(tile))
     }
 }
 
 /// Makes each tile's picture ready to present, before the swap barrier: the next numbered PNG
 /// of its folder under `dir` (every tile, when there is a folder) written under a temporary
 /// name beside it, and the picture of a window tile converted ([`Screens::prepare`]). Returns
-/// the PNGs written, as (temporary, final) paths.
+/// the PNGs written.
 fn prepare_present(
     rank: usize,
     dir: Option<&Path>,

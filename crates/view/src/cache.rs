@@ -24,6 +24,16 @@ pub struct VolumeKey {
     pub seen: Option<ChunkSet>,
 }
 
+impl VolumeKey {
+    /// Whether `other` is of the same import, level and time step (any region or part).
+    fn same_level(&self, other: &VolumeKey) -> bool {
+        self.dataset == other.dataset
+            && self.generation == other.generation
+            && self.level == other.level
+            && self.t == other.t
+    }
+}
+
 /// A small LRU of render volumes, bounded in bytes. A volume being loaded is loaded once:
 /// [`VolumeCache::get_or_load`] makes a second asker (a frame needing the lens a prefetch is
 /// building) wait for the first instead of reading it again, and a background loader holding
@@ -158,12 +168,7 @@ impl VolumeCache {
         let want = key.region?;
         let e = lock(&self.entries);
         e.iter()
-            .filter(|(k, _)| {
-                k.dataset == key.dataset
-                    && k.generation == key.generation
-                    && k.level == key.level
-                    && k.t == key.t
-            })
+            .filter(|(k, _)| k.same_level(key))
             .filter_map(|(k, v)| {
                 let r = k.region?;
                 let n = r.intersect(&want).voxels();
@@ -182,13 +187,7 @@ impl VolumeCache {
         need: &ChunkSet,
     ) -> Result<Arc<RenderVolume>, Option<(ChunkSet, Arc<RenderVolume>)>> {
         let mut e = lock(&self.entries);
-        let same = |k: &VolumeKey| {
-            k.dataset == key.dataset
-                && k.generation == key.generation
-                && k.level == key.level
-                && k.t == key.t
-                && k.region.is_none()
-        };
+        let same = |k: &VolumeKey| k.same_level(key) && k.region.is_none();
         if let Some(i) = e
             .iter()
             .position(|(k, _)| same(k) && k.seen.as_ref().is_some_and(|s| s.covers(need)))
@@ -209,12 +208,7 @@ impl VolumeCache {
     pub fn forget_covered(&self, key: &VolumeKey) {
         let Some(holds) = &key.seen else { return };
         lock(&self.entries).retain(|(k, _)| {
-            k == key
-                || !(k.dataset == key.dataset
-                    && k.generation == key.generation
-                    && k.level == key.level
-                    && k.t == key.t
-                    && k.seen.as_ref().is_some_and(|s| holds.covers(s)))
+            k == key || !(k.same_level(key) && k.seen.as_ref().is_some_and(|s| holds.covers(s)))
         });
     }
 

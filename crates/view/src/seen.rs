@@ -14,7 +14,7 @@
 use crate::{SourceDataset, ViewError};
 use std::any::Any;
 use voltile_core::{AnyVolume, Dims, Region, Volume, Voxel, VoxelType};
-use voltile_render::{MACRO_CELL, RenderVolume, View};
+use voltile_render::{MACRO_CELL, Placement, RenderVolume, View};
 
 /// Voxels a chunk's box is grown by before it is tested against a view: a macro cell and its
 /// one-voxel border (what decides whether a crossed cell is sampled), plus the gradient's
@@ -66,21 +66,14 @@ impl ChunkSet {
         let dims = info.level(level).map_or(info.dims, |l| l.dims);
         let mut set = ChunkSet::empty(dims, ds.chunk_shape(level));
         let placement = ds.placement(level, &dims.full_region());
-        let s = placement.spacing.to_array();
-        let m = SEEN_MARGIN_VOXELS as f64;
-        for i in 0..set.len_blocks() {
+        for i in 0..set.blocks() {
             let r = set.region(i);
-            let lo = std::array::from_fn(|a| placement.origin[a] + (r.min[a] as f64 - m) * s[a]);
-            let hi = std::array::from_fn(|a| placement.origin[a] + (r.max[a] as f64 + m) * s[a]);
+            let (lo, hi) = grown_box(&placement, r.min, r.max, SEEN_MARGIN_VOXELS as f64);
             if view.may_see_box(lo, hi) {
                 set.bits[i / 64] |= 1 << (i % 64);
             }
         }
         set
-    }
-
-    fn len_blocks(&self) -> usize {
-        self.grid.iter().product::<u64>() as usize
     }
 
     /// The voxels of block `i`.
@@ -109,7 +102,7 @@ impl ChunkSet {
 
     /// Blocks of the level's grid, in the set or not.
     pub fn blocks(&self) -> usize {
-        self.len_blocks()
+        self.grid.iter().product::<u64>() as usize
     }
 
     /// Whether the two sets are of the same grid.
@@ -142,7 +135,7 @@ impl ChunkSet {
     /// grid order.
     pub fn regions_outside(&self, other: Option<&ChunkSet>) -> Vec<Region> {
         let other = other.filter(|o| self.same_grid(o));
-        (0..self.len_blocks())
+        (0..self.blocks())
             .filter(|&i| {
                 let bit = |s: &ChunkSet| s.bits[i / 64] >> (i % 64) & 1 == 1;
                 bit(self) && !other.is_some_and(bit)
@@ -150,6 +143,22 @@ impl ChunkSet {
             .map(|i| self.region(i))
             .collect()
     }
+}
+
+/// The world box of voxels `min`..`max` of a grid placed by `p` (the outer corner of its
+/// voxel 0), grown by `grow` voxels on every side: what a view must not see for the voxels to
+/// be left out.
+pub(crate) fn grown_box(
+    p: &Placement,
+    min: [u64; 3],
+    max: [u64; 3],
+    grow: f64,
+) -> ([f64; 3], [f64; 3]) {
+    let s = p.spacing.to_array();
+    (
+        std::array::from_fn(|a| p.origin[a] + (min[a] as f64 - grow) * s[a]),
+        std::array::from_fn(|a| p.origin[a] + (max[a] as f64 + grow) * s[a]),
+    )
 }
 
 /// The render volume of `level` (time step `t`) of `ds` that holds the blocks of `want`, all

@@ -8,7 +8,7 @@
 use crate::ViewError;
 use crate::cache::{VolumeCache, VolumeKey};
 use crate::gate::FrameGate;
-use crate::seen::{ChunkSet, read_seen};
+use crate::seen::{ChunkSet, grown_box, read_seen};
 use crate::source::{DataSource, SourceDataset};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -613,12 +613,8 @@ pub fn best_quality(state: &SceneState) -> Quality {
 /// Whether `view` may see `region` (voxels of `level`) of `ds`: its box in the world, one voxel
 /// larger on every side (the trilinear and gradient footprint), against the view's window.
 fn sees_region(ds: &dyn SourceDataset, view: &View, level: usize, region: &Region) -> bool {
-    let p = ds.placement(level, region);
-    let s = p.spacing.to_array();
-    let lo = std::array::from_fn(|a| p.origin[a] - s[a]);
-    let hi = std::array::from_fn(|a| {
-        p.origin[a] + (region.max[a].saturating_sub(region.min[a]) as f64 + 1.0) * s[a]
-    });
+    let n = region.dims().to_array();
+    let (lo, hi) = grown_box(&ds.placement(level, region), [0; 3], n, 1.0);
     view.may_see_box(lo, hi)
 }
 
