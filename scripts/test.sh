@@ -2,7 +2,8 @@
 # The one test command (README "Test", and what .ci/run calls). It installs what the tests need —
 # Chromium + ChromeDriver for the browser tests, OpenMPI + clang for the MPI wall test, ffmpeg for
 # the movie tests (`voltile movie -o X.mp4`, checked with ffprobe), Xvfb + xdotool for the wall's
-# window tiles (a real X server, input sent as a user's), a Python
+# window tiles (a real X server, input sent as a user's), the S3-compatible server s3s-fs for the
+# object-storage tests (built once from crates.io into ~/.cache/voltile-tools), a Python
 # venv with zarr-python and pynrrd for the interoperability tests — checks formatting and lints
 # (rustfmt, clippy with warnings as errors), runs every test of the workspace, and then the MPI
 # wall test under mpirun (voltile built with its `mpi` feature). Safe to run twice: the venv is
@@ -60,6 +61,17 @@ if ! command -v ffmpeg >/dev/null || ! command -v ffprobe >/dev/null; then
   fi
 fi
 export VOLTILE_REQUIRE_FFMPEG=1
+
+echo "== s3s-fs, an S3-compatible server on loopback, for the object-storage tests"
+# From crates.io, built once into a cache outside the checkout (later runs reuse it). 0.14.1 is
+# the newest release that builds with this machine's Rust (1.95); later ones need 1.96.
+S3S_FS_VERSION=0.14.1
+s3s_root="${XDG_CACHE_HOME:-$HOME/.cache}/voltile-tools/s3s-fs-$S3S_FS_VERSION"
+if [ ! -x "$s3s_root/bin/s3s-fs" ]; then
+  cargo install s3s-fs --version "$S3S_FS_VERSION" --features binary --locked --quiet --root "$s3s_root"
+fi
+export VOLTILE_S3S_FS="$s3s_root/bin/s3s-fs"
+export VOLTILE_REQUIRE_S3=1
 
 echo "== setting up the Python venv for interoperability tests"
 VOLTILE_PYTHON=$(bash scripts/python-venv.sh | tail -n 1)

@@ -66,6 +66,14 @@ export function setupPlayback(store, outbox) {
   function next() {
     const st = scene();
     if (!stats.on || !st) return;
+    // A browser runs a timer up to a millisecond early (it truncates the delay to whole ms):
+    // the clock's step waits out the rest rather than go before it is due.
+    const early = play.due - performance.now();
+    if (mode() === "complete" && early > 0) {
+      clearTimeout(play.timer);
+      play.timer = setTimeout(next, Math.ceil(early));
+      return;
+    }
     const t = after(st.t, st.time_steps);
     if (t == null) return toggle(false);
     sendTime(t);
@@ -234,7 +242,7 @@ export function setupPlayback(store, outbox) {
     stats.steps += 1;
     play.waitRev = null;
     clearTimeout(play.timer);
-    play.timer = setTimeout(next, Math.max(0, play.due - now));
+    play.timer = setTimeout(next, Math.max(0, Math.ceil(play.due - now)));
   });
 
   $("play").addEventListener("click", () => toggle());

@@ -25,9 +25,11 @@ pub struct Cli {
 #[derive(Debug, Args, Clone)]
 pub struct StoreArg {
     /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory): a
-    /// directory, or a Voltile server's datasets read over HTTP, `http://host:port` (its
-    /// export `/zarr/`; read only; the server's access token from $VOLTILE_TOKEN). `--data`
-    /// is another name for it.
+    /// directory; a Voltile server's datasets read over HTTP, `http://host:port` (its
+    /// export `/zarr/`; read only; the server's access token from $VOLTILE_TOKEN); or a
+    /// prefix in S3-compatible object storage, `s3://bucket/prefix` (read and written;
+    /// credentials, region and endpoint from the AWS_* variables). `--data` is another name
+    /// for it.
     #[arg(long, alias = "data", env = "VOLTILE_STORE", global = true)]
     pub store: Option<PathBuf>,
 }

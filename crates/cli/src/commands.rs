@@ -58,14 +58,16 @@ pub fn output_format<T: Copy>(path: &Path, what: &str, choices: &[(&str, T)]) ->
     )
 }
 
-/// Whether a `--store` value is a URL (`http://`, `https://`) rather than a directory.
+/// Whether a `--store` value is a URL (`http://`, `https://`, `s3://`) rather than a directory.
 pub fn is_store_url(p: &std::path::Path) -> bool {
-    p.to_str()
-        .is_some_and(|s| s.starts_with("http://") || s.starts_with("https://"))
+    p.to_str().is_some_and(|s| {
+        s.starts_with("http://") || s.starts_with("https://") || s.starts_with("s3://")
+    })
 }
 
-/// The store named by `--store` / `VOLTILE_STORE`, else `<data dir>/voltile/store`; a URL is a
-/// server's `/zarr/` export, read with the token in `VOLTILE_TOKEN`.
+/// The store named by `--store` / `VOLTILE_STORE`, else `<data dir>/voltile/store`; an HTTP
+/// URL is a server's `/zarr/` export, read with the token in `VOLTILE_TOKEN`, and an `s3://`
+/// URL a prefix in object storage, reached with the AWS environment variables.
 pub fn open_store(arg: &StoreArg) -> Result<Store> {
     if let Some(url) = arg.store.as_deref().filter(|p| is_store_url(p)) {
         let url = url.to_string_lossy();

@@ -583,3 +583,105 @@ fn malformed_header_files_are_refused_with_their_names() {
 fn a_raw_path_in(source: &str) -> &str {
     source.split_whitespace().next().unwrap_or_default()
 }
+
+#[path = "../../store/tests/s3_server/mod.rs"]
+mod s3_server;
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// Runs `voltile` with the AWS variables a user sets for the test's S3 server.
+fn with_s3(server: &s3_server::Server, secret: &str, args: &[&str]) -> Output {
+    let mut c = voltile();
+    for (k, v) in server.settings(secret) {
+        c.env(k, v);
+    }
+    c.args(args).output().expect("spawn voltile")
+}
+
+#[test]
+fn import_export_and_render_through_s3() {
+    let Some(server) = s3_server::Server::start() else {
+        return;
+    };
+    let e = env();
+    let raw = e.root.join("blobs.raw");
+    ok(&[
+        "generate",
+        "blobs",
+        "--dims",
+        "48x40x36",
+        "--dtype",
+        "u8",
+        "-o",
+        s(&raw),
+    ]);
+    let url = format!("s3://{}/lab/scans", s3_server::BUCKET);
+    let import = |store: &str| -> Vec<String> {
+        let dims = [
+            "--dims", "48x40x36", "--dtype", "u8", "--name", "blobs", "-q",
+        ];
+        [&["import", s(&raw), "--store", store][..], &dims[..]]
+            .concat()
+            .into_iter()
+            .map(String::from)
+            .collect()
+    };
+    let succeeded = |out: Output| {
+        assert!(
+            out.status.success(),
+            "stderr: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    succeeded(with_s3(&server, s3_server::SECRET, &strs(&import(&url))));
+    ok(&strs(&import(s(&e.store))));
+    assert!(
+        server
+            .object("lab/scans/blobs.ome.zarr/zarr.json")
+            .is_file()
+    );
+
+    let listed = succeeded(with_s3(
+        &server,
+        s3_server::SECRET,
+        &["list", "--json", "--store", &url],
+    ));
+    let v: serde_json::Value = serde_json::from_str(&listed).unwrap();
+    assert_eq!(v[0]["name"], "blobs");
+
+    // Exported back from S3: the generator's own bytes.
+    let back = e.root.join("back.raw");
+    succeeded(with_s3(
+        &server,
+        s3_server::SECRET,
+        &["export", "blobs", "-o", s(&back), "--store", &url, "-q"],
+    ));
+    assert_eq!(std::fs::read(&back).unwrap(), std::fs::read(&raw).unwrap());
+
+    // A frame rendered from S3 is the frame rendered from the directory store.
+    let (a, b) = (e.root.join("s3.png"), e.root.join("dir.png"));
+    let render = ["render", "blobs", "--size", "160x120", "-o"];
+    succeeded(with_s3(
+        &server,
+        s3_server::SECRET,
+        &[&render[..], &[s(&a), "--store", &url]].concat(),
+    ));
+    ok(&[&render[..], &[s(&b), "--store", s(&e.store)]].concat());
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+
+    // Refused credentials: a message that says so and names the store, no panic.
+    let out = with_s3(&server, "wrong", &["list", "--store", &url]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("credentials were refused") && stderr.contains(&url),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // `voltile serve` keeps scenes beside its store, so it needs a directory.
+    let msg = fails(&["serve", "--store", &url, "--bind", "127.0.0.1:0"]);
+    assert!(msg.contains("needs a local store directory"), "{msg}");
+}

@@ -2,7 +2,9 @@
 //! (`<root>/<name>.ome.zarr`), with crash-safe import (temporary hidden directory, published by
 //! [`crate::publish`]), removal, listing, and the shared chunk cache. A store can also be a
 //! server's `/zarr/` export read over HTTP ([`Store::open_url`], [`crate::remote`]): listing,
-//! metadata and reads then go to the server, and changes are refused.
+//! metadata and reads then go to the server, and changes are refused. Or it is a prefix in
+//! S3-compatible object storage ([`crate::s3`]): read the same way, and imports are written in a
+//! local temporary directory, then uploaded with the root `zarr.json` last.
 
 use crate::StoreError;
 use crate::cache::{CacheStats, ChunkCache};
@@ -12,6 +14,7 @@ use crate::meta::{DatasetInfo, read_attrs};
 use crate::options::{ImportOptions, Progress, validate_name};
 use crate::publish::{Published, TMP_PREFIX, hidden_path, publish, recover};
 use crate::remote::{HttpRoot, HttpStorage};
+use crate::s3::S3Root;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -28,13 +31,53 @@ pub const DEFAULT_CACHE_BUDGET: u64 = 1 << 30;
 pub struct Store {
     /// The directory, or for a remote store its URL (in messages).
     root: PathBuf,
-    /// The client of a remote store; `None` for a directory.
-    remote: Option<Arc<HttpRoot>>,
+    /// Where a store that is not a directory lives; `None` for a directory.
+    remote: Option<Remote>,
     cache: Arc<ChunkCache>,
     /// Open dataset handles by name, reused while the dataset's import id is unchanged (keeps
     /// `dataset()` cheap and shares zarrs' shard-index caches between callers), with when
     /// that id was last checked.
     handles: Arc<Mutex<HashMap<String, Handle>>>,
+}
+
+/// Where a store that is not a directory lives.
+#[derive(Clone)]
+enum Remote {
+    /// A Voltile server's `/zarr/` export, read-only.
+    Http(Arc<HttpRoot>),
+    /// A prefix in S3-compatible object storage, read and written.
+    S3(Arc<S3Root>),
+}
+
+impl Remote {
+    fn url(&self) -> &str {
+        match self {
+            Remote::Http(r) => r.url(),
+            Remote::S3(r) => r.url(),
+        }
+    }
+
+    fn names(&self) -> Result<Vec<String>, StoreError> {
+        match self {
+            Remote::Http(r) => r.names(),
+            Remote::S3(r) => r.names(),
+        }
+    }
+
+    fn get_json(&self, key: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        match self {
+            Remote::Http(r) => r.get_json(key),
+            Remote::S3(r) => r.get_json(key),
+        }
+    }
+
+    /// The keys of the dataset `dir` as `zarrs` storage.
+    fn storage(&self, dir: &str) -> crate::dataset::ReadStorage {
+        match self {
+            Remote::Http(r) => Arc::new(HttpStorage::new(r.clone(), dir)),
+            Remote::S3(r) => r.storage(dir),
+        }
+    }
 }
 
 /// An open dataset: its import id, the handle, and when the id was last read.
@@ -44,7 +87,7 @@ struct Handle {
     checked: Instant,
 }
 
-/// How long a store read over HTTP reuses an open dataset without asking the server whether
+/// How long a remote store (HTTP or S3) reuses an open dataset without asking the server whether
 /// it was imported again: a wall rank opens its dataset for every tile and eye of every frame,
 /// and each check is a request (`zarr.json`). A re-import on the server is seen within this.
 pub const REMOTE_RECHECK: Duration = Duration::from_secs(1);
@@ -90,31 +133,48 @@ impl Store {
         Ok(store)
     }
 
-    /// A store read over HTTP from a server's `/zarr/` export (`http://host:port/zarr/`), with
-    /// the server's access token if it has one. Nothing is fetched until it is used.
+    /// A store that is not a directory: a server's `/zarr/` export read over HTTP
+    /// (`http://host:port/zarr/`, with the server's access token if it has one), or a prefix
+    /// in S3-compatible object storage (`s3://bucket/prefix`, configured by the AWS
+    /// environment variables; `token` is not used). Nothing is fetched until it is used.
     pub fn open_url(url: &str, token: Option<String>) -> Result<Store, StoreError> {
-        let remote = HttpRoot::new(url, token)?;
-        Ok(Store {
-            root: remote.label(),
-            remote: Some(Arc::new(remote)),
+        if url.starts_with("s3://") {
+            return Store::open_s3(url, &[]);
+        }
+        let r = HttpRoot::new(url, token)?;
+        Ok(Store::remote(r.label(), Remote::Http(Arc::new(r))))
+    }
+
+    /// A store in S3-compatible object storage (`s3://bucket/prefix`), configured by the AWS
+    /// environment variables and then by `settings`, more of them as (name, value) pairs
+    /// (`AWS_ENDPOINT_URL`, `AWS_ACCESS_KEY_ID`, …). Nothing is fetched until it is used.
+    pub fn open_s3(url: &str, settings: &[(String, String)]) -> Result<Store, StoreError> {
+        let r = S3Root::new(url, settings)?;
+        Ok(Store::remote(r.label(), Remote::S3(Arc::new(r))))
+    }
+
+    fn remote(root: PathBuf, remote: Remote) -> Store {
+        Store {
+            root,
+            remote: Some(remote),
             cache: Arc::new(ChunkCache::new(DEFAULT_CACHE_BUDGET)),
             handles: Arc::new(Mutex::new(HashMap::new())),
-        })
+        }
     }
 
-    /// The URL of a store read over HTTP, `None` for a directory.
+    /// The URL of a store read over HTTP or in S3, `None` for a directory.
     pub fn url(&self) -> Option<&str> {
-        self.remote.as_deref().map(HttpRoot::url)
+        self.remote.as_ref().map(Remote::url)
     }
 
-    /// The refusal of a change to a remote store.
+    /// The refusal of a change to a store read over HTTP.
     fn refuse_remote(&self, what: &str) -> Result<(), StoreError> {
         match &self.remote {
-            Some(r) => Err(StoreError::ReadOnly {
+            Some(r @ Remote::Http(_)) => Err(StoreError::ReadOnly {
                 url: r.url().to_string(),
                 what: what.to_string(),
             }),
-            None => Ok(()),
+            _ => Ok(()),
         }
     }
 
@@ -253,7 +313,7 @@ impl Store {
             return Ok(h.ds.clone());
         }
         let storage: crate::dataset::ReadStorage = match &self.remote {
-            Some(r) => Arc::new(HttpStorage::new(r.clone(), &dir_name(name))),
+            Some(r) => r.storage(&dir_name(name)),
             None => Arc::new(
                 zarrs::filesystem::FilesystemStore::new(&path)
                     .map_err(|e| StoreError::zarr(&path, e))?,
@@ -279,8 +339,18 @@ impl Store {
         self.handles().remove(name);
     }
 
+    /// The S3 location of a store in object storage.
+    fn s3(&self) -> Option<&S3Root> {
+        match &self.remote {
+            Some(Remote::S3(r)) => Some(r),
+            _ => None,
+        }
+    }
+
     /// Imports a volume under `name`: streams it into a temporary hidden directory and publishes
-    /// it by rename. On any error nothing is left behind and the error names the dataset.
+    /// it by rename (in S3: the directory is written locally, under the system's temporary
+    /// directory, and uploaded with its root `zarr.json` last). On any error nothing is left
+    /// behind and the error names the dataset.
     pub fn import(
         &self,
         name: &str,
@@ -291,12 +361,20 @@ impl Store {
         self.refuse_remote(&format!("importing {name:?}"))?;
         let path = self.dataset_path(name)?;
         opts.validate()?;
-        if path.exists() && !opts.overwrite {
+        let s3 = self.s3();
+        let exists = match s3 {
+            Some(r) => r.exists(&dir_name(name))?,
+            None => path.exists(),
+        };
+        if exists && !opts.overwrite {
             return Err(StoreError::Exists {
                 name: name.to_string(),
             });
         }
-        let tmp = self.temp_path(name);
+        let tmp = match s3 {
+            Some(_) => hidden_path(&std::env::temp_dir(), ".voltile-s3-", name),
+            None => self.temp_path(name),
+        };
         let mut guard = TempGuard(Some(tmp.clone()));
         let wrap = |e: StoreError| StoreError::Import {
             name: name.to_string(),
@@ -304,15 +382,12 @@ impl Store {
         };
         let t0 = std::time::Instant::now();
         let attrs = write_dataset(&tmp, name, reader, opts, progress).map_err(wrap)?;
-        crate::fsstore::sync_tree(&tmp).map_err(|e| wrap(StoreError::io(&tmp, e)))?;
-        match publish(&self.root, &tmp, &path, name, opts.overwrite) {
-            Ok(Published::Done) => guard.0 = None,
-            Ok(Published::Exists) => {
-                return Err(StoreError::Exists {
-                    name: name.to_string(),
-                });
-            }
-            Err(e) => return Err(wrap(StoreError::io(&path, e))),
+        if let Some(r) = s3 {
+            // The local copy is removed by the guard, whatever the upload did.
+            r.publish(&tmp, &dir_name(name)).map_err(wrap)?;
+        } else {
+            self.publish_dir(&tmp, &path, name, opts.overwrite, &mut guard)
+                .map_err(wrap)?;
         }
         if opts.overwrite {
             self.cache.evict_prefix(&path.display().to_string());
@@ -329,10 +404,44 @@ impl Store {
         Ok(info)
     }
 
+    /// Makes the complete import directory `tmp` durable and publishes it as `path`.
+    fn publish_dir(
+        &self,
+        tmp: &Path,
+        path: &Path,
+        name: &str,
+        overwrite: bool,
+        guard: &mut TempGuard,
+    ) -> Result<(), StoreError> {
+        crate::fsstore::sync_tree(tmp).map_err(|e| StoreError::io(tmp, e))?;
+        match publish(&self.root, tmp, path, name, overwrite) {
+            Ok(Published::Done) => {
+                guard.0 = None;
+                Ok(())
+            }
+            Ok(Published::Exists) => Err(StoreError::Exists {
+                name: name.to_string(),
+            }),
+            Err(e) => Err(StoreError::io(path, e)),
+        }
+    }
+
     /// Removes a dataset (renamed away first, so it disappears from `list` at once).
     pub fn remove(&self, name: &str) -> Result<(), StoreError> {
         self.refuse_remote(&format!("removing {name:?}"))?;
         let path = self.dataset_path(name)?;
+        if let Some(r) = self.s3() {
+            // The root `zarr.json` goes first, so the dataset disappears before its chunks.
+            if !r.remove(&dir_name(name))? {
+                return Err(StoreError::NotFound {
+                    name: name.to_string(),
+                    remote: Some(r.url().to_string()),
+                });
+            }
+            self.forget_handle(name);
+            self.cache.evict_prefix(&path.display().to_string());
+            return Ok(());
+        }
         if !path.exists() {
             return Err(StoreError::NotFound {
                 name: name.to_string(),

@@ -18,7 +18,9 @@
 //! - **Read** ([`Dataset::read_region`]) decodes only the chunks a region touches, through one
 //!   bounded LRU chunk cache shared by all datasets of a store ([`Store::cache_stats`]).
 //! - **Remote stores** ([`Store::open_url`]) read a Voltile server's `/zarr/` export over
-//!   HTTP with the same chunk cache and region reads; changes are refused.
+//!   HTTP with the same chunk cache and region reads; changes are refused. A store in
+//!   S3-compatible object storage (`s3://bucket/prefix`, `crate::s3`) is read the same way,
+//!   and imports into it are uploaded with the root `zarr.json` last.
 //! - **Foreign data** ([`open_foreign`]) reads level 0 of Zarr v3 arrays and OME-Zarr 0.5 / 0.4
 //!   images written by other tools.
 //!
@@ -36,6 +38,7 @@ mod meta;
 mod options;
 mod publish;
 mod remote;
+mod s3;
 
 pub use cache::CacheStats;
 pub use catalog::{DATASET_SUFFIX, DEFAULT_CACHE_BUDGET, REMOTE_RECHECK, Store};
