@@ -92,8 +92,18 @@ pub struct GenerateArgs {
     pub endian: Option<Endian>,
     /// Output file; the extension picks the format (.raw .gz .rle .nrrd .nhdr). A raw, gz or rle
     /// file gets a sidecar `<file>.json` describing its layout.
-    #[arg(short, long)]
-    pub output: PathBuf,
+    #[arg(short, long, required_unless_present = "name", conflicts_with = "name")]
+    pub output: Option<PathBuf>,
+    /// Instead of a file, stream the volume straight into the store under this name (no file
+    /// in between: how a dataset larger than memory or disk-twice is made), with the import's
+    /// defaults (64³ chunks, zstd, sharded over 4 GiB).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Replace a dataset of that name (with --name).
+    #[arg(long, requires = "name")]
+    pub overwrite: bool,
+    #[command(flatten)]
+    pub store: StoreArg,
 }
 
 #[derive(Debug, Args)]

@@ -128,11 +128,41 @@ fn generate(a: GenerateArgs, quiet: bool) -> Result<()> {
         }
     };
     let header = reader.header().clone();
+    let Some(output) = &a.output else {
+        // (clap requires one of --output and --name.)
+        let name = a.name.as_deref().unwrap_or_default();
+        let store = open_store(&a.store)?;
+        let opts = ImportOptions {
+            overwrite: a.overwrite,
+            source: Some(header.source.clone()),
+            ..ImportOptions::default()
+        };
+        let started = std::time::Instant::now();
+        let info = store
+            .import(name, reader.as_mut(), &opts, &Bar::new(quiet))
+            .with_context(|| format!("generating {} as {name:?}", a.kind))?;
+        if !quiet {
+            let bytes = header.step_bytes() * header.time_steps;
+            let secs = started.elapsed().as_secs_f64();
+            eprintln!(
+                "generated {:?} in the store: {} {}, {} levels, {} ({} on disk), {:.1} s ({}/s)",
+                info.name,
+                info.dims,
+                info.voxel_type,
+                info.levels.len(),
+                human_bytes(bytes),
+                human_bytes(info.size_on_disk_bytes),
+                secs,
+                human_bytes((bytes as f64 / secs.max(1e-9)) as u64)
+            );
+        }
+        return Ok(());
+    };
     let wopts = WriteOptions {
         format: None,
         endian: a.endian,
     };
-    let mut writer = voltile_formats::create_writer(&a.output, &header, &wopts)?;
+    let mut writer = voltile_formats::create_writer(output, &header, &wopts)?;
     copy_slices(
         reader.as_mut(),
         writer.as_mut(),
@@ -143,7 +173,7 @@ fn generate(a: GenerateArgs, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!(
             "wrote {} ({} {}, {} step{}, {})",
-            a.output.display(),
+            output.display(),
             header.dims,
             header.voxel_type,
             header.time_steps,

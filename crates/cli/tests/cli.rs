@@ -685,3 +685,39 @@ fn import_export_and_render_through_s3() {
     let msg = fails(&["serve", "--store", &url, "--bind", "127.0.0.1:0"]);
     assert!(msg.contains("needs a local store directory"), "{msg}");
 }
+
+#[test]
+fn generate_streams_straight_into_the_store() {
+    let e = env();
+    let raw = e.root.join("ref.raw");
+    let gen_args = [
+        "generate",
+        "marschner-lobb",
+        "--dims",
+        "41x30x22",
+        "--dtype",
+        "u16",
+    ];
+    ok(&[&gen_args[..], &["-o", s(&raw)]].concat());
+    ok(&[
+        &gen_args[..],
+        &["--name", "ml", "--store", s(&e.store), "-q"],
+    ]
+    .concat());
+    assert_eq!(list_names(&e.store), vec!["ml"]);
+    // The same voxels as the file the generator writes.
+    let back = e.root.join("back.raw");
+    ok(&["export", "ml", "-o", s(&back), "--store", s(&e.store), "-q"]);
+    assert_eq!(std::fs::read(&back).unwrap(), std::fs::read(&raw).unwrap());
+    // A second time needs --overwrite; neither -o nor --name, or both, is a usage error.
+    let msg = fails(&[&gen_args[..], &["--name", "ml", "--store", s(&e.store)]].concat());
+    assert!(msg.contains("\"ml\"") && msg.contains("overwrite"), "{msg}");
+    ok(&[
+        &gen_args[..],
+        &["--name", "ml", "--overwrite", "--store", s(&e.store), "-q"],
+    ]
+    .concat());
+    assert!(fails(&gen_args).contains("--output"));
+    let both = [&gen_args[..], &["--name", "x", "-o", s(&raw)]].concat();
+    assert!(fails(&both).contains("cannot be used with"));
+}

@@ -16,6 +16,10 @@
 //!   `VOLTILE_BENCH_QUICK_MS` (default 150) later, and twice changing direction on every press:
 //!   pressed as soon as the final frame arrives, and `VOLTILE_BENCH_PAUSE_MS` (default 500)
 //!   later; one line per press (its stages, and whether the final frame was the settled one);
+//!   and the process's peak resident memory over the roam (counted from after the dataset is
+//!   made). `VOLTILE_BENCH_BUDGET_MIB` sets the server's memory in all: a quarter for the chunk
+//!   cache, a quarter for render volumes, half for the request budget (frames, analyses) —
+//!   `bench/scale/larger-than-ram.sh` roams a 32 GiB dataset with 2048;
 //! - 20 viewers at 640×480 on one scene while one drives it: API latency p50 / p99 and the
 //!   process's resident memory.
 #![allow(clippy::unwrap_used)]
@@ -49,11 +53,26 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 }
 
 fn rss_mib() -> f64 {
+    status_mib("VmRSS:")
+}
+
+/// The process's peak resident memory since the last [`reset_peak_rss`].
+fn peak_rss_mib() -> f64 {
+    status_mib("VmHWM:")
+}
+
+/// Starts the peak-RSS count afresh (Linux: `5` to `/proc/self/clear_refs`), so that the
+/// dataset's generation is not counted; false where the kernel refuses.
+fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+fn status_mib(field: &str) -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
             s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
+                .find(|l| l.starts_with(field))
                 .and_then(|l| l.split_whitespace().nth(1))
                 .and_then(|k| k.parse::<f64>().ok())
         })
@@ -286,6 +305,20 @@ async fn main() {
     let mut cfg = voltile_server::ServerConfig::new("127.0.0.1:0".parse().unwrap(), &root);
     cfg.demo = voltile_server::Demo::Off;
     cfg.web_root = None;
+    let budget_mib = env_u64("VOLTILE_BENCH_BUDGET_MIB", 0);
+    if budget_mib > 0 {
+        let b = budget_mib << 20;
+        cfg.limits.chunk_cache_bytes = b / 4;
+        cfg.limits.volume_cache_bytes = (b / 4) as usize;
+        cfg.limits.memory_budget_bytes = b / 2;
+        println!(
+            "memory: {budget_mib} MiB in all — chunk cache {} MiB, render volumes {} MiB, request budget {} MiB",
+            budget_mib / 4,
+            budget_mib / 4,
+            budget_mib / 2
+        );
+    }
+    let peak_counted = reset_peak_rss();
     let server = voltile_server::Server::bind(cfg).await.unwrap();
     let addr = server.local_addr();
     tokio::spawn(server.run());
@@ -447,6 +480,20 @@ async fn main() {
                 "a new direction on every press, {pause} ms after the final frame (time for the server to prefetch the neighbours)"
             ),
             &turning,
+        );
+        println!(
+            "  peak resident memory {} the roam: {:.0} MiB{}",
+            if peak_counted {
+                "from server start to the end of"
+            } else {
+                "of the process, generation included, to the end of"
+            },
+            peak_rss_mib(),
+            if budget_mib > 0 {
+                format!(" (budget {budget_mib} MiB; goal ≤ budget + 256 MiB)")
+            } else {
+                String::new()
+            }
         );
     }
 
