@@ -14,9 +14,18 @@ pub struct ServeArgs {
     /// and printed when --token is not given).
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
-    /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory).
+    /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory): a
+    /// directory, or a store that is not one — a prefix in S3-compatible object storage,
+    /// `s3://bucket/prefix` (the AWS_* variables), or another Voltile server's datasets,
+    /// `http://host:port` (read only; its token from $VOLTILE_TOKEN) — with --state-dir for
+    /// this server's own files.
     #[arg(long, env = "VOLTILE_STORE")]
     pub store: Option<PathBuf>,
+    /// Where the server keeps its own files — saved scenes, transfer functions, movie jobs'
+    /// files — when the store is not a directory (default: the per-user data directory's
+    /// voltile/state). With a store directory they live in it, and this is refused.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
     /// Generate the demo datasets (blobs, wave, seismic) if missing, even in a non-empty store.
     /// An empty store gets them anyway unless --no-demo.
     #[arg(long, conflicts_with = "no_demo")]
@@ -112,20 +121,35 @@ pub struct ServeArgs {
 impl ServeArgs {
     /// The server configuration these arguments describe.
     pub fn config(&self) -> Result<ServerConfig> {
-        let root = match &self.store {
-            Some(p) if crate::commands::is_store_url(p) => bail!(
-                "--store {}: voltile serve needs a local store directory (it keeps scenes and \
-                 transfer functions there); read a served store with the other commands, e.g. \
-                 voltile render --store {}",
-                p.display(),
-                p.display()
+        let url = self
+            .store
+            .as_deref()
+            .filter(|p| crate::commands::is_store_url(p))
+            .map(|p| p.to_string_lossy().into_owned());
+        let root = match (&self.store, &url) {
+            (_, Some(_)) => match &self.state_dir {
+                Some(d) => d.clone(),
+                None => dirs::data_dir()
+                    .map(|d| d.join("voltile").join("state"))
+                    .context(
+                        "--store is a URL and no --state-dir given, and no per-user data directory",
+                    )?,
+            },
+            (Some(_), None) if self.state_dir.is_some() => bail!(
+                "--state-dir is for a store that is not a directory; a store directory keeps \
+                 the server's files itself"
             ),
-            Some(p) => p.clone(),
-            None => dirs::data_dir()
+            (Some(p), None) => p.clone(),
+            (None, None) => dirs::data_dir()
                 .map(|d| d.join("voltile").join("store"))
                 .context("no --store given, VOLTILE_STORE unset, and no per-user data directory")?,
         };
         let mut cfg = ServerConfig::new(self.bind, root);
+        cfg.store_token = url
+            .as_ref()
+            .and_then(|_| std::env::var("VOLTILE_TOKEN").ok())
+            .filter(|t| !t.is_empty());
+        cfg.store_url = url;
         cfg.limits = Limits {
             max_region_voxels: self.max_region_voxels,
             max_image_pixels: self.max_image_pixels,
@@ -182,14 +206,20 @@ impl ServeArgs {
 /// Runs the server until the process is interrupted.
 pub fn run(args: &ServeArgs) -> Result<()> {
     let cfg = args.config()?;
-    let root = cfg.store_root.clone();
+    let serving = match &cfg.store_url {
+        Some(url) => format!(
+            "{url} (its scenes and transfer functions in {})",
+            cfg.store_root.display()
+        ),
+        None => cfg.store_root.display().to_string(),
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async move {
         let server = Server::bind(cfg).await.context("starting the server")?;
-        println!("Voltile is serving the store {}", root.display());
+        println!("Voltile is serving the store {serving}");
         println!("Open {}", server.url());
         if args.token.is_none()
             && let Some(t) = server.token()

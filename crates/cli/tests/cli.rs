@@ -681,9 +681,12 @@ fn import_export_and_render_through_s3() {
         "{stderr}"
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
-    // `voltile serve` keeps scenes beside its store, so it needs a directory.
-    let msg = fails(&["serve", "--store", &url, "--bind", "127.0.0.1:0"]);
-    assert!(msg.contains("needs a local store directory"), "{msg}");
+    // `--state-dir` is for a store that is not a directory (a directory keeps scenes itself).
+    let msg = fails(&["serve", "--store", s(&e.store), "--state-dir", s(&e.root)]);
+    assert!(
+        msg.contains("--state-dir is for a store that is not a directory"),
+        "{msg}"
+    );
 }
 
 #[test]

@@ -341,6 +341,45 @@ fn png_rgb(bytes: &[u8]) -> (u32, u32, Vec<u8>) {
     (info.width, info.height, rgb)
 }
 
+/// Creates a scene of `dataset` on the server at `addr`, applies `events` and returns its
+/// 160×120 frame.
+fn scene_over_http(addr: &str, dataset: &str, events: &str) -> (u32, u32, Vec<u8>) {
+    let (status, body) = send_json(
+        addr,
+        "POST",
+        "/api/scenes",
+        &format!(r#"{{"dataset":"{dataset}"}}"#),
+    );
+    assert_eq!(status, 201, "{}", String::from_utf8_lossy(&body));
+    let created: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    let id = created["id"].as_str().unwrap().to_string();
+    let (status, body) = send_json(addr, "POST", &format!("/api/scenes/{id}/events"), events);
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let (status, head, body) = get(
+        addr,
+        &format!("/api/scenes/{id}/frame?width=160&height=120"),
+    );
+    assert_eq!(status, 200, "{head} {}", String::from_utf8_lossy(&body));
+    png_rgb(&body)
+}
+
+/// Waits (at most 20 s: saves are debounced) for a saved scene under `state/scenes`.
+fn saved_scene_appears(state: &std::path::Path) {
+    let dir = state.join("scenes");
+    for _ in 0..200 {
+        let saved = std::fs::read_dir(&dir).map_or(0, |d| {
+            d.filter_map(Result::ok)
+                .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+                .count()
+        });
+        if saved > 0 {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    panic!("no scene was saved under {}", dir.display());
+}
+
 /// A scene edited over HTTP renders to the same pixels through `GET /api/scenes/{id}/frame`
 /// and through `voltile render --scene` of the scene's JSON: both go through the frame service.
 /// The picture is the scene's: its clip plane, lens and eye change it.
@@ -437,13 +476,28 @@ fn a_scene_renders_the_same_over_http_and_from_the_cli() {
     let listed =
         String::from_utf8(voltile(&["list", "--data", &format!("http://{}", s.addr)])).unwrap();
     assert!(listed.lines().any(|l| l.starts_with('b')), "{listed}");
-    let refused = Command::new(env!("CARGO_BIN_EXE_voltile"))
-        .args(["serve", "--store", &url, "--bind", "127.0.0.1:0"])
-        .output()
-        .unwrap();
-    assert!(!refused.status.success());
-    let msg = String::from_utf8_lossy(&refused.stderr);
-    assert!(msg.contains("needs a local store directory"), "{msg}");
+    // A second server whose datasets are this one's, read over HTTP (the seed's render node
+    // with its link to the data server), its own scenes in --state-dir: the same scene edits
+    // give the same picture.
+    let state = dir.path().join("state-b");
+    let second = serve(
+        dir.path(),
+        Some(std::path::Path::new(&url)),
+        &["--state-dir", state.to_str().unwrap()],
+    );
+    let same = scene_over_http(&second.addr, "b", events);
+    assert!(
+        same.2 == http.2,
+        "a server over --store {url} renders another picture"
+    );
+    saved_scene_appears(&state);
+    let (status, _, body) = get(&second.addr, "/zarr/");
+    let msg = String::from_utf8_lossy(&body);
+    assert_eq!(status, 404, "{msg}");
+    assert!(
+        msg.contains(&url) && msg.contains("read them there"),
+        "{msg}"
+    );
 
     // The scene's state is what the picture shows: without the clip plane (CLI) and for the
     // left eye (HTTP) it changes.
@@ -501,4 +555,93 @@ fn a_taken_port_is_named_once() {
     assert!(err.contains(&format!("cannot listen on {addr}")), "{err}");
     assert_eq!(err.matches("in use").count(), 1, "{err}");
     assert_eq!(err.matches(&addr).count(), 1, "{err}");
+}
+
+#[path = "../../store/tests/s3_server/mod.rs"]
+mod s3_server;
+
+/// `voltile serve --store s3://…`: a server whose datasets are in S3-compatible object storage
+/// (a real s3s-fs on loopback), with its own files in `--state-dir`, shows the picture a server
+/// over a directory holding the same import shows.
+#[test]
+fn a_server_over_s3_renders_what_a_server_over_a_directory_renders() {
+    let Some(bucket) = s3_server::Server::start() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let raw = dir.path().join("b.raw");
+    let raw = raw.to_str().unwrap();
+    voltile(&["generate", "blobs", "--dims", "64x56x48", "-o", raw]);
+    let store = dir.path().join("store");
+    let url = format!("s3://{}/lab", s3_server::BUCKET);
+    let with_aws = |args: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_voltile"));
+        for (k, v) in bucket.settings(s3_server::SECRET) {
+            c.env(k, v);
+        }
+        c.args(args);
+        c
+    };
+    for st in [store.to_str().unwrap(), url.as_str()] {
+        let import = [
+            "import", raw, "--dims", "64x56x48", "--dtype", "u8", "--name", "b",
+        ];
+        let out = with_aws(&import)
+            .args(["--chunk", "16", "-q", "--store", st])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let local = serve(dir.path(), Some(&store), &[]);
+    let state = dir.path().join("state");
+    let mut c = with_aws(&[
+        "serve",
+        "--bind",
+        "127.0.0.1:0",
+        "--store",
+        &url,
+        "--state-dir",
+        state.to_str().unwrap(),
+    ]);
+    c.stderr(Stdio::null());
+    let remote = start(c);
+
+    let (status, _, body) = get(&remote.addr, "/api/datasets");
+    assert_eq!(status, 200);
+    let listed: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(listed[0]["name"], "b", "{listed}");
+    let events = r#"[
+        {"type":"set-preset","preset":"hot"},
+        {"type":"set-shading","enabled":true},
+        {"type":"set-levels","context":{"kind":"fixed","level":1},"lens":{"kind":"fixed","level":0}},
+        {"type":"set-lens","region":{"min":[10,10,10],"max":[40,40,30]}},
+        {"type":"orbit","dx_degrees":30,"dy_degrees":-15}
+    ]"#;
+    let want = scene_over_http(&local.addr, "b", events);
+    let got = scene_over_http(&remote.addr, "b", events);
+    assert!(
+        got.2 == want.2,
+        "the server over {url} renders another picture"
+    );
+    let lit = got
+        .2
+        .chunks(3)
+        .filter(|p| p.iter().any(|&c| c > 40))
+        .count();
+    assert!(lit > 160 * 120 / 20, "{lit} lit pixels");
+    saved_scene_appears(&state);
+    // No demo data went into the bucket, and the store is not re-exported.
+    let objects = std::fs::read_dir(bucket.object("lab")).unwrap().count();
+    assert_eq!(objects, 1, "only b.ome.zarr under the prefix");
+    let (status, _, body) = get(&remote.addr, "/zarr/b.ome.zarr/zarr.json");
+    assert_eq!(status, 404);
+    assert!(
+        String::from_utf8_lossy(&body).contains(&url),
+        "{}",
+        String::from_utf8_lossy(&body)
+    );
 }

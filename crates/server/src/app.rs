@@ -26,6 +26,9 @@ use voltile_view::{ContextLoad, FrameLimits, FrameService, WorkPool};
 #[derive(Debug)]
 pub struct Services {
     pub store: Store,
+    /// The server's own files: `scenes/`, `tf/`, `movies/` (the store directory, or for a
+    /// remote store the directory `ServerConfig::store_root` names).
+    pub state_dir: std::path::PathBuf,
     pub limits: Limits,
     /// Analyses, large region reads and jobs: bounded in number of slots...
     pub compute: WorkPool,
@@ -80,14 +83,24 @@ impl AppState {
     /// the other request guards are the router's, [`crate::http::guard`]).
     pub fn new(cfg: &ServerConfig) -> Result<AppState, ServerError> {
         let l = &cfg.limits;
-        let store = Store::open(&cfg.store_root)
-            .map_err(|e| {
+        let opened = match &cfg.store_url {
+            Some(url) => Store::open_url(url, cfg.store_token.clone())
+                .map_err(|e| ServerError::Internal(format!("cannot open the store at {url}: {e}"))),
+            None => Store::open(&cfg.store_root).map_err(|e| {
                 ServerError::Internal(format!(
                     "cannot open the store at {}: {e}",
                     cfg.store_root.display()
                 ))
-            })?
-            .with_cache_budget(l.chunk_cache_bytes);
+            }),
+        };
+        let store = opened?.with_cache_budget(l.chunk_cache_bytes);
+        let state_dir = cfg.store_root.clone();
+        std::fs::create_dir_all(&state_dir).map_err(|e| {
+            ServerError::Internal(format!(
+                "cannot create the server's directory {}: {e}",
+                state_dir.display()
+            ))
+        })?;
         let timeout = Duration::from_millis(l.queue_timeout_ms);
         let frames = FrameService::new(
             Arc::new(store.clone()),
@@ -99,8 +112,8 @@ impl AppState {
             },
         )
         .map_err(ServerError::from_view_plain)?;
-        let scenes = SceneRegistry::open(&store, l.max_scenes);
-        crate::movies::clear_old_movies(store.root());
+        let scenes = SceneRegistry::open(&store, &state_dir, l.max_scenes);
+        crate::movies::clear_old_movies(&state_dir);
         Ok(AppState(Arc::new(Services {
             limits: l.clone(),
             compute: WorkPool::new("compute", l.max_concurrent_compute, timeout),
@@ -114,6 +127,7 @@ impl AppState {
             walls: crate::walls::Walls::new(cfg.walls.clone()),
             started: std::time::Instant::now(),
             store,
+            state_dir,
         })))
     }
 

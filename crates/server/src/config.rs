@@ -130,7 +130,17 @@ pub enum Demo {
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
     pub bind: SocketAddr,
+    /// The store directory; with [`ServerConfig::store_url`], the directory of the server's
+    /// own files only (saved scenes, transfer functions, movie jobs' files).
     pub store_root: PathBuf,
+    /// Datasets read from a store that is not a directory (`Store::open_url`): a prefix in
+    /// S3-compatible object storage (`s3://bucket/prefix`, the AWS variables) or another
+    /// Voltile server's `/zarr/` export (`http://host:port`, read only, with
+    /// [`ServerConfig::store_token`]). No demo data is generated into it, and this server's
+    /// `/zarr/` does not re-export it.
+    pub store_url: Option<String>,
+    /// The access token of a `store_url` served over HTTP.
+    pub store_token: Option<String>,
     pub limits: Limits,
     /// Access token required on every request (header `Authorization: Bearer <token>` or query
     /// `?token=`). When binding to a non-loopback address without one, a token is generated.
@@ -158,6 +168,8 @@ impl ServerConfig {
         ServerConfig {
             bind,
             store_root: store_root.into(),
+            store_url: None,
+            store_token: None,
             limits: Limits::default(),
             token: None,
             demo: Demo::IfEmpty,

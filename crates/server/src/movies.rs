@@ -224,7 +224,7 @@ pub async fn submit(app: &AppState, what: &str, req: MovieRequest) -> ApiResult<
             format!("movie {width}×{height} at {fps} fps, {frames} frames")
         },
     };
-    let root = movies_dir(app.store.root());
+    let root = movies_dir(&app.state_dir);
     let (id, counter, dir) = app
         .jobs
         .queue(what, summary, Some(&root), app.limits.kept_movies)?;

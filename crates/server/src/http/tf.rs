@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use voltile_core::tf::{Preset, TransferFunction};
 
 fn tf_dir(app: &AppState) -> PathBuf {
-    app.store.root().join("tf")
+    app.state_dir.join("tf")
 }
 
 fn check_name(what: &str, name: &str) -> ApiResult<()> {

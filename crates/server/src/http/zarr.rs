@@ -38,6 +38,7 @@ use voltile_store::DATASET_SUFFIX;
 /// `GET /zarr/`: the names of the datasets, `{"datasets": [...]}` (on the light pool: no
 /// metadata is read).
 pub async fn index(app: AppState) -> Result<axum::Json<serde_json::Value>, ServerError> {
+    not_reexported(&app, "GET /zarr/")?;
     let store = app.store.clone();
     let names = app
         .light
@@ -55,6 +56,7 @@ pub async fn get_key(
     headers: HeaderMap,
 ) -> Result<Response, ServerError> {
     let what = format!("GET /zarr/{path}");
+    not_reexported(&app, &what)?;
     let file = resolve(&app, &path).map_err(|e| match e {
         Resolve::Bad(m) => ServerError::BadRequest(format!("{what}: {m}")),
         Resolve::Missing(m) => ServerError::NotFound(format!("{what}: {m}")),
@@ -81,6 +83,17 @@ pub async fn get_key(
         base.insert(header::VARY, HeaderValue::from_static("Origin"));
     }
     send_file(&what, &file, &headers, base, "no such key").await
+}
+
+/// A server whose datasets come from a remote store does not pass that store on: its readers
+/// are sent to it.
+fn not_reexported(app: &AppState, what: &str) -> Result<(), ServerError> {
+    match app.store.url() {
+        Some(url) => Err(ServerError::NotFound(format!(
+            "{what}: this server reads its datasets from {url}; read them there"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// Why a key path names no file.

@@ -34,9 +34,10 @@ pub struct SceneRegistry {
 }
 
 impl SceneRegistry {
-    /// The registry of `store`, with the scenes saved by an earlier run that are still valid.
-    pub fn open(store: &Store, max_scenes: usize) -> SceneRegistry {
-        let persist = ScenePersist::new(store.root());
+    /// The registry of `store`'s scenes, saved under `state_dir/scenes`, with the scenes saved
+    /// by an earlier run that are still valid.
+    pub fn open(store: &Store, state_dir: &std::path::Path, max_scenes: usize) -> SceneRegistry {
+        let persist = ScenePersist::new(state_dir);
         let saved = persist.load_all(store, max_scenes);
         let next = saved
             .iter()
@@ -193,7 +194,7 @@ mod tests {
     fn thousands_of_scenes_are_created_and_evicted_while_saves_run() {
         let root = tempfile::tempdir().unwrap();
         let store = Store::open(root.path()).unwrap();
-        let reg = Arc::new(SceneRegistry::open(&store, 32));
+        let reg = Arc::new(SceneRegistry::open(&store, root.path(), 32));
         let (done_tx, done_rx) = std::sync::mpsc::channel();
         let mut workers = Vec::new();
         for w in 0..3 {
