@@ -1,5 +1,6 @@
 //! Region reads from a local store against the same store read over HTTP from a second process
-//! (`voltile serve`'s `/zarr/` export), for `bench/scale/remote-store.sh`.
+//! (`voltile serve`'s `/zarr/` export), for `bench/scale/remote-store.sh`, or from S3-compatible
+//! object storage (an `s3://` URL, the AWS variables), for `bench/scale/s3-store.sh`.
 //!
 //! `remote_read <store dir> <http://host:port/zarr/> <dataset> [reads] [edge]`: `reads` boxes of
 //! `edge`³ voxels at level 0 (default 24 and 128) at seeded random places, each read cold (the
@@ -22,7 +23,7 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 4 {
         eprintln!(
-            "usage: remote_read <store dir> <http://host:port/zarr/> <dataset> [reads] [edge]"
+            "usage: remote_read <store dir> <http://host:port/zarr/ or s3://bucket/prefix> <dataset> [reads] [edge]"
         );
         std::process::exit(2);
     }
@@ -85,7 +86,12 @@ fn main() {
         "dataset {name}: {}x{}x{} {}, chunks {:?}, {}",
         d.x, d.y, d.z, info.voxel_type, info.chunk, info.compression
     );
-    println!("\n| read | local MB/s | over HTTP MB/s | HTTP / local |\n|---|---:|---:|---:|");
+    let via = if args[2].starts_with("s3://") {
+        "S3"
+    } else {
+        "HTTP"
+    };
+    println!("\n| read | local MB/s | {via} MB/s | {via} / local |\n|---|---:|---:|---:|");
     println!(
         "| {reads} boxes of {}x{}x{}, cold, median | {lmed:.0} | {rmed:.0} | {:.2} |",
         e[0],

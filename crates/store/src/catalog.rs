@@ -319,7 +319,11 @@ impl Store {
                     .map_err(|e| StoreError::zarr(&path, e))?,
             ),
         };
-        let ds = Dataset::open(storage, &path, info, &uid, self.cache.clone())?;
+        let fetch = match self.remote {
+            Some(_) => crate::dataset::Fetch::Remote,
+            None => crate::dataset::Fetch::Local,
+        };
+        let ds = Dataset::open(storage, fetch, &path, info, &uid, self.cache.clone())?;
         handles.insert(
             name.to_string(),
             Handle {

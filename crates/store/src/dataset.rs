@@ -27,6 +27,35 @@ pub(crate) type ReadStorage = Arc<dyn ReadableStorageTraits>;
 const READ_BATCH_BYTES: usize = 256 << 20;
 /// Outputs at least this large are copied by the thread pool.
 const PARALLEL_COPY_BYTES: usize = 4 << 20;
+/// Chunk requests a read of a remote store keeps in flight. Each waits mostly for the network
+/// — an object store takes tens of milliseconds to a first byte — so a fetch per core would
+/// leave the link idle: the misses of a read are fetched (and decoded) by a pool of this many
+/// threads instead, most of them asleep on a socket.
+const REMOTE_FETCHES_IN_FLIGHT: usize = 16;
+
+/// Where the misses of a region read are fetched: the global pool for a directory, the wide
+/// fetch pool ([`REMOTE_FETCHES_IN_FLIGHT`]) for a remote store (or the global pool should
+/// its threads not start).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Fetch {
+    Local,
+    Remote,
+}
+
+fn remote_pool() -> Option<&'static rayon::ThreadPool> {
+    static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(REMOTE_FETCHES_IN_FLIGHT)
+            .thread_name(|i| format!("voltile-fetch-{i}"))
+            .build()
+            .map_err(
+                |e| tracing::warn!(error = %e, "no remote fetch pool; fetching on the global pool"),
+            )
+            .ok()
+    })
+    .as_ref()
+}
 
 struct LevelReader {
     layout: LevelLayout,
@@ -42,6 +71,7 @@ struct Inner {
     key: Arc<str>,
     levels: Vec<LevelReader>,
     cache: Arc<ChunkCache>,
+    fetch: Fetch,
 }
 
 /// A handle on one stored dataset. Cheap to clone; shares the store's chunk cache.
@@ -63,6 +93,7 @@ impl Dataset {
     /// Opens the levels of a dataset whose keys `storage` reads; `path` names it in messages.
     pub(crate) fn open(
         storage: ReadStorage,
+        fetch: Fetch,
         path: &Path,
         info: DatasetInfo,
         uid: &str,
@@ -128,6 +159,7 @@ impl Dataset {
                 key,
                 levels,
                 cache,
+                fetch,
             }),
         })
     }
@@ -370,8 +402,16 @@ impl Dataset {
             self.inner.cache.insert(key(tiles[i]), d.clone());
             Ok((i, d))
         };
+        let pool = match self.inner.fetch {
+            Fetch::Remote => remote_pool(),
+            Fetch::Local => None,
+        };
         let decoded: Vec<(usize, ChunkData)> = if missing.len() > 1 {
-            missing.par_iter().map(decode).collect::<Result<_, _>>()?
+            let all = || missing.par_iter().map(decode).collect::<Result<_, _>>();
+            match pool {
+                Some(p) => p.install(all)?,
+                None => all()?,
+            }
         } else {
             missing.iter().map(decode).collect::<Result<_, _>>()?
         };
