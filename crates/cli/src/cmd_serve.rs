@@ -80,16 +80,21 @@ pub struct ServeArgs {
     /// Voxels of a view's lens when its level is automatic.
     #[arg(long, default_value_t = Limits::default().lens_voxels)]
     pub lens_voxels: u64,
+    /// The server's memory for data in all, e.g. 8G: a quarter for decoded chunks, a quarter
+    /// for render volumes, half for requests (instead of the three below; the process needs
+    /// a little more for itself). Sizes take a K, M, G or T suffix (powers of 1024).
+    #[arg(long, value_parser = parse_size, conflicts_with_all = ["memory_budget", "chunk_cache", "volume_cache"])]
+    pub memory: Option<u64>,
     /// Bytes all heavy requests together may hold at once (each reserves before it reads;
     /// analyses of larger selections stream within their share).
-    #[arg(long, default_value_t = Limits::default().memory_budget_bytes)]
+    #[arg(long, value_parser = parse_size, default_value_t = Limits::default().memory_budget_bytes)]
     pub memory_budget: u64,
     /// Bytes of decoded chunks the store keeps cached.
-    #[arg(long, default_value_t = Limits::default().chunk_cache_bytes)]
+    #[arg(long, value_parser = parse_size, default_value_t = Limits::default().chunk_cache_bytes)]
     pub chunk_cache: u64,
     /// Bytes of render volumes (context levels, lenses) kept cached for frames.
-    #[arg(long, default_value_t = Limits::default().volume_cache_bytes)]
-    pub volume_cache: usize,
+    #[arg(long, value_parser = parse_size, default_value_t = Limits::default().volume_cache_bytes as u64)]
+    pub volume_cache: u64,
     /// Another origin (`scheme://host[:port]`) whose pages may change things and open
     /// WebSockets; the server's own pages always may. Repeatable.
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
@@ -116,6 +121,27 @@ pub struct ServeArgs {
     /// `.toml`. Repeatable.
     #[arg(long = "wall", value_name = "FILE")]
     pub walls: Vec<PathBuf>,
+}
+
+/// A size in bytes: a number with an optional K, M, G or T (powers of 1024; `KiB`, `MB` and
+/// the like are read the same), e.g. `2G`, `512MiB`, `1073741824`.
+pub fn parse_size(s: &str) -> Result<u64, String> {
+    let t = s.trim();
+    let digits = t.find(|c: char| !c.is_ascii_digit()).unwrap_or(t.len());
+    let (num, unit) = t.split_at(digits);
+    let n: u64 = num
+        .parse()
+        .map_err(|_| format!("{s:?} is not a size (a number with K, M, G or T, e.g. 2G)"))?;
+    let shift = match unit.trim().to_ascii_uppercase().as_str() {
+        "" | "B" => 0,
+        "K" | "KB" | "KIB" => 10,
+        "M" | "MB" | "MIB" => 20,
+        "G" | "GB" | "GIB" => 30,
+        "T" | "TB" | "TIB" => 40,
+        _ => return Err(format!("{s:?}: the unit is K, M, G or T (e.g. 2G)")),
+    };
+    n.checked_mul(1 << shift)
+        .ok_or_else(|| format!("{s:?} is too large"))
 }
 
 impl ServeArgs {
@@ -164,12 +190,15 @@ impl ServeArgs {
             lens_voxels: self.lens_voxels,
             memory_budget_bytes: self.memory_budget,
             chunk_cache_bytes: self.chunk_cache,
-            volume_cache_bytes: self.volume_cache,
+            volume_cache_bytes: usize::try_from(self.volume_cache).unwrap_or(usize::MAX),
             header_read_timeout_ms: self.header_read_timeout_ms,
             idle_timeout_ms: self.idle_timeout_ms,
             max_connections: self.max_connections,
             ..Limits::default()
         };
+        if let Some(total) = self.memory {
+            cfg.limits = cfg.limits.with_memory(total);
+        }
         cfg.token = self.token.clone().filter(|t| !t.is_empty());
         cfg.demo = match (self.demo, self.no_demo) {
             (true, _) => Demo::On,
@@ -234,4 +263,21 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         println!("stopped");
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_size;
+
+    #[test]
+    fn sizes_take_binary_suffixes_and_refuse_the_rest() {
+        assert_eq!(parse_size("1073741824"), Ok(1 << 30));
+        assert_eq!(parse_size("2G"), Ok(2 << 30));
+        assert_eq!(parse_size("512MiB"), Ok(512 << 20));
+        assert_eq!(parse_size("64 k"), Ok(64 << 10));
+        assert_eq!(parse_size("1T"), Ok(1 << 40));
+        for bad in ["", "G", "2X", "-1G", "1.5G", "99999999999T"] {
+            assert!(parse_size(bad).is_err(), "{bad:?}");
+        }
+    }
 }

@@ -645,3 +645,37 @@ fn a_server_over_s3_renders_what_a_server_over_a_directory_renders() {
         String::from_utf8_lossy(&body)
     );
 }
+
+/// `--memory` sets the server's memory for data in one number: a quarter for the chunk cache,
+/// a quarter for render volumes, half for requests, as `/api/status` reports; it cannot be
+/// mixed with the three it replaces.
+#[test]
+fn one_memory_flag_splits_the_servers_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = serve(dir.path(), None, &["--memory", "2G"]);
+    let (status, _, body) = get(&s.addr, "/api/status");
+    assert_eq!(status, 200);
+    let v: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    let limits = &v["limits"];
+    assert_eq!(limits["chunk_cache_bytes"], 512u64 << 20, "{v}");
+    assert_eq!(limits["volume_cache_bytes"], 512u64 << 20, "{v}");
+    assert_eq!(limits["memory_budget_bytes"], 1u64 << 30, "{v}");
+    assert_eq!(v["memory_budget"]["bytes"], 1u64 << 30, "{v}");
+    for (args, why) in [
+        (
+            &["--memory", "2G", "--chunk-cache", "1G"][..],
+            "cannot be used with",
+        ),
+        (&["--memory", "2X"][..], "the unit is K, M, G or T"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_voltile"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--no-demo", "--store"])
+            .arg(dir.path())
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let msg = String::from_utf8_lossy(&out.stderr);
+        assert!(msg.contains(why), "{args:?}: {msg}");
+    }
+}

@@ -307,10 +307,7 @@ async fn main() {
     cfg.web_root = None;
     let budget_mib = env_u64("VOLTILE_BENCH_BUDGET_MIB", 0);
     if budget_mib > 0 {
-        let b = budget_mib << 20;
-        cfg.limits.chunk_cache_bytes = b / 4;
-        cfg.limits.volume_cache_bytes = (b / 4) as usize;
-        cfg.limits.memory_budget_bytes = b / 2;
+        cfg.limits = cfg.limits.with_memory(budget_mib << 20);
         println!(
             "memory: {budget_mib} MiB in all — chunk cache {} MiB, render volumes {} MiB, request budget {} MiB",
             budget_mib / 4,

@@ -115,6 +115,21 @@ impl Default for Limits {
     }
 }
 
+impl Limits {
+    /// These limits with the server's memory for data set to `total` bytes in all: a quarter
+    /// for decoded chunks (the chunk cache), a quarter for render volumes (context levels and
+    /// lenses kept for frames), half for the request budget (frames, slices, analyses, which
+    /// reserve before they allocate). The defaults are 1 GiB, 512 MiB and 1 GiB.
+    pub fn with_memory(self, total: u64) -> Limits {
+        Limits {
+            chunk_cache_bytes: total / 4,
+            volume_cache_bytes: usize::try_from(total / 4).unwrap_or(usize::MAX),
+            memory_budget_bytes: total / 2,
+            ..self
+        }
+    }
+}
+
 /// Demo datasets generated on first start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Demo {

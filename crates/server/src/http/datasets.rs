@@ -50,6 +50,8 @@ pub async fn status(app: AppState) -> Json<serde_json::Value> {
             "max_concurrent_light": app.limits.max_concurrent_light,
             "max_upload_bytes": app.limits.max_upload_bytes,
             "memory_budget_bytes": app.limits.memory_budget_bytes,
+            "chunk_cache_bytes": app.limits.chunk_cache_bytes,
+            "volume_cache_bytes": app.limits.volume_cache_bytes,
         },
     }))
 }
