@@ -71,10 +71,13 @@ impl VolumeReader for Bytes {
 }
 
 const CHECK_VOLTILE: &str = r#"
-import sys, json, numpy as np, zarr
+import sys, os, json, numpy as np, zarr
 root, expected = sys.argv[1], json.load(open(sys.argv[2]))
+# An s3:// root is read through s3fs, with the options (credentials, endpoint) given here.
+opts = json.loads(os.environ.get("VOLTILE_STORAGE_OPTIONS", "null"))
 for case in expected:
-    g = zarr.open_group(root + "/" + case["name"] + ".ome.zarr", mode="r")
+    url = root + "/" + case["name"] + ".ome.zarr"
+    g = zarr.open_group(url, mode="r", storage_options=opts) if opts else zarr.open_group(url, mode="r")
     ome = g.attrs["ome"]
     assert ome["version"] == "0.5", ome
     ms = ome["multiscales"][0]
@@ -104,6 +107,68 @@ fn zarr_python_reads_what_voltile_writes() {
     let Some(py) = python() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let store = Store::open(&tmp.path().join("store")).unwrap();
+    let exp = import_cases(&[&store], tmp.path());
+    run_py(&py, CHECK_VOLTILE, &[store.root(), &exp]);
+}
+
+mod s3_server;
+
+/// zarr-python, through s3fs, opens the datasets Voltile imported into S3-compatible object
+/// storage (a real s3s-fs on loopback): the same metadata and values as the same imports in a
+/// directory, read by Voltile there.
+#[test]
+fn zarr_python_reads_what_voltile_puts_in_s3() {
+    let Some(py) = python() else { return };
+    let has_s3fs = Command::new(&py)
+        .args(["-c", "import s3fs"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has_s3fs {
+        assert!(
+            std::env::var("VOLTILE_REQUIRE_PYTHON").as_deref() != Ok("1"),
+            "VOLTILE_REQUIRE_PYTHON=1 but {} cannot import s3fs",
+            py.display()
+        );
+        eprintln!(
+            "skipping: no s3fs in {} (run scripts/python-venv.sh)",
+            py.display()
+        );
+        return;
+    }
+    let Some(server) = s3_server::Server::start() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let local = Store::open(&tmp.path().join("store")).unwrap();
+    let url = format!("s3://{}/lab", s3_server::BUCKET);
+    let s3 = Store::open_s3(&url, &server.settings(s3_server::SECRET)).unwrap();
+    let exp = import_cases(&[&local, &s3], tmp.path());
+    let options = serde_json::json!({
+        "key": s3_server::ACCESS,
+        "secret": s3_server::SECRET,
+        "client_kwargs": {"endpoint_url": server.endpoint, "region_name": "us-east-1"},
+    });
+    let out = Command::new(&py)
+        .arg("-c")
+        .arg(CHECK_VOLTILE)
+        .arg(&url)
+        .arg(&exp)
+        .env("VOLTILE_STORAGE_OPTIONS", options.to_string())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).contains("ok"),
+        "zarr-python over s3fs failed:\nstdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Imports the test volumes (u16; f32 with two time steps; sharded i8) into every store of
+/// `stores`, writes levels 0 and 1 as read from the first one into files under `tmp`, and
+/// returns the JSON file that tells `CHECK_VOLTILE` what to expect.
+fn import_cases(stores: &[&Store], tmp: &Path) -> PathBuf {
+    let store = stores[0];
     let mut cases = Vec::new();
     for (name, ty, steps, shard) in [
         ("u16", VoxelType::U16, 1u64, None),
@@ -134,24 +199,23 @@ fn zarr_python_reads_what_voltile_writes() {
             shard_chunks: shard,
             ..Default::default()
         };
-        let info = store
-            .import(
-                name,
-                &mut Bytes {
-                    header,
-                    data,
-                    off: 0,
-                },
-                &opts,
-                &NoProgress,
-            )
-            .unwrap();
+        let mut info = None;
+        for st in stores {
+            let mut reader = Bytes {
+                header: header.clone(),
+                data: data.clone(),
+                off: 0,
+            };
+            let i = st.import(name, &mut reader, &opts, &NoProgress).unwrap();
+            info.get_or_insert(i);
+        }
+        let info = info.unwrap();
         let ds = store.dataset(name).unwrap();
         let mut files = Vec::new();
         let mut shapes = Vec::new();
         for level in 0..2 {
             let ld = info.levels[level].dims;
-            let f = tmp.path().join(format!("{name}-{level}.bin"));
+            let f = tmp.join(format!("{name}-{level}.bin"));
             voltile_core::with_voxel_type!(ty, T => {
                 let mut all: Vec<T> = Vec::new();
                 for t in 0..steps {
@@ -190,9 +254,9 @@ fn zarr_python_reads_what_voltile_writes() {
         };
         cases.push(serde_json::json!({"name": name, "axes": axes, "scales": scales, "files": files, "shapes": shapes, "dtype": dtype}));
     }
-    let exp = tmp.path().join("expected.json");
+    let exp = tmp.join("expected.json");
     std::fs::write(&exp, serde_json::to_vec(&cases).unwrap()).unwrap();
-    run_py(&py, CHECK_VOLTILE, &[store.root(), &exp]);
+    exp
 }
 
 const WRITE_FOREIGN: &str = r#"
