@@ -17,13 +17,14 @@ pub struct ServeArgs {
     /// The dataset store (default: $VOLTILE_STORE, else the per-user data directory): a
     /// directory, or a store that is not one — a prefix in S3-compatible object storage,
     /// `s3://bucket/prefix` (the AWS_* variables), or another Voltile server's datasets,
-    /// `http://host:port` (read only; its token from $VOLTILE_TOKEN) — with --state-dir for
-    /// this server's own files.
+    /// `http://host:port` (read only; that server's token from $VOLTILE_STORE_TOKEN) — with
+    /// --state-dir for this server's own files.
     #[arg(long, env = "VOLTILE_STORE")]
     pub store: Option<PathBuf>,
     /// Where the server keeps its own files — saved scenes, transfer functions, movie jobs'
-    /// files — when the store is not a directory (default: the per-user data directory's
-    /// voltile/state). With a store directory they live in it, and this is refused.
+    /// files — when the store is not a directory (default: a folder named after the store's
+    /// URL under the per-user data directory's voltile/state). With a store directory they
+    /// live in it, and this is refused.
     #[arg(long)]
     pub state_dir: Option<PathBuf>,
     /// Generate the demo datasets (blobs, wave, seismic) if missing, even in a non-empty store.
@@ -123,6 +124,26 @@ pub struct ServeArgs {
     pub walls: Vec<PathBuf>,
 }
 
+/// The default state folder of a server over the store at `url`: the URL with every character
+/// but letters, digits, `-` and `.` made `_` (`s3___scans_ct`), so that servers over different
+/// stores never share scenes or movie files.
+fn state_folder(url: &str) -> String {
+    url.trim_end_matches('/')
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// The least `--memory` accepted: below it the chunk cache and render volumes could not hold a
+/// frame's coarse level.
+const MIN_MEMORY: u64 = 64 << 20;
+
 /// A size in bytes: a number with an optional K, M, G or T (powers of 1024; `KiB`, `MB` and
 /// the like are read the same), e.g. `2G`, `512MiB`, `1073741824`.
 pub fn parse_size(s: &str) -> Result<u64, String> {
@@ -153,10 +174,10 @@ impl ServeArgs {
             .filter(|p| crate::commands::is_store_url(p))
             .map(|p| p.to_string_lossy().into_owned());
         let root = match (&self.store, &url) {
-            (_, Some(_)) => match &self.state_dir {
+            (_, Some(url)) => match &self.state_dir {
                 Some(d) => d.clone(),
                 None => dirs::data_dir()
-                    .map(|d| d.join("voltile").join("state"))
+                    .map(|d| d.join("voltile").join("state").join(state_folder(url)))
                     .context(
                         "--store is a URL and no --state-dir given, and no per-user data directory",
                     )?,
@@ -171,9 +192,10 @@ impl ServeArgs {
                 .context("no --store given, VOLTILE_STORE unset, and no per-user data directory")?,
         };
         let mut cfg = ServerConfig::new(self.bind, root);
+        // (Not VOLTILE_TOKEN: that is this server's own token, `--token`.)
         cfg.store_token = url
             .as_ref()
-            .and_then(|_| std::env::var("VOLTILE_TOKEN").ok())
+            .and_then(|_| std::env::var("VOLTILE_STORE_TOKEN").ok())
             .filter(|t| !t.is_empty());
         cfg.store_url = url;
         cfg.limits = Limits {
@@ -197,6 +219,12 @@ impl ServeArgs {
             ..Limits::default()
         };
         if let Some(total) = self.memory {
+            if total < MIN_MEMORY {
+                bail!(
+                    "--memory {total}: the server needs at least {} MiB for data",
+                    MIN_MEMORY >> 20
+                );
+            }
             cfg.limits = cfg.limits.with_memory(total);
         }
         cfg.token = self.token.clone().filter(|t| !t.is_empty());
@@ -268,6 +296,14 @@ pub fn run(args: &ServeArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::parse_size;
+
+    #[test]
+    fn each_remote_store_has_its_own_state_folder() {
+        use super::state_folder;
+        assert_eq!(state_folder("s3://scans/ct/"), "s3___scans_ct");
+        assert_eq!(state_folder("http://host:8080"), "http___host_8080");
+        assert_ne!(state_folder("s3://a/b"), state_folder("s3://a/c"));
+    }
 
     #[test]
     fn sizes_take_binary_suffixes_and_refuse_the_rest() {

@@ -75,15 +75,13 @@ impl Server {
             what: "local address".into(),
             error: e,
         })?;
-        let empty = state.store.list().map(|l| l.is_empty()).unwrap_or(false);
         let demo = match cfg.demo {
             // Demo data is never written into a remote store (a user's bucket, or another
             // server's read-only export).
             _ if cfg.store_url.is_some() => None,
             Demo::On => Some(cfg.demo_size),
-            Demo::IfEmpty if empty => Some(cfg.demo_size),
-            Demo::Off => None,
-            Demo::IfEmpty => None,
+            Demo::IfEmpty if state.store.list().is_ok_and(|l| l.is_empty()) => Some(cfg.demo_size),
+            Demo::Off | Demo::IfEmpty => None,
         };
         let guard = http::guard::Guard::new(&cfg, local_addr, cfg.token.clone());
         let router = router(state.clone(), cfg.web_root.as_deref(), guard);

@@ -366,6 +366,9 @@ impl Store {
         let path = self.dataset_path(name)?;
         opts.validate()?;
         let s3 = self.s3();
+        if let Some(r) = s3 {
+            r.check_reachable()?;
+        }
         let exists = match s3 {
             Some(r) => r.exists(&dir_name(name))?,
             None => path.exists(),
@@ -388,7 +391,8 @@ impl Store {
         let attrs = write_dataset(&tmp, name, reader, opts, progress).map_err(wrap)?;
         if let Some(r) = s3 {
             // The local copy is removed by the guard, whatever the upload did.
-            r.publish(&tmp, &dir_name(name)).map_err(wrap)?;
+            r.publish(&tmp, &dir_name(name), name, opts.overwrite)
+                .map_err(wrap)?;
         } else {
             self.publish_dir(&tmp, &path, name, opts.overwrite, &mut guard)
                 .map_err(wrap)?;

@@ -17,8 +17,11 @@
 //! metadata and chunks. Before uploading, everything left under the dataset's prefix (an older
 //! copy being overwritten, or an upload a crash cut short) is deleted, root `zarr.json` first:
 //! no stale chunk of another import can be read as data of the new one. So a reader never sees
-//! a half-written dataset; while an overwrite uploads, the name is absent. Two imports of one
-//! name into one prefix at the same time are not guarded against.
+//! a half-written dataset; while an overwrite uploads, the name is absent, and an overwrite
+//! whose upload fails leaves it absent (the old copy was deleted first). An import without
+//! overwrite checks again, just before it uploads, that the name did not appear while it was
+//! written; beyond that, two imports of one name into one prefix at the same time are not
+//! guarded against.
 
 use crate::StoreError;
 use crate::dataset::ReadStorage;
@@ -50,7 +53,7 @@ pub struct S3Root {
     /// The prefix inside the bucket, `""` or ending in `/`.
     prefix: String,
     store: Arc<dyn ObjectStore>,
-    runtime: Runtime,
+    runtime: Arc<Runtime>,
 }
 
 impl std::fmt::Debug for S3Root {
@@ -74,14 +77,20 @@ impl Drop for Runtime {
 /// Runs a request's future to its end on the calling thread, with the store's runtime entered
 /// for its sockets and timers. Unlike `Runtime::block_on`, this may be called from any thread,
 /// a worker of another tokio runtime included (it then blocks that worker, as a plain-HTTP
-/// read does).
+/// read does). It holds the runtime, so a dataset's storage keeps it running however long the
+/// dataset outlives its store.
 #[derive(Clone)]
-struct BlockOn(tokio::runtime::Handle);
+struct BlockOn(Arc<Runtime>);
 
 impl AsyncToSyncBlockOn for BlockOn {
     fn block_on<F: Future>(&self, future: F) -> F::Output {
-        let _entered = self.0.enter();
-        futures::executor::block_on(future)
+        match &self.0.0 {
+            Some(rt) => {
+                let _entered = rt.enter();
+                futures::executor::block_on(future)
+            }
+            None => unreachable!("the runtime lives until its last holder drops"),
+        }
     }
 }
 
@@ -153,7 +162,7 @@ impl S3Root {
             url: format!("s3://{bucket}/{prefix}"),
             prefix,
             store: Arc::new(store),
-            runtime: Runtime(Some(runtime)),
+            runtime: Arc::new(Runtime(Some(runtime))),
         })
     }
 
@@ -168,15 +177,7 @@ impl S3Root {
     }
 
     fn block_on<F: Future>(&self, future: F) -> F::Output {
-        BlockOn(self.handle()).block_on(future)
-    }
-
-    fn handle(&self) -> tokio::runtime::Handle {
-        // (Present until drop.)
-        match &self.runtime.0 {
-            Some(rt) => rt.handle().clone(),
-            None => unreachable!("the runtime lives as long as the store"),
-        }
+        BlockOn(self.runtime.clone()).block_on(future)
     }
 
     /// The object path of `key` under the prefix.
@@ -248,8 +249,18 @@ impl S3Root {
         ));
         Arc::new(AsyncToSyncStorageAdapter::new(
             Arc::new(AsyncObjectStore::new(inner)),
-            BlockOn(self.handle()),
+            BlockOn(self.runtime.clone()),
         ))
+    }
+
+    /// Fails unless the store's bucket and prefix can be listed with these credentials: asked
+    /// before an import spends its time writing (a missing bucket answers a probe for one key
+    /// as "no such key").
+    pub(crate) fn check_reachable(&self) -> Result<(), StoreError> {
+        let prefix = (!self.prefix.is_empty()).then(|| ObjectPath::from(self.prefix.as_str()));
+        self.block_on(self.store.list_with_delimiter(prefix.as_ref()))
+            .map(|_| ())
+            .map_err(|e| self.failure("", e))
     }
 
     /// Whether the dataset `dir` is there (its root `zarr.json` exists).
@@ -290,10 +301,22 @@ impl S3Root {
         Ok(any)
     }
 
-    /// Uploads the finished dataset directory `local` as `dir`: whatever is under `dir` is
-    /// deleted first, then every file but the root `zarr.json` (several at a time), then the
-    /// root `zarr.json`, which makes the dataset appear.
-    pub(crate) fn publish(&self, local: &Path, dir: &str) -> Result<(), StoreError> {
+    /// Uploads the finished dataset directory `local` as `dir` (the dataset `name`): whatever
+    /// is under `dir` is deleted first — unless a dataset is there and `overwrite` is off,
+    /// which is refused — then every file but the root `zarr.json` (several at a time), then
+    /// the root `zarr.json`, which makes the dataset appear.
+    pub(crate) fn publish(
+        &self,
+        local: &Path,
+        dir: &str,
+        name: &str,
+        overwrite: bool,
+    ) -> Result<(), StoreError> {
+        if !overwrite && self.exists(dir)? {
+            return Err(StoreError::Exists {
+                name: name.to_string(),
+            });
+        }
         self.remove(dir)?;
         let mut files = Vec::new();
         walk(local, local, &mut files).map_err(|e| StoreError::io(local, e))?;
@@ -339,21 +362,35 @@ impl S3Root {
                 .await
                 .map_err(|e| self.failure(&key, e))?;
             let mut w = object_store::WriteMultipart::new(upload);
-            let mut f = std::fs::File::open(&file).map_err(|e| StoreError::io(&file, e))?;
-            let mut buf = vec![0u8; 8 << 20];
-            loop {
-                let n =
-                    std::io::Read::read(&mut f, &mut buf).map_err(|e| StoreError::io(&file, e))?;
-                if n == 0 {
-                    break;
+            let sent: Result<(), StoreError> = async {
+                let mut f = std::fs::File::open(&file).map_err(|e| StoreError::io(&file, e))?;
+                let mut buf = vec![0u8; 8 << 20];
+                loop {
+                    let n = std::io::Read::read(&mut f, &mut buf)
+                        .map_err(|e| StoreError::io(&file, e))?;
+                    if n == 0 {
+                        return Ok(());
+                    }
+                    w.wait_for_capacity(2)
+                        .await
+                        .map_err(|e| self.failure(&key, e))?;
+                    w.write(&buf[..n]);
                 }
-                w.wait_for_capacity(2)
-                    .await
-                    .map_err(|e| self.failure(&key, e))?;
-                w.write(&buf[..n]);
             }
-            w.finish().await.map_err(|e| self.failure(&key, e))?;
-            Ok(())
+            .await;
+            match sent {
+                Ok(()) => w
+                    .finish()
+                    .await
+                    .map(|_| ())
+                    .map_err(|e| self.failure(&key, e)),
+                // An upload that cannot finish is aborted, so that its parts are not kept
+                // (and billed) by the object store.
+                Err(e) => {
+                    let _ = w.abort().await;
+                    Err(e)
+                }
+            }
         };
         put.await
     }
@@ -386,25 +423,28 @@ fn describe(e: &object_store::Error) -> String {
         }
         cause = c.source();
     }
+    // (Phrases of the status line, S3's error codes and the socket's errors, not single
+    // words: the text holds the request's URL, whose keys are the user's names.)
     let low = text.to_ascii_lowercase();
-    if [
-        "403",
-        "signaturedoesnotmatch",
-        "accessdenied",
-        "invalidaccesskeyid",
-    ]
-    .iter()
-    .any(|k| low.contains(k))
-    {
+    let has = |phrases: &[&str]| phrases.iter().any(|k| low.contains(k));
+    if has(&[
+        "403 forbidden",
+        "<code>signaturedoesnotmatch</code>",
+        "<code>accessdenied</code>",
+        "<code>invalidaccesskeyid</code>",
+    ]) {
         format!(
             "the credentials were refused (check AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY): {text}"
         )
-    } else if low.contains("nosuchbucket") {
+    } else if has(&["<code>nosuchbucket</code>"]) {
         format!("the bucket does not exist: {text}")
-    } else if ["connect", "dns error", "timed out", "error sending request"]
-        .iter()
-        .any(|k| low.contains(k))
-    {
+    } else if has(&[
+        "tcp connect error",
+        "connection refused",
+        "dns error",
+        "operation timed out",
+        "error sending request",
+    ]) {
         format!("the object store could not be reached (check AWS_ENDPOINT_URL): {text}")
     } else {
         text

@@ -119,6 +119,12 @@ fn import_list_read_overwrite_and_remove_in_s3() {
             .unwrap(),
         AnyVolume::from(vol.crop(&region).unwrap())
     );
+    // A dataset handle outlives its store (and the store's client threads stay for it).
+    let held = store(&server, "projects/ct").dataset("head").unwrap();
+    assert_eq!(
+        held.read_region(0, 0, &d.full_region()).unwrap(),
+        AnyVolume::from(vol.clone())
+    );
     // Another prefix of the same bucket is another store.
     assert!(store(&server, "projects/mr").list().unwrap().is_empty());
 
@@ -201,6 +207,9 @@ fn faults_are_errors_that_name_the_store() {
 
     // A bucket that is not there.
     let none = Store::open_s3("s3://no-such-bucket/p", &server.settings(SECRET)).unwrap();
+    // An import says so before it writes anything.
+    let e = import(&none, "w", &vol, false).unwrap_err().to_string();
+    assert!(e.contains("the bucket does not exist"), "{e}");
     let e = none.list().unwrap_err().to_string();
     assert!(
         e.contains("s3://no-such-bucket/p/") && e.contains("the bucket does not exist"),

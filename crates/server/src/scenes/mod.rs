@@ -42,6 +42,7 @@ impl SceneRegistry {
         let next = saved
             .iter()
             .filter_map(|h| scene_number(&h.id))
+            .chain(persist.highest_saved())
             .max()
             .map_or(1, |n| n + 1);
         if !saved.is_empty() {
@@ -185,6 +186,28 @@ mod tests {
 
     fn state() -> SceneState {
         SceneState::for_dataset("d", Dims::new(8, 8, 8), Spacing::default(), 1, (0.0, 1.0))
+    }
+
+    /// A saved scene skipped at start (its dataset not there for now — a remote store that
+    /// does not answer, a dataset removed) keeps its file, and a new scene does not take its
+    /// id and overwrite it.
+    #[test]
+    fn a_new_scene_does_not_take_the_id_of_a_skipped_saved_one() {
+        let root = tempfile::tempdir().unwrap();
+        let store = Store::open(root.path()).unwrap();
+        let dir = root.path().join("scenes");
+        std::fs::create_dir_all(&dir).unwrap();
+        let kept = dir.join("s7.json");
+        std::fs::write(&kept, "{\"not\": \"a scene of this store\"}").unwrap();
+        let reg = SceneRegistry::open(&store, root.path(), 32);
+        assert_eq!(reg.len(), 0, "the file is skipped");
+        let hub = reg.create("POST /api/scenes", state()).unwrap();
+        assert_eq!(hub.id, "s8");
+        reg.flush();
+        assert_eq!(
+            std::fs::read_to_string(&kept).unwrap(),
+            "{\"not\": \"a scene of this store\"}"
+        );
     }
 
     /// Regression: creating scenes past `max_scenes` (which evicts) while saves of other

@@ -133,6 +133,19 @@ impl ScenePersist {
         }
     }
 
+    /// The highest scene number among the saved files, valid for the store or not (a scene
+    /// skipped at start — its dataset unreachable for now — keeps its file, and a new scene
+    /// must not take its id).
+    pub fn highest_saved(&self) -> Option<u64> {
+        let rd = std::fs::read_dir(&self.0.dir).ok()?;
+        rd.flatten()
+            .filter_map(|e| {
+                let name = e.file_name();
+                scene_number(name.to_str()?.strip_suffix(".json")?)
+            })
+            .max()
+    }
+
     /// The saved scenes that are still valid for `store`, lowest id first, at most `max`.
     pub fn load_all(&self, store: &Store, max: usize) -> Vec<SceneHub> {
         let Ok(rd) = std::fs::read_dir(&self.0.dir) else {
