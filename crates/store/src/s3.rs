@@ -8,8 +8,9 @@
 //! other than AWS, `AWS_ALLOW_HTTP=true` for one without TLS, …), as every S3 tool reads them.
 //! Requests are path-style unless `AWS_VIRTUAL_HOSTED_STYLE_REQUEST=true`.
 //!
-//! Waits are bounded: 10 s to connect, 60 s for a request, and at most two retries within 15 s,
-//! so an unreachable store is an error in seconds, not minutes.
+//! Waits are bounded: 10 s to connect, 60 s for a request (unless `AWS_CONNECT_TIMEOUT` /
+//! `AWS_TIMEOUT` say otherwise), and at most two retries within 15 s, so an unreachable store
+//! is an error in seconds, not minutes.
 //!
 //! **Publication.** Object storage has no rename, so an import cannot appear at once as a
 //! directory does. Instead a dataset *is* its root `zarr.json`: it is listed and opened only
@@ -41,8 +42,11 @@ use zarrs_storage::storage_adapter::async_to_sync::{
 
 /// The largest JSON document read (metadata).
 const MAX_JSON_BYTES: u64 = 64 << 20;
-/// Files up to this size are uploaded in one request; larger ones (shards) in parts.
-const SINGLE_PUT_BYTES: u64 = 32 << 20;
+/// Files up to this size are uploaded in one request; larger ones (shards) in parts of
+/// [`PART_BYTES`]. Small enough that one request fits the 60 s request limit on a link of
+/// 150 kB/s; parts of 16 MiB let one file reach 156 GiB within S3's 10 000 parts.
+const SINGLE_PUT_BYTES: u64 = 8 << 20;
+const PART_BYTES: usize = 16 << 20;
 /// Uploads in flight at once.
 const UPLOADS_IN_FLIGHT: usize = 8;
 
@@ -130,7 +134,25 @@ impl S3Root {
         // a quantum computer.
         #[allow(deprecated)]
         let _ = rustls::crypto::ring::default_provider().install_default();
-        let mut builder = AmazonS3Builder::from_env();
+        // Bounded waits by default; the AWS variables (AWS_TIMEOUT, AWS_CONNECT_TIMEOUT, …) may
+        // say otherwise, and `settings` have the last word. (What `from_env` does, after
+        // these defaults.)
+        let mut builder = AmazonS3Builder::new()
+            .with_config(
+                AmazonS3ConfigKey::Client(ClientConfigKey::ConnectTimeout),
+                "10s",
+            )
+            .with_config(AmazonS3ConfigKey::Client(ClientConfigKey::Timeout), "60s");
+        for (k, v) in std::env::vars_os() {
+            let (Some(k), Some(v)) = (k.to_str(), v.to_str()) else {
+                continue;
+            };
+            if k.starts_with("AWS_")
+                && let Ok(key) = k.to_ascii_lowercase().parse::<AmazonS3ConfigKey>()
+            {
+                builder = builder.with_config(key, v);
+            }
+        }
         for (k, v) in settings {
             let key: AmazonS3ConfigKey = k
                 .to_ascii_lowercase()
@@ -140,11 +162,6 @@ impl S3Root {
         }
         let store = builder
             .with_bucket_name(bucket)
-            .with_config(
-                AmazonS3ConfigKey::Client(ClientConfigKey::ConnectTimeout),
-                "10s",
-            )
-            .with_config(AmazonS3ConfigKey::Client(ClientConfigKey::Timeout), "60s")
             .with_retry(RetryConfig {
                 max_retries: 2,
                 retry_timeout: Duration::from_secs(15),
@@ -361,7 +378,7 @@ impl S3Root {
                 .put_multipart(&path)
                 .await
                 .map_err(|e| self.failure(&key, e))?;
-            let mut w = object_store::WriteMultipart::new(upload);
+            let mut w = object_store::WriteMultipart::new_with_chunk_size(upload, PART_BYTES);
             let sent: Result<(), StoreError> = async {
                 let mut f = std::fs::File::open(&file).map_err(|e| StoreError::io(&file, e))?;
                 let mut buf = vec![0u8; 8 << 20];

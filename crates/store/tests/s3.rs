@@ -267,3 +267,36 @@ fn faults_are_errors_that_name_the_store() {
         .to_string();
     assert!(e.contains("AWS_NOT_A_SETTING is not an S3 setting"), "{e}");
 }
+
+#[test]
+fn a_shard_larger_than_one_request_is_uploaded_in_parts() {
+    let Some(server) = Server::start() else {
+        return;
+    };
+    let s3 = store(&server, "big");
+    // 256³ of noise, one shard of 4³ chunks: about 16 MiB that zstd cannot shrink, above
+    // the single-request limit, so it goes up as a multipart upload of two parts.
+    let d = Dims::new(256, 256, 256);
+    let mut x = 0x2545_f491_4f6c_dd1du64;
+    let noise: Vec<u8> = (0..d.voxels())
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 32) as u8
+        })
+        .collect();
+    let vol = Volume::from_vec(d, noise).unwrap();
+    let opts = ImportOptions {
+        chunk: 64,
+        shard_chunks: Some(4),
+        ..Default::default()
+    };
+    let mut r = MemoryReader::new(AnyVolume::from(vol.clone()), Spacing::default(), "noise");
+    s3.import("noise", &mut r, &opts, &NoProgress).unwrap();
+    let shard = server.object("big/noise.ome.zarr/0/c/0/0/0");
+    let size = std::fs::metadata(&shard).unwrap().len();
+    assert!(size > 16 << 20, "the shard is {size} bytes");
+    let fresh = store(&server, "big");
+    assert_eq!(read_all(&fresh, "noise", 0), AnyVolume::from(vol));
+}
