@@ -142,19 +142,7 @@ fn generate(a: GenerateArgs, quiet: bool) -> Result<()> {
             .import(name, reader.as_mut(), &opts, &Bar::new(quiet))
             .with_context(|| format!("generating {} as {name:?}", a.kind))?;
         if !quiet {
-            let bytes = header.step_bytes() * header.time_steps;
-            let secs = started.elapsed().as_secs_f64();
-            eprintln!(
-                "generated {:?} in the store: {} {}, {} levels, {} ({} on disk), {:.1} s ({}/s)",
-                info.name,
-                info.dims,
-                info.voxel_type,
-                info.levels.len(),
-                human_bytes(bytes),
-                human_bytes(info.size_on_disk_bytes),
-                secs,
-                human_bytes((bytes as f64 / secs.max(1e-9)) as u64)
-            );
+            report_import(&format!("generated {}", a.kind), &info, started);
         }
         return Ok(());
     };
@@ -258,22 +246,27 @@ fn import(a: ImportArgs, quiet: bool) -> Result<()> {
         .import(&a.name, reader.as_mut(), &opts, &Bar::new(quiet))
         .with_context(|| format!("importing {source} as {:?}", a.name))?;
     if !quiet {
-        let secs = started.elapsed().as_secs_f64();
-        let bytes = info.dims.voxels() * info.bytes_per_sample as u64 * info.time_steps;
-        eprintln!(
-            "imported {} as {:?}: {} {}, {} level{}, {} on disk, {:.1} s ({}/s)",
-            source,
-            info.name,
-            info.dims,
-            info.voxel_type,
-            info.levels.len(),
-            if info.levels.len() == 1 { "" } else { "s" },
-            human_bytes(info.size_on_disk_bytes),
-            secs,
-            human_bytes((bytes as f64 / secs.max(1e-9)) as u64)
-        );
+        report_import(&format!("imported {source}"), &info, started);
     }
     Ok(())
+}
+
+/// The line an import into the store ends with: `what` (`imported FILE`), then the dataset,
+/// its size on disk and the rate since `started`.
+fn report_import(what: &str, info: &DatasetInfo, started: std::time::Instant) {
+    let secs = started.elapsed().as_secs_f64();
+    let bytes = info.dims.voxels() * info.bytes_per_sample as u64 * info.time_steps;
+    eprintln!(
+        "{what} as {:?}: {} {}, {} level{}, {} on disk, {:.1} s ({}/s)",
+        info.name,
+        info.dims,
+        info.voxel_type,
+        info.levels.len(),
+        if info.levels.len() == 1 { "" } else { "s" },
+        human_bytes(info.size_on_disk_bytes),
+        secs,
+        human_bytes((bytes as f64 / secs.max(1e-9)) as u64)
+    );
 }
 
 fn list(a: ListArgs) -> Result<()> {

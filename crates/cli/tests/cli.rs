@@ -593,11 +593,11 @@ fn strs(v: &[String]) -> Vec<&str> {
 
 /// Runs `voltile` with the AWS variables a user sets for the test's S3 server.
 fn with_s3(server: &s3_server::Server, secret: &str, args: &[&str]) -> Output {
-    let mut c = voltile();
-    for (k, v) in server.settings(secret) {
-        c.env(k, v);
-    }
-    c.args(args).output().expect("spawn voltile")
+    server
+        .with_env(&mut voltile(), secret)
+        .args(args)
+        .output()
+        .expect("spawn voltile")
 }
 
 #[test]

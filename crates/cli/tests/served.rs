@@ -576,10 +576,7 @@ fn a_server_over_s3_renders_what_a_server_over_a_directory_renders() {
     let url = format!("s3://{}/lab", s3_server::BUCKET);
     let with_aws = |args: &[&str]| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_voltile"));
-        for (k, v) in bucket.settings(s3_server::SECRET) {
-            c.env(k, v);
-        }
-        c.args(args);
+        bucket.with_env(&mut c, s3_server::SECRET).args(args);
         c
     };
     for st in [store.to_str().unwrap(), url.as_str()] {

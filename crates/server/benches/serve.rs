@@ -308,11 +308,12 @@ async fn main() {
     let budget_mib = env_u64("VOLTILE_BENCH_BUDGET_MIB", 0);
     if budget_mib > 0 {
         cfg.limits = cfg.limits.with_memory(budget_mib << 20);
+        let l = &cfg.limits;
         println!(
             "memory: {budget_mib} MiB in all — chunk cache {} MiB, render volumes {} MiB, request budget {} MiB",
-            budget_mib / 4,
-            budget_mib / 4,
-            budget_mib / 2
+            l.chunk_cache_bytes >> 20,
+            l.volume_cache_bytes >> 20,
+            l.memory_budget_bytes >> 20
         );
     }
     let peak_counted = reset_peak_rss();

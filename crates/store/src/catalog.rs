@@ -383,9 +383,13 @@ impl Store {
             None => self.temp_path(name),
         };
         let mut guard = TempGuard(Some(tmp.clone()));
-        let wrap = |e: StoreError| StoreError::Import {
-            name: name.to_string(),
-            source: Box::new(e),
+        // (A dataset that appeared meanwhile is refused as `Exists`, not as a failed import.)
+        let wrap = |e: StoreError| match e {
+            e @ StoreError::Exists { .. } => e,
+            e => StoreError::Import {
+                name: name.to_string(),
+                source: Box::new(e),
+            },
         };
         let t0 = std::time::Instant::now();
         let attrs = write_dataset(&tmp, name, reader, opts, progress).map_err(wrap)?;

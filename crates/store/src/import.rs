@@ -889,7 +889,12 @@ fn unique_id(created: &str) -> String {
 
 /// Total bytes of the files under `dir`.
 pub(crate) fn dir_size(dir: &Path) -> Result<u64, StoreError> {
-    let mut total = 0;
+    Ok(files_under(dir)?.iter().map(|(_, size)| size).sum())
+}
+
+/// Every file under `dir`: its path relative to `dir` and its size.
+pub(crate) fn files_under(dir: &Path) -> Result<Vec<(PathBuf, u64)>, StoreError> {
+    let mut out = Vec::new();
     let mut stack: Vec<PathBuf> = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).map_err(|e| StoreError::io(&d, e))? {
@@ -897,10 +902,10 @@ pub(crate) fn dir_size(dir: &Path) -> Result<u64, StoreError> {
             let md = e.metadata().map_err(|err| StoreError::io(e.path(), err))?;
             if md.is_dir() {
                 stack.push(e.path());
-            } else {
-                total += md.len();
+            } else if let Ok(rel) = e.path().strip_prefix(dir) {
+                out.push((rel.to_path_buf(), md.len()));
             }
         }
     }
-    Ok(total)
+    Ok(out)
 }

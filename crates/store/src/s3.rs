@@ -295,6 +295,12 @@ impl S3Root {
     pub(crate) fn remove(&self, dir: &str) -> Result<bool, StoreError> {
         // (S3 answers a delete of a missing key as done: whether it was there is asked first.)
         let had_root = self.exists(dir)?;
+        self.delete_all(dir, had_root)
+    }
+
+    /// Deletes every object of `dir`, its root `zarr.json` first when `had_root` (what
+    /// [`S3Root::exists`] said). Returns whether anything was there.
+    fn delete_all(&self, dir: &str, had_root: bool) -> Result<bool, StoreError> {
         if had_root {
             let root = self.path(&format!("{dir}/zarr.json"));
             self.block_on(self.store.delete(&root))
@@ -329,30 +335,39 @@ impl S3Root {
         name: &str,
         overwrite: bool,
     ) -> Result<(), StoreError> {
-        if !overwrite && self.exists(dir)? {
+        let there = self.exists(dir)?;
+        if there && !overwrite {
             return Err(StoreError::Exists {
                 name: name.to_string(),
             });
         }
-        self.remove(dir)?;
-        let mut files = Vec::new();
-        walk(local, local, &mut files).map_err(|e| StoreError::io(local, e))?;
-        let root = PathBuf::from("zarr.json");
-        if !files.contains(&root) {
+        self.delete_all(dir, there)?;
+        let mut files = crate::import::files_under(local)?;
+        let root = Path::new("zarr.json");
+        let Some(at) = files.iter().position(|(f, _)| f == root) else {
             return Err(StoreError::meta(local, "the import wrote no zarr.json"));
-        }
-        files.retain(|f| f != &root);
-        let uploads = files.iter().map(|rel| self.upload(local, dir, rel));
+        };
+        let root_size = files.swap_remove(at).1;
+        let uploads = files
+            .iter()
+            .map(|(rel, size)| self.upload(local, dir, rel, *size));
         self.block_on(
             futures::stream::iter(uploads)
                 .buffer_unordered(UPLOADS_IN_FLIGHT)
                 .try_collect::<Vec<()>>(),
         )?;
-        self.block_on(self.upload(local, dir, &root))
+        self.block_on(self.upload(local, dir, root, root_size))
     }
 
-    /// Uploads `local/rel` as `dir/rel`: in one request, or in parts when it is large.
-    async fn upload(&self, local: &Path, dir: &str, rel: &Path) -> Result<(), StoreError> {
+    /// Uploads `local/rel` (`size` bytes) as `dir/rel`: in one request, or in parts when it is
+    /// large.
+    async fn upload(
+        &self,
+        local: &Path,
+        dir: &str,
+        rel: &Path,
+        size: u64,
+    ) -> Result<(), StoreError> {
         let file = local.join(rel);
         let rel_key = rel
             .components()
@@ -361,9 +376,6 @@ impl S3Root {
             .join("/");
         let key = format!("{dir}/{rel_key}");
         let path = self.path(&key);
-        let size = std::fs::metadata(&file)
-            .map_err(|e| StoreError::io(&file, e))?
-            .len();
         let put = async {
             if size <= SINGLE_PUT_BYTES {
                 let bytes = std::fs::read(&file).map_err(|e| StoreError::io(&file, e))?;
@@ -411,20 +423,6 @@ impl S3Root {
         };
         put.await
     }
-}
-
-/// Every file under `dir`, as paths relative to `base`.
-fn walk(base: &Path, dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
-    for e in std::fs::read_dir(dir)? {
-        let e = e?;
-        let p = e.path();
-        if e.file_type()?.is_dir() {
-            walk(base, &p, out)?;
-        } else if let Ok(rel) = p.strip_prefix(base) {
-            out.push(rel.to_path_buf());
-        }
-    }
-    Ok(())
 }
 
 /// An `object_store` error in words a user can act on: its message with the causes under it

@@ -92,6 +92,12 @@ impl Server {
         .collect()
     }
 
+    /// `command` with those variables set, as a user's shell would have them (`secret` as the
+    /// secret key).
+    pub fn with_env<'c>(&self, command: &'c mut Command, secret: &str) -> &'c mut Command {
+        command.envs(self.settings(secret))
+    }
+
     /// The server's file for `key` of the bucket.
     pub fn object(&self, key: &str) -> PathBuf {
         self.root.path().join(BUCKET).join(key)
