@@ -5,12 +5,13 @@
 # same run the single-process `voltile render --no-early-termination` (the image sort-last
 # equals) and `voltile render` (early termination on) of the same frames as the baseline.
 # Medians over the frames of: the slowest rank's render time, the compositing time at rank 0
-# (binary swap + every rank finishing its piece + the gather of RGBA8 at rank 0, after the
-# ranks met), and the single-process render time. The CPU and the load average are printed
+# (radix-k rounds + every rank finishing its piece + the gather of RGBA8 at rank 0, after the
+# ranks met), and the single-process render time; radix-k in groups of 2 (binary swap) and of
+# 8 (IceT's default: direct send up to 8 ranks) in the same run ($RADIXES). The CPU and the load average are printed
 # with the table; the raw lines are kept in $OUT.
 #
 #   bench/scale/sort-last.sh
-#   SIZE=128 FRAMES=3 RANKS="2 4" bench/scale/sort-last.sh
+#   SIZE=128 FRAMES=3 RANKS="2 4" RADIXES=8 bench/scale/sort-last.sh
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
@@ -19,6 +20,7 @@ frames=${FRAMES:-7}
 ranks=${RANKS:-1 2 4 8}
 image=${IMAGE:-1024x768}
 camera=${CAMERA:-az=35,el=25,dist=1.6}
+radixes=${RADIXES:-2 8}
 out=${OUT:-$root/target/bench-sort-last}
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$root/target}
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_rmaps_base_oversubscribe=1
@@ -56,14 +58,17 @@ single=$(sed -n 's/.*frame_[0-9]*\.png (\([0-9.]*\) ms)$/\1/p' "$out/single.log"
 single_et=$(sed -n 's/.*frame_[0-9]*\.png (\([0-9.]*\) ms)$/\1/p' "$out/single-et.log" | median)
 
 rows=()
-for np in $ranks; do
-  echo "== sort-last, $np rank(s)" >&2
-  log=$out/sort-last-$np.log
-  mpirun --bind-to none -np "$np" "$bin" "${common[@]}" --distributed -o "$out/sort-last-$np" 2> "$log"
-  render=$(sed -n 's/.*, render \([0-9.]*\) ms (slowest.*/\1/p' "$log" | median)
-  composite=$(sed -n 's/.*, composite \([0-9.]*\) ms .*/\1/p' "$log" | median)
-  held=$(sed -n 's/.*at most \([0-9]*\) bytes of volume.*/\1/p' "$log" | head -1)
-  rows+=("$np $render $composite $held")
+for radix in $radixes; do
+  for np in $ranks; do
+    echo "== sort-last, $np rank(s), radix $radix" >&2
+    log=$out/sort-last-$np-k$radix.log
+    mpirun --bind-to none -np "$np" "$bin" "${common[@]}" --distributed --radix "$radix" \
+      -o "$out/sort-last-$np" 2> "$log"
+    render=$(sed -n 's/.*, render \([0-9.]*\) ms (slowest.*/\1/p' "$log" | median)
+    composite=$(sed -n 's/.*, composite \([0-9.]*\) ms .*/\1/p' "$log" | median)
+    held=$(sed -n 's/.*at most \([0-9]*\) bytes of volume.*/\1/p' "$log" | head -1)
+    rows+=("$np $radix $render $composite $held")
+  done
 done
 
 echo
@@ -71,11 +76,11 @@ echo "CPU: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores; lo
 echo "blobs ${n}³ u8, level 0, $image, camera $camera, median of $frames turntable frames; MPI single copy: $mech"
 echo "single process: render $single ms without early termination ($single_et ms with it)"
 echo
-printf '| ranks | render, slowest rank (ms) | composite (ms) | render + composite (ms) | × single-process render | volume per rank (MiB) |\n'
-printf '|---|---|---|---|---|---|\n'
+printf '| ranks | radix-k groups | render, slowest rank (ms) | composite (ms) | render + composite (ms) | × single-process render | volume per rank (MiB) |\n'
+printf '|---|---|---|---|---|---|---|\n'
 for row in "${rows[@]}"; do
-  read -r np render composite held <<< "$row"
-  awk -v np="$np" -v r="$render" -v c="$composite" -v s="$single" -v h="$held" 'BEGIN {
-    printf "| %d | %.1f | %.2f | %.1f | %.2f | %.1f |\n", np, r, c, r + c, (r + c) / s, h / 1048576 }'
+  read -r np radix render composite held <<< "$row"
+  awk -v np="$np" -v k="$radix" -v r="$render" -v c="$composite" -v s="$single" -v h="$held" 'BEGIN {
+    printf "| %d | %d | %.1f | %.2f | %.1f | %.2f | %.1f |\n", np, k, r, c, r + c, (r + c) / s, h / 1048576 }'
 done
 echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)"

@@ -15,12 +15,23 @@
 //! `--distributed` (sort-last, data-parallel; built with the `mpi` feature and started by
 //! `mpirun`, a power of two of ranks): each rank reads only its brick of the level drawn (its
 //! voxels and a ghost layer) and ray casts it, and the ranks composite the bricks' images by
-//! binary swap (`voltile_cluster::binary_swap`), rank 0 writing the PNG. The image equals
+//! radix-k (`voltile_cluster::composite_radix_k`), rank 0 writing the PNG. The image equals
 //! `voltile render --no-early-termination` with the same options within one level per
 //! channel (early ray termination is off in a sort-last render: a brick cannot know the
 //! opacity in front of it).
 
 mod distributed;
+
+/// `--radix`: a power of two from 2 to the most bricks of a split.
+fn radix(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(k) if k >= 2 && k.is_power_of_two() && k <= voltile_render::MAX_BRICKS => Ok(k),
+        _ => Err(format!(
+            "{s:?}: a power of two from 2 to {}",
+            voltile_render::MAX_BRICKS
+        )),
+    }
+}
 
 use crate::cli::StoreArg;
 use crate::commands::open_store;
@@ -93,7 +104,7 @@ pub struct RenderArgs {
     pub output: PathBuf,
     /// Sort-last (data-parallel) rendering under `mpirun -np N` (N a power of two; the binary
     /// built with the `mpi` feature): every rank reads and ray casts only its brick of the
-    /// volume, the bricks are composited by binary swap and rank 0 writes the image, equal to
+    /// volume, the bricks are composited by radix-k and rank 0 writes the image, equal to
     /// `--no-early-termination`'s within one level per channel. Composite mode, no lens, no
     /// overlays, no cut faces or slices in the view; `--level auto` is the finest level
     /// whose largest brick fits --memory-budget. Rank 0 prints each frame's read, render and
@@ -110,6 +121,10 @@ pub struct RenderArgs {
     /// compositing).
     #[arg(long, value_name = "SECONDS", default_value = "30", value_parser = crate::cmd_wall::seconds)]
     pub rank_timeout: std::time::Duration,
+    /// With --distributed: the largest group of radix-k compositing, a power of two: 2 is
+    /// binary swap (log2 N rounds), the job's size or more direct send (one round).
+    #[arg(long, value_name = "K", default_value_t = voltile_cluster::DEFAULT_RADIX, value_parser = radix)]
+    pub radix: usize,
     #[command(flatten)]
     pub store: StoreArg,
 }

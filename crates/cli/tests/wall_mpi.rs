@@ -659,7 +659,8 @@ fn held_bytes(log: &str) -> u64 {
         .unwrap_or_else(|| panic!("no byte count in\n{log}"))
 }
 
-/// `mpirun -np N voltile render --distributed` at 2, 4 and 8 ranks writes the image of one
+/// `mpirun -np N voltile render --distributed` at 2, 4 and 8 ranks (radix-k in one round,
+/// and at 8 ranks also in rounds of 2 and of 4 then 2) writes the image of one
 /// `voltile render --no-early-termination` with the same options, within one level per
 /// channel (the bricks sample in their own voxel coordinates and "over" is associated
 /// otherwise: not bit for bit), at oblique angles, unshaded and shaded (two voxels of ghost
@@ -700,10 +701,12 @@ fn sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks() {
             "{name}: the image shows little ({visible} pixels)"
         );
         let mut held = Vec::new();
-        for np in [2, 4, 8] {
+        // Radix-k in one round (the default up to 8 ranks), in rounds of 2 (binary swap) and
+        // in a round of 4 then one of 2.
+        for (np, radix) in [(2, "8"), (4, "8"), (8, "8"), (8, "2"), (8, "4")] {
             let out_png = d.dir.path().join(format!("sort-last-{name}-{np}.png"));
             let mut dist = args.clone();
-            dist.extend_from_slice(&["--distributed", "-o", s(&out_png)]);
+            dist.extend_from_slice(&["--distributed", "--radix", radix, "-o", s(&out_png)]);
             let out = mpirun(np, &dist);
             let log = String::from_utf8_lossy(&out.stderr).into_owned();
             assert!(out.status.success(), "{log}");
@@ -715,7 +718,7 @@ fn sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks() {
             let diff = max_channel_difference(&truth, &got);
             assert!(
                 diff <= 1,
-                "{name}, {np} ranks: differs by {diff} levels\n{log}"
+                "{name}, {np} ranks, radix {radix}: differs by {diff} levels\n{log}"
             );
             held.push(held_bytes(&log));
         }
@@ -726,6 +729,7 @@ fn sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks() {
             held[1] < held[0] * 2 / 3 && held[2] < held[1] * 2 / 3,
             "{held:?}"
         );
+        assert!(held[3] == held[2] && held[4] == held[2], "{held:?}");
     }
     // The early termination the single-process render has by default is what differs.
     let et = d.dir.path().join("single-et.png");
@@ -783,9 +787,12 @@ fn a_rank_that_dies_or_hangs_while_compositing_ends_the_job_with_its_rank_named(
     let start_at = Instant::now();
     let (status, log) = start_with(4, &args, &hangs).finish(Duration::from_secs(60));
     assert!(!status.success(), "{log}");
-    // Rank 0 is rank 1's partner in the first round of binary swap.
+    // Every other rank waits on rank 1 in the one round of direct send; the first to give
+    // up names it.
     assert!(
-        log.contains("error: rank 0: rank 1 did not answer within 2.0 s (killed, stopped or hung); the job stops"),
+        [0, 2, 3].iter().any(|r| log.contains(&format!(
+            "error: rank {r}: rank 1 did not answer within 2.0 s (killed, stopped or hung); the job stops"
+        ))),
         "{log}"
     );
     assert!(!log.contains("panicked"), "{log}");

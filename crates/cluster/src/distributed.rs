@@ -2,10 +2,10 @@
 //! level is drawn and which brick of it this rank owns ([`SortLastRank::new`]), the brick read
 //! alone — its voxels and ghost layer, never the whole level — and rendered through the frame
 //! service's volume cache and settings ([`SortLastRank::render`]), then the bounded meeting
-//! ([`crate::ready_together`]) and the composite ([`composite_bricks`]: binary swap, the frame
+//! ([`crate::ready_together`]) and the composite ([`composite_bricks`]: radix-k, the frame
 //! finished over the background on rank 0).
 
-use crate::sortlast::{SwapStats, binary_swap};
+use crate::sortlast::{SwapStats, composite_radix_k};
 use crate::{Fabric, WallError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -42,8 +42,8 @@ impl std::fmt::Debug for SortLastRank {
 #[derive(Debug)]
 pub struct RenderedBrick {
     image: PremultipliedImage,
-    /// Per round of binary swap: whether the low half of this rank's node is in front.
-    low_in_front: Vec<bool>,
+    /// The bricks front to back in the view (rank `r` holds brick `r`).
+    order: Vec<usize>,
     background: [f32; 4],
     /// Reading the brick (0 when it was in the cache) and ray casting it.
     pub read_ms: f64,
@@ -162,12 +162,10 @@ impl SortLastRank {
         let image = render_brick(&scene, &rview, &self.bricks, self.rank)
             .map_err(|e| ViewError::from_render(&format!("brick {}", self.rank), e))?;
         let render_ms = t1.elapsed().as_secs_f64() * 1e3;
-        let low_in_front = (0..self.bricks.rounds())
-            .map(|r| self.bricks.low_in_front(self.rank, r, &rview))
-            .collect();
+        let order = self.bricks.front_to_back(&rview);
         Ok(RenderedBrick {
             image,
-            low_in_front,
+            order,
             background,
             read_ms,
             render_ms,
@@ -176,17 +174,20 @@ impl SortLastRank {
     }
 }
 
-/// Composites every rank's brick by binary swap (each wait at most `timeout`): the frame on
-/// rank 0 (finished over the background), `None` on the others, and this rank's bytes sent.
+/// Composites every rank's brick by radix-k in groups of at most `radix` ranks
+/// ([`crate::radix_rounds`]; each wait at most `timeout`): the frame on rank 0 (finished over
+/// the background), `None` on the others, and this rank's bytes sent.
 pub fn composite_bricks(
     fabric: &dyn Fabric,
     brick: RenderedBrick,
+    radix: usize,
     timeout: Duration,
 ) -> Result<(Option<Frame>, SwapStats), WallError> {
-    binary_swap(
+    composite_radix_k(
         fabric,
         brick.image,
-        &brick.low_in_front,
+        &brick.order,
+        radix,
         brick.background,
         timeout,
     )

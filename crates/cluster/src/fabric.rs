@@ -37,9 +37,16 @@ pub trait Fabric {
     /// The next message from rank `peer`, waited for at most `timeout` (then, as for
     /// [`Fabric::send`], [`WallError::Silent`]).
     fn receive(&self, peer: usize, timeout: Duration) -> Result<Vec<u8>, WallError>;
-    /// [`Fabric::send`] to `peer` and [`Fabric::receive`] from it at once (both ranks call it:
-    /// neither send waits for the other's receive), within `timeout`.
-    fn exchange(&self, peer: usize, bytes: &[u8], timeout: Duration) -> Result<Vec<u8>, WallError>;
+    /// Every `(peer, bytes)` of `sends` sent and the next message from each rank of `from`
+    /// received (in the order of `from`), all at once: no send waits for a receive, so ranks
+    /// that exchange with each other all call it together. Within `timeout`, or, as for
+    /// [`Fabric::send`], [`WallError::Silent`] naming a peer that did not answer.
+    fn exchange(
+        &self,
+        sends: &[(usize, &[u8])],
+        from: &[usize],
+        timeout: Duration,
+    ) -> Result<Vec<Vec<u8>>, WallError>;
 }
 
 /// A wall of one process: every tile renders here, and the collectives are trivial.
@@ -73,11 +80,14 @@ impl Fabric for SingleProcess {
     }
     fn exchange(
         &self,
-        peer: usize,
-        _bytes: &[u8],
+        sends: &[(usize, &[u8])],
+        from: &[usize],
         _timeout: Duration,
-    ) -> Result<Vec<u8>, WallError> {
-        Err(no_peer(peer))
+    ) -> Result<Vec<Vec<u8>>, WallError> {
+        match sends.iter().map(|s| s.0).chain(from.iter().copied()).next() {
+            Some(peer) => Err(no_peer(peer)),
+            None => Ok(Vec::new()),
+        }
     }
 }
 

@@ -25,8 +25,8 @@
 //!   this crate does not link MPI, so a plain `cargo build` needs no MPI installed.
 //!
 //! - `sortlast`: sort-last (data-parallel) compositing: every rank renders its brick of the
-//!   volume ([`voltile_render::render_brick`]) and [`binary_swap`] composites the bricks'
-//!   images in visibility order over the fabric's point-to-point messages, gathering the frame
+//!   volume ([`voltile_render::render_brick`]) and [`composite_radix_k`] composites the
+//!   bricks' images in visibility order over the fabric's point-to-point messages, gathering the frame
 //!   on rank 0; [`ready_together`] is the bounded meeting before it. `distributed`: one
 //!   rank of `voltile render --distributed` ([`SortLastRank`]: the level, the kd split, this
 //!   rank's brick read alone through the frame service, [`composite_bricks`]).
@@ -58,4 +58,6 @@ pub use frame_loop::{
 pub use layout::{Output, Screen, StereoMode, Tile, TileView, Wall, join_strips, pack_eyes};
 #[cfg(feature = "mpi")]
 pub use mpi_fabric::MpiFabric;
-pub use sortlast::{Meeting, ReadyReport, SwapStats, binary_swap, ready_together};
+pub use sortlast::{
+    DEFAULT_RADIX, Meeting, ReadyReport, SwapStats, composite_radix_k, radix_rounds, ready_together,
+};

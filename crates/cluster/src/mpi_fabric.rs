@@ -204,27 +204,60 @@ impl Fabric for MpiFabric {
         }
     }
 
-    /// The send posted first, then both polled until `timeout`.
-    fn exchange(&self, peer: usize, bytes: &[u8], timeout: Duration) -> Result<Vec<u8>, WallError> {
-        let p = self.peer(peer)?;
+    /// Every send posted first, then the sends and the receives polled until `timeout`.
+    fn exchange(
+        &self,
+        sends: &[(usize, &[u8])],
+        from: &[usize],
+        timeout: Duration,
+    ) -> Result<Vec<Vec<u8>>, WallError> {
+        let to: Vec<_> = sends
+            .iter()
+            .map(|&(peer, _)| self.peer(peer))
+            .collect::<Result<_, _>>()?;
+        let sources: Vec<_> = from
+            .iter()
+            .map(|&peer| self.peer(peer))
+            .collect::<Result<_, _>>()?;
         let deadline = Instant::now() + timeout;
         mpi::request::scope(|scope| {
-            let mut req = Some(p.immediate_send_with_tag(scope, bytes, TAG_P2P));
-            let mut got: Option<Vec<u8>> = None;
+            let mut reqs: Vec<_> = to
+                .iter()
+                .zip(sends)
+                .map(|(p, (_, bytes))| Some(p.immediate_send_with_tag(scope, *bytes, TAG_P2P)))
+                .collect();
+            let mut got: Vec<Option<Vec<u8>>> = vec![None; from.len()];
             let done = poll_spinning(Some(deadline), P2P_SPIN, || {
-                req = req.take().and_then(|r| r.test().err());
-                if got.is_none()
-                    && let Some(m) = p.immediate_matched_probe_with_tag(TAG_P2P)
-                {
-                    got = Some(m.matched_receive_vec::<u8>().0);
+                for r in reqs.iter_mut() {
+                    *r = r.take().and_then(|r| r.test().err());
                 }
-                (req.is_none() && got.is_some()).then_some(())
+                for (slot, p) in got.iter_mut().zip(&sources) {
+                    if slot.is_none()
+                        && let Some(m) = p.immediate_matched_probe_with_tag(TAG_P2P)
+                    {
+                        *slot = Some(m.matched_receive_vec::<u8>().0);
+                    }
+                }
+                (reqs.iter().all(Option::is_none) && got.iter().all(Option::is_some)).then_some(())
             });
-            match (done, got) {
-                (Some(()), Some(g)) => Ok(g),
-                // Still inside the scope of the send: the job ends here.
-                _ => self.abort_silent(peer, timeout),
+            if done.is_none() {
+                // The first peer still owed a send or a message; still inside the scope of the
+                // sends: the job ends here.
+                let silent = reqs
+                    .iter()
+                    .zip(sends)
+                    .find(|(r, _)| r.is_some())
+                    .map(|(_, s)| s.0)
+                    .or_else(|| {
+                        from.iter()
+                            .zip(&got)
+                            .find(|(_, g)| g.is_none())
+                            .map(|(p, _)| *p)
+                    })
+                    .unwrap_or(0);
+                self.abort_silent(silent, timeout);
             }
+            Ok(got.into_iter().flatten().collect())
         })
     }
 }

@@ -4,8 +4,8 @@
 //! - [`KdBricks`]: a kd split of a volume into 2^k bricks (every level of the tree cuts every
 //!   node along one axis, the longest, at its middle voxel, so the bricks form a grid of
 //!   `2^kx × 2^ky × 2^kz`), the brick of each rank, and the visibility order from a view
-//!   ([`KdBricks::front_to_back`], and per node [`KdBricks::low_in_front`], which is what
-//!   binary-swap compositing asks at each round).
+//!   ([`KdBricks::front_to_back`], built from [`KdBricks::low_in_front`] per node: the order
+//!   in which radix-k compositing puts the bricks' images together).
 //! - [`render_brick`]: one brick's image. The brick's volume holds its own voxels and a ghost
 //!   layer ([`ghost_voxels`]) so that every sample inside the brick interpolates (and takes its
 //!   gradient from) the same voxels as in the whole volume. Each ray is clipped against the
@@ -32,6 +32,7 @@ use crate::RenderError;
 use crate::raycast::{BrickClip, FramePrep, finish_pixel, render_window_into};
 use crate::scene::{Frame, RenderMode, RenderSettings, Scene, View};
 use crate::volume::Placement;
+use voltile_core::camera::PixelRect;
 use voltile_core::{Dims, Region};
 
 /// The accumulated opacity at which a brick's rays stop: never (opacity stays ≤ 1).
@@ -233,15 +234,20 @@ pub struct PremultipliedImage {
     pub width: u32,
     pub height: u32,
     pub rgba: Vec<f32>,
+    /// The pixels that may hold anything (image coordinates; width or height 0 when none):
+    /// every pixel outside is transparent. A brick's image is its projection's rectangle, so
+    /// compositing need only look there.
+    pub busy: PixelRect,
 }
 
 impl PremultipliedImage {
-    /// A transparent image.
+    /// A transparent image (`busy` the whole image: what it holds is for the caller to write).
     pub fn new(width: u32, height: u32) -> PremultipliedImage {
         PremultipliedImage {
             width,
             height,
             rgba: vec![0.0; width as usize * height as usize * 4],
+            busy: PixelRect::full(width, height),
         }
     }
 
@@ -262,11 +268,15 @@ pub fn finish_into(rgba: &[f32], background: [f32; 4], out: &mut [u8]) {
     const BLOCK: usize = 1 << 16;
     out.par_chunks_mut(BLOCK)
         .zip(rgba.par_chunks(BLOCK))
-        .for_each(|(out, rgba)| {
-            for (px, c) in out.chunks_exact_mut(4).zip(rgba.chunks_exact(4)) {
-                px.copy_from_slice(&finish_pixel([c[0], c[1], c[2], c[3]], background));
-            }
-        });
+        .for_each(|(out, rgba)| finish_span(rgba, background, out));
+}
+
+/// [`finish_into`] on this thread alone (for short spans, where handing work to the thread
+/// pool costs more than it saves).
+pub fn finish_span(rgba: &[f32], background: [f32; 4], out: &mut [u8]) {
+    for (px, c) in out.chunks_exact_mut(4).zip(rgba.chunks_exact(4)) {
+        px.copy_from_slice(&finish_pixel([c[0], c[1], c[2], c[3]], background));
+    }
 }
 
 /// `front` ← `front` over `back` (premultiplied RGBA, four values per pixel, equal lengths):
@@ -351,6 +361,16 @@ pub fn render_brick(
     let win = view.window;
     let mut img = PremultipliedImage::new(win.width, win.height);
     render_window_into(&prep, &mut img.rgba);
+    // Rays outside the projection of the brick's busy cells end as they began.
+    let (x0, y0, x1, y1) = prep.screen_bounds();
+    let clip = |lo: i64, hi: i64, start: u32, len: u32| -> (u32, u32) {
+        let a = lo.max(start as i64).min(start as i64 + len as i64);
+        let b = hi.saturating_add(1).max(a).min(start as i64 + len as i64);
+        ((a - start as i64) as u32, (b - a) as u32)
+    };
+    let (bx, bw) = clip(x0, x1, win.x, win.width);
+    let (by, bh) = clip(y0, y1, win.y, win.height);
+    img.busy = PixelRect::new(bx, by, bw, bh);
     Ok(img)
 }
 
@@ -466,17 +486,20 @@ mod tests {
         ]
     }
 
-    /// The composite of every brick front to back, finished over the background.
+    /// The composite of every brick front to back, finished over the background, and how
+    /// many bricks' images said that less than the whole window may hold anything (every
+    /// pixel outside an image's `busy` rectangle is checked to be transparent).
     fn sort_last(
         v: &Volume<u8>,
         pl: Placement,
         settings: &RenderSettings,
         view: &View,
         n: usize,
-    ) -> Frame {
+    ) -> (Frame, usize) {
         let kd = KdBricks::new(v.dims(), pl, n).unwrap();
         let order = kd.front_to_back(view);
         let mut acc = PremultipliedImage::new(view.window.width, view.window.height);
+        let mut tight = 0;
         for &b in &order {
             let vol = crop(v, kd.ghosted(b, ghost_voxels(settings)), pl);
             let scene = Scene {
@@ -485,9 +508,20 @@ mod tests {
                 settings: settings.clone(),
             };
             let img = render_brick(&scene, view, &kd, b).unwrap();
+            let r = img.busy;
+            let w = img.width as usize;
+            for (i, px) in img.rgba.chunks_exact(4).enumerate() {
+                let (x, y) = ((i % w) as u32, (i / w) as u32);
+                let inside = x >= r.x && x < r.x + r.width && y >= r.y && y < r.y + r.height;
+                assert!(
+                    inside || px == [0.0; 4],
+                    "brick {b}: pixel ({x}, {y}) outside {r:?}"
+                );
+            }
+            tight += usize::from(r.pixels() < view.window.pixels());
             composite_over(&mut acc.rgba, &img.rgba);
         }
-        acc.finish(settings.background)
+        (acc.finish(settings.background), tight)
     }
 
     fn max_difference(a: &Frame, b: &Frame) -> u8 {
@@ -527,6 +561,7 @@ mod tests {
             cases.push((format!("clipped, 1.7 samples, shading {shading}"), s));
         }
         let mut visible = 0;
+        let mut tight = 0;
         for (name, s) in &cases {
             for (vname, view) in views(d, pl) {
                 let scene = Scene {
@@ -537,14 +572,17 @@ mod tests {
                 let single = crate::render(&scene, &view).unwrap();
                 visible += single.pixels.chunks(4).filter(|p| p[0] > 40).count();
                 for n in [1, 2, 4, 8] {
-                    let composite = sort_last(&v, pl, s, &view, n);
+                    let (composite, t) = sort_last(&v, pl, s, &view, n);
+                    tight += t;
                     let diff = max_difference(&single, &composite);
                     assert!(diff <= 1, "{name}, {vname}, {n} bricks: differs by {diff}");
                 }
             }
         }
-        // Guard against a vacuous pass: the images show the data.
+        // Guard against a vacuous pass: the images show the data, and most bricks' images
+        // name a rectangle smaller than the window.
         assert!(visible > 5000, "{visible}");
+        assert!(tight > 100, "{tight}");
     }
 
     /// A brick's rays in packets of eight (AVX2 / AVX-512, the fast path for scenes without

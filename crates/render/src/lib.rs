@@ -33,7 +33,7 @@ mod volume;
 
 pub use brick::{
     KdBricks, MAX_BRICKS, NO_EARLY_TERMINATION, PremultipliedImage, composite_over,
-    composite_under, finish_into, ghost_voxels, render_brick,
+    composite_under, finish_into, finish_span, ghost_voxels, render_brick,
 };
 pub use quality::{AdaptiveQuality, progressive_sequence};
 pub use scene::{

@@ -110,7 +110,7 @@ pub(super) fn run(
         let brick = rendered?;
         let t0 = Instant::now();
         let (frame, stats) =
-            voltile_cluster::composite_bricks(fabric.as_ref(), brick, a.rank_timeout)?;
+            voltile_cluster::composite_bricks(fabric.as_ref(), brick, a.radix, a.rank_timeout)?;
         let composite_ms = t0.elapsed().as_secs_f64() * 1e3;
         if let Some(frame) = frame {
             voltile_view::save_png(&frame, path)
