@@ -83,6 +83,13 @@ pub struct WallArgs {
     /// Milliseconds the scene must stay quiet after an interactive frame before it is refined.
     #[arg(long, value_name = "MS", default_value_t = 150)]
     pub refine_after_ms: u64,
+    /// Sort-last (data-parallel; a power of two of ranks): every rank reads and ray casts only
+    /// its brick of the level drawn, for every tile, and the bricks are composited onto each
+    /// tile's display rank (radix-k). For data no one rank should hold. Composite mode, no
+    /// lens, no overlays, no cut faces or slices in the view; always at image scale 1 (while
+    /// the scene changes, fewer samples per voxel instead), early ray termination off.
+    #[arg(long)]
+    pub distributed: bool,
     /// Seconds the master waits for the server of `--scene` to accept and welcome it.
     #[arg(long, value_name = "SECONDS", default_value = "10", value_parser = seconds)]
     pub connect_timeout: Duration,
@@ -454,6 +461,7 @@ pub fn run(a: WallArgs, quiet: bool) -> Result<()> {
             refine_after: Duration::from_millis(a.refine_after_ms),
             exit_after_revision: a.exit_after_revision,
             max_presents: a.max_presents,
+            distributed: a.distributed,
         },
     )?;
     if !quiet && fabric.rank() == 0 {

@@ -749,6 +749,93 @@ fn sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks() {
     assert!(max_channel_difference(&Image::read(&et), &unshaded) > 1);
 }
 
+/// `voltile wall --distributed`: a 2×2 wall with mullions on 4 ranks, each rank rendering its
+/// brick for every tile and the bricks composited onto each tile's display rank. Every tile
+/// equals its rectangle of one sort-last render of the whole virtual frame by a job of one
+/// (which `sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks` ties to the
+/// single-process render), within one level per channel; a scene with a lens is refused on
+/// every rank with the reason, and no tile is presented.
+#[test]
+fn a_distributed_wall_composites_every_tile_onto_its_display_rank() {
+    let d = data();
+    let plain = plain_scene(&d, "plain");
+    let (tw, th, mx, my) = (48, 36, 6, 4);
+    let wall = wall_file(&d, "2x2-dist", &grid(2, 2, tw, th, mx, my, "mono"));
+    let frames = d.dir.path().join("mpi-dist");
+    let args = [
+        "wall",
+        s(&wall),
+        "--scene-file",
+        s(&plain),
+        "--frames",
+        s(&frames),
+        "--store",
+        s(&d.store),
+        "--distributed",
+    ];
+    let out = mpirun(4, &args);
+    let log = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{log}");
+    let (fw, fh) = (2 * tw + mx, 2 * th + my);
+    let truth_png = d.dir.path().join("dist-full.png");
+    let size = format!("{fw}x{fh}");
+    let out = mpirun(
+        1,
+        &[
+            "render",
+            "--scene",
+            s(&plain),
+            "--size",
+            &size,
+            "--store",
+            s(&d.store),
+            "--distributed",
+            "-o",
+            s(&truth_png),
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let full = Image::read(&truth_png);
+    assert!(full.lit() > (fw * fh / 20) as usize, "the picture is blank");
+    let mut tiles = Vec::new();
+    for (rank, (r, c)) in [(0, 0), (0, 1), (1, 0), (1, 1)].into_iter().enumerate() {
+        let id = format!("r{r}c{c}");
+        let line = format!("wall rank {rank}/4: presented revision 3 as frame 0000 (tiles: {id})");
+        assert!(log.contains(&line), "no {line:?} in\n{log}");
+        let tile = Image::read(&frames.join(format!("tile-{id}/frame_0000.png")));
+        let want = full.crop(c * (tw + mx), r * (th + my), tw, th);
+        let diff = max_channel_difference(&want, &tile);
+        assert!(diff <= 1, "tile {id} differs by {diff} levels\n{log}");
+        tiles.push(tile);
+    }
+    // The tiles show different parts of the picture.
+    assert!(tiles.windows(2).all(|t| t[0] != t[1]));
+
+    let lens = scene(&d, "lens", false);
+    let frames = d.dir.path().join("mpi-dist-lens");
+    let out = mpirun(
+        4,
+        &[
+            "wall",
+            s(&wall),
+            "--scene-file",
+            s(&lens),
+            "--frames",
+            s(&frames),
+            "--store",
+            s(&d.store),
+            "--distributed",
+        ],
+    );
+    let log = failed(&out);
+    assert!(log.contains("lens"), "{log}");
+    assert!(!frames.join("tile-r0c0/frame_0000.png").exists(), "{log}");
+}
+
 /// A rank that dies after the ranks met, while the others composite, ends the job (mpirun
 /// names it); one that hangs there is named by its partner after --rank-timeout and the job
 /// is aborted. Neither leaves a rank waiting: both jobs end, non-zero, within a minute. A

@@ -54,7 +54,8 @@ pub struct RenderedBrick {
 }
 
 impl SortLastRank {
-    /// Rank `rank` of a job of `ranks` (a power of two) drawing `state`'s dataset: at the
+    /// Rank `rank` of a job of `ranks` (a power of two) drawing `state`'s dataset (a state
+    /// with a lens is refused): at the
     /// state's fixed level, or on `auto` the finest level whose largest brick (with two voxels
     /// of ghost layer) fits the service's context budget (so a level too large for any one
     /// process is drawn by enough ranks).
@@ -64,6 +65,13 @@ impl SortLastRank {
         rank: usize,
         ranks: usize,
     ) -> Result<SortLastRank, ViewError> {
+        if state.lens.is_some() {
+            return Err(ViewError::Invalid(
+                "a sort-last render draws one level of the whole volume: the scene's lens \
+                 cannot be shown (give a scene without one)"
+                    .into(),
+            ));
+        }
         let ds = service.open_scene("frame", state)?;
         let info = ds.info();
         let nlev = info.levels.len();
@@ -175,12 +183,13 @@ impl SortLastRank {
 }
 
 /// Composites every rank's brick by radix-k in groups of at most `radix` ranks
-/// ([`crate::radix_rounds`]; each wait at most `timeout`): the frame on rank 0 (finished over
-/// the background), `None` on the others, and this rank's bytes sent.
+/// ([`crate::radix_rounds`]; each wait at most `timeout`): the frame on rank `display`
+/// (finished over the background), `None` on the others, and this rank's bytes sent.
 pub fn composite_bricks(
     fabric: &dyn Fabric,
     brick: RenderedBrick,
     radix: usize,
+    display: usize,
     timeout: Duration,
 ) -> Result<(Option<Frame>, SwapStats), WallError> {
     composite_radix_k(
@@ -188,6 +197,7 @@ pub fn composite_bricks(
         brick.image,
         &brick.order,
         radix,
+        display,
         brick.background,
         timeout,
     )

@@ -16,8 +16,9 @@
 //! for `refine_after`, the same revision is refined up the progressive sequence to full quality.
 //! A revision that arrives on a quiet wall renders at full quality at once.
 
-use crate::layout::{Output, Tile, Wall, join_strips};
-use crate::{Fabric, WallError};
+use crate::layout::{Output, Tile, Wall, join_strips, pack_eyes};
+use crate::sortlast::{DEFAULT_RADIX, ReadyReport, ready_together};
+use crate::{Fabric, SortLastRank, WallError, composite_bricks};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -153,6 +154,10 @@ pub struct RankSettings<'a> {
     pub exit_after_revision: Option<u64>,
     /// The master stops after this many presents.
     pub max_presents: Option<u64>,
+    /// Sort-last: every rank renders its brick of the volume for every tile, and the bricks
+    /// are composited onto each tile's display rank ([`composite_tiles`]) instead of each rank
+    /// rendering its own tiles from all of the data.
+    pub distributed: bool,
 }
 
 impl<'a> RankSettings<'a> {
@@ -168,6 +173,7 @@ impl<'a> RankSettings<'a> {
             refine_after: Duration::from_millis(150),
             exit_after_revision: None,
             max_presents: None,
+            distributed: false,
         }
     }
 }
@@ -446,9 +452,25 @@ pub fn run_rank(
             rank,
             ..RankTimings::default()
         };
-        let rendered = service_for(&state)
-            .map_err(|why| WallError::Data { rank, why })
-            .and_then(|frames| {
+        let service = service_for(&state).map_err(|why| WallError::Data { rank, why });
+        let (rendered, strips_ms) = if settings.distributed {
+            let t_strips = Instant::now();
+            let rendered = composite_tiles(
+                wall,
+                fabric,
+                service,
+                &state,
+                quality,
+                timeout(slowest_ms),
+                &mut timings,
+            )?;
+            // Compositing is the transfer; reading and rendering are counted apart.
+            let all_ms = t_strips.elapsed().as_secs_f64() * 1e3;
+            let composite_ms = (all_ms - timings.read_ms - timings.render_ms).max(0.0);
+            timings.transfer_ms += composite_ms;
+            (rendered, composite_ms)
+        } else {
+            let rendered = service.and_then(|frames| {
                 render_tiles(
                     wall,
                     rank,
@@ -461,12 +483,14 @@ pub fn run_rank(
                     &mut timings,
                 )
             });
-        // The strips of tiles shared by several ranks go to the tile's display rank, even
-        // when this rank could not render (it sends why), so that no rank waits in vain.
-        let t_strips = Instant::now();
-        let rendered = join_tiles(wall, fabric, rank, rendered, timeout(0.0))?;
-        let strips_ms = t_strips.elapsed().as_secs_f64() * 1e3;
-        timings.transfer_ms += strips_ms;
+            // The strips of tiles shared by several ranks go to the tile's display rank, even
+            // when this rank could not render (it sends why), so that no rank waits in vain.
+            let t_strips = Instant::now();
+            let rendered = join_tiles(wall, fabric, rank, rendered, timeout(0.0))?;
+            let strips_ms = t_strips.elapsed().as_secs_f64() * 1e3;
+            timings.transfer_ms += strips_ms;
+            (rendered, strips_ms)
+        };
         // Each picture made ready for its output before the barrier (a PNG written under a
         // temporary name, a window's picture converted), so that presenting after it is only
         // the swap: a rename, a copy to the screen.
@@ -838,6 +862,81 @@ fn join_tiles<'t>(
         })
         .collect();
     out.sort_by_key(|(t, _)| wall.tiles.iter().position(|w| w.id == t.id));
+    Ok(Ok(out))
+}
+
+/// The pictures this rank presents, sort-last: every rank renders its brick of the scene's
+/// level ([`SortLastRank`]) for every eye of every tile (composite mode at image scale 1
+/// without overlays, early ray termination off: what a brick can draw; the quality's samples
+/// per voxel), the ranks meet ([`ready_together`]: one rank that could not render fails every
+/// rank's frame with its reason), then each tile's eyes are composited by radix-k onto the
+/// tile's display rank, tile by tile in the wall's order, and packed there. Adds reading and
+/// rendering to `timings`. An `Err` is a failure of the fabric (the job ends).
+fn composite_tiles<'t>(
+    wall: &'t Wall,
+    fabric: &dyn Fabric,
+    service: Result<Arc<FrameService>, WallError>,
+    state: &SceneState,
+    quality: Quality,
+    timeout: Duration,
+    timings: &mut RankTimings,
+) -> Result<Pictures<'t>, WallError> {
+    let (rank, world) = (fabric.rank(), fabric.size());
+    let mut st = state.clone();
+    st.quality.samples_per_voxel = quality.samples_per_voxel;
+    let failed = |tile: &str, source| WallError::Render {
+        rank,
+        tile: tile.to_string(),
+        source,
+    };
+    let mut volume_bytes = 0;
+    let rendered = service.and_then(|frames| {
+        let sl = SortLastRank::new(&frames, &st, rank, world).map_err(|e| failed("(all)", e))?;
+        let mut bricks = Vec::new();
+        for tile in &wall.tiles {
+            for v in wall.views(tile) {
+                let b = sl
+                    .render(&frames, &st, &v.view)
+                    .map_err(|e| failed(&tile.id, e))?;
+                timings.read_ms += b.read_ms;
+                timings.render_ms += b.render_ms;
+                volume_bytes = volume_bytes.max(b.volume_bytes);
+                bricks.push(b);
+            }
+        }
+        Ok(bricks)
+    });
+    let report = ReadyReport {
+        error: rendered.as_ref().err().map(|e| e.to_string()),
+        read_ms: timings.read_ms,
+        render_ms: timings.render_ms,
+        volume_bytes,
+    };
+    match ready_together(fabric, report, timeout) {
+        Ok(_) => {}
+        // Every rank knows; the barrier after this stops the wall with it.
+        Err(e @ WallError::Failed { .. }) => return Ok(Err(rendered.err().unwrap_or(e))),
+        Err(e) => return Err(e),
+    }
+    let mut bricks = match rendered {
+        Ok(b) => b.into_iter(),
+        Err(e) => return Ok(Err(e)),
+    };
+    let mut out = Vec::new();
+    for tile in &wall.tiles {
+        let mut eyes = Vec::new();
+        for _ in tile.mode.eyes() {
+            let Some(b) = bricks.next() else {
+                return Err(WallError::Fabric("fewer bricks than views".into()));
+            };
+            let (frame, _) =
+                composite_bricks(fabric, b, DEFAULT_RADIX, tile.display_rank(), timeout)?;
+            eyes.extend(frame);
+        }
+        if tile.display_rank() == rank {
+            out.push((tile, pack_eyes(tile.mode, eyes)));
+        }
+    }
     Ok(Ok(out))
 }
 

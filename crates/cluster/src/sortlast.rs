@@ -294,9 +294,10 @@ pub fn radix_rounds(size: usize, radix: usize) -> Vec<usize> {
     rounds
 }
 
-/// Radix-k compositing of this rank's brick image (see the module notes); on rank 0 the
-/// whole composited frame, each pixel put over the straight RGBA `background` (every rank
-/// finishes its own piece, and the pieces travel to rank 0 as RGBA8), `None` on the others.
+/// Radix-k compositing of this rank's brick image (see the module notes); on rank `display`
+/// the whole composited frame, each pixel put over the straight RGBA `background` (every rank
+/// finishes its own piece, and the pieces travel to `display` as RGBA8), `None` on the
+/// others.
 /// `order`: the bricks front to back ([`voltile_render::KdBricks::front_to_back`]; rank `r`
 /// holds brick `r`), `radix`: the largest group ([`radix_rounds`]). The job's size must be a
 /// power of two and `order` a permutation of its ranks, every image of the same size. A wait
@@ -307,10 +308,16 @@ pub fn composite_radix_k(
     image: PremultipliedImage,
     order: &[usize],
     radix: usize,
+    display: usize,
     background: [f32; 4],
     timeout: Duration,
 ) -> Result<(Option<Frame>, SwapStats), WallError> {
     let (rank, size) = (fabric.rank(), fabric.size());
+    if display >= size {
+        return Err(WallError::Fabric(format!(
+            "sort-last compositing onto rank {display} of a job of {size}"
+        )));
+    }
     let (w, h) = (image.width, image.height);
     let rounds = radix_rounds(size, radix);
     let (image, busy, (lo, hi), mut stats) =
@@ -331,12 +338,12 @@ pub fn composite_radix_k(
         );
     }
     let gather_wait = timeout * (rounds.len() as u32 + 1);
-    if rank != 0 {
+    if rank != display {
         let mut msg = Vec::with_capacity(8 + piece.len());
         msg.extend_from_slice(&(a as u64).to_le_bytes());
         msg.extend_from_slice(&piece);
         stats.bytes_sent += msg.len() as u64;
-        fabric.send(0, &msg, gather_wait)?;
+        fabric.send(display, &msg, gather_wait)?;
         return Ok((None, stats));
     }
     let mut out = Frame::new(w, h);
@@ -345,7 +352,7 @@ pub fn composite_radix_k(
     }
     out.pixels[a * 4..b * 4].copy_from_slice(&piece);
     let npx = w as usize * h as usize;
-    for from in 1..size {
+    for from in (0..size).filter(|&r| r != display) {
         let got = fabric.receive(from, gather_wait)?;
         let (lo, hi) = final_range(from, &rounds, npx);
         let start = got
@@ -788,13 +795,23 @@ mod tests {
                     ends.sort();
                     assert_eq!(ends.first().map(|e| e.0), Some(0));
                     assert!(ends.windows(2).all(|e| e[0].1 == e[1].0), "{ends:?}");
+                    // Gathered on the last rank (a wall tile's display rank may be any).
+                    let display = n - 1;
                     let ranks = job(n);
                     let frames: Vec<Option<Frame>> = std::thread::scope(|s| {
                         let hs: Vec<_> = ranks
                             .iter()
                             .map(|f| {
                                 s.spawn(move || {
-                                    composite_radix_k(f, image(f.rank, w, h), order, radix, BG, t)
+                                    composite_radix_k(
+                                        f,
+                                        image(f.rank, w, h),
+                                        order,
+                                        radix,
+                                        display,
+                                        BG,
+                                        t,
+                                    )
                                 })
                             })
                             .collect();
@@ -802,8 +819,8 @@ mod tests {
                             .map(|h| h.join().unwrap().unwrap().0)
                             .collect()
                     });
-                    assert!(frames.iter().skip(1).all(Option::is_none));
-                    let got = frames[0].as_ref().unwrap();
+                    assert!(frames[..display].iter().all(Option::is_none));
+                    let got = frames[display].as_ref().unwrap();
                     let want = truth.finish(BG);
                     let off = got
                         .pixels
@@ -846,7 +863,7 @@ mod tests {
                 .filter(|f| f.rank != 3)
                 .map(|f| {
                     s.spawn(move || {
-                        composite_radix_k(f, image(f.rank, 8, 4), &[2, 3, 0, 1], 2, BG, t)
+                        composite_radix_k(f, image(f.rank, 8, 4), &[2, 3, 0, 1], 2, 0, BG, t)
                             .map(|_| ())
                             .unwrap_err()
                             .to_string()
@@ -869,7 +886,7 @@ mod tests {
                 .filter(|f| f.rank != 3)
                 .map(|f| {
                     s.spawn(move || {
-                        composite_radix_k(f, image(f.rank, 8, 4), &[2, 3, 0, 1], 4, BG, t)
+                        composite_radix_k(f, image(f.rank, 8, 4), &[2, 3, 0, 1], 4, 0, BG, t)
                             .map(|_| ())
                             .unwrap_err()
                             .to_string()

@@ -27,16 +27,7 @@ pub(super) fn run(
 ) -> Result<()> {
     let fabric = crate::cmd_wall::fabric()?;
     let (rank, size) = (fabric.rank(), fabric.size());
-    let setup = (|| -> Result<SortLastRank> {
-        if state.lens.is_some() {
-            bail!(
-                "--distributed draws one level of the whole volume: the scene's lens cannot be \
-                 shown (give a scene without one)"
-            );
-        }
-        Ok(SortLastRank::new(frames, state, rank, size)?)
-    })()
-    .map_err(|e| format!("{e:#}"));
+    let setup = SortLastRank::new(frames, state, rank, size).map_err(|e| format!("{e:#}"));
     let sl = voltile_cluster::start_together(fabric.as_ref(), setup)?;
     if rank == 0 && !quiet {
         let b = sl.brick();
@@ -110,7 +101,7 @@ pub(super) fn run(
         let brick = rendered?;
         let t0 = Instant::now();
         let (frame, stats) =
-            voltile_cluster::composite_bricks(fabric.as_ref(), brick, a.radix, a.rank_timeout)?;
+            voltile_cluster::composite_bricks(fabric.as_ref(), brick, a.radix, 0, a.rank_timeout)?;
         let composite_ms = t0.elapsed().as_secs_f64() * 1e3;
         if let Some(frame) = frame {
             voltile_view::save_png(&frame, path)

@@ -89,6 +89,28 @@ pub fn scene(d: &Data, name: &str, orthographic: bool) -> PathBuf {
     path
 }
 
+/// Writes a scene of `b` without a lens or clip planes (what a sort-last render can draw):
+/// the `hot` preset, shaded, an orbited camera.
+pub fn plain_scene(d: &Data, name: &str) -> PathBuf {
+    let store = voltile_store::Store::open(&d.store).unwrap();
+    let i = store.info("b").unwrap();
+    let mut st = SceneState::for_dataset(&i.name, i.dims, i.spacing, i.time_steps, i.value_range);
+    let events = r#"[
+        {"type":"set-preset","preset":"hot"},
+        {"type":"set-lens","region":null},
+        {"type":"orbit","dx_degrees":35,"dy_degrees":-15}
+    ]"#;
+    let events: Vec<SceneEvent> = serde_json::from_str(events).unwrap();
+    for e in &events {
+        st.apply(e).unwrap();
+    }
+    assert!(st.lens.is_none() && st.clip_planes.is_empty());
+    let path = d.dir.path().join(format!("{name}.json"));
+    let doc = serde_json::json!({"id": name, "rev": 3, "state": st});
+    std::fs::write(&path, doc.to_string()).unwrap();
+    path
+}
+
 /// Writes a wall file.
 pub fn wall_file(d: &Data, name: &str, text: &str) -> PathBuf {
     let path = d.dir.path().join(format!("{name}.toml"));
