@@ -32,6 +32,7 @@ mod first;
 mod gate;
 mod locks;
 pub mod movie;
+mod partial;
 mod pool;
 mod prefetch;
 mod seen;

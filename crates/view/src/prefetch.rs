@@ -17,6 +17,7 @@
 
 use crate::ViewError;
 use crate::cache::VolumeCache;
+use crate::partial::{PartialRead, slab_order};
 use crate::service::{FrameService, scene_overlays, settings};
 use crate::source::SourceDataset;
 use std::sync::Arc;
@@ -165,7 +166,7 @@ impl FrameService {
             let step = || self.gate().wait_idle(&|| !wanted(t));
             let mut fresh = false;
             for &(level, region) in &targets {
-                match self.build_ahead(ds, level, t, region, &|| wanted(t), true)? {
+                match self.build_ahead(ds, level, t, region, &|| wanted(t), Ahead::Prefetch)? {
                     Some(_) => {
                         built += 1;
                         fresh = true;
@@ -196,12 +197,13 @@ impl FrameService {
         Ok(built)
     }
 
-    /// Builds one render volume ahead of the frames that will want it: a level (`region`
+    /// Builds one render volume ahead of the frames that will want it (for `reader`): a level (`region`
     /// `None`: all of it) of step `t`, unless it is cached or being loaded. The key is claimed
     /// in the cache first, so a frame that needs it meanwhile waits for this read instead of
-    /// reading it again. Read in slabs; before each, `gated` work waits until no frame is in
+    /// reading it again. Read in slabs; before each, a prefetch waits until no frame is in
     /// progress (the frame gate), unless a frame is waiting for this very volume, and the read
-    /// is given up once nobody waits and `wanted()` says no more. `Some` when this call built
+    /// is given up once nobody waits and `wanted()` says no more. With `partial`, frames may
+    /// show the slabs read so far meanwhile ([`crate::partial`]). `Some` when this call built
     /// it.
     pub(crate) fn build_ahead(
         &self,
@@ -210,8 +212,9 @@ impl FrameService {
         t: u64,
         region: Option<Region>,
         wanted: &dyn Fn() -> bool,
-        gated: bool,
+        reader: Ahead,
     ) -> Result<Option<Arc<RenderVolume>>, ViewError> {
+        let gated = reader == Ahead::Prefetch;
         let key = FrameService::key(ds, level, t, region);
         let cache: &VolumeCache = self.volumes();
         let Some(li) = ds.info().level(level) else {
@@ -231,7 +234,9 @@ impl FrameService {
                 }
         };
         let prev = region.and_then(|_| cache.best_overlap(&key));
-        let Some(vol) = read_cooperatively(ds, level, t, r, prev, &go)? else {
+        let partial = (reader == Ahead::ViewLens)
+            .then(|| self.partials.start(key.clone(), ds.info().voxel_type, r));
+        let Some(vol) = read_cooperatively(ds, level, t, r, prev, &go, partial)? else {
             tracing::trace!(region = %r, t, "prefetch given up while reading");
             return Ok(None);
         };
@@ -268,7 +273,8 @@ impl FrameService {
             };
             let t0 = Instant::now();
             let step = || self.gate().wait_idle(&|| !wanted(&lens));
-            let Some(lens_vol) = self.build_ahead(ds, ll, t, Some(lr), &|| wanted(&lens), true)?
+            let Some(lens_vol) =
+                self.build_ahead(ds, ll, t, Some(lr), &|| wanted(&lens), Ahead::Prefetch)?
             else {
                 continue;
             };
@@ -292,9 +298,21 @@ impl FrameService {
     }
 }
 
-/// Reads region `lr` of level `ll` in z-slabs one chunk thick (the voxels it shares with
-/// `prev`, the cached region that overlaps it most, are copied from there, the rest read),
-/// calling `step()` before each slab; `None` once `step()` says stop.
+/// Who builds a volume ahead of the frames that want it ([`FrameService::build_ahead`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Ahead {
+    /// A prefetch: before each slab it waits until no frame is in progress (the frame gate).
+    Prefetch,
+    /// A view's own lens on a slow link: not gated, and frames may show the slabs read so far
+    /// ([`crate::partial`]).
+    ViewLens,
+}
+
+/// Reads region `lr` of level `ll` in z-slabs one chunk thick, the middle slab first and then
+/// outwards ([`slab_order`]; the voxels it shares with `prev`, the cached region that overlaps
+/// it most, are copied from there, the rest read), calling `step()` before each slab; `None`
+/// once `step()` says stop. With `partial`, each slab goes there as it arrives (a frame may
+/// show the run read so far) and the volume comes from there at the end.
 fn read_cooperatively(
     ds: &dyn SourceDataset,
     ll: usize,
@@ -302,25 +320,34 @@ fn read_cooperatively(
     lr: Region,
     prev: Option<(Region, Arc<RenderVolume>)>,
     step: &dyn Fn() -> bool,
+    partial: Option<PartialRead<'_>>,
 ) -> Result<Option<AnyVolume>, ViewError> {
     let thick = ds.info().chunk[2].max(1);
     let ty = ds.info().voxel_type;
     let err = |e: String| ViewError::Internal(format!("lens prefetch of {lr}: {e}"));
     with_voxel_type!(ty, T => {
-        let mut data: Vec<T> = vec![T::default(); lr.voxels() as usize];
         let slice = (lr.dims().x * lr.dims().y) as usize;
-        let mut z = lr.min[2];
-        while z < lr.max[2] {
+        // The whole region here, or with `partial` one slab at a time (the region is there).
+        let mut data: Vec<T> = match partial {
+            None => vec![T::default(); lr.voxels() as usize],
+            Some(_) => Vec::new(),
+        };
+        let mut staging: Vec<T> = Vec::new();
+        for (z, z1) in slab_order(&lr, thick) {
             if !step() {
                 return Ok(None);
             }
-            // Slab ends on chunk boundaries (absolute z), so no chunk is decoded twice.
-            let z1 = ((z / thick + 1) * thick).min(lr.max[2]);
             let mut slab = lr;
             slab.min[2] = z;
             slab.max[2] = z1;
             // The slab's samples are one contiguous run of the region's (z is the slowest).
-            let out = &mut data[(z - lr.min[2]) as usize * slice..(z1 - lr.min[2]) as usize * slice];
+            let out: &mut [T] = match partial {
+                None => &mut data[(z - lr.min[2]) as usize * slice..(z1 - lr.min[2]) as usize * slice],
+                Some(_) => {
+                    staging.resize((z1 - z) as usize * slice, T::default());
+                    &mut staging[..]
+                }
+            };
             match &prev {
                 Some((old, pv)) => {
                     let part = ds.read_reusing(ll, t, &slab, old, pv)?;
@@ -338,9 +365,16 @@ fn read_cooperatively(
                 }
                 None => ds.read_into(ll, t, &slab, bytemuck::cast_slice_mut(out))?,
             }
-            z = z1;
+            if let Some(p) = &partial {
+                p.put(z, z1, bytemuck::cast_slice(out))?;
+            }
         }
-        let v = Volume::from_vec(lr.dims(), data).map_err(|e| err(e.to_string()))?;
-        Ok(Some(AnyVolume::from(v)))
+        match partial {
+            Some(p) => p.finish().map(Some),
+            None => {
+                let v = Volume::from_vec(lr.dims(), data).map_err(|e| err(e.to_string()))?;
+                Ok(Some(AnyVolume::from(v)))
+            }
+        }
     })
 }

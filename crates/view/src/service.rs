@@ -8,6 +8,7 @@
 use crate::ViewError;
 use crate::cache::{VolumeCache, VolumeKey};
 use crate::gate::FrameGate;
+use crate::partial::PartialReads;
 use crate::seen::{ChunkSet, grown_box, read_seen};
 use crate::source::{DataSource, SourceDataset};
 use std::sync::Arc;
@@ -106,6 +107,9 @@ pub struct Rendered {
     pub quality: Quality,
     pub context_level: usize,
     pub lens_level: Option<usize>,
+    /// The voxels of the lens drawn (of `lens_level`): the lens's, or of an incomplete frame
+    /// the part of it that had arrived.
+    pub lens_region: Option<Region>,
     pub timings: StageTimings,
     pub render_seconds: f64,
     /// See [`Drawn::complete`].
@@ -123,6 +127,8 @@ pub struct FrameService {
     /// Render volumes frames found in the cache / had to load or wait for.
     frame_hits: AtomicU64,
     frame_misses: AtomicU64,
+    /// Lens reads in progress that frames may show in part (slow links).
+    pub(crate) partials: PartialReads,
 }
 
 /// How often frames found their render volumes in memory ([`FrameService::frame_cache_stats`]).
@@ -158,6 +164,7 @@ impl FrameService {
             prefetch,
             frame_hits: AtomicU64::new(0),
             frame_misses: AtomicU64::new(0),
+            partials: PartialReads::default(),
         })
     }
 
@@ -175,6 +182,32 @@ impl FrameService {
                     })
             })
             .collect()
+    }
+
+    /// What has arrived of the background read of lens `lr` (level `ll`, step `t`), as a
+    /// render volume of the run of slabs read so far, and that run's region
+    /// ([`crate::partial`]); `None` when no such read is going on or nothing has arrived.
+    pub(crate) fn arrived_lens(
+        &self,
+        ds: &dyn SourceDataset,
+        ll: usize,
+        t: u64,
+        lr: Region,
+    ) -> Option<(Region, Arc<RenderVolume>)> {
+        let (sub, vol) = self.partials.arrived(&Self::key(ds, ll, t, Some(lr)))?;
+        let v = RenderVolume::new(vol, ds.placement(ll, &sub)).ok()?;
+        Some((sub, Arc::new(v)))
+    }
+
+    /// The region that has arrived of the background read of lens `lr` ([`Self::arrived_lens`]).
+    pub(crate) fn arrived_extent(
+        &self,
+        ds: &dyn SourceDataset,
+        ll: usize,
+        t: u64,
+        lr: Region,
+    ) -> Option<Region> {
+        self.partials.extent(&Self::key(ds, ll, t, Some(lr)))
     }
 
     /// Counts a frame's look for one of its volumes in the cache ([`FrameCacheStats`]).
@@ -505,6 +538,7 @@ impl FrameService {
             quality: drawn.quality,
             context_level: drawn.levels.context,
             lens_level: drawn.levels.lens.map(|(l, _)| l),
+            lens_region: drawn.levels.lens.map(|(_, r)| r),
             timings,
             render_seconds: drawn.render_seconds,
             complete: drawn.complete,
@@ -566,11 +600,16 @@ impl FrameService {
             {
                 let cached = self.cached(ds, ll, t, Some(lr));
                 self.count_frame_lookup(cached.is_some());
-                if cached.is_none() {
+                if cached.is_some() {
+                    cached
+                } else {
+                    // What has arrived of a lens read in progress, in front of the context,
+                    // which stands in for the rest; else the context alone.
                     complete = false;
-                    levels.lens = None;
+                    let part = self.arrived_lens(ds, ll, t, lr);
+                    levels.lens = part.as_ref().map(|(sub, _)| (ll, *sub));
+                    part.map(|(_, v)| v)
                 }
-                cached
             }
             Some((ll, lr)) => Some(self.load(ds, ll, t, Some(lr), &mut timings, true)?.0),
             None => None,

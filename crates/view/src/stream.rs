@@ -16,12 +16,16 @@
 //! steps in the same direction.
 //!
 //! On a slow link ([`StreamSettings::lens_wait`]) a frame waits at most that long for a lens
-//! that is not in memory: the lens is read in the background (one read at a time per view), a
-//! frame of the context alone goes out marked incomplete, and the complete frame follows as
-//! soon as the lens has arrived (or the next request is answered instead).
+//! that is not in memory: the lens is read in the background (one read at a time per view),
+//! slab by slab from its middle out, and a frame goes out marked incomplete that shows the
+//! slabs that have arrived as its lens, in front of the coarser context that stands in for the
+//! rest ([`crate::partial`]; the context alone before the first slab). Every `lens_wait` while
+//! more arrives, another such frame; the complete frame follows as soon as the whole lens has
+//! arrived (or the next request is answered instead).
 
 use crate::ViewError;
 use crate::pool::WorkPool;
+use crate::prefetch::Ahead;
 use crate::service::{FrameService, LensNeed, Rendered, encode};
 use std::future::Future;
 use std::pin::Pin;
@@ -114,7 +118,7 @@ async fn lens_in_memory(
             };
             let ds = ds2.as_ref();
             if fs2
-                .build_ahead(ds, ll, t, Some(lr), &wanted, false)?
+                .build_ahead(ds, ll, t, Some(lr), &wanted, Ahead::ViewLens)?
                 .is_none()
                 && wanted()
             {
@@ -133,6 +137,20 @@ async fn lens_in_memory(
         }
     }
     fs.cached(ds.as_ref(), ll, t, Some(lr)).is_some()
+}
+
+/// Whether more of `state`'s lens has arrived from its background read than `drawn`, the
+/// part of it the view's last (incomplete) frame showed ([`crate::partial`]).
+fn lens_arrived_more(fs: &FrameService, state: &SceneState, drawn: Option<Region>) -> bool {
+    let Ok(ds) = fs.open_scene("frame", state) else {
+        return false;
+    };
+    let Some((ll, lr)) = fs.levels(ds.as_ref(), state).lens else {
+        return false;
+    };
+    let t = FrameService::time_step(ds.as_ref(), state);
+    let now = fs.arrived_extent(ds.as_ref(), ll, t, lr);
+    now.is_some() && now != drawn
 }
 
 /// The render time an interactive frame of `state` aims at: the scene's target, or while it
@@ -460,6 +478,7 @@ pub async fn stream_frames(
         }
         // A settled frame at full quality went out as PNG: it is the final frame itself.
         let lens_left_out = lens_need == LensNeed::InMemory && !rendered.complete;
+        let drawn_lens = rendered.lens_region;
         let settled_final =
             settle && interactive == max && rendered.format == FrameFormat::Png && !lens_left_out;
         match rendered.format {
@@ -512,22 +531,38 @@ pub async fn stream_frames(
         }
         if lens_left_out {
             // The lens comes later: the complete frame as soon as it has been read, unless
-            // another request comes first.
+            // another request comes first; meanwhile, every `lens_wait`, a frame showing more
+            // of it when more has arrived.
             let Some(read) = lens_read.as_mut() else {
                 pending = Some(req);
                 continue;
             };
-            tokio::select! {
-                changed = rx.changed() => {
-                    if changed.is_err() {
-                        return;
+            let tick = settings.lens_wait.unwrap_or(Duration::from_millis(100));
+            let mut read_done = false;
+            loop {
+                tokio::select! {
+                    changed = rx.changed() => {
+                        if changed.is_err() {
+                            return;
+                        }
+                        pending = rx.borrow_and_update().clone();
+                        break;
                     }
-                    pending = rx.borrow_and_update().clone();
+                    _ = &mut *read => {
+                        read_done = true;
+                        pending = Some(req);
+                        break;
+                    }
+                    _ = tokio::time::sleep(tick) => {
+                        if lens_arrived_more(&fs, &req.state, drawn_lens) {
+                            pending = Some(req);
+                            break;
+                        }
+                    }
                 }
-                _ = read => {
-                    lens_read = None;
-                    pending = Some(req);
-                }
+            }
+            if read_done {
+                lens_read = None;
             }
             continue;
         }

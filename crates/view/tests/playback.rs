@@ -308,6 +308,8 @@ struct Gated {
 #[derive(Default)]
 struct Gate {
     open: std::sync::Mutex<bool>,
+    /// Reads let through while the gate is shut ([`Gate::allow`]).
+    passes: std::sync::Mutex<u64>,
     opened: std::sync::Condvar,
     running: std::sync::atomic::AtomicU64,
     most: std::sync::atomic::AtomicU64,
@@ -319,13 +321,28 @@ impl Gate {
         *self.open.lock().unwrap() = open;
         self.opened.notify_all();
     }
+    /// Lets `n` more reads through while the gate is shut.
+    fn allow(&self, n: u64) {
+        let _open = self.open.lock().unwrap();
+        *self.passes.lock().unwrap() += n;
+        self.opened.notify_all();
+    }
     fn pass(&self, region: Region) {
         use std::sync::atomic::Ordering::SeqCst;
         let now = self.running.fetch_add(1, SeqCst) + 1;
         self.most.fetch_max(now, SeqCst);
         self.read.lock().unwrap().push(region);
         let mut open = self.open.lock().unwrap();
-        while !*open {
+        loop {
+            if *open {
+                break;
+            }
+            let mut passes = self.passes.lock().unwrap();
+            if *passes > 0 {
+                *passes -= 1;
+                break;
+            }
+            drop(passes);
             let (o, timeout) = self
                 .opened
                 .wait_timeout(open, Duration::from_secs(60))
@@ -476,6 +493,79 @@ async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
     );
     // Rev 3's lens (28 deep from z = 8, chunks of 16): slabs 8..16, 16..32, 32..36.
     assert_eq!(of(24), 3, "rev 3's lens was read whole: {read:?}");
+}
+
+/// On a slow link a lens arrives slab by slab from its middle out, and the frames meanwhile
+/// show what has arrived in front of the coarser context: with one slab let through, the
+/// middle one (z 16..32 of the lens's 8..40, chunks of 16) is read first, and an incomplete
+/// frame follows that equals a quick store's frame of the scene with its lens cut to that
+/// slab; the complete frame, once the rest is let through, equals the quick store's frame of
+/// the whole lens.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lens_on_a_slow_link_arrives_from_its_middle_out_and_frames_show_what_arrived() {
+    let (_root, store) = series();
+    let gate = Arc::new(Gate::default());
+    let gated = Gated {
+        store: store.clone(),
+        gate: gate.clone(),
+    };
+    let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
+    let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    let (show, mut orx) = start_view(&fs, Some(Duration::from_millis(20)));
+    let mut st = lensed(&store, 0, Playback::default());
+    st.quality.adaptive = false;
+    let png = |st: &SceneState| {
+        quick
+            .render(st, &view(), |_| {
+                (
+                    Quality {
+                        image_scale: st.quality.image_scale,
+                        samples_per_voxel: st.quality.samples_per_voxel,
+                    },
+                    voltile_protocol::FrameFormat::Png,
+                )
+            })
+            .unwrap()
+            .image
+    };
+    gate.allow(1);
+    show(&st, 1);
+    let (h, img) = loop {
+        let (h, img) = next_frame(&mut orx, 1).await;
+        assert!(!h.complete, "one slab of three cannot make the lens: {h:?}");
+        if h.lens_level.is_some() {
+            break (h, img);
+        }
+    };
+    assert_eq!(h.lens_level, Some(0));
+    assert_eq!(h.format, voltile_protocol::FrameFormat::Png);
+    let read = gate.read.lock().unwrap().clone();
+    assert_eq!(
+        read.len(),
+        2,
+        "one slab read, the next one blocked: {read:?}"
+    );
+    assert_eq!((read[0].min[2], read[0].max[2]), (16, 32), "{read:?}");
+    let mut cut = st.clone();
+    cut.lens = Some(Region::new([8, 8, 16], [40, 40, 32]));
+    assert!(
+        img == png(&cut),
+        "the frame shows the slab that arrived as its lens"
+    );
+    assert!(img != png(&st), "not the whole lens yet");
+    let mut none = st.clone();
+    none.lens = None;
+    assert!(img != png(&none), "more than the context alone");
+
+    gate.set(true);
+    loop {
+        let (h, img) = next_frame(&mut orx, 1).await;
+        if h.complete {
+            assert!(h.refined && h.lens_level == Some(0), "{h:?}");
+            assert!(img == png(&st), "the complete frame is the whole lens's");
+            break;
+        }
+    }
 }
 
 /// A frame that needs a volume a prefetch is half-way through reading waits for the prefetch
