@@ -197,14 +197,14 @@ impl FrameService {
         Ok(built)
     }
 
-    /// Builds one render volume ahead of the frames that will want it (for `reader`): a level (`region`
-    /// `None`: all of it) of step `t`, unless it is cached or being loaded. The key is claimed
-    /// in the cache first, so a frame that needs it meanwhile waits for this read instead of
-    /// reading it again. Read in slabs; before each, a prefetch waits until no frame is in
-    /// progress (the frame gate), unless a frame is waiting for this very volume, and the read
-    /// is given up once nobody waits and `wanted()` says no more. With `partial`, frames may
-    /// show the slabs read so far meanwhile ([`crate::partial`]). `Some` when this call built
-    /// it.
+    /// Builds one render volume ahead of the frames that will want it, for `reader`: a level
+    /// (`region` `None`: all of it) of step `t`, unless it is cached or being loaded. The key
+    /// is claimed in the cache first, so a frame that needs it meanwhile waits for this read
+    /// instead of reading it again. Read in slabs; before each, a prefetch waits until no frame
+    /// is in progress (the frame gate), unless a frame is waiting for this very volume, and the
+    /// read is given up once nobody waits and `wanted()` says no more. While a view's lens
+    /// ([`Ahead::ViewLens`]) is read, frames may show the slabs read so far
+    /// ([`crate::partial`]). `Some` when this call built it.
     pub(crate) fn build_ahead(
         &self,
         ds: &dyn SourceDataset,
