@@ -855,23 +855,28 @@ mod tests {
     /// for ever; a rank whose brick failed stops every rank with its message.
     #[test]
     fn a_silent_rank_is_named_and_a_failed_one_stops_all() {
-        let ranks = job(4);
         let t = Duration::from_millis(300);
-        let errs: Vec<String> = std::thread::scope(|s| {
-            let handles: Vec<_> = ranks
-                .iter()
-                .filter(|f| f.rank != 3)
-                .map(|f| {
-                    s.spawn(move || {
-                        composite_radix_k(f, image(f.rank, 8, 4), &[2, 3, 0, 1], 2, 0, BG, t)
-                            .map(|_| ())
-                            .unwrap_err()
-                            .to_string()
+        // The errors of ranks 0, 1 and 2 of a job of 4 whose rank 3 never composites.
+        let without_rank_3 = |radix: usize| -> Vec<String> {
+            let ranks = job(4);
+            std::thread::scope(|s| {
+                let handles: Vec<_> = ranks
+                    .iter()
+                    .filter(|f| f.rank != 3)
+                    .map(|f| {
+                        s.spawn(move || {
+                            let img = image(f.rank, 8, 4);
+                            composite_radix_k(f, img, &[2, 3, 0, 1], radix, 0, BG, t)
+                                .map(|_| ())
+                                .unwrap_err()
+                                .to_string()
+                        })
                     })
-                })
-                .collect();
-            handles.into_iter().map(|h| h.join().unwrap()).collect()
-        });
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap()).collect()
+            })
+        };
+        let errs = without_rank_3(2);
         // Rank 2 waited for rank 3 in round 0; ranks 0 and 1 then waited for rank 2.
         assert!(
             errs[2].contains("rank 2: rank 3 did not answer within 0.3 s"),
@@ -879,22 +884,7 @@ mod tests {
         );
         assert!(errs[0].contains("rank 0: rank 1") || errs[0].contains("rank 0: rank 2"));
         // In one round of four (direct send), every rank waits on rank 3 and names it.
-        let ranks = job(4);
-        let errs: Vec<String> = std::thread::scope(|s| {
-            let handles: Vec<_> = ranks
-                .iter()
-                .filter(|f| f.rank != 3)
-                .map(|f| {
-                    s.spawn(move || {
-                        composite_radix_k(f, image(f.rank, 8, 4), &[2, 3, 0, 1], 4, 0, BG, t)
-                            .map(|_| ())
-                            .unwrap_err()
-                            .to_string()
-                    })
-                })
-                .collect();
-            handles.into_iter().map(|h| h.join().unwrap()).collect()
-        });
+        let errs = without_rank_3(4);
         for (r, e) in errs.iter().enumerate() {
             assert!(
                 e.contains(&format!("rank {r}: rank 3 did not answer")),

@@ -383,6 +383,21 @@ impl SourceDataset for GatedDataset {
     }
 }
 
+/// The final frame of `state` from `fs` as the loop sends it: full quality, PNG.
+fn final_png(fs: &FrameService, st: &SceneState) -> Vec<u8> {
+    fs.render(st, &view(), |_| {
+        (
+            Quality {
+                image_scale: st.quality.image_scale,
+                samples_per_voxel: st.quality.samples_per_voxel,
+            },
+            voltile_protocol::FrameFormat::Png,
+        )
+    })
+    .unwrap()
+    .image
+}
+
 /// The next frame of revision `rev` (earlier revisions' frames are skipped).
 async fn next_frame(
     out: &mut mpsc::Receiver<FrameOut>,
@@ -420,23 +435,9 @@ async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
     let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
     let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
     let (show, mut orx) = start_view(&fs, Some(Duration::from_millis(20)));
-    let view = view();
     let mut st = lensed(&store, 0, Playback::default());
     st.quality.adaptive = false;
-    let full = |st: &SceneState| {
-        quick
-            .render(st, &view, |_| {
-                (
-                    Quality {
-                        image_scale: st.quality.image_scale,
-                        samples_per_voxel: st.quality.samples_per_voxel,
-                    },
-                    voltile_protocol::FrameFormat::Png,
-                )
-            })
-            .unwrap()
-            .image
-    };
+    let full = |st: &SceneState| final_png(&quick, st);
 
     show(&st, 1);
     let (h, _) = next_frame(&mut orx, 1).await;
@@ -514,20 +515,7 @@ async fn a_lens_on_a_slow_link_arrives_from_its_middle_out_and_frames_show_what_
     let (show, mut orx) = start_view(&fs, Some(Duration::from_millis(20)));
     let mut st = lensed(&store, 0, Playback::default());
     st.quality.adaptive = false;
-    let png = |st: &SceneState| {
-        quick
-            .render(st, &view(), |_| {
-                (
-                    Quality {
-                        image_scale: st.quality.image_scale,
-                        samples_per_voxel: st.quality.samples_per_voxel,
-                    },
-                    voltile_protocol::FrameFormat::Png,
-                )
-            })
-            .unwrap()
-            .image
-    };
+    let png = |st: &SceneState| final_png(&quick, st);
     gate.allow(1);
     show(&st, 1);
     let (h, img) = loop {
