@@ -272,9 +272,39 @@ pub fn finish_into(rgba: &[f32], background: [f32; 4], out: &mut [u8]) {
 }
 
 /// [`finish_into`] on this thread alone (for short spans, where handing work to the thread
-/// pool costs more than it saves).
+/// pool costs more than it saves). Eight pixels at a time, as separate lanes of red, green,
+/// blue and alpha that the compiler can put in vector registers, with the arithmetic of
+/// [`finish_pixel`] step for step (so the bytes are the same; a test checks it).
 pub fn finish_span(rgba: &[f32], background: [f32; 4], out: &mut [u8]) {
-    for (px, c) in out.chunks_exact_mut(4).zip(rgba.chunks_exact(4)) {
+    const LANES: usize = 8;
+    let bg = background;
+    let mut outs = out.chunks_exact_mut(4 * LANES);
+    let mut ins = rgba.chunks_exact(4 * LANES);
+    for (o, c) in (&mut outs).zip(&mut ins) {
+        let lane = |k: usize| -> [f32; LANES] { std::array::from_fn(|i| c[4 * i + k]) };
+        let (r, g, b, a) = (lane(0), lane(1), lane(2), lane(3));
+        let w: [f32; LANES] = std::array::from_fn(|i| 1.0 - a[i].min(1.0));
+        let aa: [f32; LANES] = std::array::from_fn(|i| a[i] + w[i] * bg[3]);
+        // 0 where nothing is there: every byte of the pixel is then 0, as finish_pixel says.
+        let inv: [f32; LANES] =
+            std::array::from_fn(|i| if aa[i] > 0.0 { 1.0 / aa[i] } else { 0.0 });
+        // Through i32, which converts in vector registers; the same byte as `as u8` for every
+        // value here (0.5..=255.5 after the clamp, or NaN, which both make 0).
+        let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as i32 as u8;
+        let channel = |v: [f32; LANES], k: usize| -> [u8; LANES] {
+            std::array::from_fn(|i| q((v[i] + w[i] * bg[k] * bg[3]) * inv[i]))
+        };
+        let (qr, qg, qb) = (channel(r, 0), channel(g, 1), channel(b, 2));
+        let qa: [u8; LANES] = std::array::from_fn(|i| q(aa[i]));
+        for i in 0..LANES {
+            o[4 * i..4 * i + 4].copy_from_slice(&[qr[i], qg[i], qb[i], qa[i]]);
+        }
+    }
+    for (px, c) in outs
+        .into_remainder()
+        .chunks_exact_mut(4)
+        .zip(ins.remainder().chunks_exact(4))
+    {
         px.copy_from_slice(&finish_pixel([c[0], c[1], c[2], c[3]], background));
     }
 }
@@ -788,6 +818,38 @@ mod tests {
 
     /// "over" and "under" are the same operation with the result in either image, and
     /// composite like a ray: two samples accumulated one after the other.
+    /// Finishing eight pixels at a time gives the bytes of one pixel at a time, for values in
+    /// and out of range, transparent, opaque and NaN, over several backgrounds, at lengths
+    /// that leave a remainder.
+    #[test]
+    fn finishing_in_lanes_equals_finishing_pixel_by_pixel() {
+        let specials = [0.0f32, 1.0, 0.5, 1e-7, 1.5, -0.25, f32::NAN, 0.999_999];
+        let mut rgba = Vec::new();
+        for i in 0..203usize {
+            let a = specials[i % 8].min(1.6) * if i % 3 == 0 { 1.0 } else { 0.37 };
+            let v = |k: usize| {
+                let s = specials[(i / 8 + k) % 8];
+                if s.is_nan() { s } else { s * a.abs().min(1.0) }
+            };
+            rgba.extend_from_slice(&[v(0), v(1), v(2), if i % 11 == 0 { f32::NAN } else { a }]);
+        }
+        for bg in [
+            [0.1, 0.2, 0.3, 1.0],
+            [1.0, 1.0, 1.0, 0.0],
+            [0.05, 0.9, 0.4, 0.6],
+        ] {
+            for n in [0usize, 1, 7, 8, 9, 64, 203] {
+                let mut got = vec![0u8; n * 4];
+                finish_span(&rgba[..n * 4], bg, &mut got);
+                for (i, px) in got.chunks_exact(4).enumerate() {
+                    let c = &rgba[i * 4..i * 4 + 4];
+                    let want = finish_pixel([c[0], c[1], c[2], c[3]], bg);
+                    assert_eq!(px, want, "pixel {i} of {n}, {c:?} over {bg:?}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn over_is_the_rays_accumulation() {
         let a = [0.1f32, 0.2, 0.05, 0.3];
