@@ -231,6 +231,9 @@ struct Master<'f> {
     last_interactive: bool,
     adaptive: Option<AdaptiveQuality>,
     ended: bool,
+    /// Sort-last ([`RankSettings::distributed`]): bricks render at image scale 1 only, so
+    /// every quality planned has it (interactive frames save by samples per voxel alone).
+    distributed: bool,
 }
 
 impl Master<'_> {
@@ -247,17 +250,21 @@ impl Master<'_> {
     fn take(&mut self, rev: u64, state: Box<SceneState>, at: Instant, busy: bool) -> Plan {
         let full = full_quality(&state);
         let quality = if busy && state.quality.adaptive {
-            self.controller(&state).choose()
+            let q = self.controller(&state).choose();
+            self.drawable(q)
         } else {
             full
         };
         self.steps = if quality == full {
             Vec::new()
         } else {
-            progressive_sequence(full)
+            let mut steps: Vec<Quality> = progressive_sequence(full)
                 .into_iter()
+                .map(|s| self.drawable(s))
                 .filter(|s| s.cost() > quality.cost())
-                .collect()
+                .collect();
+            steps.dedup();
+            steps
         };
         self.last_interactive = quality != full;
         self.current = Some((rev, (*state).clone()));
@@ -266,6 +273,18 @@ impl Master<'_> {
             state,
             quality,
             arrived: Some(at),
+        }
+    }
+
+    /// `q` as this wall can draw it: at image scale 1 when it is sort-last.
+    fn drawable(&self, q: Quality) -> Quality {
+        if self.distributed {
+            Quality {
+                image_scale: 1.0,
+                ..q
+            }
+        } else {
+            q
         }
     }
 
@@ -374,6 +393,7 @@ pub fn run_rank(
         last_interactive: false,
         adaptive: None,
         ended: false,
+        distributed: settings.distributed,
     });
     // The master's timings log, created with the first present.
     let mut timings_log: Option<std::fs::File> = None;
@@ -1112,4 +1132,50 @@ pub fn log_line(line: &str) {
     let _ = std::io::stderr()
         .lock()
         .write_all(format!("{line}\n").as_bytes());
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use voltile_core::{Dims, Spacing};
+
+    /// While the scene changes, a sort-last wall plans its interactive frame and the steps up
+    /// to full quality at image scale 1 (what a brick draws), rising in cost; a wall that is
+    /// not sort-last plans a smaller image scale first.
+    #[test]
+    fn a_sort_last_master_plans_image_scale_1_only() {
+        let d = Dims::new(64, 64, 64);
+        let mut state = SceneState::for_dataset("d", d, Spacing::default(), 1, (0.0, 255.0));
+        state.quality.samples_per_voxel = 2.0;
+        let plan = |distributed: bool| {
+            let mut feed = OneScene(None);
+            let mut m = Master {
+                feed: &mut feed,
+                current: None,
+                steps: Vec::new(),
+                last_interactive: false,
+                adaptive: None,
+                ended: false,
+                distributed,
+            };
+            // A slow first frame, so that the controller aims below full quality.
+            m.record(&state, full_quality(&state), 2.0);
+            let Plan::Frame { quality, .. } =
+                m.take(2, Box::new(state.clone()), Instant::now(), true)
+            else {
+                panic!("not a frame");
+            };
+            let mut all = vec![quality];
+            all.extend(m.steps.iter().copied());
+            all
+        };
+        let plain = plan(false);
+        assert!(plain[0].image_scale < 1.0, "{plain:?}");
+        let sl = plan(true);
+        assert!(sl.iter().all(|q| q.image_scale == 1.0), "{sl:?}");
+        assert!(sl.len() >= 2 && sl[0] != full_quality(&state), "{sl:?}");
+        assert!(sl.windows(2).all(|w| w[1].cost() > w[0].cost()), "{sl:?}");
+        assert_eq!(sl.last(), Some(&full_quality(&state)));
+    }
 }
