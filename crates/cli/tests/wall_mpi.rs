@@ -753,8 +753,8 @@ fn sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks() {
 /// brick for every tile and the bricks composited onto each tile's display rank. Every tile
 /// equals its rectangle of one sort-last render of the whole virtual frame by a job of one
 /// (which `sort_last_renders_equal_the_single_process_render_at_2_4_8_ranks` ties to the
-/// single-process render), within one level per channel; a scene with a lens is refused on
-/// every rank with the reason, and no tile is presented.
+/// single-process render), within one level per channel; a scene with a lens, and a job of
+/// three ranks, are refused on every rank with the reason, and no tile is presented.
 #[test]
 fn a_distributed_wall_composites_every_tile_onto_its_display_rank() {
     let d = data();
@@ -833,6 +833,27 @@ fn a_distributed_wall_composites_every_tile_onto_its_display_rank() {
     );
     let log = failed(&out);
     assert!(log.contains("lens"), "{log}");
+    assert!(!frames.join("tile-r0c0/frame_0000.png").exists(), "{log}");
+
+    // Three ranks cannot split the volume into a kd tree of bricks: refused with why.
+    let wall3 = wall_file(&d, "3x1-dist", &grid(3, 1, 30, 40, 0, 0, "mono"));
+    let frames = d.dir.path().join("mpi-dist-3");
+    let out = mpirun(
+        3,
+        &[
+            "wall",
+            s(&wall3),
+            "--scene-file",
+            s(&plain),
+            "--frames",
+            s(&frames),
+            "--store",
+            s(&d.store),
+            "--distributed",
+        ],
+    );
+    let log = failed(&out);
+    assert!(log.contains("power of two"), "{log}");
     assert!(!frames.join("tile-r0c0/frame_0000.png").exists(), "{log}");
 }
 
