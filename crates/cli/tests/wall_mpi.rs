@@ -13,6 +13,7 @@
 mod wall_common;
 
 use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -761,19 +762,23 @@ fn a_distributed_wall_composites_every_tile_onto_its_display_rank() {
     let plain = plain_scene(&d, "plain");
     let (tw, th, mx, my) = (48, 36, 6, 4);
     let wall = wall_file(&d, "2x2-dist", &grid(2, 2, tw, th, mx, my, "mono"));
-    let frames = d.dir.path().join("mpi-dist");
-    let args = [
-        "wall",
-        s(&wall),
-        "--scene-file",
-        s(&plain),
-        "--frames",
-        s(&frames),
-        "--store",
-        s(&d.store),
-        "--distributed",
-    ];
-    let out = mpirun(4, &args);
+    // `voltile wall WALL --distributed` on `np` ranks, its frames in a folder of `name`.
+    let distributed_wall = |np: usize, wall: &Path, scene: &Path, name: &str| {
+        let frames = d.dir.path().join(name);
+        let args = [
+            "wall",
+            s(wall),
+            "--scene-file",
+            s(scene),
+            "--frames",
+            s(&frames),
+            "--store",
+            s(&d.store),
+            "--distributed",
+        ];
+        (mpirun(np, &args), frames)
+    };
+    let (out, frames) = distributed_wall(4, &wall, &plain, "mpi-dist");
     let log = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(out.status.success(), "{log}");
     let (fw, fh) = (2 * tw + mx, 2 * th + my);
@@ -816,42 +821,14 @@ fn a_distributed_wall_composites_every_tile_onto_its_display_rank() {
     assert!(tiles.windows(2).all(|t| t[0] != t[1]));
 
     let lens = scene(&d, "lens", false);
-    let frames = d.dir.path().join("mpi-dist-lens");
-    let out = mpirun(
-        4,
-        &[
-            "wall",
-            s(&wall),
-            "--scene-file",
-            s(&lens),
-            "--frames",
-            s(&frames),
-            "--store",
-            s(&d.store),
-            "--distributed",
-        ],
-    );
+    let (out, frames) = distributed_wall(4, &wall, &lens, "mpi-dist-lens");
     let log = failed(&out);
     assert!(log.contains("lens"), "{log}");
     assert!(!frames.join("tile-r0c0/frame_0000.png").exists(), "{log}");
 
     // Three ranks cannot split the volume into a kd tree of bricks: refused with why.
     let wall3 = wall_file(&d, "3x1-dist", &grid(3, 1, 30, 40, 0, 0, "mono"));
-    let frames = d.dir.path().join("mpi-dist-3");
-    let out = mpirun(
-        3,
-        &[
-            "wall",
-            s(&wall3),
-            "--scene-file",
-            s(&plain),
-            "--frames",
-            s(&frames),
-            "--store",
-            s(&d.store),
-            "--distributed",
-        ],
-    );
+    let (out, frames) = distributed_wall(3, &wall3, &plain, "mpi-dist-3");
     let log = failed(&out);
     assert!(log.contains("power of two"), "{log}");
     assert!(!frames.join("tile-r0c0/frame_0000.png").exists(), "{log}");

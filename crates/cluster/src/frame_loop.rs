@@ -473,8 +473,9 @@ pub fn run_rank(
             ..RankTimings::default()
         };
         let service = service_for(&state).map_err(|why| WallError::Data { rank, why });
-        let (rendered, strips_ms) = if settings.distributed {
-            let t_strips = Instant::now();
+        // The time spent moving pictures between ranks (compositing, or strips): a transfer.
+        let (rendered, moved_ms) = if settings.distributed {
+            let t_composite = Instant::now();
             let rendered = composite_tiles(
                 wall,
                 fabric,
@@ -484,8 +485,8 @@ pub fn run_rank(
                 timeout(slowest_ms),
                 &mut timings,
             )?;
-            // Compositing is the transfer; reading and rendering are counted apart.
-            let all_ms = t_strips.elapsed().as_secs_f64() * 1e3;
+            // Reading and rendering the bricks are counted apart.
+            let all_ms = t_composite.elapsed().as_secs_f64() * 1e3;
             let composite_ms = (all_ms - timings.read_ms - timings.render_ms).max(0.0);
             timings.transfer_ms += composite_ms;
             (rendered, composite_ms)
@@ -520,7 +521,7 @@ pub fn run_rank(
             Ok((pictures, ready))
         });
         timings.encode_ms = t_encode.elapsed().as_secs_f64() * 1e3;
-        let own = t_render.elapsed().as_secs_f64() * 1e3 - strips_ms;
+        let own = t_render.elapsed().as_secs_f64() * 1e3 - moved_ms;
         let t_sync = Instant::now();
         let report = Report {
             error: rendered.as_ref().err().map(|e| e.to_string()),

@@ -11,8 +11,9 @@
 //! rank holds the composite of a kd subtree (the ranks that agree with it in the later
 //! digits); a group's subtrees lie one behind the other, ordered by their ranks' places in
 //! [`voltile_render::KdBricks::front_to_back`]. After the last round each rank holds `1/N`
-//! of the pixels, fully composited, and the display rank (0) gathers them, each rank
-//! finishing its own pixels over the background first (RGBA8 travels).
+//! of the pixels, fully composited, and the display rank (0 for `voltile render`, a tile's
+//! display rank on a wall) gathers them, each rank finishing its own pixels over the
+//! background first (RGBA8 travels).
 //! - Groups of 2 are binary swap (Ma et al. 1994): `log2 N` rounds of one partner each. One
 //!   group of `N` is direct send: one round, every rank sending to every other. Fewer rounds
 //!   mean fewer waits for a partner to be scheduled, which is what costs when ranks share
@@ -419,13 +420,15 @@ fn radix_k_rounds(
         // digit), and the subtrees of a group lie one behind the other in the visibility
         // order, in the order of their ranks' places in it.
         let digit = rank / stride % k;
-        let base = rank - digit * stride;
-        let group: Vec<usize> = (0..k).map(|j| base + j * stride).collect();
-        let msgs: Vec<Vec<u8>> = (0..k)
-            .filter(|&j| j != digit)
-            .map(|j| encode(&image.rgba, busy, part(range, j, k)))
+        let others: Vec<usize> = (0..k).filter(|&j| j != digit).collect();
+        let peers: Vec<usize> = others
+            .iter()
+            .map(|&j| rank - digit * stride + j * stride)
             .collect();
-        let peers: Vec<usize> = group.iter().copied().filter(|&g| g != rank).collect();
+        let msgs: Vec<Vec<u8>> = others
+            .iter()
+            .map(|&j| encode(&image.rgba, busy, part(range, j, k)))
+            .collect();
         let sends: Vec<(usize, &[u8])> = peers
             .iter()
             .copied()

@@ -113,7 +113,7 @@ impl KdBricks {
         false
     }
 
-    /// The tree's depth: binary swap takes this many rounds.
+    /// The tree's depth: log2 of the bricks (binary swap's rounds).
     pub fn rounds(&self) -> usize {
         self.axes.len()
     }
@@ -288,8 +288,8 @@ pub fn finish_span(rgba: &[f32], background: [f32; 4], out: &mut [u8]) {
         // 0 where nothing is there: every byte of the pixel is then 0, as finish_pixel says.
         let inv: [f32; LANES] =
             std::array::from_fn(|i| if aa[i] > 0.0 { 1.0 / aa[i] } else { 0.0 });
-        // Through i32, which converts in vector registers; the same byte as `as u8` for every
-        // value here (0.5..=255.5 after the clamp, or NaN, which both make 0).
+        // Through i32, which converts in vector registers: after the clamp a value is in
+        // 0.5..=255.5 (or NaN, which both casts make 0), so the byte is that of `as u8`.
         let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as i32 as u8;
         let channel = |v: [f32; LANES], k: usize| -> [u8; LANES] {
             std::array::from_fn(|i| q((v[i] + w[i] * bg[k] * bg[3]) * inv[i]))

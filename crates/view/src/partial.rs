@@ -47,6 +47,25 @@ struct Partial {
     z1: u64,
 }
 
+impl Partial {
+    /// Bytes of one z-slice of the region.
+    fn slice_bytes(&self) -> usize {
+        (self.region.dims().x * self.region.dims().y) as usize * self.ty.size_bytes()
+    }
+
+    /// The region read so far; `None` before the first slab.
+    fn run(&self) -> Option<Region> {
+        let mut sub = self.region;
+        (sub.min[2], sub.max[2]) = (self.z0, self.z1);
+        (self.z1 > self.z0).then_some(sub)
+    }
+
+    /// Where z `z` starts in `bytes`.
+    fn at(&self, z: u64) -> usize {
+        z.saturating_sub(self.region.min[2]) as usize * self.slice_bytes()
+    }
+}
+
 /// The lens reads in progress of a frame service, by volume key (one per key: the cache's
 /// claim makes a read the only one of its volume).
 #[derive(Default)]
@@ -88,15 +107,9 @@ impl PartialReads {
     pub(crate) fn arrived(&self, key: &VolumeKey) -> Option<(Region, AnyVolume)> {
         let part = lock(&self.reads).get(key).cloned()?;
         let p = lock(&part);
-        if p.z1 <= p.z0 {
-            return None;
-        }
-        let mut sub = p.region;
-        (sub.min[2], sub.max[2]) = (p.z0, p.z1);
-        let slice = (p.region.dims().x * p.region.dims().y) as usize * p.ty.size_bytes();
-        let at = (p.z0 - p.region.min[2]) as usize * slice;
-        let len = (p.z1 - p.z0) as usize * slice;
-        let vol = AnyVolume::from_bytes(p.ty, sub.dims(), &p.bytes[at..at + len]).ok()?;
+        let sub = p.run()?;
+        let bytes = &p.bytes[p.at(p.z0)..p.at(p.z1)];
+        let vol = AnyVolume::from_bytes(p.ty, sub.dims(), bytes).ok()?;
         Some((sub, vol))
     }
 
@@ -105,10 +118,7 @@ impl PartialReads {
     /// to tell whether more has arrived.
     pub(crate) fn extent(&self, key: &VolumeKey) -> Option<Region> {
         let part = lock(&self.reads).get(key).cloned()?;
-        let p = lock(&part);
-        let mut sub = p.region;
-        (sub.min[2], sub.max[2]) = (p.z0, p.z1);
-        (p.z1 > p.z0).then_some(sub)
+        lock(&part).run()
     }
 }
 
@@ -117,12 +127,11 @@ impl PartialRead<'_> {
     /// native-endian bytes.
     pub(crate) fn put(&self, z0: u64, z1: u64, slab: &[u8]) -> Result<(), ViewError> {
         let mut p = lock(&self.part);
-        let slice = (p.region.dims().x * p.region.dims().y) as usize * p.ty.size_bytes();
-        let at = (z0.saturating_sub(p.region.min[2])) as usize * slice;
+        let at = p.at(z0);
         let fits = z0 < z1
             && z0 >= p.region.min[2]
             && z1 <= p.region.max[2]
-            && slab.len() == (z1 - z0) as usize * slice
+            && slab.len() == (z1 - z0) as usize * p.slice_bytes()
             && (p.z0 == p.z1 || z1 == p.z0 || z0 == p.z1);
         if !fits {
             return Err(ViewError::Internal(format!(

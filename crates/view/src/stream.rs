@@ -27,6 +27,7 @@ use crate::ViewError;
 use crate::pool::WorkPool;
 use crate::prefetch::Ahead;
 use crate::service::{FrameService, LensNeed, Rendered, encode};
+use crate::source::SourceDataset;
 use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
@@ -98,13 +99,9 @@ async fn lens_in_memory(
     read: &mut Option<LensRead>,
     wait: Duration,
 ) -> bool {
-    let Ok(ds) = fs.open_scene("frame", state) else {
+    let Some((ds, ll, t, lr)) = lens_watch(fs, state) else {
         return true;
     };
-    let Some((ll, lr)) = fs.levels(ds.as_ref(), state).lens else {
-        return true;
-    };
-    let t = FrameService::time_step(ds.as_ref(), state);
     if fs.cached(ds.as_ref(), ll, t, Some(lr)).is_some() {
         return true;
     }
@@ -139,18 +136,16 @@ async fn lens_in_memory(
     fs.cached(ds.as_ref(), ll, t, Some(lr)).is_some()
 }
 
-/// Whether more of `state`'s lens has arrived from its background read than `drawn`, the
-/// part of it the view's last (incomplete) frame showed ([`crate::partial`]).
-fn lens_arrived_more(fs: &FrameService, state: &SceneState, drawn: Option<Region>) -> bool {
-    let Ok(ds) = fs.open_scene("frame", state) else {
-        return false;
-    };
-    let Some((ll, lr)) = fs.levels(ds.as_ref(), state).lens else {
-        return false;
-    };
+/// Where a view's lens is read from: its dataset, the lens's level, time step and region.
+type LensWatch = (Arc<dyn SourceDataset>, usize, u64, Region);
+
+/// The [`LensWatch`] of `state`; `None` when it shows no lens (or its dataset cannot be
+/// opened: the frame then reports that).
+fn lens_watch(fs: &FrameService, state: &SceneState) -> Option<LensWatch> {
+    let ds = fs.open_scene("frame", state).ok()?;
+    let (ll, lr) = fs.levels(ds.as_ref(), state).lens?;
     let t = FrameService::time_step(ds.as_ref(), state);
-    let now = fs.arrived_extent(ds.as_ref(), ll, t, lr);
-    now.is_some() && now != drawn
+    Some((ds, ll, t, lr))
 }
 
 /// The render time an interactive frame of `state` aims at: the scene's target, or while it
@@ -538,6 +533,14 @@ pub async fn stream_frames(
                 continue;
             };
             let tick = settings.lens_wait.unwrap_or(Duration::from_millis(100));
+            // More has arrived than the frame showed.
+            let watched = lens_watch(&fs, &req.state);
+            let arrived_more = || {
+                watched.as_ref().is_some_and(|(ds, ll, t, lr)| {
+                    let now = fs.arrived_extent(ds.as_ref(), *ll, *t, *lr);
+                    now.is_some() && now != drawn_lens
+                })
+            };
             let mut read_done = false;
             loop {
                 tokio::select! {
@@ -554,7 +557,7 @@ pub async fn stream_frames(
                         break;
                     }
                     _ = tokio::time::sleep(tick) => {
-                        if lens_arrived_more(&fs, &req.state, drawn_lens) {
+                        if arrived_more() {
                             pending = Some(req);
                             break;
                         }

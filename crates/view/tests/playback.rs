@@ -383,6 +383,26 @@ impl SourceDataset for GatedDataset {
     }
 }
 
+/// A slow link: the series behind a [`Gated`] store (its gate shut), the frame service over
+/// it, and a service over the same store without the gate (the truth).
+fn slow_link() -> (
+    tempfile::TempDir,
+    Store,
+    Arc<Gate>,
+    Arc<FrameService>,
+    FrameService,
+) {
+    let (root, store) = series();
+    let gate = Arc::new(Gate::default());
+    let gated = Gated {
+        store: store.clone(),
+        gate: gate.clone(),
+    };
+    let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
+    let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    (root, store, gate, fs, quick)
+}
+
 /// The final frame of `state` from `fs` as the loop sends it: full quality, PNG.
 fn final_png(fs: &FrameService, st: &SceneState) -> Vec<u8> {
     fs.render(st, &view(), |_| {
@@ -426,14 +446,7 @@ async fn next_frame(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
     use std::sync::atomic::Ordering::SeqCst;
-    let (_root, store) = series();
-    let gate = Arc::new(Gate::default());
-    let gated = Gated {
-        store: store.clone(),
-        gate: gate.clone(),
-    };
-    let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
-    let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    let (_root, store, gate, fs, quick) = slow_link();
     let (show, mut orx) = start_view(&fs, Some(Duration::from_millis(20)));
     let mut st = lensed(&store, 0, Playback::default());
     st.quality.adaptive = false;
@@ -504,14 +517,7 @@ async fn a_frame_on_a_slow_link_shows_the_context_until_the_lens_arrives() {
 /// the whole lens.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_lens_on_a_slow_link_arrives_from_its_middle_out_and_frames_show_what_arrived() {
-    let (_root, store) = series();
-    let gate = Arc::new(Gate::default());
-    let gated = Gated {
-        store: store.clone(),
-        gate: gate.clone(),
-    };
-    let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
-    let quick = FrameService::new(Arc::new(store.clone()), LIMITS).unwrap();
+    let (_root, store, gate, fs, quick) = slow_link();
     let (show, mut orx) = start_view(&fs, Some(Duration::from_millis(20)));
     let mut st = lensed(&store, 0, Playback::default());
     st.quality.adaptive = false;
