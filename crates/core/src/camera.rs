@@ -180,6 +180,7 @@ impl Frustum {
     }
 
     /// The point on the near-plane window at fractions (`fx` from left, `fy` from top).
+    #[inline]
     pub fn window_point(&self, fx: f64, fy: f64) -> (f64, f64) {
         (
             lerp(self.left, self.right, fx),
@@ -383,14 +384,54 @@ impl Camera {
     /// top) of `frustum`: `(origin, unit direction)`. Perspective rays start at the eye;
     /// orthographic rays start on the plane through the eye.
     pub fn ray(&self, basis: &Basis, frustum: &Frustum, fx: f64, fy: f64) -> (Vec3, Vec3) {
-        let (wx, wy) = frustum.window_point(fx, fy);
-        let lateral = add(scale(basis.right, wx), scale(basis.up, wy));
-        if frustum.orthographic {
-            (add(self.eye, lateral), basis.forward)
-        } else {
-            let d = add(lateral, scale(basis.forward, frustum.near));
-            (self.eye, normalize(d).unwrap_or(basis.forward))
+        let (o, d) = self.rays(basis, frustum, &[fx], &[fy]);
+        (o.map(|v| v[0]), d.map(|v| v[0]))
+    }
+
+    /// [`Camera::ray`] of `N` window points at once, as lane arrays per axis: `(origins,
+    /// directions)`, lane `l` the ray through (`fx[l]`, `fy[l]`). The one definition of a
+    /// camera ray (`ray` is this with one lane): each lane performs the same IEEE operations
+    /// in the same order, written lane by lane so that the compiler can vectorise them, so
+    /// a packet's rays are bit-identical to single rays.
+    #[inline]
+    pub fn rays<const N: usize>(
+        &self,
+        basis: &Basis,
+        frustum: &Frustum,
+        fx: &[f64; N],
+        fy: &[f64; N],
+    ) -> ([[f64; N]; 3], [[f64; N]; 3]) {
+        let (mut o, mut d) = ([[0.0; N]; 3], [[0.0; N]; 3]);
+        let (r, u, f) = (basis.right, basis.up, basis.forward);
+        for l in 0..N {
+            let (wx, wy) = frustum.window_point(fx[l], fy[l]);
+            let lateral = [
+                r[0] * wx + u[0] * wy,
+                r[1] * wx + u[1] * wy,
+                r[2] * wx + u[2] * wy,
+            ];
+            if frustum.orthographic {
+                for a in 0..3 {
+                    o[a][l] = self.eye[a] + lateral[a];
+                    d[a][l] = f[a];
+                }
+            } else {
+                let v = [
+                    lateral[0] + f[0] * frustum.near,
+                    lateral[1] + f[1] * frustum.near,
+                    lateral[2] + f[2] * frustum.near,
+                ];
+                // `normalize(v).unwrap_or(forward)`, as a choice per lane.
+                let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                let unit = len.is_finite() && len > 0.0;
+                let inv = 1.0 / len;
+                for a in 0..3 {
+                    o[a][l] = self.eye[a];
+                    d[a][l] = if unit { v[a] * inv } else { f[a] };
+                }
+            }
         }
+        (o, d)
     }
 
     /// Projects a world point to window fractions `(fx, fy)` of `frustum` and its view depth
@@ -632,6 +673,42 @@ mod tests {
         let (x1, y1) = t[3].window_point(0.25, 0.75);
         let (x2, y2) = full.window_point(0.5 + 0.125, 0.5 + 0.375);
         assert!((x1 - x2).abs() < 1e-15 && (y1 - y2).abs() < 1e-15);
+    }
+
+    /// Eight rays at once are the eight single rays, bit for bit, and each passes through its
+    /// window point: perspective and orthographic, plain and mirrored.
+    #[test]
+    fn rays_in_lanes_are_the_single_rays() {
+        let mut ortho = cam();
+        ortho.projection = Projection::Orthographic { height: 3.0 };
+        let mut mirrored = cam();
+        mirrored.mirror = true;
+        let fx: [f64; 8] = std::array::from_fn(|l| l as f64 / 7.0);
+        let fy: [f64; 8] = std::array::from_fn(|l| 1.0 - (l as f64 * 0.37) % 1.0);
+        for c in [cam(), ortho, mirrored] {
+            let (b, f) = (c.basis().unwrap(), c.frustum(4.0 / 3.0));
+            let (o, d) = c.rays(&b, &f, &fx, &fy);
+            for l in 0..8 {
+                let (so, sd) = c.ray(&b, &f, fx[l], fy[l]);
+                assert_eq!(
+                    [o[0][l], o[1][l], o[2][l]].map(f64::to_bits),
+                    so.map(f64::to_bits)
+                );
+                assert_eq!(
+                    [d[0][l], d[1][l], d[2][l]].map(f64::to_bits),
+                    sd.map(f64::to_bits)
+                );
+                // Through the window point, at the near plane's depth along `forward`.
+                let (wx, wy) = f.window_point(fx[l], fy[l]);
+                let w = add(
+                    add(scale(b.right, wx), scale(b.up, wy)),
+                    add(c.eye, scale(b.forward, f.near)),
+                );
+                let t = f.near / dot(sd, b.forward);
+                let hit = add(so, scale(sd, if f.orthographic { f.near } else { t }));
+                assert!(length(sub(hit, w)) < 1e-12, "lane {l}: {hit:?} vs {w:?}");
+            }
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ use super::traverse::{VoxRay, clamp3, traverse};
 use crate::RenderError;
 use crate::scene::{Light, RenderMode, Scene, View};
 use crate::volume::{Grid, SampleValue, VolumeData};
-use voltile_core::camera::{Basis, Vec3, length, scale, sub};
+use voltile_core::camera::{Basis, Vec3, length, sub};
 
 /// Everything prepared for one frame.
 pub(crate) struct FramePrep<'a> {
@@ -28,6 +28,15 @@ pub(crate) struct FramePrep<'a> {
     pub jitter: bool,
     /// A brick of a sort-last render: which samples of each ray are this brick's.
     pub brick: Option<BrickClip>,
+}
+
+/// The world rays of `N` pixels ([`FramePrep::pixel_rays`]): origins and unit directions per
+/// axis and lane, and each lane's `lead` (its jitter).
+#[derive(Clone, Copy)]
+pub(crate) struct LaneRays<const N: usize> {
+    pub o: [[f64; N]; 3],
+    pub d: [[f64; N]; 3],
+    pub lead: [f64; N],
 }
 
 /// What a brick of a sort-last (data-parallel) render changes in a frame ([`crate::brick`]):
@@ -267,6 +276,7 @@ impl<'a> FramePrep<'a> {
     }
 
     /// The world ray of full-image pixel centre (`x`, `y`) (may be fractional).
+    #[inline]
     pub fn ray(&self, x: f64, y: f64) -> (Vec3, Vec3) {
         let fx = x / self.view.full_width as f64;
         let fy = y / self.view.full_height as f64;
@@ -283,12 +293,35 @@ impl<'a> FramePrep<'a> {
     /// (single rays, packets, tiles, eyes) makes a pixel's ray here, from its full-image
     /// position, so the pattern is the same in each.
     pub fn pixel_ray(&self, xi: i64, yi: i64) -> (Vec3, Vec3, f64) {
-        let (o, d) = self.ray(xi as f64 + 0.5, yi as f64 + 0.5);
-        if !self.jitter {
-            return (o, d, 0.0);
+        let r = self.pixel_rays(&[xi], &[yi]);
+        (r.o.map(|v| v[0]), r.d.map(|v| v[0]), r.lead[0])
+    }
+
+    /// [`Self::pixel_ray`] of `N` pixels at once, lane `l` the pixel (`xi[l]`, `yi[l]`): the one
+    /// definition of a pixel's ray (`pixel_ray` is this with one lane), each lane performing the
+    /// same operations in the same order ([`Camera::rays`](voltile_core::camera::Camera::rays)).
+    #[inline]
+    pub(crate) fn pixel_rays<const N: usize>(&self, xi: &[i64; N], yi: &[i64; N]) -> LaneRays<N> {
+        let (w, h) = (self.view.full_width as f64, self.view.full_height as f64);
+        let fx: [f64; N] = std::array::from_fn(|l| (xi[l] as f64 + 0.5) / w);
+        let fy: [f64; N] = std::array::from_fn(|l| (yi[l] as f64 + 0.5) / h);
+        let (mut o, d) = self
+            .view
+            .camera
+            .rays(&self.basis, &self.view.frustum, &fx, &fy);
+        let mut lead = [0.0; N];
+        if self.jitter {
+            let dt = self.preps[0].dt as f64;
+            for l in 0..N {
+                lead[l] = jitter_fraction(xi[l], yi[l]) * dt;
+            }
+            for a in 0..3 {
+                for l in 0..N {
+                    o[a][l] -= d[a][l] * lead[l];
+                }
+            }
         }
-        let lead = jitter_fraction(xi, yi) * self.preps[0].dt as f64;
-        (sub(o, scale(d, lead)), d, lead)
+        LaneRays { o, d, lead }
     }
 
     pub(super) fn shade_ray(&self, d: Vec3) -> ShadeRay {

@@ -38,6 +38,7 @@ impl Runs {
 }
 
 /// How a composite ray starts on the packet path.
+#[derive(Clone, Copy)]
 enum LaneStart {
     /// Finished without marching: premultiplied RGBA.
     Done([f32; 4]),
@@ -173,10 +174,11 @@ impl FramePrep<'_> {
     }
 }
 
-/// A pixel of a packet: where it goes in the band, its world ray, its parts and slice plane.
+/// A pixel of a packet: its lane in the block's setup, its world ray, its parts and slice
+/// plane.
 #[derive(Clone, Copy, Default)]
 struct LaneMeta {
-    off: usize,
+    px: usize,
     o: Vec3,
     d: Vec3,
     runs: Runs,
@@ -204,12 +206,14 @@ struct Block {
 
 /// Renders the pixels `xs × rows` of a band (full-image row of the band's first row: `y0`) as
 /// one packet of up to eight composite rays; returns the samples taken. `ctxs`: the packet
-/// context of each volume (context, lens) the packets handle.
+/// context of each volume (context, lens) the packets handle; `pk`: the band's packet, reused
+/// from block to block (what a lane reads is set for it here or in the rounds).
 #[allow(clippy::too_many_arguments)]
 fn packet_block<T: PacketVoxel, P: PixelOut>(
     prep: &FramePrep<'_>,
     ctxs: &[Option<Ctx<'_, T>>; 2],
     geo: &Block,
+    pk: &mut Packet,
     chunk: &mut [P],
     y0: i64,
     rows: std::ops::Range<usize>,
@@ -217,64 +221,85 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
 ) -> u64 {
     let ok = [ctxs[0].is_some(), ctxs[1].is_some()];
     let (cx0, cy0, cx1, cy1) = geo.bounds;
-    let mut pk = Packet {
-        max: [f32::NEG_INFINITY; LANES],
-        ..Default::default()
-    };
+    pk.live = [false; LANES];
+    pk.max = [f32::NEG_INFINITY; LANES];
+    pk.prev_set = [false; LANES];
+    pk.crossed = [false; LANES];
+    pk.samples = 0;
     // MIP: the volume whose segment gave each lane's maximum; isosurface: the volume whose
     // segment the lane met the surface in.
     let mut best: [Option<usize>; LANES] = [None; LANES];
     let mut meta = [LaneMeta::default(); LANES];
     let mut nl = 0;
     let mut n = 0u64;
+    // The block's pixels inside the bounds (the others are the background at once): their
+    // offsets `offs`, colours `out` and positions, one lane each, rays set up together.
+    let (mut offs, mut out) = ([0usize; LANES], [[0.0f32; 4]; LANES]);
+    let (mut xi, mut yi) = ([0i64; LANES], [0i64; LANES]);
+    let mut m = 0;
     for r in rows {
-        let yi = y0 + r as i64;
+        let y = y0 + r as i64;
         for x in xs.clone() {
-            let xi = geo.x0 + x as i64;
-            let off = (r * geo.w + x) * 4;
-            let px = &mut chunk[off..off + 4];
-            if xi < cx0 || xi > cx1 || yi < cy0 || yi > cy1 {
-                P::put(px, [0.0; 4], geo.bg);
+            let (off, xx) = ((r * geo.w + x) * 4, geo.x0 + x as i64);
+            if xx < cx0 || xx > cx1 || y < cy0 || y > cy1 {
+                P::put(&mut chunk[off..off + 4], [0.0; 4], geo.bg);
                 continue;
             }
-            let (o, d, lead) = prep.pixel_ray(xi, yi);
-            let start = if geo.mip {
-                prep.mip_lane(o, d, lead, ok)
-            } else if let Some(iso) = geo.iso {
-                prep.iso_lane(o, d, lead, ok, iso)
-            } else if geo.simple {
-                prep.composite_lane_simple(o, d, lead)
-            } else {
-                prep.composite_lane(o, d, lead, ok)
-            };
-            match start {
-                LaneStart::Done(c) => P::put(px, c, geo.bg),
-                LaneStart::Scalar => {
-                    let res = prep.cast(o, d, lead, None);
-                    n += res.samples;
-                    P::put(px, res.rgba, geo.bg);
+            (offs[m], xi[m], yi[m]) = (off, xx, y);
+            m += 1;
+        }
+    }
+    if m == 0 {
+        return 0;
+    }
+    let rays = prep.pixel_rays(&xi, &yi);
+    let ray = |l: usize| {
+        let at = |v: &[[f64; LANES]; 3]| [v[0][l], v[1][l], v[2][l]];
+        (at(&rays.o), at(&rays.d), rays.lead[l])
+    };
+    let starts: [LaneStart; LANES] = std::array::from_fn(|l| {
+        let (o, d, lead) = ray(l);
+        if l >= m {
+            LaneStart::Done([0.0; 4])
+        } else if geo.mip {
+            prep.mip_lane(o, d, lead, ok)
+        } else if let Some(iso) = geo.iso {
+            prep.iso_lane(o, d, lead, ok, iso)
+        } else if geo.simple {
+            prep.composite_lane_simple(o, d, lead)
+        } else {
+            prep.composite_lane(o, d, lead, ok)
+        }
+    });
+    for (l, start) in starts.into_iter().enumerate().take(m) {
+        let (o, d, lead) = ray(l);
+        match start {
+            LaneStart::Done(c) => out[l] = c,
+            LaneStart::Scalar => {
+                let res = prep.cast(o, d, lead, None);
+                n += res.samples;
+                out[l] = res.rgba;
+            }
+            LaneStart::March { acc, runs, slice_t } => {
+                pk.live[nl] = true;
+                for (c, v) in acc.iter().enumerate() {
+                    pk.acc[c][nl] = *v;
                 }
-                LaneStart::March { acc, runs, slice_t } => {
-                    pk.live[nl] = true;
-                    for (c, v) in acc.iter().enumerate() {
-                        pk.acc[c][nl] = *v;
+                if geo.shading {
+                    let sr = prep.shade_ray(d);
+                    for a in 0..3 {
+                        pk.l[a][nl] = sr.l[a];
+                        pk.h[a][nl] = sr.h[a];
                     }
-                    if geo.shading {
-                        let sr = prep.shade_ray(d);
-                        for a in 0..3 {
-                            pk.l[a][nl] = sr.l[a];
-                            pk.h[a][nl] = sr.h[a];
-                        }
-                    }
-                    meta[nl] = LaneMeta {
-                        off,
-                        o,
-                        d,
-                        runs,
-                        slice_t,
-                    };
-                    nl += 1;
                 }
+                meta[nl] = LaneMeta {
+                    px: l,
+                    o,
+                    d,
+                    runs,
+                    slice_t,
+                };
+                nl += 1;
             }
         }
     }
@@ -316,7 +341,7 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
         }
         if geo.mip {
             let before = pk.max;
-            kernels::march_mip(ctx, &p.vol.cells().minmax, &mut pk, geo.isa);
+            kernels::march_mip(ctx, &p.vol.cells().minmax, pk, geo.isa);
             for l in 0..nl {
                 if pk.live[l] && pk.max[l] > before[l] {
                     best[l] = Some(vol);
@@ -324,14 +349,14 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
             }
         } else if let Some(iso) = geo.iso {
             let before = pk.crossed;
-            kernels::march_iso(ctx, iso, &mut pk, geo.isa);
+            kernels::march_iso(ctx, iso, pk, geo.isa);
             for l in 0..nl {
                 if pk.crossed[l] && !before[l] {
                     best[l] = Some(vol);
                 }
             }
         } else {
-            kernels::march(ctx, &mut pk, geo.shading, geo.two_d, geo.isa);
+            kernels::march(ctx, pk, geo.shading, geo.two_d, geo.isa);
         }
         for (l, a) in aside.iter().enumerate() {
             pk.live[l] |= *a;
@@ -350,7 +375,7 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
                 }
                 None => prep.iso_end(m.o, m.d, m.slice_t),
             };
-            P::put(&mut chunk[m.off..m.off + 4], c, geo.bg);
+            out[m.px] = c;
             continue;
         }
         if geo.mip {
@@ -362,7 +387,7 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
                 }
                 None => [0.0; 4],
             };
-            P::put(&mut chunk[m.off..m.off + 4], c, geo.bg);
+            out[m.px] = c;
             continue;
         }
         let acc = [
@@ -371,10 +396,17 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
             pk.acc[2][lane],
             pk.acc[3][lane],
         ];
-        let c = prep.composite_end(m.o, m.d, acc, pk.live[lane], m.slice_t);
-        P::put(&mut chunk[m.off..m.off + 4], c, geo.bg);
+        out[m.px] = prep.composite_end(m.o, m.d, acc, pk.live[lane], m.slice_t);
     }
+    put_block(chunk, &offs[..m], &out[..m], geo.bg);
     n
+}
+
+/// Writes the colours `c` of a block's pixels at the offsets `offs` (equal lengths).
+fn put_block<P: PixelOut>(chunk: &mut [P], offs: &[usize], c: &[[f32; 4]], bg: [f32; 4]) {
+    for (&o, c) in offs.iter().zip(c) {
+        P::put(&mut chunk[o..o + 4], *c, bg);
+    }
 }
 
 /// The packet context of one volume, when the packets handle it (voxel type `T`, sizes).
@@ -427,6 +459,7 @@ fn packet_frame<T: PacketVoxel, P: PixelOut>(
             .enumerate()
             .map(|(band, chunk)| {
                 let mut n = 0u64;
+                let mut pk = Packet::default();
                 let rows = chunk.len() / (w * 4);
                 let y0 = geo.y0 + (band * BAND) as i64;
                 for r in (0..rows).step_by(2) {
@@ -435,6 +468,7 @@ fn packet_frame<T: PacketVoxel, P: PixelOut>(
                             prep,
                             &ctxs,
                             geo,
+                            &mut pk,
                             chunk,
                             y0,
                             r..(r + 2).min(rows),
