@@ -4,7 +4,7 @@
 # loopback, a second process, holds the dataset that `voltile generate --name` streamed into
 # s3://bench/data; crates/store/examples/remote_read.rs reads the same boxes from the local store
 # and from S3 (`Store::open_url("s3://…")`, the AWS variables), each cold (chunk cache emptied),
-# and checks that the bytes agree.
+# and checks that the bytes agree; then times `voltile list` of a prefix of CATALOG (24) datasets.
 #
 #   bench/scale/s3-store.sh                  # blobs 384³ u8, 24 boxes of 128³
 #   DIM=512 DTYPE=f32 READS=32 EDGE=96 bench/scale/s3-store.sh
@@ -58,4 +58,18 @@ report=$out/s3-store.md
   echo "- Generated and imported into S3 (upload included): $(awk -v a="$t0" -v b="$t1" 'BEGIN {printf "%.1f", b-a}') s"
   echo
   "$CARGO_TARGET_DIR/release/examples/remote_read" "$store" s3://bench/data "$name" "$reads" "$edge"
+  # The catalog of a prefix holding many datasets: `voltile list` sends one LIST, then two
+  # requests per dataset (a HEAD of its metadata, then the metadata), several in flight at once.
+  for i in $(seq -w 1 "${CATALOG:-24}"); do
+    "$bin" -q generate blobs --dims 8x8x8 --name "d$i" --store s3://bench/catalog > /dev/null
+  done
+  times=()
+  for _ in 1 2 3 4 5; do
+    a=$(date +%s.%N)
+    "$bin" list --store s3://bench/catalog > /dev/null
+    b=$(date +%s.%N)
+    times+=("$(awk -v a="$a" -v b="$b" 'BEGIN {printf "%.0f", (b-a)*1000}')")
+  done
+  echo
+  echo "- \`voltile list\` of ${CATALOG:-24} datasets (process start included), 5 runs: ${times[*]} ms; median $(printf '%s\n' "${times[@]}" | sort -n | sed -n 3p) ms"
 } | tee "$report"

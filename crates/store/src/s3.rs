@@ -49,6 +49,8 @@ const SINGLE_PUT_BYTES: u64 = 8 << 20;
 const PART_BYTES: usize = 16 << 20;
 /// Uploads in flight at once.
 const UPLOADS_IN_FLIGHT: usize = 8;
+/// Datasets' root metadata asked for at once when the catalog is listed.
+const LIST_HEADS: usize = 16;
 
 /// The client of one S3 location: a bucket and a key prefix.
 pub struct S3Root {
@@ -238,20 +240,32 @@ impl S3Root {
         let listed = self
             .block_on(self.store.list_with_delimiter(prefix.as_ref()))
             .map_err(|e| self.failure("", e))?;
+        let dirs: Vec<(String, String)> = listed
+            .common_prefixes
+            .iter()
+            .filter_map(|p| {
+                let dir = p.filename()?;
+                let name = dir.strip_suffix(crate::DATASET_SUFFIX)?;
+                crate::validate_name(name)
+                    .is_ok()
+                    .then(|| (dir.to_string(), name.to_string()))
+            })
+            .collect();
+        // A dataset is a prefix with its root metadata: one HEAD each, `LIST_HEADS` at a time
+        // (one after another they took a round trip per dataset).
+        let heads = futures::stream::iter(dirs.into_iter().map(|(dir, name)| async move {
+            let key = format!("{dir}/zarr.json");
+            let head = self.store.head(&self.path(&key)).await;
+            (key, name, head)
+        }))
+        .buffer_unordered(LIST_HEADS)
+        .collect::<Vec<_>>();
         let mut names = Vec::new();
-        for p in listed.common_prefixes {
-            let Some(dir) = p.filename() else { continue };
-            let Some(name) = dir.strip_suffix(crate::DATASET_SUFFIX) else {
-                continue;
-            };
-            if crate::validate_name(name).is_err() {
-                continue;
-            }
-            let head = self.block_on(self.store.head(&self.path(&format!("{dir}/zarr.json"))));
+        for (key, name, head) in self.block_on(heads) {
             match head {
-                Ok(_) => names.push(name.to_string()),
+                Ok(_) => names.push(name),
                 Err(object_store::Error::NotFound { .. }) => {}
-                Err(e) => return Err(self.failure(&format!("{dir}/zarr.json"), e)),
+                Err(e) => return Err(self.failure(&key, e)),
             }
         }
         names.sort();
