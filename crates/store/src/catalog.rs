@@ -382,7 +382,11 @@ impl Store {
             });
         }
         let tmp = match s3 {
-            Some(_) => hidden_path(&std::env::temp_dir(), ".voltile-s3-", name),
+            Some(_) => {
+                let staging = std::env::temp_dir();
+                crate::publish::sweep_left_behind(&staging, S3_STAGING_PREFIX);
+                hidden_path(&staging, S3_STAGING_PREFIX, name)
+            }
             None => self.temp_path(name),
         };
         let mut guard = TempGuard(Some(tmp.clone()));
@@ -471,6 +475,10 @@ impl Store {
         Ok(())
     }
 }
+
+/// Prefix of the local copy (in `$TMPDIR`) an import into object storage writes before it
+/// uploads it.
+const S3_STAGING_PREFIX: &str = ".voltile-s3-";
 
 /// Requests a remote catalog listing keeps in flight.
 const REMOTE_IN_FLIGHT: usize = 8;

@@ -153,15 +153,9 @@ pub(crate) fn recover(root: &Path, suffix: &str) -> io::Result<()> {
         } else {
             continue;
         };
-        // `<name>-<pid>-<n>`; names may contain '-'.
-        let mut parts = rest.rsplitn(3, '-');
-        let (_n, pid, name) = (parts.next(), parts.next(), parts.next());
-        let (Some(pid), Some(name)) = (pid.and_then(|p| p.parse::<u32>().ok()), name) else {
+        let Some(name) = left_behind(rest) else {
             continue;
         };
-        if pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists() {
-            continue;
-        }
         let path = e.path();
         if parked {
             let dest = root.join(format!("{name}{suffix}"));
@@ -188,6 +182,40 @@ pub(crate) fn recover(root: &Path, suffix: &str) -> io::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The dataset name of a hidden path's `<name>-<pid>-<n>` (names may contain '-') when the
+/// process `pid` that made it is gone, so that nothing will finish or remove it; `None` for
+/// another form, or while its process runs (this one included).
+fn left_behind(rest: &str) -> Option<&str> {
+    let mut parts = rest.rsplitn(3, '-');
+    let (_n, pid, name) = (parts.next()?, parts.next()?, parts.next()?);
+    let pid = pid.parse::<u32>().ok()?;
+    let running = pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists();
+    (!running).then_some(name)
+}
+
+/// Removes the directories `<dir>/<prefix><name>-<pid>-<n>` whose process is gone: what an
+/// import into object storage staged locally (in `$TMPDIR`) when it was killed before its
+/// guard could remove it. Those of running processes, this one's included, are left alone.
+pub(crate) fn sweep_left_behind(dir: &Path, prefix: &str) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let fname = e.file_name();
+        let Some(rest) = fname.to_str().and_then(|n| n.strip_prefix(prefix)) else {
+            continue;
+        };
+        if left_behind(rest).is_none() {
+            continue;
+        }
+        let path = e.path();
+        tracing::info!(path = %path.display(), "removing a staging copy an interrupted import left behind");
+        if let Err(err) = std::fs::remove_dir_all(&path) {
+            tracing::warn!(path = %path.display(), error = %err, "could not remove a stale staging copy");
+        }
+    }
 }
 
 fn exists(p: &Path) -> io::Result<bool> {
@@ -254,5 +282,36 @@ fn exchange_unsupported(e: &io::Error) -> bool {
     #[cfg(not(target_os = "linux"))]
     {
         e.kind() == io::ErrorKind::Unsupported
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::sweep_left_behind;
+
+    /// A staging copy whose process has exited is removed; those of a running process (this
+    /// one), of another prefix, or of another form stay.
+    #[test]
+    fn staging_copies_of_gone_processes_are_swept_and_others_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let gone = child.id();
+        child.wait().unwrap();
+        let make = |n: &str| {
+            let p = dir.path().join(n);
+            std::fs::create_dir_all(p.join("0/c")).unwrap();
+            std::fs::write(p.join("zarr.json"), "{}").unwrap();
+            p
+        };
+        let dead = make(&format!(".voltile-s3-my-scan-{gone}-3"));
+        let mine = make(&format!(".voltile-s3-head-{}-0", std::process::id()));
+        let other_prefix = make(&format!(".tmp-x-{gone}-1"));
+        let other_form = make(".voltile-s3-notapid-x");
+        sweep_left_behind(dir.path(), ".voltile-s3-");
+        assert!(!dead.exists(), "the copy of process {gone} is still there");
+        for p in [mine, other_prefix, other_form] {
+            assert!(p.exists(), "{} was removed", p.display());
+        }
     }
 }
