@@ -38,7 +38,6 @@ impl Runs {
 }
 
 /// How a composite ray starts on the packet path.
-#[derive(Clone, Copy)]
 enum LaneStart {
     /// Finished without marching: premultiplied RGBA.
     Done([f32; 4]),
@@ -174,8 +173,8 @@ impl FramePrep<'_> {
     }
 }
 
-/// A pixel of a packet: its lane in the block's setup, its world ray, its parts and slice
-/// plane.
+/// A pixel of a packet: its place among the block's pixels (`offs`, `out`), its world ray,
+/// its parts and slice plane.
 #[derive(Clone, Copy, Default)]
 struct LaneMeta {
     px: usize,
@@ -257,11 +256,9 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
         let at = |v: &[[f64; LANES]; 3]| [v[0][l], v[1][l], v[2][l]];
         (at(&rays.o), at(&rays.d), rays.lead[l])
     };
-    let starts: [LaneStart; LANES] = std::array::from_fn(|l| {
+    for l in 0..m {
         let (o, d, lead) = ray(l);
-        if l >= m {
-            LaneStart::Done([0.0; 4])
-        } else if geo.mip {
+        let start = if geo.mip {
             prep.mip_lane(o, d, lead, ok)
         } else if let Some(iso) = geo.iso {
             prep.iso_lane(o, d, lead, ok, iso)
@@ -269,10 +266,7 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
             prep.composite_lane_simple(o, d, lead)
         } else {
             prep.composite_lane(o, d, lead, ok)
-        }
-    });
-    for (l, start) in starts.into_iter().enumerate().take(m) {
-        let (o, d, lead) = ray(l);
+        };
         match start {
             LaneStart::Done(c) => out[l] = c,
             LaneStart::Scalar => {
