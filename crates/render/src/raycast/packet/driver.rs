@@ -256,7 +256,7 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
         let at = |v: &[[f64; LANES]; 3]| [v[0][l], v[1][l], v[2][l]];
         (at(&rays.o), at(&rays.d), rays.lead[l])
     };
-    for l in 0..m {
+    for (l, slot) in out.iter_mut().enumerate().take(m) {
         let (o, d, lead) = ray(l);
         let start = if geo.mip {
             prep.mip_lane(o, d, lead, ok)
@@ -268,11 +268,11 @@ fn packet_block<T: PacketVoxel, P: PixelOut>(
             prep.composite_lane(o, d, lead, ok)
         };
         match start {
-            LaneStart::Done(c) => out[l] = c,
+            LaneStart::Done(c) => *slot = c,
             LaneStart::Scalar => {
                 let res = prep.cast(o, d, lead, None);
                 n += res.samples;
-                out[l] = res.rgba;
+                *slot = res.rgba;
             }
             LaneStart::March { acc, runs, slice_t } => {
                 pk.live[nl] = true;
