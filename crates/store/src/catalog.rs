@@ -214,10 +214,13 @@ impl Store {
     /// crashed since the store was opened (another process's) are recovered first, as by `open`.
     pub fn list(&self) -> Result<Vec<DatasetInfo>, StoreError> {
         if self.remote.is_some() {
-            // One request per dataset: several in flight at once, not a round trip each.
-            return in_flight(&self.names()?, REMOTE_IN_FLIGHT, |n| self.info(n))
-                .into_iter()
-                .collect();
+            // One request per dataset, on the remote fetch pool: many in flight at once, not
+            // a round trip each.
+            let names = self.names()?;
+            return crate::dataset::on_remote_pool(|| {
+                use rayon::prelude::*;
+                names.par_iter().map(|n| self.info(n)).collect()
+            });
         }
         if let Err(e) = recover(&self.root, DATASET_SUFFIX) {
             tracing::warn!(path = %self.root.display(), error = %e, "could not recover interrupted imports");
@@ -479,59 +482,3 @@ impl Store {
 /// Prefix of the local copy (in `$TMPDIR`) an import into object storage writes before it
 /// uploads it.
 const S3_STAGING_PREFIX: &str = ".voltile-s3-";
-
-/// Requests a remote catalog listing keeps in flight.
-const REMOTE_IN_FLIGHT: usize = 8;
-
-/// `f` of every item, in order, on up to `threads` threads at once (for blocking requests to
-/// a remote store, whose time is the round trip, not the CPU).
-fn in_flight<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut done: Vec<(usize, R)> = std::thread::scope(|s| {
-        let workers: Vec<_> = (0..threads.clamp(1, items.len().max(1)))
-            .map(|_| {
-                s.spawn(|| {
-                    let mut out = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(item) = items.get(i) else { break out };
-                        out.push((i, f(item)));
-                    }
-                })
-            })
-            .collect();
-        workers
-            .into_iter()
-            .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            .collect()
-    });
-    done.sort_by_key(|(i, _)| *i);
-    done.into_iter().map(|(_, r)| r).collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::in_flight;
-
-    /// Every item once, the results in the items' order, whatever the threads' timing; at most
-    /// the threads asked for run at once.
-    #[test]
-    fn requests_in_flight_come_back_in_order() {
-        let running = std::sync::atomic::AtomicUsize::new(0);
-        let most = std::sync::atomic::AtomicUsize::new(0);
-        let items: Vec<u64> = (0..40).collect();
-        let out = in_flight(&items, 6, |&i| {
-            use std::sync::atomic::Ordering::SeqCst;
-            let now = running.fetch_add(1, SeqCst) + 1;
-            most.fetch_max(now, SeqCst);
-            // Later items finish first.
-            std::thread::sleep(std::time::Duration::from_millis(40 - i));
-            running.fetch_sub(1, SeqCst);
-            i * i
-        });
-        assert_eq!(out, items.iter().map(|i| i * i).collect::<Vec<_>>());
-        let most = most.into_inner();
-        assert!((2..=6).contains(&most), "{most} at once");
-        assert!(in_flight(&[] as &[u8], 8, |_| 0).is_empty());
-    }
-}

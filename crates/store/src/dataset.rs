@@ -57,6 +57,15 @@ fn remote_pool() -> Option<&'static rayon::ThreadPool> {
     .as_ref()
 }
 
+/// Runs `f` on the remote fetch pool (on this thread should its threads not start), so that
+/// its parallel iterators keep [`REMOTE_FETCHES_IN_FLIGHT`] blocking requests in flight.
+pub(crate) fn on_remote_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    match remote_pool() {
+        Some(pool) => pool.install(f),
+        None => f(),
+    }
+}
+
 struct LevelReader {
     layout: LevelLayout,
     array: Array<dyn ReadableStorageTraits>,

@@ -569,13 +569,7 @@ async fn a_lens_on_a_slow_link_arrives_from_its_middle_out_and_frames_show_what_
 /// and the prefetch's slabs were thrown away, so back-to-back playback read each step twice.)
 #[test]
 fn a_frame_waits_for_the_prefetch_of_its_volume_instead_of_reading_it_again() {
-    let (_root, store) = series();
-    let gate = Arc::new(Gate::default());
-    let gated = Gated {
-        store: store.clone(),
-        gate: gate.clone(),
-    };
-    let fs = Arc::new(FrameService::new(Arc::new(gated), LIMITS).unwrap());
+    let (_root, store, gate, fs, _quick) = slow_link();
     let st = lensed(&store, 1, Playback::default());
     let lens = st.lens.unwrap();
 
