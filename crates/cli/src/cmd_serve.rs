@@ -81,9 +81,12 @@ pub struct ServeArgs {
     /// Voxels of a view's lens when its level is automatic.
     #[arg(long, default_value_t = Limits::default().lens_voxels)]
     pub lens_voxels: u64,
-    /// The server's memory for data in all, e.g. 8G: a quarter for decoded chunks, a quarter
-    /// for render volumes, half for requests (instead of the three below; the process needs
-    /// a little more for itself). Sizes take a K, M, G or T suffix (powers of 1024).
+    /// The server's memory for data in all, e.g. 8G: one pool lent between decoded chunks,
+    /// render volumes and requests (instead of the three fixed budgets below). Either cache
+    /// grows into what the others leave and keeps at least an eighth; a request makes the
+    /// caches give memory back before it is granted, and may hold up to three quarters. The
+    /// process needs a little more for itself. Sizes take a K, M, G or T suffix (powers of
+    /// 1024).
     #[arg(long, value_parser = parse_size, conflicts_with_all = ["memory_budget", "chunk_cache", "volume_cache"])]
     pub memory: Option<u64>,
     /// Bytes all heavy requests together may hold at once (each reserves before it reads;

@@ -643,9 +643,10 @@ fn a_server_over_s3_renders_what_a_server_over_a_directory_renders() {
     );
 }
 
-/// `--memory` sets the server's memory for data in one number: a quarter for the chunk cache,
-/// a quarter for render volumes, half for requests, as `/api/status` reports; it cannot be
-/// mixed with the three it replaces.
+/// `--memory` sets the server's memory for data in one number, one pool lent between the
+/// chunk cache, render volumes and requests: each cache keeps an eighth (its floor), one
+/// request may hold the other three quarters, as `/api/status` reports; it cannot be mixed with
+/// the three fixed budgets it replaces.
 #[test]
 fn one_memory_flag_splits_the_servers_memory() {
     let dir = tempfile::tempdir().unwrap();
@@ -654,10 +655,19 @@ fn one_memory_flag_splits_the_servers_memory() {
     assert_eq!(status, 200);
     let v: serde_json::Value = serde_json::from_slice(&body).unwrap();
     let limits = &v["limits"];
-    assert_eq!(limits["chunk_cache_bytes"], 512u64 << 20, "{v}");
-    assert_eq!(limits["volume_cache_bytes"], 512u64 << 20, "{v}");
-    assert_eq!(limits["memory_budget_bytes"], 1u64 << 30, "{v}");
-    assert_eq!(v["memory_budget"]["bytes"], 1u64 << 30, "{v}");
+    assert_eq!(limits["chunk_cache_bytes"], 256u64 << 20, "{v}");
+    assert_eq!(limits["volume_cache_bytes"], 256u64 << 20, "{v}");
+    assert_eq!(limits["memory_budget_bytes"], 3u64 << 29, "{v}");
+    assert_eq!(v["memory_budget"]["bytes"], 3u64 << 29, "{v}");
+    let pool = &v["memory_pool"];
+    assert_eq!(pool["bytes"], 2u64 << 30, "{v}");
+    let names: Vec<&str> = pool["caches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["chunk cache", "render volumes"], "{v}");
     for (args, why) in [
         (
             &["--memory", "2G", "--chunk-cache", "1G"][..],

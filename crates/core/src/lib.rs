@@ -17,6 +17,7 @@ pub mod camera;
 pub mod cpu;
 mod dims;
 mod error;
+pub mod memory;
 pub mod mesh;
 pub mod space;
 mod stats;

@@ -19,6 +19,7 @@ use crate::jobs::Jobs;
 use crate::scenes::SceneRegistry;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+use voltile_core::memory::MemoryPool;
 use voltile_store::Store;
 use voltile_view::{ContextLoad, FrameLimits, FrameService, WorkPool};
 
@@ -93,7 +94,12 @@ impl AppState {
                 ))
             }),
         };
-        let store = opened?.with_cache_budget(l.chunk_cache_bytes);
+        // One pool lent between the caches and the requests, or three fixed budgets.
+        let pool = l.memory_pool_bytes.map(MemoryPool::new);
+        let store = match &pool {
+            Some(pool) => opened?.with_memory_pool(pool, l.chunk_cache_bytes),
+            None => opened?.with_cache_budget(l.chunk_cache_bytes),
+        };
         let state_dir = cfg.store_root.clone();
         std::fs::create_dir_all(&state_dir).map_err(|e| {
             ServerError::Internal(format!(
@@ -112,13 +118,20 @@ impl AppState {
             },
         )
         .map_err(ServerError::from_view_plain)?;
+        let (frames, memory) = match pool {
+            Some(pool) => (
+                frames.with_memory_pool(&pool, l.volume_cache_bytes as u64),
+                MemoryBudget::in_pool(pool, timeout),
+            ),
+            None => (frames, MemoryBudget::new(l.memory_budget_bytes, timeout)),
+        };
         let scenes = SceneRegistry::open(&store, &state_dir, l.max_scenes);
         crate::movies::clear_old_movies(&state_dir);
         Ok(AppState(Arc::new(Services {
             limits: l.clone(),
             compute: WorkPool::new("compute", l.max_concurrent_compute, timeout),
             light: WorkPool::new("light", l.max_concurrent_light, timeout),
-            memory: MemoryBudget::new(l.memory_budget_bytes, timeout),
+            memory,
             render: WorkPool::new("render", l.max_concurrent_renders, timeout),
             frames: Arc::new(frames),
             scenes,

@@ -2,9 +2,15 @@
 //! few kilobytes of voxels or results (region reads, histograms, statistics, isosurfaces,
 //! isopoints) reserves the bytes it will hold *before* it allocates them, and holds the
 //! [`Reservation`] until they are freed. A request that cannot get its bytes within the queue
-//! timeout is answered 429, one that asks for more than the whole budget 413, so that memory
-//! stays bounded whatever the concurrency: at most the chunk cache, the render-volume cache and
-//! this budget, plus the server's own small change.
+//! timeout is answered 429, one that asks for more than one request may ever hold 413, so that
+//! memory stays bounded whatever the concurrency: at most the chunk cache, the render-volume
+//! cache and this budget, plus the server's own small change.
+//!
+//! The bytes come from a [`MemoryPool`]. With `--memory` it is one pool lent between the chunk
+//! cache, the render volumes and the requests: a request that finds the free memory short makes
+//! the caches evict (down to their floors) before it is granted, and the caches grow into what
+//! requests leave ([`voltile_core::memory`]). Otherwise the pool holds the request budget alone
+//! (`--memory-budget`) and the caches have fixed budgets of their own.
 //!
 //! Analyses do not ask for their whole selection: they reserve at most a share of the budget
 //! ([`MemoryBudget::share_bytes`]) and hand the reservation to `voltile-ops` as its memory
@@ -13,51 +19,77 @@
 use crate::error::{ApiResult, ServerError};
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio::sync::Notify;
+use voltile_core::memory::{MemoryPool, PoolReservation, Refused};
 
 /// Reservations are counted in units of this many bytes.
 const UNIT: u64 = 1 << 20;
 
+/// A waiting request looks again at least this often (caches may have shrunk meanwhile: a
+/// dataset removed, a lens forgotten), besides whenever another request gives bytes back.
+const RECHECK: Duration = Duration::from_millis(50);
+
 /// A budget of bytes shared by every request (see the module docs).
 #[derive(Debug, Clone)]
 pub struct MemoryBudget {
-    units: u32,
-    sem: Arc<Semaphore>,
+    pool: Arc<MemoryPool>,
+    /// Woken whenever a reservation is given back.
+    released: Arc<Notify>,
     timeout: Duration,
 }
 
 /// Bytes held by one request until dropped.
 #[derive(Debug)]
 pub struct Reservation {
-    bytes: u64,
-    _permit: OwnedSemaphorePermit,
+    held: Option<PoolReservation>,
+    released: Arc<Notify>,
 }
 
 impl Reservation {
     /// The bytes reserved (whole units, at least what was asked).
     pub fn bytes(&self) -> u64 {
-        self.bytes
+        self.held.as_ref().map_or(0, PoolReservation::bytes)
+    }
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        // Given back to the pool first, then the waiters are woken to find the bytes.
+        drop(self.held.take());
+        self.released.notify_waiters();
     }
 }
 
 impl MemoryBudget {
-    /// A budget of `total_bytes` (at least one unit); waits for room at most `timeout`.
+    /// A budget of `total_bytes` (at least one unit) for requests alone; waits for room at most
+    /// `timeout`.
     pub fn new(total_bytes: u64, timeout: Duration) -> MemoryBudget {
-        let units = (total_bytes / UNIT).clamp(1, u32::MAX as u64 >> 4) as u32;
+        let units = (total_bytes / UNIT).clamp(1, u32::MAX as u64 >> 4);
+        Self::in_pool(MemoryPool::new(units * UNIT), timeout)
+    }
+
+    /// The requests' side of `pool`, which the caches may share (see the module docs).
+    pub fn in_pool(pool: Arc<MemoryPool>, timeout: Duration) -> MemoryBudget {
         MemoryBudget {
-            units,
-            sem: Arc::new(Semaphore::new(units as usize)),
+            pool,
+            released: Arc::new(Notify::new()),
             timeout,
         }
     }
 
+    /// The most one request may hold (the pool less the caches' floors), in whole units.
     pub fn total_bytes(&self) -> u64 {
-        self.units as u64 * UNIT
+        self.pool.request_cap() / UNIT * UNIT
     }
 
-    /// Bytes not reserved now.
+    /// Bytes a request could reserve now (what is free, and what the caches could give back).
     pub fn available_bytes(&self) -> u64 {
-        self.sem.available_permits() as u64 * UNIT
+        self.pool.available_bytes() / UNIT * UNIT
+    }
+
+    /// The pool the bytes come from.
+    pub fn pool(&self) -> &Arc<MemoryPool> {
+        &self.pool
     }
 
     /// The most one analysis reserves when `slots` of them may run at once: an equal share,
@@ -68,29 +100,39 @@ impl MemoryBudget {
 
     /// Reserves `bytes` for the request `what`, waiting for room up to the queue timeout.
     pub async fn reserve(&self, what: &str, bytes: u64) -> ApiResult<Reservation> {
-        let units = bytes.div_ceil(UNIT).max(1);
-        if units > self.units as u64 {
-            return Err(ServerError::TooLarge(format!(
-                "{what}: needs {bytes} bytes in memory, more than the server's whole memory budget \
-                 of {} bytes (--memory-budget); ask for a smaller region or a coarser level",
-                self.total_bytes()
-            )));
-        }
-        let acquire = self.sem.clone().acquire_many_owned(units as u32);
-        match tokio::time::timeout(self.timeout, acquire).await {
-            Ok(Ok(permit)) => Ok(Reservation {
-                bytes: units * UNIT,
-                _permit: permit,
-            }),
-            Ok(Err(_)) => Err(ServerError::Internal(format!(
-                "{what}: memory budget closed"
-            ))),
-            Err(_) => Err(ServerError::Busy(format!(
-                "{what}: the server's memory budget ({} bytes) stayed taken by other requests for \
-                 {} ms; try again later",
-                self.total_bytes(),
-                self.timeout.as_millis()
-            ))),
+        let want = bytes.div_ceil(UNIT).max(1) * UNIT;
+        let deadline = tokio::time::Instant::now() + self.timeout;
+        loop {
+            // Registered before the attempt, so a release between the two is not missed.
+            let released = self.released.notified();
+            tokio::pin!(released);
+            released.as_mut().enable();
+            match self.pool.try_reserve(want) {
+                Ok(held) => {
+                    return Ok(Reservation {
+                        held: Some(held),
+                        released: self.released.clone(),
+                    });
+                }
+                Err(Refused::TooLarge { cap }) => {
+                    return Err(ServerError::TooLarge(format!(
+                        "{what}: needs {bytes} bytes in memory, more than one request may hold \
+                         ({cap} bytes: the server's memory budget, --memory-budget, or --memory \
+                         less what the caches keep); ask for a smaller region or a coarser level"
+                    )));
+                }
+                Err(Refused::Full { .. }) => {}
+            }
+            let now = tokio::time::Instant::now();
+            if now >= deadline {
+                return Err(ServerError::Busy(format!(
+                    "{what}: the server's memory budget ({} bytes for requests) stayed taken by \
+                     other requests for {} ms; try again later",
+                    self.total_bytes(),
+                    self.timeout.as_millis()
+                )));
+            }
+            let _ = tokio::time::timeout((deadline - now).min(RECHECK), released).await;
         }
     }
 }
@@ -125,5 +167,51 @@ mod tests {
         // Small requests round up to one unit.
         assert_eq!(b.reserve("GET /e", 1).await.unwrap().bytes(), UNIT);
         assert_eq!(b.share_bytes(2), 5 * UNIT);
+    }
+
+    /// A toy cache in the pool: what it holds, evicted on the pool's word.
+    struct Held {
+        share: voltile_core::memory::Share,
+        bytes: std::sync::Mutex<u64>,
+    }
+
+    impl voltile_core::memory::Evict for Held {
+        fn evict_to(&self, target: u64) {
+            let mut b = self.bytes.lock().unwrap();
+            *b = (*b).min(target);
+            self.share.report(*b);
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn requests_borrow_from_the_caches_of_a_shared_pool() {
+        let pool = MemoryPool::new(16 * UNIT);
+        let cache = Arc::new(Held {
+            share: pool.share("cache", 4 * UNIT, 16 * UNIT),
+            bytes: std::sync::Mutex::new(0),
+        });
+        let weak: std::sync::Weak<dyn voltile_core::memory::Evict> =
+            Arc::downgrade(&(cache.clone() as Arc<dyn voltile_core::memory::Evict>));
+        cache.share.set_evict(weak);
+        // The cache filled all of it while nothing else ran.
+        let a = cache.share.admit(0, 16 * UNIT);
+        *cache.bytes.lock().unwrap() = a.limit;
+        cache.share.report(a.limit);
+        a.shed_others();
+        let b = MemoryBudget::in_pool(pool.clone(), Duration::from_millis(50));
+        assert_eq!(b.total_bytes(), 12 * UNIT);
+        assert_eq!(b.available_bytes(), 12 * UNIT);
+        // A request gets 10 units at once, the cache giving them back first.
+        let r = b.reserve("GET /big", 10 * UNIT).await.unwrap();
+        assert_eq!(*cache.bytes.lock().unwrap(), 6 * UNIT);
+        // The cache's floor is not lent: 3 more units wait, then 429.
+        let e = b.reserve("GET /more", 3 * UNIT).await.unwrap_err();
+        assert_eq!(e.status(), StatusCode::TOO_MANY_REQUESTS, "{e}");
+        // Past what one request may ever hold: 413.
+        let e = b.reserve("GET /huge", 13 * UNIT).await.unwrap_err();
+        assert_eq!(e.status(), StatusCode::PAYLOAD_TOO_LARGE, "{e}");
+        assert!(e.to_string().contains("GET /huge"), "{e}");
+        drop(r);
+        assert_eq!(pool.reserved_bytes(), 0);
     }
 }

@@ -65,6 +65,11 @@ pub struct Limits {
     /// Bytes of decoded chunks the store keeps cached. With the two above, this bounds the
     /// server's memory: about chunk cache + volume cache + memory budget + a small base.
     pub chunk_cache_bytes: u64,
+    /// One pool of this many bytes lent between the chunk cache, the render volumes and the
+    /// requests (`--memory`, [`Limits::with_memory`]; `voltile_core::memory`). The three budgets
+    /// above are then the caches' floors (what requests never take from them) and the most one
+    /// request may hold; `None`: three fixed budgets.
+    pub memory_pool_bytes: Option<u64>,
     /// Uncompressed region responses larger than this are streamed in chunk-aligned z-slabs
     /// (reading overlaps sending; memory stays at a few slabs).
     pub stream_above_bytes: u64,
@@ -108,6 +113,7 @@ impl Default for Limits {
             memory_budget_bytes: 1 << 30,
             volume_cache_bytes: 512 << 20,
             chunk_cache_bytes: 1 << 30,
+            memory_pool_bytes: None,
             header_read_timeout_ms: 10_000,
             idle_timeout_ms: 30_000,
             max_connections: 4096,
@@ -116,15 +122,20 @@ impl Default for Limits {
 }
 
 impl Limits {
-    /// These limits with the server's memory for data set to `total` bytes in all: a quarter
-    /// for decoded chunks (the chunk cache), a quarter for render volumes (context levels and
-    /// lenses kept for frames), half for the request budget (frames, slices, analyses, which
-    /// reserve before they allocate). The defaults are 1 GiB, 512 MiB and 1 GiB.
+    /// These limits with the server's memory for data set to `total` bytes in all, one pool
+    /// lent between decoded chunks (the chunk cache), render volumes (context levels and lenses
+    /// kept for frames) and requests (frames, slices, analyses, which reserve before they
+    /// allocate): either cache may grow into what the others leave, a request makes the caches
+    /// give memory back before it is granted, and each cache keeps an eighth (its floor), so one
+    /// request may hold up to three quarters. Without it the budgets are fixed: by default
+    /// 1 GiB, 512 MiB and 1 GiB.
     pub fn with_memory(self, total: u64) -> Limits {
+        let floor = total / 8;
         Limits {
-            chunk_cache_bytes: total / 4,
-            volume_cache_bytes: usize::try_from(total / 4).unwrap_or(usize::MAX),
-            memory_budget_bytes: total / 2,
+            chunk_cache_bytes: floor,
+            volume_cache_bytes: usize::try_from(floor).unwrap_or(usize::MAX),
+            memory_budget_bytes: total - 2 * floor,
+            memory_pool_bytes: Some(total),
             ..self
         }
     }

@@ -709,3 +709,75 @@ async fn websocket_views_reserve_their_frames_in_the_memory_budget() {
     drop(other);
     until_free(a, total, "a closed client's view").await;
 }
+
+/// What `/api/status` says the pool's chunk cache holds.
+async fn pooled_chunks(addr: SocketAddr) -> u64 {
+    let v = get(addr, "/api/status").await.json();
+    let caches = v["memory_pool"]["caches"].as_array().unwrap().clone();
+    let c = caches.iter().find(|c| c["name"] == "chunk cache").unwrap();
+    assert_eq!(c["bytes"], v["chunk_cache"]["bytes"], "{v}");
+    c["bytes"].as_u64().unwrap()
+}
+
+/// With `--memory`, one pool is lent between the caches and the requests: a region request
+/// that needs more than is free gets it from the chunk cache, which evicts before the request
+/// is granted. (With fixed budgets of these sizes the cache could never hold more than 64 KiB,
+/// and the whole pool could not serve the second request while the cache held the first.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_borrows_memory_from_the_chunk_cache() {
+    // 4.5 MiB in all, floors of 64 KiB: a 4 MiB reservation fits only with the cache's bytes.
+    let total = (9u64 << 20) / 2;
+    let limits = Limits {
+        queue_timeout_ms: 300,
+        chunk_cache_bytes: 64 << 10,
+        volume_cache_bytes: 64 << 10,
+        memory_budget_bytes: total - (128 << 10),
+        memory_pool_bytes: Some(total),
+        ..test_limits()
+    };
+    let s = start_with(limits, None, false).await;
+    let a = s.addr;
+    let store = voltile_store::Store::open(s.root.path()).unwrap();
+    let opts = voltile_store::ImportOptions {
+        chunk: 32,
+        ..voltile_store::ImportOptions::default()
+    };
+    let spec = SynthSpec::new(SynthKind::Blobs, Dims::new(128, 128, 128), VoxelType::U8);
+    store
+        .import(
+            "big",
+            generator(&spec).unwrap().as_mut(),
+            &opts,
+            &voltile_store::NoProgress,
+        )
+        .unwrap();
+    let status = get(a, "/api/status").await.json();
+    assert_eq!(status["memory_pool"]["bytes"], total, "{status}");
+    assert_eq!(status["memory_budget"]["bytes"], 4u64 << 20, "{status}");
+    // Half of it (1 MiB; twice that reserved while it is read, 2.5 MiB left for the cache): its
+    // chunks stay in the cache.
+    let r = get(a, "/api/datasets/big/region?region=0,0,0:128,128,64").await;
+    assert_eq!(r.status, 200, "{}", r.error());
+    let cached = pooled_chunks(a).await;
+    assert_eq!(cached, 1 << 20);
+    // All of it reserves 4 MiB, and only 3.5 MiB is free: the cache gives back what the
+    // request needs before it is granted, and while the request holds its bytes, the chunks it
+    // reads fit in what is left (0.5 MiB), the older ones evicted first.
+    let r = get(a, "/api/datasets/big/region?region=0,0,0:128,128,128").await;
+    assert_eq!(r.status, 200, "{}", r.error());
+    assert_eq!(r.body.len(), 128 * 128 * 128);
+    let after = pooled_chunks(a).await;
+    assert!(after <= 1 << 19, "{after}");
+    let status = get(a, "/api/status").await.json();
+    assert_eq!(status["memory_pool"]["requests_bytes"], 0, "{status}");
+    // The bytes of the last chunks read are the ones kept: a read of them is served from the
+    // cache.
+    let hits = status["chunk_cache"]["hits"].as_u64().unwrap();
+    let r = get(a, "/api/datasets/big/region?region=0,0,120:128,128,128").await;
+    assert_eq!(r.status, 200, "{}", r.error());
+    let status = get(a, "/api/status").await.json();
+    assert!(
+        status["chunk_cache"]["hits"].as_u64().unwrap() > hits,
+        "{status}"
+    );
+}

@@ -4,9 +4,15 @@
 //! the import's unique id, so a re-imported name never sees stale chunks), level, time step and
 //! chunk index. When the byte budget is exceeded the least-recently-used entries go. One mutex
 //! guards the map; it is taken once per chunk, never per voxel, and decoding happens outside it.
+//!
+//! The budget is an account in a [`MemoryPool`]: a pool of its own by default (a fixed budget),
+//! or a server's pool ([`ChunkCache::lend_from`]), which lends the memory between this cache, the
+//! render volumes and the requests and may tell this cache to evict ([`Evict`]). The cache's lock
+//! is taken before the pool's, never after.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard, Weak};
+use voltile_core::memory::{Evict, MemoryPool, Share};
 
 /// Counters of a [`ChunkCache`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -43,7 +49,7 @@ struct Inner {
     order: BTreeMap<u64, ChunkKey>,
     tick: u64,
     bytes: u64,
-    budget: u64,
+    share: Share,
     hits: u64,
     misses: u64,
 }
@@ -61,11 +67,16 @@ impl ChunkCache {
                 order: BTreeMap::new(),
                 tick: 0,
                 bytes: 0,
-                budget,
+                share: Self::fixed(budget),
                 hits: 0,
                 misses: 0,
             }),
         }
+    }
+
+    /// A fixed budget: the only account of a pool of its own.
+    fn fixed(budget: u64) -> Share {
+        MemoryPool::new(budget).share(NAME, budget, budget)
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -74,14 +85,28 @@ impl ChunkCache {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// A fixed budget of `budget` bytes (leaving any pool it was lent from).
     pub fn set_budget(&self, budget: u64) {
         let mut g = self.lock();
-        g.budget = budget;
-        g.evict();
+        g.share = Self::fixed(budget);
+        g.evict_to(budget);
     }
 
+    /// Holds this cache's chunks in `pool`: never made to evict below `floor` bytes, and free to
+    /// grow into whatever the pool's other users leave.
+    pub fn lend_from(self: &Arc<Self>, pool: &Arc<MemoryPool>, floor: u64) {
+        let share = pool.share(NAME, floor, pool.total_bytes());
+        let me: Weak<dyn Evict> = Arc::downgrade(&(self.clone() as Arc<dyn Evict>));
+        share.set_evict(me);
+        let mut g = self.lock();
+        g.share = share;
+        let limit = g.share.limit();
+        g.evict_to(limit);
+    }
+
+    /// The most this cache could hold now.
     pub fn budget(&self) -> u64 {
-        self.lock().budget
+        self.lock().share.limit()
     }
 
     pub fn get(&self, key: &ChunkKey) -> Option<ChunkData> {
@@ -104,18 +129,23 @@ impl ChunkCache {
     pub fn insert(&self, key: ChunkKey, data: ChunkData) {
         let bytes = data.as_ref().as_ref().map_or(64, |v| v.len() as u64);
         let mut g = self.lock();
-        if bytes > g.budget {
-            return;
-        }
-        g.tick += 1;
-        let tick = g.tick;
-        if let Some(old) = g.map.insert(key.clone(), Entry { data, tick, bytes }) {
+        if let Some(old) = g.map.remove(&key) {
             g.order.remove(&old.tick);
             g.bytes -= old.bytes;
         }
-        g.order.insert(tick, key);
-        g.bytes += bytes;
-        g.evict();
+        let room = g.share.admit(g.bytes, bytes);
+        if bytes <= room.limit {
+            // The older entries make room; the new one is the most recent, so it stays.
+            g.evict_to(room.limit - bytes);
+            g.tick += 1;
+            let tick = g.tick;
+            g.map.insert(key.clone(), Entry { data, tick, bytes });
+            g.order.insert(tick, key);
+            g.bytes += bytes;
+        }
+        g.share.report(g.bytes);
+        drop(g);
+        room.shed_others();
     }
 
     pub fn stats(&self) -> CacheStats {
@@ -136,6 +166,7 @@ impl ChunkCache {
         g.bytes = 0;
         g.hits = 0;
         g.misses = 0;
+        g.share.report(0);
     }
 
     /// Drops the entries of the dataset at a path (after remove or overwrite).
@@ -157,12 +188,24 @@ impl ChunkCache {
             }
             g.order.remove(&tick);
         }
+        g.share.report(g.bytes);
+    }
+}
+
+/// The name of the cache's account in a pool.
+const NAME: &str = "chunk cache";
+
+impl Evict for ChunkCache {
+    fn evict_to(&self, target: u64) {
+        self.lock().evict_to(target);
     }
 }
 
 impl Inner {
-    fn evict(&mut self) {
-        while self.bytes > self.budget {
+    /// Drops least recently used entries until at most `target` bytes are held, and tells the
+    /// pool what is held then.
+    fn evict_to(&mut self, target: u64) {
+        while self.bytes > target {
             let Some((_, key)) = self.order.pop_first() else {
                 break;
             };
@@ -170,6 +213,7 @@ impl Inner {
                 self.bytes -= e.bytes;
             }
         }
+        self.share.report(self.bytes);
     }
 }
 
@@ -209,5 +253,35 @@ mod tests {
         c.evict_prefix("d");
         assert_eq!(c.stats().entries, 0);
         assert_eq!(c.stats().bytes, 0);
+    }
+
+    #[test]
+    fn a_pool_takes_chunks_back_for_a_request_least_recently_used_first() {
+        let pool = MemoryPool::new(1000);
+        let c = Arc::new(ChunkCache::new(0));
+        c.lend_from(&pool, 200);
+        for i in 0..10 {
+            c.insert(key(i), Arc::new(Some(vec![0u8; 100])));
+        }
+        // Idle, the cache has all of the pool.
+        assert_eq!(c.stats().bytes, 1000);
+        assert!(c.get(&key(0)).is_some());
+        let r = pool.try_reserve(650).unwrap();
+        // Evicted before the grant, least recently used first (0 was used last).
+        assert_eq!(c.stats().bytes, 300);
+        assert!(c.get(&key(0)).is_some());
+        assert!(c.get(&key(1)).is_none());
+        assert!(c.get(&key(9)).is_some());
+        // New chunks fit in what is left, evicting the cache's own.
+        c.insert(key(20), Arc::new(Some(vec![0u8; 100])));
+        assert_eq!(c.stats().bytes, 300);
+        assert_eq!(pool.holdings()[0].held, 300);
+        drop(r);
+        c.insert(key(21), Arc::new(Some(vec![0u8; 100])));
+        assert_eq!(c.stats().bytes, 400);
+        // A fixed budget again leaves the pool.
+        c.set_budget(150);
+        assert_eq!(c.stats().bytes, 100);
+        assert_eq!(pool.holdings().len(), 0);
     }
 }

@@ -19,6 +19,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use voltile_core::memory::MemoryPool;
 use voltile_formats::VolumeReader;
 
 /// Suffix of a dataset directory.
@@ -181,6 +182,13 @@ impl Store {
     /// Sets the chunk-cache budget in bytes (shared by every dataset of this store).
     pub fn with_cache_budget(self, bytes: u64) -> Store {
         self.cache.set_budget(bytes);
+        self
+    }
+
+    /// Holds the chunk cache in `pool` (a server's memory, lent between the caches and the
+    /// requests; see `voltile_core::memory`): never made to evict below `floor` bytes.
+    pub fn with_memory_pool(self, pool: &Arc<MemoryPool>, floor: u64) -> Store {
+        self.cache.lend_from(pool, floor);
         self
     }
 

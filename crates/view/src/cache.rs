@@ -6,7 +6,8 @@ use crate::locks::lock;
 use crate::seen::ChunkSet;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, Weak};
+use voltile_core::memory::{Evict, MemoryPool, Share};
 use voltile_render::RenderVolume;
 
 /// Key of a cached render volume: one level (and time step) of one import of a dataset, and the
@@ -40,10 +41,16 @@ impl VolumeKey {
 /// a [`Claim`] sees that someone waits for it ([`Claim::waited_for`]) and stops yielding to
 /// frames.
 ///
-/// Lock order: `loading` before `entries`, never the other way round.
+/// The budget is an account in a [`MemoryPool`]: a pool of its own (a fixed budget,
+/// [`VolumeCache::new`]) or a server's, which lends memory between the caches and the requests
+/// and may tell this cache to evict ([`VolumeCache::in_pool`]). The newest entry is kept even
+/// when it alone is over the budget: it is the volume a frame is drawing.
+///
+/// Lock order: `loading` before `entries`, never the other way round; `entries` before the
+/// pool's lock.
 #[derive(Debug)]
 pub struct VolumeCache {
-    budget_bytes: usize,
+    share: Share,
     entries: Mutex<Vec<(VolumeKey, Arc<RenderVolume>)>>,
     /// Keys being loaded now, each with its load's ticket and how many askers wait for it.
     loading: Mutex<HashMap<VolumeKey, InFlight>>,
@@ -97,14 +104,48 @@ impl Claim<'_> {
 }
 
 impl VolumeCache {
+    /// A cache with a fixed budget of `budget_bytes`.
     pub fn new(budget_bytes: usize) -> Self {
+        let b = budget_bytes as u64;
+        Self::with_share(MemoryPool::new(b).share(NAME, b, b))
+    }
+
+    /// A cache whose volumes are held in `pool`: never made to evict below `floor` bytes, and
+    /// free to grow into whatever the pool's other users leave.
+    pub fn in_pool(pool: &Arc<MemoryPool>, floor: u64) -> Arc<Self> {
+        let cache = Arc::new(Self::with_share(pool.share(
+            NAME,
+            floor,
+            pool.total_bytes(),
+        )));
+        let me: Weak<dyn Evict> = Arc::downgrade(&(cache.clone() as Arc<dyn Evict>));
+        cache.share.set_evict(me);
+        cache
+    }
+
+    fn with_share(share: Share) -> Self {
         VolumeCache {
-            budget_bytes,
+            share,
             entries: Mutex::new(Vec::new()),
             loading: Mutex::new(HashMap::new()),
             loaded: Condvar::new(),
             tickets: AtomicU64::new(0),
         }
+    }
+
+    /// The most this cache could hold now (all of a fixed budget; in a pool, what the others
+    /// leave).
+    pub fn budget_bytes(&self) -> u64 {
+        self.share.limit()
+    }
+
+    fn entries(&self) -> MutexGuard<'_, Vec<(VolumeKey, Arc<RenderVolume>)>> {
+        lock(&self.entries)
+    }
+
+    /// Tells the pool what `entries` hold (called with the entries' lock held).
+    fn report(&self, entries: &[(VolumeKey, Arc<RenderVolume>)]) {
+        self.share.report(held(entries));
     }
 
     /// The right to load `key`, unless it is cached or being loaded already. Never waits.
@@ -166,7 +207,7 @@ impl VolumeCache {
         key: &VolumeKey,
     ) -> Option<(voltile_core::Region, Arc<RenderVolume>)> {
         let want = key.region?;
-        let e = lock(&self.entries);
+        let e = self.entries();
         e.iter()
             .filter(|(k, _)| k.same_level(key))
             .filter_map(|(k, v)| {
@@ -186,7 +227,7 @@ impl VolumeCache {
         key: &VolumeKey,
         need: &ChunkSet,
     ) -> Result<Arc<RenderVolume>, Option<(ChunkSet, Arc<RenderVolume>)>> {
-        let mut e = lock(&self.entries);
+        let mut e = self.entries();
         let same = |k: &VolumeKey| k.same_level(key) && k.region.is_none();
         if let Some(i) = e
             .iter()
@@ -207,13 +248,15 @@ impl VolumeCache {
     /// Drops the partial volumes that `key` (a partial volume just cached) covers.
     pub fn forget_covered(&self, key: &VolumeKey) {
         let Some(holds) = &key.seen else { return };
-        lock(&self.entries).retain(|(k, _)| {
+        let mut e = self.entries();
+        e.retain(|(k, _)| {
             k == key || !(k.same_level(key) && k.seen.as_ref().is_some_and(|s| holds.covers(s)))
         });
+        self.report(&e);
     }
 
     pub fn get(&self, key: &VolumeKey) -> Option<Arc<RenderVolume>> {
-        let mut e = lock(&self.entries);
+        let mut e = self.entries();
         let i = e.iter().position(|(k, _)| k == key)?;
         let item = e.remove(i);
         let v = item.1.clone();
@@ -222,19 +265,22 @@ impl VolumeCache {
     }
 
     pub fn insert(&self, key: VolumeKey, v: Arc<RenderVolume>) {
-        let mut e = lock(&self.entries);
+        let mut e = self.entries();
         e.retain(|(k, _)| k != &key);
+        let room = self.share.admit(held(&e), v.bytes() as u64);
         e.push((key, v));
-        let mut total: usize = e.iter().map(|(_, v)| v.bytes()).sum();
-        while total > self.budget_bytes && e.len() > 1 {
-            let (_, old) = e.remove(0);
-            total -= old.bytes();
+        // Least recently used out first; the newest stays.
+        while held(&e) > room.limit && e.len() > 1 {
+            e.remove(0);
         }
+        self.report(&e);
+        drop(e);
+        room.shed_others();
     }
 
     /// Whether `key` is cached (without touching its LRU place).
     pub fn contains(&self, key: &VolumeKey) -> bool {
-        lock(&self.entries).iter().any(|(k, _)| k == key)
+        self.entries().iter().any(|(k, _)| k == key)
     }
 
     /// Whether a region volume of `dataset` at `level` and time step `t` is cached.
@@ -245,14 +291,34 @@ impl VolumeCache {
         t: u64,
         region: voltile_core::Region,
     ) -> bool {
-        lock(&self.entries).iter().any(|(k, _)| {
+        self.entries().iter().any(|(k, _)| {
             k.dataset == dataset && k.level == level && k.t == t && k.region == Some(region)
         })
     }
 
     /// Drops every entry of a dataset (after it was removed or replaced).
     pub fn forget(&self, dataset: &str) {
-        lock(&self.entries).retain(|(k, _)| k.dataset != dataset);
+        let mut e = self.entries();
+        e.retain(|(k, _)| k.dataset != dataset);
+        self.report(&e);
+    }
+}
+
+/// The name of the cache's account in a pool.
+const NAME: &str = "render volumes";
+
+/// Bytes of the volumes in `entries`.
+fn held(entries: &[(VolumeKey, Arc<RenderVolume>)]) -> u64 {
+    entries.iter().map(|(_, v)| v.bytes() as u64).sum()
+}
+
+impl Evict for VolumeCache {
+    fn evict_to(&self, target: u64) {
+        let mut e = self.entries();
+        while held(&e) > target && !e.is_empty() {
+            e.remove(0);
+        }
+        self.report(&e);
     }
 }
 
@@ -290,5 +356,53 @@ mod tests {
         assert!(cache.get(&key(2)).is_none());
         cache.forget("d");
         assert!(cache.get(&key(4)).is_none());
+    }
+
+    #[test]
+    fn a_pool_takes_volumes_back_and_the_newest_stays() {
+        let v = |n: u64| {
+            Arc::new(
+                RenderVolume::from_volume(voltile_core::Volume::<u8>::zeros(
+                    voltile_core::Dims::new(n, n, n),
+                ))
+                .unwrap(),
+            )
+        };
+        let one = v(32).bytes() as u64;
+        let pool = MemoryPool::new(10 * one);
+        let cache = VolumeCache::in_pool(&pool, one);
+        let key = |i: usize| VolumeKey {
+            dataset: "d".into(),
+            generation: "g".into(),
+            level: i,
+            t: 0,
+            region: None,
+            seen: None,
+        };
+        for i in 0..10 {
+            cache.insert(key(i), v(32));
+        }
+        assert_eq!(cache.budget_bytes(), 10 * one);
+        assert!(cache.contains(&key(0)));
+        // A request takes six volumes' worth: the six least recently used go before the grant.
+        let r = pool.try_reserve(6 * one).unwrap();
+        assert!(!cache.contains(&key(5)) && cache.contains(&key(6)));
+        assert_eq!(pool.holdings()[0].held, 4 * one);
+        assert_eq!(cache.budget_bytes(), 4 * one);
+        // While it holds them, new volumes evict older ones, down to the newest alone.
+        for i in 10..14 {
+            cache.insert(key(i), v(32));
+        }
+        assert!(!cache.contains(&key(9)) && cache.contains(&key(10)));
+        let big = Arc::new(
+            RenderVolume::from_volume(voltile_core::Volume::<u8>::zeros(voltile_core::Dims::new(
+                64, 64, 64,
+            )))
+            .unwrap(),
+        );
+        cache.insert(key(20), big);
+        assert!(cache.contains(&key(20)) && !cache.contains(&key(13)));
+        drop(r);
+        assert_eq!(cache.budget_bytes(), 10 * one);
     }
 }

@@ -155,7 +155,7 @@ impl FrameService {
             .level(cl)
             .map_or(0, |l| l.dims.voxels() * voxel)
             .saturating_add(lens.map_or(0, |(_, r)| r.voxels() * voxel));
-        let fit = (self.limits().volume_cache_bytes as u64 / 2) / step_bytes.max(1);
+        let fit = (self.volumes().budget_bytes() / 2) / step_bytes.max(1);
         let mut targets = vec![(cl, None)];
         targets.extend(lens.map(|(ll, lr)| (ll, Some(lr))));
         let mut built = 0;

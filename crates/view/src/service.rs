@@ -120,7 +120,7 @@ pub struct Rendered {
 pub struct FrameService {
     data: Arc<dyn DataSource>,
     limits: FrameLimits,
-    volumes: VolumeCache,
+    volumes: Arc<VolumeCache>,
     gate: FrameGate,
     /// The queue of background lens prefetches: one at a time (see [`crate::prefetch`]).
     pub(crate) prefetch: rayon::ThreadPool,
@@ -159,13 +159,25 @@ impl FrameService {
         Ok(FrameService {
             data,
             limits,
-            volumes: VolumeCache::new(limits.volume_cache_bytes),
+            volumes: Arc::new(VolumeCache::new(limits.volume_cache_bytes)),
             gate: FrameGate::default(),
             prefetch,
             frame_hits: AtomicU64::new(0),
             frame_misses: AtomicU64::new(0),
             partials: PartialReads::default(),
         })
+    }
+
+    /// Holds the render volumes in `pool` (a server's memory, lent between the caches and the
+    /// requests; see `voltile_core::memory`) instead of the fixed `volume_cache_bytes`: never
+    /// made to evict below `floor` bytes. Call before the first frame (the cache starts empty).
+    pub fn with_memory_pool(
+        mut self,
+        pool: &Arc<voltile_core::memory::MemoryPool>,
+        floor: u64,
+    ) -> Self {
+        self.volumes = VolumeCache::in_pool(pool, floor);
+        self
     }
 
     /// The time steps of `state`'s dataset whose volumes, at the levels a frame of `state`

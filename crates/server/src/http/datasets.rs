@@ -41,6 +41,7 @@ pub async fn status(app: AppState) -> Json<serde_json::Value> {
         "free_compute_slots": app.compute.available(),
         "free_light_slots": app.light.available(),
         "memory_budget": {"bytes": app.memory.total_bytes(), "free_bytes": app.memory.available_bytes()},
+        "memory_pool": memory_pool(&app),
         "chunk_cache": {"hits": cache.hits, "misses": cache.misses, "bytes": cache.bytes, "entries": cache.entries},
         "limits": {
             "max_region_voxels": app.limits.max_region_voxels,
@@ -54,6 +55,21 @@ pub async fn status(app: AppState) -> Json<serde_json::Value> {
             "volume_cache_bytes": app.limits.volume_cache_bytes,
         },
     }))
+}
+
+/// The pool of `--memory` in the status: its total, what requests hold, and what each cache
+/// holds and keeps (its floor); `null` with fixed budgets.
+fn memory_pool(app: &AppState) -> serde_json::Value {
+    let Some(total) = app.limits.memory_pool_bytes else {
+        return serde_json::Value::Null;
+    };
+    let pool = app.memory.pool();
+    let caches: Vec<_> = pool
+        .holdings()
+        .iter()
+        .map(|h| json!({"name": h.name, "bytes": h.held, "floor_bytes": h.floor}))
+        .collect();
+    json!({"bytes": total, "requests_bytes": pool.reserved_bytes(), "caches": caches})
 }
 
 /// `GET /api/datasets`
