@@ -5,7 +5,8 @@
 #      into $OUT/huge-store, and reused by later runs;
 #   2. the page cache is dropped (where the kernel lets us), so the first reads are cold on disk;
 #   3. the serve bench's roam section runs on it with the server's memory at BUDGET_MIB (default
-#      2048: chunk cache ¼, render volumes ¼, request budget ½): a 256³ lens at level 0 moved by
+#      2048: one pool lent between the chunk cache, render volumes and requests, each cache
+#      keeping an eighth; `Limits::with_memory`): a 256³ lens at level 0 moved by
 #      key presses, key → first / settled / refined frame, and the peak resident memory over
 #      the roam (goals: refined ≤ 200 ms, peak ≤ budget + 256 MiB);
 #   4. the level-0 2D histogram of the whole volume, streamed in z-slabs within a 1 GiB memory

@@ -45,9 +45,18 @@ struct Account {
     floor: u64,
     cap: u64,
     held: u64,
+    /// Of `held`, what eviction cannot free (room kept for a load in progress).
+    pinned: u64,
     evict: Option<Weak<dyn Evict>>,
     /// The share was dropped: the account holds nothing and takes no part.
     closed: bool,
+}
+
+impl Account {
+    /// What this account could give back without going below `keep`.
+    fn spare(&self, keep: u64) -> u64 {
+        self.held.saturating_sub(keep.max(self.pinned))
+    }
 }
 
 struct State {
@@ -86,7 +95,7 @@ impl State {
         shed: &mut Vec<(Arc<dyn Evict>, u64)>,
     ) -> u64 {
         let a = &mut self.accounts[j];
-        let t = a.held.saturating_sub(keep).min(want);
+        let t = a.spare(keep).min(want);
         // Only a cache that can be told to evict gives anything back.
         let Some(e) = a.evict.as_ref().and_then(Weak::upgrade).filter(|_| t > 0) else {
             return 0;
@@ -101,7 +110,7 @@ impl State {
         self.accounts
             .iter()
             .filter(|a| a.evict.as_ref().is_some_and(|e| e.strong_count() > 0))
-            .map(|a| a.held.saturating_sub(a.floor))
+            .map(|a| a.spare(a.floor))
             .sum()
     }
 }
@@ -187,6 +196,7 @@ impl MemoryPool {
             floor: floor.min(cap),
             cap,
             held: 0,
+            pinned: 0,
             evict: None,
             closed: false,
         });
@@ -262,9 +272,7 @@ impl MemoryPool {
                 }
                 // Largest excess over its floor first.
                 let mut order: Vec<usize> = (0..s.accounts.len()).collect();
-                order.sort_by_key(|&j| {
-                    std::cmp::Reverse(s.accounts[j].held.saturating_sub(s.accounts[j].floor))
-                });
+                order.sort_by_key(|&j| std::cmp::Reverse(s.accounts[j].spare(s.accounts[j].floor)));
                 let mut left = need;
                 for j in order {
                     let keep = s.accounts[j].floor;
@@ -297,7 +305,7 @@ impl Drop for Share {
     fn drop(&mut self) {
         let mut s = self.pool.lock();
         let a = &mut s.accounts[self.id];
-        (a.held, a.floor, a.cap, a.closed, a.evict) = (0, 0, 0, true, None);
+        (a.held, a.pinned, a.floor, a.cap, a.closed, a.evict) = (0, 0, 0, 0, true, None);
     }
 }
 
@@ -351,9 +359,17 @@ impl Share {
         Admission { limit, shed }
     }
 
-    /// The cache holds `held` bytes now.
+    /// The cache holds `held` bytes now, all of which it could evict.
     pub fn report(&self, held: u64) {
-        self.pool.lock().accounts[self.id].held = held;
+        self.report_pinned(held, 0);
+    }
+
+    /// The cache holds `held` bytes now, of which eviction cannot free `pinned` (room kept for
+    /// a load in progress): the pool lends none of those.
+    pub fn report_pinned(&self, held: u64, pinned: u64) {
+        let mut s = self.pool.lock();
+        let a = &mut s.accounts[self.id];
+        (a.held, a.pinned) = (held.max(pinned), pinned);
     }
 
     /// The most this cache could hold now without taking from anyone: its cap, or less where
@@ -493,6 +509,25 @@ mod tests {
         // Freed memory is there for whoever asks.
         assert!(volumes.insert(400));
         assert_eq!(volumes.held(), 700);
+    }
+
+    #[test]
+    fn pinned_bytes_are_not_lent() {
+        let pool = MemoryPool::new(1000);
+        let cache = Toy::new(&pool, "volumes", 100, 1000);
+        assert!(cache.insert(300));
+        // 500 more are room for a load in progress: counted, and not given to requests.
+        cache.share.report_pinned(800, 500);
+        // Free 200, and the 300 cached (the room alone is above the floor).
+        assert_eq!(pool.available_bytes(), 200 + 300);
+        assert_eq!(
+            pool.try_reserve(600).unwrap_err(),
+            Refused::Full { available: 500 }
+        );
+        // The 200 free go without eviction.
+        let r = pool.try_reserve(200).unwrap();
+        assert_eq!(cache.held(), 300);
+        drop(r);
     }
 
     #[test]

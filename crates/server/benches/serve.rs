@@ -310,7 +310,7 @@ async fn main() {
         cfg.limits = cfg.limits.with_memory(budget_mib << 20);
         let l = &cfg.limits;
         println!(
-            "memory: {budget_mib} MiB in all — chunk cache {} MiB, render volumes {} MiB, request budget {} MiB",
+            "memory: one pool of {budget_mib} MiB — the chunk cache keeps at least {} MiB, render volumes at least {} MiB, one request may hold {} MiB",
             l.chunk_cache_bytes >> 20,
             l.volume_cache_bytes >> 20,
             l.memory_budget_bytes >> 20

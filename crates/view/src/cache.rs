@@ -56,6 +56,25 @@ pub struct VolumeCache {
     loading: Mutex<HashMap<VolumeKey, InFlight>>,
     loaded: Condvar,
     tickets: AtomicU64,
+    /// Bytes of room kept for loads in progress ([`VolumeCache::room_for`]); changed with
+    /// `entries` locked.
+    pending: AtomicU64,
+}
+
+/// Room in the cache's account for a volume being loaded ([`VolumeCache::room_for`]), given
+/// back when dropped.
+#[derive(Debug)]
+pub struct Room<'a> {
+    cache: &'a VolumeCache,
+    bytes: u64,
+}
+
+impl Drop for Room<'_> {
+    fn drop(&mut self) {
+        let e = self.cache.entries();
+        self.cache.pending.fetch_sub(self.bytes, Ordering::Relaxed);
+        self.cache.report(&e);
+    }
 }
 
 /// One load in flight: its ticket (told apart from a later load of the same key) and the
@@ -130,7 +149,26 @@ impl VolumeCache {
             loading: Mutex::new(HashMap::new()),
             loaded: Condvar::new(),
             tickets: AtomicU64::new(0),
+            pending: AtomicU64::new(0),
         }
+    }
+
+    /// Keeps room for a volume of about `bytes` that is about to be loaded, so that its memory
+    /// is in the cache's account (older volumes evicted to make it, the newest kept) while the
+    /// load allocates, before the volume is inserted: in a pool, requests then cannot be lent
+    /// those bytes meanwhile. Drop the room before inserting the volume.
+    pub fn room_for(&self, bytes: u64) -> Room<'_> {
+        let mut e = self.entries();
+        let pending = self.pending.load(Ordering::Relaxed);
+        let room = self.share.admit(held(&e) + pending, bytes);
+        while held(&e) + pending + bytes > room.limit && e.len() > 1 {
+            e.remove(0);
+        }
+        self.pending.fetch_add(bytes, Ordering::Relaxed);
+        self.report(&e);
+        drop(e);
+        room.shed_others();
+        Room { cache: self, bytes }
     }
 
     /// The most this cache could hold now (all of a fixed budget; in a pool, what the others
@@ -143,9 +181,11 @@ impl VolumeCache {
         lock(&self.entries)
     }
 
-    /// Tells the pool what `entries` hold (called with the entries' lock held).
+    /// Tells the pool what `entries` and the loads in progress hold (called with the entries'
+    /// lock held).
     fn report(&self, entries: &[(VolumeKey, Arc<RenderVolume>)]) {
-        self.share.report(held(entries));
+        let pending = self.pending.load(Ordering::Relaxed);
+        self.share.report_pinned(held(entries) + pending, pending);
     }
 
     /// The right to load `key`, unless it is cached or being loaded already. Never waits.
@@ -267,10 +307,11 @@ impl VolumeCache {
     pub fn insert(&self, key: VolumeKey, v: Arc<RenderVolume>) {
         let mut e = self.entries();
         e.retain(|(k, _)| k != &key);
-        let room = self.share.admit(held(&e), v.bytes() as u64);
+        let pending = self.pending.load(Ordering::Relaxed);
+        let room = self.share.admit(held(&e) + pending, v.bytes() as u64);
         e.push((key, v));
         // Least recently used out first; the newest stays.
-        while held(&e) > room.limit && e.len() > 1 {
+        while held(&e) + pending > room.limit && e.len() > 1 {
             e.remove(0);
         }
         self.report(&e);
@@ -315,7 +356,8 @@ fn held(entries: &[(VolumeKey, Arc<RenderVolume>)]) -> u64 {
 impl Evict for VolumeCache {
     fn evict_to(&self, target: u64) {
         let mut e = self.entries();
-        while held(&e) > target && !e.is_empty() {
+        let pending = self.pending.load(Ordering::Relaxed);
+        while held(&e) + pending > target && !e.is_empty() {
             e.remove(0);
         }
         self.report(&e);
@@ -404,5 +446,21 @@ mod tests {
         assert!(cache.contains(&key(20)) && !cache.contains(&key(13)));
         drop(r);
         assert_eq!(cache.budget_bytes(), 10 * one);
+        cache.forget("d");
+        // Room for a load is counted before the volume exists, and not lent to requests.
+        for i in 0..4 {
+            cache.insert(key(i), v(32));
+        }
+        let room = cache.room_for(5 * one);
+        assert_eq!(pool.holdings()[0].held, 9 * one);
+        // One free, and the four cached (the room alone is above the floor).
+        assert_eq!(pool.available_bytes(), 5 * one);
+        let r = pool.try_reserve(4 * one).unwrap();
+        // Three of the four cached volumes went for it; the room stayed.
+        assert_eq!(pool.holdings()[0].held, 6 * one);
+        assert!(cache.contains(&key(3)) && !cache.contains(&key(2)));
+        drop(room);
+        assert_eq!(pool.holdings()[0].held, one);
+        drop(r);
     }
 }

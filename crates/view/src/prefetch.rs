@@ -234,6 +234,7 @@ impl FrameService {
                 }
         };
         let prev = region.and_then(|_| cache.best_overlap(&key));
+        let room = cache.room_for(r.voxels() * ds.info().voxel_type.size_bytes() as u64);
         let partial = (reader == Ahead::ViewLens)
             .then(|| self.partials.start(key.clone(), ds.info().voxel_type, r));
         let Some(vol) = read_cooperatively(ds, level, t, r, prev, &go, partial)? else {
@@ -243,6 +244,7 @@ impl FrameService {
         let v = RenderVolume::new(vol, ds.placement(level, &r))
             .map(Arc::new)
             .map_err(|e| ViewError::from_render("prefetch", e))?;
+        drop(room);
         claim.finish(v.clone());
         Ok(Some(v))
     }

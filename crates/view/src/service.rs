@@ -408,9 +408,10 @@ impl FrameService {
         if let Some(v) = cached {
             return Ok((v, false));
         }
-        self.load_key(&key, timings, frame, || {
-            let li = ds.info().level(level).ok_or_else(|| no_level(ds, level))?;
-            let r = region.unwrap_or_else(|| li.dims.full_region());
+        let li = ds.info().level(level).ok_or_else(|| no_level(ds, level))?;
+        let r = region.unwrap_or_else(|| li.dims.full_region());
+        let bytes = r.voxels() * ds.info().voxel_type.size_bytes() as u64;
+        self.load_key(&key, bytes, timings, frame, || {
             let vol = match region.and_then(|_| self.volumes.best_overlap(&key)) {
                 Some((old, prev)) => ds.read_reusing(level, t, &r, &old, &prev)?,
                 None => ds.read(level, t, &r)?,
@@ -454,7 +455,8 @@ impl FrameService {
             seen: Some(want.clone()),
             ..base
         };
-        let (v, loaded) = self.load_key(&key, timings, true, || {
+        let bytes = full.voxels() * ds.info().voxel_type.size_bytes() as u64;
+        let (v, loaded) = self.load_key(&key, bytes, timings, true, || {
             let prev = prev.as_ref().map(|(have, v)| (have, v.as_ref()));
             Ok((
                 read_seen(ds, level, t, &want, prev)?,
@@ -476,11 +478,14 @@ impl FrameService {
     }
 
     /// Loads `key` once however many ask ([`VolumeCache::get_or_load`]): `read` gives its
-    /// voxels and placement, made into a render volume. The read counts as read time, making
-    /// the render volume as transfer time, and waiting for another loader as read time.
+    /// voxels and placement, made into a render volume, with room for its `bytes` of samples
+    /// kept in the cache while it is read ([`VolumeCache::room_for`]). The read counts as read
+    /// time, making the render volume as transfer time, and waiting for another loader as read
+    /// time.
     fn load_key(
         &self,
         key: &VolumeKey,
+        bytes: u64,
         timings: &mut StageTimings,
         frame: bool,
         read: impl FnOnce() -> Result<(AnyVolume, Placement), ViewError>,
@@ -488,6 +493,7 @@ impl FrameService {
         let t_all = Instant::now();
         let mut own = 0.0;
         let res = self.volumes.get_or_load(key, || {
+            let _room = self.volumes.room_for(bytes);
             let _busy = frame.then(|| self.gate.enter());
             let t0 = Instant::now();
             let (vol, placement) = read()?;
