@@ -17,9 +17,11 @@
 //!   pressed as soon as the final frame arrives, and `VOLTILE_BENCH_PAUSE_MS` (default 500)
 //!   later; one line per press (its stages, and whether the final frame was the settled one);
 //!   and the process's peak resident memory over the roam (counted from after the dataset is
-//!   made). `VOLTILE_BENCH_BUDGET_MIB` sets the server's memory in all: a quarter for the chunk
-//!   cache, a quarter for render volumes, half for the request budget (frames, analyses) —
-//!   `bench/scale/larger-than-ram.sh` roams a 32 GiB dataset with 2048;
+//!   made). `VOLTILE_BENCH_BUDGET_MIB` sets the server's memory in all, as `--memory` does: one
+//!   pool lent between the chunk cache, render volumes and requests (frames, analyses) —
+//!   `bench/scale/larger-than-ram.sh` roams a 32 GiB dataset with 2048; with
+//!   `VOLTILE_BENCH_FIXED=1` the same memory in three fixed budgets instead (a quarter, a quarter,
+//!   half: what `--memory` did before the pool), to compare the two in one session;
 //! - 20 viewers at 640×480 on one scene while one drives it: API latency p50 / p99 and the
 //!   process's resident memory.
 #![allow(clippy::unwrap_used)]
@@ -306,7 +308,21 @@ async fn main() {
     cfg.demo = voltile_server::Demo::Off;
     cfg.web_root = None;
     let budget_mib = env_u64("VOLTILE_BENCH_BUDGET_MIB", 0);
-    if budget_mib > 0 {
+    if budget_mib > 0 && env_u64("VOLTILE_BENCH_FIXED", 0) == 1 {
+        let total = budget_mib << 20;
+        cfg.limits = voltile_server::Limits {
+            chunk_cache_bytes: total / 4,
+            volume_cache_bytes: (total / 4) as usize,
+            memory_budget_bytes: total / 2,
+            ..cfg.limits
+        };
+        println!(
+            "memory: {budget_mib} MiB in three fixed budgets — chunk cache {} MiB, render volumes {} MiB, requests {} MiB",
+            total >> 22,
+            total >> 22,
+            total >> 21
+        );
+    } else if budget_mib > 0 {
         cfg.limits = cfg.limits.with_memory(budget_mib << 20);
         let l = &cfg.limits;
         println!(

@@ -35,6 +35,9 @@ pub struct MemoryBudget {
     pool: Arc<MemoryPool>,
     /// Woken whenever a reservation is given back.
     released: Arc<Notify>,
+    /// Held by the request that waits for room, so that others queue behind it in order (a
+    /// fair mutex) instead of a stream of small requests starving a large one.
+    turn: Arc<tokio::sync::Mutex<()>>,
     timeout: Duration,
 }
 
@@ -73,6 +76,7 @@ impl MemoryBudget {
         MemoryBudget {
             pool,
             released: Arc::new(Notify::new()),
+            turn: Arc::new(tokio::sync::Mutex::new(())),
             timeout,
         }
     }
@@ -99,9 +103,25 @@ impl MemoryBudget {
     }
 
     /// Reserves `bytes` for the request `what`, waiting for room up to the queue timeout.
+    /// Requests get their bytes in the order they asked: while one waits, later ones queue
+    /// behind it even where they would fit.
     pub async fn reserve(&self, what: &str, bytes: u64) -> ApiResult<Reservation> {
         let want = bytes.div_ceil(UNIT).max(1) * UNIT;
         let deadline = tokio::time::Instant::now() + self.timeout;
+        let busy = || {
+            ServerError::Busy(format!(
+                "{what}: the server's memory budget ({} bytes for requests) stayed taken by \
+                 other requests for {} ms; try again later",
+                self.total_bytes(),
+                self.timeout.as_millis()
+            ))
+        };
+        let _turn = match self.turn.try_lock() {
+            Ok(turn) => turn,
+            Err(_) => tokio::time::timeout_at(deadline, self.turn.lock())
+                .await
+                .map_err(|_| busy())?,
+        };
         loop {
             // Registered before the attempt, so a release between the two is not missed.
             let released = self.released.notified();
@@ -125,12 +145,7 @@ impl MemoryBudget {
             }
             let now = tokio::time::Instant::now();
             if now >= deadline {
-                return Err(ServerError::Busy(format!(
-                    "{what}: the server's memory budget ({} bytes for requests) stayed taken by \
-                     other requests for {} ms; try again later",
-                    self.total_bytes(),
-                    self.timeout.as_millis()
-                )));
+                return Err(busy());
             }
             let _ = tokio::time::timeout((deadline - now).min(RECHECK), released).await;
         }
@@ -167,6 +182,35 @@ mod tests {
         // Small requests round up to one unit.
         assert_eq!(b.reserve("GET /e", 1).await.unwrap().bytes(), UNIT);
         assert_eq!(b.share_bytes(2), 5 * UNIT);
+    }
+
+    /// A large request that waits is not overtaken by a small one that would fit: requests
+    /// get their bytes in the order they asked (as the semaphore this replaced gave them).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_waiting_request_is_not_overtaken() {
+        let b = MemoryBudget::new(10 * UNIT, Duration::from_secs(5));
+        let held = b.reserve("GET /a", 6 * UNIT).await.unwrap();
+        let order = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let (b2, o2) = (b.clone(), order.clone());
+        let big = tokio::spawn(async move {
+            let r = b2.reserve("GET /big", 8 * UNIT).await.unwrap();
+            o2.lock().unwrap().push("big");
+            r
+        });
+        tokio::time::sleep(Duration::from_millis(30)).await;
+        let (b3, o3) = (b.clone(), order.clone());
+        let small = tokio::spawn(async move {
+            let r = b3.reserve("GET /small", 2 * UNIT).await.unwrap();
+            o3.lock().unwrap().push("small");
+            r
+        });
+        // The small one would fit in the 4 units left, but waits its turn.
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert!(order.lock().unwrap().is_empty());
+        drop(held);
+        let (big, small) = (big.await.unwrap(), small.await.unwrap());
+        assert_eq!(*order.lock().unwrap(), ["big", "small"]);
+        assert_eq!(big.bytes() + small.bytes(), 10 * UNIT);
     }
 
     /// A toy cache in the pool: what it holds, evicted on the pool's word.
