@@ -369,28 +369,34 @@ impl Evict for VolumeCache {
 mod tests {
     use super::*;
 
-    #[test]
-    fn volume_cache_stays_within_budget() {
-        let v = |n: u64| {
-            Arc::new(
-                RenderVolume::from_volume(voltile_core::Volume::<u8>::zeros(
-                    voltile_core::Dims::new(n, n, n),
-                ))
-                .unwrap(),
-            )
-        };
-        let one = v(32).bytes();
-        let cache = VolumeCache::new(one * 2 + one / 2);
-        let key = |i: usize| VolumeKey {
+    /// A zero u8 volume of `n`³ voxels.
+    fn cube(n: u64) -> Arc<RenderVolume> {
+        Arc::new(
+            RenderVolume::from_volume(voltile_core::Volume::<u8>::zeros(voltile_core::Dims::new(
+                n, n, n,
+            )))
+            .unwrap(),
+        )
+    }
+
+    /// The key of level `i` of one dataset.
+    fn key(i: usize) -> VolumeKey {
+        VolumeKey {
             dataset: "d".into(),
             generation: "g".into(),
             level: i,
             t: 0,
             region: None,
             seen: None,
-        };
+        }
+    }
+
+    #[test]
+    fn volume_cache_stays_within_budget() {
+        let one = cube(32).bytes();
+        let cache = VolumeCache::new(one * 2 + one / 2);
         for i in 0..5 {
-            cache.insert(key(i), v(32));
+            cache.insert(key(i), cube(32));
         }
         assert!(cache.get(&key(0)).is_none());
         assert!(cache.get(&key(4)).is_some());
@@ -402,27 +408,11 @@ mod tests {
 
     #[test]
     fn a_pool_takes_volumes_back_and_the_newest_stays() {
-        let v = |n: u64| {
-            Arc::new(
-                RenderVolume::from_volume(voltile_core::Volume::<u8>::zeros(
-                    voltile_core::Dims::new(n, n, n),
-                ))
-                .unwrap(),
-            )
-        };
-        let one = v(32).bytes() as u64;
+        let one = cube(32).bytes() as u64;
         let pool = MemoryPool::new(10 * one);
         let cache = VolumeCache::in_pool(&pool, one);
-        let key = |i: usize| VolumeKey {
-            dataset: "d".into(),
-            generation: "g".into(),
-            level: i,
-            t: 0,
-            region: None,
-            seen: None,
-        };
         for i in 0..10 {
-            cache.insert(key(i), v(32));
+            cache.insert(key(i), cube(32));
         }
         assert_eq!(cache.budget_bytes(), 10 * one);
         assert!(cache.contains(&key(0)));
@@ -433,23 +423,17 @@ mod tests {
         assert_eq!(cache.budget_bytes(), 4 * one);
         // While it holds them, new volumes evict older ones, down to the newest alone.
         for i in 10..14 {
-            cache.insert(key(i), v(32));
+            cache.insert(key(i), cube(32));
         }
         assert!(!cache.contains(&key(9)) && cache.contains(&key(10)));
-        let big = Arc::new(
-            RenderVolume::from_volume(voltile_core::Volume::<u8>::zeros(voltile_core::Dims::new(
-                64, 64, 64,
-            )))
-            .unwrap(),
-        );
-        cache.insert(key(20), big);
+        cache.insert(key(20), cube(64));
         assert!(cache.contains(&key(20)) && !cache.contains(&key(13)));
         drop(r);
         assert_eq!(cache.budget_bytes(), 10 * one);
         cache.forget("d");
         // Room for a load is counted before the volume exists, and not lent to requests.
         for i in 0..4 {
-            cache.insert(key(i), v(32));
+            cache.insert(key(i), cube(32));
         }
         let room = cache.room_for(5 * one);
         assert_eq!(pool.holdings()[0].held, 9 * one);

@@ -428,7 +428,7 @@ const SCENE_LINKS: &[Link] = &[
 pub const ROUTES: &[Route] = &[
     Route::get("/api/openapi.json", "This document")
         .responds(&[ok_json!("Any", "the OpenAPI 3.1 document")]),
-    Route::get("/api/status", "Server status: version, demo-data progress, pools, cache, limits")
+    Route::get("/api/status", "Server status: version, demo-data progress, pools, cache, memory (the pool of --memory: what requests and each cache hold), limits")
         .responds(&[ok_json!("Status", "the status")]),
     Route::get("/api/datasets", "Every dataset with its metadata")
         .responds(&[ok_json!("DatasetList", "the catalog"), E429]),
