@@ -56,6 +56,9 @@ impl<T: Voxel> Volume<T> {
     pub fn as_bytes(&self) -> &[u8] {
         bytemuck::cast_slice(&self.data)
     }
+    pub fn as_bytes_mut(&mut self) -> &mut [u8] {
+        bytemuck::cast_slice_mut(&mut self.data)
+    }
 
     /// The voxel at (x, y, z); panics if outside (callers index with validated coordinates).
     #[inline(always)]
@@ -151,6 +154,16 @@ impl AnyVolume {
     /// The samples as native-endian bytes.
     pub fn as_bytes(&self) -> &[u8] {
         with_any_volume!(self, v => v.as_bytes())
+    }
+
+    /// The samples as native-endian bytes, to write in place.
+    pub fn as_bytes_mut(&mut self) -> &mut [u8] {
+        with_any_volume!(self, v => v.as_bytes_mut())
+    }
+
+    /// A volume of type `ty` filled with zeros.
+    pub fn zeros(ty: VoxelType, dims: Dims) -> AnyVolume {
+        crate::with_voxel_type!(ty, T => AnyVolume::from(Volume::<T>::zeros(dims)))
     }
 
     /// Builds a volume from native-endian bytes of the given type.

@@ -6,9 +6,10 @@
 //! the slabs still to come; each later frame shows more of it, until the whole lens is in the
 //! cache and the complete frame goes out.
 //!
-//! The bytes of a read in progress live here, not in the volume cache: the read's claim in the
-//! cache holds its place there (a frame that needs the whole lens waits for it), and the bytes
-//! become the cached render volume when the last slab is in.
+//! The volume of a read in progress lives here, not in the volume cache: the read's claim in
+//! the cache holds its place there (a frame that needs the whole lens waits for it), and the
+//! volume, filled in place slab by slab, becomes the cached render volume when the last slab is
+//! in (moved out, not copied).
 
 use crate::cache::VolumeKey;
 use crate::error::ViewError;
@@ -36,12 +37,12 @@ pub(crate) fn slab_order(region: &Region, thick: u64) -> Vec<(u64, u64)> {
     slabs
 }
 
-/// One read in progress: the region's bytes (native-endian samples, z slowest) and the run of
-/// z it holds so far.
+/// One read in progress: the region's volume (`None` once finished) and the run of z it holds
+/// so far.
 struct Partial {
     ty: VoxelType,
     region: Region,
-    bytes: Vec<u8>,
+    vol: Option<AnyVolume>,
     /// The z read so far, `[z0, z1)`; empty (`z0 == z1`) before the first slab.
     z0: u64,
     z1: u64,
@@ -82,14 +83,13 @@ pub(crate) struct PartialRead<'a> {
 }
 
 impl PartialReads {
-    /// Registers the read of `region` (samples of type `ty`) under `key`, its bytes reserved
-    /// now (the size of the volume the read builds in any case).
+    /// Registers the read of `region` (samples of type `ty`) under `key`, its volume made now
+    /// (zeros, so its pages are taken as the slabs come in).
     pub(crate) fn start(&self, key: VolumeKey, ty: VoxelType, region: Region) -> PartialRead<'_> {
-        let n = region.voxels() as usize * ty.size_bytes();
         let part = Arc::new(Mutex::new(Partial {
             ty,
             region,
-            bytes: vec![0; n],
+            vol: Some(AnyVolume::zeros(ty, region.dims())),
             z0: region.min[2],
             z1: region.min[2],
         }));
@@ -108,7 +108,7 @@ impl PartialReads {
         let part = lock(&self.reads).get(key).cloned()?;
         let p = lock(&part);
         let sub = p.run()?;
-        let bytes = &p.bytes[p.at(p.z0)..p.at(p.z1)];
+        let bytes = &p.vol.as_ref()?.as_bytes()[p.at(p.z0)..p.at(p.z1)];
         let vol = AnyVolume::from_bytes(p.ty, sub.dims(), bytes).ok()?;
         Some((sub, vol))
     }
@@ -142,7 +142,13 @@ impl PartialRead<'_> {
                 p.z1
             )));
         }
-        p.bytes[at..at + slab.len()].copy_from_slice(slab);
+        let Some(vol) = p.vol.as_mut() else {
+            return Err(ViewError::Internal(format!(
+                "lens read of {}: a slab after the read finished",
+                p.region
+            )));
+        };
+        vol.as_bytes_mut()[at..at + slab.len()].copy_from_slice(slab);
         if p.z0 == p.z1 {
             (p.z0, p.z1) = (z0, z1);
         } else {
@@ -161,9 +167,10 @@ impl PartialRead<'_> {
                 p.region, p.z0, p.z1
             )));
         }
-        let bytes = std::mem::take(&mut p.bytes);
-        AnyVolume::from_bytes(p.ty, p.region.dims(), &bytes)
-            .map_err(|e| ViewError::Internal(format!("lens read of {}: {e}", p.region)))
+        let region = p.region;
+        p.vol
+            .take()
+            .ok_or_else(|| ViewError::Internal(format!("lens read of {region}: finished twice")))
     }
 }
 
