@@ -96,8 +96,13 @@ impl State {
     ) -> u64 {
         let a = &mut self.accounts[j];
         let t = a.spare(keep).min(want);
-        // Only a cache that can be told to evict gives anything back.
-        let Some(e) = a.evict.as_ref().and_then(Weak::upgrade).filter(|_| t > 0) else {
+        if t == 0 {
+            return 0;
+        }
+        // Only a cache that can be told to evict gives anything back. (Upgraded only when it
+        // will be kept: the `Arc` goes to `shed`, dropped after the pool's lock, so a cache's
+        // last owner never drops it, and its share, while that lock is held.)
+        let Some(e) = a.evict.as_ref().and_then(Weak::upgrade) else {
             return 0;
         };
         a.held -= t;
@@ -346,12 +351,18 @@ impl Share {
         let room = |s: &State| s.total.saturating_sub(s.reserved + s.held());
         let mut shed = Vec::new();
         if want > room(&s) {
-            // From the caches above their fair share (never below their floors).
+            // From the caches above their fair share (never below their floors); and, while
+            // this cache is below its own floor, from the others down to theirs.
             let fair = s.fair();
-            let mut left = want - room(&s);
-            for j in (0..s.accounts.len()).filter(|&j| j != i) {
-                let keep = s.accounts[j].floor.max(fair);
-                left -= s.take(j, keep, left, &mut shed);
+            let own_floor = want.min(s.accounts[i].floor);
+            for pass_fair in [true, false] {
+                let goal = if pass_fair { want } else { own_floor };
+                let mut left = goal.saturating_sub(room(&s));
+                for j in (0..s.accounts.len()).filter(|&j| j != i) {
+                    let floor = s.accounts[j].floor;
+                    let keep = if pass_fair { floor.max(fair) } else { floor };
+                    left -= s.take(j, keep, left, &mut shed);
+                }
             }
         }
         let limit = room(&s).min(s.accounts[i].cap);
@@ -372,11 +383,19 @@ impl Share {
         (a.held, a.pinned) = (held.max(pinned), pinned);
     }
 
-    /// The most this cache could hold now without taking from anyone: its cap, or less where
-    /// requests and the other caches hold the rest.
+    /// The most this cache could hold now: its cap, or less where requests hold memory and the
+    /// other caches hold what [`Share::admit`] would leave them (their fair shares, their
+    /// floors, or less where they hold less).
     pub fn limit(&self) -> u64 {
         let s = self.pool.lock();
-        let others = s.held() - s.accounts[self.id].held;
+        let fair = s.fair();
+        let others: u64 = (0..s.accounts.len())
+            .filter(|&j| j != self.id)
+            .map(|j| {
+                let a = &s.accounts[j];
+                a.held.min(a.floor.max(fair).max(a.pinned))
+            })
+            .sum();
         s.total
             .saturating_sub(s.reserved + others)
             .min(s.accounts[self.id].cap)
@@ -509,6 +528,28 @@ mod tests {
         // Freed memory is there for whoever asks.
         assert!(volumes.insert(400));
         assert_eq!(volumes.held(), 700);
+    }
+
+    #[test]
+    fn a_cache_below_its_floor_takes_from_another_down_to_that_ones_floor() {
+        let pool = MemoryPool::new(1000);
+        let chunks = Toy::new(&pool, "chunks", 100, 1000);
+        let volumes = Toy::new(&pool, "volumes", 300, 1000);
+        for _ in 0..4 {
+            assert!(chunks.insert(100));
+        }
+        let r = pool.try_reserve(600).unwrap();
+        // Fair share (1000 − 600) / 2 = 200 is below the volume cache's floor of 300.
+        assert_eq!(volumes.share.limit(), 200);
+        assert!(volumes.insert(300));
+        assert_eq!((chunks.held(), volumes.held()), (100, 300));
+        drop(r);
+        assert!(volumes.insert(300));
+        assert_eq!(volumes.held(), 600);
+        // With nothing reserved, what the other holds above its fair share (500) counts as
+        // room: a prefetch sized by the limit is not stopped by a cache that would give way.
+        assert_eq!(chunks.share.limit(), 500);
+        assert_eq!(volumes.share.limit(), 900);
     }
 
     #[test]

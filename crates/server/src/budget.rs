@@ -116,6 +116,11 @@ impl MemoryBudget {
                 self.timeout.as_millis()
             ))
         };
+        // Too large is said at once, not after waiting for a turn.
+        let cap = self.pool.request_cap();
+        if want > cap {
+            return Err(too_large(what, bytes, cap));
+        }
         let _turn = match self.turn.try_lock() {
             Ok(turn) => turn,
             Err(_) => tokio::time::timeout_at(deadline, self.turn.lock())
@@ -134,13 +139,7 @@ impl MemoryBudget {
                         released: self.released.clone(),
                     });
                 }
-                Err(Refused::TooLarge { cap }) => {
-                    return Err(ServerError::TooLarge(format!(
-                        "{what}: needs {bytes} bytes in memory, more than one request may hold \
-                         ({cap} bytes: the server's memory budget, --memory-budget, or --memory \
-                         less what the caches keep); ask for a smaller region or a coarser level"
-                    )));
-                }
+                Err(Refused::TooLarge { cap }) => return Err(too_large(what, bytes, cap)),
                 Err(Refused::Full { .. }) => {}
             }
             let now = tokio::time::Instant::now();
@@ -150,6 +149,15 @@ impl MemoryBudget {
             let _ = tokio::time::timeout((deadline - now).min(RECHECK), released).await;
         }
     }
+}
+
+/// The refusal of a request for more than one request may hold (413).
+fn too_large(what: &str, bytes: u64, cap: u64) -> ServerError {
+    ServerError::TooLarge(format!(
+        "{what}: needs {bytes} bytes in memory, more than one request may hold ({cap} bytes: the \
+         server's memory budget, --memory-budget, or --memory less what the caches keep); ask for \
+         a smaller region or a coarser level"
+    ))
 }
 
 #[cfg(test)]

@@ -135,8 +135,9 @@ impl ChunkCache {
         }
         let room = g.share.admit(g.bytes, bytes);
         if bytes <= room.limit {
-            // The older entries make room; the new one is the most recent, so it stays.
-            g.evict_to(room.limit - bytes);
+            // The older entries make room (reported once, with the new entry in: a report
+            // without it would show its bytes free to the pool meanwhile).
+            g.evict_lru(room.limit - bytes);
             g.tick += 1;
             let tick = g.tick;
             g.map.insert(key.clone(), Entry { data, tick, bytes });
@@ -205,6 +206,12 @@ impl Inner {
     /// Drops least recently used entries until at most `target` bytes are held, and tells the
     /// pool what is held then.
     fn evict_to(&mut self, target: u64) {
+        self.evict_lru(target);
+        self.share.report(self.bytes);
+    }
+
+    /// Drops least recently used entries until at most `target` bytes are held.
+    fn evict_lru(&mut self, target: u64) {
         while self.bytes > target {
             let Some((_, key)) = self.order.pop_first() else {
                 break;
@@ -213,7 +220,6 @@ impl Inner {
                 self.bytes -= e.bytes;
             }
         }
-        self.share.report(self.bytes);
     }
 }
 
