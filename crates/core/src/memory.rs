@@ -335,9 +335,18 @@ impl Admission {
 }
 
 impl Share {
-    /// The cache the pool tells to evict when a request or another cache takes memory back.
-    pub fn set_evict(&self, cache: Weak<dyn Evict>) {
-        self.pool.lock().accounts[self.id].evict = Some(cache);
+    /// A fixed budget of `bytes`: the only account of a pool of its own, so nobody lends to
+    /// it or borrows from it.
+    pub fn fixed(name: &'static str, bytes: u64) -> Share {
+        MemoryPool::new(bytes).share(name, bytes, bytes)
+    }
+
+    /// The cache the pool tells to evict when a request or another cache takes memory back
+    /// (held weakly: the cache owns its share, not the other way round).
+    pub fn set_evict<E: Evict + 'static>(&self, cache: &Arc<E>) {
+        let weak: Weak<E> = Arc::downgrade(cache);
+        let weak: Weak<dyn Evict> = weak;
+        self.pool.lock().accounts[self.id].evict = Some(weak);
     }
 
     /// The cache holds `held` bytes and wants room for `bytes` more. The pool counts the cache
@@ -424,8 +433,7 @@ mod tests {
                 share: pool.share(name, floor, cap),
                 entries: Mutex::new(Vec::new()),
             });
-            let weak: Weak<dyn Evict> = Arc::downgrade(&(t.clone() as Arc<dyn Evict>));
-            t.share.set_evict(weak);
+            t.share.set_evict(&t);
             t
         }
 

@@ -242,9 +242,7 @@ mod tests {
             share: pool.share("cache", 4 * UNIT, 16 * UNIT),
             bytes: std::sync::Mutex::new(0),
         });
-        let weak: std::sync::Weak<dyn voltile_core::memory::Evict> =
-            Arc::downgrade(&(cache.clone() as Arc<dyn voltile_core::memory::Evict>));
-        cache.share.set_evict(weak);
+        cache.share.set_evict(&cache);
         // The cache filled all of it while nothing else ran.
         let a = cache.share.admit(0, 16 * UNIT);
         *cache.bytes.lock().unwrap() = a.limit;

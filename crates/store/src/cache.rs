@@ -11,7 +11,7 @@
 //! is taken before the pool's, never after.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::{Arc, Mutex, MutexGuard, Weak};
+use std::sync::{Arc, Mutex, MutexGuard};
 use voltile_core::memory::{Evict, MemoryPool, Share};
 
 /// Counters of a [`ChunkCache`].
@@ -67,16 +67,11 @@ impl ChunkCache {
                 order: BTreeMap::new(),
                 tick: 0,
                 bytes: 0,
-                share: Self::fixed(budget),
+                share: Share::fixed(NAME, budget),
                 hits: 0,
                 misses: 0,
             }),
         }
-    }
-
-    /// A fixed budget: the only account of a pool of its own.
-    fn fixed(budget: u64) -> Share {
-        MemoryPool::new(budget).share(NAME, budget, budget)
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -88,7 +83,7 @@ impl ChunkCache {
     /// A fixed budget of `budget` bytes (leaving any pool it was lent from).
     pub fn set_budget(&self, budget: u64) {
         let mut g = self.lock();
-        g.share = Self::fixed(budget);
+        g.share = Share::fixed(NAME, budget);
         g.evict_to(budget);
     }
 
@@ -96,8 +91,7 @@ impl ChunkCache {
     /// grow into whatever the pool's other users leave.
     pub fn lend_from(self: &Arc<Self>, pool: &Arc<MemoryPool>, floor: u64) {
         let share = pool.share(NAME, floor, pool.total_bytes());
-        let me: Weak<dyn Evict> = Arc::downgrade(&(self.clone() as Arc<dyn Evict>));
-        share.set_evict(me);
+        share.set_evict(self);
         let mut g = self.lock();
         g.share = share;
         let limit = g.share.limit();

@@ -6,7 +6,7 @@ use crate::locks::lock;
 use crate::seen::ChunkSet;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard, Weak};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use voltile_core::memory::{Evict, MemoryPool, Share};
 use voltile_render::RenderVolume;
 
@@ -125,8 +125,7 @@ impl Claim<'_> {
 impl VolumeCache {
     /// A cache with a fixed budget of `budget_bytes`.
     pub fn new(budget_bytes: usize) -> Self {
-        let b = budget_bytes as u64;
-        Self::with_share(MemoryPool::new(b).share(NAME, b, b))
+        Self::with_share(Share::fixed(NAME, budget_bytes as u64))
     }
 
     /// A cache whose volumes are held in `pool`: never made to evict below `floor` bytes, and
@@ -137,8 +136,7 @@ impl VolumeCache {
             floor,
             pool.total_bytes(),
         )));
-        let me: Weak<dyn Evict> = Arc::downgrade(&(cache.clone() as Arc<dyn Evict>));
-        cache.share.set_evict(me);
+        cache.share.set_evict(&cache);
         cache
     }
 
