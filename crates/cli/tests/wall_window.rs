@@ -48,9 +48,16 @@ impl Xvfb {
     fn start(width: u32, height: u32) -> Xvfb {
         let fbdir = tempfile::tempdir().unwrap();
         for n in 90..190 {
-            if Path::new(&format!("/tmp/.X{n}-lock")).exists()
-                || Path::new(&format!("/tmp/.X11-unix/X{n}")).exists()
-            {
+            // A display in use: its lock names a live process. (A lock left by a killed
+            // server is stale, and Xvfb takes the number over; skipping those ran out of
+            // numbers on a machine where a hundred test runs had been killed.)
+            let lock = std::fs::read_to_string(format!("/tmp/.X{n}-lock")).ok();
+            let owner_alive = lock.as_ref().is_some_and(|l| {
+                l.trim()
+                    .parse::<u32>()
+                    .map_or(true, |pid| Path::new(&format!("/proc/{pid}")).exists())
+            });
+            if owner_alive {
                 continue;
             }
             let mut child = Command::new("Xvfb")
